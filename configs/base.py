@@ -1,0 +1,112 @@
+r"""Base configuration: every field the library reads, with the study's defaults.
+
+Run (the presets and sweeps build on this file):
+
+  python -m experiments.train --config configs/base.py --workdir /tmp/avplan \
+      --config.degrade.range_m=40
+
+The config is locked: overriding a key that does not exist, or giving a value of
+the wrong type, fails at start-up with the key's name. Nothing here is derived from
+another field (derived quantities such as the raster's channel count are computed by
+the library from the fields they depend on, so they never go stale).
+"""
+
+import math
+
+import ml_collections
+
+
+def get_config() -> ml_collections.ConfigDict:
+  config = ml_collections.ConfigDict()
+  config.seed = 0
+
+  # --- Data: where scenes come from and how samples are cut from them. ---
+  config.data = ml_collections.ConfigDict()
+  config.data.source = "synthetic"  # "synthetic" (generated on the spot) or "l5"
+  # Root of the generated/ingested datasets; train/val sets live below it.
+  config.data.root = "/tmp/avplan_data"
+  config.data.train_path = ""  # an L5-layout dataset (.zarr or its folder); "" = make one
+  config.data.val_path = ""
+  config.data.train_hours = 0.1  # synthetic: hours of driving (1 h = 144 scenes)
+  config.data.val_hours = 0.05
+  config.data.synthetic_seed = 0  # validation uses synthetic_seed + 1 and another map
+  config.data.history_frames = 10  # H: history kept in each sample
+  config.data.future_frames = 12  # T: 1.2 s at 10 Hz
+  config.data.max_agents = 64  # N: nearest agents kept per sample
+  config.data.max_scene_agents = 512  # A: tracks kept per scene record
+  config.data.max_lanes = 96  # M: lane chunks kept per sample
+  config.data.max_scene_lanes = 768  # L: lane chunks kept per scene record
+  config.data.lane_points = 16  # P: points per lane chunk
+  config.data.max_crosswalks = 16  # C: crosswalks per sample / scene record
+  config.data.crosswalk_points = 8  # Q
+  config.data.label_threshold = 0.5  # keep agents with P(CAR..ANIMAL) > this
+  config.data.frame_stride = 1  # use every k-th frame as a training sample
+
+  # --- Perception degradation of the training data (AV-grade = identity). ---
+  config.degrade = ml_collections.ConfigDict()
+  config.degrade.range_m = math.inf  # remove track portions farther than this
+  config.degrade.fov_deg = 360.0  # field of view centred on the ego heading
+  config.degrade.iou = 1.0  # positional noise: target IoU with the true box
+  config.degrade.rotation_noise_deg = 0.0  # r in r * N(0, 1), per track
+  config.degrade.seed = 0  # keys per-track noise with (seed, scene, track id)
+
+  # --- Ackermann trajectory perturbation (training only). ---
+  config.perturb = ml_collections.ConfigDict()
+  config.perturb.probability = 0.5
+  config.perturb.lateral_std_m = 0.5  # l5kit planning defaults
+  config.perturb.longitudinal_std_m = 1.5
+  config.perturb.yaw_std_rad = math.pi / 6
+  config.perturb.max_curvature = 0.3  # [1/m]
+  config.perturb.max_curvature_rate = 0.3  # [1/m per m travelled]
+  config.perturb.max_acceleration = 3.0  # [m/s^2]
+  config.perturb.min_speed = 0.5  # [m/s] below this no lateral/yaw offset
+
+  # --- Bird's-eye-view raster (l5kit geometry). ---
+  config.raster = ml_collections.ConfigDict()
+  config.raster.size = (224, 224)  # (W, H) pixels
+  config.raster.pixel_size = 0.5  # metres per pixel
+  config.raster.ego_center = (0.25, 0.5)  # (cx, cy) as fractions of (W, H)
+  config.raster.history_frames = 0  # agent/ego box channels for frames t-k..t
+  config.raster.map_layers = True
+
+  # --- Planner model. ---
+  config.model = ml_collections.ConfigDict()
+  config.model.name = "resnet50"  # resnet18 | resnet34 | resnet50 | resnet_tiny
+  config.model.width = 64  # channels of the first stage
+  config.model.dtype = "float32"  # compute dtype: float32 | bfloat16
+
+  # --- Training. ---
+  config.train = ml_collections.ConfigDict()
+  config.train.batch_size = 64  # global batch over all devices
+  config.train.epochs = 15
+  config.train.learning_rate = 1e-3
+  config.train.warmup_steps = 100
+  config.train.weight_decay = 1e-4
+  config.train.yaw_weight = 1.0  # loss = sum_t ||xy - xy*|| + yaw_weight*|dyaw|
+  config.train.log_every_steps = 50
+  config.train.checkpoint_every_steps = 500
+  config.train.keep_checkpoints = 3
+  config.train.max_steps = -1  # > 0 caps the number of steps (smoke runs)
+
+  # --- Fine-tuning on a small AV-grade set (the study: 2 epochs, lr / 10). ---
+  config.finetune = ml_collections.ConfigDict()
+  config.finetune.enabled = False
+  config.finetune.epochs = 2
+  config.finetune.learning_rate_factor = 0.1
+  config.finetune.train_fraction = 0.1  # AV-grade set size / training set size
+
+  # --- Evaluation (always on AV-grade input). ---
+  config.eval = ml_collections.ConfigDict()
+  config.eval.batch_size = 64
+  config.eval.open_loop = True
+  config.eval.closed_loop = True
+  config.eval.closed_loop_scenes = 32  # validation scenes simulated (-1 = all)
+  config.eval.closed_loop_batch = 8  # scenes per vmapped rollout
+  config.eval.max_deviation_m = 4.0  # stop when this far from the expert path
+  config.eval.influence = False
+  config.eval.influence_samples = 256
+  config.eval.very_influential = 0.1
+  config.eval.slightly_influential = 0.01
+
+  config.lock()
+  return config

@@ -1,0 +1,50 @@
+"""Installs avplan_jax: `pip install -e .[test]`."""
+
+import setuptools
+
+INSTALL_REQUIRES = [
+    "jax>=0.4.30",
+    "flax>=0.10",
+    "optax>=0.2.3",
+    "orbax-checkpoint>=0.11",
+    "numpy>=1.26",
+    # Used without TensorFlow: array_record files read through tfds data sources.
+    "tensorflow-datasets>=4.9.7",
+    "array_record>=0.5",
+    "ml-collections>=1.0",
+    "absl-py>=2.0",
+    # zarr-python 3 refuses the structured (record) dtypes of the L5 zarr v2 layout,
+    # and tensorstore cannot read its <U16 fields; zarr 2.18 reads and writes both.
+    "zarr>=2.18,<3",
+    "numcodecs>=0.12",
+    # Geodetic conversion of the L5 semantic map (local ENU -> ECEF).
+    "pyproj>=3.6",
+    # Parsing semantic_map.pb with a schema subset owned by this project.
+    "protobuf>=4.25",
+    # Spatial index over map elements (cKDTree).
+    "scipy>=1.11",
+    "matplotlib>=3.8",
+    "pillow>=10.0",
+    "tqdm>=4.66",
+]
+
+TEST_REQUIRES = [
+    "pytest>=8",
+    "pytest-xdist>=3.5",
+    "nbformat>=5.9",
+    "nbclient>=0.10",
+    "ipykernel>=6.29",
+]
+
+setuptools.setup(
+    name="avplan_jax",
+    version="0.1.0",
+    description=(
+        "What sensor data do we need to train an imitation-learning AV motion "
+        "planner? A JAX research codebase."
+    ),
+    packages=setuptools.find_packages(include=["avplan_jax", "avplan_jax.*"]),
+    python_requires=">=3.10",
+    install_requires=INSTALL_REQUIRES,
+    extras_require={"test": TEST_REQUIRES},
+)
