@@ -1,0 +1,250 @@
+"""Ego-agent collisions: rotated-box overlap by separating axes, and its location.
+
+Boxes are oriented rectangles given by a pose (x, y, yaw) of their centre and an
+extent (length along the heading, width across it).
+
+Definitions (the tests pin each of them down):
+
+* Overlap: the two boxes share a region of positive area. By the separating
+  axis theorem two convex polygons are disjoint iff their projections onto one of
+  the polygons' edge normals are disjoint; for two rectangles those are the four
+  box axes. Boxes that only touch (projections meeting at a single value on some
+  axis, i.e. contact along an edge or at a corner) do NOT collide: contact of zero
+  area is not a crash and float round-off makes it unobservable anyway.
+* Penetration depth: the smallest projection overlap over the four axes (> 0 iff
+  the boxes overlap); it ranks simultaneous collisions.
+* Contact point: the mean of the vertices of the intersection polygon. For two
+  convex polygons those vertices are the corners of either box that lie inside the
+  other plus the crossings of their edges, so the point is computed with fixed
+  shapes (4 + 4 + 16 candidates) and always lies inside the intersection.
+* Collision type, by the contact point's longitudinal coordinate x in the ego
+  frame, with the ego length L split into thirds: FRONT if x > L/6, REAR if
+  x < -L/6, SIDE otherwise. A rear-ender driven by the ego is FRONT; being
+  rear-ended is REAR; a swipe along the middle third is SIDE.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import flax.struct
+import jax.numpy as jnp
+
+from avplan_jax import geometry
+
+# Slack [m] for "corner lies inside the other box" and "edges cross": it keeps
+# shared corners of coincident or nested boxes among the contact candidates. It
+# only moves the contact point, never the overlap decision.
+_CONTACT_TOLERANCE_M = 1e-4
+_PARALLEL_EPS = 1e-9
+
+
+class CollisionType(enum.IntEnum):
+  """Where on the ego a collision happened."""
+
+  NONE = 0
+  FRONT = 1
+  SIDE = 2
+  REAR = 3
+
+
+@flax.struct.dataclass
+class Collisions:
+  """Pairwise ego-agent collision results.
+
+  Attributes:
+    overlap: (..., A) bool, the ego box and agent box share positive area.
+    depth: (..., A) penetration depth [m] (<= 0 where there is no overlap).
+    contact_xy: (..., A, 2) contact point in the ego frame [m] (zeros where
+      there is no overlap).
+    kind: (..., A) int32 `CollisionType` (NONE where there is no overlap).
+  """
+
+  overlap: jnp.ndarray
+  depth: jnp.ndarray
+  contact_xy: jnp.ndarray
+  kind: jnp.ndarray
+
+
+def box_axes(yaw):
+  """(...,) yaw -> (..., 2, 2) unit axes (heading, left normal) of a box."""
+  c, s = jnp.cos(yaw), jnp.sin(yaw)
+  heading = jnp.stack([c, s], -1)
+  left = jnp.stack([-s, c], -1)
+  return jnp.stack([heading, left], -2)
+
+
+def box_corners(pose, extent):
+  """Corners of oriented boxes, counter-clockwise from front-left.
+
+  Args:
+    pose: (..., 3) box centre and heading (x, y, yaw).
+    extent: (..., 2) (length, width) [m].
+
+  Returns:
+    (..., 4, 2) corners: front-left, rear-left, rear-right, front-right.
+  """
+  signs = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+  local = 0.5 * extent[..., None, :] * signs  # (..., 4, 2)
+  return geometry.from_frame(local, pose[..., None, :])
+
+
+def penetration_depth(pose_a, extent_a, pose_b, extent_b):
+  """Smallest projection overlap of two oriented boxes over the four SAT axes.
+
+  Args:
+    pose_a: (..., 3) first box pose.
+    extent_a: (..., 2) first box (length, width).
+    pose_b: (..., 3) second box pose, broadcastable against pose_a.
+    extent_b: (..., 2) second box extent.
+
+  Returns:
+    (...) depth [m]: > 0 iff the boxes overlap with positive area, 0 when they
+    touch, < 0 (minus the widest gap over the axes) when apart.
+  """
+  axes_a, axes_b = box_axes(pose_a[..., 2]), box_axes(pose_b[..., 2])
+  axes = jnp.concatenate(jnp.broadcast_arrays(axes_a, axes_b), -2)  # (..., 4, 2)
+
+  def radius(box_axes_, extent):
+    # Half-extent of a box projected onto each candidate axis: (..., 4).
+    along = jnp.abs(jnp.sum(axes[..., :, None, :] * box_axes_[..., None, :, :], -1))
+    return jnp.sum(along * 0.5 * extent[..., None, :], -1)
+
+  centre_offset = (pose_b[..., :2] - pose_a[..., :2])[..., None, :]
+  centre_gap = jnp.abs(jnp.sum(axes * centre_offset, -1))
+  overlap = radius(axes_a, extent_a) + radius(axes_b, extent_b) - centre_gap
+  return overlap.min(-1)
+
+
+def boxes_overlap(pose_a, extent_a, pose_b, extent_b):
+  """(...) bool: the oriented boxes share positive area (touching is False).
+
+  Shapes as in `penetration_depth`.
+  """
+  return penetration_depth(pose_a, extent_a, pose_b, extent_b) > 0.0
+
+
+def _inside_box(points, pose, extent):
+  """(..., K) bool: points (..., K, 2) lie in the box (pose (..., 3)), with slack."""
+  local = geometry.to_frame(points, pose[..., None, :])
+  half = 0.5 * extent[..., None, :] + _CONTACT_TOLERANCE_M
+  return jnp.all(jnp.abs(local) <= half, -1)
+
+
+def _cross(u, v):
+  return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _edge_crossings(corners_a, corners_b):
+  """Crossing points of the 4 edges of each of two quadrilaterals.
+
+  Args:
+    corners_a: (..., 4, 2) polygon corners in order.
+    corners_b: (..., 4, 2).
+
+  Returns:
+    points: (..., 16, 2) crossing of edge i of a with edge j of b at 4*i + j.
+    valid: (..., 16) bool, the two segments cross (parallel pairs excluded).
+  """
+  start_a = corners_a[..., :, None, :]
+  dir_a = (jnp.roll(corners_a, -1, axis=-2) - corners_a)[..., :, None, :]
+  start_b = corners_b[..., None, :, :]
+  dir_b = (jnp.roll(corners_b, -1, axis=-2) - corners_b)[..., None, :, :]
+  denom = _cross(dir_a, dir_b)  # (..., 4, 4)
+  parallel = jnp.abs(denom) < _PARALLEL_EPS
+  safe = jnp.where(parallel, 1.0, denom)
+  offset = start_b - start_a
+  t = _cross(offset, dir_b) / safe
+  u = _cross(offset, dir_a) / safe
+  # Slack as a fraction of each edge so touching edges at a corner still count.
+  slack_a = _CONTACT_TOLERANCE_M / jnp.maximum(jnp.linalg.norm(dir_a, axis=-1), 1e-6)
+  slack_b = _CONTACT_TOLERANCE_M / jnp.maximum(jnp.linalg.norm(dir_b, axis=-1), 1e-6)
+  valid = (~parallel & (t >= -slack_a) & (t <= 1 + slack_a)
+           & (u >= -slack_b) & (u <= 1 + slack_b))
+  points = start_a + t[..., None] * dir_a
+  lead = points.shape[:-3]
+  return points.reshape(lead + (16, 2)), valid.reshape(lead + (16,))
+
+
+def contact_point(pose_a, extent_a, pose_b, extent_b):
+  """Mean vertex of the intersection of two overlapping boxes.
+
+  Args:
+    pose_a: (..., 3), extent_a: (..., 2): first box.
+    pose_b: (..., 3), extent_b: (..., 2): second box (broadcastable).
+
+  Returns:
+    (..., 2) the point in the frame the poses are given in; zeros where the
+    boxes have no common point.
+  """
+  pose_a, pose_b = jnp.broadcast_arrays(pose_a, pose_b)
+  extent_a, extent_b = jnp.broadcast_arrays(extent_a, extent_b)
+  corners_a = box_corners(pose_a, extent_a)
+  corners_b = box_corners(pose_b, extent_b)
+  crossing, crossing_valid = _edge_crossings(corners_a, corners_b)
+  candidates = jnp.concatenate([corners_a, corners_b, crossing], -2)  # (..., 24, 2)
+  valid = jnp.concatenate([
+      _inside_box(corners_a, pose_b, extent_b),
+      _inside_box(corners_b, pose_a, extent_a),
+      crossing_valid], -1)
+  weight = valid.astype(candidates.dtype)
+  count = weight.sum(-1, keepdims=True)
+  total = jnp.sum(candidates * weight[..., None], -2)
+  return jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
+
+
+def classify_contact(contact_x, ego_length):
+  """`CollisionType` (FRONT/SIDE/REAR) of a contact at ego-frame x. Shapes (...)."""
+  third = ego_length / 6.0
+  return jnp.where(contact_x > third, CollisionType.FRONT,
+                   jnp.where(contact_x < -third, CollisionType.REAR,
+                             CollisionType.SIDE)).astype(jnp.int32)
+
+
+def ego_agent_collisions(ego_pose, ego_extent, agent_pose, agent_extent,
+                         agent_valid) -> Collisions:
+  """Collisions of the ego box with every valid agent box at one frame.
+
+  Args:
+    ego_pose: (..., 3) ego pose in the scene frame.
+    ego_extent: (..., 2) ego (length, width).
+    agent_pose: (..., A, 3) agent poses in the scene frame.
+    agent_extent: (..., A, 2) agent (length, width).
+    agent_valid: (..., A) bool; invalid slots never collide.
+
+  Returns:
+    `Collisions` with (..., A) fields, contact points in the ego frame.
+  """
+  ego_pose = jnp.asarray(ego_pose, jnp.float32)
+  agent_pose = jnp.asarray(agent_pose, jnp.float32)
+  ego_extent = jnp.asarray(ego_extent, jnp.float32)
+  # Work in the ego frame: the contact point and its class are read there.
+  local_agent = geometry.relative_pose(agent_pose, ego_pose[..., None, :])
+  local_ego = jnp.zeros_like(ego_pose)[..., None, :]
+  ego_box = ego_extent[..., None, :]
+  depth = penetration_depth(local_ego, ego_box, local_agent, agent_extent)
+  overlap = (depth > 0.0) & agent_valid
+  contact = contact_point(local_ego, ego_box, local_agent, agent_extent)
+  contact = jnp.where(overlap[..., None], contact, 0.0)
+  kind = jnp.where(overlap, classify_contact(contact[..., 0], ego_box[..., 0]),
+                   CollisionType.NONE).astype(jnp.int32)
+  return Collisions(overlap=overlap, depth=depth, contact_xy=contact, kind=kind)
+
+
+def first_contact(collisions: Collisions):
+  """The deepest of the simultaneous collisions at a frame.
+
+  Args:
+    collisions: `Collisions` with (..., A) fields.
+
+  Returns:
+    collided: (...) bool, any agent overlaps the ego.
+    agent: (...) int32 slot of the deepest overlap (0 where none).
+    kind: (...) int32 `CollisionType` of that overlap (NONE where none).
+  """
+  depth = jnp.where(collisions.overlap, collisions.depth, -jnp.inf)
+  agent = jnp.argmax(depth, axis=-1).astype(jnp.int32)
+  collided = collisions.overlap.any(-1)
+  kind = jnp.take_along_axis(collisions.kind, agent[..., None], -1)[..., 0]
+  return collided, jnp.where(collided, agent, 0), jnp.where(
+      collided, kind, CollisionType.NONE).astype(jnp.int32)
