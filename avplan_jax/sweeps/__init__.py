@@ -1,0 +1,1 @@
+"""Sweeps: cells of config overrides -> data -> train -> fine-tune -> evaluate."""

@@ -1,0 +1,80 @@
+"""Expanding a sweep config into runs, and the identities that let runs be reused.
+
+A *run* is one (cell, seed). Its resolved config is the sweep's base config with the
+cell's overrides and the seed applied. Two runs that would train the same model
+(same data, degradation, perturbation, raster, model and training fields) share one
+training directory, keyed by a hash of those fields; fine-tuning and evaluation
+settings do not enter that key, so `range_20m_fov_70` and `range_20m_fov_70_ft`
+train the base model once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+
+import ml_collections
+
+from avplan_jax.config_overrides import apply_overrides
+
+# Config sections that determine the trained base model.
+TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "train")
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+  """One (cell, seed) of a sweep with its resolved config."""
+
+  cell: str
+  seed: int
+  config: ml_collections.ConfigDict
+
+  @property
+  def name(self) -> str:
+    return f"{self.cell}__seed{self.seed}"
+
+
+def _stable_hash(payload) -> str:
+  text = json.dumps(payload, sort_keys=True, default=str)
+  return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def training_key(config: ml_collections.ConfigDict) -> str:
+  """Hash of the fields that determine the base model (not fine-tune or eval)."""
+  as_dict = config.to_dict()
+  return _stable_hash({k: as_dict[k] for k in TRAINING_SECTIONS})
+
+
+def finetune_key(config: ml_collections.ConfigDict) -> str:
+  """Hash of the training fields plus the fine-tuning fields."""
+  as_dict = config.to_dict()
+  return _stable_hash([training_key(config), as_dict["finetune"]])
+
+
+def base_config(sweep_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+  """The sweep's config without its `sweep` section (what the library reads)."""
+  as_dict = sweep_config.to_dict()
+  as_dict.pop("sweep", None)
+  config = ml_collections.ConfigDict(as_dict)
+  config.lock()
+  return config
+
+
+def expand(sweep_config: ml_collections.ConfigDict) -> list[Run]:
+  """All runs of a sweep, cells in order, seeds inner. Validates every cell."""
+  base = base_config(sweep_config)
+  names = [c["name"] for c in sweep_config.sweep.cells]
+  duplicates = {n for n in names if names.count(n) > 1}
+  if duplicates:
+    raise ValueError(f"sweep {sweep_config.sweep.name!r}: duplicate cell names "
+                     f"{sorted(duplicates)}")
+  runs = []
+  for cell in sweep_config.sweep.cells:
+    config = apply_overrides(base, cell["overrides"],
+                             f"sweep {sweep_config.sweep.name!r} cell {cell['name']!r}")
+    for seed in sweep_config.sweep.seeds:
+      seeded = apply_overrides(config, {"seed": int(seed),
+                                        "degrade.seed": int(seed)})
+      runs.append(Run(cell=cell["name"], seed=int(seed), config=seeded))
+  return runs

@@ -1,0 +1,93 @@
+"""Sweep results on disk: one JSON row per run, written atomically, and a summary.
+
+Layout of a sweep workdir:
+
+  sweep.json                     the sweep config as run
+  results/<cell>__seed<k>.json   one row per finished run (metrics + config)
+  summary.csv / summary.json     mean and spread over seeds, per cell
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from typing import Iterable
+
+import numpy as np
+
+
+def result_path(workdir: str, run_name: str) -> str:
+  return os.path.join(workdir, "results", f"{run_name}.json")
+
+
+def write_json_atomic(path: str, payload) -> None:
+  """Writes JSON to a temporary file and renames it: readers never see a part."""
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w") as f:
+    json.dump(payload, f, indent=1, sort_keys=True, default=_jsonable)
+  os.replace(tmp, path)
+
+
+def _jsonable(value):
+  if isinstance(value, (np.floating, np.integer)):
+    return value.item()
+  if isinstance(value, np.ndarray):
+    return value.tolist()
+  return str(value)
+
+
+def read_rows(workdir: str) -> list[dict]:
+  """All finished run rows of a sweep workdir, sorted by run name."""
+  folder = os.path.join(workdir, "results")
+  if not os.path.isdir(folder):
+    return []
+  rows = []
+  for name in sorted(os.listdir(folder)):
+    if name.endswith(".json"):
+      with open(os.path.join(folder, name)) as f:
+        rows.append(json.load(f))
+  return rows
+
+
+def _numeric_metrics(rows: Iterable[dict]) -> list[str]:
+  keys = set()
+  for row in rows:
+    keys.update(k for k, v in row["metrics"].items()
+                if isinstance(v, (int, float)) and not isinstance(v, bool))
+  return sorted(keys)
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+  """Per cell: n seeds, and mean / std (over seeds) of every numeric metric."""
+  cells: dict[str, list[dict]] = {}
+  for row in rows:
+    cells.setdefault(row["cell"], []).append(row)
+  metrics = _numeric_metrics(rows)
+  summary = []
+  for cell, cell_rows in cells.items():
+    entry = {"cell": cell, "seeds": len(cell_rows)}
+    for key in metrics:
+      values = [r["metrics"][key] for r in cell_rows if key in r["metrics"]]
+      values = [v for v in values if v is not None and math.isfinite(v)]
+      entry[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
+      entry[f"{key}_std"] = float(np.std(values)) if len(values) > 1 else 0.0
+    summary.append(entry)
+  return summary
+
+
+def write_summary(workdir: str, summary: list[dict]) -> None:
+  write_json_atomic(os.path.join(workdir, "summary.json"), summary)
+  if not summary:
+    return
+  fields = list(summary[0].keys())
+  for entry in summary[1:]:
+    fields += [k for k in entry if k not in fields]
+  tmp = os.path.join(workdir, f"summary.csv.tmp.{os.getpid()}")
+  with open(tmp, "w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(summary)
+  os.replace(tmp, os.path.join(workdir, "summary.csv"))

@@ -1,0 +1,38 @@
+"""Sweeps: a base preset plus a list of cells, each a dict of config overrides.
+
+Every sweep file's `get_config(preset)` returns the preset's config with a `sweep`
+section: `name`, `seeds` (each cell runs once per seed), `cells` (a tuple of
+{"name": str, "overrides": {dotted key: value}}) and `report` (which findings of
+the study the report checks). Run one with
+
+  python -m experiments.sweep --config configs/sweeps/NAME.py:PRESET --workdir DIR
+"""
+
+import ml_collections
+
+from configs import presets
+
+
+def make_sweep(preset: str, name: str, cells, seeds=(0,), report=()):
+  config = presets.get(preset or "cpu")
+  with config.unlocked():
+    config.sweep = ml_collections.ConfigDict({
+        "name": name,
+        "preset": preset or "cpu",
+        "seeds": tuple(seeds),
+        "cells": tuple(cells),
+        "report": tuple(report),
+    })
+  config.lock()
+  return config
+
+
+def cell(name, **overrides):
+  """A cell: keyword names use "__" for "." (degrade__range_m=20.0)."""
+  return {"name": name,
+          "overrides": {k.replace("__", "."): v for k, v in overrides.items()}}
+
+
+def range_fov_name(range_m, fov_deg):
+  range_part = "full" if range_m == float("inf") else f"{range_m:g}m"
+  return f"range_{range_part}_fov_{fov_deg:g}"

@@ -1,0 +1,15 @@
+r"""Agent influence of the AV-grade model and of models trained at 20 m and 270 deg.
+
+  python -m experiments.sweep --config configs/sweeps/influence.py:cpu --workdir /tmp/infl
+"""
+
+from configs.sweeps import cell, make_sweep
+
+
+def get_config(preset="cpu"):
+  cells = [
+      cell("range_full_fov_360", eval__influence=True),
+      cell("range_20m_fov_360", degrade__range_m=20.0, eval__influence=True),
+      cell("range_full_fov_270", degrade__fov_deg=270.0, eval__influence=True),
+  ]
+  return make_sweep(preset, "influence", cells, seeds=(0,), report=("influence",))
