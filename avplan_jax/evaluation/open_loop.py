@@ -1,0 +1,150 @@
+"""Open-loop displacement errors: ADE, FDE and the per-step error curve.
+
+Each sample is predicted independently from the logged ego pose (no unrolling).
+With e[s, t] = ||p[s, t] - p*[s, t]||_2 the position error of sample s at future
+step t, counted only where `ego_future_valid[s, t]` (the future runs past the
+scene's end near it):
+
+* ADE: per-sample mean of e over its valid steps, averaged over the samples with
+  at least one valid step (the study's "average over all steps" of the
+  trajectory error; the mean over t rather than eq. (1)'s sum, as usual).
+* FDE: e at each sample's last valid step, averaged over the same samples.
+* Step curve: at each t, the mean of e[:, t] over the samples valid at t.
+
+All three are ratios of sums, so they are accumulated over batches exactly: each
+batch yields `OpenLoopTotals` (sums and counts, on device, float32) that are
+added on the host in float64, and the ratios are taken once at the end. A padded
+sample (all future steps invalid) contributes nothing.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tqdm
+
+from avplan_jax.data import structs
+
+
+@flax.struct.dataclass
+class OpenLoopTotals:
+  """Sums and counts from which the open-loop metrics are read.
+
+  Attributes:
+    step_error_sum: (T,) sum of e[:, t] over samples valid at t [m].
+    step_count: (T,) number of samples valid at t.
+    sample_ade_sum: () sum of per-sample ADEs [m].
+    sample_fde_sum: () sum of per-sample FDEs [m].
+    num_samples: () samples with at least one valid future step.
+  """
+
+  step_error_sum: np.ndarray
+  step_count: np.ndarray
+  sample_ade_sum: np.ndarray
+  sample_fde_sum: np.ndarray
+  num_samples: np.ndarray
+
+
+def displacement_errors(predicted_xy, target_xy):
+  """(..., T, 2) predicted and target positions -> (..., T) L2 errors [m]."""
+  return jnp.linalg.norm(predicted_xy - target_xy, axis=-1)
+
+
+def last_valid_index(valid):
+  """(..., T) bool -> (...) int32 index of the last true entry (0 if none)."""
+  future = valid.shape[-1]
+  last = future - 1 - jnp.argmax(valid[..., ::-1], axis=-1)
+  return jnp.where(valid.any(-1), last, 0).astype(jnp.int32)
+
+
+def batch_totals(predicted, target_xy, valid) -> OpenLoopTotals:
+  """Open-loop sums of one batch.
+
+  Args:
+    predicted: (B, T, 3) or (B, T, 2) predicted poses/positions [m].
+    target_xy: (B, T, 2) expert future positions [m].
+    valid: (B, T) bool, `ego_future_valid`.
+
+  Returns:
+    `OpenLoopTotals` of the batch (float32).
+  """
+  error = displacement_errors(predicted[..., :2], target_xy)
+  weight = valid.astype(jnp.float32)
+  error = jnp.where(valid, error, 0.0)
+  steps_valid = weight.sum(-1)
+  has_future = steps_valid > 0
+  sample_ade = error.sum(-1) / jnp.maximum(steps_valid, 1.0)
+  final = jnp.take_along_axis(error, last_valid_index(valid)[..., None], -1)[..., 0]
+  return OpenLoopTotals(
+      step_error_sum=error.sum(0),
+      step_count=weight.sum(0),
+      sample_ade_sum=jnp.where(has_future, sample_ade, 0.0).sum(),
+      sample_fde_sum=jnp.where(has_future, final, 0.0).sum(),
+      num_samples=has_future.astype(jnp.float32).sum(),
+  )
+
+
+def sample_totals(predicted, samples: structs.Sample) -> OpenLoopTotals:
+  """`batch_totals` against the expert future of batched samples (B, ...)."""
+  return batch_totals(predicted, samples.ego_future_xy, samples.ego_future_valid)
+
+
+def zero_totals(future_frames: int) -> OpenLoopTotals:
+  """Empty float64 host totals for T = `future_frames`."""
+  return OpenLoopTotals(
+      step_error_sum=np.zeros(future_frames), step_count=np.zeros(future_frames),
+      sample_ade_sum=np.float64(0), sample_fde_sum=np.float64(0),
+      num_samples=np.float64(0))
+
+
+def add_totals(total: OpenLoopTotals, batch: OpenLoopTotals) -> OpenLoopTotals:
+  """Host-side float64 sum of two `OpenLoopTotals`."""
+  return jax.tree.map(lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total,
+                      batch)
+
+
+def open_loop_metrics(totals: OpenLoopTotals) -> dict:
+  """Final metrics: {"ade", "fde", "step_error" (T list), "num_samples"}.
+
+  Metrics of an empty evaluation are NaN (never a silent 0).
+  """
+  num = float(totals.num_samples)
+  count = np.asarray(totals.step_count, np.float64)
+  with np.errstate(invalid="ignore", divide="ignore"):
+    step_error = np.where(count > 0, totals.step_error_sum / count, np.nan)
+  return {
+      "ade": float(totals.sample_ade_sum) / num if num else float("nan"),
+      "fde": float(totals.sample_fde_sum) / num if num else float("nan"),
+      "step_error": [float(e) for e in step_error],
+      "step_count": [int(c) for c in count],
+      "num_samples": int(num),
+  }
+
+
+def evaluate_open_loop(policy, batches: Iterable[structs.Sample],
+                       num_batches: int | None = None) -> dict:
+  """Runs `policy` on every batch and returns `open_loop_metrics`.
+
+  Args:
+    policy: batched samples (B, ...) -> (B, T, 3) (see `policies`).
+    batches: iterable of batched `Sample`s (equal shapes keep one compilation).
+    num_batches: length for the progress bar, if the iterable has none.
+
+  Returns:
+    The metrics dict of `open_loop_metrics`.
+  """
+  step = jax.jit(lambda samples: sample_totals(policy(samples), samples))
+  total = None
+  for samples in tqdm.tqdm(batches, total=num_batches, desc="open loop",
+                           unit="batch"):
+    batch = jax.device_get(step(samples))
+    if total is None:
+      total = zero_totals(batch.step_count.shape[-1])
+    total = add_totals(total, batch)
+  if total is None:
+    raise ValueError("evaluate_open_loop: the validation set yielded no batch")
+  return open_loop_metrics(total)
