@@ -34,6 +34,8 @@ def get_config() -> ml_collections.ConfigDict:
   config.data.future_frames = 12  # T: 1.2 s at 10 Hz
   config.data.max_agents = 64  # N: nearest agents kept per sample
   config.data.max_scene_agents = 512  # A: tracks kept per scene record
+  # F: frames per scene record (248 = 25 s); longer scenes are truncated, counted.
+  config.data.max_scene_frames = 248
   config.data.max_lanes = 96  # M: lane chunks kept per sample
   config.data.max_scene_lanes = 768  # L: lane chunks kept per scene record
   config.data.lane_points = 16  # P: points per lane chunk
