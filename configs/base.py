@@ -105,6 +105,11 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.closed_loop_scenes = 32  # validation scenes simulated (-1 = all)
   config.eval.closed_loop_batch = 8  # scenes per vmapped rollout
   config.eval.max_deviation_m = 4.0  # stop when this far from the expert path
+  # Expert-path frames the deviation is measured against: -1 = all of the scene
+  # (l5kit), w >= 0 = frames within +-w of the current one (falling behind counts).
+  config.eval.reference_window_frames = -1
+  config.eval.closed_loop_start_frame = 0  # the ego starts at its logged pose here
+  config.eval.closed_loop_max_steps = -1  # -1 = simulate to the scene's end
   config.eval.influence = False
   config.eval.influence_samples = 256
   config.eval.very_influential = 0.1

@@ -1,0 +1,220 @@
+"""Closed-loop rollouts on hand-made scenes with outcomes derived by hand."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from avplan_jax.data import samples as samples_lib
+from avplan_jax.data import structs
+from avplan_jax.evaluation import closed_loop
+from avplan_jax.evaluation import collision
+from avplan_jax.evaluation import policies
+from avplan_jax.evaluation import scene_batching
+from tests import scene_factory
+
+SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3,
+                                max_lanes=2, max_crosswalks=1)
+
+
+def params(window=-1, max_steps=39, max_deviation_m=4.0):
+  return closed_loop.ClosedLoopParams(
+      sample_shape=SHAPE, start_frame=0, max_steps=max_steps,
+      max_deviation_m=max_deviation_m, reference_window_frames=window)
+
+
+def run(policy, scenes, p):
+  return closed_loop.make_rollout_fn(policy, p)(scene_batching.stack_scenes(scenes))
+
+
+def outcome(result, i=0):
+  return closed_loop.scene_outcomes(result.final, np.arange(len(result.pose_valid)))[i]
+
+
+def circle_scene(radius=20.0, speed=5.0, num_frames=40):
+  """Ego on a left-turning circle; the agents are parked far away."""
+  scene = scene_factory.straight_road_scene(num_frames=num_frames)
+  theta = speed * np.arange(num_frames, dtype=np.float64) / 10.0 / radius
+  ego_xy = np.stack([radius * np.sin(theta), radius * (1 - np.cos(theta))], -1)
+  agent_xy = np.array(scene.agent_xy)
+  agent_xy[:] = (0.0, 200.0)
+  return scene.replace(ego_xy=ego_xy.astype(np.float32),
+                       ego_yaw=theta.astype(np.float32), agent_xy=agent_xy)
+
+
+def parked_agent_scene(agent_x, agent_speed=0.0, ego_speed=10.0, first_frame=0):
+  """Ego log along +x; agent 0 in the ego's lane at x = agent_x + agent_speed*t,
+  seen only from `first_frame` on (a late arrival); agents 1, 2 next lane."""
+  scene = scene_factory.straight_road_scene(num_frames=40, speed=ego_speed)
+  agent_xy, valid = np.array(scene.agent_xy), np.array(scene.agent_valid)
+  agent_xy[:, 0, 0] = agent_x + agent_speed * np.arange(40) / 10.0
+  agent_xy[:, 0, 1] = 0.0
+  valid[:first_frame, 0] = False
+  return scene.replace(agent_xy=agent_xy, agent_valid=valid)
+
+
+def test_expert_replay_completes_without_collision_or_deviation():
+  result = run(policies.expert_replay_policy,
+               [scene_factory.straight_road_scene(speed=10.0), circle_scene()],
+               params())
+  # 39 steps of 1 m; 39 chords of a 0.025 rad arc of radius 20 m.
+  for i, distance in enumerate([39.0, 39 * 2 * 20.0 * math.sin(0.025 / 2)]):
+    o = outcome(result, i)
+    assert o["stop_reason"] == "end" and o["steps"] == 39 and o["stop_frame"] == 39
+    assert o["collision_type"] == "none" and o["collision_track_id"] == -1
+    assert o["max_deviation_m"] < 1e-4
+    np.testing.assert_allclose(o["distance_m"], distance, rtol=1e-5)
+  # On the circle the simulated poses are the logged ones.
+  scene = circle_scene()
+  np.testing.assert_allclose(result.poses[1, :, :2], scene.ego_xy[1:], atol=1e-4)
+  np.testing.assert_allclose(result.poses[1, :, 2], scene.ego_yaw[1:], atol=1e-5)
+  assert result.pose_valid.all()
+
+
+@pytest.mark.parametrize("window, expected_reason, expected_steps", [
+    # The whole path contains the start point: a stopped ego never leaves it.
+    (-1, "end", 39),
+    # Time-aligned: the expert is 0.3 k m ahead after k steps; 0.3 k > 4 at k = 14.
+    (0, "off_reference", 14),
+    # Within +-5 frames the nearest path point is 0.3 (k - 5) m ahead: k = 19.
+    (5, "off_reference", 19),
+])
+def test_stand_still_stopped_off_reference(window, expected_reason, expected_steps):
+  scene = scene_factory.straight_road_scene(speed=3.0)
+  result = run(policies.stand_still_policy, [scene], params(window))
+  o = outcome(result)
+  assert o["stop_reason"] == expected_reason and o["steps"] == expected_steps
+  assert o["distance_m"] == 0.0
+  np.testing.assert_array_equal(result.pose_valid[0], np.arange(39) < expected_steps)
+  if window >= 0:
+    np.testing.assert_allclose(o["max_deviation_m"], 0.3 * (expected_steps - window),
+                               atol=1e-5)
+
+
+def test_policy_driving_into_parked_agent_has_front_collision():
+  # Agent parked at x = 20 (rear at 17.75), seen from frame 5 on. The policy
+  # drives 2 m per step; its front (x + 2.435) passes 17.75 at step 8.
+  scene = parked_agent_scene(agent_x=20.0, first_frame=5)
+  result = run(policies.constant_velocity_policy(20.0), [scene], params())
+  o = outcome(result)
+  assert o["stop_reason"] == "collision" and o["steps"] == 8
+  assert o["collision_type"] == "front" and o["collision_track_id"] == 100
+  np.testing.assert_allclose(o["distance_m"], 16.0, rtol=1e-5)
+
+
+def test_stopped_ego_rear_ended_by_follower():
+  # Ego log and policy stand still; agent from x = -20 at 5 m/s (0.5 m/frame).
+  # Its front (x + 2.25) passes the ego's rear (-2.435) when 0.5 k > 15.315: k = 31.
+  scene = parked_agent_scene(agent_x=-20.0, agent_speed=5.0, ego_speed=0.0)
+  o = outcome(run(policies.stand_still_policy, [scene], params()))
+  assert o["stop_reason"] == "collision" and o["steps"] == 31
+  assert o["collision_type"] == "rear"
+
+
+def _weaving_policy(samples):
+  """Depends on the sample: the expert future pushed left, turned a little."""
+  expert = policies.expert_replay_policy(samples)
+  return expert + np.array([0.0, 0.15, 0.03], np.float32)
+
+
+def test_vmapped_rollout_equals_per_scene_loop():
+  scenes = [scene_factory.straight_road_scene(speed=10.0),
+            scene_factory.straight_road_scene(num_frames=20, padded_frames=40,
+                                              speed=3.0),
+            circle_scene()]
+  p = params(window=3, max_steps=24)
+  batched = run(_weaving_policy, scenes, p)
+
+  @jax.jit
+  def one_step(scene, state):
+    # The same functions, one unbatched scene at a time.
+    sample = samples_lib.build_sample(scene, state.frame, state.pose, SHAPE)
+    predicted = _weaving_policy(jax.tree.map(lambda x: x[None], sample))[0]
+    return closed_loop.advance(scene, state, predicted, p)
+
+  for i, scene in enumerate(scenes):
+    state = closed_loop.initial_state(scene, 0)
+    poses = []
+    for _ in range(p.max_steps):
+      state = one_step(scene, state)
+      poses.append(np.asarray(state.pose))
+    state = closed_loop.finish(state)
+    final = jax.tree.map(lambda x: x[i], batched.final)
+    for name in ("reason", "steps", "frame", "collision_type", "collision_track_id"):
+      assert getattr(state, name) == getattr(final, name), name
+    np.testing.assert_allclose(state.distance_m, final.distance_m, rtol=1e-5)
+    np.testing.assert_allclose(np.stack(poses), batched.poses[i], atol=1e-4)
+  # The scenes behave differently: the 20-frame one ends at its last frame.
+  assert int(batched.final.steps[1]) == 19
+  assert int(batched.final.reason[1]) == closed_loop.StopReason.END
+
+
+def test_reference_deviation_measures_to_segments():
+  ego_xy = np.stack([np.arange(40.0), np.zeros(40)], -1).astype(np.float32)
+  valid = np.arange(40) < 40
+  dev = jax.jit(closed_loop.reference_deviation, static_argnames="window_frames")
+  # Between two logged centres: the segment distance, not sqrt(0.5^2 + 3^2).
+  assert dev(np.array([10.5, 3.0]), ego_xy, valid, 0, window_frames=-1) == 3.0
+  assert dev(np.array([45.0, 0.0]), ego_xy, valid, 0, window_frames=-1) == 6.0
+  np.testing.assert_allclose(
+      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=0), 5.0)
+  np.testing.assert_allclose(
+      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=2), 3.0)
+  # Padding frames are not part of the path.
+  np.testing.assert_allclose(
+      dev(np.array([39.0, 0.0]), ego_xy, np.arange(40) < 30, 0, window_frames=-1),
+      10.0)
+
+
+def test_metrics_from_outcomes():
+  def record(reason, steps, distance, kind="none"):
+    return {"stop_reason": reason, "steps": steps, "distance_m": distance,
+            "collision_type": kind}
+  outcomes = [record("collision", 10, 100.0, "front"),
+              record("collision", 20, 200.0, "rear"),
+              record("off_reference", 30, 300.0), record("end", 40, 400.0)]
+  m = closed_loop.closed_loop_metrics(outcomes)
+  assert m["num_scenes"] == 4 and m["steps"] == 100 and m["distance_m"] == 1000.0
+  assert m["collisions"] == 2 and m["collisions_rate"] == 0.02
+  assert m["collisions_front"] == 1 and m["collisions_side"] == 0
+  assert m["collisions_rear_rate"] == 0.01
+  assert m["off_reference"] == 1 and m["completed"] == 1
+  # 2 collisions in 1 km = 2000 per 1000 km.
+  assert m["collisions_per_1000km"] == 2000.0
+  assert math.isnan(closed_loop.closed_loop_metrics([])["collisions_rate"])
+
+
+def test_simulate_batches_and_drops_padding():
+  scenes = [scene_factory.straight_road_scene(speed=3.0, scene_index=i)
+            for i in range(3)]
+  outcomes, metrics = closed_loop.simulate(
+      policies.stand_still_policy, scenes, params(window=0), batch_size=2)
+  assert [o["scene_index"] for o in outcomes] == [0, 1, 2]
+  assert metrics["num_scenes"] == 3 and metrics["off_reference"] == 3
+  assert metrics["steps"] == 3 * 14 and metrics["off_reference_rate"] == 1 / 14
+
+
+def test_stack_scenes_names_mismatched_field():
+  with pytest.raises(ValueError, match=r"agent_xy.*scene 7"):
+    scene_batching.stack_scenes([
+        scene_factory.straight_road_scene(num_agents=3),
+        scene_factory.straight_road_scene(num_agents=2, scene_index=7)])
+
+
+def test_params_from_config():
+  from configs import base
+  config = base.get_config()
+  p = closed_loop.ClosedLoopParams.from_config(config, num_frames=248)
+  assert p.max_steps == 247 and p.max_deviation_m == 4.0
+  assert p.reference_window_frames == -1 and p.sample_shape.max_agents == 64
+  with config.unlocked():
+    config.eval.closed_loop_start_frame = 247
+  with pytest.raises(ValueError, match="closed_loop_start_frame=247"):
+    closed_loop.ClosedLoopParams.from_config(config, num_frames=248)
+
+
+def test_collision_type_enum_matches_outcome_names():
+  assert [t.name.lower() for t in collision.CollisionType] == [
+      "none", "front", "side", "rear"]
+  assert structs.EGO_LENGTH_M / 6 < 2.435
