@@ -114,6 +114,11 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.influence_samples = 256
   config.eval.very_influential = 0.1
   config.eval.slightly_influential = 0.01
+  config.eval.influence_distance_bin_m = 10.0  # histogram bins 0-10, 10-20, ... m
+  config.eval.influence_max_distance_m = 100.0  # the last bin is ">= this"
+  config.eval.influence_bearing_bin_deg = 30.0  # bins over [-180, 180) deg
+  config.eval.influence_front_half_angle_deg = 45.0  # front / side / back sectors
+  config.eval.influence_slots_per_call = 0  # agents masked per planner call; 0 = all
 
   config.lock()
   return config
