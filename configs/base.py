@@ -76,6 +76,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.model.name = "resnet50"  # resnet18 | resnet34 | resnet50 | resnet_tiny
   config.model.width = 64  # channels of the first stage
   config.model.dtype = "float32"  # compute dtype: float32 | bfloat16
+  config.model.trajectory = "positions"  # head output: positions | deltas
 
   # --- Training. ---
   config.train = ml_collections.ConfigDict()
@@ -83,6 +84,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.train.epochs = 15
   config.train.learning_rate = 1e-3
   config.train.warmup_steps = 100
+  config.train.schedule = "warmup_cosine"  # warmup_cosine | warmup_constant
   config.train.weight_decay = 1e-4
   config.train.yaw_weight = 1.0  # loss = sum_t ||xy - xy*|| + yaw_weight*|dyaw|
   config.train.log_every_steps = 50

@@ -1,0 +1,1 @@
+"""Planner models: ResNet backbones and the trajectory head."""

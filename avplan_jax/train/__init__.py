@@ -1,0 +1,1 @@
+"""Training: state, loss, optimizer, jitted steps, sharding, checkpoints, loop."""
