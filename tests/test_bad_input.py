@@ -28,6 +28,10 @@ def test_path_that_is_not_a_dataset(tmp_path):
   (tmp_path / "plain").mkdir()
   with pytest.raises(L5FormatError, match=r"plain: not an L5 dataset.*\.zgroup"):
     l5_zarr.L5ZarrDataset(tmp_path / "plain")
+  (tmp_path / "v3.zarr").mkdir()
+  (tmp_path / "v3.zarr" / ".zgroup").write_text('{"zarr_format": 3}')
+  with pytest.raises(L5FormatError, match="v3.zarr: not a readable zarr group"):
+    l5_zarr.L5ZarrDataset(tmp_path / "v3.zarr")
   (tmp_path / "file.zarr").write_text("hello")
   with pytest.raises(L5FormatError, match="file.zarr: not an L5 dataset"):
     l5_zarr.L5ZarrDataset(tmp_path / "file.zarr")

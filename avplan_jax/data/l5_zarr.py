@@ -203,7 +203,8 @@ def open_l5_group(path: str) -> dict[str, zarr.Array]:
                         f"missing)")
   try:
     group = zarr.open_group(path, mode="r")
-  except (ValueError, json.JSONDecodeError, zarr.errors.GroupNotFoundError) as e:
+  except (ValueError, json.JSONDecodeError, zarr.errors.GroupNotFoundError,
+          zarr.errors.MetadataError) as e:
     raise L5FormatError(f"{path}: not a readable zarr group ({e})") from e
   arrays = {}
   for name in l5_format.ARRAY_DTYPES:
@@ -212,7 +213,7 @@ def open_l5_group(path: str) -> dict[str, zarr.Array]:
     except KeyError:
       raise L5FormatError(f"{path}: missing array {name!r} (found "
                           f"{sorted(group.array_keys())})") from None
-    except (ValueError, json.JSONDecodeError) as e:
+    except (ValueError, json.JSONDecodeError, zarr.errors.MetadataError) as e:
       raise L5FormatError(f"{path}: array {name!r} has unreadable metadata "
                           f"({e})") from e
     if not isinstance(array, zarr.Array) or array.ndim != 1:
