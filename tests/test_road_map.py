@@ -69,3 +69,12 @@ def test_lane_states_most_restrictive_and_unknown():
   S = structs.LaneLightState
   np.testing.assert_array_equal(states[:, 0], [S.GREEN, S.RED, S.UNKNOWN, S.UNKNOWN])
   np.testing.assert_array_equal(states[:, 1], [S.NO_LIGHT] * 4)
+
+
+def test_scene_map_of_empty_map_keeps_padded_shape():
+  chunks = rm.chunk_lanes(rm.empty_road_map(), points=7)
+  polylines, lights, _ = rm.scene_map(rm.empty_road_map(), chunks, np.zeros((10, 2)),
+                                      np.zeros(2), max_lanes=3, max_crosswalks=2,
+                                      crosswalk_points=4)
+  assert polylines.lane_left.shape == (3, 7, 2) and not polylines.lane_valid.any()
+  assert lights == [()] * 3

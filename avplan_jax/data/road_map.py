@@ -230,7 +230,7 @@ def scene_map(road_map: RoadMap, chunks: LaneChunks, ego_path_xy: np.ndarray,
     chunk (L entries, () for padding), counts {"lanes_dropped",
     "crosswalks_dropped"} of elements within radius_m that did not fit).
   """
-  points = chunks.left.shape[1] if len(chunks.left) else 2
+  points = chunks.left.shape[1]
   path = np.asarray(ego_path_xy, np.float64)[::5]  # 0.5 s apart is dense enough
   near = chunks_near(chunks, path, radius_m)
   distance = np.array([
