@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zarr
 
 from avplan_jax.data import l5_semantic_map as sm
 from avplan_jax.data import road_map as rm
@@ -262,7 +263,6 @@ def test_writer_default_controls_round_trip(tmp_path):
 
 def test_zarr_face_ids_colour_lanes(tmp_path):
   """The sample zarr's <U16 face and light ids match the map's decoded GlobalIds."""
-  zarr = pytest.importorskip("zarr")
   root = zarr.open(str(SAMPLE / "single_scene.zarr"), mode="r")
   faces = root["traffic_light_faces"][:]
   intervals = root["frames"]["traffic_light_faces_index_interval"]
