@@ -1,0 +1,101 @@
+"""Writing evaluation metrics: JSON (nested), CSV (flat key/value and tables).
+
+Metrics dicts hold Python/numpy scalars, lists and nested dicts. JSON has no NaN,
+so a NaN metric (an empty denominator) is written as null; CSV writes it as
+"nan".
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from typing import Any, Iterable
+
+import numpy as np
+
+
+def to_jsonable(value: Any) -> Any:
+  """Nested metrics with numpy scalars/arrays turned into JSON values (NaN/inf -> None)."""
+  if isinstance(value, dict):
+    return {str(k): to_jsonable(v) for k, v in value.items()}
+  if isinstance(value, (list, tuple)):
+    return [to_jsonable(v) for v in value]
+  if isinstance(value, np.ndarray):
+    return to_jsonable(value.tolist())
+  if isinstance(value, (np.bool_, bool)):
+    return bool(value)
+  if isinstance(value, (np.integer, int)):
+    return int(value)
+  if isinstance(value, (np.floating, float)):
+    return float(value) if math.isfinite(value) else None
+  if value is None or isinstance(value, str):
+    return value
+  raise TypeError(f"report: cannot write a {type(value).__name__} metric: {value!r}")
+
+
+def flatten(metrics: dict, prefix: str = "") -> dict[str, Any]:
+  """{"a": {"b": [1, 2]}} -> {"a.b.0": 1, "a.b.1": 2} (scalars at the leaves)."""
+  flat = {}
+  for key, value in metrics.items():
+    name = f"{prefix}{key}"
+    if isinstance(value, dict):
+      flat.update(flatten(value, name + "."))
+    elif isinstance(value, (list, tuple, np.ndarray)):
+      flat.update(flatten({str(i): v for i, v in enumerate(value)}, name + "."))
+    else:
+      flat[name] = value
+  return flat
+
+
+def _prepare(path: str) -> str:
+  path = os.path.abspath(path)
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  return path
+
+
+def write_json(metrics: dict, path: str) -> str:
+  """Writes nested `metrics` as indented JSON; returns the absolute path."""
+  path = _prepare(path)
+  with open(path, "w", encoding="utf-8") as f:
+    json.dump(to_jsonable(metrics), f, indent=2, sort_keys=True, allow_nan=False)
+    f.write("\n")
+  return path
+
+
+def write_metrics_csv(metrics: dict, path: str) -> str:
+  """Writes `flatten(metrics)` as rows "metric,value"; returns the path."""
+  path = _prepare(path)
+  with open(path, "w", encoding="utf-8", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(["metric", "value"])
+    for name, value in flatten(metrics).items():
+      writer.writerow([name, value])
+  return path
+
+
+def write_table_csv(rows: Iterable[dict], path: str) -> str:
+  """Writes dict rows (e.g. per-scene outcomes) with the union of their keys.
+
+  Columns keep the first row's order, then new keys as they appear; a row
+  missing a key leaves its cell empty.
+  """
+  rows = list(rows)
+  columns = []
+  for row in rows:
+    columns += [k for k in row if k not in columns]
+  path = _prepare(path)
+  with open(path, "w", encoding="utf-8", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+  return path
+
+
+def step_error_rows(open_loop_metrics: dict, frame_rate_hz: float = 10.0) -> list[dict]:
+  """Rows (step, time_s, error_m, count) of the open-loop per-step curve."""
+  return [{"step": t + 1, "time_s": round((t + 1) / frame_rate_hz, 6),
+           "error_m": error, "count": count}
+          for t, (error, count) in enumerate(zip(open_loop_metrics["step_error"],
+                                                 open_loop_metrics["step_count"]))]
