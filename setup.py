@@ -11,6 +11,9 @@ INSTALL_REQUIRES = [
     # Used without TensorFlow: array_record files read through tfds data sources.
     "tensorflow-datasets>=4.9.7",
     "array_record>=0.5",
+    # tfds 4.9 imports it for builders defined inside a package, but does not
+    # declare it (our record builders live in avplan_jax.data).
+    "importlib_resources>=6.0",
     "ml-collections>=1.0",
     "absl-py>=2.0",
     # zarr-python 3 refuses the structured (record) dtypes of the L5 zarr v2 layout,

@@ -43,6 +43,9 @@ def get_config() -> ml_collections.ConfigDict:
   config.data.crosswalk_points = 8  # Q
   config.data.label_threshold = 0.5  # keep agents with P(CAR..ANIMAL) > this
   config.data.frame_stride = 1  # use every k-th frame as a training sample
+  # Drop frames with fewer than T future frames from the sample records (the loss
+  # and ADE are masked by ego_future_valid, so by default every frame is kept).
+  config.data.skip_incomplete_future = False
 
   # --- Perception degradation of the training data (AV-grade = identity). ---
   config.degrade = ml_collections.ConfigDict()

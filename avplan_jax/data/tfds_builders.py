@@ -1,0 +1,424 @@
+"""TFDS datasets (array_record, no TensorFlow) of per-frame samples and scene logs.
+
+Two record kinds, one builder class each:
+
+* `SampleRecords`: one `structs.Sample` per kept frame (compact vectors: agents,
+  ego, map elements near the ego; never images), cut by `samples_at_frames`
+  vmapped over all frames of a scene. Training and open-loop evaluation read these.
+* `SceneRecords`: one `structs.SceneLog` per scene, for closed-loop rollouts.
+
+Records are keyed: a builder's config name is a short hash of everything that
+changes its records (record kind, codec version, the source path with a digest of
+its zarr metadata and chunk sizes, the road map, the scene reader's options and
+the sample settings below), so
+a changed config or source never reuses stale records, and an unchanged one reuses
+the existing build without reading a single scene. The full key is stored in the
+dataset's `metadata.json` (`record_key`) for inspection.
+
+tfds writes into an `incomplete.*` folder and renames it when the split is
+complete, so an interrupted build never looks complete; the next call starts over.
+
+Layout: `{data_dir}/{sample_records|scene_records}/{hash}/{version}/`, one split,
+`SPLIT`, records in (scene, frame) order. Read them back with `open_samples` /
+`open_scenes`, which decode to the data-model structs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from typing import Any, Iterator, Protocol
+
+from absl import logging
+import jax
+import numpy as np
+import tensorflow_datasets as tfds
+import tqdm
+
+from avplan_jax.data import l5_zarr
+from avplan_jax.data import record_codec
+from avplan_jax.data import samples as samples_lib
+from avplan_jax.data import structs
+
+SPLIT = "full"  # the single split of every record dataset
+KEY_HASH_LENGTH = 12  # hex digits of the record key in the config name
+# Zarr metadata files: hashed by content (everything else by name and size).
+_ZARR_METADATA_FILES = (".zarray", ".zattrs", ".zgroup", ".zmetadata")
+
+
+class SceneSource(Protocol):
+  """What the builders read (see `avplan_jax.data.datasets.open_scene_source`).
+
+  A source that is not backed by files (e.g. scenes made in memory) must also
+  have a `fingerprint` str attribute that changes whenever its scenes change.
+  """
+
+  path: str
+  num_scenes: int
+
+  def read_scene(self, index: int) -> structs.SceneLog:
+    ...
+
+
+# ------------------------------------------------------------------- settings
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneRecordSettings:
+  """What changes scene records: the scene reader's options, all of them.
+
+  Keying on the reader's own options (rather than a list kept here) means a field
+  the reader starts to read later changes the key too.
+  """
+
+  read_options: l5_zarr.SceneReadOptions
+
+  @classmethod
+  def from_config(cls, data_config) -> "SceneRecordSettings":
+    return cls(read_options=l5_zarr.SceneReadOptions.from_config(data_config))
+
+  @property
+  def sizes(self) -> record_codec.SceneSizes:
+    return record_codec.SceneSizes.from_config(self.read_options)
+
+  def to_json(self) -> dict[str, Any]:
+    return dataclasses.asdict(self.read_options)
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleRecordSettings:
+  """Config fields that change sample records.
+
+  Attributes:
+    scene: settings of the scenes the samples are cut from.
+    shape: static sample sizes.
+    frame_stride: keep frames 0, k, 2k, ... of each scene.
+    skip_incomplete_future: drop frames with fewer than T future frames. Off by
+      default: the loss and ADE are masked by `ego_future_valid`, and the study
+      counts training data in frames, so every frame is kept.
+  """
+
+  scene: SceneRecordSettings
+  shape: samples_lib.SampleShape
+  frame_stride: int
+  skip_incomplete_future: bool
+
+  @classmethod
+  def from_config(cls, data_config) -> "SampleRecordSettings":
+    if data_config.frame_stride < 1:
+      raise ValueError(f"config.data.frame_stride must be >= 1, got "
+                       f"{data_config.frame_stride}")
+    return cls(scene=SceneRecordSettings.from_config(data_config),
+               shape=samples_lib.SampleShape.from_config(data_config),
+               frame_stride=int(data_config.frame_stride),
+               skip_incomplete_future=bool(data_config.skip_incomplete_future))
+
+  def to_json(self) -> dict[str, Any]:
+    return {"scene": self.scene.to_json(), "shape": self.shape._asdict(),
+            "frame_stride": self.frame_stride,
+            "skip_incomplete_future": self.skip_incomplete_future}
+
+
+# ---------------------------------------------------------------- record keys
+
+
+def _digest_update(hasher, value) -> None:
+  """Feeds a nested value (dataclasses, containers, arrays, scalars) to hasher."""
+  if dataclasses.is_dataclass(value):
+    hasher.update(type(value).__name__.encode())
+    for field in dataclasses.fields(value):
+      hasher.update(field.name.encode())
+      _digest_update(hasher, getattr(value, field.name))
+  elif isinstance(value, np.ndarray):
+    hasher.update(f"{value.dtype.str}{value.shape}".encode())
+    hasher.update(np.ascontiguousarray(value).tobytes())
+  elif isinstance(value, dict):
+    hasher.update(f"dict{len(value)}".encode())
+    for key in sorted(value, key=repr):
+      _digest_update(hasher, key)
+      _digest_update(hasher, value[key])
+  elif isinstance(value, (list, tuple)):
+    hasher.update(f"seq{len(value)}".encode())
+    for item in value:
+      _digest_update(hasher, item)
+  else:
+    hasher.update(repr(value).encode())
+
+
+def value_digest(value) -> str:
+  """sha256 hex digest of a nested value (e.g. a `RoadMap`), by content."""
+  hasher = hashlib.sha256()
+  _digest_update(hasher, value)
+  return hasher.hexdigest()
+
+
+def path_digest(path: str) -> str:
+  """sha256 hex digest of a zarr store on disk: metadata by content, chunks by size.
+
+  Chunk sizes (compressed) change with the data, and stat-ing them is cheap even
+  for the full L5 set; reading every chunk would not be.
+
+  Raises:
+    FileNotFoundError: naming the path, when it does not exist.
+  """
+  if not os.path.exists(path):
+    raise FileNotFoundError(
+        f"scene source path {path!r} does not exist; a source without files must "
+        f"have a `fingerprint` attribute")
+  hasher = hashlib.sha256()
+  if os.path.isfile(path):
+    hasher.update(f"file {os.path.getsize(path)}".encode())
+    return hasher.hexdigest()
+  for root, dirs, files in os.walk(path):
+    dirs.sort()  # os.walk visits in this order
+    for name in sorted(files):
+      full = os.path.join(root, name)
+      relative = os.path.relpath(full, path)
+      hasher.update(relative.encode())
+      if name in _ZARR_METADATA_FILES:
+        with open(full, "rb") as f:
+          hasher.update(f.read())
+      else:
+        hasher.update(str(os.path.getsize(full)).encode())
+  return hasher.hexdigest()
+
+
+def source_fingerprint(source: SceneSource) -> dict[str, Any]:
+  """What identifies a source's content: path, on-disk digest, road map, size."""
+  # Files are keyed by absolute path; other locations (URLs, memory) as given.
+  path = (os.path.abspath(source.path) if os.path.exists(source.path)
+          else source.path)
+  fingerprint = {"path": path,
+                 "num_scenes": int(source.num_scenes)}
+  own = getattr(source, "fingerprint", None)
+  if own is not None:
+    fingerprint["content"] = str(own)
+  else:
+    fingerprint["content"] = path_digest(source.path)
+  road_map = getattr(source, "road_map", None)
+  if road_map is not None:
+    fingerprint["road_map"] = value_digest(road_map)
+  return fingerprint
+
+
+def record_key(kind: str, source: SceneSource, settings) -> dict[str, Any]:
+  """Everything that changes the records of `kind` built from `source`."""
+  return {"kind": kind, "codec_version": record_codec.CODEC_VERSION,
+          "source": source_fingerprint(source), "settings": settings.to_json()}
+
+
+def key_name(key: dict[str, Any]) -> str:
+  """Short stable hash of a record key, used as the tfds config name."""
+  text = json.dumps(key, sort_keys=True)
+  return hashlib.sha256(text.encode()).hexdigest()[:KEY_HASH_LENGTH]
+
+
+def _ordered_key(position: int, frame: int, num_scenes: int) -> int:
+  """128-bit example key that sorts in (scene, frame) order.
+
+  tfds sorts unshuffled examples by key and buckets them by the key's high bits;
+  spreading scenes over the whole key range keeps every bucket small (small
+  integer keys would put the whole dataset into one bucket held in memory).
+  """
+  return position * (2**128 // max(num_scenes, 1)) + frame
+
+
+# ------------------------------------------------------------------- builders
+
+
+class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
+  """A record dataset keyed by (source, settings); subclasses write one kind."""
+
+  VERSION = tfds.core.Version("1.0.0")
+  RELEASE_NOTES = {"1.0.0": "First record layout."}
+  KIND = ""
+
+  def __init__(self, *, source: SceneSource, settings, data_dir: str, **kwargs):
+    self._source = source
+    self._settings = settings
+    self._key = record_key(self.KIND, source, settings)
+    config = tfds.core.BuilderConfig(
+        name=key_name(self._key),
+        description=json.dumps(self._key, sort_keys=True))
+    super().__init__(data_dir=data_dir, config=config,
+                     file_format="array_record", **kwargs)
+
+  def _spec(self):
+    """Record spec struct (`record_codec.LeafSpec` leaves)."""
+    raise NotImplementedError
+
+  def _info(self) -> tfds.core.DatasetInfo:
+    return tfds.core.DatasetInfo(
+        builder=self,
+        description=f"avplan_jax {self.KIND} records.",
+        features=record_codec.features(self._spec()),
+        disable_shuffling=True,  # (scene, frame) order; loaders shuffle
+        metadata=tfds.core.MetadataDict(record_key=self._key),
+    )
+
+  def _split_generators(self, dl_manager):
+    del dl_manager  # nothing to download
+    return {SPLIT: self._generate_examples()}
+
+  def _scenes(self) -> Iterator[tuple[int, structs.SceneLog]]:
+    """(position, scene) for every scene of the source, checked against the spec."""
+    scene_spec = record_codec.scene_spec(self._scene_settings().sizes)
+    num_scenes = self._source.num_scenes
+    for position in tqdm.trange(num_scenes, desc=f"{self.KIND}: scenes",
+                                unit="scene"):
+      scene = self._source.read_scene(position)
+      record_codec.check_matches(
+          scene, scene_spec, f"scene {position} of {self._source.path}")
+      yield position, scene
+
+  def _scene_settings(self) -> SceneRecordSettings:
+    raise NotImplementedError
+
+
+def frame_samples(scene: structs.SceneLog, settings: SampleRecordSettings):
+  """The kept samples of one scene, in frame order.
+
+  Args:
+    scene: unbatched numpy `SceneLog`.
+    settings: sample settings (shape, frame stride, future filter).
+
+  Returns:
+    (samples, skipped): numpy `Sample` with leaves (K, ...) for the K kept frames,
+    and the number of frames dropped for an incomplete future.
+  """
+  # All frames of the padded scene, so every scene has one compiled shape; the
+  # padding frames are dropped below.
+  frames = np.arange(0, scene.ego_yaw.shape[0], settings.frame_stride,
+                     dtype=np.int32)
+  cut = jax.device_get(
+      samples_lib.samples_at_frames(scene, frames, settings.shape))
+  real = frames < int(scene.num_frames)
+  complete = cut.ego_future_valid.all(axis=-1)
+  keep = real & complete if settings.skip_incomplete_future else real
+  skipped = int((real & ~complete).sum()) if settings.skip_incomplete_future else 0
+  return jax.tree.map(lambda x: np.asarray(x)[keep], cut), skipped
+
+
+class SampleRecords(_RecordBuilder):
+  """Per-frame `Sample` records of a scene source."""
+
+  KIND = "samples"
+
+  def _scene_settings(self) -> SceneRecordSettings:
+    return self._settings.scene
+
+  def _spec(self):
+    return record_codec.sample_spec(self._settings.scene.sizes,
+                                    self._settings.shape)
+
+  def _generate_examples(self):
+    num_samples, skipped = 0, 0
+    for position, scene in self._scenes():
+      cut, scene_skipped = frame_samples(scene, self._settings)
+      skipped += scene_skipped
+      for k in range(cut.frame_index.shape[0]):
+        sample = jax.tree.map(lambda x, k=k: x[k], cut)
+        num_samples += 1
+        yield (_ordered_key(position, int(sample.frame_index),
+                            self._source.num_scenes),
+               record_codec.to_record(sample))
+    if self._settings.skip_incomplete_future:
+      logging.info("%s: skipped %d frames with an incomplete future",
+                   self._source.path, skipped)
+    self.info.metadata.update(num_samples=num_samples,
+                              skipped_incomplete_future=skipped)
+
+
+class SceneRecords(_RecordBuilder):
+  """Per-scene `SceneLog` records of a scene source."""
+
+  KIND = "scenes"
+
+  def _scene_settings(self) -> SceneRecordSettings:
+    return self._settings
+
+  def _spec(self):
+    return record_codec.scene_spec(self._settings.sizes)
+
+  def _generate_examples(self):
+    for position, scene in self._scenes():
+      yield (_ordered_key(position, 0, self._source.num_scenes),
+             record_codec.to_record(scene))
+
+
+# ------------------------------------------------------------ build and open
+
+
+def records_dir(data_config) -> str:
+  """Default root of the record datasets: `{config.data.root}/records`."""
+  return os.path.join(data_config.root, "records")
+
+
+def _build(builder: _RecordBuilder) -> str:
+  builder.download_and_prepare()  # reuses a complete build, else builds it
+  return os.fspath(builder.data_dir)
+
+
+def build_sample_records(source: SceneSource, data_config,
+                         data_dir: str | None = None) -> str:
+  """Builds (or reuses) the sample records of `source`; returns the builder dir."""
+  return _build(SampleRecords(
+      source=source, settings=SampleRecordSettings.from_config(data_config),
+      data_dir=data_dir or records_dir(data_config)))
+
+
+def build_scene_records(source: SceneSource, data_config,
+                        data_dir: str | None = None) -> str:
+  """Builds (or reuses) the scene records of `source`; returns the builder dir."""
+  return _build(SceneRecords(
+      source=source, settings=SceneRecordSettings.from_config(data_config),
+      data_dir=data_dir or records_dir(data_config)))
+
+
+class RecordSource:
+  """Random access to the decoded records of one record dataset.
+
+  `source[i]` is an unbatched numpy struct; `read_batch(indices)` stacks several
+  (K, ...) using the array_record batched read.
+  """
+
+  def __init__(self, builder_dir: str, cls: type):
+    if not os.path.exists(os.path.join(builder_dir, "dataset_info.json")):
+      raise FileNotFoundError(
+          f"{builder_dir!r} is not a complete record dataset (no "
+          f"dataset_info.json); build it with build_sample_records / "
+          f"build_scene_records")
+    builder = tfds.builder_from_directory(builder_dir)
+    self.path = builder_dir
+    self.metadata = dict(builder.info.metadata or {})
+    self._data = builder.as_data_source(split=SPLIT)
+    self._cls = cls
+
+  def __len__(self) -> int:
+    return len(self._data)
+
+  def _decode(self, record, index):
+    return record_codec.from_record(self._cls, record,
+                                    f"record {index} of {self.path}")
+
+  def __getitem__(self, index: int):
+    return self._decode(self._data[int(index)], index)
+
+  def read_batch(self, indices) -> Any:
+    """Struct with leaves (K, ...) of the records at indices (K,)."""
+    indices = [int(i) for i in indices]
+    records = self._data.__getitems__(indices)
+    return record_codec.stack(
+        [self._decode(r, i) for r, i in zip(records, indices)])
+
+
+def open_samples(builder_dir: str) -> RecordSource:
+  """Random access to sample records: items are numpy `structs.Sample`s."""
+  return RecordSource(builder_dir, structs.Sample)
+
+
+def open_scenes(builder_dir: str) -> RecordSource:
+  """Random access to scene records: items are numpy `structs.SceneLog`s."""
+  return RecordSource(builder_dir, structs.SceneLog)
