@@ -189,10 +189,20 @@ def test_simulate_batches_and_drops_padding():
   scenes = [scene_factory.straight_road_scene(speed=3.0, scene_index=i)
             for i in range(3)]
   outcomes, metrics = closed_loop.simulate(
-      policies.stand_still_policy, scenes, params(window=0), batch_size=2)
+      policies.stand_still_policy, scene_batching.batches(scenes, 2),
+      params(window=0))
   assert [o["scene_index"] for o in outcomes] == [0, 1, 2]
   assert metrics["num_scenes"] == 3 and metrics["off_reference"] == 3
   assert metrics["steps"] == 3 * 14 and metrics["off_reference_rate"] == 1 / 14
+
+
+def test_batches_pad_with_invalid_repeats():
+  scenes = [scene_factory.straight_road_scene(scene_index=i) for i in range(3)]
+  (first, first_valid), (last, last_valid) = scene_batching.batches(scenes, 2)
+  np.testing.assert_array_equal(first.scene_index, [0, 1])
+  np.testing.assert_array_equal(last.scene_index, [2, 2])
+  np.testing.assert_array_equal(last_valid, [True, False])
+  assert first_valid.all() and first.ego_xy.shape == (2, 40, 2)
 
 
 def test_stack_scenes_names_mismatched_field():

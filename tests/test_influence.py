@@ -97,11 +97,13 @@ def test_counts_and_fractions_per_bin():
                              (0.1 + 0.005 + 0.002) * math.sqrt(12) / 5, rtol=1e-5)
 
 
-def test_evaluate_influence_accumulates_batches():
-  batches = [parked_samples((0, 1)), parked_samples((1, 2))]
+def test_evaluate_influence_accumulates_batches_without_padding():
+  # The second batch's second sample is padding: 3 real samples of 5 agents.
+  batches = [(parked_samples((0, 1)), np.array([True, True])),
+             (parked_samples((1, 2)), np.array([True, False]))]
   metrics = influence.evaluate_influence(window_policy, batches, PARAMS)
-  assert metrics["num_agents"] == 20 and metrics["very_influential"] == 4
-  assert metrics["by_sector"]["agents"] == [8, 8, 4]
+  assert metrics["num_agents"] == 15 and metrics["very_influential"] == 3
+  assert metrics["by_sector"]["agents"] == [6, 6, 3]
   with pytest.raises(ValueError, match="no batch"):
     influence.evaluate_influence(window_policy, [], PARAMS)
 

@@ -14,10 +14,12 @@ SHAPE = samples_lib.SampleShape(history_frames=2, future_frames=12, max_agents=3
                                 max_lanes=2, max_crosswalks=1)
 
 
-def _scene_batches(frame_batches):
+def _scene_batches(frame_batches, valid=None):
+  """(samples, sample_valid) pairs of the straight road at the given frames."""
   scene = scene_factory.straight_road_scene(num_frames=40, speed=10.0)
-  return [samples_lib.samples_at_frames(scene, jnp.array(f), SHAPE)
-          for f in frame_batches]
+  valid = valid or [np.ones(len(f), bool) for f in frame_batches]
+  return [(samples_lib.samples_at_frames(scene, jnp.array(f), SHAPE), np.array(v))
+          for f, v in zip(frame_batches, valid)]
 
 
 def test_expert_replay_has_zero_error():
@@ -30,11 +32,13 @@ def test_expert_replay_has_zero_error():
   assert metrics["step_count"] == [3] + [2] * 11
 
 
-def test_constant_velocity_errors_masked_at_scene_end():
+def test_constant_velocity_errors_masked_at_scene_end_and_padding():
   # Expert: 1 m per frame. Policy: 0.7 m per frame, error 0.3 * (t + 1).
-  # Frame 35 of 40 has 4 valid steps: ADE 0.3 * 2.5, FDE 0.3 * 4.
+  # Frame 35 of 40 has 4 valid steps: ADE 0.3 * 2.5, FDE 0.3 * 4. The second
+  # batch's repeat of frame 0 is padding (invalid) and must not count.
   metrics = open_loop.evaluate_open_loop(
-      policies.constant_velocity_policy(7.0), _scene_batches([[0, 5], [35]]))
+      policies.constant_velocity_policy(7.0),
+      _scene_batches([[0, 5], [35, 0]], valid=[[True, True], [True, False]]))
   np.testing.assert_allclose(metrics["ade"], (2 * 0.3 * 6.5 + 0.3 * 2.5) / 3, atol=1e-5)
   np.testing.assert_allclose(metrics["fde"], (2 * 0.3 * 12 + 0.3 * 4) / 3, atol=1e-5)
   np.testing.assert_allclose(metrics["step_error"], 0.3 * np.arange(1, 13), atol=1e-5)

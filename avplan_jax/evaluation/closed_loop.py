@@ -43,7 +43,6 @@ from avplan_jax import geometry
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
-from avplan_jax.evaluation import scene_batching
 
 METRES_PER_1000_KM = 1e6
 
@@ -337,30 +336,30 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
   return metrics
 
 
-def simulate(policy: Callable, scenes: Iterable[structs.SceneLog],
-             params: ClosedLoopParams, batch_size: int,
-             num_scenes: int | None = None) -> tuple[list[dict], dict]:
-  """Closed-loop evaluation of many scenes, `batch_size` per vmapped rollout.
+def simulate(policy: Callable,
+             batches: Iterable[tuple[structs.SceneLog, np.ndarray]],
+             params: ClosedLoopParams,
+             num_batches: int | None = None) -> tuple[list[dict], dict]:
+  """Closed-loop evaluation of many scenes, one vmapped rollout per batch.
 
   Args:
     policy: batched samples -> (B, T, 3).
-    scenes: unbatched `SceneLog`s of equal padded shapes.
+    batches: (scenes (S, ...), valid (S,) bool) pairs of equal shapes, e.g. the
+      `loader.scene_loader` batches or `scene_batching.batches` of a list;
+      invalid (padding) scenes are simulated but dropped from the results.
     params: static settings (one compilation for all batches).
-    batch_size: scenes per rollout; the last batch is padded by repeating its
-      last scene, and the repeats are dropped from the results.
-    num_scenes: length for the progress bar, if the iterable has none.
+    num_batches: length for the progress bar, if the iterable has none.
 
   Returns:
     (per-scene outcomes, aggregate metrics of `closed_loop_metrics`).
   """
   run = make_rollout_fn(policy, params)
   outcomes = []
-  progress = tqdm.tqdm(total=num_scenes, desc="closed loop", unit="scene")
-  for batch, count in scene_batching.batches(scenes, batch_size):
-    result = run(batch)
-    outcomes += scene_outcomes(result.final, batch.scene_index)[:count]
-    progress.update(count)
-  progress.close()
+  for scenes, valid in tqdm.tqdm(batches, total=num_batches, desc="closed loop",
+                                 unit="batch"):
+    result = run(scenes)
+    records = scene_outcomes(result.final, scenes.scene_index)
+    outcomes += [r for r, keep in zip(records, np.asarray(valid)) if keep]
   if not outcomes:
     raise ValueError("closed_loop.simulate: no validation scene to simulate")
   return outcomes, closed_loop_metrics(outcomes)

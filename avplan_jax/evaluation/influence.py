@@ -24,7 +24,7 @@ plots their ratio, the proportion of influential agents per bin.
 from __future__ import annotations
 
 import math
-from typing import Callable, Iterable, NamedTuple
+from typing import Any, Callable, Iterable, NamedTuple
 
 import flax.struct
 import jax
@@ -190,19 +190,22 @@ def _binned_counts(bin_index, num_bins, rows):
   return rows.reshape(rows.shape[0], -1) @ one_hot
 
 
-def influence_counts(influence, samples: structs.Sample,
-                     params: InfluenceParams) -> InfluenceCounts:
+def influence_counts(influence, samples: structs.Sample, params: InfluenceParams,
+                     sample_valid=None) -> InfluenceCounts:
   """Binned counts of one batch.
 
   Args:
     influence: (B, N) from `agent_influence`.
     samples: the `Sample` batch (B, ...) it was computed on.
     params: static thresholds and bins.
+    sample_valid: optional (B,) bool, false for padding samples (not counted).
 
   Returns:
     `InfluenceCounts` (float32 sums) of the batch.
   """
   present = samples.agent_exists
+  if sample_valid is not None:
+    present = present & sample_valid[:, None]
   very = present & (influence > params.very_influential)
   slightly = (present & (influence > params.slightly_influential)
               & (influence <= params.very_influential))
@@ -265,28 +268,30 @@ def influence_metrics(counts: InfluenceCounts, params: InfluenceParams) -> dict:
   }
 
 
-def evaluate_influence(policy: Callable, batches: Iterable[structs.Sample],
+def evaluate_influence(policy: Callable, batches: Iterable[tuple[structs.Sample, Any]],
                        params: InfluenceParams,
                        num_batches: int | None = None) -> dict:
   """Influence histograms over every batch (`influence_metrics` dict).
 
   Args:
     policy: batched samples (B, ...) -> (B, T, 3).
-    batches: iterable of batched `Sample`s (AV-grade, equal shapes).
+    batches: (samples (B, ...), sample_valid (B,) bool) pairs, e.g. evaluation
+      `loader.HostBatch`es of AV-grade samples (equal shapes).
     params: thresholds, bins and slots per call.
     num_batches: length for the progress bar, if the iterable has none.
   """
 
   @jax.jit
-  def step(samples):
+  def step(samples, sample_valid):
     influence = agent_influence(policy, samples, params.slots_per_call)
-    return influence_counts(influence, samples, params)
+    return influence_counts(influence, samples, params, sample_valid)
 
   total = zero_counts(params)
   seen = 0
-  for samples in tqdm.tqdm(batches, total=num_batches, desc="influence",
-                           unit="batch"):
-    total = add_counts(total, jax.device_get(step(samples)))
+  for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
+                                         desc="influence", unit="batch"):
+    total = add_counts(total, jax.device_get(
+        step(samples, np.asarray(sample_valid, bool))))
     seen += 1
   if not seen:
     raise ValueError("evaluate_influence: the validation set yielded no batch")

@@ -13,13 +13,14 @@ scene's end near it):
 
 All three are ratios of sums, so they are accumulated over batches exactly: each
 batch yields `OpenLoopTotals` (sums and counts, on device, float32) that are
-added on the host in float64, and the ratios are taken once at the end. A padded
-sample (all future steps invalid) contributes nothing.
+added on the host in float64, and the ratios are taken once at the end. Samples
+flagged invalid (the padding of a final partial batch, `loader.HostBatch.valid`)
+and samples with no valid future step contribute nothing.
 """
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Any, Iterable
 
 import flax.struct
 import jax
@@ -61,17 +62,20 @@ def last_valid_index(valid):
   return jnp.where(valid.any(-1), last, 0).astype(jnp.int32)
 
 
-def batch_totals(predicted, target_xy, valid) -> OpenLoopTotals:
+def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTotals:
   """Open-loop sums of one batch.
 
   Args:
     predicted: (B, T, 3) or (B, T, 2) predicted poses/positions [m].
     target_xy: (B, T, 2) expert future positions [m].
     valid: (B, T) bool, `ego_future_valid`.
+    sample_valid: optional (B,) bool, false for padding samples.
 
   Returns:
     `OpenLoopTotals` of the batch (float32).
   """
+  if sample_valid is not None:
+    valid = valid & sample_valid[:, None]
   error = displacement_errors(predicted[..., :2], target_xy)
   weight = valid.astype(jnp.float32)
   error = jnp.where(valid, error, 0.0)
@@ -88,9 +92,11 @@ def batch_totals(predicted, target_xy, valid) -> OpenLoopTotals:
   )
 
 
-def sample_totals(predicted, samples: structs.Sample) -> OpenLoopTotals:
+def sample_totals(predicted, samples: structs.Sample,
+                  sample_valid=None) -> OpenLoopTotals:
   """`batch_totals` against the expert future of batched samples (B, ...)."""
-  return batch_totals(predicted, samples.ego_future_xy, samples.ego_future_valid)
+  return batch_totals(predicted, samples.ego_future_xy, samples.ego_future_valid,
+                      sample_valid)
 
 
 def zero_totals(future_frames: int) -> OpenLoopTotals:
@@ -125,23 +131,26 @@ def open_loop_metrics(totals: OpenLoopTotals) -> dict:
   }
 
 
-def evaluate_open_loop(policy, batches: Iterable[structs.Sample],
+def evaluate_open_loop(policy, batches: Iterable[tuple[structs.Sample, Any]],
                        num_batches: int | None = None) -> dict:
   """Runs `policy` on every batch and returns `open_loop_metrics`.
 
   Args:
     policy: batched samples (B, ...) -> (B, T, 3) (see `policies`).
-    batches: iterable of batched `Sample`s (equal shapes keep one compilation).
+    batches: iterable of (samples (B, ...), sample_valid (B,) bool) pairs, e.g.
+      the `loader.HostBatch`es of an evaluation loader (equal shapes keep one
+      compilation).
     num_batches: length for the progress bar, if the iterable has none.
 
   Returns:
     The metrics dict of `open_loop_metrics`.
   """
-  step = jax.jit(lambda samples: sample_totals(policy(samples), samples))
+  step = jax.jit(lambda samples, valid: sample_totals(policy(samples), samples,
+                                                      valid))
   total = None
-  for samples in tqdm.tqdm(batches, total=num_batches, desc="open loop",
-                           unit="batch"):
-    batch = jax.device_get(step(samples))
+  for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
+                                         desc="open loop", unit="batch"):
+    batch = jax.device_get(step(samples, np.asarray(sample_valid, bool)))
     if total is None:
       total = zero_totals(batch.step_count.shape[-1])
     total = add_totals(total, batch)

@@ -33,11 +33,12 @@ def stack_scenes(scenes: list[structs.SceneLog]) -> structs.SceneLog:
 
 
 def batches(scenes: Iterable[structs.SceneLog],
-            batch_size: int) -> Iterator[tuple[structs.SceneLog, int]]:
-  """Yields (batch of `batch_size` scenes, number of real scenes in it).
+            batch_size: int) -> Iterator[tuple[structs.SceneLog, np.ndarray]]:
+  """Yields (batch of `batch_size` scenes, (batch_size,) bool validity).
 
-  The last batch is filled up by repeating its last scene so that every batch
-  has the same shape (one compilation); callers drop results past the count.
+  The same (data, valid) pairs as the loader's `HostBatch`es: the last batch is
+  filled up by repeating its last scene, flagged invalid, so that every batch
+  has the same shape (one compilation).
   """
   if batch_size < 1:
     raise ValueError(f"batches: batch_size={batch_size} must be >= 1")
@@ -45,8 +46,9 @@ def batches(scenes: Iterable[structs.SceneLog],
   for scene in scenes:
     pending.append(scene)
     if len(pending) == batch_size:
-      yield stack_scenes(pending), batch_size
+      yield stack_scenes(pending), np.ones(batch_size, bool)
       pending = []
   if pending:
     count = len(pending)
-    yield stack_scenes(pending + [pending[-1]] * (batch_size - count)), count
+    yield (stack_scenes(pending + [pending[-1]] * (batch_size - count)),
+           np.arange(batch_size) < count)
