@@ -1,6 +1,7 @@
 """Closed-loop rollouts on hand-made scenes with outcomes derived by hand."""
 
 import math
+import os
 
 import jax
 import numpy as np
@@ -14,6 +15,8 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import scene_batching
 from tests import scene_factory
 
+REAL_SCENE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data",
+                          "l5kit_sample")
 SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3,
                                 max_lanes=2, max_crosswalks=1)
 
@@ -228,3 +231,20 @@ def test_collision_type_enum_matches_outcome_names():
   assert [t.name.lower() for t in collision.CollisionType] == [
       "none", "front", "side", "rear"]
   assert structs.EGO_LENGTH_M / 6 < 2.435
+
+
+def test_expert_replay_on_real_l5_scene_never_collides():
+  # Real AV-grade perception: 247 steps with every filtered agent checked.
+  from avplan_jax.data import datasets
+  from configs import base
+  config = base.get_config()
+  with config.unlocked():
+    config.data.max_agents, config.data.max_lanes = 8, 4
+  scene = datasets.open_scene_source(REAL_SCENE, config).read_scene(0)
+  assert int(scene.agent_valid[1:].any(-1).sum()) == 247  # agents in every frame
+  p = closed_loop.ClosedLoopParams.from_config(config, scene.ego_yaw.shape[0])
+  outcomes, metrics = closed_loop.simulate(
+      policies.expert_replay_policy, scene_batching.batches([scene], 1), p)
+  assert outcomes[0]["stop_reason"] == "end" and outcomes[0]["steps"] == 247
+  assert outcomes[0]["max_deviation_m"] < 1e-3
+  assert metrics["collisions"] == 0 and metrics["distance_m"] > 200.0
