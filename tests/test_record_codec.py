@@ -94,3 +94,21 @@ def test_stack_adds_a_leading_axis():
   np.testing.assert_array_equal(out["x"], [[1, 2], [4, 5]])
   np.testing.assert_array_equal(out["m"]["y"], [3, 6])
   assert out["m"]["y"].dtype == np.float32
+
+
+def test_unstack_inverts_stack():
+  a = {"x": np.array([1, 2]), "m": {"y": np.float32(3)}}
+  b = {"x": np.array([4, 5]), "m": {"y": np.float32(6)}}
+  first, second = record_codec.unstack(record_codec.stack([a, b]))
+  np.testing.assert_array_equal(first["x"], [1, 2])
+  np.testing.assert_array_equal(second["x"], [4, 5])
+  assert second["m"]["y"] == 6 and second["m"]["y"].dtype == np.float32
+
+
+def test_stack_of_structs_keeps_the_struct_class():
+  scenes = [_scene(), _scene().replace(scene_index=np.int32(4))]
+  batch = record_codec.stack(scenes)
+  assert isinstance(batch, structs.SceneLog)
+  assert isinstance(batch.map, structs.MapPolylines)
+  np.testing.assert_array_equal(batch.scene_index, [0, 4])
+  assert batch.agent_xy.shape == (2, 48, 3, 2)

@@ -196,5 +196,23 @@ def check_matches(tree, spec_tree, where: str) -> None:
 
 
 def stack(trees: Sequence[Any]) -> Any:
-  """Stacks K equal-shaped pytrees (records or structs) into one of leaves (K, ...)."""
-  return jax.tree.map(lambda *leaves: np.stack(leaves), *trees)
+  """Stacks K equal-shaped records or structs into one with leaves (K, ...).
+
+  Plain recursion rather than `jax.tree.map`: this runs once per batch on the
+  host, and pytree flattening of K structs costs more than the copies.
+  """
+  first = trees[0]
+  if isinstance(first, dict):
+    return {name: stack([tree[name] for tree in trees]) for name in first}
+  if dataclasses.is_dataclass(first):
+    return type(first)(**{
+        f.name: stack([getattr(tree, f.name) for tree in trees])
+        for f in dataclasses.fields(first)})
+  return np.stack(trees)
+
+
+def unstack(record: dict[str, Any]) -> list[dict[str, Any]]:
+  """Splits a record with leaves (K, ...) into K records (inverse of `stack`)."""
+  leaves, treedef = jax.tree.flatten(record)
+  return [jax.tree.unflatten(treedef, [leaf[k] for leaf in leaves])
+          for k in range(leaves[0].shape[0])]

@@ -48,8 +48,8 @@ KEY_HASH_LENGTH = 12  # hex digits of the record key in the config name
 _ZARR_METADATA_FILES = (".zarray", ".zattrs", ".zgroup", ".zmetadata")
 
 
-class SceneSource(Protocol):
-  """What the builders read (see `avplan_jax.data.datasets.open_scene_source`).
+class SceneReader(Protocol):
+  """The part of `datasets.SceneSource` that the builders use.
 
   A source that is not backed by files (e.g. scenes made in memory) must also
   have a `fingerprint` str attribute that changes whenever its scenes change.
@@ -185,7 +185,7 @@ def path_digest(path: str) -> str:
   return hasher.hexdigest()
 
 
-def source_fingerprint(source: SceneSource) -> dict[str, Any]:
+def source_fingerprint(source: SceneReader) -> dict[str, Any]:
   """What identifies a source's content: path, on-disk digest, road map, size."""
   # Files are keyed by absolute path; other locations (URLs, memory) as given.
   path = (os.path.abspath(source.path) if os.path.exists(source.path)
@@ -203,7 +203,7 @@ def source_fingerprint(source: SceneSource) -> dict[str, Any]:
   return fingerprint
 
 
-def record_key(kind: str, source: SceneSource, settings) -> dict[str, Any]:
+def record_key(kind: str, source: SceneReader, settings) -> dict[str, Any]:
   """Everything that changes the records of `kind` built from `source`."""
   return {"kind": kind, "codec_version": record_codec.CODEC_VERSION,
           "source": source_fingerprint(source), "settings": settings.to_json()}
@@ -235,7 +235,7 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
   RELEASE_NOTES = {"1.0.0": "First record layout."}
   KIND = ""
 
-  def __init__(self, *, source: SceneSource, settings, data_dir: str, **kwargs):
+  def __init__(self, *, source: SceneReader, settings, data_dir: str, **kwargs):
     self._source = source
     self._settings = settings
     self._key = record_key(self.KIND, source, settings)
@@ -318,12 +318,10 @@ class SampleRecords(_RecordBuilder):
     for position, scene in self._scenes():
       cut, scene_skipped = frame_samples(scene, self._settings)
       skipped += scene_skipped
-      for k in range(cut.frame_index.shape[0]):
-        sample = jax.tree.map(lambda x, k=k: x[k], cut)
+      for record in record_codec.unstack(record_codec.to_record(cut)):
         num_samples += 1
-        yield (_ordered_key(position, int(sample.frame_index),
-                            self._source.num_scenes),
-               record_codec.to_record(sample))
+        yield (_ordered_key(position, int(record["frame_index"]),
+                            self._source.num_scenes), record)
     if self._settings.skip_incomplete_future:
       logging.info("%s: skipped %d frames with an incomplete future",
                    self._source.path, skipped)
@@ -361,7 +359,7 @@ def _build(builder: _RecordBuilder) -> str:
   return os.fspath(builder.data_dir)
 
 
-def build_sample_records(source: SceneSource, data_config,
+def build_sample_records(source: SceneReader, data_config,
                          data_dir: str | None = None) -> str:
   """Builds (or reuses) the sample records of `source`; returns the builder dir."""
   return _build(SampleRecords(
@@ -369,7 +367,7 @@ def build_sample_records(source: SceneSource, data_config,
       data_dir=data_dir or records_dir(data_config)))
 
 
-def build_scene_records(source: SceneSource, data_config,
+def build_scene_records(source: SceneReader, data_config,
                         data_dir: str | None = None) -> str:
   """Builds (or reuses) the scene records of `source`; returns the builder dir."""
   return _build(SceneRecords(
@@ -410,8 +408,8 @@ class RecordSource:
     """Struct with leaves (K, ...) of the records at indices (K,)."""
     indices = [int(i) for i in indices]
     records = self._data.__getitems__(indices)
-    return record_codec.stack(
-        [self._decode(r, i) for r, i in zip(records, indices)])
+    return self._decode(record_codec.stack(records),
+                        f"{indices[0]}.. ({len(indices)} records)")
 
 
 def open_samples(builder_dir: str) -> RecordSource:
