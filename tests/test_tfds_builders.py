@@ -119,6 +119,14 @@ def test_scenes_decode_to_exactly_the_source_scenes(built):
   assert batch.agent_xy.shape == (2, 48, 3, 2)
 
 
+def test_opening_the_wrong_record_kind_is_a_clear_error(built):
+  _, sample_dir, scene_dir = built
+  with pytest.raises(ValueError, match="holds 'samples' records, not 'scenes'"):
+    tfds_builders.open_scenes(sample_dir)
+  with pytest.raises(ValueError, match="holds 'scenes' records, not 'samples'"):
+    tfds_builders.open_samples(scene_dir)
+
+
 def test_float64_origin_is_kept_exactly(tmp_path):
   scene = _scenes()[0].replace(origin=np.array([683_412.123456789, -2_109.5]))
   scene_dir = tfds_builders.build_scene_records(

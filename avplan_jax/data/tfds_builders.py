@@ -382,7 +382,7 @@ class RecordSource:
   (K, ...) using the array_record batched read.
   """
 
-  def __init__(self, builder_dir: str, cls: type):
+  def __init__(self, builder_dir: str, cls: type, kind: str):
     if not os.path.exists(os.path.join(builder_dir, "dataset_info.json")):
       raise FileNotFoundError(
           f"{builder_dir!r} is not a complete record dataset (no "
@@ -391,6 +391,9 @@ class RecordSource:
     builder = tfds.builder_from_directory(builder_dir)
     self.path = builder_dir
     self.metadata = dict(builder.info.metadata or {})
+    found = self.metadata.get("record_key", {}).get("kind")
+    if found != kind:
+      raise ValueError(f"{builder_dir!r} holds {found!r} records, not {kind!r}")
     self._data = builder.as_data_source(split=SPLIT)
     self._cls = cls
 
@@ -414,9 +417,9 @@ class RecordSource:
 
 def open_samples(builder_dir: str) -> RecordSource:
   """Random access to sample records: items are numpy `structs.Sample`s."""
-  return RecordSource(builder_dir, structs.Sample)
+  return RecordSource(builder_dir, structs.Sample, SampleRecords.KIND)
 
 
 def open_scenes(builder_dir: str) -> RecordSource:
   """Random access to scene records: items are numpy `structs.SceneLog`s."""
-  return RecordSource(builder_dir, structs.SceneLog)
+  return RecordSource(builder_dir, structs.SceneLog, SceneRecords.KIND)
