@@ -61,6 +61,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.perturb.lateral_std_m = 0.5  # l5kit planning defaults
   config.perturb.longitudinal_std_m = 1.5
   config.perturb.yaw_std_rad = math.pi / 6
+  config.perturb.clip_std = 2.0  # offsets clipped to +-clip_std standard deviations
   config.perturb.max_curvature = 0.3  # [1/m]
   config.perturb.max_curvature_rate = 0.3  # [1/m per m travelled]
   config.perturb.max_acceleration = 3.0  # [m/s^2]

@@ -17,28 +17,33 @@ from tests import scene_factory
 AV_GRADE = degrade.DegradeParams()
 
 
-def _one_frame_sample(agent_xy, ego_xy=(0.0, 0.0), ego_yaw=0.0):
-  """Unbatched sample, history of one frame, agents (N, 2) all valid, yaw 0.
+def _one_frame_sample(agent_xy, ego_xy=(0.0, 0.0), ego_yaw=0.0, slots=4):
+  """Unbatched sample, history of one frame, agents (n, 2) valid with yaw 0.
 
+  Padded to `slots` agent slots (one jit compilation for all boundary tests).
   The future (one step) holds the same geometry, so both paths are exercised.
   """
   agent_xy = np.asarray(agent_xy, np.float32)
   n = agent_xy.shape[0]
-  sample = random_samples.random_sample(0, num_agents=n, history=0, future=1)
-  ones = np.ones((n, 1), bool)
+  real = np.arange(slots) < n
+  padded_xy = np.zeros((slots, 1, 2), np.float32)
+  padded_xy[:n, 0] = agent_xy
+  sample = random_samples.random_sample(0, num_agents=slots, history=0, future=1)
   return sample.replace(
       ego_history_xy=np.float32([ego_xy]), ego_history_yaw=np.float32([ego_yaw]),
       ego_future_xy=np.float32([ego_xy]), ego_future_yaw=np.float32([ego_yaw]),
-      agent_xy=agent_xy[:, None], agent_yaw=np.zeros((n, 1), np.float32),
-      agent_valid=ones, agent_future_xy=agent_xy[:, None],
-      agent_future_yaw=np.zeros((n, 1), np.float32), agent_future_valid=ones,
-      agent_track_id=np.arange(n, dtype=np.int32))
+      agent_xy=padded_xy, agent_yaw=np.zeros((slots, 1), np.float32),
+      agent_valid=real[:, None], agent_future_xy=padded_xy,
+      agent_future_yaw=np.zeros((slots, 1), np.float32),
+      agent_future_valid=real[:, None],
+      agent_track_id=np.where(real, np.arange(slots), -1).astype(np.int32))
 
 
 def _kept(agent_xy, params, **ego):
+  """Whether each of the agents at `agent_xy` (n, 2) is kept (history and future)."""
   out = degrade.degrade_sample(_one_frame_sample(agent_xy, **ego), params, 0)
   np.testing.assert_array_equal(out.agent_valid, out.agent_future_valid)
-  return np.asarray(out.agent_valid[:, 0])
+  return np.asarray(out.agent_valid[:len(agent_xy), 0])
 
 
 def test_range_boundary_is_exact():

@@ -1,0 +1,218 @@
+"""Kinematic (Ackermann / bicycle) trajectories with hard bounds, and a rejoin fit.
+
+The model, per 0.1 s step i = 0..T-1 from a start pose at the origin with heading 0,
+start speed v_{-1} and start curvature k_{-1}:
+
+  a_i = A tanh(u_a[i])                          acceleration,    |a_i| <= A
+  v_i = max(v_{i-1} + a_i dt, 0)                speed over step i (no reversing)
+  s_i = v_i dt                                  arc length of step i
+  k_i = clip(k_{i-1} + R s_i tanh(u_k[i]), +-K) curvature of step i
+  the pose moves along the circular arc of length s_i and curvature k_i.
+
+So each step is an exact arc (piecewise-constant curvature), and by construction
+|k_i| <= K, |k_i - k_{i-1}| <= R s_i (the discrete form of |dk/ds| <= R; clipping
+towards +-K only shrinks the change) and |v_i - v_{i-1}| <= A dt (flooring at 0 only
+shrinks it) for ANY unconstrained controls u. Feasibility is therefore a property of
+the parametrisation, not of the solver.
+
+`fit_rejoining` picks the controls: a fixed number of Levenberg-Marquardt
+iterations (unrolled with `lax.fori_loop`, vmappable, no scipy) on the squared
+distance to a target trajectory, with weights rising with time and a large weight
+on the last valid step, so the fit gives up the first steps to rejoin the target
+by the end of the horizon. A step is kept only if it lowers the cost, so the
+result is never worse than the initial guess (constant speed and curvature). It
+rejoins the target exactly when the bounds allow it; when they do not (too large an
+offset for the horizon) it returns the feasible trajectory closest to doing so.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from avplan_jax import geometry
+from avplan_jax.data import structs
+
+STEP_S = 1.0 / structs.FRAME_RATE_HZ
+
+# Solver settings. Chosen once for 12-step horizons at 0-15 m/s; not part of the
+# config because they do not change what is modelled, only how well it is fitted.
+_ITERATIONS = 32
+_END_WEIGHT = 20.0  # the last valid step weighs as much as 20 fully weighted ones
+# A heading error counts as the lateral offset it causes this far ahead.
+_HEADING_LENGTH_M = 2.0
+# Pulls unused controls to zero (constant speed and curvature); keeps the normal
+# equations well posed where a target step is masked out.
+_CONTROL_WEIGHT = 0.05
+_INITIAL_DAMPING = 1e-2
+
+
+class KinematicLimits(NamedTuple):
+  """Hard bounds of the model.
+
+  Attributes:
+    max_curvature: K [1/m].
+    max_curvature_rate: R [1/m per m travelled].
+    max_acceleration: A [m/s^2] (braking and accelerating).
+  """
+
+  max_curvature: float
+  max_curvature_rate: float
+  max_acceleration: float
+
+
+def _arc_chord(length, curvature):
+  """Chord length of an arc; exact as curvature -> 0. Shapes broadcast."""
+  half_turn = 0.5 * length * curvature
+  return length * jnp.sinc(half_turn / jnp.pi)  # jnp.sinc(x) = sin(pi x)/(pi x)
+
+
+def rollout(controls, start_speed, start_curvature, limits: KinematicLimits):
+  """Integrates the model from the origin (heading 0) for T steps.
+
+  Args:
+    controls: (..., T, 2) unconstrained (u_k, u_a) per step.
+    start_speed: (...) v_{-1} [m/s] (>= 0).
+    start_curvature: (...) k_{-1} [1/m]; clipped to +-K.
+    limits: the bounds.
+
+  Returns:
+    poses: (..., T, 3) (x, y, yaw) after each step; yaw accumulated, not wrapped.
+    speed: (..., T) v_i.
+    curvature: (..., T) k_i.
+  """
+  controls = jnp.moveaxis(controls, -2, 0)  # (T, ..., 2): scan over time
+  start_speed = jnp.asarray(start_speed, controls.dtype)
+  zeros = jnp.zeros(controls.shape[1:-1], controls.dtype)
+  start = (zeros, zeros, zeros, start_speed + zeros,
+           jnp.clip(start_curvature, -limits.max_curvature, limits.max_curvature)
+           + zeros)
+
+  def step(state, control):
+    x, y, yaw, speed, curvature = state
+    accel = limits.max_acceleration * jnp.tanh(control[..., 1])
+    speed = jnp.maximum(speed + accel * STEP_S, 0.0)
+    length = speed * STEP_S
+    curvature = jnp.clip(
+        curvature + limits.max_curvature_rate * length * jnp.tanh(control[..., 0]),
+        -limits.max_curvature, limits.max_curvature)
+    turn = curvature * length
+    chord = _arc_chord(length, curvature)
+    heading = yaw + 0.5 * turn  # an arc's chord points along its mid heading
+    x = x + chord * jnp.cos(heading)
+    y = y + chord * jnp.sin(heading)
+    yaw = yaw + turn
+    state = (x, y, yaw, speed, curvature)
+    return state, jnp.stack([x, y, yaw, speed, curvature], axis=-1)
+
+  _, path = jax.lax.scan(step, start, controls)
+  path = jnp.moveaxis(path, 0, -2)  # (..., T, 5)
+  return path[..., :3], path[..., 3], path[..., 4]
+
+
+def step_arcs(xy, yaw):
+  """Arc length and curvature of each step of a pose sequence (model inverse).
+
+  Args:
+    xy: (..., K+1, 2) positions [m].
+    yaw: (..., K+1) headings [rad].
+
+  Returns:
+    length: (..., K) arc length of each step [m].
+    curvature: (..., K) curvature of each step [1/m] (0 for steps under 1 mm).
+  """
+  turn = geometry.wrap_angle(jnp.diff(yaw, axis=-1))
+  chord = jnp.linalg.norm(jnp.diff(xy, axis=-2), axis=-1)
+  length = chord / jnp.sinc(0.5 * turn / jnp.pi)
+  moving = length > 1e-3
+  curvature = jnp.where(moving, turn / jnp.where(moving, length, 1.0), 0.0)
+  return length, curvature
+
+
+def _fit_weights(target_valid):
+  """(T,) weights: (t/T)^2 on valid steps plus `_END_WEIGHT` on the last valid."""
+  horizon = target_valid.shape[-1]
+  t = jnp.arange(1, horizon + 1, dtype=jnp.float32)
+  last_valid = jnp.sum(target_valid) - 1
+  weights = (t / horizon) ** 2 + _END_WEIGHT * (jnp.arange(horizon) == last_valid)
+  return jnp.where(target_valid, weights, 0.0)
+
+
+def _residuals(flat_controls, target_xy, target_yaw, weights, start_speed,
+               start_curvature, limits):
+  """(5T,) weighted position, heading and control residuals of flat controls (2T,)."""
+  controls = flat_controls.reshape(-1, 2)
+  poses, _, _ = rollout(controls, start_speed, start_curvature, limits)
+  root_weight = jnp.sqrt(weights)
+  position = (poses[:, :2] - target_xy) * root_weight[:, None]
+  heading = (_HEADING_LENGTH_M * root_weight
+             * geometry.wrap_angle(poses[:, 2] - target_yaw))
+  return jnp.concatenate([position.ravel(), heading,
+                          _CONTROL_WEIGHT * flat_controls])
+
+
+def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
+             limits):
+  """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), () -> (T, 2) u."""
+  horizon = target_yaw.shape[-1]
+  residuals = functools.partial(
+      _residuals, target_xy=target_xy, target_yaw=target_yaw,
+      weights=_fit_weights(target_valid), start_speed=start_speed,
+      start_curvature=start_curvature, limits=limits)
+
+  def cost(u):
+    r = residuals(u)
+    return r @ r
+
+  def iteration(_, state):
+    u, damping, current = state
+    jacobian = jax.jacfwd(residuals)(u)  # (5T, 2T)
+    normal = jacobian.T @ jacobian
+    gradient = jacobian.T @ residuals(u)
+    # Marquardt scaling (damping proportional to the diagonal) plus a floor.
+    damped = normal + damping * (jnp.diag(jnp.diag(normal))
+                                 + 1e-6 * jnp.eye(2 * horizon))
+    candidate = u - jnp.linalg.solve(damped, gradient)
+    candidate_cost = cost(candidate)
+    better = candidate_cost < current  # false for NaN, so NaN never gets in
+    return (jnp.where(better, candidate, u),
+            jnp.where(better, damping / 3.0, damping * 4.0),
+            jnp.where(better, candidate_cost, current))
+
+  u0 = jnp.zeros((2 * horizon,), jnp.float32)
+  u, _, _ = jax.lax.fori_loop(0, _ITERATIONS, iteration,
+                              (u0, jnp.float32(_INITIAL_DAMPING), cost(u0)))
+  return u.reshape(horizon, 2)
+
+
+def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
+                  start_curvature, limits: KinematicLimits):
+  """Feasible trajectory from the origin (heading 0) that rejoins a target.
+
+  Args:
+    target_xy: (..., T, 2) target positions after each step, frame of the start.
+    target_yaw: (..., T) target headings [rad].
+    target_valid: (..., T) bool; invalid steps are ignored (the last valid one is
+      the rejoin point).
+    start_speed: (...) v_{-1} [m/s].
+    start_curvature: (...) k_{-1} [1/m].
+    limits: hard bounds, static or traced.
+
+  Returns:
+    poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
+    controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
+  """
+  fit = _fit_one
+  for _ in range(target_yaw.ndim - 1):
+    fit = jax.vmap(fit, in_axes=(0, 0, 0, 0, 0, None))
+  batch = target_yaw.shape[:-1]
+  controls = fit(target_xy, target_yaw, target_valid,
+                 jnp.broadcast_to(start_speed, batch).astype(jnp.float32),
+                 jnp.broadcast_to(start_curvature, batch).astype(jnp.float32),
+                 limits)
+  poses, _, _ = rollout(controls, start_speed, start_curvature, limits)
+  yaw = geometry.wrap_angle(poses[..., 2])
+  return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1), controls

@@ -1,0 +1,227 @@
+"""Ackermann trajectory perturbation of training samples (ChauffeurNet / l5kit style).
+
+With probability p per sample, the current ego pose is shifted by an offset
+(longitudinal, lateral, yaw) drawn from zero-mean normals with the configured
+standard deviations (l5kit planning defaults 1.5 m, 0.5 m, pi/6), each clipped to
++-`clip_std` standard deviations (2 by default: keeps the shape of the normal but
+drops the rare draws no kinematic recovery within the horizon could undo anyway).
+Lateral and yaw offsets are zeroed when the expert barely moves (speed below
+`min_speed`): a standing car cannot be sideways or turned relative to its own path.
+
+The perturbed sample is the same sample seen from the perturbed pose: every agent,
+map polyline and the ego history are re-expressed in the new frame, velocities
+rotated, and `ego_pose` composed with the offset, exactly what `build_sample` would
+give at that pose (the closed-loop situation the augmentation prepares for: there,
+too, the history is the logged one). The target `ego_future_xy/yaw` is replaced by
+`ackermann.fit_rejoining`: a trajectory that starts at the perturbed pose (the new
+origin, heading 0) with the expert's current speed and curvature, obeys hard
+curvature / curvature-rate / acceleration bounds at every step, and rejoins the
+expert future by the end of the horizon when the bounds allow it (else it gets as
+close as they allow). `ego_future_valid` is unchanged; invalid steps stay zero.
+
+p = 0 returns the sample bitwise unchanged: the result is
+`where(apply, perturbed, original)` leaf by leaf with `apply` all-false.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from avplan_jax import geometry
+from avplan_jax.data import structs
+from avplan_jax.pipeline import ackermann
+
+
+class PerturbParams(NamedTuple):
+  """Perturbation knobs (a pytree of floats: traced by `perturb_sample`'s jit).
+
+  Attributes:
+    probability: p, chance that a sample is perturbed.
+    longitudinal_std_m, lateral_std_m, yaw_std_rad: offset standard deviations.
+    clip_std: offsets are clipped to +-clip_std standard deviations.
+    max_curvature: K [1/m]; max_curvature_rate: R [1/m per m];
+    max_acceleration: A [m/s^2]: hard bounds of the rejoining trajectory.
+    min_speed: [m/s] below this expert speed, no lateral / yaw offset.
+  """
+
+  probability: float = 0.5
+  longitudinal_std_m: float = 1.5
+  lateral_std_m: float = 0.5
+  yaw_std_rad: float = math.pi / 6
+  clip_std: float = 2.0
+  max_curvature: float = 0.3
+  max_curvature_rate: float = 0.3
+  max_acceleration: float = 3.0
+  min_speed: float = 0.5
+
+  @classmethod
+  def from_config(cls, perturb_config) -> "PerturbParams":
+    """Builds params from `config.perturb`; ValueError names a bad field."""
+    params = cls(**{name: float(perturb_config[name]) for name in cls._fields})
+    return params.validated(prefix="config.perturb.")
+
+  def validated(self, prefix: str = "PerturbParams.") -> "PerturbParams":
+    """Returns self, or raises ValueError naming the first out-of-range field."""
+    for name, value in self._asdict().items():
+      if name == "probability":
+        ok, expected = 0 <= value <= 1, "in [0, 1]"
+      elif name in ("max_curvature", "max_curvature_rate", "max_acceleration"):
+        ok, expected = 0 < value < math.inf, "finite and > 0"
+      else:
+        ok, expected = 0 <= value < math.inf, "finite and >= 0"
+      if not ok:  # NaN fails every comparison, so it lands here too
+        raise ValueError(f"{prefix}{name} must be {expected}, got {value!r}")
+    return self
+
+  @property
+  def limits(self) -> ackermann.KinematicLimits:
+    return ackermann.KinematicLimits(
+        max_curvature=self.max_curvature,
+        max_curvature_rate=self.max_curvature_rate,
+        max_acceleration=self.max_acceleration)
+
+
+def expert_start_motion(sample: structs.Sample):
+  """The expert's speed and curvature at the current frame.
+
+  Taken from the arc of the first future step (t -> t+1); where that step is
+  invalid (scene end), from the last history step (t-1 -> t); else 0.
+
+  Args:
+    sample: `Sample` with any leading batch dimensions.
+
+  Returns:
+    speed: (...) [m/s]; curvature: (...) [1/m].
+  """
+  def first_arc(xy_from, yaw_from, xy_to, yaw_to):
+    length, curvature = ackermann.step_arcs(
+        jnp.stack([xy_from, xy_to], axis=-2), jnp.stack([yaw_from, yaw_to], -1))
+    return length[..., 0] / ackermann.STEP_S, curvature[..., 0]
+
+  ahead_speed, ahead_curvature = first_arc(
+      sample.ego_history_xy[..., 0, :], sample.ego_history_yaw[..., 0],
+      sample.ego_future_xy[..., 0, :], sample.ego_future_yaw[..., 0])
+  behind_speed, behind_curvature = first_arc(
+      sample.ego_history_xy[..., 1, :], sample.ego_history_yaw[..., 1],
+      sample.ego_history_xy[..., 0, :], sample.ego_history_yaw[..., 0])
+  has_ahead = sample.ego_future_valid[..., 0] & sample.ego_history_valid[..., 0]
+  has_behind = sample.ego_history_valid[..., 1] & sample.ego_history_valid[..., 0]
+  speed = jnp.where(has_ahead, ahead_speed,
+                    jnp.where(has_behind, behind_speed, 0.0))
+  curvature = jnp.where(has_ahead, ahead_curvature,
+                        jnp.where(has_behind, behind_curvature, 0.0))
+  return speed, curvature
+
+
+def draw_offset(key, params: PerturbParams, expert_speed):
+  """(3,) offset pose (longitudinal, lateral, yaw) in the current ego frame.
+
+  Args:
+    key: PRNG key.
+    params: standard deviations, clip and `min_speed`.
+    expert_speed: () expert speed [m/s]; below `min_speed` lateral and yaw are 0.
+  """
+  std = jnp.stack([jnp.asarray(params.longitudinal_std_m, jnp.float32),
+                   jnp.asarray(params.lateral_std_m, jnp.float32),
+                   jnp.asarray(params.yaw_std_rad, jnp.float32)])
+  unit = jnp.clip(jax.random.normal(key, (3,)), -params.clip_std, params.clip_std)
+  moving = expert_speed >= params.min_speed
+  return unit * std * jnp.stack([1.0, moving, moving]).astype(jnp.float32)
+
+
+def _reframe_points(points, valid, offset):
+  """(..., K, 2) points valid (..., K) -> the frame of `offset` (3,); padding kept."""
+  moved = geometry.to_frame(points, offset)
+  return jnp.where(valid[..., None], moved, points)
+
+
+def _reframe_yaw(yaw, valid, offset):
+  return jnp.where(valid, geometry.wrap_angle(yaw - offset[2]), yaw)
+
+
+def reframe(sample: structs.Sample, offset) -> structs.Sample:
+  """An unbatched sample re-expressed in the frame of `offset`.
+
+  Args:
+    sample: unbatched `Sample`.
+    offset: (3,) pose (x, y, yaw) of the new ego frame in the current ego frame.
+
+  Returns:
+    The sample in the new frame: ego history and expert future, agents (history,
+    future, velocity) and map moved; `ego_pose` composed; padding left as it was.
+  """
+  exists = sample.agent_exists
+  sample_map = sample.map
+  return sample.replace(
+      ego_pose=geometry.compose(sample.ego_pose, offset),
+      ego_history_xy=_reframe_points(sample.ego_history_xy,
+                                     sample.ego_history_valid, offset),
+      ego_history_yaw=_reframe_yaw(sample.ego_history_yaw,
+                                   sample.ego_history_valid, offset),
+      ego_future_xy=_reframe_points(sample.ego_future_xy,
+                                    sample.ego_future_valid, offset),
+      ego_future_yaw=_reframe_yaw(sample.ego_future_yaw, sample.ego_future_valid,
+                                  offset),
+      agent_xy=_reframe_points(sample.agent_xy, sample.agent_valid, offset),
+      agent_yaw=_reframe_yaw(sample.agent_yaw, sample.agent_valid, offset),
+      agent_velocity=jnp.where(exists[:, None],
+                               geometry.rotate(sample.agent_velocity, -offset[2]),
+                               sample.agent_velocity),
+      agent_future_xy=_reframe_points(sample.agent_future_xy,
+                                      sample.agent_future_valid, offset),
+      agent_future_yaw=_reframe_yaw(sample.agent_future_yaw,
+                                    sample.agent_future_valid, offset),
+      map=sample_map.replace(
+          lane_left=_reframe_points(sample_map.lane_left, sample_map.lane_valid,
+                                    offset),
+          lane_right=_reframe_points(sample_map.lane_right, sample_map.lane_valid,
+                                     offset),
+          crosswalk=_reframe_points(sample_map.crosswalk,
+                                    sample_map.crosswalk_valid, offset)),
+  )
+
+
+def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
+  """`perturb_sample` for an unbatched sample."""
+  apply_key, offset_key = jax.random.split(key)
+  speed, curvature = expert_start_motion(sample)
+  offset = draw_offset(offset_key, params, speed)
+  moved = reframe(sample, offset)
+  poses, _ = ackermann.fit_rejoining(
+      moved.ego_future_xy, moved.ego_future_yaw, moved.ego_future_valid,
+      speed, curvature, params.limits)
+  valid = sample.ego_future_valid
+  moved = moved.replace(
+      ego_future_xy=jnp.where(valid[:, None], poses[:, :2], 0.0),
+      ego_future_yaw=jnp.where(valid, poses[:, 2], 0.0))
+  # uniform in [0, 1) < p: never true for p = 0, always true for p = 1.
+  apply = jax.random.uniform(apply_key) < params.probability
+  return jax.tree.map(lambda new, old: jnp.where(apply, new, old), moved, sample)
+
+
+@jax.jit
+def perturb_sample(sample: structs.Sample, params: PerturbParams,
+                   key) -> structs.Sample:
+  """Perturbs the ego of a training sample (or of each sample of a batch).
+
+  Args:
+    sample: `Sample`, unbatched or with leading batch dimensions (each sample
+      then gets its own sub-key of `key`).
+    params: perturbation knobs (traced: one compilation for every setting).
+    key: PRNG key.
+
+  Returns:
+    The sample, with probability p seen from a perturbed ego pose and with a
+    kinematically feasible rejoining future as its target; else unchanged.
+  """
+  batch = sample.scene_index.shape
+  if not batch:
+    return _perturb_one(sample, params, key)
+  keys = jax.random.split(key, math.prod(batch))
+  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[len(batch):]), sample)
+  out = jax.vmap(_perturb_one, in_axes=(0, None, 0))(flat, params, keys)
+  return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), out)

@@ -1,0 +1,207 @@
+"""Tests of the Ackermann ego perturbation (`pipeline.perturb`)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from avplan_jax import geometry
+from avplan_jax.data import samples
+from avplan_jax.pipeline import ackermann
+from avplan_jax.pipeline import perturb
+from configs import base
+from tests import random_samples
+from tests import scene_factory
+from tests.trajectory_checks import assert_feasible
+
+DT = 0.1
+T = 12
+BATCH = 64
+ALWAYS = perturb.PerturbParams(probability=1.0)  # the study's stds, 2-std clip
+SHAPE = samples.SampleShape(history_frames=3, future_frames=T, max_agents=4,
+                            max_lanes=2, max_crosswalks=1)
+
+
+def _arc(distance, curvature):
+  """(..., 2) points and (...) headings at `distance` along a circle from the origin."""
+  chord = distance * np.sinc(curvature * distance / (2 * np.pi))
+  turn = curvature * distance
+  return np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1), turn
+
+
+def arc_samples(speeds, curvatures, seed=0):
+  """Batch of samples whose expert drives a circle at constant speed (history too).
+
+  Agents and map are random (`random_samples`), so re-framing is exercised.
+  """
+  speeds = np.asarray(speeds, np.float64)[:, None]
+  curvatures = np.asarray(curvatures, np.float64)[:, None]
+  batch = random_samples.random_sample(seed, (len(speeds),), history=3, future=T)
+  hist_xy, hist_yaw = _arc(-speeds * DT * np.arange(4), curvatures)
+  fut_xy, fut_yaw = _arc(speeds * DT * np.arange(1, T + 1), curvatures)
+  return batch.replace(
+      ego_history_xy=hist_xy.astype(np.float32),
+      ego_history_yaw=hist_yaw.astype(np.float32),
+      ego_future_xy=fut_xy.astype(np.float32),
+      ego_future_yaw=fut_yaw.astype(np.float32))
+
+
+def _offsets(out, original):
+  """(..., 3) perturbation offsets recovered from the ego poses."""
+  return np.asarray(geometry.relative_pose(out.ego_pose, original.ego_pose))
+
+
+def _expert_in_new_frame(original, offset):
+  """Expert future (..., T, 2), (..., T) expressed in the perturbed frame."""
+  xy = geometry.to_frame(original.ego_future_xy, offset[..., None, :])
+  yaw = geometry.wrap_angle(original.ego_future_yaw - offset[..., None, 2])
+  return np.asarray(xy), np.asarray(yaw)
+
+
+def _poses(sample):
+  return np.concatenate([sample.ego_future_xy, sample.ego_future_yaw[..., None]], -1)
+
+
+def test_probability_zero_is_bitwise_identity():
+  never = ALWAYS._replace(probability=0.0)
+  batch = arc_samples(np.linspace(0, 15, BATCH), np.linspace(-0.2, 0.2, BATCH))
+  random_samples.assert_samples_bitwise_equal(
+      perturb.perturb_sample(batch, never, jax.random.key(0)), batch)
+  scene = scene_factory.straight_road_scene()
+  one = samples.build_sample(scene, 5, samples.logged_ego_pose(scene, 5), SHAPE)
+  random_samples.assert_samples_bitwise_equal(
+      perturb.perturb_sample(one, never, jax.random.key(1)), one)
+
+
+def test_perturbed_sample_is_the_sample_seen_from_the_perturbed_pose():
+  scene = scene_factory.straight_road_scene()
+  one = samples.build_sample(scene, 5, samples.logged_ego_pose(scene, 5), SHAPE)
+  out = perturb.perturb_sample(one, ALWAYS, jax.random.key(3))
+  offset = _offsets(out, one)
+  assert np.abs(offset).min() > 1e-3  # a real perturbation in all three
+  np.testing.assert_array_less(np.abs(offset), [3.0 + 1e-5, 1.0 + 1e-5,
+                                                math.pi / 3 + 1e-5])
+  expected = samples.build_sample(scene, 5, out.ego_pose, SHAPE)
+  for field in ("ego_history_xy", "ego_history_yaw", "agent_xy", "agent_yaw",
+                "agent_velocity", "agent_future_xy", "agent_future_yaw",
+                "agent_track_id", "agent_valid", "ego_future_valid"):
+    np.testing.assert_allclose(getattr(out, field), getattr(expected, field),
+                               atol=1e-4, err_msg=field)
+  for field in ("lane_left", "lane_right", "crosswalk", "lane_valid"):
+    np.testing.assert_allclose(getattr(out.map, field), getattr(expected.map, field),
+                               atol=1e-4, err_msg=field)
+
+
+def test_future_is_feasible_from_the_perturbed_pose():
+  rng = np.random.default_rng(0)
+  speeds = np.concatenate([[0.0, 0.3], rng.uniform(0, 15, BATCH - 2)])
+  curvatures = rng.uniform(-0.2, 0.2, BATCH)
+  batch = arc_samples(speeds, curvatures, seed=1)
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(4))
+  assert (np.abs(_offsets(out, batch)[:, 0]) > 0).all()
+  # The expert state carries over: speed v and curvature k of the circle.
+  assert_feasible(_poses(out), speeds, curvatures, ALWAYS.limits)
+  np.testing.assert_array_equal(out.ego_future_valid, batch.ego_future_valid)
+
+
+def test_rejoins_the_expert_when_the_offset_is_recoverable():
+  # Urban speeds, gentle curves, offsets clipped to +-1 m, +-1 m, +-30 deg (lateral
+  # at the study's clip; longitudinal within A tau^2 / 4 = 1.08 m, the most that
+  # bang-bang acceleration can make up in tau = 1.2 s and end at the expert's
+  # speed; yaw within 1 std, which 8 m/s can turn back from within the horizon).
+  # The end must be within 0.25 m (half a raster pixel) and 0.05 rad (the
+  # heading error that drifts 0.25 m over the next 5 m).
+  params = ALWAYS._replace(longitudinal_std_m=0.5, yaw_std_rad=math.pi / 12)
+  rng = np.random.default_rng(2)
+  batch = arc_samples(rng.uniform(8, 12, BATCH), rng.uniform(-0.04, 0.04, BATCH),
+                      seed=2)
+  out = perturb.perturb_sample(batch, params, jax.random.key(5))
+  offset = _offsets(out, batch)
+  assert np.abs(offset[:, 2]).max() > math.radians(25)  # big ones are in there
+  expert_xy, expert_yaw = _expert_in_new_frame(batch, offset)
+  end_error = np.linalg.norm(out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1)
+  np.testing.assert_array_less(end_error, 0.25)
+  yaw_error = np.angle(np.exp(1j * (out.ego_future_yaw[:, -1] - expert_yaw[:, -1])))
+  np.testing.assert_array_less(np.abs(yaw_error), 0.05)
+
+
+def test_heads_back_to_the_expert_for_any_offset_within_the_clip():
+  # Offsets up to 2 std (3 m, 1 m, 60 deg) cannot always be undone in 1.2 s; the
+  # target must still end nearer the expert than carrying on unperturbed would.
+  rng = np.random.default_rng(3)
+  speeds = rng.uniform(5, 12, BATCH)
+  curvatures = rng.uniform(-0.04, 0.04, BATCH)
+  batch = arc_samples(speeds, curvatures, seed=3)
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(6))
+  expert_xy, _ = _expert_in_new_frame(batch, _offsets(out, batch))
+  carry_on, _, _ = ackermann.rollout(jnp.zeros((BATCH, T, 2)), speeds, curvatures,
+                                     ALWAYS.limits)
+  fitted = np.linalg.norm(out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1)
+  unperturbed = np.linalg.norm(carry_on[:, -1, :2] - expert_xy[:, -1], axis=-1)
+  np.testing.assert_array_less(fitted, unperturbed)
+
+
+def test_standing_ego_is_only_shifted_along_its_heading():
+  speeds = np.where(np.arange(BATCH) % 2 == 0, 0.0, 0.45)  # below min_speed 0.5
+  batch = arc_samples(speeds, np.zeros(BATCH), seed=4)
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(7))
+  offset = _offsets(out, batch)
+  np.testing.assert_allclose(offset[:, 1:], 0.0, atol=1e-4)
+  assert np.abs(offset[:, 0]).max() > 1.0
+
+
+def test_masked_future_steps_stay_zero():
+  batch = arc_samples(np.full(BATCH, 10.0), np.zeros(BATCH), seed=5)
+  valid = np.arange(T)[None] < np.arange(BATCH)[:, None] % (T + 1)
+  batch = batch.replace(
+      ego_future_valid=valid,
+      ego_future_xy=np.where(valid[..., None], batch.ego_future_xy, 0),
+      ego_future_yaw=np.where(valid, batch.ego_future_yaw, 0))
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(8))
+  np.testing.assert_array_equal(out.ego_future_valid, valid)
+  assert (np.asarray(out.ego_future_xy)[~valid] == 0).all()
+  assert (np.asarray(out.ego_future_yaw)[~valid] == 0).all()
+  assert_feasible(_poses(out), 10.0, 0.0, ALWAYS.limits, valid=valid)
+
+
+def test_vmapped_over_samples_equals_batched_call():
+  batch = arc_samples(np.linspace(3, 12, BATCH), np.zeros(BATCH), seed=6)
+  key = jax.random.key(9)
+  batched = perturb.perturb_sample(batch, ALWAYS, key)
+  keys = jax.random.split(key, BATCH)
+  vmapped = jax.jit(jax.vmap(perturb.perturb_sample, in_axes=(0, None, 0)))(
+      batch, ALWAYS, keys)
+  for got, want in zip(jax.tree.leaves(vmapped), jax.tree.leaves(batched)):
+    np.testing.assert_allclose(got, want, atol=1e-5)
+  # About half the samples are perturbed at the default p = 0.5.
+  half = perturb.perturb_sample(batch, ALWAYS._replace(probability=0.5), key)
+  moved = np.any(np.asarray(half.ego_pose) != batch.ego_pose, axis=-1)
+  assert 0.3 < moved.mean() < 0.7
+
+
+def test_expert_start_motion_of_a_circle():
+  batch = arc_samples([10.0, 4.0, 0.0], [0.1, -0.05, 0.0])
+  speed, curvature = perturb.expert_start_motion(batch)
+  np.testing.assert_allclose(speed, [10.0, 4.0, 0.0], atol=1e-4)
+  np.testing.assert_allclose(curvature, [0.1, -0.05, 0.0], atol=1e-4)
+  # At the scene's end, the last history step is used instead.
+  ended = batch.replace(ego_future_valid=np.zeros((3, T), bool))
+  speed, curvature = perturb.expert_start_motion(ended)
+  np.testing.assert_allclose(speed, [10.0, 4.0, 0.0], atol=1e-4)
+  np.testing.assert_allclose(curvature, [0.1, -0.05, 0.0], atol=1e-4)
+
+
+def test_from_config_reads_and_validates():
+  config = base.get_config()
+  params = perturb.PerturbParams.from_config(config.perturb)
+  assert params == perturb.PerturbParams()  # the defaults mirror the config
+  config.unlock()
+  config.perturb.probability = 1.5
+  with pytest.raises(ValueError, match=r"config\.perturb\.probability must be"):
+    perturb.PerturbParams.from_config(config.perturb)
+  config.perturb.probability = 0.5
+  config.perturb.max_curvature = 0.0
+  with pytest.raises(ValueError, match=r"config\.perturb\.max_curvature must be"):
+    perturb.PerturbParams.from_config(config.perturb)
