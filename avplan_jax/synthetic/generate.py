@@ -1,0 +1,154 @@
+"""Generates a synthetic dataset in the L5 layout: hours of expert driving.
+
+Output of `generate_dataset(out_dir, hours, seed)`:
+
+  out_dir/scenes.zarr         L5 zarr (scenes, frames, agents, traffic_light_faces)
+  out_dir/road_map.json       the city (`road_map.RoadMap`)
+  out_dir/synthetic.json      seed, hours, scenes, frames per scene, version
+  out_dir/expert_events.json  per scene: what the expert did (`expert.scene_events`)
+
+Quantity: 1 h = 36,000 frames = 144 L5-sized scenes of 250 frames; scenes here
+have 248 frames (as in L5), and `hours` gives ceil(hours * 144) scenes.
+
+Determinism and resumption: a scene depends only on (seed, scene index); the map
+on the map seed derived from the dataset seed (so datasets with different seeds,
+e.g. train and validation, also drive in different cities). Scenes are simulated
+in blocks; after each block is appended, `out_dir.partial/progress.json` records
+the rows written. An interrupted run resumes after its last complete block, and
+the finished folder is moved into place in one rename, so `out_dir` is never
+half-written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import tqdm
+
+from avplan_jax.data import road_map as rm
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import counter_random
+from avplan_jax.synthetic import expert
+from avplan_jax.synthetic import perception
+from avplan_jax.synthetic import population
+from avplan_jax.synthetic import simulator
+from avplan_jax.synthetic import writer
+
+GENERATOR_VERSION = "1"
+SCENES_PER_HOUR = 144
+FRAMES_PER_SCENE = 248
+ZARR_NAME = "scenes.zarr"
+INFO_FILE = "synthetic.json"
+EVENTS_FILE = "expert_events.json"
+_PROGRESS_FILE = "progress.json"
+
+
+def scenes_for_hours(hours: float) -> int:
+  """Number of scenes making `hours` of driving (ceil(hours * 144))."""
+  if not hours > 0 or not math.isfinite(hours):
+    raise ValueError(f"hours must be a positive number, got {hours!r}")
+  return int(math.ceil(hours * SCENES_PER_HOUR - 1e-9))
+
+
+def map_seed(seed: int) -> int:
+  """The city seed of a dataset seed (different seeds, different cities)."""
+  return int(counter_random.hash_keys(seed, 0x636974).astype(np.int64) & 0x7FFFFFFF)
+
+
+def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
+  return {"generator_version": GENERATOR_VERSION, "seed": int(seed),
+          "hours": float(hours), "num_scenes": scenes_for_hours(hours),
+          "frames_per_scene": int(frames_per_scene),
+          "warmup_frames": int(warmup_frames), "map_seed": map_seed(seed),
+          "map_params": vars(map_params)}
+
+
+def _write_json(path: str, payload) -> None:
+  tmp = path + ".tmp"
+  with open(tmp, "w") as f:
+    json.dump(payload, f, indent=1)
+  os.replace(tmp, path)
+
+
+def simulate_block(world: simulator.World, seed: int, scene_indices,
+                   frames_per_scene: int, warmup_frames: int):
+  """(records, events) of dataset scenes `scene_indices` (one batch)."""
+  setups = [population.draw_scene(world.city, world.network, world.ped_network,
+                                  world.starts, seed, int(i))
+            for i in scene_indices]
+  log = simulator.simulate(world, setups, frames_per_scene, warmup_frames)
+  keys = np.array([s.scene_key for s in setups], np.int64)
+  records = perception.perceive(world.city, log, scene_indices, keys, seed)
+  events = [expert.scene_events(log.ego_reason[s], log.ego_speed[s],
+                                log.ego_accel[s]) for s in range(len(setups))]
+  return records, events
+
+
+def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
+                     frames_per_scene: int = FRAMES_PER_SCENE,
+                     warmup_frames: int = 50, block_scenes: int = 16,
+                     map_params: cm.MapParams = cm.MapParams(),
+                     progress: bool = True) -> str:
+  """Generates (or resumes, or finds complete) a dataset; returns `out_dir`.
+
+  Raises ValueError if `out_dir` holds a dataset made with other settings.
+  """
+  params = _params(hours, seed, frames_per_scene, warmup_frames, map_params)
+  info_path = os.path.join(out_dir, INFO_FILE)
+  if os.path.exists(out_dir):
+    if not os.path.exists(info_path):
+      raise ValueError(f"{out_dir}: exists and is not a synthetic dataset "
+                       f"(no {INFO_FILE})")
+    with open(info_path) as f:
+      found = json.load(f)
+    if found != params:
+      raise ValueError(f"{info_path}: made with other settings {found}, "
+                       f"asked for {params}")
+    return out_dir
+
+  staging = out_dir.rstrip("/") + ".partial"
+  progress_path = os.path.join(staging, _PROGRESS_FILE)
+  state = {"params": params, "blocks_done": 0, "lengths": None, "events": []}
+  if os.path.exists(progress_path):
+    with open(progress_path) as f:
+      previous = json.load(f)
+    if previous["params"] == params:
+      state = previous
+  if state["blocks_done"] == 0:
+    shutil.rmtree(staging, ignore_errors=True)
+  os.makedirs(staging, exist_ok=True)
+
+  city = cm.generate_city_map(params["map_seed"], map_params)
+  world = simulator.World.build(city)
+  zarr_writer = writer.L5ZarrWriter(os.path.join(staging, ZARR_NAME))
+  if state["lengths"] is not None:
+    zarr_writer.truncate(state["lengths"])
+
+  num_scenes = params["num_scenes"]
+  blocks = [np.arange(start, min(start + block_scenes, num_scenes))
+            for start in range(0, num_scenes, block_scenes)]
+  bar = tqdm.tqdm(total=num_scenes, initial=sum(len(b) for b in
+                                                  blocks[:state["blocks_done"]]),
+                  unit="scene", desc=f"synthetic {hours:g} h",
+                  disable=not progress)
+  for block in blocks[state["blocks_done"]:]:
+    records, events = simulate_block(world, seed, block, frames_per_scene,
+                                     warmup_frames)
+    zarr_writer.append(records)
+    state["blocks_done"] += 1
+    state["lengths"] = zarr_writer.lengths()
+    state["events"].extend(events)
+    _write_json(progress_path, state)
+    bar.update(len(block))
+  bar.close()
+
+  rm.save_road_map(city.road_map, os.path.join(staging, rm.ROAD_MAP_FILE))
+  _write_json(os.path.join(staging, EVENTS_FILE), state["events"])
+  _write_json(os.path.join(staging, INFO_FILE), params)
+  os.remove(progress_path)
+  os.replace(staging, out_dir)
+  return out_dir

@@ -1,0 +1,304 @@
+"""The lane graph of a `CityMap` as padded arrays, for vectorised driving.
+
+Vehicles move along lanes in lane coordinates (lane index, arc length s of the
+vehicle centre, lateral offset). This module resamples every lane centreline, and
+precomputes what the simulator asks about junctions: which connectors conflict
+(their swept paths come close, or they merge into the same lane), which connector
+must give way to which (priority), which connectors leave the same lane (siblings,
+until their paths separate), and where a connector crosses a crosswalk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from avplan_jax.synthetic import city_map as cm
+
+MAX_SUCCESSORS = 3
+MAX_PREDECESSORS = 8
+MAX_SIBLINGS = 2
+MAX_CROSSINGS = 2
+# Two connectors from different approaches conflict when their centrelines come
+# closer than this: two of the widest vehicles (2.55 m) side by side, plus margin.
+CONFLICT_DISTANCE_M = 3.5
+LATERAL_ACCELERATION = 2.5  # comfortable, sets connector speed limits [m/s^2]
+MIN_TURN_SPEED = 3.0  # [m/s]
+_SPACING_M = 1.0
+
+
+@dataclasses.dataclass
+class LaneNetwork:
+  """Lanes as arrays. NL lanes, P centreline points, NC crosswalks.
+
+  Attributes:
+    centre: (NL, P, 2) centreline points, evenly spaced along each lane [m].
+    heading: (NL, P) centreline heading, unwrapped along the lane [rad].
+    num_points: (NL,) valid points of each lane (>= 2).
+    spacing: (NL,) distance between consecutive points [m].
+    length: (NL,) [m].
+    successors: (NL, MAX_SUCCESSORS) int lane indices, -1 padding.
+    successor_cum_weight: (NL, MAX_SUCCESSORS) cumulative choice probability.
+    predecessors: (NL, MAX_PREDECESSORS) int, -1 padding.
+    speed_limit: (NL,) [m/s] (connectors limited by curvature).
+    kind, junction, light, stop_sign, width, movement, major, parking,
+      outermost: per-lane copies of the `CityMap` fields.
+    conflict: (NL, NL) bool connector pairs that must not be occupied together.
+    yields: (NL, NL) bool yields[a, b]: a vehicle entering a must give way to
+      vehicles approaching b.
+    priority_rank: (NL,) int, higher goes first when two requests meet.
+    siblings: (NL, MAX_SIBLINGS) int other connectors leaving the same lane.
+    sibling_clear_s: (NL, MAX_SIBLINGS) s along the sibling beyond which its
+      vehicles no longer overlap this connector [m].
+    crossing_crosswalk: (NL, MAX_CROSSINGS) int crosswalks a connector crosses.
+    crossing_s_in, crossing_s_out: (NL, MAX_CROSSINGS) s range of the crossing.
+    crossing_u: (NL, MAX_CROSSINGS) where along the pedestrian crossing edge
+      (from its start node) the lane crosses [m].
+    crosswalk_edge: (NC,) pedestrian edge of each crosswalk.
+  """
+
+  centre: np.ndarray
+  heading: np.ndarray
+  num_points: np.ndarray
+  spacing: np.ndarray
+  length: np.ndarray
+  successors: np.ndarray
+  successor_cum_weight: np.ndarray
+  predecessors: np.ndarray
+  speed_limit: np.ndarray
+  kind: np.ndarray
+  junction: np.ndarray
+  light: np.ndarray
+  stop_sign: np.ndarray
+  width: np.ndarray
+  movement: np.ndarray
+  major: np.ndarray
+  parking: np.ndarray
+  outermost: np.ndarray
+  conflict: np.ndarray
+  yields: np.ndarray
+  priority_rank: np.ndarray
+  siblings: np.ndarray
+  sibling_clear_s: np.ndarray
+  crossing_crosswalk: np.ndarray
+  crossing_s_in: np.ndarray
+  crossing_s_out: np.ndarray
+  crossing_u: np.ndarray
+  crosswalk_edge: np.ndarray
+
+  @property
+  def num_lanes(self) -> int:
+    return len(self.length)
+
+
+def _resample(centre: np.ndarray) -> tuple[np.ndarray, float]:
+  """(n, 2) polyline -> (m, 2) evenly spaced points and their spacing."""
+  seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+  arc = np.concatenate([[0.0], np.cumsum(seg)])
+  num = max(2, int(np.ceil(arc[-1] / _SPACING_M)) + 1)
+  targets = np.linspace(0.0, arc[-1], num)
+  points = np.stack([np.interp(targets, arc, centre[:, i]) for i in range(2)], -1)
+  return points, arc[-1] / (num - 1)
+
+
+def _headings(points: np.ndarray) -> np.ndarray:
+  tangent = np.gradient(points, axis=0)
+  return np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+
+
+def _min_distance(a: np.ndarray, b: np.ndarray) -> float:
+  return float(np.linalg.norm(a[:, None] - b[None], axis=-1).min())
+
+
+def _inside_convex(points: np.ndarray, polygon: np.ndarray,
+                   margin: float) -> np.ndarray:
+  """(n,) bool points within `margin` of the inside of a convex polygon (k, 2)."""
+  edges = np.roll(polygon, -1, axis=0) - polygon
+  normals = np.stack([edges[:, 1], -edges[:, 0]], -1)
+  normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+  # Orient normals outward (the polygon may be clockwise or counter-clockwise).
+  centre = polygon.mean(axis=0)
+  outward = np.sign(np.einsum("kd,kd->k", normals, polygon - centre))
+  normals *= outward[:, None]
+  signed = np.einsum("nkd,kd->nk", points[:, None] - polygon[None], normals)
+  return (signed <= margin).all(axis=1)
+
+
+def build_network(city: cm.CityMap) -> LaneNetwork:
+  """Compiles `city` into a `LaneNetwork` (one-off, a few seconds)."""
+  lanes = city.road_map.lanes
+  index = {lane.id: i for i, lane in enumerate(lanes)}
+  num = len(lanes)
+  resampled = [_resample(0.5 * (lane.left + lane.right)) for lane in lanes]
+  points = max(len(p) for p, _ in resampled)
+  centre = np.zeros((num, points, 2))
+  heading = np.zeros((num, points))
+  num_points = np.zeros(num, np.int32)
+  spacing = np.zeros(num)
+  for i, (p, step) in enumerate(resampled):
+    centre[i, :len(p)], centre[i, len(p):] = p, p[-1]
+    h = _headings(p)
+    heading[i, :len(p)], heading[i, len(p):] = h, h[-1]
+    num_points[i], spacing[i] = len(p), step
+  length = spacing * (num_points - 1)
+
+  successors = np.full((num, MAX_SUCCESSORS), -1, np.int32)
+  weights = np.zeros((num, MAX_SUCCESSORS))
+  predecessors = np.full((num, MAX_PREDECESSORS), -1, np.int32)
+  pred_count = np.zeros(num, int)
+  for i, lane in enumerate(lanes):
+    for k, succ in enumerate(lane.successors):
+      j = index[succ]
+      successors[i, k] = j
+      movement = int(city.lane_movement[j])
+      weights[i, k] = cm.MOVEMENT_WEIGHT.get(movement, 1.0)
+      predecessors[j, pred_count[j]] = i
+      pred_count[j] += 1
+  cum_weight = np.cumsum(weights, axis=1) / np.maximum(
+      weights.sum(axis=1, keepdims=True), 1e-9)
+  cum_weight[successors < 0] = 2.0  # never chosen
+
+  speed_limit = city.lane_speed_limit.copy()
+  connectors = np.flatnonzero(city.lane_kind == cm.CONNECTOR)
+  for i in connectors:
+    curvature = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
+    speed_limit[i] = min(speed_limit[i], max(
+        MIN_TURN_SPEED, np.sqrt(LATERAL_ACCELERATION / max(curvature, 1e-6))))
+
+  conflict, yields, rank = _junction_rules(city, connectors, centre, num_points,
+                                           predecessors)
+  siblings, clear_s = _siblings(connectors, centre, num_points, spacing,
+                                predecessors)
+  crossings = _crossings(city, connectors, centre, num_points, spacing)
+  crosswalk_edge = np.full(len(city.road_map.crosswalks), -1, np.int32)
+  for e, c in enumerate(city.ped_edge_crosswalk):
+    if c >= 0:
+      crosswalk_edge[c] = e
+  return LaneNetwork(
+      centre=centre, heading=heading, num_points=num_points, spacing=spacing,
+      length=length, successors=successors, successor_cum_weight=cum_weight,
+      predecessors=predecessors, speed_limit=speed_limit,
+      kind=city.lane_kind, junction=city.lane_junction, light=city.lane_light,
+      stop_sign=city.lane_stop_sign, width=city.lane_width,
+      movement=city.lane_movement, major=city.lane_major,
+      parking=city.lane_parking, outermost=city.lane_outermost,
+      conflict=conflict, yields=yields, priority_rank=rank,
+      siblings=siblings, sibling_clear_s=clear_s,
+      crossing_crosswalk=crossings[0], crossing_s_in=crossings[1],
+      crossing_s_out=crossings[2], crossing_u=crossings[3],
+      crosswalk_edge=crosswalk_edge)
+
+
+def _junction_rules(city, connectors, centre, num_points, predecessors):
+  """Conflict and give-way matrices between the connectors of each junction.
+
+  Rank: major approach over minor, and within that through/right over left; a
+  connector yields to conflicting ones of higher rank, except that at a signalised
+  junction only the same axis (both green together) is considered.
+  """
+  num = len(num_points)
+  conflict = np.zeros((num, num), bool)
+  yields = np.zeros((num, num), bool)
+  rank = np.zeros(num, np.int32)
+  rank[connectors] = (2 * city.lane_major[connectors]
+                      + (city.lane_movement[connectors] != cm.LEFT))
+  by_junction = {}
+  for i in connectors:
+    by_junction.setdefault(int(city.lane_junction[i]), []).append(i)
+  for junction, members in by_junction.items():
+    signalised = bool(city.junction_signalised[junction])
+    for a_pos, a in enumerate(members):
+      for b in members[a_pos + 1:]:
+        if city.lane_arm[a] == city.lane_arm[b]:
+          continue  # same approach: paths diverge or run side by side
+        succ_a = city.road_map.lanes[a].successors
+        succ_b = city.road_map.lanes[b].successors
+        close = _min_distance(centre[a, :num_points[a]],
+                              centre[b, :num_points[b]]) < CONFLICT_DISTANCE_M
+        if not (close or succ_a == succ_b):
+          continue
+        conflict[a, b] = conflict[b, a] = True
+        if signalised and city.lane_axis[a] != city.lane_axis[b]:
+          continue
+        if rank[a] < rank[b]:
+          yields[a, b] = True
+        elif rank[b] < rank[a]:
+          yields[b, a] = True
+  return conflict, yields, rank
+
+
+def _siblings(connectors, centre, num_points, spacing, predecessors):
+  num = len(num_points)
+  siblings = np.full((num, MAX_SIBLINGS), -1, np.int32)
+  clear_s = np.zeros((num, MAX_SIBLINGS))
+  by_source = {}
+  for i in connectors:
+    by_source.setdefault(int(predecessors[i, 0]), []).append(i)
+  for members in by_source.values():
+    for a in members:
+      others = [b for b in members if b != a][:MAX_SIBLINGS]
+      for k, b in enumerate(others):
+        pa, pb = centre[a, :num_points[a]], centre[b, :num_points[b]]
+        distance = np.linalg.norm(pb[:, None] - pa[None], axis=-1).min(axis=1)
+        apart = np.flatnonzero(distance > CONFLICT_DISTANCE_M)
+        first = apart[0] if len(apart) else num_points[b] - 1
+        siblings[a, k] = b
+        clear_s[a, k] = first * spacing[b]
+  return siblings, clear_s
+
+
+def _crossings(city, connectors, centre, num_points, spacing):
+  num = len(num_points)
+  cw = np.full((num, MAX_CROSSINGS), -1, np.int32)
+  s_in = np.zeros((num, MAX_CROSSINGS))
+  s_out = np.zeros((num, MAX_CROSSINGS))
+  u = np.zeros((num, MAX_CROSSINGS))
+  crosswalk_edge = {int(c): e for e, c in enumerate(city.ped_edge_crosswalk)
+                    if c >= 0}
+  by_junction = {}
+  for c, junction in enumerate(city.crosswalk_junction):
+    by_junction.setdefault(int(junction), []).append(c)
+  for i in connectors:
+    pts = centre[i, :num_points[i]]
+    slot = 0
+    for c in by_junction.get(int(city.lane_junction[i]), []):
+      inside = np.flatnonzero(_inside_convex(
+          pts, city.road_map.crosswalks[c].polygon, margin=0.3))
+      if len(inside) == 0 or slot >= MAX_CROSSINGS:
+        continue
+      edge = city.ped_edge_points[crosswalk_edge[c]]
+      direction = (edge[2] - edge[0]) / np.linalg.norm(edge[2] - edge[0])
+      middle = pts[inside].mean(axis=0)
+      cw[i, slot] = c
+      s_in[i, slot] = inside[0] * spacing[i]
+      s_out[i, slot] = inside[-1] * spacing[i]
+      u[i, slot] = float((middle - edge[0]) @ direction)
+      slot += 1
+  return cw, s_in, s_out, u
+
+
+def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
+              lateral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """World pose of points in lane coordinates.
+
+  Args:
+    network: the lanes.
+    lane, s, lateral: (...) lane index, arc length [m] and offset to the left of
+      the centreline [m].
+
+  Returns:
+    xy (..., 2) [m] and heading (...) [rad].
+  """
+  lane = np.maximum(lane, 0)
+  position = s / network.spacing[lane]
+  i0 = np.clip(np.floor(position).astype(np.int64), 0,
+               network.num_points[lane] - 2)
+  frac = np.clip(position - i0, 0.0, 1.0)
+  p0 = network.centre[lane, i0]
+  p1 = network.centre[lane, i0 + 1]
+  heading = ((1.0 - frac) * network.heading[lane, i0]
+             + frac * network.heading[lane, i0 + 1])
+  xy = p0 + (p1 - p0) * frac[..., None]
+  normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+  return xy + normal * lateral[..., None], heading

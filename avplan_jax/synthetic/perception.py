@@ -1,0 +1,189 @@
+"""AV-grade perception of the simulated world, as L5 zarr records.
+
+What an AV stack's tracker would report, per frame: every object within
+`RANGE_M` of the ego all around it (moving vehicles, cyclists, pedestrians, parked
+cars, street clutter), with a track id unique within the scene (an object keeps
+its id while it is in view and when it comes back; ids count from 1 in order of
+first appearance), centroid, extent, yaw,
+velocity and a belief over the 17 L5 labels. Small tracking noise is added: a few
+centimetres on the centroid, ~1% on the extent, ~0.6 degrees on yaw, 5 cm/s on
+velocity.
+
+Label beliefs are drawn per track: most tracks are one-hot on their class; some
+split their belief with a class a tracker confuses it with; a few are unsure
+(most of the belief on UNKNOWN), and clutter is UNKNOWN/DONTCARE. The usual
+"P(CAR..ANIMAL) > 0.5" filter removes the unsure tracks and the clutter.
+
+Traffic lights: for every light within range, one row per face (red, yellow,
+green) with the lit face ACTIVE and the others INACTIVE.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from avplan_jax.data import l5_format
+from avplan_jax.data import structs
+from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import counter_random
+from avplan_jax.synthetic import simulator
+
+RANGE_M = 150.0
+HOST = "synthetic"
+BASE_TIME_NS = 1_600_000_000 * 1_000_000_000  # 2020-09-13, an arbitrary epoch
+SCENE_SPACING_NS = 60 * 1_000_000_000  # scenes start a minute apart
+UNSURE_FRACTION = 0.04  # tracks whose belief is mostly UNKNOWN
+SPLIT_FRACTION = 0.12  # tracks that split their belief with a confused class
+_STREAM_LABEL = 51
+_NUM_LABELS = len(structs.L5_LABELS)
+_UNKNOWN = structs.L5_LABEL_INDEX["UNKNOWN"]
+_DONTCARE = structs.L5_LABEL_INDEX["DONTCARE"]
+STATIC_KINDS = (agent_types.PARKED_CAR, agent_types.CLUTTER)
+
+
+@dataclasses.dataclass
+class Records:
+  """L5 records of consecutive scenes; intervals start at 0 for the first row.
+
+  Attributes: scenes, frames, agents, faces: 1-D arrays of the `l5_format`
+  dtypes SCENE_DTYPE, FRAME_DTYPE, AGENT_DTYPE and TL_FACE_DTYPE.
+  """
+
+  scenes: np.ndarray
+  frames: np.ndarray
+  agents: np.ndarray
+  faces: np.ndarray
+
+
+def label_beliefs(scene_key: np.ndarray, object_key: np.ndarray,
+                  kind: np.ndarray) -> np.ndarray:
+  """(S, O, 17) float32 label probabilities of objects (S, O) of kinds (S, O)."""
+  u = counter_random.uniform(scene_key[:, None], object_key, _STREAM_LABEL, 0)
+  share = counter_random.uniform(scene_key[:, None], object_key, _STREAM_LABEL,
+                                 1)
+  label = agent_types.LABEL[kind]
+  confused = agent_types.CONFUSED_LABEL[kind]
+  clutter = kind == agent_types.CLUTTER
+  unsure = ~clutter & (u < UNSURE_FRACTION)
+  split = ~clutter & ~unsure & (u < UNSURE_FRACTION + SPLIT_FRACTION)
+  main = np.where(unsure, 0.1 + 0.35 * share,
+                  np.where(split, 0.55 + 0.4 * share, 1.0))
+  main = np.where(clutter, 0.6 + 0.4 * share, main)
+  second = np.where(unsure, _UNKNOWN, np.where(clutter, _DONTCARE, confused))
+  beliefs = np.zeros(kind.shape + (_NUM_LABELS,), np.float32)
+  np.put_along_axis(beliefs, label[..., None], main[..., None].astype(np.float32),
+                    axis=-1)
+  rest = (1.0 - main).astype(np.float32)
+  current = np.take_along_axis(beliefs, second[..., None], axis=-1)
+  np.put_along_axis(beliefs, second[..., None], current + rest[..., None],
+                    axis=-1)
+  return beliefs
+
+
+def _rotation(yaw: np.ndarray) -> np.ndarray:
+  """(F,) yaw -> (F, 3, 3) rotation about z."""
+  c, s = np.cos(yaw), np.sin(yaw)
+  rotation = np.zeros(yaw.shape + (3, 3))
+  rotation[..., 0, 0], rotation[..., 0, 1] = c, -s
+  rotation[..., 1, 0], rotation[..., 1, 1] = s, c
+  rotation[..., 2, 2] = 1.0
+  return rotation
+
+
+def _track_ids(obj: np.ndarray) -> np.ndarray:
+  """Track ids 1, 2, ... in order of first appearance of objects (n,).
+
+  Object indices depend on the padding of the batch a scene was simulated in;
+  ids by first appearance do not.
+  """
+  _, first, inverse = np.unique(obj, return_index=True, return_inverse=True)
+  rank = np.empty(len(first), np.int64)
+  rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+  return (rank[inverse] + 1).astype(np.uint64)
+
+
+def _scene_agents(log, s, rng, beliefs):
+  """Agent rows of scene s and the number of rows of each frame."""
+  ego = log.ego_xy[s]  # (F, 2)
+  distance = np.linalg.norm(log.object_xy[s] - ego[:, None], axis=-1)
+  seen = log.object_present[s] & (distance < RANGE_M)  # (F, O)
+  frame, obj = np.nonzero(seen)  # frame-major, track order within a frame
+  n = len(frame)
+  rows = np.zeros(n, l5_format.AGENT_DTYPE)
+  noise = rng.standard_normal((n, 8)).astype(np.float32)
+  rows["centroid"] = log.object_xy[s, frame, obj] + 0.03 * noise[:, :2]
+  rows["extent"] = log.object_extent[s, obj] * (1.0 + 0.01 * noise[:, 2:5])
+  yaw = log.object_yaw[s, frame, obj] + 0.01 * noise[:, 5]
+  rows["yaw"] = (yaw + np.pi) % (2.0 * np.pi) - np.pi
+  static = np.isin(log.object_kind[s, obj], STATIC_KINDS)
+  velocity = log.object_velocity[s, frame, obj] + 0.05 * noise[:, 6:8]
+  rows["velocity"] = np.where(static[:, None], 0.0, velocity)
+  rows["track_id"] = _track_ids(obj)
+  rows["label_probabilities"] = beliefs[s, obj]
+  return rows, seen.sum(axis=1)
+
+
+def _scene_faces(city: cm.CityMap, log, s):
+  """Traffic-light face rows of scene s and the number of rows of each frame."""
+  distance = np.linalg.norm(city.light_position[None] - log.ego_xy[s][:, None],
+                            axis=-1)
+  seen = distance < RANGE_M  # (F, NT)
+  frame, light = np.nonzero(seen)
+  colour = log.light_colour[s, frame, light]
+  faces = np.asarray(city.light_faces, dtype="<U16")  # (NT, 3)
+  light_ids = np.asarray([l.id for l in city.road_map.lights], dtype="<U16")
+  rows = np.zeros((len(frame), 3), l5_format.TL_FACE_DTYPE)
+  rows["face_id"] = faces[light]
+  rows["traffic_light_id"] = light_ids[light][:, None]
+  lit = np.arange(3)[None] == colour[:, None]
+  status = np.zeros((len(frame), 3, 3), np.float32)
+  status[..., 0] = lit  # ACTIVE
+  status[..., 1] = ~lit  # INACTIVE
+  rows["traffic_light_face_status"] = status
+  return rows.reshape(-1), 3 * seen.sum(axis=1)
+
+
+def _intervals(counts: np.ndarray) -> np.ndarray:
+  """(n,) counts -> (n, 2) consecutive half-open [start, end) from 0."""
+  end = np.cumsum(counts)
+  return np.stack([end - counts, end], -1)
+
+
+def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
+             scene_keys: np.ndarray, seed: int) -> Records:
+  """L5 records of the logged scenes (numbered `scene_indices` in the dataset)."""
+  num_scenes, num_frames = log.ego_yaw.shape
+  beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
+  agents, faces, agent_counts, face_counts = [], [], [], []
+  for s, scene_index in enumerate(scene_indices):
+    rng = np.random.default_rng([seed & 0xFFFFFFFF, int(scene_index), 0x706572])
+    rows, counts = _scene_agents(log, s, rng, beliefs)
+    agents.append(rows)
+    agent_counts.append(counts)
+    rows, counts = _scene_faces(city, log, s)
+    faces.append(rows)
+    face_counts.append(counts)
+
+  frames = np.zeros(num_scenes * num_frames, l5_format.FRAME_DTYPE)
+  start = (BASE_TIME_NS + np.asarray(scene_indices, np.int64)
+           * SCENE_SPACING_NS)
+  step = np.arange(num_frames, dtype=np.int64) * l5_format.TIMESTAMP_STEP_NS
+  frames["timestamp"] = (start[:, None] + step[None]).ravel()
+  frames["agent_index_interval"] = _intervals(np.concatenate(agent_counts))
+  frames["traffic_light_faces_index_interval"] = _intervals(
+      np.concatenate(face_counts))
+  translation = np.zeros((num_scenes, num_frames, 3))
+  translation[..., :2] = log.ego_xy
+  frames["ego_translation"] = translation.reshape(-1, 3)
+  frames["ego_rotation"] = _rotation(log.ego_yaw.reshape(-1))
+
+  scenes = np.zeros(num_scenes, l5_format.SCENE_DTYPE)
+  scenes["frame_index_interval"] = _intervals(np.full(num_scenes, num_frames))
+  scenes["host"] = HOST
+  scenes["start_time"] = start
+  scenes["end_time"] = start + num_frames * l5_format.TIMESTAMP_STEP_NS
+  return Records(scenes=scenes, frames=frames, agents=np.concatenate(agents),
+                 faces=np.concatenate(faces))

@@ -1,0 +1,236 @@
+"""What a scene starts with: where the ego drives, and who is around.
+
+A scene is simulated only in a region around the ego's planned route (every street
+lane within `REGION_M` of it, and the connectors between such lanes). Vehicles
+arrive at the region's entry lanes and leave it at its exits; both happen at least
+`REGION_M` - 35 m (one junction) from the route, beyond the perception range, so
+nobody pops in or out in view.
+
+Each scene draws its own busyness: the mean free gap between vehicles, the arrival
+rate, how full the kerbside parking is, how many pedestrians walk and how much
+street clutter (bins, poles, boxes: the UNKNOWN objects) stands on the sidewalks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import counter_random
+from avplan_jax.synthetic import expert
+from avplan_jax.synthetic import network as net_lib
+from avplan_jax.synthetic import pedestrians as peds_lib
+
+REGION_M = 190.0
+ROUTE_REACH_M = 520.0  # the most an ego can drive in warm-up plus one scene
+START_MARGIN_M = 170.0  # ego starts this far inside the map's bounding box
+
+
+@dataclasses.dataclass
+class SceneSetup:
+  """The initial state of one scene (arrays over that scene's own agents).
+
+  Attributes:
+    scene_key: random key of the scene.
+    clock_s: time on the signal clock at the start of the warm-up [s].
+    ego_route: (ROUTE_LANES,) planned lanes; ego_s, ego_v: start on route[0].
+    region: (NL,) bool simulated lanes; entry_lanes: (E,) arrival lanes.
+    arrival_rate: arrivals per entry lane per second.
+    vehicle_lane, vehicle_s, vehicle_v, vehicle_kind: (n,) initial traffic.
+    parked_xy (k, 2), parked_yaw (k,), parked_size (k, 3): kerbside cars.
+    clutter_xy (c, 2), clutter_yaw (c,), clutter_size (c, 3): street clutter.
+    ped_edge, ped_u, ped_direction, ped_speed, ped_lateral: (m,) pedestrians;
+      ped_size (m, 3).
+  """
+
+  scene_key: int
+  clock_s: float
+  ego_route: np.ndarray
+  ego_s: float
+  ego_v: float
+  region: np.ndarray
+  entry_lanes: np.ndarray
+  arrival_rate: float
+  vehicle_lane: np.ndarray
+  vehicle_s: np.ndarray
+  vehicle_v: np.ndarray
+  vehicle_kind: np.ndarray
+  parked_xy: np.ndarray
+  parked_yaw: np.ndarray
+  parked_size: np.ndarray
+  clutter_xy: np.ndarray
+  clutter_yaw: np.ndarray
+  clutter_size: np.ndarray
+  ped_edge: np.ndarray
+  ped_u: np.ndarray
+  ped_direction: np.ndarray
+  ped_speed: np.ndarray
+  ped_lateral: np.ndarray
+  ped_size: np.ndarray
+
+
+def scene_key(seed: int, scene_index: int) -> int:
+  """The int64 random key of a scene of a dataset."""
+  return int(counter_random.hash_keys(seed, scene_index).astype(np.int64))
+
+
+def start_lanes(city: cm.CityMap, network: net_lib.LaneNetwork) -> np.ndarray:
+  """Street lanes far enough inside the map for a whole scene's region."""
+  low, high = city.junction_position.min(axis=0), city.junction_position.max(0)
+  margin = np.minimum(START_MARGIN_M, 0.3 * (high - low))  # small test maps
+  low, high = low + margin, high - margin
+  middle = network.centre[np.arange(network.num_lanes), network.num_points // 2]
+  inside = ((middle > low) & (middle < high)).all(axis=1)
+  return np.flatnonzero(inside & (network.kind == cm.SEGMENT))
+
+
+def _route_points(network, route, start_s, reach) -> np.ndarray:
+  """(M, 2) points every ~5 m along the route from start_s for `reach` metres."""
+  points, travelled = [], -start_s
+  for lane in route:
+    n = network.num_points[lane]
+    pts = network.centre[lane, :n:5]
+    arc = travelled + np.arange(0, n, 5) * network.spacing[lane]
+    points.append(pts[(arc >= -5.0) & (arc <= reach)])
+    travelled += network.length[lane]
+    if travelled > reach:
+      break
+  return np.concatenate(points)
+
+
+def _segment_distance(points, a, b) -> np.ndarray:
+  """(L,) distance from each segment a-b (L, 2) to the nearest of points (M, 2)."""
+  ab = b - a
+  t = np.einsum("mld,ld->ml", points[:, None] - a[None], ab) / np.maximum(
+      np.einsum("ld,ld->l", ab, ab), 1e-9)
+  closest = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
+  return np.linalg.norm(points[:, None] - closest, axis=-1).min(axis=0)
+
+
+def region_of(network: net_lib.LaneNetwork, route_points: np.ndarray):
+  """(NL,) bool simulated lanes and (E,) entry lanes around route points (M, 2)."""
+  segment = network.kind == cm.SEGMENT
+  lanes = np.arange(network.num_lanes)
+  start = network.centre[lanes, 0]
+  end = network.centre[lanes, network.num_points - 1]
+  region = segment & (_segment_distance(route_points, start, end) < REGION_M)
+  connector = ~segment
+  pred = network.predecessors[:, 0]
+  succ = network.successors[:, 0]
+  region |= connector & region[np.maximum(pred, 0)] & region[np.maximum(succ, 0)]
+  preds = network.predecessors
+  outside_pred = ((preds >= 0) & ~region[np.maximum(preds, 0)]).any(axis=1)
+  entries = np.flatnonzero(region & segment & outside_pred)
+  return region, entries
+
+
+def _traffic(rng, network, region, ego_lane, ego_s, mean_gap):
+  lanes = np.flatnonzero(region & (network.kind == cm.SEGMENT))
+  length = network.length[lanes]
+  k = int(np.ceil(length.max() / 6.0)) + 1
+  mix = np.cumsum(agent_types.VEHICLE_MIX)
+  kinds = np.array(agent_types.VEHICLE_KINDS)[
+      np.minimum((rng.random((len(lanes), k))[..., None] >= mix).sum(-1),
+                 len(mix) - 1)]
+  kinds = np.where((kinds == agent_types.CYCLIST)
+                   & ~network.outermost[lanes][:, None], agent_types.CAR, kinds)
+  longest = agent_types.SIZE_HIGH[kinds, 0]
+  gaps = 2.5 + rng.exponential(mean_gap, (len(lanes), k))
+  # Front bumpers measured back from the stop line.
+  first = rng.uniform(1.0, 1.0 + mean_gap, len(lanes))
+  front = first[:, None] + np.concatenate(
+      [np.zeros((len(lanes), 1)), np.cumsum((longest + gaps)[:, :-1], axis=1)],
+      axis=1)
+  centre_s = length[:, None] - front - 0.5 * longest
+  valid = centre_s - 0.5 * longest > 2.0
+  lane = np.broadcast_to(lanes[:, None], centre_s.shape)
+  near_ego = (lane == ego_lane) & (np.abs(centre_s - ego_s) < 22.0)
+  valid &= ~near_ego
+  speed = network.speed_limit[lane] * rng.uniform(0.2, 0.8, centre_s.shape)
+  return lane[valid], centre_s[valid], speed[valid], kinds[valid].astype(np.int8)
+
+
+def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
+              margin):
+  """Static objects along kerb lanes: xy (k, 2), yaw (k,), size (k, 3)."""
+  lanes = np.flatnonzero(region & network.outermost)
+  if len(lanes) == 0:
+    return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3))
+  length = network.length[lanes]
+  k = int(np.ceil(length.max() / 4.0)) + 1
+  spacing = spacing_fn((len(lanes), k))
+  along = margin + np.concatenate(
+      [np.zeros((len(lanes), 1)), np.cumsum(spacing[:, :-1], axis=1)], axis=1)
+  keep = (along < length[:, None] - margin) & (rng.random(along.shape) < fill)
+  lane = np.broadcast_to(lanes[:, None], along.shape)[keep]
+  s = along[keep]
+  lateral = lateral_fn(lane)
+  xy, yaw = net_lib.lane_pose(network, lane, s, lateral)
+  size = agent_types.draw_sizes(rng, np.full(len(s), kind))
+  yaw = yaw + rng.normal(0.0, 0.03, len(s))
+  return xy, yaw, size
+
+
+def _pedestrians(rng, ped_network, route_points, spacing):
+  edges = np.flatnonzero(ped_network.crosswalk < 0)
+  middle = ped_network.points[edges, 1]
+  distance = np.linalg.norm(middle[:, None] - route_points[None], axis=-1).min(1)
+  edges = edges[distance < REGION_M]
+  count = rng.poisson(ped_network.length[edges] / spacing)
+  edge = np.repeat(edges, count)
+  m = len(edge)
+  u = rng.random(m) * ped_network.length[edge]
+  direction = np.where(rng.random(m) < 0.5, 1.0, -1.0)
+  speed = np.where(rng.random(m) < 0.12, 0.0, rng.uniform(1.0, 1.6, m))
+  lateral = rng.uniform(-1.0, 1.0, m)
+  size = agent_types.draw_sizes(rng, np.full(m, agent_types.PEDESTRIAN))
+  return edge, u, direction, speed, lateral, size
+
+
+def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
+               ped_network: peds_lib.PedestrianNetwork, starts: np.ndarray,
+               seed: int, scene_index: int) -> SceneSetup:
+  """The initial state of scene `scene_index` of the dataset with `seed`."""
+  key = scene_key(seed, scene_index)
+  rng = np.random.default_rng([seed & 0xFFFFFFFF, scene_index, 0x706F70])
+  start_lane = int(starts[rng.integers(len(starts))])
+  route = expert.plan_route(network, key, start_lane)
+  ego_s = float(rng.uniform(0.1, 0.6) * network.length[start_lane])
+  ego_v = float(rng.uniform(0.3, 0.9) * network.speed_limit[start_lane])
+  points = _route_points(network, route, ego_s, ROUTE_REACH_M)
+  region, entries = region_of(network, points)
+  region[route] = True  # the ego never leaves its region
+
+  mean_gap = rng.uniform(45.0, 130.0)
+  vehicles = _traffic(rng, network, region, start_lane, ego_s, mean_gap)
+  kerb_width = lambda lane, parking: np.where(
+      parking, cm.PARKING_STRIP_M, cm.SHOULDER_M)
+  parked = _kerbside(
+      rng, network, region & network.parking, rng.uniform(0.1, 0.45),
+      agent_types.PARKED_CAR,
+      lambda shape: rng.uniform(5.9, 7.5, shape),
+      lambda lane: -(0.5 * network.width[lane] + 0.5 * cm.PARKING_STRIP_M
+                     + rng.normal(0.0, 0.08, len(lane))),
+      margin=10.0)
+  clutter = _kerbside(
+      rng, network, region, rng.uniform(0.04, 0.12), agent_types.CLUTTER,
+      lambda shape: rng.uniform(6.0, 20.0, shape),
+      lambda lane: -(0.5 * network.width[lane]
+                     + kerb_width(lane, network.parking[lane])
+                     + rng.uniform(0.3, 0.7, len(lane))),
+      margin=3.0)
+  pedestrians = _pedestrians(rng, ped_network, points, rng.uniform(45.0, 120.0))
+  return SceneSetup(
+      scene_key=key, clock_s=float(rng.uniform(0.0, 3600.0)), ego_route=route,
+      ego_s=ego_s, ego_v=ego_v, region=region, entry_lanes=entries,
+      arrival_rate=float(rng.uniform(0.02, 0.06)),
+      vehicle_lane=vehicles[0], vehicle_s=vehicles[1], vehicle_v=vehicles[2],
+      vehicle_kind=vehicles[3],
+      parked_xy=parked[0], parked_yaw=parked[1], parked_size=parked[2],
+      clutter_xy=clutter[0], clutter_yaw=clutter[1], clutter_size=clutter[2],
+      ped_edge=pedestrians[0], ped_u=pedestrians[1],
+      ped_direction=pedestrians[2], ped_speed=pedestrians[3],
+      ped_lateral=pedestrians[4], ped_size=pedestrians[5])

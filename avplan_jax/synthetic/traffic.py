@@ -1,0 +1,658 @@
+"""Vehicle traffic: lane following, junction rights of way, lights, crosswalks.
+
+Every vehicle (cars, vans, trucks, buses, cyclists and the ego) lives in lane
+coordinates: a short route of upcoming lanes (`route[:, 0]` is the current one),
+the arc length `s` of its centre along the current lane, and a lateral offset. The
+longitudinal model is the Intelligent Driver Model (IDM) against the most
+restrictive of: the vehicle ahead along the route (including the first vehicles on
+the next lanes and on sibling connectors that still overlap), a stop line it may
+not pass, and a crosswalk with a pedestrian who has not yet crossed its lane.
+
+Junctions are collision-free by construction: a vehicle may pass the stop line at
+the end of its lane only with a *grant* for the connector it takes, and a grant is
+given only when (a) its light allows it (green, or yellow too late to stop), (b)
+it has halted at a stop sign if it has one, (c) no conflicting connector is
+occupied or granted, (d) no vehicle of higher priority approaches a connector it
+must yield to within its accepted gap, (e) the exit lane has room, and (f) no
+conflicting request precedes it (higher rank, or equal rank and asked earlier),
+whether that request can be granted yet or not. An ungranted
+vehicle is held at its stop line. Red revokes a grant not yet used.
+
+Arrays are flat over a batch: N = S * A slots, slot a of scene s at s * A + a, and
+slot 0 of each scene is the ego.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import counter_random
+from avplan_jax.synthetic import network as net_lib
+
+DT = 0.1  # [s]
+ROUTE = 4  # lanes known ahead, the current one included
+LOOKAHEAD_M = 150.0
+_KEY_SPAN = 1024.0  # > any lane length: (scene, lane, s) -> one sortable float
+MAX_DECELERATION = 8.0  # physical braking limit [m/s^2]
+YELLOW_DECELERATION = 3.0  # stop on yellow if it needs less than this [m/s^2]
+STOP_SIGN_SPEED = 0.3  # [m/s] counts as halted
+STOP_MARGIN_M = 1.0  # front bumper stops this far before a stop line / crosswalk
+
+# Why a vehicle's acceleration is what it is (the binding constraint).
+FREE, LEADER, LIGHT, JUNCTION, STOP_SIGN, PEDESTRIAN = range(6)
+REASONS = ("free", "leader", "light", "junction", "stop_sign", "pedestrian")
+
+_STREAM_CHOICE = 11
+_STREAM_PARAMS = 12
+
+
+@dataclasses.dataclass
+class Vehicles:
+  """Flat (N,) vehicle slots of a batch of scenes (see the module docstring).
+
+  Attributes:
+    active: (N,) bool the slot holds a vehicle now.
+    kind: (N,) int8 `agent_types` kind.
+    route: (N, ROUTE) int32 current and upcoming lanes.
+    s: (N,) centre arc length along route[:, 0] [m].
+    v: (N,) speed [m/s]; accel: (N,) last applied acceleration [m/s^2].
+    length, width, height: (N,) [m].
+    lateral: (N,) preferred offset left of the lane centre [m].
+    speed_factor: (N,) desired speed / speed limit.
+    speed_cap: (N,) desired speed whatever the limit (cyclists), inf if none.
+    headway: (N,) IDM time headway [s]; min_gap: (N,) IDM jam gap [m].
+    max_accel, comfort_decel: (N,) IDM a and b [m/s^2].
+    gap_acceptance: (N,) gap to higher-priority traffic accepted [s].
+    response_time: (N,) lag of the applied acceleration [s] (0: none).
+    prev_lane: (N,) int32 lane left last (its connector may still hold the tail).
+    granted: (N,) int32 connector the vehicle may enter, -1 if none.
+    halted: (N,) bool has stopped at its stop sign.
+    wait_since: (N,) int32 step its current junction request began.
+    choices: (N,) int32 route choices made (keys the random choice).
+    reason: (N,) int8 binding constraint of the last step.
+  """
+
+  active: np.ndarray
+  kind: np.ndarray
+  route: np.ndarray
+  s: np.ndarray
+  v: np.ndarray
+  accel: np.ndarray
+  length: np.ndarray
+  width: np.ndarray
+  height: np.ndarray
+  lateral: np.ndarray
+  speed_factor: np.ndarray
+  speed_cap: np.ndarray
+  headway: np.ndarray
+  min_gap: np.ndarray
+  max_accel: np.ndarray
+  comfort_decel: np.ndarray
+  gap_acceptance: np.ndarray
+  response_time: np.ndarray
+  prev_lane: np.ndarray
+  granted: np.ndarray
+  halted: np.ndarray
+  wait_since: np.ndarray
+  choices: np.ndarray
+  reason: np.ndarray
+
+
+def empty_vehicles(num: int) -> Vehicles:
+  """N inactive slots."""
+  f = lambda: np.zeros(num)
+  one = lambda: np.ones(num)  # harmless habits for empty slots (no 0 / 0)
+  return Vehicles(
+      active=np.zeros(num, bool), kind=np.zeros(num, np.int8),
+      route=np.zeros((num, ROUTE), np.int32), s=f(), v=f(), accel=f(),
+      length=f(), width=f(), height=f(), lateral=f(), speed_factor=f(),
+      speed_cap=np.full(num, np.inf), headway=one(), min_gap=one(),
+      max_accel=one(), comfort_decel=one(), gap_acceptance=one(),
+      response_time=f(),
+      prev_lane=np.full(num, -1, np.int32), granted=np.full(num, -1, np.int32),
+      halted=np.zeros(num, bool), wait_since=np.full(num, -1, np.int32),
+      choices=np.zeros(num, np.int32), reason=np.zeros(num, np.int8))
+
+
+@dataclasses.dataclass
+class TrafficContext:
+  """What stays fixed while a batch of S scenes with A slots each is simulated.
+
+  Attributes:
+    network: the lanes.
+    slots: A, vehicle slots per scene.
+    scene_key: (S,) int64 random key of each scene.
+    region: (S, NL) bool lanes simulated in each scene (leaving them despawns).
+    entry_scene, entry_lane: (E,) int32 where vehicles arrive from outside.
+    arrival_rate: (S,) arrivals per entry lane per second.
+    capacity: (S,) slots a scene may use (its own, whatever the batch's A).
+    ego_route: (S, R) int32 the ego's planned lanes; ego_route_next: (S,)
+      index of the next one to append to its route.
+  """
+
+  network: net_lib.LaneNetwork
+  slots: int
+  scene_key: np.ndarray
+  region: np.ndarray
+  entry_scene: np.ndarray
+  entry_lane: np.ndarray
+  arrival_rate: np.ndarray
+  capacity: np.ndarray
+  ego_route: np.ndarray
+  ego_route_next: np.ndarray
+
+  @property
+  def num_scenes(self) -> int:
+    return len(self.scene_key)
+
+
+# ------------------------------------------------------------ vehicle creation
+
+
+def fill_slots(veh: Vehicles, context: TrafficContext, index: np.ndarray,
+               route: np.ndarray, s: np.ndarray, v: np.ndarray,
+               kind: np.ndarray) -> None:
+  """Puts new vehicles in slots `index` (n,), drawing their sizes and habits.
+
+  Everything drawn depends only on (scene, slot), never on the batch.
+  Args: route (n, ROUTE), s, v, kind (n,).
+  """
+  scene, slot = np.divmod(index, context.slots)
+  key = context.scene_key[scene]
+  u = lambda stream: counter_random.uniform(key, slot, _STREAM_PARAMS, stream)
+  low, high = agent_types.SIZE_LOW[kind], agent_types.SIZE_HIGH[kind]
+  size = low + (high - low) * np.stack([u(0), u(1), u(2)], -1)
+  cyclist = kind == agent_types.CYCLIST
+  veh.active[index] = True
+  veh.kind[index] = kind
+  veh.route[index] = route
+  veh.s[index], veh.v[index], veh.accel[index] = s, v, 0.0
+  veh.length[index], veh.width[index], veh.height[index] = size.T
+  # Cyclists keep to the right edge of their lane (clipped to it when used).
+  veh.lateral[index] = np.where(cyclist, -10.0,
+                                0.12 * counter_random.normal(key, slot, 13))
+  veh.speed_factor[index] = 0.85 + 0.3 * u(3)
+  # Cyclists ride at 4-6.5 m/s whatever the limit.
+  veh.speed_cap[index] = np.where(cyclist, 4.0 + 2.5 * u(9), np.inf)
+  veh.headway[index] = 1.0 + 0.8 * u(4)
+  veh.min_gap[index] = 1.8 + 1.2 * u(5)
+  veh.max_accel[index] = np.where(cyclist, 0.8, 1.0 + 1.0 * u(6))
+  veh.comfort_decel[index] = 1.6 + 1.2 * u(7)
+  veh.gap_acceptance[index] = 4.0 + 2.0 * u(8)
+  veh.response_time[index] = 0.0
+  veh.prev_lane[index] = -1
+  veh.granted[index] = -1
+  veh.halted[index] = False
+  veh.wait_since[index] = -1
+  veh.choices[index] = 0
+  veh.reason[index] = FREE
+
+
+def desired_speed(veh: Vehicles, limit: np.ndarray) -> np.ndarray:
+  """(N,) desired speed on lanes with speed limit (N,) [m/s]."""
+  return np.minimum(veh.speed_factor * limit, veh.speed_cap)
+
+
+def choose_successors(context: TrafficContext, index: np.ndarray,
+                      lane: np.ndarray, choices: np.ndarray) -> np.ndarray:
+  """Random successor of `lane` for vehicles `index` (n,), by movement weight."""
+  network = context.network
+  scene, slot = np.divmod(index, context.slots)
+  u = counter_random.uniform(context.scene_key[scene], slot, choices,
+                             _STREAM_CHOICE)
+  cum = network.successor_cum_weight[lane]
+  pick = (u[:, None] >= cum).sum(axis=1)
+  pick = np.minimum(pick, network.successors.shape[1] - 1)
+  return network.successors[lane, pick]
+
+
+# --------------------------------------------------------------- perception of
+
+
+class LanePositions:
+  """Active vehicles sorted by (scene, lane, s) for "first vehicle ahead" queries."""
+
+  def __init__(self, veh: Vehicles, num_lanes: int, slots: int):
+    self.num_lanes = num_lanes
+    scene = np.arange(len(veh.s)) // slots
+    key = np.where(veh.active,
+                   (scene * num_lanes + veh.route[:, 0]) * _KEY_SPAN + veh.s,
+                   np.inf)
+    self.order = np.argsort(key, kind="stable")
+    self.key = key[self.order]
+
+  def first_after(self, scene, lane, s_from) -> np.ndarray:
+    """Index of the first vehicle on `lane` with s > s_from, -1 if none. (n,)"""
+    base = (scene * self.num_lanes + np.maximum(lane, 0)) * _KEY_SPAN
+    pos = np.searchsorted(self.key, base + s_from, side="right")
+    pos_c = np.minimum(pos, len(self.key) - 1)
+    hit = (pos < len(self.key)) & (self.key[pos_c] < base + _KEY_SPAN) & (lane >= 0)
+    return np.where(hit, self.order[pos_c], -1)
+
+
+def route_offsets(veh: Vehicles, network: net_lib.LaneNetwork) -> np.ndarray:
+  """(N, ROUTE) path distance from the vehicle centre to each route lane's start."""
+  lengths = network.length[veh.route]
+  starts = np.concatenate([np.zeros((len(veh.s), 1)),
+                           np.cumsum(lengths[:, :-1], axis=1)], axis=1)
+  return starts - veh.s[:, None]
+
+
+def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePositions,
+                 offsets: np.ndarray):
+  """Nearest vehicle ahead along each route: (gap [m], its speed, its index).
+
+  Gaps are bumper to bumper along the path; inf / -1 where none within reach.
+  Vehicles on a sibling connector (same lane of origin) count until their rear
+  has cleared the stretch where the two paths overlap.
+  """
+  network = context.network
+  n = len(veh.s)
+  scene = np.arange(n) // context.slots
+  gap = np.full(n, np.inf)
+  leader = np.full(n, -1)
+  half = 0.5 * veh.length
+
+  def consider(candidate, path_offset, extra_ok=None):
+    ok = candidate >= 0
+    if extra_ok is not None:
+      ok &= extra_ok
+    c = np.maximum(candidate, 0)
+    g = path_offset + veh.s[c] - half[c] - half
+    better = ok & (g < gap)
+    gap[better] = g[better]
+    leader[better] = candidate[better]
+
+  consider(positions.first_after(scene, veh.route[:, 0], veh.s), -veh.s)
+  for k in range(1, ROUTE):
+    # Only where nothing nearer was found: the next lanes are farther.
+    todo = np.isinf(gap) & (offsets[:, k] < LOOKAHEAD_M)
+    idx = np.flatnonzero(todo & veh.active)
+    if len(idx) == 0:
+      continue
+    cand = np.full(n, -1)
+    cand[idx] = positions.first_after(scene[idx], veh.route[idx, k], -1.0)
+    consider(cand, offsets[:, k])
+  for k_route in (0, 1):
+    lane = veh.route[:, k_route]
+    near = veh.active & (network.kind[lane] == cm.CONNECTOR) & (
+        offsets[:, k_route] < 30.0)
+    idx = np.flatnonzero(near)
+    if len(idx) == 0:
+      continue
+    for k_sib in range(network.siblings.shape[1]):
+      sibling = network.siblings[lane[idx], k_sib]
+      s_from = veh.s[idx] if k_route == 0 else np.full(len(idx), -1.0)
+      cand = np.full(n, -1)
+      cand[idx] = positions.first_after(scene[idx], sibling, s_from)
+      clear = np.full(n, -np.inf)
+      clear[idx] = network.sibling_clear_s[lane[idx], k_sib]
+      c = np.maximum(cand, 0)
+      overlapping = (veh.s[c] - half[c]) < clear
+      consider(cand, offsets[:, k_route], overlapping)
+  speed = np.where(leader >= 0, veh.v[np.maximum(leader, 0)], 0.0)
+  return gap, speed, leader
+
+
+# ------------------------------------------------------------------- junctions
+
+
+def _occupancy(veh: Vehicles, context: TrafficContext) -> np.ndarray:
+  """(S, NL) bool connectors holding a vehicle, its tail, or a grant."""
+  network = context.network
+  occupied = np.zeros((context.num_scenes, network.num_lanes), bool)
+  scene = np.arange(len(veh.s)) // context.slots
+  lane = veh.route[:, 0]
+  on = veh.active & (network.kind[lane] == cm.CONNECTOR)
+  occupied[scene[on], lane[on]] = True
+  prev = np.maximum(veh.prev_lane, 0)
+  tail = (veh.active & (veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
+          & (network.kind[prev] == cm.CONNECTOR))
+  occupied[scene[tail], prev[tail]] = True
+  held = veh.active & (veh.granted >= 0)
+  occupied[scene[held], veh.granted[held]] = True
+  return occupied
+
+
+def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
+                     positions: LanePositions, leader_gap: np.ndarray,
+                     step: int):
+  """Updates grants and stop-sign halts; returns the stop-line constraint.
+
+  Args:
+    veh: the vehicles (grants, halts and request times are updated in place).
+    context: batch constants.
+    colours: (S, NT) light colours now.
+    positions: `LanePositions` of the vehicles.
+    leader_gap: (N,) gap to the vehicle ahead (only the first vehicle of a queue,
+      whose leader has passed the line, asks for a grant).
+    step: simulation step (orders simultaneous requests first-come first-served).
+
+  Returns:
+    stop_gap: (N,) front bumper to the point the vehicle must stop at, inf if
+      free to go; reason: (N,) int8 LIGHT / JUNCTION / STOP_SIGN of that stop.
+  """
+  network = context.network
+  n = len(veh.s)
+  scene = np.arange(n) // context.slots
+  lane, nxt = veh.route[:, 0], veh.route[:, 1]
+  front_to_line = network.length[lane] - veh.s - 0.5 * veh.length
+  # Vehicles whose front is past the line are in the junction (with a grant).
+  approaching = (veh.active & (network.kind[lane] == cm.SEGMENT)
+                 & (front_to_line > 0.0))
+  v = veh.v
+  light = network.light[lane]
+  colour = np.where(light >= 0, colours[scene, np.maximum(light, 0)], cm.GREEN)
+  can_stop = front_to_line > v * v / (2.0 * YELLOW_DECELERATION)
+  # A left turner waiting at the line for oncoming traffic turns on yellow, once
+  # the oncoming vehicles stop (as it would from inside the junction in reality).
+  waiting_left = ((network.movement[nxt] == cm.LEFT) & (v < 0.5)
+                  & (front_to_line < 3.0))
+  light_stops = approaching & (light >= 0) & (
+      (colour == cm.RED) | ((colour == cm.YELLOW) & can_stop & ~waiting_left))
+
+  # A grant not yet used is withdrawn when the light says stop.
+  revoke = light_stops & (veh.granted == nxt)
+  veh.granted[revoke] = -1
+
+  stop_sign = approaching & network.stop_sign[lane]
+  halt_now = stop_sign & (v < STOP_SIGN_SPEED) & (front_to_line < 3.0)
+  veh.halted |= halt_now
+  request_distance = v * v / (2.0 * veh.comfort_decel) + 1.5 * v + 6.0
+  waiting = approaching & (veh.granted != nxt)
+  first_in_queue = leader_gap > front_to_line
+  in_window = waiting & (front_to_line < request_distance) & first_in_queue
+  new_request = in_window & (veh.wait_since < 0)
+  veh.wait_since[new_request] = step
+  allowed = in_window & ~light_stops & (~stop_sign | veh.halted)
+
+  occupied = _occupancy(veh, context)
+  eta = np.full(occupied.shape, np.inf)
+  intending = approaching & ~light_stops & ~stop_sign & (front_to_line < 80.0)
+  idx = np.flatnonzero(intending)
+  np.minimum.at(eta, (scene[idx], nxt[idx]),
+                np.maximum(front_to_line[idx], 0.0) / np.maximum(v[idx], 1.0))
+
+  pending = np.flatnonzero(allowed)
+  if len(pending):
+    p_lane, p_scene = nxt[pending], scene[pending]
+    blocked = (network.conflict[p_lane] & occupied[p_scene]).any(axis=1)
+    blocked |= (network.yields[p_lane]
+                & (eta[p_scene] < veh.gap_acceptance[pending, None])).any(axis=1)
+    exit_lane = veh.route[pending, 2]
+    first = positions.first_after(p_scene, exit_lane, -1.0)
+    f = np.maximum(first, 0)
+    room = (first < 0) | (veh.s[f] - 0.5 * veh.length[f] > veh.length[pending]
+                          + 2.0)
+    room |= (first >= 0) & (veh.v[f] > 2.0)
+    # Every allowed request, blocked or not, holds its place in the order: a
+    # vehicle of higher rank, or of equal rank that asked earlier, goes first, so
+    # a stream of followers cannot starve a waiting crossing vehicle.
+    order = np.lexsort((pending, veh.wait_since[pending],
+                        -network.priority_rank[p_lane]))
+    place = np.empty(len(pending), int)
+    place[order] = np.arange(len(pending))
+    rivals = (network.conflict[p_lane][:, p_lane]
+              & (p_scene[:, None] == p_scene[None]))
+    preceded = (rivals & (place[None, :] < place[:, None])).any(axis=1)
+    winners = pending[~blocked & room & ~preceded]
+    veh.granted[winners] = nxt[winners]
+
+  ungranted = approaching & (veh.granted != nxt)
+  stop_gap = np.full(n, np.inf)
+  reason = np.full(n, JUNCTION, np.int8)
+  reason[light_stops] = LIGHT
+  reason[stop_sign & ~veh.halted] = STOP_SIGN
+  binding = ungranted & (in_window | light_stops | (stop_sign & ~veh.halted))
+  stop_gap[binding] = front_to_line[binding] - STOP_MARGIN_M
+  # Held at the line whatever the distance (the hard guarantee of the docstring).
+  hold = np.where(ungranted, front_to_line - 0.05, np.inf)
+  return stop_gap, reason, hold
+
+
+# ---------------------------------------------------------------- crosswalks
+
+
+def crossing_table(veh: Vehicles, network: net_lib.LaneNetwork,
+                   offsets: np.ndarray):
+  """Crosswalk crossings on the current and next lane of each vehicle.
+
+  Returns (N, 2 * MAX_CROSSINGS) arrays: crosswalk (-1 none), path distance from
+  the vehicle centre to where the crossing begins and ends [m], and the crossing
+  point along the pedestrian edge [m].
+  """
+  lanes = veh.route[:, :2]
+  cw = network.crossing_crosswalk[lanes].reshape(len(veh.s), -1)
+  start = (offsets[:, :2, None] + network.crossing_s_in[lanes]).reshape(
+      len(veh.s), -1)
+  end = (offsets[:, :2, None] + network.crossing_s_out[lanes]).reshape(
+      len(veh.s), -1)
+  u = network.crossing_u[lanes].reshape(len(veh.s), -1)
+  cw = np.where(veh.active[:, None], cw, -1)
+  return cw, start, end, u
+
+
+def committed_crossings(veh: Vehicles, table, num_scenes: int,
+                        num_crosswalks: int, slots: int) -> np.ndarray:
+  """(S, NC) bool crosswalks a vehicle is on or can no longer stop before."""
+  cw, start, end, _ = table
+  half = 0.5 * veh.length[:, None]
+  v = veh.v[:, None]
+  # A vehicle held at its stop line (front ~1 m before the crossing) is not
+  # committed: walkers may pass in front of it.
+  reach = v * v / (2.0 * YELLOW_DECELERATION) + 0.3 * v + 0.8
+  committed = (cw >= 0) & (start - half < reach) & (end + half + 0.5 > 0.0)
+  committed_map = np.zeros((num_scenes, num_crosswalks), bool)
+  row, col = np.nonzero(committed)
+  committed_map[row // slots, cw[row, col]] = True
+  return committed_map
+
+
+def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
+                    hull_high: np.ndarray, slots: int,
+                    network: net_lib.LaneNetwork) -> np.ndarray:
+  """(N,) gap to the nearest crossing whose band a pedestrian still has to cross.
+
+  hull_low, hull_high: (S, NC) the span along each crossing edge that pedestrians
+  on it will still walk over (low > high when nobody is on it).
+  """
+  cw, start, end, u = table
+  scene = np.arange(len(veh.s)) // slots
+  c = np.maximum(cw, 0)
+  band = 0.5 * network.width[veh.route[:, 0]][:, None] + 1.5
+  low = hull_low[scene[:, None], c]
+  high = hull_high[scene[:, None], c]
+  conflict = (cw >= 0) & (u + band > low) & (u - band < high)
+  front_to_start = start - 0.5 * veh.length[:, None]
+  ahead = front_to_start > -0.5  # not yet on the crossing
+  gaps = np.where(conflict & ahead, front_to_start - STOP_MARGIN_M, np.inf)
+  return gaps.min(axis=1)
+
+
+# ------------------------------------------------------------------ dynamics
+
+
+def idm_interaction(veh: Vehicles, gap: np.ndarray, obstacle_speed: np.ndarray,
+                    stop_point: bool = False) -> np.ndarray:
+  """(N,) IDM braking term -a (s*/s)^2 for an obstacle at `gap` (N,) [m].
+
+  A vehicle comes to rest its jam gap behind a leader; for a stop point (a line,
+  a crosswalk) it should rest at the point itself, so the jam gap is added.
+  """
+  v = veh.v
+  dv = v - obstacle_speed
+  s_star = veh.min_gap + np.maximum(
+      0.0, v * veh.headway + v * dv / (2.0 * np.sqrt(veh.max_accel
+                                                       * veh.comfort_decel)))
+  distance = gap + veh.min_gap if stop_point else gap
+  ratio = s_star / np.maximum(distance, 0.1)
+  return np.where(np.isfinite(gap), -veh.max_accel * ratio * ratio, 0.0)
+
+
+def free_acceleration(veh: Vehicles, target: np.ndarray) -> np.ndarray:
+  """(N,) IDM free-road term towards the target speed (N,) [m/s^2]."""
+  ratio = veh.v / np.maximum(target, 0.1)
+  return np.maximum(veh.max_accel * (1.0 - ratio ** 4), -veh.comfort_decel)
+
+
+def anticipated_target(veh: Vehicles, network: net_lib.LaneNetwork,
+                       offsets: np.ndarray) -> np.ndarray:
+  """(N,) desired speed, lowered ahead of slower lanes (turns) on the route."""
+  target = desired_speed(veh, network.speed_limit[veh.route[:, 0]])
+  for k in range(1, ROUTE):
+    ahead = desired_speed(veh, network.speed_limit[veh.route[:, k]])
+    distance = np.maximum(offsets[:, k] - 0.5 * veh.length, 0.0)
+    target = np.minimum(target, np.sqrt(ahead ** 2 + 2.0 * veh.comfort_decel
+                                        * distance))
+  return target
+
+
+def advance(veh: Vehicles, accel: np.ndarray, limit: np.ndarray,
+            limit_speed: np.ndarray):
+  """New (s, v, applied accel) after DT, never beyond `limit` (N,) path metres.
+
+  limit_speed: speed to take when held at the limit (the leader's, or 0).
+  """
+  lagged = np.where(
+      veh.response_time > 0,
+      veh.accel + (accel - veh.accel) * np.minimum(
+          1.0, DT / np.maximum(veh.response_time, 1e-3)), accel)
+  # Emergencies skip the lag: humans stamp on the brake.
+  applied = np.where(accel < -3.0, np.minimum(accel, lagged), lagged)
+  applied = np.clip(applied, -MAX_DECELERATION, 3.0)
+  v_new = np.maximum(veh.v + applied * DT, 0.0)
+  ds = 0.5 * (veh.v + v_new) * DT
+  held = ds > limit
+  ds = np.where(held, np.maximum(limit, 0.0), ds)
+  v_new = np.where(held, np.minimum(v_new, limit_speed), v_new)
+  return veh.s + ds, v_new, (v_new - veh.v) / DT
+
+
+def step_vehicles(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
+                  hull: tuple[np.ndarray, np.ndarray], step: int,
+                  positions: LanePositions, offsets: np.ndarray,
+                  table) -> None:
+  """Advances all vehicles by DT in place (junctions, IDM, lane changes at ends)."""
+  network = context.network
+  gap, leader_speed, _ = find_leaders(veh, context, positions, offsets)
+  stop_gap, stop_reason, hold = junction_control(veh, context, colours, positions,
+                                                 gap, step)
+  cross_gap = crosswalk_stops(veh, table, hull[0], hull[1], context.slots,
+                              network)
+  target = anticipated_target(veh, network, offsets)
+  terms = np.stack([
+      idm_interaction(veh, gap, leader_speed),
+      idm_interaction(veh, stop_gap, np.zeros_like(gap), stop_point=True),
+      idm_interaction(veh, cross_gap, np.zeros_like(gap), stop_point=True)],
+                   -1)
+  accel = free_acceleration(veh, target) + terms.min(axis=1)
+  strongest = terms.argmin(axis=1)
+  binding = terms.min(axis=1) < -0.05
+  veh.reason[:] = np.where(
+      ~binding, FREE, np.choose(strongest, [
+          np.full_like(stop_reason, LEADER), stop_reason,
+          np.full_like(stop_reason, PEDESTRIAN)]))
+
+  limit = np.minimum(np.minimum(gap - 0.3, hold), cross_gap + STOP_MARGIN_M - 0.3)
+  limit_speed = np.where(gap - 0.3 <= np.minimum(hold, cross_gap), leader_speed,
+                         0.0)
+  s, v, applied = advance(veh, accel, limit, limit_speed)
+  veh.s[:] = np.where(veh.active, s, veh.s)
+  veh.v[:] = np.where(veh.active, v, veh.v)
+  veh.accel[:] = np.where(veh.active, applied, 0.0)
+  _leave_finished_lanes(veh, context)
+
+
+def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> None:
+  network = context.network
+  for _ in range(2):  # at most one lane per step in practice; two to be safe
+    length = network.length[veh.route[:, 0]]
+    done = np.flatnonzero(veh.active & (veh.s >= length))
+    if len(done) == 0:
+      return
+    veh.s[done] -= length[done]
+    veh.prev_lane[done] = veh.route[done, 0]
+    veh.route[done, :-1] = veh.route[done, 1:]
+    scene, slot = np.divmod(done, context.slots)
+    ego = slot == 0
+    new_lane = choose_successors(context, done, veh.route[done, -2],
+                                 veh.choices[done])
+    ego_next = context.ego_route_next[scene]
+    ego_lane = context.ego_route[scene, np.minimum(
+        ego_next, context.ego_route.shape[1] - 1)]
+    planned = ego & (ego_next < context.ego_route.shape[1])
+    new_lane = np.where(planned, ego_lane, new_lane)
+    context.ego_route_next[scene[ego]] += 1
+    veh.route[done, -1] = new_lane
+    veh.choices[done] += 1
+    entered_segment = network.kind[veh.route[done, 0]] == cm.SEGMENT
+    veh.granted[done[entered_segment]] = -1
+    veh.halted[done[entered_segment]] = False
+    veh.wait_since[done[entered_segment]] = -1
+    outside = ~context.region[scene, veh.route[done, 0]] & ~ego
+    veh.active[done[outside]] = False
+
+
+def spawn_arrivals(veh: Vehicles, context: TrafficContext,
+                   positions: LanePositions, next_slot: np.ndarray,
+                   step: int) -> None:
+  """Vehicles arriving from outside the simulated region, at its entry lanes."""
+  network = context.network
+  scene, lane = context.entry_scene, context.entry_lane
+  if len(scene) == 0:
+    return
+  u = counter_random.uniform(context.scene_key[scene], lane, step, 21)
+  arrives = u < context.arrival_rate[scene] * DT
+  first = positions.first_after(scene, lane, -1.0)
+  f = np.maximum(first, 0)
+  room = (first < 0) | (veh.s[f] - 0.5 * veh.length[f] > 18.0)
+  arrives &= room
+  idx = np.flatnonzero(arrives)
+  if len(idx) == 0:
+    return
+  scene, lane = scene[idx], lane[idx]
+  rank = np.zeros(len(idx), int)
+  for k in range(1, len(idx)):  # several arrivals in one scene at one step
+    rank[k] = rank[k - 1] + 1 if scene[k] == scene[k - 1] else 0
+  slot = next_slot[scene] + rank
+  fits = slot < context.capacity[scene]
+  scene, lane, slot = scene[fits], lane[fits], slot[fits]
+  if len(slot) == 0:
+    return
+  np.add.at(next_slot, scene, 1)
+  index = scene * context.slots + slot
+  key = context.scene_key[scene]
+  kind = draw_kind(key, slot, network.outermost[lane])
+  route = plan_routes(context, index, lane)
+  leader_gap = np.where(first[idx][fits] >= 0,
+                        veh.s[f[idx][fits]] - 0.5 * veh.length[f[idx][fits]],
+                        100.0)
+  speed = np.minimum(0.8 * network.speed_limit[lane],
+                     np.sqrt(2.0 * 1.5 * np.maximum(leader_gap - 12.0, 0.0)))
+  fill_slots(veh, context, index, route, np.full(len(index), 3.5), speed, kind)
+
+
+def draw_kind(key: np.ndarray, slot: np.ndarray,
+              outermost: np.ndarray) -> np.ndarray:
+  """(n,) vehicle kinds from the traffic mix; cyclists only in kerb lanes."""
+  u = counter_random.uniform(key, slot, _STREAM_PARAMS, 99)
+  cum = np.cumsum(agent_types.VEHICLE_MIX)
+  kinds = np.array(agent_types.VEHICLE_KINDS, np.int8)[
+      np.minimum((u[:, None] >= cum).sum(axis=1), len(cum) - 1)]
+  return np.where((kinds == agent_types.CYCLIST) & ~outermost,
+                  agent_types.CAR, kinds).astype(np.int8)
+
+
+def plan_routes(context: TrafficContext, index: np.ndarray,
+                lane: np.ndarray) -> np.ndarray:
+  """(n, ROUTE) routes starting on `lane` (n,), choices keyed by (scene, slot)."""
+  route = np.zeros((len(index), ROUTE), np.int32)
+  route[:, 0] = lane
+  for k in range(1, ROUTE):
+    route[:, k] = choose_successors(context, index, route[:, k - 1],
+                                    np.full(len(index), -k))
+  return route

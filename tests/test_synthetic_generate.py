@@ -1,0 +1,161 @@
+"""Tests of the synthetic dataset generator: layout, determinism, resumption."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import zarr
+
+from avplan_jax.data import datasets
+from avplan_jax.data import l5_format
+from avplan_jax.data import road_map as rm
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import generate
+from configs import base
+
+_SMALL_MAP = cm.MapParams(columns=5, rows=5)
+_TINY = dict(frames_per_scene=30, warmup_frames=10, map_params=_SMALL_MAP,
+             progress=False)
+_TWO_SCENES_H = 2 / generate.SCENES_PER_HOUR
+
+
+def _chunk_bytes(zarr_path):
+  """{relative path: bytes} of every file of a zarr directory."""
+  found = {}
+  for root, _, files in os.walk(zarr_path):
+    for name in files:
+      path = os.path.join(root, name)
+      with open(path, "rb") as f:
+        found[os.path.relpath(path, zarr_path)] = f.read()
+  return found
+
+
+@pytest.fixture(scope="module")
+def two_scene_dataset(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("syn") / "two")
+  return generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=2,
+                                   **_TINY)
+
+
+def test_scenes_for_hours():
+  assert generate.scenes_for_hours(1.0) == 144
+  assert generate.scenes_for_hours(0.1) == 15  # ceil(14.4)
+  assert generate.scenes_for_hours(_TWO_SCENES_H) == 2
+  with pytest.raises(ValueError, match="hours"):
+    generate.scenes_for_hours(0.0)
+
+
+def test_layout_and_dtypes(two_scene_dataset):
+  names = sorted(os.listdir(two_scene_dataset))
+  assert names == sorted([generate.ZARR_NAME, rm.ROAD_MAP_FILE,
+                          generate.INFO_FILE, generate.EVENTS_FILE])
+  group = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME),
+                          mode="r")
+  for name, dtype in l5_format.ARRAY_DTYPES.items():
+    assert group[name].dtype == dtype, name
+  scenes, frames = group["scenes"][:], group["frames"][:]
+  agents, faces = group["agents"][:], group["traffic_light_faces"][:]
+  assert len(scenes) == 2 and len(frames) == 60
+  np.testing.assert_array_equal(scenes["frame_index_interval"], [[0, 30], [30, 60]])
+  # Intervals are contiguous and cover every row.
+  agent_iv = frames["agent_index_interval"]
+  assert agent_iv[0, 0] == 0 and agent_iv[-1, 1] == len(agents)
+  np.testing.assert_array_equal(agent_iv[1:, 0], agent_iv[:-1, 1])
+  face_iv = frames["traffic_light_faces_index_interval"]
+  assert face_iv[-1, 1] == len(faces)
+  np.testing.assert_array_equal(face_iv[1:, 0], face_iv[:-1, 1])
+  # 10 Hz timestamps; ego pose is (x, y, 0) with a yaw rotation about z.
+  np.testing.assert_array_equal(np.diff(frames["timestamp"][:30]),
+                                l5_format.TIMESTAMP_STEP_NS)
+  assert (frames["ego_translation"][:, 2] == 0).all()
+  rotation = frames["ego_rotation"]
+  np.testing.assert_allclose(rotation[:, 2], [[0, 0, 1]] * 60)
+  np.testing.assert_allclose(rotation[:, 0, 0], rotation[:, 1, 1])
+  np.testing.assert_allclose(rotation[:, 0, 1], -rotation[:, 1, 0])
+  np.testing.assert_allclose(np.linalg.det(rotation), 1.0)
+  # Label beliefs are distributions; every face id is one of the map's faces.
+  np.testing.assert_allclose(agents["label_probabilities"].sum(1), 1.0, atol=1e-5)
+  road = rm.load_road_map(os.path.join(two_scene_dataset, rm.ROAD_MAP_FILE))
+  map_faces = {f for light in road.lights for f in light.face_colours}
+  assert set(faces["face_id"]) <= map_faces
+  # Exactly one lit face per reported light and frame.
+  active = faces["traffic_light_face_status"][:, l5_format.FACE_ACTIVE]
+  assert active.sum() * 3 == len(faces)
+
+
+def test_track_ids_unique_per_frame_and_from_one(two_scene_dataset):
+  group = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME),
+                          mode="r")
+  frames, agents = group["frames"][:], group["agents"][:]
+  for start, end in frames["agent_index_interval"]:
+    ids = agents["track_id"][start:end]
+    assert len(np.unique(ids)) == len(ids)
+  first_scene = agents["track_id"][:frames["agent_index_interval"][29, 1]]
+  assert first_scene.min() == 1
+  assert len(np.unique(first_scene)) == first_scene.max()  # 1..n, no holes
+
+
+def test_reads_back_through_the_project_reader(two_scene_dataset):
+  source = datasets.open_scene_source(two_scene_dataset, base.get_config())
+  assert source.num_scenes == 2
+  log = source.read_scene(1)
+  assert int(log.num_frames) == 30
+  assert log.agent_valid.any()
+  assert log.map.lane_valid.any()
+  stats = source.scene_stats(1)
+  assert stats["timestamp_gaps"] == 0 and stats["rows_nonfinite"] == 0
+
+
+def test_same_seed_same_bytes_whatever_the_block_size(two_scene_dataset, tmp_path):
+  again = generate.generate_dataset(str(tmp_path / "again"), _TWO_SCENES_H,
+                                    seed=3, block_scenes=1, **_TINY)
+  first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
+  second = _chunk_bytes(os.path.join(again, generate.ZARR_NAME))
+  assert first.keys() == second.keys()
+  assert all(first[k] == second[k] for k in first)
+
+
+def test_other_seed_other_city_and_data(two_scene_dataset, tmp_path):
+  other = generate.generate_dataset(str(tmp_path / "other"), _TWO_SCENES_H,
+                                    seed=4, block_scenes=2, **_TINY)
+  assert generate.map_seed(3) != generate.map_seed(4)
+  a = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME), "r")
+  b = zarr.open_group(os.path.join(other, generate.ZARR_NAME), "r")
+  assert not np.array_equal(a["frames"]["ego_translation"][:5],
+                            b["frames"]["ego_translation"][:5])
+
+
+def test_interrupted_run_resumes_to_the_same_bytes(two_scene_dataset, tmp_path,
+                                                   monkeypatch):
+  out = str(tmp_path / "resumed")
+  real_block = generate.simulate_block
+  calls = []
+
+  def crash_on_second_block(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+      raise KeyboardInterrupt("simulated interruption")
+    return real_block(*args, **kwargs)
+
+  monkeypatch.setattr(generate, "simulate_block", crash_on_second_block)
+  with pytest.raises(KeyboardInterrupt):
+    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+  assert not os.path.exists(out)  # nothing half-written in place
+  with open(os.path.join(out + ".partial", "progress.json")) as f:
+    assert json.load(f)["blocks_done"] == 1
+  monkeypatch.setattr(generate, "simulate_block", real_block)
+  generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+  assert not os.path.exists(out + ".partial")
+  first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
+  resumed = _chunk_bytes(os.path.join(out, generate.ZARR_NAME))
+  assert first.keys() == resumed.keys()
+  assert all(first[k] == resumed[k] for k in first)
+
+
+def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
+  with pytest.raises(ValueError, match="other settings"):
+    generate.generate_dataset(two_scene_dataset, _TWO_SCENES_H, seed=5, **_TINY)
+  # Same settings: found complete, returned as is.
+  assert generate.generate_dataset(two_scene_dataset, _TWO_SCENES_H, seed=3,
+                                   **_TINY) == two_scene_dataset
