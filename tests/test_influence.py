@@ -101,9 +101,13 @@ def test_evaluate_influence_accumulates_batches_without_padding():
   # The second batch's second sample is padding: 3 real samples of 5 agents.
   batches = [(parked_samples((0, 1)), np.array([True, True])),
              (parked_samples((1, 2)), np.array([True, False]))]
-  metrics = influence.evaluate_influence(window_policy, batches, PARAMS)
+  metrics, examples = influence.evaluate_influence(window_policy, batches, PARAMS,
+                                                   num_examples=2)
   assert metrics["num_agents"] == 15 and metrics["very_influential"] == 3
   assert metrics["by_sector"]["agents"] == [6, 6, 3]
+  # All samples are alike (max influence 0.1 sqrt 12); two come back, unbatched.
+  assert len(examples) == 2 and examples[0][0].agent_xy.shape == (6, 3, 2)
+  np.testing.assert_allclose(examples[0][1].max(), 0.1 * math.sqrt(12), rtol=1e-5)
   with pytest.raises(ValueError, match="no batch"):
     influence.evaluate_influence(window_policy, [], PARAMS)
 

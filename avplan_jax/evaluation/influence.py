@@ -268,10 +268,20 @@ def influence_metrics(counts: InfluenceCounts, params: InfluenceParams) -> dict:
   }
 
 
+def _top_examples(examples, samples, sample_valid, values, keep: int):
+  """The `keep` (score, sample, influence) with the largest max influence."""
+  values = np.asarray(values)
+  for i in np.flatnonzero(np.asarray(sample_valid)):
+    examples.append((float(values[i].max(initial=0.0)),
+                     jax.tree.map(lambda x, i=i: np.asarray(x)[i], samples),
+                     values[i]))
+  return sorted(examples, key=lambda e: -e[0])[:keep]
+
+
 def evaluate_influence(policy: Callable, batches: Iterable[tuple[structs.Sample, Any]],
-                       params: InfluenceParams,
-                       num_batches: int | None = None) -> dict:
-  """Influence histograms over every batch (`influence_metrics` dict).
+                       params: InfluenceParams, num_batches: int | None = None,
+                       num_examples: int = 0):
+  """Influence histograms over every batch.
 
   Args:
     policy: batched samples (B, ...) -> (B, T, 3).
@@ -279,20 +289,30 @@ def evaluate_influence(policy: Callable, batches: Iterable[tuple[structs.Sample,
       `loader.HostBatch`es of AV-grade samples (equal shapes).
     params: thresholds, bins and slots per call.
     num_batches: length for the progress bar, if the iterable has none.
+    num_examples: how many of the most influenced samples to return.
+
+  Returns:
+    (`influence_metrics` dict, examples): examples are up to `num_examples`
+    (unbatched host `Sample`, (N,) influence) pairs, largest max influence first.
   """
 
   @jax.jit
   def step(samples, sample_valid):
-    influence = agent_influence(policy, samples, params.slots_per_call)
-    return influence_counts(influence, samples, params, sample_valid)
+    values = agent_influence(policy, samples, params.slots_per_call)
+    return values, influence_counts(values, samples, params, sample_valid)
 
   total = zero_counts(params)
+  examples = []
   seen = 0
   for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
                                          desc="influence", unit="batch"):
-    total = add_counts(total, jax.device_get(
-        step(samples, np.asarray(sample_valid, bool))))
+    sample_valid = np.asarray(sample_valid, bool)
+    values, counts = jax.device_get(step(samples, sample_valid))
+    total = add_counts(total, counts)
+    if num_examples:
+      examples = _top_examples(examples, samples, sample_valid, values,
+                               num_examples)
     seen += 1
   if not seen:
     raise ValueError("evaluate_influence: the validation set yielded no batch")
-  return influence_metrics(total, params)
+  return influence_metrics(total, params), [(e[1], e[2]) for e in examples]
