@@ -248,3 +248,28 @@ def test_expert_replay_on_real_l5_scene_never_collides():
   assert outcomes[0]["stop_reason"] == "end" and outcomes[0]["steps"] == 247
   assert outcomes[0]["max_deviation_m"] < 1e-3
   assert metrics["collisions"] == 0 and metrics["distance_m"] > 200.0
+
+
+def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
+  from avplan_jax.data import datasets
+  from avplan_jax.synthetic import city_map
+  from avplan_jax.synthetic import generate
+  from configs import base
+  out = generate.generate_dataset(
+      str(tmp_path / "val"), 4 / generate.SCENES_PER_HOUR, seed=5, block_scenes=4,
+      frames_per_scene=40, warmup_frames=10, progress=False,
+      map_params=city_map.MapParams(columns=5, rows=5))
+  config = base.get_config()
+  with config.unlocked():
+    config.data.max_agents, config.data.max_lanes = 8, 4
+    config.data.max_scene_agents, config.data.max_scene_lanes = 128, 64
+    config.data.max_scene_frames = 40
+  source = datasets.open_scene_source(out, config)
+  scenes = [source.read_scene(i) for i in range(source.num_scenes)]
+  p = closed_loop.ClosedLoopParams.from_config(config, scenes[0].ego_yaw.shape[0])
+  outcomes, metrics = closed_loop.simulate(
+      policies.expert_replay_policy, scene_batching.batches(scenes, 4), p)
+  assert metrics["num_scenes"] == 4 and metrics["completed"] == 4
+  assert metrics["steps"] == 4 * 39
+  assert metrics["collisions"] == 0 and metrics["off_reference"] == 0
+  assert max(o["max_deviation_m"] for o in outcomes) < 1e-3
