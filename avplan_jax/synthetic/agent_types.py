@@ -35,7 +35,7 @@ _SIZE = {
     CYCLIST: ((1.65, 1.90), (0.55, 0.75), (1.60, 1.85)),
     PEDESTRIAN: ((0.45, 0.80), (0.45, 0.70), (1.50, 1.90)),
     PARKED_CAR: ((3.9, 5.4), (1.72, 2.00), (1.40, 2.00)),
-    CLUTTER: ((0.3, 1.2), (0.3, 0.9), (0.5, 1.5)),
+    CLUTTER: ((0.3, 1.2), (0.3, 0.6), (0.5, 1.5)),
 }
 SIZE_LOW = np.array([[r[0] for r in _SIZE[k]] for k in range(NUM_KINDS)])
 SIZE_HIGH = np.array([[r[1] for r in _SIZE[k]] for k in range(NUM_KINDS)])

@@ -20,9 +20,10 @@ MAX_SUCCESSORS = 3
 MAX_PREDECESSORS = 8
 MAX_SIBLINGS = 2
 MAX_CROSSINGS = 2
-# Two connectors from different approaches conflict when their centrelines come
-# closer than this: two of the widest vehicles (2.55 m) side by side, plus margin.
-CONFLICT_DISTANCE_M = 3.5
+# Vehicle sizes the junction geometry is checked for (`_junction_rules`).
+_NORMAL_HALF_WIDTH, _NORMAL_LENGTH = 1.05, 6.2  # up to a van
+_LONG_HALF_WIDTH, _LONG_LENGTH = 1.28, 12.5  # up to a bus
+_SWEPT_MARGIN = 0.5  # [m]
 LATERAL_ACCELERATION = 2.5  # comfortable, sets connector speed limits [m/s^2]
 MIN_TURN_SPEED = 3.0  # [m/s]
 _SPACING_M = 1.0
@@ -45,6 +46,7 @@ class LaneNetwork:
     kind, junction, light, stop_sign, width, movement, major, parking,
       outermost: per-lane copies of the `CityMap` fields.
     conflict: (NL, NL) bool connector pairs that must not be occupied together.
+    conflict_long: (NL, NL) bool the same when a long vehicle is one of them.
     yields: (NL, NL) bool yields[a, b]: a vehicle entering a must give way to
       vehicles approaching b.
     priority_rank: (NL,) int, higher goes first when two requests meet.
@@ -77,6 +79,7 @@ class LaneNetwork:
   parking: np.ndarray
   outermost: np.ndarray
   conflict: np.ndarray
+  conflict_long: np.ndarray
   yields: np.ndarray
   priority_rank: np.ndarray
   siblings: np.ndarray
@@ -162,14 +165,17 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
   speed_limit = city.lane_speed_limit.copy()
   connectors = np.flatnonzero(city.lane_kind == cm.CONNECTOR)
   for i in connectors:
-    curvature = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
+    bend = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
     speed_limit[i] = min(speed_limit[i], max(
-        MIN_TURN_SPEED, np.sqrt(LATERAL_ACCELERATION / max(curvature, 1e-6))))
+        MIN_TURN_SPEED, np.sqrt(LATERAL_ACCELERATION / max(bend, 1e-6))))
 
-  conflict, yields, rank = _junction_rules(city, connectors, centre, num_points,
-                                           predecessors)
+  curvature = np.zeros(num)
+  for i in connectors:
+    curvature[i] = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
+  conflict, conflict_long, yields, rank = _junction_rules(
+      city, connectors, centre, num_points, predecessors, curvature)
   siblings, clear_s = _siblings(connectors, centre, num_points, spacing,
-                                predecessors)
+                                predecessors, curvature)
   crossings = _crossings(city, connectors, centre, num_points, spacing)
   crosswalk_edge = np.full(len(city.road_map.crosswalks), -1, np.int32)
   for e, c in enumerate(city.ped_edge_crosswalk):
@@ -183,15 +189,36 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
       stop_sign=city.lane_stop_sign, width=city.lane_width,
       movement=city.lane_movement, major=city.lane_major,
       parking=city.lane_parking, outermost=city.lane_outermost,
-      conflict=conflict, yields=yields, priority_rank=rank,
+      conflict=conflict, conflict_long=conflict_long, yields=yields, priority_rank=rank,
       siblings=siblings, sibling_clear_s=clear_s,
       crossing_crosswalk=crossings[0], crossing_s_in=crossings[1],
       crossing_s_out=crossings[2], crossing_u=crossings[3],
       crosswalk_edge=crosswalk_edge)
 
 
-def _junction_rules(city, connectors, centre, num_points, predecessors):
+def _sweep(length: float, curvature: float) -> float:
+  """How far a rigid box of `length` on an arc sticks out of it sideways [m].
+
+  The box is tangent to the arc at its centre, so its ends lie off the arc by
+  the sagitta R - sqrt(R^2 - (L/2)^2) (R = 1 / curvature).
+  """
+  half = 0.5 * length
+  if curvature <= 1e-6:
+    return 0.0
+  radius = 1.0 / curvature
+  return radius - np.sqrt(radius ** 2 - half ** 2) if half < radius else half
+
+
+def _junction_rules(city, connectors, centre, num_points, predecessors,
+                    curvature):
   """Conflict and give-way matrices between the connectors of each junction.
+
+  Two connectors conflict when vehicles on them could touch: their centrelines
+  come closer than the vehicles' half widths plus how far their ends sweep out
+  on the curves (plus a margin), or they merge into the same lane. `conflict`
+  holds for ordinary vehicles (up to a van), `conflict_long` when a long vehicle
+  (bus, truck) is involved. Connectors leaving the same lane never conflict
+  (their vehicles follow one another, see `_siblings`).
 
   Rank: major approach over minor, and within that through/right over left; a
   connector yields to conflicting ones of higher rank, except that at a signalised
@@ -199,6 +226,7 @@ def _junction_rules(city, connectors, centre, num_points, predecessors):
   """
   num = len(num_points)
   conflict = np.zeros((num, num), bool)
+  conflict_long = np.zeros((num, num), bool)
   yields = np.zeros((num, num), bool)
   rank = np.zeros(num, np.int32)
   rank[connectors] = (2 * city.lane_major[connectors]
@@ -210,13 +238,21 @@ def _junction_rules(city, connectors, centre, num_points, predecessors):
     signalised = bool(city.junction_signalised[junction])
     for a_pos, a in enumerate(members):
       for b in members[a_pos + 1:]:
-        if city.lane_arm[a] == city.lane_arm[b]:
-          continue  # same approach: paths diverge or run side by side
-        succ_a = city.road_map.lanes[a].successors
-        succ_b = city.road_map.lanes[b].successors
-        close = _min_distance(centre[a, :num_points[a]],
-                              centre[b, :num_points[b]]) < CONFLICT_DISTANCE_M
-        if not (close or succ_a == succ_b):
+        if predecessors[a, 0] == predecessors[b, 0]:
+          continue
+        distance = _min_distance(centre[a, :num_points[a]],
+                                 centre[b, :num_points[b]])
+        merge = (city.road_map.lanes[a].successors
+                 == city.road_map.lanes[b].successors)
+        normal = (2 * _NORMAL_HALF_WIDTH + _SWEPT_MARGIN
+                  + _sweep(_NORMAL_LENGTH, curvature[a])
+                  + _sweep(_NORMAL_LENGTH, curvature[b]))
+        long = (2 * _LONG_HALF_WIDTH + _SWEPT_MARGIN
+                + _sweep(_LONG_LENGTH, curvature[a])
+                + _sweep(_LONG_LENGTH, curvature[b]))
+        if merge or distance < long:
+          conflict_long[a, b] = conflict_long[b, a] = True
+        if not (merge or distance < normal):
           continue
         conflict[a, b] = conflict[b, a] = True
         if signalised and city.lane_axis[a] != city.lane_axis[b]:
@@ -225,10 +261,15 @@ def _junction_rules(city, connectors, centre, num_points, predecessors):
           yields[a, b] = True
         elif rank[b] < rank[a]:
           yields[b, a] = True
-  return conflict, yields, rank
+  return conflict, conflict_long, yields, rank
 
 
-def _siblings(connectors, centre, num_points, spacing, predecessors):
+def _siblings(connectors, centre, num_points, spacing, predecessors, curvature):
+  """Connectors leaving the same lane, and where each stops overlapping the other.
+
+  A vehicle on a sibling is treated as a leader until its rear passes the point
+  beyond which the two paths are apart by more than two long vehicles need.
+  """
   num = len(num_points)
   siblings = np.full((num, MAX_SIBLINGS), -1, np.int32)
   clear_s = np.zeros((num, MAX_SIBLINGS))
@@ -241,7 +282,10 @@ def _siblings(connectors, centre, num_points, spacing, predecessors):
       for k, b in enumerate(others):
         pa, pb = centre[a, :num_points[a]], centre[b, :num_points[b]]
         distance = np.linalg.norm(pb[:, None] - pa[None], axis=-1).min(axis=1)
-        apart = np.flatnonzero(distance > CONFLICT_DISTANCE_M)
+        needed = (2 * _LONG_HALF_WIDTH + _SWEPT_MARGIN
+                  + _sweep(_LONG_LENGTH, curvature[a])
+                  + _sweep(_LONG_LENGTH, curvature[b]))
+        apart = np.flatnonzero(distance > needed)
         first = apart[0] if len(apart) else num_points[b] - 1
         siblings[a, k] = b
         clear_s[a, k] = first * spacing[b]

@@ -27,6 +27,9 @@ from avplan_jax.synthetic import pedestrians as peds_lib
 REGION_M = 190.0
 ROUTE_REACH_M = 520.0  # the most an ego can drive in warm-up plus one scene
 START_MARGIN_M = 170.0  # ego starts this far inside the map's bounding box
+# Walkers keep within this of the sidewalk's middle line (kerb + 1.75 m), which
+# leaves the kerbside strip (up to kerb + 0.7 m) to the clutter.
+WALK_BAND_M = 0.6
 
 
 @dataclasses.dataclass
@@ -155,7 +158,11 @@ def _traffic(rng, network, region, ego_lane, ego_s, mean_gap):
 
 def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
               margin):
-  """Static objects along kerb lanes: xy (k, 2), yaw (k,), size (k, 3)."""
+  """Static objects along kerb lanes: xy (k, 2), yaw (k,), size (k, 3).
+
+  lateral_fn(lanes (k,), sizes (k, 3)) gives each object's offset from its lane
+  centre.
+  """
   lanes = np.flatnonzero(region & network.outermost)
   if len(lanes) == 0:
     return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 3))
@@ -167,9 +174,8 @@ def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
   keep = (along < length[:, None] - margin) & (rng.random(along.shape) < fill)
   lane = np.broadcast_to(lanes[:, None], along.shape)[keep]
   s = along[keep]
-  lateral = lateral_fn(lane)
-  xy, yaw = net_lib.lane_pose(network, lane, s, lateral)
   size = agent_types.draw_sizes(rng, np.full(len(s), kind))
+  xy, yaw = net_lib.lane_pose(network, lane, s, lateral_fn(lane, size))
   yaw = yaw + rng.normal(0.0, 0.03, len(s))
   return xy, yaw, size
 
@@ -185,7 +191,7 @@ def _pedestrians(rng, ped_network, route_points, spacing):
   u = rng.random(m) * ped_network.length[edge]
   direction = np.where(rng.random(m) < 0.5, 1.0, -1.0)
   speed = np.where(rng.random(m) < 0.12, 0.0, rng.uniform(1.0, 1.6, m))
-  lateral = rng.uniform(-1.0, 1.0, m)
+  lateral = rng.uniform(-WALK_BAND_M, WALK_BAND_M, m)
   size = agent_types.draw_sizes(rng, np.full(m, agent_types.PEDESTRIAN))
   return edge, u, direction, speed, lateral, size
 
@@ -206,21 +212,21 @@ def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
 
   mean_gap = rng.uniform(45.0, 130.0)
   vehicles = _traffic(rng, network, region, start_lane, ego_s, mean_gap)
-  kerb_width = lambda lane, parking: np.where(
-      parking, cm.PARKING_STRIP_M, cm.SHOULDER_M)
   parked = _kerbside(
       rng, network, region & network.parking, rng.uniform(0.1, 0.45),
       agent_types.PARKED_CAR,
       lambda shape: rng.uniform(5.9, 7.5, shape),
-      lambda lane: -(0.5 * network.width[lane] + 0.5 * cm.PARKING_STRIP_M
-                     + rng.normal(0.0, 0.08, len(lane))),
+      lambda lane, size: -(0.5 * network.width[lane] + 0.5 * cm.PARKING_STRIP_M
+                           + rng.uniform(-0.1, 0.1, len(lane))),
       margin=10.0)
+  # Clutter stands on the sidewalk by the kerb, clear of the walkers' band.
   clutter = _kerbside(
       rng, network, region, rng.uniform(0.04, 0.12), agent_types.CLUTTER,
       lambda shape: rng.uniform(6.0, 20.0, shape),
-      lambda lane: -(0.5 * network.width[lane]
-                     + kerb_width(lane, network.parking[lane])
-                     + rng.uniform(0.3, 0.7, len(lane))),
+      lambda lane, size: -(0.5 * network.width[lane]
+                           + np.where(network.parking[lane], cm.PARKING_STRIP_M,
+                                      cm.SHOULDER_M)
+                           + 0.1 + 0.5 * size[:, 1]),
       margin=3.0)
   pedestrians = _pedestrians(rng, ped_network, points, rng.uniform(45.0, 120.0))
   return SceneSetup(

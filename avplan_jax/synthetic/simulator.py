@@ -224,11 +224,42 @@ def simulate(world: World, setups: list[population.SceneSetup],
   return log
 
 
+AXLE_FRACTION = 0.3  # axles sit this fraction of the length from the centre
+
+
+def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
+                along: np.ndarray, lateral: np.ndarray):
+  """World points `along` (N,) metres from each centre along its path.
+
+  Beyond the current lane's end the next route lane is used; before its start,
+  the lane the vehicle came from (or the current lane's first point).
+  """
+  lane, s = veh.route[:, 0], veh.s + along
+  length = network.length[lane]
+  ahead = s > length
+  behind = (s < 0.0) & (veh.prev_lane >= 0)
+  prev = np.maximum(veh.prev_lane, 0)
+  use_lane = np.where(ahead, veh.route[:, 1], np.where(behind, prev, lane))
+  use_s = np.where(ahead, s - length,
+                   np.where(behind, network.length[prev] + s, np.maximum(s, 0.0)))
+  return net_lib.lane_pose(network, use_lane, use_s, lateral)
+
+
 def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
-  """World xy (N, 2) and yaw (N,) of vehicles, offsets clipped to the lane."""
+  """World centre xy (N, 2) and body yaw (N,) of vehicles.
+
+  The body lies along the chord between its axles, which both follow the lane
+  path (so on a bend the body cuts slightly inside, as real vehicles do, rather
+  than sticking out tangentially). Lateral offsets are clipped to the lane.
+  """
   lane = veh.route[:, 0]
   room = np.maximum(0.5 * (network.width[lane] - veh.width) - 0.15, 0.0)
-  return net_lib.lane_pose(network, lane, veh.s, np.clip(veh.lateral, -room, room))
+  lateral = np.clip(veh.lateral, -room, room)
+  axle = AXLE_FRACTION * veh.length
+  front, _ = _path_point(veh, network, axle, lateral)
+  rear, _ = _path_point(veh, network, -axle, lateral)
+  chord = front - rear
+  return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])
 
 
 def _record(log, frame, veh, peds, world, slots, ped_slots, others, colours):

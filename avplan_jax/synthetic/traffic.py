@@ -301,21 +301,29 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
 # ------------------------------------------------------------------- junctions
 
 
-def _occupancy(veh: Vehicles, context: TrafficContext) -> np.ndarray:
-  """(S, NL) bool connectors holding a vehicle, its tail, or a grant."""
+def is_long(kind: np.ndarray) -> np.ndarray:
+  """(...) bool kinds whose swept path needs the `conflict_long` rules."""
+  return (kind == agent_types.TRUCK) | (kind == agent_types.BUS)
+
+
+def _occupancy(veh: Vehicles, context: TrafficContext):
+  """(S, NL) bool connectors holding a vehicle, its tail, or a grant; and the
+  same for long vehicles only."""
   network = context.network
   occupied = np.zeros((context.num_scenes, network.num_lanes), bool)
+  occupied_long = np.zeros_like(occupied)
   scene = np.arange(len(veh.s)) // context.slots
   lane = veh.route[:, 0]
-  on = veh.active & (network.kind[lane] == cm.CONNECTOR)
-  occupied[scene[on], lane[on]] = True
   prev = np.maximum(veh.prev_lane, 0)
+  on = veh.active & (network.kind[lane] == cm.CONNECTOR)
   tail = (veh.active & (veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
           & (network.kind[prev] == cm.CONNECTOR))
-  occupied[scene[tail], prev[tail]] = True
   held = veh.active & (veh.granted >= 0)
-  occupied[scene[held], veh.granted[held]] = True
-  return occupied
+  long = is_long(veh.kind)
+  for where, lanes in ((on, lane), (tail, prev), (held, veh.granted)):
+    occupied[scene[where], lanes[where]] = True
+    occupied_long[scene[where & long], lanes[where & long]] = True
+  return occupied, occupied_long
 
 
 def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
@@ -370,7 +378,7 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   veh.wait_since[new_request] = step
   allowed = in_window & ~light_stops & (~stop_sign | veh.halted)
 
-  occupied = _occupancy(veh, context)
+  occupied, occupied_long = _occupancy(veh, context)
   eta = np.full(occupied.shape, np.inf)
   intending = approaching & ~light_stops & ~stop_sign & (front_to_line < 80.0)
   idx = np.flatnonzero(intending)
@@ -380,7 +388,11 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   pending = np.flatnonzero(allowed)
   if len(pending):
     p_lane, p_scene = nxt[pending], scene[pending]
+    p_long = is_long(veh.kind[pending])
+    wide_conflict = network.conflict_long[p_lane]
     blocked = (network.conflict[p_lane] & occupied[p_scene]).any(axis=1)
+    blocked |= (wide_conflict & occupied_long[p_scene]).any(axis=1)
+    blocked |= p_long & (wide_conflict & occupied[p_scene]).any(axis=1)
     blocked |= (network.yields[p_lane]
                 & (eta[p_scene] < veh.gap_acceptance[pending, None])).any(axis=1)
     exit_lane = veh.route[pending, 2]
@@ -396,7 +408,9 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
                         -network.priority_rank[p_lane]))
     place = np.empty(len(pending), int)
     place[order] = np.arange(len(pending))
-    rivals = (network.conflict[p_lane][:, p_lane]
+    either_long = p_long[:, None] | p_long[None]
+    rivals = ((network.conflict[p_lane][:, p_lane]
+               | (wide_conflict[:, p_lane] & either_long))
               & (p_scene[:, None] == p_scene[None]))
     preceded = (rivals & (place[None, :] < place[:, None])).any(axis=1)
     winners = pending[~blocked & room & ~preceded]

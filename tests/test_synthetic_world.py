@@ -1,0 +1,173 @@
+"""Behaviour of the simulated world, checked on its ground-truth logs.
+
+Thirty short scenes on a small city: nobody collides with the ego, vehicles and
+pedestrians do not collide, vehicles stay in lanes (junctions are covered by
+connector lanes), pedestrians stay off the carriageway except on crosswalks,
+and no vehicle crosses the stop line of a red light.
+"""
+
+import numpy as np
+import pytest
+from matplotlib import path as mpath
+
+from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import boxes
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import population
+from avplan_jax.synthetic import simulator
+
+_SCENES = 30
+_FRAMES = 100
+_MOVING = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK, agent_types.BUS,
+           agent_types.CYCLIST)
+
+
+@pytest.fixture(scope="module")
+def world():
+  return simulator.World.build(cm.generate_city_map(
+      11, cm.MapParams(columns=6, rows=6)))
+
+
+@pytest.fixture(scope="module")
+def logs(world):
+  out = []
+  for start in range(0, _SCENES, 15):
+    setups = [population.draw_scene(world.city, world.network, world.ped_network,
+                                    world.starts, 5, i)
+              for i in range(start, start + 15)]
+    out.append(simulator.simulate(world, setups, _FRAMES, warmup_frames=20))
+  return out
+
+
+def _scenes(logs):
+  for log in logs:
+    for s in range(log.ego_xy.shape[0]):
+      yield log, s
+
+
+def test_ego_never_overlaps_anyone(logs):
+  checked = 0
+  for log, s in _scenes(logs):
+    ego = boxes.box_corners(log.ego_xy[s], log.ego_yaw[s],
+                            np.full(_FRAMES, 4.87), np.full(_FRAMES, 1.85))
+    near = log.object_present[s] & (np.linalg.norm(
+        log.object_xy[s] - log.ego_xy[s][:, None], axis=-1) < 20.0)
+    frame, obj = np.nonzero(near)
+    extent = log.object_extent[s, obj]
+    other = boxes.box_corners(log.object_xy[s, frame, obj],
+                              log.object_yaw[s, frame, obj], extent[:, 0],
+                              extent[:, 1])
+    hits = boxes.boxes_overlap(ego[frame], other)
+    assert not hits.any(), (s, frame[hits][:5], log.object_kind[s, obj[hits]][:5])
+    checked += len(frame)
+  assert checked > 10_000  # plenty of neighbours were close enough to matter
+
+
+def test_vehicles_and_pedestrians_never_overlap(logs):
+  pairs_checked = 0
+  for log, s in _scenes(logs):
+    kind = log.object_kind[s]
+    for f in range(0, _FRAMES):
+      present = np.flatnonzero(log.object_present[s, f] & (
+          kind != agent_types.CLUTTER))
+      extent = log.object_extent[s, present]
+      pairs = boxes.overlapping_pairs(log.object_xy[s, f, present],
+                                      log.object_yaw[s, f, present],
+                                      extent[:, 0], extent[:, 1])
+      kinds = kind[present][pairs]
+      # Pedestrians walk through each other here; parked cars never move.
+      ignored = ((kinds == agent_types.PEDESTRIAN).all(axis=1)
+                 | (kinds == agent_types.PARKED_CAR).all(axis=1))
+      bad = pairs[~ignored]
+      assert len(bad) == 0, (s, f, kinds[~ignored][:5])
+      pairs_checked += len(present)
+  assert pairs_checked > 100_000
+
+
+def _lane_paths(road_map):
+  return [mpath.Path(np.concatenate([lane.left, lane.right[::-1]]))
+          for lane in road_map.lanes]
+
+
+def _inside_any(paths, points, grow=0.0):
+  inside = np.zeros(len(points), bool)
+  for p in paths:
+    lo, hi = p.vertices.min(axis=0) - 1.0, p.vertices.max(axis=0) + 1.0
+    box = ((points >= lo) & (points <= hi)).all(axis=1) & ~inside
+    if box.any():
+      inside[box] = p.contains_points(points[box], radius=grow)
+  return inside
+
+
+def test_vehicles_on_lanes_pedestrians_on_sidewalks_or_crosswalks(world, logs):
+  lanes = _lane_paths(world.city.road_map)
+  crosswalks = [mpath.Path(c.polygon) for c in world.city.road_map.crosswalks]
+  log = logs[0]
+  frames = slice(0, _FRAMES, 10)
+  kind = log.object_kind
+  present = log.object_present[:, frames]
+  xy = log.object_xy[:, frames]
+  moving = present & np.isin(kind, _MOVING)[:, None]
+  cars = xy[moving]
+  assert len(cars) > 5000
+  # Matplotlib's `radius` sign depends on orientation; lanes are inclusive of a
+  # few centimetres of boundary either way.
+  assert _inside_any(lanes, cars, grow=0.01).all()
+  walkers = xy[present & (kind == agent_types.PEDESTRIAN)[:, None]]
+  assert len(walkers) > 1000
+  on_road = _inside_any(lanes, walkers)
+  on_crosswalk = _inside_any(crosswalks, walkers)
+  assert not (on_road & ~on_crosswalk).any()
+  assert on_crosswalk.any()  # some walkers do cross
+  parked = xy[present & (kind == agent_types.PARKED_CAR)[:, None]]
+  assert len(parked) > 100 and not _inside_any(lanes, parked).any()
+
+
+def _stop_lines(city):
+  """Controlled lanes: (light index, end centre, direction) per lane."""
+  rows = []
+  for i, lane in enumerate(city.road_map.lanes):
+    if city.lane_light[i] >= 0:
+      end = 0.5 * (lane.left[-1] + lane.right[-1])
+      direction = lane.left[-1] - lane.left[0]
+      rows.append((city.lane_light[i], i, end,
+                   direction / np.linalg.norm(direction)))
+  return rows
+
+
+def test_no_vehicle_crosses_a_red_stop_line(world, logs):
+  city = world.city
+  lanes = _lane_paths(city.road_map)
+  stops = _stop_lines(city)
+  red_approaches = crossings_on_green = 0
+  for log, s in _scenes(logs):
+    moving = np.isin(log.object_kind[s], _MOVING)
+    half = 0.5 * log.object_extent[s, :, 0]
+    for light, lane, end, direction in stops:
+      xy = log.object_xy[s]  # (F, O, 2)
+      heading = np.stack([np.cos(log.object_yaw[s]), np.sin(log.object_yaw[s])],
+                         -1)
+      front = xy + heading * half[None, :, None]
+      ahead = (front - end) @ direction  # < 0 before the line
+      near = (np.abs(ahead) < 15.0) & log.object_present[s] & moving
+      f, o = np.nonzero(near[:-1])
+      if len(f) == 0:
+        continue
+      in_lane = lanes[lane].contains_points(xy[f, o])
+      f, o = f[in_lane], o[in_lane]
+      before = ahead[f, o] < 0.0
+      crossed = before & (ahead[f + 1, o] >= 0.0) & log.object_present[s, f + 1, o]
+      red = log.light_colour[s, f, light] == cm.RED
+      assert not (crossed & red).any(), (s, light, f[crossed & red])
+      red_approaches += int((before & red).sum())
+      crossings_on_green += int((crossed & (log.light_colour[s, f, light]
+                                            == cm.GREEN)).sum())
+  assert red_approaches > 1000 and crossings_on_green > 20
+
+
+def test_the_ego_drives_and_stops(logs):
+  travelled = np.concatenate([np.linalg.norm(
+      np.diff(log.ego_xy, axis=1), axis=-1).sum(axis=1) for log in logs])
+  assert (travelled > 20.0).mean() > 0.6  # most scenes move on
+  speed = np.concatenate([log.ego_speed.ravel() for log in logs])
+  assert speed.max() < 20.0 and (speed < 0.3).any()
