@@ -1,0 +1,139 @@
+"""Making sure the data a config needs exists, and handing it out as batches.
+
+This is the one place that turns `config.data` into things the trainer and the
+evaluator consume:
+
+  scene source (L5 zarr on disk; synthetic generated on the spot if missing)
+    -> TFDS array_record records (per-frame samples, per-scene logs; built once,
+       keyed by source and config, reused afterwards)
+    -> host batch loaders (shuffled training batches; padded, masked evaluation
+       batches; batches of scene logs for closed-loop rollouts).
+
+Splits: "train" and "val". For the synthetic world the validation set uses
+`synthetic_seed + 1`, which also gives it a different city map. The fine-tuning set
+is the first `finetune.train_fraction` of the training scenes at AV-grade quality;
+synthetic scenes are generated per (seed, scene index), so the fine-tuning set of a
+10x dataset is exactly the 1x dataset of the same seed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Iterator
+
+from avplan_jax.data import datasets
+from avplan_jax.data import loader as loader_lib
+from avplan_jax.data import structs
+from avplan_jax.data import tfds_builders
+
+SPLITS = ("train", "val")
+
+
+def _split_hours_and_seed(data_config, split: str) -> tuple[float, int]:
+  if split == "train":
+    return data_config.train_hours, data_config.synthetic_seed
+  return data_config.val_hours, data_config.synthetic_seed + 1
+
+
+def synthetic_dir(data_config, split: str) -> str:
+  """Where the synthetic dataset of `split` lives under `data.root`."""
+  hours, seed = _split_hours_and_seed(data_config, split)
+  return os.path.join(data_config.root, "synthetic",
+                      f"{split}_{hours:g}h_seed{seed}")
+
+
+def dataset_path(config, split: str) -> str:
+  """Path of the L5-layout dataset of `split`; generates synthetic data if needed.
+
+  Raises:
+    ValueError: unknown split or source, or an L5 source without its path.
+  """
+  if split not in SPLITS:
+    raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
+  data = config.data
+  if data.source == "l5":
+    path = data.train_path if split == "train" else data.val_path
+    if not path:
+      raise ValueError(f"config.data.source='l5' needs config.data.{split}_path "
+                       f"(an L5 .zarr or its folder)")
+    return path
+  if data.source != "synthetic":
+    raise ValueError(f"config.data.source={data.source!r}: expected 'synthetic' "
+                     f"or 'l5'")
+  hours, seed = _split_hours_and_seed(data, split)
+  out = synthetic_dir(data, split)
+  from avplan_jax.synthetic import generate  # heavy; only for synthetic sources
+  generate.generate_dataset(out, hours=hours, seed=seed)  # reuses a finished one
+  return out
+
+
+class SceneSubset:
+  """The first `num_scenes` scenes of a source (the fine-tuning set)."""
+
+  def __init__(self, source, num_scenes: int):
+    if not 0 < num_scenes <= source.num_scenes:
+      raise ValueError(f"{source.path}: cannot take {num_scenes} of "
+                       f"{source.num_scenes} scenes")
+    self._source = source
+    self.path = source.path
+    self.road_map = source.road_map
+    self.num_scenes = num_scenes
+    self.fingerprint = (f"{tfds_builders.path_digest(source.path)}"
+                        f":first{num_scenes}")
+
+  def read_scene(self, index: int) -> structs.SceneLog:
+    if not 0 <= index < self.num_scenes:
+      raise IndexError(f"scene {index} outside the first {self.num_scenes}")
+    return self._source.read_scene(index)
+
+
+def finetune_scene_count(num_scenes: int, fraction: float) -> int:
+  """Scenes in the fine-tuning set: ceil(fraction * num_scenes), at least 1."""
+  if not 0.0 < fraction <= 1.0:
+    raise ValueError(f"config.finetune.train_fraction={fraction} must be in (0, 1]")
+  return max(1, min(num_scenes, math.ceil(fraction * num_scenes - 1e-9)))
+
+
+def scene_source(config, split: str, finetune: bool = False):
+  """The `datasets.SceneSource` of a split (the fine-tuning subset if asked)."""
+  source = datasets.open_scene_source(dataset_path(config, split), config)
+  if finetune:
+    count = finetune_scene_count(source.num_scenes,
+                                 config.finetune.train_fraction)
+    source = SceneSubset(source, count)
+  return source
+
+
+class TrainingBatches:
+  """The trainer's batch source (`avplan_jax.train.batch_source.BatchSource`)."""
+
+  def __init__(self, loader: loader_lib.BatchLoader):
+    self.loader = loader
+    self.steps_per_epoch = loader.steps_per_epoch
+
+  def __call__(self, epoch: int) -> Iterator[structs.Sample]:
+    for batch in self.loader.epoch(epoch):
+      yield batch.data
+
+
+def training_batches(config, finetune: bool = False) -> TrainingBatches:
+  """Shuffled fixed-shape training batches (the fine-tuning set if asked)."""
+  source = scene_source(config, "train", finetune=finetune)
+  records = tfds_builders.open_samples(
+      tfds_builders.build_sample_records(source, config.data))
+  return TrainingBatches(loader_lib.train_loader(records, config))
+
+
+def validation_batches(config) -> loader_lib.BatchLoader:
+  """Every validation sample once, in order, in padded and masked batches."""
+  records = tfds_builders.open_samples(
+      tfds_builders.build_sample_records(scene_source(config, "val"), config.data))
+  return loader_lib.eval_loader(records, config)
+
+
+def validation_scenes(config) -> loader_lib.BatchLoader:
+  """Batches of validation scene logs for closed-loop rollouts (padded, masked)."""
+  records = tfds_builders.open_scenes(
+      tfds_builders.build_scene_records(scene_source(config, "val"), config.data))
+  return loader_lib.scene_loader(records, config)
