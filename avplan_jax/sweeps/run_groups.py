@@ -1,0 +1,355 @@
+"""Sweep result rows grouped by what their model was trained on.
+
+The figures and the findings report compare runs by their *training setting*
+(training hours, perception degradation, fine-tuning), read from each row's
+resolved config, never from the cell's name: `av_grade_1x` (quantity sweep) and
+`range_full_fov_360` (quality grid) are the same experiment and form one group,
+which counts each seed once. Statistics are over seeds: mean and population std
+(ddof = 0, as `results.summarise`) of the finite values only; NaN, None or a
+missing metric (e.g. a cell that skipped closed loop) counts as "n/a".
+
+The study's range x FoV buckets are fixed here (they match
+configs/sweeps/quality_grid.py): ranges 20, 40, 60 m and full; FoV 70, 130, 270,
+360 deg.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable, NamedTuple, Sequence
+
+import numpy as np
+
+RANGES_M = (20.0, 40.0, 60.0, math.inf)
+FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
+
+
+class Perception(NamedTuple):
+  """The degradation applied to the training tracks (AV-grade: inf, 360, 1, 0)."""
+
+  range_m: float
+  fov_deg: float
+  iou: float
+  rotation_noise_deg: float
+
+  @property
+  def is_av_grade(self) -> bool:
+    return self == AV_GRADE
+
+  @property
+  def is_geometric_only(self) -> bool:
+    """Full range and FoV; only positional / rotational noise (if any)."""
+    return self.range_m == math.inf and self.fov_deg == 360.0
+
+  def label(self) -> str:
+    """E.g. "AV-grade", "20 m / 270°", "IoU 0.1 / rot 30°"."""
+    if self.is_av_grade:
+      return "AV-grade"
+    parts = []
+    if not self.is_geometric_only:
+      range_part = "full" if self.range_m == math.inf else f"{self.range_m:g} m"
+      parts.append(f"{range_part} / {self.fov_deg:g}°")
+    if self.iou != 1.0:
+      parts.append(f"IoU {self.iou:g}")
+    if self.rotation_noise_deg != 0.0:
+      parts.append(f"rot {self.rotation_noise_deg:g}°")
+    return " / ".join(parts)
+
+
+AV_GRADE = Perception(math.inf, 360.0, 1.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True, order=True)
+class Setting:
+  """What a run's final model was trained on."""
+
+  train_hours: float
+  perception: Perception
+  finetune: bool
+
+  def label(self) -> str:
+    """E.g. "20 m / 270° · 10 h + FT"."""
+    return (f"{self.perception.label()} · {self.train_hours:g} h"
+            + (" + FT" if self.finetune else ""))
+
+
+class Stat(NamedTuple):
+  """Mean and population std over the n finite per-seed values (NaN if n = 0)."""
+
+  mean: float
+  std: float
+  n: int
+
+
+def _run_name(row: dict) -> str:
+  return str(row.get("run") or f"{row.get('cell')}__seed{row.get('seed')}")
+
+
+def _config_field(row: dict, dotted: str):
+  node = row.get("config")
+  for part in dotted.split("."):
+    if not isinstance(node, dict) or part not in node:
+      raise ValueError(f"result row {_run_name(row)!r}: config has no field "
+                       f"{dotted!r}")
+    node = node[part]
+  return node
+
+
+def _config_float(row: dict, dotted: str) -> float:
+  value = _config_field(row, dotted)
+  if isinstance(value, bool) or not isinstance(value, (int, float)):
+    raise ValueError(f"result row {_run_name(row)!r}: config.{dotted} must be a "
+                     f"number, got {value!r}")
+  return float(value)
+
+
+def setting_of(row: dict) -> Setting:
+  """The `Setting` of one result row, from its resolved config.
+
+  Raises:
+    ValueError: a field is missing or has the wrong type (names run and field).
+  """
+  finetune = _config_field(row, "finetune.enabled")
+  if not isinstance(finetune, bool):
+    raise ValueError(f"result row {_run_name(row)!r}: config.finetune.enabled "
+                     f"must be true/false, got {finetune!r}")
+  perception = Perception(
+      range_m=_config_float(row, "degrade.range_m"),
+      fov_deg=_config_float(row, "degrade.fov_deg"),
+      iou=_config_float(row, "degrade.iou"),
+      rotation_noise_deg=_config_float(row, "degrade.rotation_noise_deg"))
+  return Setting(_config_float(row, "data.train_hours"), perception, finetune)
+
+
+def metric_value(row: dict, metric: str, section: str = "metrics") -> float:
+  """`row[section][metric]` as a float; NaN if the section or metric is absent.
+
+  Raises:
+    ValueError: the value is not a number (names the run and the metric).
+  """
+  values = row.get(section) or {}
+  value = values.get(metric)
+  if value is None:
+    return math.nan
+  if isinstance(value, bool) or not isinstance(value, (int, float)):
+    raise ValueError(f"result row {_run_name(row)!r}: {section}.{metric} must be "
+                     f"a number, got {value!r}")
+  return float(value)
+
+
+def metric_stat(values: Iterable[float]) -> Stat:
+  """Mean / population std of the finite `values` (the `results.summarise` rule)."""
+  finite = [v for v in values if math.isfinite(v)]
+  if not finite:
+    return Stat(math.nan, math.nan, 0)
+  std = float(np.std(finite)) if len(finite) > 1 else 0.0
+  return Stat(float(np.mean(finite)), std, len(finite))
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+  """The runs (of any cells) that share one `Setting`, one row per seed."""
+
+  setting: Setting
+  cells: tuple[str, ...]
+  rows: tuple[dict, ...]
+
+  def stat(self, metric: str, before_finetune: bool = False) -> Stat:
+    """Over seeds: `metrics` (final model) or `metrics_before_finetune`."""
+    section = "metrics_before_finetune" if before_finetune else "metrics"
+    return metric_stat(metric_value(r, metric, section) for r in self.rows)
+
+  def base_stat(self, metric: str) -> Stat:
+    """The model before fine-tuning: `metrics` if it does not fine-tune."""
+    return self.stat(metric, before_finetune=self.setting.finetune)
+
+  @property
+  def label(self) -> str:
+    return self.setting.label()
+
+
+# Config sections every run of a group must share: a group compares seeds of one
+# experiment, never models of different sizes or rasters (e.g. two presets).
+SHARED_SECTIONS = ("model", "raster", "train")
+
+
+def _one_row_per_seed(setting: Setting, members: list[dict]) -> tuple[dict, ...]:
+  """Runs of one setting and seed train the same model (`plan.training_key` covers
+  the seed), e.g. `av_grade_1x` and `range_full_fov_360`: counting both would
+  count one model twice, so the first by run name is kept (one with influence
+  metrics, if any)."""
+  by_seed: dict = {}
+  for row in members:
+    kept = by_seed.get(row.get("seed"))
+    if kept is None or (row.get("influence") and not kept.get("influence")):
+      by_seed[row.get("seed")] = row
+  first = members[0]
+  for row in members[1:]:
+    for section in SHARED_SECTIONS:
+      if row.get("config", {}).get(section) != first.get("config", {}).get(section):
+        raise ValueError(
+            f"result rows {_run_name(first)!r} and {_run_name(row)!r} share the "
+            f"setting {setting.label()} but differ in config.{section}; put runs "
+            "of different models or presets in different workdirs")
+  return tuple(by_seed.values())  # in run-name order of each seed's first run
+
+
+def group_by_setting(rows: Sequence[dict]) -> dict[Setting, Group]:
+  """Rows grouped by `setting_of`, sorted by setting; one row per seed.
+
+  Raises:
+    ValueError: rows of one setting differ in `SHARED_SECTIONS` (names both).
+  """
+  grouped: dict[Setting, list[dict]] = {}
+  for row in rows:
+    grouped.setdefault(setting_of(row), []).append(row)
+  groups = {}
+  for setting in sorted(grouped):
+    members = sorted(grouped[setting], key=_run_name)
+    cells = tuple(sorted({str(r["cell"]) for r in members}))
+    groups[setting] = Group(setting, cells, _one_row_per_seed(setting, members))
+  return groups
+
+
+def find_group(groups: dict[Setting, Group], train_hours: float,
+               perception: Perception, finetune: bool) -> Group | None:
+  """The group of a setting; hours are matched with a relative tolerance of 1e-6."""
+  for setting, group in groups.items():
+    if (setting.perception == perception and setting.finetune == finetune
+        and math.isclose(setting.train_hours, train_hours, rel_tol=1e-6)):
+      return group
+  return None
+
+
+def _is_grid_perception(perception: Perception) -> bool:
+  return (perception.iou == 1.0 and perception.rotation_noise_deg == 0.0
+          and perception.range_m in RANGES_M and perception.fov_deg in FOVS_DEG)
+
+
+def grid_hours(groups: dict[Setting, Group], finetune: bool = False) -> float | None:
+  """Training hours of the range x FoV grid: the fewest hours any grid cell has."""
+  hours = [s.train_hours for s in groups
+           if s.finetune == finetune and _is_grid_perception(s.perception)]
+  return min(hours) if hours else None
+
+
+def grid_stats(groups: dict[Setting, Group], metric: str, finetune: bool = False,
+               train_hours: float | None = None
+               ) -> dict[tuple[float, float], Stat]:
+  """{(range_m, fov_deg): Stat} of the grid cells with at least one finite value.
+
+  Args:
+    groups: from `group_by_setting`.
+    metric: a `metrics` key, e.g. "ade".
+    finetune: the fine-tuned grid (final models of cells with fine-tuning).
+    train_hours: the grid's training hours (default: `grid_hours`).
+  """
+  hours = grid_hours(groups, finetune) if train_hours is None else train_hours
+  if hours is None:
+    return {}
+  table = {}
+  for range_m in RANGES_M:
+    for fov_deg in FOVS_DEG:
+      group = find_group(groups, hours, Perception(range_m, fov_deg, 1.0, 0.0),
+                         finetune)
+      stat = group.stat(metric) if group else None
+      if stat is not None and stat.n:
+        table[(range_m, fov_deg)] = stat
+  return table
+
+
+def grid_table(groups: dict[Setting, Group], metric: str, finetune: bool = False,
+               train_hours: float | None = None) -> np.ndarray:
+  """(4, 4) mean over seeds, rows `RANGES_M`, columns `FOVS_DEG`; NaN if missing."""
+  table = np.full((len(RANGES_M), len(FOVS_DEG)), np.nan)
+  for (range_m, fov_deg), stat in grid_stats(groups, metric, finetune,
+                                             train_hours).items():
+    table[RANGES_M.index(range_m), FOVS_DEG.index(fov_deg)] = stat.mean
+  return table
+
+
+class QuantityComparison(NamedTuple):
+  """The cells of the quantity-vs-quality comparison (the study's Fig. 1).
+
+  Attributes:
+    hours_1x: training hours of the 1x AV-grade cell.
+    av_1x: AV-grade, 1x hours, no fine-tuning.
+    av_10x: AV-grade at 10x hours (None if not run).
+    degraded: per degraded perception at 10x hours, (perception, plain group or
+      None, fine-tuned group or None), in perception order.
+  """
+
+  hours_1x: float
+  av_1x: Group
+  av_10x: Group | None
+  degraded: tuple[tuple[Perception, Group | None, Group | None], ...]
+
+
+def quantity_comparison(groups: dict[Setting, Group]) -> QuantityComparison | None:
+  """The 1x / 10x cells, or None if no degraded cell has 10x an AV-grade cell's hours.
+
+  The 1x cell is the AV-grade, not fine-tuned group with the fewest hours for
+  which some degraded group has ten times as many.
+  """
+  av_hours = sorted(s.train_hours for s in groups
+                    if s.perception.is_av_grade and not s.finetune)
+  for hours in av_hours:
+    tenfold = 10.0 * hours
+    perceptions = sorted({s.perception for s in groups
+                          if not s.perception.is_av_grade
+                          and math.isclose(s.train_hours, tenfold, rel_tol=1e-6)})
+    if perceptions:
+      degraded = tuple(
+          (p, find_group(groups, tenfold, p, False), find_group(groups, tenfold, p, True))
+          for p in perceptions)
+      return QuantityComparison(
+          hours_1x=hours, av_1x=groups[Setting(hours, AV_GRADE, False)],
+          av_10x=find_group(groups, tenfold, AV_GRADE, False), degraded=degraded)
+  return None
+
+
+HISTOGRAMS = ("by_distance", "by_bearing", "by_sector")
+
+
+def pooled_influence(rows: Iterable[dict]) -> dict | None:
+  """Influence histograms summed over the rows that have one (None if none do).
+
+  Returns:
+    {"runs": int, "by_distance" | "by_bearing" | "by_sector": {"edges",
+    "agents", "very", "slightly" (float64 count arrays (K,)), "very_fraction",
+    "slightly_fraction" ((K,) arrays; NaN where a bin has no agent)}}.
+
+  Raises:
+    ValueError: two rows have different bin edges (names the run).
+  """
+  pooled = None
+  runs = 0
+  for row in rows:
+    influence = row.get("influence")
+    if not influence:
+      continue
+    runs += 1
+    if pooled is None:
+      pooled = {name: {"edges": list(influence[name]["edges"]),
+                       **{k: np.zeros(len(influence[name]["edges"]))
+                          for k in ("agents", "very", "slightly")}}
+                for name in HISTOGRAMS}
+    for name in HISTOGRAMS:
+      if list(influence[name]["edges"]) != pooled[name]["edges"]:
+        raise ValueError(
+            f"result row {_run_name(row)!r}: influence.{name}.edges "
+            f"{influence[name]['edges']} differ from the other runs' "
+            f"{pooled[name]['edges']}")
+      for key in ("agents", "very", "slightly"):
+        pooled[name][key] = pooled[name][key] + np.asarray(influence[name][key],
+                                                           np.float64)
+  if pooled is None:
+    return None
+  for histogram in pooled.values():
+    agents = histogram["agents"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+      for key in ("very", "slightly"):
+        histogram[f"{key}_fraction"] = np.where(agents > 0, histogram[key] / agents,
+                                                np.nan)
+  return {"runs": runs, **pooled}
