@@ -1,0 +1,227 @@
+"""The findings report of a sweep workdir: WORKDIR/report.md.
+
+  python -c "from avplan_jax.sweeps import report; report.write_report('/tmp/grid')"
+
+The report states the scale the rows were run at (from their configs and
+metrics), the fixed verdict criteria (`findings.CRITERIA`), each finding of the
+study the rows can test with its numbers (mean ± std over seeds, n seeds) and
+verdict, the findings the rows cannot test and why, the range x FoV grid, the
+summary of every cell (none is left out) and the figures (`sweep_figures`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Callable, Sequence
+
+from avplan_jax.plots import sweep_figures
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import results
+from avplan_jax.sweeps import run_groups
+from avplan_jax.sweeps.findings import fmt
+
+TABLE_METRICS = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
+                 ("collision_rate", "collision rate"),
+                 ("off_reference_rate", "off-reference rate"))
+
+FIGURE_CAPTIONS = {
+    "grid_collision_rate.png": "Collision rate over training range × FoV",
+    "grid_ade.png": "ADE over training range × FoV",
+    "grid_ade_finetuned.png": "ADE over training range × FoV after fine-tuning",
+    "quantity_bars.png": "1x AV-grade vs 10x degraded vs 10x degraded + fine-tuning",
+    "quantity_lines.png": "Metrics vs training hours",
+    "geometric_noise.png": "ADE vs positional (IoU) and rotational noise",
+    "influence.png": "Proportion of influential agents by distance and bearing",
+    "step_error.png": "Open-loop error per future step",
+}
+
+
+def _config_value(row: dict, dotted: str):
+  node = row.get("config")
+  for part in dotted.split("."):
+    if not isinstance(node, dict) or part not in node:
+      return None
+    node = node[part]
+  return node
+
+
+def distinct(values: Sequence) -> str:
+  """Distinct values, sorted, formatted; "a–b" if more than 4 numbers; "?" if none."""
+  present = [v for v in values if v is not None]
+  numbers = sorted({float(v) for v in present if isinstance(v, (int, float))
+                    and not isinstance(v, bool) and math.isfinite(v)})
+  others = sorted({str(v) for v in present if not isinstance(v, (int, float))
+                   or isinstance(v, bool)})
+  if len(numbers) > 4:
+    text = [f"{fmt(numbers[0])}–{fmt(numbers[-1])}"]
+  else:
+    text = [fmt(v) for v in numbers]
+  return ", ".join(text + others) or "?"
+
+
+def _over_rows(rows, getter: Callable[[dict], object]) -> str:
+  return distinct([getter(r) for r in rows])
+
+
+def scale_lines(rows: Sequence[dict]) -> list[str]:
+  """Markdown bullets of the scale of the runs (config fields and measured sizes)."""
+  def config(dotted):
+    return _over_rows(rows, lambda r: _config_value(r, dotted))
+
+  def metric(name, factor=1.0):
+    return _over_rows(rows, lambda r: run_groups.metric_value(r, name) * factor)
+
+  def raster_size(row):
+    size = _config_value(row, "raster.size")
+    return f"{size[0]}×{size[1]} px" if isinstance(size, (list, tuple)) else None
+
+  cells = sorted({r["cell"] for r in rows})
+  seeds = [sum(r["cell"] == c for r in rows) for c in cells]
+  finetuned = [r for r in rows if _config_value(r, "finetune.enabled")]
+  lines = [
+      f"Runs: {len(rows)} in {len(cells)} cells; sweeps: "
+      f"{', '.join(sorted({str(r.get('sweep')) for r in rows}))}.",
+      f"Training data: {config('data.train_hours')} h per cell (config "
+      f"data.train_hours; measured {metric('train_hours')} h), "
+      f"source {config('data.source')}, frame stride {config('data.frame_stride')}.",
+      f"Training: {config('train.epochs')} epochs, batch {config('train.batch_size')}, "
+      f"{metric('train_steps')} steps and {metric('train_seconds')} s per run.",
+      f"Model: {config('model.name')} (width {config('model.width')}, "
+      f"{config('model.dtype')}); raster {_over_rows(rows, raster_size)} at "
+      f"{config('raster.pixel_size')} m/px.",
+  ]
+  if finetuned:
+    def finetune_config(field):
+      return _over_rows(finetuned, lambda r: _config_value(r, f"finetune.{field}"))
+    measured = _over_rows(finetuned,
+                          lambda r: run_groups.metric_value(r, "finetune_hours"))
+    lines.append(
+        f"Fine-tuning ({len(finetuned)} runs): {finetune_config('epochs')} epochs on "
+        f"AV-grade data, fraction {finetune_config('train_fraction')} of the training "
+        f"hours ({measured} h measured), learning rate × "
+        f"{finetune_config('learning_rate_factor')}.")
+  lines += [
+      f"Validation (AV-grade input): {config('data.val_hours')} h; open loop "
+      f"{metric('num_samples')} samples; closed loop {metric('num_scenes')} scenes, "
+      f"{metric('steps')} steps, {metric('distance_m', 1e-3)} km per run.",
+      f"Seeds per cell: {distinct(seeds)}. Spread = population std over seeds.",
+  ]
+  if max(seeds) < 2:
+    lines.append("Every cell has a single seed: the seed spread is 0, so no "
+                 "difference below is tested against seed noise and no verdict "
+                 "can read \"inconclusive\"; treat small differences with care.")
+  return lines
+
+
+def criteria_lines() -> list[str]:
+  """The verdict criteria, as fixed in `findings` (the same for every sweep)."""
+  lines = [f"**{findings.CLAIMS[key][0]}.** {text}"
+           for key, text in findings.CRITERIA.items()]
+  return lines + [findings.COMBINE_RULE]
+
+
+def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
+  """Range x FoV markdown table of mean ± std (n) per cell; "n/a" where missing."""
+  hours = run_groups.grid_hours(groups, finetune)
+  stats = run_groups.grid_stats(groups, metric, finetune, hours)
+  header = "| range \\ FoV | " + " | ".join(
+      f"{f:g}°" for f in run_groups.FOVS_DEG) + " |"
+  lines = [header, "|" + "---|" * (len(run_groups.FOVS_DEG) + 1)]
+  for range_m in run_groups.RANGES_M:
+    entries = [findings.fmt_stat(stats[(range_m, f)]) if (range_m, f) in stats
+               else "n/a" for f in run_groups.FOVS_DEG]
+    lines.append(f"| {findings.range_label(range_m)} | " + " | ".join(entries) + " |")
+  return "\n".join(lines)
+
+
+def summary_table(rows: Sequence[dict]) -> str:
+  """Markdown table of every cell: seeds and mean ± std of `TABLE_METRICS`."""
+  settings = {}
+  for row in rows:
+    settings.setdefault(row["cell"], run_groups.setting_of(row).label())
+  header = ("| cell | setting | seeds | "
+            + " | ".join(label for _, label in TABLE_METRICS) + " |")
+  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 3)]
+  for entry in sorted(results.summarise(list(rows)), key=lambda e: e["cell"]):
+    values = []
+    for metric, _ in TABLE_METRICS:
+      mean = entry.get(f"{metric}_mean", math.nan)
+      values.append("n/a" if not math.isfinite(mean)
+                    else f"{fmt(mean)} ± {fmt(entry[f'{metric}_std'])}")
+    lines.append(f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
+                 + " | ".join(values) + " |")
+  return "\n".join(lines)
+
+
+def render_report(rows: Sequence[dict], figure_paths: Sequence[str],
+                  workdir: str) -> str:
+  """The report's markdown text (figures linked relative to `workdir`)."""
+  groups = run_groups.group_by_setting(rows)
+  results_list = findings.all_findings(groups)
+  tested = [f for f in results_list if f.verdict is not None]
+  untested = [f for f in results_list if f.verdict is None]
+  out = [f"# Sweep report: {os.path.basename(os.path.normpath(workdir))}", "",
+         "Findings of Chen et al., \"What data do we need for training an AV "
+         "motion planner?\" (ICRA 2021), checked on the result rows in "
+         f"`{workdir}/results`.", "", "## Scale", ""]
+  out += [f"- {line}" for line in scale_lines(rows)]
+  out += ["", "## Verdict criteria", "",
+          "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
+          "same for every sweep and scale. Lower is better for every metric.", ""]
+  out += [f"- {line}" for line in criteria_lines()]
+  out += ["", "## Findings", ""]
+  if tested:
+    out += ["| # | finding | verdict |", "|---|---|---|"]
+    out += [f"| {results_list.index(f) + 1} | {f.title} | {f.verdict} |"
+            for f in tested]
+    out.append("")
+  for finding in tested:
+    out += [f"### {results_list.index(finding) + 1}. {finding.title}: "
+            f"{finding.verdict}", "", f"Study: {finding.claim}", ""]
+    out += [f"- {line}" for line in finding.lines]
+    out.append("")
+    if finding.table:
+      out += [finding.table, ""]
+  if untested:
+    out += ["## Not testable with these rows", ""]
+    for finding in untested:
+      out.append(f"- {results_list.index(finding) + 1}. {finding.title}: "
+                 + "; ".join(finding.lines))
+    out.append("")
+  for finetune in (False, True):
+    if run_groups.grid_hours(groups, finetune) is None:
+      continue
+    out += [f"## Range × FoV grid{' (fine-tuned)' if finetune else ''} at "
+            f"{run_groups.grid_hours(groups, finetune):g} h", ""]
+    for metric, label in findings.METRICS:
+      out += [f"{label}, mean ± std (n seeds):", "",
+              grid_markdown(groups, metric, finetune), ""]
+  out += ["## All cells", "", summary_table(rows), ""]
+  if figure_paths:
+    out += ["## Figures", ""]
+    for path in figure_paths:
+      name = os.path.basename(path)
+      caption = FIGURE_CAPTIONS.get(name, name)
+      out += [f"![{caption}]({os.path.relpath(path, workdir)})", ""]
+  return "\n".join(out)
+
+
+def write_report(workdir: str) -> str:
+  """Draws the figures and writes WORKDIR/report.md; returns its absolute path.
+
+  Raises:
+    ValueError: the workdir has no result rows.
+  """
+  rows = results.read_rows(workdir)
+  if not rows:
+    raise ValueError(f"write_report: no result rows in "
+                     f"{os.path.join(workdir, 'results')}")
+  figure_paths = sweep_figures.write_all_figures(workdir)
+  text = render_report(rows, figure_paths, workdir)
+  path = os.path.abspath(os.path.join(workdir, "report.md"))
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w") as f:
+    f.write(text)
+  os.replace(tmp, path)
+  return path

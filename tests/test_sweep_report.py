@@ -1,0 +1,116 @@
+"""The markdown findings report of a sweep workdir, checked line by line."""
+
+import math
+import os
+
+import pytest
+
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import report
+from tests import sweep_rows
+
+NAN = math.nan
+
+
+def grid_and_noise_rows():
+  """A grid where only 20 m is worse (2 seeds, +-0.25) and FoV is flat, plus one
+  geometric-noise cell (1 seed)."""
+  rows = sweep_rows.grid_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
+                              lambda r, f: 0.0625 if r == 20.0 else 0.03125,
+                              seed_offsets=(-0.25, 0.25))
+  return rows + [sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1, rotation_deg=30.0)]
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+  workdir = tmp_path_factory.mktemp("grid")
+  sweep_rows.write_rows(workdir, grid_and_noise_rows())
+  path = report.write_report(str(workdir))
+  with open(path) as f:
+    return workdir, path, f.read()
+
+
+def test_report_written_to_workdir(written):
+  workdir, path, text = written
+  assert path == str(workdir / "report.md")
+  assert text.startswith(f"# Sweep report: {workdir.name}\n")
+
+
+def test_verdicts_and_numbers(written):
+  _, _, text = written
+  lines = text.splitlines()
+  assert "| 1 | Range | reproduced |" in lines
+  # FoV: ADE flat within a 0.25 spread (inconclusive), collisions flat with none.
+  assert "| 2 | Field of view | not reproduced |" in lines
+  assert "| 3 | Geometric noise | reproduced |" in lines
+  assert "### 1. Range: reproduced" in lines
+  assert ("- ADE [m], mean over FoV 70°, 130°, 270°, 360° (seeds per cell: 2): 20 m 2, "
+          "40 m 1, 60 m 1, full 1. Gain 20→40 m = 1; largest change beyond 40 m = 0; "
+          "seed spread = 0.25 → reproduced.") in lines
+  assert ("- ADE [m], mean over range 20 m, 40 m, 60 m, full (seeds per cell: 2): 70° "
+          "1.25, 130° 1.25, 270° 1.25, 360° 1.25. Gain 70→130° = 0; 130→270° = 0; "
+          "270→360° (behind) = 0; seed spread = 0.25 → "
+          f"{findings.INCONCLUSIVE}.") in lines
+  assert ("- Range effect ADE(20 m / 360°) - ADE(AV-grade) = 1 (20 m: 2 ± 0.25 (n=2)); "
+          "geo / range effect = 0.0625; seed spread = 0.25 → reproduced.") in lines
+
+
+def test_untestable_findings_are_listed_with_reasons(written):
+  _, _, text = written
+  lines = text.splitlines()
+  assert "## Not testable with these rows" in lines
+  assert "- 4. Fine-tuning: no degraded cell with fine-tuning" in lines
+  assert ("- 5. Quantity vs quality: no AV-grade cell with a degraded cell at ten "
+          "times its hours") in lines
+  assert "- 6. Agent influence: no AV-grade cell with influence metrics" in lines
+
+
+def test_criteria_and_scale_are_printed(written):
+  _, _, text = written
+  lines = text.splitlines()
+  for criterion in findings.CRITERIA.values():
+    assert criterion in text
+  assert f"- {findings.COMBINE_RULE}" in lines
+  assert "- Runs: 33 in 17 cells; sweeps: test." in lines
+  assert "- Training: 15 epochs, batch 64, 120 steps and 30 s per run." in lines
+  assert "- Model: resnet50 (width 64, float32); raster 224×224 px at 0.5 m/px." in lines
+  assert ("- Validation (AV-grade input): 0.05 h; open loop 400 samples; closed loop "
+          "10 scenes, 1000 steps, 5 km per run.") in lines
+  assert "- Seeds per cell: 1, 2. Spread = population std over seeds." in lines
+  assert "single seed" not in text
+
+
+def test_every_cell_in_the_summary_and_grid_tables(written):
+  _, _, text = written
+  lines = text.splitlines()
+  summary = lines[lines.index("## All cells") + 4:]
+  cells = [line.split(" | ")[0].lstrip("| ") for line in summary if line.startswith("| ")]
+  assert len(cells) == 17 and "noisy" in cells
+  assert ("| r20_f70 | 20 m / 70° · 1 h | 2 | 2 ± 0.25 | 4 ± 0.5 | 0.0625 ± 0 | "
+          "0.002 ± 0 |") in lines
+  assert ("| noisy | IoU 0.1 / rot 30° · 1 h | 1 | 1.062 ± 0 | 2.125 ± 0 | 0.03125 ± 0 "
+          "| 0.002 ± 0 |") in lines
+  assert ("| 20 m | 2 ± 0.25 (n=2) | 2 ± 0.25 (n=2) | 2 ± 0.25 (n=2) | "
+          "2 ± 0.25 (n=2) |") in lines
+
+
+def test_figures_embedded_with_relative_links(written):
+  workdir, _, text = written
+  for name in ("grid_collision_rate.png", "grid_ade.png", "geometric_noise.png",
+               "step_error.png"):
+    assert f"](figures/{name})" in text
+    assert os.path.getsize(workdir / "figures" / name) > 0
+  assert "quantity_bars.png" not in text
+
+
+def test_single_seed_caveat_and_na_metrics():
+  rows = [sweep_rows.row("only", 0, 1.0, NAN)]
+  text = report.render_report(rows, [], "/tmp/somewhere")
+  assert "Every cell has a single seed" in text
+  assert "| only | AV-grade · 1 h | 1 | 1 ± 0 | 2 ± 0 | n/a | 0.002 ± 0 |" in text
+  assert "## Figures" not in text
+
+
+def test_empty_workdir_is_an_error(tmp_path):
+  with pytest.raises(ValueError, match=r"no result rows in .*results"):
+    report.write_report(str(tmp_path))
