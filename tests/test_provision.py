@@ -13,7 +13,8 @@ def config(tmp_path_factory):
   root = tmp_path_factory.mktemp("provision")
   return apply_overrides(quickstart.get_config(), {
       "data.root": str(root), "data.train_hours": 0.02,  # 3 scenes
-      "data.val_hours": 0.01,  # 2 scenes "data.frame_stride": 4, "train.batch_size": 16,
+      "data.val_hours": 0.01,  # 2 scenes
+      "data.frame_stride": 4, "train.batch_size": 16,
       "eval.batch_size": 16, "eval.closed_loop_batch": 2,
       "finetune.train_fraction": 0.34})
 
