@@ -179,13 +179,13 @@ def test_metrics_from_outcomes():
               record("off_reference", 30, 300.0), record("end", 40, 400.0)]
   m = closed_loop.closed_loop_metrics(outcomes)
   assert m["num_scenes"] == 4 and m["steps"] == 100 and m["distance_m"] == 1000.0
-  assert m["collisions"] == 2 and m["collisions_rate"] == 0.02
+  assert m["collisions"] == 2 and m["collision_rate"] == 0.02
   assert m["collisions_front"] == 1 and m["collisions_side"] == 0
-  assert m["collisions_rear_rate"] == 0.01
+  assert m["collision_rate_rear"] == 0.01
   assert m["off_reference"] == 1 and m["completed"] == 1
   # 2 collisions in 1 km = 2000 per 1000 km.
   assert m["collisions_per_1000km"] == 2000.0
-  assert math.isnan(closed_loop.closed_loop_metrics([])["collisions_rate"])
+  assert math.isnan(closed_loop.closed_loop_metrics([])["collision_rate"])
 
 
 def test_simulate_batches_and_drops_padding():

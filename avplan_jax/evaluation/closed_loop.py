@@ -313,26 +313,39 @@ def scene_outcomes(final: RolloutState, scene_index) -> list[dict]:
 def closed_loop_metrics(outcomes: list[dict]) -> dict:
   """Aggregate metrics of per-scene outcomes (`scene_outcomes` records).
 
-  Rates per step are counts / simulated steps (the study's collision rate); rates
-  per 1000 km are counts / simulated distance. An empty denominator gives NaN.
+  Counts: "collisions", "collisions_{front,side,rear}", "off_reference",
+  "completed". Per simulated step: "collision_rate" (the study's metric),
+  "collision_rate_{front,side,rear}", "off_reference_rate". Per 1000 km driven:
+  "collisions_per_1000km", "collisions_{kind}_per_1000km",
+  "off_reference_per_1000km". An empty denominator gives NaN.
   """
   steps = sum(o["steps"] for o in outcomes)
   distance = sum(o["distance_m"] for o in outcomes)
-  counts = {
-      "collisions": sum(o["stop_reason"] == "collision" for o in outcomes),
-      "off_reference": sum(o["stop_reason"] == "off_reference" for o in outcomes),
-  }
-  for kind in ("front", "side", "rear"):
-    counts[f"collisions_{kind}"] = sum(
-        o["stop_reason"] == "collision" and o["collision_type"] == kind
-        for o in outcomes)
+
+  def count(reason, kind=None):
+    return sum(o["stop_reason"] == reason
+               and (kind is None or o["collision_type"] == kind)
+               for o in outcomes)
+
+  def per_step(n):
+    return n / steps if steps else float("nan")
+
+  def per_1000km(n):
+    return n * METRES_PER_1000_KM / distance if distance > 0 else float("nan")
+
   metrics = {"num_scenes": len(outcomes), "steps": steps, "distance_m": distance,
-             "completed": sum(o["stop_reason"] == "end" for o in outcomes)}
-  for name, count in counts.items():
-    metrics[name] = count
-    metrics[f"{name}_rate"] = count / steps if steps else float("nan")
-    metrics[f"{name}_per_1000km"] = (count * METRES_PER_1000_KM / distance
-                                     if distance > 0 else float("nan"))
+             "completed": count("end")}
+  collisions, off_reference = count("collision"), count("off_reference")
+  metrics.update(collisions=collisions, collision_rate=per_step(collisions),
+                 collisions_per_1000km=per_1000km(collisions))
+  for kind in ("front", "side", "rear"):
+    n = count("collision", kind)
+    metrics[f"collisions_{kind}"] = n
+    metrics[f"collision_rate_{kind}"] = per_step(n)
+    metrics[f"collisions_{kind}_per_1000km"] = per_1000km(n)
+  metrics.update(off_reference=off_reference,
+                 off_reference_rate=per_step(off_reference),
+                 off_reference_per_1000km=per_1000km(off_reference))
   return metrics
 
 

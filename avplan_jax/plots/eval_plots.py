@@ -68,7 +68,7 @@ def plot_closed_loop_outcomes(closed_loop_metrics: dict, path: str) -> str:
                 color=[OUTCOME_COLOURS[n] for n in names])
   ax.bar_label(bars)
   ax.set_ylabel("scenes")
-  rate = closed_loop_metrics["collisions_rate"]
+  rate = closed_loop_metrics["collision_rate"]
   ax.set_title(
       f"closed loop: {closed_loop_metrics['num_scenes']} scenes, "
       f"{closed_loop_metrics['steps']} steps, collision rate {rate:.2e}")
