@@ -55,3 +55,12 @@ def test_l5_source_without_path_is_a_clear_error(config):
     provision.dataset_path(l5, "train")
   with pytest.raises(ValueError, match="unknown split"):
     provision.dataset_path(config, "test")
+
+
+def test_source_hours_count_stored_frames(config):
+  # 3 training scenes of 248 frames; the fine-tuning subset holds 2 of them.
+  assert provision.source_hours(provision.scene_source(config, "train")) == (
+      pytest.approx(3 * 248 / 36_000))
+  assert provision.source_hours(
+      provision.scene_source(config, "train", finetune=True)) == pytest.approx(
+          2 * 248 / 36_000)

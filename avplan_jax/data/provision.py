@@ -76,6 +76,7 @@ class SceneSubset:
       raise ValueError(f"{source.path}: cannot take {num_scenes} of "
                        f"{source.num_scenes} scenes")
     self._source = source
+    self.dataset = source.dataset
     self.path = source.path
     self.road_map = source.road_map
     self.num_scenes = num_scenes
@@ -103,6 +104,15 @@ def scene_source(config, split: str, finetune: bool = False):
                                  config.finetune.train_fraction)
     source = SceneSubset(source, count)
   return source
+
+
+def source_hours(source) -> float:
+  """Hours of driving in a source's scenes (stored frames / 36,000)."""
+  frames = 0
+  for index in range(source.num_scenes):
+    start, stop = source.dataset.scene_frame_range(index)
+    frames += stop - start
+  return frames / structs.FRAMES_PER_HOUR
 
 
 class TrainingBatches:
