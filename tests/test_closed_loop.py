@@ -95,6 +95,23 @@ def test_stand_still_stopped_off_reference(window, expected_reason, expected_ste
                                atol=1e-5)
 
 
+def test_planner_sees_the_driven_history_not_the_log():
+  # Standing still for 10 steps: the driven path is the start pose up to frame
+  # 10 and the log after it; the sample at frame 10 has an all-zero history.
+  scene = scene_factory.straight_road_scene(speed=3.0)
+  result = run(policies.stand_still_policy, [scene], params(max_steps=10))
+  final = jax.tree.map(lambda x: x[0], result.final)
+  np.testing.assert_array_equal(final.driven_xy[:11], 0.0)
+  np.testing.assert_allclose(final.driven_xy[11:], scene.ego_xy[11:])
+  build = jax.jit(samples_lib.build_sample, static_argnames="shape")
+  sample = build(closed_loop.driven_scene(scene, final), final.frame, final.pose,
+                 shape=SHAPE)
+  np.testing.assert_array_equal(sample.ego_history_xy, 0.0)
+  # The expert future is still the log, seen from the stopped ego.
+  np.testing.assert_allclose(sample.ego_future_xy[:, 0], 0.3 * np.arange(11, 23),
+                             atol=1e-5)
+
+
 def test_policy_driving_into_parked_agent_has_front_collision():
   # Agent parked at x = 20 (rear at 17.75), seen from frame 5 on. The policy
   # drives 2 m per step; its front (x + 2.435) passes 17.75 at step 8.
@@ -132,7 +149,8 @@ def test_vmapped_rollout_equals_per_scene_loop():
   @jax.jit
   def one_step(scene, state):
     # The same functions, one unbatched scene at a time.
-    sample = samples_lib.build_sample(scene, state.frame, state.pose, SHAPE)
+    sample = samples_lib.build_sample(closed_loop.driven_scene(scene, state),
+                                      state.frame, state.pose, SHAPE)
     predicted = _weaving_policy(jax.tree.map(lambda x: x[None], sample))[0]
     return closed_loop.advance(scene, state, predicted, p)
 

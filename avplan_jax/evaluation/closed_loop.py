@@ -3,7 +3,10 @@
 At every step of a scene the sample is rebuilt at the *simulated* ego pose from
 the logged AV-grade agents of that frame (`samples.build_sample`), the policy
 predicts T poses, and the ego jumps to the first one (as l5kit's closed loop
-does); agents replay their log (they do not react). A rollout is one `lax.scan`
+does); agents replay their log (they do not react). The ego history the planner
+sees is the path it drove (the simulated poses written over the log, as l5kit's
+simulator does), so a raster with ego history never shows the expert's past; the
+logged path is kept for the off-reference check and the expert future. A rollout is one `lax.scan`
 over time of a batch of scenes: the samples of all scenes are built by `vmap`,
 the policy sees them as one batch, and the per-scene bookkeeping is vmapped.
 
@@ -105,6 +108,9 @@ class RolloutState:
     max_deviation_m: (...) largest distance to the expert path so far [m].
     collision_type: (...) int32 `collision.CollisionType` of the stopping crash.
     collision_track_id: (...) int32 track id of the agent hit (-1 if none).
+    driven_xy: (..., F, 2) the ego path as driven: simulated centres up to
+      `frame`, the log elsewhere.
+    driven_yaw: (..., F) headings of the same path.
   """
 
   pose: jnp.ndarray
@@ -115,6 +121,8 @@ class RolloutState:
   max_deviation_m: jnp.ndarray
   collision_type: jnp.ndarray
   collision_track_id: jnp.ndarray
+  driven_xy: jnp.ndarray
+  driven_yaw: jnp.ndarray
 
   @property
   def running(self):
@@ -176,7 +184,14 @@ def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
       distance_m=jnp.float32(0.0),
       max_deviation_m=jnp.float32(0.0),
       collision_type=jnp.int32(collision.CollisionType.NONE),
-      collision_track_id=jnp.int32(-1))
+      collision_track_id=jnp.int32(-1),
+      driven_xy=jnp.asarray(scene.ego_xy, jnp.float32),
+      driven_yaw=jnp.asarray(scene.ego_yaw, jnp.float32))
+
+
+def driven_scene(scene: structs.SceneLog, state: RolloutState) -> structs.SceneLog:
+  """The scene with its ego path replaced by the path driven so far. Shapes kept."""
+  return scene.replace(ego_xy=state.driven_xy, ego_yaw=state.driven_yaw)
 
 
 def _agent_boxes(scene: structs.SceneLog, frame):
@@ -235,6 +250,10 @@ def advance(scene: structs.SceneLog, state: RolloutState, predicted,
       collision_track_id=pick(
           jnp.where(collided, scene.agent_track_id[agent], -1),
           state.collision_track_id).astype(jnp.int32),
+      driven_xy=state.driven_xy.at[next_frame].set(
+          pick(next_pose[:2], state.driven_xy[next_frame])),
+      driven_yaw=state.driven_yaw.at[next_frame].set(
+          pick(next_pose[2], state.driven_yaw[next_frame])),
   )
 
 
@@ -252,7 +271,8 @@ def rollout_step(policy: Callable, scenes: structs.SceneLog, state: RolloutState
   ignores them.
   """
   build = functools.partial(samples_lib.build_sample, shape=params.sample_shape)
-  samples = jax.vmap(build)(scenes, state.frame, state.pose)
+  samples = jax.vmap(build)(jax.vmap(driven_scene)(scenes, state), state.frame,
+                            state.pose)
   predicted = policy(samples)
   return jax.vmap(advance, in_axes=(0, 0, 0, None))(scenes, state, predicted,
                                                     params)
