@@ -1,0 +1,139 @@
+"""Orbax checkpoints of a `TrainState`: periodic saves, keep-last-k, resume.
+
+A checkpoint holds two items, so that fine-tuning can read the weights without
+the optimizer:
+  "model":     {"params", "batch_stats"}
+  "optimizer": {"step", "opt_state"}
+The data position is not saved: it follows from the step (epoch = step //
+steps_per_epoch), because the data order is a function of (seed, epoch).
+Orbax writes each step to a temporary folder and renames it when complete, so a
+run killed mid-save leaves only complete checkpoints behind.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+import jax
+import orbax.checkpoint as ocp
+
+from avplan_jax.train import state as state_lib
+
+
+def _abstract(tree):
+  """Shapes, dtypes and shardings of `tree`, the restore target."""
+  return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _model_item(state: state_lib.TrainState):
+  return {"params": state.params, "batch_stats": state.batch_stats}
+
+
+def _optimizer_item(state: state_lib.TrainState):
+  return {"step": state.step, "opt_state": state.opt_state}
+
+
+class Checkpointer:
+  """Saves every `save_every_steps` steps into `directory`, keeping the last k.
+
+  Attributes:
+    directory: absolute folder of the step sub-folders.
+    save_every_steps: the save cadence.
+  """
+
+  def __init__(self, directory: str, save_every_steps: int, keep: int):
+    if save_every_steps < 1:
+      raise ValueError(
+          f"config.train.checkpoint_every_steps={save_every_steps} must be >= 1")
+    if keep < 1:
+      raise ValueError(f"config.train.keep_checkpoints={keep} must be >= 1")
+    self.directory = os.path.abspath(directory)
+    self.save_every_steps = save_every_steps
+    # The cadence is decided by `save`; the manager keeps the last k and, on
+    # resume, deletes what a killed run left half-written.
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=True, cleanup_tmp_directories=True)
+    self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+  def latest_step(self) -> Optional[int]:
+    """Step of the newest complete checkpoint, None if there is none."""
+    return self._manager.latest_step()
+
+  def all_steps(self) -> list[int]:
+    """Steps of the complete checkpoints kept, ascending."""
+    return sorted(self._manager.all_steps())
+
+  def save(self, state: state_lib.TrainState, step: int,
+           force: bool = False) -> bool:
+    """Saves `state` as `step` if step is a multiple of save_every_steps (or
+    `force`); True if it saved.
+
+    `step` is passed in (it equals state.step) so that deciding costs no device
+    round trip. The save is asynchronous: the arrays are copied off the device
+    before this returns and the files are written in the background (`wait`).
+    """
+    if not (force or step % self.save_every_steps == 0):
+      return False
+    return self._manager.save(
+        step, force=True,
+        args=ocp.args.Composite(
+            model=ocp.args.StandardSave(_model_item(state)),
+            optimizer=ocp.args.StandardSave(_optimizer_item(state))))
+
+  def restore(self, template: state_lib.TrainState,
+              step: Optional[int] = None) -> state_lib.TrainState:
+    """`template` with every array replaced by checkpoint `step` (default latest).
+
+    The template fixes structure, dtypes and shardings (e.g. a freshly created
+    state).
+    """
+    step = self.latest_step() if step is None else step
+    if step is None:
+      raise FileNotFoundError(f"no checkpoint in {self.directory}")
+    restored = self._manager.restore(
+        step, args=ocp.args.Composite(
+            model=ocp.args.StandardRestore(_abstract(_model_item(template))),
+            optimizer=ocp.args.StandardRestore(
+                _abstract(_optimizer_item(template)))))
+    model, optimizer = restored["model"], restored["optimizer"]
+    return template.replace(
+        step=optimizer["step"], opt_state=optimizer["opt_state"],
+        params=model["params"], batch_stats=model["batch_stats"])
+
+  def wait(self):
+    """Blocks until background saves are on disk."""
+    self._manager.wait_until_finished()
+
+  def close(self):
+    self._manager.close()
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc):
+    self.close()
+
+
+def restore_variables(directory: str, template, step: Optional[int] = None):
+  """{"params", "batch_stats"} of checkpoint `step` (default latest) in `directory`.
+
+  Args:
+    directory: a `Checkpointer` folder (e.g. the pre-training run's).
+    template: {"params", "batch_stats"} pytree fixing structure, dtypes and
+      shardings.
+
+  Raises:
+    FileNotFoundError: naming the folder when it holds no checkpoint.
+  """
+  directory = os.path.abspath(directory)
+  if not os.path.isdir(directory):
+    raise FileNotFoundError(f"checkpoint folder {directory} does not exist")
+  options = ocp.CheckpointManagerOptions(read_only=True)
+  with ocp.CheckpointManager(directory, options=options) as manager:
+    step = manager.latest_step() if step is None else step
+    if step is None:
+      raise FileNotFoundError(f"no checkpoint in {directory}")
+    restored = manager.restore(step, args=ocp.args.Composite(
+        model=ocp.args.StandardRestore(_abstract(template))))
+  return restored["model"]

@@ -1,0 +1,398 @@
+"""The training loop: pre-training (`train_and_evaluate`) and fine-tuning.
+
+Both run one *phase*: build the model, optimizer and jitted step, resume from the
+newest checkpoint in `workdir/checkpoints` if there is one, then step through the
+batch source epoch by epoch. The workdir receives:
+
+  config.json      the resolved config
+  metrics.jsonl    one JSON object per log interval (phase "train"/"finetune")
+                   and per epoch of evaluation (phase "eval")
+  checkpoints/     Orbax checkpoints (see `avplan_jax.train.checkpoint`)
+
+A non-finite loss stops the run with an error naming the step, before a
+checkpoint could store the broken state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import time
+from typing import NamedTuple, Optional
+
+import jax
+import numpy as np
+import optax
+import tqdm
+
+from avplan_jax.model import planner
+from avplan_jax.train import checkpoint
+from avplan_jax.train import metrics_log
+from avplan_jax.train import optimizer as optimizer_lib
+from avplan_jax.train import sharding
+from avplan_jax.train import state as state_lib
+from avplan_jax.train import step as step_lib
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+CHECKPOINT_FOLDER = "checkpoints"
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+  """What distinguishes pre-training from fine-tuning.
+
+  Attributes:
+    name: "train" or "finetune" (the metrics' "phase").
+    epochs: epochs over the batch source.
+    learning_rate: peak learning rate of the schedule.
+    degrade: apply `config.degrade` to the training inputs.
+  """
+
+  name: str
+  epochs: int
+  learning_rate: float
+  degrade: bool
+
+
+def checkpoint_dir(workdir: str) -> str:
+  """The checkpoint folder of a run's workdir."""
+  return os.path.join(os.path.abspath(workdir), CHECKPOINT_FOLDER)
+
+
+def total_steps(steps_per_epoch: int, epochs: int, max_steps: int) -> int:
+  """Optimizer steps of a phase: epochs * steps_per_epoch, capped by max_steps > 0."""
+  steps = steps_per_epoch * epochs
+  return min(steps, max_steps) if max_steps > 0 else steps
+
+
+def save_config(config, workdir: str):
+  """Writes the resolved config to workdir/config.json."""
+  with open(os.path.join(workdir, CONFIG_FILE), "w", encoding="utf-8") as f:
+    f.write(config.to_json_best_effort(indent=2, sort_keys=True))
+
+
+def first_non_finite(losses) -> Optional[int]:
+  """Index of the first NaN/inf in a 1-D sequence of losses, None if all finite."""
+  bad = np.flatnonzero(~np.isfinite(np.asarray(losses, np.float64)))
+  return int(bad[0]) if bad.size else None
+
+
+def _default_prepare_inputs(config, degrade: bool):
+  # Imported here so that callers passing their own `prepare_inputs` (tests,
+  # other raster pipelines) do not need the pipeline modules.
+  from avplan_jax.train import inputs  # pylint: disable=g-import-not-at-top
+  return inputs.make_prepare_inputs(config, degrade=degrade)
+
+
+def raster_shape(prepare_inputs, host_batch) -> tuple[int, int, int]:
+  """(H, W, C) of the rasters `prepare_inputs` makes, without making any."""
+  spec = jax.eval_shape(lambda s: prepare_inputs(s, jax.random.key(0), False)[0],
+                        host_batch)
+  return tuple(spec.shape[1:])
+
+
+class PhasePlan(NamedTuple):
+  """Everything a phase fixes before its first step.
+
+  Attributes:
+    model: the planner.
+    schedule: learning rate per step.
+    tx: the optimizer.
+    num_steps: optimizer steps of the phase.
+    mesh: the data-parallel device mesh.
+  """
+
+  model: planner.Planner
+  schedule: optax.Schedule
+  tx: optax.GradientTransformation
+  num_steps: int
+  mesh: jax.sharding.Mesh
+
+
+def plan_phase(config, phase: Phase, steps_per_epoch: int) -> PhasePlan:
+  """Model, optimizer and step count of `phase` over a source of that size."""
+  train_config = config.train
+  num_steps = total_steps(steps_per_epoch, phase.epochs, train_config.max_steps)
+  schedule = optimizer_lib.learning_rate_schedule(
+      train_config.schedule, phase.learning_rate, train_config.warmup_steps,
+      num_steps)
+  return PhasePlan(
+      model=planner.planner_from_config(config), schedule=schedule,
+      tx=optimizer_lib.make_optimizer(schedule, train_config.weight_decay),
+      num_steps=num_steps, mesh=sharding.data_mesh())
+
+
+# The initialiser runs once but its many random draws take XLA:CPU's optimiser
+# ~10 s to compile even for a tiny net; unoptimised it compiles in ~1 s (and
+# draws the same weights to within an ulp). Other backends compile it quickly.
+_CPU_INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
+def _fresh_state_fn(plan: PhasePlan, seed: int, raster_hwc):
+  """A jitted () -> step-0 state with fresh weights, replicated over the mesh."""
+  def fresh():
+    init_key = step_lib.stream_key(seed, step_lib.INIT_STREAM)
+    variables = state_lib.init_variables(plan.model, init_key,
+                                         (1,) + tuple(raster_hwc))
+    return state_lib.create_train_state(plan.model, plan.tx, variables)
+
+  return jax.jit(fresh, out_shardings=sharding.replicated_sharding(plan.mesh))
+
+
+def initial_state(plan: PhasePlan, seed: int, raster_hwc,
+                  variables=None) -> state_lib.TrainState:
+  """Step-0 state, replicated over the mesh: fresh weights from
+  (seed, INIT_STREAM) for (H, W, C) rasters, or the given
+  {"params", "batch_stats"} with a fresh optimizer state."""
+  if variables is not None:
+    return jax.jit(
+        lambda v: state_lib.create_train_state(plan.model, plan.tx, v),
+        out_shardings=sharding.replicated_sharding(plan.mesh))(variables)
+  lowered = _fresh_state_fn(plan, seed, raster_hwc).lower()
+  on_cpu = plan.mesh.devices.flat[0].platform == "cpu"
+  return lowered.compile(
+      compiler_options=_CPU_INIT_COMPILER_OPTIONS if on_cpu else None)()
+
+
+def abstract_initial_state(plan: PhasePlan, seed: int, raster_hwc):
+  """Shapes, dtypes and shardings of `initial_state`, computing nothing: the
+  restore target of a resumed run (so resuming compiles no initialiser)."""
+  return jax.eval_shape(_fresh_state_fn(plan, seed, raster_hwc))
+
+
+def step_batches(batches, start_step: int, num_steps: int):
+  """Yields (step, host batch) for steps start_step .. num_steps - 1.
+
+  Step s reads batch s % steps_per_epoch of epoch s // steps_per_epoch, so a
+  run resumed at any step sees what an uninterrupted one would.
+
+  Raises:
+    ValueError: when the source yields fewer batches than steps_per_epoch.
+  """
+  steps_per_epoch = int(batches.steps_per_epoch)
+  step = start_step
+  while step < num_steps:
+    epoch, position = divmod(step, steps_per_epoch)
+    stop = min(steps_per_epoch, position + num_steps - step)
+    for host_batch in itertools.islice(batches(epoch), position, stop):
+      yield step, host_batch
+      step += 1
+    if step < (epoch * steps_per_epoch + stop):
+      raise ValueError(
+          f"the batch source ended after {step - epoch * steps_per_epoch} "
+          f"batches of epoch {epoch}; it promised steps_per_epoch="
+          f"{steps_per_epoch}")
+
+
+def _check_batch(host_batch, expected: int, phase: str):
+  size = host_batch.ego_future_xy.shape[0]
+  if size != expected:
+    raise ValueError(
+        f"{phase}: the batch source yields batches of {size}, expected the "
+        f"per-process batch size {expected} (config.train.batch_size / "
+        f"{jax.process_count()} processes)")
+
+
+class _IntervalMetrics:
+  """Device metrics of the steps since the last log, fetched only when needed."""
+
+  def __init__(self, first_step: int):
+    self.first_step = first_step  # 1-based number of the first pending step
+    self.pending = []
+    self.started = time.perf_counter()
+
+  def add(self, metrics):
+    self.pending.append(metrics)
+
+  def check_finite(self, steps_per_epoch: int, phase: str):
+    """Raises FloatingPointError naming the first step with a NaN/inf loss."""
+    losses = [m["loss"] for m in jax.device_get(self.pending)]
+    bad = first_non_finite(losses)
+    if bad is None:
+      return
+    step = self.first_step + bad
+    epoch, batch = divmod(step - 1, steps_per_epoch)
+    raise FloatingPointError(
+        f"{phase}: loss is {losses[bad]} at step {step} (epoch {epoch}, batch "
+        f"{batch}); stopping before it reaches a checkpoint")
+
+  def summary(self, global_batch_size: int):
+    """Means over the interval, the last learning rate and the throughput."""
+    host = jax.device_get(self.pending)
+    elapsed = time.perf_counter() - self.started
+    record = {name: float(np.mean([m[name] for m in host]))
+              for name in ("loss", "ade", "fde", "grad_norm")}
+    record["learning_rate"] = float(host[-1]["learning_rate"])
+    record["samples_per_s"] = len(host) * global_batch_size / max(elapsed, 1e-9)
+    return record
+
+
+def evaluate(eval_step, state, eval_batches, batch_shard) -> dict:
+  """Open-loop loss and ADE over one pass of `eval_batches` (AV-grade input)."""
+  totals = None
+  for host_batch in eval_batches(0):
+    sums = eval_step(state, sharding.host_batch_to_global(host_batch,
+                                                          batch_shard))
+    totals = sums if totals is None else jax.tree.map(lambda a, b: a + b,
+                                                      totals, sums)
+  if totals is None:
+    raise ValueError("the evaluation batch source yielded no batch")
+  totals = jax.device_get(totals)
+  return {"loss": float(totals["loss_sum"] / max(totals["samples"], 1)),
+          "ade": float(totals["displacement_sum"]
+                       / max(totals["valid_steps"], 1))}
+
+
+def _restore_or_init(plan, config, checkpointer, raster_hwc,
+                     init_checkpoint_dir):
+  """The phase's starting state: its own latest checkpoint (resume), else the
+  weights of `init_checkpoint_dir` (fine-tuning), else fresh weights."""
+  if checkpointer.latest_step() is not None:
+    return checkpointer.restore(
+        abstract_initial_state(plan, config.seed, raster_hwc))
+  if init_checkpoint_dir is None:
+    return initial_state(plan, config.seed, raster_hwc)
+  abstract = abstract_initial_state(plan, config.seed, raster_hwc)
+  variables = checkpoint.restore_variables(
+      _resolve_checkpoint_dir(init_checkpoint_dir),
+      {"params": abstract.params, "batch_stats": abstract.batch_stats})
+  return initial_state(plan, config.seed, raster_hwc, variables)
+
+
+def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
+                train_step, evaluate_now):
+  """Steps from state.step to plan.num_steps: log, check, checkpoint, evaluate."""
+  train_config = config.train
+  steps_per_epoch = int(batches.steps_per_epoch)
+  batch_shard = sharding.batch_sharding(plan.mesh)
+  start = int(jax.device_get(state.step))
+  interval = _IntervalMetrics(start + 1)
+  with tqdm.tqdm(total=plan.num_steps, initial=start, desc=phase.name,
+                 disable=jax.process_index() != 0) as bar:
+    for step_index, host_batch in step_batches(batches, start, plan.num_steps):
+      state, metrics = train_step(
+          state, sharding.host_batch_to_global(host_batch, batch_shard))
+      interval.add(metrics)
+      bar.update(1)
+      done = step_index + 1
+      is_last = done == plan.num_steps
+      log_now = done % train_config.log_every_steps == 0 or is_last
+      save_now = done % train_config.checkpoint_every_steps == 0 or is_last
+      if log_now or save_now:
+        interval.check_finite(steps_per_epoch, phase.name)
+      if log_now:
+        record = interval.summary(train_config.batch_size)
+        bar.set_postfix(loss=f"{record['loss']:.3f}")
+        writer.write({"phase": phase.name, "step": done,
+                      "epoch": done / steps_per_epoch, **record})
+        interval = _IntervalMetrics(done + 1)
+      if save_now:
+        checkpointer.save(state, done, force=is_last)
+      if evaluate_now is not None and (done % steps_per_epoch == 0 or is_last):
+        writer.write({"phase": "eval", "step": done,
+                      "epoch": done / steps_per_epoch, **evaluate_now(state)})
+  return state
+
+
+def run_phase(config, workdir: str, batches, phase: Phase, *,
+              init_checkpoint_dir: Optional[str] = None,
+              eval_batches=None, prepare_inputs=None) -> state_lib.TrainState:
+  """Trains for one phase; resumes from workdir's checkpoints when present.
+
+  Args:
+    config: the run config (train.*, model.*, data.future_frames, seed).
+    workdir: output folder (created).
+    batches: training `BatchSource` (see `avplan_jax.train.batch_source`).
+    phase: epochs, learning rate and degradation of this phase.
+    init_checkpoint_dir: start from these params + batch_stats (fine-tuning)
+      unless workdir already holds a checkpoint of this phase.
+    eval_batches: optional `BatchSource` evaluated after every epoch.
+    prepare_inputs: override of the on-device pipeline (default
+      `inputs.make_prepare_inputs(config, degrade=phase.degrade)`).
+
+  Returns:
+    The final `TrainState` (replicated over the devices).
+  """
+  workdir = os.path.abspath(workdir)
+  os.makedirs(workdir, exist_ok=True)
+  is_main = jax.process_index() == 0
+  if is_main:
+    save_config(config, workdir)
+  plan = plan_phase(config, phase, int(batches.steps_per_epoch))
+  replicated = sharding.replicated_sharding(plan.mesh)
+  batch_shard = sharding.batch_sharding(plan.mesh)
+  if prepare_inputs is None:
+    prepare_inputs = _default_prepare_inputs(config, phase.degrade)
+  first_batch = next(iter(batches(0)))
+  _check_batch(first_batch, sharding.per_process_batch_size(
+      config.train.batch_size, plan.mesh.size, jax.process_count()), phase.name)
+
+  train_step = step_lib.make_train_step(
+      prepare_inputs, seed=config.seed, yaw_weight=config.train.yaw_weight,
+      learning_rate_fn=plan.schedule, state_sharding=replicated,
+      batch_sharding=batch_shard)
+  evaluate_now = None
+  if eval_batches is not None:
+    eval_step = step_lib.make_eval_step(
+        prepare_inputs, yaw_weight=config.train.yaw_weight,
+        state_sharding=replicated, batch_sharding=batch_shard)
+    evaluate_now = lambda state: evaluate(eval_step, state, eval_batches,
+                                          batch_shard)
+
+  with checkpoint.Checkpointer(
+      checkpoint_dir(workdir), config.train.checkpoint_every_steps,
+      config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
+          os.path.join(workdir, METRICS_FILE), enabled=is_main) as writer:
+    state = _restore_or_init(plan, config, checkpointer,
+                             raster_shape(prepare_inputs, first_batch),
+                             init_checkpoint_dir)
+    state = _train_loop(config, phase, plan, state, batches, checkpointer,
+                        writer, train_step, evaluate_now)
+    checkpointer.wait()
+  return state
+
+
+def _resolve_checkpoint_dir(init_checkpoint_dir: str) -> str:
+  """The checkpoint folder meant by `init_checkpoint_dir`: a workdir (its
+  checkpoints/ folder) or a checkpoint folder itself."""
+  path = os.path.abspath(init_checkpoint_dir)
+  nested = os.path.join(path, CHECKPOINT_FOLDER)
+  return nested if os.path.isdir(nested) else path
+
+
+def train_and_evaluate(config, workdir: str, batches, eval_batches=None,
+                       prepare_inputs=None) -> state_lib.TrainState:
+  """Pre-trains on (degraded) data for config.train.epochs; see `run_phase`."""
+  phase = Phase(name="train", epochs=config.train.epochs,
+                learning_rate=config.train.learning_rate, degrade=True)
+  return run_phase(config, workdir, batches, phase, eval_batches=eval_batches,
+                   prepare_inputs=prepare_inputs)
+
+
+def finetune(config, workdir: str, init_checkpoint_dir: str, batches,
+             eval_batches=None, prepare_inputs=None) -> state_lib.TrainState:
+  """Fine-tunes a pre-trained planner on AV-grade data.
+
+  Starts from the params and batch_stats of the newest checkpoint in
+  `init_checkpoint_dir` (a workdir or its checkpoints/ folder) with a fresh
+  optimizer, trains for config.finetune.epochs at learning_rate *
+  finetune.learning_rate_factor without degradation (the study: 2 epochs,
+  1/10 of the base rate). `workdir` must differ from the pre-training one; a
+  killed fine-tuning resumes from its own checkpoints.
+  """
+  if _resolve_checkpoint_dir(init_checkpoint_dir) == checkpoint_dir(workdir):
+    # Its checkpoints would pass for this phase's own and be "resumed".
+    raise ValueError(
+        f"init_checkpoint_dir {init_checkpoint_dir} is the checkpoint folder of "
+        f"workdir {workdir}; fine-tune into a different workdir")
+  phase = Phase(
+      name="finetune", epochs=config.finetune.epochs,
+      learning_rate=(config.train.learning_rate
+                     * config.finetune.learning_rate_factor),
+      degrade=False)
+  return run_phase(config, workdir, batches, phase,
+                   init_checkpoint_dir=init_checkpoint_dir,
+                   eval_batches=eval_batches, prepare_inputs=prepare_inputs)
+

@@ -1,0 +1,206 @@
+"""Tests of the Orbax checkpoint wrapper, including resume after SIGKILL.
+
+Run as a module (`python -m tests.test_checkpoint WORKDIR`) this file is the
+worker that the SIGKILL test starts and kills.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from avplan_jax.train import batch_source
+from avplan_jax.train import checkpoint
+from avplan_jax.train import loop
+from avplan_jax.train import state as state_lib
+from tests import training_fixtures
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _small_state(value=1.0):
+  """A TrainState without a model: enough to exercise save/restore quickly."""
+  params = {"dense": {"kernel": jnp.full((3, 2), value), "bias": jnp.zeros(2)}}
+  return state_lib.TrainState.create(
+      apply_fn=None, params=params, tx=optax.adamw(1e-2),
+      batch_stats={"norm": {"mean": jnp.arange(2.0) * value}})
+
+
+def _stepped(state, times=1):
+  """`state` after `times` optimizer steps with a fixed gradient."""
+  for _ in range(times):
+    grads = jax.tree.map(lambda p: jnp.ones_like(p) * 0.5, state.params)
+    state = state.apply_gradients(grads=grads)
+  return state
+
+
+def _assert_same(a, b):
+  jax.tree.map(np.testing.assert_array_equal, a, b)
+
+
+def test_round_trip_restores_every_array(tmp_path):
+  saved = _stepped(_small_state(), times=3)
+  with checkpoint.Checkpointer(str(tmp_path), 1, keep=2) as checkpointer:
+    assert checkpointer.save(saved, 3)
+    checkpointer.wait()
+  with checkpoint.Checkpointer(str(tmp_path), 1, keep=2) as checkpointer:
+    assert checkpointer.latest_step() == 3
+    restored = checkpointer.restore(_small_state(value=7.0))
+  assert int(restored.step) == 3
+  _assert_same(restored.params, saved.params)
+  _assert_same(restored.batch_stats, saved.batch_stats)
+  _assert_same(restored.opt_state, saved.opt_state)
+  # The Adam moments are non-trivial, so the comparison above is not vacuous.
+  assert float(jnp.abs(restored.opt_state[0].mu["dense"]["bias"]).sum()) > 0
+
+
+def test_saves_on_the_cadence_and_keeps_the_last_k(tmp_path):
+  state = _small_state()
+  with checkpoint.Checkpointer(str(tmp_path), 2, keep=2) as checkpointer:
+    assert [checkpointer.save(state, s) for s in (1, 2, 3, 4, 5, 6)] == [
+        False, True, False, True, False, True]
+    assert checkpointer.save(state, 7, force=True)
+    checkpointer.wait()
+    assert checkpointer.all_steps() == [6, 7]
+
+
+def test_restore_variables_reads_weights_only(tmp_path):
+  saved = _stepped(_small_state(value=2.0))
+  with checkpoint.Checkpointer(str(tmp_path), 1, keep=1) as checkpointer:
+    checkpointer.save(saved, 1)
+  template = _small_state(value=0.0)
+  variables = checkpoint.restore_variables(
+      str(tmp_path), {"params": template.params,
+                      "batch_stats": template.batch_stats})
+  assert set(variables) == {"params", "batch_stats"}
+  _assert_same(variables["params"], saved.params)
+  _assert_same(variables["batch_stats"], saved.batch_stats)
+
+
+def test_missing_checkpoints_name_the_folder(tmp_path):
+  empty = tmp_path / "empty"
+  with checkpoint.Checkpointer(str(empty), 1, keep=1) as checkpointer:
+    assert checkpointer.latest_step() is None
+    with pytest.raises(FileNotFoundError, match=str(empty)):
+      checkpointer.restore(_small_state())
+  template = {"params": {}, "batch_stats": {}}
+  with pytest.raises(FileNotFoundError, match=str(empty)):
+    checkpoint.restore_variables(str(empty), template)
+  with pytest.raises(FileNotFoundError, match="does not exist"):
+    checkpoint.restore_variables(str(tmp_path / "nowhere"), template)
+
+
+@pytest.mark.parametrize("every, keep, message", [
+    (0, 1, "config.train.checkpoint_every_steps=0"),
+    (1, 0, "config.train.keep_checkpoints=0"),
+])
+def test_bad_cadence_names_the_field(tmp_path, every, keep, message):
+  with pytest.raises(ValueError, match=message.replace(".", r"\.")):
+    checkpoint.Checkpointer(str(tmp_path), every, keep)
+
+
+# --- Resume after SIGKILL. ---------------------------------------------------
+
+
+class _SlowSource:
+  """Wraps a batch source, sleeping before each batch, so a run lasts long
+  enough after its first checkpoint to be killed mid-way."""
+
+  def __init__(self, source, seconds):
+    self._source = source
+    self._seconds = seconds
+    self.steps_per_epoch = source.steps_per_epoch
+
+  def __call__(self, epoch):
+    for batch in self._source(epoch):
+      time.sleep(self._seconds)
+      yield batch
+
+
+def _resume_config():
+  config = training_fixtures.tiny_config()  # 2 epochs, checkpoint every 2
+  config.train.log_every_steps = 1
+  return config
+
+
+def _resume_source(config, seconds=0.0):
+  samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
+  source = batch_source.InMemoryBatchSource(
+      samples, config.train.batch_size, seed=config.seed)
+  return _SlowSource(source, seconds) if seconds else source
+
+
+def _train(workdir, seconds=0.0):
+  config = _resume_config()
+  return loop.train_and_evaluate(
+      config, workdir, _resume_source(config, seconds),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+
+
+def _finalised_steps(workdir):
+  folder = loop.checkpoint_dir(workdir)
+  if not os.path.isdir(folder):
+    return []
+  return sorted(int(name) for name in os.listdir(folder) if name.isdigit())
+
+
+def _kill_after_first_checkpoint(worker, workdir, outcome):
+  """Polls `workdir` and SIGKILLs `worker` as soon as a checkpoint is complete;
+  records what happened in `outcome` (runs in a thread)."""
+  deadline = time.monotonic() + 120
+  while not _finalised_steps(workdir):
+    if worker.poll() is not None:
+      outcome["error"] = "worker exited before its first checkpoint"
+      return
+    if time.monotonic() > deadline:
+      outcome["error"] = "no checkpoint within 120 s"
+      return
+    time.sleep(0.02)
+  worker.send_signal(signal.SIGKILL)
+  outcome["steps_at_kill"] = _finalised_steps(workdir)
+
+
+def test_run_killed_after_a_checkpoint_resumes_to_the_same_parameters(
+    tmp_path):
+  killed_dir = str(tmp_path / "killed")
+  worker = subprocess.Popen(
+      [sys.executable, "-m", "tests.test_checkpoint", killed_dir], cwd=REPO_ROOT,
+      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+  outcome = {}
+  killer = threading.Thread(target=_kill_after_first_checkpoint,
+                            args=(worker, killed_dir, outcome))
+  killer.start()
+  try:
+    # The uninterrupted run goes while the worker runs (compiles are mostly
+    # single-threaded, so the two overlap on 2 cores).
+    reference = _train(str(tmp_path / "uninterrupted"))
+    killer.join(timeout=150)
+    returncode = worker.wait(timeout=30)
+  finally:
+    if worker.poll() is None:
+      worker.kill()
+      worker.wait()
+    stderr = worker.stderr.read().decode()[-3000:]
+    worker.stderr.close()
+  assert "error" not in outcome, (outcome, stderr)
+  assert returncode == -signal.SIGKILL, stderr
+  # Killed after a checkpoint, before the end (step 8).
+  assert outcome["steps_at_kill"] and max(outcome["steps_at_kill"]) < 8
+
+  resumed = _train(killed_dir)
+  assert int(resumed.step) == int(reference.step) == 8
+  jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
+  jax.tree.map(np.testing.assert_array_equal, resumed.batch_stats,
+               reference.batch_stats)
+
+
+if __name__ == "__main__":
+  _train(sys.argv[1], seconds=0.5)

@@ -1,0 +1,125 @@
+"""Tests of fine-tuning: it starts from the pre-trained weights, with a fresh
+optimizer, at the reduced learning rate, without degradation."""
+
+import jax
+import numpy as np
+import pytest
+
+from avplan_jax.train import batch_source
+from avplan_jax.train import loop
+from avplan_jax.train import metrics_log
+from tests import training_fixtures
+
+
+def _config():
+  config = training_fixtures.tiny_config()
+  config.train.epochs = 1  # pre-training: 16 samples, 4 steps
+  config.train.schedule = "warmup_constant"
+  config.train.warmup_steps = 0
+  config.train.weight_decay = 0.0  # so an Adam step moves a weight by ~lr
+  config.finetune.epochs = 1  # fine-tuning: 4 samples, 1 step
+  config.finetune.learning_rate_factor = 0.1
+  return config
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+  """A pre-training run and a one-step fine-tuning run from it."""
+  config = _config()
+  samples = training_fixtures.road_samples(config)
+  requested_degrade = []
+
+  def prepare_inputs_for(run_config, degrade):
+    requested_degrade.append(degrade)
+    return training_fixtures.stand_in_prepare_inputs
+
+  pretrain_dir = str(tmp_path_factory.mktemp("pretrain"))
+  finetune_dir = str(tmp_path_factory.mktemp("finetune"))
+  finetune_batch = jax.tree.map(lambda x: x[:4], samples)
+  original = loop._default_prepare_inputs
+  loop._default_prepare_inputs = prepare_inputs_for
+  try:
+    pretrained = loop.train_and_evaluate(
+        config, pretrain_dir,
+        batch_source.InMemoryBatchSource(samples, 4, seed=1))
+    finetuned = loop.finetune(
+        config, finetune_dir, pretrain_dir,
+        batch_source.InMemoryBatchSource(finetune_batch, 4, shuffle=False))
+  finally:
+    loop._default_prepare_inputs = original
+  return dict(config=config, pretrained=pretrained, finetuned=finetuned,
+              finetune_dir=finetune_dir, pretrain_dir=pretrain_dir,
+              finetune_batch=finetune_batch,
+              requested_degrade=requested_degrade)
+
+
+def test_finetuning_asks_for_undegraded_inputs(runs):
+  assert runs["requested_degrade"] == [True, False]  # pre-training, fine-tuning
+
+
+def test_finetuning_starts_a_fresh_optimizer(runs):
+  assert int(runs["pretrained"].step) == 4
+  assert int(runs["finetuned"].step) == 1
+
+
+def test_finetuning_starts_from_the_pretrained_weights_at_the_reduced_rate(runs):
+  # One Adam step from the pre-trained weights moves every weight by
+  # lr * g / (|g| + eps) <= lr: at most, and for most weights exactly,
+  # lr * factor = 3e-4. Starting anywhere else (a fresh init) would put the
+  # weights O(0.1) away; the full rate would move them by 3e-3.
+  reduced = 3e-3 * 0.1
+  moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - np.asarray(b)),
+                       runs["finetuned"].params, runs["pretrained"].params)
+  largest = max(float(m.max()) for m in jax.tree.leaves(moved))
+  np.testing.assert_allclose(largest, reduced, rtol=1e-3)
+  head = moved["head"]["kernel"]
+  np.testing.assert_allclose(np.median(head), reduced, rtol=1e-3)
+
+
+def test_finetuning_starts_from_the_pretrained_batch_statistics(runs):
+  # The fine-tuning step's forward pass turns the loaded running statistics
+  # into momentum * loaded + (1 - momentum) * batch statistics; redo it.
+  pretrained, finetuned = runs["pretrained"], runs["finetuned"]
+  rasters, _ = jax.jit(lambda b: training_fixtures.stand_in_prepare_inputs(
+      b, loop.step_lib.step_key(runs["config"].seed, 0), True))(
+          runs["finetune_batch"])
+  _, updates = jax.jit(lambda v, r: pretrained.apply_fn(
+      v, r, train=True, mutable=["batch_stats"]))(
+          {"params": pretrained.params, "batch_stats": pretrained.batch_stats},
+          rasters)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5,
+                                                       atol=1e-6),
+               finetuned.batch_stats, updates["batch_stats"])
+
+
+def test_finetuning_logs_the_reduced_learning_rate(runs):
+  records = metrics_log.read_records(
+      f"{runs['finetune_dir']}/{loop.METRICS_FILE}")
+  assert [(r["phase"], r["step"]) for r in records] == [("finetune", 1)]
+  np.testing.assert_allclose(records[0]["learning_rate"], 3e-4, rtol=1e-6)
+
+
+def test_finished_finetuning_resumes_from_its_own_checkpoint(runs):
+  # A second call finds the fine-tuning checkpoint and does not reload the
+  # pre-trained weights (nor train further: the phase is complete).
+  again = loop.finetune(
+      runs["config"], runs["finetune_dir"], runs["pretrain_dir"],
+      batch_source.InMemoryBatchSource(runs["finetune_batch"], 4,
+                                       shuffle=False),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+  assert int(again.step) == 1
+  jax.tree.map(np.testing.assert_array_equal, again.params,
+               runs["finetuned"].params)
+
+
+@pytest.mark.parametrize("init", ["workdir", "checkpoints"])
+def test_finetuning_into_the_pretraining_workdir_is_refused(runs, init):
+  # Else the pre-training checkpoints would be taken for fine-tuning ones.
+  pretrain_dir = runs["pretrain_dir"]
+  init_dir = pretrain_dir if init == "workdir" else loop.checkpoint_dir(
+      pretrain_dir)
+  with pytest.raises(ValueError, match="fine-tune into a different workdir"):
+    loop.finetune(
+        runs["config"], pretrain_dir, init_dir,
+        batch_source.InMemoryBatchSource(runs["finetune_batch"], 4),
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs)

@@ -1,0 +1,121 @@
+"""Tests of the training loop: data position, logging, config, NaN stop."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from avplan_jax.train import batch_source
+from avplan_jax.train import checkpoint
+from avplan_jax.train import loop
+from avplan_jax.train import metrics_log
+from tests import training_fixtures
+
+
+class _LabelledSource:
+  """Yields (epoch, index) labels instead of batches: checks the data order."""
+
+  def __init__(self, steps_per_epoch, short_epoch=None):
+    self.steps_per_epoch = steps_per_epoch
+    self._short_epoch = short_epoch
+
+  def __call__(self, epoch):
+    count = self.steps_per_epoch - (epoch == self._short_epoch)
+    return iter([(epoch, index) for index in range(count)])
+
+
+def test_step_batches_from_the_start():
+  got = list(loop.step_batches(_LabelledSource(3), 0, 5))
+  assert got == [(0, (0, 0)), (1, (0, 1)), (2, (0, 2)), (3, (1, 0)),
+                 (4, (1, 1))]
+
+
+def test_step_batches_resume_mid_epoch():
+  got = list(loop.step_batches(_LabelledSource(3), 4, 8))
+  assert got == [(4, (1, 1)), (5, (1, 2)), (6, (2, 0)), (7, (2, 1))]
+
+
+def test_step_batches_reject_a_short_epoch():
+  with pytest.raises(ValueError, match="after 2 batches of epoch 1"):
+    list(loop.step_batches(_LabelledSource(3, short_epoch=1), 0, 9))
+
+
+@pytest.mark.parametrize("steps_per_epoch, epochs, max_steps, expected", [
+    (10, 3, -1, 30), (10, 3, 7, 7), (10, 3, 100, 30)])
+def test_total_steps(steps_per_epoch, epochs, max_steps, expected):
+  assert loop.total_steps(steps_per_epoch, epochs, max_steps) == expected
+
+
+def test_first_non_finite():
+  assert loop.first_non_finite([1.0, 2.0]) is None
+  assert loop.first_non_finite([1.0, np.inf, np.nan]) == 1
+
+
+def _source(config, samples=None):
+  samples = training_fixtures.road_samples(config) if samples is None else samples
+  return batch_source.InMemoryBatchSource(samples, config.train.batch_size,
+                                          seed=config.seed)
+
+
+def test_run_writes_config_metrics_and_checkpoints(tmp_path):
+  config = training_fixtures.tiny_config()  # 2 epochs of 4 steps
+  eval_source = _source(config)
+  loop.train_and_evaluate(
+      config, str(tmp_path), _source(config), eval_batches=eval_source,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+
+  with open(tmp_path / loop.CONFIG_FILE) as f:
+    saved = json.load(f)
+  assert saved["model"]["name"] == "resnet_tiny"
+  assert saved["train"]["batch_size"] == 4
+
+  records = metrics_log.read_records(str(tmp_path / loop.METRICS_FILE))
+  train = [r for r in records if r["phase"] == "train"]
+  evals = [r for r in records if r["phase"] == "eval"]
+  assert [r["step"] for r in train] == [2, 4, 6, 8]  # log_every_steps = 2
+  assert [r["epoch"] for r in train] == [0.5, 1.0, 1.5, 2.0]
+  assert set(train[0]) == {"phase", "step", "epoch", "loss", "ade", "fde",
+                           "grad_norm", "learning_rate", "samples_per_s"}
+  assert all(r["samples_per_s"] > 0 and r["grad_norm"] > 0 for r in train)
+  # Warmup of 2 steps to 3e-3, then cosine over 6: the rate logged at step 4
+  # is the one step 4 used, lr(3) = 3e-3 * (1 + cos(pi / 6)) / 2.
+  np.testing.assert_allclose(train[1]["learning_rate"],
+                             3e-3 * (1 + np.cos(np.pi / 6)) / 2, rtol=1e-5)
+  assert [r["step"] for r in evals] == [4, 8]  # after every epoch
+  assert all(set(r) == {"phase", "step", "epoch", "loss", "ade"} for r in evals)
+
+  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
+                               keep=2) as checkpointer:
+    assert checkpointer.all_steps() == [6, 8]  # keep_checkpoints = 2
+
+
+def test_nan_loss_stops_the_run_naming_the_step(tmp_path):
+  config = training_fixtures.tiny_config()  # log and checkpoint every 2 steps
+  samples = training_fixtures.road_samples(config)
+  broken = np.array(samples.ego_history_xy)
+  broken[8:12] = np.nan  # in stored order: batch 2 of epoch 0, i.e. step 3
+  source = batch_source.InMemoryBatchSource(
+      samples.replace(ego_history_xy=broken), config.train.batch_size,
+      shuffle=False)
+  with pytest.raises(FloatingPointError,
+                     match=r"loss is nan at step 3 \(epoch 0, batch 2\)"):
+    loop.train_and_evaluate(
+        config, str(tmp_path), source,
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+  # Step 2 was saved; the check ran before step 4's save, so nothing broken was.
+  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
+                               keep=2) as checkpointer:
+    assert checkpointer.all_steps() == [2]
+
+
+def test_wrong_batch_size_is_reported_before_training(tmp_path):
+  config = training_fixtures.tiny_config()
+  samples = training_fixtures.road_samples(config)
+  source = batch_source.InMemoryBatchSource(samples, 8, seed=0)
+  with pytest.raises(ValueError, match="batches of 8, expected the per-process "
+                     "batch size 4"):
+    loop.train_and_evaluate(
+        config, str(tmp_path), source,
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
