@@ -120,7 +120,7 @@ class _SlowSource:
     self.steps_per_epoch = source.steps_per_epoch
 
   def __call__(self, epoch):
-    for batch in self._source(epoch):
+    for batch in batch_source.epoch_batches(self._source, epoch):
       time.sleep(self._seconds)
       yield batch
 
@@ -133,7 +133,7 @@ def _resume_config():
 
 def _resume_source(config, seconds=0.0):
   samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
-  source = batch_source.InMemoryBatchSource(
+  source = batch_source.in_memory_batches(
       samples, config.train.batch_size, seed=config.seed)
   return _SlowSource(source, seconds) if seconds else source
 

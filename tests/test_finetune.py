@@ -41,10 +41,10 @@ def runs(tmp_path_factory):
   try:
     pretrained = loop.train_and_evaluate(
         config, pretrain_dir,
-        batch_source.InMemoryBatchSource(samples, 4, seed=1))
+        batch_source.in_memory_batches(samples, 4, seed=1))
     finetuned = loop.finetune(
         config, finetune_dir, pretrain_dir,
-        batch_source.InMemoryBatchSource(finetune_batch, 4, shuffle=False))
+        batch_source.in_memory_batches(finetune_batch, 4, shuffle=False))
   finally:
     loop._default_prepare_inputs = original
   return dict(config=config, pretrained=pretrained, finetuned=finetuned,
@@ -104,7 +104,7 @@ def test_finished_finetuning_resumes_from_its_own_checkpoint(runs):
   # pre-trained weights (nor train further: the phase is complete).
   again = loop.finetune(
       runs["config"], runs["finetune_dir"], runs["pretrain_dir"],
-      batch_source.InMemoryBatchSource(runs["finetune_batch"], 4,
+      batch_source.in_memory_batches(runs["finetune_batch"], 4,
                                        shuffle=False),
       prepare_inputs=training_fixtures.stand_in_prepare_inputs)
   assert int(again.step) == 1
@@ -121,5 +121,5 @@ def test_finetuning_into_the_pretraining_workdir_is_refused(runs, init):
   with pytest.raises(ValueError, match="fine-tune into a different workdir"):
     loop.finetune(
         runs["config"], pretrain_dir, init_dir,
-        batch_source.InMemoryBatchSource(runs["finetune_batch"], 4),
+        batch_source.in_memory_batches(runs["finetune_batch"], 4),
         prepare_inputs=training_fixtures.stand_in_prepare_inputs)

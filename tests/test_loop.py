@@ -42,6 +42,26 @@ def test_step_batches_reject_a_short_epoch():
     list(loop.step_batches(_LabelledSource(3, short_epoch=1), 0, 9))
 
 
+def test_step_batches_reject_a_padded_training_batch():
+  samples = training_fixtures.road_samples(training_fixtures.tiny_config())
+  padded = batch_source.in_memory_batches(samples, 6, drop_remainder=False)
+  # 16 samples in batches of 6: the third batch holds 4 real samples.
+  with pytest.raises(ValueError, match=r"batch 2 of epoch 0 is padded \(2"):
+    list(loop.step_batches(padded, 0, 3))
+
+
+def test_step_batches_accept_both_kinds_of_source():
+  samples = training_fixtures.road_samples(training_fixtures.tiny_config())
+  with_method = batch_source.in_memory_batches(samples, 4, shuffle=False)
+  callable_source = _LabelledSource(4)
+  first = [s for _, s in loop.step_batches(with_method, 0, 2)]
+  np.testing.assert_array_equal(first[1].frame_index, samples.frame_index[4:8])
+  assert [s for _, s in loop.step_batches(callable_source, 0, 2)] == [
+      (0, 0), (0, 1)]
+  with pytest.raises(TypeError, match="is not a batch source"):
+    list(loop.step_batches(type("NoSource", (), {"steps_per_epoch": 1})(), 0, 1))
+
+
 @pytest.mark.parametrize("steps_per_epoch, epochs, max_steps, expected", [
     (10, 3, -1, 30), (10, 3, 7, 7), (10, 3, 100, 30)])
 def test_total_steps(steps_per_epoch, epochs, max_steps, expected):
@@ -55,13 +75,17 @@ def test_first_non_finite():
 
 def _source(config, samples=None):
   samples = training_fixtures.road_samples(config) if samples is None else samples
-  return batch_source.InMemoryBatchSource(samples, config.train.batch_size,
+  return batch_source.in_memory_batches(samples, config.train.batch_size,
                                           seed=config.seed)
 
 
 def test_run_writes_config_metrics_and_checkpoints(tmp_path):
   config = training_fixtures.tiny_config()  # 2 epochs of 4 steps
-  eval_source = _source(config)
+  # Evaluation in padded batches (16 samples -> 4 + 4 + 4 + 4 at batch 4 would
+  # not pad; take 14 so the last batch holds 2 padding slots).
+  eval_source = batch_source.in_memory_batches(
+      jax.tree.map(lambda x: x[:14], training_fixtures.road_samples(config)),
+      4, shuffle=False, drop_remainder=False)
   loop.train_and_evaluate(
       config, str(tmp_path), _source(config), eval_batches=eval_source,
       prepare_inputs=training_fixtures.stand_in_prepare_inputs)
@@ -96,7 +120,7 @@ def test_nan_loss_stops_the_run_naming_the_step(tmp_path):
   samples = training_fixtures.road_samples(config)
   broken = np.array(samples.ego_history_xy)
   broken[8:12] = np.nan  # in stored order: batch 2 of epoch 0, i.e. step 3
-  source = batch_source.InMemoryBatchSource(
+  source = batch_source.in_memory_batches(
       samples.replace(ego_history_xy=broken), config.train.batch_size,
       shuffle=False)
   with pytest.raises(FloatingPointError,
@@ -113,7 +137,7 @@ def test_nan_loss_stops_the_run_naming_the_step(tmp_path):
 def test_wrong_batch_size_is_reported_before_training(tmp_path):
   config = training_fixtures.tiny_config()
   samples = training_fixtures.road_samples(config)
-  source = batch_source.InMemoryBatchSource(samples, 8, seed=0)
+  source = batch_source.in_memory_batches(samples, 8, seed=0)
   with pytest.raises(ValueError, match="batches of 8, expected the per-process "
                      "batch size 4"):
     loop.train_and_evaluate(

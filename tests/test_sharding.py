@@ -70,11 +70,18 @@ def test_per_process_batch_size():
 
 def test_process_shards_of_a_batch_source_make_up_the_global_batch():
   samples = training_fixtures.road_samples(training_fixtures.tiny_config())
-  whole = list(batch_source.InMemoryBatchSource(
-      samples, 8, seed=5, process_index=0, process_count=1)(3))
-  halves = [list(batch_source.InMemoryBatchSource(
-      samples, 8, seed=5, process_index=p, process_count=2)(3)) for p in (0, 1)]
+
+  def epoch_samples(process_index, process_count):
+    source = batch_source.in_memory_batches(
+        samples, 8, seed=5, process_index=process_index,
+        process_count=process_count)
+    return [batch_source.unpack(b)[0]
+            for b in batch_source.epoch_batches(source, 3)]
+
+  whole = epoch_samples(0, 1)
+  halves = [epoch_samples(p, 2) for p in (0, 1)]
   assert len(whole) == len(halves[0]) == 2
+  assert halves[0][0].ego_future_xy.shape[0] == 4
   for index, batch in enumerate(whole):
     joined = jax.tree.map(lambda a, b: np.concatenate([a, b]),
                           halves[0][index], halves[1][index])
@@ -103,7 +110,7 @@ def _train_and_save(out_path):
   batch statistics, per-step losses and gradient norms."""
   config = _sharding_config()
   samples = training_fixtures.road_samples(config)
-  source = batch_source.InMemoryBatchSource(samples, config.train.batch_size,
+  source = batch_source.in_memory_batches(samples, config.train.batch_size,
                                             seed=config.seed)
   workdir = os.path.join(os.path.dirname(out_path), "work")
   state = loop.train_and_evaluate(

@@ -132,13 +132,14 @@ def test_training_prepares_inputs_with_train_true_and_eval_with_false(tiny):
       recording, seed=0, yaw_weight=1.0, learning_rate_fn=plan.schedule,
       state_sharding=replicated, batch_sharding=batch_shard).lower(state, batch)
   step_lib.make_eval_step(recording, yaw_weight=1.0, state_sharding=replicated,
-                          batch_sharding=batch_shard).lower(state, batch)
+                          batch_sharding=batch_shard).lower(
+                              state, batch, np.ones(4, bool))
   assert calls == [True, False]
 
 
 def test_eval_step_sums_match_the_loss_functions(tiny):
   config, _, state, _, eval_step, batch = tiny
-  sums = jax.device_get(eval_step(state, batch))
+  sums = jax.device_get(eval_step(state, batch, np.ones(4, bool)))
   rasters, target = jax.jit(
       lambda b: training_fixtures.stand_in_prepare_inputs(b, None, False))(batch)
   predicted = jax.jit(step_lib.predict)(state, rasters)
@@ -151,3 +152,18 @@ def test_eval_step_sums_match_the_loss_functions(tiny):
       loss_lib.average_displacement(predicted, target), rtol=1e-5)
   assert sums["samples"] == 4
   assert sums["valid_steps"] == int(np.sum(batch.ego_future_valid))
+
+
+def test_eval_step_leaves_out_padding_samples(tiny):
+  config, _, state, _, eval_step, batch = tiny
+  valid = np.array([True, False, True, False])
+  sums = jax.device_get(eval_step(state, batch, valid))
+  rasters, target = jax.jit(
+      lambda b: training_fixtures.stand_in_prepare_inputs(b, None, False))(batch)
+  predicted = jax.jit(step_lib.predict)(state, rasters)
+  per_sample = loss_lib.per_sample_loss(predicted, target,
+                                        config.train.yaw_weight)
+  np.testing.assert_allclose(sums["loss_sum"], per_sample[0] + per_sample[2],
+                             rtol=1e-5)
+  assert sums["samples"] == 2
+  assert sums["valid_steps"] == int(np.sum(batch.ego_future_valid[valid]))

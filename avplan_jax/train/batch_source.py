@@ -1,80 +1,102 @@
 """What the training loop reads: a source of host batches, epoch by epoch.
 
-A batch source is any object with
+A batch source has `steps_per_epoch` (global batches per epoch) and gives, for
+an epoch index, an iterator over this process's host batches of that epoch,
+either by being called, `source(epoch)` (e.g. `data.provision.TrainingBatches`),
+or through a method, `source.epoch(epoch)` (e.g. `data.loader.BatchLoader`, over
+TFDS records or over the in-memory samples of `in_memory_batches` below).
 
-  steps_per_epoch: int            full global batches per epoch
-  __call__(epoch) -> Iterator     this process's host batches of that epoch
-
-Each host batch is a `structs.Sample` of numpy arrays whose leading dimension is
-the per-process batch size (global batch / process count). The order of an
-epoch must be a function of (seed, epoch) only, so that a resumed run, which
-skips the first `step % steps_per_epoch` batches, sees the same data as an
-uninterrupted one. `avplan_jax.data.loader` provides one over TFDS records;
-`InMemoryBatchSource` below serves samples already in memory (tests, notebooks,
-small fine-tuning sets).
+Each host batch is a `structs.Sample` of numpy arrays with the per-process batch
+size as leading dimension, or a `loader.HostBatch` wrapping one with a
+per-sample validity mask (evaluation pads its last batch; training batches
+must be full). The order of an epoch must be a function of (seed, epoch) only,
+so that a resumed run, which skips the first `step % steps_per_epoch` batches,
+sees the same data as an uninterrupted one.
 """
 
 from __future__ import annotations
 
-from typing import Iterator, Optional, Protocol
+from typing import Iterator, Optional, Protocol, Union
 
 import jax
 import numpy as np
 
+from avplan_jax.data import loader
 from avplan_jax.data import structs
-from avplan_jax.train import sharding
 
 
-class BatchSource(Protocol):
-  """The loop's view of a training or evaluation set (see the module docstring)."""
+class CallableBatchSource(Protocol):
+  """A batch source called with the epoch index."""
 
   steps_per_epoch: int
 
-  def __call__(self, epoch: int) -> Iterator[structs.Sample]:
+  def __call__(self, epoch: int) -> Iterator:
     ...
 
 
-def epoch_order(num_examples: int, seed: int, epoch: int, shuffle: bool):
-  """(num_examples,) int permutation of epoch `epoch`, a function of (seed, epoch)."""
-  if not shuffle:
-    return np.arange(num_examples)
-  return np.random.default_rng([seed, epoch]).permutation(num_examples)
+class EpochBatchSource(Protocol):
+  """A batch source with an `epoch` method (`loader.BatchLoader`)."""
+
+  steps_per_epoch: int
+
+  def epoch(self, epoch: int) -> Iterator:
+    ...
 
 
-class InMemoryBatchSource:
-  """Serves `samples` (leading dim K) in global batches of `global_batch_size`.
+BatchSource = Union[CallableBatchSource, EpochBatchSource]
 
-  Every epoch is a fresh permutation (or the stored order) of the K samples, cut
-  into K // global_batch_size full batches (the remainder is dropped so shapes
-  never change); this process receives its `process_local_slice` of each.
+
+def epoch_batches(source: BatchSource, epoch: int) -> Iterator:
+  """The host batches of `epoch` from either kind of batch source."""
+  if callable(source):
+    return iter(source(epoch))
+  if hasattr(source, "epoch"):
+    return iter(source.epoch(epoch))
+  raise TypeError(
+      f"{type(source).__name__} is not a batch source: it is neither callable "
+      "with an epoch index nor has an epoch(epoch) method")
+
+
+def unpack(host_batch) -> tuple[structs.Sample, Optional[np.ndarray]]:
+  """(samples, valid) of a host batch: valid is the (B,) bool mask of a
+  `loader.HostBatch`, None for a bare `Sample` (all valid)."""
+  if isinstance(host_batch, loader.HostBatch):
+    return host_batch.data, np.asarray(host_batch.valid, bool)
+  return host_batch, None
+
+
+class InMemoryRecords:
+  """Random-access records over samples held in memory (leading dim K).
+
+  The record-source interface of `loader.BatchLoader`: len, [i], read_batch.
   """
 
-  def __init__(self, samples: structs.Sample, global_batch_size: int,
-               seed: int = 0, shuffle: bool = True,
-               process_index: Optional[int] = None,
-               process_count: Optional[int] = None):
+  def __init__(self, samples: structs.Sample):
     self._samples = jax.tree.map(np.asarray, samples)
-    self._num_examples = int(self._samples.ego_future_xy.shape[0])
-    process_count = jax.process_count() if process_count is None else process_count
-    process_index = jax.process_index() if process_index is None else process_index
-    if global_batch_size % process_count:
-      raise ValueError(
-          f"global batch size {global_batch_size} is not a multiple of the "
-          f"process count {process_count}")
-    self.steps_per_epoch = self._num_examples // global_batch_size
-    if self.steps_per_epoch < 1:
-      raise ValueError(
-          f"{self._num_examples} samples cannot fill one batch of "
-          f"{global_batch_size}")
-    self._global_batch_size = global_batch_size
-    self._local = sharding.process_local_slice(global_batch_size, process_index,
-                                               process_count)
-    self._seed = seed
-    self._shuffle = shuffle
+    self.path = "in-memory samples"  # named by the loader's errors
 
-  def __call__(self, epoch: int) -> Iterator[structs.Sample]:
-    order = epoch_order(self._num_examples, self._seed, epoch, self._shuffle)
-    size = self._global_batch_size
-    for batch in range(self.steps_per_epoch):
-      index = order[batch * size:(batch + 1) * size][self._local]
-      yield jax.tree.map(lambda field, index=index: field[index], self._samples)
+  def __len__(self) -> int:
+    return int(self._samples.ego_future_xy.shape[0])
+
+  def __getitem__(self, index: int) -> structs.Sample:
+    return jax.tree.map(lambda field: field[index], self._samples)
+
+  def read_batch(self, indices) -> structs.Sample:
+    indices = np.asarray(indices)
+    return jax.tree.map(lambda field: field[indices], self._samples)
+
+
+def in_memory_batches(samples: structs.Sample, global_batch_size: int, *,
+                      seed: int = 0, shuffle: bool = True,
+                      drop_remainder: bool = True,
+                      process_index: Optional[int] = None,
+                      process_count: Optional[int] = None) -> loader.BatchLoader:
+  """A batch source over in-memory `samples` (tests, notebooks, small sets).
+
+  Epochs are permutations drawn from (seed, epoch) (or the stored order), cut
+  into global batches of which this process gets its contiguous slice.
+  """
+  return loader.BatchLoader(
+      InMemoryRecords(samples), global_batch_size, shuffle=shuffle, seed=seed,
+      drop_remainder=drop_remainder, process_index=process_index,
+      process_count=process_count, prefetch=0)

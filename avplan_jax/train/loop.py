@@ -27,6 +27,7 @@ import optax
 import tqdm
 
 from avplan_jax.model import planner
+from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import metrics_log
 from avplan_jax.train import optimizer as optimizer_lib
@@ -163,21 +164,29 @@ def abstract_initial_state(plan: PhasePlan, seed: int, raster_hwc):
 
 
 def step_batches(batches, start_step: int, num_steps: int):
-  """Yields (step, host batch) for steps start_step .. num_steps - 1.
+  """Yields (step, host samples) for steps start_step .. num_steps - 1.
 
   Step s reads batch s % steps_per_epoch of epoch s // steps_per_epoch, so a
   run resumed at any step sees what an uninterrupted one would.
 
   Raises:
-    ValueError: when the source yields fewer batches than steps_per_epoch.
+    ValueError: when the source yields fewer batches than steps_per_epoch, or
+      a padded batch (training batches must be full).
   """
   steps_per_epoch = int(batches.steps_per_epoch)
   step = start_step
   while step < num_steps:
     epoch, position = divmod(step, steps_per_epoch)
     stop = min(steps_per_epoch, position + num_steps - step)
-    for host_batch in itertools.islice(batches(epoch), position, stop):
-      yield step, host_batch
+    for host_batch in itertools.islice(
+        batch_source.epoch_batches(batches, epoch), position, stop):
+      samples, valid = batch_source.unpack(host_batch)
+      if valid is not None and not valid.all():
+        raise ValueError(
+            f"batch {step % steps_per_epoch} of epoch {epoch} is padded "
+            f"({int((~valid).sum())} invalid samples); training needs full "
+            "batches (a loader with drop_remainder=True)")
+      yield step, samples
       step += 1
     if step < (epoch * steps_per_epoch + stop):
       raise ValueError(
@@ -230,11 +239,15 @@ class _IntervalMetrics:
 
 
 def evaluate(eval_step, state, eval_batches, batch_shard) -> dict:
-  """Open-loop loss and ADE over one pass of `eval_batches` (AV-grade input)."""
+  """Open-loop loss and ADE over one pass of `eval_batches` (AV-grade input);
+  padding samples of a `loader.HostBatch` are left out."""
   totals = None
-  for host_batch in eval_batches(0):
-    sums = eval_step(state, sharding.host_batch_to_global(host_batch,
-                                                          batch_shard))
+  for host_batch in batch_source.epoch_batches(eval_batches, 0):
+    samples, valid = batch_source.unpack(host_batch)
+    if valid is None:
+      valid = np.ones(samples.ego_future_xy.shape[0], bool)
+    sums = eval_step(state, *sharding.host_batch_to_global((samples, valid),
+                                                           batch_shard))
     totals = sums if totals is None else jax.tree.map(lambda a, b: a + b,
                                                       totals, sums)
   if totals is None:
@@ -325,7 +338,8 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
   batch_shard = sharding.batch_sharding(plan.mesh)
   if prepare_inputs is None:
     prepare_inputs = _default_prepare_inputs(config, phase.degrade)
-  first_batch = next(iter(batches(0)))
+  first_batch, _ = batch_source.unpack(
+      next(batch_source.epoch_batches(batches, 0)))
   _check_batch(first_batch, sharding.per_process_batch_size(
       config.train.batch_size, plan.mesh.size, jax.process_count()), phase.name)
 

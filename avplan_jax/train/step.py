@@ -85,26 +85,34 @@ def predict(state: state_lib.TrainState, rasters):
                          "batch_stats": state.batch_stats}, rasters, train=False)
 
 
-def eval_step(state: state_lib.TrainState, samples: structs.Sample, *,
-              prepare_inputs: PrepareInputs, yaw_weight: float):
+def eval_step(state: state_lib.TrainState, samples: structs.Sample,
+              sample_valid, *, prepare_inputs: PrepareInputs,
+              yaw_weight: float):
   """Sums over an AV-grade batch (no degradation, no perturbation).
 
   Sums, not means, so batches combine exactly: ADE = displacement_sum /
   valid_steps, loss = loss_sum / samples.
+
+  Args:
+    state: the state evaluated.
+    samples: `Sample` batch, leading dim B.
+    sample_valid: (B,) bool, false for padding samples (left out of the sums).
 
   Returns:
     Dict of scalars "loss_sum", "displacement_sum", "valid_steps", "samples".
   """
   # The key is unused when train=False; a fixed one keeps the signature uniform.
   rasters, target = prepare_inputs(samples, jax.random.key(0), False)
+  target = target.replace(valid=target.valid & sample_valid[:, None])
   predicted = predict(state, rasters)
-  per_sample = loss_lib.per_sample_loss(predicted, target, yaw_weight)
+  per_sample = jnp.where(
+      sample_valid, loss_lib.per_sample_loss(predicted, target, yaw_weight), 0.0)
   displacement = loss_lib.displacement_per_step(predicted[..., :2], target)
   return {
       "loss_sum": per_sample.sum(),
       "displacement_sum": displacement.sum(),
       "valid_steps": target.valid.sum().astype(jnp.float32),
-      "samples": jnp.asarray(per_sample.shape[0], jnp.float32),
+      "samples": sample_valid.sum().astype(jnp.float32),
   }
 
 
@@ -131,8 +139,10 @@ def make_train_step(prepare_inputs: PrepareInputs, *, seed: int,
 
 def make_eval_step(prepare_inputs: PrepareInputs, *, yaw_weight: float,
                    state_sharding, batch_sharding):
-  """`eval_step` jitted like `make_train_step` (the state is not donated)."""
+  """`eval_step` jitted like `make_train_step`: (state, samples, sample_valid)
+  -> sums; the state is not donated."""
   step = functools.partial(eval_step, prepare_inputs=prepare_inputs,
                            yaw_weight=yaw_weight)
-  return jax.jit(step, in_shardings=(state_sharding, batch_sharding),
+  return jax.jit(step,
+                 in_shardings=(state_sharding, batch_sharding, batch_sharding),
                  out_shardings=state_sharding)
