@@ -263,3 +263,22 @@ def test_from_config_validates_with_field_names():
       degrade.DegradeParams.from_config(broken)
   with pytest.raises(ValueError, match=r"DegradeParams\.iou must be in \(0, 1\]"):
     degrade.DegradeParams(iou=1.5).validated()
+
+
+def test_helpers_can_be_jitted():
+  points = jnp.float32([[[3.0, 4.0], [30.0, 0.0]], [[-5.0, 0.0], [0.0, 2.0]]])
+  ego_xy, ego_yaw = jnp.zeros((2, 2)), jnp.zeros((2,))
+  np.testing.assert_array_equal(
+      jax.jit(degrade.visible)(points, ego_xy, ego_yaw, 10.0, 180.0),
+      [[True, False], [False, True]])
+  keys = jax.jit(degrade.track_keys)(1, jnp.int32([4, 4]),
+                                     jnp.int32([[7, 8], [8, 7]]))
+  offset, turn = jax.jit(degrade.track_noise)(
+      keys, jnp.full((2, 2, 2), 3.0), degrade.DegradeParams(iou=0.5,
+                                                            rotation_noise_rad=0.1))
+  np.testing.assert_array_equal(offset[0, 0], offset[1, 1])  # same track, same draw
+  np.testing.assert_array_equal(turn[0, 1], turn[1, 0])
+  dy = jax.jit(degrade.lateral_offset_for_iou)(0.0, 4.0, 2.0, 0.5)
+  np.testing.assert_allclose(dy, 2.0 / 3.0, rtol=1e-6)
+  np.testing.assert_allclose(jax.jit(degrade.max_longitudinal_offset)(4.0, 0.5),
+                             4.0 / 3.0, rtol=1e-6)

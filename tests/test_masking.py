@@ -68,5 +68,11 @@ def test_jit_and_vmap_over_slots():
   each = jax.jit(jax.vmap(masking.mask_agent, in_axes=(None, 0)))(one, jnp.arange(4))
   np.testing.assert_array_equal(np.asarray(each.agent_track_id) == -1,
                                 np.eye(4, dtype=bool) | (one.agent_track_id == -1))
-  jax.jit(masking.remove_observations)(sample, sample.agent_valid,
-                                       sample.agent_future_valid)
+  # Removing every observation leaves padding only.
+  emptied = jax.jit(masking.remove_observations)(sample, sample.agent_valid,
+                                                 sample.agent_future_valid)
+  assert (np.asarray(emptied.agent_track_id) == -1).all()
+  assert not np.asarray(emptied.agent_future_valid).any()
+  cleared = jax.jit(masking.clear_slots)(sample, jnp.array([True, False, False, False]))
+  assert (np.asarray(cleared.agent_track_id[:, 0]) == -1).all()
+  np.testing.assert_array_equal(cleared.agent_xy[:, 1:], sample.agent_xy[:, 1:])

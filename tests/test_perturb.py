@@ -38,7 +38,11 @@ def arc_samples(speeds, curvatures, seed=0):
   """
   speeds = np.asarray(speeds, np.float64)[:, None]
   curvatures = np.asarray(curvatures, np.float64)[:, None]
-  batch = random_samples.random_sample(seed, (len(speeds),), history=3, future=T)
+  # Sizes of SHAPE on the straight-road scene: one jit compilation for both.
+  batch = random_samples.random_sample(
+      seed, (len(speeds),), num_agents=SHAPE.max_agents,
+      history=SHAPE.history_frames, future=T, lanes=SHAPE.max_lanes,
+      lane_points=16, crosswalks=SHAPE.max_crosswalks, crosswalk_points=8)
   hist_xy, hist_yaw = _arc(-speeds * DT * np.arange(4), curvatures)
   fut_xy, fut_yaw = _arc(speeds * DT * np.arange(1, T + 1), curvatures)
   return batch.replace(
@@ -64,29 +68,43 @@ def _poses(sample):
   return np.concatenate([sample.ego_future_xy, sample.ego_future_yaw[..., None]], -1)
 
 
+def _straight_road_batch():
+  """(scene, frames (BATCH,), samples) on the straight road, 0 to 1.5 s in.
+
+  Early frames keep the three agents >= 5 m apart in distance from any pose
+  within the clip, so the nearest-first slot order survives the perturbation.
+  """
+  scene = scene_factory.straight_road_scene()
+  frames = jnp.arange(BATCH) % 16
+  return scene, frames, samples.samples_at_frames(scene, frames, SHAPE)
+
+
 def test_probability_zero_is_bitwise_identity():
   never = ALWAYS._replace(probability=0.0)
   batch = arc_samples(np.linspace(0, 15, BATCH), np.linspace(-0.2, 0.2, BATCH))
   random_samples.assert_samples_bitwise_equal(
       perturb.perturb_sample(batch, never, jax.random.key(0)), batch)
-  scene = scene_factory.straight_road_scene()
-  one = samples.build_sample(scene, 5, samples.logged_ego_pose(scene, 5), SHAPE)
+  _, _, road = _straight_road_batch()
   random_samples.assert_samples_bitwise_equal(
-      perturb.perturb_sample(one, never, jax.random.key(1)), one)
+      perturb.perturb_sample(road, never, jax.random.key(1)), road)
 
 
 def test_perturbed_sample_is_the_sample_seen_from_the_perturbed_pose():
-  scene = scene_factory.straight_road_scene()
-  one = samples.build_sample(scene, 5, samples.logged_ego_pose(scene, 5), SHAPE)
-  out = perturb.perturb_sample(one, ALWAYS, jax.random.key(3))
-  offset = _offsets(out, one)
-  assert np.abs(offset).min() > 1e-3  # a real perturbation in all three
-  np.testing.assert_array_less(np.abs(offset), [3.0 + 1e-5, 1.0 + 1e-5,
-                                                math.pi / 3 + 1e-5])
-  expected = samples.build_sample(scene, 5, out.ego_pose, SHAPE)
-  for field in ("ego_history_xy", "ego_history_yaw", "agent_xy", "agent_yaw",
-                "agent_velocity", "agent_future_xy", "agent_future_yaw",
-                "agent_track_id", "agent_valid", "ego_future_valid"):
+  scene, frames, road = _straight_road_batch()
+  out = perturb.perturb_sample(road, ALWAYS, jax.random.key(3))
+  offset = _offsets(out, road)
+  assert (np.abs(offset[:, 0]) > 1e-3).all()  # every sample perturbed
+  assert np.abs(offset).max(axis=0).min() > 0.5  # in all three components
+  clip = np.array([3.0, 1.0, math.pi / 3])  # 2 std
+  assert (np.abs(offset) < clip + 1e-5).all()
+  seen_from = jax.jit(jax.vmap(samples.build_sample, in_axes=(None, 0, 0, None)),
+                      static_argnums=3)
+  expected = seen_from(jax.tree.map(jnp.asarray, scene), frames, out.ego_pose,
+                       SHAPE)
+  for field in ("ego_history_xy", "ego_history_yaw", "ego_history_valid",
+                "agent_xy", "agent_yaw", "agent_velocity", "agent_future_xy",
+                "agent_future_yaw", "agent_track_id", "agent_valid",
+                "ego_future_valid"):
     np.testing.assert_allclose(getattr(out, field), getattr(expected, field),
                                atol=1e-4, err_msg=field)
   for field in ("lane_left", "lane_right", "crosswalk", "lane_valid"):
@@ -205,3 +223,29 @@ def test_from_config_reads_and_validates():
   config.perturb.max_curvature = 0.0
   with pytest.raises(ValueError, match=r"config\.perturb\.max_curvature must be"):
     perturb.PerturbParams.from_config(config.perturb)
+
+
+def test_draw_offset_clips_and_gates_on_speed():
+  keys = jax.random.split(jax.random.key(10), 1000)
+  draw = jax.jit(jax.vmap(perturb.draw_offset, in_axes=(0, None, None)))
+  std = np.array([1.5, 0.5, math.pi / 6], np.float32)
+  moving = np.asarray(draw(keys, ALWAYS, 10.0)) / std
+  # 2-std clip: about 4.6 % of normal draws lie beyond, so the clip is reached.
+  np.testing.assert_allclose(np.abs(moving).max(axis=0), 2.0, rtol=1e-6)
+  standing = np.asarray(draw(keys, ALWAYS, 0.49))
+  np.testing.assert_array_equal(standing[:, 1:], 0.0)
+  np.testing.assert_allclose(standing[:, 0] / std[0], moving[:, 0], rtol=1e-6)
+
+
+def test_helpers_can_be_jitted():
+  batch = arc_samples([10.0, 4.0], [0.1, -0.05])
+  speed, curvature = jax.jit(perturb.expert_start_motion)(batch)
+  np.testing.assert_allclose(speed, [10.0, 4.0], atol=1e-4)
+  one = jax.tree.map(lambda x: x[0], batch)
+  offset = jnp.float32([1.0, -0.5, 0.2])
+  moved = jax.jit(perturb.reframe)(one, offset)
+  np.testing.assert_allclose(
+      moved.agent_xy[one.agent_valid],
+      geometry.to_frame(one.agent_xy[one.agent_valid], offset), atol=1e-5)
+  np.testing.assert_allclose(moved.ego_pose,
+                             geometry.compose(one.ego_pose, offset), atol=1e-5)

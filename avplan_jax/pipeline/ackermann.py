@@ -20,9 +20,12 @@ iterations (unrolled with `lax.fori_loop`, vmappable, no scipy) on the squared
 distance to a target trajectory, with weights rising with time and a large weight
 on the last valid step, so the fit gives up the first steps to rejoin the target
 by the end of the horizon. A step is kept only if it lowers the cost, so the
-result is never worse than the initial guess (constant speed and curvature). It
-rejoins the target exactly when the bounds allow it; when they do not (too large an
-offset for the horizon) it returns the feasible trajectory closest to doing so.
+result's cost is never worse than the initial guess' (constant speed and
+curvature). Where the bounds allow rejoining, the fit ends within centimetres of the
+target (see the tests); where they do not (too large an offset for the horizon) it
+returns the feasible trajectory its cost prefers, heading back as hard as the
+bounds allow. The fit is local: near the curvature bound tanh saturates and the
+gradient vanishes, so a fit can stall there (still feasible).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 
 from avplan_jax import geometry
 from avplan_jax.data import structs
@@ -167,15 +171,22 @@ def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
     r = residuals(u)
     return r @ r
 
+  def with_value(u):
+    r = residuals(u)
+    return r, r
+
   def iteration(_, state):
     u, damping, current = state
-    jacobian = jax.jacfwd(residuals)(u)  # (5T, 2T)
+    # (5T, 2T) Jacobian and the residuals themselves from one forward pass.
+    jacobian, value = jax.jacfwd(with_value, has_aux=True)(u)
     normal = jacobian.T @ jacobian
-    gradient = jacobian.T @ residuals(u)
+    gradient = jacobian.T @ value
     # Marquardt scaling (damping proportional to the diagonal) plus a floor.
     damped = normal + damping * (jnp.diag(jnp.diag(normal))
                                  + 1e-6 * jnp.eye(2 * horizon))
-    candidate = u - jnp.linalg.solve(damped, gradient)
+    # Positive definite: the control rows alone give J^T J >= _CONTROL_WEIGHT^2 I.
+    factor = jax.scipy.linalg.cho_factor(damped)
+    candidate = u - jax.scipy.linalg.cho_solve(factor, gradient)
     candidate_cost = cost(candidate)
     better = candidate_cost < current  # false for NaN, so NaN never gets in
     return (jnp.where(better, candidate, u),

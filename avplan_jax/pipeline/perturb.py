@@ -10,9 +10,10 @@ Lateral and yaw offsets are zeroed when the expert barely moves (speed below
 
 The perturbed sample is the same sample seen from the perturbed pose: every agent,
 map polyline and the ego history are re-expressed in the new frame, velocities
-rotated, and `ego_pose` composed with the offset, exactly what `build_sample` would
-give at that pose (the closed-loop situation the augmentation prepares for: there,
-too, the history is the logged one). The target `ego_future_xy/yaw` is replaced by
+rotated, and `ego_pose` composed with the offset: what `build_sample` would give
+at that pose (the closed-loop situation the augmentation prepares for: there, too,
+the history is the logged one), except that the N agents and M lane chunks kept
+are still the ones nearest the logged pose. The target `ego_future_xy/yaw` is replaced by
 `ackermann.fit_rejoining`: a trajectory that starts at the perturbed pose (the new
 origin, heading 0) with the expert's current speed and curvature, obeys hard
 curvature / curvature-rate / acceleration bounds at every step, and rejoins the

@@ -1,0 +1,140 @@
+r"""Degradation and perturbation throughput: samples per second at batch 64.
+
+  python -m benchmarks.bench_degrade_perturb            # CPU (all cores)
+  taskset -c 0 python -m benchmarks.bench_degrade_perturb   # one core
+
+Samples have the base config's sizes (10 history frames, 12 future, 64 agent
+slots, 96 lane chunks of 16 points, 16 crosswalks): the ego drives a gentle curve
+at 5-12 m/s and ~70 % of the agent observations are valid. Timed, as the median of
+`--runs` calls after a warm-up (compilation) call, each jitted and vmapped over the
+batch the way the training step does it:
+
+* degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
+* perturb: p = 1 (the fit runs for every sample; p only selects afterwards);
+* both, chained in one jit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from avplan_jax.data import structs
+from avplan_jax.pipeline import degrade
+from avplan_jax.pipeline import perturb
+
+
+def _arc(distance, curvature):
+  """(..., 2) points, (...) headings at `distance` along a circle from the origin."""
+  chord = distance * np.sinc(curvature * distance / (2 * np.pi))
+  turn = curvature * distance
+  return np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1), turn
+
+
+def make_batch(batch, seed=0, history=10, future=12, agents=64, lanes=96,
+               lane_points=16, crosswalks=16, crosswalk_points=16):
+  """A realistic `Sample` batch with leading dim `batch` (see module docstring)."""
+  rng = np.random.default_rng(seed)
+  f32 = lambda x: np.asarray(x, np.float32)
+  speed = rng.uniform(5, 12, (batch, 1))
+  curvature = rng.uniform(-0.03, 0.03, (batch, 1))
+  hist_xy, hist_yaw = _arc(-speed * 0.1 * np.arange(history + 1), curvature)
+  fut_xy, fut_yaw = _arc(speed * 0.1 * np.arange(1, future + 1), curvature)
+  agent_valid = rng.random((batch, agents, history + 1)) < 0.7
+  seen = agent_valid.any(-1)
+  future_valid = (rng.random((batch, agents, future)) < 0.7) & seen[..., None]
+  start = rng.uniform(-60, 60, (batch, agents, 1, 2))
+  velocity = rng.normal(0, 5, (batch, agents, 1, 2))
+  agent_xy = start - velocity * 0.1 * np.arange(history + 1)[:, None]
+  agent_future_xy = start + velocity * 0.1 * np.arange(1, future + 1)[:, None]
+  heading = np.arctan2(velocity[..., 1], velocity[..., 0])
+  lane_valid = np.ones((batch, lanes, lane_points), bool)
+  lane_xy = rng.uniform(-60, 60, (batch, lanes, lane_points, 2))
+  cw_valid = np.arange(crosswalk_points) < 4
+  cw_valid = np.broadcast_to(cw_valid, (batch, crosswalks, crosswalk_points))
+  mask = lambda a, v: np.where(v.reshape(v.shape + (1,) * (a.ndim - v.ndim)), a, 0)
+  return structs.Sample(
+      scene_index=np.arange(batch, dtype=np.int32),
+      frame_index=np.full((batch,), 50, np.int32),
+      ego_pose=f32(rng.uniform(-500, 500, (batch, 3))),
+      ego_extent=f32(np.broadcast_to([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M],
+                                     (batch, 2))),
+      ego_history_xy=f32(hist_xy), ego_history_yaw=f32(hist_yaw),
+      ego_history_valid=np.ones((batch, history + 1), bool),
+      ego_future_xy=f32(fut_xy), ego_future_yaw=f32(fut_yaw),
+      ego_future_valid=np.ones((batch, future), bool),
+      agent_xy=f32(mask(agent_xy, agent_valid)),
+      agent_yaw=f32(mask(np.broadcast_to(heading, agent_valid.shape), agent_valid)),
+      agent_extent=f32(mask(np.broadcast_to([4.5, 1.9], (batch, agents, 2)), seen)),
+      agent_velocity=f32(mask(velocity[:, :, 0], seen)),
+      agent_label=np.where(seen, structs.L5_LABEL_INDEX["CAR"], 0).astype(np.int32),
+      agent_track_id=np.where(seen, np.arange(agents), -1).astype(np.int32),
+      agent_valid=agent_valid,
+      agent_future_xy=f32(mask(agent_future_xy, future_valid)),
+      agent_future_yaw=f32(mask(np.broadcast_to(heading, future_valid.shape),
+                                future_valid)),
+      agent_future_valid=future_valid,
+      map=structs.MapPolylines(
+          lane_left=f32(lane_xy), lane_right=f32(lane_xy + [0.0, 3.5]),
+          lane_valid=lane_valid,
+          lane_state=np.zeros((batch, lanes), np.int32),
+          crosswalk=f32(mask(rng.uniform(-40, 40, (batch, crosswalks,
+                                                   crosswalk_points, 2)), cw_valid)),
+          crosswalk_valid=cw_valid),
+  )
+
+
+def _median_seconds(fn, args, runs):
+  jax.block_until_ready(fn(*args))  # warm-up: compilation
+  times = []
+  for _ in range(runs):
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    times.append(time.perf_counter() - start)
+  return float(np.median(times))
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--batch", type=int, default=64)
+  parser.add_argument("--runs", type=int, default=5)
+  args = parser.parse_args()
+
+  batch = jax.device_put(make_batch(args.batch))
+  key = jax.random.key(0)
+  degrade_params = degrade.DegradeParams(
+      range_m=40.0, fov_deg=270.0, iou=0.5, rotation_noise_rad=math.radians(30))
+  perturb_params = perturb.PerturbParams(probability=1.0)
+
+  @jax.jit
+  def degrade_batch(samples, key):
+    del key
+    return jax.vmap(degrade.degrade_sample, in_axes=(0, None, None))(
+        samples, degrade_params, 0)
+
+  @jax.jit
+  def perturb_batch(samples, key):
+    keys = jax.random.split(key, args.batch)
+    return jax.vmap(perturb.perturb_sample, in_axes=(0, None, 0))(
+        samples, perturb_params, keys)
+
+  @jax.jit
+  def both(samples, key):
+    return perturb_batch(degrade_batch(samples, key), key)
+
+  print(f"{jax.devices()[0].platform}, batch {args.batch}, "
+        f"median of {args.runs} runs")
+  for name, fn in (("degrade", degrade_batch), ("perturb", perturb_batch),
+                   ("degrade+perturb", both)):
+    seconds = _median_seconds(fn, (batch, key), args.runs)
+    print(f"{name:>16}: {args.batch / seconds:9.0f} samples/s "
+          f"({seconds * 1e3:.1f} ms per batch)")
+
+
+if __name__ == "__main__":
+  main()
