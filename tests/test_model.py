@@ -7,6 +7,7 @@ import pytest
 
 from avplan_jax.model import planner
 from avplan_jax.model import resnet
+from avplan_jax.train import state as state_lib
 from configs import base
 
 
@@ -21,8 +22,8 @@ def _config(name="resnet_tiny", width=4, dtype="float32",
 
 
 def _init(model, rasters):
-  return jax.jit(lambda r: model.init(jax.random.key(0), r, train=False))(
-      rasters)
+  return state_lib.run_initializer(
+      lambda r: model.init(jax.random.key(0), r, train=False), rasters)
 
 
 def _apply(model, variables, rasters):

@@ -8,6 +8,7 @@ import pytest
 from avplan_jax.train import loop
 from avplan_jax.train import loss as loss_lib
 from avplan_jax.train import sharding
+from avplan_jax.train import state as state_lib
 from avplan_jax.train import step as step_lib
 from tests import training_fixtures
 
@@ -167,3 +168,11 @@ def test_eval_step_leaves_out_padding_samples(tiny):
                              rtol=1e-5)
   assert sums["samples"] == 2
   assert sums["valid_steps"] == int(np.sum(batch.ego_future_valid[valid]))
+
+
+def test_run_initializer_computes_the_function_value():
+  out = state_lib.run_initializer(
+      lambda key, x: x + jax.random.uniform(key, x.shape), jax.random.key(1),
+      jnp.ones(3))
+  expected = 1.0 + jax.random.uniform(jax.random.key(1), (3,))
+  np.testing.assert_allclose(out, expected, rtol=1e-6)

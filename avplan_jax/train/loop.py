@@ -125,21 +125,15 @@ def plan_phase(config, phase: Phase, steps_per_epoch: int) -> PhasePlan:
       num_steps=num_steps, mesh=sharding.data_mesh())
 
 
-# The initialiser runs once but its many random draws take XLA:CPU's optimiser
-# ~10 s to compile even for a tiny net; unoptimised it compiles in ~1 s (and
-# draws the same weights to within an ulp). Other backends compile it quickly.
-_CPU_INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
-
-
-def _fresh_state_fn(plan: PhasePlan, seed: int, raster_hwc):
-  """A jitted () -> step-0 state with fresh weights, replicated over the mesh."""
+def _fresh_state(plan: PhasePlan, seed: int, raster_hwc):
+  """() -> step-0 state with fresh weights from (seed, INIT_STREAM)."""
   def fresh():
     init_key = step_lib.stream_key(seed, step_lib.INIT_STREAM)
     variables = state_lib.init_variables(plan.model, init_key,
                                          (1,) + tuple(raster_hwc))
     return state_lib.create_train_state(plan.model, plan.tx, variables)
 
-  return jax.jit(fresh, out_shardings=sharding.replicated_sharding(plan.mesh))
+  return fresh
 
 
 def initial_state(plan: PhasePlan, seed: int, raster_hwc,
@@ -147,20 +141,21 @@ def initial_state(plan: PhasePlan, seed: int, raster_hwc,
   """Step-0 state, replicated over the mesh: fresh weights from
   (seed, INIT_STREAM) for (H, W, C) rasters, or the given
   {"params", "batch_stats"} with a fresh optimizer state."""
+  replicated = sharding.replicated_sharding(plan.mesh)
   if variables is not None:
     return jax.jit(
         lambda v: state_lib.create_train_state(plan.model, plan.tx, v),
-        out_shardings=sharding.replicated_sharding(plan.mesh))(variables)
-  lowered = _fresh_state_fn(plan, seed, raster_hwc).lower()
-  on_cpu = plan.mesh.devices.flat[0].platform == "cpu"
-  return lowered.compile(
-      compiler_options=_CPU_INIT_COMPILER_OPTIONS if on_cpu else None)()
+        out_shardings=replicated)(variables)
+  return state_lib.run_initializer(_fresh_state(plan, seed, raster_hwc),
+                                   out_shardings=replicated)
 
 
 def abstract_initial_state(plan: PhasePlan, seed: int, raster_hwc):
   """Shapes, dtypes and shardings of `initial_state`, computing nothing: the
   restore target of a resumed run (so resuming compiles no initialiser)."""
-  return jax.eval_shape(_fresh_state_fn(plan, seed, raster_hwc))
+  return jax.eval_shape(jax.jit(
+      _fresh_state(plan, seed, raster_hwc),
+      out_shardings=sharding.replicated_sharding(plan.mesh)))
 
 
 def step_batches(batches, start_step: int, num_steps: int):

@@ -5,9 +5,28 @@ from __future__ import annotations
 from typing import Any
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 import optax
 from flax.training import train_state
+
+
+# An initialiser runs once, but its many random draws take XLA:CPU's optimiser
+# ~10 s to compile even for a tiny net; unoptimised it compiles in ~1 s (and
+# draws the same weights to within an ulp). Other backends compile it quickly.
+_CPU_INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
+def run_initializer(fn, *args, out_shardings=None):
+  """fn(*args), jitted and compiled for this one call (on CPU, unoptimised).
+
+  For functions run once per process, such as `model.init`, whose compile time
+  would dominate their run time.
+  """
+  lowered = jax.jit(fn, out_shardings=out_shardings).lower(*args)
+  on_cpu = jax.default_backend() == "cpu"
+  return lowered.compile(
+      compiler_options=_CPU_INIT_COMPILER_OPTIONS if on_cpu else None)(*args)
 
 
 class TrainState(train_state.TrainState):
@@ -24,8 +43,8 @@ class TrainState(train_state.TrainState):
 def init_variables(model: nn.Module, rng, raster_shape):
   """Initial {"params", "batch_stats"} of `model` for rasters (B, H, W, C).
 
-  Only the raster's shape matters, so a zero raster is used. Pure: jit it (as
-  `loop.initial_state` does), eager initialisation dispatches op by op.
+  Only the raster's shape matters, so a zero raster is used. Pure: run it
+  through `run_initializer` (eager initialisation dispatches op by op).
   """
   rasters = jnp.zeros(raster_shape, jnp.float32)
   variables = model.init(rng, rasters, train=False)
