@@ -3,22 +3,26 @@
 With probability p per sample, the current ego pose is shifted by an offset
 (longitudinal, lateral, yaw) drawn from zero-mean normals with the configured
 standard deviations (l5kit planning defaults 1.5 m, 0.5 m, pi/6), each clipped to
-+-`clip_std` standard deviations (2 by default: keeps the shape of the normal but
-drops the rare draws no kinematic recovery within the horizon could undo anyway).
-Lateral and yaw offsets are zeroed when the expert barely moves (speed below
-`min_speed`): a standing car cannot be sideways or turned relative to its own path.
++-`clip_std` standard deviations (2 by default: keeps the bulk of the normal and
+drops the rare extreme draws). Lateral and yaw offsets are zeroed when the expert
+barely moves (speed below `min_speed`): a standing car cannot be sideways or turned
+relative to its own path.
 
 The perturbed sample is the same sample seen from the perturbed pose: every agent,
 map polyline and the ego history are re-expressed in the new frame, velocities
 rotated, and `ego_pose` composed with the offset: what `build_sample` would give
 at that pose (the closed-loop situation the augmentation prepares for: there, too,
 the history is the logged one), except that the N agents and M lane chunks kept
-are still the ones nearest the logged pose. The target `ego_future_xy/yaw` is replaced by
-`ackermann.fit_rejoining`: a trajectory that starts at the perturbed pose (the new
-origin, heading 0) with the expert's current speed and curvature, obeys hard
-curvature / curvature-rate / acceleration bounds at every step, and rejoins the
-expert future by the end of the horizon when the bounds allow it (else it gets as
-close as they allow). `ego_future_valid` is unchanged; invalid steps stay zero.
+are still the ones nearest the logged pose.
+
+The target `ego_future_xy/yaw` is replaced by `ackermann.fit_rejoining`: a
+trajectory that starts at the perturbed pose (the new origin, heading 0) with the
+expert's current speed and curvature, obeys hard curvature / curvature-rate /
+acceleration bounds at every step, and rejoins the expert future by the end of the
+horizon when the bounds allow it. Not every offset within the clip can be undone
+in 1.2 s (e.g. 3 m longitudinal needs more than A tau^2 / 4 = 1.08 m of catch-up,
+60 deg of yaw at 5 m/s more than 6 m of road); those targets head back as hard as
+the bounds allow. `ego_future_valid` is unchanged; invalid steps stay zero.
 
 p = 0 returns the sample bitwise unchanged: the result is
 `where(apply, perturbed, original)` leaf by leaf with `apply` all-false.
