@@ -21,9 +21,12 @@ def main(argv=None) -> None:
                       help="dataset seed (also picks the city)")
   parser.add_argument("--block-scenes", type=int, default=16,
                       help="scenes simulated together (memory vs. speed)")
+  parser.add_argument("--workers", type=int, default=None,
+                      help="parallel processes (default: up to 2 CPUs)")
   args = parser.parse_args(argv)
   path = generate.generate_dataset(args.out, args.hours, args.seed,
-                                   block_scenes=args.block_scenes)
+                                   block_scenes=args.block_scenes,
+                                   workers=args.workers)
   print(path)
 
 

@@ -16,7 +16,7 @@ from configs import base
 
 _SMALL_MAP = cm.MapParams(columns=5, rows=5)
 _TINY = dict(frames_per_scene=30, warmup_frames=10, map_params=_SMALL_MAP,
-             progress=False)
+             progress=False, workers=1)
 _TWO_SCENES_H = 2 / generate.SCENES_PER_HOUR
 
 

@@ -64,9 +64,9 @@ def draw_styles(scene_key: np.ndarray) -> ExpertStyle:
       wobble_phase=2.0 * np.pi * u(10))
 
 
-def apply_style(veh: traffic.Vehicles, style: ExpertStyle, slots: int) -> None:
-  """Gives each scene's ego slot its style (in place)."""
-  ego = np.arange(len(style.headway)) * slots + EGO_SLOT
+def apply_style(veh: traffic.Vehicles, style: ExpertStyle) -> None:
+  """Gives each scene's ego (the first S rows) its style, in place."""
+  ego = np.arange(len(style.headway))
   veh.speed_factor[ego] = style.speed_factor
   veh.speed_cap[ego] = np.inf
   veh.headway[ego] = style.headway

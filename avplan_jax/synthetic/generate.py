@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import shutil
 
@@ -88,15 +89,59 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
   return records, events
 
 
+_WORKER_WORLD = {}
+
+
+def _worker_start(seed: int, map_params: cm.MapParams) -> None:
+  city = cm.generate_city_map(map_seed(seed), map_params)
+  _WORKER_WORLD["world"] = simulator.World.build(city)
+
+
+def _worker_block(args):
+  seed, block, frames_per_scene, warmup_frames = args
+  return simulate_block(_WORKER_WORLD["world"], seed, block, frames_per_scene,
+                        warmup_frames)
+
+
+def _blocks_in_order(world, seed, blocks, frames_per_scene, warmup_frames,
+                     workers, map_params):
+  """Yields (block, records, events) in block order, computed by `workers`."""
+  if workers <= 1 or len(blocks) <= 1:
+    for block in blocks:
+      yield (block,) + simulate_block(world, seed, block, frames_per_scene,
+                                      warmup_frames)
+    return
+  # Spawned (not forked) workers: the caller may already run JAX threads.
+  context = multiprocessing.get_context("spawn")
+  with context.Pool(workers, initializer=_worker_start,
+                    initargs=(seed, map_params)) as pool:
+    jobs = [(seed, block, frames_per_scene, warmup_frames) for block in blocks]
+    for block, result in zip(blocks, pool.imap(_worker_block, jobs)):
+      yield (block,) + result
+
+
 def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
                      frames_per_scene: int = FRAMES_PER_SCENE,
                      warmup_frames: int = 50, block_scenes: int = 16,
                      map_params: cm.MapParams = cm.MapParams(),
+                     workers: int | None = None,
                      progress: bool = True) -> str:
   """Generates (or resumes, or finds complete) a dataset; returns `out_dir`.
 
+  Args:
+    out_dir: the dataset folder (see the module docstring).
+    hours: hours of driving; seed: dataset seed.
+    frames_per_scene, warmup_frames: scene length and simulated lead-in.
+    block_scenes: scenes simulated together (and the unit of resumption).
+    map_params: size of the city.
+    workers: processes simulating blocks in parallel (default: up to 2 CPUs);
+      the output does not depend on it.
+    progress: show a tqdm bar.
+
   Raises ValueError if `out_dir` holds a dataset made with other settings.
   """
+  if workers is None:
+    workers = min(2, os.cpu_count() or 1)
   params = _params(hours, seed, frames_per_scene, warmup_frames, map_params)
   info_path = os.path.join(out_dir, INFO_FILE)
   if os.path.exists(out_dir):
@@ -135,9 +180,9 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
                                                   blocks[:state["blocks_done"]]),
                   unit="scene", desc=f"synthetic {hours:g} h",
                   disable=not progress)
-  for block in blocks[state["blocks_done"]:]:
-    records, events = simulate_block(world, seed, block, frames_per_scene,
-                                     warmup_frames)
+  todo = blocks[state["blocks_done"]:]
+  for block, records, events in _blocks_in_order(
+      world, seed, todo, frames_per_scene, warmup_frames, workers, map_params):
     zarr_writer.append(records)
     state["blocks_done"] += 1
     state["lengths"] = zarr_writer.lengths()

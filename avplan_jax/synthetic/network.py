@@ -49,6 +49,8 @@ class LaneNetwork:
     conflict_long: (NL, NL) bool the same when a long vehicle is one of them.
     yields: (NL, NL) bool yields[a, b]: a vehicle entering a must give way to
       vehicles approaching b.
+    conflict_list, conflict_long_list, yields_list: (NL, K) the same as padded
+      lists of lane indices (-1 padding), for fast gathers.
     priority_rank: (NL,) int, higher goes first when two requests meet.
     siblings: (NL, MAX_SIBLINGS) int other connectors leaving the same lane.
     sibling_clear_s: (NL, MAX_SIBLINGS) s along the sibling beyond which its
@@ -81,6 +83,9 @@ class LaneNetwork:
   conflict: np.ndarray
   conflict_long: np.ndarray
   yields: np.ndarray
+  conflict_list: np.ndarray
+  conflict_long_list: np.ndarray
+  yields_list: np.ndarray
   priority_rank: np.ndarray
   siblings: np.ndarray
   sibling_clear_s: np.ndarray
@@ -93,6 +98,16 @@ class LaneNetwork:
   @property
   def num_lanes(self) -> int:
     return len(self.length)
+
+
+def _as_lists(matrix: np.ndarray) -> np.ndarray:
+  """(n, n) bool -> (n, K) column indices of the true entries, -1 padding."""
+  width = max(1, int(matrix.sum(axis=1).max()))
+  lists = np.full((len(matrix), width), -1, np.int32)
+  rows, cols = np.nonzero(matrix)
+  place = np.arange(len(rows)) - np.searchsorted(rows, rows)
+  lists[rows, place] = cols
+  return lists
 
 
 def _resample(centre: np.ndarray) -> tuple[np.ndarray, float]:
@@ -189,7 +204,10 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
       stop_sign=city.lane_stop_sign, width=city.lane_width,
       movement=city.lane_movement, major=city.lane_major,
       parking=city.lane_parking, outermost=city.lane_outermost,
-      conflict=conflict, conflict_long=conflict_long, yields=yields, priority_rank=rank,
+      conflict=conflict, conflict_long=conflict_long, yields=yields,
+      conflict_list=_as_lists(conflict),
+      conflict_long_list=_as_lists(conflict_long),
+      yields_list=_as_lists(yields), priority_rank=rank,
       siblings=siblings, sibling_clear_s=clear_s,
       crossing_crosswalk=crossings[0], crossing_s_in=crossings[1],
       crossing_s_out=crossings[2], crossing_u=crossings[3],

@@ -84,38 +84,42 @@ def _pad_stack(arrays, width, fill=0.0, dtype=np.float64):
   return out
 
 
-def _initial_vehicles(world: World, setups, slots: int):
+def _initial_vehicles(world: World, setups, num_steps: int):
+  """The egos (rows 0..S-1) and the initial traffic of each scene."""
   network = world.network
   num_scenes = len(setups)
-  veh = traffic.empty_vehicles(num_scenes * slots)
   keys = np.array([s.scene_key for s in setups], np.int64)
   ego_route = np.stack([s.ego_route for s in setups])
-  entry_scene = np.concatenate([np.full(len(s.entry_lanes), i, np.int32)
+  entry_scene = np.concatenate([np.full(len(s.entry_lanes), i, np.int64)
                                 for i, s in enumerate(setups)])
   entry_lane = np.concatenate([s.entry_lanes for s in setups]).astype(np.int32)
+  capacity = np.array([1 + len(s.vehicle_lane) + ARRIVAL_SLOTS for s in setups])
+  rate = np.array([s.arrival_rate for s in setups])
   context = traffic.TrafficContext(
-      network=network, slots=slots, scene_key=keys,
+      network=network, scene_key=keys,
       region=np.stack([s.region for s in setups]),
-      entry_scene=entry_scene, entry_lane=entry_lane,
-      arrival_rate=np.array([s.arrival_rate for s in setups]),
-      capacity=np.array([1 + len(s.vehicle_lane) + ARRIVAL_SLOTS
-                         for s in setups]),
-      ego_route=ego_route,
+      entry_scene=entry_scene, entry_lane=entry_lane, arrival_rate=rate,
+      arrivals=traffic.arrival_steps(keys, entry_scene, entry_lane, rate,
+                                     num_steps),
+      capacity=capacity, ego_route=ego_route,
       ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64))
-  ego = np.arange(num_scenes) * slots + expert.EGO_SLOT
-  traffic.fill_slots(veh, context, ego, ego_route[:, :traffic.ROUTE],
-                     np.array([s.ego_s for s in setups]),
-                     np.array([s.ego_v for s in setups]),
-                     np.full(num_scenes, agent_types.EGO, np.int8))
-  next_slot = np.zeros(num_scenes, np.int64)
-  for i, setup in enumerate(setups):
-    n = len(setup.vehicle_lane)
-    index = i * slots + 1 + np.arange(n)
-    route = traffic.plan_routes(context, index, setup.vehicle_lane)
-    traffic.fill_slots(veh, context, index, route, setup.vehicle_s,
-                       setup.vehicle_v, setup.vehicle_kind)
-    next_slot[i] = 1 + n
-  return veh, context, next_slot
+  scenes = np.arange(num_scenes)
+  veh = traffic.new_vehicles(
+      context, scenes, np.full(num_scenes, expert.EGO_SLOT),
+      ego_route[:, :traffic.ROUTE], np.array([s.ego_s for s in setups]),
+      np.array([s.ego_v for s in setups]),
+      np.full(num_scenes, agent_types.EGO, np.int8))
+  scene = np.concatenate([np.full(len(s.vehicle_lane), i)
+                          for i, s in enumerate(setups)])
+  slot = np.concatenate([1 + np.arange(len(s.vehicle_lane)) for s in setups])
+  lane = np.concatenate([s.vehicle_lane for s in setups])
+  traffic_rows = traffic.new_vehicles(
+      context, scene, slot, traffic.plan_routes(context, scene, slot, lane),
+      np.concatenate([s.vehicle_s for s in setups]),
+      np.concatenate([s.vehicle_v for s in setups]),
+      np.concatenate([s.vehicle_kind for s in setups]))
+  next_slot = np.array([1 + len(s.vehicle_lane) for s in setups])
+  return traffic.concatenate(veh, traffic_rows), context, next_slot
 
 
 def _initial_pedestrians(world: World, setups, slots: int):
@@ -141,16 +145,15 @@ def simulate(world: World, setups: list[population.SceneSetup],
   """Simulates scenes from their setups; logs `num_frames` after the warm-up."""
   city, network = world.city, world.network
   num_scenes = len(setups)
-  most_vehicles = max(len(s.vehicle_lane) for s in setups)
-  slots = 1 + most_vehicles + ARRIVAL_SLOTS
+  veh, context, next_slot = _initial_vehicles(world, setups,
+                                              warmup_frames + num_frames)
+  vehicle_objects = int(context.capacity.max()) - 1  # slots 1.. of each scene
   ped_slots = max(1, max(len(s.ped_edge) for s in setups))
-  veh, context, next_slot = _initial_vehicles(world, setups, slots)
   peds = _initial_pedestrians(world, setups, ped_slots)
   style = expert.draw_styles(context.scene_key)
-  expert.apply_style(veh, style, slots)
+  expert.apply_style(veh, style)
   clock = np.array([s.clock_s for s in setups])
-  ego = np.arange(num_scenes) * slots + expert.EGO_SLOT
-  others = np.delete(np.arange(slots), expert.EGO_SLOT)
+  ego = np.arange(num_scenes)  # the egos are the first rows, always
 
   statics = [(s.parked_xy, s.parked_yaw, s.parked_size, agent_types.PARKED_CAR)
              for s in setups]
@@ -158,28 +161,28 @@ def simulate(world: World, setups: list[population.SceneSetup],
              for s in setups]
   num_parked = max(1, max(len(s.parked_yaw) for s in setups))
   num_clutter = max(1, max(len(s.clutter_yaw) for s in setups))
-  num_objects = len(others) + ped_slots + num_parked + num_clutter
+  num_objects = vehicle_objects + ped_slots + num_parked + num_clutter
+  # Per-frame fields are stored frame-major (each step writes one block) and
+  # exposed as (S, F, ...) views.
+  def per_frame(*shape, dtype=np.float64):
+    return np.moveaxis(np.zeros((num_frames, num_scenes) + shape, dtype), 0, 1)
+
   log = SimLog(
-      ego_xy=np.zeros((num_scenes, num_frames, 2)),
-      ego_yaw=np.zeros((num_scenes, num_frames)),
-      ego_speed=np.zeros((num_scenes, num_frames)),
-      ego_accel=np.zeros((num_scenes, num_frames)),
-      ego_reason=np.zeros((num_scenes, num_frames), np.int8),
-      object_xy=np.zeros((num_scenes, num_frames, num_objects, 2)),
-      object_yaw=np.zeros((num_scenes, num_frames, num_objects), np.float32),
-      object_velocity=np.zeros((num_scenes, num_frames, num_objects, 2),
-                               np.float32),
-      object_present=np.zeros((num_scenes, num_frames, num_objects), bool),
+      ego_xy=per_frame(2), ego_yaw=per_frame(), ego_speed=per_frame(),
+      ego_accel=per_frame(), ego_reason=per_frame(dtype=np.int8),
+      object_xy=per_frame(num_objects, 2),
+      object_yaw=per_frame(num_objects, dtype=np.float32),
+      object_velocity=per_frame(num_objects, 2, dtype=np.float32),
+      object_present=per_frame(num_objects, dtype=bool),
       object_kind=np.zeros((num_scenes, num_objects), np.int8),
       object_extent=np.zeros((num_scenes, num_objects, 3), np.float32),
       object_key=np.broadcast_to(np.concatenate([
-          others, OBJECT_GROUP + np.arange(ped_slots),
+          1 + np.arange(vehicle_objects), OBJECT_GROUP + np.arange(ped_slots),
           2 * OBJECT_GROUP + np.arange(num_parked),
           3 * OBJECT_GROUP + np.arange(num_clutter)]),
                                  (num_scenes, num_objects)).copy(),
-      light_colour=np.zeros((num_scenes, num_frames, len(city.light_junction)),
-                            np.int8))
-  first_ped = len(others)
+      light_colour=per_frame(len(city.light_junction), dtype=np.int8))
+  first_ped = vehicle_objects
   first_parked = first_ped + ped_slots
   first_clutter = first_parked + num_parked
   for i, (group, first, width) in enumerate(
@@ -202,25 +205,25 @@ def simulate(world: World, setups: list[population.SceneSetup],
     colours = signals.light_colours(city, time_s)
     walk = signals.walk_allowed(city, time_s)
     veh.lateral[ego] = expert.lane_offset(style, step * traffic.DT)
-    positions = traffic.LanePositions(veh, network.num_lanes, slots)
+    positions = traffic.LanePositions(veh, network.num_lanes)
     offsets = traffic.route_offsets(veh, network)
     table = traffic.crossing_table(veh, network, offsets)
     committed = traffic.committed_crossings(veh, table, num_scenes,
-                                            num_crosswalks, slots)
+                                            num_crosswalks)
     peds_lib.step_pedestrians(peds, world.ped_network, context.scene_key,
                               ped_slots, walk, committed, traffic.DT)
     hull = peds_lib.crossing_hull(peds, world.ped_network, num_scenes,
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
     if frame >= 0:
-      _record(log, frame, veh, peds, world, slots, ped_slots, others, colours)
-    traffic.step_vehicles(veh, context, colours, hull, step, positions, offsets,
-                          table)
+      _record(log, frame, veh, peds, world, ped_slots, vehicle_objects, colours)
+    veh = traffic.step_vehicles(veh, context, colours, hull, step, positions,
+                                offsets, table)
     if frame >= 0:
       log.ego_reason[:, frame] = veh.reason[ego]
       log.ego_accel[:, frame] = veh.accel[ego]
-    positions = traffic.LanePositions(veh, network.num_lanes, slots)
-    traffic.spawn_arrivals(veh, context, positions, next_slot, step)
+    positions = traffic.LanePositions(veh, network.num_lanes)
+    veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
   return log
 
 
@@ -262,40 +265,33 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
   return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])
 
 
-def _record(log, frame, veh, peds, world, slots, ped_slots, others, colours):
+def _record(log, frame, veh, peds, world, ped_slots, vehicle_objects, colours):
   num_scenes = log.ego_xy.shape[0]
   xy, yaw = vehicle_poses(veh, world.network)
-  xy = xy.reshape(num_scenes, slots, 2)
-  yaw = yaw.reshape(num_scenes, slots)
-  speed = veh.v.reshape(num_scenes, slots)
-  active = veh.active.reshape(num_scenes, slots)
-  log.ego_xy[:, frame] = xy[:, expert.EGO_SLOT]
-  log.ego_yaw[:, frame] = yaw[:, expert.EGO_SLOT]
-  log.ego_speed[:, frame] = speed[:, expert.EGO_SLOT]
-  n = len(others)
-  log.object_xy[:, frame, :n] = xy[:, others]
-  log.object_yaw[:, frame, :n] = yaw[:, others]
-  heading = np.stack([np.cos(yaw[:, others]), np.sin(yaw[:, others])], -1)
-  log.object_velocity[:, frame, :n] = heading * speed[:, others, None]
-  log.object_present[:, frame, :n] = active[:, others]
-  # Arrivals fill new slots during the scene: a slot's kind and size are known
-  # once it is active (slots are never reused).
-  kinds = veh.kind.reshape(num_scenes, slots)[:, others]
-  log.object_kind[:, :n] = np.where(active[:, others], kinds,
-                                    log.object_kind[:, :n])
-  extent = np.stack([veh.length, veh.width, veh.height], -1).reshape(
-      num_scenes, slots, 3)[:, others]
-  log.object_extent[:, :n] = np.where(active[:, others, None], extent,
-                                      log.object_extent[:, :n])
+  ego = np.arange(num_scenes)
+  log.ego_xy[:, frame] = xy[ego]
+  log.ego_yaw[:, frame] = yaw[ego]
+  log.ego_speed[:, frame] = veh.v[ego]
+  rows = slice(num_scenes, None)
+  scene, obj = veh.scene[rows], veh.slot[rows] - 1
+  log.object_xy[scene, frame, obj] = xy[rows]
+  log.object_yaw[scene, frame, obj] = yaw[rows]
+  heading = np.stack([np.cos(yaw[rows]), np.sin(yaw[rows])], -1)
+  log.object_velocity[scene, frame, obj] = heading * veh.v[rows, None]
+  log.object_present[scene, frame, obj] = True
+  # Arrivals fill new slots during the scene (slots are never reused).
+  log.object_kind[scene, obj] = veh.kind[rows]
+  log.object_extent[scene, obj] = np.stack(
+      [veh.length[rows], veh.width[rows], veh.height[rows]], -1)
   ped_xy, ped_yaw = peds_lib.pedestrian_poses(peds, world.ped_network)
   walking = ~peds.waiting & (peds.speed > 0)
   ped_velocity = np.stack([np.cos(ped_yaw), np.sin(ped_yaw)], -1) * (
       peds.speed * walking)[:, None]
-  p0 = n
-  p1 = n + ped_slots
+  p0, p1 = vehicle_objects, vehicle_objects + ped_slots
   log.object_xy[:, frame, p0:p1] = ped_xy.reshape(num_scenes, ped_slots, 2)
   log.object_yaw[:, frame, p0:p1] = ped_yaw.reshape(num_scenes, ped_slots)
   log.object_velocity[:, frame, p0:p1] = ped_velocity.reshape(
       num_scenes, ped_slots, 2)
-  log.object_present[:, frame, p0:p1] = peds.active.reshape(num_scenes, ped_slots)
+  log.object_present[:, frame, p0:p1] = peds.active.reshape(num_scenes,
+                                                           ped_slots)
   log.light_colour[:, frame] = colours

@@ -18,8 +18,10 @@ conflicting request precedes it (higher rank, or equal rank and asked earlier),
 whether that request can be granted yet or not. An ungranted
 vehicle is held at its stop line. Red revokes a grant not yet used.
 
-Arrays are flat over a batch: N = S * A slots, slot a of scene s at s * A + a, and
-slot 0 of each scene is the ego.
+Vehicles of a batch of scenes live in flat arrays of the vehicles present (N),
+each with its scene and slot (its identity within the scene; slot 0 is the ego,
+and the first S rows are the egos of scenes 0..S-1). Arrivals are appended and
+departures removed, so the arrays never hold empty slots.
 """
 
 from __future__ import annotations
@@ -52,10 +54,10 @@ _STREAM_PARAMS = 12
 
 @dataclasses.dataclass
 class Vehicles:
-  """Flat (N,) vehicle slots of a batch of scenes (see the module docstring).
+  """The N vehicles present in a batch of scenes (see the module docstring).
 
   Attributes:
-    active: (N,) bool the slot holds a vehicle now.
+    scene: (N,) int scene of the vehicle; slot: (N,) int its slot in the scene.
     kind: (N,) int8 `agent_types` kind.
     route: (N, ROUTE) int32 current and upcoming lanes.
     s: (N,) centre arc length along route[:, 0] [m].
@@ -71,12 +73,13 @@ class Vehicles:
     prev_lane: (N,) int32 lane left last (its connector may still hold the tail).
     granted: (N,) int32 connector the vehicle may enter, -1 if none.
     halted: (N,) bool has stopped at its stop sign.
-    wait_since: (N,) int32 step its current junction request began.
+    wait_since: (N,) int32 step its current junction request began, -1 if none.
     choices: (N,) int32 route choices made (keys the random choice).
     reason: (N,) int8 binding constraint of the last step.
   """
 
-  active: np.ndarray
+  scene: np.ndarray
+  slot: np.ndarray
   kind: np.ndarray
   route: np.ndarray
   s: np.ndarray
@@ -101,46 +104,46 @@ class Vehicles:
   choices: np.ndarray
   reason: np.ndarray
 
+  def __len__(self) -> int:
+    return len(self.s)
 
-def empty_vehicles(num: int) -> Vehicles:
-  """N inactive slots."""
-  f = lambda: np.zeros(num)
-  one = lambda: np.ones(num)  # harmless habits for empty slots (no 0 / 0)
-  return Vehicles(
-      active=np.zeros(num, bool), kind=np.zeros(num, np.int8),
-      route=np.zeros((num, ROUTE), np.int32), s=f(), v=f(), accel=f(),
-      length=f(), width=f(), height=f(), lateral=f(), speed_factor=f(),
-      speed_cap=np.full(num, np.inf), headway=one(), min_gap=one(),
-      max_accel=one(), comfort_decel=one(), gap_acceptance=one(),
-      response_time=f(),
-      prev_lane=np.full(num, -1, np.int32), granted=np.full(num, -1, np.int32),
-      halted=np.zeros(num, bool), wait_since=np.full(num, -1, np.int32),
-      choices=np.zeros(num, np.int32), reason=np.zeros(num, np.int8))
+
+def select(veh: Vehicles, keep: np.ndarray) -> Vehicles:
+  """The vehicles where keep (N,) bool is true, in order."""
+  return Vehicles(**{f.name: getattr(veh, f.name)[keep]
+                     for f in dataclasses.fields(Vehicles)})
+
+
+def concatenate(first: Vehicles, second: Vehicles) -> Vehicles:
+  return Vehicles(**{f.name: np.concatenate([getattr(first, f.name),
+                                             getattr(second, f.name)])
+                     for f in dataclasses.fields(Vehicles)})
 
 
 @dataclasses.dataclass
 class TrafficContext:
-  """What stays fixed while a batch of S scenes with A slots each is simulated.
+  """What stays fixed while a batch of S scenes is simulated.
 
   Attributes:
     network: the lanes.
-    slots: A, vehicle slots per scene.
     scene_key: (S,) int64 random key of each scene.
     region: (S, NL) bool lanes simulated in each scene (leaving them despawns).
     entry_scene, entry_lane: (E,) int32 where vehicles arrive from outside.
     arrival_rate: (S,) arrivals per entry lane per second.
-    capacity: (S,) slots a scene may use (its own, whatever the batch's A).
+    arrivals: per step, the entries (indices into entry_*) where a vehicle
+      arrives (Bernoulli per step, keyed by scene, lane and step).
+    capacity: (S,) vehicle slots a scene may use (arrivals stop beyond).
     ego_route: (S, R) int32 the ego's planned lanes; ego_route_next: (S,)
       index of the next one to append to its route.
   """
 
   network: net_lib.LaneNetwork
-  slots: int
   scene_key: np.ndarray
   region: np.ndarray
   entry_scene: np.ndarray
   entry_lane: np.ndarray
   arrival_rate: np.ndarray
+  arrivals: list
   capacity: np.ndarray
   ego_route: np.ndarray
   ego_route_next: np.ndarray
@@ -153,43 +156,50 @@ class TrafficContext:
 # ------------------------------------------------------------ vehicle creation
 
 
-def fill_slots(veh: Vehicles, context: TrafficContext, index: np.ndarray,
-               route: np.ndarray, s: np.ndarray, v: np.ndarray,
-               kind: np.ndarray) -> None:
-  """Puts new vehicles in slots `index` (n,), drawing their sizes and habits.
+def arrival_steps(scene_key: np.ndarray, entry_scene: np.ndarray,
+                  entry_lane: np.ndarray, arrival_rate: np.ndarray,
+                  num_steps: int) -> list[np.ndarray]:
+  """For each step, the entries (E,) where a vehicle arrives at that step."""
+  steps = np.arange(num_steps)[:, None]
+  u = counter_random.uniform(scene_key[entry_scene][None], entry_lane[None],
+                             steps, 21)
+  hits = u < arrival_rate[entry_scene][None] * DT
+  return [np.flatnonzero(row) for row in hits]
+
+
+def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
+                 route: np.ndarray, s: np.ndarray, v: np.ndarray,
+                 kind: np.ndarray) -> Vehicles:
+  """n new vehicles in (scene, slot) (n,), drawing their sizes and habits.
 
   Everything drawn depends only on (scene, slot), never on the batch.
   Args: route (n, ROUTE), s, v, kind (n,).
   """
-  scene, slot = np.divmod(index, context.slots)
+  n = len(slot)
   key = context.scene_key[scene]
   u = lambda stream: counter_random.uniform(key, slot, _STREAM_PARAMS, stream)
   low, high = agent_types.SIZE_LOW[kind], agent_types.SIZE_HIGH[kind]
   size = low + (high - low) * np.stack([u(0), u(1), u(2)], -1)
   cyclist = kind == agent_types.CYCLIST
-  veh.active[index] = True
-  veh.kind[index] = kind
-  veh.route[index] = route
-  veh.s[index], veh.v[index], veh.accel[index] = s, v, 0.0
-  veh.length[index], veh.width[index], veh.height[index] = size.T
-  # Cyclists keep to the right edge of their lane (clipped to it when used).
-  veh.lateral[index] = np.where(cyclist, -10.0,
-                                0.12 * counter_random.normal(key, slot, 13))
-  veh.speed_factor[index] = 0.85 + 0.3 * u(3)
-  # Cyclists ride at 4-6.5 m/s whatever the limit.
-  veh.speed_cap[index] = np.where(cyclist, 4.0 + 2.5 * u(9), np.inf)
-  veh.headway[index] = 1.0 + 0.8 * u(4)
-  veh.min_gap[index] = 1.8 + 1.2 * u(5)
-  veh.max_accel[index] = np.where(cyclist, 0.8, 1.0 + 1.0 * u(6))
-  veh.comfort_decel[index] = 1.6 + 1.2 * u(7)
-  veh.gap_acceptance[index] = 4.0 + 2.0 * u(8)
-  veh.response_time[index] = 0.0
-  veh.prev_lane[index] = -1
-  veh.granted[index] = -1
-  veh.halted[index] = False
-  veh.wait_since[index] = -1
-  veh.choices[index] = 0
-  veh.reason[index] = FREE
+  return Vehicles(
+      scene=np.asarray(scene, np.int64), slot=np.asarray(slot, np.int64),
+      kind=np.asarray(kind, np.int8), route=np.asarray(route, np.int32),
+      s=np.asarray(s, np.float64), v=np.asarray(v, np.float64),
+      accel=np.zeros(n), length=size[:, 0], width=size[:, 1],
+      height=size[:, 2],
+      # Cyclists keep to the right edge of their lane (clipped to it when used).
+      lateral=np.where(cyclist, -10.0,
+                       0.12 * counter_random.normal(key, slot, 13)),
+      speed_factor=0.85 + 0.3 * u(3),
+      # Cyclists ride at 4-6.5 m/s whatever the limit.
+      speed_cap=np.where(cyclist, 4.0 + 2.5 * u(9), np.inf),
+      headway=1.0 + 0.8 * u(4), min_gap=1.8 + 1.2 * u(5),
+      max_accel=np.where(cyclist, 0.8, 1.0 + 1.0 * u(6)),
+      comfort_decel=1.6 + 1.2 * u(7), gap_acceptance=4.0 + 2.0 * u(8),
+      response_time=np.zeros(n), prev_lane=np.full(n, -1, np.int32),
+      granted=np.full(n, -1, np.int32), halted=np.zeros(n, bool),
+      wait_since=np.full(n, -1, np.int32), choices=np.zeros(n, np.int32),
+      reason=np.zeros(n, np.int8))
 
 
 def desired_speed(veh: Vehicles, limit: np.ndarray) -> np.ndarray:
@@ -197,11 +207,11 @@ def desired_speed(veh: Vehicles, limit: np.ndarray) -> np.ndarray:
   return np.minimum(veh.speed_factor * limit, veh.speed_cap)
 
 
-def choose_successors(context: TrafficContext, index: np.ndarray,
-                      lane: np.ndarray, choices: np.ndarray) -> np.ndarray:
-  """Random successor of `lane` for vehicles `index` (n,), by movement weight."""
+def choose_successors(context: TrafficContext, scene: np.ndarray,
+                      slot: np.ndarray, lane: np.ndarray,
+                      choices: np.ndarray) -> np.ndarray:
+  """Random successor of `lane` (n,) for vehicles (scene, slot), by movement."""
   network = context.network
-  scene, slot = np.divmod(index, context.slots)
   u = counter_random.uniform(context.scene_key[scene], slot, choices,
                              _STREAM_CHOICE)
   cum = network.successor_cum_weight[lane]
@@ -216,12 +226,9 @@ def choose_successors(context: TrafficContext, index: np.ndarray,
 class LanePositions:
   """Active vehicles sorted by (scene, lane, s) for "first vehicle ahead" queries."""
 
-  def __init__(self, veh: Vehicles, num_lanes: int, slots: int):
+  def __init__(self, veh: Vehicles, num_lanes: int):
     self.num_lanes = num_lanes
-    scene = np.arange(len(veh.s)) // slots
-    key = np.where(veh.active,
-                   (scene * num_lanes + veh.route[:, 0]) * _KEY_SPAN + veh.s,
-                   np.inf)
+    key = (veh.scene * num_lanes + veh.route[:, 0]) * _KEY_SPAN + veh.s
     self.order = np.argsort(key, kind="stable")
     self.key = key[self.order]
 
@@ -229,6 +236,8 @@ class LanePositions:
     """Index of the first vehicle on `lane` with s > s_from, -1 if none. (n,)"""
     base = (scene * self.num_lanes + np.maximum(lane, 0)) * _KEY_SPAN
     pos = np.searchsorted(self.key, base + s_from, side="right")
+    if len(self.key) == 0:
+      return np.full(np.shape(lane), -1)
     pos_c = np.minimum(pos, len(self.key) - 1)
     hit = (pos < len(self.key)) & (self.key[pos_c] < base + _KEY_SPAN) & (lane >= 0)
     return np.where(hit, self.order[pos_c], -1)
@@ -252,7 +261,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   """
   network = context.network
   n = len(veh.s)
-  scene = np.arange(n) // context.slots
+  scene = veh.scene
   gap = np.full(n, np.inf)
   leader = np.full(n, -1)
   half = 0.5 * veh.length
@@ -271,7 +280,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   for k in range(1, ROUTE):
     # Only where nothing nearer was found: the next lanes are farther.
     todo = np.isinf(gap) & (offsets[:, k] < LOOKAHEAD_M)
-    idx = np.flatnonzero(todo & veh.active)
+    idx = np.flatnonzero(todo)
     if len(idx) == 0:
       continue
     cand = np.full(n, -1)
@@ -279,8 +288,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
     consider(cand, offsets[:, k])
   for k_route in (0, 1):
     lane = veh.route[:, k_route]
-    near = veh.active & (network.kind[lane] == cm.CONNECTOR) & (
-        offsets[:, k_route] < 30.0)
+    near = (network.kind[lane] == cm.CONNECTOR) & (offsets[:, k_route] < 30.0)
     idx = np.flatnonzero(near)
     if len(idx) == 0:
       continue
@@ -312,13 +320,13 @@ def _occupancy(veh: Vehicles, context: TrafficContext):
   network = context.network
   occupied = np.zeros((context.num_scenes, network.num_lanes), bool)
   occupied_long = np.zeros_like(occupied)
-  scene = np.arange(len(veh.s)) // context.slots
+  scene = veh.scene
   lane = veh.route[:, 0]
   prev = np.maximum(veh.prev_lane, 0)
-  on = veh.active & (network.kind[lane] == cm.CONNECTOR)
-  tail = (veh.active & (veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
+  on = network.kind[lane] == cm.CONNECTOR
+  tail = ((veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
           & (network.kind[prev] == cm.CONNECTOR))
-  held = veh.active & (veh.granted >= 0)
+  held = veh.granted >= 0
   long = is_long(veh.kind)
   for where, lanes in ((on, lane), (tail, prev), (held, veh.granted)):
     occupied[scene[where], lanes[where]] = True
@@ -346,12 +354,11 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   """
   network = context.network
   n = len(veh.s)
-  scene = np.arange(n) // context.slots
+  scene = veh.scene
   lane, nxt = veh.route[:, 0], veh.route[:, 1]
   front_to_line = network.length[lane] - veh.s - 0.5 * veh.length
   # Vehicles whose front is past the line are in the junction (with a grant).
-  approaching = (veh.active & (network.kind[lane] == cm.SEGMENT)
-                 & (front_to_line > 0.0))
+  approaching = (network.kind[lane] == cm.SEGMENT) & (front_to_line > 0.0)
   v = veh.v
   light = network.light[lane]
   colour = np.where(light >= 0, colours[scene, np.maximum(light, 0)], cm.GREEN)
@@ -389,12 +396,21 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   if len(pending):
     p_lane, p_scene = nxt[pending], scene[pending]
     p_long = is_long(veh.kind[pending])
-    wide_conflict = network.conflict_long[p_lane]
-    blocked = (network.conflict[p_lane] & occupied[p_scene]).any(axis=1)
-    blocked |= (wide_conflict & occupied_long[p_scene]).any(axis=1)
-    blocked |= p_long & (wide_conflict & occupied[p_scene]).any(axis=1)
-    blocked |= (network.yields[p_lane]
-                & (eta[p_scene] < veh.gap_acceptance[pending, None])).any(axis=1)
+
+    def any_listed(lists, table, test=None):
+      """Any entry of table[scene] (S, NL) at the listed lanes (m, K)."""
+      values = table[p_scene[:, None], np.maximum(lists, 0)]
+      hit = values if test is None else test(values)
+      return (hit & (lists >= 0)).any(axis=1)
+
+    normal_list = network.conflict_list[p_lane]
+    long_list = network.conflict_long_list[p_lane]
+    blocked = any_listed(normal_list, occupied)
+    blocked |= any_listed(long_list, occupied_long)
+    blocked |= p_long & any_listed(long_list, occupied)
+    accepted = veh.gap_acceptance[pending, None]
+    blocked |= any_listed(network.yields_list[p_lane], eta,
+                          lambda values: values < accepted)
     exit_lane = veh.route[pending, 2]
     first = positions.first_after(p_scene, exit_lane, -1.0)
     f = np.maximum(first, 0)
@@ -406,13 +422,16 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
     # a stream of followers cannot starve a waiting crossing vehicle.
     order = np.lexsort((pending, veh.wait_since[pending],
                         -network.priority_rank[p_lane]))
-    place = np.empty(len(pending), int)
+    place = np.empty(len(pending), np.int64)
     place[order] = np.arange(len(pending))
-    either_long = p_long[:, None] | p_long[None]
-    rivals = ((network.conflict[p_lane][:, p_lane]
-               | (wide_conflict[:, p_lane] & either_long))
-              & (p_scene[:, None] == p_scene[None]))
-    preceded = (rivals & (place[None, :] < place[:, None])).any(axis=1)
+    best = np.full(occupied.shape, len(pending))  # best place asking per lane
+    best_long = best.copy()
+    np.minimum.at(best, (p_scene, p_lane), place)
+    np.minimum.at(best_long, (p_scene[p_long], p_lane[p_long]), place[p_long])
+    ahead = lambda values: values < place[:, None]
+    preceded = any_listed(normal_list, best, ahead)
+    preceded |= any_listed(long_list, best_long, ahead)
+    preceded |= p_long & any_listed(long_list, best, ahead)
     winners = pending[~blocked & room & ~preceded]
     veh.granted[winners] = nxt[winners]
 
@@ -446,12 +465,11 @@ def crossing_table(veh: Vehicles, network: net_lib.LaneNetwork,
   end = (offsets[:, :2, None] + network.crossing_s_out[lanes]).reshape(
       len(veh.s), -1)
   u = network.crossing_u[lanes].reshape(len(veh.s), -1)
-  cw = np.where(veh.active[:, None], cw, -1)
   return cw, start, end, u
 
 
 def committed_crossings(veh: Vehicles, table, num_scenes: int,
-                        num_crosswalks: int, slots: int) -> np.ndarray:
+                        num_crosswalks: int) -> np.ndarray:
   """(S, NC) bool crosswalks a vehicle is on or can no longer stop before."""
   cw, start, end, _ = table
   half = 0.5 * veh.length[:, None]
@@ -462,12 +480,12 @@ def committed_crossings(veh: Vehicles, table, num_scenes: int,
   committed = (cw >= 0) & (start - half < reach) & (end + half + 0.5 > 0.0)
   committed_map = np.zeros((num_scenes, num_crosswalks), bool)
   row, col = np.nonzero(committed)
-  committed_map[row // slots, cw[row, col]] = True
+  committed_map[veh.scene[row], cw[row, col]] = True
   return committed_map
 
 
 def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
-                    hull_high: np.ndarray, slots: int,
+                    hull_high: np.ndarray,
                     network: net_lib.LaneNetwork) -> np.ndarray:
   """(N,) gap to the nearest crossing whose band a pedestrian still has to cross.
 
@@ -475,7 +493,7 @@ def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
   on it will still walk over (low > high when nobody is on it).
   """
   cw, start, end, u = table
-  scene = np.arange(len(veh.s)) // slots
+  scene = veh.scene
   c = np.maximum(cw, 0)
   band = 0.5 * network.width[veh.route[:, 0]][:, None] + 1.5
   low = hull_low[scene[:, None], c]
@@ -549,14 +567,13 @@ def advance(veh: Vehicles, accel: np.ndarray, limit: np.ndarray,
 def step_vehicles(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
                   hull: tuple[np.ndarray, np.ndarray], step: int,
                   positions: LanePositions, offsets: np.ndarray,
-                  table) -> None:
-  """Advances all vehicles by DT in place (junctions, IDM, lane changes at ends)."""
+                  table) -> Vehicles:
+  """Vehicles after DT (junctions, IDM, next lanes); leavers are dropped."""
   network = context.network
   gap, leader_speed, _ = find_leaders(veh, context, positions, offsets)
   stop_gap, stop_reason, hold = junction_control(veh, context, colours, positions,
                                                  gap, step)
-  cross_gap = crosswalk_stops(veh, table, hull[0], hull[1], context.slots,
-                              network)
+  cross_gap = crosswalk_stops(veh, table, hull[0], hull[1], network)
   target = anticipated_target(veh, network, offsets)
   terms = np.stack([
       idm_interaction(veh, gap, leader_speed),
@@ -574,26 +591,24 @@ def step_vehicles(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
   limit = np.minimum(np.minimum(gap - 0.3, hold), cross_gap + STOP_MARGIN_M - 0.3)
   limit_speed = np.where(gap - 0.3 <= np.minimum(hold, cross_gap), leader_speed,
                          0.0)
-  s, v, applied = advance(veh, accel, limit, limit_speed)
-  veh.s[:] = np.where(veh.active, s, veh.s)
-  veh.v[:] = np.where(veh.active, v, veh.v)
-  veh.accel[:] = np.where(veh.active, applied, 0.0)
-  _leave_finished_lanes(veh, context)
+  veh.s[:], veh.v[:], veh.accel[:] = advance(veh, accel, limit, limit_speed)
+  return _leave_finished_lanes(veh, context)
 
 
-def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> None:
+def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> Vehicles:
   network = context.network
+  gone = np.zeros(len(veh), bool)
   for _ in range(2):  # at most one lane per step in practice; two to be safe
     length = network.length[veh.route[:, 0]]
-    done = np.flatnonzero(veh.active & (veh.s >= length))
+    done = np.flatnonzero(veh.s >= length)
     if len(done) == 0:
-      return
+      break
     veh.s[done] -= length[done]
     veh.prev_lane[done] = veh.route[done, 0]
     veh.route[done, :-1] = veh.route[done, 1:]
-    scene, slot = np.divmod(done, context.slots)
+    scene, slot = veh.scene[done], veh.slot[done]
     ego = slot == 0
-    new_lane = choose_successors(context, done, veh.route[done, -2],
+    new_lane = choose_successors(context, scene, slot, veh.route[done, -2],
                                  veh.choices[done])
     ego_next = context.ego_route_next[scene]
     ego_lane = context.ego_route[scene, np.minimum(
@@ -607,47 +622,44 @@ def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> None:
     veh.granted[done[entered_segment]] = -1
     veh.halted[done[entered_segment]] = False
     veh.wait_since[done[entered_segment]] = -1
-    outside = ~context.region[scene, veh.route[done, 0]] & ~ego
-    veh.active[done[outside]] = False
+    gone[done] |= ~context.region[scene, veh.route[done, 0]] & ~ego
+  return select(veh, ~gone) if gone.any() else veh
 
 
 def spawn_arrivals(veh: Vehicles, context: TrafficContext,
                    positions: LanePositions, next_slot: np.ndarray,
-                   step: int) -> None:
-  """Vehicles arriving from outside the simulated region, at its entry lanes."""
+                   step: int) -> Vehicles:
+  """The vehicles plus those arriving from outside the region at its entries."""
   network = context.network
-  scene, lane = context.entry_scene, context.entry_lane
-  if len(scene) == 0:
-    return
-  u = counter_random.uniform(context.scene_key[scene], lane, step, 21)
-  arrives = u < context.arrival_rate[scene] * DT
+  arrives = context.arrivals[step] if step < len(context.arrivals) else []
+  if len(arrives) == 0:
+    return veh
+  scene, lane = context.entry_scene[arrives], context.entry_lane[arrives]
   first = positions.first_after(scene, lane, -1.0)
   f = np.maximum(first, 0)
-  room = (first < 0) | (veh.s[f] - 0.5 * veh.length[f] > 18.0)
-  arrives &= room
-  idx = np.flatnonzero(arrives)
-  if len(idx) == 0:
-    return
-  scene, lane = scene[idx], lane[idx]
-  rank = np.zeros(len(idx), int)
-  for k in range(1, len(idx)):  # several arrivals in one scene at one step
+  rear = np.where(first >= 0, veh.s[f] - 0.5 * veh.length[f], np.inf)
+  room = rear > 18.0
+  scene, lane, rear = scene[room], lane[room], rear[room]
+  if len(scene) == 0:
+    return veh
+  rank = np.zeros(len(scene), int)
+  for k in range(1, len(scene)):  # several arrivals in one scene at one step
     rank[k] = rank[k - 1] + 1 if scene[k] == scene[k - 1] else 0
   slot = next_slot[scene] + rank
   fits = slot < context.capacity[scene]
-  scene, lane, slot = scene[fits], lane[fits], slot[fits]
+  scene, lane, slot, rear = scene[fits], lane[fits], slot[fits], rear[fits]
   if len(slot) == 0:
-    return
+    return veh
   np.add.at(next_slot, scene, 1)
-  index = scene * context.slots + slot
   key = context.scene_key[scene]
   kind = draw_kind(key, slot, network.outermost[lane])
-  route = plan_routes(context, index, lane)
-  leader_gap = np.where(first[idx][fits] >= 0,
-                        veh.s[f[idx][fits]] - 0.5 * veh.length[f[idx][fits]],
-                        100.0)
+  route = plan_routes(context, scene, slot, lane)
   speed = np.minimum(0.8 * network.speed_limit[lane],
-                     np.sqrt(2.0 * 1.5 * np.maximum(leader_gap - 12.0, 0.0)))
-  fill_slots(veh, context, index, route, np.full(len(index), 3.5), speed, kind)
+                     np.sqrt(2.0 * 1.5 * np.maximum(np.minimum(rear, 100.0)
+                                                    - 12.0, 0.0)))
+  arrivals = new_vehicles(context, scene, slot, route,
+                          np.full(len(slot), 3.5), speed, kind)
+  return concatenate(veh, arrivals)
 
 
 def draw_kind(key: np.ndarray, slot: np.ndarray,
@@ -661,12 +673,12 @@ def draw_kind(key: np.ndarray, slot: np.ndarray,
                   agent_types.CAR, kinds).astype(np.int8)
 
 
-def plan_routes(context: TrafficContext, index: np.ndarray,
+def plan_routes(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
                 lane: np.ndarray) -> np.ndarray:
   """(n, ROUTE) routes starting on `lane` (n,), choices keyed by (scene, slot)."""
-  route = np.zeros((len(index), ROUTE), np.int32)
+  route = np.zeros((len(slot), ROUTE), np.int32)
   route[:, 0] = lane
   for k in range(1, ROUTE):
-    route[:, k] = choose_successors(context, index, route[:, k - 1],
-                                    np.full(len(index), -k))
+    route[:, k] = choose_successors(context, scene, slot, route[:, k - 1],
+                                    np.full(len(slot), -k))
   return route
