@@ -43,6 +43,9 @@ def test_constant_velocity_errors_masked_at_scene_end_and_padding():
   np.testing.assert_allclose(metrics["fde"], (2 * 0.3 * 12 + 0.3 * 4) / 3, atol=1e-5)
   np.testing.assert_allclose(metrics["step_error"], 0.3 * np.arange(1, 13), atol=1e-5)
   assert metrics["step_count"] == [3] * 4 + [2] * 8
+  # Pooled over the 28 valid points: (2 * 0.3 * 78 + 0.3 * 10) / 28.
+  np.testing.assert_allclose(metrics["ade_pooled"], (2 * 0.3 * 78 + 0.3 * 10) / 28,
+                             atol=1e-5)
 
 
 def _totals(errors_x, valid):
@@ -65,7 +68,7 @@ def test_fde_reads_last_valid_step():
   errors = np.arange(1, 7, dtype=np.float32)[None]  # 1..6
   valid = (np.arange(6) < 4)[None]
   metrics = open_loop.open_loop_metrics(jax.device_get(_totals(errors, valid)))
-  assert metrics["ade"] == 2.5 and metrics["fde"] == 4.0
+  assert metrics["ade"] == 2.5 and metrics["fde"] == 4.0 and metrics["ade_pooled"] == 2.5
   assert metrics["step_count"] == [1, 1, 1, 1, 0, 0]
   assert np.isnan(metrics["step_error"][4])
 

@@ -10,6 +10,9 @@ scene's end near it):
   trajectory error; the mean over t rather than eq. (1)'s sum, as usual).
 * FDE: e at each sample's last valid step, averaged over the same samples.
 * Step curve: at each t, the mean of e[:, t] over the samples valid at t.
+* Pooled ADE ("ade_pooled"): the mean of e over all valid (sample, step)
+  pairs, which weights samples near a scene's end less (the training loop's
+  validation ADE is this one).
 
 All three are ratios of sums, so they are accumulated over batches exactly: each
 batch yields `OpenLoopTotals` (sums and counts, on device, float32) that are
@@ -114,7 +117,8 @@ def add_totals(total: OpenLoopTotals, batch: OpenLoopTotals) -> OpenLoopTotals:
 
 
 def open_loop_metrics(totals: OpenLoopTotals) -> dict:
-  """Final metrics: {"ade", "fde", "step_error" (T list), "num_samples"}.
+  """Final metrics: "ade", "fde", "ade_pooled", "step_error" and "step_count"
+  (T lists), "num_samples".
 
   Metrics of an empty evaluation are NaN (never a silent 0).
   """
@@ -122,9 +126,12 @@ def open_loop_metrics(totals: OpenLoopTotals) -> dict:
   count = np.asarray(totals.step_count, np.float64)
   with np.errstate(invalid="ignore", divide="ignore"):
     step_error = np.where(count > 0, totals.step_error_sum / count, np.nan)
+  points = float(count.sum())
   return {
       "ade": float(totals.sample_ade_sum) / num if num else float("nan"),
       "fde": float(totals.sample_fde_sum) / num if num else float("nan"),
+      "ade_pooled": (float(np.sum(totals.step_error_sum)) / points if points
+                     else float("nan")),
       "step_error": [float(e) for e in step_error],
       "step_count": [int(c) for c in count],
       "num_samples": int(num),
