@@ -74,6 +74,14 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.ego_center = (0.25, 0.5)  # (cx, cy) as fractions of (W, H)
   config.raster.history_frames = 0  # agent/ego box channels for frames t-k..t
   config.raster.map_layers = True
+  # Window sizes of the rasterizer (cost grows with them; see pipeline/rasterize).
+  config.raster.max_box_extent_m = 20.0  # longest box diagonal drawn in full
+  config.raster.common_box_extent_m = 7.0  # window of all but the largest boxes
+  config.raster.max_large_boxes = 8  # boxes per sample on the large window
+  config.raster.max_lane_quad_extent_m = 8.0  # lane quad (2 m x lane) diagonal
+  config.raster.max_lane_segment_m = 4.0  # boundary point spacing (2 m chunks)
+  config.raster.max_crosswalk_extent_m = 30.0
+  config.raster.lane_line_width_px = 1.0
 
   # --- Planner model. ---
   config.model = ml_collections.ConfigDict()

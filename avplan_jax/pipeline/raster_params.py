@@ -1,0 +1,146 @@
+"""Static raster settings, the channel layout and the ego-frame -> pixel mapping.
+
+Geometry follows l5kit: `raster_size` is (W, H) pixels, `pixel_size` metres per
+pixel and `ego_center` (cx, cy) the ego's position as fractions of (W, H). An
+ego-frame point (x, y) [m] (+x forward, +y left) has continuous pixel coordinates
+u = cx * W + x / pixel_size (column axis) and v = (1 - cy) * H - y / pixel_size
+(row axis, pointing down), so the ego faces right and pixel (row, col) has its
+centre at (u, v) = (col + 0.5, row + 0.5).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+# Map channels after the box channels, in this order (see `channel_names`).
+MAP_CHANNELS = ("drivable_area", "lane_boundaries", "crosswalks",
+                "lanes_green", "lanes_yellow", "lanes_red")
+
+
+class RasterParams(NamedTuple):
+  """Static raster settings (hashable, so a static `jax.jit` argument).
+
+  Attributes:
+    raster_size: (W, H) pixels.
+    pixel_size: metres per pixel.
+    ego_center: (cx, cy) fractions of (W, H) where the ego centre lands.
+    history_frames: K: box channels for frames 0..K ago (K + 1 each for agents
+      and ego); a sample must hold at least K history frames.
+    map_layers: draw the six map channels.
+    max_box_extent_m: the longest box diagonal drawn in full (a bus ~18 m); a
+      longer box is cut. Sets the window of the `max_large_boxes` largest boxes.
+    common_box_extent_m: the window of every other box (cars, vans,
+      pedestrians): the bulk of the cost of the box channels.
+    max_large_boxes: boxes per sample (agents and ego, ranked by diagonal)
+      drawn on the large window, in every history frame. A box larger than
+      `common_box_extent_m` that does not make the cut is cut to that size.
+    max_lane_quad_extent_m: the largest diagonal of a lane-chunk quad (between
+      consecutive boundary points, ~2 m long by a lane wide in this project's
+      chunks); sets the per-quad window.
+    max_lane_segment_m: the longest segment between consecutive boundary
+      points (~2 m in this project's chunks); sets the boundary lines' window.
+    max_crosswalk_extent_m: the largest crosswalk diagonal drawn in full.
+    lane_line_width_px: width of lane boundary lines [px]; >= 1 keeps the
+      lines free of gaps at any angle.
+  """
+
+  raster_size: tuple[int, int] = (224, 224)
+  pixel_size: float = 0.5
+  ego_center: tuple[float, float] = (0.25, 0.5)
+  history_frames: int = 0
+  map_layers: bool = True
+  max_box_extent_m: float = 20.0
+  common_box_extent_m: float = 7.0
+  max_large_boxes: int = 8
+  max_lane_quad_extent_m: float = 8.0
+  max_lane_segment_m: float = 4.0
+  max_crosswalk_extent_m: float = 30.0
+  lane_line_width_px: float = 1.0
+
+  @classmethod
+  def from_config(cls, raster_config) -> "RasterParams":
+    """Checked `RasterParams` from `config.raster` (errors name the field)."""
+    def field(name):
+      if name not in raster_config:
+        raise ValueError(f"config.raster.{name} is missing")
+      return raster_config[name]
+
+    def positive(name):
+      value = field(name)
+      if not (isinstance(value, (int, float)) and math.isfinite(value)
+              and value > 0):
+        raise ValueError(f"config.raster.{name} must be a positive number, "
+                         f"got {value!r}")
+      return float(value)
+
+    def pair(name, kind):
+      value = field(name)
+      if len(value) != 2:
+        raise ValueError(f"config.raster.{name} must hold 2 values, got "
+                         f"{value!r}")
+      return tuple(kind(v) for v in value)
+
+    def count(name):
+      value = field(name)
+      if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ValueError(f"config.raster.{name} must be an integer >= 0, got "
+                         f"{value!r}")
+      return value
+
+    size = pair("size", int)
+    if min(size) <= 0:
+      raise ValueError(f"config.raster.size must be positive (W, H), got {size}")
+
+    return cls(
+        raster_size=size,
+        pixel_size=positive("pixel_size"),
+        ego_center=pair("ego_center", float),
+        history_frames=count("history_frames"),
+        map_layers=bool(field("map_layers")),
+        max_box_extent_m=positive("max_box_extent_m"),
+        common_box_extent_m=positive("common_box_extent_m"),
+        max_large_boxes=count("max_large_boxes"),
+        max_lane_quad_extent_m=positive("max_lane_quad_extent_m"),
+        max_lane_segment_m=positive("max_lane_segment_m"),
+        max_crosswalk_extent_m=positive("max_crosswalk_extent_m"),
+        lane_line_width_px=positive("lane_line_width_px"),
+    )
+
+
+def channel_names(params: RasterParams) -> tuple[str, ...]:
+  """Names of the raster channels, in order.
+
+  `agents_k` / `ego_k` are the boxes k frames ago (k = 0..history_frames), then,
+  with map layers, `MAP_CHANNELS`: drivable area (every lane, filled), lane
+  boundary lines, crosswalks (filled), and the lanes whose traffic light is
+  green, yellow or red (filled; NO_LIGHT / UNKNOWN lanes are only drivable).
+  """
+  frames = range(params.history_frames + 1)
+  names = tuple(f"agents_{k}" for k in frames) + tuple(f"ego_{k}" for k in frames)
+  return names + (MAP_CHANNELS if params.map_layers else ())
+
+
+def num_channels(params: RasterParams) -> int:
+  """C = 2 * (history_frames + 1) + (6 if map_layers else 0)."""
+  return len(channel_names(params))
+
+
+def channel_index(params: RasterParams, name: str) -> int:
+  """Position of channel `name` (see `channel_names`); ValueError if absent."""
+  names = channel_names(params)
+  if name not in names:
+    raise ValueError(f"raster channel {name!r} is not drawn with {params}; "
+                     f"channels: {names}")
+  return names.index(name)
+
+
+def ego_to_pixel(xy, params: RasterParams):
+  """Ego-frame points (..., 2) [m] -> continuous pixel coordinates (..., 2) (u, v)."""
+  width, height = params.raster_size
+  cx, cy = params.ego_center
+  u = cx * width + xy[..., 0] / params.pixel_size
+  v = (1.0 - cy) * height - xy[..., 1] / params.pixel_size
+  return jnp.stack([u, v], axis=-1)

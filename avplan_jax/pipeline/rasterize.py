@@ -1,0 +1,148 @@
+"""Bird's-eye-view raster of a `Sample`: what the planner sees. Pure, jittable.
+
+Channels (see `channel_names`), each a {0, 1} float32 plane of shape (H, W):
+
+  0 .. K                agents_k: agent boxes k frames ago (K = history_frames)
+  K + 1 .. 2K + 1       ego_k: the ego box k frames ago
+  with map_layers:
+  2K + 2                drivable_area: every valid lane chunk, filled
+  2K + 3                lane_boundaries: left and right boundary lines
+  2K + 4                crosswalks: filled
+  2K + 5 .. 2K + 7      lanes_green, lanes_yellow, lanes_red: lanes by light
+
+A pixel is set when its centre lies in a box or polygon (see `raster_scanline`);
+only valid entries draw, and anything outside the raster leaves no trace.
+
+Cost, per sample: every shape is evaluated only on a window of columns as wide
+as the largest shape of its kind, then one pass over the image sums the runs:
+
+  O((N + 1) (K + 1) Wc + B (K + 1) Wb          boxes (common, largest B)
+    + M (P - 1) (4 Wq + 2 Ws) + C Q Wx          lane quads, lines, crosswalks
+    + H W channels)                             the image pass
+
+with N agents, M lane chunks of P points, C crosswalks of Q vertices, B =
+max_large_boxes and the window widths Wc, Wb, Wq, Ws, Wx = common_box_extent_m,
+max_box_extent_m, max_lane_quad_extent_m, max_lane_segment_m and
+max_crosswalk_extent_m in pixels. On CPU, writing the (H, W, C) float32 result
+is a large share of the time (see benchmarks/bench_rasterize.py).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from avplan_jax.data import structs
+from avplan_jax.pipeline import raster_boxes
+from avplan_jax.pipeline import raster_map
+from avplan_jax.pipeline import raster_params
+from avplan_jax.pipeline import raster_scanline
+
+# The public names of the raster settings live with them; re-exported here.
+RasterParams = raster_params.RasterParams
+channel_names = raster_params.channel_names
+channel_index = raster_params.channel_index
+num_channels = raster_params.num_channels
+
+
+def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
+  return raster_scanline.window_columns(extent_m / params.pixel_size + extra_px)
+
+
+def _rectangle_differences(rectangles: raster_scanline.Rectangles, columns,
+                           params: RasterParams):
+  """Difference-image entries of rectangles (see `raster_scanline`)."""
+  runs = raster_scanline.rectangle_runs(
+      rectangles.centre, rectangles.direction, rectangles.half_extent,
+      rectangles.channel >= 0, columns, params.raster_size)
+  return raster_scanline.run_differences(runs, rectangles.channel,
+                                         params.raster_size,
+                                         num_channels(params))
+
+
+def _polygon_differences(polygons: raster_scanline.Polygons, columns,
+                         params: RasterParams):
+  """Difference-image entries of convex polygons (see `raster_scanline`)."""
+  runs = raster_scanline.polygon_runs(polygons.vertices, polygons.vertex_valid,
+                                      columns, params.raster_size)
+  return raster_scanline.run_differences(runs, polygons.channel,
+                                         params.raster_size,
+                                         num_channels(params))
+
+
+def _box_differences(sample: structs.Sample, params: RasterParams):
+  """Entries of agent and ego boxes: the largest on the large window."""
+  boxes = raster_boxes.box_rectangles(sample, params)
+  common_columns = _window(params.common_box_extent_m, params)
+  large_columns = _window(params.max_box_extent_m, params)
+  if params.max_large_boxes == 0 or large_columns <= common_columns:
+    return [_rectangle_differences(boxes, common_columns, params)]
+  large, is_large = raster_boxes.largest_boxes(
+      raster_boxes.box_diagonals(sample), params.max_large_boxes)
+  common = boxes._replace(
+      channel=jnp.where(is_large[:, None], -1, boxes.channel))
+  largest = jax.tree_util.tree_map(lambda x: x[large], boxes)
+  return [_rectangle_differences(common, common_columns, params),
+          _rectangle_differences(largest, large_columns, params)]
+
+
+def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
+  """Entries of lane quads, boundary lines and crosswalks."""
+  lane_columns = _window(params.max_lane_quad_extent_m, params)
+  line_columns = _window(params.max_lane_segment_m, params,
+                         extra_px=params.lane_line_width_px)
+  crosswalk_columns = _window(params.max_crosswalk_extent_m, params)
+  return [
+      _polygon_differences(raster_map.lane_quads(sample_map, params),
+                           lane_columns, params),
+      _rectangle_differences(raster_map.boundary_lines(sample_map, params),
+                             line_columns, params),
+      _polygon_differences(raster_map.crosswalk_polygons(sample_map, params),
+                           crosswalk_columns, params),
+  ]
+
+
+def _merge_lanes_into_drivable_area(covered, params: RasterParams):
+  """(H, W, C) bool with the lit lanes also set in `drivable_area`."""
+  drivable = channel_index(params, "drivable_area")
+  every_lane = covered[..., drivable]
+  for name in ("lanes_green", "lanes_yellow", "lanes_red"):
+    every_lane = every_lane | covered[..., channel_index(params, name)]
+  # A select over the channel axis fuses with the float conversion into one
+  # pass; a concatenation of channel slices costs XLA's CPU backend ~10x more.
+  is_drivable = jnp.arange(covered.shape[-1]) == drivable
+  return jnp.where(is_drivable, every_lane[..., None], covered)
+
+
+def rasterize(sample: structs.Sample, params: RasterParams):
+  """BEV raster of one unbatched sample.
+
+  Args:
+    sample: unbatched `Sample` (ego frame), with at least
+      `params.history_frames` history frames.
+    params: static `RasterParams`.
+
+  Returns:
+    (H, W, C) float32 in {0, 1}, C = `num_channels(params)`, channel order as
+    in the module docstring; row 0 is the top (+y, the ego's left), column 0 the
+    left (-x, behind the ego).
+  """
+  differences = _box_differences(sample, params)
+  if params.map_layers:
+    differences += _map_differences(sample.map, params)
+  covered = raster_scanline.coverage_counts(
+      differences, params.raster_size, num_channels(params)) != 0
+  if params.map_layers:
+    covered = _merge_lanes_into_drivable_area(covered, params)
+  return covered.astype(jnp.float32)
+
+
+def rasterize_batch(samples: structs.Sample, params: RasterParams):
+  """`rasterize` over any leading batch dims: Sample (..., ) -> (..., H, W, C)."""
+  batch_shape = samples.ego_pose.shape[:-1]
+  flat = jax.tree_util.tree_map(
+      lambda x: x.reshape((-1,) + x.shape[len(batch_shape):]), samples)
+  rasters = jax.vmap(functools.partial(rasterize, params=params))(flat)
+  return rasters.reshape(batch_shape + rasters.shape[1:])

@@ -1,0 +1,125 @@
+"""Tests of the raster pictures and of `experiments.render` on a hand-made scene."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from avplan_jax.data import structs
+from avplan_jax.pipeline import rasterize
+from avplan_jax.plots import raster_image
+from configs import base
+from experiments import render
+from tests import scene_factory
+
+PARAMS = rasterize.RasterParams(raster_size=(64, 48), pixel_size=1.0,
+                                history_frames=2, map_layers=True)
+
+
+def one_channel(name, rows=slice(10, 12), cols=slice(20, 22)):
+  """(H, W, C) raster with a 2 x 2 square set in channel `name` only."""
+  width, height = PARAMS.raster_size
+  image = np.zeros((height, width, rasterize.num_channels(PARAMS)), np.float32)
+  image[rows, cols, rasterize.channel_index(PARAMS, name)] = 1.0
+  return image
+
+
+@pytest.mark.parametrize("name, colour", [
+    ("drivable_area", raster_image.MAP_LAYERS[0][1]),
+    ("lane_boundaries", raster_image.MAP_LAYERS[5][1]),
+    ("agents_0", raster_image.AGENT_COLOUR),
+    ("ego_0", raster_image.EGO_COLOUR),
+])
+def test_opaque_layers_paint_their_colour_over_the_background(name, colour):
+  rgb = raster_image.raster_to_rgb(one_channel(name), PARAMS)
+  assert rgb.shape == (48, 64, 3) and rgb.dtype == np.float32
+  np.testing.assert_allclose(rgb[10, 20], colour, rtol=1e-6)
+  np.testing.assert_allclose(rgb[30, 40], raster_image.BACKGROUND, rtol=1e-6)
+
+
+def test_older_boxes_are_fainter_and_the_current_box_is_on_top():
+  old = raster_image.raster_to_rgb(one_channel("agents_2"), PARAMS)[10, 20]
+  alpha = raster_image.OLDEST_FRAME_OPACITY
+  expected = (1 - alpha) * np.float32(raster_image.BACKGROUND) + alpha * (
+      np.float32(raster_image.AGENT_COLOUR))
+  np.testing.assert_allclose(old, expected, rtol=1e-6)
+  both = one_channel("agents_2") + one_channel("ego_0")
+  np.testing.assert_allclose(raster_image.raster_to_rgb(both, PARAMS)[10, 20],
+                             raster_image.EGO_COLOUR, rtol=1e-6)
+  assert raster_image.history_opacity(1, 2) == pytest.approx(
+      1 - (1 - alpha) / 2)
+
+
+def test_a_raster_of_other_settings_is_refused():
+  with pytest.raises(ValueError, match="raster has 3 channels"):
+    raster_image.raster_to_rgb(np.zeros((48, 64, 3)), PARAMS)
+
+
+@dataclasses.dataclass
+class OneSceneSource:
+  """The smallest `SceneSource`: a list of scenes in memory."""
+
+  scenes: list
+  path: str = "memory"
+
+  @property
+  def num_scenes(self):
+    return len(self.scenes)
+
+  def read_scene(self, index):
+    return self.scenes[index]
+
+
+def small_config():
+  config = base.get_config()
+  with config.unlocked():
+    config.data.history_frames = 2
+    config.data.max_agents = 4
+    config.data.max_lanes = 4
+    config.data.max_crosswalks = 2
+    config.raster.size = (64, 48)
+    config.raster.pixel_size = 1.0
+    config.raster.history_frames = 2
+    config.raster.max_lane_quad_extent_m = 12.0
+    config.raster.max_lane_segment_m = 11.0
+  return config
+
+
+def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
+  config = small_config()
+  source = OneSceneSource([scene_factory.straight_road_scene()])
+  out = str(tmp_path / "frames" / "frame.png")
+  image = render.render_scene_frame(source, 0, 5, config, out)
+  params = rasterize.RasterParams.from_config(config.raster)
+  assert image.shape == (48, 64, rasterize.num_channels(params))
+  np.testing.assert_array_equal(np.load(raster_image.channels_path(out)), image)
+  picture = np.asarray(Image.open(out))
+  assert picture.shape == (48, 64, 3)
+  np.testing.assert_array_equal(
+      picture, np.round(raster_image.raster_to_rgb(image, params) * 255))
+  # Ego box at (u, v) = (16, 24) +- (2.435, 0.925): columns 14..17, row 23..24.
+  ego = image[..., rasterize.channel_index(params, "ego_0")]
+  assert set(zip(*np.nonzero(ego))) == {(r, c) for r in (23, 24)
+                                        for c in range(14, 18)}
+  # The first agent, 7.5 m ahead and 3.5 m left, is drawn; so is the lane.
+  assert image[20, 24, rasterize.channel_index(params, "agents_0")] == 1.0
+  assert image[24, 40, rasterize.channel_index(params, "lanes_green")] == 1.0
+
+
+@pytest.mark.parametrize("scene, frame, message", [
+    (1, 0, "--scene=1 is out of range"),
+    (0, 40, "--frame=40 is out of range"),
+])
+def test_render_names_a_bad_scene_or_frame(tmp_path, scene, frame, message):
+  source = OneSceneSource([scene_factory.straight_road_scene(num_frames=40)])
+  with pytest.raises(ValueError, match=message):
+    render.render_scene_frame(source, scene, frame, small_config(),
+                              str(tmp_path / "x.png"))
+
+
+def test_render_sample_to_png_takes_one_sample(tmp_path):
+  sample = structs.Sample(**{f.name: np.zeros((2, 3)) for f in
+                             dataclasses.fields(structs.Sample)})
+  with pytest.raises(ValueError, match="one unbatched sample"):
+    raster_image.render_sample_to_png(sample, PARAMS, str(tmp_path / "x.png"))
