@@ -89,8 +89,7 @@ def _default_prepare_inputs(config, degrade: bool):
 
 def raster_shape(prepare_inputs, host_batch) -> tuple[int, int, int]:
   """(H, W, C) of the rasters `prepare_inputs` makes, without making any."""
-  spec = jax.eval_shape(lambda s: prepare_inputs(s, jax.random.key(0), False)[0],
-                        host_batch)
+  spec = jax.eval_shape(lambda s: prepare_inputs(s, None, False)[0], host_batch)
   return tuple(spec.shape[1:])
 
 

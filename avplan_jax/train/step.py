@@ -6,7 +6,8 @@ Its randomness is `fold_in(key(seed), step)`, so a resumed run replays the same
 keys without saving one. Evaluation never degrades or perturbs.
 
 `prepare_inputs(samples, key, train) -> (rasters, target)` is a parameter, so the
-step does not depend on how rasters are made.
+step does not depend on how rasters are made; with train=False it must not use
+the key (evaluation passes None).
 """
 
 from __future__ import annotations
@@ -101,8 +102,8 @@ def eval_step(state: state_lib.TrainState, samples: structs.Sample,
   Returns:
     Dict of scalars "loss_sum", "displacement_sum", "valid_steps", "samples".
   """
-  # The key is unused when train=False; a fixed one keeps the signature uniform.
-  rasters, target = prepare_inputs(samples, jax.random.key(0), False)
+  # No randomness without training (no perturbation): no key.
+  rasters, target = prepare_inputs(samples, None, False)
   target = target.replace(valid=target.valid & sample_valid[:, None])
   predicted = predict(state, rasters)
   per_sample = jnp.where(

@@ -1,0 +1,55 @@
+"""The on-device input pipeline of a step: degrade -> perturb -> rasterize.
+
+`make_prepare_inputs(config)` returns `prepare_inputs(samples, key, train)`:
+
+  train=True:  degrade (cheaper perception, keyed per track by
+               config.degrade.seed) -> Ackermann perturbation of the ego (keyed
+               by `key`, one sub-key per sample) -> rasterize.
+  train=False: rasterize only: evaluation always sees AV-grade, unperturbed
+               input (the key is not used and may be None).
+
+The target is read after perturbation, because perturbing moves the ego frame
+and the expert future is re-expressed in it.
+"""
+
+from __future__ import annotations
+
+import jax
+
+from avplan_jax.data import structs
+from avplan_jax.pipeline import degrade as degrade_lib
+from avplan_jax.pipeline import perturb as perturb_lib
+from avplan_jax.pipeline import rasterize as rasterize_lib
+from avplan_jax.train import loss as loss_lib
+
+
+def make_prepare_inputs(config, degrade: bool = True):
+  """`prepare_inputs` for `config.degrade/perturb/raster`.
+
+  Args:
+    config: the run config.
+    degrade: apply `config.degrade` in training; False for fine-tuning on
+      AV-grade data (perturbation still applies: it is augmentation, not
+      sensor simulation).
+
+  Returns:
+    prepare_inputs(samples, key, train) -> ((B, H, W, C) rasters,
+    `TrajectoryTarget` (B, T)) for a `Sample` batch with leading dim B.
+  """
+  degrade_params = degrade_lib.DegradeParams.from_config(config.degrade)
+  perturb_params = perturb_lib.PerturbParams.from_config(config.perturb)
+  raster_params = rasterize_lib.RasterParams.from_config(config.raster)
+  degrade_seed = config.degrade.seed
+
+  def prepare_inputs(samples: structs.Sample, key, train: bool):
+    if train:
+      if degrade:
+        samples = jax.vmap(degrade_lib.degrade_sample, in_axes=(0, None, None))(
+            samples, degrade_params, degrade_seed)
+      keys = jax.random.split(key, samples.ego_future_xy.shape[0])
+      samples = jax.vmap(perturb_lib.perturb_sample, in_axes=(0, None, 0))(
+          samples, perturb_params, keys)
+    rasters = rasterize_lib.rasterize_batch(samples, raster_params)
+    return rasters, loss_lib.TrajectoryTarget.from_sample(samples)
+
+  return prepare_inputs
