@@ -352,8 +352,8 @@ def test_polygon_with_a_valid_prefix_matches_brute_force(winding):
 
 @functools.partial(jax.jit, static_argnames=("size", "channels"))
 def draw_polygon(vertices, valid, index, size, channels=1):
-  runs = raster_scanline.polygon_runs(vertices, valid, size[0], size)
-  diffs = raster_scanline.run_differences(runs, index, size, channels)
+  polygon = raster_scanline.Polygons(vertices, valid, jnp.int32(index))
+  diffs = raster_scanline.polygon_differences(polygon, size[0], size, channels)
   return raster_scanline.coverage_counts([diffs], size, channels)
 
 
@@ -378,11 +378,8 @@ def test_counts_add_up_overlaps_per_channel():
       direction=jnp.array([[1.0, 0.0]] * 3),
       half_extent=jnp.array([[2.0, 1.0]] * 3),
       channel=jnp.array([0, 0, 1], jnp.int32))
-  runs = raster_scanline.rectangle_runs(boxes.centre, boxes.direction,
-                                        boxes.half_extent, boxes.channel >= 0,
-                                        6, size)
-  counts = np.asarray(raster_scanline.coverage_counts(
-      [raster_scanline.run_differences(runs, boxes.channel, size, 2)], size, 2))
+  diffs = raster_scanline.rectangle_differences(boxes, 6, size, 2)
+  counts = np.asarray(raster_scanline.coverage_counts([diffs], size, 2))
   # Box 0 covers columns 2..5, box 1 columns 4..7, both rows 4..5.
   np.testing.assert_array_equal(counts[4, :, 0],
                                 [0, 0, 1, 1, 2, 2, 1, 1, 0, 0, 0, 0])
@@ -448,12 +445,13 @@ def test_scanline_functions_can_be_jitted():
 
   @jax.jit
   def draw(centre, direction, half, square):
-    rect = raster_scanline.rectangle_runs(centre, direction, half,
-                                          jnp.array([True]), 6, size)
-    poly = raster_scanline.polygon_runs(square, jnp.ones((1, 4), bool), 7, size)
-    diffs = [raster_scanline.run_differences(r, jnp.array([0]), size, 1)
-             for r in (rect, poly)]
-    return raster_scanline.coverage_counts(diffs, size, 1)
+    zero = jnp.array([0])
+    rect = raster_scanline.rectangle_differences(
+        raster_scanline.Rectangles(centre, direction, half, zero), 6, size, 1)
+    poly = raster_scanline.polygon_differences(
+        raster_scanline.Polygons(square, jnp.ones((1, 4), bool), zero), 7, size,
+        1)
+    return raster_scanline.coverage_counts([rect, poly], size, 1)
 
   counts = np.asarray(draw(jnp.array([[4.1, 5.2]]), direction[None],
                            jnp.array([[2.0, 1.0]]), square[None]))[..., 0]

@@ -40,20 +40,6 @@ _PARALLEL_COMPONENT = 1e-12
 _SUM_BLOCK_ROWS = 16
 
 
-class Runs(NamedTuple):
-  """Row runs of polygons on their column windows, window column first.
-
-  Attributes:
-    column: (K, ...) int32 column of each run (K window columns per polygon).
-    start: (K, ...) int32 first covered row.
-    stop: (K, ...) int32 one past the last covered row; start >= stop is empty.
-  """
-
-  column: jnp.ndarray
-  start: jnp.ndarray
-  stop: jnp.ndarray
-
-
 class Rectangles(NamedTuple):
   """Oriented rectangles to draw, in pixel coordinates.
 
@@ -97,58 +83,74 @@ def _first_column(u_min):
   return jnp.ceil(u_min - 0.5 - EDGE_TOLERANCE_PX).astype(jnp.int32)
 
 
-def _scan_columns(column_runs, first_column, num_columns: int) -> Runs:
-  """Stacks `column_runs(k, column) -> (start, stop)` over window columns k.
+def _scan_columns(column_rows, first_column, channel, num_columns: int,
+                  raster_size: tuple[int, int], num_channels: int):
+  """Difference-image entries of shapes, window column by window column.
 
-  A `lax.scan` rather than one (..., K) expression: XLA's CPU backend would
-  fuse the per-polygon set-up into the per-column arithmetic and redo it for
-  every column (several times slower); the loop keeps it computed once.
+  A `lax.scan` over the K window columns rather than one (..., K) expression:
+  XLA's CPU backend would fuse the per-shape set-up into the per-column
+  arithmetic and redo it for every column (several times slower).
 
   Args:
-    column_runs: maps k () float32 and the columns (...) int32 to (start, stop).
-    first_column: (...) int32 first column of each window.
+    column_rows: maps the window column k () float32 to the (start, stop)
+      rows (...) int32 each shape covers there (start >= stop: none).
+    first_column: (...) int32 first column of each shape's window.
+    channel: (...) int32 channel of each shape; outside [0, C) drops it.
     num_columns: static K.
+    raster_size: static (W, H).
+    num_channels: static C.
 
   Returns:
-    `Runs` (K, ...).
+    (starts, stops): two (K * prod(...),) int32 arrays of flat indices into an
+    (H, W, C) array (row-major) where runs of rows start (+1) and stop (-1);
+    entries to drop point one past its end (so does a stop on the last row).
   """
+  width, height = raster_size
+  size = height * width * num_channels
+  channel_ok = (channel >= 0) & (channel < num_channels)
+
   def step(carry, k):
     column = first_column + k
-    start, stop = column_runs(k.astype(jnp.float32), column)
-    return carry, Runs(column=column, start=start, stop=stop)
+    start, stop = column_rows(k.astype(jnp.float32))
+    keep = (start < stop) & channel_ok & (column >= 0) & (column < width)
+    pixel = column * num_channels + channel
 
-  _, runs = jax.lax.scan(step, None, jnp.arange(num_columns, dtype=jnp.int32))
-  return runs
+    def flat(row):
+      return jnp.where(keep, row * (width * num_channels) + pixel, size)
+
+    return carry, (flat(start), flat(stop))
+
+  _, (starts, stops) = jax.lax.scan(
+      step, None, jnp.arange(num_columns, dtype=jnp.int32))
+  return starts.reshape(-1), stops.reshape(-1)
 
 
-def _row_range(column, v_low, v_high, inside, raster_size):
+def _row_range(v_low, v_high, inside, height):
   """(start, stop) rows whose centres lie in [v_low, v_high], where `inside`."""
-  width, height = raster_size
   v_low = jnp.clip(v_low, -1.0, height + 1.0)
   v_high = jnp.clip(v_high, -1.0, height + 1.0)
   start = jnp.maximum(jnp.ceil(v_low - 0.5).astype(jnp.int32), 0)
   stop = jnp.minimum(jnp.floor(v_high - 0.5).astype(jnp.int32) + 1, height)
-  inside = inside & (column >= 0) & (column < width)
   return start, jnp.where(inside, stop, start)
 
 
-def rectangle_runs(centre, direction, half_extent, valid, num_columns: int,
-                   raster_size: tuple[int, int]) -> Runs:
-  """Row runs covered by oriented rectangles on windows of K columns.
+def rectangle_differences(rectangles: Rectangles, num_columns: int,
+                          raster_size: tuple[int, int], num_channels: int):
+  """Difference-image entries of oriented rectangles on windows of K columns.
 
   Args:
-    centre: (..., 2) rectangle centres (u, v) in pixel coordinates.
-    direction: (..., 2) unit vector of the rectangle's length axis, pixel axes.
-    half_extent: (..., 2) half (length, width) [px].
-    valid: (...) bool; invalid rectangles draw nothing.
+    rectangles: `Rectangles` (...).
     num_columns: K, static; a rectangle wider than K columns is cut at its K-th
       column (it never draws outside itself).
     raster_size: static (W, H) of the image; runs are clipped to it.
+    num_channels: static C.
 
   Returns:
-    `Runs` (K, ...). Cost O(K) per rectangle.
+    (starts, stops) for `coverage_counts` (see `_scan_columns`). Cost O(K) per
+    rectangle.
   """
-  a_u, a_v = direction[..., 0], direction[..., 1]
+  centre, half_extent = rectangles.centre, rectangles.half_extent
+  a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
   half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
   half_width = half_extent[..., 1] + EDGE_TOLERANCE_PX
   half_span = half_extent[..., 0] * jnp.abs(a_u) + half_extent[..., 1] * jnp.abs(
@@ -171,15 +173,15 @@ def rectangle_runs(centre, direction, half_extent, valid, num_columns: int,
   v_centre = centre[..., 1]
   u_reach = half_span + EDGE_TOLERANCE_PX
 
-  def column_runs(k, column):
+  def column_rows(k):
     du = du_first + k
     v_low = v_centre + jnp.maximum(slope_1 * du - reach_1, slope_2 * du - reach_2)
     v_high = v_centre + jnp.minimum(slope_1 * du + reach_1,
                                     slope_2 * du + reach_2)
-    inside = valid & (jnp.abs(du) <= u_reach)
-    return _row_range(column, v_low, v_high, inside, raster_size)
+    return _row_range(v_low, v_high, jnp.abs(du) <= u_reach, raster_size[1])
 
-  return _scan_columns(column_runs, first_column, num_columns)
+  return _scan_columns(column_rows, first_column, rectangles.channel,
+                       num_columns, raster_size, num_channels)
 
 
 def _next_vertices(vertices, vertex_valid):
@@ -190,24 +192,24 @@ def _next_vertices(vertices, vertex_valid):
   return jnp.where(following_valid[..., None], following, vertices[..., :1, :])
 
 
-def polygon_runs(vertices, vertex_valid, num_columns: int,
-                 raster_size: tuple[int, int]) -> Runs:
-  """Row runs covered by convex polygons on windows of K columns.
+def polygon_differences(polygons: Polygons, num_columns: int,
+                        raster_size: tuple[int, int], num_channels: int):
+  """Difference-image entries of convex polygons on windows of K columns.
 
   Args:
-    vertices: (..., V, 2) vertices (u, v) in pixel coordinates, either winding;
-      the polygon must be convex (a non-convex one draws the intersection of its
-      edge half-planes).
-    vertex_valid: (..., V) bool, a prefix of valid vertices (the polygon closes
-      from the last valid vertex back to the first).
+    polygons: `Polygons` (...) of V vertices, either winding; each must be
+      convex (a non-convex one draws the intersection of its edge half-planes).
+      A polygon with fewer than 3 valid vertices or no area draws nothing.
     num_columns: K, static; a polygon wider than K columns is cut at its K-th
       column (it never draws outside itself).
     raster_size: static (W, H) of the image; runs are clipped to it.
+    num_channels: static C.
 
   Returns:
-    `Runs` (K, ...): empty where the column misses the polygon or the polygon is
-    unusable (fewer than 3 valid vertices, zero area). Cost O(K * V) per polygon.
+    (starts, stops) for `coverage_counts` (see `_scan_columns`). Cost
+    O(K * V) per polygon.
   """
+  vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   width = raster_size[0]
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)
@@ -246,46 +248,16 @@ def polygon_runs(vertices, vertex_valid, num_columns: int,
   low_slope = edge_major(jnp.where(bounds_low, slope, 0.0))
   u_last = u_max - origin + EDGE_TOLERANCE_PX
 
-  def column_runs(k, column):
+  def column_rows(k):
     v_high = high_intercept[0] + high_slope[0] * k
     v_low = low_intercept[0] + low_slope[0] * k
     for e in range(1, vertices.shape[-2]):
       v_high = jnp.minimum(v_high, high_intercept[e] + high_slope[e] * k)
       v_low = jnp.maximum(v_low, low_intercept[e] + low_slope[e] * k)
-    inside = usable & (k <= u_last)
-    return _row_range(column, v_low, v_high, inside, raster_size)
+    return _row_range(v_low, v_high, usable & (k <= u_last), raster_size[1])
 
-  return _scan_columns(column_runs, first_column, num_columns)
-
-
-def run_differences(runs: Runs, channel, raster_size: tuple[int, int],
-                    num_channels: int):
-  """Difference-image entries of runs, for `coverage_counts`.
-
-  Args:
-    runs: `Runs` of shape (K, ...).
-    channel: (...) int32 channel of each polygon; a value outside
-      [0, num_channels) (e.g. -1) drops the polygon.
-    raster_size: static (W, H).
-    num_channels: static C.
-
-  Returns:
-    (starts, stops): two (K * prod(...),) int32 arrays of flat indices into an
-    (H, W, C) array (row-major) where runs start (+1) and stop (-1); entries to
-    drop point one past its end. (Two arrays, not one stacked: under vmap the
-    stacked layout costs XLA's CPU backend a transpose that it fuses badly.)
-  """
-  width, height = raster_size
-  size = height * width * num_channels
-  keep = ((runs.start < runs.stop) & (channel >= 0)
-          & (channel < num_channels))
-  pixel = runs.column * num_channels + channel
-
-  def flat(row):
-    return jnp.where(keep, row * (width * num_channels) + pixel, size).reshape(-1)
-
-  # A run reaching the last row needs no stop mark: its index falls off the end.
-  return flat(runs.start), flat(runs.stop)
+  return _scan_columns(column_rows, first_column, polygons.channel,
+                       num_columns, raster_size, num_channels)
 
 
 def coverage_counts(differences: Sequence[jnp.ndarray],
@@ -293,8 +265,8 @@ def coverage_counts(differences: Sequence[jnp.ndarray],
   """Sums difference entries into per-pixel coverage counts.
 
   Args:
-    differences: (starts, stops) pairs from `run_differences`, one per kind of
-      polygon.
+    differences: (starts, stops) pairs from `rectangle_differences` /
+      `polygon_differences`, one per kind of shape.
     raster_size: static (W, H).
     num_channels: static C.
 

@@ -53,23 +53,14 @@ def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
 
 def _rectangle_differences(rectangles: raster_scanline.Rectangles, columns,
                            params: RasterParams):
-  """Difference-image entries of rectangles (see `raster_scanline`)."""
-  runs = raster_scanline.rectangle_runs(
-      rectangles.centre, rectangles.direction, rectangles.half_extent,
-      rectangles.channel >= 0, columns, params.raster_size)
-  return raster_scanline.run_differences(runs, rectangles.channel,
-                                         params.raster_size,
-                                         num_channels(params))
+  return raster_scanline.rectangle_differences(
+      rectangles, columns, params.raster_size, num_channels(params))
 
 
 def _polygon_differences(polygons: raster_scanline.Polygons, columns,
                          params: RasterParams):
-  """Difference-image entries of convex polygons (see `raster_scanline`)."""
-  runs = raster_scanline.polygon_runs(polygons.vertices, polygons.vertex_valid,
-                                      columns, params.raster_size)
-  return raster_scanline.run_differences(runs, polygons.channel,
-                                         params.raster_size,
-                                         num_channels(params))
+  return raster_scanline.polygon_differences(
+      polygons, columns, params.raster_size, num_channels(params))
 
 
 def _box_differences(sample: structs.Sample, params: RasterParams):
