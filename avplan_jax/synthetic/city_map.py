@@ -16,8 +16,11 @@ middle through, outer through + right (T-junctions fall back to what exists).
 
 Stop lines. A stop line is where a controlled incoming lane ends before its
 junction: vehicles waiting for a light or a stop sign hold their front bumper just
-before the end of that lane. Signalised approaches carry `light_ids`; minor
-approaches of unsignalised junctions have a stop sign (`CityMap.lane_stop_sign`).
+before the end of that lane. Signalised approaches carry `light_ids`. Unsignalised
+junctions are either two-way stops (the minor approaches have a stop sign and
+give way to the major road) or, for some four-arm junctions, all-way stops
+(every approach has a stop sign; first come, first served), both recorded in
+`CityMap.lane_stop_sign`; two-arm bends are uncontrolled.
 
 Lights. Each approach of a signalised junction has one light with three faces (red,
 yellow, green) controlling all its incoming lanes. A junction's plan has two axes
@@ -69,7 +72,8 @@ class MapParams:
   block_max_m: float = 150.0
   node_jitter_m: float = 4.0
   removed_segment_fraction: float = 0.08
-  signalised_fraction: float = 0.6  # of junctions with 4 arms (half that for 3)
+  signalised_fraction: float = 0.7  # of junctions with 4 arms (half that for 3)
+  all_way_stop_fraction: float = 0.35  # of unsignalised four-arm junctions
   unsignalised_crosswalk_fraction: float = 0.35  # per arm
 
 
@@ -437,7 +441,7 @@ def _junction_connectors(builder, node, node_arms, segments, lane_table,
       meta = builder.meta[incoming[k]]
       meta["light"] = light_of_arm.get(a, -1)
       meta["stop_sign"] = (light_of_arm == {} and len(node_arms) >= 3
-                           and arm_in.axis != major_axis)
+                           and (arm_in.axis != major_axis or major_axis < 0))
       if a in light_of_arm:
         lane_in.light_ids = (f"l{node}a{a}",)
 
@@ -519,7 +523,10 @@ def generate_city_map(seed: int, params: MapParams = MapParams()) -> CityMap:
     lanes_by_axis = [sum(segments[a.segment].street.lanes for a in node_arms
                          if a.axis == axis) for axis in (0, 1)]
     major_axis[node] = int(lanes_by_axis[1] > lanes_by_axis[0])
-    green = rng.uniform(18.0, 35.0, 2)
+    if (not signalised[node] and arms == 4
+        and rng.random() < params.all_way_stop_fraction):
+      major_axis[node] = -1  # all-way stop: no major road
+    green = rng.uniform(15.0, 30.0, 2)
     plan[node] = (green[0], green[1], rng.uniform(3.5, 4.0),
                   rng.uniform(1.5, 2.5))
     offset[node] = rng.uniform(0.0, 120.0)

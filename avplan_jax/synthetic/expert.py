@@ -56,7 +56,7 @@ def draw_styles(scene_key: np.ndarray) -> ExpertStyle:
       min_gap=2.0 + 1.5 * u(2),
       max_accel=0.9 + 0.9 * u(3),
       comfort_decel=1.5 + 1.3 * u(4),
-      gap_acceptance=5.0 + 2.5 * u(5),
+      gap_acceptance=4.5 + 2.0 * u(5),
       response_time=0.2 + 0.4 * u(6),
       lane_offset=0.15 * counter_random.normal(scene_key, _STREAM_HABITS, 7),
       wobble_amplitude=0.03 + 0.17 * u(8),

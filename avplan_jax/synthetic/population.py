@@ -210,7 +210,7 @@ def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
   region, entries = region_of(network, points)
   region[route] = True  # the ego never leaves its region
 
-  mean_gap = rng.uniform(45.0, 130.0)
+  mean_gap = rng.uniform(60.0, 170.0)
   vehicles = _traffic(rng, network, region, start_lane, ego_s, mean_gap)
   parked = _kerbside(
       rng, network, region & network.parking, rng.uniform(0.1, 0.45),
@@ -228,11 +228,11 @@ def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
                                       cm.SHOULDER_M)
                            + 0.1 + 0.5 * size[:, 1]),
       margin=3.0)
-  pedestrians = _pedestrians(rng, ped_network, points, rng.uniform(45.0, 120.0))
+  pedestrians = _pedestrians(rng, ped_network, points, rng.uniform(80.0, 200.0))
   return SceneSetup(
       scene_key=key, clock_s=float(rng.uniform(0.0, 3600.0)), ego_route=route,
       ego_s=ego_s, ego_v=ego_v, region=region, entry_lanes=entries,
-      arrival_rate=float(rng.uniform(0.02, 0.06)),
+      arrival_rate=float(rng.uniform(0.015, 0.045)),
       vehicle_lane=vehicles[0], vehicle_s=vehicles[1], vehicle_v=vehicles[2],
       vehicle_kind=vehicles[3],
       parked_xy=parked[0], parked_yaw=parked[1], parked_size=parked[2],

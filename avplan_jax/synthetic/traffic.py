@@ -195,7 +195,7 @@ def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
       speed_cap=np.where(cyclist, 4.0 + 2.5 * u(9), np.inf),
       headway=1.0 + 0.8 * u(4), min_gap=1.8 + 1.2 * u(5),
       max_accel=np.where(cyclist, 0.8, 1.0 + 1.0 * u(6)),
-      comfort_decel=1.6 + 1.2 * u(7), gap_acceptance=4.0 + 2.0 * u(8),
+      comfort_decel=1.6 + 1.2 * u(7), gap_acceptance=3.5 + 2.0 * u(8),
       response_time=np.zeros(n), prev_lane=np.full(n, -1, np.int32),
       granted=np.full(n, -1, np.int32), halted=np.zeros(n, bool),
       wait_since=np.full(n, -1, np.int32), choices=np.zeros(n, np.int32),
@@ -439,7 +439,7 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   stop_gap = np.full(n, np.inf)
   reason = np.full(n, JUNCTION, np.int8)
   reason[light_stops] = LIGHT
-  reason[stop_sign & ~veh.halted] = STOP_SIGN
+  reason[stop_sign] = STOP_SIGN  # the stop and the wait for a gap after it
   binding = ungranted & (in_window | light_stops | (stop_sign & ~veh.halted))
   stop_gap[binding] = front_to_line[binding] - STOP_MARGIN_M
   # Held at the line whatever the distance (the hard guarantee of the docstring).

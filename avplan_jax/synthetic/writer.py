@@ -11,9 +11,11 @@ a resumed dataset is byte-identical to one written in one go.
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numcodecs
+from numcodecs import blosc
 import numpy as np
 import zarr
 
@@ -27,6 +29,18 @@ _COMPRESSOR = numcodecs.Blosc(cname="lz4", clevel=5,
                               shuffle=numcodecs.Blosc.SHUFFLE)
 _LABEL_NAMES = ["PERCEPTION_LABEL_" + name for name in structs.L5_LABELS[:-1]] + [
     "AVRESEARCH_LABEL_DONTCARE"]
+
+
+@contextlib.contextmanager
+def _single_threaded_blosc():
+  """Blosc compresses with threads by default, and its output then varies from
+  run to run (the decoded data does not); one thread makes chunks reproducible."""
+  previous = blosc.use_threads
+  blosc.use_threads = False
+  try:
+    yield
+  finally:
+    blosc.use_threads = previous
 
 
 class L5ZarrWriter:
@@ -60,10 +74,11 @@ class L5ZarrWriter:
     frames["agent_index_interval"] += lengths["agents"]
     frames["traffic_light_faces_index_interval"] += lengths["traffic_light_faces"]
     # Children first: a reader never sees an interval pointing past the end.
-    self.group["agents"].append(records.agents)
-    self.group["traffic_light_faces"].append(records.faces)
-    self.group["frames"].append(frames)
-    self.group["scenes"].append(scenes)
+    with _single_threaded_blosc():
+      self.group["agents"].append(records.agents)
+      self.group["traffic_light_faces"].append(records.faces)
+      self.group["frames"].append(frames)
+      self.group["scenes"].append(scenes)
 
   def truncate(self, lengths: dict[str, int]) -> None:
     """Cuts every array back to `lengths`, leaving clean chunks (see module)."""
@@ -78,4 +93,5 @@ class L5ZarrWriter:
       array.resize(last_start)  # drops the partial chunk and everything after
       array.resize(length)
       if length > last_start:
-        array[last_start:length] = tail
+        with _single_threaded_blosc():
+          array[last_start:length] = tail
