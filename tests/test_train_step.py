@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from avplan_jax.train import inputs
 from avplan_jax.train import loop
 from avplan_jax.train import loss as loss_lib
 from avplan_jax.train import sharding
@@ -42,6 +43,19 @@ def tiny():
   samples = jax.tree.map(lambda x: x[:4], training_fixtures.road_samples(config))
   return (config,) + _setup(config, training_fixtures.stand_in_prepare_inputs,
                             samples)
+
+
+@pytest.fixture(scope="module")
+def real():
+  """The tiny setup with the real degrade -> perturb -> rasterize pipeline."""
+  config = training_fixtures.tiny_config()
+  config.train.schedule = "warmup_constant"
+  config.train.warmup_steps = 0
+  config.train.learning_rate = 0.05
+  config.degrade.range_m = 25.0  # drops the agent 30 m ahead
+  config.degrade.iou = 0.8
+  samples = jax.tree.map(lambda x: x[:4], training_fixtures.road_samples(config))
+  return (config,) + _setup(config, inputs.make_prepare_inputs(config), samples)
 
 
 def _copy(state):
@@ -89,17 +103,30 @@ def test_step_loss_matches_an_independent_forward_pass(tiny):
   np.testing.assert_allclose(metrics["loss"], expected, rtol=1e-5)
 
 
-def test_loss_decreases_on_a_fixed_batch(tiny):
-  _, _, state, train_step, _, batch = tiny
+def test_one_step_end_to_end_with_the_real_pipeline(real):
+  _, _, state, train_step, eval_step, batch = real
+  new_state, metrics = train_step(_copy(state), batch)
+  assert int(new_state.step) == 1
+  assert all(np.isfinite(v) for v in jax.device_get(metrics).values())
+  sums = jax.device_get(eval_step(new_state, batch, np.ones(4, bool)))
+  assert sums["samples"] == 4 and np.isfinite(sums["loss_sum"])
+  # 8 channels: agents_0, ego_0 and the 6 map layers.
+  assert state.params["backbone"]["stem_conv"]["kernel"].shape[2] == 8
+
+
+def test_loss_decreases_on_a_fixed_batch(real):
+  _, _, state, train_step, _, batch = real
   state = _copy(state)
   losses = []
   for _ in range(20):
     state, metrics = train_step(state, batch)
     losses.append(float(metrics["loss"]))
   assert int(state.step) == 20
-  # The untrained head predicts ~0: the first loss is the sum of the expert's
-  # distances travelled; 20 steps must at least halve it.
-  assert losses[-1] < 0.5 * losses[0], losses
+  # The untrained head predicts ~0: the first loss is about the sum of the
+  # expert's distances travelled. Perturbation (p = 0.5) redraws the targets
+  # every step, so the loss is noisy: the mean of the last 5 steps must be
+  # under half the first.
+  assert np.mean(losses[-5:]) < 0.5 * losses[0], losses
 
 
 def test_same_state_and_batch_give_the_same_step(tiny):
