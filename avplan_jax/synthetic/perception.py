@@ -105,11 +105,15 @@ def _track_ids(obj: np.ndarray) -> np.ndarray:
   return (rank[inverse] + 1).astype(np.uint64)
 
 
-def _scene_agents(log, s, rng, beliefs):
-  """Agent rows of scene s and the number of rows of each frame."""
-  ego = log.ego_xy[s]  # (F, 2)
-  distance = np.linalg.norm(log.object_xy[s] - ego[:, None], axis=-1)
-  seen = log.object_present[s] & (distance < RANGE_M)  # (F, O)
+def in_range(log: simulator.SimLog) -> np.ndarray:
+  """(S, F, O) bool objects present within RANGE_M of the ego."""
+  offset = log.object_xy - log.ego_xy[:, :, None]
+  return log.object_present & (np.einsum("sfod,sfod->sfo", offset, offset)
+                               < RANGE_M ** 2)
+
+
+def _scene_agents(log, s, seen, rng, beliefs):
+  """Agent rows of scene s (objects `seen` (F, O)), rows per frame."""
   frame, obj = np.nonzero(seen)  # frame-major, track order within a frame
   n = len(frame)
   rows = np.zeros(n, l5_format.AGENT_DTYPE)
@@ -157,10 +161,11 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   """L5 records of the logged scenes (numbered `scene_indices` in the dataset)."""
   num_scenes, num_frames = log.ego_yaw.shape
   beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
+  seen = in_range(log)
   agents, faces, agent_counts, face_counts = [], [], [], []
   for s, scene_index in enumerate(scene_indices):
     rng = np.random.default_rng([seed & 0xFFFFFFFF, int(scene_index), 0x706572])
-    rows, counts = _scene_agents(log, s, rng, beliefs)
+    rows, counts = _scene_agents(log, s, seen[s], rng, beliefs)
     agents.append(rows)
     agent_counts.append(counts)
     rows, counts = _scene_faces(city, log, s)

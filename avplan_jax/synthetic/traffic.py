@@ -177,7 +177,9 @@ def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
   """
   n = len(slot)
   key = context.scene_key[scene]
-  u = lambda stream: counter_random.uniform(key, slot, _STREAM_PARAMS, stream)
+  draws = counter_random.uniform(key[:, None], np.asarray(slot)[:, None],
+                                 _STREAM_PARAMS, np.arange(10)[None])
+  u = lambda stream: draws[:, stream]
   low, high = agent_types.SIZE_LOW[kind], agent_types.SIZE_HIGH[kind]
   size = low + (high - low) * np.stack([u(0), u(1), u(2)], -1)
   cyclist = kind == agent_types.CYCLIST

@@ -1,0 +1,58 @@
+r"""Synthetic data generation throughput: hours of driving generated per minute.
+
+  python -m benchmarks.bench_synthetic [--hours 0.25] [--workers 2]
+
+End to end, as `experiments.make_synthetic` runs it: city, simulation,
+perception, zarr writing (a fresh dataset in a temporary folder). Prints wall
+time and CPU time of the parent and its worker processes; on a shared machine
+the CPU-time figure ("per CPU minute") is the one that does not depend on what
+else is running. Goal: >= 10 h of driving per minute (24 scenes/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import tempfile
+import time
+
+from avplan_jax.synthetic import generate
+
+
+def _cpu_seconds() -> float:
+  own = resource.getrusage(resource.RUSAGE_SELF)
+  children = resource.getrusage(resource.RUSAGE_CHILDREN)
+  return (own.ru_utime + own.ru_stime + children.ru_utime
+          + children.ru_stime)
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--hours", type=float, default=0.25)
+  parser.add_argument("--workers", type=int, default=None)
+  parser.add_argument("--block-scenes", type=int, default=16)
+  args = parser.parse_args()
+  folder = tempfile.mkdtemp(prefix="bench_synthetic_")
+  try:
+    out = os.path.join(folder, "data")
+    wall, cpu = time.perf_counter(), _cpu_seconds()
+    generate.generate_dataset(out, args.hours, seed=0, workers=args.workers,
+                              block_scenes=args.block_scenes, progress=False)
+    wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
+    scenes = generate.scenes_for_hours(args.hours)
+    hours = scenes * generate.FRAMES_PER_SCENE / 36_000
+    print(f"{scenes} scenes ({hours:.3f} h of driving) in {wall:.1f} s wall, "
+          f"{cpu:.1f} s CPU; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
+    print(f"  {hours / wall * 60:.2f} h per minute ({scenes / wall:.2f} scenes/s) "
+          f"wall clock")
+    print(f"  {hours / cpu * 60:.2f} h per CPU minute "
+          f"({scenes / cpu:.2f} scenes per CPU second)")
+  finally:
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+if __name__ == "__main__":
+  main()
