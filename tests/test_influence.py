@@ -150,3 +150,32 @@ def test_params_from_config_and_bad_values():
     config.eval.influence_bearing_bin_deg = 25.0
   with pytest.raises(ValueError, match="influence_bearing_bin_deg=25.0"):
     influence.InfluenceParams.from_config(config.eval)
+
+
+def test_rasterized_model_ignores_agents_outside_the_raster():
+  # 32 x 32 px of 1 m, ego at a quarter: the raster shows x in [-8, 24), |y| < 16.
+  from avplan_jax.evaluation import policies
+  from avplan_jax.model import planner
+  from avplan_jax.model import resnet
+  from avplan_jax.pipeline import rasterize
+  from avplan_jax.train import state as state_lib
+  # Boxes only (no map layers): agents are what the test is about, and it
+  # halves the compile time.
+  raster_params = rasterize.RasterParams(raster_size=(32, 32), pixel_size=1.0,
+                                         map_layers=False)
+  model = planner.Planner(backbone=resnet.backbone_from_name("resnet_tiny", 4),
+                          future_frames=12)
+  variables = state_lib.init_variables(
+      model, jax.random.key(0), (1, 32, 32, rasterize.num_channels(raster_params)))
+  policy = policies.make_model_policy(model.apply, variables, raster_params)
+
+  scene = scene_factory.straight_road_scene(num_agents=3, speed=0.0)
+  agent_xy = np.array(scene.agent_xy)
+  agent_xy[:, :3] = np.array([(10.0, 3.5), (50.0, 3.5), (0.5, 20.0)], np.float32)
+  samples = samples_lib.samples_at_frames(scene.replace(agent_xy=agent_xy),
+                                          jnp.array([0]), SHAPE)
+  values = np.asarray(jax.jit(functools.partial(influence.agent_influence, policy))(
+      samples))[0]
+  by_track = dict(zip(np.asarray(samples.agent_track_id[0]).tolist(), values))
+  assert by_track[100] > 0.0  # drawn: the plan depends on it
+  assert by_track[101] == 0.0 and by_track[102] == 0.0  # off the raster: exactly 0

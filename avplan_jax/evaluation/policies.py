@@ -13,10 +13,10 @@ metrics down in tests and give sanity baselines.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from avplan_jax.data import structs
+from avplan_jax.pipeline import rasterize
 
 
 def expert_replay_policy(samples: structs.Sample):
@@ -49,7 +49,7 @@ def constant_velocity_policy(speed_mps: float, frame_rate_hz: float =
   return policy
 
 
-def make_model_policy(apply_fn, variables, rasterize_fn):
+def make_model_policy(apply_fn, variables, raster_params):
   """The learned planner as a policy: rasterize every sample, run the model.
 
   Args:
@@ -57,15 +57,14 @@ def make_model_policy(apply_fn, variables, rasterize_fn):
       `apply_fn(variables, rasters (B, H, W, C), train=False) -> (B, T, 3)`.
     variables: {"params", "batch_stats"} of the model (evaluation mode: the
       BatchNorm running statistics are used, never updated).
-    rasterize_fn: unbatched `Sample -> (H, W, C)` raster (e.g. the pipeline's
-      rasterizer with its parameters bound); vmapped over the batch here.
+    raster_params: static `rasterize.RasterParams` the model was trained with.
 
   Returns:
     policy(samples (B, ...)) -> (B, T, 3) float32.
   """
 
   def policy(samples: structs.Sample):
-    rasters = jax.vmap(rasterize_fn)(samples)
+    rasters = rasterize.rasterize_batch(samples, raster_params)
     return apply_fn(variables, rasters, train=False).astype(jnp.float32)
 
   return policy

@@ -1,0 +1,306 @@
+"""Evaluating a saved checkpoint: open loop, closed loop and agent influence.
+
+`evaluate_checkpoint(workdir, step, data_path)` reads what a training run left in
+its workdir (`config.json`, `checkpoints/`, see `avplan_jax.train.loop`), rebuilds
+the planner from that config, restores its weights and evaluates it on the
+validation set, always on AV-grade input (no degradation, no perturbation; every
+validation frame, whatever the training `frame_stride`). It writes, under
+`{workdir}/eval/step_{step}/` unless told otherwise:
+
+  metrics.json            every metric, nested (NaN written as null)
+  metrics.csv             the same, flattened to "metric,value" rows
+  step_error.csv          the open-loop error per future step
+  closed_loop_scenes.csv  one row per simulated scene (stop reason, step, ...)
+  step_error.png, closed_loop_outcomes.png, influence_histograms.png,
+  influence_samples/*.png (the most influenced samples)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Optional
+
+import jax
+import ml_collections
+import numpy as np
+import orbax.checkpoint as ocp
+
+from avplan_jax import config_overrides
+from avplan_jax.data import loader as loader_lib
+from avplan_jax.data import provision
+from avplan_jax.data import tfds_builders
+from avplan_jax.evaluation import closed_loop
+from avplan_jax.evaluation import influence
+from avplan_jax.evaluation import open_loop
+from avplan_jax.evaluation import policies
+from avplan_jax.evaluation import report
+from avplan_jax.model import planner
+from avplan_jax.pipeline import rasterize
+from avplan_jax.plots import eval_plots
+from avplan_jax.plots import influence_plots
+from avplan_jax.train import checkpoint
+from avplan_jax.train import loop
+from avplan_jax.train import state as state_lib
+from configs import base
+
+EVAL_FOLDER = "eval"
+INFLUENCE_PICTURES = 4  # the most influenced samples are drawn
+
+
+def _flatten_json(tree: dict, prefix: str = "") -> dict[str, Any]:
+  flat = {}
+  for key, value in tree.items():
+    if isinstance(value, dict):
+      flat.update(_flatten_json(value, f"{prefix}{key}."))
+    else:
+      flat[f"{prefix}{key}"] = value
+  return flat
+
+
+def load_run_config(workdir: str) -> ml_collections.ConfigDict:
+  """The resolved config a training run saved as `{workdir}/config.json`.
+
+  It is applied over the current base config, so fields added since the run
+  keep their defaults, and a field the base no longer has is an error.
+
+  Raises:
+    FileNotFoundError: no config.json (naming the path).
+    ValueError: unreadable JSON, or keys/types that do not fit the base config.
+  """
+  path = os.path.join(os.path.abspath(workdir), loop.CONFIG_FILE)
+  if not os.path.isfile(path):
+    raise FileNotFoundError(
+        f"{path}: not found; --workdir must be a training run's folder")
+  try:
+    with open(path, encoding="utf-8") as f:
+      saved = json.load(f)
+  except (OSError, json.JSONDecodeError) as e:
+    raise ValueError(f"{path}: cannot read the run's config: {e}") from e
+  try:
+    return config_overrides.apply_overrides(base.get_config(),
+                                            _flatten_json(saved), where=path)
+  except (KeyError, TypeError) as e:
+    raise ValueError(f"{path} does not fit configs/base.py: {e}") from e
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+  """["eval.influence=true", "eval.closed_loop_scenes=4"] -> typed {key: value}.
+
+  Values are read as JSON (true, 4, 0.5, [224, 224]); anything else is a string.
+  """
+  overrides = {}
+  for item in items:
+    key, sep, text = item.partition("=")
+    if not sep or not key:
+      raise ValueError(f"override {item!r}: expected KEY=VALUE")
+    try:
+      overrides[key] = json.loads(text)
+    except json.JSONDecodeError:
+      overrides[key] = text
+  return overrides
+
+
+def evaluation_config(config, data_path: Optional[str],
+                      overrides: Optional[dict] = None) -> ml_collections.ConfigDict:
+  """The run's config as evaluation uses it: every frame, `data_path` (an
+  L5-layout dataset: real L5 or synthetic) as the validation set if given,
+  then the caller's `overrides` ({"eval.influence": True, ...})."""
+  changes = {"data.frame_stride": 1}
+  if data_path:
+    changes.update({"data.source": "l5", "data.val_path": os.fspath(data_path)})
+  changes.update(overrides or {})
+  return config_overrides.apply_overrides(config, changes, where="evaluation")
+
+
+def _shape_mismatches(restored, template) -> list[str]:
+  """Leaves whose shape differs between two pytrees of the same structure."""
+  found = []
+  flat_restored = dict(jax.tree_util.tree_flatten_with_path(restored)[0])
+  for path, leaf in jax.tree_util.tree_flatten_with_path(template)[0]:
+    got = flat_restored.get(path)
+    if got is None or tuple(np.shape(got)) != tuple(leaf.shape):
+      found.append(f"{jax.tree_util.keystr(path)}: checkpoint "
+                   f"{None if got is None else tuple(np.shape(got))}, config "
+                   f"{tuple(leaf.shape)}")
+  return found
+
+
+def restore_model(config, workdir: str, step: Optional[int] = None):
+  """The planner of `config` with the weights of checkpoint `step` (default latest).
+
+  Returns:
+    (model, variables {"params", "batch_stats"}, raster params, step restored).
+
+  Raises:
+    FileNotFoundError: no checkpoint folder, no checkpoint, or not that step.
+    ValueError: a checkpoint that cannot be read, or whose shapes do not match
+      the model the config describes (both naming the checkpoint's path).
+  """
+  directory = loop.checkpoint_dir(workdir)
+  if not os.path.isdir(directory):
+    raise FileNotFoundError(f"{directory}: no checkpoint folder in {workdir}")
+  with ocp.CheckpointManager(
+      directory, options=ocp.CheckpointManagerOptions(read_only=True)) as manager:
+    steps = sorted(manager.all_steps())
+  if not steps:
+    raise FileNotFoundError(f"{directory}: holds no complete checkpoint")
+  step = steps[-1] if step is None else int(step)
+  if step not in steps:
+    raise FileNotFoundError(
+        f"{directory}: no checkpoint of step {step}; available: {steps}")
+  where = os.path.join(directory, str(step))
+
+  model = planner.planner_from_config(config)
+  raster_params = rasterize.RasterParams.from_config(config.raster)
+  width, height = raster_params.raster_size
+  raster_shape = (1, height, width, rasterize.num_channels(raster_params))
+  template = jax.eval_shape(lambda: state_lib.init_variables(
+      model, jax.random.key(0), raster_shape))
+  described = (f"the model of the config (model.name={config.model.name!r}, "
+               f"model.width={config.model.width}, rasters (H, W, C) = "
+               f"{raster_shape[1:]})")
+  try:
+    variables = checkpoint.restore_variables(directory, template, step)
+  except FileNotFoundError:
+    raise
+  except Exception as e:  # orbax raises many kinds; the path is what matters
+    raise ValueError(f"{where}: cannot restore it as {described}: "
+                     f"{type(e).__name__}: {e}") from e
+  # Orbax restores whatever shapes were saved, so a mismatch is caught here.
+  mismatches = _shape_mismatches(variables, template)
+  if mismatches:
+    raise ValueError(
+        f"{where} does not match {described} ({len(mismatches)} arrays differ): "
+        + "; ".join(mismatches[:4]))
+  return model, variables, raster_params, step
+
+
+def _influence_batches(config):
+  """Evaluation batches of `config.eval.influence_samples` validation samples,
+  evenly spaced over the set (so many scenes are represented)."""
+  records = tfds_builders.open_samples(tfds_builders.build_sample_records(
+      provision.scene_source(config, "val"), config.data))
+  count = min(config.eval.influence_samples, len(records))
+  indices = np.unique(np.linspace(0, len(records) - 1, count).round().astype(int))
+  return loader_lib.eval_loader(records, config, indices=indices)
+
+
+def raster_extent_m(raster_params) -> tuple[float, float, float, float]:
+  """(x_min, x_max, y_min, y_max) [m] of the ego-frame area a raster shows."""
+  (width, height), (cx, cy) = raster_params.raster_size, raster_params.ego_center
+  size = raster_params.pixel_size
+  return (-cx * width * size, (1 - cx) * width * size,
+          -cy * height * size, (1 - cy) * height * size)
+
+
+def evaluate_policy(policy, config, output_dir: str,
+                    header: Optional[dict] = None) -> dict:
+  """Runs the evaluations `config.eval` enables and writes all outputs.
+
+  Args:
+    policy: batched samples -> (B, T, 3) (see `policies`).
+    config: evaluation config (`evaluation_config`).
+    output_dir: folder for metrics files and figures (created).
+    header: entries put first in the metrics (e.g. the checkpoint step).
+
+  Returns:
+    header + {"open_loop": ..., "closed_loop": ..., "influence": ...} for the
+    parts `config.eval` enables.
+  """
+  metrics = dict(header or {})
+  if config.eval.open_loop:
+    batches = provision.validation_batches(config)
+    metrics["open_loop"] = open_loop.evaluate_open_loop(
+        policy, ((b.data, b.valid) for b in batches.epoch(0)),
+        num_batches=batches.steps_per_epoch)
+    report.write_table_csv(report.step_error_rows(metrics["open_loop"]),
+                           os.path.join(output_dir, "step_error.csv"))
+    eval_plots.plot_step_error(metrics["open_loop"],
+                               os.path.join(output_dir, "step_error.png"))
+  if config.eval.closed_loop:
+    scenes = provision.validation_scenes(config)
+    first = next(iter(scenes.epoch(0))).data
+    params = closed_loop.ClosedLoopParams.from_config(config,
+                                                      first.ego_yaw.shape[-1])
+    outcomes, metrics["closed_loop"] = closed_loop.simulate(
+        policy, ((b.data, b.valid) for b in scenes.epoch(0)), params,
+        num_batches=scenes.steps_per_epoch)
+    report.write_table_csv(outcomes,
+                           os.path.join(output_dir, "closed_loop_scenes.csv"))
+    eval_plots.plot_closed_loop_outcomes(
+        metrics["closed_loop"], os.path.join(output_dir,
+                                             "closed_loop_outcomes.png"))
+  if config.eval.influence:
+    params = influence.InfluenceParams.from_config(config.eval)
+    batches = _influence_batches(config)
+    metrics["influence"], examples = influence.evaluate_influence(
+        policy, ((b.data, b.valid) for b in batches.epoch(0)), params,
+        num_batches=batches.steps_per_epoch, num_examples=INFLUENCE_PICTURES)
+    influence_plots.plot_influence_histograms(
+        metrics["influence"], os.path.join(output_dir, "influence_histograms.png"))
+    for rank, (sample, values) in enumerate(examples):
+      influence_plots.plot_sample_influence(
+          sample, values,
+          os.path.join(output_dir, "influence_samples", f"sample_{rank}.png"),
+          very_influential=params.very_influential,
+          extent_m=raster_extent_m(
+              rasterize.RasterParams.from_config(config.raster)),
+          title=f"scene {int(sample.scene_index)} frame "
+                f"{int(sample.frame_index)}: max influence {values.max():.3f}")
+  report.write_json(metrics, os.path.join(output_dir, "metrics.json"))
+  report.write_metrics_csv(metrics, os.path.join(output_dir, "metrics.csv"))
+  return metrics
+
+
+def evaluate_checkpoint(workdir: str, step: Optional[int] = None,
+                        data_path: Optional[str] = None,
+                        output_dir: Optional[str] = None,
+                        overrides: Optional[dict] = None) -> dict:
+  """Evaluates checkpoint `step` (default latest) of a training workdir.
+
+  Args:
+    workdir: the training run's folder (config.json, checkpoints/).
+    step: checkpoint step; None = the latest.
+    data_path: an L5-layout validation dataset; None = the run's own
+      validation set (`config.data`).
+    output_dir: where outputs go; default `{workdir}/eval/step_{step}`.
+    overrides: {"section.field": value} changes to the saved config (e.g.
+      {"eval.influence": True}); the model fields must stay as trained.
+
+  Returns:
+    The metrics dict (also written to output_dir/metrics.json), headed by
+    "step", "workdir", "output_dir" and "data_path".
+  """
+  config = evaluation_config(load_run_config(workdir), data_path, overrides)
+  model, variables, raster_params, step = restore_model(config, workdir, step)
+  policy = policies.make_model_policy(model.apply, variables, raster_params)
+  output_dir = os.path.abspath(output_dir or os.path.join(
+      os.path.abspath(workdir), EVAL_FOLDER, f"step_{step}"))
+  header = {"step": step, "workdir": os.path.abspath(workdir),
+            "output_dir": output_dir,
+            "data_path": provision.dataset_path(config, "val")}
+  return evaluate_policy(policy, config, output_dir, header)
+
+
+def headline(metrics: dict) -> str:
+  """A few lines with the main numbers of an `evaluate_checkpoint` result."""
+  lines = [f"step {metrics.get('step')}: {metrics.get('output_dir')}"]
+  if "open_loop" in metrics:
+    o = metrics["open_loop"]
+    lines.append(f"  open loop:   ADE {o['ade']:.4f} m, FDE {o['fde']:.4f} m over "
+                 f"{o['num_samples']} samples")
+  if "closed_loop" in metrics:
+    c = metrics["closed_loop"]
+    lines.append(
+        f"  closed loop: collision rate {c['collision_rate']:.5f} "
+        f"({c['collisions']} in {c['steps']} steps: front {c['collisions_front']}, "
+        f"side {c['collisions_side']}, rear {c['collisions_rear']}), "
+        f"off reference {c['off_reference']}, {c['num_scenes']} scenes, "
+        f"{c['distance_m'] / 1000:.2f} km")
+  if "influence" in metrics:
+    i = metrics["influence"]
+    lines.append(f"  influence:   {i['very_influential']} very / "
+                 f"{i['slightly_influential']} slightly influential of "
+                 f"{i['num_agents']} agents")
+  return "\n".join(lines)

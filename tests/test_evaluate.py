@@ -1,0 +1,173 @@
+"""Checkpoint evaluation: clear errors on bad workdirs, and one end-to-end run."""
+
+import csv
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import optax
+import pytest
+
+from absl import flags
+
+from avplan_jax.evaluation import run
+from avplan_jax.model import planner
+from avplan_jax.pipeline import rasterize
+from avplan_jax.train import checkpoint
+from avplan_jax.train import loop
+from avplan_jax.train import state as state_lib
+from configs import base
+from experiments import evaluate as evaluate_script
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REAL_SCENE = os.path.join(REPO_ROOT, "..", "shared", "data", "l5kit_sample")
+STEP = 3
+
+
+def tiny_config(root):
+  config = base.get_config()
+  config.model.name, config.model.width = "resnet_tiny", 4
+  config.raster.size, config.raster.pixel_size = (32, 32), 2.0
+  config.raster.map_layers = False  # halves the compile time; wiring is the point
+  config.data.history_frames = 1
+  config.data.root = str(root / "data")
+  config.data.max_agents, config.data.max_lanes = 8, 4
+  config.data.max_scene_agents, config.data.max_scene_lanes = 128, 16
+  config.data.frame_stride = 10  # evaluation must use every frame anyway
+  config.eval.batch_size = 128
+  config.eval.closed_loop_scenes, config.eval.closed_loop_batch = 1, 1
+  config.eval.influence, config.eval.influence_samples = True, 4
+  return config
+
+
+def random_variables(shapes, seed=0):
+  """Weights drawn on the host (compiling the initialiser costs seconds):
+  N(0, 0.1^2) everywhere, except BatchNorm variances, which are 1."""
+  rng = np.random.default_rng(seed)
+
+  def draw(path, leaf):
+    if jax.tree_util.keystr(path).endswith("['var']"):
+      return np.ones(leaf.shape, leaf.dtype)
+    return (0.1 * rng.standard_normal(leaf.shape)).astype(leaf.dtype)
+
+  return jax.tree_util.tree_map_with_path(draw, shapes)
+
+
+def make_workdir(tmp_path):
+  """A training workdir as the loop leaves it: config.json + one checkpoint."""
+  config = tiny_config(tmp_path)
+  workdir = str(tmp_path / "run")
+  os.makedirs(workdir)
+  loop.save_config(config, workdir)
+  model = planner.planner_from_config(config)
+  raster_params = rasterize.RasterParams.from_config(config.raster)
+  shapes = jax.eval_shape(lambda: state_lib.init_variables(
+      model, jax.random.key(0), (1, 32, 32, rasterize.num_channels(raster_params))))
+  variables = random_variables(shapes)
+  state = state_lib.create_train_state(model, optax.sgd(0.1), variables)
+  with checkpoint.Checkpointer(loop.checkpoint_dir(workdir), 1, 2) as saver:
+    saver.save(state, STEP, force=True)
+    saver.wait()
+  return workdir
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+  return make_workdir(tmp_path_factory.mktemp("evaluate"))
+
+
+def test_missing_config_is_named(tmp_path):
+  with pytest.raises(FileNotFoundError, match=r"config\.json: not found"):
+    run.load_run_config(str(tmp_path))
+
+
+def test_unreadable_or_unfitting_config_is_named(tmp_path):
+  (tmp_path / "config.json").write_text("{not json")
+  with pytest.raises(ValueError, match=rf"{tmp_path}/config.json: cannot read"):
+    run.load_run_config(str(tmp_path))
+  (tmp_path / "config.json").write_text(json.dumps({"model": {"depth": 3}}))
+  with pytest.raises(ValueError, match=r"model\.depth"):
+    run.load_run_config(str(tmp_path))
+
+
+def test_saved_config_round_trips(workdir, tmp_path):
+  config = run.load_run_config(workdir)
+  expected = tiny_config(tmp_path)
+  for section in ("model", "raster", "eval", "train"):
+    assert config[section].to_dict() == expected[section].to_dict(), section
+  assert config.raster.size == (32, 32) and config.data.frame_stride == 10
+  assert run.evaluation_config(config, None).data.frame_stride == 1
+
+
+def test_missing_checkpoints_are_named(tmp_path, workdir):
+  config = run.load_run_config(workdir)
+  with pytest.raises(FileNotFoundError, match="no checkpoint folder"):
+    run.restore_model(config, str(tmp_path))
+  with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 9; available: \[3\]"):
+    run.restore_model(config, workdir, step=9)
+
+
+def test_config_not_matching_checkpoint_is_named(workdir):
+  config = run.load_run_config(workdir)
+  with config.unlocked():
+    config.model.width = 8
+  where = os.path.join(loop.checkpoint_dir(workdir), str(STEP))
+  with pytest.raises(ValueError, match=rf"{where} does not match .*model\.width=8"
+                                       r".*checkpoint \(4,\), config \(8,\)"):
+    run.restore_model(config, workdir)
+
+
+def test_corrupt_checkpoint_is_named(tmp_path, workdir):
+  workdir = shutil.copytree(workdir, tmp_path / "copy")
+  step_dir = os.path.join(loop.checkpoint_dir(workdir), str(STEP))
+  for folder, _, files in os.walk(step_dir):
+    for name in files:
+      with open(os.path.join(folder, name), "wb") as f:
+        f.write(b"\x00garbage")
+  with pytest.raises(ValueError, match=rf"{step_dir}: cannot restore"):
+    run.restore_model(run.load_run_config(workdir), workdir)
+
+
+def test_script_evaluates_checkpoint_on_real_scene(workdir, capsys):
+  # The entry point as `python -m experiments.evaluate` runs it, in-process.
+  argv = ["evaluate", f"--workdir={workdir}", f"--data={REAL_SCENE}",
+          "--override=eval.closed_loop_max_steps=12"]
+  try:
+    evaluate_script.main(flags.FLAGS(argv))
+  finally:
+    flags.FLAGS.unparse_flags()
+  out = os.path.join(workdir, "eval", f"step_{STEP}")
+  assert f"step {STEP}: {out}" in capsys.readouterr().out
+  metrics = json.load(open(os.path.join(out, "metrics.json")))
+  assert metrics["step"] == STEP and metrics["output_dir"] == out
+  # Every frame but the last (no future) of the 248-frame scene, whatever the
+  # training frame_stride.
+  assert metrics["open_loop"]["num_samples"] == 247
+  closed = metrics["closed_loop"]
+  assert closed["num_scenes"] == 1 and 1 <= closed["steps"] <= 12
+  assert metrics["influence"]["num_agents"] > 0
+  scenes = list(csv.DictReader(open(os.path.join(out, "closed_loop_scenes.csv"))))
+  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["steps"]
+  steps = list(csv.DictReader(open(os.path.join(out, "step_error.csv"))))
+  np.testing.assert_allclose(float(steps[0]["error_m"]),
+                             metrics["open_loop"]["step_error"][0])
+  for name in ("metrics.csv", "step_error.png", "closed_loop_outcomes.png",
+               "influence_histograms.png", "influence_samples/sample_0.png"):
+    assert os.path.getsize(os.path.join(out, name)) > 0, name
+
+
+def test_headline():
+  text = run.headline({"step": 5, "output_dir": "/o",
+                       "open_loop": {"ade": 1.5, "fde": 3.0, "num_samples": 10}})
+  assert text == "step 5: /o\n  open loop:   ADE 1.5000 m, FDE 3.0000 m over 10 samples"
+
+
+def test_parse_overrides():
+  assert run.parse_overrides(["eval.influence=true", "eval.closed_loop_scenes=4",
+                              "data.val_path=/x/y", "raster.size=[64, 64]"]) == {
+      "eval.influence": True, "eval.closed_loop_scenes": 4,
+      "data.val_path": "/x/y", "raster.size": [64, 64]}
+  with pytest.raises(ValueError, match="expected KEY=VALUE"):
+    run.parse_overrides(["eval.influence"])
