@@ -93,41 +93,54 @@ def _rotation(yaw: np.ndarray) -> np.ndarray:
   return rotation
 
 
-def _track_ids(obj: np.ndarray) -> np.ndarray:
-  """Track ids 1, 2, ... in order of first appearance of objects (n,).
+def _track_ids(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:
+  """Track ids 1, 2, ... per scene in order of first appearance. (n,) rows.
 
-  Object indices depend on the padding of the batch a scene was simulated in;
-  ids by first appearance do not.
+  Rows are sorted by scene. Object indices depend on the padding of the batch a
+  scene was simulated in; ids by first appearance do not.
   """
-  _, first, inverse = np.unique(obj, return_index=True, return_inverse=True)
+  key = scene * (int(obj.max(initial=0)) + 1) + obj
+  unique, first, inverse = np.unique(key, return_index=True,
+                                     return_inverse=True)
+  track_scene = scene[first]
+  order = np.lexsort((first, track_scene))  # by scene, then first appearance
   rank = np.empty(len(first), np.int64)
-  rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-  return (rank[inverse] + 1).astype(np.uint64)
+  rank[order] = np.arange(len(first))
+  scene_start = np.searchsorted(track_scene[order], track_scene)
+  return (rank - scene_start + 1)[inverse].astype(np.uint64)
 
 
 def in_range(log: simulator.SimLog) -> np.ndarray:
   """(S, F, O) bool objects present within RANGE_M of the ego."""
-  offset = log.object_xy - log.ego_xy[:, :, None]
-  return log.object_present & (np.einsum("sfod,sfod->sfo", offset, offset)
-                               < RANGE_M ** 2)
+  # The log is stored frame-major: work there, a few frames at a time so that
+  # the temporaries stay in cache.
+  xy = np.moveaxis(log.object_xy, 1, 0)
+  ego = np.moveaxis(log.ego_xy, 1, 0)[:, :, None]
+  present = np.moveaxis(log.object_present, 1, 0)
+  seen = np.empty(present.shape, bool)
+  for f in range(0, len(xy), 16):
+    chunk = slice(f, f + 16)
+    offset = xy[chunk] - ego[chunk]
+    seen[chunk] = present[chunk] & (
+        np.square(offset).sum(axis=-1) < RANGE_M ** 2)
+  return np.moveaxis(seen, 0, 1)
 
 
-def _scene_agents(log, s, seen, rng, beliefs):
-  """Agent rows of scene s (objects `seen` (F, O)), rows per frame."""
-  frame, obj = np.nonzero(seen)  # frame-major, track order within a frame
+def _agent_rows(log, seen, noise, beliefs):
+  """Agent rows of all scenes (objects `seen` (S, F, O)) in L5 order."""
+  scene, frame, obj = np.nonzero(seen)  # scene, frame, then object order
   n = len(frame)
   rows = np.zeros(n, l5_format.AGENT_DTYPE)
-  noise = rng.standard_normal((n, 8)).astype(np.float32)
-  rows["centroid"] = log.object_xy[s, frame, obj] + 0.03 * noise[:, :2]
-  rows["extent"] = log.object_extent[s, obj] * (1.0 + 0.01 * noise[:, 2:5])
-  yaw = log.object_yaw[s, frame, obj] + 0.01 * noise[:, 5]
+  rows["centroid"] = log.object_xy[scene, frame, obj] + 0.03 * noise[:, :2]
+  rows["extent"] = log.object_extent[scene, obj] * (1.0 + 0.01 * noise[:, 2:5])
+  yaw = log.object_yaw[scene, frame, obj] + 0.01 * noise[:, 5]
   rows["yaw"] = (yaw + np.pi) % (2.0 * np.pi) - np.pi
-  static = np.isin(log.object_kind[s, obj], STATIC_KINDS)
-  velocity = log.object_velocity[s, frame, obj] + 0.05 * noise[:, 6:8]
+  static = np.isin(log.object_kind[scene, obj], STATIC_KINDS)
+  velocity = log.object_velocity[scene, frame, obj] + 0.05 * noise[:, 6:8]
   rows["velocity"] = np.where(static[:, None], 0.0, velocity)
-  rows["track_id"] = _track_ids(obj)
-  rows["label_probabilities"] = beliefs[s, obj]
-  return rows, seen.sum(axis=1)
+  rows["track_id"] = _track_ids(scene, obj)
+  rows["label_probabilities"] = beliefs[scene, obj]
+  return rows
 
 
 def _scene_faces(city: cm.CityMap, log, s):
@@ -162,12 +175,15 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   num_scenes, num_frames = log.ego_yaw.shape
   beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
   seen = in_range(log)
-  agents, faces, agent_counts, face_counts = [], [], [], []
-  for s, scene_index in enumerate(scene_indices):
-    rng = np.random.default_rng([seed & 0xFFFFFFFF, int(scene_index), 0x706572])
-    rows, counts = _scene_agents(log, s, seen[s], rng, beliefs)
-    agents.append(rows)
-    agent_counts.append(counts)
+  agent_counts = seen.sum(axis=2)  # (S, F)
+  # Tracking noise from a generator per scene: the same whatever the batch.
+  noise = np.concatenate([
+      np.random.default_rng([seed & 0xFFFFFFFF, int(index), 0x706572])
+      .standard_normal((int(count), 8), np.float32)
+      for index, count in zip(scene_indices, agent_counts.sum(axis=1))])
+  agents = _agent_rows(log, seen, noise, beliefs)
+  faces, face_counts = [], []
+  for s in range(num_scenes):
     rows, counts = _scene_faces(city, log, s)
     faces.append(rows)
     face_counts.append(counts)
@@ -177,7 +193,7 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
            * SCENE_SPACING_NS)
   step = np.arange(num_frames, dtype=np.int64) * l5_format.TIMESTAMP_STEP_NS
   frames["timestamp"] = (start[:, None] + step[None]).ravel()
-  frames["agent_index_interval"] = _intervals(np.concatenate(agent_counts))
+  frames["agent_index_interval"] = _intervals(agent_counts.ravel())
   frames["traffic_light_faces_index_interval"] = _intervals(
       np.concatenate(face_counts))
   translation = np.zeros((num_scenes, num_frames, 3))
@@ -190,5 +206,5 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   scenes["host"] = HOST
   scenes["start_time"] = start
   scenes["end_time"] = start + num_frames * l5_format.TIMESTAMP_STEP_NS
-  return Records(scenes=scenes, frames=frames, agents=np.concatenate(agents),
+  return Records(scenes=scenes, frames=frames, agents=agents,
                  faces=np.concatenate(faces))

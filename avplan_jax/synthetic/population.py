@@ -106,11 +106,13 @@ def _route_points(network, route, start_s, reach) -> np.ndarray:
 
 def _segment_distance(points, a, b) -> np.ndarray:
   """(L,) distance from each segment a-b (L, 2) to the nearest of points (M, 2)."""
-  ab = b - a
-  t = np.einsum("mld,ld->ml", points[:, None] - a[None], ab) / np.maximum(
-      np.einsum("ld,ld->l", ab, ab), 1e-9)
-  closest = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
-  return np.linalg.norm(points[:, None] - closest, axis=-1).min(axis=0)
+  abx, aby = (b - a)[:, 0], (b - a)[:, 1]
+  px = points[:, 0, None] - a[None, :, 0]  # (M, L)
+  py = points[:, 1, None] - a[None, :, 1]
+  t = np.clip((px * abx + py * aby) / np.maximum(abx * abx + aby * aby, 1e-9),
+              0.0, 1.0)
+  dx, dy = px - t * abx, py - t * aby
+  return np.sqrt((dx * dx + dy * dy).min(axis=0))
 
 
 def region_of(network: net_lib.LaneNetwork, route_points: np.ndarray):
