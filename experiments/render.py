@@ -73,4 +73,6 @@ def main(argv):
 
 if __name__ == "__main__":
   flags.mark_flags_as_required(["data", "out"])
+  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
+  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

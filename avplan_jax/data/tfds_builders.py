@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging as python_logging
 import os
 from typing import Any, Iterator, Protocol
 
@@ -46,6 +47,20 @@ SPLIT = "full"  # the single split of every record dataset
 KEY_HASH_LENGTH = 12  # hex digits of the record key in the config name
 # Zarr metadata files: hashed by content (everything else by name and size).
 _ZARR_METADATA_FILES = (".zarray", ".zattrs", ".zgroup", ".zmetadata")
+
+
+class _QuietCustomConfigWarning(python_logging.Filter):
+  """Drops tfds' "Using custom data configuration" warning.
+
+  Every record dataset here has its own BuilderConfig named by its key, by design;
+  tfds warns about that on every build and open with the whole key as text.
+  """
+
+  def filter(self, record: python_logging.LogRecord) -> bool:
+    return "Using custom data configuration" not in record.getMessage()
+
+
+python_logging.getLogger("absl").addFilter(_QuietCustomConfigWarning())
 
 
 class SceneReader(Protocol):
