@@ -1,6 +1,7 @@
 r"""Generates a synthetic L5-layout dataset of expert driving.
 
-  python -m experiments.make_synthetic --hours 1 --out /tmp/avplan_data/synthetic_train --seed 0
+  python -m experiments.make_synthetic --hours 1 --seed 0 \
+      --out /tmp/avplan_data/synthetic_train
 
 Writes DIR/scenes.zarr, DIR/road_map.json, DIR/synthetic.json and
 DIR/expert_events.json. An interrupted run continues where it stopped when run

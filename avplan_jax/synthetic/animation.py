@@ -13,10 +13,8 @@ import dataclasses
 import io
 import os
 
-import matplotlib
-
-matplotlib.use("Agg")
-from matplotlib import collections as mcollections  # pylint: disable=g-import-not-at-top
+# Figures are drawn on an Agg canvas directly (no pyplot, no display needed).
+from matplotlib import collections as mcollections
 from matplotlib import figure as mfigure
 from matplotlib.backends import backend_agg
 import numpy as np

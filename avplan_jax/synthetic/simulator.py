@@ -222,8 +222,9 @@ def simulate(world: World, setups: list[population.SceneSetup],
     if frame >= 0:
       log.ego_reason[:, frame] = veh.reason[ego]
       log.ego_accel[:, frame] = veh.accel[ego]
-    positions = traffic.LanePositions(veh, network.num_lanes)
-    veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
+    if len(context.arrivals[step]):  # the sort is only needed for arrivals
+      positions = traffic.LanePositions(veh, network.num_lanes)
+      veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
   return log
 
 
