@@ -5,10 +5,12 @@ r"""Rasterizer throughput on CPU: rasters per second at batch 64.
 Inputs are realistic (per sample ~50 valid agents of 64 slots with a 10-frame
 history, ~60 lane chunks of 16 points of 96 slots, 4 crosswalks of 16 slots)
 and drawn with the default 224 x 224, 0.5 m raster. Each configuration is timed
-after a warm-up call, as the median of a few runs of the jitted, vmapped
-`rasterize_batch`. For scale, the script also times writing an (64, H, W, C)
-float32 array of the same size, the floor any rasterizer returning float32
-pays on this machine.
+after a warm-up call, as the median of a few runs of the jitted
+`rasterize_batch` (a loop over samples on CPU). Rates are given per second of
+wall time and of CPU time (user + system): on a shared machine the CPU time is
+the fairer per-core figure. For scale, the script also times writing a
+(batch, H, W, C) float32 array: at batch 64 that array is fresh memory on every
+call, and the kernel's page zeroing alone bounds any float32 rasterizer.
 """
 
 from __future__ import annotations

@@ -378,8 +378,8 @@ def test_counts_add_up_overlaps_per_channel():
       direction=jnp.array([[1.0, 0.0]] * 3),
       half_extent=jnp.array([[2.0, 1.0]] * 3),
       channel=jnp.array([0, 0, 1], jnp.int32))
-  diffs = raster_scanline.rectangle_differences(boxes, 6, size, 2)
-  counts = np.asarray(raster_scanline.coverage_counts([diffs], size, 2))
+  counts = np.asarray(jax.jit(lambda b: raster_scanline.coverage_counts(
+      [raster_scanline.rectangle_differences(b, 6, size, 2)], size, 2))(boxes))
   # Box 0 covers columns 2..5, box 1 columns 4..7, both rows 4..5.
   np.testing.assert_array_equal(counts[4, :, 0],
                                 [0, 0, 1, 1, 2, 2, 1, 1, 0, 0, 0, 0])
@@ -408,28 +408,46 @@ def test_rasterize_batch_matches_per_sample_over_any_batch_shape():
   np.testing.assert_array_equal(batch[1, 1], one)
 
 
-def test_helpers_can_be_jitted():
-  sample = road_sample()
-  params = ROAD
-  checks = {
-      "ego_to_pixel": lambda s: raster_params.ego_to_pixel(s.agent_xy, params),
-      "box_rectangles": lambda s: raster_boxes.box_rectangles(s, params),
-      "box_diagonals": raster_boxes.box_diagonals,
-      "largest_boxes": lambda s: raster_boxes.largest_boxes(
-          raster_boxes.box_diagonals(s), 2),
-      "lane_state_channel": lambda s: raster_map.lane_state_channel(
-          s.map.lane_state, params),
-      "lane_quads": lambda s: raster_map.lane_quads(s.map, params),
-      "boundary_lines": lambda s: raster_map.boundary_lines(s.map, params),
-      "crosswalk_polygons": lambda s: raster_map.crosswalk_polygons(s.map,
-                                                                    params),
-  }
-  for name, fn in checks.items():
-    eager = fn(sample)
-    jitted = jax.jit(fn)(sample)
-    for a, b in zip(jax.tree_util.tree_leaves(eager),
-                    jax.tree_util.tree_leaves(jitted)):
-      np.testing.assert_allclose(a, b, atol=1e-5, err_msg=name)
+def test_shape_builders_can_be_jitted_and_place_the_road():
+  params = ROAD  # history 0: agents_0, ego_0, then the map from channel 2
+  got = jax.jit(lambda s: dict(
+      boxes=raster_boxes.box_rectangles(s, params),
+      diagonals=raster_boxes.box_diagonals(s),
+      largest=raster_boxes.largest_boxes(raster_boxes.box_diagonals(s), 2),
+      states=raster_map.lane_state_channel(s.map.lane_state, params),
+      quads=raster_map.lane_quads(s.map, params),
+      lines=raster_map.boundary_lines(s.map, params),
+      crosswalks=raster_map.crosswalk_polygons(s.map, params),
+  ))(road_sample())
+  # Agents at ego x = 7.5, 17.5, 27.5, y = 3.5; slot 3 is padding; the ego last.
+  boxes = got["boxes"]
+  np.testing.assert_allclose(boxes.centre[:, 0], [(71, 105), (91, 105),
+                                                  (111, 105), (56, 112),
+                                                  (56, 112)])
+  np.testing.assert_array_equal(boxes.channel[:, 0], [0, 0, 0, -1, 1])
+  np.testing.assert_allclose(boxes.direction[[0, 4], 0], [(1, 0), (1, 0)])
+  np.testing.assert_allclose(boxes.half_extent[[0, 4], 0],
+                             [(4.5, 1.9), (4.87, 1.85)], rtol=1e-6)
+  car, ego = np.hypot(4.5, 1.9), np.hypot(4.87, 1.85)
+  np.testing.assert_allclose(got["diagonals"], [car, car, car, 0, ego],
+                             rtol=1e-6)
+  large, is_large = got["largest"]
+  assert large[0] == 4 and is_large.sum() == 2 and is_large[large].all()
+  np.testing.assert_array_equal(got["states"], [5, 2, 2, 2])
+  quads = got["quads"]
+  np.testing.assert_allclose(quads.vertices[0, 0], [(46, 108.5), (66, 108.5),
+                                                   (66, 115.5), (46, 115.5)])
+  np.testing.assert_array_equal(quads.channel[0], 5)
+  np.testing.assert_array_equal(quads.channel[1:], -1)
+  lines = got["lines"]
+  np.testing.assert_allclose(lines.centre[:, 0, 0], [(56, 108.5), (56, 115.5)])
+  np.testing.assert_allclose(lines.half_extent[0, 0, 0], (10.5, 0.5))
+  np.testing.assert_array_equal(lines.channel[:, 0], 3)
+  np.testing.assert_array_equal(lines.channel[:, 1:], -1)
+  crosswalks = got["crosswalks"]
+  np.testing.assert_allclose(crosswalks.vertices[0, :4], [(166, 120), (174, 120),
+                                                         (174, 104), (166, 104)])
+  np.testing.assert_array_equal(crosswalks.channel, [4, -1])
 
 
 def test_scanline_functions_can_be_jitted():

@@ -131,9 +131,20 @@ def rasterize(sample: structs.Sample, params: RasterParams):
 
 
 def rasterize_batch(samples: structs.Sample, params: RasterParams):
-  """`rasterize` over any leading batch dims: Sample (..., ) -> (..., H, W, C)."""
+  """`rasterize` over any leading batch dims: Sample (...) -> (..., H, W, C).
+
+  On accelerators the batch is vmapped. On CPU it is a loop over samples
+  (`lax.map`): a vmapped batch needs a fresh batch-sized difference image
+  every call, and the kernel's zeroing of those pages costs more than the
+  drawing itself (the loop is 1.2-2.5x faster at batch 64, see
+  benchmarks/bench_rasterize.py).
+  """
   batch_shape = samples.ego_pose.shape[:-1]
   flat = jax.tree_util.tree_map(
       lambda x: x.reshape((-1,) + x.shape[len(batch_shape):]), samples)
-  rasters = jax.vmap(functools.partial(rasterize, params=params))(flat)
+  one = functools.partial(rasterize, params=params)
+  if jax.default_backend() == "cpu":
+    rasters = jax.lax.map(one, flat)
+  else:
+    rasters = jax.vmap(one)(flat)
   return rasters.reshape(batch_shape + rasters.shape[1:])
