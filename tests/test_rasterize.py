@@ -406,6 +406,12 @@ def test_rasterize_batch_matches_per_sample_over_any_batch_shape():
   np.testing.assert_array_equal(batch[0, 1], two)
   np.testing.assert_array_equal(batch[1, 0], two)
   np.testing.assert_array_equal(batch[1, 1], one)
+  # rasterize_batch loops over samples on CPU; a vmap of rasterize (what it
+  # does on accelerators) gives the same.
+  flat = jax.tree_util.tree_map(lambda x: x.reshape((4,) + x.shape[2:]), stacked)
+  vmapped = jax.jit(jax.vmap(functools.partial(rasterize.rasterize,
+                                               params=BOXES)))(flat)
+  np.testing.assert_array_equal(vmapped, np.asarray(batch).reshape(vmapped.shape))
 
 
 def test_shape_builders_can_be_jitted_and_place_the_road():
