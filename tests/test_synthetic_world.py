@@ -9,6 +9,7 @@ and no vehicle crosses the stop line of a red light.
 import numpy as np
 import pytest
 from matplotlib import path as mpath
+from scipy import spatial
 
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import boxes
@@ -127,44 +128,52 @@ def test_vehicles_on_lanes_pedestrians_on_sidewalks_or_crosswalks(world, logs):
 
 
 def _stop_lines(city):
-  """Controlled lanes: (light index, end centre, direction) per lane."""
-  rows = []
-  for i, lane in enumerate(city.road_map.lanes):
-    if city.lane_light[i] >= 0:
-      end = 0.5 * (lane.left[-1] + lane.right[-1])
-      direction = lane.left[-1] - lane.left[0]
-      rows.append((city.lane_light[i], i, end,
-                   direction / np.linalg.norm(direction)))
-  return rows
+  """Controlled lanes: light (n,), lane (n,), stop-line centre (n, 2) and the
+  lane's unit direction (n, 2)."""
+  controlled = np.flatnonzero(city.lane_light >= 0)
+  lanes = [city.road_map.lanes[i] for i in controlled]
+  end = np.array([0.5 * (l.left[-1] + l.right[-1]) for l in lanes])
+  direction = np.array([l.left[-1] - l.left[0] for l in lanes])
+  direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+  return city.lane_light[controlled], controlled, end, direction
 
 
 def test_no_vehicle_crosses_a_red_stop_line(world, logs):
   city = world.city
   lanes = _lane_paths(city.road_map)
-  stops = _stop_lines(city)
+  light, lane, end, direction = _stop_lines(city)
+  near_line = spatial.cKDTree(end)
   red_approaches = crossings_on_green = 0
   for log, s in _scenes(logs):
     moving = np.isin(log.object_kind[s], _MOVING)
+    yaw = log.object_yaw[s]
     half = 0.5 * log.object_extent[s, :, 0]
-    for light, lane, end, direction in stops:
-      xy = log.object_xy[s]  # (F, O, 2)
-      heading = np.stack([np.cos(log.object_yaw[s]), np.sin(log.object_yaw[s])],
-                         -1)
-      front = xy + heading * half[None, :, None]
-      ahead = (front - end) @ direction  # < 0 before the line
-      near = (np.abs(ahead) < 15.0) & log.object_present[s] & moving
-      f, o = np.nonzero(near[:-1])
-      if len(f) == 0:
-        continue
-      in_lane = lanes[lane].contains_points(xy[f, o])
-      f, o = f[in_lane], o[in_lane]
-      before = ahead[f, o] < 0.0
-      crossed = before & (ahead[f + 1, o] >= 0.0) & log.object_present[s, f + 1, o]
-      red = log.light_colour[s, f, light] == cm.RED
-      assert not (crossed & red).any(), (s, light, f[crossed & red])
-      red_approaches += int((before & red).sum())
-      crossings_on_green += int((crossed & (log.light_colour[s, f, light]
-                                            == cm.GREEN)).sum())
+    front = log.object_xy[s] + np.stack([np.cos(yaw), np.sin(yaw)], -1) * (
+        half[None, :, None])
+    # Vehicle-frames with a next frame, paired with the stop lines within 15 m.
+    f, o = np.nonzero((log.object_present[s] & moving)[:-1]
+                      & log.object_present[s, 1:])
+    hits = near_line.query_ball_point(front[f, o], 15.0)
+    count = np.array([len(h) for h in hits])
+    row = np.repeat(np.arange(len(f)), count)
+    k = np.concatenate(hits).astype(int) if len(row) else np.zeros(0, int)
+    f, o = f[row], o[row]
+    in_lane = np.zeros(len(k), bool)
+    for line in np.unique(k):
+      mine = k == line
+      in_lane[mine] = lanes[lane[line]].contains_points(log.object_xy[s, f[mine],
+                                                                     o[mine]])
+    f, o, k = f[in_lane], o[in_lane], k[in_lane]
+    ahead = np.einsum("nd,nd->n", front[f, o] - end[k], direction[k])
+    ahead_next = np.einsum("nd,nd->n", front[f + 1, o] - end[k], direction[k])
+    before = ahead < 0.0  # the front bumper has not reached the line
+    crossed = before & (ahead_next >= 0.0)
+    colour = log.light_colour[s, f, light[k]]
+    red = colour == cm.RED
+    assert not (crossed & red).any(), (s, light[k][crossed & red],
+                                       f[crossed & red])
+    red_approaches += int((before & red).sum())
+    crossings_on_green += int((crossed & (colour == cm.GREEN)).sum())
   assert red_approaches > 1000 and crossings_on_green > 20
 
 
