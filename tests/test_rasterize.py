@@ -252,6 +252,19 @@ def test_largest_boxes_are_drawn_in_full_and_the_rest_are_cut_not_smeared():
   assert 0 < cut.sum() < inside.sum() and not (cut.astype(bool) & ~inside).any()
 
 
+def test_windows_start_at_the_left_edge_of_the_image():
+  # An 18 m bus centred 30 m behind the ego spans u in [-22, 14]: even on the
+  # 15-column common window its visible part (columns 0..13) is drawn in full.
+  no_large = BOXES._replace(max_large_boxes=0)
+  extent = np.array([18.0, 2.5])
+  sample = still_agents([(-30.0, 10.1)], [0.0], [extent])
+  drawn = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
+  inside, on_edge = brute_force_box(np.array([-30.0, 10.1]), 0.0, extent,
+                                    no_large)
+  assert inside.sum() == 14 * 5
+  np.testing.assert_array_equal(drawn[~on_edge], inside[~on_edge])
+
+
 def test_too_short_a_history_names_the_config_fields():
   sample = still_agents([(10.0, 0.0)], [0.0], [(4.3, 1.7)])
   with pytest.raises(ValueError, match="config.raster.history_frames=5"):

@@ -155,7 +155,10 @@ def rectangle_differences(rectangles: Rectangles, num_columns: int,
   half_width = half_extent[..., 1] + EDGE_TOLERANCE_PX
   half_span = half_extent[..., 0] * jnp.abs(a_u) + half_extent[..., 1] * jnp.abs(
       a_v)
-  first_column = _first_column(centre[..., 0] - half_span)
+  # Windows start at the image's left edge at the earliest (the clip also
+  # keeps far-away shapes' columns within int32).
+  first_column = _first_column(
+      jnp.clip(centre[..., 0] - half_span, -1.0, raster_size[0] + 1.0))
   # du: column centre minus rectangle centre. The rectangle is the overlap of
   # two slabs, |a . d| <= half_length and |n . d| <= half_width (n = a turned
   # by 90 degrees); on a column each slab allows dv in slope * du +- reach. A
@@ -213,7 +216,8 @@ def polygon_differences(polygons: Polygons, num_columns: int,
   width = raster_size[0]
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)
-  # The clip keeps the window's first column an int32 for unusable polygons.
+  # Windows start at the image's left edge at the earliest (the clip also
+  # keeps unusable polygons' columns within int32).
   first_column = _first_column(jnp.clip(u_min, -1.0, width + 1.0))
   # Vertices relative to the window's first column centre: column k is u = k.
   origin = first_column.astype(jnp.float32) + 0.5
