@@ -5,7 +5,6 @@ import json
 import os
 import shutil
 
-import jax
 import numpy as np
 import optax
 import pytest
@@ -20,6 +19,7 @@ from avplan_jax.train import loop
 from avplan_jax.train import state as state_lib
 from configs import base
 from experiments import evaluate as evaluate_script
+from tests import planner_weights
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REAL_SCENE = os.path.join(REPO_ROOT, "..", "shared", "data", "l5kit_sample")
@@ -42,19 +42,6 @@ def tiny_config(root):
   return config
 
 
-def random_variables(shapes, seed=0):
-  """Weights drawn on the host (compiling the initialiser costs seconds):
-  N(0, 0.1^2) everywhere, except BatchNorm variances, which are 1."""
-  rng = np.random.default_rng(seed)
-
-  def draw(path, leaf):
-    if jax.tree_util.keystr(path).endswith("['var']"):
-      return np.ones(leaf.shape, leaf.dtype)
-    return (0.1 * rng.standard_normal(leaf.shape)).astype(leaf.dtype)
-
-  return jax.tree_util.tree_map_with_path(draw, shapes)
-
-
 def make_workdir(tmp_path):
   """A training workdir as the loop leaves it: config.json + one checkpoint."""
   config = tiny_config(tmp_path)
@@ -63,9 +50,8 @@ def make_workdir(tmp_path):
   loop.save_config(config, workdir)
   model = planner.planner_from_config(config)
   raster_params = rasterize.RasterParams.from_config(config.raster)
-  shapes = jax.eval_shape(lambda: state_lib.init_variables(
-      model, jax.random.key(0), (1, 32, 32, rasterize.num_channels(raster_params))))
-  variables = random_variables(shapes)
+  variables = planner_weights.random_variables(
+      model, (1, 32, 32, rasterize.num_channels(raster_params)))
   state = state_lib.create_train_state(model, optax.sgd(0.1), variables)
   with checkpoint.Checkpointer(loop.checkpoint_dir(workdir), 1, 2) as saver:
     saver.save(state, STEP, force=True)
@@ -105,7 +91,8 @@ def test_missing_checkpoints_are_named(tmp_path, workdir):
   config = run.load_run_config(workdir)
   with pytest.raises(FileNotFoundError, match="no checkpoint folder"):
     run.restore_model(config, str(tmp_path))
-  with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 9; available: \[3\]"):
+  with pytest.raises(FileNotFoundError,
+                     match=r"no checkpoint of step 9; available: \[3\]"):
     run.restore_model(config, workdir, step=9)
 
 

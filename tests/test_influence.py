@@ -11,6 +11,7 @@ import pytest
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import influence
 from configs import base
+from tests import planner_weights
 from tests import scene_factory
 
 SHAPE = samples_lib.SampleShape(history_frames=2, future_frames=12, max_agents=6,
@@ -158,15 +159,14 @@ def test_rasterized_model_ignores_agents_outside_the_raster():
   from avplan_jax.model import planner
   from avplan_jax.model import resnet
   from avplan_jax.pipeline import rasterize
-  from avplan_jax.train import state as state_lib
   # Boxes only (no map layers): agents are what the test is about, and it
   # halves the compile time.
   raster_params = rasterize.RasterParams(raster_size=(32, 32), pixel_size=1.0,
                                          map_layers=False)
   model = planner.Planner(backbone=resnet.backbone_from_name("resnet_tiny", 4),
                           future_frames=12)
-  variables = state_lib.init_variables(
-      model, jax.random.key(0), (1, 32, 32, rasterize.num_channels(raster_params)))
+  variables = planner_weights.random_variables(
+      model, (1, 32, 32, rasterize.num_channels(raster_params)))
   policy = policies.make_model_policy(model.apply, variables, raster_params)
 
   scene = scene_factory.straight_road_scene(num_agents=3, speed=0.0)

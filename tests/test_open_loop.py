@@ -68,7 +68,8 @@ def test_fde_reads_last_valid_step():
   errors = np.arange(1, 7, dtype=np.float32)[None]  # 1..6
   valid = (np.arange(6) < 4)[None]
   metrics = open_loop.open_loop_metrics(jax.device_get(_totals(errors, valid)))
-  assert metrics["ade"] == 2.5 and metrics["fde"] == 4.0 and metrics["ade_pooled"] == 2.5
+  assert metrics["ade"] == 2.5 and metrics["fde"] == 4.0
+  assert metrics["ade_pooled"] == 2.5
   assert metrics["step_count"] == [1, 1, 1, 1, 0, 0]
   assert np.isnan(metrics["step_error"][4])
 

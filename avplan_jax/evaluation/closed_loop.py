@@ -6,9 +6,11 @@ predicts T poses, and the ego jumps to the first one (as l5kit's closed loop
 does); agents replay their log (they do not react). The ego history the planner
 sees is the path it drove (the simulated poses written over the log, as l5kit's
 simulator does), so a raster with ego history never shows the expert's past; the
-logged path is kept for the off-reference check and the expert future. A rollout is one `lax.scan`
-over time of a batch of scenes: the samples of all scenes are built by `vmap`,
-the policy sees them as one batch, and the per-scene bookkeeping is vmapped.
+logged path is kept for the off-reference check and the expert future.
+
+A rollout is one `lax.scan` over time of a batch of scenes: the samples of all
+scenes are built by `vmap`, the policy sees them as one batch, and the per-scene
+bookkeeping is vmapped.
 
 A step goes from frame f to f + 1 and is checked at the pose it arrives at:
 

@@ -75,7 +75,8 @@ class InfluenceParams(NamedTuple):
       raise ValueError(
           "config.eval.slightly_influential must lie in [0, very_influential), "
           f"got {params.slightly_influential} and {params.very_influential}")
-    if not (params.distance_bin_m > 0 and params.max_distance_m >= params.distance_bin_m):
+    if not (params.distance_bin_m > 0
+            and params.max_distance_m >= params.distance_bin_m):
       raise ValueError(
           f"config.eval.influence_distance_bin_m={params.distance_bin_m} must be "
           f"> 0 and <= influence_max_distance_m={params.max_distance_m}")

@@ -17,7 +17,7 @@ import numpy as np
 
 
 def to_jsonable(value: Any) -> Any:
-  """Nested metrics with numpy scalars/arrays turned into JSON values (NaN/inf -> None)."""
+  """Nested metrics with numpy scalars/arrays as JSON values (NaN, inf -> None)."""
   if isinstance(value, dict):
     return {str(k): to_jsonable(v) for k, v in value.items()}
   if isinstance(value, (list, tuple)):
