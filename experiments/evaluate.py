@@ -38,4 +38,6 @@ def main(argv):
 
 
 if __name__ == "__main__":
+  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
+  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

@@ -1,0 +1,204 @@
+"""Running a sweep: each run = data -> train -> (fine-tune) -> evaluate -> one row.
+
+Layout of a sweep workdir (see also `results`):
+
+  sweep.json                          the sweep config as given
+  runs/train_<key>/                   one base training run per training key
+      config.json, metrics.jsonl, checkpoints/     (`avplan_jax.train.loop`)
+      eval_<key>/metrics.json ...                  (`avplan_jax.evaluation.run`)
+      finetune_<key>/                 its fine-tuning runs, same layout
+  results/<cell>__seed<k>.json        one row per finished run
+  summary.csv, summary.json, report.md, figures/
+
+Everything is resumable: a finished row is skipped, a trained or fine-tuned model
+whose checkpoints reached the end is not trained again, an interrupted training
+resumes from its newest checkpoint, and an evaluation whose metrics exist is
+reused. Rows are written atomically, so a crash never leaves half a row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from typing import Optional, Sequence
+
+import ml_collections
+import tqdm
+
+from avplan_jax.data import provision
+from avplan_jax.evaluation import run as eval_run
+from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
+from avplan_jax.train import loop as train_loop
+
+@dataclasses.dataclass(frozen=True)
+class RunDirs:
+  train: str
+  finetune: Optional[str]
+
+
+def run_dirs(workdir: str, config: ml_collections.ConfigDict) -> RunDirs:
+  """Where a run's base training and fine-tuning live (shared between cells)."""
+  train = os.path.join(workdir, "runs", f"train_{plan.training_key(config)}")
+  finetune = (os.path.join(train, f"finetune_{plan.finetune_key(config)}")
+              if config.finetune.enabled else None)
+  return RunDirs(train=train, finetune=finetune)
+
+
+def _eval_overrides(config) -> dict:
+  """The evaluation fields of the cell, applied over the trained run's config."""
+  return {f"eval.{k}": v for k, v in config.eval.to_dict().items()}
+
+
+def _evaluate(model_dir: str, config) -> dict:
+  """Evaluates the latest checkpoint of model_dir, reusing a finished result."""
+  overrides = _eval_overrides(config)
+  key = plan._stable_hash([overrides, config.data.to_dict()])  # pylint: disable=protected-access
+  output_dir = os.path.join(model_dir, f"eval_{key}")
+  done = os.path.join(output_dir, "done.json")
+  if os.path.exists(done):
+    with open(done) as f:
+      return json.load(f)
+  metrics = eval_run.evaluate_checkpoint(model_dir, output_dir=output_dir,
+                                         overrides=overrides)
+  results.write_json_atomic(done, metrics)
+  return metrics
+
+
+def flat_metrics(evaluation: dict) -> dict:
+  """The row's flat numbers from an `evaluate_checkpoint` result."""
+  flat = {}
+  if "open_loop" in evaluation:
+    o = evaluation["open_loop"]
+    flat.update(ade=o["ade"], fde=o["fde"], num_samples=o["num_samples"])
+  if "closed_loop" in evaluation:
+    c = evaluation["closed_loop"]
+    flat.update({k: v for k, v in c.items()
+                 if isinstance(v, (int, float)) and not isinstance(v, bool)})
+  return flat
+
+
+def _train(config, train_dir: str) -> float:
+  """Trains (or resumes, or finds finished) the base model; returns seconds."""
+  start = time.time()
+  batches = provision.training_batches(config)
+  train_loop.train_and_evaluate(config, train_dir, batches)
+  return time.time() - start
+
+
+def _finetune(config, dirs: RunDirs) -> float:
+  start = time.time()
+  batches = provision.training_batches(config, finetune=True)
+  train_loop.finetune(config, dirs.finetune, dirs.train, batches)
+  return time.time() - start
+
+
+def _training_hours(config, finetune: bool) -> float:
+  """Hours of driving the (fine-tuning) set holds."""
+  return provision.source_hours(
+      provision.scene_source(config, "train", finetune=finetune))
+
+
+def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
+  """Runs one (cell, seed) to its result row (skipping work already done)."""
+  path = results.result_path(workdir, run.name)
+  if os.path.exists(path):
+    with open(path) as f:
+      return json.load(f)
+  config = run.config
+  dirs = run_dirs(workdir, config)
+  train_seconds = _train(config, dirs.train)
+  before = None
+  final_dir = dirs.train
+  finetune_hours = 0.0
+  if dirs.finetune:
+    before = _evaluate(dirs.train, config)
+    train_seconds += _finetune(config, dirs)
+    final_dir = dirs.finetune
+    finetune_hours = _training_hours(config, finetune=True)
+  evaluation = _evaluate(final_dir, config)
+  metrics = flat_metrics(evaluation)
+  metrics.update(train_hours=_training_hours(config, finetune=False),
+                 finetune_hours=finetune_hours,
+                 train_seconds=train_seconds,
+                 train_steps=evaluation.get("step"))
+  row = {
+      "cell": run.cell, "seed": run.seed, "run": run.name, "sweep": sweep_name,
+      "config": json.loads(config.to_json_best_effort()),
+      "metrics": metrics,
+      "metrics_before_finetune": flat_metrics(before) if before else None,
+      "curves": {"step_error": evaluation.get("open_loop", {}).get("step_error")},
+      "influence": evaluation.get("influence"),
+      "model_dir": final_dir,
+  }
+  results.write_json_atomic(path, row)
+  return row
+
+
+def select_runs(runs: Sequence[plan.Run], cells: Sequence[str] = (),
+                seeds: Sequence[int] = ()) -> list[plan.Run]:
+  """The runs of the named cells / seeds (all when empty); unknown names fail."""
+  known = {r.cell for r in runs}
+  unknown = [c for c in cells if c not in known]
+  if unknown:
+    raise ValueError(f"unknown cells {unknown}; the sweep has {sorted(known)}")
+  return [r for r in runs if (not cells or r.cell in cells)
+          and (not seeds or r.seed in seeds)]
+
+
+def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
+  """One line per run: name, state (done/todo), training key, overrides."""
+  lines = []
+  for r in runs:
+    state = "done" if os.path.exists(results.result_path(workdir, r.name)) else "todo"
+    dirs = run_dirs(workdir, r.config)
+    lines.append(f"{r.name:45s} {state:4s} {os.path.basename(dirs.train)}"
+                 + (" +finetune" if dirs.finetune else ""))
+  return "\n".join(lines)
+
+
+def summary_table(summary: list[dict]) -> str:
+  """A plain-text table of the main metrics per cell (mean ± std over seeds)."""
+  columns = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
+             ("collision_rate", "collisions/step"),
+             ("off_reference_rate", "off-ref/step"))
+  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>18s}" for _, t in columns)
+  lines = [header, "-" * len(header)]
+  for entry in summary:
+    cells = []
+    for key, _ in columns:
+      mean, std = entry.get(f"{key}_mean", math.nan), entry.get(f"{key}_std", 0.0)
+      cells.append(f"{mean:10.4f} ± {std:<6.4f}" if math.isfinite(mean)
+                   else f"{'n/a':>18s}")
+    lines.append(f"{entry['cell']:34s} {entry['seeds']:5d} " + " ".join(cells))
+  return "\n".join(lines)
+
+
+def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
+              cells: Sequence[str] = (), seeds: Sequence[int] = (),
+              dry_run: bool = False, write_report: bool = True) -> list[dict]:
+  """Runs (or lists, with dry_run) the selected runs, then summarises the sweep.
+
+  Returns the summary entries (one per cell with finished runs).
+  """
+  workdir = os.path.abspath(workdir)
+  runs = select_runs(plan.expand(sweep_config), cells, seeds)
+  if dry_run:
+    print(describe_runs(runs, workdir))
+    return []
+  os.makedirs(workdir, exist_ok=True)
+  results.write_json_atomic(os.path.join(workdir, "sweep.json"),
+                            json.loads(sweep_config.to_json_best_effort()))
+  for run in tqdm.tqdm(runs, desc=f"sweep {sweep_config.sweep.name}", unit="run"):
+    tqdm.tqdm.write(f"[sweep] {run.name}")
+    execute(run, workdir, sweep_config.sweep.name)
+  rows = results.read_rows(workdir)
+  summary = results.summarise(rows)
+  results.write_summary(workdir, summary)
+  if write_report and rows:
+    from avplan_jax.sweeps import report  # matplotlib only when reporting
+    report.write_report(workdir)
+  return summary

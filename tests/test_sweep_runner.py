@@ -1,0 +1,104 @@
+"""End to end: a two-cell sweep (one fine-tuned) on a tiny synthetic world.
+
+Checks the runner's contract: one row per run, written atomically; the base model
+of a cell and of its fine-tuned twin is trained once; a rerun recomputes nothing;
+--dry_run lists the runs with their state; the summary, report and figures exist.
+"""
+
+import json
+import os
+
+import pytest
+
+from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
+from avplan_jax.sweeps import runner
+from configs.sweeps import cell, make_sweep
+
+TINY = {
+    "data.train_hours": 0.007,  # 2 scenes
+    "data.val_hours": 0.007,
+    "data.frame_stride": 8,
+    "data.max_agents": 16,
+    "data.max_lanes": 24,
+    "raster.size": (32, 32),
+    "raster.pixel_size": 3.5,
+    "model.width": 4,
+    "train.batch_size": 16,
+    "train.epochs": 1,
+    "train.warmup_steps": 1,
+    "train.log_every_steps": 1,
+    "finetune.epochs": 1,
+    "finetune.train_fraction": 0.5,
+    "eval.batch_size": 32,
+    "eval.closed_loop_scenes": 1,
+    "eval.closed_loop_batch": 1,
+}
+
+
+def _sweep(root):
+  cells = [cell("av_grade"), cell("av_grade_ft", finetune__enabled=True)]
+  config = make_sweep("quickstart", "tiny", cells)
+  overrides = dict(TINY, **{"data.root": str(root)})
+  from avplan_jax.config_overrides import apply_overrides
+  return apply_overrides(config, overrides, "tiny sweep")
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+  root = tmp_path_factory.mktemp("sweep")
+  config = _sweep(root / "data")
+  workdir = str(root / "work")
+  summary = runner.run_sweep(config, workdir)
+  return config, workdir, summary
+
+
+def test_one_row_per_run_with_metrics(finished):
+  config, workdir, summary = finished
+  rows = {r["run"]: r for r in results.read_rows(workdir)}
+  assert sorted(rows) == ["av_grade__seed0", "av_grade_ft__seed0"]
+  for row in rows.values():
+    m = row["metrics"]
+    # Every validation frame of 2 scenes but the last of each (no future to score).
+    assert m["num_samples"] == 2 * 247
+    assert m["num_scenes"] == 1 and m["steps"] > 0
+    assert m["ade"] > 0 and m["train_hours"] == pytest.approx(2 * 248 / 36000)
+  assert rows["av_grade__seed0"]["metrics_before_finetune"] is None
+  tuned = rows["av_grade_ft__seed0"]
+  assert tuned["metrics"]["finetune_hours"] == pytest.approx(248 / 36000)
+  # The fine-tuned row's "before" numbers are the plain cell's numbers.
+  assert tuned["metrics_before_finetune"]["ade"] == pytest.approx(
+      rows["av_grade__seed0"]["metrics"]["ade"])
+  assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+
+
+def test_base_model_trained_once_and_shared(finished):
+  config, workdir, _ = finished
+  runs = plan.expand(config)
+  dirs = [runner.run_dirs(workdir, r.config) for r in runs]
+  assert dirs[0].train == dirs[1].train and dirs[1].finetune is not None
+  assert sorted(os.listdir(os.path.join(workdir, "runs"))) == [
+      os.path.basename(dirs[0].train)]
+
+
+def test_rerun_skips_everything(finished, monkeypatch):
+  config, workdir, _ = finished
+  def fail(*args, **kwargs):
+    raise AssertionError("a finished sweep must not train again")
+  monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
+  monkeypatch.setattr(runner.train_loop, "finetune", fail)
+  summary = runner.run_sweep(config, workdir, write_report=False)
+  assert len(summary) == 2
+
+
+def test_outputs_and_dry_run(finished, capsys):
+  config, workdir, _ = finished
+  for name in ("summary.csv", "summary.json", "report.md", "sweep.json"):
+    assert os.path.getsize(os.path.join(workdir, name)) > 0
+  assert os.listdir(os.path.join(workdir, "figures"))
+  runner.run_sweep(config, workdir, dry_run=True)
+  listing = capsys.readouterr().out.splitlines()
+  assert len(listing) == 2 and all(" done " in line for line in listing)
+  assert "+finetune" in listing[1]
+  with pytest.raises(ValueError, match="unknown cells"):
+    runner.run_sweep(config, workdir, cells=["nope"], dry_run=True)
