@@ -15,6 +15,7 @@ import os
 
 from absl import app
 from absl import flags
+from absl import logging
 from ml_collections import config_flags
 
 from avplan_jax.train import loop
@@ -37,6 +38,9 @@ def _training_batches(config, finetune: bool):
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  if not flags.FLAGS["verbosity"].present:
+    # Orbax reports every save step at INFO; progress is on the tqdm bar.
+    logging.set_verbosity(logging.WARNING)
   sharding.initialize_distributed()
   config, workdir = _CONFIG.value, _WORKDIR.value
   loop.train_and_evaluate(config, workdir,
