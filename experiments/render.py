@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from absl import app
 from absl import flags
-from absl import logging
 import jax
 import jax.numpy as jnp
 from ml_collections import config_flags
@@ -67,8 +66,8 @@ def main(argv):
   config = _CONFIG.value
   source = datasets.open_scene_source(_DATA.value, config)
   render_scene_frame(source, _SCENE.value, _FRAME.value, config, _OUT.value)
-  logging.info("wrote %s and %s", _OUT.value,
-               raster_image.channels_path(_OUT.value))
+  # Printed, not logged: entry points log at WARNING by default.
+  print(f"wrote {_OUT.value} and {raster_image.channels_path(_OUT.value)}")
 
 
 if __name__ == "__main__":
