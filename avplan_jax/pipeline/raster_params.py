@@ -138,7 +138,7 @@ def channel_index(params: RasterParams, name: str) -> int:
 
 
 def ego_to_pixel(xy, params: RasterParams):
-  """Ego-frame points (..., 2) [m] -> continuous pixel coordinates (u, v) (..., 2)."""
+  """Ego-frame points (..., 2) [m] -> continuous pixel coords (u, v) (..., 2)."""
   width, height = params.raster_size
   cx, cy = params.ego_center
   u = cx * width + xy[..., 0] / params.pixel_size
