@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from avplan_jax.train import batch_source
+from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import metrics_log
 from tests import training_fixtures
@@ -22,39 +23,53 @@ def _config():
   return config
 
 
+def _pretrained_run(config, workdir, raster_hwc):
+  """Writes what a pre-training run leaves: a step-4 checkpoint of weights
+  that are not the fine-tuning run's own fresh initialisation (another seed)."""
+  phase = loop.Phase("train", 1, config.train.learning_rate, True)
+  plan = loop.plan_phase(config, phase, steps_per_epoch=4)
+  state = loop.initial_state(plan, config.seed + 100, raster_hwc)
+  # Non-trivial statistics, so loading them is visible.
+  state = state.replace(
+      step=4, batch_stats=jax.tree.map(lambda x: x + 0.25, state.batch_stats))
+  with checkpoint.Checkpointer(loop.checkpoint_dir(workdir), 1,
+                               keep=1) as checkpointer:
+    checkpointer.save(state, 4)
+  return state
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-  """A pre-training run and a one-step fine-tuning run from it."""
+  """A pre-trained checkpoint and a one-step fine-tuning run from it."""
   config = _config()
   samples = training_fixtures.road_samples(config)
-  requested_degrade = []
-
-  def prepare_inputs_for(run_config, degrade):
-    requested_degrade.append(degrade)
-    return training_fixtures.stand_in_prepare_inputs
-
+  finetune_batch = jax.tree.map(lambda x: x[:4], samples)
   pretrain_dir = str(tmp_path_factory.mktemp("pretrain"))
   finetune_dir = str(tmp_path_factory.mktemp("finetune"))
-  finetune_batch = jax.tree.map(lambda x: x[:4], samples)
-  original = loop._default_prepare_inputs
-  loop._default_prepare_inputs = prepare_inputs_for
-  try:
-    pretrained = loop.train_and_evaluate(
-        config, pretrain_dir,
-        batch_source.in_memory_batches(samples, 4, seed=1))
-    finetuned = loop.finetune(
-        config, finetune_dir, pretrain_dir,
-        batch_source.in_memory_batches(finetune_batch, 4, shuffle=False))
-  finally:
-    loop._default_prepare_inputs = original
+  raster_hwc = loop.raster_shape(training_fixtures.stand_in_prepare_inputs,
+                                 finetune_batch)
+  pretrained = _pretrained_run(config, pretrain_dir, raster_hwc)
+  finetuned = loop.finetune(
+      config, finetune_dir, pretrain_dir,
+      batch_source.in_memory_batches(finetune_batch, 4, shuffle=False),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
   return dict(config=config, pretrained=pretrained, finetuned=finetuned,
               finetune_dir=finetune_dir, pretrain_dir=pretrain_dir,
-              finetune_batch=finetune_batch,
-              requested_degrade=requested_degrade)
+              finetune_batch=finetune_batch)
 
 
-def test_finetuning_asks_for_undegraded_inputs(runs):
-  assert runs["requested_degrade"] == [True, False]  # pre-training, fine-tuning
+def test_phases_ask_for_their_rate_epochs_and_degradation(monkeypatch):
+  config = _config()
+  phases = []
+  monkeypatch.setattr(
+      loop, "run_phase",
+      lambda config, workdir, batches, phase, **_: phases.append(phase))
+  loop.train_and_evaluate(config, "/unused/train", batches=None)
+  loop.finetune(config, "/unused/finetune", "/unused/train", batches=None)
+  assert phases == [
+      loop.Phase("train", epochs=1, learning_rate=3e-3, degrade=True),
+      loop.Phase("finetune", epochs=1, learning_rate=3e-3 * 0.1,
+                 degrade=False)]
 
 
 def test_finetuning_starts_a_fresh_optimizer(runs):

@@ -102,8 +102,6 @@ def _sharding_config():
   config.train.epochs = 1  # 16 samples / batch 4: 4 steps
   config.train.log_every_steps = 1
   config.train.checkpoint_every_steps = 100
-  config.degrade.range_m = 25.0  # every stage of the pipeline does work
-  config.degrade.iou = 0.8
   return config
 
 
@@ -115,7 +113,12 @@ def _train_and_save(out_path):
   source = batch_source.in_memory_batches(samples, config.train.batch_size,
                                             seed=config.seed)
   workdir = os.path.join(os.path.dirname(out_path), "work")
-  state = loop.train_and_evaluate(config, workdir, source)  # real pipeline
+  # The stand-in pipeline: what is tested is the step's own data parallelism
+  # (batch assembly, BatchNorm and gradient reductions); sharding cannot
+  # change what the pipeline computes, and its compile would double the time.
+  state = loop.train_and_evaluate(
+      config, workdir, source,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
   records = metrics_log.read_records(os.path.join(workdir, loop.METRICS_FILE))
   leaves = jax.tree_util.tree_leaves_with_path(
       {"params": state.params, "batch_stats": state.batch_stats})
