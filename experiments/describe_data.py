@@ -13,6 +13,7 @@ import sys
 
 from absl import app
 from absl import flags
+from absl import logging
 from ml_collections import config_flags
 
 from avplan_jax.data import datasets
@@ -27,6 +28,10 @@ _MAX_SCENES = flags.DEFINE_integer(
 
 
 def main(argv):
+  if not flags.FLAGS["verbosity"].present:
+    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
+    # shows them.
+    logging.set_verbosity(logging.WARNING)
   if len(argv) != 2:
     raise app.UsageError("usage: python -m experiments.describe_data PATH "
                          "[--json]")
@@ -43,6 +48,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
-  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

@@ -15,6 +15,7 @@ metrics.
 
 from absl import app
 from absl import flags
+from absl import logging
 
 from avplan_jax.evaluation import run
 
@@ -29,6 +30,10 @@ _OVERRIDE = flags.DEFINE_multi_string(
 
 
 def main(argv):
+  if not flags.FLAGS["verbosity"].present:
+    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
+    # shows them.
+    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   metrics = run.evaluate_checkpoint(
@@ -38,6 +43,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
-  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

@@ -14,6 +14,7 @@ Rerunning skips finished runs and resumes an interrupted one. The summary
 
 from absl import app
 from absl import flags
+from absl import logging
 from ml_collections import config_flags
 
 from avplan_jax.sweeps import runner
@@ -30,6 +31,10 @@ flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv):
+  if not flags.FLAGS["verbosity"].present:
+    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
+    # shows them.
+    logging.set_verbosity(logging.WARNING)
   del argv
   summary = runner.run_sweep(_CONFIG.value, _WORKDIR.value, cells=_CELLS.value,
                              seeds=_SEEDS.value, dry_run=_DRY_RUN.value,
@@ -40,6 +45,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
-  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

@@ -36,6 +36,10 @@ def _training_batches(config, finetune: bool):
 
 
 def main(argv):
+  if not flags.FLAGS["verbosity"].present:
+    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
+    # shows them.
+    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   if not flags.FLAGS["verbosity"].present:
@@ -51,6 +55,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0 shows them.
-  flags.FLAGS.set_default("verbosity", -1)
   app.run(main)

@@ -1,7 +1,6 @@
 """Closed-loop rollouts on hand-made scenes with outcomes derived by hand."""
 
 import math
-import os
 
 import jax
 import numpy as np
@@ -14,9 +13,9 @@ from avplan_jax.evaluation import collision
 from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import scene_batching
 from tests import scene_factory
+from tests import shared_data
 
-REAL_SCENE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data",
-                          "l5kit_sample")
+REAL_SCENE = str(shared_data.L5_SAMPLE_DIR)
 SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3,
                                 max_lanes=2, max_crosswalks=1)
 

@@ -16,6 +16,7 @@ from avplan_jax.data import l5_zarr
 from avplan_jax.data import structs
 from configs import base
 from tests import l5_store_factory as factory
+from tests import shared_data
 
 REPO = Path(__file__).resolve().parents[1]
 OPTIONS = l5_zarr.SceneReadOptions(max_scene_frames=5, history_frames=2,
@@ -102,10 +103,7 @@ def _count_sections(tree):
   return sum(1 + _count_sections(v) for v in tree.values() if isinstance(v, dict))
 
 
-REAL_ZARR = (Path(__file__).resolve().parents[2] / "shared" / "data"
-             / "l5kit_sample" / "single_scene.zarr")
-if not REAL_ZARR.is_dir():
-  REAL_ZARR = Path("/work/shared/data/l5kit_sample/single_scene.zarr")
+REAL_ZARR = shared_data.L5_SAMPLE_ZARR
 
 
 @pytest.mark.skipif(not REAL_ZARR.is_dir(), reason=f"{REAL_ZARR} is absent")

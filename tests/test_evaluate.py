@@ -20,9 +20,10 @@ from avplan_jax.train import state as state_lib
 from configs import base
 from experiments import evaluate as evaluate_script
 from tests import planner_weights
+from tests import shared_data
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-REAL_SCENE = os.path.join(REPO_ROOT, "..", "shared", "data", "l5kit_sample")
+REAL_SCENE = str(shared_data.L5_SAMPLE_DIR)
 STEP = 3
 
 

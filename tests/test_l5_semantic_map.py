@@ -7,7 +7,6 @@ Expected world coordinates come from textbook WGS84 formulas written out here
 import json
 import re
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,14 +15,10 @@ import zarr
 from avplan_jax.data import l5_semantic_map as sm
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
+from tests import shared_data
 
 
-def _shared_dir() -> Path:
-  beside_repo = Path(__file__).resolve().parents[2] / "shared"
-  return beside_repo if beside_repo.exists() else Path("/work/shared")
-
-
-SAMPLE = _shared_dir() / "data" / "l5kit_sample"
+SAMPLE = shared_data.L5_SAMPLE_DIR
 MOCK_MAP = SAMPLE / "semantic_map.pb"
 META = SAMPLE / "meta.json"
 WORLD_TO_ECEF = np.asarray(json.loads(META.read_text())["world_to_ecef"])

@@ -4,7 +4,6 @@ Real-scene expectations are computed here from the raw arrays with numpy alone
 (zarr's own reader, no code of `l5_zarr`), so they check the reader independently.
 """
 
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -17,14 +16,10 @@ from avplan_jax.data import samples
 from avplan_jax.data import structs
 from configs import base
 from tests import l5_store_factory as factory
+from tests import shared_data
 
 
-def _sample_dir() -> Path:
-  beside_repo = Path(__file__).resolve().parents[2] / "shared" / "data" / "l5kit_sample"
-  return beside_repo if beside_repo.is_dir() else Path("/work/shared/data/l5kit_sample")
-
-
-REAL_ZARR = _sample_dir() / "single_scene.zarr"
+REAL_ZARR = shared_data.L5_SAMPLE_ZARR
 needs_real_scene = pytest.mark.skipif(not REAL_ZARR.is_dir(),
                                       reason=f"{REAL_ZARR} is absent")
 

@@ -1,7 +1,6 @@
 """Tests of the training loop: data position, logging, config, NaN stop."""
 
 import json
-import os
 
 import jax
 import numpy as np

@@ -1,4 +1,4 @@
-"""Tests of the raster pictures and of `experiments.render` on a hand-made scene."""
+"""Tests of the raster pictures and of the frame rendering behind `experiments.render`."""
 
 import dataclasses
 
@@ -10,7 +10,6 @@ from avplan_jax.data import structs
 from avplan_jax.pipeline import rasterize
 from avplan_jax.plots import raster_image
 from configs import base
-from experiments import render
 from tests import scene_factory
 
 PARAMS = rasterize.RasterParams(raster_size=(64, 48), pixel_size=1.0,
@@ -90,7 +89,7 @@ def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
   config = small_config()
   source = OneSceneSource([scene_factory.straight_road_scene()])
   out = str(tmp_path / "frames" / "frame.png")
-  image = render.render_scene_frame(source, 0, 5, config, out)
+  image = raster_image.render_scene_frame(source, 0, 5, config, out)
   params = rasterize.RasterParams.from_config(config.raster)
   assert image.shape == (48, 64, rasterize.num_channels(params))
   np.testing.assert_array_equal(np.load(raster_image.channels_path(out)), image)
@@ -114,7 +113,7 @@ def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
 def test_render_names_a_bad_scene_or_frame(tmp_path, scene, frame, message):
   source = OneSceneSource([scene_factory.straight_road_scene(num_frames=40)])
   with pytest.raises(ValueError, match=message):
-    render.render_scene_frame(source, scene, frame, small_config(),
+    raster_image.render_scene_frame(source, scene, frame, small_config(),
                               str(tmp_path / "x.png"))
 
 

@@ -5,7 +5,6 @@ of a cell and of its fine-tuned twin is trained once; a rerun recomputes nothing
 --dry_run lists the runs with their state; the summary, report and figures exist.
 """
 
-import json
 import os
 
 import pytest

@@ -1,7 +1,6 @@
 """Sample and scene record datasets: exact round trips, keying, reuse, atomicity."""
 
 import os
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -14,12 +13,10 @@ from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
 from configs import base
 from tests import scene_factory
+from tests import shared_data
 
 NUM_FRAMES = (40, 41, 33)  # real frames of the three test scenes (padded to 48)
-REAL_ZARR = (Path(__file__).resolve().parents[2] / "shared" / "data"
-             / "l5kit_sample" / "single_scene.zarr")
-if not REAL_ZARR.is_dir():
-  REAL_ZARR = Path("/work/shared/data/l5kit_sample/single_scene.zarr")
+REAL_ZARR = shared_data.L5_SAMPLE_ZARR
 
 
 class ListSource:

@@ -10,9 +10,11 @@ from __future__ import annotations
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from PIL import Image
 
+from avplan_jax.data import samples
 from avplan_jax.data import structs
 from avplan_jax.pipeline import rasterize as raster
 
@@ -101,3 +103,33 @@ def render_sample_to_png(sample: structs.Sample, params: raster.RasterParams,
   Image.fromarray(np.round(rgb * 255.0).astype(np.uint8)).save(path)
   np.save(channels_path(path), image)
   return image
+
+
+def render_scene_frame(source, scene_index: int, frame: int, config,
+                       out_path: str):
+  """Renders frame `frame` of scene `scene_index` of `source` to `out_path`.
+
+  Args:
+    source: a scene source (`avplan_jax.data.datasets.SceneSource`): has
+      `num_scenes` and `read_scene(i) -> SceneLog`.
+    scene_index: scene to read.
+    frame: current frame; the sample is seen from the logged ego pose.
+    config: experiment config (`config.data` sizes, `config.raster`).
+    out_path: PNG path; the raw channels go to FILE.npy.
+
+  Returns:
+    (H, W, C) float32 raster written.
+  """
+  if not 0 <= scene_index < source.num_scenes:
+    raise ValueError(f"{source.path}: --scene={scene_index} is out of range "
+                     f"(the dataset has {source.num_scenes} scenes)")
+  scene = source.read_scene(scene_index)
+  num_frames = int(scene.num_frames)
+  if not 0 <= frame < num_frames:
+    raise ValueError(f"{source.path}: --frame={frame} is out of range (scene "
+                     f"{scene_index} has {num_frames} frames)")
+  shape = samples.SampleShape.from_config(config.data)
+  batch = samples.samples_at_frames(scene, jnp.array([frame]), shape)
+  sample = jax.tree_util.tree_map(lambda x: x[0], batch)
+  params = raster.RasterParams.from_config(config.raster)
+  return render_sample_to_png(sample, params, out_path)
