@@ -135,6 +135,8 @@ def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--batch", type=int, default=64)
   parser.add_argument("--runs", type=int, default=5)
+  parser.add_argument("--dtype", default="float32", choices=raster.OUTPUT_DTYPES,
+                      help="raster output dtype (config.raster.dtype)")
   args = parser.parse_args()
   samples = realistic_batch(args.batch)
   print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}, batch "
@@ -142,18 +144,19 @@ def main():
         f"time and of CPU time (user + system, all threads)")
   for history in (0, 10):
     for map_layers in (False, True):
-      params = raster.RasterParams(history_frames=history, map_layers=map_layers)
+      params = raster.RasterParams(history_frames=history, map_layers=map_layers,
+                                   output_dtype=args.dtype)
       fn = jax.jit(raster.rasterize_batch, static_argnames="params")
       wall, cpu = median_seconds(lambda s, p=params: fn(s, params=p), samples,
                                  runs=args.runs)
       width, height = params.raster_size
       shape = (args.batch, height, width, raster.num_channels(params))
-      fill = jax.jit(lambda x, shape=shape: jnp.broadcast_to(x, shape) + 1.0)
-      floor_wall, floor_cpu = median_seconds(fill, jnp.float32(0),
+      fill = jax.jit(lambda x, shape=shape: jnp.broadcast_to(x, shape) + 1)
+      floor_wall, floor_cpu = median_seconds(fill, jnp.zeros((), args.dtype),
                                              runs=args.runs)
       print(f"history {history:2d}  map {str(map_layers):5s}  channels "
             f"{shape[-1]:2d}:  wall {args.batch / wall:6.0f}/s  CPU "
-            f"{args.batch / cpu:6.0f}/s   (writing a float32 array of that "
+            f"{args.batch / cpu:6.0f}/s   (writing a {args.dtype} array of that "
             f"size alone: wall {args.batch / floor_wall:6.0f}/s, CPU "
             f"{args.batch / floor_cpu:6.0f}/s)")
 

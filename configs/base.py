@@ -74,6 +74,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.ego_center = (0.25, 0.5)  # (cx, cy) as fractions of (W, H)
   config.raster.history_frames = 0  # agent/ego box channels for frames t-k..t
   config.raster.map_layers = True
+  config.raster.dtype = "float32"  # raster output: float32 | bfloat16 | uint8
   # Window sizes of the rasterizer (cost grows with them; see pipeline/rasterize).
   config.raster.max_box_extent_m = 20.0  # longest box diagonal drawn in full
   config.raster.common_box_extent_m = 7.0  # window of all but the largest boxes

@@ -134,6 +134,14 @@ def test_params_from_config_name_the_bad_field(field, value, message):
     rasterize.RasterParams.from_config(config)
 
 
+def test_unknown_output_dtype_names_the_field():
+  config = base.get_config().raster
+  with config.unlocked():
+    config.dtype = "float16"
+  with pytest.raises(ValueError, match="config.raster.dtype must be one of"):
+    rasterize.RasterParams.from_config(config)
+
+
 def test_ego_to_pixel_follows_l5kit():
   params = rasterize.RasterParams()
   got = raster_params.ego_to_pixel(jnp.array([[0.0, 0.0], [10.0, -3.0]]), params)
@@ -332,6 +340,16 @@ def test_map_padding_and_the_map_switch():
 
 
 # ------------------------------------------------------- scanline primitives
+
+
+@pytest.mark.parametrize("dtype", ["bfloat16", "uint8"])
+def test_narrow_output_dtypes_hold_the_same_raster(dtype):
+  sample = road_sample(structs.LaneLightState.RED)
+  narrow = rasterize.rasterize(sample, ROAD._replace(output_dtype=dtype))
+  assert narrow.dtype == jnp.dtype(dtype)
+  wide = rasterize.rasterize(sample, ROAD)
+  assert wide.dtype == jnp.float32 and wide.sum() > 0
+  np.testing.assert_array_equal(np.asarray(narrow, np.float32), np.asarray(wide))
 
 
 def brute_force_polygon(vertices, raster_size, margin=1e-2):

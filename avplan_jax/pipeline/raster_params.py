@@ -20,6 +20,9 @@ MAP_CHANNELS = ("drivable_area", "lane_boundaries", "crosswalks",
                 "lanes_green", "lanes_yellow", "lanes_red")
 
 
+OUTPUT_DTYPES = ("float32", "bfloat16", "uint8")
+
+
 class RasterParams(NamedTuple):
   """Static raster settings (hashable, so a static `jax.jit` argument).
 
@@ -45,6 +48,10 @@ class RasterParams(NamedTuple):
     max_crosswalk_extent_m: the largest crosswalk diagonal drawn in full.
     lane_line_width_px: width of lane boundary lines [px]; >= 1 keeps the
       lines free of gaps at any angle.
+    output_dtype: dtype of the returned raster ("float32", "bfloat16" or
+      "uint8"); the values are {0, 1} in every dtype. The model casts its input
+      to its compute dtype, so a narrower raster only saves the memory traffic
+      of writing it (on CPU the float32 write is most of a raster's cost).
   """
 
   raster_size: tuple[int, int] = (224, 224)
@@ -59,6 +66,7 @@ class RasterParams(NamedTuple):
   max_lane_segment_m: float = 4.0
   max_crosswalk_extent_m: float = 30.0
   lane_line_width_px: float = 1.0
+  output_dtype: str = "float32"
 
   @classmethod
   def from_config(cls, raster_config) -> "RasterParams":
@@ -94,6 +102,11 @@ class RasterParams(NamedTuple):
     if min(size) <= 0:
       raise ValueError(f"config.raster.size must be positive (W, H), got {size}")
 
+    output_dtype = field("dtype")
+    if output_dtype not in OUTPUT_DTYPES:
+      raise ValueError(f"config.raster.dtype must be one of {OUTPUT_DTYPES}, "
+                       f"got {output_dtype!r}")
+
     return cls(
         raster_size=size,
         pixel_size=positive("pixel_size"),
@@ -107,6 +120,7 @@ class RasterParams(NamedTuple):
         max_lane_segment_m=positive("max_lane_segment_m"),
         max_crosswalk_extent_m=positive("max_crosswalk_extent_m"),
         lane_line_width_px=positive("lane_line_width_px"),
+        output_dtype=output_dtype,
     )
 
 

@@ -45,6 +45,7 @@ RasterParams = raster_params.RasterParams
 channel_names = raster_params.channel_names
 channel_index = raster_params.channel_index
 num_channels = raster_params.num_channels
+OUTPUT_DTYPES = raster_params.OUTPUT_DTYPES
 
 
 def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
@@ -116,7 +117,8 @@ def rasterize(sample: structs.Sample, params: RasterParams):
     params: static `RasterParams`.
 
   Returns:
-    (H, W, C) float32 in {0, 1}, C = `num_channels(params)`, channel order as
+    (H, W, C) {0, 1} of `params.output_dtype` (float32 by default),
+    C = `num_channels(params)`, channel order as
     in the module docstring; row 0 is the top (+y, the ego's left), column 0 the
     left (-x, behind the ego).
   """
@@ -127,7 +129,7 @@ def rasterize(sample: structs.Sample, params: RasterParams):
       differences, params.raster_size, num_channels(params)) != 0
   if params.map_layers:
     covered = _merge_lanes_into_drivable_area(covered, params)
-  return covered.astype(jnp.float32)
+  return covered.astype(params.output_dtype)
 
 
 def rasterize_batch(samples: structs.Sample, params: RasterParams):
