@@ -17,22 +17,27 @@ _MIX_2 = np.uint64(0x94D049BB133111EB)
 _TO_UNIT = 2.0 ** -53
 
 
+_SHIFT_1, _SHIFT_2, _SHIFT_3 = np.uint64(30), np.uint64(27), np.uint64(31)
+
+
 def _mix(h: np.ndarray) -> np.ndarray:
   """The splitmix64 finaliser on uint64 arrays (wraps modulo 2**64)."""
-  h = (h ^ (h >> np.uint64(30))) * _MIX_1
-  h = (h ^ (h >> np.uint64(27))) * _MIX_2
-  return h ^ (h >> np.uint64(31))
+  h = (h ^ (h >> _SHIFT_1)) * _MIX_1
+  h = (h ^ (h >> _SHIFT_2)) * _MIX_2
+  return h ^ (h >> _SHIFT_3)
 
 
 def hash_keys(*keys) -> np.ndarray:
   """uint64 hash of integer keys broadcast together: (...) -> (...)."""
-  shape = np.broadcast_shapes(*(np.shape(k) for k in keys))
-  h = np.zeros(shape, np.uint64)
+  h = None
   with np.errstate(over="ignore"):  # wrapping is the point of the hash
     for key in keys:
-      key = np.asarray(key).astype(np.int64).astype(np.uint64)
-      h = _mix(h ^ (key + _GOLDEN))
-  return h
+      key = np.asarray(key)
+      if key.dtype != np.uint64:
+        key = key.astype(np.int64).astype(np.uint64)
+      # The first key mixes into a zero state: h ^ x = x.
+      h = _mix(key + _GOLDEN if h is None else h ^ (key + _GOLDEN))
+  return np.asarray(h)
 
 
 def uniform(*keys) -> np.ndarray:

@@ -353,14 +353,20 @@ def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
     xy (..., 2) [m] and heading (...) [rad].
   """
   lane = np.maximum(lane, 0)
-  position = s / network.spacing[lane]
+  position = s / network.spacing.take(lane)
   i0 = np.clip(np.floor(position).astype(np.int64), 0,
-               network.num_points[lane] - 2)
+               network.num_points.take(lane) - 2)
   frac = np.clip(position - i0, 0.0, 1.0)
-  p0 = network.centre[lane, i0]
-  p1 = network.centre[lane, i0 + 1]
-  heading = ((1.0 - frac) * network.heading[lane, i0]
-             + frac * network.heading[lane, i0 + 1])
+  # Gathers from the flattened tables: far faster than (lane, i0) indexing.
+  point = lane * network.centre.shape[1] + i0
+  centre = network.centre.reshape(-1, 2)
+  p0 = centre.take(point, axis=0)
+  p1 = centre.take(point + 1, axis=0)
+  heading_table = network.heading.reshape(-1)
+  heading = ((1.0 - frac) * heading_table.take(point)
+             + frac * heading_table.take(point + 1))
   xy = p0 + (p1 - p0) * frac[..., None]
-  normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+  normal = np.empty(xy.shape)
+  normal[..., 0] = -np.sin(heading)
+  normal[..., 1] = np.cos(heading)
   return xy + normal * lateral[..., None], heading

@@ -164,16 +164,21 @@ def simulate(world: World, setups: list[population.SceneSetup],
   num_objects = vehicle_objects + ped_slots + num_parked + num_clutter
   # Per-frame fields are stored frame-major (each step writes one block) and
   # exposed as (S, F, ...) views.
-  def per_frame(*shape, dtype=np.float64):
-    return np.moveaxis(np.zeros((num_frames, num_scenes) + shape, dtype), 0, 1)
+  blocks = {}
+
+  def per_frame(name, *shape, dtype=np.float64):
+    blocks[name] = np.zeros((num_frames, num_scenes) + shape, dtype)
+    return np.moveaxis(blocks[name], 0, 1)
 
   log = SimLog(
-      ego_xy=per_frame(2), ego_yaw=per_frame(), ego_speed=per_frame(),
-      ego_accel=per_frame(), ego_reason=per_frame(dtype=np.int8),
-      object_xy=per_frame(num_objects, 2),
-      object_yaw=per_frame(num_objects, dtype=np.float32),
-      object_velocity=per_frame(num_objects, 2, dtype=np.float32),
-      object_present=per_frame(num_objects, dtype=bool),
+      ego_xy=per_frame("ego_xy", 2), ego_yaw=per_frame("ego_yaw"),
+      ego_speed=per_frame("ego_speed"), ego_accel=per_frame("ego_accel"),
+      ego_reason=per_frame("ego_reason", dtype=np.int8),
+      object_xy=per_frame("object_xy", num_objects, 2),
+      object_yaw=per_frame("object_yaw", num_objects, dtype=np.float32),
+      object_velocity=per_frame("object_velocity", num_objects, 2,
+                                dtype=np.float32),
+      object_present=per_frame("object_present", num_objects, dtype=bool),
       object_kind=np.zeros((num_scenes, num_objects), np.int8),
       object_extent=np.zeros((num_scenes, num_objects, 3), np.float32),
       object_key=np.broadcast_to(np.concatenate([
@@ -181,7 +186,8 @@ def simulate(world: World, setups: list[population.SceneSetup],
           2 * OBJECT_GROUP + np.arange(num_parked),
           3 * OBJECT_GROUP + np.arange(num_clutter)]),
                                  (num_scenes, num_objects)).copy(),
-      light_colour=per_frame(len(city.light_junction), dtype=np.int8))
+      light_colour=per_frame("light_colour", len(city.light_junction),
+                             dtype=np.int8))
   first_ped = vehicle_objects
   first_parked = first_ped + ped_slots
   first_clutter = first_parked + num_parked
@@ -200,10 +206,15 @@ def simulate(world: World, setups: list[population.SceneSetup],
       [peds.length, peds.width, peds.height], -1).reshape(num_scenes, ped_slots, 3)
 
   num_crosswalks = len(city.road_map.crosswalks)
-  for step in range(warmup_frames + num_frames):
-    time_s = clock + step * traffic.DT
-    colours = signals.light_colours(city, time_s)
-    walk = signals.walk_allowed(city, time_s)
+  num_steps = warmup_frames + num_frames
+  # Signals depend on the clock only: all steps at once.
+  time_s = (clock[None] + np.arange(num_steps)[:, None] * traffic.DT).ravel()
+  all_colours = signals.light_colours(city, time_s).reshape(
+      num_steps, num_scenes, -1)
+  all_walk = signals.walk_allowed(city, time_s).reshape(num_steps, num_scenes,
+                                                        -1)
+  for step in range(num_steps):
+    colours, walk = all_colours[step], all_walk[step]
     veh.lateral[ego] = expert.lane_offset(style, step * traffic.DT)
     positions = traffic.LanePositions(veh, network.num_lanes)
     offsets = traffic.route_offsets(veh, network)
@@ -216,12 +227,13 @@ def simulate(world: World, setups: list[population.SceneSetup],
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
     if frame >= 0:
-      _record(log, frame, veh, peds, world, ped_slots, vehicle_objects, colours)
+      _record(log, blocks, frame, veh, peds, world, ped_slots, vehicle_objects,
+              colours)
     veh = traffic.step_vehicles(veh, context, colours, hull, step, positions,
                                 offsets, table)
     if frame >= 0:
-      log.ego_reason[:, frame] = veh.reason[ego]
-      log.ego_accel[:, frame] = veh.accel[ego]
+      log.ego_reason[:, frame] = veh.reason[:num_scenes]
+      log.ego_accel[:, frame] = veh.accel[:num_scenes]
     if len(context.arrivals[step]):  # the sort is only needed for arrivals
       positions = traffic.LanePositions(veh, network.num_lanes)
       veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
@@ -239,13 +251,14 @@ def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
   the lane the vehicle came from (or the current lane's first point).
   """
   lane, s = veh.route[:, 0], veh.s + along
-  length = network.length[lane]
+  length = network.length.take(lane)
   ahead = s > length
   behind = (s < 0.0) & (veh.prev_lane >= 0)
   prev = np.maximum(veh.prev_lane, 0)
   use_lane = np.where(ahead, veh.route[:, 1], np.where(behind, prev, lane))
   use_s = np.where(ahead, s - length,
-                   np.where(behind, network.length[prev] + s, np.maximum(s, 0.0)))
+                   np.where(behind, network.length.take(prev) + s,
+                            np.maximum(s, 0.0)))
   return net_lib.lane_pose(network, use_lane, use_s, lateral)
 
 
@@ -257,7 +270,7 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
   than sticking out tangentially). Lateral offsets are clipped to the lane.
   """
   lane = veh.route[:, 0]
-  room = np.maximum(0.5 * (network.width[lane] - veh.width) - 0.15, 0.0)
+  room = np.maximum(0.5 * (network.width.take(lane) - veh.width) - 0.15, 0.0)
   lateral = np.clip(veh.lateral, -room, room)
   axle = AXLE_FRACTION * veh.length
   front, _ = _path_point(veh, network, axle, lateral)
@@ -266,33 +279,46 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
   return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])
 
 
-def _record(log, frame, veh, peds, world, ped_slots, vehicle_objects, colours):
-  num_scenes = log.ego_xy.shape[0]
+def _record(log, blocks, frame, veh, peds, world, ped_slots, vehicle_objects,
+            colours):
+  """Writes frame `frame` of the log; `blocks` holds its frame-major arrays."""
+  num_scenes, num_objects = log.object_kind.shape
   xy, yaw = vehicle_poses(veh, world.network)
-  ego = np.arange(num_scenes)
-  log.ego_xy[:, frame] = xy[ego]
-  log.ego_yaw[:, frame] = yaw[ego]
-  log.ego_speed[:, frame] = veh.v[ego]
+  # The egos are the first rows.
+  log.ego_xy[:, frame] = xy[:num_scenes]
+  log.ego_yaw[:, frame] = yaw[:num_scenes]
+  log.ego_speed[:, frame] = veh.v[:num_scenes]
   rows = slice(num_scenes, None)
-  scene, obj = veh.scene[rows], veh.slot[rows] - 1
-  log.object_xy[scene, frame, obj] = xy[rows]
-  log.object_yaw[scene, frame, obj] = yaw[rows]
-  heading = np.stack([np.cos(yaw[rows]), np.sin(yaw[rows])], -1)
-  log.object_velocity[scene, frame, obj] = heading * veh.v[rows, None]
-  log.object_present[scene, frame, obj] = True
+  # Flat (scene, object) cells of this frame's contiguous block.
+  cell = veh.scene[rows] * num_objects + (veh.slot[rows] - 1)
+  cells = num_scenes * num_objects
+  blocks["object_xy"][frame].reshape(cells, 2)[cell] = xy[rows]
+  yaw = yaw[rows]
+  blocks["object_yaw"][frame].reshape(cells)[cell] = yaw
+  speed = veh.v[rows]
+  velocity = np.empty((len(yaw), 2), np.float32)
+  velocity[:, 0] = np.cos(yaw) * speed
+  velocity[:, 1] = np.sin(yaw) * speed
+  blocks["object_velocity"][frame].reshape(cells, 2)[cell] = velocity
+  blocks["object_present"][frame].reshape(cells)[cell] = True
   # Arrivals fill new slots during the scene (slots are never reused).
-  log.object_kind[scene, obj] = veh.kind[rows]
-  log.object_extent[scene, obj] = np.stack(
-      [veh.length[rows], veh.width[rows], veh.height[rows]], -1)
+  log.object_kind.reshape(cells)[cell] = veh.kind[rows]
+  extent = log.object_extent.reshape(cells, 3)
+  extent[cell, 0] = veh.length[rows]
+  extent[cell, 1] = veh.width[rows]
+  extent[cell, 2] = veh.height[rows]
   ped_xy, ped_yaw = peds_lib.pedestrian_poses(peds, world.ped_network)
   walking = ~peds.waiting & (peds.speed > 0)
-  ped_velocity = np.stack([np.cos(ped_yaw), np.sin(ped_yaw)], -1) * (
-      peds.speed * walking)[:, None]
+  ped_speed = peds.speed * walking
   p0, p1 = vehicle_objects, vehicle_objects + ped_slots
-  log.object_xy[:, frame, p0:p1] = ped_xy.reshape(num_scenes, ped_slots, 2)
-  log.object_yaw[:, frame, p0:p1] = ped_yaw.reshape(num_scenes, ped_slots)
-  log.object_velocity[:, frame, p0:p1] = ped_velocity.reshape(
-      num_scenes, ped_slots, 2)
-  log.object_present[:, frame, p0:p1] = peds.active.reshape(num_scenes,
-                                                           ped_slots)
-  log.light_colour[:, frame] = colours
+  blocks["object_xy"][frame, :, p0:p1] = ped_xy.reshape(num_scenes, ped_slots,
+                                                          2)
+  blocks["object_yaw"][frame, :, p0:p1] = ped_yaw.reshape(num_scenes, ped_slots)
+  ped_velocity = blocks["object_velocity"][frame, :, p0:p1]
+  ped_velocity[..., 0] = (np.cos(ped_yaw) * ped_speed).reshape(num_scenes,
+                                                              ped_slots)
+  ped_velocity[..., 1] = (np.sin(ped_yaw) * ped_speed).reshape(num_scenes,
+                                                              ped_slots)
+  blocks["object_present"][frame, :, p0:p1] = peds.active.reshape(num_scenes,
+                                                                  ped_slots)
+  blocks["light_colour"][frame] = colours

@@ -226,13 +226,20 @@ def choose_successors(context: TrafficContext, scene: np.ndarray,
 
 
 class LanePositions:
-  """Active vehicles sorted by (scene, lane, s) for "first vehicle ahead" queries."""
+  """Active vehicles sorted by (scene, lane, s) for "first vehicle ahead" queries.
+
+  Vehicle arc lengths are never negative (vehicles start at s > 0 and only move
+  forward), which `first_on_lane` relies on.
+  """
 
   def __init__(self, veh: Vehicles, num_lanes: int):
     self.num_lanes = num_lanes
-    key = (veh.scene * num_lanes + veh.route[:, 0]) * _KEY_SPAN + veh.s
+    group = veh.scene * num_lanes + veh.route[:, 0]
+    key = group * _KEY_SPAN + veh.s
     self.order = np.argsort(key, kind="stable")
     self.key = key[self.order]
+    self._group = group
+    self._head = None
 
   def first_after(self, scene, lane, s_from) -> np.ndarray:
     """Index of the first vehicle on `lane` with s > s_from, -1 if none. (n,)"""
@@ -241,16 +248,58 @@ class LanePositions:
     if len(self.key) == 0:
       return np.full(np.shape(lane), -1)
     pos_c = np.minimum(pos, len(self.key) - 1)
-    hit = (pos < len(self.key)) & (self.key[pos_c] < base + _KEY_SPAN) & (lane >= 0)
-    return np.where(hit, self.order[pos_c], -1)
+    hit = (pos < len(self.key)) & (self.key.take(pos_c) < base + _KEY_SPAN) & (
+        lane >= 0)
+    return np.where(hit, self.order.take(pos_c), -1)
+
+  def first_on_lane(self, scene, lane) -> np.ndarray:
+    """Index of the first vehicle on `lane` (n,) of `scene` (n,), -1 if none.
+
+    The same as `first_after(scene, lane, -1.0)` (no vehicle has s <= -1), from
+    a table of lane heads instead of a binary search per query.
+    """
+    if self._head is None:
+      group = self._group.take(self.order)
+      is_head = np.ones(len(group), bool)
+      is_head[1:] = group[1:] != group[:-1]
+      size = (int(group.max(initial=0)) // self.num_lanes + 1) * self.num_lanes
+      self._head = np.full(size, -1, np.int64)
+      self._head[group[is_head]] = self.order[is_head]
+    found = self._head.take(np.asarray(scene) * self.num_lanes
+                            + np.maximum(lane, 0), mode="clip")
+    return np.where(lane >= 0, found, -1)
+
+  def next_on_own_lane(self) -> np.ndarray:
+    """(N,) for each vehicle the first one ahead of it on its lane, -1 if none.
+
+    The same as `first_after(scene, route[:, 0], s)` for all vehicles at once:
+    in the sorted order that is the end of the vehicle's run of equal keys.
+    """
+    n = len(self.key)
+    rank = np.empty(n, np.int64)
+    rank[self.order] = np.arange(n)
+    pos = rank + 1
+    ties = self.key[1:] == self.key[:-1]
+    if ties.any():  # vehicles at the very same spot: skip the rest of the run
+      new_run = np.concatenate([[True], ~ties])
+      run_ends = np.append(np.flatnonzero(new_run)[1:], n)
+      pos = run_ends.take(np.cumsum(new_run).take(rank) - 1)
+    pos_c = np.minimum(pos, max(n - 1, 0))
+    hit = (pos < n) & (self.key.take(pos_c, mode="clip")
+                       < self._group * _KEY_SPAN + _KEY_SPAN)
+    return np.where(hit, self.order.take(pos_c, mode="clip"), -1)
 
 
 def route_offsets(veh: Vehicles, network: net_lib.LaneNetwork) -> np.ndarray:
   """(N, ROUTE) path distance from the vehicle centre to each route lane's start."""
-  lengths = network.length[veh.route]
-  starts = np.concatenate([np.zeros((len(veh.s), 1)),
-                           np.cumsum(lengths[:, :-1], axis=1)], axis=1)
-  return starts - veh.s[:, None]
+  lengths = network.length.take(veh.route)
+  # Running sums column by column (numpy is slow along a short last axis).
+  offsets = np.empty(lengths.shape)
+  offsets[:, 0] = 0.0
+  start = offsets[:, 0]
+  for k in range(1, ROUTE):
+    offsets[:, k] = start = start + lengths[:, k - 1]
+  return offsets - veh.s[:, None]
 
 
 def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePositions,
@@ -264,47 +313,51 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   network = context.network
   n = len(veh.s)
   scene = veh.scene
-  gap = np.full(n, np.inf)
-  leader = np.full(n, -1)
   half = 0.5 * veh.length
+  rear = veh.s - half  # of each vehicle as a candidate leader
 
-  def consider(candidate, path_offset, extra_ok=None):
+  def consider(rows, candidate, path_offset, extra_ok=None):
+    """Keeps the candidates (-1 none) of vehicles `rows` that are nearer."""
     ok = candidate >= 0
     if extra_ok is not None:
       ok &= extra_ok
     c = np.maximum(candidate, 0)
-    g = path_offset + veh.s[c] - half[c] - half
-    better = ok & (g < gap)
-    gap[better] = g[better]
-    leader[better] = candidate[better]
+    g = path_offset + veh.s.take(c) - half.take(c) - half.take(rows)
+    better = ok & (g < gap.take(rows))
+    gap[rows[better]] = g[better]
+    leader[rows[better]] = candidate[better]
 
-  consider(positions.first_after(scene, veh.route[:, 0], veh.s), -veh.s)
+  candidate = positions.next_on_own_lane()
+  c = np.maximum(candidate, 0)
+  gap = np.where(candidate >= 0, -veh.s + veh.s.take(c) - half.take(c) - half,
+                 np.inf)
+  leader = np.where(candidate >= 0, candidate, -1)
   for k in range(1, ROUTE):
     # Only where nothing nearer was found: the next lanes are farther.
-    todo = np.isinf(gap) & (offsets[:, k] < LOOKAHEAD_M)
-    idx = np.flatnonzero(todo)
-    if len(idx) == 0:
+    rows = np.flatnonzero(np.isinf(gap) & (offsets[:, k] < LOOKAHEAD_M))
+    if len(rows) == 0:
       continue
-    cand = np.full(n, -1)
-    cand[idx] = positions.first_after(scene[idx], veh.route[idx, k], -1.0)
-    consider(cand, offsets[:, k])
+    consider(rows, positions.first_on_lane(scene.take(rows),
+                                           veh.route[rows, k]),
+             offsets[rows, k])
+  lane_kind = network.kind.take(veh.route[:, :2])
   for k_route in (0, 1):
-    lane = veh.route[:, k_route]
-    near = (network.kind[lane] == cm.CONNECTOR) & (offsets[:, k_route] < 30.0)
-    idx = np.flatnonzero(near)
-    if len(idx) == 0:
+    rows = np.flatnonzero((lane_kind[:, k_route] == cm.CONNECTOR)
+                          & (offsets[:, k_route] < 30.0))
+    if len(rows) == 0:
       continue
+    lane = veh.route[rows, k_route]
     for k_sib in range(network.siblings.shape[1]):
-      sibling = network.siblings[lane[idx], k_sib]
-      s_from = veh.s[idx] if k_route == 0 else np.full(len(idx), -1.0)
-      cand = np.full(n, -1)
-      cand[idx] = positions.first_after(scene[idx], sibling, s_from)
-      clear = np.full(n, -np.inf)
-      clear[idx] = network.sibling_clear_s[lane[idx], k_sib]
-      c = np.maximum(cand, 0)
-      overlapping = (veh.s[c] - half[c]) < clear
-      consider(cand, offsets[:, k_route], overlapping)
-  speed = np.where(leader >= 0, veh.v[np.maximum(leader, 0)], 0.0)
+      sibling = network.siblings[lane, k_sib]
+      if k_route == 0:
+        candidate = positions.first_after(scene.take(rows), sibling,
+                                          veh.s.take(rows))
+      else:
+        candidate = positions.first_on_lane(scene.take(rows), sibling)
+      clear = network.sibling_clear_s[lane, k_sib]
+      overlapping = rear.take(np.maximum(candidate, 0)) < clear
+      consider(rows, candidate, offsets[rows, k_route], overlapping)
+  speed = np.where(leader >= 0, veh.v.take(np.maximum(leader, 0)), 0.0)
   return gap, speed, leader
 
 
@@ -317,22 +370,24 @@ def is_long(kind: np.ndarray) -> np.ndarray:
 
 
 def _occupancy(veh: Vehicles, context: TrafficContext):
-  """(S, NL) bool connectors holding a vehicle, its tail, or a grant; and the
-  same for long vehicles only."""
+  """(S * NL,) bool flat (scene, lane) connectors holding a vehicle, its tail, or
+  a grant; and the same for long vehicles only."""
   network = context.network
-  occupied = np.zeros((context.num_scenes, network.num_lanes), bool)
+  num_lanes = network.num_lanes
+  occupied = np.zeros(context.num_scenes * num_lanes, bool)
   occupied_long = np.zeros_like(occupied)
-  scene = veh.scene
+  row = veh.scene * num_lanes
   lane = veh.route[:, 0]
   prev = np.maximum(veh.prev_lane, 0)
-  on = network.kind[lane] == cm.CONNECTOR
+  on = network.kind.take(lane) == cm.CONNECTOR
   tail = ((veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
-          & (network.kind[prev] == cm.CONNECTOR))
+          & (network.kind.take(prev) == cm.CONNECTOR))
   held = veh.granted >= 0
   long = is_long(veh.kind)
   for where, lanes in ((on, lane), (tail, prev), (held, veh.granted)):
-    occupied[scene[where], lanes[where]] = True
-    occupied_long[scene[where & long], lanes[where & long]] = True
+    cells = (row + lanes)[where]
+    occupied[cells] = True
+    occupied_long[cells[long[where]]] = True
   return occupied, occupied_long
 
 
@@ -352,31 +407,35 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
 
   Returns:
     stop_gap: (N,) front bumper to the point the vehicle must stop at, inf if
-      free to go; reason: (N,) int8 LIGHT / JUNCTION / STOP_SIGN of that stop.
+      free to go; reason: (N,) int8 LIGHT / JUNCTION / STOP_SIGN of that stop;
+      hold: (N,) path metres the vehicle may not move beyond this step.
   """
   network = context.network
+  num_lanes = network.num_lanes
   n = len(veh.s)
   scene = veh.scene
   lane, nxt = veh.route[:, 0], veh.route[:, 1]
-  front_to_line = network.length[lane] - veh.s - 0.5 * veh.length
+  front_to_line = network.length.take(lane) - veh.s - 0.5 * veh.length
   # Vehicles whose front is past the line are in the junction (with a grant).
-  approaching = (network.kind[lane] == cm.SEGMENT) & (front_to_line > 0.0)
+  approaching = (network.kind.take(lane) == cm.SEGMENT) & (front_to_line > 0.0)
   v = veh.v
-  light = network.light[lane]
-  colour = np.where(light >= 0, colours[scene, np.maximum(light, 0)], cm.GREEN)
+  light = network.light.take(lane)
+  has_light = light >= 0
+  colour = np.where(has_light, colours.reshape(-1).take(
+      scene * colours.shape[1] + np.maximum(light, 0)), cm.GREEN)
   can_stop = front_to_line > v * v / (2.0 * YELLOW_DECELERATION)
   # A left turner waiting at the line for oncoming traffic turns on yellow, once
   # the oncoming vehicles stop (as it would from inside the junction in reality).
-  waiting_left = ((network.movement[nxt] == cm.LEFT) & (v < 0.5)
+  waiting_left = ((network.movement.take(nxt) == cm.LEFT) & (v < 0.5)
                   & (front_to_line < 3.0))
-  light_stops = approaching & (light >= 0) & (
+  light_stops = approaching & has_light & (
       (colour == cm.RED) | ((colour == cm.YELLOW) & can_stop & ~waiting_left))
 
   # A grant not yet used is withdrawn when the light says stop.
   revoke = light_stops & (veh.granted == nxt)
   veh.granted[revoke] = -1
 
-  stop_sign = approaching & network.stop_sign[lane]
+  stop_sign = approaching & network.stop_sign.take(lane)
   halt_now = stop_sign & (v < STOP_SIGN_SPEED) & (front_to_line < 3.0)
   veh.halted |= halt_now
   request_distance = v * v / (2.0 * veh.comfort_decel) + 1.5 * v + 6.0
@@ -387,55 +446,57 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   veh.wait_since[new_request] = step
   allowed = in_window & ~light_stops & (~stop_sign | veh.halted)
 
-  occupied, occupied_long = _occupancy(veh, context)
-  eta = np.full(occupied.shape, np.inf)
-  intending = approaching & ~light_stops & ~stop_sign & (front_to_line < 80.0)
-  idx = np.flatnonzero(intending)
-  np.minimum.at(eta, (scene[idx], nxt[idx]),
-                np.maximum(front_to_line[idx], 0.0) / np.maximum(v[idx], 1.0))
-
   pending = np.flatnonzero(allowed)
   if len(pending):
-    p_lane, p_scene = nxt[pending], scene[pending]
-    p_long = is_long(veh.kind[pending])
+    occupied, occupied_long = _occupancy(veh, context)
+    eta = np.full(occupied.shape, np.inf)
+    intending = approaching & ~light_stops & ~stop_sign & (front_to_line < 80.0)
+    idx = np.flatnonzero(intending)
+    np.minimum.at(eta, scene.take(idx) * num_lanes + nxt.take(idx),
+                  np.maximum(front_to_line.take(idx), 0.0)
+                  / np.maximum(v.take(idx), 1.0))
+    p_lane, p_scene = nxt.take(pending), scene.take(pending)
+    p_row = (p_scene * num_lanes)[:, None]
+    p_long = is_long(veh.kind.take(pending))
 
     def any_listed(lists, table, test=None):
-      """Any entry of table[scene] (S, NL) at the listed lanes (m, K)."""
-      values = table[p_scene[:, None], np.maximum(lists, 0)]
+      """Any entry of the flat (scene, lane) table at the listed lanes (m, K)."""
+      values = table.take(p_row + np.maximum(lists, 0))
       hit = values if test is None else test(values)
       return (hit & (lists >= 0)).any(axis=1)
 
-    normal_list = network.conflict_list[p_lane]
-    long_list = network.conflict_long_list[p_lane]
+    normal_list = network.conflict_list.take(p_lane, axis=0)
+    long_list = network.conflict_long_list.take(p_lane, axis=0)
     blocked = any_listed(normal_list, occupied)
     blocked |= any_listed(long_list, occupied_long)
     blocked |= p_long & any_listed(long_list, occupied)
-    accepted = veh.gap_acceptance[pending, None]
-    blocked |= any_listed(network.yields_list[p_lane], eta,
+    accepted = veh.gap_acceptance.take(pending)[:, None]
+    blocked |= any_listed(network.yields_list.take(p_lane, axis=0), eta,
                           lambda values: values < accepted)
     exit_lane = veh.route[pending, 2]
-    first = positions.first_after(p_scene, exit_lane, -1.0)
+    first = positions.first_on_lane(p_scene, exit_lane)
     f = np.maximum(first, 0)
-    room = (first < 0) | (veh.s[f] - 0.5 * veh.length[f] > veh.length[pending]
-                          + 2.0)
-    room |= (first >= 0) & (veh.v[f] > 2.0)
+    room = (first < 0) | (veh.s.take(f) - 0.5 * veh.length.take(f)
+                          > veh.length.take(pending) + 2.0)
+    room |= (first >= 0) & (veh.v.take(f) > 2.0)
     # Every allowed request, blocked or not, holds its place in the order: a
     # vehicle of higher rank, or of equal rank that asked earlier, goes first, so
     # a stream of followers cannot starve a waiting crossing vehicle.
-    order = np.lexsort((pending, veh.wait_since[pending],
-                        -network.priority_rank[p_lane]))
+    order = np.lexsort((pending, veh.wait_since.take(pending),
+                        -network.priority_rank.take(p_lane)))
     place = np.empty(len(pending), np.int64)
     place[order] = np.arange(len(pending))
     best = np.full(occupied.shape, len(pending))  # best place asking per lane
     best_long = best.copy()
-    np.minimum.at(best, (p_scene, p_lane), place)
-    np.minimum.at(best_long, (p_scene[p_long], p_lane[p_long]), place[p_long])
+    cells = p_scene * num_lanes + p_lane
+    np.minimum.at(best, cells, place)
+    np.minimum.at(best_long, cells[p_long], place[p_long])
     ahead = lambda values: values < place[:, None]
     preceded = any_listed(normal_list, best, ahead)
     preceded |= any_listed(long_list, best_long, ahead)
     preceded |= p_long & any_listed(long_list, best, ahead)
     winners = pending[~blocked & room & ~preceded]
-    veh.granted[winners] = nxt[winners]
+    veh.granted[winners] = nxt.take(winners)
 
   ungranted = approaching & (veh.granted != nxt)
   stop_gap = np.full(n, np.inf)
@@ -460,14 +521,13 @@ def crossing_table(veh: Vehicles, network: net_lib.LaneNetwork,
   the vehicle centre to where the crossing begins and ends [m], and the crossing
   point along the pedestrian edge [m].
   """
+  n = len(veh.s)
   lanes = veh.route[:, :2]
-  cw = network.crossing_crosswalk[lanes].reshape(len(veh.s), -1)
-  start = (offsets[:, :2, None] + network.crossing_s_in[lanes]).reshape(
-      len(veh.s), -1)
-  end = (offsets[:, :2, None] + network.crossing_s_out[lanes]).reshape(
-      len(veh.s), -1)
-  u = network.crossing_u[lanes].reshape(len(veh.s), -1)
-  return cw, start, end, u
+  take = lambda table: table.take(lanes, axis=0).reshape(n, -1)
+  reach = np.repeat(offsets[:, :2], network.crossing_s_in.shape[1], axis=1)
+  return (take(network.crossing_crosswalk),
+          reach + take(network.crossing_s_in),
+          reach + take(network.crossing_s_out), take(network.crossing_u))
 
 
 def committed_crossings(veh: Vehicles, table, num_scenes: int,
@@ -480,10 +540,11 @@ def committed_crossings(veh: Vehicles, table, num_scenes: int,
   # committed: walkers may pass in front of it.
   reach = v * v / (2.0 * YELLOW_DECELERATION) + 0.3 * v + 0.8
   committed = (cw >= 0) & (start - half < reach) & (end + half + 0.5 > 0.0)
-  committed_map = np.zeros((num_scenes, num_crosswalks), bool)
-  row, col = np.nonzero(committed)
-  committed_map[veh.scene[row], cw[row, col]] = True
-  return committed_map
+  committed_map = np.zeros(num_scenes * num_crosswalks, bool)
+  cell = np.flatnonzero(committed)
+  committed_map[veh.scene.take(cell // cw.shape[1]) * num_crosswalks
+                + cw.reshape(-1).take(cell)] = True
+  return committed_map.reshape(num_scenes, num_crosswalks)
 
 
 def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
@@ -495,16 +556,18 @@ def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
   on it will still walk over (low > high when nobody is on it).
   """
   cw, start, end, u = table
-  scene = veh.scene
-  c = np.maximum(cw, 0)
-  band = 0.5 * network.width[veh.route[:, 0]][:, None] + 1.5
-  low = hull_low[scene[:, None], c]
-  high = hull_high[scene[:, None], c]
+  cell = (veh.scene * hull_low.shape[1])[:, None] + np.maximum(cw, 0)
+  band = 0.5 * network.width.take(veh.route[:, 0])[:, None] + 1.5
+  low = hull_low.reshape(-1).take(cell)
+  high = hull_high.reshape(-1).take(cell)
   conflict = (cw >= 0) & (u + band > low) & (u - band < high)
   front_to_start = start - 0.5 * veh.length[:, None]
   ahead = front_to_start > -0.5  # not yet on the crossing
   gaps = np.where(conflict & ahead, front_to_start - STOP_MARGIN_M, np.inf)
-  return gaps.min(axis=1)
+  nearest = gaps[:, 0]
+  for k in range(1, gaps.shape[1]):  # column by column: fast on a short axis
+    nearest = np.minimum(nearest, gaps[:, k])
+  return nearest
 
 
 # ------------------------------------------------------------------ dynamics
@@ -577,18 +640,17 @@ def step_vehicles(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
                                                  gap, step)
   cross_gap = crosswalk_stops(veh, table, hull[0], hull[1], network)
   target = anticipated_target(veh, network, offsets)
-  terms = np.stack([
-      idm_interaction(veh, gap, leader_speed),
-      idm_interaction(veh, stop_gap, np.zeros_like(gap), stop_point=True),
-      idm_interaction(veh, cross_gap, np.zeros_like(gap), stop_point=True)],
-                   -1)
-  accel = free_acceleration(veh, target) + terms.min(axis=1)
-  strongest = terms.argmin(axis=1)
-  binding = terms.min(axis=1) < -0.05
+  zeros = np.zeros_like(gap)
+  leader_term = idm_interaction(veh, gap, leader_speed)
+  line_term = idm_interaction(veh, stop_gap, zeros, stop_point=True)
+  crossing_term = idm_interaction(veh, cross_gap, zeros, stop_point=True)
+  strongest = np.minimum(np.minimum(leader_term, line_term), crossing_term)
+  accel = free_acceleration(veh, target) + strongest
+  binding = strongest < -0.05
+  # The first of the equally strongest terms names the reason.
   veh.reason[:] = np.where(
-      ~binding, FREE, np.choose(strongest, [
-          np.full_like(stop_reason, LEADER), stop_reason,
-          np.full_like(stop_reason, PEDESTRIAN)]))
+      ~binding, FREE, np.where(leader_term == strongest, LEADER, np.where(
+          line_term == strongest, stop_reason, PEDESTRIAN)))
 
   limit = np.minimum(np.minimum(gap - 0.3, hold), cross_gap + STOP_MARGIN_M - 0.3)
   limit_speed = np.where(gap - 0.3 <= np.minimum(hold, cross_gap), leader_speed,
