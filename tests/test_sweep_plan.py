@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import pytest
 
@@ -67,3 +68,20 @@ def test_summary_mean_and_spread_over_seeds(tmp_path):
   results.write_summary(str(tmp_path), [entry])
   assert json.loads((tmp_path / "summary.json").read_text())[0]["ade_mean"] == 2.0
   assert (tmp_path / "summary.csv").read_text().splitlines()[0].startswith("cell,seeds")
+
+
+@pytest.mark.parametrize("flag, named", [
+    ("--config.degrade.rnage_m=40", "rnage_m"),
+    ("--config.train.epochs=many", "epochs"),
+])
+def test_command_line_rejects_unknown_keys_and_wrong_types(flag, named, tmp_path):
+  import subprocess
+  import sys
+  done = subprocess.run(
+      [sys.executable, "-m", "experiments.sweep", "--config",
+       "configs/sweeps/quickstart.py", "--workdir", str(tmp_path), "--dry_run",
+       flag], capture_output=True, text=True,
+      cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  assert done.returncode != 0
+  assert named in done.stderr
+  assert not os.listdir(tmp_path)  # failed at start-up: nothing written
