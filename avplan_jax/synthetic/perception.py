@@ -110,36 +110,49 @@ def _track_ids(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:
   return (rank - scene_start + 1)[inverse].astype(np.uint64)
 
 
+def _frame_major(array: np.ndarray) -> np.ndarray:
+  """(S, F, ...) -> (F, S, ...) view (the log's storage order; no copy)."""
+  return np.moveaxis(array, 1, 0)
+
+
 def in_range(log: simulator.SimLog) -> np.ndarray:
   """(S, F, O) bool objects present within RANGE_M of the ego."""
   # The log is stored frame-major: work there, a few frames at a time so that
   # the temporaries stay in cache.
-  xy = np.moveaxis(log.object_xy, 1, 0)
-  ego = np.moveaxis(log.ego_xy, 1, 0)[:, :, None]
-  present = np.moveaxis(log.object_present, 1, 0)
+  xy = _frame_major(log.object_xy)
+  ego = _frame_major(log.ego_xy)[:, :, None]
+  present = _frame_major(log.object_present)
   seen = np.empty(present.shape, bool)
   for f in range(0, len(xy), 16):
     chunk = slice(f, f + 16)
-    offset = xy[chunk] - ego[chunk]
-    seen[chunk] = present[chunk] & (
-        np.square(offset).sum(axis=-1) < RANGE_M ** 2)
+    dx = xy[chunk, ..., 0] - ego[chunk, ..., 0]
+    dy = xy[chunk, ..., 1] - ego[chunk, ..., 1]
+    seen[chunk] = present[chunk] & (dx * dx + dy * dy < RANGE_M ** 2)
   return np.moveaxis(seen, 0, 1)
 
 
 def _agent_rows(log, seen, noise, beliefs):
   """Agent rows of all scenes (objects `seen` (S, F, O)) in L5 order."""
   scene, frame, obj = np.nonzero(seen)  # scene, frame, then object order
+  num_scenes, num_objects = log.object_kind.shape
+  # Flat indices into the frame-major per-frame arrays and the (S, O) ones.
+  per_frame = (frame * num_scenes + scene) * num_objects + obj
+  per_object = scene * num_objects + obj
+  take = lambda array, cells, width: _frame_major(array).reshape(
+      (-1,) + width).take(cells, axis=0)
   n = len(frame)
   rows = np.zeros(n, l5_format.AGENT_DTYPE)
-  rows["centroid"] = log.object_xy[scene, frame, obj] + 0.03 * noise[:, :2]
-  rows["extent"] = log.object_extent[scene, obj] * (1.0 + 0.01 * noise[:, 2:5])
-  yaw = log.object_yaw[scene, frame, obj] + 0.01 * noise[:, 5]
+  rows["centroid"] = take(log.object_xy, per_frame, (2,)) + 0.03 * noise[:, :2]
+  rows["extent"] = log.object_extent.reshape(-1, 3).take(
+      per_object, axis=0) * (1.0 + 0.01 * noise[:, 2:5])
+  yaw = take(log.object_yaw, per_frame, ()) + 0.01 * noise[:, 5]
   rows["yaw"] = (yaw + np.pi) % (2.0 * np.pi) - np.pi
-  static = np.isin(log.object_kind[scene, obj], STATIC_KINDS)
-  velocity = log.object_velocity[scene, frame, obj] + 0.05 * noise[:, 6:8]
+  static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
+  velocity = take(log.object_velocity, per_frame, (2,)) + 0.05 * noise[:, 6:8]
   rows["velocity"] = np.where(static[:, None], 0.0, velocity)
   rows["track_id"] = _track_ids(scene, obj)
-  rows["label_probabilities"] = beliefs[scene, obj]
+  rows["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS).take(
+      per_object, axis=0)
   return rows
 
 
