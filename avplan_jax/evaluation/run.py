@@ -24,7 +24,6 @@ from typing import Any, Optional
 import jax
 import ml_collections
 import numpy as np
-import orbax.checkpoint as ocp
 
 from avplan_jax import config_overrides
 from avplan_jax.data import loader as loader_lib
@@ -140,8 +139,7 @@ def restore_model(config, workdir: str, step: Optional[int] = None):
   directory = loop.checkpoint_dir(workdir)
   if not os.path.isdir(directory):
     raise FileNotFoundError(f"{directory}: no checkpoint folder in {workdir}")
-  with ocp.CheckpointManager(
-      directory, options=ocp.CheckpointManagerOptions(read_only=True)) as manager:
+  with checkpoint.read_only_manager(directory) as manager:
     steps = sorted(manager.all_steps())
   if not steps:
     raise FileNotFoundError(f"{directory}: holds no complete checkpoint")

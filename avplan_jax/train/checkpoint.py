@@ -115,6 +115,16 @@ class Checkpointer:
     self.close()
 
 
+def read_only_manager(directory: str) -> ocp.CheckpointManager:
+  """A manager that only reads `directory` (never creates or saves).
+
+  create=False and save_interval_steps=0 are what read_only implies; passing
+  them saves two orbax warnings per open.
+  """
+  return ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(
+      read_only=True, create=False, save_interval_steps=0))
+
+
 def restore_variables(directory: str, template, step: Optional[int] = None):
   """{"params", "batch_stats"} of checkpoint `step` (default latest) in `directory`.
 
@@ -129,8 +139,7 @@ def restore_variables(directory: str, template, step: Optional[int] = None):
   directory = os.path.abspath(directory)
   if not os.path.isdir(directory):
     raise FileNotFoundError(f"checkpoint folder {directory} does not exist")
-  options = ocp.CheckpointManagerOptions(read_only=True)
-  with ocp.CheckpointManager(directory, options=options) as manager:
+  with read_only_manager(directory) as manager:
     step = manager.latest_step() if step is None else step
     if step is None:
       raise FileNotFoundError(f"no checkpoint in {directory}")
