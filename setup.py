@@ -46,7 +46,10 @@ setuptools.setup(
         "What sensor data do we need to train an imitation-learning AV motion "
         "planner? A JAX research codebase."
     ),
-    packages=setuptools.find_packages(include=["avplan_jax", "avplan_jax.*"]),
+    # configs/ ships too: the library reads configs/base.py to resolve saved
+    # run configs and sweep presets.
+    packages=setuptools.find_packages(
+        include=["avplan_jax", "avplan_jax.*", "configs", "configs.*"]),
     python_requires=">=3.10",
     install_requires=INSTALL_REQUIRES,
     extras_require={"test": TEST_REQUIRES},
