@@ -14,13 +14,14 @@ Determinism and resumption: a scene depends only on (seed, scene index); the map
 on the map seed derived from the dataset seed (so datasets with different seeds,
 e.g. train and validation, also drive in different cities). Scenes are simulated
 in blocks; after each block is appended, `out_dir.partial/progress.json` records
-the rows written. An interrupted run resumes after its last complete block, and
+the rows written (and `events.jsonl` there the blocks' expert events). An interrupted run resumes after its last complete block, and
 the finished folder is moved into place in one rename, so `out_dir` is never
 half-written.
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import multiprocessing
@@ -46,6 +47,7 @@ ZARR_NAME = "scenes.zarr"
 INFO_FILE = "synthetic.json"
 EVENTS_FILE = "expert_events.json"
 _PROGRESS_FILE = "progress.json"
+_EVENTS_PARTIAL = "events.jsonl"  # while generating: one line per scene done
 
 
 def scenes_for_hours(hours: float) -> int:
@@ -73,6 +75,25 @@ def _write_json(path: str, payload) -> None:
   with open(tmp, "w") as f:
     json.dump(payload, f, indent=1)
   os.replace(tmp, path)
+
+
+def _resume_events(path: str, scenes_done: int) -> list:
+  """Expert events of the first `scenes_done` scenes of an interrupted run.
+
+  The file may hold events of a block whose progress was not recorded (the run
+  stopped in between); they are cut off, so that the block's redo appends them
+  once.
+  """
+  if scenes_done == 0:
+    return []
+  with open(path) as f:
+    lines = f.read().splitlines()[:scenes_done]
+  if len(lines) < scenes_done:
+    raise ValueError(f"{path}: events of {len(lines)} scenes, but progress "
+                     f"says {scenes_done} scenes are done")
+  with open(path, "w") as f:
+    f.write("".join(line + "\n" for line in lines))
+  return [json.loads(line) for line in lines]
 
 
 def simulate_block(world: simulator.World, seed: int, scene_indices,
@@ -103,21 +124,55 @@ def _worker_block(args):
                         warmup_frames)
 
 
-def _blocks_in_order(world, seed, blocks, frames_per_scene, warmup_frames,
+# The calling process simulates blocks too, next to `workers - 1` spawned ones:
+# each spawned worker keeps this many blocks queued (so it never waits for the
+# caller), and the caller holds at most _MAX_AHEAD finished blocks while it waits
+# for an earlier one.
+_WORKER_QUEUE = 3
+_MAX_AHEAD = 4
+
+
+def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
                      workers, map_params):
-  """Yields (block, records, events) in block order, computed by `workers`."""
+  """Yields (block, records, events) in block order, computed by `workers`
+  processes: this one and `workers - 1` spawned workers."""
+  if not blocks:
+    return
+  world = simulator.World.build(city)
+
+  def simulate_here(block):
+    return simulate_block(world, seed, block, frames_per_scene, warmup_frames)
+
   if workers <= 1 or len(blocks) <= 1:
     for block in blocks:
-      yield (block,) + simulate_block(world, seed, block, frames_per_scene,
-                                      warmup_frames)
+      yield (block,) + simulate_here(block)
     return
   # Spawned (not forked) workers: the caller may already run JAX threads.
   context = multiprocessing.get_context("spawn")
-  with context.Pool(workers, initializer=_worker_start,
+  with context.Pool(workers - 1, initializer=_worker_start,
                     initargs=(seed, map_params)) as pool:
-    jobs = [(seed, block, frames_per_scene, warmup_frames) for block in blocks]
-    for block, result in zip(blocks, pool.imap(_worker_block, jobs)):
-      yield (block,) + result
+    queued = collections.deque()  # (block number, AsyncResult), in order
+    finished = {}  # block number -> (records, events)
+    next_block = 0  # the first block nobody has taken yet
+    for number, block in enumerate(blocks):
+      while number not in finished:
+        while (len(queued) < _WORKER_QUEUE * (workers - 1)
+               and next_block < len(blocks)):
+          job = (seed, blocks[next_block], frames_per_scene, warmup_frames)
+          queued.append((next_block, pool.apply_async(_worker_block, (job,))))
+          next_block += 1
+        while queued and queued[0][1].ready():
+          done, result = queued.popleft()
+          finished[done] = result.get()
+        if number in finished:
+          break
+        if next_block < len(blocks) and len(finished) < _MAX_AHEAD:
+          finished[next_block] = simulate_here(blocks[next_block])
+          next_block += 1
+        else:  # the block needed next is with a worker
+          done, result = queued.popleft()
+          finished[done] = result.get()
+      yield (block,) + finished.pop(number)
 
 
 def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
@@ -134,8 +189,8 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
     frames_per_scene, warmup_frames: scene length and simulated lead-in.
     block_scenes: scenes simulated together (and the unit of resumption).
     map_params: size of the city.
-    workers: processes simulating blocks in parallel (default: up to 2 CPUs);
-      the output does not depend on it.
+    workers: processes simulating blocks in parallel, this one included
+      (default: up to 2 CPUs); the output does not depend on it.
     progress: show a tqdm bar.
 
   Raises ValueError if `out_dir` holds a dataset made with other settings.
@@ -157,43 +212,51 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
 
   staging = out_dir.rstrip("/") + ".partial"
   progress_path = os.path.join(staging, _PROGRESS_FILE)
-  state = {"params": params, "blocks_done": 0, "lengths": None, "events": []}
+  events_path = os.path.join(staging, _EVENTS_PARTIAL)
+  state = {"params": params, "blocks_done": 0, "scenes_done": 0,
+           "lengths": None}
   if os.path.exists(progress_path):
     with open(progress_path) as f:
       previous = json.load(f)
-    if previous["params"] == params:
+    if previous["params"] == params and "scenes_done" in previous:
       state = previous
   if state["blocks_done"] == 0:
     shutil.rmtree(staging, ignore_errors=True)
   os.makedirs(staging, exist_ok=True)
+  events = _resume_events(events_path, state["scenes_done"])
 
   city = cm.generate_city_map(params["map_seed"], map_params)
-  world = simulator.World.build(city)
   zarr_writer = writer.L5ZarrWriter(os.path.join(staging, ZARR_NAME))
   if state["lengths"] is not None:
     zarr_writer.truncate(state["lengths"])
 
   num_scenes = params["num_scenes"]
-  blocks = [np.arange(start, min(start + block_scenes, num_scenes))
-            for start in range(0, num_scenes, block_scenes)]
-  bar = tqdm.tqdm(total=num_scenes, initial=sum(len(b) for b in
-                                                  blocks[:state["blocks_done"]]),
+  todo = [np.arange(start, min(start + block_scenes, num_scenes))
+          for start in range(state["scenes_done"], num_scenes, block_scenes)]
+  bar = tqdm.tqdm(total=num_scenes, initial=state["scenes_done"],
                   unit="scene", desc=f"synthetic {hours:g} h",
                   disable=not progress)
-  todo = blocks[state["blocks_done"]:]
-  for block, records, events in _blocks_in_order(
-      world, seed, todo, frames_per_scene, warmup_frames, workers, map_params):
-    zarr_writer.append(records)
-    state["blocks_done"] += 1
-    state["lengths"] = zarr_writer.lengths()
-    state["events"].extend(events)
-    _write_json(progress_path, state)
-    bar.update(len(block))
+  with open(events_path, "a") as events_file:
+    for block, records, block_events in _blocks_in_order(
+        city, seed, todo, frames_per_scene, warmup_frames, workers,
+        map_params):
+      zarr_writer.append(records)
+      # Events go to an append-only file: rewriting them all after every block
+      # would cost time quadratic in the dataset size.
+      events_file.write("".join(json.dumps(e) + "\n" for e in block_events))
+      events_file.flush()
+      events.extend(block_events)
+      state["blocks_done"] += 1
+      state["scenes_done"] += len(block)
+      state["lengths"] = zarr_writer.lengths()
+      _write_json(progress_path, state)
+      bar.update(len(block))
   bar.close()
 
   rm.save_road_map(city.road_map, os.path.join(staging, rm.ROAD_MAP_FILE))
-  _write_json(os.path.join(staging, EVENTS_FILE), state["events"])
+  _write_json(os.path.join(staging, EVENTS_FILE), events)
   _write_json(os.path.join(staging, INFO_FILE), params)
   os.remove(progress_path)
+  os.remove(events_path)
   os.replace(staging, out_dir)
   return out_dir
