@@ -22,7 +22,6 @@ after a warm-up (compilation) call.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +37,7 @@ from avplan_jax.model import planner
 from avplan_jax.model import resnet
 from avplan_jax.pipeline import rasterize
 from avplan_jax.train import state as state_lib
+from benchmarks import timing
 
 
 def random_scene(rng, index, frames, agents, lanes, lane_points=16) -> structs.SceneLog:
@@ -95,16 +95,6 @@ def tiny_policy(raster_params, future_frames, width, seed=0):
   return policies.make_model_policy(model.apply, variables, raster_params)
 
 
-def median_seconds(fn, *args, runs):
-  jax.block_until_ready(fn(*args))  # compile and warm up
-  times = []
-  for _ in range(runs):
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
-
-
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--scenes", type=int, default=4)
@@ -139,7 +129,7 @@ def main():
   run = closed_loop.make_rollout_fn(policy, params)
   batch = jax.device_put(scene_batching.stack_scenes(scenes))
   steps = args.scenes * params.max_steps
-  vmapped = median_seconds(run, batch, runs=args.runs)
+  vmapped = timing.median_seconds(run, batch, runs=args.runs)
   print(f"closed loop, vmapped over {args.scenes} scenes: "
         f"{steps / vmapped:9.1f} steps/s ({vmapped:.3f} s)")
   singles = [jax.device_put(scene_batching.stack_scenes([s])) for s in scenes]
@@ -147,14 +137,14 @@ def main():
   def loop(*one_scene_batches):
     return [run(b) for b in one_scene_batches]
 
-  looped = median_seconds(loop, *singles, runs=args.runs)
+  looped = timing.median_seconds(loop, *singles, runs=args.runs)
   print(f"closed loop, per-scene loop:           "
         f"{steps / looped:9.1f} steps/s ({looped:.3f} s)")
 
   frames = jnp.arange(args.influence_batch) + args.frames // 2
   samples = samples_lib.samples_at_frames(scenes[0], frames, shape)
   influence_fn = jax.jit(lambda s: influence.agent_influence(policy, s))
-  seconds = median_seconds(influence_fn, samples, runs=args.runs)
+  seconds = timing.median_seconds(influence_fn, samples, runs=args.runs)
   predictions = args.influence_batch * (args.max_agents + 1)
   print(f"influence, batch {args.influence_batch} x {args.max_agents + 1} "
         f"predictions: {predictions / seconds:9.1f} masked predictions/s "

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 import jax
 import numpy as np
@@ -26,6 +25,7 @@ import numpy as np
 from avplan_jax.data import structs
 from avplan_jax.pipeline import degrade
 from avplan_jax.pipeline import perturb
+from benchmarks import timing
 
 
 def _arc(distance, curvature):
@@ -88,16 +88,6 @@ def make_batch(batch, seed=0, history=10, future=12, agents=64, lanes=96,
   )
 
 
-def _median_seconds(fn, args, runs):
-  jax.block_until_ready(fn(*args))  # warm-up: compilation
-  times = []
-  for _ in range(runs):
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    times.append(time.perf_counter() - start)
-  return float(np.median(times))
-
-
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--batch", type=int, default=64)
@@ -130,7 +120,7 @@ def main():
         f"median of {args.runs} runs")
   for name, fn in (("degrade", degrade_batch), ("perturb", perturb_batch),
                    ("degrade+perturb", both)):
-    seconds = _median_seconds(fn, (batch, key), args.runs)
+    seconds = timing.median_seconds(fn, batch, key, runs=args.runs)
     print(f"{name:>16}: {args.batch / seconds:9.0f} samples/s "
           f"({seconds * 1e3:.1f} ms per batch)")
 

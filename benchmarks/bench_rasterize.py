@@ -16,8 +16,6 @@ call, and the kernel's page zeroing alone bounds any float32 rasterizer.
 from __future__ import annotations
 
 import argparse
-import resource
-import time
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +23,7 @@ import numpy as np
 
 from avplan_jax.data import structs
 from avplan_jax.pipeline import rasterize as raster
+from benchmarks import timing
 
 
 def _lane_chunks(rng, num_lanes, valid_lanes, points, spacing_m=2.0,
@@ -114,23 +113,6 @@ def realistic_batch(batch, seed=0) -> structs.Sample:
   return jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *samples)
 
 
-def _clock():
-  """(wall, user + system CPU) seconds so far, for this process."""
-  usage = resource.getrusage(resource.RUSAGE_SELF)
-  return np.array([time.perf_counter(), usage.ru_utime + usage.ru_stime])
-
-
-def median_seconds(fn, *args, runs):
-  """Median (wall, CPU) seconds of a call, after a compiling warm-up call."""
-  jax.block_until_ready(fn(*args))
-  times = []
-  for _ in range(runs):
-    start = _clock()
-    jax.block_until_ready(fn(*args))
-    times.append(_clock() - start)
-  return np.median(np.array(times), axis=0)
-
-
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--batch", type=int, default=64)
@@ -147,12 +129,12 @@ def main():
       params = raster.RasterParams(history_frames=history, map_layers=map_layers,
                                    output_dtype=args.dtype)
       fn = jax.jit(raster.rasterize_batch, static_argnames="params")
-      wall, cpu = median_seconds(lambda s, p=params: fn(s, params=p), samples,
+      wall, cpu = timing.median_wall_and_cpu(lambda s, p=params: fn(s, params=p), samples,
                                  runs=args.runs)
       width, height = params.raster_size
       shape = (args.batch, height, width, raster.num_channels(params))
       fill = jax.jit(lambda x, shape=shape: jnp.broadcast_to(x, shape) + 1)
-      floor_wall, floor_cpu = median_seconds(fill, jnp.zeros((), args.dtype),
+      floor_wall, floor_cpu = timing.median_wall_and_cpu(fill, jnp.zeros((), args.dtype),
                                              runs=args.runs)
       print(f"history {history:2d}  map {str(map_layers):5s}  channels "
             f"{shape[-1]:2d}:  wall {args.batch / wall:6.0f}/s  CPU "

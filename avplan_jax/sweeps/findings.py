@@ -220,6 +220,20 @@ def grid_profile(slots: dict[tuple[float, float], Stat], axis: int,
   return means, across, stats
 
 
+
+def _grid_verdict(all_checks_hold: bool, gain: float, spread: float) -> str:
+  """The range and FoV findings' ladder: every check holds -> reproduced; the
+  main gain beats the seed spread -> partly; the spread exceeds the gain ->
+  inconclusive; otherwise not reproduced."""
+  if all_checks_hold:
+    return REPRODUCED
+  if gain > spread:
+    return PARTLY
+  if spread > abs(gain):
+    return INCONCLUSIVE
+  return NOT_REPRODUCED
+
+
 def _range_metric(slots, label: str) -> tuple[str | None, str]:
   profile = grid_profile(slots, 0, (20.0, 40.0), (60.0, math.inf))
   if profile is None or len(profile[0]) < 3:
@@ -230,14 +244,8 @@ def _range_metric(slots, label: str) -> tuple[str | None, str]:
   gain = means[20.0] - means[40.0]
   beyond = [r for r in sorted(means) if r >= 40.0]
   far = max(abs(means[a] - means[b]) for a, b in zip(beyond, beyond[1:]))
-  if gain > spread and gain > RANGE_FAR_FACTOR * far:
-    verdict = REPRODUCED
-  elif gain > spread:
-    verdict = PARTLY
-  elif spread > abs(gain):
-    verdict = INCONCLUSIVE
-  else:
-    verdict = NOT_REPRODUCED
+  verdict = _grid_verdict(gain > spread and gain > RANGE_FAR_FACTOR * far,
+                          gain, spread)
   values = ", ".join(f"{range_label(r)} {fmt(m)}" for r, m in means.items())
   line = (f"{label}, mean over FoV {', '.join(f'{f:g}°' for f in fovs)} "
           f"(seeds per cell: {_seed_range(stats)}): {values}. Gain 20→40 m = "
@@ -256,14 +264,9 @@ def _fov_metric(slots, label: str) -> tuple[str | None, str]:
   gain = means[70.0] - means[130.0]
   wider = (means[130.0] - means[270.0], means[270.0] - means[360.0])
   behind = wider[1]
-  if gain > spread and gain > max(abs(w) for w in wider) and behind > spread:
-    verdict = REPRODUCED
-  elif gain > spread:
-    verdict = PARTLY
-  elif spread > abs(gain):
-    verdict = INCONCLUSIVE
-  else:
-    verdict = NOT_REPRODUCED
+  verdict = _grid_verdict(
+      gain > spread and gain > max(abs(w) for w in wider) and behind > spread,
+      gain, spread)
   values = ", ".join(f"{f:g}° {fmt(m)}" for f, m in means.items())
   line = (f"{label}, mean over range {', '.join(range_label(r) for r in ranges)} "
           f"(seeds per cell: {_seed_range(stats)}): {values}. Gain 70→130° = "
