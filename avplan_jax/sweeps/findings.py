@@ -220,7 +220,6 @@ def grid_profile(slots: dict[tuple[float, float], Stat], axis: int,
   return means, across, stats
 
 
-
 def _grid_verdict(all_checks_hold: bool, gain: float, spread: float) -> str:
   """The range and FoV findings' ladder: every check holds -> reproduced; the
   main gain beats the seed spread -> partly; the spread exceeds the gain ->

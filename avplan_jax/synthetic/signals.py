@@ -37,11 +37,22 @@ def _axis_phase(plan: np.ndarray, offset: np.ndarray, time_s: np.ndarray):
   return np.stack([since_0, since_1], -1), green, yellow
 
 
+def _junction_phase(city: cm.CityMap, junction: np.ndarray,
+                    time_s: np.ndarray):
+  """`_axis_phase` of the junctions of elements `junction` (K,), computed once
+  per distinct junction (several lights and crosswalks share one).
+
+  Returns since (S, K, 2), green (K, 2), yellow (K,) as `_axis_phase`.
+  """
+  distinct, element_of = np.unique(junction, return_inverse=True)
+  since, green, yellow = _axis_phase(city.junction_plan[distinct],
+                                     city.junction_offset[distinct], time_s)
+  return since[:, element_of], green[element_of], yellow[element_of]
+
+
 def light_colours(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   """(S, NT) int8 colour (cm.RED/YELLOW/GREEN) of every light at scene clocks (S,)."""
-  junction = city.light_junction
-  since, green, yellow = _axis_phase(city.junction_plan[junction],
-                                     city.junction_offset[junction], time_s)
+  since, green, yellow = _junction_phase(city, city.light_junction, time_s)
   axis = city.light_axis
   lights = np.arange(len(axis))
   mine = since[:, lights, axis]  # (S, NT)
@@ -64,10 +75,9 @@ def walk_allowed(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   signalised = axis >= 0
   if not signalised.any():
     return allowed
-  junction = city.crosswalk_junction[signalised]
-  since, green, _ = _axis_phase(city.junction_plan[junction],
-                                city.junction_offset[junction], time_s)
-  k = np.arange(len(junction))
+  since, green, _ = _junction_phase(city, city.crosswalk_junction[signalised],
+                                    time_s)
+  k = np.arange(len(since[0]))
   mine = since[:, k, axis[signalised]]
   allowed[:, signalised] = mine < green[k, axis[signalised]] - WALK_MIN_REMAINING_S
   return allowed
