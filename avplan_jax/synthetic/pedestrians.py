@@ -95,18 +95,21 @@ class Pedestrians:
 def edge_pose(network: PedestrianNetwork, edge: np.ndarray, u: np.ndarray,
               lateral: np.ndarray):
   """xy (..., 2) and heading (...) at arc length u along edges (...)."""
-  first = network.piece[edge, 0]
+  first = network.piece[:, 0].take(edge)
   second = u > first
-  start = np.where(second[..., None], network.points[edge, 1],
-                   network.points[edge, 0])
-  end = np.where(second[..., None], network.points[edge, 2],
-                 network.points[edge, 1])
-  piece = np.where(second, network.piece[edge, 1], first)
+  # Flat point indices (edge, k) of the piece's ends; take beats 2-D indexing.
+  start_point = 3 * edge + second
+  points = network.points.reshape(-1, 2)
+  start = points.take(start_point, axis=0)
+  end = points.take(start_point + 1, axis=0)
+  piece = np.where(second, network.piece[:, 1].take(edge), first)
   along = np.where(second, u - first, u)
   frac = np.clip(along / np.maximum(piece, 1e-6), 0.0, 1.0)
   delta = end - start
   heading = np.arctan2(delta[..., 1], delta[..., 0])
-  normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+  normal = np.empty(delta.shape)
+  normal[..., 0] = -np.sin(heading)
+  normal[..., 1] = np.cos(heading)
   return start + delta * frac[..., None] + normal * lateral[..., None], heading
 
 

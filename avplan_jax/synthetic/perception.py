@@ -93,21 +93,23 @@ def _rotation(yaw: np.ndarray) -> np.ndarray:
   return rotation
 
 
-def _track_ids(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:
-  """Track ids 1, 2, ... per scene in order of first appearance. (n,) rows.
+def _object_track_ids(seen: np.ndarray) -> np.ndarray:
+  """(S, O) uint64 track ids 1, 2, ... per scene of the objects seen (S, F, O).
 
-  Rows are sorted by scene. Object indices depend on the padding of the batch a
-  scene was simulated in; ids by first appearance do not.
+  Ids count in order of first appearance (frame, then object index), as the
+  rows are written; objects never seen get 0. Object indices depend on the
+  padding of the batch a scene was simulated in; ids by first appearance do not.
   """
-  key = scene * (int(obj.max(initial=0)) + 1) + obj
-  unique, first, inverse = np.unique(key, return_index=True,
-                                     return_inverse=True)
-  track_scene = scene[first]
-  order = np.lexsort((first, track_scene))  # by scene, then first appearance
-  rank = np.empty(len(first), np.int64)
-  rank[order] = np.arange(len(first))
-  scene_start = np.searchsorted(track_scene[order], track_scene)
-  return (rank - scene_start + 1)[inverse].astype(np.uint64)
+  by_frame = np.moveaxis(seen, 1, 0)  # (F, S, O): the log's storage order
+  ever = by_frame.any(axis=0)
+  first_frame = by_frame.argmax(axis=0)
+  num_objects = ever.shape[1]
+  key = np.where(ever, first_frame * num_objects + np.arange(num_objects),
+                 np.iinfo(np.int64).max)
+  order = np.argsort(key, axis=1, kind="stable")
+  rank = np.empty_like(order)
+  np.put_along_axis(rank, order, np.arange(num_objects)[None], axis=1)
+  return np.where(ever, rank + 1, 0).astype(np.uint64)
 
 
 def _frame_major(array: np.ndarray) -> np.ndarray:
@@ -140,8 +142,12 @@ def _agent_rows(log, seen, noise, beliefs):
   per_object = scene * num_objects + obj
   take = lambda array, cells, width: _frame_major(array).reshape(
       (-1,) + width).take(cells, axis=0)
-  n = len(frame)
-  rows = np.zeros(n, l5_format.AGENT_DTYPE)
+  # What is fixed per track (id, label belief) is written per object once and
+  # copied row by row with it.
+  per_track = np.zeros(num_scenes * num_objects, l5_format.AGENT_DTYPE)
+  per_track["track_id"] = _object_track_ids(seen).reshape(-1)
+  per_track["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS)
+  rows = per_track.take(per_object)
   rows["centroid"] = take(log.object_xy, per_frame, (2,)) + 0.03 * noise[:, :2]
   rows["extent"] = log.object_extent.reshape(-1, 3).take(
       per_object, axis=0) * (1.0 + 0.01 * noise[:, 2:5])
@@ -150,9 +156,6 @@ def _agent_rows(log, seen, noise, beliefs):
   static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
   velocity = take(log.object_velocity, per_frame, (2,)) + 0.05 * noise[:, 6:8]
   rows["velocity"] = np.where(static[:, None], 0.0, velocity)
-  rows["track_id"] = _track_ids(scene, obj)
-  rows["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS).take(
-      per_object, axis=0)
   return rows
 
 

@@ -115,13 +115,27 @@ def _segment_distance(points, a, b) -> np.ndarray:
   return np.sqrt((dx * dx + dy * dy).min(axis=0))
 
 
+def _may_be_near(low: np.ndarray, high: np.ndarray, points: np.ndarray,
+                 reach: float) -> np.ndarray:
+  """(L,) bool boxes [low, high] (L, 2) that may come within `reach` of points
+  (M, 2): false only where the box is farther than that from the points' box,
+  so exact distances need only be computed for the rest."""
+  gap = np.maximum(np.maximum(low - points.max(axis=0),
+                              points.min(axis=0) - high), 0.0)
+  return np.hypot(gap[:, 0], gap[:, 1]) <= reach + 1.0
+
+
 def region_of(network: net_lib.LaneNetwork, route_points: np.ndarray):
   """(NL,) bool simulated lanes and (E,) entry lanes around route points (M, 2)."""
   segment = network.kind == cm.SEGMENT
   lanes = np.arange(network.num_lanes)
   start = network.centre[lanes, 0]
   end = network.centre[lanes, network.num_points - 1]
-  region = segment & (_segment_distance(route_points, start, end) < REGION_M)
+  near = np.flatnonzero(segment & _may_be_near(
+      np.minimum(start, end), np.maximum(start, end), route_points, REGION_M))
+  region = np.zeros(network.num_lanes, bool)
+  region[near] = _segment_distance(route_points, start[near],
+                                   end[near]) < REGION_M
   connector = ~segment
   pred = network.predecessors[:, 0]
   succ = network.successors[:, 0]
@@ -185,6 +199,8 @@ def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
 def _pedestrians(rng, ped_network, route_points, spacing):
   edges = np.flatnonzero(ped_network.crosswalk < 0)
   middle = ped_network.points[edges, 1]
+  near = _may_be_near(middle, middle, route_points, REGION_M)
+  edges, middle = edges[near], middle[near]
   distance = np.linalg.norm(middle[:, None] - route_points[None], axis=-1).min(1)
   edges = edges[distance < REGION_M]
   count = rng.poisson(ped_network.length[edges] / spacing)

@@ -39,26 +39,28 @@ def _axis_phase(plan: np.ndarray, offset: np.ndarray, time_s: np.ndarray):
 
 def _junction_phase(city: cm.CityMap, junction: np.ndarray,
                     time_s: np.ndarray):
-  """`_axis_phase` of the junctions of elements `junction` (K,), computed once
-  per distinct junction (several lights and crosswalks share one).
+  """`_axis_phase` of the distinct junctions of elements `junction` (K,).
 
-  Returns since (S, K, 2), green (K, 2), yellow (K,) as `_axis_phase`.
+  Several lights and crosswalks share a junction: its phase is computed once.
+
+  Returns since (S, J, 2), green (J, 2), yellow (J,) of J distinct junctions,
+  and element_of (K,) the distinct junction of each element.
   """
   distinct, element_of = np.unique(junction, return_inverse=True)
   since, green, yellow = _axis_phase(city.junction_plan[distinct],
                                      city.junction_offset[distinct], time_s)
-  return since[:, element_of], green[element_of], yellow[element_of]
+  return since, green, yellow, element_of
 
 
 def light_colours(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   """(S, NT) int8 colour (cm.RED/YELLOW/GREEN) of every light at scene clocks (S,)."""
-  since, green, yellow = _junction_phase(city, city.light_junction, time_s)
+  since, green, yellow, junction = _junction_phase(city, city.light_junction,
+                                                   time_s)
   axis = city.light_axis
-  lights = np.arange(len(axis))
-  mine = since[:, lights, axis]  # (S, NT)
-  my_green = green[lights, axis]
+  mine = since[:, junction, axis]  # (S, NT)
+  my_green = green[junction, axis]
   colour = np.full(mine.shape, cm.RED, np.int8)
-  colour[mine < my_green + yellow] = cm.YELLOW
+  colour[mine < my_green + yellow[junction]] = cm.YELLOW
   colour[mine < my_green] = cm.GREEN
   return colour
 
@@ -75,9 +77,10 @@ def walk_allowed(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   signalised = axis >= 0
   if not signalised.any():
     return allowed
-  since, green, _ = _junction_phase(city, city.crosswalk_junction[signalised],
-                                    time_s)
-  k = np.arange(len(since[0]))
-  mine = since[:, k, axis[signalised]]
-  allowed[:, signalised] = mine < green[k, axis[signalised]] - WALK_MIN_REMAINING_S
+  since, green, _, junction = _junction_phase(
+      city, city.crosswalk_junction[signalised], time_s)
+  walk_axis = axis[signalised]
+  mine = since[:, junction, walk_axis]
+  allowed[:, signalised] = (mine < green[junction, walk_axis]
+                            - WALK_MIN_REMAINING_S)
   return allowed
