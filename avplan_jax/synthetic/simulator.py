@@ -102,7 +102,8 @@ def _initial_vehicles(world: World, setups, num_steps: int):
       arrivals=traffic.arrival_steps(keys, entry_scene, entry_lane, rate,
                                      num_steps),
       capacity=capacity, ego_route=ego_route,
-      ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64))
+      ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64),
+      draws=traffic.slot_draws(keys, int(capacity.max())))
   scenes = np.arange(num_scenes)
   veh = traffic.new_vehicles(
       context, scenes, np.full(num_scenes, expert.EGO_SLOT),

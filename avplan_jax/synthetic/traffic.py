@@ -120,6 +120,48 @@ def concatenate(first: Vehicles, second: Vehicles) -> Vehicles:
                      for f in dataclasses.fields(Vehicles)})
 
 
+_PLANNED_CHOICES = ROUTE - 1  # choices -1 .. -(ROUTE - 1) plan a new route
+_TABLED_CHOICES = 32  # route choices per slot drawn ahead; later ones hashed
+
+
+@dataclasses.dataclass
+class SlotDraws:
+  """The random draws of every vehicle slot of a batch, made at once.
+
+  Hashing the few vehicles that arrive or change lanes at a step costs far more
+  per value (numpy call overhead) than one pass over all slots. The values are
+  `counter_random`'s for the same keys, so none depends on when it is drawn.
+
+  Attributes:
+    params: (S, C, 10) uniforms of the sizes and habits (`new_vehicles`).
+    lateral: (S, C) standard normal preferred lane offset.
+    kind: (S, C) uniform picking the kind (`draw_kind`).
+    choice: (S, C, _PLANNED_CHOICES + _TABLED_CHOICES) uniforms of route
+      choices -_PLANNED_CHOICES .. _TABLED_CHOICES - 1 (`choose_successors`).
+  """
+
+  params: np.ndarray
+  lateral: np.ndarray
+  kind: np.ndarray
+  choice: np.ndarray
+
+  def cells(self, scene: np.ndarray, slot: np.ndarray) -> np.ndarray:
+    """Flat (scene, slot) indices into the (S, C) tables."""
+    return np.asarray(scene) * self.kind.shape[1] + np.asarray(slot)
+
+
+def slot_draws(scene_key: np.ndarray, num_slots: int) -> SlotDraws:
+  """`SlotDraws` of slots 0 .. num_slots - 1 of scenes with keys (S,)."""
+  key = scene_key[:, None, None]
+  slot = np.arange(num_slots)[None, :, None]
+  choices = np.arange(-_PLANNED_CHOICES, _TABLED_CHOICES)
+  return SlotDraws(
+      params=counter_random.uniform(key, slot, _STREAM_PARAMS, np.arange(10)),
+      lateral=counter_random.normal(key[..., 0], slot[..., 0], 13),
+      kind=counter_random.uniform(key[..., 0], slot[..., 0], _STREAM_PARAMS, 99),
+      choice=counter_random.uniform(key, slot, choices, _STREAM_CHOICE))
+
+
 @dataclasses.dataclass
 class TrafficContext:
   """What stays fixed while a batch of S scenes is simulated.
@@ -135,6 +177,7 @@ class TrafficContext:
     capacity: (S,) vehicle slots a scene may use (arrivals stop beyond).
     ego_route: (S, R) int32 the ego's planned lanes; ego_route_next: (S,)
       index of the next one to append to its route.
+    draws: the random draws of every vehicle slot (`slot_draws`).
   """
 
   network: net_lib.LaneNetwork
@@ -147,6 +190,7 @@ class TrafficContext:
   capacity: np.ndarray
   ego_route: np.ndarray
   ego_route_next: np.ndarray
+  draws: SlotDraws
 
   @property
   def num_scenes(self) -> int:
@@ -176,9 +220,8 @@ def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
   Args: route (n, ROUTE), s, v, kind (n,).
   """
   n = len(slot)
-  key = context.scene_key[scene]
-  draws = counter_random.uniform(key[:, None], np.asarray(slot)[:, None],
-                                 _STREAM_PARAMS, np.arange(10)[None])
+  cells = context.draws.cells(scene, slot)
+  draws = context.draws.params.reshape(-1, 10).take(cells, axis=0)
   u = lambda stream: draws[:, stream]
   low, high = agent_types.SIZE_LOW[kind], agent_types.SIZE_HIGH[kind]
   size = low + (high - low) * np.stack([u(0), u(1), u(2)], -1)
@@ -191,7 +234,7 @@ def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
       height=size[:, 2],
       # Cyclists keep to the right edge of their lane (clipped to it when used).
       lateral=np.where(cyclist, -10.0,
-                       0.12 * counter_random.normal(key, slot, 13)),
+                       0.12 * context.draws.lateral.reshape(-1).take(cells)),
       speed_factor=0.85 + 0.3 * u(3),
       # Cyclists ride at 4-6.5 m/s whatever the limit.
       speed_cap=np.where(cyclist, 4.0 + 2.5 * u(9), np.inf),
@@ -214,8 +257,15 @@ def choose_successors(context: TrafficContext, scene: np.ndarray,
                       choices: np.ndarray) -> np.ndarray:
   """Random successor of `lane` (n,) for vehicles (scene, slot), by movement."""
   network = context.network
-  u = counter_random.uniform(context.scene_key[scene], slot, choices,
-                             _STREAM_CHOICE)
+  table = context.draws.choice
+  column = np.asarray(choices) + _PLANNED_CHOICES
+  tabled = (column >= 0) & (column < table.shape[2])
+  u = table.reshape(-1).take(context.draws.cells(scene, slot) * table.shape[2]
+                             + np.clip(column, 0, table.shape[2] - 1))
+  if not tabled.all():  # a vehicle that changed lanes unusually often
+    late = ~tabled
+    u[late] = counter_random.uniform(context.scene_key[scene[late]], slot[late],
+                                     choices[late], _STREAM_CHOICE)
   cum = network.successor_cum_weight[lane]
   pick = (u[:, None] >= cum).sum(axis=1)
   pick = np.minimum(pick, network.successors.shape[1] - 1)
@@ -332,14 +382,20 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   gap = np.where(candidate >= 0, -veh.s + veh.s.take(c) - half.take(c) - half,
                  np.inf)
   leader = np.where(candidate >= 0, candidate, -1)
-  for k in range(1, ROUTE):
-    # Only where nothing nearer was found: the next lanes are farther.
-    rows = np.flatnonzero(np.isinf(gap) & (offsets[:, k] < LOOKAHEAD_M))
-    if len(rows) == 0:
-      continue
-    consider(rows, positions.first_on_lane(scene.take(rows),
-                                           veh.route[rows, k]),
-             offsets[rows, k])
+  # Without a leader on its own lane, the leader is the first vehicle on the
+  # nearest next lane that has one (within reach): the later lanes are farther.
+  rows = np.flatnonzero(np.isinf(gap) & (offsets[:, 1] < LOOKAHEAD_M))
+  if len(rows):
+    heads = positions.first_on_lane(scene.take(rows)[:, None],
+                                    veh.route[rows, 1:])
+    reach = offsets[rows, 1:]
+    candidate = np.full(len(rows), -1)
+    path_offset = np.zeros(len(rows))
+    for k in range(ROUTE - 2, -1, -1):  # the nearest lane is written last
+      found = (heads[:, k] >= 0) & (reach[:, k] < LOOKAHEAD_M)
+      candidate = np.where(found, heads[:, k], candidate)
+      path_offset = np.where(found, reach[:, k], path_offset)
+    consider(rows, candidate, path_offset)
   lane_kind = network.kind.take(veh.route[:, :2])
   for k_route in (0, 1):
     rows = np.flatnonzero((lane_kind[:, k_route] == cm.CONNECTOR)
@@ -347,16 +403,18 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
     if len(rows) == 0:
       continue
     lane = veh.route[rows, k_route]
-    for k_sib in range(network.siblings.shape[1]):
-      sibling = network.siblings[lane, k_sib]
-      if k_route == 0:
-        candidate = positions.first_after(scene.take(rows), sibling,
-                                          veh.s.take(rows))
-      else:
-        candidate = positions.first_on_lane(scene.take(rows), sibling)
-      clear = network.sibling_clear_s[lane, k_sib]
-      overlapping = rear.take(np.maximum(candidate, 0)) < clear
-      consider(rows, candidate, offsets[rows, k_route], overlapping)
+    siblings = network.siblings.take(lane, axis=0)  # (r, MAX_SIBLINGS)
+    row_scene = scene.take(rows)[:, None]
+    if k_route == 0:
+      candidates = positions.first_after(row_scene, siblings,
+                                         veh.s.take(rows)[:, None])
+    else:
+      candidates = positions.first_on_lane(row_scene, siblings)
+    overlapping = (rear.take(np.maximum(candidates, 0))
+                   < network.sibling_clear_s.take(lane, axis=0))
+    path_offset = offsets[rows, k_route]
+    for k_sib in range(siblings.shape[1]):
+      consider(rows, candidates[:, k_sib], path_offset, overlapping[:, k_sib])
   speed = np.where(leader >= 0, veh.v.take(np.maximum(leader, 0)), 0.0)
   return gap, speed, leader
 
@@ -460,16 +518,28 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
     p_long = is_long(veh.kind.take(pending))
 
     def any_listed(lists, table, test=None):
-      """Any entry of the flat (scene, lane) table at the listed lanes (m, K)."""
-      values = table.take(p_row + np.maximum(lists, 0))
-      hit = values if test is None else test(values)
+      """Any entry of the flat (scene, lane) table at the listed lanes (m, K).
+
+      test(values) picks the entries that count (all true ones if None); with
+      table None, test(cells) does the lookup itself.
+      """
+      cells = p_row + np.maximum(lists, 0)
+      if table is None:
+        hit = test(cells)
+      else:
+        values = table.take(cells)
+        hit = values if test is None else test(values)
       return (hit & (lists >= 0)).any(axis=1)
 
     normal_list = network.conflict_list.take(p_lane, axis=0)
     long_list = network.conflict_long_list.take(p_lane, axis=0)
+    # The long-vehicle conflicts hold against long vehicles, or against anyone
+    # when the asking vehicle is long itself (the long tables are subsets of
+    # the others, so one lookup per lane does).
+    long_rows = p_long[:, None]
     blocked = any_listed(normal_list, occupied)
-    blocked |= any_listed(long_list, occupied_long)
-    blocked |= p_long & any_listed(long_list, occupied)
+    blocked |= any_listed(long_list, None, lambda cells: np.where(
+        long_rows, occupied.take(cells), occupied_long.take(cells)))
     accepted = veh.gap_acceptance.take(pending)[:, None]
     blocked |= any_listed(network.yields_list.take(p_lane, axis=0), eta,
                           lambda values: values < accepted)
@@ -493,8 +563,8 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
     np.minimum.at(best_long, cells[p_long], place[p_long])
     ahead = lambda values: values < place[:, None]
     preceded = any_listed(normal_list, best, ahead)
-    preceded |= any_listed(long_list, best_long, ahead)
-    preceded |= p_long & any_listed(long_list, best, ahead)
+    preceded |= any_listed(long_list, None, lambda cells: np.where(
+        long_rows, best.take(cells), best_long.take(cells)) < place[:, None])
     winners = pending[~blocked & room & ~preceded]
     veh.granted[winners] = nxt.take(winners)
 
@@ -715,8 +785,7 @@ def spawn_arrivals(veh: Vehicles, context: TrafficContext,
   if len(slot) == 0:
     return veh
   np.add.at(next_slot, scene, 1)
-  key = context.scene_key[scene]
-  kind = draw_kind(key, slot, network.outermost[lane])
+  kind = draw_kind(context, scene, slot, network.outermost[lane])
   route = plan_routes(context, scene, slot, lane)
   speed = np.minimum(0.8 * network.speed_limit[lane],
                      np.sqrt(2.0 * 1.5 * np.maximum(np.minimum(rear, 100.0)
@@ -726,10 +795,11 @@ def spawn_arrivals(veh: Vehicles, context: TrafficContext,
   return concatenate(veh, arrivals)
 
 
-def draw_kind(key: np.ndarray, slot: np.ndarray,
+def draw_kind(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
               outermost: np.ndarray) -> np.ndarray:
-  """(n,) vehicle kinds from the traffic mix; cyclists only in kerb lanes."""
-  u = counter_random.uniform(key, slot, _STREAM_PARAMS, 99)
+  """(n,) kinds of vehicles (scene, slot) (n,) from the traffic mix; cyclists
+  only in kerb lanes (outermost (n,) bool)."""
+  u = context.draws.kind.reshape(-1).take(context.draws.cells(scene, slot))
   cum = np.cumsum(agent_types.VEHICLE_MIX)
   kinds = np.array(agent_types.VEHICLE_KINDS, np.int8)[
       np.minimum((u[:, None] >= cum).sum(axis=1), len(cum) - 1)]
