@@ -21,12 +21,13 @@ half-written.
 
 from __future__ import annotations
 
-import collections
 import json
 import math
 import multiprocessing
 import os
+import queue
 import shutil
+import traceback
 
 import numpy as np
 import tqdm
@@ -110,32 +111,65 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
   return records, events
 
 
-_WORKER_WORLD = {}
-
-
-def _worker_start(seed: int, map_params: cm.MapParams) -> None:
-  city = cm.generate_city_map(map_seed(seed), map_params)
-  _WORKER_WORLD["world"] = simulator.World.build(city)
-
-
-def _worker_block(args):
-  seed, block, frames_per_scene, warmup_frames = args
-  return simulate_block(_WORKER_WORLD["world"], seed, block, frames_per_scene,
-                        warmup_frames)
-
-
-# The calling process simulates blocks too, next to `workers - 1` spawned ones:
-# each spawned worker keeps this many blocks queued (so it never waits for the
-# caller), and the caller holds at most _MAX_AHEAD finished blocks while it waits
-# for an earlier one.
-_WORKER_QUEUE = 3
+# Blocks the calling process holds finished while it waits for an earlier one
+# (from a worker that is slower than it).
 _MAX_AHEAD = 4
+_POLL_S = 2.0  # how often a waiting caller checks that its workers still live
+
+
+def _claim(claims, count: int) -> int | None:
+  """The next block nobody has taken (counter `claims`), None when all are."""
+  with claims.get_lock():
+    number = claims.value
+    if number >= count:
+      return None
+    claims.value = number + 1
+  return number
+
+
+def _worker_loop(seed, map_params, blocks, frames_per_scene, warmup_frames,
+                 claims, results) -> None:
+  """A spawned worker: simulates the blocks it claims until none is left,
+  putting (block number, (records, events)) on `results`."""
+  try:
+    world = simulator.World.build(cm.generate_city_map(map_seed(seed),
+                                                       map_params))
+    while (number := _claim(claims, len(blocks))) is not None:
+      results.put((number, simulate_block(world, seed, blocks[number],
+                                          frames_per_scene, warmup_frames)))
+  except Exception:  # the caller raises it (a traceback text pickles safely)
+    results.put((None, traceback.format_exc()))
+
+
+def _receive(results, finished: dict, workers, wait: bool) -> None:
+  """Moves worker results into `finished`; waits for one if `wait`."""
+  while True:
+    try:
+      number, result = results.get(timeout=_POLL_S) if wait else (
+          results.get_nowait())
+    except queue.Empty:
+      if not wait:
+        return
+      if not any(w.is_alive() for w in workers) and results.empty():
+        codes = [w.exitcode for w in workers]
+        raise RuntimeError(f"synthetic data workers stopped (exit codes "
+                           f"{codes}) before sending their blocks")
+      continue
+    if number is None:
+      raise RuntimeError(f"a synthetic data worker failed:\n{result}")
+    finished[number] = result
+    wait = False  # got one; take the others only if already there
 
 
 def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
                      workers, map_params):
   """Yields (block, records, events) in block order, computed by `workers`
-  processes: this one and `workers - 1` spawned workers."""
+  processes: this one and `workers - 1` spawned workers.
+
+  Every process takes the next block nobody has taken whenever it is free, so
+  none waits while blocks remain (what the caller finishes ahead of the block
+  due next, it holds until then).
+  """
   if not blocks:
     return
   world = simulator.World.build(city)
@@ -149,30 +183,34 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
     return
   # Spawned (not forked) workers: the caller may already run JAX threads.
   context = multiprocessing.get_context("spawn")
-  with context.Pool(workers - 1, initializer=_worker_start,
-                    initargs=(seed, map_params)) as pool:
-    queued = collections.deque()  # (block number, AsyncResult), in order
+  claims, results = context.Value("q", 0), context.Queue()
+  spawned = [context.Process(
+      target=_worker_loop, daemon=True,
+      args=(seed, map_params, blocks, frames_per_scene, warmup_frames, claims,
+            results)) for _ in range(workers - 1)]
+  for worker in spawned:
+    worker.start()
+  try:
     finished = {}  # block number -> (records, events)
-    next_block = 0  # the first block nobody has taken yet
     for number, block in enumerate(blocks):
       while number not in finished:
-        while (len(queued) < _WORKER_QUEUE * (workers - 1)
-               and next_block < len(blocks)):
-          job = (seed, blocks[next_block], frames_per_scene, warmup_frames)
-          queued.append((next_block, pool.apply_async(_worker_block, (job,))))
-          next_block += 1
-        while queued and queued[0][1].ready():
-          done, result = queued.popleft()
-          finished[done] = result.get()
+        _receive(results, finished, spawned, wait=False)
         if number in finished:
           break
-        if next_block < len(blocks) and len(finished) < _MAX_AHEAD:
-          finished[next_block] = simulate_here(blocks[next_block])
-          next_block += 1
-        else:  # the block needed next is with a worker
-          done, result = queued.popleft()
-          finished[done] = result.get()
+        mine = (_claim(claims, len(blocks)) if len(finished) < _MAX_AHEAD
+                else None)
+        if mine is not None:
+          finished[mine] = simulate_here(blocks[mine])
+        else:  # the block due next is with a worker
+          _receive(results, finished, spawned, wait=True)
       yield (block,) + finished.pop(number)
+    for worker in spawned:
+      worker.join()
+  finally:
+    for worker in spawned:
+      if worker.is_alive():
+        worker.terminate()
+        worker.join()
 
 
 def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,

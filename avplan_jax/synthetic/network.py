@@ -354,9 +354,10 @@ def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
   """
   lane = np.maximum(lane, 0)
   position = s / network.spacing.take(lane)
-  i0 = np.clip(np.floor(position).astype(np.int64), 0,
-               network.num_points.take(lane) - 2)
-  frac = np.clip(position - i0, 0.0, 1.0)
+  # np.minimum / np.maximum rather than np.clip: the same values, less overhead.
+  i0 = np.minimum(np.maximum(np.floor(position).astype(np.int64), 0),
+                  network.num_points.take(lane) - 2)
+  frac = np.minimum(np.maximum(position - i0, 0.0), 1.0)
   # Gathers from the flattened tables: far faster than (lane, i0) indexing.
   point = lane * network.centre.shape[1] + i0
   centre = network.centre.reshape(-1, 2)

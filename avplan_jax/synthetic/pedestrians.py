@@ -104,7 +104,7 @@ def edge_pose(network: PedestrianNetwork, edge: np.ndarray, u: np.ndarray,
   end = points.take(start_point + 1, axis=0)
   piece = np.where(second, network.piece[:, 1].take(edge), first)
   along = np.where(second, u - first, u)
-  frac = np.clip(along / np.maximum(piece, 1e-6), 0.0, 1.0)
+  frac = np.minimum(np.maximum(along / np.maximum(piece, 1e-6), 0.0), 1.0)
   delta = end - start
   heading = np.arctan2(delta[..., 1], delta[..., 0])
   normal = np.empty(delta.shape)
@@ -147,7 +147,7 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   u = peds.u + peds.direction * peds.speed * dt
   length = network.length[peds.edge]
   arrived = moving & ((u >= length) | (u <= 0.0))
-  peds.u[:] = np.where(moving, np.clip(u, 0.0, length), peds.u)
+  peds.u[:] = np.where(moving, np.minimum(np.maximum(u, 0.0), length), peds.u)
   idx = np.flatnonzero(arrived)
   if len(idx):
     node = network.ends[peds.edge[idx], np.where(peds.direction[idx] > 0, 1, 0)]

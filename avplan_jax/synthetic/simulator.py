@@ -246,7 +246,8 @@ AXLE_FRACTION = 0.3  # axles sit this fraction of the length from the centre
 
 def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
                 along: np.ndarray, lateral: np.ndarray):
-  """World points `along` (N,) metres from each centre along its path.
+  """World points (..., N, 2) `along` (..., N) metres from each centre along its
+  path, `lateral` (N,) left of it.
 
   Beyond the current lane's end the next route lane is used; before its start,
   the lane the vehicle came from (or the current lane's first point).
@@ -272,10 +273,9 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
   """
   lane = veh.route[:, 0]
   room = np.maximum(0.5 * (network.width.take(lane) - veh.width) - 0.15, 0.0)
-  lateral = np.clip(veh.lateral, -room, room)
+  lateral = np.minimum(np.maximum(veh.lateral, -room), room)
   axle = AXLE_FRACTION * veh.length
-  front, _ = _path_point(veh, network, axle, lateral)
-  rear, _ = _path_point(veh, network, -axle, lateral)
+  (front, rear), _ = _path_point(veh, network, np.stack([axle, -axle]), lateral)
   chord = front - rear
   return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])
 

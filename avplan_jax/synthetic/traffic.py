@@ -690,7 +690,7 @@ def advance(veh: Vehicles, accel: np.ndarray, limit: np.ndarray,
           1.0, DT / np.maximum(veh.response_time, 1e-3)), accel)
   # Emergencies skip the lag: humans stamp on the brake.
   applied = np.where(accel < -3.0, np.minimum(accel, lagged), lagged)
-  applied = np.clip(applied, -MAX_DECELERATION, 3.0)
+  applied = np.minimum(np.maximum(applied, -MAX_DECELERATION), 3.0)
   v_new = np.maximum(veh.v + applied * DT, 0.0)
   ds = 0.5 * (veh.v + v_new) * DT
   held = ds > limit
