@@ -148,63 +148,14 @@ def simulate(world: World, setups: list[population.SceneSetup],
   num_scenes = len(setups)
   veh, context, next_slot = _initial_vehicles(world, setups,
                                               warmup_frames + num_frames)
-  vehicle_objects = int(context.capacity.max()) - 1  # slots 1.. of each scene
   ped_slots = max(1, max(len(s.ped_edge) for s in setups))
   peds = _initial_pedestrians(world, setups, ped_slots)
   style = expert.draw_styles(context.scene_key)
   expert.apply_style(veh, style)
   clock = np.array([s.clock_s for s in setups])
   ego = np.arange(num_scenes)  # the egos are the first rows, always
-
-  statics = [(s.parked_xy, s.parked_yaw, s.parked_size, agent_types.PARKED_CAR)
-             for s in setups]
-  clutter = [(s.clutter_xy, s.clutter_yaw, s.clutter_size, agent_types.CLUTTER)
-             for s in setups]
-  num_parked = max(1, max(len(s.parked_yaw) for s in setups))
-  num_clutter = max(1, max(len(s.clutter_yaw) for s in setups))
-  num_objects = vehicle_objects + ped_slots + num_parked + num_clutter
-  # Per-frame fields are stored frame-major (each step writes one block) and
-  # exposed as (S, F, ...) views.
-  blocks = {}
-
-  def per_frame(name, *shape, dtype=np.float64):
-    blocks[name] = np.zeros((num_frames, num_scenes) + shape, dtype)
-    return np.moveaxis(blocks[name], 0, 1)
-
-  log = SimLog(
-      ego_xy=per_frame("ego_xy", 2), ego_yaw=per_frame("ego_yaw"),
-      ego_speed=per_frame("ego_speed"), ego_accel=per_frame("ego_accel"),
-      ego_reason=per_frame("ego_reason", dtype=np.int8),
-      object_xy=per_frame("object_xy", num_objects, 2),
-      object_yaw=per_frame("object_yaw", num_objects, dtype=np.float32),
-      object_velocity=per_frame("object_velocity", num_objects, 2,
-                                dtype=np.float32),
-      object_present=per_frame("object_present", num_objects, dtype=bool),
-      object_kind=np.zeros((num_scenes, num_objects), np.int8),
-      object_extent=np.zeros((num_scenes, num_objects, 3), np.float32),
-      object_key=np.broadcast_to(np.concatenate([
-          1 + np.arange(vehicle_objects), OBJECT_GROUP + np.arange(ped_slots),
-          2 * OBJECT_GROUP + np.arange(num_parked),
-          3 * OBJECT_GROUP + np.arange(num_clutter)]),
-                                 (num_scenes, num_objects)).copy(),
-      light_colour=per_frame("light_colour", len(city.light_junction),
-                             dtype=np.int8))
-  first_ped = vehicle_objects
-  first_parked = first_ped + ped_slots
-  first_clutter = first_parked + num_parked
-  for i, (group, first, width) in enumerate(
-      [(statics, first_parked, num_parked), (clutter, first_clutter,
-                                            num_clutter)]):
-    for s, (xy, yaw, size, kind) in enumerate(group):
-      n = len(yaw)
-      log.object_xy[s, :, first:first + n] = xy
-      log.object_yaw[s, :, first:first + n] = yaw
-      log.object_present[s, :, first:first + n] = True
-      log.object_kind[s, first:first + n] = kind
-      log.object_extent[s, first:first + n] = size
-  log.object_kind[:, first_ped:first_parked] = agent_types.PEDESTRIAN
-  log.object_extent[:, first_ped:first_parked] = np.stack(
-      [peds.length, peds.width, peds.height], -1).reshape(num_scenes, ped_slots, 3)
+  recorder = _Recorder(num_frames, num_scenes, int(context.capacity.max()),
+                       ped_slots, len(city.light_junction))
 
   num_crosswalks = len(city.road_map.crosswalks)
   num_steps = warmup_frames + num_frames
@@ -228,17 +179,151 @@ def simulate(world: World, setups: list[population.SceneSetup],
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
     if frame >= 0:
-      _record(log, blocks, frame, veh, peds, world, ped_slots, vehicle_objects,
-              colours)
+      recorder.record(frame, veh, peds, world, colours)
     veh = traffic.step_vehicles(veh, context, colours, hull, step, positions,
                                 offsets, table)
     if frame >= 0:
-      log.ego_reason[:, frame] = veh.reason[:num_scenes]
-      log.ego_accel[:, frame] = veh.accel[:num_scenes]
+      recorder.ego_reason[frame] = veh.reason[:num_scenes]
+      recorder.ego_accel[frame] = veh.accel[:num_scenes]
     if len(context.arrivals[step]):  # the sort is only needed for arrivals
       positions = traffic.LanePositions(veh, network.num_lanes)
       veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
-  return log
+  return recorder.log(setups, peds)
+
+
+class _Recorder:
+  """What `simulate` logs frame by frame, assembled into a `SimLog` at the end.
+
+  Vehicles are kept as compact per-frame rows until the end, when the number of
+  vehicle slots any scene used is known (a scene reserves slots for arrivals
+  that mostly never come): the log then has no columns that are never used, and
+  is written in one pass instead of one scatter per frame.
+
+  Per-frame arrays are frame-major, (F, S, ...), as the log stores them.
+  """
+
+  def __init__(self, num_frames: int, num_scenes: int, capacity: int,
+               ped_slots: int, num_lights: int):
+    self.num_scenes, self.capacity, self.ped_slots = (num_scenes, capacity,
+                                                      ped_slots)
+    zeros = lambda *shape, dtype=np.float64: np.zeros(
+        (num_frames, num_scenes) + shape, dtype)
+    self.ego_xy, self.ego_yaw, self.ego_speed = zeros(2), zeros(), zeros()
+    self.ego_accel, self.ego_reason = zeros(), zeros(dtype=np.int8)
+    self.light_colour = zeros(num_lights, dtype=np.int8)
+    self.ped_xy = zeros(ped_slots, 2)
+    self.ped_yaw = zeros(ped_slots, dtype=np.float32)
+    self.ped_velocity = zeros(ped_slots, 2, dtype=np.float32)
+    self.ped_present = zeros(ped_slots, dtype=bool)
+    # Vehicle rows of each frame: (scene, slot) cell, xy, yaw, velocity.
+    self.cells, self.xy, self.yaw, self.velocity = [], [], [], []
+    # Kind and extent of every (scene, slot) logged at least once.
+    self.slot_kind = np.zeros(num_scenes * capacity, np.int8)
+    self.slot_extent = np.zeros((num_scenes * capacity, 3), np.float32)
+
+  def record(self, frame: int, veh: traffic.Vehicles,
+             peds: peds_lib.Pedestrians, world: World,
+             colours: np.ndarray) -> None:
+    """Logs frame `frame`: vehicles, pedestrians and lights (S, NT) now."""
+    num_scenes, ped_slots = self.num_scenes, self.ped_slots
+    xy, yaw = vehicle_poses(veh, world.network)
+    # The egos are the first rows.
+    self.ego_xy[frame] = xy[:num_scenes]
+    self.ego_yaw[frame] = yaw[:num_scenes]
+    self.ego_speed[frame] = veh.v[:num_scenes]
+    rows = slice(num_scenes, None)
+    cell = veh.scene[rows] * self.capacity + veh.slot[rows]
+    yaw, speed = yaw[rows], veh.v[rows]
+    velocity = np.empty((len(yaw), 2), np.float32)
+    velocity[:, 0] = np.cos(yaw) * speed
+    velocity[:, 1] = np.sin(yaw) * speed
+    self.cells.append(cell)
+    self.xy.append(xy[rows])
+    self.yaw.append(yaw.astype(np.float32))
+    self.velocity.append(velocity)
+    # Arrivals fill new slots during the scene (slots are never reused).
+    self.slot_kind[cell] = veh.kind[rows]
+    self.slot_extent[cell, 0] = veh.length[rows]
+    self.slot_extent[cell, 1] = veh.width[rows]
+    self.slot_extent[cell, 2] = veh.height[rows]
+    ped_xy, ped_yaw = peds_lib.pedestrian_poses(peds, world.ped_network)
+    walking = ~peds.waiting & (peds.speed > 0)
+    ped_speed = peds.speed * walking
+    per_scene = lambda values: values.reshape(num_scenes, ped_slots)
+    self.ped_xy[frame] = ped_xy.reshape(num_scenes, ped_slots, 2)
+    self.ped_yaw[frame] = per_scene(ped_yaw)
+    self.ped_velocity[frame, ..., 0] = per_scene(np.cos(ped_yaw) * ped_speed)
+    self.ped_velocity[frame, ..., 1] = per_scene(np.sin(ped_yaw) * ped_speed)
+    self.ped_present[frame] = per_scene(peds.active)
+    self.light_colour[frame] = colours
+
+  def log(self, setups: list[population.SceneSetup],
+          peds: peds_lib.Pedestrians) -> SimLog:
+    """The `SimLog` of the recorded frames (peds: for their body sizes)."""
+    num_frames, num_scenes = self.ego_yaw.shape
+    capacity, ped_slots = self.capacity, self.ped_slots
+    cells = np.concatenate(self.cells)
+    slot = cells % capacity
+    vehicle_objects = max(1, int(slot.max(initial=0)))  # slots 1.. of scenes
+    num_parked = max(1, max(len(s.parked_yaw) for s in setups))
+    num_clutter = max(1, max(len(s.clutter_yaw) for s in setups))
+    num_objects = vehicle_objects + ped_slots + num_parked + num_clutter
+    zeros = lambda *shape, dtype=np.float64: np.zeros(
+        (num_frames, num_scenes, num_objects) + shape, dtype)
+    object_xy, object_velocity = zeros(2), zeros(2, dtype=np.float32)
+    object_yaw, present = zeros(dtype=np.float32), zeros(dtype=bool)
+    kind = np.zeros((num_scenes, num_objects), np.int8)
+    extent = np.zeros((num_scenes, num_objects, 3), np.float32)
+
+    frame = np.repeat(np.arange(num_frames), [len(c) for c in self.cells])
+    where = (frame * num_scenes + cells // capacity) * num_objects + slot - 1
+    object_xy.reshape(-1, 2)[where] = np.concatenate(self.xy)
+    object_yaw.reshape(-1)[where] = np.concatenate(self.yaw)
+    object_velocity.reshape(-1, 2)[where] = np.concatenate(self.velocity)
+    present.reshape(-1)[where] = True
+    slots = slice(1, vehicle_objects + 1)
+    kind[:, :vehicle_objects] = self.slot_kind.reshape(num_scenes, -1)[:, slots]
+    extent[:, :vehicle_objects] = self.slot_extent.reshape(
+        num_scenes, -1, 3)[:, slots]
+
+    peds_at = slice(vehicle_objects, vehicle_objects + ped_slots)
+    object_xy[:, :, peds_at] = self.ped_xy
+    object_yaw[:, :, peds_at] = self.ped_yaw
+    object_velocity[:, :, peds_at] = self.ped_velocity
+    present[:, :, peds_at] = self.ped_present
+    kind[:, peds_at] = agent_types.PEDESTRIAN
+    extent[:, peds_at] = np.stack([peds.length, peds.width, peds.height],
+                                  -1).reshape(num_scenes, ped_slots, 3)
+    first_parked = vehicle_objects + ped_slots
+    for first, fields, static_kind in (
+        (first_parked, ("parked_xy", "parked_yaw", "parked_size"),
+         agent_types.PARKED_CAR),
+        (first_parked + num_parked,
+         ("clutter_xy", "clutter_yaw", "clutter_size"), agent_types.CLUTTER)):
+      for s, setup in enumerate(setups):
+        xy, yaw, size = (getattr(setup, name) for name in fields)
+        at = slice(first, first + len(yaw))
+        object_xy[:, s, at] = xy
+        object_yaw[:, s, at] = yaw
+        present[:, s, at] = True
+        kind[s, at] = static_kind
+        extent[s, at] = size
+
+    by_scene = lambda array: np.moveaxis(array, 0, 1)  # (S, F, ...) views
+    return SimLog(
+        ego_xy=by_scene(self.ego_xy), ego_yaw=by_scene(self.ego_yaw),
+        ego_speed=by_scene(self.ego_speed), ego_accel=by_scene(self.ego_accel),
+        ego_reason=by_scene(self.ego_reason), object_xy=by_scene(object_xy),
+        object_yaw=by_scene(object_yaw),
+        object_velocity=by_scene(object_velocity),
+        object_present=by_scene(present), object_kind=kind,
+        object_extent=extent,
+        object_key=np.broadcast_to(np.concatenate([
+            1 + np.arange(vehicle_objects), OBJECT_GROUP + np.arange(ped_slots),
+            2 * OBJECT_GROUP + np.arange(num_parked),
+            3 * OBJECT_GROUP + np.arange(num_clutter)]),
+                                   (num_scenes, num_objects)).copy(),
+        light_colour=by_scene(self.light_colour))
 
 
 AXLE_FRACTION = 0.3  # axles sit this fraction of the length from the centre
@@ -278,48 +363,3 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
   (front, rear), _ = _path_point(veh, network, np.stack([axle, -axle]), lateral)
   chord = front - rear
   return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])
-
-
-def _record(log, blocks, frame, veh, peds, world, ped_slots, vehicle_objects,
-            colours):
-  """Writes frame `frame` of the log; `blocks` holds its frame-major arrays."""
-  num_scenes, num_objects = log.object_kind.shape
-  xy, yaw = vehicle_poses(veh, world.network)
-  # The egos are the first rows.
-  log.ego_xy[:, frame] = xy[:num_scenes]
-  log.ego_yaw[:, frame] = yaw[:num_scenes]
-  log.ego_speed[:, frame] = veh.v[:num_scenes]
-  rows = slice(num_scenes, None)
-  # Flat (scene, object) cells of this frame's contiguous block.
-  cell = veh.scene[rows] * num_objects + (veh.slot[rows] - 1)
-  cells = num_scenes * num_objects
-  blocks["object_xy"][frame].reshape(cells, 2)[cell] = xy[rows]
-  yaw = yaw[rows]
-  blocks["object_yaw"][frame].reshape(cells)[cell] = yaw
-  speed = veh.v[rows]
-  velocity = np.empty((len(yaw), 2), np.float32)
-  velocity[:, 0] = np.cos(yaw) * speed
-  velocity[:, 1] = np.sin(yaw) * speed
-  blocks["object_velocity"][frame].reshape(cells, 2)[cell] = velocity
-  blocks["object_present"][frame].reshape(cells)[cell] = True
-  # Arrivals fill new slots during the scene (slots are never reused).
-  log.object_kind.reshape(cells)[cell] = veh.kind[rows]
-  extent = log.object_extent.reshape(cells, 3)
-  extent[cell, 0] = veh.length[rows]
-  extent[cell, 1] = veh.width[rows]
-  extent[cell, 2] = veh.height[rows]
-  ped_xy, ped_yaw = peds_lib.pedestrian_poses(peds, world.ped_network)
-  walking = ~peds.waiting & (peds.speed > 0)
-  ped_speed = peds.speed * walking
-  p0, p1 = vehicle_objects, vehicle_objects + ped_slots
-  blocks["object_xy"][frame, :, p0:p1] = ped_xy.reshape(num_scenes, ped_slots,
-                                                          2)
-  blocks["object_yaw"][frame, :, p0:p1] = ped_yaw.reshape(num_scenes, ped_slots)
-  ped_velocity = blocks["object_velocity"][frame, :, p0:p1]
-  ped_velocity[..., 0] = (np.cos(ped_yaw) * ped_speed).reshape(num_scenes,
-                                                              ped_slots)
-  ped_velocity[..., 1] = (np.sin(ped_yaw) * ped_speed).reshape(num_scenes,
-                                                              ped_slots)
-  blocks["object_present"][frame, :, p0:p1] = peds.active.reshape(num_scenes,
-                                                                  ped_slots)
-  blocks["light_colour"][frame] = colours
