@@ -27,6 +27,7 @@ import multiprocessing
 import os
 import queue
 import shutil
+import sys
 import traceback
 
 import numpy as np
@@ -127,13 +128,37 @@ def _claim(claims, count: int) -> int | None:
   return number
 
 
-def _worker_loop(seed, map_params, blocks, frames_per_scene, warmup_frames,
-                 claims, results) -> None:
-  """A spawned worker: simulates the blocks it claims until none is left,
-  putting (block number, (records, events)) on `results`."""
+def _jax_may_run_threads() -> bool:
+  """Whether JAX has started its runtime (and threads) in this process."""
+  if "jax" not in sys.modules:
+    return False
   try:
-    world = simulator.World.build(cm.generate_city_map(map_seed(seed),
-                                                       map_params))
+    from jax._src import xla_bridge  # pylint: disable=g-import-not-at-top
+    return xla_bridge.backends_are_initialized()
+  except (ImportError, AttributeError):  # moved in another JAX: be careful
+    return True
+
+
+def _worker_context():
+  """How worker processes start: forked while JAX runs no threads here (fast:
+  they share the caller's imports and world), else spawned (a fork of a
+  process running JAX threads may deadlock)."""
+  safe = (not _jax_may_run_threads()
+          and "fork" in multiprocessing.get_all_start_methods())
+  return multiprocessing.get_context("fork" if safe else "spawn")
+
+
+def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
+                 warmup_frames, claims, results) -> None:
+  """A worker process: simulates the blocks it claims until none is left,
+  putting (block number, (records, events)) on `results`.
+
+  world: the caller's, when forked; None when spawned (it builds its own).
+  """
+  try:
+    if world is None:
+      world = simulator.World.build(cm.generate_city_map(map_seed(seed),
+                                                         map_params))
     while (number := _claim(claims, len(blocks))) is not None:
       results.put((number, simulate_block(world, seed, blocks[number],
                                           frames_per_scene, warmup_frames)))
@@ -181,13 +206,14 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
     for block in blocks:
       yield (block,) + simulate_here(block)
     return
-  # Spawned (not forked) workers: the caller may already run JAX threads.
-  context = multiprocessing.get_context("spawn")
+  context = _worker_context()
+  forked = context.get_start_method() == "fork"
   claims, results = context.Value("q", 0), context.Queue()
   spawned = [context.Process(
       target=_worker_loop, daemon=True,
-      args=(seed, map_params, blocks, frames_per_scene, warmup_frames, claims,
-            results)) for _ in range(workers - 1)]
+      args=(world if forked else None, seed, map_params, blocks,
+            frames_per_scene, warmup_frames, claims, results))
+             for _ in range(workers - 1)]
   for worker in spawned:
     worker.start()
   try:
