@@ -153,6 +153,71 @@ def test_interrupted_run_resumes_to_the_same_bytes(two_scene_dataset, tmp_path,
   assert all(first[k] == resumed[k] for k in first)
 
 
+def _file_bytes(path):
+  with open(path, "rb") as f:
+    return f.read()
+
+
+def test_same_bytes_whatever_the_number_of_workers(two_scene_dataset, tmp_path):
+  # Two blocks: this process simulates one, a worker process the other.
+  tiny = dict(_TINY, workers=2)
+  again = generate.generate_dataset(str(tmp_path / "two_workers"),
+                                    _TWO_SCENES_H, seed=3, block_scenes=1,
+                                    **tiny)
+  first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
+  second = _chunk_bytes(os.path.join(again, generate.ZARR_NAME))
+  assert first.keys() == second.keys()
+  assert all(first[k] == second[k] for k in first)
+  assert (_file_bytes(os.path.join(again, generate.EVENTS_FILE))
+          == _file_bytes(os.path.join(two_scene_dataset, generate.EVENTS_FILE)))
+
+
+def test_workers_fork_only_while_jax_runs_no_threads(monkeypatch):
+  monkeypatch.setattr(generate, "_jax_may_run_threads", lambda: True)
+  assert generate._worker_context().get_start_method() == "spawn"
+  monkeypatch.setattr(generate, "_jax_may_run_threads", lambda: False)
+  assert generate._worker_context().get_start_method() == "fork"
+
+
+def _interrupt_after_first_block(out, monkeypatch):
+  """Runs the two-scene dataset into `out` until its second block fails."""
+  real_block = generate.simulate_block
+  calls = []
+
+  def crash_on_second_block(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+      raise KeyboardInterrupt("simulated interruption")
+    return real_block(*args, **kwargs)
+
+  monkeypatch.setattr(generate, "simulate_block", crash_on_second_block)
+  with pytest.raises(KeyboardInterrupt):
+    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+  monkeypatch.setattr(generate, "simulate_block", real_block)
+  return os.path.join(out + ".partial", "events.jsonl")
+
+
+def test_resume_drops_events_of_a_block_not_recorded(two_scene_dataset,
+                                                     tmp_path, monkeypatch):
+  out = str(tmp_path / "resumed")
+  events = _interrupt_after_first_block(out, monkeypatch)
+  # As if the run had stopped after writing a block's events but before
+  # recording its progress: the resumed run writes that block again.
+  with open(events, "a") as f:
+    f.write('{"from": "an unrecorded block"}\n')
+  generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+  assert (_file_bytes(os.path.join(out, generate.EVENTS_FILE))
+          == _file_bytes(os.path.join(two_scene_dataset, generate.EVENTS_FILE)))
+
+
+def test_resume_refuses_missing_events(tmp_path, monkeypatch):
+  out = str(tmp_path / "resumed")
+  events = _interrupt_after_first_block(out, monkeypatch)
+  open(events, "w").close()
+  with pytest.raises(ValueError, match="events.jsonl: events of 0 scenes"):
+    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+
+
 def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
   with pytest.raises(ValueError, match="other settings"):
     generate.generate_dataset(two_scene_dataset, _TWO_SCENES_H, seed=5, **_TINY)
