@@ -21,6 +21,7 @@ half-written.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import multiprocessing
@@ -148,10 +149,48 @@ def _worker_context():
   return multiprocessing.get_context("fork" if safe else "spawn")
 
 
+_HANDOVER = "handover"  # file names of the records workers leave the caller
+
+
+def _handover_path(folder: str, number: int, field: str) -> str:
+  return os.path.join(folder, f"{_HANDOVER}.{number}.{field}.npy")
+
+
+def _leave_records(records: perception.Records, folder: str,
+                   number: int) -> None:
+  """Writes a worker's records of block `number` for the caller to pick up.
+
+  Files (in the page cache, removed as soon as read) cost a third of what
+  pickling tens of megabytes through a pipe does.
+  """
+  for field in dataclasses.fields(perception.Records):
+    np.save(_handover_path(folder, number, field.name),
+            getattr(records, field.name))
+
+
+def _pick_up_records(folder: str, number: int) -> perception.Records:
+  """The records a worker left for block `number`, memory-mapped; the files
+  are removed at once (their mappings stay readable)."""
+  arrays = {}
+  for field in dataclasses.fields(perception.Records):
+    path = _handover_path(folder, number, field.name)
+    arrays[field.name] = np.load(path, mmap_mode="r")
+    os.remove(path)
+  return perception.Records(**arrays)
+
+
+def _remove_handovers(folder: str) -> None:
+  """Removes records left by the workers of an interrupted run."""
+  for name in os.listdir(folder):
+    if name.startswith(_HANDOVER + "."):
+      os.remove(os.path.join(folder, name))
+
+
 def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
-                 warmup_frames, claims, results) -> None:
+                 warmup_frames, claims, results, handover) -> None:
   """A worker process: simulates the blocks it claims until none is left,
-  putting (block number, (records, events)) on `results`.
+  leaving their records in folder `handover` and putting (block number,
+  events) on `results`.
 
   world: the caller's, when forked; None when spawned (it builds its own).
   """
@@ -160,13 +199,16 @@ def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
       world = simulator.World.build(cm.generate_city_map(map_seed(seed),
                                                          map_params))
     while (number := _claim(claims, len(blocks))) is not None:
-      results.put((number, simulate_block(world, seed, blocks[number],
-                                          frames_per_scene, warmup_frames)))
+      records, events = simulate_block(world, seed, blocks[number],
+                                       frames_per_scene, warmup_frames)
+      _leave_records(records, handover, number)
+      results.put((number, events))
   except Exception:  # the caller raises it (a traceback text pickles safely)
     results.put((None, traceback.format_exc()))
 
 
-def _receive(results, finished: dict, workers, wait: bool) -> None:
+def _receive(results, finished: dict, workers, handover: str,
+             wait: bool) -> None:
   """Moves worker results into `finished`; waits for one if `wait`."""
   while True:
     try:
@@ -182,14 +224,15 @@ def _receive(results, finished: dict, workers, wait: bool) -> None:
       continue
     if number is None:
       raise RuntimeError(f"a synthetic data worker failed:\n{result}")
-    finished[number] = result
+    finished[number] = (_pick_up_records(handover, number), result)
     wait = False  # got one; take the others only if already there
 
 
 def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
-                     workers, map_params):
+                     workers, map_params, handover):
   """Yields (block, records, events) in block order, computed by `workers`
-  processes: this one and `workers - 1` spawned workers.
+  processes: this one and `workers - 1` workers, which hand their records
+  over through files in folder `handover`.
 
   Every process takes the next block nobody has taken whenever it is free, so
   none waits while blocks remain (what the caller finishes ahead of the block
@@ -212,7 +255,7 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
   spawned = [context.Process(
       target=_worker_loop, daemon=True,
       args=(world if forked else None, seed, map_params, blocks,
-            frames_per_scene, warmup_frames, claims, results))
+            frames_per_scene, warmup_frames, claims, results, handover))
              for _ in range(workers - 1)]
   for worker in spawned:
     worker.start()
@@ -220,7 +263,7 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
     finished = {}  # block number -> (records, events)
     for number, block in enumerate(blocks):
       while number not in finished:
-        _receive(results, finished, spawned, wait=False)
+        _receive(results, finished, spawned, handover, wait=False)
         if number in finished:
           break
         mine = (_claim(claims, len(blocks)) if len(finished) < _MAX_AHEAD
@@ -228,7 +271,7 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
         if mine is not None:
           finished[mine] = simulate_here(blocks[mine])
         else:  # the block due next is with a worker
-          _receive(results, finished, spawned, wait=True)
+          _receive(results, finished, spawned, handover, wait=True)
       yield (block,) + finished.pop(number)
     for worker in spawned:
       worker.join()
@@ -287,6 +330,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
   if state["blocks_done"] == 0:
     shutil.rmtree(staging, ignore_errors=True)
   os.makedirs(staging, exist_ok=True)
+  _remove_handovers(staging)
   events = _resume_events(events_path, state["scenes_done"])
 
   city = cm.generate_city_map(params["map_seed"], map_params)
@@ -303,7 +347,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
   with open(events_path, "a") as events_file:
     for block, records, block_events in _blocks_in_order(
         city, seed, todo, frames_per_scene, warmup_frames, workers,
-        map_params):
+        map_params, staging):
       zarr_writer.append(records)
       # Events go to an append-only file: rewriting them all after every block
       # would cost time quadratic in the dataset size.
