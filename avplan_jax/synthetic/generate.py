@@ -80,6 +80,23 @@ def _write_json(path: str, payload) -> None:
   os.replace(tmp, path)
 
 
+def _blocks(first: int, end: int, block_scenes: int,
+            workers: int) -> list[np.ndarray]:
+  """Scenes first .. end - 1 in blocks of at most `block_scenes` scenes.
+
+  The blocks are as equal as possible and as many as a multiple of `workers`,
+  so that the processes finish at about the same time (a last block simulated
+  alone would leave the others idle). Nothing generated depends on the blocks.
+  """
+  num_scenes = end - first
+  if num_scenes <= 0:
+    return []
+  count = -(-num_scenes // block_scenes)
+  count = min(num_scenes, -(-count // workers) * workers)
+  bounds = first + (np.arange(count + 1) * num_scenes) // count
+  return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def _resume_events(path: str, scenes_done: int) -> list:
   """Expert events of the first `scenes_done` scenes of an interrupted run.
 
@@ -294,7 +311,8 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
     out_dir: the dataset folder (see the module docstring).
     hours: hours of driving; seed: dataset seed.
     frames_per_scene, warmup_frames: scene length and simulated lead-in.
-    block_scenes: scenes simulated together (and the unit of resumption).
+    block_scenes: the most scenes simulated together (blocks are the unit of
+      resumption; `_blocks` evens them out).
     map_params: size of the city.
     workers: processes simulating blocks in parallel, this one included
       (default: up to 2 CPUs); the output does not depend on it.
@@ -339,8 +357,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
     zarr_writer.truncate(state["lengths"])
 
   num_scenes = params["num_scenes"]
-  todo = [np.arange(start, min(start + block_scenes, num_scenes))
-          for start in range(state["scenes_done"], num_scenes, block_scenes)]
+  todo = _blocks(state["scenes_done"], num_scenes, block_scenes, workers)
   bar = tqdm.tqdm(total=num_scenes, initial=state["scenes_done"],
                   unit="scene", desc=f"synthetic {hours:g} h",
                   disable=not progress)
