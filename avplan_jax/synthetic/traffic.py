@@ -197,6 +197,12 @@ class TrafficContext:
     return len(self.scene_key)
 
 
+def _nonzero(mask: np.ndarray) -> np.ndarray:
+  """Flat indices where the bool array `mask` is true: np.flatnonzero without
+  its Python-level overhead (which counts on the many small masks of a step)."""
+  return mask.ravel().nonzero()[0]
+
+
 # ------------------------------------------------------------ vehicle creation
 
 
@@ -208,7 +214,7 @@ def arrival_steps(scene_key: np.ndarray, entry_scene: np.ndarray,
   u = counter_random.uniform(scene_key[entry_scene][None], entry_lane[None],
                              steps, 21)
   hits = u < arrival_rate[entry_scene][None] * DT
-  return [np.flatnonzero(row) for row in hits]
+  return [_nonzero(row) for row in hits]
 
 
 def new_vehicles(context: TrafficContext, scene: np.ndarray, slot: np.ndarray,
@@ -332,7 +338,7 @@ class LanePositions:
     ties = self.key[1:] == self.key[:-1]
     if ties.any():  # vehicles at the very same spot: skip the rest of the run
       new_run = np.concatenate([[True], ~ties])
-      run_ends = np.append(np.flatnonzero(new_run)[1:], n)
+      run_ends = np.append(_nonzero(new_run)[1:], n)
       pos = run_ends.take(np.cumsum(new_run).take(rank) - 1)
     pos_c = np.minimum(pos, max(n - 1, 0))
     hit = (pos < n) & (self.key.take(pos_c, mode="clip")
@@ -384,7 +390,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   leader = np.where(candidate >= 0, candidate, -1)
   # Without a leader on its own lane, the leader is the first vehicle on the
   # nearest next lane that has one (within reach): the later lanes are farther.
-  rows = np.flatnonzero(np.isinf(gap) & (offsets[:, 1] < LOOKAHEAD_M))
+  rows = _nonzero(np.isinf(gap) & (offsets[:, 1] < LOOKAHEAD_M))
   if len(rows):
     heads = positions.first_on_lane(scene.take(rows)[:, None],
                                     veh.route[rows, 1:])
@@ -398,7 +404,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
     consider(rows, candidate, path_offset)
   lane_kind = network.kind.take(veh.route[:, :2])
   for k_route in (0, 1):
-    rows = np.flatnonzero((lane_kind[:, k_route] == cm.CONNECTOR)
+    rows = _nonzero((lane_kind[:, k_route] == cm.CONNECTOR)
                           & (offsets[:, k_route] < 30.0))
     if len(rows) == 0:
       continue
@@ -504,12 +510,12 @@ def junction_control(veh: Vehicles, context: TrafficContext, colours: np.ndarray
   veh.wait_since[new_request] = step
   allowed = in_window & ~light_stops & (~stop_sign | veh.halted)
 
-  pending = np.flatnonzero(allowed)
+  pending = _nonzero(allowed)
   if len(pending):
     occupied, occupied_long = _occupancy(veh, context)
     eta = np.full(occupied.shape, np.inf)
     intending = approaching & ~light_stops & ~stop_sign & (front_to_line < 80.0)
-    idx = np.flatnonzero(intending)
+    idx = _nonzero(intending)
     np.minimum.at(eta, scene.take(idx) * num_lanes + nxt.take(idx),
                   np.maximum(front_to_line.take(idx), 0.0)
                   / np.maximum(v.take(idx), 1.0))
@@ -611,7 +617,7 @@ def committed_crossings(veh: Vehicles, table, num_scenes: int,
   reach = v * v / (2.0 * YELLOW_DECELERATION) + 0.3 * v + 0.8
   committed = (cw >= 0) & (start - half < reach) & (end + half + 0.5 > 0.0)
   committed_map = np.zeros(num_scenes * num_crosswalks, bool)
-  cell = np.flatnonzero(committed)
+  cell = _nonzero(committed)
   committed_map[veh.scene.take(cell // cw.shape[1]) * num_crosswalks
                 + cw.reshape(-1).take(cell)] = True
   return committed_map.reshape(num_scenes, num_crosswalks)
@@ -644,18 +650,19 @@ def crosswalk_stops(veh: Vehicles, table, hull_low: np.ndarray,
 
 
 def idm_interaction(veh: Vehicles, gap: np.ndarray, obstacle_speed: np.ndarray,
-                    stop_point: bool = False) -> np.ndarray:
-  """(N,) IDM braking term -a (s*/s)^2 for an obstacle at `gap` (N,) [m].
+                    stop_point=False) -> np.ndarray:
+  """(..., N) IDM braking term -a (s*/s)^2 for obstacles at `gap` (..., N) [m].
 
   A vehicle comes to rest its jam gap behind a leader; for a stop point (a line,
   a crosswalk) it should rest at the point itself, so the jam gap is added.
+  stop_point: bool, or (..., 1) bool per row of obstacles.
   """
   v = veh.v
   dv = v - obstacle_speed
   s_star = veh.min_gap + np.maximum(
       0.0, v * veh.headway + v * dv / (2.0 * np.sqrt(veh.max_accel
                                                        * veh.comfort_decel)))
-  distance = gap + veh.min_gap if stop_point else gap
+  distance = np.where(stop_point, gap + veh.min_gap, gap)
   ratio = s_star / np.maximum(distance, 0.1)
   return np.where(np.isfinite(gap), -veh.max_accel * ratio * ratio, 0.0)
 
@@ -669,9 +676,10 @@ def free_acceleration(veh: Vehicles, target: np.ndarray) -> np.ndarray:
 def anticipated_target(veh: Vehicles, network: net_lib.LaneNetwork,
                        offsets: np.ndarray) -> np.ndarray:
   """(N,) desired speed, lowered ahead of slower lanes (turns) on the route."""
-  target = desired_speed(veh, network.speed_limit[veh.route[:, 0]])
+  limits = network.speed_limit.take(veh.route)
+  target = desired_speed(veh, limits[:, 0])
   for k in range(1, ROUTE):
-    ahead = desired_speed(veh, network.speed_limit[veh.route[:, k]])
+    ahead = desired_speed(veh, limits[:, k])
     distance = np.maximum(offsets[:, k] - 0.5 * veh.length, 0.0)
     target = np.minimum(target, np.sqrt(ahead ** 2 + 2.0 * veh.comfort_decel
                                         * distance))
@@ -710,10 +718,12 @@ def step_vehicles(veh: Vehicles, context: TrafficContext, colours: np.ndarray,
                                                  gap, step)
   cross_gap = crosswalk_stops(veh, table, hull[0], hull[1], network)
   target = anticipated_target(veh, network, offsets)
-  zeros = np.zeros_like(gap)
-  leader_term = idm_interaction(veh, gap, leader_speed)
-  line_term = idm_interaction(veh, stop_gap, zeros, stop_point=True)
-  crossing_term = idm_interaction(veh, cross_gap, zeros, stop_point=True)
+  # The leader, the stop line and the crosswalk, in one pass.
+  obstacle_speed = np.zeros((3, len(gap)))
+  obstacle_speed[0] = leader_speed
+  leader_term, line_term, crossing_term = idm_interaction(
+      veh, np.stack([gap, stop_gap, cross_gap]), obstacle_speed,
+      stop_point=np.array([[False], [True], [True]]))
   strongest = np.minimum(np.minimum(leader_term, line_term), crossing_term)
   accel = free_acceleration(veh, target) + strongest
   binding = strongest < -0.05
@@ -733,8 +743,8 @@ def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> Vehicles:
   network = context.network
   gone = np.zeros(len(veh), bool)
   for _ in range(2):  # at most one lane per step in practice; two to be safe
-    length = network.length[veh.route[:, 0]]
-    done = np.flatnonzero(veh.s >= length)
+    length = network.length.take(veh.route[:, 0])
+    done = _nonzero(veh.s >= length)
     if len(done) == 0:
       break
     veh.s[done] -= length[done]
