@@ -159,24 +159,28 @@ def _agent_rows(log, seen, noise, beliefs):
   return rows
 
 
-def _scene_faces(city: cm.CityMap, log, s):
-  """Traffic-light face rows of scene s and the number of rows of each frame."""
-  distance = np.linalg.norm(city.light_position[None] - log.ego_xy[s][:, None],
-                            axis=-1)
-  seen = distance < RANGE_M  # (F, NT)
-  frame, light = np.nonzero(seen)
-  colour = log.light_colour[s, frame, light]
-  faces = np.asarray(city.light_faces, dtype="<U16")  # (NT, 3)
-  light_ids = np.asarray([l.id for l in city.road_map.lights], dtype="<U16")
-  rows = np.zeros((len(frame), 3), l5_format.TL_FACE_DTYPE)
-  rows["face_id"] = faces[light]
-  rows["traffic_light_id"] = light_ids[light][:, None]
-  lit = np.arange(3)[None] == colour[:, None]
-  status = np.zeros((len(frame), 3, 3), np.float32)
+def _face_rows(city: cm.CityMap, log):
+  """Traffic-light face rows of all scenes, in L5 order, and the number of
+  rows of each frame (S, F)."""
+  ego = log.ego_xy[:, :, None]  # (S, F, 1, 2)
+  distance = np.linalg.norm(city.light_position[None, None] - ego, axis=-1)
+  seen = distance < RANGE_M  # (S, F, NT)
+  scene, frame, light = np.nonzero(seen)
+  colour = log.light_colour[scene, frame, light]
+  # The three rows of a light are fixed by its colour: one template row triple
+  # per (light, colour), copied for each light seen.
+  num_lights = len(city.light_faces)
+  template = np.zeros((num_lights, 3, 3), l5_format.TL_FACE_DTYPE)
+  template["face_id"] = np.asarray(city.light_faces, dtype="<U16")[:, None]
+  template["traffic_light_id"] = np.asarray(
+      [l.id for l in city.road_map.lights], dtype="<U16")[:, None, None]
+  lit = np.arange(3)[:, None] == np.arange(3)[None]  # (colour, face)
+  status = np.zeros((3, 3, 3), np.float32)
   status[..., 0] = lit  # ACTIVE
   status[..., 1] = ~lit  # INACTIVE
-  rows["traffic_light_face_status"] = status
-  return rows.reshape(-1), 3 * seen.sum(axis=1)
+  template["traffic_light_face_status"] = status
+  rows = template.reshape(num_lights * 3, 3).take(light * 3 + colour, axis=0)
+  return rows.reshape(-1), 3 * seen.sum(axis=2)
 
 
 def _intervals(counts: np.ndarray) -> np.ndarray:
@@ -198,11 +202,7 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
       .standard_normal((int(count), 8), np.float32)
       for index, count in zip(scene_indices, agent_counts.sum(axis=1))])
   agents = _agent_rows(log, seen, noise, beliefs)
-  faces, face_counts = [], []
-  for s in range(num_scenes):
-    rows, counts = _scene_faces(city, log, s)
-    faces.append(rows)
-    face_counts.append(counts)
+  faces, face_counts = _face_rows(city, log)
 
   frames = np.zeros(num_scenes * num_frames, l5_format.FRAME_DTYPE)
   start = (BASE_TIME_NS + np.asarray(scene_indices, np.int64)
@@ -211,7 +211,7 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   frames["timestamp"] = (start[:, None] + step[None]).ravel()
   frames["agent_index_interval"] = _intervals(agent_counts.ravel())
   frames["traffic_light_faces_index_interval"] = _intervals(
-      np.concatenate(face_counts))
+      face_counts.ravel())
   translation = np.zeros((num_scenes, num_frames, 3))
   translation[..., :2] = log.ego_xy
   frames["ego_translation"] = translation.reshape(-1, 3)
@@ -223,4 +223,4 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   scenes["start_time"] = start
   scenes["end_time"] = start + num_frames * l5_format.TIMESTAMP_STEP_NS
   return Records(scenes=scenes, frames=frames, agents=agents,
-                 faces=np.concatenate(faces))
+                 faces=faces)
