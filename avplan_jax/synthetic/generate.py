@@ -14,9 +14,13 @@ Determinism and resumption: a scene depends only on (seed, scene index); the map
 on the map seed derived from the dataset seed (so datasets with different seeds,
 e.g. train and validation, also drive in different cities). Scenes are simulated
 in blocks; after each block is appended, `out_dir.partial/progress.json` records
-the rows written (and `events.jsonl` there the blocks' expert events). An interrupted run resumes after its last complete block, and
-the finished folder is moved into place in one rename, so `out_dir` is never
-half-written.
+the rows written (and `events.jsonl` there the block's expert events). An
+interrupted run resumes after its last complete block, and the finished folder
+is moved into place in one rename, so `out_dir` is never half-written.
+
+Speed: blocks are simulated by `workers` processes at once (this one and forked
+or spawned helpers, which hand their records over through files); each takes the
+next free block, and the blocks are evened out so that all finish together.
 """
 
 from __future__ import annotations
@@ -131,9 +135,9 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
 
 
 # Blocks the calling process holds finished while it waits for an earlier one
-# (from a worker that is slower than it).
+# (from a helper that is slower than it).
 _MAX_AHEAD = 4
-_POLL_S = 2.0  # how often a waiting caller checks that its workers still live
+_POLL_S = 2.0  # how often a waiting caller checks that its helpers still live
 
 
 def _claim(claims, count: int) -> int | None:
@@ -158,7 +162,7 @@ def _jax_may_run_threads() -> bool:
 
 
 def _worker_context():
-  """How worker processes start: forked while JAX runs no threads here (fast:
+  """How helper processes start: forked while JAX runs no threads here (fast:
   they share the caller's imports and world), else spawned (a fork of a
   process running JAX threads may deadlock)."""
   safe = (not _jax_may_run_threads()
@@ -166,7 +170,7 @@ def _worker_context():
   return multiprocessing.get_context("fork" if safe else "spawn")
 
 
-_HANDOVER = "handover"  # file names of the records workers leave the caller
+_HANDOVER = "handover"  # file names of the records helpers leave the caller
 
 
 def _handover_path(folder: str, number: int, field: str) -> str:
@@ -175,7 +179,7 @@ def _handover_path(folder: str, number: int, field: str) -> str:
 
 def _leave_records(records: perception.Records, folder: str,
                    number: int) -> None:
-  """Writes a worker's records of block `number` for the caller to pick up.
+  """Writes a helper's records of block `number` for the caller to pick up.
 
   Files (in the page cache, removed as soon as read) cost a third of what
   pickling tens of megabytes through a pipe does.
@@ -186,7 +190,7 @@ def _leave_records(records: perception.Records, folder: str,
 
 
 def _pick_up_records(folder: str, number: int) -> perception.Records:
-  """The records a worker left for block `number`, memory-mapped; the files
+  """The records a helper left for block `number`, memory-mapped; the files
   are removed at once (their mappings stay readable)."""
   arrays = {}
   for field in dataclasses.fields(perception.Records):
@@ -197,7 +201,7 @@ def _pick_up_records(folder: str, number: int) -> perception.Records:
 
 
 def _remove_handovers(folder: str) -> None:
-  """Removes records left by the workers of an interrupted run."""
+  """Removes records left by the helpers of an interrupted run."""
   for name in os.listdir(folder):
     if name.startswith(_HANDOVER + "."):
       os.remove(os.path.join(folder, name))
@@ -205,7 +209,7 @@ def _remove_handovers(folder: str) -> None:
 
 def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
                  warmup_frames, claims, results, handover) -> None:
-  """A worker process: simulates the blocks it claims until none is left,
+  """A helper process: simulates the blocks it claims until none is left,
   leaving their records in folder `handover` and putting (block number,
   events) on `results`.
 
@@ -224,9 +228,10 @@ def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
     results.put((None, traceback.format_exc()))
 
 
-def _receive(results, finished: dict, workers, handover: str,
+def _receive(results, finished: dict, helpers, handover: str,
              wait: bool) -> None:
-  """Moves worker results into `finished`; waits for one if `wait`."""
+  """Moves the results of helper processes into `finished` (block number ->
+  (records, events)); waits for one if `wait`."""
   while True:
     try:
       number, result = results.get(timeout=_POLL_S) if wait else (
@@ -234,8 +239,8 @@ def _receive(results, finished: dict, workers, handover: str,
     except queue.Empty:
       if not wait:
         return
-      if not any(w.is_alive() for w in workers) and results.empty():
-        codes = [w.exitcode for w in workers]
+      if not any(h.is_alive() for h in helpers) and results.empty():
+        codes = [h.exitcode for h in helpers]
         raise RuntimeError(f"synthetic data workers stopped (exit codes "
                            f"{codes}) before sending their blocks")
       continue
@@ -248,7 +253,7 @@ def _receive(results, finished: dict, workers, handover: str,
 def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
                      workers, map_params, handover):
   """Yields (block, records, events) in block order, computed by `workers`
-  processes: this one and `workers - 1` workers, which hand their records
+  processes: this one and `workers - 1` helpers, which hand their records
   over through files in folder `handover`.
 
   Every process takes the next block nobody has taken whenever it is free, so
@@ -269,34 +274,34 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
   context = _worker_context()
   forked = context.get_start_method() == "fork"
   claims, results = context.Value("q", 0), context.Queue()
-  spawned = [context.Process(
+  helpers = [context.Process(
       target=_worker_loop, daemon=True,
       args=(world if forked else None, seed, map_params, blocks,
             frames_per_scene, warmup_frames, claims, results, handover))
              for _ in range(workers - 1)]
-  for worker in spawned:
-    worker.start()
+  for helper in helpers:
+    helper.start()
   try:
     finished = {}  # block number -> (records, events)
     for number, block in enumerate(blocks):
       while number not in finished:
-        _receive(results, finished, spawned, handover, wait=False)
+        _receive(results, finished, helpers, handover, wait=False)
         if number in finished:
           break
         mine = (_claim(claims, len(blocks)) if len(finished) < _MAX_AHEAD
                 else None)
         if mine is not None:
           finished[mine] = simulate_here(blocks[mine])
-        else:  # the block due next is with a worker
-          _receive(results, finished, spawned, handover, wait=True)
+        else:  # the block due next is with a helper
+          _receive(results, finished, helpers, handover, wait=True)
       yield (block,) + finished.pop(number)
-    for worker in spawned:
-      worker.join()
+    for helper in helpers:
+      helper.join()
   finally:
-    for worker in spawned:
-      if worker.is_alive():
-        worker.terminate()
-        worker.join()
+    for helper in helpers:
+      if helper.is_alive():
+        helper.terminate()
+        helper.join()
 
 
 def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
