@@ -322,7 +322,7 @@ class LanePositions:
       self._head = np.full(size, -1, np.int64)
       self._head[group[is_head]] = self.order[is_head]
     found = self._head.take(np.asarray(scene) * self.num_lanes
-                            + np.maximum(lane, 0), mode="clip")
+                            + np.maximum(lane, 0))
     return np.where(lane >= 0, found, -1)
 
   def next_on_own_lane(self) -> np.ndarray:
@@ -340,10 +340,10 @@ class LanePositions:
       new_run = np.concatenate([[True], ~ties])
       run_ends = np.append(_nonzero(new_run)[1:], n)
       pos = run_ends.take(np.cumsum(new_run).take(rank) - 1)
-    pos_c = np.minimum(pos, max(n - 1, 0))
-    hit = (pos < n) & (self.key.take(pos_c, mode="clip")
-                       < self._group * _KEY_SPAN + _KEY_SPAN)
-    return np.where(hit, self.order.take(pos_c, mode="clip"), -1)
+    pos_c = np.minimum(pos, n - 1)
+    hit = (pos < n) & (self.key.take(pos_c) < self._group * _KEY_SPAN
+                       + _KEY_SPAN)
+    return np.where(hit, self.order.take(pos_c), -1)
 
 
 def route_offsets(veh: Vehicles, network: net_lib.LaneNetwork) -> np.ndarray:
@@ -405,7 +405,7 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
   lane_kind = network.kind.take(veh.route[:, :2])
   for k_route in (0, 1):
     rows = _nonzero((lane_kind[:, k_route] == cm.CONNECTOR)
-                          & (offsets[:, k_route] < 30.0))
+                    & (offsets[:, k_route] < 30.0))
     if len(rows) == 0:
       continue
     lane = veh.route[rows, k_route]
