@@ -45,7 +45,9 @@ class World:
 class SimLog:
   """Ground truth of S scenes over F frames; O objects per scene (padded).
 
-  Objects are, in order: vehicle slots 1..A-1, pedestrians, parked cars, clutter.
+  Objects are, in order: vehicle slots 1..V (V: the highest slot any scene of
+  the batch logged), pedestrians, parked cars, clutter. Per-frame arrays are
+  views of frame-major (F, S, ...) storage.
 
   Attributes:
     ego_xy: (S, F, 2) world [m]; ego_yaw, ego_speed, ego_accel: (S, F).
@@ -215,8 +217,13 @@ class _Recorder:
     self.ped_yaw = zeros(ped_slots, dtype=np.float32)
     self.ped_velocity = zeros(ped_slots, 2, dtype=np.float32)
     self.ped_present = zeros(ped_slots, dtype=bool)
-    # Vehicle rows of each frame: (scene, slot) cell, xy, yaw, velocity.
-    self.cells, self.xy, self.yaw, self.velocity = [], [], [], []
+    # Vehicle rows, frame after frame: (scene, slot) cell, xy, yaw, velocity
+    # (each list starts with an empty block, so that none is ever empty).
+    self.rows_per_frame = np.zeros(num_frames, np.int64)
+    self.cells = [np.zeros(0, np.int64)]
+    self.xy = [np.zeros((0, 2))]
+    self.yaw = [np.zeros(0, np.float32)]
+    self.velocity = [np.zeros((0, 2), np.float32)]
     # Kind and extent of every (scene, slot) logged at least once.
     self.slot_kind = np.zeros(num_scenes * capacity, np.int8)
     self.slot_extent = np.zeros((num_scenes * capacity, 3), np.float32)
@@ -237,6 +244,7 @@ class _Recorder:
     velocity = np.empty((len(yaw), 2), np.float32)
     velocity[:, 0] = np.cos(yaw) * speed
     velocity[:, 1] = np.sin(yaw) * speed
+    self.rows_per_frame[frame] = len(cell)
     self.cells.append(cell)
     self.xy.append(xy[rows])
     self.yaw.append(yaw.astype(np.float32))
@@ -275,7 +283,7 @@ class _Recorder:
     kind = np.zeros((num_scenes, num_objects), np.int8)
     extent = np.zeros((num_scenes, num_objects, 3), np.float32)
 
-    frame = np.repeat(np.arange(num_frames), [len(c) for c in self.cells])
+    frame = np.repeat(np.arange(num_frames), self.rows_per_frame)
     where = (frame * num_scenes + cells // capacity) * num_objects + slot - 1
     object_xy.reshape(-1, 2)[where] = np.concatenate(self.xy)
     object_yaw.reshape(-1)[where] = np.concatenate(self.yaw)
