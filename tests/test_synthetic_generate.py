@@ -46,6 +46,20 @@ def test_scenes_for_hours():
     generate.scenes_for_hours(0.0)
 
 
+def test_blocks_even_and_a_multiple_of_the_workers():
+  # 144 scenes in blocks of at most 16: 9 blocks, evened out to 10 for two
+  # processes, of 14 or 15 scenes, covering the scenes in order.
+  blocks = generate._blocks(0, 144, 16, 2)
+  assert [len(b) for b in blocks] == [14, 14, 15, 14, 15, 14, 14, 15, 14, 15]
+  np.testing.assert_array_equal(np.concatenate(blocks), np.arange(144))
+  # Resuming at scene 5 of 20: two blocks.
+  blocks = generate._blocks(5, 20, 16, 2)
+  np.testing.assert_array_equal(blocks[0], np.arange(5, 12))
+  np.testing.assert_array_equal(blocks[1], np.arange(12, 20))
+  assert [len(b) for b in generate._blocks(0, 3, 16, 4)] == [1, 1, 1]
+  assert generate._blocks(7, 7, 16, 2) == []
+
+
 def test_layout_and_dtypes(two_scene_dataset):
   names = sorted(os.listdir(two_scene_dataset))
   assert names == sorted([generate.ZARR_NAME, rm.ROAD_MAP_FILE,
