@@ -135,8 +135,12 @@ def in_range(log: simulator.SimLog) -> np.ndarray:
 
 def _agent_rows(log, seen, noise, beliefs):
   """Agent rows of all scenes (objects `seen` (S, F, O)) in L5 order."""
-  scene, frame, obj = np.nonzero(seen)  # scene, frame, then object order
   num_scenes, num_objects = log.object_kind.shape
+  # Scene, frame, then object order (a scene-major copy first: np.nonzero is
+  # slow on the frame-major view).
+  cell = np.ascontiguousarray(seen).reshape(-1).nonzero()[0]
+  scene, cell = np.divmod(cell, seen.shape[1] * num_objects)
+  frame, obj = np.divmod(cell, num_objects)
   # Flat indices into the frame-major per-frame arrays and the (S, O) ones.
   per_frame = (frame * num_scenes + scene) * num_objects + obj
   per_object = scene * num_objects + obj
