@@ -129,6 +129,14 @@ def _min_distance(a: np.ndarray, b: np.ndarray) -> float:
   return float(np.linalg.norm(a[:, None] - b[None], axis=-1).min())
 
 
+def _box_gap(low_a, high_a, low_b, high_b) -> float:
+  """Distance between two boxes (2,) corners: a lower bound on the distance
+  between any points inside them (so exact distances can be skipped when even
+  the bound is too large)."""
+  gap = np.maximum(np.maximum(low_a - high_b, low_b - high_a), 0.0)
+  return float(np.hypot(gap[0], gap[1]))
+
+
 def _inside_convex(points: np.ndarray, polygon: np.ndarray,
                    margin: float) -> np.ndarray:
   """(n,) bool points within `margin` of the inside of a convex polygon (k, 2)."""
@@ -227,6 +235,13 @@ def _sweep(length: float, curvature: float) -> float:
   return radius - np.sqrt(radius ** 2 - half ** 2) if half < radius else half
 
 
+def _lane_boxes(centre: np.ndarray, num_points: np.ndarray):
+  """Bounding boxes (NL, 2) low and high corners of the lane centrelines."""
+  valid = np.arange(centre.shape[1])[None, :, None] < num_points[:, None, None]
+  return (np.where(valid, centre, np.inf).min(axis=1),
+          np.where(valid, centre, -np.inf).max(axis=1))
+
+
 def _junction_rules(city, connectors, centre, num_points, predecessors,
                     curvature):
   """Conflict and give-way matrices between the connectors of each junction.
@@ -252,14 +267,13 @@ def _junction_rules(city, connectors, centre, num_points, predecessors,
   by_junction = {}
   for i in connectors:
     by_junction.setdefault(int(city.lane_junction[i]), []).append(i)
+  low, high = _lane_boxes(centre, num_points)
   for junction, members in by_junction.items():
     signalised = bool(city.junction_signalised[junction])
     for a_pos, a in enumerate(members):
       for b in members[a_pos + 1:]:
         if predecessors[a, 0] == predecessors[b, 0]:
           continue
-        distance = _min_distance(centre[a, :num_points[a]],
-                                 centre[b, :num_points[b]])
         merge = (city.road_map.lanes[a].successors
                  == city.road_map.lanes[b].successors)
         normal = (2 * _NORMAL_HALF_WIDTH + _SWEPT_MARGIN
@@ -268,6 +282,10 @@ def _junction_rules(city, connectors, centre, num_points, predecessors,
         long = (2 * _LONG_HALF_WIDTH + _SWEPT_MARGIN
                 + _sweep(_LONG_LENGTH, curvature[a])
                 + _sweep(_LONG_LENGTH, curvature[b]))
+        # Paths farther apart than `long` (>= `normal`) decide nothing here.
+        distance = (np.inf if _box_gap(low[a], high[a], low[b], high[b]) > long
+                    else _min_distance(centre[a, :num_points[a]],
+                                       centre[b, :num_points[b]]))
         if merge or distance < long:
           conflict_long[a, b] = conflict_long[b, a] = True
         if not (merge or distance < normal):
@@ -321,12 +339,19 @@ def _crossings(city, connectors, centre, num_points, spacing):
   by_junction = {}
   for c, junction in enumerate(city.crosswalk_junction):
     by_junction.setdefault(int(junction), []).append(c)
+  low, high = _lane_boxes(centre, num_points)
+  polygons = [np.asarray(c.polygon) for c in city.road_map.crosswalks]
   for i in connectors:
     pts = centre[i, :num_points[i]]
     slot = 0
     for c in by_junction.get(int(city.lane_junction[i]), []):
-      inside = np.flatnonzero(_inside_convex(
-          pts, city.road_map.crosswalks[c].polygon, margin=0.3))
+      # Points within 0.3 m of a crosswalk (a rectangle) lie within 0.3 * sqrt(2)
+      # of its box: a lane whose box is farther crosses nothing.
+      polygon = polygons[c]
+      if _box_gap(low[i], high[i], polygon.min(axis=0),
+                  polygon.max(axis=0)) > 1.0:
+        continue
+      inside = np.flatnonzero(_inside_convex(pts, polygon, margin=0.3))
       if len(inside) == 0 or slot >= MAX_CROSSINGS:
         continue
       edge = city.ped_edge_points[crosswalk_edge[c]]
