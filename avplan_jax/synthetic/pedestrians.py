@@ -113,10 +113,41 @@ def edge_pose(network: PedestrianNetwork, edge: np.ndarray, u: np.ndarray,
   return start + delta * frac[..., None] + normal * lateral[..., None], heading
 
 
-def _pick_next_edge(network, key, slot, choices, node, came_from):
-  """A random edge at `node` other than `came_from` (unless it is the only one)."""
+TABLED_TURNS = 16  # turns per pedestrian drawn ahead (`turn_draws`)
+
+
+def turn_draws(scene_key: np.ndarray, slots: int) -> np.ndarray:
+  """(S * P, TABLED_TURNS) the uniforms of each slot's first turns, drawn at once.
+
+  Hashing the few walkers that reach a node at a step costs far more per value
+  than one pass; the values are the ones `step_pedestrians` would draw.
+  """
+  m = np.arange(len(scene_key) * slots)
+  return counter_random.uniform(scene_key[m // slots][:, None],
+                                (m % slots)[:, None],
+                                np.arange(TABLED_TURNS)[None], _STREAM_TURN)
+
+
+def _turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
+  """(n,) turn uniforms of pedestrian slots idx (n,) at their `choices` turns,
+  from the table `turns` (None: none) where it has them, else hashed."""
+  tabled = choices < (0 if turns is None else turns.shape[1])
+  u = np.empty(len(idx))
+  if tabled.any():
+    u[tabled] = turns.reshape(-1).take(
+        idx[tabled] * turns.shape[1] + choices[tabled])
+  late = ~tabled
+  if late.any():
+    u[late] = counter_random.uniform(scene_key[idx[late] // slots],
+                                     idx[late] % slots, choices[late],
+                                     _STREAM_TURN)
+  return u
+
+
+def _pick_next_edge(network, u, node, came_from):
+  """A random edge at `node` other than `came_from` (unless it is the only one),
+  picked by uniforms u (n,)."""
   degree = network.node_degree[node]
-  u = counter_random.uniform(key, slot, choices, _STREAM_TURN)
   others = np.maximum(degree - 1, 1)
   pick = np.minimum((u * others).astype(np.int64), others - 1)
   edges = network.node_edges[node]  # (n, K)
@@ -131,7 +162,8 @@ def _pick_next_edge(network, key, slot, choices, node, came_from):
 
 def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
                      scene_key: np.ndarray, slots: int, walk: np.ndarray,
-                     committed: np.ndarray, dt: float) -> None:
+                     committed: np.ndarray, dt: float,
+                     turns: np.ndarray | None = None) -> None:
   """Advances pedestrians by dt in place.
 
   Args:
@@ -141,6 +173,7 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
     walk: (S, NC) bool walk signal; committed: (S, NC) bool a vehicle is
       committed to the crosswalk.
     dt: step [s].
+    turns: `turn_draws(scene_key, slots)`, or None to hash every turn.
   """
   scene = np.arange(len(peds.u)) // slots
   moving = peds.active & ~peds.waiting & (peds.speed > 0)
@@ -151,10 +184,8 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   idx = np.flatnonzero(arrived)
   if len(idx):
     node = network.ends[peds.edge[idx], np.where(peds.direction[idx] > 0, 1, 0)]
-    slot = idx % slots
-    peds.next_edge[idx] = _pick_next_edge(
-        network, scene_key[scene[idx]], slot, peds.choices[idx], node,
-        peds.edge[idx])
+    u = _turn_uniforms(turns, scene_key, idx, slots, peds.choices[idx])
+    peds.next_edge[idx] = _pick_next_edge(network, u, node, peds.edge[idx])
     peds.choices[idx] += 1
     peds.waiting[idx] = True
 

@@ -152,6 +152,7 @@ def simulate(world: World, setups: list[population.SceneSetup],
                                               warmup_frames + num_frames)
   ped_slots = max(1, max(len(s.ped_edge) for s in setups))
   peds = _initial_pedestrians(world, setups, ped_slots)
+  turns = peds_lib.turn_draws(context.scene_key, ped_slots)
   style = expert.draw_styles(context.scene_key)
   expert.apply_style(veh, style)
   clock = np.array([s.clock_s for s in setups])
@@ -176,7 +177,7 @@ def simulate(world: World, setups: list[population.SceneSetup],
     committed = traffic.committed_crossings(veh, table, num_scenes,
                                             num_crosswalks)
     peds_lib.step_pedestrians(peds, world.ped_network, context.scene_key,
-                              ped_slots, walk, committed, traffic.DT)
+                              ped_slots, walk, committed, traffic.DT, turns)
     hull = peds_lib.crossing_hull(peds, world.ped_network, num_scenes,
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
