@@ -292,8 +292,15 @@ class LanePositions:
     self.num_lanes = num_lanes
     group = veh.scene * num_lanes + veh.route[:, 0]
     key = group * _KEY_SPAN + veh.s
-    self.order = np.argsort(key, kind="stable")
-    self.key = key[self.order]
+    # Distinct keys have one order, which numpy's (SIMD) quicksort finds faster
+    # than a stable sort; equal keys (vehicles at the very same spot) keep
+    # their row order, as the stable sort gives it.
+    self.order = np.argsort(key)
+    self.key = key.take(self.order)
+    self._ties = self.key[1:] == self.key[:-1]
+    if self._ties.any():
+      self.order = np.argsort(key, kind="stable")
+      self.key = key.take(self.order)
     self._group = group
     self._head = None
 
@@ -335,9 +342,8 @@ class LanePositions:
     rank = np.empty(n, np.int64)
     rank[self.order] = np.arange(n)
     pos = rank + 1
-    ties = self.key[1:] == self.key[:-1]
-    if ties.any():  # vehicles at the very same spot: skip the rest of the run
-      new_run = np.concatenate([[True], ~ties])
+    if self._ties.any():  # vehicles at the very same spot: skip the run
+      new_run = np.concatenate([[True], ~self._ties])
       run_ends = np.append(_nonzero(new_run)[1:], n)
       pos = run_ends.take(np.cumsum(new_run).take(rank) - 1)
     pos_c = np.minimum(pos, n - 1)
