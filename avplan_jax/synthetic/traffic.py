@@ -108,16 +108,20 @@ class Vehicles:
     return len(self.s)
 
 
+_VEHICLE_FIELDS = tuple(f.name for f in dataclasses.fields(Vehicles))
+
+
 def select(veh: Vehicles, keep: np.ndarray) -> Vehicles:
   """The vehicles where keep (N,) bool is true, in order."""
-  return Vehicles(**{f.name: getattr(veh, f.name)[keep]
-                     for f in dataclasses.fields(Vehicles)})
+  rows = keep.nonzero()[0]  # one mask scan for all fields
+  return Vehicles(**{name: getattr(veh, name).take(rows, axis=0)
+                     for name in _VEHICLE_FIELDS})
 
 
 def concatenate(first: Vehicles, second: Vehicles) -> Vehicles:
-  return Vehicles(**{f.name: np.concatenate([getattr(first, f.name),
-                                             getattr(second, f.name)])
-                     for f in dataclasses.fields(Vehicles)})
+  return Vehicles(**{name: np.concatenate([getattr(first, name),
+                                           getattr(second, name)])
+                     for name in _VEHICLE_FIELDS})
 
 
 _PLANNED_CHOICES = ROUTE - 1  # choices -1 .. -(ROUTE - 1) plan a new route
@@ -264,18 +268,24 @@ def choose_successors(context: TrafficContext, scene: np.ndarray,
   """Random successor of `lane` (n,) for vehicles (scene, slot), by movement."""
   network = context.network
   table = context.draws.choice
+  width = table.shape[2]
   column = np.asarray(choices) + _PLANNED_CHOICES
-  tabled = (column >= 0) & (column < table.shape[2])
-  u = table.reshape(-1).take(context.draws.cells(scene, slot) * table.shape[2]
-                             + np.clip(column, 0, table.shape[2] - 1))
+  tabled = (column >= 0) & (column < width)
+  u = table.reshape(-1).take(context.draws.cells(scene, slot) * width
+                             + np.minimum(np.maximum(column, 0), width - 1))
   if not tabled.all():  # a vehicle that changed lanes unusually often
     late = ~tabled
     u[late] = counter_random.uniform(context.scene_key[scene[late]], slot[late],
                                      choices[late], _STREAM_CHOICE)
-  cum = network.successor_cum_weight[lane]
-  pick = (u[:, None] >= cum).sum(axis=1)
+  # The pick: how many cumulative weights u reaches (column by column: numpy is
+  # slow along a short axis).
+  cum = network.successor_cum_weight.take(lane, axis=0)
+  pick = np.zeros(len(u), np.int64)
+  for k in range(cum.shape[1]):
+    pick += u >= cum[:, k]
   pick = np.minimum(pick, network.successors.shape[1] - 1)
-  return network.successors[lane, pick]
+  return network.successors.reshape(-1).take(
+      np.asarray(lane) * network.successors.shape[1] + pick)
 
 
 # --------------------------------------------------------------- perception of
