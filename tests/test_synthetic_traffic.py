@@ -43,6 +43,13 @@ def test_first_on_lane_exact():
   np.testing.assert_array_equal(positions.first_on_lane(scene, lane), expected)
   np.testing.assert_array_equal(positions.first_after(scene, lane, -1.0),
                                 expected)
+  # Sorting only the vehicles on the lanes asked about: the same.
+  np.testing.assert_array_equal(
+      traffic.first_on_lanes(veh, _NUM_LANES, scene[:4], lane[:4]),
+      expected[:4])
+  np.testing.assert_array_equal(
+      traffic.first_on_lanes(veh, _NUM_LANES, np.array([1]), np.array([3])),
+      [-1])
   # Any leading shape, as first_after.
   np.testing.assert_array_equal(
       positions.first_on_lane(scene.reshape(2, 3), lane.reshape(2, 3)),

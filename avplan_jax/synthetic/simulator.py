@@ -188,9 +188,7 @@ def simulate(world: World, setups: list[population.SceneSetup],
     if frame >= 0:
       recorder.ego_reason[frame] = veh.reason[:num_scenes]
       recorder.ego_accel[frame] = veh.accel[:num_scenes]
-    if len(context.arrivals[step]):  # the sort is only needed for arrivals
-      positions = traffic.LanePositions(veh, network.num_lanes)
-      veh = traffic.spawn_arrivals(veh, context, positions, next_slot, step)
+    veh = traffic.spawn_arrivals(veh, context, next_slot, step)
   return recorder.log(setups, peds)
 
 

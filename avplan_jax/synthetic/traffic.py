@@ -786,16 +786,34 @@ def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> Vehicles:
   return select(veh, ~gone) if gone.any() else veh
 
 
+def first_on_lanes(veh: Vehicles, num_lanes: int, scene: np.ndarray,
+                   lane: np.ndarray) -> np.ndarray:
+  """(n,) index of the first vehicle on `lane` (n,) of `scene` (n,), -1 if none.
+
+  What `LanePositions(veh, num_lanes).first_on_lane` gives, sorting only the
+  vehicles on the lanes asked about (a few entry lanes, when vehicles arrive).
+  """
+  group = veh.scene * num_lanes + veh.route[:, 0]
+  asked = np.asarray(scene) * num_lanes + lane
+  rows = np.isin(group, asked).nonzero()[0]
+  if len(rows) == 0:
+    return np.full(np.shape(asked), -1)
+  # Along each lane; equal keys keep their row order (as in LanePositions).
+  rows = rows[np.argsort(group[rows] * _KEY_SPAN + veh.s[rows], kind="stable")]
+  on = group[rows]  # sorted, so the first of each lane is found by bisection
+  pos = np.minimum(np.searchsorted(on, asked), len(on) - 1)
+  return np.where(on.take(pos) == asked, rows.take(pos), -1)
+
+
 def spawn_arrivals(veh: Vehicles, context: TrafficContext,
-                   positions: LanePositions, next_slot: np.ndarray,
-                   step: int) -> Vehicles:
+                   next_slot: np.ndarray, step: int) -> Vehicles:
   """The vehicles plus those arriving from outside the region at its entries."""
   network = context.network
   arrives = context.arrivals[step] if step < len(context.arrivals) else []
   if len(arrives) == 0:
     return veh
   scene, lane = context.entry_scene[arrives], context.entry_lane[arrives]
-  first = positions.first_after(scene, lane, -1.0)
+  first = first_on_lanes(veh, network.num_lanes, scene, lane)
   f = np.maximum(first, 0)
   rear = np.where(first >= 0, veh.s[f] - 0.5 * veh.length[f], np.inf)
   room = rear > 18.0
