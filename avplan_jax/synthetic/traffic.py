@@ -788,7 +788,8 @@ def _leave_finished_lanes(veh: Vehicles, context: TrafficContext) -> Vehicles:
 
 def first_on_lanes(veh: Vehicles, num_lanes: int, scene: np.ndarray,
                    lane: np.ndarray) -> np.ndarray:
-  """(n,) index of the first vehicle on `lane` (n,) of `scene` (n,), -1 if none.
+  """(n,) index of the first vehicle on `lane` (n,) >= 0 of `scene` (n,), -1 if
+  none.
 
   What `LanePositions(veh, num_lanes).first_on_lane` gives, sorting only the
   vehicles on the lanes asked about (a few entry lanes, when vehicles arrive).
