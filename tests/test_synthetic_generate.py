@@ -143,22 +143,10 @@ def test_other_seed_other_city_and_data(two_scene_dataset, tmp_path):
 def test_interrupted_run_resumes_to_the_same_bytes(two_scene_dataset, tmp_path,
                                                    monkeypatch):
   out = str(tmp_path / "resumed")
-  real_block = generate.simulate_block
-  calls = []
-
-  def crash_on_second_block(*args, **kwargs):
-    calls.append(1)
-    if len(calls) == 2:
-      raise KeyboardInterrupt("simulated interruption")
-    return real_block(*args, **kwargs)
-
-  monkeypatch.setattr(generate, "simulate_block", crash_on_second_block)
-  with pytest.raises(KeyboardInterrupt):
-    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+  _interrupt_after_first_block(out, monkeypatch)
   assert not os.path.exists(out)  # nothing half-written in place
   with open(os.path.join(out + ".partial", "progress.json")) as f:
     assert json.load(f)["blocks_done"] == 1
-  monkeypatch.setattr(generate, "simulate_block", real_block)
   generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
   assert not os.path.exists(out + ".partial")
   first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
