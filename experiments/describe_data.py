@@ -13,8 +13,9 @@ import sys
 
 from absl import app
 from absl import flags
-from absl import logging
 from ml_collections import config_flags
+
+from avplan_jax import cli
 
 from avplan_jax.data import datasets
 from avplan_jax.data import describe
@@ -28,10 +29,6 @@ _MAX_SCENES = flags.DEFINE_integer(
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   if len(argv) != 2:
     raise app.UsageError("usage: python -m experiments.describe_data PATH "
                          "[--json]")
@@ -48,4 +45,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

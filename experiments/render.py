@@ -12,8 +12,9 @@ from __future__ import annotations
 
 from absl import app
 from absl import flags
-from absl import logging
 from ml_collections import config_flags
+
+from avplan_jax import cli
 
 from avplan_jax.plots import raster_image
 
@@ -26,10 +27,6 @@ _OUT = flags.DEFINE_string("out", None, "PNG to write (FILE.npy goes beside).")
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   # Imported here: the readers (zarr, protobuf) are only needed by the command.
@@ -44,4 +41,4 @@ def main(argv):
 
 if __name__ == "__main__":
   flags.mark_flags_as_required(["data", "out"])
-  app.run(main)
+  cli.run(main)

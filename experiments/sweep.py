@@ -12,10 +12,10 @@ Rerunning skips finished runs and resumes an interrupted one. The summary
 (summary.csv/json), the report (report.md) and figures land in the workdir.
 """
 
-from absl import app
 from absl import flags
-from absl import logging
 from ml_collections import config_flags
+
+from avplan_jax import cli
 
 from avplan_jax.sweeps import runner
 
@@ -31,10 +31,6 @@ flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   del argv
   summary = runner.run_sweep(_CONFIG.value, _WORKDIR.value, cells=_CELLS.value,
                              seeds=_SEEDS.value, dry_run=_DRY_RUN.value,
@@ -45,4 +41,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -40,47 +40,15 @@ from avplan_jax.plots import eval_plots
 from avplan_jax.plots import influence_plots
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
+from avplan_jax.train import run_config
 from avplan_jax.train import state as state_lib
-from configs import base
 
 EVAL_FOLDER = "eval"
 INFLUENCE_PICTURES = 4  # the most influenced samples are drawn
 
 
-def _flatten_json(tree: dict, prefix: str = "") -> dict[str, Any]:
-  flat = {}
-  for key, value in tree.items():
-    if isinstance(value, dict):
-      flat.update(_flatten_json(value, f"{prefix}{key}."))
-    else:
-      flat[f"{prefix}{key}"] = value
-  return flat
-
-
-def load_run_config(workdir: str) -> ml_collections.ConfigDict:
-  """The resolved config a training run saved as `{workdir}/config.json`.
-
-  It is applied over the current base config, so fields added since the run
-  keep their defaults, and a field the base no longer has is an error.
-
-  Raises:
-    FileNotFoundError: no config.json (naming the path).
-    ValueError: unreadable JSON, or keys/types that do not fit the base config.
-  """
-  path = os.path.join(os.path.abspath(workdir), loop.CONFIG_FILE)
-  if not os.path.isfile(path):
-    raise FileNotFoundError(
-        f"{path}: not found; --workdir must be a training run's folder")
-  try:
-    with open(path, encoding="utf-8") as f:
-      saved = json.load(f)
-  except (OSError, json.JSONDecodeError) as e:
-    raise ValueError(f"{path}: cannot read the run's config: {e}") from e
-  try:
-    return config_overrides.apply_overrides(base.get_config(),
-                                            _flatten_json(saved), where=path)
-  except (KeyError, TypeError) as e:
-    raise ValueError(f"{path} does not fit configs/base.py: {e}") from e
+# The config a training run saved (kept here: evaluation callers use this name).
+load_run_config = run_config.load_run_config
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:

@@ -5,21 +5,21 @@ cell's overrides and the seed applied. Two runs that would train the same model
 (same data, degradation, perturbation, raster, model and training fields) share one
 training directory, keyed by a hash of those fields; fine-tuning and evaluation
 settings do not enter that key, so `range_20m_fov_70` and `range_20m_fov_70_ft`
-train the base model once.
+train the base model once. A result row, in contrast, belongs to the whole resolved
+config (`Run.config_hash`): a row made by any other config is never reused.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 
 import ml_collections
 
+from avplan_jax import config_identity
 from avplan_jax.config_overrides import apply_overrides
 
 # Config sections that determine the trained base model.
-TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "train")
+TRAINING_SECTIONS = config_identity.TRAINING_SECTIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,22 +34,23 @@ class Run:
   def name(self) -> str:
     return f"{self.cell}__seed{self.seed}"
 
-
-def _stable_hash(payload) -> str:
-  text = json.dumps(payload, sort_keys=True, default=str)
-  return hashlib.sha256(text.encode()).hexdigest()[:12]
+  @property
+  def config_hash(self) -> str:
+    """Hash of the whole resolved config: a result row is this run's only if
+    it was made by a config of this hash."""
+    return config_identity.config_hash(self.config)
 
 
 def training_key(config: ml_collections.ConfigDict) -> str:
   """Hash of the fields that determine the base model (not fine-tune or eval)."""
   as_dict = config.to_dict()
-  return _stable_hash({k: as_dict[k] for k in TRAINING_SECTIONS})
+  return config_identity.stable_hash({k: as_dict[k] for k in TRAINING_SECTIONS})
 
 
 def finetune_key(config: ml_collections.ConfigDict) -> str:
   """Hash of the training fields plus the fine-tuning fields."""
   as_dict = config.to_dict()
-  return _stable_hash([training_key(config), as_dict["finetune"]])
+  return config_identity.stable_hash([training_key(config), as_dict["finetune"]])
 
 
 def base_config(sweep_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

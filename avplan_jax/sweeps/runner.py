@@ -7,10 +7,13 @@ Layout of a sweep workdir (see also `results`):
       config.json, metrics.jsonl, checkpoints/     (`avplan_jax.train.loop`)
       eval_<key>/metrics.json ...                  (`avplan_jax.evaluation.run`)
       finetune_<key>/                 its fine-tuning runs, same layout
-  results/<cell>__seed<k>.json        one row per finished run
+  results/<cell>__seed<k>.json        one row per finished run, with the config
+                                      that made it and its hash
+  results/superseded/<cell>__seed<k>__<hash>.json   rows of earlier configs
   summary.csv, summary.json, report.md, figures/
 
-Everything is resumable: a finished row is skipped, a trained or fine-tuned model
+Everything is resumable: a row made by exactly the run's resolved config is
+skipped (a row of any other config is set aside and the run made again), a trained or fine-tuned model
 whose checkpoints reached the end is not trained again, an interrupted training
 resumes from its newest checkpoint, and an evaluation whose metrics exist is
 reused. Rows are written atomically, so a crash never leaves half a row.
@@ -28,11 +31,18 @@ from typing import Optional, Sequence
 import ml_collections
 import tqdm
 
+from avplan_jax import config_identity
 from avplan_jax.data import provision
 from avplan_jax.evaluation import run as eval_run
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.train import loop as train_loop
+
+# results/superseded/<run>__<config hash>.json: rows of a run made by another
+# config than the sweep's latest one, kept (not reused) and restored when that
+# config is run again.
+SUPERSEDED_FOLDER = "superseded"
+
 
 @dataclasses.dataclass(frozen=True)
 class RunDirs:
@@ -56,7 +66,7 @@ def _eval_overrides(config) -> dict:
 def _evaluate(model_dir: str, config) -> dict:
   """Evaluates the latest checkpoint of model_dir, reusing a finished result."""
   overrides = _eval_overrides(config)
-  key = plan._stable_hash([overrides, config.data.to_dict()])  # pylint: disable=protected-access
+  key = config_identity.stable_hash([overrides, config.data.to_dict()])
   output_dir = os.path.join(model_dir, f"eval_{key}")
   done = os.path.join(output_dir, "done.json")
   if os.path.exists(done):
@@ -102,12 +112,73 @@ def _training_hours(config, finetune: bool) -> float:
       provision.scene_source(config, "train", finetune=finetune))
 
 
-def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
-  """Runs one (cell, seed) to its result row (skipping work already done)."""
+def row_differences(row: dict, run: plan.Run) -> list:
+  """(field, row's value, run's value) of every config field that differs
+  between a result row and the run: the row is the run's only if there is none."""
+  made_by = row.get("config")
+  if not isinstance(made_by, dict):
+    return [("config", config_identity.MISSING, "the run's config")]
+  return config_identity.differences(made_by, run.config)
+
+
+def superseded_path(workdir: str, run: plan.Run, config_hash: str) -> str:
+  """Where a row of `run` made by the config of `config_hash` is kept aside."""
+  return os.path.join(workdir, "results", SUPERSEDED_FOLDER,
+                      f"{run.name}__{config_hash}.json")
+
+
+def finished_row(workdir: str, run: plan.Run) -> Optional[dict]:
+  """The run's result row if one made by exactly its config exists (in
+  results/, or set aside earlier in results/superseded/), else None."""
+  for path in (results.result_path(workdir, run.name),
+               superseded_path(workdir, run, run.config_hash)):
+    if os.path.exists(path):
+      with open(path) as f:
+        row = json.load(f)
+      if not row_differences(row, run):
+        return row
+  return None
+
+
+def set_aside_stale_row(workdir: str, run: plan.Run) -> Optional[str]:
+  """Moves the run's row to results/superseded/ if another config made it, so
+  that no summary, report or figure mixes it with this config's rows.
+
+  Returns:
+    A line naming the row and the fields that differ, or None if the row is
+    absent or the run's own.
+  """
   path = results.result_path(workdir, run.name)
-  if os.path.exists(path):
-    with open(path) as f:
-      return json.load(f)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    row = json.load(f)
+  found = row_differences(row, run)
+  if not found:
+    return None
+  aside = superseded_path(workdir, run, config_identity.config_hash(
+      row.get("config") or {}))
+  os.makedirs(os.path.dirname(aside), exist_ok=True)
+  os.replace(path, aside)
+  return (f"{os.path.relpath(path, workdir)} was made by another config ("
+          + config_identity.describe_differences(found, "row", "now")
+          + f"); moved to {os.path.relpath(aside, workdir)}")
+
+
+def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
+  """Runs one (cell, seed) to its result row (skipping work already done).
+
+  A row is reused only if exactly this run's config made it; a row of another
+  config is set aside (`set_aside_stale_row`) and the run is made again (its
+  trained models and evaluations are reused where their own keys match).
+  """
+  path = results.result_path(workdir, run.name)
+  set_aside_stale_row(workdir, run)  # results/ now holds this config's row or none
+  row = finished_row(workdir, run)
+  if row is not None:
+    if not os.path.exists(path):  # found among the superseded rows
+      results.write_json_atomic(path, row)
+    return row
   config = run.config
   dirs = run_dirs(workdir, config)
   train_seconds = _train(config, dirs.train)
@@ -127,7 +198,8 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
                  train_steps=evaluation.get("step"))
   row = {
       "cell": run.cell, "seed": run.seed, "run": run.name, "sweep": sweep_name,
-      "config": json.loads(config.to_json_best_effort()),
+      "config": config_identity.as_json(config),
+      "config_hash": run.config_hash,
       "metrics": metrics,
       "metrics_before_finetune": flat_metrics(before) if before else None,
       "curves": {"step_error": evaluation.get("open_loop", {}).get("step_error")},
@@ -149,14 +221,29 @@ def select_runs(runs: Sequence[plan.Run], cells: Sequence[str] = (),
           and (not seeds or r.seed in seeds)]
 
 
+def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
+  """("done" | "todo" | "redo", why): "redo" when the row on disk was made by
+  another config, why naming the fields that differ."""
+  if finished_row(workdir, run) is not None:
+    return "done", ""
+  path = results.result_path(workdir, run.name)
+  if not os.path.exists(path):
+    return "todo", ""
+  with open(path) as f:
+    found = row_differences(json.load(f), run)
+  return "redo", ("  (row made by another config: "
+                  + config_identity.describe_differences(found, "row", "now", 3)
+                  + ")")
+
+
 def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
-  """One line per run: name, state (done/todo), training key, overrides."""
+  """One line per run: name, state (done/todo/redo), training key, fine-tuning."""
   lines = []
   for r in runs:
-    state = "done" if os.path.exists(results.result_path(workdir, r.name)) else "todo"
     dirs = run_dirs(workdir, r.config)
+    state, why = _state(r, workdir)
     lines.append(f"{r.name:45s} {state:4s} {os.path.basename(dirs.train)}"
-                 + (" +finetune" if dirs.finetune else ""))
+                 + (" +finetune" if dirs.finetune else "") + why)
   return "\n".join(lines)
 
 
@@ -185,13 +272,20 @@ def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
   Returns the summary entries (one per cell with finished runs).
   """
   workdir = os.path.abspath(workdir)
-  runs = select_runs(plan.expand(sweep_config), cells, seeds)
+  every_run = plan.expand(sweep_config)
+  runs = select_runs(every_run, cells, seeds)
   if dry_run:
     print(describe_runs(runs, workdir))
     return []
   os.makedirs(workdir, exist_ok=True)
   results.write_json_atomic(os.path.join(workdir, "sweep.json"),
                             json.loads(sweep_config.to_json_best_effort()))
+  # Every run of the sweep, selected or not: the summary and report below read
+  # results/, which must hold this config's rows only.
+  for run in every_run:
+    moved = set_aside_stale_row(workdir, run)
+    if moved:
+      tqdm.tqdm.write(f"[sweep] {moved}")
   for run in tqdm.tqdm(runs, desc=f"sweep {sweep_config.sweep.name}", unit="run"):
     tqdm.tqdm.write(f"[sweep] {run.name}")
     execute(run, workdir, sweep_config.sweep.name)

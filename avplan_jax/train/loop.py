@@ -4,7 +4,9 @@ Both run one *phase*: build the model, optimizer and jitted step, resume from th
 newest checkpoint in `workdir/checkpoints` if there is one, then step through the
 batch source epoch by epoch. The workdir receives:
 
-  config.json      the resolved config
+  config.json      the resolved config, written once the phase is set up; a
+                   rerun resumes only with an equal config and refuses another
+                   one (`avplan_jax.train.run_config.check_workdir`)
   metrics.jsonl    one JSON object per log interval (phase "train"/"finetune")
                    and per epoch of evaluation (phase "eval")
   checkpoints/     Orbax checkpoints (see `avplan_jax.train.checkpoint`)
@@ -31,11 +33,12 @@ from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import metrics_log
 from avplan_jax.train import optimizer as optimizer_lib
+from avplan_jax.train import run_config
 from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
 from avplan_jax.train import step as step_lib
 
-CONFIG_FILE = "config.json"
+CONFIG_FILE = run_config.CONFIG_FILE
 METRICS_FILE = "metrics.jsonl"
 CHECKPOINT_FOLDER = "checkpoints"
 
@@ -68,10 +71,7 @@ def total_steps(steps_per_epoch: int, epochs: int, max_steps: int) -> int:
   return min(steps, max_steps) if max_steps > 0 else steps
 
 
-def save_config(config, workdir: str):
-  """Writes the resolved config to workdir/config.json."""
-  with open(os.path.join(workdir, CONFIG_FILE), "w", encoding="utf-8") as f:
-    f.write(config.to_json_best_effort(indent=2, sort_keys=True))
+save_config = run_config.save_config
 
 
 def first_non_finite(losses) -> Optional[int]:
@@ -321,12 +321,14 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
 
   Returns:
     The final `TrainState` (replicated over the devices).
+
+  Raises:
+    run_config.WorkdirConfigError: workdir holds a run of another config.
   """
   workdir = os.path.abspath(workdir)
+  run_config.check_workdir(config, workdir, finetune=phase.name == "finetune")
   os.makedirs(workdir, exist_ok=True)
   is_main = jax.process_index() == 0
-  if is_main:
-    save_config(config, workdir)
   plan = plan_phase(config, phase, int(batches.steps_per_epoch))
   replicated = sharding.replicated_sharding(plan.mesh)
   batch_shard = sharding.batch_sharding(plan.mesh)
@@ -349,12 +351,15 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
     evaluate_now = lambda state: evaluate(eval_step, state, eval_batches,
                                           batch_shard)
 
+  raster_hwc = raster_shape(prepare_inputs, first_batch)
+  if is_main:
+    # Only now: the model, optimizer, steps and inputs of the config are built.
+    save_config(config, workdir)
   with checkpoint.Checkpointer(
       checkpoint_dir(workdir), config.train.checkpoint_every_steps,
       config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
           os.path.join(workdir, METRICS_FILE), enabled=is_main) as writer:
-    state = _restore_or_init(plan, config, checkpointer,
-                             raster_shape(prepare_inputs, first_batch),
+    state = _restore_or_init(plan, config, checkpointer, raster_hwc,
                              init_checkpoint_dir)
     state = _train_loop(config, phase, plan, state, batches, checkpointer,
                         writer, train_step, evaluate_now)

@@ -1,0 +1,91 @@
+"""When two configs describe the same run: stable hashes and named differences.
+
+A result (a sweep row, a training workdir) belongs to the exact resolved config
+that made it. Configs are compared in their JSON form (what `config.json` and the
+sweep rows store), so a config read back from disk hashes and compares like the
+one it was written from: tuples and lists are alike, inf is `Infinity`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from typing import Any, Iterable, Mapping
+
+import ml_collections
+
+# Config sections that determine the weights of a pre-trained model (not the
+# fine-tuning or evaluation settings).
+TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "train")
+# ... and of a fine-tuned one.
+FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
+
+
+def stable_hash(payload) -> str:
+  """12 hex digits of sha256 over the sorted-key JSON of `payload`."""
+  text = json.dumps(payload, sort_keys=True, default=str)
+  return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def as_json(config: ml_collections.ConfigDict | Mapping) -> dict:
+  """The config as a plain JSON dict (a dict passes through unchanged)."""
+  if isinstance(config, ml_collections.ConfigDict):
+    return json.loads(config.to_json_best_effort())
+  return dict(config)
+
+
+def config_hash(config: ml_collections.ConfigDict | Mapping) -> str:
+  """Hash of every field of the resolved config."""
+  return stable_hash(as_json(config))
+
+
+def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
+  """{"a": {"b": 1}} -> {"a.b": 1} (dotted keys, as overrides name fields)."""
+  flat = {}
+  for key, value in tree.items():
+    if isinstance(value, Mapping):
+      flat.update(flatten(value, f"{prefix}{key}."))
+    else:
+      flat[f"{prefix}{key}"] = value
+  return flat
+
+
+def sections(config: ml_collections.ConfigDict | Mapping,
+             names: Iterable[str]) -> dict:
+  """The named top-level sections (or fields, e.g. "seed") of a config."""
+  tree = as_json(config)
+  return {name: tree[name] for name in names if name in tree}
+
+
+def _same(a, b) -> bool:
+  if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+    return True
+  return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+MISSING = "<absent>"
+
+
+def differences(old: Mapping, new: Mapping) -> list[tuple[str, Any, Any]]:
+  """(dotted key, old value, new value) of every field that differs, sorted;
+  a field only one side has shows `MISSING` on the other."""
+  flat_old, flat_new = flatten(as_json(old)), flatten(as_json(new))
+  found = []
+  for key in sorted(set(flat_old) | set(flat_new)):
+    a, b = flat_old.get(key, MISSING), flat_new.get(key, MISSING)
+    if not _same(a, b):
+      found.append((key, a, b))
+  return found
+
+
+def describe_differences(found: list[tuple[str, Any, Any]],
+                         old_name: str = "was", new_name: str = "now",
+                         limit: int = 6) -> str:
+  """"train.max_steps: was 6, now -1; data.train_hours: was 0.02, now 0.2"
+  (the first `limit`, then how many more)."""
+  parts = [f"{key}: {old_name} {a!r}, {new_name} {b!r}"
+           for key, a, b in found[:limit]]
+  if len(found) > limit:
+    parts.append(f"and {len(found) - limit} more")
+  return "; ".join(parts)
