@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import difflib
+import logging as std_logging
 import os
 import sys
 from typing import Callable, NoReturn, Sequence
@@ -136,18 +137,34 @@ def unknown_key_message(key: str, known: Sequence[str], where: str) -> str:
           + (f"; did you mean {close[0]!r}?" if close else ""))
 
 
-def _explain_flag_error(argv: Sequence[str], error: BaseException) -> str:
+def _explain_flag_error(argv: Sequence[str], error: BaseException,
+                        config=None) -> str:
   """Names the config override behind a parse error (unknown key -> the closest
-  existing one), else the error's own text."""
-  if flags.FLAGS.__contains__(CONFIG_FLAG):
+  existing one), else the error's own text. `config`: the config the overrides
+  apply to (default: the one --config names)."""
+  if config is None and CONFIG_FLAG in flags.FLAGS:
     config = _loaded_config(argv, CONFIG_FLAG)
-    if config is not None and hasattr(config, "to_dict"):
-      fields = config_identity.flatten(config.to_dict())
-      sections = {k.rsplit(".", i)[0] for k in fields for i in range(1, k.count(".") + 1)}
-      for key, arg in _override_keys(argv, CONFIG_FLAG):
-        if key not in fields and key not in sections:
-          return unknown_key_message(key, sorted(fields), arg)
+  if config is not None and hasattr(config, "to_dict"):
+    fields = config_identity.flatten(config.to_dict())
+    sections = {k.rsplit(".", i)[0] for k in fields
+                for i in range(1, k.count(".") + 1)}
+    for key, arg in _override_keys(argv, CONFIG_FLAG):
+      if key not in fields and key not in sections:
+        return unknown_key_message(key, sorted(fields), arg)
   return error_message(error)
+
+
+def define_config_overrides(config: ml_collections.ConfigDict, help_text: str):
+  """`config_flags.DEFINE_config_dict(CONFIG_FLAG, config)`: --config.x=y
+  overrides of `config`. ml_collections applies them from sys.argv as the flag
+  is defined, so a bad one is reported here, like a bad flag."""
+  try:
+    return config_flags.DEFINE_config_dict(CONFIG_FLAG, config, help_text)
+  except Exception as e:  # pylint: disable=broad-except
+    if wants_traceback(sys.argv):
+      raise
+    fail(sys.argv, _explain_flag_error(sys.argv, e, config),
+         "(--help lists every flag with its default)")
 
 
 def parse_flags(argv: Sequence[str]) -> list[str]:
@@ -187,10 +204,20 @@ def _check_config_loaded(argv: Sequence[str]) -> None:
          f"{error_message(cause)}")
 
 
+class _DropOrbaxRecords(std_logging.Filter):
+  """Orbax logs every save at INFO, warns that a read-only reader is read-only,
+  and logs at ERROR what it then raises (which the command reports, naming the
+  checkpoint): its records only repeat or distract."""
+
+  def filter(self, record: std_logging.LogRecord) -> bool:
+    return f"{os.sep}orbax{os.sep}" not in (record.pathname or "")
+
+
 def quiet_libraries() -> None:
-  """WARNING level unless --verbosity was given."""
+  """WARNING level and no Orbax records unless --verbosity was given."""
   if not flags.FLAGS["verbosity"].present:
     logging.set_verbosity(logging.WARNING)
+    std_logging.getLogger("absl").addFilter(_DropOrbaxRecords())
 
 
 def run(main: Callable[[list[str]], object]) -> None:

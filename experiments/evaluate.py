@@ -2,45 +2,47 @@ r"""Evaluates a saved checkpoint of a training run on AV-grade validation data.
 
   python -m experiments.evaluate --workdir /tmp/avplan [--checkpoint 500] \
       [--data /path/to/val.zarr] [--output_dir DIR] \
-      [--override eval.influence=true --override eval.closed_loop_scenes=-1]
+      [--config.eval.influence=true --config.eval.closed_loop_scenes=-1]
 
 Reads `{workdir}/config.json` and `{workdir}/checkpoints/` as the training loop
 left them; `--data` is an L5-layout dataset (real L5 or synthetic; default: the
-run's own validation set). `--override KEY=VALUE` changes a field of the saved
-config (VALUE in JSON: true, 4, 0.5, "text"), e.g. which evaluations run. Writes
-metrics.json, metrics.csv, step_error.csv, closed_loop_scenes.csv and PNG figures
-to `{workdir}/eval/step_{step}/` (or --output_dir) and prints the headline
-metrics.
+run's own validation set). `--config.section.field=value` changes a field of the
+saved config (the keys and types of configs/base.py), e.g. which evaluations
+run; only the fields given are changed. Writes metrics.json, metrics.csv,
+step_error.csv, closed_loop_scenes.csv and PNG figures to
+`{workdir}/eval/step_{step}/` (or --output_dir) and prints the headline metrics.
 """
 
 from absl import app
 from absl import flags
-from absl import logging
+from ml_collections import config_flags
 
+from avplan_jax import cli
 from avplan_jax.evaluation import run
+from configs import base
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "Training run folder.",
-                               required=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Training run folder.")
 _CHECKPOINT = flags.DEFINE_integer("checkpoint", None,
                                    "Checkpoint step (default: the latest).")
 _DATA = flags.DEFINE_string("data", None, "L5-layout validation dataset.")
-_OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "Where outputs go.")
-_OVERRIDE = flags.DEFINE_multi_string(
-    "override", [], "KEY=VALUE change to the saved config, e.g. eval.influence=true.")
+_OUTPUT_DIR = flags.DEFINE_string(
+    "output_dir", None, "Where outputs go (default: WORKDIR/eval/step_STEP).")
+# Only the overrides are used: they are applied over the run's saved config.
+_CONFIG = cli.define_config_overrides(
+    base.get_config(),
+    "Overrides of the run's saved config: --config.eval.influence=true, ...")
+flags.mark_flags_as_required(["workdir"])
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  overrides = config_flags.get_override_values(flags.FLAGS["config"])
   metrics = run.evaluate_checkpoint(
       _WORKDIR.value, _CHECKPOINT.value, _DATA.value, _OUTPUT_DIR.value,
-      overrides=run.parse_overrides(_OVERRIDE.value))
+      overrides=overrides)
   print(run.headline(metrics))
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

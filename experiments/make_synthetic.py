@@ -8,28 +8,34 @@ DIR/expert_events.json. An interrupted run continues where it stopped when run
 again with the same arguments (see `avplan_jax.synthetic.generate`).
 """
 
-import argparse
+from absl import app
+from absl import flags
 
+from avplan_jax import cli
 from avplan_jax.synthetic import generate
 
+_HOURS = flags.DEFINE_float(
+    "hours", None, "Hours of driving (1 h = 144 scenes of 248 frames).",
+    lower_bound=0.0)
+_OUT = flags.DEFINE_string("out", None, "Output folder.")
+_SEED = flags.DEFINE_integer("seed", 0, "Dataset seed (also picks the city).")
+_BLOCK_SCENES = flags.DEFINE_integer(
+    "block_scenes", 16, "Scenes simulated together (memory vs. speed).",
+    lower_bound=1)
+_WORKERS = flags.DEFINE_integer(
+    "workers", None, "Parallel processes (default: up to 2 CPUs).",
+    lower_bound=1)
+flags.mark_flags_as_required(["hours", "out"])
 
-def main(argv=None) -> None:
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--hours", type=float, required=True,
-                      help="hours of driving (1 h = 144 scenes of 248 frames)")
-  parser.add_argument("--out", required=True, help="output folder")
-  parser.add_argument("--seed", type=int, default=0,
-                      help="dataset seed (also picks the city)")
-  parser.add_argument("--block-scenes", type=int, default=16,
-                      help="scenes simulated together (memory vs. speed)")
-  parser.add_argument("--workers", type=int, default=None,
-                      help="parallel processes (default: up to 2 CPUs)")
-  args = parser.parse_args(argv)
-  path = generate.generate_dataset(args.out, args.hours, args.seed,
-                                   block_scenes=args.block_scenes,
-                                   workers=args.workers)
+
+def main(argv):
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  path = generate.generate_dataset(_OUT.value, _HOURS.value, _SEED.value,
+                                   block_scenes=_BLOCK_SCENES.value,
+                                   workers=_WORKERS.value)
   print(path)
 
 
 if __name__ == "__main__":
-  main()
+  cli.run(main)

@@ -121,7 +121,7 @@ def test_corrupt_checkpoint_is_named(tmp_path, workdir):
 def test_script_evaluates_checkpoint_on_real_scene(workdir, capsys):
   # The entry point as `python -m experiments.evaluate` runs it, in-process.
   argv = ["evaluate", f"--workdir={workdir}", f"--data={REAL_SCENE}",
-          "--override=eval.closed_loop_max_steps=12"]
+          "--config.eval.closed_loop_max_steps=12"]
   try:
     evaluate_script.main(flags.FLAGS(argv))
   finally:
@@ -150,12 +150,3 @@ def test_headline():
   text = run.headline({"step": 5, "output_dir": "/o",
                        "open_loop": {"ade": 1.5, "fde": 3.0, "num_samples": 10}})
   assert text == "step 5: /o\n  open loop:   ADE 1.5000 m, FDE 3.0000 m over 10 samples"
-
-
-def test_parse_overrides():
-  assert run.parse_overrides(["eval.influence=true", "eval.closed_loop_scenes=4",
-                              "data.val_path=/x/y", "raster.size=[64, 64]"]) == {
-      "eval.influence": True, "eval.closed_loop_scenes": 4,
-      "data.val_path": "/x/y", "raster.size": [64, 64]}
-  with pytest.raises(ValueError, match="expected KEY=VALUE"):
-    run.parse_overrides(["eval.influence"])

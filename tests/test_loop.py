@@ -1,6 +1,7 @@
 """Tests of the training loop: data position, logging, config, NaN stop."""
 
 import json
+import os
 
 import jax
 import numpy as np
@@ -10,6 +11,7 @@ from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import metrics_log
+from avplan_jax.train import run_config
 from tests import training_fixtures
 
 
@@ -113,6 +115,55 @@ def test_run_writes_config_metrics_and_checkpoints(tmp_path):
                                keep=2) as checkpointer:
     assert checkpointer.all_steps() == [6, 8]  # keep_checkpoints = 2
 
+  # The finished workdir belongs to its config: an equal one finds it done
+  # (an evaluation field may change), another one is refused, naming the
+  # field, and the saved config still says what trained the checkpoints.
+  with config.unlocked():
+    config.eval.closed_loop_scenes = 2
+  loop.train_and_evaluate(
+      config, str(tmp_path), _source(config),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+  with config.unlocked():
+    config.degrade.range_m = 20.0
+  with pytest.raises(run_config.WorkdirConfigError,
+                     match=r"another config \(degrade\.range_m: workdir inf, "
+                           r"this run 20\.0\).*--overwrite"):
+    loop.train_and_evaluate(
+        config, str(tmp_path), _source(config),
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+  assert run_config.load_run_config(str(tmp_path)).degrade.range_m == np.inf
+  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
+                               keep=2) as checkpointer:
+    assert checkpointer.all_steps() == [6, 8]
+
+
+def test_checkpoints_without_config_are_refused(tmp_path):
+  (tmp_path / "checkpoints" / "8").mkdir(parents=True)
+  with pytest.raises(run_config.WorkdirConfigError,
+                     match=r"holds checkpoints but .*config.json is missing"):
+    run_config.check_workdir(training_fixtures.tiny_config(), str(tmp_path))
+
+
+def test_finetune_workdir_compares_the_finetune_fields(tmp_path):
+  config = training_fixtures.tiny_config()
+  run_config.save_config(config, str(tmp_path))
+  other = training_fixtures.tiny_config()
+  other.finetune.epochs = 7
+  run_config.check_workdir(other, str(tmp_path))  # pre-training: not its field
+  with pytest.raises(run_config.WorkdirConfigError,
+                     match=r"finetune\.epochs: workdir 2, this run 7"):
+    run_config.check_workdir(other, str(tmp_path), finetune=True)
+
+
+def test_discard_run_removes_only_what_training_wrote(tmp_path):
+  for name in ("config.json", "metrics.jsonl", "notes.txt"):
+    (tmp_path / name).write_text("x")
+  (tmp_path / "checkpoints" / "2").mkdir(parents=True)
+  removed = run_config.discard_run(str(tmp_path))
+  assert sorted(os.path.basename(p) for p in removed) == [
+      "checkpoints", "config.json", "metrics.jsonl"]
+  assert sorted(os.listdir(tmp_path)) == ["notes.txt"]
+
 
 def test_nan_loss_stops_the_run_naming_the_step(tmp_path):
   config = training_fixtures.tiny_config()  # log and checkpoint every 2 steps
@@ -142,3 +193,5 @@ def test_wrong_batch_size_is_reported_before_training(tmp_path):
     loop.train_and_evaluate(
         config, str(tmp_path), source,
         prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+  # The config did not make a run: it is not saved as the workdir's.
+  assert not (tmp_path / loop.CONFIG_FILE).exists()

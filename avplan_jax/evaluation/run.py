@@ -17,9 +17,8 @@ validation frame, whatever the training `frame_stride`). It writes, under
 
 from __future__ import annotations
 
-import json
 import os
-from typing import Any, Optional
+from typing import Optional
 
 import jax
 import ml_collections
@@ -49,23 +48,6 @@ INFLUENCE_PICTURES = 4  # the most influenced samples are drawn
 
 # The config a training run saved (kept here: evaluation callers use this name).
 load_run_config = run_config.load_run_config
-
-
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-  """["eval.influence=true", "eval.closed_loop_scenes=4"] -> typed {key: value}.
-
-  Values are read as JSON (true, 4, 0.5, [224, 224]); anything else is a string.
-  """
-  overrides = {}
-  for item in items:
-    key, sep, text = item.partition("=")
-    if not sep or not key:
-      raise ValueError(f"override {item!r}: expected KEY=VALUE")
-    try:
-      overrides[key] = json.loads(text)
-    except json.JSONDecodeError:
-      overrides[key] = text
-  return overrides
 
 
 def evaluation_config(config, data_path: Optional[str],

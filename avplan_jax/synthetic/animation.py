@@ -183,18 +183,42 @@ def render_frames(view: SceneView, frames, radius_m: float = 50.0,
   return images
 
 
+OUTPUT_KINDS = {".png": "png", ".gif": "gif", "": "folder"}
+
+
+def output_kind(out: str) -> str:
+  """"png" (one frame), "gif" (animation) or "folder" (PNG frames) for an
+  output path, by its suffix: .png, .gif, or none (or an existing folder).
+
+  Raises:
+    ValueError: any other suffix (naming it), so that `x.jpg` never becomes a
+      folder.
+  """
+  if os.path.isdir(out):
+    return "folder"
+  suffix = os.path.splitext(out.rstrip(os.sep))[1].lower()
+  if suffix not in OUTPUT_KINDS:
+    raise ValueError(
+        f"{out}: cannot write a {suffix!r} file; the output is decided by the "
+        "suffix: .png (one frame), .gif (animation) or no suffix (a folder of "
+        "PNG frames)")
+  return OUTPUT_KINDS[suffix]
+
+
 def save(view: SceneView, out: str, frame: int = 0, every: int = 5,
          radius_m: float = 50.0, size_px: int = 360) -> list[str]:
   """Writes `out`: a .png of `frame`, a .gif of every `every`-th frame, or a
-  folder of PNG frames (any other path). Returns the files written."""
-  if out.endswith(".png"):
+  folder of PNG frames (a path without suffix; see `output_kind`). Returns the
+  files written."""
+  kind = output_kind(out)
+  if kind == "png":
     if not 0 <= frame < len(view.frames):
       raise ValueError(f"frame {frame} out of range [0, {len(view.frames)})")
     render_frames(view, [frame], radius_m, size_px)[0].save(out)
     return [out]
   frames = list(range(0, len(view.frames), every))
   images = render_frames(view, frames, radius_m, size_px)
-  if out.endswith(".gif"):
+  if kind == "gif":
     palette = [im.convert("P", palette=Image.Palette.ADAPTIVE, colors=48)
                for im in images]
     palette[0].save(out, save_all=True, append_images=palette[1:], loop=0,
