@@ -47,9 +47,11 @@ setuptools.setup(
         "planner? A JAX research codebase."
     ),
     # configs/ ships too: the library reads configs/base.py to resolve saved
-    # run configs and sweep presets.
+    # run configs and sweep presets; experiments/ so that
+    # `python -m experiments.NAME` works from any folder.
     packages=setuptools.find_packages(
-        include=["avplan_jax", "avplan_jax.*", "configs", "configs.*"]),
+        include=["avplan_jax", "avplan_jax.*", "configs", "configs.*",
+                 "experiments"]),
     python_requires=">=3.10",
     install_requires=INSTALL_REQUIRES,
     extras_require={"test": TEST_REQUIRES},

@@ -20,9 +20,10 @@ from avplan_jax import cli
 from avplan_jax.data import datasets
 from avplan_jax.data import describe
 from avplan_jax.data import l5_zarr
+from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/base.py", "Config whose data fields the reader uses.")
+    "config", base.__file__, "Config whose data fields the reader uses.")
 _JSON = flags.DEFINE_bool("json", False, "Print JSON instead of a table.")
 _MAX_SCENES = flags.DEFINE_integer(
     "max_scenes", None, "Look at the first N scenes only.", lower_bound=1)

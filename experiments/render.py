@@ -17,9 +17,10 @@ from ml_collections import config_flags
 from avplan_jax import cli
 
 from avplan_jax.plots import raster_image
+from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/base.py", "Experiment config (its data and raster parts).")
+    "config", base.__file__, "Experiment config (its data and raster parts).")
 _DATA = flags.DEFINE_string("data", None, "L5-layout dataset (.zarr or folder).")
 _SCENE = flags.DEFINE_integer("scene", 0, "Scene index in the dataset.")
 _FRAME = flags.DEFINE_integer("frame", 0, "Frame index within the scene.")

@@ -8,7 +8,10 @@ r"""Runs a sweep: every (cell, seed) -> data -> train -> fine-tune -> evaluate.
   python -m experiments.sweep --config configs/sweeps/quality_grid.py:cpu \
       --workdir /tmp/grid --cell range_20m_fov_70 --seed 0   # one job of a cluster
 
-Rerunning skips finished runs and resumes an interrupted one. The summary
+Rerunning skips runs finished with exactly this config and resumes an
+interrupted one; a run whose row was made by other settings is made again (the
+old row goes to results/superseded/), and --dry_run lists it as "redo" with
+the fields that differ. The summary
 (summary.csv/json), the report (report.md) and figures land in the workdir.
 """
 

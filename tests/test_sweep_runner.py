@@ -6,8 +6,11 @@ of a cell and of its fine-tuned twin is trained once; a rerun recomputes nothing
 """
 
 import os
+import shutil
 
 import pytest
+
+from avplan_jax.config_overrides import apply_overrides
 
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
@@ -39,7 +42,6 @@ def _sweep(root):
   cells = [cell("av_grade"), cell("av_grade_ft", finetune__enabled=True)]
   config = make_sweep("quickstart", "tiny", cells)
   overrides = dict(TINY, **{"data.root": str(root)})
-  from avplan_jax.config_overrides import apply_overrides
   return apply_overrides(config, overrides, "tiny sweep")
 
 
@@ -101,3 +103,33 @@ def test_outputs_and_dry_run(finished, capsys):
   assert "+finetune" in listing[1]
   with pytest.raises(ValueError, match="unknown cells"):
     runner.run_sweep(config, workdir, cells=["nope"], dry_run=True)
+
+
+def test_rows_of_another_config_are_set_aside_never_reused(finished, tmp_path,
+                                                            monkeypatch):
+  config, workdir, _ = finished
+  workdir = str(shutil.copytree(workdir, tmp_path / "work"))
+  # A field outside the base model's and the evaluation's keys: the plain
+  # cell's row must be made again, from the same model and evaluation.
+  changed = apply_overrides(config, {"finetune.learning_rate_factor": 0.5})
+  summary = runner.run_sweep(changed, workdir, cells=["av_grade"],
+                             write_report=False)
+  assert [e["cell"] for e in summary] == ["av_grade"]
+  (row,) = results.read_rows(workdir)
+  assert row["config"]["finetune"]["learning_rate_factor"] == 0.5
+  (new_run,) = [r for r in plan.expand(changed) if r.cell == "av_grade"]
+  assert row["config_hash"] == new_run.config_hash
+  # Both old rows (the unselected fine-tuned one too) were set aside, not lost.
+  aside = sorted(os.listdir(os.path.join(workdir, "results", "superseded")))
+  assert [name.split("__")[0] for name in aside] == ["av_grade", "av_grade_ft"]
+  assert len(os.listdir(os.path.join(workdir, "runs"))) == 1  # same base model
+
+  # The original config again: its rows come back without any training.
+  def fail(*args, **kwargs):
+    raise AssertionError("rows of this config exist: nothing to train")
+  monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
+  monkeypatch.setattr(runner.train_loop, "finetune", fail)
+  summary = runner.run_sweep(config, workdir, write_report=False)
+  assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+  assert all(r["config"]["finetune"]["learning_rate_factor"] == 0.1
+             for r in results.read_rows(workdir))
