@@ -4,12 +4,12 @@ import csv
 import json
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import optax
 import pytest
-
-from absl import flags
 
 from avplan_jax.evaluation import run
 from avplan_jax.model import planner
@@ -18,7 +18,6 @@ from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import state as state_lib
 from configs import base
-from experiments import evaluate as evaluate_script
 from tests import planner_weights
 from tests import shared_data
 
@@ -118,16 +117,16 @@ def test_corrupt_checkpoint_is_named(tmp_path, workdir):
     run.restore_model(run.load_run_config(workdir), workdir)
 
 
-def test_script_evaluates_checkpoint_on_real_scene(workdir, capsys):
-  # The entry point as `python -m experiments.evaluate` runs it, in-process.
-  argv = ["evaluate", f"--workdir={workdir}", f"--data={REAL_SCENE}",
-          "--config.eval.closed_loop_max_steps=12"]
-  try:
-    evaluate_script.main(flags.FLAGS(argv))
-  finally:
-    flags.FLAGS.unparse_flags()
+def test_script_evaluates_checkpoint_on_real_scene(workdir):
+  # The entry point as a person runs it (ml_collections reads --config.x=y
+  # overrides from the process's own arguments).
+  done = subprocess.run(
+      [sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}",
+       f"--data={REAL_SCENE}", "--config.eval.closed_loop_max_steps=12"],
+      capture_output=True, text=True, cwd=REPO_ROOT, timeout=600)
+  assert done.returncode == 0, done.stderr
   out = os.path.join(workdir, "eval", f"step_{STEP}")
-  assert f"step {STEP}: {out}" in capsys.readouterr().out
+  assert f"step {STEP}: {out}" in done.stdout
   metrics = json.load(open(os.path.join(out, "metrics.json")))
   assert metrics["step"] == STEP and metrics["output_dir"] == out
   # Every frame but the last (no future) of the 248-frame scene, whatever the
