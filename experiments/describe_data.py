@@ -13,25 +13,23 @@ import sys
 
 from absl import app
 from absl import flags
-from absl import logging
 from ml_collections import config_flags
+
+from avplan_jax import cli
 
 from avplan_jax.data import datasets
 from avplan_jax.data import describe
 from avplan_jax.data import l5_zarr
+from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/base.py", "Config whose data fields the reader uses.")
+    "config", base.__file__, "Config whose data fields the reader uses.")
 _JSON = flags.DEFINE_bool("json", False, "Print JSON instead of a table.")
 _MAX_SCENES = flags.DEFINE_integer(
     "max_scenes", None, "Look at the first N scenes only.", lower_bound=1)
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   if len(argv) != 2:
     raise app.UsageError("usage: python -m experiments.describe_data PATH "
                          "[--json]")
@@ -48,4 +46,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 from absl import app
 from absl import flags
-from absl import logging
 from ml_collections import config_flags
 
+from avplan_jax import cli
+
 from avplan_jax.plots import raster_image
+from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/base.py", "Experiment config (its data and raster parts).")
+    "config", base.__file__, "Experiment config (its data and raster parts).")
 _DATA = flags.DEFINE_string("data", None, "L5-layout dataset (.zarr or folder).")
 _SCENE = flags.DEFINE_integer("scene", 0, "Scene index in the dataset.")
 _FRAME = flags.DEFINE_integer("frame", 0, "Frame index within the scene.")
@@ -26,10 +28,6 @@ _OUT = flags.DEFINE_string("out", None, "PNG to write (FILE.npy goes beside).")
 
 
 def main(argv):
-  if not flags.FLAGS["verbosity"].present:
-    # Library INFO logs (orbax, tfds) drown the progress bars; --verbosity=0
-    # shows them.
-    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   # Imported here: the readers (zarr, protobuf) are only needed by the command.
@@ -44,4 +42,4 @@ def main(argv):
 
 if __name__ == "__main__":
   flags.mark_flags_as_required(["data", "out"])
-  app.run(main)
+  cli.run(main)
