@@ -31,6 +31,11 @@ Pedestrians. Sidewalks are implicit: a band beyond each kerb (kerb = outermost l
 boundary plus the parking strip, if any). The pedestrian network (`CityMap.ped_*`)
 has a node at each end of each junction arm's crossing line, sidewalk edges along
 the blocks, short corner edges and crosswalk edges across arms with a crosswalk.
+
+Buildings. Each block between four streets is filled by one building whose walls
+stand `BUILDING_SETBACK_M` behind the sidewalks (a street removed from the grid
+leaves two blocks whose buildings meet at its centre line). They carry no
+semantics for the planner; perception uses them to decide what the AV can see.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ RED, YELLOW, GREEN = 0, 1, 2  # index into road_map.LIGHT_COLOURS
 PARKING_STRIP_M = 2.4  # kerb-side parking lane width (outside the driving lanes)
 SHOULDER_M = 0.4  # kerb offset beyond the outermost lane without parking
 SIDEWALK_M = 3.5
+BUILDING_SETBACK_M = 1.0  # from the sidewalk's outer edge to the building wall
 CROSSWALK_WIDTH_M = 3.0
 STOP_LINE_GAP_M = 1.0  # from the stop line to the near edge of the crosswalk
 _CROSSWALK_KERB_GAP_M = 0.5  # from the crossing street's kerb to the crosswalk
@@ -116,6 +122,8 @@ class CityMap:
     ped_edges: (NE, 2) int node indices (start, end).
     ped_edge_points: (NE, 3, 2) edge polyline start, middle, end [m].
     ped_edge_crosswalk: (NE,) int crosswalk index of a crossing edge, else -1.
+    building_corners: (NB, 4, 2) footprints of the buildings, one per block,
+      counter-clockwise, convex [m].
   """
 
   road_map: rm.RoadMap
@@ -145,6 +153,7 @@ class CityMap:
   ped_edges: np.ndarray
   ped_edge_points: np.ndarray
   ped_edge_crosswalk: np.ndarray
+  building_corners: np.ndarray
 
 
 # ------------------------------------------------------------------- the grid
@@ -609,7 +618,39 @@ def generate_city_map(seed: int, params: MapParams = MapParams()) -> CityMap:
       ped_edges=np.array(peds.edges, np.int32),
       ped_edge_points=np.array(peds.points),
       ped_edge_crosswalk=np.array(peds.crosswalk, np.int32),
+      building_corners=_building_footprints(nodes, segments, params),
   )
+
+
+def _building_footprints(nodes, segments, params: MapParams) -> np.ndarray:
+  """(NB, 4, 2) counter-clockwise footprints of the block buildings [m].
+
+  A block is a grid cell; each of its sides is a street (the wall stands beyond
+  that side's kerb, sidewalk and setback) or a removed segment (the wall is on
+  its centre line). The corners are where consecutive walls meet.
+  """
+  by_ends = {(seg.node_a, seg.node_b): seg for seg in segments}
+  node = lambda i, j: i * params.rows + j
+  footprints = []
+  for i in range(params.columns - 1):
+    for j in range(params.rows - 1):
+      ring = (node(i, j), node(i + 1, j), node(i + 1, j + 1), node(i, j + 1))
+      walls = []
+      for k in range(4):
+        p, q = ring[k], ring[(k + 1) % 4]
+        # The block lies left of p -> q (counter-clockwise ring): the kerb
+        # right of q -> p.
+        if (p, q) in by_ends:
+          inset = by_ends[(p, q)].kerb(False) + SIDEWALK_M + BUILDING_SETBACK_M
+        elif (q, p) in by_ends:
+          inset = by_ends[(q, p)].kerb(True) + SIDEWALK_M + BUILDING_SETBACK_M
+        else:
+          inset = 0.0
+        direction = _unit(nodes[q] - nodes[p])
+        walls.append((nodes[p] + _left_normal(direction) * inset, direction))
+      footprints.append([_line_intersection(*walls[k - 1], *walls[k])
+                         for k in range(4)])
+  return np.array(footprints, np.float64).reshape(-1, 4, 2)
 
 
 def _corner_edges(peds, node_xy, node_arms, segments, ped_ends, node) -> None:

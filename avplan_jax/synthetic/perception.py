@@ -1,13 +1,27 @@
 """AV-grade perception of the simulated world, as L5 zarr records.
 
-What an AV stack's tracker would report, per frame: every object within
-`RANGE_M` of the ego all around it (moving vehicles, cyclists, pedestrians, parked
-cars, street clutter), with a track id unique within the scene (an object keeps
-its id while it is in view and when it comes back; ids count from 1 in order of
-first appearance), centroid, extent, yaw,
-velocity and a belief over the 17 L5 labels. Small tracking noise is added: a few
-centimetres on the centroid, ~1% on the extent, ~0.6 degrees on yaw, 5 cm/s on
-velocity.
+What an AV stack's tracker would report, per frame, from a roof-mounted lidar-like
+sensor at the ego (`occlusion.py`): moving vehicles, cyclists, pedestrians, parked
+cars and street clutter all around it that the sensor can see.
+
+Detection. An object is a candidate within `RANGE_M` of the ego. It is not
+detected when it is fully hidden behind a building (the city blocks) or behind a
+vehicle that rises above its sight line (vans and trucks hide the cars behind
+them; cars hide what is low and close behind them). A partly hidden one is
+missed with a chance up to `PARTIAL_MISS` (in proportion to the hidden share of
+its silhouette). Detection also fades with distance, as a lidar's returns thin
+out: the chance of a detection is 1/2 at `HALF_RANGE_M` of its kind (smaller
+for small objects) and falls off over `RANGE_SOFTNESS_M`. Draws are
+counter-based per (scene, object, frame), so a scene's detections do not depend
+on its batch.
+
+Tracking. A track is reported while detected and coasts for up to
+`COAST_FRAMES` frames after its last detection (its position extrapolated at the
+last detected velocity) while the object is still within range; an object keeps
+its track id when it comes back after a longer gap (ids are unique within the
+scene and count from 1 in order of first report). Small tracking noise is added:
+a few centimetres on the centroid, ~1% on the extent, ~0.6 degrees on yaw,
+5 cm/s on velocity.
 
 Label beliefs are drawn per track: most tracks are one-hot on their class; some
 split their belief with a class a tracker confuses it with; a few are unsure
@@ -29,9 +43,21 @@ from avplan_jax.data import structs
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
+from avplan_jax.synthetic import occlusion
 from avplan_jax.synthetic import simulator
 
-RANGE_M = 150.0
+RANGE_M = 150.0  # nothing is detected beyond; lights are listed up to here
+# (kind): distance at which half the detections succeed [m]; the ego is no object.
+HALF_RANGE_M = np.array([0.0, 115.0, 120.0, 125.0, 125.0, 80.0, 65.0, 115.0,
+                         50.0])
+RANGE_SOFTNESS_M = 10.0  # logistic fall-off of the detection chance
+PARTIAL_MISS = 0.3  # chance to miss an object hidden all but one sample
+COAST_FRAMES = 5  # a lost track is reported this many frames more (0.5 s)
+OCCLUDER_KINDS = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK,
+                  agent_types.BUS, agent_types.PARKED_CAR)
+_STREAM_DETECT = 52
+_FRAMES_PER_CHUNK = 16  # frames whose occlusion tables are built at once
+_DT_S = l5_format.TIMESTAMP_STEP_NS * 1e-9
 HOST = "synthetic"
 BASE_TIME_NS = 1_600_000_000 * 1_000_000_000  # 2020-09-13, an arbitrary epoch
 SCENE_SPACING_NS = 60 * 1_000_000_000  # scenes start a minute apart
@@ -117,24 +143,78 @@ def _frame_major(array: np.ndarray) -> np.ndarray:
   return np.moveaxis(array, 1, 0)
 
 
-def in_range(log: simulator.SimLog) -> np.ndarray:
-  """(S, F, O) bool objects present within RANGE_M of the ego."""
+def detection_chance(distance: np.ndarray, kind: np.ndarray,
+                     visible: np.ndarray) -> np.ndarray:
+  """(...) chance that the sensor reports objects of kind (...) at distance
+  (...) [m] of which the share `visible` (...) is in sight."""
+  fade = 1.0 / (1.0 + np.exp((distance - HALF_RANGE_M[kind]) / RANGE_SOFTNESS_M))
+  partial = 1.0 - PARTIAL_MISS * (1.0 - visible)
+  return np.where((visible > 0.0) & (distance < RANGE_M), fade * partial, 0.0)
+
+
+def detect(city: cm.CityMap, log: simulator.SimLog, scene_keys: np.ndarray):
+  """What the sensor detects at each frame, before tracking.
+
+  Returns (detected, in_range): (F, S, O) bool frame-major arrays (the log's
+  storage order) of the objects detected and of those present within RANGE_M.
+  """
   # The log is stored frame-major: work there, a few frames at a time so that
-  # the temporaries stay in cache.
+  # the occlusion tables stay small.
   xy = _frame_major(log.object_xy)
-  ego = _frame_major(log.ego_xy)[:, :, None]
+  yaw = _frame_major(log.object_yaw)
+  ego = _frame_major(log.ego_xy)
   present = _frame_major(log.object_present)
-  seen = np.empty(present.shape, bool)
-  for f in range(0, len(xy), 16):
-    chunk = slice(f, f + 16)
-    dx = xy[chunk, ..., 0] - ego[chunk, ..., 0]
-    dy = xy[chunk, ..., 1] - ego[chunk, ..., 1]
-    seen[chunk] = present[chunk] & (dx * dx + dy * dy < RANGE_M ** 2)
-  return np.moveaxis(seen, 0, 1)
+  num_frames, num_scenes, num_objects = present.shape
+  kind = log.object_kind.reshape(-1)
+  extent = log.object_extent.reshape(-1, 3)
+  object_key = log.object_key.reshape(-1)
+  occludes = np.isin(kind, OCCLUDER_KINDS)
+  detected = np.zeros(present.shape, bool)
+  in_range = np.empty(present.shape, bool)
+  for f in range(0, num_frames, _FRAMES_PER_CHUNK):
+    chunk = slice(f, f + _FRAMES_PER_CHUNK)
+    dx = xy[chunk, ..., 0] - ego[chunk, :, None, 0]
+    dy = xy[chunk, ..., 1] - ego[chunk, :, None, 1]
+    near = present[chunk] & (dx * dx + dy * dy < RANGE_M ** 2)
+    in_range[chunk] = near
+    cell = near.reshape(-1).nonzero()[0]  # (frame in chunk, scene, object)
+    view, obj = np.divmod(cell, num_objects)
+    scene = view % num_scenes
+    per_object = scene * num_objects + obj
+    sensor = ego[chunk].reshape(-1, 2)
+    offset = np.stack([dx.reshape(-1).take(cell), dy.reshape(-1).take(cell)],
+                      -1)
+    sil = occlusion.silhouettes(view, offset, yaw[chunk].reshape(-1).take(cell),
+                                extent.take(per_object, axis=0))
+    walls = occlusion.building_depth(sensor, city.building_corners, RANGE_M)
+    visible = occlusion.visible_fraction(sil, walls, occludes.take(per_object))
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    chance = detection_chance(distance, kind.take(per_object), visible)
+    draw = counter_random.uniform(scene_keys.take(scene),
+                                  object_key.take(per_object), _STREAM_DETECT,
+                                  f + view // num_scenes)
+    detected[chunk].reshape(-1)[cell] = draw < chance
+  return detected, in_range
 
 
-def _agent_rows(log, seen, noise, beliefs):
-  """Agent rows of all scenes (objects `seen` (S, F, O)) in L5 order."""
+def track(detected: np.ndarray, in_range: np.ndarray):
+  """The tracker's output of per-frame detections (F, ...) bool.
+
+  Returns (reported, source): (F, ...) bool tracks reported (detected, or lost
+  at most COAST_FRAMES frames ago and still within range) and (F, ...) int16
+  frame of each one's last detection (where its state is extrapolated from).
+  """
+  frame = np.arange(len(detected), dtype=np.int16).reshape(
+      (-1,) + (1,) * (detected.ndim - 1))
+  source = np.where(detected, frame, np.int16(-COAST_FRAMES - 1))
+  np.maximum.accumulate(source, axis=0, out=source)
+  reported = in_range & (frame - source <= COAST_FRAMES)
+  return reported, source
+
+
+def _agent_rows(log, seen, source, noise, beliefs):
+  """Agent rows of all scenes (tracks `seen` (S, F, O)) in L5 order; `source`
+  (F, S, O) frame-major: the frame each track's state is extrapolated from."""
   num_scenes, num_objects = log.object_kind.shape
   # Scene, frame, then object order (a scene-major copy first: np.nonzero is
   # slow on the frame-major view).
@@ -143,6 +223,9 @@ def _agent_rows(log, seen, noise, beliefs):
   frame, obj = np.divmod(cell, num_objects)
   # Flat indices into the frame-major per-frame arrays and the (S, O) ones.
   per_frame = (frame * num_scenes + scene) * num_objects + obj
+  source_frame = source.reshape(-1).take(per_frame).astype(np.int64)
+  per_source = (source_frame * num_scenes + scene) * num_objects + obj
+  age_s = ((frame - source_frame) * _DT_S)[:, None]
   per_object = scene * num_objects + obj
   take = lambda array, cells, width: _frame_major(array).reshape(
       (-1,) + width).take(cells, axis=0)
@@ -152,14 +235,18 @@ def _agent_rows(log, seen, noise, beliefs):
   per_track["track_id"] = _object_track_ids(seen).reshape(-1)
   per_track["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS)
   rows = per_track.take(per_object)
-  rows["centroid"] = take(log.object_xy, per_frame, (2,)) + 0.03 * noise[:, :2]
+  static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
+  velocity = np.where(static[:, None], 0.0,
+                      take(log.object_velocity, per_source, (2,)))
+  # A coasting track moves on at its last detected velocity.
+  rows["centroid"] = (take(log.object_xy, per_source, (2,)) + age_s * velocity
+                      + 0.03 * noise[:, :2])
   rows["extent"] = log.object_extent.reshape(-1, 3).take(
       per_object, axis=0) * (1.0 + 0.01 * noise[:, 2:5])
-  yaw = take(log.object_yaw, per_frame, ()) + 0.01 * noise[:, 5]
+  yaw = take(log.object_yaw, per_source, ()) + 0.01 * noise[:, 5]
   rows["yaw"] = (yaw + np.pi) % (2.0 * np.pi) - np.pi
-  static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
-  velocity = take(log.object_velocity, per_frame, (2,)) + 0.05 * noise[:, 6:8]
-  rows["velocity"] = np.where(static[:, None], 0.0, velocity)
+  rows["velocity"] = np.where(static[:, None], 0.0,
+                              velocity + 0.05 * noise[:, 6:8])
   return rows
 
 
@@ -198,14 +285,15 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   """L5 records of the logged scenes (numbered `scene_indices` in the dataset)."""
   num_scenes, num_frames = log.ego_yaw.shape
   beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
-  seen = in_range(log)
+  reported, source = track(*detect(city, log, scene_keys))
+  seen = np.moveaxis(reported, 0, 1)  # (S, F, O)
   agent_counts = seen.sum(axis=2)  # (S, F)
   # Tracking noise from a generator per scene: the same whatever the batch.
   noise = np.concatenate([
       np.random.default_rng([seed & 0xFFFFFFFF, int(index), 0x706572])
       .standard_normal((int(count), 8), np.float32)
       for index, count in zip(scene_indices, agent_counts.sum(axis=1))])
-  agents = _agent_rows(log, seen, noise, beliefs)
+  agents = _agent_rows(log, seen, source, noise, beliefs)
   faces, face_counts = _face_rows(city, log)
 
   frames = np.zeros(num_scenes * num_frames, l5_format.FRAME_DTYPE)
