@@ -14,6 +14,8 @@ from avplan_jax.data import datasets
 from avplan_jax.data import describe
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import structs
+from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import generate
 from configs import base
 from tests import l5_store_factory as factory
 from tests import shared_data
@@ -59,6 +61,7 @@ def test_counts_and_per_frame_spread(summary):
   assert (agents["rows_nonfinite"], agents["rows_below_threshold"],
           agents["rows_bad_extent"], agents["frames_without_agents"]) == (1, 1, 0, 0)
   assert agents["per_frame_before_filter"] == {"mean": 2.0, "median": 2.0,
+                                               "p10": 2.0, "p90": 2.0,
                                                "max": 2.0}
   # Kept per frame: [1, 2, 2, 2, 2, 2] and [2, 1, 2].
   assert math.isclose(agents["per_frame_after_filter"]["mean"], 16 / 9)
@@ -89,10 +92,61 @@ def test_faces_speed_and_scene_lengths(summary):
   assert summary["map"]["lanes"] == 0
 
 
+def test_fields_of_view_tracks_label_shares_and_events(tmp_path):
+  records = _records()
+  centroid = records["agents"]["centroid"]
+  centroid[4] = (92.0, 200.0)  # scene 0, frame 2 (ego at 102, 200): behind
+  centroid[6] = (103.0, 210.0)  # frame 3 (ego at 103, 200): on the left
+  factory.write_store(tmp_path / "d.zarr", records)
+  events = [{"stop_at_light": 2, "lane_change": 1, "frames_by_reason": {"a": 1.0}},
+            {"stop_at_light": 1, "lane_change": 0, "frames_by_reason": {"a": 1.0}}]
+  (tmp_path / describe.EVENTS_FILE).write_text(json.dumps(events))
+  source = datasets.open_scene_source(tmp_path, base.get_config())
+  summary = describe.describe_source(source, OPTIONS, progress=False)
+  assert summary["kept_agents_in_fov"] == {"70deg": 14 / 16, "130deg": 14 / 16,
+                                           "270deg": 15 / 16}
+  # Kept rows per track: scene 0 tracks 1 and 2: 6 and 5 (one NaN row);
+  # scene 1: 3 and 2 (one row below the label threshold).
+  assert summary["kept_tracks"] == {
+      "tracks": 4, "per_scene": 2.0, "mean_frames": 4.0, "p10_frames": 2.3,
+      "p50_frames": 4.0, "p90_frames": 5.7}
+  assert summary["label_shares_of_kept_agents"] == {"CAR": 15 / 16,
+                                                    "PEDESTRIAN": 1 / 16}
+  hours = 9 / 36000
+  assert summary["expert_events_per_hour"] == pytest.approx(
+      {"stop_at_light": 3 / hours, "lane_change": 1 / hours})
+  dist = summary["distributions"]
+  bearing = np.asarray(dist["bearing_counts"])
+  assert bearing.sum() == np.asarray(dist["distance_counts"]).sum() == 16
+  assert bearing[0] == 1 and bearing[np.searchsorted(  # -180 deg: behind
+      dist["bearing_edges_deg"], 90.0, side="right") - 1] == 1
+  assert sum(dist["speed_counts"]) == 7
+
+
+def test_no_events_file_no_event_rates(summary):
+  assert "expert_events_per_hour" not in summary
+
+
 def test_table_lists_every_value(summary):
   table = describe.format_summary(summary)
   assert "kept_rows" in table and "16" in table.split("kept_rows")[1].split("\n")[0]
-  assert table.count("\n") + 1 == _count_leaves(summary) + _count_sections(summary)
+  tabulated = {k: v for k, v in summary.items() if k != "distributions"}
+  assert "distributions" not in table
+  assert table.count("\n") + 1 == (_count_leaves(tabulated)
+                                   + _count_sections(tabulated))
+
+
+def test_comparison_table_has_a_column_per_dataset(summary):
+  other = json.loads(json.dumps(summary))
+  other["agents"]["kept_rows"] = 7
+  del other["map"]
+  lines = describe.format_comparison({"A": summary, "B": other}).splitlines()
+  assert lines[0].startswith("A: ") and lines[1].startswith("B: ")
+  rows = {line.split()[0]: line.split()[1:] for line in lines[3:]}
+  assert rows["agents.kept_rows"] == ["16", "7"]
+  assert rows["map.lanes"] == ["0", "-"]
+  assert len(rows) == _count_leaves(
+      {k: v for k, v in summary.items() if k not in ("distributions", "path")})
 
 
 def _count_leaves(tree):
@@ -131,6 +185,24 @@ def test_real_scene_summary(tmp_path):
   assert math.isclose(summary["traffic_light_faces"]["active_fraction"],
                       (faces > 0.5).mean())
   assert 0.0 < summary["ego_speed_mps"]["max"] < 14.0  # README: up to ~13 m/s
+
+
+@pytest.mark.skipif(not REAL_ZARR.is_dir(), reason=f"{REAL_ZARR} is absent")
+def test_cli_compares_a_synthetic_set_with_the_real_scene(tmp_path):
+  synthetic = generate.generate_dataset(
+      str(tmp_path / "synth"), 1 / generate.SCENES_PER_HOUR, seed=2,
+      frames_per_scene=30, warmup_frames=5,
+      map_params=cm.MapParams(columns=4, rows=4), progress=False, workers=1)
+  figure = tmp_path / "compare.png"
+  command = [sys.executable, "-m", "experiments.describe_data", synthetic,
+             "--compare", str(REAL_ZARR), "--figure", str(figure)]
+  table = subprocess.run(command, cwd=REPO, capture_output=True, text=True,
+                         check=True).stdout
+  rows = {line.split()[0]: line.split()[1:] for line in table.splitlines()}
+  assert rows["scenes"] == ["1", "1"] and rows["frames"] == ["30", "248"]
+  assert rows["kept_agents_within.40m"][1] == "0.4945"  # the real scene's
+  assert rows["expert_events_per_hour.stop_at_light"][1] == "-"
+  assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_cli_prints_json(tmp_path):

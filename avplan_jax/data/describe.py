@@ -7,12 +7,20 @@ extent, P(CAR..ANIMAL) > label_threshold); the per-scene track cap and duplicate
 rows are reported by the reader's own stats, not here.
 
 `describe_source(source, options)` returns a JSON-ready nested dict;
-`format_summary` renders it as a table (`python -m experiments.describe_data`).
+`format_summary` renders it as a table (`python -m experiments.describe_data`),
+`format_comparison` two of them side by side (`--compare`). The summary's
+"distributions" (histograms of the kept agents' distance and bearing and of the
+ego speed) are left out of the tables; `plots.dataset_plots` draws them.
+
+Expert events (synthetic datasets: `expert_events.json` beside the zarr) are
+counted per hour of driving; other datasets have none.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 
 import numpy as np
 import tqdm
@@ -23,8 +31,15 @@ from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
 
 DISTANCE_BANDS_M = (20.0, 40.0, 60.0, 100.0)
+FOV_DEG = (70.0, 130.0, 270.0)  # the study's fields of view, centred ahead
 STOPPED_SPEED_MPS = 0.5
-SPEED_PERCENTILES = (10, 50, 90)
+SPEED_PERCENTILES = (10, 50, 90, 95)
+TRACK_PERCENTILES = (10, 50, 90)
+# Histogram edges of the distributions (the last bin also holds what is beyond).
+DISTANCE_EDGES_M = np.arange(0.0, 205.0, 5.0)
+BEARING_EDGES_DEG = np.arange(-180.0, 181.0, 10.0)
+SPEED_EDGES_MPS = np.arange(0.0, 20.5, 0.5)
+EVENTS_FILE = "expert_events.json"  # synthetic datasets: `generate.EVENTS_FILE`
 _LISTED_SCENES = 20  # scene indices listed per length issue
 
 
@@ -40,6 +55,11 @@ class SceneFacts:
     label_counts: (17,) argmax label of each kept row, counted.
     within_band: (len(DISTANCE_BANDS_M),) kept rows within each distance of
       the ego at their frame.
+    within_fov: (len(FOV_DEG),) kept rows within each field of view centred
+      on the ego's heading.
+    distance_hist: kept rows per DISTANCE_EDGES_M bin.
+    bearing_hist: kept rows per BEARING_EDGES_DEG bin (0 = ahead, + = left).
+    track_lengths: (T,) kept rows of each track id (frames it is reported).
     faces_per_frame: (F,) traffic-light face rows per frame.
     active_faces: face rows whose ACTIVE probability is > 0.5.
     ego_speed: (S,) ego speed between consecutive frames [m/s] (pairs with a
@@ -53,6 +73,10 @@ class SceneFacts:
   skipped: dict[str, int]
   label_counts: np.ndarray
   within_band: np.ndarray
+  within_fov: np.ndarray
+  distance_hist: np.ndarray
+  bearing_hist: np.ndarray
+  track_lengths: np.ndarray
   faces_per_frame: np.ndarray
   active_faces: int
   ego_speed: np.ndarray
@@ -76,9 +100,13 @@ def scene_facts(raw: l5_zarr.RawScene, label_threshold: float) -> SceneFacts:
   frames = raw.num_frames
   kept, skipped = l5_zarr.filter_agent_rows(raw.agents, label_threshold)
   kept_frame = raw.agent_frame[kept]
-  ego_xy, _ = l5_zarr.ego_poses(raw.frames)
-  distance = np.linalg.norm(raw.agents["centroid"][kept] - ego_xy[kept_frame],
-                            axis=-1)
+  ego_xy, ego_yaw = l5_zarr.ego_poses(raw.frames)
+  offset = raw.agents["centroid"][kept] - ego_xy[kept_frame]
+  distance = np.linalg.norm(offset, axis=-1)
+  bearing = np.degrees(
+      (np.arctan2(offset[:, 1], offset[:, 0]) - ego_yaw[kept_frame] + np.pi)
+      % (2.0 * np.pi) - np.pi)
+  _, track_lengths = np.unique(raw.agents["track_id"][kept], return_counts=True)
   labels = raw.agents["label_probabilities"][kept].argmax(-1)
   status = raw.faces["traffic_light_face_status"][:, l5_format.FACE_ACTIVE]
   return SceneFacts(
@@ -89,6 +117,11 @@ def scene_facts(raw: l5_zarr.RawScene, label_threshold: float) -> SceneFacts:
       label_counts=np.bincount(labels, minlength=len(structs.L5_LABELS)),
       within_band=np.array([(distance <= band).sum()
                             for band in DISTANCE_BANDS_M]),
+      within_fov=np.array([(np.abs(bearing) <= 0.5 * fov).sum()
+                           for fov in FOV_DEG]),
+      distance_hist=_histogram(distance, DISTANCE_EDGES_M),
+      bearing_hist=_histogram(bearing, BEARING_EDGES_DEG),
+      track_lengths=track_lengths,
       faces_per_frame=np.bincount(raw.face_frame, minlength=frames),
       active_faces=int((status > 0.5).sum()),
       ego_speed=ego_speeds(raw.frames),
@@ -96,12 +129,31 @@ def scene_facts(raw: l5_zarr.RawScene, label_threshold: float) -> SceneFacts:
   )
 
 
+def _histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+  """Counts of (n,) values per bin of edges (B + 1,); beyond the edges counts
+  in the first or last bin."""
+  clipped = np.clip(values, edges[0], np.nextafter(edges[-1], -np.inf))
+  return np.histogram(clipped, bins=edges)[0]
+
+
 def _spread(values: np.ndarray) -> dict[str, float]:
-  """Mean, median and max of (n,) values (zeros when empty)."""
+  """Mean, median, 10th and 90th percentile and max of (n,) values (zeros
+  when empty)."""
   if not len(values):
-    return {"mean": 0.0, "median": 0.0, "max": 0.0}
+    return {"mean": 0.0, "median": 0.0, "p10": 0.0, "p90": 0.0, "max": 0.0}
+  p10, p90 = np.percentile(values, [10, 90])
   return {"mean": float(values.mean()), "median": float(np.median(values)),
-          "max": float(values.max())}
+          "p10": float(p10), "p90": float(p90), "max": float(values.max())}
+
+
+def _track_summary(lengths: np.ndarray, num_scenes: int) -> dict:
+  summary = {"tracks": int(len(lengths)),
+             "per_scene": _fraction(len(lengths), num_scenes),
+             "mean_frames": float(lengths.mean()) if len(lengths) else 0.0}
+  for q in TRACK_PERCENTILES:
+    summary[f"p{q}_frames"] = (float(np.percentile(lengths, q)) if len(lengths)
+                               else 0.0)
+  return summary
 
 
 def _fraction(count, total) -> float:
@@ -158,6 +210,11 @@ def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
   kept = int(joined["kept_per_frame"].sum())
   labels = sum((f.label_counts for f in facts), np.zeros(len(structs.L5_LABELS)))
   within = sum((f.within_band for f in facts), np.zeros(len(DISTANCE_BANDS_M)))
+  in_fov = sum((f.within_fov for f in facts), np.zeros(len(FOV_DEG)))
+  total = lambda name, edges: sum((getattr(f, name) for f in facts),
+                                  np.zeros(len(edges) - 1, np.int64))
+  track_lengths = (np.concatenate([f.track_lengths for f in facts]) if facts
+                   else np.zeros(0, np.int64))
   faces = int(joined["faces_per_frame"].sum())
   return {
       "scenes": len(facts),
@@ -178,8 +235,14 @@ def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
           structs.L5_LABELS[i]: int(labels[i]) for i in np.argsort(-labels,
                                                                    kind="stable")
           if labels[i] > 0},
+      "label_shares_of_kept_agents": {
+          structs.L5_LABELS[i]: _fraction(labels[i], kept)
+          for i in np.argsort(-labels, kind="stable") if labels[i] > 0},
       "kept_agents_within": {f"{band:g}m": _fraction(count, kept)
                              for band, count in zip(DISTANCE_BANDS_M, within)},
+      "kept_agents_in_fov": {f"{fov:g}deg": _fraction(count, kept)
+                             for fov, count in zip(FOV_DEG, in_fov)},
+      "kept_tracks": _track_summary(track_lengths, len(facts)),
       "traffic_light_faces": {
           "rows": faces,
           "per_frame_mean": _fraction(faces, frames),
@@ -191,7 +254,40 @@ def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
           "timestamp_gaps": sum(f.timestamp_gaps for f in facts),
       },
       "map": map_summary(road_map),
+      "distributions": {
+          "distance_edges_m": DISTANCE_EDGES_M.tolist(),
+          "distance_counts": total("distance_hist", DISTANCE_EDGES_M).tolist(),
+          "bearing_edges_deg": BEARING_EDGES_DEG.tolist(),
+          "bearing_counts": total("bearing_hist", BEARING_EDGES_DEG).tolist(),
+          "speed_edges_mps": SPEED_EDGES_MPS.tolist(),
+          "speed_counts": _histogram(joined["ego_speed"],
+                                     SPEED_EDGES_MPS).tolist(),
+      },
   }
+
+
+def expert_event_rates(zarr_path: str, hours: float,
+                       num_scenes: int) -> dict[str, float] | None:
+  """Events per hour of driving from `expert_events.json` beside a zarr.
+
+  Every whole-number field of a scene's events is an event count (the
+  synthetic expert's `expert.scene_events`); only the first `num_scenes`
+  scenes (those described) count. None when there is no such file.
+  """
+  path = os.path.join(os.path.dirname(os.path.abspath(zarr_path)), EVENTS_FILE)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    events = json.load(f)
+  if not isinstance(events, list):
+    raise ValueError(f"{path}: expected a list of per-scene events, got "
+                     f"{type(events).__name__}")
+  totals: dict[str, float] = {}
+  for scene in events[:num_scenes]:
+    for name, value in scene.items():
+      if isinstance(value, int) and not isinstance(value, bool):
+        totals[name] = totals.get(name, 0) + value
+  return {name: _fraction(count, hours) for name, count in totals.items()}
 
 
 def describe_source(source, options: l5_zarr.SceneReadOptions,
@@ -213,7 +309,11 @@ def describe_source(source, options: l5_zarr.SceneReadOptions,
   facts = [scene_facts(source.raw_scene(i), options.label_threshold)
            for i in tqdm.trange(count, desc="describe", unit="scene",
                                 disable=not progress)]
-  return {"path": source.path, **summarize(facts, source.road_map, options)}
+  summary = {"path": source.path, **summarize(facts, source.road_map, options)}
+  rates = expert_event_rates(source.path, summary["hours"], count)
+  if rates is not None:
+    summary["expert_events_per_hour"] = rates
+  return summary
 
 
 def _format_value(value) -> str:
@@ -222,8 +322,12 @@ def _format_value(value) -> str:
   return str(value)
 
 
+_NOT_TABULATED = ("distributions",)
+
+
 def format_summary(summary: dict) -> str:
-  """The summary as an aligned two-column table, one block per section."""
+  """The summary as an aligned two-column table, one block per section
+  (the distributions left out)."""
   lines = []
 
   def emit(key, value, depth):
@@ -236,5 +340,40 @@ def format_summary(summary: dict) -> str:
       lines.append(f"{indent}{key:<{34 - len(indent)}} {_format_value(value)}")
 
   for key, value in summary.items():
-    emit(key, value, 0)
+    if key not in _NOT_TABULATED:
+      emit(key, value, 0)
+  return "\n".join(lines)
+
+
+def _leaves(tree: dict, prefix: str = "") -> dict:
+  """{"section.key": value} of a nested summary, in its order."""
+  out = {}
+  for key, value in tree.items():
+    if isinstance(value, dict):
+      out.update(_leaves(value, f"{prefix}{key}."))
+    else:
+      out[f"{prefix}{key}"] = value
+  return out
+
+
+def format_comparison(summaries: dict[str, dict]) -> str:
+  """Summaries {name: summary} side by side: one row per statistic any of
+  them has ("-" where another lacks it), the distributions left out."""
+  names = list(summaries)
+  leaves = {name: _leaves({k: v for k, v in summary.items()
+                           if k not in _NOT_TABULATED})
+            for name, summary in summaries.items()}
+  rows = list(dict.fromkeys(key for name in names for key in leaves[name]))
+  width = max(len(row) for row in rows) if rows else 10
+  columns = [max(len(name), 12) for name in names]
+  if "path" in rows:  # paths are long: listed above the table
+    rows.remove("path")
+  lines = [f"{name}: {summaries[name].get('path', '')}" for name in names]
+  lines.append(f"{'statistic':<{width}}  " + "  ".join(
+      f"{name:>{c}}" for name, c in zip(names, columns)))
+  for row in rows:
+    cells = [_format_value(leaves[name][row]) if row in leaves[name] else "-"
+             for name in names]
+    lines.append(f"{row:<{width}}  " + "  ".join(
+        f"{cell:>{c}}" for cell, c in zip(cells, columns)))
   return "\n".join(lines)
