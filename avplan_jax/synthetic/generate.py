@@ -47,7 +47,7 @@ from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"  # 2: perception with occlusion, range fade-out, coasting
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 ZARR_NAME = "scenes.zarr"

@@ -45,9 +45,10 @@ _RAY_BIN = (np.arange(2 * NUM_BEARING_BINS) % NUM_BEARING_BINS).astype(np.int32)
 
 
 def _bin_of(bearing: np.ndarray) -> np.ndarray:
-  """Bearing bin (...) int64 of bearings (...) in radians (any winding)."""
-  return np.floor((bearing + np.pi) / _BIN_WIDTH).astype(np.int64) % (
-      NUM_BEARING_BINS)
+  """Bearing bin (...) int32 of bearings (...) in radians, in [-3 pi, 3 pi)."""
+  # Shifted to be positive, truncation is the floor.
+  turns = ((bearing + np.float32(3.0 * np.pi)) * np.float32(1.0 / _BIN_WIDTH))
+  return turns.astype(np.int32) % NUM_BEARING_BINS
 
 
 def _expand(first: np.ndarray, count: np.ndarray):

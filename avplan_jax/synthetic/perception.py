@@ -47,11 +47,17 @@ from avplan_jax.synthetic import occlusion
 from avplan_jax.synthetic import simulator
 
 RANGE_M = 150.0  # nothing is detected beyond; lights are listed up to here
-# (kind): distance at which half the detections succeed [m]; the ego is no object.
-HALF_RANGE_M = np.array([0.0, 115.0, 120.0, 125.0, 125.0, 80.0, 65.0, 115.0,
-                         50.0])
+# Distance at which half the detections of a kind succeed [m]: fewer lidar
+# returns come back from small objects (by kind; the ego is no object).
+_HALF_RANGE_BY_KIND = {
+    agent_types.CAR: 115.0, agent_types.VAN: 120.0, agent_types.TRUCK: 125.0,
+    agent_types.BUS: 125.0, agent_types.CYCLIST: 80.0,
+    agent_types.PEDESTRIAN: 65.0, agent_types.PARKED_CAR: 115.0,
+    agent_types.CLUTTER: 50.0}
+HALF_RANGE_M = np.array([_HALF_RANGE_BY_KIND.get(k, 0.0)
+                         for k in range(agent_types.NUM_KINDS)])
 RANGE_SOFTNESS_M = 10.0  # logistic fall-off of the detection chance
-PARTIAL_MISS = 0.3  # chance to miss an object hidden all but one sample
+PARTIAL_MISS = 0.3  # miss chance of a partly hidden object: this x hidden share
 COAST_FRAMES = 5  # a lost track is reported this many frames more (0.5 s)
 OCCLUDER_KINDS = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK,
                   agent_types.BUS, agent_types.PARKED_CAR)
@@ -167,8 +173,11 @@ def detect(city: cm.CityMap, log: simulator.SimLog, scene_keys: np.ndarray):
   num_frames, num_scenes, num_objects = present.shape
   kind = log.object_kind.reshape(-1)
   extent = log.object_extent.reshape(-1, 3)
-  object_key = log.object_key.reshape(-1)
   occludes = np.isin(kind, OCCLUDER_KINDS)
+  # Each object's detection draws: a key per object, counted by frame.
+  track_key = counter_random.hash_keys(
+      np.asarray(scene_keys)[:, None], log.object_key,
+      _STREAM_DETECT).reshape(-1)
   detected = np.zeros(present.shape, bool)
   in_range = np.empty(present.shape, bool)
   for f in range(0, num_frames, _FRAMES_PER_CHUNK):
@@ -190,8 +199,7 @@ def detect(city: cm.CityMap, log: simulator.SimLog, scene_keys: np.ndarray):
     visible = occlusion.visible_fraction(sil, walls, occludes.take(per_object))
     distance = np.hypot(offset[:, 0], offset[:, 1])
     chance = detection_chance(distance, kind.take(per_object), visible)
-    draw = counter_random.uniform(scene_keys.take(scene),
-                                  object_key.take(per_object), _STREAM_DETECT,
+    draw = counter_random.uniform(track_key.take(per_object),
                                   f + view // num_scenes)
     detected[chunk].reshape(-1)[cell] = draw < chance
   return detected, in_range
