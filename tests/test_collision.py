@@ -109,10 +109,98 @@ def test_collision_type_from_contact_in_ego_frame(ego_x, ego_y, agent_yaw, kind,
   np.testing.assert_allclose(result.contact_xy[0], contact, atol=1e-4)
 
 
-def test_classify_contact_thirds():
+def test_classify_contact_thirds_former_rule():
   length = 6.0
   kinds = collision.classify_contact(jnp.array([1.01, 0.99, -0.99, -1.01]), length)
   np.testing.assert_array_equal(kinds, [1, 2, 2, 3])
+
+
+def _kind(ego_x, ego_y, agent_yaw_in_ego_frame, extent=CAR):
+  x, y = _ego_frame_to_scene(ego_x, ego_y)
+  result = ego_agent_collisions(
+      EGO_POSE, EGO, pose(x, y, math.pi / 2 + agent_yaw_in_ego_frame)[None],
+      np.asarray(extent, np.float32)[None], np.array([True]))
+  assert result.overlap[0]
+  return collision.CollisionType(int(result.kind[0]))
+
+
+def test_sideswipe_along_left_edge_near_front_is_side():
+  # Parallel car 1.7 m left, 1.6 m ahead: it covers x in [-0.65, 2.435] of the
+  # left edge (3.085 m) and y in [0.75, 0.925] of the front edge (0.175 m). The
+  # contact point's x is ~0.89 > L/6, so the former thirds rule said FRONT.
+  assert _kind(1.6, 1.7, 0.0) == collision.CollisionType.SIDE
+  assert _kind(1.6, -1.7, 0.0) == collision.CollisionType.SIDE
+  assert _kind(-1.6, 1.7, 0.0) == collision.CollisionType.SIDE
+
+
+def test_box_across_front_edge_is_front_and_behind_is_rear():
+  # Crossing car 2.5 m ahead, off centre: the whole front edge (1.85 m) is in
+  # it, each side edge only for x in [1.55, 2.435] (0.885 m).
+  assert _kind(2.5, 0.6, math.pi / 2) == collision.CollisionType.FRONT
+  # A follower overlapping the rear edge by 0.3 m, slightly offset.
+  assert _kind(-4.38, 0.4, 0.0) == collision.CollisionType.REAR
+  # A wide box covering the front half: its left/right edge overlap (3.185 m)
+  # beats the front edge (1.85 m), so l5kit calls it SIDE.
+  assert _kind(1.0, 0.0, math.pi / 2, extent=(10.0, 3.5)) == (
+      collision.CollisionType.SIDE)
+
+
+def test_box_inside_ego_meets_no_edge_and_is_front_as_in_l5kit():
+  assert _kind(0.3, 0.1, 0.2, extent=(1.0, 0.5)) == collision.CollisionType.FRONT
+
+
+def test_segment_box_overlap_length_exact():
+  box_pose, box = pose(1.0, 0.0, 0.0), np.array([2.0, 4.0], np.float32)
+  length = jax.jit(collision.segment_box_overlap_length)
+  # Vertical segment through the box: y in [-2, 2].
+  np.testing.assert_allclose(length(np.array([1.5, -5.0]), np.array([1.5, 5.0]),
+                                    box_pose, box), 4.0, atol=1e-5)
+  # Diagonal from the centre out through the corner (2, 2): sqrt(2).
+  np.testing.assert_allclose(length(np.array([1.0, 0.0]), np.array([4.0, 3.0]),
+                                    box_pose, box), math.sqrt(2.0), atol=1e-5)
+  # Parallel to an edge, outside; and a segment ending before the box.
+  assert length(np.array([-1.0, 2.5]), np.array([3.0, 2.5]), box_pose, box) == 0.0
+  assert length(np.array([-3.0, 0.0]), np.array([-0.5, 0.0]), box_pose, box) == 0.0
+
+
+def _sampled_edge_lengths(agent_pose, agent_extent, samples=2001):
+  """Independent reference: fraction of points on each ego edge inside the box."""
+  hl, hw = EGO / 2
+  edges = [((hl, hw), (hl, -hw)), ((-hl, hw), (-hl, -hw)),
+           ((hl, hw), (-hl, hw)), ((hl, -hw), (-hl, -hw))]
+  t = np.linspace(0.0, 1.0, samples)[:, None]
+  c, s = math.cos(agent_pose[2]), math.sin(agent_pose[2])
+  lengths = []
+  for a, b in edges:
+    a, b = np.array(a), np.array(b)
+    points = a + t * (b - a) - agent_pose[:2]
+    local = np.stack([c * points[:, 0] + s * points[:, 1],
+                      -s * points[:, 0] + c * points[:, 1]], -1)
+    inside = np.all(np.abs(local) <= agent_extent / 2, -1)
+    lengths.append(inside.mean() * np.linalg.norm(b - a))
+  return np.array(lengths)
+
+
+def test_edge_rule_matches_sampled_reference_on_random_collisions():
+  rng = np.random.default_rng(3)
+  agents = np.concatenate([rng.uniform(-5, 5, (200, 1)), rng.uniform(-3, 3, (200, 1)),
+                           rng.uniform(-math.pi, math.pi, (200, 1))], -1)
+  agents = agents.astype(np.float32)
+  extents = np.tile(CAR, (200, 1))
+  result = ego_agent_collisions(pose(0, 0), EGO, agents, extents,
+                                np.ones(200, bool))
+  edges = np.asarray(jax.jit(collision.ego_edge_overlaps)(
+      np.broadcast_to(EGO, (200, 2)), agents, extents))
+  checked = 0
+  for i in np.flatnonzero(np.asarray(result.overlap)):
+    reference = _sampled_edge_lengths(agents[i], CAR)
+    np.testing.assert_allclose(edges[i], reference, atol=0.01)
+    ordered = np.sort(reference)
+    if ordered[-1] - ordered[-2] > 0.02:  # a clear winner: the type is certain
+      expected = [1, 3, 2, 2][int(np.argmax(reference))]
+      assert int(result.kind[i]) == expected, i
+      checked += 1
+  assert checked > 50
 
 
 def test_first_contact_picks_deepest_valid_agent():

@@ -17,10 +17,16 @@ Definitions (the tests pin each of them down):
   convex polygons those vertices are the corners of either box that lie inside the
   other plus the crossings of their edges, so the point is computed with fixed
   shapes (4 + 4 + 16 candidates) and always lies inside the intersection.
-* Collision type, by the contact point's longitudinal coordinate x in the ego
-  frame, with the ego length L split into thirds: FRONT if x > L/6, REAR if
-  x < -L/6, SIDE otherwise. A rear-ender driven by the ego is FRONT; being
-  rear-ended is REAR; a swipe along the middle third is SIDE.
+* Collision type, l5kit's rule (`l5kit.planning.utils.detect_collision`, the
+  metric the study used): the edge of the ego box that has the longest
+  intersection with the other box names the type: front edge -> FRONT, rear
+  edge -> REAR, left or right edge -> SIDE. Ties go to the first of front,
+  rear, left, right (numpy's argmax over l5kit's order), so a box lying wholly
+  inside the ego, which meets no edge, is FRONT as in l5kit. A rear-ender driven
+  by the ego is FRONT; being rear-ended is REAR; a sideswipe is SIDE even near
+  a corner, as long as the box runs further along the side than across the end.
+* `classify_contact` keeps the former rule (contact point in thirds of the ego
+  length) for comparison; no metric uses it.
 """
 
 from __future__ import annotations
@@ -57,7 +63,8 @@ class Collisions:
     depth: (..., A) penetration depth [m] (<= 0 where there is no overlap).
     contact_xy: (..., A, 2) contact point in the ego frame [m] (zeros where
       there is no overlap).
-    kind: (..., A) int32 `CollisionType` (NONE where there is no overlap).
+    kind: (..., A) int32 `CollisionType` by l5kit's edge rule (NONE where
+      there is no overlap).
   """
 
   overlap: jnp.ndarray
@@ -194,11 +201,75 @@ def contact_point(pose_a, extent_a, pose_b, extent_b):
 
 
 def classify_contact(contact_x, ego_length):
-  """`CollisionType` (FRONT/SIDE/REAR) of a contact at ego-frame x. Shapes (...)."""
+  """Former rule, kept for comparison: `CollisionType` of a contact at ego-frame
+  x, by thirds of the ego length (FRONT if x > L/6, REAR if x < -L/6, else SIDE).
+  Shapes (...)."""
   third = ego_length / 6.0
   return jnp.where(contact_x > third, CollisionType.FRONT,
                    jnp.where(contact_x < -third, CollisionType.REAR,
                              CollisionType.SIDE)).astype(jnp.int32)
+
+
+def segment_box_overlap_length(start, end, pose, extent):
+  """Length of the part of segments that lies inside oriented boxes.
+
+  Liang-Barsky clipping of the segment against the box's two slabs, in the box
+  frame.
+
+  Args:
+    start: (..., 2) segment start, end: (..., 2) segment end.
+    pose: (..., 3) box pose, extent: (..., 2) box (length, width); all in one
+      frame and broadcastable.
+
+  Returns:
+    (...) length [m] of the segment inside the closed box (0 if it misses it).
+  """
+  start, end = geometry.to_frame(start, pose), geometry.to_frame(end, pose)
+  direction = end - start
+  half = 0.5 * extent
+  parallel = jnp.abs(direction) < _PARALLEL_EPS
+  safe = jnp.where(parallel, 1.0, direction)
+  t_a, t_b = (-half - start) / safe, (half - start) / safe
+  # A segment parallel to a slab is inside it everywhere or nowhere.
+  inside = jnp.abs(start) <= half
+  t_in = jnp.where(parallel, jnp.where(inside, -jnp.inf, jnp.inf),
+                   jnp.minimum(t_a, t_b))
+  t_out = jnp.where(parallel, jnp.where(inside, jnp.inf, -jnp.inf),
+                    jnp.maximum(t_a, t_b))
+  t_lo = jnp.maximum(0.0, t_in.max(-1))
+  t_hi = jnp.minimum(1.0, t_out.min(-1))
+  return jnp.maximum(t_hi - t_lo, 0.0) * jnp.linalg.norm(direction, axis=-1)
+
+
+def ego_edge_overlaps(ego_extent, local_pose, extent):
+  """Intersection lengths of the ego's edges with boxes given in the ego frame.
+
+  Args:
+    ego_extent: (..., 2) ego (length, width).
+    local_pose: (..., 3) other boxes' poses in the ego frame.
+    extent: (..., 2) their (length, width).
+
+  Returns:
+    (..., 4) lengths [m] along the front, rear, left and right edges (l5kit's
+    order).
+  """
+  half_length, half_width = 0.5 * ego_extent[..., 0], 0.5 * ego_extent[..., 1]
+  front_left = jnp.stack([half_length, half_width], -1)
+  front_right = jnp.stack([half_length, -half_width], -1)
+  rear_left = jnp.stack([-half_length, half_width], -1)
+  rear_right = jnp.stack([-half_length, -half_width], -1)
+  starts = jnp.stack([front_left, rear_left, front_left, front_right], -2)
+  ends = jnp.stack([front_right, rear_right, rear_left, rear_right], -2)
+  return segment_box_overlap_length(starts, ends, local_pose[..., None, :],
+                                    extent[..., None, :])
+
+
+def classify_edges(edge_overlaps):
+  """l5kit's `CollisionType` from (..., 4) front/rear/left/right edge lengths."""
+  edge = jnp.argmax(edge_overlaps, axis=-1)
+  by_edge = jnp.array([CollisionType.FRONT, CollisionType.REAR,
+                       CollisionType.SIDE, CollisionType.SIDE], jnp.int32)
+  return by_edge[edge]
 
 
 def ego_agent_collisions(ego_pose, ego_extent, agent_pose, agent_extent,
@@ -226,7 +297,8 @@ def ego_agent_collisions(ego_pose, ego_extent, agent_pose, agent_extent,
   overlap = (depth > 0.0) & agent_valid
   contact = contact_point(local_ego, ego_box, local_agent, agent_extent)
   contact = jnp.where(overlap[..., None], contact, 0.0)
-  kind = jnp.where(overlap, classify_contact(contact[..., 0], ego_box[..., 0]),
+  edges = ego_edge_overlaps(ego_box, local_agent, agent_extent)
+  kind = jnp.where(overlap, classify_edges(edges),
                    CollisionType.NONE).astype(jnp.int32)
   return Collisions(overlap=overlap, depth=depth, contact_xy=contact, kind=kind)
 
