@@ -32,6 +32,7 @@ from avplan_jax.data import structs
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import influence
 from avplan_jax.evaluation import policies
+from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.model import planner
 from avplan_jax.model import resnet
@@ -132,6 +133,11 @@ def main():
   vmapped = timing.median_seconds(run, batch, runs=args.runs)
   print(f"closed loop, vmapped over {args.scenes} scenes: "
         f"{steps / vmapped:9.1f} steps/s ({vmapped:.3f} s)")
+  reactive_run = closed_loop.make_rollout_fn(
+      policy, params._replace(reactive=reactive_agents.ReactiveParams()))
+  reactive = timing.median_seconds(reactive_run, batch, runs=args.runs)
+  print(f"closed loop, vmapped, reactive agents:  "
+        f"{steps / reactive:9.1f} steps/s ({reactive:.3f} s)")
   singles = [jax.device_put(scene_batching.stack_scenes([s])) for s in scenes]
 
   def loop(*one_scene_batches):

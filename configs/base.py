@@ -125,6 +125,15 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.reference_window_frames = -1
   config.eval.closed_loop_start_frame = 0  # the ego starts at its logged pose here
   config.eval.closed_loop_max_steps = -1  # -1 = simulate to the scene's end
+  # Closed-loop agents: "log_replay" (the study: agents replay their log),
+  # "reactive" (logged paths, progress by IDM for the ego and the agent ahead;
+  # evaluation/reactive_agents.py) or "both" (reactive metrics "reactive_*").
+  config.eval.closed_loop_agents = "log_replay"
+  config.eval.reactive_max_accel_mps2 = 2.0  # IDM a_max, also catching up
+  config.eval.reactive_comfortable_brake_mps2 = 3.0  # IDM b
+  config.eval.reactive_min_gap_m = 2.0  # IDM s0, the gap kept at standstill
+  config.eval.reactive_time_headway_s = 1.0  # IDM T
+  config.eval.reactive_lookahead_m = 50.0  # obstacles farther ahead are ignored
   config.eval.influence = False
   config.eval.influence_samples = 256
   config.eval.very_influential = 0.1

@@ -10,7 +10,8 @@ from configs import base
 METRIC_KEYS = (
     "ade", "fde", "num_samples", "collision_rate", "collisions",
     "collisions_front", "collisions_side", "collisions_rear", "off_reference",
-    "off_reference_rate", "collisions_per_1000km", "steps", "distance_m",
+    "off_reference_rate", "collisions_per_1000km", "scene_steps", "simulated_steps",
+    "distance_m",
     "num_scenes", "completed", "train_hours", "finetune_hours", "train_steps",
     "train_seconds")
 
@@ -19,7 +20,8 @@ def metrics(ade, collision_rate=0.01, **extra):
   """A full metrics dict: the given ADE / collision rate, FDE = 2 ADE, fixed scale."""
   values = {k: 0 for k in METRIC_KEYS}
   values.update(ade=ade, fde=2.0 * ade, collision_rate=collision_rate,
-                num_samples=400, steps=1000, num_scenes=10, distance_m=5000.0,
+                num_samples=400, scene_steps=1000, simulated_steps=800,
+                num_scenes=10, distance_m=5000.0,
                 off_reference_rate=0.002, train_hours=1.0, train_steps=120,
                 train_seconds=30.0)
   values.update(extra)

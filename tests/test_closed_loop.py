@@ -11,6 +11,7 @@ from avplan_jax.data import structs
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import collision
 from avplan_jax.evaluation import policies
+from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from tests import scene_factory
 from tests import shared_data
@@ -20,10 +21,14 @@ SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3
                                 max_lanes=2, max_crosswalks=1)
 
 
-def params(window=-1, max_steps=39, max_deviation_m=4.0):
+REACTIVE = reactive_agents.ReactiveParams()
+
+
+def params(window=-1, max_steps=39, max_deviation_m=4.0, reactive=None):
   return closed_loop.ClosedLoopParams(
       sample_shape=SHAPE, start_frame=0, max_steps=max_steps,
-      max_deviation_m=max_deviation_m, reference_window_frames=window)
+      max_deviation_m=max_deviation_m, reference_window_frames=window,
+      reactive=reactive)
 
 
 def run(policy, scenes, p):
@@ -31,7 +36,8 @@ def run(policy, scenes, p):
 
 
 def outcome(result, i=0):
-  return closed_loop.scene_outcomes(result.final, np.arange(len(result.pose_valid)))[i]
+  return closed_loop.scene_outcomes(
+      result.final, np.arange(len(result.pose_valid)), result.scene_steps)[i]
 
 
 def circle_scene(radius=20.0, speed=5.0, num_frames=40):
@@ -131,6 +137,114 @@ def test_stopped_ego_rear_ended_by_follower():
   assert o["collision_type"] == "rear"
 
 
+def following_scene():
+  """The expert drives on at 5 m/s; agent 0 follows it 20 m behind (centres)
+  and agent 1 follows agent 0 15 m behind, all in the ego's lane."""
+  scene = parked_agent_scene(agent_x=-20.0, agent_speed=5.0, ego_speed=5.0)
+  agent_xy = np.array(scene.agent_xy)
+  agent_xy[:, 1, 0] = -35.0 + 0.5 * np.arange(40)
+  agent_xy[:, 1, 1] = 0.0
+  return scene.replace(agent_xy=agent_xy)
+
+
+def test_stopped_ego_rear_ended_with_log_replay_not_with_reactive_agents():
+  from configs import base
+  config = base.get_config()
+  assert closed_loop.agent_modes(config.eval) == ("log_replay",)
+  with config.unlocked():
+    config.eval.closed_loop_agents = "both"
+  scene = following_scene()
+  outcomes, metrics = closed_loop.simulate_agent_modes(
+      policies.stand_still_policy, lambda: scene_batching.batches([scene], 1),
+      params(), closed_loop.agent_modes(config.eval))
+  assert list(outcomes) == ["log_replay", "reactive"]
+  replay, reactive = outcomes["log_replay"][0], outcomes["reactive"][0]
+  # As in the stopped-log case: the follower's front meets the rear at k = 31;
+  # the ego (0 m/s) was slower than the expert (5 m/s): a passive rear collision.
+  assert replay["stop_reason"] == "collision" and replay["steps"] == 31
+  assert replay["collision_type"] == "rear" and replay["passive_rear"]
+  np.testing.assert_allclose(replay["collision_expert_speed_mps"], 5.0, rtol=1e-5)
+  assert replay["collision_ego_speed_mps"] == 0.0
+  assert reactive["stop_reason"] == "end" and reactive["steps"] == 39
+  # Log replay unprefixed (the study's setting), reactive agents "reactive_".
+  assert metrics["agents"] == "log_replay"
+  assert metrics["collisions_rear"] == 1 and metrics["collision_rate"] == 1 / 39
+  assert metrics["collision_rate_per_simulated_step"] == 1 / 31
+  assert metrics["passive_rear_collision_share"] == 1.0
+  assert metrics["reactive_collisions"] == 0
+  assert metrics["reactive_collision_rate"] == 0.0
+  assert metrics["reactive_simulated_steps"] == 39
+  with config.unlocked():
+    config.eval.closed_loop_agents = "idm"
+  with pytest.raises(ValueError, match="closed_loop_agents='idm'"):
+    closed_loop.agent_modes(config.eval)
+
+
+def test_reactive_followers_brake_for_a_stopped_ego_and_each_other():
+  scene = following_scene()
+  result = run(policies.stand_still_policy, [scene], params(reactive=REACTIVE))
+  assert outcome(result)["stop_reason"] == "end"
+  agents = jax.tree.map(lambda x: np.asarray(x[0]), result.final.agents)
+  # Both followers brake (agent 1 for agent 0, which is nearer than logged),
+  # never move backwards or ahead of their logs, and stop with room left.
+  x0, x1 = agents.xy[:, 0, 0], agents.xy[:, 1, 0]
+  assert np.all(np.diff(x0) >= 0) and np.all(np.diff(x1) >= 0)
+  assert np.all(x0 <= scene.agent_xy[:, 0, 0] + 1e-5)
+  assert np.all(x1 <= scene.agent_xy[:, 1, 0] + 1e-5)
+  ego_rear, half_car = -structs.EGO_LENGTH_M / 2, 4.5 / 2
+  # IDM closes in on its standstill gap s0 = 2 m from above: 2.35 m at the end.
+  assert REACTIVE.min_gap_m < ego_rear - (x0[-1] + half_car) < REACTIVE.min_gap_m + 1
+  assert agents.speed[0] < 1.0  # from 5 m/s
+  assert REACTIVE.min_gap_m < (x0[-1] - half_car) - (x1[-1] + half_car)
+  assert x1[-1] < scene.agent_xy[-1, 1, 0] - 0.5 and agents.speed[1] < 5.0 - 1.0
+  # The agent in the next lane is not in anyone's corridor: exactly its log.
+  np.testing.assert_array_equal(agents.xy[:, 2], scene.agent_xy[:, 2])
+
+
+def free_road_scene():
+  """Agent 0 weaves and changes speed in the lane right of the ego with nothing
+  ahead; agents 1 and 2 queue left of it 10 m apart (a 5.5 m gap, shorter than
+  IDM's desired 7 m at 5 m/s)."""
+  scene = scene_factory.straight_road_scene(speed=10.0)
+  t = np.arange(40) / 10.0
+  x = 30.0 + 3.0 * t + 1.5 * t ** 2 - 0.4 * t ** 3
+  y = -3.5 - 0.5 * np.sin(1.5 * t)
+  vx, vy = 3.0 + 3.0 * t - 1.2 * t ** 2, -0.75 * np.cos(1.5 * t)
+  agent_xy, yaw = np.array(scene.agent_xy), np.array(scene.agent_yaw)
+  velocity = np.array(scene.agent_velocity)
+  agent_xy[:, 0] = np.stack([x, y], -1)
+  yaw[:, 0] = np.arctan2(vy, vx)
+  velocity[:, 0] = np.stack([vx, vy], -1)
+  return scene.replace(agent_xy=agent_xy.astype(np.float32),
+                       agent_yaw=yaw.astype(np.float32),
+                       agent_velocity=velocity.astype(np.float32))
+
+
+def test_reactive_agents_with_free_road_reproduce_their_log_exactly():
+  scene = free_road_scene()
+  result = run(policies.stand_still_policy, [scene], params(reactive=REACTIVE))
+  assert outcome(result)["stop_reason"] == "end"
+  agents = jax.tree.map(lambda x: np.asarray(x[0]), result.final.agents)
+  np.testing.assert_array_equal(agents.xy, scene.agent_xy)
+  np.testing.assert_array_equal(agents.yaw, scene.agent_yaw)
+  np.testing.assert_array_equal(agents.velocity, scene.agent_velocity)
+
+
+def test_pose_at_progress_interpolates_the_logged_path():
+  xy = np.zeros((5, 1, 2), np.float32)
+  xy[:, 0] = [(0, 0), (1, 0), (1, 0), (1, 2), (1, 2)]  # a stop at frame 1-2
+  yaw = np.array([0, 0, 0, np.pi / 2, np.pi / 2], np.float32)[:, None]
+  valid = np.array([True, True, False, True, True])[:, None]  # frame 2 unseen
+  scene = scene_factory.straight_road_scene(num_frames=5, num_agents=1).replace(
+      agent_xy=xy, agent_yaw=yaw, agent_valid=valid)
+  paths = reactive_agents.logged_paths(scene)
+  np.testing.assert_allclose(paths.progress[:, 0], [0, 1, 1, 3, 3])
+  pose = jax.jit(reactive_agents.pose_at_progress)
+  np.testing.assert_allclose(pose(paths, np.array([0.5]))[0], [0.5, 0, 0], atol=1e-6)
+  np.testing.assert_allclose(pose(paths, np.array([2.0]))[0], [1, 1, np.pi / 4],
+                             atol=1e-6)
+
+
 def _weaving_policy(samples):
   """Depends on the sample: the expert future pushed left, turned a little."""
   expert = policies.expert_replay_policy(samples)
@@ -138,11 +252,13 @@ def _weaving_policy(samples):
 
 
 def test_vmapped_rollout_equals_per_scene_loop():
+  # With reactive agents, so that their state is part of what must agree; the
+  # log-replay branch only reads the log.
   scenes = [scene_factory.straight_road_scene(speed=10.0),
             scene_factory.straight_road_scene(num_frames=20, padded_frames=40,
                                               speed=3.0),
-            circle_scene()]
-  p = params(window=3, max_steps=24)
+            following_scene()]
+  p = params(window=3, max_steps=24, reactive=REACTIVE)
   batched = run(_weaving_policy, scenes, p)
 
   @jax.jit
@@ -165,6 +281,8 @@ def test_vmapped_rollout_equals_per_scene_loop():
       assert getattr(state, name) == getattr(final, name), name
     np.testing.assert_allclose(state.distance_m, final.distance_m, rtol=1e-5)
     np.testing.assert_allclose(np.stack(poses), batched.poses[i], atol=1e-4)
+    np.testing.assert_allclose(state.agents.xy, batched.final.agents.xy[i],
+                               atol=1e-4)
   # The scenes behave differently: the 20-frame one ends at its last frame.
   assert int(batched.final.steps[1]) == 19
   assert int(batched.final.reason[1]) == closed_loop.StopReason.END
@@ -188,18 +306,27 @@ def test_reference_deviation_measures_to_segments():
 
 
 def test_metrics_from_outcomes():
-  def record(reason, steps, distance, kind="none"):
-    return {"stop_reason": reason, "steps": steps, "distance_m": distance,
-            "collision_type": kind}
+  def record(reason, steps, distance, kind="none", passive=False):
+    return {"stop_reason": reason, "steps": steps, "scene_steps": 50,
+            "distance_m": distance, "collision_type": kind, "passive_rear": passive}
   outcomes = [record("collision", 10, 100.0, "front"),
-              record("collision", 20, 200.0, "rear"),
+              record("collision", 20, 200.0, "rear", passive=True),
               record("off_reference", 30, 300.0), record("end", 40, 400.0)]
   m = closed_loop.closed_loop_metrics(outcomes)
-  assert m["num_scenes"] == 4 and m["steps"] == 100 and m["distance_m"] == 1000.0
-  assert m["collisions"] == 2 and m["collision_rate"] == 0.02
+  assert m["num_scenes"] == 4 and m["distance_m"] == 1000.0
+  assert m["simulated_steps"] == 100 and m["scene_steps"] == 200
+  # The study's rate counts every step of every scene; the other only the
+  # simulated ones (scenes that stopped early shrink it).
+  assert m["collisions"] == 2 and m["collision_rate"] == 0.01
+  assert m["collision_rate_per_simulated_step"] == 0.02
   assert m["collisions_front"] == 1 and m["collisions_side"] == 0
-  assert m["collision_rate_rear"] == 0.01
+  assert m["collision_rate_rear"] == 0.005
+  assert m["collision_rate_rear_per_simulated_step"] == 0.01
   assert m["off_reference"] == 1 and m["completed"] == 1
+  assert m["off_reference_rate"] == 0.005
+  assert m["off_reference_rate_per_simulated_step"] == 0.01
+  assert m["passive_rear_collisions"] == 1
+  assert m["passive_rear_collision_share"] == 0.5
   # 2 collisions in 1 km = 2000 per 1000 km.
   assert m["collisions_per_1000km"] == 2000.0
   assert math.isnan(closed_loop.closed_loop_metrics([])["collision_rate"])
@@ -213,7 +340,9 @@ def test_simulate_batches_and_drops_padding():
       params(window=0))
   assert [o["scene_index"] for o in outcomes] == [0, 1, 2]
   assert metrics["num_scenes"] == 3 and metrics["off_reference"] == 3
-  assert metrics["steps"] == 3 * 14 and metrics["off_reference_rate"] == 1 / 14
+  assert metrics["simulated_steps"] == 3 * 14 and metrics["scene_steps"] == 3 * 39
+  assert metrics["off_reference_rate"] == 1 / 39
+  assert metrics["off_reference_rate_per_simulated_step"] == 1 / 14
 
 
 def test_batches_pad_with_invalid_repeats():
@@ -238,6 +367,11 @@ def test_params_from_config():
   p = closed_loop.ClosedLoopParams.from_config(config, num_frames=248)
   assert p.max_steps == 247 and p.max_deviation_m == 4.0
   assert p.reference_window_frames == -1 and p.sample_shape.max_agents == 64
+  assert p.reactive is None
+  reactive = closed_loop.ClosedLoopParams.from_config(config, 248, reactive=True)
+  assert reactive.reactive == reactive_agents.ReactiveParams(
+      max_accel_mps2=2.0, comfortable_brake_mps2=3.0, min_gap_m=2.0,
+      time_headway_s=1.0, lookahead_m=50.0)
   with config.unlocked():
     config.eval.closed_loop_start_frame = 247
   with pytest.raises(ValueError, match="closed_loop_start_frame=247"):
@@ -260,11 +394,15 @@ def test_expert_replay_on_real_l5_scene_never_collides():
   scene = datasets.open_scene_source(REAL_SCENE, config).read_scene(0)
   assert int(scene.agent_valid[1:].any(-1).sum()) == 247  # agents in every frame
   p = closed_loop.ClosedLoopParams.from_config(config, scene.ego_yaw.shape[0])
-  outcomes, metrics = closed_loop.simulate(
-      policies.expert_replay_policy, scene_batching.batches([scene], 1), p)
-  assert outcomes[0]["stop_reason"] == "end" and outcomes[0]["steps"] == 247
-  assert outcomes[0]["max_deviation_m"] < 1e-3
+  outcomes, metrics = closed_loop.simulate_agent_modes(
+      policies.expert_replay_policy, lambda: scene_batching.batches([scene], 1), p,
+      ("log_replay", "reactive"))
+  for mode in ("log_replay", "reactive"):
+    assert outcomes[mode][0]["stop_reason"] == "end", mode
+    assert outcomes[mode][0]["steps"] == 247
+    assert outcomes[mode][0]["max_deviation_m"] < 1e-3
   assert metrics["collisions"] == 0 and metrics["distance_m"] > 200.0
+  assert metrics["reactive_collisions"] == 0
 
 
 def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
@@ -284,9 +422,13 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
   source = datasets.open_scene_source(out, config)
   scenes = [source.read_scene(i) for i in range(source.num_scenes)]
   p = closed_loop.ClosedLoopParams.from_config(config, scenes[0].ego_yaw.shape[0])
-  outcomes, metrics = closed_loop.simulate(
-      policies.expert_replay_policy, scene_batching.batches(scenes, 4), p)
-  assert metrics["num_scenes"] == 4 and metrics["completed"] == 4
-  assert metrics["steps"] == 4 * 39
-  assert metrics["collisions"] == 0 and metrics["off_reference"] == 0
-  assert max(o["max_deviation_m"] for o in outcomes) < 1e-3
+  outcomes, metrics = closed_loop.simulate_agent_modes(
+      policies.expert_replay_policy, lambda: scene_batching.batches(scenes, 4), p,
+      ("log_replay", "reactive"))
+  for prefix in ("", "reactive_"):
+    assert metrics[prefix + "num_scenes"] == 4
+    assert metrics[prefix + "completed"] == 4
+    assert metrics[prefix + "simulated_steps"] == 4 * 39
+    assert metrics[prefix + "collisions"] == 0
+    assert metrics[prefix + "off_reference"] == 0
+  assert max(o["max_deviation_m"] for o in outcomes["log_replay"]) < 1e-3

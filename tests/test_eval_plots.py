@@ -25,7 +25,8 @@ def test_step_error_and_outcome_plots(tmp_path):
       str(tmp_path / "steps.png")))
   metrics = {"completed": 5, "collisions_front": 2, "collisions_side": 1,
              "collisions_rear": 0, "off_reference": 1, "num_scenes": 9,
-             "steps": 900, "collision_rate": 3 / 900}
+             "scene_steps": 900, "simulated_steps": 700,
+             "collision_rate": 3 / 900}
   assert eval_plots.outcome_counts(metrics) == {
       "completed": 5, "front": 2, "side": 1, "rear": 0, "off reference": 1}
   _image(eval_plots.plot_closed_loop_outcomes(metrics, str(tmp_path / "cl.png")))

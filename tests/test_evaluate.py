@@ -121,7 +121,8 @@ def test_corrupt_checkpoint_is_named(tmp_path, workdir):
 def test_script_evaluates_checkpoint_on_real_scene(workdir, capsys):
   # The entry point as `python -m experiments.evaluate` runs it, in-process.
   argv = ["evaluate", f"--workdir={workdir}", f"--data={REAL_SCENE}",
-          "--override=eval.closed_loop_max_steps=12"]
+          "--override=eval.closed_loop_max_steps=12",
+          "--override=eval.closed_loop_agents=both"]
   try:
     evaluate_script.main(flags.FLAGS(argv))
   finally:
@@ -134,10 +135,13 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir, capsys):
   # training frame_stride.
   assert metrics["open_loop"]["num_samples"] == 247
   closed = metrics["closed_loop"]
-  assert closed["num_scenes"] == 1 and 1 <= closed["steps"] <= 12
+  assert closed["num_scenes"] == 1 and 1 <= closed["simulated_steps"] <= 12
+  assert closed["scene_steps"] == 12 and closed["agents"] == "log_replay"
+  assert closed["reactive_num_scenes"] == 1 and closed["reactive_scene_steps"] == 12
+  assert os.path.exists(os.path.join(out, "closed_loop_scenes_reactive.csv"))
   assert metrics["influence"]["num_agents"] > 0
   scenes = list(csv.DictReader(open(os.path.join(out, "closed_loop_scenes.csv"))))
-  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["steps"]
+  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["simulated_steps"]
   steps = list(csv.DictReader(open(os.path.join(out, "step_error.csv"))))
   np.testing.assert_allclose(float(steps[0]["error_m"]),
                              metrics["open_loop"]["step_error"][0])

@@ -75,7 +75,7 @@ def test_criteria_and_scale_are_printed(written):
   assert "- Training: 15 epochs, batch 64, 120 steps and 30 s per run." in lines
   assert "- Model: resnet50 (width 64, float32); raster 224×224 px at 0.5 m/px." in lines
   assert ("- Validation (AV-grade input): 0.05 h; open loop 400 samples; closed loop "
-          "10 scenes, 1000 steps, 5 km per run.") in lines
+          "10 scenes, 1000 scene steps (800 simulated), 5 km per run.") in lines
   assert "- Seeds per cell: 1, 2. Spread = population std over seeds." in lines
   assert "single seed" not in text
 

@@ -60,7 +60,8 @@ def test_one_row_per_run_with_metrics(finished):
     m = row["metrics"]
     # Every validation frame of 2 scenes but the last of each (no future to score).
     assert m["num_samples"] == 2 * 247
-    assert m["num_scenes"] == 1 and m["steps"] > 0
+    assert m["num_scenes"] == 1 and m["simulated_steps"] > 0
+    assert m["scene_steps"] >= m["simulated_steps"]
     assert m["ade"] > 0 and m["train_hours"] == pytest.approx(2 * 248 / 36000)
   assert rows["av_grade__seed0"]["metrics_before_finetune"] is None
   tuned = rows["av_grade_ft__seed0"]
@@ -101,3 +102,15 @@ def test_outputs_and_dry_run(finished, capsys):
   assert "+finetune" in listing[1]
   with pytest.raises(ValueError, match="unknown cells"):
     runner.run_sweep(config, workdir, cells=["nope"], dry_run=True)
+
+
+def test_summary_table_says_which_rate():
+  entry = {"cell": "a", "seeds": 1, "ade_mean": 1.0, "collision_rate_mean": 0.01,
+           "collision_rate_per_simulated_step_mean": 0.02}
+  header = runner.summary_table([entry]).splitlines()[0]
+  assert "collisions/scene step" in header and "collisions/sim. step" in header
+  assert "reactive" not in header
+  entry.update(reactive_collision_rate_mean=0.005,
+               passive_rear_collision_share_mean=0.5)
+  table = runner.summary_table([entry])
+  assert "reactive coll./scene step" in table and "0.5000" in table

@@ -3,7 +3,9 @@
 At every step of a scene the sample is rebuilt at the *simulated* ego pose from
 the logged AV-grade agents of that frame (`samples.build_sample`), the policy
 predicts T poses, and the ego jumps to the first one (as l5kit's closed loop
-does); agents replay their log (they do not react). The ego history the planner
+does). Agents replay their log (they do not react; the study's setting) or, with
+`ClosedLoopParams.reactive`, keep their logged paths but brake by IDM for the
+ego and the agent ahead (`reactive_agents`). The ego history the planner
 sees is the path it drove (the simulated poses written over the log, as l5kit's
 simulator does), so a raster with ego history never shows the expert's past; the
 logged path is kept for the off-reference check and the expert future.
@@ -28,8 +30,19 @@ A step goes from frame f to f + 1 and is checked at the pose it arrives at:
 * end: f + 1 is the scene's last frame or the step budget is spent.
 
 A scene stops at its first collision or off-reference step (collision wins when
-both happen at once); the step that stops it is counted as simulated. The study's
-collision rate is collisions / simulated steps over all scenes.
+both happen at once); the step that stops it is counted as simulated.
+
+Rates (`closed_loop_metrics`): the study's collision rate is "the total number
+of collisions divided by the total number of steps in the dataset": the
+denominator is every step of every evaluated scene (its "scene steps": the
+steps from the start frame to its last frame, within the step budget), whether
+simulated or not, so a planner whose scenes stop early does not get a smaller
+denominator. Collisions per *simulated* step are kept beside it, named as such.
+
+A rear collision is "passive" when the ego was slower than the expert at that
+step (by more than `PASSIVE_SPEED_MARGIN_MPS`): with log replay the follower
+drives on as logged behind the expert, so these are largely not the planner
+hitting anything.
 """
 
 from __future__ import annotations
@@ -48,8 +61,13 @@ from avplan_jax import geometry
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
+from avplan_jax.evaluation import reactive_agents
 
 METRES_PER_1000_KM = 1e6
+# Speeds come from 10 Hz positions, where perception jitter of a centimetre
+# or so is ~0.1 m/s: a slower ego must be slower than the expert by more.
+PASSIVE_SPEED_MARGIN_MPS = 0.1
+AGENT_MODES = ("log_replay", "reactive", "both")
 
 
 class StopReason(enum.IntEnum):
@@ -71,6 +89,8 @@ class ClosedLoopParams(NamedTuple):
     max_deviation_m: off-reference threshold [m].
     reference_window_frames: -1 = whole logged path, w >= 0 = frames within +-w
       of the current frame (see the module docstring).
+    reactive: None = agents replay their log; `ReactiveParams` = reactive
+      agents (`reactive_agents`).
   """
 
   sample_shape: samples_lib.SampleShape
@@ -78,10 +98,13 @@ class ClosedLoopParams(NamedTuple):
   max_steps: int
   max_deviation_m: float
   reference_window_frames: int = -1
+  reactive: reactive_agents.ReactiveParams | None = None
 
   @classmethod
-  def from_config(cls, config, num_frames: int) -> "ClosedLoopParams":
-    """Params from `config.eval`/`config.data` for scenes padded to `num_frames`."""
+  def from_config(cls, config, num_frames: int,
+                  reactive: bool = False) -> "ClosedLoopParams":
+    """Params from `config.eval`/`config.data` for scenes padded to `num_frames`;
+    `reactive` selects reactive agents with the `config.eval.reactive_*` IDM."""
     start = config.eval.closed_loop_start_frame
     if not 0 <= start < num_frames - 1:
       raise ValueError(
@@ -94,7 +117,19 @@ class ClosedLoopParams(NamedTuple):
         sample_shape=samples_lib.SampleShape.from_config(config.data),
         start_frame=start, max_steps=steps,
         max_deviation_m=config.eval.max_deviation_m,
-        reference_window_frames=config.eval.reference_window_frames)
+        reference_window_frames=config.eval.reference_window_frames,
+        reactive=(reactive_agents.ReactiveParams.from_config(config.eval)
+                  if reactive else None))
+
+
+def agent_modes(eval_config) -> tuple[str, ...]:
+  """The agent behaviours `config.eval.closed_loop_agents` asks to simulate:
+  ("log_replay",), ("reactive",) or both, log replay first."""
+  mode = eval_config.closed_loop_agents
+  if mode not in AGENT_MODES:
+    raise ValueError(f"config.eval.closed_loop_agents={mode!r}: expected one of "
+                     f"{AGENT_MODES}")
+  return ("log_replay", "reactive") if mode == "both" else (mode,)
 
 
 @flax.struct.dataclass
@@ -110,9 +145,16 @@ class RolloutState:
     max_deviation_m: (...) largest distance to the expert path so far [m].
     collision_type: (...) int32 `collision.CollisionType` of the stopping crash.
     collision_track_id: (...) int32 track id of the agent hit (-1 if none).
+    collision_ego_speed_mps: (...) ego speed over the stopping collision's step
+      (0 if none).
+    collision_expert_speed_mps: (...) the expert's logged speed over that step.
+    ego_velocity: (..., 2) ego velocity over the last step [m/s] (the logged
+      one at the start).
     driven_xy: (..., F, 2) the ego path as driven: simulated centres up to
       `frame`, the log elsewhere.
     driven_yaw: (..., F) headings of the same path.
+    agents: `reactive_agents.AgentState` (...): the agents as simulated (the
+      log itself with log replay).
   """
 
   pose: jnp.ndarray
@@ -123,8 +165,12 @@ class RolloutState:
   max_deviation_m: jnp.ndarray
   collision_type: jnp.ndarray
   collision_track_id: jnp.ndarray
+  collision_ego_speed_mps: jnp.ndarray
+  collision_expert_speed_mps: jnp.ndarray
+  ego_velocity: jnp.ndarray
   driven_xy: jnp.ndarray
   driven_yaw: jnp.ndarray
+  agents: reactive_agents.AgentState
 
   @property
   def running(self):
@@ -139,11 +185,14 @@ class Rollout:
     final: `RolloutState` (S,) after the last step; reason is never RUNNING.
     poses: (S, K, 3) ego pose after each of the K scan steps.
     pose_valid: (S, K) bool, the step was simulated.
+    scene_steps: (S,) int32 steps each scene has from the start frame to its
+      last frame, within the step budget (simulated or not).
   """
 
   final: RolloutState
   poses: jnp.ndarray
   pose_valid: jnp.ndarray
+  scene_steps: jnp.ndarray
 
 
 def reference_deviation(position, ego_xy, frame_valid, frame, window_frames: int):
@@ -176,8 +225,23 @@ def reference_deviation(position, ego_xy, frame_valid, frame, window_frames: int
   return jnp.minimum(to_segment.min(), to_point.min())
 
 
+def logged_ego_velocity(scene: structs.SceneLog, frame):
+  """(2,) the expert's velocity over the step into `frame` (into frame 1 at
+  frame 0) of an unbatched scene [m/s]."""
+  into = jnp.maximum(frame, 1)
+  return (scene.ego_xy[into] - scene.ego_xy[into - 1]) * structs.FRAME_RATE_HZ
+
+
+def scene_steps(scene: structs.SceneLog, params: "ClosedLoopParams"):
+  """(...) int32 steps a scene has in a rollout, simulated or not: from the
+  start frame to its last real frame, at most the step budget."""
+  return jnp.clip(jnp.asarray(scene.num_frames) - 1 - params.start_frame, 0,
+                  params.max_steps).astype(jnp.int32)
+
+
 def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
   """State of an unbatched scene at its logged pose at `start_frame`."""
+  paths = reactive_agents.logged_paths(scene)
   return RolloutState(
       pose=samples_lib.logged_ego_pose(scene, start_frame).astype(jnp.float32),
       frame=jnp.int32(start_frame),
@@ -187,20 +251,20 @@ def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
       max_deviation_m=jnp.float32(0.0),
       collision_type=jnp.int32(collision.CollisionType.NONE),
       collision_track_id=jnp.int32(-1),
+      collision_ego_speed_mps=jnp.float32(0.0),
+      collision_expert_speed_mps=jnp.float32(0.0),
+      ego_velocity=logged_ego_velocity(scene, start_frame).astype(jnp.float32),
       driven_xy=jnp.asarray(scene.ego_xy, jnp.float32),
-      driven_yaw=jnp.asarray(scene.ego_yaw, jnp.float32))
+      driven_yaw=jnp.asarray(scene.ego_yaw, jnp.float32),
+      agents=reactive_agents.initial_agents(scene, paths, start_frame))
 
 
 def driven_scene(scene: structs.SceneLog, state: RolloutState) -> structs.SceneLog:
-  """The scene with its ego path replaced by the path driven so far. Shapes kept."""
-  return scene.replace(ego_xy=state.driven_xy, ego_yaw=state.driven_yaw)
-
-
-def _agent_boxes(scene: structs.SceneLog, frame):
-  """Poses (A, 3), extents (A, 2) and validity (A,) of the agents at `frame`."""
-  poses = jnp.concatenate(
-      [scene.agent_xy[frame], scene.agent_yaw[frame][:, None]], -1)
-  return poses, scene.agent_extent[frame], scene.agent_valid[frame]
+  """The scene with its ego path replaced by the path driven so far and its
+  agents by the agents as simulated. Shapes kept."""
+  return scene.replace(ego_xy=state.driven_xy, ego_yaw=state.driven_yaw,
+                       agent_xy=state.agents.xy, agent_yaw=state.agents.yaw,
+                       agent_velocity=state.agents.velocity)
 
 
 def advance(scene: structs.SceneLog, state: RolloutState, predicted,
@@ -222,11 +286,28 @@ def advance(scene: structs.SceneLog, state: RolloutState, predicted,
   next_frame = jnp.minimum(state.frame + 1, last_frame)
   moves = state.running & (state.frame + 1 < scene.num_frames)
   next_pose = geometry.compose(state.pose, predicted[0])
+  ego_velocity = (next_pose[:2] - state.pose[:2]) * structs.FRAME_RATE_HZ
 
-  boxes = _agent_boxes(scene, next_frame)
+  if params.reactive is None:
+    agents = state.agents
+    agent_pose = jnp.concatenate(
+        [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1)
+  else:
+    # Agents react to the ego and each other at f, as the ego reacted to them.
+    frame = next_frame - 1
+    progress, speed, agent_pose, agent_velocity = reactive_agents.step_agents(
+        scene, reactive_agents.logged_paths(scene), state.agents, frame,
+        state.pose, state.ego_velocity, logged_ego_velocity(scene, frame),
+        params.reactive)
+    agents = reactive_agents.write_frame(state.agents, next_frame, progress,
+                                         speed, agent_pose, agent_velocity, moves)
   ego_extent = jnp.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32)
-  collided, agent, kind = collision.first_contact(
-      collision.ego_agent_collisions(next_pose, ego_extent, *boxes))
+  collided, agent, kind = collision.first_contact(collision.ego_agent_collisions(
+      next_pose, ego_extent, agent_pose, scene.agent_extent[next_frame],
+      scene.agent_valid[next_frame]))
+  ego_speed = jnp.linalg.norm(ego_velocity)
+  expert_speed = jnp.linalg.norm(
+      scene.ego_xy[next_frame] - scene.ego_xy[next_frame - 1]) * structs.FRAME_RATE_HZ
   deviation = reference_deviation(next_pose[:2], scene.ego_xy, scene.frame_valid,
                                   next_frame, params.reference_window_frames)
   off_reference = deviation > params.max_deviation_m
@@ -252,10 +333,16 @@ def advance(scene: structs.SceneLog, state: RolloutState, predicted,
       collision_track_id=pick(
           jnp.where(collided, scene.agent_track_id[agent], -1),
           state.collision_track_id).astype(jnp.int32),
+      collision_ego_speed_mps=pick(jnp.where(collided, ego_speed, 0.0),
+                                   state.collision_ego_speed_mps),
+      collision_expert_speed_mps=pick(jnp.where(collided, expert_speed, 0.0),
+                                      state.collision_expert_speed_mps),
+      ego_velocity=pick(ego_velocity, state.ego_velocity),
       driven_xy=state.driven_xy.at[next_frame].set(
           pick(next_pose[:2], state.driven_xy[next_frame])),
       driven_yaw=state.driven_yaw.at[next_frame].set(
           pick(next_pose[2], state.driven_yaw[next_frame])),
+      agents=agents,
   )
 
 
@@ -303,7 +390,8 @@ def rollout(policy: Callable, scenes: structs.SceneLog,
   steps = steps.T  # (S, K)
   previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
   return Rollout(final=finish(final), poses=poses.transpose(1, 0, 2),
-                 pose_valid=steps > previous)
+                 pose_valid=steps > previous,
+                 scene_steps=scene_steps(scenes, params))
 
 
 def make_rollout_fn(policy: Callable, params: ClosedLoopParams):
@@ -313,21 +401,29 @@ def make_rollout_fn(policy: Callable, params: ClosedLoopParams):
 
 # ---- Metrics -----------------------------------------------------------------
 
-def scene_outcomes(final: RolloutState, scene_index) -> list[dict]:
-  """Per-scene records (host) from final states (S,) and scene indices (S,)."""
+def scene_outcomes(final: RolloutState, scene_index, steps_in_scene) -> list[dict]:
+  """Per-scene records (host) from final states (S,), scene indices (S,) and
+  the scenes' steps (S,) (`Rollout.scene_steps`)."""
   final = jax.device_get(final)
   records = []
   for i in range(np.shape(final.reason)[0]):
+    kind = collision.CollisionType(int(final.collision_type[i])).name.lower()
+    ego_speed = float(final.collision_ego_speed_mps[i])
+    expert_speed = float(final.collision_expert_speed_mps[i])
     records.append({
         "scene_index": int(np.asarray(scene_index)[i]),
         "stop_reason": StopReason(int(final.reason[i])).name.lower(),
         "steps": int(final.steps[i]),
+        "scene_steps": int(np.asarray(steps_in_scene)[i]),
         "stop_frame": int(final.frame[i]),
         "distance_m": float(final.distance_m[i]),
         "max_deviation_m": float(final.max_deviation_m[i]),
-        "collision_type": collision.CollisionType(
-            int(final.collision_type[i])).name.lower(),
+        "collision_type": kind,
         "collision_track_id": int(final.collision_track_id[i]),
+        "collision_ego_speed_mps": ego_speed,
+        "collision_expert_speed_mps": expert_speed,
+        "passive_rear": bool(kind == "rear" and ego_speed
+                             < expert_speed - PASSIVE_SPEED_MARGIN_MPS),
     })
   return records
 
@@ -335,13 +431,25 @@ def scene_outcomes(final: RolloutState, scene_index) -> list[dict]:
 def closed_loop_metrics(outcomes: list[dict]) -> dict:
   """Aggregate metrics of per-scene outcomes (`scene_outcomes` records).
 
-  Counts: "collisions", "collisions_{front,side,rear}", "off_reference",
-  "completed". Per simulated step: "collision_rate" (the study's metric),
-  "collision_rate_{front,side,rear}", "off_reference_rate". Per 1000 km driven:
-  "collisions_per_1000km", "collisions_{kind}_per_1000km",
-  "off_reference_per_1000km". An empty denominator gives NaN.
+  Keys (other code and reports read these names):
+    counts: "num_scenes", "completed", "collisions",
+      "collisions_{front,side,rear}" (l5kit's types), "off_reference",
+      "passive_rear_collisions" (rear, ego slower than the expert),
+      "scene_steps" (every step of every scene, simulated or not: the study's
+      denominator), "simulated_steps", "distance_m".
+    per scene step (the study's rates, the headline): "collision_rate",
+      "collision_rate_{front,side,rear}", "off_reference_rate".
+    per simulated step: "collision_rate_per_simulated_step",
+      "collision_rate_{front,side,rear}_per_simulated_step",
+      "off_reference_rate_per_simulated_step".
+    per 1000 km driven: "collisions_per_1000km",
+      "collisions_{front,side,rear}_per_1000km", "off_reference_per_1000km".
+    "passive_rear_collision_share": passive_rear_collisions / collisions.
+  An empty denominator gives NaN. `simulate_agent_modes` adds the same keys
+  prefixed "reactive_" for reactive agents when both behaviours are run.
   """
-  steps = sum(o["steps"] for o in outcomes)
+  simulated = sum(o["steps"] for o in outcomes)
+  total = sum(o["scene_steps"] for o in outcomes)
   distance = sum(o["distance_m"] for o in outcomes)
 
   def count(reason, kind=None):
@@ -349,25 +457,34 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
                and (kind is None or o["collision_type"] == kind)
                for o in outcomes)
 
-  def per_step(n):
-    return n / steps if steps else float("nan")
+  def ratio(n, d):
+    return n / d if d else float("nan")
 
   def per_1000km(n):
     return n * METRES_PER_1000_KM / distance if distance > 0 else float("nan")
 
-  metrics = {"num_scenes": len(outcomes), "steps": steps, "distance_m": distance,
+  metrics = {"num_scenes": len(outcomes), "scene_steps": total,
+             "simulated_steps": simulated, "distance_m": distance,
              "completed": count("end")}
   collisions, off_reference = count("collision"), count("off_reference")
-  metrics.update(collisions=collisions, collision_rate=per_step(collisions),
+  metrics.update(collisions=collisions, collision_rate=ratio(collisions, total),
+                 collision_rate_per_simulated_step=ratio(collisions, simulated),
                  collisions_per_1000km=per_1000km(collisions))
   for kind in ("front", "side", "rear"):
     n = count("collision", kind)
     metrics[f"collisions_{kind}"] = n
-    metrics[f"collision_rate_{kind}"] = per_step(n)
+    metrics[f"collision_rate_{kind}"] = ratio(n, total)
+    metrics[f"collision_rate_{kind}_per_simulated_step"] = ratio(n, simulated)
     metrics[f"collisions_{kind}_per_1000km"] = per_1000km(n)
   metrics.update(off_reference=off_reference,
-                 off_reference_rate=per_step(off_reference),
+                 off_reference_rate=ratio(off_reference, total),
+                 off_reference_rate_per_simulated_step=ratio(off_reference,
+                                                             simulated),
                  off_reference_per_1000km=per_1000km(off_reference))
+  passive = sum(o["stop_reason"] == "collision" and o["passive_rear"]
+                for o in outcomes)
+  metrics.update(passive_rear_collisions=passive,
+                 passive_rear_collision_share=ratio(passive, collisions))
   return metrics
 
 
@@ -393,8 +510,37 @@ def simulate(policy: Callable,
   for scenes, valid in tqdm.tqdm(batches, total=num_batches, desc="closed loop",
                                  unit="batch"):
     result = run(scenes)
-    records = scene_outcomes(result.final, scenes.scene_index)
+    records = scene_outcomes(result.final, scenes.scene_index, result.scene_steps)
     outcomes += [r for r, keep in zip(records, np.asarray(valid)) if keep]
   if not outcomes:
     raise ValueError("closed_loop.simulate: no validation scene to simulate")
   return outcomes, closed_loop_metrics(outcomes)
+
+
+def simulate_agent_modes(policy: Callable, make_batches: Callable[[], Iterable],
+                         params: ClosedLoopParams, modes: Iterable[str],
+                         num_batches: int | None = None) -> tuple[dict, dict]:
+  """`simulate` once per agent behaviour ("log_replay", "reactive").
+
+  Args:
+    policy, num_batches: as in `simulate`.
+    make_batches: () -> a fresh iterable of (scenes, valid) batches.
+    params: settings; its `reactive` is set per mode (None for log replay).
+    modes: `agent_modes(config.eval)`.
+
+  Returns:
+    ({mode: per-scene outcomes}, metrics): the metrics of the first mode
+    unprefixed, those of a second mode (reactive after log replay) prefixed
+    "reactive_", and "agents" naming the first mode.
+  """
+  modes = tuple(modes)
+  reactive = params.reactive or reactive_agents.ReactiveParams()
+  outcomes, metrics = {}, {}
+  for i, mode in enumerate(modes):
+    mode_params = params._replace(reactive=reactive if mode == "reactive" else None)
+    outcomes[mode], mode_metrics = simulate(policy, make_batches(), mode_params,
+                                            num_batches)
+    prefix = "" if i == 0 else f"{mode}_"
+    metrics.update({prefix + k: v for k, v in mode_metrics.items()})
+  metrics["agents"] = modes[0]
+  return outcomes, metrics

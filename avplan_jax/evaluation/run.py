@@ -10,7 +10,9 @@ validation frame, whatever the training `frame_stride`). It writes, under
   metrics.json            every metric, nested (NaN written as null)
   metrics.csv             the same, flattened to "metric,value" rows
   step_error.csv          the open-loop error per future step
-  closed_loop_scenes.csv  one row per simulated scene (stop reason, step, ...)
+  closed_loop_scenes.csv  one row per simulated scene (stop reason, step, ...);
+                          closed_loop_scenes_reactive.csv beside it when
+                          `eval.closed_loop_agents` is "both"
   step_error.png, closed_loop_outcomes.png, influence_histograms.png,
   influence_samples/*.png (the most influenced samples)
 """
@@ -219,13 +221,14 @@ def evaluate_policy(policy, config, output_dir: str,
   if config.eval.closed_loop:
     scenes = provision.validation_scenes(config)
     first = next(iter(scenes.epoch(0))).data
-    params = closed_loop.ClosedLoopParams.from_config(config,
-                                                      first.ego_yaw.shape[-1])
-    outcomes, metrics["closed_loop"] = closed_loop.simulate(
-        policy, ((b.data, b.valid) for b in scenes.epoch(0)), params,
-        num_batches=scenes.steps_per_epoch)
-    report.write_table_csv(outcomes,
-                           os.path.join(output_dir, "closed_loop_scenes.csv"))
+    params = closed_loop.ClosedLoopParams.from_config(
+        config, first.ego_yaw.shape[-1], reactive=True)
+    outcomes, metrics["closed_loop"] = closed_loop.simulate_agent_modes(
+        policy, lambda: ((b.data, b.valid) for b in scenes.epoch(0)), params,
+        closed_loop.agent_modes(config.eval), num_batches=scenes.steps_per_epoch)
+    for i, (mode, records) in enumerate(outcomes.items()):
+      name = "closed_loop_scenes.csv" if i == 0 else f"closed_loop_scenes_{mode}.csv"
+      report.write_table_csv(records, os.path.join(output_dir, name))
     eval_plots.plot_closed_loop_outcomes(
         metrics["closed_loop"], os.path.join(output_dir,
                                              "closed_loop_outcomes.png"))
@@ -290,12 +293,24 @@ def headline(metrics: dict) -> str:
                  f"{o['num_samples']} samples")
   if "closed_loop" in metrics:
     c = metrics["closed_loop"]
+    agents = c.get("agents", "log_replay").replace("_", " ")
     lines.append(
-        f"  closed loop: collision rate {c['collision_rate']:.5f} "
-        f"({c['collisions']} in {c['steps']} steps: front {c['collisions_front']}, "
-        f"side {c['collisions_side']}, rear {c['collisions_rear']}), "
-        f"off reference {c['off_reference']}, {c['num_scenes']} scenes, "
+        f"  closed loop ({agents}): collision rate {c['collision_rate']:.5f} per "
+        f"scene step, {c['collision_rate_per_simulated_step']:.5f} per simulated "
+        f"step ({c['collisions']} in {c['scene_steps']} scene steps, "
+        f"{c['simulated_steps']} simulated: front {c['collisions_front']}, side "
+        f"{c['collisions_side']}, rear {c['collisions_rear']}, "
+        f"{c['passive_rear_collisions']} of them rear with a slower ego), off "
+        f"reference {c['off_reference']}, {c['num_scenes']} scenes, "
         f"{c['distance_m'] / 1000:.2f} km")
+    if "reactive_collision_rate" in c:
+      lines.append(
+          f"  closed loop (reactive agents): collision rate "
+          f"{c['reactive_collision_rate']:.5f} per scene step, "
+          f"{c['reactive_collision_rate_per_simulated_step']:.5f} per simulated "
+          f"step ({c['reactive_collisions']} collisions: front "
+          f"{c['reactive_collisions_front']}, side {c['reactive_collisions_side']},"
+          f" rear {c['reactive_collisions_rear']})")
   if "influence" in metrics:
     i = metrics["influence"]
     lines.append(f"  influence:   {i['very_influential']} very / "

@@ -71,5 +71,6 @@ def plot_closed_loop_outcomes(closed_loop_metrics: dict, path: str) -> str:
   rate = closed_loop_metrics["collision_rate"]
   ax.set_title(
       f"closed loop: {closed_loop_metrics['num_scenes']} scenes, "
-      f"{closed_loop_metrics['steps']} steps, collision rate {rate:.2e}")
+      f"{closed_loop_metrics['scene_steps']} scene steps, collisions per scene "
+      f"step {rate:.2e}", fontsize="medium")
   return save_figure(fig, path)

@@ -27,8 +27,12 @@ from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.run_groups import Stat
 
 METRIC_LABELS = {"ade": "ADE [m]", "fde": "FDE [m]",
-                 "collision_rate": "collision rate [per step]",
-                 "off_reference_rate": "off-reference rate [per step]"}
+                 "collision_rate": "collision rate [per scene step]",
+                 "collision_rate_per_simulated_step":
+                     "collision rate [per simulated step]",
+                 "reactive_collision_rate":
+                     "collision rate, reactive agents [per scene step]",
+                 "off_reference_rate": "off-reference rate [per scene step]"}
 PANEL_METRICS = ("collision_rate", "ade")
 # Fewest finite grid cells worth a heatmap (one cell shows no trend).
 MIN_GRID_CELLS = 2

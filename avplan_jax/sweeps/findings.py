@@ -52,7 +52,7 @@ INFLUENCE_MAJORITY = 0.5
 # "A non-negligible share behind": at least this share in the back sector.
 INFLUENCE_BEHIND_MIN_SHARE = 0.05
 
-METRICS = (("ade", "ADE [m]"), ("collision_rate", "collision rate [per step]"))
+METRICS = (("ade", "ADE [m]"), ("collision_rate", "collision rate [per scene step]"))
 
 CRITERIA = {
     "range": (

@@ -22,8 +22,8 @@ from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.findings import fmt
 
 TABLE_METRICS = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
-                 ("collision_rate", "collision rate"),
-                 ("off_reference_rate", "off-reference rate"))
+                 ("collision_rate", "collision rate (per scene step)"),
+                 ("off_reference_rate", "off-reference rate (per scene step)"))
 
 FIGURE_CAPTIONS = {
     "grid_collision_rate.png": "Collision rate over training range × FoV",
@@ -104,7 +104,8 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
   lines += [
       f"Validation (AV-grade input): {config('data.val_hours')} h; open loop "
       f"{metric('num_samples')} samples; closed loop {metric('num_scenes')} scenes, "
-      f"{metric('steps')} steps, {metric('distance_m', 1e-3)} km per run.",
+      f"{metric('scene_steps')} scene steps ({metric('simulated_steps')} "
+      f"simulated), {metric('distance_m', 1e-3)} km per run.",
       f"Seeds per cell: {distinct(seeds)}. Spread = population std over seeds.",
   ]
   if max(seeds) < 2:

@@ -163,8 +163,13 @@ def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
 def summary_table(summary: list[dict]) -> str:
   """A plain-text table of the main metrics per cell (mean ± std over seeds)."""
   columns = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
-             ("collision_rate", "collisions/step"),
-             ("off_reference_rate", "off-ref/step"))
+             ("collision_rate", "collisions/scene step"),
+             ("collision_rate_per_simulated_step", "collisions/sim. step"),
+             ("off_reference_rate", "off-ref/scene step"))
+  # Reactive-agent figures, when the sweep evaluated them.
+  if any("reactive_collision_rate_mean" in entry for entry in summary):
+    columns += (("reactive_collision_rate", "reactive coll./scene step"),
+                ("passive_rear_collision_share", "passive rear share"))
   header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>18s}" for _, t in columns)
   lines = [header, "-" * len(header)]
   for entry in summary:

@@ -1,0 +1,314 @@
+"""Reactive agents for closed loop: logged paths, progress by IDM.
+
+With log replay an ego slower than the expert is rear-ended by a logged follower
+that cannot see it. Here every logged agent keeps its logged path (the polyline
+through its logged centres) but its progress along that path is simulated:
+
+* Free road: it follows its log exactly (same pose, heading and velocity at
+  every frame as logged). An agent that has fallen behind its log catches up at
+  up to IDM's acceleration and is never ahead of its log: the log is what the
+  agent wanted to do, so it is the free-road motion (IDM's free-road term,
+  which aims at a desired speed, is replaced by it).
+* An obstacle ahead (the ego or another agent in its corridor, below) makes it
+  brake by IDM's interaction term:
+      a = a_max (1 - (s* / gap)^2),
+      s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a_max b))),
+  with one change that keeps the log a solution: s* is capped by the gap to
+  the nearest obstacle in the *logged* scene at the same frame. Real traffic
+  keeps gaps shorter than IDM's s* (queues, stop lines), and braking for them
+  would move logged agents off a log that was collision-free; with the cap an
+  agent brakes only for an obstacle nearer than the log had one. An agent is
+  never ahead of its log and never moves backwards; IDM's deceleration is not
+  clipped (it brakes as hard as needed, as IDM does).
+* Integration, per step of dt: v' = v + (the log's change of speed over the
+  step) + a dt and the agent moves v' dt, cut at its logged position at the
+  next frame. On schedule with a >= 0 that is exactly the log; a slowed agent
+  keeps the log's accelerations on top of IDM's, so once free it gains a_max
+  per second over its log until it is back on schedule. An agent that is not
+  observed at the frame or the next is put back on its log.
+* "Ahead" is judged in the agent's current frame: an obstacle counts when its
+  centre is ahead (x > 0), its footprint reaches into the agent's width
+  (|y| < agent half-width + the obstacle's half-extent across the agent's
+  heading) and the gap is within the lookahead. Gap = x - agent half-length -
+  the obstacle's half-extent along the agent's heading. On curves this straight
+  corridor is an approximation, good at the short gaps where braking matters.
+
+Not modelled: traffic lights. A reactive agent never gets ahead of its log, so
+it never reaches a stop line earlier than its log did, but one held back can
+reach it later, after it turned red, and drives on as its log did.
+
+Every function is pure jnp on one scene (vmapped over scenes by the rollout).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from avplan_jax import geometry
+from avplan_jax.data import structs
+
+_MIN_GAP_FOR_DIVISION_M = 1e-3
+_MIN_SEGMENT_M = 1e-6
+
+
+class ReactiveParams(NamedTuple):
+  """IDM settings of reactive agents (hashable, static in a rollout).
+
+  Attributes:
+    max_accel_mps2: IDM a_max [m/s^2], also the catching-up acceleration.
+    comfortable_brake_mps2: IDM b [m/s^2].
+    min_gap_m: IDM s0, the gap kept at standstill [m].
+    time_headway_s: IDM T [s].
+    lookahead_m: obstacles farther ahead than this gap are ignored [m].
+    frame_rate_hz: simulation rate.
+  """
+
+  max_accel_mps2: float = 2.0
+  comfortable_brake_mps2: float = 3.0
+  min_gap_m: float = 2.0
+  time_headway_s: float = 1.0
+  lookahead_m: float = 50.0
+  frame_rate_hz: float = structs.FRAME_RATE_HZ
+
+  @classmethod
+  def from_config(cls, eval_config) -> "ReactiveParams":
+    """From the `config.eval.reactive_*` fields."""
+    return cls(max_accel_mps2=eval_config.reactive_max_accel_mps2,
+               comfortable_brake_mps2=eval_config.reactive_comfortable_brake_mps2,
+               min_gap_m=eval_config.reactive_min_gap_m,
+               time_headway_s=eval_config.reactive_time_headway_s,
+               lookahead_m=eval_config.reactive_lookahead_m)
+
+
+@flax.struct.dataclass
+class LoggedPaths:
+  """The logged path of every agent slot of one scene, for progress lookups.
+
+  Attributes:
+    xy: (F, A, 2) logged centres, held over frames where the track is not
+      observed (the path does not move there).
+    yaw: (F, A) logged headings, held the same way.
+    progress: (F, A) arc length [m] along the path at each frame (0 at frame 0,
+      non-decreasing).
+  """
+
+  xy: jnp.ndarray
+  yaw: jnp.ndarray
+  progress: jnp.ndarray
+
+
+def _hold_last_valid(values, valid):
+  """values (F, A, ...) with invalid frames replaced by the last valid one (the
+  first valid one before it). valid: (F, A)."""
+  frames = jnp.arange(valid.shape[0])[:, None]
+  latest = jax.lax.cummax(jnp.where(valid, frames, -1), axis=0)  # (F, A)
+  first = jnp.argmax(valid, axis=0)  # (A,) first valid frame (0 if none)
+  source = jnp.where(latest >= 0, latest, first[None, :])
+  index = source.reshape(source.shape + (1,) * (values.ndim - 2))
+  return jnp.take_along_axis(values, index, axis=0)
+
+
+def logged_paths(scene: structs.SceneLog) -> LoggedPaths:
+  """`LoggedPaths` of an unbatched scene."""
+  xy = _hold_last_valid(jnp.asarray(scene.agent_xy, jnp.float32), scene.agent_valid)
+  yaw = _hold_last_valid(jnp.asarray(scene.agent_yaw, jnp.float32),
+                         scene.agent_valid)
+  step = jnp.linalg.norm(xy[1:] - xy[:-1], axis=-1)
+  progress = jnp.concatenate([jnp.zeros_like(step[:1]), jnp.cumsum(step, 0)], 0)
+  return LoggedPaths(xy=xy, yaw=yaw, progress=progress)
+
+
+def pose_at_progress(paths: LoggedPaths, progress):
+  """Poses (A, 3) on the logged paths at arc lengths progress (A,).
+
+  Linear in position between logged centres and in (wrapped) heading; at a
+  standstill in the log (several frames at one arc length) the last of them.
+  """
+  num_frames = paths.progress.shape[0]
+  inner = paths.progress[1:num_frames - 1]  # (F-2, A)
+  segment = jnp.sum(inner <= progress[None, :], axis=0)  # (A,) in [0, F-2]
+  take = lambda x, k: jnp.take_along_axis(
+      x, k.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]
+  s0, s1 = take(paths.progress, segment), take(paths.progress, segment + 1)
+  u = jnp.clip((progress - s0) / jnp.maximum(s1 - s0, _MIN_SEGMENT_M), 0.0, 1.0)
+  xy0, xy1 = take(paths.xy, segment), take(paths.xy, segment + 1)
+  yaw0, yaw1 = take(paths.yaw, segment), take(paths.yaw, segment + 1)
+  xy = xy0 + u[:, None] * (xy1 - xy0)
+  yaw = geometry.wrap_angle(yaw0 + u * geometry.wrap_angle(yaw1 - yaw0))
+  return jnp.concatenate([xy, yaw[:, None]], -1)
+
+
+def gap_ahead(pose, extent, obstacle_pose, obstacle_extent, obstacle_valid,
+              obstacle_velocity, lookahead_m: float):
+  """Gap to the nearest obstacle in each agent's corridor and its speed.
+
+  Args:
+    pose: (A, 3) agent poses; extent: (A, 2) their (length, width).
+    obstacle_pose: (O, 3), obstacle_extent: (O, 2), obstacle_valid: (A, O) bool
+      (per agent, so an agent can be kept from seeing itself),
+      obstacle_velocity: (O, 2) scene-frame velocities [m/s].
+    lookahead_m: static; farther gaps are ignored.
+
+  Returns:
+    gap: (A,) [m] bumper-to-bumper gap along the heading (inf if no obstacle;
+      <= 0 when already overlapping).
+    lead_speed: (A,) the obstacle's velocity along the agent's heading [m/s]
+      (0 if none).
+  """
+  local = geometry.to_frame(obstacle_pose[None, :, :2], pose[:, None, :])  # (A, O, 2)
+  turn = obstacle_pose[None, :, 2] - pose[:, None, 2]
+  cos, sin = jnp.abs(jnp.cos(turn)), jnp.abs(jnp.sin(turn))
+  half_length, half_width = 0.5 * obstacle_extent[None, :, 0], 0.5 * obstacle_extent[
+      None, :, 1]
+  along = cos * half_length + sin * half_width
+  across = sin * half_length + cos * half_width
+  gap = local[..., 0] - 0.5 * extent[:, None, 0] - along
+  in_corridor = (obstacle_valid & (local[..., 0] > 0.0)
+                 & (jnp.abs(local[..., 1]) < 0.5 * extent[:, None, 1] + across)
+                 & (gap <= lookahead_m))
+  gap = jnp.where(in_corridor, gap, jnp.inf)
+  nearest = jnp.argmin(gap, axis=1)  # (A,)
+  heading = jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)
+  lead_speed = jnp.sum(obstacle_velocity[nearest] * heading, -1)
+  nearest_gap = jnp.take_along_axis(gap, nearest[:, None], 1)[:, 0]
+  return nearest_gap, jnp.where(jnp.isfinite(nearest_gap), lead_speed, 0.0)
+
+
+def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
+  """IDM's interaction acceleration with the desired gap capped. Shapes (...).
+
+  Args:
+    speed: agent speed [m/s]; gap: gap to the obstacle ahead [m] (inf: none);
+    lead_speed: the obstacle's speed along the agent's heading [m/s];
+    gap_cap: the largest desired gap [m] (the logged gap; inf: no cap).
+
+  Returns:
+    a_max (1 - (min(s*, gap_cap) / gap)^2); a_max with no obstacle.
+  """
+  desired = params.min_gap_m + jnp.maximum(
+      0.0, speed * params.time_headway_s + speed * (speed - lead_speed) / (
+          2.0 * jnp.sqrt(params.max_accel_mps2 * params.comfortable_brake_mps2)))
+  desired = jnp.minimum(desired, gap_cap)
+  ratio = desired / jnp.maximum(gap, _MIN_GAP_FOR_DIVISION_M)
+  return jnp.where(jnp.isfinite(gap),
+                   params.max_accel_mps2 * (1.0 - ratio * ratio),
+                   params.max_accel_mps2)
+
+
+@flax.struct.dataclass
+class AgentState:
+  """Simulated agents of one scene.
+
+  Attributes:
+    progress: (A,) arc length along the logged path [m].
+    speed: (A,) speed along the path over the last step [m/s].
+    xy: (F, A, 2), yaw: (F, A), velocity: (F, A, 2): the agents as simulated up
+      to the current frame, the log after it (what samples are built from).
+  """
+
+  progress: jnp.ndarray
+  speed: jnp.ndarray
+  xy: jnp.ndarray
+  yaw: jnp.ndarray
+  velocity: jnp.ndarray
+
+
+def initial_agents(scene: structs.SceneLog, paths: LoggedPaths, start_frame: int,
+                   frame_rate_hz: float = structs.FRAME_RATE_HZ) -> AgentState:
+  """Agents of an unbatched scene on their logs at `start_frame`."""
+  # Speed over the step into the start frame (into frame 1 when it is frame 0).
+  following = max(start_frame, 1)
+  speed = (paths.progress[following] - paths.progress[following - 1]) * frame_rate_hz
+  return AgentState(progress=paths.progress[start_frame], speed=speed,
+                    xy=jnp.asarray(scene.agent_xy, jnp.float32),
+                    yaw=jnp.asarray(scene.agent_yaw, jnp.float32),
+                    velocity=jnp.asarray(scene.agent_velocity, jnp.float32))
+
+
+def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
+                frame, ego_pose, ego_velocity, logged_ego_velocity,
+                params: ReactiveParams):
+  """Agents from frame f to f + 1 of an unbatched scene, reacting to frame f.
+
+  Args:
+    scene: the logged scene; paths: its `logged_paths`.
+    agents: state at frame `frame` (f).
+    frame: () int32 f (f + 1 must be a real frame; the caller masks otherwise).
+    ego_pose: (3,) simulated ego pose at f; ego_velocity: (2,) its velocity.
+    logged_ego_velocity: (2,) the expert's velocity at f (for the logged gap).
+    params: IDM settings.
+
+  Returns:
+    (progress (A,), speed (A,), poses (A, 3) and velocities (A, 2) at f + 1).
+    Agents on schedule (and those not observed at f + 1) are exactly the log.
+  """
+  dt = 1.0 / params.frame_rate_hz
+  num_agents = scene.agent_valid.shape[-1]
+  next_frame = frame + 1
+  valid_now = scene.agent_valid[frame]
+  extent = scene.agent_extent[frame]
+  ego_extent = jnp.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32)
+  # Obstacles: the ego (slot 0) and every other observed agent.
+  sees = jnp.concatenate([jnp.ones((num_agents, 1), bool),
+                          valid_now[None, :] & ~jnp.eye(num_agents, dtype=bool)], 1)
+  obstacle_extent = jnp.concatenate([ego_extent[None], extent], 0)
+
+  def nearest(agent_pose, agent_velocity, ego_pose_, ego_velocity_):
+    return gap_ahead(
+        agent_pose, extent,
+        jnp.concatenate([ego_pose_[None], agent_pose], 0), obstacle_extent, sees,
+        jnp.concatenate([ego_velocity_[None], agent_velocity], 0),
+        params.lookahead_m)
+
+  pose_now = jnp.concatenate([agents.xy[frame], agents.yaw[frame][:, None]], -1)
+  gap, lead_speed = nearest(pose_now, agents.velocity[frame], ego_pose,
+                            ego_velocity)
+  logged_pose = jnp.concatenate(
+      [scene.agent_xy[frame], scene.agent_yaw[frame][:, None]], -1)
+  logged_ego = jnp.concatenate([scene.ego_xy[frame], scene.ego_yaw[frame][None]])
+  logged_gap, _ = nearest(logged_pose, scene.agent_velocity[frame], logged_ego,
+                          logged_ego_velocity)
+  accel = idm_acceleration(agents.speed, gap, lead_speed, logged_gap, params)
+
+  scheduled = paths.progress[next_frame]
+  logged_step = scheduled - paths.progress[frame]
+  previous_step = paths.progress[jnp.maximum(frame, 1)] - paths.progress[
+      jnp.maximum(frame, 1) - 1]
+  # The log's change of speed plus IDM's: on schedule and unhindered (a >= 0)
+  # this reaches the log's next position, where it is cut (never ahead); the
+  # speed change of a slowed agent accumulates, so it stops and then catches up.
+  log_speed_change = (logged_step - previous_step) / dt
+  step = jnp.maximum(jnp.minimum(
+      scheduled - agents.progress,
+      (agents.speed + log_speed_change) * dt + accel * dt * dt), 0.0)
+  progress = agents.progress + step
+  on_log = (progress >= scheduled) | ~scene.agent_valid[next_frame] | ~valid_now
+  progress = jnp.where(on_log, scheduled, progress)
+  speed = jnp.where(on_log, logged_step, step) / dt
+
+  simulated = pose_at_progress(paths, progress)
+  logged_next = jnp.concatenate(
+      [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1)
+  pose = jnp.where(on_log[:, None], logged_next, simulated)
+  heading = jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)
+  velocity = jnp.where(on_log[:, None], scene.agent_velocity[next_frame],
+                       speed[:, None] * heading)
+  return progress, speed, pose, velocity
+
+
+def write_frame(agents: AgentState, frame, progress, speed, pose, velocity,
+                moves) -> AgentState:
+  """The state with frame `frame` set to the new agents where `moves` (())."""
+
+  def pick(new, old):
+    return jnp.where(moves, new, old)
+
+  return AgentState(
+      progress=pick(progress, agents.progress), speed=pick(speed, agents.speed),
+      xy=agents.xy.at[frame].set(pick(pose[:, :2], agents.xy[frame])),
+      yaw=agents.yaw.at[frame].set(pick(pose[:, 2], agents.yaw[frame])),
+      velocity=agents.velocity.at[frame].set(pick(velocity, agents.velocity[frame])))
