@@ -432,3 +432,18 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
     assert metrics[prefix + "collisions"] == 0
     assert metrics[prefix + "off_reference"] == 0
   assert max(o["max_deviation_m"] for o in outcomes["log_replay"]) < 1e-3
+
+
+def test_idm_acceleration_cap_keeps_the_logged_gap():
+  p = REACTIVE
+  idm = jax.jit(reactive_agents.idm_acceleration, static_argnames="params")
+  # 5 m/s behind a stopped obstacle: s* = 2 + 5 + 25 / (2 sqrt 6) = 12.10 m.
+  desired = 7.0 + 25.0 / (2.0 * math.sqrt(6.0))
+  np.testing.assert_allclose(idm(5.0, 20.0, 0.0, np.inf, params=p),
+                             2.0 * (1 - (desired / 20.0) ** 2), rtol=1e-5)
+  # At the logged gap (5.5 m < s*) it does not brake; nearer than logged it does.
+  assert idm(5.0, 5.5, 5.0, 5.5, params=p) == 0.0
+  assert idm(5.0, 5.0, 5.0, 5.5, params=p) < 0.0
+  # Free road, and a logged overlap (cap <= 0): a_max.
+  assert idm(5.0, np.inf, 0.0, np.inf, params=p) == 2.0
+  assert idm(0.0, 0.5, 0.0, -0.3, params=p) == 2.0

@@ -187,12 +187,13 @@ def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
     gap_cap: the largest desired gap [m] (the logged gap; inf: no cap).
 
   Returns:
-    a_max (1 - (min(s*, gap_cap) / gap)^2); a_max with no obstacle.
+    a_max (1 - (clip(s*, 0, gap_cap) / gap)^2); a_max with no obstacle.
   """
   desired = params.min_gap_m + jnp.maximum(
       0.0, speed * params.time_headway_s + speed * (speed - lead_speed) / (
           2.0 * jnp.sqrt(params.max_accel_mps2 * params.comfortable_brake_mps2)))
-  desired = jnp.minimum(desired, gap_cap)
+  # Overlapping logged boxes give a cap <= 0: then nothing is desired.
+  desired = jnp.clip(desired, 0.0, jnp.maximum(gap_cap, 0.0))
   ratio = desired / jnp.maximum(gap, _MIN_GAP_FOR_DIVISION_M)
   return jnp.where(jnp.isfinite(gap),
                    params.max_accel_mps2 * (1.0 - ratio * ratio),
