@@ -61,7 +61,7 @@ def test_range_reproduced_when_only_20m_is_worse():
       f"ADE [m], {FOV_MEANS} (seeds per cell: 2): 20 m 2, 40 m 1, 60 m 1, full 1. "
       "Gain 20→40 m = 1; largest change beyond 40 m = 0; seed spread = 0.25 → "
       "reproduced.",
-      f"collision rate [per step], {FOV_MEANS} (seeds per cell: 2): 20 m 0.0625, "
+      f"collision rate [per scene step], {FOV_MEANS} (seeds per cell: 2): 20 m 0.0625, "
       "40 m 0.03125, 60 m 0.03125, full 0.03125. Gain 20→40 m = 0.03125; largest "
       "change beyond 40 m = 0; seed spread = 0 → reproduced."]
 
@@ -75,7 +75,7 @@ def test_range_flat_with_seed_noise_is_inconclusive_and_nan_skipped():
       "Gain 20→40 m = 0; largest change beyond 40 m = 0; seed spread = 0.25 → "
       f"{INCONCLUSIVE}.")
   assert finding.lines[2] == (
-      "collision rate [per step]: n/a (no values at 20 m, 40 m and 60 m or full "
+      "collision rate [per scene step]: n/a (no values at 20 m, 40 m and 60 m or full "
       "for a shared FoV)")
 
 
@@ -189,7 +189,7 @@ def test_finetune_closing_most_of_the_gap_is_reproduced():
   assert finding.lines == [
       "ADE [m]: mean gap to AV-grade over 1 setting(s) 1 before FT → 0.25 after "
       "(ratio 0.25); seed spread = 0 → reproduced.",
-      "collision rate [per step]: n/a"]
+      "collision rate [per scene step]: n/a"]
   assert finding.table.splitlines()[2] == (
       "| 20 m / 70° | 1 | ADE [m] | 2 ± 0 (n=1) | 1.25 ± 0 (n=1) | 1 ± 0 (n=1) | "
       "1 → 0.25 |")
@@ -241,7 +241,7 @@ def test_quantity_beats_and_approaches_is_reproduced():
       "ADE [m], 40 m / 270° 10x + FT 1.125 ± 0 (n=1): gap to 10x AV-grade 0.125 vs "
       "1x→10x AV-grade gain 0.5 (spread 0) → reproduced",
       "ADE [m]: reproduced.",
-      "collision rate [per step]: n/a"]
+      "collision rate [per scene step]: n/a"]
 
 
 def test_quantity_worse_than_1x_is_not_reproduced():
