@@ -122,7 +122,8 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir):
   # overrides from the process's own arguments).
   done = subprocess.run(
       [sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}",
-       f"--data={REAL_SCENE}", "--config.eval.closed_loop_max_steps=12"],
+       f"--data={REAL_SCENE}", "--config.eval.closed_loop_max_steps=12",
+       "--config.eval.closed_loop_agents=both"],
       capture_output=True, text=True, cwd=REPO_ROOT, timeout=600)
   assert done.returncode == 0, done.stderr
   out = os.path.join(workdir, "eval", f"step_{STEP}")
@@ -133,10 +134,13 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir):
   # training frame_stride.
   assert metrics["open_loop"]["num_samples"] == 247
   closed = metrics["closed_loop"]
-  assert closed["num_scenes"] == 1 and 1 <= closed["steps"] <= 12
+  assert closed["num_scenes"] == 1 and 1 <= closed["simulated_steps"] <= 12
+  assert closed["scene_steps"] == 12 and closed["agents"] == "log_replay"
+  assert closed["reactive_num_scenes"] == 1 and closed["reactive_scene_steps"] == 12
+  assert os.path.exists(os.path.join(out, "closed_loop_scenes_reactive.csv"))
   assert metrics["influence"]["num_agents"] > 0
   scenes = list(csv.DictReader(open(os.path.join(out, "closed_loop_scenes.csv"))))
-  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["steps"]
+  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["simulated_steps"]
   steps = list(csv.DictReader(open(os.path.join(out, "step_error.csv"))))
   np.testing.assert_allclose(float(steps[0]["error_m"]),
                              metrics["open_loop"]["step_error"][0])
