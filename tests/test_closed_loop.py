@@ -205,6 +205,16 @@ def test_metrics_from_outcomes():
   assert math.isnan(closed_loop.closed_loop_metrics([])["collision_rate"])
 
 
+def test_per_scene_counts_read_scene_steps_where_present():
+  outcomes = [{"scene_index": 4, "stop_reason": "collision", "steps": 10},
+              {"scene_index": 1, "stop_reason": "off_reference", "steps": 30,
+               "scene_steps": 240},
+              {"scene_index": 2, "stop_reason": "end", "steps": 40}]
+  assert closed_loop.per_scene_counts(outcomes) == {
+      "scene_index": [4, 1, 2], "collisions": [1, 0, 0], "off_reference": [0, 1, 0],
+      "simulated_steps": [10, 30, 40], "scene_steps": [10, 240, 40]}
+
+
 def test_simulate_batches_and_drops_padding():
   scenes = [scene_factory.straight_road_scene(speed=3.0, scene_index=i)
             for i in range(3)]

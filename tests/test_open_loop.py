@@ -107,3 +107,21 @@ def test_jit():
   errors = jax.jit(open_loop.displacement_errors)(jnp.ones((3, 5, 2)),
                                                   jnp.zeros((3, 5, 2)))
   assert errors.shape == (3, 5)
+
+
+def test_per_scene_sums_add_up_to_the_totals():
+  # Frames 0 and 5 are labelled scene 7, frame 35 scene 2; the padding repeat of
+  # frame 0 (scene 7) must not count. Errors as in the constant-velocity test.
+  batches = _scene_batches([[0, 5], [35, 0]], valid=[[True, True], [True, False]])
+  labels = [[7, 7], [2, 7]]
+  batches = [(samples.replace(scene_index=jnp.array(l, jnp.int32)), valid)
+             for (samples, valid), l in zip(batches, labels)]
+  metrics = open_loop.evaluate_open_loop(policies.constant_velocity_policy(7.0),
+                                         batches)
+  per_scene = metrics["per_scene"]
+  assert per_scene["scene_index"] == [2, 7]
+  assert per_scene["num_samples"] == [1, 2]
+  np.testing.assert_allclose(per_scene["ade_sum"], [0.3 * 2.5, 2 * 0.3 * 6.5],
+                             atol=1e-5)
+  np.testing.assert_allclose(per_scene["fde_sum"], [0.3 * 4, 2 * 0.3 * 12], atol=1e-5)
+  np.testing.assert_allclose(sum(per_scene["ade_sum"]) / 3, metrics["ade"], atol=1e-6)

@@ -398,3 +398,27 @@ def simulate(policy: Callable,
   if not outcomes:
     raise ValueError("closed_loop.simulate: no validation scene to simulate")
   return outcomes, closed_loop_metrics(outcomes)
+
+
+def per_scene_counts(outcomes: list[dict]) -> dict:
+  """Event counts and step denominators per scene, for resampling scenes.
+
+  Args:
+    outcomes: `scene_outcomes` records.
+
+  Returns:
+    {"scene_index", "collisions", "off_reference", "simulated_steps",
+    "scene_steps"}: lists in the order of `outcomes`. "scene_steps" is the
+    record's "scene_steps" (all steps of the scene, the study's denominator) where
+    the records carry it, else its simulated steps.
+  """
+  def simulated(record):
+    return int(record.get("simulated_steps", record.get("steps", 0)))
+
+  return {
+      "scene_index": [int(o["scene_index"]) for o in outcomes],
+      "collisions": [int(o["stop_reason"] == "collision") for o in outcomes],
+      "off_reference": [int(o["stop_reason"] == "off_reference") for o in outcomes],
+      "simulated_steps": [simulated(o) for o in outcomes],
+      "scene_steps": [int(o.get("scene_steps", simulated(o))) for o in outcomes],
+  }

@@ -19,6 +19,11 @@ batch yields `OpenLoopTotals` (sums and counts, on device, float32) that are
 added on the host in float64, and the ratios are taken once at the end. Samples
 flagged invalid (the padding of a final partial batch, `loader.HostBatch.valid`)
 and samples with no valid future step contribute nothing.
+
+The same sums are also kept per validation scene ("per_scene": ADE and FDE sums
+and sample counts by scene index), because the frames of one scene are not
+independent: a sweep's confidence intervals resample scenes, not frames
+(`avplan_jax.sweeps.intervals`).
 """
 
 from __future__ import annotations
@@ -65,6 +70,31 @@ def last_valid_index(valid):
   return jnp.where(valid.any(-1), last, 0).astype(jnp.int32)
 
 
+def _masked_errors(predicted, target_xy, valid, sample_valid):
+  """(B, T) errors zeroed where invalid, and the (B, T) validity used."""
+  if sample_valid is not None:
+    valid = valid & sample_valid[:, None]
+  error = displacement_errors(predicted[..., :2], target_xy)
+  return jnp.where(valid, error, 0.0), valid
+
+
+def sample_errors(predicted, target_xy, valid, sample_valid=None):
+  """Per-sample ADE and FDE of one batch.
+
+  Args: as `batch_totals`.
+
+  Returns:
+    (ade (B,), fde (B,), counted (B,) bool): a sample is counted if it is valid
+    and has at least one valid future step; ADE and FDE are 0 where not.
+  """
+  error, valid = _masked_errors(predicted, target_xy, valid, sample_valid)
+  steps_valid = valid.astype(jnp.float32).sum(-1)
+  counted = steps_valid > 0
+  ade = error.sum(-1) / jnp.maximum(steps_valid, 1.0)
+  final = jnp.take_along_axis(error, last_valid_index(valid)[..., None], -1)[..., 0]
+  return (jnp.where(counted, ade, 0.0), jnp.where(counted, final, 0.0), counted)
+
+
 def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTotals:
   """Open-loop sums of one batch.
 
@@ -77,22 +107,38 @@ def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTota
   Returns:
     `OpenLoopTotals` of the batch (float32).
   """
-  if sample_valid is not None:
-    valid = valid & sample_valid[:, None]
-  error = displacement_errors(predicted[..., :2], target_xy)
-  weight = valid.astype(jnp.float32)
-  error = jnp.where(valid, error, 0.0)
-  steps_valid = weight.sum(-1)
-  has_future = steps_valid > 0
-  sample_ade = error.sum(-1) / jnp.maximum(steps_valid, 1.0)
-  final = jnp.take_along_axis(error, last_valid_index(valid)[..., None], -1)[..., 0]
+  error, masked_valid = _masked_errors(predicted, target_xy, valid, sample_valid)
+  ade, fde, counted = sample_errors(predicted, target_xy, valid, sample_valid)
   return OpenLoopTotals(
       step_error_sum=error.sum(0),
-      step_count=weight.sum(0),
-      sample_ade_sum=jnp.where(has_future, sample_ade, 0.0).sum(),
-      sample_fde_sum=jnp.where(has_future, final, 0.0).sum(),
-      num_samples=has_future.astype(jnp.float32).sum(),
+      step_count=masked_valid.astype(jnp.float32).sum(0),
+      sample_ade_sum=ade.sum(),
+      sample_fde_sum=fde.sum(),
+      num_samples=counted.astype(jnp.float32).sum(),
   )
+
+
+class SceneSums:
+  """Host-side (float64) ADE / FDE sums and sample counts per scene index."""
+
+  def __init__(self):
+    self._sums: dict[int, np.ndarray] = {}
+
+  def add(self, scene_index, ade, fde, counted) -> None:
+    """Adds one batch: (B,) scene indices, ADEs, FDEs and counted flags."""
+    for scene, a, f, c in zip(np.asarray(scene_index).tolist(), np.asarray(ade),
+                              np.asarray(fde), np.asarray(counted)):
+      if c:
+        total = self._sums.setdefault(int(scene), np.zeros(3))
+        total += (float(a), float(f), 1.0)
+
+  def as_dict(self) -> dict:
+    """{"scene_index", "ade_sum", "fde_sum", "num_samples"}: lists by scene index."""
+    scenes = sorted(self._sums)
+    return {"scene_index": scenes,
+            "ade_sum": [float(self._sums[s][0]) for s in scenes],
+            "fde_sum": [float(self._sums[s][1]) for s in scenes],
+            "num_samples": [int(self._sums[s][2]) for s in scenes]}
 
 
 def sample_totals(predicted, samples: structs.Sample,
@@ -150,17 +196,26 @@ def evaluate_open_loop(policy, batches: Iterable[tuple[structs.Sample, Any]],
     num_batches: length for the progress bar, if the iterable has none.
 
   Returns:
-    The metrics dict of `open_loop_metrics`.
+    The metrics dict of `open_loop_metrics`, plus "per_scene"
+    (`SceneSums.as_dict`: the ADE / FDE sums and sample counts of each scene).
   """
-  step = jax.jit(lambda samples, valid: sample_totals(policy(samples), samples,
-                                                      valid))
+  def step(samples, valid):
+    predicted = policy(samples)
+    return (sample_totals(predicted, samples, valid),
+            sample_errors(predicted, samples.ego_future_xy,
+                          samples.ego_future_valid, valid))
+
+  step = jax.jit(step)
   total = None
+  per_scene = SceneSums()
   for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
                                          desc="open loop", unit="batch"):
-    batch = jax.device_get(step(samples, np.asarray(sample_valid, bool)))
+    batch, (ade, fde, counted) = jax.device_get(
+        step(samples, np.asarray(sample_valid, bool)))
     if total is None:
       total = zero_totals(batch.step_count.shape[-1])
     total = add_totals(total, batch)
+    per_scene.add(samples.scene_index, ade, fde, counted)
   if total is None:
     raise ValueError("evaluate_open_loop: the validation set yielded no batch")
-  return open_loop_metrics(total)
+  return {**open_loop_metrics(total), "per_scene": per_scene.as_dict()}

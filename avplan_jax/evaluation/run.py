@@ -224,6 +224,8 @@ def evaluate_policy(policy, config, output_dir: str,
     outcomes, metrics["closed_loop"] = closed_loop.simulate(
         policy, ((b.data, b.valid) for b in scenes.epoch(0)), params,
         num_batches=scenes.steps_per_epoch)
+    # Per-scene counts: the sweep's intervals resample scenes (sweeps/intervals.py).
+    metrics["closed_loop"]["per_scene"] = closed_loop.per_scene_counts(outcomes)
     report.write_table_csv(outcomes,
                            os.path.join(output_dir, "closed_loop_scenes.csv"))
     eval_plots.plot_closed_loop_outcomes(

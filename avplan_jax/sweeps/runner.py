@@ -81,6 +81,15 @@ def flat_metrics(evaluation: dict) -> dict:
   return flat
 
 
+def per_scene_sums(evaluation: dict) -> dict | None:
+  """The row's per-scene sums and counts ({"open_loop": ..., "closed_loop": ...},
+  the parts evaluated), which the sweep's intervals resample; None if none."""
+  parts = {part: evaluation[part]["per_scene"] for part in ("open_loop", "closed_loop")
+           if isinstance(evaluation.get(part), dict)
+           and "per_scene" in evaluation[part]}
+  return parts or None
+
+
 def _train(config, train_dir: str) -> float:
   """Trains (or resumes, or finds finished) the base model; returns seconds."""
   start = time.time()
@@ -130,6 +139,8 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
       "config": json.loads(config.to_json_best_effort()),
       "metrics": metrics,
       "metrics_before_finetune": flat_metrics(before) if before else None,
+      "per_scene": per_scene_sums(evaluation),
+      "per_scene_before_finetune": per_scene_sums(before) if before else None,
       "curves": {"step_error": evaluation.get("open_loop", {}).get("step_error")},
       "influence": evaluation.get("influence"),
       "model_dir": final_dir,
