@@ -1,0 +1,319 @@
+"""95 % confidence intervals of sweep metrics: over scenes, over seeds, on counts.
+
+A sweep's numbers carry two kinds of noise: which validation scenes were drawn
+(evaluation noise) and which seed trained the model (training noise). The frames
+of one scene are not independent, so the evaluation noise is measured by
+resampling *scenes*, never frames.
+
+* Open-loop metrics and contrasts (`contrast_interval`): a metric of a result
+  row is a ratio of per-scene sums (ADE = sum of sample ADEs / samples, summed
+  over scenes; collision rate = collisions / scene steps), stored in the row's
+  `per_scene` (see `runner.per_scene_sums`). A *contrast* is a weighted sum of
+  cells, sum_c w_c M_c, where M_c is cell c's mean over its seeds (one cell with
+  weight 1 is the cell's own interval; the findings test differences).
+  - Scenes: a paired bootstrap. Every cell of every seed was evaluated on the
+    same validation scenes, so each of `BOOTSTRAP_DRAWS` draws resamples the
+    scenes once (with replacement, multinomial weights) and applies the same
+    weights to every row: shared scene difficulty cancels in a difference. The
+    draws' 2.5 / 97.5 percentiles give the scene part (offsets from the
+    full-sample value, so the row's own metric stays the centre).
+  - Seeds: cells are different trainings, treated as independent (not paired
+    by seed; conservative when same-seed models are alike): standard error
+    sqrt(sum_c w_c^2 s_c^2 / n_c) with the per-seed sample std s_c (ddof 1),
+    times Student's t quantile with min(n_c) - 1 degrees of freedom. It needs
+    n_c >= 2 for every cell; with one seed it is unmeasured (`seed_noise` False).
+  - The two are independent sources, so their half-widths add in quadrature on
+    each side: low = e - sqrt(d_low^2 + h_seed^2), high = e + sqrt(d_high^2 +
+    h_seed^2). A part that cannot be measured (no per-scene data in old rows, one
+    seed) is left out and the interval says so (`scenes` = 0, `seed_noise`).
+* Event rates of one cell (`rate_interval`): collisions and off-reference events
+  summed over seeds, over the summed denominator (all steps of the evaluated
+  scenes, "scene_steps", or the simulated steps where rows predate it), with the
+  exact Poisson (Garwood) interval of the count.
+* Proportions (influence fractions, `wilson_interval`) with the Wilson score
+  interval, and differences of two proportions with Newcombe's hybrid score
+  interval (`proportion_difference_interval`). Agents are counted as
+  independent trials (agents of one sample are not; the intervals are the
+  usual approximation).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+from scipy import stats
+
+from avplan_jax.sweeps import run_groups
+
+LEVEL = 0.95
+BOOTSTRAP_DRAWS = 2000
+BOOTSTRAP_SEED = 0  # fixed: a report is the same every time it is written
+
+# metric -> (evaluation part, numerator key, denominator keys in order of
+# preference) in a row's per-scene sums; "reactive_" variants read the
+# "reactive_closed_loop" part with the same keys.
+PER_SCENE_SOURCES = {
+    "ade": ("open_loop", "ade_sum", ("num_samples",)),
+    "fde": ("open_loop", "fde_sum", ("num_samples",)),
+    "collision_rate": ("closed_loop", "collisions", ("scene_steps", "simulated_steps")),
+    "off_reference_rate": ("closed_loop", "off_reference",
+                           ("scene_steps", "simulated_steps")),
+    "collision_rate_per_simulated_step": ("closed_loop", "collisions",
+                                          ("simulated_steps",)),
+}
+# rate metric -> (event count, denominators in order of preference) in a row's
+# flat `metrics` ("steps" is the simulated-step count of older rows).
+RATE_COUNTS = {
+    "collision_rate": ("collisions", ("scene_steps", "simulated_steps", "steps")),
+    "off_reference_rate": ("off_reference",
+                           ("scene_steps", "simulated_steps", "steps")),
+    "collision_rate_per_simulated_step": ("collisions", ("simulated_steps", "steps")),
+}
+REACTIVE = "reactive_"
+
+
+class Interval(NamedTuple):
+  """An estimate with its 95 % interval.
+
+  Attributes:
+    estimate: the value (NaN if there is none).
+    low, high: interval bounds (NaN if no part of the noise could be measured).
+    seeds: fewest seeds of the cells it averages (0 = no value).
+    scenes: validation scenes resampled (0 = scene noise not included).
+    seed_noise: whether training (seed) noise is included (>= 2 seeds per cell).
+    events: event count of a rate (-1 where not a count).
+  """
+
+  estimate: float
+  low: float
+  high: float
+  seeds: int
+  scenes: int = 0
+  seed_noise: bool = False
+  events: int = -1
+
+  @property
+  def half_width(self) -> float:
+    return (self.high - self.low) / 2.0
+
+  @property
+  def bounded(self) -> bool:
+    return math.isfinite(self.low) and math.isfinite(self.high)
+
+  def sign(self) -> int:
+    """+1 if the interval lies above 0, -1 if below, 0 if it holds 0 (or NaN)."""
+    if not self.bounded:
+      return 0
+    return 1 if self.low > 0 else (-1 if self.high < 0 else 0)
+
+
+NO_VALUE = Interval(math.nan, math.nan, math.nan, 0)
+
+
+def _z(level: float) -> float:
+  return float(stats.norm.ppf(0.5 + level / 2.0))
+
+
+def wilson_interval(successes: float, trials: float,
+                    level: float = LEVEL) -> tuple[float, float]:
+  """Wilson score interval of a proportion; (NaN, NaN) with no trial."""
+  if trials <= 0:
+    return math.nan, math.nan
+  z = _z(level)
+  p = successes / trials
+  centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+  half = (z / (1 + z * z / trials)) * math.sqrt(
+      p * (1 - p) / trials + z * z / (4 * trials * trials))
+  return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def proportion_difference_interval(k1: float, n1: float, k2: float, n2: float,
+                                   level: float = LEVEL) -> Interval:
+  """p1 - p2 (p = k / n) with Newcombe's hybrid score interval (his method 10)."""
+  if n1 <= 0 or n2 <= 0:
+    return NO_VALUE
+  p1, p2 = k1 / n1, k2 / n2
+  l1, u1 = wilson_interval(k1, n1, level)
+  l2, u2 = wilson_interval(k2, n2, level)
+  difference = p1 - p2
+  low = difference - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
+  high = difference + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+  return Interval(difference, low, high, seeds=1)
+
+
+def poisson_interval(events: int, level: float = LEVEL) -> tuple[float, float]:
+  """Exact (Garwood) interval of a Poisson mean from an observed count."""
+  alpha = 1.0 - level
+  low = 0.0 if events == 0 else float(stats.chi2.ppf(alpha / 2, 2 * events)) / 2
+  high = float(stats.chi2.ppf(1 - alpha / 2, 2 * events + 2)) / 2
+  return low, high
+
+
+def t_quantile(dof: int, level: float = LEVEL) -> float:
+  return float(stats.t.ppf(0.5 + level / 2.0, dof))
+
+
+def _split_reactive(metric: str) -> tuple[str, str]:
+  if metric.startswith(REACTIVE):
+    return REACTIVE, metric[len(REACTIVE):]
+  return "", metric
+
+
+def _first_present(values: dict, keys: Sequence[str]):
+  for key in keys:
+    if values.get(key) is not None:
+      return values[key]
+  return None
+
+
+def rate_counts(row: dict, metric: str) -> tuple[float, float] | None:
+  """(events, denominator) of a rate metric in one row's `metrics`, or None."""
+  prefix, base = _split_reactive(metric)
+  if base not in RATE_COUNTS:
+    raise ValueError(f"rate_counts: {metric!r} is not a rate metric; known: "
+                     f"{sorted(RATE_COUNTS)}")
+  event_key, denominators = RATE_COUNTS[base]
+  values = row.get("metrics") or {}
+  events = values.get(prefix + event_key)
+  exposure = _first_present(values, [prefix + k for k in denominators])
+  if events is None or exposure is None:
+    return None
+  return float(events), float(exposure)
+
+
+def rate_interval(rows: Sequence[dict], metric: str, level: float = LEVEL) -> Interval:
+  """Events / denominator summed over `rows` (seeds), Garwood interval."""
+  counts = [c for c in (rate_counts(r, metric) for r in rows) if c is not None]
+  if not counts:
+    return NO_VALUE
+  events = int(round(sum(c[0] for c in counts)))
+  exposure = sum(c[1] for c in counts)
+  if exposure <= 0:
+    return NO_VALUE
+  low, high = poisson_interval(events, level)
+  return Interval(events / exposure, low / exposure, high / exposure,
+                  seeds=len(counts), events=events)
+
+
+def per_scene_arrays(row: dict, metric: str, before_finetune: bool = False):
+  """(scene ids (S,), numerators (S,), denominators (S,)) of a row, or None.
+
+  Raises:
+    ValueError: the arrays have different lengths (names the run).
+  """
+  prefix, base = _split_reactive(metric)
+  if base not in PER_SCENE_SOURCES:
+    return None
+  part, numerator, denominators = PER_SCENE_SOURCES[base]
+  section = row.get("per_scene_before_finetune" if before_finetune else "per_scene")
+  sums = (section or {}).get(prefix + part)
+  if not sums:
+    return None
+  denominator = _first_present(sums, denominators)
+  if denominator is None or sums.get(numerator) is None:
+    return None
+  arrays = (np.asarray(sums["scene_index"], np.int64),
+            np.asarray(sums[numerator], np.float64),
+            np.asarray(denominator, np.float64))
+  if len({a.shape for a in arrays}) != 1:
+    raise ValueError(f"result row {row.get('run')!r}: per-scene {prefix + part} "
+                     f"arrays differ in length {[a.shape for a in arrays]}")
+  return arrays
+
+
+class Term(NamedTuple):
+  """One cell of a contrast: weight x (mean over its rows' metric)."""
+
+  weight: float
+  rows: tuple[dict, ...]
+  before_finetune: bool = False
+
+
+def _section(before_finetune: bool) -> str:
+  return "metrics_before_finetune" if before_finetune else "metrics"
+
+
+def _term_values(term: Term, metric: str) -> list[tuple[dict, float]]:
+  section = _section(term.before_finetune)
+  pairs = [(r, run_groups.metric_value(r, metric, section)) for r in term.rows]
+  return [(r, v) for r, v in pairs if math.isfinite(v)]
+
+
+def _scene_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
+                   draws: int, level: float):
+  """(d_low, d_high, scenes) of the paired scene bootstrap, or None."""
+  arrays = []
+  for term, rows in zip(terms, used):
+    term_arrays = [per_scene_arrays(r, metric, term.before_finetune) for r in rows]
+    if any(a is None for a in term_arrays):
+      return None
+    arrays.append(term_arrays)
+  scene_ids = np.unique(np.concatenate([a[0] for t in arrays for a in t]))
+  num_scenes = scene_ids.size
+  if num_scenes < 2:
+    return None
+  rng = np.random.default_rng(BOOTSTRAP_SEED)
+  weights = rng.multinomial(num_scenes, np.full(num_scenes, 1.0 / num_scenes),
+                            size=draws).astype(np.float64)  # (B, S)
+  weights = np.concatenate([np.ones((1, num_scenes)), weights])  # draw 0 = as is
+  contrast = np.zeros(draws + 1)
+  for term, term_arrays in zip(terms, arrays):
+    ratios = []
+    for ids, numerator, denominator in term_arrays:
+      columns = np.searchsorted(scene_ids, ids)
+      num = weights[:, columns] @ numerator
+      den = weights[:, columns] @ denominator
+      with np.errstate(invalid="ignore", divide="ignore"):
+        ratios.append(np.where(den > 0, num / den, np.nan))
+    contrast += term.weight * np.mean(ratios, axis=0)
+  full, drawn = contrast[0], contrast[1:]
+  drawn = drawn[np.isfinite(drawn)]
+  if not math.isfinite(full) or drawn.size < draws // 2:
+    return None
+  tail = 100.0 * (1.0 - level) / 2.0
+  low, high = np.percentile(drawn, [tail, 100.0 - tail])
+  return max(full - low, 0.0), max(high - full, 0.0), num_scenes
+
+
+def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
+                      draws: int = BOOTSTRAP_DRAWS) -> Interval:
+  """Interval of sum_c w_c M_c (M_c: cell c's mean over its seeds of `metric`).
+
+  Scenes (paired bootstrap) and seeds (t interval) as the module docstring says.
+  NaN estimate if a cell has no finite value; NaN bounds if neither scenes nor
+  seeds can be measured.
+  """
+  used = [_term_values(t, metric) for t in terms]
+  if not terms or any(not u for u in used):
+    return NO_VALUE
+  estimate = sum(t.weight * float(np.mean([v for _, v in u]))
+                 for t, u in zip(terms, used))
+  counts = [len(u) for u in used]
+  seed_noise = min(counts) >= 2
+  h_seed = 0.0
+  if seed_noise:
+    variance = sum(t.weight ** 2 * float(np.var([v for _, v in u], ddof=1)) / len(u)
+                   for t, u in zip(terms, used))
+    h_seed = t_quantile(min(counts) - 1, level) * math.sqrt(variance)
+  scene_part = _scene_offsets(terms, [[r for r, _ in u] for u in used], metric,
+                              draws, level)
+  if scene_part is None and not seed_noise:
+    return Interval(estimate, math.nan, math.nan, min(counts))
+  d_low, d_high, scenes = scene_part if scene_part else (0.0, 0.0, 0)
+  return Interval(estimate, estimate - math.hypot(d_low, h_seed),
+                  estimate + math.hypot(d_high, h_seed), min(counts), scenes,
+                  seed_noise)
+
+
+def metric_interval(rows: Sequence[dict], metric: str,
+                    before_finetune: bool = False) -> Interval:
+  """A cell's interval: a Garwood rate interval for rate metrics of the final
+  model, else the scene-and-seed interval of `contrast_interval`."""
+  _, base = _split_reactive(metric)
+  if base in RATE_COUNTS and not before_finetune:
+    rate = rate_interval(rows, metric)
+    if math.isfinite(rate.estimate):
+      return rate
+  return contrast_interval([Term(1.0, tuple(rows), before_finetune)], metric)
