@@ -16,24 +16,39 @@ METRIC_KEYS = (
 
 
 def metrics(ade, collision_rate=0.01, **extra):
-  """A full metrics dict: the given ADE / collision rate, FDE = 2 ADE, fixed scale."""
+  """A full metrics dict: the given ADE / collision rate, FDE = 2 ADE, fixed scale
+  (1000 steps, so collisions = 1000 x collision rate, 2 off-reference events)."""
   values = {k: 0 for k in METRIC_KEYS}
   values.update(ade=ade, fde=2.0 * ade, collision_rate=collision_rate,
                 num_samples=400, steps=1000, num_scenes=10, distance_m=5000.0,
-                off_reference_rate=0.002, train_hours=1.0, train_steps=120,
-                train_seconds=30.0)
+                off_reference=2, off_reference_rate=0.002, train_hours=1.0,
+                train_steps=120, train_seconds=30.0)
+  if math.isfinite(collision_rate):
+    values["collisions"] = int(round(1000 * collision_rate))
   values.update(extra)
   return values
 
 
+def open_loop_scenes(ade, offsets, samples=10):
+  """Per-scene open-loop sums: scene s has per-sample ADE `ade + offsets[s]`."""
+  return {"scene_index": list(range(len(offsets))),
+          "ade_sum": [(ade + o) * samples for o in offsets],
+          "fde_sum": [2.0 * (ade + o) * samples for o in offsets],
+          "num_samples": [samples] * len(offsets)}
+
+
 def row(cell, seed, ade, collision_rate=0.01, *, range_m=math.inf, fov_deg=360.0,
         iou=1.0, rotation_deg=0.0, hours=1.0, finetune=False, before=None,
-        influence=None, step_error=None, sweep="test", **extra_metrics):
+        influence=None, step_error=None, sweep="test", scene_offsets=None,
+        **extra_metrics):
   """One result row with a real resolved config.
 
   Args:
     before: (ade, collision_rate) of the model before fine-tuning, or None.
     step_error: the per-step error curve (default: 12 steps rising to 2 ADE).
+    scene_offsets: per-scene ADE offsets (`open_loop_scenes`) for the row's
+      `per_scene` sums (and its before-fine-tuning ones); None = no per-scene
+      data, as in rows written before it existed.
   """
   config = apply_overrides(base.get_config(), {
       "seed": seed, "degrade.seed": seed, "data.train_hours": float(hours),
@@ -47,6 +62,11 @@ def row(cell, seed, ade, collision_rate=0.01, *, range_m=math.inf, fov_deg=360.0
       "config": config.to_dict(),
       "metrics": metrics(ade, collision_rate, **extra_metrics),
       "metrics_before_finetune": (metrics(*before) if before is not None else None),
+      "per_scene": (None if scene_offsets is None else
+                    {"open_loop": open_loop_scenes(ade, scene_offsets)}),
+      "per_scene_before_finetune": (
+          None if scene_offsets is None or before is None else
+          {"open_loop": open_loop_scenes(before[0], scene_offsets)}),
       "curves": {"step_error": step_error},
       "influence": influence,
   }

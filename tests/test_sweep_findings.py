@@ -1,118 +1,168 @@
-"""Findings of the study checked on hand-made rows with known outcomes.
+"""Findings of the study checked on hand-made rows with known verdicts.
 
-Values are exact binary fractions (0.25, 0.0625, ...), so every difference and
-every printed number below is exact.
+Rows without per-scene data have seed-only intervals (Student t), so the
+intervals below follow from the seed offsets alone; the per-scene tests build
+the scene sums explicitly.
 """
 
 import math
 
 import numpy as np
+import pytest
 
 from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import run_groups
-from avplan_jax.sweeps.findings import INCONCLUSIVE, NOT_REPRODUCED, PARTLY, REPRODUCED
+from avplan_jax.sweeps.findings import CONTRADICTED, INCONCLUSIVE, REPRODUCED
 from tests import sweep_rows
 
 NAN = math.nan
-FOV_MEANS = "mean over FoV 70°, 130°, 270°, 360°"
-RANGE_MEANS = "mean over range 20 m, 40 m, 60 m, full"
+THREE = (-0.0625, 0.0, 0.0625)  # seed offsets: std 0.0625
 
 
 def _groups(rows):
   return run_groups.group_by_setting(rows)
 
 
+def _verdicts(finding):
+  return [c.verdict for c in finding.checks]
+
+
 def test_combine_rule():
   assert findings.combine([REPRODUCED, REPRODUCED]) == REPRODUCED
-  assert findings.combine([REPRODUCED, None]) == REPRODUCED
-  assert findings.combine([REPRODUCED, NOT_REPRODUCED]) == PARTLY
-  assert findings.combine([PARTLY, NOT_REPRODUCED]) == PARTLY
-  assert findings.combine([INCONCLUSIVE, INCONCLUSIVE]) == INCONCLUSIVE
-  assert findings.combine([INCONCLUSIVE, NOT_REPRODUCED]) == NOT_REPRODUCED
-  assert findings.combine([None, None]) is None
+  assert findings.combine([REPRODUCED, None]) == INCONCLUSIVE  # untested lowers
+  assert findings.combine([REPRODUCED, CONTRADICTED, None]) == CONTRADICTED
+  assert findings.combine([REPRODUCED, INCONCLUSIVE]) == INCONCLUSIVE
+  assert findings.combine([None, None]) is None and findings.combine([]) is None
 
 
-def test_beats_against_spread():
-  assert findings.beats(0.5, 0.25) == REPRODUCED
-  assert findings.beats(0.125, 0.25) == INCONCLUSIVE
-  assert findings.beats(-0.5, 0.25) == NOT_REPRODUCED
-  assert findings.beats(0.0, 0.0) == NOT_REPRODUCED
+def test_judge_reads_the_interval_sign_and_its_preconditions():
+  def iv(low, high, seeds=3, events=-1):
+    return intervals.Interval((low + high) / 2, low, high, seeds, events=events)
+  assert findings.judge(iv(0.1, 0.5)) == (REPRODUCED, "")
+  assert findings.judge(iv(-0.5, -0.1)) == (CONTRADICTED, "")
+  assert findings.judge(iv(-0.1, 0.5)) == (INCONCLUSIVE, "interval holds 0")
+  assert findings.judge(iv(0.1, 0.5, seeds=1))[0] == INCONCLUSIVE
+  assert findings.judge(intervals.NO_VALUE) == (None, "no value")
+  # A rate check over cells with few events is inconclusive whatever its sign.
+  rows = (sweep_rows.row("a", 0, 1.0, 0.004), sweep_rows.row("a", 1, 1.0, 0.004))
+  terms = [intervals.Term(1.0, rows)]
+  assert findings.judge(iv(0.1, 0.5), "collision_rate", terms) == (
+      INCONCLUSIVE, "8 events, needs 10")
+  assert findings.judge(iv(0.1, 0.5), "ade", terms) == (REPRODUCED, "")
 
 
 def test_formatting():
   assert findings.fmt(0.03125) == "0.03125"
-  assert findings.fmt(1.0 / 3.0) == "0.3333"
-  assert findings.fmt(-0.0) == "0"
-  assert findings.fmt(NAN) == "n/a" and findings.fmt(None) == "n/a"
-  assert findings.fmt_stat(run_groups.Stat(2.0, 0.25, 2)) == "2 ± 0.25 (n=2)"
-  assert findings.fmt_stat(run_groups.Stat(NAN, NAN, 0)) == "n/a"
+  assert findings.fmt(-0.0) == "0" and findings.fmt(NAN) == "n/a"
+  iv = intervals.Interval(2.0, 1.5, 2.5, 3, scenes=40, seed_noise=True)
+  assert findings.fmt_interval(iv) == "2 [1.5, 2.5] (3 seeds)"
+  assert findings.fmt_interval(intervals.Interval(2.0, math.nan, math.nan, 1)) == (
+      "2 (1 seed, no interval)")
+  assert findings.fmt_interval(iv._replace(scenes=0)) == (
+      "2 [1.5, 2.5] (3 seeds, no per-scene data)")
+  assert findings.fmt_interval(iv._replace(events=7)) == (
+      "2 [1.5, 2.5] (3 seeds, 7 events)")
+  assert findings.fmt_interval(intervals.NO_VALUE) == "n/a"
 
 
 # ---- Range ----------------------------------------------------------------------
 
+def _range_rows(ade, collision_rate=lambda r, f: NAN, offsets=THREE):
+  return sweep_rows.grid_rows(ade, collision_rate, seed_offsets=offsets)
+
+
 def test_range_reproduced_when_only_20m_is_worse():
-  rows = sweep_rows.grid_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
-                              lambda r, f: 0.0625 if r == 20.0 else 0.03125,
-                              seed_offsets=(-0.25, 0.25))
+  rows = _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
+                     lambda r, f: 0.0625 if r == 20.0 else 0.03125)
   finding = findings.range_finding(_groups(rows))
   assert finding.verdict == REPRODUCED
-  assert finding.lines == [
-      "Grid cells at 1 training hours, no fine-tuning.",
-      f"ADE [m], {FOV_MEANS} (seeds per cell: 2): 20 m 2, 40 m 1, 60 m 1, full 1. "
-      "Gain 20→40 m = 1; largest change beyond 40 m = 0; seed spread = 0.25 → "
-      "reproduced.",
-      f"collision rate [per step], {FOV_MEANS} (seeds per cell: 2): 20 m 0.0625, "
-      "40 m 0.03125, 60 m 0.03125, full 0.03125. Gain 20→40 m = 0.03125; largest "
-      "change beyond 40 m = 0; seed spread = 0 → reproduced."]
+  assert _verdicts(finding) == [REPRODUCED] * 4
+  # 16 independent cells of 3 seeds (std 0.0625): the gain's seed term is
+  # t(2) * 0.0625 * sqrt(8 / 16 / 3).
+  half = 4.302653 * 0.0625 * math.sqrt(8 / 16 / 3)
+  gain = finding.checks[0]
+  np.testing.assert_allclose((gain.interval.low, gain.interval.high),
+                             (1 - half, 1 + half), rtol=1e-6)
+  assert finding.lines[3].startswith("ADE [m] (a) gain 20→40 m = 1 [0.8902, 1.11] "
+                                     "(3 seeds, no per-scene data) → reproduced")
 
 
-def test_range_flat_with_seed_noise_is_inconclusive_and_nan_skipped():
-  rows = sweep_rows.grid_rows(lambda r, f: 1.0, lambda r, f: NAN,
-                              seed_offsets=(-0.25, 0.25))
+def test_range_reversed_is_contradicted():
+  ade = {20.0: 1.0, 40.0: 2.0, 60.0: 2.0, math.inf: 2.0}
+  finding = findings.range_finding(_groups(_range_rows(lambda r, f: ade[r])))
+  assert finding.verdict == CONTRADICTED
+  assert finding.checks[0].verdict == CONTRADICTED
+  # Collision rates are n/a everywhere: their checks are untested, never dropped.
+  assert [c.verdict for c in finding.checks[2:]] == [None, None]
+  assert finding.lines[-1] == ("collision rate [per step] (b) 20→40 m gain vs beyond "
+                               "40 m: untested (missing grid cells)")
+
+
+def test_range_with_a_closed_loop_left_out_is_inconclusive():
+  finding = findings.range_finding(_groups(_range_rows(
+      lambda r, f: 2.0 if r == 20.0 else 1.0)))
+  assert _verdicts(finding) == [REPRODUCED, REPRODUCED, None, None]
+  assert finding.verdict == INCONCLUSIVE
+
+
+def test_range_flat_with_seed_noise_is_inconclusive():
+  finding = findings.range_finding(_groups(_range_rows(lambda r, f: 1.0)))
+  assert finding.checks[0].verdict == INCONCLUSIVE
+  assert finding.checks[0].reason == "interval holds 0"
+
+
+def test_single_seed_is_never_more_than_inconclusive():
+  rows = _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
+                     lambda r, f: 0.0625 if r == 20.0 else 0.03125, offsets=(0.0,))
   finding = findings.range_finding(_groups(rows))
   assert finding.verdict == INCONCLUSIVE
-  assert finding.lines[1].endswith(
-      "Gain 20→40 m = 0; largest change beyond 40 m = 0; seed spread = 0.25 → "
-      f"{INCONCLUSIVE}.")
-  assert finding.lines[2] == (
-      "collision rate [per step]: n/a (no values at 20 m, 40 m and 60 m or full "
-      "for a shared FoV)")
+  assert _verdicts(finding) == [INCONCLUSIVE] * 4
+  assert finding.checks[0].line() == (
+      "ADE [m] (a) gain 20→40 m = 1 (1 seed, no interval) → inconclusive (1 seed: "
+      "training noise unmeasured, needs 2)")
 
 
-def test_range_flat_without_noise_is_not_reproduced():
-  rows = sweep_rows.grid_rows(lambda r, f: 1.0, lambda r, f: 0.0)
-  assert findings.range_finding(_groups(rows)).verdict == NOT_REPRODUCED
+def test_range_gains_beyond_40m_contradict_the_small_gains_part():
+  ade = {20.0: 2.0, 40.0: 1.5, 60.0: 1.0, math.inf: 0.5}
+  finding = findings.range_finding(_groups(_range_rows(lambda r, f: ade[r])))
+  assert _verdicts(finding)[:2] == [REPRODUCED, CONTRADICTED]
+  assert finding.verdict == CONTRADICTED
 
 
-def test_range_with_gains_beyond_40m_is_partly():
-  ade = {20.0: 2.0, 40.0: 1.5, 60.0: 1.0, math.inf: 1.0}
-  rows = sweep_rows.grid_rows(lambda r, f: ade[r], lambda r, f: NAN)
+def test_range_uses_60m_as_far_without_full_range_and_needs_three_ranges():
+  rows = [r for r in _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0)
+          if not r["cell"].startswith("rfull")]
   finding = findings.range_finding(_groups(rows))
-  assert finding.verdict == PARTLY
-  assert "Gain 20→40 m = 0.5; largest change beyond 40 m = 0.5; seed spread = 0" in (
-      finding.lines[1])
-
-
-def test_range_averages_over_shared_fovs_and_uses_longer_ranges_present_everywhere():
-  ade = {20.0: 2.0, 40.0: 1.0, 60.0: 5.0, math.inf: 1.0}
-  rows = [r for r in sweep_rows.grid_rows(lambda r, f: ade[r] + f / 1024,
-                                          lambda r, f: NAN)
-          if not (r["cell"].startswith("r60_") and r["cell"] != "r60_f360")]
-  line = findings.range_finding(_groups(rows)).lines[1]
-  # 60 m is only at 360 deg, so it is left out; FoV offsets average to 207.5 / 1024.
-  assert line.startswith(f"ADE [m], {FOV_MEANS} (seeds per cell: 1): 20 m 2.203, "
-                         "40 m 1.203, full 1.203.")
-
-
-def test_range_not_testable_on_a_quickstart_grid():
-  rows = [sweep_rows.row(n, 0, 1.0, range_m=r, fov_deg=f)
-          for n, r, f in (("a", math.inf, 360.0), ("b", 20.0, 360.0),
-                          ("c", math.inf, 70.0), ("d", 20.0, 70.0))]
-  finding = findings.range_finding(_groups(rows))
+  assert "gain 40 m→60 m" in finding.checks[1].name
+  quick = [sweep_rows.row(n, s, 1.0, range_m=r, fov_deg=f)
+           for n, r, f in (("a", math.inf, 360.0), ("b", 20.0, 360.0),
+                           ("c", math.inf, 70.0), ("d", 20.0, 70.0)) for s in (0, 1)]
+  finding = findings.range_finding(_groups(quick))
   assert finding.verdict is None
-  assert finding.lines[1].startswith("ADE [m]: n/a")
-  no_grid = findings.range_finding(_groups([sweep_rows.row("g", 0, 1.0, iou=0.5)]))
-  assert no_grid.lines == ["no range × FoV grid cells in these rows"]
+  assert finding.lines[1].startswith("ADE [m]: no values at 20 m, 40 m and 60 m")
+
+
+def test_paired_scene_bootstrap_sees_a_small_effect_through_scene_noise():
+  # Scenes differ by +-1 m, the 20 m models are 0.05 m worse on every scene and
+  # seeds agree to 1 mm: paired over scenes the gain is clear.
+  scenes = np.tile([-1.0, 1.0], 20)
+  rows = []
+  for range_m in sweep_rows.RANGES:
+    for fov in sweep_rows.FOVS:
+      for seed, offset in enumerate((-0.001, 0.0, 0.001)):
+        ade = (1.05 if range_m == 20.0 else 1.0) + offset
+        rows.append(sweep_rows.row(f"r{range_m:g}_f{fov:g}", seed, ade, NAN,
+                                   range_m=range_m, fov_deg=fov,
+                                   scene_offsets=scenes))
+  finding = findings.range_finding(_groups(rows))
+  gain = finding.checks[0]
+  assert gain.verdict == REPRODUCED and gain.interval.scenes == 40
+  np.testing.assert_allclose(gain.interval.estimate, 0.05, atol=1e-12)
+  assert gain.interval.half_width < 0.01
+  # Each cell alone carries the scene noise: its interval is wide.
+  cell = intervals.metric_interval(rows[:3], "ade")
+  assert cell.half_width > 0.2
 
 
 # ---- Field of view ------------------------------------------------------------------
@@ -120,98 +170,93 @@ def test_range_not_testable_on_a_quickstart_grid():
 def test_fov_reproduced_with_diminishing_gains_and_value_behind():
   ade = {70.0: 3.0, 130.0: 2.0, 270.0: 1.5, 360.0: 1.25}
   collisions = {70.0: 0.25, 130.0: 0.125, 270.0: 0.0625, 360.0: 0.03125}
-  rows = sweep_rows.grid_rows(lambda r, f: ade[f], lambda r, f: collisions[f])
+  rows = _range_rows(lambda r, f: ade[f], lambda r, f: collisions[f])
   finding = findings.fov_finding(_groups(rows))
   assert finding.verdict == REPRODUCED
-  assert finding.lines[1] == (
-      f"ADE [m], {RANGE_MEANS} (seeds per cell: 1): 70° 3, 130° 2, 270° 1.5, "
-      "360° 1.25. Gain 70→130° = 1; 130→270° = 0.5; 270→360° (behind) = 0.25; "
-      "seed spread = 0 → reproduced.")
+  assert [c.interval.estimate for c in finding.checks[:4]] == [1.0, 0.5, 0.75, 0.25]
 
 
-def test_fov_without_value_behind_is_partly():
+def test_fov_without_value_behind_is_inconclusive_and_reversed_is_contradicted():
   ade = {70.0: 3.0, 130.0: 2.0, 270.0: 1.5, 360.0: 1.5}
-  rows = sweep_rows.grid_rows(lambda r, f: ade[f], lambda r, f: NAN)
-  finding = findings.fov_finding(_groups(rows))
-  assert finding.verdict == PARTLY
-  assert "270→360° (behind) = 0; seed spread = 0 → partly." in finding.lines[1]
+  finding = findings.fov_finding(_groups(_range_rows(lambda r, f: ade[f])))
+  assert _verdicts(finding)[:4] == [REPRODUCED, REPRODUCED, REPRODUCED, INCONCLUSIVE]
+  ade = {70.0: 1.0, 130.0: 2.0, 270.0: 2.0, 360.0: 2.0}
+  assert findings.fov_finding(_groups(_range_rows(lambda r, f: ade[f]))).verdict == (
+      CONTRADICTED)
 
 
 # ---- Geometric noise ------------------------------------------------------------------
 
 def _geometry_rows(noisy_ade, with_range=True):
-  rows = [sweep_rows.row("av", 0, 1.0),
-          sweep_rows.row("noisy", 0, noisy_ade, iou=0.1, rotation_deg=30.0),
-          sweep_rows.row("mid", 0, 1.03125, iou=0.5)]
-  if with_range:
-    rows.append(sweep_rows.row("r20", 0, 1.5, range_m=20.0))
+  rows = []
+  for seed, offset in enumerate(THREE):
+    rows += [sweep_rows.row("av", seed, 1.0 + offset),
+             sweep_rows.row("noisy", seed, noisy_ade + offset, iou=0.1,
+                            rotation_deg=30.0),
+             sweep_rows.row("mid", seed, 1.03125 + offset, iou=0.5)]
+    if with_range:
+      rows.append(sweep_rows.row("r20", seed, 3.0 + offset, range_m=20.0))
   return rows
 
 
 def test_geometry_negligible_next_to_range_is_reproduced():
   finding = findings.geometry_finding(_groups(_geometry_rows(1.0625)))
   assert finding.verdict == REPRODUCED
-  assert finding.lines == [
-      "AV-grade (1 h): ADE 1 ± 0 (n=1).",
-      "IoU 0.1 / rot 30°: ADE 1.062 ± 0 (n=1) (Δ vs AV-grade 0.0625)",
-      "IoU 0.5: ADE 1.031 ± 0 (n=1) (Δ vs AV-grade 0.03125)",
-      "Noisiest (IoU 0.1 / rot 30°): |ΔADE| = 0.0625 m = 6.25 cm (study: ~1 cm).",
-      "Range effect ADE(20 m / 360°) - ADE(AV-grade) = 0.5 (20 m: 1.5 ± 0 (n=1)); "
-      "geo / range effect = 0.125; seed spread = 0 → reproduced."]
+  assert [c.interval.estimate for c in finding.checks] == [2.0, 0.4375, 0.5625]
+  assert finding.lines[3] == ("Noisiest (IoU 0.1 / rot 30°): ΔADE = 0.0625 m = "
+                              "6.25 cm (study: ~1 cm).")
 
 
-def test_geometry_as_bad_as_range_is_not_reproduced():
-  assert findings.geometry_finding(_groups(_geometry_rows(1.75))).verdict == (
-      NOT_REPRODUCED)
-  assert findings.geometry_finding(_groups(_geometry_rows(1.25))).verdict == PARTLY
+def test_geometry_as_bad_as_range_is_contradicted():
+  assert findings.geometry_finding(_groups(_geometry_rows(2.5))).verdict == (
+      CONTRADICTED)
 
 
 def test_geometry_without_a_range_cell_is_not_testable():
   finding = findings.geometry_finding(_groups(_geometry_rows(1.0625, with_range=False)))
   assert finding.verdict is None
-  assert finding.lines[-1].startswith("No 20 m / 360° cell at 1 h to compare with")
+  assert any(line.startswith("No 20 m / 360° cell at 1 h") for line in finding.lines)
 
 
 # ---- Fine-tuning ----------------------------------------------------------------------
 
-def _finetune_rows(after_ade, before_seeds=(2.0,)):
-  rows = [sweep_rows.row("av_ft", 0, 0.875, NAN, finetune=True, before=(1.0, NAN))]
-  rows += [sweep_rows.row("d_ft", seed, after_ade, NAN, range_m=20.0, fov_deg=70.0,
-                          finetune=True, before=(before, NAN))
-           for seed, before in enumerate(before_seeds)]
+def _finetune_rows(after_ade, before_ade=2.0):
+  rows = []
+  for seed, offset in enumerate(THREE):
+    rows += [sweep_rows.row("av_ft", seed, 0.875 + offset, NAN, finetune=True,
+                            before=(1.0 + offset, NAN)),
+             sweep_rows.row("d_ft", seed, after_ade + offset, NAN, range_m=20.0,
+                            fov_deg=70.0, finetune=True,
+                            before=(before_ade + offset, NAN))]
   return rows
 
 
-def test_finetune_closing_most_of_the_gap_is_reproduced():
+def test_finetune_closing_most_of_the_gap_reproduces_on_ade():
   # The AV-grade reference is the AV-grade fine-tuned cell's model before fine-tuning.
   finding = findings.finetune_finding(_groups(_finetune_rows(1.25)))
-  assert finding.verdict == REPRODUCED
-  assert finding.lines == [
-      "ADE [m]: mean gap to AV-grade over 1 setting(s) 1 before FT → 0.25 after "
-      "(ratio 0.25); seed spread = 0 → reproduced.",
-      "collision rate [per step]: n/a"]
-  assert finding.table.splitlines()[2] == (
-      "| 20 m / 70° | 1 | ADE [m] | 2 ± 0 (n=1) | 1.25 ± 0 (n=1) | 1 ± 0 (n=1) | "
-      "1 → 0.25 |")
+  assert _verdicts(finding) == [REPRODUCED, REPRODUCED, None, None]
+  assert finding.verdict == INCONCLUSIVE  # collision rate untested
+  assert [c.interval.estimate for c in finding.checks[:2]] == [1.0, 0.25]
+  assert finding.table.splitlines()[2].startswith("| 20 m / 70° | 1 | ADE [m] | 2 [")
 
 
-def test_finetune_partial_and_noisy_gaps():
-  assert findings.finetune_finding(_groups(_finetune_rows(1.75))).verdict == PARTLY
-  assert findings.finetune_finding(_groups(_finetune_rows(2.5))).verdict == (
-      NOT_REPRODUCED)
-  noisy = findings.finetune_finding(_groups(_finetune_rows(1.25, (0.5, 3.5))))
-  assert noisy.verdict == INCONCLUSIVE
-  assert "seed spread = 1.5" in noisy.lines[0]
+def test_finetune_not_closing_the_gap_is_contradicted():
+  finding = findings.finetune_finding(_groups(_finetune_rows(2.5)))
+  assert _verdicts(finding)[:2] == [REPRODUCED, CONTRADICTED]
+  assert finding.verdict == CONTRADICTED
 
 
 def test_finetune_uses_the_plain_cell_when_before_metrics_are_missing():
-  rows = [sweep_rows.row("av", 0, 1.0, NAN),
-          sweep_rows.row("d", 0, 2.0, NAN, range_m=40.0),
-          sweep_rows.row("d_ft", 0, 1.75, NAN, range_m=40.0, finetune=True)]
+  rows = []
+  for seed, offset in enumerate(THREE):
+    rows += [sweep_rows.row("av", seed, 1.0 + offset, NAN),
+             sweep_rows.row("d", seed, 2.0 + offset, NAN, range_m=40.0),
+             sweep_rows.row("d_ft", seed, 1.75 + offset, NAN, range_m=40.0,
+                            finetune=True)]
   finding = findings.finetune_finding(_groups(rows))
-  assert finding.verdict == PARTLY
-  assert finding.lines[0].startswith("ADE [m]: mean gap to AV-grade over 1 setting(s) "
-                                     "1 before FT → 0.75 after")
+  assert finding.checks[0].interval.estimate == 1.0
+  assert finding.checks[1].interval.estimate == -0.25  # 0.5 * 1 - 0.75
+  assert finding.checks[1].verdict == CONTRADICTED
 
 
 def test_finetune_not_testable_without_degraded_finetuned_cells():
@@ -221,35 +266,46 @@ def test_finetune_not_testable_without_degraded_finetuned_cells():
 
 # ---- Quantity vs quality ---------------------------------------------------------------
 
-def _quantity_rows(degraded_ade, finetuned_ade):
+def _quantity_rows(degraded_ade, finetuned_ade, with_10x_av=True,
+                   offsets=(-0.015625, 0.0, 0.015625)):
   # Names say nothing: the cells are found by their configs.
-  return [sweep_rows.row("alpha", 0, 1.5, NAN, hours=1.0),
-          sweep_rows.row("beta", 0, 1.0, NAN, hours=10.0),
-          sweep_rows.row("gamma", 0, degraded_ade, NAN, hours=10.0, range_m=40.0,
-                         fov_deg=270.0),
-          sweep_rows.row("delta", 0, finetuned_ade, NAN, hours=10.0, range_m=40.0,
-                         fov_deg=270.0, finetune=True, before=(degraded_ade, NAN))]
+  rows = []
+  for seed, offset in enumerate(offsets):
+    rows += [sweep_rows.row("alpha", seed, 1.5 + offset, NAN, hours=1.0),
+             sweep_rows.row("gamma", seed, degraded_ade + offset, NAN, hours=10.0,
+                            range_m=40.0, fov_deg=270.0),
+             sweep_rows.row("delta", seed, finetuned_ade + offset, NAN, hours=10.0,
+                            range_m=40.0, fov_deg=270.0, finetune=True,
+                            before=(degraded_ade + offset, NAN))]
+    if with_10x_av:
+      rows.append(sweep_rows.row("beta", seed, 1.0 + offset, NAN, hours=10.0))
+  return rows
 
 
-def test_quantity_beats_and_approaches_is_reproduced():
+def test_quantity_beats_and_approaches_on_ade():
   finding = findings.quantity_finding(_groups(_quantity_rows(1.25, 1.125)))
-  assert finding.verdict == REPRODUCED
-  assert finding.lines == [
-      "ADE [m]: AV-grade 1x (1 h) 1.5 ± 0 (n=1); AV-grade 10x 1 ± 0 (n=1)",
-      "ADE [m], 40 m / 270° 10x 1.25 ± 0 (n=1): beats 1x AV-grade by 0.25 (spread 0) "
-      "→ reproduced",
-      "ADE [m], 40 m / 270° 10x + FT 1.125 ± 0 (n=1): gap to 10x AV-grade 0.125 vs "
-      "1x→10x AV-grade gain 0.5 (spread 0) → reproduced",
-      "ADE [m]: reproduced.",
-      "collision rate [per step]: n/a"]
+  ade_checks = [c for c in finding.checks if c.name.startswith("ADE")]
+  assert [c.verdict for c in ade_checks] == [REPRODUCED] * 3
+  assert [c.interval.estimate for c in ade_checks] == [0.25, 0.5, 0.125]
+  assert finding.verdict == INCONCLUSIVE  # collision rates are n/a: untested
+  # The same means with 4x the seed noise: the approach check holds 0.
+  noisy = findings.quantity_finding(_groups(_quantity_rows(
+      1.25, 1.125, offsets=THREE)))
+  assert noisy.checks[2].verdict == INCONCLUSIVE
 
 
-def test_quantity_worse_than_1x_is_not_reproduced():
+def test_quantity_worse_than_1x_is_contradicted():
   finding = findings.quantity_finding(_groups(_quantity_rows(1.75, 1.5)))
-  assert finding.verdict == NOT_REPRODUCED
-  assert "beats 1x AV-grade by -0.25 (spread 0) → not reproduced" in finding.lines[1]
-  assert "gap to 10x AV-grade 0.5 vs 1x→10x AV-grade gain 0.5" in finding.lines[2]
-  assert findings.quantity_finding(_groups(_quantity_rows(1.25, 1.5))).verdict == PARTLY
+  assert finding.checks[0].verdict == CONTRADICTED
+  assert finding.verdict == CONTRADICTED
+
+
+def test_quantity_without_10x_av_grade_leaves_the_approach_untested():
+  finding = findings.quantity_finding(_groups(_quantity_rows(1.25, 1.125,
+                                                             with_10x_av=False)))
+  assert _verdicts(finding)[:2] == [REPRODUCED, None]
+  assert finding.checks[1].reason == "no 10x AV-grade cell"
+  assert finding.verdict == INCONCLUSIVE
 
 
 # ---- Influence ----------------------------------------------------------------------
@@ -268,11 +324,12 @@ def test_bin_selections():
       [0, 1, 2, 9, 10, 11])
 
 
-AV_DISTANCE = ([10] * 11, [3, 3, 2, 1] + [0] * 7, [1, 1, 1, 1] + [0] * 7)
-AV_BEARING = ([10] * 12, [1] + [0] * 10 + [1], [0] * 12)
-SECTOR = ([40, 40, 40], [6, 2, 1], [1, 1, 1])
-NEAR_ONLY = ([10] * 11, [3, 3] + [0] * 9, [1, 1] + [0] * 9)
-NONE_BEHIND = ([10] * 12, [0] * 12, [0] * 12)
+# Counts large enough that Wilson / Newcombe intervals exclude their thresholds.
+AV_DISTANCE = ([100] * 11, [30, 30, 20, 10, 5] + [0] * 6, [10, 10, 10, 10] + [0] * 7)
+AV_BEARING = ([100] * 12, [20] + [5] * 10 + [20], [0] * 12)
+SECTOR = ([400, 400, 400], [90, 20, 15], [10, 5, 5])
+NEAR_ONLY = ([100] * 11, [30, 30] + [0] * 9, [10, 10] + [0] * 9)
+NONE_BEHIND = ([100] * 12, [0] + [5] * 10 + [0], [0] * 12)
 
 
 def _influence_rows(with_models=True, range_model_distance=NEAR_ONLY):
@@ -289,31 +346,38 @@ def _influence_rows(with_models=True, range_model_distance=NEAR_ONLY):
 def test_influence_reproduced():
   finding = findings.influence_finding(_groups(_influence_rows()))
   assert finding.verdict == REPRODUCED
-  assert finding.lines == [
-      "AV-grade model (1 h, 1 run(s)): 110 agents observed, 13 influential (very 9, "
-      "slightly 4).",
-      "Share within 40 m = 1 (> 0.5?) → reproduced",
-      "Sector shares front / side / back = 0.5833 / 0.25 / 0.1667; front largest → "
-      "reproduced; back >= 0.05 → reproduced",
-      "20 m / 360° model: proportion of influential agents beyond 20 m 0 vs AV-grade "
-      "0.05556 (spread 0) → reproduced",
-      "full / 270° model: proportion of influential agents outside 270° 0 vs AV-grade "
-      "0.1 (spread 0) → reproduced"]
+  assert _verdicts(finding) == [REPRODUCED] * 6
+  assert finding.lines[0] == ("AV-grade model (1 h, 1 run(s)): 1100 agents observed, "
+                              "135 influential (very 95, slightly 40).")
+  near = finding.checks[0]
+  low, high = intervals.wilson_interval(130, 135)
+  np.testing.assert_allclose((near.interval.low, near.interval.high),
+                             (low - 0.5, high - 0.5))
 
 
-def test_influence_with_an_unchanged_range_model_is_partly():
+def test_influence_with_an_unchanged_range_model_is_inconclusive():
   finding = findings.influence_finding(_groups(_influence_rows(
       range_model_distance=AV_DISTANCE)))
-  assert finding.verdict == PARTLY
-  assert finding.lines[3].endswith("beyond 20 m 0.05556 vs AV-grade 0.05556 (spread 0) "
-                                   "→ not reproduced")
+  range_check = finding.checks[4]
+  assert "beyond 20 m" in range_check.name and range_check.verdict == INCONCLUSIVE
+  assert range_check.interval.estimate == 0.0
+  assert finding.verdict == INCONCLUSIVE
 
 
-def test_influence_of_the_av_grade_model_alone_is_at_most_partly():
+def test_influence_of_the_av_grade_model_alone_is_inconclusive():
   finding = findings.influence_finding(_groups(_influence_rows(with_models=False)))
-  assert finding.verdict == PARTLY
-  assert finding.lines[-1] == (
-      "Not tested: no range-limited model with influence metrics; no fov-limited "
-      "model with influence metrics.")
+  assert _verdicts(finding) == [REPRODUCED] * 4 + [None, None]
+  assert finding.verdict == INCONCLUSIVE
+  assert finding.lines[-1] == ("fov-limited model vs AV-grade: untested (no "
+                               "fov-limited model with influence metrics)")
   none = findings.influence_finding(_groups([sweep_rows.row("av", 0, 1.0)]))
   assert none.verdict is None
+
+
+def test_criteria_constants_are_the_documented_ones():
+  # The criteria are fixed in code: a change here is a change of the study's rules.
+  assert (findings.MIN_SEEDS, findings.MIN_RATE_EVENTS) == (2, 10)
+  assert (findings.RANGE_FAR_FACTOR, findings.FINETUNE_CLOSED_FRACTION,
+          findings.GEOMETRY_NEGLIGIBLE_FRACTION,
+          findings.QUANTITY_APPROACH_FRACTION) == (2.0, 0.5, 0.25, 0.5)
+  assert intervals.LEVEL == pytest.approx(0.95)

@@ -53,9 +53,13 @@ def test_seed_part_is_a_student_t_interval():
                              rtol=1e-6)
   assert (iv.seeds, iv.scenes, iv.seed_noise) == (3, 0, True)
   # Two independent cells: the standard errors add in quadrature.
-  diff = intervals.contrast_interval([Term(1.0, rows), Term(-1.0, rows)], "ade")
+  other = tuple(_row(v) for v in (1.0, 2.0, 3.0))
+  diff = intervals.contrast_interval([Term(1.0, rows), Term(-1.0, other)], "ade")
   assert diff.estimate == 0.0
   np.testing.assert_allclose(diff.half_width, half * math.sqrt(2.0), rtol=1e-6)
+  # One cell entering twice is one training, not two: its terms are merged.
+  twice = intervals.contrast_interval([Term(1.5, rows), Term(-0.5, rows)], "ade")
+  np.testing.assert_allclose((twice.estimate, twice.half_width), (2.0, half))
 
 
 def test_one_seed_without_scenes_has_no_bounds():
@@ -119,6 +123,13 @@ def test_rate_interval_pools_seeds_and_prefers_scene_steps():
                                 "collision_rate")
   np.testing.assert_allclose((old.estimate, old.low, old.high), (0, 0, 0.0368888),
                              rtol=1e-4)
+  # Rate contrasts of rows without per-scene counts: Poisson variance of the
+  # counts (normal approximation) in place of the scene bootstrap.
+  one = [{"run": "a", "metrics": {"collision_rate": 0.01, "collisions": 10,
+                                  "steps": 1000}}]
+  iv = intervals.contrast_interval([Term(1.0, tuple(one))], "collision_rate")
+  np.testing.assert_allclose(iv.half_width, 1.959964 * math.sqrt(10) / 1000,
+                             rtol=1e-6)
   reactive = intervals.rate_interval(
       [{"metrics": {"reactive_collisions": 1, "reactive_scene_steps": 10}}],
       "reactive_collision_rate")

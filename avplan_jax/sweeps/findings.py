@@ -1,20 +1,25 @@
 """The study's findings as fixed criteria over sweep results, and their verdicts.
 
-Each finding of Chen et al. (ICRA 2021) that a sweep's rows can test is checked
-against a criterion written down here before any result was seen, the same for
-every sweep and scale (the constants below are never tuned). A verdict is one of
-`VERDICTS`; a finding the rows cannot test gets `None` and says what it needs.
+Each finding of Chen et al. (ICRA 2021) that a sweep's rows can test is broken
+into *checks*, written down here before any result was seen and the same for
+every sweep and scale (the constants below are never tuned). A check is a
+contrast between cells, sum_c w_c M_c (M_c: cell c's mean over seeds), that the
+study says is positive, e.g. M(20 m) - M(40 m) for "20 -> 40 m improves"; lower
+is better for every metric. Its 95 % interval (`intervals.contrast_interval`:
+paired bootstrap over validation scenes, in quadrature with a Student-t term
+over seeds) decides:
 
-Shared definitions (lower is better for every metric):
-* A cell's value is its mean over seeds (`run_groups.Stat`); where a finding
-  averages over a grid axis, it averages those means.
-* The seed spread of a comparison is the largest std over seeds among the cells
-  it uses (population std, ddof = 0; 0 with a single seed, so a single-seed sweep
-  never reads "inconclusive" and its differences are not tested against noise).
-* "A beats B" means mean(B) - mean(A) > spread; "inconclusive" means the spread
-  is larger than the effect the finding is about.
-* Findings checked on ADE and on collision rate get one verdict per metric
-  (a metric that is n/a everywhere is skipped), combined by `combine`.
+* "reproduced": the interval lies above zero (the study's direction);
+* "contradicted": it lies below zero;
+* "inconclusive": it holds zero, or the noise cannot be judged: a cell with fewer
+  than `MIN_SEEDS` seeds (training noise unmeasured), or a rate check over
+  cells that saw fewer than `MIN_RATE_EVENTS` events in total.
+
+A check the rows cannot run (a missing cell, no agent in a bin) is *untested*
+and makes the finding "inconclusive", never drops out silently; a finding none
+of whose checks can run is not testable (verdict None, with what it needs).
+Checks combine by `COMBINE_RULE`; findings stated for both metrics (ADE and
+collision rate) check both.
 """
 
 from __future__ import annotations
@@ -25,21 +30,28 @@ from typing import Sequence
 
 import numpy as np
 
+from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import run_groups
-from avplan_jax.sweeps.run_groups import AV_GRADE, Group, Perception, Setting, Stat
+from avplan_jax.sweeps.intervals import Interval, Term
+from avplan_jax.sweeps.run_groups import AV_GRADE, Group, Perception, Setting
 
 REPRODUCED = "reproduced"
-PARTLY = "partly"
-NOT_REPRODUCED = "not reproduced"
-INCONCLUSIVE = "inconclusive (spread larger than the effect)"
-VERDICTS = (REPRODUCED, PARTLY, NOT_REPRODUCED, INCONCLUSIVE)
+CONTRADICTED = "contradicted"
+INCONCLUSIVE = "inconclusive"
+VERDICTS = (REPRODUCED, CONTRADICTED, INCONCLUSIVE)
 
 # --- Criteria constants: fixed before any result was seen, never tuned. ---
-# Range: the 20 -> 40 m gain must exceed this multiple of any step beyond 40 m.
+# Fewest seeds per cell for a verdict other than "inconclusive".
+MIN_SEEDS = 2
+# Fewest events (collisions, off-reference) summed over a rate check's cells: a
+# bootstrap of a handful of events is not trusted.
+MIN_RATE_EVENTS = 10
+# Range: beyond 40 m the gains are small = the 20 -> 40 m gain exceeds this
+# multiple of the 40 m -> farthest gain.
 RANGE_FAR_FACTOR = 2.0
 # Fine-tuning "closes most of the gap": the gap after is below this fraction of before.
 FINETUNE_CLOSED_FRACTION = 0.5
-# Geometric noise "barely matters": its ADE change is below this fraction of the
+# Geometric noise "barely matters": |its ADE change| is below this fraction of the
 # range effect (ADE(20 m, 360 deg) - ADE(AV-grade)).
 GEOMETRY_NEGLIGIBLE_FRACTION = 0.25
 # 10x degraded + FT "approaches" 10x AV-grade: its gap to 10x AV-grade is below
@@ -57,52 +69,72 @@ METRICS = (("ade", "ADE [m]"), ("collision_rate", "collision rate [per step]"))
 CRITERIA = {
     "range": (
         "Grid cells (IoU 1, no rotation noise, no fine-tuning, the grid's training "
-        "hours), mean over the FoVs present at every range used. gain = M(20 m) - "
-        f"M(40 m); far = largest |M(a) - M(b)| between consecutive ranges >= 40 m. "
-        f"reproduced: gain > spread and gain > {RANGE_FAR_FACTOR:g} x far; partly: "
-        "gain > spread only; inconclusive: spread > |gain|; otherwise not "
-        "reproduced. Needs 20 m, 40 m and 60 m or full at a shared FoV."),
+        "hours), M(r) = mean over the FoVs present at every range used; far = full "
+        "range, else 60 m. Checks, per metric: (a) M(20 m) - M(40 m) > 0; (b) "
+        f"(M(20 m) - M(40 m)) - {RANGE_FAR_FACTOR:g} x (M(40 m) - M(far)) > 0. "
+        "Needs 20 m, 40 m and 60 m or full at a shared FoV."),
     "fov": (
-        "Grid cells, mean over the ranges present at every FoV. gain = M(70°) - "
-        "M(130°); wider = M(130°) - M(270°) and M(270°) - M(360°); behind = M(270°) "
-        "- M(360°). reproduced: gain > spread, gain > every |wider| and behind > "
-        "spread; partly: gain > spread only; inconclusive: spread > |gain|; "
-        "otherwise not reproduced. Needs all four FoVs at a shared range."),
+        "Grid cells, M(f) = mean over the ranges present at every FoV. Checks, per "
+        "metric: (a) gain = M(70°) - M(130°) > 0; (b) gain - (M(130°) - M(270°)) > "
+        "0; (c) gain - (M(270°) - M(360°)) > 0; (d) behind = M(270°) - M(360°) > 0. "
+        "Needs all four FoVs at a shared range."),
     "geometry": (
-        "Full range and FoV, no fine-tuning. geo = |ADE(lowest IoU with the highest "
-        "rotation noise) - ADE(AV-grade)|; range effect = ADE(20 m, 360°) - "
-        "ADE(AV-grade), same training hours. inconclusive: spread > |range effect|; "
-        f"reproduced: geo < {GEOMETRY_NEGLIGIBLE_FRACTION:g} x range effect; partly: "
-        "geo < range effect; otherwise not reproduced."),
+        "Full range and FoV, no fine-tuning, ADE. geo = ADE(lowest IoU with the "
+        "highest rotation noise) - ADE(AV-grade); R = ADE(20 m, 360°) - "
+        "ADE(AV-grade), same training hours. Checks: (a) R > 0; (b) "
+        f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R - geo > 0 and (c) "
+        f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R + geo > 0, i.e. |geo| < "
+        f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R."),
     "finetune": (
-        "Per degraded setting with fine-tuning: gap before = M(base model) - "
-        "M(AV-grade, same hours, no fine-tuning), gap after = M(fine-tuned) - "
-        "M(AV-grade); both averaged over the settings. inconclusive: spread > "
-        f"|gap before|; reproduced: gap before > 0 and gap after < "
-        f"{FINETUNE_CLOSED_FRACTION:g} x gap before; partly: gap after < gap before; "
-        "otherwise not reproduced."),
+        "Per degraded setting with fine-tuning: before = its model before "
+        "fine-tuning, after = fine-tuned, ref = AV-grade at the same hours without "
+        "fine-tuning; gaps averaged over the settings. Checks, per metric: (a) gap "
+        f"before = mean(before - ref) > 0; (b) {FINETUNE_CLOSED_FRACTION:g} x gap "
+        "before - mean(after - ref) > 0."),
     "quantity": (
         "Cells found by config: 1x = AV-grade without fine-tuning; 10x = ten times "
-        "its training hours. Per degraded setting: (a) 10x degraded beats 1x "
-        "AV-grade; (b) 10x degraded + FT has a gap to 10x AV-grade below "
-        f"{QUANTITY_APPROACH_FRACTION:g} x (M(1x AV-grade) - M(10x AV-grade)) "
-        "(inconclusive if the spread is larger than that gain). Each check is "
-        "reproduced / not reproduced / inconclusive; combined by the rule below."),
+        "its training hours. Checks, per metric and degraded setting: (a) M(1x "
+        "AV-grade) - M(10x degraded) > 0; where it was fine-tuned, (b) M(1x "
+        "AV-grade) - M(10x AV-grade) > 0 and (c) "
+        f"{QUANTITY_APPROACH_FRACTION:g} x (M(1x AV-grade) - M(10x AV-grade)) - "
+        "(M(10x degraded + FT) - M(10x AV-grade)) > 0 (untested without a 10x "
+        "AV-grade cell)."),
     "influence": (
-        "Influential = very + slightly influential, summed over seeds. AV-grade "
-        f"model: share within {INFLUENCE_NEAR_M:g} m (bins ending at <= "
-        f"{INFLUENCE_NEAR_M:g} m) > {INFLUENCE_MAJORITY:g}; the front sector holds "
-        f"the largest share; the back sector holds >= {INFLUENCE_BEHIND_MIN_SHARE:g}. "
-        "Each range-limited model: its proportion of influential agents beyond "
-        "its range is below the AV-grade model's by > spread (spread over seeds of "
-        "the per-run proportions); each FoV-limited model: the same for bearing "
-        "bins wholly outside its FoV. reproduced: every check holds and the 20 m "
-        "and 270° style comparisons both ran; otherwise combined by the rule below."),
+        "Influential = very + slightly influential agents, counts summed over "
+        "seeds; Wilson intervals on proportions, Newcombe's on differences of "
+        "two. AV-grade model: (a) share of influential agents within "
+        f"{INFLUENCE_NEAR_M:g} m (bins ending at <= {INFLUENCE_NEAR_M:g} m) - "
+        f"{INFLUENCE_MAJORITY:g} > 0; (b) front / (front + side) - 0.5 > 0 and (c) "
+        "front / (front + back) - 0.5 > 0 among influential agents; (d) back "
+        f"share - {INFLUENCE_BEHIND_MIN_SHARE:g} > 0. Each range-limited model: "
+        "proportion of influential agents beyond its range, AV-grade minus the "
+        "model's, > 0; each FoV-limited model: the same for bearing bins wholly "
+        "outside its FoV. A range-limited and a FoV-limited model must both have "
+        "run (else untested)."),
 }
 COMBINE_RULE = (
-    "Combining checks (or metrics): all reproduced -> reproduced; any reproduced "
-    "or partly -> partly; all inconclusive -> inconclusive; otherwise not "
-    "reproduced. Metrics that are n/a (e.g. closed loop skipped) are left out.")
+    "A check is reproduced if its 95 % interval lies above 0, contradicted if "
+    "below, inconclusive if it holds 0, if a cell has fewer than "
+    f"{MIN_SEEDS} seeds, or if a rate check's cells saw fewer than "
+    f"{MIN_RATE_EVENTS} events. Combining checks (and metrics): any contradicted "
+    "-> contradicted; else any inconclusive or untested -> inconclusive; else "
+    "reproduced. A finding with no check that can run is not testable.")
+
+
+@dataclasses.dataclass
+class Check:
+  """One signed contrast of a finding and its verdict (None = untested)."""
+
+  name: str
+  interval: Interval | None
+  verdict: str | None
+  reason: str = ""
+
+  def line(self) -> str:
+    if self.verdict is None:
+      return f"{self.name}: untested ({self.reason})"
+    reason = f" ({self.reason})" if self.reason else ""
+    return f"{self.name} = {fmt_interval(self.interval)} → {self.verdict}{reason}"
 
 
 @dataclasses.dataclass
@@ -114,8 +146,9 @@ class Finding:
     title: short heading.
     claim: what the study found.
     verdict: one of `VERDICTS`, or None if the rows cannot test it.
-    lines: the measured numbers (markdown, one bullet each).
+    lines: the measured numbers and checks (markdown, one bullet each).
     table: an optional markdown table of per-setting numbers.
+    checks: every check, in order.
   """
 
   key: str
@@ -124,6 +157,7 @@ class Finding:
   verdict: str | None
   lines: list[str]
   table: str = ""
+  checks: list[Check] = dataclasses.field(default_factory=list)
 
 
 CLAIMS = {
@@ -151,11 +185,21 @@ def fmt(value: float) -> str:
   return f"{(value if value != 0 else 0.0):.4g}"
 
 
-def fmt_stat(stat: Stat) -> str:
-  """"mean ± std (n=k)" or "n/a"."""
-  if not stat.n:
+def fmt_interval(interval: Interval | None) -> str:
+  """"e [low, high] (k seeds)"; "1 seed" where training noise is unmeasured,
+  "no interval" where nothing is, the event count of rates, "n/a" if no value."""
+  if interval is None or not math.isfinite(interval.estimate):
     return "n/a"
-  return f"{fmt(stat.mean)} ± {fmt(stat.std)} (n={stat.n})"
+  seeds = f"{interval.seeds} seed{'s' if interval.seeds != 1 else ''}"
+  notes = [seeds]
+  if interval.events >= 0:
+    notes.append(f"{interval.events} events")
+  elif interval.bounded and not interval.scenes:
+    notes.append("no per-scene data")
+  if not interval.bounded:
+    return f"{fmt(interval.estimate)} ({', '.join(notes)}, no interval)"
+  return (f"{fmt(interval.estimate)} [{fmt(interval.low)}, {fmt(interval.high)}] "
+          f"({', '.join(notes)})")
 
 
 def range_label(range_m: float) -> str:
@@ -163,48 +207,86 @@ def range_label(range_m: float) -> str:
 
 
 def combine(verdicts: Sequence[str | None]) -> str | None:
-  """`COMBINE_RULE` over verdicts; None entries (untested) are left out."""
-  tested = [v for v in verdicts if v is not None]
-  if not tested:
+  """`COMBINE_RULE` over check verdicts; None entries are untested checks."""
+  if not verdicts or all(v is None for v in verdicts):
     return None
-  if all(v == REPRODUCED for v in tested):
+  if CONTRADICTED in verdicts:
+    return CONTRADICTED
+  if all(v == REPRODUCED for v in verdicts):
     return REPRODUCED
-  if any(v in (REPRODUCED, PARTLY) for v in tested):
-    return PARTLY
-  if all(v == INCONCLUSIVE for v in tested):
-    return INCONCLUSIVE
-  return NOT_REPRODUCED
+  return INCONCLUSIVE
 
 
-def beats(effect: float, spread: float) -> str:
-  """Verdict of "better by `effect` (> 0 = better)" against the seed spread."""
-  if effect > spread:
-    return REPRODUCED
-  if spread > abs(effect):
-    return INCONCLUSIVE
-  return NOT_REPRODUCED
+def judge(interval: Interval, metric: str | None = None,
+          terms: Sequence[Term] = (), min_seeds: int = MIN_SEEDS
+          ) -> tuple[str | None, str]:
+  """(verdict, reason) of a check whose contrast the study says is > 0."""
+  if interval is None or not math.isfinite(interval.estimate):
+    return None, "no value"
+  if interval.seeds < min_seeds:
+    return INCONCLUSIVE, (f"{interval.seeds} seed: training noise unmeasured, "
+                          f"needs {min_seeds}")
+  if metric is not None and intervals.is_rate(metric):
+    events = intervals.events_of(terms, metric)
+    if events < MIN_RATE_EVENTS:
+      return INCONCLUSIVE, f"{events} events, needs {MIN_RATE_EVENTS}"
+  sign = interval.sign()
+  if sign > 0:
+    return REPRODUCED, ""
+  if sign < 0:
+    return CONTRADICTED, ""
+  return INCONCLUSIVE, "interval holds 0" if interval.bounded else "no interval"
 
 
-def _seed_range(stats: Sequence[Stat]) -> str:
-  counts = sorted({s.n for s in stats})
-  return (f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}")
+def contrast_check(name: str, terms: Sequence[Term], metric: str) -> Check:
+  """A check of sum_c w_c M_c > 0 over the given cells."""
+  interval = intervals.contrast_interval(terms, metric)
+  verdict, reason = judge(interval, metric, terms)
+  return Check(name, interval, verdict, reason)
+
+
+def untested(name: str, reason: str) -> Check:
+  return Check(name, None, None, reason)
+
+
+def _terms(weights: dict, cells: dict) -> list[Term]:
+  """Terms from {key: weight} and {key: [Term(1, ...), ...]} (scaled)."""
+  return [t._replace(weight=t.weight * w) for key, w in weights.items()
+          for t in cells[key]]
+
+
+def group_term(group: Group, weight: float = 1.0, base: bool = False) -> Term:
+  """A group as a contrast term; `base`: its model before fine-tuning."""
+  return Term(weight, group.rows, base and group.setting.finetune)
+
+
+def _finding(key: str, lines: list[str], checks: list[Check], table: str = ""):
+  title, claim = CLAIMS[key]
+  lines = lines + [c.line() for c in checks]
+  return Finding(key, title, claim, combine([c.verdict for c in checks]), lines,
+                 table, checks)
+
+
+def _not_testable(key: str, lines: list[str]) -> Finding:
+  title, claim = CLAIMS[key]
+  return Finding(key, title, claim, None, lines)
 
 
 # ---- Range and field of view ----------------------------------------------------
 
-def grid_profile(slots: dict[tuple[float, float], Stat], axis: int,
+def grid_profile(slots: dict[tuple[float, float], Group], axis: int,
                  required: Sequence[float], optional: Sequence[float] = ()):
-  """Means along one grid axis, averaged over the other axis' shared values.
+  """Terms of the means along one grid axis, averaged over the other axis.
 
   Args:
-    slots: {(range_m, fov_deg): Stat} from `run_groups.grid_stats`.
+    slots: {(range_m, fov_deg): Group} from `run_groups.grid_groups`.
     axis: 0 = along range (average over FoVs), 1 = along FoV.
     required: values along `axis` that must all be present.
     optional: further values used where present at every shared value.
 
   Returns:
-    (means {value: mean of cell means}, across values used, stats of the cells
-    used), or None if no value across has every required one.
+    ({value: [Term(1 / n_across, cell rows), ...]}, values across used), or None
+    if no value across has every required one.
   """
   def slot(value, across):
     return (value, across) if axis == 0 else (across, value)
@@ -215,77 +297,69 @@ def grid_profile(slots: dict[tuple[float, float], Stat], axis: int,
     return None
   used = sorted(set(required) | {v for v in optional
                                  if all(slot(v, c) in slots for c in across)})
-  means = {v: float(np.mean([slots[slot(v, c)].mean for c in across])) for v in used}
-  stats = [slots[slot(v, c)] for v in used for c in across]
-  return means, across, stats
+  cells = {v: [group_term(slots[slot(v, c)], 1.0 / len(across)) for c in across]
+           for v in used}
+  return cells, across
 
 
-def _grid_verdict(all_checks_hold: bool, gain: float, spread: float) -> str:
-  """The range and FoV findings' ladder: every check holds -> reproduced; the
-  main gain beats the seed spread -> partly; the spread exceeds the gain ->
-  inconclusive; otherwise not reproduced."""
-  if all_checks_hold:
-    return REPRODUCED
-  if gain > spread:
-    return PARTLY
-  if spread > abs(gain):
-    return INCONCLUSIVE
-  return NOT_REPRODUCED
+def _profile_line(label: str, cells: dict, names: dict, metric: str,
+                  over: str) -> str:
+  values = ", ".join(
+      f"{names[v]} {fmt_interval(intervals.contrast_interval(cells[v], metric))}"
+      for v in cells)
+  return f"{label}, {over}: {values}."
 
 
-def _range_metric(slots, label: str) -> tuple[str | None, str]:
+def _range_metric(slots, metric: str, label: str) -> tuple[list[str], list[Check]]:
   profile = grid_profile(slots, 0, (20.0, 40.0), (60.0, math.inf))
   if profile is None or len(profile[0]) < 3:
-    return None, (f"{label}: n/a (no values at 20 m, 40 m and 60 m or full for a "
-                  "shared FoV)")
-  means, fovs, stats = profile
-  spread = max(s.std for s in stats)
-  gain = means[20.0] - means[40.0]
-  beyond = [r for r in sorted(means) if r >= 40.0]
-  far = max(abs(means[a] - means[b]) for a, b in zip(beyond, beyond[1:]))
-  verdict = _grid_verdict(gain > spread and gain > RANGE_FAR_FACTOR * far,
-                          gain, spread)
-  values = ", ".join(f"{range_label(r)} {fmt(m)}" for r, m in means.items())
-  line = (f"{label}, mean over FoV {', '.join(f'{f:g}°' for f in fovs)} "
-          f"(seeds per cell: {_seed_range(stats)}): {values}. Gain 20→40 m = "
-          f"{fmt(gain)}; largest change beyond 40 m = {fmt(far)}; seed spread = "
-          f"{fmt(spread)} → {verdict}.")
-  return verdict, line
+    return [f"{label}: no values at 20 m, 40 m and 60 m or full for a shared FoV"], [
+        untested(f"{label} (a) 20→40 m gain", "missing grid cells"),
+        untested(f"{label} (b) 20→40 m gain vs beyond 40 m", "missing grid cells")]
+  cells, fovs = profile
+  far = math.inf if math.inf in cells else 60.0
+  names = {r: range_label(r) for r in cells}
+  line = _profile_line(label, cells, names, metric,
+                       "mean over FoV " + ", ".join(f"{f:g}°" for f in fovs))
+  gain = _terms({20.0: 1.0, 40.0: -1.0}, cells)
+  beyond = gain + _terms({40.0: -RANGE_FAR_FACTOR, far: RANGE_FAR_FACTOR}, cells)
+  return [line], [
+      contrast_check(f"{label} (a) gain 20→40 m", gain, metric),
+      contrast_check(f"{label} (b) gain 20→40 m - {RANGE_FAR_FACTOR:g} × gain "
+                     f"40 m→{range_label(far)}", beyond, metric)]
 
 
-def _fov_metric(slots, label: str) -> tuple[str | None, str]:
+def _fov_metric(slots, metric: str, label: str) -> tuple[list[str], list[Check]]:
   profile = grid_profile(slots, 1, run_groups.FOVS_DEG)
+  names = ("(a) gain 70→130°", "(b) gain - gain 130→270°",
+           "(c) gain - gain 270→360°", "(d) behind: gain 270→360°")
   if profile is None:
-    return None, (f"{label}: n/a (no values at FoV 70°, 130°, 270° and 360° for a "
-                  "shared range)")
-  means, ranges, stats = profile
-  spread = max(s.std for s in stats)
-  gain = means[70.0] - means[130.0]
-  wider = (means[130.0] - means[270.0], means[270.0] - means[360.0])
-  behind = wider[1]
-  verdict = _grid_verdict(
-      gain > spread and gain > max(abs(w) for w in wider) and behind > spread,
-      gain, spread)
-  values = ", ".join(f"{f:g}° {fmt(m)}" for f, m in means.items())
-  line = (f"{label}, mean over range {', '.join(range_label(r) for r in ranges)} "
-          f"(seeds per cell: {_seed_range(stats)}): {values}. Gain 70→130° = "
-          f"{fmt(gain)}; 130→270° = {fmt(wider[0])}; 270→360° (behind) = "
-          f"{fmt(behind)}; seed spread = {fmt(spread)} → {verdict}.")
-  return verdict, line
+    return [f"{label}: no values at FoV 70°, 130°, 270° and 360° for a shared "
+            "range"], [untested(f"{label} {n}", "missing grid cells") for n in names]
+  cells, ranges = profile
+  line = _profile_line(label, cells, {f: f"{f:g}°" for f in cells}, metric,
+                       "mean over range " + ", ".join(range_label(r) for r in ranges))
+  gain = {70.0: 1.0, 130.0: -1.0}
+  contrasts = (gain, {70.0: 1.0, 130.0: -2.0, 270.0: 1.0},
+               {70.0: 1.0, 130.0: -1.0, 270.0: -1.0, 360.0: 1.0},
+               {270.0: 1.0, 360.0: -1.0})
+  return [line], [contrast_check(f"{label} {n}", _terms(w, cells), metric)
+                  for n, w in zip(names, contrasts)]
 
 
 def _grid_finding(key: str, groups: dict[Setting, Group], metric_check) -> Finding:
-  title, claim = CLAIMS[key]
   hours = run_groups.grid_hours(groups)
   if hours is None:
-    return Finding(key, title, claim, None, ["no range × FoV grid cells in these rows"])
-  verdicts, lines = [], [f"Grid cells at {hours:g} training hours, no fine-tuning."]
+    return _not_testable(key, ["no range × FoV grid cells in these rows"])
+  lines, checks = [f"Grid cells at {hours:g} training hours, no fine-tuning."], []
   for metric, label in METRICS:
-    verdict, line = metric_check(
-        run_groups.grid_stats(groups, metric, train_hours=hours), label)
-    verdicts.append(verdict)
-    lines.append(line)
-  return Finding(key, title, claim, combine(verdicts), lines)
+    metric_lines, metric_checks = metric_check(
+        run_groups.grid_groups(groups, metric, train_hours=hours), metric, label)
+    lines += metric_lines
+    checks += metric_checks
+  if all(c.verdict is None for c in checks):
+    return _not_testable(key, lines + [c.line() for c in checks])
+  return _finding(key, lines, checks)
 
 
 def range_finding(groups: dict[Setting, Group]) -> Finding:
@@ -300,197 +374,187 @@ def fov_finding(groups: dict[Setting, Group]) -> Finding:
 
 # ---- Geometric accuracy ---------------------------------------------------------
 
+def _ade(group: Group) -> str:
+  return fmt_interval(intervals.metric_interval(group.rows, "ade"))
+
+
 def geometry_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 3 (`CRITERIA["geometry"]`), on ADE."""
-  title, claim = CLAIMS["geometry"]
   noisy = [g for s, g in groups.items()
            if not s.finetune and s.perception.is_geometric_only
            and not s.perception.is_av_grade and g.stat("ade").n]
   if not noisy:
-    return Finding("geometry", title, claim, None,
-                   ["no cell with positional or rotational noise only"])
+    return _not_testable("geometry",
+                         ["no cell with positional or rotational noise only"])
   hours = min(g.setting.train_hours for g in noisy)
   noisy = [g for g in noisy if g.setting.train_hours == hours]
   av = run_groups.find_group(groups, hours, AV_GRADE, False)
   if av is None or not av.stat("ade").n:
-    return Finding("geometry", title, claim, None,
-                   [f"no AV-grade cell at {hours:g} h to compare the noisy cells with"])
-  av_stat = av.stat("ade")
-  lines = [f"AV-grade ({hours:g} h): ADE {fmt_stat(av_stat)}."]
+    return _not_testable("geometry", [
+        f"no AV-grade cell at {hours:g} h to compare the noisy cells with"])
+  lines = [f"AV-grade ({hours:g} h): ADE {_ade(av)}."]
   for group in sorted(noisy, key=lambda g: (g.setting.perception.iou,
                                             g.setting.perception.rotation_noise_deg)):
-    stat = group.stat("ade")
-    lines.append(f"{group.setting.perception.label()}: ADE {fmt_stat(stat)} "
-                 f"(Δ vs AV-grade {fmt(stat.mean - av_stat.mean)})")
+    delta = intervals.contrast_interval([group_term(group), group_term(av, -1.0)],
+                                        "ade")
+    lines.append(f"{group.setting.perception.label()}: ADE {_ade(group)}; Δ vs "
+                 f"AV-grade {fmt_interval(delta)}")
   noisiest = min(noisy, key=lambda g: (g.setting.perception.iou,
                                        -g.setting.perception.rotation_noise_deg))
-  noisiest_stat = noisiest.stat("ade")
-  geo = abs(noisiest_stat.mean - av_stat.mean)
-  lines.append(f"Noisiest ({noisiest.setting.perception.label()}): |ΔADE| = "
+  geo = noisiest.stat("ade").mean - av.stat("ade").mean
+  lines.append(f"Noisiest ({noisiest.setting.perception.label()}): ΔADE = "
                f"{fmt(geo)} m = {fmt(100.0 * geo)} cm (study: ~1 cm).")
   range_group = run_groups.find_group(groups, hours, Perception(20.0, 360.0, 1.0, 0.0),
                                       False)
-  range_stat = range_group.stat("ade") if range_group else Stat(math.nan, math.nan, 0)
-  if not range_stat.n:
+  if range_group is None or not range_group.stat("ade").n:
     lines.append(f"No 20 m / 360° cell at {hours:g} h to compare with: run it (e.g. "
                  "the quality grid) into the same workdir.")
-    return Finding("geometry", title, claim, None, lines)
-  range_effect = range_stat.mean - av_stat.mean
-  spread = max(av_stat.std, noisiest_stat.std, range_stat.std)
-  if spread > abs(range_effect):
-    verdict = INCONCLUSIVE
-  elif geo < GEOMETRY_NEGLIGIBLE_FRACTION * range_effect:
-    verdict = REPRODUCED
-  elif geo < range_effect:
-    verdict = PARTLY
-  else:
-    verdict = NOT_REPRODUCED
-  lines.append(f"Range effect ADE(20 m / 360°) - ADE(AV-grade) = {fmt(range_effect)} "
-               f"(20 m: {fmt_stat(range_stat)}); geo / range effect = "
-               f"{fmt(geo / range_effect if range_effect else math.nan)}; seed "
-               f"spread = {fmt(spread)} → {verdict}.")
-  return Finding("geometry", title, claim, verdict, lines)
+    return _finding("geometry", lines, [
+        untested(n, f"no 20 m / 360° cell at {hours:g} h")
+        for n in ("(a) R", "(b) fR - geo", "(c) fR + geo")])
+  lines.append(f"20 m / 360°: ADE {_ade(range_group)}.")
+  f = GEOMETRY_NEGLIGIBLE_FRACTION
+  r_terms = [group_term(range_group), group_term(av, -1.0)]
+  geo_terms = [group_term(noisiest), group_term(av, -1.0)]
+  scaled = [t._replace(weight=f * t.weight) for t in r_terms]
+  minus_geo = [t._replace(weight=-t.weight) for t in geo_terms]
+  return _finding("geometry", lines, [
+      contrast_check("(a) range effect R = ADE(20 m / 360°) - ADE(AV-grade)",
+                     r_terms, "ade"),
+      contrast_check(f"(b) {f:g} R - geo", scaled + minus_geo, "ade"),
+      contrast_check(f"(c) {f:g} R + geo", scaled + geo_terms, "ade")])
 
 
 # ---- Fine-tuning -----------------------------------------------------------------
 
-def _base_stat(groups, hours: float, perception: Perception, metric: str,
-               finetuned: Group | None = None) -> Stat:
-  """Metric of the model before fine-tuning: the FT runs' own, else the plain cell."""
-  if finetuned is not None:
-    stat = finetuned.stat(metric, before_finetune=True)
-    if stat.n:
-      return stat
+def _base_term(groups, hours: float, perception: Perception, metric: str,
+               finetuned: Group | None = None) -> Term | None:
+  """The model before fine-tuning: the FT runs' own metrics, else the plain cell."""
+  if finetuned is not None and finetuned.stat(metric, before_finetune=True).n:
+    return group_term(finetuned, base=True)
   for finetune in (False, True):
     group = run_groups.find_group(groups, hours, perception, finetune)
-    if group is not None:
-      stat = group.base_stat(metric)
-      if stat.n:
-        return stat
-  return Stat(math.nan, math.nan, 0)
+    if group is not None and group.base_stat(metric).n:
+      return group_term(group, base=True)
+  return None
 
 
 def _finetune_metric(groups, finetuned: list[Group], metric: str, label: str):
-  """(verdict, summary line, table rows) of one metric."""
-  gaps_before, gaps_after, stds, table_rows = [], [], [], []
+  """(lines, checks, table rows) of one metric."""
+  gap_before, gap_after, table_rows = [], [], []
   for group in finetuned:
     setting = group.setting
-    before = _base_stat(groups, setting.train_hours, setting.perception, metric, group)
-    after = group.stat(metric)
-    reference = _base_stat(groups, setting.train_hours, AV_GRADE, metric)
-    if not (before.n and after.n and reference.n):
+    before = _base_term(groups, setting.train_hours, setting.perception, metric, group)
+    reference = _base_term(groups, setting.train_hours, AV_GRADE, metric)
+    if before is None or reference is None or not group.stat(metric).n:
       continue
-    gaps_before.append(before.mean - reference.mean)
-    gaps_after.append(after.mean - reference.mean)
-    stds += [before.std, after.std, reference.std]
+    after = group_term(group)
+    gap_before += [before, reference._replace(weight=-1.0)]
+    gap_after += [after, reference._replace(weight=-1.0)]
+
+    def show(term):
+      return fmt_interval(intervals.contrast_interval([term], metric))
     table_rows.append(
         f"| {setting.perception.label()} | {setting.train_hours:g} | {label} | "
-        f"{fmt_stat(before)} | {fmt_stat(after)} | {fmt_stat(reference)} | "
-        f"{fmt(gaps_before[-1])} → {fmt(gaps_after[-1])} |")
-  if not gaps_before:
-    return None, f"{label}: n/a", []
-  gap_before, gap_after = float(np.mean(gaps_before)), float(np.mean(gaps_after))
-  spread = max(stds)
-  if spread > abs(gap_before):
-    verdict = INCONCLUSIVE
-  elif gap_before > 0 and gap_after < FINETUNE_CLOSED_FRACTION * gap_before:
-    verdict = REPRODUCED
-  elif gap_before > 0 and gap_after < gap_before:
-    verdict = PARTLY
-  else:
-    verdict = NOT_REPRODUCED
-  line = (f"{label}: mean gap to AV-grade over {len(gaps_before)} setting(s) "
-          f"{fmt(gap_before)} before FT → {fmt(gap_after)} after (ratio "
-          f"{fmt(gap_after / gap_before if gap_before else math.nan)}); seed "
-          f"spread = {fmt(spread)} → {verdict}.")
-  return verdict, line, table_rows
+        f"{show(before)} | {show(after)} | {show(reference)} |")
+  if not table_rows:
+    reason = "no fine-tuned cell with its base model and an AV-grade reference"
+    return [], [untested(f"{label} (a) gap before FT", reason),
+                untested(f"{label} (b) gap closed", reason)], []
+  n = len(table_rows)
+  before_terms = [t._replace(weight=t.weight / n) for t in gap_before]
+  after_terms = [t._replace(weight=t.weight / n) for t in gap_after]
+  closed = ([t._replace(weight=FINETUNE_CLOSED_FRACTION * t.weight)
+             for t in before_terms] + [t._replace(weight=-t.weight) for t in after_terms])
+  gap_after_interval = intervals.contrast_interval(after_terms, metric)
+  lines = [f"{label}: mean gap to AV-grade over {n} setting(s) after FT = "
+           f"{fmt_interval(gap_after_interval)}"]
+  return lines, [
+      contrast_check(f"{label} (a) gap before FT", before_terms, metric),
+      contrast_check(f"{label} (b) {FINETUNE_CLOSED_FRACTION:g} × gap before - gap "
+                     "after", closed, metric)], table_rows
 
 
 FINETUNE_TABLE_HEADER = (
-    "| setting | hours | metric | before FT | after FT | AV-grade (no FT) | "
-    "gap before → after |\n|---|---|---|---|---|---|---|")
+    "| setting | hours | metric | before FT | after FT | AV-grade (no FT) |\n"
+    "|---|---|---|---|---|---|")
 
 
 def finetune_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 4 (`CRITERIA["finetune"]`), on ADE and collision rate."""
-  title, claim = CLAIMS["finetune"]
   finetuned = [g for s, g in groups.items()
                if s.finetune and not s.perception.is_av_grade]
   if not finetuned:
-    return Finding("finetune", title, claim, None,
-                   ["no degraded cell with fine-tuning"])
-  verdicts, lines, table_rows = [], [], []
+    return _not_testable("finetune", ["no degraded cell with fine-tuning"])
+  lines, checks, table_rows = [], [], []
   for metric, label in METRICS:
-    verdict, line, rows = _finetune_metric(groups, finetuned, metric, label)
-    verdicts.append(verdict)
-    lines.append(line)
+    metric_lines, metric_checks, rows = _finetune_metric(groups, finetuned, metric,
+                                                         label)
+    lines += metric_lines
+    checks += metric_checks
     table_rows += rows
-  verdict = combine(verdicts)
-  if verdict is None:
-    return Finding("finetune", title, claim, None, [
+  if all(c.verdict is None for c in checks):
+    return _not_testable("finetune", [
         "no fine-tuned cell has both its base-model metrics and an AV-grade "
         "reference at its training hours"])
-  table = "\n".join([FINETUNE_TABLE_HEADER] + table_rows)
-  return Finding("finetune", title, claim, verdict, lines, table)
+  return _finding("finetune", lines, checks,
+                  "\n".join([FINETUNE_TABLE_HEADER] + table_rows))
 
 
 # ---- Quantity vs quality -----------------------------------------------------------
 
 def _quantity_metric(comparison: run_groups.QuantityComparison, metric: str,
                      label: str):
-  av_1x = comparison.av_1x.stat(metric)
-  if not av_1x.n:
-    return None, [f"{label}: n/a"]
-  av_10x = comparison.av_10x.stat(metric) if comparison.av_10x else None
-  lines = [f"{label}: AV-grade 1x ({comparison.hours_1x:g} h) {fmt_stat(av_1x)}; "
-           f"AV-grade 10x {fmt_stat(av_10x) if av_10x else 'not run'}"]
+  if not comparison.av_1x.stat(metric).n:
+    return [], [untested(f"{label} 10x degraded vs 1x AV-grade",
+                         "no 1x AV-grade value")]
+  av_1x = group_term(comparison.av_1x)
+  av_10x = (group_term(comparison.av_10x)
+            if comparison.av_10x and comparison.av_10x.stat(metric).n else None)
+
+  def show(term):
+    return fmt_interval(intervals.contrast_interval([term], metric)) if term else (
+        "not run")
+  lines = [f"{label}: AV-grade 1x ({comparison.hours_1x:g} h) {show(av_1x)}; "
+           f"AV-grade 10x {show(av_10x)}"]
   checks = []
+  gain = [av_1x, av_10x._replace(weight=-1.0)] if av_10x else None
+  tested_gain = False
   for perception, plain, finetuned in comparison.degraded:
     name = perception.label()
-    stat = plain.stat(metric) if plain else None
-    if stat is not None and stat.n:
-      spread = max(av_1x.std, stat.std)
-      checks.append(beats(av_1x.mean - stat.mean, spread))
-      lines.append(f"{label}, {name} 10x {fmt_stat(stat)}: beats 1x AV-grade by "
-                   f"{fmt(av_1x.mean - stat.mean)} (spread {fmt(spread)}) → "
-                   f"{checks[-1]}")
-    stat = finetuned.stat(metric) if finetuned else None
-    if stat is None or not stat.n:
+    if plain is not None and plain.stat(metric).n:
+      checks.append(contrast_check(f"{label} (a) 1x AV-grade - {name} 10x",
+                                   [av_1x, group_term(plain, -1.0)], metric))
+    if finetuned is None or not finetuned.stat(metric).n:
       continue
-    if av_10x is None or not av_10x.n:
-      lines.append(f"{label}, {name} 10x + FT {fmt_stat(stat)}: no 10x AV-grade "
-                   "cell to compare with")
+    if gain is None:
+      checks.append(untested(f"{label} (c) {name} 10x + FT approaches 10x AV-grade",
+                             "no 10x AV-grade cell"))
       continue
-    gain = av_1x.mean - av_10x.mean
-    gap = stat.mean - av_10x.mean
-    spread = max(av_1x.std, av_10x.std, stat.std)
-    if spread > abs(gain):
-      checks.append(INCONCLUSIVE)
-    elif gain > 0 and gap < QUANTITY_APPROACH_FRACTION * gain:
-      checks.append(REPRODUCED)
-    else:
-      checks.append(NOT_REPRODUCED)
-    lines.append(f"{label}, {name} 10x + FT {fmt_stat(stat)}: gap to 10x AV-grade "
-                 f"{fmt(gap)} vs 1x→10x AV-grade gain {fmt(gain)} (spread "
-                 f"{fmt(spread)}) → {checks[-1]}")
-  verdict = combine(checks)
-  lines.append(f"{label}: {verdict if verdict else 'n/a'}.")
-  return verdict, lines
+    if not tested_gain:
+      checks.append(contrast_check(f"{label} (b) 1x AV-grade - 10x AV-grade", gain,
+                                   metric))
+      tested_gain = True
+    approach = ([t._replace(weight=QUANTITY_APPROACH_FRACTION * t.weight) for t in gain]
+                + [group_term(finetuned, -1.0), av_10x])
+    checks.append(contrast_check(
+        f"{label} (c) {QUANTITY_APPROACH_FRACTION:g} × (1x - 10x AV-grade) - "
+        f"({name} 10x + FT - 10x AV-grade)", approach, metric))
+  return lines, checks
 
 
 def quantity_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 5 (`CRITERIA["quantity"]`), on ADE and collision rate."""
-  title, claim = CLAIMS["quantity"]
   comparison = run_groups.quantity_comparison(groups)
   if comparison is None:
-    return Finding("quantity", title, claim, None,
-                   ["no AV-grade cell with a degraded cell at ten times its hours"])
-  verdicts, lines = [], []
+    return _not_testable("quantity", [
+        "no AV-grade cell with a degraded cell at ten times its hours"])
+  lines, checks = [], []
   for metric, label in METRICS:
-    verdict, metric_lines = _quantity_metric(comparison, metric, label)
-    verdicts.append(verdict)
+    metric_lines, metric_checks = _quantity_metric(comparison, metric, label)
     lines += metric_lines
-  return Finding("quantity", title, claim, combine(verdicts), lines)
+    checks += metric_checks
+  return _finding("quantity", lines, checks)
 
 
 # ---- Agent influence -------------------------------------------------------------
@@ -518,74 +582,80 @@ def bearing_bins_outside(edges_deg: Sequence[float], fov_deg: float) -> np.ndarr
   return (lower >= fov_deg / 2) | (lower + width <= -fov_deg / 2)
 
 
+def influential_counts(histogram: dict, bins: np.ndarray) -> tuple[float, float]:
+  """(influential, all agents) over the selected bins."""
+  agents = np.asarray(histogram["agents"], np.float64)[bins].sum()
+  return float(_influential(histogram)[bins].sum()), float(agents)
+
+
 def influential_proportion(histogram: dict, bins: np.ndarray) -> float:
   """Influential / all agents over the selected bins (NaN if none observed)."""
-  agents = np.asarray(histogram["agents"], np.float64)[bins].sum()
-  return float(_influential(histogram)[bins].sum() / agents) if agents else math.nan
+  influential, agents = influential_counts(histogram, bins)
+  return influential / agents if agents else math.nan
+
+
+def share_check(name: str, successes: float, trials: float, threshold: float,
+                runs: int) -> Check:
+  """Check of "successes / trials > threshold" with the Wilson interval."""
+  if trials <= 0:
+    return untested(name, "no influential agent")
+  low, high = intervals.wilson_interval(successes, trials)
+  share = successes / trials
+  interval = Interval(share - threshold, low - threshold, high - threshold, runs)
+  verdict, reason = judge(interval, min_seeds=1)
+  return Check(f"{name} (share {fmt(share)} of {int(trials)})", interval, verdict,
+               reason)
 
 
 def _outside_check(av: Group, av_pooled: dict, model: Group, histogram_name: str,
-                   bins: np.ndarray, where: str):
+                   bins: np.ndarray, where: str) -> Check:
   pooled = run_groups.pooled_influence(model.rows)
   if pooled[histogram_name]["edges"] != av_pooled[histogram_name]["edges"]:
     raise ValueError(
         f"influence of cell(s) {', '.join(model.cells)}: {histogram_name}.edges "
         f"{pooled[histogram_name]['edges']} differ from the AV-grade cell(s) "
         f"{', '.join(av.cells)}' {av_pooled[histogram_name]['edges']}")
-  p_av = influential_proportion(av_pooled[histogram_name], bins)
-  p_model = influential_proportion(pooled[histogram_name], bins)
-  per_run = [run_groups.metric_stat(
-      influential_proportion(r["influence"][histogram_name], bins)
-      for r in g.rows if r.get("influence")) for g in (av, model)]
-  spread = max(s.std for s in per_run)
-  name = model.setting.perception.label()
-  if not (math.isfinite(p_av) and math.isfinite(p_model)):
-    return None, f"{name} model: no agent {where}; n/a"
-  verdict = beats(p_av - p_model, spread)
-  return verdict, (f"{name} model: proportion of influential agents {where} "
-                   f"{fmt(p_model)} vs AV-grade {fmt(p_av)} (spread {fmt(spread)}) "
-                   f"→ {verdict}")
+  k_av, n_av = influential_counts(av_pooled[histogram_name], bins)
+  k_model, n_model = influential_counts(pooled[histogram_name], bins)
+  name = (f"{model.setting.perception.label()} model: AV-grade - model proportion "
+          f"of influential agents {where}")
+  if not (n_av and n_model):
+    return untested(name, f"no agent {where}")
+  interval = intervals.proportion_difference_interval(k_av, n_av, k_model, n_model)
+  verdict, reason = judge(interval, min_seeds=1)
+  return Check(f"{name} ({fmt(k_av / n_av)} vs {fmt(k_model / n_model)})",
+               interval, verdict, reason)
 
 
 def influence_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 6 (`CRITERIA["influence"]`)."""
-  title, claim = CLAIMS["influence"]
   with_influence = {s: g for s, g in groups.items()
                     if not s.finetune and any(r.get("influence") for r in g.rows)}
   av_hours = sorted(s.train_hours for s in with_influence if s.perception.is_av_grade)
   if not av_hours:
-    return Finding("influence", title, claim, None,
-                   ["no AV-grade cell with influence metrics"])
+    return _not_testable("influence", ["no AV-grade cell with influence metrics"])
   av = run_groups.find_group(with_influence, av_hours[0], AV_GRADE, False)
   pooled = run_groups.pooled_influence(av.rows)
+  runs = pooled["runs"]
   distance, sector = pooled["by_distance"], pooled["by_sector"]
   influential = _influential(distance)
-  total = influential.sum()
-  lines = [f"AV-grade model ({av_hours[0]:g} h, {pooled['runs']} run(s)): "
+  total = float(influential.sum())
+  lines = [f"AV-grade model ({av_hours[0]:g} h, {runs} run(s)): "
            f"{int(distance['agents'].sum())} agents observed, {int(total)} "
            f"influential (very {int(distance['very'].sum())}, slightly "
            f"{int(distance['slightly'].sum())})."]
-  checks = []
-  if total:
-    near_share = influential[distance_bins_within(distance["edges"],
-                                                  INFLUENCE_NEAR_M)].sum() / total
-    sector_counts = dict(zip(sector["edges"], _influential(sector)))
-    sector_total = sum(sector_counts.values())
-    shares = {k: (v / sector_total if sector_total else math.nan)
-              for k, v in sector_counts.items()}
-    checks += [
-        REPRODUCED if near_share > INFLUENCE_MAJORITY else NOT_REPRODUCED,
-        REPRODUCED if shares["front"] > max(shares["side"], shares["back"])
-        else NOT_REPRODUCED,
-        REPRODUCED if shares["back"] >= INFLUENCE_BEHIND_MIN_SHARE else NOT_REPRODUCED]
-    lines.append(f"Share within {INFLUENCE_NEAR_M:g} m = {fmt(near_share)} (> "
-                 f"{INFLUENCE_MAJORITY:g}?) → {checks[0]}")
-    lines.append(f"Sector shares front / side / back = {fmt(shares['front'])} / "
-                 f"{fmt(shares['side'])} / {fmt(shares['back'])}; front largest → "
-                 f"{checks[1]}; back >= {INFLUENCE_BEHIND_MIN_SHARE:g} → {checks[2]}")
-  else:
-    checks += [NOT_REPRODUCED] * 3
-    lines.append("No agent is influential: the AV-grade parts do not hold.")
+  near = float(influential[distance_bins_within(distance["edges"],
+                                                INFLUENCE_NEAR_M)].sum())
+  by_sector = dict(zip(sector["edges"], _influential(sector)))
+  sector_total = float(sum(by_sector.values()))
+  front, side, back = (float(by_sector[k]) for k in ("front", "side", "back"))
+  checks = [
+      share_check(f"(a) within {INFLUENCE_NEAR_M:g} m - {INFLUENCE_MAJORITY:g}", near,
+                  total, INFLUENCE_MAJORITY, runs),
+      share_check("(b) front / (front + side) - 0.5", front, front + side, 0.5, runs),
+      share_check("(c) front / (front + back) - 0.5", front, front + back, 0.5, runs),
+      share_check(f"(d) back share - {INFLUENCE_BEHIND_MIN_SHARE:g}", back,
+                  sector_total, INFLUENCE_BEHIND_MIN_SHARE, runs)]
   ran = {"range": False, "fov": False}
   for setting, model in with_influence.items():
     perception = setting.perception
@@ -595,28 +665,20 @@ def influence_finding(groups: dict[Setting, Group]) -> Finding:
       continue
     if perception.range_m < math.inf:
       ran["range"] = True
-      verdict, line = _outside_check(
+      checks.append(_outside_check(
           av, pooled, model, "by_distance",
           distance_bins_beyond(distance["edges"], perception.range_m),
-          f"beyond {perception.range_m:g} m")
-      checks.append(verdict)
-      lines.append(line)
+          f"beyond {perception.range_m:g} m"))
     if perception.fov_deg < 360.0:
       ran["fov"] = True
-      verdict, line = _outside_check(
+      checks.append(_outside_check(
           av, pooled, model, "by_bearing",
           bearing_bins_outside(pooled["by_bearing"]["edges"], perception.fov_deg),
-          f"outside {perception.fov_deg:g}°")
-      checks.append(verdict)
-      lines.append(line)
-  untested = [f"no {kind}-limited model with influence metrics"
-              for kind, done in ran.items() if not done]
-  verdict = combine(checks)
-  if untested:
-    lines.append("Not tested: " + "; ".join(untested) + ".")
-    if verdict == REPRODUCED:
-      verdict = PARTLY
-  return Finding("influence", title, claim, verdict, lines)
+          f"outside {perception.fov_deg:g}°"))
+  checks += [untested(f"{kind}-limited model vs AV-grade",
+                      f"no {kind}-limited model with influence metrics")
+             for kind, done in ran.items() if not done]
+  return _finding("influence", lines, checks)
 
 
 FINDINGS = (range_finding, fov_finding, geometry_finding, finetune_finding,

@@ -25,7 +25,9 @@ resampling *scenes*, never frames.
   - The two are independent sources, so their half-widths add in quadrature on
     each side: low = e - sqrt(d_low^2 + h_seed^2), high = e + sqrt(d_high^2 +
     h_seed^2). A part that cannot be measured (no per-scene data in old rows, one
-    seed) is left out and the interval says so (`scenes` = 0, `seed_noise`).
+    seed) is left out and the interval says so (`scenes` = 0, `seed_noise`);
+    for event rates without per-scene counts the scene part is replaced by the
+    Poisson variance of the summed counts (normal approximation).
 * Event rates of one cell (`rate_interval`): collisions and off-reference events
   summed over seeds, over the summed denominator (all steps of the evaluated
   scenes, "scene_steps", or the simulated steps where rows predate it), with the
@@ -168,14 +170,20 @@ def _first_present(values: dict, keys: Sequence[str]):
   return None
 
 
-def rate_counts(row: dict, metric: str) -> tuple[float, float] | None:
-  """(events, denominator) of a rate metric in one row's `metrics`, or None."""
+def is_rate(metric: str) -> bool:
+  """Whether `metric` is an event rate (collisions, off-reference) per step."""
+  return _split_reactive(metric)[1] in RATE_COUNTS
+
+
+def rate_counts(row: dict, metric: str,
+                section: str = "metrics") -> tuple[float, float] | None:
+  """(events, denominator) of a rate metric in one row's `section`, or None."""
   prefix, base = _split_reactive(metric)
   if base not in RATE_COUNTS:
     raise ValueError(f"rate_counts: {metric!r} is not a rate metric; known: "
                      f"{sorted(RATE_COUNTS)}")
   event_key, denominators = RATE_COUNTS[base]
-  values = row.get("metrics") or {}
+  values = row.get(section) or {}
   events = values.get(prefix + event_key)
   exposure = _first_present(values, [prefix + k for k in denominators])
   if events is None or exposure is None:
@@ -231,6 +239,29 @@ class Term(NamedTuple):
   before_finetune: bool = False
 
 
+def merge_terms(terms: Sequence[Term]) -> list[Term]:
+  """Terms of the same cell (same rows, same model) summed into one, so a cell
+  that enters a contrast twice is not counted as two independent trainings."""
+  merged: dict = {}
+  for term in terms:
+    key = (tuple(id(r) for r in term.rows), term.before_finetune)
+    if key in merged:
+      merged[key] = merged[key]._replace(weight=merged[key].weight + term.weight)
+    else:
+      merged[key] = term
+  return list(merged.values())
+
+
+def events_of(terms: Sequence[Term], metric: str) -> int:
+  """Events (e.g. collisions) summed over the rows of the terms (each cell once)."""
+  total = 0.0
+  for term in merge_terms(terms):
+    for row in term.rows:
+      counts = rate_counts(row, metric, _section(term.before_finetune))
+      total += counts[0] if counts else 0.0
+  return int(round(total))
+
+
 def _section(before_finetune: bool) -> str:
   return "metrics_before_finetune" if before_finetune else "metrics"
 
@@ -277,6 +308,21 @@ def _scene_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
   return max(full - low, 0.0), max(high - full, 0.0), num_scenes
 
 
+def _poisson_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
+                     level: float):
+  """(h, h, 0): the Poisson (normal approximation) half-width of a rate contrast,
+  the evaluation part where rows have no per-scene counts; None without counts.
+  Var(mean rate of a cell) = sum_s k_s / E_s^2 / n^2 over its n seeds."""
+  variance = 0.0
+  for term, rows in zip(terms, used):
+    counts = [rate_counts(r, metric, _section(term.before_finetune)) for r in rows]
+    if any(c is None or c[1] <= 0 for c in counts):
+      return None
+    variance += term.weight ** 2 * sum(k / e ** 2 for k, e in counts) / len(rows) ** 2
+  half = _z(level) * math.sqrt(variance)
+  return half, half, 0
+
+
 def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
                       draws: int = BOOTSTRAP_DRAWS) -> Interval:
   """Interval of sum_c w_c M_c (M_c: cell c's mean over its seeds of `metric`).
@@ -285,6 +331,7 @@ def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
   NaN estimate if a cell has no finite value; NaN bounds if neither scenes nor
   seeds can be measured.
   """
+  terms = merge_terms(terms)
   used = [_term_values(t, metric) for t in terms]
   if not terms or any(not u for u in used):
     return NO_VALUE
@@ -299,6 +346,9 @@ def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
     h_seed = t_quantile(min(counts) - 1, level) * math.sqrt(variance)
   scene_part = _scene_offsets(terms, [[r for r, _ in u] for u in used], metric,
                               draws, level)
+  if scene_part is None and is_rate(metric):
+    scene_part = _poisson_offsets(terms, [[r for r, _ in u] for u in used], metric,
+                                  level)
   if scene_part is None and not seed_noise:
     return Interval(estimate, math.nan, math.nan, min(counts))
   d_low, d_high, scenes = scene_part if scene_part else (0.0, 0.0, 0)

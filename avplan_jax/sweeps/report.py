@@ -3,10 +3,12 @@
   python -c "from avplan_jax.sweeps import report; report.write_report('/tmp/grid')"
 
 The report states the scale the rows were run at (from their configs and
-metrics), the fixed verdict criteria (`findings.CRITERIA`), each finding of the
-study the rows can test with its numbers (mean ± std over seeds, n seeds) and
-verdict, the findings the rows cannot test and why, the range x FoV grid, the
-summary of every cell (none is left out) and the figures (`sweep_figures`).
+metrics), how precise the evaluation is (the AV-grade model's ADE interval
+half-width and the collisions it saw), the fixed verdict criteria
+(`findings.CRITERIA`), each finding of the study the rows can test with its
+checks (95 % intervals, `intervals`) and verdict, the findings the rows cannot
+test and why, the range x FoV grid, the summary of every cell (none is left
+out) and the figures (`sweep_figures`). A single-seed number says "1 seed".
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ from typing import Callable, Sequence
 
 from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
-from avplan_jax.sweeps.findings import fmt
+from avplan_jax.sweeps.findings import fmt, fmt_interval
 
 TABLE_METRICS = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
                  ("collision_rate", "collision rate"),
@@ -105,12 +108,38 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
       f"Validation (AV-grade input): {config('data.val_hours')} h; open loop "
       f"{metric('num_samples')} samples; closed loop {metric('num_scenes')} scenes, "
       f"{metric('steps')} steps, {metric('distance_m', 1e-3)} km per run.",
-      f"Seeds per cell: {distinct(seeds)}. Spread = population std over seeds.",
+      f"Seeds per cell: {distinct(seeds)}. Intervals are 95 %: a paired bootstrap "
+      "over validation scenes combined with a Student-t interval over seeds; "
+      "event rates per cell: exact Poisson on the counts summed over seeds "
+      "(`avplan_jax/sweeps/intervals.py`).",
   ]
   if max(seeds) < 2:
-    lines.append("Every cell has a single seed: the seed spread is 0, so no "
-                 "difference below is tested against seed noise and no verdict "
-                 "can read \"inconclusive\"; treat small differences with care.")
+    lines.append("Every cell has a single seed: training noise is unmeasured, so "
+                 f"no check can be more than \"{findings.INCONCLUSIVE}\"; run "
+                 "more seeds (`--config.sweep.seeds`).")
+  return lines
+
+
+def precision_lines(groups: dict) -> list[str]:
+  """How precise the evaluation is: the AV-grade model's (fewest hours) ADE
+  interval half-width and the collisions it saw, or why they are unknown."""
+  av = [g for s, g in groups.items() if s.perception.is_av_grade and not s.finetune]
+  if not av:
+    return ["No AV-grade cell: the evaluation's precision is not reported."]
+  group = min(av, key=lambda g: g.setting.train_hours)
+  ade = intervals.metric_interval(group.rows, "ade")
+  collisions = intervals.metric_interval(group.rows, "collision_rate")
+  lines = [f"AV-grade model ({group.setting.train_hours:g} h): ADE "
+           f"{fmt_interval(ade)}, half-width {fmt(ade.half_width)} m (compare "
+           "with the effects below)."]
+  if collisions.events >= 0:
+    steps = sum((intervals.rate_counts(r, "collision_rate") or (0, 0))[1]
+                for r in group.rows)
+    lines.append(f"AV-grade model: {collisions.events} collisions in {int(steps)} "
+                 f"steps over {len(group.rows)} seed(s); collision rate "
+                 f"{fmt_interval(collisions)}.")
+  else:
+    lines.append("AV-grade model: no closed-loop counts in these rows.")
   return lines
 
 
@@ -122,24 +151,28 @@ def criteria_lines() -> list[str]:
 
 
 def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
-  """Range x FoV markdown table of mean ± std (n) per cell; "n/a" where missing."""
+  """Range x FoV markdown table of the value [95 % interval] (seeds) per cell;
+  "n/a" where missing."""
   hours = run_groups.grid_hours(groups, finetune)
-  stats = run_groups.grid_stats(groups, metric, finetune, hours)
+  cells = run_groups.grid_groups(groups, metric, finetune, hours)
   header = "| range \\ FoV | " + " | ".join(
       f"{f:g}°" for f in run_groups.FOVS_DEG) + " |"
   lines = [header, "|" + "---|" * (len(run_groups.FOVS_DEG) + 1)]
   for range_m in run_groups.RANGES_M:
-    entries = [findings.fmt_stat(stats[(range_m, f)]) if (range_m, f) in stats
-               else "n/a" for f in run_groups.FOVS_DEG]
+    entries = [fmt_interval(intervals.metric_interval(cells[(range_m, f)].rows,
+                                                      metric))
+               if (range_m, f) in cells else "n/a" for f in run_groups.FOVS_DEG]
     lines.append(f"| {findings.range_label(range_m)} | " + " | ".join(entries) + " |")
   return "\n".join(lines)
 
 
 def summary_table(rows: Sequence[dict]) -> str:
-  """Markdown table of every cell: seeds and mean ± std of `TABLE_METRICS`."""
-  settings = {}
+  """Markdown table of every cell: seeds and value [95 % interval] of
+  `TABLE_METRICS`."""
+  settings, cell_rows = {}, {}
   for row in rows:
     settings.setdefault(row["cell"], run_groups.setting_of(row).label())
+    cell_rows.setdefault(row["cell"], []).append(row)
   header = ("| cell | setting | seeds | "
             + " | ".join(label for _, label in TABLE_METRICS) + " |")
   lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 3)]
@@ -147,8 +180,8 @@ def summary_table(rows: Sequence[dict]) -> str:
     values = []
     for metric, _ in TABLE_METRICS:
       mean = entry.get(f"{metric}_mean", math.nan)
-      values.append("n/a" if not math.isfinite(mean)
-                    else f"{fmt(mean)} ± {fmt(entry[f'{metric}_std'])}")
+      values.append("n/a" if not math.isfinite(mean) else fmt_interval(
+          intervals.metric_interval(cell_rows[entry["cell"]], metric)))
     lines.append(f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
                  + " | ".join(values) + " |")
   return "\n".join(lines)
@@ -166,6 +199,8 @@ def render_report(rows: Sequence[dict], figure_paths: Sequence[str],
          "motion planner?\" (ICRA 2021), checked on the result rows in "
          f"`{workdir}/results`.", "", "## Scale", ""]
   out += [f"- {line}" for line in scale_lines(rows)]
+  out += ["", "## Precision of the evaluation", ""]
+  out += [f"- {line}" for line in precision_lines(groups)]
   out += ["", "## Verdict criteria", "",
           "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
           "same for every sweep and scale. Lower is better for every metric.", ""]
@@ -195,7 +230,7 @@ def render_report(rows: Sequence[dict], figure_paths: Sequence[str],
     out += [f"## Range × FoV grid{' (fine-tuned)' if finetune else ''} at "
             f"{run_groups.grid_hours(groups, finetune):g} h", ""]
     for metric, label in findings.METRICS:
-      out += [f"{label}, mean ± std (n seeds):", "",
+      out += [f"{label}, value [95 % interval] (seeds):", "",
               grid_markdown(groups, metric, finetune), ""]
   out += ["## All cells", "", summary_table(rows), ""]
   if figure_paths:

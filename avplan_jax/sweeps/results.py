@@ -4,7 +4,8 @@ Layout of a sweep workdir:
 
   sweep.json                     the sweep config as run
   results/<cell>__seed<k>.json   one row per finished run (metrics + config)
-  summary.csv / summary.json     mean and spread over seeds, per cell
+  summary.csv / summary.json     per cell: seeds, mean and std over seeds, 95 %
+                                 intervals (`intervals`)
 """
 
 from __future__ import annotations
@@ -60,8 +61,24 @@ def _numeric_metrics(rows: Iterable[dict]) -> list[str]:
   return sorted(keys)
 
 
+# Metrics whose 95 % interval the summary carries (`intervals.metric_interval`),
+# with their "reactive_" variants where rows have them.
+INTERVAL_METRICS = ("ade", "fde", "collision_rate", "off_reference_rate")
+
+
+def _interval_columns(cell_rows: list[dict], metrics: list[str]) -> dict:
+  from avplan_jax.sweeps import intervals  # pylint: disable=import-outside-toplevel
+  columns = {}
+  for key in INTERVAL_METRICS + tuple(intervals.REACTIVE + m for m in INTERVAL_METRICS):
+    if key in metrics:
+      interval = intervals.metric_interval(cell_rows, key)
+      columns[f"{key}_low"], columns[f"{key}_high"] = interval.low, interval.high
+  return columns
+
+
 def summarise(rows: list[dict]) -> list[dict]:
-  """Per cell: n seeds, and mean / std (over seeds) of every numeric metric."""
+  """Per cell: n seeds, mean / std (over seeds) of every numeric metric, and the
+  95 % interval ("_low", "_high") of `INTERVAL_METRICS` (see `intervals`)."""
   cells: dict[str, list[dict]] = {}
   for row in rows:
     cells.setdefault(row["cell"], []).append(row)
@@ -73,7 +90,8 @@ def summarise(rows: list[dict]) -> list[dict]:
       values = [r["metrics"][key] for r in cell_rows if key in r["metrics"]]
       values = [v for v in values if v is not None and math.isfinite(v)]
       entry[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
-      entry[f"{key}_std"] = float(np.std(values)) if len(values) > 1 else 0.0
+      entry[f"{key}_std"] = float(np.std(values)) if len(values) > 1 else math.nan
+    entry.update(_interval_columns(cell_rows, metrics))
     summary.append(entry)
   return summary
 

@@ -259,6 +259,17 @@ def grid_stats(groups: dict[Setting, Group], metric: str, finetune: bool = False
   return table
 
 
+def grid_groups(groups: dict[Setting, Group], metric: str, finetune: bool = False,
+                train_hours: float | None = None
+                ) -> dict[tuple[float, float], Group]:
+  """{(range_m, fov_deg): Group} of the grid cells `grid_stats` lists."""
+  hours = grid_hours(groups, finetune) if train_hours is None else train_hours
+  if hours is None:
+    return {}
+  return {key: find_group(groups, hours, Perception(*key, 1.0, 0.0), finetune)
+          for key in grid_stats(groups, metric, finetune, hours)}
+
+
 def grid_table(groups: dict[Setting, Group], metric: str, finetune: bool = False,
                train_hours: float | None = None) -> np.ndarray:
   """(4, 4) mean over seeds, rows `RANGES_M`, columns `FOVS_DEG`; NaN if missing."""

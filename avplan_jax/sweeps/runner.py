@@ -172,18 +172,25 @@ def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
 
 
 def summary_table(summary: list[dict]) -> str:
-  """A plain-text table of the main metrics per cell (mean ± std over seeds)."""
+  """A plain-text table of the main metrics per cell: mean and 95 % interval."""
   columns = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
              ("collision_rate", "collisions/step"),
              ("off_reference_rate", "off-ref/step"))
-  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>18s}" for _, t in columns)
+  width = 26
+  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>{width}s}" for _, t in columns)
   lines = [header, "-" * len(header)]
   for entry in summary:
     cells = []
     for key, _ in columns:
-      mean, std = entry.get(f"{key}_mean", math.nan), entry.get(f"{key}_std", 0.0)
-      cells.append(f"{mean:10.4f} ± {std:<6.4f}" if math.isfinite(mean)
-                   else f"{'n/a':>18s}")
+      mean = entry.get(f"{key}_mean", math.nan)
+      low, high = entry.get(f"{key}_low", math.nan), entry.get(f"{key}_high", math.nan)
+      if not math.isfinite(mean):
+        text = "n/a"
+      elif math.isfinite(low) and math.isfinite(high):
+        text = f"{mean:.4f} [{low:.4f}, {high:.4f}]"
+      else:
+        text = f"{mean:.4f} (no interval)"
+      cells.append(f"{text:>{width}s}")
     lines.append(f"{entry['cell']:34s} {entry['seeds']:5d} " + " ".join(cells))
   return "\n".join(lines)
 
