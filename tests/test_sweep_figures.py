@@ -8,7 +8,7 @@ import pytest
 
 from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import run_groups
-from avplan_jax.sweeps.run_groups import Stat
+from avplan_jax.sweeps.intervals import Interval
 from tests import sweep_rows
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -43,9 +43,12 @@ def every_kind_of_row():
 
 
 def test_cell_annotation():
-  assert sweep_figures.cell_annotation(Stat(1.25, 0.125, 2)) == "1.25\n± 0.12"
-  assert sweep_figures.cell_annotation(Stat(0.0123456, 0.0, 1)) == "0.0123\n± 0"
-  assert sweep_figures.cell_annotation(Stat(math.nan, math.nan, 0)) == "n/a"
+  assert sweep_figures.cell_annotation(Interval(1.25, 1.125, 1.5, 2)) == (
+      "1.25\n[1.12, 1.5]")
+  assert sweep_figures.cell_annotation(Interval(0.0123456, math.nan, math.nan, 1)) == (
+      "0.0123\n1 seed")
+  assert sweep_figures.cell_annotation(Interval(math.nan, math.nan, math.nan, 0)) == (
+      "n/a")
   assert sweep_figures.cell_annotation(None) == "n/a"
 
 
@@ -70,12 +73,18 @@ def test_figures_without_their_cells_raise(tmp_path):
 def test_quantity_bars_in_study_order():
   groups = run_groups.group_by_setting(every_kind_of_row())
   bars = sweep_figures.quantity_bars(run_groups.quantity_comparison(groups), "ade")
-  assert [(label, kind, stat.mean) for label, kind, stat in bars] == [
+  assert [(label, kind, iv.estimate) for label, kind, iv in bars] == [
       ("AV-grade 1x", "av_1x", 1.0),
       ("40 m / 270° 10x", "degraded_10x", 0.75),
       ("40 m / 270° 10x + FT", "degraded_10x_ft", 0.625),
       ("AV-grade 10x", "av_10x", 0.5)]
-  assert bars[0][2].n == 3  # two grid seeds and the influence run's seed 2 pool
+  assert bars[0][2].seeds == 3  # two grid seeds and the influence run's seed 2 pool
+
+
+def test_error_bars_are_asymmetric_and_zero_without_an_interval():
+  bars = sweep_figures.error_bars([Interval(1.0, 0.75, 1.5, 3),
+                                   Interval(2.0, math.nan, math.nan, 1)])
+  np.testing.assert_array_equal(bars, [[0.25, 0.0], [0.5, 0.0]])
 
 
 def test_quantity_series_keeps_lines_and_compared_settings():
@@ -90,7 +99,7 @@ def test_quantity_series_keeps_lines_and_compared_settings():
 def test_geometric_lines_one_per_rotation():
   lines = sweep_figures.geometric_lines(run_groups.group_by_setting(every_kind_of_row()))
   assert sorted(lines) == [0.0, 30.0]
-  assert [(iou, stat.mean) for iou, stat in lines[0.0]] == [
+  assert [(iou, iv.estimate) for iou, iv in lines[0.0]] == [
       (0.1, 1.09), (0.5, 1.05), (1.0, 1.0)]
   assert [iou for iou, _ in lines[30.0]] == [0.1, 0.5]
 

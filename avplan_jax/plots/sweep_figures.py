@@ -2,8 +2,10 @@
 
 Every function takes the sweep's result rows (`results.read_rows`) and a PNG
 path and returns the absolute path; cells are found by their config
-(`run_groups`), values are means over seeds with the population std as error
-bars, and a NaN metric (e.g. closed loop skipped) is drawn as "n/a".
+(`run_groups`), values are means over seeds with their 95 % intervals as error
+bars (`intervals.metric_interval`: scenes and seeds; exact Poisson for rates;
+Wilson for influence fractions), a single-seed value without an interval is
+marked "1 seed", and a NaN metric (e.g. closed loop skipped) is drawn as "n/a".
 `write_all_figures(workdir)` draws whatever the rows allow into
 WORKDIR/figures/ and skips the rest.
 """
@@ -22,9 +24,10 @@ from matplotlib import figure as mpl_figure
 from avplan_jax.data import structs
 from avplan_jax.plots import eval_plots
 from avplan_jax.plots import influence_plots
+from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
-from avplan_jax.sweeps.run_groups import Stat
+from avplan_jax.sweeps.intervals import Interval
 
 METRIC_LABELS = {"ade": "ADE [m]", "fde": "FDE [m]",
                  "collision_rate": "collision rate [per step]",
@@ -38,11 +41,31 @@ def _metric_label(metric: str) -> str:
   return METRIC_LABELS.get(metric, metric)
 
 
-def cell_annotation(stat: Stat | None) -> str:
-  """Heatmap text of one cell: "mean\\n± std" (3 significant digits) or "n/a"."""
-  if stat is None or not stat.n:
+def cell_annotation(interval: Interval | None) -> str:
+  """Heatmap text of one cell: "value\\n[low, high]" (3 significant digits),
+  "value\\n1 seed" without an interval, or "n/a"."""
+  if interval is None or not math.isfinite(interval.estimate):
     return "n/a"
-  return f"{stat.mean:.3g}\n± {stat.std:.2g}"
+  if not interval.bounded:
+    return f"{interval.estimate:.3g}\n{interval.seeds} seed"
+  return f"{interval.estimate:.3g}\n[{interval.low:.3g}, {interval.high:.3g}]"
+
+
+def error_bars(values: Sequence[Interval]) -> np.ndarray:
+  """(2, n) asymmetric error bars (below, above) of intervals; 0 where unbounded."""
+  return np.array([[v.estimate - v.low, v.high - v.estimate] if v.bounded
+                   else [0.0, 0.0] for v in values]).reshape(-1, 2).T
+
+
+def group_interval(group, metric: str) -> Interval:
+  return intervals.metric_interval(group.rows, metric)
+
+
+def _mark_single_seed(ax, xs, values: Sequence[Interval]) -> None:
+  for x, value in zip(xs, values):
+    if math.isfinite(value.estimate) and not value.bounded:
+      ax.annotate(f"{value.seeds} seed", (x, value.estimate), fontsize=6,
+                  textcoords="offset points", xytext=(0, 4), ha="center")
 
 
 # ---- Range x FoV heatmaps ---------------------------------------------------------
@@ -60,7 +83,7 @@ def plot_grid_heatmap(rows: Sequence[dict], metric: str, path: str,
   """
   groups = run_groups.group_by_setting(rows)
   hours = run_groups.grid_hours(groups, finetune)
-  stats = run_groups.grid_stats(groups, metric, finetune, hours)
+  cells = run_groups.grid_groups(groups, metric, finetune, hours)
   table = run_groups.grid_table(groups, metric, finetune, hours)
   finite = table[np.isfinite(table)]
   norm = (colors.Normalize(finite.min(), finite.max()) if finite.size
@@ -73,7 +96,9 @@ def plot_grid_heatmap(rows: Sequence[dict], metric: str, path: str,
     for j, fov_deg in enumerate(run_groups.FOVS_DEG):
       value = table[i, j]
       dark = np.isfinite(value) and norm(value) > 0.6
-      ax.text(j, i, cell_annotation(stats.get((range_m, fov_deg))), ha="center",
+      group = cells.get((range_m, fov_deg))
+      ax.text(j, i, cell_annotation(group_interval(group, metric) if group else None),
+              ha="center",
               va="center", fontsize=8, color="white" if dark else "black")
   ax.set_xticks(range(len(run_groups.FOVS_DEG)),
                 [f"{f:g}°" for f in run_groups.FOVS_DEG])
@@ -84,27 +109,28 @@ def plot_grid_heatmap(rows: Sequence[dict], metric: str, path: str,
   fig.colorbar(image, ax=ax, label=_metric_label(metric), shrink=0.8)
   hours_text = f"{hours:g} h" if hours is not None else "no cells"
   stage = " after fine-tuning" if finetune else ""
-  ax.set_title(title or f"{_metric_label(metric)}{stage} ({hours_text}, mean ± std "
-               "over seeds)", fontsize=9)
+  ax.set_title(title or f"{_metric_label(metric)}{stage} ({hours_text}, mean over "
+               "seeds [95 % interval])", fontsize=9)
   return eval_plots.save_figure(fig, path)
 
 
 # ---- Quantity vs quality ----------------------------------------------------------
 
 def quantity_bars(comparison: run_groups.QuantityComparison, metric: str):
-  """[(label, kind, Stat)] bars of the study's Fig. 1 for one metric.
+  """[(label, kind, Interval)] bars of the study's Fig. 1 for one metric.
 
   kind: "av_1x", "degraded_10x", "degraded_10x_ft" or "av_10x".
   """
-  bars = [("AV-grade 1x", "av_1x", comparison.av_1x.stat(metric))]
+  bars = [("AV-grade 1x", "av_1x", group_interval(comparison.av_1x, metric))]
   for perception, plain, finetuned in comparison.degraded:
     if plain is not None:
-      bars.append((f"{perception.label()} 10x", "degraded_10x", plain.stat(metric)))
+      bars.append((f"{perception.label()} 10x", "degraded_10x",
+                   group_interval(plain, metric)))
     if finetuned is not None:
       bars.append((f"{perception.label()} 10x + FT", "degraded_10x_ft",
-                   finetuned.stat(metric)))
+                   group_interval(finetuned, metric)))
   if comparison.av_10x is not None:
-    bars.append(("AV-grade 10x", "av_10x", comparison.av_10x.stat(metric)))
+    bars.append(("AV-grade 10x", "av_10x", group_interval(comparison.av_10x, metric)))
   return bars
 
 
@@ -128,19 +154,20 @@ def plot_quantity_bars(rows: Sequence[dict], path: str,
   for ax, metric in zip(axes, metrics):
     bars = quantity_bars(comparison, metric)
     positions = np.arange(len(bars))
-    heights = [b[2].mean if b[2].n else 0.0 for b in bars]
-    errors = [b[2].std if b[2].n else 0.0 for b in bars]
-    ax.bar(positions, heights, yerr=errors, capsize=4,
+    values = [b[2] for b in bars]
+    heights = [v.estimate if math.isfinite(v.estimate) else 0.0 for v in values]
+    ax.bar(positions, heights, yerr=error_bars(values), capsize=4,
            color=[BAR_COLOURS[b[1]] for b in bars])
-    for x, bar in zip(positions, bars):
-      if not bar[2].n:
+    for x, value in zip(positions, values):
+      if not math.isfinite(value.estimate):
         ax.text(x, 0.0, "n/a", ha="center", va="bottom", fontsize=8)
+    _mark_single_seed(ax, positions, values)
     ax.set_xticks(positions, [b[0] for b in bars], rotation=35, ha="right",
                   fontsize=8)
     ax.set_ylabel(_metric_label(metric))
     ax.grid(axis="y", alpha=0.3)
-  fig.suptitle(f"quantity vs quality: 1x = {comparison.hours_1x:g} h (mean ± std "
-               "over seeds)", fontsize=10)
+  fig.suptitle(f"quantity vs quality: 1x = {comparison.hours_1x:g} h (mean over "
+               "seeds, 95 % intervals)", fontsize=10)
   return eval_plots.save_figure(fig, path)
 
 
@@ -175,10 +202,11 @@ def plot_quantity_lines(rows: Sequence[dict], path: str,
   perceptions = sorted({p for p, _ in series})
   for ax, metric in zip(axes, metrics):
     for (perception, finetune), points in series.items():
-      stats = [g.stat(metric) for _, g in points]
+      values = [group_interval(g, metric) for _, g in points]
       hours = [h for h, _ in points]
       colour = colour_cycle(perceptions.index(perception) % 10)
-      ax.errorbar(hours, [s.mean for s in stats], yerr=[s.std for s in stats],
+      _mark_single_seed(ax, hours, values)
+      ax.errorbar(hours, [v.estimate for v in values], yerr=error_bars(values),
                   marker="o", capsize=3, color=colour,
                   linestyle="--" if finetune else "-",
                   label=perception.label() + (" + FT" if finetune else ""))
@@ -188,14 +216,14 @@ def plot_quantity_lines(rows: Sequence[dict], path: str,
     ax.grid(alpha=0.3)
   fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper",
              fontsize=7)
-  fig.suptitle("quantity vs quality (mean ± std over seeds)", fontsize=10)
+  fig.suptitle("quantity vs quality (mean over seeds, 95 % intervals)", fontsize=10)
   return eval_plots.save_figure(fig, path)
 
 
 # ---- Geometric noise --------------------------------------------------------------
 
 def geometric_lines(groups: dict, metric: str = "ade") -> dict:
-  """{rotation_deg: [(iou, Stat)] by IoU} of the full-range, full-FoV cells.
+  """{rotation_deg: [(iou, Interval)] by IoU} of the full-range, full-FoV cells.
 
   Uses the training hours of the noisy cells (the fewest, if several), without
   fine-tuning; the AV-grade cell is the IoU 1, rotation 0 point.
@@ -209,7 +237,7 @@ def geometric_lines(groups: dict, metric: str = "ade") -> dict:
   for setting in candidates:
     if setting.train_hours == min(noisy_hours):
       lines.setdefault(setting.perception.rotation_noise_deg, []).append(
-          (setting.perception.iou, groups[setting].stat(metric)))
+          (setting.perception.iou, group_interval(groups[setting], metric)))
   return {rot: sorted(points) for rot, points in sorted(lines.items())}
 
 
@@ -226,15 +254,18 @@ def plot_geometric_noise(rows: Sequence[dict], path: str, metric: str = "ade") -
   fig = mpl_figure.Figure(figsize=(5, 3.8), layout="constrained")
   ax = fig.add_subplot()
   for rotation, points in lines.items():
-    ax.errorbar([p[0] for p in points], [p[1].mean for p in points],
-                yerr=[p[1].std for p in points], marker="o", capsize=3,
+    values = [p[1] for p in points]
+    ax.errorbar([p[0] for p in points], [v.estimate for v in values],
+                yerr=error_bars(values), marker="o", capsize=3,
                 label=f"rotational noise {rotation:g}°")
+    _mark_single_seed(ax, [p[0] for p in points], values)
   ax.invert_xaxis()  # noisier (lower IoU) to the right
   ax.set_xlabel("positional noise: IoU with the true box")
   ax.set_ylabel(_metric_label(metric))
   ax.grid(alpha=0.3)
   ax.legend(fontsize=8)
-  ax.set_title("geometric accuracy of the training tracks", fontsize=10)
+  ax.set_title("geometric accuracy of the training tracks (95 % intervals)",
+               fontsize=10)
   return eval_plots.save_figure(fig, path)
 
 
@@ -255,6 +286,16 @@ def _fraction_bars(ax, histogram: dict, labels: list[str]) -> None:
   ax.bar(positions, very, color="tab:red", label="very influential")
   ax.bar(positions, slightly, bottom=very, color="tab:orange",
          label="slightly influential")
+  # Wilson 95 % interval of the influential (very + slightly) fraction per bin.
+  agents = np.asarray(histogram["agents"], np.float64)
+  influential = (np.asarray(histogram["very"], np.float64)
+                 + np.asarray(histogram["slightly"], np.float64))
+  bounds = np.array([intervals.wilson_interval(k, n) if n > 0 else (0.0, 0.0)
+                     for k, n in zip(influential, agents)]).reshape(-1, 2)
+  top = very + slightly
+  ax.errorbar(positions, top, yerr=np.clip([top - bounds[:, 0], bounds[:, 1] - top],
+                                           0.0, None),
+              fmt="none", ecolor="black", capsize=2, linewidth=0.8)
   ax.set_xticks(positions, labels, rotation=60, ha="right", fontsize=7)
   ax.grid(axis="y", alpha=0.3)
 
