@@ -62,6 +62,12 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
   config = apply_overrides(make_config(), {
       **DEGRADED, "train.batch_size": batch_size, "model.dtype": dtype},
       f"bench {name}")
+  return {"preset": name, **bench_config(config, steps)}
+
+
+def bench_config(config, steps: int) -> dict:
+  """`bench_preset`'s timings for any config (its batch size, model, raster)."""
+  batch_size, dtype = config.train.batch_size, config.model.dtype
   samples = bench_rasterize.realistic_batch(batch_size)
   prepare_inputs = inputs.make_prepare_inputs(config)
   phase = loop.Phase("train", 1, config.train.learning_rate, True)
@@ -101,7 +107,7 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
   # shared CPU makes medians wander); the median is kept for reference.
   best = {k: float(np.min(v)) for k, v in times.items()}
   median = {k: float(np.median(v)) for k, v in times.items()}
-  return {"preset": name, "model": config.model.name, "dtype": dtype,
+  return {"model": config.model.name, "dtype": dtype,
           "raster": tuple(premade[0].shape[1:]), "batch": batch_size,
           "init_s": init_seconds, "best": best, "median": median}
 

@@ -9,7 +9,12 @@ import pytest
 from avplan_jax import config_overrides
 from avplan_jax.sweeps import plan, results
 from configs import base
+from configs import sweeps
 from configs.sweeps import finetune_grid, geometric, quality_grid, quantity_quality
+from configs.sweeps import influence, quickstart
+
+SWEEP_FILES = (quality_grid, finetune_grid, geometric, quantity_quality, influence,
+               quickstart)
 
 
 def test_quality_grid_is_the_16_cells_of_the_study():
@@ -19,6 +24,16 @@ def test_quality_grid_is_the_16_cells_of_the_study():
                    for f in (70.0, 130.0, 270.0, 360.0)}
   # Same data and epochs in every cell: only the degradation differs.
   assert len({(r.config.data.train_hours, r.config.train.epochs) for r in runs}) == 1
+
+
+@pytest.mark.parametrize("preset", ["quickstart", "cpu", "study"])
+def test_every_sweep_runs_three_seeds_and_accepts_the_study_preset(preset):
+  for module in SWEEP_FILES:
+    config = module.get_config(preset)
+    assert tuple(config.sweep.seeds) == sweeps.DEFAULT_SEEDS == (0, 1, 2)
+    assert config.sweep.preset == preset
+  study = quality_grid.get_config("study")
+  assert study.eval.closed_loop_scenes == -1  # every validation scene
 
 
 def test_finetune_cells_reuse_the_base_training_run():
@@ -65,6 +80,10 @@ def test_summary_mean_and_spread_over_seeds(tmp_path):
   rows = results.read_rows(str(tmp_path))
   (entry,) = results.summarise(rows)
   assert entry["seeds"] == 2 and entry["ade_mean"] == 2.0 and entry["ade_std"] == 1.0
+  # 95 % interval over the 2 seeds (no per-scene data): 2 +- t(1) * s / sqrt(2).
+  half = 12.7062 * math.sqrt(2.0) / math.sqrt(2.0)
+  assert entry["ade_low"] == pytest.approx(2.0 - half, rel=1e-5)
+  assert entry["ade_high"] == pytest.approx(2.0 + half, rel=1e-5)
   results.write_summary(str(tmp_path), [entry])
   assert json.loads((tmp_path / "summary.json").read_text())[0]["ade_mean"] == 2.0
   assert (tmp_path / "summary.csv").read_text().splitlines()[0].startswith("cell,seeds")

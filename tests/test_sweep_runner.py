@@ -37,7 +37,7 @@ TINY = {
 
 def _sweep(root):
   cells = [cell("av_grade"), cell("av_grade_ft", finetune__enabled=True)]
-  config = make_sweep("quickstart", "tiny", cells)
+  config = make_sweep("quickstart", "tiny", cells, seeds=(0,))  # one seed: fast
   overrides = dict(TINY, **{"data.root": str(root)})
   from avplan_jax.config_overrides import apply_overrides
   return apply_overrides(config, overrides, "tiny sweep")
@@ -62,7 +62,17 @@ def test_one_row_per_run_with_metrics(finished):
     assert m["num_samples"] == 2 * 247
     assert m["num_scenes"] == 1 and m["steps"] > 0
     assert m["ade"] > 0 and m["train_hours"] == pytest.approx(2 * 248 / 36000)
+    # Per-scene sums, for the intervals: they add up to the row's numbers.
+    open_loop, closed = row["per_scene"]["open_loop"], row["per_scene"]["closed_loop"]
+    assert len(open_loop["scene_index"]) == 2
+    assert sum(open_loop["num_samples"]) == m["num_samples"]
+    assert sum(open_loop["ade_sum"]) / m["num_samples"] == pytest.approx(m["ade"])
+    assert sum(closed["collisions"]) == m["collisions"]
+    assert sum(closed["simulated_steps"]) == m["steps"]
   assert rows["av_grade__seed0"]["metrics_before_finetune"] is None
+  assert rows["av_grade__seed0"]["per_scene_before_finetune"] is None
+  assert rows["av_grade_ft__seed0"]["per_scene_before_finetune"] == (
+      rows["av_grade__seed0"]["per_scene"])
   tuned = rows["av_grade_ft__seed0"]
   assert tuned["metrics"]["finetune_hours"] == pytest.approx(248 / 36000)
   # The fine-tuned row's "before" numbers are the plain cell's numbers.

@@ -2,7 +2,7 @@
 
 import importlib
 
-NAMES = ("quickstart", "cpu", "paper")
+NAMES = ("quickstart", "cpu", "study", "paper")
 
 
 def get(name: str):

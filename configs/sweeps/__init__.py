@@ -1,7 +1,7 @@
 """Sweeps: a base preset plus a list of cells, each a dict of config overrides.
 
 Every sweep file's `get_config(preset)` returns the preset's config with a `sweep`
-section: `name`, `seeds` (each cell runs once per seed), `cells` (a tuple of
+section: `name`, `seeds` (each cell runs once per seed; `DEFAULT_SEEDS`), `cells` (a tuple of
 {"name": str, "overrides": {dotted key: value}}) and `report` (which findings of
 the study the report checks). Run one with
 
@@ -13,7 +13,14 @@ import ml_collections
 from configs import presets
 
 
-def make_sweep(preset: str, name: str, cells, seeds=(0,), report=()):
+# Every sweep runs these seeds unless told otherwise (--config.sweep.seeds, or
+# --seed to run a subset): a seed changes the initialisation, the data order, the
+# perturbation draws and the degradation noise, and the findings need >= 2 seeds
+# per cell to measure training noise (`avplan_jax/sweeps/findings.py`).
+DEFAULT_SEEDS = (0, 1, 2)
+
+
+def make_sweep(preset: str, name: str, cells, seeds=DEFAULT_SEEDS, report=()):
   config = presets.get(preset or "cpu")
   with config.unlocked():
     config.sweep = ml_collections.ConfigDict({

@@ -13,4 +13,4 @@ from configs.sweeps import quality_grid
 
 def get_config(preset="cpu"):
   return make_sweep(preset, "finetune_grid", quality_grid.cells(finetune=True),
-                    seeds=(0,), report=("finetune",))
+                    report=("finetune",))

@@ -16,4 +16,4 @@ def get_config(preset="cpu"):
   cells = [cell(f"iou_{iou:g}_rot_{rot:g}", degrade__iou=iou,
                 degrade__rotation_noise_deg=rot)
            for iou in IOUS for rot in ROTATIONS_DEG]
-  return make_sweep(preset, "geometric", cells, seeds=(0,), report=("geometry",))
+  return make_sweep(preset, "geometric", cells, report=("geometry",))

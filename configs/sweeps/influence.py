@@ -12,4 +12,4 @@ def get_config(preset="cpu"):
       cell("range_20m_fov_360", degrade__range_m=20.0, eval__influence=True),
       cell("range_full_fov_270", degrade__fov_deg=270.0, eval__influence=True),
   ]
-  return make_sweep(preset, "influence", cells, seeds=(0,), report=("influence",))
+  return make_sweep(preset, "influence", cells, report=("influence",))

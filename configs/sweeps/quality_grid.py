@@ -20,5 +20,5 @@ def cells(finetune=False):
 
 
 def get_config(preset="cpu"):
-  return make_sweep(preset, "quality_grid", cells(), seeds=(0,),
+  return make_sweep(preset, "quality_grid", cells(),
                     report=("range", "fov"))

@@ -24,5 +24,5 @@ def get_config(preset="cpu"):
           range_fov_name(r, f) + "_10x" + ("_ft" if finetune else ""),
           data__train_hours=10 * hours, degrade__range_m=r, degrade__fov_deg=f,
           finetune__enabled=finetune))
-  return make_sweep(preset, "quantity_quality", cells, seeds=(0,),
+  return make_sweep(preset, "quantity_quality", cells,
                     report=("quantity",))

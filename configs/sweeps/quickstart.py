@@ -13,5 +13,5 @@ def get_config(preset="quickstart"):
       cell("range_full_fov_70", degrade__fov_deg=70.0),
       cell("range_20m_fov_70", degrade__range_m=20.0, degrade__fov_deg=70.0),
   ]
-  return make_sweep(preset, "quickstart", cells, seeds=(0,),
+  return make_sweep(preset, "quickstart", cells,
                     report=("range", "fov", "influence"))

@@ -1,0 +1,137 @@
+r"""Estimated wall time of the whole study (all six experiments) at one preset.
+
+  python -m benchmarks.bench_study                    # the study preset
+  python -m benchmarks.bench_study --preset cpu --steps 5
+
+Times a few train steps (`bench_train_step.bench_config`, fastest of `--steps`
+after a compiling one) and a few evaluation forward passes (rasterize + planner,
+batch `eval.batch_size`) of the preset's model, then counts the work of every
+sweep the study runs, each in its own workdir as `results/<sweep>/` holds them
+(quality grid and fine-tune grid share one, so the grid's base models are
+trained once; runs of one workdir that share a training key train once):
+
+  train:     epochs x train_hours x 36000 / frame_stride / batch steps per model;
+  fine-tune: finetune.epochs x train_fraction x the same, per fine-tuned model;
+  evaluate:  every validation frame open loop, every validation scene closed
+             loop (one policy call per simulated step), counted as forward
+             passes; influence: influence_samples x (max_agents + 1) forwards;
+             a fine-tuned run evaluates its base and its fine-tuned model (an
+             evaluation of the same model and settings is reused).
+
+Closed-loop steps also rebuild the sample at the simulated pose and scenes end
+early at a collision, so the closed-loop part is a rough figure; synthetic data
+and record building (minutes) are left out. The fastest step is the one least
+disturbed by other work on a shared CPU, so the estimate is a lower bound there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import numpy as np
+
+from avplan_jax.config_overrides import apply_overrides
+from avplan_jax.evaluation import policies
+from avplan_jax.model import planner
+from avplan_jax.pipeline import rasterize
+from avplan_jax.sweeps import plan
+from avplan_jax.train import state as state_lib
+from benchmarks import bench_rasterize
+from benchmarks import bench_train_step
+from configs import presets
+from configs.sweeps import (finetune_grid, geometric, influence, quality_grid,
+                            quantity_quality)
+
+FRAMES_PER_HOUR = 36000
+# Sweeps of the study, grouped by workdir (a workdir's runs share training).
+WORKDIRS = {
+    "quality_grid": (quality_grid, finetune_grid),
+    "geometric": (geometric,),
+    "quantity_quality": (quantity_quality,),
+    "influence": (influence,),
+}
+
+
+def eval_seconds_per_sample(config, repeats: int) -> float:
+  """Fastest seconds per sample of rasterize + planner forward (eval mode)."""
+  batch = config.eval.batch_size
+  model = planner.planner_from_config(config)
+  params = rasterize.RasterParams.from_config(config.raster)
+  width, height = params.raster_size
+  variables = state_lib.init_variables(
+      model, jax.random.key(0), (1, height, width, rasterize.num_channels(params)))
+  policy = jax.jit(policies.make_model_policy(model.apply, variables, params))
+  samples = bench_rasterize.realistic_batch(batch)
+  jax.block_until_ready(policy(samples))  # compiles
+  times = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    jax.block_until_ready(policy(samples))
+    times.append(time.perf_counter() - start)
+  return float(np.min(times)) / batch
+
+
+def sweep_work(modules, preset: str) -> dict:
+  """Counts of train steps, fine-tune steps and evaluated forwards of a workdir."""
+  trained, finetuned, evaluated = set(), set(), set()
+  work = {"runs": 0, "train_steps": 0.0, "finetune_steps": 0.0, "forwards": 0.0}
+  for module in modules:
+    for run in plan.expand(module.get_config(preset)):
+      c = run.config
+      work["runs"] += 1
+      samples = c.data.train_hours * FRAMES_PER_HOUR / c.data.frame_stride
+      key = plan.training_key(c)
+      if key not in trained:
+        trained.add(key)
+        work["train_steps"] += c.train.epochs * samples / c.train.batch_size
+      models = [key]  # the models this run evaluates (the runner reuses an
+      if c.finetune.enabled:  # evaluation of the same model and settings)
+        models.append(plan.finetune_key(c))
+        if plan.finetune_key(c) not in finetuned:
+          finetuned.add(plan.finetune_key(c))
+          work["finetune_steps"] += (c.finetune.epochs * c.finetune.train_fraction
+                                     * samples / c.train.batch_size)
+      val_frames = c.data.val_hours * FRAMES_PER_HOUR
+      forwards = 2 * val_frames  # open loop + closed loop over every scene
+      if c.eval.influence:
+        forwards += c.eval.influence_samples * (c.data.max_agents + 1)
+      for model in models:
+        evaluation = (model, str(sorted(c.eval.to_dict().items())))
+        if evaluation not in evaluated:
+          evaluated.add(evaluation)
+          work["forwards"] += forwards
+  return work
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  parser.add_argument("--preset", default="study", choices=presets.NAMES)
+  parser.add_argument("--steps", type=int, default=3,
+                      help="timed train steps / eval batches after the warm-up")
+  args = parser.parse_args()
+  config = presets.get(args.preset)
+  print(f"jax {jax.__version__} on {jax.device_count()} x "
+        f"{jax.devices()[0].device_kind}; preset {args.preset}: {config.model.name} "
+        f"width {config.model.width}, raster {tuple(config.raster.size)}, batch "
+        f"{config.train.batch_size}")
+  degraded = apply_overrides(config, bench_train_step.DEGRADED, "bench study")
+  step_s = bench_train_step.bench_config(degraded, args.steps)["best"]["full"]
+  forward_s = eval_seconds_per_sample(config, args.steps)
+  print(f"train step {step_s:.3f} s ({config.train.batch_size / step_s:.1f} "
+        f"samples/s); evaluation {1 / forward_s:.1f} samples/s")
+  total = 0.0
+  for name, modules in WORKDIRS.items():
+    work = sweep_work(modules, args.preset)
+    seconds = ((work["train_steps"] + work["finetune_steps"]) * step_s
+               + work["forwards"] * forward_s)
+    total += seconds
+    print(f"  {name:17s} {work['runs']:3d} runs, {work['train_steps']:8.0f} train + "
+          f"{work['finetune_steps']:6.0f} fine-tune steps, "
+          f"{work['forwards'] / 1e6:6.2f} M eval forwards: {seconds / 3600:6.2f} h")
+  print(f"study total: {total / 3600:.1f} h")
+
+
+if __name__ == "__main__":
+  main()
