@@ -179,11 +179,11 @@ def test_quickstart_describes_and_pictures_the_data(quickstart_run):
 @pytest.fixture(scope="module")
 def paper_figures_run(tmp_path_factory):
   workdir = tmp_path_factory.mktemp("sweep")
-  # A range x FoV grid where only 20 m is worse (2 seeds) and one noisy cell: the
+  # A range x FoV grid where only 20 m is worse (3 seeds) and one noisy cell: the
   # rows of tests/test_sweep_report.py, whose verdicts that test checks.
   rows = sweep_rows.grid_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
                               lambda r, f: 0.0625 if r == 20.0 else 0.03125,
-                              seed_offsets=(-0.25, 0.25))
+                              seed_offsets=(-0.0625, 0.0, 0.0625))
   rows.append(sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1,
                              rotation_deg=30.0))
   sweep_rows.write_rows(workdir, rows)
@@ -209,9 +209,9 @@ def test_paper_figures_writes_figures_and_report(paper_figures_run):
 def test_paper_figures_shows_table_figures_and_report(paper_figures_run):
   _, notebook = paper_figures_run
   printed = _printed(notebook)
-  assert "33 runs in 17 cells" in printed
-  # One summary line per cell, e.g. "r20_f70" with its 2 seeds.
-  assert any(line.split()[:2] == ["r20_f70", "2"] for line in printed.splitlines())
+  assert "49 runs in 17 cells" in printed
+  # One summary line per cell, e.g. "r20_f70" with its 3 seeds.
+  assert any(line.split()[:2] == ["r20_f70", "3"] for line in printed.splitlines())
   # The 4 figures of write_all_figures and the extra FDE heatmap.
   assert _display_mimes(notebook).count("image/png") == 5
   shown = [o.data["text/markdown"] for o in _outputs(notebook, "display_data")
