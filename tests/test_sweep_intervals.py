@@ -136,3 +136,20 @@ def test_rate_interval_pools_seeds_and_prefers_scene_steps():
   assert reactive.estimate == 0.1
   assert intervals.rate_interval([{"metrics": {}}], "collision_rate") == (
       intervals.NO_VALUE)
+
+
+def test_per_scene_arrays_read_reactive_variants_either_way():
+  counts = {"scene_index": [0, 1], "collisions": [1, 0], "scene_steps": [10, 20],
+            "reactive_collisions": [0, 1], "reactive_scene_steps": [12, 20]}
+  row = {"per_scene": {"closed_loop": counts,
+                       "reactive_closed_loop": {"scene_index": [0, 1],
+                                                "collisions": [1, 1],
+                                                "simulated_steps": [5, 5]}}}
+  ids, events, steps = intervals.per_scene_arrays(row, "reactive_collision_rate")
+  np.testing.assert_array_equal(events, [1, 1])  # its own part first
+  np.testing.assert_array_equal(steps, [5, 5])  # simulated steps where no scene_steps
+  del row["per_scene"]["reactive_closed_loop"]
+  _, events, steps = intervals.per_scene_arrays(row, "reactive_collision_rate")
+  np.testing.assert_array_equal(events, [0, 1])
+  np.testing.assert_array_equal(steps, [12, 20])
+  assert intervals.per_scene_arrays(row, "num_scenes") is None

@@ -32,8 +32,7 @@ def test_every_sweep_runs_three_seeds_and_accepts_the_study_preset(preset):
     config = module.get_config(preset)
     assert tuple(config.sweep.seeds) == sweeps.DEFAULT_SEEDS == (0, 1, 2)
     assert config.sweep.preset == preset
-  study = quality_grid.get_config("study")
-  assert study.eval.closed_loop_scenes == -1  # every validation scene
+    assert config.eval.closed_loop_scenes == -1  # every validation scene
 
 
 def test_finetune_cells_reuse_the_base_training_run():

@@ -216,7 +216,14 @@ def per_scene_arrays(row: dict, metric: str, before_finetune: bool = False):
     return None
   part, numerator, denominators = PER_SCENE_SOURCES[base]
   section = row.get("per_scene_before_finetune" if before_finetune else "per_scene")
-  sums = (section or {}).get(prefix + part)
+  section = section or {}
+  # A reactive variant is either its own part ("reactive_closed_loop") with the
+  # plain keys, or prefixed keys ("reactive_collisions") in the plain part.
+  sums = section.get(prefix + part)
+  if not sums and prefix:
+    sums = section.get(part)
+    numerator = prefix + numerator
+    denominators = tuple(prefix + d for d in denominators)
   if not sums:
     return None
   denominator = _first_present(sums, denominators)

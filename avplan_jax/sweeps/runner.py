@@ -82,11 +82,11 @@ def flat_metrics(evaluation: dict) -> dict:
 
 
 def per_scene_sums(evaluation: dict) -> dict | None:
-  """The row's per-scene sums and counts ({"open_loop": ..., "closed_loop": ...},
-  the parts evaluated), which the sweep's intervals resample; None if none."""
-  parts = {part: evaluation[part]["per_scene"] for part in ("open_loop", "closed_loop")
-           if isinstance(evaluation.get(part), dict)
-           and "per_scene" in evaluation[part]}
+  """The row's per-scene sums and counts ({"open_loop": ..., "closed_loop": ...}:
+  every evaluated part that has them), which the sweep's intervals resample;
+  None if none."""
+  parts = {part: value["per_scene"] for part, value in evaluation.items()
+           if isinstance(value, dict) and "per_scene" in value}
   return parts or None
 
 

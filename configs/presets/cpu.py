@@ -21,7 +21,7 @@ OVERRIDES = {
     "train.epochs": 6,
     "train.learning_rate": 1e-3,
     "train.warmup_steps": 100,
-    "eval.closed_loop_scenes": 36,
+    "eval.closed_loop_scenes": -1,  # every validation scene
     "eval.closed_loop_batch": 12,
     "eval.influence_samples": 256,
 }

@@ -23,7 +23,7 @@ OVERRIDES = {
     "train.warmup_steps": 20,
     "train.log_every_steps": 20,
     "train.checkpoint_every_steps": 200,
-    "eval.closed_loop_scenes": 5,
+    "eval.closed_loop_scenes": -1,  # every validation scene
     "eval.closed_loop_batch": 5,
     "eval.influence_samples": 32,
 }
