@@ -176,9 +176,16 @@ def evaluate_policy(policy, config, output_dir: str,
     outcomes, metrics["closed_loop"] = closed_loop.simulate_agent_modes(
         policy, lambda: ((b.data, b.valid) for b in scenes.epoch(0)), params,
         closed_loop.agent_modes(config.eval), num_batches=scenes.steps_per_epoch)
+    # Per-scene counts: the sweep's intervals resample scenes (sweeps/intervals.py);
+    # a second agent mode's counts carry its metric prefix ("reactive_").
+    per_scene = {}
     for i, (mode, records) in enumerate(outcomes.items()):
       name = "closed_loop_scenes.csv" if i == 0 else f"closed_loop_scenes_{mode}.csv"
       report.write_table_csv(records, os.path.join(output_dir, name))
+      prefix = "" if i == 0 else f"{mode}_"
+      per_scene.update({key if key == "scene_index" else prefix + key: value
+                        for key, value in closed_loop.per_scene_counts(records).items()})
+    metrics["closed_loop"]["per_scene"] = per_scene
     eval_plots.plot_closed_loop_outcomes(
         metrics["closed_loop"], os.path.join(output_dir,
                                              "closed_loop_outcomes.png"))

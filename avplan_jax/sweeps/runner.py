@@ -91,6 +91,15 @@ def flat_metrics(evaluation: dict) -> dict:
   return flat
 
 
+def per_scene_sums(evaluation: dict) -> dict | None:
+  """The row's per-scene sums and counts ({"open_loop": ..., "closed_loop": ...}:
+  every evaluated part that has them), which the sweep's intervals resample;
+  None if none."""
+  parts = {part: value["per_scene"] for part, value in evaluation.items()
+           if isinstance(value, dict) and "per_scene" in value}
+  return parts or None
+
+
 def _train(config, train_dir: str) -> float:
   """Trains (or resumes, or finds finished) the base model; returns seconds."""
   start = time.time()
@@ -202,6 +211,8 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
       "config_hash": run.config_hash,
       "metrics": metrics,
       "metrics_before_finetune": flat_metrics(before) if before else None,
+      "per_scene": per_scene_sums(evaluation),
+      "per_scene_before_finetune": per_scene_sums(before) if before else None,
       "curves": {"step_error": evaluation.get("open_loop", {}).get("step_error")},
       "influence": evaluation.get("influence"),
       "model_dir": final_dir,
@@ -248,7 +259,7 @@ def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
 
 
 def summary_table(summary: list[dict]) -> str:
-  """A plain-text table of the main metrics per cell (mean ± std over seeds)."""
+  """A plain-text table of the main metrics per cell: mean and 95 % interval."""
   columns = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
              ("collision_rate", "collisions/scene step"),
              ("collision_rate_per_simulated_step", "collisions/sim. step"),
@@ -257,14 +268,21 @@ def summary_table(summary: list[dict]) -> str:
   if any("reactive_collision_rate_mean" in entry for entry in summary):
     columns += (("reactive_collision_rate", "reactive coll./scene step"),
                 ("passive_rear_collision_share", "passive rear share"))
-  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>18s}" for _, t in columns)
+  width = 26
+  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>{width}s}" for _, t in columns)
   lines = [header, "-" * len(header)]
   for entry in summary:
     cells = []
     for key, _ in columns:
-      mean, std = entry.get(f"{key}_mean", math.nan), entry.get(f"{key}_std", 0.0)
-      cells.append(f"{mean:10.4f} ± {std:<6.4f}" if math.isfinite(mean)
-                   else f"{'n/a':>18s}")
+      mean = entry.get(f"{key}_mean", math.nan)
+      low, high = entry.get(f"{key}_low", math.nan), entry.get(f"{key}_high", math.nan)
+      if not math.isfinite(mean):
+        text = "n/a"
+      elif math.isfinite(low) and math.isfinite(high):
+        text = f"{mean:.4f} [{low:.4f}, {high:.4f}]"
+      else:
+        text = f"{mean:.4f} (no interval)"
+      cells.append(f"{text:>{width}s}")
     lines.append(f"{entry['cell']:34s} {entry['seeds']:5d} " + " ".join(cells))
   return "\n".join(lines)
 
