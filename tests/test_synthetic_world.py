@@ -120,7 +120,10 @@ def test_vehicles_on_lanes_pedestrians_on_sidewalks_or_crosswalks(world, logs):
   walkers = xy[present & (kind == agent_types.PEDESTRIAN)[:, None]]
   assert len(walkers) > 1000
   on_road = _inside_any(lanes, walkers)
-  on_crosswalk = _inside_any(crosswalks, walkers)
+  # A crosswalk ends at the kerb line, which a turning connector's outline may
+  # overshoot by a few centimetres: a walker stepping off the kerb onto the
+  # crossing is on it.
+  on_crosswalk = _inside_any(crosswalks, walkers, tolerance=0.05)
   assert not (on_road & ~on_crosswalk).any()
   assert on_crosswalk.any()  # some walkers do cross
   parked = xy[present & (kind == agent_types.PARKED_CAR)[:, None]]
@@ -183,3 +186,28 @@ def test_the_ego_drives_and_stops(logs):
   assert (travelled > 20.0).mean() > 0.6  # most scenes move on
   speed = np.concatenate([log.ego_speed.ravel() for log in logs])
   assert speed.max() < 20.0 and (speed < 0.3).any()
+
+
+def test_near_ego_density_and_mix_like_a_city_centre(logs):
+  # Ground truth around the ego (perception then hides some): L5's AV keeps
+  # ~12 agents within 40 m, cars ~90 % of them, pedestrians ~5 %, cyclists few.
+  within = {40.0: 0, 100.0: 0}
+  by_kind = np.zeros(agent_types.NUM_KINDS)
+  frames = 0
+  for log in logs:
+    distance = np.linalg.norm(log.object_xy - log.ego_xy[:, :, None], axis=-1)
+    road_user = log.object_present & (log.object_kind
+                                      != agent_types.CLUTTER)[:, None]
+    for band in within:
+      within[band] += (road_user & (distance < band)).sum()
+    near = road_user & (distance < 100.0)
+    by_kind += np.bincount(np.broadcast_to(log.object_kind[:, None],
+                                           near.shape)[near],
+                           minlength=agent_types.NUM_KINDS)
+    frames += log.ego_xy.shape[0] * log.ego_xy.shape[1]
+  assert 9.0 < within[40.0] / frames < 20.0
+  assert within[100.0] / frames > 25.0
+  share = by_kind / by_kind.sum()
+  assert share[agent_types.CAR] + share[agent_types.PARKED_CAR] > 0.8
+  assert 0.03 < share[agent_types.PEDESTRIAN] < 0.12
+  assert share[agent_types.CYCLIST] > 0.002

@@ -41,7 +41,7 @@ SIZE_LOW = np.array([[r[0] for r in _SIZE[k]] for k in range(NUM_KINDS)])
 SIZE_HIGH = np.array([[r[1] for r in _SIZE[k]] for k in range(NUM_KINDS)])
 
 # Traffic mix of moving vehicles (CAR, VAN, TRUCK, BUS, CYCLIST).
-VEHICLE_MIX = np.array([0.80, 0.09, 0.04, 0.025, 0.045])
+VEHICLE_MIX = np.array([0.85, 0.06, 0.03, 0.02, 0.04])
 
 
 def draw_sizes(rng: np.random.Generator, kinds: np.ndarray) -> np.ndarray:

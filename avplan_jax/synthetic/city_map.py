@@ -72,9 +72,25 @@ class MapParams:
   block_max_m: float = 150.0
   node_jitter_m: float = 4.0
   removed_segment_fraction: float = 0.08
-  signalised_fraction: float = 0.7  # of junctions with 4 arms (half that for 3)
-  all_way_stop_fraction: float = 0.35  # of unsignalised four-arm junctions
+  # Which junctions have lights follows the street hierarchy, as in a real
+  # city: where two main roads (2+ lanes per direction) cross mostly; a
+  # side street (1 lane) joining a main road mostly gets a stop sign (the main
+  # road flows freely); two side streets rarely have lights. Chances for four
+  # arms (half of them for three).
+  signalised_fraction: float = 0.6  # main road x main road
+  signalised_side_street_fraction: float = 0.15  # main road x side street
+  signalised_residential_fraction: float = 0.1  # side street x side street
+  # Of unsignalised four-arm junctions of two side streets (a main road never
+  # has to stop at an unsignalised junction).
+  all_way_stop_fraction: float = 0.5
   unsignalised_crosswalk_fraction: float = 0.35  # per arm
+  signal_cycle_s: tuple = (60.0, 80.0)  # the city's common cycle, drawn once
+  # Share of the green time given to the axis with more lanes.
+  major_green_share: tuple = (0.55, 0.65)
+  side_street_major_green_share: tuple = (0.7, 0.8)  # main road x side street
+  # Lights along a major road turn green one after another for traffic at this
+  # speed (a "green wave" in the direction of increasing x or y) [m/s].
+  progression_speed_mps: float = 11.0
 
 
 @dataclasses.dataclass
@@ -516,20 +532,44 @@ def generate_city_map(seed: int, params: MapParams = MapParams()) -> CityMap:
   major_axis = np.zeros(num_junctions, int)
   plan = np.zeros((num_junctions, 4))
   offset = np.zeros(num_junctions)
+  # One cycle for the whole city, so that neighbouring lights can be coordinated.
+  cycle = rng.uniform(*params.signal_cycle_s)
   for node, node_arms in enumerate(arms_by_node):
     arms = len(node_arms)
-    chance = {4: params.signalised_fraction, 3: 0.5 * params.signalised_fraction}
-    signalised[node] = rng.random() < chance.get(arms, 0.0)
     lanes_by_axis = [sum(segments[a.segment].street.lanes for a in node_arms
                          if a.axis == axis) for axis in (0, 1)]
-    major_axis[node] = int(lanes_by_axis[1] > lanes_by_axis[0])
-    if (not signalised[node] and arms == 4
+    # The major road: the one with the widest arm (a main road over a side
+    # street), else the one with more lanes in all.
+    widest = [max([segments[a.segment].street.lanes for a in node_arms
+                   if a.axis == axis] or [0]) for axis in (0, 1)]
+    main_roads = sum(lanes >= 2 for lanes in widest)
+    chance = (params.signalised_residential_fraction,
+              params.signalised_side_street_fraction,
+              params.signalised_fraction)[main_roads]
+    chance = {4: chance, 3: 0.5 * chance}.get(arms, 0.0)
+    signalised[node] = rng.random() < chance
+    major_axis[node] = int((widest[1], lanes_by_axis[1])
+                           > (widest[0], lanes_by_axis[0]))
+    if (not signalised[node] and arms == 4 and main_roads == 0
         and rng.random() < params.all_way_stop_fraction):
       major_axis[node] = -1  # all-way stop: no major road
-    green = rng.uniform(15.0, 30.0, 2)
-    plan[node] = (green[0], green[1], rng.uniform(3.5, 4.0),
-                  rng.uniform(1.5, 2.5))
-    offset[node] = rng.uniform(0.0, 120.0)
+    yellow, all_red = rng.uniform(3.5, 4.0), rng.uniform(1.5, 2.5)
+    greens = cycle - 2.0 * (yellow + all_red)
+    # The busier axis (more lanes) gets the larger share of the green; where
+    # a side street crosses a main road, the main road most of it (as an
+    # actuated signal gives the side street green only for its few cars).
+    share = rng.uniform(*(
+        params.side_street_major_green_share if main_roads == 1
+        else params.major_green_share
+        if (widest[0], lanes_by_axis[0]) != (widest[1], lanes_by_axis[1])
+        else (0.5, 0.6)))
+    major = max(int(major_axis[node]), 0)  # (-1: an all-way stop, no lights)
+    green = np.zeros(2)
+    green[major], green[1 - major] = share * greens, (1.0 - share) * greens
+    plan[node] = (green[0], green[1], yellow, all_red)
+    offset[node] = _progression_offset(nodes[node], node_arms, major,
+                                       plan[node], cycle,
+                                       params.progression_speed_mps)
 
   builder = _Builder()
   lane_table = _segment_lanes(builder, nodes, segments, arms_by_node, arm_of)
@@ -610,6 +650,23 @@ def generate_city_map(seed: int, params: MapParams = MapParams()) -> CityMap:
       ped_edge_points=np.array(peds.points),
       ped_edge_crosswalk=np.array(peds.crosswalk, np.int32),
   )
+
+
+def _progression_offset(node_xy: np.ndarray, node_arms, major_axis: int,
+                        plan: np.ndarray, cycle: float, speed: float) -> float:
+  """Cycle offset [s] that starts the major axis's green when a vehicle that
+  left the city's edge at time 0 arrives at `speed` (a green wave along it).
+
+  The wave runs towards increasing x (or y, for a road running mostly along
+  y): consecutive lights of a road turn green one travel time apart.
+  """
+  arms = [arm for arm in node_arms if arm.axis == major_axis] or node_arms
+  direction = np.abs(arms[0].outward)
+  along = node_xy[0] if direction[0] >= direction[1] else node_xy[1]
+  # `signals` runs axis 0's green from phase 0, axis 1's after axis 0's green,
+  # yellow and all-red.
+  green_start = 0.0 if major_axis == 0 else plan[0] + plan[2] + plan[3]
+  return float((green_start - along / speed) % cycle)
 
 
 def _corner_edges(peds, node_xy, node_arms, segments, ped_ends, node) -> None:

@@ -13,7 +13,10 @@ construction. What makes it an individual human, drawn per scene:
   order lag of 0.2-0.6 s (hard braking is not delayed);
 * its place in the lane: a constant offset plus a slow wobble of a few
   centimetres to a couple of decimetres;
-* a route through several junctions, fixed before the scene starts.
+* a route through several junctions, fixed before the scene starts, that keeps
+  to the main roads as a fleet's drives do (it starts on, and turns into,
+  lanes of a junction's major approach more often than minor ones, which have
+  the stop signs and the short greens).
 """
 
 from __future__ import annotations
@@ -85,15 +88,53 @@ def lane_offset(style: ExpertStyle, time_s: float) -> np.ndarray:
       np.sin(phase) + 0.3 * np.sin(2.7 * phase + 1.0))
 
 
-def plan_route(network, scene_key: int, start_lane: int) -> np.ndarray:
-  """(ROUTE_LANES,) lanes from `start_lane` on, choosing at random at forks."""
+# How much less often the expert drives a lane of a minor approach (stop sign,
+# or the shorter green of a light) than one of the major road, at a fork.
+MINOR_ROAD_WEIGHT = 0.25
+
+
+def on_major_road(network) -> np.ndarray:
+  """(NL,) bool lanes on a junction's major approach: a segment whose junction
+  connectors leave a major approach; a connector that leads onto such a
+  segment; lanes at the map's edge (no junction ahead) count as major."""
+  succ = network.successors[:, 0]
+  major = np.where(succ >= 0, network.major.take(np.maximum(succ, 0)), True)
+  segment = network.kind == 0  # city_map.SEGMENT
+  return np.where(segment, major, major.take(np.maximum(succ, 0)))
+
+
+def road_weights(network, lanes: np.ndarray) -> np.ndarray:
+  """(...) the expert's relative preference for driving `lanes` (...)."""
+  return np.where(on_major_road(network).take(lanes), 1.0, MINOR_ROAD_WEIGHT)
+
+
+def route_cum_weights(network) -> np.ndarray:
+  """(NL, MAX_SUCCESSORS) the expert's cumulative choice probabilities: the
+  traffic's movement weights times the road preference of each successor."""
+  successors = network.successors
+  movement = np.diff(network.successor_cum_weight, axis=1, prepend=0.0)
+  weights = np.where(successors >= 0, np.minimum(movement, 1.0)
+                     * road_weights(network, np.maximum(successors, 0)), 0.0)
+  cum = np.cumsum(weights, axis=1) / np.maximum(
+      weights.sum(axis=1, keepdims=True), 1e-9)
+  return np.where(successors >= 0, cum, 2.0)  # padding: never chosen
+
+
+def plan_route(network, scene_key: int, start_lane: int,
+               cum_weights: np.ndarray | None = None) -> np.ndarray:
+  """(ROUTE_LANES,) lanes from `start_lane` on, choosing at random at forks.
+
+  cum_weights: `route_cum_weights(network)` (computed if None).
+  """
+  if cum_weights is None:
+    cum_weights = route_cum_weights(network)
   route = np.zeros(ROUTE_LANES, np.int32)
   route[0] = start_lane
   for k in range(1, ROUTE_LANES):
     lane = route[k - 1]
     u = counter_random.uniform(scene_key, _STREAM_HABITS, 100 + k)
-    cum = network.successor_cum_weight[lane]
-    pick = min(int((u >= cum).sum()), network.successors.shape[1] - 1)
+    pick = min(int((u >= cum_weights[lane]).sum()),
+               network.successors.shape[1] - 1)
     route[k] = network.successors[lane, pick]
   return route
 
@@ -104,20 +145,47 @@ BRAKE_FOR_LEADER_MPS2 = -1.0
 STANDING_MPS = 0.3
 
 
-def scene_events(reason: np.ndarray, speed: np.ndarray,
-                 accel: np.ndarray) -> dict:
+def manoeuvres(lane: np.ndarray, network) -> dict:
+  """Junction manoeuvres the expert began in one scene, from its lanes (F,).
+
+  A manoeuvre is counted when the ego enters a connector: left_turn,
+  unprotected_left_turn (a left turn at a light that must give way to
+  oncoming traffic, green for both), right_turn, and merge (a turn off a
+  minor approach of an unsignalised junction into the major road's traffic,
+  which it must give way to).
+  """
+  lane = np.asarray(lane)
+  entered = lane[1:][lane[1:] != lane[:-1]]
+  entered = entered[network.kind.take(entered) == 1]  # city_map.CONNECTOR
+  movement = network.movement.take(entered)
+  gives_way = (network.yields_list.take(entered, axis=0) >= 0).any(axis=1)
+  signalised = network.light.take(network.predecessors[entered, 0]) >= 0
+  left, right = movement == 1, movement == 2  # city_map.LEFT, RIGHT
+  return {
+      "left_turn": int(left.sum()),
+      "unprotected_left_turn": int((left & signalised & gives_way).sum()),
+      "right_turn": int(right.sum()),
+      "merge": int(((left | right) & ~signalised & gives_way
+                    & ~network.major.take(entered)).sum()),
+  }
+
+
+def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
+                 lane: np.ndarray | None = None, network=None) -> dict:
   """What the expert did in one scene, from its per-frame log (F,) arrays.
 
   Args:
     reason: (F,) `traffic.REASONS` index binding the ego from frame f to f + 1.
     speed: (F,) [m/s]; accel: (F,) applied acceleration [m/s^2].
+    lane: (F,) the ego's lane, with `network` its `LaneNetwork`: adds the
+      `manoeuvres`.
 
   Returns:
     counts of event onsets: brake_for_leader (braking harder than 1 m/s^2
     because of the vehicle ahead), stop_at_light, stop_at_stop_sign,
     yield_at_junction (giving way to cross or oncoming traffic),
-    yield_to_pedestrian (braking or standing for a walker), and the fraction
-    of frames bound by each reason.
+    yield_to_pedestrian (braking or standing for a walker), the manoeuvres
+    (with lane), and the fraction of frames bound by each reason.
   """
   standing = speed < STANDING_MPS
   braking = accel < -0.5
@@ -134,6 +202,8 @@ def scene_events(reason: np.ndarray, speed: np.ndarray,
   for name, on in active.items():
     onsets = on & ~np.concatenate([[False], on[:-1]])
     events[name] = int(onsets.sum())
+  if lane is not None:
+    events.update(manoeuvres(lane, network))
   counts = np.bincount(reason, minlength=len(traffic.REASONS))
   events["frames_by_reason"] = {
       name: float(counts[i]) / len(reason) for i, name in enumerate(

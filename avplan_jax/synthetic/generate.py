@@ -130,7 +130,8 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
   keys = np.array([s.scene_key for s in setups], np.int64)
   records = perception.perceive(world.city, log, scene_indices, keys, seed)
   events = [expert.scene_events(log.ego_reason[s], log.ego_speed[s],
-                                log.ego_accel[s]) for s in range(len(setups))]
+                                log.ego_accel[s], log.ego_lane[s],
+                                world.network) for s in range(len(setups))]
   return records, events
 
 

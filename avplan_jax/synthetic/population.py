@@ -23,6 +23,7 @@ from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import expert
 from avplan_jax.synthetic import network as net_lib
 from avplan_jax.synthetic import pedestrians as peds_lib
+from avplan_jax.synthetic import signals
 
 REGION_M = 190.0
 ROUTE_REACH_M = 520.0  # the most an ego can drive in warm-up plus one scene
@@ -30,6 +31,14 @@ START_MARGIN_M = 170.0  # ego starts this far inside the map's bounding box
 # Walkers keep within this of the sidewalk's middle line (kerb + 1.75 m), which
 # leaves the kerbside strip (up to kerb + 0.7 m) to the clutter.
 WALK_BAND_M = 0.6
+# Busyness, drawn per scene in these ranges: city-centre traffic of a few
+# hundred vehicles per lane and hour (a free gap of tens of metres between
+# cars, 90-220 arrivals per entry lane and hour), kerbs a third parked up, a
+# pedestrian every ~120-280 m of sidewalk.
+MEAN_GAP_M = (45.0, 120.0)  # mean free gap between initial vehicles on a lane
+ARRIVAL_RATE = (0.025, 0.06)  # arrivals per entry lane per second
+PARKING_FILL = (0.2, 0.55)  # fraction of kerbside parking places taken
+PEDESTRIAN_SPACING_M = (120.0, 280.0)  # sidewalk length per pedestrian
 
 
 @dataclasses.dataclass
@@ -214,24 +223,60 @@ def _pedestrians(rng, ped_network, route_points, spacing):
   return edge, u, direction, speed, lateral, size
 
 
+CLOCK_SPAN_S = 3600.0  # scene clocks are drawn within this [s]
+
+
+def _clock(rng, city, network, start_lane: int, ego_s: float,
+           ego_v: float) -> float:
+  """The signal clock at the start of the warm-up [s].
+
+  A scene is a stretch of a longer drive: an ego that starts moving has come
+  through the junction behind it, so where that approach has a light, the
+  clock is drawn such that the ego passed its stop line on green (at its start
+  speed, along one of the connectors into its start lane, drawn by how often
+  each movement is driven).
+  """
+  preds = network.predecessors[start_lane]
+  preds = preds[preds >= 0]
+  if len(preds) == 0:
+    return float(rng.uniform(0.0, CLOCK_SPAN_S))
+  # Mostly straight on, as drives go (`city_map.MOVEMENT_WEIGHT`).
+  weights = np.array([cm.MOVEMENT_WEIGHT[int(network.movement[c])]
+                      for c in preds])
+  connector = int(preds[np.searchsorted(np.cumsum(weights),
+                                        rng.random() * weights.sum(),
+                                        side="right")])
+  light = network.light[network.predecessors[connector, 0]]
+  if light < 0:
+    return float(rng.uniform(0.0, CLOCK_SPAN_S))
+  start, green, cycle = signals.green_window(city, int(light))
+  passed = (start + cycle * rng.integers(1, int(CLOCK_SPAN_S // cycle))
+            + rng.uniform(0.0, green))
+  return float(passed + (network.length[connector] + ego_s) / ego_v)
+
+
 def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
                ped_network: peds_lib.PedestrianNetwork, starts: np.ndarray,
                seed: int, scene_index: int) -> SceneSetup:
   """The initial state of scene `scene_index` of the dataset with `seed`."""
   key = scene_key(seed, scene_index)
   rng = np.random.default_rng([seed & 0xFFFFFFFF, scene_index, 0x706F70])
-  start_lane = int(starts[rng.integers(len(starts))])
+  weights = expert.road_weights(network, starts)
+  start_lane = int(starts[np.searchsorted(np.cumsum(weights),
+                                          rng.random() * weights.sum(),
+                                          side="right")])
   route = expert.plan_route(network, key, start_lane)
   ego_s = float(rng.uniform(0.1, 0.6) * network.length[start_lane])
-  ego_v = float(rng.uniform(0.3, 0.9) * network.speed_limit[start_lane])
+  ego_v = float(rng.uniform(0.5, 0.95) * network.speed_limit[start_lane])
+  clock_s = _clock(rng, city, network, start_lane, ego_s, ego_v)
   points = _route_points(network, route, ego_s, ROUTE_REACH_M)
   region, entries = region_of(network, points)
   region[route] = True  # the ego never leaves its region
 
-  mean_gap = rng.uniform(60.0, 170.0)
+  mean_gap = rng.uniform(*MEAN_GAP_M)
   vehicles = _traffic(rng, network, region, start_lane, ego_s, mean_gap)
   parked = _kerbside(
-      rng, network, region & network.parking, rng.uniform(0.1, 0.45),
+      rng, network, region & network.parking, rng.uniform(*PARKING_FILL),
       agent_types.PARKED_CAR,
       lambda shape: rng.uniform(5.9, 7.5, shape),
       lambda lane, size: -(0.5 * network.width[lane] + 0.5 * cm.PARKING_STRIP_M
@@ -246,11 +291,12 @@ def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
                                       cm.SHOULDER_M)
                            + 0.1 + 0.5 * size[:, 1]),
       margin=3.0)
-  pedestrians = _pedestrians(rng, ped_network, points, rng.uniform(80.0, 200.0))
+  pedestrians = _pedestrians(rng, ped_network, points,
+                             rng.uniform(*PEDESTRIAN_SPACING_M))
   return SceneSetup(
-      scene_key=key, clock_s=float(rng.uniform(0.0, 3600.0)), ego_route=route,
+      scene_key=key, clock_s=clock_s, ego_route=route,
       ego_s=ego_s, ego_v=ego_v, region=region, entry_lanes=entries,
-      arrival_rate=float(rng.uniform(0.015, 0.045)),
+      arrival_rate=float(rng.uniform(*ARRIVAL_RATE)),
       vehicle_lane=vehicles[0], vehicle_s=vehicles[1], vehicle_v=vehicles[2],
       vehicle_kind=vehicles[3],
       parked_xy=parked[0], parked_yaw=parked[1], parked_size=parked[2],

@@ -65,6 +65,19 @@ def light_colours(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   return colour
 
 
+def green_window(city: cm.CityMap, light: int) -> tuple[float, float, float]:
+  """(start [s] in [0, cycle), length [s], cycle [s]) of light `light`'s green:
+  it is green at times start + k * cycle + [0, length) for every integer k."""
+  junction = city.light_junction[light]
+  axis = city.light_axis[light]
+  green = city.junction_plan[junction, :2]
+  yellow, all_red = city.junction_plan[junction, 2:]
+  cycle = green.sum() + 2.0 * (yellow + all_red)
+  phase_start = 0.0 if axis == 0 else green[0] + yellow + all_red
+  start = (phase_start - city.junction_offset[junction]) % cycle
+  return float(start), float(green[axis]), float(cycle)
+
+
 def walk_allowed(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   """(S, NC) bool: pedestrians may start to cross each crosswalk now.
 

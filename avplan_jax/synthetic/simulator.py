@@ -53,6 +53,7 @@ class SimLog:
     ego_xy: (S, F, 2) world [m]; ego_yaw, ego_speed, ego_accel: (S, F).
     ego_reason: (S, F) int8 `traffic.REASONS` index binding the ego's motion
       from frame f to f + 1.
+    ego_lane: (S, F) int32 the lane the ego is on.
     object_xy: (S, F, O, 2) float64 [m]; object_yaw: (S, F, O) float32.
     object_velocity: (S, F, O, 2) float32 [m/s].
     object_present: (S, F, O) bool the object exists at that frame.
@@ -67,6 +68,7 @@ class SimLog:
   ego_speed: np.ndarray
   ego_accel: np.ndarray
   ego_reason: np.ndarray
+  ego_lane: np.ndarray
   object_xy: np.ndarray
   object_yaw: np.ndarray
   object_velocity: np.ndarray
@@ -211,6 +213,7 @@ class _Recorder:
         (num_frames, num_scenes) + shape, dtype)
     self.ego_xy, self.ego_yaw, self.ego_speed = zeros(2), zeros(), zeros()
     self.ego_accel, self.ego_reason = zeros(), zeros(dtype=np.int8)
+    self.ego_lane = zeros(dtype=np.int32)
     self.light_colour = zeros(num_lights, dtype=np.int8)
     self.ped_xy = zeros(ped_slots, 2)
     self.ped_yaw = zeros(ped_slots, dtype=np.float32)
@@ -237,6 +240,7 @@ class _Recorder:
     self.ego_xy[frame] = xy[:num_scenes]
     self.ego_yaw[frame] = yaw[:num_scenes]
     self.ego_speed[frame] = veh.v[:num_scenes]
+    self.ego_lane[frame] = veh.route[:num_scenes, 0]
     rows = slice(num_scenes, None)
     cell = veh.scene[rows] * self.capacity + veh.slot[rows]
     yaw, speed = yaw[rows], veh.v[rows]
@@ -320,7 +324,8 @@ class _Recorder:
     return SimLog(
         ego_xy=by_scene(self.ego_xy), ego_yaw=by_scene(self.ego_yaw),
         ego_speed=by_scene(self.ego_speed), ego_accel=by_scene(self.ego_accel),
-        ego_reason=by_scene(self.ego_reason), object_xy=by_scene(object_xy),
+        ego_reason=by_scene(self.ego_reason),
+        ego_lane=by_scene(self.ego_lane), object_xy=by_scene(object_xy),
         object_yaw=by_scene(object_yaw),
         object_velocity=by_scene(object_velocity),
         object_present=by_scene(present), object_kind=kind,

@@ -4,7 +4,8 @@
 dataset written by `generate.generate_dataset` and returns plain numbers:
 agents per frame, how close they are to the ego, the label mix, the ego's speed
 distribution and how often the expert brakes for a lead vehicle, stops at a
-light, yields to a pedestrian or to cross traffic.
+light, yields to a pedestrian or to cross traffic, turns (left, unprotected
+left, right) and merges into a major road's traffic.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from avplan_jax.synthetic import generate
 DISTANCE_BANDS_M = (20.0, 40.0, 60.0)
 SPEED_BINS_MPS = (0.0, 0.3, 2.0, 5.0, 8.0, 11.0, 14.0, np.inf)
 EVENT_NAMES = ("brake_for_leader", "stop_at_light", "stop_at_stop_sign",
-               "yield_at_junction", "yield_to_pedestrian")
+               "yield_at_junction", "yield_to_pedestrian", "left_turn",
+               "unprotected_left_turn", "right_turn", "merge")
 
 
 def _ego_speed(frames: np.ndarray, scene_intervals: np.ndarray) -> np.ndarray:
@@ -87,7 +89,8 @@ def event_statistics(events: list[dict], hours: float) -> dict:
   """Expert events per hour of driving and the share of scenes with each."""
   out = {}
   for name in EVENT_NAMES:
-    counts = np.array([e[name] for e in events])
+    # (Datasets written before an event kind was logged count none of it.)
+    counts = np.array([e.get(name, 0) for e in events])
     out[name] = {"per_hour": float(counts.sum() / hours),
                  "fraction_of_scenes": float((counts > 0).mean())}
   reasons = events[0]["frames_by_reason"].keys() if events else ()

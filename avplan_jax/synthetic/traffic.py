@@ -808,7 +808,8 @@ def first_on_lanes(veh: Vehicles, num_lanes: int, scene: np.ndarray,
 
 def spawn_arrivals(veh: Vehicles, context: TrafficContext,
                    next_slot: np.ndarray, step: int) -> Vehicles:
-  """The vehicles plus those arriving from outside the region at its entries."""
+  """The vehicles plus those arriving from outside the region at its entries
+  (where the entry lane has room and no vehicle is on a connector into it)."""
   network = context.network
   arrives = context.arrivals[step] if step < len(context.arrivals) else []
   if len(arrives) == 0:
@@ -818,6 +819,14 @@ def spawn_arrivals(veh: Vehicles, context: TrafficContext,
   f = np.maximum(first, 0)
   rear = np.where(first >= 0, veh.s[f] - 0.5 * veh.length[f], np.inf)
   room = rear > 18.0
+  # Nor while a vehicle is about to enter the lane from a connector into it
+  # (an entry lane may also be reached from inside the region).
+  preds = network.predecessors.take(lane, axis=0)
+  for k in range(preds.shape[1]):
+    has = _nonzero(room & (preds[:, k] >= 0))
+    if len(has):
+      room[has] &= first_on_lanes(veh, network.num_lanes, scene[has],
+                                  preds[has, k]) < 0
   scene, lane, rear = scene[room], lane[room], rear[room]
   if len(scene) == 0:
     return veh
