@@ -47,7 +47,7 @@ from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"  # 2: city-like signals, routes and traffic (issue 12)
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 ZARR_NAME = "scenes.zarr"
@@ -74,7 +74,9 @@ def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
           "hours": float(hours), "num_scenes": scenes_for_hours(hours),
           "frames_per_scene": int(frames_per_scene),
           "warmup_frames": int(warmup_frames), "map_seed": map_seed(seed),
-          "map_params": vars(map_params)}
+          # As written to and read back from JSON (ranges become lists), so
+          # that a stored run's settings compare equal to the same settings.
+          "map_params": json.loads(json.dumps(vars(map_params)))}
 
 
 def _write_json(path: str, payload) -> None:
