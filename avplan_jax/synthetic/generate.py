@@ -47,7 +47,7 @@ from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
-GENERATOR_VERSION = "2"  # 2: perception with occlusion, range fade-out, coasting
+GENERATOR_VERSION = "3"  # 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 ZARR_NAME = "scenes.zarr"
@@ -74,7 +74,9 @@ def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
           "hours": float(hours), "num_scenes": scenes_for_hours(hours),
           "frames_per_scene": int(frames_per_scene),
           "warmup_frames": int(warmup_frames), "map_seed": map_seed(seed),
-          "map_params": vars(map_params)}
+          # As written to and read back from JSON (ranges become lists), so
+          # that a stored run's settings compare equal to the same settings.
+          "map_params": json.loads(json.dumps(vars(map_params)))}
 
 
 def _write_json(path: str, payload) -> None:
@@ -130,7 +132,8 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
   keys = np.array([s.scene_key for s in setups], np.int64)
   records = perception.perceive(world.city, log, scene_indices, keys, seed)
   events = [expert.scene_events(log.ego_reason[s], log.ego_speed[s],
-                                log.ego_accel[s]) for s in range(len(setups))]
+                                log.ego_accel[s], log.ego_lane[s],
+                                world.network) for s in range(len(setups))]
   return records, events
 
 
