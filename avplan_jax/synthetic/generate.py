@@ -47,7 +47,8 @@ from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
-GENERATOR_VERSION = "3"  # 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic
+# 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic.
+GENERATOR_VERSION = "3"
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 ZARR_NAME = "scenes.zarr"
