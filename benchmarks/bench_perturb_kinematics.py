@@ -61,7 +61,7 @@ def dataset_samples(path, config, frame_stride, min_speed):
     frames = np.arange(0, int(scene.num_frames), frame_stride)
     batch = jax.device_get(samples_lib.samples_at_frames(
         jax.tree.map(jnp.asarray, scene), jnp.asarray(frames), shape))
-    speed, _ = perturb.expert_start_motion(batch)
+    speed = perturb.expert_start_motion(batch)[0]
     keep = (np.asarray(batch.ego_future_valid).all(-1)
             & np.asarray(batch.ego_history_valid[:, 1])
             & (np.asarray(speed) >= min_speed))
@@ -99,7 +99,7 @@ def main():
   params = perturb.PerturbParams.from_config(config.perturb)._replace(
       probability=1.0)
   out = perturb.perturb_sample(batch, params, jax.random.key(args.seed))
-  speed, _ = perturb.expert_start_motion(batch)
+  speed = perturb.expert_start_motion(batch)[0]
 
   print(f"{count} samples of {args.data} (expert >= {args.min_speed} m/s, full "
         f"future), p = 1, {params}")
@@ -107,10 +107,12 @@ def main():
     lateral, accel, jerk = target_kinematics(sample.ego_future_xy,
                                              sample.ego_future_yaw, speed)
     print(f"{title} ({lateral.size} steps):")
-    _percentiles("|lateral acc| [m/s^2]", lateral, (4, 8))
-    _percentiles("  max per target", lateral.max(-1), (4, 8))
-    _percentiles("|acceleration| [m/s^2]", accel, (3,))
-    _percentiles("|jerk| [m/s^3]", jerk, (5, 10))
+    # Thresholds a little above the default bounds (4, 3, 5), so that values
+    # at a bound up to float rounding are not counted as beyond it.
+    _percentiles("|lateral acc| [m/s^2]", lateral, (4.05, 8))
+    _percentiles("  max per target", lateral.max(-1), (4.05, 8))
+    _percentiles("|acceleration| [m/s^2]", accel, (3.05,))
+    _percentiles("|jerk| [m/s^3]", jerk, (5.05, 10))
 
 
 if __name__ == "__main__":

@@ -65,6 +65,9 @@ def get_config() -> ml_collections.ConfigDict:
   config.perturb.max_curvature = 0.3  # [1/m]
   config.perturb.max_curvature_rate = 0.3  # [1/m per m travelled]
   config.perturb.max_acceleration = 3.0  # [m/s^2]
+  # [m/s^2] on |v^2 kappa|: between comfort (~2) and a car's grip (~8) on dry road.
+  config.perturb.max_lateral_acceleration = 4.0
+  config.perturb.max_jerk = 5.0  # [m/s^3] on |da/dt|; comfort ~2, hard manoeuvres ~10
   config.perturb.min_speed = 0.5  # [m/s] below this no lateral/yaw offset
 
   # --- Bird's-eye-view raster (l5kit geometry). ---

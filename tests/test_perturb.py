@@ -9,8 +9,10 @@ import pytest
 
 from avplan_jax import geometry
 from avplan_jax.data import samples
+from avplan_jax.evaluation import closed_loop
 from avplan_jax.pipeline import ackermann
 from avplan_jax.pipeline import perturb
+from avplan_jax.pipeline import rasterize
 from configs import base
 from tests import random_samples
 from tests import scene_factory
@@ -101,15 +103,77 @@ def test_perturbed_sample_is_the_sample_seen_from_the_perturbed_pose():
                       static_argnums=3)
   expected = seen_from(jax.tree.map(jnp.asarray, scene), frames, out.ego_pose,
                        SHAPE)
-  for field in ("ego_history_xy", "ego_history_yaw", "ego_history_valid",
-                "agent_xy", "agent_yaw", "agent_velocity", "agent_future_xy",
+  for field in ("agent_xy", "agent_yaw", "agent_velocity", "agent_future_xy",
                 "agent_future_yaw", "agent_track_id", "agent_valid",
-                "ego_future_valid"):
+                "ego_history_valid", "ego_future_valid"):
     np.testing.assert_allclose(getattr(out, field), getattr(expected, field),
                                atol=1e-4, err_msg=field)
   for field in ("lane_left", "lane_right", "crosswalk", "lane_valid"):
     np.testing.assert_allclose(getattr(out.map, field), getattr(expected.map, field),
                                atol=1e-4, err_msg=field)
+
+
+@jax.jit
+def _closed_loop_samples(scene, frames, poses):
+  """The samples `closed_loop.rollout_step` gives its policy for scenes (B,) of
+  `scene` at `frames` (B,) and simulated `poses` (B, 3), where the ego has
+  driven the logged path carried rigidly by the perturbation (each logged pose
+  of frames <= f expressed relative to the logged pose at f, then placed
+  relative to the simulated pose)."""
+  batch = frames.shape[0]
+  scenes = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), scene)
+  logged = jnp.concatenate([scene.ego_xy, scene.ego_yaw[:, None]], -1)  # (F, 3)
+
+  def driven_state(frame, pose):
+    state = closed_loop.initial_state(scene, 0)
+    carried = geometry.compose(
+        pose, geometry.relative_pose(logged, logged[frame]))  # (F, 3)
+    past = (jnp.arange(logged.shape[0]) <= frame)[:, None]
+    path = jnp.where(past, carried, logged)
+    return state.replace(pose=pose, frame=frame, driven_xy=path[:, :2],
+                         driven_yaw=path[:, 2])
+
+  state = jax.vmap(driven_state)(frames.astype(jnp.int32), poses)
+  seen = []
+
+  def recording_policy(batched):
+    seen.append(batched)
+    return jnp.zeros((batch, T, 3))
+
+  params = closed_loop.ClosedLoopParams(sample_shape=SHAPE, start_frame=0,
+                                        max_steps=1, max_deviation_m=4.0)
+  closed_loop.rollout_step(recording_policy, scenes, state, params)
+  return seen[0]
+
+
+def test_perturbed_ego_is_what_the_closed_loop_planner_sees_at_that_pose():
+  # Current ego at the origin with heading 0 (box at the raster centre), history
+  # carried with it: the ego channels equal those of the closed-loop sample at
+  # the same pose, bit for bit.
+  scene, frames, road = _straight_road_batch()
+  out = perturb.perturb_sample(road, ALWAYS, jax.random.key(3))
+  assert np.abs(_offsets(out, road)).max(axis=0).min() > 0.5
+  np.testing.assert_array_equal(out.ego_history_xy[:, 0], 0.0)
+  np.testing.assert_array_equal(out.ego_history_yaw[:, 0], 0.0)
+  driving = _closed_loop_samples(jax.tree.map(jnp.asarray, scene), frames,
+                                 out.ego_pose)
+  np.testing.assert_allclose(driving.ego_pose, out.ego_pose, atol=1e-6)
+  np.testing.assert_array_equal(driving.ego_history_valid, out.ego_history_valid)
+  np.testing.assert_allclose(driving.ego_history_xy, out.ego_history_xy, atol=1e-4)
+  np.testing.assert_allclose(driving.ego_history_yaw, out.ego_history_yaw,
+                             atol=1e-5)
+  config = base.get_config().raster
+  with config.unlocked():
+    config.size, config.pixel_size = (48, 32), 0.5
+    config.history_frames = SHAPE.history_frames
+    config.map_layers = False
+  params = rasterize.RasterParams.from_config(config)
+  ego = [rasterize.channel_index(params, f"ego_{k}")
+         for k in range(SHAPE.history_frames + 1)]
+  perturbed_raster = np.asarray(rasterize.rasterize_batch(out, params))[..., ego]
+  driving_raster = np.asarray(rasterize.rasterize_batch(driving, params))[..., ego]
+  assert perturbed_raster[..., 0].sum() > 0 and perturbed_raster[..., -1].sum() > 0
+  np.testing.assert_array_equal(perturbed_raster, driving_raster)
 
 
 def test_future_is_feasible_from_the_perturbed_pose():
@@ -120,24 +184,31 @@ def test_future_is_feasible_from_the_perturbed_pose():
   out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(4))
   assert (np.abs(_offsets(out, batch)[:, 0]) > 0).all()
   # The expert state carries over: speed v and curvature k of the circle.
-  assert_feasible(_poses(out), speeds, curvatures, ALWAYS.limits)
+  # The circles have no acceleration: the first step's jerk is checked from 0.
+  assert_feasible(_poses(out), speeds, curvatures, ALWAYS.limits,
+                  start_acceleration=0.0)
   np.testing.assert_array_equal(out.ego_future_valid, batch.ego_future_valid)
 
 
 def test_rejoins_the_expert_when_the_offset_is_recoverable():
-  # Urban speeds, gentle curves, offsets clipped to +-1 m, +-1 m, +-30 deg (lateral
-  # at the study's clip; longitudinal within A tau^2 / 4 = 1.08 m, the most that
-  # bang-bang acceleration can make up in tau = 1.2 s and end at the expert's
-  # speed; yaw within 1 std, which 8 m/s can turn back from within the horizon).
+  # Urban speeds (5-8 m/s), gentle curves (<= 1.3 m/s^2 of lateral
+  # acceleration), offsets clipped to +-0.7 m, +-0.5 m, +-7.5 deg. Lateral and
+  # yaw: with |v^2 kappa| <= L = 4 m/s^2 the sideways motion is a double
+  # integrator; from an offset y0 and a sideways speed u = v theta away from the
+  # path it takes u / L + 2 sqrt((y0 + u^2 / 2L) / L) to get back, 1.06 s at the
+  # clip's worst corner (0.5 m, 7.5 deg, 8 m/s) < 1.2 s. Longitudinal: ramping the
+  # acceleration in at J = 5 m/s^3 to A = 3 and holding it makes up 1.26 m in
+  # 1.2 s; 0.7 m leaves room for the weight the fit puts on the earlier steps.
   # The end must be within 0.25 m (half a raster pixel) and 0.05 rad (the
   # heading error that drifts 0.25 m over the next 5 m).
-  params = ALWAYS._replace(longitudinal_std_m=0.5, yaw_std_rad=math.pi / 12)
+  params = ALWAYS._replace(longitudinal_std_m=0.35, lateral_std_m=0.25,
+                           yaw_std_rad=math.pi / 48)
   rng = np.random.default_rng(2)
-  batch = arc_samples(rng.uniform(8, 12, BATCH), rng.uniform(-0.04, 0.04, BATCH),
+  batch = arc_samples(rng.uniform(5, 8, BATCH), rng.uniform(-0.02, 0.02, BATCH),
                       seed=2)
   out = perturb.perturb_sample(batch, params, jax.random.key(5))
   offset = _offsets(out, batch)
-  assert np.abs(offset[:, 2]).max() > math.radians(25)  # big ones are in there
+  assert np.abs(offset[:, 2]).max() > math.radians(6)  # big ones are in there
   expert_xy, expert_yaw = _expert_in_new_frame(batch, offset)
   end_error = np.linalg.norm(out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1)
   np.testing.assert_array_less(end_error, 0.25)
@@ -201,14 +272,22 @@ def test_vmapped_over_samples_equals_batched_call():
 
 def test_expert_start_motion_of_a_circle():
   batch = arc_samples([10.0, 4.0, 0.0], [0.1, -0.05, 0.0])
-  speed, curvature = perturb.expert_start_motion(batch)
+  speed, curvature, accel = perturb.expert_start_motion(batch)
   np.testing.assert_allclose(speed, [10.0, 4.0, 0.0], atol=1e-4)
   np.testing.assert_allclose(curvature, [0.1, -0.05, 0.0], atol=1e-4)
-  # At the scene's end, the last history step is used instead.
+  np.testing.assert_allclose(accel, 0.0, atol=1e-2)
+  # At the scene's end, the last history step is used instead, and no
+  # acceleration can be told.
   ended = batch.replace(ego_future_valid=np.zeros((3, T), bool))
-  speed, curvature = perturb.expert_start_motion(ended)
+  speed, curvature, accel = perturb.expert_start_motion(ended)
   np.testing.assert_allclose(speed, [10.0, 4.0, 0.0], atol=1e-4)
   np.testing.assert_allclose(curvature, [0.1, -0.05, 0.0], atol=1e-4)
+  np.testing.assert_array_equal(accel, 0.0)
+  # The step into the current frame 10 % shorter: from 0.9 v to v in 0.1 s.
+  slower = batch.ego_history_xy.copy()
+  slower[:, 1] = batch.ego_history_xy[:, 1] * 0.9
+  _, _, accel = perturb.expert_start_motion(batch.replace(ego_history_xy=slower))
+  np.testing.assert_allclose(accel, [10.0, 4.0, 0.0], atol=1e-2)
 
 
 def test_from_config_reads_and_validates():
@@ -239,7 +318,7 @@ def test_draw_offset_clips_and_gates_on_speed():
 
 def test_helpers_can_be_jitted():
   batch = arc_samples([10.0, 4.0], [0.1, -0.05])
-  speed, curvature = jax.jit(perturb.expert_start_motion)(batch)
+  speed, curvature, _ = jax.jit(perturb.expert_start_motion)(batch)
   np.testing.assert_allclose(speed, [10.0, 4.0], atol=1e-4)
   one = jax.tree.map(lambda x: x[0], batch)
   offset = jnp.float32([1.0, -0.5, 0.2])

@@ -1,31 +1,48 @@
 """Kinematic (Ackermann / bicycle) trajectories with hard bounds, and a rejoin fit.
 
 The model, per 0.1 s step i = 0..T-1 from a start pose at the origin with heading 0,
-start speed v_{-1} and start curvature k_{-1}:
+start speed v_{-1}, start acceleration a_{-1} and start curvature k_{-1}:
 
-  a_i = A tanh(u_a[i])                          acceleration,    |a_i| <= A
-  v_i = max(v_{i-1} + a_i dt, 0)                speed over step i (no reversing)
-  s_i = v_i dt                                  arc length of step i
-  k_i = clip(k_{i-1} + R s_i tanh(u_k[i]), +-K) curvature of step i
+  a_i = clip(a_{i-1} + J dt tanh(u_a[i]), lo(v_{i-1}), A)   acceleration
+  v_i = v_{i-1} + a_i dt                      speed over step i (never < 0)
+  s_i = v_i dt                                arc length of step i
+  k_i = clip(k_{i-1} + R s_i tanh(u_k[i]), +-min(K, L / v_i^2))   curvature
   the pose moves along the circular arc of length s_i and curvature k_i.
 
-So each step is an exact arc (piecewise-constant curvature), and by construction
-|k_i| <= K, |k_i - k_{i-1}| <= R s_i (the discrete form of |dk/ds| <= R; clipping
-towards +-K only shrinks the change) and |v_i - v_{i-1}| <= A dt (flooring at 0 only
-shrinks it) for ANY unconstrained controls u. Feasibility is therefore a property of
-the parametrisation, not of the solver.
+with lo(v) = max(-A, min(J dt / 2 - sqrt(2 J v), 0)), the hardest braking from
+which the car can still come to rest with the acceleration released at the jerk
+bound (so it never has to stop abruptly, and v_i never goes below 0: the fit
+needs no floor that would break the jerk bound).
+
+So each step is an exact arc (piecewise-constant curvature), and by construction,
+for ANY unconstrained controls u:
+
+* |a_i| <= A and |a_i - a_{i-1}| <= J dt (jerk): lo(v_{i-1}) <= a_{i-1} + J dt
+  always holds after a step that respected lo (lo is the exact discrete braking
+  envelope of a constant-jerk release, so the clip never leaves the jerk band);
+* |k_i| <= K and |v_i^2 k_i| <= L (lateral acceleration);
+* |k_i - k_{i-1}| <= R s_i (the discrete form of |dk/ds| <= R): the clip towards
+  +-min(K, L / v_i^2) only shrinks the change as long as |k_{i-1}| is within the
+  new lateral bound or within R s_i of it. The bound tightens by about
+  2 L a / v^3 per metre as the car speeds up, less than R wherever it is active
+  for the defaults (L = 4, A = 3, R = 0.3: above sqrt(L / K) = 3.7 m/s, where it
+  is tighter than K); with much smaller L / R the lateral bound wins over R.
+
+Start states outside the bounds are brought inside first (a_{-1} to
+[lo(v_{-1}), A], k_{-1} to +-min(K, L / v_{-1}^2)). Lateral jerk is not bounded
+beyond what R and L imply.
 
 `fit_rejoining` picks the controls: a fixed number of Levenberg-Marquardt
 iterations (unrolled with `lax.fori_loop`, vmappable, no scipy) on the squared
 distance to a target trajectory, with weights rising with time and a large weight
 on the last valid step, so the fit gives up the first steps to rejoin the target
 by the end of the horizon. A step is kept only if it lowers the cost, so the
-result's cost is never worse than the initial guess' (constant speed and
+result's cost is never worse than the initial guess' (constant acceleration and
 curvature). Where the bounds allow rejoining, the fit ends within centimetres of the
 target (see the tests); where they do not (too large an offset for the horizon) it
 returns the feasible trajectory its cost prefers, heading back as hard as the
-bounds allow. The fit is local: near the curvature bound tanh saturates and the
-gradient vanishes, so a fit can stall there (still feasible).
+bounds allow. The fit is local: near a bound tanh saturates or the clip is active
+and the gradient vanishes, so a fit can stall there (still feasible).
 """
 
 from __future__ import annotations
@@ -55,17 +72,41 @@ _INITIAL_DAMPING = 1e-2
 
 
 class KinematicLimits(NamedTuple):
-  """Hard bounds of the model.
+  """Hard bounds of the model (all finite and > 0).
 
   Attributes:
     max_curvature: K [1/m].
     max_curvature_rate: R [1/m per m travelled].
     max_acceleration: A [m/s^2] (braking and accelerating).
+    max_lateral_acceleration: L [m/s^2], bound on |v^2 k|.
+    max_jerk: J [m/s^3], bound on |da/dt|.
   """
 
   max_curvature: float
   max_curvature_rate: float
   max_acceleration: float
+  max_lateral_acceleration: float
+  max_jerk: float
+
+
+def braking_limit(speed, limits: KinematicLimits):
+  """(...) lo(v): the most negative acceleration allowed at `speed` (...) [m/s^2].
+
+  Braking at a <= 0 and then releasing at the jerk bound J (a + J dt, a + 2 J dt,
+  ... until 0) sheds at most (|a| + J dt / 2)^2 / (2 J) of speed; lo is the |a| at
+  which that equals `speed`, so a car within it can always stop smoothly.
+  """
+  jerk_step = limits.max_jerk * STEP_S
+  envelope = 0.5 * jerk_step - jnp.sqrt(2.0 * limits.max_jerk
+                                        * jnp.maximum(speed, 0.0))
+  return jnp.maximum(-limits.max_acceleration, jnp.minimum(envelope, 0.0))
+
+
+def curvature_limit(speed, limits: KinematicLimits):
+  """(...) min(K, L / v^2): the largest |curvature| allowed at `speed` (...)."""
+  squared = jnp.maximum(jnp.square(speed), 1e-12)
+  return jnp.minimum(limits.max_curvature,
+                     limits.max_lateral_acceleration / squared)
 
 
 def _arc_chord(length, curvature):
@@ -74,14 +115,26 @@ def _arc_chord(length, curvature):
   return length * jnp.sinc(half_turn / jnp.pi)  # jnp.sinc(x) = sin(pi x)/(pi x)
 
 
-def rollout(controls, start_speed, start_curvature, limits: KinematicLimits):
+def start_state(start_speed, start_curvature, start_acceleration,
+                limits: KinematicLimits):
+  """(v, k, a) before the first step, brought within the bounds. Shapes (...)."""
+  speed = jnp.maximum(start_speed, 0.0)
+  bound = curvature_limit(speed, limits)
+  accel = jnp.clip(start_acceleration, braking_limit(speed, limits),
+                   limits.max_acceleration)
+  return speed, jnp.clip(start_curvature, -bound, bound), accel
+
+
+def rollout(controls, start_speed, start_curvature, limits: KinematicLimits,
+            start_acceleration=0.0):
   """Integrates the model from the origin (heading 0) for T steps.
 
   Args:
     controls: (..., T, 2) unconstrained (u_k, u_a) per step.
     start_speed: (...) v_{-1} [m/s] (>= 0).
-    start_curvature: (...) k_{-1} [1/m]; clipped to +-K.
+    start_curvature: (...) k_{-1} [1/m]; clipped to +-min(K, L / v_{-1}^2).
     limits: the bounds.
+    start_acceleration: (...) a_{-1} [m/s^2]; clipped to [lo(v_{-1}), A].
 
   Returns:
     poses: (..., T, 3) (x, y, yaw) after each step; yaw accumulated, not wrapped.
@@ -89,27 +142,32 @@ def rollout(controls, start_speed, start_curvature, limits: KinematicLimits):
     curvature: (..., T) k_i.
   """
   controls = jnp.moveaxis(controls, -2, 0)  # (T, ..., 2): scan over time
-  start_speed = jnp.asarray(start_speed, controls.dtype)
   zeros = jnp.zeros(controls.shape[1:-1], controls.dtype)
-  start = (zeros, zeros, zeros, start_speed + zeros,
-           jnp.clip(start_curvature, -limits.max_curvature, limits.max_curvature)
-           + zeros)
+  speed, curvature, accel = start_state(
+      jnp.asarray(start_speed, controls.dtype) + zeros,
+      jnp.asarray(start_curvature, controls.dtype) + zeros,
+      jnp.asarray(start_acceleration, controls.dtype) + zeros, limits)
+  start = (zeros, zeros, zeros, speed, curvature, accel)
+  jerk_step = limits.max_jerk * STEP_S
 
   def step(state, control):
-    x, y, yaw, speed, curvature = state
-    accel = limits.max_acceleration * jnp.tanh(control[..., 1])
+    x, y, yaw, speed, curvature, accel = state
+    accel = jnp.clip(accel + jerk_step * jnp.tanh(control[..., 1]),
+                     braking_limit(speed, limits), limits.max_acceleration)
+    # >= 0 by the braking limit; the floor only absorbs float rounding.
     speed = jnp.maximum(speed + accel * STEP_S, 0.0)
     length = speed * STEP_S
+    bound = curvature_limit(speed, limits)
     curvature = jnp.clip(
         curvature + limits.max_curvature_rate * length * jnp.tanh(control[..., 0]),
-        -limits.max_curvature, limits.max_curvature)
+        -bound, bound)
     turn = curvature * length
     chord = _arc_chord(length, curvature)
     heading = yaw + 0.5 * turn  # an arc's chord points along its mid heading
     x = x + chord * jnp.cos(heading)
     y = y + chord * jnp.sin(heading)
     yaw = yaw + turn
-    state = (x, y, yaw, speed, curvature)
+    state = (x, y, yaw, speed, curvature, accel)
     return state, jnp.stack([x, y, yaw, speed, curvature], axis=-1)
 
   _, path = jax.lax.scan(step, start, controls)
@@ -146,10 +204,11 @@ def _fit_weights(target_valid):
 
 
 def _residuals(flat_controls, target_xy, target_yaw, weights, start_speed,
-               start_curvature, limits):
+               start_curvature, start_acceleration, limits):
   """(5T,) weighted position, heading and control residuals of flat controls (2T,)."""
   controls = flat_controls.reshape(-1, 2)
-  poses, _, _ = rollout(controls, start_speed, start_curvature, limits)
+  poses, _, _ = rollout(controls, start_speed, start_curvature, limits,
+                        start_acceleration)
   root_weight = jnp.sqrt(weights)
   position = (poses[:, :2] - target_xy) * root_weight[:, None]
   heading = (_HEADING_LENGTH_M * root_weight
@@ -159,13 +218,14 @@ def _residuals(flat_controls, target_xy, target_yaw, weights, start_speed,
 
 
 def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
-             limits):
-  """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), () -> (T, 2) u."""
+             start_acceleration, limits):
+  """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), (), () -> (T, 2) u."""
   horizon = target_yaw.shape[-1]
   residuals = functools.partial(
       _residuals, target_xy=target_xy, target_yaw=target_yaw,
       weights=_fit_weights(target_valid), start_speed=start_speed,
-      start_curvature=start_curvature, limits=limits)
+      start_curvature=start_curvature, start_acceleration=start_acceleration,
+      limits=limits)
 
   def cost(u):
     r = residuals(u)
@@ -200,7 +260,7 @@ def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
 
 
 def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
-                  start_curvature, limits: KinematicLimits):
+                  start_curvature, limits: KinematicLimits, start_acceleration=0.0):
   """Feasible trajectory from the origin (heading 0) that rejoins a target.
 
   Args:
@@ -211,6 +271,7 @@ def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
     start_speed: (...) v_{-1} [m/s].
     start_curvature: (...) k_{-1} [1/m].
     limits: hard bounds, static or traced.
+    start_acceleration: (...) a_{-1} [m/s^2].
 
   Returns:
     poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
@@ -218,12 +279,15 @@ def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
   """
   fit = _fit_one
   for _ in range(target_yaw.ndim - 1):
-    fit = jax.vmap(fit, in_axes=(0, 0, 0, 0, 0, None))
+    fit = jax.vmap(fit, in_axes=(0, 0, 0, 0, 0, 0, None))
   batch = target_yaw.shape[:-1]
-  controls = fit(target_xy, target_yaw, target_valid,
-                 jnp.broadcast_to(start_speed, batch).astype(jnp.float32),
-                 jnp.broadcast_to(start_curvature, batch).astype(jnp.float32),
-                 limits)
-  poses, _, _ = rollout(controls, start_speed, start_curvature, limits)
+
+  def per_row(value):
+    return jnp.broadcast_to(value, batch).astype(jnp.float32)
+
+  controls = fit(target_xy, target_yaw, target_valid, per_row(start_speed),
+                 per_row(start_curvature), per_row(start_acceleration), limits)
+  poses, _, _ = rollout(controls, start_speed, start_curvature, limits,
+                        start_acceleration)
   yaw = geometry.wrap_angle(poses[..., 2])
   return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1), controls

@@ -8,21 +8,40 @@ drops the rare extreme draws). Lateral and yaw offsets are zeroed when the exper
 barely moves (speed below `min_speed`): a standing car cannot be sideways or turned
 relative to its own path.
 
-The perturbed sample is the same sample seen from the perturbed pose: every agent,
-map polyline and the ego history are re-expressed in the new frame, velocities
-rotated, and `ego_pose` composed with the offset: what `build_sample` would give
-at that pose (the closed-loop situation the augmentation prepares for: there, too,
-the history is the logged one), except that the N agents and M lane chunks kept
-are still the ones nearest the logged pose.
+The perturbed sample is what the planner would see standing at the perturbed pose,
+as in closed loop (`evaluation.closed_loop`: `build_sample` at the simulated pose
+of a scene whose ego path is the path driven): agents, map polylines and the expert
+future are re-expressed in the new frame, velocities rotated, `ego_pose` composed
+with the offset, and the current ego is at the origin with heading 0 (its box at
+the raster centre). The N agents and M lane chunks kept are still the ones nearest
+the logged pose.
+
+The ego history moves with the perturbation: it is left as it is in the ego
+frame, i.e. the logged past rigidly carried along with the current pose, as if
+the ego had driven the expert's last H frames offset by the perturbation. Why
+this history rather than one that blends from the logged past into the new pose
+(what the fit of l5kit's current `AckermanPerturbation` does, anchored at the
+oldest history frame):
+
+* it leads into the pose plausibly: its last step has exactly the speed,
+  curvature and acceleration the target starts with (`expert_start_motion`), so
+  history and target join without a kink; a blend would show a sideways drift
+  and a turn that the target does not continue;
+* it carries no cue: a blended history starts on the logged path and points at
+  it, the very answer the target rejoins (the cue this module must not give);
+  the carried history tells nothing about where the logged path lies;
+* it is a closed-loop history: a planner that drifted off the log with the
+  expert's motion has driven exactly such a path.
 
 The target `ego_future_xy/yaw` is replaced by `ackermann.fit_rejoining`: a
 trajectory that starts at the perturbed pose (the new origin, heading 0) with the
-expert's current speed and curvature, obeys hard curvature / curvature-rate /
-acceleration bounds at every step, and rejoins the expert future by the end of the
-horizon when the bounds allow it. Not every offset within the clip can be undone
-in 1.2 s (e.g. 3 m longitudinal needs more than A tau^2 / 4 = 1.08 m of catch-up,
-60 deg of yaw at 5 m/s more than 6 m of road); those targets head back as hard as
-the bounds allow. `ego_future_valid` is unchanged; invalid steps stay zero.
+expert's current speed, acceleration and curvature, obeys hard curvature,
+curvature-rate, acceleration, jerk and lateral-acceleration bounds at every step,
+and rejoins the expert future by the end of the horizon when the bounds allow it.
+Not every offset within the clip can be undone in 1.2 s (e.g. 3 m longitudinal
+needs more than A tau^2 / 4 = 1.08 m of catch-up; turning 60 deg back at 10 m/s
+needs 0.87 rad/s of yaw rate where L / v allows 0.4); those targets head back as hard as the bounds
+allow. `ego_future_valid` is unchanged; invalid steps stay zero.
 
 p = 0 returns the sample bitwise unchanged: the result is
 `where(apply, perturbed, original)` leaf by leaf with `apply` all-false.
@@ -49,7 +68,8 @@ class PerturbParams(NamedTuple):
     longitudinal_std_m, lateral_std_m, yaw_std_rad: offset standard deviations.
     clip_std: offsets are clipped to +-clip_std standard deviations.
     max_curvature: K [1/m]; max_curvature_rate: R [1/m per m];
-    max_acceleration: A [m/s^2]: hard bounds of the rejoining trajectory.
+    max_acceleration: A [m/s^2]; max_lateral_acceleration: L [m/s^2] on
+    |v^2 kappa|; max_jerk: J [m/s^3]: hard bounds of the rejoining trajectory.
     min_speed: [m/s] below this expert speed, no lateral / yaw offset.
   """
 
@@ -61,6 +81,8 @@ class PerturbParams(NamedTuple):
   max_curvature: float = 0.3
   max_curvature_rate: float = 0.3
   max_acceleration: float = 3.0
+  max_lateral_acceleration: float = 4.0
+  max_jerk: float = 5.0
   min_speed: float = 0.5
 
   @classmethod
@@ -74,7 +96,7 @@ class PerturbParams(NamedTuple):
     for name, value in self._asdict().items():
       if name == "probability":
         ok, expected = 0 <= value <= 1, "in [0, 1]"
-      elif name in ("max_curvature", "max_curvature_rate", "max_acceleration"):
+      elif name.startswith("max_"):
         ok, expected = 0 < value < math.inf, "finite and > 0"
       else:
         ok, expected = 0 <= value < math.inf, "finite and >= 0"
@@ -87,20 +109,24 @@ class PerturbParams(NamedTuple):
     return ackermann.KinematicLimits(
         max_curvature=self.max_curvature,
         max_curvature_rate=self.max_curvature_rate,
-        max_acceleration=self.max_acceleration)
+        max_acceleration=self.max_acceleration,
+        max_lateral_acceleration=self.max_lateral_acceleration,
+        max_jerk=self.max_jerk)
 
 
 def expert_start_motion(sample: structs.Sample):
-  """The expert's speed and curvature at the current frame.
+  """The expert's speed, curvature and acceleration at the current frame.
 
-  Taken from the arc of the first future step (t -> t+1); where that step is
-  invalid (scene end), from the last history step (t-1 -> t); else 0.
+  Speed and curvature are taken from the arc of the first future step
+  (t -> t+1); where that step is invalid (scene end), from the last history step
+  (t-1 -> t); else 0. The acceleration is the change of speed between these two
+  arcs over one step where both are valid, else 0.
 
   Args:
     sample: `Sample` with any leading batch dimensions.
 
   Returns:
-    speed: (...) [m/s]; curvature: (...) [1/m].
+    speed: (...) [m/s]; curvature: (...) [1/m]; acceleration: (...) [m/s^2].
   """
   def first_arc(xy_from, yaw_from, xy_to, yaw_to):
     length, curvature = ackermann.step_arcs(
@@ -119,7 +145,9 @@ def expert_start_motion(sample: structs.Sample):
                     jnp.where(has_behind, behind_speed, 0.0))
   curvature = jnp.where(has_ahead, ahead_curvature,
                         jnp.where(has_behind, behind_curvature, 0.0))
-  return speed, curvature
+  acceleration = jnp.where(has_ahead & has_behind,
+                           (ahead_speed - behind_speed) / ackermann.STEP_S, 0.0)
+  return speed, curvature, acceleration
 
 
 def draw_offset(key, params: PerturbParams, expert_speed):
@@ -149,24 +177,22 @@ def _reframe_yaw(yaw, valid, offset):
 
 
 def reframe(sample: structs.Sample, offset) -> structs.Sample:
-  """An unbatched sample re-expressed in the frame of `offset`.
+  """An unbatched sample seen from the ego moved to `offset`.
 
   Args:
     sample: unbatched `Sample`.
     offset: (3,) pose (x, y, yaw) of the new ego frame in the current ego frame.
 
   Returns:
-    The sample in the new frame: ego history and expert future, agents (history,
-    future, velocity) and map moved; `ego_pose` composed; padding left as it was.
+    The sample in the new frame: expert future, agents (history, future,
+    velocity) and map moved; `ego_pose` composed; the ego history unchanged (it
+    moves with the ego: current ego at the origin, see the module docstring);
+    padding left as it was.
   """
   exists = sample.agent_exists
   sample_map = sample.map
   return sample.replace(
       ego_pose=geometry.compose(sample.ego_pose, offset),
-      ego_history_xy=_reframe_points(sample.ego_history_xy,
-                                     sample.ego_history_valid, offset),
-      ego_history_yaw=_reframe_yaw(sample.ego_history_yaw,
-                                   sample.ego_history_valid, offset),
       ego_future_xy=_reframe_points(sample.ego_future_xy,
                                     sample.ego_future_valid, offset),
       ego_future_yaw=_reframe_yaw(sample.ego_future_yaw, sample.ego_future_valid,
@@ -193,12 +219,12 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
 def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
   """`perturb_sample` for an unbatched sample."""
   apply_key, offset_key = jax.random.split(key)
-  speed, curvature = expert_start_motion(sample)
+  speed, curvature, acceleration = expert_start_motion(sample)
   offset = draw_offset(offset_key, params, speed)
   moved = reframe(sample, offset)
   poses, _ = ackermann.fit_rejoining(
       moved.ego_future_xy, moved.ego_future_yaw, moved.ego_future_valid,
-      speed, curvature, params.limits)
+      speed, curvature, params.limits, acceleration)
   valid = sample.ego_future_valid
   moved = moved.replace(
       ego_future_xy=jnp.where(valid[:, None], poses[:, :2], 0.0),
