@@ -53,7 +53,10 @@ def get_config() -> ml_collections.ConfigDict:
   config.degrade.fov_deg = 360.0  # field of view centred on the ego heading
   config.degrade.iou = 1.0  # positional noise: target IoU with the true box
   config.degrade.rotation_noise_deg = 0.0  # r in r * N(0, 1), per track
-  config.degrade.seed = 0  # keys per-track noise with (seed, scene, track id)
+  # Keys per-track noise with (seed, scene, track id). -1 = derived from
+  # config.seed (train.inputs.degrade_seed), so each run seed draws its own
+  # noise; >= 0 pins the draws whatever config.seed is.
+  config.degrade.seed = -1
 
   # --- Ackermann trajectory perturbation (training only). ---
   config.perturb = ml_collections.ConfigDict()
@@ -102,7 +105,9 @@ def get_config() -> ml_collections.ConfigDict:
   config.train.warmup_steps = 100
   config.train.schedule = "warmup_cosine"  # warmup_cosine | warmup_constant
   config.train.weight_decay = 1e-4
-  config.train.yaw_weight = 1.0  # loss = sum_t ||xy - xy*|| + yaw_weight*|dyaw|
+  # loss = sum_t ||xy - xy*|| + yaw_weight * |dyaw|; 0 = the study's eq. (1). At 0
+  # the heading output is untrained and policies take headings from the path.
+  config.train.yaw_weight = 0.0
   config.train.log_every_steps = 50
   config.train.checkpoint_every_steps = 500
   config.train.keep_checkpoints = 3

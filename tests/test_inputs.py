@@ -88,3 +88,20 @@ def test_training_perturbation_depends_on_the_key(samples):
   assert not np.allclose(target_a.xy, samples.ego_future_xy)
   assert not np.allclose(target_a.xy, target_b.xy)
   np.testing.assert_array_equal(target_a.xy, again.xy)
+
+
+def test_degradation_seed_follows_the_run_seed_unless_pinned():
+  config = training_fixtures.tiny_config()
+  assert config.degrade.seed == -1  # the default: derived from config.seed
+  derived = {}
+  for seed in (0, 1, 2):
+    config.seed = seed
+    derived[seed] = inputs.degrade_seed(config)
+    assert inputs.degrade_seed(config) == derived[seed]  # reproducible
+    assert 0 <= derived[seed] < 2**31
+  assert len(set(derived.values())) == 3  # each run seed its own noise
+  config.degrade.seed = 7
+  assert inputs.degrade_seed(config) == 7  # pinned: whatever config.seed is
+  config.degrade.seed = -2
+  with pytest.raises(ValueError, match=r"config\.degrade\.seed must be .* got -2"):
+    inputs.degrade_seed(config)

@@ -7,7 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from avplan_jax.evaluation import open_loop
 from avplan_jax.train import loss
+from configs import base
 
 # Two samples, T = 3. Sample 0: errors 3-4-5 at step 0, exact at step 1, a yaw
 # error across the +-pi seam at step 2. Sample 1: only step 0 valid, 2 m off;
@@ -45,16 +47,45 @@ def test_per_sample_and_batch_loss():
       (7.0 + 2.0 * SEAM_ERROR) / 2, rtol=1e-6)
 
 
+def test_the_default_loss_is_the_studys_position_loss():
+  # Eq. (1): the sum over steps of the L2 position error; the yaw error of
+  # sample 0 (across the seam) does not count.
+  yaw_weight = base.get_config().train.yaw_weight
+  np.testing.assert_allclose(loss.per_sample_loss(PREDICTED, TARGET, yaw_weight),
+                             [5.0, 2.0], rtol=1e-6)
+  np.testing.assert_allclose(loss.trajectory_loss(PREDICTED, TARGET, yaw_weight),
+                             3.5, rtol=1e-6)
+
+
 def test_ade_and_fde_average_over_valid_entries():
-  # ADE: (5 + 0 + 0 + 2) / 4 valid steps. FDE: only sample 0 has its last
-  # step valid, with error 0. Per step: step 0 (5 + 2) / 2, steps 1-2 sample 0.
+  # ADE: (5 + 0 + 0 + 2) / 4 valid steps. FDE: each sample's last valid step,
+  # sample 0 at step 2 (error 0), sample 1 at step 0 (error 2). Per step: step 0
+  # (5 + 2) / 2, steps 1-2 sample 0.
   np.testing.assert_allclose(loss.average_displacement(PREDICTED, TARGET),
                              1.75, rtol=1e-6)
-  np.testing.assert_allclose(loss.final_displacement(PREDICTED, TARGET), 0.0,
+  np.testing.assert_allclose(loss.final_displacement(PREDICTED, TARGET), 1.0,
                              atol=1e-6)
   np.testing.assert_allclose(
       loss.mean_displacement_per_step(PREDICTED, TARGET), [3.5, 0.0, 0.0],
       atol=1e-6)
+
+
+def test_training_and_evaluation_report_the_same_fde():
+  # Open-loop evaluation's FDE (per-sample last valid step) is the training one.
+  rng = np.random.default_rng(0)
+  predicted = jnp.float32(rng.normal(0, 3, (8, 5, 3)))
+  valid = jnp.arange(5)[None] < jnp.array([5, 5, 4, 1, 3, 0, 5, 2])[:, None]
+  target = loss.TrajectoryTarget(xy=jnp.float32(rng.normal(0, 3, (8, 5, 2))),
+                                 yaw=jnp.zeros((8, 5)), valid=valid)
+  totals = jax.device_get(open_loop.batch_totals(predicted, target.xy, valid))
+  evaluated = open_loop.open_loop_metrics(totals)["fde"]
+  np.testing.assert_allclose(loss.final_displacement(predicted, target), evaluated,
+                             rtol=1e-6)
+
+
+def test_last_valid_index():
+  valid = jnp.array([[1, 1, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0]], bool)
+  np.testing.assert_array_equal(loss.last_valid_index(valid), [1, 3, 0])
 
 
 def test_metrics_are_zero_not_nan_without_valid_steps():

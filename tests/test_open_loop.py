@@ -93,11 +93,6 @@ def test_empty_evaluation_is_nan_and_no_batches_raises():
     open_loop.evaluate_open_loop(policies.stand_still_policy, [])
 
 
-def test_last_valid_index():
-  valid = jnp.array([[1, 1, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0]], bool)
-  np.testing.assert_array_equal(open_loop.last_valid_index(valid), [1, 3, 0])
-
-
 def test_jit():
   valid = jnp.ones((2, 5), bool)
   totals = jax.jit(open_loop.batch_totals)(jnp.ones((2, 5, 3)), jnp.zeros((2, 5, 2)),

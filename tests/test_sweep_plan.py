@@ -8,6 +8,7 @@ import pytest
 
 from avplan_jax import config_overrides
 from avplan_jax.sweeps import plan, results
+from avplan_jax.train import inputs
 from configs import base
 from configs.sweeps import finetune_grid, geometric, quality_grid, quantity_quality
 
@@ -46,7 +47,9 @@ def test_seeds_enter_config_and_names():
     config.sweep.seeds = (3, 4)
   runs = plan.expand(config)
   assert [r.name for r in runs[:2]] == ["iou_1_rot_0__seed3", "iou_1_rot_0__seed4"]
-  assert runs[1].config.seed == 4 and runs[1].config.degrade.seed == 4
+  assert runs[1].config.seed == 4 and runs[1].config.degrade.seed == -1
+  # The degradation noise follows the run seed: the seeds draw different noise.
+  assert inputs.degrade_seed(runs[0].config) != inputs.degrade_seed(runs[1].config)
 
 
 def test_unknown_override_names_the_cell_and_key():

@@ -8,7 +8,8 @@ scene's end near it):
 * ADE: per-sample mean of e over its valid steps, averaged over the samples with
   at least one valid step (the study's "average over all steps" of the
   trajectory error; the mean over t rather than eq. (1)'s sum, as usual).
-* FDE: e at each sample's last valid step, averaged over the same samples.
+* FDE: e at each sample's last valid step, averaged over the same samples (the
+  one definition training reports too: `train.loss.final_displacement`).
 * Step curve: at each t, the mean of e[:, t] over the samples valid at t.
 * Pooled ADE ("ade_pooled"): the mean of e over all valid (sample, step)
   pairs, which weights samples near a scene's end less (the training loop's
@@ -32,6 +33,7 @@ import numpy as np
 import tqdm
 
 from avplan_jax.data import structs
+from avplan_jax.train import loss as loss_lib
 
 
 @flax.struct.dataclass
@@ -58,13 +60,6 @@ def displacement_errors(predicted_xy, target_xy):
   return jnp.linalg.norm(predicted_xy - target_xy, axis=-1)
 
 
-def last_valid_index(valid):
-  """(..., T) bool -> (...) int32 index of the last true entry (0 if none)."""
-  future = valid.shape[-1]
-  last = future - 1 - jnp.argmax(valid[..., ::-1], axis=-1)
-  return jnp.where(valid.any(-1), last, 0).astype(jnp.int32)
-
-
 def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTotals:
   """Open-loop sums of one batch.
 
@@ -85,7 +80,7 @@ def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTota
   steps_valid = weight.sum(-1)
   has_future = steps_valid > 0
   sample_ade = error.sum(-1) / jnp.maximum(steps_valid, 1.0)
-  final = jnp.take_along_axis(error, last_valid_index(valid)[..., None], -1)[..., 0]
+  final = loss_lib.at_last_valid_step(error, valid)
   return OpenLoopTotals(
       step_error_sum=error.sum(0),
       step_count=weight.sum(0),

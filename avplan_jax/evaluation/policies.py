@@ -13,7 +13,10 @@ metrics down in tests and give sanity baselines.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+
+from avplan_jax import geometry
 
 from avplan_jax.data import structs
 from avplan_jax.pipeline import rasterize
@@ -49,7 +52,41 @@ def constant_velocity_policy(speed_mps: float, frame_rate_hz: float =
   return policy
 
 
-def make_model_policy(apply_fn, variables, raster_params):
+# Below this chord [m] a path's direction is not told; the heading is kept.
+_MIN_HEADING_CHORD_M = 1e-2
+HEADINGS = ("model", "path")
+
+
+def path_headings(xy):
+  """Headings of a path leaving the origin (heading 0): (..., T, 2) -> (..., T).
+
+  At point t the direction of the chord from point t-1 to t+1 (the origin
+  before the first; the last point uses the chord from t-1 to t), which is the
+  tangent at t for a circle through equally spaced points. The car's axis, not
+  its motion, is wanted: a chord pointing more than 90 deg away from the previous
+  heading (a path that backs up) is turned by pi, and a chord under 1 cm (a
+  standing car) keeps the previous heading.
+  """
+  path = jnp.concatenate([jnp.zeros_like(xy[..., :1, :]), xy], axis=-2)
+  ahead = jnp.concatenate([path[..., 2:, :], path[..., -1:, :]], axis=-2)
+  chord = ahead - path[..., :-1, :]  # (..., T, 2)
+  direction = jnp.arctan2(chord[..., 1], chord[..., 0])
+  resolvable = jnp.linalg.norm(chord, axis=-1) >= _MIN_HEADING_CHORD_M
+
+  def step(previous, inputs):
+    angle, known = inputs
+    flipped = jnp.abs(geometry.wrap_angle(angle - previous)) > jnp.pi / 2
+    heading = geometry.wrap_angle(jnp.where(flipped, angle + jnp.pi, angle))
+    heading = jnp.where(known, heading, previous)
+    return heading, heading
+
+  _, headings = jax.lax.scan(
+      step, jnp.zeros(direction.shape[:-1], direction.dtype),
+      (jnp.moveaxis(direction, -1, 0), jnp.moveaxis(resolvable, -1, 0)))
+  return jnp.moveaxis(headings, 0, -1)
+
+
+def make_model_policy(apply_fn, variables, raster_params, headings="model"):
   """The learned planner as a policy: rasterize every sample, run the model.
 
   Args:
@@ -58,13 +95,27 @@ def make_model_policy(apply_fn, variables, raster_params):
     variables: {"params", "batch_stats"} of the model (evaluation mode: the
       BatchNorm running statistics are used, never updated).
     raster_params: static `rasterize.RasterParams` the model was trained with.
+    headings: "model", the model's own yaw output, or "path", `path_headings`
+      of its predicted positions (for a model trained without the yaw term,
+      `config.train.yaw_weight = 0`, whose yaw output is untrained).
 
   Returns:
     policy(samples (B, ...)) -> (B, T, 3) float32.
   """
+  if headings not in HEADINGS:
+    raise ValueError(f"make_model_policy: headings={headings!r} is not one of "
+                     f"{HEADINGS}")
 
   def policy(samples: structs.Sample):
     rasters = rasterize.rasterize_batch(samples, raster_params)
-    return apply_fn(variables, rasters, train=False).astype(jnp.float32)
+    poses = apply_fn(variables, rasters, train=False).astype(jnp.float32)
+    if headings == "path":
+      poses = poses.at[..., 2].set(path_headings(poses[..., :2]))
+    return poses
 
   return policy
+
+
+def headings_for(config) -> str:
+  """The `make_model_policy` headings of a model trained with `config`."""
+  return "model" if config.train.yaw_weight > 0 else "path"

@@ -272,7 +272,8 @@ def evaluate_checkpoint(workdir: str, step: Optional[int] = None,
   """
   config = evaluation_config(load_run_config(workdir), data_path, overrides)
   model, variables, raster_params, step = restore_model(config, workdir, step)
-  policy = policies.make_model_policy(model.apply, variables, raster_params)
+  policy = policies.make_model_policy(model.apply, variables, raster_params,
+                                      policies.headings_for(config))
   output_dir = os.path.abspath(output_dir or os.path.join(
       os.path.abspath(workdir), EVAL_FOLDER, f"step_{step}"))
   header = {"step": step, "workdir": os.path.abspath(workdir),

@@ -74,7 +74,7 @@ def expand(sweep_config: ml_collections.ConfigDict) -> list[Run]:
     config = apply_overrides(base, cell["overrides"],
                              f"sweep {sweep_config.sweep.name!r} cell {cell['name']!r}")
     for seed in sweep_config.sweep.seeds:
-      seeded = apply_overrides(config, {"seed": int(seed),
-                                        "degrade.seed": int(seed)})
+      # degrade.seed stays as the cell has it: unpinned (-1), it follows seed.
+      seeded = apply_overrides(config, {"seed": int(seed)})
       runs.append(Run(cell=cell["name"], seed=int(seed), config=seeded))
   return runs

@@ -3,7 +3,7 @@
 `make_prepare_inputs(config)` returns `prepare_inputs(samples, key, train)`:
 
   train=True:  degrade (cheaper perception, keyed per track by
-               config.degrade.seed) -> Ackermann perturbation of the ego (keyed
+               `degrade_seed(config)`) -> Ackermann perturbation of the ego (keyed
                by `key`, one sub-key per sample) -> rasterize.
   train=False: rasterize only: evaluation always sees AV-grade, unperturbed
                input (the key is not used and may be None).
@@ -21,6 +21,27 @@ from avplan_jax.pipeline import degrade as degrade_lib
 from avplan_jax.pipeline import perturb as perturb_lib
 from avplan_jax.pipeline import rasterize as rasterize_lib
 from avplan_jax.train import loss as loss_lib
+from avplan_jax.train import step as step_lib
+
+UNPINNED_SEED = -1
+
+
+def degrade_seed(config) -> int:
+  """The seed keying the degradation noise of a run.
+
+  `config.degrade.seed` when pinned (>= 0); at -1 (the default) drawn from the
+  run seed's DEGRADE_STREAM, so runs of different `config.seed` (the seeds of a
+  sweep) get different noise draws, and a run's draws never change with
+  anything but its seed. ValueError names the field for any other value.
+  """
+  pinned = config.degrade.seed
+  if pinned >= 0:
+    return int(pinned)
+  if pinned != UNPINNED_SEED:
+    raise ValueError(f"config.degrade.seed must be >= 0 (pinned) or "
+                     f"{UNPINNED_SEED} (from config.seed), got {pinned!r}")
+  key = step_lib.stream_key(config.seed, step_lib.DEGRADE_STREAM)
+  return int(jax.random.randint(key, (), 0, 2**31 - 1))
 
 
 def make_prepare_inputs(config, degrade: bool = True):
@@ -39,13 +60,13 @@ def make_prepare_inputs(config, degrade: bool = True):
   degrade_params = degrade_lib.DegradeParams.from_config(config.degrade)
   perturb_params = perturb_lib.PerturbParams.from_config(config.perturb)
   raster_params = rasterize_lib.RasterParams.from_config(config.raster)
-  degrade_seed = config.degrade.seed
+  seed = degrade_seed(config)
 
   def prepare_inputs(samples: structs.Sample, key, train: bool):
     if train:
       if degrade:
         samples = jax.vmap(degrade_lib.degrade_sample, in_axes=(0, None, None))(
-            samples, degrade_params, degrade_seed)
+            samples, degrade_params, seed)
       keys = jax.random.split(key, samples.ego_future_xy.shape[0])
       samples = jax.vmap(perturb_lib.perturb_sample, in_axes=(0, None, 0))(
           samples, perturb_params, keys)

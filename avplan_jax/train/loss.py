@@ -1,9 +1,16 @@
 """The imitation loss of the study and the displacement metrics that share it.
 
 Per sample, l = sum_t ||p_t - p*_t||_2 + yaw_weight * sum_t |wrap(yaw_t - yaw*_t)|
-over the valid future steps t (the study's eq. 1, plus a heading term so the
-predicted poses are usable by the closed-loop controller); the batch loss is the
-mean of l over the batch. ADE is the mean displacement over valid steps.
+over the valid future steps t; the batch loss is the mean of l over the batch.
+The study's loss (eq. 1) is the position term alone: `config.train.yaw_weight`
+is 0 by default, and a model trained so has no trained heading output (the
+closed-loop policy then takes headings from the predicted path, see
+`evaluation.policies`). ADE is the mean displacement over valid steps.
+
+FDE, one definition for training and evaluation (`evaluation.open_loop` reads
+it with `at_last_valid_step` too): the displacement at each sample's last valid
+future step (step T, or the scene's last frame near its end), averaged over the
+samples with at least one valid step.
 """
 
 from __future__ import annotations
@@ -91,7 +98,25 @@ def mean_displacement_per_step(predicted, target: TrajectoryTarget):
   return error.sum(axis=batch_axes) / jnp.maximum(count, 1)
 
 
+def last_valid_index(valid):
+  """(..., T) bool -> (...) int32 index of the last true entry (0 if none)."""
+  future = valid.shape[-1]
+  last = future - 1 - jnp.argmax(valid[..., ::-1], axis=-1)
+  return jnp.where(valid.any(-1), last, 0).astype(jnp.int32)
+
+
+def at_last_valid_step(per_step, valid):
+  """(..., T) values, (..., T) bool -> (...) the value at each row's last valid
+  step, 0 where no step is valid: the FDE's step (module docstring)."""
+  final = jnp.take_along_axis(per_step, last_valid_index(valid)[..., None],
+                              -1)[..., 0]
+  return jnp.where(valid.any(-1), final, 0.0)
+
+
 def final_displacement(predicted, target: TrajectoryTarget):
-  """(..., T, 3) predicted poses -> () mean error at the last step over the
-  samples whose last step is valid [m] (0 when none is)."""
-  return mean_displacement_per_step(predicted, target)[-1]
+  """(..., T, 3) predicted poses -> () FDE [m] (module docstring) of the batch:
+  mean over the samples with a valid step of the error at their last valid
+  step (0 when none has one)."""
+  error = displacement_per_step(predicted[..., :2], target)
+  final = at_last_valid_step(error, target.valid)
+  return final.sum() / jnp.maximum(target.valid.any(-1).sum(), 1)

@@ -29,10 +29,11 @@ PrepareInputs = Callable[[structs.Sample, jax.Array, bool],
 # Independent random streams derived from the run's seed.
 INIT_STREAM = 0
 STEP_STREAM = 1
+DEGRADE_STREAM = 2  # the degradation seed, unless config.degrade.seed pins it
 
 
 def stream_key(seed: int, stream: int):
-  """The root key of one random stream (INIT_STREAM, STEP_STREAM) of a run."""
+  """The root key of one random stream (INIT_STREAM, STEP_STREAM, ...) of a run."""
   return jax.random.fold_in(jax.random.key(seed), stream)
 
 
