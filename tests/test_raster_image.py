@@ -97,12 +97,17 @@ def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
   assert picture.shape == (48, 64, 3)
   np.testing.assert_array_equal(
       picture, np.round(raster_image.raster_to_rgb(image, params) * 255))
-  # Ego box at (u, v) = (16, 24) +- (2.435, 0.925): columns 14..17, row 23..24.
+  # Ego box at (u, v) = (16, 24) +- (2.435, 0.925), centred in pixel (24, 16):
+  # columns 14 and 18 0.935 covered, 15..17 fully; rows 23 and 25 0.425.
   ego = image[..., rasterize.channel_index(params, "ego_0")]
-  assert set(zip(*np.nonzero(ego))) == {(r, c) for r in (23, 24)
-                                        for c in range(14, 18)}
-  # The first agent, 7.5 m ahead and 3.5 m left, is drawn; so is the lane.
-  assert image[20, 24, rasterize.channel_index(params, "agents_0")] == 1.0
+  expected = np.zeros((48, 64))
+  expected[23:26, 14:19] = np.outer([0.425, 1, 0.425], [0.935, 1, 1, 1, 0.935])
+  np.testing.assert_allclose(ego, expected, atol=1e-4)
+  # The first agent, 7.5 m ahead and 3.5 m left (v in 20.5 +- 0.95), is
+  # drawn; so is the lane.
+  np.testing.assert_allclose(
+      image[20:22, 24, rasterize.channel_index(params, "agents_0")], 0.95,
+      atol=1e-4)
   assert image[24, 40, rasterize.channel_index(params, "lanes_green")] == 1.0
 
 

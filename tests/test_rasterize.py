@@ -1,11 +1,13 @@
 """Exact-value tests of the BEV rasterizer.
 
-Expected pixels are derived by hand from the l5kit convention: an ego-frame
-point (x, y) is at continuous pixel (u, v) = (cx W + x / s, (1 - cy) H - y / s),
-and pixel (row, col) is covered when its centre (col + 0.5, row + 0.5) lies in
-the shape. With the defaults (224 x 224, s = 0.5 m, (0.25, 0.5)) the ego is at
-(u, v) = (56, 112). Box dimensions are chosen so that no pixel centre lies on
-an edge, except where a test says so.
+Expected values are derived by hand from the l5kit convention: an ego-frame
+point (x, y) is at raster coordinates (u, v) = (cx W + x / s, (1 - cy) H -
+y / s), pixel (row, col) is the square [col - 1/2, col + 1/2] x [row - 1/2,
+row + 1/2] centred on (u, v) = (col, row), and it holds the fraction of its
+area inside the shapes. With the defaults (224 x 224, s = 0.5 m, (0.25, 0.5))
+the ego is at (u, v) = (56, 112), the middle of pixel (row 112, col 56).
+Coverage is exact up to the rasterizer's fixed point (1 / 2**18 px^2 per
+entry): `EXACT` is the tolerance of values derived by hand.
 """
 
 import functools
@@ -28,6 +30,9 @@ from tests import scene_factory
 HISTORY = 2
 BOXES = rasterize.RasterParams(history_frames=HISTORY, map_layers=False)
 _rasterize = jax.jit(rasterize.rasterize, static_argnames="params")
+# Coverage values derived by hand agree to this (float32 geometry and the
+# rasterizer's 2**-18 fixed point stay well below it).
+EXACT = 1e-4
 
 
 def box_sample(agent_xy, agent_yaw, agent_extent, agent_valid,
@@ -61,14 +66,14 @@ def box_sample(agent_xy, agent_yaw, agent_extent, agent_valid,
                                   crosswalk_points=4))
 
 
-def still_agents(xy, yaw, extent, valid=None):
+def still_agents(xy, yaw, extent, valid=None, ego_valid=True):
   """Agents standing at xy (N, 2) with yaw (N,), valid in every frame."""
   xy = np.asarray(xy, np.float32)
   frames = HISTORY + 1
   valid = np.ones((len(xy), frames), bool) if valid is None else valid
   return box_sample(np.repeat(xy[:, None], frames, 1),
                     np.repeat(np.asarray(yaw, np.float32)[:, None], frames, 1),
-                    extent, valid)
+                    extent, valid, ego_valid)
 
 
 def channel(image, params, name):
@@ -76,26 +81,72 @@ def channel(image, params, name):
 
 
 def pixels(mask):
-  """Set of (row, col) of the true entries of a (H, W) mask."""
+  """Set of (row, col) of the nonzero entries of a (H, W) array."""
   return set(zip(*np.nonzero(mask)))
 
 
-def brute_force_box(centre_xy, yaw, extent, params, margin=1e-2):
-  """(H, W) pixels whose centre is inside the box, found pixel by pixel.
+def outer(rows, row_values, cols, col_values, size=(224, 224)):
+  """(H, W) zeros with row_values x col_values on rows x cols (separable)."""
+  image = np.zeros((size[1], size[0]))
+  image[np.ix_(rows, cols)] = np.outer(row_values, col_values)
+  return image
 
-  Also returns a mask of pixels within `margin` px of an edge, where a float32
-  rasterizer may legitimately decide either way.
+
+def _clip(polygon, axis, bound, keep_below):
+  """Sutherland-Hodgman: the part of `polygon` on one side of a grid line."""
+  kept = []
+  for p, q in zip(polygon, polygon[1:] + polygon[:1]):
+    p_in = p[axis] <= bound if keep_below else p[axis] >= bound
+    q_in = q[axis] <= bound if keep_below else q[axis] >= bound
+    if p_in:
+      kept.append(p)
+    if p_in != q_in:
+      kept.append(p + (bound - p[axis]) / (q[axis] - p[axis]) * (q - p))
+  return kept
+
+
+def exact_coverage(vertices, raster_size):
+  """(H, W) area of each pixel inside a convex polygon (raster coords, float64).
+
+  Clips the polygon to every pixel square it may meet: the definition of
+  coverage, computed independently of the rasterizer.
   """
+  width, height = raster_size
+  vertices = np.asarray(vertices, np.float64)
+  image = np.zeros((height, width))
+  low = np.floor(vertices.min(axis=0) + 0.5).astype(int)
+  high = np.floor(vertices.max(axis=0) + 0.5).astype(int)
+  for row in range(max(low[1], 0), min(high[1], height - 1) + 1):
+    for col in range(max(low[0], 0), min(high[0], width - 1) + 1):
+      part = list(vertices)
+      for axis, bound, keep_below in ((0, col - 0.5, False),
+                                      (0, col + 0.5, True),
+                                      (1, row - 0.5, False),
+                                      (1, row + 0.5, True)):
+        part = _clip(part, axis, bound, keep_below) if part else part
+      if len(part) >= 3:
+        p = np.array(part)
+        q = np.roll(p, -1, axis=0)
+        image[row, col] = 0.5 * abs(np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]))
+  return image
+
+
+def box_corners(centre_xy, yaw, extent, params):
+  """(4, 2) raster coordinates of the corners of an ego-frame box."""
+  c, s = np.cos(yaw), np.sin(yaw)
+  half = np.asarray(extent, np.float64) / 2
+  local = np.array([(1, 1), (-1, 1), (-1, -1), (1, -1)]) * half
+  xy = np.asarray(centre_xy) + local @ np.array([[c, s], [-s, c]])
   width, height = params.raster_size
   cx, cy = params.ego_center
-  cols, rows = np.meshgrid(np.arange(width), np.arange(height))
-  x = (cols + 0.5 - cx * width) * params.pixel_size - centre_xy[0]
-  y = ((1 - cy) * height - rows - 0.5) * params.pixel_size - centre_xy[1]
-  along = np.cos(yaw) * x + np.sin(yaw) * y
-  across = -np.sin(yaw) * x + np.cos(yaw) * y
-  slack = np.minimum(extent[0] / 2 - np.abs(along), extent[1] / 2 - np.abs(across))
-  slack_px = slack / params.pixel_size
-  return slack_px >= 0, np.abs(slack_px) < margin
+  return np.stack([cx * width + xy[:, 0] / params.pixel_size,
+                   (1 - cy) * height - xy[:, 1] / params.pixel_size], -1)
+
+
+def exact_box(centre_xy, yaw, extent, params):
+  """(H, W) exact coverage of an ego-frame box (see `exact_coverage`)."""
+  return exact_coverage(box_corners(centre_xy, yaw, extent, params),
+                        params.raster_size)
 
 
 # ------------------------------------------------------------ params, channels
@@ -151,32 +202,77 @@ def test_ego_to_pixel_follows_l5kit():
 # ------------------------------------------------------------------ boxes
 
 
+def test_pixel_centres_are_at_integer_raster_coordinates():
+  # A 1.5 x 0.5 m box at x = 10 m spans u in [74.5, 77.5], v in [111.5,
+  # 112.5]: exactly pixels (112, 75..77), as l5kit (cv2) places pixels. With
+  # centres at half-integers it would straddle rows 111/112 and columns 74..77.
+  sample = still_agents([(10.0, 0.0)], [0.0], [(1.5, 0.5)], ego_valid=False)
+  agents = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
+  np.testing.assert_allclose(agents, outer([112], [1.0], [75, 76, 77],
+                                           [1.0, 1.0, 1.0]), atol=EXACT)
+
+
 def test_agent_at_10m_ahead_and_ego_land_where_l5kit_puts_them():
   sample = still_agents([(10.0, 0.0)], [0.0], [(4.3, 1.7)])
   image = _rasterize(sample, params=BOXES)
-  # x in 10 +- 2.15 -> u in 76 +- 4.3 -> columns 72..79 (centres 72.5..79.5);
-  # y in +-0.85 -> v in 112 -+ 1.7 -> rows 110..113.
-  expected = {(r, c) for r in range(110, 114) for c in range(72, 80)}
-  assert pixels(channel(image, BOXES, "agents_0")) == expected
-  assert (112, 76) in expected  # column cx W + 10 / s, row (1 - cy) H
-  # Ego 4.87 x 1.85 m at the origin: u in 56 +- 4.87, v in 112 +- 1.85.
-  ego = {(r, c) for r in range(110, 114) for c in range(51, 61)}
-  assert pixels(channel(image, BOXES, "ego_0")) == ego
-  assert image.dtype == jnp.float32 and set(np.unique(image)) == {0.0, 1.0}
+  # x in 10 +- 2.15 -> u in 76 +- 4.3 = [71.7, 80.3]: columns 72 and 80 are
+  # 0.8 covered, 73..79 fully; y in +-0.85 -> v in 112 -+ 1.7 = [110.3,
+  # 113.7]: rows 110 and 114 are 0.2 covered, 111..113 fully.
+  expected = outer(range(110, 115), [0.2, 1, 1, 1, 0.2],
+                   range(72, 81), [0.8] + [1] * 7 + [0.8])
+  np.testing.assert_allclose(channel(image, BOXES, "agents_0"), expected,
+                             atol=EXACT)
+  # Ego 4.87 x 1.85 m at the origin: u in 56 +- 4.87, v in 112 +- 1.85, in
+  # the middle of pixel (112, 56): a footprint symmetric about that pixel.
+  ego = outer(range(110, 115), [0.35, 1, 1, 1, 0.35],
+              range(51, 62), [0.37] + [1] * 9 + [0.37])
+  drawn_ego = channel(image, BOXES, "ego_0")
+  np.testing.assert_allclose(drawn_ego, ego, atol=EXACT)
+  window = drawn_ego[112 - 4:112 + 5, 56 - 6:56 + 7]
+  np.testing.assert_allclose(window, window[::-1, ::-1], atol=EXACT)
+  assert image.dtype == jnp.float32
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.4, -2.3])
-def test_box_covers_its_area_in_pixels(yaw):
+def test_box_coverage_is_the_area_of_each_pixel_inside_it(yaw):
   extent = np.array([4.6, 1.9])
   centre = np.array([12.1, -3.3])
   sample = still_agents([centre], [yaw], [extent])
   drawn = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-  area_px = extent.prod() / BOXES.pixel_size ** 2
-  perimeter_px = 2 * extent.sum() / BOXES.pixel_size
-  assert abs(drawn.sum() - area_px) <= perimeter_px + 4
-  # And exactly the pixels whose centres are inside, away from the edges.
-  inside, on_edge = brute_force_box(centre, yaw, extent, BOXES)
-  np.testing.assert_array_equal(drawn[~on_edge], inside[~on_edge])
+  np.testing.assert_allclose(drawn, exact_box(centre, yaw, extent, BOXES),
+                             atol=EXACT)
+  np.testing.assert_allclose(drawn.sum(), extent.prod() / BOXES.pixel_size**2,
+                             rtol=1e-5)
+
+
+@pytest.mark.parametrize("pixel_size", [0.5, 1.0])
+def test_every_small_box_shows_with_its_area(pixel_size):
+  # 64 boxes from 0.3 x 0.3 m to 1 x 1 m at random sub-pixel positions and
+  # headings, 4 m or more apart: each lights the pixel
+  # holding its centre, and its coverage adds up to its area (exactly, far
+  # tighter than the perimeter tolerance of a centre-sampled raster).
+  rng = np.random.default_rng(7)
+  params = BOXES._replace(pixel_size=pixel_size)
+  grid = np.stack(np.meshgrid(np.arange(8), np.arange(8)), -1).reshape(-1, 2)
+  centre = grid * 5.0 + [4.0, -20.0] + rng.uniform(-0.5, 0.5, (64, 2))
+  extent = rng.uniform(0.3, 1.0, (64, 2))
+  extent[0] = (0.3, 0.3)
+  yaw = rng.uniform(-np.pi, np.pi, 64)
+  sample = still_agents(centre, yaw, extent, ego_valid=False)
+  drawn = channel(_rasterize(sample, params=params), params, "agents_0")
+  u, v = np.asarray(raster_params.ego_to_pixel(jnp.asarray(centre, jnp.float32),
+                                               params)).T
+  centre_pixels = drawn[np.floor(v + 0.5).astype(int),
+                        np.floor(u + 0.5).astype(int)]
+  assert (centre_pixels > 0).all()
+  # Each box's neighbourhood (2 m around its centre) holds its area.
+  half = int(np.ceil(2.0 / pixel_size))
+  for (col, row), area in zip(np.floor(np.stack([u, v], -1) + 0.5).astype(int),
+                              extent.prod(axis=-1) / pixel_size**2):
+    near = drawn[row - half:row + half + 1, col - half:col + half + 1]
+    np.testing.assert_allclose(near.sum(), area, atol=1e-3)
+  np.testing.assert_allclose(drawn.sum(), extent.prod(axis=-1).sum()
+                             / pixel_size**2, rtol=1e-4)
 
 
 def test_translation_by_whole_pixels_shifts_the_image_exactly():
@@ -190,18 +286,21 @@ def test_translation_by_whole_pixels_shifts_the_image_exactly():
 
 
 def test_quarter_turn_transposes_the_footprint():
-  # Centred on the pixel corner (u, v) = (76, 112): the footprint is symmetric
-  # and a quarter turn swaps its rows and columns around that corner.
+  # Centred on pixel (112, 76): the footprint is symmetric about that pixel
+  # and a quarter turn swaps its rows and columns around it.
   def footprint(yaw):
     sample = still_agents([(10.0, 0.0)], [yaw], [(3.3, 1.7)])
     image = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-    return image[112 - 8:112 + 8, 76 - 8:76 + 8]
+    return image[112 - 8:112 + 9, 76 - 8:76 + 9]
 
   lengthwise, turned = footprint(0.0), footprint(np.pi / 2)
-  # 3.3 x 1.7 m = 6.6 x 3.4 px around the corner: centres at +-0.5, +-1.5,
-  # +-2.5 px along (6 columns) and +-0.5, +-1.5 px across (4 rows).
-  assert lengthwise.sum() == 6 * 4
-  np.testing.assert_array_equal(turned, lengthwise.T)
+  # 3.3 x 1.7 m = 6.6 x 3.4 px around the pixel centre: columns 73..79 (0.8
+  # at both ends), rows 110..114 (0.2 at both ends).
+  np.testing.assert_allclose(
+      lengthwise, outer(range(6, 11), [0.2, 1, 1, 1, 0.2],
+                        range(5, 12), [0.8] + [1] * 5 + [0.8], (17, 17)),
+      atol=EXACT)
+  np.testing.assert_allclose(turned, lengthwise.T, atol=EXACT)
 
 
 def test_history_frames_go_to_their_channels_and_invalid_frames_to_none():
@@ -233,14 +332,17 @@ def test_outside_and_masked_agents_leave_no_trace():
       np.asarray(_rasterize(base_sample, params=BOXES)))
 
 
-def test_overlapping_boxes_draw_their_union():
+def test_overlapping_boxes_add_their_coverage_up_to_one():
   pair = still_agents([(10.0, 0.0), (11.5, 0.5)], [0.0, 0.6],
                       [(4.3, 1.7), (4.3, 1.7)])
   one = still_agents([(10.0, 0.0)], [0.0], [(4.3, 1.7)])
   other = still_agents([(11.5, 0.5)], [0.6], [(4.3, 1.7)])
   def agents(sample):
-    return channel(_rasterize(sample, params=BOXES), BOXES, "agents_0") > 0
-  np.testing.assert_array_equal(agents(pair), agents(one) | agents(other))
+    return channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
+  both, first, second = agents(pair), agents(one), agents(other)
+  np.testing.assert_allclose(both, np.minimum(first + second, 1.0), atol=EXACT)
+  assert both.max() == 1.0 and (first + second).max() > 1.5
+  np.testing.assert_array_equal(both > 0, (first > 0) | (second > 0))
 
 
 def test_largest_boxes_are_drawn_in_full_and_the_rest_are_cut_not_smeared():
@@ -249,28 +351,28 @@ def test_largest_boxes_are_drawn_in_full_and_the_rest_are_cut_not_smeared():
   agents = [bus] + cars
   sample = still_agents([a[0] for a in agents], [a[1] for a in agents],
                         [a[2] for a in agents])
-  inside, on_edge = brute_force_box(np.array(bus[0]), bus[1], bus[2], BOXES)
+  exact = exact_box(bus[0], bus[1], bus[2], BOXES)
+  below_ego = np.arange(224)[:, None] > 112  # the cars are at y > 0
   full = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-  bus_area = full[:, :] * (np.arange(224)[:, None] > 112)  # cars are at y > 0
-  np.testing.assert_array_equal(bus_area[~on_edge], inside[~on_edge])
+  np.testing.assert_allclose(full * below_ego, exact, atol=EXACT)
   # With no large-box slots the bus gets the 7 m window: cut, never smeared.
   no_large = BOXES._replace(max_large_boxes=0)
   cut = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
-  cut = cut * (np.arange(224)[:, None] > 112)
-  assert 0 < cut.sum() < inside.sum() and not (cut.astype(bool) & ~inside).any()
+  cut = cut * below_ego
+  assert 0 < cut.sum() < exact.sum() - 10 and (cut <= exact + EXACT).all()
 
 
 def test_windows_start_at_the_left_edge_of_the_image():
-  # An 18 m bus centred 30 m behind the ego spans u in [-22, 14]: even on the
-  # 15-column common window its visible part (columns 0..13) is drawn in full.
+  # An 18 m bus centred 30 m behind the ego spans u in [-22, 14] and v in
+  # 91.8 +- 2.5: even on the 16-column common window its visible part
+  # (columns 0..14, the last half covered) is drawn in full.
   no_large = BOXES._replace(max_large_boxes=0)
   extent = np.array([18.0, 2.5])
-  sample = still_agents([(-30.0, 10.1)], [0.0], [extent])
+  sample = still_agents([(-30.0, 10.1)], [0.0], [extent], ego_valid=False)
   drawn = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
-  inside, on_edge = brute_force_box(np.array([-30.0, 10.1]), 0.0, extent,
-                                    no_large)
-  assert inside.sum() == 14 * 5
-  np.testing.assert_array_equal(drawn[~on_edge], inside[~on_edge])
+  expected = outer(range(89, 95), [0.2, 1, 1, 1, 1, 0.8],
+                   range(0, 15), [1] * 14 + [0.5])
+  np.testing.assert_allclose(drawn, expected, atol=EXACT)
 
 
 def test_too_short_a_history_names_the_config_fields():
@@ -289,8 +391,8 @@ ROAD_SHAPE = samples_lib.SampleShape(history_frames=0, future_frames=12,
 def road_sample(lane_state=structs.LaneLightState.GREEN):
   """Frame 5 of the straight road: the ego at scene x = 5, so the lane spans
   ego x in [-5, 145] (u in [46, 346]) and y in [-1.75, 1.75] (v in [108.5,
-  115.5], row centres 108.5 and 115.5 on its edges); the crosswalk spans x in
-  [55, 59], y in [-4, 4] (u in [166, 174], v in [104, 120])."""
+  115.5]: rows 109..115, its edges on the pixel borders); the crosswalk spans
+  x in [55, 59], y in [-4, 4] (u in [166, 174], v in [104, 120])."""
   scene = scene_factory.straight_road_scene()
   scene = scene.replace(lane_state=np.where(
       np.arange(4) == 0, np.int32(lane_state), scene.lane_state))
@@ -298,16 +400,26 @@ def road_sample(lane_state=structs.LaneLightState.GREEN):
   return jax.tree_util.tree_map(lambda x: x[0], batch)
 
 
+# The lane: rows 109..115, column 46 half covered (u from 46), then in full.
+LANE = outer(range(109, 116), [1] * 7, range(46, 224), [0.5] + [1] * 177)
+
+
 def test_lane_and_crosswalk_land_where_the_polylines_are():
   image = _rasterize(road_sample(), params=ROAD)
-  lane = {(r, c) for r in range(108, 116) for c in range(46, 224)}
-  assert pixels(channel(image, ROAD, "drivable_area")) == lane
-  assert pixels(channel(image, ROAD, "lanes_green")) == lane
-  # 1 px lines centred on rows 108 and 115, from half a pixel before the lane.
-  lines = {(r, c) for r in (108, 115) for c in range(45, 224)}
-  assert pixels(channel(image, ROAD, "lane_boundaries")) == lines
-  crosswalk = {(r, c) for r in range(104, 120) for c in range(166, 174)}
-  assert pixels(channel(image, ROAD, "crosswalks")) == crosswalk
+  np.testing.assert_allclose(channel(image, ROAD, "drivable_area"), LANE,
+                             atol=EXACT)
+  np.testing.assert_allclose(channel(image, ROAD, "lanes_green"), LANE,
+                             atol=EXACT)
+  # 1 px lines centred on v = 108.5 and 115.5 cover half of rows 108, 109 and
+  # 115, 116, evenly along the lane (its segments abut), from u = 46.
+  lines = outer([108, 109, 115, 116], [0.5] * 4, range(46, 224),
+                [0.5] + [1] * 177)
+  np.testing.assert_allclose(channel(image, ROAD, "lane_boundaries"), lines,
+                             atol=EXACT)
+  crosswalk = outer(range(104, 121), [0.5] + [1] * 15 + [0.5],
+                    range(166, 175), [0.5] + [1] * 7 + [0.5])
+  np.testing.assert_allclose(channel(image, ROAD, "crosswalks"), crosswalk,
+                             atol=EXACT)
   assert channel(image, ROAD, "lanes_yellow").sum() == 0
   assert channel(image, ROAD, "lanes_red").sum() == 0
 
@@ -321,7 +433,7 @@ def test_lane_and_crosswalk_land_where_the_polylines_are():
 def test_light_state_lights_its_channel_only(state, lit):
   image = _rasterize(road_sample(state), params=ROAD)
   drivable = channel(image, ROAD, "drivable_area")
-  assert drivable.sum() == 8 * 178
+  np.testing.assert_allclose(drivable, LANE, atol=EXACT)
   for name in ("lanes_green", "lanes_yellow", "lanes_red"):
     expected = drivable if name == lit else np.zeros_like(drivable)
     np.testing.assert_array_equal(channel(image, ROAD, name), expected)
@@ -343,49 +455,81 @@ def test_map_padding_and_the_map_switch():
 
 
 @pytest.mark.parametrize("dtype", ["bfloat16", "uint8"])
-def test_narrow_output_dtypes_hold_the_same_raster(dtype):
+def test_narrow_output_dtypes_hold_the_same_coverage(dtype):
   sample = road_sample(structs.LaneLightState.RED)
   narrow = rasterize.rasterize(sample, ROAD._replace(output_dtype=dtype))
   assert narrow.dtype == jnp.dtype(dtype)
-  wide = rasterize.rasterize(sample, ROAD)
-  assert wide.dtype == jnp.float32 and wide.sum() > 0
-  np.testing.assert_array_equal(np.asarray(narrow, np.float32), np.asarray(wide))
+  wide = np.asarray(rasterize.rasterize(sample, ROAD))
+  assert wide.dtype == np.float32 and 0 < wide.sum()
+  assert ((wide > 0) & (wide < 1)).any()  # fractions to store, not only 0/1
+  if dtype == "uint8":  # round(255 * coverage), and back to fractions
+    np.testing.assert_array_equal(
+        narrow, np.round(wide * raster_params.UINT8_FULL_COVERAGE))
+    tolerance = 0.5 / raster_params.UINT8_FULL_COVERAGE
+  else:
+    np.testing.assert_array_equal(narrow, jnp.asarray(wide, dtype))
+    tolerance = 2.0**-9
+  fraction = raster_params.coverage_fraction(narrow)
+  assert fraction.dtype == jnp.float32
+  np.testing.assert_allclose(fraction, wide, atol=tolerance)
+  np.testing.assert_array_equal(raster_params.coverage_fraction(wide), wide)
 
 
-def brute_force_polygon(vertices, raster_size, margin=1e-2):
-  """Pixels whose centre is inside a convex polygon (either winding)."""
-  width, height = raster_size
-  cols, rows = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-  ends = np.roll(vertices, -1, axis=0)
-  area = np.sum(vertices[:, 0] * ends[:, 1] - ends[:, 0] * vertices[:, 1])
-  slack = np.inf
-  for p, q in zip(vertices, ends):
-    edge = (q - p) * np.sign(area)
-    # Distance to the left of the (counter-clockwise) edge, in pixels.
-    distance = (edge[0] * (rows - p[1]) - edge[1] * (cols - p[0])) / np.hypot(
-        *edge)
-    slack = np.minimum(slack, distance)
-  return slack >= 0, np.abs(slack) < margin
+@functools.partial(jax.jit, static_argnames=("size", "channels"))
+def draw_polygon(vertices, valid, index, size, channels=1):
+  """(H, W, C) coverage [px] of one polygon drawn into channel `index`."""
+  polygon = raster_scanline.Polygons(vertices, valid, jnp.int32(index))
+  diffs = raster_scanline.polygon_differences(polygon, size[0], size, channels)
+  return raster_scanline.coverage([diffs], size, channels) / (
+      raster_scanline.COVERAGE_SCALE)
 
 
 @pytest.mark.parametrize("winding", [1, -1])
-def test_polygon_with_a_valid_prefix_matches_brute_force(winding):
+def test_polygon_with_a_valid_prefix_has_exact_coverage(winding):
   size = (40, 30)
   hexagon = np.array([(5.2, 10.1), (14.3, 3.2), (27.7, 6.6), (33.1, 17.4),
                       (21.8, 26.3), (8.4, 22.9)], np.float32)[::winding]
   padded = np.concatenate([hexagon, np.zeros((2, 2), np.float32)])
   valid = np.arange(8) < 6
-  counts = draw_polygon(padded, valid, 0, size)
-  inside, on_edge = brute_force_polygon(hexagon, size)
-  drawn = np.asarray(counts[..., 0]) != 0
-  np.testing.assert_array_equal(drawn[~on_edge], inside[~on_edge])
+  drawn = np.asarray(draw_polygon(padded, valid, 0, size))[..., 0]
+  np.testing.assert_allclose(drawn, exact_coverage(hexagon, size), atol=EXACT)
 
 
-@functools.partial(jax.jit, static_argnames=("size", "channels"))
-def draw_polygon(vertices, valid, index, size, channels=1):
-  polygon = raster_scanline.Polygons(vertices, valid, jnp.int32(index))
-  diffs = raster_scanline.polygon_differences(polygon, size[0], size, channels)
-  return raster_scanline.coverage_counts([diffs], size, channels)
+def test_non_convex_polygons_cover_their_area():
+  # An L of three unit-aligned squares: (1..4) x (1..2) and (1..2) x (2..4)
+  # in pixel borders, i.e. raster coordinates shifted by -1/2.
+  size = (6, 6)
+  ell = np.array([(1, 1), (4, 1), (4, 2), (2, 2), (2, 4), (1, 4)],
+                 np.float32) - 0.5
+  drawn = np.asarray(draw_polygon(ell, np.ones(6, bool), 0, size))[..., 0]
+  expected = np.zeros((6, 6))
+  expected[1, 1:4] = 1
+  expected[2:4, 1] = 1
+  np.testing.assert_allclose(drawn, expected, atol=EXACT)
+
+
+def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
+  # Seeded boxes of all sizes and headings, many sticking out of the image on
+  # some side: coverage matches clipping each pixel, and every pixel the
+  # boxes do not reach is exactly 0 (the fixed point leaves no trail).
+  size = (24, 20)
+  rng = np.random.default_rng(3)
+  count = 40
+  yaw = rng.uniform(-np.pi, np.pi, count)
+  boxes = raster_scanline.Rectangles(
+      centre=jnp.asarray(rng.uniform(-4, 28, (count, 2)), jnp.float32),
+      direction=jnp.asarray(np.stack([np.cos(yaw), np.sin(yaw)], -1),
+                            jnp.float32),
+      half_extent=jnp.asarray(rng.uniform(0.05, 5, (count, 2)), jnp.float32),
+      channel=jnp.arange(count, dtype=jnp.int32))
+  drawn = np.asarray(jax.jit(lambda b: raster_scanline.coverage(
+      [raster_scanline.rectangle_differences(b, 16, size, count)], size,
+      count))(boxes)) / raster_scanline.COVERAGE_SCALE
+  corners = np.asarray(raster_scanline.rectangle_corners(boxes), np.float64)
+  for k in range(count):
+    exact = exact_coverage(corners[k], size)
+    np.testing.assert_allclose(drawn[..., k], exact, atol=EXACT)
+    np.testing.assert_array_equal(drawn[..., k][exact == 0], 0)
 
 
 def test_degenerate_polygons_and_dropped_channels_draw_nothing():
@@ -402,21 +546,25 @@ def test_degenerate_polygons_and_dropped_channels_draw_nothing():
     assert np.asarray(draw_polygon(vertices, valid, index, size)).sum() == 0
 
 
-def test_counts_add_up_overlaps_per_channel():
+def test_coverage_adds_up_overlaps_per_channel():
   size = (12, 10)
   boxes = raster_scanline.Rectangles(
       centre=jnp.array([[4.0, 5.0], [6.0, 5.0], [6.0, 5.0]]),
       direction=jnp.array([[1.0, 0.0]] * 3),
       half_extent=jnp.array([[2.0, 1.0]] * 3),
       channel=jnp.array([0, 0, 1], jnp.int32))
-  counts = np.asarray(jax.jit(lambda b: raster_scanline.coverage_counts(
+  summed = np.asarray(jax.jit(lambda b: raster_scanline.coverage(
       [raster_scanline.rectangle_differences(b, 6, size, 2)], size, 2))(boxes))
-  # Box 0 covers columns 2..5, box 1 columns 4..7, both rows 4..5.
-  np.testing.assert_array_equal(counts[4, :, 0],
-                                [0, 0, 1, 1, 2, 2, 1, 1, 0, 0, 0, 0])
-  np.testing.assert_array_equal(counts[4, :, 1],
-                                [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0])
-  assert counts[[0, 1, 2, 3, 6, 7, 8, 9]].sum() == 0
+  summed = summed / raster_scanline.COVERAGE_SCALE
+  # Box 0 spans u in [2, 6], box 1 u in [4, 8], both v in [4, 6]: rows 4 and
+  # 6 are half covered, row 5 fully; columns likewise.
+  row_5 = {0: [0, 0, 0.5, 1, 1.5, 2, 1.5, 1, 0.5, 0, 0, 0],
+           1: [0, 0, 0, 0, 0.5, 1, 1, 1, 0.5, 0, 0, 0]}
+  for index, values in row_5.items():
+    np.testing.assert_array_equal(summed[5, :, index], values)
+    np.testing.assert_array_equal(summed[4, :, index], np.multiply(values, 0.5))
+    np.testing.assert_array_equal(summed[6, :, index], np.multiply(values, 0.5))
+  assert summed[[0, 1, 2, 3, 7, 8, 9]].sum() == 0
 
 
 # ------------------------------------------------------------- jit and vmap
@@ -478,7 +626,7 @@ def test_shape_builders_can_be_jitted_and_place_the_road():
   np.testing.assert_array_equal(quads.channel[1:], -1)
   lines = got["lines"]
   np.testing.assert_allclose(lines.centre[:, 0, 0], [(56, 108.5), (56, 115.5)])
-  np.testing.assert_allclose(lines.half_extent[0, 0, 0], (10.5, 0.5))
+  np.testing.assert_allclose(lines.half_extent[0, 0, 0], (10.0, 0.5))
   np.testing.assert_array_equal(lines.channel[:, 0], 3)
   np.testing.assert_array_equal(lines.channel[:, 1:], -1)
   crosswalks = got["crosswalks"]
@@ -504,14 +652,12 @@ def test_scanline_functions_can_be_jitted():
     rect = raster_scanline.rectangle_differences(
         raster_scanline.Rectangles(centre, direction, half, zero), 6, size, 1)
     poly = raster_scanline.polygon_differences(
-        raster_scanline.Polygons(square, jnp.ones((1, 4), bool), zero), 7, size,
+        raster_scanline.Polygons(square, jnp.ones((1, 4), bool), zero), 8, size,
         1)
-    return raster_scanline.coverage_counts([rect, poly], size, 1)
+    return raster_scanline.coverage([rect, poly], size, 1)
 
-  counts = np.asarray(draw(jnp.array([[4.1, 5.2]]), direction[None],
+  summed = np.asarray(draw(jnp.array([[4.1, 5.2]]), direction[None],
                            jnp.array([[2.0, 1.0]]), square[None]))[..., 0]
-  in_rectangle, edge_1 = brute_force_polygon(rectangle, size)
-  in_square, edge_2 = brute_force_polygon(square, size)
-  expected = in_rectangle.astype(int) + in_square
-  away = ~(edge_1 | edge_2)
-  np.testing.assert_array_equal(counts[away], expected[away])
+  expected = exact_coverage(rectangle, size) + exact_coverage(square, size)
+  np.testing.assert_allclose(summed / raster_scanline.COVERAGE_SCALE, expected,
+                             atol=EXACT)

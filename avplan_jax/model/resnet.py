@@ -21,6 +21,8 @@ from typing import Any, Callable, NamedTuple, Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
+from avplan_jax.pipeline import raster_params
+
 
 class BasicBlock(nn.Module):
   """Two 3x3 convolutions with an identity (or 1x1 projection) shortcut.
@@ -103,7 +105,8 @@ class ResNet(nn.Module):
     """Pooled features of a batch of rasters.
 
     Args:
-      rasters: (B, H, W, C) float rasters; any C.
+      rasters: (B, H, W, C) rasters of any raster dtype (read as coverage
+      fractions, see `raster_params.coverage_fraction`); any C.
       train: use batch statistics and update the running averages if True.
 
     Returns:
@@ -114,7 +117,7 @@ class ResNet(nn.Module):
                              padding="SAME")
     norm = functools.partial(nn.BatchNorm, use_running_average=not train,
                              momentum=0.9, epsilon=1e-5, dtype=self.dtype)
-    x = rasters.astype(self.dtype)
+    x = raster_params.coverage_fraction(rasters, self.dtype)
     x = conv(self.width, (7, 7), (2, 2), name="stem_conv")(x)
     x = nn.relu(norm(name="stem_norm")(x))
     x = nn.max_pool(x, (3, 3), strides=(2, 2), padding="SAME")

@@ -4,7 +4,10 @@ A lane chunk of P points is drawn as its P - 1 quads (left_i, left_i+1,
 right_i+1, right_i), each into the channel of the lane's light state; the
 drivable area is the union of all of them (formed after rasterization, see
 `rasterize`). Boundary lines are thin rectangles along each boundary segment,
-lengthened by half their width at both ends so consecutive segments join.
+exactly as long as it: consecutive segments of a straight boundary abut without
+overlap, so the line's coverage is even along it (at a bend of angle a the
+rectangles overlap on the inside and leave a gap outside, each of about
+width^2 * a / 8).
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ def lane_quads(lane_map: structs.MapPolylines,
 
 
 def segment_rectangles(start, end, width_px, channel) -> raster_scanline.Rectangles:
-  """Rectangles of width `width_px` around segments, extended by width/2 at ends.
+  """Rectangles of width `width_px` around segments, as long as the segments.
 
   Args:
     start, end: (..., 2) segment end points in pixel coordinates.
@@ -66,7 +69,7 @@ def segment_rectangles(start, end, width_px, channel) -> raster_scanline.Rectang
     channel: (...) int32 channel per segment (-1 to skip).
 
   Returns:
-    `raster_scanline.Rectangles` (...); a zero-length segment gives a square.
+    `raster_scanline.Rectangles` (...); a zero-length segment has no area.
   """
   delta = end - start
   length = jnp.linalg.norm(delta, axis=-1)
@@ -75,7 +78,7 @@ def segment_rectangles(start, end, width_px, channel) -> raster_scanline.Rectang
       delta / jnp.where(length > 0, length, 1.0)[..., None],
       jnp.array([1.0, 0.0]))
   half_extent = jnp.stack(
-      [0.5 * (length + width_px), jnp.full_like(length, 0.5 * width_px)], -1)
+      [0.5 * length, jnp.full_like(length, 0.5 * width_px)], -1)
   return raster_scanline.Rectangles(centre=0.5 * (start + end),
                                     direction=direction,
                                     half_extent=half_extent, channel=channel)

@@ -4,8 +4,15 @@ Geometry follows l5kit: `raster_size` is (W, H) pixels, `pixel_size` metres per
 pixel and `ego_center` (cx, cy) the ego's position as fractions of (W, H). An
 ego-frame point (x, y) [m] (+x forward, +y left) has continuous pixel coordinates
 u = cx * W + x / pixel_size (column axis) and v = (1 - cy) * H - y / pixel_size
-(row axis, pointing down), so the ego faces right and pixel (row, col) has its
-centre at (u, v) = (col + 0.5, row + 0.5).
+(row axis, pointing down), so the ego faces right. As in l5kit (cv2), pixel
+(row, col) has its centre at (u, v) = (col, row): it is the square [col - 1/2,
+col + 1/2] x [row - 1/2, row + 1/2], and at the defaults the ego centre lies in
+the middle of pixel (row 112, col 56).
+
+Raster values are coverage: the fraction of a pixel's area that a channel's
+shapes cover, in [0, 1]. float32 and bfloat16 rasters hold it as is; uint8
+rasters hold round(255 * coverage) (`encode_coverage`), and readers turn any
+raster back into fractions with `coverage_fraction`.
 """
 
 from __future__ import annotations
@@ -46,12 +53,14 @@ class RasterParams(NamedTuple):
     max_lane_segment_m: the longest segment between consecutive boundary
       points (~2 m in this project's chunks); sets the boundary lines' window.
     max_crosswalk_extent_m: the largest crosswalk diagonal drawn in full.
-    lane_line_width_px: width of lane boundary lines [px]; >= 1 keeps the
-      lines free of gaps at any angle.
+    lane_line_width_px: width of lane boundary lines [px]; with coverage any
+      width shows (a line of width w covers w px^2 per px of its length).
     output_dtype: dtype of the returned raster ("float32", "bfloat16" or
-      "uint8"); the values are {0, 1} in every dtype. The model casts its input
-      to its compute dtype, so a narrower raster only saves the memory traffic
-      of writing it (on CPU the float32 write is most of a raster's cost).
+      "uint8"); coverage in [0, 1], stored as round(255 * coverage) in uint8
+      (see `encode_coverage`). The model reads any of them as fractions, so a
+      narrower raster only saves the memory traffic of writing it (on CPU the
+      float32 write is most of a raster's cost), at a resolution of 1/255 for
+      uint8 and 8 bits of mantissa for bfloat16.
   """
 
   raster_size: tuple[int, int] = (224, 224)
@@ -151,8 +160,38 @@ def channel_index(params: RasterParams, name: str) -> int:
   return names.index(name)
 
 
+# Stored value of full coverage in integer raster dtypes.
+UINT8_FULL_COVERAGE = 255
+
+
+def encode_coverage(summed, full: int, output_dtype: str):
+  """Summed coverage (...) integers (`full` = one pixel) -> stored raster values.
+
+  Coverage is clipped to [0, 1]; float dtypes hold the fraction, uint8 holds
+  round(UINT8_FULL_COVERAGE * fraction).
+  """
+  fraction = jnp.clip(summed, 0, full).astype(jnp.float32) * (1.0 / full)
+  if output_dtype == "uint8":
+    return jnp.round(fraction * UINT8_FULL_COVERAGE).astype(jnp.uint8)
+  return fraction.astype(output_dtype)
+
+
+def coverage_fraction(raster, dtype=jnp.float32):
+  """Raster values of any output dtype (...) -> coverage fractions (...) in `dtype`.
+
+  The inverse of `encode_coverage` (up to its rounding): uint8 is divided by
+  UINT8_FULL_COVERAGE, float dtypes are only cast.
+  """
+  if jnp.issubdtype(raster.dtype, jnp.integer):
+    return raster.astype(dtype) * jnp.asarray(1.0 / UINT8_FULL_COVERAGE, dtype)
+  return raster.astype(dtype)
+
+
 def ego_to_pixel(xy, params: RasterParams):
-  """Ego-frame points (..., 2) [m] -> continuous pixel coords (u, v) (..., 2)."""
+  """Ego-frame points (..., 2) [m] -> raster coords (u, v) (..., 2).
+
+  Pixel (row, col) is centred on (u, v) = (col, row) (see the module docstring).
+  """
   width, height = params.raster_size
   cx, cy = params.ego_center
   u = cx * width + xy[..., 0] / params.pixel_size

@@ -1,25 +1,30 @@
-"""Scanline rasterization of convex polygons on fixed-size column windows.
+"""Exact area coverage of polygons on fixed-size column windows.
 
-Coordinates here are continuous *pixel* coordinates (u, v): u grows with the
-column, v with the row, and pixel (row, col) has its centre at (col + 0.5,
-row + 0.5). A pixel is covered by a polygon when its centre is inside it (centres
-within `EDGE_TOLERANCE_PX` of an edge count as inside, so geometry aligned with
-the pixel grid rasterizes the same way on every backend).
+Coordinates here are l5kit's raster coordinates (u, v): u grows with the
+column, v with the row, and, as in l5kit (cv2), pixel (row, col) has its centre
+at (u, v) = (col, row): it is the square [col - 1/2, col + 1/2] x [row - 1/2,
+row + 1/2]. Each pixel gets the fraction of its area inside the shape (its
+coverage), so a shape smaller than a pixel still shows, with its area.
 
-How it works, and why it scales: a convex polygon meets the vertical line through
-a column's centres in one interval, so it covers one run of rows per column. Each
-polygon is evaluated only on the K columns starting at its leftmost one (K from
-the largest polygon expected), giving a (start, stop) row run per column. A run
-becomes two entries of a *difference image* (+1 at (start, col), -1 at
-(stop, col)); after all polygons have been added, a running sum down the rows
-gives how many polygons cover each pixel. The cost is O(K * V) per polygon of V
-vertices plus one pass over the image per channel, instead of O(H * W) per
-polygon, and overlapping polygons need no ordering. Rectangles (boxes, line
-segments) have a cheaper path than general polygons.
+How it works, and why it scales. The area of a polygon inside a pixel is a sum
+over its edges (the signed-area, or "shoelace", decomposition): an edge that
+runs along +u on the polygon's upper side adds the part of the pixel below it
+(larger v), one on the lower side takes it away, so only the edges' own pixels
+need any arithmetic. Within one pixel column, the part below an edge piece is,
+row by row, 0 above the piece, a smooth ramp across it and the piece's width
+below it: a sequence whose second difference is nonzero on at most 6 rows (3
+where the piece starts, 3 where it ends). Each (edge, column) therefore adds 6
+entries to a *second-difference image*, and two running sums down the rows
+turn it into coverage. The cost is O(K V) per polygon of V vertices evaluated
+on K columns, plus two passes over the image, instead of O(H W) per polygon,
+and overlapping shapes need no ordering (their coverage adds).
 
-Counts are kept in int8 (the image pass is memory bound) and so are exact modulo
-256: a pixel would read as uncovered only if a multiple of 256 polygons of one
-channel covered it.
+The image holds integers in units of 1 / COVERAGE_SCALE of a pixel: the entries
+are rounded so that each edge's contribution below itself is exactly its width
+in those units, and the widths of a polygon's edges cancel exactly, so no
+rounding error survives below a shape (float sums would leave a trail down
+the column). Inside a shape the error is at most a few units (1e-5 px^2) plus
+half a unit per row crossed by a steep edge.
 """
 
 from __future__ import annotations
@@ -29,23 +34,19 @@ from typing import NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 
-# Centres this close to an edge [px] count as inside (a closed polygon, robustly).
-EDGE_TOLERANCE_PX = 1e-3
-# Twice the area [px^2] below which a polygon is treated as degenerate (empty).
-_MIN_DOUBLE_AREA_PX2 = 1e-6
-# A unit direction component below this counts as zero: the edge is parallel to
-# the columns and bounds u, not v (1e-12 rad is far below a pixel's width).
-_PARALLEL_COMPONENT = 1e-12
+# One pixel of coverage in the units of the accumulation image. int32 holds
+# 2**31 / COVERAGE_SCALE = 8192 fully overlapping shapes of one channel.
+COVERAGE_SCALE = 2**18
 # Rows in a block of the running sum (see `_running_sum_over_rows`).
 _SUM_BLOCK_ROWS = 16
 
 
 class Rectangles(NamedTuple):
-  """Oriented rectangles to draw, in pixel coordinates.
+  """Oriented rectangles to draw, in raster coordinates.
 
   Attributes:
     centre: (..., 2) centres (u, v) [px].
-    direction: (..., 2) unit vector of the length axis in pixel axes (v down).
+    direction: (..., 2) unit vector of the length axis in raster axes (v down).
     half_extent: (..., 2) half (length, width) [px].
     channel: (...) int32 channel, outside [0, C) (e.g. -1) to draw nothing.
   """
@@ -57,7 +58,7 @@ class Rectangles(NamedTuple):
 
 
 class Polygons(NamedTuple):
-  """Convex polygons to draw, in pixel coordinates.
+  """Simple polygons to draw, in raster coordinates.
 
   Attributes:
     vertices: (..., V, 2) vertices (u, v) [px], either winding.
@@ -73,118 +74,171 @@ class Polygons(NamedTuple):
 def window_columns(max_extent_px: float) -> int:
   """Columns K a window needs to hold any polygon at most `max_extent_px` wide.
 
-  A polygon whose u-range has width w holds at most floor(w) + 1 column centres.
+  A polygon whose u-range has width w meets at most floor(w) + 2 pixel columns.
   """
-  return int(max_extent_px) + 1
+  return int(max_extent_px) + 2
 
 
-def _first_column(u_min):
-  """(...) int32 first column whose centre is at or right of u_min (...)."""
-  return jnp.ceil(u_min - 0.5 - EDGE_TOLERANCE_PX).astype(jnp.int32)
+def rectangle_corners(rectangles: Rectangles):
+  """(..., 4, 2) corners of `rectangles`, in order around the rectangle."""
+  along = rectangles.direction * rectangles.half_extent[..., :1]
+  normal = jnp.stack([-rectangles.direction[..., 1],
+                      rectangles.direction[..., 0]], -1)
+  across = normal * rectangles.half_extent[..., 1:]
+  centre = rectangles.centre
+  return jnp.stack([centre + along + across, centre - along + across,
+                    centre - along - across, centre + along - across], -2)
 
 
-def _scan_columns(column_rows, first_column, channel, num_columns: int,
-                  raster_size: tuple[int, int], num_channels: int):
-  """Difference-image entries of shapes, window column by window column.
+def _first_column(u_min, width):
+  """(...) int32 first pixel column of windows whose shapes start at u_min.
 
-  A `lax.scan` over the K window columns rather than one (..., K) expression:
-  XLA's CPU backend would fuse the per-shape set-up into the per-column
-  arithmetic and redo it for every column (several times slower).
+  Windows start at the image's left edge at the earliest (the clip also keeps
+  far-away shapes' columns within int32).
+  """
+  return jnp.floor(jnp.clip(u_min + 0.5, 0.0, width + 1.0)).astype(jnp.int32)
+
+
+def _edge_piece_rows(v_first, v_last, width_units, height):
+  """Second-difference entries of the area below one edge piece in a column.
+
+  The piece runs over `width_units` (in 1 / COVERAGE_SCALE px) of the column
+  with v (in pixel-row units: row r spans [r, r + 1]) going linearly between
+  v_first and v_last. Below it, row r holds T(r) = the area of the piece's
+  part of the column in row r that lies below the piece: 0 above, `width_units`
+  below, and in between the mean over the piece of clip(r + 1 - v, 0, 1). The
+  part of the piece above row 0 counts as a constant below it.
 
   Args:
-    column_rows: maps the window column k () float32 to the (start, stop)
-      rows (...) int32 each shape covers there (start >= stop: none).
-    first_column: (...) int32 first column of each shape's window.
-    channel: (...) int32 channel of each shape; outside [0, C) drops it.
+    v_first, v_last: (...) float32 v at the piece's two ends.
+    width_units: (...) int32 width of the piece >= 0.
+    height: static H (rows below H are never read).
+
+  Returns:
+    rows: (..., 6) int32 rows of the entries (H or more: drop).
+    values: (..., 6) int32 entries: two running sums over the rows give T.
+  """
+  # A trailing axis for the rows of the entries.
+  v_first, v_last = v_first[..., None], v_last[..., None]
+  width_units = width_units[..., None]
+  lo = jnp.minimum(v_first, v_last)
+  hi = jnp.maximum(v_first, v_last)
+  span = hi - lo
+  safe_span = jnp.where(span > 0, span, 1.0)
+  # Split the piece at row 0: the part above adds its width to every row.
+  fraction_above = jnp.where(hi <= 0, 1.0,
+                             jnp.where(lo < 0, -lo / safe_span, 0.0))
+  above = jnp.round(width_units * fraction_above).astype(jnp.int32)
+  rest = width_units - above
+  lo = jnp.maximum(lo, 0.0)
+  hi = jnp.maximum(hi, 0.0)
+  span = hi - lo
+  safe_span = jnp.where(span > 0, span, 1.0)
+  limit = height + 1.0  # keeps rows within int32; rows >= H are dropped
+  first = jnp.floor(jnp.minimum(lo, limit)).astype(jnp.int32)
+  last = jnp.floor(jnp.minimum(hi, limit)).astype(jnp.int32)
+  rest_f = rest.astype(jnp.float32)
+
+  def below_mean(d):
+    """Mean over the piece of max(0, d - (v - lo)), v uniform on [lo, hi]."""
+    return jnp.where(d <= 0, 0.0,
+                     jnp.where(d >= span, d - 0.5 * span,
+                               d * d / (2.0 * safe_span)))
+
+  def explicit(row):
+    d = row.astype(jnp.float32) - lo
+    return jnp.round(rest_f * (below_mean(d + 1.0) - below_mean(d))).astype(
+        jnp.int32)
+
+  # Between the piece's first and last rows T is linear in the row.
+  ramp_start = explicit(first + 1)
+  ramp_slope = jnp.round(rest_f / safe_span).astype(jnp.int32)
+
+  def area_below(row):
+    inside = jnp.where((row == first) | (row == last), explicit(row),
+                       ramp_start + ramp_slope * (row - first - 1))
+    rest_part = jnp.where(row < first, 0, jnp.where(row > last, rest, inside))
+    return rest_part + jnp.where(row >= 0, above, 0)
+
+  def second_difference(row):
+    return (area_below(row) - 2 * area_below(row - 1)
+            + area_below(row - 2))
+
+  offsets = jnp.arange(3, dtype=jnp.int32)
+  start_rows = first + offsets
+  end_rows = last + offsets
+  # End entries on rows the start entries already hold are not repeated.
+  end_rows = jnp.where(end_rows > first + 2, end_rows, height)
+  rows = jnp.concatenate([start_rows, end_rows], -1)
+  return rows, second_difference(rows)
+
+
+def _polygon_entries(vertices, vertex_valid, channel, first_column,
+                     num_columns: int, raster_size: tuple[int, int],
+                     num_channels: int):
+  """Second-difference entries of polygons on their windows of K columns.
+
+  Args:
+    vertices: (..., V, 2) raster coordinates.
+    vertex_valid: (..., V) bool prefix.
+    channel: (...) int32.
+    first_column: (...) int32 first column of each window.
     num_columns: static K.
     raster_size: static (W, H).
     num_channels: static C.
 
   Returns:
-    (starts, stops): two (K * prod(...),) int32 arrays of flat indices into an
-    (H, W, C) array (row-major) where runs of rows start (+1) and stop (-1);
-    entries to drop point one past its end (so does a stop on the last row).
+    (indices, values): flat int32 indices into an (H, W, C) array (row-major,
+    one past its end to drop) and int32 entries, K * prod(...) * V * 6 each.
   """
   width, height = raster_size
   size = height * width * num_channels
-  channel_ok = (channel >= 0) & (channel < num_channels)
+  # Pixel-edge coordinates: pixel (row, col) is [col, col + 1] x [row, row + 1].
+  start = vertices + 0.5
+  end = _next_vertices(start, vertex_valid)
+  cross = start[..., 0] * end[..., 1] - end[..., 0] * start[..., 1]
+  double_area = jnp.where(vertex_valid, cross, 0.0).sum(axis=-1)
+  # With v pointing down, a positive shoelace sum runs along +u on the upper
+  # side: such edges add the area below them, the others take it away.
+  forward = end[..., 0] >= start[..., 0]
+  weight = jnp.where(vertex_valid,
+                     jnp.sign(double_area)[..., None].astype(jnp.int32)
+                     * jnp.where(forward, 1, -1), 0)
+  left = jnp.where(forward[..., None], start, end)
+  right = jnp.where(forward[..., None], end, start)
+  run = right[..., 0] - left[..., 0]
+  inverse_run = 1.0 / jnp.where(run > 0, run, 1.0)
+  keep_shape = ((channel >= 0) & (channel < num_channels))[..., None]
+  keep_shape = keep_shape & (weight != 0)
+
+  def v_at(u):
+    t = jnp.clip((u - left[..., 0]) * inverse_run, 0.0, 1.0)
+    return left[..., 1] + t * (right[..., 1] - left[..., 1])
 
   def step(carry, k):
-    column = first_column + k
-    start, stop = column_rows(k.astype(jnp.float32))
-    keep = (start < stop) & channel_ok & (column >= 0) & (column < width)
-    pixel = column * num_channels + channel
+    column = (first_column + k)[..., None]  # (..., 1)
+    column_f = column.astype(jnp.float32)
 
-    def flat(row):
-      return jnp.where(keep, row * (width * num_channels) + pixel, size)
+    def quantized(u):
+      return jnp.round(jnp.clip(u - column_f, 0.0, 1.0)
+                       * COVERAGE_SCALE).astype(jnp.int32)
 
-    return carry, (flat(start), flat(stop))
+    # Quantized clip points: a vertex shared by two edges clips to the same
+    # integer in both, so a polygon's widths cancel exactly.
+    u_first, u_last = quantized(left[..., 0]), quantized(right[..., 0])
+    scale = 1.0 / COVERAGE_SCALE
+    rows, values = _edge_piece_rows(
+        v_at(column_f + u_first * scale), v_at(column_f + u_last * scale),
+        u_last - u_first, height)
+    keep = (keep_shape & (u_last > u_first) & (column >= 0)
+            & (column < width))[..., None] & (rows < height)
+    pixel = (column * num_channels + channel[..., None])[..., None]
+    indices = jnp.where(keep, rows * (width * num_channels) + pixel, size)
+    return carry, (indices, values * weight[..., None])
 
-  _, (starts, stops) = jax.lax.scan(
+  _, (indices, values) = jax.lax.scan(
       step, None, jnp.arange(num_columns, dtype=jnp.int32))
-  return starts.reshape(-1), stops.reshape(-1)
-
-
-def _row_range(v_low, v_high, inside, height):
-  """(start, stop) rows whose centres lie in [v_low, v_high], where `inside`."""
-  v_low = jnp.clip(v_low, -1.0, height + 1.0)
-  v_high = jnp.clip(v_high, -1.0, height + 1.0)
-  start = jnp.maximum(jnp.ceil(v_low - 0.5).astype(jnp.int32), 0)
-  stop = jnp.minimum(jnp.floor(v_high - 0.5).astype(jnp.int32) + 1, height)
-  return start, jnp.where(inside, stop, start)
-
-
-def rectangle_differences(rectangles: Rectangles, num_columns: int,
-                          raster_size: tuple[int, int], num_channels: int):
-  """Difference-image entries of oriented rectangles on windows of K columns.
-
-  Args:
-    rectangles: `Rectangles` (...).
-    num_columns: K, static; a rectangle wider than K columns is cut at its K-th
-      column (it never draws outside itself).
-    raster_size: static (W, H) of the image; runs are clipped to it.
-    num_channels: static C.
-
-  Returns:
-    (starts, stops) for `coverage_counts` (see `_scan_columns`). Cost O(K) per
-    rectangle.
-  """
-  centre, half_extent = rectangles.centre, rectangles.half_extent
-  a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
-  half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
-  half_width = half_extent[..., 1] + EDGE_TOLERANCE_PX
-  half_span = half_extent[..., 0] * jnp.abs(a_u) + half_extent[..., 1] * jnp.abs(
-      a_v)
-  # Windows start at the image's left edge at the earliest (the clip also
-  # keeps far-away shapes' columns within int32).
-  first_column = _first_column(
-      jnp.clip(centre[..., 0] - half_span, -1.0, raster_size[0] + 1.0))
-  # du: column centre minus rectangle centre. The rectangle is the overlap of
-  # two slabs, |a . d| <= half_length and |n . d| <= half_width (n = a turned
-  # by 90 degrees); on a column each slab allows dv in slope * du +- reach. A
-  # slab whose axis is parallel to the columns bounds u only (checked below).
-  du_first = first_column.astype(jnp.float32) + 0.5 - centre[..., 0]
-
-  def slab(along_u, along_v, half):
-    parallel = jnp.abs(along_v) <= _PARALLEL_COMPONENT
-    inverse = 1.0 / jnp.where(parallel, 1.0, along_v)
-    return (jnp.where(parallel, 0.0, -along_u * inverse),
-            jnp.where(parallel, jnp.inf, half * jnp.abs(inverse)))
-
-  slope_1, reach_1 = slab(a_u, a_v, half_length)
-  slope_2, reach_2 = slab(-a_v, a_u, half_width)
-  v_centre = centre[..., 1]
-  u_reach = half_span + EDGE_TOLERANCE_PX
-
-  def column_rows(k):
-    du = du_first + k
-    v_low = v_centre + jnp.maximum(slope_1 * du - reach_1, slope_2 * du - reach_2)
-    v_high = v_centre + jnp.minimum(slope_1 * du + reach_1,
-                                    slope_2 * du + reach_2)
-    return _row_range(v_low, v_high, jnp.abs(du) <= u_reach, raster_size[1])
-
-  return _scan_columns(column_rows, first_column, rectangles.channel,
-                       num_columns, raster_size, num_channels)
+  return indices.reshape(-1), values.reshape(-1)
 
 
 def _next_vertices(vertices, vertex_valid):
@@ -195,100 +249,79 @@ def _next_vertices(vertices, vertex_valid):
   return jnp.where(following_valid[..., None], following, vertices[..., :1, :])
 
 
-def polygon_differences(polygons: Polygons, num_columns: int,
-                        raster_size: tuple[int, int], num_channels: int):
-  """Difference-image entries of convex polygons on windows of K columns.
+def rectangle_differences(rectangles: Rectangles, num_columns: int,
+                          raster_size: tuple[int, int], num_channels: int):
+  """Second-difference entries of oriented rectangles on windows of K columns.
 
   Args:
-    polygons: `Polygons` (...) of V vertices, either winding; each must be
-      convex (a non-convex one draws the intersection of its edge half-planes).
-      A polygon with fewer than 3 valid vertices or no area draws nothing.
-    num_columns: K, static; a polygon wider than K columns is cut at its K-th
-      column (it never draws outside itself).
-    raster_size: static (W, H) of the image; runs are clipped to it.
+    rectangles: `Rectangles` (...).
+    num_columns: K, static; a rectangle meeting more than K columns is cut
+      after its K-th column (it never draws outside itself).
+    raster_size: static (W, H) of the image; coverage outside it is dropped.
     num_channels: static C.
 
   Returns:
-    (starts, stops) for `coverage_counts` (see `_scan_columns`). Cost
-    O(K * V) per polygon.
+    (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K) per
+    rectangle.
   """
-  vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
-  width = raster_size[0]
-  u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
-  u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)
-  # Windows start at the image's left edge at the earliest (the clip also
-  # keeps unusable polygons' columns within int32).
-  first_column = _first_column(jnp.clip(u_min, -1.0, width + 1.0))
-  # Vertices relative to the window's first column centre: column k is u = k.
-  origin = first_column.astype(jnp.float32) + 0.5
-  local = vertices - jnp.stack([origin, jnp.zeros_like(origin)], -1)[..., None, :]
-  ends = _next_vertices(local, vertex_valid)
-  edge = ends - local
-  # The sign of the shoelace sum over the valid edges is the winding.
-  cross = local[..., 0] * ends[..., 1] - ends[..., 0] * local[..., 1]
-  double_area = jnp.where(vertex_valid, cross, 0.0).sum(axis=-1)
-  usable = ((vertex_valid.sum(axis=-1) >= 3)
-            & (jnp.abs(double_area) > _MIN_DOUBLE_AREA_PX2))
-  # Outward normal n (any length): inside is n . p <= n . start + tol * |n|;
-  # solved for v on column k it is a line in k, an upper bound when n_v > 0
-  # and a lower bound when n_v < 0. Edges parallel to the columns bound u.
-  winding = jnp.sign(double_area)[..., None]
-  n_u, n_v = winding * edge[..., 1], -winding * edge[..., 0]
-  length = jnp.hypot(n_u, n_v)
-  offset = (n_u * local[..., 0] + n_v * local[..., 1]
-            + EDGE_TOLERANCE_PX * length)
-  bounds_high = vertex_valid & (n_v > _PARALLEL_COMPONENT * length)
-  bounds_low = vertex_valid & (n_v < -_PARALLEL_COMPONENT * length)
-  inverse = 1.0 / jnp.where(bounds_high | bounds_low, n_v, 1.0)
-  intercept, slope = offset * inverse, -n_u * inverse
-  # Edges that do not bound a side get the neutral line +-inf + 0 * k there.
-  # Edge axis first, so that each edge's coefficients are contiguous.
-  def edge_major(x):
-    return jnp.moveaxis(x, -1, 0)
-
-  high_intercept = edge_major(jnp.where(bounds_high, intercept, jnp.inf))
-  high_slope = edge_major(jnp.where(bounds_high, slope, 0.0))
-  low_intercept = edge_major(jnp.where(bounds_low, intercept, -jnp.inf))
-  low_slope = edge_major(jnp.where(bounds_low, slope, 0.0))
-  u_last = u_max - origin + EDGE_TOLERANCE_PX
-
-  def column_rows(k):
-    v_high = high_intercept[0] + high_slope[0] * k
-    v_low = low_intercept[0] + low_slope[0] * k
-    for e in range(1, vertices.shape[-2]):
-      v_high = jnp.minimum(v_high, high_intercept[e] + high_slope[e] * k)
-      v_low = jnp.maximum(v_low, low_intercept[e] + low_slope[e] * k)
-    return _row_range(v_low, v_high, usable & (k <= u_last), raster_size[1])
-
-  return _scan_columns(column_rows, first_column, polygons.channel,
-                       num_columns, raster_size, num_channels)
+  corners = rectangle_corners(rectangles)
+  return _polygon_entries(
+      corners, jnp.ones(corners.shape[:-1], bool), rectangles.channel,
+      _first_column(corners[..., 0].min(axis=-1), raster_size[0]),
+      num_columns, raster_size, num_channels)
 
 
-def coverage_counts(differences: Sequence[jnp.ndarray],
-                    raster_size: tuple[int, int], num_channels: int):
-  """Sums difference entries into per-pixel coverage counts.
+def polygon_differences(polygons: Polygons, num_columns: int,
+                        raster_size: tuple[int, int], num_channels: int):
+  """Second-difference entries of simple polygons on windows of K columns.
 
   Args:
-    differences: (starts, stops) pairs from `rectangle_differences` /
+    polygons: `Polygons` (...) of V vertices, either winding, convex or not
+      (self-intersecting ones count each part with its winding number). One
+      with fewer than 3 valid vertices or no area draws nothing.
+    num_columns: K, static; a polygon meeting more than K columns is cut after
+      its K-th column (it never draws outside itself).
+    raster_size: static (W, H) of the image; coverage outside it is dropped.
+    num_channels: static C.
+
+  Returns:
+    (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K * V)
+    per polygon.
+  """
+  vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
+  u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
+  return _polygon_entries(vertices, vertex_valid, polygons.channel,
+                          _first_column(u_min, raster_size[0]), num_columns,
+                          raster_size, num_channels)
+
+
+def coverage(differences: Sequence[jnp.ndarray],
+             raster_size: tuple[int, int], num_channels: int):
+  """Sums second-difference entries into per-pixel coverage.
+
+  Args:
+    differences: (indices, values) pairs from `rectangle_differences` /
       `polygon_differences`, one per kind of shape.
     raster_size: static (W, H).
     num_channels: static C.
 
   Returns:
-    (H, W, C) int8: how many runs cover each pixel, modulo 256 (nonzero =
-    covered, see the module docstring).
+    (H, W, C) int32 summed coverage of the shapes of each channel, in units of
+    1 / COVERAGE_SCALE of a pixel: COVERAGE_SCALE inside a shape, the covered
+    fraction of it on its edges, 0 away from every shape.
   """
   width, height = raster_size
-  image = jnp.zeros((height * width * num_channels,), jnp.int8)
-  for starts, stops in differences:
-    image = image.at[starts].add(jnp.int8(1), mode="drop")
-    image = image.at[stops].add(jnp.int8(-1), mode="drop")
+  image = jnp.zeros((height * width * num_channels,), jnp.int32)
+  for indices, values in differences:
+    image = image.at[indices].add(values, mode="drop")
   image = image.reshape(height, width * num_channels)
-  return _running_sum_over_rows(image).reshape(height, width, num_channels)
+  # int32 sums wrap around, and the result is exact as long as it fits.
+  slopes = _running_sum_over_rows(image)
+  return _running_sum_over_rows(slopes).reshape(height, width, num_channels)
 
 
 def _running_sum_over_rows(table):
-  """Inclusive cumulative sum of (H, X) int8 along H, in blocks of rows.
+  """Inclusive cumulative sum of (H, X) integers along H, in blocks of rows.
 
   XLA's CPU cumsum is several passes over the array; summing inside blocks of
   `_SUM_BLOCK_ROWS` rows (an unrolled chain that fuses into one pass) and then

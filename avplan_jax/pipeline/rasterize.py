@@ -1,6 +1,6 @@
 """Bird's-eye-view raster of a `Sample`: what the planner sees. Pure, jittable.
 
-Channels (see `channel_names`), each a {0, 1} float32 plane of shape (H, W):
+Channels (see `channel_names`), each a coverage plane of shape (H, W):
 
   0 .. K                agents_k: agent boxes k frames ago (K = history_frames)
   K + 1 .. 2K + 1       ego_k: the ego box k frames ago
@@ -10,15 +10,22 @@ Channels (see `channel_names`), each a {0, 1} float32 plane of shape (H, W):
   2K + 4                crosswalks: filled
   2K + 5 .. 2K + 7      lanes_green, lanes_yellow, lanes_red: lanes by light
 
-A pixel is set when its centre lies in a box or polygon (see `raster_scanline`);
-only valid entries draw, and anything outside the raster leaves no trace.
+Each pixel holds the fraction of its area that the channel's shapes cover, in
+[0, 1] (see `raster_scanline`; pixel (row, col) is centred on raster
+coordinates (col, row), as in l5kit). Overlapping shapes of one channel add
+their coverage, clipped at 1: exact inside shapes and wherever they do not
+overlap; on a pixel where two edges of overlapping shapes meet it can exceed
+the union's coverage. Only valid entries draw, and anything outside the raster
+leaves no trace. `raster_params.encode_coverage` gives the stored values
+(uint8: round(255 * coverage)).
 
-Cost, per sample: every shape is evaluated only on a window of columns as wide
-as the largest shape of its kind, then one pass over the image sums the runs:
+Cost, per sample: every edge is evaluated only on a window of columns as wide
+as the largest shape of its kind (6 entries per edge and column), then two
+passes over the image sum the entries:
 
-  O((N + 1) (K + 1) Wc + B (K + 1) Wb          boxes (common, largest B)
-    + M (P - 1) (4 Wq + 2 Ws) + C Q Wx          lane quads, lines, crosswalks
-    + H W channels)                             the image pass
+  O(4 (N + 1) (K + 1) Wc + 4 B (K + 1) Wb        boxes (common, largest B)
+    + M (P - 1) (4 Wq + 8 Ws) + C Q Wx          lane quads, lines, crosswalks
+    + H W channels)                             the image passes
 
 with N agents, M lane chunks of P points, C crosswalks of Q vertices, B =
 max_large_boxes and the window widths Wc, Wb, Wq, Ws, Wx = common_box_extent_m,
@@ -46,6 +53,7 @@ channel_names = raster_params.channel_names
 channel_index = raster_params.channel_index
 num_channels = raster_params.num_channels
 OUTPUT_DTYPES = raster_params.OUTPUT_DTYPES
+coverage_fraction = raster_params.coverage_fraction
 
 
 def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
@@ -83,6 +91,7 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
 def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
   """Entries of lane quads, boundary lines and crosswalks."""
   lane_columns = _window(params.max_lane_quad_extent_m, params)
+  # A line's u-extent is at most its length plus its width.
   line_columns = _window(params.max_lane_segment_m, params,
                          extra_px=params.lane_line_width_px)
   crosswalk_columns = _window(params.max_crosswalk_extent_m, params)
@@ -97,11 +106,15 @@ def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
 
 
 def _merge_lanes_into_drivable_area(covered, params: RasterParams):
-  """(H, W, C) bool with the lit lanes also set in `drivable_area`."""
+  """(H, W, C) summed coverage with the lit lanes also added to `drivable_area`.
+
+  Adding before the clip to 1 makes `drivable_area` exactly what drawing every
+  lane into that one channel would give.
+  """
   drivable = channel_index(params, "drivable_area")
   every_lane = covered[..., drivable]
   for name in ("lanes_green", "lanes_yellow", "lanes_red"):
-    every_lane = every_lane | covered[..., channel_index(params, name)]
+    every_lane = every_lane + covered[..., channel_index(params, name)]
   # A select over the channel axis fuses with the float conversion into one
   # pass; a concatenation of channel slices costs XLA's CPU backend ~10x more.
   is_drivable = jnp.arange(covered.shape[-1]) == drivable
@@ -117,19 +130,21 @@ def rasterize(sample: structs.Sample, params: RasterParams):
     params: static `RasterParams`.
 
   Returns:
-    (H, W, C) {0, 1} of `params.output_dtype` (float32 by default),
-    C = `num_channels(params)`, channel order as
-    in the module docstring; row 0 is the top (+y, the ego's left), column 0 the
-    left (-x, behind the ego).
+    (H, W, C) coverage in [0, 1] of `params.output_dtype` (float32 by
+    default; uint8 holds round(255 * coverage), see
+    `raster_params.encode_coverage`), C = `num_channels(params)`, channel
+    order as in the module docstring; row 0 is the top (+y, the ego's left),
+    column 0 the left (-x, behind the ego).
   """
   differences = _box_differences(sample, params)
   if params.map_layers:
     differences += _map_differences(sample.map, params)
-  covered = raster_scanline.coverage_counts(
-      differences, params.raster_size, num_channels(params)) != 0
+  covered = raster_scanline.coverage(
+      differences, params.raster_size, num_channels(params))
   if params.map_layers:
     covered = _merge_lanes_into_drivable_area(covered, params)
-  return covered.astype(params.output_dtype)
+  return raster_params.encode_coverage(
+      covered, raster_scanline.COVERAGE_SCALE, params.output_dtype)
 
 
 def rasterize_batch(samples: structs.Sample, params: RasterParams):

@@ -47,14 +47,15 @@ def raster_to_rgb(image, params: raster.RasterParams) -> np.ndarray:
   """Composite of raster channels as an RGB picture.
 
   Args:
-    image: (..., H, W, C) raster in [0, 1] (numpy or jax), channels as in
-      `raster.channel_names(params)`.
+    image: (..., H, W, C) raster (numpy or jax) of any raster dtype (uint8
+      holds 255 * coverage), channels as in `raster.channel_names(params)`;
+      each channel's coverage scales the opacity of its colour.
     params: the settings it was drawn with.
 
   Returns:
     (..., H, W, 3) float32 RGB in [0, 1], row 0 at the top.
   """
-  image = np.asarray(image, np.float32)
+  image = np.asarray(raster.coverage_fraction(jnp.asarray(image)))
   names = raster.channel_names(params)
   if image.shape[-1] != len(names):
     raise ValueError(f"raster has {image.shape[-1]} channels, but {params} "
