@@ -457,9 +457,9 @@ def test_map_padding_and_the_map_switch():
 @pytest.mark.parametrize("dtype", ["bfloat16", "uint8"])
 def test_narrow_output_dtypes_hold_the_same_coverage(dtype):
   sample = road_sample(structs.LaneLightState.RED)
-  narrow = rasterize.rasterize(sample, ROAD._replace(output_dtype=dtype))
+  narrow = _rasterize(sample, params=ROAD._replace(output_dtype=dtype))
   assert narrow.dtype == jnp.dtype(dtype)
-  wide = np.asarray(rasterize.rasterize(sample, ROAD))
+  wide = np.asarray(_rasterize(sample, params=ROAD))
   assert wide.dtype == np.float32 and 0 < wide.sum()
   assert ((wide > 0) & (wide < 1)).any()  # fractions to store, not only 0/1
   if dtype == "uint8":  # round(255 * coverage), and back to fractions
