@@ -119,14 +119,18 @@ def main():
   parser.add_argument("--runs", type=int, default=5)
   parser.add_argument("--dtype", default="float32", choices=raster.OUTPUT_DTYPES,
                       help="raster output dtype (config.raster.dtype)")
+  parser.add_argument("--map-coverage", action="store_true",
+                      help="exact-coverage map (config.raster.map_coverage)")
   args = parser.parse_args()
   samples = realistic_batch(args.batch)
   print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}, batch "
         f"{args.batch}, median of {args.runs} runs; rasters per second of wall "
-        f"time and of CPU time (user + system, all threads)")
+        f"time and of CPU time (user + system, all threads); map_coverage "
+        f"{args.map_coverage}")
   for history in (0, 10):
     for map_layers in (False, True):
       params = raster.RasterParams(history_frames=history, map_layers=map_layers,
+                                   map_coverage=args.map_coverage,
                                    output_dtype=args.dtype)
       fn = jax.jit(raster.rasterize_batch, static_argnames="params")
       wall, cpu = timing.median_wall_and_cpu(lambda s, p=params: fn(s, params=p), samples,

@@ -83,6 +83,10 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.max_lane_segment_m = 4.0  # boundary point spacing (2 m chunks)
   config.raster.max_crosswalk_extent_m = 30.0
   config.raster.lane_line_width_px = 1.0
+  # Map channels with exact area coverage (anti-aliased, like the boxes) rather
+  # than pixel-centre sampling (no map shape vanishes either way; >= 1 px lines).
+  # True costs ~MEASURED on CPU (benchmarks/bench_rasterize.py).
+  config.raster.map_coverage = False
 
   # --- Planner model. ---
   config.model = ml_collections.ConfigDict()

@@ -20,6 +20,7 @@ import pytest
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
+from avplan_jax.pipeline import raster_centre_runs
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
@@ -176,6 +177,9 @@ def test_params_from_base_config_are_the_defaults_and_hashable():
     ("history_frames", -1, "config.raster.history_frames must be an integer"),
     ("size", (224, 0), "config.raster.size must be positive"),
     ("ego_center", (0.25,), "config.raster.ego_center must hold 2 values"),
+    ("lane_line_width_px", 0.5,
+     "config.raster.lane_line_width_px must be >= 1 with "
+     "config.raster.map_coverage=False"),
 ])
 def test_params_from_config_name_the_bad_field(field, value, message):
   config = base.get_config().raster
@@ -384,6 +388,7 @@ def test_too_short_a_history_names_the_config_fields():
 # ------------------------------------------------------------------- map
 
 ROAD = rasterize.RasterParams(max_lane_quad_extent_m=12.0, max_lane_segment_m=11.0)
+ROAD_COVERAGE = ROAD._replace(map_coverage=True)
 ROAD_SHAPE = samples_lib.SampleShape(history_frames=0, future_frames=12,
                                      max_agents=4, max_lanes=4, max_crosswalks=2)
 
@@ -400,16 +405,21 @@ def road_sample(lane_state=structs.LaneLightState.GREEN):
   return jax.tree_util.tree_map(lambda x: x[0], batch)
 
 
-# The lane: rows 109..115, column 46 half covered (u from 46), then in full.
-LANE = outer(range(109, 116), [1] * 7, range(46, 224), [0.5] + [1] * 177)
+# The lane with coverage: rows 109..115, column 46 half covered (u from 46),
+# then in full.
+LANE_COVERAGE = outer(range(109, 116), [1] * 7, range(46, 224),
+                      [0.5] + [1] * 177)
+# Centre-sampled: the same rows, and column 46 in full (its centre is on the
+# lane's edge, and edges are closed).
+LANE = outer(range(109, 116), [1] * 7, range(46, 224), [1] * 178)
 
 
-def test_lane_and_crosswalk_land_where_the_polylines_are():
-  image = _rasterize(road_sample(), params=ROAD)
-  np.testing.assert_allclose(channel(image, ROAD, "drivable_area"), LANE,
-                             atol=EXACT)
-  np.testing.assert_allclose(channel(image, ROAD, "lanes_green"), LANE,
-                             atol=EXACT)
+def test_lane_and_crosswalk_have_exact_coverage_with_map_coverage():
+  image = _rasterize(road_sample(), params=ROAD_COVERAGE)
+  np.testing.assert_allclose(channel(image, ROAD, "drivable_area"),
+                             LANE_COVERAGE, atol=EXACT)
+  np.testing.assert_allclose(channel(image, ROAD, "lanes_green"),
+                             LANE_COVERAGE, atol=EXACT)
   # 1 px lines centred on v = 108.5 and 115.5 cover half of rows 108, 109 and
   # 115, 116, evenly along the lane (its segments abut), from u = 46.
   lines = outer([108, 109, 115, 116], [0.5] * 4, range(46, 224),
@@ -424,6 +434,47 @@ def test_lane_and_crosswalk_land_where_the_polylines_are():
   assert channel(image, ROAD, "lanes_red").sum() == 0
 
 
+def test_lane_and_crosswalk_cover_the_pixel_centres_inside_them():
+  image = _rasterize(road_sample(), params=ROAD)
+  np.testing.assert_array_equal(channel(image, ROAD, "drivable_area"), LANE)
+  np.testing.assert_array_equal(channel(image, ROAD, "lanes_green"), LANE)
+  # The 1 px lines span v in [108, 109] and [115, 116]: both rows' centres
+  # are on the line's (closed) edges, from u = 46 on.
+  lines = outer([108, 109, 115, 116], [1] * 4, range(46, 224), [1] * 178)
+  np.testing.assert_array_equal(channel(image, ROAD, "lane_boundaries"), lines)
+  # u in [166, 174], v in [104, 120]: the centres on the border included.
+  crosswalk = outer(range(104, 121), [1] * 17, range(166, 175), [1] * 9)
+  np.testing.assert_array_equal(channel(image, ROAD, "crosswalks"), crosswalk)
+  assert channel(image, ROAD, "lanes_yellow").sum() == 0
+  assert channel(image, ROAD, "lanes_red").sum() == 0
+
+
+@pytest.mark.parametrize("angle", [0.1, 0.5, 0.7853982, 1.2, 2.0, 2.9])
+def test_a_one_pixel_line_lights_every_column_and_row_it_crosses(angle):
+  # Lines at off-grid positions: each column (row) whose centre line crosses
+  # the line's axis holds a lit pixel, and every lit centre is inside it.
+  size = (40, 40)
+  direction = np.array([np.cos(angle), np.sin(angle)], np.float32)
+  start = np.array([20.3, 19.8], np.float32) - 8.5 * direction  # in the image
+  end = start + 17.0 * direction
+  line = raster_map.segment_rectangles(
+      jnp.asarray(start), jnp.asarray(end), 1.0, jnp.int32(0))
+  runs = jax.jit(lambda r: raster_centre_runs.rectangle_runs(
+      r, 19, size, 1))(line)
+  lit = np.asarray(raster_scanline.coverage([], size, 1, [runs]))[..., 0] > 0
+  rows, cols = np.nonzero(lit)
+  offset = np.stack([cols, rows], -1) - start
+  along = offset @ direction
+  across = offset @ np.array([-direction[1], direction[0]])
+  assert (np.abs(across) <= 0.5 + 1e-3).all()
+  assert ((along >= -1e-3) & (along <= 17.0 + 1e-3)).all()
+  low, high = np.minimum(start, end), np.maximum(start, end)
+  for col in range(int(np.ceil(low[0])), int(np.floor(high[0])) + 1):
+    assert lit[:, col].any(), col
+  for row in range(int(np.ceil(low[1])), int(np.floor(high[1])) + 1):
+    assert lit[row].any(), row
+
+
 @pytest.mark.parametrize("state, lit", [
     (structs.LaneLightState.RED, "lanes_red"),
     (structs.LaneLightState.YELLOW, "lanes_yellow"),
@@ -433,7 +484,7 @@ def test_lane_and_crosswalk_land_where_the_polylines_are():
 def test_light_state_lights_its_channel_only(state, lit):
   image = _rasterize(road_sample(state), params=ROAD)
   drivable = channel(image, ROAD, "drivable_area")
-  np.testing.assert_allclose(drivable, LANE, atol=EXACT)
+  np.testing.assert_array_equal(drivable, LANE)
   for name in ("lanes_green", "lanes_yellow", "lanes_red"):
     expected = drivable if name == lit else np.zeros_like(drivable)
     np.testing.assert_array_equal(channel(image, ROAD, name), expected)

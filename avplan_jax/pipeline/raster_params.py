@@ -53,8 +53,13 @@ class RasterParams(NamedTuple):
     max_lane_segment_m: the longest segment between consecutive boundary
       points (~2 m in this project's chunks); sets the boundary lines' window.
     max_crosswalk_extent_m: the largest crosswalk diagonal drawn in full.
-    lane_line_width_px: width of lane boundary lines [px]; with coverage any
-      width shows (a line of width w covers w px^2 per px of its length).
+    lane_line_width_px: width of lane boundary lines [px]; with map_coverage
+      any width shows (a line of width w covers w px^2 per px of its length);
+      without it, at least 1 (a thinner line could miss every pixel centre).
+    map_coverage: draw the map channels with exact area coverage, as the
+      boxes are (anti-aliased edges), instead of by pixel-centre sampling (a
+      pixel is in a shape when its centre is; no map shape vanishes, see
+      `raster_centre_runs`). About 10x the map's cost on CPU.
     output_dtype: dtype of the returned raster ("float32", "bfloat16" or
       "uint8"); coverage in [0, 1], stored as round(255 * coverage) in uint8
       (see `encode_coverage`). The model reads any of them as fractions, so a
@@ -75,6 +80,7 @@ class RasterParams(NamedTuple):
   max_lane_segment_m: float = 4.0
   max_crosswalk_extent_m: float = 30.0
   lane_line_width_px: float = 1.0
+  map_coverage: bool = False
   output_dtype: str = "float32"
 
   @classmethod
@@ -116,6 +122,14 @@ class RasterParams(NamedTuple):
       raise ValueError(f"config.raster.dtype must be one of {OUTPUT_DTYPES}, "
                        f"got {output_dtype!r}")
 
+    map_coverage = bool(field("map_coverage"))
+    line_width = positive("lane_line_width_px")
+    if not map_coverage and line_width < 1.0:
+      raise ValueError(
+          f"config.raster.lane_line_width_px must be >= 1 with "
+          f"config.raster.map_coverage=False (pixel-centre sampling would "
+          f"lose thinner lines), got {line_width!r}")
+
     return cls(
         raster_size=size,
         pixel_size=positive("pixel_size"),
@@ -128,7 +142,8 @@ class RasterParams(NamedTuple):
         max_lane_quad_extent_m=positive("max_lane_quad_extent_m"),
         max_lane_segment_m=positive("max_lane_segment_m"),
         max_crosswalk_extent_m=positive("max_crosswalk_extent_m"),
-        lane_line_width_px=positive("lane_line_width_px"),
+        lane_line_width_px=line_width,
+        map_coverage=map_coverage,
         output_dtype=output_dtype,
     )
 

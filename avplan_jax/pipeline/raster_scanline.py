@@ -296,14 +296,19 @@ def polygon_differences(polygons: Polygons, num_columns: int,
 
 
 def coverage(differences: Sequence[jnp.ndarray],
-             raster_size: tuple[int, int], num_channels: int):
-  """Sums second-difference entries into per-pixel coverage.
+             raster_size: tuple[int, int], num_channels: int,
+             runs: Sequence[jnp.ndarray] = ()):
+  """Sums second-difference entries (and centre-sampled runs) into coverage.
 
   Args:
     differences: (indices, values) pairs from `rectangle_differences` /
       `polygon_differences`, one per kind of shape.
     raster_size: static (W, H).
     num_channels: static C.
+    runs: (starts, stops) pairs of flat indices from
+      `raster_centre_runs.rectangle_runs` / `polygon_runs`: rows covered in
+      full (COVERAGE_SCALE) from each start to its stop. They are first
+      differences, so they join the image between its two running sums.
 
   Returns:
     (H, W, C) int32 summed coverage of the shapes of each channel, in units of
@@ -316,7 +321,11 @@ def coverage(differences: Sequence[jnp.ndarray],
     image = image.at[indices].add(values, mode="drop")
   image = image.reshape(height, width * num_channels)
   # int32 sums wrap around, and the result is exact as long as it fits.
-  slopes = _running_sum_over_rows(image)
+  slopes = _running_sum_over_rows(image).reshape(-1)
+  for starts, stops in runs:
+    slopes = slopes.at[starts].add(COVERAGE_SCALE, mode="drop")
+    slopes = slopes.at[stops].add(-COVERAGE_SCALE, mode="drop")
+  slopes = slopes.reshape(height, width * num_channels)
   return _running_sum_over_rows(slopes).reshape(height, width, num_channels)
 
 

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
+from avplan_jax.pipeline import raster_centre_runs
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
@@ -89,7 +90,7 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
 
 
 def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
-  """Entries of lane quads, boundary lines and crosswalks."""
+  """Exact-coverage entries of lane quads, boundary lines and crosswalks."""
   lane_columns = _window(params.max_lane_quad_extent_m, params)
   # A line's u-extent is at most its length plus its width.
   line_columns = _window(params.max_lane_segment_m, params,
@@ -102,6 +103,33 @@ def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
                              line_columns, params),
       _polygon_differences(raster_map.crosswalk_polygons(sample_map, params),
                            crosswalk_columns, params),
+  ]
+
+
+def _map_runs(sample_map: structs.MapPolylines, params: RasterParams):
+  """Centre-sampled runs of lane quads, boundary lines and crosswalks.
+
+  Exact for shapes at least a pixel wide: none vanishes (see
+  `raster_centre_runs`); boundary lines thinner than 1 px could fall between
+  the centres, so `RasterParams.from_config` asks for lane_line_width_px >= 1
+  unless map_coverage is on.
+  """
+  def window(extent_m, extra_px=0.0):
+    return raster_centre_runs.window_columns(
+        extent_m / params.pixel_size + extra_px)
+
+  size, channels = params.raster_size, num_channels(params)
+  return [
+      raster_centre_runs.polygon_runs(
+          raster_map.lane_quads(sample_map, params),
+          window(params.max_lane_quad_extent_m), size, channels),
+      raster_centre_runs.rectangle_runs(
+          raster_map.boundary_lines(sample_map, params),
+          window(params.max_lane_segment_m, params.lane_line_width_px),
+          size, channels),
+      raster_centre_runs.polygon_runs(
+          raster_map.crosswalk_polygons(sample_map, params),
+          window(params.max_crosswalk_extent_m), size, channels),
   ]
 
 
@@ -137,10 +165,13 @@ def rasterize(sample: structs.Sample, params: RasterParams):
     column 0 the left (-x, behind the ego).
   """
   differences = _box_differences(sample, params)
-  if params.map_layers:
+  runs = []
+  if params.map_layers and params.map_coverage:
     differences += _map_differences(sample.map, params)
+  elif params.map_layers:
+    runs = _map_runs(sample.map, params)
   covered = raster_scanline.coverage(
-      differences, params.raster_size, num_channels(params))
+      differences, params.raster_size, num_channels(params), runs)
   if params.map_layers:
     covered = _merge_lanes_into_drivable_area(covered, params)
   return raster_params.encode_coverage(
