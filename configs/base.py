@@ -85,7 +85,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.lane_line_width_px = 1.0
   # Map channels with exact area coverage (anti-aliased, like the boxes) rather
   # than pixel-centre sampling (no map shape vanishes either way; >= 1 px lines).
-  # True costs ~MEASURED on CPU (benchmarks/bench_rasterize.py).
+  # True: ~7x slower map-on rasters on CPU (history 0: 21 vs 142/s, bench_rasterize).
   config.raster.map_coverage = False
 
   # --- Planner model. ---
