@@ -143,7 +143,7 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
   from configs.sweeps import quickstart as quickstart_sweep
   workdir = tmp_path / "sweep"
   (run,) = [r for r in plan.expand(quickstart_sweep.get_config())
-            if r.cell == "range_20m_fov_70"]
+            if r.cell == "range_20m_fov_70" and r.seed == 0]
   made_by = apply_overrides(run.config, {"train.max_steps": 6,
                                          "data.train_hours": 0.02})
   results.write_json_atomic(
@@ -159,7 +159,7 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
   assert "data.train_hours: row 0.02, now 0.2" in line
   assert "train.max_steps: row 6, now -1" in line
   others = [l for l in done.stdout.splitlines() if l and not l.startswith(run.name)]
-  assert len(others) == 3 and all(" todo " in l for l in others)
+  assert len(others) == 11 and all(" todo " in l for l in others)  # 4 cells x 3 seeds
   # The same row made by exactly the run's config is "done".
   done = _run("experiments.sweep", "--config", "configs/sweeps/quickstart.py",
               f"--workdir={workdir}", "--dry_run",

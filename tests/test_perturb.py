@@ -173,7 +173,11 @@ def test_perturbed_ego_is_what_the_closed_loop_planner_sees_at_that_pose():
   perturbed_raster = np.asarray(rasterize.rasterize_batch(out, params))[..., ego]
   driving_raster = np.asarray(rasterize.rasterize_batch(driving, params))[..., ego]
   assert perturbed_raster[..., 0].sum() > 0 and perturbed_raster[..., -1].sum() > 0
-  np.testing.assert_array_equal(perturbed_raster, driving_raster)
+  # The current ego (at the origin in both) is the same raster bit for bit; the
+  # history boxes are drawn from poses equal to 1e-4 m, and coverage rendering turns
+  # that into coverage differences of the same order (fractions of a pixel area).
+  np.testing.assert_array_equal(perturbed_raster[..., 0], driving_raster[..., 0])
+  np.testing.assert_allclose(perturbed_raster, driving_raster, atol=1e-4, rtol=0)
 
 
 def test_future_is_feasible_from_the_perturbed_pose():

@@ -71,7 +71,8 @@ def test_one_row_per_run_with_metrics(finished):
     assert sum(open_loop["num_samples"]) == m["num_samples"]
     assert sum(open_loop["ade_sum"]) / m["num_samples"] == pytest.approx(m["ade"])
     assert sum(closed["collisions"]) == m["collisions"]
-    assert sum(closed["simulated_steps"]) == m["steps"]
+    assert sum(closed["simulated_steps"]) == m["simulated_steps"]
+    assert sum(closed["scene_steps"]) == m["scene_steps"]
   assert rows["av_grade__seed0"]["metrics_before_finetune"] is None
   assert rows["av_grade__seed0"]["per_scene_before_finetune"] is None
   assert rows["av_grade_ft__seed0"]["per_scene_before_finetune"] == (

@@ -53,7 +53,8 @@ def _log(ego_xy, objects, num_frames, num_lights=0):
       ego_xy=np.broadcast_to(np.asarray(ego_xy, float),
                              (1, num_frames, 2)).copy(),
       ego_yaw=frames(), ego_speed=frames(), ego_accel=frames(),
-      ego_reason=frames(dtype=np.int8), object_xy=xy, object_yaw=yaw,
+      ego_reason=frames(dtype=np.int8), ego_lane=frames(dtype=np.int32),
+      object_xy=xy, object_yaw=yaw,
       object_velocity=velocity, object_present=present, object_kind=kind,
       object_extent=extent,
       object_key=np.arange(1, num_objects + 1, dtype=np.int64)[None],
@@ -162,9 +163,13 @@ def test_taller_vehicles_hide_what_is_behind_them():
 
 def test_detection_fades_out_towards_the_range_limit():
   kind = np.full(7, agent_types.CAR)
-  distance = np.array([10.0, 60.0, 100.0, 115.0, 130.0, 149.0, 151.0])
+  half = float(perception.HALF_RANGE_M[agent_types.CAR])
+  softness = perception.RANGE_SOFTNESS_M
+  distance = np.array([10.0, half - 4 * softness, half - 1.5 * softness, half,
+                       half + 1.5 * softness, 149.0, 151.0])
   chance = perception.detection_chance(distance, kind, np.ones(7))
-  assert chance[0] > 0.999 and chance[1] > 0.99
+  # Logistic fall-off: 1 / (1 + e^-4) four softness widths inside the half range.
+  assert chance[0] > 0.999 and chance[1] == pytest.approx(1 / (1 + np.exp(-4)))
   assert (np.diff(chance) < 0).all()
   assert chance[3] == pytest.approx(0.5)
   assert chance[-1] == 0.0 and 0.0 < chance[-2] < 0.05
@@ -172,9 +177,10 @@ def test_detection_fades_out_towards_the_range_limit():
   ped = perception.detection_chance(60.0, agent_types.PEDESTRIAN, 1.0)
   assert ped < perception.detection_chance(60.0, agent_types.CAR, 1.0)
   assert (perception.detection_chance(30.0, agent_types.CAR, 0.4)
-          == pytest.approx((1.0 - perception.PARTIAL_MISS * 0.6), rel=1e-3))
+          == pytest.approx(perception.detection_chance(30.0, agent_types.CAR, 1.0)
+                           * (1.0 - perception.PARTIAL_MISS * 0.6)))
   # The draws follow the chance: a car at the half range is seen half the time.
-  log = _log(np.zeros(2), [(agent_types.CAR, CAR, (115.0, 0.0), 0.0,
+  log = _log(np.zeros(2), [(agent_types.CAR, CAR, (half, 0.0), 0.0,
                             (0.0, 0.0), None)], num_frames=1000)
   assert 0.45 < _detected(OPEN_FIELD, log)[:, 0].mean() < 0.55
 

@@ -48,12 +48,14 @@ from avplan_jax.synthetic import simulator
 
 RANGE_M = 150.0  # nothing is detected beyond; lights are listed up to here
 # Distance at which half the detections of a kind succeed [m]: fewer lidar
-# returns come back from small objects (by kind; the ego is no object).
+# returns come back from small objects (by kind; the ego is no object). Calibrated
+# against the real L5 scene's distances of kept agents (49 / 72 / 92 % within
+# 40 / 60 / 100 m; `describe_data SYNTH --compare REAL.zarr`).
 _HALF_RANGE_BY_KIND = {
-    agent_types.CAR: 115.0, agent_types.VAN: 120.0, agent_types.TRUCK: 125.0,
-    agent_types.BUS: 125.0, agent_types.CYCLIST: 80.0,
-    agent_types.PEDESTRIAN: 65.0, agent_types.PARKED_CAR: 115.0,
-    agent_types.CLUTTER: 50.0}
+    agent_types.CAR: 85.0, agent_types.VAN: 90.0, agent_types.TRUCK: 95.0,
+    agent_types.BUS: 95.0, agent_types.CYCLIST: 65.0,
+    agent_types.PEDESTRIAN: 50.0, agent_types.PARKED_CAR: 85.0,
+    agent_types.CLUTTER: 40.0}
 HALF_RANGE_M = np.array([_HALF_RANGE_BY_KIND.get(k, 0.0)
                          for k in range(agent_types.NUM_KINDS)])
 RANGE_SOFTNESS_M = 10.0  # logistic fall-off of the detection chance
