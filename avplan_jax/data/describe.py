@@ -25,6 +25,7 @@ import os
 import numpy as np
 import tqdm
 
+from avplan_jax import config_identity
 from avplan_jax.data import l5_format
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import road_map as rm
@@ -345,23 +346,12 @@ def format_summary(summary: dict) -> str:
   return "\n".join(lines)
 
 
-def _leaves(tree: dict, prefix: str = "") -> dict:
-  """{"section.key": value} of a nested summary, in its order."""
-  out = {}
-  for key, value in tree.items():
-    if isinstance(value, dict):
-      out.update(_leaves(value, f"{prefix}{key}."))
-    else:
-      out[f"{prefix}{key}"] = value
-  return out
-
-
 def format_comparison(summaries: dict[str, dict]) -> str:
   """Summaries {name: summary} side by side: one row per statistic any of
   them has ("-" where another lacks it), the distributions left out."""
   names = list(summaries)
-  leaves = {name: _leaves({k: v for k, v in summary.items()
-                           if k not in _NOT_TABULATED})
+  leaves = {name: config_identity.flatten(
+                {k: v for k, v in summary.items() if k not in _NOT_TABULATED})
             for name, summary in summaries.items()}
   rows = list(dict.fromkeys(key for name in names for key in leaves[name]))
   width = max(len(row) for row in rows) if rows else 10
