@@ -32,7 +32,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from avplan_jax.pipeline.raster_scanline import Polygons, Rectangles
+from avplan_jax.pipeline.raster_scanline import Polygons, Rectangles, next_vertices
 
 # Centres this close to an edge [px] count as inside (a closed polygon, robustly).
 EDGE_TOLERANCE_PX = 1e-3
@@ -164,14 +164,6 @@ def rectangle_runs(rectangles: Rectangles, num_columns: int,
                        num_columns, raster_size, num_channels)
 
 
-def _next_vertices(vertices, vertex_valid):
-  """(..., V, 2) the vertex each edge ends at: the next valid one, else the first."""
-  following = jnp.roll(vertices, -1, axis=-2)
-  following_valid = jnp.roll(vertex_valid, -1, axis=-1)
-  following_valid = following_valid.at[..., -1].set(False)
-  return jnp.where(following_valid[..., None], following, vertices[..., :1, :])
-
-
 def polygon_runs(polygons: Polygons, num_columns: int,
                  raster_size: tuple[int, int], num_channels: int):
   """Run entries of convex polygons on windows of K columns.
@@ -197,7 +189,7 @@ def polygon_runs(polygons: Polygons, num_columns: int,
   # Vertices relative to the window's first column centre: column k is u = k.
   origin = first_column.astype(jnp.float32)
   local = vertices - jnp.stack([origin, jnp.zeros_like(origin)], -1)[..., None, :]
-  ends = _next_vertices(local, vertex_valid)
+  ends = next_vertices(local, vertex_valid)
   edge = ends - local
   # The sign of the shoelace sum over the valid edges is the winding.
   cross = local[..., 0] * ends[..., 1] - ends[..., 0] * local[..., 1]

@@ -195,7 +195,7 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
   size = height * width * num_channels
   # Pixel-edge coordinates: pixel (row, col) is [col, col + 1] x [row, row + 1].
   start = vertices + 0.5
-  end = _next_vertices(start, vertex_valid)
+  end = next_vertices(start, vertex_valid)
   cross = start[..., 0] * end[..., 1] - end[..., 0] * start[..., 1]
   double_area = jnp.where(vertex_valid, cross, 0.0).sum(axis=-1)
   # With v pointing down, a positive shoelace sum runs along +u on the upper
@@ -241,7 +241,7 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
   return indices.reshape(-1), values.reshape(-1)
 
 
-def _next_vertices(vertices, vertex_valid):
+def next_vertices(vertices, vertex_valid):
   """(..., V, 2) the vertex each edge ends at: the next valid one, else the first."""
   following = jnp.roll(vertices, -1, axis=-2)
   following_valid = jnp.roll(vertex_valid, -1, axis=-1)
