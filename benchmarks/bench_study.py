@@ -94,7 +94,9 @@ def sweep_work(modules, preset: str) -> dict:
           work["finetune_steps"] += (c.finetune.epochs * c.finetune.train_fraction
                                      * samples / c.train.batch_size)
       val_frames = c.data.val_hours * FRAMES_PER_HOUR
-      forwards = 2 * val_frames  # open loop + closed loop over every scene
+      # Open loop over every frame + closed loop over every scene, once per
+      # kind of agents ("both" simulates log replay and reactive agents).
+      forwards = val_frames * (1 + (2 if c.eval.closed_loop_agents == "both" else 1))
       if c.eval.influence:
         forwards += c.eval.influence_samples * (c.data.max_agents + 1)
       for model in models:

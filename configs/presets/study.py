@@ -1,5 +1,9 @@
 r"""Study scale: all six experiments of the paper, 3 seeds each, on a 2-core CPU.
 
+  python -m experiments.study --workdir /tmp/study --hours 2   # in parts, into results/
+
+or by hand, sweep by sweep:
+
   for sweep in quality_grid geometric quantity_quality influence; do
     python -m experiments.sweep --config configs/sweeps/$sweep.py:study \
         --workdir results/$sweep
@@ -30,6 +34,8 @@ OVERRIDES = {
     "data.val_hours": 0.25,
     "eval.closed_loop_scenes": -1,  # every validation scene
     "eval.closed_loop_batch": 12,
+    # Log replay (the study's definition) and reactive IDM agents, side by side.
+    "eval.closed_loop_agents": "both",
     "eval.influence_samples": 128,
 }
 

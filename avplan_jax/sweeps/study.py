@@ -1,0 +1,215 @@
+"""Running the whole study in parts, across sessions, into a committed results/.
+
+The study (all six experiments, 3 seeds) takes longer than one sitting on a CPU
+machine, so it runs as an ordered list of `Part`s (one sweep's cells), each made
+by the ordinary sweep runner in a scratch workdir. Around every part:
+
+  before: result rows already published under results/<name>/results/ are copied
+          into the scratch workdir, so the runner skips every run whose row was
+          made by exactly its config (a row of other settings is redone, as
+          always: `runner.execute`);
+  after:  the workdir's rows, summary and report are published back to
+          results/<name>/, and one line (cells, commit, machine, wall time) is
+          appended to results/<name>/parts.csv.
+
+Published rows are the durable state: a killed sitting loses at most the part
+in flight, and the next sitting (even on another machine, from a clean clone)
+picks up where the committed rows end. Trained models stay in the scratch
+workdir; a fine-tuned cell therefore runs in the same part as its base cell.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime
+import os
+import platform
+import shutil
+import subprocess
+import time
+from typing import Callable, Optional, Sequence
+
+import ml_collections
+
+from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
+from avplan_jax.sweeps import runner
+
+# Files of a sweep workdir that are published beside its rows.
+PUBLISHED_FILES = ("summary.csv", "summary.json", "report.md")
+PUBLISHED_FOLDERS = ("figures",)
+PARTS_LOG = "parts.csv"
+PARTS_LOG_FIELDS = ("part", "cells", "runs_made", "commit", "machine",
+                    "started_utc", "wall_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+  """Some cells of one sweep: `cells` of the locked `sweep_config`, every seed."""
+  sweep_config: ml_collections.ConfigDict
+  cells: tuple[str, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Part:
+  """Steps run together in one scratch workdir / results folder `name`.
+
+  Attributes:
+    name: the folder under the scratch workdir and under results/ (sweeps
+      that share trained models, like the quality and fine-tune grids, share
+      a name).
+    steps: run in order; a fine-tuned cell sits in the same part as its base
+      cell, because trained models are not published and a later sitting
+      would have to train the base again.
+  """
+  name: str
+  steps: tuple[Step, ...]
+
+  @property
+  def label(self) -> str:
+    return "; ".join(f"{s.sweep_config.sweep.name}: {', '.join(s.cells)}"
+                     for s in self.steps)
+
+
+def part_runs(part: Part) -> list[plan.Run]:
+  """The (cell, seed) runs of a part's steps; unknown cell names fail."""
+  return [run for step in part.steps
+          for run in runner.select_runs(plan.expand(step.sweep_config), step.cells)]
+
+
+def pending_runs(part: Part, workdir: str) -> list[plan.Run]:
+  """Runs of the part without a row made by exactly their config in workdir."""
+  return [run for run in part_runs(part)
+          if runner.finished_row(workdir, run) is None]
+
+
+def pick_up_rows(published: str, workdir: str) -> int:
+  """Copies published rows absent from workdir/results/ into it; returns how many.
+
+  Rows already in the workdir are left alone (they are at least as new), and a
+  published row of other settings is copied too: the runner sets it aside and
+  redoes the run, so it is never reused.
+  """
+  source = os.path.join(published, "results")
+  if not os.path.isdir(source):
+    return 0
+  target = os.path.join(workdir, "results")
+  os.makedirs(target, exist_ok=True)
+  copied = 0
+  for name in sorted(os.listdir(source)):
+    if name.endswith(".json") and not os.path.exists(os.path.join(target, name)):
+      shutil.copy2(os.path.join(source, name), os.path.join(target, name))
+      copied += 1
+  return copied
+
+
+def publish(workdir: str, published: str) -> None:
+  """Copies the workdir's rows, summary, report and figures to `published`.
+
+  Only results/*.json (this config's rows; the runner keeps superseded ones in
+  a subfolder) travel, each replaced atomically, so a crash mid-copy leaves
+  every published row whole.
+  """
+  rows_from = os.path.join(workdir, "results")
+  rows_to = os.path.join(published, "results")
+  os.makedirs(rows_to, exist_ok=True)
+  if os.path.isdir(rows_from):
+    for name in sorted(os.listdir(rows_from)):
+      if name.endswith(".json"):
+        tmp = os.path.join(rows_to, f".{name}.tmp")
+        shutil.copy2(os.path.join(rows_from, name), tmp)
+        os.replace(tmp, os.path.join(rows_to, name))
+  for name in PUBLISHED_FILES:
+    if os.path.exists(os.path.join(workdir, name)):
+      shutil.copy2(os.path.join(workdir, name), os.path.join(published, name))
+  for name in PUBLISHED_FOLDERS:
+    if os.path.isdir(os.path.join(workdir, name)):
+      shutil.copytree(os.path.join(workdir, name), os.path.join(published, name),
+                      dirs_exist_ok=True)
+
+
+def source_commit(repository: str) -> str:
+  """The git commit of the code that runs ("+dirty" with local changes)."""
+  try:
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repository,
+                            capture_output=True, text=True, check=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                           cwd=repository, capture_output=True, text=True,
+                           check=True).stdout.strip()
+  except (OSError, subprocess.CalledProcessError):
+    return "unknown"
+  return commit + ("+dirty" if dirty else "")
+
+
+def machine_description() -> str:
+  return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
+          f"python {platform.python_version()}")
+
+
+def log_part(published: str, entry: dict) -> None:
+  """Appends one row (`PARTS_LOG_FIELDS`) to published/parts.csv."""
+  path = os.path.join(published, PARTS_LOG)
+  new = not os.path.exists(path)
+  os.makedirs(published, exist_ok=True)
+  with open(path, "a", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=PARTS_LOG_FIELDS)
+    if new:
+      writer.writeheader()
+    writer.writerow({k: entry[k] for k in PARTS_LOG_FIELDS})
+
+
+def run_study(parts: Sequence[Part], workdir: str, results_root: str, *,
+              hours: float = float("inf"), repository: str = ".",
+              dry_run: bool = False,
+              run_sweep: Callable = runner.run_sweep,
+              clock: Callable[[], float] = time.time,
+              say: Callable[[str], None] = print) -> list[Part]:
+  """Runs the parts in order until all are done or `hours` have passed.
+
+  A part starts only while the budget lasts (one in flight is finished, not
+  cut), and parts whose rows are all published are skipped. With dry_run,
+  lists each part as done or with its pending run count and runs nothing.
+
+  Returns:
+    The parts still pending afterwards.
+  """
+  start = clock()
+  commit = source_commit(repository)
+  remaining = []
+  for index, part in enumerate(parts):
+    published = os.path.join(results_root, part.name)
+    scratch = os.path.join(workdir, part.name)
+    picked = pick_up_rows(published, scratch)
+    if picked:
+      say(f"[study] {part.name}: picked up {picked} published rows")
+    pending = pending_runs(part, scratch)
+    if not pending:
+      say(f"[study] part {index} done   {part.label}")
+      continue
+    if dry_run or clock() - start >= hours * 3600:
+      say(f"[study] part {index} todo   {part.label} ({len(pending)} runs)")
+      remaining.append(part)
+      continue
+    say(f"[study] part {index} run    {part.label} ({len(pending)} runs)")
+    started = clock()
+    for step in part.steps:
+      run_sweep(step.sweep_config, scratch, cells=step.cells)
+    publish(scratch, published)
+    log_part(published, {
+        "part": index, "cells": " ".join(c for step in part.steps for c in step.cells), "runs_made": len(pending),
+        "commit": commit, "machine": machine_description(),
+        "started_utc": datetime.datetime.fromtimestamp(
+            started, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "wall_s": round(clock() - started, 1)})
+    if pending_runs(part, scratch):
+      remaining.append(part)
+  return remaining
+
+
+def parts_of(name: str, sweep_config: ml_collections.ConfigDict,
+             cell_groups: Optional[Sequence[Sequence[str]]] = None) -> list[Part]:
+  """One part per group of cells of one sweep (default: one part per cell)."""
+  if cell_groups is None:
+    cell_groups = [[c["name"]] for c in sweep_config.sweep.cells]
+  return [Part(name, (Step(sweep_config, tuple(group)),)) for group in cell_groups]

@@ -1,0 +1,45 @@
+r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
+
+  python -m experiments.study --workdir /tmp/study --hours 2     # one sitting
+  python -m experiments.study --workdir /tmp/study --dry_run     # what is left
+
+Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few
+cells in WORKDIR/<sweep>/; its rows, summary, report and figures are then
+published to RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv (cells,
+commit, machine, wall time). Published rows are picked up by the next sitting,
+so committing results/ carries the study across machines and sessions. No part
+starts after --hours; the one in flight finishes.
+"""
+
+import os
+
+from absl import flags
+
+from avplan_jax import cli
+from avplan_jax.sweeps import study
+from configs import presets
+from configs.sweeps import study_plan
+
+_PRESET = flags.DEFINE_enum("preset", "study", presets.NAMES, "Scale preset.")
+_WORKDIR = flags.DEFINE_string("workdir", None,
+                               "Scratch folder (trained models, evaluations).")
+_RESULTS = flags.DEFINE_string("results", "results",
+                               "Published rows, summaries and reports.")
+_HOURS = flags.DEFINE_float("hours", float("inf"),
+                            "Start no part after this many hours.")
+_DRY_RUN = flags.DEFINE_bool("dry_run", False, "List the parts and stop.")
+flags.mark_flags_as_required(["workdir"])
+
+
+def main(argv):
+  del argv
+  remaining = study.run_study(
+      study_plan.parts(_PRESET.value), os.path.abspath(_WORKDIR.value),
+      os.path.abspath(_RESULTS.value), hours=_HOURS.value,
+      repository=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+      dry_run=_DRY_RUN.value)
+  print(f"\n{len(remaining)} parts left" if remaining else "\nthe study is done")
+
+
+if __name__ == "__main__":
+  cli.run(main)
