@@ -128,6 +128,10 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval = ml_collections.ConfigDict()
   config.eval.batch_size = 64
   config.eval.open_loop = True
+  # Open loop on every k-th validation frame: frames 0.1 s apart are nearly the
+  # same sample, and intervals resample scenes, so k > 1 buys evaluation time
+  # at little cost in precision (the report states the ADE half-width).
+  config.eval.open_loop_frame_stride = 1
   config.eval.closed_loop = True
   config.eval.closed_loop_scenes = 32  # validation scenes simulated (-1 = all)
   config.eval.closed_loop_batch = 8  # scenes per vmapped rollout

@@ -85,6 +85,10 @@ def test_saved_config_round_trips(workdir, tmp_path):
     assert config[section].to_dict() == expected[section].to_dict(), section
   assert config.raster.size == (32, 32) and config.data.frame_stride == 10
   assert run.evaluation_config(config, None).data.frame_stride == 1
+  strided = run.evaluation_config(config, None, {"eval.open_loop_frame_stride": 3})
+  assert strided.data.frame_stride == 3
+  with pytest.raises(ValueError, match="open_loop_frame_stride must be >= 1, got 0"):
+    run.evaluation_config(config, None, {"eval.open_loop_frame_stride": 0})
 
 
 def test_missing_checkpoints_are_named(tmp_path, workdir):

@@ -3,8 +3,9 @@
 `evaluate_checkpoint(workdir, step, data_path)` reads what a training run left in
 its workdir (`config.json`, `checkpoints/`, see `avplan_jax.train.loop`), rebuilds
 the planner from that config, restores its weights and evaluates it on the
-validation set, always on AV-grade input (no degradation, no perturbation; every
-validation frame, whatever the training `frame_stride`). It writes, under
+validation set, always on AV-grade input (no degradation, no perturbation; open
+loop on every `eval.open_loop_frame_stride`-th validation frame, whatever the
+training `frame_stride`; closed loop over whole scenes). It writes, under
 `{workdir}/eval/step_{step}/` unless told otherwise:
 
   metrics.json            every metric, nested (NaN written as null)
@@ -54,14 +55,20 @@ load_run_config = run_config.load_run_config
 
 def evaluation_config(config, data_path: Optional[str],
                       overrides: Optional[dict] = None) -> ml_collections.ConfigDict:
-  """The run's config as evaluation uses it: every frame, `data_path` (an
-  L5-layout dataset: real L5 or synthetic) as the validation set if given,
-  then the caller's `overrides` ({"eval.influence": True, ...})."""
-  changes = {"data.frame_stride": 1}
+  """The run's config as evaluation uses it: `data_path` (an L5-layout
+  dataset: real L5 or synthetic) as the validation set if given, the caller's
+  `overrides` ({"eval.influence": True, ...}), and the validation frames every
+  `eval.open_loop_frame_stride` (1: every frame)."""
+  changes = {}
   if data_path:
     changes.update({"data.source": "l5", "data.val_path": os.fspath(data_path)})
   changes.update(overrides or {})
-  return config_overrides.apply_overrides(config, changes, where="evaluation")
+  config = config_overrides.apply_overrides(config, changes, where="evaluation")
+  stride = config.eval.open_loop_frame_stride
+  if stride < 1:
+    raise ValueError(f"config.eval.open_loop_frame_stride must be >= 1, got {stride}")
+  return config_overrides.apply_overrides(
+      config, {"data.frame_stride": stride}, where="evaluation")
 
 
 def _shape_mismatches(restored, template) -> list[str]:
