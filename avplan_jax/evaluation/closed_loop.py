@@ -10,7 +10,7 @@ sees is the path it drove (the simulated poses written over the log, as l5kit's
 simulator does), so a raster with ego history never shows the expert's past; the
 logged path is kept for the off-reference check and the expert future.
 
-A rollout is one `lax.scan` over time of a batch of scenes: the samples of all
+A rollout is a loop over time of a batch of scenes: the samples of all
 scenes are built by `vmap`, the policy sees them as one batch, and the per-scene
 bookkeeping is vmapped.
 
@@ -367,9 +367,21 @@ def rollout_step(policy: Callable, scenes: structs.SceneLog, state: RolloutState
                                                     params)
 
 
+# Steps simulated between checks that some scene still runs: the rollout stops
+# once every scene of the batch has collided, strayed or ended, which for a
+# weak planner is long before the longest scene's end.
+STEPS_PER_CHECK = 8
+
+
 def rollout(policy: Callable, scenes: structs.SceneLog,
             params: ClosedLoopParams) -> Rollout:
   """Closed-loop rollout of a batch of scenes (S, ...) of equal padded shapes.
+
+  Steps run in chunks of `STEPS_PER_CHECK` (a `lax.scan` each) inside a
+  `lax.while_loop` that stops when no scene runs. A stopped scene's state no
+  longer changes (`advance`), so the steps left out would have repeated its
+  final pose and step count: they are filled in so, and the result equals a
+  scan over all `params.max_steps`.
 
   Args:
     policy: batched samples (S, ...) -> (S, T, 3) (see `policies`).
@@ -380,13 +392,39 @@ def rollout(policy: Callable, scenes: structs.SceneLog,
     `Rollout` with the final states and the simulated ego poses.
   """
   start = jax.vmap(initial_state, in_axes=(0, None))(scenes, params.start_frame)
+  chunk = max(1, min(STEPS_PER_CHECK, params.max_steps))
+  num_chunks = -(-params.max_steps // chunk)
 
-  def body(state, _):
-    state = rollout_step(policy, scenes, state, params)
+  def body(state, step):
+    # The last chunk may reach past the budget: those steps leave the state.
+    state = jax.lax.cond(step < params.max_steps,
+                         lambda s: rollout_step(policy, scenes, s, params),
+                         lambda s: s, state)
     # A pose is part of the path if its step was simulated: steps went up.
     return state, (state.pose, state.steps)
 
-  final, (poses, steps) = jax.lax.scan(body, start, None, length=params.max_steps)
+  def run_chunk(carry):
+    state, poses, steps, index = carry
+    at = index * chunk
+    state, (chunk_poses, chunk_steps) = jax.lax.scan(
+        body, state, at + jnp.arange(chunk, dtype=jnp.int32))
+    poses = jax.lax.dynamic_update_slice_in_dim(poses, chunk_poses, at, axis=0)
+    steps = jax.lax.dynamic_update_slice_in_dim(steps, chunk_steps, at, axis=0)
+    return state, poses, steps, index + 1
+
+  def some_scene_runs(carry):
+    state, _, _, index = carry
+    return (index < num_chunks) & jnp.any(state.running)
+
+  size = num_chunks * chunk
+  poses = jnp.zeros((size,) + start.pose.shape, start.pose.dtype)
+  steps = jnp.zeros((size,) + start.steps.shape, start.steps.dtype)
+  final, poses, steps, done = jax.lax.while_loop(
+      some_scene_runs, run_chunk, (start, poses, steps, jnp.int32(0)))
+  # Steps after the loop stopped: every scene frozen at its final state.
+  left_out = (jnp.arange(size) >= done * chunk)[:, None]
+  poses = jnp.where(left_out[..., None], final.pose[None], poses)[:params.max_steps]
+  steps = jnp.where(left_out, final.steps[None], steps)[:params.max_steps]
   steps = steps.T  # (S, K)
   previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
   return Rollout(final=finish(final), poses=poses.transpose(1, 0, 2),
