@@ -228,6 +228,27 @@ def test_skip_count_is_stored_in_metadata(tmp_path):
   assert records.metadata["skipped_incomplete_future"] == 7
 
 
+def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
+  tfds_builders.build_scene_records(ListSource(_scenes()), _data_config(),
+                                    str(tmp_path))
+  out, err = capfd.readouterr()
+  assert out == ""  # tfds' "Downloading and preparing ... Unknown size"
+  assert "scenes records" in err and "100%" in err  # the build's own bar
+  assert "\x1b[" not in err  # no cursor moves of nested bars
+  assert "incomplete." not in err and "Shuffling" not in err  # tfds' bars
+  # The setting is tfds-wide; a build turns its bars back on afterwards.
+  from tensorflow_datasets.core.utils import tqdm_utils
+  assert tqdm_utils._active  # pylint: disable=protected-access
+
+
+def test_a_failed_build_still_raises(tmp_path):
+  with pytest.raises(RuntimeError, match="simulated crash"):
+    tfds_builders.build_scene_records(ListSource(_scenes(), fail_after=1),
+                                      _data_config(), str(tmp_path))
+  from tensorflow_datasets.core.utils import tqdm_utils
+  assert tqdm_utils._active  # pylint: disable=protected-access
+
+
 def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(tmp_path):
   data_dir = str(tmp_path)
   crashing = ListSource(_scenes(), fail_after=2)

@@ -25,6 +25,7 @@ Layout: `{data_dir}/{sample_records|scene_records}/{hash}/{version}/`, one split
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -281,7 +282,7 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
     """(position, scene) for every scene of the source, checked against the spec."""
     scene_spec = record_codec.scene_spec(self._scene_settings().sizes)
     num_scenes = self._source.num_scenes
-    for position in tqdm.trange(num_scenes, desc=f"{self.KIND}: scenes",
+    for position in tqdm.trange(num_scenes, desc=f"{self.KIND} records",
                                 unit="scene"):
       scene = self._source.read_scene(position)
       record_codec.check_matches(
@@ -290,6 +291,18 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
 
   def _scene_settings(self) -> SceneRecordSettings:
     raise NotImplementedError
+
+  # tfds prints (to stdout, always) "Downloading and preparing dataset Unknown
+  # size ..." before a build and "... downloaded and prepared" after it; nothing
+  # is downloaded here and the size is unknown until built, so both lines only
+  # mislead. The build's own bar (`_scenes`) says what is happening; these go to
+  # the INFO log instead. Errors still raise as before.
+  def _log_download_bytes(self) -> None:
+    logging.info("building %s records of %s (%d scenes) in %s", self.KIND,
+                 self._source.path, self._source.num_scenes, self.data_dir)
+
+  def _log_download_done(self) -> None:
+    logging.info("built %s records in %s", self.KIND, self.data_dir)
 
 
 def frame_samples(scene: structs.SceneLog, settings: SampleRecordSettings):
@@ -369,8 +382,25 @@ def records_dir(data_config) -> str:
   return os.path.join(data_config.root, "records")
 
 
+@contextlib.contextmanager
+def _without_tfds_bars():
+  """tfds' own bars off for the duration of a build.
+
+  Its split, example and shuffle bars nest under ours (cursor-up escape codes
+  in logs) and name the 200-character `incomplete.*` temporary path; the scene
+  bar of `_RecordBuilder._scenes` is the one bar a build needs. tfds has no
+  getter for the setting, so it is turned back on (its default) afterwards.
+  """
+  tfds.display_progress_bar(False)
+  try:
+    yield
+  finally:
+    tfds.display_progress_bar(True)
+
+
 def _build(builder: _RecordBuilder) -> str:
-  builder.download_and_prepare()  # reuses a complete build, else builds it
+  with _without_tfds_bars():
+    builder.download_and_prepare()  # reuses a complete build, else builds it
   return os.fspath(builder.data_dir)
 
 
