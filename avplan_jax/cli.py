@@ -205,9 +205,9 @@ def _check_config_loaded(argv: Sequence[str]) -> None:
 
 
 class _DropOrbaxRecords(std_logging.Filter):
-  """Orbax logs every save at INFO, warns that a read-only reader is read-only,
-  and logs at ERROR what it then raises (which the command reports, naming the
-  checkpoint): its records only repeat or distract."""
+  """Orbax logs every save at INFO and logs at ERROR what it then raises
+  (which the command reports, naming the checkpoint): its records only repeat
+  or distract."""
 
   def filter(self, record: std_logging.LogRecord) -> bool:
     return f"{os.sep}orbax{os.sep}" not in (record.pathname or "")

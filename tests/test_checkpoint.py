@@ -4,6 +4,7 @@ Run as a module (`python -m tests.test_checkpoint WORKDIR`) this file is the
 worker that the SIGKILL test starts and kills.
 """
 
+import logging
 import os
 import signal
 import subprocess
@@ -83,6 +84,24 @@ def test_restore_variables_reads_weights_only(tmp_path):
   assert set(variables) == {"params", "batch_stats"}
   _assert_same(variables["params"], saved.params)
   _assert_same(variables["batch_stats"], saved.batch_stats)
+
+
+def test_reading_checkpoints_logs_no_warning(tmp_path, caplog):
+  # Evaluation reads every run's checkpoints; a read-only CheckpointManager
+  # warned "Given directory is read only" on each open.
+  saved = _stepped(_small_state(value=2.0))
+  with checkpoint.Checkpointer(str(tmp_path), 1, keep=2) as checkpointer:
+    checkpointer.save(saved, 1)
+    checkpointer.save(saved, 2)
+  template = _small_state(value=0.0)
+  with caplog.at_level(logging.WARNING):
+    assert checkpoint.complete_steps(str(tmp_path)) == [1, 2]
+    checkpoint.restore_variables(
+        str(tmp_path), {"params": template.params,
+                        "batch_stats": template.batch_stats}, step=1)
+  assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+  with pytest.raises(FileNotFoundError, match=r"step 3 .*available: \[1, 2\]"):
+    checkpoint.restore_variables(str(tmp_path), {}, step=3)
 
 
 def test_missing_checkpoints_name_the_folder(tmp_path):

@@ -91,8 +91,7 @@ def restore_model(config, workdir: str, step: Optional[int] = None):
   directory = loop.checkpoint_dir(workdir)
   if not os.path.isdir(directory):
     raise FileNotFoundError(f"{directory}: no checkpoint folder in {workdir}")
-  with checkpoint.read_only_manager(directory) as manager:
-    steps = sorted(manager.all_steps())
+  steps = checkpoint.complete_steps(directory)
   if not steps:
     raise FileNotFoundError(f"{directory}: holds no complete checkpoint")
   step = steps[-1] if step is None else int(step)

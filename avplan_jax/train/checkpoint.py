@@ -115,14 +115,14 @@ class Checkpointer:
     self.close()
 
 
-def read_only_manager(directory: str) -> ocp.CheckpointManager:
-  """A manager that only reads `directory` (never creates or saves).
+def complete_steps(directory: str) -> list[int]:
+  """Steps of the complete (finalized) checkpoints in `directory`, ascending.
 
-  create=False and save_interval_steps=0 are what read_only implies; passing
-  them saves two orbax warnings per open.
+  Reading goes without a `CheckpointManager`: a read-only manager logs "Given
+  directory is read only" at WARNING on every open, whatever its options, and
+  evaluation opens one per run of a sweep.
   """
-  return ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(
-      read_only=True, create=False, save_interval_steps=0))
+  return sorted(ocp.path.step.checkpoint_steps(directory))
 
 
 def restore_variables(directory: str, template, step: Optional[int] = None):
@@ -134,15 +134,24 @@ def restore_variables(directory: str, template, step: Optional[int] = None):
       shardings.
 
   Raises:
-    FileNotFoundError: naming the folder when it holds no checkpoint.
+    FileNotFoundError: naming the folder when it holds no checkpoint (of that
+      step).
   """
   directory = os.path.abspath(directory)
   if not os.path.isdir(directory):
     raise FileNotFoundError(f"checkpoint folder {directory} does not exist")
-  with read_only_manager(directory) as manager:
-    step = manager.latest_step() if step is None else step
-    if step is None:
-      raise FileNotFoundError(f"no checkpoint in {directory}")
-    restored = manager.restore(step, args=ocp.args.Composite(
+  steps = complete_steps(directory)
+  if not steps:
+    raise FileNotFoundError(f"no checkpoint in {directory}")
+  step = steps[-1] if step is None else int(step)
+  if step not in steps:
+    raise FileNotFoundError(
+        f"no checkpoint of step {step} in {directory}; available: {steps}")
+  # The step folder as `Checkpointer` names it (the manager's default format);
+  # only the "model" item is read.
+  step_dir = ocp.path.step.find_step_path(
+      directory, ocp.path.step.standard_name_format(), step=step)
+  with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as reader:
+    restored = reader.restore(step_dir, args=ocp.args.Composite(
         model=ocp.args.StandardRestore(_abstract(template))))
   return restored["model"]
