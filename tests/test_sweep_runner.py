@@ -94,14 +94,21 @@ def test_base_model_trained_once_and_shared(finished):
       os.path.basename(dirs[0].train)]
 
 
-def test_rerun_skips_everything(finished, monkeypatch):
+def test_rerun_skips_everything(finished, monkeypatch, capfd):
   config, workdir, _ = finished
   def fail(*args, **kwargs):
     raise AssertionError("a finished sweep must not train again")
   monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
   monkeypatch.setattr(runner.train_loop, "finetune", fail)
+  capfd.readouterr()
   summary = runner.run_sweep(config, workdir, write_report=False)
   assert len(summary) == 2
+  # A line per run, no sweep-level bar for the runs' own bars to nest under.
+  out, err = capfd.readouterr()
+  assert [l for l in out.splitlines() if l.startswith("[sweep]")] == [
+      f"[sweep] run {i}/2: {name}__seed0"
+      for i, name in enumerate(("av_grade", "av_grade_ft"), 1)], out
+  assert "run/s" not in err and "\x1b[" not in err
 
 
 def test_outputs_and_dry_run(finished, capsys):

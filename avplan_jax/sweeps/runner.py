@@ -309,8 +309,11 @@ def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
     moved = set_aside_stale_row(workdir, run)
     if moved:
       tqdm.tqdm.write(f"[sweep] {moved}")
-  for run in tqdm.tqdm(runs, desc=f"sweep {sweep_config.sweep.name}", unit="run"):
-    tqdm.tqdm.write(f"[sweep] {run.name}")
+  # A line per run instead of a sweep-level bar: the run's own bars (data,
+  # training, evaluation) would nest under it, and nested bars leave cursor-up
+  # escape codes and half-erased lines in a log file.
+  for number, run in enumerate(runs, 1):
+    tqdm.tqdm.write(f"[sweep] run {number}/{len(runs)}: {run.name}")
     execute(run, workdir, sweep_config.sweep.name)
   rows = results.read_rows(workdir)
   summary = results.summarise(rows)
