@@ -29,6 +29,8 @@ INSTALL_REQUIRES = [
     "matplotlib>=3.8",
     "pillow>=10.0",
     "tqdm>=4.66",
+    # TensorBoard event files of the training metrics without TensorFlow.
+    "tensorboardX>=2.6",
 ]
 
 TEST_REQUIRES = [

@@ -4,7 +4,8 @@ r"""Trains a planner (and, if config.finetune.enabled, fine-tunes it).
   python -m experiments.train --config configs/base.py --workdir /tmp/run \
       --config.degrade.range_m=40 --config.finetune.enabled=true
 
-Writes config.json, metrics.jsonl and checkpoints/ to the workdir (fine-tuning:
+Writes config.json, metrics.jsonl (and TensorBoard event files in tensorboard/)
+and checkpoints/ to the workdir (fine-tuning:
 to WORKDIR/finetune). Rerun with the same config, it resumes (or finds the run
 finished); with a config that differs in a field shaping the weights it stops,
 naming those fields, before any data is made (--overwrite discards the old run
@@ -66,6 +67,7 @@ def main(argv):
     final = finetune_dir
   print(f"config:      {run_config.config_path(final)}\n"
         f"metrics:     {os.path.join(final, loop.METRICS_FILE)}\n"
+        f"tensorboard: tensorboard --logdir {loop.tensorboard_dir(final)}\n"
         f"checkpoints: {loop.checkpoint_dir(final)}\n"
         f"evaluate:    python -m experiments.evaluate --workdir {final}")
 

@@ -80,7 +80,31 @@ def _source(config, samples=None):
                                           seed=config.seed)
 
 
-def test_run_writes_config_metrics_and_checkpoints(tmp_path):
+def _event_scalars(folder):
+  """{tag: [(step, value), ...]} of the TensorBoard event files in `folder`.
+
+  Reads the TFRecord framing directly (u64 length, u32 crc, data, u32 crc), so
+  the test needs neither TensorFlow nor TensorBoard.
+  """
+  from tensorboardX.proto import event_pb2  # pylint: disable=g-import-not-at-top
+  found = {}
+  names = sorted(n for n in os.listdir(folder) if "tfevents" in n)
+  assert names, f"no event file in {folder}"
+  for name in names:
+    with open(os.path.join(folder, name), "rb") as f:
+      data = f.read()
+    offset = 0
+    while offset < len(data):
+      length = int.from_bytes(data[offset:offset + 8], "little")
+      event = event_pb2.Event.FromString(
+          data[offset + 12:offset + 12 + length])
+      offset += 12 + length + 4
+      for value in event.summary.value:
+        found.setdefault(value.tag, []).append((event.step, value.simple_value))
+  return found
+
+
+def test_run_writes_config_metrics_and_checkpoints(tmp_path, capfd):
   config = training_fixtures.tiny_config()  # 2 epochs of 4 steps
   # Evaluation in padded batches (16 samples -> 4 + 4 + 4 + 4 at batch 4 would
   # not pad; take 14 so the last batch holds 2 padding slots).
@@ -110,6 +134,26 @@ def test_run_writes_config_metrics_and_checkpoints(tmp_path):
                              3e-3 * (1 + np.cos(np.pi / 6)) / 2, rtol=1e-5)
   assert [r["step"] for r in evals] == [4, 8]  # after every epoch
   assert all(set(r) == {"phase", "step", "epoch", "loss", "ade"} for r in evals)
+
+  # The same records as TensorBoard scalars, beside metrics.jsonl.
+  events = _event_scalars(loop.tensorboard_dir(str(tmp_path)))
+  assert set(events) == {f"train/{n}" for n in (
+      "loss", "ade", "fde", "grad_norm", "learning_rate", "samples_per_s")} | {
+          "eval/loss", "eval/ade"}
+  np.testing.assert_allclose(events["train/loss"],
+                             [(r["step"], r["loss"]) for r in train], rtol=1e-6)
+  np.testing.assert_allclose(events["eval/ade"],
+                             [(r["step"], r["ade"]) for r in evals], rtol=1e-6)
+
+  # The bar says "compiling" for the first step (no ETA from a compile) and
+  # then times the steps alone; one bar, no cursor moves of nested bars.
+  bars = capfd.readouterr().err
+  first, *rest = bars.strip("\r\n").split("\r")
+  assert first.startswith("train: ") and first.endswith(
+      "0/8 [00:00<?, ?step/s, compiling]"), bars
+  assert "compiling" not in "".join(rest)
+  assert rest[-1].startswith("train: 100%") and "8/8" in rest[-1], bars
+  assert "\x1b[A" not in bars
 
   with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
                                keep=2) as checkpointer:
@@ -159,9 +203,10 @@ def test_discard_run_removes_only_what_training_wrote(tmp_path):
   for name in ("config.json", "metrics.jsonl", "notes.txt"):
     (tmp_path / name).write_text("x")
   (tmp_path / "checkpoints" / "2").mkdir(parents=True)
+  (tmp_path / "tensorboard").mkdir()
   removed = run_config.discard_run(str(tmp_path))
   assert sorted(os.path.basename(p) for p in removed) == [
-      "checkpoints", "config.json", "metrics.jsonl"]
+      "checkpoints", "config.json", "metrics.jsonl", "tensorboard"]
   assert sorted(os.listdir(tmp_path)) == ["notes.txt"]
 
 

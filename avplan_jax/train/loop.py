@@ -9,6 +9,7 @@ batch source epoch by epoch. The workdir receives:
                    one (`avplan_jax.train.run_config.check_workdir`)
   metrics.jsonl    one JSON object per log interval (phase "train"/"finetune")
                    and per epoch of evaluation (phase "eval")
+  tensorboard/     the same records as TensorBoard scalars ("train/loss", ...)
   checkpoints/     Orbax checkpoints (see `avplan_jax.train.checkpoint`)
 
 A non-finite loss stops the run with an error naming the step, before a
@@ -40,6 +41,7 @@ from avplan_jax.train import step as step_lib
 
 CONFIG_FILE = run_config.CONFIG_FILE
 METRICS_FILE = "metrics.jsonl"
+TENSORBOARD_FOLDER = "tensorboard"  # event files of the metrics.jsonl records
 CHECKPOINT_FOLDER = "checkpoints"
 
 
@@ -63,6 +65,11 @@ class Phase:
 def checkpoint_dir(workdir: str) -> str:
   """The checkpoint folder of a run's workdir."""
   return os.path.join(os.path.abspath(workdir), CHECKPOINT_FOLDER)
+
+
+def tensorboard_dir(workdir: str) -> str:
+  """The TensorBoard event folder of a run's workdir."""
+  return os.path.join(os.path.abspath(workdir), TENSORBOARD_FOLDER)
 
 
 def total_steps(steps_per_epoch: int, epochs: int, max_steps: int) -> int:
@@ -268,6 +275,43 @@ def _restore_or_init(plan, config, checkpointer, raster_hwc,
   return initial_state(plan, config.seed, raster_hwc, variables)
 
 
+class _StepBar:
+  """The phase's progress bar; it says "compiling" until the first step is done.
+
+  The first step compiles the train step (seconds to minutes), so an ETA from
+  its time is wrong by orders of magnitude. A bar marked "compiling" stands for
+  it (and is erased); the real bar starts after it, timing steps only.
+  """
+
+  def __init__(self, total: int, initial: int, name: str, disable: bool):
+    self._args = dict(total=total, desc=name, disable=disable, unit="step")
+    self._bar = tqdm.tqdm(initial=initial, leave=False, postfix="compiling",
+                          **self._args)
+    self._compiling = True
+
+  def update(self):
+    """One more step done."""
+    if self._compiling:
+      done = self._bar.n + 1
+      self._bar.close()
+      self._bar = tqdm.tqdm(initial=done, **self._args)
+      self._compiling = False
+    else:
+      self._bar.update(1)
+
+  def set_postfix(self, **values):
+    self._bar.set_postfix(**values)
+
+  def close(self):
+    self._bar.close()
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc):
+    self.close()
+
+
 def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
                 train_step, evaluate_now):
   """Steps from state.step to plan.num_steps: log, check, checkpoint, evaluate."""
@@ -276,13 +320,13 @@ def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
   batch_shard = sharding.batch_sharding(plan.mesh)
   start = int(jax.device_get(state.step))
   interval = _IntervalMetrics(start + 1)
-  with tqdm.tqdm(total=plan.num_steps, initial=start, desc=phase.name,
-                 disable=jax.process_index() != 0) as bar:
+  with _StepBar(plan.num_steps, start, phase.name,
+                disable=jax.process_index() != 0) as bar:
     for step_index, host_batch in step_batches(batches, start, plan.num_steps):
       state, metrics = train_step(
           state, sharding.host_batch_to_global(host_batch, batch_shard))
       interval.add(metrics)
-      bar.update(1)
+      bar.update()
       done = step_index + 1
       is_last = done == plan.num_steps
       log_now = done % train_config.log_every_steps == 0 or is_last
@@ -358,7 +402,8 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
   with checkpoint.Checkpointer(
       checkpoint_dir(workdir), config.train.checkpoint_every_steps,
       config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
-          os.path.join(workdir, METRICS_FILE), enabled=is_main) as writer:
+          os.path.join(workdir, METRICS_FILE), enabled=is_main,
+          tensorboard_dir=tensorboard_dir(workdir)) as writer:
     state = _restore_or_init(plan, config, checkpointer, raster_hwc,
                              init_checkpoint_dir)
     state = _train_loop(config, phase, plan, state, batches, checkpointer,

@@ -2,6 +2,13 @@
 
 JSON lines survive a killed run (every complete line is a complete record) and
 load with `pandas.read_json(path, lines=True)` or `read_records` below.
+
+The same records can go to TensorBoard event files as well (the usual viewer of
+JAX training runs: `tensorboard --logdir WORKDIR_OR_SWEEP_DIR`), one scalar per
+numeric field, tagged "PHASE/NAME" at the record's step. They are written with
+tensorboardX: protobuf and numpy only, where TensorFlow's own writer (tf.summary,
+and clu's writers built on it) would pull in all of TensorFlow, which this
+project otherwise never imports.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import os
 from typing import Any, Mapping
 
 import numpy as np
+import tensorboardX
 
 
 def _plain(value: Any):
@@ -28,15 +36,34 @@ def _plain(value: Any):
   return number if math.isfinite(number) else str(number)
 
 
-class MetricsWriter:
-  """Appends records to `path` (only where `enabled`, e.g. process 0)."""
+def scalars(record: Mapping[str, Any]) -> dict[str, float]:
+  """The TensorBoard scalars of a record: {"PHASE/NAME": value} for every finite
+  number other than its phase, step and epoch (the step is the x axis)."""
+  phase = record.get("phase", "metrics")
+  out = {}
+  for name, value in record.items():
+    if name in ("phase", "step", "epoch") or isinstance(value, (str, bool)):
+      continue
+    plain = _plain(value)
+    if isinstance(plain, (int, float)):
+      out[f"{phase}/{name}"] = float(plain)
+  return out
 
-  def __init__(self, path: str, enabled: bool = True):
+
+class MetricsWriter:
+  """Appends records to `path` (only where `enabled`, e.g. process 0), and to
+  TensorBoard event files in `tensorboard_dir` if given."""
+
+  def __init__(self, path: str, enabled: bool = True,
+               tensorboard_dir: str | None = None):
     self.path = path
     self._file = None
+    self._events = None
     if enabled:
       os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
       self._file = open(path, "a", encoding="utf-8")
+      if tensorboard_dir is not None:
+        self._events = tensorboardX.SummaryWriter(tensorboard_dir)
 
   def write(self, record: Mapping[str, Any]):
     """Appends one record (a flat mapping of names to scalars/strings)."""
@@ -44,11 +71,18 @@ class MetricsWriter:
       return
     self._file.write(json.dumps({k: _plain(v) for k, v in record.items()}) + "\n")
     self._file.flush()
+    if self._events is not None and "step" in record:
+      for tag, value in scalars(record).items():
+        self._events.add_scalar(tag, value, global_step=int(record["step"]))
+      self._events.flush()  # as the JSON line: on disk once written
 
   def close(self):
     if self._file is not None:
       self._file.close()
       self._file = None
+    if self._events is not None:
+      self._events.close()
+      self._events = None
 
   def __enter__(self):
     return self

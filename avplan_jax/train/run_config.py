@@ -22,7 +22,8 @@ from avplan_jax import config_overrides
 
 CONFIG_FILE = "config.json"
 # What a training run writes into its workdir (removed by `discard_run`).
-RUN_OUTPUTS = ("config.json", "metrics.jsonl", "checkpoints", "eval", "finetune")
+RUN_OUTPUTS = ("config.json", "metrics.jsonl", "tensorboard", "checkpoints",
+               "eval", "finetune")
 
 
 class WorkdirConfigError(ValueError):
