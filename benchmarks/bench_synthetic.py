@@ -1,6 +1,6 @@
 r"""Synthetic data generation throughput: hours of driving generated per minute.
 
-  python -m benchmarks.bench_synthetic [--hours 0.25] [--workers 2]
+  python -m benchmarks.bench_synthetic [--hours=0.25] [--workers=2]
 
 End to end, as `experiments.make_synthetic` runs it: city, simulation,
 perception, zarr writing (a fresh dataset in a temporary folder). Prints wall
@@ -11,14 +11,23 @@ else is running. Goal: >= 10 h of driving per minute (24 scenes/s).
 
 from __future__ import annotations
 
-import argparse
 import os
 import resource
 import shutil
 import tempfile
 import time
 
+from absl import app
+from absl import flags
+
+from avplan_jax import cli
 from avplan_jax.synthetic import generate
+
+_HOURS = flags.DEFINE_float("hours", 0.25, "Hours of driving to generate.")
+_WORKERS = flags.DEFINE_integer(
+    "workers", None, "Worker processes (default: generate's own choice).")
+_BLOCK_SCENES = flags.DEFINE_integer(
+    "block_scenes", 16, "Scenes per block handed to a worker.")
 
 
 def _cpu_seconds() -> float:
@@ -28,20 +37,18 @@ def _cpu_seconds() -> float:
           + children.ru_stime)
 
 
-def main() -> None:
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--hours", type=float, default=0.25)
-  parser.add_argument("--workers", type=int, default=None)
-  parser.add_argument("--block-scenes", type=int, default=16)
-  args = parser.parse_args()
+def main(argv) -> None:
+  if len(argv) > 1:
+    raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  hours_asked = _HOURS.value
   folder = tempfile.mkdtemp(prefix="bench_synthetic_")
   try:
     out = os.path.join(folder, "data")
     wall, cpu = time.perf_counter(), _cpu_seconds()
-    generate.generate_dataset(out, args.hours, seed=0, workers=args.workers,
-                              block_scenes=args.block_scenes, progress=False)
+    generate.generate_dataset(out, hours_asked, seed=0, workers=_WORKERS.value,
+                              block_scenes=_BLOCK_SCENES.value, progress=False)
     wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
-    scenes = generate.scenes_for_hours(args.hours)
+    scenes = generate.scenes_for_hours(hours_asked)
     hours = scenes * generate.FRAMES_PER_SCENE / 36_000
     print(f"{scenes} scenes ({hours:.3f} h of driving) in {wall:.1f} s wall, "
           f"{cpu:.1f} s CPU; load average {os.getloadavg()[0]:.1f} on "
@@ -55,4 +62,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-  main()
+  cli.run(main)

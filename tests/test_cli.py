@@ -93,6 +93,14 @@ def test_make_synthetic_takes_absl_flags(tmp_path):
            "--block_scenes=4"), "--hours=-1", "non-negative")
 
 
+def test_synthetic_benchmark_takes_absl_flags():
+  done = _run("benchmarks.bench_synthetic", "--help")  # absl exits 1 on --help
+  assert "--block_scenes: Scenes per block" in done.stdout
+  assert "(default: '16')" in done.stdout
+  _assert_user_error(_run("benchmarks.bench_synthetic", "--block-scenes=3"),
+                     "block-scenes")
+
+
 def test_missing_and_corrupt_checkpoint_are_named(tmp_path):
   workdir = test_evaluate.make_workdir(tmp_path)
   step_dir = os.path.join(loop.checkpoint_dir(workdir), str(test_evaluate.STEP))
