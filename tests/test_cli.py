@@ -93,6 +93,17 @@ def test_make_synthetic_takes_absl_flags(tmp_path):
            "--block_scenes=4"), "--hours=-1", "non-negative")
 
 
+def test_train_that_would_not_fit_on_the_disk_says_so_first(tmp_path):
+  # 10^5 h of driving is ~50 TB of scenes and records: no disk here has that.
+  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
+              f"--workdir={tmp_path / 'run'}",
+              f"--config.data.root={tmp_path / 'data'}",
+              "--config.data.train_hours=100000")
+  _assert_user_error(done, "not enough disk", f"root={tmp_path / 'data'}",
+                     "GiB are free")
+  assert not os.listdir(tmp_path)  # nothing generated, no config.json
+
+
 def test_synthetic_benchmark_takes_absl_flags():
   done = _run("benchmarks.bench_synthetic", "--help")  # absl exits 1 on --help
   assert "--block_scenes: Scenes per block" in done.stdout

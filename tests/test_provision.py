@@ -1,11 +1,17 @@
 """Data provisioning: synthetic generation on demand, records, loaders, subsets."""
 
+import collections
+import os
+
 import numpy as np
 import pytest
 
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.data import provision
+from configs import base
 from configs.presets import quickstart
+
+_DiskUsage = collections.namedtuple("_DiskUsage", "total used free")
 
 
 @pytest.fixture(scope="module")
@@ -64,3 +70,35 @@ def test_source_hours_count_stored_frames(config):
   assert provision.source_hours(
       provision.scene_source(config, "train", finetune=True)) == pytest.approx(
           2 * 248 / 36_000)
+
+
+def _disk_with_free(free_bytes):
+  return lambda path: _DiskUsage(10 * free_bytes, 9 * free_bytes, free_bytes)
+
+
+def test_a_run_that_would_not_fit_says_so_before_writing(tmp_path, monkeypatch):
+  config = base.get_config()
+  data = config.data
+  with data.unlocked():
+    data.root = str(tmp_path / "data")
+    data.train_hours, data.val_hours, data.frame_stride = 2.0, 1.0, 2
+  # 3 h at frame_stride 2: 3 * (44 + 27 + 944 / 2) MiB.
+  assert provision.missing_data_bytes(data) == 3 * 543 * 2**20
+  seen = []
+  def tiny_disk(path):
+    seen.append(path)
+    return _disk_with_free(100 * 2**20)(path)
+  monkeypatch.setattr(provision.shutil, "disk_usage", tiny_disk)
+  with pytest.raises(OSError, match=r"root=.*/data: it needs about 1\.6 GiB "
+                     r"\(0\.53 GiB per hour of driving at frame_stride=2\), "
+                     r"0\.1 GiB are free.*--config\.data\.root"):
+    provision.dataset_path(config, "train")
+  assert seen == [str(tmp_path)]  # the folder that exists, root not yet made
+  assert os.listdir(tmp_path) == []
+  monkeypatch.setattr(provision.shutil, "disk_usage",
+                      _disk_with_free(2 * 2**30))
+  provision.check_disk_space(data)  # fits
+  # Splits already generated count no more.
+  for split in provision.SPLITS:
+    os.makedirs(provision.synthetic_dir(data, split))
+  assert provision.missing_data_bytes(data) == 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 from typing import Iterator
 
 from avplan_jax.data import datasets
@@ -43,6 +44,57 @@ def synthetic_dir(data_config, split: str) -> str:
                       f"{split}_{hours:g}h_seed{seed}")
 
 
+# Disk per hour of synthetic driving at the base config's sample settings
+# (configs/base.py: frame_stride 1, 64 agents, 96 lanes), measured with
+# `python -m benchmarks.bench_disk --config configs/base.py --hours=0.1`
+# (15 scenes): the generated scenes, their sample records (per kept frame,
+# so divided by data.frame_stride) and their scene records.
+MIB = 2**20
+SCENE_BYTES_PER_HOUR = 44 * MIB
+SAMPLE_RECORD_BYTES_PER_HOUR = 944 * MIB
+SCENE_RECORD_BYTES_PER_HOUR = 27 * MIB
+
+
+def bytes_per_hour(data_config) -> float:
+  """Estimated disk of one hour of synthetic driving with its records."""
+  return (SCENE_BYTES_PER_HOUR + SCENE_RECORD_BYTES_PER_HOUR
+          + SAMPLE_RECORD_BYTES_PER_HOUR / max(data_config.frame_stride, 1))
+
+
+def missing_data_bytes(data_config) -> float:
+  """Estimated bytes still to be written under data.root: the synthetic splits
+  not generated yet, with their records (0 for L5 sources)."""
+  if data_config.source != "synthetic":
+    return 0.0
+  hours = sum(_split_hours_and_seed(data_config, split)[0] for split in SPLITS
+              if not os.path.isdir(synthetic_dir(data_config, split)))
+  return hours * bytes_per_hour(data_config)
+
+
+def _existing_parent(path: str) -> str:
+  path = os.path.abspath(path)
+  while not os.path.exists(path):
+    path = os.path.dirname(path)
+  return path
+
+
+def check_disk_space(data_config) -> None:
+  """Raises OSError, before anything is written, when the data still to be made
+  would not fit on the disk of `data.root`."""
+  needed = missing_data_bytes(data_config)
+  if needed <= 0:
+    return
+  free = shutil.disk_usage(_existing_parent(data_config.root)).free
+  if needed > free:
+    gib = 2**30
+    raise OSError(
+        f"not enough disk for the data of this run under config.data.root="
+        f"{data_config.root}: it needs about {needed / gib:.1f} GiB "
+        f"({bytes_per_hour(data_config) / gib:.2f} GiB per hour of driving at "
+        f"frame_stride={data_config.frame_stride}), {free / gib:.1f} GiB are "
+        f"free; free some space or set --config.data.root to a larger disk")
+
+
 def dataset_path(config, split: str) -> str:
   """Path of the L5-layout dataset of `split`; generates synthetic data if needed.
 
@@ -63,6 +115,8 @@ def dataset_path(config, split: str) -> str:
                      f"or 'l5'")
   hours, seed = _split_hours_and_seed(data, split)
   out = synthetic_dir(data, split)
+  # Both splits and their records, before the first is generated.
+  check_disk_space(data)
   from avplan_jax.synthetic import generate  # heavy; only for synthetic sources
   generate.generate_dataset(out, hours=hours, seed=seed)  # reuses a finished one
   return out
