@@ -285,9 +285,10 @@ class _StepBar:
 
   def __init__(self, total: int, initial: int, name: str, disable: bool):
     self._args = dict(total=total, desc=name, disable=disable, unit="step")
-    self._bar = tqdm.tqdm(initial=initial, leave=False, postfix="compiling",
+    self._compiling = initial < total  # a finished phase compiles nothing
+    self._bar = tqdm.tqdm(initial=initial, leave=not self._compiling,
+                          postfix="compiling" if self._compiling else None,
                           **self._args)
-    self._compiling = True
 
   def update(self):
     """One more step done."""
