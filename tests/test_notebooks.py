@@ -11,6 +11,8 @@ import ast
 import json
 import math
 import os
+import subprocess
+import sys
 
 import nbclient
 import nbformat
@@ -111,14 +113,76 @@ def _is_png(path: str) -> bool:
     return f.read(len(PNG_MAGIC)) == PNG_MAGIC
 
 
-@pytest.mark.parametrize("name", ["quickstart.ipynb", "paper_figures.ipynb"])
-def test_committed_without_outputs(name):
-  notebook = _read(name)
+def test_paper_figures_committed_without_outputs():
+  notebook = _read("paper_figures.ipynb")
   nbformat.validate(notebook)
   assert notebook.metadata.kernelspec.name == "python3"
   code = [c for c in notebook.cells if c.cell_type == "code"]
   assert code and all(c.outputs == [] and c.execution_count is None for c in code)
-  _parameters_cell(notebook, name)
+  _parameters_cell(notebook, "paper_figures.ipynb")
+
+
+MAX_COMMITTED_BYTES = 1_000_000
+
+
+def test_quickstart_committed_with_the_outputs_of_one_clean_run():
+  # A reader sees what the notebook shows without running it: every code cell
+  # ran once, in order, in one kernel, without an error, and the file is small.
+  path = os.path.join(NOTEBOOKS, "quickstart.ipynb")
+  assert os.path.getsize(path) < MAX_COMMITTED_BYTES
+  notebook = _read("quickstart.ipynb")
+  nbformat.validate(notebook)
+  assert notebook.metadata.kernelspec.name == "python3"
+  code = [c for c in notebook.cells if c.cell_type == "code"]
+  assert [c.execution_count for c in code] == list(range(1, len(code) + 1))
+  assert not _outputs(notebook, "error")
+  assert _display_mimes(notebook).count("image/png") == 7
+  assert "open loop:   ADE" in _printed(notebook)
+  _parameters_cell(notebook, "quickstart.ipynb")
+
+
+def _setup_cell(**assignments) -> str:
+  """The quickstart's setup cell with its REPO_URL / CLONE_DIR lines replaced."""
+  cell = _read("quickstart.ipynb").cells[2]
+  assert cell.source.startswith("# Finds the checkout"), cell.source[:80]
+  lines = cell.source.splitlines()
+  for name, value in assignments.items():
+    index = next(i for i, line in enumerate(lines)
+                 if line.startswith(f"{name} = "))
+    lines[index] = f"{name} = {value!r}"
+    if lines[index + 1].startswith("    "):  # a continued assignment
+      del lines[index + 1]
+  return "\n".join(lines)
+
+
+def _run_cell(source: str, cwd) -> subprocess.CompletedProcess:
+  return subprocess.run([sys.executable, "-c", source], cwd=cwd, text=True,
+                        capture_output=True, timeout=120)
+
+
+def test_colab_setup_clones_repo_url_from_a_clean_folder(tmp_path):
+  # A clean runtime: no checkout around the working folder. The cell clones
+  # REPO_URL (here this checkout) and puts the clone on sys.path; it installs
+  # only on Colab.
+  repo = os.path.dirname(NOTEBOOKS)
+  clone = tmp_path / "clone"
+  done = _run_cell(_setup_cell(REPO_URL=repo, CLONE_DIR=str(clone))
+                   + "\nprint('on path:', sys.path[0])", cwd=tmp_path)
+  assert done.returncode == 0, done.stderr
+  assert f"avplan_jax checkout: {clone}" in done.stdout
+  assert f"on path: {clone}" in done.stdout
+  assert (clone / "configs" / "base.py").is_file()
+  # Run again (a rerun of the cell): the clone is reused.
+  again = _run_cell(_setup_cell(REPO_URL=repo, CLONE_DIR=str(clone)),
+                    cwd=tmp_path)
+  assert again.returncode == 0 and "Cloning" not in again.stderr
+
+
+def test_colab_setup_without_repo_url_says_what_to_set(tmp_path):
+  done = _run_cell(_setup_cell(CLONE_DIR=str(tmp_path / "clone")), cwd=tmp_path)
+  assert done.returncode != 0
+  assert "set REPO_URL in this cell to the Git URL" in done.stderr
+  assert not (tmp_path / "clone").exists()
 
 
 @pytest.fixture(scope="module")
