@@ -93,6 +93,25 @@ def test_make_synthetic_takes_absl_flags(tmp_path):
            "--block_scenes=4"), "--hours=-1", "non-negative")
 
 
+def test_train_that_would_not_fit_on_the_disk_says_so_first(tmp_path):
+  # 10^5 h of driving is ~50 TB of scenes and records: no disk here has that.
+  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
+              f"--workdir={tmp_path / 'run'}",
+              f"--config.data.root={tmp_path / 'data'}",
+              "--config.data.train_hours=100000")
+  _assert_user_error(done, "not enough disk", f"root={tmp_path / 'data'}",
+                     "GiB are free")
+  assert not os.listdir(tmp_path)  # nothing generated, no config.json
+
+
+def test_synthetic_benchmark_takes_absl_flags():
+  done = _run("benchmarks.bench_synthetic", "--help")  # absl exits 1 on --help
+  assert "--block_scenes: Scenes per block" in done.stdout
+  assert "(default: '16')" in done.stdout
+  _assert_user_error(_run("benchmarks.bench_synthetic", "--block-scenes=3"),
+                     "block-scenes")
+
+
 def test_missing_and_corrupt_checkpoint_are_named(tmp_path):
   workdir = test_evaluate.make_workdir(tmp_path)
   step_dir = os.path.join(loop.checkpoint_dir(workdir), str(test_evaluate.STEP))
