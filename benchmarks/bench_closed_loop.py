@@ -86,14 +86,21 @@ def random_scene(rng, index, frames, agents, lanes, lane_points=16) -> structs.S
       lane_state=np.zeros((frames, lanes), np.int32))
 
 
-def tiny_policy(raster_params, future_frames, width, seed=0):
-  """Rasterize + a randomly initialised resnet_tiny planner."""
+def tiny_planner(raster_params, future_frames, width, seed=0):
+  """(model, variables, policy): a randomly initialised resnet_tiny planner and
+  its policy (rasterize + the model)."""
   model = planner.Planner(backbone=resnet.backbone_from_name("resnet_tiny", width),
                           future_frames=future_frames)
   w, h = raster_params.raster_size
   shape = (1, h, w, rasterize.num_channels(raster_params))
   variables = state_lib.init_variables(model, jax.random.key(seed), shape)
-  return policies.make_model_policy(model.apply, variables, raster_params)
+  return model, variables, policies.make_model_policy(model.apply, variables,
+                                                      raster_params)
+
+
+def tiny_policy(raster_params, future_frames, width, seed=0):
+  """Rasterize + a randomly initialised resnet_tiny planner."""
+  return tiny_planner(raster_params, future_frames, width, seed)[2]
 
 
 def main():
