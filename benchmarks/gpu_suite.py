@@ -31,12 +31,12 @@ from __future__ import annotations
 import time
 from typing import NamedTuple
 
-from absl import app
 from absl import flags
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from avplan_jax import cli
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import closed_loop
@@ -78,6 +78,8 @@ class Settings(NamedTuple):
   loop_width: int = 32
   loop_raster: int = 224
   loop_agents: int = 64
+  # Train-step presets timed ("paper", "cpu").
+  presets: tuple = ("paper", "cpu")
 
 
 TINY = Settings(
@@ -87,7 +89,10 @@ TINY = Settings(
                      ("raster.size", (32, 32)), ("raster.pixel_size", 2.0)),
     cpu_overrides=(("model.width", 4), ("raster.size", (32, 32)),
                    ("raster.pixel_size", 2.0)),
-    loop_width=4, loop_raster=32, loop_agents=8)
+    loop_width=4, loop_raster=32, loop_agents=8,
+    # One preset: every train-step compile costs tens of seconds on a CPU,
+    # and the two presets run the same code.
+    presets=("cpu",))
 
 
 def _presets(settings: Settings):
@@ -100,7 +105,8 @@ def _presets(settings: Settings):
   cpu = apply_overrides(bench_train_step.PRESETS["cpu"][0](),
                         {**common, **dict(settings.cpu_overrides)},
                         "gpu_suite cpu")
-  return (("paper", paper), ("cpu", cpu))
+  return tuple((name, config) for name, config in (("paper", paper), ("cpu", cpu))
+               if name in settings.presets)
 
 
 def train_rates(settings: Settings) -> list[dict]:
@@ -220,4 +226,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  cli.run(main)

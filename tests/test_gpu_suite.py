@@ -8,7 +8,7 @@ from benchmarks import gpu_suite
 def test_tiny_suite_prints_every_figure():
   lines = []
   figures = gpu_suite.run_suite(gpu_suite.TINY, log=lines.append)
-  assert [r["preset"] for r in figures["train"]] == ["paper", "cpu"]
+  assert [r["preset"] for r in figures["train"]] == ["cpu"]
   for row in figures["train"]:
     assert row["full"] > 0 and row["model_only"] > 0
     assert math.isfinite(row["pipeline_share"])
@@ -18,6 +18,6 @@ def test_tiny_suite_prints_every_figure():
   assert loop["influence_per_s"] > 0
   assert isinstance(figures["peak_memory"], str)
   text = "\n".join(lines)
-  for part in ("train paper", "train   cpu", "raster paper", "closed loop",
+  for part in ("train   cpu", "raster   cpu", "closed loop",
                "influence", "peak device memory"):
     assert part in text
