@@ -146,6 +146,9 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.reactive_min_gap_m = 2.0  # IDM s0, the gap kept at standstill
   config.eval.reactive_time_headway_s = 1.0  # IDM T
   config.eval.reactive_lookahead_m = 50.0  # obstacles farther ahead are ignored
+  # Red and yellow stop lines of the scene map stop reactive agents that can
+  # still stop comfortably (reactive_agents.py; false: lights ignored).
+  config.eval.reactive_stop_at_lights = True
   config.eval.influence = False
   config.eval.influence_samples = 256
   config.eval.very_influential = 0.1

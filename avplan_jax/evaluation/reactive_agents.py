@@ -33,9 +33,32 @@ through its logged centres) but its progress along that path is simulated:
   the obstacle's half-extent along the agent's heading. On curves this straight
   corridor is an approximation, good at the short gaps where braking matters.
 
-Not modelled: traffic lights. A reactive agent never gets ahead of its log, so
-it never reaches a stop line earlier than its log did, but one held back can
-reach it later, after it turned red, and drives on as its log did.
+* Traffic lights: the stop line of a red (or yellow) light ahead on the
+  agent's way is a standing obstacle there (lead speed 0, as IDM treats a
+  stopped leader); green, unknown and uncontrolled lanes are none. Stop lines
+  come from the scene map (`stop_lines`): the end of a lane chunk whose light
+  state is red or yellow at the frame and that no other controlled chunk
+  continues (consecutive chunks of one lane share their end point), the
+  project's convention that a controlled lane ends at its stop line
+  (`synthetic/city_map.py`). A line counts for an agent when it is ahead of
+  the agent's front bumper (an agent past it continues), across the agent's
+  way (its centre within the lane's half-width of the agent's heading line),
+  facing the agent's direction (within 45 degrees) and within the lookahead,
+  and only while the agent can still stop before it braking at most
+  `comfortable_brake_mps2` (v^2 / (2 b) <= gap); an agent too close to stop
+  comfortably drives on. That is the synthetic generator's own yellow rule
+  (`synthetic/traffic.py`, 3 m/s^2): with a stateless rule, an agent that was
+  committed when the light turned stays committed, where an unconditional red
+  would make it brake as hard as IDM needs in the junction's mouth.
+  Pedestrians and animals ignore vehicle lights. Stop lines are obstacles in
+  the logged scene too, so the cap above covers them: an agent on schedule
+  follows its log whatever the light (a log that crosses on red, e.g. from a
+  lane matched to the wrong face in real data, is kept), and a light stops
+  only an agent held back by the ego that reaches the line after its log had
+  passed it and the light had turned. Real L5 scenes: the same rule applies
+  to the lanes the semantic map attaches lights to (`traffic_controls`, the
+  lane states from `traffic_light_faces`); that the stop line is at the end of
+  those lanes is assumed, not checked on a real map here.
 
 Every function is pure jnp on one scene (vmapped over scenes by the rollout).
 """
@@ -53,6 +76,13 @@ from avplan_jax.data import structs
 
 _MIN_GAP_FOR_DIVISION_M = 1e-3
 _MIN_SEGMENT_M = 1e-6
+# Consecutive chunks of one lane share their end point (`road_map.chunk_lanes`);
+# a chunk starting this near another's end continues it.
+_CONTINUATION_M = 0.05
+# A stop line binds agents heading within this angle of the lane's direction.
+_STOP_LINE_MAX_TURN_RAD = 0.25 * 3.141592653589793
+_IGNORE_LIGHTS_LABELS = tuple(structs.L5_LABEL_INDEX[name]
+                              for name in ("PEDESTRIAN", "ANIMAL"))
 
 
 class ReactiveParams(NamedTuple):
@@ -64,6 +94,7 @@ class ReactiveParams(NamedTuple):
     min_gap_m: IDM s0, the gap kept at standstill [m].
     time_headway_s: IDM T [s].
     lookahead_m: obstacles farther ahead than this gap are ignored [m].
+    stop_at_lights: red and yellow stop lines are obstacles (module docstring).
     frame_rate_hz: simulation rate.
   """
 
@@ -72,6 +103,7 @@ class ReactiveParams(NamedTuple):
   min_gap_m: float = 2.0
   time_headway_s: float = 1.0
   lookahead_m: float = 50.0
+  stop_at_lights: bool = True
   frame_rate_hz: float = structs.FRAME_RATE_HZ
 
   @classmethod
@@ -81,7 +113,8 @@ class ReactiveParams(NamedTuple):
                comfortable_brake_mps2=eval_config.reactive_comfortable_brake_mps2,
                min_gap_m=eval_config.reactive_min_gap_m,
                time_headway_s=eval_config.reactive_time_headway_s,
-               lookahead_m=eval_config.reactive_lookahead_m)
+               lookahead_m=eval_config.reactive_lookahead_m,
+               stop_at_lights=eval_config.reactive_stop_at_lights)
 
 
 @flax.struct.dataclass
@@ -201,6 +234,85 @@ def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
 
 
 @flax.struct.dataclass
+class StopLines:
+  """Where each lane chunk of a scene map ends, as a candidate stop line.
+
+  Attributes:
+    xy: (L, 2) centre of the chunk's last valid cross-section [m].
+    yaw: (L,) direction of travel there [rad].
+    half_width: (L,) half the lane width there [m].
+    continued_by: (L, L) bool: chunk k starts where chunk l ends, [l, k].
+  """
+
+  xy: jnp.ndarray
+  yaw: jnp.ndarray
+  half_width: jnp.ndarray
+  continued_by: jnp.ndarray
+
+
+def stop_lines(lanes: structs.MapPolylines) -> StopLines:
+  """`StopLines` of an unbatched map (L chunks of P points, valid a prefix)."""
+  last = jnp.maximum(jnp.sum(lanes.lane_valid, -1) - 1, 1)  # (L,)
+  take = lambda x, k: jnp.take_along_axis(x, k[:, None, None], axis=1)[:, 0]
+  left, right = take(lanes.lane_left, last), take(lanes.lane_right, last)
+  end = 0.5 * (left + right)
+  before = 0.5 * (take(lanes.lane_left, last - 1) + take(lanes.lane_right, last - 1))
+  direction = end - before
+  start = lanes.lane_centre[:, 0]
+  near = jnp.linalg.norm(end[:, None] - start[None], axis=-1) < _CONTINUATION_M
+  exists = lanes.lane_exists
+  continued_by = (near & exists[:, None] & exists[None, :]
+                  & ~jnp.eye(exists.shape[0], dtype=bool))
+  return StopLines(xy=end, yaw=jnp.arctan2(direction[:, 1], direction[:, 0]),
+                   half_width=0.5 * jnp.linalg.norm(left - right, axis=-1),
+                   continued_by=continued_by)
+
+
+def stopping_lines(lines: StopLines, lane_state, lane_exists):
+  """(L,) bool: chunk l ends at a stop line whose light says stop.
+
+  Args:
+    lines: `stop_lines` of the map; lane_state: (L,) `LaneLightState` at one
+      frame; lane_exists: (L,) bool.
+
+  Red or yellow, and not continued by a controlled chunk (the controlled
+  stretch of a lane ends at its stop line).
+  """
+  controlled = lane_exists & (lane_state != structs.LaneLightState.NO_LIGHT)
+  continued = jnp.any(lines.continued_by & controlled[None, :], axis=1)
+  says_stop = ((lane_state == structs.LaneLightState.RED)
+               | (lane_state == structs.LaneLightState.YELLOW))
+  return controlled & says_stop & ~continued
+
+
+def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
+                     params: ReactiveParams):
+  """Gap from each agent's front to the nearest stop line that stops it.
+
+  Args:
+    pose: (A, 3) agent poses; extent: (A, 2) their (length, width);
+    speed: (A,) their speeds [m/s]; obeys: (A,) bool, the agent obeys lights.
+    lines: `stop_lines` of the map; stopping: (L,) `stopping_lines`.
+    params: IDM settings (b, lookahead).
+
+  Returns:
+    (A,) gap [m] (inf if none): lines ahead of the front bumper, across the
+    agent's heading line, facing its way, within the lookahead, and that it
+    can still stop before at comfortable braking (module docstring).
+  """
+  local = geometry.to_frame(lines.xy[None], pose[:, None, :])  # (A, L, 2)
+  gap = local[..., 0] - 0.5 * extent[:, None, 0]
+  turn = geometry.wrap_angle(lines.yaw[None] - pose[:, None, 2])
+  can_stop = (speed[:, None] ** 2
+              <= 2.0 * params.comfortable_brake_mps2 * gap)
+  binds = (stopping[None] & obeys[:, None] & (gap > 0.0)
+           & (gap <= params.lookahead_m)
+           & (jnp.abs(local[..., 1]) < lines.half_width[None])
+           & (jnp.abs(turn) < _STOP_LINE_MAX_TURN_RAD) & can_stop)
+  return jnp.min(jnp.where(binds, gap, jnp.inf), axis=1)
+
+
+@flax.struct.dataclass
 class AgentState:
   """Simulated agents of one scene.
 
@@ -273,12 +385,30 @@ def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
   logged_ego = jnp.concatenate([scene.ego_xy[frame], scene.ego_yaw[frame][None]])
   logged_gap, _ = nearest(logged_pose, scene.agent_velocity[frame], logged_ego,
                           logged_ego_velocity)
-  accel = idm_acceleration(agents.speed, gap, lead_speed, logged_gap, params)
 
   scheduled = paths.progress[next_frame]
   logged_step = scheduled - paths.progress[frame]
   previous_step = paths.progress[jnp.maximum(frame, 1)] - paths.progress[
       jnp.maximum(frame, 1) - 1]
+  if params.stop_at_lights:
+    # A stop line is a standing obstacle, in the simulated scene and in the
+    # logged one (for the cap), judged at the logged speed there, so that an
+    # agent on schedule sees exactly what its log saw.
+    lines = stop_lines(scene.map)
+    stopping = stopping_lines(lines, scene.lane_state[frame],
+                              scene.map.lane_exists)
+    obeys = ~jnp.isin(scene.agent_label[frame], jnp.array(_IGNORE_LIGHTS_LABELS))
+    line_gap = gap_to_stop_line(pose_now, extent, agents.speed, obeys, lines,
+                                stopping, params)
+    lead_speed = jnp.where(line_gap < gap, 0.0, lead_speed)
+    gap = jnp.minimum(gap, line_gap)
+    # On schedule the speed is the log's; taken from the state so that the
+    # comparison with v^2 / (2 b) rounds the same on both sides.
+    on_schedule = agents.progress == paths.progress[frame]
+    logged_speed = jnp.where(on_schedule, agents.speed, previous_step / dt)
+    logged_gap = jnp.minimum(logged_gap, gap_to_stop_line(
+        logged_pose, extent, logged_speed, obeys, lines, stopping, params))
+  accel = idm_acceleration(agents.speed, gap, lead_speed, logged_gap, params)
   # The log's change of speed plus IDM's: on schedule and unhindered (a >= 0)
   # this reaches the log's next position, where it is cut (never ahead); the
   # speed change of a slowed agent accumulates, so it stops and then catches up.
