@@ -140,23 +140,29 @@ def chunk_map(states):
 
 def test_stop_lines_end_the_controlled_stretch_of_a_lane():
   # red, red (one lane), then an uncontrolled chunk (a junction connector),
-  # then green, then yellow.
+  # then green, then yellow (another lane), then padding.
   road, state = chunk_map([LIGHT.RED, LIGHT.RED, LIGHT.NO_LIGHT, LIGHT.GREEN,
                            LIGHT.YELLOW])
-  lines = jax.jit(reactive_agents.stop_lines)(road)
-  np.testing.assert_allclose(lines.xy[:5], [(10.0 * (k + 1), 0.0) for k in range(5)],
-                             atol=1e-5)
-  np.testing.assert_allclose(lines.yaw[:5], 0.0, atol=1e-6)
-  np.testing.assert_allclose(lines.half_width[:5], 1.75, atol=1e-6)
-  stopping = reactive_agents.stopping_lines(lines, state, road.lane_exists)
-  # Chunk 0 is continued by the red chunk 1; chunk 1 by the uncontrolled one.
-  np.testing.assert_array_equal(stopping, [False, True, False, False, True, False])
+  lines = jax.jit(reactive_agents.stop_lines)(road, state[None])
+  # Chunk 0 is continued by the controlled chunk 1 and chunk 3 by chunk 4; the
+  # uncontrolled chunk 2 after chunk 1 does not continue a controlled stretch.
+  np.testing.assert_array_equal(lines.chunk[:2], [1, 4])
+  np.testing.assert_array_equal(lines.valid, [True, True] + [False] * 4)
+  assert lines.dropped == 0
+  np.testing.assert_allclose(lines.xy[:2], [(20.0, 0.0), (50.0, 0.0)], atol=1e-5)
+  np.testing.assert_allclose(lines.yaw[:2], 0.0, atol=1e-6)
+  np.testing.assert_allclose(lines.half_width[:2], 1.75, atol=1e-6)
+  # Both say stop now (red, yellow); green would not.
+  stopping = reactive_agents.stopping_lines(lines, state)
+  np.testing.assert_array_equal(stopping, [True, True] + [False] * 4)
+  state[4] = LIGHT.GREEN
+  assert not reactive_agents.stopping_lines(lines, state)[1]
 
 
 def test_gap_to_stop_line_binds_agents_that_can_stop_before_it():
   road, state = chunk_map([LIGHT.RED])
-  lines = reactive_agents.stop_lines(road)
-  stopping = reactive_agents.stopping_lines(lines, state, road.lane_exists)
+  lines = reactive_agents.stop_lines(road, state[None])
+  stopping = reactive_agents.stopping_lines(lines, state)
   # Fronts (+2 m) 8 m before the line at x = 10, unless said otherwise.
   pose = np.array([
       (0.0, 0.0, 0.0),  # 5 m/s: stops in 4.2 m < 8 m

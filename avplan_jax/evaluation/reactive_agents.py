@@ -36,9 +36,10 @@ through its logged centres) but its progress along that path is simulated:
 * Traffic lights: the stop line of a red (or yellow) light ahead on the
   agent's way is a standing obstacle there (lead speed 0, as IDM treats a
   stopped leader); green, unknown and uncontrolled lanes are none. Stop lines
-  come from the scene map (`stop_lines`): the end of a lane chunk whose light
-  state is red or yellow at the frame and that no other controlled chunk
-  continues (consecutive chunks of one lane share their end point), the
+  come from the scene map (`stop_lines`, once per scene): the end of a
+  controlled lane chunk (one with a light) that no other controlled chunk
+  continues (consecutive chunks of one lane share their end point), binding
+  at the frames its light state is red or yellow; the
   project's convention that a controlled lane ends at its stop line
   (`synthetic/city_map.py`). A line counts for an agent when it is ahead of
   the agent's front bumper (an agent past it continues), across the agent's
@@ -77,10 +78,12 @@ from avplan_jax.data import structs
 _MIN_GAP_FOR_DIVISION_M = 1e-3
 _MIN_SEGMENT_M = 1e-6
 # Consecutive chunks of one lane share their end point (`road_map.chunk_lanes`);
-# a chunk starting this near another's end continues it.
+# a chunk starting within this of another's end (in x and y) continues it.
 _CONTINUATION_M = 0.05
 # A stop line binds agents heading within this angle of the lane's direction.
 _STOP_LINE_MAX_TURN_RAD = 0.25 * 3.141592653589793
+# Stop-line slots per scene (`StopLines`); a signalised junction has 4-12.
+MAX_STOP_LINES = 64
 _IGNORE_LIGHTS_LABELS = tuple(structs.L5_LABEL_INDEX[name]
                               for name in ("PEDESTRIAN", "ANIMAL"))
 
@@ -235,23 +238,37 @@ def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
 
 @flax.struct.dataclass
 class StopLines:
-  """Where each lane chunk of a scene map ends, as a candidate stop line.
+  """The stop lines of a scene map: where its controlled lane stretches end.
+
+  K = min(L, MAX_STOP_LINES) slots; the lines of the chunks nearest the ego's
+  path are kept (scene maps list chunks by that distance, `road_map.scene_map`).
 
   Attributes:
-    xy: (L, 2) centre of the chunk's last valid cross-section [m].
-    yaw: (L,) direction of travel there [rad].
-    half_width: (L,) half the lane width there [m].
-    continued_by: (L, L) bool: chunk k starts where chunk l ends, [l, k].
+    xy: (K, 2) centre of the line (the chunk's last valid cross-section) [m].
+    yaw: (K,) direction of travel there [rad].
+    half_width: (K,) half the lane width there [m].
+    chunk: (K,) int32 the lane chunk the line ends.
+    valid: (K,) bool: the slot holds a line (padding otherwise).
+    dropped: () int32 lines beyond the K slots (0 when all fit).
   """
 
   xy: jnp.ndarray
   yaw: jnp.ndarray
   half_width: jnp.ndarray
-  continued_by: jnp.ndarray
+  chunk: jnp.ndarray
+  valid: jnp.ndarray
+  dropped: jnp.ndarray
 
 
-def stop_lines(lanes: structs.MapPolylines) -> StopLines:
-  """`StopLines` of an unbatched map (L chunks of P points, valid a prefix)."""
+def stop_lines(lanes: structs.MapPolylines, lane_state) -> StopLines:
+  """`StopLines` of an unbatched map (L chunks of P points, valid a prefix) and
+  its per-frame lane states (F, L). Costs (L, L): done once per scene.
+
+  A line ends a controlled chunk (its state is not NO_LIGHT at some frame: a
+  light belongs to its lane in the map) that no controlled chunk continues
+  (consecutive chunks of one lane share their end point).
+  """
+  num_chunks = lanes.lane_valid.shape[0]
   last = jnp.maximum(jnp.sum(lanes.lane_valid, -1) - 1, 1)  # (L,)
   take = lambda x, k: jnp.take_along_axis(x, k[:, None, None], axis=1)[:, 0]
   left, right = take(lanes.lane_left, last), take(lanes.lane_right, last)
@@ -259,30 +276,32 @@ def stop_lines(lanes: structs.MapPolylines) -> StopLines:
   before = 0.5 * (take(lanes.lane_left, last - 1) + take(lanes.lane_right, last - 1))
   direction = end - before
   start = lanes.lane_centre[:, 0]
-  near = jnp.linalg.norm(end[:, None] - start[None], axis=-1) < _CONTINUATION_M
-  exists = lanes.lane_exists
-  continued_by = (near & exists[:, None] & exists[None, :]
-                  & ~jnp.eye(exists.shape[0], dtype=bool))
-  return StopLines(xy=end, yaw=jnp.arctan2(direction[:, 1], direction[:, 0]),
-                   half_width=0.5 * jnp.linalg.norm(left - right, axis=-1),
-                   continued_by=continued_by)
+  controlled = lanes.lane_exists & jnp.any(
+      lane_state != structs.LaneLightState.NO_LIGHT, axis=0)
+  # [l, k]: controlled chunk k starts where chunk l ends (per axis, so that
+  # XLA fuses it into the reduction without an (L, L, 2) temporary).
+  near = lambda i: jnp.abs(end[:, None, i] - start[None, :, i]) < _CONTINUATION_M
+  continued = jnp.any(near(0) & near(1) & controlled[None, :]
+                      & ~jnp.eye(num_chunks, dtype=bool), axis=1)
+  is_line = controlled & ~continued
+  # Per step every agent is checked against every slot: keep a few.
+  slots = min(num_chunks, MAX_STOP_LINES)
+  chunk = jnp.nonzero(is_line, size=slots, fill_value=0)[0].astype(jnp.int32)
+  count = jnp.sum(is_line)
+  yaw = jnp.arctan2(direction[:, 1], direction[:, 0])
+  return StopLines(xy=end[chunk], yaw=yaw[chunk],
+                   half_width=0.5 * jnp.linalg.norm(left - right, axis=-1)[chunk],
+                   chunk=chunk, valid=jnp.arange(slots) < count,
+                   dropped=jnp.maximum(count - slots, 0).astype(jnp.int32))
 
 
-def stopping_lines(lines: StopLines, lane_state, lane_exists):
-  """(L,) bool: chunk l ends at a stop line whose light says stop.
-
-  Args:
-    lines: `stop_lines` of the map; lane_state: (L,) `LaneLightState` at one
-      frame; lane_exists: (L,) bool.
-
-  Red or yellow, and not continued by a controlled chunk (the controlled
-  stretch of a lane ends at its stop line).
-  """
-  controlled = lane_exists & (lane_state != structs.LaneLightState.NO_LIGHT)
-  continued = jnp.any(lines.continued_by & controlled[None, :], axis=1)
-  says_stop = ((lane_state == structs.LaneLightState.RED)
-               | (lane_state == structs.LaneLightState.YELLOW))
-  return controlled & says_stop & ~continued
+def stopping_lines(lines: StopLines, lane_state):
+  """(K,) bool: the stop lines whose light says stop (red or yellow) at a
+  frame of lane states `lane_state` (L,)."""
+  state = lane_state[lines.chunk]
+  says_stop = ((state == structs.LaneLightState.RED)
+               | (state == structs.LaneLightState.YELLOW))
+  return lines.valid & says_stop
 
 
 def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
@@ -292,7 +311,7 @@ def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
   Args:
     pose: (A, 3) agent poses; extent: (A, 2) their (length, width);
     speed: (A,) their speeds [m/s]; obeys: (A,) bool, the agent obeys lights.
-    lines: `stop_lines` of the map; stopping: (L,) `stopping_lines`.
+    lines: `stop_lines` of the map; stopping: (K,) `stopping_lines`.
     params: IDM settings (b, lookahead).
 
   Returns:
@@ -300,7 +319,7 @@ def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
     agent's heading line, facing its way, within the lookahead, and that it
     can still stop before at comfortable braking (module docstring).
   """
-  local = geometry.to_frame(lines.xy[None], pose[:, None, :])  # (A, L, 2)
+  local = geometry.to_frame(lines.xy[None], pose[:, None, :])  # (A, K, 2)
   gap = local[..., 0] - 0.5 * extent[:, None, 0]
   turn = geometry.wrap_angle(lines.yaw[None] - pose[:, None, 2])
   can_stop = (speed[:, None] ** 2
@@ -321,6 +340,8 @@ class AgentState:
     speed: (A,) speed along the path over the last step [m/s].
     xy: (F, A, 2), yaw: (F, A), velocity: (F, A, 2): the agents as simulated up
       to the current frame, the log after it (what samples are built from).
+    stop_lines: `StopLines` of the scene's map (constant; kept here so that
+      the rollout finds them once per scene, not once per step).
   """
 
   progress: jnp.ndarray
@@ -328,6 +349,7 @@ class AgentState:
   xy: jnp.ndarray
   yaw: jnp.ndarray
   velocity: jnp.ndarray
+  stop_lines: StopLines
 
 
 def initial_agents(scene: structs.SceneLog, paths: LoggedPaths, start_frame: int,
@@ -339,7 +361,8 @@ def initial_agents(scene: structs.SceneLog, paths: LoggedPaths, start_frame: int
   return AgentState(progress=paths.progress[start_frame], speed=speed,
                     xy=jnp.asarray(scene.agent_xy, jnp.float32),
                     yaw=jnp.asarray(scene.agent_yaw, jnp.float32),
-                    velocity=jnp.asarray(scene.agent_velocity, jnp.float32))
+                    velocity=jnp.asarray(scene.agent_velocity, jnp.float32),
+                    stop_lines=stop_lines(scene.map, scene.lane_state))
 
 
 def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
@@ -394,9 +417,8 @@ def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
     # A stop line is a standing obstacle, in the simulated scene and in the
     # logged one (for the cap), judged at the logged speed there, so that an
     # agent on schedule sees exactly what its log saw.
-    lines = stop_lines(scene.map)
-    stopping = stopping_lines(lines, scene.lane_state[frame],
-                              scene.map.lane_exists)
+    lines = agents.stop_lines
+    stopping = stopping_lines(lines, scene.lane_state[frame])
     obeys = ~jnp.isin(scene.agent_label[frame], jnp.array(_IGNORE_LIGHTS_LABELS))
     line_gap = gap_to_stop_line(pose_now, extent, agents.speed, obeys, lines,
                                 stopping, params)
@@ -442,4 +464,5 @@ def write_frame(agents: AgentState, frame, progress, speed, pose, velocity,
       progress=pick(progress, agents.progress), speed=pick(speed, agents.speed),
       xy=agents.xy.at[frame].set(pick(pose[:, :2], agents.xy[frame])),
       yaw=agents.yaw.at[frame].set(pick(pose[:, 2], agents.yaw[frame])),
-      velocity=agents.velocity.at[frame].set(pick(velocity, agents.velocity[frame])))
+      velocity=agents.velocity.at[frame].set(pick(velocity, agents.velocity[frame])),
+      stop_lines=agents.stop_lines)
