@@ -16,6 +16,38 @@ import math
 import ml_collections
 
 
+def sensor_profile() -> ml_collections.ConfigDict:
+  """One sensor profile's error model, the identity (`SensorParams` fields;
+  configs/sensors/ holds the named ones, with their sources)."""
+  p = ml_collections.ConfigDict()
+  p.fov_deg = 360.0  # hard field of view centred on the ego heading
+  p.max_range_m = math.inf  # hard range
+  p.latency_frames = 0  # tracks lag the truth by this many 10 Hz frames
+  # Line-of-sight position error std: range_std_m + per_m d + per_m2 d^2 [m].
+  p.range_std_m = 0.0
+  p.range_std_per_m = 0.0
+  p.range_std_per_m2 = 0.0  # monocular depth error ~ d^2
+  # Stereo: adds d^2 disparity_std_px / (baseline_m focal_px); baseline 0 = none.
+  p.stereo_baseline_m = 0.0
+  p.stereo_focal_px = 0.0
+  p.stereo_disparity_std_px = 0.0
+  p.lateral_std_m = 0.0  # across-line-of-sight std at d = 0 [m]
+  p.bearing_std_deg = 0.0  # angular std: across std grows by d x this
+  p.error_correlation = 0.5  # share of error variance constant along a track
+  p.heading_std_deg = 0.0  # heading error std + per_m d [deg]
+  p.heading_std_deg_per_m = 0.0
+  p.size_std_fraction = 0.0  # relative (length, width) error std per track
+  # Detection chance: max_prob x sigmoid((half_range - d) / softness).
+  p.detect_half_range_m = math.inf  # inf = no fall-off with distance
+  p.detect_softness_m = 10.0
+  p.detect_max_prob = 1.0
+  p.fragment_frames = 0  # a track's id switches every this many frames; 0 = never
+  p.false_positives_per_frame = 0.0  # spurious tracks born per frame (<= 2)
+  p.false_positive_range_m = 50.0  # ... within this distance
+  p.false_positive_lifetime_frames = 3  # ... lasting this many frames (<= 10)
+  return p
+
+
 def get_config() -> ml_collections.ConfigDict:
   config = ml_collections.ConfigDict()
   config.seed = 0
@@ -57,6 +89,16 @@ def get_config() -> ml_collections.ConfigDict:
   # config.seed (train.inputs.degrade_seed), so each run seed draws its own
   # noise; >= 0 pins the draws whatever config.seed is.
   config.degrade.seed = -1
+  # Commodity sensors (pipeline/sensor_models.py), applied after the cuts above:
+  # a fleet of up to 3 sensor profiles, each training scene recorded by one of
+  # them in the given shares (pipeline/fleet_mix.py). No profile (the default)
+  # = no sensor model. Fill it from the named profiles of configs/sensors/
+  # (`sensors.mix_overrides({"av_lidar_suite": 0.1, "dashcam": 0.9})`).
+  config.degrade.fleet = ml_collections.ConfigDict()
+  config.degrade.fleet.names = ()  # profile names (configs/sensors), in order
+  config.degrade.fleet.proportions = ()  # share of scenes of each profile
+  for k in range(3):
+    config.degrade.fleet[f"profile_{k}"] = sensor_profile()
 
   # --- Ackermann trajectory perturbation (training only). ---
   config.perturb = ml_collections.ConfigDict()

@@ -168,7 +168,8 @@ _VALID = {
     "fragment_frames": (lambda v: v == 0 or (v >= 1 and float(v).is_integer()
                                              and v < math.inf),
                         "0 (never) or a whole number >= 1"),
-    "false_positives_per_frame": (_non_negative, "finite and >= 0"),
+    "false_positives_per_frame": (
+        lambda v: 0 <= v <= GHOSTS_PER_FRAME, f"in [0, {GHOSTS_PER_FRAME}]"),
     "false_positive_range_m": (lambda v: 0 < v < math.inf, "finite and > 0"),
     "false_positive_lifetime_frames": (
         _whole(1, MAX_GHOST_LIFETIME_FRAMES),

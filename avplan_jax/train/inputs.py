@@ -3,7 +3,10 @@
 `make_prepare_inputs(config)` returns `prepare_inputs(samples, key, train)`:
 
   train=True:  degrade (cheaper perception, keyed per track by
-               `degrade_seed(config)`) -> Ackermann perturbation of the ego (keyed
+               `degrade_seed(config)`) -> the sensor fleet's error models
+               (`config.degrade.fleet`, only when it names profiles; each
+               scene gets one profile, `pipeline.fleet_mix`) -> Ackermann
+               perturbation of the ego (keyed
                by `key`, one sub-key per sample) -> rasterize.
   train=False: rasterize only: evaluation always sees AV-grade, unperturbed
                input (the key is not used and may be None).
@@ -18,6 +21,7 @@ import jax
 
 from avplan_jax.data import structs
 from avplan_jax.pipeline import degrade as degrade_lib
+from avplan_jax.pipeline import fleet_mix
 from avplan_jax.pipeline import perturb as perturb_lib
 from avplan_jax.pipeline import rasterize as rasterize_lib
 from avplan_jax.train import loss as loss_lib
@@ -61,12 +65,17 @@ def make_prepare_inputs(config, degrade: bool = True):
   perturb_params = perturb_lib.PerturbParams.from_config(config.perturb)
   raster_params = rasterize_lib.RasterParams.from_config(config.raster)
   seed = degrade_seed(config)
+  # None without profiles: the pipeline is then exactly what it was before.
+  fleet = fleet_mix.Fleet.from_config(config.degrade.fleet)
 
   def prepare_inputs(samples: structs.Sample, key, train: bool):
     if train:
       if degrade:
         samples = jax.vmap(degrade_lib.degrade_sample, in_axes=(0, None, None))(
             samples, degrade_params, seed)
+        if fleet is not None:
+          samples = fleet_mix.sense_batch(samples, fleet.params,
+                                          fleet.proportions, seed)
       keys = jax.random.split(key, samples.ego_future_xy.shape[0])
       samples = jax.vmap(perturb_lib.perturb_sample, in_axes=(0, None, 0))(
           samples, perturb_params, keys)
