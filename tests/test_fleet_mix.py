@@ -1,0 +1,47 @@
+"""Mixed fleets: the scene -> profile assignment and its proportions."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from avplan_jax.pipeline import fleet_mix
+from configs.sweeps import sensor_mix
+
+
+@pytest.mark.parametrize("proportions", [(0.1, 0.9), (0.2, 0.5, 0.3), (1.0,)])
+@pytest.mark.parametrize("num_scenes", [100, 1000])
+def test_proportions_hold_within_a_few_scenes(proportions, num_scenes):
+  index = np.asarray(fleet_mix.assign_profile(jnp.arange(num_scenes), 3,
+                                              proportions))
+  counts = np.bincount(index, minlength=len(proportions))
+  # A Weyl sequence's discrepancy is O(log S / S): within 3 scenes here
+  # (independent draws would be off by ~sqrt(S w (1 - w)), 9 at S = 1000).
+  np.testing.assert_allclose(counts, np.asarray(proportions) * num_scenes, atol=3)
+
+
+def test_assignment_is_a_pure_function_of_scene_and_seed():
+  scenes = jnp.arange(500)
+  a = fleet_mix.assign_profile(scenes, 0, (0.3, 0.7))
+  jitted = jax.jit(fleet_mix.assign_profile)(scenes[::-1], 0, (0.3, 0.7))
+  np.testing.assert_array_equal(a, jitted[::-1])  # order and jit do not matter
+  np.testing.assert_array_equal(
+      fleet_mix.assign_profile(scenes.reshape(5, 100), 0, (0.3, 0.7)),
+      a.reshape(5, 100))
+  other = fleet_mix.assign_profile(scenes, 1, (0.3, 0.7))
+  assert (np.asarray(a) != np.asarray(other)).mean() > 0.2  # seeds differ
+
+
+def test_uniform_is_in_unit_interval():
+  u = np.asarray(fleet_mix.scene_uniform(jnp.arange(100000), 5))
+  assert (u >= 0).all() and (u < 1).all()
+
+
+def test_sweep_cells_name_their_mix_and_hours():
+  config = sensor_mix.get_config("cpu")
+  names = [c["name"] for c in config.sweep.cells]
+  assert "av_lidar_suite_10__dashcam_90" in names
+  assert "dashcam_100__4x" in names
+  cell = dict(zip(names, config.sweep.cells))["av_lidar_suite_10__dashcam_90"]
+  assert cell["overrides"]["degrade.fleet.proportions"] == (0.1, 0.9)
+  assert cell["overrides"]["degrade.fleet.profile_1.fov_deg"] == 130.0
