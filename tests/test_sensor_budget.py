@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps import sensor_budget
 from configs import sensor_budget as budget_config_lib
 from configs import sensors
@@ -120,3 +121,12 @@ def test_command_writes_the_report(tmp_path):
   assert payload["skipped"] == ["cut"]
   assert (out / "sensor_budget.png").stat().st_size > 0
   assert "| av |" in (out / "sensor_budget.md").read_text()
+
+
+def test_fleets_are_their_own_training_settings():
+  av, cam, _ = _rows(0.5, 1.0)[:3]
+  setting_av, setting_cam = (run_groups.setting_of(r) for r in (av, cam))
+  assert setting_av.perception.is_av_grade
+  assert setting_cam.perception.fleet == (("dashcam", 1.0),)
+  assert not setting_cam.perception.is_av_grade
+  assert setting_cam.perception.label() == "100 % dashcam"

@@ -26,12 +26,18 @@ FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
 
 
 class Perception(NamedTuple):
-  """The degradation applied to the training tracks (AV-grade: inf, 360, 1, 0)."""
+  """The degradation applied to the training tracks (AV-grade: inf, 360, 1, 0).
+
+  `fleet` holds the (profile, share) pairs of `config.degrade.fleet`
+  (pipeline/fleet_mix.py), () when no sensor model ran (rows made before it
+  existed included): cells of different fleets are different settings.
+  """
 
   range_m: float
   fov_deg: float
   iou: float
   rotation_noise_deg: float
+  fleet: tuple = ()
 
   @property
   def is_av_grade(self) -> bool:
@@ -54,6 +60,9 @@ class Perception(NamedTuple):
       parts.append(f"IoU {self.iou:g}")
     if self.rotation_noise_deg != 0.0:
       parts.append(f"rot {self.rotation_noise_deg:g}°")
+    if self.fleet:
+      parts.append(" + ".join(f"{100 * share:g} % {name}"
+                              for name, share in self.fleet))
     return " / ".join(parts)
 
 
@@ -96,6 +105,13 @@ def _config_field(row: dict, dotted: str):
   return node
 
 
+def _fleet_of(row: dict) -> tuple:
+  """((profile, share), ...) of the row's sensor fleet; () without one."""
+  fleet = ((row.get("config") or {}).get("degrade") or {}).get("fleet") or {}
+  return tuple(zip(fleet.get("names") or (),
+                   (float(p) for p in fleet.get("proportions") or ())))
+
+
 def _config_float(row: dict, dotted: str) -> float:
   value = _config_field(row, dotted)
   if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -118,7 +134,8 @@ def setting_of(row: dict) -> Setting:
       range_m=_config_float(row, "degrade.range_m"),
       fov_deg=_config_float(row, "degrade.fov_deg"),
       iou=_config_float(row, "degrade.iou"),
-      rotation_noise_deg=_config_float(row, "degrade.rotation_noise_deg"))
+      rotation_noise_deg=_config_float(row, "degrade.rotation_noise_deg"),
+      fleet=_fleet_of(row))
   return Setting(_config_float(row, "data.train_hours"), perception, finetune)
 
 

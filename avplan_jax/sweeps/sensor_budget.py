@@ -3,9 +3,10 @@ planner's metrics, and a recommendation that says how sure it is.
 
 Input: the result rows of a sensor sweep (configs/sweeps/sensor_mix.py;
 `results.read_rows`). A cell's fleet and hours are read from each row's config
-(`degrade.fleet`, `data.train_hours`); a row without a fleet and with AV-grade
-degradation is the AV-grade logs, costed as `AV_GRADE_PROFILE`; other rows
-(the study's range / FoV cuts) have no sensor cost and are left out.
+(`run_groups.setting_of`: `degrade.fleet`, `data.train_hours`); a row without
+a fleet and with AV-grade degradation is the AV-grade logs, costed as
+`AV_GRADE_PROFILE`; other rows (the study's range / FoV cuts, alone or under a
+fleet) have no sensor cost and are left out.
 
 Cost (configs/sensor_budget.py): profile p's share w_p of H hours, scaled by
 `hours_scale`, needs n_p = ceil(w_p H s / (vehicle_hours_per_day x
@@ -52,16 +53,14 @@ class Fleet:
 
 def row_fleet(row: dict) -> Fleet | None:
   """The fleet of a result row, or None for a row with no sensor cost."""
-  config = row.get("config") or {}
-  degrade = config.get("degrade") or {}
-  fleet = degrade.get("fleet") or {}
-  hours = float((config.get("data") or {}).get("train_hours", math.nan))
-  names = tuple(fleet.get("names") or ())
-  if names:
-    return Fleet(names, tuple(float(p) for p in fleet["proportions"]), hours)
-  perception = run_groups.Perception(
-      float(degrade.get("range_m", math.inf)), float(degrade.get("fov_deg", 360)),
-      float(degrade.get("iou", 1.0)), float(degrade.get("rotation_noise_deg", 0)))
+  perception = run_groups.setting_of(row).perception
+  hours = run_groups.setting_of(row).train_hours
+  if perception.fleet:
+    names, shares = zip(*perception.fleet)
+    cuts = perception._replace(fleet=())
+    if cuts.is_av_grade:
+      return Fleet(tuple(names), tuple(shares), hours)
+    return None  # a fleet on top of the study's cuts has no defined cost
   if perception.is_av_grade:
     return Fleet((AV_GRADE_PROFILE,), (1.0,), hours)
   return None
