@@ -28,11 +28,34 @@ def stable_hash(payload) -> str:
   return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def canonical(tree: Mapping) -> dict:
+  """The config dict as its identity sees it: the sensor fleet
+  (`degrade.fleet`, added after results were published) is left out while it
+  names no profile, and its unused profile slots always, since neither
+  changes what a run computes. So a default config hashes and compares as it
+  did before the fleet existed, and published rows stay its own.
+  """
+  out = dict(tree)
+  degrade = out.get("degrade")
+  if not isinstance(degrade, Mapping) or "fleet" not in degrade:
+    return out
+  degrade = dict(degrade)
+  fleet = dict(degrade.pop("fleet"))
+  used = len(fleet.get("names") or ()) or len(fleet.get("proportions") or ())
+  if used:
+    degrade["fleet"] = {k: v for k, v in fleet.items()
+                        if not (k.startswith("profile_")
+                                and int(k[len("profile_"):]) >= used)}
+  out["degrade"] = degrade
+  return out
+
+
 def as_json(config: ml_collections.ConfigDict | Mapping) -> dict:
-  """The config as a plain JSON dict (a dict passes through unchanged)."""
+  """The config as a plain JSON dict (a dict passes through unchanged), in
+  its `canonical` form."""
   if isinstance(config, ml_collections.ConfigDict):
-    return json.loads(config.to_json_best_effort())
-  return dict(config)
+    return canonical(json.loads(config.to_json_best_effort()))
+  return canonical(config)
 
 
 def config_hash(config: ml_collections.ConfigDict | Mapping) -> str:

@@ -1,11 +1,18 @@
 """Mixed fleets: the scene -> profile assignment and its proportions."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from avplan_jax import config_identity
+from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.pipeline import fleet_mix
+from avplan_jax.sweeps import plan
+from configs import base
+from configs import sensors
 from configs.sweeps import sensor_mix
 
 
@@ -45,3 +52,20 @@ def test_sweep_cells_name_their_mix_and_hours():
   cell = dict(zip(names, config.sweep.cells))["av_lidar_suite_10__dashcam_90"]
   assert cell["overrides"]["degrade.fleet.proportions"] == (0.1, 0.9)
   assert cell["overrides"]["degrade.fleet.profile_1.fov_deg"] == 130.0
+
+
+def test_default_fleet_leaves_config_identity_as_before_it_existed():
+  config = base.get_config()
+  tree = config.to_dict()
+  del tree["degrade"]["fleet"]  # a row written before the fleet existed
+  old = config_identity.stable_hash(json.loads(json.dumps(tree)))
+  assert config_identity.config_hash(config) == old
+  assert not config_identity.differences(tree, config)
+  # A fleet enters the identity, with its used profile slots only.
+  mixed = apply_overrides(config, sensors.mix_overrides({"dashcam": 1.0}))
+  assert plan.training_key(mixed) != plan.training_key(config)
+  fleet = config_identity.as_json(mixed)["degrade"]["fleet"]
+  assert sorted(k for k in fleet if k.startswith("profile_")) == ["profile_0"]
+  edited = apply_overrides(mixed, {"degrade.fleet.profile_2.fov_deg": 10.0})
+  assert plan.training_key(edited) == plan.training_key(mixed)
+
