@@ -12,6 +12,7 @@ from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.pipeline import fleet_mix
 from avplan_jax.sweeps import plan
 from configs import base
+from configs import sensor_fleet
 from configs import sensors
 from configs.sweeps import sensor_mix
 
@@ -69,3 +70,17 @@ def test_default_fleet_leaves_config_identity_as_before_it_existed():
   edited = apply_overrides(mixed, {"degrade.fleet.profile_2.fov_deg": 10.0})
   assert plan.training_key(edited) == plan.training_key(mixed)
 
+
+
+def test_sensor_fleet_config_parses_its_shares():
+  config = sensor_fleet.get_config("av_lidar_suite=0.1,dashcam=0.9")
+  assert config.degrade.fleet.names == ("av_lidar_suite", "dashcam")
+  assert config.degrade.fleet.proportions == (0.1, 0.9)
+  assert config.degrade.fleet.profile_1.latency_frames == 2
+  fleet = fleet_mix.Fleet.from_config(config.degrade.fleet)
+  assert fleet.names == ("av_lidar_suite", "dashcam")
+  assert sensor_fleet.get_config("").to_dict() == base.get_config().to_dict()
+  with pytest.raises(ValueError, match="NAME=SHARE"):
+    sensor_fleet.get_config("dashcam")
+  with pytest.raises(KeyError, match="nope"):
+    sensor_fleet.get_config("nope=1")
