@@ -32,7 +32,8 @@ def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--hours", type=float, default=0.25)
   parser.add_argument("--workers", type=int, default=None)
-  parser.add_argument("--block-scenes", type=int, default=16)
+  parser.add_argument("--block-scenes", type=int,
+                      default=generate.BLOCK_SCENES)
   args = parser.parse_args()
   folder = tempfile.mkdtemp(prefix="bench_synthetic_")
   try:

@@ -20,7 +20,8 @@ _HOURS = flags.DEFINE_float(
 _OUT = flags.DEFINE_string("out", None, "Output folder.")
 _SEED = flags.DEFINE_integer("seed", 0, "Dataset seed (also picks the city).")
 _BLOCK_SCENES = flags.DEFINE_integer(
-    "block_scenes", 16, "Scenes simulated together (memory vs. speed).",
+    "block_scenes", generate.BLOCK_SCENES,
+    "Scenes simulated together (memory vs. speed).",
     lower_bound=1)
 _WORKERS = flags.DEFINE_integer(
     "workers", None, "Parallel processes (default: up to 2 CPUs).",

@@ -51,6 +51,9 @@ from avplan_jax.synthetic import writer
 GENERATOR_VERSION = "3"
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
+# Scenes simulated together by default: more share each numpy call of a step
+# (32 run ~7 % faster than 16 on the 2-core machine) at ~0.4 GB per process.
+BLOCK_SCENES = 32
 ZARR_NAME = "scenes.zarr"
 INFO_FILE = "synthetic.json"
 EVENTS_FILE = "expert_events.json"
@@ -129,7 +132,8 @@ def simulate_block(world: simulator.World, seed: int, scene_indices,
   setups = [population.draw_scene(world.city, world.network, world.ped_network,
                                   world.starts, seed, int(i))
             for i in scene_indices]
-  log = simulator.simulate(world, setups, frames_per_scene, warmup_frames)
+  log = simulator.simulate(world, setups, frames_per_scene, warmup_frames,
+                          log_radius_m=perception.LOG_RADIUS_M)
   keys = np.array([s.scene_key for s in setups], np.int64)
   records = perception.perceive(world.city, log, scene_indices, keys, seed)
   events = [expert.scene_events(log.ego_reason[s], log.ego_speed[s],
@@ -310,7 +314,7 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
 
 def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
                      frames_per_scene: int = FRAMES_PER_SCENE,
-                     warmup_frames: int = 50, block_scenes: int = 16,
+                     warmup_frames: int = 50, block_scenes: int = BLOCK_SCENES,
                      map_params: cm.MapParams = cm.MapParams(),
                      workers: int | None = None,
                      progress: bool = True) -> str:

@@ -242,6 +242,11 @@ def _lane_boxes(centre: np.ndarray, num_points: np.ndarray):
           np.where(valid, centre, -np.inf).max(axis=1))
 
 
+def lane_boxes(network: LaneNetwork) -> tuple[np.ndarray, np.ndarray]:
+  """Bounding boxes (NL, 2) low and high corners of the lane centrelines."""
+  return _lane_boxes(network.centre, network.num_points)
+
+
 def _junction_rules(city, connectors, centre, num_points, predecessors,
                     curvature):
   """Conflict and give-way matrices between the connectors of each junction.

@@ -47,6 +47,10 @@ from avplan_jax.synthetic import occlusion
 from avplan_jax.synthetic import simulator
 
 RANGE_M = 150.0  # nothing is detected beyond; lights are listed up to here
+# Vehicles are logged for perception only while their lane comes this close
+# to the ego (`simulator.simulate`): a vehicle's centre lies within a few
+# metres of its lane's box, so none within RANGE_M is left out.
+LOG_RADIUS_M = RANGE_M + 10.0
 # Distance at which half the detections of a kind succeed [m]: fewer lidar
 # returns come back from small objects (by kind; the ego is no object). Calibrated
 # against the real L5 scene's distances of kept agents (49 / 72 / 92 % within

@@ -146,8 +146,16 @@ def _initial_pedestrians(world: World, setups, slots: int):
 
 
 def simulate(world: World, setups: list[population.SceneSetup],
-             num_frames: int, warmup_frames: int = 50) -> SimLog:
-  """Simulates scenes from their setups; logs `num_frames` after the warm-up."""
+             num_frames: int, warmup_frames: int = 50,
+             log_radius_m: float | None = None) -> SimLog:
+  """Simulates scenes from their setups; logs `num_frames` after the warm-up.
+
+  log_radius_m: if given, a vehicle is logged only at frames where its lane
+    comes within this distance of its scene's ego (its centre lies within a
+    few metres of its lane); at others it is absent from the log. What a
+    sensor of a shorter range reports does not change, and the poses of the
+    many vehicles far away are not computed. None logs every vehicle.
+  """
   city, network = world.city, world.network
   num_scenes = len(setups)
   veh, context, next_slot = _initial_vehicles(world, setups,
@@ -160,7 +168,8 @@ def simulate(world: World, setups: list[population.SceneSetup],
   clock = np.array([s.clock_s for s in setups])
   ego = np.arange(num_scenes)  # the egos are the first rows, always
   recorder = _Recorder(num_frames, num_scenes, int(context.capacity.max()),
-                       ped_slots, len(city.light_junction))
+                       ped_slots, len(city.light_junction), network,
+                       log_radius_m)
 
   num_crosswalks = len(city.road_map.crosswalks)
   num_steps = warmup_frames + num_frames
@@ -206,9 +215,13 @@ class _Recorder:
   """
 
   def __init__(self, num_frames: int, num_scenes: int, capacity: int,
-               ped_slots: int, num_lights: int):
+               ped_slots: int, num_lights: int,
+               network: net_lib.LaneNetwork, log_radius_m: float | None):
     self.num_scenes, self.capacity, self.ped_slots = (num_scenes, capacity,
                                                       ped_slots)
+    self.log_radius_m = log_radius_m
+    # Bounding boxes (NL, 2) of the lane centrelines, for `log_radius_m`.
+    self.lane_low, self.lane_high = net_lib.lane_boxes(network)
     zeros = lambda *shape, dtype=np.float64: np.zeros(
         (num_frames, num_scenes) + shape, dtype)
     self.ego_xy, self.ego_yaw, self.ego_speed = zeros(2), zeros(), zeros()
@@ -235,28 +248,29 @@ class _Recorder:
              colours: np.ndarray) -> None:
     """Logs frame `frame`: vehicles, pedestrians and lights (S, NT) now."""
     num_scenes, ped_slots = self.num_scenes, self.ped_slots
-    xy, yaw = vehicle_poses(veh, world.network)
     # The egos are the first rows.
-    self.ego_xy[frame] = xy[:num_scenes]
-    self.ego_yaw[frame] = yaw[:num_scenes]
+    ego_xy, ego_yaw = vehicle_poses(veh, world.network, np.arange(num_scenes))
+    self.ego_xy[frame] = ego_xy
+    self.ego_yaw[frame] = ego_yaw
     self.ego_speed[frame] = veh.v[:num_scenes]
     self.ego_lane[frame] = veh.route[:num_scenes, 0]
-    rows = slice(num_scenes, None)
-    cell = veh.scene[rows] * self.capacity + veh.slot[rows]
-    yaw, speed = yaw[rows], veh.v[rows]
+    rows = self._logged_rows(veh, ego_xy)
+    xy, yaw = vehicle_poses(veh, world.network, rows)
+    cell = veh.scene.take(rows) * self.capacity + veh.slot.take(rows)
+    speed = veh.v.take(rows)
     velocity = np.empty((len(yaw), 2), np.float32)
     velocity[:, 0] = np.cos(yaw) * speed
     velocity[:, 1] = np.sin(yaw) * speed
     self.rows_per_frame[frame] = len(cell)
     self.cells.append(cell)
-    self.xy.append(xy[rows])
+    self.xy.append(xy)
     self.yaw.append(yaw.astype(np.float32))
     self.velocity.append(velocity)
     # Arrivals fill new slots during the scene (slots are never reused).
-    self.slot_kind[cell] = veh.kind[rows]
-    self.slot_extent[cell, 0] = veh.length[rows]
-    self.slot_extent[cell, 1] = veh.width[rows]
-    self.slot_extent[cell, 2] = veh.height[rows]
+    self.slot_kind[cell] = veh.kind.take(rows)
+    self.slot_extent[cell, 0] = veh.length.take(rows)
+    self.slot_extent[cell, 1] = veh.width.take(rows)
+    self.slot_extent[cell, 2] = veh.height.take(rows)
     ped_xy, ped_yaw = peds_lib.pedestrian_poses(peds, world.ped_network)
     walking = ~peds.waiting & (peds.speed > 0)
     ped_speed = peds.speed * walking
@@ -267,6 +281,21 @@ class _Recorder:
     self.ped_velocity[frame, ..., 1] = per_scene(np.sin(ped_yaw) * ped_speed)
     self.ped_present[frame] = per_scene(peds.active)
     self.light_colour[frame] = colours
+
+  def _logged_rows(self, veh: traffic.Vehicles,
+                   ego_xy: np.ndarray) -> np.ndarray:
+    """Rows (n,) of the vehicles to log (not the egos): all, or those whose
+    lane's box comes within `log_radius_m` of their ego at (S, 2)."""
+    if self.log_radius_m is None:
+      return np.arange(self.num_scenes, len(veh))
+    lane = veh.route[self.num_scenes:, 0]
+    ego = ego_xy.take(veh.scene[self.num_scenes:], axis=0)
+    outside = np.maximum(np.maximum(self.lane_low.take(lane, axis=0) - ego,
+                                    ego - self.lane_high.take(lane, axis=0)),
+                         0.0)
+    near = (outside[:, 0] ** 2 + outside[:, 1] ** 2
+            < self.log_radius_m ** 2)
+    return self.num_scenes + near.nonzero()[0]
 
   def log(self, setups: list[population.SceneSetup],
           peds: peds_lib.Pedestrians) -> SimLog:
@@ -342,36 +371,44 @@ AXLE_FRACTION = 0.3  # axles sit this fraction of the length from the centre
 
 
 def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
-                along: np.ndarray, lateral: np.ndarray):
-  """World points (..., N, 2) `along` (..., N) metres from each centre along its
-  path, `lateral` (N,) left of it.
+                along: np.ndarray, lateral: np.ndarray, rows: np.ndarray):
+  """World points (..., n, 2) `along` (..., n) metres from the centres of
+  vehicles `rows` (n,) along their paths, `lateral` (n,) left of them.
 
   Beyond the current lane's end the next route lane is used; before its start,
   the lane the vehicle came from (or the current lane's first point).
   """
-  lane, s = veh.route[:, 0], veh.s + along
+  route = veh.route.take(rows, axis=0)
+  prev_lane = veh.prev_lane.take(rows)
+  lane, s = route[:, 0], veh.s.take(rows) + along
   length = network.length.take(lane)
   ahead = s > length
-  behind = (s < 0.0) & (veh.prev_lane >= 0)
-  prev = np.maximum(veh.prev_lane, 0)
-  use_lane = np.where(ahead, veh.route[:, 1], np.where(behind, prev, lane))
+  behind = (s < 0.0) & (prev_lane >= 0)
+  prev = np.maximum(prev_lane, 0)
+  use_lane = np.where(ahead, route[:, 1], np.where(behind, prev, lane))
   use_s = np.where(ahead, s - length,
                    np.where(behind, network.length.take(prev) + s,
                             np.maximum(s, 0.0)))
   return net_lib.lane_pose(network, use_lane, use_s, lateral)
 
 
-def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork):
-  """World centre xy (N, 2) and body yaw (N,) of vehicles.
+def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
+                  rows: np.ndarray | None = None):
+  """World centre xy (n, 2) and body yaw (n,) of vehicles `rows` (n,) (all
+  N if None).
 
   The body lies along the chord between its axles, which both follow the lane
   path (so on a bend the body cuts slightly inside, as real vehicles do, rather
   than sticking out tangentially). Lateral offsets are clipped to the lane.
   """
-  lane = veh.route[:, 0]
-  room = np.maximum(0.5 * (network.width.take(lane) - veh.width) - 0.15, 0.0)
-  lateral = np.minimum(np.maximum(veh.lateral, -room), room)
-  axle = AXLE_FRACTION * veh.length
-  (front, rear), _ = _path_point(veh, network, np.stack([axle, -axle]), lateral)
+  if rows is None:
+    rows = np.arange(len(veh))
+  lane = veh.route.take(rows, axis=0)[:, 0]
+  width = veh.width.take(rows)
+  room = np.maximum(0.5 * (network.width.take(lane) - width) - 0.15, 0.0)
+  lateral = np.minimum(np.maximum(veh.lateral.take(rows), -room), room)
+  axle = AXLE_FRACTION * veh.length.take(rows)
+  (front, rear), _ = _path_point(veh, network, np.stack([axle, -axle]), lateral,
+                                 rows)
   chord = front - rear
   return 0.5 * (front + rear), np.arctan2(chord[:, 1], chord[:, 0])

@@ -796,7 +796,12 @@ def first_on_lanes(veh: Vehicles, num_lanes: int, scene: np.ndarray,
   """
   group = veh.scene * num_lanes + veh.route[:, 0]
   asked = np.asarray(scene) * num_lanes + lane
-  rows = np.isin(group, asked).nonzero()[0]
+  # A table of the asked (scene, lane) cells: what np.isin finds, without its
+  # sorting (it is called a few times every step).
+  marked = np.zeros(max(int(group.max(initial=0)), int(asked.max(initial=0)))
+                    + 1, bool)
+  marked[asked] = True
+  rows = marked.take(group).nonzero()[0]
   if len(rows) == 0:
     return np.full(np.shape(asked), -1)
   # Along each lane; equal keys keep their row order (as in LanePositions).
