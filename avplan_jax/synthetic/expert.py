@@ -170,6 +170,16 @@ def manoeuvres(lane: np.ndarray, network) -> dict:
   }
 
 
+def lane_changes(lane: np.ndarray, network) -> int:
+  """Lane changes the expert began in one scene, from its lanes (F,): a move
+  from one street lane straight onto another (a drive along the street goes
+  through a junction's connector first)."""
+  lane = np.asarray(lane)
+  moved = lane[1:] != lane[:-1]
+  street = network.kind.take(lane) == 0  # city_map.SEGMENT
+  return int((moved & street[1:] & street[:-1]).sum())
+
+
 def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
                  lane: np.ndarray | None = None, network=None) -> dict:
   """What the expert did in one scene, from its per-frame log (F,) arrays.
@@ -185,7 +195,8 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
     because of the vehicle ahead), stop_at_light, stop_at_stop_sign,
     yield_at_junction (giving way to cross or oncoming traffic),
     yield_to_pedestrian (braking or standing for a walker), the manoeuvres
-    (with lane), and the fraction of frames bound by each reason.
+    (with lane), lane_change (with lane, `lane_changes`), and the fraction
+    of frames bound by each reason.
   """
   standing = speed < STANDING_MPS
   braking = accel < -0.5
@@ -204,6 +215,7 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
     events[name] = int(onsets.sum())
   if lane is not None:
     events.update(manoeuvres(lane, network))
+    events["lane_change"] = lane_changes(lane, network)
   counts = np.bincount(reason, minlength=len(traffic.REASONS))
   events["frames_by_reason"] = {
       name: float(counts[i]) / len(reason) for i, name in enumerate(

@@ -47,8 +47,9 @@ from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
-# 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic.
-GENERATOR_VERSION = "3"
+# 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic;
+# 4: the expert changes lanes.
+GENERATOR_VERSION = "4"
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 # Scenes simulated together by default: more share each numpy call of a step

@@ -60,6 +60,9 @@ class LaneNetwork:
     crossing_u: (NL, MAX_CROSSINGS) where along the pedestrian crossing edge
       (from its start node) the lane crosses [m].
     crosswalk_edge: (NC,) pedestrian edge of each crosswalk.
+    left_neighbour, right_neighbour: (NL,) int32 the street lane beside a
+      street lane in the same direction (same ends, so the same arc lengths
+      side by side), -1 if none (and for connectors).
   """
 
   centre: np.ndarray
@@ -94,6 +97,8 @@ class LaneNetwork:
   crossing_s_out: np.ndarray
   crossing_u: np.ndarray
   crosswalk_edge: np.ndarray
+  left_neighbour: np.ndarray
+  right_neighbour: np.ndarray
 
   @property
   def num_lanes(self) -> int:
@@ -201,6 +206,8 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
                                 predecessors, curvature)
   crossings = _crossings(city, connectors, centre, num_points, spacing)
   crosswalk_edge = np.full(len(city.road_map.crosswalks), -1, np.int32)
+  neighbour = lambda name: np.array(
+      [index.get(getattr(lane, name), -1) for lane in lanes], np.int32)
   for e, c in enumerate(city.ped_edge_crosswalk):
     if c >= 0:
       crosswalk_edge[c] = e
@@ -219,7 +226,8 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
       siblings=siblings, sibling_clear_s=clear_s,
       crossing_crosswalk=crossings[0], crossing_s_in=crossings[1],
       crossing_s_out=crossings[2], crossing_u=crossings[3],
-      crosswalk_edge=crosswalk_edge)
+      crosswalk_edge=crosswalk_edge, left_neighbour=neighbour("left_neighbour"),
+      right_neighbour=neighbour("right_neighbour"))
 
 
 def _sweep(length: float, curvature: float) -> float:

@@ -15,6 +15,7 @@ import numpy as np
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import expert
+from avplan_jax.synthetic import lane_change
 from avplan_jax.synthetic import network as net_lib
 from avplan_jax.synthetic import pedestrians as peds_lib
 from avplan_jax.synthetic import population
@@ -107,7 +108,8 @@ def _initial_vehicles(world: World, setups, num_steps: int):
                                      num_steps),
       capacity=capacity, ego_route=ego_route,
       ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64),
-      draws=traffic.slot_draws(keys, int(capacity.max())))
+      draws=traffic.slot_draws(keys, int(capacity.max())),
+      lane_changes=lane_change.no_changes(network, num_scenes))
   scenes = np.arange(num_scenes)
   veh = traffic.new_vehicles(
       context, scenes, np.full(num_scenes, expert.EGO_SLOT),
@@ -182,7 +184,10 @@ def simulate(world: World, setups: list[population.SceneSetup],
   for step in range(num_steps):
     colours, walk = all_colours[step], all_walk[step]
     veh.lateral[ego] = expert.lane_offset(style, step * traffic.DT)
+    lane_change.finish(context.lane_changes, veh)
     positions = traffic.LanePositions(veh, network.num_lanes)
+    if lane_change.begin(veh, context, positions, step):
+      positions = traffic.LanePositions(veh, network.num_lanes)
     offsets = traffic.route_offsets(veh, network)
     table = traffic.crossing_table(veh, network, offsets)
     committed = traffic.committed_crossings(veh, table, num_scenes,
@@ -193,7 +198,9 @@ def simulate(world: World, setups: list[population.SceneSetup],
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
     if frame >= 0:
-      recorder.record(frame, veh, peds, world, colours)
+      recorder.record(frame, veh, peds, world, colours,
+                      lane_change.lateral_offset(context.lane_changes,
+                                                 veh.s[:num_scenes]))
     veh = traffic.step_vehicles(veh, context, colours, hull, step, positions,
                                 offsets, table)
     if frame >= 0:
@@ -245,11 +252,14 @@ class _Recorder:
 
   def record(self, frame: int, veh: traffic.Vehicles,
              peds: peds_lib.Pedestrians, world: World,
-             colours: np.ndarray) -> None:
-    """Logs frame `frame`: vehicles, pedestrians and lights (S, NT) now."""
+             colours: np.ndarray, ego_shift) -> None:
+    """Logs frame `frame`: vehicles, pedestrians and lights (S, NT) now;
+    ego_shift: the egos' lane-change offsets and slopes (S,) (`vehicle_poses`).
+    """
     num_scenes, ped_slots = self.num_scenes, self.ped_slots
     # The egos are the first rows.
-    ego_xy, ego_yaw = vehicle_poses(veh, world.network, np.arange(num_scenes))
+    ego_xy, ego_yaw = vehicle_poses(veh, world.network, np.arange(num_scenes),
+                                    ego_shift)
     self.ego_xy[frame] = ego_xy
     self.ego_yaw[frame] = ego_yaw
     self.ego_speed[frame] = veh.v[:num_scenes]
@@ -393,13 +403,16 @@ def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
 
 
 def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
-                  rows: np.ndarray | None = None):
+                  rows: np.ndarray | None = None, shift=None):
   """World centre xy (n, 2) and body yaw (n,) of vehicles `rows` (n,) (all
   N if None).
 
   The body lies along the chord between its axles, which both follow the lane
   path (so on a bend the body cuts slightly inside, as real vehicles do, rather
   than sticking out tangentially). Lateral offsets are clipped to the lane.
+  shift: None, or (offset, slope) (n,) of a lane change: a further offset
+  left of the lane [m] (not clipped) that changes by `slope` per metre along
+  it (so the axles sit at different offsets and the body turns).
   """
   if rows is None:
     rows = np.arange(len(veh))
@@ -408,6 +421,10 @@ def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
   room = np.maximum(0.5 * (network.width.take(lane) - width) - 0.15, 0.0)
   lateral = np.minimum(np.maximum(veh.lateral.take(rows), -room), room)
   axle = AXLE_FRACTION * veh.length.take(rows)
+  if shift is not None:
+    offset, slope = shift
+    lateral = np.stack([lateral + offset + slope * axle,
+                        lateral + offset - slope * axle])
   (front, rear), _ = _path_point(veh, network, np.stack([axle, -axle]), lateral,
                                  rows)
   chord = front - rear

@@ -5,7 +5,7 @@ dataset written by `generate.generate_dataset` and returns plain numbers:
 agents per frame, how close they are to the ego, the label mix, the ego's speed
 distribution and how often the expert brakes for a lead vehicle, stops at a
 light, yields to a pedestrian or to cross traffic, turns (left, unprotected
-left, right) and merges into a major road's traffic.
+left, right), merges into a major road's traffic and changes lanes.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ DISTANCE_BANDS_M = (20.0, 40.0, 60.0)
 SPEED_BINS_MPS = (0.0, 0.3, 2.0, 5.0, 8.0, 11.0, 14.0, np.inf)
 EVENT_NAMES = ("brake_for_leader", "stop_at_light", "stop_at_stop_sign",
                "yield_at_junction", "yield_to_pedestrian", "left_turn",
-               "unprotected_left_turn", "right_turn", "merge")
+               "unprotected_left_turn", "right_turn", "merge", "lane_change")
 
 
 def _ego_speed(frames: np.ndarray, scene_intervals: np.ndarray) -> np.ndarray:

@@ -182,6 +182,8 @@ class TrafficContext:
     ego_route: (S, R) int32 the ego's planned lanes; ego_route_next: (S,)
       index of the next one to append to its route.
     draws: the random draws of every vehicle slot (`slot_draws`).
+    lane_changes: the egos' lane changes under way (`lane_change.LaneChanges`),
+      None if the egos never change lanes.
   """
 
   network: net_lib.LaneNetwork
@@ -195,6 +197,7 @@ class TrafficContext:
   ego_route: np.ndarray
   ego_route_next: np.ndarray
   draws: SlotDraws
+  lane_changes: object = None
 
   @property
   def num_scenes(self) -> int:
@@ -325,6 +328,16 @@ class LanePositions:
         lane >= 0)
     return np.where(hit, self.order.take(pos_c), -1)
 
+  def last_before(self, scene, lane, s_to) -> np.ndarray:
+    """Index of the last vehicle on `lane` with s < s_to, -1 if none. (n,)"""
+    base = (scene * self.num_lanes + np.maximum(lane, 0)) * _KEY_SPAN
+    if len(self.key) == 0:
+      return np.full(np.shape(lane), -1)
+    pos = np.searchsorted(self.key, base + s_to, side="left") - 1
+    pos_c = np.maximum(pos, 0)
+    hit = (pos >= 0) & (self.key.take(pos_c) >= base) & (lane >= 0)
+    return np.where(hit, self.order.take(pos_c), -1)
+
   def first_on_lane(self, scene, lane) -> np.ndarray:
     """Index of the first vehicle on `lane` (n,) of `scene` (n,), -1 if none.
 
@@ -437,8 +450,32 @@ def find_leaders(veh: Vehicles, context: TrafficContext, positions: LanePosition
     path_offset = offsets[rows, k_route]
     for k_sib in range(siblings.shape[1]):
       consider(rows, candidates[:, k_sib], path_offset, overlapping[:, k_sib])
+  if context.lane_changes is not None:
+    _keep_clear_of_the_lane_left(veh, context.lane_changes.origin, positions,
+                                 consider)
   speed = np.where(leader >= 0, veh.v.take(np.maximum(leader, 0)), 0.0)
   return gap, speed, leader
+
+
+def _keep_clear_of_the_lane_left(veh: Vehicles, origin: np.ndarray,
+                                 positions: LanePositions, consider) -> None:
+  """While an ego changes lanes (its route is already on the new lane) it is
+  on both: it also keeps behind the vehicle ahead on the lane it leaves, and
+  the vehicle behind it there keeps behind it.
+
+  origin: (S,) the lane each scene's ego (row = scene) is leaving, -1 if none.
+  consider: `find_leaders`' update of (gap, leader) for rows and candidates.
+  """
+  egos = _nonzero(origin >= 0)
+  if len(egos) == 0:
+    return
+  lane, s = origin.take(egos), veh.s.take(egos)
+  ahead = positions.first_after(egos, lane, s)
+  consider(egos, ahead, -s)
+  behind = positions.last_before(egos, lane, s)
+  has = behind >= 0
+  followers = behind[has]
+  consider(followers, egos[has], -veh.s.take(followers))
 
 
 # ------------------------------------------------------------------- junctions
