@@ -7,8 +7,9 @@ What is written is decided by the suffix of `--out`: .png draws one frame
 (`--frame`), .gif animates every `--every`-th frame (played at twice real time),
 a path without a suffix is a folder that receives one PNG per drawn frame; any
 other suffix is refused. Lanes grey, stop lines in their light's colour,
-crosswalks white, agents coloured by class (hollow if the label filter drops
-them), the ego red with its next 3 s of path.
+crosswalks white, buildings beige (synthetic data: rebuilt from the city seed
+in `synthetic.json`), agents coloured by class (hollow if the label filter
+drops them), the ego red with its next 3 s of path.
 """
 
 from absl import app

@@ -128,3 +128,17 @@ def test_render_png_gif_and_frames(dataset, tmp_path):
                                                     "frame_0010.png"]
   with pytest.raises(ValueError, match="scene 3 out of range"):
     animation.load_scene(dataset, 3)
+
+
+def test_render_shows_the_buildings_of_a_synthetic_city(dataset, tmp_path):
+  city = cm.generate_city_map(generate.map_seed(1), cm.MapParams(columns=5,
+                                                                 rows=5))
+  view = animation.load_scene(dataset, 0)
+  np.testing.assert_array_equal(view.buildings, city.building_corners)
+  png = str(tmp_path / "b.png")
+  animation.save(view, png, frame=0, radius_m=120.0, size_px=160)
+  pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3)
+  wall = np.array([0xe8, 0xe1, 0xd4])  # the building fill
+  assert (np.abs(pixels - wall).max(axis=1) < 3).any()
+  # Data without a city seed (e.g. real L5 data) has none.
+  assert animation.synthetic_buildings(str(tmp_path)).shape == (0, 4, 2)

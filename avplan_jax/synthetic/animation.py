@@ -4,13 +4,16 @@ Drawn from what is on disk (the zarr and `road_map.json`), so it shows what
 every consumer of the data sees: lanes (grey) with stop lines coloured by their
 light's lit face, crosswalks (white), agents as boxes coloured by class (rows
 failing the label filter hollow), the ego (red) and its future path over the
-next seconds. World frame, north up, centred on the ego.
+next seconds. World frame, north up, centred on the ego. A synthetic dataset
+also shows its buildings (the city blocks that hide what lies behind them),
+rebuilt from the city's seed in `synthetic.json`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import os
 
 # Figures are drawn on an Agg canvas directly (no pyplot, no display needed).
@@ -25,6 +28,7 @@ from avplan_jax.data import l5_format
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
 from avplan_jax.synthetic import boxes
+from avplan_jax.synthetic import city_map as cm
 
 _L = structs.L5_LABEL_INDEX
 CLASS_COLOURS = {
@@ -46,6 +50,27 @@ class SceneView:
   agents: list  # F arrays of AGENT_DTYPE rows
   faces: list  # F arrays of TL_FACE_DTYPE rows
   road_map: rm.RoadMap
+  # (NB, 4, 2) building footprints [m]; none for data without a city seed.
+  buildings: np.ndarray = dataclasses.field(
+      default_factory=lambda: np.zeros((0, 4, 2)))
+
+
+_SYNTHETIC_INFO = "synthetic.json"  # `generate.INFO_FILE`
+
+
+def synthetic_buildings(folder: str) -> np.ndarray:
+  """(NB, 4, 2) building footprints of a synthetic dataset's city, rebuilt
+  from the map seed and size in its `synthetic.json` (the map on disk holds
+  only what the planner sees); none (0, 4, 2) for other data."""
+  path = os.path.join(folder, _SYNTHETIC_INFO)
+  if not os.path.exists(path):
+    return np.zeros((0, 4, 2))
+  with open(path) as f:
+    info = json.load(f)
+  # JSON gives lists where the parameters hold tuples (ranges).
+  params = cm.MapParams(**{k: tuple(v) if isinstance(v, list) else v
+                           for k, v in info["map_params"].items()})
+  return cm.generate_city_map(info["map_seed"], params).building_corners
 
 
 def load_scene(folder: str, scene_index: int) -> SceneView:
@@ -72,7 +97,7 @@ def load_scene(folder: str, scene_index: int) -> SceneView:
       agents=[agents[s - a0:e - a0] for s, e in frames["agent_index_interval"]],
       faces=[faces[s - f0:e - f0] for s, e in
              frames["traffic_light_faces_index_interval"]],
-      road_map=road)
+      road_map=road, buildings=synthetic_buildings(folder))
 
 
 def _lit_colours(view: SceneView, frame: int) -> dict[str, str]:
@@ -89,6 +114,12 @@ def _lit_colours(view: SceneView, frame: int) -> dict[str, str]:
 
 def _draw_map(ax, view: SceneView, centre: np.ndarray, radius: float) -> None:
   near = lambda pts: (np.abs(pts - centre) < radius + 30.0).all(axis=1).any()
+  # A block spans more than the view: near when its box overlaps the view.
+  overlaps = lambda pts: ((pts.min(axis=0) < centre + radius + 30.0).all()
+                          & (pts.max(axis=0) > centre - radius - 30.0).all())
+  ax.add_collection(mcollections.PolyCollection(
+      [b for b in view.buildings if overlaps(b)], facecolors="#e8e1d4",
+      edgecolors="#b8ab94", linewidths=0.5, zorder=-1))
   lanes = [np.concatenate([l.left, l.right[::-1]]) for l in view.road_map.lanes
            if near(l.left)]
   ax.add_collection(mcollections.PolyCollection(
