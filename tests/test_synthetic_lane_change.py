@@ -110,7 +110,8 @@ def test_lateral_offset_moves_from_the_old_lane_to_the_new():
   changes = lane_change.LaneChanges(
       origin=np.array([3, -1]), start_s=np.array([10.0, 0.0]),
       length=np.array([40.0, 1.0]), width=np.array([-3.5, 0.0]),
-      count=np.array([1, 0]), cum_weights=np.zeros((1, 1)))
+      count=np.array([1, 0]), cum_weights=np.zeros((1, 1)),
+      step_draws=np.zeros((1, 2)))
   s = np.array([10.0, 30.0, 50.0])
   offset = [lane_change.lateral_offset(changes, np.array([x, 5.0]))
             for x in s]

@@ -74,6 +74,8 @@ class LaneChanges:
       (where the body starts) [m].
     count: int32 changes begun in the scene (keys their draws).
     cum_weights: `expert.route_cum_weights` of the network.
+    step_draws: (T, S) the uniforms deciding at each step whether a change
+      begins, drawn at once (hashing a few values per step costs far more).
   """
 
   origin: np.ndarray
@@ -82,15 +84,25 @@ class LaneChanges:
   width: np.ndarray
   count: np.ndarray
   cum_weights: np.ndarray
+  step_draws: np.ndarray
 
 
-def no_changes(network: net_lib.LaneNetwork, num_scenes: int) -> LaneChanges:
-  """The state of S egos driving in their lanes."""
+def no_changes(network: net_lib.LaneNetwork, scene_key: np.ndarray,
+               num_steps: int) -> LaneChanges:
+  """The state of the egos of scenes with keys (S,) driving in their lanes,
+  for a simulation of `num_steps` steps."""
+  num_scenes = len(scene_key)
   return LaneChanges(origin=np.full(num_scenes, -1, np.int32),
                      start_s=np.zeros(num_scenes), length=np.ones(num_scenes),
                      width=np.zeros(num_scenes),
                      count=np.zeros(num_scenes, np.int32),
-                     cum_weights=expert.route_cum_weights(network))
+                     cum_weights=expert.route_cum_weights(network),
+                     step_draws=_step_draws(scene_key, np.arange(num_steps)))
+
+
+def _step_draws(scene_key: np.ndarray, steps: np.ndarray) -> np.ndarray:
+  """(T, S) uniforms of steps (T,) for scenes with keys (S,)."""
+  return counter_random.uniform(scene_key[None], _STREAM, steps[:, None], 0)
 
 
 def lateral_offset(changes: LaneChanges, s: np.ndarray):
@@ -180,17 +192,21 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
   lane, s, v = veh.route[:num_scenes, 0], veh.s[:num_scenes], veh.v[:num_scenes]
   half = 0.5 * veh.length[:num_scenes]
   key = context.scene_key
+  remaining = network.length[lane] - s - half
+  left, right = network.left_neighbour[lane], network.right_neighbour[lane]
+  # Most steps no ego can begin (checked cheaply first: this runs every step).
+  u = (changes.step_draws[step] if step < len(changes.step_draws)
+       else _step_draws(key, np.array([step]))[0])
+  maybe = ((u < PASS_HAZARD * traffic.DT) & (changes.origin < 0)
+           & (network.kind[lane] == cm.SEGMENT) & (v > MIN_SPEED_MPS)
+           & (s - half > ENTRY_CLEAR_M)
+           & (remaining > MIN_LENGTH_M + END_MARGIN_M)
+           & ((left >= 0) | (right >= 0)))
+  if not maybe.any():
+    return False
   duration = DURATION_S[0] + (DURATION_S[1] - DURATION_S[0]) * (
       counter_random.uniform(key, _STREAM, changes.count, 2))
   length = np.maximum(v * duration, MIN_LENGTH_M)
-  remaining = network.length[lane] - s - half
-  left, right = network.left_neighbour[lane], network.right_neighbour[lane]
-  eligible = ((changes.origin < 0) & (network.kind[lane] == cm.SEGMENT)
-              & (v > MIN_SPEED_MPS) & (s - half > ENTRY_CLEAR_M)
-              & (remaining > length + END_MARGIN_M)
-              & ((left >= 0) | (right >= 0)))
-  if not eligible.any():
-    return False
   ahead = positions.first_after(ego, lane, s)
   a = np.maximum(ahead, 0)
   gap = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half,
@@ -200,8 +216,7 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
                        veh.speed_cap[:num_scenes])  # `traffic.desired_speed`
   slow = (gap < SLOW_GAP_M) & (lead_speed < SLOW_FRACTION * desired)
   hazard = np.where(slow, PASS_HAZARD, OTHER_HAZARD)
-  go = eligible & (counter_random.uniform(key, _STREAM, step, 0)
-                   < hazard * traffic.DT)
+  go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * traffic.DT)
   rows = np.flatnonzero(go)
   if len(rows) == 0:
     return False

@@ -109,7 +109,7 @@ def _initial_vehicles(world: World, setups, num_steps: int):
       capacity=capacity, ego_route=ego_route,
       ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64),
       draws=traffic.slot_draws(keys, int(capacity.max())),
-      lane_changes=lane_change.no_changes(network, num_scenes))
+      lane_changes=lane_change.no_changes(network, keys, num_steps))
   scenes = np.arange(num_scenes)
   veh = traffic.new_vehicles(
       context, scenes, np.full(num_scenes, expert.EGO_SLOT),
