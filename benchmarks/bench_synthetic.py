@@ -27,7 +27,7 @@ _HOURS = flags.DEFINE_float("hours", 0.25, "Hours of driving to generate.")
 _WORKERS = flags.DEFINE_integer(
     "workers", None, "Worker processes (default: generate's own choice).")
 _BLOCK_SCENES = flags.DEFINE_integer(
-    "block_scenes", 16, "Scenes per block handed to a worker.")
+    "block_scenes", generate.BLOCK_SCENES, "Scenes per block handed to a worker.")
 
 
 def _cpu_seconds() -> float:
