@@ -22,6 +22,29 @@ TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "t
 FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 
 
+# Fields added after results were made, at the value that reproduces what ran
+# before they existed. At that value a field is left out of a config's identity
+# (its JSON form, hashes and comparisons), so a row or a trained model made
+# before the field existed still belongs to the config.
+NEUTRAL_FIELDS = {"data.loader": "builtin", "data.loader_workers": 0}
+
+
+def without_neutral(tree: Mapping) -> dict:
+  """A copy of a (nested) config dict without the `NEUTRAL_FIELDS` that hold
+  their neutral value."""
+  out = {}
+  for key, value in tree.items():
+    out[key] = without_neutral(value) if isinstance(value, Mapping) else value
+  for dotted, neutral in NEUTRAL_FIELDS.items():
+    *path, name = dotted.split(".")
+    node = out
+    for part in path:
+      node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict) and name in node and node[name] == neutral:
+      del node[name]
+  return out
+
+
 def stable_hash(payload) -> str:
   """12 hex digits of sha256 over the sorted-key JSON of `payload`."""
   text = json.dumps(payload, sort_keys=True, default=str)
@@ -29,10 +52,10 @@ def stable_hash(payload) -> str:
 
 
 def as_json(config: ml_collections.ConfigDict | Mapping) -> dict:
-  """The config as a plain JSON dict (a dict passes through unchanged)."""
+  """The config as a plain JSON dict, without neutral fields (`NEUTRAL_FIELDS`)."""
   if isinstance(config, ml_collections.ConfigDict):
-    return json.loads(config.to_json_best_effort())
-  return dict(config)
+    return without_neutral(json.loads(config.to_json_best_effort()))
+  return without_neutral(config)
 
 
 def config_hash(config: ml_collections.ConfigDict | Mapping) -> str:

@@ -43,13 +43,13 @@ class Run:
 
 def training_key(config: ml_collections.ConfigDict) -> str:
   """Hash of the fields that determine the base model (not fine-tune or eval)."""
-  as_dict = config.to_dict()
+  as_dict = config_identity.without_neutral(config.to_dict())
   return config_identity.stable_hash({k: as_dict[k] for k in TRAINING_SECTIONS})
 
 
 def finetune_key(config: ml_collections.ConfigDict) -> str:
   """Hash of the training fields plus the fine-tuning fields."""
-  as_dict = config.to_dict()
+  as_dict = config_identity.without_neutral(config.to_dict())
   return config_identity.stable_hash([training_key(config), as_dict["finetune"]])
 
 

@@ -66,7 +66,8 @@ def _eval_overrides(config) -> dict:
 def _evaluate(model_dir: str, config) -> dict:
   """Evaluates the latest checkpoint of model_dir, reusing a finished result."""
   overrides = _eval_overrides(config)
-  key = config_identity.stable_hash([overrides, config.data.to_dict()])
+  data = config_identity.without_neutral({"data": config.data.to_dict()})["data"]
+  key = config_identity.stable_hash([overrides, data])
   output_dir = os.path.join(model_dir, f"eval_{key}")
   done = os.path.join(output_dir, "done.json")
   if os.path.exists(done):
