@@ -1,0 +1,177 @@
+"""Host batches of random-access records through Grain (`data.loader="grain"`).
+
+The same contract as `loader.BatchLoader` (`steps_per_epoch`, `host_batch_size`,
+`epoch(e)` yielding `loader.HostBatch`es), built from Grain's pieces:
+
+  records of the epoch -> global shuffle (`MapDataset.shuffle`, seed from
+  (seed, epoch)) -> cut to whole global batches (training) or padded to them
+  with the epoch's first record, flagged invalid (evaluation) -> this process's
+  positions p, p + k, ... (`ShardOptions`, by default `ShardByJaxProcess`) ->
+  host batches of record indices -> one batched read per host batch, in
+  `workers` processes (`mp_prefetch`) or in reader threads of this process.
+
+So processes read disjoint records and take equally many steps; with padding
+every record is evaluated exactly once. Workers read whole batches round robin,
+so the batch sequence does not depend on their number.
+
+For training, `phase_iterator(num_epochs)` is one Grain iterator over the epochs
+of a phase, yielding (step, host batch). Its state (a few integers per worker)
+is saved with the Orbax checkpoint by Grain's checkpoint handler, so a killed
+run resumes at the next batch without reading the earlier ones (the builtin
+loader reads and discards them).
+
+The shuffled order differs from the builtin loader's (another permutation of
+the same seed), so the two train different weights from one config; hence a
+config value of its own rather than a drop-in swap.
+"""
+
+from __future__ import annotations
+
+from typing import Iterator, Sequence
+
+import grain
+import numpy as np
+
+from avplan_jax.data import loader as loader_lib
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+  """Grain's shuffle seed (in [0, 2**32)) of `epoch`, drawn from (seed, epoch)."""
+  return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
+
+
+class _Position(grain.transforms.MapWithIndex):
+  """(position in the epoch, record index) -> {"index", "valid"} (scalars)."""
+
+  def __init__(self, num_real: int):
+    self._num_real = num_real
+
+  def map_with_index(self, position: int, record: int):
+    return {"index": np.int64(record),
+            "valid": np.bool_(position < self._num_real)}
+
+
+class _ReadBatch(grain.transforms.MapWithIndex):
+  """(step, {"index": (B,), "valid": (B,)}) -> (step, `loader.HostBatch`).
+
+  Runs where Grain puts it (a worker process or a reader thread); the source
+  travels there pickled.
+  """
+
+  def __init__(self, source):
+    self._source = source
+
+  def map_with_index(self, step: int, batch):
+    data = loader_lib.read_records(self._source, batch["index"])
+    return np.int64(step), loader_lib.HostBatch(data, np.asarray(batch["valid"]))
+
+
+class GrainBatchLoader(loader_lib.BatchLoader):
+  """Fixed-shape host batches of a random-access record source, through Grain.
+
+  Arguments and errors as `loader.BatchLoader` (whose checks and step counts it
+  shares), plus:
+
+  Args:
+    workers: reader processes (Grain `mp_prefetch`); 0 reads in threads of this
+      process.
+    prefetch: host batches read ahead (per worker, or by the reader threads).
+  """
+
+  def __init__(self, source, global_batch_size: int, *, shuffle: bool,
+               seed: int = 0, drop_remainder: bool,
+               indices: Sequence[int] | None = None,
+               process_index: int | None = None,
+               process_count: int | None = None, prefetch: int = 2,
+               workers: int = 0):
+    super().__init__(source, global_batch_size, shuffle=shuffle, seed=seed,
+                     drop_remainder=drop_remainder, indices=indices,
+                     process_index=process_index, process_count=process_count,
+                     prefetch=prefetch)
+    if workers < 0:
+      raise ValueError(f"config.data.loader_workers={workers} must be >= 0")
+    self._workers = workers
+    self._shard = grain.sharding.ShardOptions(
+        shard_index=self._process_index, shard_count=self._process_count)
+
+  def _epoch_positions(self, epoch: int) -> grain.MapDataset:
+    """(steps_per_epoch,) host batches {"index": (B,) int64, "valid": (B,)}."""
+    num = self.num_records
+    order = grain.MapDataset.source(self._records)
+    if self._shuffle:
+      order = order.shuffle(seed=epoch_seed(self._seed, epoch))
+    total = self.steps_per_epoch * self._global_batch_size
+    if total <= num:
+      order = order[:total]
+    else:  # padding slots repeat the epoch's first record, flagged invalid
+      padding = np.full((total - num,), order[0], dtype=np.int64)
+      order = grain.MapDataset.concatenate(
+          [order, grain.MapDataset.source(padding)])
+    positions = order.map_with_index(_Position(num))
+    mine = positions[self._shard.shard_index::self._shard.shard_count]
+    return mine.batch(self.host_batch_size, drop_remainder=True)
+
+  def _iterate(self, batches: grain.MapDataset):
+    """A Grain iterator of (step, HostBatch) over `batches`, read ahead."""
+    read = batches.map_with_index(_ReadBatch(self._source))
+    if self._workers == 0:
+      return iter(read.to_iter_dataset(grain.ReadOptions(
+          num_threads=max(self._prefetch, 1),
+          prefetch_buffer_size=self._prefetch)))
+    return iter(read.to_iter_dataset(grain.ReadOptions(
+        num_threads=1, prefetch_buffer_size=self._prefetch)).mp_prefetch(
+            grain.MultiprocessingOptions(
+                num_workers=self._workers,
+                per_worker_buffer_size=max(self._prefetch, 1))))
+
+  def epoch_indices(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+    """This process's (steps_per_epoch, host_batch_size) indices and validity."""
+    batches = list(self._epoch_positions(epoch))
+    return (np.stack([b["index"] for b in batches]),
+            np.stack([b["valid"] for b in batches]))
+
+  def epoch(self, epoch: int) -> Iterator[loader_lib.HostBatch]:
+    """Yields the `steps_per_epoch` host batches of `epoch`, in order."""
+    iterator = self._iterate(self._epoch_positions(epoch))
+    try:
+      for _, batch in iterator:
+        yield batch
+    finally:
+      iterator.close()
+
+  def phase_iterator(self, num_epochs: int):
+    """Grain iterator of (step, HostBatch) over epochs 0 .. num_epochs - 1.
+
+    Step s is batch s % steps_per_epoch of epoch s // steps_per_epoch, as in
+    `epoch`. Save and restore it with `grain.checkpoint.CheckpointSave` /
+    `CheckpointRestore` (`train.checkpoint.Checkpointer` does); close it after.
+    """
+    if num_epochs < 1:
+      raise ValueError(f"a phase has at least one epoch, got {num_epochs}")
+    return self._iterate(grain.MapDataset.concatenate(
+        [self._epoch_positions(e) for e in range(num_epochs)]))
+
+
+def train_loader(source, config, **overrides) -> GrainBatchLoader:
+  """Shuffled, remainder-dropping loader of `config.train.batch_size`."""
+  kwargs = dict(global_batch_size=config.train.batch_size, shuffle=True,
+                seed=config.seed, drop_remainder=True,
+                workers=config.data.loader_workers)
+  return GrainBatchLoader(source, **{**kwargs, **overrides})
+
+
+def eval_loader(source, config, **overrides) -> GrainBatchLoader:
+  """In-order, padded loader of `config.eval.batch_size` (every record once)."""
+  kwargs = dict(global_batch_size=config.eval.batch_size, shuffle=False,
+                drop_remainder=False, workers=config.data.loader_workers)
+  return GrainBatchLoader(source, **{**kwargs, **overrides})
+
+
+def scene_loader(scene_source, config, **overrides) -> GrainBatchLoader:
+  """Padded, masked batches of the first `eval.closed_loop_scenes` scene logs."""
+  count = config.eval.closed_loop_scenes
+  count = len(scene_source) if count < 0 else min(count, len(scene_source))
+  kwargs = dict(global_batch_size=config.eval.closed_loop_batch, shuffle=False,
+                drop_remainder=False, indices=np.arange(count),
+                workers=config.data.loader_workers)
+  return GrainBatchLoader(scene_source, **{**kwargs, **overrides})
