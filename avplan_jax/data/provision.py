@@ -7,7 +7,8 @@ evaluator consume:
     -> TFDS array_record records (per-frame samples, per-scene logs; built once,
        keyed by source and config, reused afterwards)
     -> host batch loaders (shuffled training batches; padded, masked evaluation
-       batches; batches of scene logs for closed-loop rollouts).
+       batches; batches of scene logs for closed-loop rollouts), the builtin
+       ones or Grain's (`config.data.loader`).
 
 Splits: "train" and "val". For the synthetic world the validation set uses
 `synthetic_seed + 1`, which also gives it a different city map. The fine-tuning set
@@ -121,10 +122,27 @@ class TrainingBatches:
   def __init__(self, loader: loader_lib.BatchLoader):
     self.loader = loader
     self.steps_per_epoch = loader.steps_per_epoch
+    if hasattr(loader, "phase_iterator"):  # the Grain loader: resumable phases
+      self.phase_iterator = loader.phase_iterator
 
   def __call__(self, epoch: int) -> Iterator[structs.Sample]:
     for batch in self.loader.epoch(epoch):
       yield batch.data
+
+
+LOADERS = ("builtin", "grain")
+
+
+def loaders(config):
+  """The module whose `train_loader` / `eval_loader` / `scene_loader` make the
+  host batches of `config.data.loader` (`loader` or `grain_loader`)."""
+  name = config.data.loader
+  if name == "builtin":
+    return loader_lib
+  if name == "grain":
+    from avplan_jax.data import grain_loader  # pylint: disable=g-import-not-at-top
+    return grain_loader
+  raise ValueError(f"config.data.loader={name!r}: expected one of {LOADERS}")
 
 
 def training_batches(config, finetune: bool = False) -> TrainingBatches:
@@ -132,18 +150,18 @@ def training_batches(config, finetune: bool = False) -> TrainingBatches:
   source = scene_source(config, "train", finetune=finetune)
   records = tfds_builders.open_samples(
       tfds_builders.build_sample_records(source, config.data))
-  return TrainingBatches(loader_lib.train_loader(records, config))
+  return TrainingBatches(loaders(config).train_loader(records, config))
 
 
 def validation_batches(config) -> loader_lib.BatchLoader:
   """Every validation sample once, in order, in padded and masked batches."""
   records = tfds_builders.open_samples(
       tfds_builders.build_sample_records(scene_source(config, "val"), config.data))
-  return loader_lib.eval_loader(records, config)
+  return loaders(config).eval_loader(records, config)
 
 
 def validation_scenes(config) -> loader_lib.BatchLoader:
   """Batches of validation scene logs for closed-loop rollouts (padded, masked)."""
   records = tfds_builders.open_scenes(
       tfds_builders.build_scene_records(scene_source(config, "val"), config.data))
-  return loader_lib.scene_loader(records, config)
+  return loaders(config).scene_loader(records, config)

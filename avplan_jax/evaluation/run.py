@@ -27,7 +27,6 @@ import ml_collections
 import numpy as np
 
 from avplan_jax import config_overrides
-from avplan_jax.data import loader as loader_lib
 from avplan_jax.data import provision
 from avplan_jax.data import tfds_builders
 from avplan_jax.evaluation import closed_loop
@@ -133,7 +132,7 @@ def _influence_batches(config):
       provision.scene_source(config, "val"), config.data))
   count = min(config.eval.influence_samples, len(records))
   indices = np.unique(np.linspace(0, len(records) - 1, count).round().astype(int))
-  return loader_lib.eval_loader(records, config, indices=indices)
+  return provision.loaders(config).eval_loader(records, config, indices=indices)
 
 
 def raster_extent_m(raster_params) -> tuple[float, float, float, float]:

@@ -11,7 +11,9 @@ size as leading dimension, or a `loader.HostBatch` wrapping one with a
 per-sample validity mask (evaluation pads its last batch; training batches
 must be full). The order of an epoch must be a function of (seed, epoch) only,
 so that a resumed run, which skips the first `step % steps_per_epoch` batches,
-sees the same data as an uninterrupted one.
+sees the same data as an uninterrupted one. A source may also offer a resumable
+`phase_iterator(num_epochs)` (the Grain loader): the loop then reads the phase
+from it and saves its position with each checkpoint instead.
 """
 
 from __future__ import annotations
@@ -55,6 +57,14 @@ def epoch_batches(source: BatchSource, epoch: int) -> Iterator:
   raise TypeError(
       f"{type(source).__name__} is not a batch source: it is neither callable "
       "with an epoch index nor has an epoch(epoch) method")
+
+
+def phase_iterator(source: BatchSource, num_epochs: int):
+  """The source's resumable iterator of (step, host batch) over a phase's
+  epochs (`grain_loader.GrainBatchLoader.phase_iterator`), None if it has none
+  (the training loop then skips to a resumed step by reading epoch batches)."""
+  make = getattr(source, "phase_iterator", None)
+  return None if make is None else make(num_epochs)
 
 
 def unpack(host_batch) -> tuple[structs.Sample, Optional[np.ndarray]]:

@@ -4,8 +4,11 @@ A checkpoint holds two items, so that fine-tuning can read the weights without
 the optimizer:
   "model":     {"params", "batch_stats"}
   "optimizer": {"step", "opt_state"}
-The data position is not saved: it follows from the step (epoch = step //
-steps_per_epoch), because the data order is a function of (seed, epoch).
+The data position of the builtin loader is not saved: it follows from the step
+(epoch = step // steps_per_epoch), because the data order is a function of
+(seed, epoch). A Grain data iterator (`data.grain_loader`) is saved as a third
+item, "data", by Grain's checkpoint handler (one JSON file per process), so a
+resumed run continues at the next batch without reading the earlier ones.
 Orbax writes each step to a temporary folder and renames it when complete, so a
 run killed mid-save leaves only complete checkpoints behind.
 """
@@ -24,6 +27,12 @@ from avplan_jax.train import state as state_lib
 def _abstract(tree):
   """Shapes, dtypes and shardings of `tree`, the restore target."""
   return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _grain_checkpoint():
+  """grain.checkpoint, imported only by runs that save a Grain iterator."""
+  import grain  # pylint: disable=g-import-not-at-top
+  return grain.checkpoint
 
 
 def _model_item(state: state_lib.TrainState):
@@ -65,9 +74,10 @@ class Checkpointer:
     return sorted(self._manager.all_steps())
 
   def save(self, state: state_lib.TrainState, step: int,
-           force: bool = False) -> bool:
+           force: bool = False, data_iterator=None) -> bool:
     """Saves `state` as `step` if step is a multiple of save_every_steps (or
-    `force`); True if it saved.
+    `force`); True if it saved. `data_iterator`: a Grain iterator whose state
+    (read now, before this returns) is saved with it.
 
     `step` is passed in (it equals state.step) so that deciding costs no device
     round trip. The save is asynchronous: the arrays are copied off the device
@@ -75,27 +85,39 @@ class Checkpointer:
     """
     if not (force or step % self.save_every_steps == 0):
       return False
-    return self._manager.save(
-        step, force=True,
-        args=ocp.args.Composite(
-            model=ocp.args.StandardSave(_model_item(state)),
-            optimizer=ocp.args.StandardSave(_optimizer_item(state))))
+    items = dict(model=ocp.args.StandardSave(_model_item(state)),
+                 optimizer=ocp.args.StandardSave(_optimizer_item(state)))
+    if data_iterator is not None:
+      items["data"] = _grain_checkpoint().CheckpointSave(data_iterator)
+    return self._manager.save(step, force=True,
+                              args=ocp.args.Composite(**items))
 
   def restore(self, template: state_lib.TrainState,
-              step: Optional[int] = None) -> state_lib.TrainState:
+              step: Optional[int] = None,
+              data_iterator=None) -> state_lib.TrainState:
     """`template` with every array replaced by checkpoint `step` (default latest).
 
     The template fixes structure, dtypes and shardings (e.g. a freshly created
-    state).
+    state). `data_iterator`: a fresh Grain iterator of the same pipeline, set
+    in place to the saved data position.
+
+    Raises:
+      FileNotFoundError: no checkpoint, or (with `data_iterator`) one saved
+        without a data position (e.g. by the builtin loader).
     """
     step = self.latest_step() if step is None else step
     if step is None:
       raise FileNotFoundError(f"no checkpoint in {self.directory}")
-    restored = self._manager.restore(
-        step, args=ocp.args.Composite(
-            model=ocp.args.StandardRestore(_abstract(_model_item(template))),
-            optimizer=ocp.args.StandardRestore(
-                _abstract(_optimizer_item(template)))))
+    items = dict(
+        model=ocp.args.StandardRestore(_abstract(_model_item(template))),
+        optimizer=ocp.args.StandardRestore(_abstract(_optimizer_item(template))))
+    if data_iterator is not None:
+      if not os.path.isdir(os.path.join(self.directory, str(step), "data")):
+        raise FileNotFoundError(
+            f"checkpoint {step} in {self.directory} holds no data position; "
+            f"it was not saved with a Grain data iterator")
+      items["data"] = _grain_checkpoint().CheckpointRestore(data_iterator)
+    restored = self._manager.restore(step, args=ocp.args.Composite(**items))
     model, optimizer = restored["model"], restored["optimizer"]
     return template.replace(
         step=optimizer["step"], opt_state=optimizer["opt_state"],

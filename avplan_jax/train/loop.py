@@ -174,19 +174,52 @@ def step_batches(batches, start_step: int, num_steps: int):
     stop = min(steps_per_epoch, position + num_steps - step)
     for host_batch in itertools.islice(
         batch_source.epoch_batches(batches, epoch), position, stop):
-      samples, valid = batch_source.unpack(host_batch)
-      if valid is not None and not valid.all():
-        raise ValueError(
-            f"batch {step % steps_per_epoch} of epoch {epoch} is padded "
-            f"({int((~valid).sum())} invalid samples); training needs full "
-            "batches (a loader with drop_remainder=True)")
-      yield step, samples
+      yield step, _full_batch(host_batch, step, steps_per_epoch)
       step += 1
     if step < (epoch * steps_per_epoch + stop):
       raise ValueError(
           f"the batch source ended after {step - epoch * steps_per_epoch} "
           f"batches of epoch {epoch}; it promised steps_per_epoch="
           f"{steps_per_epoch}")
+
+
+def _full_batch(host_batch, step: int, steps_per_epoch: int):
+  """The samples of training step `step`'s host batch; raises ValueError if it
+  holds padding (training batches must be full)."""
+  samples, valid = batch_source.unpack(host_batch)
+  if valid is not None and not valid.all():
+    epoch, position = divmod(step, steps_per_epoch)
+    raise ValueError(
+        f"batch {position} of epoch {epoch} is padded "
+        f"({int((~valid).sum())} invalid samples); training needs full "
+        "batches (a loader with drop_remainder=True)")
+  return samples
+
+
+def phase_steps(data, start_step: int, num_steps: int, steps_per_epoch: int):
+  """Yields (step, host samples) for steps start_step .. num_steps - 1 from a
+  phase iterator of (step, host batch) (`batch_source.phase_iterator`) that
+  stands at start_step: fresh, or restored from the checkpoint of that step.
+
+  Nothing before start_step is read, unlike `step_batches`.
+
+  Raises:
+    ValueError: the iterator stands at another step (its saved position does
+      not belong to the checkpoint), ends early, or yields a padded batch.
+  """
+  step = start_step
+  while step < num_steps:
+    try:
+      found, host_batch = next(data)
+    except StopIteration:
+      raise ValueError(f"the phase iterator ended before step {step} of "
+                       f"{num_steps}") from None
+    if int(found) != step:
+      raise ValueError(f"the data iterator stands at step {int(found)}, the "
+                       f"training state at step {step}; its saved position "
+                       "does not belong to this checkpoint")
+    yield step, _full_batch(host_batch, step, steps_per_epoch)
+    step += 1
 
 
 def _check_batch(host_batch, expected: int, phase: str):
@@ -253,12 +286,14 @@ def evaluate(eval_step, state, eval_batches, batch_shard) -> dict:
 
 
 def _restore_or_init(plan, config, checkpointer, raster_hwc,
-                     init_checkpoint_dir):
-  """The phase's starting state: its own latest checkpoint (resume), else the
-  weights of `init_checkpoint_dir` (fine-tuning), else fresh weights."""
+                     init_checkpoint_dir, data=None):
+  """The phase's starting state: its own latest checkpoint (resume, setting the
+  phase iterator `data`, if any, to the saved position), else the weights of
+  `init_checkpoint_dir` (fine-tuning), else fresh weights."""
   if checkpointer.latest_step() is not None:
     return checkpointer.restore(
-        abstract_initial_state(plan, config.seed, raster_hwc))
+        abstract_initial_state(plan, config.seed, raster_hwc),
+        data_iterator=data)
   if init_checkpoint_dir is None:
     return initial_state(plan, config.seed, raster_hwc)
   abstract = abstract_initial_state(plan, config.seed, raster_hwc)
@@ -269,16 +304,22 @@ def _restore_or_init(plan, config, checkpointer, raster_hwc,
 
 
 def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
-                train_step, evaluate_now):
-  """Steps from state.step to plan.num_steps: log, check, checkpoint, evaluate."""
+                train_step, evaluate_now, data=None):
+  """Steps from state.step to plan.num_steps: log, check, checkpoint, evaluate.
+
+  `data`: the phase iterator of `batches` if it has one (its position is saved
+  with every checkpoint), else epochs are read from `batches`.
+  """
   train_config = config.train
   steps_per_epoch = int(batches.steps_per_epoch)
   batch_shard = sharding.batch_sharding(plan.mesh)
   start = int(jax.device_get(state.step))
   interval = _IntervalMetrics(start + 1)
+  steps = (step_batches(batches, start, plan.num_steps) if data is None else
+           phase_steps(data, start, plan.num_steps, steps_per_epoch))
   with tqdm.tqdm(total=plan.num_steps, initial=start, desc=phase.name,
                  disable=jax.process_index() != 0) as bar:
-    for step_index, host_batch in step_batches(batches, start, plan.num_steps):
+    for step_index, host_batch in steps:
       state, metrics = train_step(
           state, sharding.host_batch_to_global(host_batch, batch_shard))
       interval.add(metrics)
@@ -296,7 +337,7 @@ def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
                       "epoch": done / steps_per_epoch, **record})
         interval = _IntervalMetrics(done + 1)
       if save_now:
-        checkpointer.save(state, done, force=is_last)
+        checkpointer.save(state, done, force=is_last, data_iterator=data)
       if evaluate_now is not None and (done % steps_per_epoch == 0 or is_last):
         writer.write({"phase": "eval", "step": done,
                       "epoch": done / steps_per_epoch, **evaluate_now(state)})
@@ -355,15 +396,22 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
   if is_main:
     # Only now: the model, optimizer, steps and inputs of the config are built.
     save_config(config, workdir)
-  with checkpoint.Checkpointer(
-      checkpoint_dir(workdir), config.train.checkpoint_every_steps,
-      config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
-          os.path.join(workdir, METRICS_FILE), enabled=is_main) as writer:
-    state = _restore_or_init(plan, config, checkpointer, raster_hwc,
-                             init_checkpoint_dir)
-    state = _train_loop(config, phase, plan, state, batches, checkpointer,
-                        writer, train_step, evaluate_now)
-    checkpointer.wait()
+  steps_per_epoch = int(batches.steps_per_epoch)
+  data = batch_source.phase_iterator(
+      batches, max(1, -(-plan.num_steps // steps_per_epoch)))
+  try:
+    with checkpoint.Checkpointer(
+        checkpoint_dir(workdir), config.train.checkpoint_every_steps,
+        config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
+            os.path.join(workdir, METRICS_FILE), enabled=is_main) as writer:
+      state = _restore_or_init(plan, config, checkpointer, raster_hwc,
+                               init_checkpoint_dir, data)
+      state = _train_loop(config, phase, plan, state, batches, checkpointer,
+                          writer, train_step, evaluate_now, data)
+      checkpointer.wait()
+  finally:
+    if data is not None:
+      data.close()  # stops its reader processes
   return state
 
 

@@ -1,0 +1,93 @@
+"""Resume after SIGKILL with the Grain loader (`data.loader="grain"`).
+
+The structure of `test_checkpoint`'s SIGKILL test, over a Grain phase iterator
+whose position travels in the checkpoint. Run as a module
+(`python -m tests.test_grain_resume WORKDIR`) this file is the worker that the
+test starts and kills.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import jax
+import numpy as np
+
+from avplan_jax.data import grain_loader
+from avplan_jax.train import batch_source
+from avplan_jax.train import loop
+from tests import test_checkpoint
+from tests import training_fixtures
+
+
+class _SlowRecords(batch_source.InMemoryRecords):
+  """In-memory records that sleep before each batched read, so a run lasts
+  long enough after its first checkpoint to be killed mid-way."""
+
+  def __init__(self, samples, seconds):
+    super().__init__(samples)
+    self._seconds = seconds
+
+  def read_batch(self, indices):
+    time.sleep(self._seconds)
+    return super().read_batch(indices)
+
+
+def _train(workdir, seconds=0.0):
+  config = test_checkpoint._resume_config()  # 2 epochs of 4 steps
+  config.data.loader = "grain"
+  samples = training_fixtures.road_samples(config)
+  records = (_SlowRecords(samples, seconds) if seconds
+             else batch_source.InMemoryRecords(samples))
+  batches = grain_loader.train_loader(records, config, process_index=0,
+                                      process_count=1, prefetch=0)
+  return loop.train_and_evaluate(
+      config, workdir, batches,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+
+
+def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
+  killed_dir = str(tmp_path / "killed")
+  worker = subprocess.Popen(
+      [sys.executable, "-m", "tests.test_grain_resume", killed_dir],
+      cwd=test_checkpoint.REPO_ROOT, stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE)
+  outcome = {}
+  killer = threading.Thread(target=test_checkpoint._kill_after_first_checkpoint,
+                            args=(worker, killed_dir, outcome))
+  killer.start()
+  try:
+    reference = _train(str(tmp_path / "uninterrupted"))
+    killer.join(timeout=150)
+    returncode = worker.wait(timeout=30)
+  finally:
+    if worker.poll() is None:
+      worker.kill()
+      worker.wait()
+    stderr = worker.stderr.read().decode()[-3000:]
+    worker.stderr.close()
+  assert "error" not in outcome, (outcome, stderr)
+  assert returncode == -signal.SIGKILL, stderr
+  steps = test_checkpoint._finalised_steps(killed_dir)
+  assert steps and max(steps) < 8
+  # Each checkpoint holds the data position of its step: its next batch.
+  latest = max(steps)
+  with open(os.path.join(loop.checkpoint_dir(killed_dir), str(latest), "data",
+                         "process_0-of-1.json")) as f:
+    assert json.load(f) == {"next_index": latest}
+
+  # The resumed run starts its phase iterator at that position (phase_steps
+  # refuses any other) and ends where the uninterrupted run did, bitwise.
+  resumed = _train(killed_dir)
+  assert int(resumed.step) == int(reference.step) == 8
+  jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
+  jax.tree.map(np.testing.assert_array_equal, resumed.batch_stats,
+               reference.batch_stats)
+
+
+if __name__ == "__main__":
+  _train(sys.argv[1], seconds=0.5)
