@@ -42,6 +42,10 @@ TEST_REQUIRES = [
     "ipykernel>=6.29",
 ]
 
+BEAM_REQUIRES = [
+    "apache-beam>=2.78",  # the version tested
+]
+
 setuptools.setup(
     name="avplan_jax",
     version="0.1.0",
@@ -57,5 +61,7 @@ setuptools.setup(
                  "experiments"]),
     python_requires=">=3.10",
     install_requires=INSTALL_REQUIRES,
-    extras_require={"test": TEST_REQUIRES},
+    # `pip install -e .[beam]`: record building as an Apache Beam pipeline
+    # (data/beam_ingest.py, experiments/ingest.py --beam_options).
+    extras_require={"test": TEST_REQUIRES, "beam": BEAM_REQUIRES},
 )

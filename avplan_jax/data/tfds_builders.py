@@ -243,16 +243,49 @@ def _ordered_key(position: int, frame: int, num_scenes: int) -> int:
 # ------------------------------------------------------------------- builders
 
 
+def read_checked_scene(source: SceneReader, scene_settings: SceneRecordSettings,
+                       position: int) -> structs.SceneLog:
+  """Scene `position` of `source`, checked against the record spec."""
+  scene = source.read_scene(position)
+  record_codec.check_matches(scene, record_codec.scene_spec(scene_settings.sizes),
+                             f"scene {position} of {source.path}")
+  return scene
+
+
+def sample_examples(scene: structs.SceneLog, position: int, num_scenes: int,
+                    settings: "SampleRecordSettings"):
+  """The (key, record) examples of one scene's kept samples, and the number of
+  frames skipped for an incomplete future (both build paths write these)."""
+  cut, skipped = frame_samples(scene, settings)
+  examples = [(_ordered_key(position, int(record["frame_index"]), num_scenes),
+               record)
+              for record in record_codec.unstack(record_codec.to_record(cut))]
+  return examples, skipped
+
+
+def scene_example(scene: structs.SceneLog, position: int, num_scenes: int):
+  """The (key, record) example of one scene log."""
+  return _ordered_key(position, 0, num_scenes), record_codec.to_record(scene)
+
+
 class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
-  """A record dataset keyed by (source, settings); subclasses write one kind."""
+  """A record dataset keyed by (source, settings); subclasses write one kind.
+
+  With `beam=True` the examples come from an Apache Beam pipeline
+  (`beam_ingest.scene_examples`), which TFDS runs on the runner its
+  `DownloadConfig.beam_options` name and writes in the same key order; the
+  records are the single-process path's.
+  """
 
   VERSION = tfds.core.Version("1.0.0")
   RELEASE_NOTES = {"1.0.0": "First record layout."}
   KIND = ""
 
-  def __init__(self, *, source: SceneReader, settings, data_dir: str, **kwargs):
+  def __init__(self, *, source: SceneReader, settings, data_dir: str,
+               beam: bool = False, **kwargs):
     self._source = source
     self._settings = settings
+    self._beam = beam
     self._key = record_key(self.KIND, source, settings)
     config = tfds.core.BuilderConfig(
         name=key_name(self._key),
@@ -275,18 +308,24 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
 
   def _split_generators(self, dl_manager):
     del dl_manager  # nothing to download
+    if self._beam:
+      from avplan_jax.data import beam_ingest  # pylint: disable=g-import-not-at-top
+      return {SPLIT: beam_ingest.scene_examples(self.KIND, self._source,
+                                                self._settings)}
     return {SPLIT: self._generate_examples()}
+
+  def _process_pipeline_result(self, pipeline_result) -> None:
+    from avplan_jax.data import beam_ingest  # pylint: disable=g-import-not-at-top
+    self.info.metadata.update(beam_ingest.record_counts(self.KIND,
+                                                        pipeline_result))
 
   def _scenes(self) -> Iterator[tuple[int, structs.SceneLog]]:
     """(position, scene) for every scene of the source, checked against the spec."""
-    scene_spec = record_codec.scene_spec(self._scene_settings().sizes)
     num_scenes = self._source.num_scenes
     for position in tqdm.trange(num_scenes, desc=f"{self.KIND}: scenes",
                                 unit="scene"):
-      scene = self._source.read_scene(position)
-      record_codec.check_matches(
-          scene, scene_spec, f"scene {position} of {self._source.path}")
-      yield position, scene
+      yield position, read_checked_scene(self._source, self._scene_settings(),
+                                         position)
 
   def _scene_settings(self) -> SceneRecordSettings:
     raise NotImplementedError
@@ -331,12 +370,11 @@ class SampleRecords(_RecordBuilder):
   def _generate_examples(self):
     num_samples, skipped = 0, 0
     for position, scene in self._scenes():
-      cut, scene_skipped = frame_samples(scene, self._settings)
+      examples, scene_skipped = sample_examples(
+          scene, position, self._source.num_scenes, self._settings)
       skipped += scene_skipped
-      for record in record_codec.unstack(record_codec.to_record(cut)):
-        num_samples += 1
-        yield (_ordered_key(position, int(record["frame_index"]),
-                            self._source.num_scenes), record)
+      num_samples += len(examples)
+      yield from examples
     if self._settings.skip_incomplete_future:
       logging.info("%s: skipped %d frames with an incomplete future",
                    self._source.path, skipped)
@@ -357,8 +395,7 @@ class SceneRecords(_RecordBuilder):
 
   def _generate_examples(self):
     for position, scene in self._scenes():
-      yield (_ordered_key(position, 0, self._source.num_scenes),
-             record_codec.to_record(scene))
+      yield scene_example(scene, position, self._source.num_scenes)
 
 
 # ------------------------------------------------------------ build and open
@@ -369,25 +406,42 @@ def records_dir(data_config) -> str:
   return os.path.join(data_config.root, "records")
 
 
-def _build(builder: _RecordBuilder) -> str:
-  builder.download_and_prepare()  # reuses a complete build, else builds it
+def _build(builder: _RecordBuilder, beam_options=None) -> str:
+  # Reuses a complete build, else builds it (through Beam given options).
+  if beam_options is None:
+    builder.download_and_prepare()
+  else:
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(beam_options=beam_options))
   return os.fspath(builder.data_dir)
 
 
 def build_sample_records(source: SceneReader, data_config,
-                         data_dir: str | None = None) -> str:
-  """Builds (or reuses) the sample records of `source`; returns the builder dir."""
+                         data_dir: str | None = None,
+                         beam_options=None) -> str:
+  """Builds (or reuses) the sample records of `source`; returns the builder dir.
+
+  `beam_options`: `apache_beam` `PipelineOptions` to build through an Apache
+  Beam pipeline on the runner they name (same records, same folder); None
+  builds in this process.
+  """
   return _build(SampleRecords(
       source=source, settings=SampleRecordSettings.from_config(data_config),
-      data_dir=data_dir or records_dir(data_config)))
+      data_dir=data_dir or records_dir(data_config),
+      beam=beam_options is not None), beam_options)
 
 
 def build_scene_records(source: SceneReader, data_config,
-                        data_dir: str | None = None) -> str:
-  """Builds (or reuses) the scene records of `source`; returns the builder dir."""
+                        data_dir: str | None = None,
+                        beam_options=None) -> str:
+  """Builds (or reuses) the scene records of `source`; returns the builder dir.
+
+  `beam_options`: as in `build_sample_records`.
+  """
   return _build(SceneRecords(
       source=source, settings=SceneRecordSettings.from_config(data_config),
-      data_dir=data_dir or records_dir(data_config)))
+      data_dir=data_dir or records_dir(data_config),
+      beam=beam_options is not None), beam_options)
 
 
 class RecordSource:
