@@ -91,8 +91,11 @@ class GrainBatchLoader(loader_lib.BatchLoader):
     if workers < 0:
       raise ValueError(f"config.data.loader_workers={workers} must be >= 0")
     self._workers = workers
-    self._shard = grain.sharding.ShardOptions(
-        shard_index=self._process_index, shard_count=self._process_count)
+    if process_index is None and process_count is None:
+      self._shard = grain.sharding.ShardByJaxProcess()
+    else:
+      self._shard = grain.sharding.ShardOptions(
+          shard_index=self._process_index, shard_count=self._process_count)
 
   def _epoch_positions(self, epoch: int) -> grain.MapDataset:
     """(steps_per_epoch,) host batches {"index": (B,) int64, "valid": (B,)}."""
