@@ -11,6 +11,9 @@ INSTALL_REQUIRES = [
     # Used without TensorFlow: array_record files read through tfds data sources.
     "tensorflow-datasets>=4.9.7",
     "array_record>=0.5",
+    # Host input pipeline with worker processes and checkpointed positions
+    # (config.data.loader="grain"; data/grain_loader.py).
+    "grain>=0.2.19",  # the version tested (top-level API, grain.checkpoint)
     # tfds 4.9 imports it for builders defined inside a package, but does not
     # declare it (our record builders live in avplan_jax.data).
     "importlib_resources>=6.0",
@@ -41,6 +44,10 @@ TEST_REQUIRES = [
     "ipykernel>=6.29",
 ]
 
+BEAM_REQUIRES = [
+    "apache-beam>=2.78",  # the version tested
+]
+
 setuptools.setup(
     name="avplan_jax",
     version="0.1.0",
@@ -56,5 +63,7 @@ setuptools.setup(
                  "experiments"]),
     python_requires=">=3.10",
     install_requires=INSTALL_REQUIRES,
-    extras_require={"test": TEST_REQUIRES},
+    # `pip install -e .[beam]`: record building as an Apache Beam pipeline
+    # (data/beam_ingest.py, experiments/ingest.py --beam_options).
+    extras_require={"test": TEST_REQUIRES, "beam": BEAM_REQUIRES},
 )

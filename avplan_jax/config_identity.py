@@ -22,6 +22,30 @@ TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "t
 FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 
 
+# Fields added after results were made, at the value that reproduces what ran
+# before they existed. At that value a field is left out of a config's identity
+# (its JSON form, hashes and comparisons), so a row or a trained model made
+# before the field existed still belongs to the config.
+NEUTRAL_FIELDS = {"data.loader": "builtin", "data.loader_workers": 0,
+                  "eval.open_loop_frame_stride": 1}
+
+
+def without_neutral(tree: Mapping) -> dict:
+  """A copy of a (nested) config dict without the `NEUTRAL_FIELDS` that hold
+  their neutral value."""
+  out = {}
+  for key, value in tree.items():
+    out[key] = without_neutral(value) if isinstance(value, Mapping) else value
+  for dotted, neutral in NEUTRAL_FIELDS.items():
+    *path, name = dotted.split(".")
+    node = out
+    for part in path:
+      node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict) and name in node and node[name] == neutral:
+      del node[name]
+  return out
+
+
 def stable_hash(payload) -> str:
   """12 hex digits of sha256 over the sorted-key JSON of `payload`."""
   text = json.dumps(payload, sort_keys=True, default=str)
@@ -29,13 +53,14 @@ def stable_hash(payload) -> str:
 
 
 def canonical(tree: Mapping) -> dict:
-  """The config dict as its identity sees it: the sensor fleet
-  (`degrade.fleet`, added after results were published) is left out while it
-  names no profile, and its unused profile slots always, since neither
-  changes what a run computes. So a default config hashes and compares as it
-  did before the fleet existed, and published rows stay its own.
+  """The config dict as its identity sees it: without the `NEUTRAL_FIELDS` at
+  their neutral value, and without the sensor fleet (`degrade.fleet`, added
+  after results were published) while it names no profile, or its unused
+  profile slots, since neither changes what a run computes. So a default
+  config hashes and compares as it did before these fields existed, and
+  published rows stay its own.
   """
-  out = dict(tree)
+  out = without_neutral(tree)
   degrade = out.get("degrade")
   if not isinstance(degrade, Mapping) or "fleet" not in degrade:
     return out

@@ -66,7 +66,12 @@ def _eval_overrides(config) -> dict:
 def _evaluate(model_dir: str, config) -> dict:
   """Evaluates the latest checkpoint of model_dir, reusing a finished result."""
   overrides = _eval_overrides(config)
-  key = config_identity.stable_hash([overrides, config.data.to_dict()])
+  # The key of the settings as their identity sees them (no neutral fields),
+  # so evaluations made before a field was added are still found.
+  identity = config_identity.canonical({"eval": config.eval.to_dict(),
+                                        "data": config.data.to_dict()})
+  key = config_identity.stable_hash(
+      [{f"eval.{k}": v for k, v in identity["eval"].items()}, identity["data"]])
   output_dir = os.path.join(model_dir, f"eval_{key}")
   done = os.path.join(output_dir, "done.json")
   if os.path.exists(done):
