@@ -30,19 +30,32 @@ NEUTRAL_FIELDS = {"data.loader": "builtin", "data.loader_workers": 0,
                   "eval.open_loop_frame_stride": 1}
 
 
+# Fields that say where things are kept, not what is computed: generated data
+# is a pure function of the other fields, so rows and trained models made with
+# another cache folder (another machine, another session) are still the run's.
+LOCATION_FIELDS = ("data.root",)
+
+
+def _without(tree: dict, dotted: str, only_if=lambda value: True) -> None:
+  """Deletes field `dotted` of a nested dict in place if present and `only_if`."""
+  *path, name = dotted.split(".")
+  node = tree
+  for part in path:
+    node = node.get(part) if isinstance(node, dict) else None
+  if isinstance(node, dict) and name in node and only_if(node[name]):
+    del node[name]
+
+
 def without_neutral(tree: Mapping) -> dict:
-  """A copy of a (nested) config dict without the `NEUTRAL_FIELDS` that hold
-  their neutral value."""
+  """A copy of a (nested) config dict without the `LOCATION_FIELDS` and the
+  `NEUTRAL_FIELDS` that hold their neutral value."""
   out = {}
   for key, value in tree.items():
     out[key] = without_neutral(value) if isinstance(value, Mapping) else value
+  for dotted in LOCATION_FIELDS:
+    _without(out, dotted)
   for dotted, neutral in NEUTRAL_FIELDS.items():
-    *path, name = dotted.split(".")
-    node = out
-    for part in path:
-      node = node.get(part) if isinstance(node, dict) else None
-    if isinstance(node, dict) and name in node and node[name] == neutral:
-      del node[name]
+    _without(out, dotted, lambda value, neutral=neutral: value == neutral)
   return out
 
 
