@@ -33,6 +33,9 @@ OVERRIDES = {
     "data.train_hours": 0.25,
     "data.val_hours": 0.25,
     "eval.closed_loop_scenes": -1,  # every validation scene
+    # Open loop on every 2nd frame (0.2 s apart): the intervals resample the
+    # 36 scenes, so the frames in between add little but time.
+    "eval.open_loop_frame_stride": 2,
     "eval.closed_loop_batch": 12,
     # Log replay (the study's definition) and reactive IDM agents, side by side.
     "eval.closed_loop_agents": "both",
