@@ -59,7 +59,7 @@ def test_default_fleet_leaves_config_identity_as_before_it_existed():
   config = base.get_config()
   tree = config.to_dict()
   del tree["degrade"]["fleet"]  # a row written before the fleet existed
-  old = config_identity.stable_hash(json.loads(json.dumps(tree)))
+  old = config_identity.config_hash(json.loads(json.dumps(tree)))
   assert config_identity.config_hash(config) == old
   assert not config_identity.differences(tree, config)
   # A fleet enters the identity, with its used profile slots only.
