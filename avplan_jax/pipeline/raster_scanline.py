@@ -37,7 +37,7 @@ import jax.numpy as jnp
 # One pixel of coverage in the units of the accumulation image. int32 holds
 # 2**31 / COVERAGE_SCALE = 8192 fully overlapping shapes of one channel.
 COVERAGE_SCALE = 2**18
-# Rows in a block of the running sum (see `_running_sum_over_rows`).
+# Rows in a block of the running sums (see `_double_running_sum_over_rows`).
 _SUM_BLOCK_ROWS = 16
 
 
@@ -110,17 +110,16 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   part of the piece above row 0 counts as a constant below it.
 
   Args:
-    v_first, v_last: (...) float32 v at the piece's two ends.
-    width_units: (...) int32 width of the piece >= 0.
+    v_first, v_last: (E,) float32 v at the pieces' two ends.
+    width_units: (E,) int32 width of each piece >= 0.
     height: static H (rows below H are never read).
 
   Returns:
-    rows: (..., 6) int32 rows of the entries (H or more: drop).
-    values: (..., 6) int32 entries: two running sums over the rows give T.
+    rows: (6, E) int32 rows of the entries (H or more: drop).
+    values: (6, E) int32 entries: two running sums over the rows give T.
+    The entry axis leads, so that every operation runs along the long axis E
+    (a short trailing axis defeats XLA's vectorisation on CPU).
   """
-  # A trailing axis for the rows of the entries.
-  v_first, v_last = v_first[..., None], v_last[..., None]
-  width_units = width_units[..., None]
   lo = jnp.minimum(v_first, v_last)
   hi = jnp.maximum(v_first, v_last)
   span = hi - lo
@@ -139,38 +138,52 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   last = jnp.floor(jnp.minimum(hi, limit)).astype(jnp.int32)
   rest_f = rest.astype(jnp.float32)
 
-  def below_mean(d):
+  half_inverse_span = 1.0 / (2.0 * safe_span)
+
+  def below_mean(d, exact_division):
     """Mean over the piece of max(0, d - (v - lo)), v uniform on [lo, hi]."""
+    quadratic = (d * d / (2.0 * safe_span) if exact_division
+                 else d * d * half_inverse_span)
     return jnp.where(d <= 0, 0.0,
-                     jnp.where(d >= span, d - 0.5 * span,
-                               d * d / (2.0 * safe_span)))
+                     jnp.where(d >= span, d - 0.5 * span, quadratic))
 
-  def explicit(row):
+  def explicit(row, exact_division=False):
     d = row.astype(jnp.float32) - lo
-    return jnp.round(rest_f * (below_mean(d + 1.0) - below_mean(d))).astype(
-        jnp.int32)
+    return jnp.round(rest_f * (below_mean(d + 1.0, exact_division)
+                               - below_mean(d, exact_division))).astype(
+                                   jnp.int32)
 
-  # Between the piece's first and last rows T is linear in the row.
-  ramp_start = explicit(first + 1)
+  # Between the piece's first and last rows T is linear in the row, so the
+  # explicit form is needed on three rows only. Its division differs on
+  # those rows, as in the rasters the tests pin (drawn when XLA turned a
+  # division by a broadcast into a product with the reciprocal): it changes
+  # the rounding of a few entries by one unit.
+  ramp_start = explicit(first + 1, exact_division=True)
   ramp_slope = jnp.round(rest_f / safe_span).astype(jnp.int32)
+  at_first, at_last = explicit(first), explicit(last)
 
   def area_below(row):
-    inside = jnp.where((row == first) | (row == last), explicit(row),
-                       ramp_start + ramp_slope * (row - first - 1))
+    inside = jnp.where(row == first, at_first,
+                       jnp.where(row == last, at_last,
+                                 ramp_start + ramp_slope * (row - first - 1)))
     rest_part = jnp.where(row < first, 0, jnp.where(row > last, rest, inside))
     return rest_part + jnp.where(row >= 0, above, 0)
 
-  def second_difference(row):
-    return (area_below(row) - 2 * area_below(row - 1)
-            + area_below(row - 2))
+  # T from two rows before each end row of the piece to two rows after it;
+  # the entries are the second differences of consecutive triples.
+  start_area = [area_below(first + offset) for offset in range(-2, 3)]
+  end_area = [area_below(last + offset) for offset in range(-2, 3)]
 
-  offsets = jnp.arange(3, dtype=jnp.int32)
-  start_rows = first + offsets
-  end_rows = last + offsets
+  def second_differences(area):
+    return [area[r + 2] - 2 * area[r + 1] + area[r] for r in range(3)]
+
   # End entries on rows the start entries already hold are not repeated.
-  end_rows = jnp.where(end_rows > first + 2, end_rows, height)
-  rows = jnp.concatenate([start_rows, end_rows], -1)
-  return rows, second_difference(rows)
+  end_rows = [jnp.where(last + r > first + 2, last + r, height)
+              for r in range(3)]
+  rows = jnp.stack([first, first + 1, first + 2] + end_rows)
+  values = jnp.stack(second_differences(start_area)
+                     + second_differences(end_area))
+  return rows, values
 
 
 def _polygon_entries(vertices, vertex_valid, channel, first_column,
@@ -211,12 +224,25 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
   keep_shape = ((channel >= 0) & (channel < num_channels))[..., None]
   keep_shape = keep_shape & (weight != 0)
 
+  # From here on every edge is one entry of a flat (E,) axis.
+  edge_shape = weight.shape
+
+  def edges(x):
+    return jnp.broadcast_to(x, edge_shape).reshape(-1)
+
+  left_u, left_v = edges(left[..., 0]), edges(left[..., 1])
+  right_u, right_v = edges(right[..., 0]), edges(right[..., 1])
+  inverse_run, weight = edges(inverse_run), edges(weight)
+  keep_shape = edges(keep_shape)
+  first_column = edges(first_column[..., None])
+  pixel_channel = edges(channel[..., None])
+
   def v_at(u):
-    t = jnp.clip((u - left[..., 0]) * inverse_run, 0.0, 1.0)
-    return left[..., 1] + t * (right[..., 1] - left[..., 1])
+    t = jnp.clip((u - left_u) * inverse_run, 0.0, 1.0)
+    return left_v + t * (right_v - left_v)
 
   def step(carry, k):
-    column = (first_column + k)[..., None]  # (..., 1)
+    column = first_column + k  # (E,)
     column_f = column.astype(jnp.float32)
 
     def quantized(u):
@@ -225,16 +251,16 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
 
     # Quantized clip points: a vertex shared by two edges clips to the same
     # integer in both, so a polygon's widths cancel exactly.
-    u_first, u_last = quantized(left[..., 0]), quantized(right[..., 0])
+    u_first, u_last = quantized(left_u), quantized(right_u)
     scale = 1.0 / COVERAGE_SCALE
     rows, values = _edge_piece_rows(
         v_at(column_f + u_first * scale), v_at(column_f + u_last * scale),
         u_last - u_first, height)
     keep = (keep_shape & (u_last > u_first) & (column >= 0)
-            & (column < width))[..., None] & (rows < height)
-    pixel = (column * num_channels + channel[..., None])[..., None]
+            & (column < width)) & (rows < height)
+    pixel = column * num_channels + pixel_channel
     indices = jnp.where(keep, rows * (width * num_channels) + pixel, size)
-    return carry, (indices, values * weight[..., None])
+    return carry, (indices, values * weight)
 
   _, (indices, values) = jax.lax.scan(
       step, None, jnp.arange(num_columns, dtype=jnp.int32))
@@ -307,8 +333,10 @@ def coverage(differences: Sequence[jnp.ndarray],
     num_channels: static C.
     runs: (starts, stops) pairs of flat indices from
       `raster_centre_runs.rectangle_runs` / `polygon_runs`: rows covered in
-      full (COVERAGE_SCALE) from each start to its stop. They are first
-      differences, so they join the image between its two running sums.
+      full (COVERAGE_SCALE) from each start to its stop. A run is a step of
+      its column's first differences, so it enters the second-difference
+      image as that step's difference: +-COVERAGE_SCALE on its row and the
+      opposite on the row below.
 
   Returns:
     (H, W, C) int32 summed coverage of the shapes of each channel, in units of
@@ -316,35 +344,49 @@ def coverage(differences: Sequence[jnp.ndarray],
     fraction of it on its edges, 0 away from every shape.
   """
   width, height = raster_size
-  image = jnp.zeros((height * width * num_channels,), jnp.int32)
+  row = width * num_channels
+  image = jnp.zeros((height * row,), jnp.int32)
   for indices, values in differences:
     image = image.at[indices].add(values, mode="drop")
-  image = image.reshape(height, width * num_channels)
-  # int32 sums wrap around, and the result is exact as long as it fits.
-  slopes = _running_sum_over_rows(image).reshape(-1)
   for starts, stops in runs:
-    slopes = slopes.at[starts].add(COVERAGE_SCALE, mode="drop")
-    slopes = slopes.at[stops].add(-COVERAGE_SCALE, mode="drop")
-  slopes = slopes.reshape(height, width * num_channels)
-  return _running_sum_over_rows(slopes).reshape(height, width, num_channels)
+    # Dropped entries point at or past the end, and so do their next rows.
+    indices = jnp.concatenate([starts, starts + row, stops, stops + row])
+    steps = jnp.repeat(jnp.array([COVERAGE_SCALE, -COVERAGE_SCALE,
+                                  -COVERAGE_SCALE, COVERAGE_SCALE], jnp.int32),
+                       starts.shape[0])
+    image = image.at[indices].add(steps, mode="drop")
+  # int32 sums wrap around, and the result is exact as long as it fits.
+  summed = _double_running_sum_over_rows(image.reshape(height, row))
+  return summed.reshape(height, width, num_channels)
 
 
-def _running_sum_over_rows(table):
-  """Inclusive cumulative sum of (H, X) integers along H, in blocks of rows.
+def _double_running_sum_over_rows(table):
+  """The running sum of the running sum of (H, X) integers along H, one pass.
 
-  XLA's CPU cumsum is several passes over the array; summing inside blocks of
-  `_SUM_BLOCK_ROWS` rows (an unrolled chain that fuses into one pass) and then
-  adding each block's offset is about as fast as copying the array.
+  XLA's CPU cumsum is several passes over the array. Here each block of
+  `_SUM_BLOCK_ROWS` rows takes both sums in an unrolled chain (which fuses
+  into one pass), and a block's result is completed with what the rows above
+  it contribute: their second sum, plus their first sum once per row of the
+  block so far. Integer sums in any order give the same (wrap-around) result.
   """
   height, columns = table.shape
   block = _SUM_BLOCK_ROWS
   padded = -(-height // block) * block
   table = jnp.pad(table, ((0, padded - height), (0, 0)))
   blocks = table.reshape(padded // block, block, columns)
-  partial = [blocks[:, 0]]
-  for row in range(1, block):
-    partial.append(partial[-1] + blocks[:, row])
-  within = jnp.stack(partial, axis=1)  # (B, block, X)
-  totals = within[:, -1]
-  offsets = jnp.cumsum(totals, axis=0) - totals  # (B, X), B is small
-  return (within + offsets[:, None]).reshape(padded, columns)[:height]
+  first = blocks[:, 0]
+  second = [first]
+  for r in range(1, block):
+    first = first + blocks[:, r]
+    second.append(second[-1] + first)
+  within = jnp.stack(second, axis=1)  # (B, block, X)
+  first_total, second_total = first, within[:, -1]  # (B, X), B is small
+  first_above = jnp.cumsum(first_total, axis=0) - first_total
+  # Rows above block b: their second sum, block by block (each block adds
+  # its own plus the first sum above it once per row).
+  second_steps = second_total + block * first_above
+  second_above = jnp.cumsum(second_steps, axis=0) - second_steps
+  rows_so_far = jnp.arange(1, block + 1, dtype=table.dtype)[None, :, None]
+  result = (within + second_above[:, None]
+            + rows_so_far * first_above[:, None])
+  return result.reshape(padded, columns)[:height]
