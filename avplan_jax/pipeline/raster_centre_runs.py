@@ -71,9 +71,7 @@ def _scan_columns(column_rows, first_column, channel, num_columns: int,
 
   Args:
     column_rows: maps the window column k () float32 to the (start, stop)
-      rows (S,) int32 each shape covers there (start >= stop: none), the
-      shapes flattened to one long axis (along which XLA's CPU code
-      vectorises; a short trailing axis defeats it).
+      rows (...) int32 each shape covers there (start >= stop: none).
     first_column: (...) int32 first column of each shape's window.
     channel: (...) int32 channel of each shape; outside [0, C) drops it.
     num_columns: static K.
@@ -88,8 +86,6 @@ def _scan_columns(column_rows, first_column, channel, num_columns: int,
   width, height = raster_size
   size = height * width * num_channels
   channel_ok = (channel >= 0) & (channel < num_channels)
-  first_column, channel = first_column.reshape(-1), channel.reshape(-1)
-  channel_ok = channel_ok.reshape(-1)
 
   def step(carry, k):
     column = first_column + k
@@ -132,8 +128,6 @@ def rectangle_runs(rectangles: Rectangles, num_columns: int,
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K) per rectangle.
   """
-  rectangles = Rectangles(*(x.reshape((-1,) + x.shape[rectangles.channel.ndim:])
-                            for x in rectangles))
   centre, half_extent = rectangles.centre, rectangles.half_extent
   a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
   half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
@@ -188,8 +182,6 @@ def polygon_runs(polygons: Polygons, num_columns: int,
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K * V) per polygon.
   """
-  polygons = Polygons(*(x.reshape((-1,) + x.shape[polygons.channel.ndim:])
-                        for x in polygons))
   vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)
