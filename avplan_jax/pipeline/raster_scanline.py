@@ -110,16 +110,17 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   part of the piece above row 0 counts as a constant below it.
 
   Args:
-    v_first, v_last: (E,) float32 v at the pieces' two ends.
-    width_units: (E,) int32 width of each piece >= 0.
+    v_first, v_last: (...) float32 v at the piece's two ends.
+    width_units: (...) int32 width of the piece >= 0.
     height: static H (rows below H are never read).
 
   Returns:
-    rows: (6, E) int32 rows of the entries (H or more: drop).
-    values: (6, E) int32 entries: two running sums over the rows give T.
-    The entry axis leads, so that every operation runs along the long axis E
-    (a short trailing axis defeats XLA's vectorisation on CPU).
+    rows: (..., 6) int32 rows of the entries (H or more: drop).
+    values: (..., 6) int32 entries: two running sums over the rows give T.
   """
+  # A trailing axis for the rows of the entries.
+  v_first, v_last = v_first[..., None], v_last[..., None]
+  width_units = width_units[..., None]
   lo = jnp.minimum(v_first, v_last)
   hi = jnp.maximum(v_first, v_last)
   span = hi - lo
@@ -154,10 +155,11 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
                                    jnp.int32)
 
   # Between the piece's first and last rows T is linear in the row, so the
-  # explicit form is needed on three rows only. Its division differs on
-  # those rows, as in the rasters the tests pin (drawn when XLA turned a
-  # division by a broadcast into a product with the reciprocal): it changes
-  # the rounding of a few entries by one unit.
+  # explicit form is needed on three rows only (it was evaluated on all 18
+  # rows the second differences read). Its division differs on two of them,
+  # as in the rasters the tests pin (drawn when XLA turned the division by a
+  # broadcast into a product with the reciprocal): a few entries round
+  # differently by one unit otherwise.
   ramp_start = explicit(first + 1, exact_division=True)
   ramp_slope = jnp.round(rest_f / safe_span).astype(jnp.int32)
   at_first, at_last = explicit(first), explicit(last)
@@ -169,21 +171,17 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
     rest_part = jnp.where(row < first, 0, jnp.where(row > last, rest, inside))
     return rest_part + jnp.where(row >= 0, above, 0)
 
-  # T from two rows before each end row of the piece to two rows after it;
-  # the entries are the second differences of consecutive triples.
-  start_area = [area_below(first + offset) for offset in range(-2, 3)]
-  end_area = [area_below(last + offset) for offset in range(-2, 3)]
+  def second_difference(row):
+    return (area_below(row) - 2 * area_below(row - 1)
+            + area_below(row - 2))
 
-  def second_differences(area):
-    return [area[r + 2] - 2 * area[r + 1] + area[r] for r in range(3)]
-
+  offsets = jnp.arange(3, dtype=jnp.int32)
+  start_rows = first + offsets
+  end_rows = last + offsets
   # End entries on rows the start entries already hold are not repeated.
-  end_rows = [jnp.where(last + r > first + 2, last + r, height)
-              for r in range(3)]
-  rows = jnp.stack([first, first + 1, first + 2] + end_rows)
-  values = jnp.stack(second_differences(start_area)
-                     + second_differences(end_area))
-  return rows, values
+  end_rows = jnp.where(end_rows > first + 2, end_rows, height)
+  rows = jnp.concatenate([start_rows, end_rows], -1)
+  return rows, second_difference(rows)
 
 
 def _polygon_entries(vertices, vertex_valid, channel, first_column,
@@ -224,25 +222,12 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
   keep_shape = ((channel >= 0) & (channel < num_channels))[..., None]
   keep_shape = keep_shape & (weight != 0)
 
-  # From here on every edge is one entry of a flat (E,) axis.
-  edge_shape = weight.shape
-
-  def edges(x):
-    return jnp.broadcast_to(x, edge_shape).reshape(-1)
-
-  left_u, left_v = edges(left[..., 0]), edges(left[..., 1])
-  right_u, right_v = edges(right[..., 0]), edges(right[..., 1])
-  inverse_run, weight = edges(inverse_run), edges(weight)
-  keep_shape = edges(keep_shape)
-  first_column = edges(first_column[..., None])
-  pixel_channel = edges(channel[..., None])
-
   def v_at(u):
-    t = jnp.clip((u - left_u) * inverse_run, 0.0, 1.0)
-    return left_v + t * (right_v - left_v)
+    t = jnp.clip((u - left[..., 0]) * inverse_run, 0.0, 1.0)
+    return left[..., 1] + t * (right[..., 1] - left[..., 1])
 
   def step(carry, k):
-    column = first_column + k  # (E,)
+    column = (first_column + k)[..., None]  # (..., 1)
     column_f = column.astype(jnp.float32)
 
     def quantized(u):
@@ -251,16 +236,16 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
 
     # Quantized clip points: a vertex shared by two edges clips to the same
     # integer in both, so a polygon's widths cancel exactly.
-    u_first, u_last = quantized(left_u), quantized(right_u)
+    u_first, u_last = quantized(left[..., 0]), quantized(right[..., 0])
     scale = 1.0 / COVERAGE_SCALE
     rows, values = _edge_piece_rows(
         v_at(column_f + u_first * scale), v_at(column_f + u_last * scale),
         u_last - u_first, height)
     keep = (keep_shape & (u_last > u_first) & (column >= 0)
-            & (column < width)) & (rows < height)
-    pixel = column * num_channels + pixel_channel
+            & (column < width))[..., None] & (rows < height)
+    pixel = (column * num_channels + channel[..., None])[..., None]
     indices = jnp.where(keep, rows * (width * num_channels) + pixel, size)
-    return carry, (indices, values * weight)
+    return carry, (indices, values * weight[..., None])
 
   _, (indices, values) = jax.lax.scan(
       step, None, jnp.arange(num_columns, dtype=jnp.int32))
