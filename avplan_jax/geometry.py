@@ -66,3 +66,18 @@ def relative_pose(pose, frame):
   xy = to_frame(pose[..., :2], frame)
   yaw = wrap_angle(pose[..., 2] - frame[..., 2])
   return jnp.concatenate([xy, yaw[..., None]], axis=-1)
+
+
+def box_corners(pose, extent):
+  """Corners of oriented boxes, counter-clockwise from front-left.
+
+  Args:
+    pose: (..., 3) box centre and heading (x, y, yaw).
+    extent: (..., 2) (length, width) [m].
+
+  Returns:
+    (..., 4, 2) corners: front-left, rear-left, rear-right, front-right.
+  """
+  signs = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+  local = 0.5 * extent[..., None, :] * signs  # (..., 4, 2)
+  return from_frame(local, pose[..., None, :])

@@ -18,7 +18,7 @@ from absl import flags
 from ml_collections import config_flags
 
 from avplan_jax import cli
-from avplan_jax.data import provision
+from avplan_jax.workflows import provision
 from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
 

@@ -44,7 +44,7 @@ class FactorySource:
   """Hand-made straight-road scenes padded to the config's sizes."""
 
   def __init__(self, data_config, num_scenes):
-    from tests import scene_factory  # pylint: disable=g-import-not-at-top
+    from avplan_jax.synthetic import scene_factory  # pylint: disable=g-import-not-at-top
     self._make = lambda i: _pad_factory_scene(
         scene_factory.straight_road_scene(
             num_frames=data_config.max_scene_frames, num_agents=20,

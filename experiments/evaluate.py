@@ -18,7 +18,7 @@ from absl import flags
 from ml_collections import config_flags
 
 from avplan_jax import cli
-from avplan_jax.evaluation import run
+from avplan_jax.workflows import evaluate as run
 from configs import base
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Training run folder.")

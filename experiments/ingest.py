@@ -20,7 +20,7 @@ options the same way):
       --beam_options="--runner=FlinkRunner --flink_master=HOST:8081 \
       --environment_type=DOCKER --sdk_container_image=IMAGE"
 
-Writes what `data.provision` would build on first use (sample records of the
+Writes what `workflows.provision` would build on first use (sample records of the
 training and validation sets, scene logs of the validation set, and the
 fine-tuning subset's samples if config.finetune.enabled), into the same keyed
 folders, so training then reuses them without reading a scene. A set already
@@ -34,7 +34,7 @@ from absl import flags
 from ml_collections import config_flags
 
 from avplan_jax import cli
-from avplan_jax.data import provision
+from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 
 _CONFIG = config_flags.DEFINE_config_file(

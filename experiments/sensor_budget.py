@@ -12,7 +12,7 @@ from absl import flags
 from ml_collections import config_flags
 
 from avplan_jax import cli
-from avplan_jax.sweeps import budget_report
+from avplan_jax.workflows import budget_report
 
 _CONFIG = config_flags.DEFINE_config_file(
     "config", "configs/sensor_budget.py", "Cost model (configs/sensor_budget.py).",

@@ -16,7 +16,7 @@ import os
 from absl import flags
 
 from avplan_jax import cli
-from avplan_jax.sweeps import study
+from avplan_jax.workflows import study
 from configs import presets
 from configs.sweeps import study_plan
 

@@ -20,7 +20,7 @@ from ml_collections import config_flags
 
 from avplan_jax import cli
 
-from avplan_jax.sweeps import runner
+from avplan_jax.workflows import sweep_runner as runner
 
 _CONFIG = config_flags.DEFINE_config_file(
     "config", None, "Sweep config file (configs/sweeps/NAME.py[:PRESET]).",

@@ -41,7 +41,7 @@ FINETUNE_FOLDER = "finetune"
 
 def _training_batches(config, finetune: bool):
   """The one place where data enters: the batch source of a phase."""
-  from avplan_jax.data import provision  # pylint: disable=g-import-not-at-top
+  from avplan_jax.workflows import provision  # pylint: disable=g-import-not-at-top
   return provision.training_batches(config, finetune=finetune)
 
 

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from avplan_jax import geometry
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
 
@@ -26,7 +27,7 @@ def pose(x, y, yaw=0.0):
 
 
 def test_corners_counter_clockwise_from_front_left():
-  corners = collision.box_corners(pose(1.0, 2.0, math.pi / 2), np.array([4.0, 2.0]))
+  corners = geometry.box_corners(pose(1.0, 2.0, math.pi / 2), np.array([4.0, 2.0]))
   # Facing +y: the front is at y = 4, the left side at x = 0.
   np.testing.assert_allclose(corners, [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-6)
 
@@ -45,8 +46,8 @@ def test_touching_edges_and_corners_do_not_collide():
 
 
 def _aabb_overlap(pose_a, extent_a, pose_b, extent_b):
-  ca = np.asarray(collision.box_corners(pose_a, extent_a))
-  cb = np.asarray(collision.box_corners(pose_b, extent_b))
+  ca = np.asarray(geometry.box_corners(pose_a, extent_a))
+  cb = np.asarray(geometry.box_corners(pose_b, extent_b))
   return bool(np.all(ca.min(0) < cb.max(0)) and np.all(cb.min(0) < ca.max(0)))
 
 

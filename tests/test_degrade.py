@@ -12,7 +12,7 @@ import pytest
 from avplan_jax.data import samples
 from avplan_jax.pipeline import degrade
 from tests import random_samples
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 AV_GRADE = degrade.DegradeParams()
 

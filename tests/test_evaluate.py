@@ -11,7 +11,7 @@ import numpy as np
 import optax
 import pytest
 
-from avplan_jax.evaluation import run
+from avplan_jax.workflows import evaluate as run
 from avplan_jax.model import planner
 from avplan_jax.pipeline import rasterize
 from avplan_jax.train import checkpoint

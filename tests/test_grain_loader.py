@@ -11,7 +11,7 @@ import pytest
 from avplan_jax import config_identity
 from avplan_jax.data import grain_loader
 from avplan_jax.data import loader
-from avplan_jax.data import provision
+from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 from avplan_jax.sweeps import plan
 from avplan_jax.train import checkpoint

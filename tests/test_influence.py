@@ -12,7 +12,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import influence
 from configs import base
 from tests import planner_weights
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 SHAPE = samples_lib.SampleShape(history_frames=2, future_frames=12, max_agents=6,
                                 max_lanes=2, max_crosswalks=1)

@@ -15,7 +15,7 @@ from avplan_jax.pipeline import perturb
 from avplan_jax.pipeline import rasterize
 from configs import base
 from tests import random_samples
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 from tests.trajectory_checks import assert_feasible
 
 DT = 0.1

@@ -9,7 +9,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import policies
 from avplan_jax.pipeline import rasterize
 from configs import base
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 T = 12
 

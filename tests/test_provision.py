@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from avplan_jax.config_overrides import apply_overrides
-from avplan_jax.data import provision
+from avplan_jax.workflows import provision
 from configs import base
 from configs.presets import quickstart
 

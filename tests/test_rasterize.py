@@ -26,7 +26,7 @@ from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
 from avplan_jax.pipeline import rasterize
 from configs import base
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 HISTORY = 2
 BOXES = rasterize.RasterParams(history_frames=HISTORY, map_layers=False)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from avplan_jax.data import samples
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 SHAPE = samples.SampleShape(history_frames=3, future_frames=12, max_agents=4,
                             max_lanes=2, max_crosswalks=1)

@@ -5,10 +5,11 @@ import json
 import os
 
 from avplan_jax import config_identity
+from avplan_jax.sweeps import parts
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
-from avplan_jax.sweeps import runner
-from avplan_jax.sweeps import study
+from avplan_jax.workflows import sweep_runner as runner
+from avplan_jax.workflows import study
 from configs.sweeps import cell, make_sweep
 from configs.sweeps import study_plan
 
@@ -34,7 +35,7 @@ def _fake_run_sweep(calls):
 
 
 def _parts():
-  return study.parts_of("toy", _sweep())
+  return parts.parts_of("toy", _sweep())
 
 
 def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):

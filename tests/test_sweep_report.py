@@ -6,7 +6,7 @@ import os
 import pytest
 
 from avplan_jax.sweeps import findings
-from avplan_jax.sweeps import report
+from avplan_jax.workflows import sweep_report as report
 from tests import sweep_rows
 
 NAN = math.nan

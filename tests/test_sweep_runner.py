@@ -14,7 +14,7 @@ from avplan_jax.config_overrides import apply_overrides
 
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
-from avplan_jax.sweeps import runner
+from avplan_jax.workflows import sweep_runner as runner
 from configs.sweeps import cell, make_sweep
 
 TINY = {

@@ -12,7 +12,7 @@ from avplan_jax.data import samples
 from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
 from configs import base
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 from tests import shared_data
 
 NUM_FRAMES = (40, 41, 33)  # real frames of the three test scenes (padded to 48)

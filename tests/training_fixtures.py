@@ -11,7 +11,7 @@ import numpy as np
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.train import loss as loss_lib
 from configs import base
-from tests import scene_factory
+from avplan_jax.synthetic import scene_factory
 
 RASTER_SIZE = 32
 

@@ -81,21 +81,6 @@ def box_axes(yaw):
   return jnp.stack([heading, left], -2)
 
 
-def box_corners(pose, extent):
-  """Corners of oriented boxes, counter-clockwise from front-left.
-
-  Args:
-    pose: (..., 3) box centre and heading (x, y, yaw).
-    extent: (..., 2) (length, width) [m].
-
-  Returns:
-    (..., 4, 2) corners: front-left, rear-left, rear-right, front-right.
-  """
-  signs = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
-  local = 0.5 * extent[..., None, :] * signs  # (..., 4, 2)
-  return geometry.from_frame(local, pose[..., None, :])
-
-
 def penetration_depth(pose_a, extent_a, pose_b, extent_b):
   """Smallest projection overlap of two oriented boxes over the four SAT axes.
 
@@ -186,8 +171,8 @@ def contact_point(pose_a, extent_a, pose_b, extent_b):
   """
   pose_a, pose_b = jnp.broadcast_arrays(pose_a, pose_b)
   extent_a, extent_b = jnp.broadcast_arrays(extent_a, extent_b)
-  corners_a = box_corners(pose_a, extent_a)
-  corners_b = box_corners(pose_b, extent_b)
+  corners_a = geometry.box_corners(pose_a, extent_a)
+  corners_b = geometry.box_corners(pose_b, extent_b)
   crossing, crossing_valid = _edge_crossings(corners_a, corners_b)
   candidates = jnp.concatenate([corners_a, corners_b, crossing], -2)  # (..., 24, 2)
   valid = jnp.concatenate([

@@ -16,7 +16,7 @@ from matplotlib import colors
 from matplotlib import figure as mpl_figure
 from matplotlib import patches
 
-from avplan_jax.evaluation import collision
+from avplan_jax import geometry
 from avplan_jax.plots import eval_plots
 
 
@@ -64,8 +64,8 @@ def plot_influence_histograms(influence_metrics: dict, path: str) -> str:
 
 
 def _draw_box(ax, pose, extent, **style):
-  corners = np.asarray(collision.box_corners(np.asarray(pose, np.float32),
-                                             np.asarray(extent, np.float32)))
+  corners = np.asarray(geometry.box_corners(np.asarray(pose, np.float32),
+                                            np.asarray(extent, np.float32)))
   ax.add_patch(patches.Polygon(corners, closed=True, **style))
 
 

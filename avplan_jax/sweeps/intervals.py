@@ -8,7 +8,7 @@ resampling *scenes*, never frames.
 * Open-loop metrics and contrasts (`contrast_interval`): a metric of a result
   row is a ratio of per-scene sums (ADE = sum of sample ADEs / samples, summed
   over scenes; collision rate = collisions / scene steps), stored in the row's
-  `per_scene` (see `runner.per_scene_sums`). A *contrast* is a weighted sum of
+  `per_scene` (see `workflows.sweep_runner.per_scene_sums`). A *contrast* is a weighted sum of
   cells, sum_c w_c M_c, where M_c is cell c's mean over its seeds (one cell with
   weight 1 is the cell's own interval; the findings test differences).
   - Scenes: a paired bootstrap. Every cell of every seed was evaluated on the

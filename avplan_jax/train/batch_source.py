@@ -2,7 +2,7 @@
 
 A batch source has `steps_per_epoch` (global batches per epoch) and gives, for
 an epoch index, an iterator over this process's host batches of that epoch,
-either by being called, `source(epoch)` (e.g. `data.provision.TrainingBatches`),
+either by being called, `source(epoch)` (e.g. `workflows.provision.TrainingBatches`),
 or through a method, `source.epoch(epoch)` (e.g. `data.loader.BatchLoader`, over
 TFDS records or over the in-memory samples of `in_memory_batches` below).
 

@@ -1,4 +1,4 @@
-r"""The study as an ordered list of parts (`avplan_jax.sweeps.study.Part`).
+r"""The study as an ordered list of parts (`avplan_jax.sweeps.parts.Part`).
 
   python -m experiments.study --preset study --workdir /tmp/study --hours 2
 
@@ -11,7 +11,7 @@ geometric accuracy, and quantity vs quality (the most expensive: its 10x cells
 train on ten times the data).
 """
 
-from avplan_jax.sweeps import study
+from avplan_jax.sweeps import parts as study
 from configs.sweeps import (finetune_grid, geometric, influence, quality_grid,
                             quantity_quality, range_fov_name)
 

@@ -2,7 +2,7 @@
 
 `write_report(budget_config, results_dir, out_dir)` reads the rows
 (`results.read_rows`), costs the cells and finds the fronts
-(`sensor_budget`), draws the figure (`plots.budget_front`) and writes
+(`sensor_budget`), draws the figure (`budget_front`) and writes
 sensor_budget.md and sensor_budget.json into `out_dir`.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 
-from avplan_jax.plots import budget_front
+from avplan_jax.workflows import budget_front
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import sensor_budget
 

@@ -1,8 +1,9 @@
 """Running the whole study in parts, across sessions, into a committed results/.
 
 The study (all six experiments, 3 seeds) takes longer than one sitting on a CPU
-machine, so it runs as an ordered list of `Part`s (one sweep's cells), each made
-by the ordinary sweep runner in a scratch workdir. Around every part:
+machine, so it runs as an ordered list of `Part`s (one sweep's cells each,
+`sweeps/parts.py`), each made by the ordinary sweep runner in a scratch
+workdir. Around every part:
 
   before: result rows already published under results/<name>/results/ are copied
           into the scratch workdir, so the runner skips every run whose row was
@@ -21,20 +22,19 @@ workdir; a fine-tuned cell therefore runs in the same part as its base cell.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import datetime
 import os
 import platform
 import shutil
 import subprocess
 import time
-from typing import Callable, Optional, Sequence
+from typing import Callable, Sequence
 
-import ml_collections
 
+from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
-from avplan_jax.sweeps import runner
+from avplan_jax.workflows import sweep_runner as runner
 
 # Files of a sweep workdir that are published beside its rows.
 PUBLISHED_FILES = ("summary.csv", "summary.json", "report.md")
@@ -44,41 +44,13 @@ PARTS_LOG_FIELDS = ("part", "cells", "runs_made", "commit", "machine",
                     "started_utc", "wall_s")
 
 
-@dataclasses.dataclass(frozen=True)
-class Step:
-  """Some cells of one sweep: `cells` of the locked `sweep_config`, every seed."""
-  sweep_config: ml_collections.ConfigDict
-  cells: tuple[str, ...]
-
-
-@dataclasses.dataclass(frozen=True)
-class Part:
-  """Steps run together in one scratch workdir / results folder `name`.
-
-  Attributes:
-    name: the folder under the scratch workdir and under results/ (sweeps
-      that share trained models, like the quality and fine-tune grids, share
-      a name).
-    steps: run in order; a fine-tuned cell sits in the same part as its base
-      cell, because trained models are not published and a later sitting
-      would have to train the base again.
-  """
-  name: str
-  steps: tuple[Step, ...]
-
-  @property
-  def label(self) -> str:
-    return "; ".join(f"{s.sweep_config.sweep.name}: {', '.join(s.cells)}"
-                     for s in self.steps)
-
-
-def part_runs(part: Part) -> list[plan.Run]:
+def part_runs(part: parts_lib.Part) -> list[plan.Run]:
   """The (cell, seed) runs of a part's steps; unknown cell names fail."""
   return [run for step in part.steps
           for run in runner.select_runs(plan.expand(step.sweep_config), step.cells)]
 
 
-def pending_runs(part: Part, workdir: str) -> list[plan.Run]:
+def pending_runs(part: parts_lib.Part, workdir: str) -> list[plan.Run]:
   """Runs of the part without a row made by exactly their config in workdir."""
   return [run for run in part_runs(part)
           if runner.finished_row(workdir, run) is None]
@@ -159,12 +131,12 @@ def log_part(published: str, entry: dict) -> None:
     writer.writerow({k: entry[k] for k in PARTS_LOG_FIELDS})
 
 
-def run_study(parts: Sequence[Part], workdir: str, results_root: str, *,
+def run_study(parts: Sequence[parts_lib.Part], workdir: str, results_root: str, *,
               hours: float = float("inf"), repository: str = ".",
               dry_run: bool = False,
               run_sweep: Callable = runner.run_sweep,
               clock: Callable[[], float] = time.time,
-              say: Callable[[str], None] = print) -> list[Part]:
+              say: Callable[[str], None] = print) -> list[parts_lib.Part]:
   """Runs the parts in order until all are done or `hours` have passed.
 
   A part starts only while the budget lasts (one in flight is finished, not
@@ -205,11 +177,3 @@ def run_study(parts: Sequence[Part], workdir: str, results_root: str, *,
     if pending_runs(part, scratch):
       remaining.append(part)
   return remaining
-
-
-def parts_of(name: str, sweep_config: ml_collections.ConfigDict,
-             cell_groups: Optional[Sequence[Sequence[str]]] = None) -> list[Part]:
-  """One part per group of cells of one sweep (default: one part per cell)."""
-  if cell_groups is None:
-    cell_groups = [[c["name"]] for c in sweep_config.sweep.cells]
-  return [Part(name, (Step(sweep_config, tuple(group)),)) for group in cell_groups]

@@ -1,6 +1,6 @@
 """The findings report of a sweep workdir: WORKDIR/report.md.
 
-  python -c "from avplan_jax.sweeps import report; report.write_report('/tmp/grid')"
+  python -c "from avplan_jax.workflows import sweep_report; sweep_report.write_report('/tmp/grid')"
 
 The report states the scale the rows were run at (from their configs and
 metrics), how precise the evaluation is (the AV-grade model's ADE interval
@@ -17,7 +17,7 @@ import math
 import os
 from typing import Callable, Sequence
 
-from avplan_jax.plots import sweep_figures
+from avplan_jax.workflows import sweep_figures
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import results

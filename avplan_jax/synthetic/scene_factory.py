@@ -1,4 +1,4 @@
-"""Hand-made scenes with known geometry, shared by the tests."""
+"""Hand-made scenes with known geometry (tests and benchmarks build on them)."""
 
 import numpy as np
 

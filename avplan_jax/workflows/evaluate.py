@@ -28,7 +28,7 @@ import ml_collections
 import numpy as np
 
 from avplan_jax import config_overrides
-from avplan_jax.data import provision
+from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import influence

@@ -5,7 +5,7 @@ Layout of a sweep workdir (see also `results`):
   sweep.json                          the sweep config as given
   runs/train_<key>/                   one base training run per training key
       config.json, metrics.jsonl, checkpoints/     (`avplan_jax.train.loop`)
-      eval_<key>/metrics.json ...                  (`avplan_jax.evaluation.run`)
+      eval_<key>/metrics.json ...                  (`avplan_jax.workflows.evaluate`)
       finetune_<key>/                 its fine-tuning runs, same layout
   results/<cell>__seed<k>.json        one row per finished run, with the config
                                       that made it and its hash
@@ -32,8 +32,8 @@ import ml_collections
 import tqdm
 
 from avplan_jax import config_identity
-from avplan_jax.data import provision
-from avplan_jax.evaluation import run as eval_run
+from avplan_jax.workflows import provision
+from avplan_jax.workflows import evaluate as eval_run
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.train import loop as train_loop
@@ -324,6 +324,7 @@ def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
   summary = results.summarise(rows)
   results.write_summary(workdir, summary)
   if write_report and rows:
-    from avplan_jax.sweeps import report  # matplotlib only when reporting
-    report.write_report(workdir)
+    # matplotlib only when reporting.
+    from avplan_jax.workflows import sweep_report  # pylint: disable=g-import-not-at-top
+    sweep_report.write_report(workdir)
   return summary

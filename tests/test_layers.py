@@ -1,0 +1,145 @@
+"""Imports run one way: a lower layer never imports a higher one.
+
+Every module under avplan_jax/, benchmarks/, experiments/ and configs/ is
+parsed (not imported), and each import of a project module, at the top or
+inside a function, is checked against the layer map below.
+"""
+
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PROJECT = ("avplan_jax", "benchmarks", "configs", "experiments", "tests")
+
+# The main stack, top first: a layer may import any layer below it.
+STACK = (
+    "experiments",
+    "avplan_jax.workflows",  # whole jobs that write files: provision, evaluate,
+    #                          run a sweep or the study, reports and figures
+    "avplan_jax.sweeps",  # sweep plans, result rows, intervals, findings
+    "avplan_jax.evaluation",  # metrics (reads checkpoints through train)
+    "avplan_jax.train",
+    "avplan_jax.model",
+    "avplan_jax.pipeline",  # on-device degrade / perturb / rasterize
+    "avplan_jax.data",
+    "avplan_jax.geometry",
+)
+# Beside the stack: what each may import (and nothing else of the project).
+SIDE = {
+    # A source of scenes beside data (the synthetic world, hand-made scenes).
+    "avplan_jax.synthetic": ("avplan_jax.data", "avplan_jax.geometry"),
+    # A leaf: draws from plain arrays and dicts.
+    "avplan_jax.plots": ("avplan_jax.geometry", "avplan_jax.data.structs"),
+    # Configs are data; presets are built with the override and plan helpers.
+    "configs": ("avplan_jax.config_overrides", "avplan_jax.sweeps"),
+    "avplan_jax.config_overrides": (),
+    "avplan_jax.config_identity": (),
+    "avplan_jax.cli": ("avplan_jax.config_identity",),
+    "avplan_jax": (),  # the package's __init__
+}
+# Who may import the side layers, beyond the stack rule.
+USERS = {
+    "avplan_jax.synthetic": ("experiments", "avplan_jax.workflows",
+                             "benchmarks"),
+    "avplan_jax.plots": ("experiments", "avplan_jax.workflows", "benchmarks"),
+    # train/run_config.py resolves saved run configs against configs/base.py.
+    "configs": ("experiments", "avplan_jax.workflows", "avplan_jax.train",
+                "benchmarks"),
+    "avplan_jax.cli": ("experiments", "benchmarks"),
+    # Config tools sit below every layer that reads a config.
+    "avplan_jax.config_overrides": ("*",),
+    "avplan_jax.config_identity": ("*",),
+}
+
+
+def layer_of(module: str) -> str:
+  """'avplan_jax.data.structs' -> 'avplan_jax.data'; 'configs.base' -> 'configs'."""
+  parts = module.split(".")
+  if parts[0] == "avplan_jax" and len(parts) > 1:
+    return "avplan_jax." + parts[1]
+  return parts[0]
+
+
+def may_import(importer: str, module: str) -> bool:
+  """Whether a module of layer `importer` may import project module `module`."""
+  target = layer_of(module)
+  if target == importer:
+    return True
+  if importer == "benchmarks":
+    return target != "tests"
+  if target in ("tests", "benchmarks", "experiments"):
+    return False
+  if target in USERS and ("*" in USERS[target] or importer in USERS[target]):
+    return True
+  if importer in SIDE:
+    return any(module == a or module.startswith(a + ".") or target == a
+               for a in SIDE[importer])
+  if target in SIDE:
+    return False
+  return STACK.index(target) > STACK.index(importer)
+
+
+def _resolve(module: str, name: str) -> str:
+  """`from module import name`: the submodule module.name if there is one."""
+  path = ROOT.joinpath(*f"{module}.{name}".split("."))
+  if path.with_suffix(".py").exists() or (path / "__init__.py").exists():
+    return f"{module}.{name}"
+  return module
+
+
+def project_imports(path: pathlib.Path):
+  """[(line, module)] of the project modules a file imports."""
+  found = []
+  for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    if isinstance(node, ast.Import):
+      names = [a.name for a in node.names]
+    elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+      names = [_resolve(node.module, a.name) for a in node.names]
+    else:
+      continue
+    found += [(node.lineno, n) for n in names if n.split(".")[0] in PROJECT]
+  return found
+
+
+def modules():
+  """[(path, dotted module name)] of every checked file."""
+  for top in ("avplan_jax", "benchmarks", "configs", "experiments"):
+    for path in sorted((ROOT / top).rglob("*.py")):
+      parts = path.relative_to(ROOT).with_suffix("").parts
+      yield path, ".".join(p for p in parts if p != "__init__")
+
+
+def test_every_layer_is_in_the_map():
+  known = set(STACK) | set(SIDE) | {"benchmarks"}
+  for path, module in modules():
+    assert layer_of(module) in known, f"{module}: add its layer to the map"
+
+
+def test_no_import_runs_upwards():
+  wrong = []
+  for path, module in modules():
+    importer = layer_of(module)
+    for line, target in project_imports(path):
+      if not may_import(importer, target):
+        wrong.append(f"{path.relative_to(ROOT)}:{line} imports {target}")
+  assert not wrong, "imports against the layers:\n" + "\n".join(wrong)
+
+
+@pytest.mark.parametrize("importer, module, allowed", [
+    ("avplan_jax.workflows", "avplan_jax.synthetic.generate", True),
+    ("avplan_jax.data", "avplan_jax.synthetic.generate", False),
+    ("avplan_jax.evaluation", "avplan_jax.plots.eval_plots", False),
+    ("avplan_jax.plots", "avplan_jax.evaluation.collision", False),
+    ("avplan_jax.plots", "avplan_jax.data.structs", True),
+    ("avplan_jax.plots", "avplan_jax.data.loader", False),
+    ("avplan_jax.sweeps", "avplan_jax.plots.eval_plots", False),
+    ("avplan_jax.train", "avplan_jax.evaluation.open_loop", False),
+    ("benchmarks", "tests.scene_factory", False),
+    ("benchmarks", "avplan_jax.workflows.provision", True),
+    ("configs", "avplan_jax.sweeps.parts", True),
+    ("configs", "avplan_jax.workflows.study", False),
+])
+def test_the_map_says_what_the_layers_mean(importer, module, allowed):
+  assert may_import(importer, module) == allowed
