@@ -16,7 +16,8 @@ from absl import app
 from absl import flags
 
 from avplan_jax import cli
-from avplan_jax.synthetic import animation
+from avplan_jax.plots import animation
+from avplan_jax.workflows import scene_animation
 
 _DATA = flags.DEFINE_string("data", None, "Dataset folder (L5 layout).")
 _SCENE = flags.DEFINE_integer("scene", 0, "Scene index in the dataset.",
@@ -38,7 +39,7 @@ def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   animation.output_kind(_OUT.value)  # a bad suffix fails before any reading
-  view = animation.load_scene(_DATA.value, _SCENE.value)
+  view = scene_animation.load_scene(_DATA.value, _SCENE.value)
   written = animation.save(view, _OUT.value, frame=_FRAME.value,
                            every=_EVERY.value, radius_m=_RADIUS.value,
                            size_px=_SIZE.value)

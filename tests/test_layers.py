@@ -30,8 +30,10 @@ STACK = (
 SIDE = {
     # A source of scenes beside data (the synthetic world, hand-made scenes).
     "avplan_jax.synthetic": ("avplan_jax.data", "avplan_jax.geometry"),
-    # A leaf: draws from plain arrays and dicts.
-    "avplan_jax.plots": ("avplan_jax.geometry", "avplan_jax.data.structs"),
+    # A leaf: draws from plain arrays and dicts, and the data model's records
+    # (structs, the road map, the L5 record layout).
+    "avplan_jax.plots": ("avplan_jax.geometry", "avplan_jax.data.structs",
+                         "avplan_jax.data.road_map", "avplan_jax.data.l5_format"),
     # Configs are data; presets are built with the override and plan helpers.
     "configs": ("avplan_jax.config_overrides", "avplan_jax.sweeps"),
     "avplan_jax.config_overrides": (),

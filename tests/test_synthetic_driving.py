@@ -7,6 +7,7 @@ import types
 import numpy as np
 import pytest
 
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import expert
 from avplan_jax.synthetic import population
@@ -16,7 +17,7 @@ from avplan_jax.synthetic import simulator
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(cm.generate_city_map(
+  return simulator.World.build(city_builder.generate_city_map(
       11, cm.MapParams(columns=6, rows=6)))
 
 
@@ -34,7 +35,7 @@ def test_green_window_is_when_the_light_shows_green(world):
 
 
 def test_main_roads_get_the_longer_green():
-  city = cm.generate_city_map(3)
+  city = city_builder.generate_city_map(3)
   checked = 0
   for junction in np.flatnonzero(city.junction_signalised):
     lights = np.flatnonzero(city.light_junction == junction)

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
+from avplan_jax import geometry
 from avplan_jax.synthetic import boxes
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import expert
 from avplan_jax.synthetic import lane_change
@@ -17,7 +19,7 @@ _EGO_LENGTH, _EGO_WIDTH = 4.87, 1.85  # the ego's box, as in the L5 format
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(cm.generate_city_map(
+  return simulator.World.build(city_builder.generate_city_map(
       11, cm.MapParams(columns=6, rows=6)))
 
 
@@ -78,14 +80,14 @@ def test_the_ego_moves_across_smoothly(world, log):
 def test_no_overlap_with_anyone_during_lane_changes(log):
   checked = 0
   for s in range(_SCENES):
-    ego = boxes.box_corners(log.ego_xy[s], log.ego_yaw[s],
+    ego = geometry.box_corners_np(log.ego_xy[s], log.ego_yaw[s],
                             np.full(_FRAMES, _EGO_LENGTH),
                             np.full(_FRAMES, _EGO_WIDTH))
     near = log.object_present[s] & (np.linalg.norm(
         log.object_xy[s] - log.ego_xy[s][:, None], axis=-1) < 20.0)
     frame, obj = np.nonzero(near)
     extent = log.object_extent[s, obj]
-    other = boxes.box_corners(log.object_xy[s, frame, obj],
+    other = geometry.box_corners_np(log.object_xy[s, frame, obj],
                               log.object_yaw[s, frame, obj], extent[:, 0],
                               extent[:, 1])
     assert not boxes.boxes_overlap(ego[frame], other).any(), s

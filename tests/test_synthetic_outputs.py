@@ -6,13 +6,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from avplan_jax import geometry
 from avplan_jax.data import l5_format
 from avplan_jax.data import structs
-from avplan_jax.synthetic import animation
+from avplan_jax.plots import animation
 from avplan_jax.synthetic import boxes
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import generate
 from avplan_jax.synthetic import statistics
+from avplan_jax.workflows import scene_animation
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +92,7 @@ def test_dataset_statistics_of_a_generated_dataset(dataset):
 
 
 def test_box_overlap_exact():
-  corners = boxes.box_corners(np.array([[0.0, 0.0], [3.9, 0.0], [4.1, 0.0],
+  corners = geometry.box_corners_np(np.array([[0.0, 0.0], [3.9, 0.0], [4.1, 0.0],
                                         [0.0, 2.5]]), np.zeros(4),
                               np.full(4, 4.0), np.full(4, 2.0))
   assert boxes.boxes_overlap(corners[0], corners[1])  # 0.1 m overlap
@@ -98,10 +101,10 @@ def test_box_overlap_exact():
   # A 2 x 2 box turned by 45 degrees has its corners sqrt(2) from its centre:
   # centred at x = 2 + sqrt(2) - 0.2 its left corner is 0.2 m inside the first
   # box (whose right edge is x = 2); 0.2 m further right it is clear.
-  diamond = boxes.box_corners(np.array([2.0 + np.sqrt(2.0) - 0.2, 0.0]),
+  diamond = geometry.box_corners_np(np.array([2.0 + np.sqrt(2.0) - 0.2, 0.0]),
                               np.array(np.pi / 4), np.array(2.0), np.array(2.0))
   assert boxes.boxes_overlap(corners[0], diamond)
-  clear = boxes.box_corners(np.array([2.0 + np.sqrt(2.0) + 0.2, 0.0]),
+  clear = geometry.box_corners_np(np.array([2.0 + np.sqrt(2.0) + 0.2, 0.0]),
                             np.array(np.pi / 4), np.array(2.0), np.array(2.0))
   assert not boxes.boxes_overlap(corners[0], clear)
   pairs = boxes.overlapping_pairs(np.array([[0.0, 0.0], [3.9, 0.0], [20.0, 0]]),
@@ -110,7 +113,7 @@ def test_box_overlap_exact():
 
 
 def test_render_png_gif_and_frames(dataset, tmp_path):
-  view = animation.load_scene(dataset, 0)
+  view = scene_animation.load_scene(dataset, 0)
   assert len(view.frames) == 20 and len(view.agents) == 20
   png = str(tmp_path / "f.png")
   animation.save(view, png, frame=5, size_px=120)
@@ -127,13 +130,13 @@ def test_render_png_gif_and_frames(dataset, tmp_path):
   assert [os.path.basename(p) for p in written] == ["frame_0000.png",
                                                     "frame_0010.png"]
   with pytest.raises(ValueError, match="scene 3 out of range"):
-    animation.load_scene(dataset, 3)
+    scene_animation.load_scene(dataset, 3)
 
 
 def test_render_shows_the_buildings_of_a_synthetic_city(dataset, tmp_path):
-  city = cm.generate_city_map(generate.map_seed(1), cm.MapParams(columns=5,
+  city = city_builder.generate_city_map(generate.map_seed(1), cm.MapParams(columns=5,
                                                                  rows=5))
-  view = animation.load_scene(dataset, 0)
+  view = scene_animation.load_scene(dataset, 0)
   np.testing.assert_array_equal(view.buildings, city.building_corners)
   png = str(tmp_path / "b.png")
   animation.save(view, png, frame=0, radius_m=120.0, size_px=160)
@@ -141,4 +144,4 @@ def test_render_shows_the_buildings_of_a_synthetic_city(dataset, tmp_path):
   wall = np.array([0xe8, 0xe1, 0xd4])  # the building fill
   assert (np.abs(pixels - wall).max(axis=1) < 3).any()
   # Data without a city seed (e.g. real L5 data) has none.
-  assert animation.synthetic_buildings(str(tmp_path)).shape == (0, 4, 2)
+  assert scene_animation.synthetic_buildings(str(tmp_path)).shape == (0, 4, 2)

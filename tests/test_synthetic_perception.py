@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import occlusion
 from avplan_jax.synthetic import perception
@@ -24,7 +25,7 @@ OPEN_FIELD = types.SimpleNamespace(building_corners=np.zeros((0, 4, 2)))
 
 @pytest.fixture(scope="module")
 def city():
-  return cm.generate_city_map(3, cm.MapParams(columns=4, rows=4))
+  return city_builder.generate_city_map(3, cm.MapParams(columns=4, rows=4))
 
 
 def _log(ego_xy, objects, num_frames, num_lights=0):

@@ -5,8 +5,10 @@ import types
 
 import numpy as np
 
+from avplan_jax.synthetic import arrivals
 from avplan_jax.synthetic import counter_random
-from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import leaders
+from avplan_jax.synthetic import vehicles
 
 _NUM_LANES = 4
 
@@ -23,7 +25,7 @@ def _vehicles():
 
 def test_next_on_own_lane_exact():
   veh = _vehicles()
-  positions = traffic.LanePositions(veh, _NUM_LANES)
+  positions = leaders.LanePositions(veh, _NUM_LANES)
   # Row 1 (s=2) is followed by row 0 (s=5), row 0 by row 2 (s=9); the two
   # vehicles at one spot have nobody strictly ahead.
   expected = [2, 0, -1, -1, -1, -1]
@@ -34,7 +36,7 @@ def test_next_on_own_lane_exact():
 
 def test_first_on_lane_exact():
   veh = _vehicles()
-  positions = traffic.LanePositions(veh, _NUM_LANES)
+  positions = leaders.LanePositions(veh, _NUM_LANES)
   scene = np.array([0, 0, 0, 1, 1, 1])
   lane = np.array([1, 2, 3, 1, -1, 0])
   # The rearmost vehicle of each lane (the first row of equals); none on lane
@@ -45,10 +47,10 @@ def test_first_on_lane_exact():
                                 expected)
   # Sorting only the vehicles on the lanes asked about: the same.
   np.testing.assert_array_equal(
-      traffic.first_on_lanes(veh, _NUM_LANES, scene[:4], lane[:4]),
+      arrivals.first_on_lanes(veh, _NUM_LANES, scene[:4], lane[:4]),
       expected[:4])
   np.testing.assert_array_equal(
-      traffic.first_on_lanes(veh, _NUM_LANES, np.array([1]), np.array([3])),
+      arrivals.first_on_lanes(veh, _NUM_LANES, np.array([1]), np.array([3])),
       [-1])
   # Any leading shape, as first_after.
   np.testing.assert_array_equal(
@@ -65,22 +67,22 @@ def _context(scene_key, num_slots):
       successor_cum_weight=np.array([[0.2, 0.7, 1.0]]))
   return types.SimpleNamespace(
       network=network, scene_key=scene_key,
-      draws=traffic.slot_draws(scene_key, num_slots))
+      draws=vehicles.slot_draws(scene_key, num_slots))
 
 
 def test_slot_draws_are_the_counter_random_values():
   keys = np.array([123, -7], np.int64)
-  draws = traffic.slot_draws(keys, 5)
+  draws = vehicles.slot_draws(keys, 5)
   assert draws.params.shape == (2, 5, 10) and draws.lateral.shape == (2, 5)
   for s, key in enumerate(keys):
     for slot in (0, 4):
       np.testing.assert_array_equal(
           draws.params[s, slot],
-          counter_random.uniform(key, slot, traffic._STREAM_PARAMS,
+          counter_random.uniform(key, slot, vehicles.STREAM_PARAMS,
                                  np.arange(10)))
       assert draws.lateral[s, slot] == counter_random.normal(key, slot, 13)
       assert draws.kind[s, slot] == counter_random.uniform(
-          key, slot, traffic._STREAM_PARAMS, 99)
+          key, slot, vehicles.STREAM_PARAMS, 99)
 
 
 def test_route_choices_inside_and_beyond_the_table():
@@ -89,14 +91,14 @@ def test_route_choices_inside_and_beyond_the_table():
   keys = np.array([51, 61], np.int64)
   context = _context(keys, 3)
   # Planned choices (-1), tabled ones and one past the table (hashed).
-  choices = np.array([-1, 0, 5, traffic._TABLED_CHOICES + 3])
+  choices = np.array([-1, 0, 5, vehicles.TABLED_CHOICES + 3])
   scene = np.array([0, 1, 1, 0])
   slot = np.array([2, 0, 1, 2])
   u = counter_random.uniform(keys[scene], slot, choices,
-                             traffic._STREAM_CHOICE)
+                             vehicles.STREAM_CHOICE)
   expected = np.array([10, 11, 12])[np.minimum(
       (u[:, None] >= np.array([0.2, 0.7, 1.0])).sum(axis=1), 2)]
-  got = traffic.choose_successors(context, scene, slot, np.zeros(4, int),
+  got = arrivals.choose_successors(context, scene, slot, np.zeros(4, int),
                                   choices)
   np.testing.assert_array_equal(expected, [11, 10, 10, 12])
   np.testing.assert_array_equal(got, expected)

@@ -11,8 +11,10 @@ import pytest
 from matplotlib import path as mpath
 from scipy import spatial
 
+from avplan_jax import geometry
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import boxes
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
@@ -25,7 +27,7 @@ _MOVING = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK, agent_types.BUS,
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(cm.generate_city_map(
+  return simulator.World.build(city_builder.generate_city_map(
       11, cm.MapParams(columns=6, rows=6)))
 
 
@@ -49,13 +51,13 @@ def _scenes(logs):
 def test_ego_never_overlaps_anyone(logs):
   checked = 0
   for log, s in _scenes(logs):
-    ego = boxes.box_corners(log.ego_xy[s], log.ego_yaw[s],
+    ego = geometry.box_corners_np(log.ego_xy[s], log.ego_yaw[s],
                             np.full(_FRAMES, 4.87), np.full(_FRAMES, 1.85))
     near = log.object_present[s] & (np.linalg.norm(
         log.object_xy[s] - log.ego_xy[s][:, None], axis=-1) < 20.0)
     frame, obj = np.nonzero(near)
     extent = log.object_extent[s, obj]
-    other = boxes.box_corners(log.object_xy[s, frame, obj],
+    other = geometry.box_corners_np(log.object_xy[s, frame, obj],
                               log.object_yaw[s, frame, obj], extent[:, 0],
                               extent[:, 1])
     hits = boxes.boxes_overlap(ego[frame], other)

@@ -48,7 +48,7 @@ through its logged centres) but its progress along that path is simulated:
   and only while the agent can still stop before it braking at most
   `comfortable_brake_mps2` (v^2 / (2 b) <= gap); an agent too close to stop
   comfortably drives on. That is the synthetic generator's own yellow rule
-  (`synthetic/traffic.py`, 3 m/s^2): with a stateless rule, an agent that was
+  (`synthetic/vehicles.py`, 3 m/s^2): with a stateless rule, an agent that was
   committed when the light turned stays committed, where an unconditional red
   would make it brake as hard as IDM needs in the junction's mouth.
   Pedestrians and animals ignore vehicle lights. Stop lines are obstacles in

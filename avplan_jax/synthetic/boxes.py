@@ -1,4 +1,4 @@
-"""Oriented boxes in the plane: corners and a separating-axis overlap test.
+"""Oriented boxes in the plane: a separating-axis overlap test.
 
 Used to check that simulated road users never overlap (tests, statistics).
 """
@@ -8,16 +8,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import spatial
 
-_UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
-
-
-def box_corners(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray,
-                width: np.ndarray) -> np.ndarray:
-  """Corners (..., 4, 2) of boxes centred at xy (..., 2), heading yaw (...)."""
-  local = _UNIT_CORNERS * np.stack([length, width], -1)[..., None, :]
-  c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-  x, y = local[..., 0], local[..., 1]
-  return np.stack([c * x - s * y, s * x + c * y], -1) + xy[..., None, :]
+from avplan_jax import geometry
 
 
 def _projections(corners: np.ndarray, axes: np.ndarray):
@@ -54,6 +45,6 @@ def overlapping_pairs(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray,
   pairs = spatial.cKDTree(xy).query_pairs(reach, output_type="ndarray")
   if len(pairs) == 0:
     return np.zeros((0, 2), np.int64)
-  corners = box_corners(xy, yaw, length, width)
+  corners = geometry.box_corners_np(xy, yaw, length, width)
   hit = boxes_overlap(corners[pairs[:, 0]], corners[pairs[:, 1]], margin)
   return pairs[hit]

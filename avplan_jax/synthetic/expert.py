@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from avplan_jax.synthetic import counter_random
-from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import vehicles
 
 ROUTE_LANES = 16  # enough for the longest drive of a scene
 EGO_SLOT = 0
@@ -67,7 +67,7 @@ def draw_styles(scene_key: np.ndarray) -> ExpertStyle:
       wobble_phase=2.0 * np.pi * u(10))
 
 
-def apply_style(veh: traffic.Vehicles, style: ExpertStyle) -> None:
+def apply_style(veh: vehicles.Vehicles, style: ExpertStyle) -> None:
   """Gives each scene's ego (the first S rows) its style, in place."""
   ego = np.arange(len(style.headway))
   veh.speed_factor[ego] = style.speed_factor
@@ -185,7 +185,7 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   """What the expert did in one scene, from its per-frame log (F,) arrays.
 
   Args:
-    reason: (F,) `traffic.REASONS` index binding the ego from frame f to f + 1.
+    reason: (F,) `vehicles.REASONS` index binding the ego from frame f to f + 1.
     speed: (F,) [m/s]; accel: (F,) applied acceleration [m/s^2].
     lane: (F,) the ego's lane, with `network` its `LaneNetwork`: adds the
       `manoeuvres`.
@@ -201,12 +201,12 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   standing = speed < STANDING_MPS
   braking = accel < -0.5
   active = {
-      "brake_for_leader": (reason == traffic.LEADER)
+      "brake_for_leader": (reason == vehicles.LEADER)
                           & (accel < BRAKE_FOR_LEADER_MPS2),
-      "stop_at_light": (reason == traffic.LIGHT) & standing,
-      "stop_at_stop_sign": (reason == traffic.STOP_SIGN) & standing,
-      "yield_at_junction": (reason == traffic.JUNCTION) & (standing | braking),
-      "yield_to_pedestrian": (reason == traffic.PEDESTRIAN)
+      "stop_at_light": (reason == vehicles.LIGHT) & standing,
+      "stop_at_stop_sign": (reason == vehicles.STOP_SIGN) & standing,
+      "yield_at_junction": (reason == vehicles.JUNCTION) & (standing | braking),
+      "yield_to_pedestrian": (reason == vehicles.PEDESTRIAN)
                              & (standing | braking),
   }
   events = {}
@@ -216,8 +216,8 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   if lane is not None:
     events.update(manoeuvres(lane, network))
     events["lane_change"] = lane_changes(lane, network)
-  counts = np.bincount(reason, minlength=len(traffic.REASONS))
+  counts = np.bincount(reason, minlength=len(vehicles.REASONS))
   events["frames_by_reason"] = {
       name: float(counts[i]) / len(reason) for i, name in enumerate(
-          traffic.REASONS)}
+          vehicles.REASONS)}
   return events

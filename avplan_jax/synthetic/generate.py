@@ -39,6 +39,7 @@ import numpy as np
 import tqdm
 
 from avplan_jax.data import road_map as rm
+from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import expert
@@ -226,7 +227,7 @@ def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
   """
   try:
     if world is None:
-      world = simulator.World.build(cm.generate_city_map(map_seed(seed),
+      world = simulator.World.build(city_builder.generate_city_map(map_seed(seed),
                                                          map_params))
     while (number := _claim(claims, len(blocks))) is not None:
       records, events = simulate_block(world, seed, blocks[number],
@@ -365,7 +366,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
   _remove_handovers(staging)
   events = _resume_events(events_path, state["scenes_done"])
 
-  city = cm.generate_city_map(params["map_seed"], map_params)
+  city = city_builder.generate_city_map(params["map_seed"], map_params)
   zarr_writer = writer.L5ZarrWriter(os.path.join(staging, ZARR_NAME))
   if state["lengths"] is not None:
     zarr_writer.truncate(state["lengths"])

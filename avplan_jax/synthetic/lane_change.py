@@ -23,7 +23,7 @@ fades out along a quintic over the change's length (speed times a duration of
 `DURATION_S`, at least `MIN_LENGTH_M`), and the body turns with the slope of
 that path. Until the change is complete the ego is on both lanes: it keeps
 behind the vehicle ahead on the lane it leaves, and the vehicle behind it there
-keeps behind it (`traffic.find_leaders`), so it overlaps nobody on either lane.
+keeps behind it (`leaders.find_leaders`), so it overlaps nobody on either lane.
 Street lanes side by side share their ends, so an arc length means the same
 place on both.
 """
@@ -37,8 +37,9 @@ import numpy as np
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import expert
+from avplan_jax.synthetic import leaders
 from avplan_jax.synthetic import network as net_lib
-from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import vehicles
 
 DURATION_S = (3.0, 5.0)  # a change takes this long at a steady speed
 MIN_LENGTH_M = 20.0  # the shortest path over which the body moves across
@@ -117,7 +118,7 @@ def lateral_offset(changes: LaneChanges, s: np.ndarray):
           np.where(changing, -changes.width * dq / changes.length, 0.0))
 
 
-def finish(changes: LaneChanges, veh: traffic.Vehicles) -> None:
+def finish(changes: LaneChanges, veh: vehicles.Vehicles) -> None:
   """Ends the changes whose egos (rows 0..S-1) have come across, in place."""
   num_scenes = len(changes.origin)
   done = veh.s[:num_scenes] - changes.start_s >= changes.length
@@ -181,8 +182,8 @@ def _side_gaps(veh, positions, network, scene, lane, s, half, v):
   return front, front_speed, back, back_speed
 
 
-def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
-          positions: traffic.LanePositions, step: int) -> bool:
+def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
+          positions: leaders.LanePositions, step: int) -> bool:
   """Begins the egos' lane changes due at `step` (see the module docstring);
   updates their routes, the planned routes and `context.lane_changes` in
   place. Returns whether any began (the lane positions are then stale)."""
@@ -197,7 +198,7 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
   # Most steps no ego can begin (checked cheaply first: this runs every step).
   u = (changes.step_draws[step] if step < len(changes.step_draws)
        else _step_draws(key, np.array([step]))[0])
-  maybe = ((u < PASS_HAZARD * traffic.DT) & (changes.origin < 0)
+  maybe = ((u < PASS_HAZARD * vehicles.DT) & (changes.origin < 0)
            & (network.kind[lane] == cm.SEGMENT) & (v > MIN_SPEED_MPS)
            & (s - half > ENTRY_CLEAR_M)
            & (remaining > MIN_LENGTH_M + END_MARGIN_M)
@@ -213,10 +214,10 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
                  np.inf)
   lead_speed = np.where(ahead >= 0, veh.v[a], np.inf)
   desired = np.minimum(veh.speed_factor[:num_scenes] * network.speed_limit[lane],
-                       veh.speed_cap[:num_scenes])  # `traffic.desired_speed`
+                       veh.speed_cap[:num_scenes])  # `vehicles.desired_speed`
   slow = (gap < SLOW_GAP_M) & (lead_speed < SLOW_FRACTION * desired)
   hazard = np.where(slow, PASS_HAZARD, OTHER_HAZARD)
-  go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * traffic.DT)
+  go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * vehicles.DT)
   rows = np.flatnonzero(go)
   if len(rows) == 0:
     return False
@@ -261,8 +262,8 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
       changes.start_s[e] = s[e]
       changes.length[e] = length[e]
       changes.count[e] += 1
-      veh.route[e] = new[:traffic.ROUTE]
-      context.ego_route[e, following:] = new[traffic.ROUTE:]
+      veh.route[e] = new[:vehicles.ROUTE]
+      context.ego_route[e, following:] = new[vehicles.ROUTE:]
       veh.granted[e], veh.wait_since[e], veh.halted[e] = -1, -1, False
       began = True
       break

@@ -6,7 +6,7 @@ node, in direction +1 (towards the end node) or -1, with a lateral offset inside
 the sidewalk. At a node it picks another edge at random. Before stepping onto a
 crosswalk it waits for its walk signal (signalised junctions) and until no vehicle
 is committed to the crossing (on it, or too close to stop); once on it, it walks
-on and vehicles yield to it (`traffic.crosswalk_stops`). Some pedestrians stand
+on and vehicles yield to it (`crosswalks.crosswalk_stops`). Some pedestrians stand
 still (talking, waiting, window shopping).
 
 Arrays are flat over a batch: M = S * P slots, slot p of scene s at s * P + p.

@@ -13,14 +13,18 @@ import dataclasses
 import numpy as np
 
 from avplan_jax.synthetic import agent_types
+from avplan_jax.synthetic import arrivals
 from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic import crosswalks
 from avplan_jax.synthetic import expert
 from avplan_jax.synthetic import lane_change
+from avplan_jax.synthetic import leaders
 from avplan_jax.synthetic import network as net_lib
 from avplan_jax.synthetic import pedestrians as peds_lib
 from avplan_jax.synthetic import population
 from avplan_jax.synthetic import signals
 from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import vehicles
 
 ARRIVAL_SLOTS = 160  # vehicle slots per scene kept for arrivals
 OBJECT_GROUP = 1_000_000  # object keys: vehicles, pedestrians, parked, clutter
@@ -52,7 +56,7 @@ class SimLog:
 
   Attributes:
     ego_xy: (S, F, 2) world [m]; ego_yaw, ego_speed, ego_accel: (S, F).
-    ego_reason: (S, F) int8 `traffic.REASONS` index binding the ego's motion
+    ego_reason: (S, F) int8 `vehicles.REASONS` index binding the ego's motion
       from frame f to f + 1.
     ego_lane: (S, F) int32 the lane the ego is on.
     object_xy: (S, F, O, 2) float64 [m]; object_yaw: (S, F, O) float32.
@@ -100,33 +104,33 @@ def _initial_vehicles(world: World, setups, num_steps: int):
   entry_lane = np.concatenate([s.entry_lanes for s in setups]).astype(np.int32)
   capacity = np.array([1 + len(s.vehicle_lane) + ARRIVAL_SLOTS for s in setups])
   rate = np.array([s.arrival_rate for s in setups])
-  context = traffic.TrafficContext(
+  context = vehicles.TrafficContext(
       network=network, scene_key=keys,
       region=np.stack([s.region for s in setups]),
       entry_scene=entry_scene, entry_lane=entry_lane, arrival_rate=rate,
-      arrivals=traffic.arrival_steps(keys, entry_scene, entry_lane, rate,
+      arrivals=arrivals.arrival_steps(keys, entry_scene, entry_lane, rate,
                                      num_steps),
       capacity=capacity, ego_route=ego_route,
-      ego_route_next=np.full(num_scenes, traffic.ROUTE, np.int64),
-      draws=traffic.slot_draws(keys, int(capacity.max())),
+      ego_route_next=np.full(num_scenes, vehicles.ROUTE, np.int64),
+      draws=vehicles.slot_draws(keys, int(capacity.max())),
       lane_changes=lane_change.no_changes(network, keys, num_steps))
   scenes = np.arange(num_scenes)
-  veh = traffic.new_vehicles(
+  veh = arrivals.new_vehicles(
       context, scenes, np.full(num_scenes, expert.EGO_SLOT),
-      ego_route[:, :traffic.ROUTE], np.array([s.ego_s for s in setups]),
+      ego_route[:, :vehicles.ROUTE], np.array([s.ego_s for s in setups]),
       np.array([s.ego_v for s in setups]),
       np.full(num_scenes, agent_types.EGO, np.int8))
   scene = np.concatenate([np.full(len(s.vehicle_lane), i)
                           for i, s in enumerate(setups)])
   slot = np.concatenate([1 + np.arange(len(s.vehicle_lane)) for s in setups])
   lane = np.concatenate([s.vehicle_lane for s in setups])
-  traffic_rows = traffic.new_vehicles(
-      context, scene, slot, traffic.plan_routes(context, scene, slot, lane),
+  traffic_rows = arrivals.new_vehicles(
+      context, scene, slot, arrivals.plan_routes(context, scene, slot, lane),
       np.concatenate([s.vehicle_s for s in setups]),
       np.concatenate([s.vehicle_v for s in setups]),
       np.concatenate([s.vehicle_kind for s in setups]))
   next_slot = np.array([1 + len(s.vehicle_lane) for s in setups])
-  return traffic.concatenate(veh, traffic_rows), context, next_slot
+  return vehicles.concatenate(veh, traffic_rows), context, next_slot
 
 
 def _initial_pedestrians(world: World, setups, slots: int):
@@ -176,24 +180,24 @@ def simulate(world: World, setups: list[population.SceneSetup],
   num_crosswalks = len(city.road_map.crosswalks)
   num_steps = warmup_frames + num_frames
   # Signals depend on the clock only: all steps at once.
-  time_s = (clock[None] + np.arange(num_steps)[:, None] * traffic.DT).ravel()
+  time_s = (clock[None] + np.arange(num_steps)[:, None] * vehicles.DT).ravel()
   all_colours = signals.light_colours(city, time_s).reshape(
       num_steps, num_scenes, -1)
   all_walk = signals.walk_allowed(city, time_s).reshape(num_steps, num_scenes,
                                                         -1)
   for step in range(num_steps):
     colours, walk = all_colours[step], all_walk[step]
-    veh.lateral[ego] = expert.lane_offset(style, step * traffic.DT)
+    veh.lateral[ego] = expert.lane_offset(style, step * vehicles.DT)
     lane_change.finish(context.lane_changes, veh)
-    positions = traffic.LanePositions(veh, network.num_lanes)
+    positions = leaders.LanePositions(veh, network.num_lanes)
     if lane_change.begin(veh, context, positions, step):
-      positions = traffic.LanePositions(veh, network.num_lanes)
-    offsets = traffic.route_offsets(veh, network)
-    table = traffic.crossing_table(veh, network, offsets)
-    committed = traffic.committed_crossings(veh, table, num_scenes,
+      positions = leaders.LanePositions(veh, network.num_lanes)
+    offsets = leaders.route_offsets(veh, network)
+    table = crosswalks.crossing_table(veh, network, offsets)
+    committed = crosswalks.committed_crossings(veh, table, num_scenes,
                                             num_crosswalks)
     peds_lib.step_pedestrians(peds, world.ped_network, context.scene_key,
-                              ped_slots, walk, committed, traffic.DT, turns)
+                              ped_slots, walk, committed, vehicles.DT, turns)
     hull = peds_lib.crossing_hull(peds, world.ped_network, num_scenes,
                                   num_crosswalks, ped_slots)
     frame = step - warmup_frames
@@ -206,7 +210,7 @@ def simulate(world: World, setups: list[population.SceneSetup],
     if frame >= 0:
       recorder.ego_reason[frame] = veh.reason[:num_scenes]
       recorder.ego_accel[frame] = veh.accel[:num_scenes]
-    veh = traffic.spawn_arrivals(veh, context, next_slot, step)
+    veh = arrivals.spawn_arrivals(veh, context, next_slot, step)
   return recorder.log(setups, peds)
 
 
@@ -250,7 +254,7 @@ class _Recorder:
     self.slot_kind = np.zeros(num_scenes * capacity, np.int8)
     self.slot_extent = np.zeros((num_scenes * capacity, 3), np.float32)
 
-  def record(self, frame: int, veh: traffic.Vehicles,
+  def record(self, frame: int, veh: vehicles.Vehicles,
              peds: peds_lib.Pedestrians, world: World,
              colours: np.ndarray, ego_shift) -> None:
     """Logs frame `frame`: vehicles, pedestrians and lights (S, NT) now;
@@ -292,7 +296,7 @@ class _Recorder:
     self.ped_present[frame] = per_scene(peds.active)
     self.light_colour[frame] = colours
 
-  def _logged_rows(self, veh: traffic.Vehicles,
+  def _logged_rows(self, veh: vehicles.Vehicles,
                    ego_xy: np.ndarray) -> np.ndarray:
     """Rows (n,) of the vehicles to log (not the egos): all, or those whose
     lane's box comes within `log_radius_m` of their ego at (S, 2)."""
@@ -380,7 +384,7 @@ class _Recorder:
 AXLE_FRACTION = 0.3  # axles sit this fraction of the length from the centre
 
 
-def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
+def _path_point(veh: vehicles.Vehicles, network: net_lib.LaneNetwork,
                 along: np.ndarray, lateral: np.ndarray, rows: np.ndarray):
   """World points (..., n, 2) `along` (..., n) metres from the centres of
   vehicles `rows` (n,) along their paths, `lateral` (n,) left of them.
@@ -402,7 +406,7 @@ def _path_point(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
   return net_lib.lane_pose(network, use_lane, use_s, lateral)
 
 
-def vehicle_poses(veh: traffic.Vehicles, network: net_lib.LaneNetwork,
+def vehicle_poses(veh: vehicles.Vehicles, network: net_lib.LaneNetwork,
                   rows: np.ndarray | None = None, shift=None):
   """World centre xy (n, 2) and body yaw (n,) of vehicles `rows` (n,) (all
   N if None).

@@ -1,6 +1,7 @@
 """Pictures of a scene of an L5-layout dataset: one PNG, PNG frames or a GIF.
 
-Drawn from what is on disk (the zarr and `road_map.json`), so it shows what
+Drawn from what is on disk (the zarr and `road_map.json`, read by
+`workflows.scene_animation.load_scene` into a `SceneView`), so it shows what
 every consumer of the data sees: lanes (grey) with stop lines coloured by their
 light's lit face, crosswalks (white), agents as boxes coloured by class (rows
 failing the label filter hollow), the ego (red) and its future path over the
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import json
 import os
 
 # Figures are drawn on an Agg canvas directly (no pyplot, no display needed).
@@ -22,13 +22,11 @@ from matplotlib import figure as mfigure
 from matplotlib.backends import backend_agg
 import numpy as np
 from PIL import Image
-import zarr
 
+from avplan_jax import geometry
 from avplan_jax.data import l5_format
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
-from avplan_jax.synthetic import boxes
-from avplan_jax.synthetic import city_map as cm
 
 _L = structs.L5_LABEL_INDEX
 CLASS_COLOURS = {
@@ -53,51 +51,6 @@ class SceneView:
   # (NB, 4, 2) building footprints [m]; none for data without a city seed.
   buildings: np.ndarray = dataclasses.field(
       default_factory=lambda: np.zeros((0, 4, 2)))
-
-
-_SYNTHETIC_INFO = "synthetic.json"  # `generate.INFO_FILE`
-
-
-def synthetic_buildings(folder: str) -> np.ndarray:
-  """(NB, 4, 2) building footprints of a synthetic dataset's city, rebuilt
-  from the map seed and size in its `synthetic.json` (the map on disk holds
-  only what the planner sees); none (0, 4, 2) for other data."""
-  path = os.path.join(folder, _SYNTHETIC_INFO)
-  if not os.path.exists(path):
-    return np.zeros((0, 4, 2))
-  with open(path) as f:
-    info = json.load(f)
-  # JSON gives lists where the parameters hold tuples (ranges).
-  params = cm.MapParams(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in info["map_params"].items()})
-  return cm.generate_city_map(info["map_seed"], params).building_corners
-
-
-def load_scene(folder: str, scene_index: int) -> SceneView:
-  """Reads scene `scene_index` of the dataset in `folder` (zarr + map)."""
-  zarr_paths = [n for n in sorted(os.listdir(folder)) if n.endswith(".zarr")]
-  if len(zarr_paths) != 1:
-    raise ValueError(f"{folder}: expected one *.zarr, found {zarr_paths}")
-  group = zarr.open_group(os.path.join(folder, zarr_paths[0]), mode="r")
-  scenes = group["scenes"]
-  if not 0 <= scene_index < scenes.shape[0]:
-    raise ValueError(f"{folder}: scene {scene_index} out of range "
-                     f"[0, {scenes.shape[0]})")
-  start, end = scenes[scene_index]["frame_index_interval"]
-  frames = group["frames"][start:end]
-  a0, a1 = frames["agent_index_interval"][0, 0], frames["agent_index_interval"][-1, 1]
-  f0 = frames["traffic_light_faces_index_interval"][0, 0]
-  f1 = frames["traffic_light_faces_index_interval"][-1, 1]
-  agents, faces = group["agents"][a0:a1], group["traffic_light_faces"][f0:f1]
-  map_path = os.path.join(folder, rm.ROAD_MAP_FILE)
-  road = rm.load_road_map(map_path) if os.path.exists(map_path) else (
-      rm.empty_road_map())
-  return SceneView(
-      frames=frames,
-      agents=[agents[s - a0:e - a0] for s, e in frames["agent_index_interval"]],
-      faces=[faces[s - f0:e - f0] for s, e in
-             frames["traffic_light_faces_index_interval"]],
-      road_map=road, buildings=synthetic_buildings(folder))
 
 
 def _lit_colours(view: SceneView, frame: int) -> dict[str, str]:
@@ -149,7 +102,7 @@ def _draw_agents(ax, view: SceneView, frame: int, centre, radius) -> list:
   rows = view.agents[frame]
   near = (np.abs(rows["centroid"] - centre) < radius + 10).all(axis=1)
   rows = rows[near]
-  corners = boxes.box_corners(rows["centroid"], rows["yaw"].astype(np.float64),
+  corners = geometry.box_corners_np(rows["centroid"], rows["yaw"].astype(np.float64),
                               rows["extent"][:, 0], rows["extent"][:, 1])
   probs = rows["label_probabilities"]
   kept = probs[:, structs.L5_KEPT_LABELS].sum(axis=1) > 0.5
@@ -165,7 +118,7 @@ def _draw_ego(ax, view: SceneView, frame: int) -> list:
   xy = view.frames["ego_translation"][:, :2]
   rotation = view.frames["ego_rotation"]
   yaw = np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
-  ego = boxes.box_corners(xy[frame], yaw[frame], np.float64(structs.EGO_LENGTH_M),
+  ego = geometry.box_corners_np(xy[frame], yaw[frame], np.float64(structs.EGO_LENGTH_M),
                           np.float64(structs.EGO_WIDTH_M))
   horizon = frame + 1 + int(FUTURE_S * structs.FRAME_RATE_HZ)
   future = xy[frame:horizon]
