@@ -17,12 +17,6 @@ def wrap_angle(angle):
   return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
 
 
-def rotation_matrix(yaw):
-  """(...,) yaw -> (..., 2, 2) rotation by yaw (counter-clockwise)."""
-  c, s = jnp.cos(yaw), jnp.sin(yaw)
-  return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
-
-
 def to_frame(points, pose):
   """Expresses scene-frame points in the frame of `pose`.
 

@@ -49,15 +49,15 @@ def test_scenes_for_hours():
 def test_blocks_even_and_a_multiple_of_the_workers():
   # 144 scenes in blocks of at most 16: 9 blocks, evened out to 10 for two
   # processes, of 14 or 15 scenes, covering the scenes in order.
-  blocks = generate._blocks(0, 144, 16, 2)
+  blocks = generate.scene_blocks(0, 144, 16, 2)
   assert [len(b) for b in blocks] == [14, 14, 15, 14, 15, 14, 14, 15, 14, 15]
   np.testing.assert_array_equal(np.concatenate(blocks), np.arange(144))
   # Resuming at scene 5 of 20: two blocks.
-  blocks = generate._blocks(5, 20, 16, 2)
+  blocks = generate.scene_blocks(5, 20, 16, 2)
   np.testing.assert_array_equal(blocks[0], np.arange(5, 12))
   np.testing.assert_array_equal(blocks[1], np.arange(12, 20))
-  assert [len(b) for b in generate._blocks(0, 3, 16, 4)] == [1, 1, 1]
-  assert generate._blocks(7, 7, 16, 2) == []
+  assert [len(b) for b in generate.scene_blocks(0, 3, 16, 4)] == [1, 1, 1]
+  assert generate.scene_blocks(7, 7, 16, 2) == []
 
 
 def test_layout_and_dtypes(two_scene_dataset):
@@ -176,9 +176,9 @@ def test_same_bytes_whatever_the_number_of_workers(two_scene_dataset, tmp_path):
 
 def test_workers_fork_only_while_jax_runs_no_threads(monkeypatch):
   monkeypatch.setattr(generate, "_jax_may_run_threads", lambda: True)
-  assert generate._worker_context().get_start_method() == "spawn"
+  assert generate.worker_context().get_start_method() == "spawn"
   monkeypatch.setattr(generate, "_jax_may_run_threads", lambda: False)
-  assert generate._worker_context().get_start_method() == "fork"
+  assert generate.worker_context().get_start_method() == "fork"
 
 
 def _interrupt_after_first_block(out, monkeypatch):

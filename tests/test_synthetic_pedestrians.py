@@ -5,7 +5,7 @@ import numpy as np
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import pedestrians
 
-_STREAM = pedestrians._STREAM_TURN
+_STREAM = pedestrians.STREAM_TURN
 
 
 def test_turn_draws_are_the_counter_random_values():
@@ -26,8 +26,8 @@ def test_turn_uniforms_from_the_table_and_beyond_it():
               counter_random.uniform(9, 2, pedestrians.TABLED_TURNS + 2,
                                      _STREAM),
               counter_random.uniform(-4, 2, 0, _STREAM)]
-  got = pedestrians._turn_uniforms(turns, keys, idx, 3, choices)
+  got = pedestrians.turn_uniforms(turns, keys, idx, 3, choices)
   np.testing.assert_array_equal(got, expected)
   # Without a table every turn is hashed, to the same values.
   np.testing.assert_array_equal(
-      pedestrians._turn_uniforms(None, keys, idx, 3, choices), expected)
+      pedestrians.turn_uniforms(None, keys, idx, 3, choices), expected)

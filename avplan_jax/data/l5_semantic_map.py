@@ -197,8 +197,6 @@ _CLASSES = _message_classes()
 # Message classes of the schema subset, for building maps (the writer, tests).
 GlobalId = _CLASSES["GlobalId"]
 GeoLocation = _CLASSES["GeoLocation"]
-GeoFrameMessage = _CLASSES["GeoFrame"]
-LaneMessage = _CLASSES["Lane"]
 TrafficControlElement = _CLASSES["TrafficControlElement"]
 MapElement = _CLASSES["MapElement"]
 MapFragment = _CLASSES["MapFragment"]

@@ -15,6 +15,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from avplan_jax.data import structs
+
 
 def to_jsonable(value: Any) -> Any:
   """Nested metrics with numpy scalars/arrays as JSON values (NaN, inf -> None)."""
@@ -93,7 +95,7 @@ def write_table_csv(rows: Iterable[dict], path: str) -> str:
   return path
 
 
-def step_error_rows(open_loop_metrics: dict, frame_rate_hz: float = 10.0) -> list[dict]:
+def step_error_rows(open_loop_metrics: dict, frame_rate_hz: float = structs.FRAME_RATE_HZ) -> list[dict]:
   """Rows (step, time_s, error_m, count) of the open-loop per-step curve."""
   return [{"step": t + 1, "time_s": round((t + 1) / frame_rate_hz, 6),
            "error_m": error, "count": count}

@@ -11,6 +11,8 @@ import os
 import numpy as np
 from matplotlib import figure as mpl_figure
 
+from avplan_jax.data import structs
+
 OUTCOME_COLOURS = {"completed": "tab:green", "front": "tab:red",
                    "side": "tab:orange", "rear": "tab:purple",
                    "off reference": "tab:gray"}
@@ -25,7 +27,7 @@ def save_figure(fig: mpl_figure.Figure, path: str) -> str:
 
 
 def plot_step_error(open_loop_metrics: dict, path: str,
-                    frame_rate_hz: float = 10.0, label: str = "") -> str:
+                    frame_rate_hz: float = structs.FRAME_RATE_HZ, label: str = "") -> str:
   """Line plot of the mean position error per future step; returns the path.
 
   Args:

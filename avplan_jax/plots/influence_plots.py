@@ -20,14 +20,30 @@ from avplan_jax import geometry
 from avplan_jax.plots import eval_plots
 
 
-def _fraction_bars(ax, histogram: dict, labels: list[str], title: str,
-                   legend: bool = False):
+def fraction_bars(ax, histogram: dict, num_bins: int):
+  """Stacked bars of the very / slightly influential fractions per bin.
+
+  Args:
+    ax: the axes to draw on.
+    histogram: `influence.agent_influence` histogram ("very_fraction",
+      "slightly_fraction": (B,) lists, NaN for empty bins).
+    num_bins: B.
+
+  Returns:
+    positions (B,), very (B,), slightly (B,) fractions and the upper bars.
+  """
   very = np.nan_to_num(np.asarray(histogram["very_fraction"], np.float64))
   slightly = np.nan_to_num(np.asarray(histogram["slightly_fraction"], np.float64))
-  positions = np.arange(len(labels))
+  positions = np.arange(num_bins)
   ax.bar(positions, very, color="tab:red", label="very influential")
   bars = ax.bar(positions, slightly, bottom=very, color="tab:orange",
                 label="slightly influential")
+  return positions, very, slightly, bars
+
+
+def _fraction_bars(ax, histogram: dict, labels: list[str], title: str,
+                   legend: bool = False):
+  positions, _, _, bars = fraction_bars(ax, histogram, len(labels))
   ax.bar_label(bars, labels=[str(n) for n in histogram["agents"]], fontsize=7)
   ax.set_xticks(positions, labels, rotation=45, ha="right", fontsize=8)
   ax.set_title(title)

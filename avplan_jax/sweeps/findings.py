@@ -34,6 +34,7 @@ from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.intervals import Interval, Term
 from avplan_jax.sweeps.run_groups import AV_GRADE, Group, Perception, Setting
+from avplan_jax.sweeps.run_groups import range_label
 
 REPRODUCED = "reproduced"
 CONTRADICTED = "contradicted"
@@ -200,10 +201,6 @@ def fmt_interval(interval: Interval | None) -> str:
     return f"{fmt(interval.estimate)} ({', '.join(notes)}, no interval)"
   return (f"{fmt(interval.estimate)} [{fmt(interval.low)}, {fmt(interval.high)}] "
           f"({', '.join(notes)})")
-
-
-def range_label(range_m: float) -> str:
-  return "full" if range_m == math.inf else f"{range_m:g} m"
 
 
 def combine(verdicts: Sequence[str | None]) -> str | None:

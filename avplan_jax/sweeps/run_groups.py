@@ -25,6 +25,11 @@ RANGES_M = (20.0, 40.0, 60.0, math.inf)
 FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
 
 
+def range_label(range_m: float) -> str:
+  """"20 m", ..., "full" (unlimited range)."""
+  return "full" if range_m == math.inf else f"{range_m:g} m"
+
+
 class Perception(NamedTuple):
   """The degradation applied to the training tracks (AV-grade: inf, 360, 1, 0).
 
@@ -54,8 +59,7 @@ class Perception(NamedTuple):
       return "AV-grade"
     parts = []
     if not self.is_geometric_only:
-      range_part = "full" if self.range_m == math.inf else f"{self.range_m:g} m"
-      parts.append(f"{range_part} / {self.fov_deg:g}°")
+      parts.append(f"{range_label(self.range_m)} / {self.fov_deg:g}°")
     if self.iou != 1.0:
       parts.append(f"IoU {self.iou:g}")
     if self.rotation_noise_deg != 0.0:

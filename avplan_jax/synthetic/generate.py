@@ -92,7 +92,7 @@ def _write_json(path: str, payload) -> None:
   os.replace(tmp, path)
 
 
-def _blocks(first: int, end: int, block_scenes: int,
+def scene_blocks(first: int, end: int, block_scenes: int,
             workers: int) -> list[np.ndarray]:
   """Scenes first .. end - 1 in blocks of at most `block_scenes` scenes.
 
@@ -171,7 +171,7 @@ def _jax_may_run_threads() -> bool:
     return True
 
 
-def _worker_context():
+def worker_context():
   """How helper processes start: forked while JAX runs no threads here (fast:
   they share the caller's imports and world), else spawned (a fork of a
   process running JAX threads may deadlock)."""
@@ -281,7 +281,7 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
     for block in blocks:
       yield (block,) + simulate_here(block)
     return
-  context = _worker_context()
+  context = worker_context()
   forked = context.get_start_method() == "fork"
   claims, results = context.Value("q", 0), context.Queue()
   helpers = [context.Process(
@@ -327,7 +327,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
     hours: hours of driving; seed: dataset seed.
     frames_per_scene, warmup_frames: scene length and simulated lead-in.
     block_scenes: the most scenes simulated together (blocks are the unit of
-      resumption; `_blocks` evens them out).
+      resumption; `scene_blocks` evens them out).
     map_params: size of the city.
     workers: processes simulating blocks in parallel, this one included
       (default: up to 2 CPUs); the output does not depend on it.
@@ -372,7 +372,7 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
     zarr_writer.truncate(state["lengths"])
 
   num_scenes = params["num_scenes"]
-  todo = _blocks(state["scenes_done"], num_scenes, block_scenes, workers)
+  todo = scene_blocks(state["scenes_done"], num_scenes, block_scenes, workers)
   bar = tqdm.tqdm(total=num_scenes, initial=state["scenes_done"],
                   unit="scene", desc=f"synthetic {hours:g} h",
                   disable=not progress)

@@ -21,7 +21,7 @@ import numpy as np
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
 
-_STREAM_TURN = 31
+STREAM_TURN = 31
 MAX_NODE_EDGES = 6
 
 
@@ -125,10 +125,10 @@ def turn_draws(scene_key: np.ndarray, slots: int) -> np.ndarray:
   m = np.arange(len(scene_key) * slots)
   return counter_random.uniform(scene_key[m // slots][:, None],
                                 (m % slots)[:, None],
-                                np.arange(TABLED_TURNS)[None], _STREAM_TURN)
+                                np.arange(TABLED_TURNS)[None], STREAM_TURN)
 
 
-def _turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
+def turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
   """(n,) turn uniforms of pedestrian slots idx (n,) at their `choices` turns,
   from the table `turns` (None: none) where it has them, else hashed."""
   tabled = choices < (0 if turns is None else turns.shape[1])
@@ -140,7 +140,7 @@ def _turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
   if late.any():
     u[late] = counter_random.uniform(scene_key[idx[late] // slots],
                                      idx[late] % slots, choices[late],
-                                     _STREAM_TURN)
+                                     STREAM_TURN)
   return u
 
 
@@ -184,7 +184,7 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   idx = np.flatnonzero(arrived)
   if len(idx):
     node = network.ends[peds.edge[idx], np.where(peds.direction[idx] > 0, 1, 0)]
-    u = _turn_uniforms(turns, scene_key, idx, slots, peds.choices[idx])
+    u = turn_uniforms(turns, scene_key, idx, slots, peds.choices[idx])
     peds.next_edge[idx] = _pick_next_edge(network, u, node, peds.edge[idx])
     peds.choices[idx] += 1
     peds.waiting[idx] = True

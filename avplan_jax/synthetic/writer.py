@@ -23,8 +23,6 @@ from avplan_jax.data import l5_format
 from avplan_jax.data import structs
 from avplan_jax.synthetic import perception
 
-ARRAY_OF_FIELD = {"scenes": "scenes", "frames": "frames", "agents": "agents",
-                  "faces": "traffic_light_faces"}
 _COMPRESSOR = numcodecs.Blosc(cname="lz4", clevel=5,
                               shuffle=numcodecs.Blosc.SHUFFLE)
 _LABEL_NAMES = ["PERCEPTION_LABEL_" + name for name in structs.L5_LABELS[:-1]] + [

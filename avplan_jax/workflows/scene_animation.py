@@ -13,6 +13,7 @@ import os
 import numpy as np
 import zarr
 
+from avplan_jax.data import datasets
 from avplan_jax.data import road_map as rm
 from avplan_jax.plots import animation
 from avplan_jax.synthetic import city_builder
@@ -38,10 +39,7 @@ def synthetic_buildings(folder: str) -> np.ndarray:
 
 def load_scene(folder: str, scene_index: int) -> animation.SceneView:
   """Reads scene `scene_index` of the dataset in `folder` (zarr + map)."""
-  zarr_paths = [n for n in sorted(os.listdir(folder)) if n.endswith(".zarr")]
-  if len(zarr_paths) != 1:
-    raise ValueError(f"{folder}: expected one *.zarr, found {zarr_paths}")
-  group = zarr.open_group(os.path.join(folder, zarr_paths[0]), mode="r")
+  group = zarr.open_group(datasets.find_zarr(folder), mode="r")
   scenes = group["scenes"]
   if not 0 <= scene_index < scenes.shape[0]:
     raise ValueError(f"{folder}: scene {scene_index} out of range "

@@ -107,7 +107,7 @@ def plot_grid_heatmap(rows: Sequence[dict], metric: str, path: str,
   ax.set_xticks(range(len(run_groups.FOVS_DEG)),
                 [f"{f:g}°" for f in run_groups.FOVS_DEG])
   ax.set_yticks(range(len(run_groups.RANGES_M)),
-                ["full" if r == math.inf else f"{r:g} m" for r in run_groups.RANGES_M])
+                [run_groups.range_label(r) for r in run_groups.RANGES_M])
   ax.set_xlabel("field of view (training data)")
   ax.set_ylabel("range (training data)")
   fig.colorbar(image, ax=ax, label=_metric_label(metric), shrink=0.8)
@@ -284,12 +284,8 @@ def influence_groups(groups: dict) -> list:
 
 
 def _fraction_bars(ax, histogram: dict, labels: list[str]) -> None:
-  very = np.nan_to_num(np.asarray(histogram["very_fraction"], np.float64))
-  slightly = np.nan_to_num(np.asarray(histogram["slightly_fraction"], np.float64))
-  positions = np.arange(len(labels))
-  ax.bar(positions, very, color="tab:red", label="very influential")
-  ax.bar(positions, slightly, bottom=very, color="tab:orange",
-         label="slightly influential")
+  positions, very, slightly, _ = influence_plots.fraction_bars(ax, histogram,
+                                                               len(labels))
   # Wilson 95 % interval of the influential (very + slightly) fraction per bin.
   agents = np.asarray(histogram["agents"], np.float64)
   influential = (np.asarray(histogram["very"], np.float64)

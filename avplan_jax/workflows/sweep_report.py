@@ -163,7 +163,7 @@ def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
     entries = [fmt_interval(intervals.metric_interval(cells[(range_m, f)].rows,
                                                       metric))
                if (range_m, f) in cells else "n/a" for f in run_groups.FOVS_DEG]
-    lines.append(f"| {findings.range_label(range_m)} | " + " | ".join(entries) + " |")
+    lines.append(f"| {run_groups.range_label(range_m)} | " + " | ".join(entries) + " |")
   return "\n".join(lines)
 
 

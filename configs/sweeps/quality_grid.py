@@ -5,10 +5,12 @@ r"""Quality grid: range {20, 40, 60 m, full} x FoV {70, 130, 270, 360 deg}.
   python -m experiments.sweep --config configs/sweeps/quality_grid.py:cpu --workdir /tmp/grid
 """
 
+from avplan_jax.sweeps import run_groups
 from configs.sweeps import cell, make_sweep, range_fov_name
 
-RANGES_M = (20.0, 40.0, 60.0, float("inf"))
-FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
+# The grid's axes, as the sweep's reports read them.
+RANGES_M = run_groups.RANGES_M
+FOVS_DEG = run_groups.FOVS_DEG
 
 
 def cells(finetune=False):
