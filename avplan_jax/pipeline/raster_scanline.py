@@ -37,7 +37,7 @@ import jax.numpy as jnp
 # One pixel of coverage in the units of the accumulation image. int32 holds
 # 2**31 / COVERAGE_SCALE = 8192 fully overlapping shapes of one channel.
 COVERAGE_SCALE = 2**18
-# Rows in a block of the running sum (see `_running_sum_over_rows`).
+# Rows in a block of the running sums (see `_double_running_sum_over_rows`).
 _SUM_BLOCK_ROWS = 16
 
 
@@ -139,24 +139,35 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   last = jnp.floor(jnp.minimum(hi, limit)).astype(jnp.int32)
   rest_f = rest.astype(jnp.float32)
 
-  def below_mean(d):
+  half_inverse_span = 1.0 / (2.0 * safe_span)
+
+  def below_mean(d, exact_division):
     """Mean over the piece of max(0, d - (v - lo)), v uniform on [lo, hi]."""
+    quadratic = (d * d / (2.0 * safe_span) if exact_division
+                 else d * d * half_inverse_span)
     return jnp.where(d <= 0, 0.0,
-                     jnp.where(d >= span, d - 0.5 * span,
-                               d * d / (2.0 * safe_span)))
+                     jnp.where(d >= span, d - 0.5 * span, quadratic))
 
-  def explicit(row):
+  def explicit(row, exact_division=False):
     d = row.astype(jnp.float32) - lo
-    return jnp.round(rest_f * (below_mean(d + 1.0) - below_mean(d))).astype(
-        jnp.int32)
+    return jnp.round(rest_f * (below_mean(d + 1.0, exact_division)
+                               - below_mean(d, exact_division))).astype(
+                                   jnp.int32)
 
-  # Between the piece's first and last rows T is linear in the row.
-  ramp_start = explicit(first + 1)
+  # Between the piece's first and last rows T is linear in the row, so the
+  # explicit form is needed on three rows only (it was evaluated on all 18
+  # rows the second differences read). Its division differs on two of them,
+  # as in the rasters the tests pin (drawn when XLA turned the division by a
+  # broadcast into a product with the reciprocal): a few entries round
+  # differently by one unit otherwise.
+  ramp_start = explicit(first + 1, exact_division=True)
   ramp_slope = jnp.round(rest_f / safe_span).astype(jnp.int32)
+  at_first, at_last = explicit(first), explicit(last)
 
   def area_below(row):
-    inside = jnp.where((row == first) | (row == last), explicit(row),
-                       ramp_start + ramp_slope * (row - first - 1))
+    inside = jnp.where(row == first, at_first,
+                       jnp.where(row == last, at_last,
+                                 ramp_start + ramp_slope * (row - first - 1)))
     rest_part = jnp.where(row < first, 0, jnp.where(row > last, rest, inside))
     return rest_part + jnp.where(row >= 0, above, 0)
 
@@ -307,8 +318,10 @@ def coverage(differences: Sequence[jnp.ndarray],
     num_channels: static C.
     runs: (starts, stops) pairs of flat indices from
       `raster_centre_runs.rectangle_runs` / `polygon_runs`: rows covered in
-      full (COVERAGE_SCALE) from each start to its stop. They are first
-      differences, so they join the image between its two running sums.
+      full (COVERAGE_SCALE) from each start to its stop. A run is a step of
+      its column's first differences, so it enters the second-difference
+      image as that step's difference: +-COVERAGE_SCALE on its row and the
+      opposite on the row below.
 
   Returns:
     (H, W, C) int32 summed coverage of the shapes of each channel, in units of
@@ -316,35 +329,49 @@ def coverage(differences: Sequence[jnp.ndarray],
     fraction of it on its edges, 0 away from every shape.
   """
   width, height = raster_size
-  image = jnp.zeros((height * width * num_channels,), jnp.int32)
+  row = width * num_channels
+  image = jnp.zeros((height * row,), jnp.int32)
   for indices, values in differences:
     image = image.at[indices].add(values, mode="drop")
-  image = image.reshape(height, width * num_channels)
-  # int32 sums wrap around, and the result is exact as long as it fits.
-  slopes = _running_sum_over_rows(image).reshape(-1)
   for starts, stops in runs:
-    slopes = slopes.at[starts].add(COVERAGE_SCALE, mode="drop")
-    slopes = slopes.at[stops].add(-COVERAGE_SCALE, mode="drop")
-  slopes = slopes.reshape(height, width * num_channels)
-  return _running_sum_over_rows(slopes).reshape(height, width, num_channels)
+    # Dropped entries point at or past the end, and so do their next rows.
+    indices = jnp.concatenate([starts, starts + row, stops, stops + row])
+    steps = jnp.repeat(jnp.array([COVERAGE_SCALE, -COVERAGE_SCALE,
+                                  -COVERAGE_SCALE, COVERAGE_SCALE], jnp.int32),
+                       starts.shape[0])
+    image = image.at[indices].add(steps, mode="drop")
+  # int32 sums wrap around, and the result is exact as long as it fits.
+  summed = _double_running_sum_over_rows(image.reshape(height, row))
+  return summed.reshape(height, width, num_channels)
 
 
-def _running_sum_over_rows(table):
-  """Inclusive cumulative sum of (H, X) integers along H, in blocks of rows.
+def _double_running_sum_over_rows(table):
+  """The running sum of the running sum of (H, X) integers along H, one pass.
 
-  XLA's CPU cumsum is several passes over the array; summing inside blocks of
-  `_SUM_BLOCK_ROWS` rows (an unrolled chain that fuses into one pass) and then
-  adding each block's offset is about as fast as copying the array.
+  XLA's CPU cumsum is several passes over the array. Here each block of
+  `_SUM_BLOCK_ROWS` rows takes both sums in an unrolled chain (which fuses
+  into one pass), and a block's result is completed with what the rows above
+  it contribute: their second sum, plus their first sum once per row of the
+  block so far. Integer sums in any order give the same (wrap-around) result.
   """
   height, columns = table.shape
   block = _SUM_BLOCK_ROWS
   padded = -(-height // block) * block
   table = jnp.pad(table, ((0, padded - height), (0, 0)))
   blocks = table.reshape(padded // block, block, columns)
-  partial = [blocks[:, 0]]
-  for row in range(1, block):
-    partial.append(partial[-1] + blocks[:, row])
-  within = jnp.stack(partial, axis=1)  # (B, block, X)
-  totals = within[:, -1]
-  offsets = jnp.cumsum(totals, axis=0) - totals  # (B, X), B is small
-  return (within + offsets[:, None]).reshape(padded, columns)[:height]
+  first = blocks[:, 0]
+  second = [first]
+  for r in range(1, block):
+    first = first + blocks[:, r]
+    second.append(second[-1] + first)
+  within = jnp.stack(second, axis=1)  # (B, block, X)
+  first_total, second_total = first, within[:, -1]  # (B, X), B is small
+  first_above = jnp.cumsum(first_total, axis=0) - first_total
+  # Rows above block b: their second sum, block by block (each block adds
+  # its own plus the first sum above it once per row).
+  second_steps = second_total + block * first_above
+  second_above = jnp.cumsum(second_steps, axis=0) - second_steps
+  rows_so_far = jnp.arange(1, block + 1, dtype=table.dtype)[None, :, None]
+  result = (within + second_above[:, None]
+            + rows_so_far * first_above[:, None])
+  return result.reshape(padded, columns)[:height]
