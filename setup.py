@@ -42,6 +42,11 @@ TEST_REQUIRES = [
     "nbformat>=5.9",
     "nbclient>=0.10",
     "ipykernel>=6.29",
+    # Style kept by tools (.ci/run checks both before the tests): ruff lints
+    # (ruff.toml), pyink formats (pyink.toml). Pinned: a new formatter version
+    # may format differently, and the check must not move under a commit.
+    "ruff==0.17.7",
+    "pyink==26.5.1",
 ]
 
 BEAM_REQUIRES = [

@@ -26,7 +26,6 @@ import time
 from absl import app
 from absl import flags
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from avplan_jax.data import datasets

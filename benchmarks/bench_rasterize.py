@@ -133,7 +133,7 @@ def main():
                                    map_coverage=args.map_coverage,
                                    output_dtype=args.dtype)
       fn = jax.jit(raster.rasterize_batch, static_argnames="params")
-      wall, cpu = timing.median_wall_and_cpu(lambda s, p=params: fn(s, params=p), samples,
+      wall, cpu = timing.median_wall_and_cpu(lambda s, p=params, f=fn: f(s, params=p), samples,
                                  runs=args.runs)
       width, height = params.raster_size
       shape = (args.batch, height, width, raster.num_channels(params))

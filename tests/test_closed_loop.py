@@ -276,7 +276,7 @@ def test_vmapped_rollout_equals_per_scene_loop():
       state = one_step(scene, state)
       poses.append(np.asarray(state.pose))
     state = closed_loop.finish(state)
-    final = jax.tree.map(lambda x: x[i], batched.final)
+    final = jax.tree.map(lambda x, i=i: x[i], batched.final)
     for name in ("reason", "steps", "frame", "collision_type", "collision_track_id"):
       assert getattr(state, name) == getattr(final, name), name
     np.testing.assert_allclose(state.distance_m, final.distance_m, rtol=1e-5)

@@ -1,7 +1,6 @@
 """The Grain host pipeline: order, sharding, padding, workers, saved position."""
 
 import json
-import os
 
 import jax.numpy as jnp
 import numpy as np

@@ -115,7 +115,7 @@ def modules():
 
 def test_every_layer_is_in_the_map():
   known = set(STACK) | set(SIDE) | {"benchmarks"}
-  for path, module in modules():
+  for _, module in modules():
     assert layer_of(module) in known, f"{module}: add its layer to the map"
 
 

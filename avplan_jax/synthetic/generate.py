@@ -252,7 +252,7 @@ def _receive(results, finished: dict, helpers, handover: str,
       if not any(h.is_alive() for h in helpers) and results.empty():
         codes = [h.exitcode for h in helpers]
         raise RuntimeError(f"synthetic data workers stopped (exit codes "
-                           f"{codes}) before sending their blocks")
+                           f"{codes}) before sending their blocks") from None
       continue
     if number is None:
       raise RuntimeError(f"a synthetic data worker failed:\n{result}")

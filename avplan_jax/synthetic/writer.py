@@ -16,7 +16,6 @@ import os
 
 import numcodecs
 from numcodecs import blosc
-import numpy as np
 import zarr
 
 from avplan_jax.data import l5_format

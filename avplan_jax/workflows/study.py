@@ -33,7 +33,6 @@ from typing import Callable, Sequence
 
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
-from avplan_jax.sweeps import results
 from avplan_jax.workflows import sweep_runner as runner
 
 # Files of a sweep workdir that are published beside its rows.
