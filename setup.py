@@ -64,8 +64,14 @@ setuptools.setup(
     # run configs and sweep presets; experiments/ so that
     # `python -m experiments.NAME` works from any folder.
     packages=setuptools.find_packages(
-        include=["avplan_jax", "avplan_jax.*", "configs", "configs.*",
-                 "experiments"]),
+        include=[
+            "avplan_jax",
+            "avplan_jax.*",
+            "configs",
+            "configs.*",
+            "experiments",
+        ]
+    ),
     python_requires=">=3.10",
     install_requires=INSTALL_REQUIRES,
     # `pip install -e .[beam]`: record building as an Apache Beam pipeline

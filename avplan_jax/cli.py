@@ -31,15 +31,21 @@ from ml_collections import config_flags
 from avplan_jax import config_identity
 
 # Exceptions the library raises for bad input, with messages meant for a person.
-USER_ERRORS = (ValueError, KeyError, TypeError, OSError, IndexError,
-               FloatingPointError)
+USER_ERRORS = (
+    ValueError,
+    KeyError,
+    TypeError,
+    OSError,
+    IndexError,
+    FloatingPointError,
+)
 EXIT_USER_ERROR = 1
 CONFIG_FLAG = "config"
 TRACEBACK_HINT = "(--verbosity=1 shows the traceback)"
 
 
 def _program(argv: Sequence[str]) -> str:
-  """"experiments.train" for `python -m experiments.train`."""
+  """ "experiments.train" for `python -m experiments.train`."""
   main = sys.modules.get("__main__")
   spec = getattr(main, "__spec__", None)
   if spec is not None and spec.name:
@@ -81,16 +87,21 @@ def error_message(error: BaseException) -> str:
 
 def fail(argv: Sequence[str], message: str, hint: str = "") -> NoReturn:
   """Prints `PROGRAM: error: message` (and a hint line) and exits 1."""
-  print(f"{_program(argv)}: error: {message}" + (f"\n{hint}" if hint else ""),
-        file=sys.stderr)
+  print(
+      f"{_program(argv)}: error: {message}" + (f"\n{hint}" if hint else ""),
+      file=sys.stderr,
+  )
   sys.exit(EXIT_USER_ERROR)
 
 
 def _override_keys(argv: Sequence[str], flag: str) -> list[tuple[str, str]]:
   """(dotted key, argument) of each --FLAG.key=value given."""
   prefix = f"--{flag}."
-  return [(arg[len(prefix):].split("=", 1)[0], arg) for arg in argv
-          if arg.startswith(prefix)]
+  return [
+      (arg[len(prefix) :].split("=", 1)[0], arg)
+      for arg in argv
+      if arg.startswith(prefix)
+  ]
 
 
 def _raw_value(argv: Sequence[str], flag: str) -> str | None:
@@ -107,7 +118,9 @@ def _loaded_config(argv: Sequence[str], flag: str):
   """The config --FLAG names, loaded apart from the command's flags (whose
   parse failed), or None."""
   defined = flags.FLAGS[flag]
-  if isinstance(defined.default, ml_collections.ConfigDict):  # a config dict flag
+  if isinstance(
+      defined.default, ml_collections.ConfigDict
+  ):  # a config dict flag
     return defined.default
   path = _raw_value(argv, flag)
   if path is None:
@@ -128,17 +141,19 @@ def _loaded_config(argv: Sequence[str], flag: str):
 
 
 def unknown_key_message(key: str, known: Sequence[str], where: str) -> str:
-  """"unknown config key 'degrade.rnage_m' in ARG; did you mean 'degrade.range_m'?"."""
+  """ "unknown config key 'degrade.rnage_m' in ARG; did you mean 'degrade.range_m'?"."""
   close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
   if not close:  # a typo in the section: match the leaf among all fields
     leaf = key.rsplit(".", 1)[-1]
     close = [k for k in known if k.rsplit(".", 1)[-1] == leaf][:1]
-  return (f"unknown config key {key!r} in {where}"
-          + (f"; did you mean {close[0]!r}?" if close else ""))
+  return f"unknown config key {key!r} in {where}" + (
+      f"; did you mean {close[0]!r}?" if close else ""
+  )
 
 
-def _explain_flag_error(argv: Sequence[str], error: BaseException,
-                        config=None) -> str:
+def _explain_flag_error(
+    argv: Sequence[str], error: BaseException, config=None
+) -> str:
   """Names the config override behind a parse error (unknown key -> the closest
   existing one), else the error's own text. `config`: the config the overrides
   apply to (default: the one --config names)."""
@@ -146,8 +161,9 @@ def _explain_flag_error(argv: Sequence[str], error: BaseException,
     config = _loaded_config(argv, CONFIG_FLAG)
   if config is not None and hasattr(config, "to_dict"):
     fields = config_identity.flatten(config.to_dict())
-    sections = {k.rsplit(".", i)[0] for k in fields
-                for i in range(1, k.count(".") + 1)}
+    sections = {
+        k.rsplit(".", i)[0] for k in fields for i in range(1, k.count(".") + 1)
+    }
     for key, arg in _override_keys(argv, CONFIG_FLAG):
       if key not in fields and key not in sections:
         return unknown_key_message(key, sorted(fields), arg)
@@ -163,8 +179,11 @@ def define_config_overrides(config: ml_collections.ConfigDict, help_text: str):
   except Exception as e:  # pylint: disable=broad-except
     if wants_traceback(sys.argv):
       raise
-    fail(sys.argv, _explain_flag_error(sys.argv, e, config),
-         "(--help lists every flag with its default)")
+    fail(
+        sys.argv,
+        _explain_flag_error(sys.argv, e, config),
+        "(--help lists every flag with its default)",
+    )
 
 
 def parse_flags(argv: Sequence[str]) -> list[str]:
@@ -176,8 +195,11 @@ def parse_flags(argv: Sequence[str]) -> list[str]:
     # or KeyError for an unknown override key.
     if wants_traceback(argv):
       raise
-    fail(argv, _explain_flag_error(argv, e),
-         "(--help lists every flag with its default)")
+    fail(
+        argv,
+        _explain_flag_error(argv, e),
+        "(--help lists every flag with its default)",
+    )
   _check_config_loaded(argv)
   return remaining
 
@@ -197,11 +219,17 @@ def _check_config_loaded(argv: Sequence[str]) -> None:
     path = _raw_value(argv, CONFIG_FLAG)
     file = (path or "").split(":", 1)[0]
     if file and not os.path.isfile(file):
-      fail(argv, f"--{CONFIG_FLAG}={path}: no such config file {file!r} "
-           f"(relative paths start in {os.getcwd()})")
+      fail(
+          argv,
+          f"--{CONFIG_FLAG}={path}: no such config file {file!r} "
+          f"(relative paths start in {os.getcwd()})",
+      )
     cause = e.__cause__ or e
-    fail(argv, f"--{CONFIG_FLAG}={path}: cannot load this config file: "
-         f"{error_message(cause)}")
+    fail(
+        argv,
+        f"--{CONFIG_FLAG}={path}: cannot load this config file: "
+        f"{error_message(cause)}",
+    )
 
 
 class _DropOrbaxRecords(std_logging.Filter):

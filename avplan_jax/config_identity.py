@@ -17,7 +17,15 @@ import ml_collections
 
 # Config sections that determine the weights of a pre-trained model (not the
 # fine-tuning or evaluation settings).
-TRAINING_SECTIONS = ("seed", "data", "degrade", "perturb", "raster", "model", "train")
+TRAINING_SECTIONS = (
+    "seed",
+    "data",
+    "degrade",
+    "perturb",
+    "raster",
+    "model",
+    "train",
+)
 # ... and of a fine-tuned one.
 FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 
@@ -26,8 +34,11 @@ FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 # before they existed. At that value a field is left out of a config's identity
 # (its JSON form, hashes and comparisons), so a row or a trained model made
 # before the field existed still belongs to the config.
-NEUTRAL_FIELDS = {"data.loader": "builtin", "data.loader_workers": 0,
-                  "eval.open_loop_frame_stride": 1}
+NEUTRAL_FIELDS = {
+    "data.loader": "builtin",
+    "data.loader_workers": 0,
+    "eval.open_loop_frame_stride": 1,
+}
 
 
 # Fields that say where things are kept, not what is computed: generated data
@@ -81,9 +92,11 @@ def canonical(tree: Mapping) -> dict:
   fleet = dict(degrade.pop("fleet"))
   used = len(fleet.get("names") or ()) or len(fleet.get("proportions") or ())
   if used:
-    degrade["fleet"] = {k: v for k, v in fleet.items()
-                        if not (k.startswith("profile_")
-                                and int(k[len("profile_"):]) >= used)}
+    degrade["fleet"] = {
+        k: v
+        for k, v in fleet.items()
+        if not (k.startswith("profile_") and int(k[len("profile_") :]) >= used)
+    }
   out["degrade"] = degrade
   return out
 
@@ -112,15 +125,21 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
   return flat
 
 
-def sections(config: ml_collections.ConfigDict | Mapping,
-             names: Iterable[str]) -> dict:
+def sections(
+    config: ml_collections.ConfigDict | Mapping, names: Iterable[str]
+) -> dict:
   """The named top-level sections (or fields, e.g. "seed") of a config."""
   tree = as_json(config)
   return {name: tree[name] for name in names if name in tree}
 
 
 def _same(a, b) -> bool:
-  if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+  if (
+      isinstance(a, float)
+      and isinstance(b, float)
+      and math.isnan(a)
+      and math.isnan(b)
+  ):
     return True
   return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
 
@@ -140,13 +159,18 @@ def differences(old: Mapping, new: Mapping) -> list[tuple[str, Any, Any]]:
   return found
 
 
-def describe_differences(found: list[tuple[str, Any, Any]],
-                         old_name: str = "was", new_name: str = "now",
-                         limit: int = 6) -> str:
-  """"train.max_steps: was 6, now -1; data.train_hours: was 0.02, now 0.2"
+def describe_differences(
+    found: list[tuple[str, Any, Any]],
+    old_name: str = "was",
+    new_name: str = "now",
+    limit: int = 6,
+) -> str:
+  """ "train.max_steps: was 6, now -1; data.train_hours: was 0.02, now 0.2"
   (the first `limit`, then how many more)."""
-  parts = [f"{key}: {old_name} {a!r}, {new_name} {b!r}"
-           for key, a, b in found[:limit]]
+  parts = [
+      f"{key}: {old_name} {a!r}, {new_name} {b!r}"
+      for key, a, b in found[:limit]
+  ]
   if len(found) > limit:
     parts.append(f"and {len(found) - limit} more")
   return "; ".join(parts)

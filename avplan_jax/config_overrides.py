@@ -12,9 +12,11 @@ from typing import Any, Mapping
 import ml_collections
 
 
-def apply_overrides(config: ml_collections.ConfigDict,
-                    overrides: Mapping[str, Any],
-                    where: str = "overrides") -> ml_collections.ConfigDict:
+def apply_overrides(
+    config: ml_collections.ConfigDict,
+    overrides: Mapping[str, Any],
+    where: str = "overrides",
+) -> ml_collections.ConfigDict:
   """Returns a copy of `config` with `overrides` applied (the input is untouched).
 
   Args:
@@ -33,8 +35,10 @@ def apply_overrides(config: ml_collections.ConfigDict,
     node = out
     for depth, part in enumerate(parents):
       if part not in node:
-        raise KeyError(f"{where}: unknown config key {key!r} "
-                       f"(no section {'.'.join(parents[:depth + 1])!r})")
+        raise KeyError(
+            f"{where}: unknown config key {key!r} "
+            f"(no section {'.'.join(parents[:depth + 1])!r})"
+        )
       node = node[part]
     if not isinstance(node, ml_collections.ConfigDict) or leaf not in node:
       raise KeyError(f"{where}: unknown config key {key!r}")
@@ -44,6 +48,8 @@ def apply_overrides(config: ml_collections.ConfigDict,
     try:
       node[leaf] = value
     except TypeError as e:
-      raise TypeError(f"{where}: {key!r} expects {type(old).__name__}, got "
-                      f"{value!r} ({e})") from e
+      raise TypeError(
+          f"{where}: {key!r} expects {type(old).__name__}, got "
+          f"{value!r} ({e})"
+      ) from e
   return out

@@ -31,15 +31,21 @@ def to_frame(points, pose):
   delta = points - pose[..., :2]
   c, s = jnp.cos(pose[..., 2:3]), jnp.sin(pose[..., 2:3])
   return jnp.concatenate(
-      [c * delta[..., :1] + s * delta[..., 1:],
-       -s * delta[..., :1] + c * delta[..., 1:]], axis=-1)
+      [
+          c * delta[..., :1] + s * delta[..., 1:],
+          -s * delta[..., :1] + c * delta[..., 1:],
+      ],
+      axis=-1,
+  )
 
 
 def from_frame(points, pose):
   """Inverse of `to_frame`: (..., 2) points in the frame of `pose` -> scene."""
   c, s = jnp.cos(pose[..., 2:3]), jnp.sin(pose[..., 2:3])
   x, y = points[..., :1], points[..., 1:]
-  return jnp.concatenate([c * x - s * y, s * x + c * y], axis=-1) + pose[..., :2]
+  return (
+      jnp.concatenate([c * x - s * y, s * x + c * y], axis=-1) + pose[..., :2]
+  )
 
 
 def rotate(vectors, yaw):
@@ -81,8 +87,9 @@ def box_corners(pose, extent):
 _UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
-def box_corners_np(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray,
-                   width: np.ndarray) -> np.ndarray:
+def box_corners_np(
+    xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray
+) -> np.ndarray:
   """Host (numpy, float64) corners (..., 4, 2) of boxes centred at xy (..., 2),
   heading yaw (...), in the order of `box_corners`."""
   local = _UNIT_CORNERS * np.stack([length, width], -1)[..., None, :]

@@ -32,11 +32,23 @@ def _arc(distance, curvature):
   """(..., 2) points, (...) headings at `distance` along a circle from the origin."""
   chord = distance * np.sinc(curvature * distance / (2 * np.pi))
   turn = curvature * distance
-  return np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1), turn
+  return (
+      np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1),
+      turn,
+  )
 
 
-def make_batch(batch, seed=0, history=10, future=12, agents=64, lanes=96,
-               lane_points=16, crosswalks=16, crosswalk_points=16):
+def make_batch(
+    batch,
+    seed=0,
+    history=10,
+    future=12,
+    agents=64,
+    lanes=96,
+    lane_points=16,
+    crosswalks=16,
+    crosswalk_points=16,
+):
   """A realistic `Sample` batch with leading dim `batch` (see module docstring)."""
   rng = np.random.default_rng(seed)
   f32 = lambda x: np.asarray(x, np.float32)
@@ -56,35 +68,57 @@ def make_batch(batch, seed=0, history=10, future=12, agents=64, lanes=96,
   lane_xy = rng.uniform(-60, 60, (batch, lanes, lane_points, 2))
   cw_valid = np.arange(crosswalk_points) < 4
   cw_valid = np.broadcast_to(cw_valid, (batch, crosswalks, crosswalk_points))
-  mask = lambda a, v: np.where(v.reshape(v.shape + (1,) * (a.ndim - v.ndim)), a, 0)
+  mask = lambda a, v: np.where(
+      v.reshape(v.shape + (1,) * (a.ndim - v.ndim)), a, 0
+  )
   return structs.Sample(
       scene_index=np.arange(batch, dtype=np.int32),
       frame_index=np.full((batch,), 50, np.int32),
       ego_pose=f32(rng.uniform(-500, 500, (batch, 3))),
-      ego_extent=f32(np.broadcast_to([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M],
-                                     (batch, 2))),
-      ego_history_xy=f32(hist_xy), ego_history_yaw=f32(hist_yaw),
+      ego_extent=f32(
+          np.broadcast_to(
+              [structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], (batch, 2)
+          )
+      ),
+      ego_history_xy=f32(hist_xy),
+      ego_history_yaw=f32(hist_yaw),
       ego_history_valid=np.ones((batch, history + 1), bool),
-      ego_future_xy=f32(fut_xy), ego_future_yaw=f32(fut_yaw),
+      ego_future_xy=f32(fut_xy),
+      ego_future_yaw=f32(fut_yaw),
       ego_future_valid=np.ones((batch, future), bool),
       agent_xy=f32(mask(agent_xy, agent_valid)),
-      agent_yaw=f32(mask(np.broadcast_to(heading, agent_valid.shape), agent_valid)),
-      agent_extent=f32(mask(np.broadcast_to([4.5, 1.9], (batch, agents, 2)), seen)),
+      agent_yaw=f32(
+          mask(np.broadcast_to(heading, agent_valid.shape), agent_valid)
+      ),
+      agent_extent=f32(
+          mask(np.broadcast_to([4.5, 1.9], (batch, agents, 2)), seen)
+      ),
       agent_velocity=f32(mask(velocity[:, :, 0], seen)),
-      agent_label=np.where(seen, structs.L5_LABEL_INDEX["CAR"], 0).astype(np.int32),
+      agent_label=np.where(seen, structs.L5_LABEL_INDEX["CAR"], 0).astype(
+          np.int32
+      ),
       agent_track_id=np.where(seen, np.arange(agents), -1).astype(np.int32),
       agent_valid=agent_valid,
       agent_future_xy=f32(mask(agent_future_xy, future_valid)),
-      agent_future_yaw=f32(mask(np.broadcast_to(heading, future_valid.shape),
-                                future_valid)),
+      agent_future_yaw=f32(
+          mask(np.broadcast_to(heading, future_valid.shape), future_valid)
+      ),
       agent_future_valid=future_valid,
       map=structs.MapPolylines(
-          lane_left=f32(lane_xy), lane_right=f32(lane_xy + [0.0, 3.5]),
+          lane_left=f32(lane_xy),
+          lane_right=f32(lane_xy + [0.0, 3.5]),
           lane_valid=lane_valid,
           lane_state=np.zeros((batch, lanes), np.int32),
-          crosswalk=f32(mask(rng.uniform(-40, 40, (batch, crosswalks,
-                                                   crosswalk_points, 2)), cw_valid)),
-          crosswalk_valid=cw_valid),
+          crosswalk=f32(
+              mask(
+                  rng.uniform(
+                      -40, 40, (batch, crosswalks, crosswalk_points, 2)
+                  ),
+                  cw_valid,
+              )
+          ),
+          crosswalk_valid=cw_valid,
+      ),
   )
 
 
@@ -97,32 +131,42 @@ def main():
   batch = jax.device_put(make_batch(args.batch))
   key = jax.random.key(0)
   degrade_params = degrade.DegradeParams(
-      range_m=40.0, fov_deg=270.0, iou=0.5, rotation_noise_rad=math.radians(30))
+      range_m=40.0, fov_deg=270.0, iou=0.5, rotation_noise_rad=math.radians(30)
+  )
   perturb_params = perturb.PerturbParams(probability=1.0)
 
   @jax.jit
   def degrade_batch(samples, key):
     del key
     return jax.vmap(degrade.degrade_sample, in_axes=(0, None, None))(
-        samples, degrade_params, 0)
+        samples, degrade_params, 0
+    )
 
   @jax.jit
   def perturb_batch(samples, key):
     keys = jax.random.split(key, args.batch)
     return jax.vmap(perturb.perturb_sample, in_axes=(0, None, 0))(
-        samples, perturb_params, keys)
+        samples, perturb_params, keys
+    )
 
   @jax.jit
   def both(samples, key):
     return perturb_batch(degrade_batch(samples, key), key)
 
-  print(f"{jax.devices()[0].platform}, batch {args.batch}, "
-        f"median of {args.runs} runs")
-  for name, fn in (("degrade", degrade_batch), ("perturb", perturb_batch),
-                   ("degrade+perturb", both)):
+  print(
+      f"{jax.devices()[0].platform}, batch {args.batch}, "
+      f"median of {args.runs} runs"
+  )
+  for name, fn in (
+      ("degrade", degrade_batch),
+      ("perturb", perturb_batch),
+      ("degrade+perturb", both),
+  ):
     seconds = timing.median_seconds(fn, batch, key, runs=args.runs)
-    print(f"{name:>16}: {args.batch / seconds:9.0f} samples/s "
-          f"({seconds * 1e3:.1f} ms per batch)")
+    print(
+        f"{name:>16}: {args.batch / seconds:9.0f} samples/s "
+        f"({seconds * 1e3:.1f} ms per batch)"
+    )
 
 
 if __name__ == "__main__":

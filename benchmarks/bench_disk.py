@@ -23,11 +23,14 @@ from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/base.py", "Config whose data settings are measured.")
+    "config", "configs/base.py", "Config whose data settings are measured."
+)
 _HOURS = flags.DEFINE_float("hours", 0.1, "Hours of synthetic driving.")
 _ROOT = flags.DEFINE_string(
-    "root", os.path.join(tempfile.gettempdir(), "bench_disk"),
-    "Data root (kept afterwards: a rerun reuses what is there).")
+    "root",
+    os.path.join(tempfile.gettempdir(), "bench_disk"),
+    "Data root (kept afterwards: a rerun reuses what is there).",
+)
 
 
 def folder_bytes(path: str) -> int:
@@ -52,17 +55,23 @@ def main(argv) -> None:
       "sample records": tfds_builders.build_sample_records(source, config.data),
       "scene records": tfds_builders.build_scene_records(source, config.data),
   }
-  print(f"{source.num_scenes} scenes, {hours:.3f} h of driving "
-        f"({hours * structs.FRAMES_PER_HOUR:.0f} frames), frame_stride="
-        f"{config.data.frame_stride}, load average {os.getloadavg()[0]:.1f}")
+  print(
+      f"{source.num_scenes} scenes, {hours:.3f} h of driving "
+      f"({hours * structs.FRAMES_PER_HOUR:.0f} frames), frame_stride="
+      f"{config.data.frame_stride}, load average {os.getloadavg()[0]:.1f}"
+  )
   total = 0
   for name, path in parts.items():
     size = folder_bytes(path)
     total += size
-    print(f"  {name:17s} {size / 2**20:8.1f} MiB  "
-          f"{size / hours / 2**30:6.2f} GiB per hour  ({path})")
-  print(f"  {'total':17s} {total / 2**20:8.1f} MiB  "
-        f"{total / hours / 2**30:6.2f} GiB per hour")
+    print(
+        f"  {name:17s} {size / 2**20:8.1f} MiB  "
+        f"{size / hours / 2**30:6.2f} GiB per hour  ({path})"
+    )
+  print(
+      f"  {'total':17s} {total / 2**20:8.1f} MiB  "
+      f"{total / hours / 2**30:6.2f} GiB per hour"
+  )
 
 
 if __name__ == "__main__":

@@ -41,10 +41,12 @@ from configs import base
 _SCENES = flags.DEFINE_integer("scenes", 8, "Scenes in the record set.")
 _BATCH = flags.DEFINE_integer("batch", 64, "Host batch size.")
 _STEPS = flags.DEFINE_integer("steps", 24, "Batches read per measurement.")
-_RESUME_STEP = flags.DEFINE_integer("resume_step", 20,
-                                    "Step of the epoch a resumed run needs.")
-_WORKERS = flags.DEFINE_list("workers", ["0", "1", "2"],
-                             "Grain reader process counts to measure.")
+_RESUME_STEP = flags.DEFINE_integer(
+    "resume_step", 20, "Step of the epoch a resumed run needs."
+)
+_WORKERS = flags.DEFINE_list(
+    "workers", ["0", "1", "2"], "Grain reader process counts to measure."
+)
 
 
 def _records(data_dir: str):
@@ -52,13 +54,15 @@ def _records(data_dir: str):
   if os.path.isdir(bench_records.REAL_ZARR):
     source = bench_records.RepeatedSource(
         datasets.open_scene_source(bench_records.REAL_ZARR, config),
-        _SCENES.value)
+        _SCENES.value,
+    )
     what = f"real L5 scene x{_SCENES.value}"
   else:
     source = bench_records.FactorySource(config.data, _SCENES.value)
     what = f"factory scenes x{_SCENES.value}"
   records = tfds_builders.open_samples(
-      tfds_builders.build_sample_records(source, config.data, data_dir))
+      tfds_builders.build_sample_records(source, config.data, data_dir)
+  )
   return records, what
 
 
@@ -76,8 +80,12 @@ def _read(batches, steps: int) -> tuple[float, float]:
 
 
 def _tiny_state():
-  return state_lib.TrainState.create(apply_fn=None, params={"w": jnp.ones(2)},
-                                     tx=optax.sgd(0.1), batch_stats={})
+  return state_lib.TrainState.create(
+      apply_fn=None,
+      params={"w": jnp.ones(2)},
+      tx=optax.sgd(0.1),
+      batch_stats={},
+  )
 
 
 def _resume_builtin(batches, step: int, folder: str) -> float:
@@ -115,35 +123,54 @@ def _resume_grain(batches, step: int, folder: str) -> float:
 
 def main(argv):
   del argv
-  print(f"load: {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} "
-        f"{os.getloadavg()[2]:.1f} on {os.cpu_count()} cores")
+  print(
+      f"load: {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} "
+      f"{os.getloadavg()[2]:.1f} on {os.cpu_count()} cores"
+  )
   with tempfile.TemporaryDirectory() as data_dir:
     records, what = _records(os.path.join(data_dir, "records"))
-    args = dict(shuffle=True, seed=0, drop_remainder=True, process_index=0,
-                process_count=1)
+    args = dict(
+        shuffle=True,
+        seed=0,
+        drop_remainder=True,
+        process_index=0,
+        process_count=1,
+    )
     steps = min(_STEPS.value, len(records) // _BATCH.value)
-    print(f"records: {len(records)} samples ({what}); batch {_BATCH.value}, "
-          f"{steps} batches per measurement")
+    print(
+        f"records: {len(records)} samples ({what}); batch {_BATCH.value}, "
+        f"{steps} batches per measurement"
+    )
     builtin = loader.BatchLoader(records, _BATCH.value, prefetch=2, **args)
     first, rate = _read(builtin, steps)
-    print(f"builtin (2 threads):  first {first * 1e3:6.0f} ms, steady "
-          f"{rate:6.0f} samples/s")
+    print(
+        f"builtin (2 threads):  first {first * 1e3:6.0f} ms, steady "
+        f"{rate:6.0f} samples/s"
+    )
     made = {}
     for workers in (int(w) for w in _WORKERS.value):
       made[workers] = grain_loader.GrainBatchLoader(
-          records, _BATCH.value, prefetch=2, workers=workers, **args)
+          records, _BATCH.value, prefetch=2, workers=workers, **args
+      )
       first, rate = _read(made[workers], steps)
-      print(f"grain {workers} worker(s):    first {first * 1e3:6.0f} ms, "
-            f"steady {rate:6.0f} samples/s")
+      print(
+          f"grain {workers} worker(s):    first {first * 1e3:6.0f} ms, "
+          f"steady {rate:6.0f} samples/s"
+      )
     step = min(_RESUME_STEP.value, builtin.steps_per_epoch - 1)
     seconds = _resume_builtin(builtin, step, os.path.join(data_dir, "b"))
-    print(f"resume at step {step}: builtin {seconds * 1e3:.0f} ms (reads "
-          f"{step + 1} batches)")
+    print(
+        f"resume at step {step}: builtin {seconds * 1e3:.0f} ms (reads "
+        f"{step + 1} batches)"
+    )
     for workers, batches in made.items():
-      seconds = _resume_grain(batches, step, os.path.join(data_dir,
-                                                           f"g{workers}"))
-      print(f"resume at step {step}: grain {workers} worker(s) "
-            f"{seconds * 1e3:.0f} ms (reads from step {step} on)")
+      seconds = _resume_grain(
+          batches, step, os.path.join(data_dir, f"g{workers}")
+      )
+      print(
+          f"resume at step {step}: grain {workers} worker(s) "
+          f"{seconds * 1e3:.0f} ms (reads from step {step} on)"
+      )
 
 
 if __name__ == "__main__":

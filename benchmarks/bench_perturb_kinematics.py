@@ -45,10 +45,16 @@ def target_kinematics(xy, yaw, start_speed):
   path_yaw = jnp.concatenate([origin, yaw], axis=-1)
   length, curvature = ackermann.step_arcs(path_xy, path_yaw)
   speed = length / DT
-  lateral = jnp.abs(speed ** 2 * curvature)
-  accel = jnp.diff(jnp.concatenate([start_speed[:, None], speed], -1), axis=-1) / DT
+  lateral = jnp.abs(speed**2 * curvature)
+  accel = (
+      jnp.diff(jnp.concatenate([start_speed[:, None], speed], -1), axis=-1) / DT
+  )
   jerk = jnp.diff(accel[:, 1:], axis=-1) / DT
-  return np.asarray(lateral), np.abs(np.asarray(accel)), np.abs(np.asarray(jerk))
+  return (
+      np.asarray(lateral),
+      np.abs(np.asarray(accel)),
+      np.abs(np.asarray(jerk)),
+  )
 
 
 def dataset_samples(path, config, frame_stride, min_speed):
@@ -59,12 +65,17 @@ def dataset_samples(path, config, frame_stride, min_speed):
   for index in range(source.num_scenes):
     scene = source.read_scene(index)
     frames = np.arange(0, int(scene.num_frames), frame_stride)
-    batch = jax.device_get(samples_lib.samples_at_frames(
-        jax.tree.map(jnp.asarray, scene), jnp.asarray(frames), shape))
+    batch = jax.device_get(
+        samples_lib.samples_at_frames(
+            jax.tree.map(jnp.asarray, scene), jnp.asarray(frames), shape
+        )
+    )
     speed = perturb.expert_start_motion(batch)[0]
-    keep = (np.asarray(batch.ego_future_valid).all(-1)
-            & np.asarray(batch.ego_history_valid[:, 1])
-            & (np.asarray(speed) >= min_speed))
+    keep = (
+        np.asarray(batch.ego_future_valid).all(-1)
+        & np.asarray(batch.ego_history_valid[:, 1])
+        & (np.asarray(speed) >= min_speed)
+    )
     kept.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[k], batch))
   return jax.tree.map(lambda *x: np.concatenate(x), *kept)
 
@@ -72,9 +83,13 @@ def dataset_samples(path, config, frame_stride, min_speed):
 def _percentiles(name, values, over):
   values = np.asarray(values).ravel()
   p50, p95, p99 = np.percentile(values, [50, 95, 99])
-  over_text = ", ".join(f"> {o:g}: {100 * np.mean(values > o):5.1f} %" for o in over)
-  print(f"  {name:<22} p50 {p50:7.2f}  p95 {p95:7.2f}  p99 {p99:7.2f}  "
-        f"max {values.max():7.2f}   {over_text}")
+  over_text = ", ".join(
+      f"> {o:g}: {100 * np.mean(values > o):5.1f} %" for o in over
+  )
+  print(
+      f"  {name:<22} p50 {p50:7.2f}  p95 {p95:7.2f}  p99 {p99:7.2f}  "
+      f"max {values.max():7.2f}   {over_text}"
+  )
 
 
 def main():
@@ -82,8 +97,12 @@ def main():
   parser.add_argument("--data", required=True, help="L5-layout dataset folder")
   parser.add_argument("--samples", type=int, default=4096)
   parser.add_argument("--frame_stride", type=int, default=1)
-  parser.add_argument("--min_speed", type=float, default=0.5,
-                      help="keep samples whose expert moves at least this [m/s]")
+  parser.add_argument(
+      "--min_speed",
+      type=float,
+      default=0.5,
+      help="keep samples whose expert moves at least this [m/s]",
+  )
   parser.add_argument("--seed", type=int, default=0)
   args = parser.parse_args()
 
@@ -97,15 +116,19 @@ def main():
   pick = rng.choice(pool.scene_index.shape[0], count, replace=False)
   batch = jax.tree.map(lambda x: jnp.asarray(x[pick]), pool)
   params = perturb.PerturbParams.from_config(config.perturb)._replace(
-      probability=1.0)
+      probability=1.0
+  )
   out = perturb.perturb_sample(batch, params, jax.random.key(args.seed))
   speed = perturb.expert_start_motion(batch)[0]
 
-  print(f"{count} samples of {args.data} (expert >= {args.min_speed} m/s, full "
-        f"future), p = 1, {params}")
+  print(
+      f"{count} samples of {args.data} (expert >= {args.min_speed} m/s, full "
+      f"future), p = 1, {params}"
+  )
   for title, sample in (("perturbed targets", out), ("expert futures", batch)):
-    lateral, accel, jerk = target_kinematics(sample.ego_future_xy,
-                                             sample.ego_future_yaw, speed)
+    lateral, accel, jerk = target_kinematics(
+        sample.ego_future_xy, sample.ego_future_yaw, speed
+    )
     print(f"{title} ({lateral.size} steps):")
     # Thresholds a little above the default bounds (4, 3, 5), so that values
     # at a bound up to float rounding are not counted as beyond it.

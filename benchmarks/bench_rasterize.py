@@ -26,8 +26,9 @@ from avplan_jax.pipeline import rasterize as raster
 from benchmarks import timing
 
 
-def _lane_chunks(rng, num_lanes, valid_lanes, points, spacing_m=2.0,
-                 width_m=3.5):
+def _lane_chunks(
+    rng, num_lanes, valid_lanes, points, spacing_m=2.0, width_m=3.5
+):
   """(L, P, 2) left/right boundaries of gently curving lanes, and validity."""
   start = rng.uniform([-25, -50], [80, 50], (num_lanes, 2))
   heading = rng.uniform(-np.pi, np.pi, num_lanes)[:, None]
@@ -37,7 +38,8 @@ def _lane_chunks(rng, num_lanes, valid_lanes, points, spacing_m=2.0,
   # Midpoint integration of the heading: a smooth arc of `points` points.
   step = np.stack([np.cos(yaw), np.sin(yaw)], -1) * spacing_m
   centre = start[:, None] + np.concatenate(
-      [np.zeros((num_lanes, 1, 2)), np.cumsum(step[:, :-1], axis=1)], axis=1)
+      [np.zeros((num_lanes, 1, 2)), np.cumsum(step[:, :-1], axis=1)], axis=1
+  )
   normal = np.stack([-np.sin(yaw), np.cos(yaw)], -1) * (width_m / 2)
   valid = np.zeros((num_lanes, points), bool)
   valid[:valid_lanes] = True
@@ -46,10 +48,19 @@ def _lane_chunks(rng, num_lanes, valid_lanes, points, spacing_m=2.0,
   return left.astype(np.float32), right.astype(np.float32), valid
 
 
-def realistic_sample(rng, history=10, agents=64, valid_agents=50, lanes=96,
-                     valid_lanes=60, lane_points=16, crosswalks=16,
-                     valid_crosswalks=4, crosswalk_points=8,
-                     future=12) -> structs.Sample:
+def realistic_sample(
+    rng,
+    history=10,
+    agents=64,
+    valid_agents=50,
+    lanes=96,
+    valid_lanes=60,
+    lane_points=16,
+    crosswalks=16,
+    valid_crosswalks=4,
+    crosswalk_points=8,
+    future=12,
+) -> structs.Sample:
   """One unbatched `Sample` of plausible traffic around the ego (numpy)."""
   frames = history + 1
   position = rng.uniform([-25, -50], [80, 50], (agents, 2))
@@ -58,21 +69,25 @@ def realistic_sample(rng, history=10, agents=64, valid_agents=50, lanes=96,
   ago = np.arange(frames) / structs.FRAME_RATE_HZ
   direction = np.stack([np.cos(yaw), np.sin(yaw)], -1)
   agent_xy = position[:, None] - speed[:, None, None] * ago[None, :, None] * (
-      direction[:, None])
+      direction[:, None]
+  )
   exists = np.arange(agents) < valid_agents
   agent_valid = exists[:, None] & (rng.random((agents, frames)) < 0.95)
   agent_valid[:, 0] = exists
-  extent = np.where((rng.random(agents) < 0.1)[:, None], [12.0, 2.5],
-                    [4.5, 1.9])
-  lane_left, lane_right, lane_valid = _lane_chunks(rng, lanes, valid_lanes,
-                                                   lane_points)
+  extent = np.where(
+      (rng.random(agents) < 0.1)[:, None], [12.0, 2.5], [4.5, 1.9]
+  )
+  lane_left, lane_right, lane_valid = _lane_chunks(
+      rng, lanes, valid_lanes, lane_points
+  )
   crosswalk = np.zeros((crosswalks, crosswalk_points, 2), np.float32)
   crosswalk_valid = np.zeros((crosswalks, crosswalk_points), bool)
   for c in range(valid_crosswalks):
     centre = rng.uniform([0, -30], [60, 30])
     angle = rng.uniform(0, np.pi)
-    rotation = np.array([[np.cos(angle), -np.sin(angle)],
-                         [np.sin(angle), np.cos(angle)]])
+    rotation = np.array(
+        [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+    )
     square = np.array([[-2, -6], [2, -6], [2, 6], [-2, 6]], np.float64)
     crosswalk[c, :4] = centre + square @ rotation.T
     crosswalk_valid[c, :4] = True
@@ -81,14 +96,17 @@ def realistic_sample(rng, history=10, agents=64, valid_agents=50, lanes=96,
     return np.zeros(shape, dtype)
 
   return structs.Sample(
-      scene_index=np.int32(0), frame_index=np.int32(history),
+      scene_index=np.int32(0),
+      frame_index=np.int32(history),
       ego_pose=zeros(3),
       ego_extent=np.float32([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M]),
       ego_history_xy=np.stack([-8.0 * ago, np.zeros(frames)], -1).astype(
-          np.float32),
+          np.float32
+      ),
       ego_history_yaw=zeros(frames),
       ego_history_valid=np.ones(frames, bool),
-      ego_future_xy=zeros(future, 2), ego_future_yaw=zeros(future),
+      ego_future_xy=zeros(future, 2),
+      ego_future_yaw=zeros(future),
       ego_future_valid=np.ones(future, bool),
       agent_xy=np.where(agent_valid[..., None], agent_xy, 0).astype(np.float32),
       agent_yaw=np.where(agent_valid, yaw[:, None], 0).astype(np.float32),
@@ -101,9 +119,13 @@ def realistic_sample(rng, history=10, agents=64, valid_agents=50, lanes=96,
       agent_future_yaw=zeros(agents, future),
       agent_future_valid=zeros(agents, future, dtype=bool),
       map=structs.MapPolylines(
-          lane_left=lane_left, lane_right=lane_right, lane_valid=lane_valid,
+          lane_left=lane_left,
+          lane_right=lane_right,
+          lane_valid=lane_valid,
           lane_state=rng.integers(0, 5, lanes).astype(np.int32),
-          crosswalk=crosswalk, crosswalk_valid=crosswalk_valid),
+          crosswalk=crosswalk,
+          crosswalk_valid=crosswalk_valid,
+      ),
   )
 
 
@@ -117,34 +139,50 @@ def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--batch", type=int, default=64)
   parser.add_argument("--runs", type=int, default=5)
-  parser.add_argument("--dtype", default="float32", choices=raster.OUTPUT_DTYPES,
-                      help="raster output dtype (config.raster.dtype)")
-  parser.add_argument("--map-coverage", action="store_true",
-                      help="exact-coverage map (config.raster.map_coverage)")
+  parser.add_argument(
+      "--dtype",
+      default="float32",
+      choices=raster.OUTPUT_DTYPES,
+      help="raster output dtype (config.raster.dtype)",
+  )
+  parser.add_argument(
+      "--map-coverage",
+      action="store_true",
+      help="exact-coverage map (config.raster.map_coverage)",
+  )
   args = parser.parse_args()
   samples = realistic_batch(args.batch)
-  print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}, batch "
-        f"{args.batch}, median of {args.runs} runs; rasters per second of wall "
-        f"time and of CPU time (user + system, all threads); map_coverage "
-        f"{args.map_coverage}")
+  print(
+      f"jax {jax.__version__} on {jax.devices()[0].device_kind}, batch "
+      f"{args.batch}, median of {args.runs} runs; rasters per second of wall "
+      f"time and of CPU time (user + system, all threads); map_coverage "
+      f"{args.map_coverage}"
+  )
   for history in (0, 10):
     for map_layers in (False, True):
-      params = raster.RasterParams(history_frames=history, map_layers=map_layers,
-                                   map_coverage=args.map_coverage,
-                                   output_dtype=args.dtype)
+      params = raster.RasterParams(
+          history_frames=history,
+          map_layers=map_layers,
+          map_coverage=args.map_coverage,
+          output_dtype=args.dtype,
+      )
       fn = jax.jit(raster.rasterize_batch, static_argnames="params")
-      wall, cpu = timing.median_wall_and_cpu(lambda s, p=params, f=fn: f(s, params=p), samples,
-                                 runs=args.runs)
+      wall, cpu = timing.median_wall_and_cpu(
+          lambda s, p=params, f=fn: f(s, params=p), samples, runs=args.runs
+      )
       width, height = params.raster_size
       shape = (args.batch, height, width, raster.num_channels(params))
       fill = jax.jit(lambda x, shape=shape: jnp.broadcast_to(x, shape) + 1)
-      floor_wall, floor_cpu = timing.median_wall_and_cpu(fill, jnp.zeros((), args.dtype),
-                                             runs=args.runs)
-      print(f"history {history:2d}  map {str(map_layers):5s}  channels "
-            f"{shape[-1]:2d}:  wall {args.batch / wall:6.0f}/s  CPU "
-            f"{args.batch / cpu:6.0f}/s   (writing a {args.dtype} array of that "
-            f"size alone: wall {args.batch / floor_wall:6.0f}/s, CPU "
-            f"{args.batch / floor_cpu:6.0f}/s)")
+      floor_wall, floor_cpu = timing.median_wall_and_cpu(
+          fill, jnp.zeros((), args.dtype), runs=args.runs
+      )
+      print(
+          f"history {history:2d}  map {str(map_layers):5s}  channels "
+          f"{shape[-1]:2d}:  wall {args.batch / wall:6.0f}/s  CPU "
+          f"{args.batch / cpu:6.0f}/s   (writing a {args.dtype} array of that "
+          f"size alone: wall {args.batch / floor_wall:6.0f}/s, CPU "
+          f"{args.batch / floor_cpu:6.0f}/s)"
+      )
 
 
 if __name__ == "__main__":

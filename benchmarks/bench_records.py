@@ -45,11 +45,16 @@ class FactorySource:
 
   def __init__(self, data_config, num_scenes):
     from avplan_jax.synthetic import scene_factory  # pylint: disable=g-import-not-at-top
+
     self._make = lambda i: _pad_factory_scene(
         scene_factory.straight_road_scene(
-            num_frames=data_config.max_scene_frames, num_agents=20,
-            padded_agents=data_config.max_scene_agents, scene_index=i),
-        data_config)
+            num_frames=data_config.max_scene_frames,
+            num_agents=20,
+            padded_agents=data_config.max_scene_agents,
+            scene_index=i,
+        ),
+        data_config,
+    )
     self.num_scenes, self.path, self.road_map = num_scenes, "factory", None
     self.fingerprint = f"factory x{num_scenes}"
 
@@ -59,20 +64,25 @@ class FactorySource:
 
 def _pad_factory_scene(scene, data_config):
   """Pads the factory's 4-lane / 2-crosswalk map to the configured sizes."""
+
   def pad(x, axis, size):
     widths = [(0, 0)] * x.ndim
     widths[axis] = (0, size - x.shape[axis])
     return np.pad(x, widths)
+
   lanes, cws = data_config.max_scene_lanes, data_config.max_crosswalks
   m = scene.map
   return scene.replace(
-      map=m.replace(lane_left=pad(m.lane_left, 0, lanes),
-                    lane_right=pad(m.lane_right, 0, lanes),
-                    lane_valid=pad(m.lane_valid, 0, lanes),
-                    lane_state=pad(m.lane_state, 0, lanes),
-                    crosswalk=pad(m.crosswalk, 0, cws),
-                    crosswalk_valid=pad(m.crosswalk_valid, 0, cws)),
-      lane_state=pad(scene.lane_state, 1, lanes))
+      map=m.replace(
+          lane_left=pad(m.lane_left, 0, lanes),
+          lane_right=pad(m.lane_right, 0, lanes),
+          lane_valid=pad(m.lane_valid, 0, lanes),
+          lane_state=pad(m.lane_state, 0, lanes),
+          crosswalk=pad(m.crosswalk, 0, cws),
+          crosswalk_valid=pad(m.crosswalk_valid, 0, cws),
+      ),
+      lane_state=pad(scene.lane_state, 1, lanes),
+  )
 
 
 def _timed(fn):
@@ -86,14 +96,18 @@ def main():
   parser.add_argument("--scenes", type=int, default=4)
   parser.add_argument("--batch", type=int, default=64)
   parser.add_argument("--steps", type=int, default=40)
-  parser.add_argument("--factory", action="store_true",
-                      help="use hand-made scenes even if the real one exists")
+  parser.add_argument(
+      "--factory",
+      action="store_true",
+      help="use hand-made scenes even if the real one exists",
+  )
   args = parser.parse_args()
 
   config = base.get_config()
   if os.path.isdir(REAL_ZARR) and not args.factory:
-    source = RepeatedSource(datasets.open_scene_source(REAL_ZARR, config),
-                            args.scenes)
+    source = RepeatedSource(
+        datasets.open_scene_source(REAL_ZARR, config), args.scenes
+    )
     what = f"real L5 scene x{args.scenes}"
   else:
     source = FactorySource(config.data, args.scenes)
@@ -106,24 +120,40 @@ def main():
   _, compile_s = _timed(lambda: tfds_builders.frame_samples(scene, settings))
   (cut, _), cut_s = _timed(lambda: tfds_builders.frame_samples(scene, settings))
   per_scene = cut.frame_index.shape[0]
-  print(f"read_scene: {read_s * 1e3:.0f} ms/scene; samples_at_frames: "
-        f"{per_scene / cut_s:.0f} samples/s compiled (first call {compile_s:.1f} s"
-        f" incl. compile)")
+  print(
+      f"read_scene: {read_s * 1e3:.0f} ms/scene; samples_at_frames: "
+      f"{per_scene / cut_s:.0f} samples/s compiled (first call {compile_s:.1f} s"
+      f" incl. compile)"
+  )
 
   with tempfile.TemporaryDirectory() as data_dir:
-    builder_dir, build_s = _timed(lambda: tfds_builders.build_sample_records(
-        source, config.data, data_dir))
+    builder_dir, build_s = _timed(
+        lambda: tfds_builders.build_sample_records(
+            source, config.data, data_dir
+        )
+    )
     records = tfds_builders.open_samples(builder_dir)
-    size = sum(os.path.getsize(os.path.join(builder_dir, f))
-               for f in os.listdir(builder_dir))
-    print(f"scenes -> records: {len(records)} samples in {build_s:.1f} s = "
-          f"{len(records) / build_s:.0f} samples/s end to end (compiled); "
-          f"{size / len(records) / 1024:.1f} KiB/sample on disk")
+    size = sum(
+        os.path.getsize(os.path.join(builder_dir, f))
+        for f in os.listdir(builder_dir)
+    )
+    print(
+        f"scenes -> records: {len(records)} samples in {build_s:.1f} s = "
+        f"{len(records) / build_s:.0f} samples/s end to end (compiled); "
+        f"{size / len(records) / 1024:.1f} KiB/sample on disk"
+    )
 
     for prefetch in (0, 2):
-      batches = loader.BatchLoader(records, args.batch, shuffle=True, seed=0,
-                                   drop_remainder=True, process_index=0,
-                                   process_count=1, prefetch=prefetch)
+      batches = loader.BatchLoader(
+          records,
+          args.batch,
+          shuffle=True,
+          seed=0,
+          drop_remainder=True,
+          process_index=0,
+          process_count=1,
+          prefetch=prefetch,
+      )
       steps = min(args.steps, batches.steps_per_epoch)
 
       def run(batches=batches, steps=steps):
@@ -133,9 +163,11 @@ def main():
             break
 
       _, load_s = _timed(run)
-      print(f"records -> host batches (batch {args.batch}, prefetch "
-            f"{prefetch}): {steps * args.batch / load_s:.0f} samples/s "
-            f"({load_s / steps * 1e3:.1f} ms/batch)")
+      print(
+          f"records -> host batches (batch {args.batch}, prefetch "
+          f"{prefetch}): {steps * args.batch / load_s:.0f} samples/s "
+          f"({load_s / steps * 1e3:.1f} ms/batch)"
+      )
 
 
 if __name__ == "__main__":

@@ -42,14 +42,17 @@ def _lane_between(lane_id, start, end, offset, rng, **links):
   along = np.linspace(0.0, 1.0, VERTICES)[:, None]
   direction = (end - start) / np.linalg.norm(end - start)
   right = np.array([direction[1], -direction[0]])
-  wiggle = 0.3 * np.sin(np.pi * along * rng.integers(1, 4))  # not perfectly straight
+  wiggle = 0.3 * np.sin(
+      np.pi * along * rng.integers(1, 4)
+  )  # not perfectly straight
   centre = start + along * (end - start) + (offset + wiggle) * right
   half = 0.5 * LANE_WIDTH_M * right
   return rm.Lane(lane_id, left=centre - half, right=centre + half, **links)
 
 
-def grid_map(grid: int, num_lights: int = 300, num_crosswalks: int = 500,
-             seed: int = 0) -> rm.RoadMap:
+def grid_map(
+    grid: int, num_lights: int = 300, num_crosswalks: int = 500, seed: int = 0
+) -> rm.RoadMap:
   """Local-frame RoadMap of a grid of two-lane-each-way streets.
 
   Each street between two intersections holds 2 lanes per direction; each
@@ -65,8 +68,16 @@ def grid_map(grid: int, num_lights: int = 300, num_crosswalks: int = 500,
     for j in range(grid):
       light_id = f"L{i}_{j}" if len(lights) < num_lights else None
       if light_id:
-        lights.append(rm.TrafficLight(light_id, {
-            f"{light_id}r": "red", f"{light_id}y": "yellow", f"{light_id}g": "green"}))
+        lights.append(
+            rm.TrafficLight(
+                light_id,
+                {
+                    f"{light_id}r": "red",
+                    f"{light_id}y": "yellow",
+                    f"{light_id}g": "green",
+                },
+            )
+        )
       for di, dj in directions:
         ni, nj = i + di, j + dj
         if not (0 <= ni < grid and 0 <= nj < grid):
@@ -76,23 +87,55 @@ def grid_map(grid: int, num_lights: int = 300, num_crosswalks: int = 500,
         for k in range(2):  # two lanes each way, k = 0 next to the centre line
           offset = (k + 0.5) * LANE_WIDTH_M
           street = f"s{i}_{j}_{ni}_{nj}_{k}"
-          through = f"t{ni}_{nj}_{di}_{dj}_{k}"  # crossing the intersection ahead
-          lanes.append(_lane_between(
-              street, start + inset * unit, end - inset * unit, offset, rng,
-              successors=(through,), left_neighbour=f"s{i}_{j}_{ni}_{nj}_{1 - k}"
-              if k == 1 else None, right_neighbour=f"s{i}_{j}_{ni}_{nj}_{1 - k}"
-              if k == 0 else None))
-          after = (f"s{ni}_{nj}_{ni + di}_{nj + dj}_{k}"
-                   if 0 <= ni + di < grid and 0 <= nj + dj < grid else None)
+          through = (
+              f"t{ni}_{nj}_{di}_{dj}_{k}"  # crossing the intersection ahead
+          )
+          lanes.append(
+              _lane_between(
+                  street,
+                  start + inset * unit,
+                  end - inset * unit,
+                  offset,
+                  rng,
+                  successors=(through,),
+                  left_neighbour=f"s{i}_{j}_{ni}_{nj}_{1 - k}"
+                  if k == 1
+                  else None,
+                  right_neighbour=f"s{i}_{j}_{ni}_{nj}_{1 - k}"
+                  if k == 0
+                  else None,
+              )
+          )
+          after = (
+              f"s{ni}_{nj}_{ni + di}_{nj + dj}_{k}"
+              if 0 <= ni + di < grid and 0 <= nj + dj < grid
+              else None
+          )
           ahead_light = f"L{ni}_{nj}"
-          lanes.append(_lane_between(
-              through, end - inset * unit, end + inset * unit, offset, rng,
-              successors=(after,) if after else (),
-              light_ids=(ahead_light,) if ni * grid + nj < num_lights else ()))
+          lanes.append(
+              _lane_between(
+                  through,
+                  end - inset * unit,
+                  end + inset * unit,
+                  offset,
+                  rng,
+                  successors=(after,) if after else (),
+                  light_ids=(ahead_light,)
+                  if ni * grid + nj < num_lights
+                  else (),
+              )
+          )
       if len(crosswalks) < num_crosswalks:
         corner = node(i, j) + np.array([inset, -inset])
-        crosswalks.append(rm.Crosswalk(f"c{i}_{j}", corner + np.array(
-            [[0.0, 0.0], [4.0, 0.0], [4.0, 2 * inset], [0.0, 2 * inset]])))
+        crosswalks.append(
+            rm.Crosswalk(
+                f"c{i}_{j}",
+                corner
+                + np.array(
+                    [[0.0, 0.0], [4.0, 0.0], [4.0, 2 * inset], [0.0, 2 * inset]]
+                ),
+            )
+        )
   return rm.RoadMap(lanes, crosswalks, lights)
 
 
@@ -104,7 +147,9 @@ def ego_path(road_map: rm.RoadMap, seconds: float = 25.0, speed: float = 10.0):
     points.append(0.5 * (lane.left + lane.right))
     lane = lanes.get(lane.successors[0]) if lane.successors else None
   centre = np.concatenate(points)
-  arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centre, axis=0), axis=1))])
+  arc = np.concatenate(
+      [[0.0], np.cumsum(np.linalg.norm(np.diff(centre, axis=0), axis=1))]
+  )
   targets = np.minimum(np.arange(0.0, seconds, 0.1) * speed, arc[-1])
   return np.stack([np.interp(targets, arc, centre[:, d]) for d in range(2)], -1)
 
@@ -120,10 +165,14 @@ def _best_of(fn, repeats):
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--grid", type=int, default=23, help="intersections per side")
+  parser.add_argument(
+      "--grid", type=int, default=23, help="intersections per side"
+  )
   parser.add_argument("--repeats", type=int, default=20)
-  parser.add_argument("--meta", default=str(_shared_dir() / "data" / "l5kit_sample"
-                                            / "meta.json"))
+  parser.add_argument(
+      "--meta",
+      default=str(_shared_dir() / "data" / "l5kit_sample" / "meta.json"),
+  )
   args = parser.parse_args()
 
   local_map = grid_map(args.grid)
@@ -133,12 +182,16 @@ def main():
     sm.write_semantic_map(local_map, pb_path, FRAME)
     write_s = time.perf_counter() - start
     vertices = sum(len(l.left) + len(l.right) for l in local_map.lanes)
-    print(f"map: {len(local_map.lanes)} lanes ({vertices} boundary vertices), "
-          f"{len(local_map.crosswalks)} crosswalks, {len(local_map.lights)} lights; "
-          f"{os.path.getsize(pb_path) / 1e6:.1f} MB written in {write_s:.2f} s")
+    print(
+        f"map: {len(local_map.lanes)} lanes ({vertices} boundary vertices), "
+        f"{len(local_map.crosswalks)} crosswalks, {len(local_map.lights)} lights; "
+        f"{os.path.getsize(pb_path) / 1e6:.1f} MB written in {write_s:.2f} s"
+    )
 
     start = time.perf_counter()
-    road_map, stats = sm.read_semantic_map(pb_path, args.meta, return_stats=True)
+    road_map, stats = sm.read_semantic_map(
+        pb_path, args.meta, return_stats=True
+    )
     cold_s = time.perf_counter() - start
     warm_s, _, _ = _best_of(lambda: sm.read_semantic_map(pb_path, args.meta), 3)
     assert not stats.problems, stats.summary()
@@ -149,8 +202,10 @@ def main():
     rm.save_road_map(road_map, json_path)
     save_s = time.perf_counter() - start
     load_s, _, _ = _best_of(lambda: rm.load_road_map(json_path), 3)
-    print(f"road_map.json of the same map: save {save_s:.2f} s, load {load_s:.2f} s "
-          "(slower than parsing the .pb: no cache)")
+    print(
+        f"road_map.json of the same map: save {save_s:.2f} s, load {load_s:.2f} s "
+        "(slower than parsing the .pb: no cache)"
+    )
 
   chunk_s, _, chunks = _best_of(lambda: rm.chunk_lanes(road_map, points=16), 3)
   print(f"chunk_lanes (P=16): {chunk_s:.2f} s for {len(chunks.centre)} chunks")
@@ -158,15 +213,29 @@ def main():
   path = ego_path(road_map)
   origin = path[0]
   best, mean, (polylines, _, dropped) = _best_of(
-      lambda: rm.scene_map(road_map, chunks, path, origin, max_lanes=768,
-                           max_crosswalks=16, crosswalk_points=8), args.repeats)
+      lambda: rm.scene_map(
+          road_map,
+          chunks,
+          path,
+          origin,
+          max_lanes=768,
+          max_crosswalks=16,
+          crosswalk_points=8,
+      ),
+      args.repeats,
+  )
   kept = int(polylines.lane_exists.sum())
-  print(f"scene_map (25 s path, L=768): best {best * 1e3:.1f} ms, mean "
-        f"{mean * 1e3:.1f} ms; {kept} chunks kept, {dropped}")
-  best, mean, near = _best_of(lambda: rm.chunks_near(chunks, path[:1], 60.0),
-                              args.repeats * 10)
-  print(f"chunks_near (one pose, 60 m): best {best * 1e6:.0f} us, mean "
-        f"{mean * 1e6:.0f} us; {len(near)} candidate chunks")
+  print(
+      f"scene_map (25 s path, L=768): best {best * 1e3:.1f} ms, mean "
+      f"{mean * 1e3:.1f} ms; {kept} chunks kept, {dropped}"
+  )
+  best, mean, near = _best_of(
+      lambda: rm.chunks_near(chunks, path[:1], 60.0), args.repeats * 10
+  )
+  print(
+      f"chunks_near (one pose, 60 m): best {best * 1e6:.0f} us, mean "
+      f"{mean * 1e6:.0f} us; {len(near)} candidate chunks"
+  )
 
 
 if __name__ == "__main__":

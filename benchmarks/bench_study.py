@@ -41,8 +41,13 @@ from avplan_jax.train import state as state_lib
 from benchmarks import bench_rasterize
 from benchmarks import bench_train_step
 from configs import presets
-from configs.sweeps import (finetune_grid, geometric, influence, quality_grid,
-                            quantity_quality)
+from configs.sweeps import (
+    finetune_grid,
+    geometric,
+    influence,
+    quality_grid,
+    quantity_quality,
+)
 
 FRAMES_PER_HOUR = 36000
 # Sweeps of the study, grouped by workdir (a workdir's runs share training).
@@ -61,7 +66,10 @@ def eval_seconds_per_sample(config, repeats: int) -> float:
   params = rasterize.RasterParams.from_config(config.raster)
   width, height = params.raster_size
   variables = state_lib.init_variables(
-      model, jax.random.key(0), (1, height, width, rasterize.num_channels(params)))
+      model,
+      jax.random.key(0),
+      (1, height, width, rasterize.num_channels(params)),
+  )
   policy = jax.jit(policies.make_model_policy(model.apply, variables, params))
   samples = bench_rasterize.realistic_batch(batch)
   jax.block_until_ready(policy(samples))  # compiles
@@ -91,12 +99,18 @@ def sweep_work(modules, preset: str) -> dict:
         models.append(plan.finetune_key(c))
         if plan.finetune_key(c) not in finetuned:
           finetuned.add(plan.finetune_key(c))
-          work["finetune_steps"] += (c.finetune.epochs * c.finetune.train_fraction
-                                     * samples / c.train.batch_size)
+          work["finetune_steps"] += (
+              c.finetune.epochs
+              * c.finetune.train_fraction
+              * samples
+              / c.train.batch_size
+          )
       val_frames = c.data.val_hours * FRAMES_PER_HOUR
       # Open loop over every frame + closed loop over every scene, once per
       # kind of agents ("both" simulates log replay and reactive agents).
-      forwards = val_frames * (1 + (2 if c.eval.closed_loop_agents == "both" else 1))
+      forwards = val_frames * (
+          1 + (2 if c.eval.closed_loop_agents == "both" else 1)
+      )
       if c.eval.influence:
         forwards += c.eval.influence_samples * (c.data.max_agents + 1)
       for model in models:
@@ -110,28 +124,39 @@ def sweep_work(modules, preset: str) -> dict:
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--preset", default="study", choices=presets.NAMES)
-  parser.add_argument("--steps", type=int, default=3,
-                      help="timed train steps / eval batches after the warm-up")
+  parser.add_argument(
+      "--steps",
+      type=int,
+      default=3,
+      help="timed train steps / eval batches after the warm-up",
+  )
   args = parser.parse_args()
   config = presets.get(args.preset)
-  print(f"jax {jax.__version__} on {jax.device_count()} x "
-        f"{jax.devices()[0].device_kind}; preset {args.preset}: {config.model.name} "
-        f"width {config.model.width}, raster {tuple(config.raster.size)}, batch "
-        f"{config.train.batch_size}")
+  print(
+      f"jax {jax.__version__} on {jax.device_count()} x "
+      f"{jax.devices()[0].device_kind}; preset {args.preset}: {config.model.name} "
+      f"width {config.model.width}, raster {tuple(config.raster.size)}, batch "
+      f"{config.train.batch_size}"
+  )
   degraded = apply_overrides(config, bench_train_step.DEGRADED, "bench study")
   step_s = bench_train_step.bench_config(degraded, args.steps)["best"]["full"]
   forward_s = eval_seconds_per_sample(config, args.steps)
-  print(f"train step {step_s:.3f} s ({config.train.batch_size / step_s:.1f} "
-        f"samples/s); evaluation {1 / forward_s:.1f} samples/s")
+  print(
+      f"train step {step_s:.3f} s ({config.train.batch_size / step_s:.1f} "
+      f"samples/s); evaluation {1 / forward_s:.1f} samples/s"
+  )
   total = 0.0
   for name, modules in WORKDIRS.items():
     work = sweep_work(modules, args.preset)
-    seconds = ((work["train_steps"] + work["finetune_steps"]) * step_s
-               + work["forwards"] * forward_s)
+    seconds = (work["train_steps"] + work["finetune_steps"]) * step_s + work[
+        "forwards"
+    ] * forward_s
     total += seconds
-    print(f"  {name:17s} {work['runs']:3d} runs, {work['train_steps']:8.0f} train + "
-          f"{work['finetune_steps']:6.0f} fine-tune steps, "
-          f"{work['forwards'] / 1e6:6.2f} M eval forwards: {seconds / 3600:6.2f} h")
+    print(
+        f"  {name:17s} {work['runs']:3d} runs, {work['train_steps']:8.0f} train + "
+        f"{work['finetune_steps']:6.0f} fine-tune steps, "
+        f"{work['forwards'] / 1e6:6.2f} M eval forwards: {seconds / 3600:6.2f} h"
+    )
   print(f"study total: {total / 3600:.1f} h")
 
 

@@ -25,16 +25,19 @@ from avplan_jax.synthetic import generate
 
 _HOURS = flags.DEFINE_float("hours", 0.25, "Hours of driving to generate.")
 _WORKERS = flags.DEFINE_integer(
-    "workers", None, "Worker processes (default: generate's own choice).")
+    "workers", None, "Worker processes (default: generate's own choice)."
+)
 _BLOCK_SCENES = flags.DEFINE_integer(
-    "block_scenes", generate.BLOCK_SCENES, "Scenes per block handed to a worker.")
+    "block_scenes",
+    generate.BLOCK_SCENES,
+    "Scenes per block handed to a worker.",
+)
 
 
 def _cpu_seconds() -> float:
   own = resource.getrusage(resource.RUSAGE_SELF)
   children = resource.getrusage(resource.RUSAGE_CHILDREN)
-  return (own.ru_utime + own.ru_stime + children.ru_utime
-          + children.ru_stime)
+  return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def main(argv) -> None:
@@ -45,18 +48,30 @@ def main(argv) -> None:
   try:
     out = os.path.join(folder, "data")
     wall, cpu = time.perf_counter(), _cpu_seconds()
-    generate.generate_dataset(out, hours_asked, seed=0, workers=_WORKERS.value,
-                              block_scenes=_BLOCK_SCENES.value, progress=False)
+    generate.generate_dataset(
+        out,
+        hours_asked,
+        seed=0,
+        workers=_WORKERS.value,
+        block_scenes=_BLOCK_SCENES.value,
+        progress=False,
+    )
     wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
     scenes = generate.scenes_for_hours(hours_asked)
     hours = scenes * generate.FRAMES_PER_SCENE / 36_000
-    print(f"{scenes} scenes ({hours:.3f} h of driving) in {wall:.1f} s wall, "
-          f"{cpu:.1f} s CPU; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} CPUs")
-    print(f"  {hours / wall * 60:.2f} h per minute ({scenes / wall:.2f} scenes/s) "
-          f"wall clock")
-    print(f"  {hours / cpu * 60:.2f} h per CPU minute "
-          f"({scenes / cpu:.2f} scenes per CPU second)")
+    print(
+        f"{scenes} scenes ({hours:.3f} h of driving) in {wall:.1f} s wall, "
+        f"{cpu:.1f} s CPU; load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} CPUs"
+    )
+    print(
+        f"  {hours / wall * 60:.2f} h per minute ({scenes / wall:.2f} scenes/s) "
+        f"wall clock"
+    )
+    print(
+        f"  {hours / cpu * 60:.2f} h per CPU minute "
+        f"({scenes / cpu:.2f} scenes per CPU second)"
+    )
   finally:
     shutil.rmtree(folder, ignore_errors=True)
 

@@ -40,13 +40,25 @@ from configs.presets import paper as paper_preset
 
 PRESETS = {
     # (config maker, CPU batch, CPU steps, accelerator batch, accelerator steps)
-    "cpu": (lambda: apply_overrides(cpu_preset.get_config(), {
-        "model.name": "resnet_tiny", "model.width": 16}, "bench cpu"),
-            16, 10, 64, 20),
+    "cpu": (
+        lambda: apply_overrides(
+            cpu_preset.get_config(),
+            {"model.name": "resnet_tiny", "model.width": 16},
+            "bench cpu",
+        ),
+        16,
+        10,
+        64,
+        20,
+    ),
     "paper": (paper_preset.get_config, 2, 2, 64, 20),
 }
-DEGRADED = {"degrade.range_m": 40.0, "degrade.fov_deg": 130.0,
-            "degrade.iou": 0.7, "degrade.rotation_noise_deg": 10.0}
+DEGRADED = {
+    "degrade.range_m": 40.0,
+    "degrade.fov_deg": 130.0,
+    "degrade.iou": 0.7,
+    "degrade.rotation_noise_deg": 10.0,
+}
 
 
 def _timed(fn, *args):
@@ -59,9 +71,11 @@ def _timed(fn, *args):
 def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
   """Seconds per step of the full step, the model alone and the pipeline."""
   make_config = PRESETS[name][0]
-  config = apply_overrides(make_config(), {
-      **DEGRADED, "train.batch_size": batch_size, "model.dtype": dtype},
-      f"bench {name}")
+  config = apply_overrides(
+      make_config(),
+      {**DEGRADED, "train.batch_size": batch_size, "model.dtype": dtype},
+      f"bench {name}",
+  )
   return {"preset": name, **bench_config(config, steps)}
 
 
@@ -78,9 +92,13 @@ def bench_config(config, steps: int) -> dict:
 
   def train_step(prepare):
     return step_lib.make_train_step(
-        prepare, seed=config.seed, yaw_weight=config.train.yaw_weight,
-        learning_rate_fn=plan.schedule, state_sharding=replicated,
-        batch_sharding=batch_shard)
+        prepare,
+        seed=config.seed,
+        yaw_weight=config.train.yaw_weight,
+        learning_rate_fn=plan.schedule,
+        state_sharding=replicated,
+        batch_sharding=batch_shard,
+    )
 
   pipeline = jax.jit(lambda s, key: prepare_inputs(s, key, True))
   key = step_lib.step_key(config.seed, 0)
@@ -107,48 +125,74 @@ def bench_config(config, steps: int) -> dict:
   # shared CPU makes medians wander); the median is kept for reference.
   best = {k: float(np.min(v)) for k, v in times.items()}
   median = {k: float(np.median(v)) for k, v in times.items()}
-  return {"model": config.model.name, "dtype": dtype,
-          "raster": tuple(premade[0].shape[1:]), "batch": batch_size,
-          "init_s": init_seconds, "best": best, "median": median}
+  return {
+      "model": config.model.name,
+      "dtype": dtype,
+      "raster": tuple(premade[0].shape[1:]),
+      "batch": batch_size,
+      "init_s": init_seconds,
+      "best": best,
+      "median": median,
+  }
 
 
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  parser.add_argument("--presets", default="cpu,paper",
-                      help="comma-separated: " + ", ".join(PRESETS))
-  parser.add_argument("--batch", type=int, default=0,
-                      help="global batch (0: the preset's default for the "
-                      "platform)")
-  parser.add_argument("--dtype", default="float32",
-                      choices=("float32", "bfloat16"))
-  parser.add_argument("--steps", type=int, default=0,
-                      help="timed steps after the warm-up (0: the "
-                      "preset's default for the platform)")
+  parser.add_argument(
+      "--presets",
+      default="cpu,paper",
+      help="comma-separated: " + ", ".join(PRESETS),
+  )
+  parser.add_argument(
+      "--batch",
+      type=int,
+      default=0,
+      help="global batch (0: the preset's default for the " "platform)",
+  )
+  parser.add_argument(
+      "--dtype", default="float32", choices=("float32", "bfloat16")
+  )
+  parser.add_argument(
+      "--steps",
+      type=int,
+      default=0,
+      help="timed steps after the warm-up (0: the "
+      "preset's default for the platform)",
+  )
   args = parser.parse_args()
   on_cpu = jax.default_backend() == "cpu"
-  print(f"jax {jax.__version__} on {jax.device_count()} x "
-        f"{jax.devices()[0].device_kind}; compute dtype {args.dtype}; steps "
-        "timed after a compiling warm-up step")
+  print(
+      f"jax {jax.__version__} on {jax.device_count()} x "
+      f"{jax.devices()[0].device_kind}; compute dtype {args.dtype}; steps "
+      "timed after a compiling warm-up step"
+  )
   for name in args.presets.split(","):
     if name not in PRESETS:
-      raise SystemExit(f"--presets: unknown preset {name!r}; one of "
-                       f"{sorted(PRESETS)}")
+      raise SystemExit(
+          f"--presets: unknown preset {name!r}; one of " f"{sorted(PRESETS)}"
+      )
     _, cpu_batch, cpu_steps, batch, steps = PRESETS[name]
     batch = args.batch or (cpu_batch if on_cpu else batch)
     steps = args.steps or (cpu_steps if on_cpu else steps)
     r = bench_preset(name, batch, args.dtype, steps)
     best, median = r["best"], r["median"]
     share = 1.0 - best["model"] / best["full"]
-    print(f"{r['preset']:>5} {r['model']:>11} raster {r['raster']} batch "
-          f"{r['batch']}, {steps} steps (fastest / median):")
+    print(
+        f"{r['preset']:>5} {r['model']:>11} raster {r['raster']} batch "
+        f"{r['batch']}, {steps} steps (fastest / median):"
+    )
     for part in ("full", "model", "pipeline"):
-      print(f"      {part:>8}: {r['batch'] / best[part]:8.1f} / "
-            f"{r['batch'] / median[part]:8.1f} samples/s  "
-            f"({best[part] * 1e3:8.1f} / {median[part] * 1e3:8.1f} ms/step)")
+      print(
+          f"      {part:>8}: {r['batch'] / best[part]:8.1f} / "
+          f"{r['batch'] / median[part]:8.1f} samples/s  "
+          f"({best[part] * 1e3:8.1f} / {median[part] * 1e3:8.1f} ms/step)"
+      )
     alone = best["pipeline"] / best["full"]
-    print(f"      pipeline share of the full step: {100 * share:.1f}% "
-          f"(1 - model / full), {100 * alone:.1f}% (pipeline alone / full); "
-          f"init {r['init_s']:.1f} s")
+    print(
+        f"      pipeline share of the full step: {100 * share:.1f}% "
+        f"(1 - model / full), {100 * alone:.1f}% (pipeline alone / full); "
+        f"init {r['init_s']:.1f} s"
+    )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,14 @@ from avplan_jax.data import samples
 from configs import base
 
 _DEFAULT_PATH = os.path.join(
-    os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data",
-    "l5kit_sample", "single_scene.zarr")
+    os.path.dirname(os.path.abspath(__file__)),
+    "..",
+    "..",
+    "shared",
+    "data",
+    "l5kit_sample",
+    "single_scene.zarr",
+)
 
 
 def bench_read(path: str, options: l5_zarr.SceneReadOptions, repeats: int):
@@ -59,13 +65,17 @@ def main():
   shape = samples.SampleShape.from_config(config.data)
   seconds, scene = bench_read(args.path, options, args.repeats)
   frames = int(scene.num_frames)
-  print(f"zarr -> SceneLog: {1 / seconds:.1f} scenes/s, {frames / seconds:.0f} "
-        f"frames/s ({seconds * 1e3:.1f} ms per {frames}-frame scene, "
-        f"{args.repeats} repeats)")
+  print(
+      f"zarr -> SceneLog: {1 / seconds:.1f} scenes/s, {frames / seconds:.0f} "
+      f"frames/s ({seconds * 1e3:.1f} ms per {frames}-frame scene, "
+      f"{args.repeats} repeats)"
+  )
   seconds = bench_samples(scene, shape, args.batch, args.repeats)
-  print(f"SceneLog -> samples (jit, {jax.default_backend()}): "
-        f"{args.batch / seconds:.0f} samples/s ({seconds * 1e3:.1f} ms per batch "
-        f"of {args.batch}, {args.repeats} repeats)")
+  print(
+      f"SceneLog -> samples (jit, {jax.default_backend()}): "
+      f"{args.batch / seconds:.0f} samples/s ({seconds * 1e3:.1f} ms per batch "
+      f"of {args.batch}, {args.repeats} repeats)"
+  )
 
 
 if __name__ == "__main__":

@@ -51,13 +51,15 @@ from configs.presets import paper as paper_preset
 
 _TINY = flags.DEFINE_bool("tiny", False, "tiny sizes: a CPU smoke test")
 _BATCH = flags.DEFINE_integer("batch", 256, "train and raster batch")
-_DTYPE = flags.DEFINE_enum("dtype", "bfloat16", ["bfloat16", "float32"],
-                           "model compute dtype")
+_DTYPE = flags.DEFINE_enum(
+    "dtype", "bfloat16", ["bfloat16", "float32"], "model compute dtype"
+)
 _STEPS = flags.DEFINE_integer("steps", 10, "timed train steps per preset")
 _SCENES = flags.DEFINE_integer("scenes", 64, "closed-loop scenes, one batch")
 _FRAMES = flags.DEFINE_integer("frames", 41, "frames per closed-loop scene")
-_INFLUENCE_BATCH = flags.DEFINE_integer("influence_batch", 16,
-                                        "samples of the influence call")
+_INFLUENCE_BATCH = flags.DEFINE_integer(
+    "influence_batch", 16, "samples of the influence call"
+)
 _RUNS = flags.DEFINE_integer("runs", 3, "timed calls (median) per rate")
 
 
@@ -83,30 +85,55 @@ class Settings(NamedTuple):
 
 
 TINY = Settings(
-    batch=2, dtype="float32", steps=1, scenes=2, frames=3, influence_batch=1,
+    batch=2,
+    dtype="float32",
+    steps=1,
+    scenes=2,
+    frames=3,
+    influence_batch=1,
     runs=1,
-    paper_overrides=(("model.name", "resnet_tiny"), ("model.width", 4),
-                     ("raster.size", (32, 32)), ("raster.pixel_size", 2.0)),
-    cpu_overrides=(("model.width", 4), ("raster.size", (32, 32)),
-                   ("raster.pixel_size", 2.0)),
-    loop_width=4, loop_raster=32, loop_agents=8,
+    paper_overrides=(
+        ("model.name", "resnet_tiny"),
+        ("model.width", 4),
+        ("raster.size", (32, 32)),
+        ("raster.pixel_size", 2.0),
+    ),
+    cpu_overrides=(
+        ("model.width", 4),
+        ("raster.size", (32, 32)),
+        ("raster.pixel_size", 2.0),
+    ),
+    loop_width=4,
+    loop_raster=32,
+    loop_agents=8,
     # One preset: every train-step compile costs tens of seconds on a CPU,
     # and the two presets run the same code.
-    presets=("cpu",))
+    presets=("cpu",),
+)
 
 
 def _presets(settings: Settings):
   """(name, config) of the two train-step presets at the suite's batch/dtype."""
-  common = {**bench_train_step.DEGRADED, "train.batch_size": settings.batch,
-            "model.dtype": settings.dtype}
-  paper = apply_overrides(paper_preset.get_config(),
-                          {**common, **dict(settings.paper_overrides)},
-                          "gpu_suite paper")
-  cpu = apply_overrides(bench_train_step.PRESETS["cpu"][0](),
-                        {**common, **dict(settings.cpu_overrides)},
-                        "gpu_suite cpu")
-  return tuple((name, config) for name, config in (("paper", paper), ("cpu", cpu))
-               if name in settings.presets)
+  common = {
+      **bench_train_step.DEGRADED,
+      "train.batch_size": settings.batch,
+      "model.dtype": settings.dtype,
+  }
+  paper = apply_overrides(
+      paper_preset.get_config(),
+      {**common, **dict(settings.paper_overrides)},
+      "gpu_suite paper",
+  )
+  cpu = apply_overrides(
+      bench_train_step.PRESETS["cpu"][0](),
+      {**common, **dict(settings.cpu_overrides)},
+      "gpu_suite cpu",
+  )
+  return tuple(
+      (name, config)
+      for name, config in (("paper", paper), ("cpu", cpu))
+      if name in settings.presets
+  )
 
 
 def train_rates(settings: Settings) -> list[dict]:
@@ -115,11 +142,16 @@ def train_rates(settings: Settings) -> list[dict]:
   for name, config in _presets(settings):
     r = bench_train_step.bench_config(config, settings.steps)
     best = r["best"]
-    rows.append({
-        "preset": name, "model": r["model"], "raster": r["raster"],
-        "full": settings.batch / best["full"],
-        "model_only": settings.batch / best["model"],
-        "pipeline_share": 1.0 - best["model"] / best["full"]})
+    rows.append(
+        {
+            "preset": name,
+            "model": r["model"],
+            "raster": r["raster"],
+            "full": settings.batch / best["full"],
+            "model_only": settings.batch / best["model"],
+            "pipeline_share": 1.0 - best["model"] / best["full"],
+        }
+    )
   return rows
 
 
@@ -131,28 +163,45 @@ def raster_rates(settings: Settings) -> list[dict]:
     params = rasterize.RasterParams.from_config(config.raster)
     fn = jax.jit(lambda s, p=params: rasterize.rasterize_batch(s, p))
     seconds = timing.median_seconds(fn, samples, runs=settings.runs)
-    rows.append({"preset": name, "size": params.raster_size,
-                 "rasters_per_s": settings.batch / seconds})
+    rows.append(
+        {
+            "preset": name,
+            "size": params.raster_size,
+            "rasters_per_s": settings.batch / seconds,
+        }
+    )
   return rows
 
 
 def loop_rates(settings: Settings) -> dict:
   """Closed-loop steps/s, the planner's own rate and influence predictions/s."""
   rng = np.random.default_rng(0)
-  scenes = [bench_closed_loop.random_scene(rng, i, settings.frames,
-                                           settings.loop_agents, 32)
-            for i in range(settings.scenes)]
+  scenes = [
+      bench_closed_loop.random_scene(
+          rng, i, settings.frames, settings.loop_agents, 32
+      )
+      for i in range(settings.scenes)
+  ]
   shape = samples_lib.SampleShape(
-      history_frames=1, future_frames=12, max_agents=settings.loop_agents // 2,
-      max_lanes=16, max_crosswalks=4)
+      history_frames=1,
+      future_frames=12,
+      max_agents=settings.loop_agents // 2,
+      max_lanes=16,
+      max_crosswalks=4,
+  )
   size = settings.loop_raster
-  raster_params = rasterize.RasterParams(raster_size=(size, size),
-                                         pixel_size=0.5 * 224 / size)
+  raster_params = rasterize.RasterParams(
+      raster_size=(size, size), pixel_size=0.5 * 224 / size
+  )
   model, variables, policy = bench_closed_loop.tiny_planner(
-      raster_params, shape.future_frames, settings.loop_width)
+      raster_params, shape.future_frames, settings.loop_width
+  )
   params = closed_loop.ClosedLoopParams(
-      sample_shape=shape, start_frame=0, max_steps=settings.frames - 1,
-      max_deviation_m=4.0)
+      sample_shape=shape,
+      start_frame=0,
+      max_steps=settings.frames - 1,
+      max_deviation_m=4.0,
+  )
   batch = jax.device_put(scene_batching.stack_scenes(scenes))
   run = closed_loop.make_rollout_fn(policy, params)
   seconds = timing.median_seconds(run, batch, runs=settings.runs)
@@ -161,9 +210,11 @@ def loop_rates(settings: Settings) -> dict:
   # The planner alone on one step's rasters (same batch, same weights).
   state = jax.vmap(closed_loop.initial_state, in_axes=(0, None))(batch, 0)
   samples = jax.vmap(lambda s, f, p: samples_lib.build_sample(s, f, p, shape))(
-      batch, state.frame, state.pose)
+      batch, state.frame, state.pose
+  )
   rasters = jax.jit(lambda s: rasterize.rasterize_batch(s, raster_params))(
-      samples)
+      samples
+  )
   forward = jax.jit(lambda r: model.apply(variables, r, train=False))
   seconds = timing.median_seconds(forward, rasters, runs=settings.runs)
   planner_per_s = settings.scenes / seconds
@@ -172,10 +223,15 @@ def loop_rates(settings: Settings) -> dict:
   frames = jnp.minimum(frames, settings.frames - 1)
   infl_samples = samples_lib.samples_at_frames(scenes[0], frames, shape)
   influence_fn = jax.jit(lambda s: influence.agent_influence(policy, s))
-  seconds = timing.median_seconds(influence_fn, infl_samples, runs=settings.runs)
+  seconds = timing.median_seconds(
+      influence_fn, infl_samples, runs=settings.runs
+  )
   predictions = settings.influence_batch * (shape.max_agents + 1)
-  return {"steps_per_s": steps_per_s, "planner_per_s": planner_per_s,
-          "influence_per_s": predictions / seconds}
+  return {
+      "steps_per_s": steps_per_s,
+      "planner_per_s": planner_per_s,
+      "influence_per_s": predictions / seconds,
+  }
 
 
 def peak_memory() -> str:
@@ -189,27 +245,41 @@ def peak_memory() -> str:
 def run_suite(settings: Settings, log=print) -> dict:
   """Runs every section, printing as it goes; returns the figures."""
   start = time.perf_counter()
-  log(f"jax {jax.__version__} on {jax.device_count()} x "
+  log(
+      f"jax {jax.__version__} on {jax.device_count()} x "
       f"{jax.devices()[0].device_kind}; batch {settings.batch}, "
-      f"{settings.dtype}")
+      f"{settings.dtype}"
+  )
   train = train_rates(settings)
   for r in train:
-    log(f"train {r['preset']:>5} {r['model']:>11} raster {r['raster']}: full "
+    log(
+        f"train {r['preset']:>5} {r['model']:>11} raster {r['raster']}: full "
         f"{r['full']:9.1f}, model only {r['model_only']:9.1f} samples/s, "
-        f"pipeline {100 * r['pipeline_share']:5.1f} %")
+        f"pipeline {100 * r['pipeline_share']:5.1f} %"
+    )
   rasters = raster_rates(settings)
   for r in rasters:
-    log(f"raster {r['preset']:>5} {r['size']}: {r['rasters_per_s']:9.1f} "
-        "rasters/s")
+    log(
+        f"raster {r['preset']:>5} {r['size']}: {r['rasters_per_s']:9.1f} "
+        "rasters/s"
+    )
   loop = loop_rates(settings)
-  log(f"closed loop, {settings.scenes} scenes: {loop['steps_per_s']:9.1f} "
+  log(
+      f"closed loop, {settings.scenes} scenes: {loop['steps_per_s']:9.1f} "
       f"steps/s; planner alone {loop['planner_per_s']:9.1f} samples/s "
-      f"({100 * loop['steps_per_s'] / loop['planner_per_s']:.0f} % of it)")
+      f"({100 * loop['steps_per_s'] / loop['planner_per_s']:.0f} % of it)"
+  )
   log(f"influence: {loop['influence_per_s']:9.1f} masked predictions/s")
   memory = peak_memory()
-  log(f"peak device memory: {memory}; suite {time.perf_counter() - start:.0f} s")
-  return {"train": train, "raster": rasters, "loop": loop,
-          "peak_memory": memory}
+  log(
+      f"peak device memory: {memory}; suite {time.perf_counter() - start:.0f} s"
+  )
+  return {
+      "train": train,
+      "raster": rasters,
+      "loop": loop,
+      "peak_memory": memory,
+  }
 
 
 def main(argv):
@@ -217,11 +287,15 @@ def main(argv):
   if _TINY.value:
     settings = TINY
   else:
-    settings = Settings(batch=_BATCH.value, dtype=_DTYPE.value,
-                        steps=_STEPS.value, scenes=_SCENES.value,
-                        frames=_FRAMES.value,
-                        influence_batch=_INFLUENCE_BATCH.value,
-                        runs=_RUNS.value)
+    settings = Settings(
+        batch=_BATCH.value,
+        dtype=_DTYPE.value,
+        steps=_STEPS.value,
+        scenes=_SCENES.value,
+        frames=_FRAMES.value,
+        influence_batch=_INFLUENCE_BATCH.value,
+        runs=_RUNS.value,
+    )
   run_suite(settings)
 
 

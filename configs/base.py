@@ -41,7 +41,9 @@ def sensor_profile() -> ml_collections.ConfigDict:
   p.detect_half_range_m = math.inf  # inf = no fall-off with distance
   p.detect_softness_m = 10.0
   p.detect_max_prob = 1.0
-  p.fragment_frames = 0  # a track's id switches every this many frames; 0 = never
+  p.fragment_frames = (
+      0  # a track's id switches every this many frames; 0 = never
+  )
   p.false_positives_per_frame = 0.0  # spurious tracks born per frame (<= 2)
   p.false_positive_range_m = 50.0  # ... within this distance
   p.false_positive_lifetime_frames = 3  # ... lasting this many frames (<= 10)
@@ -54,14 +56,22 @@ def get_config() -> ml_collections.ConfigDict:
 
   # --- Data: where scenes come from and how samples are cut from them. ---
   config.data = ml_collections.ConfigDict()
-  config.data.source = "synthetic"  # "synthetic" (generated on the spot) or "l5"
+  config.data.source = (
+      "synthetic"  # "synthetic" (generated on the spot) or "l5"
+  )
   # Root of the generated/ingested datasets; train/val sets live below it.
   config.data.root = "/tmp/avplan_data"
-  config.data.train_path = ""  # an L5-layout dataset (.zarr or its folder); "" = make one
+  config.data.train_path = (
+      ""  # an L5-layout dataset (.zarr or its folder); "" = make one
+  )
   config.data.val_path = ""
-  config.data.train_hours = 0.1  # synthetic: hours of driving (1 h = 144 scenes)
+  config.data.train_hours = (
+      0.1  # synthetic: hours of driving (1 h = 144 scenes)
+  )
   config.data.val_hours = 0.05
-  config.data.synthetic_seed = 0  # validation uses synthetic_seed + 1 and another map
+  config.data.synthetic_seed = (
+      0  # validation uses synthetic_seed + 1 and another map
+  )
   config.data.history_frames = 10  # H: history kept in each sample
   config.data.future_frames = 12  # T: 1.2 s at 10 Hz
   config.data.max_agents = 64  # N: nearest agents kept per sample
@@ -117,13 +127,17 @@ def get_config() -> ml_collections.ConfigDict:
   config.perturb.lateral_std_m = 0.5  # l5kit planning defaults
   config.perturb.longitudinal_std_m = 1.5
   config.perturb.yaw_std_rad = math.pi / 6
-  config.perturb.clip_std = 2.0  # offsets clipped to +-clip_std standard deviations
+  config.perturb.clip_std = (
+      2.0  # offsets clipped to +-clip_std standard deviations
+  )
   config.perturb.max_curvature = 0.3  # [1/m]
   config.perturb.max_curvature_rate = 0.3  # [1/m per m travelled]
   config.perturb.max_acceleration = 3.0  # [m/s^2]
   # [m/s^2] on |v^2 kappa|: between comfort (~2) and a car's grip (~8) on dry road.
   config.perturb.max_lateral_acceleration = 4.0
-  config.perturb.max_jerk = 5.0  # [m/s^3] on |da/dt|; comfort ~2, hard manoeuvres ~10
+  config.perturb.max_jerk = (
+      5.0  # [m/s^3] on |da/dt|; comfort ~2, hard manoeuvres ~10
+  )
   config.perturb.min_speed = 0.5  # [m/s] below this no lateral/yaw offset
 
   # --- Bird's-eye-view raster (l5kit geometry). ---
@@ -192,7 +206,9 @@ def get_config() -> ml_collections.ConfigDict:
   # Expert-path frames the deviation is measured against: -1 = all of the scene
   # (l5kit), w >= 0 = frames within +-w of the current one (falling behind counts).
   config.eval.reference_window_frames = -1
-  config.eval.closed_loop_start_frame = 0  # the ego starts at its logged pose here
+  config.eval.closed_loop_start_frame = (
+      0  # the ego starts at its logged pose here
+  )
   config.eval.closed_loop_max_steps = -1  # -1 = simulate to the scene's end
   # Closed-loop agents: "log_replay" (the study: agents replay their log),
   # "reactive" (logged paths, progress by IDM for the ego and the agent ahead;
@@ -210,11 +226,17 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.influence_samples = 256
   config.eval.very_influential = 0.1
   config.eval.slightly_influential = 0.01
-  config.eval.influence_distance_bin_m = 10.0  # histogram bins 0-10, 10-20, ... m
+  config.eval.influence_distance_bin_m = (
+      10.0  # histogram bins 0-10, 10-20, ... m
+  )
   config.eval.influence_max_distance_m = 100.0  # the last bin is ">= this"
   config.eval.influence_bearing_bin_deg = 30.0  # bins over [-180, 180) deg
-  config.eval.influence_front_half_angle_deg = 45.0  # front / side / back sectors
-  config.eval.influence_slots_per_call = 0  # agents masked per planner call; 0 = all
+  config.eval.influence_front_half_angle_deg = (
+      45.0  # front / side / back sectors
+  )
+  config.eval.influence_slots_per_call = (
+      0  # agents masked per planner call; 0 = all
+  )
 
   config.lock()
   return config

@@ -24,9 +24,13 @@ from configs import sensors
 def get_config():
   config = ml_collections.ConfigDict()
   config.vehicle_hours_per_day = 8.0  # one shift of driving per vehicle and day
-  config.collection_days = 30  # the data must be collected within this many days
+  config.collection_days = (
+      30  # the data must be collected within this many days
+  )
   config.hours_scale = 1.0  # fleet hours per hour of the experiment's data
-  config.budget_usd = 0.0  # > 0: only cells that cost at most this are considered
+  config.budget_usd = (
+      0.0  # > 0: only cells that cost at most this are considered
+  )
   # Metrics on the fronts (lower is better for both) and the figure's file.
   config.metrics = ("ade", "collision_rate")
   config.figure = "sensor_budget.png"

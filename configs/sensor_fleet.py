@@ -13,7 +13,7 @@ from configs import sensors
 
 
 def parse_shares(arg: str) -> dict:
-  """"a=0.1,b=0.9" -> {"a": 0.1, "b": 0.9}; ValueError names a bad part."""
+  """ "a=0.1,b=0.9" -> {"a": 0.1, "b": 0.9}; ValueError names a bad part."""
   shares = {}
   for part in filter(None, (arg or "").split(",")):
     name, sep, value = part.partition("=")
@@ -28,5 +28,6 @@ def get_config(arg=""):
   shares = parse_shares(arg)
   if not shares:
     return config
-  return apply_overrides(config, sensors.mix_overrides(shares),
-                         where="configs/sensor_fleet.py")
+  return apply_overrides(
+      config, sensors.mix_overrides(shares), where="configs/sensor_fleet.py"
+  )

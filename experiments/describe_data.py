@@ -30,29 +30,38 @@ from avplan_jax.plots import dataset_plots
 from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", base.__file__, "Config whose data fields the reader uses.")
+    "config", base.__file__, "Config whose data fields the reader uses."
+)
 _JSON = flags.DEFINE_bool("json", False, "Print JSON instead of a table.")
 _MAX_SCENES = flags.DEFINE_integer(
-    "max_scenes", None, "Look at the first N scenes only.", lower_bound=1)
+    "max_scenes", None, "Look at the first N scenes only.", lower_bound=1
+)
 _COMPARE = flags.DEFINE_string(
-    "compare", None, "A second dataset (e.g. real L5 data) to put side by side.")
+    "compare", None, "A second dataset (e.g. real L5 data) to put side by side."
+)
 _FIGURE = flags.DEFINE_string(
-    "figure", "describe_compare.png",
-    "With --compare: PNG of both datasets' distributions.")
+    "figure",
+    "describe_compare.png",
+    "With --compare: PNG of both datasets' distributions.",
+)
 
 
 def main(argv):
   if len(argv) != 2:
-    raise app.UsageError("usage: python -m experiments.describe_data PATH "
-                         "[--compare OTHER_PATH] [--json]")
+    raise app.UsageError(
+        "usage: python -m experiments.describe_data PATH "
+        "[--compare OTHER_PATH] [--json]"
+    )
   config = _CONFIG.value
   options = l5_zarr.SceneReadOptions.from_config(config.data)
   paths = [argv[1]] + ([_COMPARE.value] if _COMPARE.value else [])
   summaries = {}
   for path in paths:
     summaries[path] = describe.describe_source(
-        datasets.open_scene_source(path, config), options,
-        max_scenes=_MAX_SCENES.value)
+        datasets.open_scene_source(path, config),
+        options,
+        max_scenes=_MAX_SCENES.value,
+    )
   if _COMPARE.value is None:
     (summary,) = summaries.values()
     if _JSON.value:
@@ -64,8 +73,12 @@ def main(argv):
   # Columns are named A, B (paths are listed above the table).
   named = dict(zip("AB", summaries.values()))
   figure = dataset_plots.plot_distributions(
-      {f"{name}: {_short(path)}": summary
-       for (name, summary), path in zip(named.items(), paths)}, _FIGURE.value)
+      {
+          f"{name}: {_short(path)}": summary
+          for (name, summary), path in zip(named.items(), paths)
+      },
+      _FIGURE.value,
+  )
   if _JSON.value:
     json.dump({"datasets": named, "figure": figure}, sys.stdout, indent=1)
     sys.stdout.write("\n")

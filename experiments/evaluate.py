@@ -22,15 +22,18 @@ from avplan_jax.workflows import evaluate as run
 from configs import base
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Training run folder.")
-_CHECKPOINT = flags.DEFINE_integer("checkpoint", None,
-                                   "Checkpoint step (default: the latest).")
+_CHECKPOINT = flags.DEFINE_integer(
+    "checkpoint", None, "Checkpoint step (default: the latest)."
+)
 _DATA = flags.DEFINE_string("data", None, "L5-layout validation dataset.")
 _OUTPUT_DIR = flags.DEFINE_string(
-    "output_dir", None, "Where outputs go (default: WORKDIR/eval/step_STEP).")
+    "output_dir", None, "Where outputs go (default: WORKDIR/eval/step_STEP)."
+)
 # Only the overrides are used: they are applied over the run's saved config.
 _CONFIG = cli.define_config_overrides(
     base.get_config(),
-    "Overrides of the run's saved config: --config.eval.influence=true, ...")
+    "Overrides of the run's saved config: --config.eval.influence=true, ...",
+)
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -39,8 +42,12 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   overrides = config_flags.get_override_values(flags.FLAGS["config"])
   metrics = run.evaluate_checkpoint(
-      _WORKDIR.value, _CHECKPOINT.value, _DATA.value, _OUTPUT_DIR.value,
-      overrides=overrides)
+      _WORKDIR.value,
+      _CHECKPOINT.value,
+      _DATA.value,
+      _OUTPUT_DIR.value,
+      overrides=overrides,
+  )
   print(run.headline(metrics))
 
 

@@ -38,11 +38,14 @@ from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", None, "Config file (configs/...py[:PRESET]).", lock_config=True)
+    "config", None, "Config file (configs/...py[:PRESET]).", lock_config=True
+)
 _BEAM_OPTIONS = flags.DEFINE_string(
-    "beam_options", None,
+    "beam_options",
+    None,
     "Apache Beam pipeline options (one string, as on a command line); build "
-    "through Beam on the runner they name. Unset: build in this process.")
+    "through Beam on the runner they name. Unset: build in this process.",
+)
 flags.mark_flags_as_required(["config"])
 
 
@@ -50,6 +53,7 @@ def _pipeline_options(text):
   if text is None:
     return None
   from apache_beam.options import pipeline_options  # pylint: disable=g-import-not-at-top
+
   return pipeline_options.PipelineOptions(shlex.split(text))
 
 
@@ -58,12 +62,20 @@ def main(argv):
     raise ValueError(f"unexpected arguments: {argv[1:]}")
   config = _CONFIG.value
   options = _pipeline_options(_BEAM_OPTIONS.value)
-  jobs = [("train samples", "train", False, tfds_builders.build_sample_records),
-          ("val samples", "val", False, tfds_builders.build_sample_records),
-          ("val scene logs", "val", False, tfds_builders.build_scene_records)]
+  jobs = [
+      ("train samples", "train", False, tfds_builders.build_sample_records),
+      ("val samples", "val", False, tfds_builders.build_sample_records),
+      ("val scene logs", "val", False, tfds_builders.build_scene_records),
+  ]
   if config.finetune.enabled:
-    jobs.append(("fine-tuning samples", "train", True,
-                 tfds_builders.build_sample_records))
+    jobs.append(
+        (
+            "fine-tuning samples",
+            "train",
+            True,
+            tfds_builders.build_sample_records,
+        )
+    )
   for name, split, finetune, build in jobs:
     start = time.perf_counter()
     source = provision.scene_source(config, split, finetune=finetune)

@@ -15,26 +15,38 @@ from avplan_jax import cli
 from avplan_jax.synthetic import generate
 
 _HOURS = flags.DEFINE_float(
-    "hours", None, "Hours of driving (1 h = 144 scenes of 248 frames).",
-    lower_bound=0.0)
+    "hours",
+    None,
+    "Hours of driving (1 h = 144 scenes of 248 frames).",
+    lower_bound=0.0,
+)
 _OUT = flags.DEFINE_string("out", None, "Output folder.")
 _SEED = flags.DEFINE_integer("seed", 0, "Dataset seed (also picks the city).")
 _BLOCK_SCENES = flags.DEFINE_integer(
-    "block_scenes", generate.BLOCK_SCENES,
+    "block_scenes",
+    generate.BLOCK_SCENES,
     "Scenes simulated together (memory vs. speed).",
-    lower_bound=1)
+    lower_bound=1,
+)
 _WORKERS = flags.DEFINE_integer(
-    "workers", None, "Parallel processes (default: up to 2 CPUs).",
-    lower_bound=1)
+    "workers",
+    None,
+    "Parallel processes (default: up to 2 CPUs).",
+    lower_bound=1,
+)
 flags.mark_flags_as_required(["hours", "out"])
 
 
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  path = generate.generate_dataset(_OUT.value, _HOURS.value, _SEED.value,
-                                   block_scenes=_BLOCK_SCENES.value,
-                                   workers=_WORKERS.value)
+  path = generate.generate_dataset(
+      _OUT.value,
+      _HOURS.value,
+      _SEED.value,
+      block_scenes=_BLOCK_SCENES.value,
+      workers=_WORKERS.value,
+  )
   print(path)
 
 

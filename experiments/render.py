@@ -20,8 +20,11 @@ from avplan_jax.workflows import raster_image
 from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", base.__file__, "Experiment config (its data and raster parts).")
-_DATA = flags.DEFINE_string("data", None, "L5-layout dataset (.zarr or folder).")
+    "config", base.__file__, "Experiment config (its data and raster parts)."
+)
+_DATA = flags.DEFINE_string(
+    "data", None, "L5-layout dataset (.zarr or folder)."
+)
 _SCENE = flags.DEFINE_integer("scene", 0, "Scene index in the dataset.")
 _FRAME = flags.DEFINE_integer("frame", 0, "Frame index within the scene.")
 _OUT = flags.DEFINE_string("out", None, "PNG to write (FILE.npy goes beside).")
@@ -32,10 +35,12 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   # Imported here: the readers (zarr, protobuf) are only needed by the command.
   from avplan_jax.data import datasets  # pylint: disable=g-import-not-at-top
+
   config = _CONFIG.value
   source = datasets.open_scene_source(_DATA.value, config)
-  raster_image.render_scene_frame(source, _SCENE.value, _FRAME.value, config,
-                                  _OUT.value)
+  raster_image.render_scene_frame(
+      source, _SCENE.value, _FRAME.value, config, _OUT.value
+  )
   # Printed, not logged: entry points log at WARNING by default.
   print(f"wrote {_OUT.value} and {raster_image.channels_path(_OUT.value)}")
 

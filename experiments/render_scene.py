@@ -20,17 +20,24 @@ from avplan_jax.plots import animation
 from avplan_jax.workflows import scene_animation
 
 _DATA = flags.DEFINE_string("data", None, "Dataset folder (L5 layout).")
-_SCENE = flags.DEFINE_integer("scene", 0, "Scene index in the dataset.",
-                              lower_bound=0)
+_SCENE = flags.DEFINE_integer(
+    "scene", 0, "Scene index in the dataset.", lower_bound=0
+)
 _OUT = flags.DEFINE_string(
-    "out", None, "Output, by suffix: FILE.png (one frame), FILE.gif (an "
-    "animation) or a path without suffix (a folder of PNG frames).")
-_FRAME = flags.DEFINE_integer("frame", 0, "Frame drawn into a .png.",
-                              lower_bound=0)
-_EVERY = flags.DEFINE_integer("every", 5, "Frame stride of a .gif or folder.",
-                              lower_bound=1)
-_RADIUS = flags.DEFINE_float("radius", 50.0, "Half width of the view [m].",
-                             lower_bound=1.0)
+    "out",
+    None,
+    "Output, by suffix: FILE.png (one frame), FILE.gif (an "
+    "animation) or a path without suffix (a folder of PNG frames).",
+)
+_FRAME = flags.DEFINE_integer(
+    "frame", 0, "Frame drawn into a .png.", lower_bound=0
+)
+_EVERY = flags.DEFINE_integer(
+    "every", 5, "Frame stride of a .gif or folder.", lower_bound=1
+)
+_RADIUS = flags.DEFINE_float(
+    "radius", 50.0, "Half width of the view [m].", lower_bound=1.0
+)
 _SIZE = flags.DEFINE_integer("size", 360, "Image size [px].", lower_bound=16)
 flags.mark_flags_as_required(["data", "out"])
 
@@ -40,9 +47,14 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   animation.output_kind(_OUT.value)  # a bad suffix fails before any reading
   view = scene_animation.load_scene(_DATA.value, _SCENE.value)
-  written = animation.save(view, _OUT.value, frame=_FRAME.value,
-                           every=_EVERY.value, radius_m=_RADIUS.value,
-                           size_px=_SIZE.value)
+  written = animation.save(
+      view,
+      _OUT.value,
+      frame=_FRAME.value,
+      every=_EVERY.value,
+      radius_m=_RADIUS.value,
+      size_px=_SIZE.value,
+  )
   print(f"wrote {len(written)} file(s): {written[0]}")
 
 

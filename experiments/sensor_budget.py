@@ -15,18 +15,23 @@ from avplan_jax import cli
 from avplan_jax.workflows import budget_report
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", "configs/sensor_budget.py", "Cost model (configs/sensor_budget.py).",
-    lock_config=True)
-_RESULTS = flags.DEFINE_string("results", None,
-                               "Sweep workdir holding results/<cell>__seed<k>.json.")
+    "config",
+    "configs/sensor_budget.py",
+    "Cost model (configs/sensor_budget.py).",
+    lock_config=True,
+)
+_RESULTS = flags.DEFINE_string(
+    "results", None, "Sweep workdir holding results/<cell>__seed<k>.json."
+)
 _OUT = flags.DEFINE_string("out", "", "Output folder (default: --results).")
 flags.mark_flags_as_required(["results"])
 
 
 def main(argv):
   del argv
-  paragraph = budget_report.write_report(_CONFIG.value, _RESULTS.value,
-                                         _OUT.value or _RESULTS.value)
+  paragraph = budget_report.write_report(
+      _CONFIG.value, _RESULTS.value, _OUT.value or _RESULTS.value
+  )
   print(paragraph)
 
 

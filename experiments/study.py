@@ -21,12 +21,15 @@ from configs import presets
 from configs.sweeps import study_plan
 
 _PRESET = flags.DEFINE_enum("preset", "study", presets.NAMES, "Scale preset.")
-_WORKDIR = flags.DEFINE_string("workdir", None,
-                               "Scratch folder (trained models, evaluations).")
-_RESULTS = flags.DEFINE_string("results", "results",
-                               "Published rows, summaries and reports.")
-_HOURS = flags.DEFINE_float("hours", float("inf"),
-                            "Start no part after this many hours.")
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Scratch folder (trained models, evaluations)."
+)
+_RESULTS = flags.DEFINE_string(
+    "results", "results", "Published rows, summaries and reports."
+)
+_HOURS = flags.DEFINE_float(
+    "hours", float("inf"), "Start no part after this many hours."
+)
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "List the parts and stop.")
 flags.mark_flags_as_required(["workdir"])
 
@@ -34,11 +37,16 @@ flags.mark_flags_as_required(["workdir"])
 def main(argv):
   del argv
   remaining = study.run_study(
-      study_plan.parts(_PRESET.value), os.path.abspath(_WORKDIR.value),
-      os.path.abspath(_RESULTS.value), hours=_HOURS.value,
+      study_plan.parts(_PRESET.value),
+      os.path.abspath(_WORKDIR.value),
+      os.path.abspath(_RESULTS.value),
+      hours=_HOURS.value,
       repository=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-      dry_run=_DRY_RUN.value)
-  print(f"\n{len(remaining)} parts left" if remaining else "\nthe study is done")
+      dry_run=_DRY_RUN.value,
+  )
+  print(
+      f"\n{len(remaining)} parts left" if remaining else "\nthe study is done"
+  )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,11 @@ from avplan_jax import cli
 from avplan_jax.workflows import sweep_runner as runner
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", None, "Sweep config file (configs/sweeps/NAME.py[:PRESET]).",
-    lock_config=True)
+    "config",
+    None,
+    "Sweep config file (configs/sweeps/NAME.py[:PRESET]).",
+    lock_config=True,
+)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Sweep output folder.")
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "List the runs and stop.")
 _CELLS = flags.DEFINE_multi_string("cell", [], "Run only these cells.")
@@ -35,9 +38,14 @@ flags.mark_flags_as_required(["config", "workdir"])
 
 def main(argv):
   del argv
-  summary = runner.run_sweep(_CONFIG.value, _WORKDIR.value, cells=_CELLS.value,
-                             seeds=_SEEDS.value, dry_run=_DRY_RUN.value,
-                             write_report=_REPORT.value)
+  summary = runner.run_sweep(
+      _CONFIG.value,
+      _WORKDIR.value,
+      cells=_CELLS.value,
+      seeds=_SEEDS.value,
+      dry_run=_DRY_RUN.value,
+      write_report=_REPORT.value,
+  )
   if summary:
     print(runner.summary_table(summary))
     print(f"\nresults, summary.csv and report.md in {_WORKDIR.value}")

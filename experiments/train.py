@@ -27,13 +27,16 @@ from avplan_jax.train import run_config
 from avplan_jax.train import sharding
 
 _CONFIG = config_flags.DEFINE_config_file(
-    "config", None, "Config file (configs/...py[:PRESET]).", lock_config=True)
+    "config", None, "Config file (configs/...py[:PRESET]).", lock_config=True
+)
 _WORKDIR = flags.DEFINE_string("workdir", None, "Output folder of the run.")
 _OVERWRITE = flags.DEFINE_bool(
-    "overwrite", False,
+    "overwrite",
+    False,
     "Delete the run already in --workdir (config.json, metrics.jsonl, "
     "checkpoints/, eval/, finetune/) and train afresh. Without it, a workdir "
-    "of another config is refused.")
+    "of another config is refused.",
+)
 flags.mark_flags_as_required(["config", "workdir"])
 
 FINETUNE_FOLDER = "finetune"
@@ -42,6 +45,7 @@ FINETUNE_FOLDER = "finetune"
 def _training_batches(config, finetune: bool):
   """The one place where data enters: the batch source of a phase."""
   from avplan_jax.workflows import provision  # pylint: disable=g-import-not-at-top
+
   return provision.training_batches(config, finetune=finetune)
 
 
@@ -58,18 +62,22 @@ def main(argv):
   run_config.check_workdir(config, workdir)
   if config.finetune.enabled:
     run_config.check_workdir(config, finetune_dir, finetune=True)
-  loop.train_and_evaluate(config, workdir,
-                          _training_batches(config, finetune=False))
+  loop.train_and_evaluate(
+      config, workdir, _training_batches(config, finetune=False)
+  )
   final = workdir
   if config.finetune.enabled:
-    loop.finetune(config, finetune_dir, workdir,
-                  _training_batches(config, finetune=True))
+    loop.finetune(
+        config, finetune_dir, workdir, _training_batches(config, finetune=True)
+    )
     final = finetune_dir
-  print(f"config:      {run_config.config_path(final)}\n"
-        f"metrics:     {os.path.join(final, loop.METRICS_FILE)}\n"
-        f"tensorboard: tensorboard --logdir {loop.tensorboard_dir(final)}\n"
-        f"checkpoints: {loop.checkpoint_dir(final)}\n"
-        f"evaluate:    python -m experiments.evaluate --workdir {final}")
+  print(
+      f"config:      {run_config.config_path(final)}\n"
+      f"metrics:     {os.path.join(final, loop.METRICS_FILE)}\n"
+      f"tensorboard: tensorboard --logdir {loop.tensorboard_dir(final)}\n"
+      f"checkpoints: {loop.checkpoint_dir(final)}\n"
+      f"evaluate:    python -m experiments.evaluate --workdir {final}"
+  )
 
 
 if __name__ == "__main__":

@@ -19,8 +19,9 @@ import nbclient
 import nbformat
 from PIL import Image
 
-NOTEBOOK = os.path.join(os.path.dirname(os.path.abspath(__file__)),
-                        "quickstart.ipynb")
+NOTEBOOK = os.path.join(
+    os.path.dirname(os.path.abspath(__file__)), "quickstart.ipynb"
+)
 MAX_IMAGE_WIDTH = 640
 CELL_TIMEOUT_S = 1800
 
@@ -49,9 +50,12 @@ def merged_streams(outputs: list) -> list:
   """Consecutive stream outputs of one name joined, bars at their final state."""
   merged = []
   for output in outputs:
-    if (output.output_type == "stream" and merged
+    if (
+        output.output_type == "stream"
+        and merged
         and merged[-1].output_type == "stream"
-        and merged[-1].name == output.name):
+        and merged[-1].name == output.name
+    ):
       merged[-1].text += output.text
     else:
       merged.append(output)
@@ -75,12 +79,16 @@ def tidy(notebook) -> None:
 def main() -> None:
   notebook = nbformat.read(NOTEBOOK, as_version=4)
   nbclient.NotebookClient(
-      notebook, timeout=CELL_TIMEOUT_S, kernel_name="python3",
-      resources={"metadata": {"path": os.path.dirname(NOTEBOOK)}}).execute()
+      notebook,
+      timeout=CELL_TIMEOUT_S,
+      kernel_name="python3",
+      resources={"metadata": {"path": os.path.dirname(NOTEBOOK)}},
+  ).execute()
   tidy(notebook)
   nbformat.write(notebook, NOTEBOOK)
-  print(f"{NOTEBOOK}: {os.path.getsize(NOTEBOOK) / 1024:.0f} KiB",
-        file=sys.stderr)
+  print(
+      f"{NOTEBOOK}: {os.path.getsize(NOTEBOOK) / 1024:.0f} KiB", file=sys.stderr
+  )
 
 
 if __name__ == "__main__":

@@ -30,10 +30,12 @@ def scene_records(frames_per_scene=(5,), agents_per_frame=2, faces_per_frame=1):
   frames["timestamp"] = np.arange(total) * l5_format.TIMESTAMP_STEP_NS
   agent_ends = (np.arange(total) + 1) * agents_per_frame
   frames["agent_index_interval"] = np.stack(
-      [agent_ends - agents_per_frame, agent_ends], -1)
+      [agent_ends - agents_per_frame, agent_ends], -1
+  )
   face_ends = (np.arange(total) + 1) * faces_per_frame
   frames["traffic_light_faces_index_interval"] = np.stack(
-      [face_ends - faces_per_frame, face_ends], -1)
+      [face_ends - faces_per_frame, face_ends], -1
+  )
   frames["ego_translation"][:, 0] = EGO_START[0] + local
   frames["ego_translation"][:, 1] = EGO_START[1]
   frames["ego_rotation"] = np.eye(3)
@@ -53,8 +55,12 @@ def scene_records(frames_per_scene=(5,), agents_per_frame=2, faces_per_frame=1):
   active = np.repeat(local % 2 == 0, faces_per_frame)
   faces["traffic_light_face_status"][:, 0] = active
   faces["traffic_light_face_status"][:, 1] = ~active
-  return {"scenes": scenes, "frames": frames, "agents": agents,
-          "traffic_light_faces": faces}
+  return {
+      "scenes": scenes,
+      "frames": frames,
+      "agents": agents,
+      "traffic_light_faces": faces,
+  }
 
 
 def write_store(path, records, chunks=None, dtypes=None):
@@ -70,11 +76,17 @@ def write_store(path, records, chunks=None, dtypes=None):
     `path` as a string.
   """
   group = zarr.open_group(str(path), mode="w")
-  compressor = numcodecs.Blosc(cname="lz4", clevel=5,
-                               shuffle=numcodecs.Blosc.SHUFFLE)
+  compressor = numcodecs.Blosc(
+      cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE
+  )
   for name, values in records.items():
     dtype = (dtypes or {}).get(name, values.dtype)
     length = (chunks or {}).get(name, max(1, len(values)))
-    group.create_dataset(name, data=values.astype(dtype), chunks=(length,),
-                         dtype=dtype, compressor=compressor)
+    group.create_dataset(
+        name,
+        data=values.astype(dtype),
+        chunks=(length,),
+        dtype=dtype,
+        compressor=compressor,
+    )
   return str(path)

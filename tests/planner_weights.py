@@ -16,8 +16,9 @@ def random_variables(model, raster_shape, seed=0):
   Every array is N(0, 0.1^2), except BatchNorm variances, which are 1. Only the
   shapes are traced (`jax.eval_shape`), nothing is compiled.
   """
-  shapes = jax.eval_shape(lambda: state_lib.init_variables(
-      model, jax.random.key(0), raster_shape))
+  shapes = jax.eval_shape(
+      lambda: state_lib.init_variables(model, jax.random.key(0), raster_shape)
+  )
   rng = np.random.default_rng(seed)
 
   def draw(path, leaf):

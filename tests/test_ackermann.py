@@ -7,9 +7,13 @@ import numpy as np
 from avplan_jax.pipeline import ackermann
 from tests.trajectory_checks import assert_feasible
 
-LIMITS = ackermann.KinematicLimits(max_curvature=0.3, max_curvature_rate=0.3,
-                                   max_acceleration=3.0,
-                                   max_lateral_acceleration=4.0, max_jerk=5.0)
+LIMITS = ackermann.KinematicLimits(
+    max_curvature=0.3,
+    max_curvature_rate=0.3,
+    max_acceleration=3.0,
+    max_lateral_acceleration=4.0,
+    max_jerk=5.0,
+)
 DT = 0.1
 T = 12
 FIT = jax.jit(ackermann.fit_rejoining)
@@ -19,8 +23,14 @@ def test_zero_controls_drive_the_start_circle():
   speed, curvature = 8.0, 0.05  # 3.2 m/s^2 of lateral acceleration
   poses, v, k = ackermann.rollout(jnp.zeros((T, 2)), speed, curvature, LIMITS)
   s = speed * DT * np.arange(1, T + 1)
-  expected = np.stack([np.sin(curvature * s) / curvature,
-                       (1 - np.cos(curvature * s)) / curvature, curvature * s], -1)
+  expected = np.stack(
+      [
+          np.sin(curvature * s) / curvature,
+          (1 - np.cos(curvature * s)) / curvature,
+          curvature * s,
+      ],
+      -1,
+  )
   np.testing.assert_allclose(poses, expected, atol=2e-5)
   np.testing.assert_allclose(v, speed)
   np.testing.assert_allclose(k, curvature)
@@ -32,10 +42,13 @@ def _jerk_limited_speeds(start_speed, start_accel, direction):
   jerk_step = LIMITS.max_jerk * DT
   speed, accel, speeds = start_speed, start_accel, []
   for _ in range(T):
-    lowest = max(-LIMITS.max_acceleration,
-                 min(jerk_step / 2 - np.sqrt(2 * LIMITS.max_jerk * speed), 0.0))
-    accel = float(np.clip(accel + direction * jerk_step, lowest,
-                          LIMITS.max_acceleration))
+    lowest = max(
+        -LIMITS.max_acceleration,
+        min(jerk_step / 2 - np.sqrt(2 * LIMITS.max_jerk * speed), 0.0),
+    )
+    accel = float(
+        np.clip(accel + direction * jerk_step, lowest, LIMITS.max_acceleration)
+    )
     speed = speed + accel * DT
     speeds.append(speed)
   return np.array(speeds)
@@ -64,11 +77,14 @@ def test_saturated_controls_hit_the_bounds_exactly():
 def test_lateral_acceleration_bound_is_reached_at_speed():
   # Full left at 15 m/s on a straight: the curvature rises at R per metre until
   # v^2 k = L (K = 0.3 would allow 67 m/s^2); the speed stays constant.
-  _, v, k = ackermann.rollout(jnp.tile(jnp.float32([50.0, 0.0]), (T, 1)), 15.0,
-                              0.0, LIMITS)
+  _, v, k = ackermann.rollout(
+      jnp.tile(jnp.float32([50.0, 0.0]), (T, 1)), 15.0, 0.0, LIMITS
+  )
   np.testing.assert_allclose(v, 15.0)
   np.testing.assert_allclose(np.asarray(k)[-1], 4.0 / 15.0**2, rtol=1e-5)
-  np.testing.assert_array_less(np.asarray(v)**2 * np.abs(np.asarray(k)), 4.0 + 1e-4)
+  np.testing.assert_array_less(
+      np.asarray(v) ** 2 * np.abs(np.asarray(k)), 4.0 + 1e-4
+  )
   # A start state beyond the bound is brought within it.
   _, _, k = ackermann.rollout(jnp.zeros((T, 2)), 15.0, 0.2, LIMITS)
   np.testing.assert_allclose(k, 4.0 / 15.0**2, rtol=1e-5)
@@ -78,10 +94,13 @@ def test_jerk_bound_from_the_start_acceleration():
   # Braking at 2 m/s^2 at 10 m/s, full throttle: the acceleration rises by
   # J dt = 0.5 m/s^2 per step, reaching A = 3 after 10 steps.
   _, v, _ = ackermann.rollout(jnp.full((T, 2), 50.0), 10.0, 0.0, LIMITS, -2.0)
-  np.testing.assert_allclose(v, _jerk_limited_speeds(10.0, -2.0, 1.0), rtol=1e-5)
+  np.testing.assert_allclose(
+      v, _jerk_limited_speeds(10.0, -2.0, 1.0), rtol=1e-5
+  )
   accel = np.diff(np.concatenate([[10.0], np.asarray(v)])) / DT
-  np.testing.assert_allclose(accel, np.minimum(-2.0 + 0.5 * np.arange(1, T + 1),
-                                               3.0), atol=1e-3)
+  np.testing.assert_allclose(
+      accel, np.minimum(-2.0 + 0.5 * np.arange(1, T + 1), 3.0), atol=1e-3
+  )
 
 
 def test_any_controls_are_feasible():
@@ -89,18 +108,24 @@ def test_any_controls_are_feasible():
   controls = rng.normal(0, 5, (64, T, 2)).astype(np.float32)
   speed = rng.uniform(0, 15, 64).astype(np.float32)
   curvature = rng.uniform(-0.3, 0.3, 64).astype(np.float32)
-  accel = rng.uniform(-4, 4, 64).astype(np.float32)  # beyond A: clipped at start
-  poses, v, k = jax.jit(ackermann.rollout)(controls, speed, curvature, LIMITS,
-                                           accel)
+  accel = rng.uniform(-4, 4, 64).astype(
+      np.float32
+  )  # beyond A: clipped at start
+  poses, v, k = jax.jit(ackermann.rollout)(
+      controls, speed, curvature, LIMITS, accel
+  )
   assert_feasible(poses, speed, curvature, LIMITS, start_acceleration=accel)
   # The inverse of the model gives back its internal lengths and curvatures.
   start = jnp.zeros((64, 1, 3))
   path = jnp.concatenate([start, poses], axis=1)
-  length, recovered_k = jax.jit(ackermann.step_arcs)(path[..., :2], path[..., 2])
+  length, recovered_k = jax.jit(ackermann.step_arcs)(
+      path[..., :2], path[..., 2]
+  )
   np.testing.assert_allclose(length, np.asarray(v) * DT, atol=1e-5)
   moving = np.asarray(length) > 0.05
-  np.testing.assert_allclose(np.where(moving, recovered_k, 0),
-                             np.where(moving, k, 0), atol=2e-4)
+  np.testing.assert_allclose(
+      np.where(moving, recovered_k, 0), np.where(moving, k, 0), atol=2e-4
+  )
 
 
 def _reachable_targets(batch=32, seed=1):
@@ -114,18 +139,26 @@ def _reachable_targets(batch=32, seed=1):
   """
   rng = np.random.default_rng(seed)
   sharpness = rng.uniform(-5e-4, 5e-4, (batch, 1))
-  controls = np.stack([np.arctanh(sharpness / LIMITS.max_curvature_rate),
-                       np.zeros_like(sharpness)], -1)  # no jerk: constant a
+  controls = np.stack(
+      [
+          np.arctanh(sharpness / LIMITS.max_curvature_rate),
+          np.zeros_like(sharpness),
+      ],
+      -1,
+  )  # no jerk: constant a
   controls = np.broadcast_to(controls, (batch, T, 2))
   speed = rng.uniform(4, 14, batch).astype(np.float32)
   accel = rng.uniform(-2, 2, batch).astype(np.float32)
   fastest = speed + 2.0 * T * DT
-  curvature = (rng.uniform(-0.4, 0.4, batch) * 4.0 / fastest**2).astype(np.float32)
+  curvature = (rng.uniform(-0.4, 0.4, batch) * 4.0 / fastest**2).astype(
+      np.float32
+  )
   target, target_v, target_k = ackermann.rollout(
-      jnp.float32(controls), speed, curvature, LIMITS, accel)
+      jnp.float32(controls), speed, curvature, LIMITS, accel
+  )
   # The premise: off the bounds (K, lateral acceleration, braking).
   assert np.abs(target_k).max() < 0.2
-  assert (np.asarray(target_v)**2 * np.abs(np.asarray(target_k))).max() < 3.0
+  assert (np.asarray(target_v) ** 2 * np.abs(np.asarray(target_k))).max() < 3.0
   assert np.asarray(target_v).min() > 1.0
   return np.asarray(target), speed, curvature, accel
 
@@ -134,11 +167,22 @@ def test_fit_recovers_a_reachable_target():
   # Reachable exactly, so the fit must end within 0.25 m (half a 0.5 m raster
   # pixel) and 0.05 rad (the heading error that drifts 0.25 m over 5 m) of it.
   target, speed, curvature, accel = _reachable_targets()
-  poses, _ = FIT(target[..., :2], target[..., 2], np.ones((32, T), bool), speed,
-                 curvature, LIMITS, accel)
-  end_error = np.linalg.norm(np.asarray(poses[:, -1, :2]) - target[:, -1, :2], axis=-1)
+  poses, _ = FIT(
+      target[..., :2],
+      target[..., 2],
+      np.ones((32, T), bool),
+      speed,
+      curvature,
+      LIMITS,
+      accel,
+  )
+  end_error = np.linalg.norm(
+      np.asarray(poses[:, -1, :2]) - target[:, -1, :2], axis=-1
+  )
   np.testing.assert_array_less(end_error, 0.25)
-  yaw_error = np.angle(np.exp(1j * (np.asarray(poses[:, -1, 2]) - target[:, -1, 2])))
+  yaw_error = np.angle(
+      np.exp(1j * (np.asarray(poses[:, -1, 2]) - target[:, -1, 2]))
+  )
   np.testing.assert_array_less(np.abs(yaw_error), 0.05)
   assert_feasible(poses, speed, curvature, LIMITS, start_acceleration=accel)
 
@@ -152,20 +196,34 @@ def test_fit_ignores_masked_steps_and_garbage_targets():
   garbage = np.where(valid[..., None], target, 1e3)
   garbage[0], garbage[1] = np.nan, np.inf
   garbage[2, :, 0], garbage[3, :, 2] = np.nan, -np.inf
-  poses, _ = FIT(garbage[..., :2], garbage[..., 2], valid, speed, curvature, LIMITS,
-                 accel)
+  poses, _ = FIT(
+      garbage[..., :2], garbage[..., 2], valid, speed, curvature, LIMITS, accel
+  )
   poses = np.asarray(poses)
   rows = np.arange(4, 32)
-  end_error = np.linalg.norm(poses[rows, last[rows], :2]
-                             - target[rows, last[rows], :2], axis=-1)
+  end_error = np.linalg.norm(
+      poses[rows, last[rows], :2] - target[rows, last[rows], :2], axis=-1
+  )
   np.testing.assert_array_less(end_error, 0.25)
   # Non-finite targets never get in: the initial guess (constant acceleration
   # and curvature) is kept.
-  carry_on, _, _ = ackermann.rollout(np.zeros((4, T, 2), np.float32), speed[:4],
-                                     curvature[:4], LIMITS, accel[:4])
+  carry_on, _, _ = ackermann.rollout(
+      np.zeros((4, T, 2), np.float32),
+      speed[:4],
+      curvature[:4],
+      LIMITS,
+      accel[:4],
+  )
   np.testing.assert_allclose(poses[:4], carry_on, atol=1e-5)
   # Rows do not interact: a permuted batch gives the permuted answer.
   order = np.random.default_rng(0).permutation(32)
-  permuted, _ = FIT(garbage[order, :, :2], garbage[order, :, 2], valid[order],
-                    speed[order], curvature[order], LIMITS, accel[order])
+  permuted, _ = FIT(
+      garbage[order, :, :2],
+      garbage[order, :, 2],
+      valid[order],
+      speed[order],
+      curvature[order],
+      LIMITS,
+      accel[order],
+  )
   np.testing.assert_allclose(permuted, poses[order], atol=1e-4)

@@ -15,7 +15,8 @@ L5FormatError = l5_zarr.L5FormatError
 
 def _open(tmp_path, records, **write):
   return l5_zarr.L5ZarrDataset(
-      factory.write_store(tmp_path / "d.zarr", records, **write))
+      factory.write_store(tmp_path / "d.zarr", records, **write)
+  )
 
 
 def _stats(tmp_path, records):
@@ -26,7 +27,9 @@ def test_path_that_is_not_a_dataset(tmp_path):
   with pytest.raises(FileNotFoundError, match="missing.zarr: no such dataset"):
     l5_zarr.L5ZarrDataset(tmp_path / "missing.zarr")
   (tmp_path / "plain").mkdir()
-  with pytest.raises(L5FormatError, match=r"plain: not an L5 dataset.*\.zgroup"):
+  with pytest.raises(
+      L5FormatError, match=r"plain: not an L5 dataset.*\.zgroup"
+  ):
     l5_zarr.L5ZarrDataset(tmp_path / "plain")
   (tmp_path / "v3.zarr").mkdir()
   (tmp_path / "v3.zarr" / ".zgroup").write_text('{"zarr_format": 3}')
@@ -40,29 +43,40 @@ def test_path_that_is_not_a_dataset(tmp_path):
 def test_missing_array_is_named(tmp_path):
   records = factory.scene_records()
   del records["traffic_light_faces"]
-  with pytest.raises(L5FormatError,
-                     match=r"d.zarr: missing array 'traffic_light_faces'"):
+  with pytest.raises(
+      L5FormatError, match=r"d.zarr: missing array 'traffic_light_faces'"
+  ):
     _open(tmp_path, records)
 
 
 def test_wrong_field_dtype_names_array_field_and_both_dtypes(tmp_path):
-  wrong = np.dtype([(name, np.float64 if name == "yaw" else dtype)
-                    for name, (dtype, _) in l5_format.AGENT_DTYPE.fields.items()])
-  with pytest.raises(L5FormatError, match=r"array 'agents' field 'yaw': "
-                     r"expected dtype float32, found float64"):
+  wrong = np.dtype(
+      [
+          (name, np.float64 if name == "yaw" else dtype)
+          for name, (dtype, _) in l5_format.AGENT_DTYPE.fields.items()
+      ]
+  )
+  with pytest.raises(
+      L5FormatError,
+      match=r"array 'agents' field 'yaw': "
+      r"expected dtype float32, found float64",
+  ):
     _open(tmp_path, factory.scene_records(), dtypes={"agents": wrong})
 
 
 def test_missing_field_is_named(tmp_path):
   records = factory.scene_records()
   names = [n for n in l5_format.FRAME_DTYPE.names if n != "ego_rotation"]
-  frames = np.zeros(len(records["frames"]), np.dtype(
-      [(n, l5_format.FRAME_DTYPE.fields[n][0]) for n in names]))
+  frames = np.zeros(
+      len(records["frames"]),
+      np.dtype([(n, l5_format.FRAME_DTYPE.fields[n][0]) for n in names]),
+  )
   for name in names:
     frames[name] = records["frames"][name]
   records["frames"] = frames
-  with pytest.raises(L5FormatError,
-                     match=r"array 'frames' has no field 'ego_rotation'"):
+  with pytest.raises(
+      L5FormatError, match=r"array 'frames' has no field 'ego_rotation'"
+  ):
     _open(tmp_path, records)
 
 
@@ -85,8 +99,9 @@ def test_broken_chunk_names_array_chunk_and_path(tmp_path, damage):
   else:
     chunk.unlink()
   word = "missing" if damage == "delete" else "truncated or corrupt"
-  with pytest.raises(L5FormatError,
-                     match=rf"d.zarr: array 'agents' chunk 1 .*{word}"):
+  with pytest.raises(
+      L5FormatError, match=rf"d.zarr: array 'agents' chunk 1 .*{word}"
+  ):
     dataset.read_scene(0)
 
 
@@ -98,9 +113,12 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path):
   agents["velocity"][4, 0] = -np.inf
   scene, stats = _stats(tmp_path, records)
   assert stats["rows_nonfinite"] == 3 and stats["agent_rows_kept"] == 3
-  np.testing.assert_array_equal(scene.agent_valid[:3, :2],
-                                [[False, True], [True, False], [False, True]])
-  assert np.isfinite(scene.agent_xy).all() and np.isfinite(scene.agent_yaw).all()
+  np.testing.assert_array_equal(
+      scene.agent_valid[:3, :2], [[False, True], [True, False], [False, True]]
+  )
+  assert (
+      np.isfinite(scene.agent_xy).all() and np.isfinite(scene.agent_yaw).all()
+  )
 
 
 def test_zero_or_negative_extent_rows_are_skipped_and_counted(tmp_path):
@@ -110,8 +128,9 @@ def test_zero_or_negative_extent_rows_are_skipped_and_counted(tmp_path):
   records["agents"]["extent"][1] = (4.0, 2.0, 0.0)  # height is not used
   scene, stats = _stats(tmp_path, records)
   assert stats["rows_bad_extent"] == 2
-  np.testing.assert_array_equal(scene.agent_valid[:2, :2],
-                                [[False, True], [True, False]])
+  np.testing.assert_array_equal(
+      scene.agent_valid[:2, :2], [[False, True], [True, False]]
+  )
 
 
 def test_frames_without_agents_are_fine_and_counted(tmp_path):
@@ -132,16 +151,22 @@ def test_short_scene_is_flagged_not_refused(tmp_path):
 def test_non_contiguous_frame_intervals_name_the_frame(tmp_path):
   records = factory.scene_records(frames_per_scene=(3,))
   records["frames"]["agent_index_interval"][2] = (5, 6)
-  with pytest.raises(L5FormatError, match=r"frame 2 agent_index_interval \[5, 6\) "
-                     r"does not start where frame 1 ends \(4\)"):
+  with pytest.raises(
+      L5FormatError,
+      match=r"frame 2 agent_index_interval \[5, 6\) "
+      r"does not start where frame 1 ends \(4\)",
+  ):
     _stats(tmp_path, records)
 
 
 def test_reversed_and_out_of_bounds_intervals(tmp_path):
   records = factory.scene_records(frames_per_scene=(3,))
   records["frames"]["traffic_light_faces_index_interval"][1] = (1, 0)
-  with pytest.raises(L5FormatError, match=r"frame 1 traffic_light_faces_index_"
-                     r"interval \[1, 0\) has end < start"):
+  with pytest.raises(
+      L5FormatError,
+      match=r"frame 1 traffic_light_faces_index_"
+      r"interval \[1, 0\) has end < start",
+  ):
     _stats(tmp_path, records)
   records = factory.scene_records(frames_per_scene=(3,))
   records["frames"]["agent_index_interval"][2] = (4, 9)
@@ -152,8 +177,10 @@ def test_reversed_and_out_of_bounds_intervals(tmp_path):
 def test_scene_intervals_checked_on_opening(tmp_path):
   records = factory.scene_records(frames_per_scene=(3, 2))
   records["scenes"]["frame_index_interval"][1] = (3, 7)
-  with pytest.raises(L5FormatError, match=r"scene 1 frame_index_interval \[3, 7\) "
-                     r"is outside \[0, 5\]"):
+  with pytest.raises(
+      L5FormatError,
+      match=r"scene 1 frame_index_interval \[3, 7\) " r"is outside \[0, 5\]",
+  ):
     _open(tmp_path, records)
   records["scenes"]["frame_index_interval"][1] = (3, 3)
   with pytest.raises(L5FormatError, match=r"scene 1 .* is empty"):
@@ -163,16 +190,18 @@ def test_scene_intervals_checked_on_opening(tmp_path):
 def test_non_finite_ego_pose_is_an_error(tmp_path):
   records = factory.scene_records(frames_per_scene=(3,))
   records["frames"]["ego_rotation"][2, 0, 0] = np.nan
-  with pytest.raises(L5FormatError, match=r"frame 2 of scene 0 has a non-finite "
-                     r"ego pose"):
+  with pytest.raises(
+      L5FormatError, match=r"frame 2 of scene 0 has a non-finite " r"ego pose"
+  ):
     _stats(tmp_path, records)
 
 
 def test_track_id_beyond_int32_is_an_error(tmp_path):
   records = factory.scene_records(frames_per_scene=(2,))
   records["agents"]["track_id"][1] = 2**40
-  with pytest.raises(L5FormatError, match=r"track_id' value 1099511627776 "
-                     r"exceeds int32"):
+  with pytest.raises(
+      L5FormatError, match=r"track_id' value 1099511627776 " r"exceeds int32"
+  ):
     _stats(tmp_path, records)
 
 
@@ -192,5 +221,7 @@ def test_bad_options_name_the_config_field():
 def test_timestamp_gaps_are_counted(tmp_path):
   records = factory.scene_records(frames_per_scene=(5,))
   records["frames"]["timestamp"][3:] += 3 * l5_format.TIMESTAMP_STEP_NS  # 0.4 s
-  records["frames"]["timestamp"][4] -= l5_format.TIMESTAMP_STEP_NS // 4  # 0.075 s
+  records["frames"]["timestamp"][4] -= (
+      l5_format.TIMESTAMP_STEP_NS // 4
+  )  # 0.075 s
   assert _stats(tmp_path, records)[1]["timestamp_gaps"] == 1

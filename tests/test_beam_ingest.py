@@ -22,8 +22,11 @@ from configs import base
 from tests import shared_data
 from tests import test_tfds_builders
 
-_MULTI_PROCESS = ["--runner=DirectRunner", "--direct_num_workers=2",
-                  "--direct_running_mode=multi_processing"]
+_MULTI_PROCESS = [
+    "--runner=DirectRunner",
+    "--direct_num_workers=2",
+    "--direct_running_mode=multi_processing",
+]
 
 
 def _canonical(serialized: bytes) -> bytes:
@@ -59,7 +62,8 @@ def _info(builder_dir):
 def _assert_same_build(one, other):
   assert os.path.basename(one) == os.path.basename(other)  # same version
   assert os.path.basename(os.path.dirname(one)) == os.path.basename(
-      os.path.dirname(other))  # same record key
+      os.path.dirname(other)
+  )  # same record key
   raw_one, raw_other = _raw_records(one), _raw_records(other)
   assert raw_one and raw_one == raw_other
   assert _info(one) == _info(other)
@@ -70,21 +74,27 @@ def test_beam_build_writes_the_single_process_records(tmp_path, workers):
   source = test_tfds_builders.ListSource(test_tfds_builders._scenes())
   config = test_tfds_builders._data_config(skip_incomplete_future=True)
   options = beam_options.PipelineOptions(
-      _MULTI_PROCESS if workers == "multi_processing"
-      else ["--runner=DirectRunner"])
-  single = tfds_builders.build_sample_records(source, config,
-                                              str(tmp_path / "single"))
+      _MULTI_PROCESS
+      if workers == "multi_processing"
+      else ["--runner=DirectRunner"]
+  )
+  single = tfds_builders.build_sample_records(
+      source, config, str(tmp_path / "single")
+  )
   beamed = tfds_builders.build_sample_records(
-      source, config, str(tmp_path / "beam"), beam_options=options)
+      source, config, str(tmp_path / "beam"), beam_options=options
+  )
   _assert_same_build(single, beamed)
   counts = tfds_builders.open_samples(beamed).metadata
   assert counts["num_samples"] == len(tfds_builders.open_samples(single))
   assert counts["skipped_incomplete_future"] > 0  # the count travelled too
   if workers == "in_memory":
-    scenes_single = tfds_builders.build_scene_records(source, config,
-                                                      str(tmp_path / "single"))
+    scenes_single = tfds_builders.build_scene_records(
+        source, config, str(tmp_path / "single")
+    )
     scenes_beamed = tfds_builders.build_scene_records(
-        source, config, str(tmp_path / "beam"), beam_options=options)
+        source, config, str(tmp_path / "beam"), beam_options=options
+    )
     _assert_same_build(scenes_single, scenes_beamed)
 
 
@@ -92,13 +102,24 @@ def test_beam_build_of_the_real_l5_scene(tmp_path):
   if not shared_data.L5_SAMPLE_ZARR.exists():
     pytest.skip(f"{shared_data.L5_SAMPLE_ZARR} not present")
   config = base.get_config()
-  config.data.update(dict(max_scene_agents=16, max_scene_lanes=8,
-                          max_crosswalks=2, max_agents=8, max_lanes=4,
-                          history_frames=3))
+  config.data.update(
+      dict(
+          max_scene_agents=16,
+          max_scene_lanes=8,
+          max_crosswalks=2,
+          max_agents=8,
+          max_lanes=4,
+          history_frames=3,
+      )
+  )
   source = datasets.open_scene_source(str(shared_data.L5_SAMPLE_ZARR), config)
-  single = tfds_builders.build_sample_records(source, config.data,
-                                              str(tmp_path / "single"))
+  single = tfds_builders.build_sample_records(
+      source, config.data, str(tmp_path / "single")
+  )
   beamed = tfds_builders.build_sample_records(
-      source, config.data, str(tmp_path / "beam"),
-      beam_options=beam_options.PipelineOptions(_MULTI_PROCESS))
+      source,
+      config.data,
+      str(tmp_path / "beam"),
+      beam_options=beam_options.PipelineOptions(_MULTI_PROCESS),
+  )
   _assert_same_build(single, beamed)

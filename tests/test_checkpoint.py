@@ -31,8 +31,11 @@ def _small_state(value=1.0):
   """A TrainState without a model: enough to exercise save/restore quickly."""
   params = {"dense": {"kernel": jnp.full((3, 2), value), "bias": jnp.zeros(2)}}
   return state_lib.TrainState.create(
-      apply_fn=None, params=params, tx=optax.adamw(1e-2),
-      batch_stats={"norm": {"mean": jnp.arange(2.0) * value}})
+      apply_fn=None,
+      params=params,
+      tx=optax.adamw(1e-2),
+      batch_stats={"norm": {"mean": jnp.arange(2.0) * value}},
+  )
 
 
 def _stepped(state, times=1):
@@ -67,7 +70,13 @@ def test_saves_on_the_cadence_and_keeps_the_last_k(tmp_path):
   state = _small_state()
   with checkpoint.Checkpointer(str(tmp_path), 2, keep=2) as checkpointer:
     assert [checkpointer.save(state, s) for s in (1, 2, 3, 4, 5, 6)] == [
-        False, True, False, True, False, True]
+        False,
+        True,
+        False,
+        True,
+        False,
+        True,
+    ]
     assert checkpointer.save(state, 7, force=True)
     checkpointer.wait()
     assert checkpointer.all_steps() == [6, 7]
@@ -79,8 +88,9 @@ def test_restore_variables_reads_weights_only(tmp_path):
     checkpointer.save(saved, 1)
   template = _small_state(value=0.0)
   variables = checkpoint.restore_variables(
-      str(tmp_path), {"params": template.params,
-                      "batch_stats": template.batch_stats})
+      str(tmp_path),
+      {"params": template.params, "batch_stats": template.batch_stats},
+  )
   assert set(variables) == {"params", "batch_stats"}
   _assert_same(variables["params"], saved.params)
   _assert_same(variables["batch_stats"], saved.batch_stats)
@@ -97,8 +107,10 @@ def test_reading_checkpoints_logs_no_warning(tmp_path, caplog):
   with caplog.at_level(logging.WARNING):
     assert checkpoint.complete_steps(str(tmp_path)) == [1, 2]
     checkpoint.restore_variables(
-        str(tmp_path), {"params": template.params,
-                        "batch_stats": template.batch_stats}, step=1)
+        str(tmp_path),
+        {"params": template.params, "batch_stats": template.batch_stats},
+        step=1,
+    )
   assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
   with pytest.raises(FileNotFoundError, match=r"step 3 .*available: \[1, 2\]"):
     checkpoint.restore_variables(str(tmp_path), {}, step=3)
@@ -117,10 +129,13 @@ def test_missing_checkpoints_name_the_folder(tmp_path):
     checkpoint.restore_variables(str(tmp_path / "nowhere"), template)
 
 
-@pytest.mark.parametrize("every, keep, message", [
-    (0, 1, "config.train.checkpoint_every_steps=0"),
-    (1, 0, "config.train.keep_checkpoints=0"),
-])
+@pytest.mark.parametrize(
+    "every, keep, message",
+    [
+        (0, 1, "config.train.checkpoint_every_steps=0"),
+        (1, 0, "config.train.keep_checkpoints=0"),
+    ],
+)
 def test_bad_cadence_names_the_field(tmp_path, every, keep, message):
   with pytest.raises(ValueError, match=message.replace(".", r"\.")):
     checkpoint.Checkpointer(str(tmp_path), every, keep)
@@ -153,15 +168,19 @@ def _resume_config():
 def _resume_source(config, seconds=0.0):
   samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
   source = batch_source.in_memory_batches(
-      samples, config.train.batch_size, seed=config.seed)
+      samples, config.train.batch_size, seed=config.seed
+  )
   return _SlowSource(source, seconds) if seconds else source
 
 
 def _train(workdir, seconds=0.0):
   config = _resume_config()
   return loop.train_and_evaluate(
-      config, workdir, _resume_source(config, seconds),
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      config,
+      workdir,
+      _resume_source(config, seconds),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
 
 
 def _finalised_steps(workdir):
@@ -187,15 +206,18 @@ def _kill_after_first_checkpoint(worker, workdir, outcome):
   outcome["steps_at_kill"] = _finalised_steps(workdir)
 
 
-def test_run_killed_after_a_checkpoint_resumes_to_the_same_parameters(
-    tmp_path):
+def test_run_killed_after_a_checkpoint_resumes_to_the_same_parameters(tmp_path):
   killed_dir = str(tmp_path / "killed")
   worker = subprocess.Popen(
-      [sys.executable, "-m", "tests.test_checkpoint", killed_dir], cwd=REPO_ROOT,
-      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+      [sys.executable, "-m", "tests.test_checkpoint", killed_dir],
+      cwd=REPO_ROOT,
+      stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE,
+  )
   outcome = {}
-  killer = threading.Thread(target=_kill_after_first_checkpoint,
-                            args=(worker, killed_dir, outcome))
+  killer = threading.Thread(
+      target=_kill_after_first_checkpoint, args=(worker, killed_dir, outcome)
+  )
   killer.start()
   try:
     # The uninterrupted run goes while the worker runs (compiles are mostly
@@ -217,8 +239,9 @@ def test_run_killed_after_a_checkpoint_resumes_to_the_same_parameters(
   resumed = _train(killed_dir)
   assert int(resumed.step) == int(reference.step) == 8
   jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
-  jax.tree.map(np.testing.assert_array_equal, resumed.batch_stats,
-               reference.batch_stats)
+  jax.tree.map(
+      np.testing.assert_array_equal, resumed.batch_stats, reference.batch_stats
+  )
 
 
 if __name__ == "__main__":

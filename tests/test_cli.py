@@ -26,8 +26,13 @@ MAX_ERROR_LINES = 3  # "PROGRAM: error: ..." and a hint line
 
 
 def _run(*args, cwd=REPO_ROOT):
-  return subprocess.run([sys.executable, "-m", *args], capture_output=True,
-                        text=True, cwd=cwd, timeout=240)
+  return subprocess.run(
+      [sys.executable, "-m", *args],
+      capture_output=True,
+      text=True,
+      cwd=cwd,
+      timeout=240,
+  )
 
 
 def _assert_user_error(done, *named):
@@ -35,52 +40,89 @@ def _assert_user_error(done, *named):
   output = done.stdout + done.stderr
   assert done.returncode == 1, output
   assert "Traceback" not in output, output
-  lines = [l for l in done.stderr.splitlines() if l.strip()
-           and not l.startswith(("W", "I"))]  # absl log lines start W/I + date
+  lines = [
+      l
+      for l in done.stderr.splitlines()
+      if l.strip() and not l.startswith(("W", "I"))
+  ]  # absl log lines start W/I + date
   assert 1 <= len(lines) <= MAX_ERROR_LINES, output
   for text in named:
     assert text in done.stderr, (text, output)
 
 
-@pytest.mark.parametrize("flag, named", [
-    # A mistyped leaf or section gets the closest existing key.
-    ("--config.degrade.rnage_m=40",
-     ["'degrade.rnage_m'", "did you mean 'degrade.range_m'"]),
-    ("--config.train.epochs=many", ["--config.train.epochs=many", "'many'"]),
-])
+@pytest.mark.parametrize(
+    "flag, named",
+    [
+        # A mistyped leaf or section gets the closest existing key.
+        (
+            "--config.degrade.rnage_m=40",
+            ["'degrade.rnage_m'", "did you mean 'degrade.range_m'"],
+        ),
+        (
+            "--config.train.epochs=many",
+            ["--config.train.epochs=many", "'many'"],
+        ),
+    ],
+)
 def test_bad_flags_and_config_keys(flag, named, tmp_path):
-  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
-              f"--workdir={tmp_path / 'run'}", flag)
+  done = _run(
+      "experiments.train",
+      "--config",
+      "configs/presets/quickstart.py",
+      f"--workdir={tmp_path / 'run'}",
+      flag,
+  )
   _assert_user_error(done, *named)
   assert not os.listdir(tmp_path)  # failed at start-up: nothing written
 
 
 def test_missing_config_file():
-  done = _run("experiments.sweep", "--config", "configs/sweeps/nope.py",
-              "--workdir=/tmp/unused", "--dry_run")
+  done = _run(
+      "experiments.sweep",
+      "--config",
+      "configs/sweeps/nope.py",
+      "--workdir=/tmp/unused",
+      "--dry_run",
+  )
   _assert_user_error(done, "configs/sweeps/nope.py", "no such config file")
 
 
 def test_verbosity_shows_the_traceback(tmp_path):
-  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
-              f"--workdir={tmp_path}", "--config.degrade.rnage_m=40",
-              "--verbosity=1")
+  done = _run(
+      "experiments.train",
+      "--config",
+      "configs/presets/quickstart.py",
+      f"--workdir={tmp_path}",
+      "--config.degrade.rnage_m=40",
+      "--verbosity=1",
+  )
   assert done.returncode != 0 and "Traceback" in done.stderr
 
 
 def test_missing_dataset_and_out_of_range_scene_and_frame(tmp_path):
-  _assert_user_error(_run("experiments.describe_data", str(tmp_path / "nope")),
-                     "nope: no such dataset")
   _assert_user_error(
-      _run("experiments.render", f"--data={REAL_SCENE}", "--scene=5",
-           f"--out={tmp_path / 'r.png'}"), "--scene=5 is out of range")
+      _run("experiments.describe_data", str(tmp_path / "nope")),
+      "nope: no such dataset",
+  )
+  _assert_user_error(
+      _run(
+          "experiments.render",
+          f"--data={REAL_SCENE}",
+          "--scene=5",
+          f"--out={tmp_path / 'r.png'}",
+      ),
+      "--scene=5 is out of range",
+  )
 
 
 def test_render_scene_output_is_decided_by_suffix(tmp_path):
   out = tmp_path / "scene.jpg"
   _assert_user_error(
       _run("experiments.render_scene", f"--data={REAL_SCENE}", f"--out={out}"),
-      "scene.jpg: cannot write a '.jpg' file", ".png", ".gif")
+      "scene.jpg: cannot write a '.jpg' file",
+      ".png",
+      ".gif",
+  )
   assert not out.exists()  # no folder named scene.jpg
   done = _run("experiments.render_scene", "--help")  # absl: exit status 1
   assert "--out" in done.stdout and ".gif" in done.stdout
@@ -89,18 +131,30 @@ def test_render_scene_output_is_decided_by_suffix(tmp_path):
 
 def test_make_synthetic_takes_absl_flags(tmp_path):
   _assert_user_error(
-      _run("experiments.make_synthetic", "--hours=-1", f"--out={tmp_path}",
-           "--block_scenes=4"), "--hours=-1", "non-negative")
+      _run(
+          "experiments.make_synthetic",
+          "--hours=-1",
+          f"--out={tmp_path}",
+          "--block_scenes=4",
+      ),
+      "--hours=-1",
+      "non-negative",
+  )
 
 
 def test_train_that_would_not_fit_on_the_disk_says_so_first(tmp_path):
   # 10^5 h of driving is ~50 TB of scenes and records: no disk here has that.
-  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
-              f"--workdir={tmp_path / 'run'}",
-              f"--config.data.root={tmp_path / 'data'}",
-              "--config.data.train_hours=100000")
-  _assert_user_error(done, "not enough disk", f"root={tmp_path / 'data'}",
-                     "GiB are free")
+  done = _run(
+      "experiments.train",
+      "--config",
+      "configs/presets/quickstart.py",
+      f"--workdir={tmp_path / 'run'}",
+      f"--config.data.root={tmp_path / 'data'}",
+      "--config.data.train_hours=100000",
+  )
+  _assert_user_error(
+      done, "not enough disk", f"root={tmp_path / 'data'}", "GiB are free"
+  )
   assert not os.listdir(tmp_path)  # nothing generated, no config.json
 
 
@@ -108,8 +162,9 @@ def test_synthetic_benchmark_takes_absl_flags():
   done = _run("benchmarks.bench_synthetic", "--help")  # absl exits 1 on --help
   assert "--block_scenes: Scenes per block" in done.stdout
   assert "(default: '16')" in done.stdout
-  _assert_user_error(_run("benchmarks.bench_synthetic", "--block-scenes=3"),
-                     "block-scenes")
+  _assert_user_error(
+      _run("benchmarks.bench_synthetic", "--block-scenes=3"), "block-scenes"
+  )
 
 
 def test_missing_and_corrupt_checkpoint_are_named(tmp_path):
@@ -126,16 +181,20 @@ def test_missing_and_corrupt_checkpoint_are_named(tmp_path):
 
 
 def test_evaluate_rejects_a_mistyped_override(tmp_path):
-  done = _run("experiments.evaluate", f"--workdir={tmp_path}",
-              "--config.eval.infuence=true")
+  done = _run(
+      "experiments.evaluate",
+      f"--workdir={tmp_path}",
+      "--config.eval.infuence=true",
+  )
   _assert_user_error(done, "did you mean 'eval.influence'")
 
 
 def _workdir_of(tmp_path, **changes):
   """A workdir whose config.json and checkpoint folder a training of the
   quickstart preset (with `changes`) would have left."""
-  config = apply_overrides(quickstart.get_config(),
-                           {"data.root": str(tmp_path / "data"), **changes})
+  config = apply_overrides(
+      quickstart.get_config(), {"data.root": str(tmp_path / "data"), **changes}
+  )
   workdir = tmp_path / "run"
   (workdir / loop.CHECKPOINT_FOLDER / "10").mkdir(parents=True)
   run_config.save_config(config, str(workdir))
@@ -145,11 +204,20 @@ def _workdir_of(tmp_path, **changes):
 def test_train_refuses_a_workdir_of_another_config(tmp_path):
   workdir, _ = _workdir_of(tmp_path)
   before = (workdir / "config.json").read_text()
-  done = _run("experiments.train", "--config", "configs/presets/quickstart.py",
-              f"--workdir={workdir}", f"--config.data.root={tmp_path / 'data'}",
-              "--config.degrade.range_m=20")
-  _assert_user_error(done, str(workdir), "degrade.range_m: workdir inf, this run 20.0",
-                     "--overwrite")
+  done = _run(
+      "experiments.train",
+      "--config",
+      "configs/presets/quickstart.py",
+      f"--workdir={workdir}",
+      f"--config.data.root={tmp_path / 'data'}",
+      "--config.degrade.range_m=20",
+  )
+  _assert_user_error(
+      done,
+      str(workdir),
+      "degrade.range_m: workdir inf, this run 20.0",
+      "--overwrite",
+  )
   # Nothing relabelled, no data made.
   assert (workdir / "config.json").read_text() == before
   assert not (tmp_path / "data").exists()
@@ -160,29 +228,54 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
   from avplan_jax.sweeps import plan
   from avplan_jax.sweeps import results
   from configs.sweeps import quickstart as quickstart_sweep
+
   workdir = tmp_path / "sweep"
-  (run,) = [r for r in plan.expand(quickstart_sweep.get_config())
-            if r.cell == "range_20m_fov_70" and r.seed == 0]
-  made_by = apply_overrides(run.config, {"train.max_steps": 6,
-                                         "data.train_hours": 0.02})
+  (run,) = [
+      r
+      for r in plan.expand(quickstart_sweep.get_config())
+      if r.cell == "range_20m_fov_70" and r.seed == 0
+  ]
+  made_by = apply_overrides(
+      run.config, {"train.max_steps": 6, "data.train_hours": 0.02}
+  )
   results.write_json_atomic(
       results.result_path(str(workdir), run.name),
-      {"cell": run.cell, "seed": run.seed, "run": run.name,
-       "config": json.loads(made_by.to_json_best_effort()),
-       "metrics": {"ade": 0.9042}})
-  done = _run("experiments.sweep", "--config", "configs/sweeps/quickstart.py",
-              f"--workdir={workdir}", "--dry_run")
+      {
+          "cell": run.cell,
+          "seed": run.seed,
+          "run": run.name,
+          "config": json.loads(made_by.to_json_best_effort()),
+          "metrics": {"ade": 0.9042},
+      },
+  )
+  done = _run(
+      "experiments.sweep",
+      "--config",
+      "configs/sweeps/quickstart.py",
+      f"--workdir={workdir}",
+      "--dry_run",
+  )
   assert done.returncode == 0, done.stderr
   (line,) = [l for l in done.stdout.splitlines() if l.startswith(run.name)]
   assert " redo " in line
   assert "data.train_hours: row 0.02, now 0.2" in line
   assert "train.max_steps: row 6, now -1" in line
-  others = [l for l in done.stdout.splitlines() if l and not l.startswith(run.name)]
-  assert len(others) == 11 and all(" todo " in l for l in others)  # 4 cells x 3 seeds
+  others = [
+      l for l in done.stdout.splitlines() if l and not l.startswith(run.name)
+  ]
+  assert len(others) == 11 and all(
+      " todo " in l for l in others
+  )  # 4 cells x 3 seeds
   # The same row made by exactly the run's config is "done".
-  done = _run("experiments.sweep", "--config", "configs/sweeps/quickstart.py",
-              f"--workdir={workdir}", "--dry_run",
-              "--config.train.max_steps=6", "--config.data.train_hours=0.02")
+  done = _run(
+      "experiments.sweep",
+      "--config",
+      "configs/sweeps/quickstart.py",
+      f"--workdir={workdir}",
+      "--dry_run",
+      "--config.train.max_steps=6",
+      "--config.data.train_hours=0.02",
+  )
   (line,) = [l for l in done.stdout.splitlines() if l.startswith(run.name)]
   assert " done " in line, done.stdout
 
@@ -190,8 +283,10 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
 def test_close_match_for_a_mistyped_section_or_leaf():
   known = ["degrade.range_m", "degrade.fov_deg", "train.epochs"]
   assert cli.unknown_key_message("degarde.range_m", known, "ARG").endswith(
-      "did you mean 'degrade.range_m'?")
+      "did you mean 'degrade.range_m'?"
+  )
   assert cli.unknown_key_message("degrade.rnage_m", known, "ARG") == (
       "unknown config key 'degrade.rnage_m' in ARG; did you mean "
-      "'degrade.range_m'?")
+      "'degrade.range_m'?"
+  )
   assert "did you mean" not in cli.unknown_key_message("zzz", known, "ARG")

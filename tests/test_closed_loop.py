@@ -17,8 +17,13 @@ from avplan_jax.synthetic import scene_factory
 from tests import shared_data
 
 REAL_SCENE = str(shared_data.L5_SAMPLE_DIR)
-SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3,
-                                max_lanes=2, max_crosswalks=1)
+SHAPE = samples_lib.SampleShape(
+    history_frames=1,
+    future_frames=12,
+    max_agents=3,
+    max_lanes=2,
+    max_crosswalks=1,
+)
 
 
 REACTIVE = reactive_agents.ReactiveParams()
@@ -26,18 +31,25 @@ REACTIVE = reactive_agents.ReactiveParams()
 
 def params(window=-1, max_steps=39, max_deviation_m=4.0, reactive=None):
   return closed_loop.ClosedLoopParams(
-      sample_shape=SHAPE, start_frame=0, max_steps=max_steps,
-      max_deviation_m=max_deviation_m, reference_window_frames=window,
-      reactive=reactive)
+      sample_shape=SHAPE,
+      start_frame=0,
+      max_steps=max_steps,
+      max_deviation_m=max_deviation_m,
+      reference_window_frames=window,
+      reactive=reactive,
+  )
 
 
 def run(policy, scenes, p):
-  return closed_loop.make_rollout_fn(policy, p)(scene_batching.stack_scenes(scenes))
+  return closed_loop.make_rollout_fn(policy, p)(
+      scene_batching.stack_scenes(scenes)
+  )
 
 
 def outcome(result, i=0):
   return closed_loop.scene_outcomes(
-      result.final, np.arange(len(result.pose_valid)), result.scene_steps)[i]
+      result.final, np.arange(len(result.pose_valid)), result.scene_steps
+  )[i]
 
 
 def circle_scene(radius=20.0, speed=5.0, num_frames=40):
@@ -47,8 +59,11 @@ def circle_scene(radius=20.0, speed=5.0, num_frames=40):
   ego_xy = np.stack([radius * np.sin(theta), radius * (1 - np.cos(theta))], -1)
   agent_xy = np.array(scene.agent_xy)
   agent_xy[:] = (0.0, 200.0)
-  return scene.replace(ego_xy=ego_xy.astype(np.float32),
-                       ego_yaw=theta.astype(np.float32), agent_xy=agent_xy)
+  return scene.replace(
+      ego_xy=ego_xy.astype(np.float32),
+      ego_yaw=theta.astype(np.float32),
+      agent_xy=agent_xy,
+  )
 
 
 def parked_agent_scene(agent_x, agent_speed=0.0, ego_speed=10.0, first_frame=0):
@@ -63,41 +78,57 @@ def parked_agent_scene(agent_x, agent_speed=0.0, ego_speed=10.0, first_frame=0):
 
 
 def test_expert_replay_completes_without_collision_or_deviation():
-  result = run(policies.expert_replay_policy,
-               [scene_factory.straight_road_scene(speed=10.0), circle_scene()],
-               params())
+  result = run(
+      policies.expert_replay_policy,
+      [scene_factory.straight_road_scene(speed=10.0), circle_scene()],
+      params(),
+  )
   # 39 steps of 1 m; 39 chords of a 0.025 rad arc of radius 20 m.
   for i, distance in enumerate([39.0, 39 * 2 * 20.0 * math.sin(0.025 / 2)]):
     o = outcome(result, i)
-    assert o["stop_reason"] == "end" and o["steps"] == 39 and o["stop_frame"] == 39
+    assert (
+        o["stop_reason"] == "end" and o["steps"] == 39 and o["stop_frame"] == 39
+    )
     assert o["collision_type"] == "none" and o["collision_track_id"] == -1
     assert o["max_deviation_m"] < 1e-4
     np.testing.assert_allclose(o["distance_m"], distance, rtol=1e-5)
   # On the circle the simulated poses are the logged ones.
   scene = circle_scene()
-  np.testing.assert_allclose(result.poses[1, :, :2], scene.ego_xy[1:], atol=1e-4)
-  np.testing.assert_allclose(result.poses[1, :, 2], scene.ego_yaw[1:], atol=1e-5)
+  np.testing.assert_allclose(
+      result.poses[1, :, :2], scene.ego_xy[1:], atol=1e-4
+  )
+  np.testing.assert_allclose(
+      result.poses[1, :, 2], scene.ego_yaw[1:], atol=1e-5
+  )
   assert result.pose_valid.all()
 
 
-@pytest.mark.parametrize("window, expected_reason, expected_steps", [
-    # The whole path contains the start point: a stopped ego never leaves it.
-    (-1, "end", 39),
-    # Time-aligned: the expert is 0.3 k m ahead after k steps; 0.3 k > 4 at k = 14.
-    (0, "off_reference", 14),
-    # Within +-5 frames the nearest path point is 0.3 (k - 5) m ahead: k = 19.
-    (5, "off_reference", 19),
-])
-def test_stand_still_stopped_off_reference(window, expected_reason, expected_steps):
+@pytest.mark.parametrize(
+    "window, expected_reason, expected_steps",
+    [
+        # The whole path contains the start point: a stopped ego never leaves it.
+        (-1, "end", 39),
+        # Time-aligned: the expert is 0.3 k m ahead after k steps; 0.3 k > 4 at k = 14.
+        (0, "off_reference", 14),
+        # Within +-5 frames the nearest path point is 0.3 (k - 5) m ahead: k = 19.
+        (5, "off_reference", 19),
+    ],
+)
+def test_stand_still_stopped_off_reference(
+    window, expected_reason, expected_steps
+):
   scene = scene_factory.straight_road_scene(speed=3.0)
   result = run(policies.stand_still_policy, [scene], params(window))
   o = outcome(result)
   assert o["stop_reason"] == expected_reason and o["steps"] == expected_steps
   assert o["distance_m"] == 0.0
-  np.testing.assert_array_equal(result.pose_valid[0], np.arange(39) < expected_steps)
+  np.testing.assert_array_equal(
+      result.pose_valid[0], np.arange(39) < expected_steps
+  )
   if window >= 0:
-    np.testing.assert_allclose(o["max_deviation_m"], 0.3 * (expected_steps - window),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        o["max_deviation_m"], 0.3 * (expected_steps - window), atol=1e-5
+    )
 
 
 def test_planner_sees_the_driven_history_not_the_log():
@@ -109,12 +140,17 @@ def test_planner_sees_the_driven_history_not_the_log():
   np.testing.assert_array_equal(final.driven_xy[:11], 0.0)
   np.testing.assert_allclose(final.driven_xy[11:], scene.ego_xy[11:])
   build = jax.jit(samples_lib.build_sample, static_argnames="shape")
-  sample = build(closed_loop.driven_scene(scene, final), final.frame, final.pose,
-                 shape=SHAPE)
+  sample = build(
+      closed_loop.driven_scene(scene, final),
+      final.frame,
+      final.pose,
+      shape=SHAPE,
+  )
   np.testing.assert_array_equal(sample.ego_history_xy, 0.0)
   # The expert future is still the log, seen from the stopped ego.
-  np.testing.assert_allclose(sample.ego_future_xy[:, 0], 0.3 * np.arange(11, 23),
-                             atol=1e-5)
+  np.testing.assert_allclose(
+      sample.ego_future_xy[:, 0], 0.3 * np.arange(11, 23), atol=1e-5
+  )
 
 
 def test_policy_driving_into_parked_agent_has_front_collision():
@@ -149,21 +185,27 @@ def following_scene():
 
 def test_stopped_ego_rear_ended_with_log_replay_not_with_reactive_agents():
   from configs import base
+
   config = base.get_config()
   assert closed_loop.agent_modes(config.eval) == ("log_replay",)
   with config.unlocked():
     config.eval.closed_loop_agents = "both"
   scene = following_scene()
   outcomes, metrics = closed_loop.simulate_agent_modes(
-      policies.stand_still_policy, lambda: scene_batching.batches([scene], 1),
-      params(), closed_loop.agent_modes(config.eval))
+      policies.stand_still_policy,
+      lambda: scene_batching.batches([scene], 1),
+      params(),
+      closed_loop.agent_modes(config.eval),
+  )
   assert list(outcomes) == ["log_replay", "reactive"]
   replay, reactive = outcomes["log_replay"][0], outcomes["reactive"][0]
   # As in the stopped-log case: the follower's front meets the rear at k = 31;
   # the ego (0 m/s) was slower than the expert (5 m/s): a passive rear collision.
   assert replay["stop_reason"] == "collision" and replay["steps"] == 31
   assert replay["collision_type"] == "rear" and replay["passive_rear"]
-  np.testing.assert_allclose(replay["collision_expert_speed_mps"], 5.0, rtol=1e-5)
+  np.testing.assert_allclose(
+      replay["collision_expert_speed_mps"], 5.0, rtol=1e-5
+  )
   assert replay["collision_ego_speed_mps"] == 0.0
   assert reactive["stop_reason"] == "end" and reactive["steps"] == 39
   # Log replay unprefixed (the study's setting), reactive agents "reactive_".
@@ -193,7 +235,11 @@ def test_reactive_followers_brake_for_a_stopped_ego_and_each_other():
   assert np.all(x1 <= scene.agent_xy[:, 1, 0] + 1e-5)
   ego_rear, half_car = -structs.EGO_LENGTH_M / 2, 4.5 / 2
   # IDM closes in on its standstill gap s0 = 2 m from above: 2.35 m at the end.
-  assert REACTIVE.min_gap_m < ego_rear - (x0[-1] + half_car) < REACTIVE.min_gap_m + 1
+  assert (
+      REACTIVE.min_gap_m
+      < ego_rear - (x0[-1] + half_car)
+      < REACTIVE.min_gap_m + 1
+  )
   assert agents.speed[0] < 1.0  # from 5 m/s
   assert REACTIVE.min_gap_m < (x0[-1] - half_car) - (x1[-1] + half_car)
   assert x1[-1] < scene.agent_xy[-1, 1, 0] - 0.5 and agents.speed[1] < 5.0 - 1.0
@@ -207,17 +253,19 @@ def free_road_scene():
   IDM's desired 7 m at 5 m/s)."""
   scene = scene_factory.straight_road_scene(speed=10.0)
   t = np.arange(40) / 10.0
-  x = 30.0 + 3.0 * t + 1.5 * t ** 2 - 0.4 * t ** 3
+  x = 30.0 + 3.0 * t + 1.5 * t**2 - 0.4 * t**3
   y = -3.5 - 0.5 * np.sin(1.5 * t)
-  vx, vy = 3.0 + 3.0 * t - 1.2 * t ** 2, -0.75 * np.cos(1.5 * t)
+  vx, vy = 3.0 + 3.0 * t - 1.2 * t**2, -0.75 * np.cos(1.5 * t)
   agent_xy, yaw = np.array(scene.agent_xy), np.array(scene.agent_yaw)
   velocity = np.array(scene.agent_velocity)
   agent_xy[:, 0] = np.stack([x, y], -1)
   yaw[:, 0] = np.arctan2(vy, vx)
   velocity[:, 0] = np.stack([vx, vy], -1)
-  return scene.replace(agent_xy=agent_xy.astype(np.float32),
-                       agent_yaw=yaw.astype(np.float32),
-                       agent_velocity=velocity.astype(np.float32))
+  return scene.replace(
+      agent_xy=agent_xy.astype(np.float32),
+      agent_yaw=yaw.astype(np.float32),
+      agent_velocity=velocity.astype(np.float32),
+  )
 
 
 def test_reactive_agents_with_free_road_reproduce_their_log_exactly():
@@ -236,13 +284,17 @@ def test_pose_at_progress_interpolates_the_logged_path():
   yaw = np.array([0, 0, 0, np.pi / 2, np.pi / 2], np.float32)[:, None]
   valid = np.array([True, True, False, True, True])[:, None]  # frame 2 unseen
   scene = scene_factory.straight_road_scene(num_frames=5, num_agents=1).replace(
-      agent_xy=xy, agent_yaw=yaw, agent_valid=valid)
+      agent_xy=xy, agent_yaw=yaw, agent_valid=valid
+  )
   paths = reactive_agents.logged_paths(scene)
   np.testing.assert_allclose(paths.progress[:, 0], [0, 1, 1, 3, 3])
   pose = jax.jit(reactive_agents.pose_at_progress)
-  np.testing.assert_allclose(pose(paths, np.array([0.5]))[0], [0.5, 0, 0], atol=1e-6)
-  np.testing.assert_allclose(pose(paths, np.array([2.0]))[0], [1, 1, np.pi / 4],
-                             atol=1e-6)
+  np.testing.assert_allclose(
+      pose(paths, np.array([0.5]))[0], [0.5, 0, 0], atol=1e-6
+  )
+  np.testing.assert_allclose(
+      pose(paths, np.array([2.0]))[0], [1, 1, np.pi / 4], atol=1e-6
+  )
 
 
 def _weaving_policy(samples):
@@ -254,18 +306,22 @@ def _weaving_policy(samples):
 def test_vmapped_rollout_equals_per_scene_loop():
   # With reactive agents, so that their state is part of what must agree; the
   # log-replay branch only reads the log.
-  scenes = [scene_factory.straight_road_scene(speed=10.0),
-            scene_factory.straight_road_scene(num_frames=20, padded_frames=40,
-                                              speed=3.0),
-            following_scene()]
+  scenes = [
+      scene_factory.straight_road_scene(speed=10.0),
+      scene_factory.straight_road_scene(
+          num_frames=20, padded_frames=40, speed=3.0
+      ),
+      following_scene(),
+  ]
   p = params(window=3, max_steps=24, reactive=REACTIVE)
   batched = run(_weaving_policy, scenes, p)
 
   @jax.jit
   def one_step(scene, state):
     # The same functions, one unbatched scene at a time.
-    sample = samples_lib.build_sample(closed_loop.driven_scene(scene, state),
-                                      state.frame, state.pose, SHAPE)
+    sample = samples_lib.build_sample(
+        closed_loop.driven_scene(scene, state), state.frame, state.pose, SHAPE
+    )
     predicted = _weaving_policy(jax.tree.map(lambda x: x[None], sample))[0]
     return closed_loop.advance(scene, state, predicted, p)
 
@@ -277,12 +333,19 @@ def test_vmapped_rollout_equals_per_scene_loop():
       poses.append(np.asarray(state.pose))
     state = closed_loop.finish(state)
     final = jax.tree.map(lambda x, i=i: x[i], batched.final)
-    for name in ("reason", "steps", "frame", "collision_type", "collision_track_id"):
+    for name in (
+        "reason",
+        "steps",
+        "frame",
+        "collision_type",
+        "collision_track_id",
+    ):
       assert getattr(state, name) == getattr(final, name), name
     np.testing.assert_allclose(state.distance_m, final.distance_m, rtol=1e-5)
     np.testing.assert_allclose(np.stack(poses), batched.poses[i], atol=1e-4)
-    np.testing.assert_allclose(state.agents.xy, batched.final.agents.xy[i],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        state.agents.xy, batched.final.agents.xy[i], atol=1e-4
+    )
   # The scenes behave differently: the 20-frame one ends at its last frame.
   assert int(batched.final.steps[1]) == 19
   assert int(batched.final.reason[1]) == closed_loop.StopReason.END
@@ -291,27 +354,44 @@ def test_vmapped_rollout_equals_per_scene_loop():
 def test_reference_deviation_measures_to_segments():
   ego_xy = np.stack([np.arange(40.0), np.zeros(40)], -1).astype(np.float32)
   valid = np.arange(40) < 40
-  dev = jax.jit(closed_loop.reference_deviation, static_argnames="window_frames")
+  dev = jax.jit(
+      closed_loop.reference_deviation, static_argnames="window_frames"
+  )
   # Between two logged centres: the segment distance, not sqrt(0.5^2 + 3^2).
   assert dev(np.array([10.5, 3.0]), ego_xy, valid, 0, window_frames=-1) == 3.0
   assert dev(np.array([45.0, 0.0]), ego_xy, valid, 0, window_frames=-1) == 6.0
   np.testing.assert_allclose(
-      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=0), 5.0)
+      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=0), 5.0
+  )
   np.testing.assert_allclose(
-      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=2), 3.0)
+      dev(np.array([0.0, 0.0]), ego_xy, valid, 5, window_frames=2), 3.0
+  )
   # Padding frames are not part of the path.
   np.testing.assert_allclose(
-      dev(np.array([39.0, 0.0]), ego_xy, np.arange(40) < 30, 0, window_frames=-1),
-      10.0)
+      dev(
+          np.array([39.0, 0.0]), ego_xy, np.arange(40) < 30, 0, window_frames=-1
+      ),
+      10.0,
+  )
 
 
 def test_metrics_from_outcomes():
   def record(reason, steps, distance, kind="none", passive=False):
-    return {"stop_reason": reason, "steps": steps, "scene_steps": 50,
-            "distance_m": distance, "collision_type": kind, "passive_rear": passive}
-  outcomes = [record("collision", 10, 100.0, "front"),
-              record("collision", 20, 200.0, "rear", passive=True),
-              record("off_reference", 30, 300.0), record("end", 40, 400.0)]
+    return {
+        "stop_reason": reason,
+        "steps": steps,
+        "scene_steps": 50,
+        "distance_m": distance,
+        "collision_type": kind,
+        "passive_rear": passive,
+    }
+
+  outcomes = [
+      record("collision", 10, 100.0, "front"),
+      record("collision", 20, 200.0, "rear", passive=True),
+      record("off_reference", 30, 300.0),
+      record("end", 40, 400.0),
+  ]
   m = closed_loop.closed_loop_metrics(outcomes)
   assert m["num_scenes"] == 4 and m["distance_m"] == 1000.0
   assert m["simulated_steps"] == 100 and m["scene_steps"] == 200
@@ -333,24 +413,40 @@ def test_metrics_from_outcomes():
 
 
 def test_per_scene_counts_read_scene_steps_where_present():
-  outcomes = [{"scene_index": 4, "stop_reason": "collision", "steps": 10},
-              {"scene_index": 1, "stop_reason": "off_reference", "steps": 30,
-               "scene_steps": 240},
-              {"scene_index": 2, "stop_reason": "end", "steps": 40}]
+  outcomes = [
+      {"scene_index": 4, "stop_reason": "collision", "steps": 10},
+      {
+          "scene_index": 1,
+          "stop_reason": "off_reference",
+          "steps": 30,
+          "scene_steps": 240,
+      },
+      {"scene_index": 2, "stop_reason": "end", "steps": 40},
+  ]
   assert closed_loop.per_scene_counts(outcomes) == {
-      "scene_index": [4, 1, 2], "collisions": [1, 0, 0], "off_reference": [0, 1, 0],
-      "simulated_steps": [10, 30, 40], "scene_steps": [10, 240, 40]}
+      "scene_index": [4, 1, 2],
+      "collisions": [1, 0, 0],
+      "off_reference": [0, 1, 0],
+      "simulated_steps": [10, 30, 40],
+      "scene_steps": [10, 240, 40],
+  }
 
 
 def test_simulate_batches_and_drops_padding():
-  scenes = [scene_factory.straight_road_scene(speed=3.0, scene_index=i)
-            for i in range(3)]
+  scenes = [
+      scene_factory.straight_road_scene(speed=3.0, scene_index=i)
+      for i in range(3)
+  ]
   outcomes, metrics = closed_loop.simulate(
-      policies.stand_still_policy, scene_batching.batches(scenes, 2),
-      params(window=0))
+      policies.stand_still_policy,
+      scene_batching.batches(scenes, 2),
+      params(window=0),
+  )
   assert [o["scene_index"] for o in outcomes] == [0, 1, 2]
   assert metrics["num_scenes"] == 3 and metrics["off_reference"] == 3
-  assert metrics["simulated_steps"] == 3 * 14 and metrics["scene_steps"] == 3 * 39
+  assert (
+      metrics["simulated_steps"] == 3 * 14 and metrics["scene_steps"] == 3 * 39
+  )
   assert metrics["off_reference_rate"] == 1 / 39
   assert metrics["off_reference_rate_per_simulated_step"] == 1 / 14
 
@@ -366,22 +462,32 @@ def test_batches_pad_with_invalid_repeats():
 
 def test_stack_scenes_names_mismatched_field():
   with pytest.raises(ValueError, match=r"agent_xy.*scene 7"):
-    scene_batching.stack_scenes([
-        scene_factory.straight_road_scene(num_agents=3),
-        scene_factory.straight_road_scene(num_agents=2, scene_index=7)])
+    scene_batching.stack_scenes(
+        [
+            scene_factory.straight_road_scene(num_agents=3),
+            scene_factory.straight_road_scene(num_agents=2, scene_index=7),
+        ]
+    )
 
 
 def test_params_from_config():
   from configs import base
+
   config = base.get_config()
   p = closed_loop.ClosedLoopParams.from_config(config, num_frames=248)
   assert p.max_steps == 247 and p.max_deviation_m == 4.0
   assert p.reference_window_frames == -1 and p.sample_shape.max_agents == 64
   assert p.reactive is None
-  reactive = closed_loop.ClosedLoopParams.from_config(config, 248, reactive=True)
+  reactive = closed_loop.ClosedLoopParams.from_config(
+      config, 248, reactive=True
+  )
   assert reactive.reactive == reactive_agents.ReactiveParams(
-      max_accel_mps2=2.0, comfortable_brake_mps2=3.0, min_gap_m=2.0,
-      time_headway_s=1.0, lookahead_m=50.0)
+      max_accel_mps2=2.0,
+      comfortable_brake_mps2=3.0,
+      min_gap_m=2.0,
+      time_headway_s=1.0,
+      lookahead_m=50.0,
+  )
   with config.unlocked():
     config.eval.closed_loop_start_frame = 247
   with pytest.raises(ValueError, match="closed_loop_start_frame=247"):
@@ -390,7 +496,11 @@ def test_params_from_config():
 
 def test_collision_type_enum_matches_outcome_names():
   assert [t.name.lower() for t in collision.CollisionType] == [
-      "none", "front", "side", "rear"]
+      "none",
+      "front",
+      "side",
+      "rear",
+  ]
   assert structs.EGO_LENGTH_M / 6 < 2.435
 
 
@@ -398,15 +508,21 @@ def test_expert_replay_on_real_l5_scene_never_collides():
   # Real AV-grade perception: 247 steps with every filtered agent checked.
   from avplan_jax.data import datasets
   from configs import base
+
   config = base.get_config()
   with config.unlocked():
     config.data.max_agents, config.data.max_lanes = 8, 4
   scene = datasets.open_scene_source(REAL_SCENE, config).read_scene(0)
-  assert int(scene.agent_valid[1:].any(-1).sum()) == 247  # agents in every frame
+  assert (
+      int(scene.agent_valid[1:].any(-1).sum()) == 247
+  )  # agents in every frame
   p = closed_loop.ClosedLoopParams.from_config(config, scene.ego_yaw.shape[0])
   outcomes, metrics = closed_loop.simulate_agent_modes(
-      policies.expert_replay_policy, lambda: scene_batching.batches([scene], 1), p,
-      ("log_replay", "reactive"))
+      policies.expert_replay_policy,
+      lambda: scene_batching.batches([scene], 1),
+      p,
+      ("log_replay", "reactive"),
+  )
   for mode in ("log_replay", "reactive"):
     assert outcomes[mode][0]["stop_reason"] == "end", mode
     assert outcomes[mode][0]["steps"] == 247
@@ -420,10 +536,17 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
   from avplan_jax.synthetic import city_map
   from avplan_jax.synthetic import generate
   from configs import base
+
   out = generate.generate_dataset(
-      str(tmp_path / "val"), 4 / generate.SCENES_PER_HOUR, seed=5, block_scenes=4,
-      frames_per_scene=40, warmup_frames=10, progress=False,
-      map_params=city_map.MapParams(columns=5, rows=5))
+      str(tmp_path / "val"),
+      4 / generate.SCENES_PER_HOUR,
+      seed=5,
+      block_scenes=4,
+      frames_per_scene=40,
+      warmup_frames=10,
+      progress=False,
+      map_params=city_map.MapParams(columns=5, rows=5),
+  )
   config = base.get_config()
   with config.unlocked():
     config.data.max_agents, config.data.max_lanes = 8, 4
@@ -431,10 +554,15 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
     config.data.max_scene_frames = 40
   source = datasets.open_scene_source(out, config)
   scenes = [source.read_scene(i) for i in range(source.num_scenes)]
-  p = closed_loop.ClosedLoopParams.from_config(config, scenes[0].ego_yaw.shape[0])
+  p = closed_loop.ClosedLoopParams.from_config(
+      config, scenes[0].ego_yaw.shape[0]
+  )
   outcomes, metrics = closed_loop.simulate_agent_modes(
-      policies.expert_replay_policy, lambda: scene_batching.batches(scenes, 4), p,
-      ("log_replay", "reactive"))
+      policies.expert_replay_policy,
+      lambda: scene_batching.batches(scenes, 4),
+      p,
+      ("log_replay", "reactive"),
+  )
   for prefix in ("", "reactive_"):
     assert metrics[prefix + "num_scenes"] == 4
     assert metrics[prefix + "completed"] == 4
@@ -449,8 +577,11 @@ def test_idm_acceleration_cap_keeps_the_logged_gap():
   idm = jax.jit(reactive_agents.idm_acceleration, static_argnames="params")
   # 5 m/s behind a stopped obstacle: s* = 2 + 5 + 25 / (2 sqrt 6) = 12.10 m.
   desired = 7.0 + 25.0 / (2.0 * math.sqrt(6.0))
-  np.testing.assert_allclose(idm(5.0, 20.0, 0.0, np.inf, params=p),
-                             2.0 * (1 - (desired / 20.0) ** 2), rtol=1e-5)
+  np.testing.assert_allclose(
+      idm(5.0, 20.0, 0.0, np.inf, params=p),
+      2.0 * (1 - (desired / 20.0) ** 2),
+      rtol=1e-5,
+  )
   # At the logged gap (5.5 m < s*) it does not brake; nearer than logged it does.
   assert idm(5.0, 5.5, 5.0, 5.5, params=p) == 0.0
   assert idm(5.0, 5.0, 5.0, 5.5, params=p) < 0.0

@@ -27,9 +27,13 @@ def pose(x, y, yaw=0.0):
 
 
 def test_corners_counter_clockwise_from_front_left():
-  corners = geometry.box_corners(pose(1.0, 2.0, math.pi / 2), np.array([4.0, 2.0]))
+  corners = geometry.box_corners(
+      pose(1.0, 2.0, math.pi / 2), np.array([4.0, 2.0])
+  )
   # Facing +y: the front is at y = 4, the left side at x = 0.
-  np.testing.assert_allclose(corners, [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-6)
+  np.testing.assert_allclose(
+      corners, [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-6
+  )
 
 
 def test_touching_edges_and_corners_do_not_collide():
@@ -93,18 +97,23 @@ def _ego_frame_to_scene(x, y):
 EGO_POSE = pose(10.0, 5.0, math.pi / 2)
 
 
-@pytest.mark.parametrize("ego_x, ego_y, agent_yaw, kind, contact", [
-    # Parked across the ego's path 3 m ahead: overlap x in [2.05, 2.435].
-    (3.0, 0.0, 0.0, collision.CollisionType.FRONT, (2.2425, 0.0)),
-    (-3.0, 0.0, 0.0, collision.CollisionType.REAR, (-2.2425, 0.0)),
-    # Alongside, parallel, 1.8 m to the left: overlap y in [0.85, 0.925].
-    (0.0, 1.8, math.pi / 2, collision.CollisionType.SIDE, (0.0, 0.8875)),
-])
-def test_collision_type_from_contact_in_ego_frame(ego_x, ego_y, agent_yaw, kind,
-                                                 contact):
+@pytest.mark.parametrize(
+    "ego_x, ego_y, agent_yaw, kind, contact",
+    [
+        # Parked across the ego's path 3 m ahead: overlap x in [2.05, 2.435].
+        (3.0, 0.0, 0.0, collision.CollisionType.FRONT, (2.2425, 0.0)),
+        (-3.0, 0.0, 0.0, collision.CollisionType.REAR, (-2.2425, 0.0)),
+        # Alongside, parallel, 1.8 m to the left: overlap y in [0.85, 0.925].
+        (0.0, 1.8, math.pi / 2, collision.CollisionType.SIDE, (0.0, 0.8875)),
+    ],
+)
+def test_collision_type_from_contact_in_ego_frame(
+    ego_x, ego_y, agent_yaw, kind, contact
+):
   x, y = _ego_frame_to_scene(ego_x, ego_y)
   result = ego_agent_collisions(
-      EGO_POSE, EGO, pose(x, y, agent_yaw)[None], CAR[None], np.array([True]))
+      EGO_POSE, EGO, pose(x, y, agent_yaw)[None], CAR[None], np.array([True])
+  )
   assert result.overlap[0]
   assert result.kind[0] == kind
   np.testing.assert_allclose(result.contact_xy[0], contact, atol=1e-4)
@@ -112,15 +121,21 @@ def test_collision_type_from_contact_in_ego_frame(ego_x, ego_y, agent_yaw, kind,
 
 def test_classify_contact_thirds_former_rule():
   length = 6.0
-  kinds = collision.classify_contact(jnp.array([1.01, 0.99, -0.99, -1.01]), length)
+  kinds = collision.classify_contact(
+      jnp.array([1.01, 0.99, -0.99, -1.01]), length
+  )
   np.testing.assert_array_equal(kinds, [1, 2, 2, 3])
 
 
 def _kind(ego_x, ego_y, agent_yaw_in_ego_frame, extent=CAR):
   x, y = _ego_frame_to_scene(ego_x, ego_y)
   result = ego_agent_collisions(
-      EGO_POSE, EGO, pose(x, y, math.pi / 2 + agent_yaw_in_ego_frame)[None],
-      np.asarray(extent, np.float32)[None], np.array([True]))
+      EGO_POSE,
+      EGO,
+      pose(x, y, math.pi / 2 + agent_yaw_in_ego_frame)[None],
+      np.asarray(extent, np.float32)[None],
+      np.array([True]),
+  )
   assert result.overlap[0]
   return collision.CollisionType(int(result.kind[0]))
 
@@ -143,40 +158,62 @@ def test_box_across_front_edge_is_front_and_behind_is_rear():
   # A wide box covering the front half: its left/right edge overlap (3.185 m)
   # beats the front edge (1.85 m), so l5kit calls it SIDE.
   assert _kind(1.0, 0.0, math.pi / 2, extent=(10.0, 3.5)) == (
-      collision.CollisionType.SIDE)
+      collision.CollisionType.SIDE
+  )
 
 
 def test_box_inside_ego_meets_no_edge_and_is_front_as_in_l5kit():
-  assert _kind(0.3, 0.1, 0.2, extent=(1.0, 0.5)) == collision.CollisionType.FRONT
+  assert (
+      _kind(0.3, 0.1, 0.2, extent=(1.0, 0.5)) == collision.CollisionType.FRONT
+  )
 
 
 def test_segment_box_overlap_length_exact():
   box_pose, box = pose(1.0, 0.0, 0.0), np.array([2.0, 4.0], np.float32)
   length = jax.jit(collision.segment_box_overlap_length)
   # Vertical segment through the box: y in [-2, 2].
-  np.testing.assert_allclose(length(np.array([1.5, -5.0]), np.array([1.5, 5.0]),
-                                    box_pose, box), 4.0, atol=1e-5)
+  np.testing.assert_allclose(
+      length(np.array([1.5, -5.0]), np.array([1.5, 5.0]), box_pose, box),
+      4.0,
+      atol=1e-5,
+  )
   # Diagonal from the centre out through the corner (2, 2): sqrt(2).
-  np.testing.assert_allclose(length(np.array([1.0, 0.0]), np.array([4.0, 3.0]),
-                                    box_pose, box), math.sqrt(2.0), atol=1e-5)
+  np.testing.assert_allclose(
+      length(np.array([1.0, 0.0]), np.array([4.0, 3.0]), box_pose, box),
+      math.sqrt(2.0),
+      atol=1e-5,
+  )
   # Parallel to an edge, outside; and a segment ending before the box.
-  assert length(np.array([-1.0, 2.5]), np.array([3.0, 2.5]), box_pose, box) == 0.0
-  assert length(np.array([-3.0, 0.0]), np.array([-0.5, 0.0]), box_pose, box) == 0.0
+  assert (
+      length(np.array([-1.0, 2.5]), np.array([3.0, 2.5]), box_pose, box) == 0.0
+  )
+  assert (
+      length(np.array([-3.0, 0.0]), np.array([-0.5, 0.0]), box_pose, box) == 0.0
+  )
 
 
 def _sampled_edge_lengths(agent_pose, agent_extent, samples=2001):
   """Independent reference: fraction of points on each ego edge inside the box."""
   hl, hw = EGO / 2
-  edges = [((hl, hw), (hl, -hw)), ((-hl, hw), (-hl, -hw)),
-           ((hl, hw), (-hl, hw)), ((hl, -hw), (-hl, -hw))]
+  edges = [
+      ((hl, hw), (hl, -hw)),
+      ((-hl, hw), (-hl, -hw)),
+      ((hl, hw), (-hl, hw)),
+      ((hl, -hw), (-hl, -hw)),
+  ]
   t = np.linspace(0.0, 1.0, samples)[:, None]
   c, s = math.cos(agent_pose[2]), math.sin(agent_pose[2])
   lengths = []
   for a, b in edges:
     a, b = np.array(a), np.array(b)
     points = a + t * (b - a) - agent_pose[:2]
-    local = np.stack([c * points[:, 0] + s * points[:, 1],
-                      -s * points[:, 0] + c * points[:, 1]], -1)
+    local = np.stack(
+        [
+            c * points[:, 0] + s * points[:, 1],
+            -s * points[:, 0] + c * points[:, 1],
+        ],
+        -1,
+    )
     inside = np.all(np.abs(local) <= agent_extent / 2, -1)
     lengths.append(inside.mean() * np.linalg.norm(b - a))
   return np.array(lengths)
@@ -184,14 +221,24 @@ def _sampled_edge_lengths(agent_pose, agent_extent, samples=2001):
 
 def test_edge_rule_matches_sampled_reference_on_random_collisions():
   rng = np.random.default_rng(3)
-  agents = np.concatenate([rng.uniform(-5, 5, (200, 1)), rng.uniform(-3, 3, (200, 1)),
-                           rng.uniform(-math.pi, math.pi, (200, 1))], -1)
+  agents = np.concatenate(
+      [
+          rng.uniform(-5, 5, (200, 1)),
+          rng.uniform(-3, 3, (200, 1)),
+          rng.uniform(-math.pi, math.pi, (200, 1)),
+      ],
+      -1,
+  )
   agents = agents.astype(np.float32)
   extents = np.tile(CAR, (200, 1))
-  result = ego_agent_collisions(pose(0, 0), EGO, agents, extents,
-                                np.ones(200, bool))
-  edges = np.asarray(jax.jit(collision.ego_edge_overlaps)(
-      np.broadcast_to(EGO, (200, 2)), agents, extents))
+  result = ego_agent_collisions(
+      pose(0, 0), EGO, agents, extents, np.ones(200, bool)
+  )
+  edges = np.asarray(
+      jax.jit(collision.ego_edge_overlaps)(
+          np.broadcast_to(EGO, (200, 2)), agents, extents
+      )
+  )
   checked = 0
   for i in np.flatnonzero(np.asarray(result.overlap)):
     reference = _sampled_edge_lengths(agents[i], CAR)
@@ -205,7 +252,9 @@ def test_edge_rule_matches_sampled_reference_on_random_collisions():
 
 
 def test_first_contact_picks_deepest_valid_agent():
-  agents = np.stack([pose(0.0, 0.0), pose(1.5, 0.0), pose(1.0, 0.0), pose(50, 0)])
+  agents = np.stack(
+      [pose(0.0, 0.0), pose(1.5, 0.0), pose(1.0, 0.0), pose(50, 0)]
+  )
   extents = np.tile(SQUARE, (4, 1))
   valid = np.array([False, True, True, True])  # slot 0 (deepest) is padding
   result = ego_agent_collisions(pose(0, 0), SQUARE, agents, extents, valid)
@@ -213,9 +262,14 @@ def test_first_contact_picks_deepest_valid_agent():
   np.testing.assert_array_equal(np.asarray(result.kind)[[0, 3]], [0, 0])
   collided, agent, kind = collision.first_contact(result)
   assert collided and agent == 2 and kind == collision.CollisionType.FRONT
-  none = collision.first_contact(ego_agent_collisions(
-      pose(0, 0), SQUARE, agents[3:], extents[3:], valid[3:]))
-  assert not none[0] and none[1] == 0 and none[2] == collision.CollisionType.NONE
+  none = collision.first_contact(
+      ego_agent_collisions(
+          pose(0, 0), SQUARE, agents[3:], extents[3:], valid[3:]
+      )
+  )
+  assert (
+      not none[0] and none[1] == 0 and none[2] == collision.CollisionType.NONE
+  )
 
 
 @pytest.mark.parametrize("lead", [(), (3,), (2, 3)])
@@ -226,7 +280,8 @@ def test_jit_and_batch_dims(lead):
   extents = np.broadcast_to(CAR, lead + (5, 2))
   valid = np.ones(lead + (5,), bool)
   jitted = jax.jit(collision.ego_agent_collisions)(
-      ego, np.broadcast_to(EGO, lead + (2,)), agents, extents, valid)
+      ego, np.broadcast_to(EGO, lead + (2,)), agents, extents, valid
+  )
   assert jitted.overlap.shape == lead + (5,)
   assert jitted.contact_xy.shape == lead + (5, 2)
   # Batched results equal one-pair calls.
@@ -234,7 +289,8 @@ def test_jit_and_batch_dims(lead):
   flat_overlap = np.asarray(jitted.overlap).reshape(-1)
   for i, agent in enumerate(flat_agents):
     single = boxes_overlap(
-        jnp.zeros(3) + jnp.array([0, 0, 0.2]), EGO, agent, CAR)
+        jnp.zeros(3) + jnp.array([0, 0, 0.2]), EGO, agent, CAR
+    )
     assert bool(single) == flat_overlap[i]
   collided, _, _ = jax.jit(collision.first_contact)(jitted)
   assert collided.shape == lead

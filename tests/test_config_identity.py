@@ -24,6 +24,7 @@ def test_open_loop_stride_is_neutral_at_one_and_counts_otherwise():
   strided = base.get_config()
   strided.eval.open_loop_frame_stride = 3
   assert config_identity.differences(old, strided) == [
-      ("eval.open_loop_frame_stride", config_identity.MISSING, 3)]
+      ("eval.open_loop_frame_stride", config_identity.MISSING, 3)
+  ]
   # An evaluation setting: the trained model is the same.
   assert plan.training_key(strided) == plan.training_key(config)

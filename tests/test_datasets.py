@@ -48,8 +48,11 @@ def test_folder_with_several_or_no_zarr_lists_what_it_found(tmp_path):
 def test_road_map_json_beside_the_zarr_is_used(tmp_path):
   _store(tmp_path)
   xs = np.array([94.0, 130.0])
-  lane = rm.Lane(id="lane-a", left=np.stack([xs, [201.5] * 2], -1),
-                 right=np.stack([xs, [198.5] * 2], -1))
+  lane = rm.Lane(
+      id="lane-a",
+      left=np.stack([xs, [201.5] * 2], -1),
+      right=np.stack([xs, [198.5] * 2], -1),
+  )
   rm.save_road_map(rm.RoadMap([lane], [], []), str(tmp_path / rm.ROAD_MAP_FILE))
   source = datasets.open_scene_source(tmp_path, _config())
   assert [l.id for l in source.road_map.lanes] == ["lane-a"]
@@ -58,7 +61,9 @@ def test_road_map_json_beside_the_zarr_is_used(tmp_path):
   np.testing.assert_allclose(scene.map.lane_left[0, 0], [-6.0, 1.5])
 
 
-def test_semantic_map_with_meta_goes_to_the_l5_map_reader(tmp_path, monkeypatch):
+def test_semantic_map_with_meta_goes_to_the_l5_map_reader(
+    tmp_path, monkeypatch
+):
   _store(tmp_path)
   (tmp_path / "semantic_map.pb").write_bytes(b"")
   (tmp_path / "meta.json").write_text("{}")
@@ -74,7 +79,9 @@ def test_semantic_map_with_meta_goes_to_the_l5_map_reader(tmp_path, monkeypatch)
   monkeypatch.setitem(sys.modules, "avplan_jax.data.l5_semantic_map", fake)
   monkeypatch.setattr(avplan_jax.data, "l5_semantic_map", fake, raising=False)
   source = datasets.open_scene_source(tmp_path, _config())
-  assert calls == [(str(tmp_path / "semantic_map.pb"), str(tmp_path / "meta.json"))]
+  assert calls == [
+      (str(tmp_path / "semantic_map.pb"), str(tmp_path / "meta.json"))
+  ]
   assert source.road_map is expected
 
 

@@ -21,8 +21,9 @@ from tests import l5_store_factory as factory
 from tests import shared_data
 
 REPO = Path(__file__).resolve().parents[1]
-OPTIONS = l5_zarr.SceneReadOptions(max_scene_frames=5, history_frames=2,
-                                   future_frames=3)  # a sample needs 6 frames
+OPTIONS = l5_zarr.SceneReadOptions(
+    max_scene_frames=5, history_frames=2, future_frames=3
+)  # a sample needs 6 frames
 
 
 def _records():
@@ -58,11 +59,19 @@ def test_counts_and_per_frame_spread(summary):
   assert math.isclose(summary["hours"], 9 / 36000)
   agents = summary["agents"]
   assert (agents["rows"], agents["kept_rows"]) == (18, 16)
-  assert (agents["rows_nonfinite"], agents["rows_below_threshold"],
-          agents["rows_bad_extent"], agents["frames_without_agents"]) == (1, 1, 0, 0)
-  assert agents["per_frame_before_filter"] == {"mean": 2.0, "median": 2.0,
-                                               "p10": 2.0, "p90": 2.0,
-                                               "max": 2.0}
+  assert (
+      agents["rows_nonfinite"],
+      agents["rows_below_threshold"],
+      agents["rows_bad_extent"],
+      agents["frames_without_agents"],
+  ) == (1, 1, 0, 0)
+  assert agents["per_frame_before_filter"] == {
+      "mean": 2.0,
+      "median": 2.0,
+      "p10": 2.0,
+      "p90": 2.0,
+      "max": 2.0,
+  }
   # Kept per frame: [1, 2, 2, 2, 2, 2] and [2, 1, 2].
   assert math.isclose(agents["per_frame_after_filter"]["mean"], 16 / 9)
   assert agents["per_frame_after_filter"]["median"] == 2.0
@@ -79,8 +88,11 @@ def test_labels_and_distance_bands(summary):
 
 def test_faces_speed_and_scene_lengths(summary):
   # Face f0 is ACTIVE on even frames: 3 of 6 and 2 of 3.
-  assert summary["traffic_light_faces"] == {"rows": 9, "per_frame_mean": 1.0,
-                                            "active_fraction": 5 / 9}
+  assert summary["traffic_light_faces"] == {
+      "rows": 9,
+      "per_frame_mean": 1.0,
+      "active_fraction": 5 / 9,
+  }
   speed = summary["ego_speed_mps"]  # 5 steps at 10 m/s, 2 standing still
   assert math.isclose(speed["mean"], 50 / 7, rel_tol=1e-9)
   assert math.isclose(speed["p50"], 10.0) and math.isclose(speed["max"], 10.0)
@@ -98,28 +110,49 @@ def test_fields_of_view_tracks_label_shares_and_events(tmp_path):
   centroid[4] = (92.0, 200.0)  # scene 0, frame 2 (ego at 102, 200): behind
   centroid[6] = (103.0, 210.0)  # frame 3 (ego at 103, 200): on the left
   factory.write_store(tmp_path / "d.zarr", records)
-  events = [{"stop_at_light": 2, "lane_change": 1, "frames_by_reason": {"a": 1.0}},
-            {"stop_at_light": 1, "lane_change": 0, "frames_by_reason": {"a": 1.0}}]
+  events = [
+      {"stop_at_light": 2, "lane_change": 1, "frames_by_reason": {"a": 1.0}},
+      {"stop_at_light": 1, "lane_change": 0, "frames_by_reason": {"a": 1.0}},
+  ]
   (tmp_path / describe.EVENTS_FILE).write_text(json.dumps(events))
   source = datasets.open_scene_source(tmp_path, base.get_config())
   summary = describe.describe_source(source, OPTIONS, progress=False)
-  assert summary["kept_agents_in_fov"] == {"70deg": 14 / 16, "130deg": 14 / 16,
-                                           "270deg": 15 / 16}
+  assert summary["kept_agents_in_fov"] == {
+      "70deg": 14 / 16,
+      "130deg": 14 / 16,
+      "270deg": 15 / 16,
+  }
   # Kept rows per track: scene 0 tracks 1 and 2: 6 and 5 (one NaN row);
   # scene 1: 3 and 2 (one row below the label threshold).
   assert summary["kept_tracks"] == {
-      "tracks": 4, "per_scene": 2.0, "mean_frames": 4.0, "p10_frames": 2.3,
-      "p50_frames": 4.0, "p90_frames": 5.7}
-  assert summary["label_shares_of_kept_agents"] == {"CAR": 15 / 16,
-                                                    "PEDESTRIAN": 1 / 16}
+      "tracks": 4,
+      "per_scene": 2.0,
+      "mean_frames": 4.0,
+      "p10_frames": 2.3,
+      "p50_frames": 4.0,
+      "p90_frames": 5.7,
+  }
+  assert summary["label_shares_of_kept_agents"] == {
+      "CAR": 15 / 16,
+      "PEDESTRIAN": 1 / 16,
+  }
   hours = 9 / 36000
   assert summary["expert_events_per_hour"] == pytest.approx(
-      {"stop_at_light": 3 / hours, "lane_change": 1 / hours})
+      {"stop_at_light": 3 / hours, "lane_change": 1 / hours}
+  )
   dist = summary["distributions"]
   bearing = np.asarray(dist["bearing_counts"])
   assert bearing.sum() == np.asarray(dist["distance_counts"]).sum() == 16
-  assert bearing[0] == 1 and bearing[np.searchsorted(  # -180 deg: behind
-      dist["bearing_edges_deg"], 90.0, side="right") - 1] == 1
+  assert (
+      bearing[0] == 1
+      and bearing[
+          np.searchsorted(  # -180 deg: behind
+              dist["bearing_edges_deg"], 90.0, side="right"
+          )
+          - 1
+      ]
+      == 1
+  )
   assert sum(dist["speed_counts"]) == 7
 
 
@@ -129,11 +162,15 @@ def test_no_events_file_no_event_rates(summary):
 
 def test_table_lists_every_value(summary):
   table = describe.format_summary(summary)
-  assert "kept_rows" in table and "16" in table.split("kept_rows")[1].split("\n")[0]
+  assert (
+      "kept_rows" in table
+      and "16" in table.split("kept_rows")[1].split("\n")[0]
+  )
   tabulated = {k: v for k, v in summary.items() if k != "distributions"}
   assert "distributions" not in table
-  assert table.count("\n") + 1 == (_count_leaves(tabulated)
-                                   + _count_sections(tabulated))
+  assert table.count("\n") + 1 == (
+      _count_leaves(tabulated) + _count_sections(tabulated)
+  )
 
 
 def test_comparison_table_has_a_column_per_dataset(summary):
@@ -146,15 +183,20 @@ def test_comparison_table_has_a_column_per_dataset(summary):
   assert rows["agents.kept_rows"] == ["16", "7"]
   assert rows["map.lanes"] == ["0", "-"]
   assert len(rows) == _count_leaves(
-      {k: v for k, v in summary.items() if k not in ("distributions", "path")})
+      {k: v for k, v in summary.items() if k not in ("distributions", "path")}
+  )
 
 
 def _count_leaves(tree):
-  return sum(_count_leaves(v) if isinstance(v, dict) else 1 for v in tree.values())
+  return sum(
+      _count_leaves(v) if isinstance(v, dict) else 1 for v in tree.values()
+  )
 
 
 def _count_sections(tree):
-  return sum(1 + _count_sections(v) for v in tree.values() if isinstance(v, dict))
+  return sum(
+      1 + _count_sections(v) for v in tree.values() if isinstance(v, dict)
+  )
 
 
 REAL_ZARR = shared_data.L5_SAMPLE_ZARR
@@ -165,39 +207,60 @@ def test_real_scene_summary(tmp_path):
   group = zarr.open_group(str(REAL_ZARR), mode="r")
   agents = group["agents"][:]
   kept = agents["label_probabilities"][:, 3:16].sum(axis=1) > 0.5
-  labels = np.bincount(agents["label_probabilities"][kept].argmax(axis=1),
-                       minlength=17)
+  labels = np.bincount(
+      agents["label_probabilities"][kept].argmax(axis=1), minlength=17
+  )
   faces = group["traffic_light_faces"][:]["traffic_light_face_status"][:, 0]
 
   source = l5_zarr.L5ZarrDataset(REAL_ZARR)
-  adapter = datasets.L5SceneSource(path=str(REAL_ZARR), road_map=source.road_map,
-                                   dataset=source)
-  summary = describe.describe_source(adapter, l5_zarr.SceneReadOptions(),
-                                     progress=False)
+  adapter = datasets.L5SceneSource(
+      path=str(REAL_ZARR), road_map=source.road_map, dataset=source
+  )
+  summary = describe.describe_source(
+      adapter, l5_zarr.SceneReadOptions(), progress=False
+  )
   assert (summary["scenes"], summary["frames"]) == (1, 248)
   assert summary["agents"]["rows"] == 20802 == len(agents)
   assert summary["agents"]["kept_rows"] == kept.sum()
-  assert math.isclose(summary["agents"]["per_frame_before_filter"]["mean"],
-                      20802 / 248)
+  assert math.isclose(
+      summary["agents"]["per_frame_before_filter"]["mean"], 20802 / 248
+  )
   assert summary["labels_of_kept_agents"] == {
-      structs.L5_LABELS[i]: labels[i] for i in np.flatnonzero(labels)}
+      structs.L5_LABELS[i]: labels[i] for i in np.flatnonzero(labels)
+  }
   assert summary["traffic_light_faces"]["rows"] == 3216
-  assert math.isclose(summary["traffic_light_faces"]["active_fraction"],
-                      (faces > 0.5).mean())
+  assert math.isclose(
+      summary["traffic_light_faces"]["active_fraction"], (faces > 0.5).mean()
+  )
   assert 0.0 < summary["ego_speed_mps"]["max"] < 14.0  # README: up to ~13 m/s
 
 
 @pytest.mark.skipif(not REAL_ZARR.is_dir(), reason=f"{REAL_ZARR} is absent")
 def test_cli_compares_a_synthetic_set_with_the_real_scene(tmp_path):
   synthetic = generate.generate_dataset(
-      str(tmp_path / "synth"), 1 / generate.SCENES_PER_HOUR, seed=2,
-      frames_per_scene=30, warmup_frames=5,
-      map_params=cm.MapParams(columns=4, rows=4), progress=False, workers=1)
+      str(tmp_path / "synth"),
+      1 / generate.SCENES_PER_HOUR,
+      seed=2,
+      frames_per_scene=30,
+      warmup_frames=5,
+      map_params=cm.MapParams(columns=4, rows=4),
+      progress=False,
+      workers=1,
+  )
   figure = tmp_path / "compare.png"
-  command = [sys.executable, "-m", "experiments.describe_data", synthetic,
-             "--compare", str(REAL_ZARR), "--figure", str(figure)]
-  table = subprocess.run(command, cwd=REPO, capture_output=True, text=True,
-                         check=True).stdout
+  command = [
+      sys.executable,
+      "-m",
+      "experiments.describe_data",
+      synthetic,
+      "--compare",
+      str(REAL_ZARR),
+      "--figure",
+      str(figure),
+  ]
+  table = subprocess.run(
+      command, cwd=REPO, capture_output=True, text=True, check=True
+  ).stdout
   rows = {line.split()[0]: line.split()[1:] for line in table.splitlines()}
   assert rows["scenes"] == ["1", "1"] and rows["frames"] == ["30", "248"]
   assert rows["kept_agents_within.40m"][1] == "0.4945"  # the real scene's
@@ -208,10 +271,21 @@ def test_cli_compares_a_synthetic_set_with_the_real_scene(tmp_path):
 def test_cli_prints_json(tmp_path):
   factory.write_store(tmp_path / "d.zarr", _records())
   result = subprocess.run(
-      [sys.executable, "-m", "experiments.describe_data", str(tmp_path), "--json",
-       "--config.data.history_frames=2", "--config.data.future_frames=3",
-       "--config.data.max_scene_frames=5"],
-      cwd=REPO, capture_output=True, text=True, check=True)
+      [
+          sys.executable,
+          "-m",
+          "experiments.describe_data",
+          str(tmp_path),
+          "--json",
+          "--config.data.history_frames=2",
+          "--config.data.future_frames=3",
+          "--config.data.max_scene_frames=5",
+      ],
+      cwd=REPO,
+      capture_output=True,
+      text=True,
+      check=True,
+  )
   summary = json.loads(result.stdout)
   assert summary["agents"]["kept_rows"] == 16
   assert summary["scene_length"]["short_scene_indices"] == [1]

@@ -20,32 +20,72 @@ def _image(path):
 
 
 def test_step_error_and_outcome_plots(tmp_path):
-  _image(eval_plots.plot_step_error(
-      {"step_error": list(0.1 * np.arange(1, 13)), "ade": 0.65, "num_samples": 8},
-      str(tmp_path / "steps.png")))
-  metrics = {"completed": 5, "collisions_front": 2, "collisions_side": 1,
-             "collisions_rear": 0, "off_reference": 1, "num_scenes": 9,
-             "scene_steps": 900, "simulated_steps": 700,
-             "collision_rate": 3 / 900}
+  _image(
+      eval_plots.plot_step_error(
+          {
+              "step_error": list(0.1 * np.arange(1, 13)),
+              "ade": 0.65,
+              "num_samples": 8,
+          },
+          str(tmp_path / "steps.png"),
+      )
+  )
+  metrics = {
+      "completed": 5,
+      "collisions_front": 2,
+      "collisions_side": 1,
+      "collisions_rear": 0,
+      "off_reference": 1,
+      "num_scenes": 9,
+      "scene_steps": 900,
+      "simulated_steps": 700,
+      "collision_rate": 3 / 900,
+  }
   assert eval_plots.outcome_counts(metrics) == {
-      "completed": 5, "front": 2, "side": 1, "rear": 0, "off reference": 1}
-  _image(eval_plots.plot_closed_loop_outcomes(metrics, str(tmp_path / "cl.png")))
+      "completed": 5,
+      "front": 2,
+      "side": 1,
+      "rear": 0,
+      "off reference": 1,
+  }
+  _image(
+      eval_plots.plot_closed_loop_outcomes(metrics, str(tmp_path / "cl.png"))
+  )
 
 
 def test_influence_figures(tmp_path):
   params = influence.InfluenceParams()
   counts = influence.zero_counts(params)
-  counts = counts.replace(distance=counts.distance + np.array([[4], [1], [2]]),
-                          bearing=counts.bearing + np.array([[4], [1], [2]]),
-                          sector=counts.sector + np.array([[4], [1], [2]]))
+  counts = counts.replace(
+      distance=counts.distance + np.array([[4], [1], [2]]),
+      bearing=counts.bearing + np.array([[4], [1], [2]]),
+      sector=counts.sector + np.array([[4], [1], [2]]),
+  )
   metrics = influence.influence_metrics(counts, params)
-  _image(influence_plots.plot_influence_histograms(metrics, str(tmp_path / "h.png")))
-  assert influence_plots.distance_labels([0.0, 10.0, 20.0]) == ["0-10", "10-20", ">=20"]
+  _image(
+      influence_plots.plot_influence_histograms(
+          metrics, str(tmp_path / "h.png")
+      )
+  )
+  assert influence_plots.distance_labels([0.0, 10.0, 20.0]) == [
+      "0-10",
+      "10-20",
+      ">=20",
+  ]
 
   scene = scene_factory.straight_road_scene(num_agents=3)
   shape = samples_lib.SampleShape(1, 12, 4, 2, 1)
-  sample = jax.device_get(jax.tree.map(
-      lambda x: x[0], samples_lib.samples_at_frames(scene, jnp.array([0]), shape)))
-  _image(influence_plots.plot_sample_influence(
-      sample, np.array([0.3, 0.05, 0.0, 0.0]), str(tmp_path / "s.png"),
-      title="sample"))
+  sample = jax.device_get(
+      jax.tree.map(
+          lambda x: x[0],
+          samples_lib.samples_at_frames(scene, jnp.array([0]), shape),
+      )
+  )
+  _image(
+      influence_plots.plot_sample_influence(
+          sample,
+          np.array([0.3, 0.05, 0.0, 0.0]),
+          str(tmp_path / "s.png"),
+          title="sample",
+      )
+  )

@@ -30,7 +30,9 @@ def tiny_config(root):
   config = base.get_config()
   config.model.name, config.model.width = "resnet_tiny", 4
   config.raster.size, config.raster.pixel_size = (32, 32), 2.0
-  config.raster.map_layers = False  # halves the compile time; wiring is the point
+  config.raster.map_layers = (
+      False  # halves the compile time; wiring is the point
+  )
   config.data.history_frames = 1
   config.data.root = str(root / "data")
   config.data.max_agents, config.data.max_lanes = 8, 4
@@ -51,7 +53,8 @@ def make_workdir(tmp_path):
   model = planner.planner_from_config(config)
   raster_params = rasterize.RasterParams.from_config(config.raster)
   variables = planner_weights.random_variables(
-      model, (1, 32, 32, rasterize.num_channels(raster_params)))
+      model, (1, 32, 32, rasterize.num_channels(raster_params))
+  )
   state = state_lib.create_train_state(model, optax.sgd(0.1), variables)
   with checkpoint.Checkpointer(loop.checkpoint_dir(workdir), 1, 2) as saver:
     saver.save(state, STEP, force=True)
@@ -85,9 +88,13 @@ def test_saved_config_round_trips(workdir, tmp_path):
     assert config[section].to_dict() == expected[section].to_dict(), section
   assert config.raster.size == (32, 32) and config.data.frame_stride == 10
   assert run.evaluation_config(config, None).data.frame_stride == 1
-  strided = run.evaluation_config(config, None, {"eval.open_loop_frame_stride": 3})
+  strided = run.evaluation_config(
+      config, None, {"eval.open_loop_frame_stride": 3}
+  )
   assert strided.data.frame_stride == 3
-  with pytest.raises(ValueError, match="open_loop_frame_stride must be >= 1, got 0"):
+  with pytest.raises(
+      ValueError, match="open_loop_frame_stride must be >= 1, got 0"
+  ):
     run.evaluation_config(config, None, {"eval.open_loop_frame_stride": 0})
 
 
@@ -95,8 +102,9 @@ def test_missing_checkpoints_are_named(tmp_path, workdir):
   config = run.load_run_config(workdir)
   with pytest.raises(FileNotFoundError, match="no checkpoint folder"):
     run.restore_model(config, str(tmp_path))
-  with pytest.raises(FileNotFoundError,
-                     match=r"no checkpoint of step 9; available: \[3\]"):
+  with pytest.raises(
+      FileNotFoundError, match=r"no checkpoint of step 9; available: \[3\]"
+  ):
     run.restore_model(config, workdir, step=9)
 
 
@@ -105,8 +113,11 @@ def test_config_not_matching_checkpoint_is_named(workdir):
   with config.unlocked():
     config.model.width = 8
   where = os.path.join(loop.checkpoint_dir(workdir), str(STEP))
-  with pytest.raises(ValueError, match=rf"{where} does not match .*model\.width=8"
-                                       r".*checkpoint \(4,\), config \(8,\)"):
+  with pytest.raises(
+      ValueError,
+      match=rf"{where} does not match .*model\.width=8"
+      r".*checkpoint \(4,\), config \(8,\)",
+  ):
     run.restore_model(config, workdir)
 
 
@@ -125,10 +136,20 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir):
   # The entry point as a person runs it (ml_collections reads --config.x=y
   # overrides from the process's own arguments).
   done = subprocess.run(
-      [sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}",
-       f"--data={REAL_SCENE}", "--config.eval.closed_loop_max_steps=12",
-       "--config.eval.closed_loop_agents=both"],
-      capture_output=True, text=True, cwd=REPO_ROOT, timeout=600)
+      [
+          sys.executable,
+          "-m",
+          "experiments.evaluate",
+          f"--workdir={workdir}",
+          f"--data={REAL_SCENE}",
+          "--config.eval.closed_loop_max_steps=12",
+          "--config.eval.closed_loop_agents=both",
+      ],
+      capture_output=True,
+      text=True,
+      cwd=REPO_ROOT,
+      timeout=600,
+  )
   assert done.returncode == 0, done.stderr
   out = os.path.join(workdir, "eval", f"step_{STEP}")
   assert f"step {STEP}: {out}" in done.stdout
@@ -140,20 +161,41 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir):
   closed = metrics["closed_loop"]
   assert closed["num_scenes"] == 1 and 1 <= closed["simulated_steps"] <= 12
   assert closed["scene_steps"] == 12 and closed["agents"] == "log_replay"
-  assert closed["reactive_num_scenes"] == 1 and closed["reactive_scene_steps"] == 12
+  assert (
+      closed["reactive_num_scenes"] == 1
+      and closed["reactive_scene_steps"] == 12
+  )
   assert os.path.exists(os.path.join(out, "closed_loop_scenes_reactive.csv"))
   assert metrics["influence"]["num_agents"] > 0
-  scenes = list(csv.DictReader(open(os.path.join(out, "closed_loop_scenes.csv"))))
-  assert len(scenes) == 1 and int(scenes[0]["steps"]) == closed["simulated_steps"]
+  scenes = list(
+      csv.DictReader(open(os.path.join(out, "closed_loop_scenes.csv")))
+  )
+  assert (
+      len(scenes) == 1 and int(scenes[0]["steps"]) == closed["simulated_steps"]
+  )
   steps = list(csv.DictReader(open(os.path.join(out, "step_error.csv"))))
-  np.testing.assert_allclose(float(steps[0]["error_m"]),
-                             metrics["open_loop"]["step_error"][0])
-  for name in ("metrics.csv", "step_error.png", "closed_loop_outcomes.png",
-               "influence_histograms.png", "influence_samples/sample_0.png"):
+  np.testing.assert_allclose(
+      float(steps[0]["error_m"]), metrics["open_loop"]["step_error"][0]
+  )
+  for name in (
+      "metrics.csv",
+      "step_error.png",
+      "closed_loop_outcomes.png",
+      "influence_histograms.png",
+      "influence_samples/sample_0.png",
+  ):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
 
 
 def test_headline():
-  text = run.headline({"step": 5, "output_dir": "/o",
-                       "open_loop": {"ade": 1.5, "fde": 3.0, "num_samples": 10}})
-  assert text == "step 5: /o\n  open loop:   ADE 1.5000 m, FDE 3.0000 m over 10 samples"
+  text = run.headline(
+      {
+          "step": 5,
+          "output_dir": "/o",
+          "open_loop": {"ade": 1.5, "fde": 3.0, "num_samples": 10},
+      }
+  )
+  assert (
+      text
+      == "step 5: /o\n  open loop:   ADE 1.5000 m, FDE 3.0000 m over 10 samples"
+  )

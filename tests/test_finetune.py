@@ -31,9 +31,11 @@ def _pretrained_run(config, workdir, raster_hwc):
   state = loop.initial_state(plan, config.seed + 100, raster_hwc)
   # Non-trivial statistics, so loading them is visible.
   state = state.replace(
-      step=4, batch_stats=jax.tree.map(lambda x: x + 0.25, state.batch_stats))
-  with checkpoint.Checkpointer(loop.checkpoint_dir(workdir), 1,
-                               keep=1) as checkpointer:
+      step=4, batch_stats=jax.tree.map(lambda x: x + 0.25, state.batch_stats)
+  )
+  with checkpoint.Checkpointer(
+      loop.checkpoint_dir(workdir), 1, keep=1
+  ) as checkpointer:
     checkpointer.save(state, 4)
   return state
 
@@ -46,30 +48,41 @@ def runs(tmp_path_factory):
   finetune_batch = jax.tree.map(lambda x: x[:4], samples)
   pretrain_dir = str(tmp_path_factory.mktemp("pretrain"))
   finetune_dir = str(tmp_path_factory.mktemp("finetune"))
-  raster_hwc = loop.raster_shape(training_fixtures.stand_in_prepare_inputs,
-                                 finetune_batch)
+  raster_hwc = loop.raster_shape(
+      training_fixtures.stand_in_prepare_inputs, finetune_batch
+  )
   pretrained = _pretrained_run(config, pretrain_dir, raster_hwc)
   finetuned = loop.finetune(
-      config, finetune_dir, pretrain_dir,
+      config,
+      finetune_dir,
+      pretrain_dir,
       batch_source.in_memory_batches(finetune_batch, 4, shuffle=False),
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
-  return dict(config=config, pretrained=pretrained, finetuned=finetuned,
-              finetune_dir=finetune_dir, pretrain_dir=pretrain_dir,
-              finetune_batch=finetune_batch)
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
+  return dict(
+      config=config,
+      pretrained=pretrained,
+      finetuned=finetuned,
+      finetune_dir=finetune_dir,
+      pretrain_dir=pretrain_dir,
+      finetune_batch=finetune_batch,
+  )
 
 
 def test_phases_ask_for_their_rate_epochs_and_degradation(monkeypatch):
   config = _config()
   phases = []
   monkeypatch.setattr(
-      loop, "run_phase",
-      lambda config, workdir, batches, phase, **_: phases.append(phase))
+      loop,
+      "run_phase",
+      lambda config, workdir, batches, phase, **_: phases.append(phase),
+  )
   loop.train_and_evaluate(config, "/unused/train", batches=None)
   loop.finetune(config, "/unused/finetune", "/unused/train", batches=None)
   assert phases == [
       loop.Phase("train", epochs=1, learning_rate=3e-3, degrade=True),
-      loop.Phase("finetune", epochs=1, learning_rate=3e-3 * 0.1,
-                 degrade=False)]
+      loop.Phase("finetune", epochs=1, learning_rate=3e-3 * 0.1, degrade=False),
+  ]
 
 
 def test_finetuning_starts_a_fresh_optimizer(runs):
@@ -77,14 +90,19 @@ def test_finetuning_starts_a_fresh_optimizer(runs):
   assert int(runs["finetuned"].step) == 1
 
 
-def test_finetuning_starts_from_the_pretrained_weights_at_the_reduced_rate(runs):
+def test_finetuning_starts_from_the_pretrained_weights_at_the_reduced_rate(
+    runs,
+):
   # One Adam step from the pre-trained weights moves every weight by
   # lr * g / (|g| + eps) <= lr: at most, and for most weights exactly,
   # lr * factor = 3e-4. Starting anywhere else (a fresh init) would put the
   # weights O(0.1) away; the full rate would move them by 3e-3.
   reduced = 3e-3 * 0.1
-  moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - np.asarray(b)),
-                       runs["finetuned"].params, runs["pretrained"].params)
+  moved = jax.tree.map(
+      lambda a, b: np.abs(np.asarray(a) - np.asarray(b)),
+      runs["finetuned"].params,
+      runs["pretrained"].params,
+  )
   largest = max(float(m.max()) for m in jax.tree.leaves(moved))
   np.testing.assert_allclose(largest, reduced, rtol=1e-3)
   head = moved["head"]["kernel"]
@@ -95,21 +113,30 @@ def test_finetuning_starts_from_the_pretrained_batch_statistics(runs):
   # The fine-tuning step's forward pass turns the loaded running statistics
   # into momentum * loaded + (1 - momentum) * batch statistics; redo it.
   pretrained, finetuned = runs["pretrained"], runs["finetuned"]
-  rasters, _ = jax.jit(lambda b: training_fixtures.stand_in_prepare_inputs(
-      b, loop.step_lib.step_key(runs["config"].seed, 0), True))(
-          runs["finetune_batch"])
-  _, updates = jax.jit(lambda v, r: pretrained.apply_fn(
-      v, r, train=True, mutable=["batch_stats"]))(
-          {"params": pretrained.params, "batch_stats": pretrained.batch_stats},
-          rasters)
-  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5,
-                                                       atol=1e-6),
-               finetuned.batch_stats, updates["batch_stats"])
+  rasters, _ = jax.jit(
+      lambda b: training_fixtures.stand_in_prepare_inputs(
+          b, loop.step_lib.step_key(runs["config"].seed, 0), True
+      )
+  )(runs["finetune_batch"])
+  _, updates = jax.jit(
+      lambda v, r: pretrained.apply_fn(
+          v, r, train=True, mutable=["batch_stats"]
+      )
+  )(
+      {"params": pretrained.params, "batch_stats": pretrained.batch_stats},
+      rasters,
+  )
+  jax.tree.map(
+      lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+      finetuned.batch_stats,
+      updates["batch_stats"],
+  )
 
 
 def test_finetuning_logs_the_reduced_learning_rate(runs):
   records = metrics_log.read_records(
-      f"{runs['finetune_dir']}/{loop.METRICS_FILE}")
+      f"{runs['finetune_dir']}/{loop.METRICS_FILE}"
+  )
   assert [(r["phase"], r["step"]) for r in records] == [("finetune", 1)]
   np.testing.assert_allclose(records[0]["learning_rate"], 3e-4, rtol=1e-6)
 
@@ -118,23 +145,30 @@ def test_finished_finetuning_resumes_from_its_own_checkpoint(runs):
   # A second call finds the fine-tuning checkpoint and does not reload the
   # pre-trained weights (nor train further: the phase is complete).
   again = loop.finetune(
-      runs["config"], runs["finetune_dir"], runs["pretrain_dir"],
-      batch_source.in_memory_batches(runs["finetune_batch"], 4,
-                                       shuffle=False),
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      runs["config"],
+      runs["finetune_dir"],
+      runs["pretrain_dir"],
+      batch_source.in_memory_batches(runs["finetune_batch"], 4, shuffle=False),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
   assert int(again.step) == 1
-  jax.tree.map(np.testing.assert_array_equal, again.params,
-               runs["finetuned"].params)
+  jax.tree.map(
+      np.testing.assert_array_equal, again.params, runs["finetuned"].params
+  )
 
 
 @pytest.mark.parametrize("init", ["workdir", "checkpoints"])
 def test_finetuning_into_the_pretraining_workdir_is_refused(runs, init):
   # Else the pre-training checkpoints would be taken for fine-tuning ones.
   pretrain_dir = runs["pretrain_dir"]
-  init_dir = pretrain_dir if init == "workdir" else loop.checkpoint_dir(
-      pretrain_dir)
+  init_dir = (
+      pretrain_dir if init == "workdir" else loop.checkpoint_dir(pretrain_dir)
+  )
   with pytest.raises(ValueError, match="fine-tune into a different workdir"):
     loop.finetune(
-        runs["config"], pretrain_dir, init_dir,
+        runs["config"],
+        pretrain_dir,
+        init_dir,
         batch_source.in_memory_batches(runs["finetune_batch"], 4),
-        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+    )

@@ -20,12 +20,15 @@ from configs.sweeps import sensor_mix
 @pytest.mark.parametrize("proportions", [(0.1, 0.9), (0.2, 0.5, 0.3), (1.0,)])
 @pytest.mark.parametrize("num_scenes", [100, 1000])
 def test_proportions_hold_within_a_few_scenes(proportions, num_scenes):
-  index = np.asarray(fleet_mix.assign_profile(jnp.arange(num_scenes), 3,
-                                              proportions))
+  index = np.asarray(
+      fleet_mix.assign_profile(jnp.arange(num_scenes), 3, proportions)
+  )
   counts = np.bincount(index, minlength=len(proportions))
   # A Weyl sequence's discrepancy is O(log S / S): within 3 scenes here
   # (independent draws would be off by ~sqrt(S w (1 - w)), 9 at S = 1000).
-  np.testing.assert_allclose(counts, np.asarray(proportions) * num_scenes, atol=3)
+  np.testing.assert_allclose(
+      counts, np.asarray(proportions) * num_scenes, atol=3
+  )
 
 
 def test_assignment_is_a_pure_function_of_scene_and_seed():
@@ -35,7 +38,8 @@ def test_assignment_is_a_pure_function_of_scene_and_seed():
   np.testing.assert_array_equal(a, jitted[::-1])  # order and jit do not matter
   np.testing.assert_array_equal(
       fleet_mix.assign_profile(scenes.reshape(5, 100), 0, (0.3, 0.7)),
-      a.reshape(5, 100))
+      a.reshape(5, 100),
+  )
   other = fleet_mix.assign_profile(scenes, 1, (0.3, 0.7))
   assert (np.asarray(a) != np.asarray(other)).mean() > 0.2  # seeds differ
 
@@ -69,7 +73,6 @@ def test_default_fleet_leaves_config_identity_as_before_it_existed():
   assert sorted(k for k in fleet if k.startswith("profile_")) == ["profile_0"]
   edited = apply_overrides(mixed, {"degrade.fleet.profile_2.fov_deg": 10.0})
   assert plan.training_key(edited) == plan.training_key(mixed)
-
 
 
 def test_sensor_fleet_config_parses_its_shares():

@@ -18,6 +18,11 @@ def test_tiny_suite_prints_every_figure():
   assert loop["influence_per_s"] > 0
   assert isinstance(figures["peak_memory"], str)
   text = "\n".join(lines)
-  for part in ("train   cpu", "raster   cpu", "closed loop",
-               "influence", "peak device memory"):
+  for part in (
+      "train   cpu",
+      "raster   cpu",
+      "closed loop",
+      "influence",
+      "peak device memory",
+  ):
     assert part in text

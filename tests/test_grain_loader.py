@@ -25,8 +25,10 @@ from tests.test_loader import RecordList
 def _ids(batches):
   """(steps, host_batch) ids and validity of an epoch's batches."""
   batches = list(batches)
-  return (np.stack([b.data["id"] for b in batches]),
-          np.stack([b.valid for b in batches]))
+  return (
+      np.stack([b.data["id"] for b in batches]),
+      np.stack([b.valid for b in batches]),
+  )
 
 
 def _loader(num, batch, source=None, **kwargs):
@@ -35,43 +37,56 @@ def _loader(num, batch, source=None, **kwargs):
   kwargs.setdefault("shuffle", False)
   kwargs.setdefault("drop_remainder", False)
   return grain_loader.GrainBatchLoader(
-      RecordList(num) if source is None else source, batch, **kwargs)
+      RecordList(num) if source is None else source, batch, **kwargs
+  )
 
 
 def test_unshuffled_epoch_is_in_order_with_padded_masked_tail():
   ids, valid = _ids(_loader(10, 4).epoch(0))
   np.testing.assert_array_equal(ids, [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 0, 0]])
-  np.testing.assert_array_equal(valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]])
+  np.testing.assert_array_equal(
+      valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]]
+  )
 
 
 def test_shuffle_is_a_deterministic_permutation_per_seed_and_epoch():
   batches = _loader(50, 10, shuffle=True, seed=7, drop_remainder=True)
   first, valid = _ids(batches.epoch(0))
   assert valid.all() and first.shape == (5, 10)
-  again, _ = _ids(_loader(50, 10, shuffle=True, seed=7,
-                          drop_remainder=True).epoch(0))
+  again, _ = _ids(
+      _loader(50, 10, shuffle=True, seed=7, drop_remainder=True).epoch(0)
+  )
   np.testing.assert_array_equal(first, again)
   np.testing.assert_array_equal(np.sort(first.ravel()), np.arange(50))
   second, _ = _ids(batches.epoch(1))
   np.testing.assert_array_equal(np.sort(second.ravel()), np.arange(50))
   assert not np.array_equal(first, second)
-  other_seed, _ = _ids(_loader(50, 10, shuffle=True, seed=8,
-                               drop_remainder=True).epoch(0))
+  other_seed, _ = _ids(
+      _loader(50, 10, shuffle=True, seed=8, drop_remainder=True).epoch(0)
+  )
   assert not np.array_equal(first, other_seed)
   # epoch_indices says what epoch() reads.
   index, _ = batches.epoch_indices(1)
   np.testing.assert_array_equal(index, second)
 
 
-@pytest.mark.parametrize("num, batch, processes", [(10, 4, 2), (23, 6, 3),
-                                                   (5, 8, 4)])
-def test_eval_shards_are_disjoint_and_count_every_record_once(num, batch,
-                                                              processes):
+@pytest.mark.parametrize(
+    "num, batch, processes", [(10, 4, 2), (23, 6, 3), (5, 8, 4)]
+)
+def test_eval_shards_are_disjoint_and_count_every_record_once(
+    num, batch, processes
+):
   counts = np.zeros(num, int)
   steps = set()
   for p in range(processes):
-    shard = _loader(num, batch, shuffle=True, seed=1, process_index=p,
-                    process_count=processes)
+    shard = _loader(
+        num,
+        batch,
+        shuffle=True,
+        seed=1,
+        process_index=p,
+        process_count=processes,
+    )
     ids, valid = _ids(shard.epoch(4))
     assert ids.shape == (shard.steps_per_epoch, batch // processes)
     steps.add(shard.steps_per_epoch)
@@ -81,9 +96,20 @@ def test_eval_shards_are_disjoint_and_count_every_record_once(num, batch,
 
 
 def test_train_shards_are_disjoint_and_equally_long():
-  shards = [_ids(_loader(22, 6, shuffle=True, seed=2, drop_remainder=True,
-                         process_index=p, process_count=3).epoch(1))
-            for p in range(3)]
+  shards = [
+      _ids(
+          _loader(
+              22,
+              6,
+              shuffle=True,
+              seed=2,
+              drop_remainder=True,
+              process_index=p,
+              process_count=3,
+          ).epoch(1)
+      )
+      for p in range(3)
+  ]
   assert all(ids.shape == (3, 2) and valid.all() for ids, valid in shards)
   together = np.concatenate([ids.ravel() for ids, _ in shards])
   assert len(set(together.tolist())) == 18  # 3 full global batches; 4 dropped
@@ -110,8 +136,9 @@ def test_phase_iterator_is_the_epochs_back_to_back():
 
 def test_a_restored_iterator_reads_only_from_the_next_batch():
   def fresh(source):
-    return _loader(40, 4, source, shuffle=True, seed=1, drop_remainder=True,
-                   prefetch=0).phase_iterator(2)
+    return _loader(
+        40, 4, source, shuffle=True, seed=1, drop_remainder=True, prefetch=0
+    ).phase_iterator(2)
 
   reference = [b.data["id"] for _, b in fresh(BatchedRecordList(40))]
   running = fresh(BatchedRecordList(40))
@@ -129,12 +156,16 @@ def test_a_restored_iterator_reads_only_from_the_next_batch():
 
 def test_checkpoint_saves_and_restores_the_data_position(tmp_path):
   state = state_lib.TrainState.create(
-      apply_fn=None, params={"w": jnp.ones(2)}, tx=optax.sgd(0.1),
-      batch_stats={})
+      apply_fn=None,
+      params={"w": jnp.ones(2)},
+      tx=optax.sgd(0.1),
+      batch_stats={},
+  )
 
   def fresh():
-    return _loader(30, 3, shuffle=True, seed=4, drop_remainder=True,
-                   prefetch=0).phase_iterator(2)
+    return _loader(
+        30, 3, shuffle=True, seed=4, drop_remainder=True, prefetch=0
+    ).phase_iterator(2)
 
   running = fresh()
   for _ in range(4):
@@ -162,25 +193,39 @@ def test_phase_steps_refuse_a_position_of_another_step():
   got = [step for step, _ in loop.phase_steps(data, 0, 6, 3)]
   assert got == list(range(6))
   data = _loader(12, 4, shuffle=True, drop_remainder=True).phase_iterator(2)
-  with pytest.raises(ValueError, match="stands at step 0, the training state "
-                     "at step 2"):
+  with pytest.raises(
+      ValueError, match="stands at step 0, the training state " "at step 2"
+  ):
     list(loop.phase_steps(data, 2, 6, 3))
 
 
 def test_over_sample_records_with_a_worker_it_reads_what_the_records_hold(
-    tmp_path):
-  records = tfds_builders.open_samples(tfds_builders.build_sample_records(
-      test_tfds_builders.ListSource(test_tfds_builders._scenes()),
-      test_tfds_builders._data_config(), data_dir=str(tmp_path)))
+    tmp_path,
+):
+  records = tfds_builders.open_samples(
+      tfds_builders.build_sample_records(
+          test_tfds_builders.ListSource(test_tfds_builders._scenes()),
+          test_tfds_builders._data_config(),
+          data_dir=str(tmp_path),
+      )
+  )
   batches = grain_loader.GrainBatchLoader(
-      records, 16, shuffle=True, seed=2, drop_remainder=True, process_index=0,
-      process_count=1, workers=1)
+      records,
+      16,
+      shuffle=True,
+      seed=2,
+      drop_remainder=True,
+      process_index=0,
+      process_count=1,
+      workers=1,
+  )
   index, _ = batches.epoch_indices(0)
   got = list(batches.epoch(0))
   assert len(got) == batches.steps_per_epoch == len(records) // 16
   for step, batch in enumerate(got):
     test_tfds_builders._assert_same_tree(
-        batch.data, loader.read_records(records, index[step]))
+        batch.data, loader.read_records(records, index[step])
+    )
 
 
 def test_config_chooses_the_loader():
@@ -189,8 +234,13 @@ def test_config_chooses_the_loader():
   config.data.loader = "grain"
   config.data.loader_workers = 3
   assert provision.loaders(config) is grain_loader
-  made = grain_loader.train_loader(RecordList(10), config, global_batch_size=4,
-                                   process_index=0, process_count=1)
+  made = grain_loader.train_loader(
+      RecordList(10),
+      config,
+      global_batch_size=4,
+      process_index=0,
+      process_count=1,
+  )
   assert made._workers == 3 and made.steps_per_epoch == 2
   config.data.loader = "tf.data"
   with pytest.raises(ValueError, match=r"config.data.loader='tf.data'"):
@@ -209,5 +259,6 @@ def test_loader_fields_at_their_defaults_leave_the_identity_as_it_was():
   grain = base.get_config()
   grain.data.loader = "grain"
   assert config_identity.differences(old, grain) == [
-      ("data.loader", config_identity.MISSING, "grain")]
+      ("data.loader", config_identity.MISSING, "grain")
+  ]
   assert plan.training_key(grain) != plan.training_key(config)

@@ -41,24 +41,35 @@ def _train(workdir, seconds=0.0):
   config = test_checkpoint._resume_config()  # 2 epochs of 4 steps
   config.data.loader = "grain"
   samples = training_fixtures.road_samples(config)
-  records = (_SlowRecords(samples, seconds) if seconds
-             else batch_source.InMemoryRecords(samples))
-  batches = grain_loader.train_loader(records, config, process_index=0,
-                                      process_count=1, prefetch=0)
+  records = (
+      _SlowRecords(samples, seconds)
+      if seconds
+      else batch_source.InMemoryRecords(samples)
+  )
+  batches = grain_loader.train_loader(
+      records, config, process_index=0, process_count=1, prefetch=0
+  )
   return loop.train_and_evaluate(
-      config, workdir, batches,
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      config,
+      workdir,
+      batches,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
 
 
 def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   killed_dir = str(tmp_path / "killed")
   worker = subprocess.Popen(
       [sys.executable, "-m", "tests.test_grain_resume", killed_dir],
-      cwd=test_checkpoint.REPO_ROOT, stdout=subprocess.DEVNULL,
-      stderr=subprocess.PIPE)
+      cwd=test_checkpoint.REPO_ROOT,
+      stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE,
+  )
   outcome = {}
-  killer = threading.Thread(target=test_checkpoint._kill_after_first_checkpoint,
-                            args=(worker, killed_dir, outcome))
+  killer = threading.Thread(
+      target=test_checkpoint._kill_after_first_checkpoint,
+      args=(worker, killed_dir, outcome),
+  )
   killer.start()
   try:
     reference = _train(str(tmp_path / "uninterrupted"))
@@ -76,8 +87,14 @@ def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   assert steps and max(steps) < 8
   # Each checkpoint holds the data position of its step: its next batch.
   latest = max(steps)
-  with open(os.path.join(loop.checkpoint_dir(killed_dir), str(latest), "data",
-                         "process_0-of-1.json")) as f:
+  with open(
+      os.path.join(
+          loop.checkpoint_dir(killed_dir),
+          str(latest),
+          "data",
+          "process_0-of-1.json",
+      )
+  ) as f:
     assert json.load(f) == {"next_index": latest}
 
   # The resumed run starts its phase iterator at that position (phase_steps
@@ -85,8 +102,9 @@ def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   resumed = _train(killed_dir)
   assert int(resumed.step) == int(reference.step) == 8
   jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
-  jax.tree.map(np.testing.assert_array_equal, resumed.batch_stats,
-               reference.batch_stats)
+  jax.tree.map(
+      np.testing.assert_array_equal, resumed.batch_stats, reference.batch_stats
+  )
 
 
 if __name__ == "__main__":

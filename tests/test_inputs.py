@@ -36,8 +36,10 @@ def samples():
 
 @functools.lru_cache(maxsize=None)
 def _compiled(config_name, degrade, train):
-  config = {"harsh": HARSH,
-            "unperturbed": _config(range_m=5.0, probability=0.0)}[config_name]
+  config = {
+      "harsh": HARSH,
+      "unperturbed": _config(range_m=5.0, probability=0.0),
+  }[config_name]
   prepare = inputs.make_prepare_inputs(config, degrade=degrade)
   return jax.jit(lambda s, key: prepare(s, key, train))
 
@@ -59,16 +61,21 @@ def test_evaluation_path_is_exactly_the_rasterizer(samples):
   prepare = inputs.make_prepare_inputs(HARSH)
   params = rasterize.RasterParams.from_config(HARSH.raster)
   got = jax.make_jaxpr(lambda s: prepare(s, None, False))(samples)
-  expected = jax.make_jaxpr(lambda s: (
-      rasterize.rasterize_batch(s, params),
-      loss_lib.TrajectoryTarget.from_sample(s)))(samples)
+  expected = jax.make_jaxpr(
+      lambda s: (
+          rasterize.rasterize_batch(s, params),
+          loss_lib.TrajectoryTarget.from_sample(s),
+      )
+  )(samples)
   assert str(got) == str(expected)
 
 
 def test_training_without_degradation_or_perturbation_changes_nothing(
-    samples, reference):
+    samples, reference
+):
   rasters, target = _compiled("unperturbed", False, True)(
-      samples, jax.random.key(0))
+      samples, jax.random.key(0)
+  )
   np.testing.assert_array_equal(rasters, reference)
   np.testing.assert_array_equal(target.xy, samples.ego_future_xy)
   np.testing.assert_array_equal(target.valid, samples.ego_future_valid)
@@ -103,5 +110,7 @@ def test_degradation_seed_follows_the_run_seed_unless_pinned():
   config.degrade.seed = 7
   assert inputs.degrade_seed(config) == 7  # pinned: whatever config.seed is
   config.degrade.seed = -2
-  with pytest.raises(ValueError, match=r"config\.degrade\.seed must be .* got -2"):
+  with pytest.raises(
+      ValueError, match=r"config\.degrade\.seed must be .* got -2"
+  ):
     inputs.degrade_seed(config)

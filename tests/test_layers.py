@@ -32,8 +32,12 @@ SIDE = {
     "avplan_jax.synthetic": ("avplan_jax.data", "avplan_jax.geometry"),
     # A leaf: draws from plain arrays and dicts, and the data model's records
     # (structs, the road map, the L5 record layout).
-    "avplan_jax.plots": ("avplan_jax.geometry", "avplan_jax.data.structs",
-                         "avplan_jax.data.road_map", "avplan_jax.data.l5_format"),
+    "avplan_jax.plots": (
+        "avplan_jax.geometry",
+        "avplan_jax.data.structs",
+        "avplan_jax.data.road_map",
+        "avplan_jax.data.l5_format",
+    ),
     # Configs are data; presets are built with the override and plan helpers.
     "configs": ("avplan_jax.config_overrides", "avplan_jax.sweeps"),
     "avplan_jax.config_overrides": (),
@@ -43,12 +47,19 @@ SIDE = {
 }
 # Who may import the side layers, beyond the stack rule.
 USERS = {
-    "avplan_jax.synthetic": ("experiments", "avplan_jax.workflows",
-                             "benchmarks"),
+    "avplan_jax.synthetic": (
+        "experiments",
+        "avplan_jax.workflows",
+        "benchmarks",
+    ),
     "avplan_jax.plots": ("experiments", "avplan_jax.workflows", "benchmarks"),
     # train/run_config.py resolves saved run configs against configs/base.py.
-    "configs": ("experiments", "avplan_jax.workflows", "avplan_jax.train",
-                "benchmarks"),
+    "configs": (
+        "experiments",
+        "avplan_jax.workflows",
+        "avplan_jax.train",
+        "benchmarks",
+    ),
     "avplan_jax.cli": ("experiments", "benchmarks"),
     # Config tools sit below every layer that reads a config.
     "avplan_jax.config_overrides": ("*",),
@@ -76,8 +87,10 @@ def may_import(importer: str, module: str) -> bool:
   if target in USERS and ("*" in USERS[target] or importer in USERS[target]):
     return True
   if importer in SIDE:
-    return any(module == a or module.startswith(a + ".") or target == a
-               for a in SIDE[importer])
+    return any(
+        module == a or module.startswith(a + ".") or target == a
+        for a in SIDE[importer]
+    )
   if target in SIDE:
     return False
   return STACK.index(target) > STACK.index(importer)
@@ -129,19 +142,22 @@ def test_no_import_runs_upwards():
   assert not wrong, "imports against the layers:\n" + "\n".join(wrong)
 
 
-@pytest.mark.parametrize("importer, module, allowed", [
-    ("avplan_jax.workflows", "avplan_jax.synthetic.generate", True),
-    ("avplan_jax.data", "avplan_jax.synthetic.generate", False),
-    ("avplan_jax.evaluation", "avplan_jax.plots.eval_plots", False),
-    ("avplan_jax.plots", "avplan_jax.evaluation.collision", False),
-    ("avplan_jax.plots", "avplan_jax.data.structs", True),
-    ("avplan_jax.plots", "avplan_jax.data.loader", False),
-    ("avplan_jax.sweeps", "avplan_jax.plots.eval_plots", False),
-    ("avplan_jax.train", "avplan_jax.evaluation.open_loop", False),
-    ("benchmarks", "tests.scene_factory", False),
-    ("benchmarks", "avplan_jax.workflows.provision", True),
-    ("configs", "avplan_jax.sweeps.parts", True),
-    ("configs", "avplan_jax.workflows.study", False),
-])
+@pytest.mark.parametrize(
+    "importer, module, allowed",
+    [
+        ("avplan_jax.workflows", "avplan_jax.synthetic.generate", True),
+        ("avplan_jax.data", "avplan_jax.synthetic.generate", False),
+        ("avplan_jax.evaluation", "avplan_jax.plots.eval_plots", False),
+        ("avplan_jax.plots", "avplan_jax.evaluation.collision", False),
+        ("avplan_jax.plots", "avplan_jax.data.structs", True),
+        ("avplan_jax.plots", "avplan_jax.data.loader", False),
+        ("avplan_jax.sweeps", "avplan_jax.plots.eval_plots", False),
+        ("avplan_jax.train", "avplan_jax.evaluation.open_loop", False),
+        ("benchmarks", "tests.scene_factory", False),
+        ("benchmarks", "avplan_jax.workflows.provision", True),
+        ("configs", "avplan_jax.sweeps.parts", True),
+        ("configs", "avplan_jax.workflows.study", False),
+    ],
+)
 def test_the_map_says_what_the_layers_mean(importer, module, allowed):
   assert may_import(importer, module) == allowed

@@ -18,24 +18,28 @@ class RecordList:
     return self.num
 
   def __getitem__(self, index):
-    return {"id": np.int64(index),
-            "xy": np.array([index, -index], np.float32)}
+    return {"id": np.int64(index), "xy": np.array([index, -index], np.float32)}
 
 
 class BatchedRecordList(RecordList):
 
   def read_batch(self, indices):
     self.batched_reads += 1
-    return {"id": np.asarray(indices, np.int64),
-            "xy": np.stack([np.asarray(indices), -np.asarray(indices)],
-                           -1).astype(np.float32)}
+    return {
+        "id": np.asarray(indices, np.int64),
+        "xy": np.stack([np.asarray(indices), -np.asarray(indices)], -1).astype(
+            np.float32
+        ),
+    }
 
 
 def _ids(batches):
   """(steps, host_batch) ids and validity of an epoch's batches."""
   batches = list(batches)
-  return (np.stack([b.data["id"] for b in batches]),
-          np.stack([b.valid for b in batches]))
+  return (
+      np.stack([b.data["id"] for b in batches]),
+      np.stack([b.valid for b in batches]),
+  )
 
 
 def _loader(num, batch, **kwargs):
@@ -49,7 +53,9 @@ def _loader(num, batch, **kwargs):
 def test_unshuffled_epoch_is_in_order_with_padded_masked_tail():
   ids, valid = _ids(_loader(10, 4).epoch(0))
   np.testing.assert_array_equal(ids, [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 0, 0]])
-  np.testing.assert_array_equal(valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]])
+  np.testing.assert_array_equal(
+      valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]]
+  )
 
 
 def test_steps_per_epoch():
@@ -79,8 +85,9 @@ def test_shuffle_is_a_deterministic_permutation_per_seed_and_epoch():
 
 
 def test_epoch_order():
-  np.testing.assert_array_equal(loader.epoch_order(5, 0, 3, shuffle=False),
-                                np.arange(5))
+  np.testing.assert_array_equal(
+      loader.epoch_order(5, 0, 3, shuffle=False), np.arange(5)
+  )
   order = loader.epoch_order(1000, 1, 2, shuffle=True)
   assert order.dtype == np.int64
   np.testing.assert_array_equal(np.sort(order), np.arange(1000))
@@ -88,15 +95,23 @@ def test_epoch_order():
   assert not np.array_equal(order, np.arange(1000))
 
 
-@pytest.mark.parametrize("num, batch, processes", [(10, 4, 2), (23, 6, 3),
-                                                   (5, 8, 4)])
-def test_eval_shards_are_disjoint_and_count_every_record_once(num, batch,
-                                                              processes):
+@pytest.mark.parametrize(
+    "num, batch, processes", [(10, 4, 2), (23, 6, 3), (5, 8, 4)]
+)
+def test_eval_shards_are_disjoint_and_count_every_record_once(
+    num, batch, processes
+):
   counts = np.zeros(num, int)
   steps = set()
   for p in range(processes):
-    shard = _loader(num, batch, shuffle=True, seed=1, process_index=p,
-                    process_count=processes)
+    shard = _loader(
+        num,
+        batch,
+        shuffle=True,
+        seed=1,
+        process_index=p,
+        process_count=processes,
+    )
     ids, valid = _ids(shard.epoch(4))
     assert ids.shape == (shard.steps_per_epoch, batch // processes)
     steps.add(shard.steps_per_epoch)
@@ -117,9 +132,20 @@ def test_eval_padding_of_two_processes_exactly():
 
 
 def test_train_shards_are_disjoint_and_cover_all_full_batches():
-  shards = [_ids(_loader(22, 6, shuffle=True, seed=2, drop_remainder=True,
-                         process_index=p, process_count=3).epoch(1))[0]
-            for p in range(3)]
+  shards = [
+      _ids(
+          _loader(
+              22,
+              6,
+              shuffle=True,
+              seed=2,
+              drop_remainder=True,
+              process_index=p,
+              process_count=3,
+          ).epoch(1)
+      )[0]
+      for p in range(3)
+  ]
   together = np.concatenate([s.ravel() for s in shards])
   assert together.shape == (18,)  # 3 full global batches of 6; 4 dropped
   assert len(set(together.tolist())) == 18
@@ -135,18 +161,26 @@ def test_batches_have_fixed_shapes_and_matching_data():
 
 
 def test_prefetch_yields_the_same_batches_as_synchronous_reads():
-  sync, sync_valid = _ids(_loader(37, 4, shuffle=True, seed=5,
-                                  prefetch=0).epoch(2))
-  ahead, ahead_valid = _ids(_loader(37, 4, shuffle=True, seed=5,
-                                    prefetch=3).epoch(2))
+  sync, sync_valid = _ids(
+      _loader(37, 4, shuffle=True, seed=5, prefetch=0).epoch(2)
+  )
+  ahead, ahead_valid = _ids(
+      _loader(37, 4, shuffle=True, seed=5, prefetch=3).epoch(2)
+  )
   np.testing.assert_array_equal(sync, ahead)
   np.testing.assert_array_equal(sync_valid, ahead_valid)
 
 
 def test_batched_read_is_used_when_the_source_has_one():
   source = BatchedRecordList(10)
-  batches = loader.BatchLoader(source, 4, shuffle=False, drop_remainder=False,
-                               process_index=0, process_count=1)
+  batches = loader.BatchLoader(
+      source,
+      4,
+      shuffle=False,
+      drop_remainder=False,
+      process_index=0,
+      process_count=1,
+  )
   ids, _ = _ids(batches.epoch(0))
   assert source.batched_reads == 3
   np.testing.assert_array_equal(ids[2], [8, 9, 0, 0])
@@ -177,19 +211,26 @@ def test_config_factories():
   config.eval.batch_size = 3
   config.eval.closed_loop_batch = 2
   config.eval.closed_loop_scenes = 3
-  train = loader.train_loader(RecordList(10), config, process_index=0,
-                              process_count=1)
+  train = loader.train_loader(
+      RecordList(10), config, process_index=0, process_count=1
+  )
   assert train.steps_per_epoch == 2 and train.host_batch_size == 4
   ids, _ = _ids(train.epoch(0))
   assert len(set(ids.ravel().tolist())) == 8  # shuffled, remainder dropped
-  evaluate = loader.eval_loader(RecordList(10), config, process_index=0,
-                                process_count=1)
+  evaluate = loader.eval_loader(
+      RecordList(10), config, process_index=0, process_count=1
+  )
   assert evaluate.steps_per_epoch == 4
-  scenes = loader.scene_loader(RecordList(10), config, process_index=0,
-                               process_count=1)
+  scenes = loader.scene_loader(
+      RecordList(10), config, process_index=0, process_count=1
+  )
   ids, valid = _ids(scenes.epoch(0))
   np.testing.assert_array_equal(ids, [[0, 1], [2, 0]])
   np.testing.assert_array_equal(valid, [[1, 1], [1, 0]])
   config.eval.closed_loop_scenes = -1
-  assert loader.scene_loader(RecordList(5), config, process_index=0,
-                             process_count=1).num_records == 5
+  assert (
+      loader.scene_loader(
+          RecordList(5), config, process_index=0, process_count=1
+      ).num_records
+      == 5
+  )

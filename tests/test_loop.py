@@ -29,8 +29,13 @@ class _LabelledSource:
 
 def test_step_batches_from_the_start():
   got = list(loop.step_batches(_LabelledSource(3), 0, 5))
-  assert got == [(0, (0, 0)), (1, (0, 1)), (2, (0, 2)), (3, (1, 0)),
-                 (4, (1, 1))]
+  assert got == [
+      (0, (0, 0)),
+      (1, (0, 1)),
+      (2, (0, 2)),
+      (3, (1, 0)),
+      (4, (1, 1)),
+  ]
 
 
 def test_step_batches_resume_mid_epoch():
@@ -58,13 +63,19 @@ def test_step_batches_accept_both_kinds_of_source():
   first = [s for _, s in loop.step_batches(with_method, 0, 2)]
   np.testing.assert_array_equal(first[1].frame_index, samples.frame_index[4:8])
   assert [s for _, s in loop.step_batches(callable_source, 0, 2)] == [
-      (0, 0), (0, 1)]
+      (0, 0),
+      (0, 1),
+  ]
   with pytest.raises(TypeError, match="is not a batch source"):
-    list(loop.step_batches(type("NoSource", (), {"steps_per_epoch": 1})(), 0, 1))
+    list(
+        loop.step_batches(type("NoSource", (), {"steps_per_epoch": 1})(), 0, 1)
+    )
 
 
-@pytest.mark.parametrize("steps_per_epoch, epochs, max_steps, expected", [
-    (10, 3, -1, 30), (10, 3, 7, 7), (10, 3, 100, 30)])
+@pytest.mark.parametrize(
+    "steps_per_epoch, epochs, max_steps, expected",
+    [(10, 3, -1, 30), (10, 3, 7, 7), (10, 3, 100, 30)],
+)
 def test_total_steps(steps_per_epoch, epochs, max_steps, expected):
   assert loop.total_steps(steps_per_epoch, epochs, max_steps) == expected
 
@@ -75,9 +86,12 @@ def test_first_non_finite():
 
 
 def _source(config, samples=None):
-  samples = training_fixtures.road_samples(config) if samples is None else samples
-  return batch_source.in_memory_batches(samples, config.train.batch_size,
-                                          seed=config.seed)
+  samples = (
+      training_fixtures.road_samples(config) if samples is None else samples
+  )
+  return batch_source.in_memory_batches(
+      samples, config.train.batch_size, seed=config.seed
+  )
 
 
 def _event_scalars(folder):
@@ -87,6 +101,7 @@ def _event_scalars(folder):
   the test needs neither TensorFlow nor TensorBoard.
   """
   from tensorboardX.proto import event_pb2  # pylint: disable=g-import-not-at-top
+
   found = {}
   names = sorted(n for n in os.listdir(folder) if "tfevents" in n)
   assert names, f"no event file in {folder}"
@@ -95,9 +110,10 @@ def _event_scalars(folder):
       data = f.read()
     offset = 0
     while offset < len(data):
-      length = int.from_bytes(data[offset:offset + 8], "little")
+      length = int.from_bytes(data[offset : offset + 8], "little")
       event = event_pb2.Event.FromString(
-          data[offset + 12:offset + 12 + length])
+          data[offset + 12 : offset + 12 + length]
+      )
       offset += 12 + length + 4
       for value in event.summary.value:
         found.setdefault(value.tag, []).append((event.step, value.simple_value))
@@ -110,10 +126,17 @@ def test_run_writes_config_metrics_and_checkpoints(tmp_path, capfd):
   # not pad; take 14 so the last batch holds 2 padding slots).
   eval_source = batch_source.in_memory_batches(
       jax.tree.map(lambda x: x[:14], training_fixtures.road_samples(config)),
-      4, shuffle=False, drop_remainder=False)
+      4,
+      shuffle=False,
+      drop_remainder=False,
+  )
   loop.train_and_evaluate(
-      config, str(tmp_path), _source(config), eval_batches=eval_source,
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      config,
+      str(tmp_path),
+      _source(config),
+      eval_batches=eval_source,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
 
   with open(tmp_path / loop.CONFIG_FILE) as f:
     saved = json.load(f)
@@ -125,38 +148,60 @@ def test_run_writes_config_metrics_and_checkpoints(tmp_path, capfd):
   evals = [r for r in records if r["phase"] == "eval"]
   assert [r["step"] for r in train] == [2, 4, 6, 8]  # log_every_steps = 2
   assert [r["epoch"] for r in train] == [0.5, 1.0, 1.5, 2.0]
-  assert set(train[0]) == {"phase", "step", "epoch", "loss", "ade", "fde",
-                           "grad_norm", "learning_rate", "samples_per_s"}
+  assert set(train[0]) == {
+      "phase",
+      "step",
+      "epoch",
+      "loss",
+      "ade",
+      "fde",
+      "grad_norm",
+      "learning_rate",
+      "samples_per_s",
+  }
   assert all(r["samples_per_s"] > 0 and r["grad_norm"] > 0 for r in train)
   # Warmup of 2 steps to 3e-3, then cosine over 6: the rate logged at step 4
   # is the one step 4 used, lr(3) = 3e-3 * (1 + cos(pi / 6)) / 2.
-  np.testing.assert_allclose(train[1]["learning_rate"],
-                             3e-3 * (1 + np.cos(np.pi / 6)) / 2, rtol=1e-5)
+  np.testing.assert_allclose(
+      train[1]["learning_rate"], 3e-3 * (1 + np.cos(np.pi / 6)) / 2, rtol=1e-5
+  )
   assert [r["step"] for r in evals] == [4, 8]  # after every epoch
   assert all(set(r) == {"phase", "step", "epoch", "loss", "ade"} for r in evals)
 
   # The same records as TensorBoard scalars, beside metrics.jsonl.
   events = _event_scalars(loop.tensorboard_dir(str(tmp_path)))
-  assert set(events) == {f"train/{n}" for n in (
-      "loss", "ade", "fde", "grad_norm", "learning_rate", "samples_per_s")} | {
-          "eval/loss", "eval/ade"}
-  np.testing.assert_allclose(events["train/loss"],
-                             [(r["step"], r["loss"]) for r in train], rtol=1e-6)
-  np.testing.assert_allclose(events["eval/ade"],
-                             [(r["step"], r["ade"]) for r in evals], rtol=1e-6)
+  assert set(events) == {
+      f"train/{n}"
+      for n in (
+          "loss",
+          "ade",
+          "fde",
+          "grad_norm",
+          "learning_rate",
+          "samples_per_s",
+      )
+  } | {"eval/loss", "eval/ade"}
+  np.testing.assert_allclose(
+      events["train/loss"], [(r["step"], r["loss"]) for r in train], rtol=1e-6
+  )
+  np.testing.assert_allclose(
+      events["eval/ade"], [(r["step"], r["ade"]) for r in evals], rtol=1e-6
+  )
 
   # The bar says "compiling" for the first step (no ETA from a compile) and
   # then times the steps alone; one bar, no cursor moves of nested bars.
   bars = capfd.readouterr().err
   first, *rest = bars.strip("\r\n").split("\r")
   assert first.startswith("train: ") and first.endswith(
-      "0/8 [00:00<?, ?step/s, compiling]"), bars
+      "0/8 [00:00<?, ?step/s, compiling]"
+  ), bars
   assert "compiling" not in "".join(rest)
   assert rest[-1].startswith("train: 100%") and "8/8" in rest[-1], bars
   assert "\x1b[A" not in bars
 
-  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
-                               keep=2) as checkpointer:
+  with checkpoint.Checkpointer(
+      loop.checkpoint_dir(str(tmp_path)), 2, keep=2
+  ) as checkpointer:
     assert checkpointer.all_steps() == [6, 8]  # keep_checkpoints = 2
 
   # The finished workdir belongs to its config: an equal one finds it done
@@ -165,26 +210,37 @@ def test_run_writes_config_metrics_and_checkpoints(tmp_path, capfd):
   with config.unlocked():
     config.eval.closed_loop_scenes = 2
   loop.train_and_evaluate(
-      config, str(tmp_path), _source(config),
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      config,
+      str(tmp_path),
+      _source(config),
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
   with config.unlocked():
     config.degrade.range_m = 20.0
-  with pytest.raises(run_config.WorkdirConfigError,
-                     match=r"another config \(degrade\.range_m: workdir inf, "
-                           r"this run 20\.0\).*--overwrite"):
+  with pytest.raises(
+      run_config.WorkdirConfigError,
+      match=r"another config \(degrade\.range_m: workdir inf, "
+      r"this run 20\.0\).*--overwrite",
+  ):
     loop.train_and_evaluate(
-        config, str(tmp_path), _source(config),
-        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+        config,
+        str(tmp_path),
+        _source(config),
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+    )
   assert run_config.load_run_config(str(tmp_path)).degrade.range_m == np.inf
-  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
-                               keep=2) as checkpointer:
+  with checkpoint.Checkpointer(
+      loop.checkpoint_dir(str(tmp_path)), 2, keep=2
+  ) as checkpointer:
     assert checkpointer.all_steps() == [6, 8]
 
 
 def test_checkpoints_without_config_are_refused(tmp_path):
   (tmp_path / "checkpoints" / "8").mkdir(parents=True)
-  with pytest.raises(run_config.WorkdirConfigError,
-                     match=r"holds checkpoints but .*config.json is missing"):
+  with pytest.raises(
+      run_config.WorkdirConfigError,
+      match=r"holds checkpoints but .*config.json is missing",
+  ):
     run_config.check_workdir(training_fixtures.tiny_config(), str(tmp_path))
 
 
@@ -194,8 +250,10 @@ def test_finetune_workdir_compares_the_finetune_fields(tmp_path):
   other = training_fixtures.tiny_config()
   other.finetune.epochs = 7
   run_config.check_workdir(other, str(tmp_path))  # pre-training: not its field
-  with pytest.raises(run_config.WorkdirConfigError,
-                     match=r"finetune\.epochs: workdir 2, this run 7"):
+  with pytest.raises(
+      run_config.WorkdirConfigError,
+      match=r"finetune\.epochs: workdir 2, this run 7",
+  ):
     run_config.check_workdir(other, str(tmp_path), finetune=True)
 
 
@@ -206,7 +264,11 @@ def test_discard_run_removes_only_what_training_wrote(tmp_path):
   (tmp_path / "tensorboard").mkdir()
   removed = run_config.discard_run(str(tmp_path))
   assert sorted(os.path.basename(p) for p in removed) == [
-      "checkpoints", "config.json", "metrics.jsonl", "tensorboard"]
+      "checkpoints",
+      "config.json",
+      "metrics.jsonl",
+      "tensorboard",
+  ]
   assert sorted(os.listdir(tmp_path)) == ["notes.txt"]
 
 
@@ -216,16 +278,23 @@ def test_nan_loss_stops_the_run_naming_the_step(tmp_path):
   broken = np.array(samples.ego_history_xy)
   broken[8:12] = np.nan  # in stored order: batch 2 of epoch 0, i.e. step 3
   source = batch_source.in_memory_batches(
-      samples.replace(ego_history_xy=broken), config.train.batch_size,
-      shuffle=False)
-  with pytest.raises(FloatingPointError,
-                     match=r"loss is nan at step 3 \(epoch 0, batch 2\)"):
+      samples.replace(ego_history_xy=broken),
+      config.train.batch_size,
+      shuffle=False,
+  )
+  with pytest.raises(
+      FloatingPointError, match=r"loss is nan at step 3 \(epoch 0, batch 2\)"
+  ):
     loop.train_and_evaluate(
-        config, str(tmp_path), source,
-        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+        config,
+        str(tmp_path),
+        source,
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+    )
   # Step 2 was saved; the check ran before step 4's save, so nothing broken was.
-  with checkpoint.Checkpointer(loop.checkpoint_dir(str(tmp_path)), 2,
-                               keep=2) as checkpointer:
+  with checkpoint.Checkpointer(
+      loop.checkpoint_dir(str(tmp_path)), 2, keep=2
+  ) as checkpointer:
     assert checkpointer.all_steps() == [2]
 
 
@@ -233,10 +302,14 @@ def test_wrong_batch_size_is_reported_before_training(tmp_path):
   config = training_fixtures.tiny_config()
   samples = training_fixtures.road_samples(config)
   source = batch_source.in_memory_batches(samples, 8, seed=0)
-  with pytest.raises(ValueError, match="batches of 8, expected the per-process "
-                     "batch size 4"):
+  with pytest.raises(
+      ValueError, match="batches of 8, expected the per-process " "batch size 4"
+  ):
     loop.train_and_evaluate(
-        config, str(tmp_path), source,
-        prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+        config,
+        str(tmp_path),
+        source,
+        prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+    )
   # The config did not make a run: it is not saved as the workdir's.
   assert not (tmp_path / loop.CONFIG_FILE).exists()

@@ -11,8 +11,9 @@ from avplan_jax.train import state as state_lib
 from configs import base
 
 
-def _config(name="resnet_tiny", width=4, dtype="float32",
-            trajectory="positions"):
+def _config(
+    name="resnet_tiny", width=4, dtype="float32", trajectory="positions"
+):
   config = base.get_config()
   config.model.name = name
   config.model.width = width
@@ -23,12 +24,14 @@ def _config(name="resnet_tiny", width=4, dtype="float32",
 
 def _init(model, rasters):
   return state_lib.run_initializer(
-      lambda r: model.init(jax.random.key(0), r, train=False), rasters)
+      lambda r: model.init(jax.random.key(0), r, train=False), rasters
+  )
 
 
 def _apply(model, variables, rasters):
-  return jax.jit(lambda v, r: model.apply(v, r, train=False))(variables,
-                                                              rasters)
+  return jax.jit(lambda v, r: model.apply(v, r, train=False))(
+      variables, rasters
+  )
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +47,10 @@ def tiny():
 
 def _param_count(model, raster_shape):
   shapes = jax.eval_shape(
-      lambda: model.init(jax.random.key(0), jnp.zeros(raster_shape),
-                         train=False))
+      lambda: model.init(
+          jax.random.key(0), jnp.zeros(raster_shape), train=False
+      )
+  )
   return sum(int(np.prod(x.shape)) for x in jax.tree.leaves(shapes["params"]))
 
 
@@ -58,14 +63,18 @@ def test_tiny_param_count_matches_hand_count():
   assert _param_count(model, (1, 32, 32, 2)) == 400 + 304 + 944 + 324
 
 
-@pytest.mark.parametrize("name, backbone_params, features", [
-    # torchvision's published totals minus their 1000-way fc layer.
-    ("resnet18", 11_689_512 - 513_000, 512),
-    ("resnet34", 21_797_672 - 513_000, 512),
-    ("resnet50", 25_557_032 - 2_049_000, 2048),
-])
-def test_standard_resnets_match_published_param_counts(name, backbone_params,
-                                                        features):
+@pytest.mark.parametrize(
+    "name, backbone_params, features",
+    [
+        # torchvision's published totals minus their 1000-way fc layer.
+        ("resnet18", 11_689_512 - 513_000, 512),
+        ("resnet34", 21_797_672 - 513_000, 512),
+        ("resnet50", 25_557_032 - 2_049_000, 2048),
+    ],
+)
+def test_standard_resnets_match_published_param_counts(
+    name, backbone_params, features
+):
   model = planner.planner_from_config(_config(name, width=64))
   head = features * 36 + 36
   assert _param_count(model, (1, 224, 224, 3)) == backbone_params + head
@@ -87,7 +96,9 @@ def test_poses_from_head_decodes_both_parametrisations():
   np.testing.assert_array_equal(planner.poses_from_head(raw, "positions"), raw)
   np.testing.assert_allclose(
       planner.poses_from_head(raw, "deltas"),
-      [[[1.0, 0.5, 0.1], [3.0, 0.0, 0.3], [3.5, 0.0, 0.0]]], atol=1e-6)
+      [[[1.0, 0.5, 0.1], [3.0, 0.0, 0.3], [3.5, 0.0, 0.0]]],
+      atol=1e-6,
+  )
 
 
 def test_poses_from_head_can_be_jitted():
@@ -101,8 +112,9 @@ def test_planner_apply_can_be_jitted(tiny):
   rasters = jax.random.uniform(jax.random.key(1), (2, 32, 32, 2))
   with jax.disable_jit():
     reference = model.apply(variables, rasters, train=False)
-  np.testing.assert_allclose(_apply(model, variables, rasters), reference,
-                             rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(
+      _apply(model, variables, rasters), reference, rtol=1e-5, atol=1e-6
+  )
 
 
 def test_bfloat16_compute_keeps_float32_params_and_output(tiny):
@@ -110,8 +122,9 @@ def test_bfloat16_compute_keeps_float32_params_and_output(tiny):
   full, variables = tiny
   half = planner.planner_from_config(_config(dtype="bfloat16"))
   half_variables = jax.eval_shape(lambda: _init(half, rasters))
-  assert all(x.dtype == jnp.float32
-             for x in jax.tree.leaves(half_variables["params"]))
+  assert all(
+      x.dtype == jnp.float32 for x in jax.tree.leaves(half_variables["params"])
+  )
   # Same parameters, lower-precision convolutions: close, not equal.
   out_full = _apply(full, variables, rasters)
   out_half = _apply(half, variables, rasters)
@@ -131,20 +144,24 @@ def test_eval_mode_prediction_does_not_depend_on_the_batch(tiny):
 def test_train_mode_updates_batch_statistics(tiny):
   model, variables = tiny
   rasters = 2.0 + jax.random.uniform(jax.random.key(1), (3, 32, 32, 2))
-  _, updates = jax.jit(lambda v, r: model.apply(
-      v, r, train=True, mutable=["batch_stats"]))(variables, rasters)
+  _, updates = jax.jit(
+      lambda v, r: model.apply(v, r, train=True, mutable=["batch_stats"])
+  )(variables, rasters)
   before = variables["batch_stats"]["backbone"]["stem_norm"]["mean"]
   after = updates["batch_stats"]["backbone"]["stem_norm"]["mean"]
   np.testing.assert_array_equal(before, 0.0)  # flax initialises means to 0
   assert np.all(np.abs(after) > 0)
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("name", "resnet99", "config.model.name='resnet99'"),
-    ("dtype", "float8", "config.model.dtype='float8'"),
-    ("trajectory", "splines", "config.model.trajectory='splines'"),
-    ("width", 0, "config.model.width=0"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("name", "resnet99", "config.model.name='resnet99'"),
+        ("dtype", "float8", "config.model.dtype='float8'"),
+        ("trajectory", "splines", "config.model.trajectory='splines'"),
+        ("width", 0, "config.model.width=0"),
+    ],
+)
 def test_bad_model_config_names_the_field(field, value, message):
   config = _config()
   config.model[field] = value
@@ -153,5 +170,9 @@ def test_bad_model_config_names_the_field(field, value, message):
 
 
 def test_backbone_registry_lists_the_four_variants():
-  assert set(resnet.BACKBONES) == {"resnet_tiny", "resnet18", "resnet34",
-                                   "resnet50"}
+  assert set(resnet.BACKBONES) == {
+      "resnet_tiny",
+      "resnet18",
+      "resnet34",
+      "resnet50",
+  }

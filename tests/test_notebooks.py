@@ -20,8 +20,9 @@ import pytest
 
 from tests import sweep_rows
 
-NOTEBOOKS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                         "notebooks")
+NOTEBOOKS = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "notebooks"
+)
 CELL_TIMEOUT_S = 300
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -66,19 +67,28 @@ def _read(name: str) -> nbformat.NotebookNode:
 
 
 def _parameters_cell(notebook, name: str):
-  tagged = [c for c in notebook.cells
-            if "parameters" in c.get("metadata", {}).get("tags", [])]
+  tagged = [
+      c
+      for c in notebook.cells
+      if "parameters" in c.get("metadata", {}).get("tags", [])
+  ]
   assert len(tagged) == 1, f"{name}: {len(tagged)} cells tagged 'parameters'"
   return tagged[0]
 
 
 def _assigned_names(source: str) -> list[str]:
   """Names assigned at the top level of `source`, in order."""
-  return [target.id for node in ast.parse(source).body
-          if isinstance(node, ast.Assign) for target in node.targets]
+  return [
+      target.id
+      for node in ast.parse(source).body
+      if isinstance(node, ast.Assign)
+      for target in node.targets
+  ]
 
 
-def execute_with_parameters(name: str, parameters: str) -> nbformat.NotebookNode:
+def execute_with_parameters(
+    name: str, parameters: str
+) -> nbformat.NotebookNode:
   """Runs notebook `name` with its parameters cell replaced; returns it executed.
 
   The replacement must set exactly the knobs the notebook's cell sets, so a knob
@@ -89,19 +99,29 @@ def execute_with_parameters(name: str, parameters: str) -> nbformat.NotebookNode
   assert _assigned_names(parameters) == _assigned_names(cell.source), name
   cell.source = parameters
   client = nbclient.NotebookClient(
-      notebook, timeout=CELL_TIMEOUT_S, kernel_name="python3",
-      resources={"metadata": {"path": NOTEBOOKS}})
+      notebook,
+      timeout=CELL_TIMEOUT_S,
+      kernel_name="python3",
+      resources={"metadata": {"path": NOTEBOOKS}},
+  )
   client.execute()  # raises CellExecutionError (with the traceback) on an error
   return notebook
 
 
 def _outputs(notebook, output_type: str) -> list:
-  return [o for c in notebook.cells if c.cell_type == "code" for o in c.outputs
-          if o.output_type == output_type]
+  return [
+      o
+      for c in notebook.cells
+      if c.cell_type == "code"
+      for o in c.outputs
+      if o.output_type == output_type
+  ]
 
 
 def _printed(notebook) -> str:
-  return "".join(o.text for o in _outputs(notebook, "stream") if o.name == "stdout")
+  return "".join(
+      o.text for o in _outputs(notebook, "stream") if o.name == "stdout"
+  )
 
 
 def _display_mimes(notebook) -> list[str]:
@@ -118,7 +138,9 @@ def test_paper_figures_committed_without_outputs():
   nbformat.validate(notebook)
   assert notebook.metadata.kernelspec.name == "python3"
   code = [c for c in notebook.cells if c.cell_type == "code"]
-  assert code and all(c.outputs == [] and c.execution_count is None for c in code)
+  assert code and all(
+      c.outputs == [] and c.execution_count is None for c in code
+  )
   _parameters_cell(notebook, "paper_figures.ipynb")
 
 
@@ -147,8 +169,9 @@ def _setup_cell(**assignments) -> str:
   assert cell.source.startswith("# Finds the checkout"), cell.source[:80]
   lines = cell.source.splitlines()
   for name, value in assignments.items():
-    index = next(i for i, line in enumerate(lines)
-                 if line.startswith(f"{name} = "))
+    index = next(
+        i for i, line in enumerate(lines) if line.startswith(f"{name} = ")
+    )
     lines[index] = f"{name} = {value!r}"
     if lines[index + 1].startswith("    "):  # a continued assignment
       del lines[index + 1]
@@ -156,8 +179,13 @@ def _setup_cell(**assignments) -> str:
 
 
 def _run_cell(source: str, cwd) -> subprocess.CompletedProcess:
-  return subprocess.run([sys.executable, "-c", source], cwd=cwd, text=True,
-                        capture_output=True, timeout=120)
+  return subprocess.run(
+      [sys.executable, "-c", source],
+      cwd=cwd,
+      text=True,
+      capture_output=True,
+      timeout=120,
+  )
 
 
 def test_colab_setup_clones_repo_url_from_a_clean_folder(tmp_path):
@@ -166,15 +194,19 @@ def test_colab_setup_clones_repo_url_from_a_clean_folder(tmp_path):
   # only on Colab.
   repo = os.path.dirname(NOTEBOOKS)
   clone = tmp_path / "clone"
-  done = _run_cell(_setup_cell(REPO_URL=repo, CLONE_DIR=str(clone))
-                   + "\nprint('on path:', sys.path[0])", cwd=tmp_path)
+  done = _run_cell(
+      _setup_cell(REPO_URL=repo, CLONE_DIR=str(clone))
+      + "\nprint('on path:', sys.path[0])",
+      cwd=tmp_path,
+  )
   assert done.returncode == 0, done.stderr
   assert f"avplan_jax checkout: {clone}" in done.stdout
   assert f"on path: {clone}" in done.stdout
   assert (clone / "configs" / "base.py").is_file()
   # Run again (a rerun of the cell): the clone is reused.
-  again = _run_cell(_setup_cell(REPO_URL=repo, CLONE_DIR=str(clone)),
-                    cwd=tmp_path)
+  again = _run_cell(
+      _setup_cell(REPO_URL=repo, CLONE_DIR=str(clone)), cwd=tmp_path
+  )
   assert again.returncode == 0 and "Cloning" not in again.stderr
 
 
@@ -189,8 +221,10 @@ def test_colab_setup_without_repo_url_says_what_to_set(tmp_path):
 def quickstart_run(tmp_path_factory):
   root = tmp_path_factory.mktemp("quickstart")
   workdir = str(root / "run")
-  notebook = execute_with_parameters("quickstart.ipynb", TINY_QUICKSTART.format(
-      workdir=workdir, data_root=str(root / "data")))
+  notebook = execute_with_parameters(
+      "quickstart.ipynb",
+      TINY_QUICKSTART.format(workdir=workdir, data_root=str(root / "data")),
+  )
   return workdir, notebook
 
 
@@ -217,11 +251,18 @@ def test_quickstart_evaluates_with_influence(quickstart_run):
     metrics = json.load(f)
   # Every validation frame of the 2 scenes but the last of each (no future).
   assert metrics["open_loop"]["num_samples"] == 2 * 247
-  assert math.isfinite(metrics["open_loop"]["ade"]) and metrics["open_loop"]["ade"] > 0
+  assert (
+      math.isfinite(metrics["open_loop"]["ade"])
+      and metrics["open_loop"]["ade"] > 0
+  )
   assert metrics["closed_loop"]["num_scenes"] == 1
   assert metrics["influence"]["num_agents"] > 0
-  for picture in ("step_error.png", "closed_loop_outcomes.png",
-                  "influence_histograms.png", "influence_samples/sample_0.png"):
+  for picture in (
+      "step_error.png",
+      "closed_loop_outcomes.png",
+      "influence_histograms.png",
+      "influence_samples/sample_0.png",
+  ):
     assert _is_png(os.path.join(output_dir, picture))
   printed = _printed(notebook)
   assert f"step 3: {output_dir}" in printed
@@ -245,14 +286,18 @@ def paper_figures_run(tmp_path_factory):
   workdir = tmp_path_factory.mktemp("sweep")
   # A range x FoV grid where only 20 m is worse (3 seeds) and one noisy cell: the
   # rows of tests/test_sweep_report.py, whose verdicts that test checks.
-  rows = sweep_rows.grid_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
-                              lambda r, f: 0.0625 if r == 20.0 else 0.03125,
-                              seed_offsets=(-0.0625, 0.0, 0.0625))
-  rows.append(sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1,
-                             rotation_deg=30.0))
+  rows = sweep_rows.grid_rows(
+      lambda r, f: 2.0 if r == 20.0 else 1.0,
+      lambda r, f: 0.0625 if r == 20.0 else 0.03125,
+      seed_offsets=(-0.0625, 0.0, 0.0625),
+  )
+  rows.append(
+      sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1, rotation_deg=30.0)
+  )
   sweep_rows.write_rows(workdir, rows)
   notebook = execute_with_parameters(
-      "paper_figures.ipynb", TINY_PAPER_FIGURES.format(workdir=str(workdir)))
+      "paper_figures.ipynb", TINY_PAPER_FIGURES.format(workdir=str(workdir))
+  )
   return str(workdir), notebook
 
 
@@ -260,10 +305,16 @@ def test_paper_figures_writes_figures_and_report(paper_figures_run):
   workdir, notebook = paper_figures_run
   assert not _outputs(notebook, "error")
   assert sorted(os.listdir(os.path.join(workdir, "figures"))) == [
-      "geometric_noise.png", "grid_ade.png", "grid_collision_rate.png",
-      "notebook_grid_fde.png", "step_error.png"]
-  assert all(_is_png(os.path.join(workdir, "figures", name))
-             for name in os.listdir(os.path.join(workdir, "figures")))
+      "geometric_noise.png",
+      "grid_ade.png",
+      "grid_collision_rate.png",
+      "notebook_grid_fde.png",
+      "step_error.png",
+  ]
+  assert all(
+      _is_png(os.path.join(workdir, "figures", name))
+      for name in os.listdir(os.path.join(workdir, "figures"))
+  )
   with open(os.path.join(workdir, "report.md")) as f:
     report_text = f.read()
   assert "| 1 | Range | reproduced |" in report_text.splitlines()
@@ -275,11 +326,16 @@ def test_paper_figures_shows_table_figures_and_report(paper_figures_run):
   printed = _printed(notebook)
   assert "49 runs in 17 cells" in printed
   # One summary line per cell, e.g. "r20_f70" with its 3 seeds.
-  assert any(line.split()[:2] == ["r20_f70", "3"] for line in printed.splitlines())
+  assert any(
+      line.split()[:2] == ["r20_f70", "3"] for line in printed.splitlines()
+  )
   # The 4 figures of write_all_figures and the extra FDE heatmap.
   assert _display_mimes(notebook).count("image/png") == 5
-  shown = [o.data["text/markdown"] for o in _outputs(notebook, "display_data")
-           if "text/markdown" in o.data]
+  shown = [
+      o.data["text/markdown"]
+      for o in _outputs(notebook, "display_data")
+      if "text/markdown" in o.data
+  ]
   report_shown = [text for text in shown if text.startswith("# Sweep report:")]
   assert len(report_shown) == 1
   assert "| 1 | Range | reproduced |" in report_shown[0]

@@ -10,21 +10,29 @@ from avplan_jax.evaluation import open_loop
 from avplan_jax.evaluation import policies
 from avplan_jax.synthetic import scene_factory
 
-SHAPE = samples_lib.SampleShape(history_frames=2, future_frames=12, max_agents=3,
-                                max_lanes=2, max_crosswalks=1)
+SHAPE = samples_lib.SampleShape(
+    history_frames=2,
+    future_frames=12,
+    max_agents=3,
+    max_lanes=2,
+    max_crosswalks=1,
+)
 
 
 def _scene_batches(frame_batches, valid=None):
   """(samples, sample_valid) pairs of the straight road at the given frames."""
   scene = scene_factory.straight_road_scene(num_frames=40, speed=10.0)
   valid = valid or [np.ones(len(f), bool) for f in frame_batches]
-  return [(samples_lib.samples_at_frames(scene, jnp.array(f), SHAPE), np.array(v))
-          for f, v in zip(frame_batches, valid)]
+  return [
+      (samples_lib.samples_at_frames(scene, jnp.array(f), SHAPE), np.array(v))
+      for f, v in zip(frame_batches, valid)
+  ]
 
 
 def test_expert_replay_has_zero_error():
   metrics = open_loop.evaluate_open_loop(
-      policies.expert_replay_policy, _scene_batches([[0, 5, 38], [39]]))
+      policies.expert_replay_policy, _scene_batches([[0, 5, 38], [39]])
+  )
   assert metrics["ade"] == 0.0 and metrics["fde"] == 0.0
   # Frame 39 is the last one: no valid future, so it is not a sample.
   assert metrics["num_samples"] == 3
@@ -38,28 +46,38 @@ def test_constant_velocity_errors_masked_at_scene_end_and_padding():
   # batch's repeat of frame 0 is padding (invalid) and must not count.
   metrics = open_loop.evaluate_open_loop(
       policies.constant_velocity_policy(7.0),
-      _scene_batches([[0, 5], [35, 0]], valid=[[True, True], [True, False]]))
-  np.testing.assert_allclose(metrics["ade"], (2 * 0.3 * 6.5 + 0.3 * 2.5) / 3, atol=1e-5)
-  np.testing.assert_allclose(metrics["fde"], (2 * 0.3 * 12 + 0.3 * 4) / 3, atol=1e-5)
-  np.testing.assert_allclose(metrics["step_error"], 0.3 * np.arange(1, 13), atol=1e-5)
+      _scene_batches([[0, 5], [35, 0]], valid=[[True, True], [True, False]]),
+  )
+  np.testing.assert_allclose(
+      metrics["ade"], (2 * 0.3 * 6.5 + 0.3 * 2.5) / 3, atol=1e-5
+  )
+  np.testing.assert_allclose(
+      metrics["fde"], (2 * 0.3 * 12 + 0.3 * 4) / 3, atol=1e-5
+  )
+  np.testing.assert_allclose(
+      metrics["step_error"], 0.3 * np.arange(1, 13), atol=1e-5
+  )
   assert metrics["step_count"] == [3] * 4 + [2] * 8
   # Pooled over the 28 valid points: (2 * 0.3 * 78 + 0.3 * 10) / 28.
-  np.testing.assert_allclose(metrics["ade_pooled"], (2 * 0.3 * 78 + 0.3 * 10) / 28,
-                             atol=1e-5)
+  np.testing.assert_allclose(
+      metrics["ade_pooled"], (2 * 0.3 * 78 + 0.3 * 10) / 28, atol=1e-5
+  )
 
 
 def _totals(errors_x, valid):
   """Totals of predictions offset along x by `errors_x` (B, T) from zero targets."""
   errors_x = jnp.asarray(errors_x, jnp.float32)
   predicted = jnp.stack([errors_x, jnp.zeros_like(errors_x)], -1)
-  return open_loop.batch_totals(predicted, jnp.zeros_like(predicted),
-                                jnp.asarray(valid))
+  return open_loop.batch_totals(
+      predicted, jnp.zeros_like(predicted), jnp.asarray(valid)
+  )
 
 
 def test_offset_error_is_euclidean():
   predicted = jnp.broadcast_to(jnp.array([3.0, 4.0, 0.5]), (2, 12, 3))
-  totals = open_loop.batch_totals(predicted, jnp.zeros((2, 12, 2)),
-                                  jnp.ones((2, 12), bool))
+  totals = open_loop.batch_totals(
+      predicted, jnp.zeros((2, 12, 2)), jnp.ones((2, 12), bool)
+  )
   metrics = open_loop.open_loop_metrics(jax.device_get(totals))
   np.testing.assert_allclose([metrics["ade"], metrics["fde"]], [5.0, 5.0])
 
@@ -95,28 +113,41 @@ def test_empty_evaluation_is_nan_and_no_batches_raises():
 
 def test_jit():
   valid = jnp.ones((2, 5), bool)
-  totals = jax.jit(open_loop.batch_totals)(jnp.ones((2, 5, 3)), jnp.zeros((2, 5, 2)),
-                                           valid)
-  np.testing.assert_allclose(totals.step_error_sum, np.full(5, 2 * np.sqrt(2)),
-                             rtol=1e-6)
-  errors = jax.jit(open_loop.displacement_errors)(jnp.ones((3, 5, 2)),
-                                                  jnp.zeros((3, 5, 2)))
+  totals = jax.jit(open_loop.batch_totals)(
+      jnp.ones((2, 5, 3)), jnp.zeros((2, 5, 2)), valid
+  )
+  np.testing.assert_allclose(
+      totals.step_error_sum, np.full(5, 2 * np.sqrt(2)), rtol=1e-6
+  )
+  errors = jax.jit(open_loop.displacement_errors)(
+      jnp.ones((3, 5, 2)), jnp.zeros((3, 5, 2))
+  )
   assert errors.shape == (3, 5)
 
 
 def test_per_scene_sums_add_up_to_the_totals():
   # Frames 0 and 5 are labelled scene 7, frame 35 scene 2; the padding repeat of
   # frame 0 (scene 7) must not count. Errors as in the constant-velocity test.
-  batches = _scene_batches([[0, 5], [35, 0]], valid=[[True, True], [True, False]])
+  batches = _scene_batches(
+      [[0, 5], [35, 0]], valid=[[True, True], [True, False]]
+  )
   labels = [[7, 7], [2, 7]]
-  batches = [(samples.replace(scene_index=jnp.array(l, jnp.int32)), valid)
-             for (samples, valid), l in zip(batches, labels)]
-  metrics = open_loop.evaluate_open_loop(policies.constant_velocity_policy(7.0),
-                                         batches)
+  batches = [
+      (samples.replace(scene_index=jnp.array(l, jnp.int32)), valid)
+      for (samples, valid), l in zip(batches, labels)
+  ]
+  metrics = open_loop.evaluate_open_loop(
+      policies.constant_velocity_policy(7.0), batches
+  )
   per_scene = metrics["per_scene"]
   assert per_scene["scene_index"] == [2, 7]
   assert per_scene["num_samples"] == [1, 2]
-  np.testing.assert_allclose(per_scene["ade_sum"], [0.3 * 2.5, 2 * 0.3 * 6.5],
-                             atol=1e-5)
-  np.testing.assert_allclose(per_scene["fde_sum"], [0.3 * 4, 2 * 0.3 * 12], atol=1e-5)
-  np.testing.assert_allclose(sum(per_scene["ade_sum"]) / 3, metrics["ade"], atol=1e-6)
+  np.testing.assert_allclose(
+      per_scene["ade_sum"], [0.3 * 2.5, 2 * 0.3 * 6.5], atol=1e-5
+  )
+  np.testing.assert_allclose(
+      per_scene["fde_sum"], [0.3 * 4, 2 * 0.3 * 12], atol=1e-5
+  )
+  np.testing.assert_allclose(
+      sum(per_scene["ade_sum"]) / 3, metrics["ade"], atol=1e-6
+  )

@@ -22,15 +22,23 @@ DT = 0.1
 T = 12
 BATCH = 64
 ALWAYS = perturb.PerturbParams(probability=1.0)  # the study's stds, 2-std clip
-SHAPE = samples.SampleShape(history_frames=3, future_frames=T, max_agents=4,
-                            max_lanes=2, max_crosswalks=1)
+SHAPE = samples.SampleShape(
+    history_frames=3,
+    future_frames=T,
+    max_agents=4,
+    max_lanes=2,
+    max_crosswalks=1,
+)
 
 
 def _arc(distance, curvature):
   """(..., 2) points and (...) headings at `distance` along a circle from the origin."""
   chord = distance * np.sinc(curvature * distance / (2 * np.pi))
   turn = curvature * distance
-  return np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1), turn
+  return (
+      np.stack([chord * np.cos(turn / 2), chord * np.sin(turn / 2)], -1),
+      turn,
+  )
 
 
 def arc_samples(speeds, curvatures, seed=0):
@@ -42,16 +50,24 @@ def arc_samples(speeds, curvatures, seed=0):
   curvatures = np.asarray(curvatures, np.float64)[:, None]
   # Sizes of SHAPE on the straight-road scene: one jit compilation for both.
   batch = random_samples.random_sample(
-      seed, (len(speeds),), num_agents=SHAPE.max_agents,
-      history=SHAPE.history_frames, future=T, lanes=SHAPE.max_lanes,
-      lane_points=16, crosswalks=SHAPE.max_crosswalks, crosswalk_points=8)
+      seed,
+      (len(speeds),),
+      num_agents=SHAPE.max_agents,
+      history=SHAPE.history_frames,
+      future=T,
+      lanes=SHAPE.max_lanes,
+      lane_points=16,
+      crosswalks=SHAPE.max_crosswalks,
+      crosswalk_points=8,
+  )
   hist_xy, hist_yaw = _arc(-speeds * DT * np.arange(4), curvatures)
   fut_xy, fut_yaw = _arc(speeds * DT * np.arange(1, T + 1), curvatures)
   return batch.replace(
       ego_history_xy=hist_xy.astype(np.float32),
       ego_history_yaw=hist_yaw.astype(np.float32),
       ego_future_xy=fut_xy.astype(np.float32),
-      ego_future_yaw=fut_yaw.astype(np.float32))
+      ego_future_yaw=fut_yaw.astype(np.float32),
+  )
 
 
 def _offsets(out, original):
@@ -67,7 +83,9 @@ def _expert_in_new_frame(original, offset):
 
 
 def _poses(sample):
-  return np.concatenate([sample.ego_future_xy, sample.ego_future_yaw[..., None]], -1)
+  return np.concatenate(
+      [sample.ego_future_xy, sample.ego_future_yaw[..., None]], -1
+  )
 
 
 def _straight_road_batch():
@@ -85,10 +103,12 @@ def test_probability_zero_is_bitwise_identity():
   never = ALWAYS._replace(probability=0.0)
   batch = arc_samples(np.linspace(0, 15, BATCH), np.linspace(-0.2, 0.2, BATCH))
   random_samples.assert_samples_bitwise_equal(
-      perturb.perturb_sample(batch, never, jax.random.key(0)), batch)
+      perturb.perturb_sample(batch, never, jax.random.key(0)), batch
+  )
   _, _, road = _straight_road_batch()
   random_samples.assert_samples_bitwise_equal(
-      perturb.perturb_sample(road, never, jax.random.key(1)), road)
+      perturb.perturb_sample(road, never, jax.random.key(1)), road
+  )
 
 
 def test_perturbed_sample_is_the_sample_seen_from_the_perturbed_pose():
@@ -99,18 +119,34 @@ def test_perturbed_sample_is_the_sample_seen_from_the_perturbed_pose():
   assert np.abs(offset).max(axis=0).min() > 0.5  # in all three components
   clip = np.array([3.0, 1.0, math.pi / 3])  # 2 std
   assert (np.abs(offset) < clip + 1e-5).all()
-  seen_from = jax.jit(jax.vmap(samples.build_sample, in_axes=(None, 0, 0, None)),
-                      static_argnums=3)
-  expected = seen_from(jax.tree.map(jnp.asarray, scene), frames, out.ego_pose,
-                       SHAPE)
-  for field in ("agent_xy", "agent_yaw", "agent_velocity", "agent_future_xy",
-                "agent_future_yaw", "agent_track_id", "agent_valid",
-                "ego_history_valid", "ego_future_valid"):
-    np.testing.assert_allclose(getattr(out, field), getattr(expected, field),
-                               atol=1e-4, err_msg=field)
+  seen_from = jax.jit(
+      jax.vmap(samples.build_sample, in_axes=(None, 0, 0, None)),
+      static_argnums=3,
+  )
+  expected = seen_from(
+      jax.tree.map(jnp.asarray, scene), frames, out.ego_pose, SHAPE
+  )
+  for field in (
+      "agent_xy",
+      "agent_yaw",
+      "agent_velocity",
+      "agent_future_xy",
+      "agent_future_yaw",
+      "agent_track_id",
+      "agent_valid",
+      "ego_history_valid",
+      "ego_future_valid",
+  ):
+    np.testing.assert_allclose(
+        getattr(out, field), getattr(expected, field), atol=1e-4, err_msg=field
+    )
   for field in ("lane_left", "lane_right", "crosswalk", "lane_valid"):
-    np.testing.assert_allclose(getattr(out.map, field), getattr(expected.map, field),
-                               atol=1e-4, err_msg=field)
+    np.testing.assert_allclose(
+        getattr(out.map, field),
+        getattr(expected.map, field),
+        atol=1e-4,
+        err_msg=field,
+    )
 
 
 @jax.jit
@@ -121,17 +157,21 @@ def _closed_loop_samples(scene, frames, poses):
   of frames <= f expressed relative to the logged pose at f, then placed
   relative to the simulated pose)."""
   batch = frames.shape[0]
-  scenes = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), scene)
+  scenes = jax.tree.map(
+      lambda x: jnp.broadcast_to(x, (batch,) + x.shape), scene
+  )
   logged = jnp.concatenate([scene.ego_xy, scene.ego_yaw[:, None]], -1)  # (F, 3)
 
   def driven_state(frame, pose):
     state = closed_loop.initial_state(scene, 0)
     carried = geometry.compose(
-        pose, geometry.relative_pose(logged, logged[frame]))  # (F, 3)
+        pose, geometry.relative_pose(logged, logged[frame])
+    )  # (F, 3)
     past = (jnp.arange(logged.shape[0]) <= frame)[:, None]
     path = jnp.where(past, carried, logged)
-    return state.replace(pose=pose, frame=frame, driven_xy=path[:, :2],
-                         driven_yaw=path[:, 2])
+    return state.replace(
+        pose=pose, frame=frame, driven_xy=path[:, :2], driven_yaw=path[:, 2]
+    )
 
   state = jax.vmap(driven_state)(frames.astype(jnp.int32), poses)
   seen = []
@@ -140,8 +180,9 @@ def _closed_loop_samples(scene, frames, poses):
     seen.append(batched)
     return jnp.zeros((batch, T, 3))
 
-  params = closed_loop.ClosedLoopParams(sample_shape=SHAPE, start_frame=0,
-                                        max_steps=1, max_deviation_m=4.0)
+  params = closed_loop.ClosedLoopParams(
+      sample_shape=SHAPE, start_frame=0, max_steps=1, max_deviation_m=4.0
+  )
   closed_loop.rollout_step(recording_policy, scenes, state, params)
   return seen[0]
 
@@ -155,29 +196,47 @@ def test_perturbed_ego_is_what_the_closed_loop_planner_sees_at_that_pose():
   assert np.abs(_offsets(out, road)).max(axis=0).min() > 0.5
   np.testing.assert_array_equal(out.ego_history_xy[:, 0], 0.0)
   np.testing.assert_array_equal(out.ego_history_yaw[:, 0], 0.0)
-  driving = _closed_loop_samples(jax.tree.map(jnp.asarray, scene), frames,
-                                 out.ego_pose)
+  driving = _closed_loop_samples(
+      jax.tree.map(jnp.asarray, scene), frames, out.ego_pose
+  )
   np.testing.assert_allclose(driving.ego_pose, out.ego_pose, atol=1e-6)
-  np.testing.assert_array_equal(driving.ego_history_valid, out.ego_history_valid)
-  np.testing.assert_allclose(driving.ego_history_xy, out.ego_history_xy, atol=1e-4)
-  np.testing.assert_allclose(driving.ego_history_yaw, out.ego_history_yaw,
-                             atol=1e-5)
+  np.testing.assert_array_equal(
+      driving.ego_history_valid, out.ego_history_valid
+  )
+  np.testing.assert_allclose(
+      driving.ego_history_xy, out.ego_history_xy, atol=1e-4
+  )
+  np.testing.assert_allclose(
+      driving.ego_history_yaw, out.ego_history_yaw, atol=1e-5
+  )
   config = base.get_config().raster
   with config.unlocked():
     config.size, config.pixel_size = (48, 32), 0.5
     config.history_frames = SHAPE.history_frames
     config.map_layers = False
   params = rasterize.RasterParams.from_config(config)
-  ego = [rasterize.channel_index(params, f"ego_{k}")
-         for k in range(SHAPE.history_frames + 1)]
-  perturbed_raster = np.asarray(rasterize.rasterize_batch(out, params))[..., ego]
-  driving_raster = np.asarray(rasterize.rasterize_batch(driving, params))[..., ego]
-  assert perturbed_raster[..., 0].sum() > 0 and perturbed_raster[..., -1].sum() > 0
+  ego = [
+      rasterize.channel_index(params, f"ego_{k}")
+      for k in range(SHAPE.history_frames + 1)
+  ]
+  perturbed_raster = np.asarray(rasterize.rasterize_batch(out, params))[
+      ..., ego
+  ]
+  driving_raster = np.asarray(rasterize.rasterize_batch(driving, params))[
+      ..., ego
+  ]
+  assert (
+      perturbed_raster[..., 0].sum() > 0 and perturbed_raster[..., -1].sum() > 0
+  )
   # The current ego (at the origin in both) is the same raster bit for bit; the
   # history boxes are drawn from poses equal to 1e-4 m, and coverage rendering turns
   # that into coverage differences of the same order (fractions of a pixel area).
-  np.testing.assert_array_equal(perturbed_raster[..., 0], driving_raster[..., 0])
-  np.testing.assert_allclose(perturbed_raster, driving_raster, atol=1e-4, rtol=0)
+  np.testing.assert_array_equal(
+      perturbed_raster[..., 0], driving_raster[..., 0]
+  )
+  np.testing.assert_allclose(
+      perturbed_raster, driving_raster, atol=1e-4, rtol=0
+  )
 
 
 def test_future_is_feasible_from_the_perturbed_pose():
@@ -189,8 +248,9 @@ def test_future_is_feasible_from_the_perturbed_pose():
   assert (np.abs(_offsets(out, batch)[:, 0]) > 0).all()
   # The expert state carries over: speed v and curvature k of the circle.
   # The circles have no acceleration: the first step's jerk is checked from 0.
-  assert_feasible(_poses(out), speeds, curvatures, ALWAYS.limits,
-                  start_acceleration=0.0)
+  assert_feasible(
+      _poses(out), speeds, curvatures, ALWAYS.limits, start_acceleration=0.0
+  )
   np.testing.assert_array_equal(out.ego_future_valid, batch.ego_future_valid)
 
 
@@ -205,18 +265,24 @@ def test_rejoins_the_expert_when_the_offset_is_recoverable():
   # 1.2 s; 0.7 m leaves room for the weight the fit puts on the earlier steps.
   # The end must be within 0.25 m (half a raster pixel) and 0.05 rad (the
   # heading error that drifts 0.25 m over the next 5 m).
-  params = ALWAYS._replace(longitudinal_std_m=0.35, lateral_std_m=0.25,
-                           yaw_std_rad=math.pi / 48)
+  params = ALWAYS._replace(
+      longitudinal_std_m=0.35, lateral_std_m=0.25, yaw_std_rad=math.pi / 48
+  )
   rng = np.random.default_rng(2)
-  batch = arc_samples(rng.uniform(5, 8, BATCH), rng.uniform(-0.02, 0.02, BATCH),
-                      seed=2)
+  batch = arc_samples(
+      rng.uniform(5, 8, BATCH), rng.uniform(-0.02, 0.02, BATCH), seed=2
+  )
   out = perturb.perturb_sample(batch, params, jax.random.key(5))
   offset = _offsets(out, batch)
   assert np.abs(offset[:, 2]).max() > math.radians(6)  # big ones are in there
   expert_xy, expert_yaw = _expert_in_new_frame(batch, offset)
-  end_error = np.linalg.norm(out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1)
+  end_error = np.linalg.norm(
+      out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1
+  )
   np.testing.assert_array_less(end_error, 0.25)
-  yaw_error = np.angle(np.exp(1j * (out.ego_future_yaw[:, -1] - expert_yaw[:, -1])))
+  yaw_error = np.angle(
+      np.exp(1j * (out.ego_future_yaw[:, -1] - expert_yaw[:, -1]))
+  )
   np.testing.assert_array_less(np.abs(yaw_error), 0.05)
 
 
@@ -229,8 +295,9 @@ def test_heads_back_to_the_expert_for_any_offset_within_the_clip():
   batch = arc_samples(speeds, curvatures, seed=3)
   out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(6))
   expert_xy, _ = _expert_in_new_frame(batch, _offsets(out, batch))
-  carry_on, _, _ = ackermann.rollout(jnp.zeros((BATCH, T, 2)), speeds, curvatures,
-                                     ALWAYS.limits)
+  carry_on, _, _ = ackermann.rollout(
+      jnp.zeros((BATCH, T, 2)), speeds, curvatures, ALWAYS.limits
+  )
   fitted = np.linalg.norm(out.ego_future_xy[:, -1] - expert_xy[:, -1], axis=-1)
   unperturbed = np.linalg.norm(carry_on[:, -1, :2] - expert_xy[:, -1], axis=-1)
   np.testing.assert_array_less(fitted, unperturbed)
@@ -251,7 +318,8 @@ def test_masked_future_steps_stay_zero():
   batch = batch.replace(
       ego_future_valid=valid,
       ego_future_xy=np.where(valid[..., None], batch.ego_future_xy, 0),
-      ego_future_yaw=np.where(valid, batch.ego_future_yaw, 0))
+      ego_future_yaw=np.where(valid, batch.ego_future_yaw, 0),
+  )
   out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(8))
   np.testing.assert_array_equal(out.ego_future_valid, valid)
   assert (np.asarray(out.ego_future_xy)[~valid] == 0).all()
@@ -265,7 +333,8 @@ def test_vmapped_over_samples_equals_batched_call():
   batched = perturb.perturb_sample(batch, ALWAYS, key)
   keys = jax.random.split(key, BATCH)
   vmapped = jax.jit(jax.vmap(perturb.perturb_sample, in_axes=(0, None, 0)))(
-      batch, ALWAYS, keys)
+      batch, ALWAYS, keys
+  )
   for got, want in zip(jax.tree.leaves(vmapped), jax.tree.leaves(batched)):
     np.testing.assert_allclose(got, want, atol=1e-5)
   # About half the samples are perturbed at the default p = 0.5.
@@ -290,7 +359,9 @@ def test_expert_start_motion_of_a_circle():
   # The step into the current frame 10 % shorter: from 0.9 v to v in 0.1 s.
   slower = batch.ego_history_xy.copy()
   slower[:, 1] = batch.ego_history_xy[:, 1] * 0.9
-  _, _, accel = perturb.expert_start_motion(batch.replace(ego_history_xy=slower))
+  _, _, accel = perturb.expert_start_motion(
+      batch.replace(ego_history_xy=slower)
+  )
   np.testing.assert_allclose(accel, [10.0, 4.0, 0.0], atol=1e-2)
 
 
@@ -304,7 +375,9 @@ def test_from_config_reads_and_validates():
     perturb.PerturbParams.from_config(config.perturb)
   config.perturb.probability = 0.5
   config.perturb.max_curvature = 0.0
-  with pytest.raises(ValueError, match=r"config\.perturb\.max_curvature must be"):
+  with pytest.raises(
+      ValueError, match=r"config\.perturb\.max_curvature must be"
+  ):
     perturb.PerturbParams.from_config(config.perturb)
 
 
@@ -329,6 +402,9 @@ def test_helpers_can_be_jitted():
   moved = jax.jit(perturb.reframe)(one, offset)
   np.testing.assert_allclose(
       moved.agent_xy[one.agent_valid],
-      geometry.to_frame(one.agent_xy[one.agent_valid], offset), atol=1e-5)
-  np.testing.assert_allclose(moved.ego_pose,
-                             geometry.compose(one.ego_pose, offset), atol=1e-5)
+      geometry.to_frame(one.agent_xy[one.agent_valid], offset),
+      atol=1e-5,
+  )
+  np.testing.assert_allclose(
+      moved.ego_pose, geometry.compose(one.ego_pose, offset), atol=1e-5
+  )

@@ -19,28 +19,37 @@ def _circle(speed, curvature):
   s = speed * 0.1 * np.arange(1, T + 1)
   if curvature == 0:
     return np.stack([s, np.zeros_like(s)], -1), np.zeros_like(s)
-  xy = np.stack([np.sin(curvature * s), 1 - np.cos(curvature * s)], -1) / curvature
+  xy = (
+      np.stack([np.sin(curvature * s), 1 - np.cos(curvature * s)], -1)
+      / curvature
+  )
   return xy, curvature * s
 
 
-@pytest.mark.parametrize("speed,curvature", [(8.0, 0.05), (3.0, -0.25), (12.0, 0.0)])
+@pytest.mark.parametrize(
+    "speed,curvature", [(8.0, 0.05), (3.0, -0.25), (12.0, 0.0)]
+)
 def test_path_headings_are_the_tangents_of_a_circle(speed, curvature):
   xy, yaw = _circle(speed, curvature)
   headings = np.asarray(policies.path_headings(jnp.float32(xy)))
   # Central chords are exact tangents on a circle; the last (backward) chord
   # lags by half a step's turn.
   np.testing.assert_allclose(headings[:-1], yaw[:-1], atol=1e-4)
-  np.testing.assert_allclose(headings[-1], yaw[-1] - curvature * speed * 0.05,
-                             atol=1e-4)
+  np.testing.assert_allclose(
+      headings[-1], yaw[-1] - curvature * speed * 0.05, atol=1e-4
+  )
 
 
 def test_path_headings_of_a_car_backing_up_or_standing():
   backing, _ = _circle(2.0, 0.0)
-  np.testing.assert_allclose(policies.path_headings(jnp.float32(-backing)), 0.0,
-                             atol=1e-6)
+  np.testing.assert_allclose(
+      policies.path_headings(jnp.float32(-backing)), 0.0, atol=1e-6
+  )
   standing = np.zeros((2, T, 2), np.float32)
   standing[1] += 1e-3  # jitter below a centimetre
-  np.testing.assert_array_equal(policies.path_headings(jnp.float32(standing)), 0.0)
+  np.testing.assert_array_equal(
+      policies.path_headings(jnp.float32(standing)), 0.0
+  )
 
 
 def test_model_policy_takes_headings_from_the_path_when_asked():
@@ -56,16 +65,24 @@ def test_model_policy_takes_headings_from_the_path_when_asked():
   with config.unlocked():
     config.size, config.map_layers = (16, 16), False
   params = rasterize.RasterParams.from_config(config)
-  shape = samples_lib.SampleShape(history_frames=0, future_frames=T, max_agents=2,
-                                  max_lanes=2, max_crosswalks=1)
-  batch = samples_lib.samples_at_frames(scene_factory.straight_road_scene(),
-                                        jnp.arange(2), shape)
+  shape = samples_lib.SampleShape(
+      history_frames=0,
+      future_frames=T,
+      max_agents=2,
+      max_lanes=2,
+      max_crosswalks=1,
+  )
+  batch = samples_lib.samples_at_frames(
+      scene_factory.straight_road_scene(), jnp.arange(2), shape
+  )
   from_path = jax.jit(policies.make_model_policy(apply_fn, {}, params, "path"))
   poses = np.asarray(from_path(batch))
-  np.testing.assert_allclose(poses[..., :2], np.broadcast_to(xy, (2, T, 2)),
-                             atol=1e-6)
-  np.testing.assert_allclose(poses[:, :-1, 2], np.broadcast_to(yaw[:-1], (2, T - 1)),
-                             atol=1e-4)
+  np.testing.assert_allclose(
+      poses[..., :2], np.broadcast_to(xy, (2, T, 2)), atol=1e-6
+  )
+  np.testing.assert_allclose(
+      poses[:, :-1, 2], np.broadcast_to(yaw[:-1], (2, T - 1)), atol=1e-4
+  )
   own = policies.make_model_policy(apply_fn, {}, params, "model")(batch)
   np.testing.assert_array_equal(np.asarray(own)[..., 2], 2.5)
   with pytest.raises(ValueError, match="headings='yaw'"):
@@ -74,7 +91,9 @@ def test_model_policy_takes_headings_from_the_path_when_asked():
 
 def test_headings_follow_the_yaw_weight():
   config = base.get_config()
-  assert policies.headings_for(config) == "path"  # the study's loss: no yaw term
+  assert (
+      policies.headings_for(config) == "path"
+  )  # the study's loss: no yaw term
   with config.unlocked():
     config.train.yaw_weight = 1.0
   assert policies.headings_for(config) == "model"

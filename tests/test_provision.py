@@ -17,12 +17,19 @@ _DiskUsage = collections.namedtuple("_DiskUsage", "total used free")
 @pytest.fixture(scope="module")
 def config(tmp_path_factory):
   root = tmp_path_factory.mktemp("provision")
-  return apply_overrides(quickstart.get_config(), {
-      "data.root": str(root), "data.train_hours": 0.02,  # 3 scenes
-      "data.val_hours": 0.01,  # 2 scenes
-      "data.frame_stride": 4, "train.batch_size": 16,
-      "eval.batch_size": 16, "eval.closed_loop_batch": 2,
-      "finetune.train_fraction": 0.34})
+  return apply_overrides(
+      quickstart.get_config(),
+      {
+          "data.root": str(root),
+          "data.train_hours": 0.02,  # 3 scenes
+          "data.val_hours": 0.01,  # 2 scenes
+          "data.frame_stride": 4,
+          "train.batch_size": 16,
+          "eval.batch_size": 16,
+          "eval.closed_loop_batch": 2,
+          "finetune.train_fraction": 0.34,
+      },
+  )
 
 
 def test_training_batches_have_fixed_shape_and_cover_scenes(config):
@@ -46,7 +53,8 @@ def test_finetune_set_is_the_first_fraction_of_training_scenes(config):
 
 def test_validation_is_another_city_and_padded(config):
   assert provision.synthetic_dir(config.data, "val") != provision.synthetic_dir(
-      config.data, "train")
+      config.data, "train"
+  )
   loader = provision.validation_batches(config)
   total = sum(int(b.valid.sum()) for b in loader.epoch(0))
   # 0.01 h = ceil(1.44) = 2 scenes, every 4th of 248 frames each.
@@ -66,10 +74,11 @@ def test_l5_source_without_path_is_a_clear_error(config):
 def test_source_hours_count_stored_frames(config):
   # 3 training scenes of 248 frames; the fine-tuning subset holds 2 of them.
   assert provision.source_hours(provision.scene_source(config, "train")) == (
-      pytest.approx(3 * 248 / 36_000))
+      pytest.approx(3 * 248 / 36_000)
+  )
   assert provision.source_hours(
-      provision.scene_source(config, "train", finetune=True)) == pytest.approx(
-          2 * 248 / 36_000)
+      provision.scene_source(config, "train", finetune=True)
+  ) == pytest.approx(2 * 248 / 36_000)
 
 
 def _disk_with_free(free_bytes):
@@ -85,18 +94,24 @@ def test_a_run_that_would_not_fit_says_so_before_writing(tmp_path, monkeypatch):
   # 3 h at frame_stride 2: 3 * (44 + 27 + 944 / 2) MiB.
   assert provision.missing_data_bytes(data) == 3 * 543 * 2**20
   seen = []
+
   def tiny_disk(path):
     seen.append(path)
     return _disk_with_free(100 * 2**20)(path)
+
   monkeypatch.setattr(provision.shutil, "disk_usage", tiny_disk)
-  with pytest.raises(OSError, match=r"root=.*/data: it needs about 1\.6 GiB "
-                     r"\(0\.53 GiB per hour of driving at frame_stride=2\), "
-                     r"0\.1 GiB are free.*--config\.data\.root"):
+  with pytest.raises(
+      OSError,
+      match=r"root=.*/data: it needs about 1\.6 GiB "
+      r"\(0\.53 GiB per hour of driving at frame_stride=2\), "
+      r"0\.1 GiB are free.*--config\.data\.root",
+  ):
     provision.dataset_path(config, "train")
   assert seen == [str(tmp_path)]  # the folder that exists, root not yet made
   assert os.listdir(tmp_path) == []
-  monkeypatch.setattr(provision.shutil, "disk_usage",
-                      _disk_with_free(2 * 2**30))
+  monkeypatch.setattr(
+      provision.shutil, "disk_usage", _disk_with_free(2 * 2**30)
+  )
   provision.check_disk_space(data)  # fits
   # Splits already generated count no more.
   for split in provision.SPLITS:

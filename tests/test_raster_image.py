@@ -12,8 +12,9 @@ from avplan_jax.workflows import raster_image
 from configs import base
 from avplan_jax.synthetic import scene_factory
 
-PARAMS = rasterize.RasterParams(raster_size=(64, 48), pixel_size=1.0,
-                                history_frames=2, map_layers=True)
+PARAMS = rasterize.RasterParams(
+    raster_size=(64, 48), pixel_size=1.0, history_frames=2, map_layers=True
+)
 
 
 def one_channel(name, rows=slice(10, 12), cols=slice(20, 22)):
@@ -24,12 +25,15 @@ def one_channel(name, rows=slice(10, 12), cols=slice(20, 22)):
   return image
 
 
-@pytest.mark.parametrize("name, colour", [
-    ("drivable_area", raster_image.MAP_LAYERS[0][1]),
-    ("lane_boundaries", raster_image.MAP_LAYERS[5][1]),
-    ("agents_0", raster_image.AGENT_COLOUR),
-    ("ego_0", raster_image.EGO_COLOUR),
-])
+@pytest.mark.parametrize(
+    "name, colour",
+    [
+        ("drivable_area", raster_image.MAP_LAYERS[0][1]),
+        ("lane_boundaries", raster_image.MAP_LAYERS[5][1]),
+        ("agents_0", raster_image.AGENT_COLOUR),
+        ("ego_0", raster_image.EGO_COLOUR),
+    ],
+)
 def test_opaque_layers_paint_their_colour_over_the_background(name, colour):
   rgb = raster_image.raster_to_rgb(one_channel(name), PARAMS)
   assert rgb.shape == (48, 64, 3) and rgb.dtype == np.float32
@@ -41,13 +45,18 @@ def test_older_boxes_are_fainter_and_the_current_box_is_on_top():
   old = raster_image.raster_to_rgb(one_channel("agents_2"), PARAMS)[10, 20]
   alpha = raster_image.OLDEST_FRAME_OPACITY
   expected = (1 - alpha) * np.float32(raster_image.BACKGROUND) + alpha * (
-      np.float32(raster_image.AGENT_COLOUR))
+      np.float32(raster_image.AGENT_COLOUR)
+  )
   np.testing.assert_allclose(old, expected, rtol=1e-6)
   both = one_channel("agents_2") + one_channel("ego_0")
-  np.testing.assert_allclose(raster_image.raster_to_rgb(both, PARAMS)[10, 20],
-                             raster_image.EGO_COLOUR, rtol=1e-6)
+  np.testing.assert_allclose(
+      raster_image.raster_to_rgb(both, PARAMS)[10, 20],
+      raster_image.EGO_COLOUR,
+      rtol=1e-6,
+  )
   assert raster_image.history_opacity(1, 2) == pytest.approx(
-      1 - (1 - alpha) / 2)
+      1 - (1 - alpha) / 2
+  )
 
 
 def test_a_raster_of_other_settings_is_refused():
@@ -96,7 +105,8 @@ def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
   picture = np.asarray(Image.open(out))
   assert picture.shape == (48, 64, 3)
   np.testing.assert_array_equal(
-      picture, np.round(raster_image.raster_to_rgb(image, params) * 255))
+      picture, np.round(raster_image.raster_to_rgb(image, params) * 255)
+  )
   # Ego box at (u, v) = (16, 24) +- (2.435, 0.925), centred in pixel (24, 16):
   # columns 14 and 18 0.935 covered, 15..17 fully; rows 23 and 25 0.425.
   ego = image[..., rasterize.channel_index(params, "ego_0")]
@@ -106,24 +116,31 @@ def test_render_writes_the_picture_and_the_raw_channels(tmp_path):
   # The first agent, 7.5 m ahead and 3.5 m left (v in 20.5 +- 0.95), is
   # drawn; so is the lane.
   np.testing.assert_allclose(
-      image[20:22, 24, rasterize.channel_index(params, "agents_0")], 0.95,
-      atol=1e-4)
+      image[20:22, 24, rasterize.channel_index(params, "agents_0")],
+      0.95,
+      atol=1e-4,
+  )
   assert image[24, 40, rasterize.channel_index(params, "lanes_green")] == 1.0
 
 
-@pytest.mark.parametrize("scene, frame, message", [
-    (1, 0, "--scene=1 is out of range"),
-    (0, 40, "--frame=40 is out of range"),
-])
+@pytest.mark.parametrize(
+    "scene, frame, message",
+    [
+        (1, 0, "--scene=1 is out of range"),
+        (0, 40, "--frame=40 is out of range"),
+    ],
+)
 def test_render_names_a_bad_scene_or_frame(tmp_path, scene, frame, message):
   source = OneSceneSource([scene_factory.straight_road_scene(num_frames=40)])
   with pytest.raises(ValueError, match=message):
-    raster_image.render_scene_frame(source, scene, frame, small_config(),
-                              str(tmp_path / "x.png"))
+    raster_image.render_scene_frame(
+        source, scene, frame, small_config(), str(tmp_path / "x.png")
+    )
 
 
 def test_render_sample_to_png_takes_one_sample(tmp_path):
-  sample = structs.Sample(**{f.name: np.zeros((2, 3)) for f in
-                             dataclasses.fields(structs.Sample)})
+  sample = structs.Sample(
+      **{f.name: np.zeros((2, 3)) for f in dataclasses.fields(structs.Sample)}
+  )
   with pytest.raises(ValueError, match="one unbatched sample"):
     raster_image.render_sample_to_png(sample, PARAMS, str(tmp_path / "x.png"))

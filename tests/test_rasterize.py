@@ -36,8 +36,9 @@ _rasterize = jax.jit(rasterize.rasterize, static_argnames="params")
 EXACT = 1e-4
 
 
-def box_sample(agent_xy, agent_yaw, agent_extent, agent_valid,
-               ego_valid=True) -> structs.Sample:
+def box_sample(
+    agent_xy, agent_yaw, agent_extent, agent_valid, ego_valid=True
+) -> structs.Sample:
   """Unbatched sample of N agents over HISTORY + 1 frames and an empty map.
 
   Args:
@@ -49,22 +50,30 @@ def box_sample(agent_xy, agent_yaw, agent_extent, agent_valid,
   n, frames = agent_xy.shape[:2]
   zeros = functools.partial(np.zeros, dtype=np.float32)
   return structs.Sample(
-      scene_index=np.int32(0), frame_index=np.int32(0), ego_pose=zeros(3),
+      scene_index=np.int32(0),
+      frame_index=np.int32(0),
+      ego_pose=zeros(3),
       ego_extent=np.float32([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M]),
-      ego_history_xy=zeros((frames, 2)), ego_history_yaw=zeros(frames),
+      ego_history_xy=zeros((frames, 2)),
+      ego_history_yaw=zeros(frames),
       ego_history_valid=np.full(frames, ego_valid),
-      ego_future_xy=zeros((3, 2)), ego_future_yaw=zeros(3),
+      ego_future_xy=zeros((3, 2)),
+      ego_future_yaw=zeros(3),
       ego_future_valid=np.ones(3, bool),
-      agent_xy=agent_xy, agent_yaw=np.asarray(agent_yaw, np.float32),
+      agent_xy=agent_xy,
+      agent_yaw=np.asarray(agent_yaw, np.float32),
       agent_extent=np.asarray(agent_extent, np.float32),
       agent_velocity=zeros((n, 2)),
       agent_label=np.full(n, structs.L5_LABEL_INDEX["CAR"], np.int32),
       agent_track_id=np.arange(n, dtype=np.int32),
       agent_valid=np.asarray(agent_valid, bool),
-      agent_future_xy=zeros((n, 3, 2)), agent_future_yaw=zeros((n, 3)),
+      agent_future_xy=zeros((n, 3, 2)),
+      agent_future_yaw=zeros((n, 3)),
       agent_future_valid=np.zeros((n, 3), bool),
-      map=scene_factory.empty_map(num_lanes=2, lane_points=4, num_crosswalks=1,
-                                  crosswalk_points=4))
+      map=scene_factory.empty_map(
+          num_lanes=2, lane_points=4, num_crosswalks=1, crosswalk_points=4
+      ),
+  )
 
 
 def still_agents(xy, yaw, extent, valid=None, ego_valid=True):
@@ -72,9 +81,13 @@ def still_agents(xy, yaw, extent, valid=None, ego_valid=True):
   xy = np.asarray(xy, np.float32)
   frames = HISTORY + 1
   valid = np.ones((len(xy), frames), bool) if valid is None else valid
-  return box_sample(np.repeat(xy[:, None], frames, 1),
-                    np.repeat(np.asarray(yaw, np.float32)[:, None], frames, 1),
-                    extent, valid, ego_valid)
+  return box_sample(
+      np.repeat(xy[:, None], frames, 1),
+      np.repeat(np.asarray(yaw, np.float32)[:, None], frames, 1),
+      extent,
+      valid,
+      ego_valid,
+  )
 
 
 def channel(image, params, name):
@@ -120,15 +133,19 @@ def exact_coverage(vertices, raster_size):
   for row in range(max(low[1], 0), min(high[1], height - 1) + 1):
     for col in range(max(low[0], 0), min(high[0], width - 1) + 1):
       part = list(vertices)
-      for axis, bound, keep_below in ((0, col - 0.5, False),
-                                      (0, col + 0.5, True),
-                                      (1, row - 0.5, False),
-                                      (1, row + 0.5, True)):
+      for axis, bound, keep_below in (
+          (0, col - 0.5, False),
+          (0, col + 0.5, True),
+          (1, row - 0.5, False),
+          (1, row + 0.5, True),
+      ):
         part = _clip(part, axis, bound, keep_below) if part else part
       if len(part) >= 3:
         p = np.array(part)
         q = np.roll(p, -1, axis=0)
-        image[row, col] = 0.5 * abs(np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]))
+        image[row, col] = 0.5 * abs(
+            np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1])
+        )
   return image
 
 
@@ -140,14 +157,20 @@ def box_corners(centre_xy, yaw, extent, params):
   xy = np.asarray(centre_xy) + local @ np.array([[c, s], [-s, c]])
   width, height = params.raster_size
   cx, cy = params.ego_center
-  return np.stack([cx * width + xy[:, 0] / params.pixel_size,
-                   (1 - cy) * height - xy[:, 1] / params.pixel_size], -1)
+  return np.stack(
+      [
+          cx * width + xy[:, 0] / params.pixel_size,
+          (1 - cy) * height - xy[:, 1] / params.pixel_size,
+      ],
+      -1,
+  )
 
 
 def exact_box(centre_xy, yaw, extent, params):
   """(H, W) exact coverage of an ego-frame box (see `exact_coverage`)."""
-  return exact_coverage(box_corners(centre_xy, yaw, extent, params),
-                        params.raster_size)
+  return exact_coverage(
+      box_corners(centre_xy, yaw, extent, params), params.raster_size
+  )
 
 
 # ------------------------------------------------------------ params, channels
@@ -156,9 +179,19 @@ def exact_box(centre_xy, yaw, extent, params):
 def test_channel_names_order_and_count():
   with_map = rasterize.RasterParams(history_frames=2, map_layers=True)
   assert rasterize.channel_names(with_map) == (
-      "agents_0", "agents_1", "agents_2", "ego_0", "ego_1", "ego_2",
-      "drivable_area", "lane_boundaries", "crosswalks", "lanes_green",
-      "lanes_yellow", "lanes_red")
+      "agents_0",
+      "agents_1",
+      "agents_2",
+      "ego_0",
+      "ego_1",
+      "ego_2",
+      "drivable_area",
+      "lane_boundaries",
+      "crosswalks",
+      "lanes_green",
+      "lanes_yellow",
+      "lanes_red",
+  )
   assert rasterize.num_channels(with_map) == 12
   assert rasterize.num_channels(BOXES) == 6
   assert rasterize.channel_index(with_map, "lanes_red") == 11
@@ -172,15 +205,29 @@ def test_params_from_base_config_are_the_defaults_and_hashable():
   assert hash(params) == hash(rasterize.RasterParams())
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("pixel_size", 0.0, "config.raster.pixel_size must be a positive number"),
-    ("history_frames", -1, "config.raster.history_frames must be an integer"),
-    ("size", (224, 0), "config.raster.size must be positive"),
-    ("ego_center", (0.25,), "config.raster.ego_center must hold 2 values"),
-    ("lane_line_width_px", 0.5,
-     "config.raster.lane_line_width_px must be >= 1 with "
-     "config.raster.map_coverage=False"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        (
+            "pixel_size",
+            0.0,
+            "config.raster.pixel_size must be a positive number",
+        ),
+        (
+            "history_frames",
+            -1,
+            "config.raster.history_frames must be an integer",
+        ),
+        ("size", (224, 0), "config.raster.size must be positive"),
+        ("ego_center", (0.25,), "config.raster.ego_center must hold 2 values"),
+        (
+            "lane_line_width_px",
+            0.5,
+            "config.raster.lane_line_width_px must be >= 1 with "
+            "config.raster.map_coverage=False",
+        ),
+    ],
+)
 def test_params_from_config_name_the_bad_field(field, value, message):
   config = base.get_config().raster
   with config.unlocked():
@@ -199,7 +246,9 @@ def test_unknown_output_dtype_names_the_field():
 
 def test_ego_to_pixel_follows_l5kit():
   params = rasterize.RasterParams()
-  got = raster_params.ego_to_pixel(jnp.array([[0.0, 0.0], [10.0, -3.0]]), params)
+  got = raster_params.ego_to_pixel(
+      jnp.array([[0.0, 0.0], [10.0, -3.0]]), params
+  )
   np.testing.assert_allclose(got, [[56.0, 112.0], [76.0, 118.0]])
 
 
@@ -212,8 +261,9 @@ def test_pixel_centres_are_at_integer_raster_coordinates():
   # centres at half-integers it would straddle rows 111/112 and columns 74..77.
   sample = still_agents([(10.0, 0.0)], [0.0], [(1.5, 0.5)], ego_valid=False)
   agents = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-  np.testing.assert_allclose(agents, outer([112], [1.0], [75, 76, 77],
-                                           [1.0, 1.0, 1.0]), atol=EXACT)
+  np.testing.assert_allclose(
+      agents, outer([112], [1.0], [75, 76, 77], [1.0, 1.0, 1.0]), atol=EXACT
+  )
 
 
 def test_agent_at_10m_ahead_and_ego_land_where_l5kit_puts_them():
@@ -222,17 +272,26 @@ def test_agent_at_10m_ahead_and_ego_land_where_l5kit_puts_them():
   # x in 10 +- 2.15 -> u in 76 +- 4.3 = [71.7, 80.3]: columns 72 and 80 are
   # 0.8 covered, 73..79 fully; y in +-0.85 -> v in 112 -+ 1.7 = [110.3,
   # 113.7]: rows 110 and 114 are 0.2 covered, 111..113 fully.
-  expected = outer(range(110, 115), [0.2, 1, 1, 1, 0.2],
-                   range(72, 81), [0.8] + [1] * 7 + [0.8])
-  np.testing.assert_allclose(channel(image, BOXES, "agents_0"), expected,
-                             atol=EXACT)
+  expected = outer(
+      range(110, 115),
+      [0.2, 1, 1, 1, 0.2],
+      range(72, 81),
+      [0.8] + [1] * 7 + [0.8],
+  )
+  np.testing.assert_allclose(
+      channel(image, BOXES, "agents_0"), expected, atol=EXACT
+  )
   # Ego 4.87 x 1.85 m at the origin: u in 56 +- 4.87, v in 112 +- 1.85, in
   # the middle of pixel (112, 56): a footprint symmetric about that pixel.
-  ego = outer(range(110, 115), [0.35, 1, 1, 1, 0.35],
-              range(51, 62), [0.37] + [1] * 9 + [0.37])
+  ego = outer(
+      range(110, 115),
+      [0.35, 1, 1, 1, 0.35],
+      range(51, 62),
+      [0.37] + [1] * 9 + [0.37],
+  )
   drawn_ego = channel(image, BOXES, "ego_0")
   np.testing.assert_allclose(drawn_ego, ego, atol=EXACT)
-  window = drawn_ego[112 - 4:112 + 5, 56 - 6:56 + 7]
+  window = drawn_ego[112 - 4 : 112 + 5, 56 - 6 : 56 + 7]
   np.testing.assert_allclose(window, window[::-1, ::-1], atol=EXACT)
   assert image.dtype == jnp.float32
 
@@ -243,10 +302,12 @@ def test_box_coverage_is_the_area_of_each_pixel_inside_it(yaw):
   centre = np.array([12.1, -3.3])
   sample = still_agents([centre], [yaw], [extent])
   drawn = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-  np.testing.assert_allclose(drawn, exact_box(centre, yaw, extent, BOXES),
-                             atol=EXACT)
-  np.testing.assert_allclose(drawn.sum(), extent.prod() / BOXES.pixel_size**2,
-                             rtol=1e-5)
+  np.testing.assert_allclose(
+      drawn, exact_box(centre, yaw, extent, BOXES), atol=EXACT
+  )
+  np.testing.assert_allclose(
+      drawn.sum(), extent.prod() / BOXES.pixel_size**2, rtol=1e-5
+  )
 
 
 @pytest.mark.parametrize("pixel_size", [0.5, 1.0])
@@ -264,19 +325,24 @@ def test_every_small_box_shows_with_its_area(pixel_size):
   yaw = rng.uniform(-np.pi, np.pi, 64)
   sample = still_agents(centre, yaw, extent, ego_valid=False)
   drawn = channel(_rasterize(sample, params=params), params, "agents_0")
-  u, v = np.asarray(raster_params.ego_to_pixel(jnp.asarray(centre, jnp.float32),
-                                               params)).T
-  centre_pixels = drawn[np.floor(v + 0.5).astype(int),
-                        np.floor(u + 0.5).astype(int)]
+  u, v = np.asarray(
+      raster_params.ego_to_pixel(jnp.asarray(centre, jnp.float32), params)
+  ).T
+  centre_pixels = drawn[
+      np.floor(v + 0.5).astype(int), np.floor(u + 0.5).astype(int)
+  ]
   assert (centre_pixels > 0).all()
   # Each box's neighbourhood (2 m around its centre) holds its area.
   half = int(np.ceil(2.0 / pixel_size))
-  for (col, row), area in zip(np.floor(np.stack([u, v], -1) + 0.5).astype(int),
-                              extent.prod(axis=-1) / pixel_size**2):
-    near = drawn[row - half:row + half + 1, col - half:col + half + 1]
+  for (col, row), area in zip(
+      np.floor(np.stack([u, v], -1) + 0.5).astype(int),
+      extent.prod(axis=-1) / pixel_size**2,
+  ):
+    near = drawn[row - half : row + half + 1, col - half : col + half + 1]
     np.testing.assert_allclose(near.sum(), area, atol=1e-3)
-  np.testing.assert_allclose(drawn.sum(), extent.prod(axis=-1).sum()
-                             / pixel_size**2, rtol=1e-4)
+  np.testing.assert_allclose(
+      drawn.sum(), extent.prod(axis=-1).sum() / pixel_size**2, rtol=1e-4
+  )
 
 
 def test_translation_by_whole_pixels_shifts_the_image_exactly():
@@ -295,15 +361,22 @@ def test_quarter_turn_transposes_the_footprint():
   def footprint(yaw):
     sample = still_agents([(10.0, 0.0)], [yaw], [(3.3, 1.7)])
     image = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-    return image[112 - 8:112 + 9, 76 - 8:76 + 9]
+    return image[112 - 8 : 112 + 9, 76 - 8 : 76 + 9]
 
   lengthwise, turned = footprint(0.0), footprint(np.pi / 2)
   # 3.3 x 1.7 m = 6.6 x 3.4 px around the pixel centre: columns 73..79 (0.8
   # at both ends), rows 110..114 (0.2 at both ends).
   np.testing.assert_allclose(
-      lengthwise, outer(range(6, 11), [0.2, 1, 1, 1, 0.2],
-                        range(5, 12), [0.8] + [1] * 5 + [0.8], (17, 17)),
-      atol=EXACT)
+      lengthwise,
+      outer(
+          range(6, 11),
+          [0.2, 1, 1, 1, 0.2],
+          range(5, 12),
+          [0.8] + [1] * 5 + [0.8],
+          (17, 17),
+      ),
+      atol=EXACT,
+  )
   np.testing.assert_allclose(turned, lengthwise.T, atol=EXACT)
 
 
@@ -317,32 +390,41 @@ def test_history_frames_go_to_their_channels_and_invalid_frames_to_none():
   two_ago = still_agents([(6.0, 5.0)], [0.0], [(4.3, 1.7)])
   np.testing.assert_array_equal(
       channel(image, BOXES, "agents_0"),
-      channel(_rasterize(now, params=BOXES), BOXES, "agents_0"))
+      channel(_rasterize(now, params=BOXES), BOXES, "agents_0"),
+  )
   assert channel(image, BOXES, "agents_1").sum() == 0
   np.testing.assert_array_equal(
       channel(image, BOXES, "agents_2"),
-      channel(_rasterize(two_ago, params=BOXES), BOXES, "agents_0"))
+      channel(_rasterize(two_ago, params=BOXES), BOXES, "agents_0"),
+  )
 
 
 def test_outside_and_masked_agents_leave_no_trace():
   base_sample = still_agents([(10.0, 0.0)], [0.0], [(4.3, 1.7)])
   valid = np.ones((3, HISTORY + 1), bool)
   valid[2] = False  # masked: a real-looking box that must not draw
-  crowded = still_agents([(10.0, 0.0), (500.0, 3.0), (20.0, 5.0)],
-                         [0.0, 0.0, 0.7], [(4.3, 1.7), (4.3, 1.7), (4.5, 2.0)],
-                         valid)
+  crowded = still_agents(
+      [(10.0, 0.0), (500.0, 3.0), (20.0, 5.0)],
+      [0.0, 0.0, 0.7],
+      [(4.3, 1.7), (4.3, 1.7), (4.5, 2.0)],
+      valid,
+  )
   np.testing.assert_array_equal(
       np.asarray(_rasterize(crowded, params=BOXES)),
-      np.asarray(_rasterize(base_sample, params=BOXES)))
+      np.asarray(_rasterize(base_sample, params=BOXES)),
+  )
 
 
 def test_overlapping_boxes_add_their_coverage_up_to_one():
-  pair = still_agents([(10.0, 0.0), (11.5, 0.5)], [0.0, 0.6],
-                      [(4.3, 1.7), (4.3, 1.7)])
+  pair = still_agents(
+      [(10.0, 0.0), (11.5, 0.5)], [0.0, 0.6], [(4.3, 1.7), (4.3, 1.7)]
+  )
   one = still_agents([(10.0, 0.0)], [0.0], [(4.3, 1.7)])
   other = still_agents([(11.5, 0.5)], [0.6], [(4.3, 1.7)])
+
   def agents(sample):
     return channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
+
   both, first, second = agents(pair), agents(one), agents(other)
   np.testing.assert_allclose(both, np.minimum(first + second, 1.0), atol=EXACT)
   assert both.max() == 1.0 and (first + second).max() > 1.5
@@ -353,8 +435,9 @@ def test_largest_boxes_are_drawn_in_full_and_the_rest_are_cut_not_smeared():
   bus = ((5.0, -20.0), 0.5, np.array([18.0, 2.5]))
   cars = [((30.0, 10.0), 0.0, np.array([4.3, 1.7]))] * 3
   agents = [bus] + cars
-  sample = still_agents([a[0] for a in agents], [a[1] for a in agents],
-                        [a[2] for a in agents])
+  sample = still_agents(
+      [a[0] for a in agents], [a[1] for a in agents], [a[2] for a in agents]
+  )
   exact = exact_box(bus[0], bus[1], bus[2], BOXES)
   below_ego = np.arange(224)[:, None] > 112  # the cars are at y > 0
   full = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
@@ -374,8 +457,9 @@ def test_windows_start_at_the_left_edge_of_the_image():
   extent = np.array([18.0, 2.5])
   sample = still_agents([(-30.0, 10.1)], [0.0], [extent], ego_valid=False)
   drawn = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
-  expected = outer(range(89, 95), [0.2, 1, 1, 1, 1, 0.8],
-                   range(0, 15), [1] * 14 + [0.5])
+  expected = outer(
+      range(89, 95), [0.2, 1, 1, 1, 1, 0.8], range(0, 15), [1] * 14 + [0.5]
+  )
   np.testing.assert_allclose(drawn, expected, atol=EXACT)
 
 
@@ -387,10 +471,17 @@ def test_too_short_a_history_names_the_config_fields():
 
 # ------------------------------------------------------------------- map
 
-ROAD = rasterize.RasterParams(max_lane_quad_extent_m=12.0, max_lane_segment_m=11.0)
+ROAD = rasterize.RasterParams(
+    max_lane_quad_extent_m=12.0, max_lane_segment_m=11.0
+)
 ROAD_COVERAGE = ROAD._replace(map_coverage=True)
-ROAD_SHAPE = samples_lib.SampleShape(history_frames=0, future_frames=12,
-                                     max_agents=4, max_lanes=4, max_crosswalks=2)
+ROAD_SHAPE = samples_lib.SampleShape(
+    history_frames=0,
+    future_frames=12,
+    max_agents=4,
+    max_lanes=4,
+    max_crosswalks=2,
+)
 
 
 def road_sample(lane_state=structs.LaneLightState.GREEN):
@@ -399,16 +490,20 @@ def road_sample(lane_state=structs.LaneLightState.GREEN):
   115.5]: rows 109..115, its edges on the pixel borders); the crosswalk spans
   x in [55, 59], y in [-4, 4] (u in [166, 174], v in [104, 120])."""
   scene = scene_factory.straight_road_scene()
-  scene = scene.replace(lane_state=np.where(
-      np.arange(4) == 0, np.int32(lane_state), scene.lane_state))
+  scene = scene.replace(
+      lane_state=np.where(
+          np.arange(4) == 0, np.int32(lane_state), scene.lane_state
+      )
+  )
   batch = samples_lib.samples_at_frames(scene, jnp.array([5]), ROAD_SHAPE)
   return jax.tree_util.tree_map(lambda x: x[0], batch)
 
 
 # The lane with coverage: rows 109..115, column 46 half covered (u from 46),
 # then in full.
-LANE_COVERAGE = outer(range(109, 116), [1] * 7, range(46, 224),
-                      [0.5] + [1] * 177)
+LANE_COVERAGE = outer(
+    range(109, 116), [1] * 7, range(46, 224), [0.5] + [1] * 177
+)
 # Centre-sampled: the same rows, and column 46 in full (its centre is on the
 # lane's edge, and edges are closed).
 LANE = outer(range(109, 116), [1] * 7, range(46, 224), [1] * 178)
@@ -416,20 +511,29 @@ LANE = outer(range(109, 116), [1] * 7, range(46, 224), [1] * 178)
 
 def test_lane_and_crosswalk_have_exact_coverage_with_map_coverage():
   image = _rasterize(road_sample(), params=ROAD_COVERAGE)
-  np.testing.assert_allclose(channel(image, ROAD, "drivable_area"),
-                             LANE_COVERAGE, atol=EXACT)
-  np.testing.assert_allclose(channel(image, ROAD, "lanes_green"),
-                             LANE_COVERAGE, atol=EXACT)
+  np.testing.assert_allclose(
+      channel(image, ROAD, "drivable_area"), LANE_COVERAGE, atol=EXACT
+  )
+  np.testing.assert_allclose(
+      channel(image, ROAD, "lanes_green"), LANE_COVERAGE, atol=EXACT
+  )
   # 1 px lines centred on v = 108.5 and 115.5 cover half of rows 108, 109 and
   # 115, 116, evenly along the lane (its segments abut), from u = 46.
-  lines = outer([108, 109, 115, 116], [0.5] * 4, range(46, 224),
-                [0.5] + [1] * 177)
-  np.testing.assert_allclose(channel(image, ROAD, "lane_boundaries"), lines,
-                             atol=EXACT)
-  crosswalk = outer(range(104, 121), [0.5] + [1] * 15 + [0.5],
-                    range(166, 175), [0.5] + [1] * 7 + [0.5])
-  np.testing.assert_allclose(channel(image, ROAD, "crosswalks"), crosswalk,
-                             atol=EXACT)
+  lines = outer(
+      [108, 109, 115, 116], [0.5] * 4, range(46, 224), [0.5] + [1] * 177
+  )
+  np.testing.assert_allclose(
+      channel(image, ROAD, "lane_boundaries"), lines, atol=EXACT
+  )
+  crosswalk = outer(
+      range(104, 121),
+      [0.5] + [1] * 15 + [0.5],
+      range(166, 175),
+      [0.5] + [1] * 7 + [0.5],
+  )
+  np.testing.assert_allclose(
+      channel(image, ROAD, "crosswalks"), crosswalk, atol=EXACT
+  )
   assert channel(image, ROAD, "lanes_yellow").sum() == 0
   assert channel(image, ROAD, "lanes_red").sum() == 0
 
@@ -458,9 +562,11 @@ def test_a_one_pixel_line_lights_every_column_and_row_it_crosses(angle):
   start = np.array([20.3, 19.8], np.float32) - 8.5 * direction  # in the image
   end = start + 17.0 * direction
   line = raster_map.segment_rectangles(
-      jnp.asarray(start), jnp.asarray(end), 1.0, jnp.int32(0))
-  runs = jax.jit(lambda r: raster_centre_runs.rectangle_runs(
-      r, 19, size, 1))(line)
+      jnp.asarray(start), jnp.asarray(end), 1.0, jnp.int32(0)
+  )
+  runs = jax.jit(lambda r: raster_centre_runs.rectangle_runs(r, 19, size, 1))(
+      line
+  )
   lit = np.asarray(raster_scanline.coverage([], size, 1, [runs]))[..., 0] > 0
   rows, cols = np.nonzero(lit)
   offset = np.stack([cols, rows], -1) - start
@@ -475,12 +581,15 @@ def test_a_one_pixel_line_lights_every_column_and_row_it_crosses(angle):
     assert lit[row].any(), row
 
 
-@pytest.mark.parametrize("state, lit", [
-    (structs.LaneLightState.RED, "lanes_red"),
-    (structs.LaneLightState.YELLOW, "lanes_yellow"),
-    (structs.LaneLightState.UNKNOWN, None),
-    (structs.LaneLightState.NO_LIGHT, None),
-])
+@pytest.mark.parametrize(
+    "state, lit",
+    [
+        (structs.LaneLightState.RED, "lanes_red"),
+        (structs.LaneLightState.YELLOW, "lanes_yellow"),
+        (structs.LaneLightState.UNKNOWN, None),
+        (structs.LaneLightState.NO_LIGHT, None),
+    ],
+)
 def test_light_state_lights_its_channel_only(state, lit):
   image = _rasterize(road_sample(state), params=ROAD)
   drivable = channel(image, ROAD, "drivable_area")
@@ -492,14 +601,14 @@ def test_light_state_lights_its_channel_only(state, lit):
 
 def test_map_padding_and_the_map_switch():
   sample = road_sample()
-  empty = sample.replace(map=jax.tree_util.tree_map(
-      jnp.zeros_like, sample.map))
+  empty = sample.replace(map=jax.tree_util.tree_map(jnp.zeros_like, sample.map))
   image = _rasterize(empty, params=ROAD)
   assert np.asarray(image[..., 2:]).sum() == 0
   no_map = ROAD._replace(map_layers=False)
   with_map = _rasterize(sample, params=ROAD)
-  np.testing.assert_array_equal(_rasterize(sample, params=no_map),
-                                with_map[..., :2])
+  np.testing.assert_array_equal(
+      _rasterize(sample, params=no_map), with_map[..., :2]
+  )
 
 
 # ------------------------------------------------------- scanline primitives
@@ -515,7 +624,8 @@ def test_narrow_output_dtypes_hold_the_same_coverage(dtype):
   assert ((wide > 0) & (wide < 1)).any()  # fractions to store, not only 0/1
   if dtype == "uint8":  # round(255 * coverage), and back to fractions
     np.testing.assert_array_equal(
-        narrow, np.round(wide * raster_params.UINT8_FULL_COVERAGE))
+        narrow, np.round(wide * raster_params.UINT8_FULL_COVERAGE)
+    )
     tolerance = 0.5 / raster_params.UINT8_FULL_COVERAGE
   else:
     np.testing.assert_array_equal(narrow, jnp.asarray(wide, dtype))
@@ -532,14 +642,24 @@ def draw_polygon(vertices, valid, index, size, channels=1):
   polygon = raster_scanline.Polygons(vertices, valid, jnp.int32(index))
   diffs = raster_scanline.polygon_differences(polygon, size[0], size, channels)
   return raster_scanline.coverage([diffs], size, channels) / (
-      raster_scanline.COVERAGE_SCALE)
+      raster_scanline.COVERAGE_SCALE
+  )
 
 
 @pytest.mark.parametrize("winding", [1, -1])
 def test_polygon_with_a_valid_prefix_has_exact_coverage(winding):
   size = (40, 30)
-  hexagon = np.array([(5.2, 10.1), (14.3, 3.2), (27.7, 6.6), (33.1, 17.4),
-                      (21.8, 26.3), (8.4, 22.9)], np.float32)[::winding]
+  hexagon = np.array(
+      [
+          (5.2, 10.1),
+          (14.3, 3.2),
+          (27.7, 6.6),
+          (33.1, 17.4),
+          (21.8, 26.3),
+          (8.4, 22.9),
+      ],
+      np.float32,
+  )[::winding]
   padded = np.concatenate([hexagon, np.zeros((2, 2), np.float32)])
   valid = np.arange(8) < 6
   drawn = np.asarray(draw_polygon(padded, valid, 0, size))[..., 0]
@@ -550,8 +670,10 @@ def test_non_convex_polygons_cover_their_area():
   # An L of three unit-aligned squares: (1..4) x (1..2) and (1..2) x (2..4)
   # in pixel borders, i.e. raster coordinates shifted by -1/2.
   size = (6, 6)
-  ell = np.array([(1, 1), (4, 1), (4, 2), (2, 2), (2, 4), (1, 4)],
-                 np.float32) - 0.5
+  ell = (
+      np.array([(1, 1), (4, 1), (4, 2), (2, 2), (2, 4), (1, 4)], np.float32)
+      - 0.5
+  )
   drawn = np.asarray(draw_polygon(ell, np.ones(6, bool), 0, size))[..., 0]
   expected = np.zeros((6, 6))
   expected[1, 1:4] = 1
@@ -569,13 +691,24 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
   yaw = rng.uniform(-np.pi, np.pi, count)
   boxes = raster_scanline.Rectangles(
       centre=jnp.asarray(rng.uniform(-4, 28, (count, 2)), jnp.float32),
-      direction=jnp.asarray(np.stack([np.cos(yaw), np.sin(yaw)], -1),
-                            jnp.float32),
+      direction=jnp.asarray(
+          np.stack([np.cos(yaw), np.sin(yaw)], -1), jnp.float32
+      ),
       half_extent=jnp.asarray(rng.uniform(0.05, 5, (count, 2)), jnp.float32),
-      channel=jnp.arange(count, dtype=jnp.int32))
-  drawn = np.asarray(jax.jit(lambda b: raster_scanline.coverage(
-      [raster_scanline.rectangle_differences(b, 16, size, count)], size,
-      count))(boxes)) / raster_scanline.COVERAGE_SCALE
+      channel=jnp.arange(count, dtype=jnp.int32),
+  )
+  drawn = (
+      np.asarray(
+          jax.jit(
+              lambda b: raster_scanline.coverage(
+                  [raster_scanline.rectangle_differences(b, 16, size, count)],
+                  size,
+                  count,
+              )
+          )(boxes)
+      )
+      / raster_scanline.COVERAGE_SCALE
+  )
   corners = np.asarray(raster_scanline.rectangle_corners(boxes), np.float64)
   for k in range(count):
     exact = exact_coverage(corners[k], size)
@@ -585,15 +718,19 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
 
 def test_degenerate_polygons_and_dropped_channels_draw_nothing():
   size = (16, 16)
-  square = np.array([(2.0, 2.0), (8.0, 2.0), (8.0, 8.0), (2.0, 8.0)],
-                    np.float32)
-  collinear = np.array([(2.0, 2.0), (5.0, 5.0), (8.0, 8.0), (12.0, 12.0)],
-                       np.float32)
+  square = np.array(
+      [(2.0, 2.0), (8.0, 2.0), (8.0, 8.0), (2.0, 8.0)], np.float32
+  )
+  collinear = np.array(
+      [(2.0, 2.0), (5.0, 5.0), (8.0, 8.0), (12.0, 12.0)], np.float32
+  )
   assert np.asarray(draw_polygon(square, np.ones(4, bool), 0, size)).sum() == 36
-  for vertices, valid, index in [(collinear, np.ones(4, bool), 0),
-                                 (square, np.array([1, 1, 0, 0], bool), 0),
-                                 (square, np.ones(4, bool), -1),
-                                 (square, np.ones(4, bool), 1)]:
+  for vertices, valid, index in [
+      (collinear, np.ones(4, bool), 0),
+      (square, np.array([1, 1, 0, 0], bool), 0),
+      (square, np.ones(4, bool), -1),
+      (square, np.ones(4, bool), 1),
+  ]:
     assert np.asarray(draw_polygon(vertices, valid, index, size)).sum() == 0
 
 
@@ -603,14 +740,22 @@ def test_coverage_adds_up_overlaps_per_channel():
       centre=jnp.array([[4.0, 5.0], [6.0, 5.0], [6.0, 5.0]]),
       direction=jnp.array([[1.0, 0.0]] * 3),
       half_extent=jnp.array([[2.0, 1.0]] * 3),
-      channel=jnp.array([0, 0, 1], jnp.int32))
-  summed = np.asarray(jax.jit(lambda b: raster_scanline.coverage(
-      [raster_scanline.rectangle_differences(b, 6, size, 2)], size, 2))(boxes))
+      channel=jnp.array([0, 0, 1], jnp.int32),
+  )
+  summed = np.asarray(
+      jax.jit(
+          lambda b: raster_scanline.coverage(
+              [raster_scanline.rectangle_differences(b, 6, size, 2)], size, 2
+          )
+      )(boxes)
+  )
   summed = summed / raster_scanline.COVERAGE_SCALE
   # Box 0 spans u in [2, 6], box 1 u in [4, 8], both v in [4, 6]: rows 4 and
   # 6 are half covered, row 5 fully; columns likewise.
-  row_5 = {0: [0, 0, 0.5, 1, 1.5, 2, 1.5, 1, 0.5, 0, 0, 0],
-           1: [0, 0, 0, 0, 0.5, 1, 1, 1, 0.5, 0, 0, 0]}
+  row_5 = {
+      0: [0, 0, 0.5, 1, 1.5, 2, 1.5, 1, 0.5, 0, 0, 0],
+      1: [0, 0, 0, 0, 0.5, 1, 1, 1, 0.5, 0, 0, 0],
+  }
   for index, values in row_5.items():
     np.testing.assert_array_equal(summed[5, :, index], values)
     np.testing.assert_array_equal(summed[4, :, index], np.multiply(values, 0.5))
@@ -626,9 +771,14 @@ def test_rasterize_batch_matches_per_sample_over_any_batch_shape():
   second = still_agents([(20.0, -4.0)], [1.0], [(4.6, 1.9)])
   stacked = jax.tree_util.tree_map(
       lambda *x: jnp.stack(x).reshape((2, 2) + x[0].shape),
-      first, second, second, first)
+      first,
+      second,
+      second,
+      first,
+  )
   batch = jax.jit(rasterize.rasterize_batch, static_argnames="params")(
-      stacked, params=BOXES)
+      stacked, params=BOXES
+  )
   assert batch.shape == (2, 2, 224, 224, 6)
   one = np.asarray(_rasterize(first, params=BOXES))
   two = np.asarray(_rasterize(second, params=BOXES))
@@ -638,41 +788,52 @@ def test_rasterize_batch_matches_per_sample_over_any_batch_shape():
   np.testing.assert_array_equal(batch[1, 1], one)
   # rasterize_batch loops over samples on CPU; a vmap of rasterize (what it
   # does on accelerators) gives the same.
-  flat = jax.tree_util.tree_map(lambda x: x.reshape((4,) + x.shape[2:]), stacked)
-  vmapped = jax.jit(jax.vmap(functools.partial(rasterize.rasterize,
-                                               params=BOXES)))(flat)
-  np.testing.assert_array_equal(vmapped, np.asarray(batch).reshape(vmapped.shape))
+  flat = jax.tree_util.tree_map(
+      lambda x: x.reshape((4,) + x.shape[2:]), stacked
+  )
+  vmapped = jax.jit(
+      jax.vmap(functools.partial(rasterize.rasterize, params=BOXES))
+  )(flat)
+  np.testing.assert_array_equal(
+      vmapped, np.asarray(batch).reshape(vmapped.shape)
+  )
 
 
 def test_shape_builders_can_be_jitted_and_place_the_road():
   params = ROAD  # history 0: agents_0, ego_0, then the map from channel 2
-  got = jax.jit(lambda s: dict(
-      boxes=raster_boxes.box_rectangles(s, params),
-      diagonals=raster_boxes.box_diagonals(s),
-      largest=raster_boxes.largest_boxes(raster_boxes.box_diagonals(s), 2),
-      states=raster_map.lane_state_channel(s.map.lane_state, params),
-      quads=raster_map.lane_quads(s.map, params),
-      lines=raster_map.boundary_lines(s.map, params),
-      crosswalks=raster_map.crosswalk_polygons(s.map, params),
-  ))(road_sample())
+  got = jax.jit(
+      lambda s: dict(
+          boxes=raster_boxes.box_rectangles(s, params),
+          diagonals=raster_boxes.box_diagonals(s),
+          largest=raster_boxes.largest_boxes(raster_boxes.box_diagonals(s), 2),
+          states=raster_map.lane_state_channel(s.map.lane_state, params),
+          quads=raster_map.lane_quads(s.map, params),
+          lines=raster_map.boundary_lines(s.map, params),
+          crosswalks=raster_map.crosswalk_polygons(s.map, params),
+      )
+  )(road_sample())
   # Agents at ego x = 7.5, 17.5, 27.5, y = 3.5; slot 3 is padding; the ego last.
   boxes = got["boxes"]
-  np.testing.assert_allclose(boxes.centre[:, 0], [(71, 105), (91, 105),
-                                                  (111, 105), (56, 112),
-                                                  (56, 112)])
+  np.testing.assert_allclose(
+      boxes.centre[:, 0],
+      [(71, 105), (91, 105), (111, 105), (56, 112), (56, 112)],
+  )
   np.testing.assert_array_equal(boxes.channel[:, 0], [0, 0, 0, -1, 1])
   np.testing.assert_allclose(boxes.direction[[0, 4], 0], [(1, 0), (1, 0)])
-  np.testing.assert_allclose(boxes.half_extent[[0, 4], 0],
-                             [(4.5, 1.9), (4.87, 1.85)], rtol=1e-6)
+  np.testing.assert_allclose(
+      boxes.half_extent[[0, 4], 0], [(4.5, 1.9), (4.87, 1.85)], rtol=1e-6
+  )
   car, ego = np.hypot(4.5, 1.9), np.hypot(4.87, 1.85)
-  np.testing.assert_allclose(got["diagonals"], [car, car, car, 0, ego],
-                             rtol=1e-6)
+  np.testing.assert_allclose(
+      got["diagonals"], [car, car, car, 0, ego], rtol=1e-6
+  )
   large, is_large = got["largest"]
   assert large[0] == 4 and is_large.sum() == 2 and is_large[large].all()
   np.testing.assert_array_equal(got["states"], [5, 2, 2, 2])
   quads = got["quads"]
-  np.testing.assert_allclose(quads.vertices[0, 0], [(46, 108.5), (66, 108.5),
-                                                   (66, 115.5), (46, 115.5)])
+  np.testing.assert_allclose(
+      quads.vertices[0, 0], [(46, 108.5), (66, 108.5), (66, 115.5), (46, 115.5)]
+  )
   np.testing.assert_array_equal(quads.channel[0], 5)
   np.testing.assert_array_equal(quads.channel[1:], -1)
   lines = got["lines"]
@@ -681,8 +842,10 @@ def test_shape_builders_can_be_jitted_and_place_the_road():
   np.testing.assert_array_equal(lines.channel[:, 0], 3)
   np.testing.assert_array_equal(lines.channel[:, 1:], -1)
   crosswalks = got["crosswalks"]
-  np.testing.assert_allclose(crosswalks.vertices[0, :4], [(166, 120), (174, 120),
-                                                         (174, 104), (166, 104)])
+  np.testing.assert_allclose(
+      crosswalks.vertices[0, :4],
+      [(166, 120), (174, 120), (174, 104), (166, 104)],
+  )
   np.testing.assert_array_equal(crosswalks.channel, [4, -1])
 
 
@@ -690,25 +853,40 @@ def test_scanline_functions_can_be_jitted():
   size = (12, 10)
   direction = np.array([0.6, -0.8], np.float32)
   normal = np.array([0.8, 0.6], np.float32)
-  rectangle = np.array([(4.1, 5.2) + sign_a * 2.0 * direction
-                        + sign_b * 1.0 * normal
-                        for sign_a, sign_b in ((1, 1), (-1, 1), (-1, -1),
-                                               (1, -1))], np.float32)
-  square = np.array([(2.0, 2.0), (8.0, 2.0), (8.0, 8.0), (2.0, 8.0)],
-                    np.float32)
+  rectangle = np.array(
+      [
+          (4.1, 5.2) + sign_a * 2.0 * direction + sign_b * 1.0 * normal
+          for sign_a, sign_b in ((1, 1), (-1, 1), (-1, -1), (1, -1))
+      ],
+      np.float32,
+  )
+  square = np.array(
+      [(2.0, 2.0), (8.0, 2.0), (8.0, 8.0), (2.0, 8.0)], np.float32
+  )
 
   @jax.jit
   def draw(centre, direction, half, square):
     zero = jnp.array([0])
     rect = raster_scanline.rectangle_differences(
-        raster_scanline.Rectangles(centre, direction, half, zero), 6, size, 1)
+        raster_scanline.Rectangles(centre, direction, half, zero), 6, size, 1
+    )
     poly = raster_scanline.polygon_differences(
-        raster_scanline.Polygons(square, jnp.ones((1, 4), bool), zero), 8, size,
-        1)
+        raster_scanline.Polygons(square, jnp.ones((1, 4), bool), zero),
+        8,
+        size,
+        1,
+    )
     return raster_scanline.coverage([rect, poly], size, 1)
 
-  summed = np.asarray(draw(jnp.array([[4.1, 5.2]]), direction[None],
-                           jnp.array([[2.0, 1.0]]), square[None]))[..., 0]
+  summed = np.asarray(
+      draw(
+          jnp.array([[4.1, 5.2]]),
+          direction[None],
+          jnp.array([[2.0, 1.0]]),
+          square[None],
+      )
+  )[..., 0]
   expected = exact_coverage(rectangle, size) + exact_coverage(square, size)
-  np.testing.assert_allclose(summed / raster_scanline.COVERAGE_SCALE, expected,
-                             atol=EXACT)
+  np.testing.assert_allclose(
+      summed / raster_scanline.COVERAGE_SCALE, expected, atol=EXACT
+  )

@@ -12,8 +12,13 @@ from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.synthetic import scene_factory
 
-SHAPE = samples_lib.SampleShape(history_frames=1, future_frames=12, max_agents=3,
-                                max_lanes=2, max_crosswalks=1)
+SHAPE = samples_lib.SampleShape(
+    history_frames=1,
+    future_frames=12,
+    max_agents=3,
+    max_lanes=2,
+    max_crosswalks=1,
+)
 REACTIVE = reactive_agents.ReactiveParams()
 NUM_FRAMES = 80
 STOP_LINE_X = 20.0
@@ -25,12 +30,18 @@ LIGHT = structs.LaneLightState
 def params(reactive=REACTIVE):
   # Moving aside takes the ego off the expert path: no off-reference stop.
   return closed_loop.ClosedLoopParams(
-      sample_shape=SHAPE, start_frame=0, max_steps=NUM_FRAMES - 1,
-      max_deviation_m=1e3, reactive=reactive)
+      sample_shape=SHAPE,
+      start_frame=0,
+      max_steps=NUM_FRAMES - 1,
+      max_deviation_m=1e3,
+      reactive=reactive,
+  )
 
 
 def run(policy, scenes, p):
-  return closed_loop.make_rollout_fn(policy, p)(scene_batching.stack_scenes(scenes))
+  return closed_loop.make_rollout_fn(policy, p)(
+      scene_batching.stack_scenes(scenes)
+  )
 
 
 def light_scene(red_from=RED_FROM, agent_speed=10.0):
@@ -62,14 +73,19 @@ def light_scene(red_from=RED_FROM, agent_speed=10.0):
   velocity[:, 1:] = 0.0
   return scene.replace(
       map=road.replace(lane_left=left, lane_right=right, lane_valid=valid),
-      lane_state=lane_state, agent_xy=agent_xy, agent_velocity=velocity)
+      lane_state=lane_state,
+      agent_xy=agent_xy,
+      agent_velocity=velocity,
+  )
 
 
 def blocking_then_aside_policy(samples):
   """Stands still until `EGO_LEAVES`, then steps 6 m to its left and stays."""
   future = samples.ego_future_yaw.shape[-1]
   aside = jnp.where(samples.frame_index == EGO_LEAVES, 6.0, 0.0)  # (B,)
-  poses = jnp.zeros(samples.ego_future_yaw.shape[:-1] + (future, 3), jnp.float32)
+  poses = jnp.zeros(
+      samples.ego_future_yaw.shape[:-1] + (future, 3), jnp.float32
+  )
   return poses.at[:, :, 1].set(aside[:, None])
 
 
@@ -102,11 +118,14 @@ def test_held_back_agent_stops_at_the_red_light_its_log_crossed_on_green():
 
 
 def test_lights_off_the_red_light_is_ignored():
-  result = run(blocking_then_aside_policy,
-               [light_scene(), light_scene(red_from=10_000)],
-               params(REACTIVE._replace(stop_at_lights=False)))
-  np.testing.assert_array_equal(final_agents(result, 0).xy,
-                                final_agents(result, 1).xy)
+  result = run(
+      blocking_then_aside_policy,
+      [light_scene(), light_scene(red_from=10_000)],
+      params(REACTIVE._replace(stop_at_lights=False)),
+  )
+  np.testing.assert_array_equal(
+      final_agents(result, 0).xy, final_agents(result, 1).xy
+  )
 
 
 def test_agent_on_schedule_follows_its_log_through_green_and_red():
@@ -133,7 +152,7 @@ def chunk_map(states):
     left[k] = np.stack([xs, np.full_like(xs, 1.75)], -1)
     right[k] = np.stack([xs, np.full_like(xs, -1.75)], -1)
   valid = np.array(road.lane_valid)
-  valid[:len(states)] = True
+  valid[: len(states)] = True
   road = road.replace(lane_left=left, lane_right=right, lane_valid=valid)
   return road, np.array(list(states) + [LIGHT.NO_LIGHT], np.int32)
 
@@ -141,15 +160,18 @@ def chunk_map(states):
 def test_stop_lines_end_the_controlled_stretch_of_a_lane():
   # red, red (one lane), then an uncontrolled chunk (a junction connector),
   # then green, then yellow (another lane), then padding.
-  road, state = chunk_map([LIGHT.RED, LIGHT.RED, LIGHT.NO_LIGHT, LIGHT.GREEN,
-                           LIGHT.YELLOW])
+  road, state = chunk_map(
+      [LIGHT.RED, LIGHT.RED, LIGHT.NO_LIGHT, LIGHT.GREEN, LIGHT.YELLOW]
+  )
   lines = jax.jit(reactive_agents.stop_lines)(road, state[None])
   # Chunk 0 is continued by the controlled chunk 1 and chunk 3 by chunk 4; the
   # uncontrolled chunk 2 after chunk 1 does not continue a controlled stretch.
   np.testing.assert_array_equal(lines.chunk[:2], [1, 4])
   np.testing.assert_array_equal(lines.valid, [True, True] + [False] * 4)
   assert lines.dropped == 0
-  np.testing.assert_allclose(lines.xy[:2], [(20.0, 0.0), (50.0, 0.0)], atol=1e-5)
+  np.testing.assert_allclose(
+      lines.xy[:2], [(20.0, 0.0), (50.0, 0.0)], atol=1e-5
+  )
   np.testing.assert_allclose(lines.yaw[:2], 0.0, atol=1e-6)
   np.testing.assert_allclose(lines.half_width[:2], 1.75, atol=1e-6)
   # Both say stop now (red, yellow); green would not.
@@ -164,37 +186,49 @@ def test_gap_to_stop_line_binds_agents_that_can_stop_before_it():
   lines = reactive_agents.stop_lines(road, state[None])
   stopping = reactive_agents.stopping_lines(lines, state)
   # Fronts (+2 m) 8 m before the line at x = 10, unless said otherwise.
-  pose = np.array([
-      (0.0, 0.0, 0.0),  # 5 m/s: stops in 4.2 m < 8 m
-      (0.0, 0.0, 0.0),  # 7.5 m/s: needs 9.4 m > 8 m, too close: drives on
-      (11.0, 0.0, 0.0),  # past the line
-      (0.0, 3.5, 0.0),  # in the next lane
-      (20.0, 0.0, np.pi),  # driving the other way (the line is ahead)
-      (0.0, 0.0, 0.0),  # a pedestrian
-      (0.0, 1.0, -0.1),  # off-centre in the lane, turned back to it
-  ], np.float32)
+  pose = np.array(
+      [
+          (0.0, 0.0, 0.0),  # 5 m/s: stops in 4.2 m < 8 m
+          (0.0, 0.0, 0.0),  # 7.5 m/s: needs 9.4 m > 8 m, too close: drives on
+          (11.0, 0.0, 0.0),  # past the line
+          (0.0, 3.5, 0.0),  # in the next lane
+          (20.0, 0.0, np.pi),  # driving the other way (the line is ahead)
+          (0.0, 0.0, 0.0),  # a pedestrian
+          (0.0, 1.0, -0.1),  # off-centre in the lane, turned back to it
+      ],
+      np.float32,
+  )
   extent = np.full((7, 2), (4.0, 1.8), np.float32)
   speed = np.array([5.0, 7.5, 5.0, 5.0, 5.0, 5.0, 5.0], np.float32)
   obeys = np.array([True] * 5 + [False, True])
   gap = jax.jit(reactive_agents.gap_to_stop_line, static_argnames="params")(
-      pose, extent, speed, obeys, lines, stopping, params=REACTIVE)
+      pose, extent, speed, obeys, lines, stopping, params=REACTIVE
+  )
   x_local = 10.0 * np.cos(0.1) + 1.0 * np.sin(0.1)  # 10.05 m ahead
-  np.testing.assert_allclose(gap, [8.0, np.inf, np.inf, np.inf, np.inf, np.inf,
-                                   x_local - 2.0], rtol=1e-6)
+  np.testing.assert_allclose(
+      gap,
+      [8.0, np.inf, np.inf, np.inf, np.inf, np.inf, x_local - 2.0],
+      rtol=1e-6,
+  )
 
 
 def test_vmapped_rollout_with_lights_equals_per_scene_loop():
-  scenes = [light_scene(), light_scene(red_from=10_000),
-            light_scene(red_from=45, agent_speed=8.0)]
+  scenes = [
+      light_scene(),
+      light_scene(red_from=10_000),
+      light_scene(red_from=45, agent_speed=8.0),
+  ]
   p = params()
   batched = run(blocking_then_aside_policy, scenes, p)
 
   @jax.jit
   def one_step(scene, state):
-    sample = samples_lib.build_sample(closed_loop.driven_scene(scene, state),
-                                      state.frame, state.pose, SHAPE)
+    sample = samples_lib.build_sample(
+        closed_loop.driven_scene(scene, state), state.frame, state.pose, SHAPE
+    )
     predicted = blocking_then_aside_policy(
-        jax.tree.map(lambda x: x[None], sample))[0]
+        jax.tree.map(lambda x: x[None], sample)
+    )[0]
     return closed_loop.advance(scene, state, predicted, p)
 
   for i, scene in enumerate(scenes):
@@ -204,10 +238,12 @@ def test_vmapped_rollout_with_lights_equals_per_scene_loop():
     state = closed_loop.finish(state)
     for name in ("reason", "steps", "frame"):
       assert getattr(state, name) == getattr(batched.final, name)[i], name
-    np.testing.assert_allclose(state.agents.xy, batched.final.agents.xy[i],
-                               atol=1e-4)
-    np.testing.assert_allclose(state.agents.speed, batched.final.agents.speed[i],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        state.agents.xy, batched.final.agents.xy[i], atol=1e-4
+    )
+    np.testing.assert_allclose(
+        state.agents.speed, batched.final.agents.speed[i], atol=1e-4
+    )
   # Stopped at the line; over it on green; and over it on red: at frame 45,
   # when it turns, the third is 5 m before the line at 9.7 m/s and would need
   # 15.6 m at b = 3 m/s^2, too close to stop comfortably, so it drives on.
@@ -215,5 +251,8 @@ def test_vmapped_rollout_with_lights_equals_per_scene_loop():
   assert front[0] < STOP_LINE_X < front[1] and front[2] > STOP_LINE_X + 10
   x = np.asarray(batched.final.agents.xy[2, :, 0, 0])
   speed = (x[45] - x[44]) * 10.0
-  assert 0.0 < STOP_LINE_X - (x[45] + 2.25) < speed ** 2 / (
-      2 * REACTIVE.comfortable_brake_mps2)
+  assert (
+      0.0
+      < STOP_LINE_X - (x[45] + 2.25)
+      < speed**2 / (2 * REACTIVE.comfortable_brake_mps2)
+  )

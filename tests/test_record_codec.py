@@ -10,11 +10,21 @@ from avplan_jax.data import samples
 from avplan_jax.data import structs
 from avplan_jax.synthetic import scene_factory
 
-SIZES = record_codec.SceneSizes(max_frames=48, max_agents=3, max_lanes=4,
-                                lane_points=16, max_crosswalks=2,
-                                crosswalk_points=8)
-SHAPE = samples.SampleShape(history_frames=3, future_frames=12, max_agents=4,
-                            max_lanes=2, max_crosswalks=1)
+SIZES = record_codec.SceneSizes(
+    max_frames=48,
+    max_agents=3,
+    max_lanes=4,
+    lane_points=16,
+    max_crosswalks=2,
+    crosswalk_points=8,
+)
+SHAPE = samples.SampleShape(
+    history_frames=3,
+    future_frames=12,
+    max_agents=4,
+    max_lanes=2,
+    max_crosswalks=1,
+)
 
 
 def _scene():
@@ -24,7 +34,9 @@ def _scene():
 def test_scene_spec_fits_factory_scene():
   record_codec.check_matches(_scene(), record_codec.scene_spec(SIZES), "scene")
   spec = record_codec.scene_spec(SIZES)
-  assert spec.agent_xy == record_codec.LeafSpec((48, 3, 2), np.dtype(np.float32))
+  assert spec.agent_xy == record_codec.LeafSpec(
+      (48, 3, 2), np.dtype(np.float32)
+  )
   assert spec.origin.dtype == np.float64
   assert spec.map.lane_valid == record_codec.LeafSpec((4, 16), np.dtype(bool))
 
@@ -32,7 +44,9 @@ def test_scene_spec_fits_factory_scene():
 def test_sample_spec_is_what_the_sample_builder_cuts():
   cut = samples.samples_at_frames(_scene(), np.array([7]), SHAPE)
   one = jax.tree.map(lambda x: np.asarray(x)[0], cut)
-  record_codec.check_matches(one, record_codec.sample_spec(SIZES, SHAPE), "sample")
+  record_codec.check_matches(
+      one, record_codec.sample_spec(SIZES, SHAPE), "sample"
+  )
   spec = record_codec.sample_spec(SIZES, SHAPE)
   # N = 4 agents over H + 1 = 4 history frames; M = 2 lanes of P = 16 points.
   assert spec.agent_xy.shape == (4, 4, 2)
@@ -41,12 +55,17 @@ def test_sample_spec_is_what_the_sample_builder_cuts():
 
 
 def test_check_matches_names_the_bad_field():
-  scene = scene_factory.straight_road_scene(num_frames=40, padded_frames=48,
-                                            padded_agents=5)
-  with pytest.raises(ValueError, match=r"scene 3 of x.zarr: field agent_xy is "
-                     r"float32\[48, 5, 2\], records expect float32\[48, 3, 2\]"):
-    record_codec.check_matches(scene, record_codec.scene_spec(SIZES),
-                               "scene 3 of x.zarr")
+  scene = scene_factory.straight_road_scene(
+      num_frames=40, padded_frames=48, padded_agents=5
+  )
+  with pytest.raises(
+      ValueError,
+      match=r"scene 3 of x.zarr: field agent_xy is "
+      r"float32\[48, 5, 2\], records expect float32\[48, 3, 2\]",
+  ):
+    record_codec.check_matches(
+        scene, record_codec.scene_spec(SIZES), "scene 3 of x.zarr"
+    )
   wrong_dtype = _scene().replace(origin=np.zeros(2, np.float32))
   with pytest.raises(ValueError, match="field origin is float32"):
     record_codec.check_matches(wrong_dtype, record_codec.scene_spec(SIZES), "s")
@@ -55,8 +74,14 @@ def test_check_matches_names_the_bad_field():
 def test_record_round_trip_keeps_values_and_dtypes():
   scene = _scene().replace(origin=np.array([683_412.123456789, -2_109.5]))
   record = record_codec.to_record(scene)
-  assert set(record["map"]) == {"lane_left", "lane_right", "lane_valid",
-                                "lane_state", "crosswalk", "crosswalk_valid"}
+  assert set(record["map"]) == {
+      "lane_left",
+      "lane_right",
+      "lane_valid",
+      "lane_state",
+      "crosswalk",
+      "crosswalk_valid",
+  }
   back = record_codec.from_record(structs.SceneLog, record)
   assert isinstance(back, structs.SceneLog)
   assert isinstance(back.map, structs.MapPolylines)
@@ -68,7 +93,9 @@ def test_record_round_trip_keeps_values_and_dtypes():
 def test_from_record_names_missing_field():
   record = record_codec.to_record(_scene())
   del record["map"]["lane_state"]
-  with pytest.raises(KeyError, match="rec 5: field 'lane_state' of MapPolylines"):
+  with pytest.raises(
+      KeyError, match="rec 5: field 'lane_state' of MapPolylines"
+  ):
     record_codec.from_record(structs.SceneLog, record, "rec 5")
 
 

@@ -9,15 +9,25 @@ from avplan_jax.data import structs
 
 def _straight_lane(lane_id, y0, length=100.0, lights=()):
   xs = np.array([0.0, length])
-  return rm.Lane(id=lane_id, left=np.stack([xs, [y0 + 1.5] * 2], -1),
-                 right=np.stack([xs, [y0 - 1.5] * 2], -1), light_ids=lights)
+  return rm.Lane(
+      id=lane_id,
+      left=np.stack([xs, [y0 + 1.5] * 2], -1),
+      right=np.stack([xs, [y0 - 1.5] * 2], -1),
+      light_ids=lights,
+  )
 
 
 def _map():
   return rm.RoadMap(
-      lanes=[_straight_lane("a", 0.0, lights=("L1",)), _straight_lane("b", 500.0)],
-      crosswalks=[rm.Crosswalk("c", np.array([[50, -5], [54, -5], [54, 5], [50, 5.]]))],
-      lights=[rm.TrafficLight("L1", {"f_red": "red", "f_green": "green"})])
+      lanes=[
+          _straight_lane("a", 0.0, lights=("L1",)),
+          _straight_lane("b", 500.0),
+      ],
+      crosswalks=[
+          rm.Crosswalk("c", np.array([[50, -5], [54, -5], [54, 5], [50, 5.0]]))
+      ],
+      lights=[rm.TrafficLight("L1", {"f_red": "red", "f_green": "green"})],
+  )
 
 
 def test_json_round_trip(tmp_path):
@@ -31,9 +41,11 @@ def test_json_round_trip(tmp_path):
 
 def test_bad_json_names_file_and_element(tmp_path):
   path = tmp_path / "m.json"
-  path.write_text('{"lanes": [{"id": "x", "left": [[0, 0]], "right": [[0,0],[1,1]],'
-                  '"successors": [], "left_neighbour": null, "right_neighbour": null,'
-                  '"light_ids": []}], "crosswalks": [], "lights": []}')
+  path.write_text(
+      '{"lanes": [{"id": "x", "left": [[0, 0]], "right": [[0,0],[1,1]],'
+      '"successors": [], "left_neighbour": null, "right_neighbour": null,'
+      '"light_ids": []}], "crosswalks": [], "lights": []}'
+  )
   with pytest.raises(ValueError, match=r"m.json: lane x left"):
     rm.load_road_map(str(path))
 
@@ -54,27 +66,50 @@ def test_scene_map_keeps_nearest_in_scene_frame():
   chunks = rm.chunk_lanes(road, points=6)
   path = np.stack([np.linspace(10, 40, 30), np.zeros(30)], -1)
   origin = np.array([10.0, 0.0])
-  polylines, lights, dropped = rm.scene_map(road, chunks, path, origin, max_lanes=4,
-                                            max_crosswalks=2, crosswalk_points=8)
+  polylines, lights, dropped = rm.scene_map(
+      road,
+      chunks,
+      path,
+      origin,
+      max_lanes=4,
+      max_crosswalks=2,
+      crosswalk_points=8,
+  )
   assert polylines.lane_valid.all(axis=1).sum() == 4
   assert dropped["lanes_dropped"] == 10 - 4  # lane b is 500 m away: never near
   assert all(l == ("L1",) for l in lights)
-  assert polylines.crosswalk_valid[0, :4].all() and not polylines.crosswalk_valid[1].any()
+  assert (
+      polylines.crosswalk_valid[0, :4].all()
+      and not polylines.crosswalk_valid[1].any()
+  )
   np.testing.assert_allclose(polylines.crosswalk[0, 0], [40, -5])
 
 
 def test_lane_states_most_restrictive_and_unknown():
-  states = rm.lane_states(_map(), [("L1",), ()],
-                          [{"f_green"}, {"f_red", "f_green"}, set(), {"other"}])
+  states = rm.lane_states(
+      _map(),
+      [("L1",), ()],
+      [{"f_green"}, {"f_red", "f_green"}, set(), {"other"}],
+  )
   S = structs.LaneLightState
-  np.testing.assert_array_equal(states[:, 0], [S.GREEN, S.RED, S.UNKNOWN, S.UNKNOWN])
+  np.testing.assert_array_equal(
+      states[:, 0], [S.GREEN, S.RED, S.UNKNOWN, S.UNKNOWN]
+  )
   np.testing.assert_array_equal(states[:, 1], [S.NO_LIGHT] * 4)
 
 
 def test_scene_map_of_empty_map_keeps_padded_shape():
   chunks = rm.chunk_lanes(rm.empty_road_map(), points=7)
-  polylines, lights, _ = rm.scene_map(rm.empty_road_map(), chunks, np.zeros((10, 2)),
-                                      np.zeros(2), max_lanes=3, max_crosswalks=2,
-                                      crosswalk_points=4)
-  assert polylines.lane_left.shape == (3, 7, 2) and not polylines.lane_valid.any()
+  polylines, lights, _ = rm.scene_map(
+      rm.empty_road_map(),
+      chunks,
+      np.zeros((10, 2)),
+      np.zeros(2),
+      max_lanes=3,
+      max_crosswalks=2,
+      crosswalk_points=4,
+  )
+  assert (
+      polylines.lane_left.shape == (3, 7, 2) and not polylines.lane_valid.any()
+  )
   assert lights == [()] * 3

@@ -38,20 +38,32 @@ def test_collection_cost_counts_vehicles_and_hours():
   # 200 fleet hours: 20 h of AV (1 vehicle of 80 h), 180 h of dashcam (3).
   assert cost.vehicles == {"av_lidar_suite": 1, "dashcam": 3}
   av, cam = sensors.cost("av_lidar_suite"), sensors.cost("dashcam")
-  expected = (1 * av["sensor_usd_per_vehicle"] + 20 * av["driving_usd_per_hour"]
-              + 3 * cam["sensor_usd_per_vehicle"]
-              + 180 * cam["driving_usd_per_hour"])
+  expected = (
+      1 * av["sensor_usd_per_vehicle"]
+      + 20 * av["driving_usd_per_hour"]
+      + 3 * cam["sensor_usd_per_vehicle"]
+      + 180 * cam["driving_usd_per_hour"]
+  )
   assert cost.total_usd == pytest.approx(expected)
   assert cost.fleet_hours == pytest.approx(200.0)
   with pytest.raises(KeyError, match="nope"):
-    sensor_budget.collection_cost(sensor_budget.Fleet(("nope",), (1.0,), 1.0),
-                                  config)
+    sensor_budget.collection_cost(
+        sensor_budget.Fleet(("nope",), (1.0,), 1.0), config
+    )
 
 
-def _fleet_row(cell, seed, ade, shares, hours=1.0, collision_rate=0.01,
-               **kwargs):
-  row = sweep_rows.row(cell, seed, ade, collision_rate, hours=hours,
-                       scene_offsets=SCENE_OFFSETS, **kwargs)
+def _fleet_row(
+    cell, seed, ade, shares, hours=1.0, collision_rate=0.01, **kwargs
+):
+  row = sweep_rows.row(
+      cell,
+      seed,
+      ade,
+      collision_rate,
+      hours=hours,
+      scene_offsets=SCENE_OFFSETS,
+      **kwargs,
+  )
   if shares is not None:
     row["config"]["degrade"]["fleet"]["names"] = list(shares)
     row["config"]["degrade"]["fleet"]["proportions"] = list(shares.values())
@@ -63,8 +75,11 @@ def _rows(av_ade, cam_ade, seed_spread=0.01):
   rows = []
   for seed, offset in enumerate((-seed_spread, 0.0, seed_spread)):
     rows.append(_fleet_row("av", seed, av_ade + offset, None))
-    rows.append(_fleet_row("cam", seed, cam_ade + offset, {"dashcam": 1.0},
-                           collision_rate=0.02))
+    rows.append(
+        _fleet_row(
+            "cam", seed, cam_ade + offset, {"dashcam": 1.0}, collision_rate=0.02
+        )
+    )
     rows.append(_fleet_row("cut", seed, 1.0, None, range_m=20.0))
   return rows
 
@@ -72,7 +87,8 @@ def _rows(av_ade, cam_ade, seed_spread=0.01):
 def test_row_fleet_reads_the_config():
   rows = _rows(0.5, 1.0)
   assert sensor_budget.row_fleet(rows[0]) == sensor_budget.Fleet(
-      ("av_lidar_suite",), (1.0,), 1.0)
+      ("av_lidar_suite",), (1.0,), 1.0
+  )
   assert sensor_budget.row_fleet(rows[1]).names == ("dashcam",)
   assert sensor_budget.row_fleet(rows[2]) is None
 
@@ -109,10 +125,21 @@ def test_command_writes_the_report(tmp_path):
   sweep_rows.write_rows(tmp_path, _rows(0.5, 1.0))
   out = tmp_path / "report"
   done = subprocess.run(
-      [sys.executable, "-m", "experiments.sensor_budget",
-       "--config", "configs/sensor_budget.py", f"--results={tmp_path}",
-       f"--out={out}", "--config.budget_usd=1e9"],
-      capture_output=True, text=True, cwd=REPO_ROOT, timeout=240)
+      [
+          sys.executable,
+          "-m",
+          "experiments.sensor_budget",
+          "--config",
+          "configs/sensor_budget.py",
+          f"--results={tmp_path}",
+          f"--out={out}",
+          "--config.budget_usd=1e9",
+      ],
+      capture_output=True,
+      text=True,
+      cwd=REPO_ROOT,
+      timeout=240,
+  )
   assert done.returncode == 0, done.stdout + done.stderr
   assert "Certainty: confident" in done.stdout
   payload = json.loads((out / "sensor_budget.json").read_text())

@@ -21,18 +21,31 @@ from tests import training_fixtures
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@pytest.mark.parametrize("environ, expected", [
-    ({}, None),
-    ({"SLURM_NTASKS": "1"}, None),
-    ({"SLURM_NTASKS": "4"}, {}),
-    ({"OMPI_COMM_WORLD_SIZE": "2"}, {}),
-    ({"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234"},
-     {"coordinator_address": "10.0.0.1:1234"}),
-    ({"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "2",
-      "JAX_PROCESS_ID": "1"},
-     {"coordinator_address": "10.0.0.1:1234", "num_processes": 2,
-      "process_id": 1}),
-])
+@pytest.mark.parametrize(
+    "environ, expected",
+    [
+        ({}, None),
+        ({"SLURM_NTASKS": "1"}, None),
+        ({"SLURM_NTASKS": "4"}, {}),
+        ({"OMPI_COMM_WORLD_SIZE": "2"}, {}),
+        (
+            {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234"},
+            {"coordinator_address": "10.0.0.1:1234"},
+        ),
+        (
+            {
+                "JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234",
+                "JAX_NUM_PROCESSES": "2",
+                "JAX_PROCESS_ID": "1",
+            },
+            {
+                "coordinator_address": "10.0.0.1:1234",
+                "num_processes": 2,
+                "process_id": 1,
+            },
+        ),
+    ],
+)
 def test_distributed_init_kwargs_follow_the_environment(environ, expected):
   assert sharding.distributed_init_kwargs(environ) == expected
 
@@ -40,7 +53,8 @@ def test_distributed_init_kwargs_follow_the_environment(environ, expected):
 def test_distributed_init_rejects_a_non_integer_count():
   with pytest.raises(ValueError, match="JAX_NUM_PROCESSES='two'"):
     sharding.distributed_init_kwargs(
-        {"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "two"})
+        {"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "two"}
+    )
 
 
 def test_single_process_environment_does_not_initialise():
@@ -52,15 +66,20 @@ def test_process_local_slices_tile_the_global_batch():
   assert slices == [slice(0, 4), slice(4, 8), slice(8, 12)]
 
 
-@pytest.mark.parametrize("batch, devices, processes, message", [
-    (6, 4, 1, "multiple of the number of devices (4)"),
-    (8, 8, 3, "multiple of the number of processes (3)"),
-    (0, 1, 1, "batch_size=0"),
-])
-def test_per_process_batch_size_checks_divisibility(batch, devices, processes,
-                                                    message):
-  with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(
-      ")", r"\)")):
+@pytest.mark.parametrize(
+    "batch, devices, processes, message",
+    [
+        (6, 4, 1, "multiple of the number of devices (4)"),
+        (8, 8, 3, "multiple of the number of processes (3)"),
+        (0, 1, 1, "batch_size=0"),
+    ],
+)
+def test_per_process_batch_size_checks_divisibility(
+    batch, devices, processes, message
+):
+  with pytest.raises(
+      ValueError, match=message.replace("(", r"\(").replace(")", r"\)")
+  ):
     sharding.per_process_batch_size(batch, devices, processes)
 
 
@@ -73,18 +92,24 @@ def test_process_shards_of_a_batch_source_make_up_the_global_batch():
 
   def epoch_samples(process_index, process_count):
     source = batch_source.in_memory_batches(
-        samples, 8, seed=5, process_index=process_index,
-        process_count=process_count)
-    return [batch_source.unpack(b)[0]
-            for b in batch_source.epoch_batches(source, 3)]
+        samples,
+        8,
+        seed=5,
+        process_index=process_index,
+        process_count=process_count,
+    )
+    return [
+        batch_source.unpack(b)[0] for b in batch_source.epoch_batches(source, 3)
+    ]
 
   whole = epoch_samples(0, 1)
   halves = [epoch_samples(p, 2) for p in (0, 1)]
   assert len(whole) == len(halves[0]) == 2
   assert halves[0][0].ego_future_xy.shape[0] == 4
   for index, batch in enumerate(whole):
-    joined = jax.tree.map(lambda a, b: np.concatenate([a, b]),
-                          halves[0][index], halves[1][index])
+    joined = jax.tree.map(
+        lambda a, b: np.concatenate([a, b]), halves[0][index], halves[1][index]
+    )
     jax.tree.map(np.testing.assert_array_equal, joined, batch)
 
 
@@ -110,23 +135,34 @@ def _train_and_save(out_path):
   batch statistics, per-step losses and gradient norms."""
   config = _sharding_config()
   samples = training_fixtures.road_samples(config)
-  source = batch_source.in_memory_batches(samples, config.train.batch_size,
-                                            seed=config.seed)
+  source = batch_source.in_memory_batches(
+      samples, config.train.batch_size, seed=config.seed
+  )
   workdir = os.path.join(os.path.dirname(out_path), "work")
   # The stand-in pipeline: what is tested is the step's own data parallelism
   # (batch assembly, BatchNorm and gradient reductions); sharding cannot
   # change what the pipeline computes, and its compile would double the time.
   state = loop.train_and_evaluate(
-      config, workdir, source,
-      prepare_inputs=training_fixtures.stand_in_prepare_inputs)
+      config,
+      workdir,
+      source,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
   records = metrics_log.read_records(os.path.join(workdir, loop.METRICS_FILE))
   leaves = jax.tree_util.tree_leaves_with_path(
-      {"params": state.params, "batch_stats": state.batch_stats})
-  arrays = {jax.tree_util.keystr(path): np.asarray(leaf)
-            for path, leaf in leaves}
-  np.savez(out_path, num_devices=jax.device_count(), step=int(state.step),
-           losses=[r["loss"] for r in records],
-           grad_norms=[r["grad_norm"] for r in records], **arrays)
+      {"params": state.params, "batch_stats": state.batch_stats}
+  )
+  arrays = {
+      jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves
+  }
+  np.savez(
+      out_path,
+      num_devices=jax.device_count(),
+      step=int(state.step),
+      losses=[r["loss"] for r in records],
+      grad_norms=[r["grad_norm"] for r in records],
+      **arrays,
+  )
 
 
 def test_four_devices_train_like_one(tmp_path):
@@ -135,13 +171,22 @@ def test_four_devices_train_like_one(tmp_path):
     folder = tmp_path / f"devices_{devices}"
     folder.mkdir()
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        f" --xla_force_host_platform_device_count={devices}")
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "")
+        + f" --xla_force_host_platform_device_count={devices}"
+    )
     env["JAX_PLATFORMS"] = "cpu"
     out = str(folder / "state.npz")
-    workers[devices] = (out, subprocess.Popen(
-        [sys.executable, "-m", "tests.test_sharding", out], cwd=REPO_ROOT,
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    workers[devices] = (
+        out,
+        subprocess.Popen(
+            [sys.executable, "-m", "tests.test_sharding", out],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        ),
+    )
   results = {}
   for devices, (out, worker) in workers.items():
     _, stderr = worker.communicate(timeout=180)
@@ -156,21 +201,28 @@ def test_four_devices_train_like_one(tmp_path):
   # agree to float32 rounding. Batch statistics or gradients computed per
   # device (1 sample each) would differ grossly.
   np.testing.assert_allclose(four.pop("losses"), one.pop("losses"), rtol=1e-6)
-  np.testing.assert_allclose(four.pop("grad_norms"), one.pop("grad_norms"),
-                             rtol=1e-5)
+  np.testing.assert_allclose(
+      four.pop("grad_norms"), one.pop("grad_norms"), rtol=1e-5
+  )
   # Parameters and running statistics agree to float32 noise, except where
   # Adam normalised a rounding-level gradient (a dead channel's BatchNorm bias
   # gets ~1e-7 of either sign, and Adam turns that into a full step of +-lr):
   # those few may differ by up to the summed learning rates of the run.
   config = _sharding_config()
-  summed_lr = float(sum(
-      loop.plan_phase(config, loop.Phase("train", 1, 3e-3, True), 4).schedule(s)
-      for s in range(4)))
+  summed_lr = float(
+      sum(
+          loop.plan_phase(
+              config, loop.Phase("train", 1, 3e-3, True), 4
+          ).schedule(s)
+          for s in range(4)
+      )
+  )
   assert set(one) == set(four)
   loose, total = 0, 0
   for name in one:
-    np.testing.assert_allclose(four[name], one[name], rtol=1e-4,
-                               atol=summed_lr, err_msg=name)
+    np.testing.assert_allclose(
+        four[name], one[name], rtol=1e-4, atol=summed_lr, err_msg=name
+    )
     strict = np.isclose(four[name], one[name], rtol=1e-4, atol=1e-6)
     loose += int(np.sum(~strict))
     total += strict.size

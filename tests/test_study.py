@@ -15,8 +15,12 @@ from configs.sweeps import study_plan
 
 
 def _sweep(name="toy", cells=("a", "b")):
-  return make_sweep("quickstart", name, [cell(c, degrade__range_m=20.0) for c in cells],
-                    seeds=(0, 1))
+  return make_sweep(
+      "quickstart",
+      name,
+      [cell(c, degrade__range_m=20.0) for c in cells],
+      seeds=(0, 1),
+  )
 
 
 def _fake_run_sweep(calls):
@@ -25,11 +29,20 @@ def _fake_run_sweep(calls):
   def run_sweep(sweep_config, workdir, cells=()):
     calls.append((sweep_config.sweep.name, tuple(cells)))
     for run in runner.select_runs(plan.expand(sweep_config), cells):
-      results.write_json_atomic(results.result_path(workdir, run.name), {
-          "cell": run.cell, "seed": run.seed, "run": run.name,
-          "config": config_identity.as_json(run.config),
-          "config_hash": run.config_hash, "metrics": {"ade": 1.0}})
-    results.write_summary(workdir, results.summarise(results.read_rows(workdir)))
+      results.write_json_atomic(
+          results.result_path(workdir, run.name),
+          {
+              "cell": run.cell,
+              "seed": run.seed,
+              "run": run.name,
+              "config": config_identity.as_json(run.config),
+              "config_hash": run.config_hash,
+              "metrics": {"ade": 1.0},
+          },
+      )
+    results.write_summary(
+        workdir, results.summarise(results.read_rows(workdir))
+    )
 
   return run_sweep
 
@@ -40,13 +53,22 @@ def _parts():
 
 def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):
   calls = []
-  left = study.run_study(_parts(), str(tmp_path / "work"), str(tmp_path / "results"),
-                         run_sweep=_fake_run_sweep(calls), say=lambda _: None)
+  left = study.run_study(
+      _parts(),
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=_fake_run_sweep(calls),
+      say=lambda _: None,
+  )
   assert left == []
   assert calls == [("toy", ("a",)), ("toy", ("b",))]
   published = tmp_path / "results" / "toy"
   assert sorted(os.listdir(published / "results")) == [
-      "a__seed0.json", "a__seed1.json", "b__seed0.json", "b__seed1.json"]
+      "a__seed0.json",
+      "a__seed1.json",
+      "b__seed0.json",
+      "b__seed1.json",
+  ]
   assert (published / "summary.csv").exists()
   with open(published / "parts.csv") as f:
     log = list(csv.DictReader(f))
@@ -56,60 +78,110 @@ def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):
 
 def test_a_fresh_workdir_picks_up_published_rows_and_runs_nothing(tmp_path):
   results_root = str(tmp_path / "results")
-  study.run_study(_parts(), str(tmp_path / "first"), results_root,
-                  run_sweep=_fake_run_sweep([]), say=lambda _: None)
+  study.run_study(
+      _parts(),
+      str(tmp_path / "first"),
+      results_root,
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+  )
   calls = []
-  left = study.run_study(_parts(), str(tmp_path / "second"), results_root,
-                         run_sweep=_fake_run_sweep(calls), say=lambda _: None)
+  left = study.run_study(
+      _parts(),
+      str(tmp_path / "second"),
+      results_root,
+      run_sweep=_fake_run_sweep(calls),
+      say=lambda _: None,
+  )
   assert calls == [] and left == []
   assert len(os.listdir(tmp_path / "second" / "toy" / "results")) == 4
 
 
 def test_a_published_row_of_other_settings_is_not_reused(tmp_path):
   results_root = str(tmp_path / "results")
-  study.run_study(_parts(), str(tmp_path / "first"), results_root,
-                  run_sweep=_fake_run_sweep([]), say=lambda _: None)
+  study.run_study(
+      _parts(),
+      str(tmp_path / "first"),
+      results_root,
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+  )
   row_path = tmp_path / "results" / "toy" / "results" / "a__seed0.json"
   row = json.loads(row_path.read_text())
   row["config"]["train"]["epochs"] = 99
   row_path.write_text(json.dumps(row))
   calls = []
-  study.run_study(_parts(), str(tmp_path / "second"), results_root,
-                  run_sweep=_fake_run_sweep(calls), say=lambda _: None)
+  study.run_study(
+      _parts(),
+      str(tmp_path / "second"),
+      results_root,
+      run_sweep=_fake_run_sweep(calls),
+      say=lambda _: None,
+  )
   assert calls == [("toy", ("a",))]
 
 
 def test_no_part_starts_after_the_budget(tmp_path):
   now = iter([0.0, 0.0, 0.0, 10.0, 10.0, 10.0, 10.0])
   calls = []
-  left = study.run_study(_parts(), str(tmp_path / "work"), str(tmp_path / "results"),
-                         hours=5 / 3600, run_sweep=_fake_run_sweep(calls),
-                         clock=lambda: next(now), say=lambda _: None)
+  left = study.run_study(
+      _parts(),
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      hours=5 / 3600,
+      run_sweep=_fake_run_sweep(calls),
+      clock=lambda: next(now),
+      say=lambda _: None,
+  )
   assert calls == [("toy", ("a",))]
   assert [p.steps[0].cells for p in left] == [("b",)]
 
 
 def test_dry_run_lists_and_runs_nothing(tmp_path):
   said, calls = [], []
-  left = study.run_study(_parts(), str(tmp_path / "work"), str(tmp_path / "results"),
-                         dry_run=True, run_sweep=_fake_run_sweep(calls), say=said.append)
+  left = study.run_study(
+      _parts(),
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      dry_run=True,
+      run_sweep=_fake_run_sweep(calls),
+      say=said.append,
+  )
   assert calls == [] and len(left) == 2
   assert all("todo" in line for line in said)
 
 
 def test_study_plan_covers_every_cell_of_the_six_experiments_once():
   parts = study_plan.parts("quickstart")
-  runs = [(step.sweep_config.sweep.name, c)
-          for part in parts for step in part.steps for c in step.cells]
+  runs = [
+      (step.sweep_config.sweep.name, c)
+      for part in parts
+      for step in part.steps
+      for c in step.cells
+  ]
   assert len(runs) == len(set(runs))
   by_sweep = {}
   for sweep, c in runs:
     by_sweep.setdefault(sweep, set()).add(c)
-  from configs.sweeps import (finetune_grid, geometric, influence, quality_grid,
-                              quantity_quality)
-  for module in (quality_grid, finetune_grid, geometric, influence, quantity_quality):
+  from configs.sweeps import (
+      finetune_grid,
+      geometric,
+      influence,
+      quality_grid,
+      quantity_quality,
+  )
+
+  for module in (
+      quality_grid,
+      finetune_grid,
+      geometric,
+      influence,
+      quantity_quality,
+  ):
     config = module.get_config("quickstart")
-    assert by_sweep[config.sweep.name] == {c["name"] for c in config.sweep.cells}
+    assert by_sweep[config.sweep.name] == {
+        c["name"] for c in config.sweep.cells
+    }
   # A fine-tuned cell runs in the same part as its base cell.
   for part in parts:
     names = [c for step in part.steps for c in step.cells]

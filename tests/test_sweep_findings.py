@@ -39,16 +39,22 @@ def test_combine_rule():
 def test_judge_reads_the_interval_sign_and_its_preconditions():
   def iv(low, high, seeds=3, events=-1):
     return intervals.Interval((low + high) / 2, low, high, seeds, events=events)
+
   assert findings.judge(iv(0.1, 0.5)) == (REPRODUCED, "")
   assert findings.judge(iv(-0.5, -0.1)) == (CONTRADICTED, "")
   assert findings.judge(iv(-0.1, 0.5)) == (INCONCLUSIVE, "interval holds 0")
   assert findings.judge(iv(0.1, 0.5, seeds=1))[0] == INCONCLUSIVE
   assert findings.judge(intervals.NO_VALUE) == (None, "no value")
   # A rate check over cells with few events is inconclusive whatever its sign.
-  rows = (sweep_rows.row("a", 0, 1.0, 0.004), sweep_rows.row("a", 1, 1.0, 0.004))
+  rows = (
+      sweep_rows.row("a", 0, 1.0, 0.004),
+      sweep_rows.row("a", 1, 1.0, 0.004),
+  )
   terms = [intervals.Term(1.0, rows)]
   assert findings.judge(iv(0.1, 0.5), "collision_rate", terms) == (
-      INCONCLUSIVE, "8 events, needs 10")
+      INCONCLUSIVE,
+      "8 events, needs 10",
+  )
   assert findings.judge(iv(0.1, 0.5), "ade", terms) == (REPRODUCED, "")
 
 
@@ -57,24 +63,30 @@ def test_formatting():
   assert findings.fmt(-0.0) == "0" and findings.fmt(NAN) == "n/a"
   iv = intervals.Interval(2.0, 1.5, 2.5, 3, scenes=40, seed_noise=True)
   assert findings.fmt_interval(iv) == "2 [1.5, 2.5] (3 seeds)"
-  assert findings.fmt_interval(intervals.Interval(2.0, math.nan, math.nan, 1)) == (
-      "2 (1 seed, no interval)")
+  assert findings.fmt_interval(
+      intervals.Interval(2.0, math.nan, math.nan, 1)
+  ) == ("2 (1 seed, no interval)")
   assert findings.fmt_interval(iv._replace(scenes=0)) == (
-      "2 [1.5, 2.5] (3 seeds, no per-scene data)")
+      "2 [1.5, 2.5] (3 seeds, no per-scene data)"
+  )
   assert findings.fmt_interval(iv._replace(events=7)) == (
-      "2 [1.5, 2.5] (3 seeds, 7 events)")
+      "2 [1.5, 2.5] (3 seeds, 7 events)"
+  )
   assert findings.fmt_interval(intervals.NO_VALUE) == "n/a"
 
 
 # ---- Range ----------------------------------------------------------------------
+
 
 def _range_rows(ade, collision_rate=lambda r, f: NAN, offsets=THREE):
   return sweep_rows.grid_rows(ade, collision_rate, seed_offsets=offsets)
 
 
 def test_range_reproduced_when_only_20m_is_worse():
-  rows = _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
-                     lambda r, f: 0.0625 if r == 20.0 else 0.03125)
+  rows = _range_rows(
+      lambda r, f: 2.0 if r == 20.0 else 1.0,
+      lambda r, f: 0.0625 if r == 20.0 else 0.03125,
+  )
   finding = findings.range_finding(_groups(rows))
   assert finding.verdict == REPRODUCED
   assert _verdicts(finding) == [REPRODUCED] * 4
@@ -82,10 +94,13 @@ def test_range_reproduced_when_only_20m_is_worse():
   # t(2) * 0.0625 * sqrt(8 / 16 / 3).
   half = 4.302653 * 0.0625 * math.sqrt(8 / 16 / 3)
   gain = finding.checks[0]
-  np.testing.assert_allclose((gain.interval.low, gain.interval.high),
-                             (1 - half, 1 + half), rtol=1e-6)
-  assert finding.lines[3].startswith("ADE [m] (a) gain 20→40 m = 1 [0.8902, 1.11] "
-                                     "(3 seeds, no per-scene data) → reproduced")
+  np.testing.assert_allclose(
+      (gain.interval.low, gain.interval.high), (1 - half, 1 + half), rtol=1e-6
+  )
+  assert finding.lines[3].startswith(
+      "ADE [m] (a) gain 20→40 m = 1 [0.8902, 1.11] "
+      "(3 seeds, no per-scene data) → reproduced"
+  )
 
 
 def test_range_reversed_is_contradicted():
@@ -95,13 +110,16 @@ def test_range_reversed_is_contradicted():
   assert finding.checks[0].verdict == CONTRADICTED
   # Collision rates are n/a everywhere: their checks are untested, never dropped.
   assert [c.verdict for c in finding.checks[2:]] == [None, None]
-  assert finding.lines[-1] == ("collision rate [per scene step] (b) 20→40 m gain vs beyond "
-                               "40 m: untested (missing grid cells)")
+  assert finding.lines[-1] == (
+      "collision rate [per scene step] (b) 20→40 m gain vs beyond "
+      "40 m: untested (missing grid cells)"
+  )
 
 
 def test_range_with_a_closed_loop_left_out_is_inconclusive():
-  finding = findings.range_finding(_groups(_range_rows(
-      lambda r, f: 2.0 if r == 20.0 else 1.0)))
+  finding = findings.range_finding(
+      _groups(_range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0))
+  )
   assert _verdicts(finding) == [REPRODUCED, REPRODUCED, None, None]
   assert finding.verdict == INCONCLUSIVE
 
@@ -113,14 +131,18 @@ def test_range_flat_with_seed_noise_is_inconclusive():
 
 
 def test_single_seed_is_never_more_than_inconclusive():
-  rows = _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
-                     lambda r, f: 0.0625 if r == 20.0 else 0.03125, offsets=(0.0,))
+  rows = _range_rows(
+      lambda r, f: 2.0 if r == 20.0 else 1.0,
+      lambda r, f: 0.0625 if r == 20.0 else 0.03125,
+      offsets=(0.0,),
+  )
   finding = findings.range_finding(_groups(rows))
   assert finding.verdict == INCONCLUSIVE
   assert _verdicts(finding) == [INCONCLUSIVE] * 4
   assert finding.checks[0].line() == (
       "ADE [m] (a) gain 20→40 m = 1 (1 seed, no interval) → inconclusive (1 seed: "
-      "training noise unmeasured, needs 2)")
+      "training noise unmeasured, needs 2)"
+  )
 
 
 def test_range_gains_beyond_40m_contradict_the_small_gains_part():
@@ -131,16 +153,28 @@ def test_range_gains_beyond_40m_contradict_the_small_gains_part():
 
 
 def test_range_uses_60m_as_far_without_full_range_and_needs_three_ranges():
-  rows = [r for r in _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0)
-          if not r["cell"].startswith("rfull")]
+  rows = [
+      r
+      for r in _range_rows(lambda r, f: 2.0 if r == 20.0 else 1.0)
+      if not r["cell"].startswith("rfull")
+  ]
   finding = findings.range_finding(_groups(rows))
   assert "gain 40 m→60 m" in finding.checks[1].name
-  quick = [sweep_rows.row(n, s, 1.0, range_m=r, fov_deg=f)
-           for n, r, f in (("a", math.inf, 360.0), ("b", 20.0, 360.0),
-                           ("c", math.inf, 70.0), ("d", 20.0, 70.0)) for s in (0, 1)]
+  quick = [
+      sweep_rows.row(n, s, 1.0, range_m=r, fov_deg=f)
+      for n, r, f in (
+          ("a", math.inf, 360.0),
+          ("b", 20.0, 360.0),
+          ("c", math.inf, 70.0),
+          ("d", 20.0, 70.0),
+      )
+      for s in (0, 1)
+  ]
   finding = findings.range_finding(_groups(quick))
   assert finding.verdict is None
-  assert finding.lines[1].startswith("ADE [m]: no values at 20 m, 40 m and 60 m")
+  assert finding.lines[1].startswith(
+      "ADE [m]: no values at 20 m, 40 m and 60 m"
+  )
 
 
 def test_paired_scene_bootstrap_sees_a_small_effect_through_scene_noise():
@@ -152,9 +186,17 @@ def test_paired_scene_bootstrap_sees_a_small_effect_through_scene_noise():
     for fov in sweep_rows.FOVS:
       for seed, offset in enumerate((-0.001, 0.0, 0.001)):
         ade = (1.05 if range_m == 20.0 else 1.0) + offset
-        rows.append(sweep_rows.row(f"r{range_m:g}_f{fov:g}", seed, ade, NAN,
-                                   range_m=range_m, fov_deg=fov,
-                                   scene_offsets=scenes))
+        rows.append(
+            sweep_rows.row(
+                f"r{range_m:g}_f{fov:g}",
+                seed,
+                ade,
+                NAN,
+                range_m=range_m,
+                fov_deg=fov,
+                scene_offsets=scenes,
+            )
+        )
   finding = findings.range_finding(_groups(rows))
   gain = finding.checks[0]
   assert gain.verdict == REPRODUCED and gain.interval.scenes == 40
@@ -167,33 +209,49 @@ def test_paired_scene_bootstrap_sees_a_small_effect_through_scene_noise():
 
 # ---- Field of view ------------------------------------------------------------------
 
+
 def test_fov_reproduced_with_diminishing_gains_and_value_behind():
   ade = {70.0: 3.0, 130.0: 2.0, 270.0: 1.5, 360.0: 1.25}
   collisions = {70.0: 0.25, 130.0: 0.125, 270.0: 0.0625, 360.0: 0.03125}
   rows = _range_rows(lambda r, f: ade[f], lambda r, f: collisions[f])
   finding = findings.fov_finding(_groups(rows))
   assert finding.verdict == REPRODUCED
-  assert [c.interval.estimate for c in finding.checks[:4]] == [1.0, 0.5, 0.75, 0.25]
+  assert [c.interval.estimate for c in finding.checks[:4]] == [
+      1.0,
+      0.5,
+      0.75,
+      0.25,
+  ]
 
 
 def test_fov_without_value_behind_is_inconclusive_and_reversed_is_contradicted():
   ade = {70.0: 3.0, 130.0: 2.0, 270.0: 1.5, 360.0: 1.5}
   finding = findings.fov_finding(_groups(_range_rows(lambda r, f: ade[f])))
-  assert _verdicts(finding)[:4] == [REPRODUCED, REPRODUCED, REPRODUCED, INCONCLUSIVE]
+  assert _verdicts(finding)[:4] == [
+      REPRODUCED,
+      REPRODUCED,
+      REPRODUCED,
+      INCONCLUSIVE,
+  ]
   ade = {70.0: 1.0, 130.0: 2.0, 270.0: 2.0, 360.0: 2.0}
-  assert findings.fov_finding(_groups(_range_rows(lambda r, f: ade[f]))).verdict == (
-      CONTRADICTED)
+  assert findings.fov_finding(
+      _groups(_range_rows(lambda r, f: ade[f]))
+  ).verdict == (CONTRADICTED)
 
 
 # ---- Geometric noise ------------------------------------------------------------------
 
+
 def _geometry_rows(noisy_ade, with_range=True):
   rows = []
   for seed, offset in enumerate(THREE):
-    rows += [sweep_rows.row("av", seed, 1.0 + offset),
-             sweep_rows.row("noisy", seed, noisy_ade + offset, iou=0.1,
-                            rotation_deg=30.0),
-             sweep_rows.row("mid", seed, 1.03125 + offset, iou=0.5)]
+    rows += [
+        sweep_rows.row("av", seed, 1.0 + offset),
+        sweep_rows.row(
+            "noisy", seed, noisy_ade + offset, iou=0.1, rotation_deg=30.0
+        ),
+        sweep_rows.row("mid", seed, 1.03125 + offset, iou=0.5),
+    ]
     if with_range:
       rows.append(sweep_rows.row("r20", seed, 3.0 + offset, range_m=20.0))
   return rows
@@ -203,31 +261,54 @@ def test_geometry_negligible_next_to_range_is_reproduced():
   finding = findings.geometry_finding(_groups(_geometry_rows(1.0625)))
   assert finding.verdict == REPRODUCED
   assert [c.interval.estimate for c in finding.checks] == [2.0, 0.4375, 0.5625]
-  assert finding.lines[3] == ("Noisiest (IoU 0.1 / rot 30°): ΔADE = 0.0625 m = "
-                              "6.25 cm (study: ~1 cm).")
+  assert finding.lines[3] == (
+      "Noisiest (IoU 0.1 / rot 30°): ΔADE = 0.0625 m = "
+      "6.25 cm (study: ~1 cm)."
+  )
 
 
 def test_geometry_as_bad_as_range_is_contradicted():
   assert findings.geometry_finding(_groups(_geometry_rows(2.5))).verdict == (
-      CONTRADICTED)
+      CONTRADICTED
+  )
 
 
 def test_geometry_without_a_range_cell_is_not_testable():
-  finding = findings.geometry_finding(_groups(_geometry_rows(1.0625, with_range=False)))
+  finding = findings.geometry_finding(
+      _groups(_geometry_rows(1.0625, with_range=False))
+  )
   assert finding.verdict is None
-  assert any(line.startswith("No 20 m / 360° cell at 1 h") for line in finding.lines)
+  assert any(
+      line.startswith("No 20 m / 360° cell at 1 h") for line in finding.lines
+  )
 
 
 # ---- Fine-tuning ----------------------------------------------------------------------
 
+
 def _finetune_rows(after_ade, before_ade=2.0):
   rows = []
   for seed, offset in enumerate(THREE):
-    rows += [sweep_rows.row("av_ft", seed, 0.875 + offset, NAN, finetune=True,
-                            before=(1.0 + offset, NAN)),
-             sweep_rows.row("d_ft", seed, after_ade + offset, NAN, range_m=20.0,
-                            fov_deg=70.0, finetune=True,
-                            before=(before_ade + offset, NAN))]
+    rows += [
+        sweep_rows.row(
+            "av_ft",
+            seed,
+            0.875 + offset,
+            NAN,
+            finetune=True,
+            before=(1.0 + offset, NAN),
+        ),
+        sweep_rows.row(
+            "d_ft",
+            seed,
+            after_ade + offset,
+            NAN,
+            range_m=20.0,
+            fov_deg=70.0,
+            finetune=True,
+            before=(before_ade + offset, NAN),
+        ),
+    ]
   return rows
 
 
@@ -237,7 +318,9 @@ def test_finetune_closing_most_of_the_gap_reproduces_on_ade():
   assert _verdicts(finding) == [REPRODUCED, REPRODUCED, None, None]
   assert finding.verdict == INCONCLUSIVE  # collision rate untested
   assert [c.interval.estimate for c in finding.checks[:2]] == [1.0, 0.25]
-  assert finding.table.splitlines()[2].startswith("| 20 m / 70° | 1 | ADE [m] | 2 [")
+  assert finding.table.splitlines()[2].startswith(
+      "| 20 m / 70° | 1 | ADE [m] | 2 ["
+  )
 
 
 def test_finetune_not_closing_the_gap_is_contradicted():
@@ -249,10 +332,13 @@ def test_finetune_not_closing_the_gap_is_contradicted():
 def test_finetune_uses_the_plain_cell_when_before_metrics_are_missing():
   rows = []
   for seed, offset in enumerate(THREE):
-    rows += [sweep_rows.row("av", seed, 1.0 + offset, NAN),
-             sweep_rows.row("d", seed, 2.0 + offset, NAN, range_m=40.0),
-             sweep_rows.row("d_ft", seed, 1.75 + offset, NAN, range_m=40.0,
-                            finetune=True)]
+    rows += [
+        sweep_rows.row("av", seed, 1.0 + offset, NAN),
+        sweep_rows.row("d", seed, 2.0 + offset, NAN, range_m=40.0),
+        sweep_rows.row(
+            "d_ft", seed, 1.75 + offset, NAN, range_m=40.0, finetune=True
+        ),
+    ]
   finding = findings.finetune_finding(_groups(rows))
   assert finding.checks[0].interval.estimate == 1.0
   assert finding.checks[1].interval.estimate == -0.25  # 0.5 * 1 - 0.75
@@ -261,22 +347,47 @@ def test_finetune_uses_the_plain_cell_when_before_metrics_are_missing():
 
 def test_finetune_not_testable_without_degraded_finetuned_cells():
   finding = findings.finetune_finding(_groups([sweep_rows.row("av", 0, 1.0)]))
-  assert (finding.verdict, finding.lines) == (None, ["no degraded cell with fine-tuning"])
+  assert (finding.verdict, finding.lines) == (
+      None,
+      ["no degraded cell with fine-tuning"],
+  )
 
 
 # ---- Quantity vs quality ---------------------------------------------------------------
 
-def _quantity_rows(degraded_ade, finetuned_ade, with_10x_av=True,
-                   offsets=(-0.015625, 0.0, 0.015625)):
+
+def _quantity_rows(
+    degraded_ade,
+    finetuned_ade,
+    with_10x_av=True,
+    offsets=(-0.015625, 0.0, 0.015625),
+):
   # Names say nothing: the cells are found by their configs.
   rows = []
   for seed, offset in enumerate(offsets):
-    rows += [sweep_rows.row("alpha", seed, 1.5 + offset, NAN, hours=1.0),
-             sweep_rows.row("gamma", seed, degraded_ade + offset, NAN, hours=10.0,
-                            range_m=40.0, fov_deg=270.0),
-             sweep_rows.row("delta", seed, finetuned_ade + offset, NAN, hours=10.0,
-                            range_m=40.0, fov_deg=270.0, finetune=True,
-                            before=(degraded_ade + offset, NAN))]
+    rows += [
+        sweep_rows.row("alpha", seed, 1.5 + offset, NAN, hours=1.0),
+        sweep_rows.row(
+            "gamma",
+            seed,
+            degraded_ade + offset,
+            NAN,
+            hours=10.0,
+            range_m=40.0,
+            fov_deg=270.0,
+        ),
+        sweep_rows.row(
+            "delta",
+            seed,
+            finetuned_ade + offset,
+            NAN,
+            hours=10.0,
+            range_m=40.0,
+            fov_deg=270.0,
+            finetune=True,
+            before=(degraded_ade + offset, NAN),
+        ),
+    ]
     if with_10x_av:
       rows.append(sweep_rows.row("beta", seed, 1.0 + offset, NAN, hours=10.0))
   return rows
@@ -289,8 +400,9 @@ def test_quantity_beats_and_approaches_on_ade():
   assert [c.interval.estimate for c in ade_checks] == [0.25, 0.5, 0.125]
   assert finding.verdict == INCONCLUSIVE  # collision rates are n/a: untested
   # The same means with 4x the seed noise: the approach check holds 0.
-  noisy = findings.quantity_finding(_groups(_quantity_rows(
-      1.25, 1.125, offsets=THREE)))
+  noisy = findings.quantity_finding(
+      _groups(_quantity_rows(1.25, 1.125, offsets=THREE))
+  )
   assert noisy.checks[2].verdict == INCONCLUSIVE
 
 
@@ -301,8 +413,9 @@ def test_quantity_worse_than_1x_is_contradicted():
 
 
 def test_quantity_without_10x_av_grade_leaves_the_approach_untested():
-  finding = findings.quantity_finding(_groups(_quantity_rows(1.25, 1.125,
-                                                             with_10x_av=False)))
+  finding = findings.quantity_finding(
+      _groups(_quantity_rows(1.25, 1.125, with_10x_av=False))
+  )
   assert _verdicts(finding)[:2] == [REPRODUCED, None]
   assert finding.checks[1].reason == "no 10x AV-grade cell"
   assert finding.verdict == INCONCLUSIVE
@@ -310,22 +423,34 @@ def test_quantity_without_10x_av_grade_leaves_the_approach_untested():
 
 # ---- Influence ----------------------------------------------------------------------
 
+
 def test_bin_selections():
   distance_edges = [10.0 * i for i in range(11)]
   bearing_edges = [-180.0 + 30.0 * i for i in range(12)]
   np.testing.assert_array_equal(
-      np.flatnonzero(findings.distance_bins_within(distance_edges, 40.0)), [0, 1, 2, 3])
+      np.flatnonzero(findings.distance_bins_within(distance_edges, 40.0)),
+      [0, 1, 2, 3],
+  )
   np.testing.assert_array_equal(
-      np.flatnonzero(findings.distance_bins_beyond(distance_edges, 20.0)), range(2, 11))
+      np.flatnonzero(findings.distance_bins_beyond(distance_edges, 20.0)),
+      range(2, 11),
+  )
   np.testing.assert_array_equal(
-      np.flatnonzero(findings.bearing_bins_outside(bearing_edges, 270.0)), [0, 11])
+      np.flatnonzero(findings.bearing_bins_outside(bearing_edges, 270.0)),
+      [0, 11],
+  )
   np.testing.assert_array_equal(
       np.flatnonzero(findings.bearing_bins_outside(bearing_edges, 130.0)),
-      [0, 1, 2, 9, 10, 11])
+      [0, 1, 2, 9, 10, 11],
+  )
 
 
 # Counts large enough that Wilson / Newcombe intervals exclude their thresholds.
-AV_DISTANCE = ([100] * 11, [30, 30, 20, 10, 5] + [0] * 6, [10, 10, 10, 10] + [0] * 7)
+AV_DISTANCE = (
+    [100] * 11,
+    [30, 30, 20, 10, 5] + [0] * 6,
+    [10, 10, 10, 10] + [0] * 7,
+)
 AV_BEARING = ([100] * 12, [20] + [5] * 10 + [20], [0] * 12)
 SECTOR = ([400, 400, 400], [90, 20, 15], [10, 5, 5])
 NEAR_ONLY = ([100] * 11, [30, 30] + [0] * 9, [10, 10] + [0] * 9)
@@ -333,13 +458,33 @@ NONE_BEHIND = ([100] * 12, [0] + [5] * 10 + [0], [0] * 12)
 
 
 def _influence_rows(with_models=True, range_model_distance=NEAR_ONLY):
-  rows = [sweep_rows.row("av", 0, 1.0, influence=sweep_rows.influence(
-      AV_DISTANCE, AV_BEARING, SECTOR))]
+  rows = [
+      sweep_rows.row(
+          "av",
+          0,
+          1.0,
+          influence=sweep_rows.influence(AV_DISTANCE, AV_BEARING, SECTOR),
+      )
+  ]
   if with_models:
-    rows += [sweep_rows.row("r20", 0, 1.0, range_m=20.0, influence=sweep_rows.influence(
-                 range_model_distance, AV_BEARING, SECTOR)),
-             sweep_rows.row("f270", 0, 1.0, fov_deg=270.0, influence=sweep_rows.influence(
-                 AV_DISTANCE, NONE_BEHIND, SECTOR))]
+    rows += [
+        sweep_rows.row(
+            "r20",
+            0,
+            1.0,
+            range_m=20.0,
+            influence=sweep_rows.influence(
+                range_model_distance, AV_BEARING, SECTOR
+            ),
+        ),
+        sweep_rows.row(
+            "f270",
+            0,
+            1.0,
+            fov_deg=270.0,
+            influence=sweep_rows.influence(AV_DISTANCE, NONE_BEHIND, SECTOR),
+        ),
+    ]
   return rows
 
 
@@ -347,29 +492,39 @@ def test_influence_reproduced():
   finding = findings.influence_finding(_groups(_influence_rows()))
   assert finding.verdict == REPRODUCED
   assert _verdicts(finding) == [REPRODUCED] * 6
-  assert finding.lines[0] == ("AV-grade model (1 h, 1 run(s)): 1100 agents observed, "
-                              "135 influential (very 95, slightly 40).")
+  assert finding.lines[0] == (
+      "AV-grade model (1 h, 1 run(s)): 1100 agents observed, "
+      "135 influential (very 95, slightly 40)."
+  )
   near = finding.checks[0]
   low, high = intervals.wilson_interval(130, 135)
-  np.testing.assert_allclose((near.interval.low, near.interval.high),
-                             (low - 0.5, high - 0.5))
+  np.testing.assert_allclose(
+      (near.interval.low, near.interval.high), (low - 0.5, high - 0.5)
+  )
 
 
 def test_influence_with_an_unchanged_range_model_is_inconclusive():
-  finding = findings.influence_finding(_groups(_influence_rows(
-      range_model_distance=AV_DISTANCE)))
+  finding = findings.influence_finding(
+      _groups(_influence_rows(range_model_distance=AV_DISTANCE))
+  )
   range_check = finding.checks[4]
-  assert "beyond 20 m" in range_check.name and range_check.verdict == INCONCLUSIVE
+  assert (
+      "beyond 20 m" in range_check.name and range_check.verdict == INCONCLUSIVE
+  )
   assert range_check.interval.estimate == 0.0
   assert finding.verdict == INCONCLUSIVE
 
 
 def test_influence_of_the_av_grade_model_alone_is_inconclusive():
-  finding = findings.influence_finding(_groups(_influence_rows(with_models=False)))
+  finding = findings.influence_finding(
+      _groups(_influence_rows(with_models=False))
+  )
   assert _verdicts(finding) == [REPRODUCED] * 4 + [None, None]
   assert finding.verdict == INCONCLUSIVE
-  assert finding.lines[-1] == ("fov-limited model vs AV-grade: untested (no "
-                               "fov-limited model with influence metrics)")
+  assert finding.lines[-1] == (
+      "fov-limited model vs AV-grade: untested (no "
+      "fov-limited model with influence metrics)"
+  )
   none = findings.influence_finding(_groups([sweep_rows.row("av", 0, 1.0)]))
   assert none.verdict is None
 
@@ -377,7 +532,10 @@ def test_influence_of_the_av_grade_model_alone_is_inconclusive():
 def test_criteria_constants_are_the_documented_ones():
   # The criteria are fixed in code: a change here is a change of the study's rules.
   assert (findings.MIN_SEEDS, findings.MIN_RATE_EVENTS) == (2, 10)
-  assert (findings.RANGE_FAR_FACTOR, findings.FINETUNE_CLOSED_FRACTION,
-          findings.GEOMETRY_NEGLIGIBLE_FRACTION,
-          findings.QUANTITY_APPROACH_FRACTION) == (2.0, 0.5, 0.25, 0.5)
+  assert (
+      findings.RANGE_FAR_FACTOR,
+      findings.FINETUNE_CLOSED_FRACTION,
+      findings.GEOMETRY_NEGLIGIBLE_FRACTION,
+      findings.QUANTITY_APPROACH_FRACTION,
+  ) == (2.0, 0.5, 0.25, 0.5)
   assert intervals.LEVEL == pytest.approx(0.95)

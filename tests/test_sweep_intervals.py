@@ -11,20 +11,26 @@ from avplan_jax.sweeps.intervals import Term
 
 def test_wilson_known_values():
   # z = 1.95996: 0/10 -> upper z^2 / (n + z^2); 5/10 symmetric.
-  np.testing.assert_allclose(intervals.wilson_interval(0, 10), (0.0, 0.27753),
-                             atol=1e-5)
-  np.testing.assert_allclose(intervals.wilson_interval(5, 10), (0.23659, 0.76341),
-                             atol=1e-5)
+  np.testing.assert_allclose(
+      intervals.wilson_interval(0, 10), (0.0, 0.27753), atol=1e-5
+  )
+  np.testing.assert_allclose(
+      intervals.wilson_interval(5, 10), (0.23659, 0.76341), atol=1e-5
+  )
   assert all(math.isnan(v) for v in intervals.wilson_interval(0, 0))
 
 
 def test_garwood_known_values():
   # The exact Poisson table (e.g. Garwood 1936; Ulm 1990).
-  np.testing.assert_allclose(intervals.poisson_interval(0), (0.0, 3.68888), atol=1e-4)
-  np.testing.assert_allclose(intervals.poisson_interval(1), (0.02532, 5.57164),
-                             atol=1e-4)
-  np.testing.assert_allclose(intervals.poisson_interval(10), (4.79539, 18.39036),
-                             atol=1e-4)
+  np.testing.assert_allclose(
+      intervals.poisson_interval(0), (0.0, 3.68888), atol=1e-4
+  )
+  np.testing.assert_allclose(
+      intervals.poisson_interval(1), (0.02532, 5.57164), atol=1e-4
+  )
+  np.testing.assert_allclose(
+      intervals.poisson_interval(10), (4.79539, 18.39036), atol=1e-4
+  )
 
 
 def test_newcombe_difference_textbook_example():
@@ -38,10 +44,14 @@ def _row(value, per_scene=None, metric="ade", **metrics):
   row = {"run": "r", "metrics": {metric: value, **metrics}}
   if per_scene is not None:
     ids, numerators, counts = per_scene
-    row["per_scene"] = {"open_loop": {"scene_index": list(ids),
-                                      "ade_sum": list(numerators),
-                                      "fde_sum": list(numerators),
-                                      "num_samples": list(counts)}}
+    row["per_scene"] = {
+        "open_loop": {
+            "scene_index": list(ids),
+            "ade_sum": list(numerators),
+            "fde_sum": list(numerators),
+            "num_samples": list(counts),
+        }
+    }
   return row
 
 
@@ -49,16 +59,21 @@ def test_seed_part_is_a_student_t_interval():
   rows = tuple(_row(v) for v in (1.0, 2.0, 3.0))  # no per-scene data
   iv = intervals.contrast_interval([Term(1.0, rows)], "ade")
   half = 4.302653 * 1.0 / math.sqrt(3.0)  # t(0.975, 2) * s / sqrt(n)
-  np.testing.assert_allclose((iv.estimate, iv.low, iv.high), (2.0, 2 - half, 2 + half),
-                             rtol=1e-6)
+  np.testing.assert_allclose(
+      (iv.estimate, iv.low, iv.high), (2.0, 2 - half, 2 + half), rtol=1e-6
+  )
   assert (iv.seeds, iv.scenes, iv.seed_noise) == (3, 0, True)
   # Two independent cells: the standard errors add in quadrature.
   other = tuple(_row(v) for v in (1.0, 2.0, 3.0))
-  diff = intervals.contrast_interval([Term(1.0, rows), Term(-1.0, other)], "ade")
+  diff = intervals.contrast_interval(
+      [Term(1.0, rows), Term(-1.0, other)], "ade"
+  )
   assert diff.estimate == 0.0
   np.testing.assert_allclose(diff.half_width, half * math.sqrt(2.0), rtol=1e-6)
   # One cell entering twice is one training, not two: its terms are merged.
-  twice = intervals.contrast_interval([Term(1.5, rows), Term(-0.5, rows)], "ade")
+  twice = intervals.contrast_interval(
+      [Term(1.5, rows), Term(-0.5, rows)], "ade"
+  )
   np.testing.assert_allclose((twice.estimate, twice.half_width), (2.0, half))
 
 
@@ -67,7 +82,8 @@ def test_one_seed_without_scenes_has_no_bounds():
   assert iv.estimate == 1.5 and not iv.bounded and iv.sign() == 0
   assert (iv.seeds, iv.seed_noise) == (1, False)
   assert intervals.contrast_interval([Term(1.0, (_row(math.nan),))], "ade") == (
-      intervals.NO_VALUE)
+      intervals.NO_VALUE
+  )
 
 
 def test_scene_bootstrap_of_a_mean_of_zeros_and_ones():
@@ -76,7 +92,8 @@ def test_scene_bootstrap_of_a_mean_of_zeros_and_ones():
   ids = np.arange(400)
   errors = np.tile([0.0, 1.0], 200)
   iv = intervals.contrast_interval(
-      [Term(1.0, (_row(0.5, (ids, errors, np.ones(400))),))], "ade")
+      [Term(1.0, (_row(0.5, (ids, errors, np.ones(400))),))], "ade"
+  )
   assert iv.estimate == 0.5 and iv.scenes == 400 and not iv.seed_noise
   np.testing.assert_allclose((iv.low, iv.high), (0.451, 0.549), atol=0.006)
 
@@ -91,8 +108,9 @@ def test_paired_bootstrap_cancels_shared_scene_difficulty():
   a = _row(a_sums.sum() / counts.sum(), (ids, a_sums, counts))
   b = _row(b_sums.sum() / counts.sum(), (ids, b_sums, counts))
   diff = intervals.contrast_interval([Term(1.0, (b,)), Term(-1.0, (a,))], "ade")
-  np.testing.assert_allclose((diff.estimate, diff.low, diff.high), (0.25,) * 3,
-                             atol=1e-12)
+  np.testing.assert_allclose(
+      (diff.estimate, diff.low, diff.high), (0.25,) * 3, atol=1e-12
+  )
   assert diff.sign() == 1
   single = intervals.contrast_interval([Term(1.0, (a,))], "ade")
   assert single.half_width > 0.1
@@ -101,53 +119,97 @@ def test_paired_bootstrap_cancels_shared_scene_difficulty():
 def test_scene_and_seed_parts_add_in_quadrature():
   ids = np.arange(400)
   errors = np.tile([0.0, 1.0], 200)
-  rows = tuple(_row(0.5 + d, (ids, errors + d, np.ones(400))) for d in (-0.1, 0.1))
+  rows = tuple(
+      _row(0.5 + d, (ids, errors + d, np.ones(400))) for d in (-0.1, 0.1)
+  )
   iv = intervals.contrast_interval([Term(1.0, rows)], "ade")
   scene_only = intervals.contrast_interval([Term(1.0, rows[:1])], "ade")
   h_seed = 12.7062 * np.std([0.4, 0.6], ddof=1) / math.sqrt(2.0)
   assert iv.seed_noise and iv.scenes == 400
-  np.testing.assert_allclose(iv.high - iv.estimate,
-                             math.hypot(scene_only.high - 0.4, h_seed), rtol=2e-3)
+  np.testing.assert_allclose(
+      iv.high - iv.estimate,
+      math.hypot(scene_only.high - 0.4, h_seed),
+      rtol=2e-3,
+  )
 
 
 def test_rate_interval_pools_seeds_and_prefers_scene_steps():
-  rows = [{"metrics": {"collision_rate": 0.01, "collisions": 4, "steps": 400,
-                       "scene_steps": 500}},
-          {"metrics": {"collision_rate": 0.01, "collisions": 6, "steps": 600,
-                       "scene_steps": 500}}]
+  rows = [
+      {
+          "metrics": {
+              "collision_rate": 0.01,
+              "collisions": 4,
+              "steps": 400,
+              "scene_steps": 500,
+          }
+      },
+      {
+          "metrics": {
+              "collision_rate": 0.01,
+              "collisions": 6,
+              "steps": 600,
+              "scene_steps": 500,
+          }
+      },
+  ]
   iv = intervals.rate_interval(rows, "collision_rate")
-  np.testing.assert_allclose((iv.estimate, iv.low, iv.high),
-                             (0.01, 4.79539e-3, 18.39036e-3), rtol=1e-4)
+  np.testing.assert_allclose(
+      (iv.estimate, iv.low, iv.high), (0.01, 4.79539e-3, 18.39036e-3), rtol=1e-4
+  )
   assert (iv.events, iv.seeds) == (10, 2)
-  old = intervals.rate_interval([{"metrics": {"collisions": 0, "steps": 100}}],
-                                "collision_rate")
-  np.testing.assert_allclose((old.estimate, old.low, old.high), (0, 0, 0.0368888),
-                             rtol=1e-4)
+  old = intervals.rate_interval(
+      [{"metrics": {"collisions": 0, "steps": 100}}], "collision_rate"
+  )
+  np.testing.assert_allclose(
+      (old.estimate, old.low, old.high), (0, 0, 0.0368888), rtol=1e-4
+  )
   # Rate contrasts of rows without per-scene counts: Poisson variance of the
   # counts (normal approximation) in place of the scene bootstrap.
-  one = [{"run": "a", "metrics": {"collision_rate": 0.01, "collisions": 10,
-                                  "steps": 1000}}]
+  one = [
+      {
+          "run": "a",
+          "metrics": {"collision_rate": 0.01, "collisions": 10, "steps": 1000},
+      }
+  ]
   iv = intervals.contrast_interval([Term(1.0, tuple(one))], "collision_rate")
-  np.testing.assert_allclose(iv.half_width, 1.959964 * math.sqrt(10) / 1000,
-                             rtol=1e-6)
+  np.testing.assert_allclose(
+      iv.half_width, 1.959964 * math.sqrt(10) / 1000, rtol=1e-6
+  )
   reactive = intervals.rate_interval(
       [{"metrics": {"reactive_collisions": 1, "reactive_scene_steps": 10}}],
-      "reactive_collision_rate")
+      "reactive_collision_rate",
+  )
   assert reactive.estimate == 0.1
   assert intervals.rate_interval([{"metrics": {}}], "collision_rate") == (
-      intervals.NO_VALUE)
+      intervals.NO_VALUE
+  )
 
 
 def test_per_scene_arrays_read_reactive_variants_either_way():
-  counts = {"scene_index": [0, 1], "collisions": [1, 0], "scene_steps": [10, 20],
-            "reactive_collisions": [0, 1], "reactive_scene_steps": [12, 20]}
-  row = {"per_scene": {"closed_loop": counts,
-                       "reactive_closed_loop": {"scene_index": [0, 1],
-                                                "collisions": [1, 1],
-                                                "simulated_steps": [5, 5]}}}
-  ids, events, steps = intervals.per_scene_arrays(row, "reactive_collision_rate")
+  counts = {
+      "scene_index": [0, 1],
+      "collisions": [1, 0],
+      "scene_steps": [10, 20],
+      "reactive_collisions": [0, 1],
+      "reactive_scene_steps": [12, 20],
+  }
+  row = {
+      "per_scene": {
+          "closed_loop": counts,
+          "reactive_closed_loop": {
+              "scene_index": [0, 1],
+              "collisions": [1, 1],
+              "simulated_steps": [5, 5],
+          },
+      }
+  }
+  ids, events, steps = intervals.per_scene_arrays(
+      row, "reactive_collision_rate"
+  )
   np.testing.assert_array_equal(events, [1, 1])  # its own part first
-  np.testing.assert_array_equal(steps, [5, 5])  # simulated steps where no scene_steps
+  np.testing.assert_array_equal(
+      steps, [5, 5]
+  )  # simulated steps where no scene_steps
   del row["per_scene"]["reactive_closed_loop"]
   _, events, steps = intervals.per_scene_arrays(row, "reactive_collision_rate")
   np.testing.assert_array_equal(events, [0, 1])

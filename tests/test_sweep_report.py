@@ -15,10 +15,14 @@ NAN = math.nan
 def grid_and_noise_rows():
   """A grid where only 20 m is worse (3 seeds, offsets 0, +-0.0625) and FoV is
   flat, plus one geometric-noise cell (1 seed)."""
-  rows = sweep_rows.grid_rows(lambda r, f: 2.0 if r == 20.0 else 1.0,
-                              lambda r, f: 0.0625 if r == 20.0 else 0.03125,
-                              seed_offsets=(-0.0625, 0.0, 0.0625))
-  return rows + [sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1, rotation_deg=30.0)]
+  rows = sweep_rows.grid_rows(
+      lambda r, f: 2.0 if r == 20.0 else 1.0,
+      lambda r, f: 0.0625 if r == 20.0 else 0.03125,
+      seed_offsets=(-0.0625, 0.0, 0.0625),
+  )
+  return rows + [
+      sweep_rows.row("noisy", 0, 1.0625, 0.03125, iou=0.1, rotation_deg=30.0)
+  ]
 
 
 @pytest.fixture(scope="module")
@@ -44,21 +48,31 @@ def test_verdicts_and_numbers(written):
   assert "| 2 | Field of view | inconclusive |" in lines
   assert "| 3 | Geometric noise | inconclusive |" in lines
   assert "### 1. Range: reproduced" in lines
-  assert ("- ADE [m] (a) gain 20→40 m = 1 [0.8902, 1.11] (3 seeds, no per-scene "
-          "data) → reproduced") in lines
-  assert ("- ADE [m] (a) gain 70→130° = 0 [-0.1098, 0.1098] (3 seeds, no per-scene "
-          "data) → inconclusive (interval holds 0)") in lines
-  assert ("- (b) 0.25 R - geo = 0.1875 (1 seed, no interval) → inconclusive (1 seed: "
-          "training noise unmeasured, needs 2)") in lines
+  assert (
+      "- ADE [m] (a) gain 20→40 m = 1 [0.8902, 1.11] (3 seeds, no per-scene "
+      "data) → reproduced"
+  ) in lines
+  assert (
+      "- ADE [m] (a) gain 70→130° = 0 [-0.1098, 0.1098] (3 seeds, no per-scene "
+      "data) → inconclusive (interval holds 0)"
+  ) in lines
+  assert (
+      "- (b) 0.25 R - geo = 0.1875 (1 seed, no interval) → inconclusive (1 seed: "
+      "training noise unmeasured, needs 2)"
+  ) in lines
 
 
 def test_precision_of_the_evaluation(written):
   _, _, text = written
   lines = text.splitlines()
-  assert ("- AV-grade model (1 h): ADE 1 [0.8447, 1.155] (3 seeds, no per-scene "
-          "data), half-width 0.1553 m (compare with the effects below).") in lines
-  assert ("- AV-grade model: 93 collisions in 3000 steps over 3 seed(s); collision "
-          "rate 0.031 [0.02502, 0.03798] (3 seeds, 93 events).") in lines
+  assert (
+      "- AV-grade model (1 h): ADE 1 [0.8447, 1.155] (3 seeds, no per-scene "
+      "data), half-width 0.1553 m (compare with the effects below)."
+  ) in lines
+  assert (
+      "- AV-grade model: 93 collisions in 3000 steps over 3 seed(s); collision "
+      "rate 0.031 [0.02502, 0.03798] (3 seeds, 93 events)."
+  ) in lines
 
 
 def test_untestable_findings_are_listed_with_reasons(written):
@@ -66,9 +80,13 @@ def test_untestable_findings_are_listed_with_reasons(written):
   lines = text.splitlines()
   assert "## Not testable with these rows" in lines
   assert "- 4. Fine-tuning: no degraded cell with fine-tuning" in lines
-  assert ("- 5. Quantity vs quality: no AV-grade cell with a degraded cell at ten "
-          "times its hours") in lines
-  assert "- 6. Agent influence: no AV-grade cell with influence metrics" in lines
+  assert (
+      "- 5. Quantity vs quality: no AV-grade cell with a degraded cell at ten "
+      "times its hours"
+  ) in lines
+  assert (
+      "- 6. Agent influence: no AV-grade cell with influence metrics" in lines
+  )
 
 
 def test_criteria_and_scale_are_printed(written):
@@ -79,35 +97,60 @@ def test_criteria_and_scale_are_printed(written):
   assert f"- {findings.COMBINE_RULE}" in lines
   assert "- Runs: 49 in 17 cells; sweeps: test." in lines
   assert "- Training: 15 epochs, batch 64, 120 steps and 30 s per run." in lines
-  assert "- Model: resnet50 (width 64, float32); raster 224×224 px at 0.5 m/px." in lines
-  assert ("- Validation (AV-grade input): 0.05 h; open loop 400 samples; closed loop "
-          "10 scenes, 1000 scene steps (800 simulated), 5 km per run.") in lines
-  assert any(line.startswith("- Seeds per cell: 1, 3. Intervals are 95 %: a paired "
-                             "bootstrap over validation scenes") for line in lines)
+  assert (
+      "- Model: resnet50 (width 64, float32); raster 224×224 px at 0.5 m/px."
+      in lines
+  )
+  assert (
+      "- Validation (AV-grade input): 0.05 h; open loop 400 samples; closed loop "
+      "10 scenes, 1000 scene steps (800 simulated), 5 km per run."
+  ) in lines
+  assert any(
+      line.startswith(
+          "- Seeds per cell: 1, 3. Intervals are 95 %: a paired "
+          "bootstrap over validation scenes"
+      )
+      for line in lines
+  )
   assert "single seed" not in text
 
 
 def test_every_cell_in_the_summary_and_grid_tables(written):
   _, _, text = written
   lines = text.splitlines()
-  summary = lines[lines.index("## All cells") + 4:]
-  cells = [line.split(" | ")[0].lstrip("| ") for line in summary if line.startswith("| ")]
+  summary = lines[lines.index("## All cells") + 4 :]
+  cells = [
+      line.split(" | ")[0].lstrip("| ")
+      for line in summary
+      if line.startswith("| ")
+  ]
   assert len(cells) == 17 and "noisy" in cells
-  assert ("| r20_f70 | 20 m / 70° · 1 h | 3 | 2 [1.845, 2.155] (3 seeds, no "
-          "per-scene data) | 4 [3.689, 4.311] (3 seeds, no per-scene data) | 0.062 "
-          "[0.05341, 0.07158] (3 seeds, 186 events) | 0.002 [0.000734, 0.004353] "
-          "(3 seeds, 6 events) |") in lines
-  assert ("| noisy | IoU 0.1 / rot 30° · 1 h | 1 | 1.062 (1 seed, no interval) | "
-          "2.125 (1 seed, no interval) | 0.031 [0.02106, 0.044] (1 seed, 31 events) "
-          "| 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |") in lines
-  assert ("| 20 m | " + " | ".join(["2 [1.845, 2.155] (3 seeds, no per-scene data)"]
-                                   * 4) + " |") in lines
+  assert (
+      "| r20_f70 | 20 m / 70° · 1 h | 3 | 2 [1.845, 2.155] (3 seeds, no "
+      "per-scene data) | 4 [3.689, 4.311] (3 seeds, no per-scene data) | 0.062 "
+      "[0.05341, 0.07158] (3 seeds, 186 events) | 0.002 [0.000734, 0.004353] "
+      "(3 seeds, 6 events) |"
+  ) in lines
+  assert (
+      "| noisy | IoU 0.1 / rot 30° · 1 h | 1 | 1.062 (1 seed, no interval) | "
+      "2.125 (1 seed, no interval) | 0.031 [0.02106, 0.044] (1 seed, 31 events) "
+      "| 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |"
+  ) in lines
+  assert (
+      "| 20 m | "
+      + " | ".join(["2 [1.845, 2.155] (3 seeds, no per-scene data)"] * 4)
+      + " |"
+  ) in lines
 
 
 def test_figures_embedded_with_relative_links(written):
   workdir, _, text = written
-  for name in ("grid_collision_rate.png", "grid_ade.png", "geometric_noise.png",
-               "step_error.png"):
+  for name in (
+      "grid_collision_rate.png",
+      "grid_ade.png",
+      "geometric_noise.png",
+      "step_error.png",
+  ):
     assert f"](figures/{name})" in text
     assert os.path.getsize(workdir / "figures" / name) > 0
   assert "quantity_bars.png" not in text
@@ -117,8 +160,10 @@ def test_single_seed_caveat_and_na_metrics():
   rows = [sweep_rows.row("only", 0, 1.0, NAN)]
   text = report.render_report(rows, [], "/tmp/somewhere")
   assert "Every cell has a single seed: training noise is unmeasured" in text
-  assert ("| only | AV-grade · 1 h | 1 | 1 (1 seed, no interval) | 2 (1 seed, no "
-          "interval) | n/a | 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |") in text
+  assert (
+      "| only | AV-grade · 1 h | 1 | 1 (1 seed, no interval) | 2 (1 seed, no "
+      "interval) | n/a | 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |"
+  ) in text
   assert "± 0" not in text
   assert "## Figures" not in text
 

@@ -66,22 +66,29 @@ def test_one_row_per_run_with_metrics(finished):
     assert m["scene_steps"] >= m["simulated_steps"]
     assert m["ade"] > 0 and m["train_hours"] == pytest.approx(2 * 248 / 36000)
     # Per-scene sums, for the intervals: they add up to the row's numbers.
-    open_loop, closed = row["per_scene"]["open_loop"], row["per_scene"]["closed_loop"]
+    open_loop, closed = (
+        row["per_scene"]["open_loop"],
+        row["per_scene"]["closed_loop"],
+    )
     assert len(open_loop["scene_index"]) == 2
     assert sum(open_loop["num_samples"]) == m["num_samples"]
-    assert sum(open_loop["ade_sum"]) / m["num_samples"] == pytest.approx(m["ade"])
+    assert sum(open_loop["ade_sum"]) / m["num_samples"] == pytest.approx(
+        m["ade"]
+    )
     assert sum(closed["collisions"]) == m["collisions"]
     assert sum(closed["simulated_steps"]) == m["simulated_steps"]
     assert sum(closed["scene_steps"]) == m["scene_steps"]
   assert rows["av_grade__seed0"]["metrics_before_finetune"] is None
   assert rows["av_grade__seed0"]["per_scene_before_finetune"] is None
   assert rows["av_grade_ft__seed0"]["per_scene_before_finetune"] == (
-      rows["av_grade__seed0"]["per_scene"])
+      rows["av_grade__seed0"]["per_scene"]
+  )
   tuned = rows["av_grade_ft__seed0"]
   assert tuned["metrics"]["finetune_hours"] == pytest.approx(248 / 36000)
   # The fine-tuned row's "before" numbers are the plain cell's numbers.
   assert tuned["metrics_before_finetune"]["ade"] == pytest.approx(
-      rows["av_grade__seed0"]["metrics"]["ade"])
+      rows["av_grade__seed0"]["metrics"]["ade"]
+  )
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
 
 
@@ -91,13 +98,16 @@ def test_base_model_trained_once_and_shared(finished):
   dirs = [runner.run_dirs(workdir, r.config) for r in runs]
   assert dirs[0].train == dirs[1].train and dirs[1].finetune is not None
   assert sorted(os.listdir(os.path.join(workdir, "runs"))) == [
-      os.path.basename(dirs[0].train)]
+      os.path.basename(dirs[0].train)
+  ]
 
 
 def test_rerun_skips_everything(finished, monkeypatch, capfd):
   config, workdir, _ = finished
+
   def fail(*args, **kwargs):
     raise AssertionError("a finished sweep must not train again")
+
   monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
   monkeypatch.setattr(runner.train_loop, "finetune", fail)
   capfd.readouterr()
@@ -107,7 +117,8 @@ def test_rerun_skips_everything(finished, monkeypatch, capfd):
   out, err = capfd.readouterr()
   assert [l for l in out.splitlines() if l.startswith("[sweep]")] == [
       f"[sweep] run {i}/2: {name}__seed0"
-      for i, name in enumerate(("av_grade", "av_grade_ft"), 1)], out
+      for i, name in enumerate(("av_grade", "av_grade_ft"), 1)
+  ], out
   assert "run/s" not in err and "\x1b[" not in err
 
 
@@ -124,15 +135,17 @@ def test_outputs_and_dry_run(finished, capsys):
     runner.run_sweep(config, workdir, cells=["nope"], dry_run=True)
 
 
-def test_rows_of_another_config_are_set_aside_never_reused(finished, tmp_path,
-                                                            monkeypatch):
+def test_rows_of_another_config_are_set_aside_never_reused(
+    finished, tmp_path, monkeypatch
+):
   config, workdir, _ = finished
   workdir = str(shutil.copytree(workdir, tmp_path / "work"))
   # A field outside the base model's and the evaluation's keys: the plain
   # cell's row must be made again, from the same model and evaluation.
   changed = apply_overrides(config, {"finetune.learning_rate_factor": 0.5})
-  summary = runner.run_sweep(changed, workdir, cells=["av_grade"],
-                             write_report=False)
+  summary = runner.run_sweep(
+      changed, workdir, cells=["av_grade"], write_report=False
+  )
   assert [e["cell"] for e in summary] == ["av_grade"]
   (row,) = results.read_rows(workdir)
   assert row["config"]["finetune"]["learning_rate_factor"] == 0.5
@@ -146,21 +159,30 @@ def test_rows_of_another_config_are_set_aside_never_reused(finished, tmp_path,
   # The original config again: its rows come back without any training.
   def fail(*args, **kwargs):
     raise AssertionError("rows of this config exist: nothing to train")
+
   monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
   monkeypatch.setattr(runner.train_loop, "finetune", fail)
   summary = runner.run_sweep(config, workdir, write_report=False)
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
-  assert all(r["config"]["finetune"]["learning_rate_factor"] == 0.1
-             for r in results.read_rows(workdir))
+  assert all(
+      r["config"]["finetune"]["learning_rate_factor"] == 0.1
+      for r in results.read_rows(workdir)
+  )
 
 
 def test_summary_table_says_which_rate():
-  entry = {"cell": "a", "seeds": 1, "ade_mean": 1.0, "collision_rate_mean": 0.01,
-           "collision_rate_per_simulated_step_mean": 0.02}
+  entry = {
+      "cell": "a",
+      "seeds": 1,
+      "ade_mean": 1.0,
+      "collision_rate_mean": 0.01,
+      "collision_rate_per_simulated_step_mean": 0.02,
+  }
   header = runner.summary_table([entry]).splitlines()[0]
   assert "collisions/scene step" in header and "collisions/sim. step" in header
   assert "reactive" not in header
-  entry.update(reactive_collision_rate_mean=0.005,
-               passive_rear_collision_share_mean=0.5)
+  entry.update(
+      reactive_collision_rate_mean=0.005, passive_rear_collision_share_mean=0.5
+  )
   table = runner.summary_table([entry])
   assert "reactive coll./scene step" in table and "0.5000" in table

@@ -17,8 +17,9 @@ from avplan_jax.synthetic import simulator
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(city_builder.generate_city_map(
-      11, cm.MapParams(columns=6, rows=6)))
+  return simulator.World.build(
+      city_builder.generate_city_map(11, cm.MapParams(columns=6, rows=6))
+  )
 
 
 def test_green_window_is_when_the_light_shows_green(world):
@@ -27,8 +28,9 @@ def test_green_window_is_when_the_light_shows_green(world):
     start, green, cycle = signals.green_window(city, light)
     assert 0.0 <= start < cycle and 10.0 < green < cycle
     inside = start + 3 * cycle + np.linspace(0.01, green - 0.01, 15)
-    outside = start + 3 * cycle + green + np.linspace(0.01, cycle - green - 0.01,
-                                                     15)
+    outside = (
+        start + 3 * cycle + green + np.linspace(0.01, cycle - green - 0.01, 15)
+    )
     colours = signals.light_colours(city, np.concatenate([inside, outside]))
     assert (colours[:15, light] == cm.GREEN).all()
     assert (colours[15:, light] != cm.GREEN).all()
@@ -43,8 +45,10 @@ def test_main_roads_get_the_longer_green():
     for light in lights:
       axis = city.light_axis[light]
       lanes[axis] = max(lanes[axis], (city.lane_light == light).sum())
-    share = city.junction_plan[junction, :2] / city.junction_plan[
-        junction, :2].sum()
+    share = (
+        city.junction_plan[junction, :2]
+        / city.junction_plan[junction, :2].sum()
+    )
     if lanes.min() == 1 and lanes.max() >= 2:  # a side street: most to the main
       assert share[lanes.argmax()] >= 0.7
       checked += 1
@@ -61,8 +65,9 @@ def test_an_ego_starts_as_if_it_came_through_the_green(world):
   network = world.network
   checked = 0
   for index in range(40):
-    setup = population.draw_scene(world.city, network, world.ped_network,
-                                  world.starts, 5, index)
+    setup = population.draw_scene(
+        world.city, network, world.ped_network, world.starts, 5, index
+    )
     lane = setup.ego_route[0]
     preds = [c for c in network.predecessors[lane] if c >= 0]
     lit = [c for c in preds if network.light[network.predecessors[c, 0]] >= 0]
@@ -71,9 +76,12 @@ def test_an_ego_starts_as_if_it_came_through_the_green(world):
     passed_on_green = False
     for connector in lit:
       start, green, cycle = signals.green_window(
-          world.city, int(network.light[network.predecessors[connector, 0]]))
-      passed = setup.clock_s - (network.length[connector]
-                                + setup.ego_s) / setup.ego_v
+          world.city, int(network.light[network.predecessors[connector, 0]])
+      )
+      passed = (
+          setup.clock_s
+          - (network.length[connector] + setup.ego_s) / setup.ego_v
+      )
       passed_on_green |= (passed - start) % cycle < green
     assert passed_on_green, index
     checked += 1
@@ -89,14 +97,19 @@ def test_the_expert_keeps_to_main_roads(world):
   for lane in forks[:50]:
     succ = network.successors[lane]
     valid = succ >= 0
-    weights = movement[lane, valid] * np.where(major[succ[valid]], 1.0,
-                                               expert.MINOR_ROAD_WEIGHT)
-    np.testing.assert_allclose(np.diff(cum[lane, valid], prepend=0.0),
-                               weights / weights.sum())
+    weights = movement[lane, valid] * np.where(
+        major[succ[valid]], 1.0, expert.MINOR_ROAD_WEIGHT
+    )
+    np.testing.assert_allclose(
+        np.diff(cum[lane, valid], prepend=0.0), weights / weights.sum()
+    )
   # Scenes start on main roads more often than not (about half the lanes).
-  starts = [population.draw_scene(world.city, network, world.ped_network,
-                                  world.starts, 5, index).ego_route[0]
-            for index in range(40)]
+  starts = [
+      population.draw_scene(
+          world.city, network, world.ped_network, world.starts, 5, index
+      ).ego_route[0]
+      for index in range(40)
+  ]
   assert major[world.starts].mean() < 0.6 < 0.7 < major[starts].mean()
 
 
@@ -112,19 +125,28 @@ def _manoeuvre_network():
   predecessors[[1, 4, 6], 0] = [0, 3, 5]
   light = np.array([2, -1, -1, -1, -1, -1, -1, -1])
   major = np.array([False, True, False, False, False, False, True, False])
-  return types.SimpleNamespace(kind=kind, movement=movement,
-                               yields_list=yields_list,
-                               predecessors=predecessors, light=light,
-                               major=major)
+  return types.SimpleNamespace(
+      kind=kind,
+      movement=movement,
+      yields_list=yields_list,
+      predecessors=predecessors,
+      light=light,
+      major=major,
+  )
 
 
 def test_manoeuvres_counted_exactly():
   network = _manoeuvre_network()
   lanes = np.array([0, 0, 1, 1, 2, 3, 4, 4, 5, 6, 6, 7])
   assert expert.manoeuvres(lanes, network) == {
-      "left_turn": 2, "unprotected_left_turn": 1, "right_turn": 1, "merge": 1}
+      "left_turn": 2,
+      "unprotected_left_turn": 1,
+      "right_turn": 1,
+      "merge": 1,
+  }
   # Starting on a connector is not a manoeuvre begun in the scene.
   assert expert.manoeuvres(np.array([1, 1, 2]), network)["left_turn"] == 0
-  events = expert.scene_events(np.zeros(12, np.int8), np.full(12, 5.0),
-                               np.zeros(12), lanes, network)
+  events = expert.scene_events(
+      np.zeros(12, np.int8), np.full(12, 5.0), np.zeros(12), lanes, network
+  )
   assert events["unprotected_left_turn"] == 1 and events["merge"] == 1

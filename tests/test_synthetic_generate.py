@@ -15,8 +15,13 @@ from avplan_jax.synthetic import generate
 from configs import base
 
 _SMALL_MAP = cm.MapParams(columns=5, rows=5)
-_TINY = dict(frames_per_scene=30, warmup_frames=10, map_params=_SMALL_MAP,
-             progress=False, workers=1)
+_TINY = dict(
+    frames_per_scene=30,
+    warmup_frames=10,
+    map_params=_SMALL_MAP,
+    progress=False,
+    workers=1,
+)
 _TWO_SCENES_H = 2 / generate.SCENES_PER_HOUR
 
 
@@ -34,8 +39,9 @@ def _chunk_bytes(zarr_path):
 @pytest.fixture(scope="module")
 def two_scene_dataset(tmp_path_factory):
   out = str(tmp_path_factory.mktemp("syn") / "two")
-  return generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=2,
-                                   **_TINY)
+  return generate.generate_dataset(
+      out, _TWO_SCENES_H, seed=3, block_scenes=2, **_TINY
+  )
 
 
 def test_scenes_for_hours():
@@ -62,16 +68,25 @@ def test_blocks_even_and_a_multiple_of_the_workers():
 
 def test_layout_and_dtypes(two_scene_dataset):
   names = sorted(os.listdir(two_scene_dataset))
-  assert names == sorted([generate.ZARR_NAME, rm.ROAD_MAP_FILE,
-                          generate.INFO_FILE, generate.EVENTS_FILE])
-  group = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME),
-                          mode="r")
+  assert names == sorted(
+      [
+          generate.ZARR_NAME,
+          rm.ROAD_MAP_FILE,
+          generate.INFO_FILE,
+          generate.EVENTS_FILE,
+      ]
+  )
+  group = zarr.open_group(
+      os.path.join(two_scene_dataset, generate.ZARR_NAME), mode="r"
+  )
   for name, dtype in l5_format.ARRAY_DTYPES.items():
     assert group[name].dtype == dtype, name
   scenes, frames = group["scenes"][:], group["frames"][:]
   agents, faces = group["agents"][:], group["traffic_light_faces"][:]
   assert len(scenes) == 2 and len(frames) == 60
-  np.testing.assert_array_equal(scenes["frame_index_interval"], [[0, 30], [30, 60]])
+  np.testing.assert_array_equal(
+      scenes["frame_index_interval"], [[0, 30], [30, 60]]
+  )
   # Intervals are contiguous and cover every row.
   agent_iv = frames["agent_index_interval"]
   assert agent_iv[0, 0] == 0 and agent_iv[-1, 1] == len(agents)
@@ -80,8 +95,9 @@ def test_layout_and_dtypes(two_scene_dataset):
   assert face_iv[-1, 1] == len(faces)
   np.testing.assert_array_equal(face_iv[1:, 0], face_iv[:-1, 1])
   # 10 Hz timestamps; ego pose is (x, y, 0) with a yaw rotation about z.
-  np.testing.assert_array_equal(np.diff(frames["timestamp"][:30]),
-                                l5_format.TIMESTAMP_STEP_NS)
+  np.testing.assert_array_equal(
+      np.diff(frames["timestamp"][:30]), l5_format.TIMESTAMP_STEP_NS
+  )
   assert (frames["ego_translation"][:, 2] == 0).all()
   rotation = frames["ego_rotation"]
   np.testing.assert_allclose(rotation[:, 2], [[0, 0, 1]] * 60)
@@ -89,7 +105,9 @@ def test_layout_and_dtypes(two_scene_dataset):
   np.testing.assert_allclose(rotation[:, 0, 1], -rotation[:, 1, 0])
   np.testing.assert_allclose(np.linalg.det(rotation), 1.0)
   # Label beliefs are distributions; every face id is one of the map's faces.
-  np.testing.assert_allclose(agents["label_probabilities"].sum(1), 1.0, atol=1e-5)
+  np.testing.assert_allclose(
+      agents["label_probabilities"].sum(1), 1.0, atol=1e-5
+  )
   road = rm.load_road_map(os.path.join(two_scene_dataset, rm.ROAD_MAP_FILE))
   map_faces = {f for light in road.lights for f in light.face_colours}
   assert set(faces["face_id"]) <= map_faces
@@ -99,13 +117,14 @@ def test_layout_and_dtypes(two_scene_dataset):
 
 
 def test_track_ids_unique_per_frame_and_from_one(two_scene_dataset):
-  group = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME),
-                          mode="r")
+  group = zarr.open_group(
+      os.path.join(two_scene_dataset, generate.ZARR_NAME), mode="r"
+  )
   frames, agents = group["frames"][:], group["agents"][:]
   for start, end in frames["agent_index_interval"]:
     ids = agents["track_id"][start:end]
     assert len(np.unique(ids)) == len(ids)
-  first_scene = agents["track_id"][:frames["agent_index_interval"][29, 1]]
+  first_scene = agents["track_id"][: frames["agent_index_interval"][29, 1]]
   assert first_scene.min() == 1
   assert len(np.unique(first_scene)) == first_scene.max()  # 1..n, no holes
 
@@ -121,9 +140,12 @@ def test_reads_back_through_the_project_reader(two_scene_dataset):
   assert stats["timestamp_gaps"] == 0 and stats["rows_nonfinite"] == 0
 
 
-def test_same_seed_same_bytes_whatever_the_block_size(two_scene_dataset, tmp_path):
-  again = generate.generate_dataset(str(tmp_path / "again"), _TWO_SCENES_H,
-                                    seed=3, block_scenes=1, **_TINY)
+def test_same_seed_same_bytes_whatever_the_block_size(
+    two_scene_dataset, tmp_path
+):
+  again = generate.generate_dataset(
+      str(tmp_path / "again"), _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY
+  )
   first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
   second = _chunk_bytes(os.path.join(again, generate.ZARR_NAME))
   assert first.keys() == second.keys()
@@ -131,17 +153,20 @@ def test_same_seed_same_bytes_whatever_the_block_size(two_scene_dataset, tmp_pat
 
 
 def test_other_seed_other_city_and_data(two_scene_dataset, tmp_path):
-  other = generate.generate_dataset(str(tmp_path / "other"), _TWO_SCENES_H,
-                                    seed=4, block_scenes=2, **_TINY)
+  other = generate.generate_dataset(
+      str(tmp_path / "other"), _TWO_SCENES_H, seed=4, block_scenes=2, **_TINY
+  )
   assert generate.map_seed(3) != generate.map_seed(4)
   a = zarr.open_group(os.path.join(two_scene_dataset, generate.ZARR_NAME), "r")
   b = zarr.open_group(os.path.join(other, generate.ZARR_NAME), "r")
-  assert not np.array_equal(a["frames"]["ego_translation"][:5],
-                            b["frames"]["ego_translation"][:5])
+  assert not np.array_equal(
+      a["frames"]["ego_translation"][:5], b["frames"]["ego_translation"][:5]
+  )
 
 
-def test_interrupted_run_resumes_to_the_same_bytes(two_scene_dataset, tmp_path,
-                                                   monkeypatch):
+def test_interrupted_run_resumes_to_the_same_bytes(
+    two_scene_dataset, tmp_path, monkeypatch
+):
   out = str(tmp_path / "resumed")
   _interrupt_after_first_block(out, monkeypatch)
   assert not os.path.exists(out)  # nothing half-written in place
@@ -163,15 +188,20 @@ def _file_bytes(path):
 def test_same_bytes_whatever_the_number_of_workers(two_scene_dataset, tmp_path):
   # Two blocks: this process simulates one, a worker process the other.
   tiny = dict(_TINY, workers=2)
-  again = generate.generate_dataset(str(tmp_path / "two_workers"),
-                                    _TWO_SCENES_H, seed=3, block_scenes=1,
-                                    **tiny)
+  again = generate.generate_dataset(
+      str(tmp_path / "two_workers"),
+      _TWO_SCENES_H,
+      seed=3,
+      block_scenes=1,
+      **tiny,
+  )
   first = _chunk_bytes(os.path.join(two_scene_dataset, generate.ZARR_NAME))
   second = _chunk_bytes(os.path.join(again, generate.ZARR_NAME))
   assert first.keys() == second.keys()
   assert all(first[k] == second[k] for k in first)
-  assert (_file_bytes(os.path.join(again, generate.EVENTS_FILE))
-          == _file_bytes(os.path.join(two_scene_dataset, generate.EVENTS_FILE)))
+  assert _file_bytes(os.path.join(again, generate.EVENTS_FILE)) == _file_bytes(
+      os.path.join(two_scene_dataset, generate.EVENTS_FILE)
+  )
 
 
 def test_workers_fork_only_while_jax_runs_no_threads(monkeypatch):
@@ -194,13 +224,16 @@ def _interrupt_after_first_block(out, monkeypatch):
 
   monkeypatch.setattr(generate, "simulate_block", crash_on_second_block)
   with pytest.raises(KeyboardInterrupt):
-    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+    generate.generate_dataset(
+        out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY
+    )
   monkeypatch.setattr(generate, "simulate_block", real_block)
   return os.path.join(out + ".partial", "events.jsonl")
 
 
-def test_resume_drops_events_of_a_block_not_recorded(two_scene_dataset,
-                                                     tmp_path, monkeypatch):
+def test_resume_drops_events_of_a_block_not_recorded(
+    two_scene_dataset, tmp_path, monkeypatch
+):
   out = str(tmp_path / "resumed")
   events = _interrupt_after_first_block(out, monkeypatch)
   # As if the run had stopped after writing a block's events but before
@@ -208,8 +241,9 @@ def test_resume_drops_events_of_a_block_not_recorded(two_scene_dataset,
   with open(events, "a") as f:
     f.write('{"from": "an unrecorded block"}\n')
   generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
-  assert (_file_bytes(os.path.join(out, generate.EVENTS_FILE))
-          == _file_bytes(os.path.join(two_scene_dataset, generate.EVENTS_FILE)))
+  assert _file_bytes(os.path.join(out, generate.EVENTS_FILE)) == _file_bytes(
+      os.path.join(two_scene_dataset, generate.EVENTS_FILE)
+  )
 
 
 def test_resume_refuses_missing_events(tmp_path, monkeypatch):
@@ -217,12 +251,18 @@ def test_resume_refuses_missing_events(tmp_path, monkeypatch):
   events = _interrupt_after_first_block(out, monkeypatch)
   open(events, "w").close()
   with pytest.raises(ValueError, match="events.jsonl: events of 0 scenes"):
-    generate.generate_dataset(out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY)
+    generate.generate_dataset(
+        out, _TWO_SCENES_H, seed=3, block_scenes=1, **_TINY
+    )
 
 
 def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
   with pytest.raises(ValueError, match="other settings"):
     generate.generate_dataset(two_scene_dataset, _TWO_SCENES_H, seed=5, **_TINY)
   # Same settings: found complete, returned as is.
-  assert generate.generate_dataset(two_scene_dataset, _TWO_SCENES_H, seed=3,
-                                   **_TINY) == two_scene_dataset
+  assert (
+      generate.generate_dataset(
+          two_scene_dataset, _TWO_SCENES_H, seed=3, **_TINY
+      )
+      == two_scene_dataset
+  )

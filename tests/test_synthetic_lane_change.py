@@ -19,14 +19,19 @@ _EGO_LENGTH, _EGO_WIDTH = 4.87, 1.85  # the ego's box, as in the L5 format
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(city_builder.generate_city_map(
-      11, cm.MapParams(columns=6, rows=6)))
+  return simulator.World.build(
+      city_builder.generate_city_map(11, cm.MapParams(columns=6, rows=6))
+  )
 
 
 @pytest.fixture(scope="module")
 def log(world):
-  setups = [population.draw_scene(world.city, world.network, world.ped_network,
-                                  world.starts, 8, i) for i in range(_SCENES)]
+  setups = [
+      population.draw_scene(
+          world.city, world.network, world.ped_network, world.starts, 8, i
+      )
+      for i in range(_SCENES)
+  ]
   return simulator.simulate(world, setups, _FRAMES, warmup_frames=20)
 
 
@@ -39,8 +44,9 @@ def _changes(world, log):
   moved = (lane[:, 1:] != lane[:, :-1]) & street[:, 1:] & street[:, :-1]
   scene, frame = np.nonzero(moved)
   before, after = lane[scene, frame], lane[scene, frame + 1]
-  beside = ((network.left_neighbour[before] == after)
-            | (network.right_neighbour[before] == after))
+  beside = (network.left_neighbour[before] == after) | (
+      network.right_neighbour[before] == after
+  )
   assert beside.all()  # a change only ever goes to the lane beside
   return scene, frame
 
@@ -48,10 +54,16 @@ def _changes(world, log):
 def test_lane_changes_happen_and_are_counted(world, log):
   scene, _ = _changes(world, log)
   assert len(scene) >= 3
-  counted = sum(expert.scene_events(log.ego_reason[s], log.ego_speed[s],
-                                    log.ego_accel[s], log.ego_lane[s],
-                                    world.network)["lane_change"]
-                for s in range(_SCENES))
+  counted = sum(
+      expert.scene_events(
+          log.ego_reason[s],
+          log.ego_speed[s],
+          log.ego_accel[s],
+          log.ego_lane[s],
+          world.network,
+      )["lane_change"]
+      for s in range(_SCENES)
+  )
   assert counted == len(scene)
 
 
@@ -62,8 +74,9 @@ def test_the_ego_moves_across_smoothly(world, log):
     xy, yaw = log.ego_xy[s, window], log.ego_yaw[s, window]
     # Sideways motion relative to the body: no jump at the switch of lanes.
     step = np.diff(xy, axis=0)
-    sideways = np.abs(-np.sin(yaw[:-1]) * step[:, 0]
-                      + np.cos(yaw[:-1]) * step[:, 1])
+    sideways = np.abs(
+        -np.sin(yaw[:-1]) * step[:, 0] + np.cos(yaw[:-1]) * step[:, 1]
+    )
     assert sideways.max() < 0.2, (s, f, sideways.max())
     assert np.abs(np.diff(np.unwrap(yaw))).max() < 0.05
   # Somewhere the body is seen between the lanes: the change is gradual.
@@ -80,16 +93,24 @@ def test_the_ego_moves_across_smoothly(world, log):
 def test_no_overlap_with_anyone_during_lane_changes(log):
   checked = 0
   for s in range(_SCENES):
-    ego = geometry.box_corners_np(log.ego_xy[s], log.ego_yaw[s],
-                            np.full(_FRAMES, _EGO_LENGTH),
-                            np.full(_FRAMES, _EGO_WIDTH))
-    near = log.object_present[s] & (np.linalg.norm(
-        log.object_xy[s] - log.ego_xy[s][:, None], axis=-1) < 20.0)
+    ego = geometry.box_corners_np(
+        log.ego_xy[s],
+        log.ego_yaw[s],
+        np.full(_FRAMES, _EGO_LENGTH),
+        np.full(_FRAMES, _EGO_WIDTH),
+    )
+    near = log.object_present[s] & (
+        np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
+        < 20.0
+    )
     frame, obj = np.nonzero(near)
     extent = log.object_extent[s, obj]
-    other = geometry.box_corners_np(log.object_xy[s, frame, obj],
-                              log.object_yaw[s, frame, obj], extent[:, 0],
-                              extent[:, 1])
+    other = geometry.box_corners_np(
+        log.object_xy[s, frame, obj],
+        log.object_yaw[s, frame, obj],
+        extent[:, 0],
+        extent[:, 1],
+    )
     assert not boxes.boxes_overlap(ego[frame], other).any(), s
     checked += len(frame)
   assert checked > 5_000
@@ -99,24 +120,29 @@ def test_the_ego_never_enters_a_junction_on_red(world, log):
   network = world.network
   lane = log.ego_lane
   entered = (lane[:, 1:] != lane[:, :-1]) & (
-      network.kind[lane[:, 1:]] == cm.CONNECTOR)
+      network.kind[lane[:, 1:]] == cm.CONNECTOR
+  )
   scene, frame = np.nonzero(entered)
   light = network.light[lane[scene, frame]]
   signalised = light >= 0
-  colour = log.light_colour[scene[signalised], frame[signalised],
-                            light[signalised]]
+  colour = log.light_colour[
+      scene[signalised], frame[signalised], light[signalised]
+  ]
   assert signalised.sum() > 5 and not (colour == cm.RED).any()
 
 
 def test_lateral_offset_moves_from_the_old_lane_to_the_new():
   changes = lane_change.LaneChanges(
-      origin=np.array([3, -1]), start_s=np.array([10.0, 0.0]),
-      length=np.array([40.0, 1.0]), width=np.array([-3.5, 0.0]),
-      count=np.array([1, 0]), cum_weights=np.zeros((1, 1)),
-      step_draws=np.zeros((1, 2)))
+      origin=np.array([3, -1]),
+      start_s=np.array([10.0, 0.0]),
+      length=np.array([40.0, 1.0]),
+      width=np.array([-3.5, 0.0]),
+      count=np.array([1, 0]),
+      cum_weights=np.zeros((1, 1)),
+      step_draws=np.zeros((1, 2)),
+  )
   s = np.array([10.0, 30.0, 50.0])
-  offset = [lane_change.lateral_offset(changes, np.array([x, 5.0]))
-            for x in s]
+  offset = [lane_change.lateral_offset(changes, np.array([x, 5.0])) for x in s]
   assert offset[0][0][0] == -3.5 and offset[0][1][0] == 0.0  # starts level
   assert offset[1][0][0] == pytest.approx(-1.75)
   assert offset[1][1][0] > 0.0  # moving left, towards the new lane's centre

@@ -22,12 +22,14 @@ def test_turn_uniforms_from_the_table_and_beyond_it():
   turns = pedestrians.turn_draws(keys, 3)
   idx = np.array([4, 2, 5])
   choices = np.array([7, pedestrians.TABLED_TURNS + 2, 0])
-  expected = [counter_random.uniform(-4, 1, 7, _STREAM),
-              counter_random.uniform(9, 2, pedestrians.TABLED_TURNS + 2,
-                                     _STREAM),
-              counter_random.uniform(-4, 2, 0, _STREAM)]
+  expected = [
+      counter_random.uniform(-4, 1, 7, _STREAM),
+      counter_random.uniform(9, 2, pedestrians.TABLED_TURNS + 2, _STREAM),
+      counter_random.uniform(-4, 2, 0, _STREAM),
+  ]
   got = pedestrians.turn_uniforms(turns, keys, idx, 3, choices)
   np.testing.assert_array_equal(got, expected)
   # Without a table every turn is hashed, to the same values.
   np.testing.assert_array_equal(
-      pedestrians.turn_uniforms(None, keys, idx, 3, choices), expected)
+      pedestrians.turn_uniforms(None, keys, idx, 3, choices), expected
+  )

@@ -31,7 +31,8 @@ def test_next_on_own_lane_exact():
   expected = [2, 0, -1, -1, -1, -1]
   np.testing.assert_array_equal(positions.next_on_own_lane(), expected)
   np.testing.assert_array_equal(
-      positions.first_after(veh.scene, veh.route[:, 0], veh.s), expected)
+      positions.first_after(veh.scene, veh.route[:, 0], veh.s), expected
+  )
 
 
 def test_first_on_lane_exact():
@@ -43,19 +44,23 @@ def test_first_on_lane_exact():
   # 3, on a missing lane (-1) or on lane 0.
   expected = [1, 3, -1, 4, -1, -1]
   np.testing.assert_array_equal(positions.first_on_lane(scene, lane), expected)
-  np.testing.assert_array_equal(positions.first_after(scene, lane, -1.0),
-                                expected)
+  np.testing.assert_array_equal(
+      positions.first_after(scene, lane, -1.0), expected
+  )
   # Sorting only the vehicles on the lanes asked about: the same.
   np.testing.assert_array_equal(
       arrivals.first_on_lanes(veh, _NUM_LANES, scene[:4], lane[:4]),
-      expected[:4])
+      expected[:4],
+  )
   np.testing.assert_array_equal(
       arrivals.first_on_lanes(veh, _NUM_LANES, np.array([1]), np.array([3])),
-      [-1])
+      [-1],
+  )
   # Any leading shape, as first_after.
   np.testing.assert_array_equal(
       positions.first_on_lane(scene.reshape(2, 3), lane.reshape(2, 3)),
-      np.reshape(expected, (2, 3)))
+      np.reshape(expected, (2, 3)),
+  )
 
 
 def _context(scene_key, num_slots):
@@ -64,10 +69,13 @@ def _context(scene_key, num_slots):
   0.2, 0.7, 1.0."""
   network = types.SimpleNamespace(
       successors=np.array([[10, 11, 12]]),
-      successor_cum_weight=np.array([[0.2, 0.7, 1.0]]))
+      successor_cum_weight=np.array([[0.2, 0.7, 1.0]]),
+  )
   return types.SimpleNamespace(
-      network=network, scene_key=scene_key,
-      draws=vehicles.slot_draws(scene_key, num_slots))
+      network=network,
+      scene_key=scene_key,
+      draws=vehicles.slot_draws(scene_key, num_slots),
+  )
 
 
 def test_slot_draws_are_the_counter_random_values():
@@ -78,11 +86,14 @@ def test_slot_draws_are_the_counter_random_values():
     for slot in (0, 4):
       np.testing.assert_array_equal(
           draws.params[s, slot],
-          counter_random.uniform(key, slot, vehicles.STREAM_PARAMS,
-                                 np.arange(10)))
+          counter_random.uniform(
+              key, slot, vehicles.STREAM_PARAMS, np.arange(10)
+          ),
+      )
       assert draws.lateral[s, slot] == counter_random.normal(key, slot, 13)
       assert draws.kind[s, slot] == counter_random.uniform(
-          key, slot, vehicles.STREAM_PARAMS, 99)
+          key, slot, vehicles.STREAM_PARAMS, 99
+      )
 
 
 def test_route_choices_inside_and_beyond_the_table():
@@ -94,11 +105,12 @@ def test_route_choices_inside_and_beyond_the_table():
   choices = np.array([-1, 0, 5, vehicles.TABLED_CHOICES + 3])
   scene = np.array([0, 1, 1, 0])
   slot = np.array([2, 0, 1, 2])
-  u = counter_random.uniform(keys[scene], slot, choices,
-                             vehicles.STREAM_CHOICE)
-  expected = np.array([10, 11, 12])[np.minimum(
-      (u[:, None] >= np.array([0.2, 0.7, 1.0])).sum(axis=1), 2)]
-  got = arrivals.choose_successors(context, scene, slot, np.zeros(4, int),
-                                  choices)
+  u = counter_random.uniform(keys[scene], slot, choices, vehicles.STREAM_CHOICE)
+  expected = np.array([10, 11, 12])[
+      np.minimum((u[:, None] >= np.array([0.2, 0.7, 1.0])).sum(axis=1), 2)
+  ]
+  got = arrivals.choose_successors(
+      context, scene, slot, np.zeros(4, int), choices
+  )
   np.testing.assert_array_equal(expected, [11, 10, 10, 12])
   np.testing.assert_array_equal(got, expected)

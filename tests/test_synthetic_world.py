@@ -21,23 +21,32 @@ from avplan_jax.synthetic import simulator
 
 _SCENES = 30
 _FRAMES = 100
-_MOVING = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK, agent_types.BUS,
-           agent_types.CYCLIST)
+_MOVING = (
+    agent_types.CAR,
+    agent_types.VAN,
+    agent_types.TRUCK,
+    agent_types.BUS,
+    agent_types.CYCLIST,
+)
 
 
 @pytest.fixture(scope="module")
 def world():
-  return simulator.World.build(city_builder.generate_city_map(
-      11, cm.MapParams(columns=6, rows=6)))
+  return simulator.World.build(
+      city_builder.generate_city_map(11, cm.MapParams(columns=6, rows=6))
+  )
 
 
 @pytest.fixture(scope="module")
 def logs(world):
   out = []
   for start in range(0, _SCENES, 15):
-    setups = [population.draw_scene(world.city, world.network, world.ped_network,
-                                    world.starts, 5, i)
-              for i in range(start, start + 15)]
+    setups = [
+        population.draw_scene(
+            world.city, world.network, world.ped_network, world.starts, 5, i
+        )
+        for i in range(start, start + 15)
+    ]
     out.append(simulator.simulate(world, setups, _FRAMES, warmup_frames=20))
   return out
 
@@ -51,17 +60,30 @@ def _scenes(logs):
 def test_ego_never_overlaps_anyone(logs):
   checked = 0
   for log, s in _scenes(logs):
-    ego = geometry.box_corners_np(log.ego_xy[s], log.ego_yaw[s],
-                            np.full(_FRAMES, 4.87), np.full(_FRAMES, 1.85))
-    near = log.object_present[s] & (np.linalg.norm(
-        log.object_xy[s] - log.ego_xy[s][:, None], axis=-1) < 20.0)
+    ego = geometry.box_corners_np(
+        log.ego_xy[s],
+        log.ego_yaw[s],
+        np.full(_FRAMES, 4.87),
+        np.full(_FRAMES, 1.85),
+    )
+    near = log.object_present[s] & (
+        np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
+        < 20.0
+    )
     frame, obj = np.nonzero(near)
     extent = log.object_extent[s, obj]
-    other = geometry.box_corners_np(log.object_xy[s, frame, obj],
-                              log.object_yaw[s, frame, obj], extent[:, 0],
-                              extent[:, 1])
+    other = geometry.box_corners_np(
+        log.object_xy[s, frame, obj],
+        log.object_yaw[s, frame, obj],
+        extent[:, 0],
+        extent[:, 1],
+    )
     hits = boxes.boxes_overlap(ego[frame], other)
-    assert not hits.any(), (s, frame[hits][:5], log.object_kind[s, obj[hits]][:5])
+    assert not hits.any(), (
+        s,
+        frame[hits][:5],
+        log.object_kind[s, obj[hits]][:5],
+    )
     checked += len(frame)
   assert checked > 5_000  # plenty of neighbours were close enough to matter
 
@@ -71,16 +93,21 @@ def test_vehicles_and_pedestrians_never_overlap(logs):
   for log, s in _scenes(logs):
     kind = log.object_kind[s]
     for f in range(0, _FRAMES):
-      present = np.flatnonzero(log.object_present[s, f] & (
-          kind != agent_types.CLUTTER))
+      present = np.flatnonzero(
+          log.object_present[s, f] & (kind != agent_types.CLUTTER)
+      )
       extent = log.object_extent[s, present]
-      pairs = boxes.overlapping_pairs(log.object_xy[s, f, present],
-                                      log.object_yaw[s, f, present],
-                                      extent[:, 0], extent[:, 1])
+      pairs = boxes.overlapping_pairs(
+          log.object_xy[s, f, present],
+          log.object_yaw[s, f, present],
+          extent[:, 0],
+          extent[:, 1],
+      )
       kinds = kind[present][pairs]
       # Pedestrians walk through each other here; parked cars never move.
-      ignored = ((kinds == agent_types.PEDESTRIAN).all(axis=1)
-                 | (kinds == agent_types.PARKED_CAR).all(axis=1))
+      ignored = (kinds == agent_types.PEDESTRIAN).all(axis=1) | (
+          kinds == agent_types.PARKED_CAR
+      ).all(axis=1)
       bad = pairs[~ignored]
       assert len(bad) == 0, (s, f, kinds[~ignored][:5])
       pairs_checked += len(present)
@@ -88,8 +115,10 @@ def test_vehicles_and_pedestrians_never_overlap(logs):
 
 
 def _lane_paths(road_map):
-  return [mpath.Path(np.concatenate([lane.left, lane.right[::-1]]))
-          for lane in road_map.lanes]
+  return [
+      mpath.Path(np.concatenate([lane.left, lane.right[::-1]]))
+      for lane in road_map.lanes
+  ]
 
 
 def _inside_any(paths, points, tolerance=0.0):
@@ -101,8 +130,9 @@ def _inside_any(paths, points, tolerance=0.0):
     if box.any():
       # Matplotlib's `radius` grows or shrinks the path with its orientation:
       # either sign within the tolerance counts.
-      inside[box] = (p.contains_points(points[box], radius=tolerance)
-                     | p.contains_points(points[box], radius=-tolerance))
+      inside[box] = p.contains_points(
+          points[box], radius=tolerance
+      ) | p.contains_points(points[box], radius=-tolerance)
   return inside
 
 
@@ -154,10 +184,12 @@ def test_no_vehicle_crosses_a_red_stop_line(world, logs):
     yaw = log.object_yaw[s]
     half = 0.5 * log.object_extent[s, :, 0]
     front = log.object_xy[s] + np.stack([np.cos(yaw), np.sin(yaw)], -1) * (
-        half[None, :, None])
+        half[None, :, None]
+    )
     # Vehicle-frames with a next frame, paired with the stop lines within 15 m.
-    f, o = np.nonzero((log.object_present[s] & moving)[:-1]
-                      & log.object_present[s, 1:])
+    f, o = np.nonzero(
+        (log.object_present[s] & moving)[:-1] & log.object_present[s, 1:]
+    )
     hits = near_line.query_ball_point(front[f, o], 15.0)
     count = np.array([len(h) for h in hits])
     row = np.repeat(np.arange(len(f)), count)
@@ -166,8 +198,9 @@ def test_no_vehicle_crosses_a_red_stop_line(world, logs):
     in_lane = np.zeros(len(k), bool)
     for line in np.unique(k):
       mine = k == line
-      in_lane[mine] = lanes[lane[line]].contains_points(log.object_xy[s, f[mine],
-                                                                     o[mine]])
+      in_lane[mine] = lanes[lane[line]].contains_points(
+          log.object_xy[s, f[mine], o[mine]]
+      )
     f, o, k = f[in_lane], o[in_lane], k[in_lane]
     ahead = np.einsum("nd,nd->n", front[f, o] - end[k], direction[k])
     ahead_next = np.einsum("nd,nd->n", front[f + 1, o] - end[k], direction[k])
@@ -175,16 +208,23 @@ def test_no_vehicle_crosses_a_red_stop_line(world, logs):
     crossed = before & (ahead_next >= 0.0)
     colour = log.light_colour[s, f, light[k]]
     red = colour == cm.RED
-    assert not (crossed & red).any(), (s, light[k][crossed & red],
-                                       f[crossed & red])
+    assert not (crossed & red).any(), (
+        s,
+        light[k][crossed & red],
+        f[crossed & red],
+    )
     red_approaches += int((before & red).sum())
     crossings_on_green += int((crossed & (colour == cm.GREEN)).sum())
   assert red_approaches > 1000 and crossings_on_green > 20
 
 
 def test_the_ego_drives_and_stops(logs):
-  travelled = np.concatenate([np.linalg.norm(
-      np.diff(log.ego_xy, axis=1), axis=-1).sum(axis=1) for log in logs])
+  travelled = np.concatenate(
+      [
+          np.linalg.norm(np.diff(log.ego_xy, axis=1), axis=-1).sum(axis=1)
+          for log in logs
+      ]
+  )
   assert (travelled > 20.0).mean() > 0.6  # most scenes move on
   speed = np.concatenate([log.ego_speed.ravel() for log in logs])
   assert speed.max() < 20.0 and (speed < 0.3).any()
@@ -198,14 +238,16 @@ def test_near_ego_density_and_mix_like_a_city_centre(logs):
   frames = 0
   for log in logs:
     distance = np.linalg.norm(log.object_xy - log.ego_xy[:, :, None], axis=-1)
-    road_user = log.object_present & (log.object_kind
-                                      != agent_types.CLUTTER)[:, None]
+    road_user = (
+        log.object_present & (log.object_kind != agent_types.CLUTTER)[:, None]
+    )
     for band in within:
       within[band] += (road_user & (distance < band)).sum()
     near = road_user & (distance < 100.0)
-    by_kind += np.bincount(np.broadcast_to(log.object_kind[:, None],
-                                           near.shape)[near],
-                           minlength=agent_types.NUM_KINDS)
+    by_kind += np.bincount(
+        np.broadcast_to(log.object_kind[:, None], near.shape)[near],
+        minlength=agent_types.NUM_KINDS,
+    )
     frames += log.ego_xy.shape[0] * log.ego_xy.shape[1]
   assert 9.0 < within[40.0] / frames < 20.0
   assert within[100.0] / frames > 25.0

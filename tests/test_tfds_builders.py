@@ -22,8 +22,9 @@ REAL_ZARR = shared_data.L5_SAMPLE_ZARR
 class ListSource:
   """A scene source over SceneLogs in memory; counts the scenes it reads."""
 
-  def __init__(self, scenes, path="memory://straight", fingerprint="v1",
-               fail_after=None):
+  def __init__(
+      self, scenes, path="memory://straight", fingerprint="v1", fail_after=None
+  ):
     self.scenes = scenes
     self.path = path
     self.fingerprint = fingerprint
@@ -39,9 +40,12 @@ class ListSource:
 
 
 def _scenes():
-  return [scene_factory.straight_road_scene(num_frames=n, padded_frames=48,
-                                            scene_index=10 + i, speed=8.0 + i)
-          for i, n in enumerate(NUM_FRAMES)]
+  return [
+      scene_factory.straight_road_scene(
+          num_frames=n, padded_frames=48, scene_index=10 + i, speed=8.0 + i
+      )
+      for i, n in enumerate(NUM_FRAMES)
+  ]
 
 
 def _data_config(**overrides):
@@ -77,10 +81,12 @@ def built(tmp_path_factory):
   """(data_dir, sample builder dir, scene builder dir) of the three test scenes."""
   data_dir = str(tmp_path_factory.mktemp("records"))
   config = _data_config()
-  sample_dir = tfds_builders.build_sample_records(ListSource(_scenes()), config,
-                                                  data_dir)
-  scene_dir = tfds_builders.build_scene_records(ListSource(_scenes()), config,
-                                                data_dir)
+  sample_dir = tfds_builders.build_sample_records(
+      ListSource(_scenes()), config, data_dir
+  )
+  scene_dir = tfds_builders.build_scene_records(
+      ListSource(_scenes()), config, data_dir
+  )
   return data_dir, sample_dir, scene_dir
 
 
@@ -92,8 +98,9 @@ def test_samples_decode_to_exactly_what_the_sample_builder_cut(built):
   start = 0
   for scene, frames in zip(_scenes(), NUM_FRAMES):
     # All 48 padded frames (the builder's compiled shape), then the real ones.
-    want = jax.device_get(samples.samples_at_frames(
-        scene, np.arange(48), _shape(_data_config())))
+    want = jax.device_get(
+        samples.samples_at_frames(scene, np.arange(48), _shape(_data_config()))
+    )
     want = jax.tree.map(lambda x, n=frames: x[:n], want)
     got = records.read_batch(np.arange(start, start + frames))
     assert isinstance(got, structs.Sample)
@@ -127,7 +134,8 @@ def test_opening_the_wrong_record_kind_is_a_clear_error(built):
 def test_float64_origin_is_kept_exactly(tmp_path):
   scene = _scenes()[0].replace(origin=np.array([683_412.123456789, -2_109.5]))
   scene_dir = tfds_builders.build_scene_records(
-      ListSource([scene], fingerprint="origin"), _data_config(), str(tmp_path))
+      ListSource([scene], fingerprint="origin"), _data_config(), str(tmp_path)
+  )
   origin = tfds_builders.open_scenes(scene_dir)[0].origin
   assert origin.dtype == np.float64
   np.testing.assert_array_equal(origin, [683_412.123456789, -2_109.5])
@@ -138,25 +146,33 @@ def test_existing_build_is_reused_without_reading_scenes(built):
   files = sorted(os.listdir(sample_dir))
   mtimes = [os.path.getmtime(os.path.join(sample_dir, f)) for f in files]
   source = ListSource(_scenes())
-  assert tfds_builders.build_sample_records(source, _data_config(),
-                                            data_dir) == sample_dir
-  assert tfds_builders.build_scene_records(source, _data_config(),
-                                           data_dir) == scene_dir
+  assert (
+      tfds_builders.build_sample_records(source, _data_config(), data_dir)
+      == sample_dir
+  )
+  assert (
+      tfds_builders.build_scene_records(source, _data_config(), data_dir)
+      == scene_dir
+  )
   assert source.reads == 0
   assert sorted(os.listdir(sample_dir)) == files
-  assert [os.path.getmtime(os.path.join(sample_dir, f)) for f in files] == mtimes
+  assert [
+      os.path.getmtime(os.path.join(sample_dir, f)) for f in files
+  ] == mtimes
 
 
 def _sample_dir_name(source, config):
   settings = tfds_builders.SampleRecordSettings.from_config(config)
   return tfds_builders.key_name(
-      tfds_builders.record_key("samples", source, settings))
+      tfds_builders.record_key("samples", source, settings)
+  )
 
 
 def _scene_dir_name(source, config):
   settings = tfds_builders.SceneRecordSettings.from_config(config)
   return tfds_builders.key_name(
-      tfds_builders.record_key("scenes", source, settings))
+      tfds_builders.record_key("scenes", source, settings)
+  )
 
 
 def test_every_record_changing_field_changes_the_key():
@@ -164,12 +180,21 @@ def test_every_record_changing_field_changes_the_key():
   reference = _sample_dir_name(source, _data_config())
   assert reference == _sample_dir_name(ListSource(_scenes()), _data_config())
   assert len(reference) == tfds_builders.KEY_HASH_LENGTH
-  changes = [dict(history_frames=4), dict(future_frames=10), dict(max_agents=5),
-             dict(max_lanes=3), dict(max_crosswalks=3), dict(max_scene_agents=4),
-             dict(max_scene_lanes=5), dict(lane_points=8),
-             dict(crosswalk_points=4), dict(max_scene_frames=50),
-             dict(label_threshold=0.6), dict(frame_stride=2),
-             dict(skip_incomplete_future=True)]
+  changes = [
+      dict(history_frames=4),
+      dict(future_frames=10),
+      dict(max_agents=5),
+      dict(max_lanes=3),
+      dict(max_crosswalks=3),
+      dict(max_scene_agents=4),
+      dict(max_scene_lanes=5),
+      dict(lane_points=8),
+      dict(crosswalk_points=4),
+      dict(max_scene_frames=50),
+      dict(label_threshold=0.6),
+      dict(frame_stride=2),
+      dict(skip_incomplete_future=True),
+  ]
   names = {_sample_dir_name(source, _data_config(**c)) for c in changes}
   assert reference not in names and len(names) == len(changes)
   other_source = ListSource(_scenes(), fingerprint="v2")
@@ -178,9 +203,18 @@ def test_every_record_changing_field_changes_the_key():
   assert _sample_dir_name(moved, _data_config()) != reference
   # Fields that only shape samples leave the scene records alone.
   scene_name = _scene_dir_name(source, _data_config())
-  assert _scene_dir_name(source, _data_config(
-      max_agents=5, max_lanes=3, frame_stride=2,
-      skip_incomplete_future=True)) == scene_name
+  assert (
+      _scene_dir_name(
+          source,
+          _data_config(
+              max_agents=5,
+              max_lanes=3,
+              frame_stride=2,
+              skip_incomplete_future=True,
+          ),
+      )
+      == scene_name
+  )
   assert _scene_dir_name(source, _data_config(max_scene_agents=4)) != scene_name
   assert scene_name != _sample_dir_name(source, _data_config())
 
@@ -188,28 +222,32 @@ def test_every_record_changing_field_changes_the_key():
 def test_changed_config_builds_into_another_dir(built):
   data_dir, sample_dir, _ = built
   config = _data_config(frame_stride=5)
-  other = tfds_builders.build_sample_records(ListSource(_scenes()), config,
-                                             data_dir)
+  other = tfds_builders.build_sample_records(
+      ListSource(_scenes()), config, data_dir
+  )
   assert other != sample_dir
   records = tfds_builders.open_samples(other)
   # Every 5th frame of scenes of 40, 41 and 33 frames.
   np.testing.assert_array_equal(
       records.read_batch(range(len(records))).frame_index,
-      [0, 5, 10, 15, 20, 25, 30, 35] * 2 + [40, 0, 5, 10, 15, 20, 25, 30])
+      [0, 5, 10, 15, 20, 25, 30, 35] * 2 + [40, 0, 5, 10, 15, 20, 25, 30],
+  )
   assert len(tfds_builders.open_samples(sample_dir)) == sum(NUM_FRAMES)
 
 
 def test_frame_samples_stride_and_incomplete_future_filter():
   scene = _scenes()[0]  # 40 real frames of 48
   settings = tfds_builders.SampleRecordSettings.from_config(
-      _data_config(frame_stride=5, skip_incomplete_future=True))
+      _data_config(frame_stride=5, skip_incomplete_future=True)
+  )
   cut, skipped = tfds_builders.frame_samples(scene, settings)
   # T = 12 future frames exist for f + 12 <= 39, i.e. f <= 27.
   np.testing.assert_array_equal(cut.frame_index, [0, 5, 10, 15, 20, 25])
   assert skipped == 2  # frames 30 and 35
   assert cut.ego_future_valid.all()
   settings = tfds_builders.SampleRecordSettings.from_config(
-      _data_config(frame_stride=5))
+      _data_config(frame_stride=5)
+  )
   cut, skipped = tfds_builders.frame_samples(scene, settings)
   np.testing.assert_array_equal(cut.frame_index, np.arange(0, 40, 5))
   assert skipped == 0
@@ -217,20 +255,23 @@ def test_frame_samples_stride_and_incomplete_future_filter():
 
 def test_skip_count_is_stored_in_metadata(tmp_path):
   config = _data_config(frame_stride=5, skip_incomplete_future=True)
-  sample_dir = tfds_builders.build_sample_records(ListSource(_scenes()), config,
-                                                  str(tmp_path))
+  sample_dir = tfds_builders.build_sample_records(
+      ListSource(_scenes()), config, str(tmp_path)
+  )
   records = tfds_builders.open_samples(sample_dir)
   # Complete futures: f <= 27 (40 frames), f <= 28 (41), f <= 20 (33 frames).
   np.testing.assert_array_equal(
       records.read_batch(range(len(records))).frame_index,
-      [0, 5, 10, 15, 20, 25] * 2 + [0, 5, 10, 15, 20])
+      [0, 5, 10, 15, 20, 25] * 2 + [0, 5, 10, 15, 20],
+  )
   # Skipped: 30, 35 / 30, 35, 40 / 25, 30.
   assert records.metadata["skipped_incomplete_future"] == 7
 
 
 def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
-  tfds_builders.build_scene_records(ListSource(_scenes()), _data_config(),
-                                    str(tmp_path))
+  tfds_builders.build_scene_records(
+      ListSource(_scenes()), _data_config(), str(tmp_path)
+  )
   out, err = capfd.readouterr()
   assert out == ""  # tfds' "Downloading and preparing ... Unknown size"
   assert "scenes records" in err and "100%" in err  # the build's own bar
@@ -238,18 +279,23 @@ def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
   assert "incomplete." not in err and "Shuffling" not in err  # tfds' bars
   # The setting is tfds-wide; a build turns its bars back on afterwards.
   from tensorflow_datasets.core.utils import tqdm_utils
+
   assert tqdm_utils._active  # pylint: disable=protected-access
 
 
 def test_a_failed_build_still_raises(tmp_path):
   with pytest.raises(RuntimeError, match="simulated crash"):
-    tfds_builders.build_scene_records(ListSource(_scenes(), fail_after=1),
-                                      _data_config(), str(tmp_path))
+    tfds_builders.build_scene_records(
+        ListSource(_scenes(), fail_after=1), _data_config(), str(tmp_path)
+    )
   from tensorflow_datasets.core.utils import tqdm_utils
+
   assert tqdm_utils._active  # pylint: disable=protected-access
 
 
-def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(tmp_path):
+def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(
+    tmp_path,
+):
   data_dir = str(tmp_path)
   crashing = ListSource(_scenes(), fail_after=2)
   with pytest.raises(RuntimeError, match="simulated crash"):
@@ -263,22 +309,34 @@ def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(tmp_path)
   with pytest.raises(FileNotFoundError, match="not a complete record dataset"):
     tfds_builders.open_samples(builder_dir)
   # A hard kill would leave tfds' temporary folder behind; it must not matter.
-  leftover = os.path.join(data_dir, "sample_records", name, "incomplete.KILLED_1.0.0")
+  leftover = os.path.join(
+      data_dir, "sample_records", name, "incomplete.KILLED_1.0.0"
+  )
   os.makedirs(leftover)
-  with open(os.path.join(leftover, "sample_records-full.array_record-00000-of-00001"),
-            "wb") as f:
+  with open(
+      os.path.join(leftover, "sample_records-full.array_record-00000-of-00001"),
+      "wb",
+  ) as f:
     f.write(b"partial")
-  assert tfds_builders.build_sample_records(
-      ListSource(_scenes()), _data_config(), data_dir) == builder_dir
+  assert (
+      tfds_builders.build_sample_records(
+          ListSource(_scenes()), _data_config(), data_dir
+      )
+      == builder_dir
+  )
   assert len(tfds_builders.open_samples(builder_dir)) == sum(NUM_FRAMES)
 
 
 def test_scene_not_padded_to_config_is_a_clear_error(tmp_path):
   unpadded = scene_factory.straight_road_scene(num_frames=40)  # 40, not 48
-  with pytest.raises(ValueError, match=r"scene 0 of memory://straight: field "
-                     r"ego_xy is float32\[40, 2\].*expect float32\[48, 2\]"):
-    tfds_builders.build_scene_records(ListSource([unpadded]), _data_config(),
-                                      str(tmp_path))
+  with pytest.raises(
+      ValueError,
+      match=r"scene 0 of memory://straight: field "
+      r"ego_xy is float32\[40, 2\].*expect float32\[48, 2\]",
+  ):
+    tfds_builders.build_scene_records(
+        ListSource([unpadded]), _data_config(), str(tmp_path)
+    )
 
 
 def test_path_digest_tracks_metadata_and_chunk_sizes(tmp_path):
@@ -308,33 +366,50 @@ def test_source_fingerprint_uses_files_and_road_map(tmp_path):
   first = tfds_builders.source_fingerprint(source)
   assert first["content"] == tfds_builders.path_digest(str(store))
   source.road_map = {"lanes": [np.array([[0.0, 1.5]])]}
-  assert tfds_builders.source_fingerprint(source)["road_map"] != first["road_map"]
+  assert (
+      tfds_builders.source_fingerprint(source)["road_map"] != first["road_map"]
+  )
 
 
 def test_value_digest_is_by_content():
   scene_a, scene_b = _scenes()[0], _scenes()[0]
-  assert tfds_builders.value_digest(scene_a) == tfds_builders.value_digest(scene_b)
+  assert tfds_builders.value_digest(scene_a) == tfds_builders.value_digest(
+      scene_b
+  )
   moved = scene_a.replace(ego_xy=scene_a.ego_xy + 1e-3)
-  assert tfds_builders.value_digest(moved) != tfds_builders.value_digest(scene_a)
+  assert tfds_builders.value_digest(moved) != tfds_builders.value_digest(
+      scene_a
+  )
   assert tfds_builders.value_digest([1, 2]) != tfds_builders.value_digest([12])
 
 
 def test_loader_over_sample_records_gives_fixed_shape_batches(built):
   _, sample_dir, _ = built
   records = tfds_builders.open_samples(sample_dir)
-  batches = loader.BatchLoader(records, 32, shuffle=True, seed=3,
-                               drop_remainder=False, process_index=0,
-                               process_count=1)
+  batches = loader.BatchLoader(
+      records,
+      32,
+      shuffle=True,
+      seed=3,
+      drop_remainder=False,
+      process_index=0,
+      process_count=1,
+  )
   assert batches.steps_per_epoch == 4  # 114 samples
   index, _ = batches.epoch_indices(0)
   seen = []
   for step, batch in enumerate(batches.epoch(0)):
     assert batch.data.agent_xy.shape == (32, 4, 4, 2)
     assert batch.valid.shape == (32,)
-    np.testing.assert_array_equal(batch.data.frame_index,
-                                  records.read_batch(index[step]).frame_index)
-    seen.extend(zip(batch.data.scene_index[batch.valid].tolist(),
-                    batch.data.frame_index[batch.valid].tolist()))
+    np.testing.assert_array_equal(
+        batch.data.frame_index, records.read_batch(index[step]).frame_index
+    )
+    seen.extend(
+        zip(
+            batch.data.scene_index[batch.valid].tolist(),
+            batch.data.frame_index[batch.valid].tolist(),
+        )
+    )
   expected = [(10 + s, f) for s, n in enumerate(NUM_FRAMES) for f in range(n)]
   assert sorted(seen) == expected
 
@@ -356,26 +431,42 @@ class CountingSource:
 @pytest.mark.skipif(not REAL_ZARR.is_dir(), reason=f"{REAL_ZARR} is absent")
 def test_real_l5_scene_round_trip_and_reuse(tmp_path):
   config = base.get_config()
-  config.data.update(dict(max_scene_agents=16, max_scene_lanes=8,
-                          max_crosswalks=2, max_agents=8, max_lanes=4,
-                          history_frames=3))
+  config.data.update(
+      dict(
+          max_scene_agents=16,
+          max_scene_lanes=8,
+          max_crosswalks=2,
+          max_agents=8,
+          max_lanes=4,
+          history_frames=3,
+      )
+  )
   source = CountingSource(datasets.open_scene_source(str(REAL_ZARR), config))
-  sample_dir = tfds_builders.build_sample_records(source, config.data,
-                                                  str(tmp_path))
-  scene_dir = tfds_builders.build_scene_records(source, config.data,
-                                                str(tmp_path))
+  sample_dir = tfds_builders.build_sample_records(
+      source, config.data, str(tmp_path)
+  )
+  scene_dir = tfds_builders.build_scene_records(
+      source, config.data, str(tmp_path)
+  )
   scene = source.source.read_scene(0)
   frames = int(scene.num_frames)
-  want = jax.device_get(samples.samples_at_frames(
-      scene, np.arange(scene.ego_yaw.shape[0]), _shape(config.data)))
+  want = jax.device_get(
+      samples.samples_at_frames(
+          scene, np.arange(scene.ego_yaw.shape[0]), _shape(config.data)
+      )
+  )
   records = tfds_builders.open_samples(sample_dir)
   assert len(records) == frames == 248
-  _assert_same_tree(records.read_batch(range(frames)),
-                    jax.tree.map(lambda x: x[:frames], want))
+  _assert_same_tree(
+      records.read_batch(range(frames)),
+      jax.tree.map(lambda x: x[:frames], want),
+  )
   _assert_same_tree(tfds_builders.open_scenes(scene_dir)[0], scene)
   key = records.metadata["record_key"]["source"]
   assert key["content"] == tfds_builders.path_digest(str(REAL_ZARR))
   reads = source.reads
-  assert tfds_builders.build_sample_records(source, config.data,
-                                            str(tmp_path)) == sample_dir
+  assert (
+      tfds_builders.build_sample_records(source, config.data, str(tmp_path))
+      == sample_dir
+  )
   assert source.reads == reads  # reused: not a single scene read

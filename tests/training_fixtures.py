@@ -44,10 +44,14 @@ def road_samples(config, speeds=(6.0, 12.0), frames=range(4, 12)):
   shape = samples_lib.SampleShape.from_config(config.data)
   parts = []
   for scene_index, speed in enumerate(speeds):
-    scene = scene_factory.straight_road_scene(num_frames=40, speed=speed,
-                                              scene_index=scene_index)
-    parts.append(samples_lib.samples_at_frames(
-        scene, jnp.asarray(list(frames), jnp.int32), shape))
+    scene = scene_factory.straight_road_scene(
+        num_frames=40, speed=speed, scene_index=scene_index
+    )
+    parts.append(
+        samples_lib.samples_at_frames(
+            scene, jnp.asarray(list(frames), jnp.int32), shape
+        )
+    )
   batch = jax.tree.map(lambda *x: np.concatenate(x), *parts)
   return jax.device_get(batch)
 
@@ -57,8 +61,9 @@ def _blobs(points, valid, size, pixel_size):
   coords = (jnp.arange(size) - size / 4) * pixel_size  # ego at 1/4 of W
   x = coords[None, None, None, :]
   y = ((size / 2) - jnp.arange(size))[None, None, :, None] * pixel_size
-  d2 = ((x - points[..., 0, None, None]) ** 2
-        + (y - points[..., 1, None, None]) ** 2)
+  d2 = (x - points[..., 0, None, None]) ** 2 + (
+      y - points[..., 1, None, None]
+  ) ** 2
   return jnp.where(valid[..., None, None], jnp.exp(-0.5 * d2), 0.0).sum(1)
 
 
@@ -70,10 +75,12 @@ def stand_in_prepare_inputs(samples, key, train):
   the step machinery. The offset is read off the key's bits rather than drawn
   with jax.random: XLA:CPU takes seconds to compile a random draw.
   """
-  ego = _blobs(samples.ego_history_xy, samples.ego_history_valid, RASTER_SIZE,
-               1.0)
-  agents = _blobs(samples.agent_xy[:, :, 0], samples.agent_valid[:, :, 0],
-                  RASTER_SIZE, 1.0)
+  ego = _blobs(
+      samples.ego_history_xy, samples.ego_history_valid, RASTER_SIZE, 1.0
+  )
+  agents = _blobs(
+      samples.agent_xy[:, :, 0], samples.agent_valid[:, :, 0], RASTER_SIZE, 1.0
+  )
   rasters = jnp.stack([ego, agents], axis=-1)
   if train:
     bits = jax.random.key_data(key).astype(jnp.uint32)

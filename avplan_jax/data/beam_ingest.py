@@ -41,20 +41,25 @@ class _SceneExamples(beam.DoFn):
     self._settings = settings
 
   def setup(self):
-    self._counters = {name: beam.metrics.Metrics.counter(COUNTER_NAMESPACE, name)
-                      for name in _COUNTERS}
+    self._counters = {
+        name: beam.metrics.Metrics.counter(COUNTER_NAMESPACE, name)
+        for name in _COUNTERS
+    }
 
   def process(self, position: int):
     num_scenes = self._source.num_scenes
     if self._kind == tfds_builders.SceneRecords.KIND:
-      scene = tfds_builders.read_checked_scene(self._source, self._settings,
-                                               position)
+      scene = tfds_builders.read_checked_scene(
+          self._source, self._settings, position
+      )
       yield tfds_builders.scene_example(scene, position, num_scenes)
       return
-    scene = tfds_builders.read_checked_scene(self._source,
-                                             self._settings.scene, position)
-    examples, skipped = tfds_builders.sample_examples(scene, position,
-                                                      num_scenes, self._settings)
+    scene = tfds_builders.read_checked_scene(
+        self._source, self._settings.scene, position
+    )
+    examples, skipped = tfds_builders.sample_examples(
+        scene, position, num_scenes, self._settings
+    )
     self._counters["num_samples"].inc(len(examples))
     self._counters["skipped_incomplete_future"].inc(skipped)
     yield from examples
@@ -67,9 +72,11 @@ def scene_examples(kind: str, source, settings) -> beam.PTransform:
   `Reshuffle` cuts fusion after `Create`, so the runner can spread the scenes
   over its workers rather than cut them all where they were created.
   """
-  return (f"{kind}_scenes" >> beam.Create(range(source.num_scenes))
-          | f"{kind}_spread" >> beam.Reshuffle()
-          | f"{kind}_cut" >> beam.ParDo(_SceneExamples(kind, source, settings)))
+  return (
+      f"{kind}_scenes" >> beam.Create(range(source.num_scenes))
+      | f"{kind}_spread" >> beam.Reshuffle()
+      | f"{kind}_cut" >> beam.ParDo(_SceneExamples(kind, source, settings))
+  )
 
 
 def record_counts(kind: str, pipeline_result) -> dict[str, int]:
@@ -78,7 +85,8 @@ def record_counts(kind: str, pipeline_result) -> dict[str, int]:
   if kind != tfds_builders.SampleRecords.KIND:
     return {}
   found = pipeline_result.metrics().query(
-      beam.metrics.MetricsFilter().with_namespace(COUNTER_NAMESPACE))
+      beam.metrics.MetricsFilter().with_namespace(COUNTER_NAMESPACE)
+  )
   counts = dict.fromkeys(_COUNTERS, 0)
   for counter in found["counters"]:
     name = counter.key.metric.name

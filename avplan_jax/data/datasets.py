@@ -91,7 +91,8 @@ def find_zarr(path: str) -> str:
     raise ValueError(
         f"{path}: expected a .zarr directory or a folder holding exactly one "
         f"*.zarr, found {len(found)}: {[os.path.basename(f) for f in found]} "
-        f"(entries: {sorted(os.listdir(path))[:20]})")
+        f"(entries: {sorted(os.listdir(path))[:20]})"
+    )
   return found[0]
 
 
@@ -105,13 +106,24 @@ def find_road_map(folder: str) -> rm.RoadMap:
   if os.path.isfile(pb_path) and os.path.isfile(meta_path):
     # Imported here: the protobuf reader is only needed for real L5 maps.
     from avplan_jax.data import l5_semantic_map  # pylint: disable=g-import-not-at-top
+
     return l5_semantic_map.read_semantic_map(pb_path, meta_path)
   if os.path.isfile(pb_path):
-    logging.warning("%s: %s found without %s (its world-to-ECEF transform); "
-                    "using an empty map", folder, SEMANTIC_MAP_FILE, META_FILE)
+    logging.warning(
+        "%s: %s found without %s (its world-to-ECEF transform); "
+        "using an empty map",
+        folder,
+        SEMANTIC_MAP_FILE,
+        META_FILE,
+    )
   else:
-    logging.warning("%s: no %s or %s; using an empty map (no lanes, crosswalks "
-                    "or lights)", folder, rm.ROAD_MAP_FILE, SEMANTIC_MAP_FILE)
+    logging.warning(
+        "%s: no %s or %s; using an empty map (no lanes, crosswalks "
+        "or lights)",
+        folder,
+        rm.ROAD_MAP_FILE,
+        SEMANTIC_MAP_FILE,
+    )
   return rm.empty_road_map()
 
 

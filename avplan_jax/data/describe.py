@@ -106,7 +106,9 @@ def scene_facts(raw: l5_zarr.RawScene, label_threshold: float) -> SceneFacts:
   distance = np.linalg.norm(offset, axis=-1)
   bearing = np.degrees(
       (np.arctan2(offset[:, 1], offset[:, 0]) - ego_yaw[kept_frame] + np.pi)
-      % (2.0 * np.pi) - np.pi)
+      % (2.0 * np.pi)
+      - np.pi
+  )
   _, track_lengths = np.unique(raw.agents["track_id"][kept], return_counts=True)
   labels = raw.agents["label_probabilities"][kept].argmax(-1)
   status = raw.faces["traffic_light_face_status"][:, l5_format.FACE_ACTIVE]
@@ -116,10 +118,12 @@ def scene_facts(raw: l5_zarr.RawScene, label_threshold: float) -> SceneFacts:
       kept_per_frame=np.bincount(kept_frame, minlength=frames),
       skipped=skipped,
       label_counts=np.bincount(labels, minlength=len(structs.L5_LABELS)),
-      within_band=np.array([(distance <= band).sum()
-                            for band in DISTANCE_BANDS_M]),
-      within_fov=np.array([(np.abs(bearing) <= 0.5 * fov).sum()
-                           for fov in FOV_DEG]),
+      within_band=np.array(
+          [(distance <= band).sum() for band in DISTANCE_BANDS_M]
+      ),
+      within_fov=np.array(
+          [(np.abs(bearing) <= 0.5 * fov).sum() for fov in FOV_DEG]
+      ),
       distance_hist=_histogram(distance, DISTANCE_EDGES_M),
       bearing_hist=_histogram(bearing, BEARING_EDGES_DEG),
       track_lengths=track_lengths,
@@ -143,17 +147,25 @@ def _spread(values: np.ndarray) -> dict[str, float]:
   if not len(values):
     return {"mean": 0.0, "median": 0.0, "p10": 0.0, "p90": 0.0, "max": 0.0}
   p10, p90 = np.percentile(values, [10, 90])
-  return {"mean": float(values.mean()), "median": float(np.median(values)),
-          "p10": float(p10), "p90": float(p90), "max": float(values.max())}
+  return {
+      "mean": float(values.mean()),
+      "median": float(np.median(values)),
+      "p10": float(p10),
+      "p90": float(p90),
+      "max": float(values.max()),
+  }
 
 
 def _track_summary(lengths: np.ndarray, num_scenes: int) -> dict:
-  summary = {"tracks": int(len(lengths)),
-             "per_scene": _fraction(len(lengths), num_scenes),
-             "mean_frames": float(lengths.mean()) if len(lengths) else 0.0}
+  summary = {
+      "tracks": int(len(lengths)),
+      "per_scene": _fraction(len(lengths), num_scenes),
+      "mean_frames": float(lengths.mean()) if len(lengths) else 0.0,
+  }
   for q in TRACK_PERCENTILES:
-    summary[f"p{q}_frames"] = (float(np.percentile(lengths, q)) if len(lengths)
-                               else 0.0)
+    summary[f"p{q}_frames"] = (
+        float(np.percentile(lengths, q)) if len(lengths) else 0.0
+    )
   return summary
 
 
@@ -166,13 +178,15 @@ def _speed_summary(speed: np.ndarray) -> dict[str, float]:
   for q in SPEED_PERCENTILES:
     summary[f"p{q}"] = float(np.percentile(speed, q)) if len(speed) else 0.0
   summary["max"] = float(speed.max()) if len(speed) else 0.0
-  summary["stopped_fraction"] = _fraction((speed < STOPPED_SPEED_MPS).sum(),
-                                          len(speed))
+  summary["stopped_fraction"] = _fraction(
+      (speed < STOPPED_SPEED_MPS).sum(), len(speed)
+  )
   return summary
 
 
-def _length_summary(lengths: np.ndarray,
-                    options: l5_zarr.SceneReadOptions) -> dict:
+def _length_summary(
+    lengths: np.ndarray, options: l5_zarr.SceneReadOptions
+) -> dict:
   short = np.flatnonzero(lengths < options.min_scene_frames)
   long = np.flatnonzero(lengths > options.max_scene_frames)
   return {
@@ -199,23 +213,39 @@ def map_summary(road_map: rm.RoadMap) -> dict[str, int]:
   }
 
 
-def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
-              options: l5_zarr.SceneReadOptions) -> dict:
+def summarize(
+    facts: list[SceneFacts],
+    road_map: rm.RoadMap,
+    options: l5_zarr.SceneReadOptions,
+) -> dict:
   """The dataset summary (JSON-ready nested dict) of per-scene facts."""
   lengths = np.array([f.num_frames for f in facts], np.int64)
-  joined = {name: np.concatenate([getattr(f, name) for f in facts])
-            if facts else np.zeros((0,))
-            for name in ("rows_per_frame", "kept_per_frame", "faces_per_frame",
-                         "ego_speed")}
+  joined = {
+      name: np.concatenate([getattr(f, name) for f in facts])
+      if facts
+      else np.zeros((0,))
+      for name in (
+          "rows_per_frame",
+          "kept_per_frame",
+          "faces_per_frame",
+          "ego_speed",
+      )
+  }
   frames = int(lengths.sum())
   kept = int(joined["kept_per_frame"].sum())
-  labels = sum((f.label_counts for f in facts), np.zeros(len(structs.L5_LABELS)))
+  labels = sum(
+      (f.label_counts for f in facts), np.zeros(len(structs.L5_LABELS))
+  )
   within = sum((f.within_band for f in facts), np.zeros(len(DISTANCE_BANDS_M)))
   in_fov = sum((f.within_fov for f in facts), np.zeros(len(FOV_DEG)))
-  total = lambda name, edges: sum((getattr(f, name) for f in facts),
-                                  np.zeros(len(edges) - 1, np.int64))
-  track_lengths = (np.concatenate([f.track_lengths for f in facts]) if facts
-                   else np.zeros(0, np.int64))
+  total = lambda name, edges: sum(
+      (getattr(f, name) for f in facts), np.zeros(len(edges) - 1, np.int64)
+  )
+  track_lengths = (
+      np.concatenate([f.track_lengths for f in facts])
+      if facts
+      else np.zeros(0, np.int64)
+  )
   faces = int(joined["faces_per_frame"].sum())
   return {
       "scenes": len(facts),
@@ -225,29 +255,43 @@ def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
           "rows": int(joined["rows_per_frame"].sum()),
           "kept_rows": kept,
           "label_threshold": options.label_threshold,
-          **{key: sum(f.skipped[key] for f in facts)
-             for key in ("rows_nonfinite", "rows_bad_extent",
-                         "rows_below_threshold")},
+          **{
+              key: sum(f.skipped[key] for f in facts)
+              for key in (
+                  "rows_nonfinite",
+                  "rows_bad_extent",
+                  "rows_below_threshold",
+              )
+          },
           "frames_without_agents": int((joined["rows_per_frame"] == 0).sum()),
           "per_frame_before_filter": _spread(joined["rows_per_frame"]),
           "per_frame_after_filter": _spread(joined["kept_per_frame"]),
       },
       "labels_of_kept_agents": {
-          structs.L5_LABELS[i]: int(labels[i]) for i in np.argsort(-labels,
-                                                                   kind="stable")
-          if labels[i] > 0},
+          structs.L5_LABELS[i]: int(labels[i])
+          for i in np.argsort(-labels, kind="stable")
+          if labels[i] > 0
+      },
       "label_shares_of_kept_agents": {
           structs.L5_LABELS[i]: _fraction(labels[i], kept)
-          for i in np.argsort(-labels, kind="stable") if labels[i] > 0},
-      "kept_agents_within": {f"{band:g}m": _fraction(count, kept)
-                             for band, count in zip(DISTANCE_BANDS_M, within)},
-      "kept_agents_in_fov": {f"{fov:g}deg": _fraction(count, kept)
-                             for fov, count in zip(FOV_DEG, in_fov)},
+          for i in np.argsort(-labels, kind="stable")
+          if labels[i] > 0
+      },
+      "kept_agents_within": {
+          f"{band:g}m": _fraction(count, kept)
+          for band, count in zip(DISTANCE_BANDS_M, within)
+      },
+      "kept_agents_in_fov": {
+          f"{fov:g}deg": _fraction(count, kept)
+          for fov, count in zip(FOV_DEG, in_fov)
+      },
       "kept_tracks": _track_summary(track_lengths, len(facts)),
       "traffic_light_faces": {
           "rows": faces,
           "per_frame_mean": _fraction(faces, frames),
-          "active_fraction": _fraction(sum(f.active_faces for f in facts), faces),
+          "active_fraction": _fraction(
+              sum(f.active_faces for f in facts), faces
+          ),
       },
       "ego_speed_mps": _speed_summary(joined["ego_speed"]),
       "scene_length": {
@@ -261,14 +305,16 @@ def summarize(facts: list[SceneFacts], road_map: rm.RoadMap,
           "bearing_edges_deg": BEARING_EDGES_DEG.tolist(),
           "bearing_counts": total("bearing_hist", BEARING_EDGES_DEG).tolist(),
           "speed_edges_mps": SPEED_EDGES_MPS.tolist(),
-          "speed_counts": _histogram(joined["ego_speed"],
-                                     SPEED_EDGES_MPS).tolist(),
+          "speed_counts": _histogram(
+              joined["ego_speed"], SPEED_EDGES_MPS
+          ).tolist(),
       },
   }
 
 
-def expert_event_rates(zarr_path: str, hours: float,
-                       num_scenes: int) -> dict[str, float] | None:
+def expert_event_rates(
+    zarr_path: str, hours: float, num_scenes: int
+) -> dict[str, float] | None:
   """Events per hour of driving from `expert_events.json` beside a zarr.
 
   Every whole-number field of a scene's events is an event count (the
@@ -281,8 +327,10 @@ def expert_event_rates(zarr_path: str, hours: float,
   with open(path) as f:
     events = json.load(f)
   if not isinstance(events, list):
-    raise ValueError(f"{path}: expected a list of per-scene events, got "
-                     f"{type(events).__name__}")
+    raise ValueError(
+        f"{path}: expected a list of per-scene events, got "
+        f"{type(events).__name__}"
+    )
   totals: dict[str, float] = {}
   for scene in events[:num_scenes]:
     for name, value in scene.items():
@@ -291,8 +339,12 @@ def expert_event_rates(zarr_path: str, hours: float,
   return {name: _fraction(count, hours) for name, count in totals.items()}
 
 
-def describe_source(source, options: l5_zarr.SceneReadOptions,
-                    max_scenes: int | None = None, progress: bool = True) -> dict:
+def describe_source(
+    source,
+    options: l5_zarr.SceneReadOptions,
+    max_scenes: int | None = None,
+    progress: bool = True,
+) -> dict:
   """Summary of a `datasets.SceneSource` (its first `max_scenes` scenes if given).
 
   Args:
@@ -305,11 +357,17 @@ def describe_source(source, options: l5_zarr.SceneReadOptions,
     Nested dict of plain numbers, lists and strings (see `summarize`), with the
     source's path under "path".
   """
-  count = source.num_scenes if max_scenes is None else min(max_scenes,
-                                                           source.num_scenes)
-  facts = [scene_facts(source.raw_scene(i), options.label_threshold)
-           for i in tqdm.trange(count, desc="describe", unit="scene",
-                                disable=not progress)]
+  count = (
+      source.num_scenes
+      if max_scenes is None
+      else min(max_scenes, source.num_scenes)
+  )
+  facts = [
+      scene_facts(source.raw_scene(i), options.label_threshold)
+      for i in tqdm.trange(
+          count, desc="describe", unit="scene", disable=not progress
+      )
+  ]
   summary = {"path": source.path, **summarize(facts, source.road_map, options)}
   rates = expert_event_rates(source.path, summary["hours"], count)
   if rates is not None:
@@ -350,20 +408,29 @@ def format_comparison(summaries: dict[str, dict]) -> str:
   """Summaries {name: summary} side by side: one row per statistic any of
   them has ("-" where another lacks it), the distributions left out."""
   names = list(summaries)
-  leaves = {name: config_identity.flatten(
-                {k: v for k, v in summary.items() if k not in _NOT_TABULATED})
-            for name, summary in summaries.items()}
+  leaves = {
+      name: config_identity.flatten(
+          {k: v for k, v in summary.items() if k not in _NOT_TABULATED}
+      )
+      for name, summary in summaries.items()
+  }
   rows = list(dict.fromkeys(key for name in names for key in leaves[name]))
   width = max(len(row) for row in rows) if rows else 10
   columns = [max(len(name), 12) for name in names]
   if "path" in rows:  # paths are long: listed above the table
     rows.remove("path")
   lines = [f"{name}: {summaries[name].get('path', '')}" for name in names]
-  lines.append(f"{'statistic':<{width}}  " + "  ".join(
-      f"{name:>{c}}" for name, c in zip(names, columns)))
+  lines.append(
+      f"{'statistic':<{width}}  "
+      + "  ".join(f"{name:>{c}}" for name, c in zip(names, columns))
+  )
   for row in rows:
-    cells = [_format_value(leaves[name][row]) if row in leaves[name] else "-"
-             for name in names]
-    lines.append(f"{row:<{width}}  " + "  ".join(
-        f"{cell:>{c}}" for cell, c in zip(cells, columns)))
+    cells = [
+        _format_value(leaves[name][row]) if row in leaves[name] else "-"
+        for name in names
+    ]
+    lines.append(
+        f"{row:<{width}}  "
+        + "  ".join(f"{cell:>{c}}" for cell, c in zip(cells, columns))
+    )
   return "\n".join(lines)

@@ -44,8 +44,10 @@ def geodetic_to_ecef(lat_deg, lng_deg, alt_m) -> np.ndarray:
     (..., 3) ECEF coordinates [m].
   """
   lat, lng, alt = np.broadcast_arrays(
-      np.asarray(lat_deg, np.float64), np.asarray(lng_deg, np.float64),
-      np.asarray(alt_m, np.float64))
+      np.asarray(lat_deg, np.float64),
+      np.asarray(lng_deg, np.float64),
+      np.asarray(alt_m, np.float64),
+  )
   x, y, z = _geodetic_to_geocentric().transform(lng, lat, alt)
   return np.stack([np.asarray(x), np.asarray(y), np.asarray(z)], axis=-1)
 
@@ -60,22 +62,30 @@ def local_frame_axes(lat_deg, lng_deg, bearing_deg) -> np.ndarray:
     (..., 3, 3) rotation whose columns are the frame's x, y, z axes in ECEF, so
     that `ecef_offset = axes @ local_point`.
   """
-  lat, lng, bearing = (np.radians(np.asarray(v, np.float64))
-                       for v in (lat_deg, lng_deg, bearing_deg))
+  lat, lng, bearing = (
+      np.radians(np.asarray(v, np.float64))
+      for v in (lat_deg, lng_deg, bearing_deg)
+  )
   lat, lng, bearing = np.broadcast_arrays(lat, lng, bearing)
   zero = np.zeros_like(lat)
   east = np.stack([-np.sin(lng), np.cos(lng), zero], axis=-1)
-  north = np.stack([-np.sin(lat) * np.cos(lng), -np.sin(lat) * np.sin(lng),
-                    np.cos(lat)], axis=-1)
-  up = np.stack([np.cos(lat) * np.cos(lng), np.cos(lat) * np.sin(lng),
-                 np.sin(lat)], axis=-1)
+  north = np.stack(
+      [-np.sin(lat) * np.cos(lng), -np.sin(lat) * np.sin(lng), np.cos(lat)],
+      axis=-1,
+  )
+  up = np.stack(
+      [np.cos(lat) * np.cos(lng), np.cos(lat) * np.sin(lng), np.sin(lat)],
+      axis=-1,
+  )
   cos_b, sin_b = np.cos(bearing)[..., None], np.sin(bearing)[..., None]
   x_axis = cos_b * east - sin_b * north
   y_axis = sin_b * east + cos_b * north
   return np.stack([x_axis, y_axis, up], axis=-1)
 
 
-def ecef_to_world_matrix(world_to_ecef, source: str = "world_to_ecef") -> np.ndarray:
+def ecef_to_world_matrix(
+    world_to_ecef, source: str = "world_to_ecef"
+) -> np.ndarray:
   """Inverts a dataset's 4x4 `world_to_ecef` affine matrix.
 
   Args:
@@ -87,12 +97,16 @@ def ecef_to_world_matrix(world_to_ecef, source: str = "world_to_ecef") -> np.nda
   """
   matrix = np.asarray(world_to_ecef, np.float64)
   if matrix.shape != (4, 4):
-    raise ValueError(f"{source}: world_to_ecef must be 4x4, got shape {matrix.shape}")
+    raise ValueError(
+        f"{source}: world_to_ecef must be 4x4, got shape {matrix.shape}"
+    )
   if not np.isfinite(matrix).all():
     raise ValueError(f"{source}: world_to_ecef has non-finite entries")
   if not np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0]):
-    raise ValueError(f"{source}: world_to_ecef last row must be (0, 0, 0, 1), "
-                     f"got {matrix[3].tolist()}")
+    raise ValueError(
+        f"{source}: world_to_ecef last row must be (0, 0, 0, 1), "
+        f"got {matrix[3].tolist()}"
+    )
   if abs(np.linalg.det(matrix[:3, :3])) < 1e-6:
     raise ValueError(f"{source}: world_to_ecef is singular")
   return np.linalg.inv(matrix)
@@ -110,13 +124,16 @@ def load_world_to_ecef(meta_path: str) -> np.ndarray:
   try:
     matrix = np.asarray(meta["world_to_ecef"], np.float64)
   except (TypeError, ValueError) as e:
-    raise ValueError(f"{meta_path}: world_to_ecef is not a numeric matrix ({e})") from e
+    raise ValueError(
+        f"{meta_path}: world_to_ecef is not a numeric matrix ({e})"
+    ) from e
   ecef_to_world_matrix(matrix, source=meta_path)  # validates
   return matrix
 
 
-def local_to_world(points_local, frame_axes, frame_origin_ecef,
-                   ecef_to_world) -> np.ndarray:
+def local_to_world(
+    points_local, frame_axes, frame_origin_ecef, ecef_to_world
+) -> np.ndarray:
   """Points in local geodetic frames -> world frame.
 
   Args:
@@ -128,6 +145,8 @@ def local_to_world(points_local, frame_axes, frame_origin_ecef,
   Returns:
     (..., N, 3) world-frame points [m].
   """
-  ecef = (np.einsum("...ij,...nj->...ni", frame_axes, points_local)
-          + frame_origin_ecef[..., None, :])
+  ecef = (
+      np.einsum("...ij,...nj->...ni", frame_axes, points_local)
+      + frame_origin_ecef[..., None, :]
+  )
   return ecef @ ecef_to_world[:3, :3].T + ecef_to_world[:3, 3]

@@ -47,8 +47,10 @@ class _Position(grain.transforms.MapWithIndex):
     self._num_real = num_real
 
   def map_with_index(self, position: int, record: int):
-    return {"index": np.int64(record),
-            "valid": np.bool_(position < self._num_real)}
+    return {
+        "index": np.int64(record),
+        "valid": np.bool_(position < self._num_real),
+    }
 
 
 class _ReadBatch(grain.transforms.MapWithIndex):
@@ -63,7 +65,9 @@ class _ReadBatch(grain.transforms.MapWithIndex):
 
   def map_with_index(self, step: int, batch):
     data = loader_lib.read_records(self._source, batch["index"])
-    return np.int64(step), loader_lib.HostBatch(data, np.asarray(batch["valid"]))
+    return np.int64(step), loader_lib.HostBatch(
+        data, np.asarray(batch["valid"])
+    )
 
 
 class GrainBatchLoader(loader_lib.BatchLoader):
@@ -78,16 +82,31 @@ class GrainBatchLoader(loader_lib.BatchLoader):
     prefetch: host batches read ahead (per worker, or by the reader threads).
   """
 
-  def __init__(self, source, global_batch_size: int, *, shuffle: bool,
-               seed: int = 0, drop_remainder: bool,
-               indices: Sequence[int] | None = None,
-               process_index: int | None = None,
-               process_count: int | None = None, prefetch: int = 2,
-               workers: int = 0):
-    super().__init__(source, global_batch_size, shuffle=shuffle, seed=seed,
-                     drop_remainder=drop_remainder, indices=indices,
-                     process_index=process_index, process_count=process_count,
-                     prefetch=prefetch)
+  def __init__(
+      self,
+      source,
+      global_batch_size: int,
+      *,
+      shuffle: bool,
+      seed: int = 0,
+      drop_remainder: bool,
+      indices: Sequence[int] | None = None,
+      process_index: int | None = None,
+      process_count: int | None = None,
+      prefetch: int = 2,
+      workers: int = 0,
+  ):
+    super().__init__(
+        source,
+        global_batch_size,
+        shuffle=shuffle,
+        seed=seed,
+        drop_remainder=drop_remainder,
+        indices=indices,
+        process_index=process_index,
+        process_count=process_count,
+        prefetch=prefetch,
+    )
     if workers < 0:
       raise ValueError(f"config.data.loader_workers={workers} must be >= 0")
     self._workers = workers
@@ -95,7 +114,8 @@ class GrainBatchLoader(loader_lib.BatchLoader):
       self._shard = grain.sharding.ShardByJaxProcess()
     else:
       self._shard = grain.sharding.ShardOptions(
-          shard_index=self._process_index, shard_count=self._process_count)
+          shard_index=self._process_index, shard_count=self._process_count
+      )
 
   def _epoch_positions(self, epoch: int) -> grain.MapDataset:
     """(steps_per_epoch,) host batches {"index": (B,) int64, "valid": (B,)}."""
@@ -109,29 +129,44 @@ class GrainBatchLoader(loader_lib.BatchLoader):
     else:  # padding slots repeat the epoch's first record, flagged invalid
       padding = np.full((total - num,), order[0], dtype=np.int64)
       order = grain.MapDataset.concatenate(
-          [order, grain.MapDataset.source(padding)])
+          [order, grain.MapDataset.source(padding)]
+      )
     positions = order.map_with_index(_Position(num))
-    mine = positions[self._shard.shard_index::self._shard.shard_count]
+    mine = positions[self._shard.shard_index :: self._shard.shard_count]
     return mine.batch(self.host_batch_size, drop_remainder=True)
 
   def _iterate(self, batches: grain.MapDataset):
     """A Grain iterator of (step, HostBatch) over `batches`, read ahead."""
     read = batches.map_with_index(_ReadBatch(self._source))
     if self._workers == 0:
-      return iter(read.to_iter_dataset(grain.ReadOptions(
-          num_threads=max(self._prefetch, 1),
-          prefetch_buffer_size=self._prefetch)))
-    return iter(read.to_iter_dataset(grain.ReadOptions(
-        num_threads=1, prefetch_buffer_size=self._prefetch)).mp_prefetch(
+      return iter(
+          read.to_iter_dataset(
+              grain.ReadOptions(
+                  num_threads=max(self._prefetch, 1),
+                  prefetch_buffer_size=self._prefetch,
+              )
+          )
+      )
+    return iter(
+        read.to_iter_dataset(
+            grain.ReadOptions(
+                num_threads=1, prefetch_buffer_size=self._prefetch
+            )
+        ).mp_prefetch(
             grain.MultiprocessingOptions(
                 num_workers=self._workers,
-                per_worker_buffer_size=max(self._prefetch, 1))))
+                per_worker_buffer_size=max(self._prefetch, 1),
+            )
+        )
+    )
 
   def epoch_indices(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
     """This process's (steps_per_epoch, host_batch_size) indices and validity."""
     batches = list(self._epoch_positions(epoch))
-    return (np.stack([b["index"] for b in batches]),
-            np.stack([b["valid"] for b in batches]))
+    return (
+        np.stack([b["index"] for b in batches]),
+        np.stack([b["valid"] for b in batches]),
+    )
 
   def epoch(self, epoch: int) -> Iterator[loader_lib.HostBatch]:
     """Yields the `steps_per_epoch` host batches of `epoch`, in order."""
@@ -151,22 +186,33 @@ class GrainBatchLoader(loader_lib.BatchLoader):
     """
     if num_epochs < 1:
       raise ValueError(f"a phase has at least one epoch, got {num_epochs}")
-    return self._iterate(grain.MapDataset.concatenate(
-        [self._epoch_positions(e) for e in range(num_epochs)]))
+    return self._iterate(
+        grain.MapDataset.concatenate(
+            [self._epoch_positions(e) for e in range(num_epochs)]
+        )
+    )
 
 
 def train_loader(source, config, **overrides) -> GrainBatchLoader:
   """Shuffled, remainder-dropping loader of `config.train.batch_size`."""
-  kwargs = dict(global_batch_size=config.train.batch_size, shuffle=True,
-                seed=config.seed, drop_remainder=True,
-                workers=config.data.loader_workers)
+  kwargs = dict(
+      global_batch_size=config.train.batch_size,
+      shuffle=True,
+      seed=config.seed,
+      drop_remainder=True,
+      workers=config.data.loader_workers,
+  )
   return GrainBatchLoader(source, **{**kwargs, **overrides})
 
 
 def eval_loader(source, config, **overrides) -> GrainBatchLoader:
   """In-order, padded loader of `config.eval.batch_size` (every record once)."""
-  kwargs = dict(global_batch_size=config.eval.batch_size, shuffle=False,
-                drop_remainder=False, workers=config.data.loader_workers)
+  kwargs = dict(
+      global_batch_size=config.eval.batch_size,
+      shuffle=False,
+      drop_remainder=False,
+      workers=config.data.loader_workers,
+  )
   return GrainBatchLoader(source, **{**kwargs, **overrides})
 
 
@@ -174,7 +220,11 @@ def scene_loader(scene_source, config, **overrides) -> GrainBatchLoader:
   """Padded, masked batches of the first `eval.closed_loop_scenes` scene logs."""
   count = config.eval.closed_loop_scenes
   count = len(scene_source) if count < 0 else min(count, len(scene_source))
-  kwargs = dict(global_batch_size=config.eval.closed_loop_batch, shuffle=False,
-                drop_remainder=False, indices=np.arange(count),
-                workers=config.data.loader_workers)
+  kwargs = dict(
+      global_batch_size=config.eval.closed_loop_batch,
+      shuffle=False,
+      drop_remainder=False,
+      indices=np.arange(count),
+      workers=config.data.loader_workers,
+  )
   return GrainBatchLoader(scene_source, **{**kwargs, **overrides})

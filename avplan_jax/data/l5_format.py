@@ -9,35 +9,47 @@ real and synthetic data share one on-disk layout.
 
 import numpy as np
 
-SCENE_DTYPE = np.dtype([
-    ("frame_index_interval", np.int64, (2,)),
-    ("host", "<U16"),
-    ("start_time", np.int64),
-    ("end_time", np.int64),
-])
+SCENE_DTYPE = np.dtype(
+    [
+        ("frame_index_interval", np.int64, (2,)),
+        ("host", "<U16"),
+        ("start_time", np.int64),
+        ("end_time", np.int64),
+    ]
+)
 
-FRAME_DTYPE = np.dtype([
-    ("timestamp", np.int64),
-    ("agent_index_interval", np.int64, (2,)),
-    ("traffic_light_faces_index_interval", np.int64, (2,)),
-    ("ego_translation", np.float64, (3,)),
-    ("ego_rotation", np.float64, (3, 3)),
-])
+FRAME_DTYPE = np.dtype(
+    [
+        ("timestamp", np.int64),
+        ("agent_index_interval", np.int64, (2,)),
+        ("traffic_light_faces_index_interval", np.int64, (2,)),
+        ("ego_translation", np.float64, (3,)),
+        ("ego_rotation", np.float64, (3, 3)),
+    ]
+)
 
-AGENT_DTYPE = np.dtype([
-    ("centroid", np.float64, (2,)),
-    ("extent", np.float32, (3,)),  # length, width, height [m]
-    ("yaw", np.float32),
-    ("velocity", np.float32, (2,)),
-    ("track_id", np.uint64),
-    ("label_probabilities", np.float32, (17,)),
-])
+AGENT_DTYPE = np.dtype(
+    [
+        ("centroid", np.float64, (2,)),
+        ("extent", np.float32, (3,)),  # length, width, height [m]
+        ("yaw", np.float32),
+        ("velocity", np.float32, (2,)),
+        ("track_id", np.uint64),
+        ("label_probabilities", np.float32, (17,)),
+    ]
+)
 
-TL_FACE_DTYPE = np.dtype([
-    ("face_id", "<U16"),
-    ("traffic_light_id", "<U16"),
-    ("traffic_light_face_status", np.float32, (3,)),  # ACTIVE, INACTIVE, UNKNOWN
-])
+TL_FACE_DTYPE = np.dtype(
+    [
+        ("face_id", "<U16"),
+        ("traffic_light_id", "<U16"),
+        (
+            "traffic_light_face_status",
+            np.float32,
+            (3,),
+        ),  # ACTIVE, INACTIVE, UNKNOWN
+    ]
+)
 
 ARRAY_DTYPES = {
     "scenes": SCENE_DTYPE,
@@ -50,7 +62,11 @@ ARRAY_DTYPES = {
 FACE_ACTIVE = 0
 
 # Chunk lengths used when writing (the published data uses the same order of size).
-WRITE_CHUNKS = {"scenes": 10_000, "frames": 10_000, "agents": 20_000,
-                "traffic_light_faces": 10_000}
+WRITE_CHUNKS = {
+    "scenes": 10_000,
+    "frames": 10_000,
+    "agents": 20_000,
+    "traffic_light_faces": 10_000,
+}
 
 TIMESTAMP_STEP_NS = 100_000_000  # 10 Hz

@@ -98,15 +98,24 @@ FACE_KINDS: dict[str, tuple[int, str]] = {
 }
 # MapElement.Element kinds the reader does not use, declared (as empty messages)
 # only so that the stats can say what a map held.
-_OTHER_ELEMENT_KINDS = {"segment": 1, "node": 2, "junction": 5,
-                        "segment_sequence": 6, "annotated_shape": 8}
+_OTHER_ELEMENT_KINDS = {
+    "segment": 1,
+    "node": 2,
+    "junction": 5,
+    "segment_sequence": 6,
+    "annotated_shape": 8,
+}
 FACE_GROUP_PREFIX = "faces:"
 ZARR_ID_CHARS = 16  # the zarr stores face and light ids as <U16
 
 
 def _field(name, number, kind, type_name=None, repeated=False, oneof=None):
-  field = _F(name=name, number=number, type=kind,
-             label=_F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL)
+  field = _F(
+      name=name,
+      number=number,
+      type=kind,
+      label=_F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL,
+  )
   if type_name:
     field.type_name = f".{_PACKAGE}.{type_name}"
   if oneof is not None:
@@ -125,72 +134,155 @@ def _message(name, fields, nested=(), oneofs=()):
 
 def _schema() -> descriptor_pb2.FileDescriptorProto:
   """The subset of road_network.proto read here (names and numbers as published)."""
-  msg, i32, s32, f32 = _F.TYPE_MESSAGE, _F.TYPE_SFIXED32, _F.TYPE_SINT32, _F.TYPE_FLOAT
+  msg, i32, s32, f32 = (
+      _F.TYPE_MESSAGE,
+      _F.TYPE_SFIXED32,
+      _F.TYPE_SINT32,
+      _F.TYPE_FLOAT,
+  )
   gid = "GlobalId"
-  boundary = _message("Boundary", [
-      _field("vertex_deltas_x_cm", 1, s32, repeated=True),
-      _field("vertex_deltas_y_cm", 2, s32, repeated=True),
-      _field("vertex_deltas_z_cm", 3, s32, repeated=True)])
-  lane = _message("Lane", [
-      _field("geo_frame", 2, msg, "GeoFrame"),
-      _field("left_boundary", 3, msg, "Lane.Boundary"),
-      _field("right_boundary", 4, msg, "Lane.Boundary"),
-      _field("lanes_ahead", 5, msg, gid, repeated=True),
-      _field("adjacent_lane_change_left", 6, msg, gid),
-      _field("adjacent_lane_change_right", 7, msg, gid),
-      _field("traffic_controls", 8, msg, gid, repeated=True)], nested=[boundary])
+  boundary = _message(
+      "Boundary",
+      [
+          _field("vertex_deltas_x_cm", 1, s32, repeated=True),
+          _field("vertex_deltas_y_cm", 2, s32, repeated=True),
+          _field("vertex_deltas_z_cm", 3, s32, repeated=True),
+      ],
+  )
+  lane = _message(
+      "Lane",
+      [
+          _field("geo_frame", 2, msg, "GeoFrame"),
+          _field("left_boundary", 3, msg, "Lane.Boundary"),
+          _field("right_boundary", 4, msg, "Lane.Boundary"),
+          _field("lanes_ahead", 5, msg, gid, repeated=True),
+          _field("adjacent_lane_change_left", 6, msg, gid),
+          _field("adjacent_lane_change_right", 7, msg, gid),
+          _field("traffic_controls", 8, msg, gid, repeated=True),
+      ],
+      nested=[boundary],
+  )
   tce_type = 0  # index of the oneof "Type"
   control_fields = [
-      _field("traffic_light", 29, msg, "TrafficControlElement.TrafficLight",
-             oneof=tce_type),
-      _field("pedestrian_crosswalk", 16, msg,
-             "TrafficControlElement.PedestrianCrosswalk", oneof=tce_type)]
+      _field(
+          "traffic_light",
+          29,
+          msg,
+          "TrafficControlElement.TrafficLight",
+          oneof=tce_type,
+      ),
+      _field(
+          "pedestrian_crosswalk",
+          16,
+          msg,
+          "TrafficControlElement.PedestrianCrosswalk",
+          oneof=tce_type,
+      ),
+  ]
   control_fields += [
-      _field(kind, number, msg, "TrafficControlElement.TrafficLightFaceState",
-             oneof=tce_type) for kind, (number, _) in FACE_KINDS.items()]
+      _field(
+          kind,
+          number,
+          msg,
+          "TrafficControlElement.TrafficLightFaceState",
+          oneof=tce_type,
+      )
+      for kind, (number, _) in FACE_KINDS.items()
+  ]
   control_fields += [
       _field("geo_frame", 2, msg, "GeoFrame"),
       _field("points_x_deltas_cm", 3, s32, repeated=True),
       _field("points_y_deltas_cm", 4, s32, repeated=True),
-      _field("points_z_deltas_cm", 5, s32, repeated=True)]
-  control = _message("TrafficControlElement", control_fields, nested=[
-      _message("TrafficLight", [_field("face_states", 3, msg, gid, repeated=True)]),
-      _message("PedestrianCrosswalk", []),
-      _message("TrafficLightFaceState", [])], oneofs=["Type"])
+      _field("points_z_deltas_cm", 5, s32, repeated=True),
+  ]
+  control = _message(
+      "TrafficControlElement",
+      control_fields,
+      nested=[
+          _message(
+              "TrafficLight",
+              [_field("face_states", 3, msg, gid, repeated=True)],
+          ),
+          _message("PedestrianCrosswalk", []),
+          _message("TrafficLightFaceState", []),
+      ],
+      oneofs=["Type"],
+  )
   element_kinds = [
       _field("lane", 3, msg, "Lane", oneof=0),
-      _field("traffic_control_element", 4, msg, "TrafficControlElement", oneof=0)]
-  element_kinds += [_field(kind, number, msg, "MapElement.Other", oneof=0)
-                    for kind, number in _OTHER_ELEMENT_KINDS.items()]
+      _field(
+          "traffic_control_element", 4, msg, "TrafficControlElement", oneof=0
+      ),
+  ]
+  element_kinds += [
+      _field(kind, number, msg, "MapElement.Other", oneof=0)
+      for kind, number in _OTHER_ELEMENT_KINDS.items()
+  ]
   element = _message("Element", element_kinds, oneofs=["element"])
   file = descriptor_pb2.FileDescriptorProto(
-      name="avplan_jax_l5_semantic_map_subset.proto", package=_PACKAGE,
-      syntax="proto3")
-  file.message_type.extend([
-      _message(gid, [_field("id", 1, _F.TYPE_BYTES)]),
-      _message("GeoLocation", [_field("lat_e7", 1, i32), _field("lng_e7", 2, i32),
-                               _field("altitude_cm", 3, s32, oneof=0)],
-               oneofs=["Altitude"]),
-      _message("GeoFrame", [_field("origin", 1, msg, "GeoLocation"),
-                            _field("bearing_degrees", 2, f32)]),
-      lane, control,
-      _message("MapElement", [_field("id", 1, msg, gid),
-                              _field("element", 2, msg, "MapElement.Element")],
-               nested=[element, _message("Other", [])]),
-      _message("MapFragment", [_field("name", 1, _F.TYPE_STRING),
-                               _field("elements", 2, msg, "MapElement",
-                                      repeated=True)]),
-  ])
+      name="avplan_jax_l5_semantic_map_subset.proto",
+      package=_PACKAGE,
+      syntax="proto3",
+  )
+  file.message_type.extend(
+      [
+          _message(gid, [_field("id", 1, _F.TYPE_BYTES)]),
+          _message(
+              "GeoLocation",
+              [
+                  _field("lat_e7", 1, i32),
+                  _field("lng_e7", 2, i32),
+                  _field("altitude_cm", 3, s32, oneof=0),
+              ],
+              oneofs=["Altitude"],
+          ),
+          _message(
+              "GeoFrame",
+              [
+                  _field("origin", 1, msg, "GeoLocation"),
+                  _field("bearing_degrees", 2, f32),
+              ],
+          ),
+          lane,
+          control,
+          _message(
+              "MapElement",
+              [
+                  _field("id", 1, msg, gid),
+                  _field("element", 2, msg, "MapElement.Element"),
+              ],
+              nested=[element, _message("Other", [])],
+          ),
+          _message(
+              "MapFragment",
+              [
+                  _field("name", 1, _F.TYPE_STRING),
+                  _field("elements", 2, msg, "MapElement", repeated=True),
+              ],
+          ),
+      ]
+  )
   return file
 
 
 def _message_classes() -> dict[str, type]:
   pool = descriptor_pool.DescriptorPool()
   pool.Add(_schema())
-  names = ("GlobalId", "GeoLocation", "GeoFrame", "Lane", "TrafficControlElement",
-           "MapElement", "MapFragment")
-  return {name: message_factory.GetMessageClass(
-      pool.FindMessageTypeByName(f"{_PACKAGE}.{name}")) for name in names}
+  names = (
+      "GlobalId",
+      "GeoLocation",
+      "GeoFrame",
+      "Lane",
+      "TrafficControlElement",
+      "MapElement",
+      "MapFragment",
+  )
+  return {
+      name: message_factory.GetMessageClass(
+          pool.FindMessageTypeByName(f"{_PACKAGE}.{name}")
+      )
+      for name in names
+  }
 
 
 _CLASSES = _message_classes()
@@ -238,10 +330,13 @@ class MapReadStats:
 
   source: str
   elements: int = 0
-  kinds: collections.Counter = dataclasses.field(default_factory=collections.Counter)
+  kinds: collections.Counter = dataclasses.field(
+      default_factory=collections.Counter
+  )
   kept: dict = dataclasses.field(default_factory=dict)
   problems: collections.Counter = dataclasses.field(
-      default_factory=collections.Counter)
+      default_factory=collections.Counter
+  )
   examples: dict = dataclasses.field(default_factory=dict)
 
   def summary(self) -> str:
@@ -251,7 +346,8 @@ class MapReadStats:
     if self.problems:
       text += "; problems: " + ", ".join(
           f"{k} {v} (e.g. {self.examples[k][0]})"
-          for k, v in sorted(self.problems.items()))
+          for k, v in sorted(self.problems.items())
+      )
     return text
 
 
@@ -278,7 +374,9 @@ class _ProblemLog:
 class _LocalGeometry:
   """Polylines of one element in its local frame [m]; frame as stored."""
 
-  frame: tuple[float, float, float, float]  # lat_deg, lng_deg, alt_m, bearing_deg
+  frame: tuple[
+      float, float, float, float
+  ]  # lat_deg, lng_deg, alt_m, bearing_deg
   polylines: list[np.ndarray]  # each (n, 3)
 
 
@@ -287,9 +385,13 @@ class _Parsed:
   """The elements of a fragment, sorted by kind; geometry still local."""
 
   lanes: dict = dataclasses.field(default_factory=dict)  # id -> Lane message
-  lane_geometry: dict = dataclasses.field(default_factory=dict)  # id -> _LocalGeometry
+  lane_geometry: dict = dataclasses.field(
+      default_factory=dict
+  )  # id -> _LocalGeometry
   crosswalk_geometry: dict = dataclasses.field(default_factory=dict)
-  light_faces: dict = dataclasses.field(default_factory=dict)  # id -> [face ids]
+  light_faces: dict = dataclasses.field(
+      default_factory=dict
+  )  # id -> [face ids]
   face_colours: dict = dataclasses.field(default_factory=dict)  # id -> colour
   control_ids: set = dataclasses.field(default_factory=set)  # every control
 
@@ -304,18 +406,28 @@ def parse_fragment(data: bytes, source: str):
     raise ValueError(f"{source}: not a protobuf MapFragment ({e})") from e
   # Protobuf skips unknown fields, so arbitrary bytes can parse; a MapFragment's
   # top level holds only its name (1) and elements (2).
-  stray = sorted({f.field_number for f in unknown_fields.UnknownFieldSet(fragment)})
+  stray = sorted(
+      {f.field_number for f in unknown_fields.UnknownFieldSet(fragment)}
+  )
   if stray:
-    raise ValueError(f"{source}: not a MapFragment (top-level field numbers "
-                     f"{stray[:5]} are not part of the schema)")
+    raise ValueError(
+        f"{source}: not a MapFragment (top-level field numbers "
+        f"{stray[:5]} are not part of the schema)"
+    )
   return fragment
 
 
 def _geo_frame(frame) -> tuple[float, float, float, float]:
   origin = frame.origin
-  altitude = origin.altitude_cm / 100.0 if origin.HasField("altitude_cm") else 0.0
-  return (origin.lat_e7 / 1e7, origin.lng_e7 / 1e7, altitude,
-          float(frame.bearing_degrees))
+  altitude = (
+      origin.altitude_cm / 100.0 if origin.HasField("altitude_cm") else 0.0
+  )
+  return (
+      origin.lat_e7 / 1e7,
+      origin.lng_e7 / 1e7,
+      altitude,
+      float(frame.bearing_degrees),
+  )
 
 
 def _cumulative_cm(x, y, z) -> np.ndarray | None:
@@ -341,8 +453,10 @@ def _decode_id(gid, index: int, kind: str, problem: _ProblemLog) -> str | None:
   try:
     return raw.decode("utf-8")
   except UnicodeDecodeError:
-    problem(ID_NOT_UTF8, f"element #{index} ({kind}) id {raw!r} is not UTF-8; "
-            "skipped")
+    problem(
+        ID_NOT_UTF8,
+        f"element #{index} ({kind}) id {raw!r} is not UTF-8; " "skipped",
+    )
     return None
 
 
@@ -364,51 +478,75 @@ def _parse_lane(lane, lane_id, index, parsed, problem):
   sides = []
   for side in ("left_boundary", "right_boundary"):
     boundary = getattr(lane, side)
-    vertices = _cumulative_cm(boundary.vertex_deltas_x_cm,
-                              boundary.vertex_deltas_y_cm,
-                              boundary.vertex_deltas_z_cm)
+    vertices = _cumulative_cm(
+        boundary.vertex_deltas_x_cm,
+        boundary.vertex_deltas_y_cm,
+        boundary.vertex_deltas_z_cm,
+    )
     if vertices is None or len(vertices) < 2:
-      detail = ("x/y/z delta lists differ in length" if vertices is None
-                else f"{len(vertices)} vertices (need >= 2)")
+      detail = (
+          "x/y/z delta lists differ in length"
+          if vertices is None
+          else f"{len(vertices)} vertices (need >= 2)"
+      )
       problem(LANE_BAD_BOUNDARY, f"{where} {side}: {detail}; skipped")
       return
     sides.append(vertices)
   parsed.lanes[lane_id] = lane
-  parsed.lane_geometry[lane_id] = _LocalGeometry(_geo_frame(lane.geo_frame), sides)
+  parsed.lane_geometry[lane_id] = _LocalGeometry(
+      _geo_frame(lane.geo_frame), sides
+  )
 
 
 def _parse_crosswalk(control, element_id, index, parsed, problem):
   where = f"crosswalk {element_id!r} (element #{index})"
-  vertices = _cumulative_cm(control.points_x_deltas_cm, control.points_y_deltas_cm,
-                            control.points_z_deltas_cm)
+  vertices = _cumulative_cm(
+      control.points_x_deltas_cm,
+      control.points_y_deltas_cm,
+      control.points_z_deltas_cm,
+  )
   if not control.HasField("geo_frame") or vertices is None or len(vertices) < 3:
-    detail = ("no geo_frame" if not control.HasField("geo_frame") else
-              "x/y/z delta lists differ in length" if vertices is None else
-              f"{len(vertices)} points (need >= 3)")
+    detail = (
+        "no geo_frame"
+        if not control.HasField("geo_frame")
+        else "x/y/z delta lists differ in length"
+        if vertices is None
+        else f"{len(vertices)} points (need >= 3)"
+    )
     problem(CROSSWALK_BAD_POLYGON, f"{where}: {detail}; skipped")
     return
   parsed.crosswalk_geometry[element_id] = _LocalGeometry(
-      _geo_frame(control.geo_frame), [vertices])
+      _geo_frame(control.geo_frame), [vertices]
+  )
 
 
-def _sort_elements(fragment, source: str, problem: _ProblemLog,
-                   stats: MapReadStats) -> _Parsed:
+def _sort_elements(
+    fragment, source: str, problem: _ProblemLog, stats: MapReadStats
+) -> _Parsed:
   """One pass over the elements: ids, kinds, local geometry."""
   parsed = _Parsed()
   seen: set[str] = set()
   elements = fragment.elements
   stats.elements = len(elements)
-  for index, element in enumerate(tqdm.tqdm(
-      elements, desc=f"semantic map {os.path.basename(source)}", unit="element",
-      disable=len(elements) < 20_000, leave=False)):
+  for index, element in enumerate(
+      tqdm.tqdm(
+          elements,
+          desc=f"semantic map {os.path.basename(source)}",
+          unit="element",
+          disable=len(elements) < 20_000,
+          leave=False,
+      )
+  ):
     kind = _element_kind(element)
     stats.kinds[kind] += 1
     element_id = _decode_id(element.id, index, kind, problem)
     if element_id is None:
       continue
     if element_id in seen:
-      problem(DUPLICATE_ID, f"element #{index} ({kind}) repeats id "
-              f"{element_id!r}; skipped")
+      problem(
+          DUPLICATE_ID,
+          f"element #{index} ({kind}) repeats id " f"{element_id!r}; skipped",
+      )
       continue
     seen.add(element_id)
     if kind == "lane":
@@ -422,17 +560,22 @@ def _sort_elements(fragment, source: str, problem: _ProblemLog,
       _parse_crosswalk(control, element_id, index, parsed, problem)
     elif kind == "traffic_light":
       parsed.light_faces[element_id] = [
-          f.id.decode("utf-8", "replace") for f in control.traffic_light.face_states]
+          f.id.decode("utf-8", "replace")
+          for f in control.traffic_light.face_states
+      ]
     elif kind == "face":
-      parsed.face_colours[element_id] = FACE_KINDS[control.WhichOneof("Type")][1]
+      parsed.face_colours[element_id] = FACE_KINDS[control.WhichOneof("Type")][
+          1
+      ]
   return parsed
 
 
 # -------------------------------------------------------------------- geometry
 
 
-def _to_world_xy(geometries: Sequence[_LocalGeometry],
-                 ecef_to_world: np.ndarray) -> list[list[np.ndarray]]:
+def _to_world_xy(
+    geometries: Sequence[_LocalGeometry], ecef_to_world: np.ndarray
+) -> list[list[np.ndarray]]:
   """Local polylines of many elements -> world (n, 2), in one vectorised pass."""
   if not geometries:
     return []
@@ -440,15 +583,18 @@ def _to_world_xy(geometries: Sequence[_LocalGeometry],
   origins = geodetic.geodetic_to_ecef(frames[:, 0], frames[:, 1], frames[:, 2])
   axes = geodetic.local_frame_axes(frames[:, 0], frames[:, 1], frames[:, 3])
   polylines = [p for g in geometries for p in g.polylines]
-  owner = np.repeat(np.arange(len(geometries)),
-                    [sum(len(p) for p in g.polylines) for g in geometries])
+  owner = np.repeat(
+      np.arange(len(geometries)),
+      [sum(len(p) for p in g.polylines) for g in geometries],
+  )
   points = np.concatenate(polylines)  # (P, 3)
-  world = geodetic.local_to_world(points[:, None], axes[owner], origins[owner],
-                                  ecef_to_world)[:, 0, :2]
+  world = geodetic.local_to_world(
+      points[:, None], axes[owner], origins[owner], ecef_to_world
+  )[:, 0, :2]
   pieces = np.split(world, np.cumsum([len(p) for p in polylines])[:-1])
   out, start = [], 0
   for g in geometries:
-    out.append(pieces[start:start + len(g.polylines)])
+    out.append(pieces[start : start + len(g.polylines)])
     start += len(g.polylines)
   return out
 
@@ -465,14 +611,23 @@ def _lane_lights(lane_id, controls, parsed, lights, face_groups, problem):
     elif control_id in parsed.face_colours:
       named_faces.append(control_id)
     elif control_id not in parsed.control_ids:
-      problem(LANE_MISSING_CONTROL, f"lane {lane_id!r} traffic_controls names "
-              f"{control_id!r}, which is not a traffic control element of the map")
-  faces_of_lights = {f for light in named_lights for f in lights[light].face_colours}
+      problem(
+          LANE_MISSING_CONTROL,
+          f"lane {lane_id!r} traffic_controls names "
+          f"{control_id!r}, which is not a traffic control element of the map",
+      )
+  faces_of_lights = {
+      f for light in named_lights for f in lights[light].face_colours
+  }
   if not named_faces or set(named_faces) == faces_of_lights:
     return tuple(named_lights)
   group_id = FACE_GROUP_PREFIX + ",".join(sorted(named_faces))
-  face_groups.setdefault(group_id, rm.TrafficLight(
-      group_id, {f: parsed.face_colours[f] for f in sorted(named_faces)}))
+  face_groups.setdefault(
+      group_id,
+      rm.TrafficLight(
+          group_id, {f: parsed.face_colours[f] for f in sorted(named_faces)}
+      ),
+  )
   return (group_id,)
 
 
@@ -485,15 +640,23 @@ def _build_lights(parsed: _Parsed, problem: _ProblemLog) -> dict:
         colours[face_id] = parsed.face_colours[face_id]
         owned.add(face_id)
       else:
-        problem(LIGHT_MISSING_FACE, f"traffic light {light_id!r} face_states names "
-                f"{face_id!r}, which is not a face element of the map")
+        problem(
+            LIGHT_MISSING_FACE,
+            f"traffic light {light_id!r} face_states names "
+            f"{face_id!r}, which is not a face element of the map",
+        )
     lights[light_id] = rm.TrafficLight(light_id, colours)
   for face_id in parsed.face_colours:
     if face_id not in owned:
-      problem(FACE_WITHOUT_LIGHT, f"face {face_id!r} belongs to no traffic light")
+      problem(
+          FACE_WITHOUT_LIGHT, f"face {face_id!r} belongs to no traffic light"
+      )
     if len(face_id) > ZARR_ID_CHARS:
-      problem(FACE_ID_TOO_LONG, f"face {face_id!r} has more than {ZARR_ID_CHARS} "
-              "characters: it cannot match a zarr <U16 face_id")
+      problem(
+          FACE_ID_TOO_LONG,
+          f"face {face_id!r} has more than {ZARR_ID_CHARS} "
+          "characters: it cannot match a zarr <U16 face_id",
+      )
   return lights
 
 
@@ -501,15 +664,18 @@ def _ref(gid) -> str:
   return gid.id.decode("utf-8", "replace")
 
 
-def _build_road_map(parsed: _Parsed, ecef_to_world: np.ndarray,
-                    problem: _ProblemLog) -> rm.RoadMap:
+def _build_road_map(
+    parsed: _Parsed, ecef_to_world: np.ndarray, problem: _ProblemLog
+) -> rm.RoadMap:
   lights = _build_lights(parsed, problem)
   lane_ids = list(parsed.lanes)
-  lane_world = _to_world_xy([parsed.lane_geometry[i] for i in lane_ids],
-                            ecef_to_world)
+  lane_world = _to_world_xy(
+      [parsed.lane_geometry[i] for i in lane_ids], ecef_to_world
+  )
   cw_ids = list(parsed.crosswalk_geometry)
-  cw_world = _to_world_xy([parsed.crosswalk_geometry[i] for i in cw_ids],
-                          ecef_to_world)
+  cw_world = _to_world_xy(
+      [parsed.crosswalk_geometry[i] for i in cw_ids], ecef_to_world
+  )
   face_groups: dict[str, rm.TrafficLight] = {}
   lanes = []
   for lane_id, (left, right) in zip(lane_ids, lane_world):
@@ -519,33 +685,62 @@ def _build_road_map(parsed: _Parsed, ecef_to_world: np.ndarray,
       if ahead in parsed.lanes:
         successors.append(ahead)
       else:
-        problem(LANE_MISSING_SUCCESSOR, f"lane {lane_id!r} lanes_ahead names "
-                f"{ahead!r}, which is not a lane of the map")
+        problem(
+            LANE_MISSING_SUCCESSOR,
+            f"lane {lane_id!r} lanes_ahead names "
+            f"{ahead!r}, which is not a lane of the map",
+        )
     neighbours = []
     for side in ("adjacent_lane_change_left", "adjacent_lane_change_right"):
       other = _ref(getattr(message, side))
       if other and other not in parsed.lanes:  # an empty id: no lane change
-        problem(LANE_MISSING_NEIGHBOUR, f"lane {lane_id!r} {side} names "
-                f"{other!r}, which is not a lane of the map")
+        problem(
+            LANE_MISSING_NEIGHBOUR,
+            f"lane {lane_id!r} {side} names "
+            f"{other!r}, which is not a lane of the map",
+        )
         other = ""
       neighbours.append(other or None)
-    light_ids = _lane_lights(lane_id, [_ref(c) for c in message.traffic_controls],
-                             parsed, lights, face_groups, problem)
-    lanes.append(rm.Lane(id=lane_id, left=left, right=right,
-                         successors=tuple(successors), left_neighbour=neighbours[0],
-                         right_neighbour=neighbours[1], light_ids=light_ids))
-  crosswalks = [rm.Crosswalk(id=i, polygon=polygon)
-                for i, (polygon,) in zip(cw_ids, cw_world)]
-  return rm.RoadMap(lanes=lanes, crosswalks=crosswalks,
-                    lights=list(lights.values()) + list(face_groups.values()))
+    light_ids = _lane_lights(
+        lane_id,
+        [_ref(c) for c in message.traffic_controls],
+        parsed,
+        lights,
+        face_groups,
+        problem,
+    )
+    lanes.append(
+        rm.Lane(
+            id=lane_id,
+            left=left,
+            right=right,
+            successors=tuple(successors),
+            left_neighbour=neighbours[0],
+            right_neighbour=neighbours[1],
+            light_ids=light_ids,
+        )
+    )
+  crosswalks = [
+      rm.Crosswalk(id=i, polygon=polygon)
+      for i, (polygon,) in zip(cw_ids, cw_world)
+  ]
+  return rm.RoadMap(
+      lanes=lanes,
+      crosswalks=crosswalks,
+      lights=list(lights.values()) + list(face_groups.values()),
+  )
 
 
 # ------------------------------------------------------------------ the reader
 
 
-def read_semantic_map_bytes(data: bytes, world_to_ecef: np.ndarray, *,
-                            source: str = "<bytes>", strict: bool = False,
-                            ) -> tuple[rm.RoadMap, MapReadStats]:
+def read_semantic_map_bytes(
+    data: bytes,
+    world_to_ecef: np.ndarray,
+    *,
+    source: str = "<bytes>",
+    strict: bool = False,
+) -> tuple[rm.RoadMap, MapReadStats]:
   """Parses `semantic_map.pb` bytes into a world-frame `RoadMap`.
 
   Args:
@@ -565,14 +760,22 @@ def read_semantic_map_bytes(data: bytes, world_to_ecef: np.ndarray, *,
   parsed = _sort_elements(fragment, source, problem, stats)
   road_map = _build_road_map(parsed, ecef_to_world, problem)
   groups = sum(l.id.startswith(FACE_GROUP_PREFIX) for l in road_map.lights)
-  stats.kept = {"lanes": len(road_map.lanes), "crosswalks": len(road_map.crosswalks),
-                "traffic_lights": len(road_map.lights) - groups,
-                "face_groups": groups}
+  stats.kept = {
+      "lanes": len(road_map.lanes),
+      "crosswalks": len(road_map.crosswalks),
+      "traffic_lights": len(road_map.lights) - groups,
+      "face_groups": groups,
+  }
   return road_map, stats
 
 
-def read_semantic_map(pb_path: str, meta_path: str, *, return_stats: bool = False,
-                      strict: bool = False):
+def read_semantic_map(
+    pb_path: str,
+    meta_path: str,
+    *,
+    return_stats: bool = False,
+    strict: bool = False,
+):
   """Reads an L5 `semantic_map.pb` into a world-frame `RoadMap`.
 
   Parsing is fast enough not to need a cache (about 1 s for 8,000 lanes; a
@@ -592,8 +795,9 @@ def read_semantic_map(pb_path: str, meta_path: str, *, return_stats: bool = Fals
   world_to_ecef = geodetic.load_world_to_ecef(meta_path)
   with open(pb_path, "rb") as f:
     data = f.read()
-  road_map, stats = read_semantic_map_bytes(data, world_to_ecef, source=pb_path,
-                                            strict=strict)
+  road_map, stats = read_semantic_map_bytes(
+      data, world_to_ecef, source=pb_path, strict=strict
+  )
   if stats.problems or not road_map.lanes:
     logging.warning("%s", stats.summary())
   else:
@@ -633,11 +837,15 @@ def _deltas_cm(points_m: np.ndarray) -> tuple[list[int], list[int]]:
   return deltas[:, 0].tolist(), deltas[:, 1].tolist()
 
 
-def fragment_from_road_map(local_map: rm.RoadMap, frame: GeoFrame, *,
-                           element_frames: Mapping[str, GeoFrame] | None = None,
-                           face_kinds: Mapping[str, str] | None = None,
-                           lane_controls: Mapping[str, Sequence[str]] | None = None,
-                           name: str = ""):
+def fragment_from_road_map(
+    local_map: rm.RoadMap,
+    frame: GeoFrame,
+    *,
+    element_frames: Mapping[str, GeoFrame] | None = None,
+    face_kinds: Mapping[str, str] | None = None,
+    lane_controls: Mapping[str, Sequence[str]] | None = None,
+    name: str = "",
+):
   """A `MapFragment` message holding `local_map` (for tests and benchmarks).
 
   Args:
@@ -667,7 +875,10 @@ def fragment_from_road_map(local_map: rm.RoadMap, frame: GeoFrame, *,
   for lane in local_map.lanes:
     message = add(lane.id).lane
     _set_geo_frame(message.geo_frame, element_frames.get(lane.id, frame))
-    for side, points in (("left_boundary", lane.left), ("right_boundary", lane.right)):
+    for side, points in (
+        ("left_boundary", lane.left),
+        ("right_boundary", lane.right),
+    ):
       x, y = _deltas_cm(points)
       getattr(message, side).vertex_deltas_x_cm.extend(x)
       getattr(message, side).vertex_deltas_y_cm.extend(y)
@@ -679,7 +890,11 @@ def fragment_from_road_map(local_map: rm.RoadMap, frame: GeoFrame, *,
     controls = lane_controls.get(lane.id)
     if controls is None:
       controls = list(lane.light_ids) + [
-          f for l in lane.light_ids if l in lights for f in lights[l].face_colours]
+          f
+          for l in lane.light_ids
+          if l in lights
+          for f in lights[l].face_colours
+      ]
     message.traffic_controls.extend(GlobalId(id=c.encode()) for c in controls)
   for crosswalk in local_map.crosswalks:
     control = add(crosswalk.id).traffic_control_element
@@ -693,7 +908,8 @@ def fragment_from_road_map(local_map: rm.RoadMap, frame: GeoFrame, *,
     control = add(light.id).traffic_control_element
     _set_geo_frame(control.geo_frame, element_frames.get(light.id, frame))
     control.traffic_light.face_states.extend(
-        GlobalId(id=f.encode()) for f in light.face_colours)
+        GlobalId(id=f.encode()) for f in light.face_colours
+    )
     face_colours.update(light.face_colours)
   for face_id, colour in face_colours.items():
     kind = face_kinds.get(face_id, f"signal_{colour}_face")
@@ -705,8 +921,9 @@ def fragment_from_road_map(local_map: rm.RoadMap, frame: GeoFrame, *,
   return fragment
 
 
-def write_semantic_map(local_map: rm.RoadMap, path: str, frame: GeoFrame,
-                       **options) -> None:
+def write_semantic_map(
+    local_map: rm.RoadMap, path: str, frame: GeoFrame, **options
+) -> None:
   """Writes `fragment_from_road_map(local_map, frame, **options)` to `path`."""
   data = fragment_from_road_map(local_map, frame, **options).SerializeToString()
   tmp = f"{path}.tmp"

@@ -76,22 +76,35 @@ class SceneReadOptions:
   future_frames: int = 12
 
   def __post_init__(self):
-    for name in ("max_scene_frames", "max_scene_agents", "max_scene_lanes",
-                 "max_crosswalks", "crosswalk_points"):
+    for name in (
+        "max_scene_frames",
+        "max_scene_agents",
+        "max_scene_lanes",
+        "max_crosswalks",
+        "crosswalk_points",
+    ):
       if getattr(self, name) < 1:
-        raise ValueError(f"config.data.{name} must be >= 1, got "
-                         f"{getattr(self, name)}")
+        raise ValueError(
+            f"config.data.{name} must be >= 1, got " f"{getattr(self, name)}"
+        )
     if self.lane_points < 2:
-      raise ValueError(f"config.data.lane_points must be >= 2, got "
-                       f"{self.lane_points}")
+      raise ValueError(
+          f"config.data.lane_points must be >= 2, got " f"{self.lane_points}"
+      )
     if not 0.0 <= self.label_threshold < 1.0:
-      raise ValueError(f"config.data.label_threshold must be in [0, 1), got "
-                       f"{self.label_threshold}")
+      raise ValueError(
+          f"config.data.label_threshold must be in [0, 1), got "
+          f"{self.label_threshold}"
+      )
 
   @classmethod
   def from_config(cls, data_config) -> "SceneReadOptions":
-    return cls(**{field.name: data_config[field.name]
-                  for field in dataclasses.fields(cls)})
+    return cls(
+        **{
+            field.name: data_config[field.name]
+            for field in dataclasses.fields(cls)
+        }
+    )
 
   @property
   def min_scene_frames(self) -> int:
@@ -140,20 +153,34 @@ def check_dtype(array_name: str, found: np.dtype, path: str) -> None:
   found_fields = found.fields or {}
   for field, (want, _) in expected.fields.items():
     if field not in found_fields:
-      raise L5FormatError(f"{path}: array {array_name!r} has no field {field!r} "
-                          f"(expected dtype {want}, found dtype {found})")
+      raise L5FormatError(
+          f"{path}: array {array_name!r} has no field {field!r} "
+          f"(expected dtype {want}, found dtype {found})"
+      )
     got = found_fields[field][0]
     if got != want:
-      raise L5FormatError(f"{path}: array {array_name!r} field {field!r}: "
-                          f"expected dtype {want}, found {got}")
+      raise L5FormatError(
+          f"{path}: array {array_name!r} field {field!r}: "
+          f"expected dtype {want}, found {got}"
+      )
   extra = sorted(set(found_fields) - set(expected.fields))
-  raise L5FormatError(f"{path}: array {array_name!r}: expected dtype {expected}, "
-                      f"found {found} (unexpected fields {extra})")
+  raise L5FormatError(
+      f"{path}: array {array_name!r}: expected dtype {expected}, "
+      f"found {found} (unexpected fields {extra})"
+  )
 
 
-def check_intervals(intervals: np.ndarray, upper: int, *, path: str, field: str,
-                    owner: str, first_owner: int = 0, cover: bool = False,
-                    allow_empty: bool = True) -> None:
+def check_intervals(
+    intervals: np.ndarray,
+    upper: int,
+    *,
+    path: str,
+    field: str,
+    owner: str,
+    first_owner: int = 0,
+    cover: bool = False,
+    allow_empty: bool = True,
+) -> None:
   """Checks half-open index intervals: ordered, contiguous, within [0, upper].
 
   Args:
@@ -173,21 +200,30 @@ def check_intervals(intervals: np.ndarray, upper: int, *, path: str, field: str,
   def fail(row, why):
     raise L5FormatError(
         f"{path}: {owner} {first_owner + row} {field} "
-        f"[{start[row]}, {end[row]}) {why}")
+        f"[{start[row]}, {end[row]}) {why}"
+    )
 
   bad = np.flatnonzero((end < start) | ((end == start) & (not allow_empty)))
   if bad.size:
-    fail(bad[0], "is empty" if end[bad[0]] == start[bad[0]] else "has end < start")
+    fail(
+        bad[0],
+        "is empty" if end[bad[0]] == start[bad[0]] else "has end < start",
+    )
   bad = np.flatnonzero((start < 0) | (end > upper))
   if bad.size:
     fail(bad[0], f"is outside [0, {upper}]")
   gaps = np.flatnonzero(start[1:] != end[:-1])
   if gaps.size:
-    fail(gaps[0] + 1, f"does not start where {owner} {first_owner + gaps[0]} ends "
-         f"({end[gaps[0]]}); intervals must be contiguous")
+    fail(
+        gaps[0] + 1,
+        f"does not start where {owner} {first_owner + gaps[0]} ends "
+        f"({end[gaps[0]]}); intervals must be contiguous",
+    )
   if cover and len(intervals) and (start[0] != 0 or end[-1] != upper):
-    raise L5FormatError(f"{path}: {field} intervals cover [{start[0]}, {end[-1]}) "
-                        f"but the indexed array has {upper} rows")
+    raise L5FormatError(
+        f"{path}: {field} intervals cover [{start[0]}, {end[-1]}) "
+        f"but the indexed array has {upper} rows"
+    )
 
 
 def open_l5_group(path: str) -> dict[str, zarr.Array]:
@@ -199,32 +235,44 @@ def open_l5_group(path: str) -> dict[str, zarr.Array]:
   if not os.path.exists(path):
     raise FileNotFoundError(f"{path}: no such dataset")
   if not os.path.isfile(os.path.join(path, ".zgroup")):
-    raise L5FormatError(f"{path}: not an L5 dataset (no zarr group: .zgroup "
-                        f"missing)")
+    raise L5FormatError(
+        f"{path}: not an L5 dataset (no zarr group: .zgroup " f"missing)"
+    )
   try:
     group = zarr.open_group(path, mode="r")
-  except (ValueError, json.JSONDecodeError, zarr.errors.GroupNotFoundError,
-          zarr.errors.MetadataError) as e:
+  except (
+      ValueError,
+      json.JSONDecodeError,
+      zarr.errors.GroupNotFoundError,
+      zarr.errors.MetadataError,
+  ) as e:
     raise L5FormatError(f"{path}: not a readable zarr group ({e})") from e
   arrays = {}
   for name in l5_format.ARRAY_DTYPES:
     try:
       array = group[name]
     except KeyError:
-      raise L5FormatError(f"{path}: missing array {name!r} (found "
-                          f"{sorted(group.array_keys())})") from None
+      raise L5FormatError(
+          f"{path}: missing array {name!r} (found "
+          f"{sorted(group.array_keys())})"
+      ) from None
     except (ValueError, json.JSONDecodeError, zarr.errors.MetadataError) as e:
-      raise L5FormatError(f"{path}: array {name!r} has unreadable metadata "
-                          f"({e})") from e
+      raise L5FormatError(
+          f"{path}: array {name!r} has unreadable metadata " f"({e})"
+      ) from e
     if not isinstance(array, zarr.Array) or array.ndim != 1:
-      raise L5FormatError(f"{path}: {name!r} must be a 1-D array, found "
-                          f"{type(array).__name__} {getattr(array, 'shape', '')}")
+      raise L5FormatError(
+          f"{path}: {name!r} must be a 1-D array, found "
+          f"{type(array).__name__} {getattr(array, 'shape', '')}"
+      )
     check_dtype(name, array.dtype, path)
     arrays[name] = array
   return arrays
 
 
-def read_rows(array: zarr.Array, start: int, stop: int, path: str) -> np.ndarray:
+def read_rows(
+    array: zarr.Array, start: int, stop: int, path: str
+) -> np.ndarray:
   """Rows [start, stop) of a 1-D zarr array, chunk by chunk, naming broken chunks.
 
   A missing chunk file raises (zarr 2 would return fill values); a truncated or
@@ -238,15 +286,19 @@ def read_rows(array: zarr.Array, start: int, stop: int, path: str) -> np.ndarray
   for chunk in range(start // size, (stop - 1) // size + 1):
     key = f"{array.path}/{chunk}"
     if key not in store:
-      raise L5FormatError(f"{path}: array {array.path!r} chunk {chunk} "
-                          f"(rows {chunk * size}..{(chunk + 1) * size - 1}) is "
-                          f"missing")
+      raise L5FormatError(
+          f"{path}: array {array.path!r} chunk {chunk} "
+          f"(rows {chunk * size}..{(chunk + 1) * size - 1}) is "
+          f"missing"
+      )
     low, high = max(start, chunk * size), min(stop, (chunk + 1) * size)
     try:
       pieces.append(array[low:high])
     except (RuntimeError, ValueError, OSError) as e:
-      raise L5FormatError(f"{path}: array {array.path!r} chunk {chunk} is "
-                          f"truncated or corrupt ({type(e).__name__}: {e})") from e
+      raise L5FormatError(
+          f"{path}: array {array.path!r} chunk {chunk} is "
+          f"truncated or corrupt ({type(e).__name__}: {e})"
+      ) from e
   return np.concatenate(pieces)
 
 
@@ -260,23 +312,29 @@ def ego_poses(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   return frames["ego_translation"][:, :2], yaw
 
 
-def label_passes(label_probabilities: np.ndarray, threshold: float) -> np.ndarray:
+def label_passes(
+    label_probabilities: np.ndarray, threshold: float
+) -> np.ndarray:
   """(..., 17) probabilities -> (...) bool: P(CAR..ANIMAL) > threshold."""
   return label_probabilities[..., structs.L5_KEPT_LABELS].sum(-1) > threshold
 
 
-def filter_agent_rows(agents: np.ndarray,
-                      threshold: float) -> tuple[np.ndarray, dict[str, int]]:
+def filter_agent_rows(
+    agents: np.ndarray, threshold: float
+) -> tuple[np.ndarray, dict[str, int]]:
   """Which agent rows (R,) become observations, and why the others do not.
 
   Returns:
     (kept (R,) bool, counts {"rows_nonfinite", "rows_bad_extent",
     "rows_below_threshold"}); each skipped row is counted once, in that order.
   """
-  finite = (np.isfinite(agents["centroid"]).all(-1) & np.isfinite(agents["yaw"])
-            & np.isfinite(agents["velocity"]).all(-1)
-            & np.isfinite(agents["extent"]).all(-1)
-            & np.isfinite(agents["label_probabilities"]).all(-1))
+  finite = (
+      np.isfinite(agents["centroid"]).all(-1)
+      & np.isfinite(agents["yaw"])
+      & np.isfinite(agents["velocity"]).all(-1)
+      & np.isfinite(agents["extent"]).all(-1)
+      & np.isfinite(agents["label_probabilities"]).all(-1)
+  )
   extent_ok = (agents["extent"][:, 0] > 0) & (agents["extent"][:, 1] > 0)
   labelled = label_passes(agents["label_probabilities"], threshold)
   counts = {
@@ -287,7 +345,9 @@ def filter_agent_rows(agents: np.ndarray,
   return finite & extent_ok & labelled, counts
 
 
-def first_of_each_track_frame(frame: np.ndarray, track_id: np.ndarray) -> np.ndarray:
+def first_of_each_track_frame(
+    frame: np.ndarray, track_id: np.ndarray
+) -> np.ndarray:
   """(R,) bool: the row is the first one of its (frame, track id) pair."""
   key = frame.astype(np.int64) * (_INT32_MAX + 1) + track_id.astype(np.int64)
   first = np.zeros(key.shape, bool)
@@ -295,8 +355,9 @@ def first_of_each_track_frame(frame: np.ndarray, track_id: np.ndarray) -> np.nda
   return first
 
 
-def select_tracks(track_id: np.ndarray, distance: np.ndarray,
-                  max_tracks: int) -> tuple[np.ndarray, int]:
+def select_tracks(
+    track_id: np.ndarray, distance: np.ndarray, max_tracks: int
+) -> tuple[np.ndarray, int]:
   """The tracks that come nearest to the ego, at most `max_tracks` of them.
 
   Args:
@@ -316,8 +377,9 @@ def select_tracks(track_id: np.ndarray, distance: np.ndarray,
   return np.sort(ids[order[:max_tracks]]), len(ids) - max_tracks
 
 
-def active_faces_per_frame(faces: np.ndarray, face_frame: np.ndarray,
-                           num_frames: int) -> list[set[str]]:
+def active_faces_per_frame(
+    faces: np.ndarray, face_frame: np.ndarray, num_frames: int
+) -> list[set[str]]:
   """(num_frames,) sets of the face ids reported ACTIVE at each frame."""
   active = faces["traffic_light_face_status"][:, l5_format.FACE_ACTIVE] > 0.5
   sets: list[set[str]] = [set() for _ in range(num_frames)]
@@ -329,8 +391,11 @@ def active_faces_per_frame(faces: np.ndarray, face_frame: np.ndarray,
 def count_timestamp_gaps(frames: np.ndarray) -> int:
   """Consecutive frames whose timestamps are not 0.1 +- 0.05 s apart."""
   step = np.diff(frames["timestamp"])
-  return int((np.abs(step - l5_format.TIMESTAMP_STEP_NS)
-              > _TIMESTAMP_TOLERANCE_NS).sum())
+  return int(
+      (
+          np.abs(step - l5_format.TIMESTAMP_STEP_NS) > _TIMESTAMP_TOLERANCE_NS
+      ).sum()
+  )
 
 
 # ------------------------------------------------------------- scene records
@@ -343,19 +408,28 @@ def _padded(values: np.ndarray, shape: tuple[int, ...], dtype) -> np.ndarray:
   return out
 
 
-def _agent_tracks(raw: RawScene, ego_xy: np.ndarray, origin: np.ndarray,
-                  options: SceneReadOptions, path: str):
+def _agent_tracks(
+    raw: RawScene,
+    ego_xy: np.ndarray,
+    origin: np.ndarray,
+    options: SceneReadOptions,
+    path: str,
+):
   """Padded (F, A) agent fields of a scene and the agent counters."""
   frames, slots = options.max_scene_frames, options.max_scene_agents
   agents = raw.agents
   kept, stats = filter_agent_rows(agents, options.label_threshold)
   if kept.any() and agents["track_id"][kept].max() > _INT32_MAX:
-    raise L5FormatError(f"{path}: scene {raw.index} agents field 'track_id' "
-                        f"value {agents['track_id'][kept].max()} exceeds int32")
+    raise L5FormatError(
+        f"{path}: scene {raw.index} agents field 'track_id' "
+        f"value {agents['track_id'][kept].max()} exceeds int32"
+    )
   unique = first_of_each_track_frame(raw.agent_frame, agents["track_id"])
   stats["rows_duplicate"] = int((kept & ~unique).sum())
   rows = np.flatnonzero(kept & unique)
-  frame, track = raw.agent_frame[rows], agents["track_id"][rows].astype(np.int64)
+  frame, track = raw.agent_frame[rows], agents["track_id"][rows].astype(
+      np.int64
+  )
   distance = np.linalg.norm(agents["centroid"][rows] - ego_xy[frame], axis=-1)
   kept_ids, stats["tracks_dropped"] = select_tracks(track, distance, slots)
   slot = np.searchsorted(kept_ids, track)
@@ -382,21 +456,34 @@ def _agent_tracks(raw: RawScene, ego_xy: np.ndarray, origin: np.ndarray,
       agent_velocity=scatter(chosen["velocity"], np.float32, (2,)),
       agent_label=scatter(label, np.int32),
       agent_label_prob=scatter(
-          np.take_along_axis(probabilities, label[:, None], -1)[:, 0], np.float32),
+          np.take_along_axis(probabilities, label[:, None], -1)[:, 0],
+          np.float32,
+      ),
       agent_valid=scatter(True, bool),
       agent_track_id=_padded(kept_ids.astype(np.int32), (slots,), np.int32),
   )
-  fields["agent_track_id"][len(kept_ids):] = -1
+  fields["agent_track_id"][len(kept_ids) :] = -1
   return fields, stats
 
 
-def _scene_map(raw: RawScene, ego_xy: np.ndarray, origin: np.ndarray,
-               road_map: rm.RoadMap, chunks: rm.LaneChunks,
-               options: SceneReadOptions):
+def _scene_map(
+    raw: RawScene,
+    ego_xy: np.ndarray,
+    origin: np.ndarray,
+    road_map: rm.RoadMap,
+    chunks: rm.LaneChunks,
+    options: SceneReadOptions,
+):
   """The scene's `MapPolylines`, padded (F, L) lane states and map counters."""
   polylines, chunk_lights, dropped = rm.scene_map(
-      road_map, chunks, ego_xy, origin, options.max_scene_lanes,
-      options.max_crosswalks, options.crosswalk_points)
+      road_map,
+      chunks,
+      ego_xy,
+      origin,
+      options.max_scene_lanes,
+      options.max_crosswalks,
+      options.crosswalk_points,
+  )
   if polylines.lane_left.shape[1] != options.lane_points:
     # A map without lanes comes back with 2-point chunks; they hold no point, so
     # zero arrays of the configured P are the same map.
@@ -404,17 +491,23 @@ def _scene_map(raw: RawScene, ego_xy: np.ndarray, origin: np.ndarray,
     polylines = polylines.replace(
         lane_left=np.zeros(lanes + (2,), np.float32),
         lane_right=np.zeros(lanes + (2,), np.float32),
-        lane_valid=np.zeros(lanes, bool))
+        lane_valid=np.zeros(lanes, bool),
+    )
   active = active_faces_per_frame(raw.faces, raw.face_frame, raw.num_frames)
   states = rm.lane_states(road_map, chunk_lights, active)
-  lane_state = _padded(states, (options.max_scene_frames,
-                                options.max_scene_lanes), np.int32)
+  lane_state = _padded(
+      states, (options.max_scene_frames, options.max_scene_lanes), np.int32
+  )
   return polylines.replace(lane_state=lane_state[0]), lane_state, dropped
 
 
-def build_scene_log(raw: RawScene, road_map: rm.RoadMap, chunks: rm.LaneChunks,
-                    options: SceneReadOptions, path: str = "<memory>",
-                    ) -> tuple[structs.SceneLog, dict[str, int]]:
+def build_scene_log(
+    raw: RawScene,
+    road_map: rm.RoadMap,
+    chunks: rm.LaneChunks,
+    options: SceneReadOptions,
+    path: str = "<memory>",
+) -> tuple[structs.SceneLog, dict[str, int]]:
   """Padded, masked `SceneLog` of a raw scene, and its counters.
 
   Args:
@@ -429,24 +522,29 @@ def build_scene_log(raw: RawScene, road_map: rm.RoadMap, chunks: rm.LaneChunks,
   """
   num_frames = raw.num_frames
   if num_frames > options.max_scene_frames:
-    raise ValueError(f"{path}: scene {raw.index} has {num_frames} frames, more "
-                     f"than max_scene_frames={options.max_scene_frames}")
+    raise ValueError(
+        f"{path}: scene {raw.index} has {num_frames} frames, more "
+        f"than max_scene_frames={options.max_scene_frames}"
+    )
   ego_xy, ego_yaw = ego_poses(raw.frames)
   origin = ego_xy[0].astype(np.float64)
   agent_fields, stats = _agent_tracks(raw, ego_xy, origin, options, path)
   polylines, lane_state, map_dropped = _scene_map(
-      raw, ego_xy, origin, road_map, chunks, options)
+      raw, ego_xy, origin, road_map, chunks, options
+  )
   frames = options.max_scene_frames
   scene = structs.SceneLog(
       scene_index=np.int32(raw.index),
       origin=origin,
       num_frames=np.int32(num_frames),
-      ego_xy=_padded((ego_xy - origin).astype(np.float32), (frames, 2),
-                     np.float32),
+      ego_xy=_padded(
+          (ego_xy - origin).astype(np.float32), (frames, 2), np.float32
+      ),
       ego_yaw=_padded(ego_yaw.astype(np.float32), (frames,), np.float32),
       map=polylines,
       lane_state=lane_state,
-      **agent_fields)
+      **agent_fields,
+  )
   counts_per_frame = np.bincount(raw.agent_frame, minlength=num_frames)
   stats.update(
       frames=num_frames,
@@ -456,7 +554,8 @@ def build_scene_log(raw: RawScene, road_map: rm.RoadMap, chunks: rm.LaneChunks,
       tl_face_rows=len(raw.faces),
       timestamp_gaps=count_timestamp_gaps(raw.frames),
       short_scene=int(num_frames < options.min_scene_frames),
-      **map_dropped)
+      **map_dropped,
+  )
   return scene, stats
 
 
@@ -472,18 +571,29 @@ class L5ZarrDataset:
     road_map: the dataset's map (empty when none is given).
   """
 
-  def __init__(self, path, options: SceneReadOptions | None = None,
-               road_map: rm.RoadMap | None = None):
+  def __init__(
+      self,
+      path,
+      options: SceneReadOptions | None = None,
+      road_map: rm.RoadMap | None = None,
+  ):
     self.path = os.fspath(path)
     self.options = options or SceneReadOptions()
     self.road_map = road_map if road_map is not None else rm.empty_road_map()
     self._arrays = open_l5_group(self.path)
     scenes = self._arrays["scenes"]
-    self._scene_frames = read_rows(scenes, 0, scenes.shape[0],
-                                   self.path)["frame_index_interval"]
-    check_intervals(self._scene_frames, self.num_frames, path=self.path,
-                    field="frame_index_interval", owner="scene", cover=True,
-                    allow_empty=False)
+    self._scene_frames = read_rows(scenes, 0, scenes.shape[0], self.path)[
+        "frame_index_interval"
+    ]
+    check_intervals(
+        self._scene_frames,
+        self.num_frames,
+        path=self.path,
+        field="frame_index_interval",
+        owner="scene",
+        cover=True,
+        allow_empty=False,
+    )
     self._chunks = rm.chunk_lanes(self.road_map, self.options.lane_points)
     self._last_read = None
 
@@ -506,42 +616,72 @@ class L5ZarrDataset:
   def scene_frame_range(self, index: int) -> tuple[int, int]:
     """[start, stop) of scene `index`'s rows in the frames array."""
     if not 0 <= index < self.num_scenes:
-      raise IndexError(f"{self.path}: scene {index} out of range "
-                       f"[0, {self.num_scenes})")
+      raise IndexError(
+          f"{self.path}: scene {index} out of range " f"[0, {self.num_scenes})"
+      )
     start, stop = self._scene_frames[index]
     return int(start), int(stop)
 
-  def _owned_rows(self, frames: np.ndarray, field: str, array_name: str,
-                  first_frame: int) -> tuple[np.ndarray, np.ndarray]:
+  def _owned_rows(
+      self, frames: np.ndarray, field: str, array_name: str, first_frame: int
+  ) -> tuple[np.ndarray, np.ndarray]:
     """Rows of `array_name` owned by frames, and each row's frame (0-based)."""
     intervals = frames[field]
-    check_intervals(intervals, int(self._arrays[array_name].shape[0]),
-                    path=self.path, field=field, owner="frame",
-                    first_owner=first_frame)
-    rows = read_rows(self._arrays[array_name], int(intervals[0, 0]),
-                     int(intervals[-1, 1]), self.path)
+    check_intervals(
+        intervals,
+        int(self._arrays[array_name].shape[0]),
+        path=self.path,
+        field=field,
+        owner="frame",
+        first_owner=first_frame,
+    )
+    rows = read_rows(
+        self._arrays[array_name],
+        int(intervals[0, 0]),
+        int(intervals[-1, 1]),
+        self.path,
+    )
     owner = np.repeat(np.arange(len(frames)), intervals[:, 1] - intervals[:, 0])
     return rows, owner
 
-  def read_raw_scene(self, index: int,
-                     max_frames: int | None = None) -> RawScene:
+  def read_raw_scene(
+      self, index: int, max_frames: int | None = None
+  ) -> RawScene:
     """The records of scene `index`, its first `max_frames` frames if given."""
     start, stop = self.scene_frame_range(index)
     kept_stop = stop if max_frames is None else min(stop, start + max_frames)
     frames = read_rows(self._arrays["frames"], start, kept_stop, self.path)
-    pose = np.concatenate([frames["ego_translation"],
-                           frames["ego_rotation"].reshape(len(frames), -1)], -1)
+    pose = np.concatenate(
+        [
+            frames["ego_translation"],
+            frames["ego_rotation"].reshape(len(frames), -1),
+        ],
+        -1,
+    )
     bad = np.flatnonzero(~np.isfinite(pose).all(-1))
     if bad.size:
-      raise L5FormatError(f"{self.path}: frame {start + bad[0]} of scene {index} "
-                          f"has a non-finite ego pose {pose[bad[0]].tolist()}")
-    agents, agent_frame = self._owned_rows(frames, "agent_index_interval",
-                                           "agents", start)
+      raise L5FormatError(
+          f"{self.path}: frame {start + bad[0]} of scene {index} "
+          f"has a non-finite ego pose {pose[bad[0]].tolist()}"
+      )
+    agents, agent_frame = self._owned_rows(
+        frames, "agent_index_interval", "agents", start
+    )
     faces, face_frame = self._owned_rows(
-        frames, "traffic_light_faces_index_interval", "traffic_light_faces", start)
-    return RawScene(index=index, frames=frames, agents=agents, faces=faces,
-                    agent_frame=agent_frame, face_frame=face_frame,
-                    frames_truncated=stop - kept_stop)
+        frames,
+        "traffic_light_faces_index_interval",
+        "traffic_light_faces",
+        start,
+    )
+    return RawScene(
+        index=index,
+        frames=frames,
+        agents=agents,
+        faces=faces,
+        agent_frame=agent_frame,
+        face_frame=face_frame,
+        frames_truncated=stop - kept_stop,
+    )
 
   def read_scene(self, index: int) -> tuple[structs.SceneLog, dict[str, int]]:
     """Scene `index` as a padded `SceneLog` and its counters (module docstring).
@@ -553,10 +693,15 @@ class L5ZarrDataset:
       return self._last_read[1]
     raw = self.read_raw_scene(index, self.options.max_scene_frames)
     if raw.frames_truncated:
-      logging.warning("%s: scene %d has %d frames; truncated to max_scene_frames"
-                      "=%d", self.path, index, raw.num_frames
-                      + raw.frames_truncated, self.options.max_scene_frames)
-    result = build_scene_log(raw, self.road_map, self._chunks, self.options,
-                             self.path)
+      logging.warning(
+          "%s: scene %d has %d frames; truncated to max_scene_frames" "=%d",
+          self.path,
+          index,
+          raw.num_frames + raw.frames_truncated,
+          self.options.max_scene_frames,
+      )
+    result = build_scene_log(
+        raw, self.road_map, self._chunks, self.options, self.path
+    )
     self._last_read = (index, result)
     return result

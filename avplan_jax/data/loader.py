@@ -81,18 +81,31 @@ class BatchLoader:
       processes, or fewer records than one batch with drop_remainder.
   """
 
-  def __init__(self, source, global_batch_size: int, *, shuffle: bool,
-               seed: int = 0, drop_remainder: bool,
-               indices: Sequence[int] | None = None,
-               process_index: int | None = None,
-               process_count: int | None = None, prefetch: int = 2):
+  def __init__(
+      self,
+      source,
+      global_batch_size: int,
+      *,
+      shuffle: bool,
+      seed: int = 0,
+      drop_remainder: bool,
+      indices: Sequence[int] | None = None,
+      process_index: int | None = None,
+      process_count: int | None = None,
+      prefetch: int = 2,
+  ):
     self._source = source
-    self._records = (np.arange(len(source), dtype=np.int64) if indices is None
-                     else np.asarray(indices, dtype=np.int64))
-    self._process_index = (jax.process_index() if process_index is None
-                           else process_index)
-    self._process_count = (jax.process_count() if process_count is None
-                           else process_count)
+    self._records = (
+        np.arange(len(source), dtype=np.int64)
+        if indices is None
+        else np.asarray(indices, dtype=np.int64)
+    )
+    self._process_index = (
+        jax.process_index() if process_index is None else process_index
+    )
+    self._process_count = (
+        jax.process_count() if process_count is None else process_count
+    )
     self._global_batch_size = global_batch_size
     self._shuffle, self._seed = shuffle, seed
     self._drop_remainder = drop_remainder
@@ -104,15 +117,21 @@ class BatchLoader:
     if self._records.min() < 0 or self._records.max() >= len(source):
       raise ValueError(f"{where}: indices must lie in [0, {len(source)})")
     if global_batch_size <= 0 or global_batch_size % self._process_count:
-      raise ValueError(f"global batch size {global_batch_size} must be a positive "
-                       f"multiple of the process count {self._process_count}")
+      raise ValueError(
+          f"global batch size {global_batch_size} must be a positive "
+          f"multiple of the process count {self._process_count}"
+      )
     if not 0 <= self._process_index < self._process_count:
-      raise ValueError(f"process index {self._process_index} not in "
-                       f"[0, {self._process_count})")
+      raise ValueError(
+          f"process index {self._process_index} not in "
+          f"[0, {self._process_count})"
+      )
     if drop_remainder and num < global_batch_size:
-      raise ValueError(f"{where}: {num} records are fewer than one global batch "
-                       f"of {global_batch_size}; use a smaller batch or "
-                       f"drop_remainder=False")
+      raise ValueError(
+          f"{where}: {num} records are fewer than one global batch "
+          f"of {global_batch_size}; use a smaller batch or "
+          f"drop_remainder=False"
+      )
 
   @property
   def host_batch_size(self) -> int:
@@ -134,16 +153,19 @@ class BatchLoader:
       (index, valid): (steps_per_epoch, host_batch_size) int64 source indices and
       bool validity (false for padding, which repeats the epoch's first record).
     """
-    order = self._records[epoch_order(self.num_records, self._seed, epoch,
-                                      self._shuffle)]
+    order = self._records[
+        epoch_order(self.num_records, self._seed, epoch, self._shuffle)
+    ]
     total = self.steps_per_epoch * self._global_batch_size
     valid = np.arange(total) < order.shape[0]
     padded = np.full((total,), order[0], dtype=np.int64)
     kept = min(total, order.shape[0])
     padded[:kept] = order[:kept]
     shape = (self.steps_per_epoch, self._process_count, self.host_batch_size)
-    return (padded.reshape(shape)[:, self._process_index],
-            valid.reshape(shape)[:, self._process_index])
+    return (
+        padded.reshape(shape)[:, self._process_index],
+        valid.reshape(shape)[:, self._process_index],
+    )
 
   def epoch(self, epoch: int) -> Iterator[HostBatch]:
     """Yields the `steps_per_epoch` host batches of `epoch`, in order."""
@@ -156,7 +178,8 @@ class BatchLoader:
       pending = collections.deque()
       for step in range(index.shape[0]):
         pending.append(
-            (pool.submit(read_records, self._source, index[step]), valid[step]))
+            (pool.submit(read_records, self._source, index[step]), valid[step])
+        )
         if len(pending) > self._prefetch:
           future, batch_valid = pending.popleft()
           yield HostBatch(future.result(), batch_valid)
@@ -167,15 +190,22 @@ class BatchLoader:
 
 def train_loader(source, config, **overrides) -> BatchLoader:
   """Shuffled, remainder-dropping loader of `config.train.batch_size`, `config.seed`."""
-  kwargs = dict(global_batch_size=config.train.batch_size, shuffle=True,
-                seed=config.seed, drop_remainder=True)
+  kwargs = dict(
+      global_batch_size=config.train.batch_size,
+      shuffle=True,
+      seed=config.seed,
+      drop_remainder=True,
+  )
   return BatchLoader(source, **{**kwargs, **overrides})
 
 
 def eval_loader(source, config, **overrides) -> BatchLoader:
   """In-order, padded loader of `config.eval.batch_size` (every record once)."""
-  kwargs = dict(global_batch_size=config.eval.batch_size, shuffle=False,
-                drop_remainder=False)
+  kwargs = dict(
+      global_batch_size=config.eval.batch_size,
+      shuffle=False,
+      drop_remainder=False,
+  )
   return BatchLoader(source, **{**kwargs, **overrides})
 
 
@@ -187,6 +217,10 @@ def scene_loader(scene_source, config, **overrides) -> BatchLoader:
   """
   count = config.eval.closed_loop_scenes
   count = len(scene_source) if count < 0 else min(count, len(scene_source))
-  kwargs = dict(global_batch_size=config.eval.closed_loop_batch, shuffle=False,
-                drop_remainder=False, indices=np.arange(count))
+  kwargs = dict(
+      global_batch_size=config.eval.closed_loop_batch,
+      shuffle=False,
+      drop_remainder=False,
+      indices=np.arange(count),
+  )
   return BatchLoader(scene_source, **{**kwargs, **overrides})

@@ -30,6 +30,7 @@ from avplan_jax.data import structs
 # record key, so datasets written by an older codec are never read as current.
 CODEC_VERSION = 1
 
+
 class LeafSpec(NamedTuple):
   """Shape and dtype of one record leaf."""
 
@@ -101,11 +102,16 @@ def _is_leaf_spec(node) -> bool:
 
 def abstract(spec_tree):
   """The spec struct with `jax.ShapeDtypeStruct` leaves (for `jax.eval_shape`)."""
-  return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype),
-                      spec_tree, is_leaf=_is_leaf_spec)
+  return jax.tree.map(
+      lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype),
+      spec_tree,
+      is_leaf=_is_leaf_spec,
+  )
 
 
-def sample_spec(sizes: SceneSizes, shape: samples_lib.SampleShape) -> structs.Sample:
+def sample_spec(
+    sizes: SceneSizes, shape: samples_lib.SampleShape
+) -> structs.Sample:
   """`Sample` of `LeafSpec`s (unbatched) that `samples_at_frames` cuts.
 
   Derived by abstract evaluation of the sample builder itself, so the record
@@ -122,11 +128,17 @@ def features(spec_tree) -> tfds.features.FeaturesDict:
 
   def convert(node):
     if _is_leaf_spec(node):
-      return tfds.features.Tensor(shape=node.shape, dtype=node.dtype,
-                                  encoding=tfds.features.Encoding.ZLIB)
+      return tfds.features.Tensor(
+          shape=node.shape,
+          dtype=node.dtype,
+          encoding=tfds.features.Encoding.ZLIB,
+      )
     return tfds.features.FeaturesDict(
-        {f.name: convert(getattr(node, f.name))
-         for f in dataclasses.fields(node)})
+        {
+            f.name: convert(getattr(node, f.name))
+            for f in dataclasses.fields(node)
+        }
+    )
 
   return convert(spec_tree)
 
@@ -134,8 +146,11 @@ def features(spec_tree) -> tfds.features.FeaturesDict:
 def to_record(tree) -> dict[str, Any]:
   """Nested dict of the struct's fields, leaves as numpy arrays."""
   return {
-      f.name: (to_record(value) if dataclasses.is_dataclass(value)
-               else np.asarray(value))
+      f.name: (
+          to_record(value)
+          if dataclasses.is_dataclass(value)
+          else np.asarray(value)
+      )
       for f in dataclasses.fields(tree)
       for value in [getattr(tree, f.name)]
   }
@@ -162,12 +177,17 @@ def from_record(cls, record: dict[str, Any], where: str = "record"):
   kwargs = {}
   for field in dataclasses.fields(cls):
     if field.name not in record:
-      raise KeyError(f"{where}: field {field.name!r} of {cls.__name__} is missing "
-                     f"(record fields: {sorted(record)}); was it written by "
-                     f"another codec version?")
+      raise KeyError(
+          f"{where}: field {field.name!r} of {cls.__name__} is missing "
+          f"(record fields: {sorted(record)}); was it written by "
+          f"another codec version?"
+      )
     value, kind = record[field.name], hints[field.name]
-    kwargs[field.name] = (from_record(kind, value, where)
-                          if dataclasses.is_dataclass(kind) else np.asarray(value))
+    kwargs[field.name] = (
+        from_record(kind, value, where)
+        if dataclasses.is_dataclass(kind)
+        else np.asarray(value)
+    )
   return cls(**kwargs)
 
 
@@ -180,11 +200,14 @@ def check_matches(tree, spec_tree, where: str) -> None:
     where: names the struct in the error, e.g. "scene 3 of /data/train.zarr".
   """
   paths_specs = jax.tree_util.tree_flatten_with_path(
-      spec_tree, is_leaf=_is_leaf_spec)[0]
+      spec_tree, is_leaf=_is_leaf_spec
+  )[0]
   leaves = jax.tree_util.tree_leaves(tree)
   if len(leaves) != len(paths_specs):
-    raise ValueError(f"{where}: has {len(leaves)} array fields, records expect "
-                     f"{len(paths_specs)}")
+    raise ValueError(
+        f"{where}: has {len(leaves)} array fields, records expect "
+        f"{len(paths_specs)}"
+    )
   for (path, spec), value in zip(paths_specs, leaves):
     value = np.asarray(value)
     if value.shape != spec.shape or value.dtype != spec.dtype:
@@ -192,7 +215,8 @@ def check_matches(tree, spec_tree, where: str) -> None:
       raise ValueError(
           f"{where}: field {name} is {value.dtype}{list(value.shape)}, records "
           f"expect {spec.dtype}{list(spec.shape)}; the scene "
-          f"source must pad to the configured sizes (config.data).")
+          f"source must pad to the configured sizes (config.data)."
+      )
 
 
 def stack(trees: Sequence[Any]) -> Any:
@@ -205,14 +229,19 @@ def stack(trees: Sequence[Any]) -> Any:
   if isinstance(first, dict):
     return {name: stack([tree[name] for tree in trees]) for name in first}
   if dataclasses.is_dataclass(first):
-    return type(first)(**{
-        f.name: stack([getattr(tree, f.name) for tree in trees])
-        for f in dataclasses.fields(first)})
+    return type(first)(
+        **{
+            f.name: stack([getattr(tree, f.name) for tree in trees])
+            for f in dataclasses.fields(first)
+        }
+    )
   return np.stack(trees)
 
 
 def unstack(record: dict[str, Any]) -> list[dict[str, Any]]:
   """Splits a record with leaves (K, ...) into K records (inverse of `stack`)."""
   leaves, treedef = jax.tree.flatten(record)
-  return [jax.tree.unflatten(treedef, [leaf[k] for leaf in leaves])
-          for k in range(leaves[0].shape[0])]
+  return [
+      jax.tree.unflatten(treedef, [leaf[k] for leaf in leaves])
+      for k in range(leaves[0].shape[0])
+  ]

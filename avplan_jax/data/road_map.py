@@ -30,8 +30,11 @@ _COLOUR_STATE = {
     "red": structs.LaneLightState.RED,
 }
 # When several faces of one lane's lights are lit, the most restrictive wins.
-_STATE_PRIORITY = (structs.LaneLightState.RED, structs.LaneLightState.YELLOW,
-                   structs.LaneLightState.GREEN)
+_STATE_PRIORITY = (
+    structs.LaneLightState.RED,
+    structs.LaneLightState.YELLOW,
+    structs.LaneLightState.GREEN,
+)
 
 
 @dataclasses.dataclass
@@ -79,18 +82,26 @@ def empty_road_map() -> RoadMap:
 def save_road_map(road_map: RoadMap, path: str) -> None:
   """Writes `road_map` as JSON, atomically (temporary file, then rename)."""
   payload = {
-      "lanes": [{
-          "id": lane.id, "left": np.asarray(lane.left).tolist(),
-          "right": np.asarray(lane.right).tolist(),
-          "successors": list(lane.successors),
-          "left_neighbour": lane.left_neighbour,
-          "right_neighbour": lane.right_neighbour,
-          "light_ids": list(lane.light_ids),
-      } for lane in road_map.lanes],
-      "crosswalks": [{"id": c.id, "polygon": np.asarray(c.polygon).tolist()}
-                     for c in road_map.crosswalks],
-      "lights": [{"id": l.id, "face_colours": dict(l.face_colours)}
-                 for l in road_map.lights],
+      "lanes": [
+          {
+              "id": lane.id,
+              "left": np.asarray(lane.left).tolist(),
+              "right": np.asarray(lane.right).tolist(),
+              "successors": list(lane.successors),
+              "left_neighbour": lane.left_neighbour,
+              "right_neighbour": lane.right_neighbour,
+              "light_ids": list(lane.light_ids),
+          }
+          for lane in road_map.lanes
+      ],
+      "crosswalks": [
+          {"id": c.id, "polygon": np.asarray(c.polygon).tolist()}
+          for c in road_map.crosswalks
+      ],
+      "lights": [
+          {"id": l.id, "face_colours": dict(l.face_colours)}
+          for l in road_map.lights
+      ],
   }
   tmp = path + ".tmp"
   with open(tmp, "w") as f:
@@ -101,8 +112,10 @@ def save_road_map(road_map: RoadMap, path: str) -> None:
 def _polyline(value, path, where) -> np.ndarray:
   array = np.asarray(value, np.float64)
   if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 2:
-    raise ValueError(f"{path}: {where} must be a list of >= 2 (x, y) points, "
-                     f"got shape {array.shape}")
+    raise ValueError(
+        f"{path}: {where} must be a list of >= 2 (x, y) points, "
+        f"got shape {array.shape}"
+    )
   if not np.isfinite(array).all():
     raise ValueError(f"{path}: {where} has non-finite coordinates")
   return array
@@ -119,16 +132,28 @@ def load_road_map(path: str) -> RoadMap:
     if key not in payload:
       raise ValueError(f"{path}: missing field {key!r}")
   lanes = [
-      Lane(id=l["id"], left=_polyline(l["left"], path, f"lane {l['id']} left"),
-           right=_polyline(l["right"], path, f"lane {l['id']} right"),
-           successors=tuple(l["successors"]),
-           left_neighbour=l["left_neighbour"],
-           right_neighbour=l["right_neighbour"],
-           light_ids=tuple(l["light_ids"])) for l in payload["lanes"]]
-  crosswalks = [Crosswalk(id=c["id"], polygon=_polyline(
-      c["polygon"], path, f"crosswalk {c['id']}")) for c in payload["crosswalks"]]
-  lights = [TrafficLight(id=l["id"], face_colours=dict(l["face_colours"]))
-            for l in payload["lights"]]
+      Lane(
+          id=l["id"],
+          left=_polyline(l["left"], path, f"lane {l['id']} left"),
+          right=_polyline(l["right"], path, f"lane {l['id']} right"),
+          successors=tuple(l["successors"]),
+          left_neighbour=l["left_neighbour"],
+          right_neighbour=l["right_neighbour"],
+          light_ids=tuple(l["light_ids"]),
+      )
+      for l in payload["lanes"]
+  ]
+  crosswalks = [
+      Crosswalk(
+          id=c["id"],
+          polygon=_polyline(c["polygon"], path, f"crosswalk {c['id']}"),
+      )
+      for c in payload["crosswalks"]
+  ]
+  lights = [
+      TrafficLight(id=l["id"], face_colours=dict(l["face_colours"]))
+      for l in payload["lights"]
+  ]
   return RoadMap(lanes=lanes, crosswalks=crosswalks, lights=lights)
 
 
@@ -142,7 +167,9 @@ def _resample(polyline: np.ndarray, num: int) -> np.ndarray:
   if arc[-1] <= 0.0:
     return np.repeat(polyline[:1], num, axis=0)
   targets = np.linspace(0.0, arc[-1], num)
-  return np.stack([np.interp(targets, arc, polyline[:, i]) for i in range(2)], -1)
+  return np.stack(
+      [np.interp(targets, arc, polyline[:, i]) for i in range(2)], -1
+  )
 
 
 @dataclasses.dataclass
@@ -164,36 +191,46 @@ class LaneChunks:
   tree: spatial.cKDTree
 
 
-def chunk_lanes(road_map: RoadMap, points: int,
-                spacing_m: float = 2.0) -> LaneChunks:
+def chunk_lanes(
+    road_map: RoadMap, points: int, spacing_m: float = 2.0
+) -> LaneChunks:
   """Resamples each lane to ~`spacing_m` and cuts it into chunks of `points`."""
   lefts, rights, owners = [], [], []
   step = points - 1  # consecutive chunks share an end point: no gaps in rasters
   for index, lane in enumerate(road_map.lanes):
     length = max(
         np.linalg.norm(np.diff(lane.left, axis=0), axis=1).sum(),
-        np.linalg.norm(np.diff(lane.right, axis=0), axis=1).sum())
+        np.linalg.norm(np.diff(lane.right, axis=0), axis=1).sum(),
+    )
     num = max(2, int(np.ceil(length / spacing_m)) + 1)
     num = 1 + step * int(np.ceil((num - 1) / step))  # whole number of chunks
     left, right = _resample(lane.left, num), _resample(lane.right, num)
     for start in range(0, num - 1, step):
-      lefts.append(left[start:start + points])
-      rights.append(right[start:start + points])
+      lefts.append(left[start : start + points])
+      rights.append(right[start : start + points])
       owners.append(index)
   if not lefts:
     empty = np.zeros((0, points, 2))
-    return LaneChunks(empty, empty, np.zeros((0,), np.int64), np.zeros((0, 2)),
-                      np.zeros((0,)), spatial.cKDTree(np.zeros((0, 2))))
+    return LaneChunks(
+        empty,
+        empty,
+        np.zeros((0,), np.int64),
+        np.zeros((0, 2)),
+        np.zeros((0,)),
+        spatial.cKDTree(np.zeros((0, 2))),
+    )
   left, right = np.stack(lefts), np.stack(rights)
   both = np.concatenate([left, right], axis=1)
   centre = both.mean(axis=1)
   radius = np.linalg.norm(both - centre[:, None], axis=-1).max(axis=1)
-  return LaneChunks(left, right, np.asarray(owners), centre, radius,
-                    spatial.cKDTree(centre))
+  return LaneChunks(
+      left, right, np.asarray(owners), centre, radius, spatial.cKDTree(centre)
+  )
 
 
-def chunks_near(chunks: LaneChunks, points_xy: np.ndarray,
-                radius_m: float) -> np.ndarray:
+def chunks_near(
+    chunks: LaneChunks, points_xy: np.ndarray, radius_m: float
+) -> np.ndarray:
   """Indices of chunks with any point within ~radius_m of any of points_xy (n, 2).
 
   A chunk qualifies when its centre is within radius_m + its own radius, so the
@@ -207,14 +244,21 @@ def chunks_near(chunks: LaneChunks, points_xy: np.ndarray,
 
 
 def _polygon_distance(points_xy: np.ndarray, polygon: np.ndarray) -> float:
-  return float(np.linalg.norm(
-      points_xy[:, None] - polygon[None], axis=-1).min())
+  return float(
+      np.linalg.norm(points_xy[:, None] - polygon[None], axis=-1).min()
+  )
 
 
-def scene_map(road_map: RoadMap, chunks: LaneChunks, ego_path_xy: np.ndarray,
-              origin: np.ndarray, max_lanes: int, max_crosswalks: int,
-              crosswalk_points: int, radius_m: float = 120.0,
-              ) -> tuple[structs.MapPolylines, list[tuple[str, ...]], dict]:
+def scene_map(
+    road_map: RoadMap,
+    chunks: LaneChunks,
+    ego_path_xy: np.ndarray,
+    origin: np.ndarray,
+    max_lanes: int,
+    max_crosswalks: int,
+    crosswalk_points: int,
+    radius_m: float = 120.0,
+) -> tuple[structs.MapPolylines, list[tuple[str, ...]], dict]:
   """The map around a scene's ego path, padded, in the scene frame.
 
   Args:
@@ -233,9 +277,15 @@ def scene_map(road_map: RoadMap, chunks: LaneChunks, ego_path_xy: np.ndarray,
   points = chunks.left.shape[1]
   path = np.asarray(ego_path_xy, np.float64)[::5]  # 0.5 s apart is dense enough
   near = chunks_near(chunks, path, radius_m)
-  distance = np.array([
-      np.linalg.norm(path[:, None] - (0.5 * (chunks.left[k] + chunks.right[k]))[None],
-                     axis=-1).min() for k in near])
+  distance = np.array(
+      [
+          np.linalg.norm(
+              path[:, None] - (0.5 * (chunks.left[k] + chunks.right[k]))[None],
+              axis=-1,
+          ).min()
+          for k in near
+      ]
+  )
   near, distance = near[distance <= radius_m], distance[distance <= radius_m]
   order = near[np.argsort(distance, kind="stable")]
   kept = order[:max_lanes]
@@ -252,25 +302,37 @@ def scene_map(road_map: RoadMap, chunks: LaneChunks, ego_path_xy: np.ndarray,
 
   cw = np.zeros((max_crosswalks, crosswalk_points, 2), np.float32)
   cw_valid = np.zeros((max_crosswalks, crosswalk_points), bool)
-  cw_near = [(d, c) for c in road_map.crosswalks
-             if (d := _polygon_distance(path, c.polygon)) <= radius_m]
+  cw_near = [
+      (d, c)
+      for c in road_map.crosswalks
+      if (d := _polygon_distance(path, c.polygon)) <= radius_m
+  ]
   cw_near.sort(key=lambda dc: dc[0])
   for slot, (_, c) in enumerate(cw_near[:max_crosswalks]):
     polygon = c.polygon[:crosswalk_points]
-    cw[slot, :len(polygon)] = polygon - origin
-    cw_valid[slot, :len(polygon)] = True
+    cw[slot, : len(polygon)] = polygon - origin
+    cw_valid[slot, : len(polygon)] = True
 
   polylines = structs.MapPolylines(
-      lane_left=left, lane_right=right, lane_valid=valid,
-      lane_state=np.zeros((max_lanes,), np.int32), crosswalk=cw,
-      crosswalk_valid=cw_valid)
-  dropped = {"lanes_dropped": max(0, len(order) - max_lanes),
-             "crosswalks_dropped": max(0, len(cw_near) - max_crosswalks)}
+      lane_left=left,
+      lane_right=right,
+      lane_valid=valid,
+      lane_state=np.zeros((max_lanes,), np.int32),
+      crosswalk=cw,
+      crosswalk_valid=cw_valid,
+  )
+  dropped = {
+      "lanes_dropped": max(0, len(order) - max_lanes),
+      "crosswalks_dropped": max(0, len(cw_near) - max_crosswalks),
+  }
   return polylines, lights, dropped
 
 
-def lane_states(road_map: RoadMap, chunk_lights: Sequence[tuple[str, ...]],
-                active_faces: Sequence[set[str]]) -> np.ndarray:
+def lane_states(
+    road_map: RoadMap,
+    chunk_lights: Sequence[tuple[str, ...]],
+    active_faces: Sequence[set[str]],
+) -> np.ndarray:
   """Per-frame `LaneLightState` of each chunk from the lit faces of each frame.
 
   Args:
@@ -293,7 +355,9 @@ def lane_states(road_map: RoadMap, chunk_lights: Sequence[tuple[str, ...]],
         faces.update(lights[light_id].face_colours)
     for frame, lit in enumerate(active_faces):
       found = {_COLOUR_STATE[faces[f]] for f in lit if f in faces}
-      state = next((s for s in _STATE_PRIORITY if s in found),
-                   structs.LaneLightState.UNKNOWN)
+      state = next(
+          (s for s in _STATE_PRIORITY if s in found),
+          structs.LaneLightState.UNKNOWN,
+      )
       states[frame, slot] = state
   return states

@@ -67,8 +67,13 @@ def _masked(values, mask):
   return jnp.where(mask, values, jnp.zeros_like(values))
 
 
-def _select_map(scene_map: structs.MapPolylines, lane_state, ego_pose,
-                max_lanes, max_crosswalks) -> structs.MapPolylines:
+def _select_map(
+    scene_map: structs.MapPolylines,
+    lane_state,
+    ego_pose,
+    max_lanes,
+    max_crosswalks,
+) -> structs.MapPolylines:
   """Nearest lane chunks and crosswalks to the ego, in the ego frame."""
   centre = scene_map.lane_centre
   lane_dist = jnp.linalg.norm(centre - ego_pose[:2], axis=-1)
@@ -76,10 +81,12 @@ def _select_map(scene_map: structs.MapPolylines, lane_state, ego_pose,
   lanes = _nearest(lane_dist, max_lanes)
   take = functools.partial(_take_padded, index=lanes, axis=0)
   lane_valid = take(scene_map.lane_valid)
-  lane_left = _masked(geometry.to_frame(take(scene_map.lane_left), ego_pose),
-                      lane_valid)
-  lane_right = _masked(geometry.to_frame(take(scene_map.lane_right), ego_pose),
-                       lane_valid)
+  lane_left = _masked(
+      geometry.to_frame(take(scene_map.lane_left), ego_pose), lane_valid
+  )
+  lane_right = _masked(
+      geometry.to_frame(take(scene_map.lane_right), ego_pose), lane_valid
+  )
   lane_state = _masked(take(lane_state), lane_valid[:, 0])
 
   cw_dist = jnp.linalg.norm(scene_map.crosswalk - ego_pose[:2], axis=-1)
@@ -88,15 +95,21 @@ def _select_map(scene_map: structs.MapPolylines, lane_state, ego_pose,
   cw_valid = _take_padded(scene_map.crosswalk_valid, cws, 0)
   crosswalk = _masked(
       geometry.to_frame(_take_padded(scene_map.crosswalk, cws, 0), ego_pose),
-      cw_valid)
+      cw_valid,
+  )
   return structs.MapPolylines(
-      lane_left=lane_left, lane_right=lane_right, lane_valid=lane_valid,
-      lane_state=lane_state.astype(jnp.int32), crosswalk=crosswalk,
-      crosswalk_valid=cw_valid)
+      lane_left=lane_left,
+      lane_right=lane_right,
+      lane_valid=lane_valid,
+      lane_state=lane_state.astype(jnp.int32),
+      crosswalk=crosswalk,
+      crosswalk_valid=cw_valid,
+  )
 
 
-def build_sample(scene: structs.SceneLog, frame, ego_pose,
-                 shape: SampleShape) -> structs.Sample:
+def build_sample(
+    scene: structs.SceneLog, frame, ego_pose, shape: SampleShape
+) -> structs.Sample:
   """The sample at `frame` of an unbatched scene, seen from `ego_pose`.
 
   Args:
@@ -127,7 +140,9 @@ def build_sample(scene: structs.SceneLog, frame, ego_pose,
 
   def ego_xy_yaw(index, valid):
     xy = _masked(geometry.to_frame(scene.ego_xy[index], ego_pose), valid)
-    yaw = _masked(geometry.wrap_angle(scene.ego_yaw[index] - ego_pose[2]), valid)
+    yaw = _masked(
+        geometry.wrap_angle(scene.ego_yaw[index] - ego_pose[2]), valid
+    )
     return xy, yaw
 
   ego_history_xy, ego_history_yaw = ego_xy_yaw(hist_index, hist_valid)
@@ -135,12 +150,15 @@ def build_sample(scene: structs.SceneLog, frame, ego_pose,
 
   # Agents: (H+1, A) observations in the history window.
   obs_valid = scene.agent_valid[hist_index] & hist_valid[:, None]
-  latest = jnp.argmax(obs_valid, axis=0)  # (A,) frames-ago of latest observation
+  latest = jnp.argmax(
+      obs_valid, axis=0
+  )  # (A,) frames-ago of latest observation
   tracks = jnp.arange(obs_valid.shape[1])
   seen = obs_valid.any(axis=0)
   latest_xy = scene.agent_xy[hist_index[latest], tracks]
   distance = jnp.where(
-      seen, jnp.linalg.norm(latest_xy - ego_pose[:2], axis=-1), jnp.inf)
+      seen, jnp.linalg.norm(latest_xy - ego_pose[:2], axis=-1), jnp.inf
+  )
   agents = _nearest(distance, shape.max_agents)  # (N,)
   in_range = agents < tracks.shape[0]
   agents_safe = jnp.minimum(agents, tracks.shape[0] - 1)
@@ -157,26 +175,38 @@ def build_sample(scene: structs.SceneLog, frame, ego_pose,
   def at_latest(field):
     return _masked(field[latest_frame, agents_safe], selected_seen)
 
-  agent_velocity = geometry.rotate(at_latest(scene.agent_velocity), -ego_pose[2])
+  agent_velocity = geometry.rotate(
+      at_latest(scene.agent_velocity), -ego_pose[2]
+  )
   fut_obs = scene.agent_valid[fut_index][:, agents_safe].T  # (N, T)
   agent_future_valid = fut_obs & fut_valid[None] & selected_seen[:, None]
   agent_future_xy = scene.agent_xy[fut_index][:, agents_safe].transpose(1, 0, 2)
-  agent_future_xy = _masked(geometry.to_frame(agent_future_xy, ego_pose),
-                            agent_future_valid)
+  agent_future_xy = _masked(
+      geometry.to_frame(agent_future_xy, ego_pose), agent_future_valid
+  )
   agent_future_yaw = _masked(
-      geometry.wrap_angle(scene.agent_yaw[fut_index][:, agents_safe].T
-                          - ego_pose[2]), agent_future_valid)
+      geometry.wrap_angle(
+          scene.agent_yaw[fut_index][:, agents_safe].T - ego_pose[2]
+      ),
+      agent_future_valid,
+  )
 
   frame_clamped = jnp.clip(frame, 0, last)
-  sample_map = _select_map(scene.map, scene.lane_state[frame_clamped], ego_pose,
-                           shape.max_lanes, shape.max_crosswalks)
+  sample_map = _select_map(
+      scene.map,
+      scene.lane_state[frame_clamped],
+      ego_pose,
+      shape.max_lanes,
+      shape.max_crosswalks,
+  )
 
   return structs.Sample(
       scene_index=jnp.asarray(scene.scene_index, jnp.int32),
       frame_index=frame,
       ego_pose=ego_pose,
-      ego_extent=jnp.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M],
-                           jnp.float32),
+      ego_extent=jnp.array(
+          [structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32
+      ),
       ego_history_xy=ego_history_xy,
       ego_history_yaw=ego_history_yaw,
       ego_history_valid=hist_valid,
@@ -188,8 +218,9 @@ def build_sample(scene: structs.SceneLog, frame, ego_pose,
       agent_extent=at_latest(scene.agent_extent),
       agent_velocity=_masked(agent_velocity, selected_seen),
       agent_label=at_latest(scene.agent_label).astype(jnp.int32),
-      agent_track_id=jnp.where(selected_seen,
-                               scene.agent_track_id[agents_safe], -1),
+      agent_track_id=jnp.where(
+          selected_seen, scene.agent_track_id[agents_safe], -1
+      ),
       agent_valid=agent_valid,
       agent_future_xy=agent_future_xy,
       agent_future_yaw=agent_future_yaw,

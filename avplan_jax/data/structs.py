@@ -47,9 +47,23 @@ class LaneLightState(enum.IntEnum):
 
 # L5 label order of `label_probabilities` (17 entries).
 L5_LABELS = (
-    "NOT_SET", "UNKNOWN", "DONTCARE", "CAR", "VAN", "TRAM", "BUS", "TRUCK",
-    "EMERGENCY_VEHICLE", "OTHER_VEHICLE", "BICYCLE", "MOTORCYCLE", "CYCLIST",
-    "MOTORCYCLIST", "PEDESTRIAN", "ANIMAL", "AVRESEARCH_DONTCARE",
+    "NOT_SET",
+    "UNKNOWN",
+    "DONTCARE",
+    "CAR",
+    "VAN",
+    "TRAM",
+    "BUS",
+    "TRUCK",
+    "EMERGENCY_VEHICLE",
+    "OTHER_VEHICLE",
+    "BICYCLE",
+    "MOTORCYCLE",
+    "CYCLIST",
+    "MOTORCYCLIST",
+    "PEDESTRIAN",
+    "ANIMAL",
+    "AVRESEARCH_DONTCARE",
 )
 L5_LABEL_INDEX = {name: i for i, name in enumerate(L5_LABELS)}
 # The usual agent filter sums CAR..ANIMAL (indices 3-15 inclusive).

@@ -124,17 +124,24 @@ class SampleRecordSettings:
   @classmethod
   def from_config(cls, data_config) -> "SampleRecordSettings":
     if data_config.frame_stride < 1:
-      raise ValueError(f"config.data.frame_stride must be >= 1, got "
-                       f"{data_config.frame_stride}")
-    return cls(scene=SceneRecordSettings.from_config(data_config),
-               shape=samples_lib.SampleShape.from_config(data_config),
-               frame_stride=int(data_config.frame_stride),
-               skip_incomplete_future=bool(data_config.skip_incomplete_future))
+      raise ValueError(
+          f"config.data.frame_stride must be >= 1, got "
+          f"{data_config.frame_stride}"
+      )
+    return cls(
+        scene=SceneRecordSettings.from_config(data_config),
+        shape=samples_lib.SampleShape.from_config(data_config),
+        frame_stride=int(data_config.frame_stride),
+        skip_incomplete_future=bool(data_config.skip_incomplete_future),
+    )
 
   def to_json(self) -> dict[str, Any]:
-    return {"scene": self.scene.to_json(), "shape": self.shape._asdict(),
-            "frame_stride": self.frame_stride,
-            "skip_incomplete_future": self.skip_incomplete_future}
+    return {
+        "scene": self.scene.to_json(),
+        "shape": self.shape._asdict(),
+        "frame_stride": self.frame_stride,
+        "skip_incomplete_future": self.skip_incomplete_future,
+    }
 
 
 # ---------------------------------------------------------------- record keys
@@ -182,7 +189,8 @@ def path_digest(path: str) -> str:
   if not os.path.exists(path):
     raise FileNotFoundError(
         f"scene source path {path!r} does not exist; a source without files must "
-        f"have a `fingerprint` attribute")
+        f"have a `fingerprint` attribute"
+    )
   hasher = hashlib.sha256()
   if os.path.isfile(path):
     hasher.update(f"file {os.path.getsize(path)}".encode())
@@ -204,10 +212,12 @@ def path_digest(path: str) -> str:
 def source_fingerprint(source: SceneReader) -> dict[str, Any]:
   """What identifies a source's content: path, on-disk digest, road map, size."""
   # Files are keyed by absolute path; other locations (URLs, memory) as given.
-  path = (os.path.abspath(source.path) if os.path.exists(source.path)
-          else source.path)
-  fingerprint = {"path": path,
-                 "num_scenes": int(source.num_scenes)}
+  path = (
+      os.path.abspath(source.path)
+      if os.path.exists(source.path)
+      else source.path
+  )
+  fingerprint = {"path": path, "num_scenes": int(source.num_scenes)}
   own = getattr(source, "fingerprint", None)
   if own is not None:
     fingerprint["content"] = str(own)
@@ -221,8 +231,12 @@ def source_fingerprint(source: SceneReader) -> dict[str, Any]:
 
 def record_key(kind: str, source: SceneReader, settings) -> dict[str, Any]:
   """Everything that changes the records of `kind` built from `source`."""
-  return {"kind": kind, "codec_version": record_codec.CODEC_VERSION,
-          "source": source_fingerprint(source), "settings": settings.to_json()}
+  return {
+      "kind": kind,
+      "codec_version": record_codec.CODEC_VERSION,
+      "source": source_fingerprint(source),
+      "settings": settings.to_json(),
+  }
 
 
 def key_name(key: dict[str, Any]) -> str:
@@ -244,23 +258,32 @@ def _ordered_key(position: int, frame: int, num_scenes: int) -> int:
 # ------------------------------------------------------------------- builders
 
 
-def read_checked_scene(source: SceneReader, scene_settings: SceneRecordSettings,
-                       position: int) -> structs.SceneLog:
+def read_checked_scene(
+    source: SceneReader, scene_settings: SceneRecordSettings, position: int
+) -> structs.SceneLog:
   """Scene `position` of `source`, checked against the record spec."""
   scene = source.read_scene(position)
-  record_codec.check_matches(scene, record_codec.scene_spec(scene_settings.sizes),
-                             f"scene {position} of {source.path}")
+  record_codec.check_matches(
+      scene,
+      record_codec.scene_spec(scene_settings.sizes),
+      f"scene {position} of {source.path}",
+  )
   return scene
 
 
-def sample_examples(scene: structs.SceneLog, position: int, num_scenes: int,
-                    settings: "SampleRecordSettings"):
+def sample_examples(
+    scene: structs.SceneLog,
+    position: int,
+    num_scenes: int,
+    settings: "SampleRecordSettings",
+):
   """The (key, record) examples of one scene's kept samples, and the number of
   frames skipped for an incomplete future (both build paths write these)."""
   cut, skipped = frame_samples(scene, settings)
-  examples = [(_ordered_key(position, int(record["frame_index"]), num_scenes),
-               record)
-              for record in record_codec.unstack(record_codec.to_record(cut))]
+  examples = [
+      (_ordered_key(position, int(record["frame_index"]), num_scenes), record)
+      for record in record_codec.unstack(record_codec.to_record(cut))
+  ]
   return examples, skipped
 
 
@@ -282,17 +305,26 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
   RELEASE_NOTES = {"1.0.0": "First record layout."}
   KIND = ""
 
-  def __init__(self, *, source: SceneReader, settings, data_dir: str,
-               beam: bool = False, **kwargs):
+  def __init__(
+      self,
+      *,
+      source: SceneReader,
+      settings,
+      data_dir: str,
+      beam: bool = False,
+      **kwargs,
+  ):
     self._source = source
     self._settings = settings
     self._beam = beam
     self._key = record_key(self.KIND, source, settings)
     config = tfds.core.BuilderConfig(
         name=key_name(self._key),
-        description=json.dumps(self._key, sort_keys=True))
-    super().__init__(data_dir=data_dir, config=config,
-                     file_format="array_record", **kwargs)
+        description=json.dumps(self._key, sort_keys=True),
+    )
+    super().__init__(
+        data_dir=data_dir, config=config, file_format="array_record", **kwargs
+    )
 
   def _spec(self):
     """Record spec struct (`record_codec.LeafSpec` leaves)."""
@@ -311,22 +343,30 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
     del dl_manager  # nothing to download
     if self._beam:
       from avplan_jax.data import beam_ingest  # pylint: disable=g-import-not-at-top
-      return {SPLIT: beam_ingest.scene_examples(self.KIND, self._source,
-                                                self._settings)}
+
+      return {
+          SPLIT: beam_ingest.scene_examples(
+              self.KIND, self._source, self._settings
+          )
+      }
     return {SPLIT: self._generate_examples()}
 
   def _process_pipeline_result(self, pipeline_result) -> None:
     from avplan_jax.data import beam_ingest  # pylint: disable=g-import-not-at-top
-    self.info.metadata.update(beam_ingest.record_counts(self.KIND,
-                                                        pipeline_result))
+
+    self.info.metadata.update(
+        beam_ingest.record_counts(self.KIND, pipeline_result)
+    )
 
   def _scenes(self) -> Iterator[tuple[int, structs.SceneLog]]:
     """(position, scene) for every scene of the source, checked against the spec."""
     num_scenes = self._source.num_scenes
-    for position in tqdm.trange(num_scenes, desc=f"{self.KIND} records",
-                                unit="scene"):
-      yield position, read_checked_scene(self._source, self._scene_settings(),
-                                         position)
+    for position in tqdm.trange(
+        num_scenes, desc=f"{self.KIND} records", unit="scene"
+    ):
+      yield position, read_checked_scene(
+          self._source, self._scene_settings(), position
+      )
 
   def _scene_settings(self) -> SceneRecordSettings:
     raise NotImplementedError
@@ -337,8 +377,13 @@ class _RecordBuilder(tfds.core.GeneratorBasedBuilder):
   # mislead. The build's own bar (`_scenes`) says what is happening; these go to
   # the INFO log instead. Errors still raise as before.
   def _log_download_bytes(self) -> None:
-    logging.info("building %s records of %s (%d scenes) in %s", self.KIND,
-                 self._source.path, self._source.num_scenes, self.data_dir)
+    logging.info(
+        "building %s records of %s (%d scenes) in %s",
+        self.KIND,
+        self._source.path,
+        self._source.num_scenes,
+        self.data_dir,
+    )
 
   def _log_download_done(self) -> None:
     logging.info("built %s records in %s", self.KIND, self.data_dir)
@@ -357,14 +402,18 @@ def frame_samples(scene: structs.SceneLog, settings: SampleRecordSettings):
   """
   # All frames of the padded scene, so every scene has one compiled shape; the
   # padding frames are dropped below.
-  frames = np.arange(0, scene.ego_yaw.shape[0], settings.frame_stride,
-                     dtype=np.int32)
+  frames = np.arange(
+      0, scene.ego_yaw.shape[0], settings.frame_stride, dtype=np.int32
+  )
   cut = jax.device_get(
-      samples_lib.samples_at_frames(scene, frames, settings.shape))
+      samples_lib.samples_at_frames(scene, frames, settings.shape)
+  )
   real = frames < int(scene.num_frames)
   complete = cut.ego_future_valid.all(axis=-1)
   keep = real & complete if settings.skip_incomplete_future else real
-  skipped = int((real & ~complete).sum()) if settings.skip_incomplete_future else 0
+  skipped = (
+      int((real & ~complete).sum()) if settings.skip_incomplete_future else 0
+  )
   return jax.tree.map(lambda x: np.asarray(x)[keep], cut), skipped
 
 
@@ -377,22 +426,28 @@ class SampleRecords(_RecordBuilder):
     return self._settings.scene
 
   def _spec(self):
-    return record_codec.sample_spec(self._settings.scene.sizes,
-                                    self._settings.shape)
+    return record_codec.sample_spec(
+        self._settings.scene.sizes, self._settings.shape
+    )
 
   def _generate_examples(self):
     num_samples, skipped = 0, 0
     for position, scene in self._scenes():
       examples, scene_skipped = sample_examples(
-          scene, position, self._source.num_scenes, self._settings)
+          scene, position, self._source.num_scenes, self._settings
+      )
       skipped += scene_skipped
       num_samples += len(examples)
       yield from examples
     if self._settings.skip_incomplete_future:
-      logging.info("%s: skipped %d frames with an incomplete future",
-                   self._source.path, skipped)
-    self.info.metadata.update(num_samples=num_samples,
-                              skipped_incomplete_future=skipped)
+      logging.info(
+          "%s: skipped %d frames with an incomplete future",
+          self._source.path,
+          skipped,
+      )
+    self.info.metadata.update(
+        num_samples=num_samples, skipped_incomplete_future=skipped
+    )
 
 
 class SceneRecords(_RecordBuilder):
@@ -442,36 +497,55 @@ def _build(builder: _RecordBuilder, beam_options=None) -> str:
       builder.download_and_prepare()
     else:
       builder.download_and_prepare(
-          download_config=tfds.download.DownloadConfig(beam_options=beam_options))
+          download_config=tfds.download.DownloadConfig(
+              beam_options=beam_options
+          )
+      )
   return os.fspath(builder.data_dir)
 
 
-def build_sample_records(source: SceneReader, data_config,
-                         data_dir: str | None = None,
-                         beam_options=None) -> str:
+def build_sample_records(
+    source: SceneReader,
+    data_config,
+    data_dir: str | None = None,
+    beam_options=None,
+) -> str:
   """Builds (or reuses) the sample records of `source`; returns the builder dir.
 
   `beam_options`: `apache_beam` `PipelineOptions` to build through an Apache
   Beam pipeline on the runner they name (same records, same folder); None
   builds in this process.
   """
-  return _build(SampleRecords(
-      source=source, settings=SampleRecordSettings.from_config(data_config),
-      data_dir=data_dir or records_dir(data_config),
-      beam=beam_options is not None), beam_options)
+  return _build(
+      SampleRecords(
+          source=source,
+          settings=SampleRecordSettings.from_config(data_config),
+          data_dir=data_dir or records_dir(data_config),
+          beam=beam_options is not None,
+      ),
+      beam_options,
+  )
 
 
-def build_scene_records(source: SceneReader, data_config,
-                        data_dir: str | None = None,
-                        beam_options=None) -> str:
+def build_scene_records(
+    source: SceneReader,
+    data_config,
+    data_dir: str | None = None,
+    beam_options=None,
+) -> str:
   """Builds (or reuses) the scene records of `source`; returns the builder dir.
 
   `beam_options`: as in `build_sample_records`.
   """
-  return _build(SceneRecords(
-      source=source, settings=SceneRecordSettings.from_config(data_config),
-      data_dir=data_dir or records_dir(data_config),
-      beam=beam_options is not None), beam_options)
+  return _build(
+      SceneRecords(
+          source=source,
+          settings=SceneRecordSettings.from_config(data_config),
+          data_dir=data_dir or records_dir(data_config),
+          beam=beam_options is not None,
+      ),
+      beam_options,
+  )
 
 
 class RecordSource:
@@ -486,7 +560,8 @@ class RecordSource:
       raise FileNotFoundError(
           f"{builder_dir!r} is not a complete record dataset (no "
           f"dataset_info.json); build it with build_sample_records / "
-          f"build_scene_records")
+          f"build_scene_records"
+      )
     builder = tfds.builder_from_directory(builder_dir)
     self.path = builder_dir
     self.metadata = dict(builder.info.metadata or {})
@@ -500,8 +575,9 @@ class RecordSource:
     return len(self._data)
 
   def _decode(self, record, index):
-    return record_codec.from_record(self._cls, record,
-                                    f"record {index} of {self.path}")
+    return record_codec.from_record(
+        self._cls, record, f"record {index} of {self.path}"
+    )
 
   def __getitem__(self, index: int):
     return self._decode(self._data[int(index)], index)
@@ -510,8 +586,9 @@ class RecordSource:
     """Struct with leaves (K, ...) of the records at indices (K,)."""
     indices = [int(i) for i in indices]
     records = self._data.__getitems__(indices)
-    return self._decode(record_codec.stack(records),
-                        f"{indices[0]}.. ({len(indices)} records)")
+    return self._decode(
+        record_codec.stack(records), f"{indices[0]}.. ({len(indices)} records)"
+    )
 
 
 def open_samples(builder_dir: str) -> RecordSource:

@@ -101,25 +101,32 @@ class ClosedLoopParams(NamedTuple):
   reactive: reactive_agents.ReactiveParams | None = None
 
   @classmethod
-  def from_config(cls, config, num_frames: int,
-                  reactive: bool = False) -> "ClosedLoopParams":
+  def from_config(
+      cls, config, num_frames: int, reactive: bool = False
+  ) -> "ClosedLoopParams":
     """Params from `config.eval`/`config.data` for scenes padded to `num_frames`;
     `reactive` selects reactive agents with the `config.eval.reactive_*` IDM."""
     start = config.eval.closed_loop_start_frame
     if not 0 <= start < num_frames - 1:
       raise ValueError(
           f"config.eval.closed_loop_start_frame={start} leaves no step in scenes "
-          f"of {num_frames} frames")
+          f"of {num_frames} frames"
+      )
     steps = num_frames - 1 - start
     if config.eval.closed_loop_max_steps > 0:
       steps = min(steps, config.eval.closed_loop_max_steps)
     return cls(
         sample_shape=samples_lib.SampleShape.from_config(config.data),
-        start_frame=start, max_steps=steps,
+        start_frame=start,
+        max_steps=steps,
         max_deviation_m=config.eval.max_deviation_m,
         reference_window_frames=config.eval.reference_window_frames,
-        reactive=(reactive_agents.ReactiveParams.from_config(config.eval)
-                  if reactive else None))
+        reactive=(
+            reactive_agents.ReactiveParams.from_config(config.eval)
+            if reactive
+            else None
+        ),
+    )
 
 
 def agent_modes(eval_config) -> tuple[str, ...]:
@@ -127,8 +134,10 @@ def agent_modes(eval_config) -> tuple[str, ...]:
   ("log_replay",), ("reactive",) or both, log replay first."""
   mode = eval_config.closed_loop_agents
   if mode not in AGENT_MODES:
-    raise ValueError(f"config.eval.closed_loop_agents={mode!r}: expected one of "
-                     f"{AGENT_MODES}")
+    raise ValueError(
+        f"config.eval.closed_loop_agents={mode!r}: expected one of "
+        f"{AGENT_MODES}"
+    )
   return ("log_replay", "reactive") if mode == "both" else (mode,)
 
 
@@ -195,7 +204,9 @@ class Rollout:
   scene_steps: jnp.ndarray
 
 
-def reference_deviation(position, ego_xy, frame_valid, frame, window_frames: int):
+def reference_deviation(
+    position, ego_xy, frame_valid, frame, window_frames: int
+):
   """Distance from `position` to the logged ego path of one scene.
 
   Args:
@@ -217,11 +228,15 @@ def reference_deviation(position, ego_xy, frame_valid, frame, window_frames: int
   start, end = ego_xy[:-1], ego_xy[1:]
   segment = end - start
   length2 = jnp.sum(segment * segment, -1)
-  along = jnp.sum((position - start) * segment, -1) / jnp.maximum(length2, 1e-12)
+  along = jnp.sum((position - start) * segment, -1) / jnp.maximum(
+      length2, 1e-12
+  )
   nearest = start + jnp.clip(along, 0.0, 1.0)[:, None] * segment
   to_segment = jnp.linalg.norm(position - nearest, axis=-1)
   to_segment = jnp.where(kept[:-1] & kept[1:], to_segment, jnp.inf)
-  to_point = jnp.where(kept, jnp.linalg.norm(position - ego_xy, axis=-1), jnp.inf)
+  to_point = jnp.where(
+      kept, jnp.linalg.norm(position - ego_xy, axis=-1), jnp.inf
+  )
   return jnp.minimum(to_segment.min(), to_point.min())
 
 
@@ -235,8 +250,11 @@ def logged_ego_velocity(scene: structs.SceneLog, frame):
 def scene_steps(scene: structs.SceneLog, params: "ClosedLoopParams"):
   """(...) int32 steps a scene has in a rollout, simulated or not: from the
   start frame to its last real frame, at most the step budget."""
-  return jnp.clip(jnp.asarray(scene.num_frames) - 1 - params.start_frame, 0,
-                  params.max_steps).astype(jnp.int32)
+  return jnp.clip(
+      jnp.asarray(scene.num_frames) - 1 - params.start_frame,
+      0,
+      params.max_steps,
+  ).astype(jnp.int32)
 
 
 def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
@@ -256,19 +274,30 @@ def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
       ego_velocity=logged_ego_velocity(scene, start_frame).astype(jnp.float32),
       driven_xy=jnp.asarray(scene.ego_xy, jnp.float32),
       driven_yaw=jnp.asarray(scene.ego_yaw, jnp.float32),
-      agents=reactive_agents.initial_agents(scene, paths, start_frame))
+      agents=reactive_agents.initial_agents(scene, paths, start_frame),
+  )
 
 
-def driven_scene(scene: structs.SceneLog, state: RolloutState) -> structs.SceneLog:
+def driven_scene(
+    scene: structs.SceneLog, state: RolloutState
+) -> structs.SceneLog:
   """The scene with its ego path replaced by the path driven so far and its
   agents by the agents as simulated. Shapes kept."""
-  return scene.replace(ego_xy=state.driven_xy, ego_yaw=state.driven_yaw,
-                       agent_xy=state.agents.xy, agent_yaw=state.agents.yaw,
-                       agent_velocity=state.agents.velocity)
+  return scene.replace(
+      ego_xy=state.driven_xy,
+      ego_yaw=state.driven_yaw,
+      agent_xy=state.agents.xy,
+      agent_yaw=state.agents.yaw,
+      agent_velocity=state.agents.velocity,
+  )
 
 
-def advance(scene: structs.SceneLog, state: RolloutState, predicted,
-            params: ClosedLoopParams) -> RolloutState:
+def advance(
+    scene: structs.SceneLog,
+    state: RolloutState,
+    predicted,
+    params: ClosedLoopParams,
+) -> RolloutState:
   """One step of an unbatched scene given the policy's prediction.
 
   Args:
@@ -291,29 +320,60 @@ def advance(scene: structs.SceneLog, state: RolloutState, predicted,
   if params.reactive is None:
     agents = state.agents
     agent_pose = jnp.concatenate(
-        [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1)
+        [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1
+    )
   else:
     # Agents react to the ego and each other at f, as the ego reacted to them.
     frame = next_frame - 1
     progress, speed, agent_pose, agent_velocity = reactive_agents.step_agents(
-        scene, reactive_agents.logged_paths(scene), state.agents, frame,
-        state.pose, state.ego_velocity, logged_ego_velocity(scene, frame),
-        params.reactive)
-    agents = reactive_agents.write_frame(state.agents, next_frame, progress,
-                                         speed, agent_pose, agent_velocity, moves)
-  ego_extent = jnp.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32)
-  collided, agent, kind = collision.first_contact(collision.ego_agent_collisions(
-      next_pose, ego_extent, agent_pose, scene.agent_extent[next_frame],
-      scene.agent_valid[next_frame]))
+        scene,
+        reactive_agents.logged_paths(scene),
+        state.agents,
+        frame,
+        state.pose,
+        state.ego_velocity,
+        logged_ego_velocity(scene, frame),
+        params.reactive,
+    )
+    agents = reactive_agents.write_frame(
+        state.agents,
+        next_frame,
+        progress,
+        speed,
+        agent_pose,
+        agent_velocity,
+        moves,
+    )
+  ego_extent = jnp.array(
+      [structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32
+  )
+  collided, agent, kind = collision.first_contact(
+      collision.ego_agent_collisions(
+          next_pose,
+          ego_extent,
+          agent_pose,
+          scene.agent_extent[next_frame],
+          scene.agent_valid[next_frame],
+      )
+  )
   ego_speed = jnp.linalg.norm(ego_velocity)
-  expert_speed = jnp.linalg.norm(
-      scene.ego_xy[next_frame] - scene.ego_xy[next_frame - 1]) * structs.FRAME_RATE_HZ
-  deviation = reference_deviation(next_pose[:2], scene.ego_xy, scene.frame_valid,
-                                  next_frame, params.reference_window_frames)
+  expert_speed = (
+      jnp.linalg.norm(scene.ego_xy[next_frame] - scene.ego_xy[next_frame - 1])
+      * structs.FRAME_RATE_HZ
+  )
+  deviation = reference_deviation(
+      next_pose[:2],
+      scene.ego_xy,
+      scene.frame_valid,
+      next_frame,
+      params.reference_window_frames,
+  )
   off_reference = deviation > params.max_deviation_m
-  reason = jnp.where(collided, StopReason.COLLISION,
-                     jnp.where(off_reference, StopReason.OFF_REFERENCE,
-                               StopReason.RUNNING))
+  reason = jnp.where(
+      collided,
+      StopReason.COLLISION,
+      jnp.where(off_reference, StopReason.OFF_REFERENCE, StopReason.RUNNING),
+  )
   ended = state.running & ~moves
 
   def pick(new, old):
@@ -322,49 +382,66 @@ def advance(scene: structs.SceneLog, state: RolloutState, predicted,
   return RolloutState(
       pose=pick(next_pose, state.pose),
       frame=pick(next_frame, state.frame).astype(jnp.int32),
-      reason=jnp.where(ended, StopReason.END, pick(reason, state.reason)).astype(
-          jnp.int32),
+      reason=jnp.where(
+          ended, StopReason.END, pick(reason, state.reason)
+      ).astype(jnp.int32),
       steps=state.steps + moves.astype(jnp.int32),
-      distance_m=state.distance_m + jnp.where(
-          moves, jnp.linalg.norm(next_pose[:2] - state.pose[:2]), 0.0),
-      max_deviation_m=pick(jnp.maximum(state.max_deviation_m, deviation),
-                           state.max_deviation_m),
+      distance_m=state.distance_m
+      + jnp.where(moves, jnp.linalg.norm(next_pose[:2] - state.pose[:2]), 0.0),
+      max_deviation_m=pick(
+          jnp.maximum(state.max_deviation_m, deviation), state.max_deviation_m
+      ),
       collision_type=pick(kind, state.collision_type).astype(jnp.int32),
       collision_track_id=pick(
           jnp.where(collided, scene.agent_track_id[agent], -1),
-          state.collision_track_id).astype(jnp.int32),
-      collision_ego_speed_mps=pick(jnp.where(collided, ego_speed, 0.0),
-                                   state.collision_ego_speed_mps),
-      collision_expert_speed_mps=pick(jnp.where(collided, expert_speed, 0.0),
-                                      state.collision_expert_speed_mps),
+          state.collision_track_id,
+      ).astype(jnp.int32),
+      collision_ego_speed_mps=pick(
+          jnp.where(collided, ego_speed, 0.0), state.collision_ego_speed_mps
+      ),
+      collision_expert_speed_mps=pick(
+          jnp.where(collided, expert_speed, 0.0),
+          state.collision_expert_speed_mps,
+      ),
       ego_velocity=pick(ego_velocity, state.ego_velocity),
       driven_xy=state.driven_xy.at[next_frame].set(
-          pick(next_pose[:2], state.driven_xy[next_frame])),
+          pick(next_pose[:2], state.driven_xy[next_frame])
+      ),
       driven_yaw=state.driven_yaw.at[next_frame].set(
-          pick(next_pose[2], state.driven_yaw[next_frame])),
+          pick(next_pose[2], state.driven_yaw[next_frame])
+      ),
       agents=agents,
   )
 
 
 def finish(state: RolloutState) -> RolloutState:
   """Marks scenes still running when the step budget ran out as END. (...)."""
-  return state.replace(reason=jnp.where(state.running, StopReason.END,
-                                        state.reason).astype(jnp.int32))
+  return state.replace(
+      reason=jnp.where(state.running, StopReason.END, state.reason).astype(
+          jnp.int32
+      )
+  )
 
 
-def rollout_step(policy: Callable, scenes: structs.SceneLog, state: RolloutState,
-                 params: ClosedLoopParams) -> RolloutState:
+def rollout_step(
+    policy: Callable,
+    scenes: structs.SceneLog,
+    state: RolloutState,
+    params: ClosedLoopParams,
+) -> RolloutState:
   """One step of a batch of scenes (S,): build samples, plan, advance.
 
   Stopped scenes still get a sample and a prediction (fixed shapes); `advance`
   ignores them.
   """
   build = functools.partial(samples_lib.build_sample, shape=params.sample_shape)
-  samples = jax.vmap(build)(jax.vmap(driven_scene)(scenes, state), state.frame,
-                            state.pose)
+  samples = jax.vmap(build)(
+      jax.vmap(driven_scene)(scenes, state), state.frame, state.pose
+  )
   predicted = policy(samples)
-  return jax.vmap(advance, in_axes=(0, 0, 0, None))(scenes, state, predicted,
-                                                    params)
+  return jax.vmap(advance, in_axes=(0, 0, 0, None))(
+      scenes, state, predicted, params
+  )
 
 
 # Steps simulated between checks that some scene still runs: the rollout stops
@@ -373,8 +450,9 @@ def rollout_step(policy: Callable, scenes: structs.SceneLog, state: RolloutState
 STEPS_PER_CHECK = 8
 
 
-def rollout(policy: Callable, scenes: structs.SceneLog,
-            params: ClosedLoopParams) -> Rollout:
+def rollout(
+    policy: Callable, scenes: structs.SceneLog, params: ClosedLoopParams
+) -> Rollout:
   """Closed-loop rollout of a batch of scenes (S, ...) of equal padded shapes.
 
   Steps run in chunks of `STEPS_PER_CHECK` (a `lax.scan` each) inside a
@@ -397,9 +475,12 @@ def rollout(policy: Callable, scenes: structs.SceneLog,
 
   def body(state, step):
     # The last chunk may reach past the budget: those steps leave the state.
-    state = jax.lax.cond(step < params.max_steps,
-                         lambda s: rollout_step(policy, scenes, s, params),
-                         lambda s: s, state)
+    state = jax.lax.cond(
+        step < params.max_steps,
+        lambda s: rollout_step(policy, scenes, s, params),
+        lambda s: s,
+        state,
+    )
     # A pose is part of the path if its step was simulated: steps went up.
     return state, (state.pose, state.steps)
 
@@ -407,7 +488,8 @@ def rollout(policy: Callable, scenes: structs.SceneLog,
     state, poses, steps, index = carry
     at = index * chunk
     state, (chunk_poses, chunk_steps) = jax.lax.scan(
-        body, state, at + jnp.arange(chunk, dtype=jnp.int32))
+        body, state, at + jnp.arange(chunk, dtype=jnp.int32)
+    )
     poses = jax.lax.dynamic_update_slice_in_dim(poses, chunk_poses, at, axis=0)
     steps = jax.lax.dynamic_update_slice_in_dim(steps, chunk_steps, at, axis=0)
     return state, poses, steps, index + 1
@@ -420,16 +502,22 @@ def rollout(policy: Callable, scenes: structs.SceneLog,
   poses = jnp.zeros((size,) + start.pose.shape, start.pose.dtype)
   steps = jnp.zeros((size,) + start.steps.shape, start.steps.dtype)
   final, poses, steps, done = jax.lax.while_loop(
-      some_scene_runs, run_chunk, (start, poses, steps, jnp.int32(0)))
+      some_scene_runs, run_chunk, (start, poses, steps, jnp.int32(0))
+  )
   # Steps after the loop stopped: every scene frozen at its final state.
   left_out = (jnp.arange(size) >= done * chunk)[:, None]
-  poses = jnp.where(left_out[..., None], final.pose[None], poses)[:params.max_steps]
-  steps = jnp.where(left_out, final.steps[None], steps)[:params.max_steps]
+  poses = jnp.where(left_out[..., None], final.pose[None], poses)[
+      : params.max_steps
+  ]
+  steps = jnp.where(left_out, final.steps[None], steps)[: params.max_steps]
   steps = steps.T  # (S, K)
   previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
-  return Rollout(final=finish(final), poses=poses.transpose(1, 0, 2),
-                 pose_valid=steps > previous,
-                 scene_steps=scene_steps(scenes, params))
+  return Rollout(
+      final=finish(final),
+      poses=poses.transpose(1, 0, 2),
+      pose_valid=steps > previous,
+      scene_steps=scene_steps(scenes, params),
+  )
 
 
 def make_rollout_fn(policy: Callable, params: ClosedLoopParams):
@@ -439,7 +527,10 @@ def make_rollout_fn(policy: Callable, params: ClosedLoopParams):
 
 # ---- Metrics -----------------------------------------------------------------
 
-def scene_outcomes(final: RolloutState, scene_index, steps_in_scene) -> list[dict]:
+
+def scene_outcomes(
+    final: RolloutState, scene_index, steps_in_scene
+) -> list[dict]:
   """Per-scene records (host) from final states (S,), scene indices (S,) and
   the scenes' steps (S,) (`Rollout.scene_steps`)."""
   final = jax.device_get(final)
@@ -448,21 +539,25 @@ def scene_outcomes(final: RolloutState, scene_index, steps_in_scene) -> list[dic
     kind = collision.CollisionType(int(final.collision_type[i])).name.lower()
     ego_speed = float(final.collision_ego_speed_mps[i])
     expert_speed = float(final.collision_expert_speed_mps[i])
-    records.append({
-        "scene_index": int(np.asarray(scene_index)[i]),
-        "stop_reason": StopReason(int(final.reason[i])).name.lower(),
-        "steps": int(final.steps[i]),
-        "scene_steps": int(np.asarray(steps_in_scene)[i]),
-        "stop_frame": int(final.frame[i]),
-        "distance_m": float(final.distance_m[i]),
-        "max_deviation_m": float(final.max_deviation_m[i]),
-        "collision_type": kind,
-        "collision_track_id": int(final.collision_track_id[i]),
-        "collision_ego_speed_mps": ego_speed,
-        "collision_expert_speed_mps": expert_speed,
-        "passive_rear": bool(kind == "rear" and ego_speed
-                             < expert_speed - PASSIVE_SPEED_MARGIN_MPS),
-    })
+    records.append(
+        {
+            "scene_index": int(np.asarray(scene_index)[i]),
+            "stop_reason": StopReason(int(final.reason[i])).name.lower(),
+            "steps": int(final.steps[i]),
+            "scene_steps": int(np.asarray(steps_in_scene)[i]),
+            "stop_frame": int(final.frame[i]),
+            "distance_m": float(final.distance_m[i]),
+            "max_deviation_m": float(final.max_deviation_m[i]),
+            "collision_type": kind,
+            "collision_track_id": int(final.collision_track_id[i]),
+            "collision_ego_speed_mps": ego_speed,
+            "collision_expert_speed_mps": expert_speed,
+            "passive_rear": bool(
+                kind == "rear"
+                and ego_speed < expert_speed - PASSIVE_SPEED_MARGIN_MPS
+            ),
+        }
+    )
   return records
 
 
@@ -491,9 +586,11 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
   distance = sum(o["distance_m"] for o in outcomes)
 
   def count(reason, kind=None):
-    return sum(o["stop_reason"] == reason
-               and (kind is None or o["collision_type"] == kind)
-               for o in outcomes)
+    return sum(
+        o["stop_reason"] == reason
+        and (kind is None or o["collision_type"] == kind)
+        for o in outcomes
+    )
 
   def ratio(n, d):
     return n / d if d else float("nan")
@@ -501,35 +598,48 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
   def per_1000km(n):
     return n * METRES_PER_1000_KM / distance if distance > 0 else float("nan")
 
-  metrics = {"num_scenes": len(outcomes), "scene_steps": total,
-             "simulated_steps": simulated, "distance_m": distance,
-             "completed": count("end")}
+  metrics = {
+      "num_scenes": len(outcomes),
+      "scene_steps": total,
+      "simulated_steps": simulated,
+      "distance_m": distance,
+      "completed": count("end"),
+  }
   collisions, off_reference = count("collision"), count("off_reference")
-  metrics.update(collisions=collisions, collision_rate=ratio(collisions, total),
-                 collision_rate_per_simulated_step=ratio(collisions, simulated),
-                 collisions_per_1000km=per_1000km(collisions))
+  metrics.update(
+      collisions=collisions,
+      collision_rate=ratio(collisions, total),
+      collision_rate_per_simulated_step=ratio(collisions, simulated),
+      collisions_per_1000km=per_1000km(collisions),
+  )
   for kind in ("front", "side", "rear"):
     n = count("collision", kind)
     metrics[f"collisions_{kind}"] = n
     metrics[f"collision_rate_{kind}"] = ratio(n, total)
     metrics[f"collision_rate_{kind}_per_simulated_step"] = ratio(n, simulated)
     metrics[f"collisions_{kind}_per_1000km"] = per_1000km(n)
-  metrics.update(off_reference=off_reference,
-                 off_reference_rate=ratio(off_reference, total),
-                 off_reference_rate_per_simulated_step=ratio(off_reference,
-                                                             simulated),
-                 off_reference_per_1000km=per_1000km(off_reference))
-  passive = sum(o["stop_reason"] == "collision" and o["passive_rear"]
-                for o in outcomes)
-  metrics.update(passive_rear_collisions=passive,
-                 passive_rear_collision_share=ratio(passive, collisions))
+  metrics.update(
+      off_reference=off_reference,
+      off_reference_rate=ratio(off_reference, total),
+      off_reference_rate_per_simulated_step=ratio(off_reference, simulated),
+      off_reference_per_1000km=per_1000km(off_reference),
+  )
+  passive = sum(
+      o["stop_reason"] == "collision" and o["passive_rear"] for o in outcomes
+  )
+  metrics.update(
+      passive_rear_collisions=passive,
+      passive_rear_collision_share=ratio(passive, collisions),
+  )
   return metrics
 
 
-def simulate(policy: Callable,
-             batches: Iterable[tuple[structs.SceneLog, np.ndarray]],
-             params: ClosedLoopParams,
-             num_batches: int | None = None) -> tuple[list[dict], dict]:
+def simulate(
+    policy: Callable,
+    batches: Iterable[tuple[structs.SceneLog, np.ndarray]],
+    params: ClosedLoopParams,
+    num_batches: int | None = None,
+) -> tuple[list[dict], dict]:
   """Closed-loop evaluation of many scenes, one vmapped rollout per batch.
 
   Args:
@@ -545,19 +655,26 @@ def simulate(policy: Callable,
   """
   run = make_rollout_fn(policy, params)
   outcomes = []
-  for scenes, valid in tqdm.tqdm(batches, total=num_batches, desc="closed loop",
-                                 unit="batch"):
+  for scenes, valid in tqdm.tqdm(
+      batches, total=num_batches, desc="closed loop", unit="batch"
+  ):
     result = run(scenes)
-    records = scene_outcomes(result.final, scenes.scene_index, result.scene_steps)
+    records = scene_outcomes(
+        result.final, scenes.scene_index, result.scene_steps
+    )
     outcomes += [r for r, keep in zip(records, np.asarray(valid)) if keep]
   if not outcomes:
     raise ValueError("closed_loop.simulate: no validation scene to simulate")
   return outcomes, closed_loop_metrics(outcomes)
 
 
-def simulate_agent_modes(policy: Callable, make_batches: Callable[[], Iterable],
-                         params: ClosedLoopParams, modes: Iterable[str],
-                         num_batches: int | None = None) -> tuple[dict, dict]:
+def simulate_agent_modes(
+    policy: Callable,
+    make_batches: Callable[[], Iterable],
+    params: ClosedLoopParams,
+    modes: Iterable[str],
+    num_batches: int | None = None,
+) -> tuple[dict, dict]:
   """`simulate` once per agent behaviour ("log_replay", "reactive").
 
   Args:
@@ -575,9 +692,12 @@ def simulate_agent_modes(policy: Callable, make_batches: Callable[[], Iterable],
   reactive = params.reactive or reactive_agents.ReactiveParams()
   outcomes, metrics = {}, {}
   for i, mode in enumerate(modes):
-    mode_params = params._replace(reactive=reactive if mode == "reactive" else None)
-    outcomes[mode], mode_metrics = simulate(policy, make_batches(), mode_params,
-                                            num_batches)
+    mode_params = params._replace(
+        reactive=reactive if mode == "reactive" else None
+    )
+    outcomes[mode], mode_metrics = simulate(
+        policy, make_batches(), mode_params, num_batches
+    )
     prefix = "" if i == 0 else f"{mode}_"
     metrics.update({prefix + k: v for k, v in mode_metrics.items()})
   metrics["agents"] = modes[0]
@@ -596,13 +716,18 @@ def per_scene_counts(outcomes: list[dict]) -> dict:
     record's "scene_steps" (all steps of the scene, the study's denominator) where
     the records carry it, else its simulated steps.
   """
+
   def simulated(record):
     return int(record.get("simulated_steps", record.get("steps", 0)))
 
   return {
       "scene_index": [int(o["scene_index"]) for o in outcomes],
       "collisions": [int(o["stop_reason"] == "collision") for o in outcomes],
-      "off_reference": [int(o["stop_reason"] == "off_reference") for o in outcomes],
+      "off_reference": [
+          int(o["stop_reason"] == "off_reference") for o in outcomes
+      ],
       "simulated_steps": [simulated(o) for o in outcomes],
-      "scene_steps": [int(o.get("scene_steps", simulated(o))) for o in outcomes],
+      "scene_steps": [
+          int(o.get("scene_steps", simulated(o))) for o in outcomes
+      ],
   }

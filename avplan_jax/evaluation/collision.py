@@ -95,11 +95,15 @@ def penetration_depth(pose_a, extent_a, pose_b, extent_b):
     touch, < 0 (minus the widest gap over the axes) when apart.
   """
   axes_a, axes_b = box_axes(pose_a[..., 2]), box_axes(pose_b[..., 2])
-  axes = jnp.concatenate(jnp.broadcast_arrays(axes_a, axes_b), -2)  # (..., 4, 2)
+  axes = jnp.concatenate(
+      jnp.broadcast_arrays(axes_a, axes_b), -2
+  )  # (..., 4, 2)
 
   def radius(box_axes_, extent):
     # Half-extent of a box projected onto each candidate axis: (..., 4).
-    along = jnp.abs(jnp.sum(axes[..., :, None, :] * box_axes_[..., None, :, :], -1))
+    along = jnp.abs(
+        jnp.sum(axes[..., :, None, :] * box_axes_[..., None, :, :], -1)
+    )
     return jnp.sum(along * 0.5 * extent[..., None, :], -1)
 
   centre_offset = (pose_b[..., :2] - pose_a[..., :2])[..., None, :]
@@ -149,10 +153,19 @@ def _edge_crossings(corners_a, corners_b):
   t = _cross(offset, dir_b) / safe
   u = _cross(offset, dir_a) / safe
   # Slack as a fraction of each edge so touching edges at a corner still count.
-  slack_a = _CONTACT_TOLERANCE_M / jnp.maximum(jnp.linalg.norm(dir_a, axis=-1), 1e-6)
-  slack_b = _CONTACT_TOLERANCE_M / jnp.maximum(jnp.linalg.norm(dir_b, axis=-1), 1e-6)
-  valid = (~parallel & (t >= -slack_a) & (t <= 1 + slack_a)
-           & (u >= -slack_b) & (u <= 1 + slack_b))
+  slack_a = _CONTACT_TOLERANCE_M / jnp.maximum(
+      jnp.linalg.norm(dir_a, axis=-1), 1e-6
+  )
+  slack_b = _CONTACT_TOLERANCE_M / jnp.maximum(
+      jnp.linalg.norm(dir_b, axis=-1), 1e-6
+  )
+  valid = (
+      ~parallel
+      & (t >= -slack_a)
+      & (t <= 1 + slack_a)
+      & (u >= -slack_b)
+      & (u <= 1 + slack_b)
+  )
   points = start_a + t[..., None] * dir_a
   lead = points.shape[:-3]
   return points.reshape(lead + (16, 2)), valid.reshape(lead + (16,))
@@ -174,11 +187,17 @@ def contact_point(pose_a, extent_a, pose_b, extent_b):
   corners_a = geometry.box_corners(pose_a, extent_a)
   corners_b = geometry.box_corners(pose_b, extent_b)
   crossing, crossing_valid = _edge_crossings(corners_a, corners_b)
-  candidates = jnp.concatenate([corners_a, corners_b, crossing], -2)  # (..., 24, 2)
-  valid = jnp.concatenate([
-      _inside_box(corners_a, pose_b, extent_b),
-      _inside_box(corners_b, pose_a, extent_a),
-      crossing_valid], -1)
+  candidates = jnp.concatenate(
+      [corners_a, corners_b, crossing], -2
+  )  # (..., 24, 2)
+  valid = jnp.concatenate(
+      [
+          _inside_box(corners_a, pose_b, extent_b),
+          _inside_box(corners_b, pose_a, extent_a),
+          crossing_valid,
+      ],
+      -1,
+  )
   weight = valid.astype(candidates.dtype)
   count = weight.sum(-1, keepdims=True)
   total = jnp.sum(candidates * weight[..., None], -2)
@@ -190,9 +209,11 @@ def classify_contact(contact_x, ego_length):
   x, by thirds of the ego length (FRONT if x > L/6, REAR if x < -L/6, else SIDE).
   Shapes (...)."""
   third = ego_length / 6.0
-  return jnp.where(contact_x > third, CollisionType.FRONT,
-                   jnp.where(contact_x < -third, CollisionType.REAR,
-                             CollisionType.SIDE)).astype(jnp.int32)
+  return jnp.where(
+      contact_x > third,
+      CollisionType.FRONT,
+      jnp.where(contact_x < -third, CollisionType.REAR, CollisionType.SIDE),
+  ).astype(jnp.int32)
 
 
 def segment_box_overlap_length(start, end, pose, extent):
@@ -217,10 +238,12 @@ def segment_box_overlap_length(start, end, pose, extent):
   t_a, t_b = (-half - start) / safe, (half - start) / safe
   # A segment parallel to a slab is inside it everywhere or nowhere.
   inside = jnp.abs(start) <= half
-  t_in = jnp.where(parallel, jnp.where(inside, -jnp.inf, jnp.inf),
-                   jnp.minimum(t_a, t_b))
-  t_out = jnp.where(parallel, jnp.where(inside, jnp.inf, -jnp.inf),
-                    jnp.maximum(t_a, t_b))
+  t_in = jnp.where(
+      parallel, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t_a, t_b)
+  )
+  t_out = jnp.where(
+      parallel, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t_a, t_b)
+  )
   t_lo = jnp.maximum(0.0, t_in.max(-1))
   t_hi = jnp.minimum(1.0, t_out.min(-1))
   return jnp.maximum(t_hi - t_lo, 0.0) * jnp.linalg.norm(direction, axis=-1)
@@ -245,20 +268,29 @@ def ego_edge_overlaps(ego_extent, local_pose, extent):
   rear_right = jnp.stack([-half_length, -half_width], -1)
   starts = jnp.stack([front_left, rear_left, front_left, front_right], -2)
   ends = jnp.stack([front_right, rear_right, rear_left, rear_right], -2)
-  return segment_box_overlap_length(starts, ends, local_pose[..., None, :],
-                                    extent[..., None, :])
+  return segment_box_overlap_length(
+      starts, ends, local_pose[..., None, :], extent[..., None, :]
+  )
 
 
 def classify_edges(edge_overlaps):
   """l5kit's `CollisionType` from (..., 4) front/rear/left/right edge lengths."""
   edge = jnp.argmax(edge_overlaps, axis=-1)
-  by_edge = jnp.array([CollisionType.FRONT, CollisionType.REAR,
-                       CollisionType.SIDE, CollisionType.SIDE], jnp.int32)
+  by_edge = jnp.array(
+      [
+          CollisionType.FRONT,
+          CollisionType.REAR,
+          CollisionType.SIDE,
+          CollisionType.SIDE,
+      ],
+      jnp.int32,
+  )
   return by_edge[edge]
 
 
-def ego_agent_collisions(ego_pose, ego_extent, agent_pose, agent_extent,
-                         agent_valid) -> Collisions:
+def ego_agent_collisions(
+    ego_pose, ego_extent, agent_pose, agent_extent, agent_valid
+) -> Collisions:
   """Collisions of the ego box with every valid agent box at one frame.
 
   Args:
@@ -283,8 +315,9 @@ def ego_agent_collisions(ego_pose, ego_extent, agent_pose, agent_extent,
   contact = contact_point(local_ego, ego_box, local_agent, agent_extent)
   contact = jnp.where(overlap[..., None], contact, 0.0)
   edges = ego_edge_overlaps(ego_box, local_agent, agent_extent)
-  kind = jnp.where(overlap, classify_edges(edges),
-                   CollisionType.NONE).astype(jnp.int32)
+  kind = jnp.where(overlap, classify_edges(edges), CollisionType.NONE).astype(
+      jnp.int32
+  )
   return Collisions(overlap=overlap, depth=depth, contact_xy=contact, kind=kind)
 
 
@@ -303,5 +336,8 @@ def first_contact(collisions: Collisions):
   agent = jnp.argmax(depth, axis=-1).astype(jnp.int32)
   collided = collisions.overlap.any(-1)
   kind = jnp.take_along_axis(collisions.kind, agent[..., None], -1)[..., 0]
-  return collided, jnp.where(collided, agent, 0), jnp.where(
-      collided, kind, CollisionType.NONE).astype(jnp.int32)
+  return (
+      collided,
+      jnp.where(collided, agent, 0),
+      jnp.where(collided, kind, CollisionType.NONE).astype(jnp.int32),
+  )

@@ -70,25 +70,34 @@ class InfluenceParams(NamedTuple):
         max_distance_m=eval_config.influence_max_distance_m,
         bearing_bin_deg=eval_config.influence_bearing_bin_deg,
         front_half_angle_deg=eval_config.influence_front_half_angle_deg,
-        slots_per_call=eval_config.influence_slots_per_call)
+        slots_per_call=eval_config.influence_slots_per_call,
+    )
     if not 0 <= params.slightly_influential < params.very_influential:
       raise ValueError(
           "config.eval.slightly_influential must lie in [0, very_influential), "
-          f"got {params.slightly_influential} and {params.very_influential}")
-    if not (params.distance_bin_m > 0
-            and params.max_distance_m >= params.distance_bin_m):
+          f"got {params.slightly_influential} and {params.very_influential}"
+      )
+    if not (
+        params.distance_bin_m > 0
+        and params.max_distance_m >= params.distance_bin_m
+    ):
       raise ValueError(
           f"config.eval.influence_distance_bin_m={params.distance_bin_m} must be "
-          f"> 0 and <= influence_max_distance_m={params.max_distance_m}")
-    if not (0 < params.bearing_bin_deg <= 360 and
-            (360.0 / params.bearing_bin_deg).is_integer()):
+          f"> 0 and <= influence_max_distance_m={params.max_distance_m}"
+      )
+    if not (
+        0 < params.bearing_bin_deg <= 360
+        and (360.0 / params.bearing_bin_deg).is_integer()
+    ):
       raise ValueError(
           f"config.eval.influence_bearing_bin_deg={params.bearing_bin_deg} must "
-          "divide 360")
+          "divide 360"
+      )
     if not 0 < params.front_half_angle_deg < 90:
       raise ValueError(
           "config.eval.influence_front_half_angle_deg="
-          f"{params.front_half_angle_deg} must lie in (0, 90)")
+          f"{params.front_half_angle_deg} must lie in (0, 90)"
+      )
     return params
 
   @property
@@ -105,7 +114,9 @@ class InfluenceParams(NamedTuple):
 
   def bearing_edges_deg(self) -> list[float]:
     """Lower edges [deg] of the bearing bins, from -180."""
-    return [-180.0 + i * self.bearing_bin_deg for i in range(self.num_bearing_bins)]
+    return [
+        -180.0 + i * self.bearing_bin_deg for i in range(self.num_bearing_bins)
+    ]
 
 
 def prediction_shift(predicted, counterfactual):
@@ -114,8 +125,9 @@ def prediction_shift(predicted, counterfactual):
   return jnp.sqrt(jnp.sum(delta * delta, axis=(-2, -1)))
 
 
-def agent_influence(policy: Callable, samples: structs.Sample,
-                    slots_per_call: int = 0):
+def agent_influence(
+    policy: Callable, samples: structs.Sample, slots_per_call: int = 0
+):
   """Influence of every agent slot of every sample.
 
   The unmasked prediction is made by the same mapped policy calls as the masked
@@ -151,7 +163,9 @@ def agent_influence(policy: Callable, samples: structs.Sample,
 def agent_position(samples: structs.Sample):
   """(..., N, 2) ego-frame position of each agent at its latest observation."""
   latest = jnp.argmax(samples.agent_valid, axis=-1)  # frames ago, 0 first
-  return jnp.take_along_axis(samples.agent_xy, latest[..., None, None], -2)[..., 0, :]
+  return jnp.take_along_axis(samples.agent_xy, latest[..., None, None], -2)[
+      ..., 0, :
+  ]
 
 
 def agent_polar(samples: structs.Sample):
@@ -163,9 +177,11 @@ def agent_polar(samples: structs.Sample):
 def bearing_sector(bearing, front_half_angle_deg: float):
   """(...) int32 index into `SECTORS` of bearings (...) [rad]."""
   absolute = jnp.abs(jnp.degrees(bearing))
-  return jnp.where(absolute < front_half_angle_deg, 0,
-                   jnp.where(absolute > 180.0 - front_half_angle_deg, 2,
-                             1)).astype(jnp.int32)
+  return jnp.where(
+      absolute < front_half_angle_deg,
+      0,
+      jnp.where(absolute > 180.0 - front_half_angle_deg, 2, 1),
+  ).astype(jnp.int32)
 
 
 @flax.struct.dataclass
@@ -191,8 +207,12 @@ def _binned_counts(bin_index, num_bins, rows):
   return rows.reshape(rows.shape[0], -1) @ one_hot
 
 
-def influence_counts(influence, samples: structs.Sample, params: InfluenceParams,
-                     sample_valid=None) -> InfluenceCounts:
+def influence_counts(
+    influence,
+    samples: structs.Sample,
+    params: InfluenceParams,
+    sample_valid=None,
+) -> InfluenceCounts:
   """Binned counts of one batch.
 
   Args:
@@ -208,21 +228,33 @@ def influence_counts(influence, samples: structs.Sample, params: InfluenceParams
   if sample_valid is not None:
     present = present & sample_valid[:, None]
   very = present & (influence > params.very_influential)
-  slightly = (present & (influence > params.slightly_influential)
-              & (influence <= params.very_influential))
+  slightly = (
+      present
+      & (influence > params.slightly_influential)
+      & (influence <= params.very_influential)
+  )
   rows = jnp.stack([present, very, slightly]).astype(jnp.float32)  # (3, B, N)
   distance, bearing = agent_polar(samples)
-  distance_bin = jnp.clip(jnp.floor(distance / params.distance_bin_m),
-                          0, params.num_distance_bins - 1).astype(jnp.int32)
+  distance_bin = jnp.clip(
+      jnp.floor(distance / params.distance_bin_m),
+      0,
+      params.num_distance_bins - 1,
+  ).astype(jnp.int32)
   bearing_bin = jnp.clip(
       jnp.floor((jnp.degrees(bearing) + 180.0) / params.bearing_bin_deg),
-      0, params.num_bearing_bins - 1).astype(jnp.int32)
+      0,
+      params.num_bearing_bins - 1,
+  ).astype(jnp.int32)
   return InfluenceCounts(
       distance=_binned_counts(distance_bin, params.num_distance_bins, rows),
       bearing=_binned_counts(bearing_bin, params.num_bearing_bins, rows),
-      sector=_binned_counts(bearing_sector(bearing, params.front_half_angle_deg),
-                            len(SECTORS), rows),
-      influence_sum=jnp.where(present, influence, 0.0).sum())
+      sector=_binned_counts(
+          bearing_sector(bearing, params.front_half_angle_deg),
+          len(SECTORS),
+          rows,
+      ),
+      influence_sum=jnp.where(present, influence, 0.0).sum(),
+  )
 
 
 def zero_counts(params: InfluenceParams) -> InfluenceCounts:
@@ -230,21 +262,28 @@ def zero_counts(params: InfluenceParams) -> InfluenceCounts:
   return InfluenceCounts(
       distance=np.zeros((3, params.num_distance_bins)),
       bearing=np.zeros((3, params.num_bearing_bins)),
-      sector=np.zeros((3, len(SECTORS))), influence_sum=np.float64(0))
+      sector=np.zeros((3, len(SECTORS))),
+      influence_sum=np.float64(0),
+  )
 
 
-def add_counts(total: InfluenceCounts, batch: InfluenceCounts) -> InfluenceCounts:
+def add_counts(
+    total: InfluenceCounts, batch: InfluenceCounts
+) -> InfluenceCounts:
   """Host-side float64 sum of two `InfluenceCounts`."""
-  return jax.tree.map(lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total,
-                      batch)
+  return jax.tree.map(
+      lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total, batch
+  )
 
 
 def _fractions(counts):
   """(3, K) counts -> (very, slightly) fractions per bin (NaN where empty)."""
   with np.errstate(invalid="ignore", divide="ignore"):
     all_agents = counts[0]
-    return [np.where(all_agents > 0, counts[row] / all_agents, np.nan).tolist()
-            for row in (1, 2)]
+    return [
+        np.where(all_agents > 0, counts[row] / all_agents, np.nan).tolist()
+        for row in (1, 2)
+    ]
 
 
 def influence_metrics(counts: InfluenceCounts, params: InfluenceParams) -> dict:
@@ -252,17 +291,23 @@ def influence_metrics(counts: InfluenceCounts, params: InfluenceParams) -> dict:
 
   def histogram(table, edges):
     very_fraction, slightly_fraction = _fractions(np.asarray(table))
-    return {"edges": edges, "agents": np.asarray(table[0]).astype(int).tolist(),
-            "very": np.asarray(table[1]).astype(int).tolist(),
-            "slightly": np.asarray(table[2]).astype(int).tolist(),
-            "very_fraction": very_fraction, "slightly_fraction": slightly_fraction}
+    return {
+        "edges": edges,
+        "agents": np.asarray(table[0]).astype(int).tolist(),
+        "very": np.asarray(table[1]).astype(int).tolist(),
+        "slightly": np.asarray(table[2]).astype(int).tolist(),
+        "very_fraction": very_fraction,
+        "slightly_fraction": slightly_fraction,
+    }
 
   total = float(counts.distance[0].sum())
   return {
       "num_agents": int(total),
       "very_influential": int(counts.distance[1].sum()),
       "slightly_influential": int(counts.distance[2].sum()),
-      "mean_influence": float(counts.influence_sum) / total if total else float("nan"),
+      "mean_influence": float(counts.influence_sum) / total
+      if total
+      else float("nan"),
       "by_distance": histogram(counts.distance, params.distance_edges()),
       "by_bearing": histogram(counts.bearing, params.bearing_edges_deg()),
       "by_sector": histogram(counts.sector, list(SECTORS)),
@@ -273,15 +318,23 @@ def _top_examples(examples, samples, sample_valid, values, keep: int):
   """The `keep` (score, sample, influence) with the largest max influence."""
   values = np.asarray(values)
   for i in np.flatnonzero(np.asarray(sample_valid)):
-    examples.append((float(values[i].max(initial=0.0)),
-                     jax.tree.map(lambda x, i=i: np.asarray(x)[i], samples),
-                     values[i]))
+    examples.append(
+        (
+            float(values[i].max(initial=0.0)),
+            jax.tree.map(lambda x, i=i: np.asarray(x)[i], samples),
+            values[i],
+        )
+    )
   return sorted(examples, key=lambda e: -e[0])[:keep]
 
 
-def evaluate_influence(policy: Callable, batches: Iterable[tuple[structs.Sample, Any]],
-                       params: InfluenceParams, num_batches: int | None = None,
-                       num_examples: int = 0):
+def evaluate_influence(
+    policy: Callable,
+    batches: Iterable[tuple[structs.Sample, Any]],
+    params: InfluenceParams,
+    num_batches: int | None = None,
+    num_examples: int = 0,
+):
   """Influence histograms over every batch.
 
   Args:
@@ -305,14 +358,16 @@ def evaluate_influence(policy: Callable, batches: Iterable[tuple[structs.Sample,
   total = zero_counts(params)
   examples = []
   seen = 0
-  for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
-                                         desc="influence", unit="batch"):
+  for samples, sample_valid in tqdm.tqdm(
+      batches, total=num_batches, desc="influence", unit="batch"
+  ):
     sample_valid = np.asarray(sample_valid, bool)
     values, counts = jax.device_get(step(samples, sample_valid))
     total = add_counts(total, counts)
     if num_examples:
-      examples = _top_examples(examples, samples, sample_valid, values,
-                               num_examples)
+      examples = _top_examples(
+          examples, samples, sample_valid, values, num_examples
+      )
     seen += 1
   if not seen:
     raise ValueError("evaluate_influence: the validation set yielded no batch")

@@ -90,7 +90,9 @@ def sample_errors(predicted, target_xy, valid, sample_valid=None):
   return (jnp.where(counted, ade, 0.0), jnp.where(counted, final, 0.0), counted)
 
 
-def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTotals:
+def batch_totals(
+    predicted, target_xy, valid, sample_valid=None
+) -> OpenLoopTotals:
   """Open-loop sums of one batch.
 
   Args:
@@ -102,7 +104,9 @@ def batch_totals(predicted, target_xy, valid, sample_valid=None) -> OpenLoopTota
   Returns:
     `OpenLoopTotals` of the batch (float32).
   """
-  error, masked_valid = _masked_errors(predicted, target_xy, valid, sample_valid)
+  error, masked_valid = _masked_errors(
+      predicted, target_xy, valid, sample_valid
+  )
   ade, fde, counted = sample_errors(predicted, target_xy, valid, sample_valid)
   return OpenLoopTotals(
       step_error_sum=error.sum(0),
@@ -121,8 +125,12 @@ class SceneSums:
 
   def add(self, scene_index, ade, fde, counted) -> None:
     """Adds one batch: (B,) scene indices, ADEs, FDEs and counted flags."""
-    for scene, a, f, c in zip(np.asarray(scene_index).tolist(), np.asarray(ade),
-                              np.asarray(fde), np.asarray(counted)):
+    for scene, a, f, c in zip(
+        np.asarray(scene_index).tolist(),
+        np.asarray(ade),
+        np.asarray(fde),
+        np.asarray(counted),
+    ):
       if c:
         total = self._sums.setdefault(int(scene), np.zeros(3))
         total += (float(a), float(f), 1.0)
@@ -130,31 +138,39 @@ class SceneSums:
   def as_dict(self) -> dict:
     """{"scene_index", "ade_sum", "fde_sum", "num_samples"}: lists by scene index."""
     scenes = sorted(self._sums)
-    return {"scene_index": scenes,
-            "ade_sum": [float(self._sums[s][0]) for s in scenes],
-            "fde_sum": [float(self._sums[s][1]) for s in scenes],
-            "num_samples": [int(self._sums[s][2]) for s in scenes]}
+    return {
+        "scene_index": scenes,
+        "ade_sum": [float(self._sums[s][0]) for s in scenes],
+        "fde_sum": [float(self._sums[s][1]) for s in scenes],
+        "num_samples": [int(self._sums[s][2]) for s in scenes],
+    }
 
 
-def sample_totals(predicted, samples: structs.Sample,
-                  sample_valid=None) -> OpenLoopTotals:
+def sample_totals(
+    predicted, samples: structs.Sample, sample_valid=None
+) -> OpenLoopTotals:
   """`batch_totals` against the expert future of batched samples (B, ...)."""
-  return batch_totals(predicted, samples.ego_future_xy, samples.ego_future_valid,
-                      sample_valid)
+  return batch_totals(
+      predicted, samples.ego_future_xy, samples.ego_future_valid, sample_valid
+  )
 
 
 def zero_totals(future_frames: int) -> OpenLoopTotals:
   """Empty float64 host totals for T = `future_frames`."""
   return OpenLoopTotals(
-      step_error_sum=np.zeros(future_frames), step_count=np.zeros(future_frames),
-      sample_ade_sum=np.float64(0), sample_fde_sum=np.float64(0),
-      num_samples=np.float64(0))
+      step_error_sum=np.zeros(future_frames),
+      step_count=np.zeros(future_frames),
+      sample_ade_sum=np.float64(0),
+      sample_fde_sum=np.float64(0),
+      num_samples=np.float64(0),
+  )
 
 
 def add_totals(total: OpenLoopTotals, batch: OpenLoopTotals) -> OpenLoopTotals:
   """Host-side float64 sum of two `OpenLoopTotals`."""
-  return jax.tree.map(lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total,
-                      batch)
+  return jax.tree.map(
+      lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total, batch
+  )
 
 
 def open_loop_metrics(totals: OpenLoopTotals) -> dict:
@@ -171,16 +187,22 @@ def open_loop_metrics(totals: OpenLoopTotals) -> dict:
   return {
       "ade": float(totals.sample_ade_sum) / num if num else float("nan"),
       "fde": float(totals.sample_fde_sum) / num if num else float("nan"),
-      "ade_pooled": (float(np.sum(totals.step_error_sum)) / points if points
-                     else float("nan")),
+      "ade_pooled": (
+          float(np.sum(totals.step_error_sum)) / points
+          if points
+          else float("nan")
+      ),
       "step_error": [float(e) for e in step_error],
       "step_count": [int(c) for c in count],
       "num_samples": int(num),
   }
 
 
-def evaluate_open_loop(policy, batches: Iterable[tuple[structs.Sample, Any]],
-                       num_batches: int | None = None) -> dict:
+def evaluate_open_loop(
+    policy,
+    batches: Iterable[tuple[structs.Sample, Any]],
+    num_batches: int | None = None,
+) -> dict:
   """Runs `policy` on every batch and returns `open_loop_metrics`.
 
   Args:
@@ -194,19 +216,25 @@ def evaluate_open_loop(policy, batches: Iterable[tuple[structs.Sample, Any]],
     The metrics dict of `open_loop_metrics`, plus "per_scene"
     (`SceneSums.as_dict`: the ADE / FDE sums and sample counts of each scene).
   """
+
   def step(samples, valid):
     predicted = policy(samples)
-    return (sample_totals(predicted, samples, valid),
-            sample_errors(predicted, samples.ego_future_xy,
-                          samples.ego_future_valid, valid))
+    return (
+        sample_totals(predicted, samples, valid),
+        sample_errors(
+            predicted, samples.ego_future_xy, samples.ego_future_valid, valid
+        ),
+    )
 
   step = jax.jit(step)
   total = None
   per_scene = SceneSums()
-  for samples, sample_valid in tqdm.tqdm(batches, total=num_batches,
-                                         desc="open loop", unit="batch"):
+  for samples, sample_valid in tqdm.tqdm(
+      batches, total=num_batches, desc="open loop", unit="batch"
+  ):
     batch, (ade, fde, counted) = jax.device_get(
-        step(samples, np.asarray(sample_valid, bool)))
+        step(samples, np.asarray(sample_valid, bool))
+    )
     if total is None:
       total = zero_totals(batch.step_count.shape[-1])
     total = add_totals(total, batch)

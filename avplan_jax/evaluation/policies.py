@@ -30,7 +30,8 @@ def expert_replay_policy(samples: structs.Sample):
   scene's end are zero (the sample's padding).
   """
   return jnp.concatenate(
-      [samples.ego_future_xy, samples.ego_future_yaw[..., None]], axis=-1)
+      [samples.ego_future_xy, samples.ego_future_yaw[..., None]], axis=-1
+  )
 
 
 def stand_still_policy(samples: structs.Sample):
@@ -39,15 +40,18 @@ def stand_still_policy(samples: structs.Sample):
   return jnp.zeros(samples.ego_future_yaw.shape[:-1] + (future, 3), jnp.float32)
 
 
-def constant_velocity_policy(speed_mps: float, frame_rate_hz: float =
-                             structs.FRAME_RATE_HZ):
+def constant_velocity_policy(
+    speed_mps: float, frame_rate_hz: float = structs.FRAME_RATE_HZ
+):
   """A policy driving straight ahead at `speed_mps`: pose t+k at (k*v/f, 0, 0)."""
 
   def policy(samples: structs.Sample):
     future = samples.ego_future_yaw.shape[-1]
     x = speed_mps / frame_rate_hz * jnp.arange(1, future + 1, dtype=jnp.float32)
     poses = jnp.stack([x, jnp.zeros_like(x), jnp.zeros_like(x)], -1)
-    return jnp.broadcast_to(poses, samples.ego_future_yaw.shape[:-1] + (future, 3))
+    return jnp.broadcast_to(
+        poses, samples.ego_future_yaw.shape[:-1] + (future, 3)
+    )
 
   return policy
 
@@ -81,8 +85,10 @@ def path_headings(xy):
     return heading, heading
 
   _, headings = jax.lax.scan(
-      step, jnp.zeros(direction.shape[:-1], direction.dtype),
-      (jnp.moveaxis(direction, -1, 0), jnp.moveaxis(resolvable, -1, 0)))
+      step,
+      jnp.zeros(direction.shape[:-1], direction.dtype),
+      (jnp.moveaxis(direction, -1, 0), jnp.moveaxis(resolvable, -1, 0)),
+  )
   return jnp.moveaxis(headings, 0, -1)
 
 
@@ -103,8 +109,9 @@ def make_model_policy(apply_fn, variables, raster_params, headings="model"):
     policy(samples (B, ...)) -> (B, T, 3) float32.
   """
   if headings not in HEADINGS:
-    raise ValueError(f"make_model_policy: headings={headings!r} is not one of "
-                     f"{HEADINGS}")
+    raise ValueError(
+        f"make_model_policy: headings={headings!r} is not one of " f"{HEADINGS}"
+    )
 
   def policy(samples: structs.Sample):
     rasters = rasterize.rasterize_batch(samples, raster_params)

@@ -84,8 +84,9 @@ _CONTINUATION_M = 0.05
 _STOP_LINE_MAX_TURN_RAD = 0.25 * 3.141592653589793
 # Stop-line slots per scene (`StopLines`); a signalised junction has 4-12.
 MAX_STOP_LINES = 64
-_IGNORE_LIGHTS_LABELS = tuple(structs.L5_LABEL_INDEX[name]
-                              for name in ("PEDESTRIAN", "ANIMAL"))
+_IGNORE_LIGHTS_LABELS = tuple(
+    structs.L5_LABEL_INDEX[name] for name in ("PEDESTRIAN", "ANIMAL")
+)
 
 
 class ReactiveParams(NamedTuple):
@@ -112,12 +113,14 @@ class ReactiveParams(NamedTuple):
   @classmethod
   def from_config(cls, eval_config) -> "ReactiveParams":
     """From the `config.eval.reactive_*` fields."""
-    return cls(max_accel_mps2=eval_config.reactive_max_accel_mps2,
-               comfortable_brake_mps2=eval_config.reactive_comfortable_brake_mps2,
-               min_gap_m=eval_config.reactive_min_gap_m,
-               time_headway_s=eval_config.reactive_time_headway_s,
-               lookahead_m=eval_config.reactive_lookahead_m,
-               stop_at_lights=eval_config.reactive_stop_at_lights)
+    return cls(
+        max_accel_mps2=eval_config.reactive_max_accel_mps2,
+        comfortable_brake_mps2=eval_config.reactive_comfortable_brake_mps2,
+        min_gap_m=eval_config.reactive_min_gap_m,
+        time_headway_s=eval_config.reactive_time_headway_s,
+        lookahead_m=eval_config.reactive_lookahead_m,
+        stop_at_lights=eval_config.reactive_stop_at_lights,
+    )
 
 
 @flax.struct.dataclass
@@ -150,9 +153,12 @@ def _hold_last_valid(values, valid):
 
 def logged_paths(scene: structs.SceneLog) -> LoggedPaths:
   """`LoggedPaths` of an unbatched scene."""
-  xy = _hold_last_valid(jnp.asarray(scene.agent_xy, jnp.float32), scene.agent_valid)
-  yaw = _hold_last_valid(jnp.asarray(scene.agent_yaw, jnp.float32),
-                         scene.agent_valid)
+  xy = _hold_last_valid(
+      jnp.asarray(scene.agent_xy, jnp.float32), scene.agent_valid
+  )
+  yaw = _hold_last_valid(
+      jnp.asarray(scene.agent_yaw, jnp.float32), scene.agent_valid
+  )
   step = jnp.linalg.norm(xy[1:] - xy[:-1], axis=-1)
   progress = jnp.concatenate([jnp.zeros_like(step[:1]), jnp.cumsum(step, 0)], 0)
   return LoggedPaths(xy=xy, yaw=yaw, progress=progress)
@@ -165,10 +171,11 @@ def pose_at_progress(paths: LoggedPaths, progress):
   standstill in the log (several frames at one arc length) the last of them.
   """
   num_frames = paths.progress.shape[0]
-  inner = paths.progress[1:num_frames - 1]  # (F-2, A)
+  inner = paths.progress[1 : num_frames - 1]  # (F-2, A)
   segment = jnp.sum(inner <= progress[None, :], axis=0)  # (A,) in [0, F-2]
   take = lambda x, k: jnp.take_along_axis(
-      x, k.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]
+      x, k.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0
+  )[0]
   s0, s1 = take(paths.progress, segment), take(paths.progress, segment + 1)
   u = jnp.clip((progress - s0) / jnp.maximum(s1 - s0, _MIN_SEGMENT_M), 0.0, 1.0)
   xy0, xy1 = take(paths.xy, segment), take(paths.xy, segment + 1)
@@ -178,8 +185,15 @@ def pose_at_progress(paths: LoggedPaths, progress):
   return jnp.concatenate([xy, yaw[:, None]], -1)
 
 
-def gap_ahead(pose, extent, obstacle_pose, obstacle_extent, obstacle_valid,
-              obstacle_velocity, lookahead_m: float):
+def gap_ahead(
+    pose,
+    extent,
+    obstacle_pose,
+    obstacle_extent,
+    obstacle_valid,
+    obstacle_velocity,
+    lookahead_m: float,
+):
   """Gap to the nearest obstacle in each agent's corridor and its speed.
 
   Args:
@@ -195,17 +209,24 @@ def gap_ahead(pose, extent, obstacle_pose, obstacle_extent, obstacle_valid,
     lead_speed: (A,) the obstacle's velocity along the agent's heading [m/s]
       (0 if none).
   """
-  local = geometry.to_frame(obstacle_pose[None, :, :2], pose[:, None, :])  # (A, O, 2)
+  local = geometry.to_frame(
+      obstacle_pose[None, :, :2], pose[:, None, :]
+  )  # (A, O, 2)
   turn = obstacle_pose[None, :, 2] - pose[:, None, 2]
   cos, sin = jnp.abs(jnp.cos(turn)), jnp.abs(jnp.sin(turn))
-  half_length, half_width = 0.5 * obstacle_extent[None, :, 0], 0.5 * obstacle_extent[
-      None, :, 1]
+  half_length, half_width = (
+      0.5 * obstacle_extent[None, :, 0],
+      0.5 * obstacle_extent[None, :, 1],
+  )
   along = cos * half_length + sin * half_width
   across = sin * half_length + cos * half_width
   gap = local[..., 0] - 0.5 * extent[:, None, 0] - along
-  in_corridor = (obstacle_valid & (local[..., 0] > 0.0)
-                 & (jnp.abs(local[..., 1]) < 0.5 * extent[:, None, 1] + across)
-                 & (gap <= lookahead_m))
+  in_corridor = (
+      obstacle_valid
+      & (local[..., 0] > 0.0)
+      & (jnp.abs(local[..., 1]) < 0.5 * extent[:, None, 1] + across)
+      & (gap <= lookahead_m)
+  )
   gap = jnp.where(in_corridor, gap, jnp.inf)
   nearest = jnp.argmin(gap, axis=1)  # (A,)
   heading = jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)
@@ -226,14 +247,20 @@ def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
     a_max (1 - (clip(s*, 0, gap_cap) / gap)^2); a_max with no obstacle.
   """
   desired = params.min_gap_m + jnp.maximum(
-      0.0, speed * params.time_headway_s + speed * (speed - lead_speed) / (
-          2.0 * jnp.sqrt(params.max_accel_mps2 * params.comfortable_brake_mps2)))
+      0.0,
+      speed * params.time_headway_s
+      + speed
+      * (speed - lead_speed)
+      / (2.0 * jnp.sqrt(params.max_accel_mps2 * params.comfortable_brake_mps2)),
+  )
   # Overlapping logged boxes give a cap <= 0: then nothing is desired.
   desired = jnp.clip(desired, 0.0, jnp.maximum(gap_cap, 0.0))
   ratio = desired / jnp.maximum(gap, _MIN_GAP_FOR_DIVISION_M)
-  return jnp.where(jnp.isfinite(gap),
-                   params.max_accel_mps2 * (1.0 - ratio * ratio),
-                   params.max_accel_mps2)
+  return jnp.where(
+      jnp.isfinite(gap),
+      params.max_accel_mps2 * (1.0 - ratio * ratio),
+      params.max_accel_mps2,
+  )
 
 
 @flax.struct.dataclass
@@ -273,39 +300,61 @@ def stop_lines(lanes: structs.MapPolylines, lane_state) -> StopLines:
   take = lambda x, k: jnp.take_along_axis(x, k[:, None, None], axis=1)[:, 0]
   left, right = take(lanes.lane_left, last), take(lanes.lane_right, last)
   end = 0.5 * (left + right)
-  before = 0.5 * (take(lanes.lane_left, last - 1) + take(lanes.lane_right, last - 1))
+  before = 0.5 * (
+      take(lanes.lane_left, last - 1) + take(lanes.lane_right, last - 1)
+  )
   direction = end - before
   start = lanes.lane_centre[:, 0]
   controlled = lanes.lane_exists & jnp.any(
-      lane_state != structs.LaneLightState.NO_LIGHT, axis=0)
+      lane_state != structs.LaneLightState.NO_LIGHT, axis=0
+  )
   # [l, k]: controlled chunk k starts where chunk l ends (per axis, so that
   # XLA fuses it into the reduction without an (L, L, 2) temporary).
-  near = lambda i: jnp.abs(end[:, None, i] - start[None, :, i]) < _CONTINUATION_M
-  continued = jnp.any(near(0) & near(1) & controlled[None, :]
-                      & ~jnp.eye(num_chunks, dtype=bool), axis=1)
+  near = (
+      lambda i: jnp.abs(end[:, None, i] - start[None, :, i]) < _CONTINUATION_M
+  )
+  continued = jnp.any(
+      near(0)
+      & near(1)
+      & controlled[None, :]
+      & ~jnp.eye(num_chunks, dtype=bool),
+      axis=1,
+  )
   is_line = controlled & ~continued
   # Per step every agent is checked against every slot: keep a few.
   slots = min(num_chunks, MAX_STOP_LINES)
   chunk = jnp.nonzero(is_line, size=slots, fill_value=0)[0].astype(jnp.int32)
   count = jnp.sum(is_line)
   yaw = jnp.arctan2(direction[:, 1], direction[:, 0])
-  return StopLines(xy=end[chunk], yaw=yaw[chunk],
-                   half_width=0.5 * jnp.linalg.norm(left - right, axis=-1)[chunk],
-                   chunk=chunk, valid=jnp.arange(slots) < count,
-                   dropped=jnp.maximum(count - slots, 0).astype(jnp.int32))
+  return StopLines(
+      xy=end[chunk],
+      yaw=yaw[chunk],
+      half_width=0.5 * jnp.linalg.norm(left - right, axis=-1)[chunk],
+      chunk=chunk,
+      valid=jnp.arange(slots) < count,
+      dropped=jnp.maximum(count - slots, 0).astype(jnp.int32),
+  )
 
 
 def stopping_lines(lines: StopLines, lane_state):
   """(K,) bool: the stop lines whose light says stop (red or yellow) at a
   frame of lane states `lane_state` (L,)."""
   state = lane_state[lines.chunk]
-  says_stop = ((state == structs.LaneLightState.RED)
-               | (state == structs.LaneLightState.YELLOW))
+  says_stop = (state == structs.LaneLightState.RED) | (
+      state == structs.LaneLightState.YELLOW
+  )
   return lines.valid & says_stop
 
 
-def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
-                     params: ReactiveParams):
+def gap_to_stop_line(
+    pose,
+    extent,
+    speed,
+    obeys,
+    lines: StopLines,
+    stopping,
+    params: ReactiveParams,
+):
   """Gap from each agent's front to the nearest stop line that stops it.
 
   Args:
@@ -322,12 +371,16 @@ def gap_to_stop_line(pose, extent, speed, obeys, lines: StopLines, stopping,
   local = geometry.to_frame(lines.xy[None], pose[:, None, :])  # (A, K, 2)
   gap = local[..., 0] - 0.5 * extent[:, None, 0]
   turn = geometry.wrap_angle(lines.yaw[None] - pose[:, None, 2])
-  can_stop = (speed[:, None] ** 2
-              <= 2.0 * params.comfortable_brake_mps2 * gap)
-  binds = (stopping[None] & obeys[:, None] & (gap > 0.0)
-           & (gap <= params.lookahead_m)
-           & (jnp.abs(local[..., 1]) < lines.half_width[None])
-           & (jnp.abs(turn) < _STOP_LINE_MAX_TURN_RAD) & can_stop)
+  can_stop = speed[:, None] ** 2 <= 2.0 * params.comfortable_brake_mps2 * gap
+  binds = (
+      stopping[None]
+      & obeys[:, None]
+      & (gap > 0.0)
+      & (gap <= params.lookahead_m)
+      & (jnp.abs(local[..., 1]) < lines.half_width[None])
+      & (jnp.abs(turn) < _STOP_LINE_MAX_TURN_RAD)
+      & can_stop
+  )
   return jnp.min(jnp.where(binds, gap, jnp.inf), axis=1)
 
 
@@ -352,22 +405,38 @@ class AgentState:
   stop_lines: StopLines
 
 
-def initial_agents(scene: structs.SceneLog, paths: LoggedPaths, start_frame: int,
-                   frame_rate_hz: float = structs.FRAME_RATE_HZ) -> AgentState:
+def initial_agents(
+    scene: structs.SceneLog,
+    paths: LoggedPaths,
+    start_frame: int,
+    frame_rate_hz: float = structs.FRAME_RATE_HZ,
+) -> AgentState:
   """Agents of an unbatched scene on their logs at `start_frame`."""
   # Speed over the step into the start frame (into frame 1 when it is frame 0).
   following = max(start_frame, 1)
-  speed = (paths.progress[following] - paths.progress[following - 1]) * frame_rate_hz
-  return AgentState(progress=paths.progress[start_frame], speed=speed,
-                    xy=jnp.asarray(scene.agent_xy, jnp.float32),
-                    yaw=jnp.asarray(scene.agent_yaw, jnp.float32),
-                    velocity=jnp.asarray(scene.agent_velocity, jnp.float32),
-                    stop_lines=stop_lines(scene.map, scene.lane_state))
+  speed = (
+      paths.progress[following] - paths.progress[following - 1]
+  ) * frame_rate_hz
+  return AgentState(
+      progress=paths.progress[start_frame],
+      speed=speed,
+      xy=jnp.asarray(scene.agent_xy, jnp.float32),
+      yaw=jnp.asarray(scene.agent_yaw, jnp.float32),
+      velocity=jnp.asarray(scene.agent_velocity, jnp.float32),
+      stop_lines=stop_lines(scene.map, scene.lane_state),
+  )
 
 
-def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
-                frame, ego_pose, ego_velocity, logged_ego_velocity,
-                params: ReactiveParams):
+def step_agents(
+    scene: structs.SceneLog,
+    paths: LoggedPaths,
+    agents: AgentState,
+    frame,
+    ego_pose,
+    ego_velocity,
+    logged_ego_velocity,
+    params: ReactiveParams,
+):
   """Agents from frame f to f + 1 of an unbatched scene, reacting to frame f.
 
   Args:
@@ -387,57 +456,86 @@ def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
   next_frame = frame + 1
   valid_now = scene.agent_valid[frame]
   extent = scene.agent_extent[frame]
-  ego_extent = jnp.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32)
+  ego_extent = jnp.array(
+      [structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], jnp.float32
+  )
   # Obstacles: the ego (slot 0) and every other observed agent.
-  sees = jnp.concatenate([jnp.ones((num_agents, 1), bool),
-                          valid_now[None, :] & ~jnp.eye(num_agents, dtype=bool)], 1)
+  sees = jnp.concatenate(
+      [
+          jnp.ones((num_agents, 1), bool),
+          valid_now[None, :] & ~jnp.eye(num_agents, dtype=bool),
+      ],
+      1,
+  )
   obstacle_extent = jnp.concatenate([ego_extent[None], extent], 0)
 
   def nearest(agent_pose, agent_velocity, ego_pose_, ego_velocity_):
     return gap_ahead(
-        agent_pose, extent,
-        jnp.concatenate([ego_pose_[None], agent_pose], 0), obstacle_extent, sees,
+        agent_pose,
+        extent,
+        jnp.concatenate([ego_pose_[None], agent_pose], 0),
+        obstacle_extent,
+        sees,
         jnp.concatenate([ego_velocity_[None], agent_velocity], 0),
-        params.lookahead_m)
+        params.lookahead_m,
+    )
 
   pose_now = jnp.concatenate([agents.xy[frame], agents.yaw[frame][:, None]], -1)
-  gap, lead_speed = nearest(pose_now, agents.velocity[frame], ego_pose,
-                            ego_velocity)
+  gap, lead_speed = nearest(
+      pose_now, agents.velocity[frame], ego_pose, ego_velocity
+  )
   logged_pose = jnp.concatenate(
-      [scene.agent_xy[frame], scene.agent_yaw[frame][:, None]], -1)
-  logged_ego = jnp.concatenate([scene.ego_xy[frame], scene.ego_yaw[frame][None]])
-  logged_gap, _ = nearest(logged_pose, scene.agent_velocity[frame], logged_ego,
-                          logged_ego_velocity)
+      [scene.agent_xy[frame], scene.agent_yaw[frame][:, None]], -1
+  )
+  logged_ego = jnp.concatenate(
+      [scene.ego_xy[frame], scene.ego_yaw[frame][None]]
+  )
+  logged_gap, _ = nearest(
+      logged_pose, scene.agent_velocity[frame], logged_ego, logged_ego_velocity
+  )
 
   scheduled = paths.progress[next_frame]
   logged_step = scheduled - paths.progress[frame]
-  previous_step = paths.progress[jnp.maximum(frame, 1)] - paths.progress[
-      jnp.maximum(frame, 1) - 1]
+  previous_step = (
+      paths.progress[jnp.maximum(frame, 1)]
+      - paths.progress[jnp.maximum(frame, 1) - 1]
+  )
   if params.stop_at_lights:
     # A stop line is a standing obstacle, in the simulated scene and in the
     # logged one (for the cap), judged at the logged speed there, so that an
     # agent on schedule sees exactly what its log saw.
     lines = agents.stop_lines
     stopping = stopping_lines(lines, scene.lane_state[frame])
-    obeys = ~jnp.isin(scene.agent_label[frame], jnp.array(_IGNORE_LIGHTS_LABELS))
-    line_gap = gap_to_stop_line(pose_now, extent, agents.speed, obeys, lines,
-                                stopping, params)
+    obeys = ~jnp.isin(
+        scene.agent_label[frame], jnp.array(_IGNORE_LIGHTS_LABELS)
+    )
+    line_gap = gap_to_stop_line(
+        pose_now, extent, agents.speed, obeys, lines, stopping, params
+    )
     lead_speed = jnp.where(line_gap < gap, 0.0, lead_speed)
     gap = jnp.minimum(gap, line_gap)
     # On schedule the speed is the log's; taken from the state so that the
     # comparison with v^2 / (2 b) rounds the same on both sides.
     on_schedule = agents.progress == paths.progress[frame]
     logged_speed = jnp.where(on_schedule, agents.speed, previous_step / dt)
-    logged_gap = jnp.minimum(logged_gap, gap_to_stop_line(
-        logged_pose, extent, logged_speed, obeys, lines, stopping, params))
+    logged_gap = jnp.minimum(
+        logged_gap,
+        gap_to_stop_line(
+            logged_pose, extent, logged_speed, obeys, lines, stopping, params
+        ),
+    )
   accel = idm_acceleration(agents.speed, gap, lead_speed, logged_gap, params)
   # The log's change of speed plus IDM's: on schedule and unhindered (a >= 0)
   # this reaches the log's next position, where it is cut (never ahead); the
   # speed change of a slowed agent accumulates, so it stops and then catches up.
   log_speed_change = (logged_step - previous_step) / dt
-  step = jnp.maximum(jnp.minimum(
-      scheduled - agents.progress,
-      (agents.speed + log_speed_change) * dt + accel * dt * dt), 0.0)
+  step = jnp.maximum(
+      jnp.minimum(
+          scheduled - agents.progress,
+          (agents.speed + log_speed_change) * dt + accel * dt * dt,
+      ),
+      0.0,
+  )
   progress = agents.progress + step
   on_log = (progress >= scheduled) | ~scene.agent_valid[next_frame] | ~valid_now
   progress = jnp.where(on_log, scheduled, progress)
@@ -445,24 +543,33 @@ def step_agents(scene: structs.SceneLog, paths: LoggedPaths, agents: AgentState,
 
   simulated = pose_at_progress(paths, progress)
   logged_next = jnp.concatenate(
-      [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1)
+      [scene.agent_xy[next_frame], scene.agent_yaw[next_frame][:, None]], -1
+  )
   pose = jnp.where(on_log[:, None], logged_next, simulated)
   heading = jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)
-  velocity = jnp.where(on_log[:, None], scene.agent_velocity[next_frame],
-                       speed[:, None] * heading)
+  velocity = jnp.where(
+      on_log[:, None],
+      scene.agent_velocity[next_frame],
+      speed[:, None] * heading,
+  )
   return progress, speed, pose, velocity
 
 
-def write_frame(agents: AgentState, frame, progress, speed, pose, velocity,
-                moves) -> AgentState:
+def write_frame(
+    agents: AgentState, frame, progress, speed, pose, velocity, moves
+) -> AgentState:
   """The state with frame `frame` set to the new agents where `moves` (())."""
 
   def pick(new, old):
     return jnp.where(moves, new, old)
 
   return AgentState(
-      progress=pick(progress, agents.progress), speed=pick(speed, agents.speed),
+      progress=pick(progress, agents.progress),
+      speed=pick(speed, agents.speed),
       xy=agents.xy.at[frame].set(pick(pose[:, :2], agents.xy[frame])),
       yaw=agents.yaw.at[frame].set(pick(pose[:, 2], agents.yaw[frame])),
-      velocity=agents.velocity.at[frame].set(pick(velocity, agents.velocity[frame])),
-      stop_lines=agents.stop_lines)
+      velocity=agents.velocity.at[frame].set(
+          pick(velocity, agents.velocity[frame])
+      ),
+      stop_lines=agents.stop_lines,
+  )

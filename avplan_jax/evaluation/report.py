@@ -34,7 +34,9 @@ def to_jsonable(value: Any) -> Any:
     return float(value) if math.isfinite(value) else None
   if value is None or isinstance(value, str):
     return value
-  raise TypeError(f"report: cannot write a {type(value).__name__} metric: {value!r}")
+  raise TypeError(
+      f"report: cannot write a {type(value).__name__} metric: {value!r}"
+  )
 
 
 def flatten(metrics: dict, prefix: str = "") -> dict[str, Any]:
@@ -61,7 +63,9 @@ def write_json(metrics: dict, path: str) -> str:
   """Writes nested `metrics` as indented JSON; returns the absolute path."""
   path = _prepare(path)
   with open(path, "w", encoding="utf-8") as f:
-    json.dump(to_jsonable(metrics), f, indent=2, sort_keys=True, allow_nan=False)
+    json.dump(
+        to_jsonable(metrics), f, indent=2, sort_keys=True, allow_nan=False
+    )
     f.write("\n")
   return path
 
@@ -95,9 +99,18 @@ def write_table_csv(rows: Iterable[dict], path: str) -> str:
   return path
 
 
-def step_error_rows(open_loop_metrics: dict, frame_rate_hz: float = structs.FRAME_RATE_HZ) -> list[dict]:
+def step_error_rows(
+    open_loop_metrics: dict, frame_rate_hz: float = structs.FRAME_RATE_HZ
+) -> list[dict]:
   """Rows (step, time_s, error_m, count) of the open-loop per-step curve."""
-  return [{"step": t + 1, "time_s": round((t + 1) / frame_rate_hz, 6),
-           "error_m": error, "count": count}
-          for t, (error, count) in enumerate(zip(open_loop_metrics["step_error"],
-                                                 open_loop_metrics["step_count"]))]
+  return [
+      {
+          "step": t + 1,
+          "time_s": round((t + 1) / frame_rate_hz, 6),
+          "error_m": error,
+          "count": count,
+      }
+      for t, (error, count) in enumerate(
+          zip(open_loop_metrics["step_error"], open_loop_metrics["step_count"])
+      )
+  ]

@@ -27,13 +27,16 @@ def stack_scenes(scenes: list[structs.SceneLog]) -> structs.SceneLog:
             f"stack_scenes: SceneLog{jax.tree_util.keystr(path)} of scene "
             f"{int(np.asarray(scene.scene_index))} (batch position {i}) has shape "
             f"{np.shape(leaf)}, the first scene's has {np.shape(expected)}; pad all "
-            "scenes to the same frames/agents/lanes")
-  return jax.tree.map(lambda *leaves: np.stack([np.asarray(x) for x in leaves]),
-                      *scenes)
+            "scenes to the same frames/agents/lanes"
+        )
+  return jax.tree.map(
+      lambda *leaves: np.stack([np.asarray(x) for x in leaves]), *scenes
+  )
 
 
-def batches(scenes: Iterable[structs.SceneLog],
-            batch_size: int) -> Iterator[tuple[structs.SceneLog, np.ndarray]]:
+def batches(
+    scenes: Iterable[structs.SceneLog], batch_size: int
+) -> Iterator[tuple[structs.SceneLog, np.ndarray]]:
   """Yields (batch of `batch_size` scenes, (batch_size,) bool validity).
 
   The same (data, valid) pairs as the loader's `HostBatch`es: the last batch is
@@ -50,5 +53,7 @@ def batches(scenes: Iterable[structs.SceneLog],
       pending = []
   if pending:
     count = len(pending)
-    yield (stack_scenes(pending + [pending[-1]] * (batch_size - count)),
-           np.arange(batch_size) < count)
+    yield (
+        stack_scenes(pending + [pending[-1]] * (batch_size - count)),
+        np.arange(batch_size) < count,
+    )

@@ -38,7 +38,8 @@ def poses_from_head(head_output, trajectory: str):
   if trajectory == "deltas":
     return jnp.cumsum(head_output, axis=-2)
   raise ValueError(
-      f"config.model.trajectory={trajectory!r} is not one of {TRAJECTORIES}")
+      f"config.model.trajectory={trajectory!r} is not one of {TRAJECTORIES}"
+  )
 
 
 class Planner(nn.Module):
@@ -71,7 +72,11 @@ def planner_from_config(config) -> Planner:
   if model.trajectory not in TRAJECTORIES:
     raise ValueError(
         f"config.model.trajectory={model.trajectory!r} is not one of "
-        f"{TRAJECTORIES}")
+        f"{TRAJECTORIES}"
+    )
   backbone = resnet.backbone_from_name(model.name, model.width, model.dtype)
-  return Planner(backbone=backbone, future_frames=config.data.future_frames,
-                 trajectory=model.trajectory)
+  return Planner(
+      backbone=backbone,
+      future_frames=config.data.future_frames,
+      trajectory=model.trajectory,
+  )

@@ -46,8 +46,9 @@ class BasicBlock(nn.Module):
     # Zero-initialised last scale: every block starts as the identity, which
     # keeps deep nets trainable from the first step (Goyal et al. 2017).
     y = self.norm(scale_init=nn.initializers.zeros)(y)
-    shortcut = _projected_shortcut(x, y.shape[-1], self.strides, self.conv,
-                                   self.norm)
+    shortcut = _projected_shortcut(
+        x, y.shape[-1], self.strides, self.conv, self.norm
+    )
     return nn.relu(shortcut + y)
 
 
@@ -72,8 +73,9 @@ class BottleneckBlock(nn.Module):
     y = nn.relu(self.norm()(y))
     y = self.conv(4 * self.filters, (1, 1))(y)
     y = self.norm(scale_init=nn.initializers.zeros)(y)
-    shortcut = _projected_shortcut(x, y.shape[-1], self.strides, self.conv,
-                                   self.norm)
+    shortcut = _projected_shortcut(
+        x, y.shape[-1], self.strides, self.conv, self.norm
+    )
     return nn.relu(shortcut + y)
 
 
@@ -113,10 +115,16 @@ class ResNet(nn.Module):
       (B, F) float32 features, F = width * 2**(stages-1) (times 4 for a
       bottleneck network).
     """
-    conv = functools.partial(nn.Conv, use_bias=False, dtype=self.dtype,
-                             padding="SAME")
-    norm = functools.partial(nn.BatchNorm, use_running_average=not train,
-                             momentum=0.9, epsilon=1e-5, dtype=self.dtype)
+    conv = functools.partial(
+        nn.Conv, use_bias=False, dtype=self.dtype, padding="SAME"
+    )
+    norm = functools.partial(
+        nn.BatchNorm,
+        use_running_average=not train,
+        momentum=0.9,
+        epsilon=1e-5,
+        dtype=self.dtype,
+    )
     x = raster_params.coverage_fraction(rasters, self.dtype)
     x = conv(self.width, (7, 7), (2, 2), name="stem_conv")(x)
     x = nn.relu(norm(name="stem_norm")(x))
@@ -124,8 +132,9 @@ class ResNet(nn.Module):
     for stage, num_blocks in enumerate(self.stage_sizes):
       for index in range(num_blocks):
         strides = 2 if stage > 0 and index == 0 else 1
-        x = self.block(filters=self.width * 2**stage, conv=conv, norm=norm,
-                       strides=strides)(x)
+        x = self.block(
+            filters=self.width * 2**stage, conv=conv, norm=norm, strides=strides
+        )(x)
     return jnp.mean(x, axis=(-3, -2)).astype(jnp.float32)
 
 
@@ -143,15 +152,19 @@ BACKBONES = {
     "resnet50": BackboneSpec((3, 4, 6, 3), BottleneckBlock),
 }
 
-DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16,
-          "float16": jnp.float16}
+DTYPES = {
+    "float32": jnp.float32,
+    "bfloat16": jnp.bfloat16,
+    "float16": jnp.float16,
+}
 
 
 def compute_dtype(name: str):
   """The jnp dtype called `name` (config.model.dtype)."""
   if name not in DTYPES:
     raise ValueError(
-        f"config.model.dtype={name!r} is not one of {sorted(DTYPES)}")
+        f"config.model.dtype={name!r} is not one of {sorted(DTYPES)}"
+    )
   return DTYPES[name]
 
 
@@ -159,9 +172,14 @@ def backbone_from_name(name: str, width: int, dtype: str = "float32") -> ResNet:
   """The ResNet called `name` (config.model.name) with `width` stem channels."""
   if name not in BACKBONES:
     raise ValueError(
-        f"config.model.name={name!r} is not one of {sorted(BACKBONES)}")
+        f"config.model.name={name!r} is not one of {sorted(BACKBONES)}"
+    )
   if width < 1:
     raise ValueError(f"config.model.width={width} must be positive")
   spec = BACKBONES[name]
-  return ResNet(stage_sizes=spec.stage_sizes, block=spec.block, width=width,
-                dtype=compute_dtype(dtype))
+  return ResNet(
+      stage_sizes=spec.stage_sizes,
+      block=spec.block,
+      width=width,
+      dtype=compute_dtype(dtype),
+  )

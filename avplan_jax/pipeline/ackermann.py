@@ -62,7 +62,9 @@ STEP_S = 1.0 / structs.FRAME_RATE_HZ
 # Solver settings. Chosen once for 12-step horizons at 0-15 m/s; not part of the
 # config because they do not change what is modelled, only how well it is fitted.
 _ITERATIONS = 32
-_END_WEIGHT = 20.0  # the last valid step weighs as much as 20 fully weighted ones
+_END_WEIGHT = (
+    20.0  # the last valid step weighs as much as 20 fully weighted ones
+)
 # A heading error counts as the lateral offset it causes this far ahead.
 _HEADING_LENGTH_M = 2.0
 # Pulls unused controls to zero (constant speed and curvature); keeps the normal
@@ -97,16 +99,18 @@ def braking_limit(speed, limits: KinematicLimits):
   which that equals `speed`, so a car within it can always stop smoothly.
   """
   jerk_step = limits.max_jerk * STEP_S
-  envelope = 0.5 * jerk_step - jnp.sqrt(2.0 * limits.max_jerk
-                                        * jnp.maximum(speed, 0.0))
+  envelope = 0.5 * jerk_step - jnp.sqrt(
+      2.0 * limits.max_jerk * jnp.maximum(speed, 0.0)
+  )
   return jnp.maximum(-limits.max_acceleration, jnp.minimum(envelope, 0.0))
 
 
 def curvature_limit(speed, limits: KinematicLimits):
   """(...) min(K, L / v^2): the largest |curvature| allowed at `speed` (...)."""
   squared = jnp.maximum(jnp.square(speed), 1e-12)
-  return jnp.minimum(limits.max_curvature,
-                     limits.max_lateral_acceleration / squared)
+  return jnp.minimum(
+      limits.max_curvature, limits.max_lateral_acceleration / squared
+  )
 
 
 def _arc_chord(length, curvature):
@@ -115,18 +119,25 @@ def _arc_chord(length, curvature):
   return length * jnp.sinc(half_turn / jnp.pi)  # jnp.sinc(x) = sin(pi x)/(pi x)
 
 
-def start_state(start_speed, start_curvature, start_acceleration,
-                limits: KinematicLimits):
+def start_state(
+    start_speed, start_curvature, start_acceleration, limits: KinematicLimits
+):
   """(v, k, a) before the first step, brought within the bounds. Shapes (...)."""
   speed = jnp.maximum(start_speed, 0.0)
   bound = curvature_limit(speed, limits)
-  accel = jnp.clip(start_acceleration, braking_limit(speed, limits),
-                   limits.max_acceleration)
+  accel = jnp.clip(
+      start_acceleration, braking_limit(speed, limits), limits.max_acceleration
+  )
   return speed, jnp.clip(start_curvature, -bound, bound), accel
 
 
-def rollout(controls, start_speed, start_curvature, limits: KinematicLimits,
-            start_acceleration=0.0):
+def rollout(
+    controls,
+    start_speed,
+    start_curvature,
+    limits: KinematicLimits,
+    start_acceleration=0.0,
+):
   """Integrates the model from the origin (heading 0) for T steps.
 
   Args:
@@ -146,21 +157,29 @@ def rollout(controls, start_speed, start_curvature, limits: KinematicLimits,
   speed, curvature, accel = start_state(
       jnp.asarray(start_speed, controls.dtype) + zeros,
       jnp.asarray(start_curvature, controls.dtype) + zeros,
-      jnp.asarray(start_acceleration, controls.dtype) + zeros, limits)
+      jnp.asarray(start_acceleration, controls.dtype) + zeros,
+      limits,
+  )
   start = (zeros, zeros, zeros, speed, curvature, accel)
   jerk_step = limits.max_jerk * STEP_S
 
   def step(state, control):
     x, y, yaw, speed, curvature, accel = state
-    accel = jnp.clip(accel + jerk_step * jnp.tanh(control[..., 1]),
-                     braking_limit(speed, limits), limits.max_acceleration)
+    accel = jnp.clip(
+        accel + jerk_step * jnp.tanh(control[..., 1]),
+        braking_limit(speed, limits),
+        limits.max_acceleration,
+    )
     # >= 0 by the braking limit; the floor only absorbs float rounding.
     speed = jnp.maximum(speed + accel * STEP_S, 0.0)
     length = speed * STEP_S
     bound = curvature_limit(speed, limits)
     curvature = jnp.clip(
-        curvature + limits.max_curvature_rate * length * jnp.tanh(control[..., 0]),
-        -bound, bound)
+        curvature
+        + limits.max_curvature_rate * length * jnp.tanh(control[..., 0]),
+        -bound,
+        bound,
+    )
     turn = curvature * length
     chord = _arc_chord(length, curvature)
     heading = yaw + 0.5 * turn  # an arc's chord points along its mid heading
@@ -199,33 +218,60 @@ def _fit_weights(target_valid):
   horizon = target_valid.shape[-1]
   t = jnp.arange(1, horizon + 1, dtype=jnp.float32)
   last_valid = jnp.sum(target_valid) - 1
-  weights = (t / horizon) ** 2 + _END_WEIGHT * (jnp.arange(horizon) == last_valid)
+  weights = (t / horizon) ** 2 + _END_WEIGHT * (
+      jnp.arange(horizon) == last_valid
+  )
   return jnp.where(target_valid, weights, 0.0)
 
 
-def _residuals(flat_controls, target_xy, target_yaw, weights, start_speed,
-               start_curvature, start_acceleration, limits):
+def _residuals(
+    flat_controls,
+    target_xy,
+    target_yaw,
+    weights,
+    start_speed,
+    start_curvature,
+    start_acceleration,
+    limits,
+):
   """(5T,) weighted position, heading and control residuals of flat controls (2T,)."""
   controls = flat_controls.reshape(-1, 2)
-  poses, _, _ = rollout(controls, start_speed, start_curvature, limits,
-                        start_acceleration)
+  poses, _, _ = rollout(
+      controls, start_speed, start_curvature, limits, start_acceleration
+  )
   root_weight = jnp.sqrt(weights)
   position = (poses[:, :2] - target_xy) * root_weight[:, None]
-  heading = (_HEADING_LENGTH_M * root_weight
-             * geometry.wrap_angle(poses[:, 2] - target_yaw))
-  return jnp.concatenate([position.ravel(), heading,
-                          _CONTROL_WEIGHT * flat_controls])
+  heading = (
+      _HEADING_LENGTH_M
+      * root_weight
+      * geometry.wrap_angle(poses[:, 2] - target_yaw)
+  )
+  return jnp.concatenate(
+      [position.ravel(), heading, _CONTROL_WEIGHT * flat_controls]
+  )
 
 
-def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
-             start_acceleration, limits):
+def _fit_one(
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    start_acceleration,
+    limits,
+):
   """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), (), () -> (T, 2) u."""
   horizon = target_yaw.shape[-1]
   residuals = functools.partial(
-      _residuals, target_xy=target_xy, target_yaw=target_yaw,
-      weights=_fit_weights(target_valid), start_speed=start_speed,
-      start_curvature=start_curvature, start_acceleration=start_acceleration,
-      limits=limits)
+      _residuals,
+      target_xy=target_xy,
+      target_yaw=target_yaw,
+      weights=_fit_weights(target_valid),
+      start_speed=start_speed,
+      start_curvature=start_curvature,
+      start_acceleration=start_acceleration,
+      limits=limits,
+  )
 
   def cost(u):
     r = residuals(u)
@@ -242,25 +288,36 @@ def _fit_one(target_xy, target_yaw, target_valid, start_speed, start_curvature,
     normal = jacobian.T @ jacobian
     gradient = jacobian.T @ value
     # Marquardt scaling (damping proportional to the diagonal) plus a floor.
-    damped = normal + damping * (jnp.diag(jnp.diag(normal))
-                                 + 1e-6 * jnp.eye(2 * horizon))
+    damped = normal + damping * (
+        jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(2 * horizon)
+    )
     # Positive definite: the control rows alone give J^T J >= _CONTROL_WEIGHT^2 I.
     factor = jax.scipy.linalg.cho_factor(damped)
     candidate = u - jax.scipy.linalg.cho_solve(factor, gradient)
     candidate_cost = cost(candidate)
     better = candidate_cost < current  # false for NaN, so NaN never gets in
-    return (jnp.where(better, candidate, u),
-            jnp.where(better, damping / 3.0, damping * 4.0),
-            jnp.where(better, candidate_cost, current))
+    return (
+        jnp.where(better, candidate, u),
+        jnp.where(better, damping / 3.0, damping * 4.0),
+        jnp.where(better, candidate_cost, current),
+    )
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
-  u, _, _ = jax.lax.fori_loop(0, _ITERATIONS, iteration,
-                              (u0, jnp.float32(_INITIAL_DAMPING), cost(u0)))
+  u, _, _ = jax.lax.fori_loop(
+      0, _ITERATIONS, iteration, (u0, jnp.float32(_INITIAL_DAMPING), cost(u0))
+  )
   return u.reshape(horizon, 2)
 
 
-def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
-                  start_curvature, limits: KinematicLimits, start_acceleration=0.0):
+def fit_rejoining(
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    limits: KinematicLimits,
+    start_acceleration=0.0,
+):
   """Feasible trajectory from the origin (heading 0) that rejoins a target.
 
   Args:
@@ -285,9 +342,17 @@ def fit_rejoining(target_xy, target_yaw, target_valid, start_speed,
   def per_row(value):
     return jnp.broadcast_to(value, batch).astype(jnp.float32)
 
-  controls = fit(target_xy, target_yaw, target_valid, per_row(start_speed),
-                 per_row(start_curvature), per_row(start_acceleration), limits)
-  poses, _, _ = rollout(controls, start_speed, start_curvature, limits,
-                        start_acceleration)
+  controls = fit(
+      target_xy,
+      target_yaw,
+      target_valid,
+      per_row(start_speed),
+      per_row(start_curvature),
+      per_row(start_acceleration),
+      limits,
+  )
+  poses, _, _ = rollout(
+      controls, start_speed, start_curvature, limits, start_acceleration
+  )
   yaw = geometry.wrap_angle(poses[..., 2])
   return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1), controls

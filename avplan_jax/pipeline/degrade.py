@@ -69,14 +69,19 @@ class DegradeParams(NamedTuple):
   @classmethod
   def from_config(cls, degrade_config) -> "DegradeParams":
     """Builds params from `config.degrade`; ValueError names a bad field."""
-    fields = dict(range_m=float(degrade_config.range_m),
-                  fov_deg=float(degrade_config.fov_deg),
-                  iou=float(degrade_config.iou),
-                  rotation_noise_deg=float(degrade_config.rotation_noise_deg))
+    fields = dict(
+        range_m=float(degrade_config.range_m),
+        fov_deg=float(degrade_config.fov_deg),
+        iou=float(degrade_config.iou),
+        rotation_noise_deg=float(degrade_config.rotation_noise_deg),
+    )
     _check_ranges(fields, "config.degrade.")
-    return cls(range_m=fields["range_m"], fov_deg=fields["fov_deg"],
-               iou=fields["iou"],
-               rotation_noise_rad=math.radians(fields["rotation_noise_deg"]))
+    return cls(
+        range_m=fields["range_m"],
+        fov_deg=fields["fov_deg"],
+        iou=fields["iou"],
+        rotation_noise_rad=math.radians(fields["rotation_noise_deg"]),
+    )
 
   def validated(self) -> "DegradeParams":
     """Returns self, or raises ValueError naming the first out-of-range field.
@@ -141,8 +146,9 @@ def track_keys(seed, scene_index, track_id):
   Returns:
     (..., N) typed key array; equal for equal (seed, scene, track) triples.
   """
-  scene_index = jnp.broadcast_to(jnp.asarray(scene_index)[..., None],
-                                 jnp.shape(track_id))
+  scene_index = jnp.broadcast_to(
+      jnp.asarray(scene_index)[..., None], jnp.shape(track_id)
+  )
   root = jax.random.key(seed)
 
   def fold(scene, track):
@@ -157,9 +163,11 @@ def _draw_for_tracks(keys):
 
   def draw(key):
     along, side, turn = jax.random.split(key, 3)
-    return (jax.random.uniform(along, minval=-1.0, maxval=1.0),
-            jnp.where(jax.random.bernoulli(side), 1.0, -1.0),
-            jax.random.normal(turn))
+    return (
+        jax.random.uniform(along, minval=-1.0, maxval=1.0),
+        jnp.where(jax.random.bernoulli(side), 1.0, -1.0),
+        jax.random.normal(turn),
+    )
 
   flat = jax.vmap(draw)(keys.reshape(-1))
   return tuple(x.reshape(keys.shape) for x in flat)
@@ -205,7 +213,9 @@ def track_noise(keys, extent, params: DegradeParams):
   unit_along, side, unit_turn = _draw_for_tracks(keys)
   length, width = extent[..., 0], extent[..., 1]
   longitudinal = unit_along * max_longitudinal_offset(length, params.iou)
-  lateral = side * lateral_offset_for_iou(longitudinal, length, width, params.iou)
+  lateral = side * lateral_offset_for_iou(
+      longitudinal, length, width, params.iou
+  )
   offset = jnp.stack([longitudinal, lateral], axis=-1)
   return offset, unit_turn * params.rotation_noise_rad
 
@@ -225,14 +235,16 @@ def _shift_track(xy, yaw, valid, offset, yaw_offset, params: DegradeParams):
   shift_on = valid & (jnp.asarray(params.iou) < 1.0)
   turn_on = valid & (jnp.asarray(params.rotation_noise_rad) > 0.0)
   noisy_xy = jnp.where(shift_on[..., None], xy + shift, xy)
-  noisy_yaw = jnp.where(turn_on,
-                        geometry.wrap_angle(yaw + yaw_offset[..., None]), yaw)
+  noisy_yaw = jnp.where(
+      turn_on, geometry.wrap_angle(yaw + yaw_offset[..., None]), yaw
+  )
   return noisy_xy, noisy_yaw
 
 
 @jax.jit
-def degrade_sample(sample: structs.Sample, params: DegradeParams,
-                   seed) -> structs.Sample:
+def degrade_sample(
+    sample: structs.Sample, params: DegradeParams, seed
+) -> structs.Sample:
   """Simulates a cheaper perception on a (batch of) training sample(s).
 
   Jitted with the params as traced pytree leaves: one compilation serves every
@@ -249,18 +261,43 @@ def degrade_sample(sample: structs.Sample, params: DegradeParams,
     track's noise. Ego, map and all other fields are untouched; AV-grade params
     return the input bitwise.
   """
-  hist_seen = visible(sample.agent_xy, sample.ego_history_xy,
-                      sample.ego_history_yaw, params.range_m, params.fov_deg)
-  fut_seen = visible(sample.agent_future_xy, sample.ego_future_xy,
-                     sample.ego_future_yaw, params.range_m, params.fov_deg)
+  hist_seen = visible(
+      sample.agent_xy,
+      sample.ego_history_xy,
+      sample.ego_history_yaw,
+      params.range_m,
+      params.fov_deg,
+  )
+  fut_seen = visible(
+      sample.agent_future_xy,
+      sample.ego_future_xy,
+      sample.ego_future_yaw,
+      params.range_m,
+      params.fov_deg,
+  )
   kept = masking.remove_observations(sample, ~hist_seen, ~fut_seen)
 
   keys = track_keys(seed, kept.scene_index, kept.agent_track_id)
   offset, yaw_offset = track_noise(keys, kept.agent_extent, params)
-  agent_xy, agent_yaw = _shift_track(kept.agent_xy, kept.agent_yaw,
-                                     kept.agent_valid, offset, yaw_offset, params)
+  agent_xy, agent_yaw = _shift_track(
+      kept.agent_xy,
+      kept.agent_yaw,
+      kept.agent_valid,
+      offset,
+      yaw_offset,
+      params,
+  )
   future_xy, future_yaw = _shift_track(
-      kept.agent_future_xy, kept.agent_future_yaw, kept.agent_future_valid,
-      offset, yaw_offset, params)
-  return kept.replace(agent_xy=agent_xy, agent_yaw=agent_yaw,
-                      agent_future_xy=future_xy, agent_future_yaw=future_yaw)
+      kept.agent_future_xy,
+      kept.agent_future_yaw,
+      kept.agent_future_valid,
+      offset,
+      yaw_offset,
+      params,
+  )
+  return kept.replace(
+      agent_xy=agent_xy,
+      agent_yaw=agent_yaw,
+      agent_future_xy=future_xy,
+      agent_future_yaw=future_yaw,
+  )

@@ -56,8 +56,9 @@ def assign_profile(scene_index, seed, proportions):
   """
   weights = jnp.asarray(proportions, jnp.float32)
   cumulative = jnp.cumsum(weights) / jnp.sum(weights)
-  index = jnp.searchsorted(cumulative, scene_uniform(scene_index, seed),
-                           side="right")
+  index = jnp.searchsorted(
+      cumulative, scene_uniform(scene_index, seed), side="right"
+  )
   return jnp.minimum(index, weights.shape[0] - 1).astype(jnp.int32)
 
 
@@ -89,26 +90,34 @@ class Fleet(NamedTuple):
       return None
     where = "config.degrade.fleet"
     if len(names) != len(proportions):
-      raise ValueError(f"{where}: {len(names)} names but {len(proportions)} "
-                       "proportions")
+      raise ValueError(
+          f"{where}: {len(names)} names but {len(proportions)} " "proportions"
+      )
     if len(names) > MAX_PROFILES:
-      raise ValueError(f"{where}: at most {MAX_PROFILES} profiles, got "
-                       f"{len(names)}")
+      raise ValueError(
+          f"{where}: at most {MAX_PROFILES} profiles, got " f"{len(names)}"
+      )
     if any(not p >= 0 for p in proportions) or not math.isclose(
-        sum(proportions), 1.0, abs_tol=1e-6):
-      raise ValueError(f"{where}.proportions must be >= 0 and sum to 1, got "
-                       f"{proportions}")
-    profiles = [SensorParams.from_config(fleet_config[f"profile_{k}"],
-                                         f"{where}.profile_{k}")
-                for k in range(len(names))]
-    stacked = SensorParams(*(np.asarray(v, np.float32)
-                             for v in zip(*profiles)))
+        sum(proportions), 1.0, abs_tol=1e-6
+    ):
+      raise ValueError(
+          f"{where}.proportions must be >= 0 and sum to 1, got "
+          f"{proportions}"
+      )
+    profiles = [
+        SensorParams.from_config(
+            fleet_config[f"profile_{k}"], f"{where}.profile_{k}"
+        )
+        for k in range(len(names))
+    ]
+    stacked = SensorParams(*(np.asarray(v, np.float32) for v in zip(*profiles)))
     return cls(names, proportions, stacked)
 
 
 @jax.jit
-def sense_batch(samples: structs.Sample, params: SensorParams, proportions,
-                seed) -> structs.Sample:
+def sense_batch(
+    samples: structs.Sample, params: SensorParams, proportions, seed
+) -> structs.Sample:
   """Each sample seen by the sensor of its scene's profile.
 
   Args:

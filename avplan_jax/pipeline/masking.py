@@ -53,8 +53,9 @@ def clear_slots(sample: structs.Sample, cleared) -> structs.Sample:
   )
 
 
-def remove_observations(sample: structs.Sample, history_removed,
-                        future_removed) -> structs.Sample:
+def remove_observations(
+    sample: structs.Sample, history_removed, future_removed
+) -> structs.Sample:
   """Removes individual agent observations; slots left unseen become padding.
 
   Args:

@@ -111,7 +111,8 @@ class PerturbParams(NamedTuple):
         max_curvature_rate=self.max_curvature_rate,
         max_acceleration=self.max_acceleration,
         max_lateral_acceleration=self.max_lateral_acceleration,
-        max_jerk=self.max_jerk)
+        max_jerk=self.max_jerk,
+    )
 
 
 def expert_start_motion(sample: structs.Sample):
@@ -128,25 +129,40 @@ def expert_start_motion(sample: structs.Sample):
   Returns:
     speed: (...) [m/s]; curvature: (...) [1/m]; acceleration: (...) [m/s^2].
   """
+
   def first_arc(xy_from, yaw_from, xy_to, yaw_to):
     length, curvature = ackermann.step_arcs(
-        jnp.stack([xy_from, xy_to], axis=-2), jnp.stack([yaw_from, yaw_to], -1))
+        jnp.stack([xy_from, xy_to], axis=-2), jnp.stack([yaw_from, yaw_to], -1)
+    )
     return length[..., 0] / ackermann.STEP_S, curvature[..., 0]
 
   ahead_speed, ahead_curvature = first_arc(
-      sample.ego_history_xy[..., 0, :], sample.ego_history_yaw[..., 0],
-      sample.ego_future_xy[..., 0, :], sample.ego_future_yaw[..., 0])
+      sample.ego_history_xy[..., 0, :],
+      sample.ego_history_yaw[..., 0],
+      sample.ego_future_xy[..., 0, :],
+      sample.ego_future_yaw[..., 0],
+  )
   behind_speed, behind_curvature = first_arc(
-      sample.ego_history_xy[..., 1, :], sample.ego_history_yaw[..., 1],
-      sample.ego_history_xy[..., 0, :], sample.ego_history_yaw[..., 0])
+      sample.ego_history_xy[..., 1, :],
+      sample.ego_history_yaw[..., 1],
+      sample.ego_history_xy[..., 0, :],
+      sample.ego_history_yaw[..., 0],
+  )
   has_ahead = sample.ego_future_valid[..., 0] & sample.ego_history_valid[..., 0]
-  has_behind = sample.ego_history_valid[..., 1] & sample.ego_history_valid[..., 0]
-  speed = jnp.where(has_ahead, ahead_speed,
-                    jnp.where(has_behind, behind_speed, 0.0))
-  curvature = jnp.where(has_ahead, ahead_curvature,
-                        jnp.where(has_behind, behind_curvature, 0.0))
-  acceleration = jnp.where(has_ahead & has_behind,
-                           (ahead_speed - behind_speed) / ackermann.STEP_S, 0.0)
+  has_behind = (
+      sample.ego_history_valid[..., 1] & sample.ego_history_valid[..., 0]
+  )
+  speed = jnp.where(
+      has_ahead, ahead_speed, jnp.where(has_behind, behind_speed, 0.0)
+  )
+  curvature = jnp.where(
+      has_ahead, ahead_curvature, jnp.where(has_behind, behind_curvature, 0.0)
+  )
+  acceleration = jnp.where(
+      has_ahead & has_behind,
+      (ahead_speed - behind_speed) / ackermann.STEP_S,
+      0.0,
+  )
   return speed, curvature, acceleration
 
 
@@ -158,10 +174,16 @@ def draw_offset(key, params: PerturbParams, expert_speed):
     params: standard deviations, clip and `min_speed`.
     expert_speed: () expert speed [m/s]; below `min_speed` lateral and yaw are 0.
   """
-  std = jnp.stack([jnp.asarray(params.longitudinal_std_m, jnp.float32),
-                   jnp.asarray(params.lateral_std_m, jnp.float32),
-                   jnp.asarray(params.yaw_std_rad, jnp.float32)])
-  unit = jnp.clip(jax.random.normal(key, (3,)), -params.clip_std, params.clip_std)
+  std = jnp.stack(
+      [
+          jnp.asarray(params.longitudinal_std_m, jnp.float32),
+          jnp.asarray(params.lateral_std_m, jnp.float32),
+          jnp.asarray(params.yaw_std_rad, jnp.float32),
+      ]
+  )
+  unit = jnp.clip(
+      jax.random.normal(key, (3,)), -params.clip_std, params.clip_std
+  )
   moving = expert_speed >= params.min_speed
   return unit * std * jnp.stack([1.0, moving, moving]).astype(jnp.float32)
 
@@ -193,26 +215,36 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
   sample_map = sample.map
   return sample.replace(
       ego_pose=geometry.compose(sample.ego_pose, offset),
-      ego_future_xy=_reframe_points(sample.ego_future_xy,
-                                    sample.ego_future_valid, offset),
-      ego_future_yaw=_reframe_yaw(sample.ego_future_yaw, sample.ego_future_valid,
-                                  offset),
+      ego_future_xy=_reframe_points(
+          sample.ego_future_xy, sample.ego_future_valid, offset
+      ),
+      ego_future_yaw=_reframe_yaw(
+          sample.ego_future_yaw, sample.ego_future_valid, offset
+      ),
       agent_xy=_reframe_points(sample.agent_xy, sample.agent_valid, offset),
       agent_yaw=_reframe_yaw(sample.agent_yaw, sample.agent_valid, offset),
-      agent_velocity=jnp.where(exists[:, None],
-                               geometry.rotate(sample.agent_velocity, -offset[2]),
-                               sample.agent_velocity),
-      agent_future_xy=_reframe_points(sample.agent_future_xy,
-                                      sample.agent_future_valid, offset),
-      agent_future_yaw=_reframe_yaw(sample.agent_future_yaw,
-                                    sample.agent_future_valid, offset),
+      agent_velocity=jnp.where(
+          exists[:, None],
+          geometry.rotate(sample.agent_velocity, -offset[2]),
+          sample.agent_velocity,
+      ),
+      agent_future_xy=_reframe_points(
+          sample.agent_future_xy, sample.agent_future_valid, offset
+      ),
+      agent_future_yaw=_reframe_yaw(
+          sample.agent_future_yaw, sample.agent_future_valid, offset
+      ),
       map=sample_map.replace(
-          lane_left=_reframe_points(sample_map.lane_left, sample_map.lane_valid,
-                                    offset),
-          lane_right=_reframe_points(sample_map.lane_right, sample_map.lane_valid,
-                                     offset),
-          crosswalk=_reframe_points(sample_map.crosswalk,
-                                    sample_map.crosswalk_valid, offset)),
+          lane_left=_reframe_points(
+              sample_map.lane_left, sample_map.lane_valid, offset
+          ),
+          lane_right=_reframe_points(
+              sample_map.lane_right, sample_map.lane_valid, offset
+          ),
+          crosswalk=_reframe_points(
+              sample_map.crosswalk, sample_map.crosswalk_valid, offset
+          ),
+      ),
   )
 
 
@@ -223,20 +255,30 @@ def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
   offset = draw_offset(offset_key, params, speed)
   moved = reframe(sample, offset)
   poses, _ = ackermann.fit_rejoining(
-      moved.ego_future_xy, moved.ego_future_yaw, moved.ego_future_valid,
-      speed, curvature, params.limits, acceleration)
+      moved.ego_future_xy,
+      moved.ego_future_yaw,
+      moved.ego_future_valid,
+      speed,
+      curvature,
+      params.limits,
+      acceleration,
+  )
   valid = sample.ego_future_valid
   moved = moved.replace(
       ego_future_xy=jnp.where(valid[:, None], poses[:, :2], 0.0),
-      ego_future_yaw=jnp.where(valid, poses[:, 2], 0.0))
+      ego_future_yaw=jnp.where(valid, poses[:, 2], 0.0),
+  )
   # uniform in [0, 1) < p: never true for p = 0, always true for p = 1.
   apply = jax.random.uniform(apply_key) < params.probability
-  return jax.tree.map(lambda new, old: jnp.where(apply, new, old), moved, sample)
+  return jax.tree.map(
+      lambda new, old: jnp.where(apply, new, old), moved, sample
+  )
 
 
 @jax.jit
-def perturb_sample(sample: structs.Sample, params: PerturbParams,
-                   key) -> structs.Sample:
+def perturb_sample(
+    sample: structs.Sample, params: PerturbParams, key
+) -> structs.Sample:
   """Perturbs the ego of a training sample (or of each sample of a batch).
 
   Args:
@@ -253,6 +295,8 @@ def perturb_sample(sample: structs.Sample, params: PerturbParams,
   if not batch:
     return _perturb_one(sample, params, key)
   keys = jax.random.split(key, math.prod(batch))
-  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[len(batch):]), sample)
+  flat = jax.tree.map(
+      lambda x: x.reshape((-1,) + x.shape[len(batch) :]), sample
+  )
   out = jax.vmap(_perturb_one, in_axes=(0, None, 0))(flat, params, keys)
   return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), out)

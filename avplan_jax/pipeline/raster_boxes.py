@@ -10,8 +10,9 @@ from avplan_jax.pipeline import raster_params as rp
 from avplan_jax.pipeline import raster_scanline
 
 
-def box_rectangles(sample: structs.Sample,
-                   params: rp.RasterParams) -> raster_scanline.Rectangles:
+def box_rectangles(
+    sample: structs.Sample, params: rp.RasterParams
+) -> raster_scanline.Rectangles:
   """The agent and ego boxes of an unbatched sample over the raster's history.
 
   Args:
@@ -30,28 +31,39 @@ def box_rectangles(sample: structs.Sample,
     raise ValueError(
         f"config.raster.history_frames={params.history_frames} needs samples "
         f"with at least that many history frames, but this sample has "
-        f"{available - 1} (config.data.history_frames)")
+        f"{available - 1} (config.data.history_frames)"
+    )
   num_agents = sample.agent_xy.shape[0]
-  xy = jnp.concatenate([sample.agent_xy[:, :frames],
-                        sample.ego_history_xy[None, :frames]], axis=0)
-  yaw = jnp.concatenate([sample.agent_yaw[:, :frames],
-                         sample.ego_history_yaw[None, :frames]], axis=0)
+  xy = jnp.concatenate(
+      [sample.agent_xy[:, :frames], sample.ego_history_xy[None, :frames]],
+      axis=0,
+  )
+  yaw = jnp.concatenate(
+      [sample.agent_yaw[:, :frames], sample.ego_history_yaw[None, :frames]],
+      axis=0,
+  )
   extent = jnp.concatenate([sample.agent_extent, sample.ego_extent[None]], 0)
-  valid = jnp.concatenate([sample.agent_valid[:, :frames],
-                           sample.ego_history_valid[None, :frames]], axis=0)
+  valid = jnp.concatenate(
+      [sample.agent_valid[:, :frames], sample.ego_history_valid[None, :frames]],
+      axis=0,
+  )
 
   history = jnp.arange(frames, dtype=jnp.int32)
   is_ego = (jnp.arange(num_agents + 1) == num_agents)[:, None]
-  channel = jnp.where(is_ego, rp.channel_index(params, "ego_0") + history,
-                      history)
+  channel = jnp.where(
+      is_ego, rp.channel_index(params, "ego_0") + history, history
+  )
   # Pixel rows grow downwards, so a heading's v component is -sin(yaw).
   direction = jnp.stack([jnp.cos(yaw), -jnp.sin(yaw)], axis=-1)
-  half_extent = jnp.broadcast_to(0.5 / params.pixel_size * extent[:, None],
-                                 xy.shape)
+  half_extent = jnp.broadcast_to(
+      0.5 / params.pixel_size * extent[:, None], xy.shape
+  )
   return raster_scanline.Rectangles(
-      centre=rp.ego_to_pixel(xy, params), direction=direction,
+      centre=rp.ego_to_pixel(xy, params),
+      direction=direction,
       half_extent=half_extent,
-      channel=jnp.where(valid, channel, -1).astype(jnp.int32))
+      channel=jnp.where(valid, channel, -1).astype(jnp.int32),
+  )
 
 
 def box_diagonals(sample: structs.Sample):

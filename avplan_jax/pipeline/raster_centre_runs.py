@@ -61,8 +61,14 @@ def _first_column(u_min, width):
   return jnp.maximum(jnp.ceil(u_min - EDGE_TOLERANCE_PX).astype(jnp.int32), 0)
 
 
-def _scan_columns(column_rows, first_column, channel, num_columns: int,
-                  raster_size: tuple[int, int], num_channels: int):
+def _scan_columns(
+    column_rows,
+    first_column,
+    channel,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Run entries of shapes, window column by window column.
 
   A `lax.scan` over the K window columns rather than one (..., K) expression:
@@ -94,13 +100,15 @@ def _scan_columns(column_rows, first_column, channel, num_columns: int,
     pixel = column * num_channels + channel
 
     def flat(row):
-      return jnp.where(keep & (row < height),
-                       row * (width * num_channels) + pixel, size)
+      return jnp.where(
+          keep & (row < height), row * (width * num_channels) + pixel, size
+      )
 
     return carry, (flat(start), flat(stop))
 
   _, (starts, stops) = jax.lax.scan(
-      step, None, jnp.arange(num_columns, dtype=jnp.int32))
+      step, None, jnp.arange(num_columns, dtype=jnp.int32)
+  )
   return starts.reshape(-1), stops.reshape(-1)
 
 
@@ -113,8 +121,12 @@ def _row_range(v_low, v_high, inside, height):
   return start, jnp.where(inside, stop, start)
 
 
-def rectangle_runs(rectangles: Rectangles, num_columns: int,
-                   raster_size: tuple[int, int], num_channels: int):
+def rectangle_runs(
+    rectangles: Rectangles,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Run entries of oriented rectangles on windows of K columns.
 
   Args:
@@ -132,8 +144,9 @@ def rectangle_runs(rectangles: Rectangles, num_columns: int,
   a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
   half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
   half_width = half_extent[..., 1] + EDGE_TOLERANCE_PX
-  half_span = (half_extent[..., 0] * jnp.abs(a_u)
-               + half_extent[..., 1] * jnp.abs(a_v))
+  half_span = half_extent[..., 0] * jnp.abs(a_u) + half_extent[
+      ..., 1
+  ] * jnp.abs(a_v)
   first_column = _first_column(centre[..., 0] - half_span, raster_size[0])
   # du: column centre minus rectangle centre. The rectangle is the overlap of
   # two slabs, |a . d| <= half_length and |n . d| <= half_width (n = a turned
@@ -144,8 +157,10 @@ def rectangle_runs(rectangles: Rectangles, num_columns: int,
   def slab(along_u, along_v, half):
     parallel = jnp.abs(along_v) <= _PARALLEL_COMPONENT
     inverse = 1.0 / jnp.where(parallel, 1.0, along_v)
-    return (jnp.where(parallel, 0.0, -along_u * inverse),
-            jnp.where(parallel, jnp.inf, half * jnp.abs(inverse)))
+    return (
+        jnp.where(parallel, 0.0, -along_u * inverse),
+        jnp.where(parallel, jnp.inf, half * jnp.abs(inverse)),
+    )
 
   slope_1, reach_1 = slab(a_u, a_v, half_length)
   slope_2, reach_2 = slab(-a_v, a_u, half_width)
@@ -154,18 +169,30 @@ def rectangle_runs(rectangles: Rectangles, num_columns: int,
 
   def column_rows(k):
     du = du_first + k
-    v_low = v_centre + jnp.maximum(slope_1 * du - reach_1,
-                                   slope_2 * du - reach_2)
-    v_high = v_centre + jnp.minimum(slope_1 * du + reach_1,
-                                    slope_2 * du + reach_2)
+    v_low = v_centre + jnp.maximum(
+        slope_1 * du - reach_1, slope_2 * du - reach_2
+    )
+    v_high = v_centre + jnp.minimum(
+        slope_1 * du + reach_1, slope_2 * du + reach_2
+    )
     return _row_range(v_low, v_high, jnp.abs(du) <= u_reach, raster_size[1])
 
-  return _scan_columns(column_rows, first_column, rectangles.channel,
-                       num_columns, raster_size, num_channels)
+  return _scan_columns(
+      column_rows,
+      first_column,
+      rectangles.channel,
+      num_columns,
+      raster_size,
+      num_channels,
+  )
 
 
-def polygon_runs(polygons: Polygons, num_columns: int,
-                 raster_size: tuple[int, int], num_channels: int):
+def polygon_runs(
+    polygons: Polygons,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Run entries of convex polygons on windows of K columns.
 
   Args:
@@ -188,22 +215,26 @@ def polygon_runs(polygons: Polygons, num_columns: int,
   first_column = _first_column(u_min, raster_size[0])
   # Vertices relative to the window's first column centre: column k is u = k.
   origin = first_column.astype(jnp.float32)
-  local = vertices - jnp.stack([origin, jnp.zeros_like(origin)], -1)[..., None, :]
+  local = (
+      vertices - jnp.stack([origin, jnp.zeros_like(origin)], -1)[..., None, :]
+  )
   ends = next_vertices(local, vertex_valid)
   edge = ends - local
   # The sign of the shoelace sum over the valid edges is the winding.
   cross = local[..., 0] * ends[..., 1] - ends[..., 0] * local[..., 1]
   double_area = jnp.where(vertex_valid, cross, 0.0).sum(axis=-1)
-  usable = ((vertex_valid.sum(axis=-1) >= 3)
-            & (jnp.abs(double_area) > _MIN_DOUBLE_AREA_PX2))
+  usable = (vertex_valid.sum(axis=-1) >= 3) & (
+      jnp.abs(double_area) > _MIN_DOUBLE_AREA_PX2
+  )
   # Outward normal n (any length): inside is n . p <= n . start + tol * |n|;
   # solved for v on column k it is a line in k, an upper bound when n_v > 0
   # and a lower bound when n_v < 0. Edges parallel to the columns bound u.
   winding = jnp.sign(double_area)[..., None]
   n_u, n_v = winding * edge[..., 1], -winding * edge[..., 0]
   length = jnp.hypot(n_u, n_v)
-  offset = (n_u * local[..., 0] + n_v * local[..., 1]
-            + EDGE_TOLERANCE_PX * length)
+  offset = (
+      n_u * local[..., 0] + n_v * local[..., 1] + EDGE_TOLERANCE_PX * length
+  )
   bounds_high = vertex_valid & (n_v > _PARALLEL_COMPONENT * length)
   bounds_low = vertex_valid & (n_v < -_PARALLEL_COMPONENT * length)
   inverse = 1.0 / jnp.where(bounds_high | bounds_low, n_v, 1.0)
@@ -228,5 +259,11 @@ def polygon_runs(polygons: Polygons, num_columns: int,
       v_low = jnp.maximum(v_low, low_intercept[e] + low_slope[e] * k)
     return _row_range(v_low, v_high, usable & (k <= u_last), raster_size[1])
 
-  return _scan_columns(column_rows, first_column, polygons.channel,
-                       num_columns, raster_size, num_channels)
+  return _scan_columns(
+      column_rows,
+      first_column,
+      polygons.channel,
+      num_columns,
+      raster_size,
+      num_channels,
+  )

@@ -27,16 +27,20 @@ def lane_state_channel(lane_state, params: rp.RasterParams):
   """
   drivable = rp.channel_index(params, "drivable_area")
   channel = jnp.full(lane_state.shape, drivable, jnp.int32)
-  for state, name in ((structs.LaneLightState.GREEN, "lanes_green"),
-                      (structs.LaneLightState.YELLOW, "lanes_yellow"),
-                      (structs.LaneLightState.RED, "lanes_red")):
-    channel = jnp.where(lane_state == int(state), rp.channel_index(params, name),
-                        channel)
+  for state, name in (
+      (structs.LaneLightState.GREEN, "lanes_green"),
+      (structs.LaneLightState.YELLOW, "lanes_yellow"),
+      (structs.LaneLightState.RED, "lanes_red"),
+  ):
+    channel = jnp.where(
+        lane_state == int(state), rp.channel_index(params, name), channel
+    )
   return channel
 
 
-def lane_quads(lane_map: structs.MapPolylines,
-               params: rp.RasterParams) -> raster_scanline.Polygons:
+def lane_quads(
+    lane_map: structs.MapPolylines, params: rp.RasterParams
+) -> raster_scanline.Polygons:
   """Quads between consecutive boundary points of unbatched lane chunks.
 
   Args:
@@ -50,17 +54,21 @@ def lane_quads(lane_map: structs.MapPolylines,
   """
   left = rp.ego_to_pixel(lane_map.lane_left, params)
   right = rp.ego_to_pixel(lane_map.lane_right, params)
-  vertices = jnp.stack([left[:, :-1], left[:, 1:], right[:, 1:], right[:, :-1]],
-                       axis=-2)
+  vertices = jnp.stack(
+      [left[:, :-1], left[:, 1:], right[:, 1:], right[:, :-1]], axis=-2
+  )
   valid = lane_map.lane_valid[:, :-1] & lane_map.lane_valid[:, 1:]
   channel = lane_state_channel(lane_map.lane_state, params)[:, None]
   return raster_scanline.Polygons(
       vertices=vertices,
       vertex_valid=jnp.broadcast_to(valid[..., None], valid.shape + (4,)),
-      channel=jnp.where(valid, channel, -1))
+      channel=jnp.where(valid, channel, -1),
+  )
 
 
-def segment_rectangles(start, end, width_px, channel) -> raster_scanline.Rectangles:
+def segment_rectangles(
+    start, end, width_px, channel
+) -> raster_scanline.Rectangles:
   """Rectangles of width `width_px` around segments, as long as the segments.
 
   Args:
@@ -76,16 +84,22 @@ def segment_rectangles(start, end, width_px, channel) -> raster_scanline.Rectang
   direction = jnp.where(
       length[..., None] > 0,
       delta / jnp.where(length > 0, length, 1.0)[..., None],
-      jnp.array([1.0, 0.0]))
+      jnp.array([1.0, 0.0]),
+  )
   half_extent = jnp.stack(
-      [0.5 * length, jnp.full_like(length, 0.5 * width_px)], -1)
-  return raster_scanline.Rectangles(centre=0.5 * (start + end),
-                                    direction=direction,
-                                    half_extent=half_extent, channel=channel)
+      [0.5 * length, jnp.full_like(length, 0.5 * width_px)], -1
+  )
+  return raster_scanline.Rectangles(
+      centre=0.5 * (start + end),
+      direction=direction,
+      half_extent=half_extent,
+      channel=channel,
+  )
 
 
-def boundary_lines(lane_map: structs.MapPolylines,
-                   params: rp.RasterParams) -> raster_scanline.Rectangles:
+def boundary_lines(
+    lane_map: structs.MapPolylines, params: rp.RasterParams
+) -> raster_scanline.Rectangles:
   """Line rectangles along the left and right boundaries of unbatched chunks.
 
   Returns:
@@ -93,19 +107,27 @@ def boundary_lines(lane_map: structs.MapPolylines,
     `lane_boundaries` channel, -1 unless both end points are valid.
   """
   sides = rp.ego_to_pixel(
-      jnp.stack([lane_map.lane_left, lane_map.lane_right]), params)
+      jnp.stack([lane_map.lane_left, lane_map.lane_right]), params
+  )
   valid = lane_map.lane_valid[:, :-1] & lane_map.lane_valid[:, 1:]
   channel = jnp.where(valid, rp.channel_index(params, "lane_boundaries"), -1)
-  return segment_rectangles(sides[:, :, :-1], sides[:, :, 1:],
-                            params.lane_line_width_px,
-                            jnp.broadcast_to(channel, (2,) + channel.shape))
+  return segment_rectangles(
+      sides[:, :, :-1],
+      sides[:, :, 1:],
+      params.lane_line_width_px,
+      jnp.broadcast_to(channel, (2,) + channel.shape),
+  )
 
 
-def crosswalk_polygons(lane_map: structs.MapPolylines,
-                       params: rp.RasterParams) -> raster_scanline.Polygons:
+def crosswalk_polygons(
+    lane_map: structs.MapPolylines, params: rp.RasterParams
+) -> raster_scanline.Polygons:
   """Crosswalk polygons of an unbatched map: `Polygons` (C,) of Q vertices."""
-  channel = jnp.where(lane_map.crosswalk_exists,
-                      rp.channel_index(params, "crosswalks"), -1)
+  channel = jnp.where(
+      lane_map.crosswalk_exists, rp.channel_index(params, "crosswalks"), -1
+  )
   return raster_scanline.Polygons(
       vertices=rp.ego_to_pixel(lane_map.crosswalk, params),
-      vertex_valid=lane_map.crosswalk_valid, channel=channel.astype(jnp.int32))
+      vertex_valid=lane_map.crosswalk_valid,
+      channel=channel.astype(jnp.int32),
+  )

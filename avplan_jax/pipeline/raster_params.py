@@ -23,8 +23,14 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 # Map channels after the box channels, in this order (see `channel_names`).
-MAP_CHANNELS = ("drivable_area", "lane_boundaries", "crosswalks",
-                "lanes_green", "lanes_yellow", "lanes_red")
+MAP_CHANNELS = (
+    "drivable_area",
+    "lane_boundaries",
+    "crosswalks",
+    "lanes_green",
+    "lanes_yellow",
+    "lanes_red",
+)
 
 
 OUTPUT_DTYPES = ("float32", "bfloat16", "uint8")
@@ -86,6 +92,7 @@ class RasterParams(NamedTuple):
   @classmethod
   def from_config(cls, raster_config) -> "RasterParams":
     """Checked `RasterParams` from `config.raster` (errors name the field)."""
+
     def field(name):
       if name not in raster_config:
         raise ValueError(f"config.raster.{name} is missing")
@@ -93,34 +100,42 @@ class RasterParams(NamedTuple):
 
     def positive(name):
       value = field(name)
-      if not (isinstance(value, (int, float)) and math.isfinite(value)
-              and value > 0):
-        raise ValueError(f"config.raster.{name} must be a positive number, "
-                         f"got {value!r}")
+      if not (
+          isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+      ):
+        raise ValueError(
+            f"config.raster.{name} must be a positive number, " f"got {value!r}"
+        )
       return float(value)
 
     def pair(name, kind):
       value = field(name)
       if len(value) != 2:
-        raise ValueError(f"config.raster.{name} must hold 2 values, got "
-                         f"{value!r}")
+        raise ValueError(
+            f"config.raster.{name} must hold 2 values, got " f"{value!r}"
+        )
       return tuple(kind(v) for v in value)
 
     def count(name):
       value = field(name)
       if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ValueError(f"config.raster.{name} must be an integer >= 0, got "
-                         f"{value!r}")
+        raise ValueError(
+            f"config.raster.{name} must be an integer >= 0, got " f"{value!r}"
+        )
       return value
 
     size = pair("size", int)
     if min(size) <= 0:
-      raise ValueError(f"config.raster.size must be positive (W, H), got {size}")
+      raise ValueError(
+          f"config.raster.size must be positive (W, H), got {size}"
+      )
 
     output_dtype = field("dtype")
     if output_dtype not in OUTPUT_DTYPES:
-      raise ValueError(f"config.raster.dtype must be one of {OUTPUT_DTYPES}, "
-                       f"got {output_dtype!r}")
+      raise ValueError(
+          f"config.raster.dtype must be one of {OUTPUT_DTYPES}, "
+          f"got {output_dtype!r}"
+      )
 
     map_coverage = bool(field("map_coverage"))
     line_width = positive("lane_line_width_px")
@@ -128,7 +143,8 @@ class RasterParams(NamedTuple):
       raise ValueError(
           f"config.raster.lane_line_width_px must be >= 1 with "
           f"config.raster.map_coverage=False (pixel-centre sampling would "
-          f"lose thinner lines), got {line_width!r}")
+          f"lose thinner lines), got {line_width!r}"
+      )
 
     return cls(
         raster_size=size,
@@ -157,7 +173,9 @@ def channel_names(params: RasterParams) -> tuple[str, ...]:
   green, yellow or red (filled; NO_LIGHT / UNKNOWN lanes are only drivable).
   """
   frames = range(params.history_frames + 1)
-  names = tuple(f"agents_{k}" for k in frames) + tuple(f"ego_{k}" for k in frames)
+  names = tuple(f"agents_{k}" for k in frames) + tuple(
+      f"ego_{k}" for k in frames
+  )
   return names + (MAP_CHANNELS if params.map_layers else ())
 
 
@@ -170,8 +188,10 @@ def channel_index(params: RasterParams, name: str) -> int:
   """Position of channel `name` (see `channel_names`); ValueError if absent."""
   names = channel_names(params)
   if name not in names:
-    raise ValueError(f"raster channel {name!r} is not drawn with {params}; "
-                     f"channels: {names}")
+    raise ValueError(
+        f"raster channel {name!r} is not drawn with {params}; "
+        f"channels: {names}"
+    )
   return names.index(name)
 
 

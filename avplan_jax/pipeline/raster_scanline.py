@@ -82,12 +82,20 @@ def window_columns(max_extent_px: float) -> int:
 def rectangle_corners(rectangles: Rectangles):
   """(..., 4, 2) corners of `rectangles`, in order around the rectangle."""
   along = rectangles.direction * rectangles.half_extent[..., :1]
-  normal = jnp.stack([-rectangles.direction[..., 1],
-                      rectangles.direction[..., 0]], -1)
+  normal = jnp.stack(
+      [-rectangles.direction[..., 1], rectangles.direction[..., 0]], -1
+  )
   across = normal * rectangles.half_extent[..., 1:]
   centre = rectangles.centre
-  return jnp.stack([centre + along + across, centre - along + across,
-                    centre - along - across, centre + along - across], -2)
+  return jnp.stack(
+      [
+          centre + along + across,
+          centre - along + across,
+          centre - along - across,
+          centre + along - across,
+      ],
+      -2,
+  )
 
 
 def _first_column(u_min, width):
@@ -126,8 +134,9 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   span = hi - lo
   safe_span = jnp.where(span > 0, span, 1.0)
   # Split the piece at row 0: the part above adds its width to every row.
-  fraction_above = jnp.where(hi <= 0, 1.0,
-                             jnp.where(lo < 0, -lo / safe_span, 0.0))
+  fraction_above = jnp.where(
+      hi <= 0, 1.0, jnp.where(lo < 0, -lo / safe_span, 0.0)
+  )
   above = jnp.round(width_units * fraction_above).astype(jnp.int32)
   rest = width_units - above
   lo = jnp.maximum(lo, 0.0)
@@ -143,16 +152,21 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
 
   def below_mean(d, exact_division):
     """Mean over the piece of max(0, d - (v - lo)), v uniform on [lo, hi]."""
-    quadratic = (d * d / (2.0 * safe_span) if exact_division
-                 else d * d * half_inverse_span)
-    return jnp.where(d <= 0, 0.0,
-                     jnp.where(d >= span, d - 0.5 * span, quadratic))
+    quadratic = (
+        d * d / (2.0 * safe_span)
+        if exact_division
+        else d * d * half_inverse_span
+    )
+    return jnp.where(
+        d <= 0, 0.0, jnp.where(d >= span, d - 0.5 * span, quadratic)
+    )
 
   def explicit(row, exact_division=False):
     d = row.astype(jnp.float32) - lo
-    return jnp.round(rest_f * (below_mean(d + 1.0, exact_division)
-                               - below_mean(d, exact_division))).astype(
-                                   jnp.int32)
+    return jnp.round(
+        rest_f
+        * (below_mean(d + 1.0, exact_division) - below_mean(d, exact_division))
+    ).astype(jnp.int32)
 
   # Between the piece's first and last rows T is linear in the row, so the
   # explicit form is needed on three rows only (it was evaluated on all 18
@@ -165,15 +179,18 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   at_first, at_last = explicit(first), explicit(last)
 
   def area_below(row):
-    inside = jnp.where(row == first, at_first,
-                       jnp.where(row == last, at_last,
-                                 ramp_start + ramp_slope * (row - first - 1)))
+    inside = jnp.where(
+        row == first,
+        at_first,
+        jnp.where(
+            row == last, at_last, ramp_start + ramp_slope * (row - first - 1)
+        ),
+    )
     rest_part = jnp.where(row < first, 0, jnp.where(row > last, rest, inside))
     return rest_part + jnp.where(row >= 0, above, 0)
 
   def second_difference(row):
-    return (area_below(row) - 2 * area_below(row - 1)
-            + area_below(row - 2))
+    return area_below(row) - 2 * area_below(row - 1) + area_below(row - 2)
 
   offsets = jnp.arange(3, dtype=jnp.int32)
   start_rows = first + offsets
@@ -184,9 +201,15 @@ def _edge_piece_rows(v_first, v_last, width_units, height):
   return rows, second_difference(rows)
 
 
-def _polygon_entries(vertices, vertex_valid, channel, first_column,
-                     num_columns: int, raster_size: tuple[int, int],
-                     num_channels: int):
+def _polygon_entries(
+    vertices,
+    vertex_valid,
+    channel,
+    first_column,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Second-difference entries of polygons on their windows of K columns.
 
   Args:
@@ -212,9 +235,12 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
   # With v pointing down, a positive shoelace sum runs along +u on the upper
   # side: such edges add the area below them, the others take it away.
   forward = end[..., 0] >= start[..., 0]
-  weight = jnp.where(vertex_valid,
-                     jnp.sign(double_area)[..., None].astype(jnp.int32)
-                     * jnp.where(forward, 1, -1), 0)
+  weight = jnp.where(
+      vertex_valid,
+      jnp.sign(double_area)[..., None].astype(jnp.int32)
+      * jnp.where(forward, 1, -1),
+      0,
+  )
   left = jnp.where(forward[..., None], start, end)
   right = jnp.where(forward[..., None], end, start)
   run = right[..., 0] - left[..., 0]
@@ -231,24 +257,30 @@ def _polygon_entries(vertices, vertex_valid, channel, first_column,
     column_f = column.astype(jnp.float32)
 
     def quantized(u):
-      return jnp.round(jnp.clip(u - column_f, 0.0, 1.0)
-                       * COVERAGE_SCALE).astype(jnp.int32)
+      return jnp.round(
+          jnp.clip(u - column_f, 0.0, 1.0) * COVERAGE_SCALE
+      ).astype(jnp.int32)
 
     # Quantized clip points: a vertex shared by two edges clips to the same
     # integer in both, so a polygon's widths cancel exactly.
     u_first, u_last = quantized(left[..., 0]), quantized(right[..., 0])
     scale = 1.0 / COVERAGE_SCALE
     rows, values = _edge_piece_rows(
-        v_at(column_f + u_first * scale), v_at(column_f + u_last * scale),
-        u_last - u_first, height)
-    keep = (keep_shape & (u_last > u_first) & (column >= 0)
-            & (column < width))[..., None] & (rows < height)
+        v_at(column_f + u_first * scale),
+        v_at(column_f + u_last * scale),
+        u_last - u_first,
+        height,
+    )
+    keep = (keep_shape & (u_last > u_first) & (column >= 0) & (column < width))[
+        ..., None
+    ] & (rows < height)
     pixel = (column * num_channels + channel[..., None])[..., None]
     indices = jnp.where(keep, rows * (width * num_channels) + pixel, size)
     return carry, (indices, values * weight[..., None])
 
   _, (indices, values) = jax.lax.scan(
-      step, None, jnp.arange(num_columns, dtype=jnp.int32))
+      step, None, jnp.arange(num_columns, dtype=jnp.int32)
+  )
   return indices.reshape(-1), values.reshape(-1)
 
 
@@ -260,8 +292,12 @@ def next_vertices(vertices, vertex_valid):
   return jnp.where(following_valid[..., None], following, vertices[..., :1, :])
 
 
-def rectangle_differences(rectangles: Rectangles, num_columns: int,
-                          raster_size: tuple[int, int], num_channels: int):
+def rectangle_differences(
+    rectangles: Rectangles,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Second-difference entries of oriented rectangles on windows of K columns.
 
   Args:
@@ -277,13 +313,22 @@ def rectangle_differences(rectangles: Rectangles, num_columns: int,
   """
   corners = rectangle_corners(rectangles)
   return _polygon_entries(
-      corners, jnp.ones(corners.shape[:-1], bool), rectangles.channel,
+      corners,
+      jnp.ones(corners.shape[:-1], bool),
+      rectangles.channel,
       _first_column(corners[..., 0].min(axis=-1), raster_size[0]),
-      num_columns, raster_size, num_channels)
+      num_columns,
+      raster_size,
+      num_channels,
+  )
 
 
-def polygon_differences(polygons: Polygons, num_columns: int,
-                        raster_size: tuple[int, int], num_channels: int):
+def polygon_differences(
+    polygons: Polygons,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+):
   """Second-difference entries of simple polygons on windows of K columns.
 
   Args:
@@ -301,14 +346,23 @@ def polygon_differences(polygons: Polygons, num_columns: int,
   """
   vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
-  return _polygon_entries(vertices, vertex_valid, polygons.channel,
-                          _first_column(u_min, raster_size[0]), num_columns,
-                          raster_size, num_channels)
+  return _polygon_entries(
+      vertices,
+      vertex_valid,
+      polygons.channel,
+      _first_column(u_min, raster_size[0]),
+      num_columns,
+      raster_size,
+      num_channels,
+  )
 
 
-def coverage(differences: Sequence[jnp.ndarray],
-             raster_size: tuple[int, int], num_channels: int,
-             runs: Sequence[jnp.ndarray] = ()):
+def coverage(
+    differences: Sequence[jnp.ndarray],
+    raster_size: tuple[int, int],
+    num_channels: int,
+    runs: Sequence[jnp.ndarray] = (),
+):
   """Sums second-difference entries (and centre-sampled runs) into coverage.
 
   Args:
@@ -336,9 +390,13 @@ def coverage(differences: Sequence[jnp.ndarray],
   for starts, stops in runs:
     # Dropped entries point at or past the end, and so do their next rows.
     indices = jnp.concatenate([starts, starts + row, stops, stops + row])
-    steps = jnp.repeat(jnp.array([COVERAGE_SCALE, -COVERAGE_SCALE,
-                                  -COVERAGE_SCALE, COVERAGE_SCALE], jnp.int32),
-                       starts.shape[0])
+    steps = jnp.repeat(
+        jnp.array(
+            [COVERAGE_SCALE, -COVERAGE_SCALE, -COVERAGE_SCALE, COVERAGE_SCALE],
+            jnp.int32,
+        ),
+        starts.shape[0],
+    )
     image = image.at[indices].add(steps, mode="drop")
   # int32 sums wrap around, and the result is exact as long as it fits.
   summed = _double_running_sum_over_rows(image.reshape(height, row))
@@ -372,6 +430,5 @@ def _double_running_sum_over_rows(table):
   second_steps = second_total + block * first_above
   second_above = jnp.cumsum(second_steps, axis=0) - second_steps
   rows_so_far = jnp.arange(1, block + 1, dtype=table.dtype)[None, :, None]
-  result = (within + second_above[:, None]
-            + rows_so_far * first_above[:, None])
+  result = within + second_above[:, None] + rows_so_far * first_above[:, None]
   return result.reshape(padded, columns)[:height]

@@ -61,16 +61,20 @@ def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
   return raster_scanline.window_columns(extent_m / params.pixel_size + extra_px)
 
 
-def _rectangle_differences(rectangles: raster_scanline.Rectangles, columns,
-                           params: RasterParams):
+def _rectangle_differences(
+    rectangles: raster_scanline.Rectangles, columns, params: RasterParams
+):
   return raster_scanline.rectangle_differences(
-      rectangles, columns, params.raster_size, num_channels(params))
+      rectangles, columns, params.raster_size, num_channels(params)
+  )
 
 
-def _polygon_differences(polygons: raster_scanline.Polygons, columns,
-                         params: RasterParams):
+def _polygon_differences(
+    polygons: raster_scanline.Polygons, columns, params: RasterParams
+):
   return raster_scanline.polygon_differences(
-      polygons, columns, params.raster_size, num_channels(params))
+      polygons, columns, params.raster_size, num_channels(params)
+  )
 
 
 def _box_differences(sample: structs.Sample, params: RasterParams):
@@ -81,28 +85,38 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
   if params.max_large_boxes == 0 or large_columns <= common_columns:
     return [_rectangle_differences(boxes, common_columns, params)]
   large, is_large = raster_boxes.largest_boxes(
-      raster_boxes.box_diagonals(sample), params.max_large_boxes)
+      raster_boxes.box_diagonals(sample), params.max_large_boxes
+  )
   common = boxes._replace(
-      channel=jnp.where(is_large[:, None], -1, boxes.channel))
+      channel=jnp.where(is_large[:, None], -1, boxes.channel)
+  )
   largest = jax.tree_util.tree_map(lambda x: x[large], boxes)
-  return [_rectangle_differences(common, common_columns, params),
-          _rectangle_differences(largest, large_columns, params)]
+  return [
+      _rectangle_differences(common, common_columns, params),
+      _rectangle_differences(largest, large_columns, params),
+  ]
 
 
 def _map_differences(sample_map: structs.MapPolylines, params: RasterParams):
   """Exact-coverage entries of lane quads, boundary lines and crosswalks."""
   lane_columns = _window(params.max_lane_quad_extent_m, params)
   # A line's u-extent is at most its length plus its width.
-  line_columns = _window(params.max_lane_segment_m, params,
-                         extra_px=params.lane_line_width_px)
+  line_columns = _window(
+      params.max_lane_segment_m, params, extra_px=params.lane_line_width_px
+  )
   crosswalk_columns = _window(params.max_crosswalk_extent_m, params)
   return [
-      _polygon_differences(raster_map.lane_quads(sample_map, params),
-                           lane_columns, params),
-      _rectangle_differences(raster_map.boundary_lines(sample_map, params),
-                             line_columns, params),
-      _polygon_differences(raster_map.crosswalk_polygons(sample_map, params),
-                           crosswalk_columns, params),
+      _polygon_differences(
+          raster_map.lane_quads(sample_map, params), lane_columns, params
+      ),
+      _rectangle_differences(
+          raster_map.boundary_lines(sample_map, params), line_columns, params
+      ),
+      _polygon_differences(
+          raster_map.crosswalk_polygons(sample_map, params),
+          crosswalk_columns,
+          params,
+      ),
   ]
 
 
@@ -114,22 +128,32 @@ def _map_runs(sample_map: structs.MapPolylines, params: RasterParams):
   the centres, so `RasterParams.from_config` asks for lane_line_width_px >= 1
   unless map_coverage is on.
   """
+
   def window(extent_m, extra_px=0.0):
     return raster_centre_runs.window_columns(
-        extent_m / params.pixel_size + extra_px)
+        extent_m / params.pixel_size + extra_px
+    )
 
   size, channels = params.raster_size, num_channels(params)
   return [
       raster_centre_runs.polygon_runs(
           raster_map.lane_quads(sample_map, params),
-          window(params.max_lane_quad_extent_m), size, channels),
+          window(params.max_lane_quad_extent_m),
+          size,
+          channels,
+      ),
       raster_centre_runs.rectangle_runs(
           raster_map.boundary_lines(sample_map, params),
           window(params.max_lane_segment_m, params.lane_line_width_px),
-          size, channels),
+          size,
+          channels,
+      ),
       raster_centre_runs.polygon_runs(
           raster_map.crosswalk_polygons(sample_map, params),
-          window(params.max_crosswalk_extent_m), size, channels),
+          window(params.max_crosswalk_extent_m),
+          size,
+          channels,
+      ),
   ]
 
 
@@ -171,11 +195,13 @@ def rasterize(sample: structs.Sample, params: RasterParams):
   elif params.map_layers:
     runs = _map_runs(sample.map, params)
   covered = raster_scanline.coverage(
-      differences, params.raster_size, num_channels(params), runs)
+      differences, params.raster_size, num_channels(params), runs
+  )
   if params.map_layers:
     covered = _merge_lanes_into_drivable_area(covered, params)
   return raster_params.encode_coverage(
-      covered, raster_scanline.COVERAGE_SCALE, params.output_dtype)
+      covered, raster_scanline.COVERAGE_SCALE, params.output_dtype
+  )
 
 
 def rasterize_batch(samples: structs.Sample, params: RasterParams):
@@ -189,7 +215,8 @@ def rasterize_batch(samples: structs.Sample, params: RasterParams):
   """
   batch_shape = samples.ego_pose.shape[:-1]
   flat = jax.tree_util.tree_map(
-      lambda x: x.reshape((-1,) + x.shape[len(batch_shape):]), samples)
+      lambda x: x.reshape((-1,) + x.shape[len(batch_shape) :]), samples
+  )
   one = functools.partial(rasterize, params=params)
   if jax.default_backend() == "cpu":
     rasters = jax.lax.map(one, flat)

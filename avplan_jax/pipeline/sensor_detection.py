@@ -36,20 +36,28 @@ def detection_probability(distance, params: SensorParams):
   return params.detect_max_prob * jax.nn.sigmoid(logit)
 
 
-def missed(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-           scene_index, params: SensorParams):
+def missed(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+):
   """(..., N, K) bool: valid observations the sensor misses.
 
   All-false for a full view (360 deg, inf range) and P = 1 everywhere.
   """
-  seen = degrade.visible(tracks.xy, view.ego_xy, view.ego_yaw,
-                         params.max_range_m, params.fov_deg)
-  key = timeline.track_stream_keys(seed, scene_index, tracks.track_id,
-                                   STREAM_DETECT)
+  seen = degrade.visible(
+      tracks.xy, view.ego_xy, view.ego_yaw, params.max_range_m, params.fov_deg
+  )
+  key = timeline.track_stream_keys(
+      seed, scene_index, tracks.track_id, STREAM_DETECT
+  )
   u = timeline.uniform_draws(timeline.observation_keys(key, view.frame), 1)
   distance = timeline.distance_to_sensor(tracks.xy, view)
-  fades = ((jnp.asarray(params.detect_half_range_m) < jnp.inf)
-           | (jnp.asarray(params.detect_max_prob) < 1.0))
+  fades = (jnp.asarray(params.detect_half_range_m) < jnp.inf) | (
+      jnp.asarray(params.detect_max_prob) < 1.0
+  )
   dropped = fades & (u[..., 0] >= detection_probability(distance, params))
   return tracks.valid & (~seen | dropped)
 
@@ -59,4 +67,5 @@ def remove(tracks: timeline.Tracks, removed) -> timeline.Tracks:
   return tracks.replace(
       xy=jnp.where(removed[..., None], 0.0, tracks.xy),
       yaw=jnp.where(removed, 0.0, tracks.yaw),
-      valid=tracks.valid & ~removed)
+      valid=tracks.valid & ~removed,
+  )

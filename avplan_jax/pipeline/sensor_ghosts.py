@@ -40,8 +40,9 @@ def birth_probability(params: SensorParams):
   return jnp.minimum(params.false_positives_per_frame / GHOSTS_PER_FRAME, 1.0)
 
 
-def ghost_tracks(view: timeline.SensorView, seed, scene_index,
-                 params: SensorParams) -> timeline.Tracks:
+def ghost_tracks(
+    view: timeline.SensorView, seed, scene_index, params: SensorParams
+) -> timeline.Tracks:
   """The ghosts of one sample's window as (G, K) tracks.
 
   Args:
@@ -54,43 +55,64 @@ def ghost_tracks(view: timeline.SensorView, seed, scene_index,
     candidates; a candidate that is not born or not in view is all invalid.
   """
   num_columns = view.frame.shape[-1]
-  births = (view.frame[0] - (MAX_GHOST_LIFETIME_FRAMES - 1)
-            + jnp.arange(num_columns + MAX_GHOST_LIFETIME_FRAMES - 1))
+  births = (
+      view.frame[0]
+      - (MAX_GHOST_LIFETIME_FRAMES - 1)
+      + jnp.arange(num_columns + MAX_GHOST_LIFETIME_FRAMES - 1)
+  )
   birth = jnp.repeat(births, GHOSTS_PER_FRAME)  # (G,)
   slot = jnp.tile(jnp.arange(GHOSTS_PER_FRAME), births.shape[0])
-  ghost_number = (jnp.remainder(birth, _GHOST_BIRTHS) * GHOSTS_PER_FRAME
-                  + slot).astype(jnp.int32)
-  key = timeline.track_stream_keys(seed, scene_index, ghost_number,
-                                   STREAM_GHOST)
+  ghost_number = (
+      jnp.remainder(birth, _GHOST_BIRTHS) * GHOSTS_PER_FRAME + slot
+  ).astype(jnp.int32)
+  key = timeline.track_stream_keys(
+      seed, scene_index, ghost_number, STREAM_GHOST
+  )
   u = timeline.uniform_draws(key, 4)  # (G, 4): born, distance, bearing, yaw
   born = u[:, 0] < birth_probability(params)
   distance = params.false_positive_range_m * jnp.sqrt(u[:, 1])
   half_fov = jnp.deg2rad(jnp.asarray(params.fov_deg)) / 2
   bearing = (2.0 * u[:, 2] - 1.0) * half_fov
   heading = (2.0 * u[:, 3] - 1.0) * jnp.pi
-  lifetime = jnp.asarray(params.false_positive_lifetime_frames).astype(jnp.int32)
-  alive = ((view.frame[None, :] >= birth[:, None])
-           & (view.frame[None, :] < birth[:, None] + lifetime))
+  lifetime = jnp.asarray(params.false_positive_lifetime_frames).astype(
+      jnp.int32
+  )
+  alive = (view.frame[None, :] >= birth[:, None]) & (
+      view.frame[None, :] < birth[:, None] + lifetime
+  )
   valid = born[:, None] & alive & view.ego_valid[None, :]
   # Fixed relative to the sensor: rotate by the ego heading at each column.
-  local = jnp.stack([distance * jnp.cos(bearing),
-                     distance * jnp.sin(bearing)], axis=-1)  # (G, 2)
-  xy = view.ego_xy[None] + geometry.rotate(local[:, None, :],
-                                           view.ego_yaw[None, :])
+  local = jnp.stack(
+      [distance * jnp.cos(bearing), distance * jnp.sin(bearing)], axis=-1
+  )  # (G, 2)
+  xy = view.ego_xy[None] + geometry.rotate(
+      local[:, None, :], view.ego_yaw[None, :]
+  )
   yaw = geometry.wrap_angle(view.ego_yaw[None, :] + heading[:, None])
   exists = valid.any(-1)
-  extent = jnp.where(exists[:, None], jnp.asarray(GHOST_EXTENT_M, jnp.float32),
-                     0.0)
+  extent = jnp.where(
+      exists[:, None], jnp.asarray(GHOST_EXTENT_M, jnp.float32), 0.0
+  )
   return timeline.Tracks(
       xy=jnp.where(valid[..., None], xy, 0.0),
-      yaw=jnp.where(valid, yaw, 0.0), valid=valid, extent=extent,
+      yaw=jnp.where(valid, yaw, 0.0),
+      valid=valid,
+      extent=extent,
       velocity=jnp.zeros_like(extent),
-      label=jnp.where(exists, structs.L5_LABEL_INDEX["CAR"], 0).astype(jnp.int32),
-      track_id=jnp.where(exists, GHOST_ID_BASE + ghost_number, -1))
+      label=jnp.where(exists, structs.L5_LABEL_INDEX["CAR"], 0).astype(
+          jnp.int32
+      ),
+      track_id=jnp.where(exists, GHOST_ID_BASE + ghost_number, -1),
+  )
 
 
-def add_ghosts(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-               scene_index, params: SensorParams) -> timeline.Tracks:
+def add_ghosts(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+) -> timeline.Tracks:
   """Adds the window's ghosts to the free slots of (N, K) `tracks`; bitwise
   `tracks` at a zero false-positive rate."""
   ghosts = ghost_tracks(view, seed, scene_index, params)

@@ -43,8 +43,9 @@ def _sense_one(sample: structs.Sample, params: SensorParams, seed):
   tracks = sensor_slots.clear_unseen(sensor_tracking.lag(tracks, params), view)
   tracks = sensor_tracking.fragment(tracks, view, seed, scene, params)
   removed = sensor_detection.missed(tracks, view, seed, scene, params)
-  tracks = sensor_slots.clear_unseen(sensor_detection.remove(tracks, removed),
-                                     view)
+  tracks = sensor_slots.clear_unseen(
+      sensor_detection.remove(tracks, removed), view
+  )
   tracks = sensor_noise.position_error(tracks, view, seed, scene, params)
   tracks = sensor_noise.heading_error(tracks, view, seed, scene, params)
   tracks = sensor_noise.size_error(tracks, seed, scene, params)
@@ -53,8 +54,9 @@ def _sense_one(sample: structs.Sample, params: SensorParams, seed):
 
 
 @jax.jit
-def sense_sample(sample: structs.Sample, params: SensorParams,
-                 seed) -> structs.Sample:
+def sense_sample(
+    sample: structs.Sample, params: SensorParams, seed
+) -> structs.Sample:
   """The sample as a sensor of profile `params` would have seen it.
 
   Jitted with the params traced (one compilation for every profile; a mixed
@@ -71,13 +73,17 @@ def sense_sample(sample: structs.Sample, params: SensorParams,
     profile.
   """
   batch_shape = jnp.shape(sample.scene_index)
-  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[len(batch_shape):]),
-                      sample)
+  flat = jax.tree.map(
+      lambda x: x.reshape((-1,) + x.shape[len(batch_shape) :]), sample
+  )
   size = flat.scene_index.shape[0] if batch_shape else None
   if size is None:
     return _sense_one(sample, params, seed)
   flat_params = jax.tree.map(
-      lambda p: jnp.broadcast_to(jnp.asarray(p, jnp.float32),
-                                 batch_shape).reshape(-1), params)
+      lambda p: jnp.broadcast_to(
+          jnp.asarray(p, jnp.float32), batch_shape
+      ).reshape(-1),
+      params,
+  )
   out = jax.vmap(_sense_one, in_axes=(0, 0, None))(flat, flat_params, seed)
   return jax.tree.map(lambda x: x.reshape(batch_shape + x.shape[1:]), out)

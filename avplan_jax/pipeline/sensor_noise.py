@@ -39,8 +39,11 @@ MIN_SIZE_FACTOR = 0.2
 
 def radial_std(distance, params: SensorParams):
   """(...) line-of-sight position error std [m] at `distance` (...) [m]."""
-  return (params.range_std_m + params.range_std_per_m * distance
-          + params.range_std_per_m2 * distance * distance)
+  return (
+      params.range_std_m
+      + params.range_std_per_m * distance
+      + params.range_std_per_m2 * distance * distance
+  )
 
 
 def tangential_std(distance, params: SensorParams):
@@ -57,14 +60,20 @@ def _mixed_normals(track_key, frame, count, correlation):
   """(..., N, K, count) standard normals, a share `correlation` of the
   variance constant along each track."""
   per_track = timeline.normal_draws(track_key, count)[..., None, :]
-  per_obs = timeline.normal_draws(timeline.observation_keys(track_key, frame),
-                                  count)
+  per_obs = timeline.normal_draws(
+      timeline.observation_keys(track_key, frame), count
+  )
   c = jnp.asarray(correlation, per_obs.dtype)
   return jnp.sqrt(c) * per_track + jnp.sqrt(1.0 - c) * per_obs
 
 
-def position_error(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-                   scene_index, params: SensorParams) -> timeline.Tracks:
+def position_error(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+) -> timeline.Tracks:
   """Moves every valid observation by its distance-dependent error.
 
   Args:
@@ -76,31 +85,41 @@ def position_error(tracks: timeline.Tracks, view: timeline.SensorView, seed,
     `tracks` with `xy` moved at valid observations (bitwise unchanged when
     both stds are zero).
   """
-  key = timeline.track_stream_keys(seed, scene_index, tracks.track_id,
-                                   STREAM_POSITION)
+  key = timeline.track_stream_keys(
+      seed, scene_index, tracks.track_id, STREAM_POSITION
+  )
   z = _mixed_normals(key, view.frame, 2, params.error_correlation)
   offset = tracks.xy - view.ego_xy[..., None, :, :]
   distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
   # Line-of-sight direction; an observation at the sensor uses the ego heading.
   ego_heading = jnp.stack([jnp.cos(view.ego_yaw), jnp.sin(view.ego_yaw)], -1)
   safe = jnp.where(distance > 0, distance, 1.0)[..., None]
-  along = jnp.where(distance[..., None] > 0, offset / safe,
-                    ego_heading[..., None, :, :])
+  along = jnp.where(
+      distance[..., None] > 0, offset / safe, ego_heading[..., None, :, :]
+  )
   across = jnp.stack([-along[..., 1], along[..., 0]], axis=-1)
   e_r = radial_std(distance, params) * z[..., 0]
   e_t = tangential_std(distance, params) * z[..., 1]
   moved = tracks.xy + e_r[..., None] * along + e_t[..., None] * across
-  on = tracks.valid & ((radial_std(distance, params) > 0)
-                       | (tangential_std(distance, params) > 0))
+  on = tracks.valid & (
+      (radial_std(distance, params) > 0)
+      | (tangential_std(distance, params) > 0)
+  )
   return tracks.replace(xy=jnp.where(on[..., None], moved, tracks.xy))
 
 
-def heading_error(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-                  scene_index, params: SensorParams) -> timeline.Tracks:
+def heading_error(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+) -> timeline.Tracks:
   """Turns every valid observation by its heading error (shapes as
   `position_error`); bitwise unchanged at zero std."""
-  key = timeline.track_stream_keys(seed, scene_index, tracks.track_id,
-                                   STREAM_HEADING)
+  key = timeline.track_stream_keys(
+      seed, scene_index, tracks.track_id, STREAM_HEADING
+  )
   z = _mixed_normals(key, view.frame, 1, params.error_correlation)[..., 0]
   std = heading_std(timeline.distance_to_sensor(tracks.xy, view), params)
   on = tracks.valid & (std > 0)
@@ -108,14 +127,17 @@ def heading_error(tracks: timeline.Tracks, view: timeline.SensorView, seed,
   return tracks.replace(yaw=jnp.where(on, turned, tracks.yaw))
 
 
-def size_error(tracks: timeline.Tracks, seed, scene_index,
-               params: SensorParams) -> timeline.Tracks:
+def size_error(
+    tracks: timeline.Tracks, seed, scene_index, params: SensorParams
+) -> timeline.Tracks:
   """Scales each track's box by one relative error per track; bitwise
   unchanged at zero std. Padding slots keep their zero extent."""
-  key = timeline.track_stream_keys(seed, scene_index, tracks.track_id,
-                                   STREAM_SIZE)
+  key = timeline.track_stream_keys(
+      seed, scene_index, tracks.track_id, STREAM_SIZE
+  )
   z = timeline.normal_draws(key, 2)
   factor = jnp.maximum(1.0 + params.size_std_fraction * z, MIN_SIZE_FACTOR)
   on = tracks.exists & (jnp.asarray(params.size_std_fraction) > 0)
-  return tracks.replace(extent=jnp.where(on[..., None], tracks.extent * factor,
-                                         tracks.extent))
+  return tracks.replace(
+      extent=jnp.where(on[..., None], tracks.extent * factor, tracks.extent)
+  )

@@ -85,7 +85,9 @@ class SensorParams(NamedTuple):
   false_positive_lifetime_frames: float = 3.0
 
   @classmethod
-  def from_config(cls, profile, where: str = "sensor profile") -> "SensorParams":
+  def from_config(
+      cls, profile, where: str = "sensor profile"
+  ) -> "SensorParams":
     """Params of one profile ConfigDict (configs/base.py `_sensor_profile`).
 
     The stereo term d^2 * disparity_std_px / (baseline_m * focal_px) (the
@@ -98,11 +100,13 @@ class SensorParams(NamedTuple):
     quadratic = float(profile.range_std_per_m2)
     if profile.stereo_baseline_m > 0:
       if profile.stereo_focal_px <= 0:
-        raise ValueError(f"{where}.stereo_focal_px must be > 0 with a stereo "
-                         f"baseline, got {profile.stereo_focal_px!r}")
-      quadratic += (float(profile.stereo_disparity_std_px)
-                    / (float(profile.stereo_baseline_m)
-                       * float(profile.stereo_focal_px)))
+        raise ValueError(
+            f"{where}.stereo_focal_px must be > 0 with a stereo "
+            f"baseline, got {profile.stereo_focal_px!r}"
+        )
+      quadratic += float(profile.stereo_disparity_std_px) / (
+          float(profile.stereo_baseline_m) * float(profile.stereo_focal_px)
+      )
     params = cls(
         fov_deg=float(profile.fov_deg),
         max_range_m=float(profile.max_range_m),
@@ -123,7 +127,9 @@ class SensorParams(NamedTuple):
         false_positives_per_frame=float(profile.false_positives_per_frame),
         false_positive_range_m=float(profile.false_positive_range_m),
         false_positive_lifetime_frames=float(
-            profile.false_positive_lifetime_frames))
+            profile.false_positive_lifetime_frames
+        ),
+    )
     return params.validated(where)
 
   def validated(self, where: str = "SensorParams") -> "SensorParams":
@@ -151,8 +157,10 @@ def _whole(low, high):
 _VALID = {
     "fov_deg": (lambda v: 0 < v <= 360, "in (0, 360]"),
     "max_range_m": (lambda v: v > 0, "> 0 (inf = unlimited)"),
-    "latency_frames": (_whole(0, MAX_LATENCY_FRAMES),
-                       f"a whole number in [0, {MAX_LATENCY_FRAMES}]"),
+    "latency_frames": (
+        _whole(0, MAX_LATENCY_FRAMES),
+        f"a whole number in [0, {MAX_LATENCY_FRAMES}]",
+    ),
     "range_std_m": (_non_negative, "finite and >= 0"),
     "range_std_per_m": (_non_negative, "finite and >= 0"),
     "range_std_per_m2": (_non_negative, "finite and >= 0"),
@@ -165,15 +173,19 @@ _VALID = {
     "detect_half_range_m": (lambda v: v > 0, "> 0 (inf = no fall-off)"),
     "detect_softness_m": (lambda v: 0 < v < math.inf, "finite and > 0"),
     "detect_max_prob": (lambda v: 0 < v <= 1, "in (0, 1]"),
-    "fragment_frames": (lambda v: v == 0 or (v >= 1 and float(v).is_integer()
-                                             and v < math.inf),
-                        "0 (never) or a whole number >= 1"),
+    "fragment_frames": (
+        lambda v: v == 0 or (v >= 1 and float(v).is_integer() and v < math.inf),
+        "0 (never) or a whole number >= 1",
+    ),
     "false_positives_per_frame": (
-        lambda v: 0 <= v <= GHOSTS_PER_FRAME, f"in [0, {GHOSTS_PER_FRAME}]"),
+        lambda v: 0 <= v <= GHOSTS_PER_FRAME,
+        f"in [0, {GHOSTS_PER_FRAME}]",
+    ),
     "false_positive_range_m": (lambda v: 0 < v < math.inf, "finite and > 0"),
     "false_positive_lifetime_frames": (
         _whole(1, MAX_GHOST_LIFETIME_FRAMES),
-        f"a whole number in [1, {MAX_GHOST_LIFETIME_FRAMES}]"),
+        f"a whole number in [1, {MAX_GHOST_LIFETIME_FRAMES}]",
+    ),
 }
 
 IDENTITY = SensorParams()

@@ -23,23 +23,32 @@ from avplan_jax.pipeline import sensor_timeline as timeline
 def _select(take, new, old):
   """`new` where `take` (N,) is true, else `old` (leaves (N, ...))."""
   return jax.tree.map(
-      lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b),
-      new, old)
+      lambda a, b: jnp.where(
+          take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b
+      ),
+      new,
+      old,
+  )
 
 
-def clear_unseen(tracks: timeline.Tracks,
-                 view: timeline.SensorView) -> timeline.Tracks:
+def clear_unseen(
+    tracks: timeline.Tracks, view: timeline.SensorView
+) -> timeline.Tracks:
   """Turns slots (N,) with no valid history column into padding (all zero,
   track id -1, no valid future)."""
   seen = (tracks.valid & view.history).any(axis=-1)
   cleared = (tracks.track_id != -1) & ~seen
   empty = jax.tree.map(jnp.zeros_like, tracks).replace(
-      track_id=jnp.full_like(tracks.track_id, -1))
+      track_id=jnp.full_like(tracks.track_id, -1)
+  )
   return _select(cleared, empty, tracks)
 
 
-def fill_free_slots(tracks: timeline.Tracks, candidates: timeline.Tracks,
-                    view: timeline.SensorView) -> timeline.Tracks:
+def fill_free_slots(
+    tracks: timeline.Tracks,
+    candidates: timeline.Tracks,
+    view: timeline.SensorView,
+) -> timeline.Tracks:
   """Puts the candidates (G,) that have a valid history column into the free
   slots of `tracks` (N,), first candidate into the first free slot.
 

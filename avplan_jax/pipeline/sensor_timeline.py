@@ -84,25 +84,44 @@ def to_tracks(sample: structs.Sample) -> tuple[Tracks, SensorView]:
   num_history = sample.agent_yaw.shape[-1]
   num_future = sample.agent_future_yaw.shape[-1]
   tracks = Tracks(
-      xy=jnp.concatenate([_history_first(sample.agent_xy, -2),
-                          sample.agent_future_xy], axis=-2),
-      yaw=jnp.concatenate([_history_first(sample.agent_yaw, -1),
-                           sample.agent_future_yaw], axis=-1),
-      valid=jnp.concatenate([_history_first(sample.agent_valid, -1),
-                             sample.agent_future_valid], axis=-1),
-      extent=sample.agent_extent, velocity=sample.agent_velocity,
-      label=sample.agent_label, track_id=sample.agent_track_id)
+      xy=jnp.concatenate(
+          [_history_first(sample.agent_xy, -2), sample.agent_future_xy], axis=-2
+      ),
+      yaw=jnp.concatenate(
+          [_history_first(sample.agent_yaw, -1), sample.agent_future_yaw],
+          axis=-1,
+      ),
+      valid=jnp.concatenate(
+          [_history_first(sample.agent_valid, -1), sample.agent_future_valid],
+          axis=-1,
+      ),
+      extent=sample.agent_extent,
+      velocity=sample.agent_velocity,
+      label=sample.agent_label,
+      track_id=sample.agent_track_id,
+  )
   offsets = jnp.arange(-(num_history - 1), num_future + 1, dtype=jnp.int32)
   frame = jnp.asarray(sample.frame_index, jnp.int32)[..., None] + offsets
   history = jnp.arange(num_history + num_future) < num_history
   view = SensorView(
-      ego_xy=jnp.concatenate([_history_first(sample.ego_history_xy, -2),
-                              sample.ego_future_xy], axis=-2),
-      ego_yaw=jnp.concatenate([_history_first(sample.ego_history_yaw, -1),
-                               sample.ego_future_yaw], axis=-1),
-      ego_valid=jnp.concatenate([_history_first(sample.ego_history_valid, -1),
-                                 sample.ego_future_valid], axis=-1),
-      frame=frame, history=jnp.broadcast_to(history, frame.shape))
+      ego_xy=jnp.concatenate(
+          [_history_first(sample.ego_history_xy, -2), sample.ego_future_xy],
+          axis=-2,
+      ),
+      ego_yaw=jnp.concatenate(
+          [_history_first(sample.ego_history_yaw, -1), sample.ego_future_yaw],
+          axis=-1,
+      ),
+      ego_valid=jnp.concatenate(
+          [
+              _history_first(sample.ego_history_valid, -1),
+              sample.ego_future_valid,
+          ],
+          axis=-1,
+      ),
+      frame=frame,
+      history=jnp.broadcast_to(history, frame.shape),
+  )
   return tracks, view
 
 
@@ -117,8 +136,11 @@ def with_tracks(sample: structs.Sample, tracks: Tracks) -> structs.Sample:
       agent_future_xy=tracks.xy[..., h:, :],
       agent_future_yaw=tracks.yaw[..., h:],
       agent_future_valid=tracks.valid[..., h:],
-      agent_extent=tracks.extent, agent_velocity=tracks.velocity,
-      agent_label=tracks.label, agent_track_id=tracks.track_id)
+      agent_extent=tracks.extent,
+      agent_velocity=tracks.velocity,
+      agent_label=tracks.label,
+      agent_track_id=tracks.track_id,
+  )
 
 
 def track_stream_keys(seed, scene_index, track_id, stream: int):
@@ -134,7 +156,9 @@ def observation_keys(track_key, frame):
     track_key: (..., N) keys (`track_stream_keys`).
     frame: (..., K) int32 scene frames (`SensorView.frame`).
   """
-  keys = jnp.broadcast_to(track_key[..., None], track_key.shape + frame.shape[-1:])
+  keys = jnp.broadcast_to(
+      track_key[..., None], track_key.shape + frame.shape[-1:]
+  )
   frames = jnp.broadcast_to(frame[..., None, :], keys.shape)
   return _fold_all(keys, frames)
 

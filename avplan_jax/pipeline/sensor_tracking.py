@@ -49,30 +49,47 @@ def lag(tracks: timeline.Tracks, params: SensorParams) -> timeline.Tracks:
   xy = jnp.where(valid[..., None], jnp.take(tracks.xy, source, axis=-2), 0.0)
   yaw = jnp.where(valid, jnp.take(tracks.yaw, source, axis=-1), 0.0)
   on = delay > 0
-  return tracks.replace(xy=jnp.where(on, xy, tracks.xy),
-                        yaw=jnp.where(on, yaw, tracks.yaw),
-                        valid=jnp.where(on, valid, tracks.valid))
+  return tracks.replace(
+      xy=jnp.where(on, xy, tracks.xy),
+      yaw=jnp.where(on, yaw, tracks.yaw),
+      valid=jnp.where(on, valid, tracks.valid),
+  )
 
 
 def fragment_id(track_id, epoch):
   """(...) int32 id of a track's fragment (track ids (...), epochs (...))."""
-  return (FRAGMENT_ID_BASE + jnp.remainder(track_id, _TRACK_BITS) * _EPOCHS
-          + jnp.remainder(epoch, _EPOCHS)).astype(jnp.int32)
+  return (
+      FRAGMENT_ID_BASE
+      + jnp.remainder(track_id, _TRACK_BITS) * _EPOCHS
+      + jnp.remainder(epoch, _EPOCHS)
+  ).astype(jnp.int32)
 
 
-def epochs(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-           scene_index, params: SensorParams):
+def epochs(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+):
   """(..., N, K) int32 fragment epoch of each track at each column."""
   period = jnp.maximum(jnp.asarray(params.fragment_frames).astype(jnp.int32), 1)
-  key = timeline.track_stream_keys(seed, scene_index, tracks.track_id,
-                                   STREAM_FRAGMENT)
-  phase = jnp.floor(timeline.uniform_draws(key, 1)[..., 0]
-                    * period).astype(jnp.int32)
+  key = timeline.track_stream_keys(
+      seed, scene_index, tracks.track_id, STREAM_FRAGMENT
+  )
+  phase = jnp.floor(timeline.uniform_draws(key, 1)[..., 0] * period).astype(
+      jnp.int32
+  )
   return jnp.floor_divide(view.frame[..., None, :] + phase[..., None], period)
 
 
-def fragment(tracks: timeline.Tracks, view: timeline.SensorView, seed,
-             scene_index, params: SensorParams) -> timeline.Tracks:
+def fragment(
+    tracks: timeline.Tracks,
+    view: timeline.SensorView,
+    seed,
+    scene_index,
+    params: SensorParams,
+) -> timeline.Tracks:
   """Splits unbatched slots (N, K) at their id switches (module docstring).
 
   Bitwise `tracks` when `fragment_frames` is 0.
@@ -82,7 +99,9 @@ def fragment(tracks: timeline.Tracks, view: timeline.SensorView, seed,
   # Latest valid history column of each slot (its fragment stays in the slot).
   num_columns = tracks.valid.shape[-1]
   latest = jnp.max(jnp.where(history_valid, jnp.arange(num_columns), -1), -1)
-  current = jnp.take_along_axis(epoch, jnp.maximum(latest, 0)[:, None], -1)[:, 0]
+  current = jnp.take_along_axis(epoch, jnp.maximum(latest, 0)[:, None], -1)[
+      :, 0
+  ]
   on = (jnp.asarray(params.fragment_frames) > 0) & (tracks.track_id != -1)
   older = on[:, None] & tracks.valid & (epoch < current[:, None])
   later = on[:, None] & tracks.valid & (epoch > current[:, None])
@@ -90,8 +109,11 @@ def fragment(tracks: timeline.Tracks, view: timeline.SensorView, seed,
   keep = tracks.valid & ~older & ~later
 
   def part(mask):
-    return tracks.replace(xy=jnp.where(mask[..., None], tracks.xy, 0.0),
-                          yaw=jnp.where(mask, tracks.yaw, 0.0), valid=mask)
+    return tracks.replace(
+        xy=jnp.where(mask[..., None], tracks.xy, 0.0),
+        yaw=jnp.where(mask, tracks.yaw, 0.0),
+        valid=mask,
+    )
 
   split = on[:, None] & (older | later)
   kept = part(keep)
@@ -99,10 +121,14 @@ def fragment(tracks: timeline.Tracks, view: timeline.SensorView, seed,
       xy=jnp.where(split[..., None], kept.xy, tracks.xy),
       yaw=jnp.where(split, kept.yaw, tracks.yaw),
       valid=jnp.where(split, kept.valid, tracks.valid),
-      track_id=jnp.where(on, fragment_id(tracks.track_id, current),
-                         tracks.track_id))
+      track_id=jnp.where(
+          on, fragment_id(tracks.track_id, current), tracks.track_id
+      ),
+  )
   previous = part(moved).replace(
-      track_id=fragment_id(tracks.track_id, current - 1))
+      track_id=fragment_id(tracks.track_id, current - 1)
+  )
   previous = previous.replace(
-      track_id=jnp.where(moved.any(-1), previous.track_id, -1))
+      track_id=jnp.where(moved.any(-1), previous.track_id, -1)
+  )
   return sensor_slots.fill_free_slots(kept, previous, view)

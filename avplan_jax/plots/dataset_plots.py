@@ -13,10 +13,18 @@ from matplotlib import figure as mpl_figure
 from avplan_jax.plots import eval_plots
 
 _PANELS = (
-    ("distance", "distance_edges_m", "distance_counts",
-     "kept agents: distance from the ego [m]"),
-    ("bearing", "bearing_edges_deg", "bearing_counts",
-     "kept agents: bearing from the heading [deg] (+ left)"),
+    (
+        "distance",
+        "distance_edges_m",
+        "distance_counts",
+        "kept agents: distance from the ego [m]",
+    ),
+    (
+        "bearing",
+        "bearing_edges_deg",
+        "bearing_counts",
+        "kept agents: bearing from the heading [deg] (+ left)",
+    ),
     ("speed", "speed_edges_mps", "speed_counts", "ego speed [m/s]"),
 )
 

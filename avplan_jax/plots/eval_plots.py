@@ -13,9 +13,13 @@ from matplotlib import figure as mpl_figure
 
 from avplan_jax.data import structs
 
-OUTCOME_COLOURS = {"completed": "tab:green", "front": "tab:red",
-                   "side": "tab:orange", "rear": "tab:purple",
-                   "off reference": "tab:gray"}
+OUTCOME_COLOURS = {
+    "completed": "tab:green",
+    "front": "tab:red",
+    "side": "tab:orange",
+    "rear": "tab:purple",
+    "off reference": "tab:gray",
+}
 
 
 def save_figure(fig: mpl_figure.Figure, path: str) -> str:
@@ -26,8 +30,12 @@ def save_figure(fig: mpl_figure.Figure, path: str) -> str:
   return path
 
 
-def plot_step_error(open_loop_metrics: dict, path: str,
-                    frame_rate_hz: float = structs.FRAME_RATE_HZ, label: str = "") -> str:
+def plot_step_error(
+    open_loop_metrics: dict,
+    path: str,
+    frame_rate_hz: float = structs.FRAME_RATE_HZ,
+    label: str = "",
+) -> str:
   """Line plot of the mean position error per future step; returns the path.
 
   Args:
@@ -40,8 +48,12 @@ def plot_step_error(open_loop_metrics: dict, path: str,
   times = np.arange(1, error.shape[0] + 1) / frame_rate_hz
   fig = mpl_figure.Figure(figsize=(5, 3.5))
   ax = fig.add_subplot()
-  ax.plot(times, error, marker="o",
-          label=f"{label} ADE {open_loop_metrics['ade']:.3f} m".strip())
+  ax.plot(
+      times,
+      error,
+      marker="o",
+      label=f"{label} ADE {open_loop_metrics['ade']:.3f} m".strip(),
+  )
   ax.set_xlabel("prediction horizon [s]")
   ax.set_ylabel("mean position error [m]")
   ax.set_ylim(bottom=0)
@@ -53,11 +65,13 @@ def plot_step_error(open_loop_metrics: dict, path: str,
 
 def outcome_counts(closed_loop_metrics: dict) -> dict[str, int]:
   """Scene counts per outcome, in `OUTCOME_COLOURS` order."""
-  return {"completed": closed_loop_metrics["completed"],
-          "front": closed_loop_metrics["collisions_front"],
-          "side": closed_loop_metrics["collisions_side"],
-          "rear": closed_loop_metrics["collisions_rear"],
-          "off reference": closed_loop_metrics["off_reference"]}
+  return {
+      "completed": closed_loop_metrics["completed"],
+      "front": closed_loop_metrics["collisions_front"],
+      "side": closed_loop_metrics["collisions_side"],
+      "rear": closed_loop_metrics["collisions_rear"],
+      "off reference": closed_loop_metrics["off_reference"],
+  }
 
 
 def plot_closed_loop_outcomes(closed_loop_metrics: dict, path: str) -> str:
@@ -66,13 +80,18 @@ def plot_closed_loop_outcomes(closed_loop_metrics: dict, path: str) -> str:
   fig = mpl_figure.Figure(figsize=(5.5, 3.5))
   ax = fig.add_subplot()
   names = list(counts)
-  bars = ax.bar(names, [counts[n] for n in names],
-                color=[OUTCOME_COLOURS[n] for n in names])
+  bars = ax.bar(
+      names,
+      [counts[n] for n in names],
+      color=[OUTCOME_COLOURS[n] for n in names],
+  )
   ax.bar_label(bars)
   ax.set_ylabel("scenes")
   rate = closed_loop_metrics["collision_rate"]
   ax.set_title(
       f"closed loop: {closed_loop_metrics['num_scenes']} scenes, "
       f"{closed_loop_metrics['scene_steps']} scene steps, collisions per scene "
-      f"step {rate:.2e}", fontsize="medium")
+      f"step {rate:.2e}",
+      fontsize="medium",
+  )
   return save_figure(fig, path)

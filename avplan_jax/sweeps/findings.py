@@ -65,7 +65,10 @@ INFLUENCE_MAJORITY = 0.5
 # "A non-negligible share behind": at least this share in the back sector.
 INFLUENCE_BEHIND_MIN_SHARE = 0.05
 
-METRICS = (("ade", "ADE [m]"), ("collision_rate", "collision rate [per scene step]"))
+METRICS = (
+    ("ade", "ADE [m]"),
+    ("collision_rate", "collision rate [per scene step]"),
+)
 
 CRITERIA = {
     "range": (
@@ -73,25 +76,29 @@ CRITERIA = {
         "hours), M(r) = mean over the FoVs present at every range used; far = full "
         "range, else 60 m. Checks, per metric: (a) M(20 m) - M(40 m) > 0; (b) "
         f"(M(20 m) - M(40 m)) - {RANGE_FAR_FACTOR:g} x (M(40 m) - M(far)) > 0. "
-        "Needs 20 m, 40 m and 60 m or full at a shared FoV."),
+        "Needs 20 m, 40 m and 60 m or full at a shared FoV."
+    ),
     "fov": (
         "Grid cells, M(f) = mean over the ranges present at every FoV. Checks, per "
         "metric: (a) gain = M(70°) - M(130°) > 0; (b) gain - (M(130°) - M(270°)) > "
         "0; (c) gain - (M(270°) - M(360°)) > 0; (d) behind = M(270°) - M(360°) > 0. "
-        "Needs all four FoVs at a shared range."),
+        "Needs all four FoVs at a shared range."
+    ),
     "geometry": (
         "Full range and FoV, no fine-tuning, ADE. geo = ADE(lowest IoU with the "
         "highest rotation noise) - ADE(AV-grade); R = ADE(20 m, 360°) - "
         "ADE(AV-grade), same training hours. Checks: (a) R > 0; (b) "
         f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R - geo > 0 and (c) "
         f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R + geo > 0, i.e. |geo| < "
-        f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R."),
+        f"{GEOMETRY_NEGLIGIBLE_FRACTION:g} R."
+    ),
     "finetune": (
         "Per degraded setting with fine-tuning: before = its model before "
         "fine-tuning, after = fine-tuned, ref = AV-grade at the same hours without "
         "fine-tuning; gaps averaged over the settings. Checks, per metric: (a) gap "
         f"before = mean(before - ref) > 0; (b) {FINETUNE_CLOSED_FRACTION:g} x gap "
-        "before - mean(after - ref) > 0."),
+        "before - mean(after - ref) > 0."
+    ),
     "quantity": (
         "Cells found by config: 1x = AV-grade without fine-tuning; 10x = ten times "
         "its training hours. Checks, per metric and degraded setting: (a) M(1x "
@@ -99,7 +106,8 @@ CRITERIA = {
         "AV-grade) - M(10x AV-grade) > 0 and (c) "
         f"{QUANTITY_APPROACH_FRACTION:g} x (M(1x AV-grade) - M(10x AV-grade)) - "
         "(M(10x degraded + FT) - M(10x AV-grade)) > 0 (untested without a 10x "
-        "AV-grade cell)."),
+        "AV-grade cell)."
+    ),
     "influence": (
         "Influential = very + slightly influential agents, counts summed over "
         "seeds; Wilson intervals on proportions, Newcombe's on differences of "
@@ -111,7 +119,8 @@ CRITERIA = {
         "proportion of influential agents beyond its range, AV-grade minus the "
         "model's, > 0; each FoV-limited model: the same for bearing bins wholly "
         "outside its FoV. A range-limited and a FoV-limited model must both have "
-        "run (else untested)."),
+        "run (else untested)."
+    ),
 }
 COMBINE_RULE = (
     "A check is reproduced if its 95 % interval lies above 0, contradicted if "
@@ -119,7 +128,8 @@ COMBINE_RULE = (
     f"{MIN_SEEDS} seeds, or if a rate check's cells saw fewer than "
     f"{MIN_RATE_EVENTS} events. Combining checks (and metrics): any contradicted "
     "-> contradicted; else any inconclusive or untested -> inconclusive; else "
-    "reproduced. A finding with no check that can run is not testable.")
+    "reproduced. A finding with no check that can run is not testable."
+)
 
 
 @dataclasses.dataclass
@@ -135,7 +145,9 @@ class Check:
     if self.verdict is None:
       return f"{self.name}: untested ({self.reason})"
     reason = f" ({self.reason})" if self.reason else ""
-    return f"{self.name} = {fmt_interval(self.interval)} → {self.verdict}{reason}"
+    return (
+        f"{self.name} = {fmt_interval(self.interval)} → {self.verdict}{reason}"
+    )
 
 
 @dataclasses.dataclass
@@ -162,20 +174,38 @@ class Finding:
 
 
 CLAIMS = {
-    "range": ("Range", "Performance improves significantly from 20 m to 40 m; "
-              "beyond 40 m the gains are small."),
-    "fov": ("Field of view", "70° -> 130° improves significantly; wider FoVs give "
-            "smaller gains, with some value behind (360° vs 270° noticeable)."),
-    "geometry": ("Geometric noise", "Positional (IoU 0.1) and rotational (30°) "
-                 "noise barely matter (~1 cm ADE), negligible next to range."),
-    "finetune": ("Fine-tuning", "Fine-tuning on a small AV-grade set closes most "
-                 "of the domain gap to training on AV-grade data."),
-    "quantity": ("Quantity vs quality", "10x lower-quality data beats 1x AV-grade; "
-                 "with fine-tuning it approaches 10x AV-grade."),
-    "influence": ("Agent influence", "Most influential agents lie within 40 m and "
-                  "in front of the ego, with a non-negligible share behind; the 20 m "
-                  "model is less influenced by far agents, the 270° model by agents "
-                  "behind."),
+    "range": (
+        "Range",
+        "Performance improves significantly from 20 m to 40 m; "
+        "beyond 40 m the gains are small.",
+    ),
+    "fov": (
+        "Field of view",
+        "70° -> 130° improves significantly; wider FoVs give "
+        "smaller gains, with some value behind (360° vs 270° noticeable).",
+    ),
+    "geometry": (
+        "Geometric noise",
+        "Positional (IoU 0.1) and rotational (30°) "
+        "noise barely matter (~1 cm ADE), negligible next to range.",
+    ),
+    "finetune": (
+        "Fine-tuning",
+        "Fine-tuning on a small AV-grade set closes most "
+        "of the domain gap to training on AV-grade data.",
+    ),
+    "quantity": (
+        "Quantity vs quality",
+        "10x lower-quality data beats 1x AV-grade; "
+        "with fine-tuning it approaches 10x AV-grade.",
+    ),
+    "influence": (
+        "Agent influence",
+        "Most influential agents lie within 40 m and "
+        "in front of the ego, with a non-negligible share behind; the 20 m "
+        "model is less influenced by far agents, the 270° model by agents "
+        "behind.",
+    ),
 }
 
 
@@ -187,8 +217,9 @@ def fmt(value: float) -> str:
 
 
 def fmt_interval(interval: Interval | None) -> str:
-  """"e [low, high] (k seeds)"; "1 seed" where training noise is unmeasured,
-  "no interval" where nothing is, the event count of rates, "n/a" if no value."""
+  """ "e [low, high] (k seeds)"; "1 seed" where training noise is unmeasured,
+  "no interval" where nothing is, the event count of rates, "n/a" if no value.
+  """
   if interval is None or not math.isfinite(interval.estimate):
     return "n/a"
   seeds = f"{interval.seeds} seed{'s' if interval.seeds != 1 else ''}"
@@ -199,8 +230,10 @@ def fmt_interval(interval: Interval | None) -> str:
     notes.append("no per-scene data")
   if not interval.bounded:
     return f"{fmt(interval.estimate)} ({', '.join(notes)}, no interval)"
-  return (f"{fmt(interval.estimate)} [{fmt(interval.low)}, {fmt(interval.high)}] "
-          f"({', '.join(notes)})")
+  return (
+      f"{fmt(interval.estimate)} [{fmt(interval.low)}, {fmt(interval.high)}] "
+      f"({', '.join(notes)})"
+  )
 
 
 def combine(verdicts: Sequence[str | None]) -> str | None:
@@ -214,15 +247,20 @@ def combine(verdicts: Sequence[str | None]) -> str | None:
   return INCONCLUSIVE
 
 
-def judge(interval: Interval, metric: str | None = None,
-          terms: Sequence[Term] = (), min_seeds: int = MIN_SEEDS
-          ) -> tuple[str | None, str]:
+def judge(
+    interval: Interval,
+    metric: str | None = None,
+    terms: Sequence[Term] = (),
+    min_seeds: int = MIN_SEEDS,
+) -> tuple[str | None, str]:
   """(verdict, reason) of a check whose contrast the study says is > 0."""
   if interval is None or not math.isfinite(interval.estimate):
     return None, "no value"
   if interval.seeds < min_seeds:
-    return INCONCLUSIVE, (f"{interval.seeds} seed: training noise unmeasured, "
-                          f"needs {min_seeds}")
+    return INCONCLUSIVE, (
+        f"{interval.seeds} seed: training noise unmeasured, "
+        f"needs {min_seeds}"
+    )
   if metric is not None and intervals.is_rate(metric):
     events = intervals.events_of(terms, metric)
     if events < MIN_RATE_EVENTS:
@@ -248,8 +286,11 @@ def untested(name: str, reason: str) -> Check:
 
 def _terms(weights: dict, cells: dict) -> list[Term]:
   """Terms from {key: weight} and {key: [Term(1, ...), ...]} (scaled)."""
-  return [t._replace(weight=t.weight * w) for key, w in weights.items()
-          for t in cells[key]]
+  return [
+      t._replace(weight=t.weight * w)
+      for key, w in weights.items()
+      for t in cells[key]
+  ]
 
 
 def group_term(group: Group, weight: float = 1.0, base: bool = False) -> Term:
@@ -260,8 +301,15 @@ def group_term(group: Group, weight: float = 1.0, base: bool = False) -> Term:
 def _finding(key: str, lines: list[str], checks: list[Check], table: str = ""):
   title, claim = CLAIMS[key]
   lines = lines + [c.line() for c in checks]
-  return Finding(key, title, claim, combine([c.verdict for c in checks]), lines,
-                 table, checks)
+  return Finding(
+      key,
+      title,
+      claim,
+      combine([c.verdict for c in checks]),
+      lines,
+      table,
+      checks,
+  )
 
 
 def _not_testable(key: str, lines: list[str]) -> Finding:
@@ -271,8 +319,13 @@ def _not_testable(key: str, lines: list[str]) -> Finding:
 
 # ---- Range and field of view ----------------------------------------------------
 
-def grid_profile(slots: dict[tuple[float, float], Group], axis: int,
-                 required: Sequence[float], optional: Sequence[float] = ()):
+
+def grid_profile(
+    slots: dict[tuple[float, float], Group],
+    axis: int,
+    required: Sequence[float],
+    optional: Sequence[float] = (),
+):
   """Terms of the means along one grid axis, averaged over the other axis.
 
   Args:
@@ -285,6 +338,7 @@ def grid_profile(slots: dict[tuple[float, float], Group], axis: int,
     ({value: [Term(1 / n_across, cell rows), ...]}, values across used), or None
     if no value across has every required one.
   """
+
   def slot(value, across):
     return (value, across) if axis == 0 else (across, value)
 
@@ -292,66 +346,114 @@ def grid_profile(slots: dict[tuple[float, float], Group], axis: int,
   across = [c for c in across_all if all(slot(v, c) in slots for v in required)]
   if not across:
     return None
-  used = sorted(set(required) | {v for v in optional
-                                 if all(slot(v, c) in slots for c in across)})
-  cells = {v: [group_term(slots[slot(v, c)], 1.0 / len(across)) for c in across]
-           for v in used}
+  used = sorted(
+      set(required)
+      | {v for v in optional if all(slot(v, c) in slots for c in across)}
+  )
+  cells = {
+      v: [group_term(slots[slot(v, c)], 1.0 / len(across)) for c in across]
+      for v in used
+  }
   return cells, across
 
 
-def _profile_line(label: str, cells: dict, names: dict, metric: str,
-                  over: str) -> str:
+def _profile_line(
+    label: str, cells: dict, names: dict, metric: str, over: str
+) -> str:
   values = ", ".join(
       f"{names[v]} {fmt_interval(intervals.contrast_interval(cells[v], metric))}"
-      for v in cells)
+      for v in cells
+  )
   return f"{label}, {over}: {values}."
 
 
-def _range_metric(slots, metric: str, label: str) -> tuple[list[str], list[Check]]:
+def _range_metric(
+    slots, metric: str, label: str
+) -> tuple[list[str], list[Check]]:
   profile = grid_profile(slots, 0, (20.0, 40.0), (60.0, math.inf))
   if profile is None or len(profile[0]) < 3:
-    return [f"{label}: no values at 20 m, 40 m and 60 m or full for a shared FoV"], [
+    return [
+        f"{label}: no values at 20 m, 40 m and 60 m or full for a shared FoV"
+    ], [
         untested(f"{label} (a) 20→40 m gain", "missing grid cells"),
-        untested(f"{label} (b) 20→40 m gain vs beyond 40 m", "missing grid cells")]
+        untested(
+            f"{label} (b) 20→40 m gain vs beyond 40 m", "missing grid cells"
+        ),
+    ]
   cells, fovs = profile
   far = math.inf if math.inf in cells else 60.0
   names = {r: range_label(r) for r in cells}
-  line = _profile_line(label, cells, names, metric,
-                       "mean over FoV " + ", ".join(f"{f:g}°" for f in fovs))
+  line = _profile_line(
+      label,
+      cells,
+      names,
+      metric,
+      "mean over FoV " + ", ".join(f"{f:g}°" for f in fovs),
+  )
   gain = _terms({20.0: 1.0, 40.0: -1.0}, cells)
-  beyond = gain + _terms({40.0: -RANGE_FAR_FACTOR, far: RANGE_FAR_FACTOR}, cells)
+  beyond = gain + _terms(
+      {40.0: -RANGE_FAR_FACTOR, far: RANGE_FAR_FACTOR}, cells
+  )
   return [line], [
       contrast_check(f"{label} (a) gain 20→40 m", gain, metric),
-      contrast_check(f"{label} (b) gain 20→40 m - {RANGE_FAR_FACTOR:g} × gain "
-                     f"40 m→{range_label(far)}", beyond, metric)]
+      contrast_check(
+          f"{label} (b) gain 20→40 m - {RANGE_FAR_FACTOR:g} × gain "
+          f"40 m→{range_label(far)}",
+          beyond,
+          metric,
+      ),
+  ]
 
 
-def _fov_metric(slots, metric: str, label: str) -> tuple[list[str], list[Check]]:
+def _fov_metric(
+    slots, metric: str, label: str
+) -> tuple[list[str], list[Check]]:
   profile = grid_profile(slots, 1, run_groups.FOVS_DEG)
-  names = ("(a) gain 70→130°", "(b) gain - gain 130→270°",
-           "(c) gain - gain 270→360°", "(d) behind: gain 270→360°")
+  names = (
+      "(a) gain 70→130°",
+      "(b) gain - gain 130→270°",
+      "(c) gain - gain 270→360°",
+      "(d) behind: gain 270→360°",
+  )
   if profile is None:
-    return [f"{label}: no values at FoV 70°, 130°, 270° and 360° for a shared "
-            "range"], [untested(f"{label} {n}", "missing grid cells") for n in names]
+    return [
+        f"{label}: no values at FoV 70°, 130°, 270° and 360° for a shared "
+        "range"
+    ], [untested(f"{label} {n}", "missing grid cells") for n in names]
   cells, ranges = profile
-  line = _profile_line(label, cells, {f: f"{f:g}°" for f in cells}, metric,
-                       "mean over range " + ", ".join(range_label(r) for r in ranges))
+  line = _profile_line(
+      label,
+      cells,
+      {f: f"{f:g}°" for f in cells},
+      metric,
+      "mean over range " + ", ".join(range_label(r) for r in ranges),
+  )
   gain = {70.0: 1.0, 130.0: -1.0}
-  contrasts = (gain, {70.0: 1.0, 130.0: -2.0, 270.0: 1.0},
-               {70.0: 1.0, 130.0: -1.0, 270.0: -1.0, 360.0: 1.0},
-               {270.0: 1.0, 360.0: -1.0})
-  return [line], [contrast_check(f"{label} {n}", _terms(w, cells), metric)
-                  for n, w in zip(names, contrasts)]
+  contrasts = (
+      gain,
+      {70.0: 1.0, 130.0: -2.0, 270.0: 1.0},
+      {70.0: 1.0, 130.0: -1.0, 270.0: -1.0, 360.0: 1.0},
+      {270.0: 1.0, 360.0: -1.0},
+  )
+  return [line], [
+      contrast_check(f"{label} {n}", _terms(w, cells), metric)
+      for n, w in zip(names, contrasts)
+  ]
 
 
-def _grid_finding(key: str, groups: dict[Setting, Group], metric_check) -> Finding:
+def _grid_finding(
+    key: str, groups: dict[Setting, Group], metric_check
+) -> Finding:
   hours = run_groups.grid_hours(groups)
   if hours is None:
     return _not_testable(key, ["no range × FoV grid cells in these rows"])
-  lines, checks = [f"Grid cells at {hours:g} training hours, no fine-tuning."], []
+  lines, checks = [
+      f"Grid cells at {hours:g} training hours, no fine-tuning."
+  ], []
   for metric, label in METRICS:
     metric_lines, metric_checks = metric_check(
-        run_groups.grid_groups(groups, metric, train_hours=hours), metric, label)
+        run_groups.grid_groups(groups, metric, train_hours=hours), metric, label
+    )
     lines += metric_lines
     checks += metric_checks
   if all(c.verdict is None for c in checks):
@@ -371,61 +473,107 @@ def fov_finding(groups: dict[Setting, Group]) -> Finding:
 
 # ---- Geometric accuracy ---------------------------------------------------------
 
+
 def _ade(group: Group) -> str:
   return fmt_interval(intervals.metric_interval(group.rows, "ade"))
 
 
 def geometry_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 3 (`CRITERIA["geometry"]`), on ADE."""
-  noisy = [g for s, g in groups.items()
-           if not s.finetune and s.perception.is_geometric_only
-           and not s.perception.is_av_grade and g.stat("ade").n]
+  noisy = [
+      g
+      for s, g in groups.items()
+      if not s.finetune
+      and s.perception.is_geometric_only
+      and not s.perception.is_av_grade
+      and g.stat("ade").n
+  ]
   if not noisy:
-    return _not_testable("geometry",
-                         ["no cell with positional or rotational noise only"])
+    return _not_testable(
+        "geometry", ["no cell with positional or rotational noise only"]
+    )
   hours = min(g.setting.train_hours for g in noisy)
   noisy = [g for g in noisy if g.setting.train_hours == hours]
   av = run_groups.find_group(groups, hours, AV_GRADE, False)
   if av is None or not av.stat("ade").n:
-    return _not_testable("geometry", [
-        f"no AV-grade cell at {hours:g} h to compare the noisy cells with"])
+    return _not_testable(
+        "geometry",
+        [f"no AV-grade cell at {hours:g} h to compare the noisy cells with"],
+    )
   lines = [f"AV-grade ({hours:g} h): ADE {_ade(av)}."]
-  for group in sorted(noisy, key=lambda g: (g.setting.perception.iou,
-                                            g.setting.perception.rotation_noise_deg)):
-    delta = intervals.contrast_interval([group_term(group), group_term(av, -1.0)],
-                                        "ade")
-    lines.append(f"{group.setting.perception.label()}: ADE {_ade(group)}; Δ vs "
-                 f"AV-grade {fmt_interval(delta)}")
-  noisiest = min(noisy, key=lambda g: (g.setting.perception.iou,
-                                       -g.setting.perception.rotation_noise_deg))
+  for group in sorted(
+      noisy,
+      key=lambda g: (
+          g.setting.perception.iou,
+          g.setting.perception.rotation_noise_deg,
+      ),
+  ):
+    delta = intervals.contrast_interval(
+        [group_term(group), group_term(av, -1.0)], "ade"
+    )
+    lines.append(
+        f"{group.setting.perception.label()}: ADE {_ade(group)}; Δ vs "
+        f"AV-grade {fmt_interval(delta)}"
+    )
+  noisiest = min(
+      noisy,
+      key=lambda g: (
+          g.setting.perception.iou,
+          -g.setting.perception.rotation_noise_deg,
+      ),
+  )
   geo = noisiest.stat("ade").mean - av.stat("ade").mean
-  lines.append(f"Noisiest ({noisiest.setting.perception.label()}): ΔADE = "
-               f"{fmt(geo)} m = {fmt(100.0 * geo)} cm (study: ~1 cm).")
-  range_group = run_groups.find_group(groups, hours, Perception(20.0, 360.0, 1.0, 0.0),
-                                      False)
+  lines.append(
+      f"Noisiest ({noisiest.setting.perception.label()}): ΔADE = "
+      f"{fmt(geo)} m = {fmt(100.0 * geo)} cm (study: ~1 cm)."
+  )
+  range_group = run_groups.find_group(
+      groups, hours, Perception(20.0, 360.0, 1.0, 0.0), False
+  )
   if range_group is None or not range_group.stat("ade").n:
-    lines.append(f"No 20 m / 360° cell at {hours:g} h to compare with: run it (e.g. "
-                 "the quality grid) into the same workdir.")
-    return _finding("geometry", lines, [
-        untested(n, f"no 20 m / 360° cell at {hours:g} h")
-        for n in ("(a) R", "(b) fR - geo", "(c) fR + geo")])
+    lines.append(
+        f"No 20 m / 360° cell at {hours:g} h to compare with: run it (e.g. "
+        "the quality grid) into the same workdir."
+    )
+    return _finding(
+        "geometry",
+        lines,
+        [
+            untested(n, f"no 20 m / 360° cell at {hours:g} h")
+            for n in ("(a) R", "(b) fR - geo", "(c) fR + geo")
+        ],
+    )
   lines.append(f"20 m / 360°: ADE {_ade(range_group)}.")
   f = GEOMETRY_NEGLIGIBLE_FRACTION
   r_terms = [group_term(range_group), group_term(av, -1.0)]
   geo_terms = [group_term(noisiest), group_term(av, -1.0)]
   scaled = [t._replace(weight=f * t.weight) for t in r_terms]
   minus_geo = [t._replace(weight=-t.weight) for t in geo_terms]
-  return _finding("geometry", lines, [
-      contrast_check("(a) range effect R = ADE(20 m / 360°) - ADE(AV-grade)",
-                     r_terms, "ade"),
-      contrast_check(f"(b) {f:g} R - geo", scaled + minus_geo, "ade"),
-      contrast_check(f"(c) {f:g} R + geo", scaled + geo_terms, "ade")])
+  return _finding(
+      "geometry",
+      lines,
+      [
+          contrast_check(
+              "(a) range effect R = ADE(20 m / 360°) - ADE(AV-grade)",
+              r_terms,
+              "ade",
+          ),
+          contrast_check(f"(b) {f:g} R - geo", scaled + minus_geo, "ade"),
+          contrast_check(f"(c) {f:g} R + geo", scaled + geo_terms, "ade"),
+      ],
+  )
 
 
 # ---- Fine-tuning -----------------------------------------------------------------
 
-def _base_term(groups, hours: float, perception: Perception, metric: str,
-               finetuned: Group | None = None) -> Term | None:
+
+def _base_term(
+    groups,
+    hours: float,
+    perception: Perception,
+    metric: str,
+    finetuned: Group | None = None,
+) -> Term | None:
   """The model before fine-tuning: the FT runs' own metrics, else the plain cell."""
   if finetuned is not None and finetuned.stat(metric, before_finetune=True).n:
     return group_term(finetuned, base=True)
@@ -441,7 +589,9 @@ def _finetune_metric(groups, finetuned: list[Group], metric: str, label: str):
   gap_before, gap_after, table_rows = [], [], []
   for group in finetuned:
     setting = group.setting
-    before = _base_term(groups, setting.train_hours, setting.perception, metric, group)
+    before = _base_term(
+        groups, setting.train_hours, setting.perception, metric, group
+    )
     reference = _base_term(groups, setting.train_hours, AV_GRADE, metric)
     if before is None or reference is None or not group.stat(metric).n:
       continue
@@ -451,92 +601,153 @@ def _finetune_metric(groups, finetuned: list[Group], metric: str, label: str):
 
     def show(term):
       return fmt_interval(intervals.contrast_interval([term], metric))
+
     table_rows.append(
         f"| {setting.perception.label()} | {setting.train_hours:g} | {label} | "
-        f"{show(before)} | {show(after)} | {show(reference)} |")
+        f"{show(before)} | {show(after)} | {show(reference)} |"
+    )
   if not table_rows:
     reason = "no fine-tuned cell with its base model and an AV-grade reference"
-    return [], [untested(f"{label} (a) gap before FT", reason),
-                untested(f"{label} (b) gap closed", reason)], []
+    return (
+        [],
+        [
+            untested(f"{label} (a) gap before FT", reason),
+            untested(f"{label} (b) gap closed", reason),
+        ],
+        [],
+    )
   n = len(table_rows)
   before_terms = [t._replace(weight=t.weight / n) for t in gap_before]
   after_terms = [t._replace(weight=t.weight / n) for t in gap_after]
-  closed = ([t._replace(weight=FINETUNE_CLOSED_FRACTION * t.weight)
-             for t in before_terms] + [t._replace(weight=-t.weight) for t in after_terms])
+  closed = [
+      t._replace(weight=FINETUNE_CLOSED_FRACTION * t.weight)
+      for t in before_terms
+  ] + [t._replace(weight=-t.weight) for t in after_terms]
   gap_after_interval = intervals.contrast_interval(after_terms, metric)
-  lines = [f"{label}: mean gap to AV-grade over {n} setting(s) after FT = "
-           f"{fmt_interval(gap_after_interval)}"]
-  return lines, [
-      contrast_check(f"{label} (a) gap before FT", before_terms, metric),
-      contrast_check(f"{label} (b) {FINETUNE_CLOSED_FRACTION:g} × gap before - gap "
-                     "after", closed, metric)], table_rows
+  lines = [
+      f"{label}: mean gap to AV-grade over {n} setting(s) after FT = "
+      f"{fmt_interval(gap_after_interval)}"
+  ]
+  return (
+      lines,
+      [
+          contrast_check(f"{label} (a) gap before FT", before_terms, metric),
+          contrast_check(
+              f"{label} (b) {FINETUNE_CLOSED_FRACTION:g} × gap before - gap "
+              "after",
+              closed,
+              metric,
+          ),
+      ],
+      table_rows,
+  )
 
 
 FINETUNE_TABLE_HEADER = (
     "| setting | hours | metric | before FT | after FT | AV-grade (no FT) |\n"
-    "|---|---|---|---|---|---|")
+    "|---|---|---|---|---|---|"
+)
 
 
 def finetune_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 4 (`CRITERIA["finetune"]`), on ADE and collision rate."""
-  finetuned = [g for s, g in groups.items()
-               if s.finetune and not s.perception.is_av_grade]
+  finetuned = [
+      g
+      for s, g in groups.items()
+      if s.finetune and not s.perception.is_av_grade
+  ]
   if not finetuned:
     return _not_testable("finetune", ["no degraded cell with fine-tuning"])
   lines, checks, table_rows = [], [], []
   for metric, label in METRICS:
-    metric_lines, metric_checks, rows = _finetune_metric(groups, finetuned, metric,
-                                                         label)
+    metric_lines, metric_checks, rows = _finetune_metric(
+        groups, finetuned, metric, label
+    )
     lines += metric_lines
     checks += metric_checks
     table_rows += rows
   if all(c.verdict is None for c in checks):
-    return _not_testable("finetune", [
-        "no fine-tuned cell has both its base-model metrics and an AV-grade "
-        "reference at its training hours"])
-  return _finding("finetune", lines, checks,
-                  "\n".join([FINETUNE_TABLE_HEADER] + table_rows))
+    return _not_testable(
+        "finetune",
+        [
+            "no fine-tuned cell has both its base-model metrics and an AV-grade "
+            "reference at its training hours"
+        ],
+    )
+  return _finding(
+      "finetune", lines, checks, "\n".join([FINETUNE_TABLE_HEADER] + table_rows)
+  )
 
 
 # ---- Quantity vs quality -----------------------------------------------------------
 
-def _quantity_metric(comparison: run_groups.QuantityComparison, metric: str,
-                     label: str):
+
+def _quantity_metric(
+    comparison: run_groups.QuantityComparison, metric: str, label: str
+):
   if not comparison.av_1x.stat(metric).n:
-    return [], [untested(f"{label} 10x degraded vs 1x AV-grade",
-                         "no 1x AV-grade value")]
+    return [], [
+        untested(f"{label} 10x degraded vs 1x AV-grade", "no 1x AV-grade value")
+    ]
   av_1x = group_term(comparison.av_1x)
-  av_10x = (group_term(comparison.av_10x)
-            if comparison.av_10x and comparison.av_10x.stat(metric).n else None)
+  av_10x = (
+      group_term(comparison.av_10x)
+      if comparison.av_10x and comparison.av_10x.stat(metric).n
+      else None
+  )
 
   def show(term):
-    return fmt_interval(intervals.contrast_interval([term], metric)) if term else (
-        "not run")
-  lines = [f"{label}: AV-grade 1x ({comparison.hours_1x:g} h) {show(av_1x)}; "
-           f"AV-grade 10x {show(av_10x)}"]
+    return (
+        fmt_interval(intervals.contrast_interval([term], metric))
+        if term
+        else ("not run")
+    )
+
+  lines = [
+      f"{label}: AV-grade 1x ({comparison.hours_1x:g} h) {show(av_1x)}; "
+      f"AV-grade 10x {show(av_10x)}"
+  ]
   checks = []
   gain = [av_1x, av_10x._replace(weight=-1.0)] if av_10x else None
   tested_gain = False
   for perception, plain, finetuned in comparison.degraded:
     name = perception.label()
     if plain is not None and plain.stat(metric).n:
-      checks.append(contrast_check(f"{label} (a) 1x AV-grade - {name} 10x",
-                                   [av_1x, group_term(plain, -1.0)], metric))
+      checks.append(
+          contrast_check(
+              f"{label} (a) 1x AV-grade - {name} 10x",
+              [av_1x, group_term(plain, -1.0)],
+              metric,
+          )
+      )
     if finetuned is None or not finetuned.stat(metric).n:
       continue
     if gain is None:
-      checks.append(untested(f"{label} (c) {name} 10x + FT approaches 10x AV-grade",
-                             "no 10x AV-grade cell"))
+      checks.append(
+          untested(
+              f"{label} (c) {name} 10x + FT approaches 10x AV-grade",
+              "no 10x AV-grade cell",
+          )
+      )
       continue
     if not tested_gain:
-      checks.append(contrast_check(f"{label} (b) 1x AV-grade - 10x AV-grade", gain,
-                                   metric))
+      checks.append(
+          contrast_check(
+              f"{label} (b) 1x AV-grade - 10x AV-grade", gain, metric
+          )
+      )
       tested_gain = True
-    approach = ([t._replace(weight=QUANTITY_APPROACH_FRACTION * t.weight) for t in gain]
-                + [group_term(finetuned, -1.0), av_10x])
-    checks.append(contrast_check(
-        f"{label} (c) {QUANTITY_APPROACH_FRACTION:g} × (1x - 10x AV-grade) - "
-        f"({name} 10x + FT - 10x AV-grade)", approach, metric))
+    approach = [
+        t._replace(weight=QUANTITY_APPROACH_FRACTION * t.weight) for t in gain
+    ] + [group_term(finetuned, -1.0), av_10x]
+    checks.append(
+        contrast_check(
+            f"{label} (c) {QUANTITY_APPROACH_FRACTION:g} × (1x - 10x AV-grade) - "
+            f"({name} 10x + FT - 10x AV-grade)",
+            approach,
+            metric,
+        )
+    )
   return lines, checks
 
 
@@ -544,8 +755,10 @@ def quantity_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 5 (`CRITERIA["quantity"]`), on ADE and collision rate."""
   comparison = run_groups.quantity_comparison(groups)
   if comparison is None:
-    return _not_testable("quantity", [
-        "no AV-grade cell with a degraded cell at ten times its hours"])
+    return _not_testable(
+        "quantity",
+        ["no AV-grade cell with a degraded cell at ten times its hours"],
+    )
   lines, checks = [], []
   for metric, label in METRICS:
     metric_lines, metric_checks = _quantity_metric(comparison, metric, label)
@@ -556,9 +769,11 @@ def quantity_finding(groups: dict[Setting, Group]) -> Finding:
 
 # ---- Agent influence -------------------------------------------------------------
 
+
 def _influential(histogram: dict) -> np.ndarray:
   return np.asarray(histogram["very"], np.float64) + np.asarray(
-      histogram["slightly"], np.float64)
+      histogram["slightly"], np.float64
+  )
 
 
 def distance_bins_within(edges: Sequence[float], limit_m: float) -> np.ndarray:
@@ -572,14 +787,18 @@ def distance_bins_beyond(edges: Sequence[float], limit_m: float) -> np.ndarray:
   return np.asarray(edges, np.float64) >= limit_m
 
 
-def bearing_bins_outside(edges_deg: Sequence[float], fov_deg: float) -> np.ndarray:
+def bearing_bins_outside(
+    edges_deg: Sequence[float], fov_deg: float
+) -> np.ndarray:
   """(K,) bool: bearing bins (lower edges [deg]) wholly outside a centred FoV."""
   lower = np.asarray(edges_deg, np.float64)
   width = lower[1] - lower[0] if lower.size > 1 else 360.0
   return (lower >= fov_deg / 2) | (lower + width <= -fov_deg / 2)
 
 
-def influential_counts(histogram: dict, bins: np.ndarray) -> tuple[float, float]:
+def influential_counts(
+    histogram: dict, bins: np.ndarray
+) -> tuple[float, float]:
   """(influential, all agents) over the selected bins."""
   agents = np.asarray(histogram["agents"], np.float64)[bins].sum()
   return float(_influential(histogram)[bins].sum()), float(agents)
@@ -591,95 +810,169 @@ def influential_proportion(histogram: dict, bins: np.ndarray) -> float:
   return influential / agents if agents else math.nan
 
 
-def share_check(name: str, successes: float, trials: float, threshold: float,
-                runs: int) -> Check:
+def share_check(
+    name: str, successes: float, trials: float, threshold: float, runs: int
+) -> Check:
   """Check of "successes / trials > threshold" with the Wilson interval."""
   if trials <= 0:
     return untested(name, "no influential agent")
   low, high = intervals.wilson_interval(successes, trials)
   share = successes / trials
-  interval = Interval(share - threshold, low - threshold, high - threshold, runs)
+  interval = Interval(
+      share - threshold, low - threshold, high - threshold, runs
+  )
   verdict, reason = judge(interval, min_seeds=1)
-  return Check(f"{name} (share {fmt(share)} of {int(trials)})", interval, verdict,
-               reason)
+  return Check(
+      f"{name} (share {fmt(share)} of {int(trials)})", interval, verdict, reason
+  )
 
 
-def _outside_check(av: Group, av_pooled: dict, model: Group, histogram_name: str,
-                   bins: np.ndarray, where: str) -> Check:
+def _outside_check(
+    av: Group,
+    av_pooled: dict,
+    model: Group,
+    histogram_name: str,
+    bins: np.ndarray,
+    where: str,
+) -> Check:
   pooled = run_groups.pooled_influence(model.rows)
   if pooled[histogram_name]["edges"] != av_pooled[histogram_name]["edges"]:
     raise ValueError(
         f"influence of cell(s) {', '.join(model.cells)}: {histogram_name}.edges "
         f"{pooled[histogram_name]['edges']} differ from the AV-grade cell(s) "
-        f"{', '.join(av.cells)}' {av_pooled[histogram_name]['edges']}")
+        f"{', '.join(av.cells)}' {av_pooled[histogram_name]['edges']}"
+    )
   k_av, n_av = influential_counts(av_pooled[histogram_name], bins)
   k_model, n_model = influential_counts(pooled[histogram_name], bins)
-  name = (f"{model.setting.perception.label()} model: AV-grade - model proportion "
-          f"of influential agents {where}")
+  name = (
+      f"{model.setting.perception.label()} model: AV-grade - model proportion "
+      f"of influential agents {where}"
+  )
   if not (n_av and n_model):
     return untested(name, f"no agent {where}")
-  interval = intervals.proportion_difference_interval(k_av, n_av, k_model, n_model)
+  interval = intervals.proportion_difference_interval(
+      k_av, n_av, k_model, n_model
+  )
   verdict, reason = judge(interval, min_seeds=1)
-  return Check(f"{name} ({fmt(k_av / n_av)} vs {fmt(k_model / n_model)})",
-               interval, verdict, reason)
+  return Check(
+      f"{name} ({fmt(k_av / n_av)} vs {fmt(k_model / n_model)})",
+      interval,
+      verdict,
+      reason,
+  )
 
 
 def influence_finding(groups: dict[Setting, Group]) -> Finding:
   """Finding 6 (`CRITERIA["influence"]`)."""
-  with_influence = {s: g for s, g in groups.items()
-                    if not s.finetune and any(r.get("influence") for r in g.rows)}
-  av_hours = sorted(s.train_hours for s in with_influence if s.perception.is_av_grade)
+  with_influence = {
+      s: g
+      for s, g in groups.items()
+      if not s.finetune and any(r.get("influence") for r in g.rows)
+  }
+  av_hours = sorted(
+      s.train_hours for s in with_influence if s.perception.is_av_grade
+  )
   if not av_hours:
-    return _not_testable("influence", ["no AV-grade cell with influence metrics"])
+    return _not_testable(
+        "influence", ["no AV-grade cell with influence metrics"]
+    )
   av = run_groups.find_group(with_influence, av_hours[0], AV_GRADE, False)
   pooled = run_groups.pooled_influence(av.rows)
   runs = pooled["runs"]
   distance, sector = pooled["by_distance"], pooled["by_sector"]
   influential = _influential(distance)
   total = float(influential.sum())
-  lines = [f"AV-grade model ({av_hours[0]:g} h, {runs} run(s)): "
-           f"{int(distance['agents'].sum())} agents observed, {int(total)} "
-           f"influential (very {int(distance['very'].sum())}, slightly "
-           f"{int(distance['slightly'].sum())})."]
-  near = float(influential[distance_bins_within(distance["edges"],
-                                                INFLUENCE_NEAR_M)].sum())
+  lines = [
+      f"AV-grade model ({av_hours[0]:g} h, {runs} run(s)): "
+      f"{int(distance['agents'].sum())} agents observed, {int(total)} "
+      f"influential (very {int(distance['very'].sum())}, slightly "
+      f"{int(distance['slightly'].sum())})."
+  ]
+  near = float(
+      influential[
+          distance_bins_within(distance["edges"], INFLUENCE_NEAR_M)
+      ].sum()
+  )
   by_sector = dict(zip(sector["edges"], _influential(sector)))
   sector_total = float(sum(by_sector.values()))
   front, side, back = (float(by_sector[k]) for k in ("front", "side", "back"))
   checks = [
-      share_check(f"(a) within {INFLUENCE_NEAR_M:g} m - {INFLUENCE_MAJORITY:g}", near,
-                  total, INFLUENCE_MAJORITY, runs),
-      share_check("(b) front / (front + side) - 0.5", front, front + side, 0.5, runs),
-      share_check("(c) front / (front + back) - 0.5", front, front + back, 0.5, runs),
-      share_check(f"(d) back share - {INFLUENCE_BEHIND_MIN_SHARE:g}", back,
-                  sector_total, INFLUENCE_BEHIND_MIN_SHARE, runs)]
+      share_check(
+          f"(a) within {INFLUENCE_NEAR_M:g} m - {INFLUENCE_MAJORITY:g}",
+          near,
+          total,
+          INFLUENCE_MAJORITY,
+          runs,
+      ),
+      share_check(
+          "(b) front / (front + side) - 0.5", front, front + side, 0.5, runs
+      ),
+      share_check(
+          "(c) front / (front + back) - 0.5", front, front + back, 0.5, runs
+      ),
+      share_check(
+          f"(d) back share - {INFLUENCE_BEHIND_MIN_SHARE:g}",
+          back,
+          sector_total,
+          INFLUENCE_BEHIND_MIN_SHARE,
+          runs,
+      ),
+  ]
   ran = {"range": False, "fov": False}
   for setting, model in with_influence.items():
     perception = setting.perception
-    if (perception.is_av_grade or perception.iou != 1.0
+    if (
+        perception.is_av_grade
+        or perception.iou != 1.0
         or perception.rotation_noise_deg != 0.0
-        or not math.isclose(setting.train_hours, av_hours[0], rel_tol=1e-6)):
+        or not math.isclose(setting.train_hours, av_hours[0], rel_tol=1e-6)
+    ):
       continue
     if perception.range_m < math.inf:
       ran["range"] = True
-      checks.append(_outside_check(
-          av, pooled, model, "by_distance",
-          distance_bins_beyond(distance["edges"], perception.range_m),
-          f"beyond {perception.range_m:g} m"))
+      checks.append(
+          _outside_check(
+              av,
+              pooled,
+              model,
+              "by_distance",
+              distance_bins_beyond(distance["edges"], perception.range_m),
+              f"beyond {perception.range_m:g} m",
+          )
+      )
     if perception.fov_deg < 360.0:
       ran["fov"] = True
-      checks.append(_outside_check(
-          av, pooled, model, "by_bearing",
-          bearing_bins_outside(pooled["by_bearing"]["edges"], perception.fov_deg),
-          f"outside {perception.fov_deg:g}°"))
-  checks += [untested(f"{kind}-limited model vs AV-grade",
-                      f"no {kind}-limited model with influence metrics")
-             for kind, done in ran.items() if not done]
+      checks.append(
+          _outside_check(
+              av,
+              pooled,
+              model,
+              "by_bearing",
+              bearing_bins_outside(
+                  pooled["by_bearing"]["edges"], perception.fov_deg
+              ),
+              f"outside {perception.fov_deg:g}°",
+          )
+      )
+  checks += [
+      untested(
+          f"{kind}-limited model vs AV-grade",
+          f"no {kind}-limited model with influence metrics",
+      )
+      for kind, done in ran.items()
+      if not done
+  ]
   return _finding("influence", lines, checks)
 
 
-FINDINGS = (range_finding, fov_finding, geometry_finding, finetune_finding,
-            quantity_finding, influence_finding)
+FINDINGS = (
+    range_finding,
+    fov_finding,
+    geometry_finding,
+    finetune_finding,
+    quantity_finding,
+    influence_finding,
+)
 
 
 def all_findings(groups: dict[Setting, Group]) -> list[Finding]:

@@ -59,19 +59,37 @@ BOOTSTRAP_SEED = 0  # fixed: a report is the same every time it is written
 PER_SCENE_SOURCES = {
     "ade": ("open_loop", "ade_sum", ("num_samples",)),
     "fde": ("open_loop", "fde_sum", ("num_samples",)),
-    "collision_rate": ("closed_loop", "collisions", ("scene_steps", "simulated_steps")),
-    "off_reference_rate": ("closed_loop", "off_reference",
-                           ("scene_steps", "simulated_steps")),
-    "collision_rate_per_simulated_step": ("closed_loop", "collisions",
-                                          ("simulated_steps",)),
+    "collision_rate": (
+        "closed_loop",
+        "collisions",
+        ("scene_steps", "simulated_steps"),
+    ),
+    "off_reference_rate": (
+        "closed_loop",
+        "off_reference",
+        ("scene_steps", "simulated_steps"),
+    ),
+    "collision_rate_per_simulated_step": (
+        "closed_loop",
+        "collisions",
+        ("simulated_steps",),
+    ),
 }
 # rate metric -> (event count, denominators in order of preference) in a row's
 # flat `metrics` ("steps" is the simulated-step count of older rows).
 RATE_COUNTS = {
-    "collision_rate": ("collisions", ("scene_steps", "simulated_steps", "steps")),
-    "off_reference_rate": ("off_reference",
-                           ("scene_steps", "simulated_steps", "steps")),
-    "collision_rate_per_simulated_step": ("collisions", ("simulated_steps", "steps")),
+    "collision_rate": (
+        "collisions",
+        ("scene_steps", "simulated_steps", "steps"),
+    ),
+    "off_reference_rate": (
+        "off_reference",
+        ("scene_steps", "simulated_steps", "steps"),
+    ),
+    "collision_rate_per_simulated_step": (
+        "collisions",
+        ("simulated_steps", "steps"),
+    ),
 }
 REACTIVE = "reactive_"
 
@@ -118,8 +136,9 @@ def _z(level: float) -> float:
   return float(stats.norm.ppf(0.5 + level / 2.0))
 
 
-def wilson_interval(successes: float, trials: float,
-                    level: float = LEVEL) -> tuple[float, float]:
+def wilson_interval(
+    successes: float, trials: float, level: float = LEVEL
+) -> tuple[float, float]:
   """Wilson score interval of a proportion; (NaN, NaN) with no trial."""
   if trials <= 0:
     return math.nan, math.nan
@@ -127,12 +146,14 @@ def wilson_interval(successes: float, trials: float,
   p = successes / trials
   centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
   half = (z / (1 + z * z / trials)) * math.sqrt(
-      p * (1 - p) / trials + z * z / (4 * trials * trials))
+      p * (1 - p) / trials + z * z / (4 * trials * trials)
+  )
   return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def proportion_difference_interval(k1: float, n1: float, k2: float, n2: float,
-                                   level: float = LEVEL) -> Interval:
+def proportion_difference_interval(
+    k1: float, n1: float, k2: float, n2: float, level: float = LEVEL
+) -> Interval:
   """p1 - p2 (p = k / n) with Newcombe's hybrid score interval (his method 10)."""
   if n1 <= 0 or n2 <= 0:
     return NO_VALUE
@@ -159,7 +180,7 @@ def t_quantile(dof: int, level: float = LEVEL) -> float:
 
 def _split_reactive(metric: str) -> tuple[str, str]:
   if metric.startswith(REACTIVE):
-    return REACTIVE, metric[len(REACTIVE):]
+    return REACTIVE, metric[len(REACTIVE) :]
   return "", metric
 
 
@@ -175,13 +196,16 @@ def is_rate(metric: str) -> bool:
   return _split_reactive(metric)[1] in RATE_COUNTS
 
 
-def rate_counts(row: dict, metric: str,
-                section: str = "metrics") -> tuple[float, float] | None:
+def rate_counts(
+    row: dict, metric: str, section: str = "metrics"
+) -> tuple[float, float] | None:
   """(events, denominator) of a rate metric in one row's `section`, or None."""
   prefix, base = _split_reactive(metric)
   if base not in RATE_COUNTS:
-    raise ValueError(f"rate_counts: {metric!r} is not a rate metric; known: "
-                     f"{sorted(RATE_COUNTS)}")
+    raise ValueError(
+        f"rate_counts: {metric!r} is not a rate metric; known: "
+        f"{sorted(RATE_COUNTS)}"
+    )
   event_key, denominators = RATE_COUNTS[base]
   values = row.get(section) or {}
   events = values.get(prefix + event_key)
@@ -191,7 +215,9 @@ def rate_counts(row: dict, metric: str,
   return float(events), float(exposure)
 
 
-def rate_interval(rows: Sequence[dict], metric: str, level: float = LEVEL) -> Interval:
+def rate_interval(
+    rows: Sequence[dict], metric: str, level: float = LEVEL
+) -> Interval:
   """Events / denominator summed over `rows` (seeds), Garwood interval."""
   counts = [c for c in (rate_counts(r, metric) for r in rows) if c is not None]
   if not counts:
@@ -201,8 +227,13 @@ def rate_interval(rows: Sequence[dict], metric: str, level: float = LEVEL) -> In
   if exposure <= 0:
     return NO_VALUE
   low, high = poisson_interval(events, level)
-  return Interval(events / exposure, low / exposure, high / exposure,
-                  seeds=len(counts), events=events)
+  return Interval(
+      events / exposure,
+      low / exposure,
+      high / exposure,
+      seeds=len(counts),
+      events=events,
+  )
 
 
 def per_scene_arrays(row: dict, metric: str, before_finetune: bool = False):
@@ -215,7 +246,9 @@ def per_scene_arrays(row: dict, metric: str, before_finetune: bool = False):
   if base not in PER_SCENE_SOURCES:
     return None
   part, numerator, denominators = PER_SCENE_SOURCES[base]
-  section = row.get("per_scene_before_finetune" if before_finetune else "per_scene")
+  section = row.get(
+      "per_scene_before_finetune" if before_finetune else "per_scene"
+  )
   section = section or {}
   # A reactive variant is either its own part ("reactive_closed_loop") with the
   # plain keys, or prefixed keys ("reactive_collisions") in the plain part.
@@ -229,12 +262,16 @@ def per_scene_arrays(row: dict, metric: str, before_finetune: bool = False):
   denominator = _first_present(sums, denominators)
   if denominator is None or sums.get(numerator) is None:
     return None
-  arrays = (np.asarray(sums["scene_index"], np.int64),
-            np.asarray(sums[numerator], np.float64),
-            np.asarray(denominator, np.float64))
+  arrays = (
+      np.asarray(sums["scene_index"], np.int64),
+      np.asarray(sums[numerator], np.float64),
+      np.asarray(denominator, np.float64),
+  )
   if len({a.shape for a in arrays}) != 1:
-    raise ValueError(f"result row {row.get('run')!r}: per-scene {prefix + part} "
-                     f"arrays differ in length {[a.shape for a in arrays]}")
+    raise ValueError(
+        f"result row {row.get('run')!r}: per-scene {prefix + part} "
+        f"arrays differ in length {[a.shape for a in arrays]}"
+    )
   return arrays
 
 
@@ -253,7 +290,9 @@ def merge_terms(terms: Sequence[Term]) -> list[Term]:
   for term in terms:
     key = (tuple(id(r) for r in term.rows), term.before_finetune)
     if key in merged:
-      merged[key] = merged[key]._replace(weight=merged[key].weight + term.weight)
+      merged[key] = merged[key]._replace(
+          weight=merged[key].weight + term.weight
+      )
     else:
       merged[key] = term
   return list(merged.values())
@@ -279,12 +318,19 @@ def _term_values(term: Term, metric: str) -> list[tuple[dict, float]]:
   return [(r, v) for r, v in pairs if math.isfinite(v)]
 
 
-def _scene_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
-                   draws: int, level: float):
+def _scene_offsets(
+    terms: Sequence[Term],
+    used: list[list[dict]],
+    metric: str,
+    draws: int,
+    level: float,
+):
   """(d_low, d_high, scenes) of the paired scene bootstrap, or None."""
   arrays = []
   for term, rows in zip(terms, used):
-    term_arrays = [per_scene_arrays(r, metric, term.before_finetune) for r in rows]
+    term_arrays = [
+        per_scene_arrays(r, metric, term.before_finetune) for r in rows
+    ]
     if any(a is None for a in term_arrays):
       return None
     arrays.append(term_arrays)
@@ -293,9 +339,14 @@ def _scene_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
   if num_scenes < 2:
     return None
   rng = np.random.default_rng(BOOTSTRAP_SEED)
-  weights = rng.multinomial(num_scenes, np.full(num_scenes, 1.0 / num_scenes),
-                            size=draws).astype(np.float64)  # (B, S)
-  weights = np.concatenate([np.ones((1, num_scenes)), weights])  # draw 0 = as is
+  weights = rng.multinomial(
+      num_scenes, np.full(num_scenes, 1.0 / num_scenes), size=draws
+  ).astype(
+      np.float64
+  )  # (B, S)
+  weights = np.concatenate(
+      [np.ones((1, num_scenes)), weights]
+  )  # draw 0 = as is
   contrast = np.zeros(draws + 1)
   for term, term_arrays in zip(terms, arrays):
     ratios = []
@@ -315,23 +366,32 @@ def _scene_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
   return max(full - low, 0.0), max(high - full, 0.0), num_scenes
 
 
-def _poisson_offsets(terms: Sequence[Term], used: list[list[dict]], metric: str,
-                     level: float):
+def _poisson_offsets(
+    terms: Sequence[Term], used: list[list[dict]], metric: str, level: float
+):
   """(h, h, 0): the Poisson (normal approximation) half-width of a rate contrast,
   the evaluation part where rows have no per-scene counts; None without counts.
   Var(mean rate of a cell) = sum_s k_s / E_s^2 / n^2 over its n seeds."""
   variance = 0.0
   for term, rows in zip(terms, used):
-    counts = [rate_counts(r, metric, _section(term.before_finetune)) for r in rows]
+    counts = [
+        rate_counts(r, metric, _section(term.before_finetune)) for r in rows
+    ]
     if any(c is None or c[1] <= 0 for c in counts):
       return None
-    variance += term.weight ** 2 * sum(k / e ** 2 for k, e in counts) / len(rows) ** 2
+    variance += (
+        term.weight**2 * sum(k / e**2 for k, e in counts) / len(rows) ** 2
+    )
   half = _z(level) * math.sqrt(variance)
   return half, half, 0
 
 
-def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
-                      draws: int = BOOTSTRAP_DRAWS) -> Interval:
+def contrast_interval(
+    terms: Sequence[Term],
+    metric: str,
+    level: float = LEVEL,
+    draws: int = BOOTSTRAP_DRAWS,
+) -> Interval:
   """Interval of sum_c w_c M_c (M_c: cell c's mean over its seeds of `metric`).
 
   Scenes (paired bootstrap) and seeds (t interval) as the module docstring says.
@@ -342,30 +402,41 @@ def contrast_interval(terms: Sequence[Term], metric: str, level: float = LEVEL,
   used = [_term_values(t, metric) for t in terms]
   if not terms or any(not u for u in used):
     return NO_VALUE
-  estimate = sum(t.weight * float(np.mean([v for _, v in u]))
-                 for t, u in zip(terms, used))
+  estimate = sum(
+      t.weight * float(np.mean([v for _, v in u])) for t, u in zip(terms, used)
+  )
   counts = [len(u) for u in used]
   seed_noise = min(counts) >= 2
   h_seed = 0.0
   if seed_noise:
-    variance = sum(t.weight ** 2 * float(np.var([v for _, v in u], ddof=1)) / len(u)
-                   for t, u in zip(terms, used))
+    variance = sum(
+        t.weight**2 * float(np.var([v for _, v in u], ddof=1)) / len(u)
+        for t, u in zip(terms, used)
+    )
     h_seed = t_quantile(min(counts) - 1, level) * math.sqrt(variance)
-  scene_part = _scene_offsets(terms, [[r for r, _ in u] for u in used], metric,
-                              draws, level)
+  scene_part = _scene_offsets(
+      terms, [[r for r, _ in u] for u in used], metric, draws, level
+  )
   if scene_part is None and is_rate(metric):
-    scene_part = _poisson_offsets(terms, [[r for r, _ in u] for u in used], metric,
-                                  level)
+    scene_part = _poisson_offsets(
+        terms, [[r for r, _ in u] for u in used], metric, level
+    )
   if scene_part is None and not seed_noise:
     return Interval(estimate, math.nan, math.nan, min(counts))
   d_low, d_high, scenes = scene_part if scene_part else (0.0, 0.0, 0)
-  return Interval(estimate, estimate - math.hypot(d_low, h_seed),
-                  estimate + math.hypot(d_high, h_seed), min(counts), scenes,
-                  seed_noise)
+  return Interval(
+      estimate,
+      estimate - math.hypot(d_low, h_seed),
+      estimate + math.hypot(d_high, h_seed),
+      min(counts),
+      scenes,
+      seed_noise,
+  )
 
 
-def metric_interval(rows: Sequence[dict], metric: str,
-                    before_finetune: bool = False) -> Interval:
+def metric_interval(
+    rows: Sequence[dict], metric: str, before_finetune: bool = False
+) -> Interval:
   """A cell's interval: a Garwood rate interval for rate metrics of the final
   model, else the scene-and-seed interval of `contrast_interval`."""
   _, base = _split_reactive(metric)

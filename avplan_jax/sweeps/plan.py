@@ -50,10 +50,14 @@ def training_key(config: ml_collections.ConfigDict) -> str:
 def finetune_key(config: ml_collections.ConfigDict) -> str:
   """Hash of the training fields plus the fine-tuning fields."""
   as_dict = config_identity.canonical(config.to_dict())
-  return config_identity.stable_hash([training_key(config), as_dict["finetune"]])
+  return config_identity.stable_hash(
+      [training_key(config), as_dict["finetune"]]
+  )
 
 
-def base_config(sweep_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+def base_config(
+    sweep_config: ml_collections.ConfigDict,
+) -> ml_collections.ConfigDict:
   """The sweep's config without its `sweep` section (what the library reads)."""
   as_dict = sweep_config.to_dict()
   as_dict.pop("sweep", None)
@@ -68,12 +72,17 @@ def expand(sweep_config: ml_collections.ConfigDict) -> list[Run]:
   names = [c["name"] for c in sweep_config.sweep.cells]
   duplicates = {n for n in names if names.count(n) > 1}
   if duplicates:
-    raise ValueError(f"sweep {sweep_config.sweep.name!r}: duplicate cell names "
-                     f"{sorted(duplicates)}")
+    raise ValueError(
+        f"sweep {sweep_config.sweep.name!r}: duplicate cell names "
+        f"{sorted(duplicates)}"
+    )
   runs = []
   for cell in sweep_config.sweep.cells:
-    config = apply_overrides(base, cell["overrides"],
-                             f"sweep {sweep_config.sweep.name!r} cell {cell['name']!r}")
+    config = apply_overrides(
+        base,
+        cell["overrides"],
+        f"sweep {sweep_config.sweep.name!r} cell {cell['name']!r}",
+    )
     for seed in sweep_config.sweep.seeds:
       # degrade.seed stays as the cell has it: unpinned (-1), it follows seed.
       seeded = apply_overrides(config, {"seed": int(seed)})

@@ -56,8 +56,11 @@ def read_rows(workdir: str) -> list[dict]:
 def _numeric_metrics(rows: Iterable[dict]) -> list[str]:
   keys = set()
   for row in rows:
-    keys.update(k for k, v in row["metrics"].items()
-                if isinstance(v, (int, float)) and not isinstance(v, bool))
+    keys.update(
+        k
+        for k, v in row["metrics"].items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool)
+    )
   return sorted(keys)
 
 
@@ -68,11 +71,17 @@ INTERVAL_METRICS = ("ade", "fde", "collision_rate", "off_reference_rate")
 
 def _interval_columns(cell_rows: list[dict], metrics: list[str]) -> dict:
   from avplan_jax.sweeps import intervals  # pylint: disable=import-outside-toplevel
+
   columns = {}
-  for key in INTERVAL_METRICS + tuple(intervals.REACTIVE + m for m in INTERVAL_METRICS):
+  for key in INTERVAL_METRICS + tuple(
+      intervals.REACTIVE + m for m in INTERVAL_METRICS
+  ):
     if key in metrics:
       interval = intervals.metric_interval(cell_rows, key)
-      columns[f"{key}_low"], columns[f"{key}_high"] = interval.low, interval.high
+      columns[f"{key}_low"], columns[f"{key}_high"] = (
+          interval.low,
+          interval.high,
+      )
   return columns
 
 
@@ -90,7 +99,9 @@ def summarise(rows: list[dict]) -> list[dict]:
       values = [r["metrics"][key] for r in cell_rows if key in r["metrics"]]
       values = [v for v in values if v is not None and math.isfinite(v)]
       entry[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
-      entry[f"{key}_std"] = float(np.std(values)) if len(values) > 1 else math.nan
+      entry[f"{key}_std"] = (
+          float(np.std(values)) if len(values) > 1 else math.nan
+      )
     entry.update(_interval_columns(cell_rows, metrics))
     summary.append(entry)
   return summary

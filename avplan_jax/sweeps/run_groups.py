@@ -26,7 +26,7 @@ FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
 
 
 def range_label(range_m: float) -> str:
-  """"20 m", ..., "full" (unlimited range)."""
+  """ "20 m", ..., "full" (unlimited range)."""
   return "full" if range_m == math.inf else f"{range_m:g} m"
 
 
@@ -65,8 +65,9 @@ class Perception(NamedTuple):
     if self.rotation_noise_deg != 0.0:
       parts.append(f"rot {self.rotation_noise_deg:g}°")
     if self.fleet:
-      parts.append(" + ".join(f"{100 * share:g} % {name}"
-                              for name, share in self.fleet))
+      parts.append(
+          " + ".join(f"{100 * share:g} % {name}" for name, share in self.fleet)
+      )
     return " / ".join(parts)
 
 
@@ -83,8 +84,9 @@ class Setting:
 
   def label(self) -> str:
     """E.g. "20 m / 270° · 10 h + FT"."""
-    return (f"{self.perception.label()} · {self.train_hours:g} h"
-            + (" + FT" if self.finetune else ""))
+    return f"{self.perception.label()} · {self.train_hours:g} h" + (
+        " + FT" if self.finetune else ""
+    )
 
 
 class Stat(NamedTuple):
@@ -103,8 +105,9 @@ def _config_field(row: dict, dotted: str):
   node = row.get("config")
   for part in dotted.split("."):
     if not isinstance(node, dict) or part not in node:
-      raise ValueError(f"result row {_run_name(row)!r}: config has no field "
-                       f"{dotted!r}")
+      raise ValueError(
+          f"result row {_run_name(row)!r}: config has no field " f"{dotted!r}"
+      )
     node = node[part]
   return node
 
@@ -112,15 +115,21 @@ def _config_field(row: dict, dotted: str):
 def _fleet_of(row: dict) -> tuple:
   """((profile, share), ...) of the row's sensor fleet; () without one."""
   fleet = ((row.get("config") or {}).get("degrade") or {}).get("fleet") or {}
-  return tuple(zip(fleet.get("names") or (),
-                   (float(p) for p in fleet.get("proportions") or ())))
+  return tuple(
+      zip(
+          fleet.get("names") or (),
+          (float(p) for p in fleet.get("proportions") or ()),
+      )
+  )
 
 
 def _config_float(row: dict, dotted: str) -> float:
   value = _config_field(row, dotted)
   if isinstance(value, bool) or not isinstance(value, (int, float)):
-    raise ValueError(f"result row {_run_name(row)!r}: config.{dotted} must be a "
-                     f"number, got {value!r}")
+    raise ValueError(
+        f"result row {_run_name(row)!r}: config.{dotted} must be a "
+        f"number, got {value!r}"
+    )
   return float(value)
 
 
@@ -132,14 +141,17 @@ def setting_of(row: dict) -> Setting:
   """
   finetune = _config_field(row, "finetune.enabled")
   if not isinstance(finetune, bool):
-    raise ValueError(f"result row {_run_name(row)!r}: config.finetune.enabled "
-                     f"must be true/false, got {finetune!r}")
+    raise ValueError(
+        f"result row {_run_name(row)!r}: config.finetune.enabled "
+        f"must be true/false, got {finetune!r}"
+    )
   perception = Perception(
       range_m=_config_float(row, "degrade.range_m"),
       fov_deg=_config_float(row, "degrade.fov_deg"),
       iou=_config_float(row, "degrade.iou"),
       rotation_noise_deg=_config_float(row, "degrade.rotation_noise_deg"),
-      fleet=_fleet_of(row))
+      fleet=_fleet_of(row),
+  )
   return Setting(_config_float(row, "data.train_hours"), perception, finetune)
 
 
@@ -154,8 +166,10 @@ def metric_value(row: dict, metric: str, section: str = "metrics") -> float:
   if value is None:
     return math.nan
   if isinstance(value, bool) or not isinstance(value, (int, float)):
-    raise ValueError(f"result row {_run_name(row)!r}: {section}.{metric} must be "
-                     f"a number, got {value!r}")
+    raise ValueError(
+        f"result row {_run_name(row)!r}: {section}.{metric} must be "
+        f"a number, got {value!r}"
+    )
   return float(value)
 
 
@@ -195,7 +209,9 @@ class Group:
 SHARED_SECTIONS = ("model", "raster", "train")
 
 
-def _one_row_per_seed(setting: Setting, members: list[dict]) -> tuple[dict, ...]:
+def _one_row_per_seed(
+    setting: Setting, members: list[dict]
+) -> tuple[dict, ...]:
   """Runs of one setting and seed train the same model (`plan.training_key` covers
   the seed), e.g. `av_grade_1x` and `range_full_fov_360`: counting both would
   count one model twice, so the first by run name is kept (one with influence
@@ -208,11 +224,14 @@ def _one_row_per_seed(setting: Setting, members: list[dict]) -> tuple[dict, ...]
   first = members[0]
   for row in members[1:]:
     for section in SHARED_SECTIONS:
-      if row.get("config", {}).get(section) != first.get("config", {}).get(section):
+      if row.get("config", {}).get(section) != first.get("config", {}).get(
+          section
+      ):
         raise ValueError(
             f"result rows {_run_name(first)!r} and {_run_name(row)!r} share the "
             f"setting {setting.label()} but differ in config.{section}; put runs "
-            "of different models or presets in different workdirs")
+            "of different models or presets in different workdirs"
+        )
   return tuple(by_seed.values())  # in run-name order of each seed's first run
 
 
@@ -233,31 +252,50 @@ def group_by_setting(rows: Sequence[dict]) -> dict[Setting, Group]:
   return groups
 
 
-def find_group(groups: dict[Setting, Group], train_hours: float,
-               perception: Perception, finetune: bool) -> Group | None:
+def find_group(
+    groups: dict[Setting, Group],
+    train_hours: float,
+    perception: Perception,
+    finetune: bool,
+) -> Group | None:
   """The group of a setting; hours are matched with a relative tolerance of 1e-6."""
   for setting, group in groups.items():
-    if (setting.perception == perception and setting.finetune == finetune
-        and math.isclose(setting.train_hours, train_hours, rel_tol=1e-6)):
+    if (
+        setting.perception == perception
+        and setting.finetune == finetune
+        and math.isclose(setting.train_hours, train_hours, rel_tol=1e-6)
+    ):
       return group
   return None
 
 
 def _is_grid_perception(perception: Perception) -> bool:
-  return (perception.iou == 1.0 and perception.rotation_noise_deg == 0.0
-          and perception.range_m in RANGES_M and perception.fov_deg in FOVS_DEG)
+  return (
+      perception.iou == 1.0
+      and perception.rotation_noise_deg == 0.0
+      and perception.range_m in RANGES_M
+      and perception.fov_deg in FOVS_DEG
+  )
 
 
-def grid_hours(groups: dict[Setting, Group], finetune: bool = False) -> float | None:
+def grid_hours(
+    groups: dict[Setting, Group], finetune: bool = False
+) -> float | None:
   """Training hours of the range x FoV grid: the fewest hours any grid cell has."""
-  hours = [s.train_hours for s in groups
-           if s.finetune == finetune and _is_grid_perception(s.perception)]
+  hours = [
+      s.train_hours
+      for s in groups
+      if s.finetune == finetune and _is_grid_perception(s.perception)
+  ]
   return min(hours) if hours else None
 
 
-def grid_stats(groups: dict[Setting, Group], metric: str, finetune: bool = False,
-               train_hours: float | None = None
-               ) -> dict[tuple[float, float], Stat]:
+def grid_stats(
+    groups: dict[Setting, Group],
+    metric: str,
+    finetune: bool = False,
+    train_hours: float | None = None,
+) -> dict[tuple[float, float], Stat]:
   """{(range_m, fov_deg): Stat} of the grid cells with at least one finite value.
 
   Args:
@@ -272,31 +310,42 @@ def grid_stats(groups: dict[Setting, Group], metric: str, finetune: bool = False
   table = {}
   for range_m in RANGES_M:
     for fov_deg in FOVS_DEG:
-      group = find_group(groups, hours, Perception(range_m, fov_deg, 1.0, 0.0),
-                         finetune)
+      group = find_group(
+          groups, hours, Perception(range_m, fov_deg, 1.0, 0.0), finetune
+      )
       stat = group.stat(metric) if group else None
       if stat is not None and stat.n:
         table[(range_m, fov_deg)] = stat
   return table
 
 
-def grid_groups(groups: dict[Setting, Group], metric: str, finetune: bool = False,
-                train_hours: float | None = None
-                ) -> dict[tuple[float, float], Group]:
+def grid_groups(
+    groups: dict[Setting, Group],
+    metric: str,
+    finetune: bool = False,
+    train_hours: float | None = None,
+) -> dict[tuple[float, float], Group]:
   """{(range_m, fov_deg): Group} of the grid cells `grid_stats` lists."""
   hours = grid_hours(groups, finetune) if train_hours is None else train_hours
   if hours is None:
     return {}
-  return {key: find_group(groups, hours, Perception(*key, 1.0, 0.0), finetune)
-          for key in grid_stats(groups, metric, finetune, hours)}
+  return {
+      key: find_group(groups, hours, Perception(*key, 1.0, 0.0), finetune)
+      for key in grid_stats(groups, metric, finetune, hours)
+  }
 
 
-def grid_table(groups: dict[Setting, Group], metric: str, finetune: bool = False,
-               train_hours: float | None = None) -> np.ndarray:
+def grid_table(
+    groups: dict[Setting, Group],
+    metric: str,
+    finetune: bool = False,
+    train_hours: float | None = None,
+) -> np.ndarray:
   """(4, 4) mean over seeds, rows `RANGES_M`, columns `FOVS_DEG`; NaN if missing."""
   table = np.full((len(RANGES_M), len(FOVS_DEG)), np.nan)
-  for (range_m, fov_deg), stat in grid_stats(groups, metric, finetune,
-                                             train_hours).items():
+  for (range_m, fov_deg), stat in grid_stats(
+      groups, metric, finetune, train_hours
+  ).items():
     table[RANGES_M.index(range_m), FOVS_DEG.index(fov_deg)] = stat.mean
   return table
 
@@ -318,26 +367,44 @@ class QuantityComparison(NamedTuple):
   degraded: tuple[tuple[Perception, Group | None, Group | None], ...]
 
 
-def quantity_comparison(groups: dict[Setting, Group]) -> QuantityComparison | None:
+def quantity_comparison(
+    groups: dict[Setting, Group],
+) -> QuantityComparison | None:
   """The 1x / 10x cells, or None if no degraded cell has 10x an AV-grade cell's hours.
 
   The 1x cell is the AV-grade, not fine-tuned group with the fewest hours for
   which some degraded group has ten times as many.
   """
-  av_hours = sorted(s.train_hours for s in groups
-                    if s.perception.is_av_grade and not s.finetune)
+  av_hours = sorted(
+      s.train_hours
+      for s in groups
+      if s.perception.is_av_grade and not s.finetune
+  )
   for hours in av_hours:
     tenfold = 10.0 * hours
-    perceptions = sorted({s.perception for s in groups
-                          if not s.perception.is_av_grade
-                          and math.isclose(s.train_hours, tenfold, rel_tol=1e-6)})
+    perceptions = sorted(
+        {
+            s.perception
+            for s in groups
+            if not s.perception.is_av_grade
+            and math.isclose(s.train_hours, tenfold, rel_tol=1e-6)
+        }
+    )
     if perceptions:
       degraded = tuple(
-          (p, find_group(groups, tenfold, p, False), find_group(groups, tenfold, p, True))
-          for p in perceptions)
+          (
+              p,
+              find_group(groups, tenfold, p, False),
+              find_group(groups, tenfold, p, True),
+          )
+          for p in perceptions
+      )
       return QuantityComparison(
-          hours_1x=hours, av_1x=groups[Setting(hours, AV_GRADE, False)],
-          av_10x=find_group(groups, tenfold, AV_GRADE, False), degraded=degraded)
+          hours_1x=hours,
+          av_1x=groups[Setting(hours, AV_GRADE, False)],
+          av_10x=find_group(groups, tenfold, AV_GRADE, False),
+          degraded=degraded,
+      )
   return None
 
 
@@ -363,25 +430,34 @@ def pooled_influence(rows: Iterable[dict]) -> dict | None:
       continue
     runs += 1
     if pooled is None:
-      pooled = {name: {"edges": list(influence[name]["edges"]),
-                       **{k: np.zeros(len(influence[name]["edges"]))
-                          for k in ("agents", "very", "slightly")}}
-                for name in HISTOGRAMS}
+      pooled = {
+          name: {
+              "edges": list(influence[name]["edges"]),
+              **{
+                  k: np.zeros(len(influence[name]["edges"]))
+                  for k in ("agents", "very", "slightly")
+              },
+          }
+          for name in HISTOGRAMS
+      }
     for name in HISTOGRAMS:
       if list(influence[name]["edges"]) != pooled[name]["edges"]:
         raise ValueError(
             f"result row {_run_name(row)!r}: influence.{name}.edges "
             f"{influence[name]['edges']} differ from the other runs' "
-            f"{pooled[name]['edges']}")
+            f"{pooled[name]['edges']}"
+        )
       for key in ("agents", "very", "slightly"):
-        pooled[name][key] = pooled[name][key] + np.asarray(influence[name][key],
-                                                           np.float64)
+        pooled[name][key] = pooled[name][key] + np.asarray(
+            influence[name][key], np.float64
+        )
   if pooled is None:
     return None
   for histogram in pooled.values():
     agents = histogram["agents"]
     with np.errstate(invalid="ignore", divide="ignore"):
       for key in ("very", "slightly"):
-        histogram[f"{key}_fraction"] = np.where(agents > 0, histogram[key] / agents,
-                                                np.nan)
+        histogram[f"{key}_fraction"] = np.where(
+            agents > 0, histogram[key] / agents, np.nan
+        )
   return {"runs": runs, **pooled}

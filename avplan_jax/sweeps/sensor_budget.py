@@ -82,19 +82,25 @@ def collection_cost(fleet: Fleet, budget_config) -> Cost:
     KeyError: a profile without costs in `budget_config.profiles`.
   """
   hours = fleet.train_hours * float(budget_config.hours_scale)
-  per_vehicle = (float(budget_config.vehicle_hours_per_day)
-                 * float(budget_config.collection_days))
+  per_vehicle = float(budget_config.vehicle_hours_per_day) * float(
+      budget_config.collection_days
+  )
   total, vehicles = 0.0, {}
   for name, share in zip(fleet.names, fleet.proportions):
     if name not in budget_config.profiles:
-      raise KeyError(f"sensor budget: no cost for profile {name!r} (known: "
-                     f"{sorted(budget_config.profiles)})")
+      raise KeyError(
+          f"sensor budget: no cost for profile {name!r} (known: "
+          f"{sorted(budget_config.profiles)})"
+      )
     prices = budget_config.profiles[name]
     profile_hours = share * hours
-    count = math.ceil(profile_hours / per_vehicle - 1e-9) if profile_hours else 0
+    count = (
+        math.ceil(profile_hours / per_vehicle - 1e-9) if profile_hours else 0
+    )
     vehicles[name] = count
-    total += (count * float(prices.sensor_usd_per_vehicle)
-              + profile_hours * float(prices.driving_usd_per_hour))
+    total += count * float(
+        prices.sensor_usd_per_vehicle
+    ) + profile_hours * float(prices.driving_usd_per_hour)
   return Cost(total, vehicles, hours)
 
 
@@ -103,12 +109,16 @@ def pareto_front(costs: Sequence[float], values: Sequence[float]) -> list[int]:
 
   A point with a NaN value is never on the front. Equal points are all kept.
   """
-  points = [(c, v, i) for i, (c, v) in enumerate(zip(costs, values))
-            if math.isfinite(c) and math.isfinite(v)]
+  points = [
+      (c, v, i)
+      for i, (c, v) in enumerate(zip(costs, values))
+      if math.isfinite(c) and math.isfinite(v)
+  ]
   front = []
   for c, v, i in points:
-    dominated = any(c2 <= c and v2 <= v and (c2 < c or v2 < v)
-                    for c2, v2, _ in points)
+    dominated = any(
+        c2 <= c and v2 <= v and (c2 < c or v2 < v) for c2, v2, _ in points
+    )
     if not dominated:
       front.append((c, v, i))
   return [i for _, _, i in sorted(front)]
@@ -125,7 +135,9 @@ class Cell:
   metrics: dict  # metric -> Interval
 
 
-def cells_of(rows: Sequence[dict], budget_config) -> tuple[list[Cell], list[str]]:
+def cells_of(
+    rows: Sequence[dict], budget_config
+) -> tuple[list[Cell], list[str]]:
   """Costed cells of the rows, and the names of cells left out (no fleet)."""
   grouped: dict[str, list[dict]] = {}
   for row in rows:
@@ -136,10 +148,18 @@ def cells_of(rows: Sequence[dict], budget_config) -> tuple[list[Cell], list[str]
     if fleet is None:
       skipped.append(name)
       continue
-    cells.append(Cell(name, fleet, collection_cost(fleet, budget_config),
-                      tuple(cell_rows),
-                      {m: intervals.metric_interval(cell_rows, m)
-                       for m in budget_config.metrics}))
+    cells.append(
+        Cell(
+            name,
+            fleet,
+            collection_cost(fleet, budget_config),
+            tuple(cell_rows),
+            {
+                m: intervals.metric_interval(cell_rows, m)
+                for m in budget_config.metrics
+            },
+        )
+    )
   return cells, skipped
 
 
@@ -162,8 +182,10 @@ class Step:
 
 def front_steps(cells: Sequence[Cell], metric: str) -> list[Step]:
   """The front of `metric`, cheapest first, each point with its `Step`."""
-  front = pareto_front([c.cost.total_usd for c in cells],
-                       [c.metrics[metric].estimate for c in cells])
+  front = pareto_front(
+      [c.cost.total_usd for c in cells],
+      [c.metrics[metric].estimate for c in cells],
+  )
   steps, previous = [], None
   for index in front:
     cell = cells[index]
@@ -172,8 +194,11 @@ def front_steps(cells: Sequence[Cell], metric: str) -> list[Step]:
     else:
       difference = intervals.contrast_interval(
           [intervals.Term(1.0, cell.rows), intervals.Term(-1.0, previous.rows)],
-          metric)
-    steps.append(Step(cell.name, previous.name if previous else None, difference))
+          metric,
+      )
+    steps.append(
+        Step(cell.name, previous.name if previous else None, difference)
+    )
     previous = cell
   return steps
 
@@ -189,8 +214,9 @@ def _usd(value: float) -> str:
   return f"USD {value:,.0f}"
 
 
-def recommendation(cells: Sequence[Cell], metrics: Sequence[str],
-                   budget_usd: float) -> tuple[str, str]:
+def recommendation(
+    cells: Sequence[Cell], metrics: Sequence[str], budget_usd: float
+) -> tuple[str, str]:
   """(certainty, one paragraph) for the cells within the budget.
 
   The pick is the best affordable front point of the first metric; for each
@@ -201,10 +227,14 @@ def recommendation(cells: Sequence[Cell], metrics: Sequence[str],
   point, else "inconclusive" or "unmeasured".
   """
   within = affordable(cells, budget_usd)
-  budget_text = f"within {_usd(budget_usd)}" if budget_usd > 0 else "at any cost"
+  budget_text = (
+      f"within {_usd(budget_usd)}" if budget_usd > 0 else "at any cost"
+  )
   if not within:
-    return "unmeasured", (f"No cell of the sweep costs {budget_text}; raise "
-                          "the budget or add cheaper cells.")
+    return "unmeasured", (
+        f"No cell of the sweep costs {budget_text}; raise "
+        "the budget or add cheaper cells."
+    )
   by_name = {c.name: c for c in within}
   steps = front_steps(within, metrics[0])
   pick = by_name[steps[-1].cell]
@@ -212,7 +242,8 @@ def recommendation(cells: Sequence[Cell], metrics: Sequence[str],
       f"{budget_text.capitalize()}, the lowest {metrics[0]} comes from "
       f"{pick.name} ({pick.fleet.label()}; {_usd(pick.cost.total_usd)}, "
       + ", ".join(f"{n} x {k}" for k, n in pick.cost.vehicles.items())
-      + f" vehicles, {pick.cost.fleet_hours:g} fleet hours)."]
+      + f" vehicles, {pick.cost.fleet_hours:g} fleet hours)."
+  ]
   verdicts = []
   for metric in metrics:
     metric_steps = {s.cell: s for s in front_steps(within, metric)}
@@ -220,21 +251,31 @@ def recommendation(cells: Sequence[Cell], metrics: Sequence[str],
     value = pick.metrics[metric]
     if step is None:
       verdicts.append("inconclusive")
-      sentences.append(f"On {metric} ({value.estimate:.4g}) it is not on the "
-                       "front: a cheaper cell scores as well or better.")
+      sentences.append(
+          f"On {metric} ({value.estimate:.4g}) it is not on the "
+          "front: a cheaper cell scores as well or better."
+      )
       continue
     verdicts.append(step.verdict if step.verdict != "cheapest" else "resolved")
     if step.verdict == "cheapest":
-      sentences.append(f"On {metric} ({value.estimate:.4g}) it is also the "
-                       "cheapest point of the front.")
+      sentences.append(
+          f"On {metric} ({value.estimate:.4g}) it is also the "
+          "cheapest point of the front."
+      )
     else:
       d = step.difference
-      detail = (f"{d.estimate:+.3g} [{d.low:+.3g}, {d.high:+.3g}] against "
-                f"{step.cheaper}" if d.bounded else f"against {step.cheaper}")
+      detail = (
+          f"{d.estimate:+.3g} [{d.low:+.3g}, {d.high:+.3g}] against "
+          f"{step.cheaper}"
+          if d.bounded
+          else f"against {step.cheaper}"
+      )
       meaning = {
           "resolved": "a real improvement for the extra cost",
-          "inconclusive": (f"within the noise, so the cheaper {step.cheaper} "
-                           "may do as well"),
+          "inconclusive": (
+              f"within the noise, so the cheaper {step.cheaper} "
+              "may do as well"
+          ),
           "unmeasured": "with no interval (one seed and no per-scene data)",
       }[step.verdict]
       sentences.append(f"On {metric} its difference is {detail}: {meaning}.")
@@ -244,47 +285,77 @@ def recommendation(cells: Sequence[Cell], metrics: Sequence[str],
     certainty = "inconclusive"
   else:
     certainty = "confident"
-  sentences.append(f"Certainty: {certainty} (95 % intervals over scenes and "
-                   "seeds; the cost model is an assumption, "
-                   "configs/sensor_budget.py).")
+  sentences.append(
+      f"Certainty: {certainty} (95 % intervals over scenes and "
+      "seeds; the cost model is an assumption, "
+      "configs/sensor_budget.py)."
+  )
   return certainty, " ".join(sentences)
 
 
-def report_markdown(cells: Sequence[Cell], skipped: Sequence[str],
-                    metrics: Sequence[str], budget_usd: float,
-                    figure: str | None) -> tuple[str, dict]:
+def report_markdown(
+    cells: Sequence[Cell],
+    skipped: Sequence[str],
+    metrics: Sequence[str],
+    budget_usd: float,
+    figure: str | None,
+) -> tuple[str, dict]:
   """(report.md text, JSON payload) of the budget analysis."""
   fronts = {m: front_steps(cells, m) for m in metrics}
   certainty, paragraph = recommendation(cells, metrics, budget_usd)
   lines = ["# Sensor budget", "", paragraph, ""]
   if figure:
     lines += [f"![Pareto fronts]({figure})", ""]
-  header = "| cell | fleet | cost | vehicles | " + " | ".join(
-      f"{m} [95 %] | front" for m in metrics) + " |"
+  header = (
+      "| cell | fleet | cost | vehicles | "
+      + " | ".join(f"{m} [95 %] | front" for m in metrics)
+      + " |"
+  )
   lines += [header, "|" + " --- |" * (4 + 2 * len(metrics))]
   for cell in sorted(cells, key=lambda c: c.cost.total_usd):
-    parts = [cell.name, cell.fleet.label(), _usd(cell.cost.total_usd),
-             ", ".join(f"{k} {n}" for k, n in cell.cost.vehicles.items())]
+    parts = [
+        cell.name,
+        cell.fleet.label(),
+        _usd(cell.cost.total_usd),
+        ", ".join(f"{k} {n}" for k, n in cell.cost.vehicles.items()),
+    ]
     for m in metrics:
       v = cell.metrics[m]
-      bounds = f" [{v.low:.4g}, {v.high:.4g}]" if v.bounded else " (no interval)"
+      bounds = (
+          f" [{v.low:.4g}, {v.high:.4g}]" if v.bounded else " (no interval)"
+      )
       on = {s.cell: s for s in fronts[m]}.get(cell.name)
       parts += [f"{v.estimate:.4g}{bounds}", on.verdict if on else ""]
     lines.append("| " + " | ".join(parts) + " |")
   if skipped:
     lines += ["", "Left out (no sensor cost): " + ", ".join(skipped)]
   payload = {
-      "certainty": certainty, "recommendation": paragraph,
-      "budget_usd": budget_usd, "skipped": list(skipped),
-      "cells": [{"cell": c.name, "fleet": c.fleet.label(),
-                 "cost_usd": c.cost.total_usd, "vehicles": c.cost.vehicles,
-                 "fleet_hours": c.cost.fleet_hours,
-                 "metrics": {m: c.metrics[m]._asdict() for m in metrics}}
-                for c in cells],
-      "fronts": {m: [{"cell": s.cell, "cheaper": s.cheaper,
-                      "verdict": s.verdict,
-                      "difference": s.difference._asdict()} for s in steps]
-                 for m, steps in fronts.items()},
+      "certainty": certainty,
+      "recommendation": paragraph,
+      "budget_usd": budget_usd,
+      "skipped": list(skipped),
+      "cells": [
+          {
+              "cell": c.name,
+              "fleet": c.fleet.label(),
+              "cost_usd": c.cost.total_usd,
+              "vehicles": c.cost.vehicles,
+              "fleet_hours": c.cost.fleet_hours,
+              "metrics": {m: c.metrics[m]._asdict() for m in metrics},
+          }
+          for c in cells
+      ],
+      "fronts": {
+          m: [
+              {
+                  "cell": s.cell,
+                  "cheaper": s.cheaper,
+                  "verdict": s.verdict,
+                  "difference": s.difference._asdict(),
+              }
+              for s in steps
+          ]
+          for m, steps in fronts.items()
+      },
   }
   return "\n".join(lines) + "\n", payload
-

@@ -16,18 +16,43 @@ NUM_KINDS = 9
 VEHICLE_KINDS = (CAR, VAN, TRUCK, BUS, CYCLIST)  # drive in lanes
 
 _L = structs.L5_LABEL_INDEX
-LABEL = np.array([
-    _L["CAR"], _L["CAR"], _L["VAN"], _L["TRUCK"], _L["BUS"], _L["CYCLIST"],
-    _L["PEDESTRIAN"], _L["CAR"], _L["UNKNOWN"]], np.int32)
+LABEL = np.array(
+    [
+        _L["CAR"],
+        _L["CAR"],
+        _L["VAN"],
+        _L["TRUCK"],
+        _L["BUS"],
+        _L["CYCLIST"],
+        _L["PEDESTRIAN"],
+        _L["CAR"],
+        _L["UNKNOWN"],
+    ],
+    np.int32,
+)
 # The class a tracker most often confuses each kind with (for split beliefs).
-CONFUSED_LABEL = np.array([
-    _L["VAN"], _L["VAN"], _L["CAR"], _L["BUS"], _L["TRUCK"], _L["BICYCLE"],
-    _L["CYCLIST"], _L["VAN"], _L["DONTCARE"]], np.int32)
+CONFUSED_LABEL = np.array(
+    [
+        _L["VAN"],
+        _L["VAN"],
+        _L["CAR"],
+        _L["BUS"],
+        _L["TRUCK"],
+        _L["BICYCLE"],
+        _L["CYCLIST"],
+        _L["VAN"],
+        _L["DONTCARE"],
+    ],
+    np.int32,
+)
 
 # (kind): ((length lo, hi), (width lo, hi), (height lo, hi)) [m]
 _SIZE = {
-    EGO: ((structs.EGO_LENGTH_M,) * 2, (structs.EGO_WIDTH_M,) * 2,
-          (structs.EGO_HEIGHT_M,) * 2),
+    EGO: (
+        (structs.EGO_LENGTH_M,) * 2,
+        (structs.EGO_WIDTH_M,) * 2,
+        (structs.EGO_HEIGHT_M,) * 2,
+    ),
     CAR: ((3.9, 5.1), (1.72, 1.95), (1.40, 1.75)),
     VAN: ((5.0, 6.2), (1.95, 2.10), (1.95, 2.60)),
     TRUCK: ((6.8, 10.0), (2.30, 2.50), (2.90, 3.80)),

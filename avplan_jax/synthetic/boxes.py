@@ -17,13 +17,15 @@ def _projections(corners: np.ndarray, axes: np.ndarray):
   return dots.min(axis=-1), dots.max(axis=-1)
 
 
-def boxes_overlap(corners_a: np.ndarray, corners_b: np.ndarray,
-                  margin: float = 0.0) -> np.ndarray:
+def boxes_overlap(
+    corners_a: np.ndarray, corners_b: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
   """(...) bool: boxes (..., 4, 2) overlap by more than `margin` [m] on every axis.
 
   Separating-axis theorem: two convex boxes are disjoint iff their projections
   are disjoint on one of the four edge normals.
   """
+
   def normals(corners):
     edges = corners[..., [1, 2], :] - corners[..., [0, 1], :]
     length = np.linalg.norm(edges, axis=-1, keepdims=True)
@@ -36,8 +38,13 @@ def boxes_overlap(corners_a: np.ndarray, corners_b: np.ndarray,
   return (overlap > margin).all(axis=-1)
 
 
-def overlapping_pairs(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray,
-                      width: np.ndarray, margin: float = 0.0) -> np.ndarray:
+def overlapping_pairs(
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    margin: float = 0.0,
+) -> np.ndarray:
   """(k, 2) index pairs i < j of overlapping boxes among n boxes (n,) arrays."""
   if len(xy) < 2:
     return np.zeros((0, 2), np.int64)

@@ -34,13 +34,25 @@ def building_footprints(nodes, segments, params: cm.MapParams) -> np.ndarray:
         # The block lies left of p -> q (counter-clockwise ring): the kerb
         # right of q -> p.
         if (p, q) in by_ends:
-          inset = by_ends[(p, q)].kerb(False) + cm.SIDEWALK_M + cm.BUILDING_SETBACK_M
+          inset = (
+              by_ends[(p, q)].kerb(False)
+              + cm.SIDEWALK_M
+              + cm.BUILDING_SETBACK_M
+          )
         elif (q, p) in by_ends:
-          inset = by_ends[(q, p)].kerb(True) + cm.SIDEWALK_M + cm.BUILDING_SETBACK_M
+          inset = (
+              by_ends[(q, p)].kerb(True) + cm.SIDEWALK_M + cm.BUILDING_SETBACK_M
+          )
         else:
           inset = 0.0
         direction = street_grid.unit(nodes[q] - nodes[p])
-        walls.append((nodes[p] + street_grid.left_normal(direction) * inset, direction))
-      footprints.append([ped_network.line_intersection(*walls[k - 1], *walls[k])
-                         for k in range(4)])
+        walls.append(
+            (nodes[p] + street_grid.left_normal(direction) * inset, direction)
+        )
+      footprints.append(
+          [
+              ped_network.line_intersection(*walls[k - 1], *walls[k])
+              for k in range(4)
+          ]
+      )
   return np.array(footprints, np.float64).reshape(-1, 4, 2)

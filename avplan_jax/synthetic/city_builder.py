@@ -21,7 +21,9 @@ from avplan_jax.synthetic import street_grid
 MAP_STREAM = 0x6D6170
 
 
-def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.CityMap:
+def generate_city_map(
+    seed: int, params: cm.MapParams = cm.MapParams()
+) -> cm.CityMap:
   """A deterministic procedural city for `seed` (see the module docstring)."""
   rng = np.random.default_rng([seed, MAP_STREAM])
   nodes, segments = street_grid.grid(rng, params)
@@ -42,46 +44,84 @@ def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.Ci
   cycle = rng.uniform(*params.signal_cycle_s)
   for node, node_arms in enumerate(arms_by_node):
     arms = len(node_arms)
-    lanes_by_axis = [sum(segments[a.segment].street.lanes for a in node_arms
-                         if a.axis == axis) for axis in (0, 1)]
+    lanes_by_axis = [
+        sum(
+            segments[a.segment].street.lanes
+            for a in node_arms
+            if a.axis == axis
+        )
+        for axis in (0, 1)
+    ]
     # The major road: the one with the widest arm (a main road over a side
     # street), else the one with more lanes in all.
-    widest = [max([segments[a.segment].street.lanes for a in node_arms
-                   if a.axis == axis] or [0]) for axis in (0, 1)]
+    widest = [
+        max(
+            [
+                segments[a.segment].street.lanes
+                for a in node_arms
+                if a.axis == axis
+            ]
+            or [0]
+        )
+        for axis in (0, 1)
+    ]
     main_roads = sum(lanes >= 2 for lanes in widest)
-    chance = (params.signalised_residential_fraction,
-              params.signalised_side_street_fraction,
-              params.signalised_fraction)[main_roads]
+    chance = (
+        params.signalised_residential_fraction,
+        params.signalised_side_street_fraction,
+        params.signalised_fraction,
+    )[main_roads]
     chance = {4: chance, 3: 0.5 * chance}.get(arms, 0.0)
     signalised[node] = rng.random() < chance
-    major_axis[node] = int((widest[1], lanes_by_axis[1])
-                           > (widest[0], lanes_by_axis[0]))
-    if (not signalised[node] and arms == 4 and main_roads == 0
-        and rng.random() < params.all_way_stop_fraction):
+    major_axis[node] = int(
+        (widest[1], lanes_by_axis[1]) > (widest[0], lanes_by_axis[0])
+    )
+    if (
+        not signalised[node]
+        and arms == 4
+        and main_roads == 0
+        and rng.random() < params.all_way_stop_fraction
+    ):
       major_axis[node] = -1  # all-way stop: no major road
     yellow, all_red = rng.uniform(3.5, 4.0), rng.uniform(1.5, 2.5)
     greens = cycle - 2.0 * (yellow + all_red)
     # The busier axis (more lanes) gets the larger share of the green; where
     # a side street crosses a main road, the main road most of it (as an
     # actuated signal gives the side street green only for its few cars).
-    share = rng.uniform(*(
-        params.side_street_major_green_share if main_roads == 1
-        else params.major_green_share
-        if (widest[0], lanes_by_axis[0]) != (widest[1], lanes_by_axis[1])
-        else (0.5, 0.6)))
+    share = rng.uniform(
+        *(
+            params.side_street_major_green_share
+            if main_roads == 1
+            else params.major_green_share
+            if (widest[0], lanes_by_axis[0]) != (widest[1], lanes_by_axis[1])
+            else (0.5, 0.6)
+        )
+    )
     major = max(int(major_axis[node]), 0)  # (-1: an all-way stop, no lights)
     green = np.zeros(2)
     green[major], green[1 - major] = share * greens, (1.0 - share) * greens
     plan[node] = (green[0], green[1], yellow, all_red)
-    offset[node] = _progression_offset(nodes[node], node_arms, major,
-                                       plan[node], cycle,
-                                       params.progression_speed_mps)
+    offset[node] = _progression_offset(
+        nodes[node],
+        node_arms,
+        major,
+        plan[node],
+        cycle,
+        params.progression_speed_mps,
+    )
 
   builder = lane_builder.Builder()
-  lane_table = lane_builder.segment_lanes(builder, nodes, segments, arms_by_node, arm_of)
+  lane_table = lane_builder.segment_lanes(
+      builder, nodes, segments, arms_by_node, arm_of
+  )
 
   lights, light_junction, light_axis, light_position, light_faces = (
-      [], [], [], [], [])
+      [],
+      [],
+      [],
+      [],
+      [],
+  )
   crosswalks, crosswalk_junction, crosswalk_axis = [], [], []
   peds = ped_network.PedGraph()
   ped_ends = {}  # (node, arm index) -> (right node, left node)
@@ -91,18 +131,26 @@ def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.Ci
       seg = segments[arm.segment]
       if signalised[node]:
         faces = tuple(f"f{node}a{a}{c[0]}" for c in rm.LIGHT_COLOURS)
-        lights.append(rm.TrafficLight(
-            id=f"l{node}a{a}", face_colours=dict(zip(faces, rm.LIGHT_COLOURS))))
+        lights.append(
+            rm.TrafficLight(
+                id=f"l{node}a{a}",
+                face_colours=dict(zip(faces, rm.LIGHT_COLOURS)),
+            )
+        )
         incoming = lane_table[(arm.segment, not arm.forward)]
-        ends = [0.5 * (builder.lanes[i].left[-1] + builder.lanes[i].right[-1])
-                for i in incoming]
+        ends = [
+            0.5 * (builder.lanes[i].left[-1] + builder.lanes[i].right[-1])
+            for i in incoming
+        ]
         light_of_arm[a] = len(lights) - 1
         light_junction.append(node)
         light_axis.append(arm.axis)
         light_position.append(np.mean(ends, axis=0))
         light_faces.append(faces)
       has_crosswalk = len(node_arms) >= 3 and (
-          signalised[node] or rng.random() < params.unsignalised_crosswalk_fraction)
+          signalised[node]
+          or rng.random() < params.unsignalised_crosswalk_fraction
+      )
       polygon, along = ped_network.crosswalk_polygon(nodes[node], arm, seg)
       right = peds.node(ped_network.ped_node(nodes[node], arm, seg, -1, along))
       left = peds.node(ped_network.ped_node(nodes[node], arm, seg, +1, along))
@@ -114,9 +162,18 @@ def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.Ci
         # Walkers cross this arm alongside the traffic of the other axis.
         crosswalk_axis.append(1 - arm.axis if signalised[node] else -1)
         peds.edge(right, left, crosswalk=arm.crosswalk)
-    lane_builder.junction_connectors(builder, node, node_arms, segments, lane_table,
-                         major_axis[node], light_of_arm)
-    ped_network.corner_edges(peds, nodes[node], node_arms, segments, ped_ends, node)
+    lane_builder.junction_connectors(
+        builder,
+        node,
+        node_arms,
+        segments,
+        lane_table,
+        major_axis[node],
+        light_of_arm,
+    )
+    ped_network.corner_edges(
+        peds, nodes[node], node_arms, segments, ped_ends, node
+    )
   for index, seg in enumerate(segments):
     a_index = arms_by_node[seg.node_a].index(arm_of[(seg.node_a, index)])
     b_index = arms_by_node[seg.node_b].index(arm_of[(seg.node_b, index)])
@@ -127,8 +184,9 @@ def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.Ci
 
   meta = builder.column
   return cm.CityMap(
-      road_map=rm.RoadMap(lanes=builder.lanes, crosswalks=crosswalks,
-                          lights=lights),
+      road_map=rm.RoadMap(
+          lanes=builder.lanes, crosswalks=crosswalks, lights=lights
+      ),
       lane_kind=meta("kind", cm.SEGMENT, np.int8),
       lane_junction=meta("junction", -1, np.int32),
       lane_arm=meta("arm", -1, np.int32),
@@ -159,8 +217,14 @@ def generate_city_map(seed: int, params: cm.MapParams = cm.MapParams()) -> cm.Ci
   )
 
 
-def _progression_offset(node_xy: np.ndarray, node_arms, major_axis: int,
-                        plan: np.ndarray, cycle: float, speed: float) -> float:
+def _progression_offset(
+    node_xy: np.ndarray,
+    node_arms,
+    major_axis: int,
+    plan: np.ndarray,
+    cycle: float,
+    speed: float,
+) -> float:
   """Cycle offset [s] that starts the major axis's green when a vehicle that
   left the city's edge at time 0 arrives at `speed` (a green wave along it).
 

@@ -23,12 +23,13 @@ import numpy as np
 
 from avplan_jax.data import road_map as rm
 
-
 SEGMENT, CONNECTOR = 0, 1
 THROUGH, LEFT, RIGHT = 0, 1, 2
 RED, YELLOW, GREEN = 0, 1, 2  # index into road_map.LIGHT_COLOURS
 
-PARKING_STRIP_M = 2.4  # kerb-side parking lane width (outside the driving lanes)
+PARKING_STRIP_M = (
+    2.4  # kerb-side parking lane width (outside the driving lanes)
+)
 SHOULDER_M = 0.4  # kerb offset beyond the outermost lane without parking
 SIDEWALK_M = 3.5
 BUILDING_SETBACK_M = 1.0  # from the sidewalk's outer edge to the building wall

@@ -64,7 +64,8 @@ def draw_styles(scene_key: np.ndarray) -> ExpertStyle:
       lane_offset=0.15 * counter_random.normal(scene_key, _STREAM_HABITS, 7),
       wobble_amplitude=0.03 + 0.17 * u(8),
       wobble_period=3.0 + 6.0 * u(9),
-      wobble_phase=2.0 * np.pi * u(10))
+      wobble_phase=2.0 * np.pi * u(10),
+  )
 
 
 def apply_style(veh: vehicles.Vehicles, style: ExpertStyle) -> None:
@@ -85,7 +86,8 @@ def lane_offset(style: ExpertStyle, time_s: float) -> np.ndarray:
   """(S,) the ego's offset left of its lane centre at time_s [m]."""
   phase = 2.0 * np.pi * time_s / style.wobble_period + style.wobble_phase
   return style.lane_offset + style.wobble_amplitude * (
-      np.sin(phase) + 0.3 * np.sin(2.7 * phase + 1.0))
+      np.sin(phase) + 0.3 * np.sin(2.7 * phase + 1.0)
+  )
 
 
 # How much less often the expert drives a lane of a minor approach (stop sign,
@@ -113,15 +115,24 @@ def route_cum_weights(network) -> np.ndarray:
   traffic's movement weights times the road preference of each successor."""
   successors = network.successors
   movement = np.diff(network.successor_cum_weight, axis=1, prepend=0.0)
-  weights = np.where(successors >= 0, np.minimum(movement, 1.0)
-                     * road_weights(network, np.maximum(successors, 0)), 0.0)
+  weights = np.where(
+      successors >= 0,
+      np.minimum(movement, 1.0)
+      * road_weights(network, np.maximum(successors, 0)),
+      0.0,
+  )
   cum = np.cumsum(weights, axis=1) / np.maximum(
-      weights.sum(axis=1, keepdims=True), 1e-9)
+      weights.sum(axis=1, keepdims=True), 1e-9
+  )
   return np.where(successors >= 0, cum, 2.0)  # padding: never chosen
 
 
-def plan_route(network, scene_key: int, start_lane: int,
-               cum_weights: np.ndarray | None = None) -> np.ndarray:
+def plan_route(
+    network,
+    scene_key: int,
+    start_lane: int,
+    cum_weights: np.ndarray | None = None,
+) -> np.ndarray:
   """(ROUTE_LANES,) lanes from `start_lane` on, choosing at random at forks.
 
   cum_weights: `route_cum_weights(network)` (computed if None).
@@ -133,8 +144,9 @@ def plan_route(network, scene_key: int, start_lane: int,
   for k in range(1, ROUTE_LANES):
     lane = route[k - 1]
     u = counter_random.uniform(scene_key, _STREAM_HABITS, 100 + k)
-    pick = min(int((u >= cum_weights[lane]).sum()),
-               network.successors.shape[1] - 1)
+    pick = min(
+        int((u >= cum_weights[lane]).sum()), network.successors.shape[1] - 1
+    )
     route[k] = network.successors[lane, pick]
   return route
 
@@ -165,8 +177,14 @@ def manoeuvres(lane: np.ndarray, network) -> dict:
       "left_turn": int(left.sum()),
       "unprotected_left_turn": int((left & signalised & gives_way).sum()),
       "right_turn": int(right.sum()),
-      "merge": int(((left | right) & ~signalised & gives_way
-                    & ~network.major.take(entered)).sum()),
+      "merge": int(
+          (
+              (left | right)
+              & ~signalised
+              & gives_way
+              & ~network.major.take(entered)
+          ).sum()
+      ),
   }
 
 
@@ -180,8 +198,13 @@ def lane_changes(lane: np.ndarray, network) -> int:
   return int((moved & street[1:] & street[:-1]).sum())
 
 
-def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
-                 lane: np.ndarray | None = None, network=None) -> dict:
+def scene_events(
+    reason: np.ndarray,
+    speed: np.ndarray,
+    accel: np.ndarray,
+    lane: np.ndarray | None = None,
+    network=None,
+) -> dict:
   """What the expert did in one scene, from its per-frame log (F,) arrays.
 
   Args:
@@ -202,12 +225,12 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   braking = accel < -0.5
   active = {
       "brake_for_leader": (reason == vehicles.LEADER)
-                          & (accel < BRAKE_FOR_LEADER_MPS2),
+      & (accel < BRAKE_FOR_LEADER_MPS2),
       "stop_at_light": (reason == vehicles.LIGHT) & standing,
       "stop_at_stop_sign": (reason == vehicles.STOP_SIGN) & standing,
       "yield_at_junction": (reason == vehicles.JUNCTION) & (standing | braking),
       "yield_to_pedestrian": (reason == vehicles.PEDESTRIAN)
-                             & (standing | braking),
+      & (standing | braking),
   }
   events = {}
   for name, on in active.items():
@@ -218,6 +241,7 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
     events["lane_change"] = lane_changes(lane, network)
   counts = np.bincount(reason, minlength=len(vehicles.REASONS))
   events["frames_by_reason"] = {
-      name: float(counts[i]) / len(reason) for i, name in enumerate(
-          vehicles.REASONS)}
+      name: float(counts[i]) / len(reason)
+      for i, name in enumerate(vehicles.REASONS)
+  }
   return events

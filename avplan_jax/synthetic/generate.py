@@ -72,17 +72,24 @@ def scenes_for_hours(hours: float) -> int:
 
 def map_seed(seed: int) -> int:
   """The city seed of a dataset seed (different seeds, different cities)."""
-  return int(counter_random.hash_keys(seed, 0x636974).astype(np.int64) & 0x7FFFFFFF)
+  return int(
+      counter_random.hash_keys(seed, 0x636974).astype(np.int64) & 0x7FFFFFFF
+  )
 
 
 def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
-  return {"generator_version": GENERATOR_VERSION, "seed": int(seed),
-          "hours": float(hours), "num_scenes": scenes_for_hours(hours),
-          "frames_per_scene": int(frames_per_scene),
-          "warmup_frames": int(warmup_frames), "map_seed": map_seed(seed),
-          # As written to and read back from JSON (ranges become lists), so
-          # that a stored run's settings compare equal to the same settings.
-          "map_params": json.loads(json.dumps(vars(map_params)))}
+  return {
+      "generator_version": GENERATOR_VERSION,
+      "seed": int(seed),
+      "hours": float(hours),
+      "num_scenes": scenes_for_hours(hours),
+      "frames_per_scene": int(frames_per_scene),
+      "warmup_frames": int(warmup_frames),
+      "map_seed": map_seed(seed),
+      # As written to and read back from JSON (ranges become lists), so
+      # that a stored run's settings compare equal to the same settings.
+      "map_params": json.loads(json.dumps(vars(map_params))),
+  }
 
 
 def _write_json(path: str, payload) -> None:
@@ -92,8 +99,9 @@ def _write_json(path: str, payload) -> None:
   os.replace(tmp, path)
 
 
-def scene_blocks(first: int, end: int, block_scenes: int,
-            workers: int) -> list[np.ndarray]:
+def scene_blocks(
+    first: int, end: int, block_scenes: int, workers: int
+) -> list[np.ndarray]:
   """Scenes first .. end - 1 in blocks of at most `block_scenes` scenes.
 
   The blocks are as equal as possible and as many as a multiple of `workers`,
@@ -121,26 +129,53 @@ def _resume_events(path: str, scenes_done: int) -> list:
   with open(path) as f:
     lines = f.read().splitlines()[:scenes_done]
   if len(lines) < scenes_done:
-    raise ValueError(f"{path}: events of {len(lines)} scenes, but progress "
-                     f"says {scenes_done} scenes are done")
+    raise ValueError(
+        f"{path}: events of {len(lines)} scenes, but progress "
+        f"says {scenes_done} scenes are done"
+    )
   with open(path, "w") as f:
     f.write("".join(line + "\n" for line in lines))
   return [json.loads(line) for line in lines]
 
 
-def simulate_block(world: simulator.World, seed: int, scene_indices,
-                   frames_per_scene: int, warmup_frames: int):
+def simulate_block(
+    world: simulator.World,
+    seed: int,
+    scene_indices,
+    frames_per_scene: int,
+    warmup_frames: int,
+):
   """(records, events) of dataset scenes `scene_indices` (one batch)."""
-  setups = [population.draw_scene(world.city, world.network, world.ped_network,
-                                  world.starts, seed, int(i))
-            for i in scene_indices]
-  log = simulator.simulate(world, setups, frames_per_scene, warmup_frames,
-                          log_radius_m=perception.LOG_RADIUS_M)
+  setups = [
+      population.draw_scene(
+          world.city,
+          world.network,
+          world.ped_network,
+          world.starts,
+          seed,
+          int(i),
+      )
+      for i in scene_indices
+  ]
+  log = simulator.simulate(
+      world,
+      setups,
+      frames_per_scene,
+      warmup_frames,
+      log_radius_m=perception.LOG_RADIUS_M,
+  )
   keys = np.array([s.scene_key for s in setups], np.int64)
   records = perception.perceive(world.city, log, scene_indices, keys, seed)
-  events = [expert.scene_events(log.ego_reason[s], log.ego_speed[s],
-                                log.ego_accel[s], log.ego_lane[s],
-                                world.network) for s in range(len(setups))]
+  events = [
+      expert.scene_events(
+          log.ego_reason[s],
+          log.ego_speed[s],
+          log.ego_accel[s],
+          log.ego_lane[s],
+          world.network,
+      )
+      for s in range(len(setups))
+  ]
   return records, events
 
 
@@ -166,6 +201,7 @@ def _jax_may_run_threads() -> bool:
     return False
   try:
     from jax._src import xla_bridge  # pylint: disable=g-import-not-at-top
+
     return xla_bridge.backends_are_initialized()
   except (ImportError, AttributeError):  # moved in another JAX: be careful
     return True
@@ -175,8 +211,10 @@ def worker_context():
   """How helper processes start: forked while JAX runs no threads here (fast:
   they share the caller's imports and world), else spawned (a fork of a
   process running JAX threads may deadlock)."""
-  safe = (not _jax_may_run_threads()
-          and "fork" in multiprocessing.get_all_start_methods())
+  safe = (
+      not _jax_may_run_threads()
+      and "fork" in multiprocessing.get_all_start_methods()
+  )
   return multiprocessing.get_context("fork" if safe else "spawn")
 
 
@@ -187,16 +225,18 @@ def _handover_path(folder: str, number: int, field: str) -> str:
   return os.path.join(folder, f"{_HANDOVER}.{number}.{field}.npy")
 
 
-def _leave_records(records: perception.Records, folder: str,
-                   number: int) -> None:
+def _leave_records(
+    records: perception.Records, folder: str, number: int
+) -> None:
   """Writes a helper's records of block `number` for the caller to pick up.
 
   Files (in the page cache, removed as soon as read) cost a third of what
   pickling tens of megabytes through a pipe does.
   """
   for field in dataclasses.fields(perception.Records):
-    np.save(_handover_path(folder, number, field.name),
-            getattr(records, field.name))
+    np.save(
+        _handover_path(folder, number, field.name), getattr(records, field.name)
+    )
 
 
 def _pick_up_records(folder: str, number: int) -> perception.Records:
@@ -217,8 +257,17 @@ def _remove_handovers(folder: str) -> None:
       os.remove(os.path.join(folder, name))
 
 
-def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
-                 warmup_frames, claims, results, handover) -> None:
+def _worker_loop(
+    world,
+    seed,
+    map_params,
+    blocks,
+    frames_per_scene,
+    warmup_frames,
+    claims,
+    results,
+    handover,
+) -> None:
   """A helper process: simulates the blocks it claims until none is left,
   leaving their records in folder `handover` and putting (block number,
   events) on `results`.
@@ -227,32 +276,38 @@ def _worker_loop(world, seed, map_params, blocks, frames_per_scene,
   """
   try:
     if world is None:
-      world = simulator.World.build(city_builder.generate_city_map(map_seed(seed),
-                                                         map_params))
+      world = simulator.World.build(
+          city_builder.generate_city_map(map_seed(seed), map_params)
+      )
     while (number := _claim(claims, len(blocks))) is not None:
-      records, events = simulate_block(world, seed, blocks[number],
-                                       frames_per_scene, warmup_frames)
+      records, events = simulate_block(
+          world, seed, blocks[number], frames_per_scene, warmup_frames
+      )
       _leave_records(records, handover, number)
       results.put((number, events))
   except Exception:  # the caller raises it (a traceback text pickles safely)
     results.put((None, traceback.format_exc()))
 
 
-def _receive(results, finished: dict, helpers, handover: str,
-             wait: bool) -> None:
+def _receive(
+    results, finished: dict, helpers, handover: str, wait: bool
+) -> None:
   """Moves the results of helper processes into `finished` (block number ->
   (records, events)); waits for one if `wait`."""
   while True:
     try:
-      number, result = results.get(timeout=_POLL_S) if wait else (
-          results.get_nowait())
+      number, result = (
+          results.get(timeout=_POLL_S) if wait else (results.get_nowait())
+      )
     except queue.Empty:
       if not wait:
         return
       if not any(h.is_alive() for h in helpers) and results.empty():
         codes = [h.exitcode for h in helpers]
-        raise RuntimeError(f"synthetic data workers stopped (exit codes "
-                           f"{codes}) before sending their blocks") from None
+        raise RuntimeError(
+            f"synthetic data workers stopped (exit codes "
+            f"{codes}) before sending their blocks"
+        ) from None
       continue
     if number is None:
       raise RuntimeError(f"a synthetic data worker failed:\n{result}")
@@ -260,8 +315,16 @@ def _receive(results, finished: dict, helpers, handover: str,
     wait = False  # got one; take the others only if already there
 
 
-def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
-                     workers, map_params, handover):
+def _blocks_in_order(
+    city,
+    seed,
+    blocks,
+    frames_per_scene,
+    warmup_frames,
+    workers,
+    map_params,
+    handover,
+):
   """Yields (block, records, events) in block order, computed by `workers`
   processes: this one and `workers - 1` helpers, which hand their records
   over through files in folder `handover`.
@@ -284,11 +347,24 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
   context = worker_context()
   forked = context.get_start_method() == "fork"
   claims, results = context.Value("q", 0), context.Queue()
-  helpers = [context.Process(
-      target=_worker_loop, daemon=True,
-      args=(world if forked else None, seed, map_params, blocks,
-            frames_per_scene, warmup_frames, claims, results, handover))
-             for _ in range(workers - 1)]
+  helpers = [
+      context.Process(
+          target=_worker_loop,
+          daemon=True,
+          args=(
+              world if forked else None,
+              seed,
+              map_params,
+              blocks,
+              frames_per_scene,
+              warmup_frames,
+              claims,
+              results,
+              handover,
+          ),
+      )
+      for _ in range(workers - 1)
+  ]
   for helper in helpers:
     helper.start()
   try:
@@ -298,8 +374,9 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
         _receive(results, finished, helpers, handover, wait=False)
         if number in finished:
           break
-        mine = (_claim(claims, len(blocks)) if len(finished) < _MAX_AHEAD
-                else None)
+        mine = (
+            _claim(claims, len(blocks)) if len(finished) < _MAX_AHEAD else None
+        )
         if mine is not None:
           finished[mine] = simulate_here(blocks[mine])
         else:  # the block due next is with a helper
@@ -314,12 +391,18 @@ def _blocks_in_order(city, seed, blocks, frames_per_scene, warmup_frames,
         helper.join()
 
 
-def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
-                     frames_per_scene: int = FRAMES_PER_SCENE,
-                     warmup_frames: int = 50, block_scenes: int = BLOCK_SCENES,
-                     map_params: cm.MapParams = cm.MapParams(),
-                     workers: int | None = None,
-                     progress: bool = True) -> str:
+def generate_dataset(
+    out_dir: str,
+    hours: float,
+    seed: int = 0,
+    *,
+    frames_per_scene: int = FRAMES_PER_SCENE,
+    warmup_frames: int = 50,
+    block_scenes: int = BLOCK_SCENES,
+    map_params: cm.MapParams = cm.MapParams(),
+    workers: int | None = None,
+    progress: bool = True,
+) -> str:
   """Generates (or resumes, or finds complete) a dataset; returns `out_dir`.
 
   Args:
@@ -341,20 +424,28 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
   info_path = os.path.join(out_dir, INFO_FILE)
   if os.path.exists(out_dir):
     if not os.path.exists(info_path):
-      raise ValueError(f"{out_dir}: exists and is not a synthetic dataset "
-                       f"(no {INFO_FILE})")
+      raise ValueError(
+          f"{out_dir}: exists and is not a synthetic dataset "
+          f"(no {INFO_FILE})"
+      )
     with open(info_path) as f:
       found = json.load(f)
     if found != params:
-      raise ValueError(f"{info_path}: made with other settings {found}, "
-                       f"asked for {params}")
+      raise ValueError(
+          f"{info_path}: made with other settings {found}, "
+          f"asked for {params}"
+      )
     return out_dir
 
   staging = out_dir.rstrip("/") + ".partial"
   progress_path = os.path.join(staging, _PROGRESS_FILE)
   events_path = os.path.join(staging, _EVENTS_PARTIAL)
-  state = {"params": params, "blocks_done": 0, "scenes_done": 0,
-           "lengths": None}
+  state = {
+      "params": params,
+      "blocks_done": 0,
+      "scenes_done": 0,
+      "lengths": None,
+  }
   if os.path.exists(progress_path):
     with open(progress_path) as f:
       previous = json.load(f)
@@ -373,13 +464,24 @@ def generate_dataset(out_dir: str, hours: float, seed: int = 0, *,
 
   num_scenes = params["num_scenes"]
   todo = scene_blocks(state["scenes_done"], num_scenes, block_scenes, workers)
-  bar = tqdm.tqdm(total=num_scenes, initial=state["scenes_done"],
-                  unit="scene", desc=f"synthetic {hours:g} h",
-                  disable=not progress)
+  bar = tqdm.tqdm(
+      total=num_scenes,
+      initial=state["scenes_done"],
+      unit="scene",
+      desc=f"synthetic {hours:g} h",
+      disable=not progress,
+  )
   with open(events_path, "a") as events_file:
     for block, records, block_events in _blocks_in_order(
-        city, seed, todo, frames_per_scene, warmup_frames, workers,
-        map_params, staging):
+        city,
+        seed,
+        todo,
+        frames_per_scene,
+        warmup_frames,
+        workers,
+        map_params,
+        staging,
+    ):
       zarr_writer.append(records)
       # Events go to an append-only file: rewriting them all after every block
       # would cost time quadratic in the dataset size.

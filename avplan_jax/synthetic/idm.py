@@ -8,8 +8,12 @@ from avplan_jax.synthetic import network as net_lib
 from avplan_jax.synthetic import vehicles
 
 
-def idm_interaction(veh: vehicles.Vehicles, gap: np.ndarray, obstacle_speed: np.ndarray,
-                    stop_point=False) -> np.ndarray:
+def idm_interaction(
+    veh: vehicles.Vehicles,
+    gap: np.ndarray,
+    obstacle_speed: np.ndarray,
+    stop_point=False,
+) -> np.ndarray:
   """(..., N) IDM braking term -a (s*/s)^2 for obstacles at `gap` (..., N) [m].
 
   A vehicle comes to rest its jam gap behind a leader; for a stop point (a line,
@@ -19,8 +23,10 @@ def idm_interaction(veh: vehicles.Vehicles, gap: np.ndarray, obstacle_speed: np.
   v = veh.v
   dv = v - obstacle_speed
   s_star = veh.min_gap + np.maximum(
-      0.0, v * veh.headway + v * dv / (2.0 * np.sqrt(veh.max_accel
-                                                       * veh.comfort_decel)))
+      0.0,
+      v * veh.headway
+      + v * dv / (2.0 * np.sqrt(veh.max_accel * veh.comfort_decel)),
+  )
   distance = np.where(stop_point, gap + veh.min_gap, gap)
   ratio = s_star / np.maximum(distance, 0.1)
   return np.where(np.isfinite(gap), -veh.max_accel * ratio * ratio, 0.0)
@@ -29,32 +35,41 @@ def idm_interaction(veh: vehicles.Vehicles, gap: np.ndarray, obstacle_speed: np.
 def free_acceleration(veh: vehicles.Vehicles, target: np.ndarray) -> np.ndarray:
   """(N,) IDM free-road term towards the target speed (N,) [m/s^2]."""
   ratio = veh.v / np.maximum(target, 0.1)
-  return np.maximum(veh.max_accel * (1.0 - ratio ** 4), -veh.comfort_decel)
+  return np.maximum(veh.max_accel * (1.0 - ratio**4), -veh.comfort_decel)
 
 
-def anticipated_target(veh: vehicles.Vehicles, network: net_lib.LaneNetwork,
-                       offsets: np.ndarray) -> np.ndarray:
+def anticipated_target(
+    veh: vehicles.Vehicles, network: net_lib.LaneNetwork, offsets: np.ndarray
+) -> np.ndarray:
   """(N,) desired speed, lowered ahead of slower lanes (turns) on the route."""
   limits = network.speed_limit.take(veh.route)
   target = vehicles.desired_speed(veh, limits[:, 0])
   for k in range(1, vehicles.ROUTE):
     ahead = vehicles.desired_speed(veh, limits[:, k])
     distance = np.maximum(offsets[:, k] - 0.5 * veh.length, 0.0)
-    target = np.minimum(target, np.sqrt(ahead ** 2 + 2.0 * veh.comfort_decel
-                                        * distance))
+    target = np.minimum(
+        target, np.sqrt(ahead**2 + 2.0 * veh.comfort_decel * distance)
+    )
   return target
 
 
-def advance(veh: vehicles.Vehicles, accel: np.ndarray, limit: np.ndarray,
-            limit_speed: np.ndarray):
+def advance(
+    veh: vehicles.Vehicles,
+    accel: np.ndarray,
+    limit: np.ndarray,
+    limit_speed: np.ndarray,
+):
   """New (s, v, applied accel) after DT, never beyond `limit` (N,) path metres.
 
   limit_speed: speed to take when held at the limit (the leader's, or 0).
   """
   lagged = np.where(
       veh.response_time > 0,
-      veh.accel + (accel - veh.accel) * np.minimum(
-          1.0, vehicles.DT / np.maximum(veh.response_time, 1e-3)), accel)
+      veh.accel
+      + (accel - veh.accel)
+      * np.minimum(1.0, vehicles.DT / np.maximum(veh.response_time, 1e-3)),
+      accel,
+  )
   # Emergencies skip the lag: humans stamp on the brake.
   applied = np.where(accel < -3.0, np.minimum(accel, lagged), lagged)
   applied = np.minimum(np.maximum(applied, -vehicles.MAX_DECELERATION), 3.0)

@@ -20,7 +20,6 @@ from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import leaders
 from avplan_jax.synthetic import vehicles
 
-
 STOP_SIGN_SPEED = 0.3  # [m/s] counts as halted
 AT_LINE_M = 3.0  # a front bumper this close to its stop line is at the line
 WAITING_SPEED = 0.5  # [m/s] a left turner this slow at the line is waiting
@@ -54,8 +53,11 @@ def _occupancy(veh: vehicles.Vehicles, context: vehicles.TrafficContext):
   lane = veh.route[:, 0]
   prev = np.maximum(veh.prev_lane, 0)
   on = network.kind.take(lane) == cm.CONNECTOR
-  tail = ((veh.prev_lane >= 0) & (veh.s < 0.5 * veh.length)
-          & (network.kind.take(prev) == cm.CONNECTOR))
+  tail = (
+      (veh.prev_lane >= 0)
+      & (veh.s < 0.5 * veh.length)
+      & (network.kind.take(prev) == cm.CONNECTOR)
+  )
   held = veh.granted >= 0
   long = is_long(veh.kind)
   for where, lanes in ((on, lane), (tail, prev), (held, veh.granted)):
@@ -65,9 +67,14 @@ def _occupancy(veh: vehicles.Vehicles, context: vehicles.TrafficContext):
   return occupied, occupied_long
 
 
-def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, colours: np.ndarray,
-                     positions: leaders.LanePositions, leader_gap: np.ndarray,
-                     step: int):
+def junction_control(
+    veh: vehicles.Vehicles,
+    context: vehicles.TrafficContext,
+    colours: np.ndarray,
+    positions: leaders.LanePositions,
+    leader_gap: np.ndarray,
+    step: int,
+):
   """Updates grants and stop-sign halts; returns the stop-line constraint.
 
   Args:
@@ -95,15 +102,27 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
   v = veh.v
   light = network.light.take(lane)
   has_light = light >= 0
-  colour = np.where(has_light, colours.reshape(-1).take(
-      scene * colours.shape[1] + np.maximum(light, 0)), cm.GREEN)
+  colour = np.where(
+      has_light,
+      colours.reshape(-1).take(scene * colours.shape[1] + np.maximum(light, 0)),
+      cm.GREEN,
+  )
   can_stop = front_to_line > v * v / (2.0 * vehicles.YELLOW_DECELERATION)
   # A left turner waiting at the line for oncoming traffic turns on yellow, once
   # the oncoming vehicles stop (as it would from inside the junction in reality).
-  waiting_left = ((network.movement.take(nxt) == cm.LEFT) & (v < WAITING_SPEED)
-                  & (front_to_line < AT_LINE_M))
-  light_stops = approaching & has_light & (
-      (colour == cm.RED) | ((colour == cm.YELLOW) & can_stop & ~waiting_left))
+  waiting_left = (
+      (network.movement.take(nxt) == cm.LEFT)
+      & (v < WAITING_SPEED)
+      & (front_to_line < AT_LINE_M)
+  )
+  light_stops = (
+      approaching
+      & has_light
+      & (
+          (colour == cm.RED)
+          | ((colour == cm.YELLOW) & can_stop & ~waiting_left)
+      )
+  )
 
   # A grant not yet used is withdrawn when the light says stop.
   revoke = light_stops & (veh.granted == nxt)
@@ -112,8 +131,11 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
   stop_sign = approaching & network.stop_sign.take(lane)
   halt_now = stop_sign & (v < STOP_SIGN_SPEED) & (front_to_line < AT_LINE_M)
   veh.halted |= halt_now
-  request_distance = (v * v / (2.0 * veh.comfort_decel) + REQUEST_HEADWAY_S * v
-                      + REQUEST_MARGIN_M)
+  request_distance = (
+      v * v / (2.0 * veh.comfort_decel)
+      + REQUEST_HEADWAY_S * v
+      + REQUEST_MARGIN_M
+  )
   waiting = approaching & (veh.granted != nxt)
   first_in_queue = leader_gap > front_to_line
   in_window = waiting & (front_to_line < request_distance) & first_in_queue
@@ -125,11 +147,19 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
   if len(pending):
     occupied, occupied_long = _occupancy(veh, context)
     eta = np.full(occupied.shape, np.inf)
-    intending = approaching & ~light_stops & ~stop_sign & (front_to_line < YIELD_HORIZON_M)
+    intending = (
+        approaching
+        & ~light_stops
+        & ~stop_sign
+        & (front_to_line < YIELD_HORIZON_M)
+    )
     idx = vehicles.nonzero_indices(intending)
-    np.minimum.at(eta, scene.take(idx) * num_lanes + nxt.take(idx),
-                  np.maximum(front_to_line.take(idx), 0.0)
-                  / np.maximum(v.take(idx), MIN_ETA_SPEED))
+    np.minimum.at(
+        eta,
+        scene.take(idx) * num_lanes + nxt.take(idx),
+        np.maximum(front_to_line.take(idx), 0.0)
+        / np.maximum(v.take(idx), MIN_ETA_SPEED),
+    )
     p_lane, p_scene = nxt.take(pending), scene.take(pending)
     p_row = (p_scene * num_lanes)[:, None]
     p_long = is_long(veh.kind.take(pending))
@@ -155,22 +185,37 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
     # the others, so one lookup per lane does).
     long_rows = p_long[:, None]
     blocked = any_listed(normal_list, occupied)
-    blocked |= any_listed(long_list, None, lambda cells: np.where(
-        long_rows, occupied.take(cells), occupied_long.take(cells)))
+    blocked |= any_listed(
+        long_list,
+        None,
+        lambda cells: np.where(
+            long_rows, occupied.take(cells), occupied_long.take(cells)
+        ),
+    )
     accepted = veh.gap_acceptance.take(pending)[:, None]
-    blocked |= any_listed(network.yields_list.take(p_lane, axis=0), eta,
-                          lambda values: values < accepted)
+    blocked |= any_listed(
+        network.yields_list.take(p_lane, axis=0),
+        eta,
+        lambda values: values < accepted,
+    )
     exit_lane = veh.route[pending, 2]
     first = positions.first_on_lane(p_scene, exit_lane)
     f = np.maximum(first, 0)
-    room = (first < 0) | (veh.s.take(f) - 0.5 * veh.length.take(f)
-                          > veh.length.take(pending) + EXIT_ROOM_M)
+    room = (first < 0) | (
+        veh.s.take(f) - 0.5 * veh.length.take(f)
+        > veh.length.take(pending) + EXIT_ROOM_M
+    )
     room |= (first >= 0) & (veh.v.take(f) > EXIT_MOVING_SPEED)
     # Every allowed request, blocked or not, holds its place in the order: a
     # vehicle of higher rank, or of equal rank that asked earlier, goes first, so
     # a stream of followers cannot starve a waiting crossing vehicle.
-    order = np.lexsort((pending, veh.wait_since.take(pending),
-                        -network.priority_rank.take(p_lane)))
+    order = np.lexsort(
+        (
+            pending,
+            veh.wait_since.take(pending),
+            -network.priority_rank.take(p_lane),
+        )
+    )
     place = np.empty(len(pending), np.int64)
     place[order] = np.arange(len(pending))
     best = np.full(occupied.shape, len(pending))  # best place asking per lane
@@ -180,8 +225,14 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
     np.minimum.at(best_long, cells[p_long], place[p_long])
     ahead = lambda values: values < place[:, None]
     preceded = any_listed(normal_list, best, ahead)
-    preceded |= any_listed(long_list, None, lambda cells: np.where(
-        long_rows, best.take(cells), best_long.take(cells)) < place[:, None])
+    preceded |= any_listed(
+        long_list,
+        None,
+        lambda cells: np.where(
+            long_rows, best.take(cells), best_long.take(cells)
+        )
+        < place[:, None],
+    )
     winners = pending[~blocked & room & ~preceded]
     veh.granted[winners] = nxt.take(winners)
 
@@ -189,7 +240,9 @@ def junction_control(veh: vehicles.Vehicles, context: vehicles.TrafficContext, c
   stop_gap = np.full(n, np.inf)
   reason = np.full(n, vehicles.JUNCTION, np.int8)
   reason[light_stops] = vehicles.LIGHT
-  reason[stop_sign] = vehicles.STOP_SIGN  # the stop and the wait for a gap after it
+  reason[stop_sign] = (
+      vehicles.STOP_SIGN
+  )  # the stop and the wait for a gap after it
   binding = ungranted & (in_window | light_stops | (stop_sign & ~veh.halted))
   stop_gap[binding] = front_to_line[binding] - vehicles.STOP_MARGIN_M
   # Held at the line whatever the distance (the hard guarantee of the docstring).

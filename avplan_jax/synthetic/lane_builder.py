@@ -17,7 +17,6 @@ from avplan_jax.data import road_map as rm
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import street_grid
 
-
 _CROSSWALK_KERB_GAP_M = 0.5  # from the crossing street's kerb to the crosswalk
 _SKEW_MARGIN_M = 1.0  # junction setback margin for non-orthogonal arms
 
@@ -27,8 +26,12 @@ def _bezier(p0, h0, p1, h1, num=16) -> np.ndarray:
   reach = 0.42 * float(np.linalg.norm(p1 - p0))
   c0, c1 = p0 + h0 * reach, p1 - h1 * reach
   t = np.linspace(0.0, 1.0, num)[:, None]
-  return ((1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * c0 + 3 * (1 - t) * t ** 2 * c1
-          + t ** 3 * p1)
+  return (
+      (1 - t) ** 3 * p0
+      + 3 * (1 - t) ** 2 * t * c0
+      + 3 * (1 - t) * t**2 * c1
+      + t**3 * p1
+  )
 
 
 def _offset_polyline(centre: np.ndarray, offset: float) -> np.ndarray:
@@ -58,8 +61,9 @@ def segment_lanes(builder, nodes, segments, arms_by_node, arm_of):
   table = {}
   for index, seg in enumerate(segments):
     for forward in (True, False):
-      start, end = ((seg.node_a, seg.node_b) if forward
-                    else (seg.node_b, seg.node_a))
+      start, end = (
+          (seg.node_a, seg.node_b) if forward else (seg.node_b, seg.node_a)
+      )
       d = street_grid.unit(nodes[end] - nodes[start])
       right = -street_grid.left_normal(d)
       p_start = nodes[start] + d * arm_of[(start, index)].setback
@@ -69,24 +73,38 @@ def segment_lanes(builder, nodes, segments, arms_by_node, arm_of):
       for k in range(n):
         left_line = np.stack([p_start, p_end]) + right * (k * width)
         right_line = np.stack([p_start, p_end]) + right * ((k + 1) * width)
-        lane = rm.Lane(id=f"s{index}{'f' if forward else 'b'}{k}",
-                       left=left_line, right=right_line)
-        ids.append(builder.add(
-            lane, kind=cm.SEGMENT, junction=end,
-            arm=arms_by_node[end].index(arm_of[(end, index)]), width=width,
-            limit=seg.street.speed_limit, outermost=(k == n - 1),
-            parking=(k == n - 1 and seg.street.parking[0 if forward else 1])))
+        lane = rm.Lane(
+            id=f"s{index}{'f' if forward else 'b'}{k}",
+            left=left_line,
+            right=right_line,
+        )
+        ids.append(
+            builder.add(
+                lane,
+                kind=cm.SEGMENT,
+                junction=end,
+                arm=arms_by_node[end].index(arm_of[(end, index)]),
+                width=width,
+                limit=seg.street.speed_limit,
+                outermost=(k == n - 1),
+                parking=(
+                    k == n - 1 and seg.street.parking[0 if forward else 1]
+                ),
+            )
+        )
       for k, lane_index in enumerate(ids):
         lane = builder.lanes[lane_index]
         lane.left_neighbour = builder.lanes[ids[k - 1]].id if k > 0 else None
-        lane.right_neighbour = (builder.lanes[ids[k + 1]].id if k + 1 < n
-                                else None)
+        lane.right_neighbour = (
+            builder.lanes[ids[k + 1]].id if k + 1 < n else None
+        )
       table[(index, forward)] = ids
   return table
 
 
-def junction_connectors(builder, node, node_arms, segments, lane_table,
-                         major_axis, light_of_arm):
+def junction_connectors(
+    builder, node, node_arms, segments, lane_table, major_axis, light_of_arm
+):
   """Adds the connectors of one junction and links them as successors."""
   for a, arm_in in enumerate(node_arms):
     seg_in = segments[arm_in.segment]
@@ -123,26 +141,47 @@ def junction_connectors(builder, node, node_arms, segments, lane_table,
             id=f"j{node}a{a}k{k}b{b}o{k_out}",
             left=_offset_polyline(centre, 0.5 * width),
             right=_offset_polyline(centre, -0.5 * width),
-            successors=(lane_out.id,))
-        successors.append(builder.add(
-            connector, kind=cm.CONNECTOR, junction=node, arm=a, width=width,
-            limit=builder.meta[outgoing[k_out]]["limit"], movement=movement,
-            axis=arm_in.axis, major=(arm_in.axis == major_axis)))
+            successors=(lane_out.id,),
+        )
+        successors.append(
+            builder.add(
+                connector,
+                kind=cm.CONNECTOR,
+                junction=node,
+                arm=a,
+                width=width,
+                limit=builder.meta[outgoing[k_out]]["limit"],
+                movement=movement,
+                axis=arm_in.axis,
+                major=(arm_in.axis == major_axis),
+            )
+        )
       left_rank += cm.LEFT in use
       right_rank += cm.RIGHT in use
       lane_in.successors = tuple(builder.lanes[i].id for i in successors)
       meta = builder.meta[incoming[k]]
       meta["light"] = light_of_arm.get(a, -1)
-      meta["stop_sign"] = (light_of_arm == {} and len(node_arms) >= 3
-                           and (arm_in.axis != major_axis or major_axis < 0))
+      meta["stop_sign"] = (
+          light_of_arm == {}
+          and len(node_arms) >= 3
+          and (arm_in.axis != major_axis or major_axis < 0)
+      )
       if a in light_of_arm:
         lane_in.light_ids = (f"l{node}a{a}",)
 
 
 def setbacks(node_arms, segments) -> None:
   for arm in node_arms:
-    others = [max(street_grid.arm_kerbs(o, segments[o.segment])) for o in node_arms
-              if o is not arm]
+    others = [
+        max(street_grid.arm_kerbs(o, segments[o.segment]))
+        for o in node_arms
+        if o is not arm
+    ]
     clear = max(others) if others else 0.0
-    arm.setback = (clear + _CROSSWALK_KERB_GAP_M + cm.CROSSWALK_WIDTH_M
-                   + cm.STOP_LINE_GAP_M + _SKEW_MARGIN_M)
+    arm.setback = (
+        clear
+        + _CROSSWALK_KERB_GAP_M
+        + cm.CROSSWALK_WIDTH_M
+        + cm.STOP_LINE_GAP_M
+        + _SKEW_MARGIN_M
+    )

@@ -88,17 +88,21 @@ class LaneChanges:
   step_draws: np.ndarray
 
 
-def no_changes(network: net_lib.LaneNetwork, scene_key: np.ndarray,
-               num_steps: int) -> LaneChanges:
+def no_changes(
+    network: net_lib.LaneNetwork, scene_key: np.ndarray, num_steps: int
+) -> LaneChanges:
   """The state of the egos of scenes with keys (S,) driving in their lanes,
   for a simulation of `num_steps` steps."""
   num_scenes = len(scene_key)
-  return LaneChanges(origin=np.full(num_scenes, -1, np.int32),
-                     start_s=np.zeros(num_scenes), length=np.ones(num_scenes),
-                     width=np.zeros(num_scenes),
-                     count=np.zeros(num_scenes, np.int32),
-                     cum_weights=expert.route_cum_weights(network),
-                     step_draws=_step_draws(scene_key, np.arange(num_steps)))
+  return LaneChanges(
+      origin=np.full(num_scenes, -1, np.int32),
+      start_s=np.zeros(num_scenes),
+      length=np.ones(num_scenes),
+      width=np.zeros(num_scenes),
+      count=np.zeros(num_scenes, np.int32),
+      cum_weights=expert.route_cum_weights(network),
+      step_draws=_step_draws(scene_key, np.arange(num_steps)),
+  )
 
 
 def _step_draws(scene_key: np.ndarray, steps: np.ndarray) -> np.ndarray:
@@ -114,8 +118,10 @@ def lateral_offset(changes: LaneChanges, s: np.ndarray):
   q = p * p * p * (10.0 - 15.0 * p + 6.0 * p * p)
   dq = 30.0 * p * p * (1.0 - p) * (1.0 - p)
   changing = changes.origin >= 0
-  return (np.where(changing, changes.width * (1.0 - q), 0.0),
-          np.where(changing, -changes.width * dq / changes.length, 0.0))
+  return (
+      np.where(changing, changes.width * (1.0 - q), 0.0),
+      np.where(changing, -changes.width * dq / changes.length, 0.0),
+  )
 
 
 def finish(changes: LaneChanges, veh: vehicles.Vehicles) -> None:
@@ -125,8 +131,13 @@ def finish(changes: LaneChanges, veh: vehicles.Vehicles) -> None:
   changes.origin[done] = -1
 
 
-def follow_route(network: net_lib.LaneNetwork, lanes: np.ndarray,
-                 new_lane: int, key: int, cum_weights: np.ndarray):
+def follow_route(
+    network: net_lib.LaneNetwork,
+    lanes: np.ndarray,
+    new_lane: int,
+    key: int,
+    cum_weights: np.ndarray,
+):
   """The ego's remaining lanes (m,) (current lane first) redone from
   `new_lane`, the lane beside the current one.
 
@@ -150,8 +161,8 @@ def follow_route(network: net_lib.LaneNetwork, lanes: np.ndarray,
     i += 2
   if len(out) < len(lanes):
     rest = expert.plan_route(network, key, out[-1], cum_weights)
-    out.extend(int(lane) for lane in rest[1:1 + len(lanes) - len(out)])
-  return np.array(out[:len(lanes)], np.int32)
+    out.extend(int(lane) for lane in rest[1 : 1 + len(lanes) - len(out)])
+  return np.array(out[: len(lanes)], np.int32)
 
 
 def _side_gaps(veh, positions, network, scene, lane, s, half, v):
@@ -162,13 +173,15 @@ def _side_gaps(veh, positions, network, scene, lane, s, half, v):
   """
   ahead = positions.first_after(scene, lane, s)
   a = np.maximum(ahead, 0)
-  front = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half,
-                   np.inf)
+  front = np.where(
+      ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half, np.inf
+  )
   front_speed = np.where(ahead >= 0, veh.v[a], np.inf)
   behind = positions.last_before(scene, lane, s)
   b = np.maximum(behind, 0)
-  back = np.where(behind >= 0, s - half - veh.s[b] - 0.5 * veh.length[b],
-                  np.inf)
+  back = np.where(
+      behind >= 0, s - half - veh.s[b] - 0.5 * veh.length[b], np.inf
+  )
   back_speed = np.where(behind >= 0, veh.v[b], 0.0)
   preds = network.predecessors[lane]
   for k in range(preds.shape[1]):
@@ -182,8 +195,12 @@ def _side_gaps(veh, positions, network, scene, lane, s, half, v):
   return front, front_speed, back, back_speed
 
 
-def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
-          positions: leaders.LanePositions, step: int) -> bool:
+def begin(
+    veh: vehicles.Vehicles,
+    context: vehicles.TrafficContext,
+    positions: leaders.LanePositions,
+    step: int,
+) -> bool:
   """Begins the egos' lane changes due at `step` (see the module docstring);
   updates their routes, the planned routes and `context.lane_changes` in
   place. Returns whether any began (the lane positions are then stale)."""
@@ -196,25 +213,34 @@ def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
   remaining = network.length[lane] - s - half
   left, right = network.left_neighbour[lane], network.right_neighbour[lane]
   # Most steps no ego can begin (checked cheaply first: this runs every step).
-  u = (changes.step_draws[step] if step < len(changes.step_draws)
-       else _step_draws(key, np.array([step]))[0])
-  maybe = ((u < PASS_HAZARD * vehicles.DT) & (changes.origin < 0)
-           & (network.kind[lane] == cm.SEGMENT) & (v > MIN_SPEED_MPS)
-           & (s - half > ENTRY_CLEAR_M)
-           & (remaining > MIN_LENGTH_M + END_MARGIN_M)
-           & ((left >= 0) | (right >= 0)))
+  u = (
+      changes.step_draws[step]
+      if step < len(changes.step_draws)
+      else _step_draws(key, np.array([step]))[0]
+  )
+  maybe = (
+      (u < PASS_HAZARD * vehicles.DT)
+      & (changes.origin < 0)
+      & (network.kind[lane] == cm.SEGMENT)
+      & (v > MIN_SPEED_MPS)
+      & (s - half > ENTRY_CLEAR_M)
+      & (remaining > MIN_LENGTH_M + END_MARGIN_M)
+      & ((left >= 0) | (right >= 0))
+  )
   if not maybe.any():
     return False
   duration = DURATION_S[0] + (DURATION_S[1] - DURATION_S[0]) * (
-      counter_random.uniform(key, _STREAM, changes.count, 2))
+      counter_random.uniform(key, _STREAM, changes.count, 2)
+  )
   length = np.maximum(v * duration, MIN_LENGTH_M)
   ahead = positions.first_after(ego, lane, s)
   a = np.maximum(ahead, 0)
-  gap = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half,
-                 np.inf)
+  gap = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half, np.inf)
   lead_speed = np.where(ahead >= 0, veh.v[a], np.inf)
-  desired = np.minimum(veh.speed_factor[:num_scenes] * network.speed_limit[lane],
-                       veh.speed_cap[:num_scenes])  # `vehicles.desired_speed`
+  desired = np.minimum(
+      veh.speed_factor[:num_scenes] * network.speed_limit[lane],
+      veh.speed_cap[:num_scenes],
+  )  # `vehicles.desired_speed`
   slow = (gap < SLOW_GAP_M) & (lead_speed < SLOW_FRACTION * desired)
   hazard = np.where(slow, PASS_HAZARD, OTHER_HAZARD)
   go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * vehicles.DT)
@@ -225,19 +251,40 @@ def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
   for side in (left, right):
     target = side[rows]
     front, front_speed, back, back_speed = _side_gaps(
-        veh, positions, network, rows, np.maximum(target, 0), s[rows],
-        half[rows], v[rows])
-    safe = ((target >= 0)
-            & (front > np.maximum(MIN_GAP_M, HEADWAY_S * v[rows] + CLOSING_S
-                                  * (v[rows] - front_speed)))
-            & (back > np.maximum(MIN_GAP_M, HEADWAY_S * back_speed + CLOSING_S
-                                 * (back_speed - v[rows]))))
-    better = ((front > gap[rows] + BETTER_GAP_M)
-              | (front_speed > lead_speed[rows] + BETTER_SPEED_MPS))
+        veh,
+        positions,
+        network,
+        rows,
+        np.maximum(target, 0),
+        s[rows],
+        half[rows],
+        v[rows],
+    )
+    safe = (
+        (target >= 0)
+        & (
+            front
+            > np.maximum(
+                MIN_GAP_M,
+                HEADWAY_S * v[rows] + CLOSING_S * (v[rows] - front_speed),
+            )
+        )
+        & (
+            back
+            > np.maximum(
+                MIN_GAP_M,
+                HEADWAY_S * back_speed + CLOSING_S * (back_speed - v[rows]),
+            )
+        )
+    )
+    better = (front > gap[rows] + BETTER_GAP_M) | (
+        front_speed > lead_speed[rows] + BETTER_SPEED_MPS
+    )
     ok.append(safe & (better | ~slow[rows]))
     front_gap.append(front)
   prefer_left = counter_random.uniform(key[rows], _STREAM, step, 1) < (
-      LEFT_PREFERENCE)
+      LEFT_PREFERENCE
+  )
   began = False
   for i, e in enumerate(rows):
     if ok[0][i] and ok[1][i]:
@@ -248,10 +295,11 @@ def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
       target = int((left, right)[k][e])
       following = context.ego_route_next[e]
       lanes = np.concatenate([veh.route[e], context.ego_route[e, following:]])
-      route_key = int(counter_random.hash_keys(key[e], _STREAM, changes.count[e],
-                                               3) & np.uint64(0x7FFFFFFF))
-      new = follow_route(network, lanes, target, route_key,
-                         changes.cum_weights)
+      route_key = int(
+          counter_random.hash_keys(key[e], _STREAM, changes.count[e], 3)
+          & np.uint64(0x7FFFFFFF)
+      )
+      new = follow_route(network, lanes, target, route_key, changes.cum_weights)
       if new is None:
         continue
       # Where the body starts: the old lane's centre, right of the new lane's
@@ -262,8 +310,8 @@ def begin(veh: vehicles.Vehicles, context: vehicles.TrafficContext,
       changes.start_s[e] = s[e]
       changes.length[e] = length[e]
       changes.count[e] += 1
-      veh.route[e] = new[:vehicles.ROUTE]
-      context.ego_route[e, following:] = new[vehicles.ROUTE:]
+      veh.route[e] = new[: vehicles.ROUTE]
+      context.ego_route[e, following:] = new[vehicles.ROUTE :]
       veh.granted[e], veh.wait_since[e], veh.halted[e] = -1, -1, False
       began = True
       break

@@ -43,8 +43,11 @@ class LanePositions:
     if len(self.key) == 0:
       return np.full(np.shape(lane), -1)
     pos_c = np.minimum(pos, len(self.key) - 1)
-    hit = (pos < len(self.key)) & (self.key.take(pos_c) < base + vehicles.KEY_SPAN) & (
-        lane >= 0)
+    hit = (
+        (pos < len(self.key))
+        & (self.key.take(pos_c) < base + vehicles.KEY_SPAN)
+        & (lane >= 0)
+    )
     return np.where(hit, self.order.take(pos_c), -1)
 
   def last_before(self, scene, lane, s_to) -> np.ndarray:
@@ -70,8 +73,9 @@ class LanePositions:
       size = (int(group.max(initial=0)) // self.num_lanes + 1) * self.num_lanes
       self._head = np.full(size, -1, np.int64)
       self._head[group[is_head]] = self.order[is_head]
-    found = self._head.take(np.asarray(scene) * self.num_lanes
-                            + np.maximum(lane, 0))
+    found = self._head.take(
+        np.asarray(scene) * self.num_lanes + np.maximum(lane, 0)
+    )
     return np.where(lane >= 0, found, -1)
 
   def next_on_own_lane(self) -> np.ndarray:
@@ -89,12 +93,16 @@ class LanePositions:
       run_ends = np.append(vehicles.nonzero_indices(new_run)[1:], n)
       pos = run_ends.take(np.cumsum(new_run).take(rank) - 1)
     pos_c = np.minimum(pos, n - 1)
-    hit = (pos < n) & (self.key.take(pos_c) < self._group * vehicles.KEY_SPAN
-                       + vehicles.KEY_SPAN)
+    hit = (pos < n) & (
+        self.key.take(pos_c)
+        < self._group * vehicles.KEY_SPAN + vehicles.KEY_SPAN
+    )
     return np.where(hit, self.order.take(pos_c), -1)
 
 
-def route_offsets(veh: vehicles.Vehicles, network: net_lib.LaneNetwork) -> np.ndarray:
+def route_offsets(
+    veh: vehicles.Vehicles, network: net_lib.LaneNetwork
+) -> np.ndarray:
   """(N, ROUTE) path distance from the vehicle centre to each route lane's start."""
   lengths = network.length.take(veh.route)
   # Running sums column by column (numpy is slow along a short last axis).
@@ -106,8 +114,12 @@ def route_offsets(veh: vehicles.Vehicles, network: net_lib.LaneNetwork) -> np.nd
   return offsets - veh.s[:, None]
 
 
-def find_leaders(veh: vehicles.Vehicles, context: vehicles.TrafficContext, positions: LanePositions,
-                 offsets: np.ndarray):
+def find_leaders(
+    veh: vehicles.Vehicles,
+    context: vehicles.TrafficContext,
+    positions: LanePositions,
+    offsets: np.ndarray,
+):
   """Nearest vehicle ahead along each route: (gap [m], its speed, its index).
 
   Gaps are bumper to bumper along the path; inf / -1 where none within reach.
@@ -132,51 +144,65 @@ def find_leaders(veh: vehicles.Vehicles, context: vehicles.TrafficContext, posit
 
   candidate = positions.next_on_own_lane()
   c = np.maximum(candidate, 0)
-  gap = np.where(candidate >= 0, -veh.s + veh.s.take(c) - half.take(c) - half,
-                 np.inf)
+  gap = np.where(
+      candidate >= 0, -veh.s + veh.s.take(c) - half.take(c) - half, np.inf
+  )
   leader = np.where(candidate >= 0, candidate, -1)
   # Without a leader on its own lane, the leader is the first vehicle on the
   # nearest next lane that has one (within reach): the later lanes are farther.
-  rows = vehicles.nonzero_indices(np.isinf(gap) & (offsets[:, 1] < vehicles.LOOKAHEAD_M))
+  rows = vehicles.nonzero_indices(
+      np.isinf(gap) & (offsets[:, 1] < vehicles.LOOKAHEAD_M)
+  )
   if len(rows):
-    heads = positions.first_on_lane(scene.take(rows)[:, None],
-                                    veh.route[rows, 1:])
+    heads = positions.first_on_lane(
+        scene.take(rows)[:, None], veh.route[rows, 1:]
+    )
     reach = offsets[rows, 1:]
     candidate = np.full(len(rows), -1)
     path_offset = np.zeros(len(rows))
-    for k in range(vehicles.ROUTE - 2, -1, -1):  # the nearest lane is written last
+    for k in range(
+        vehicles.ROUTE - 2, -1, -1
+    ):  # the nearest lane is written last
       found = (heads[:, k] >= 0) & (reach[:, k] < vehicles.LOOKAHEAD_M)
       candidate = np.where(found, heads[:, k], candidate)
       path_offset = np.where(found, reach[:, k], path_offset)
     consider(rows, candidate, path_offset)
   lane_kind = network.kind.take(veh.route[:, :2])
   for k_route in (0, 1):
-    rows = vehicles.nonzero_indices((lane_kind[:, k_route] == cm.CONNECTOR)
-                    & (offsets[:, k_route] < 30.0))
+    rows = vehicles.nonzero_indices(
+        (lane_kind[:, k_route] == cm.CONNECTOR) & (offsets[:, k_route] < 30.0)
+    )
     if len(rows) == 0:
       continue
     lane = veh.route[rows, k_route]
     siblings = network.siblings.take(lane, axis=0)  # (r, MAX_SIBLINGS)
     row_scene = scene.take(rows)[:, None]
     if k_route == 0:
-      candidates = positions.first_after(row_scene, siblings,
-                                         veh.s.take(rows)[:, None])
+      candidates = positions.first_after(
+          row_scene, siblings, veh.s.take(rows)[:, None]
+      )
     else:
       candidates = positions.first_on_lane(row_scene, siblings)
-    overlapping = (rear.take(np.maximum(candidates, 0))
-                   < network.sibling_clear_s.take(lane, axis=0))
+    overlapping = rear.take(
+        np.maximum(candidates, 0)
+    ) < network.sibling_clear_s.take(lane, axis=0)
     path_offset = offsets[rows, k_route]
     for k_sib in range(siblings.shape[1]):
       consider(rows, candidates[:, k_sib], path_offset, overlapping[:, k_sib])
   if context.lane_changes is not None:
-    _keep_clear_of_the_lane_left(veh, context.lane_changes.origin, positions,
-                                 consider)
+    _keep_clear_of_the_lane_left(
+        veh, context.lane_changes.origin, positions, consider
+    )
   speed = np.where(leader >= 0, veh.v.take(np.maximum(leader, 0)), 0.0)
   return gap, speed, leader
 
 
-def _keep_clear_of_the_lane_left(veh: vehicles.Vehicles, origin: np.ndarray,
-                                 positions: LanePositions, consider) -> None:
+def _keep_clear_of_the_lane_left(
+    veh: vehicles.Vehicles,
+    origin: np.ndarray,
+    positions: LanePositions,
+    consider,
+) -> None:
   """While an ego changes lanes (its route is already on the new lane) it is
   on both: it also keeps behind the vehicle ahead on the lane it leaves, and
   the vehicle behind it there keeps behind it.

@@ -121,7 +121,9 @@ def _resample(centre: np.ndarray) -> tuple[np.ndarray, float]:
   arc = np.concatenate([[0.0], np.cumsum(seg)])
   num = max(2, int(np.ceil(arc[-1] / _SPACING_M)) + 1)
   targets = np.linspace(0.0, arc[-1], num)
-  points = np.stack([np.interp(targets, arc, centre[:, i]) for i in range(2)], -1)
+  points = np.stack(
+      [np.interp(targets, arc, centre[:, i]) for i in range(2)], -1
+  )
   return points, arc[-1] / (num - 1)
 
 
@@ -142,8 +144,9 @@ def _box_gap(low_a, high_a, low_b, high_b) -> float:
   return float(np.hypot(gap[0], gap[1]))
 
 
-def _inside_convex(points: np.ndarray, polygon: np.ndarray,
-                   margin: float) -> np.ndarray:
+def _inside_convex(
+    points: np.ndarray, polygon: np.ndarray, margin: float
+) -> np.ndarray:
   """(n,) bool points within `margin` of the inside of a convex polygon (k, 2)."""
   edges = np.roll(polygon, -1, axis=0) - polygon
   normals = np.stack([edges[:, 1], -edges[:, 0]], -1)
@@ -168,9 +171,9 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
   num_points = np.zeros(num, np.int32)
   spacing = np.zeros(num)
   for i, (p, step) in enumerate(resampled):
-    centre[i, :len(p)], centre[i, len(p):] = p, p[-1]
+    centre[i, : len(p)], centre[i, len(p) :] = p, p[-1]
     h = _headings(p)
-    heading[i, :len(p)], heading[i, len(p):] = h, h[-1]
+    heading[i, : len(p)], heading[i, len(p) :] = h, h[-1]
     num_points[i], spacing[i] = len(p), step
   length = spacing * (num_points - 1)
 
@@ -187,47 +190,74 @@ def build_network(city: cm.CityMap) -> LaneNetwork:
       predecessors[j, pred_count[j]] = i
       pred_count[j] += 1
   cum_weight = np.cumsum(weights, axis=1) / np.maximum(
-      weights.sum(axis=1, keepdims=True), 1e-9)
+      weights.sum(axis=1, keepdims=True), 1e-9
+  )
   cum_weight[successors < 0] = 2.0  # never chosen
 
   speed_limit = city.lane_speed_limit.copy()
   connectors = np.flatnonzero(city.lane_kind == cm.CONNECTOR)
   for i in connectors:
-    bend = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
-    speed_limit[i] = min(speed_limit[i], max(
-        MIN_TURN_SPEED, np.sqrt(LATERAL_ACCELERATION / max(bend, 1e-6))))
+    bend = np.abs(np.diff(heading[i, : num_points[i]])).max() / spacing[i]
+    speed_limit[i] = min(
+        speed_limit[i],
+        max(MIN_TURN_SPEED, np.sqrt(LATERAL_ACCELERATION / max(bend, 1e-6))),
+    )
 
   curvature = np.zeros(num)
   for i in connectors:
-    curvature[i] = np.abs(np.diff(heading[i, :num_points[i]])).max() / spacing[i]
+    curvature[i] = (
+        np.abs(np.diff(heading[i, : num_points[i]])).max() / spacing[i]
+    )
   conflict, conflict_long, yields, rank = _junction_rules(
-      city, connectors, centre, num_points, predecessors, curvature)
-  siblings, clear_s = _siblings(connectors, centre, num_points, spacing,
-                                predecessors, curvature)
+      city, connectors, centre, num_points, predecessors, curvature
+  )
+  siblings, clear_s = _siblings(
+      connectors, centre, num_points, spacing, predecessors, curvature
+  )
   crossings = _crossings(city, connectors, centre, num_points, spacing)
   crosswalk_edge = np.full(len(city.road_map.crosswalks), -1, np.int32)
   neighbour = lambda name: np.array(
-      [index.get(getattr(lane, name), -1) for lane in lanes], np.int32)
+      [index.get(getattr(lane, name), -1) for lane in lanes], np.int32
+  )
   for e, c in enumerate(city.ped_edge_crosswalk):
     if c >= 0:
       crosswalk_edge[c] = e
   return LaneNetwork(
-      centre=centre, heading=heading, num_points=num_points, spacing=spacing,
-      length=length, successors=successors, successor_cum_weight=cum_weight,
-      predecessors=predecessors, speed_limit=speed_limit,
-      kind=city.lane_kind, junction=city.lane_junction, light=city.lane_light,
-      stop_sign=city.lane_stop_sign, width=city.lane_width,
-      movement=city.lane_movement, major=city.lane_major,
-      parking=city.lane_parking, outermost=city.lane_outermost,
-      conflict=conflict, conflict_long=conflict_long, yields=yields,
+      centre=centre,
+      heading=heading,
+      num_points=num_points,
+      spacing=spacing,
+      length=length,
+      successors=successors,
+      successor_cum_weight=cum_weight,
+      predecessors=predecessors,
+      speed_limit=speed_limit,
+      kind=city.lane_kind,
+      junction=city.lane_junction,
+      light=city.lane_light,
+      stop_sign=city.lane_stop_sign,
+      width=city.lane_width,
+      movement=city.lane_movement,
+      major=city.lane_major,
+      parking=city.lane_parking,
+      outermost=city.lane_outermost,
+      conflict=conflict,
+      conflict_long=conflict_long,
+      yields=yields,
       conflict_list=_as_lists(conflict),
       conflict_long_list=_as_lists(conflict_long),
-      yields_list=_as_lists(yields), priority_rank=rank,
-      siblings=siblings, sibling_clear_s=clear_s,
-      crossing_crosswalk=crossings[0], crossing_s_in=crossings[1],
-      crossing_s_out=crossings[2], crossing_u=crossings[3],
-      crosswalk_edge=crosswalk_edge, left_neighbour=neighbour("left_neighbour"),
-      right_neighbour=neighbour("right_neighbour"))
+      yields_list=_as_lists(yields),
+      priority_rank=rank,
+      siblings=siblings,
+      sibling_clear_s=clear_s,
+      crossing_crosswalk=crossings[0],
+      crossing_s_in=crossings[1],
+      crossing_s_out=crossings[2],
+      crossing_u=crossings[3],
+      crosswalk_edge=crosswalk_edge,
+      left_neighbour=neighbour("left_neighbour"),
+      right_neighbour=neighbour("right_neighbour"),
+  )
 
 
 def _sweep(length: float, curvature: float) -> float:
@@ -240,14 +270,16 @@ def _sweep(length: float, curvature: float) -> float:
   if curvature <= 1e-6:
     return 0.0
   radius = 1.0 / curvature
-  return radius - np.sqrt(radius ** 2 - half ** 2) if half < radius else half
+  return radius - np.sqrt(radius**2 - half**2) if half < radius else half
 
 
 def _lane_boxes(centre: np.ndarray, num_points: np.ndarray):
   """Bounding boxes (NL, 2) low and high corners of the lane centrelines."""
   valid = np.arange(centre.shape[1])[None, :, None] < num_points[:, None, None]
-  return (np.where(valid, centre, np.inf).min(axis=1),
-          np.where(valid, centre, -np.inf).max(axis=1))
+  return (
+      np.where(valid, centre, np.inf).min(axis=1),
+      np.where(valid, centre, -np.inf).max(axis=1),
+  )
 
 
 def lane_boxes(network: LaneNetwork) -> tuple[np.ndarray, np.ndarray]:
@@ -255,8 +287,9 @@ def lane_boxes(network: LaneNetwork) -> tuple[np.ndarray, np.ndarray]:
   return _lane_boxes(network.centre, network.num_points)
 
 
-def _junction_rules(city, connectors, centre, num_points, predecessors,
-                    curvature):
+def _junction_rules(
+    city, connectors, centre, num_points, predecessors, curvature
+):
   """Conflict and give-way matrices between the connectors of each junction.
 
   Two connectors conflict when vehicles on them could touch: their centrelines
@@ -275,8 +308,9 @@ def _junction_rules(city, connectors, centre, num_points, predecessors,
   conflict_long = np.zeros((num, num), bool)
   yields = np.zeros((num, num), bool)
   rank = np.zeros(num, np.int32)
-  rank[connectors] = (2 * city.lane_major[connectors]
-                      + (city.lane_movement[connectors] != cm.LEFT))
+  rank[connectors] = 2 * city.lane_major[connectors] + (
+      city.lane_movement[connectors] != cm.LEFT
+  )
   by_junction = {}
   for i in connectors:
     by_junction.setdefault(int(city.lane_junction[i]), []).append(i)
@@ -284,21 +318,33 @@ def _junction_rules(city, connectors, centre, num_points, predecessors,
   for junction, members in by_junction.items():
     signalised = bool(city.junction_signalised[junction])
     for a_pos, a in enumerate(members):
-      for b in members[a_pos + 1:]:
+      for b in members[a_pos + 1 :]:
         if predecessors[a, 0] == predecessors[b, 0]:
           continue
-        merge = (city.road_map.lanes[a].successors
-                 == city.road_map.lanes[b].successors)
-        normal = (2 * _NORMAL_HALF_WIDTH + _SWEPT_MARGIN
-                  + _sweep(_NORMAL_LENGTH, curvature[a])
-                  + _sweep(_NORMAL_LENGTH, curvature[b]))
-        long = (2 * _LONG_HALF_WIDTH + _SWEPT_MARGIN
-                + _sweep(_LONG_LENGTH, curvature[a])
-                + _sweep(_LONG_LENGTH, curvature[b]))
+        merge = (
+            city.road_map.lanes[a].successors
+            == city.road_map.lanes[b].successors
+        )
+        normal = (
+            2 * _NORMAL_HALF_WIDTH
+            + _SWEPT_MARGIN
+            + _sweep(_NORMAL_LENGTH, curvature[a])
+            + _sweep(_NORMAL_LENGTH, curvature[b])
+        )
+        long = (
+            2 * _LONG_HALF_WIDTH
+            + _SWEPT_MARGIN
+            + _sweep(_LONG_LENGTH, curvature[a])
+            + _sweep(_LONG_LENGTH, curvature[b])
+        )
         # Paths farther apart than `long` (>= `normal`) decide nothing here.
-        distance = (np.inf if _box_gap(low[a], high[a], low[b], high[b]) > long
-                    else _min_distance(centre[a, :num_points[a]],
-                                       centre[b, :num_points[b]]))
+        distance = (
+            np.inf
+            if _box_gap(low[a], high[a], low[b], high[b]) > long
+            else _min_distance(
+                centre[a, : num_points[a]], centre[b, : num_points[b]]
+            )
+        )
         if merge or distance < long:
           conflict_long[a, b] = conflict_long[b, a] = True
         if not (merge or distance < normal):
@@ -329,11 +375,14 @@ def _siblings(connectors, centre, num_points, spacing, predecessors, curvature):
     for a in members:
       others = [b for b in members if b != a][:MAX_SIBLINGS]
       for k, b in enumerate(others):
-        pa, pb = centre[a, :num_points[a]], centre[b, :num_points[b]]
+        pa, pb = centre[a, : num_points[a]], centre[b, : num_points[b]]
         distance = np.linalg.norm(pb[:, None] - pa[None], axis=-1).min(axis=1)
-        needed = (2 * _LONG_HALF_WIDTH + _SWEPT_MARGIN
-                  + _sweep(_LONG_LENGTH, curvature[a])
-                  + _sweep(_LONG_LENGTH, curvature[b]))
+        needed = (
+            2 * _LONG_HALF_WIDTH
+            + _SWEPT_MARGIN
+            + _sweep(_LONG_LENGTH, curvature[a])
+            + _sweep(_LONG_LENGTH, curvature[b])
+        )
         apart = np.flatnonzero(distance > needed)
         first = apart[0] if len(apart) else num_points[b] - 1
         siblings[a, k] = b
@@ -347,22 +396,25 @@ def _crossings(city, connectors, centre, num_points, spacing):
   s_in = np.zeros((num, MAX_CROSSINGS))
   s_out = np.zeros((num, MAX_CROSSINGS))
   u = np.zeros((num, MAX_CROSSINGS))
-  crosswalk_edge = {int(c): e for e, c in enumerate(city.ped_edge_crosswalk)
-                    if c >= 0}
+  crosswalk_edge = {
+      int(c): e for e, c in enumerate(city.ped_edge_crosswalk) if c >= 0
+  }
   by_junction = {}
   for c, junction in enumerate(city.crosswalk_junction):
     by_junction.setdefault(int(junction), []).append(c)
   low, high = _lane_boxes(centre, num_points)
   polygons = [np.asarray(c.polygon) for c in city.road_map.crosswalks]
   for i in connectors:
-    pts = centre[i, :num_points[i]]
+    pts = centre[i, : num_points[i]]
     slot = 0
     for c in by_junction.get(int(city.lane_junction[i]), []):
       # Points within 0.3 m of a crosswalk (a rectangle) lie within 0.3 * sqrt(2)
       # of its box: a lane whose box is farther crosses nothing.
       polygon = polygons[c]
-      if _box_gap(low[i], high[i], polygon.min(axis=0),
-                  polygon.max(axis=0)) > 1.0:
+      if (
+          _box_gap(low[i], high[i], polygon.min(axis=0), polygon.max(axis=0))
+          > 1.0
+      ):
         continue
       inside = np.flatnonzero(_inside_convex(pts, polygon, margin=0.3))
       if len(inside) == 0 or slot >= MAX_CROSSINGS:
@@ -378,8 +430,9 @@ def _crossings(city, connectors, centre, num_points, spacing):
   return cw, s_in, s_out, u
 
 
-def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
-              lateral: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lane_pose(
+    network: LaneNetwork, lane: np.ndarray, s: np.ndarray, lateral: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
   """World pose of points in lane coordinates.
 
   Args:
@@ -393,8 +446,10 @@ def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
   lane = np.maximum(lane, 0)
   position = s / network.spacing.take(lane)
   # np.minimum / np.maximum rather than np.clip: the same values, less overhead.
-  i0 = np.minimum(np.maximum(np.floor(position).astype(np.int64), 0),
-                  network.num_points.take(lane) - 2)
+  i0 = np.minimum(
+      np.maximum(np.floor(position).astype(np.int64), 0),
+      network.num_points.take(lane) - 2,
+  )
   frac = np.minimum(np.maximum(position - i0, 0.0), 1.0)
   # Gathers from the flattened tables: far faster than (lane, i0) indexing.
   point = lane * network.centre.shape[1] + i0
@@ -402,8 +457,9 @@ def lane_pose(network: LaneNetwork, lane: np.ndarray, s: np.ndarray,
   p0 = centre.take(point, axis=0)
   p1 = centre.take(point + 1, axis=0)
   heading_table = network.heading.reshape(-1)
-  heading = ((1.0 - frac) * heading_table.take(point)
-             + frac * heading_table.take(point + 1))
+  heading = (1.0 - frac) * heading_table.take(
+      point
+  ) + frac * heading_table.take(point + 1)
   xy = p0 + (p1 - p0) * frac[..., None]
   normal = np.empty(xy.shape)
   normal[..., 0] = -np.sin(heading)

@@ -38,7 +38,7 @@ _INDEX_BITS = 32
 _DEPTH_SCALE = 64.0  # occluder keys order distances in 1/64 m
 # Bin-centre rays over two turns (wall sweeps start in the first turn and span
 # less than half of one): direction cosines and the bin each falls in.
-_RAY = ((np.arange(2 * NUM_BEARING_BINS) + 0.5) * _BIN_WIDTH - np.pi)
+_RAY = (np.arange(2 * NUM_BEARING_BINS) + 0.5) * _BIN_WIDTH - np.pi
 _RAY_COS = np.cos(_RAY).astype(np.float32)
 _RAY_SIN = np.sin(_RAY).astype(np.float32)
 _RAY_BIN = (np.arange(2 * NUM_BEARING_BINS) % NUM_BEARING_BINS).astype(np.int32)
@@ -47,7 +47,7 @@ _RAY_BIN = (np.arange(2 * NUM_BEARING_BINS) % NUM_BEARING_BINS).astype(np.int32)
 def _bin_of(bearing: np.ndarray) -> np.ndarray:
   """Bearing bin (...) int32 of bearings (...) in radians, in [-3 pi, 3 pi)."""
   # Shifted to be positive, truncation is the floor.
-  turns = ((bearing + np.float32(3.0 * np.pi)) * np.float32(1.0 / _BIN_WIDTH))
+  turns = (bearing + np.float32(3.0 * np.pi)) * np.float32(1.0 / _BIN_WIDTH)
   return turns.astype(np.int32) % NUM_BEARING_BINS
 
 
@@ -62,8 +62,9 @@ def _expand(first: np.ndarray, count: np.ndarray):
   return item, np.arange(len(item), dtype=np.int32) + shift.take(item)
 
 
-def building_depth(sensor_xy: np.ndarray, buildings: np.ndarray,
-                   reach: float) -> np.ndarray:
+def building_depth(
+    sensor_xy: np.ndarray, buildings: np.ndarray, reach: float
+) -> np.ndarray:
   """(V, NUM_BEARING_BINS) float32 distance to the first wall along each bin's
   centre ray from sensors (V, 2); inf where no building is within `reach`.
 
@@ -81,8 +82,9 @@ def building_depth(sensor_xy: np.ndarray, buildings: np.ndarray,
   gap = np.linalg.norm(sensor_xy[:, None] - centre[None], axis=-1) - radius
   view, building = np.nonzero(gap < reach)
   # Walls of the nearby buildings, relative to their sensor: (P, 4, 2).
-  start = (buildings.take(building, axis=0)
-           - sensor_xy.take(view, axis=0)[:, None]).astype(np.float32)
+  start = (
+      buildings.take(building, axis=0) - sensor_xy.take(view, axis=0)[:, None]
+  ).astype(np.float32)
   end = start[:, [1, 2, 3, 0]]
   direction = end - start
   direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
@@ -100,11 +102,13 @@ def building_depth(sensor_xy: np.ndarray, buildings: np.ndarray,
   last = np.floor((low + span + np.pi) / _BIN_WIDTH - 0.5).astype(np.int32)
   item, k = _expand(first, last - first + 1)
   # Along a ray at bearing t the wall is offset / cos(t - normal) away.
-  cosine = (_RAY_COS.take(k) * (-d[:, 1]).take(item)
-            + _RAY_SIN.take(k) * d[:, 0].take(item))
+  cosine = _RAY_COS.take(k) * (-d[:, 1]).take(item) + _RAY_SIN.take(k) * d[
+      :, 0
+  ].take(item)
   distance = offset.take(item) / np.maximum(cosine, 1e-6)
   cell = (view.take(pair).astype(np.int32) * NUM_BEARING_BINS).take(item) + (
-      _RAY_BIN.take(k))
+      _RAY_BIN.take(k)
+  )
   np.minimum.at(depth, cell, distance)
   return depth.reshape(num_views, NUM_BEARING_BINS)
 
@@ -130,8 +134,9 @@ class Silhouettes:
   elevation: np.ndarray
 
 
-def silhouettes(view: np.ndarray, offset_xy: np.ndarray, yaw: np.ndarray,
-                extent: np.ndarray) -> Silhouettes:
+def silhouettes(
+    view: np.ndarray, offset_xy: np.ndarray, yaw: np.ndarray, extent: np.ndarray
+) -> Silhouettes:
   """Silhouettes of boxes seen from their view's sensor.
 
   Args:
@@ -151,18 +156,27 @@ def silhouettes(view: np.ndarray, offset_xy: np.ndarray, yaw: np.ndarray,
   near = np.maximum(distance - depth, np.float32(0.1))
   rise = height - np.float32(SENSOR_HEIGHT_M)
   elevation = rise / np.where(rise > 0.0, near, distance + depth)
-  return Silhouettes(view=view, bearing=bearing,
-                     half_angle=np.arctan2(across, near), near=near,
-                     elevation=elevation)
+  return Silhouettes(
+      view=view,
+      bearing=bearing,
+      half_angle=np.arctan2(across, near),
+      near=near,
+      elevation=elevation,
+  )
 
 
 def _subset(sil: Silhouettes, index: np.ndarray) -> Silhouettes:
-  return Silhouettes(*(getattr(sil, f.name).take(index)
-                       for f in dataclasses.fields(Silhouettes)))
+  return Silhouettes(
+      *(
+          getattr(sil, f.name).take(index)
+          for f in dataclasses.fields(Silhouettes)
+      )
+  )
 
 
-def nearest_occluders(sil: Silhouettes, occludes: np.ndarray,
-                      num_views: int) -> np.ndarray:
+def nearest_occluders(
+    sil: Silhouettes, occludes: np.ndarray, num_views: int
+) -> np.ndarray:
   """(V * NUM_BEARING_BINS,) int64 key of the nearest occluder in each bin.
 
   A key orders by near distance and holds the object's index (n) in its low
@@ -182,16 +196,20 @@ def nearest_occluders(sil: Silhouettes, occludes: np.ndarray,
   last = np.floor((bearing + half + np.pi) / _BIN_WIDTH).astype(np.int32)
   count = np.minimum(last - first + 1, NUM_BEARING_BINS)
   item, k = _expand(first, count)
-  key = ((np.round(sil.near.take(index) * _DEPTH_SCALE).astype(np.int64)
-          << _INDEX_BITS) | index)
-  cell = ((sil.view.take(index) * NUM_BEARING_BINS).take(item)
-          + k % NUM_BEARING_BINS)
+  key = (
+      np.round(sil.near.take(index) * _DEPTH_SCALE).astype(np.int64)
+      << _INDEX_BITS
+  ) | index
+  cell = (sil.view.take(index) * NUM_BEARING_BINS).take(
+      item
+  ) + k % NUM_BEARING_BINS
   np.minimum.at(table, cell, key.take(item))
   return table
 
 
-def visible_fraction(sil: Silhouettes, walls: np.ndarray,
-                     occludes: np.ndarray) -> np.ndarray:
+def visible_fraction(
+    sil: Silhouettes, walls: np.ndarray, occludes: np.ndarray
+) -> np.ndarray:
   """(n,) share of each object's sampled bearings that the sensor sees.
 
   Args:
@@ -213,11 +231,14 @@ def visible_fraction(sil: Silhouettes, walls: np.ndarray,
   self_index = np.arange(len(rest), dtype=np.int64)[:, None]
   for mask in (occludes, occludes & (sub.elevation > 0.0)):  # nearest, tall
     key = nearest_occluders(sub, mask, len(walls)).take(cell)
-    other = np.where(key != _NO_OCCLUDER, key & ((1 << _INDEX_BITS) - 1),
-                     self_index)
-    seen_rest &= ~((other != self_index)
-                   & (sub.near.take(other) + OCCLUDER_GAP_M < near)
-                   & (sub.elevation.take(other) >= elevation))
+    other = np.where(
+        key != _NO_OCCLUDER, key & ((1 << _INDEX_BITS) - 1), self_index
+    )
+    seen_rest &= ~(
+        (other != self_index)
+        & (sub.near.take(other) + OCCLUDER_GAP_M < near)
+        & (sub.elevation.take(other) >= elevation)
+    )
   fraction = np.zeros(len(sil.near), np.float32)
   fraction[rest] = seen_rest.mean(axis=1)
   return fraction

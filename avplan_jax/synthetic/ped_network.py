@@ -20,8 +20,12 @@ def crosswalk_polygon(node_xy, arm, seg) -> tuple[np.ndarray, float]:
   far = arm.setback - cm.STOP_LINE_GAP_M
   left_kerb, right_kerb = street_grid.arm_kerbs(arm, seg)
   n = street_grid.left_normal(arm.outward)
-  corners = [(near, -right_kerb), (far, -right_kerb), (far, left_kerb),
-             (near, left_kerb)]
+  corners = [
+      (near, -right_kerb),
+      (far, -right_kerb),
+      (far, left_kerb),
+      (near, left_kerb),
+  ]
   polygon = np.array([node_xy + arm.outward * u + n * v for u, v in corners])
   return polygon, 0.5 * (near + far)
 
@@ -30,8 +34,13 @@ def ped_node(node_xy, arm, seg, side: int, along: float) -> np.ndarray:
   """Sidewalk point at the crossing line of an arm, side +1 left / -1 right."""
   left_kerb, right_kerb = street_grid.arm_kerbs(arm, seg)
   kerb = left_kerb if side > 0 else right_kerb
-  return (node_xy + arm.outward * along
-          + street_grid.left_normal(arm.outward) * side * (kerb + 0.5 * cm.SIDEWALK_M))
+  return (
+      node_xy
+      + arm.outward * along
+      + street_grid.left_normal(arm.outward)
+      * side
+      * (kerb + 0.5 * cm.SIDEWALK_M)
+  )
 
 
 def line_intersection(p, d, q, e) -> np.ndarray | None:
@@ -43,6 +52,7 @@ def line_intersection(p, d, q, e) -> np.ndarray | None:
 
 
 class PedGraph:
+
   def __init__(self):
     self.nodes, self.edges, self.points, self.crosswalk = [], [], [], []
 
@@ -65,14 +75,21 @@ def corner_edges(peds, node_xy, node_arms, segments, ped_ends, node) -> None:
     b = (a + 1) % count
     other = node_arms[b]
     start, end = ped_ends[(node, a)][1], ped_ends[(node, b)][0]
-    sweep = (street_grid.heading_angle(other.outward) - street_grid.heading_angle(arm.outward)) % (2 * np.pi)
+    sweep = (
+        street_grid.heading_angle(other.outward)
+        - street_grid.heading_angle(arm.outward)
+    ) % (2 * np.pi)
     if count == 1:
       continue
     via = None
     if sweep > np.radians(200):  # around the outside of a bend: via the corner
       left_kerb = street_grid.arm_kerbs(arm, segments[arm.segment])[0]
       right_kerb = street_grid.arm_kerbs(other, segments[other.segment])[1]
-      p = node_xy + street_grid.left_normal(arm.outward) * (left_kerb + 0.5 * cm.SIDEWALK_M)
-      q = node_xy - street_grid.left_normal(other.outward) * (right_kerb + 0.5 * cm.SIDEWALK_M)
+      p = node_xy + street_grid.left_normal(arm.outward) * (
+          left_kerb + 0.5 * cm.SIDEWALK_M
+      )
+      q = node_xy - street_grid.left_normal(other.outward) * (
+          right_kerb + 0.5 * cm.SIDEWALK_M
+      )
       via = line_intersection(p, arm.outward, q, other.outward)
     peds.edge(start, end, via=via)

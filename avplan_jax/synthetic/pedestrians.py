@@ -55,9 +55,15 @@ def build_pedestrian_network(city: cm.CityMap) -> PedestrianNetwork:
     for node in (a, b):
       node_edges[node, degree[node]] = e
       degree[node] += 1
-  return PedestrianNetwork(points=points, piece=piece, length=piece.sum(axis=1),
-                           ends=city.ped_edges, crosswalk=city.ped_edge_crosswalk,
-                           node_edges=node_edges, node_degree=degree)
+  return PedestrianNetwork(
+      points=points,
+      piece=piece,
+      length=piece.sum(axis=1),
+      ends=city.ped_edges,
+      crosswalk=city.ped_edge_crosswalk,
+      node_edges=node_edges,
+      node_degree=degree,
+  )
 
 
 @dataclasses.dataclass
@@ -92,8 +98,12 @@ class Pedestrians:
   height: np.ndarray
 
 
-def edge_pose(network: PedestrianNetwork, edge: np.ndarray, u: np.ndarray,
-              lateral: np.ndarray):
+def edge_pose(
+    network: PedestrianNetwork,
+    edge: np.ndarray,
+    u: np.ndarray,
+    lateral: np.ndarray,
+):
   """xy (..., 2) and heading (...) at arc length u along edges (...)."""
   first = network.piece[:, 0].take(edge)
   second = u > first
@@ -123,9 +133,12 @@ def turn_draws(scene_key: np.ndarray, slots: int) -> np.ndarray:
   than one pass; the values are the ones `step_pedestrians` would draw.
   """
   m = np.arange(len(scene_key) * slots)
-  return counter_random.uniform(scene_key[m // slots][:, None],
-                                (m % slots)[:, None],
-                                np.arange(TABLED_TURNS)[None], STREAM_TURN)
+  return counter_random.uniform(
+      scene_key[m // slots][:, None],
+      (m % slots)[:, None],
+      np.arange(TABLED_TURNS)[None],
+      STREAM_TURN,
+  )
 
 
 def turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
@@ -135,12 +148,16 @@ def turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
   u = np.empty(len(idx))
   if tabled.any():
     u[tabled] = turns.reshape(-1).take(
-        idx[tabled] * turns.shape[1] + choices[tabled])
+        idx[tabled] * turns.shape[1] + choices[tabled]
+    )
   late = ~tabled
   if late.any():
-    u[late] = counter_random.uniform(scene_key[idx[late] // slots],
-                                     idx[late] % slots, choices[late],
-                                     STREAM_TURN)
+    u[late] = counter_random.uniform(
+        scene_key[idx[late] // slots],
+        idx[late] % slots,
+        choices[late],
+        STREAM_TURN,
+    )
   return u
 
 
@@ -154,16 +171,24 @@ def _pick_next_edge(network, u, node, came_from):
   # Skip the edge we came along: take the pick-th entry among the others.
   is_back = edges == came_from[:, None]
   rank = np.cumsum(~is_back & (edges >= 0), axis=1) - 1
-  chosen = np.where((rank == pick[:, None]) & ~is_back & (edges >= 0), edges, -1)
+  chosen = np.where(
+      (rank == pick[:, None]) & ~is_back & (edges >= 0), edges, -1
+  )
   fallback = came_from  # a dead end: turn back
   best = chosen.max(axis=1)
   return np.where(best >= 0, best, fallback)
 
 
-def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
-                     scene_key: np.ndarray, slots: int, walk: np.ndarray,
-                     committed: np.ndarray, dt: float,
-                     turns: np.ndarray | None = None) -> None:
+def step_pedestrians(
+    peds: Pedestrians,
+    network: PedestrianNetwork,
+    scene_key: np.ndarray,
+    slots: int,
+    walk: np.ndarray,
+    committed: np.ndarray,
+    dt: float,
+    turns: np.ndarray | None = None,
+) -> None:
   """Advances pedestrians by dt in place.
 
   Args:
@@ -208,8 +233,13 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   peds.next_edge[go] = -1
 
 
-def crossing_hull(peds: Pedestrians, network: PedestrianNetwork,
-                  num_scenes: int, num_crosswalks: int, slots: int):
+def crossing_hull(
+    peds: Pedestrians,
+    network: PedestrianNetwork,
+    num_scenes: int,
+    num_crosswalks: int,
+    slots: int,
+):
   """Span of each crossing edge its pedestrians have still to walk over.
 
   Returns (low, high), each (S, NC) [m along the crossing edge]; low > high

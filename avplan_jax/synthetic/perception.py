@@ -56,17 +56,28 @@ LOG_RADIUS_M = RANGE_M + 10.0
 # against the real L5 scene's distances of kept agents (49 / 72 / 92 % within
 # 40 / 60 / 100 m; `describe_data SYNTH --compare REAL.zarr`).
 _HALF_RANGE_BY_KIND = {
-    agent_types.CAR: 85.0, agent_types.VAN: 90.0, agent_types.TRUCK: 95.0,
-    agent_types.BUS: 95.0, agent_types.CYCLIST: 65.0,
-    agent_types.PEDESTRIAN: 50.0, agent_types.PARKED_CAR: 85.0,
-    agent_types.CLUTTER: 40.0}
-HALF_RANGE_M = np.array([_HALF_RANGE_BY_KIND.get(k, 0.0)
-                         for k in range(agent_types.NUM_KINDS)])
+    agent_types.CAR: 85.0,
+    agent_types.VAN: 90.0,
+    agent_types.TRUCK: 95.0,
+    agent_types.BUS: 95.0,
+    agent_types.CYCLIST: 65.0,
+    agent_types.PEDESTRIAN: 50.0,
+    agent_types.PARKED_CAR: 85.0,
+    agent_types.CLUTTER: 40.0,
+}
+HALF_RANGE_M = np.array(
+    [_HALF_RANGE_BY_KIND.get(k, 0.0) for k in range(agent_types.NUM_KINDS)]
+)
 RANGE_SOFTNESS_M = 10.0  # logistic fall-off of the detection chance
 PARTIAL_MISS = 0.3  # miss chance of a partly hidden object: this x hidden share
 COAST_FRAMES = 5  # a lost track is reported this many frames more (0.5 s)
-OCCLUDER_KINDS = (agent_types.CAR, agent_types.VAN, agent_types.TRUCK,
-                  agent_types.BUS, agent_types.PARKED_CAR)
+OCCLUDER_KINDS = (
+    agent_types.CAR,
+    agent_types.VAN,
+    agent_types.TRUCK,
+    agent_types.BUS,
+    agent_types.PARKED_CAR,
+)
 _STREAM_DETECT = 52
 _FRAMES_PER_CHUNK = 16  # frames whose occlusion tables are built at once
 _DT_S = l5_format.TIMESTAMP_STEP_NS * 1e-9
@@ -96,28 +107,33 @@ class Records:
   faces: np.ndarray
 
 
-def label_beliefs(scene_key: np.ndarray, object_key: np.ndarray,
-                  kind: np.ndarray) -> np.ndarray:
+def label_beliefs(
+    scene_key: np.ndarray, object_key: np.ndarray, kind: np.ndarray
+) -> np.ndarray:
   """(S, O, 17) float32 label probabilities of objects (S, O) of kinds (S, O)."""
   u = counter_random.uniform(scene_key[:, None], object_key, _STREAM_LABEL, 0)
-  share = counter_random.uniform(scene_key[:, None], object_key, _STREAM_LABEL,
-                                 1)
+  share = counter_random.uniform(
+      scene_key[:, None], object_key, _STREAM_LABEL, 1
+  )
   label = agent_types.LABEL[kind]
   confused = agent_types.CONFUSED_LABEL[kind]
   clutter = kind == agent_types.CLUTTER
   unsure = ~clutter & (u < UNSURE_FRACTION)
   split = ~clutter & ~unsure & (u < UNSURE_FRACTION + SPLIT_FRACTION)
-  main = np.where(unsure, 0.1 + 0.35 * share,
-                  np.where(split, 0.55 + 0.4 * share, 1.0))
+  main = np.where(
+      unsure, 0.1 + 0.35 * share, np.where(split, 0.55 + 0.4 * share, 1.0)
+  )
   main = np.where(clutter, 0.6 + 0.4 * share, main)
   second = np.where(unsure, _UNKNOWN, np.where(clutter, _DONTCARE, confused))
   beliefs = np.zeros(kind.shape + (_NUM_LABELS,), np.float32)
-  np.put_along_axis(beliefs, label[..., None], main[..., None].astype(np.float32),
-                    axis=-1)
+  np.put_along_axis(
+      beliefs, label[..., None], main[..., None].astype(np.float32), axis=-1
+  )
   rest = (1.0 - main).astype(np.float32)
   current = np.take_along_axis(beliefs, second[..., None], axis=-1)
-  np.put_along_axis(beliefs, second[..., None], current + rest[..., None],
-                    axis=-1)
+  np.put_along_axis(
+      beliefs, second[..., None], current + rest[..., None], axis=-1
+  )
   return beliefs
 
 
@@ -142,8 +158,11 @@ def _object_track_ids(seen: np.ndarray) -> np.ndarray:
   ever = by_frame.any(axis=0)
   first_frame = by_frame.argmax(axis=0)
   num_objects = ever.shape[1]
-  key = np.where(ever, first_frame * num_objects + np.arange(num_objects),
-                 np.iinfo(np.int64).max)
+  key = np.where(
+      ever,
+      first_frame * num_objects + np.arange(num_objects),
+      np.iinfo(np.int64).max,
+  )
   order = np.argsort(key, axis=1, kind="stable")
   rank = np.empty_like(order)
   np.put_along_axis(rank, order, np.arange(num_objects)[None], axis=1)
@@ -155,11 +174,14 @@ def _frame_major(array: np.ndarray) -> np.ndarray:
   return np.moveaxis(array, 1, 0)
 
 
-def detection_chance(distance: np.ndarray, kind: np.ndarray,
-                     visible: np.ndarray) -> np.ndarray:
+def detection_chance(
+    distance: np.ndarray, kind: np.ndarray, visible: np.ndarray
+) -> np.ndarray:
   """(...) chance that the sensor reports objects of kind (...) at distance
   (...) [m] of which the share `visible` (...) is in sight."""
-  fade = 1.0 / (1.0 + np.exp((distance - HALF_RANGE_M[kind]) / RANGE_SOFTNESS_M))
+  fade = 1.0 / (
+      1.0 + np.exp((distance - HALF_RANGE_M[kind]) / RANGE_SOFTNESS_M)
+  )
   partial = 1.0 - PARTIAL_MISS * (1.0 - visible)
   return np.where((visible > 0.0) & (distance < RANGE_M), fade * partial, 0.0)
 
@@ -182,31 +204,37 @@ def detect(city: cm.CityMap, log: simulator.SimLog, scene_keys: np.ndarray):
   occludes = np.isin(kind, OCCLUDER_KINDS)
   # Each object's detection draws: a key per object, counted by frame.
   track_key = counter_random.hash_keys(
-      np.asarray(scene_keys)[:, None], log.object_key,
-      _STREAM_DETECT).reshape(-1)
+      np.asarray(scene_keys)[:, None], log.object_key, _STREAM_DETECT
+  ).reshape(-1)
   detected = np.zeros(present.shape, bool)
   in_range = np.empty(present.shape, bool)
   for f in range(0, num_frames, _FRAMES_PER_CHUNK):
     chunk = slice(f, f + _FRAMES_PER_CHUNK)
     dx = xy[chunk, ..., 0] - ego[chunk, :, None, 0]
     dy = xy[chunk, ..., 1] - ego[chunk, :, None, 1]
-    near = present[chunk] & (dx * dx + dy * dy < RANGE_M ** 2)
+    near = present[chunk] & (dx * dx + dy * dy < RANGE_M**2)
     in_range[chunk] = near
     cell = near.reshape(-1).nonzero()[0]  # (frame in chunk, scene, object)
     view, obj = np.divmod(cell, num_objects)
     scene = view % num_scenes
     per_object = scene * num_objects + obj
     sensor = ego[chunk].reshape(-1, 2)
-    offset = np.stack([dx.reshape(-1).take(cell), dy.reshape(-1).take(cell)],
-                      -1)
-    sil = occlusion.silhouettes(view, offset, yaw[chunk].reshape(-1).take(cell),
-                                extent.take(per_object, axis=0))
+    offset = np.stack(
+        [dx.reshape(-1).take(cell), dy.reshape(-1).take(cell)], -1
+    )
+    sil = occlusion.silhouettes(
+        view,
+        offset,
+        yaw[chunk].reshape(-1).take(cell),
+        extent.take(per_object, axis=0),
+    )
     walls = occlusion.building_depth(sensor, city.building_corners, RANGE_M)
     visible = occlusion.visible_fraction(sil, walls, occludes.take(per_object))
     distance = np.hypot(offset[:, 0], offset[:, 1])
     chance = detection_chance(distance, kind.take(per_object), visible)
-    draw = counter_random.uniform(track_key.take(per_object),
-                                  f + view // num_scenes)
+    draw = counter_random.uniform(
+        track_key.take(per_object), f + view // num_scenes
+    )
     detected[chunk].reshape(-1)[cell] = draw < chance
   return detected, in_range
 
@@ -219,7 +247,8 @@ def track(detected: np.ndarray, in_range: np.ndarray):
   frame of each one's last detection (where its state is extrapolated from).
   """
   frame = np.arange(len(detected), dtype=np.int16).reshape(
-      (-1,) + (1,) * (detected.ndim - 1))
+      (-1,) + (1,) * (detected.ndim - 1)
+  )
   source = np.where(detected, frame, np.int16(-COAST_FRAMES - 1))
   np.maximum.accumulate(source, axis=0, out=source)
   reported = in_range & (frame - source <= COAST_FRAMES)
@@ -241,8 +270,11 @@ def _agent_rows(log, seen, source, noise, beliefs):
   per_source = (source_frame * num_scenes + scene) * num_objects + obj
   age_s = ((frame - source_frame) * _DT_S)[:, None]
   per_object = scene * num_objects + obj
-  take = lambda array, cells, width: _frame_major(array).reshape(
-      (-1,) + width).take(cells, axis=0)
+  take = (
+      lambda array, cells, width: _frame_major(array)
+      .reshape((-1,) + width)
+      .take(cells, axis=0)
+  )
   # What is fixed per track (id, label belief) is written per object once and
   # copied row by row with it.
   per_track = np.zeros(num_scenes * num_objects, l5_format.AGENT_DTYPE)
@@ -250,17 +282,23 @@ def _agent_rows(log, seen, source, noise, beliefs):
   per_track["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS)
   rows = per_track.take(per_object)
   static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
-  velocity = np.where(static[:, None], 0.0,
-                      take(log.object_velocity, per_source, (2,)))
+  velocity = np.where(
+      static[:, None], 0.0, take(log.object_velocity, per_source, (2,))
+  )
   # A coasting track moves on at its last detected velocity.
-  rows["centroid"] = (take(log.object_xy, per_source, (2,)) + age_s * velocity
-                      + 0.03 * noise[:, :2])
-  rows["extent"] = log.object_extent.reshape(-1, 3).take(
-      per_object, axis=0) * (1.0 + 0.01 * noise[:, 2:5])
+  rows["centroid"] = (
+      take(log.object_xy, per_source, (2,))
+      + age_s * velocity
+      + 0.03 * noise[:, :2]
+  )
+  rows["extent"] = log.object_extent.reshape(-1, 3).take(per_object, axis=0) * (
+      1.0 + 0.01 * noise[:, 2:5]
+  )
   yaw = take(log.object_yaw, per_source, ()) + 0.01 * noise[:, 5]
   rows["yaw"] = (yaw + np.pi) % (2.0 * np.pi) - np.pi
-  rows["velocity"] = np.where(static[:, None], 0.0,
-                              velocity + 0.05 * noise[:, 6:8])
+  rows["velocity"] = np.where(
+      static[:, None], 0.0, velocity + 0.05 * noise[:, 6:8]
+  )
   return rows
 
 
@@ -278,7 +316,8 @@ def _face_rows(city: cm.CityMap, log):
   template = np.zeros((num_lights, 3, 3), l5_format.TL_FACE_DTYPE)
   template["face_id"] = np.asarray(city.light_faces, dtype="<U16")[:, None]
   template["traffic_light_id"] = np.asarray(
-      [l.id for l in city.road_map.lights], dtype="<U16")[:, None, None]
+      [l.id for l in city.road_map.lights], dtype="<U16"
+  )[:, None, None]
   lit = np.arange(3)[:, None] == np.arange(3)[None]  # (colour, face)
   status = np.zeros((3, 3, 3), np.float32)
   status[..., 0] = lit  # ACTIVE
@@ -294,8 +333,13 @@ def _intervals(counts: np.ndarray) -> np.ndarray:
   return np.stack([end - counts, end], -1)
 
 
-def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
-             scene_keys: np.ndarray, seed: int) -> Records:
+def perceive(
+    city: cm.CityMap,
+    log: simulator.SimLog,
+    scene_indices,
+    scene_keys: np.ndarray,
+    seed: int,
+) -> Records:
   """L5 records of the logged scenes (numbered `scene_indices` in the dataset)."""
   num_scenes, num_frames = log.ego_yaw.shape
   beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
@@ -303,21 +347,23 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   seen = np.moveaxis(reported, 0, 1)  # (S, F, O)
   agent_counts = seen.sum(axis=2)  # (S, F)
   # Tracking noise from a generator per scene: the same whatever the batch.
-  noise = np.concatenate([
-      np.random.default_rng([seed & 0xFFFFFFFF, int(index), 0x706572])
-      .standard_normal((int(count), 8), np.float32)
-      for index, count in zip(scene_indices, agent_counts.sum(axis=1))])
+  noise = np.concatenate(
+      [
+          np.random.default_rng(
+              [seed & 0xFFFFFFFF, int(index), 0x706572]
+          ).standard_normal((int(count), 8), np.float32)
+          for index, count in zip(scene_indices, agent_counts.sum(axis=1))
+      ]
+  )
   agents = _agent_rows(log, seen, source, noise, beliefs)
   faces, face_counts = _face_rows(city, log)
 
   frames = np.zeros(num_scenes * num_frames, l5_format.FRAME_DTYPE)
-  start = (BASE_TIME_NS + np.asarray(scene_indices, np.int64)
-           * SCENE_SPACING_NS)
+  start = BASE_TIME_NS + np.asarray(scene_indices, np.int64) * SCENE_SPACING_NS
   step = np.arange(num_frames, dtype=np.int64) * l5_format.TIMESTAMP_STEP_NS
   frames["timestamp"] = (start[:, None] + step[None]).ravel()
   frames["agent_index_interval"] = _intervals(agent_counts.ravel())
-  frames["traffic_light_faces_index_interval"] = _intervals(
-      face_counts.ravel())
+  frames["traffic_light_faces_index_interval"] = _intervals(face_counts.ravel())
   translation = np.zeros((num_scenes, num_frames, 3))
   translation[..., :2] = log.ego_xy
   frames["ego_translation"] = translation.reshape(-1, 3)
@@ -328,5 +374,4 @@ def perceive(city: cm.CityMap, log: simulator.SimLog, scene_indices,
   scenes["host"] = HOST
   scenes["start_time"] = start
   scenes["end_time"] = start + num_frames * l5_format.TIMESTAMP_STEP_NS
-  return Records(scenes=scenes, frames=frames, agents=agents,
-                 faces=faces)
+  return Records(scenes=scenes, frames=frames, agents=agents, faces=faces)

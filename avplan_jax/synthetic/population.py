@@ -118,19 +118,22 @@ def _segment_distance(points, a, b) -> np.ndarray:
   abx, aby = (b - a)[:, 0], (b - a)[:, 1]
   px = points[:, 0, None] - a[None, :, 0]  # (M, L)
   py = points[:, 1, None] - a[None, :, 1]
-  t = np.clip((px * abx + py * aby) / np.maximum(abx * abx + aby * aby, 1e-9),
-              0.0, 1.0)
+  t = np.clip(
+      (px * abx + py * aby) / np.maximum(abx * abx + aby * aby, 1e-9), 0.0, 1.0
+  )
   dx, dy = px - t * abx, py - t * aby
   return np.sqrt((dx * dx + dy * dy).min(axis=0))
 
 
-def _may_be_near(low: np.ndarray, high: np.ndarray, points: np.ndarray,
-                 reach: float) -> np.ndarray:
+def _may_be_near(
+    low: np.ndarray, high: np.ndarray, points: np.ndarray, reach: float
+) -> np.ndarray:
   """(L,) bool boxes [low, high] (L, 2) that may come within `reach` of points
   (M, 2): false only where the box is farther than that from the points' box,
   so exact distances need only be computed for the rest."""
-  gap = np.maximum(np.maximum(low - points.max(axis=0),
-                              points.min(axis=0) - high), 0.0)
+  gap = np.maximum(
+      np.maximum(low - points.max(axis=0), points.min(axis=0) - high), 0.0
+  )
   return np.hypot(gap[:, 0], gap[:, 1]) <= reach + 1.0
 
 
@@ -140,15 +143,22 @@ def region_of(network: net_lib.LaneNetwork, route_points: np.ndarray):
   lanes = np.arange(network.num_lanes)
   start = network.centre[lanes, 0]
   end = network.centre[lanes, network.num_points - 1]
-  near = np.flatnonzero(segment & _may_be_near(
-      np.minimum(start, end), np.maximum(start, end), route_points, REGION_M))
+  near = np.flatnonzero(
+      segment
+      & _may_be_near(
+          np.minimum(start, end), np.maximum(start, end), route_points, REGION_M
+      )
+  )
   region = np.zeros(network.num_lanes, bool)
-  region[near] = _segment_distance(route_points, start[near],
-                                   end[near]) < REGION_M
+  region[near] = (
+      _segment_distance(route_points, start[near], end[near]) < REGION_M
+  )
   connector = ~segment
   pred = network.predecessors[:, 0]
   succ = network.successors[:, 0]
-  region |= connector & region[np.maximum(pred, 0)] & region[np.maximum(succ, 0)]
+  region |= (
+      connector & region[np.maximum(pred, 0)] & region[np.maximum(succ, 0)]
+  )
   preds = network.predecessors
   outside_pred = ((preds >= 0) & ~region[np.maximum(preds, 0)]).any(axis=1)
   entries = np.flatnonzero(region & segment & outside_pred)
@@ -161,28 +171,38 @@ def _traffic(rng, network, region, ego_lane, ego_s, mean_gap):
   k = int(np.ceil(length.max() / 6.0)) + 1
   mix = np.cumsum(agent_types.VEHICLE_MIX)
   kinds = np.array(agent_types.VEHICLE_KINDS)[
-      np.minimum((rng.random((len(lanes), k))[..., None] >= mix).sum(-1),
-                 len(mix) - 1)]
-  kinds = np.where((kinds == agent_types.CYCLIST)
-                   & ~network.outermost[lanes][:, None], agent_types.CAR, kinds)
+      np.minimum(
+          (rng.random((len(lanes), k))[..., None] >= mix).sum(-1), len(mix) - 1
+      )
+  ]
+  kinds = np.where(
+      (kinds == agent_types.CYCLIST) & ~network.outermost[lanes][:, None],
+      agent_types.CAR,
+      kinds,
+  )
   longest = agent_types.SIZE_HIGH[kinds, 0]
   gaps = 2.5 + rng.exponential(mean_gap, (len(lanes), k))
   # Front bumpers measured back from the stop line.
   first = rng.uniform(1.0, 1.0 + mean_gap, len(lanes))
   front = first[:, None] + np.concatenate(
       [np.zeros((len(lanes), 1)), np.cumsum((longest + gaps)[:, :-1], axis=1)],
-      axis=1)
+      axis=1,
+  )
   centre_s = length[:, None] - front - 0.5 * longest
   valid = centre_s - 0.5 * longest > 2.0
   lane = np.broadcast_to(lanes[:, None], centre_s.shape)
   near_ego = (lane == ego_lane) & (np.abs(centre_s - ego_s) < 22.0)
   valid &= ~near_ego
   speed = network.speed_limit[lane] * rng.uniform(0.2, 0.8, centre_s.shape)
-  return lane[valid], centre_s[valid], speed[valid], kinds[valid].astype(np.int8)
+  return (
+      lane[valid],
+      centre_s[valid],
+      speed[valid],
+      kinds[valid].astype(np.int8),
+  )
 
 
-def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
-              margin):
+def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn, margin):
   """Static objects along kerb lanes: xy (k, 2), yaw (k,), size (k, 3).
 
   lateral_fn(lanes (k,), sizes (k, 3)) gives each object's offset from its lane
@@ -195,7 +215,8 @@ def _kerbside(rng, network, region, fill, kind, spacing_fn, lateral_fn,
   k = int(np.ceil(length.max() / 4.0)) + 1
   spacing = spacing_fn((len(lanes), k))
   along = margin + np.concatenate(
-      [np.zeros((len(lanes), 1)), np.cumsum(spacing[:, :-1], axis=1)], axis=1)
+      [np.zeros((len(lanes), 1)), np.cumsum(spacing[:, :-1], axis=1)], axis=1
+  )
   keep = (along < length[:, None] - margin) & (rng.random(along.shape) < fill)
   lane = np.broadcast_to(lanes[:, None], along.shape)[keep]
   s = along[keep]
@@ -210,7 +231,9 @@ def _pedestrians(rng, ped_network, route_points, spacing):
   middle = ped_network.points[edges, 1]
   near = _may_be_near(middle, middle, route_points, REGION_M)
   edges, middle = edges[near], middle[near]
-  distance = np.linalg.norm(middle[:, None] - route_points[None], axis=-1).min(1)
+  distance = np.linalg.norm(middle[:, None] - route_points[None], axis=-1).min(
+      1
+  )
   edges = edges[distance < REGION_M]
   count = rng.poisson(ped_network.length[edges] / spacing)
   edge = np.repeat(edges, count)
@@ -226,8 +249,9 @@ def _pedestrians(rng, ped_network, route_points, spacing):
 CLOCK_SPAN_S = 3600.0  # scene clocks are drawn within this [s]
 
 
-def _clock(rng, city, network, start_lane: int, ego_s: float,
-           ego_v: float) -> float:
+def _clock(
+    rng, city, network, start_lane: int, ego_s: float, ego_v: float
+) -> float:
   """The signal clock at the start of the warm-up [s].
 
   A scene is a stretch of a longer drive: an ego that starts moving has come
@@ -241,30 +265,47 @@ def _clock(rng, city, network, start_lane: int, ego_s: float,
   if len(preds) == 0:
     return float(rng.uniform(0.0, CLOCK_SPAN_S))
   # Mostly straight on, as drives go (`city_map.MOVEMENT_WEIGHT`).
-  weights = np.array([cm.MOVEMENT_WEIGHT[int(network.movement[c])]
-                      for c in preds])
-  connector = int(preds[np.searchsorted(np.cumsum(weights),
-                                        rng.random() * weights.sum(),
-                                        side="right")])
+  weights = np.array(
+      [cm.MOVEMENT_WEIGHT[int(network.movement[c])] for c in preds]
+  )
+  connector = int(
+      preds[
+          np.searchsorted(
+              np.cumsum(weights), rng.random() * weights.sum(), side="right"
+          )
+      ]
+  )
   light = network.light[network.predecessors[connector, 0]]
   if light < 0:
     return float(rng.uniform(0.0, CLOCK_SPAN_S))
   start, green, cycle = signals.green_window(city, int(light))
-  passed = (start + cycle * rng.integers(1, int(CLOCK_SPAN_S // cycle))
-            + rng.uniform(0.0, green))
+  passed = (
+      start
+      + cycle * rng.integers(1, int(CLOCK_SPAN_S // cycle))
+      + rng.uniform(0.0, green)
+  )
   return float(passed + (network.length[connector] + ego_s) / ego_v)
 
 
-def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
-               ped_network: peds_lib.PedestrianNetwork, starts: np.ndarray,
-               seed: int, scene_index: int) -> SceneSetup:
+def draw_scene(
+    city: cm.CityMap,
+    network: net_lib.LaneNetwork,
+    ped_network: peds_lib.PedestrianNetwork,
+    starts: np.ndarray,
+    seed: int,
+    scene_index: int,
+) -> SceneSetup:
   """The initial state of scene `scene_index` of the dataset with `seed`."""
   key = scene_key(seed, scene_index)
   rng = np.random.default_rng([seed & 0xFFFFFFFF, scene_index, 0x706F70])
   weights = expert.road_weights(network, starts)
-  start_lane = int(starts[np.searchsorted(np.cumsum(weights),
-                                          rng.random() * weights.sum(),
-                                          side="right")])
+  start_lane = int(
+      starts[
+          np.searchsorted(
+              np.cumsum(weights), rng.random() * weights.sum(), side="right"
+          )
+      ]
+  )
   route = expert.plan_route(network, key, start_lane)
   ego_s = float(rng.uniform(0.1, 0.6) * network.length[start_lane])
   ego_v = float(rng.uniform(0.5, 0.95) * network.speed_limit[start_lane])
@@ -276,31 +317,61 @@ def draw_scene(city: cm.CityMap, network: net_lib.LaneNetwork,
   mean_gap = rng.uniform(*MEAN_GAP_M)
   vehicles = _traffic(rng, network, region, start_lane, ego_s, mean_gap)
   parked = _kerbside(
-      rng, network, region & network.parking, rng.uniform(*PARKING_FILL),
+      rng,
+      network,
+      region & network.parking,
+      rng.uniform(*PARKING_FILL),
       agent_types.PARKED_CAR,
       lambda shape: rng.uniform(5.9, 7.5, shape),
-      lambda lane, size: -(0.5 * network.width[lane] + 0.5 * cm.PARKING_STRIP_M
-                           + rng.uniform(-0.1, 0.1, len(lane))),
-      margin=10.0)
+      lambda lane, size: -(
+          0.5 * network.width[lane]
+          + 0.5 * cm.PARKING_STRIP_M
+          + rng.uniform(-0.1, 0.1, len(lane))
+      ),
+      margin=10.0,
+  )
   # Clutter stands on the sidewalk by the kerb, clear of the walkers' band.
   clutter = _kerbside(
-      rng, network, region, rng.uniform(0.04, 0.12), agent_types.CLUTTER,
+      rng,
+      network,
+      region,
+      rng.uniform(0.04, 0.12),
+      agent_types.CLUTTER,
       lambda shape: rng.uniform(6.0, 20.0, shape),
-      lambda lane, size: -(0.5 * network.width[lane]
-                           + np.where(network.parking[lane], cm.PARKING_STRIP_M,
-                                      cm.SHOULDER_M)
-                           + 0.1 + 0.5 * size[:, 1]),
-      margin=3.0)
-  pedestrians = _pedestrians(rng, ped_network, points,
-                             rng.uniform(*PEDESTRIAN_SPACING_M))
+      lambda lane, size: -(
+          0.5 * network.width[lane]
+          + np.where(network.parking[lane], cm.PARKING_STRIP_M, cm.SHOULDER_M)
+          + 0.1
+          + 0.5 * size[:, 1]
+      ),
+      margin=3.0,
+  )
+  pedestrians = _pedestrians(
+      rng, ped_network, points, rng.uniform(*PEDESTRIAN_SPACING_M)
+  )
   return SceneSetup(
-      scene_key=key, clock_s=clock_s, ego_route=route,
-      ego_s=ego_s, ego_v=ego_v, region=region, entry_lanes=entries,
+      scene_key=key,
+      clock_s=clock_s,
+      ego_route=route,
+      ego_s=ego_s,
+      ego_v=ego_v,
+      region=region,
+      entry_lanes=entries,
       arrival_rate=float(rng.uniform(*ARRIVAL_RATE)),
-      vehicle_lane=vehicles[0], vehicle_s=vehicles[1], vehicle_v=vehicles[2],
+      vehicle_lane=vehicles[0],
+      vehicle_s=vehicles[1],
+      vehicle_v=vehicles[2],
       vehicle_kind=vehicles[3],
-      parked_xy=parked[0], parked_yaw=parked[1], parked_size=parked[2],
-      clutter_xy=clutter[0], clutter_yaw=clutter[1], clutter_size=clutter[2],
-      ped_edge=pedestrians[0], ped_u=pedestrians[1],
-      ped_direction=pedestrians[2], ped_speed=pedestrians[3],
-      ped_lateral=pedestrians[4], ped_size=pedestrians[5])
+      parked_xy=parked[0],
+      parked_yaw=parked[1],
+      parked_size=parked[2],
+      clutter_xy=clutter[0],
+      clutter_yaw=clutter[1],
+      clutter_size=clutter[2],
+      ped_edge=pedestrians[0],
+      ped_u=pedestrians[1],
+      ped_direction=pedestrians[2],
+      ped_speed=pedestrians[3],
+      ped_lateral=pedestrians[4],
+      ped_size=pedestrians[5],
+  )

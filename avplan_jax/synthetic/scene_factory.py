@@ -5,7 +5,9 @@ import numpy as np
 from avplan_jax.data import structs
 
 
-def empty_map(num_lanes=4, lane_points=16, num_crosswalks=2, crosswalk_points=8):
+def empty_map(
+    num_lanes=4, lane_points=16, num_crosswalks=2, crosswalk_points=8
+):
   """A `MapPolylines` with the given padded sizes and nothing in it."""
   return structs.MapPolylines(
       lane_left=np.zeros((num_lanes, lane_points, 2), np.float32),
@@ -17,8 +19,14 @@ def empty_map(num_lanes=4, lane_points=16, num_crosswalks=2, crosswalk_points=8)
   )
 
 
-def straight_road_scene(num_frames=40, num_agents=3, speed=10.0, scene_index=0,
-                        padded_frames=None, padded_agents=None):
+def straight_road_scene(
+    num_frames=40,
+    num_agents=3,
+    speed=10.0,
+    scene_index=0,
+    padded_frames=None,
+    padded_agents=None,
+):
   """Ego drives along +x at `speed`; agent a drives ahead at x = 10*(a+1), y = 3.5.
 
   Lane 0 is a straight lane along the ego path (y in [-1.75, 1.75]) over x in

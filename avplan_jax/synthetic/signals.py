@@ -37,8 +37,7 @@ def _axis_phase(plan: np.ndarray, offset: np.ndarray, time_s: np.ndarray):
   return np.stack([since_0, since_1], -1), green, yellow
 
 
-def _junction_phase(city: cm.CityMap, junction: np.ndarray,
-                    time_s: np.ndarray):
+def _junction_phase(city: cm.CityMap, junction: np.ndarray, time_s: np.ndarray):
   """`_axis_phase` of the distinct junctions of elements `junction` (K,).
 
   Several lights and crosswalks share a junction: its phase is computed once.
@@ -47,15 +46,17 @@ def _junction_phase(city: cm.CityMap, junction: np.ndarray,
   and element_of (K,) the distinct junction of each element.
   """
   distinct, element_of = np.unique(junction, return_inverse=True)
-  since, green, yellow = _axis_phase(city.junction_plan[distinct],
-                                     city.junction_offset[distinct], time_s)
+  since, green, yellow = _axis_phase(
+      city.junction_plan[distinct], city.junction_offset[distinct], time_s
+  )
   return since, green, yellow, element_of
 
 
 def light_colours(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   """(S, NT) int8 colour (cm.RED/YELLOW/GREEN) of every light at scene clocks (S,)."""
-  since, green, yellow, junction = _junction_phase(city, city.light_junction,
-                                                   time_s)
+  since, green, yellow, junction = _junction_phase(
+      city, city.light_junction, time_s
+  )
   axis = city.light_axis
   mine = since[:, junction, axis]  # (S, NT)
   my_green = green[junction, axis]
@@ -91,9 +92,11 @@ def walk_allowed(city: cm.CityMap, time_s: np.ndarray) -> np.ndarray:
   if not signalised.any():
     return allowed
   since, green, _, junction = _junction_phase(
-      city, city.crosswalk_junction[signalised], time_s)
+      city, city.crosswalk_junction[signalised], time_s
+  )
   walk_axis = axis[signalised]
   mine = since[:, junction, walk_axis]
-  allowed[:, signalised] = (mine < green[junction, walk_axis]
-                            - WALK_MIN_REMAINING_S)
+  allowed[:, signalised] = (
+      mine < green[junction, walk_axis] - WALK_MIN_REMAINING_S
+  )
   return allowed

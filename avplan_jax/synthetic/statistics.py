@@ -21,9 +21,18 @@ from avplan_jax.synthetic import generate
 
 DISTANCE_BANDS_M = (20.0, 40.0, 60.0)
 SPEED_BINS_MPS = (0.0, 0.3, 2.0, 5.0, 8.0, 11.0, 14.0, np.inf)
-EVENT_NAMES = ("brake_for_leader", "stop_at_light", "stop_at_stop_sign",
-               "yield_at_junction", "yield_to_pedestrian", "left_turn",
-               "unprotected_left_turn", "right_turn", "merge", "lane_change")
+EVENT_NAMES = (
+    "brake_for_leader",
+    "stop_at_light",
+    "stop_at_stop_sign",
+    "yield_at_junction",
+    "yield_to_pedestrian",
+    "left_turn",
+    "unprotected_left_turn",
+    "right_turn",
+    "merge",
+    "lane_change",
+)
 
 
 def _ego_speed(frames: np.ndarray, scene_intervals: np.ndarray) -> np.ndarray:
@@ -36,8 +45,9 @@ def _ego_speed(frames: np.ndarray, scene_intervals: np.ndarray) -> np.ndarray:
   return np.concatenate(speeds) if speeds else np.zeros(0)
 
 
-def agent_statistics(frames: np.ndarray, agents: np.ndarray,
-                     threshold: float = 0.5) -> dict:
+def agent_statistics(
+    frames: np.ndarray, agents: np.ndarray, threshold: float = 0.5
+) -> dict:
   """Per-frame counts, distance bands and label mix of agent rows.
 
   Args:
@@ -45,7 +55,9 @@ def agent_statistics(frames: np.ndarray, agents: np.ndarray,
       index (intervals relative to agents[0]).
     threshold: the label filter (sum of CAR..ANIMAL probabilities > threshold).
   """
-  intervals = frames["agent_index_interval"] - frames["agent_index_interval"][0, 0]
+  intervals = (
+      frames["agent_index_interval"] - frames["agent_index_interval"][0, 0]
+  )
   counts = intervals[:, 1] - intervals[:, 0]
   frame_of_row = np.repeat(np.arange(len(frames)), counts)
   probs = agents["label_probabilities"]
@@ -57,28 +69,37 @@ def agent_statistics(frames: np.ndarray, agents: np.ndarray,
   mix = np.bincount(labels[kept], minlength=len(structs.L5_LABELS))
   return {
       "agents_per_frame_mean": float(counts.mean()),
-      "agents_per_frame_p10_p50_p90": [float(q) for q in
-                                       np.percentile(counts, [10, 50, 90])],
+      "agents_per_frame_p10_p50_p90": [
+          float(q) for q in np.percentile(counts, [10, 50, 90])
+      ],
       "kept_agents_per_frame_mean": float(kept_counts.mean()),
       "fraction_rows_filtered": float(1.0 - kept.mean()) if len(kept) else 0.0,
       "max_distance_m": float(distance.max()) if len(distance) else 0.0,
       "fraction_kept_within_m": {
-          f"{band:g}": float((distance[kept] < band).mean()) if kept.any()
-          else 0.0 for band in DISTANCE_BANDS_M},
-      "label_mix_kept": {structs.L5_LABELS[i]: float(mix[i] / max(mix.sum(), 1))
-                         for i in np.flatnonzero(mix)},
+          f"{band:g}": float((distance[kept] < band).mean())
+          if kept.any()
+          else 0.0
+          for band in DISTANCE_BANDS_M
+      },
+      "label_mix_kept": {
+          structs.L5_LABELS[i]: float(mix[i] / max(mix.sum(), 1))
+          for i in np.flatnonzero(mix)
+      },
   }
 
 
 def speed_statistics(speed: np.ndarray) -> dict:
   """Mean, percentiles and a histogram of ego speeds (n,) [m/s]."""
   hist, _ = np.histogram(speed, bins=np.array(SPEED_BINS_MPS))
-  names = [f"{lo:g}-{hi:g}" for lo, hi in zip(SPEED_BINS_MPS[:-1],
-                                               SPEED_BINS_MPS[1:])]
+  names = [
+      f"{lo:g}-{hi:g}"
+      for lo, hi in zip(SPEED_BINS_MPS[:-1], SPEED_BINS_MPS[1:])
+  ]
   return {
       "ego_speed_mean": float(speed.mean()),
-      "ego_speed_p10_p50_p90": [float(q) for q in
-                                np.percentile(speed, [10, 50, 90])],
+      "ego_speed_p10_p50_p90": [
+          float(q) for q in np.percentile(speed, [10, 50, 90])
+      ],
       "ego_speed_max": float(speed.max()),
       "ego_fraction_standing": float((speed < 0.3).mean()),
       "ego_speed_histogram": dict(zip(names, (hist / len(speed)).tolist())),
@@ -91,12 +112,15 @@ def event_statistics(events: list[dict], hours: float) -> dict:
   for name in EVENT_NAMES:
     # (Datasets written before an event kind was logged count none of it.)
     counts = np.array([e.get(name, 0) for e in events])
-    out[name] = {"per_hour": float(counts.sum() / hours),
-                 "fraction_of_scenes": float((counts > 0).mean())}
+    out[name] = {
+        "per_hour": float(counts.sum() / hours),
+        "fraction_of_scenes": float((counts > 0).mean()),
+    }
   reasons = events[0]["frames_by_reason"].keys() if events else ()
   out["frames_by_reason"] = {
       r: float(np.mean([e["frames_by_reason"][r] for e in events]))
-      for r in reasons}
+      for r in reasons
+  }
   return out
 
 
@@ -104,23 +128,25 @@ def dataset_statistics(folder: str, max_scenes: int | None = None) -> dict:
   """All of the above for the dataset in `folder` (first `max_scenes` scenes)."""
   zarr_path = os.path.join(folder, generate.ZARR_NAME)
   if not os.path.isdir(zarr_path):
-    raise FileNotFoundError(f"{folder}: no {generate.ZARR_NAME} (not a "
-                            "synthetic dataset folder)")
+    raise FileNotFoundError(
+        f"{folder}: no {generate.ZARR_NAME} (not a " "synthetic dataset folder)"
+    )
   group = zarr.open_group(zarr_path, mode="r")
   scenes = group["scenes"][:]
   if max_scenes is not None:
     scenes = scenes[:max_scenes]
   last_frame = int(scenes["frame_index_interval"][-1, 1])
   frames = group["frames"][:last_frame]
-  agents = group["agents"][:int(frames["agent_index_interval"][-1, 1])]
+  agents = group["agents"][: int(frames["agent_index_interval"][-1, 1])]
   hours = last_frame / structs.FRAMES_PER_HOUR
   stats = {"scenes": int(len(scenes)), "frames": last_frame, "hours": hours}
   stats.update(agent_statistics(frames, agents))
-  stats.update(speed_statistics(_ego_speed(frames,
-                                           scenes["frame_index_interval"])))
+  stats.update(
+      speed_statistics(_ego_speed(frames, scenes["frame_index_interval"]))
+  )
   events_path = os.path.join(folder, generate.EVENTS_FILE)
   if os.path.exists(events_path):
     with open(events_path) as f:
-      events = json.load(f)[:len(scenes)]
+      events = json.load(f)[: len(scenes)]
     stats["expert_events"] = event_statistics(events, hours)
   return stats

@@ -15,7 +15,6 @@ import numpy as np
 
 from avplan_jax.synthetic import city_map as cm
 
-
 # Lane use of each lane of an approach, by lane count (inner lane first).
 _LANE_USE = {
     1: ((cm.THROUGH, cm.LEFT, cm.RIGHT),),
@@ -42,7 +41,8 @@ class _Segment:
     """Distance from the centre line to the kerb right of a direction [m]."""
     park = self.street.parking[0 if forward else 1]
     return self.street.lanes * self.street.lane_width + (
-        cm.PARKING_STRIP_M if park else cm.SHOULDER_M)
+        cm.PARKING_STRIP_M if park else cm.SHOULDER_M
+    )
 
 
 @dataclasses.dataclass
@@ -58,17 +58,36 @@ class _Arm:
 def _street(rng: np.random.Generator) -> _Street:
   lanes = int(rng.choice([1, 2, 3], p=[0.35, 0.45, 0.2]))
   limit_mph = {1: [25, 30], 2: [25, 30, 35], 3: [30, 35]}[lanes]
-  return _Street(lanes=lanes, lane_width=float(rng.uniform(3.1, 3.6)),
-                 speed_limit=float(rng.choice(limit_mph)) * 0.44704,
-                 parking=(bool(rng.random() < 0.6), bool(rng.random() < 0.6)))
+  return _Street(
+      lanes=lanes,
+      lane_width=float(rng.uniform(3.1, 3.6)),
+      speed_limit=float(rng.choice(limit_mph)) * 0.44704,
+      parking=(bool(rng.random() < 0.6), bool(rng.random() < 0.6)),
+  )
 
 
 def grid(rng: np.random.Generator, params: cm.MapParams):
   """Nodes (N, 2), segments and the per-node list of incident segment ids."""
-  xs = np.concatenate([[0.0], np.cumsum(rng.uniform(
-      params.block_min_m, params.block_max_m, params.columns - 1))])
-  ys = np.concatenate([[0.0], np.cumsum(rng.uniform(
-      params.block_min_m, params.block_max_m, params.rows - 1))])
+  xs = np.concatenate(
+      [
+          [0.0],
+          np.cumsum(
+              rng.uniform(
+                  params.block_min_m, params.block_max_m, params.columns - 1
+              )
+          ),
+      ]
+  )
+  ys = np.concatenate(
+      [
+          [0.0],
+          np.cumsum(
+              rng.uniform(
+                  params.block_min_m, params.block_max_m, params.rows - 1
+              )
+          ),
+      ]
+  )
   gx, gy = np.meshgrid(xs, ys, indexing="ij")
   nodes = np.stack([gx.ravel(), gy.ravel()], -1)
   nodes += rng.uniform(-params.node_jitter_m, params.node_jitter_m, nodes.shape)
@@ -82,8 +101,9 @@ def grid(rng: np.random.Generator, params: cm.MapParams):
         segments.append(_Segment(node(i, j), node(i + 1, j), row_streets[j]))
       if j + 1 < params.rows:
         segments.append(_Segment(node(i, j), node(i, j + 1), col_streets[i]))
-  segments = _remove_some(rng, segments, len(nodes),
-                          params.removed_segment_fraction)
+  segments = _remove_some(
+      rng, segments, len(nodes), params.removed_segment_fraction
+  )
   return nodes, segments
 
 
@@ -108,7 +128,7 @@ def _remove_some(rng, segments, num_nodes, fraction):
     degree[seg.node_a] += 1
     degree[seg.node_b] += 1
   kept = list(segments)
-  for index in rng.permutation(len(segments))[:int(fraction * len(segments))]:
+  for index in rng.permutation(len(segments))[: int(fraction * len(segments))]:
     seg = segments[index]
     if degree[seg.node_a] <= 3 or degree[seg.node_b] <= 3:
       continue

@@ -20,14 +20,15 @@ from avplan_jax.data import structs
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import network as net_lib
 
-
 DT = 1.0 / structs.FRAME_RATE_HZ  # [s] one simulation step per logged frame
 ROUTE = 4  # lanes known ahead, the current one included
 LOOKAHEAD_M = 150.0
 KEY_SPAN = 1024.0  # > any lane length: (scene, lane, s) -> one sortable float
 MAX_DECELERATION = 8.0  # physical braking limit [m/s^2]
 YELLOW_DECELERATION = 3.0  # stop on yellow if it needs less than this [m/s^2]
-STOP_MARGIN_M = 1.0  # front bumper stops this far before a stop line / crosswalk
+STOP_MARGIN_M = (
+    1.0  # front bumper stops this far before a stop line / crosswalk
+)
 
 # Why a vehicle's acceleration is what it is (the binding constraint).
 FREE, LEADER, LIGHT, JUNCTION, STOP_SIGN, PEDESTRIAN = range(6)
@@ -102,14 +103,21 @@ _VEHICLE_FIELDS = tuple(f.name for f in dataclasses.fields(Vehicles))
 def select(veh: Vehicles, keep: np.ndarray) -> Vehicles:
   """The vehicles where keep (N,) bool is true, in order."""
   rows = keep.nonzero()[0]  # one mask scan for all fields
-  return Vehicles(**{name: getattr(veh, name).take(rows, axis=0)
-                     for name in _VEHICLE_FIELDS})
+  return Vehicles(
+      **{
+          name: getattr(veh, name).take(rows, axis=0)
+          for name in _VEHICLE_FIELDS
+      }
+  )
 
 
 def concatenate(first: Vehicles, second: Vehicles) -> Vehicles:
-  return Vehicles(**{name: np.concatenate([getattr(first, name),
-                                           getattr(second, name)])
-                     for name in _VEHICLE_FIELDS})
+  return Vehicles(
+      **{
+          name: np.concatenate([getattr(first, name), getattr(second, name)])
+          for name in _VEHICLE_FIELDS
+      }
+  )
 
 
 PLANNED_CHOICES = ROUTE - 1  # choices -1 .. -(ROUTE - 1) plan a new route
@@ -149,10 +157,10 @@ def slot_draws(scene_key: np.ndarray, num_slots: int) -> SlotDraws:
   choices = np.arange(-PLANNED_CHOICES, TABLED_CHOICES)
   return SlotDraws(
       params=counter_random.uniform(key, slot, STREAM_PARAMS, np.arange(10)),
-      lateral=counter_random.normal(key[..., 0], slot[..., 0],
-                                     STREAM_LATERAL),
+      lateral=counter_random.normal(key[..., 0], slot[..., 0], STREAM_LATERAL),
       kind=counter_random.uniform(key[..., 0], slot[..., 0], STREAM_PARAMS, 99),
-      choice=counter_random.uniform(key, slot, choices, STREAM_CHOICE))
+      choice=counter_random.uniform(key, slot, choices, STREAM_CHOICE),
+  )
 
 
 @dataclasses.dataclass

@@ -22,16 +22,19 @@ from avplan_jax.data import l5_format
 from avplan_jax.data import structs
 from avplan_jax.synthetic import perception
 
-_COMPRESSOR = numcodecs.Blosc(cname="lz4", clevel=5,
-                              shuffle=numcodecs.Blosc.SHUFFLE)
-_LABEL_NAMES = ["PERCEPTION_LABEL_" + name for name in structs.L5_LABELS[:-1]] + [
-    "AVRESEARCH_LABEL_DONTCARE"]
+_COMPRESSOR = numcodecs.Blosc(
+    cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE
+)
+_LABEL_NAMES = [
+    "PERCEPTION_LABEL_" + name for name in structs.L5_LABELS[:-1]
+] + ["AVRESEARCH_LABEL_DONTCARE"]
 
 
 @contextlib.contextmanager
 def _single_threaded_blosc():
   """Blosc compresses with threads by default, and its output then varies from
-  run to run (the decoded data does not); one thread makes chunks reproducible."""
+  run to run (the decoded data does not); one thread makes chunks reproducible.
+  """
   previous = blosc.use_threads
   blosc.use_threads = False
   try:
@@ -56,11 +59,17 @@ class L5ZarrWriter:
       self.group.attrs["labels"] = _LABEL_NAMES
       for name, dtype in l5_format.ARRAY_DTYPES.items():
         self.group.create_dataset(
-            name, shape=(0,), chunks=(l5_format.WRITE_CHUNKS[name],),
-            dtype=dtype, compressor=_COMPRESSOR)
+            name,
+            shape=(0,),
+            chunks=(l5_format.WRITE_CHUNKS[name],),
+            dtype=dtype,
+            compressor=_COMPRESSOR,
+        )
 
   def lengths(self) -> dict[str, int]:
-    return {name: int(self.group[name].shape[0]) for name in l5_format.ARRAY_DTYPES}
+    return {
+        name: int(self.group[name].shape[0]) for name in l5_format.ARRAY_DTYPES
+    }
 
   def append(self, records: perception.Records) -> None:
     """Appends a block whose intervals start at 0, shifting them into place."""
@@ -69,7 +78,9 @@ class L5ZarrWriter:
     scenes["frame_index_interval"] += lengths["frames"]
     frames = records.frames.copy()
     frames["agent_index_interval"] += lengths["agents"]
-    frames["traffic_light_faces_index_interval"] += lengths["traffic_light_faces"]
+    frames["traffic_light_faces_index_interval"] += lengths[
+        "traffic_light_faces"
+    ]
     # Children first: a reader never sees an interval pointing past the end.
     with _single_threaded_blosc():
       self.group["agents"].append(records.agents)
@@ -82,8 +93,10 @@ class L5ZarrWriter:
     for name, length in lengths.items():
       array = self.group[name]
       if array.shape[0] < length:
-        raise ValueError(f"{self.path}/{name}: has {array.shape[0]} rows, "
-                         f"cannot resume at {length}")
+        raise ValueError(
+            f"{self.path}/{name}: has {array.shape[0]} rows, "
+            f"cannot resume at {length}"
+        )
       chunk = array.chunks[0]
       last_start = (length // chunk) * chunk
       tail = array[last_start:length]

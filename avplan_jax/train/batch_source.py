@@ -56,7 +56,8 @@ def epoch_batches(source: BatchSource, epoch: int) -> Iterator:
     return iter(source.epoch(epoch))
   raise TypeError(
       f"{type(source).__name__} is not a batch source: it is neither callable "
-      "with an epoch index nor has an epoch(epoch) method")
+      "with an epoch index nor has an epoch(epoch) method"
+  )
 
 
 def phase_iterator(source: BatchSource, num_epochs: int):
@@ -96,17 +97,28 @@ class InMemoryRecords:
     return jax.tree.map(lambda field: field[indices], self._samples)
 
 
-def in_memory_batches(samples: structs.Sample, global_batch_size: int, *,
-                      seed: int = 0, shuffle: bool = True,
-                      drop_remainder: bool = True,
-                      process_index: Optional[int] = None,
-                      process_count: Optional[int] = None) -> loader.BatchLoader:
+def in_memory_batches(
+    samples: structs.Sample,
+    global_batch_size: int,
+    *,
+    seed: int = 0,
+    shuffle: bool = True,
+    drop_remainder: bool = True,
+    process_index: Optional[int] = None,
+    process_count: Optional[int] = None,
+) -> loader.BatchLoader:
   """A batch source over in-memory `samples` (tests, notebooks, small sets).
 
   Epochs are permutations drawn from (seed, epoch) (or the stored order), cut
   into global batches of which this process gets its contiguous slice.
   """
   return loader.BatchLoader(
-      InMemoryRecords(samples), global_batch_size, shuffle=shuffle, seed=seed,
-      drop_remainder=drop_remainder, process_index=process_index,
-      process_count=process_count, prefetch=0)
+      InMemoryRecords(samples),
+      global_batch_size,
+      shuffle=shuffle,
+      seed=seed,
+      drop_remainder=drop_remainder,
+      process_index=process_index,
+      process_count=process_count,
+      prefetch=0,
+  )

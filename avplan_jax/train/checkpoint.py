@@ -32,6 +32,7 @@ def _abstract(tree):
 def _grain_checkpoint():
   """grain.checkpoint, imported only by runs that save a Grain iterator."""
   import grain  # pylint: disable=g-import-not-at-top
+
   return grain.checkpoint
 
 
@@ -54,7 +55,8 @@ class Checkpointer:
   def __init__(self, directory: str, save_every_steps: int, keep: int):
     if save_every_steps < 1:
       raise ValueError(
-          f"config.train.checkpoint_every_steps={save_every_steps} must be >= 1")
+          f"config.train.checkpoint_every_steps={save_every_steps} must be >= 1"
+      )
     if keep < 1:
       raise ValueError(f"config.train.keep_checkpoints={keep} must be >= 1")
     self.directory = os.path.abspath(directory)
@@ -62,7 +64,8 @@ class Checkpointer:
     # The cadence is decided by `save`; the manager keeps the last k and, on
     # resume, deletes what a killed run left half-written.
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=keep, create=True, cleanup_tmp_directories=True)
+        max_to_keep=keep, create=True, cleanup_tmp_directories=True
+    )
     self._manager = ocp.CheckpointManager(self.directory, options=options)
 
   def latest_step(self) -> Optional[int]:
@@ -73,8 +76,13 @@ class Checkpointer:
     """Steps of the complete checkpoints kept, ascending."""
     return sorted(self._manager.all_steps())
 
-  def save(self, state: state_lib.TrainState, step: int,
-           force: bool = False, data_iterator=None) -> bool:
+  def save(
+      self,
+      state: state_lib.TrainState,
+      step: int,
+      force: bool = False,
+      data_iterator=None,
+  ) -> bool:
     """Saves `state` as `step` if step is a multiple of save_every_steps (or
     `force`); True if it saved. `data_iterator`: a Grain iterator whose state
     (read now, before this returns) is saved with it.
@@ -85,16 +93,22 @@ class Checkpointer:
     """
     if not (force or step % self.save_every_steps == 0):
       return False
-    items = dict(model=ocp.args.StandardSave(_model_item(state)),
-                 optimizer=ocp.args.StandardSave(_optimizer_item(state)))
+    items = dict(
+        model=ocp.args.StandardSave(_model_item(state)),
+        optimizer=ocp.args.StandardSave(_optimizer_item(state)),
+    )
     if data_iterator is not None:
       items["data"] = _grain_checkpoint().CheckpointSave(data_iterator)
-    return self._manager.save(step, force=True,
-                              args=ocp.args.Composite(**items))
+    return self._manager.save(
+        step, force=True, args=ocp.args.Composite(**items)
+    )
 
-  def restore(self, template: state_lib.TrainState,
-              step: Optional[int] = None,
-              data_iterator=None) -> state_lib.TrainState:
+  def restore(
+      self,
+      template: state_lib.TrainState,
+      step: Optional[int] = None,
+      data_iterator=None,
+  ) -> state_lib.TrainState:
     """`template` with every array replaced by checkpoint `step` (default latest).
 
     The template fixes structure, dtypes and shardings (e.g. a freshly created
@@ -110,18 +124,25 @@ class Checkpointer:
       raise FileNotFoundError(f"no checkpoint in {self.directory}")
     items = dict(
         model=ocp.args.StandardRestore(_abstract(_model_item(template))),
-        optimizer=ocp.args.StandardRestore(_abstract(_optimizer_item(template))))
+        optimizer=ocp.args.StandardRestore(
+            _abstract(_optimizer_item(template))
+        ),
+    )
     if data_iterator is not None:
       if not os.path.isdir(os.path.join(self.directory, str(step), "data")):
         raise FileNotFoundError(
             f"checkpoint {step} in {self.directory} holds no data position; "
-            f"it was not saved with a Grain data iterator")
+            f"it was not saved with a Grain data iterator"
+        )
       items["data"] = _grain_checkpoint().CheckpointRestore(data_iterator)
     restored = self._manager.restore(step, args=ocp.args.Composite(**items))
     model, optimizer = restored["model"], restored["optimizer"]
     return template.replace(
-        step=optimizer["step"], opt_state=optimizer["opt_state"],
-        params=model["params"], batch_stats=model["batch_stats"])
+        step=optimizer["step"],
+        opt_state=optimizer["opt_state"],
+        params=model["params"],
+        batch_stats=model["batch_stats"],
+    )
 
   def wait(self):
     """Blocks until background saves are on disk."""
@@ -168,12 +189,18 @@ def restore_variables(directory: str, template, step: Optional[int] = None):
   step = steps[-1] if step is None else int(step)
   if step not in steps:
     raise FileNotFoundError(
-        f"no checkpoint of step {step} in {directory}; available: {steps}")
+        f"no checkpoint of step {step} in {directory}; available: {steps}"
+    )
   # The step folder as `Checkpointer` names it (the manager's default format);
   # only the "model" item is read.
   step_dir = ocp.path.step.find_step_path(
-      directory, ocp.path.step.standard_name_format(), step=step)
+      directory, ocp.path.step.standard_name_format(), step=step
+  )
   with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as reader:
-    restored = reader.restore(step_dir, args=ocp.args.Composite(
-        model=ocp.args.StandardRestore(_abstract(template))))
+    restored = reader.restore(
+        step_dir,
+        args=ocp.args.Composite(
+            model=ocp.args.StandardRestore(_abstract(template))
+        ),
+    )
   return restored["model"]

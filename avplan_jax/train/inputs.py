@@ -42,8 +42,10 @@ def degrade_seed(config) -> int:
   if pinned >= 0:
     return int(pinned)
   if pinned != UNPINNED_SEED:
-    raise ValueError(f"config.degrade.seed must be >= 0 (pinned) or "
-                     f"{UNPINNED_SEED} (from config.seed), got {pinned!r}")
+    raise ValueError(
+        f"config.degrade.seed must be >= 0 (pinned) or "
+        f"{UNPINNED_SEED} (from config.seed), got {pinned!r}"
+    )
   key = step_lib.stream_key(config.seed, step_lib.DEGRADE_STREAM)
   return int(jax.random.randint(key, (), 0, 2**31 - 1))
 
@@ -72,13 +74,16 @@ def make_prepare_inputs(config, degrade: bool = True):
     if train:
       if degrade:
         samples = jax.vmap(degrade_lib.degrade_sample, in_axes=(0, None, None))(
-            samples, degrade_params, seed)
+            samples, degrade_params, seed
+        )
         if fleet is not None:
-          samples = fleet_mix.sense_batch(samples, fleet.params,
-                                          fleet.proportions, seed)
+          samples = fleet_mix.sense_batch(
+              samples, fleet.params, fleet.proportions, seed
+          )
       keys = jax.random.split(key, samples.ego_future_xy.shape[0])
       samples = jax.vmap(perturb_lib.perturb_sample, in_axes=(0, None, 0))(
-          samples, perturb_params, keys)
+          samples, perturb_params, keys
+      )
     rasters = rasterize_lib.rasterize_batch(samples, raster_params)
     return rasters, loss_lib.TrajectoryTarget.from_sample(samples)
 

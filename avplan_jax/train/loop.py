@@ -91,6 +91,7 @@ def _default_prepare_inputs(config, degrade: bool):
   # Imported here so that callers passing their own `prepare_inputs` (tests,
   # other raster pipelines) do not need the pipeline modules.
   from avplan_jax.train import inputs  # pylint: disable=g-import-not-at-top
+
   return inputs.make_prepare_inputs(config, degrade=degrade)
 
 
@@ -123,27 +124,36 @@ def plan_phase(config, phase: Phase, steps_per_epoch: int) -> PhasePlan:
   train_config = config.train
   num_steps = total_steps(steps_per_epoch, phase.epochs, train_config.max_steps)
   schedule = optimizer_lib.learning_rate_schedule(
-      train_config.schedule, phase.learning_rate, train_config.warmup_steps,
-      num_steps)
+      train_config.schedule,
+      phase.learning_rate,
+      train_config.warmup_steps,
+      num_steps,
+  )
   return PhasePlan(
-      model=planner.planner_from_config(config), schedule=schedule,
+      model=planner.planner_from_config(config),
+      schedule=schedule,
       tx=optimizer_lib.make_optimizer(schedule, train_config.weight_decay),
-      num_steps=num_steps, mesh=sharding.data_mesh())
+      num_steps=num_steps,
+      mesh=sharding.data_mesh(),
+  )
 
 
 def _fresh_state(plan: PhasePlan, seed: int, raster_hwc):
   """() -> step-0 state with fresh weights from (seed, INIT_STREAM)."""
+
   def fresh():
     init_key = step_lib.stream_key(seed, step_lib.INIT_STREAM)
-    variables = state_lib.init_variables(plan.model, init_key,
-                                         (1,) + tuple(raster_hwc))
+    variables = state_lib.init_variables(
+        plan.model, init_key, (1,) + tuple(raster_hwc)
+    )
     return state_lib.create_train_state(plan.model, plan.tx, variables)
 
   return fresh
 
 
-def initial_state(plan: PhasePlan, seed: int, raster_hwc,
-                  variables=None) -> state_lib.TrainState:
+def initial_state(
+    plan: PhasePlan, seed: int, raster_hwc, variables=None
+) -> state_lib.TrainState:
   """Step-0 state, replicated over the mesh: fresh weights from
   (seed, INIT_STREAM) for (H, W, C) rasters, or the given
   {"params", "batch_stats"} with a fresh optimizer state."""
@@ -151,17 +161,22 @@ def initial_state(plan: PhasePlan, seed: int, raster_hwc,
   if variables is not None:
     return jax.jit(
         lambda v: state_lib.create_train_state(plan.model, plan.tx, v),
-        out_shardings=replicated)(variables)
-  return state_lib.run_initializer(_fresh_state(plan, seed, raster_hwc),
-                                   out_shardings=replicated)
+        out_shardings=replicated,
+    )(variables)
+  return state_lib.run_initializer(
+      _fresh_state(plan, seed, raster_hwc), out_shardings=replicated
+  )
 
 
 def abstract_initial_state(plan: PhasePlan, seed: int, raster_hwc):
   """Shapes, dtypes and shardings of `initial_state`, computing nothing: the
   restore target of a resumed run (so resuming compiles no initialiser)."""
-  return jax.eval_shape(jax.jit(
-      _fresh_state(plan, seed, raster_hwc),
-      out_shardings=sharding.replicated_sharding(plan.mesh)))
+  return jax.eval_shape(
+      jax.jit(
+          _fresh_state(plan, seed, raster_hwc),
+          out_shardings=sharding.replicated_sharding(plan.mesh),
+      )
+  )
 
 
 def step_batches(batches, start_step: int, num_steps: int):
@@ -180,14 +195,16 @@ def step_batches(batches, start_step: int, num_steps: int):
     epoch, position = divmod(step, steps_per_epoch)
     stop = min(steps_per_epoch, position + num_steps - step)
     for host_batch in itertools.islice(
-        batch_source.epoch_batches(batches, epoch), position, stop):
+        batch_source.epoch_batches(batches, epoch), position, stop
+    ):
       yield step, _full_batch(host_batch, step, steps_per_epoch)
       step += 1
     if step < (epoch * steps_per_epoch + stop):
       raise ValueError(
           f"the batch source ended after {step - epoch * steps_per_epoch} "
           f"batches of epoch {epoch}; it promised steps_per_epoch="
-          f"{steps_per_epoch}")
+          f"{steps_per_epoch}"
+      )
 
 
 def _full_batch(host_batch, step: int, steps_per_epoch: int):
@@ -199,7 +216,8 @@ def _full_batch(host_batch, step: int, steps_per_epoch: int):
     raise ValueError(
         f"batch {position} of epoch {epoch} is padded "
         f"({int((~valid).sum())} invalid samples); training needs full "
-        "batches (a loader with drop_remainder=True)")
+        "batches (a loader with drop_remainder=True)"
+    )
   return samples
 
 
@@ -219,12 +237,15 @@ def phase_steps(data, start_step: int, num_steps: int, steps_per_epoch: int):
     try:
       found, host_batch = next(data)
     except StopIteration:
-      raise ValueError(f"the phase iterator ended before step {step} of "
-                       f"{num_steps}") from None
+      raise ValueError(
+          f"the phase iterator ended before step {step} of " f"{num_steps}"
+      ) from None
     if int(found) != step:
-      raise ValueError(f"the data iterator stands at step {int(found)}, the "
-                       f"training state at step {step}; its saved position "
-                       "does not belong to this checkpoint")
+      raise ValueError(
+          f"the data iterator stands at step {int(found)}, the "
+          f"training state at step {step}; its saved position "
+          "does not belong to this checkpoint"
+      )
     yield step, _full_batch(host_batch, step, steps_per_epoch)
     step += 1
 
@@ -235,7 +256,8 @@ def _check_batch(host_batch, expected: int, phase: str):
     raise ValueError(
         f"{phase}: the batch source yields batches of {size}, expected the "
         f"per-process batch size {expected} (config.train.batch_size / "
-        f"{jax.process_count()} processes)")
+        f"{jax.process_count()} processes)"
+    )
 
 
 class _IntervalMetrics:
@@ -259,14 +281,17 @@ class _IntervalMetrics:
     epoch, batch = divmod(step - 1, steps_per_epoch)
     raise FloatingPointError(
         f"{phase}: loss is {losses[bad]} at step {step} (epoch {epoch}, batch "
-        f"{batch}); stopping before it reaches a checkpoint")
+        f"{batch}); stopping before it reaches a checkpoint"
+    )
 
   def summary(self, global_batch_size: int):
     """Means over the interval, the last learning rate and the throughput."""
     host = jax.device_get(self.pending)
     elapsed = time.perf_counter() - self.started
-    record = {name: float(np.mean([m[name] for m in host]))
-              for name in ("loss", "ade", "fde", "grad_norm")}
+    record = {
+        name: float(np.mean([m[name] for m in host]))
+        for name in ("loss", "ade", "fde", "grad_norm")
+    }
     record["learning_rate"] = float(host[-1]["learning_rate"])
     record["samples_per_s"] = len(host) * global_batch_size / max(elapsed, 1e-9)
     return record
@@ -280,33 +305,41 @@ def evaluate(eval_step, state, eval_batches, batch_shard) -> dict:
     samples, valid = batch_source.unpack(host_batch)
     if valid is None:
       valid = np.ones(samples.ego_future_xy.shape[0], bool)
-    sums = eval_step(state, *sharding.host_batch_to_global((samples, valid),
-                                                           batch_shard))
-    totals = sums if totals is None else jax.tree.map(lambda a, b: a + b,
-                                                      totals, sums)
+    sums = eval_step(
+        state, *sharding.host_batch_to_global((samples, valid), batch_shard)
+    )
+    totals = (
+        sums
+        if totals is None
+        else jax.tree.map(lambda a, b: a + b, totals, sums)
+    )
   if totals is None:
     raise ValueError("the evaluation batch source yielded no batch")
   totals = jax.device_get(totals)
-  return {"loss": float(totals["loss_sum"] / max(totals["samples"], 1)),
-          "ade": float(totals["displacement_sum"]
-                       / max(totals["valid_steps"], 1))}
+  return {
+      "loss": float(totals["loss_sum"] / max(totals["samples"], 1)),
+      "ade": float(totals["displacement_sum"] / max(totals["valid_steps"], 1)),
+  }
 
 
-def _restore_or_init(plan, config, checkpointer, raster_hwc,
-                     init_checkpoint_dir, data=None):
+def _restore_or_init(
+    plan, config, checkpointer, raster_hwc, init_checkpoint_dir, data=None
+):
   """The phase's starting state: its own latest checkpoint (resume, setting the
   phase iterator `data`, if any, to the saved position), else the weights of
   `init_checkpoint_dir` (fine-tuning), else fresh weights."""
   if checkpointer.latest_step() is not None:
     return checkpointer.restore(
         abstract_initial_state(plan, config.seed, raster_hwc),
-        data_iterator=data)
+        data_iterator=data,
+    )
   if init_checkpoint_dir is None:
     return initial_state(plan, config.seed, raster_hwc)
   abstract = abstract_initial_state(plan, config.seed, raster_hwc)
   variables = checkpoint.restore_variables(
       _resolve_checkpoint_dir(init_checkpoint_dir),
-      {"params": abstract.params, "batch_stats": abstract.batch_stats})
+      {"params": abstract.params, "batch_stats": abstract.batch_stats},
+  )
   return initial_state(plan, config.seed, raster_hwc, variables)
 
 
@@ -321,9 +354,12 @@ class _StepBar:
   def __init__(self, total: int, initial: int, name: str, disable: bool):
     self._args = dict(total=total, desc=name, disable=disable, unit="step")
     self._compiling = initial < total  # a finished phase compiles nothing
-    self._bar = tqdm.tqdm(initial=initial, leave=not self._compiling,
-                          postfix="compiling" if self._compiling else None,
-                          **self._args)
+    self._bar = tqdm.tqdm(
+        initial=initial,
+        leave=not self._compiling,
+        postfix="compiling" if self._compiling else None,
+        **self._args,
+    )
 
   def update(self):
     """One more step done."""
@@ -348,8 +384,18 @@ class _StepBar:
     self.close()
 
 
-def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
-                train_step, evaluate_now, data=None):
+def _train_loop(
+    config,
+    phase,
+    plan,
+    state,
+    batches,
+    checkpointer,
+    writer,
+    train_step,
+    evaluate_now,
+    data=None,
+):
   """Steps from state.step to plan.num_steps: log, check, checkpoint, evaluate.
 
   `data`: the phase iterator of `batches` if it has one (its position is saved
@@ -360,13 +406,18 @@ def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
   batch_shard = sharding.batch_sharding(plan.mesh)
   start = int(jax.device_get(state.step))
   interval = _IntervalMetrics(start + 1)
-  steps = (step_batches(batches, start, plan.num_steps) if data is None else
-           phase_steps(data, start, plan.num_steps, steps_per_epoch))
-  with _StepBar(plan.num_steps, start, phase.name,
-                disable=jax.process_index() != 0) as bar:
+  steps = (
+      step_batches(batches, start, plan.num_steps)
+      if data is None
+      else phase_steps(data, start, plan.num_steps, steps_per_epoch)
+  )
+  with _StepBar(
+      plan.num_steps, start, phase.name, disable=jax.process_index() != 0
+  ) as bar:
     for step_index, host_batch in steps:
       state, metrics = train_step(
-          state, sharding.host_batch_to_global(host_batch, batch_shard))
+          state, sharding.host_batch_to_global(host_batch, batch_shard)
+      )
       interval.add(metrics)
       bar.update()
       done = step_index + 1
@@ -378,20 +429,39 @@ def _train_loop(config, phase, plan, state, batches, checkpointer, writer,
       if log_now:
         record = interval.summary(train_config.batch_size)
         bar.set_postfix(loss=f"{record['loss']:.3f}")
-        writer.write({"phase": phase.name, "step": done,
-                      "epoch": done / steps_per_epoch, **record})
+        writer.write(
+            {
+                "phase": phase.name,
+                "step": done,
+                "epoch": done / steps_per_epoch,
+                **record,
+            }
+        )
         interval = _IntervalMetrics(done + 1)
       if save_now:
         checkpointer.save(state, done, force=is_last, data_iterator=data)
       if evaluate_now is not None and (done % steps_per_epoch == 0 or is_last):
-        writer.write({"phase": "eval", "step": done,
-                      "epoch": done / steps_per_epoch, **evaluate_now(state)})
+        writer.write(
+            {
+                "phase": "eval",
+                "step": done,
+                "epoch": done / steps_per_epoch,
+                **evaluate_now(state),
+            }
+        )
   return state
 
 
-def run_phase(config, workdir: str, batches, phase: Phase, *,
-              init_checkpoint_dir: Optional[str] = None,
-              eval_batches=None, prepare_inputs=None) -> state_lib.TrainState:
+def run_phase(
+    config,
+    workdir: str,
+    batches,
+    phase: Phase,
+    *,
+    init_checkpoint_dir: Optional[str] = None,
+    eval_batches=None,
+    prepare_inputs=None,
+) -> state_lib.TrainState:
   """Trains for one phase; resumes from workdir's checkpoints when present.
 
   Args:
@@ -421,21 +491,35 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
   if prepare_inputs is None:
     prepare_inputs = _default_prepare_inputs(config, phase.degrade)
   first_batch, _ = batch_source.unpack(
-      next(batch_source.epoch_batches(batches, 0)))
-  _check_batch(first_batch, sharding.per_process_batch_size(
-      config.train.batch_size, plan.mesh.size, jax.process_count()), phase.name)
+      next(batch_source.epoch_batches(batches, 0))
+  )
+  _check_batch(
+      first_batch,
+      sharding.per_process_batch_size(
+          config.train.batch_size, plan.mesh.size, jax.process_count()
+      ),
+      phase.name,
+  )
 
   train_step = step_lib.make_train_step(
-      prepare_inputs, seed=config.seed, yaw_weight=config.train.yaw_weight,
-      learning_rate_fn=plan.schedule, state_sharding=replicated,
-      batch_sharding=batch_shard)
+      prepare_inputs,
+      seed=config.seed,
+      yaw_weight=config.train.yaw_weight,
+      learning_rate_fn=plan.schedule,
+      state_sharding=replicated,
+      batch_sharding=batch_shard,
+  )
   evaluate_now = None
   if eval_batches is not None:
     eval_step = step_lib.make_eval_step(
-        prepare_inputs, yaw_weight=config.train.yaw_weight,
-        state_sharding=replicated, batch_sharding=batch_shard)
-    evaluate_now = lambda state: evaluate(eval_step, state, eval_batches,
-                                          batch_shard)
+        prepare_inputs,
+        yaw_weight=config.train.yaw_weight,
+        state_sharding=replicated,
+        batch_sharding=batch_shard,
+    )
+    evaluate_now = lambda state: evaluate(
+        eval_step, state, eval_batches, batch_shard
+    )
 
   raster_hwc = raster_shape(prepare_inputs, first_batch)
   if is_main:
@@ -443,17 +527,36 @@ def run_phase(config, workdir: str, batches, phase: Phase, *,
     save_config(config, workdir)
   steps_per_epoch = int(batches.steps_per_epoch)
   data = batch_source.phase_iterator(
-      batches, max(1, -(-plan.num_steps // steps_per_epoch)))
+      batches, max(1, -(-plan.num_steps // steps_per_epoch))
+  )
   try:
-    with checkpoint.Checkpointer(
-        checkpoint_dir(workdir), config.train.checkpoint_every_steps,
-        config.train.keep_checkpoints) as checkpointer, metrics_log.MetricsWriter(
-            os.path.join(workdir, METRICS_FILE), enabled=is_main,
-            tensorboard_dir=tensorboard_dir(workdir)) as writer:
-      state = _restore_or_init(plan, config, checkpointer, raster_hwc,
-                               init_checkpoint_dir, data)
-      state = _train_loop(config, phase, plan, state, batches, checkpointer,
-                          writer, train_step, evaluate_now, data)
+    with (
+        checkpoint.Checkpointer(
+            checkpoint_dir(workdir),
+            config.train.checkpoint_every_steps,
+            config.train.keep_checkpoints,
+        ) as checkpointer,
+        metrics_log.MetricsWriter(
+            os.path.join(workdir, METRICS_FILE),
+            enabled=is_main,
+            tensorboard_dir=tensorboard_dir(workdir),
+        ) as writer,
+    ):
+      state = _restore_or_init(
+          plan, config, checkpointer, raster_hwc, init_checkpoint_dir, data
+      )
+      state = _train_loop(
+          config,
+          phase,
+          plan,
+          state,
+          batches,
+          checkpointer,
+          writer,
+          train_step,
+          evaluate_now,
+          data,
+      )
       checkpointer.wait()
   finally:
     if data is not None:
@@ -469,17 +572,34 @@ def _resolve_checkpoint_dir(init_checkpoint_dir: str) -> str:
   return nested if os.path.isdir(nested) else path
 
 
-def train_and_evaluate(config, workdir: str, batches, eval_batches=None,
-                       prepare_inputs=None) -> state_lib.TrainState:
+def train_and_evaluate(
+    config, workdir: str, batches, eval_batches=None, prepare_inputs=None
+) -> state_lib.TrainState:
   """Pre-trains on (degraded) data for config.train.epochs; see `run_phase`."""
-  phase = Phase(name="train", epochs=config.train.epochs,
-                learning_rate=config.train.learning_rate, degrade=True)
-  return run_phase(config, workdir, batches, phase, eval_batches=eval_batches,
-                   prepare_inputs=prepare_inputs)
+  phase = Phase(
+      name="train",
+      epochs=config.train.epochs,
+      learning_rate=config.train.learning_rate,
+      degrade=True,
+  )
+  return run_phase(
+      config,
+      workdir,
+      batches,
+      phase,
+      eval_batches=eval_batches,
+      prepare_inputs=prepare_inputs,
+  )
 
 
-def finetune(config, workdir: str, init_checkpoint_dir: str, batches,
-             eval_batches=None, prepare_inputs=None) -> state_lib.TrainState:
+def finetune(
+    config,
+    workdir: str,
+    init_checkpoint_dir: str,
+    batches,
+    eval_batches=None,
+    prepare_inputs=None,
+) -> state_lib.TrainState:
   """Fine-tunes a pre-trained planner on AV-grade data.
 
   Starts from the params and batch_stats of the newest checkpoint in
@@ -493,13 +613,22 @@ def finetune(config, workdir: str, init_checkpoint_dir: str, batches,
     # Its checkpoints would pass for this phase's own and be "resumed".
     raise ValueError(
         f"init_checkpoint_dir {init_checkpoint_dir} is the checkpoint folder of "
-        f"workdir {workdir}; fine-tune into a different workdir")
+        f"workdir {workdir}; fine-tune into a different workdir"
+    )
   phase = Phase(
-      name="finetune", epochs=config.finetune.epochs,
-      learning_rate=(config.train.learning_rate
-                     * config.finetune.learning_rate_factor),
-      degrade=False)
-  return run_phase(config, workdir, batches, phase,
-                   init_checkpoint_dir=init_checkpoint_dir,
-                   eval_batches=eval_batches, prepare_inputs=prepare_inputs)
-
+      name="finetune",
+      epochs=config.finetune.epochs,
+      learning_rate=(
+          config.train.learning_rate * config.finetune.learning_rate_factor
+      ),
+      degrade=False,
+  )
+  return run_phase(
+      config,
+      workdir,
+      batches,
+      phase,
+      init_checkpoint_dir=init_checkpoint_dir,
+      eval_batches=eval_batches,
+      prepare_inputs=prepare_inputs,
+  )

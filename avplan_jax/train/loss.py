@@ -38,8 +38,11 @@ class TrajectoryTarget:
 
   @classmethod
   def from_sample(cls, sample: structs.Sample) -> "TrajectoryTarget":
-    return cls(xy=sample.ego_future_xy, yaw=sample.ego_future_yaw,
-               valid=sample.ego_future_valid)
+    return cls(
+        xy=sample.ego_future_xy,
+        yaw=sample.ego_future_yaw,
+        valid=sample.ego_future_valid,
+    )
 
 
 def safe_norm(vectors):
@@ -108,8 +111,9 @@ def last_valid_index(valid):
 def at_last_valid_step(per_step, valid):
   """(..., T) values, (..., T) bool -> (...) the value at each row's last valid
   step, 0 where no step is valid: the FDE's step (module docstring)."""
-  final = jnp.take_along_axis(per_step, last_valid_index(valid)[..., None],
-                              -1)[..., 0]
+  final = jnp.take_along_axis(per_step, last_valid_index(valid)[..., None], -1)[
+      ..., 0
+  ]
   return jnp.where(valid.any(-1), final, 0.0)
 
 

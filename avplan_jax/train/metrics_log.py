@@ -54,8 +54,9 @@ class MetricsWriter:
   """Appends records to `path` (only where `enabled`, e.g. process 0), and to
   TensorBoard event files in `tensorboard_dir` if given."""
 
-  def __init__(self, path: str, enabled: bool = True,
-               tensorboard_dir: str | None = None):
+  def __init__(
+      self, path: str, enabled: bool = True, tensorboard_dir: str | None = None
+  ):
     self.path = path
     self._file = None
     self._events = None
@@ -69,7 +70,9 @@ class MetricsWriter:
     """Appends one record (a flat mapping of names to scalars/strings)."""
     if self._file is None:
       return
-    self._file.write(json.dumps({k: _plain(v) for k, v in record.items()}) + "\n")
+    self._file.write(
+        json.dumps({k: _plain(v) for k, v in record.items()}) + "\n"
+    )
     self._file.flush()
     if self._events is not None and "step" in record:
       for tag, value in scalars(record).items():

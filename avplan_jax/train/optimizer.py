@@ -12,8 +12,9 @@ import optax
 SCHEDULES = ("warmup_cosine", "warmup_constant")
 
 
-def learning_rate_schedule(name: str, peak_learning_rate: float,
-                           warmup_steps: int, total_steps: int) -> optax.Schedule:
+def learning_rate_schedule(
+    name: str, peak_learning_rate: float, warmup_steps: int, total_steps: int
+) -> optax.Schedule:
   """Linear warmup from 0 to the peak, then cosine decay to 0 or constant.
 
   Args:
@@ -27,10 +28,14 @@ def learning_rate_schedule(name: str, peak_learning_rate: float,
     step -> learning rate.
   """
   if name not in SCHEDULES:
-    raise ValueError(f"config.train.schedule={name!r} is not one of {SCHEDULES}")
+    raise ValueError(
+        f"config.train.schedule={name!r} is not one of {SCHEDULES}"
+    )
   if total_steps < 1:
-    raise ValueError(f"total_steps={total_steps} must be positive (is the "
-                     "training set empty?)")
+    raise ValueError(
+        f"total_steps={total_steps} must be positive (is the "
+        "training set empty?)"
+    )
   if warmup_steps < 0:
     raise ValueError(f"config.train.warmup_steps={warmup_steps} is negative")
   warmup_steps = min(warmup_steps, total_steps)
@@ -39,7 +44,8 @@ def learning_rate_schedule(name: str, peak_learning_rate: float,
     after = optax.constant_schedule(peak_learning_rate)
   else:
     after = optax.cosine_decay_schedule(
-        peak_learning_rate, max(total_steps - warmup_steps, 1))
+        peak_learning_rate, max(total_steps - warmup_steps, 1)
+    )
   if warmup_steps == 0:
     return after
   return optax.join_schedules([warmup, after], [warmup_steps])
@@ -54,7 +60,8 @@ def decay_mask(params):
   return jax.tree.map(lambda leaf: leaf.ndim > 1, params)
 
 
-def make_optimizer(schedule: optax.Schedule,
-                   weight_decay: float) -> optax.GradientTransformation:
+def make_optimizer(
+    schedule: optax.Schedule, weight_decay: float
+) -> optax.GradientTransformation:
   """AdamW with the given schedule and decoupled weight decay on kernels."""
   return optax.adamw(schedule, weight_decay=weight_decay, mask=decay_mask)

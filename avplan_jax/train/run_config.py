@@ -22,8 +22,14 @@ from avplan_jax import config_overrides
 
 CONFIG_FILE = "config.json"
 # What a training run writes into its workdir (removed by `discard_run`).
-RUN_OUTPUTS = ("config.json", "metrics.jsonl", "tensorboard", "checkpoints",
-               "eval", "finetune")
+RUN_OUTPUTS = (
+    "config.json",
+    "metrics.jsonl",
+    "tensorboard",
+    "checkpoints",
+    "eval",
+    "finetune",
+)
 
 
 class WorkdirConfigError(ValueError):
@@ -54,34 +60,43 @@ def load_run_config(workdir: str) -> ml_collections.ConfigDict:
     ValueError: unreadable JSON, or keys/types that do not fit the base config.
   """
   from configs import base  # pylint: disable=g-import-not-at-top
+
   path = config_path(workdir)
   if not os.path.isfile(path):
     raise FileNotFoundError(
-        f"{path}: not found; --workdir must be a training run's folder")
+        f"{path}: not found; --workdir must be a training run's folder"
+    )
   try:
     with open(path, encoding="utf-8") as f:
       saved = json.load(f)
   except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
     raise ValueError(f"{path}: cannot read the run's config: {e}") from e
   if not isinstance(saved, dict):
-    raise ValueError(f"{path}: expected a JSON object, found "
-                     f"{type(saved).__name__}")
+    raise ValueError(
+        f"{path}: expected a JSON object, found " f"{type(saved).__name__}"
+    )
   try:
     return config_overrides.apply_overrides(
-        base.get_config(), config_identity.flatten(saved), where=path)
+        base.get_config(), config_identity.flatten(saved), where=path
+    )
   except (KeyError, TypeError) as e:
-    raise ValueError(f"{path} does not fit configs/base.py: "
-                     f"{e.args[0] if e.args else e}") from e
+    raise ValueError(
+        f"{path} does not fit configs/base.py: " f"{e.args[0] if e.args else e}"
+    ) from e
 
 
 def identity_sections(finetune: bool) -> tuple[str, ...]:
   """The config sections a workdir of this phase must agree on."""
-  return (config_identity.FINETUNE_SECTIONS if finetune
-          else config_identity.TRAINING_SECTIONS)
+  return (
+      config_identity.FINETUNE_SECTIONS
+      if finetune
+      else config_identity.TRAINING_SECTIONS
+  )
 
 
-def check_workdir(config: ml_collections.ConfigDict, workdir: str,
-                  finetune: bool = False) -> None:
+def check_workdir(
+    config: ml_collections.ConfigDict, workdir: str, finetune: bool = False
+) -> None:
   """Passes if `workdir` is new, or holds a run of this config (to resume).
 
   Raises:
@@ -91,27 +106,33 @@ def check_workdir(config: ml_collections.ConfigDict, workdir: str,
   """
   workdir = os.path.abspath(workdir)
   path = config_path(workdir)
-  hint = ("use another --workdir, or --overwrite to discard the run in it and "
-          "train afresh")
+  hint = (
+      "use another --workdir, or --overwrite to discard the run in it and "
+      "train afresh"
+  )
   if not os.path.exists(path):
     checkpoints = os.path.join(workdir, "checkpoints")
     if os.path.isdir(checkpoints) and os.listdir(checkpoints):
       raise WorkdirConfigError(
           f"{checkpoints} holds checkpoints but {path} is missing, so which "
-          f"config made them cannot be checked; {hint}")
+          f"config made them cannot be checked; {hint}"
+      )
     return
   try:
     saved = load_run_config(workdir)
   except (FileNotFoundError, ValueError) as e:
     raise WorkdirConfigError(f"{e}; {hint}") from e
   names = identity_sections(finetune)
-  found = config_identity.differences(config_identity.sections(saved, names),
-                                      config_identity.sections(config, names))
+  found = config_identity.differences(
+      config_identity.sections(saved, names),
+      config_identity.sections(config, names),
+  )
   if found:
     raise WorkdirConfigError(
         f"{workdir} holds a run of another config ("
         + config_identity.describe_differences(found, "workdir", "this run")
-        + f"); {hint}")
+        + f"); {hint}"
+    )
 
 
 def discard_run(workdir: str) -> list[str]:

@@ -20,8 +20,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 DATA_AXIS = "data"
 
 # Environment variables of launchers that start one process per host.
-_PROCESS_COUNT_VARIABLES = ("JAX_NUM_PROCESSES", "SLURM_NTASKS",
-                            "OMPI_COMM_WORLD_SIZE")
+_PROCESS_COUNT_VARIABLES = (
+    "JAX_NUM_PROCESSES",
+    "SLURM_NTASKS",
+    "OMPI_COMM_WORLD_SIZE",
+)
 
 
 def distributed_init_kwargs(environ: Mapping[str, str]) -> Optional[dict]:
@@ -31,6 +34,7 @@ def distributed_init_kwargs(environ: Mapping[str, str]) -> Optional[dict]:
   JAX_PROCESS_ID give the rest, or jax detects them from the cluster), or when a
   SLURM/Open MPI launcher reports more than one task (jax detects everything).
   """
+
   def count(name):
     value = environ.get(name, "")
     if not value:
@@ -39,13 +43,16 @@ def distributed_init_kwargs(environ: Mapping[str, str]) -> Optional[dict]:
       return int(value)
     except ValueError:
       raise ValueError(
-          f"environment variable {name}={value!r} is not an integer") from None
+          f"environment variable {name}={value!r} is not an integer"
+      ) from None
 
   kwargs = {}
   if environ.get("JAX_COORDINATOR_ADDRESS"):
     kwargs["coordinator_address"] = environ["JAX_COORDINATOR_ADDRESS"]
-    for name, key in (("JAX_NUM_PROCESSES", "num_processes"),
-                      ("JAX_PROCESS_ID", "process_id")):
+    for name, key in (
+        ("JAX_NUM_PROCESSES", "num_processes"),
+        ("JAX_PROCESS_ID", "process_id"),
+    ):
       if count(name) is not None:
         kwargs[key] = count(name)
     return kwargs
@@ -73,8 +80,11 @@ def data_mesh(devices=None) -> Mesh:
   # Grouped by process, so each process's devices own a contiguous block of the
   # global batch (see `process_local_slice`).
   devices = sorted(devices, key=lambda d: (d.process_index, d.id))
-  return Mesh(np.asarray(devices), (DATA_AXIS,),
-              axis_types=(jax.sharding.AxisType.Auto,))
+  return Mesh(
+      np.asarray(devices),
+      (DATA_AXIS,),
+      axis_types=(jax.sharding.AxisType.Auto,),
+  )
 
 
 def batch_sharding(mesh: Mesh) -> NamedSharding:
@@ -87,22 +97,26 @@ def replicated_sharding(mesh: Mesh) -> NamedSharding:
   return NamedSharding(mesh, PartitionSpec())
 
 
-def per_process_batch_size(global_batch_size: int, num_devices: int,
-                           process_count: int) -> int:
+def per_process_batch_size(
+    global_batch_size: int, num_devices: int, process_count: int
+) -> int:
   """Examples each process feeds per step; checks the batch splits evenly."""
   if global_batch_size < 1 or global_batch_size % num_devices:
     raise ValueError(
         f"config.train.batch_size={global_batch_size} must be a positive "
-        f"multiple of the number of devices ({num_devices})")
+        f"multiple of the number of devices ({num_devices})"
+    )
   if global_batch_size % process_count:
     raise ValueError(
         f"config.train.batch_size={global_batch_size} must be a multiple of "
-        f"the number of processes ({process_count})")
+        f"the number of processes ({process_count})"
+    )
   return global_batch_size // process_count
 
 
-def process_local_slice(global_batch_size: int, process_index: int,
-                        process_count: int) -> slice:
+def process_local_slice(
+    global_batch_size: int, process_index: int, process_count: int
+) -> slice:
   """Positions, within one global batch, of the examples this process reads.
 
   Process p reads the p-th contiguous block, matching the order in which the
@@ -117,4 +131,5 @@ def host_batch_to_global(host_batch, sharding: NamedSharding):
   """Per-process numpy batch (leading dim B / processes) -> global jax.Arrays."""
   return jax.tree.map(
       lambda x: jax.make_array_from_process_local_data(sharding, np.asarray(x)),
-      host_batch)
+      host_batch,
+  )

@@ -10,7 +10,6 @@ import jax.numpy as jnp
 import optax
 from flax.training import train_state
 
-
 # An initialiser runs once, but its many random draws take XLA:CPU's optimiser
 # ~10 s to compile even for a tiny net; unoptimised it compiles in ~1 s (and
 # draws the same weights to within an ulp). Other backends compile it quickly.
@@ -26,7 +25,8 @@ def run_initializer(fn, *args, out_shardings=None):
   lowered = jax.jit(fn, out_shardings=out_shardings).lower(*args)
   on_cpu = jax.default_backend() == "cpu"
   return lowered.compile(
-      compiler_options=_CPU_INIT_COMPILER_OPTIONS if on_cpu else None)(*args)
+      compiler_options=_CPU_INIT_COMPILER_OPTIONS if on_cpu else None
+  )(*args)
 
 
 class TrainState(train_state.TrainState):
@@ -48,13 +48,20 @@ def init_variables(model: nn.Module, rng, raster_shape):
   """
   rasters = jnp.zeros(raster_shape, jnp.float32)
   variables = model.init(rng, rasters, train=False)
-  return {"params": variables["params"],
-          "batch_stats": variables.get("batch_stats", {})}
+  return {
+      "params": variables["params"],
+      "batch_stats": variables.get("batch_stats", {}),
+  }
 
 
-def create_train_state(model: nn.Module, tx: optax.GradientTransformation,
-                       variables) -> TrainState:
+def create_train_state(
+    model: nn.Module, tx: optax.GradientTransformation, variables
+) -> TrainState:
   """A step-0 state holding `variables` ({"params", "batch_stats"}) and a fresh
   optimizer state for `tx`."""
-  return TrainState.create(apply_fn=model.apply, params=variables["params"],
-                           batch_stats=variables["batch_stats"], tx=tx)
+  return TrainState.create(
+      apply_fn=model.apply,
+      params=variables["params"],
+      batch_stats=variables["batch_stats"],
+      tx=tx,
+  )

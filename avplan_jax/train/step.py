@@ -23,8 +23,10 @@ from avplan_jax.data import structs
 from avplan_jax.train import loss as loss_lib
 from avplan_jax.train import state as state_lib
 
-PrepareInputs = Callable[[structs.Sample, jax.Array, bool],
-                         tuple[jax.Array, loss_lib.TrajectoryTarget]]
+PrepareInputs = Callable[
+    [structs.Sample, jax.Array, bool],
+    tuple[jax.Array, loss_lib.TrajectoryTarget],
+]
 
 # Independent random streams derived from the run's seed.
 INIT_STREAM = 0
@@ -42,9 +44,15 @@ def step_key(seed: int, step):
   return jax.random.fold_in(stream_key(seed, STEP_STREAM), step)
 
 
-def train_step(state: state_lib.TrainState, samples: structs.Sample, *,
-               prepare_inputs: PrepareInputs, seed: int, yaw_weight: float,
-               learning_rate_fn: optax.Schedule):
+def train_step(
+    state: state_lib.TrainState,
+    samples: structs.Sample,
+    *,
+    prepare_inputs: PrepareInputs,
+    seed: int,
+    yaw_weight: float,
+    learning_rate_fn: optax.Schedule,
+):
   """One optimizer step on a batch.
 
   Args:
@@ -63,8 +71,11 @@ def train_step(state: state_lib.TrainState, samples: structs.Sample, *,
 
   def loss_fn(params):
     predicted, updates = state.apply_fn(
-        {"params": params, "batch_stats": state.batch_stats}, rasters,
-        train=True, mutable=["batch_stats"])
+        {"params": params, "batch_stats": state.batch_stats},
+        rasters,
+        train=True,
+        mutable=["batch_stats"],
+    )
     loss = loss_lib.trajectory_loss(predicted, target, yaw_weight)
     return loss, (predicted, updates["batch_stats"])
 
@@ -83,13 +94,21 @@ def train_step(state: state_lib.TrainState, samples: structs.Sample, *,
 
 def predict(state: state_lib.TrainState, rasters):
   """(B, H, W, C) rasters -> (B, T, 3) planned poses, BatchNorm in eval mode."""
-  return state.apply_fn({"params": state.params,
-                         "batch_stats": state.batch_stats}, rasters, train=False)
+  return state.apply_fn(
+      {"params": state.params, "batch_stats": state.batch_stats},
+      rasters,
+      train=False,
+  )
 
 
-def eval_step(state: state_lib.TrainState, samples: structs.Sample,
-              sample_valid, *, prepare_inputs: PrepareInputs,
-              yaw_weight: float):
+def eval_step(
+    state: state_lib.TrainState,
+    samples: structs.Sample,
+    sample_valid,
+    *,
+    prepare_inputs: PrepareInputs,
+    yaw_weight: float,
+):
   """Sums over an AV-grade batch (no degradation, no perturbation).
 
   Sums, not means, so batches combine exactly: ADE = displacement_sum /
@@ -108,7 +127,8 @@ def eval_step(state: state_lib.TrainState, samples: structs.Sample,
   target = target.replace(valid=target.valid & sample_valid[:, None])
   predicted = predict(state, rasters)
   per_sample = jnp.where(
-      sample_valid, loss_lib.per_sample_loss(predicted, target, yaw_weight), 0.0)
+      sample_valid, loss_lib.per_sample_loss(predicted, target, yaw_weight), 0.0
+  )
   displacement = loss_lib.displacement_per_step(predicted[..., :2], target)
   return {
       "loss_sum": per_sample.sum(),
@@ -118,9 +138,15 @@ def eval_step(state: state_lib.TrainState, samples: structs.Sample,
   }
 
 
-def make_train_step(prepare_inputs: PrepareInputs, *, seed: int,
-                    yaw_weight: float, learning_rate_fn: optax.Schedule,
-                    state_sharding, batch_sharding):
+def make_train_step(
+    prepare_inputs: PrepareInputs,
+    *,
+    seed: int,
+    yaw_weight: float,
+    learning_rate_fn: optax.Schedule,
+    state_sharding,
+    batch_sharding,
+):
   """`train_step` jitted for data parallelism.
 
   Args:
@@ -131,20 +157,35 @@ def make_train_step(prepare_inputs: PrepareInputs, *, seed: int,
     (state, samples) -> (state, metrics); the input state is donated. Metrics
     come back replicated.
   """
-  step = functools.partial(train_step, prepare_inputs=prepare_inputs, seed=seed,
-                           yaw_weight=yaw_weight,
-                           learning_rate_fn=learning_rate_fn)
-  return jax.jit(step, in_shardings=(state_sharding, batch_sharding),
-                 out_shardings=(state_sharding, state_sharding),
-                 donate_argnums=(0,))
+  step = functools.partial(
+      train_step,
+      prepare_inputs=prepare_inputs,
+      seed=seed,
+      yaw_weight=yaw_weight,
+      learning_rate_fn=learning_rate_fn,
+  )
+  return jax.jit(
+      step,
+      in_shardings=(state_sharding, batch_sharding),
+      out_shardings=(state_sharding, state_sharding),
+      donate_argnums=(0,),
+  )
 
 
-def make_eval_step(prepare_inputs: PrepareInputs, *, yaw_weight: float,
-                   state_sharding, batch_sharding):
+def make_eval_step(
+    prepare_inputs: PrepareInputs,
+    *,
+    yaw_weight: float,
+    state_sharding,
+    batch_sharding,
+):
   """`eval_step` jitted like `make_train_step`: (state, samples, sample_valid)
   -> sums; the state is not donated."""
-  step = functools.partial(eval_step, prepare_inputs=prepare_inputs,
-                           yaw_weight=yaw_weight)
-  return jax.jit(step,
-                 in_shardings=(state_sharding, batch_sharding, batch_sharding),
-                 out_shardings=state_sharding)
+  step = functools.partial(
+      eval_step, prepare_inputs=prepare_inputs, yaw_weight=yaw_weight
+  )
+  return jax.jit(
+      step,
+      in_shardings=(state_sharding, batch_sharding, batch_sharding),
+      out_shardings=state_sharding,
+  )

@@ -18,8 +18,12 @@ from avplan_jax.workflows import sweep_figures
 from avplan_jax.sweeps import sensor_budget
 
 
-def draw_fronts(cells: Sequence[sensor_budget.Cell], metrics: Sequence[str],
-                budget_usd: float, path: str) -> str:
+def draw_fronts(
+    cells: Sequence[sensor_budget.Cell],
+    metrics: Sequence[str],
+    budget_usd: float,
+    path: str,
+) -> str:
   """Writes the figure to `path` (PNG) and returns its absolute path."""
   fig = mpl_figure.Figure(figsize=(5.5 * len(metrics), 4.2))
   axes = fig.subplots(1, len(metrics), squeeze=False)[0]
@@ -30,18 +34,31 @@ def draw_fronts(cells: Sequence[sensor_budget.Cell], metrics: Sequence[str],
     high = np.array([c.metrics[metric].high for c in cells])
     bounded = np.isfinite(low) & np.isfinite(high)
     err = np.where(bounded, [value - low, high - value], 0.0)
-    ax.errorbar(cost, value, yerr=err, fmt="o", color="0.4", capsize=3,
-                label="cells (95 %)")
+    ax.errorbar(
+        cost,
+        value,
+        yerr=err,
+        fmt="o",
+        color="0.4",
+        capsize=3,
+        label="cells (95 %)",
+    )
     for c, x, y in zip(cells, cost, value):
-      ax.annotate(c.name, (x, y), fontsize=6, xytext=(3, 3),
-                  textcoords="offset points")
+      ax.annotate(
+          c.name, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points"
+      )
     front = [s.cell for s in sensor_budget.front_steps(cells, metric)]
     if front:
       index = {c.name: i for i, c in enumerate(cells)}
       fx = cost[[index[n] for n in front]]
       fy = value[[index[n] for n in front]]
-      ax.step(np.append(fx, fx[-1] * 1.5), np.append(fy, fy[-1]), where="post",
-              color="tab:blue", label="Pareto front")
+      ax.step(
+          np.append(fx, fx[-1] * 1.5),
+          np.append(fy, fy[-1]),
+          where="post",
+          color="tab:blue",
+          label="Pareto front",
+      )
       ax.plot(fx, fy, "o", color="tab:blue")
     if budget_usd > 0:
       ax.axvline(budget_usd, color="tab:red", linestyle="--", label="budget")

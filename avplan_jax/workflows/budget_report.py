@@ -23,8 +23,10 @@ def write_report(budget_config, results_dir: str, out_dir: str) -> str:
   """
   rows = results.read_rows(results_dir)
   if not rows:
-    raise FileNotFoundError(f"{os.path.join(results_dir, 'results')}: no result "
-                            "rows (results/<cell>__seed<k>.json)")
+    raise FileNotFoundError(
+        f"{os.path.join(results_dir, 'results')}: no result "
+        "rows (results/<cell>__seed<k>.json)"
+    )
   metrics = tuple(budget_config.metrics)
   budget = float(budget_config.budget_usd)
   cells, skipped = sensor_budget.cells_of(rows, budget_config)
@@ -33,10 +35,13 @@ def write_report(budget_config, results_dir: str, out_dir: str) -> str:
     path = os.path.join(out_dir, budget_config.figure)
     budget_front.draw_fronts(cells, metrics, budget, path)
     figure = os.path.basename(path)
-  text, payload = sensor_budget.report_markdown(cells, skipped, metrics, budget,
-                                                figure)
+  text, payload = sensor_budget.report_markdown(
+      cells, skipped, metrics, budget, figure
+  )
   os.makedirs(out_dir, exist_ok=True)
   with open(os.path.join(out_dir, "sensor_budget.md"), "w") as f:
     f.write(text)
-  results.write_json_atomic(os.path.join(out_dir, "sensor_budget.json"), payload)
+  results.write_json_atomic(
+      os.path.join(out_dir, "sensor_budget.json"), payload
+  )
   return payload["recommendation"]

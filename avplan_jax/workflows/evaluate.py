@@ -52,8 +52,9 @@ INFLUENCE_PICTURES = 4  # the most influenced samples are drawn
 load_run_config = run_config.load_run_config
 
 
-def evaluation_config(config, data_path: Optional[str],
-                      overrides: Optional[dict] = None) -> ml_collections.ConfigDict:
+def evaluation_config(
+    config, data_path: Optional[str], overrides: Optional[dict] = None
+) -> ml_collections.ConfigDict:
   """The run's config as evaluation uses it: `data_path` (an L5-layout
   dataset: real L5 or synthetic) as the validation set if given, the caller's
   `overrides` ({"eval.influence": True, ...}), and the validation frames every
@@ -65,9 +66,12 @@ def evaluation_config(config, data_path: Optional[str],
   config = config_overrides.apply_overrides(config, changes, where="evaluation")
   stride = config.eval.open_loop_frame_stride
   if stride < 1:
-    raise ValueError(f"config.eval.open_loop_frame_stride must be >= 1, got {stride}")
+    raise ValueError(
+        f"config.eval.open_loop_frame_stride must be >= 1, got {stride}"
+    )
   return config_overrides.apply_overrides(
-      config, {"data.frame_stride": stride}, where="evaluation")
+      config, {"data.frame_stride": stride}, where="evaluation"
+  )
 
 
 def _shape_mismatches(restored, template) -> list[str]:
@@ -77,9 +81,11 @@ def _shape_mismatches(restored, template) -> list[str]:
   for path, leaf in jax.tree_util.tree_flatten_with_path(template)[0]:
     got = flat_restored.get(path)
     if got is None or tuple(np.shape(got)) != tuple(leaf.shape):
-      found.append(f"{jax.tree_util.keystr(path)}: checkpoint "
-                   f"{None if got is None else tuple(np.shape(got))}, config "
-                   f"{tuple(leaf.shape)}")
+      found.append(
+          f"{jax.tree_util.keystr(path)}: checkpoint "
+          f"{None if got is None else tuple(np.shape(got))}, config "
+          f"{tuple(leaf.shape)}"
+      )
   return found
 
 
@@ -103,54 +109,74 @@ def restore_model(config, workdir: str, step: Optional[int] = None):
   step = steps[-1] if step is None else int(step)
   if step not in steps:
     raise FileNotFoundError(
-        f"{directory}: no checkpoint of step {step}; available: {steps}")
+        f"{directory}: no checkpoint of step {step}; available: {steps}"
+    )
   where = os.path.join(directory, str(step))
 
   model = planner.planner_from_config(config)
   raster_params = rasterize.RasterParams.from_config(config.raster)
   width, height = raster_params.raster_size
   raster_shape = (1, height, width, rasterize.num_channels(raster_params))
-  template = jax.eval_shape(lambda: state_lib.init_variables(
-      model, jax.random.key(0), raster_shape))
-  described = (f"the model of the config (model.name={config.model.name!r}, "
-               f"model.width={config.model.width}, rasters (H, W, C) = "
-               f"{raster_shape[1:]})")
+  template = jax.eval_shape(
+      lambda: state_lib.init_variables(model, jax.random.key(0), raster_shape)
+  )
+  described = (
+      f"the model of the config (model.name={config.model.name!r}, "
+      f"model.width={config.model.width}, rasters (H, W, C) = "
+      f"{raster_shape[1:]})"
+  )
   try:
     variables = checkpoint.restore_variables(directory, template, step)
   except FileNotFoundError:
     raise
   except Exception as e:  # orbax raises many kinds; the path is what matters
-    raise ValueError(f"{where}: cannot restore it as {described}: "
-                     f"{type(e).__name__}: {e}") from e
+    raise ValueError(
+        f"{where}: cannot restore it as {described}: "
+        f"{type(e).__name__}: {e}"
+    ) from e
   # Orbax restores whatever shapes were saved, so a mismatch is caught here.
   mismatches = _shape_mismatches(variables, template)
   if mismatches:
     raise ValueError(
         f"{where} does not match {described} ({len(mismatches)} arrays differ): "
-        + "; ".join(mismatches[:4]))
+        + "; ".join(mismatches[:4])
+    )
   return model, variables, raster_params, step
 
 
 def _influence_batches(config):
   """Evaluation batches of `config.eval.influence_samples` validation samples,
   evenly spaced over the set (so many scenes are represented)."""
-  records = tfds_builders.open_samples(tfds_builders.build_sample_records(
-      provision.scene_source(config, "val"), config.data))
+  records = tfds_builders.open_samples(
+      tfds_builders.build_sample_records(
+          provision.scene_source(config, "val"), config.data
+      )
+  )
   count = min(config.eval.influence_samples, len(records))
-  indices = np.unique(np.linspace(0, len(records) - 1, count).round().astype(int))
+  indices = np.unique(
+      np.linspace(0, len(records) - 1, count).round().astype(int)
+  )
   return provision.loaders(config).eval_loader(records, config, indices=indices)
 
 
 def raster_extent_m(raster_params) -> tuple[float, float, float, float]:
   """(x_min, x_max, y_min, y_max) [m] of the ego-frame area a raster shows."""
-  (width, height), (cx, cy) = raster_params.raster_size, raster_params.ego_center
+  (width, height), (cx, cy) = (
+      raster_params.raster_size,
+      raster_params.ego_center,
+  )
   size = raster_params.pixel_size
-  return (-cx * width * size, (1 - cx) * width * size,
-          -cy * height * size, (1 - cy) * height * size)
+  return (
+      -cx * width * size,
+      (1 - cx) * width * size,
+      -cy * height * size,
+      (1 - cy) * height * size,
+  )
 
 
-def evaluate_policy(policy, config, output_dir: str,
-                    header: Optional[dict] = None) -> dict:
+def evaluate_policy(
+    policy, config, output_dir: str, header: Optional[dict] = None
+) -> dict:
   """Runs the evaluations `config.eval` enables and writes all outputs.
 
   Args:
@@ -167,59 +193,90 @@ def evaluate_policy(policy, config, output_dir: str,
   if config.eval.open_loop:
     batches = provision.validation_batches(config)
     metrics["open_loop"] = open_loop.evaluate_open_loop(
-        policy, ((b.data, b.valid) for b in batches.epoch(0)),
-        num_batches=batches.steps_per_epoch)
-    report.write_table_csv(report.step_error_rows(metrics["open_loop"]),
-                           os.path.join(output_dir, "step_error.csv"))
-    eval_plots.plot_step_error(metrics["open_loop"],
-                               os.path.join(output_dir, "step_error.png"))
+        policy,
+        ((b.data, b.valid) for b in batches.epoch(0)),
+        num_batches=batches.steps_per_epoch,
+    )
+    report.write_table_csv(
+        report.step_error_rows(metrics["open_loop"]),
+        os.path.join(output_dir, "step_error.csv"),
+    )
+    eval_plots.plot_step_error(
+        metrics["open_loop"], os.path.join(output_dir, "step_error.png")
+    )
   if config.eval.closed_loop:
     scenes = provision.validation_scenes(config)
     first = next(iter(scenes.epoch(0))).data
     params = closed_loop.ClosedLoopParams.from_config(
-        config, first.ego_yaw.shape[-1], reactive=True)
+        config, first.ego_yaw.shape[-1], reactive=True
+    )
     outcomes, metrics["closed_loop"] = closed_loop.simulate_agent_modes(
-        policy, lambda: ((b.data, b.valid) for b in scenes.epoch(0)), params,
-        closed_loop.agent_modes(config.eval), num_batches=scenes.steps_per_epoch)
+        policy,
+        lambda: ((b.data, b.valid) for b in scenes.epoch(0)),
+        params,
+        closed_loop.agent_modes(config.eval),
+        num_batches=scenes.steps_per_epoch,
+    )
     # Per-scene counts: the sweep's intervals resample scenes (sweeps/intervals.py);
     # a second agent mode's counts carry its metric prefix ("reactive_").
     per_scene = {}
     for i, (mode, records) in enumerate(outcomes.items()):
-      name = "closed_loop_scenes.csv" if i == 0 else f"closed_loop_scenes_{mode}.csv"
+      name = (
+          "closed_loop_scenes.csv"
+          if i == 0
+          else f"closed_loop_scenes_{mode}.csv"
+      )
       report.write_table_csv(records, os.path.join(output_dir, name))
       prefix = "" if i == 0 else f"{mode}_"
-      per_scene.update({key if key == "scene_index" else prefix + key: value
-                        for key, value in closed_loop.per_scene_counts(records).items()})
+      per_scene.update(
+          {
+              key if key == "scene_index" else prefix + key: value
+              for key, value in closed_loop.per_scene_counts(records).items()
+          }
+      )
     metrics["closed_loop"]["per_scene"] = per_scene
     eval_plots.plot_closed_loop_outcomes(
-        metrics["closed_loop"], os.path.join(output_dir,
-                                             "closed_loop_outcomes.png"))
+        metrics["closed_loop"],
+        os.path.join(output_dir, "closed_loop_outcomes.png"),
+    )
   if config.eval.influence:
     params = influence.InfluenceParams.from_config(config.eval)
     batches = _influence_batches(config)
     metrics["influence"], examples = influence.evaluate_influence(
-        policy, ((b.data, b.valid) for b in batches.epoch(0)), params,
-        num_batches=batches.steps_per_epoch, num_examples=INFLUENCE_PICTURES)
+        policy,
+        ((b.data, b.valid) for b in batches.epoch(0)),
+        params,
+        num_batches=batches.steps_per_epoch,
+        num_examples=INFLUENCE_PICTURES,
+    )
     influence_plots.plot_influence_histograms(
-        metrics["influence"], os.path.join(output_dir, "influence_histograms.png"))
+        metrics["influence"],
+        os.path.join(output_dir, "influence_histograms.png"),
+    )
     for rank, (sample, values) in enumerate(examples):
       influence_plots.plot_sample_influence(
-          sample, values,
+          sample,
+          values,
           os.path.join(output_dir, "influence_samples", f"sample_{rank}.png"),
           very_influential=params.very_influential,
           extent_m=raster_extent_m(
-              rasterize.RasterParams.from_config(config.raster)),
+              rasterize.RasterParams.from_config(config.raster)
+          ),
           title=f"scene {int(sample.scene_index)} frame "
-                f"{int(sample.frame_index)}: max influence {values.max():.3f}")
+          f"{int(sample.frame_index)}: max influence {values.max():.3f}",
+      )
   report.write_json(metrics, os.path.join(output_dir, "metrics.json"))
   report.write_metrics_csv(metrics, os.path.join(output_dir, "metrics.csv"))
   return metrics
 
 
-def evaluate_checkpoint(workdir: str, step: Optional[int] = None,
-                        data_path: Optional[str] = None,
-                        output_dir: Optional[str] = None,
-                        overrides: Optional[dict] = None) -> dict:
+def evaluate_checkpoint(
+    workdir: str,
+    step: Optional[int] = None,
+    data_path: Optional[str] = None,
+    output_dir: Optional[str] = None,
+    overrides: Optional[dict] = None,
+) -> dict:
   """Evaluates checkpoint `step` (default latest) of a training workdir.
 
   Args:
@@ -237,13 +294,19 @@ def evaluate_checkpoint(workdir: str, step: Optional[int] = None,
   """
   config = evaluation_config(load_run_config(workdir), data_path, overrides)
   model, variables, raster_params, step = restore_model(config, workdir, step)
-  policy = policies.make_model_policy(model.apply, variables, raster_params,
-                                      policies.headings_for(config))
-  output_dir = os.path.abspath(output_dir or os.path.join(
-      os.path.abspath(workdir), EVAL_FOLDER, f"step_{step}"))
-  header = {"step": step, "workdir": os.path.abspath(workdir),
-            "output_dir": output_dir,
-            "data_path": provision.dataset_path(config, "val")}
+  policy = policies.make_model_policy(
+      model.apply, variables, raster_params, policies.headings_for(config)
+  )
+  output_dir = os.path.abspath(
+      output_dir
+      or os.path.join(os.path.abspath(workdir), EVAL_FOLDER, f"step_{step}")
+  )
+  header = {
+      "step": step,
+      "workdir": os.path.abspath(workdir),
+      "output_dir": output_dir,
+      "data_path": provision.dataset_path(config, "val"),
+  }
   return evaluate_policy(policy, config, output_dir, header)
 
 
@@ -252,8 +315,10 @@ def headline(metrics: dict) -> str:
   lines = [f"step {metrics.get('step')}: {metrics.get('output_dir')}"]
   if "open_loop" in metrics:
     o = metrics["open_loop"]
-    lines.append(f"  open loop:   ADE {o['ade']:.4f} m, FDE {o['fde']:.4f} m over "
-                 f"{o['num_samples']} samples")
+    lines.append(
+        f"  open loop:   ADE {o['ade']:.4f} m, FDE {o['fde']:.4f} m over "
+        f"{o['num_samples']} samples"
+    )
   if "closed_loop" in metrics:
     c = metrics["closed_loop"]
     agents = c.get("agents", "log_replay").replace("_", " ")
@@ -265,7 +330,8 @@ def headline(metrics: dict) -> str:
         f"{c['collisions_side']}, rear {c['collisions_rear']}, "
         f"{c['passive_rear_collisions']} of them rear with a slower ego), off "
         f"reference {c['off_reference']}, {c['num_scenes']} scenes, "
-        f"{c['distance_m'] / 1000:.2f} km")
+        f"{c['distance_m'] / 1000:.2f} km"
+    )
     if "reactive_collision_rate" in c:
       lines.append(
           f"  closed loop (reactive agents): collision rate "
@@ -273,10 +339,13 @@ def headline(metrics: dict) -> str:
           f"{c['reactive_collision_rate_per_simulated_step']:.5f} per simulated "
           f"step ({c['reactive_collisions']} collisions: front "
           f"{c['reactive_collisions_front']}, side {c['reactive_collisions_side']},"
-          f" rear {c['reactive_collisions_rear']})")
+          f" rear {c['reactive_collisions_rear']})"
+      )
   if "influence" in metrics:
     i = metrics["influence"]
-    lines.append(f"  influence:   {i['very_influential']} very / "
-                 f"{i['slightly_influential']} slightly influential of "
-                 f"{i['num_agents']} agents")
+    lines.append(
+        f"  influence:   {i['very_influential']} very / "
+        f"{i['slightly_influential']} slightly influential of "
+        f"{i['num_agents']} agents"
+    )
   return "\n".join(lines)

@@ -41,8 +41,9 @@ def _split_hours_and_seed(data_config, split: str) -> tuple[float, int]:
 def synthetic_dir(data_config, split: str) -> str:
   """Where the synthetic dataset of `split` lives under `data.root`."""
   hours, seed = _split_hours_and_seed(data_config, split)
-  return os.path.join(data_config.root, "synthetic",
-                      f"{split}_{hours:g}h_seed{seed}")
+  return os.path.join(
+      data_config.root, "synthetic", f"{split}_{hours:g}h_seed{seed}"
+  )
 
 
 # Disk per hour of synthetic driving at the base config's sample settings
@@ -58,8 +59,11 @@ SCENE_RECORD_BYTES_PER_HOUR = 27 * MIB
 
 def bytes_per_hour(data_config) -> float:
   """Estimated disk of one hour of synthetic driving with its records."""
-  return (SCENE_BYTES_PER_HOUR + SCENE_RECORD_BYTES_PER_HOUR
-          + SAMPLE_RECORD_BYTES_PER_HOUR / max(data_config.frame_stride, 1))
+  return (
+      SCENE_BYTES_PER_HOUR
+      + SCENE_RECORD_BYTES_PER_HOUR
+      + SAMPLE_RECORD_BYTES_PER_HOUR / max(data_config.frame_stride, 1)
+  )
 
 
 def missing_data_bytes(data_config) -> float:
@@ -67,8 +71,11 @@ def missing_data_bytes(data_config) -> float:
   not generated yet, with their records (0 for L5 sources)."""
   if data_config.source != "synthetic":
     return 0.0
-  hours = sum(_split_hours_and_seed(data_config, split)[0] for split in SPLITS
-              if not os.path.isdir(synthetic_dir(data_config, split)))
+  hours = sum(
+      _split_hours_and_seed(data_config, split)[0]
+      for split in SPLITS
+      if not os.path.isdir(synthetic_dir(data_config, split))
+  )
   return hours * bytes_per_hour(data_config)
 
 
@@ -93,7 +100,8 @@ def check_disk_space(data_config) -> None:
         f"{data_config.root}: it needs about {needed / gib:.1f} GiB "
         f"({bytes_per_hour(data_config) / gib:.2f} GiB per hour of driving at "
         f"frame_stride={data_config.frame_stride}), {free / gib:.1f} GiB are "
-        f"free; free some space or set --config.data.root to a larger disk")
+        f"free; free some space or set --config.data.root to a larger disk"
+    )
 
 
 def dataset_path(config, split: str) -> str:
@@ -108,18 +116,24 @@ def dataset_path(config, split: str) -> str:
   if data.source == "l5":
     path = data.train_path if split == "train" else data.val_path
     if not path:
-      raise ValueError(f"config.data.source='l5' needs config.data.{split}_path "
-                       f"(an L5 .zarr or its folder)")
+      raise ValueError(
+          f"config.data.source='l5' needs config.data.{split}_path "
+          f"(an L5 .zarr or its folder)"
+      )
     return path
   if data.source != "synthetic":
-    raise ValueError(f"config.data.source={data.source!r}: expected 'synthetic' "
-                     f"or 'l5'")
+    raise ValueError(
+        f"config.data.source={data.source!r}: expected 'synthetic' " f"or 'l5'"
+    )
   hours, seed = _split_hours_and_seed(data, split)
   out = synthetic_dir(data, split)
   # Both splits and their records, before the first is generated.
   check_disk_space(data)
   from avplan_jax.synthetic import generate  # heavy; only for synthetic sources
-  generate.generate_dataset(out, hours=hours, seed=seed)  # reuses a finished one
+
+  generate.generate_dataset(
+      out, hours=hours, seed=seed
+  )  # reuses a finished one
   return out
 
 
@@ -128,15 +142,18 @@ class SceneSubset:
 
   def __init__(self, source, num_scenes: int):
     if not 0 < num_scenes <= source.num_scenes:
-      raise ValueError(f"{source.path}: cannot take {num_scenes} of "
-                       f"{source.num_scenes} scenes")
+      raise ValueError(
+          f"{source.path}: cannot take {num_scenes} of "
+          f"{source.num_scenes} scenes"
+      )
     self._source = source
     self.dataset = source.dataset
     self.path = source.path
     self.road_map = source.road_map
     self.num_scenes = num_scenes
-    self.fingerprint = (f"{tfds_builders.path_digest(source.path)}"
-                        f":first{num_scenes}")
+    self.fingerprint = (
+        f"{tfds_builders.path_digest(source.path)}" f":first{num_scenes}"
+    )
 
   def read_scene(self, index: int) -> structs.SceneLog:
     if not 0 <= index < self.num_scenes:
@@ -147,7 +164,9 @@ class SceneSubset:
 def finetune_scene_count(num_scenes: int, fraction: float) -> int:
   """Scenes in the fine-tuning set: ceil(fraction * num_scenes), at least 1."""
   if not 0.0 < fraction <= 1.0:
-    raise ValueError(f"config.finetune.train_fraction={fraction} must be in (0, 1]")
+    raise ValueError(
+        f"config.finetune.train_fraction={fraction} must be in (0, 1]"
+    )
   return max(1, min(num_scenes, math.ceil(fraction * num_scenes - 1e-9)))
 
 
@@ -155,8 +174,9 @@ def scene_source(config, split: str, finetune: bool = False):
   """The `datasets.SceneSource` of a split (the fine-tuning subset if asked)."""
   source = datasets.open_scene_source(dataset_path(config, split), config)
   if finetune:
-    count = finetune_scene_count(source.num_scenes,
-                                 config.finetune.train_fraction)
+    count = finetune_scene_count(
+        source.num_scenes, config.finetune.train_fraction
+    )
     source = SceneSubset(source, count)
   return source
 
@@ -195,6 +215,7 @@ def loaders(config):
     return loader_lib
   if name == "grain":
     from avplan_jax.data import grain_loader  # pylint: disable=g-import-not-at-top
+
     return grain_loader
   raise ValueError(f"config.data.loader={name!r}: expected one of {LOADERS}")
 
@@ -203,19 +224,26 @@ def training_batches(config, finetune: bool = False) -> TrainingBatches:
   """Shuffled fixed-shape training batches (the fine-tuning set if asked)."""
   source = scene_source(config, "train", finetune=finetune)
   records = tfds_builders.open_samples(
-      tfds_builders.build_sample_records(source, config.data))
+      tfds_builders.build_sample_records(source, config.data)
+  )
   return TrainingBatches(loaders(config).train_loader(records, config))
 
 
 def validation_batches(config) -> loader_lib.BatchLoader:
   """Every validation sample once, in order, in padded and masked batches."""
   records = tfds_builders.open_samples(
-      tfds_builders.build_sample_records(scene_source(config, "val"), config.data))
+      tfds_builders.build_sample_records(
+          scene_source(config, "val"), config.data
+      )
+  )
   return loaders(config).eval_loader(records, config)
 
 
 def validation_scenes(config) -> loader_lib.BatchLoader:
   """Batches of validation scene logs for closed-loop rollouts (padded, masked)."""
   records = tfds_builders.open_scenes(
-      tfds_builders.build_scene_records(scene_source(config, "val"), config.data))
+      tfds_builders.build_scene_records(
+          scene_source(config, "val"), config.data
+      )
+  )
   return loaders(config).scene_loader(records, config)

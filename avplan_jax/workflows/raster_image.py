@@ -58,8 +58,10 @@ def raster_to_rgb(image, params: raster.RasterParams) -> np.ndarray:
   image = np.asarray(raster.coverage_fraction(jnp.asarray(image)))
   names = raster.channel_names(params)
   if image.shape[-1] != len(names):
-    raise ValueError(f"raster has {image.shape[-1]} channels, but {params} "
-                     f"draws {len(names)}: {names}")
+    raise ValueError(
+        f"raster has {image.shape[-1]} channels, but {params} "
+        f"draws {len(names)}: {names}"
+    )
   rgb = np.broadcast_to(np.float32(BACKGROUND), image.shape[:-1] + (3,)).copy()
 
   def paint(name, colour, opacity):
@@ -81,8 +83,9 @@ def channels_path(png_path: str) -> str:
   return os.path.splitext(png_path)[0] + ".npy"
 
 
-def render_sample_to_png(sample: structs.Sample, params: raster.RasterParams,
-                         path: str) -> np.ndarray:
+def render_sample_to_png(
+    sample: structs.Sample, params: raster.RasterParams, path: str
+) -> np.ndarray:
   """Rasterizes an unbatched sample, writes its picture and raw channels.
 
   Args:
@@ -95,8 +98,10 @@ def render_sample_to_png(sample: structs.Sample, params: raster.RasterParams,
     (H, W, C) float32 raster that was written.
   """
   if np.ndim(sample.ego_pose) != 1:
-    raise ValueError(f"{path}: render_sample_to_png takes one unbatched sample, "
-                     f"got ego_pose of shape {np.shape(sample.ego_pose)}")
+    raise ValueError(
+        f"{path}: render_sample_to_png takes one unbatched sample, "
+        f"got ego_pose of shape {np.shape(sample.ego_pose)}"
+    )
   image = np.asarray(_rasterize(sample, params=params))
   rgb = raster_to_rgb(image, params)
   folder = os.path.dirname(os.path.abspath(path))
@@ -106,8 +111,9 @@ def render_sample_to_png(sample: structs.Sample, params: raster.RasterParams,
   return image
 
 
-def render_scene_frame(source, scene_index: int, frame: int, config,
-                       out_path: str):
+def render_scene_frame(
+    source, scene_index: int, frame: int, config, out_path: str
+):
   """Renders frame `frame` of scene `scene_index` of `source` to `out_path`.
 
   Args:
@@ -122,13 +128,17 @@ def render_scene_frame(source, scene_index: int, frame: int, config,
     (H, W, C) float32 raster written.
   """
   if not 0 <= scene_index < source.num_scenes:
-    raise ValueError(f"{source.path}: --scene={scene_index} is out of range "
-                     f"(the dataset has {source.num_scenes} scenes)")
+    raise ValueError(
+        f"{source.path}: --scene={scene_index} is out of range "
+        f"(the dataset has {source.num_scenes} scenes)"
+    )
   scene = source.read_scene(scene_index)
   num_frames = int(scene.num_frames)
   if not 0 <= frame < num_frames:
-    raise ValueError(f"{source.path}: --frame={frame} is out of range (scene "
-                     f"{scene_index} has {num_frames} frames)")
+    raise ValueError(
+        f"{source.path}: --frame={frame} is out of range (scene "
+        f"{scene_index} has {num_frames} frames)"
+    )
   shape = samples.SampleShape.from_config(config.data)
   batch = samples.samples_at_frames(scene, jnp.array([frame]), shape)
   sample = jax.tree_util.tree_map(lambda x: x[0], batch)

@@ -32,9 +32,15 @@ def synthetic_buildings(folder: str) -> np.ndarray:
   with open(path) as f:
     info = json.load(f)
   # JSON gives lists where the parameters hold tuples (ranges).
-  params = cm.MapParams(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in info["map_params"].items()})
-  return city_builder.generate_city_map(info["map_seed"], params).building_corners
+  params = cm.MapParams(
+      **{
+          k: tuple(v) if isinstance(v, list) else v
+          for k, v in info["map_params"].items()
+      }
+  )
+  return city_builder.generate_city_map(
+      info["map_seed"], params
+  ).building_corners
 
 
 def load_scene(folder: str, scene_index: int) -> animation.SceneView:
@@ -42,20 +48,33 @@ def load_scene(folder: str, scene_index: int) -> animation.SceneView:
   group = zarr.open_group(datasets.find_zarr(folder), mode="r")
   scenes = group["scenes"]
   if not 0 <= scene_index < scenes.shape[0]:
-    raise ValueError(f"{folder}: scene {scene_index} out of range "
-                     f"[0, {scenes.shape[0]})")
+    raise ValueError(
+        f"{folder}: scene {scene_index} out of range " f"[0, {scenes.shape[0]})"
+    )
   start, end = scenes[scene_index]["frame_index_interval"]
   frames = group["frames"][start:end]
-  a0, a1 = frames["agent_index_interval"][0, 0], frames["agent_index_interval"][-1, 1]
+  a0, a1 = (
+      frames["agent_index_interval"][0, 0],
+      frames["agent_index_interval"][-1, 1],
+  )
   f0 = frames["traffic_light_faces_index_interval"][0, 0]
   f1 = frames["traffic_light_faces_index_interval"][-1, 1]
   agents, faces = group["agents"][a0:a1], group["traffic_light_faces"][f0:f1]
   map_path = os.path.join(folder, rm.ROAD_MAP_FILE)
-  road = rm.load_road_map(map_path) if os.path.exists(map_path) else (
-      rm.empty_road_map())
+  road = (
+      rm.load_road_map(map_path)
+      if os.path.exists(map_path)
+      else (rm.empty_road_map())
+  )
   return animation.SceneView(
       frames=frames,
-      agents=[agents[s - a0:e - a0] for s, e in frames["agent_index_interval"]],
-      faces=[faces[s - f0:e - f0] for s, e in
-             frames["traffic_light_faces_index_interval"]],
-      road_map=road, buildings=synthetic_buildings(folder))
+      agents=[
+          agents[s - a0 : e - a0] for s, e in frames["agent_index_interval"]
+      ],
+      faces=[
+          faces[s - f0 : e - f0]
+          for s, e in frames["traffic_light_faces_index_interval"]
+      ],
+      road_map=road,
+      buildings=synthetic_buildings(folder),
+  )

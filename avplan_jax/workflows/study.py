@@ -39,20 +39,33 @@ from avplan_jax.workflows import sweep_runner as runner
 PUBLISHED_FILES = ("summary.csv", "summary.json", "report.md")
 PUBLISHED_FOLDERS = ("figures",)
 PARTS_LOG = "parts.csv"
-PARTS_LOG_FIELDS = ("part", "cells", "runs_made", "commit", "machine",
-                    "started_utc", "wall_s")
+PARTS_LOG_FIELDS = (
+    "part",
+    "cells",
+    "runs_made",
+    "commit",
+    "machine",
+    "started_utc",
+    "wall_s",
+)
 
 
 def part_runs(part: parts_lib.Part) -> list[plan.Run]:
   """The (cell, seed) runs of a part's steps; unknown cell names fail."""
-  return [run for step in part.steps
-          for run in runner.select_runs(plan.expand(step.sweep_config), step.cells)]
+  return [
+      run
+      for step in part.steps
+      for run in runner.select_runs(plan.expand(step.sweep_config), step.cells)
+  ]
 
 
 def pending_runs(part: parts_lib.Part, workdir: str) -> list[plan.Run]:
   """Runs of the part without a row made by exactly their config in workdir."""
-  return [run for run in part_runs(part)
-          if runner.finished_row(workdir, run) is None]
+  return [
+      run
+      for run in part_runs(part)
+      if runner.finished_row(workdir, run) is None
+  ]
 
 
 def pick_up_rows(published: str, workdir: str) -> int:
@@ -69,7 +82,9 @@ def pick_up_rows(published: str, workdir: str) -> int:
   os.makedirs(target, exist_ok=True)
   copied = 0
   for name in sorted(os.listdir(source)):
-    if name.endswith(".json") and not os.path.exists(os.path.join(target, name)):
+    if name.endswith(".json") and not os.path.exists(
+        os.path.join(target, name)
+    ):
       shutil.copy2(os.path.join(source, name), os.path.join(target, name))
       copied += 1
   return copied
@@ -96,26 +111,40 @@ def publish(workdir: str, published: str) -> None:
       shutil.copy2(os.path.join(workdir, name), os.path.join(published, name))
   for name in PUBLISHED_FOLDERS:
     if os.path.isdir(os.path.join(workdir, name)):
-      shutil.copytree(os.path.join(workdir, name), os.path.join(published, name),
-                      dirs_exist_ok=True)
+      shutil.copytree(
+          os.path.join(workdir, name),
+          os.path.join(published, name),
+          dirs_exist_ok=True,
+      )
 
 
 def source_commit(repository: str) -> str:
   """The git commit of the code that runs ("+dirty" with local changes)."""
   try:
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repository,
-                            capture_output=True, text=True, check=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                           cwd=repository, capture_output=True, text=True,
-                           check=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"],
+        cwd=repository,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"],
+        cwd=repository,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
   except (OSError, subprocess.CalledProcessError):
     return "unknown"
   return commit + ("+dirty" if dirty else "")
 
 
 def machine_description() -> str:
-  return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
-          f"python {platform.python_version()}")
+  return (
+      f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
+      f"python {platform.python_version()}"
+  )
 
 
 def log_part(published: str, entry: dict) -> None:
@@ -130,12 +159,18 @@ def log_part(published: str, entry: dict) -> None:
     writer.writerow({k: entry[k] for k in PARTS_LOG_FIELDS})
 
 
-def run_study(parts: Sequence[parts_lib.Part], workdir: str, results_root: str, *,
-              hours: float = float("inf"), repository: str = ".",
-              dry_run: bool = False,
-              run_sweep: Callable = runner.run_sweep,
-              clock: Callable[[], float] = time.time,
-              say: Callable[[str], None] = print) -> list[parts_lib.Part]:
+def run_study(
+    parts: Sequence[parts_lib.Part],
+    workdir: str,
+    results_root: str,
+    *,
+    hours: float = float("inf"),
+    repository: str = ".",
+    dry_run: bool = False,
+    run_sweep: Callable = runner.run_sweep,
+    clock: Callable[[], float] = time.time,
+    say: Callable[[str], None] = print,
+) -> list[parts_lib.Part]:
   """Runs the parts in order until all are done or `hours` have passed.
 
   A part starts only while the budget lasts (one in flight is finished, not
@@ -167,12 +202,20 @@ def run_study(parts: Sequence[parts_lib.Part], workdir: str, results_root: str, 
     for step in part.steps:
       run_sweep(step.sweep_config, scratch, cells=step.cells)
     publish(scratch, published)
-    log_part(published, {
-        "part": index, "cells": " ".join(c for step in part.steps for c in step.cells), "runs_made": len(pending),
-        "commit": commit, "machine": machine_description(),
-        "started_utc": datetime.datetime.fromtimestamp(
-            started, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "wall_s": round(clock() - started, 1)})
+    log_part(
+        published,
+        {
+            "part": index,
+            "cells": " ".join(c for step in part.steps for c in step.cells),
+            "runs_made": len(pending),
+            "commit": commit,
+            "machine": machine_description(),
+            "started_utc": datetime.datetime.fromtimestamp(
+                started, datetime.timezone.utc
+            ).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "wall_s": round(clock() - started, 1),
+        },
+    )
     if pending_runs(part, scratch):
       remaining.append(part)
   return remaining

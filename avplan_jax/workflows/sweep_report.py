@@ -24,9 +24,12 @@ from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.findings import fmt, fmt_interval
 
-TABLE_METRICS = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
-                 ("collision_rate", "collision rate (per scene step)"),
-                 ("off_reference_rate", "off-reference rate (per scene step)"))
+TABLE_METRICS = (
+    ("ade", "ADE [m]"),
+    ("fde", "FDE [m]"),
+    ("collision_rate", "collision rate (per scene step)"),
+    ("off_reference_rate", "off-reference rate (per scene step)"),
+)
 
 FIGURE_CAPTIONS = {
     "grid_collision_rate.png": "Collision rate over training range × FoV",
@@ -52,10 +55,22 @@ def _config_value(row: dict, dotted: str):
 def distinct(values: Sequence) -> str:
   """Distinct values, sorted, formatted; "a–b" if more than 4 numbers; "?" if none."""
   present = [v for v in values if v is not None]
-  numbers = sorted({float(v) for v in present if isinstance(v, (int, float))
-                    and not isinstance(v, bool) and math.isfinite(v)})
-  others = sorted({str(v) for v in present if not isinstance(v, (int, float))
-                   or isinstance(v, bool)})
+  numbers = sorted(
+      {
+          float(v)
+          for v in present
+          if isinstance(v, (int, float))
+          and not isinstance(v, bool)
+          and math.isfinite(v)
+      }
+  )
+  others = sorted(
+      {
+          str(v)
+          for v in present
+          if not isinstance(v, (int, float)) or isinstance(v, bool)
+      }
+  )
   if len(numbers) > 4:
     text = [f"{fmt(numbers[0])}–{fmt(numbers[-1])}"]
   else:
@@ -69,6 +84,7 @@ def _over_rows(rows, getter: Callable[[dict], object]) -> str:
 
 def scale_lines(rows: Sequence[dict]) -> list[str]:
   """Markdown bullets of the scale of the runs (config fields and measured sizes)."""
+
   def config(dotted):
     return _over_rows(rows, lambda r: _config_value(r, dotted))
 
@@ -77,7 +93,9 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
 
   def raster_size(row):
     size = _config_value(row, "raster.size")
-    return f"{size[0]}×{size[1]} px" if isinstance(size, (list, tuple)) else None
+    return (
+        f"{size[0]}×{size[1]} px" if isinstance(size, (list, tuple)) else None
+    )
 
   cells = sorted({r["cell"] for r in rows})
   seeds = [sum(r["cell"] == c for r in rows) for c in cells]
@@ -95,15 +113,21 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
       f"{config('raster.pixel_size')} m/px.",
   ]
   if finetuned:
+
     def finetune_config(field):
-      return _over_rows(finetuned, lambda r: _config_value(r, f"finetune.{field}"))
-    measured = _over_rows(finetuned,
-                          lambda r: run_groups.metric_value(r, "finetune_hours"))
+      return _over_rows(
+          finetuned, lambda r: _config_value(r, f"finetune.{field}")
+      )
+
+    measured = _over_rows(
+        finetuned, lambda r: run_groups.metric_value(r, "finetune_hours")
+    )
     lines.append(
         f"Fine-tuning ({len(finetuned)} runs): {finetune_config('epochs')} epochs on "
         f"AV-grade data, fraction {finetune_config('train_fraction')} of the training "
         f"hours ({measured} h measured), learning rate × "
-        f"{finetune_config('learning_rate_factor')}.")
+        f"{finetune_config('learning_rate_factor')}."
+    )
   lines += [
       f"Validation (AV-grade input): {config('data.val_hours')} h; open loop "
       f"{metric('num_samples')} samples; closed loop {metric('num_scenes')} scenes, "
@@ -115,30 +139,42 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
       "(`avplan_jax/sweeps/intervals.py`).",
   ]
   if max(seeds) < 2:
-    lines.append("Every cell has a single seed: training noise is unmeasured, so "
-                 f"no check can be more than \"{findings.INCONCLUSIVE}\"; run "
-                 "more seeds (`--config.sweep.seeds`).")
+    lines.append(
+        "Every cell has a single seed: training noise is unmeasured, so "
+        f'no check can be more than "{findings.INCONCLUSIVE}"; run '
+        "more seeds (`--config.sweep.seeds`)."
+    )
   return lines
 
 
 def precision_lines(groups: dict) -> list[str]:
   """How precise the evaluation is: the AV-grade model's (fewest hours) ADE
   interval half-width and the collisions it saw, or why they are unknown."""
-  av = [g for s, g in groups.items() if s.perception.is_av_grade and not s.finetune]
+  av = [
+      g
+      for s, g in groups.items()
+      if s.perception.is_av_grade and not s.finetune
+  ]
   if not av:
     return ["No AV-grade cell: the evaluation's precision is not reported."]
   group = min(av, key=lambda g: g.setting.train_hours)
   ade = intervals.metric_interval(group.rows, "ade")
   collisions = intervals.metric_interval(group.rows, "collision_rate")
-  lines = [f"AV-grade model ({group.setting.train_hours:g} h): ADE "
-           f"{fmt_interval(ade)}, half-width {fmt(ade.half_width)} m (compare "
-           "with the effects below)."]
+  lines = [
+      f"AV-grade model ({group.setting.train_hours:g} h): ADE "
+      f"{fmt_interval(ade)}, half-width {fmt(ade.half_width)} m (compare "
+      "with the effects below)."
+  ]
   if collisions.events >= 0:
-    steps = sum((intervals.rate_counts(r, "collision_rate") or (0, 0))[1]
-                for r in group.rows)
-    lines.append(f"AV-grade model: {collisions.events} collisions in {int(steps)} "
-                 f"steps over {len(group.rows)} seed(s); collision rate "
-                 f"{fmt_interval(collisions)}.")
+    steps = sum(
+        (intervals.rate_counts(r, "collision_rate") or (0, 0))[1]
+        for r in group.rows
+    )
+    lines.append(
+        f"AV-grade model: {collisions.events} collisions in {int(steps)} "
+        f"steps over {len(group.rows)} seed(s); collision rate "
+        f"{fmt_interval(collisions)}."
+    )
   else:
     lines.append("AV-grade model: no closed-loop counts in these rows.")
   return lines
@@ -146,8 +182,10 @@ def precision_lines(groups: dict) -> list[str]:
 
 def criteria_lines() -> list[str]:
   """The verdict criteria, as fixed in `findings` (the same for every sweep)."""
-  lines = [f"**{findings.CLAIMS[key][0]}.** {text}"
-           for key, text in findings.CRITERIA.items()]
+  lines = [
+      f"**{findings.CLAIMS[key][0]}.** {text}"
+      for key, text in findings.CRITERIA.items()
+  ]
   return lines + [findings.COMBINE_RULE]
 
 
@@ -156,14 +194,24 @@ def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
   "n/a" where missing."""
   hours = run_groups.grid_hours(groups, finetune)
   cells = run_groups.grid_groups(groups, metric, finetune, hours)
-  header = "| range \\ FoV | " + " | ".join(
-      f"{f:g}°" for f in run_groups.FOVS_DEG) + " |"
+  header = (
+      "| range \\ FoV | "
+      + " | ".join(f"{f:g}°" for f in run_groups.FOVS_DEG)
+      + " |"
+  )
   lines = [header, "|" + "---|" * (len(run_groups.FOVS_DEG) + 1)]
   for range_m in run_groups.RANGES_M:
-    entries = [fmt_interval(intervals.metric_interval(cells[(range_m, f)].rows,
-                                                      metric))
-               if (range_m, f) in cells else "n/a" for f in run_groups.FOVS_DEG]
-    lines.append(f"| {run_groups.range_label(range_m)} | " + " | ".join(entries) + " |")
+    entries = [
+        fmt_interval(
+            intervals.metric_interval(cells[(range_m, f)].rows, metric)
+        )
+        if (range_m, f) in cells
+        else "n/a"
+        for f in run_groups.FOVS_DEG
+    ]
+    lines.append(
+        f"| {run_groups.range_label(range_m)} | " + " | ".join(entries) + " |"
+    )
   return "\n".join(lines)
 
 
@@ -174,47 +222,77 @@ def summary_table(rows: Sequence[dict]) -> str:
   for row in rows:
     settings.setdefault(row["cell"], run_groups.setting_of(row).label())
     cell_rows.setdefault(row["cell"], []).append(row)
-  header = ("| cell | setting | seeds | "
-            + " | ".join(label for _, label in TABLE_METRICS) + " |")
+  header = (
+      "| cell | setting | seeds | "
+      + " | ".join(label for _, label in TABLE_METRICS)
+      + " |"
+  )
   lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 3)]
   for entry in sorted(results.summarise(list(rows)), key=lambda e: e["cell"]):
     values = []
     for metric, _ in TABLE_METRICS:
       mean = entry.get(f"{metric}_mean", math.nan)
-      values.append("n/a" if not math.isfinite(mean) else fmt_interval(
-          intervals.metric_interval(cell_rows[entry["cell"]], metric)))
-    lines.append(f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
-                 + " | ".join(values) + " |")
+      values.append(
+          "n/a"
+          if not math.isfinite(mean)
+          else fmt_interval(
+              intervals.metric_interval(cell_rows[entry["cell"]], metric)
+          )
+      )
+    lines.append(
+        f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
+        + " | ".join(values)
+        + " |"
+    )
   return "\n".join(lines)
 
 
-def render_report(rows: Sequence[dict], figure_paths: Sequence[str],
-                  workdir: str) -> str:
+def render_report(
+    rows: Sequence[dict], figure_paths: Sequence[str], workdir: str
+) -> str:
   """The report's markdown text (figures linked relative to `workdir`)."""
   groups = run_groups.group_by_setting(rows)
   results_list = findings.all_findings(groups)
   tested = [f for f in results_list if f.verdict is not None]
   untested = [f for f in results_list if f.verdict is None]
-  out = [f"# Sweep report: {os.path.basename(os.path.normpath(workdir))}", "",
-         "Findings of Chen et al., \"What data do we need for training an AV "
-         "motion planner?\" (ICRA 2021), checked on the result rows in "
-         f"`{workdir}/results`.", "", "## Scale", ""]
+  out = [
+      f"# Sweep report: {os.path.basename(os.path.normpath(workdir))}",
+      "",
+      'Findings of Chen et al., "What data do we need for training an AV '
+      'motion planner?" (ICRA 2021), checked on the result rows in '
+      f"`{workdir}/results`.",
+      "",
+      "## Scale",
+      "",
+  ]
   out += [f"- {line}" for line in scale_lines(rows)]
   out += ["", "## Precision of the evaluation", ""]
   out += [f"- {line}" for line in precision_lines(groups)]
-  out += ["", "## Verdict criteria", "",
-          "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
-          "same for every sweep and scale. Lower is better for every metric.", ""]
+  out += [
+      "",
+      "## Verdict criteria",
+      "",
+      "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
+      "same for every sweep and scale. Lower is better for every metric.",
+      "",
+  ]
   out += [f"- {line}" for line in criteria_lines()]
   out += ["", "## Findings", ""]
   if tested:
     out += ["| # | finding | verdict |", "|---|---|---|"]
-    out += [f"| {results_list.index(f) + 1} | {f.title} | {f.verdict} |"
-            for f in tested]
+    out += [
+        f"| {results_list.index(f) + 1} | {f.title} | {f.verdict} |"
+        for f in tested
+    ]
     out.append("")
   for finding in tested:
-    out += [f"### {results_list.index(finding) + 1}. {finding.title}: "
-            f"{finding.verdict}", "", f"Study: {finding.claim}", ""]
+    out += [
+        f"### {results_list.index(finding) + 1}. {finding.title}: "
+        f"{finding.verdict}",
+        "",
+        f"Study: {finding.claim}",
+        "",
+    ]
     out += [f"- {line}" for line in finding.lines]
     out.append("")
     if finding.table:
@@ -222,17 +300,26 @@ def render_report(rows: Sequence[dict], figure_paths: Sequence[str],
   if untested:
     out += ["## Not testable with these rows", ""]
     for finding in untested:
-      out.append(f"- {results_list.index(finding) + 1}. {finding.title}: "
-                 + "; ".join(finding.lines))
+      out.append(
+          f"- {results_list.index(finding) + 1}. {finding.title}: "
+          + "; ".join(finding.lines)
+      )
     out.append("")
   for finetune in (False, True):
     if run_groups.grid_hours(groups, finetune) is None:
       continue
-    out += [f"## Range × FoV grid{' (fine-tuned)' if finetune else ''} at "
-            f"{run_groups.grid_hours(groups, finetune):g} h", ""]
+    out += [
+        f"## Range × FoV grid{' (fine-tuned)' if finetune else ''} at "
+        f"{run_groups.grid_hours(groups, finetune):g} h",
+        "",
+    ]
     for metric, label in findings.METRICS:
-      out += [f"{label}, value [95 % interval] (seeds):", "",
-              grid_markdown(groups, metric, finetune), ""]
+      out += [
+          f"{label}, value [95 % interval] (seeds):",
+          "",
+          grid_markdown(groups, metric, finetune),
+          "",
+      ]
   out += ["## All cells", "", summary_table(rows), ""]
   if figure_paths:
     out += ["## Figures", ""]
@@ -251,8 +338,10 @@ def write_report(workdir: str) -> str:
   """
   rows = results.read_rows(workdir)
   if not rows:
-    raise ValueError(f"write_report: no result rows in "
-                     f"{os.path.join(workdir, 'results')}")
+    raise ValueError(
+        f"write_report: no result rows in "
+        f"{os.path.join(workdir, 'results')}"
+    )
   figure_paths = sweep_figures.write_all_figures(workdir)
   text = render_report(rows, figure_paths, workdir)
   path = os.path.abspath(os.path.join(workdir, "report.md"))

@@ -53,8 +53,11 @@ class RunDirs:
 def run_dirs(workdir: str, config: ml_collections.ConfigDict) -> RunDirs:
   """Where a run's base training and fine-tuning live (shared between cells)."""
   train = os.path.join(workdir, "runs", f"train_{plan.training_key(config)}")
-  finetune = (os.path.join(train, f"finetune_{plan.finetune_key(config)}")
-              if config.finetune.enabled else None)
+  finetune = (
+      os.path.join(train, f"finetune_{plan.finetune_key(config)}")
+      if config.finetune.enabled
+      else None
+  )
   return RunDirs(train=train, finetune=finetune)
 
 
@@ -68,17 +71,20 @@ def _evaluate(model_dir: str, config) -> dict:
   overrides = _eval_overrides(config)
   # The key of the settings as their identity sees them (no neutral fields),
   # so evaluations made before a field was added are still found.
-  identity = config_identity.canonical({"eval": config.eval.to_dict(),
-                                        "data": config.data.to_dict()})
+  identity = config_identity.canonical(
+      {"eval": config.eval.to_dict(), "data": config.data.to_dict()}
+  )
   key = config_identity.stable_hash(
-      [{f"eval.{k}": v for k, v in identity["eval"].items()}, identity["data"]])
+      [{f"eval.{k}": v for k, v in identity["eval"].items()}, identity["data"]]
+  )
   output_dir = os.path.join(model_dir, f"eval_{key}")
   done = os.path.join(output_dir, "done.json")
   if os.path.exists(done):
     with open(done) as f:
       return json.load(f)
-  metrics = eval_run.evaluate_checkpoint(model_dir, output_dir=output_dir,
-                                         overrides=overrides)
+  metrics = eval_run.evaluate_checkpoint(
+      model_dir, output_dir=output_dir, overrides=overrides
+  )
   results.write_json_atomic(done, metrics)
   return metrics
 
@@ -91,8 +97,13 @@ def flat_metrics(evaluation: dict) -> dict:
     flat.update(ade=o["ade"], fde=o["fde"], num_samples=o["num_samples"])
   if "closed_loop" in evaluation:
     c = evaluation["closed_loop"]
-    flat.update({k: v for k, v in c.items()
-                 if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    flat.update(
+        {
+            k: v
+            for k, v in c.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)
+        }
+    )
   return flat
 
 
@@ -100,8 +111,11 @@ def per_scene_sums(evaluation: dict) -> dict | None:
   """The row's per-scene sums and counts ({"open_loop": ..., "closed_loop": ...}:
   every evaluated part that has them), which the sweep's intervals resample;
   None if none."""
-  parts = {part: value["per_scene"] for part, value in evaluation.items()
-           if isinstance(value, dict) and "per_scene" in value}
+  parts = {
+      part: value["per_scene"]
+      for part, value in evaluation.items()
+      if isinstance(value, dict) and "per_scene" in value
+  }
   return parts or None
 
 
@@ -123,12 +137,14 @@ def _finetune(config, dirs: RunDirs) -> float:
 def _training_hours(config, finetune: bool) -> float:
   """Hours of driving the (fine-tuning) set holds."""
   return provision.source_hours(
-      provision.scene_source(config, "train", finetune=finetune))
+      provision.scene_source(config, "train", finetune=finetune)
+  )
 
 
 def row_differences(row: dict, run: plan.Run) -> list:
   """(field, row's value, run's value) of every config field that differs
-  between a result row and the run: the row is the run's only if there is none."""
+  between a result row and the run: the row is the run's only if there is none.
+  """
   made_by = row.get("config")
   if not isinstance(made_by, dict):
     return [("config", config_identity.MISSING, "the run's config")]
@@ -137,15 +153,18 @@ def row_differences(row: dict, run: plan.Run) -> list:
 
 def superseded_path(workdir: str, run: plan.Run, config_hash: str) -> str:
   """Where a row of `run` made by the config of `config_hash` is kept aside."""
-  return os.path.join(workdir, "results", SUPERSEDED_FOLDER,
-                      f"{run.name}__{config_hash}.json")
+  return os.path.join(
+      workdir, "results", SUPERSEDED_FOLDER, f"{run.name}__{config_hash}.json"
+  )
 
 
 def finished_row(workdir: str, run: plan.Run) -> Optional[dict]:
   """The run's result row if one made by exactly its config exists (in
   results/, or set aside earlier in results/superseded/), else None."""
-  for path in (results.result_path(workdir, run.name),
-               superseded_path(workdir, run, run.config_hash)):
+  for path in (
+      results.result_path(workdir, run.name),
+      superseded_path(workdir, run, run.config_hash),
+  ):
     if os.path.exists(path):
       with open(path) as f:
         row = json.load(f)
@@ -170,13 +189,16 @@ def set_aside_stale_row(workdir: str, run: plan.Run) -> Optional[str]:
   found = row_differences(row, run)
   if not found:
     return None
-  aside = superseded_path(workdir, run, config_identity.config_hash(
-      row.get("config") or {}))
+  aside = superseded_path(
+      workdir, run, config_identity.config_hash(row.get("config") or {})
+  )
   os.makedirs(os.path.dirname(aside), exist_ok=True)
   os.replace(path, aside)
-  return (f"{os.path.relpath(path, workdir)} was made by another config ("
-          + config_identity.describe_differences(found, "row", "now")
-          + f"); moved to {os.path.relpath(aside, workdir)}")
+  return (
+      f"{os.path.relpath(path, workdir)} was made by another config ("
+      + config_identity.describe_differences(found, "row", "now")
+      + f"); moved to {os.path.relpath(aside, workdir)}"
+  )
 
 
 def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
@@ -187,7 +209,9 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
   trained models and evaluations are reused where their own keys match).
   """
   path = results.result_path(workdir, run.name)
-  set_aside_stale_row(workdir, run)  # results/ now holds this config's row or none
+  set_aside_stale_row(
+      workdir, run
+  )  # results/ now holds this config's row or none
   row = finished_row(workdir, run)
   if row is not None:
     if not os.path.exists(path):  # found among the superseded rows
@@ -206,19 +230,26 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
     finetune_hours = _training_hours(config, finetune=True)
   evaluation = _evaluate(final_dir, config)
   metrics = flat_metrics(evaluation)
-  metrics.update(train_hours=_training_hours(config, finetune=False),
-                 finetune_hours=finetune_hours,
-                 train_seconds=train_seconds,
-                 train_steps=evaluation.get("step"))
+  metrics.update(
+      train_hours=_training_hours(config, finetune=False),
+      finetune_hours=finetune_hours,
+      train_seconds=train_seconds,
+      train_steps=evaluation.get("step"),
+  )
   row = {
-      "cell": run.cell, "seed": run.seed, "run": run.name, "sweep": sweep_name,
+      "cell": run.cell,
+      "seed": run.seed,
+      "run": run.name,
+      "sweep": sweep_name,
       "config": config_identity.as_json(config),
       "config_hash": run.config_hash,
       "metrics": metrics,
       "metrics_before_finetune": flat_metrics(before) if before else None,
       "per_scene": per_scene_sums(evaluation),
       "per_scene_before_finetune": per_scene_sums(before) if before else None,
-      "curves": {"step_error": evaluation.get("open_loop", {}).get("step_error")},
+      "curves": {
+          "step_error": evaluation.get("open_loop", {}).get("step_error")
+      },
       "influence": evaluation.get("influence"),
       "model_dir": final_dir,
   }
@@ -226,15 +257,21 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
   return row
 
 
-def select_runs(runs: Sequence[plan.Run], cells: Sequence[str] = (),
-                seeds: Sequence[int] = ()) -> list[plan.Run]:
+def select_runs(
+    runs: Sequence[plan.Run],
+    cells: Sequence[str] = (),
+    seeds: Sequence[int] = (),
+) -> list[plan.Run]:
   """The runs of the named cells / seeds (all when empty); unknown names fail."""
   known = {r.cell for r in runs}
   unknown = [c for c in cells if c not in known]
   if unknown:
     raise ValueError(f"unknown cells {unknown}; the sweep has {sorted(known)}")
-  return [r for r in runs if (not cells or r.cell in cells)
-          and (not seeds or r.seed in seeds)]
+  return [
+      r
+      for r in runs
+      if (not cells or r.cell in cells) and (not seeds or r.seed in seeds)
+  ]
 
 
 def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
@@ -247,9 +284,11 @@ def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
     return "todo", ""
   with open(path) as f:
     found = row_differences(json.load(f), run)
-  return "redo", ("  (row made by another config: "
-                  + config_identity.describe_differences(found, "row", "now", 3)
-                  + ")")
+  return "redo", (
+      "  (row made by another config: "
+      + config_identity.describe_differences(found, "row", "now", 3)
+      + ")"
+  )
 
 
 def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
@@ -258,29 +297,41 @@ def describe_runs(runs: Sequence[plan.Run], workdir: str) -> str:
   for r in runs:
     dirs = run_dirs(workdir, r.config)
     state, why = _state(r, workdir)
-    lines.append(f"{r.name:45s} {state:4s} {os.path.basename(dirs.train)}"
-                 + (" +finetune" if dirs.finetune else "") + why)
+    lines.append(
+        f"{r.name:45s} {state:4s} {os.path.basename(dirs.train)}"
+        + (" +finetune" if dirs.finetune else "")
+        + why
+    )
   return "\n".join(lines)
 
 
 def summary_table(summary: list[dict]) -> str:
   """A plain-text table of the main metrics per cell: mean and 95 % interval."""
-  columns = (("ade", "ADE [m]"), ("fde", "FDE [m]"),
-             ("collision_rate", "collisions/scene step"),
-             ("collision_rate_per_simulated_step", "collisions/sim. step"),
-             ("off_reference_rate", "off-ref/scene step"))
+  columns = (
+      ("ade", "ADE [m]"),
+      ("fde", "FDE [m]"),
+      ("collision_rate", "collisions/scene step"),
+      ("collision_rate_per_simulated_step", "collisions/sim. step"),
+      ("off_reference_rate", "off-ref/scene step"),
+  )
   # Reactive-agent figures, when the sweep evaluated them.
   if any("reactive_collision_rate_mean" in entry for entry in summary):
-    columns += (("reactive_collision_rate", "reactive coll./scene step"),
-                ("passive_rear_collision_share", "passive rear share"))
+    columns += (
+        ("reactive_collision_rate", "reactive coll./scene step"),
+        ("passive_rear_collision_share", "passive rear share"),
+    )
   width = 26
-  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(f"{t:>{width}s}" for _, t in columns)
+  header = f"{'cell':34s} {'seeds':>5s} " + " ".join(
+      f"{t:>{width}s}" for _, t in columns
+  )
   lines = [header, "-" * len(header)]
   for entry in summary:
     cells = []
     for key, _ in columns:
       mean = entry.get(f"{key}_mean", math.nan)
-      low, high = entry.get(f"{key}_low", math.nan), entry.get(f"{key}_high", math.nan)
+      low, high = entry.get(f"{key}_low", math.nan), entry.get(
+          f"{key}_high", math.nan
+      )
       if not math.isfinite(mean):
         text = "n/a"
       elif math.isfinite(low) and math.isfinite(high):
@@ -292,9 +343,14 @@ def summary_table(summary: list[dict]) -> str:
   return "\n".join(lines)
 
 
-def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
-              cells: Sequence[str] = (), seeds: Sequence[int] = (),
-              dry_run: bool = False, write_report: bool = True) -> list[dict]:
+def run_sweep(
+    sweep_config: ml_collections.ConfigDict,
+    workdir: str,
+    cells: Sequence[str] = (),
+    seeds: Sequence[int] = (),
+    dry_run: bool = False,
+    write_report: bool = True,
+) -> list[dict]:
   """Runs (or lists, with dry_run) the selected runs, then summarises the sweep.
 
   Returns the summary entries (one per cell with finished runs).
@@ -306,8 +362,10 @@ def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
     print(describe_runs(runs, workdir))
     return []
   os.makedirs(workdir, exist_ok=True)
-  results.write_json_atomic(os.path.join(workdir, "sweep.json"),
-                            json.loads(sweep_config.to_json_best_effort()))
+  results.write_json_atomic(
+      os.path.join(workdir, "sweep.json"),
+      json.loads(sweep_config.to_json_best_effort()),
+  )
   # Every run of the sweep, selected or not: the summary and report below read
   # results/, which must hold this config's rows only.
   for run in every_run:
@@ -326,5 +384,6 @@ def run_sweep(sweep_config: ml_collections.ConfigDict, workdir: str,
   if write_report and rows:
     # matplotlib only when reporting.
     from avplan_jax.workflows import sweep_report  # pylint: disable=g-import-not-at-top
+
     sweep_report.write_report(workdir)
   return summary

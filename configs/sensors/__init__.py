@@ -47,11 +47,13 @@ def mix_overrides(shares) -> dict:
   """
   shares = dict(shares)
   if len(shares) > MAX_PROFILES:
-    raise ValueError(f"at most {MAX_PROFILES} profiles in a fleet, got "
-                     f"{list(shares)}")
-  overrides = {"degrade.fleet.names": tuple(shares),
-               "degrade.fleet.proportions": tuple(float(v) for v in
-                                                  shares.values())}
+    raise ValueError(
+        f"at most {MAX_PROFILES} profiles in a fleet, got " f"{list(shares)}"
+    )
+  overrides = {
+      "degrade.fleet.names": tuple(shares),
+      "degrade.fleet.proportions": tuple(float(v) for v in shares.values()),
+  }
   for k, name in enumerate(shares):
     for field, value in profile(name).items():
       overrides[f"degrade.fleet.profile_{k}.{field}"] = value

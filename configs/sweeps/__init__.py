@@ -12,7 +12,6 @@ import ml_collections
 
 from configs import presets
 
-
 # Every sweep runs these seeds unless told otherwise (--config.sweep.seeds, or
 # --seed to run a subset): a seed changes the initialisation, the data order, the
 # perturbation draws and the degradation noise, and the findings need >= 2 seeds
@@ -23,21 +22,25 @@ DEFAULT_SEEDS = (0, 1, 2)
 def make_sweep(preset: str, name: str, cells, seeds=DEFAULT_SEEDS, report=()):
   config = presets.get(preset or "cpu")
   with config.unlocked():
-    config.sweep = ml_collections.ConfigDict({
-        "name": name,
-        "preset": preset or "cpu",
-        "seeds": tuple(seeds),
-        "cells": tuple(cells),
-        "report": tuple(report),
-    })
+    config.sweep = ml_collections.ConfigDict(
+        {
+            "name": name,
+            "preset": preset or "cpu",
+            "seeds": tuple(seeds),
+            "cells": tuple(cells),
+            "report": tuple(report),
+        }
+    )
   config.lock()
   return config
 
 
 def cell(name, **overrides):
   """A cell: keyword names use "__" for "." (degrade__range_m=20.0)."""
-  return {"name": name,
-          "overrides": {k.replace("__", "."): v for k, v in overrides.items()}}
+  return {
+      "name": name,
+      "overrides": {k.replace("__", "."): v for k, v in overrides.items()},
+  }
 
 
 def range_fov_name(range_m, fov_deg):

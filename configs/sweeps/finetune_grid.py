@@ -12,5 +12,9 @@ from configs.sweeps import quality_grid
 
 
 def get_config(preset="cpu"):
-  return make_sweep(preset, "finetune_grid", quality_grid.cells(finetune=True),
-                    report=("finetune",))
+  return make_sweep(
+      preset,
+      "finetune_grid",
+      quality_grid.cells(finetune=True),
+      report=("finetune",),
+  )

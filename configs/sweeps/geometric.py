@@ -13,7 +13,13 @@ ROTATIONS_DEG = (0.0, 30.0)
 
 
 def get_config(preset="cpu"):
-  cells = [cell(f"iou_{iou:g}_rot_{rot:g}", degrade__iou=iou,
-                degrade__rotation_noise_deg=rot)
-           for iou in IOUS for rot in ROTATIONS_DEG]
+  cells = [
+      cell(
+          f"iou_{iou:g}_rot_{rot:g}",
+          degrade__iou=iou,
+          degrade__rotation_noise_deg=rot,
+      )
+      for iou in IOUS
+      for rot in ROTATIONS_DEG
+  ]
   return make_sweep(preset, "geometric", cells, report=("geometry",))

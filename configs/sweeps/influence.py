@@ -1,6 +1,6 @@
 r"""Agent influence of the AV-grade model and of models trained at 20 m and 270 deg.
 
-  python -m experiments.sweep --config configs/sweeps/influence.py:cpu --workdir /tmp/infl
+python -m experiments.sweep --config configs/sweeps/influence.py:cpu --workdir /tmp/infl
 """
 
 from configs.sweeps import cell, make_sweep

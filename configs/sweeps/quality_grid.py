@@ -15,12 +15,16 @@ FOVS_DEG = run_groups.FOVS_DEG
 
 def cells(finetune=False):
   return [
-      cell(range_fov_name(r, f) + ("_ft" if finetune else ""),
-           degrade__range_m=r, degrade__fov_deg=f, finetune__enabled=finetune)
-      for r in RANGES_M for f in FOVS_DEG
+      cell(
+          range_fov_name(r, f) + ("_ft" if finetune else ""),
+          degrade__range_m=r,
+          degrade__fov_deg=f,
+          finetune__enabled=finetune,
+      )
+      for r in RANGES_M
+      for f in FOVS_DEG
   ]
 
 
 def get_config(preset="cpu"):
-  return make_sweep(preset, "quality_grid", cells(),
-                    report=("range", "fov"))
+  return make_sweep(preset, "quality_grid", cells(), report=("range", "fov"))

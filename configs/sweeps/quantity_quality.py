@@ -16,13 +16,19 @@ DEGRADED = ((20.0, 360.0), (40.0, 270.0), (40.0, 130.0), (60.0, 360.0))
 
 def get_config(preset="cpu"):
   hours = presets.get(preset or "cpu").data.train_hours
-  cells = [cell("av_grade_1x"),
-           cell("av_grade_10x", data__train_hours=10 * hours)]
+  cells = [
+      cell("av_grade_1x"),
+      cell("av_grade_10x", data__train_hours=10 * hours),
+  ]
   for r, f in DEGRADED:
     for finetune in (False, True):
-      cells.append(cell(
-          range_fov_name(r, f) + "_10x" + ("_ft" if finetune else ""),
-          data__train_hours=10 * hours, degrade__range_m=r, degrade__fov_deg=f,
-          finetune__enabled=finetune))
-  return make_sweep(preset, "quantity_quality", cells,
-                    report=("quantity",))
+      cells.append(
+          cell(
+              range_fov_name(r, f) + "_10x" + ("_ft" if finetune else ""),
+              data__train_hours=10 * hours,
+              degrade__range_m=r,
+              degrade__fov_deg=f,
+              finetune__enabled=finetune,
+          )
+      )
+  return make_sweep(preset, "quantity_quality", cells, report=("quantity",))

@@ -14,8 +14,10 @@ from configs import sensors
 from configs.sweeps import make_sweep
 
 SINGLE = sensors.NAMES
-MIXES = ({"av_lidar_suite": 0.1, "dashcam": 0.9},
-         {"av_lidar_suite": 0.5, "dashcam": 0.5})
+MIXES = (
+    {"av_lidar_suite": 0.1, "dashcam": 0.9},
+    {"av_lidar_suite": 0.5, "dashcam": 0.5},
+)
 MORE_DATA = (("dashcam", 4.0), ("camera_radar", 4.0))
 
 
@@ -26,9 +28,13 @@ def mix_name(shares, hours_factor=1.0):
 
 
 def mix_cell(shares, hours):
-  return {"name": mix_name(shares),
-          "overrides": {**sensors.mix_overrides(shares),
-                        "data.train_hours": float(hours)}}
+  return {
+      "name": mix_name(shares),
+      "overrides": {
+          **sensors.mix_overrides(shares),
+          "data.train_hours": float(hours),
+      },
+  }
 
 
 def cells(base_hours):

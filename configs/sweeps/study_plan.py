@@ -12,17 +12,34 @@ train on ten times the data).
 """
 
 from avplan_jax.sweeps import parts as study
-from configs.sweeps import (finetune_grid, geometric, influence, quality_grid,
-                            quantity_quality, range_fov_name)
+from configs.sweeps import (
+    finetune_grid,
+    geometric,
+    influence,
+    quality_grid,
+    quantity_quality,
+    range_fov_name,
+)
 
 
 def grid_order():
   """(range_m, fov_deg) of the quality grid, the ones its checks lean on first."""
   full = float("inf")
-  first = [(full, 360.0), (full, 70.0), (20.0, 360.0), (40.0, 360.0),
-           (full, 130.0), (full, 270.0), (60.0, 360.0)]
-  rest = [(r, f) for r in quality_grid.RANGES_M for f in quality_grid.FOVS_DEG
-          if (r, f) not in first]
+  first = [
+      (full, 360.0),
+      (full, 70.0),
+      (20.0, 360.0),
+      (40.0, 360.0),
+      (full, 130.0),
+      (full, 270.0),
+      (60.0, 360.0),
+  ]
+  rest = [
+      (r, f)
+      for r in quality_grid.RANGES_M
+      for f in quality_grid.FOVS_DEG
+      if (r, f) not in first
+  ]
   return first + rest
 
 
@@ -33,14 +50,21 @@ def parts(preset="study"):
   result = []
   for range_m, fov_deg in grid_order():
     name = range_fov_name(range_m, fov_deg)
-    result.append(study.Part("quality_grid", (
-        study.Step(grid, (name,)), study.Step(tuned, (name + "_ft",)))))
+    result.append(
+        study.Part(
+            "quality_grid",
+            (study.Step(grid, (name,)), study.Step(tuned, (name + "_ft",))),
+        )
+    )
   result += study.parts_of("influence", influence.get_config(preset))
   result += study.parts_of("geometric", geometric.get_config(preset))
   quantity = quantity_quality.get_config(preset)
   names = [c["name"] for c in quantity.sweep.cells]
   # A fine-tuned 10x cell with its base cell: they share the trained model.
-  groups = [[n] + ([n + "_ft"] if n + "_ft" in names else [])
-            for n in names if not n.endswith("_ft")]
+  groups = [
+      [n] + ([n + "_ft"] if n + "_ft" in names else [])
+      for n in names
+      if not n.endswith("_ft")
+  ]
   result += study.parts_of("quantity_quality", quantity, groups)
   return result
