@@ -9,6 +9,8 @@ r"""CPU scale: every experiment of the study at reduced scale, a few hours on CP
 from avplan_jax.config_overrides import apply_overrides
 from configs import base
 
+# Only what differs from configs/base.py (batch 64, lr 1e-3, 100 warm-up steps
+# and 256 influence samples are base values).
 OVERRIDES = {
     "data.train_hours": 1.0,
     "data.val_hours": 0.25,
@@ -17,13 +19,9 @@ OVERRIDES = {
     "raster.pixel_size": 1.0,
     "model.name": "resnet18",
     "model.width": 16,
-    "train.batch_size": 64,
     "train.epochs": 6,
-    "train.learning_rate": 1e-3,
-    "train.warmup_steps": 100,
     "eval.closed_loop_scenes": -1,  # every validation scene
     "eval.closed_loop_batch": 12,
-    "eval.influence_samples": 256,
 }
 
 
