@@ -9,57 +9,11 @@ through its logged centres) but its progress along that path is simulated:
   up to IDM's acceleration and is never ahead of its log: the log is what the
   agent wanted to do, so it is the free-road motion (IDM's free-road term,
   which aims at a desired speed, is replaced by it).
-* An obstacle ahead (the ego or another agent in its corridor, below) makes it
-  brake by IDM's interaction term:
-      a = a_max (1 - (s* / gap)^2),
-      s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a_max b))),
-  with one change that keeps the log a solution: s* is capped by the gap to
-  the nearest obstacle in the *logged* scene at the same frame. Real traffic
-  keeps gaps shorter than IDM's s* (queues, stop lines), and braking for them
-  would move logged agents off a log that was collision-free; with the cap an
-  agent brakes only for an obstacle nearer than the log had one. An agent is
-  never ahead of its log and never moves backwards; IDM's deceleration is not
-  clipped (it brakes as hard as needed, as IDM does).
-* Integration, per step of dt: v' = v + (the log's change of speed over the
-  step) + a dt and the agent moves v' dt, cut at its logged position at the
-  next frame. On schedule with a >= 0 that is exactly the log; a slowed agent
-  keeps the log's accelerations on top of IDM's, so once free it gains a_max
-  per second over its log until it is back on schedule. An agent that is not
-  observed at the frame or the next is put back on its log.
-* "Ahead" is judged in the agent's current frame: an obstacle counts when its
-  centre is ahead (x > 0), its footprint reaches into the agent's width
-  (|y| < agent half-width + the obstacle's half-extent across the agent's
-  heading) and the gap is within the lookahead. Gap = x - agent half-length -
-  the obstacle's half-extent along the agent's heading. On curves this straight
-  corridor is an approximation, good at the short gaps where braking matters.
-
-* Traffic lights: the stop line of a red (or yellow) light ahead on the
-  agent's way is a standing obstacle there (lead speed 0, as IDM treats a
-  stopped leader); green, unknown and uncontrolled lanes are none. Stop lines
-  come from the scene map (`stop_lines`, once per scene): the end of a
-  controlled lane chunk (one with a light) that no other controlled chunk
-  continues (consecutive chunks of one lane share their end point), binding
-  at the frames its light state is red or yellow; the
-  project's convention that a controlled lane ends at its stop line
-  (`synthetic/city_map.py`). A line counts for an agent when it is ahead of
-  the agent's front bumper (an agent past it continues), across the agent's
-  way (its centre within the lane's half-width of the agent's heading line),
-  facing the agent's direction (within 45 degrees) and within the lookahead,
-  and only while the agent can still stop before it braking at most
-  `comfortable_brake_mps2` (v^2 / (2 b) <= gap); an agent too close to stop
-  comfortably drives on. That is the synthetic generator's own yellow rule
-  (`synthetic/vehicles.py`, 3 m/s^2): with a stateless rule, an agent that was
-  committed when the light turned stays committed, where an unconditional red
-  would make it brake as hard as IDM needs in the junction's mouth.
-  Pedestrians and animals ignore vehicle lights. Stop lines are obstacles in
-  the logged scene too, so the cap above covers them: an agent on schedule
-  follows its log whatever the light (a log that crosses on red, e.g. from a
-  lane matched to the wrong face in real data, is kept), and a light stops
-  only an agent held back by the ego that reaches the line after its log had
-  passed it and the light had turned. Real L5 scenes: the same rule applies
-  to the lanes the semantic map attaches lights to (`traffic_controls`, the
-  lane states from `traffic_light_faces`); that the stop line is at the end of
-  those lanes is assumed, not checked on a real map here.
+* An obstacle ahead (the ego or another agent in its corridor: `gap_ahead`) or
+  a red light's stop line (`gap_to_stop_line`) makes it brake by IDM's
+  interaction term, with the desired gap capped by the logged scene's gap
+  (`idm_acceleration`), integrated on top of the log's own speed changes
+  (`step_agents`).
 
 Every function is pure jnp on one scene (vmapped over scenes by the rollout).
 """
@@ -196,6 +150,13 @@ def gap_ahead(
 ):
   """Gap to the nearest obstacle in each agent's corridor and its speed.
 
+  "Ahead" is judged in the agent's current frame: an obstacle counts when its
+  centre is ahead (x > 0), its footprint reaches into the agent's width
+  (|y| < agent half-width + the obstacle's half-extent across the agent's
+  heading) and the gap is within the lookahead. Gap = x - agent half-length -
+  the obstacle's half-extent along the agent's heading. On curves this straight
+  corridor is an approximation, good at the short gaps where braking matters.
+
   Args:
     pose: (A, 3) agent poses; extent: (A, 2) their (length, width).
     obstacle_pose: (O, 3), obstacle_extent: (O, 2), obstacle_valid: (A, O) bool
@@ -237,6 +198,18 @@ def gap_ahead(
 
 def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
   """IDM's interaction acceleration with the desired gap capped. Shapes (...).
+
+  An obstacle ahead (the ego or another agent in its corridor, `gap_ahead`) makes it
+  brake by IDM's interaction term:
+      a = a_max (1 - (s* / gap)^2),
+      s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a_max b))),
+  with one change that keeps the log a solution: s* is capped by the gap to
+  the nearest obstacle in the *logged* scene at the same frame. Real traffic
+  keeps gaps shorter than IDM's s* (queues, stop lines), and braking for them
+  would move logged agents off a log that was collision-free; with the cap an
+  agent brakes only for an obstacle nearer than the log had one. An agent is
+  never ahead of its log and never moves backwards; IDM's deceleration is not
+  clipped (it brakes as hard as needed, as IDM does).
 
   Args:
     speed: agent speed [m/s]; gap: gap to the obstacle ahead [m] (inf: none);
@@ -357,6 +330,34 @@ def gap_to_stop_line(
 ):
   """Gap from each agent's front to the nearest stop line that stops it.
 
+  Traffic lights: the stop line of a red (or yellow) light ahead on the
+  agent's way is a standing obstacle there (lead speed 0, as IDM treats a
+  stopped leader); green, unknown and uncontrolled lanes are none. Stop lines
+  come from the scene map (`stop_lines`, once per scene): the end of a
+  controlled lane chunk (one with a light) that no other controlled chunk
+  continues (consecutive chunks of one lane share their end point), binding
+  at the frames its light state is red or yellow; the
+  project's convention that a controlled lane ends at its stop line
+  (`synthetic/city_map.py`). A line counts for an agent when it is ahead of
+  the agent's front bumper (an agent past it continues), across the agent's
+  way (its centre within the lane's half-width of the agent's heading line),
+  facing the agent's direction (within 45 degrees) and within the lookahead,
+  and only while the agent can still stop before it braking at most
+  `comfortable_brake_mps2` (v^2 / (2 b) <= gap); an agent too close to stop
+  comfortably drives on. That is the synthetic generator's own yellow rule
+  (`synthetic/vehicles.py`, 3 m/s^2): with a stateless rule, an agent that was
+  committed when the light turned stays committed, where an unconditional red
+  would make it brake as hard as IDM needs in the junction's mouth.
+  Pedestrians and animals ignore vehicle lights. Stop lines are obstacles in
+  the logged scene too, so the cap above covers them: an agent on schedule
+  follows its log whatever the light (a log that crosses on red, e.g. from a
+  lane matched to the wrong face in real data, is kept), and a light stops
+  only an agent held back by the ego that reaches the line after its log had
+  passed it and the light had turned. Real L5 scenes: the same rule applies
+  to the lanes the semantic map attaches lights to (`traffic_controls`, the
+  lane states from `traffic_light_faces`); that the stop line is at the end of
+  those lanes is assumed, not checked on a real map here.
+
   Args:
     pose: (A, 3) agent poses; extent: (A, 2) their (length, width);
     speed: (A,) their speeds [m/s]; obeys: (A,) bool, the agent obeys lights.
@@ -438,6 +439,13 @@ def step_agents(
     params: ReactiveParams,
 ):
   """Agents from frame f to f + 1 of an unbatched scene, reacting to frame f.
+
+  Integration, per step of dt: v' = v + (the log's change of speed over the
+  step) + a dt and the agent moves v' dt, cut at its logged position at the
+  next frame. On schedule with a >= 0 that is exactly the log; a slowed agent
+  keeps the log's accelerations on top of IDM's, so once free it gains a_max
+  per second over its log until it is back on schedule. An agent that is not
+  observed at the frame or the next is put back on its log.
 
   Args:
     scene: the logged scene; paths: its `logged_paths`.
