@@ -199,8 +199,8 @@ def gap_ahead(
 def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
   """IDM's interaction acceleration with the desired gap capped. Shapes (...).
 
-  An obstacle ahead (the ego or another agent in its corridor, `gap_ahead`) makes it
-  brake by IDM's interaction term:
+  An obstacle ahead (the ego or another agent in its corridor, `gap_ahead`)
+  makes it brake by IDM's interaction term:
       a = a_max (1 - (s* / gap)^2),
       s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a_max b))),
   with one change that keeps the log a solution: s* is capped by the gap to
