@@ -9,17 +9,12 @@ broadcastable leading dimensions).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 
 def wrap_angle(angle):
   """Wraps angles to [-pi, pi). Shape preserved."""
   return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
-
-
-def rotation_matrix(yaw):
-  """(...,) yaw -> (..., 2, 2) rotation by yaw (counter-clockwise)."""
-  c, s = jnp.cos(yaw), jnp.sin(yaw)
-  return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
 def to_frame(points, pose):
@@ -36,15 +31,21 @@ def to_frame(points, pose):
   delta = points - pose[..., :2]
   c, s = jnp.cos(pose[..., 2:3]), jnp.sin(pose[..., 2:3])
   return jnp.concatenate(
-      [c * delta[..., :1] + s * delta[..., 1:],
-       -s * delta[..., :1] + c * delta[..., 1:]], axis=-1)
+      [
+          c * delta[..., :1] + s * delta[..., 1:],
+          -s * delta[..., :1] + c * delta[..., 1:],
+      ],
+      axis=-1,
+  )
 
 
 def from_frame(points, pose):
   """Inverse of `to_frame`: (..., 2) points in the frame of `pose` -> scene."""
   c, s = jnp.cos(pose[..., 2:3]), jnp.sin(pose[..., 2:3])
   x, y = points[..., :1], points[..., 1:]
-  return jnp.concatenate([c * x - s * y, s * x + c * y], axis=-1) + pose[..., :2]
+  return (
+      jnp.concatenate([c * x - s * y, s * x + c * y], axis=-1) + pose[..., :2]
+  )
 
 
 def rotate(vectors, yaw):
@@ -66,3 +67,32 @@ def relative_pose(pose, frame):
   xy = to_frame(pose[..., :2], frame)
   yaw = wrap_angle(pose[..., 2] - frame[..., 2])
   return jnp.concatenate([xy, yaw[..., None]], axis=-1)
+
+
+def box_corners(pose, extent):
+  """Corners of oriented boxes, counter-clockwise from front-left.
+
+  Args:
+    pose: (..., 3) box centre and heading (x, y, yaw).
+    extent: (..., 2) (length, width) [m].
+
+  Returns:
+    (..., 4, 2) corners: front-left, rear-left, rear-right, front-right.
+  """
+  signs = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+  local = 0.5 * extent[..., None, :] * signs  # (..., 4, 2)
+  return from_frame(local, pose[..., None, :])
+
+
+_UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+
+
+def box_corners_np(
+    xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray
+) -> np.ndarray:
+  """Host (numpy, float64) corners (..., 4, 2) of boxes centred at xy (..., 2),
+  heading yaw (...), in the order of `box_corners`."""
+  local = _UNIT_CORNERS * np.stack([length, width], -1)[..., None, :]
+  c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+  x, y = local[..., 0], local[..., 1]
+  return np.stack([c * x - s * y, s * x + c * y], -1) + xy[..., None, :]

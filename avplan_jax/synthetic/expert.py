@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from avplan_jax.synthetic import counter_random
-from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import vehicles
 
 ROUTE_LANES = 16  # enough for the longest drive of a scene
 EGO_SLOT = 0
@@ -64,10 +64,11 @@ def draw_styles(scene_key: np.ndarray) -> ExpertStyle:
       lane_offset=0.15 * counter_random.normal(scene_key, _STREAM_HABITS, 7),
       wobble_amplitude=0.03 + 0.17 * u(8),
       wobble_period=3.0 + 6.0 * u(9),
-      wobble_phase=2.0 * np.pi * u(10))
+      wobble_phase=2.0 * np.pi * u(10),
+  )
 
 
-def apply_style(veh: traffic.Vehicles, style: ExpertStyle) -> None:
+def apply_style(veh: vehicles.Vehicles, style: ExpertStyle) -> None:
   """Gives each scene's ego (the first S rows) its style, in place."""
   ego = np.arange(len(style.headway))
   veh.speed_factor[ego] = style.speed_factor
@@ -85,7 +86,8 @@ def lane_offset(style: ExpertStyle, time_s: float) -> np.ndarray:
   """(S,) the ego's offset left of its lane centre at time_s [m]."""
   phase = 2.0 * np.pi * time_s / style.wobble_period + style.wobble_phase
   return style.lane_offset + style.wobble_amplitude * (
-      np.sin(phase) + 0.3 * np.sin(2.7 * phase + 1.0))
+      np.sin(phase) + 0.3 * np.sin(2.7 * phase + 1.0)
+  )
 
 
 # How much less often the expert drives a lane of a minor approach (stop sign,
@@ -113,15 +115,24 @@ def route_cum_weights(network) -> np.ndarray:
   traffic's movement weights times the road preference of each successor."""
   successors = network.successors
   movement = np.diff(network.successor_cum_weight, axis=1, prepend=0.0)
-  weights = np.where(successors >= 0, np.minimum(movement, 1.0)
-                     * road_weights(network, np.maximum(successors, 0)), 0.0)
+  weights = np.where(
+      successors >= 0,
+      np.minimum(movement, 1.0)
+      * road_weights(network, np.maximum(successors, 0)),
+      0.0,
+  )
   cum = np.cumsum(weights, axis=1) / np.maximum(
-      weights.sum(axis=1, keepdims=True), 1e-9)
+      weights.sum(axis=1, keepdims=True), 1e-9
+  )
   return np.where(successors >= 0, cum, 2.0)  # padding: never chosen
 
 
-def plan_route(network, scene_key: int, start_lane: int,
-               cum_weights: np.ndarray | None = None) -> np.ndarray:
+def plan_route(
+    network,
+    scene_key: int,
+    start_lane: int,
+    cum_weights: np.ndarray | None = None,
+) -> np.ndarray:
   """(ROUTE_LANES,) lanes from `start_lane` on, choosing at random at forks.
 
   cum_weights: `route_cum_weights(network)` (computed if None).
@@ -133,8 +144,9 @@ def plan_route(network, scene_key: int, start_lane: int,
   for k in range(1, ROUTE_LANES):
     lane = route[k - 1]
     u = counter_random.uniform(scene_key, _STREAM_HABITS, 100 + k)
-    pick = min(int((u >= cum_weights[lane]).sum()),
-               network.successors.shape[1] - 1)
+    pick = min(
+        int((u >= cum_weights[lane]).sum()), network.successors.shape[1] - 1
+    )
     route[k] = network.successors[lane, pick]
   return route
 
@@ -165,8 +177,14 @@ def manoeuvres(lane: np.ndarray, network) -> dict:
       "left_turn": int(left.sum()),
       "unprotected_left_turn": int((left & signalised & gives_way).sum()),
       "right_turn": int(right.sum()),
-      "merge": int(((left | right) & ~signalised & gives_way
-                    & ~network.major.take(entered)).sum()),
+      "merge": int(
+          (
+              (left | right)
+              & ~signalised
+              & gives_way
+              & ~network.major.take(entered)
+          ).sum()
+      ),
   }
 
 
@@ -180,12 +198,17 @@ def lane_changes(lane: np.ndarray, network) -> int:
   return int((moved & street[1:] & street[:-1]).sum())
 
 
-def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
-                 lane: np.ndarray | None = None, network=None) -> dict:
+def scene_events(
+    reason: np.ndarray,
+    speed: np.ndarray,
+    accel: np.ndarray,
+    lane: np.ndarray | None = None,
+    network=None,
+) -> dict:
   """What the expert did in one scene, from its per-frame log (F,) arrays.
 
   Args:
-    reason: (F,) `traffic.REASONS` index binding the ego from frame f to f + 1.
+    reason: (F,) `vehicles.REASONS` index binding the ego from frame f to f + 1.
     speed: (F,) [m/s]; accel: (F,) applied acceleration [m/s^2].
     lane: (F,) the ego's lane, with `network` its `LaneNetwork`: adds the
       `manoeuvres`.
@@ -201,13 +224,13 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   standing = speed < STANDING_MPS
   braking = accel < -0.5
   active = {
-      "brake_for_leader": (reason == traffic.LEADER)
-                          & (accel < BRAKE_FOR_LEADER_MPS2),
-      "stop_at_light": (reason == traffic.LIGHT) & standing,
-      "stop_at_stop_sign": (reason == traffic.STOP_SIGN) & standing,
-      "yield_at_junction": (reason == traffic.JUNCTION) & (standing | braking),
-      "yield_to_pedestrian": (reason == traffic.PEDESTRIAN)
-                             & (standing | braking),
+      "brake_for_leader": (reason == vehicles.LEADER)
+      & (accel < BRAKE_FOR_LEADER_MPS2),
+      "stop_at_light": (reason == vehicles.LIGHT) & standing,
+      "stop_at_stop_sign": (reason == vehicles.STOP_SIGN) & standing,
+      "yield_at_junction": (reason == vehicles.JUNCTION) & (standing | braking),
+      "yield_to_pedestrian": (reason == vehicles.PEDESTRIAN)
+      & (standing | braking),
   }
   events = {}
   for name, on in active.items():
@@ -216,8 +239,9 @@ def scene_events(reason: np.ndarray, speed: np.ndarray, accel: np.ndarray,
   if lane is not None:
     events.update(manoeuvres(lane, network))
     events["lane_change"] = lane_changes(lane, network)
-  counts = np.bincount(reason, minlength=len(traffic.REASONS))
+  counts = np.bincount(reason, minlength=len(vehicles.REASONS))
   events["frames_by_reason"] = {
-      name: float(counts[i]) / len(reason) for i, name in enumerate(
-          traffic.REASONS)}
+      name: float(counts[i]) / len(reason)
+      for i, name in enumerate(vehicles.REASONS)
+  }
   return events

@@ -23,7 +23,7 @@ fades out along a quintic over the change's length (speed times a duration of
 `DURATION_S`, at least `MIN_LENGTH_M`), and the body turns with the slope of
 that path. Until the change is complete the ego is on both lanes: it keeps
 behind the vehicle ahead on the lane it leaves, and the vehicle behind it there
-keeps behind it (`traffic.find_leaders`), so it overlaps nobody on either lane.
+keeps behind it (`leaders.find_leaders`), so it overlaps nobody on either lane.
 Street lanes side by side share their ends, so an arc length means the same
 place on both.
 """
@@ -37,8 +37,9 @@ import numpy as np
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic import expert
+from avplan_jax.synthetic import leaders
 from avplan_jax.synthetic import network as net_lib
-from avplan_jax.synthetic import traffic
+from avplan_jax.synthetic import vehicles
 
 DURATION_S = (3.0, 5.0)  # a change takes this long at a steady speed
 MIN_LENGTH_M = 20.0  # the shortest path over which the body moves across
@@ -87,17 +88,21 @@ class LaneChanges:
   step_draws: np.ndarray
 
 
-def no_changes(network: net_lib.LaneNetwork, scene_key: np.ndarray,
-               num_steps: int) -> LaneChanges:
+def no_changes(
+    network: net_lib.LaneNetwork, scene_key: np.ndarray, num_steps: int
+) -> LaneChanges:
   """The state of the egos of scenes with keys (S,) driving in their lanes,
   for a simulation of `num_steps` steps."""
   num_scenes = len(scene_key)
-  return LaneChanges(origin=np.full(num_scenes, -1, np.int32),
-                     start_s=np.zeros(num_scenes), length=np.ones(num_scenes),
-                     width=np.zeros(num_scenes),
-                     count=np.zeros(num_scenes, np.int32),
-                     cum_weights=expert.route_cum_weights(network),
-                     step_draws=_step_draws(scene_key, np.arange(num_steps)))
+  return LaneChanges(
+      origin=np.full(num_scenes, -1, np.int32),
+      start_s=np.zeros(num_scenes),
+      length=np.ones(num_scenes),
+      width=np.zeros(num_scenes),
+      count=np.zeros(num_scenes, np.int32),
+      cum_weights=expert.route_cum_weights(network),
+      step_draws=_step_draws(scene_key, np.arange(num_steps)),
+  )
 
 
 def _step_draws(scene_key: np.ndarray, steps: np.ndarray) -> np.ndarray:
@@ -113,19 +118,26 @@ def lateral_offset(changes: LaneChanges, s: np.ndarray):
   q = p * p * p * (10.0 - 15.0 * p + 6.0 * p * p)
   dq = 30.0 * p * p * (1.0 - p) * (1.0 - p)
   changing = changes.origin >= 0
-  return (np.where(changing, changes.width * (1.0 - q), 0.0),
-          np.where(changing, -changes.width * dq / changes.length, 0.0))
+  return (
+      np.where(changing, changes.width * (1.0 - q), 0.0),
+      np.where(changing, -changes.width * dq / changes.length, 0.0),
+  )
 
 
-def finish(changes: LaneChanges, veh: traffic.Vehicles) -> None:
+def finish(changes: LaneChanges, veh: vehicles.Vehicles) -> None:
   """Ends the changes whose egos (rows 0..S-1) have come across, in place."""
   num_scenes = len(changes.origin)
   done = veh.s[:num_scenes] - changes.start_s >= changes.length
   changes.origin[done] = -1
 
 
-def follow_route(network: net_lib.LaneNetwork, lanes: np.ndarray,
-                 new_lane: int, key: int, cum_weights: np.ndarray):
+def follow_route(
+    network: net_lib.LaneNetwork,
+    lanes: np.ndarray,
+    new_lane: int,
+    key: int,
+    cum_weights: np.ndarray,
+):
   """The ego's remaining lanes (m,) (current lane first) redone from
   `new_lane`, the lane beside the current one.
 
@@ -149,8 +161,8 @@ def follow_route(network: net_lib.LaneNetwork, lanes: np.ndarray,
     i += 2
   if len(out) < len(lanes):
     rest = expert.plan_route(network, key, out[-1], cum_weights)
-    out.extend(int(lane) for lane in rest[1:1 + len(lanes) - len(out)])
-  return np.array(out[:len(lanes)], np.int32)
+    out.extend(int(lane) for lane in rest[1 : 1 + len(lanes) - len(out)])
+  return np.array(out[: len(lanes)], np.int32)
 
 
 def _side_gaps(veh, positions, network, scene, lane, s, half, v):
@@ -161,13 +173,15 @@ def _side_gaps(veh, positions, network, scene, lane, s, half, v):
   """
   ahead = positions.first_after(scene, lane, s)
   a = np.maximum(ahead, 0)
-  front = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half,
-                   np.inf)
+  front = np.where(
+      ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half, np.inf
+  )
   front_speed = np.where(ahead >= 0, veh.v[a], np.inf)
   behind = positions.last_before(scene, lane, s)
   b = np.maximum(behind, 0)
-  back = np.where(behind >= 0, s - half - veh.s[b] - 0.5 * veh.length[b],
-                  np.inf)
+  back = np.where(
+      behind >= 0, s - half - veh.s[b] - 0.5 * veh.length[b], np.inf
+  )
   back_speed = np.where(behind >= 0, veh.v[b], 0.0)
   preds = network.predecessors[lane]
   for k in range(preds.shape[1]):
@@ -181,8 +195,12 @@ def _side_gaps(veh, positions, network, scene, lane, s, half, v):
   return front, front_speed, back, back_speed
 
 
-def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
-          positions: traffic.LanePositions, step: int) -> bool:
+def begin(
+    veh: vehicles.Vehicles,
+    context: vehicles.TrafficContext,
+    positions: leaders.LanePositions,
+    step: int,
+) -> bool:
   """Begins the egos' lane changes due at `step` (see the module docstring);
   updates their routes, the planned routes and `context.lane_changes` in
   place. Returns whether any began (the lane positions are then stale)."""
@@ -195,28 +213,37 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
   remaining = network.length[lane] - s - half
   left, right = network.left_neighbour[lane], network.right_neighbour[lane]
   # Most steps no ego can begin (checked cheaply first: this runs every step).
-  u = (changes.step_draws[step] if step < len(changes.step_draws)
-       else _step_draws(key, np.array([step]))[0])
-  maybe = ((u < PASS_HAZARD * traffic.DT) & (changes.origin < 0)
-           & (network.kind[lane] == cm.SEGMENT) & (v > MIN_SPEED_MPS)
-           & (s - half > ENTRY_CLEAR_M)
-           & (remaining > MIN_LENGTH_M + END_MARGIN_M)
-           & ((left >= 0) | (right >= 0)))
+  u = (
+      changes.step_draws[step]
+      if step < len(changes.step_draws)
+      else _step_draws(key, np.array([step]))[0]
+  )
+  maybe = (
+      (u < PASS_HAZARD * vehicles.DT)
+      & (changes.origin < 0)
+      & (network.kind[lane] == cm.SEGMENT)
+      & (v > MIN_SPEED_MPS)
+      & (s - half > ENTRY_CLEAR_M)
+      & (remaining > MIN_LENGTH_M + END_MARGIN_M)
+      & ((left >= 0) | (right >= 0))
+  )
   if not maybe.any():
     return False
   duration = DURATION_S[0] + (DURATION_S[1] - DURATION_S[0]) * (
-      counter_random.uniform(key, _STREAM, changes.count, 2))
+      counter_random.uniform(key, _STREAM, changes.count, 2)
+  )
   length = np.maximum(v * duration, MIN_LENGTH_M)
   ahead = positions.first_after(ego, lane, s)
   a = np.maximum(ahead, 0)
-  gap = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half,
-                 np.inf)
+  gap = np.where(ahead >= 0, veh.s[a] - 0.5 * veh.length[a] - s - half, np.inf)
   lead_speed = np.where(ahead >= 0, veh.v[a], np.inf)
-  desired = np.minimum(veh.speed_factor[:num_scenes] * network.speed_limit[lane],
-                       veh.speed_cap[:num_scenes])  # `traffic.desired_speed`
+  desired = np.minimum(
+      veh.speed_factor[:num_scenes] * network.speed_limit[lane],
+      veh.speed_cap[:num_scenes],
+  )  # `vehicles.desired_speed`
   slow = (gap < SLOW_GAP_M) & (lead_speed < SLOW_FRACTION * desired)
   hazard = np.where(slow, PASS_HAZARD, OTHER_HAZARD)
-  go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * traffic.DT)
+  go = maybe & (remaining > length + END_MARGIN_M) & (u < hazard * vehicles.DT)
   rows = np.flatnonzero(go)
   if len(rows) == 0:
     return False
@@ -224,19 +251,40 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
   for side in (left, right):
     target = side[rows]
     front, front_speed, back, back_speed = _side_gaps(
-        veh, positions, network, rows, np.maximum(target, 0), s[rows],
-        half[rows], v[rows])
-    safe = ((target >= 0)
-            & (front > np.maximum(MIN_GAP_M, HEADWAY_S * v[rows] + CLOSING_S
-                                  * (v[rows] - front_speed)))
-            & (back > np.maximum(MIN_GAP_M, HEADWAY_S * back_speed + CLOSING_S
-                                 * (back_speed - v[rows]))))
-    better = ((front > gap[rows] + BETTER_GAP_M)
-              | (front_speed > lead_speed[rows] + BETTER_SPEED_MPS))
+        veh,
+        positions,
+        network,
+        rows,
+        np.maximum(target, 0),
+        s[rows],
+        half[rows],
+        v[rows],
+    )
+    safe = (
+        (target >= 0)
+        & (
+            front
+            > np.maximum(
+                MIN_GAP_M,
+                HEADWAY_S * v[rows] + CLOSING_S * (v[rows] - front_speed),
+            )
+        )
+        & (
+            back
+            > np.maximum(
+                MIN_GAP_M,
+                HEADWAY_S * back_speed + CLOSING_S * (back_speed - v[rows]),
+            )
+        )
+    )
+    better = (front > gap[rows] + BETTER_GAP_M) | (
+        front_speed > lead_speed[rows] + BETTER_SPEED_MPS
+    )
     ok.append(safe & (better | ~slow[rows]))
     front_gap.append(front)
   prefer_left = counter_random.uniform(key[rows], _STREAM, step, 1) < (
-      LEFT_PREFERENCE)
+      LEFT_PREFERENCE
+  )
   began = False
   for i, e in enumerate(rows):
     if ok[0][i] and ok[1][i]:
@@ -247,10 +295,11 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
       target = int((left, right)[k][e])
       following = context.ego_route_next[e]
       lanes = np.concatenate([veh.route[e], context.ego_route[e, following:]])
-      route_key = int(counter_random.hash_keys(key[e], _STREAM, changes.count[e],
-                                               3) & np.uint64(0x7FFFFFFF))
-      new = follow_route(network, lanes, target, route_key,
-                         changes.cum_weights)
+      route_key = int(
+          counter_random.hash_keys(key[e], _STREAM, changes.count[e], 3)
+          & np.uint64(0x7FFFFFFF)
+      )
+      new = follow_route(network, lanes, target, route_key, changes.cum_weights)
       if new is None:
         continue
       # Where the body starts: the old lane's centre, right of the new lane's
@@ -261,8 +310,8 @@ def begin(veh: traffic.Vehicles, context: traffic.TrafficContext,
       changes.start_s[e] = s[e]
       changes.length[e] = length[e]
       changes.count[e] += 1
-      veh.route[e] = new[:traffic.ROUTE]
-      context.ego_route[e, following:] = new[traffic.ROUTE:]
+      veh.route[e] = new[: vehicles.ROUTE]
+      context.ego_route[e, following:] = new[vehicles.ROUTE :]
       veh.granted[e], veh.wait_since[e], veh.halted[e] = -1, -1, False
       began = True
       break

@@ -6,7 +6,7 @@ node, in direction +1 (towards the end node) or -1, with a lateral offset inside
 the sidewalk. At a node it picks another edge at random. Before stepping onto a
 crosswalk it waits for its walk signal (signalised junctions) and until no vehicle
 is committed to the crossing (on it, or too close to stop); once on it, it walks
-on and vehicles yield to it (`traffic.crosswalk_stops`). Some pedestrians stand
+on and vehicles yield to it (`crosswalks.crosswalk_stops`). Some pedestrians stand
 still (talking, waiting, window shopping).
 
 Arrays are flat over a batch: M = S * P slots, slot p of scene s at s * P + p.
@@ -21,7 +21,7 @@ import numpy as np
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import counter_random
 
-_STREAM_TURN = 31
+STREAM_TURN = 31
 MAX_NODE_EDGES = 6
 
 
@@ -55,9 +55,15 @@ def build_pedestrian_network(city: cm.CityMap) -> PedestrianNetwork:
     for node in (a, b):
       node_edges[node, degree[node]] = e
       degree[node] += 1
-  return PedestrianNetwork(points=points, piece=piece, length=piece.sum(axis=1),
-                           ends=city.ped_edges, crosswalk=city.ped_edge_crosswalk,
-                           node_edges=node_edges, node_degree=degree)
+  return PedestrianNetwork(
+      points=points,
+      piece=piece,
+      length=piece.sum(axis=1),
+      ends=city.ped_edges,
+      crosswalk=city.ped_edge_crosswalk,
+      node_edges=node_edges,
+      node_degree=degree,
+  )
 
 
 @dataclasses.dataclass
@@ -92,8 +98,12 @@ class Pedestrians:
   height: np.ndarray
 
 
-def edge_pose(network: PedestrianNetwork, edge: np.ndarray, u: np.ndarray,
-              lateral: np.ndarray):
+def edge_pose(
+    network: PedestrianNetwork,
+    edge: np.ndarray,
+    u: np.ndarray,
+    lateral: np.ndarray,
+):
   """xy (..., 2) and heading (...) at arc length u along edges (...)."""
   first = network.piece[:, 0].take(edge)
   second = u > first
@@ -123,24 +133,31 @@ def turn_draws(scene_key: np.ndarray, slots: int) -> np.ndarray:
   than one pass; the values are the ones `step_pedestrians` would draw.
   """
   m = np.arange(len(scene_key) * slots)
-  return counter_random.uniform(scene_key[m // slots][:, None],
-                                (m % slots)[:, None],
-                                np.arange(TABLED_TURNS)[None], _STREAM_TURN)
+  return counter_random.uniform(
+      scene_key[m // slots][:, None],
+      (m % slots)[:, None],
+      np.arange(TABLED_TURNS)[None],
+      STREAM_TURN,
+  )
 
 
-def _turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
+def turn_uniforms(turns, scene_key, idx, slots, choices) -> np.ndarray:
   """(n,) turn uniforms of pedestrian slots idx (n,) at their `choices` turns,
   from the table `turns` (None: none) where it has them, else hashed."""
   tabled = choices < (0 if turns is None else turns.shape[1])
   u = np.empty(len(idx))
   if tabled.any():
     u[tabled] = turns.reshape(-1).take(
-        idx[tabled] * turns.shape[1] + choices[tabled])
+        idx[tabled] * turns.shape[1] + choices[tabled]
+    )
   late = ~tabled
   if late.any():
-    u[late] = counter_random.uniform(scene_key[idx[late] // slots],
-                                     idx[late] % slots, choices[late],
-                                     _STREAM_TURN)
+    u[late] = counter_random.uniform(
+        scene_key[idx[late] // slots],
+        idx[late] % slots,
+        choices[late],
+        STREAM_TURN,
+    )
   return u
 
 
@@ -154,16 +171,24 @@ def _pick_next_edge(network, u, node, came_from):
   # Skip the edge we came along: take the pick-th entry among the others.
   is_back = edges == came_from[:, None]
   rank = np.cumsum(~is_back & (edges >= 0), axis=1) - 1
-  chosen = np.where((rank == pick[:, None]) & ~is_back & (edges >= 0), edges, -1)
+  chosen = np.where(
+      (rank == pick[:, None]) & ~is_back & (edges >= 0), edges, -1
+  )
   fallback = came_from  # a dead end: turn back
   best = chosen.max(axis=1)
   return np.where(best >= 0, best, fallback)
 
 
-def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
-                     scene_key: np.ndarray, slots: int, walk: np.ndarray,
-                     committed: np.ndarray, dt: float,
-                     turns: np.ndarray | None = None) -> None:
+def step_pedestrians(
+    peds: Pedestrians,
+    network: PedestrianNetwork,
+    scene_key: np.ndarray,
+    slots: int,
+    walk: np.ndarray,
+    committed: np.ndarray,
+    dt: float,
+    turns: np.ndarray | None = None,
+) -> None:
   """Advances pedestrians by dt in place.
 
   Args:
@@ -184,7 +209,7 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   idx = np.flatnonzero(arrived)
   if len(idx):
     node = network.ends[peds.edge[idx], np.where(peds.direction[idx] > 0, 1, 0)]
-    u = _turn_uniforms(turns, scene_key, idx, slots, peds.choices[idx])
+    u = turn_uniforms(turns, scene_key, idx, slots, peds.choices[idx])
     peds.next_edge[idx] = _pick_next_edge(network, u, node, peds.edge[idx])
     peds.choices[idx] += 1
     peds.waiting[idx] = True
@@ -208,8 +233,13 @@ def step_pedestrians(peds: Pedestrians, network: PedestrianNetwork,
   peds.next_edge[go] = -1
 
 
-def crossing_hull(peds: Pedestrians, network: PedestrianNetwork,
-                  num_scenes: int, num_crosswalks: int, slots: int):
+def crossing_hull(
+    peds: Pedestrians,
+    network: PedestrianNetwork,
+    num_scenes: int,
+    num_crosswalks: int,
+    slots: int,
+):
   """Span of each crossing edge its pedestrians have still to walk over.
 
   Returns (low, high), each (S, NC) [m along the crossing edge]; low > high
