@@ -17,13 +17,13 @@ cells 2.5 h), evaluated on 0.25 h of validation data of another city (36 scenes,
 every frame open loop) with *every* validation scene simulated in closed loop,
 so the report's intervals rest on 36 scenes x 3 seeds per cell.
 
-Total time, estimated by `python -m benchmarks.bench_study` (fastest of 4 timed
-train steps and eval batches, times the work each sweep does): 26 h on this
-2-core machine while shared with other jobs (load ~15; 1.10 s per train step of
-32, 141 evaluated samples/s): quality + fine-tune grid 7.8 h, geometric 2.2 h,
-quantity vs quality 14.9 h (its 10x cells), influence 1.2 h. Data generation
-(minutes) is not included. Sweeps can be run in parts (--cell, --seed); finished
-rows are picked up by the next run.
+Total time: 31 parts (`configs/sweeps/study_plan.py`); the first grid parts (a
+cell and its fine-tuned twin, 6 runs) took 15 min on the quiet 2-core machine
+(27-36 min while it was shared with tests), so the whole study is an estimated 9 h
+(`results/quality_grid/parts.csv` logs each part's wall time;
+`python -m benchmarks.bench_study` gives a lower bound from timed steps). Data
+generation is included. Run it in parts with `python -m experiments.study`;
+published rows are picked up by the next sitting.
 """
 
 from avplan_jax.config_overrides import apply_overrides
