@@ -3,6 +3,7 @@
 import math
 
 from avplan_jax.config_overrides import apply_overrides
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import results
 from configs import base
 
@@ -172,7 +173,7 @@ def influence(distance, bearing, sector):
 def write_rows(workdir, rows):
   """Writes rows where the sweep runner does (results/<run>.json)."""
   for r in rows:
-    results.write_json_atomic(results.result_path(str(workdir), r["run"]), r)
+    report.write_json(r, results.result_path(str(workdir), r["run"]))
 
 
 RANGES = (20.0, 40.0, 60.0, math.inf)

@@ -228,6 +228,7 @@ def test_train_refuses_a_workdir_of_another_config(tmp_path):
 def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
   """A row made with other settings is listed as "redo", naming the fields."""
   from avplan_jax.sweeps import plan
+  from avplan_jax.evaluation import report
   from avplan_jax.sweeps import results
   from configs.sweeps import quickstart as quickstart_sweep
 
@@ -240,8 +241,7 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
   made_by = apply_overrides(
       run.config, {"train.max_steps": 6, "data.train_hours": 0.02}
   )
-  results.write_json_atomic(
-      results.result_path(str(workdir), run.name),
+  report.write_json(
       {
           "cell": run.cell,
           "seed": run.seed,
@@ -249,6 +249,7 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
           "config": json.loads(made_by.to_json_best_effort()),
           "metrics": {"ade": 0.9042},
       },
+      results.result_path(str(workdir), run.name),
   )
   done = _run(
       "experiments.sweep",

@@ -5,6 +5,7 @@ import json
 import os
 
 from avplan_jax import config_identity
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import parts
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
@@ -29,8 +30,7 @@ def _fake_run_sweep(calls):
   def run_sweep(sweep_config, workdir, cells=()):
     calls.append((sweep_config.sweep.name, tuple(cells)))
     for run in runner.select_runs(plan.expand(sweep_config), cells):
-      results.write_json_atomic(
-          results.result_path(workdir, run.name),
+      report.write_json(
           {
               "cell": run.cell,
               "seed": run.seed,
@@ -39,6 +39,7 @@ def _fake_run_sweep(calls):
               "config_hash": run.config_hash,
               "metrics": {"ade": 1.0},
           },
+          results.result_path(workdir, run.name),
       )
     results.write_summary(
         workdir, results.summarise(results.read_rows(workdir))

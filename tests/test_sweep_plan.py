@@ -7,6 +7,7 @@ import os
 import pytest
 
 from avplan_jax import config_overrides
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import plan, results
 from avplan_jax.train import inputs
 from configs import base
@@ -103,9 +104,9 @@ def test_unknown_override_names_the_cell_and_key():
 
 def test_summary_mean_and_spread_over_seeds(tmp_path):
   for seed, ade in ((0, 1.0), (1, 3.0)):
-    results.write_json_atomic(
-        results.result_path(str(tmp_path), f"c__seed{seed}"),
+    report.write_json(
         {"cell": "c", "seed": seed, "metrics": {"ade": ade, "note": "x"}},
+        results.result_path(str(tmp_path), f"c__seed{seed}"),
     )
   rows = results.read_rows(str(tmp_path))
   (entry,) = results.summarise(rows)

@@ -1,15 +1,16 @@
-"""Writing evaluation metrics: JSON (nested), CSV (flat key/value and tables).
+"""Writing metrics files: JSON (nested), CSV (flat key/value and tables).
 
-Metrics dicts hold Python/numpy scalars, lists and nested dicts. JSON has no NaN,
-so a NaN metric (an empty denominator) is written as null; CSV writes it as
-"nan".
+Metrics dicts hold Python/numpy scalars, lists and nested dicts. `write_json` is
+the project's one JSON writer (evaluation metrics, sweep rows and summaries):
+atomic, and a NaN metric (an empty denominator) or an infinite config field is
+written as Python's json writes it (NaN, Infinity), so it reads back as the
+same float; CSV writes NaN as "nan".
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 from typing import Any, Iterable
 
@@ -19,7 +20,13 @@ from avplan_jax.data import structs
 
 
 def to_jsonable(value: Any) -> Any:
-  """Nested metrics with numpy scalars/arrays as JSON values (NaN, inf -> None)."""
+  """Nested values with numpy scalars / arrays as plain JSON values.
+
+  Non-finite floats stay floats: `write_json` writes them as NaN, Infinity and
+  -Infinity, which `json.load` reads back as the same floats. (Files written
+  before the writer was shared hold null for a NaN in an evaluation's
+  metrics.json; every reader of metrics treats None as a missing value.)
+  """
   if isinstance(value, dict):
     return {str(k): to_jsonable(v) for k, v in value.items()}
   if isinstance(value, (list, tuple)):
@@ -31,7 +38,7 @@ def to_jsonable(value: Any) -> Any:
   if isinstance(value, (np.integer, int)):
     return int(value)
   if isinstance(value, (np.floating, float)):
-    return float(value) if math.isfinite(value) else None
+    return float(value)
   if value is None or isinstance(value, str):
     return value
   raise TypeError(
@@ -59,14 +66,17 @@ def _prepare(path: str) -> str:
   return path
 
 
-def write_json(metrics: dict, path: str) -> str:
-  """Writes nested `metrics` as indented JSON; returns the absolute path."""
+def write_json(payload: Any, path: str) -> str:
+  """Writes `to_jsonable(payload)` as sorted-key JSON; returns the absolute path.
+
+  The text goes to a temporary file that is then renamed over `path`, so a
+  reader (or a crash) never sees part of a file.
+  """
   path = _prepare(path)
-  with open(path, "w", encoding="utf-8") as f:
-    json.dump(
-        to_jsonable(metrics), f, indent=2, sort_keys=True, allow_nan=False
-    )
-    f.write("\n")
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    json.dump(to_jsonable(payload), f, indent=1, sort_keys=True)
+  os.replace(tmp, path)
   return path
 
 

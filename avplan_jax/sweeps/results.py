@@ -1,5 +1,8 @@
 """Sweep results on disk: one JSON row per run, written atomically, and a summary.
 
+Rows and summaries are written by `report.write_json` (NaN and inf as Python's
+json writes them, so they read back as the same floats).
+
 Layout of a sweep workdir:
 
   sweep.json                     the sweep config as run
@@ -18,26 +21,11 @@ from typing import Iterable
 
 import numpy as np
 
+from avplan_jax.evaluation import report
+
 
 def result_path(workdir: str, run_name: str) -> str:
   return os.path.join(workdir, "results", f"{run_name}.json")
-
-
-def write_json_atomic(path: str, payload) -> None:
-  """Writes JSON to a temporary file and renames it: readers never see a part."""
-  os.makedirs(os.path.dirname(path), exist_ok=True)
-  tmp = f"{path}.tmp.{os.getpid()}"
-  with open(tmp, "w") as f:
-    json.dump(payload, f, indent=1, sort_keys=True, default=_jsonable)
-  os.replace(tmp, path)
-
-
-def _jsonable(value):
-  if isinstance(value, (np.floating, np.integer)):
-    return value.item()
-  if isinstance(value, np.ndarray):
-    return value.tolist()
-  return str(value)
 
 
 def read_rows(workdir: str) -> list[dict]:
@@ -108,7 +96,7 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def write_summary(workdir: str, summary: list[dict]) -> None:
-  write_json_atomic(os.path.join(workdir, "summary.json"), summary)
+  report.write_json(summary, os.path.join(workdir, "summary.json"))
   if not summary:
     return
   fields = list(summary[0].keys())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 
+from avplan_jax.evaluation import report
 from avplan_jax.workflows import budget_front
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import sensor_budget
@@ -41,7 +42,5 @@ def write_report(budget_config, results_dir: str, out_dir: str) -> str:
   os.makedirs(out_dir, exist_ok=True)
   with open(os.path.join(out_dir, "sensor_budget.md"), "w") as f:
     f.write(text)
-  results.write_json_atomic(
-      os.path.join(out_dir, "sensor_budget.json"), payload
-  )
+  report.write_json(payload, os.path.join(out_dir, "sensor_budget.json"))
   return payload["recommendation"]

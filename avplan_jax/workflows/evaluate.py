@@ -8,7 +8,7 @@ loop on every `eval.open_loop_frame_stride`-th validation frame, whatever the
 training `frame_stride`; closed loop over whole scenes). It writes, under
 `{workdir}/eval/step_{step}/` unless told otherwise:
 
-  metrics.json            every metric, nested (NaN written as null)
+  metrics.json            every metric, nested (NaN written as NaN)
   metrics.csv             the same, flattened to "metric,value" rows
   step_error.csv          the open-loop error per future step
   closed_loop_scenes.csv  one row per simulated scene (stop reason, step, ...);

@@ -32,6 +32,7 @@ import ml_collections
 import tqdm
 
 from avplan_jax import config_identity
+from avplan_jax.evaluation import report
 from avplan_jax.workflows import provision
 from avplan_jax.workflows import evaluate as eval_run
 from avplan_jax.sweeps import plan
@@ -85,7 +86,7 @@ def _evaluate(model_dir: str, config) -> dict:
   metrics = eval_run.evaluate_checkpoint(
       model_dir, output_dir=output_dir, overrides=overrides
   )
-  results.write_json_atomic(done, metrics)
+  report.write_json(metrics, done)
   return metrics
 
 
@@ -215,7 +216,7 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
   row = finished_row(workdir, run)
   if row is not None:
     if not os.path.exists(path):  # found among the superseded rows
-      results.write_json_atomic(path, row)
+      report.write_json(row, path)
     return row
   config = run.config
   dirs = run_dirs(workdir, config)
@@ -253,7 +254,7 @@ def execute(run: plan.Run, workdir: str, sweep_name: str) -> dict:
       "influence": evaluation.get("influence"),
       "model_dir": final_dir,
   }
-  results.write_json_atomic(path, row)
+  report.write_json(row, path)
   return row
 
 
@@ -362,9 +363,9 @@ def run_sweep(
     print(describe_runs(runs, workdir))
     return []
   os.makedirs(workdir, exist_ok=True)
-  results.write_json_atomic(
-      os.path.join(workdir, "sweep.json"),
+  report.write_json(
       json.loads(sweep_config.to_json_best_effort()),
+      os.path.join(workdir, "sweep.json"),
   )
   # Every run of the sweep, selected or not: the summary and report below read
   # results/, which must hold this config's rows only.
