@@ -14,6 +14,7 @@ import math
 from typing import Any, Iterable, Mapping
 
 import ml_collections
+import numpy as np
 
 # Config sections that determine the weights of a pre-trained model (not the
 # fine-tuning or evaluation settings).
@@ -114,14 +115,25 @@ def config_hash(config: ml_collections.ConfigDict | Mapping) -> str:
   return stable_hash(as_json(config))
 
 
-def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
-  """{"a": {"b": 1}} -> {"a.b": 1} (dotted keys, as overrides name fields)."""
+def flatten(
+    tree: Mapping, prefix: str = "", sequences: bool = False
+) -> dict[str, Any]:
+  """{"a": {"b": 1}} -> {"a.b": 1} (dotted keys, as overrides name fields).
+
+  With `sequences`, lists, tuples and arrays are flattened too, by index:
+  {"a": {"b": [1, 2]}} -> {"a.b.0": 1, "a.b.1": 2} (a metrics CSV's rows);
+  without, they are values (a config's tuple field is one field).
+  """
   flat = {}
   for key, value in tree.items():
+    name = f"{prefix}{key}"
     if isinstance(value, Mapping):
-      flat.update(flatten(value, f"{prefix}{key}."))
+      flat.update(flatten(value, name + ".", sequences))
+    elif sequences and isinstance(value, (list, tuple, np.ndarray)):
+      by_index = {str(i): v for i, v in enumerate(value)}
+      flat.update(flatten(by_index, name + ".", sequences))
     else:
-      flat[f"{prefix}{key}"] = value
+      flat[name] = value
   return flat
 
 

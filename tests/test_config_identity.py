@@ -28,3 +28,16 @@ def test_open_loop_stride_is_neutral_at_one_and_counts_otherwise():
   ]
   # An evaluation setting: the trained model is the same.
   assert plan.training_key(strided) == plan.training_key(config)
+
+
+def test_flatten_keeps_sequences_as_values_unless_asked():
+  tree = {"degrade": {"fleet": {"names": ("a", "b")}, "range_m": 20.0}}
+  assert config_identity.flatten(tree) == {
+      "degrade.fleet.names": ("a", "b"),
+      "degrade.range_m": 20.0,
+  }
+  assert config_identity.flatten(tree, "x.", sequences=True) == {
+      "x.degrade.fleet.names.0": "a",
+      "x.degrade.fleet.names.1": "b",
+      "x.degrade.range_m": 20.0,
+  }

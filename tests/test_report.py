@@ -9,6 +9,7 @@ import pathlib
 import numpy as np
 import pytest
 
+from avplan_jax import config_identity
 from avplan_jax.evaluation import report
 from avplan_jax.sweeps import results
 
@@ -78,7 +79,7 @@ def test_unsupported_value_named():
 
 
 def test_flatten_and_metrics_csv(tmp_path):
-  flat = report.flatten(METRICS)
+  flat = config_identity.flatten(METRICS, sequences=True)
   assert list(flat) == [
       "ade",
       "num",

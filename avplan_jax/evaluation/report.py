@@ -16,6 +16,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from avplan_jax import config_identity
 from avplan_jax.data import structs
 
 
@@ -46,20 +47,6 @@ def to_jsonable(value: Any) -> Any:
   )
 
 
-def flatten(metrics: dict, prefix: str = "") -> dict[str, Any]:
-  """{"a": {"b": [1, 2]}} -> {"a.b.0": 1, "a.b.1": 2} (scalars at the leaves)."""
-  flat = {}
-  for key, value in metrics.items():
-    name = f"{prefix}{key}"
-    if isinstance(value, dict):
-      flat.update(flatten(value, name + "."))
-    elif isinstance(value, (list, tuple, np.ndarray)):
-      flat.update(flatten({str(i): v for i, v in enumerate(value)}, name + "."))
-    else:
-      flat[name] = value
-  return flat
-
-
 def _prepare(path: str) -> str:
   path = os.path.abspath(path)
   os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -81,12 +68,13 @@ def write_json(payload: Any, path: str) -> str:
 
 
 def write_metrics_csv(metrics: dict, path: str) -> str:
-  """Writes `flatten(metrics)` as rows "metric,value"; returns the path."""
+  """Writes the flattened `metrics` as rows "metric,value" ({"a": {"b": [1]}}
+  -> "a.b.0,1"); returns the path."""
   path = _prepare(path)
   with open(path, "w", encoding="utf-8", newline="") as f:
     writer = csv.writer(f)
     writer.writerow(["metric", "value"])
-    for name, value in flatten(metrics).items():
+    for name, value in config_identity.flatten(metrics, sequences=True).items():
       writer.writerow([name, value])
   return path
 
