@@ -8,15 +8,8 @@ after a compiling one) and a few evaluation forward passes (rasterize + planner,
 batch `eval.batch_size`) of the preset's model, then counts the work of every
 sweep the study runs, each in its own workdir as `results/<sweep>/` holds them
 (quality grid and fine-tune grid share one, so the grid's base models are
-trained once; runs of one workdir that share a training key train once):
-
-  train:     epochs x train_hours x 36000 / frame_stride / batch steps per model;
-  fine-tune: finetune.epochs x train_fraction x the same, per fine-tuned model;
-  evaluate:  every validation frame open loop, every validation scene closed
-             loop (one policy call per simulated step), counted as forward
-             passes; influence: influence_samples x (max_agents + 1) forwards;
-             a fine-tuned run evaluates its base and its fine-tuned model (an
-             evaluation of the same model and settings is reused).
+trained once; runs of one workdir that share a training key train once; what
+is counted: `sweep_work`).
 
 Closed-loop steps also rebuild the sample at the simulated pose and scenes end
 early at a collision, so the closed-loop part is a rough figure; synthetic data
@@ -82,7 +75,18 @@ def eval_seconds_per_sample(config, repeats: int) -> float:
 
 
 def sweep_work(modules, preset: str) -> dict:
-  """Counts of train steps, fine-tune steps and evaluated forwards of a workdir."""
+  """Counts of train steps, fine-tune steps and evaluated forwards of a workdir.
+
+  train:     epochs x train_hours x 36000 / frame_stride / batch steps per
+             model;
+  fine-tune: finetune.epochs x train_fraction x the same, per fine-tuned
+             model;
+  evaluate:  every validation frame open loop, every validation scene closed
+             loop (one policy call per simulated step), counted as forward
+             passes; influence: influence_samples x (max_agents + 1)
+             forwards; a fine-tuned run evaluates its base and its fine-tuned
+             model (an evaluation of the same model and settings is reused).
+  """
   trained, finetuned, evaluated = set(), set(), set()
   work = {"runs": 0, "train_steps": 0.0, "finetune_steps": 0.0, "forwards": 0.0}
   for module in modules:

@@ -14,11 +14,8 @@ and prints samples per second (of the fastest and of the median step) and the
 pipeline's share of the full step, estimated as 1 - model / full and as
 pipeline alone / full (the two agree when XLA neither overlaps nor fuses the
 pipeline with the model), from the fastest steps: on a shared CPU the fastest
-call is the one least disturbed by other work. Presets: "cpu" (configs/presets/cpu.py but with
-resnet_tiny: 112 x 112 at 1 m/px) and "paper" (configs/presets/paper.py:
-ResNet-50, 224 x 224 at 0.5 m/px). Inputs are `bench_rasterize`'s realistic
-samples (~50 agents, ~60 lane chunks, 4 crosswalks). The degradation is set to
-a 40 m / 130 deg sensor with noise, so every part of the pipeline does work.
+call is the one least disturbed by other work. The presets and inputs:
+`bench_preset`, `bench_config`.
 """
 
 from __future__ import annotations
@@ -69,7 +66,13 @@ def _timed(fn, *args):
 
 
 def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
-  """Seconds per step of the full step, the model alone and the pipeline."""
+  """Seconds per step of the full step, the model alone and the pipeline.
+
+  Presets: "cpu" (configs/presets/cpu.py but with resnet_tiny: 112 x 112 at
+  1 m/px) and "paper" (configs/presets/paper.py: ResNet-50, 224 x 224 at
+  0.5 m/px). The degradation is set to a 40 m / 130 deg sensor with noise, so
+  every part of the pipeline does work.
+  """
   make_config = PRESETS[name][0]
   config = apply_overrides(
       make_config(),
@@ -80,7 +83,11 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
 
 
 def bench_config(config, steps: int) -> dict:
-  """`bench_preset`'s timings for any config (its batch size, model, raster)."""
+  """`bench_preset`'s timings for any config (its batch size, model, raster).
+
+  Inputs are `bench_rasterize`'s realistic samples (~50 agents, ~60 lane
+  chunks, 4 crosswalks).
+  """
   batch_size, dtype = config.train.batch_size, config.model.dtype
   samples = bench_rasterize.realistic_batch(batch_size)
   prepare_inputs = inputs.make_prepare_inputs(config)

@@ -6,24 +6,17 @@ r"""One command for an accelerator: training, raster, closed-loop and influence 
 Prints, each after a compiling warm-up call:
 
 * train step, `paper` preset (ResNet-50, 224 px, 0.5 m/px) in `--dtype` at
-  `--batch`: the full step (degrade -> perturb -> rasterize -> planner -> AdamW)
-  against the model alone fed premade rasters, samples/s and the pipeline's
-  share of the full step (`bench_train_step.bench_config`, fastest of
-  `--steps`);
+  `--batch`: the full step against the model alone fed premade rasters,
+  samples/s and the pipeline's share of the full step (`train_rates`);
 * the same for the `cpu` preset's model (resnet_tiny width 16, 112 px, 1 m/px);
 * rasters/s of `rasterize_batch` at `--batch` for both presets' rasters;
-* closed loop: simulated steps/s of one vmapped rollout of `--scenes` scenes
-  (`bench_closed_loop`'s random scenes and tiny planner), next to that
-  planner's own batched inference rate at the same batch (rasters premade), the
-  physical limit of a closed loop that plans every step;
+* closed loop: simulated steps/s of one vmapped rollout of `--scenes` scenes,
+  next to that planner's own batched inference rate (`loop_rates`);
 * influence: masked predictions/s of `agent_influence` on
   `--influence_batch` samples;
-* the device's peak memory in use (`memory_stats`; "n/a" where the backend
-  has none, e.g. CPU).
+* the device's peak memory in use ("n/a" where the backend has none, e.g. CPU).
 
-`--tiny` shrinks every size (ResNet-50 is swapped for resnet_tiny, rasters
-to 32 px, two scenes of a few frames) so the whole suite runs in seconds on a
-CPU; the figures it prints are then only a smoke test.
+`--tiny` shrinks every size (`TINY`); its figures are then only a smoke test.
 """
 
 from __future__ import annotations
@@ -84,6 +77,9 @@ class Settings(NamedTuple):
   presets: tuple = ("paper", "cpu")
 
 
+# `--tiny` shrinks every size (ResNet-50 is swapped for resnet_tiny, rasters
+# to 32 px, two scenes of a few frames) so the whole suite runs in seconds on a
+# CPU; the figures it prints are then only a smoke test.
 TINY = Settings(
     batch=2,
     dtype="float32",
@@ -137,7 +133,12 @@ def _presets(settings: Settings):
 
 
 def train_rates(settings: Settings) -> list[dict]:
-  """Per preset: full / model-only samples/s and the pipeline share."""
+  """Per preset: full / model-only samples/s and the pipeline share.
+
+  The full step is degrade -> perturb -> rasterize -> planner -> AdamW, the
+  model alone is fed premade rasters (`bench_train_step.bench_config`, fastest
+  of `--steps`).
+  """
   rows = []
   for name, config in _presets(settings):
     r = bench_train_step.bench_config(config, settings.steps)
@@ -174,7 +175,12 @@ def raster_rates(settings: Settings) -> list[dict]:
 
 
 def loop_rates(settings: Settings) -> dict:
-  """Closed-loop steps/s, the planner's own rate and influence predictions/s."""
+  """Closed-loop steps/s, the planner's own rate and influence predictions/s.
+
+  The rollout runs `bench_closed_loop`'s random scenes and tiny planner; that
+  planner's own batched inference rate at the same batch (rasters premade) is
+  the physical limit of a closed loop that plans every step.
+  """
   rng = np.random.default_rng(0)
   scenes = [
       bench_closed_loop.random_scene(
@@ -235,7 +241,8 @@ def loop_rates(settings: Settings) -> dict:
 
 
 def peak_memory() -> str:
-  """Peak bytes in use on device 0 as text, or "n/a" (no `memory_stats`)."""
+  """Peak bytes in use on device 0 as text, or "n/a" (no `memory_stats`, e.g.
+  on CPU)."""
   stats = jax.devices()[0].memory_stats()
   if not stats or "peak_bytes_in_use" not in stats:
     return "n/a"

@@ -1,6 +1,6 @@
 r"""Builds the record datasets a config trains and evaluates on, ahead of time.
 
-One machine, in this process:
+One machine, in this process (what it writes: `main`):
 
   python -m experiments.ingest --config configs/base.py \
       --config.data.source=l5 --config.data.train_path=/data/l5/train.zarr \
@@ -11,20 +11,13 @@ One machine, Apache Beam with 8 worker processes (`pip install -e .[beam]`):
   python -m experiments.ingest --config ... --beam_options="--runner=DirectRunner \
       --direct_num_workers=8 --direct_running_mode=multi_processing"
 
-A cluster: the same pipeline with the runner's options, e.g. a Flink cluster
-whose workers run a container image with this package installed and mount the
-zarr and --config.data.root at the same paths (SparkRunner takes its own
-options the same way):
+A cluster, e.g. Flink: the same pipeline with the runner's options; workers run
+a container image with this package installed and mount the zarr and
+--config.data.root at the same paths (`_pipeline_options`):
 
   python -m experiments.ingest --config ... --config.data.root=/shared/avplan \
       --beam_options="--runner=FlinkRunner --flink_master=HOST:8081 \
       --environment_type=DOCKER --sdk_container_image=IMAGE"
-
-Writes what `workflows.provision` would build on first use (sample records of the
-training and validation sets, scene logs of the validation set, and the
-fine-tuning subset's samples if config.finetune.enabled), into the same keyed
-folders, so training then reuses them without reading a scene. A set already
-built is reused here too.
 """
 
 import shlex
@@ -50,6 +43,11 @@ flags.mark_flags_as_required(["config"])
 
 
 def _pipeline_options(text):
+  """Beam `PipelineOptions` from the --beam_options text (None: none given).
+
+  Any runner's options are passed the same way (SparkRunner takes its own as
+  FlinkRunner does).
+  """
   if text is None:
     return None
   from apache_beam.options import pipeline_options  # pylint: disable=g-import-not-at-top
@@ -58,6 +56,14 @@ def _pipeline_options(text):
 
 
 def main(argv):
+  """Builds the config's record datasets.
+
+  Writes what `workflows.provision` would build on first use (sample records of
+  the training and validation sets, scene logs of the validation set, and the
+  fine-tuning subset's samples if config.finetune.enabled), into the same keyed
+  folders, so training then reuses them without reading a scene. A set already
+  built is reused here too.
+  """
   if len(argv) > 1:
     raise ValueError(f"unexpected arguments: {argv[1:]}")
   config = _CONFIG.value

@@ -14,15 +14,8 @@ So processes read disjoint records and take equally many steps; with padding
 every record is evaluated exactly once. Workers read whole batches round robin,
 so the batch sequence does not depend on their number.
 
-For training, `phase_iterator(num_epochs)` is one Grain iterator over the epochs
-of a phase, yielding (step, host batch). Its state (a few integers per worker)
-is saved with the Orbax checkpoint by Grain's checkpoint handler, so a killed
-run resumes at the next batch without reading the earlier ones (the builtin
-loader reads and discards them).
-
-The shuffled order differs from the builtin loader's (another permutation of
-the same seed), so the two train different weights from one config; hence a
-config value of its own rather than a drop-in swap.
+Resuming mid-phase from a checkpoint: `phase_iterator`; why a config value of
+its own: `GrainBatchLoader`.
 """
 
 from __future__ import annotations
@@ -72,6 +65,10 @@ class _ReadBatch(grain.transforms.MapWithIndex):
 
 class GrainBatchLoader(loader_lib.BatchLoader):
   """Fixed-shape host batches of a random-access record source, through Grain.
+
+  The shuffled order differs from the builtin loader's (another permutation of
+  the same seed), so the two train different weights from one config; hence a
+  config value of its own rather than a drop-in swap.
 
   Arguments and errors as `loader.BatchLoader` (whose checks and step counts it
   shares), plus:
@@ -183,6 +180,12 @@ class GrainBatchLoader(loader_lib.BatchLoader):
     Step s is batch s % steps_per_epoch of epoch s // steps_per_epoch, as in
     `epoch`. Save and restore it with `grain.checkpoint.CheckpointSave` /
     `CheckpointRestore` (`train.checkpoint.Checkpointer` does); close it after.
+
+    For training, `phase_iterator(num_epochs)` is one Grain iterator over the
+    epochs of a phase, yielding (step, host batch). Its state (a few integers
+    per worker) is saved with the Orbax checkpoint by Grain's checkpoint
+    handler, so a killed run resumes at the next batch without reading the
+    earlier ones (the builtin loader reads and discards them).
     """
     if num_epochs < 1:
       raise ValueError(f"a phase has at least one epoch, got {num_epochs}")

@@ -6,46 +6,10 @@ junction, ...). This module owns the subset of the published
 `road_network.proto` schema that the planner needs, declared in Python (no
 protoc); protobuf skips unknown fields, so the subset parses full files.
 
-What is read:
-
-* Lanes: left/right boundaries as vertex deltas in centimetres in the lane's
-  `GeoFrame` (the first delta is the first vertex; the rest are differences,
-  so vertices are cumulative sums), successors (`lanes_ahead`), lane-change
-  neighbours and `traffic_controls`.
-* Crosswalks: traffic control elements of the `pedestrian_crosswalk` kind, whose
-  points (same delta encoding) form a polygon.
-* Traffic lights: `traffic_light` elements list their faces (`face_states`);
-  faces are elements of a `signal_*` kind whose name gives the colour (arrow,
-  u-turn and flashing faces map to their colour).
-
-Ids: a `GlobalId` holds bytes; the element's id is those bytes decoded as UTF-8
-(l5kit does the same), which is exactly what the zarr's `<U16` `face_id` and
-`traffic_light_id` columns hold (e.g. "vuem", "LhR9").
-
-Lights and lanes: a lane's `traffic_controls` name traffic-light elements and/or
-individual face elements; the lit faces a lane names colour it (l5kit's rule).
-To keep that precision in the `RoadMap` model, when the faces a lane names are
-exactly all the faces of the lights it names, its `light_ids` are those lights;
-otherwise it gets a face-group light `faces:<id>,<id>,...` (added to
-`RoadMap.lights`) holding just the named faces, so `road_map.lane_states`
-colours it by exactly those. A lane naming lights but no faces is coloured by
-all their faces. Other controls (stop signs, ...) are not part of the model.
-
-Coordinates go local frame -> ECEF -> world with `geodetic` and the dataset's
-`meta.json`; only world x, y are kept.
-
-Where this differs from l5kit's reader (all on purpose, none changes a map whose
-frames have bearing 0 and no altitude and whose lanes name a light and its
-faces): the frame's bearing and altitude are applied as the schema comments
-describe (l5kit ignores both); flashing and u-turn faces count as faces of
-their colour; a lane naming faces but no light is coloured by them (l5kit: no
-light) and one naming a light but none of its faces by all of the light's
-faces (l5kit: always unknown).
-
-Bad input: a file that is not a `MapFragment` raises `ValueError` naming it. A
-broken element (no id, no geo frame, too few vertices) is skipped and a dangling
-reference dropped; both are counted in `MapReadStats` (with the first element
-ids), logged as one warning, and raise instead with `strict=True`.
+What is read (lanes, crosswalks, traffic lights), where the reader differs
+from l5kit's on purpose and what bad input does: `read_semantic_map_bytes`;
+element ids: `_decode_id`; a lane's lights: `_lane_lights`; coordinates:
+`_to_world_xy`.
 """
 
 from __future__ import annotations
@@ -445,6 +409,9 @@ def _cumulative_cm(x, y, z) -> np.ndarray | None:
   return np.cumsum(deltas, axis=0) / 100.0
 
 
+# Ids: a `GlobalId` holds bytes; the element's id is those bytes decoded as
+# UTF-8 (l5kit does the same), which is exactly what the zarr's `<U16` `face_id`
+# and `traffic_light_id` columns hold (e.g. "vuem", "LhR9").
 def _decode_id(gid, index: int, kind: str, problem: _ProblemLog) -> str | None:
   raw = gid.id
   if not raw:
@@ -576,7 +543,11 @@ def _sort_elements(
 def _to_world_xy(
     geometries: Sequence[_LocalGeometry], ecef_to_world: np.ndarray
 ) -> list[list[np.ndarray]]:
-  """Local polylines of many elements -> world (n, 2), in one vectorised pass."""
+  """Local polylines of many elements -> world (n, 2), in one vectorised pass.
+
+  Coordinates go local frame -> ECEF -> world with `geodetic` and the dataset's
+  `meta.json`; only world x, y are kept.
+  """
   if not geometries:
     return []
   frames = np.asarray([g.frame for g in geometries], np.float64)  # (E, 4)
@@ -603,7 +574,18 @@ def _to_world_xy(
 
 
 def _lane_lights(lane_id, controls, parsed, lights, face_groups, problem):
-  """The `light_ids` of a lane from the controls it names (module docstring)."""
+  """The `light_ids` of a lane from the controls it names.
+
+  Lights and lanes: a lane's `traffic_controls` name traffic-light elements
+  and/or individual face elements; the lit faces a lane names colour it (l5kit's
+  rule). To keep that precision in the `RoadMap` model, when the faces a lane
+  names are exactly all the faces of the lights it names, its `light_ids` are
+  those lights; otherwise it gets a face-group light `faces:<id>,<id>,...`
+  (added to `RoadMap.lights`) holding just the named faces, so
+  `road_map.lane_states` colours it by exactly those. A lane naming lights but
+  no faces is coloured by all their faces. Other controls (stop signs, ...) are
+  not part of the model.
+  """
   named_lights, named_faces = [], []
   for control_id in dict.fromkeys(controls):  # dedupe, keep order
     if control_id in parsed.light_faces:
@@ -742,6 +724,31 @@ def read_semantic_map_bytes(
     strict: bool = False,
 ) -> tuple[rm.RoadMap, MapReadStats]:
   """Parses `semantic_map.pb` bytes into a world-frame `RoadMap`.
+
+  What is read:
+
+  * Lanes: left/right boundaries as vertex deltas in centimetres in the lane's
+    `GeoFrame` (the first delta is the first vertex; the rest are differences,
+    so vertices are cumulative sums), successors (`lanes_ahead`), lane-change
+    neighbours and `traffic_controls`.
+  * Crosswalks: traffic control elements of the `pedestrian_crosswalk` kind,
+    whose points (same delta encoding) form a polygon.
+  * Traffic lights: `traffic_light` elements list their faces (`face_states`);
+    faces are elements of a `signal_*` kind whose name gives the colour (arrow,
+    u-turn and flashing faces map to their colour).
+
+  Where this differs from l5kit's reader (all on purpose, none changes a map
+  whose frames have bearing 0 and no altitude and whose lanes name a light and
+  its faces): the frame's bearing and altitude are applied as the schema
+  comments describe (l5kit ignores both); flashing and u-turn faces count as
+  faces of their colour; a lane naming faces but no light is coloured by them
+  (l5kit: no light) and one naming a light but none of its faces by all of the
+  light's faces (l5kit: always unknown).
+
+  Bad input: a file that is not a `MapFragment` raises `ValueError` naming it. A
+  broken element (no id, no geo frame, too few vertices) is skipped and a
+  dangling reference dropped; both are counted in `MapReadStats` (with the first
+  element ids), logged as one warning, and raise instead with `strict=True`.
 
   Args:
     data: the file's bytes.

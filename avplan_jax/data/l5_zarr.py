@@ -9,29 +9,9 @@ array; `read_raw_scene(i)` reads the frames of scene i, then exactly the agent a
 traffic-light-face rows those frames own, so one scene of a large dataset costs
 one scene's worth of chunks.
 
-Bad input, and what happens to it (counters are keys of the stats dict returned by
-`L5ZarrDataset.read_scene`):
-
-* not a zarr group, a missing array, a wrong dtype, broken index intervals, a
-  non-finite ego pose, a track id beyond int32: `L5FormatError` naming the path,
-  the array, the field or index and the offending value.
-* a truncated, corrupt or missing chunk: `L5FormatError` naming the array, the
-  chunk and the path (zarr 2 would silently return fill values for a missing one).
-* agent rows with a non-finite number (centroid, yaw, velocity, extent, label
-  probabilities): skipped, `rows_nonfinite`.
-* agent rows with length or width <= 0: skipped, `rows_bad_extent`.
-* agent rows whose P(CAR..ANIMAL) <= label_threshold: the L5 filter,
-  `rows_below_threshold`.
-* a second row of one track in one frame: skipped, `rows_duplicate`.
-* frames with no agent rows: fine, `frames_without_agents`.
-* scenes longer than `max_scene_frames`: truncated (the tail is not read), a
-  warning is logged, `frames_truncated`.
-* scenes shorter than history + 1 + future frames: read as usual (the sample
-  builder masks the missing frames), flagged `short_scene`.
-* more kept tracks than `max_scene_agents`: the tracks that come nearest to the
-  ego over the scene are kept, the others counted in `tracks_dropped` and
-  `rows_dropped`.
-* frame timestamps not 0.05-0.15 s apart: read as usual, `timestamp_gaps`.
+Bad input raises `L5FormatError` naming the path, the array and the offending
+value, or is skipped or flagged and counted: the list is in
+`L5ZarrDataset.read_scene`.
 """
 
 from __future__ import annotations
@@ -518,7 +498,7 @@ def build_scene_log(
 
   Returns:
     (SceneLog with F, A, L, P, C, Q from `options`, positions relative to the
-    ego's world position at the first frame; counters, see the module docstring).
+    ego's world position at the first frame; counters: see `read_scene`).
   """
   num_frames = raw.num_frames
   if num_frames > options.max_scene_frames:
@@ -684,10 +664,35 @@ class L5ZarrDataset:
     )
 
   def read_scene(self, index: int) -> tuple[structs.SceneLog, dict[str, int]]:
-    """Scene `index` as a padded `SceneLog` and its counters (module docstring).
+    """Scene `index` as a padded `SceneLog` and its counters (below).
 
     The last scene read is kept, so asking for a scene's log and then its stats
     reads it once.
+
+    Bad input, and what happens to it (counters are keys of the stats dict
+    returned by `L5ZarrDataset.read_scene`):
+
+    * not a zarr group, a missing array, a wrong dtype, broken index intervals,
+      a non-finite ego pose, a track id beyond int32: `L5FormatError` naming the
+      path, the array, the field or index and the offending value.
+    * a truncated, corrupt or missing chunk: `L5FormatError` naming the array,
+      the chunk and the path (zarr 2 would silently return fill values for a
+      missing one).
+    * agent rows with a non-finite number (centroid, yaw, velocity, extent,
+      label probabilities): skipped, `rows_nonfinite`.
+    * agent rows with length or width <= 0: skipped, `rows_bad_extent`.
+    * agent rows whose P(CAR..ANIMAL) <= label_threshold: the L5 filter,
+      `rows_below_threshold`.
+    * a second row of one track in one frame: skipped, `rows_duplicate`.
+    * frames with no agent rows: fine, `frames_without_agents`.
+    * scenes longer than `max_scene_frames`: truncated (the tail is not read), a
+      warning is logged, `frames_truncated`.
+    * scenes shorter than history + 1 + future frames: read as usual (the sample
+      builder masks the missing frames), flagged `short_scene`.
+    * more kept tracks than `max_scene_agents`: the tracks that come nearest to
+      the ego over the scene are kept, the others counted in `tracks_dropped`
+      and `rows_dropped`.
+    * frame timestamps not 0.05-0.15 s apart: read as usual, `timestamp_gaps`.
     """
     if self._last_read is not None and self._last_read[0] == index:
       return self._last_read[1]

@@ -7,20 +7,15 @@ Two record kinds, one builder class each:
   vmapped over all frames of a scene. Training and open-loop evaluation read these.
 * `SceneRecords`: one `structs.SceneLog` per scene, for closed-loop rollouts.
 
-Records are keyed: a builder's config name is a short hash of everything that
-changes its records (record kind, codec version, the source path with a digest of
-its zarr metadata and chunk sizes, the road map, the scene reader's options and
-the sample settings below), so
-a changed config or source never reuses stale records, and an unchanged one reuses
-the existing build without reading a single scene. The full key is stored in the
-dataset's `metadata.json` (`record_key`) for inspection.
-
 tfds writes into an `incomplete.*` folder and renames it when the split is
 complete, so an interrupted build never looks complete; the next call starts over.
 
 Layout: `{data_dir}/{sample_records|scene_records}/{hash}/{version}/`, one split,
 `SPLIT`, records in (scene, frame) order. Read them back with `open_samples` /
 `open_scenes`, which decode to the data-model structs.
+
+Records are keyed by everything that changes them (`record_key`), so a changed
+config or source never reuses stale records.
 """
 
 from __future__ import annotations
@@ -230,7 +225,16 @@ def source_fingerprint(source: SceneReader) -> dict[str, Any]:
 
 
 def record_key(kind: str, source: SceneReader, settings) -> dict[str, Any]:
-  """Everything that changes the records of `kind` built from `source`."""
+  """Everything that changes the records of `kind` built from `source`.
+
+  Records are keyed: a builder's config name is a short hash of everything that
+  changes its records (record kind, codec version, the source path with a digest
+  of its zarr metadata and chunk sizes, the road map, the scene reader's options
+  and the sample settings below), so a changed config or source never reuses
+  stale records, and an unchanged one reuses the existing build without reading
+  a single scene. The full key is stored in the dataset's `metadata.json`
+  (`record_key`) for inspection.
+  """
   return {
       "kind": kind,
       "codec_version": record_codec.CODEC_VERSION,

@@ -14,35 +14,8 @@ A rollout is a loop over time of a batch of scenes: the samples of all
 scenes are built by `vmap`, the policy sees them as one batch, and the per-scene
 bookkeeping is vmapped.
 
-A step goes from frame f to f + 1 and is checked at the pose it arrives at:
-
-* collision: the ego box overlaps the box of any agent valid at f + 1
-  (`collision.ego_agent_collisions`). Every agent the AV-grade perception
-  reports counts, whatever its class and however late it appears. (l5kit's
-  simulator can drop agents that appear after the start, "disable new agents",
-  and only checks the agents it simulates; here nothing is dropped.)
-* off reference: the distance from the ego centre to the logged expert path is
-  more than `max_deviation_m`. The path is the polyline through the logged ego
-  centres; with `reference_window_frames = -1` all of the scene's frames count
-  (l5kit's distance-to-reference validator, which measures where perception was
-  recorded, not whether the ego keeps pace: a stopped ego never leaves it); with
-  w >= 0 only frames within f + 1 +- w, so falling far behind also counts.
-* end: f + 1 is the scene's last frame or the step budget is spent.
-
-A scene stops at its first collision or off-reference step (collision wins when
-both happen at once); the step that stops it is counted as simulated.
-
-Rates (`closed_loop_metrics`): the study's collision rate is "the total number
-of collisions divided by the total number of steps in the dataset": the
-denominator is every step of every evaluated scene (its "scene steps": the
-steps from the start frame to its last frame, within the step budget), whether
-simulated or not, so a planner whose scenes stop early does not get a smaller
-denominator. Collisions per *simulated* step are kept beside it, named as such.
-
-A rear collision is "passive" when the ego was slower than the expert at that
-step (by more than `PASSIVE_SPEED_MARGIN_MPS`): with log replay the follower
-drives on as logged behind the expert, so these are largely not the planner
-hitting anything.
+What a step checks (collision, off reference, end) and when a scene stops:
+`advance`; the rates and the passive rear collisions: `closed_loop_metrics`.
 """
 
 from __future__ import annotations
@@ -88,7 +61,7 @@ class ClosedLoopParams(NamedTuple):
     max_steps: scan length; scenes end earlier at their last frame.
     max_deviation_m: off-reference threshold [m].
     reference_window_frames: -1 = whole logged path, w >= 0 = frames within +-w
-      of the current frame (see the module docstring).
+      of the current frame (see `advance`).
     reactive: None = agents replay their log; `ReactiveParams` = reactive
       agents (`reactive_agents`).
   """
@@ -299,6 +272,25 @@ def advance(
     params: ClosedLoopParams,
 ) -> RolloutState:
   """One step of an unbatched scene given the policy's prediction.
+
+  A step goes from frame f to f + 1 and is checked at the pose it arrives at:
+
+  * collision: the ego box overlaps the box of any agent valid at f + 1
+    (`collision.ego_agent_collisions`). Every agent the AV-grade perception
+    reports counts, whatever its class and however late it appears. (l5kit's
+    simulator can drop agents that appear after the start, "disable new agents",
+    and only checks the agents it simulates; here nothing is dropped.)
+  * off reference: the distance from the ego centre to the logged expert path is
+    more than `max_deviation_m`. The path is the polyline through the logged ego
+    centres; with `reference_window_frames = -1` all of the scene's frames count
+    (l5kit's distance-to-reference validator, which measures where perception
+    was recorded, not whether the ego keeps pace: a stopped ego never leaves
+    it); with w >= 0 only frames within f + 1 +- w, so falling far behind also
+    counts.
+  * end: f + 1 is the scene's last frame or the step budget is spent.
+
+  A scene stops at its first collision or off-reference step (collision wins
+  when both happen at once); the step that stops it is counted as simulated.
 
   Args:
     scene: unbatched `SceneLog`.
@@ -580,6 +572,19 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
     "passive_rear_collision_share": passive_rear_collisions / collisions.
   An empty denominator gives NaN. `simulate_agent_modes` adds the same keys
   prefixed "reactive_" for reactive agents when both behaviours are run.
+
+  Rates: the study's collision rate is "the total number
+  of collisions divided by the total number of steps in the dataset": the
+  denominator is every step of every evaluated scene (its "scene steps": the
+  steps from the start frame to its last frame, within the step budget), whether
+  simulated or not, so a planner whose scenes stop early does not get a smaller
+  denominator. Collisions per *simulated* step are kept beside it, named as
+  such.
+
+  A rear collision is "passive" when the ego was slower than the expert at that
+  step (by more than `PASSIVE_SPEED_MARGIN_MPS`): with log replay the follower
+  drives on as logged behind the expert, so these are largely not the planner
+  hitting anything.
   """
   simulated = sum(o["steps"] for o in outcomes)
   total = sum(o["scene_steps"] for o in outcomes)

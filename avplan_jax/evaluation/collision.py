@@ -3,30 +3,9 @@
 Boxes are oriented rectangles given by a pose (x, y, yaw) of their centre and an
 extent (length along the heading, width across it).
 
-Definitions (the tests pin each of them down):
-
-* Overlap: the two boxes share a region of positive area. By the separating
-  axis theorem two convex polygons are disjoint iff their projections onto one of
-  the polygons' edge normals are disjoint; for two rectangles those are the four
-  box axes. Boxes that only touch (projections meeting at a single value on some
-  axis, i.e. contact along an edge or at a corner) do NOT collide: contact of zero
-  area is not a crash and float round-off makes it unobservable anyway.
-* Penetration depth: the smallest projection overlap over the four axes (> 0 iff
-  the boxes overlap); it ranks simultaneous collisions.
-* Contact point: the mean of the vertices of the intersection polygon. For two
-  convex polygons those vertices are the corners of either box that lie inside the
-  other plus the crossings of their edges, so the point is computed with fixed
-  shapes (4 + 4 + 16 candidates) and always lies inside the intersection.
-* Collision type, l5kit's rule (`l5kit.planning.utils.detect_collision`, the
-  metric the study used): the edge of the ego box that has the longest
-  intersection with the other box names the type: front edge -> FRONT, rear
-  edge -> REAR, left or right edge -> SIDE. Ties go to the first of front,
-  rear, left, right (numpy's argmax over l5kit's order), so a box lying wholly
-  inside the ego, which meets no edge, is FRONT as in l5kit. A rear-ender driven
-  by the ego is FRONT; being rear-ended is REAR; a sideswipe is SIDE even near
-  a corner, as long as the box runs further along the side than across the end.
-* `classify_contact` keeps the former rule (contact point in thirds of the ego
-  length) for comparison; no metric uses it.
+Definitions (the tests pin each of them down) are in the docstrings of
+`boxes_overlap` (touching boxes do not collide), `penetration_depth`,
+`contact_point` and `classify_edges` (the collision type, l5kit's rule).
 """
 
 from __future__ import annotations
@@ -84,6 +63,8 @@ def box_axes(yaw):
 def penetration_depth(pose_a, extent_a, pose_b, extent_b):
   """Smallest projection overlap of two oriented boxes over the four SAT axes.
 
+  It is > 0 iff the boxes overlap, and it ranks simultaneous collisions.
+
   Args:
     pose_a: (..., 3) first box pose.
     extent_a: (..., 2) first box (length, width).
@@ -116,6 +97,14 @@ def boxes_overlap(pose_a, extent_a, pose_b, extent_b):
   """(...) bool: the oriented boxes share positive area (touching is False).
 
   Shapes as in `penetration_depth`.
+
+  The two boxes share a region of positive area. By the separating axis theorem
+  two convex polygons are disjoint iff their projections onto one of the
+  polygons' edge normals are disjoint; for two rectangles those are the four
+  box axes. Boxes that only touch (projections meeting at a single value
+  on some axis, i.e. contact along an edge or at a corner) do NOT collide:
+  contact of zero area is not a crash and float round-off makes it
+  unobservable anyway.
   """
   return penetration_depth(pose_a, extent_a, pose_b, extent_b) > 0.0
 
@@ -174,6 +163,11 @@ def _edge_crossings(corners_a, corners_b):
 def contact_point(pose_a, extent_a, pose_b, extent_b):
   """Mean vertex of the intersection of two overlapping boxes.
 
+  The mean of the vertices of the intersection polygon. For two convex polygons
+  those vertices are the corners of either box that lie inside the other plus
+  the crossings of their edges, so the point is computed with fixed shapes
+  (4 + 4 + 16 candidates) and always lies inside the intersection.
+
   Args:
     pose_a: (..., 3), extent_a: (..., 2): first box.
     pose_b: (..., 3), extent_b: (..., 2): second box (broadcastable).
@@ -207,7 +201,8 @@ def contact_point(pose_a, extent_a, pose_b, extent_b):
 def classify_contact(contact_x, ego_length):
   """Former rule, kept for comparison: `CollisionType` of a contact at ego-frame
   x, by thirds of the ego length (FRONT if x > L/6, REAR if x < -L/6, else SIDE).
-  Shapes (...)."""
+  Shapes (...). No metric uses it.
+  """
   third = ego_length / 6.0
   return jnp.where(
       contact_x > third,
@@ -274,7 +269,18 @@ def ego_edge_overlaps(ego_extent, local_pose, extent):
 
 
 def classify_edges(edge_overlaps):
-  """l5kit's `CollisionType` from (..., 4) front/rear/left/right edge lengths."""
+  """l5kit's `CollisionType` from (..., 4) front/rear/left/right edge lengths.
+
+  Collision type, l5kit's rule (`l5kit.planning.utils.detect_collision`, the
+  metric the study used): the edge of the ego box that has the longest
+  intersection with the other box names the type: front edge -> FRONT, rear
+  edge -> REAR, left or right edge -> SIDE. Ties go to the first of front,
+  rear, left, right (numpy's argmax over l5kit's order), so a box lying wholly
+  inside the ego, which meets no edge, is FRONT as in l5kit. A rear-ender
+  driven by the ego is FRONT; being rear-ended is REAR; a sideswipe is SIDE
+  even near a corner, as long as the box runs further along the side than
+  across the end.
+  """
   edge = jnp.argmax(edge_overlaps, axis=-1)
   by_edge = jnp.array(
       [

@@ -13,12 +13,8 @@ unit). An agent is very influential if influence > `very_influential` (0.1) and
 slightly influential if it lies in (`slightly_influential`, `very_influential`]
 ((0.01, 0.1]), as in the study.
 
-Where the influential agents are: each agent's position at its latest observation
-in the history window, in the ego frame of the current frame, gives a distance
-[m] to the ego centre and a bearing [rad] (0 = straight ahead, + to the left).
-Histograms over distance bins and bearing bins count all agents present in a
-sample (`Sample.agent_exists`) and the influential ones among them; the study
-plots their ratio, the proportion of influential agents per bin.
+Where the influential agents are (distance and bearing bins, the study's
+proportions per bin): `influence_counts`.
 """
 
 from __future__ import annotations
@@ -214,6 +210,14 @@ def influence_counts(
     sample_valid=None,
 ) -> InfluenceCounts:
   """Binned counts of one batch.
+
+  Where the influential agents are: each agent's position at its latest
+  observation in the history window, in the ego frame of the current frame,
+  gives a distance [m] to the ego centre and a bearing [rad] (0 = straight
+  ahead, + to the left). Histograms over distance bins and bearing bins count
+  all agents present in a sample (`Sample.agent_exists`) and the influential
+  ones among them; the study plots their ratio, the proportion of influential
+  agents per bin.
 
   Args:
     influence: (B, N) from `agent_influence`.

@@ -15,16 +15,8 @@ scene's end near it):
   pairs, which weights samples near a scene's end less (the training loop's
   validation ADE is this one).
 
-All three are ratios of sums, so they are accumulated over batches exactly: each
-batch yields `OpenLoopTotals` (sums and counts, on device, float32) that are
-added on the host in float64, and the ratios are taken once at the end. Samples
-flagged invalid (the padding of a final partial batch, `loader.HostBatch.valid`)
-and samples with no valid future step contribute nothing.
-
-The same sums are also kept per validation scene ("per_scene": ADE and FDE sums
-and sample counts by scene index), because the frames of one scene are not
-independent: a sweep's confidence intervals resample scenes, not frames
-(`avplan_jax.sweeps.intervals`).
+The metrics are exact ratios of sums accumulated over batches (`add_totals`),
+also kept per scene for the sweep's intervals (`SceneSums`).
 """
 
 from __future__ import annotations
@@ -118,7 +110,13 @@ def batch_totals(
 
 
 class SceneSums:
-  """Host-side (float64) ADE / FDE sums and sample counts per scene index."""
+  """Host-side (float64) ADE / FDE sums and sample counts per scene index.
+
+  The same sums are also kept per validation scene ("per_scene": ADE and FDE
+  sums and sample counts by scene index), because the frames of one scene are
+  not independent: a sweep's confidence intervals resample scenes, not frames
+  (`avplan_jax.sweeps.intervals`).
+  """
 
   def __init__(self):
     self._sums: dict[int, np.ndarray] = {}
@@ -167,7 +165,15 @@ def zero_totals(future_frames: int) -> OpenLoopTotals:
 
 
 def add_totals(total: OpenLoopTotals, batch: OpenLoopTotals) -> OpenLoopTotals:
-  """Host-side float64 sum of two `OpenLoopTotals`."""
+  """Host-side float64 sum of two `OpenLoopTotals`.
+
+  All three are ratios of sums, so they are accumulated over batches exactly:
+  each batch yields `OpenLoopTotals` (sums and counts, on device, float32) that
+  are added on the host in float64, and the ratios are taken once at the end.
+  Samples flagged invalid (the padding of a final partial batch,
+  `loader.HostBatch.valid`) and samples with no valid future step contribute
+  nothing.
+  """
   return jax.tree.map(
       lambda a, b: np.asarray(a, np.float64) + np.asarray(b), total, batch
   )

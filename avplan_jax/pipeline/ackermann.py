@@ -1,48 +1,10 @@
 """Kinematic (Ackermann / bicycle) trajectories with hard bounds, and a rejoin fit.
 
-The model, per 0.1 s step i = 0..T-1 from a start pose at the origin with heading 0,
-start speed v_{-1}, start acceleration a_{-1} and start curvature k_{-1}:
-
-  a_i = clip(a_{i-1} + J dt tanh(u_a[i]), lo(v_{i-1}), A)   acceleration
-  v_i = v_{i-1} + a_i dt                      speed over step i (never < 0)
-  s_i = v_i dt                                arc length of step i
-  k_i = clip(k_{i-1} + R s_i tanh(u_k[i]), +-min(K, L / v_i^2))   curvature
-  the pose moves along the circular arc of length s_i and curvature k_i.
-
-with lo(v) = max(-A, min(J dt / 2 - sqrt(2 J v), 0)), the hardest braking from
-which the car can still come to rest with the acceleration released at the jerk
-bound (so it never has to stop abruptly, and v_i never goes below 0: the fit
-needs no floor that would break the jerk bound).
-
-So each step is an exact arc (piecewise-constant curvature), and by construction,
-for ANY unconstrained controls u:
-
-* |a_i| <= A and |a_i - a_{i-1}| <= J dt (jerk): lo(v_{i-1}) <= a_{i-1} + J dt
-  always holds after a step that respected lo (lo is the exact discrete braking
-  envelope of a constant-jerk release, so the clip never leaves the jerk band);
-* |k_i| <= K and |v_i^2 k_i| <= L (lateral acceleration);
-* |k_i - k_{i-1}| <= R s_i (the discrete form of |dk/ds| <= R): the clip towards
-  +-min(K, L / v_i^2) only shrinks the change as long as |k_{i-1}| is within the
-  new lateral bound or within R s_i of it. The bound tightens by about
-  2 L a / v^3 per metre as the car speeds up, less than R wherever it is active
-  for the defaults (L = 4, A = 3, R = 0.3: above sqrt(L / K) = 3.7 m/s, where it
-  is tighter than K); with much smaller L / R the lateral bound wins over R.
-
-Start states outside the bounds are brought inside first (a_{-1} to
-[lo(v_{-1}), A], k_{-1} to +-min(K, L / v_{-1}^2)). Lateral jerk is not bounded
-beyond what R and L imply.
-
-`fit_rejoining` picks the controls: a fixed number of Levenberg-Marquardt
-iterations (unrolled with `lax.fori_loop`, vmappable, no scipy) on the squared
-distance to a target trajectory, with weights rising with time and a large weight
-on the last valid step, so the fit gives up the first steps to rejoin the target
-by the end of the horizon. A step is kept only if it lowers the cost, so the
-result's cost is never worse than the initial guess' (constant acceleration and
-curvature). Where the bounds allow rejoining, the fit ends within centimetres of the
-target (see the tests); where they do not (too large an offset for the horizon) it
-returns the feasible trajectory its cost prefers, heading back as hard as the
-bounds allow. The fit is local: near a bound tanh saturates or the clip is active
-and the gradient vanishes, so a fit can stall there (still feasible).
+`rollout` integrates controls, per 0.1 s step, into exact arcs that obey hard
+curvature, curvature-rate, acceleration, jerk and lateral-acceleration bounds
+for any controls (the model and why each bound holds: its docstring).
+`fit_rejoining` picks the controls that rejoin a target trajectory by the end
+of the horizon (Levenberg-Marquardt, vmappable, no scipy).
 """
 
 from __future__ import annotations
@@ -139,6 +101,41 @@ def rollout(
     start_acceleration=0.0,
 ):
   """Integrates the model from the origin (heading 0) for T steps.
+
+  The model, per 0.1 s step i = 0..T-1 from a start pose at the origin with
+  heading 0, start speed v_{-1}, start acceleration a_{-1} and start curvature
+  k_{-1}:
+
+    a_i = clip(a_{i-1} + J dt tanh(u_a[i]), lo(v_{i-1}), A)   acceleration
+    v_i = v_{i-1} + a_i dt                      speed over step i (never < 0)
+    s_i = v_i dt                                arc length of step i
+    k_i = clip(k_{i-1} + R s_i tanh(u_k[i]), +-min(K, L / v_i^2))   curvature
+    the pose moves along the circular arc of length s_i and curvature k_i.
+
+  with lo(v) = max(-A, min(J dt / 2 - sqrt(2 J v), 0)), the hardest braking from
+  which the car can still come to rest with the acceleration released at the
+  jerk bound (so it never has to stop abruptly, and v_i never goes below 0: the
+  fit needs no floor that would break the jerk bound).
+
+  So each step is an exact arc (piecewise-constant curvature), and by
+  construction, for ANY unconstrained controls u:
+
+  * |a_i| <= A and |a_i - a_{i-1}| <= J dt (jerk): lo(v_{i-1}) <= a_{i-1} + J dt
+    always holds after a step that respected lo (lo is the exact discrete
+    braking envelope of a constant-jerk release, so the clip never leaves the
+    jerk band);
+  * |k_i| <= K and |v_i^2 k_i| <= L (lateral acceleration);
+  * |k_i - k_{i-1}| <= R s_i (the discrete form of |dk/ds| <= R): the clip
+    towards +-min(K, L / v_i^2) only shrinks the change as long as |k_{i-1}| is
+    within the new lateral bound or within R s_i of it. The bound tightens by
+    about 2 L a / v^3 per metre as the car speeds up, less than R wherever it is
+    active for the defaults (L = 4, A = 3, R = 0.3: above sqrt(L / K) = 3.7 m/s,
+    where it is tighter than K); with much smaller L / R the lateral bound wins
+    over R.
+
+  Start states outside the bounds are brought inside first (a_{-1} to
+  [lo(v_{-1}), A], k_{-1} to +-min(K, L / v_{-1}^2)). Lateral jerk is not
+  bounded beyond what R and L imply.
 
   Args:
     controls: (..., T, 2) unconstrained (u_k, u_a) per step.
@@ -319,6 +316,19 @@ def fit_rejoining(
     start_acceleration=0.0,
 ):
   """Feasible trajectory from the origin (heading 0) that rejoins a target.
+
+  The controls come from a fixed number of Levenberg-Marquardt
+  iterations (unrolled with `lax.fori_loop`, vmappable, no scipy) on the squared
+  distance to a target trajectory, with weights rising with time and a large
+  weight on the last valid step, so the fit gives up the first steps to rejoin
+  the target by the end of the horizon. A step is kept only if it lowers the
+  cost, so the result's cost is never worse than the initial guess' (constant
+  acceleration and curvature). Where the bounds allow rejoining, the fit ends
+  within centimetres of the target (see the tests); where they do not (too large
+  an offset for the horizon) it returns the feasible trajectory its cost
+  prefers, heading back as hard as the bounds allow. The fit is local: near a
+  bound tanh saturates or the clip is active and the gradient vanishes, so a fit
+  can stall there (still feasible).
 
   Args:
     target_xy: (..., T, 2) target positions after each step, frame of the start.

@@ -3,32 +3,12 @@
 Applied to training samples only (evaluation always sees AV-grade input). The four
 knobs follow the study (Sec. "Altering quality"):
 
-* Range R: an agent observation is removed when its distance to the ego at that
-  frame is strictly greater than R (distance == R is kept). History frame k compares
-  `agent_xy[:, k]` with `ego_history_xy[k]`, future step t compares
-  `agent_future_xy[:, t]` with `ego_future_xy[t]`.
-* Field of view F: an observation is removed when its bearing from the ego, relative
-  to the ego heading at that frame, lies outside [-F/2, F/2] (the boundary is kept);
-  F >= 360 keeps everything.
-* Positional noise by IoU u: one offset per track, in the agent's own frame. The
-  longitudinal offset is uniform in [-dx_max, dx_max] with
-  dx_max = l (1 - u) / (1 + u), the largest shift that can still reach IoU u (with
-  no lateral shift); the lateral offset |dy| is then solved in closed form so the
-  shifted box (same size and yaw) has IoU exactly u with the true box, with a random
-  sign. For same-size boxes aligned in their own frame, the intersection is
-  I = (l - |dx|)(w - |dy|) and IoU = I / (2 l w - I), so I = 2 l w u / (1 + u) and
-  |dy| = w - I / (l - |dx|). The offset is rotated by the agent's true heading at
-  each frame and added to every position of the track (history and future).
-* Rotational noise r: one offset r * N(0, 1) per track added to every heading of the
-  track (velocities are left alone: trackers estimate them from positions).
+* range R and field of view F remove what a sensor could not see (`visible`);
+* positional noise by IoU u and rotational noise r shift whole tracks, with
+  draws per track (`track_noise`, `lateral_offset_for_iou`, `track_keys`).
 
 Range and field of view are decided on the true positions (what the sensor could
 see); noise is added afterwards to the observations that remain.
-
-The random draws of a track come from a key folded from (seed, scene_index,
-track_id), never from the sample, so a track gets the same draws in every sample it
-appears in, whatever slot it sits in. The metric offset scales with the box extent
-stored in the sample (constant along a track in practice).
 
 AV-grade parameters (R = inf, F = 360, u = 1, r = 0) return the sample bitwise
 unchanged: every change is a `jnp.where` whose condition is all-false there.
@@ -113,6 +93,15 @@ def _check_ranges(fields, prefix):
 def visible(points, ego_xy, ego_yaw, range_m, fov_deg):
   """Whether a sensor with range R and field of view F sees each point.
 
+  * Range R: an agent observation is removed when its distance to the ego at
+    that frame is strictly greater than R (distance == R is kept). History frame
+    k compares `agent_xy[:, k]` with `ego_history_xy[k]`, future step t compares
+    `agent_future_xy[:, t]` with `ego_future_xy[t]`.
+
+  * Field of view F: an observation is removed when its bearing from the ego,
+    relative to the ego heading at that frame, lies outside [-F/2, F/2] (the
+    boundary is kept); F >= 360 keeps everything.
+
   Args:
     points: (..., N, K, 2) agent positions over K frames, ego frame of the sample.
     ego_xy: (..., K, 2) ego position at those frames, same frame.
@@ -137,6 +126,11 @@ def visible(points, ego_xy, ego_yaw, range_m, fov_deg):
 
 def track_keys(seed, scene_index, track_id):
   """Per-track PRNG keys folded from (seed, scene_index, track_id).
+
+  The random draws of a track come from a key folded from (seed, scene_index,
+  track_id), never from the sample, so a track gets the same draws in every
+  sample it appears in, whatever slot it sits in. The metric offset scales with
+  the box extent stored in the sample (constant along a track in practice).
 
   Args:
     seed: () int (may be traced).
@@ -181,6 +175,17 @@ def max_longitudinal_offset(length, iou):
 def lateral_offset_for_iou(longitudinal, length, width, iou):
   """|dy| [m] giving IoU `iou` for a same-size box shifted by (dx, dy).
 
+  Positional noise by IoU u: one offset per track, in the agent's own frame.
+  The longitudinal offset is uniform in [-dx_max, dx_max] with
+  dx_max = l (1 - u) / (1 + u), the largest shift that can still reach IoU u
+  (with no lateral shift); the lateral offset |dy| is then solved in closed form
+  so the shifted box (same size and yaw) has IoU exactly u with the true box,
+  with a random sign. For same-size boxes aligned in their own frame, the
+  intersection is I = (l - |dx|)(w - |dy|) and IoU = I / (2 l w - I), so
+  I = 2 l w u / (1 + u) and |dy| = w - I / (l - |dx|). The offset is rotated by
+  the agent's true heading at each frame and added to every position of the
+  track (history and future).
+
   Args:
     longitudinal: (...) dx [m], |dx| <= `max_longitudinal_offset(length, iou)`.
     length: (...) box length l [m].
@@ -200,6 +205,10 @@ def lateral_offset_for_iou(longitudinal, length, width, iou):
 
 def track_noise(keys, extent, params: DegradeParams):
   """Per-track positional offset (agent frame) and yaw offset.
+
+  Rotational noise r: one offset r * N(0, 1) per track added to every heading
+  of the track (velocities are left alone: trackers estimate them from
+  positions).
 
   Args:
     keys: (..., N) per-track keys from `track_keys`.

@@ -8,43 +8,12 @@ drops the rare extreme draws). Lateral and yaw offsets are zeroed when the exper
 barely moves (speed below `min_speed`): a standing car cannot be sideways or turned
 relative to its own path.
 
-The perturbed sample is what the planner would see standing at the perturbed pose,
-as in closed loop (`evaluation.closed_loop`: `build_sample` at the simulated pose
-of a scene whose ego path is the path driven): agents, map polylines and the expert
-future are re-expressed in the new frame, velocities rotated, `ego_pose` composed
-with the offset, and the current ego is at the origin with heading 0 (its box at
-the raster centre). The N agents and M lane chunks kept are still the ones nearest
-the logged pose.
-
-The ego history moves with the perturbation: it is left as it is in the ego
-frame, i.e. the logged past rigidly carried along with the current pose, as if
-the ego had driven the expert's last H frames offset by the perturbation. Why
-this history rather than one that blends from the logged past into the new pose
-(what the fit of l5kit's current `AckermanPerturbation` does, anchored at the
-oldest history frame):
-
-* it leads into the pose plausibly: its last step has exactly the speed,
-  curvature and acceleration the target starts with (`expert_start_motion`), so
-  history and target join without a kink; a blend would show a sideways drift
-  and a turn that the target does not continue;
-* it carries no cue: a blended history starts on the logged path and points at
-  it, the very answer the target rejoins (the cue this module must not give);
-  the carried history tells nothing about where the logged path lies;
-* it is a closed-loop history: a planner that drifted off the log with the
-  expert's motion has driven exactly such a path.
-
-The target `ego_future_xy/yaw` is replaced by `ackermann.fit_rejoining`: a
-trajectory that starts at the perturbed pose (the new origin, heading 0) with the
-expert's current speed, acceleration and curvature, obeys hard curvature,
-curvature-rate, acceleration, jerk and lateral-acceleration bounds at every step,
-and rejoins the expert future by the end of the horizon when the bounds allow it.
-Not every offset within the clip can be undone in 1.2 s (e.g. 3 m longitudinal
-needs more than A tau^2 / 4 = 1.08 m of catch-up; turning 60 deg back at 10 m/s
-needs 0.87 rad/s of yaw rate where L / v allows 0.4); those targets head back as hard as the bounds
-allow. `ego_future_valid` is unchanged; invalid steps stay zero.
-
 p = 0 returns the sample bitwise unchanged: the result is
 `where(apply, perturbed, original)` leaf by leaf with `apply` all-false.
+
+The sample is re-expressed at the perturbed pose as closed loop would see it
+(`reframe`); why the ego history is carried along rigidly, and how the target
+rejoins the expert future (`ackermann.fit_rejoining`): `_perturb_one`.
 """
 
 from __future__ import annotations
@@ -201,6 +170,14 @@ def _reframe_yaw(yaw, valid, offset):
 def reframe(sample: structs.Sample, offset) -> structs.Sample:
   """An unbatched sample seen from the ego moved to `offset`.
 
+  The perturbed sample is what the planner would see standing at the perturbed
+  pose, as in closed loop (`evaluation.closed_loop`: `build_sample` at the
+  simulated pose of a scene whose ego path is the path driven): agents, map
+  polylines and the expert future are re-expressed in the new frame, velocities
+  rotated, `ego_pose` composed with the offset, and the current ego is at the
+  origin with heading 0 (its box at the raster centre). The N agents and M lane
+  chunks kept are still the ones nearest the logged pose.
+
   Args:
     sample: unbatched `Sample`.
     offset: (3,) pose (x, y, yaw) of the new ego frame in the current ego frame.
@@ -208,7 +185,7 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
   Returns:
     The sample in the new frame: expert future, agents (history, future,
     velocity) and map moved; `ego_pose` composed; the ego history unchanged (it
-    moves with the ego: current ego at the origin, see the module docstring);
+    moves with the ego: current ego at the origin, see `_perturb_one`);
     padding left as it was.
   """
   exists = sample.agent_exists
@@ -249,7 +226,36 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
 
 
 def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
-  """`perturb_sample` for an unbatched sample."""
+  """`perturb_sample` for an unbatched sample.
+
+  The ego history moves with the perturbation: it is left as it is in the ego
+  frame, i.e. the logged past rigidly carried along with the current pose, as if
+  the ego had driven the expert's last H frames offset by the perturbation. Why
+  this history rather than one that blends from the logged past into the new
+  pose (what the fit of l5kit's current `AckermanPerturbation` does, anchored at
+  the oldest history frame):
+
+  * it leads into the pose plausibly: its last step has exactly the speed,
+    curvature and acceleration the target starts with (`expert_start_motion`),
+    so history and target join without a kink; a blend would show a sideways
+    drift and a turn that the target does not continue;
+  * it carries no cue: a blended history starts on the logged path and points at
+    it, the very answer the target rejoins (the cue this module must not give);
+    the carried history tells nothing about where the logged path lies;
+  * it is a closed-loop history: a planner that drifted off the log with the
+    expert's motion has driven exactly such a path.
+
+  The target `ego_future_xy/yaw` is replaced by `ackermann.fit_rejoining`: a
+  trajectory that starts at the perturbed pose (the new origin, heading 0) with
+  the expert's current speed, acceleration and curvature, obeys hard curvature,
+  curvature-rate, acceleration, jerk and lateral-acceleration bounds at every
+  step, and rejoins the expert future by the end of the horizon when the bounds
+  allow it. Not every offset within the clip can be undone in 1.2 s (e.g. 3 m
+  longitudinal needs more than A tau^2 / 4 = 1.08 m of catch-up; turning 60 deg
+  back at 10 m/s needs 0.87 rad/s of yaw rate where L / v allows 0.4); those
+  targets head back as hard as the bounds allow. `ego_future_valid` is
+  unchanged; invalid steps stay zero.
+  """
   apply_key, offset_key = jax.random.split(key)
   speed, curvature, acceleration = expert_start_motion(sample)
   offset = draw_offset(offset_key, params, speed)

@@ -8,23 +8,8 @@ inside the shape (centres within `EDGE_TOLERANCE_PX` of an edge count as
 inside, so geometry aligned with the pixel grid samples the same way on every
 backend), else not at all.
 
-Why no such shape vanishes: a convex shape whose width across every direction
-is at least 1 px meets each vertical line u = col it crosses in a segment at
-least 1 px long (the segment's length is at least the shape's width), so the
-segment holds a pixel centre, and likewise along rows. Lane quads (metres wide)
-and crosswalks are far wider; a boundary line of `lane_line_width_px` >= 1 is
-a rectangle that wide, so it lights at least one pixel in every column (and, if
-steep, every row) it crosses. Thinner or smaller shapes can fall between the
-centres: boxes (pedestrians, far agents) therefore keep exact coverage.
-
-How it works: a convex polygon meets the vertical line through a column's
-centres in one interval, so it covers one run of rows per column. Each shape is
-evaluated on the K columns starting at its leftmost one, giving a (start, stop)
-row run per column: two entries (+COVERAGE_SCALE at start, -COVERAGE_SCALE at
-stop) of a *first-difference image*, which `raster_scanline.coverage` adds
-between its two running sums, so runs and exact coverage share one image. Cost:
-2 entries per shape and column, instead of 6 per edge and column for coverage
-(about 12x fewer for a quad).
+Why no shape at least 1 px wide vanishes: `polygon_runs`; how the runs enter
+`raster_scanline`'s image (2 entries per shape and column): `_scan_columns`.
 """
 
 from __future__ import annotations
@@ -74,6 +59,15 @@ def _scan_columns(
   A `lax.scan` over the K window columns rather than one (..., K) expression:
   XLA's CPU backend would fuse the per-shape set-up into the per-column
   arithmetic and redo it for every column (several times slower).
+
+  How it works: a convex polygon meets the vertical line through a column's
+  centres in one interval, so it covers one run of rows per column. Each shape
+  is evaluated on the K columns starting at its leftmost one, giving a (start,
+  stop) row run per column: two entries (+COVERAGE_SCALE at start,
+  -COVERAGE_SCALE at stop) of a *first-difference image*, which
+  `raster_scanline.coverage` adds between its two running sums, so runs and
+  exact coverage share one image. Cost: 2 entries per shape and column, instead
+  of 6 per edge and column for coverage (about 12x fewer for a quad).
 
   Args:
     column_rows: maps the window column k () float32 to the (start, stop)
@@ -194,6 +188,16 @@ def polygon_runs(
     num_channels: int,
 ):
   """Run entries of convex polygons on windows of K columns.
+
+  Why no such shape vanishes: a convex shape whose width across every direction
+  is at least 1 px meets each vertical line u = col it crosses in a segment at
+  least 1 px long (the segment's length is at least the shape's width), so the
+  segment holds a pixel centre, and likewise along rows. Lane quads (metres
+  wide) and crosswalks are far wider; a boundary line of
+  `lane_line_width_px` >= 1 is a rectangle that wide, so it lights at least one pixel in every column
+  (and, if steep, every row) it crosses. Thinner or smaller shapes can fall
+  between the centres: boxes (pedestrians, far agents) therefore keep exact
+  coverage.
 
   Args:
     polygons: `raster_scanline.Polygons` (...) of V vertices, either winding;

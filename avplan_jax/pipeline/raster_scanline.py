@@ -6,25 +6,9 @@ at (u, v) = (col, row): it is the square [col - 1/2, col + 1/2] x [row - 1/2,
 row + 1/2]. Each pixel gets the fraction of its area inside the shape (its
 coverage), so a shape smaller than a pixel still shows, with its area.
 
-How it works, and why it scales. The area of a polygon inside a pixel is a sum
-over its edges (the signed-area, or "shoelace", decomposition): an edge that
-runs along +u on the polygon's upper side adds the part of the pixel below it
-(larger v), one on the lower side takes it away, so only the edges' own pixels
-need any arithmetic. Within one pixel column, the part below an edge piece is,
-row by row, 0 above the piece, a smooth ramp across it and the piece's width
-below it: a sequence whose second difference is nonzero on at most 6 rows (3
-where the piece starts, 3 where it ends). Each (edge, column) therefore adds 6
-entries to a *second-difference image*, and two running sums down the rows
-turn it into coverage. The cost is O(K V) per polygon of V vertices evaluated
-on K columns, plus two passes over the image, instead of O(H W) per polygon,
-and overlapping shapes need no ordering (their coverage adds).
-
-The image holds integers in units of 1 / COVERAGE_SCALE of a pixel: the entries
-are rounded so that each edge's contribution below itself is exactly its width
-in those units, and the widths of a polygon's edges cancel exactly, so no
-rounding error survives below a shape (float sums would leave a trail down
-the column). Inside a shape the error is at most a few units (1e-5 px^2) plus
-half a unit per row crossed by a steep edge.
+Each (edge, column) adds 6 entries to a second-difference image that two
+running sums turn into coverage, O(K V) per polygon of V vertices on K columns:
+how and why in `polygon_differences`; the exact integer units in `coverage`.
 """
 
 from __future__ import annotations
@@ -331,6 +315,19 @@ def polygon_differences(
 ):
   """Second-difference entries of simple polygons on windows of K columns.
 
+  How it works, and why it scales. The area of a polygon inside a pixel is a sum
+  over its edges (the signed-area, or "shoelace", decomposition): an edge that
+  runs along +u on the polygon's upper side adds the part of the pixel below it
+  (larger v), one on the lower side takes it away, so only the edges' own pixels
+  need any arithmetic. Within one pixel column, the part below an edge piece is,
+  row by row, 0 above the piece, a smooth ramp across it and the piece's width
+  below it: a sequence whose second difference is nonzero on at most 6 rows (3
+  where the piece starts, 3 where it ends). Each (edge, column) therefore adds 6
+  entries to a *second-difference image*, and two running sums down the rows
+  turn it into coverage. The cost is O(K V) per polygon of V vertices evaluated
+  on K columns, plus two passes over the image, instead of O(H W) per polygon,
+  and overlapping shapes need no ordering (their coverage adds).
+
   Args:
     polygons: `Polygons` (...) of V vertices, either winding, convex or not
       (self-intersecting ones count each part with its winding number). One
@@ -364,6 +361,13 @@ def coverage(
     runs: Sequence[jnp.ndarray] = (),
 ):
   """Sums second-difference entries (and centre-sampled runs) into coverage.
+
+  The image holds integers in units of 1 / COVERAGE_SCALE of a pixel: the
+  entries are rounded so that each edge's contribution below itself is exactly
+  its width in those units, and the widths of a polygon's edges cancel exactly,
+  so no rounding error survives below a shape (float sums would leave a trail
+  down the column). Inside a shape the error is at most a few units (1e-5 px^2)
+  plus half a unit per row crossed by a steep edge.
 
   Args:
     differences: (indices, values) pairs from `rectangle_differences` /

@@ -11,27 +11,7 @@ Channels (see `channel_names`), each a coverage plane of shape (H, W):
   2K + 5 .. 2K + 7      lanes_green, lanes_yellow, lanes_red: lanes by light
 
 Each pixel holds the fraction of its area that the channel's shapes cover, in
-[0, 1] (see `raster_scanline`; pixel (row, col) is centred on raster
-coordinates (col, row), as in l5kit). Overlapping shapes of one channel add
-their coverage, clipped at 1: exact inside shapes and wherever they do not
-overlap; on a pixel where two edges of overlapping shapes meet it can exceed
-the union's coverage. Only valid entries draw, and anything outside the raster
-leaves no trace. `raster_params.encode_coverage` gives the stored values
-(uint8: round(255 * coverage)).
-
-Cost, per sample: every edge is evaluated only on a window of columns as wide
-as the largest shape of its kind (6 entries per edge and column), then two
-passes over the image sum the entries:
-
-  O(4 (N + 1) (K + 1) Wc + 4 B (K + 1) Wb        boxes (common, largest B)
-    + M (P - 1) (4 Wq + 8 Ws) + C Q Wx          lane quads, lines, crosswalks
-    + H W channels)                             the image passes
-
-with N agents, M lane chunks of P points, C crosswalks of Q vertices, B =
-max_large_boxes and the window widths Wc, Wb, Wq, Ws, Wx = common_box_extent_m,
-max_box_extent_m, max_lane_quad_extent_m, max_lane_segment_m and
-max_crosswalk_extent_m in pixels. On CPU, writing the (H, W, C) float32 result
-is a large share of the time (see benchmarks/bench_rasterize.py).
+[0, 1]; what overlapping shapes do, and the cost: `rasterize`.
 """
 
 from __future__ import annotations
@@ -175,6 +155,30 @@ def _merge_lanes_into_drivable_area(covered, params: RasterParams):
 
 def rasterize(sample: structs.Sample, params: RasterParams):
   """BEV raster of one unbatched sample.
+
+  Each pixel holds the fraction of its area that the channel's shapes cover, in
+  [0, 1] (see `raster_scanline`; pixel (row, col) is centred on raster
+  coordinates (col, row), as in l5kit). Overlapping shapes of one channel add
+  their coverage, clipped at 1: exact inside shapes and wherever they do not
+  overlap; on a pixel where two edges of overlapping shapes meet it can exceed
+  the union's coverage. Only valid entries draw, and anything outside the raster
+  leaves no trace. `raster_params.encode_coverage` gives the stored values
+  (uint8: round(255 * coverage)).
+
+  Cost, per sample: every edge is evaluated only on a window of columns as wide
+  as the largest shape of its kind (6 entries per edge and column), then two
+  passes over the image sum the entries:
+
+    O(4 (N + 1) (K + 1) Wc + 4 B (K + 1) Wb        boxes (common, largest B)
+      + M (P - 1) (4 Wq + 8 Ws) + C Q Wx          lane quads, lines, crosswalks
+      + H W channels)                             the image passes
+
+  with N agents, M lane chunks of P points, C crosswalks of Q vertices,
+  B = max_large_boxes and the window widths
+  Wc, Wb, Wq, Ws, Wx = common_box_extent_m, max_box_extent_m,
+  max_lane_quad_extent_m, max_lane_segment_m and max_crosswalk_extent_m in
+  pixels. On CPU, writing the (H, W, C) float32 result is a large share of the
+  time (see benchmarks/bench_rasterize.py).
 
   Args:
     sample: unbatched `Sample` (ego frame), with at least

@@ -17,8 +17,7 @@ Slots left without a history observation become padding after steps 1 and 3
 alone. With the identity profile every step is an all-false `jnp.where`, so
 the output equals the input bitwise (tests/test_sensor_models.py).
 
-Draws are keyed by (seed, scene, track id[, scene frame]) as the study's
-degradation is (`degrade.track_keys`), with one stream per error model.
+How each error model's draws are keyed: `_sense_one`.
 """
 
 from __future__ import annotations
@@ -37,7 +36,11 @@ from avplan_jax.pipeline.sensor_params import SensorParams
 
 
 def _sense_one(sample: structs.Sample, params: SensorParams, seed):
-  """`sense_sample` of one unbatched sample."""
+  """`sense_sample` of one unbatched sample.
+
+  Draws are keyed by (seed, scene, track id[, scene frame]) as the study's
+  degradation is (`degrade.track_keys`), with one stream per error model.
+  """
   scene = sample.scene_index
   tracks, view = timeline.to_tracks(sample)
   tracks = sensor_slots.clear_unseen(sensor_tracking.lag(tracks, params), view)

@@ -15,12 +15,9 @@ bias (a monocular detector's depth bias from a wrong size prior persists along
 a track; the rest is frame-to-frame jitter). A monocular camera has sigma_r ~
 d^2 and a small angular error; radar the reverse.
 
-Heading: yaw + (heading_std_rad + heading_std_rad_per_m d) z, z mixed as above.
-Size: (length, width) x max(1 + size_std_fraction z_size, 0.2), z_size per
-track (a track keeps one box size; the floor keeps boxes positive).
-
-Draws are keyed per track and per observation (`sensor_timeline`). Every change
-is a `jnp.where` that is all-false at zero std, so zero error is the identity.
+Heading and size errors: `heading_error`, `size_error`. Draws are keyed per
+track and per observation (`sensor_timeline`). Every change is a `jnp.where`
+that is all-false at zero std, so zero error is the identity.
 """
 
 from __future__ import annotations
@@ -116,7 +113,11 @@ def heading_error(
     params: SensorParams,
 ) -> timeline.Tracks:
   """Turns every valid observation by its heading error (shapes as
-  `position_error`); bitwise unchanged at zero std."""
+  `position_error`); bitwise unchanged at zero std.
+
+  Heading: yaw + (heading_std_rad + heading_std_rad_per_m d) z, z mixed as the
+  position error's (a share `error_correlation` of its variance per track).
+  """
   key = timeline.track_stream_keys(
       seed, scene_index, tracks.track_id, STREAM_HEADING
   )
@@ -131,7 +132,11 @@ def size_error(
     tracks: timeline.Tracks, seed, scene_index, params: SensorParams
 ) -> timeline.Tracks:
   """Scales each track's box by one relative error per track; bitwise
-  unchanged at zero std. Padding slots keep their zero extent."""
+  unchanged at zero std. Padding slots keep their zero extent.
+
+  Size: (length, width) x max(1 + size_std_fraction z_size, 0.2), z_size per
+  track (a track keeps one box size; the floor keeps boxes positive).
+  """
   key = timeline.track_stream_keys(
       seed, scene_index, tracks.track_id, STREAM_SIZE
   )

@@ -9,7 +9,8 @@ Error shapes (d: distance from the ego to the observation at that frame):
 
 * position, along the line of sight: sigma_r(d) = range_std_m +
   range_std_per_m * d + range_std_per_m2 * d^2 (monocular depth: the d^2 term;
-  stereo adds d^2 * disparity_std / (baseline * focal), see `from_config`);
+  stereo adds d^2 * disparity_std / (baseline * focal); `from_config` converts
+  the config's spelling);
 * position, across the line of sight: sigma_t(d) = lateral_std_m +
   bearing_std_rad * d (an angular error; radar's weak axis);
 * heading: heading_std_rad + heading_std_rad_per_m * d;
@@ -17,9 +18,6 @@ Error shapes (d: distance from the ego to the observation at that frame):
 * detection: P(d) = detect_max_prob * sigmoid((detect_half_range_m - d) /
   detect_softness_m), after a hard field of view and range;
 * false positives, id switches and latency: see their modules.
-
-The config spelling (`config.degrade.fleet.profile_k`, configs/base.py) uses
-degrees for angles and stereo camera constants; `from_config` converts.
 """
 
 from __future__ import annotations
@@ -93,6 +91,9 @@ class SensorParams(NamedTuple):
     The stereo term d^2 * disparity_std_px / (baseline_m * focal_px) (the
     depth error of a disparity error, Z = b f / disparity) is added to
     `range_std_per_m2` when `stereo_baseline_m` > 0.
+
+    The config spelling (`config.degrade.fleet.profile_k`, configs/base.py) uses
+    degrees for angles and stereo camera constants; `from_config` converts.
 
     Raises:
       ValueError: a field out of range, named with `where`.

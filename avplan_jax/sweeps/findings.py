@@ -15,11 +15,7 @@ over seeds) decides:
   than `MIN_SEEDS` seeds (training noise unmeasured), or a rate check over
   cells that saw fewer than `MIN_RATE_EVENTS` events in total.
 
-A check the rows cannot run (a missing cell, no agent in a bin) is *untested*
-and makes the finding "inconclusive", never drops out silently; a finding none
-of whose checks can run is not testable (verdict None, with what it needs).
-Checks combine by `COMBINE_RULE`; findings stated for both metrics (ADE and
-collision rate) check both.
+Untested checks, and how checks make a finding's verdict: `combine`.
 """
 
 from __future__ import annotations
@@ -237,7 +233,14 @@ def fmt_interval(interval: Interval | None) -> str:
 
 
 def combine(verdicts: Sequence[str | None]) -> str | None:
-  """`COMBINE_RULE` over check verdicts; None entries are untested checks."""
+  """`COMBINE_RULE` over check verdicts; None entries are untested checks.
+
+  A check the rows cannot run (a missing cell, no agent in a bin) is *untested*
+  and makes the finding "inconclusive", never drops out silently; a finding none
+  of whose checks can run is not testable (verdict None, with what it needs).
+  Checks combine by `COMBINE_RULE`; findings stated for both metrics (ADE and
+  collision rate) check both.
+  """
   if not verdicts or all(v is None for v in verdicts):
     return None
   if CONTRADICTED in verdicts:

@@ -5,38 +5,13 @@ A sweep's numbers carry two kinds of noise: which validation scenes were drawn
 of one scene are not independent, so the evaluation noise is measured by
 resampling *scenes*, never frames.
 
-* Open-loop metrics and contrasts (`contrast_interval`): a metric of a result
-  row is a ratio of per-scene sums (ADE = sum of sample ADEs / samples, summed
-  over scenes; collision rate = collisions / scene steps), stored in the row's
-  `per_scene` (see `workflows.sweep_runner.per_scene_sums`). A *contrast* is a weighted sum of
-  cells, sum_c w_c M_c, where M_c is cell c's mean over its seeds (one cell with
-  weight 1 is the cell's own interval; the findings test differences).
-  - Scenes: a paired bootstrap. Every cell of every seed was evaluated on the
-    same validation scenes, so each of `BOOTSTRAP_DRAWS` draws resamples the
-    scenes once (with replacement, multinomial weights) and applies the same
-    weights to every row: shared scene difficulty cancels in a difference. The
-    draws' 2.5 / 97.5 percentiles give the scene part (offsets from the
-    full-sample value, so the row's own metric stays the centre).
-  - Seeds: cells are different trainings, treated as independent (not paired
-    by seed; conservative when same-seed models are alike): standard error
-    sqrt(sum_c w_c^2 s_c^2 / n_c) with the per-seed sample std s_c (ddof 1),
-    times Student's t quantile with min(n_c) - 1 degrees of freedom. It needs
-    n_c >= 2 for every cell; with one seed it is unmeasured (`seed_noise` False).
-  - The two are independent sources, so their half-widths add in quadrature on
-    each side: low = e - sqrt(d_low^2 + h_seed^2), high = e + sqrt(d_high^2 +
-    h_seed^2). A part that cannot be measured (no per-scene data in old rows, one
-    seed) is left out and the interval says so (`scenes` = 0, `seed_noise`);
-    for event rates without per-scene counts the scene part is replaced by the
-    Poisson variance of the summed counts (normal approximation).
-* Event rates of one cell (`rate_interval`): collisions and off-reference events
-  summed over seeds, over the summed denominator (all steps of the evaluated
-  scenes, "scene_steps", or the simulated steps where rows predate it), with the
-  exact Poisson (Garwood) interval of the count.
-* Proportions (influence fractions, `wilson_interval`) with the Wilson score
-  interval, and differences of two proportions with Newcombe's hybrid score
-  interval (`proportion_difference_interval`). Agents are counted as
-  independent trials (agents of one sample are not; the intervals are the
-  usual approximation).
+* Metrics and contrasts of cells (`contrast_interval`): a paired bootstrap
+  over scenes and a t interval over seeds, added in quadrature.
+Event rates of one cell (`rate_interval`): exact Poisson (Garwood).
+* Proportions (`wilson_interval`, `proportion_difference_interval`): Wilson
+  and Newcombe score intervals.
+
+Each function's docstring gives the details.
 """
 
 from __future__ import annotations
@@ -139,7 +114,14 @@ def _z(level: float) -> float:
 def wilson_interval(
     successes: float, trials: float, level: float = LEVEL
 ) -> tuple[float, float]:
-  """Wilson score interval of a proportion; (NaN, NaN) with no trial."""
+  """Wilson score interval of a proportion; (NaN, NaN) with no trial.
+
+  Proportions (influence fractions, `wilson_interval`) with the Wilson score
+  interval, and differences of two proportions with Newcombe's hybrid score
+  interval (`proportion_difference_interval`). Agents are counted as
+  independent trials (agents of one sample are not; the intervals are the
+  usual approximation).
+  """
   if trials <= 0:
     return math.nan, math.nan
   z = _z(level)
@@ -218,7 +200,13 @@ def rate_counts(
 def rate_interval(
     rows: Sequence[dict], metric: str, level: float = LEVEL
 ) -> Interval:
-  """Events / denominator summed over `rows` (seeds), Garwood interval."""
+  """Events / denominator summed over `rows` (seeds), Garwood interval.
+
+  * Event rates of one cell: collisions and off-reference
+    events summed over seeds, over the summed denominator (all steps of the
+    evaluated scenes, "scene_steps", or the simulated steps where rows predate
+    it), with the exact Poisson (Garwood) interval of the count.
+  """
   counts = [c for c in (rate_counts(r, metric) for r in rows) if c is not None]
   if not counts:
     return NO_VALUE
@@ -394,9 +382,36 @@ def contrast_interval(
 ) -> Interval:
   """Interval of sum_c w_c M_c (M_c: cell c's mean over its seeds of `metric`).
 
-  Scenes (paired bootstrap) and seeds (t interval) as the module docstring says.
+  Scenes (paired bootstrap) and seeds (t interval) as below.
   NaN estimate if a cell has no finite value; NaN bounds if neither scenes nor
   seeds can be measured.
+
+  Open-loop metrics and contrasts: a metric of a result row is a ratio of
+  per-scene sums (ADE = sum of sample ADEs / samples, summed over scenes;
+  collision rate = collisions / scene steps), stored in the row's `per_scene`
+  (see `workflows.sweep_runner.per_scene_sums`). A *contrast* is a weighted sum
+  of cells, sum_c w_c M_c, where M_c is cell c's mean over its seeds (one cell
+  with weight 1 is the cell's own interval; the findings test differences).
+
+  - Scenes: a paired bootstrap. Every cell of every seed was evaluated on the
+    same validation scenes, so each of `BOOTSTRAP_DRAWS` draws resamples the
+    scenes once (with replacement, multinomial weights) and applies the same
+    weights to every row: shared scene difficulty cancels in a difference. The
+    draws' 2.5 / 97.5 percentiles give the scene part (offsets from the
+    full-sample value, so the row's own metric stays the centre).
+  - Seeds: cells are different trainings, treated as independent (not paired
+    by seed; conservative when same-seed models are alike): standard error
+    sqrt(sum_c w_c^2 s_c^2 / n_c) with the per-seed sample std s_c (ddof 1),
+    times Student's t quantile with min(n_c) - 1 degrees of freedom. It needs
+    n_c >= 2 for every cell; with one seed it is unmeasured (`seed_noise`
+    False).
+  - The two are independent sources, so their half-widths add in quadrature
+    on each side: low = e - sqrt(d_low^2 + h_seed^2),
+    high = e + sqrt(d_high^2 + h_seed^2). A part that cannot be measured (no
+    per-scene data in old rows, one seed) is left out and the interval says so
+    (`scenes` = 0, `seed_noise`); for event rates without per-scene counts the
+    scene part is replaced by the Poisson variance of the summed counts (normal
+    approximation).
   """
   terms = merge_terms(terms)
   used = [_term_values(t, metric) for t in terms]

@@ -8,20 +8,8 @@ a fleet and with AV-grade degradation is the AV-grade logs, costed as
 `AV_GRADE_PROFILE`; other rows (the study's range / FoV cuts, alone or under a
 fleet) have no sensor cost and are left out.
 
-Cost (configs/sensor_budget.py): profile p's share w_p of H hours, scaled by
-`hours_scale`, needs n_p = ceil(w_p H s / (vehicle_hours_per_day x
-collection_days)) vehicles, and costs n_p sensor_usd_per_vehicle_p + w_p H s
-driving_usd_per_hour_p.
-
-Front: a cell is on the front of a metric (lower is better) when no other cell
-costs at most as much and scores at most as much, one of them strictly
-(`pareto_front`, on the estimates: the mean over seeds).
-
-Certainty: each front point is compared with the next cheaper front point by
-the 95 % interval of their difference (`intervals.contrast_interval`: a paired
-scene bootstrap and the seed noise): "resolved" when it excludes 0,
-"inconclusive" when it holds 0 (the cheaper point may be as good), "unmeasured"
-when no noise could be measured (one seed, no per-scene data).
+The cost model: `collection_cost`; the fronts: `pareto_front`; how sure each
+step of a front is: `front_steps`.
 """
 
 from __future__ import annotations
@@ -76,7 +64,12 @@ class Cost:
 
 
 def collection_cost(fleet: Fleet, budget_config) -> Cost:
-  """`Cost` of `fleet` under the cost model (module docstring).
+  """`Cost` of `fleet` under the cost model (below).
+
+  Cost (configs/sensor_budget.py): profile p's share w_p of H hours, scaled by
+  `hours_scale`, needs n_p = ceil(w_p H s / (vehicle_hours_per_day x
+  collection_days)) vehicles, and costs n_p sensor_usd_per_vehicle_p + w_p H s
+  driving_usd_per_hour_p.
 
   Raises:
     KeyError: a profile without costs in `budget_config.profiles`.
@@ -108,6 +101,10 @@ def pareto_front(costs: Sequence[float], values: Sequence[float]) -> list[int]:
   """Indices of the non-dominated points (both lower is better), by cost.
 
   A point with a NaN value is never on the front. Equal points are all kept.
+
+  Front: a cell is on the front of a metric (lower is better) when no other cell
+  costs at most as much and scores at most as much, one of them strictly
+  (`pareto_front`, on the estimates: the mean over seeds).
   """
   points = [
       (c, v, i)
@@ -181,7 +178,14 @@ class Step:
 
 
 def front_steps(cells: Sequence[Cell], metric: str) -> list[Step]:
-  """The front of `metric`, cheapest first, each point with its `Step`."""
+  """The front of `metric`, cheapest first, each point with its `Step`.
+
+  Certainty: each front point is compared with the next cheaper front point by
+  the 95 % interval of their difference (`intervals.contrast_interval`: a paired
+  scene bootstrap and the seed noise): "resolved" when it excludes 0,
+  "inconclusive" when it holds 0 (the cheaper point may be as good),
+  "unmeasured" when no noise could be measured (one seed, no per-scene data).
+  """
   front = pareto_front(
       [c.cost.total_usd for c in cells],
       [c.metrics[metric].estimate for c in cells],

@@ -7,9 +7,6 @@ Output of `generate_dataset(out_dir, hours, seed)`:
   out_dir/synthetic.json      seed, hours, scenes, frames per scene, version
   out_dir/expert_events.json  per scene: what the expert did (`expert.scene_events`)
 
-Quantity: 1 h = 36,000 frames = 144 L5-sized scenes of 250 frames; scenes here
-have 248 frames (as in L5), and `hours` gives ceil(hours * 144) scenes.
-
 Determinism and resumption: a scene depends only on (seed, scene index); the map
 on the map seed derived from the dataset seed (so datasets with different seeds,
 e.g. train and validation, also drive in different cities). Scenes are simulated
@@ -18,9 +15,7 @@ the rows written (and `events.jsonl` there the block's expert events). An
 interrupted run resumes after its last complete block, and the finished folder
 is moved into place in one rename, so `out_dir` is never half-written.
 
-Speed: blocks are simulated by `workers` processes at once (this one and forked
-or spawned helpers, which hand their records over through files); each takes the
-next free block, and the blocks are evened out so that all finish together.
+Blocks are simulated by several processes at once: `generate_dataset`.
 """
 
 from __future__ import annotations
@@ -64,7 +59,11 @@ _EVENTS_PARTIAL = "events.jsonl"  # while generating: one line per scene done
 
 
 def scenes_for_hours(hours: float) -> int:
-  """Number of scenes making `hours` of driving (ceil(hours * 144))."""
+  """Number of scenes making `hours` of driving (ceil(hours * 144)).
+
+  Quantity: 1 h = 36,000 frames = 144 L5-sized scenes of 250 frames; scenes here
+  have 248 frames (as in L5), and `hours` gives ceil(hours * 144) scenes.
+  """
   if not hours > 0 or not math.isfinite(hours):
     raise ValueError(f"hours must be a positive number, got {hours!r}")
   return int(math.ceil(hours * SCENES_PER_HOUR - 1e-9))
@@ -404,6 +403,11 @@ def generate_dataset(
     progress: bool = True,
 ) -> str:
   """Generates (or resumes, or finds complete) a dataset; returns `out_dir`.
+
+  Speed: blocks are simulated by `workers` processes at once (this one and
+  forked or spawned helpers, which hand their records over through files); each
+  takes the next free block, and the blocks are evened out so that all finish
+  together.
 
   Args:
     out_dir: the dataset folder (see the module docstring).

@@ -1,31 +1,8 @@
 """Lane changes of the expert ego on streets with several lanes per direction.
 
-When. On a street lane with a lane beside it in the same direction, the ego
-begins a change at random moments: often while a slower vehicle ahead holds it
-back (to pass it), now and then without one (drivers also move over to get
-ready for a turn, or for no visible reason). Only:
-
-* at speed (not crawling in a queue), once its rear is well into the lane and
-  early enough that the change ends well before the stop line (lights and
-  right of way at the junction ahead are those of the lane it ends in);
-* to a lane from which the route's next junction movement can be made (the
-  rest of the route keeps the same movements as far as the lanes allow, then
-  the expert's own choices take over);
-* when the gaps on the target lane are safe: to the vehicle ahead, to the one
-  behind (and to one just coming onto the lane from the junction behind),
-  with room for a closing speed; when passing, the new lane must also be
-  clearly better (a farther or faster leader).
-
-How. In lane coordinates the ego moves to the target lane at once: the target
-lane's leader, lights and junction rules apply from then on. Its body moves
-over smoothly: a lateral offset from the old lane's centre to the new one's
-fades out along a quintic over the change's length (speed times a duration of
-`DURATION_S`, at least `MIN_LENGTH_M`), and the body turns with the slope of
-that path. Until the change is complete the ego is on both lanes: it keeps
-behind the vehicle ahead on the lane it leaves, and the vehicle behind it there
-keeps behind it (`leaders.find_leaders`), so it overlaps nobody on either lane.
-Street lanes side by side share their ends, so an arc length means the same
-place on both.
+When a change begins (at speed, towards the route, into safe gaps): `begin`;
+how the ego and its body move over (a quintic lateral offset; on both lanes
+until done): `lateral_offset`.
 """
 
 from __future__ import annotations
@@ -112,7 +89,19 @@ def _step_draws(scene_key: np.ndarray, steps: np.ndarray) -> np.ndarray:
 
 def lateral_offset(changes: LaneChanges, s: np.ndarray):
   """(offset (S,), slope (S,)) of the egos at arc lengths s (S,): left of
-  their lane's centre [m], and its change per metre along the lane."""
+  their lane's centre [m], and its change per metre along the lane.
+
+  How. In lane coordinates the ego moves to the target lane at once: the target
+  lane's leader, lights and junction rules apply from then on. Its body moves
+  over smoothly: a lateral offset from the old lane's centre to the new one's
+  fades out along a quintic over the change's length (speed times a duration of
+  `DURATION_S`, at least `MIN_LENGTH_M`), and the body turns with the slope of
+  that path. Until the change is complete the ego is on both lanes: it keeps
+  behind the vehicle ahead on the lane it leaves, and the vehicle behind it
+  there keeps behind it (`leaders.find_leaders`), so it overlaps nobody on
+  either lane. Street lanes side by side share their ends, so an arc length
+  means the same place on both.
+  """
   p = np.minimum(np.maximum((s - changes.start_s) / changes.length, 0.0), 1.0)
   # Quintic smoothstep: no jump in lateral speed or acceleration at its ends.
   q = p * p * p * (10.0 - 15.0 * p + 6.0 * p * p)
@@ -201,9 +190,26 @@ def begin(
     positions: leaders.LanePositions,
     step: int,
 ) -> bool:
-  """Begins the egos' lane changes due at `step` (see the module docstring);
+  """Begins the egos' lane changes due at `step` (see below);
   updates their routes, the planned routes and `context.lane_changes` in
-  place. Returns whether any began (the lane positions are then stale)."""
+  place. Returns whether any began (the lane positions are then stale).
+
+  When. On a street lane with a lane beside it in the same direction, the ego
+  begins a change at random moments: often while a slower vehicle ahead holds it
+  back (to pass it), now and then without one (drivers also move over to get
+  ready for a turn, or for no visible reason). Only:
+
+  * at speed (not crawling in a queue), once its rear is well into the lane and
+    early enough that the change ends well before the stop line (lights and
+    right of way at the junction ahead are those of the lane it ends in);
+  * to a lane from which the route's next junction movement can be made (the
+    rest of the route keeps the same movements as far as the lanes allow, then
+    the expert's own choices take over);
+  * when the gaps on the target lane are safe: to the vehicle ahead, to the one
+    behind (and to one just coming onto the lane from the junction behind),
+    with room for a closing speed; when passing, the new lane must also be
+    clearly better (a farther or faster leader).
+  """
   changes, network = context.lane_changes, context.network
   num_scenes = context.num_scenes
   ego = np.arange(num_scenes)

@@ -15,11 +15,8 @@ first:
   tall vehicle of each bin are checked (a lower car behind a nearer, lower car
   is not hidden by the second).
 
-An object is sampled at `SAMPLES_PER_OBJECT` bearings across its angular extent
-(`visible_fraction`): 0 visible samples is fully hidden, all is in the open.
-
-Views are (frame, scene) cells numbered 0..V-1; everything is vectorised over
-the objects of all views at once (scatter-min into (V, NUM_BEARING_BINS) tables).
+An object's visible share is sampled across its angular extent
+(`visible_fraction`); all views are handled at once (`nearest_occluders`).
 """
 
 from __future__ import annotations
@@ -182,6 +179,10 @@ def nearest_occluders(
   A key orders by near distance and holds the object's index (n) in its low
   bits; `_NO_OCCLUDER` where no occluder covers the bin.
 
+  Views are (frame, scene) cells numbered 0..V-1; everything is vectorised over
+  the objects of all views at once (scatter-min into (V, NUM_BEARING_BINS)
+  tables).
+
   Args:
     sil: silhouettes of n objects.
     occludes: (n,) bool the object can hide others.
@@ -211,6 +212,10 @@ def visible_fraction(
     sil: Silhouettes, walls: np.ndarray, occludes: np.ndarray
 ) -> np.ndarray:
   """(n,) share of each object's sampled bearings that the sensor sees.
+
+  An object is sampled at `SAMPLES_PER_OBJECT` bearings across its angular
+  extent (`visible_fraction`): 0 visible samples is fully hidden, all is in the
+  open.
 
   Args:
     sil: silhouettes of n objects (all objects of their views that may be

@@ -4,32 +4,9 @@ What an AV stack's tracker would report, per frame, from a roof-mounted lidar-li
 sensor at the ego (`occlusion.py`): moving vehicles, cyclists, pedestrians, parked
 cars and street clutter all around it that the sensor can see.
 
-Detection. An object is a candidate within `RANGE_M` of the ego. It is not
-detected when it is fully hidden behind a building (the city blocks) or behind a
-vehicle that rises above its sight line (vans and trucks hide the cars behind
-them; cars hide what is low and close behind them). A partly hidden one is
-missed with a chance up to `PARTIAL_MISS` (in proportion to the hidden share of
-its silhouette). Detection also fades with distance, as a lidar's returns thin
-out: the chance of a detection is 1/2 at `HALF_RANGE_M` of its kind (smaller
-for small objects) and falls off over `RANGE_SOFTNESS_M`. Draws are
-counter-based per (scene, object, frame), so a scene's detections do not depend
-on its batch.
-
-Tracking. A track is reported while detected and coasts for up to
-`COAST_FRAMES` frames after its last detection (its position extrapolated at the
-last detected velocity) while the object is still within range; an object keeps
-its track id when it comes back after a longer gap (ids are unique within the
-scene and count from 1 in order of first report). Small tracking noise is added:
-a few centimetres on the centroid, ~1% on the extent, ~0.6 degrees on yaw,
-5 cm/s on velocity.
-
-Label beliefs are drawn per track: most tracks are one-hot on their class; some
-split their belief with a class a tracker confuses it with; a few are unsure
-(most of the belief on UNKNOWN), and clutter is UNKNOWN/DONTCARE. The usual
-"P(CAR..ANIMAL) > 0.5" filter removes the unsure tracks and the clutter.
-
-Traffic lights: for every light within range, one row per face (red, yellow,
-green) with the lit face ACTIVE and the others INACTIVE.
+Detection (range, occlusion, fall-off with distance): `detect`; tracking
+(coasting, track ids, noise): `track`; label beliefs: `label_beliefs`; traffic
+light faces: `_face_rows`.
 """
 
 from __future__ import annotations
@@ -110,7 +87,13 @@ class Records:
 def label_beliefs(
     scene_key: np.ndarray, object_key: np.ndarray, kind: np.ndarray
 ) -> np.ndarray:
-  """(S, O, 17) float32 label probabilities of objects (S, O) of kinds (S, O)."""
+  """(S, O, 17) float32 label probabilities of objects (S, O) of kinds (S, O).
+
+  Label beliefs are drawn per track: most tracks are one-hot on their class;
+  some split their belief with a class a tracker confuses it with; a few are
+  unsure (most of the belief on UNKNOWN), and clutter is UNKNOWN/DONTCARE. The
+  usual "P(CAR..ANIMAL) > 0.5" filter removes the unsure tracks and the clutter.
+  """
   u = counter_random.uniform(scene_key[:, None], object_key, _STREAM_LABEL, 0)
   share = counter_random.uniform(
       scene_key[:, None], object_key, _STREAM_LABEL, 1
@@ -191,6 +174,17 @@ def detect(city: cm.CityMap, log: simulator.SimLog, scene_keys: np.ndarray):
 
   Returns (detected, in_range): (F, S, O) bool frame-major arrays (the log's
   storage order) of the objects detected and of those present within RANGE_M.
+
+  Detection. An object is a candidate within `RANGE_M` of the ego. It is not
+  detected when it is fully hidden behind a building (the city blocks) or behind
+  a vehicle that rises above its sight line (vans and trucks hide the cars
+  behind them; cars hide what is low and close behind them). A partly hidden one
+  is missed with a chance up to `PARTIAL_MISS` (in proportion to the hidden
+  share of its silhouette). Detection also fades with distance, as a lidar's
+  returns thin out: the chance of a detection is 1/2 at `HALF_RANGE_M` of its
+  kind (smaller for small objects) and falls off over `RANGE_SOFTNESS_M`. Draws
+  are counter-based per (scene, object, frame), so a scene's detections do not
+  depend on its batch.
   """
   # The log is stored frame-major: work there, a few frames at a time so that
   # the occlusion tables stay small.
@@ -245,6 +239,14 @@ def track(detected: np.ndarray, in_range: np.ndarray):
   Returns (reported, source): (F, ...) bool tracks reported (detected, or lost
   at most COAST_FRAMES frames ago and still within range) and (F, ...) int16
   frame of each one's last detection (where its state is extrapolated from).
+
+  Tracking. A track is reported while detected and coasts for up to
+  `COAST_FRAMES` frames after its last detection (its position extrapolated at
+  the last detected velocity) while the object is still within range; an object
+  keeps its track id when it comes back after a longer gap (ids are unique
+  within the scene and count from 1 in order of first report). Small tracking
+  noise is added: a few centimetres on the centroid, ~1% on the extent, ~0.6
+  degrees on yaw, 5 cm/s on velocity.
   """
   frame = np.arange(len(detected), dtype=np.int16).reshape(
       (-1,) + (1,) * (detected.ndim - 1)
@@ -304,7 +306,11 @@ def _agent_rows(log, seen, source, noise, beliefs):
 
 def _face_rows(city: cm.CityMap, log):
   """Traffic-light face rows of all scenes, in L5 order, and the number of
-  rows of each frame (S, F)."""
+  rows of each frame (S, F).
+
+  Traffic lights: for every light within range, one row per face (red, yellow,
+  green) with the lit face ACTIVE and the others INACTIVE.
+  """
   ego = log.ego_xy[:, :, None]  # (S, F, 1, 2)
   distance = np.linalg.norm(city.light_position[None, None] - ego, axis=-1)
   seen = distance < RANGE_M  # (S, F, NT)

@@ -17,13 +17,7 @@ cells 2.5 h), evaluated on 0.25 h of validation data of another city (36 scenes,
 every frame open loop) with *every* validation scene simulated in closed loop,
 so the report's intervals rest on 36 scenes x 3 seeds per cell.
 
-Total time: 31 parts (`configs/sweeps/study_plan.py`); the first grid parts (a
-cell and its fine-tuned twin, 6 runs) took 15 min on the quiet 2-core machine
-(27-36 min while it was shared with tests), so the whole study is an estimated 9 h
-(`results/quality_grid/parts.csv` logs each part's wall time;
-`python -m benchmarks.bench_study` gives a lower bound from timed steps). Data
-generation is included. Run it in parts with `python -m experiments.study`;
-published rows are picked up by the next sitting.
+An estimated 9 h in all, in 31 parts (how it was estimated: `get_config`).
 """
 
 from avplan_jax.config_overrides import apply_overrides
@@ -44,4 +38,14 @@ OVERRIDES = {
 
 
 def get_config():
+  """The study preset.
+
+  Total time: 31 parts (`configs/sweeps/study_plan.py`); the first grid parts (a
+  cell and its fine-tuned twin, 6 runs) took 15 min on the quiet 2-core machine
+  (27-36 min while it was shared with tests), so the whole study is an
+  estimated 9 h (`results/quality_grid/parts.csv` logs each part's wall time;
+  `python -m benchmarks.bench_study` gives a lower bound from timed steps).
+  Data generation is included. Run it in parts with `python -m
+  experiments.study`; published rows are picked up by the next sitting.
+  """
   return apply_overrides(quickstart.get_config(), OVERRIDES, "study preset")
