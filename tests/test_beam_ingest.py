@@ -18,9 +18,8 @@ from tensorflow_datasets.proto import tf_example_pb2
 
 from avplan_jax.data import datasets
 from avplan_jax.data import tfds_builders
-from configs import base
 from tests import shared_data
-from tests import test_tfds_builders
+from tests import scene_records
 
 _MULTI_PROCESS = [
     "--runner=DirectRunner",
@@ -71,8 +70,8 @@ def _assert_same_build(one, other):
 
 @pytest.mark.parametrize("workers", ["in_memory", "multi_processing"])
 def test_beam_build_writes_the_single_process_records(tmp_path, workers):
-  source = test_tfds_builders.ListSource(test_tfds_builders._scenes())
-  config = test_tfds_builders._data_config(skip_incomplete_future=True)
+  source = scene_records.ListSource(scene_records.straight_scenes())
+  config = scene_records.data_config(skip_incomplete_future=True)
   options = beam_options.PipelineOptions(
       _MULTI_PROCESS
       if workers == "multi_processing"
@@ -101,17 +100,7 @@ def test_beam_build_writes_the_single_process_records(tmp_path, workers):
 def test_beam_build_of_the_real_l5_scene(tmp_path):
   if not shared_data.L5_SAMPLE_ZARR.exists():
     pytest.skip(f"{shared_data.L5_SAMPLE_ZARR} not present")
-  config = base.get_config()
-  config.data.update(
-      dict(
-          max_scene_agents=16,
-          max_scene_lanes=8,
-          max_crosswalks=2,
-          max_agents=8,
-          max_lanes=4,
-          history_frames=3,
-      )
-  )
+  config = scene_records.real_l5_config()
   source = datasets.open_scene_source(str(shared_data.L5_SAMPLE_ZARR), config)
   single = tfds_builders.build_sample_records(
       source, config.data, str(tmp_path / "single")

@@ -17,51 +17,38 @@ from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import state as state_lib
 from configs import base
-from tests import test_tfds_builders
-from tests.test_loader import BatchedRecordList
-from tests.test_loader import RecordList
-
-
-def _ids(batches):
-  """(steps, host_batch) ids and validity of an epoch's batches."""
-  batches = list(batches)
-  return (
-      np.stack([b.data["id"] for b in batches]),
-      np.stack([b.valid for b in batches]),
-  )
+from tests import loader_records
+from tests import scene_records
+from tests.loader_records import BatchedRecordList
+from tests.loader_records import epoch_ids
+from tests.loader_records import RecordList
 
 
 def _loader(num, batch, source=None, **kwargs):
-  kwargs.setdefault("process_index", 0)
-  kwargs.setdefault("process_count", 1)
-  kwargs.setdefault("shuffle", False)
-  kwargs.setdefault("drop_remainder", False)
-  return grain_loader.GrainBatchLoader(
-      RecordList(num) if source is None else source, batch, **kwargs
+  return loader_records.make_loader(
+      grain_loader.GrainBatchLoader, num, batch, source, **kwargs
   )
 
 
 def test_unshuffled_epoch_is_in_order_with_padded_masked_tail():
-  ids, valid = _ids(_loader(10, 4).epoch(0))
-  np.testing.assert_array_equal(ids, [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 0, 0]])
-  np.testing.assert_array_equal(
-      valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]]
+  loader_records.assert_unshuffled_epoch_in_order_with_padded_tail(
+      grain_loader.GrainBatchLoader
   )
 
 
 def test_shuffle_is_a_deterministic_permutation_per_seed_and_epoch():
   batches = _loader(50, 10, shuffle=True, seed=7, drop_remainder=True)
-  first, valid = _ids(batches.epoch(0))
+  first, valid = epoch_ids(batches.epoch(0))
   assert valid.all() and first.shape == (5, 10)
-  again, _ = _ids(
+  again, _ = epoch_ids(
       _loader(50, 10, shuffle=True, seed=7, drop_remainder=True).epoch(0)
   )
   np.testing.assert_array_equal(first, again)
   np.testing.assert_array_equal(np.sort(first.ravel()), np.arange(50))
-  second, _ = _ids(batches.epoch(1))
+  second, _ = epoch_ids(batches.epoch(1))
   np.testing.assert_array_equal(np.sort(second.ravel()), np.arange(50))
   assert not np.array_equal(first, second)
-  other_seed, _ = _ids(
+  other_seed, _ = epoch_ids(
       _loader(50, 10, shuffle=True, seed=8, drop_remainder=True).epoch(0)
   )
   assert not np.array_equal(first, other_seed)
@@ -76,40 +63,13 @@ def test_shuffle_is_a_deterministic_permutation_per_seed_and_epoch():
 def test_eval_shards_are_disjoint_and_count_every_record_once(
     num, batch, processes
 ):
-  counts = np.zeros(num, int)
-  steps = set()
-  for p in range(processes):
-    shard = _loader(
-        num,
-        batch,
-        shuffle=True,
-        seed=1,
-        process_index=p,
-        process_count=processes,
-    )
-    ids, valid = _ids(shard.epoch(4))
-    assert ids.shape == (shard.steps_per_epoch, batch // processes)
-    steps.add(shard.steps_per_epoch)
-    np.add.at(counts, ids[valid], 1)
-  assert steps == {-(-num // batch)}  # every process takes the same steps
-  np.testing.assert_array_equal(counts, np.ones(num, int))
+  loader_records.assert_eval_shards_count_every_record_once(
+      grain_loader.GrainBatchLoader, num, batch, processes
+  )
 
 
 def test_train_shards_are_disjoint_and_equally_long():
-  shards = [
-      _ids(
-          _loader(
-              22,
-              6,
-              shuffle=True,
-              seed=2,
-              drop_remainder=True,
-              process_index=p,
-              process_count=3,
-          ).epoch(1)
-      )
-      for p in range(3)
-  ]
+  shards = loader_records.train_shard_ids(grain_loader.GrainBatchLoader)
   assert all(ids.shape == (3, 2) and valid.all() for ids, valid in shards)
   together = np.concatenate([ids.ravel() for ids, _ in shards])
   assert len(set(together.tolist())) == 18  # 3 full global batches; 4 dropped
@@ -117,8 +77,8 @@ def test_train_shards_are_disjoint_and_equally_long():
 
 def test_worker_processes_yield_the_batches_of_the_trainer_process():
   args = dict(shuffle=True, seed=5, drop_remainder=False)
-  here, here_valid = _ids(_loader(37, 4, **args).epoch(2))
-  workers, workers_valid = _ids(_loader(37, 4, workers=2, **args).epoch(2))
+  here, here_valid = epoch_ids(_loader(37, 4, **args).epoch(2))
+  workers, workers_valid = epoch_ids(_loader(37, 4, workers=2, **args).epoch(2))
   np.testing.assert_array_equal(here, workers)
   np.testing.assert_array_equal(here_valid, workers_valid)
 
@@ -130,7 +90,7 @@ def test_phase_iterator_is_the_epochs_back_to_back():
     steps.append(int(step))
     ids.append(batch.data["id"])
   assert steps == list(range(15))  # 5 steps per epoch
-  epochs = np.concatenate([_ids(batches.epoch(e))[0] for e in range(3)])
+  epochs = np.concatenate([epoch_ids(batches.epoch(e))[0] for e in range(3)])
   np.testing.assert_array_equal(np.stack(ids), epochs)
 
 
@@ -204,8 +164,8 @@ def test_over_sample_records_with_a_worker_it_reads_what_the_records_hold(
 ):
   records = tfds_builders.open_samples(
       tfds_builders.build_sample_records(
-          test_tfds_builders.ListSource(test_tfds_builders._scenes()),
-          test_tfds_builders._data_config(),
+          scene_records.ListSource(scene_records.straight_scenes()),
+          scene_records.data_config(),
           data_dir=str(tmp_path),
       )
   )
@@ -223,7 +183,7 @@ def test_over_sample_records_with_a_worker_it_reads_what_the_records_hold(
   got = list(batches.epoch(0))
   assert len(got) == batches.steps_per_epoch == len(records) // 16
   for step, batch in enumerate(got):
-    test_tfds_builders._assert_same_tree(
+    scene_records.assert_same_tree(
         batch.data, loader.read_records(records, index[step])
     )
 

@@ -5,56 +5,19 @@ import pytest
 
 from avplan_jax.data import loader
 from configs import base
-
-
-class RecordList:
-  """Random-access records {"id": i, "xy": (2,)}; counts batched reads."""
-
-  def __init__(self, num):
-    self.num = num
-    self.batched_reads = 0
-
-  def __len__(self):
-    return self.num
-
-  def __getitem__(self, index):
-    return {"id": np.int64(index), "xy": np.array([index, -index], np.float32)}
-
-
-class BatchedRecordList(RecordList):
-
-  def read_batch(self, indices):
-    self.batched_reads += 1
-    return {
-        "id": np.asarray(indices, np.int64),
-        "xy": np.stack([np.asarray(indices), -np.asarray(indices)], -1).astype(
-            np.float32
-        ),
-    }
-
-
-def _ids(batches):
-  """(steps, host_batch) ids and validity of an epoch's batches."""
-  batches = list(batches)
-  return (
-      np.stack([b.data["id"] for b in batches]),
-      np.stack([b.valid for b in batches]),
-  )
+from tests import loader_records
+from tests.loader_records import BatchedRecordList
+from tests.loader_records import epoch_ids
+from tests.loader_records import RecordList
 
 
 def _loader(num, batch, **kwargs):
-  kwargs.setdefault("process_index", 0)
-  kwargs.setdefault("process_count", 1)
-  kwargs.setdefault("shuffle", False)
-  kwargs.setdefault("drop_remainder", False)
-  return loader.BatchLoader(RecordList(num), batch, **kwargs)
+  return loader_records.make_loader(loader.BatchLoader, num, batch, **kwargs)
 
 
 def test_unshuffled_epoch_is_in_order_with_padded_masked_tail():
-  ids, valid = _ids(_loader(10, 4).epoch(0))
-  np.testing.assert_array_equal(ids, [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 0, 0]])
-  np.testing.assert_array_equal(
-      valid, [[1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 0, 0]]
+  loader_records.assert_unshuffled_epoch_in_order_with_padded_tail(
+      loader.BatchLoader
   )
 
 
@@ -66,21 +29,21 @@ def test_steps_per_epoch():
 
 
 def test_drop_remainder_gives_only_full_valid_batches():
-  ids, valid = _ids(_loader(10, 4, drop_remainder=True).epoch(0))
+  ids, valid = epoch_ids(_loader(10, 4, drop_remainder=True).epoch(0))
   np.testing.assert_array_equal(ids, [[0, 1, 2, 3], [4, 5, 6, 7]])
   assert valid.all()
 
 
 def test_shuffle_is_a_deterministic_permutation_per_seed_and_epoch():
   batches = _loader(50, 10, shuffle=True, seed=7)
-  first, _ = _ids(batches.epoch(0))
-  again, _ = _ids(_loader(50, 10, shuffle=True, seed=7).epoch(0))
+  first, _ = epoch_ids(batches.epoch(0))
+  again, _ = epoch_ids(_loader(50, 10, shuffle=True, seed=7).epoch(0))
   np.testing.assert_array_equal(first, again)
   np.testing.assert_array_equal(np.sort(first.ravel()), np.arange(50))
-  second, _ = _ids(batches.epoch(1))
+  second, _ = epoch_ids(batches.epoch(1))
   np.testing.assert_array_equal(np.sort(second.ravel()), np.arange(50))
   assert not np.array_equal(first, second)
-  other_seed, _ = _ids(_loader(50, 10, shuffle=True, seed=8).epoch(0))
+  other_seed, _ = epoch_ids(_loader(50, 10, shuffle=True, seed=8).epoch(0))
   assert not np.array_equal(first, other_seed)
 
 
@@ -101,30 +64,20 @@ def test_epoch_order():
 def test_eval_shards_are_disjoint_and_count_every_record_once(
     num, batch, processes
 ):
-  counts = np.zeros(num, int)
-  steps = set()
-  for p in range(processes):
-    shard = _loader(
-        num,
-        batch,
-        shuffle=True,
-        seed=1,
-        process_index=p,
-        process_count=processes,
-    )
-    ids, valid = _ids(shard.epoch(4))
-    assert ids.shape == (shard.steps_per_epoch, batch // processes)
-    steps.add(shard.steps_per_epoch)
-    np.add.at(counts, ids[valid], 1)
-  assert steps == {-(-num // batch)}  # every process takes the same steps
-  np.testing.assert_array_equal(counts, np.ones(num, int))
+  loader_records.assert_eval_shards_count_every_record_once(
+      loader.BatchLoader, num, batch, processes
+  )
 
 
 def test_eval_padding_of_two_processes_exactly():
   # 10 records, global batch 4, 2 processes: the last global batch is
   # [8, 9, pad, pad]; process 0 holds [8, 9], process 1 only padding.
-  ids0, valid0 = _ids(_loader(10, 4, process_index=0, process_count=2).epoch(0))
-  ids1, valid1 = _ids(_loader(10, 4, process_index=1, process_count=2).epoch(0))
+  ids0, valid0 = epoch_ids(
+      _loader(10, 4, process_index=0, process_count=2).epoch(0)
+  )
+  ids1, valid1 = epoch_ids(
+      _loader(10, 4, process_index=1, process_count=2).epoch(0)
+  )
   np.testing.assert_array_equal(ids0, [[0, 1], [4, 5], [8, 9]])
   np.testing.assert_array_equal(ids1, [[2, 3], [6, 7], [0, 0]])
   np.testing.assert_array_equal(valid0, [[1, 1], [1, 1], [1, 1]])
@@ -133,18 +86,7 @@ def test_eval_padding_of_two_processes_exactly():
 
 def test_train_shards_are_disjoint_and_cover_all_full_batches():
   shards = [
-      _ids(
-          _loader(
-              22,
-              6,
-              shuffle=True,
-              seed=2,
-              drop_remainder=True,
-              process_index=p,
-              process_count=3,
-          ).epoch(1)
-      )[0]
-      for p in range(3)
+      ids for ids, _ in loader_records.train_shard_ids(loader.BatchLoader)
   ]
   together = np.concatenate([s.ravel() for s in shards])
   assert together.shape == (18,)  # 3 full global batches of 6; 4 dropped
@@ -161,10 +103,10 @@ def test_batches_have_fixed_shapes_and_matching_data():
 
 
 def test_prefetch_yields_the_same_batches_as_synchronous_reads():
-  sync, sync_valid = _ids(
+  sync, sync_valid = epoch_ids(
       _loader(37, 4, shuffle=True, seed=5, prefetch=0).epoch(2)
   )
-  ahead, ahead_valid = _ids(
+  ahead, ahead_valid = epoch_ids(
       _loader(37, 4, shuffle=True, seed=5, prefetch=3).epoch(2)
   )
   np.testing.assert_array_equal(sync, ahead)
@@ -181,13 +123,13 @@ def test_batched_read_is_used_when_the_source_has_one():
       process_index=0,
       process_count=1,
   )
-  ids, _ = _ids(batches.epoch(0))
+  ids, _ = epoch_ids(batches.epoch(0))
   assert source.batched_reads == 3
   np.testing.assert_array_equal(ids[2], [8, 9, 0, 0])
 
 
 def test_indices_restrict_the_epoch():
-  ids, valid = _ids(_loader(10, 2, indices=[7, 3, 5]).epoch(0))
+  ids, valid = epoch_ids(_loader(10, 2, indices=[7, 3, 5]).epoch(0))
   np.testing.assert_array_equal(ids, [[7, 3], [5, 7]])
   np.testing.assert_array_equal(valid, [[1, 1], [1, 0]])
 
@@ -215,7 +157,7 @@ def test_config_factories():
       RecordList(10), config, process_index=0, process_count=1
   )
   assert train.steps_per_epoch == 2 and train.host_batch_size == 4
-  ids, _ = _ids(train.epoch(0))
+  ids, _ = epoch_ids(train.epoch(0))
   assert len(set(ids.ravel().tolist())) == 8  # shuffled, remainder dropped
   evaluate = loader.eval_loader(
       RecordList(10), config, process_index=0, process_count=1
@@ -224,7 +166,7 @@ def test_config_factories():
   scenes = loader.scene_loader(
       RecordList(10), config, process_index=0, process_count=1
   )
-  ids, valid = _ids(scenes.epoch(0))
+  ids, valid = epoch_ids(scenes.epoch(0))
   np.testing.assert_array_equal(ids, [[0, 1], [2, 0]])
   np.testing.assert_array_equal(valid, [[1, 1], [1, 0]])
   config.eval.closed_loop_scenes = -1

@@ -11,81 +11,32 @@ from avplan_jax.data import loader
 from avplan_jax.data import samples
 from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
-from configs import base
 from avplan_jax.synthetic import scene_factory
+from tests import scene_records
 from tests import shared_data
 
-NUM_FRAMES = (40, 41, 33)  # real frames of the three test scenes (padded to 48)
+NUM_FRAMES = scene_records.NUM_FRAMES
 REAL_ZARR = shared_data.L5_SAMPLE_ZARR
-
-
-class ListSource:
-  """A scene source over SceneLogs in memory; counts the scenes it reads."""
-
-  def __init__(
-      self, scenes, path="memory://straight", fingerprint="v1", fail_after=None
-  ):
-    self.scenes = scenes
-    self.path = path
-    self.fingerprint = fingerprint
-    self.num_scenes = len(scenes)
-    self.reads = 0
-    self.fail_after = fail_after
-
-  def read_scene(self, index):
-    if self.fail_after is not None and self.reads >= self.fail_after:
-      raise RuntimeError("simulated crash while building")
-    self.reads += 1
-    return self.scenes[index]
-
-
-def _scenes():
-  return [
-      scene_factory.straight_road_scene(
-          num_frames=n, padded_frames=48, scene_index=10 + i, speed=8.0 + i
-      )
-      for i, n in enumerate(NUM_FRAMES)
-  ]
-
-
-def _data_config(**overrides):
-  data = base.get_config().data
-  data.max_scene_frames = 48
-  data.max_scene_agents = 3
-  data.max_scene_lanes = 4
-  data.lane_points = 16
-  data.max_crosswalks = 2
-  data.crosswalk_points = 8
-  data.history_frames = 3
-  data.future_frames = 12
-  data.max_agents = 4
-  data.max_lanes = 2
-  data.update(overrides)
-  return data
 
 
 def _shape(data_config):
   return samples.SampleShape.from_config(data_config)
 
 
-def _assert_same_tree(got, want):
-  assert jax.tree.structure(got) == jax.tree.structure(want)
-  for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
-    w = np.asarray(w)
-    assert g.dtype == w.dtype and g.shape == w.shape
-    np.testing.assert_array_equal(g, w)
-
-
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
   """(data_dir, sample builder dir, scene builder dir) of the three test scenes."""
   data_dir = str(tmp_path_factory.mktemp("records"))
-  config = _data_config()
+  config = scene_records.data_config()
   sample_dir = tfds_builders.build_sample_records(
-      ListSource(_scenes()), config, data_dir
+      scene_records.ListSource(scene_records.straight_scenes()),
+      config,
+      data_dir,
   )
   scene_dir = tfds_builders.build_scene_records(
-      ListSource(_scenes()), config, data_dir
+      scene_records.ListSource(scene_records.straight_scenes()),
+      config,
+      data_dir,
   )
   return data_dir, sample_dir, scene_dir
 
@@ -96,15 +47,17 @@ def test_samples_decode_to_exactly_what_the_sample_builder_cut(built):
   assert len(records) == sum(NUM_FRAMES)
   assert records.metadata["num_samples"] == sum(NUM_FRAMES)
   start = 0
-  for scene, frames in zip(_scenes(), NUM_FRAMES):
+  for scene, frames in zip(scene_records.straight_scenes(), NUM_FRAMES):
     # All 48 padded frames (the builder's compiled shape), then the real ones.
     want = jax.device_get(
-        samples.samples_at_frames(scene, np.arange(48), _shape(_data_config()))
+        samples.samples_at_frames(
+            scene, np.arange(48), _shape(scene_records.data_config())
+        )
     )
     want = jax.tree.map(lambda x, n=frames: x[:n], want)
     got = records.read_batch(np.arange(start, start + frames))
     assert isinstance(got, structs.Sample)
-    _assert_same_tree(got, want)
+    scene_records.assert_same_tree(got, want)
     start += frames
   # Single-record access: scene 1 (index 40 onwards), frame 5.
   one = records[45]
@@ -116,8 +69,8 @@ def test_scenes_decode_to_exactly_the_source_scenes(built):
   _, _, scene_dir = built
   records = tfds_builders.open_scenes(scene_dir)
   assert len(records) == 3
-  for i, scene in enumerate(_scenes()):
-    _assert_same_tree(records[i], scene)
+  for i, scene in enumerate(scene_records.straight_scenes()):
+    scene_records.assert_same_tree(records[i], scene)
   batch = records.read_batch([2, 0])
   np.testing.assert_array_equal(batch.num_frames, [33, 40])
   assert batch.agent_xy.shape == (2, 48, 3, 2)
@@ -132,9 +85,13 @@ def test_opening_the_wrong_record_kind_is_a_clear_error(built):
 
 
 def test_float64_origin_is_kept_exactly(tmp_path):
-  scene = _scenes()[0].replace(origin=np.array([683_412.123456789, -2_109.5]))
+  scene = scene_records.straight_scenes()[0].replace(
+      origin=np.array([683_412.123456789, -2_109.5])
+  )
   scene_dir = tfds_builders.build_scene_records(
-      ListSource([scene], fingerprint="origin"), _data_config(), str(tmp_path)
+      scene_records.ListSource([scene], fingerprint="origin"),
+      scene_records.data_config(),
+      str(tmp_path),
   )
   origin = tfds_builders.open_scenes(scene_dir)[0].origin
   assert origin.dtype == np.float64
@@ -145,13 +102,17 @@ def test_existing_build_is_reused_without_reading_scenes(built):
   data_dir, sample_dir, scene_dir = built
   files = sorted(os.listdir(sample_dir))
   mtimes = [os.path.getmtime(os.path.join(sample_dir, f)) for f in files]
-  source = ListSource(_scenes())
+  source = scene_records.ListSource(scene_records.straight_scenes())
   assert (
-      tfds_builders.build_sample_records(source, _data_config(), data_dir)
+      tfds_builders.build_sample_records(
+          source, scene_records.data_config(), data_dir
+      )
       == sample_dir
   )
   assert (
-      tfds_builders.build_scene_records(source, _data_config(), data_dir)
+      tfds_builders.build_scene_records(
+          source, scene_records.data_config(), data_dir
+      )
       == scene_dir
   )
   assert source.reads == 0
@@ -176,9 +137,12 @@ def _scene_dir_name(source, config):
 
 
 def test_every_record_changing_field_changes_the_key():
-  source = ListSource(_scenes())
-  reference = _sample_dir_name(source, _data_config())
-  assert reference == _sample_dir_name(ListSource(_scenes()), _data_config())
+  source = scene_records.ListSource(scene_records.straight_scenes())
+  reference = _sample_dir_name(source, scene_records.data_config())
+  assert reference == _sample_dir_name(
+      scene_records.ListSource(scene_records.straight_scenes()),
+      scene_records.data_config(),
+  )
   assert len(reference) == tfds_builders.KEY_HASH_LENGTH
   changes = [
       dict(history_frames=4),
@@ -195,18 +159,26 @@ def test_every_record_changing_field_changes_the_key():
       dict(frame_stride=2),
       dict(skip_incomplete_future=True),
   ]
-  names = {_sample_dir_name(source, _data_config(**c)) for c in changes}
+  names = {
+      _sample_dir_name(source, scene_records.data_config(**c)) for c in changes
+  }
   assert reference not in names and len(names) == len(changes)
-  other_source = ListSource(_scenes(), fingerprint="v2")
-  assert _sample_dir_name(other_source, _data_config()) != reference
-  moved = ListSource(_scenes(), path="memory://elsewhere")
-  assert _sample_dir_name(moved, _data_config()) != reference
+  other_source = scene_records.ListSource(
+      scene_records.straight_scenes(), fingerprint="v2"
+  )
+  assert (
+      _sample_dir_name(other_source, scene_records.data_config()) != reference
+  )
+  moved = scene_records.ListSource(
+      scene_records.straight_scenes(), path="memory://elsewhere"
+  )
+  assert _sample_dir_name(moved, scene_records.data_config()) != reference
   # Fields that only shape samples leave the scene records alone.
-  scene_name = _scene_dir_name(source, _data_config())
+  scene_name = _scene_dir_name(source, scene_records.data_config())
   assert (
       _scene_dir_name(
           source,
-          _data_config(
+          scene_records.data_config(
               max_agents=5,
               max_lanes=3,
               frame_stride=2,
@@ -215,15 +187,20 @@ def test_every_record_changing_field_changes_the_key():
       )
       == scene_name
   )
-  assert _scene_dir_name(source, _data_config(max_scene_agents=4)) != scene_name
-  assert scene_name != _sample_dir_name(source, _data_config())
+  assert (
+      _scene_dir_name(source, scene_records.data_config(max_scene_agents=4))
+      != scene_name
+  )
+  assert scene_name != _sample_dir_name(source, scene_records.data_config())
 
 
 def test_changed_config_builds_into_another_dir(built):
   data_dir, sample_dir, _ = built
-  config = _data_config(frame_stride=5)
+  config = scene_records.data_config(frame_stride=5)
   other = tfds_builders.build_sample_records(
-      ListSource(_scenes()), config, data_dir
+      scene_records.ListSource(scene_records.straight_scenes()),
+      config,
+      data_dir,
   )
   assert other != sample_dir
   records = tfds_builders.open_samples(other)
@@ -236,9 +213,9 @@ def test_changed_config_builds_into_another_dir(built):
 
 
 def test_frame_samples_stride_and_incomplete_future_filter():
-  scene = _scenes()[0]  # 40 real frames of 48
+  scene = scene_records.straight_scenes()[0]  # 40 real frames of 48
   settings = tfds_builders.SampleRecordSettings.from_config(
-      _data_config(frame_stride=5, skip_incomplete_future=True)
+      scene_records.data_config(frame_stride=5, skip_incomplete_future=True)
   )
   cut, skipped = tfds_builders.frame_samples(scene, settings)
   # T = 12 future frames exist for f + 12 <= 39, i.e. f <= 27.
@@ -246,7 +223,7 @@ def test_frame_samples_stride_and_incomplete_future_filter():
   assert skipped == 2  # frames 30 and 35
   assert cut.ego_future_valid.all()
   settings = tfds_builders.SampleRecordSettings.from_config(
-      _data_config(frame_stride=5)
+      scene_records.data_config(frame_stride=5)
   )
   cut, skipped = tfds_builders.frame_samples(scene, settings)
   np.testing.assert_array_equal(cut.frame_index, np.arange(0, 40, 5))
@@ -254,9 +231,13 @@ def test_frame_samples_stride_and_incomplete_future_filter():
 
 
 def test_skip_count_is_stored_in_metadata(tmp_path):
-  config = _data_config(frame_stride=5, skip_incomplete_future=True)
+  config = scene_records.data_config(
+      frame_stride=5, skip_incomplete_future=True
+  )
   sample_dir = tfds_builders.build_sample_records(
-      ListSource(_scenes()), config, str(tmp_path)
+      scene_records.ListSource(scene_records.straight_scenes()),
+      config,
+      str(tmp_path),
   )
   records = tfds_builders.open_samples(sample_dir)
   # Complete futures: f <= 27 (40 frames), f <= 28 (41), f <= 20 (33 frames).
@@ -270,7 +251,9 @@ def test_skip_count_is_stored_in_metadata(tmp_path):
 
 def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
   tfds_builders.build_scene_records(
-      ListSource(_scenes()), _data_config(), str(tmp_path)
+      scene_records.ListSource(scene_records.straight_scenes()),
+      scene_records.data_config(),
+      str(tmp_path),
   )
   out, err = capfd.readouterr()
   assert out == ""  # tfds' "Downloading and preparing ... Unknown size"
@@ -286,7 +269,9 @@ def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
 def test_a_failed_build_still_raises(tmp_path):
   with pytest.raises(RuntimeError, match="simulated crash"):
     tfds_builders.build_scene_records(
-        ListSource(_scenes(), fail_after=1), _data_config(), str(tmp_path)
+        scene_records.ListSource(scene_records.straight_scenes(), fail_after=1),
+        scene_records.data_config(),
+        str(tmp_path),
     )
   from tensorflow_datasets.core.utils import tqdm_utils
 
@@ -297,13 +282,17 @@ def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(
     tmp_path,
 ):
   data_dir = str(tmp_path)
-  crashing = ListSource(_scenes(), fail_after=2)
+  crashing = scene_records.ListSource(
+      scene_records.straight_scenes(), fail_after=2
+  )
   with pytest.raises(RuntimeError, match="simulated crash"):
-    tfds_builders.build_sample_records(crashing, _data_config(), data_dir)
+    tfds_builders.build_sample_records(
+        crashing, scene_records.data_config(), data_dir
+    )
   assert crashing.reads == 2  # examples of two scenes were written first
   for _, _, files in os.walk(data_dir):
     assert "dataset_info.json" not in files
-  name = _sample_dir_name(crashing, _data_config())
+  name = _sample_dir_name(crashing, scene_records.data_config())
   builder_dir = os.path.join(data_dir, "sample_records", name, "1.0.0")
   assert not os.path.exists(builder_dir)
   with pytest.raises(FileNotFoundError, match="not a complete record dataset"):
@@ -320,7 +309,9 @@ def test_interrupted_build_leaves_nothing_complete_and_rerun_completes(
     f.write(b"partial")
   assert (
       tfds_builders.build_sample_records(
-          ListSource(_scenes()), _data_config(), data_dir
+          scene_records.ListSource(scene_records.straight_scenes()),
+          scene_records.data_config(),
+          data_dir,
       )
       == builder_dir
   )
@@ -335,7 +326,9 @@ def test_scene_not_padded_to_config_is_a_clear_error(tmp_path):
       r"ego_xy is float32\[40, 2\].*expect float32\[48, 2\]",
   ):
     tfds_builders.build_scene_records(
-        ListSource([unpadded]), _data_config(), str(tmp_path)
+        scene_records.ListSource([unpadded]),
+        scene_records.data_config(),
+        str(tmp_path),
     )
 
 
@@ -361,7 +354,9 @@ def test_source_fingerprint_uses_files_and_road_map(tmp_path):
   store = tmp_path / "val.zarr"
   store.mkdir()
   (store / ".zgroup").write_text('{"zarr_format": 2}')
-  source = ListSource(_scenes(), path=str(store), fingerprint=None)
+  source = scene_records.ListSource(
+      scene_records.straight_scenes(), path=str(store), fingerprint=None
+  )
   source.road_map = {"lanes": [np.array([[0.0, 1.0]])]}
   first = tfds_builders.source_fingerprint(source)
   assert first["content"] == tfds_builders.path_digest(str(store))
@@ -372,7 +367,10 @@ def test_source_fingerprint_uses_files_and_road_map(tmp_path):
 
 
 def test_value_digest_is_by_content():
-  scene_a, scene_b = _scenes()[0], _scenes()[0]
+  scene_a, scene_b = (
+      scene_records.straight_scenes()[0],
+      scene_records.straight_scenes()[0],
+  )
   assert tfds_builders.value_digest(scene_a) == tfds_builders.value_digest(
       scene_b
   )
@@ -430,17 +428,7 @@ class CountingSource:
 
 @pytest.mark.skipif(not REAL_ZARR.is_dir(), reason=f"{REAL_ZARR} is absent")
 def test_real_l5_scene_round_trip_and_reuse(tmp_path):
-  config = base.get_config()
-  config.data.update(
-      dict(
-          max_scene_agents=16,
-          max_scene_lanes=8,
-          max_crosswalks=2,
-          max_agents=8,
-          max_lanes=4,
-          history_frames=3,
-      )
-  )
+  config = scene_records.real_l5_config()
   source = CountingSource(datasets.open_scene_source(str(REAL_ZARR), config))
   sample_dir = tfds_builders.build_sample_records(
       source, config.data, str(tmp_path)
@@ -457,11 +445,11 @@ def test_real_l5_scene_round_trip_and_reuse(tmp_path):
   )
   records = tfds_builders.open_samples(sample_dir)
   assert len(records) == frames == 248
-  _assert_same_tree(
+  scene_records.assert_same_tree(
       records.read_batch(range(frames)),
       jax.tree.map(lambda x: x[:frames], want),
   )
-  _assert_same_tree(tfds_builders.open_scenes(scene_dir)[0], scene)
+  scene_records.assert_same_tree(tfds_builders.open_scenes(scene_dir)[0], scene)
   key = records.metadata["record_key"]["source"]
   assert key["content"] == tfds_builders.path_digest(str(REAL_ZARR))
   reads = source.reads
