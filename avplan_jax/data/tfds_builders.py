@@ -504,6 +504,26 @@ def _build(builder: _RecordBuilder, beam_options=None) -> str:
   return os.fspath(builder.data_dir)
 
 
+def _build_records(
+    builder_cls: type,
+    settings,
+    source: SceneReader,
+    data_config,
+    data_dir: str | None,
+    beam_options,
+) -> str:
+  # One path for both kinds: only the builder class and its settings differ.
+  return _build(
+      builder_cls(
+          source=source,
+          settings=settings,
+          data_dir=data_dir or records_dir(data_config),
+          beam=beam_options is not None,
+      ),
+      beam_options,
+  )
+
+
 def build_sample_records(
     source: SceneReader,
     data_config,
@@ -516,13 +536,12 @@ def build_sample_records(
   Beam pipeline on the runner they name (same records, same folder); None
   builds in this process.
   """
-  return _build(
-      SampleRecords(
-          source=source,
-          settings=SampleRecordSettings.from_config(data_config),
-          data_dir=data_dir or records_dir(data_config),
-          beam=beam_options is not None,
-      ),
+  return _build_records(
+      SampleRecords,
+      SampleRecordSettings.from_config(data_config),
+      source,
+      data_config,
+      data_dir,
       beam_options,
   )
 
@@ -537,13 +556,12 @@ def build_scene_records(
 
   `beam_options`: as in `build_sample_records`.
   """
-  return _build(
-      SceneRecords(
-          source=source,
-          settings=SceneRecordSettings.from_config(data_config),
-          data_dir=data_dir or records_dir(data_config),
-          beam=beam_options is not None,
-      ),
+  return _build_records(
+      SceneRecords,
+      SceneRecordSettings.from_config(data_config),
+      source,
+      data_config,
+      data_dir,
       beam_options,
   )
 
