@@ -5,11 +5,7 @@ worker that the SIGKILL test starts and kills.
 """
 
 import logging
-import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 
 import jax
@@ -22,9 +18,8 @@ from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import state as state_lib
+from tests import kill_resume
 from tests import training_fixtures
-
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _small_state(value=1.0):
@@ -159,12 +154,6 @@ class _SlowSource:
       yield batch
 
 
-def _resume_config():
-  config = training_fixtures.tiny_config()  # 2 epochs, checkpoint every 2
-  config.train.log_every_steps = 1
-  return config
-
-
 def _resume_source(config, seconds=0.0):
   samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
   source = batch_source.in_memory_batches(
@@ -174,7 +163,7 @@ def _resume_source(config, seconds=0.0):
 
 
 def _train(workdir, seconds=0.0):
-  config = _resume_config()
+  config = kill_resume.resume_config()
   return loop.train_and_evaluate(
       config,
       workdir,
@@ -183,65 +172,20 @@ def _train(workdir, seconds=0.0):
   )
 
 
-def _finalised_steps(workdir):
-  folder = loop.checkpoint_dir(workdir)
-  if not os.path.isdir(folder):
-    return []
-  return sorted(int(name) for name in os.listdir(folder) if name.isdigit())
-
-
-def _kill_after_first_checkpoint(worker, workdir, outcome):
-  """Polls `workdir` and SIGKILLs `worker` as soon as a checkpoint is complete;
-  records what happened in `outcome` (runs in a thread)."""
-  deadline = time.monotonic() + 120
-  while not _finalised_steps(workdir):
-    if worker.poll() is not None:
-      outcome["error"] = "worker exited before its first checkpoint"
-      return
-    if time.monotonic() > deadline:
-      outcome["error"] = "no checkpoint within 120 s"
-      return
-    time.sleep(0.02)
-  worker.send_signal(signal.SIGKILL)
-  outcome["steps_at_kill"] = _finalised_steps(workdir)
-
-
 def test_run_killed_after_a_checkpoint_resumes_to_the_same_parameters(tmp_path):
   killed_dir = str(tmp_path / "killed")
-  worker = subprocess.Popen(
-      [sys.executable, "-m", "tests.test_checkpoint", killed_dir],
-      cwd=REPO_ROOT,
-      stdout=subprocess.DEVNULL,
-      stderr=subprocess.PIPE,
+  reference, killed = kill_resume.train_while_killing(
+      "tests.test_checkpoint",
+      killed_dir,
+      lambda: _train(str(tmp_path / "uninterrupted")),
   )
-  outcome = {}
-  killer = threading.Thread(
-      target=_kill_after_first_checkpoint, args=(worker, killed_dir, outcome)
-  )
-  killer.start()
-  try:
-    # The uninterrupted run goes while the worker runs (compiles are mostly
-    # single-threaded, so the two overlap on 2 cores).
-    reference = _train(str(tmp_path / "uninterrupted"))
-    killer.join(timeout=150)
-    returncode = worker.wait(timeout=30)
-  finally:
-    if worker.poll() is None:
-      worker.kill()
-      worker.wait()
-    stderr = worker.stderr.read().decode()[-3000:]
-    worker.stderr.close()
-  assert "error" not in outcome, (outcome, stderr)
-  assert returncode == -signal.SIGKILL, stderr
+  kill_resume.assert_killed_after_a_checkpoint(killed)
   # Killed after a checkpoint, before the end (step 8).
-  assert outcome["steps_at_kill"] and max(outcome["steps_at_kill"]) < 8
+  steps_at_kill = killed.outcome["steps_at_kill"]
+  assert steps_at_kill and max(steps_at_kill) < 8
 
   resumed = _train(killed_dir)
-  assert int(resumed.step) == int(reference.step) == 8
-  jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
-  jax.tree.map(
-      np.testing.assert_array_equal, resumed.batch_stats, reference.batch_stats
-  )
+  kill_resume.assert_resumed_to_the_reference(resumed, reference, 8)
 
 
 if __name__ == "__main__":

@@ -8,19 +8,14 @@ test starts and kills.
 
 import json
 import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 
-import jax
-import numpy as np
 
 from avplan_jax.data import grain_loader
 from avplan_jax.train import batch_source
 from avplan_jax.train import loop
-from tests import test_checkpoint
+from tests import kill_resume
 from tests import training_fixtures
 
 
@@ -38,7 +33,7 @@ class _SlowRecords(batch_source.InMemoryRecords):
 
 
 def _train(workdir, seconds=0.0):
-  config = test_checkpoint._resume_config()  # 2 epochs of 4 steps
+  config = kill_resume.resume_config()  # 2 epochs of 4 steps
   config.data.loader = "grain"
   samples = training_fixtures.road_samples(config)
   records = (
@@ -59,31 +54,13 @@ def _train(workdir, seconds=0.0):
 
 def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   killed_dir = str(tmp_path / "killed")
-  worker = subprocess.Popen(
-      [sys.executable, "-m", "tests.test_grain_resume", killed_dir],
-      cwd=test_checkpoint.REPO_ROOT,
-      stdout=subprocess.DEVNULL,
-      stderr=subprocess.PIPE,
+  reference, killed = kill_resume.train_while_killing(
+      "tests.test_grain_resume",
+      killed_dir,
+      lambda: _train(str(tmp_path / "uninterrupted")),
   )
-  outcome = {}
-  killer = threading.Thread(
-      target=test_checkpoint._kill_after_first_checkpoint,
-      args=(worker, killed_dir, outcome),
-  )
-  killer.start()
-  try:
-    reference = _train(str(tmp_path / "uninterrupted"))
-    killer.join(timeout=150)
-    returncode = worker.wait(timeout=30)
-  finally:
-    if worker.poll() is None:
-      worker.kill()
-      worker.wait()
-    stderr = worker.stderr.read().decode()[-3000:]
-    worker.stderr.close()
-  assert "error" not in outcome, (outcome, stderr)
-  assert returncode == -signal.SIGKILL, stderr
-  steps = test_checkpoint._finalised_steps(killed_dir)
+  kill_resume.assert_killed_after_a_checkpoint(killed)
+  steps = kill_resume.finalised_steps(killed_dir)
   assert steps and max(steps) < 8
   # Each checkpoint holds the data position of its step: its next batch.
   latest = max(steps)
@@ -100,11 +77,7 @@ def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   # The resumed run starts its phase iterator at that position (phase_steps
   # refuses any other) and ends where the uninterrupted run did, bitwise.
   resumed = _train(killed_dir)
-  assert int(resumed.step) == int(reference.step) == 8
-  jax.tree.map(np.testing.assert_array_equal, resumed.params, reference.params)
-  jax.tree.map(
-      np.testing.assert_array_equal, resumed.batch_stats, reference.batch_stats
-  )
+  kill_resume.assert_resumed_to_the_reference(resumed, reference, 8)
 
 
 if __name__ == "__main__":
