@@ -588,3 +588,133 @@ def test_idm_acceleration_cap_keeps_the_logged_gap():
   # Free road, and a logged overlap (cap <= 0): a_max.
   assert idm(5.0, np.inf, 0.0, np.inf, params=p) == 2.0
   assert idm(0.0, 0.5, 0.0, -0.3, params=p) == 2.0
+
+
+def with_empty_slots(scene, agents, lanes):
+  """`scene` padded with never-valid agent slots up to `agents` and empty lane
+  chunks up to `lanes`, as scene records are."""
+
+  def pad(x, axis, size, value=0):
+    widths = [(0, 0)] * np.ndim(x)
+    widths[axis] = (0, size - np.shape(x)[axis])
+    return np.pad(np.asarray(x), widths, constant_values=value)
+
+  per_frame = {
+      name: pad(getattr(scene, name), 1, agents)
+      for name in (
+          "agent_xy",
+          "agent_yaw",
+          "agent_extent",
+          "agent_velocity",
+          "agent_label",
+          "agent_label_prob",
+          "agent_valid",
+      )
+  }
+  road = scene.map
+  return scene.replace(
+      **per_frame,
+      agent_track_id=pad(scene.agent_track_id, 0, agents, -1),
+      lane_state=pad(scene.lane_state, 1, lanes),
+      map=road.replace(
+          lane_left=pad(road.lane_left, 0, lanes),
+          lane_right=pad(road.lane_right, 0, lanes),
+          lane_valid=pad(road.lane_valid, 0, lanes),
+          lane_state=pad(road.lane_state, 0, lanes),
+      ),
+  )
+
+
+def assert_same_bits(expected, actual):
+  leaves = jax.tree_util.tree_leaves_with_path(expected)
+  assert len(leaves) == len(jax.tree_util.tree_leaves(actual))
+  for (path, want), got in zip(leaves, jax.tree_util.tree_leaves(actual)):
+    np.testing.assert_array_equal(
+        np.asarray(got), np.asarray(want), err_msg=jax.tree_util.keystr(path)
+    )
+
+
+def test_rollout_equals_full_scan_with_paths_found_every_step():
+  # The rollout finds the agents' logged paths once and stops early; the
+  # reference is a scan over every step that finds them in every `advance`.
+  scenes = scene_batching.stack_scenes(
+      [
+          scene_factory.straight_road_scene(speed=10.0),
+          scene_factory.straight_road_scene(
+              num_frames=20, padded_frames=40, speed=3.0
+          ),
+          following_scene(),
+      ]
+  )
+  p = params(window=3, max_steps=30, reactive=REACTIVE)
+
+  @jax.jit
+  def every_step_finds_paths(scenes):
+    start = jax.vmap(closed_loop.initial_state, in_axes=(0, None))(scenes, 0)
+
+    def body(state, _):
+      state = closed_loop.rollout_step(_weaving_policy, scenes, state, p)
+      return state, state.pose
+
+    final, poses = jax.lax.scan(body, start, None, length=p.max_steps)
+    return closed_loop.finish(final), poses.transpose(1, 0, 2)
+
+  result = closed_loop.make_rollout_fn(_weaving_policy, p)(scenes)
+  full = jax.jit(
+      lambda s: closed_loop.rollout_full_scan(_weaving_policy, s, p)
+  )(scenes)
+  assert_same_bits(full, result)
+  final, poses = every_step_finds_paths(scenes)
+  assert_same_bits(final, result.final)
+  np.testing.assert_array_equal(poses, result.poses)
+  # The 20-frame scene ends long before the budget; others run on.
+  assert int(result.final.steps[1]) == 19
+
+
+def test_padded_size_doubles_from_the_sample_size():
+  assert scene_batching.padded_size(84, 64, 512) == 128
+  assert scene_batching.padded_size(347, 96, 768) == 384
+  assert scene_batching.padded_size(0, 64, 512) == 64
+  assert scene_batching.padded_size(600, 64, 512) == 512
+  assert scene_batching.padded_size(10, 64, 32) == 32
+
+
+@pytest.mark.parametrize("reactive", [None, REACTIVE])
+def test_trimmed_empty_slots_give_the_same_rollout(reactive):
+  scenes = scene_batching.stack_scenes(
+      [
+          with_empty_slots(following_scene(), agents=16, lanes=100),
+          with_empty_slots(
+              scene_factory.straight_road_scene(speed=3.0),
+              agents=16,
+              lanes=100,
+          ),
+      ]
+  )
+  trimmed = scene_batching.trim_padding(scenes, SHAPE.max_agents, 2)
+  assert trimmed.agent_valid.shape[-1] == 3  # the 3 real tracks
+  # 1 real lane: kept are as many as there are stop-line slots.
+  assert trimmed.map.lane_valid.shape[-2] == reactive_agents.MAX_STOP_LINES
+  p = params(max_steps=30, reactive=reactive)
+  run = closed_loop.make_rollout_fn(_weaving_policy, p)
+  padded, cut = run(scenes), run(trimmed)
+  # Everything but the agent slots dropped (unchanged logs) is the same.
+  kept = lambda x: x[..., :3] if x.ndim == 3 else x[:, :, :3]
+  agents = padded.final.agents
+  agents = agents.replace(
+      progress=agents.progress[:, :3],
+      speed=agents.speed[:, :3],
+      xy=kept(agents.xy),
+      yaw=kept(agents.yaw),
+      velocity=kept(agents.velocity),
+  )
+  assert_same_bits(
+      padded.replace(final=padded.final.replace(agents=agents)), cut
+  )
+  # `simulate` trims: its outcomes are those of the padded scenes.
+  outcomes, _ = closed_loop.simulate(
+      _weaving_policy, [(scenes, np.ones(2, bool))], p
+  )
+  assert outcomes == closed_loop.scene_outcomes(
+      padded.final, scenes.scene_index, padded.scene_steps
+  )

@@ -62,6 +62,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
 from avplan_jax.evaluation import reactive_agents
+from avplan_jax.evaluation import scene_batching
 
 METRES_PER_1000_KM = 1e6
 # Speeds come from 10 Hz positions, where perception jitter of a centimetre
@@ -257,9 +258,15 @@ def scene_steps(scene: structs.SceneLog, params: "ClosedLoopParams"):
   ).astype(jnp.int32)
 
 
-def initial_state(scene: structs.SceneLog, start_frame: int) -> RolloutState:
-  """State of an unbatched scene at its logged pose at `start_frame`."""
-  paths = reactive_agents.logged_paths(scene)
+def initial_state(
+    scene: structs.SceneLog,
+    start_frame: int,
+    paths: reactive_agents.LoggedPaths | None = None,
+) -> RolloutState:
+  """State of an unbatched scene at its logged pose at `start_frame`; `paths`
+  is its `reactive_agents.logged_paths` (computed here if None)."""
+  if paths is None:
+    paths = reactive_agents.logged_paths(scene)
   return RolloutState(
       pose=samples_lib.logged_ego_pose(scene, start_frame).astype(jnp.float32),
       frame=jnp.int32(start_frame),
@@ -297,6 +304,7 @@ def advance(
     state: RolloutState,
     predicted,
     params: ClosedLoopParams,
+    paths: reactive_agents.LoggedPaths | None = None,
 ) -> RolloutState:
   """One step of an unbatched scene given the policy's prediction.
 
@@ -305,6 +313,10 @@ def advance(
     state: unbatched `RolloutState` at frame f.
     predicted: (T, 3) poses predicted in the frame of `state.pose`.
     params: static rollout settings.
+    paths: the scene's `reactive_agents.logged_paths`, read by reactive agents;
+      computed here if None. They depend on the log only, and computing them
+      costs more than the agents' step (F x A gathers), so `rollout` does it
+      once per scene, not once per step.
 
   Returns:
     The state at f + 1 if the scene was running and f + 1 is a real frame;
@@ -325,9 +337,11 @@ def advance(
   else:
     # Agents react to the ego and each other at f, as the ego reacted to them.
     frame = next_frame - 1
+    if paths is None:
+      paths = reactive_agents.logged_paths(scene)
     progress, speed, agent_pose, agent_velocity = reactive_agents.step_agents(
         scene,
-        reactive_agents.logged_paths(scene),
+        paths,
         state.agents,
         frame,
         state.pose,
@@ -428,19 +442,21 @@ def rollout_step(
     scenes: structs.SceneLog,
     state: RolloutState,
     params: ClosedLoopParams,
+    paths: reactive_agents.LoggedPaths | None = None,
 ) -> RolloutState:
   """One step of a batch of scenes (S,): build samples, plan, advance.
 
   Stopped scenes still get a sample and a prediction (fixed shapes); `advance`
-  ignores them.
+  ignores them. `paths`: the scenes' `reactive_agents.logged_paths` (S,), or
+  None to compute them in `advance`.
   """
   build = functools.partial(samples_lib.build_sample, shape=params.sample_shape)
   samples = jax.vmap(build)(
       jax.vmap(driven_scene)(scenes, state), state.frame, state.pose
   )
   predicted = policy(samples)
-  return jax.vmap(advance, in_axes=(0, 0, 0, None))(
-      scenes, state, predicted, params
+  return jax.vmap(advance, in_axes=(0, 0, 0, None, 0))(
+      scenes, state, predicted, params, paths
   )
 
 
@@ -469,7 +485,13 @@ def rollout(
   Returns:
     `Rollout` with the final states and the simulated ego poses.
   """
-  start = jax.vmap(initial_state, in_axes=(0, None))(scenes, params.start_frame)
+  # Loop invariants, once per scene: XLA does not hoist them out of the loop.
+  paths = jax.vmap(reactive_agents.logged_paths)(scenes)
+  start = jax.vmap(initial_state, in_axes=(0, None, 0))(
+      scenes, params.start_frame, paths
+  )
+  if params.reactive is None:
+    paths = None  # log replay reads no path
   chunk = max(1, min(STEPS_PER_CHECK, params.max_steps))
   num_chunks = -(-params.max_steps // chunk)
 
@@ -477,7 +499,7 @@ def rollout(
     # The last chunk may reach past the budget: those steps leave the state.
     state = jax.lax.cond(
         step < params.max_steps,
-        lambda s: rollout_step(policy, scenes, s, params),
+        lambda s: rollout_step(policy, scenes, s, params, paths),
         lambda s: s,
         state,
     )
@@ -510,6 +532,36 @@ def rollout(
       : params.max_steps
   ]
   steps = jnp.where(left_out, final.steps[None], steps)[: params.max_steps]
+  steps = steps.T  # (S, K)
+  previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
+  return Rollout(
+      final=finish(final),
+      poses=poses.transpose(1, 0, 2),
+      pose_valid=steps > previous,
+      scene_steps=scene_steps(scenes, params),
+  )
+
+
+def rollout_full_scan(
+    policy: Callable, scenes: structs.SceneLog, params: ClosedLoopParams
+) -> Rollout:
+  """`rollout` as one `lax.scan` over all `params.max_steps` steps, stopped
+  scenes included: what the early exit of `rollout` must equal bit for bit
+  (tests and benchmarks/bench_closed_loop.py compare them). Same arguments."""
+  paths = jax.vmap(reactive_agents.logged_paths)(scenes)
+  start = jax.vmap(initial_state, in_axes=(0, None, 0))(
+      scenes, params.start_frame, paths
+  )
+  if params.reactive is None:
+    paths = None
+
+  def body(state, _):
+    state = rollout_step(policy, scenes, state, params, paths)
+    return state, (state.pose, state.steps)
+
+  final, (poses, steps) = jax.lax.scan(
+      body, start, None, length=params.max_steps
+  )
   steps = steps.T  # (S, K)
   previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
   return Rollout(
@@ -647,7 +699,8 @@ def simulate(
     batches: (scenes (S, ...), valid (S,) bool) pairs of equal shapes, e.g. the
       `loader.scene_loader` batches or `scene_batching.batches` of a list;
       invalid (padding) scenes are simulated but dropped from the results.
-    params: static settings (one compilation for all batches).
+    params: static settings (one compilation per size of the batches once
+      their empty slots are trimmed, `scene_batching.trim_padding`).
     num_batches: length for the progress bar, if the iterable has none.
 
   Returns:
@@ -658,7 +711,14 @@ def simulate(
   for scenes, valid in tqdm.tqdm(
       batches, total=num_batches, desc="closed loop", unit="batch"
   ):
-    result = run(scenes)
+    # Without the empty agent and lane slots: the same outcomes, sooner.
+    result = run(
+        scene_batching.trim_padding(
+            scenes,
+            params.sample_shape.max_agents,
+            params.sample_shape.max_lanes,
+        )
+    )
     records = scene_outcomes(
         result.final, scenes.scene_index, result.scene_steps
     )
