@@ -1,22 +1,35 @@
 r"""Closed-loop and influence throughput with a tiny planner (CPU or GPU).
 
   python -m benchmarks.bench_closed_loop                       # CPU defaults
+  python -m benchmarks.bench_closed_loop --scenes 12 --frames 248 --width 16 \
+      --agents 64 --agent-slots 512 --lanes 192 --lane-slots 768 \
+      --max-agents 64 --max-lanes 96 --history 10 --reactive   # study-like
   python -m benchmarks.bench_closed_loop --scenes 32 --frames 248 --raster 224 \
       --width 32                                               # GPU-sized
 
-Prints:
-* closed loop, simulated steps per second (sample build + raster + planner +
-  collision and off-reference checks), for one vmapped `lax.scan` rollout of
-  `--scenes` scenes, and for a per-scene loop of the same jitted rollout on one
-  scene at a time;
+Prints, for one batch of `--scenes` scenes (log replay, or reactive agents
+with `--reactive`):
+* the planner's batched rate at the same batch: samples/s of the model alone on
+  one step's rasters, and of the policy (rasterize + model) on one step's
+  samples: every simulated step needs one of each, so these bound the loop;
+* closed loop, simulated steps per second: only steps of scenes still running
+  count (`RolloutState.steps`), since a stopped scene's step is skipped or
+  thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
+  of the batched inference rate). Rollouts are timed on the scenes as padded
+  and with their empty slots trimmed (`scene_batching.trim_padding`, what
+  `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
+* early exit: the rollout (`closed_loop.rollout`, which stops once no scene
+  runs) against `closed_loop.rollout_full_scan` (every one of `max_steps`)
+  on the same scenes, their time ratio, and whether they agree bit for bit;
 * influence, masked predictions per second: `agent_influence` on a batch of
   `--influence-batch` samples, N + 1 predictions per sample (N slots masked one
   at a time, plus the unmasked plan).
 
 Scenes are random but plausible: the ego drives a gentle curve at ~10 m/s, 60 %
-of the `--agents` track slots hold agents moving around it (some entering late),
-with lane chunks along the path. Each figure is the median of `--runs` timed calls
-after a warm-up (compilation) call.
+of the first `--agents` track slots hold agents moving around it (some entering
+late), with `--lanes` lane chunks along the path; `--agent-slots` and
+`--lane-slots` pad them with empty slots as scene records do. Each figure is the
+median of `--runs` timed calls after a warm-up (compilation) call.
 """
 
 from __future__ import annotations
@@ -44,7 +57,7 @@ from benchmarks import timing
 def random_scene(
     rng, index, frames, agents, lanes, lane_points=16
 ) -> structs.SceneLog:
-  """A plausible unbatched scene (see the module docstring)."""
+  """A plausible unbatched scene (see the module docstring), no empty slots."""
   t = np.arange(frames) / structs.FRAME_RATE_HZ
   curvature = rng.uniform(-0.01, 0.01)
   yaw = curvature * 10.0 * t
@@ -124,84 +137,205 @@ def tiny_policy(raster_params, future_frames, width, seed=0):
   return tiny_planner(raster_params, future_frames, width, seed)[2]
 
 
+def pad_slots(scene: structs.SceneLog, agents: int, lanes: int):
+  """`scene` with empty agent and lane slots appended up to `agents` tracks
+  and `lanes` lane chunks (never fewer than it has)."""
+
+  def pad(x, axis, size, value=0):
+    x = np.asarray(x)
+    widths = [(0, 0)] * x.ndim
+    widths[axis] = (0, max(size - x.shape[axis], 0))
+    return np.pad(x, widths, constant_values=value)
+
+  return scene.replace(
+      agent_xy=pad(scene.agent_xy, 1, agents),
+      agent_yaw=pad(scene.agent_yaw, 1, agents),
+      agent_extent=pad(scene.agent_extent, 1, agents),
+      agent_velocity=pad(scene.agent_velocity, 1, agents),
+      agent_label=pad(scene.agent_label, 1, agents),
+      agent_label_prob=pad(scene.agent_label_prob, 1, agents),
+      agent_track_id=pad(scene.agent_track_id, 0, agents, -1),
+      agent_valid=pad(scene.agent_valid, 1, agents, False),
+      map=scene.map.replace(
+          lane_left=pad(scene.map.lane_left, 0, lanes),
+          lane_right=pad(scene.map.lane_right, 0, lanes),
+          lane_valid=pad(scene.map.lane_valid, 0, lanes, False),
+          lane_state=pad(scene.map.lane_state, 0, lanes),
+      ),
+      lane_state=pad(scene.lane_state, 1, lanes),
+  )
+
+
+def simulated_steps(result: closed_loop.Rollout) -> int:
+  """Steps of scenes still running, over the batch (what the loop delivers)."""
+  return int(np.asarray(result.final.steps).sum())
+
+
+def same_bits(a, b) -> bool:
+  """Whether two pytrees of arrays hold the same values bit for bit."""
+  left, right = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+  return len(left) == len(right) and all(
+      np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+      for x, y in zip(left, right)
+  )
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--scenes", type=int, default=4)
   parser.add_argument("--frames", type=int, default=21)
   parser.add_argument(
-      "--agents", type=int, default=64, help="track slots per scene"
+      "--agents", type=int, default=64, help="track slots with agents"
+  )
+  parser.add_argument(
+      "--agent-slots", type=int, default=0, help="track slots, padded (>= A)"
   )
   parser.add_argument("--max-agents", type=int, default=32, help="N per sample")
   parser.add_argument("--lanes", type=int, default=32)
   parser.add_argument(
+      "--lane-slots", type=int, default=0, help="lane slots, padded"
+  )
+  parser.add_argument("--max-lanes", type=int, default=16, help="M per sample")
+  parser.add_argument("--history", type=int, default=1, help="H per sample")
+  parser.add_argument(
       "--raster", type=int, default=112, help="raster W = H [px]"
   )
+  parser.add_argument(
+      "--pixel-size", type=float, default=0.0, help="[m]; 0: 112 m window"
+  )
   parser.add_argument("--width", type=int, default=8, help="resnet_tiny width")
+  parser.add_argument(
+      "--reactive", action="store_true", help="reactive (IDM) agents"
+  )
+  parser.add_argument(
+      "--no-loop", action="store_true", help="skip the per-scene loop"
+  )
   parser.add_argument("--influence-batch", type=int, default=2)
   parser.add_argument("--runs", type=int, default=3)
   args = parser.parse_args()
 
   rng = np.random.default_rng(0)
   scenes = [
-      random_scene(rng, i, args.frames, args.agents, args.lanes)
+      pad_slots(
+          random_scene(rng, i, args.frames, args.agents, args.lanes),
+          args.agent_slots,
+          args.lane_slots,
+      )
       for i in range(args.scenes)
   ]
   shape = samples_lib.SampleShape(
-      history_frames=1,
+      history_frames=args.history,
       future_frames=12,
       max_agents=args.max_agents,
-      max_lanes=16,
+      max_lanes=args.max_lanes,
       max_crosswalks=4,
   )
   raster_params = rasterize.RasterParams(
-      raster_size=(args.raster, args.raster), pixel_size=0.5 * 224 / args.raster
+      raster_size=(args.raster, args.raster),
+      pixel_size=args.pixel_size or 0.5 * 224 / args.raster,
   )
-  policy = tiny_policy(raster_params, shape.future_frames, args.width)
+  model, variables, policy = tiny_planner(
+      raster_params, shape.future_frames, args.width
+  )
   params = closed_loop.ClosedLoopParams(
       sample_shape=shape,
       start_frame=0,
       max_steps=args.frames - 1,
       max_deviation_m=4.0,
+      reactive=reactive_agents.ReactiveParams() if args.reactive else None,
+  )
+  batch = scene_batching.stack_scenes(scenes)
+  trimmed = scene_batching.trim_padding(
+      batch, shape.max_agents, shape.max_lanes
   )
   print(
       f"jax {jax.__version__} on {jax.devices()[0].device_kind}: {args.scenes} "
-      f"scenes x {args.frames - 1} steps, {args.agents} tracks, N="
-      f"{args.max_agents}, raster {args.raster}^2 x "
-      f"{rasterize.num_channels(raster_params)}, resnet_tiny width {args.width}; "
-      f"median of {args.runs}"
+      f"scenes x {params.max_steps} steps, "
+      f"{'reactive' if args.reactive else 'log-replay'} agents, tracks "
+      f"{args.agents} of {batch.agent_valid.shape[-1]} slots (trimmed to "
+      f"{trimmed.agent_valid.shape[-1]}), lanes {args.lanes} of "
+      f"{batch.map.lane_valid.shape[-2]} (trimmed to "
+      f"{trimmed.map.lane_valid.shape[-2]}), N={args.max_agents}, "
+      f"M={args.max_lanes}, H={args.history}, raster {args.raster}^2 x "
+      f"{rasterize.num_channels(raster_params)}, resnet_tiny width "
+      f"{args.width}; median of {args.runs}"
+  )
+  batch, trimmed = jax.device_put(batch), jax.device_put(trimmed)
+
+  # The planner alone at the same batch, on the samples of the first step.
+  state = jax.vmap(closed_loop.initial_state, in_axes=(0, None))(batch, 0)
+  samples = jax.jit(
+      jax.vmap(lambda s, f, p: samples_lib.build_sample(s, f, p, shape))
+  )(batch, state.frame, state.pose)
+  rasters = jax.jit(lambda s: rasterize.rasterize_batch(s, raster_params))(
+      samples
+  )
+  forward = jax.jit(lambda r: model.apply(variables, r, train=False))
+  model_rate = args.scenes / timing.median_seconds(
+      forward, rasters, runs=args.runs
+  )
+  policy_rate = args.scenes / timing.median_seconds(
+      jax.jit(policy), samples, runs=args.runs
+  )
+  print(
+      f"planner, batch {args.scenes}: model {model_rate:9.1f} samples/s, "
+      f"rasterize + model {policy_rate:9.1f} samples/s"
   )
 
   run = closed_loop.make_rollout_fn(policy, params)
-  batch = jax.device_put(scene_batching.stack_scenes(scenes))
-  steps = args.scenes * params.max_steps
-  vmapped = timing.median_seconds(run, batch, runs=args.runs)
+  result = run(batch)
+  steps = simulated_steps(result)
   print(
-      f"closed loop, vmapped over {args.scenes} scenes: "
-      f"{steps / vmapped:9.1f} steps/s ({vmapped:.3f} s)"
+      f"simulated steps {steps} of {args.scenes * params.max_steps} "
+      f"({steps / (args.scenes * params.max_steps):.0%}): stop reasons "
+      f"{np.bincount(np.asarray(result.final.reason), minlength=4)[1:]} "
+      "(end, collision, off reference)"
   )
-  reactive_run = closed_loop.make_rollout_fn(
-      policy, params._replace(reactive=reactive_agents.ReactiveParams())
-  )
-  reactive = timing.median_seconds(reactive_run, batch, runs=args.runs)
-  print(
-      f"closed loop, vmapped, reactive agents:  "
-      f"{steps / reactive:9.1f} steps/s ({reactive:.3f} s)"
-  )
-  singles = [jax.device_put(scene_batching.stack_scenes([s])) for s in scenes]
 
-  def loop(*one_scene_batches):
-    return [run(b) for b in one_scene_batches]
+  def report(name, seconds):
+    rate = steps / seconds
+    print(
+        f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
+        f"{rate / model_rate:4.0%} of the model's rate, "
+        f"{rate / policy_rate:4.0%} of rasterize + model"
+    )
+    return seconds
 
-  looped = timing.median_seconds(loop, *singles, runs=args.runs)
-  print(
-      f"closed loop, per-scene loop:           "
-      f"{steps / looped:9.1f} steps/s ({looped:.3f} s)"
+  padded = report(
+      "vmapped, padded:", timing.median_seconds(run, batch, runs=args.runs)
   )
+  cut = report(
+      "vmapped, trimmed:", timing.median_seconds(run, trimmed, runs=args.runs)
+  )
+  print(
+      f"trimming empty slots: {padded / cut:.2f}x faster, same bits: "
+      f"{same_bits(result.final.reason, run(trimmed).final.reason)}"
+      " (stop reasons; tests pin the rest)"
+  )
+  full_scan = jax.jit(
+      lambda s: closed_loop.rollout_full_scan(policy, s, params)
+  )
+  full = timing.median_seconds(full_scan, batch, runs=args.runs)
+  print(
+      f"early exit vs full scan of {params.max_steps} steps (padded): "
+      f"{full / padded:.2f}x faster ({full:.3f} s), same bits: "
+      f"{same_bits(result, full_scan(batch))}"
+  )
+  if not args.no_loop:
+    singles = [jax.device_put(scene_batching.stack_scenes([s])) for s in scenes]
+
+    def loop(*one_scene_batches):
+      return [run(b) for b in one_scene_batches]
+
+    report(
+        "per-scene loop, padded:",
+        timing.median_seconds(loop, *singles, runs=args.runs),
+    )
 
   frames = jnp.arange(args.influence_batch) + args.frames // 2
-  samples = samples_lib.samples_at_frames(scenes[0], frames, shape)
+  infl_samples = samples_lib.samples_at_frames(scenes[0], frames, shape)
   influence_fn = jax.jit(lambda s: influence.agent_influence(policy, s))
-  seconds = timing.median_seconds(influence_fn, samples, runs=args.runs)
+  seconds = timing.median_seconds(influence_fn, infl_samples, runs=args.runs)
   predictions = args.influence_batch * (args.max_agents + 1)
   print(
       f"influence, batch {args.influence_batch} x {args.max_agents + 1} "

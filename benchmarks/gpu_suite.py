@@ -205,7 +205,8 @@ def loop_rates(settings: Settings) -> dict:
   batch = jax.device_put(scene_batching.stack_scenes(scenes))
   run = closed_loop.make_rollout_fn(policy, params)
   seconds = timing.median_seconds(run, batch, runs=settings.runs)
-  steps_per_s = settings.scenes * params.max_steps / seconds
+  # Only steps of scenes still running count (the rollout stops early).
+  steps_per_s = bench_closed_loop.simulated_steps(run(batch)) / seconds
 
   # The planner alone on one step's rasters (same batch, same weights).
   state = jax.vmap(closed_loop.initial_state, in_axes=(0, None))(batch, 0)
