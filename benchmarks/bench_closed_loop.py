@@ -7,29 +7,9 @@ r"""Closed-loop and influence throughput with a tiny planner (CPU or GPU).
   python -m benchmarks.bench_closed_loop --scenes 32 --frames 248 --raster 224 \
       --width 32                                               # GPU-sized
 
-Prints, for one batch of `--scenes` scenes (log replay, or reactive agents
-with `--reactive`):
-* the planner's batched rate at the same batch: samples/s of the model alone on
-  one step's rasters, and of the policy (rasterize + model) on one step's
-  samples: every simulated step needs one of each, so these bound the loop;
-* closed loop, simulated steps per second: only steps of scenes still running
-  count (`RolloutState.steps`), since a stopped scene's step is skipped or
-  thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
-  of the batched inference rate). Rollouts are timed on the scenes as padded
-  and with their empty slots trimmed (`scene_batching.trim_padding`, what
-  `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
-* early exit: the rollout (`closed_loop.rollout`, which stops once no scene
-  runs) against `closed_loop.rollout_full_scan` (every one of `max_steps`)
-  on the same scenes, their time ratio, and whether they agree bit for bit;
-* influence, masked predictions per second: `agent_influence` on a batch of
-  `--influence-batch` samples, N + 1 predictions per sample (N slots masked one
-  at a time, plus the unmasked plan).
-
-Scenes are random but plausible: the ego drives a gentle curve at ~10 m/s, 60 %
-of the first `--agents` track slots hold agents moving around it (some entering
-late), with `--lanes` lane chunks along the path; `--agent-slots` and
-`--lane-slots` pad them with empty slots as scene records do. Each figure is the
-median of `--runs` timed calls after a warm-up (compilation) call.
+Prints the planner's batched rate, simulated closed-loop steps/s with its share
+of that rate, early exit against the full scan, and influence predictions/s;
+what each figure counts is in `main`'s docstring.
 """
 
 from __future__ import annotations
@@ -181,6 +161,32 @@ def same_bits(a, b) -> bool:
 
 
 def main():
+  """Runs the benchmark; the figures, in order:
+
+  Prints, for one batch of `--scenes` scenes (log replay, or reactive agents
+  with `--reactive`):
+  * the planner's batched rate at the same batch: samples/s of the model alone on
+    one step's rasters, and of the policy (rasterize + model) on one step's
+    samples: every simulated step needs one of each, so these bound the loop;
+  * closed loop, simulated steps per second: only steps of scenes still running
+    count (`RolloutState.steps`), since a stopped scene's step is skipped or
+    thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
+    of the batched inference rate). Rollouts are timed on the scenes as padded
+    and with their empty slots trimmed (`scene_batching.trim_padding`, what
+    `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
+  * early exit: the rollout (`closed_loop.rollout`, which stops once no scene
+    runs) against `closed_loop.rollout_full_scan` (every one of `max_steps`)
+    on the same scenes, their time ratio, and whether they agree bit for bit;
+  * influence, masked predictions per second: `agent_influence` on a batch of
+    `--influence-batch` samples, N + 1 predictions per sample (N slots masked one
+    at a time, plus the unmasked plan).
+
+  Scenes are random but plausible: the ego drives a gentle curve at ~10 m/s, 60 %
+  of the first `--agents` track slots hold agents moving around it (some entering
+  late), with `--lanes` lane chunks along the path; `--agent-slots` and
+  `--lane-slots` pad them with empty slots as scene records do. Each figure is the
+  median of `--runs` timed calls after a warm-up (compilation) call.
+  """
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--scenes", type=int, default=4)
   parser.add_argument("--frames", type=int, default=21)
