@@ -30,6 +30,8 @@ def _fake_run_sweep(calls):
   def run_sweep(sweep_config, workdir, cells=()):
     calls.append((sweep_config.sweep.name, tuple(cells)))
     for run in runner.select_runs(plan.expand(sweep_config), cells):
+      if runner.finished_row(workdir, run) is not None:
+        continue  # as the runner: a run with its row is not made again
       report.write_json(
           {
               "cell": run.cell,
@@ -189,3 +191,60 @@ def test_study_plan_covers_every_cell_of_the_six_experiments_once():
     for name in names:
       if name.endswith("_ft"):
         assert name[:-3] in names
+
+
+def test_a_run_of_another_sweeps_exact_config_borrows_its_row(tmp_path):
+  calls = []
+  first = parts.parts_of("toy", _sweep())
+  # The same settings under other cell names, and one cell of its own.
+  twin = make_sweep(
+      "quickstart",
+      "twin",
+      [
+          cell("same", degrade__range_m=20.0),
+          cell("other", degrade__range_m=40.0),
+      ],
+      seeds=(0, 1),
+  )
+  said = []
+  study.run_study(
+      first[:1] + parts.parts_of("twin", twin),
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=_fake_run_sweep(calls),
+      say=said.append,
+  )
+  # "same" is never made (its rows come from toy/a); its part only publishes.
+  assert calls == [("toy", ("a",)), ("twin", ("same",)), ("twin", ("other",))]
+  with open(tmp_path / "results" / "twin" / "parts.csv") as f:
+    assert [r["runs_made"] for r in csv.DictReader(f)] == ["0", "2"]
+  with open(
+      tmp_path / "results" / "twin" / "results" / "same__seed1.json"
+  ) as f:
+    row = json.load(f)
+  assert row["run"] == "same__seed1" and row["cell"] == "same"
+  assert row["sweep"] == "twin" and row["copied_from"] == "toy/a__seed1"
+  assert row["metrics"] == {"ade": 1.0}
+  assert any("toy/a__seed0 -> same__seed0" in line for line in said)
+
+
+def test_a_part_made_only_of_borrowed_rows_is_published(tmp_path):
+  calls = []
+  twin = make_sweep(
+      "quickstart", "twin", [cell("same", degrade__range_m=20.0)], seeds=(0, 1)
+  )
+  study.run_study(
+      parts.parts_of("toy", _sweep())[:1] + parts.parts_of("twin", twin),
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=_fake_run_sweep(calls),
+      say=lambda _: None,
+  )
+  published = tmp_path / "results" / "twin"
+  assert sorted(os.listdir(published / "results")) == [
+      "same__seed0.json",
+      "same__seed1.json",
+  ]
+  assert (published / "summary.csv").exists()
+  with open(published / "parts.csv") as f:
+    assert [row["runs_made"] for row in csv.DictReader(f)] == ["0"]

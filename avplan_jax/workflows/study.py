@@ -8,7 +8,8 @@ workdir. Around every part:
   before: result rows already published under results/<name>/results/ are copied
           into the scratch workdir, so the runner skips every run whose row was
           made by exactly its config (a row of other settings is redone, as
-          always: `runner.execute`);
+          always: `runner.execute`), and a run whose exact config another
+          sweep already published borrows that row (`borrow_identical_rows`);
   after:  the workdir's rows, summary and report are published back to
           results/<name>/, and one line (cells, commit, machine, wall time) is
           appended to results/<name>/parts.csv.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import json
 import os
 import platform
 import shutil
@@ -31,8 +33,10 @@ import time
 from typing import Callable, Sequence
 
 
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
 from avplan_jax.workflows import sweep_runner as runner
 
 # Files of a sweep workdir that are published beside its rows.
@@ -88,6 +92,52 @@ def pick_up_rows(published: str, workdir: str) -> int:
       shutil.copy2(os.path.join(source, name), os.path.join(target, name))
       copied += 1
   return copied
+
+
+def borrow_identical_rows(
+    results_root: str, part: parts_lib.Part, workdir: str
+) -> list[str]:
+  """Gives pending runs of `part` the published row of another sweep's run of
+  exactly their config; returns "<sweep>/<run> -> <run>" per row borrowed.
+
+  Sweeps share cells under other names (the geometric sweep's IoU 1 / 0 deg
+  and quantity's 1x AV-grade are the grid's full range / 360 deg, hash for
+  hash), and the same config computes the same row, so it is copied instead of
+  run again. The copy keeps its numbers, takes this run's cell, run and sweep
+  names, and says where it came from in `copied_from`.
+  """
+  pending = {
+      run.config_hash: (run, step.sweep_config.sweep.name)
+      for step in part.steps
+      for run in runner.select_runs(plan.expand(step.sweep_config), step.cells)
+      if not os.path.exists(results.result_path(workdir, run.name))
+  }
+  if not pending or not os.path.isdir(results_root):
+    return []
+  borrowed = []
+  for sweep in sorted(os.listdir(results_root)):
+    rows_dir = os.path.join(results_root, sweep, "results")
+    if sweep == part.name or not os.path.isdir(rows_dir):
+      continue
+    for name in sorted(os.listdir(rows_dir)):
+      if not name.endswith(".json"):
+        continue
+      with open(os.path.join(rows_dir, name)) as f:
+        row = json.load(f)
+      run, sweep_name = pending.get(row.get("config_hash"), (None, None))
+      if run is None or runner.row_differences(row, run):
+        continue
+      source = f"{sweep}/{row.get('run')}"
+      row.update(
+          cell=run.cell,
+          run=run.name,
+          sweep=sweep_name,
+          copied_from=row.get("copied_from") or source,
+      )
+      report.write_json(row, results.result_path(workdir, run.name))
+      borrowed.append(f"{source} -> {run.name}")
+      del pending[run.config_hash]
+  return borrowed
 
 
 def publish(workdir: str, published: str) -> None:
@@ -189,11 +239,16 @@ def run_study(
     picked = pick_up_rows(published, scratch)
     if picked:
       say(f"[study] {part.name}: picked up {picked} published rows")
+    borrowed = borrow_identical_rows(results_root, part, scratch)
+    for line in borrowed:
+      say(f"[study] {part.name}: same config, row copied: {line}")
     pending = pending_runs(part, scratch)
-    if not pending:
+    # A part whose rows were all borrowed still runs (in seconds: every run has
+    # its row) to write and publish its summary, report and figures.
+    if not pending and not (borrowed and not dry_run):
       say(f"[study] part {index} done   {part.label}")
       continue
-    if dry_run or clock() - start >= hours * 3600:
+    if pending and (dry_run or clock() - start >= hours * 3600):
       say(f"[study] part {index} todo   {part.label} ({len(pending)} runs)")
       remaining.append(part)
       continue
