@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import subprocess
 
 from avplan_jax import config_identity
 from avplan_jax.evaluation import report
@@ -248,3 +249,23 @@ def test_a_part_made_only_of_borrowed_rows_is_published(tmp_path):
   assert (published / "summary.csv").exists()
   with open(published / "parts.csv") as f:
     assert [row["runs_made"] for row in csv.DictReader(f)] == ["0"]
+
+
+def test_source_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
+  def git(*args):
+    subprocess.run(
+        ["git", *args], cwd=tmp_path, check=True, capture_output=True
+    )
+
+  git("init", "-q")
+  (tmp_path / "code.py").write_text("x = 1\n")
+  (tmp_path / "results").mkdir()
+  (tmp_path / "results" / "row.json").write_text("{}")
+  git("add", ".")
+  git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+  clean = study.source_commit(str(tmp_path))
+  assert len(clean) == 40 and not clean.endswith("+dirty")
+  (tmp_path / "results" / "row.json").write_text('{"ade": 1.0}')
+  assert study.source_commit(str(tmp_path)) == clean
+  (tmp_path / "code.py").write_text("x = 2\n")
+  assert study.source_commit(str(tmp_path)) == clean + "+dirty"

@@ -169,7 +169,12 @@ def publish(workdir: str, published: str) -> None:
 
 
 def source_commit(repository: str) -> str:
-  """The git commit of the code that runs ("+dirty" with local changes)."""
+  """The git commit of the code that runs ("+dirty" with local changes).
+
+  Changes under results/ do not count: the study itself writes them (and a
+  sitting starts from the rows of the last one), while the code is what made
+  the rows.
+  """
   try:
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"],
@@ -179,7 +184,15 @@ def source_commit(repository: str) -> str:
         check=True,
     ).stdout.strip()
     dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"],
+        [
+            "git",
+            "status",
+            "--porcelain",
+            "--untracked-files=no",
+            "--",
+            ".",
+            ":(exclude)results",
+        ],
         cwd=repository,
         capture_output=True,
         text=True,
