@@ -3,8 +3,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from avplan_jax.pipeline import ackermann
+from avplan_jax.pipeline import ackermann_fast
 from tests.trajectory_checks import assert_feasible
 
 LIMITS = ackermann.KinematicLimits(
@@ -17,6 +19,10 @@ LIMITS = ackermann.KinematicLimits(
 DT = 0.1
 T = 12
 FIT = jax.jit(ackermann.fit_rejoining)
+FITS = {
+    "lm_autodiff": FIT,
+    "lm_fast": jax.jit(ackermann_fast.fit_rejoining),
+}
 
 
 def test_zero_controls_drive_the_start_circle():
@@ -163,11 +169,12 @@ def _reachable_targets(batch=32, seed=1):
   return np.asarray(target), speed, curvature, accel
 
 
-def test_fit_recovers_a_reachable_target():
+@pytest.mark.parametrize("solver", sorted(FITS))
+def test_fit_recovers_a_reachable_target(solver):
   # Reachable exactly, so the fit must end within 0.25 m (half a 0.5 m raster
   # pixel) and 0.05 rad (the heading error that drifts 0.25 m over 5 m) of it.
   target, speed, curvature, accel = _reachable_targets()
-  poses, _ = FIT(
+  poses, _ = FITS[solver](
       target[..., :2],
       target[..., 2],
       np.ones((32, T), bool),
@@ -187,7 +194,8 @@ def test_fit_recovers_a_reachable_target():
   assert_feasible(poses, speed, curvature, LIMITS, start_acceleration=accel)
 
 
-def test_fit_ignores_masked_steps_and_garbage_targets():
+@pytest.mark.parametrize("solver", sorted(FITS))
+def test_fit_ignores_masked_steps_and_garbage_targets(solver):
   target, speed, curvature, accel = _reachable_targets()
   # Rows end after 1..T steps; beyond that the target is garbage, and the first
   # four rows are NaN / inf throughout.
@@ -196,7 +204,7 @@ def test_fit_ignores_masked_steps_and_garbage_targets():
   garbage = np.where(valid[..., None], target, 1e3)
   garbage[0], garbage[1] = np.nan, np.inf
   garbage[2, :, 0], garbage[3, :, 2] = np.nan, -np.inf
-  poses, _ = FIT(
+  poses, _ = FITS[solver](
       garbage[..., :2], garbage[..., 2], valid, speed, curvature, LIMITS, accel
   )
   poses = np.asarray(poses)
@@ -217,7 +225,7 @@ def test_fit_ignores_masked_steps_and_garbage_targets():
   np.testing.assert_allclose(poses[:4], carry_on, atol=1e-5)
   # Rows do not interact: a permuted batch gives the permuted answer.
   order = np.random.default_rng(0).permutation(32)
-  permuted, _ = FIT(
+  permuted, _ = FITS[solver](
       garbage[order, :, :2],
       garbage[order, :, 2],
       valid[order],
@@ -227,3 +235,57 @@ def test_fit_ignores_masked_steps_and_garbage_targets():
       accel[order],
   )
   np.testing.assert_allclose(permuted, poses[order], atol=1e-4)
+
+
+def test_hand_written_jacobian_is_the_autodiff_one():
+  # Random controls (tanh from 0.1 to near saturation), speeds from standstill
+  # to 15 m/s, start states beyond the bounds: every clip branch is taken.
+  rng = np.random.default_rng(4)
+  controls = rng.normal(0, 2, (64, T, 2)).astype(np.float32)
+  speed = rng.uniform(0, 15, 64).astype(np.float32)
+  curvature = rng.uniform(-0.3, 0.3, 64).astype(np.float32)
+  accel = rng.uniform(-4, 4, 64).astype(np.float32)
+  by_hand = jax.jit(
+      jax.vmap(ackermann_fast.rollout_and_jacobian, (0, 0, 0, None, 0))
+  )
+  poses, jacobian = by_hand(controls, speed, curvature, LIMITS, accel)
+
+  def rolled(u, v, k, a):
+    return ackermann.rollout(u, v, k, LIMITS, a)[0]
+
+  expected = jax.jit(jax.vmap(jax.jacfwd(rolled)))(
+      controls, speed, curvature, accel
+  )
+  np.testing.assert_allclose(
+      poses, jax.jit(rolled)(controls, speed, curvature, accel), atol=1e-5
+  )
+  # Entries reach ~8 m per unit control; float32 rounding of sums of 12 terms.
+  np.testing.assert_allclose(jacobian, expected, atol=1e-4, rtol=1e-4)
+  assert np.abs(np.asarray(expected)).max() > 1.0  # not a trivial comparison
+
+
+def test_solvers_agree_to_centimetres():
+  # Same cost and damping schedule; only float rounding differs, which the fit
+  # (chaotic at float level) turns into differences of up to a few cm.
+  target, speed, curvature, accel = _reachable_targets(batch=64, seed=7)
+  rng = np.random.default_rng(7)
+  # Offsets as a perturbation makes them: shifted and turned targets.
+  shift = rng.normal(0, [0.7, 0.3], (64, 1, 2)).astype(np.float32)
+  turn = rng.normal(0, 0.1, (64, 1)).astype(np.float32)
+  args = (
+      target[..., :2] + shift,
+      target[..., 2] + turn,
+      np.ones((64, T), bool),
+      speed,
+      curvature,
+      LIMITS,
+      accel,
+  )
+  autodiff, _ = FITS["lm_autodiff"](*args)
+  fast, _ = FITS["lm_fast"](*args)
+  distance = np.linalg.norm(
+      np.asarray(fast)[..., :2] - np.asarray(autodiff)[..., :2], axis=-1
+  )
+  np.testing.assert_array_less(distance, 0.03)
+  yaw = np.angle(np.exp(1j * (np.asarray(fast)[..., 2] - autodiff[..., 2])))
+  np.testing.assert_array_less(np.abs(yaw), 0.01)
