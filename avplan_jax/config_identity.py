@@ -39,6 +39,7 @@ NEUTRAL_FIELDS = {
     "data.loader": "builtin",
     "data.loader_workers": 0,
     "eval.open_loop_frame_stride": 1,
+    "perturb.solver": "lm_autodiff",
 }
 
 

@@ -139,6 +139,13 @@ def get_config() -> ml_collections.ConfigDict:
       5.0  # [m/s^3] on |da/dt|; comfort ~2, hard manoeuvres ~10
   )
   config.perturb.min_speed = 0.5  # [m/s] below this no lateral/yaw offset
+  # Rejoin fit (`perturb.SOLVERS`). "lm_autodiff" made the study's rows (kept
+  # as the default so they reproduce bit for bit); "lm_fast" minimises the same
+  # cost with a hand-written Jacobian, one rollout per iteration: faster (see
+  # benchmarks/bench_degrade_perturb.py); its targets differ by a few cm (up to
+  # ~7 cm on unrecoverable offsets: the fit is chaotic at float level), so it is
+  # a different run.
+  config.perturb.solver = "lm_autodiff"
 
   # --- Bird's-eye-view raster (l5kit geometry). ---
   config.raster = ml_collections.ConfigDict()

@@ -1,6 +1,8 @@
 """Which config fields make a run's identity (rows, trained models, evaluations)."""
 
+import glob
 import json
+import pathlib
 
 from avplan_jax import config_identity
 from avplan_jax.sweeps import plan
@@ -41,3 +43,26 @@ def test_flatten_keeps_sequences_as_values_unless_asked():
       "x.degrade.fleet.names.1": "b",
       "x.degrade.range_m": 20.0,
   }
+
+
+def test_default_perturb_solver_keeps_the_committed_rows_hashes():
+  # The study's rows were made before `perturb.solver` existed, with the
+  # solver that is its default: at that value the field is not part of a run.
+  folder = pathlib.Path(__file__).parent.parent / "results" / "quality_grid"
+  paths = sorted(glob.glob(str(folder / "results" / "*.json")))
+  assert paths
+  for path in paths:
+    with open(path, encoding="utf-8") as f:
+      row = json.load(f)
+    assert "solver" not in row["config"]["perturb"]
+    config = json.loads(json.dumps(row["config"]))
+    config["perturb"]["solver"] = "lm_autodiff"
+    assert config_identity.config_hash(config) == row["config_hash"], path
+    config["perturb"]["solver"] = "lm_fast"
+    assert config_identity.config_hash(config) != row["config_hash"], path
+  fast = base.get_config()
+  fast.perturb.solver = "lm_fast"
+  assert config_identity.differences(base.get_config(), fast) == [
+      ("perturb.solver", config_identity.MISSING, "lm_fast")
+  ]
+  assert plan.training_key(fast) != plan.training_key(base.get_config())

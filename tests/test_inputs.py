@@ -114,3 +114,21 @@ def test_degradation_seed_follows_the_run_seed_unless_pinned():
       ValueError, match=r"config\.degrade\.seed must be .* got -2"
   ):
     inputs.degrade_seed(config)
+
+
+def test_perturb_solver_is_read_from_the_config(samples):
+  def program(config):
+    prepare = inputs.make_prepare_inputs(config)
+    return str(jax.make_jaxpr(lambda s, k: prepare(s, k, True))(samples, key))
+
+  key = jax.random.key(0)
+  before_the_field = _config(range_m=5.0, probability=1.0)
+  with before_the_field.unlocked():
+    del before_the_field.perturb["solver"]
+  assert program(before_the_field) == program(HARSH)  # the default solver
+  fast = _config(range_m=5.0, probability=1.0)
+  fast.perturb.solver = "lm_fast"
+  assert program(fast) != program(HARSH)
+  fast.perturb.solver = "newton"
+  with pytest.raises(ValueError, match=r"config\.perturb\.solver must be"):
+    inputs.make_prepare_inputs(fast)

@@ -99,15 +99,18 @@ def _straight_road_batch():
   return scene, frames, samples.samples_at_frames(scene, frames, SHAPE)
 
 
-def test_probability_zero_is_bitwise_identity():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_probability_zero_is_bitwise_identity(solver):
   never = ALWAYS._replace(probability=0.0)
   batch = arc_samples(np.linspace(0, 15, BATCH), np.linspace(-0.2, 0.2, BATCH))
   random_samples.assert_samples_bitwise_equal(
-      perturb.perturb_sample(batch, never, jax.random.key(0)), batch
+      perturb.perturb_sample(batch, never, jax.random.key(0), solver=solver),
+      batch,
   )
   _, _, road = _straight_road_batch()
   random_samples.assert_samples_bitwise_equal(
-      perturb.perturb_sample(road, never, jax.random.key(1)), road
+      perturb.perturb_sample(road, never, jax.random.key(1), solver=solver),
+      road,
   )
 
 
@@ -239,12 +242,13 @@ def test_perturbed_ego_is_what_the_closed_loop_planner_sees_at_that_pose():
   )
 
 
-def test_future_is_feasible_from_the_perturbed_pose():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_future_is_feasible_from_the_perturbed_pose(solver):
   rng = np.random.default_rng(0)
   speeds = np.concatenate([[0.0, 0.3], rng.uniform(0, 15, BATCH - 2)])
   curvatures = rng.uniform(-0.2, 0.2, BATCH)
   batch = arc_samples(speeds, curvatures, seed=1)
-  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(4))
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(4), solver=solver)
   assert (np.abs(_offsets(out, batch)[:, 0]) > 0).all()
   # The expert state carries over: speed v and curvature k of the circle.
   # The circles have no acceleration: the first step's jerk is checked from 0.
@@ -254,7 +258,8 @@ def test_future_is_feasible_from_the_perturbed_pose():
   np.testing.assert_array_equal(out.ego_future_valid, batch.ego_future_valid)
 
 
-def test_rejoins_the_expert_when_the_offset_is_recoverable():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_rejoins_the_expert_when_the_offset_is_recoverable(solver):
   # Urban speeds (5-8 m/s), gentle curves (<= 1.3 m/s^2 of lateral
   # acceleration), offsets clipped to +-0.7 m, +-0.5 m, +-7.5 deg. Lateral and
   # yaw: with |v^2 kappa| <= L = 4 m/s^2 the sideways motion is a double
@@ -272,7 +277,7 @@ def test_rejoins_the_expert_when_the_offset_is_recoverable():
   batch = arc_samples(
       rng.uniform(5, 8, BATCH), rng.uniform(-0.02, 0.02, BATCH), seed=2
   )
-  out = perturb.perturb_sample(batch, params, jax.random.key(5))
+  out = perturb.perturb_sample(batch, params, jax.random.key(5), solver=solver)
   offset = _offsets(out, batch)
   assert np.abs(offset[:, 2]).max() > math.radians(6)  # big ones are in there
   expert_xy, expert_yaw = _expert_in_new_frame(batch, offset)
@@ -286,14 +291,15 @@ def test_rejoins_the_expert_when_the_offset_is_recoverable():
   np.testing.assert_array_less(np.abs(yaw_error), 0.05)
 
 
-def test_heads_back_to_the_expert_for_any_offset_within_the_clip():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_heads_back_to_the_expert_for_any_offset_within_the_clip(solver):
   # Offsets up to 2 std (3 m, 1 m, 60 deg) cannot always be undone in 1.2 s; the
   # target must still end nearer the expert than carrying on unperturbed would.
   rng = np.random.default_rng(3)
   speeds = rng.uniform(5, 12, BATCH)
   curvatures = rng.uniform(-0.04, 0.04, BATCH)
   batch = arc_samples(speeds, curvatures, seed=3)
-  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(6))
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(6), solver=solver)
   expert_xy, _ = _expert_in_new_frame(batch, _offsets(out, batch))
   carry_on, _, _ = ackermann.rollout(
       jnp.zeros((BATCH, T, 2)), speeds, curvatures, ALWAYS.limits
@@ -303,16 +309,18 @@ def test_heads_back_to_the_expert_for_any_offset_within_the_clip():
   np.testing.assert_array_less(fitted, unperturbed)
 
 
-def test_standing_ego_is_only_shifted_along_its_heading():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_standing_ego_is_only_shifted_along_its_heading(solver):
   speeds = np.where(np.arange(BATCH) % 2 == 0, 0.0, 0.45)  # below min_speed 0.5
   batch = arc_samples(speeds, np.zeros(BATCH), seed=4)
-  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(7))
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(7), solver=solver)
   offset = _offsets(out, batch)
   np.testing.assert_allclose(offset[:, 1:], 0.0, atol=1e-4)
   assert np.abs(offset[:, 0]).max() > 1.0
 
 
-def test_masked_future_steps_stay_zero():
+@pytest.mark.parametrize("solver", sorted(perturb.SOLVERS))
+def test_masked_future_steps_stay_zero(solver):
   batch = arc_samples(np.full(BATCH, 10.0), np.zeros(BATCH), seed=5)
   valid = np.arange(T)[None] < np.arange(BATCH)[:, None] % (T + 1)
   batch = batch.replace(
@@ -320,7 +328,7 @@ def test_masked_future_steps_stay_zero():
       ego_future_xy=np.where(valid[..., None], batch.ego_future_xy, 0),
       ego_future_yaw=np.where(valid, batch.ego_future_yaw, 0),
   )
-  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(8))
+  out = perturb.perturb_sample(batch, ALWAYS, jax.random.key(8), solver=solver)
   np.testing.assert_array_equal(out.ego_future_valid, valid)
   assert (np.asarray(out.ego_future_xy)[~valid] == 0).all()
   assert (np.asarray(out.ego_future_yaw)[~valid] == 0).all()
@@ -408,3 +416,29 @@ def test_helpers_can_be_jitted():
   np.testing.assert_allclose(
       moved.ego_pose, geometry.compose(one.ego_pose, offset), atol=1e-5
   )
+
+
+def test_unknown_solver_is_named():
+  batch = arc_samples([10.0], [0.0])
+  with pytest.raises(ValueError, match=r"config\.perturb\.solver must be"):
+    perturb.perturb_sample(batch, ALWAYS, jax.random.key(0), solver="newton")
+
+
+def test_solvers_agree_on_the_study_offsets():
+  # Offsets up to the 2-std clip; the two solvers minimise the same cost, and
+  # float rounding moves the chaotic fit on the hard, unrecoverable offsets
+  # (measured: 6.7 cm on one sample turned 43 deg away, 1.9 cm on another),
+  # well under a 0.5 m raster pixel; most targets agree to float rounding.
+  rng = np.random.default_rng(3)
+  batch = arc_samples(
+      rng.uniform(5, 12, BATCH), rng.uniform(-0.04, 0.04, BATCH), seed=3
+  )
+  key = jax.random.key(6)
+  autodiff = perturb.perturb_sample(batch, ALWAYS, key)
+  fast = perturb.perturb_sample(batch, ALWAYS, key, solver="lm_fast")
+  np.testing.assert_array_equal(fast.ego_pose, autodiff.ego_pose)
+  distance = np.linalg.norm(
+      fast.ego_future_xy - autodiff.ego_future_xy, axis=-1
+  ).max(axis=-1)
+  np.testing.assert_array_less(distance, 0.1)
+  assert np.mean(distance < 1e-3) > 0.9

@@ -18,6 +18,7 @@ rejoins the expert future (`ackermann.fit_rejoining`): `_perturb_one`.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -27,6 +28,25 @@ import jax.numpy as jnp
 from avplan_jax import geometry
 from avplan_jax.data import structs
 from avplan_jax.pipeline import ackermann
+from avplan_jax.pipeline import ackermann_fast
+
+# The rejoin fits by `config.perturb.solver` name: the same cost, minimised with
+# an autodiff Jacobian (the study's rows) or a hand-written one (faster; targets
+# differ by centimetres). Static: a string cannot be traced.
+SOLVERS = {
+    "lm_autodiff": ackermann.fit_rejoining,
+    "lm_fast": ackermann_fast.fit_rejoining,
+}
+DEFAULT_SOLVER = "lm_autodiff"
+
+
+def checked_solver(name: str) -> str:
+  """`name` if it names one of `SOLVERS`, else ValueError listing them."""
+  if name not in SOLVERS:
+    raise ValueError(
+        f"config.perturb.solver must be one of {sorted(SOLVERS)}, got {name!r}"
+    )
+  return name
 
 
 class PerturbParams(NamedTuple):
@@ -225,7 +245,9 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
   )
 
 
-def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
+def _perturb_one(
+    sample: structs.Sample, params: PerturbParams, key, solver: str
+):
   """`perturb_sample` for an unbatched sample.
 
   The ego history moves with the perturbation: it is left as it is in the ego
@@ -260,7 +282,7 @@ def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
   speed, curvature, acceleration = expert_start_motion(sample)
   offset = draw_offset(offset_key, params, speed)
   moved = reframe(sample, offset)
-  poses, _ = ackermann.fit_rejoining(
+  poses, _ = SOLVERS[solver](
       moved.ego_future_xy,
       moved.ego_future_yaw,
       moved.ego_future_valid,
@@ -281,9 +303,12 @@ def _perturb_one(sample: structs.Sample, params: PerturbParams, key):
   )
 
 
-@jax.jit
+@functools.partial(jax.jit, static_argnames="solver")
 def perturb_sample(
-    sample: structs.Sample, params: PerturbParams, key
+    sample: structs.Sample,
+    params: PerturbParams,
+    key,
+    solver: str = DEFAULT_SOLVER,
 ) -> structs.Sample:
   """Perturbs the ego of a training sample (or of each sample of a batch).
 
@@ -292,17 +317,20 @@ def perturb_sample(
       then gets its own sub-key of `key`).
     params: perturbation knobs (traced: one compilation for every setting).
     key: PRNG key.
+    solver: name of the rejoin fit in `SOLVERS` (static).
 
   Returns:
     The sample, with probability p seen from a perturbed ego pose and with a
     kinematically feasible rejoining future as its target; else unchanged.
   """
+  solver = checked_solver(solver)
   batch = sample.scene_index.shape
   if not batch:
-    return _perturb_one(sample, params, key)
+    return _perturb_one(sample, params, key, solver)
   keys = jax.random.split(key, math.prod(batch))
   flat = jax.tree.map(
       lambda x: x.reshape((-1,) + x.shape[len(batch) :]), sample
   )
-  out = jax.vmap(_perturb_one, in_axes=(0, None, 0))(flat, params, keys)
+  one = functools.partial(_perturb_one, solver=solver)
+  out = jax.vmap(one, in_axes=(0, None, 0))(flat, params, keys)
   return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), out)

@@ -17,6 +17,8 @@ and the expert future is re-expressed in it.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 
 from avplan_jax.data import structs
@@ -65,6 +67,10 @@ def make_prepare_inputs(config, degrade: bool = True):
   """
   degrade_params = degrade_lib.DegradeParams.from_config(config.degrade)
   perturb_params = perturb_lib.PerturbParams.from_config(config.perturb)
+  # A config written before the field existed ran the default solver.
+  solver = perturb_lib.checked_solver(
+      config.perturb.get("solver", perturb_lib.DEFAULT_SOLVER)
+  )
   raster_params = rasterize_lib.RasterParams.from_config(config.raster)
   seed = degrade_seed(config)
   # None without profiles: the pipeline is then exactly what it was before.
@@ -81,9 +87,10 @@ def make_prepare_inputs(config, degrade: bool = True):
               samples, fleet.params, fleet.proportions, seed
           )
       keys = jax.random.split(key, samples.ego_future_xy.shape[0])
-      samples = jax.vmap(perturb_lib.perturb_sample, in_axes=(0, None, 0))(
-          samples, perturb_params, keys
-      )
+      samples = jax.vmap(
+          functools.partial(perturb_lib.perturb_sample, solver=solver),
+          in_axes=(0, None, 0),
+      )(samples, perturb_params, keys)
     rasters = rasterize_lib.rasterize_batch(samples, raster_params)
     return rasters, loss_lib.TrajectoryTarget.from_sample(samples)
 
