@@ -10,13 +10,18 @@ at 5-12 m/s and ~70 % of the agent observations are valid. Timed, as the median 
 batch the way the training step does it:
 
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
-* perturb: p = 1 (the fit runs for every sample; p only selects afterwards);
-* both, chained in one jit.
+* perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
+  once per rejoin solver (`perturb.SOLVERS`), with the ratio to the default;
+* both, chained in one jit (default solver).
+
+Figures are wall and CPU (all threads) seconds: on a shared machine the CPU
+time is the fairer one, so the solver ratio is printed for both.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 
 import jax
@@ -142,31 +147,50 @@ def main():
         samples, degrade_params, 0
     )
 
-  @jax.jit
-  def perturb_batch(samples, key):
-    keys = jax.random.split(key, args.batch)
-    return jax.vmap(perturb.perturb_sample, in_axes=(0, None, 0))(
-        samples, perturb_params, keys
-    )
+  def perturb_with(solver):
+    @jax.jit
+    def perturb_batch(samples, key):
+      keys = jax.random.split(key, args.batch)
+      return jax.vmap(
+          functools.partial(perturb.perturb_sample, solver=solver),
+          in_axes=(0, None, 0),
+      )(samples, perturb_params, keys)
+
+    return perturb_batch
+
+  perturb_default = perturb_with(perturb.DEFAULT_SOLVER)
 
   @jax.jit
   def both(samples, key):
-    return perturb_batch(degrade_batch(samples, key), key)
+    return perturb_default(degrade_batch(samples, key), key)
 
   print(
       f"{jax.devices()[0].platform}, batch {args.batch}, "
       f"median of {args.runs} runs"
   )
+  timings = {}
   for name, fn in (
       ("degrade", degrade_batch),
-      ("perturb", perturb_batch),
+      *(
+          (f"perturb {solver}", perturb_with(solver))
+          for solver in perturb.SOLVERS
+      ),
       ("degrade+perturb", both),
   ):
-    seconds = timing.median_seconds(fn, batch, key, runs=args.runs)
+    wall, cpu = timing.median_wall_and_cpu(fn, batch, key, runs=args.runs)
+    timings[name] = np.array([wall, cpu])
     print(
-        f"{name:>16}: {args.batch / seconds:9.0f} samples/s "
-        f"({seconds * 1e3:.1f} ms per batch)"
+        f"{name:>22}: {args.batch / wall:9.0f} samples/s "
+        f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
+  default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
+  for solver in perturb.SOLVERS:
+    if solver != perturb.DEFAULT_SOLVER:
+      ratio = default / timings[f"perturb {solver}"]
+      print(
+          f"perturb {solver} vs {perturb.DEFAULT_SOLVER}: "
+          f"{ratio[0]:.2f}x faster (wall), {ratio[1]:.2f}x (CPU)"
+      )
 
 
 if __name__ == "__main__":
