@@ -161,3 +161,39 @@ def test_no_import_runs_upwards():
 )
 def test_the_map_says_what_the_layers_mean(importer, module, allowed):
   assert may_import(importer, module) == allowed
+
+
+def _private_uses(tree: ast.Module) -> list[str]:
+  """`module._name` uses where `module` is an imported avplan_jax module."""
+  modules = set()
+  for node in ast.walk(tree):
+    if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+        "avplan_jax"
+    ):
+      modules.update(a.asname or a.name for a in node.names)
+    elif isinstance(node, ast.Import):
+      modules.update(
+          a.asname for a in node.names if a.name.startswith("avplan_jax")
+      )
+  return [
+      f"{node.value.id}.{node.attr} (line {node.lineno})"
+      for node in ast.walk(tree)
+      if isinstance(node, ast.Attribute)
+      and isinstance(node.value, ast.Name)
+      and node.value.id in modules
+      and node.attr.startswith("_")
+      and not node.attr.startswith("__")
+      # NamedTuple methods (`_replace`, `_asdict`) are public API.
+      and node.attr not in ("_replace", "_asdict", "_fields", "_make")
+  ]
+
+
+def test_no_private_name_is_used_across_modules():
+  found = []
+  for package in ("avplan_jax", "benchmarks", "experiments", "configs"):
+    for path in sorted((ROOT / package).rglob("*.py")):
+      for use in _private_uses(ast.parse(path.read_text())):
+        found.append(f"{path.relative_to(ROOT)}: {use}")
+  assert not found, "private names used from another module:\n" + "\n".join(
+      found
+  )

@@ -23,16 +23,16 @@ STEP_S = 1.0 / structs.FRAME_RATE_HZ
 
 # Solver settings. Chosen once for 12-step horizons at 0-15 m/s; not part of the
 # config because they do not change what is modelled, only how well it is fitted.
-_ITERATIONS = 32
+ITERATIONS = 32
 _END_WEIGHT = (
     20.0  # the last valid step weighs as much as 20 fully weighted ones
 )
 # A heading error counts as the lateral offset it causes this far ahead.
-_HEADING_LENGTH_M = 2.0
+HEADING_LENGTH_M = 2.0
 # Pulls unused controls to zero (constant speed and curvature); keeps the normal
 # equations well posed where a target step is masked out.
-_CONTROL_WEIGHT = 0.05
-_INITIAL_DAMPING = 1e-2
+CONTROL_WEIGHT = 0.05
+INITIAL_DAMPING = 1e-2
 
 
 class KinematicLimits(NamedTuple):
@@ -210,7 +210,7 @@ def step_arcs(xy, yaw):
   return length, curvature
 
 
-def _fit_weights(target_valid):
+def fit_weights(target_valid):
   """(T,) weights: (t/T)^2 on valid steps plus `_END_WEIGHT` on the last valid."""
   horizon = target_valid.shape[-1]
   t = jnp.arange(1, horizon + 1, dtype=jnp.float32)
@@ -239,12 +239,12 @@ def _residuals(
   root_weight = jnp.sqrt(weights)
   position = (poses[:, :2] - target_xy) * root_weight[:, None]
   heading = (
-      _HEADING_LENGTH_M
+      HEADING_LENGTH_M
       * root_weight
       * geometry.wrap_angle(poses[:, 2] - target_yaw)
   )
   return jnp.concatenate(
-      [position.ravel(), heading, _CONTROL_WEIGHT * flat_controls]
+      [position.ravel(), heading, CONTROL_WEIGHT * flat_controls]
   )
 
 
@@ -263,7 +263,7 @@ def _fit_one(
       _residuals,
       target_xy=target_xy,
       target_yaw=target_yaw,
-      weights=_fit_weights(target_valid),
+      weights=fit_weights(target_valid),
       start_speed=start_speed,
       start_curvature=start_curvature,
       start_acceleration=start_acceleration,
@@ -288,7 +288,7 @@ def _fit_one(
     damped = normal + damping * (
         jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(2 * horizon)
     )
-    # Positive definite: the control rows alone give J^T J >= _CONTROL_WEIGHT^2 I.
+    # Positive definite: the control rows alone give J^T J >= CONTROL_WEIGHT^2 I.
     factor = jax.scipy.linalg.cho_factor(damped)
     candidate = u - jax.scipy.linalg.cho_solve(factor, gradient)
     candidate_cost = cost(candidate)
@@ -301,7 +301,7 @@ def _fit_one(
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
   u, _, _ = jax.lax.fori_loop(
-      0, _ITERATIONS, iteration, (u0, jnp.float32(_INITIAL_DAMPING), cost(u0))
+      0, ITERATIONS, iteration, (u0, jnp.float32(INITIAL_DAMPING), cost(u0))
   )
   return u.reshape(horizon, 2)
 

@@ -25,7 +25,7 @@ from avplan_jax.pipeline import ackermann
 
 # Same count as the autodiff solver: both iterate to convergence on the
 # tests' targets, so they agree to centimetres (fewer iterations trade that).
-_ITERATIONS = ackermann._ITERATIONS  # pylint: disable=protected-access
+ITERATIONS = ackermann.ITERATIONS  # pylint: disable=protected-access
 
 
 def _sinc_slope(half_turn):
@@ -191,7 +191,7 @@ def _pose_residuals(poses, jacobian, target_xy, target_yaw, weights):
   scale = jnp.concatenate(
       [
           jnp.repeat(root_weight, 2),
-          ackermann._HEADING_LENGTH_M * root_weight,  # pylint: disable=protected-access
+          ackermann.HEADING_LENGTH_M * root_weight,  # pylint: disable=protected-access
       ]
   )  # (3T,)
   position = (poses[:, :2] - target_xy).ravel()
@@ -218,8 +218,8 @@ def _fit_one(
   """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), (), () ->
   poses (T, 3), controls (T, 2)."""
   horizon = target_yaw.shape[-1]
-  weights = ackermann._fit_weights(target_valid)  # pylint: disable=protected-access
-  control_weight = ackermann._CONTROL_WEIGHT  # pylint: disable=protected-access
+  weights = ackermann.fit_weights(target_valid)
+  control_weight = ackermann.CONTROL_WEIGHT  # pylint: disable=protected-access
 
   def evaluate(u):
     """Flat controls (2T,) -> cost (), residuals (3T,), Jacobian (3T, 2T), poses."""
@@ -256,8 +256,8 @@ def _fit_one(
     )
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
-  start = (u0, jnp.float32(ackermann._INITIAL_DAMPING), evaluate(u0))  # pylint: disable=protected-access
-  u, _, (_, _, _, poses) = jax.lax.fori_loop(0, _ITERATIONS, iteration, start)
+  start = (u0, jnp.float32(ackermann.INITIAL_DAMPING), evaluate(u0))  # pylint: disable=protected-access
+  u, _, (_, _, _, poses) = jax.lax.fori_loop(0, ITERATIONS, iteration, start)
   return poses, u.reshape(horizon, 2)
 
 
