@@ -53,9 +53,10 @@ def grid_order():
 # The cells that give each finding after the grid's first cells its first test
 # (findings.py): geometric compares the noisiest cell with AV-grade; quantity
 # needs 1x and 10x AV-grade and one 10x degraded cell with its fine-tuned twin.
-# AV-grade cells of geometric and quantity borrow the grid's rows (same config).
+# Geometric's AV-grade and 20 m cells and quantity's 1x AV-grade borrow the
+# grid's rows (same config).
 PROBE_CELLS = {
-    "geometric": ("iou_1_rot_0", "iou_0.1_rot_30"),
+    "geometric": ("iou_1_rot_0", "iou_0.1_rot_30", "range_20m_fov_360"),
     "quantity_quality": (
         "av_grade_1x",
         "av_grade_10x",
