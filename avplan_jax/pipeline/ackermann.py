@@ -344,7 +344,36 @@ def fit_rejoining(
     poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
     controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
   """
-  fit = _fit_one
+  controls = map_over_batch(
+      _fit_one,
+      target_xy,
+      target_yaw,
+      target_valid,
+      start_speed,
+      start_curvature,
+      start_acceleration,
+      limits,
+  )
+  poses, _, _ = rollout(
+      controls, start_speed, start_curvature, limits, start_acceleration
+  )
+  return wrapped_poses(poses), controls
+
+
+def map_over_batch(
+    fit_one,
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    start_acceleration,
+    limits,
+):
+  """`fit_one` (one trajectory, `_fit_one`'s arguments) vmapped over the
+  leading dims (...) of `target_yaw` (..., T), start states broadcast to them.
+  """
+  fit = fit_one
   for _ in range(target_yaw.ndim - 1):
     fit = jax.vmap(fit, in_axes=(0, 0, 0, 0, 0, 0, None))
   batch = target_yaw.shape[:-1]
@@ -352,7 +381,7 @@ def fit_rejoining(
   def per_row(value):
     return jnp.broadcast_to(value, batch).astype(jnp.float32)
 
-  controls = fit(
+  return fit(
       target_xy,
       target_yaw,
       target_valid,
@@ -361,8 +390,9 @@ def fit_rejoining(
       per_row(start_acceleration),
       limits,
   )
-  poses, _, _ = rollout(
-      controls, start_speed, start_curvature, limits, start_acceleration
-  )
+
+
+def wrapped_poses(poses):
+  """(..., T, 3) poses with yaw wrapped to [-pi, pi)."""
   yaw = geometry.wrap_angle(poses[..., 2])
-  return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1), controls
+  return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1)

@@ -25,7 +25,7 @@ from avplan_jax.pipeline import ackermann
 
 # Same count as the autodiff solver: both iterate to convergence on the
 # tests' targets, so they agree to centimetres (fewer iterations trade that).
-ITERATIONS = ackermann.ITERATIONS  # pylint: disable=protected-access
+ITERATIONS = ackermann.ITERATIONS
 
 
 def _sinc_slope(half_turn):
@@ -191,7 +191,7 @@ def _pose_residuals(poses, jacobian, target_xy, target_yaw, weights):
   scale = jnp.concatenate(
       [
           jnp.repeat(root_weight, 2),
-          ackermann.HEADING_LENGTH_M * root_weight,  # pylint: disable=protected-access
+          ackermann.HEADING_LENGTH_M * root_weight,
       ]
   )  # (3T,)
   position = (poses[:, :2] - target_xy).ravel()
@@ -219,7 +219,7 @@ def _fit_one(
   poses (T, 3), controls (T, 2)."""
   horizon = target_yaw.shape[-1]
   weights = ackermann.fit_weights(target_valid)
-  control_weight = ackermann.CONTROL_WEIGHT  # pylint: disable=protected-access
+  control_weight = ackermann.CONTROL_WEIGHT
 
   def evaluate(u):
     """Flat controls (2T,) -> cost (), residuals (3T,), Jacobian (3T, 2T), poses."""
@@ -256,7 +256,7 @@ def _fit_one(
     )
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
-  start = (u0, jnp.float32(ackermann.INITIAL_DAMPING), evaluate(u0))  # pylint: disable=protected-access
+  start = (u0, jnp.float32(ackermann.INITIAL_DAMPING), evaluate(u0))
   u, _, (_, _, _, poses) = jax.lax.fori_loop(0, ITERATIONS, iteration, start)
   return poses, u.reshape(horizon, 2)
 
@@ -283,22 +283,14 @@ def fit_rejoining(
     poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
     controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
   """
-  fit = _fit_one
-  for _ in range(target_yaw.ndim - 1):
-    fit = jax.vmap(fit, in_axes=(0, 0, 0, 0, 0, 0, None))
-  batch = target_yaw.shape[:-1]
-
-  def per_row(value):
-    return jnp.broadcast_to(value, batch).astype(jnp.float32)
-
-  poses, controls = fit(
+  poses, controls = ackermann.map_over_batch(
+      _fit_one,
       target_xy,
       target_yaw,
       target_valid,
-      per_row(start_speed),
-      per_row(start_curvature),
-      per_row(start_acceleration),
+      start_speed,
+      start_curvature,
+      start_acceleration,
       limits,
   )
-  yaw = geometry.wrap_angle(poses[..., 2])
-  return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1), controls
+  return ackermann.wrapped_poses(poses), controls
