@@ -215,3 +215,23 @@ def test_per_scene_arrays_read_reactive_variants_either_way():
   np.testing.assert_array_equal(events, [0, 1])
   np.testing.assert_array_equal(steps, [12, 20])
   assert intervals.per_scene_arrays(row, "num_scenes") is None
+
+
+def test_level_interval_is_held_at_zero_contrasts_are_not():
+  # Seeds 0.1, 0.2, 3.0: mean 1.1, t(2) half-width 4.303 * 1.646 / sqrt(3) =
+  # 4.09, so the unbounded low is about -2.99, a value no ADE can take.
+  rows = tuple(_row(v) for v in (0.1, 0.2, 3.0))
+  unbounded = intervals.contrast_interval([Term(1.0, rows)], "ade")
+  assert unbounded.low < -2.9
+  level = intervals.level_interval([Term(1.0, rows)], "ade")
+  assert level.low == 0.0
+  assert (level.estimate, level.high) == (unbounded.estimate, unbounded.high)
+  assert intervals.metric_interval(rows, "ade").low == 0.0
+  # A level whose interval stays above 0 is unchanged.
+  narrow = tuple(_row(v) for v in (1.0, 1.1, 1.2))
+  assert intervals.level_interval([Term(1.0, narrow)], "ade") == (
+      intervals.contrast_interval([Term(1.0, narrow)], "ade")
+  )
+  # A difference keeps its negative bound: its sign is the finding.
+  with pytest.raises(ValueError, match="contrast_interval"):
+    intervals.level_interval([Term(1.0, rows), Term(-1.0, narrow)], "ade")

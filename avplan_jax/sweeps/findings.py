@@ -364,7 +364,7 @@ def _profile_line(
     label: str, cells: dict, names: dict, metric: str, over: str
 ) -> str:
   values = ", ".join(
-      f"{names[v]} {fmt_interval(intervals.contrast_interval(cells[v], metric))}"
+      f"{names[v]} {fmt_interval(intervals.level_interval(cells[v], metric))}"
       for v in cells
   )
   return f"{label}, {over}: {values}."
@@ -603,7 +603,7 @@ def _finetune_metric(groups, finetuned: list[Group], metric: str, label: str):
     gap_after += [after, reference._replace(weight=-1.0)]
 
     def show(term):
-      return fmt_interval(intervals.contrast_interval([term], metric))
+      return fmt_interval(intervals.level_interval([term], metric))
 
     table_rows.append(
         f"| {setting.perception.label()} | {setting.train_hours:g} | {label} | "
@@ -701,7 +701,7 @@ def _quantity_metric(
 
   def show(term):
     return (
-        fmt_interval(intervals.contrast_interval([term], metric))
+        fmt_interval(intervals.level_interval([term], metric))
         if term
         else ("not run")
     )

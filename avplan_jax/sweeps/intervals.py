@@ -6,7 +6,8 @@ of one scene are not independent, so the evaluation noise is measured by
 resampling *scenes*, never frames.
 
 * Metrics and contrasts of cells (`contrast_interval`): a paired bootstrap
-  over scenes and a t interval over seeds, added in quadrature.
+  over scenes and a t interval over seeds, added in quadrature; a level of
+  cells (`level_interval`) is held at >= 0.
 Event rates of one cell (`rate_interval`): exact Poisson (Garwood).
 * Proportions (`wilson_interval`, `proportion_difference_interval`): Wilson
   and Newcombe score intervals.
@@ -449,14 +450,35 @@ def contrast_interval(
   )
 
 
+def level_interval(terms: Sequence[Term], metric: str) -> Interval:
+  """`contrast_interval` of a level (a mean of cells, every weight > 0), its
+  low bound held at 0.
+
+  Every sweep metric (ADE, FDE, event rates, shares) is >= 0, so a level is
+  too; the symmetric seed term can still reach below 0 when the seeds spread
+  widely against a small mean (a collision rate over 3 seeds), and a bound no
+  model can have says nothing. Contrasts (any weight < 0) are not levels:
+  they are refused here, as their sign is the finding.
+  """
+  if any(t.weight <= 0 for t in terms):
+    raise ValueError(
+        "level_interval: weights must be > 0 (a level), got "
+        f"{[t.weight for t in terms]}; use contrast_interval for contrasts"
+    )
+  interval = contrast_interval(terms, metric)
+  if interval.low < 0.0:
+    return interval._replace(low=0.0)
+  return interval
+
+
 def metric_interval(
     rows: Sequence[dict], metric: str, before_finetune: bool = False
 ) -> Interval:
   """A cell's interval: a Garwood rate interval for rate metrics of the final
-  model, else the scene-and-seed interval of `contrast_interval`."""
+  model, else the scene-and-seed `level_interval`."""
   _, base = _split_reactive(metric)
   if base in RATE_COUNTS and not before_finetune:
     rate = rate_interval(rows, metric)
     if math.isfinite(rate.estimate):
       return rate
-  return contrast_interval([Term(1.0, tuple(rows), before_finetune)], metric)
+  return level_interval([Term(1.0, tuple(rows), before_finetune)], metric)
