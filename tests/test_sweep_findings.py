@@ -457,34 +457,50 @@ NEAR_ONLY = ([100] * 11, [30, 30] + [0] * 9, [10, 10] + [0] * 9)
 NONE_BEHIND = ([100] * 12, [0] + [5] * 10 + [0], [0] * 12)
 
 
-def _influence_rows(with_models=True, range_model_distance=NEAR_ONLY):
+def _seeded(triple, seed):
+  """A count triple with `seed` more very influential agents in the first bin:
+  seeds that differ a little, as trainings do."""
+  agents, very, slightly = (list(t) for t in triple)
+  very[0] += seed
+  return agents, very, slightly
+
+
+def _influence_rows(
+    with_models=True, range_model_distance=NEAR_ONLY, seeds=(0, 1, 2)
+):
   rows = [
       sweep_rows.row(
           "av",
-          0,
+          seed,
           1.0,
-          influence=sweep_rows.influence(AV_DISTANCE, AV_BEARING, SECTOR),
+          influence=sweep_rows.influence(
+              _seeded(AV_DISTANCE, seed), AV_BEARING, SECTOR
+          ),
       )
+      for seed in seeds
   ]
   if with_models:
-    rows += [
-        sweep_rows.row(
-            "r20",
-            0,
-            1.0,
-            range_m=20.0,
-            influence=sweep_rows.influence(
-                range_model_distance, AV_BEARING, SECTOR
-            ),
-        ),
-        sweep_rows.row(
-            "f270",
-            0,
-            1.0,
-            fov_deg=270.0,
-            influence=sweep_rows.influence(AV_DISTANCE, NONE_BEHIND, SECTOR),
-        ),
-    ]
+    for seed in seeds:
+      rows += [
+          sweep_rows.row(
+              "r20",
+              seed,
+              1.0,
+              range_m=20.0,
+              influence=sweep_rows.influence(
+                  _seeded(range_model_distance, seed), AV_BEARING, SECTOR
+              ),
+          ),
+          sweep_rows.row(
+              "f270",
+              seed,
+              1.0,
+              fov_deg=270.0,
+              influence=sweep_rows.influence(
+                  _seeded(AV_DISTANCE, seed), NONE_BEHIND, SECTOR
+              ),
+          ),
+      ]
   return rows
 
 
@@ -493,14 +509,71 @@ def test_influence_reproduced():
   assert finding.verdict == REPRODUCED
   assert _verdicts(finding) == [REPRODUCED] * 6
   assert finding.lines[0] == (
-      "AV-grade model (1 h, 1 run(s)): 1100 agents observed, "
-      "135 influential (very 95, slightly 40)."
+      "AV-grade model (1 h, 3 run(s)): 3300 agents observed, "
+      "408 influential (very 288, slightly 120)."
   )
+  # Check (a), by hand: seeds have 130, 131, 132 of 135, 136, 137 influential
+  # agents within 40 m. Wilson interval of the pooled 393 / 408, widened in
+  # quadrature by t(0.975, 2) * std(per-seed shares) / sqrt(3).
   near = finding.checks[0]
-  low, high = intervals.wilson_interval(130, 135)
+  shares = np.array([130 / 135, 131 / 136, 132 / 137])
+  low, high = intervals.wilson_interval(393, 408)
+  seed_part = 4.302653 * shares.std(ddof=1) / math.sqrt(3)
+  share = 393 / 408
   np.testing.assert_allclose(
-      (near.interval.low, near.interval.high), (low - 0.5, high - 0.5)
+      (near.interval.low, near.interval.high),
+      (
+          share - math.hypot(share - low, seed_part) - 0.5,
+          share + math.hypot(high - share, seed_part) - 0.5,
+      ),
+      rtol=1e-6,
   )
+  assert near.interval.seed_noise and near.interval.seeds == 3
+
+
+def test_influence_of_one_seed_is_inconclusive():
+  # Counts this large give a pooled interval far from 0, but one training says
+  # nothing about another: the checks need MIN_SEEDS seeds, like every other.
+  finding = findings.influence_finding(_groups(_influence_rows(seeds=(0,))))
+  assert _verdicts(finding) == [INCONCLUSIVE] * 6
+  assert "1 seed: training noise unmeasured" in finding.checks[0].reason
+
+
+def test_influence_seed_spread_widens_a_count_interval():
+  # The 20 m model's share beyond 20 m is higher than AV-grade's for every
+  # seed's pooled counts, but its seeds disagree widely: inconclusive.
+  def spread(seed):
+    agents, very, slightly = (list(t) for t in AV_DISTANCE)
+    very[5] = (0, 40, 80)[seed]  # 40-50 m: 0, 40 or 80 of 100 agents
+    return agents, very, slightly
+
+  rows = [
+      sweep_rows.row(
+          "av",
+          seed,
+          1.0,
+          influence=sweep_rows.influence(AV_DISTANCE, AV_BEARING, SECTOR),
+      )
+      for seed in range(3)
+  ] + [
+      sweep_rows.row(
+          "r20",
+          seed,
+          1.0,
+          range_m=20.0,
+          influence=sweep_rows.influence(spread(seed), AV_BEARING, SECTOR),
+      )
+      for seed in range(3)
+  ]
+  check = findings.influence_finding(_groups(rows)).checks[4]
+  assert "beyond 20 m" in check.name
+  # Beyond 20 m, per seed of 900 agents: AV-grade 55 influential; the 20 m
+  # model 55, 95, 135.
+  pooled = intervals.proportion_difference_interval(165, 2700, 285, 2700)
+  assert pooled.high < 0  # counts alone: "contradicted"
+  assert check.interval.estimate == pytest.approx(pooled.estimate)
+  assert check.verdict == INCONCLUSIVE
+  assert check.interval.low < pooled.low and check.interval.high > 0
 
 
 def test_influence_with_an_unchanged_range_model_is_inconclusive():

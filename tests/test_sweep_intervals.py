@@ -235,3 +235,32 @@ def test_level_interval_is_held_at_zero_contrasts_are_not():
   # A difference keeps its negative bound: its sign is the finding.
   with pytest.raises(ValueError, match="contrast_interval"):
     intervals.level_interval([Term(1.0, rows), Term(-1.0, narrow)], "ade")
+
+
+def test_proportions_pooled_over_seeds_add_the_seed_spread():
+  # Seeds 10/100, 20/100, 30/100: pooled 60/300; shares' std 0.1.
+  counts = [(10, 100), (20, 100), (30, 100)]
+  iv = intervals.proportion_with_seeds(counts)
+  low, high = intervals.wilson_interval(60, 300)
+  seed_part = 4.302653 * 0.1 / math.sqrt(3)
+  np.testing.assert_allclose(
+      (iv.estimate, iv.low, iv.high),
+      (0.2, 0.0, 0.2 + math.hypot(high - 0.2, seed_part)),  # low held at 0
+      rtol=1e-6,
+  )
+  assert 0.2 - math.hypot(0.2 - low, seed_part) < 0
+  assert (iv.seeds, iv.seed_noise) == (3, True)
+  # One seed: the Wilson interval alone, training noise not in it.
+  one = intervals.proportion_with_seeds([(20, 100)])
+  assert (one.low, one.high) == intervals.wilson_interval(20, 100)
+  assert not one.seed_noise
+  # A difference: Newcombe's pooled interval, both cells' spreads added.
+  other = [(20, 100), (20, 100), (20, 100)]  # no spread
+  diff = intervals.proportion_difference_with_seeds(counts, other)
+  pooled = intervals.proportion_difference_interval(60, 300, 60, 300)
+  assert diff.estimate == pytest.approx(0.0)
+  np.testing.assert_allclose(
+      (diff.low, diff.high),
+      (-math.hypot(-pooled.low, seed_part), math.hypot(pooled.high, seed_part)),
+      rtol=1e-6,
+  )

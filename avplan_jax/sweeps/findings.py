@@ -107,7 +107,9 @@ CRITERIA = {
     "influence": (
         "Influential = very + slightly influential agents, counts summed over "
         "seeds; Wilson intervals on proportions, Newcombe's on differences of "
-        "two. AV-grade model: (a) share of influential agents within "
+        "two, each widened in quadrature by a Student-t term over the per-seed "
+        "proportions (training noise; the agents of one scene are counted as "
+        "independent). AV-grade model: (a) share of influential agents within "
         f"{INFLUENCE_NEAR_M:g} m (bins ending at <= {INFLUENCE_NEAR_M:g} m) - "
         f"{INFLUENCE_MAJORITY:g} > 0; (b) front / (front + side) - 0.5 > 0 and (c) "
         "front / (front + back) - 0.5 > 0 among influential agents; (d) back "
@@ -813,20 +815,46 @@ def influential_proportion(histogram: dict, bins: np.ndarray) -> float:
   return influential / agents if agents else math.nan
 
 
+def per_row_counts(
+    rows: Sequence[dict], histogram_name: str, select
+) -> list[tuple[float, float]]:
+  """(successes, trials) of each row with influence metrics (one per seed).
+
+  Args:
+    rows: result rows; those without influence are skipped.
+    histogram_name: "by_distance", "by_bearing" or "by_sector".
+    select: histogram dict -> (successes, trials), e.g. `influential_counts`
+      over some bins.
+  """
+  return [
+      select(row["influence"][histogram_name])
+      for row in rows
+      if row.get("influence")
+  ]
+
+
 def share_check(
-    name: str, successes: float, trials: float, threshold: float, runs: int
+    name: str, counts: Sequence[tuple[float, float]], threshold: float
 ) -> Check:
-  """Check of "successes / trials > threshold" with the Wilson interval."""
+  """Check of "successes / trials > threshold", (successes, trials) per seed:
+  the Wilson interval of the pooled counts widened by the seeds' spread
+  (`intervals.proportion_with_seeds`)."""
+  successes = sum(k for k, _ in counts)
+  trials = sum(n for _, n in counts)
   if trials <= 0:
     return untested(name, "no influential agent")
-  low, high = intervals.wilson_interval(successes, trials)
-  share = successes / trials
-  interval = Interval(
-      share - threshold, low - threshold, high - threshold, runs
+  share = intervals.proportion_with_seeds(counts)
+  interval = share._replace(
+      estimate=share.estimate - threshold,
+      low=share.low - threshold,
+      high=share.high - threshold,
   )
-  verdict, reason = judge(interval, min_seeds=1)
+  verdict, reason = judge(interval)
   return Check(
-      f"{name} (share {fmt(share)} of {int(trials)})", interval, verdict, reason
+      f"{name} (share {fmt(successes / trials)} of {int(trials)})",
+      interval,
+      verdict,
+      reason,
   )
 
 
@@ -853,10 +881,15 @@ def _outside_check(
   )
   if not (n_av and n_model):
     return untested(name, f"no agent {where}")
-  interval = intervals.proportion_difference_interval(
-      k_av, n_av, k_model, n_model
+
+  def select(histogram):
+    return influential_counts(histogram, bins)
+
+  interval = intervals.proportion_difference_with_seeds(
+      per_row_counts(av.rows, histogram_name, select),
+      per_row_counts(model.rows, histogram_name, select),
   )
-  verdict, reason = judge(interval, min_seeds=1)
+  verdict, reason = judge(interval)
   return Check(
       f"{name} ({fmt(k_av / n_av)} vs {fmt(k_model / n_model)})",
       interval,
@@ -882,7 +915,7 @@ def influence_finding(groups: dict[Setting, Group]) -> Finding:
   av = run_groups.find_group(with_influence, av_hours[0], AV_GRADE, False)
   pooled = run_groups.pooled_influence(av.rows)
   runs = pooled["runs"]
-  distance, sector = pooled["by_distance"], pooled["by_sector"]
+  distance = pooled["by_distance"]
   influential = _influential(distance)
   total = float(influential.sum())
   lines = [
@@ -891,34 +924,42 @@ def influence_finding(groups: dict[Setting, Group]) -> Finding:
       f"influential (very {int(distance['very'].sum())}, slightly "
       f"{int(distance['slightly'].sum())})."
   ]
-  near = float(
-      influential[
-          distance_bins_within(distance["edges"], INFLUENCE_NEAR_M)
-      ].sum()
-  )
-  by_sector = dict(zip(sector["edges"], _influential(sector)))
-  sector_total = float(sum(by_sector.values()))
-  front, side, back = (float(by_sector[k]) for k in ("front", "side", "back"))
+  near_bins = distance_bins_within(distance["edges"], INFLUENCE_NEAR_M)
+
+  def near_share(histogram):
+    counts = _influential(histogram)
+    return float(counts[near_bins].sum()), float(counts.sum())
+
+  def sector_share(numerator, denominator):
+    def select(histogram):
+      counts = dict(zip(histogram["edges"], _influential(histogram)))
+      return (
+          float(sum(counts[k] for k in numerator)),
+          float(sum(counts[k] for k in denominator)),
+      )
+
+    return per_row_counts(av.rows, "by_sector", select)
+
   checks = [
       share_check(
           f"(a) within {INFLUENCE_NEAR_M:g} m - {INFLUENCE_MAJORITY:g}",
-          near,
-          total,
+          per_row_counts(av.rows, "by_distance", near_share),
           INFLUENCE_MAJORITY,
-          runs,
       ),
       share_check(
-          "(b) front / (front + side) - 0.5", front, front + side, 0.5, runs
+          "(b) front / (front + side) - 0.5",
+          sector_share(("front",), ("front", "side")),
+          0.5,
       ),
       share_check(
-          "(c) front / (front + back) - 0.5", front, front + back, 0.5, runs
+          "(c) front / (front + back) - 0.5",
+          sector_share(("front",), ("front", "back")),
+          0.5,
       ),
       share_check(
           f"(d) back share - {INFLUENCE_BEHIND_MIN_SHARE:g}",
-          back,
-          sector_total,
+          sector_share(("back",), ("front", "side", "back")),
           INFLUENCE_BEHIND_MIN_SHARE,
-          runs,
       ),
   ]
   ran = {"range": False, "fov": False}

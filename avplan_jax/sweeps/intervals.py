@@ -8,9 +8,10 @@ resampling *scenes*, never frames.
 * Metrics and contrasts of cells (`contrast_interval`): a paired bootstrap
   over scenes and a t interval over seeds, added in quadrature; a level of
   cells (`level_interval`) is held at >= 0.
-Event rates of one cell (`rate_interval`): exact Poisson (Garwood).
+* Event rates of one cell (`rate_interval`): exact Poisson (Garwood).
 * Proportions (`wilson_interval`, `proportion_difference_interval`): Wilson
-  and Newcombe score intervals.
+  and Newcombe score intervals; pooled over seeds (`proportion_with_seeds`,
+  `proportion_difference_with_seeds`) widened by the seeds' spread.
 
 Each function's docstring gives the details.
 """
@@ -147,6 +148,90 @@ def proportion_difference_interval(
   low = difference - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
   high = difference + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
   return Interval(difference, low, high, seeds=1)
+
+
+def seed_half_width(
+    groups: Sequence[Sequence[float]],
+    weights: Sequence[float],
+    level: float = LEVEL,
+) -> float:
+  """Student-t half-width over seeds of sum_g w_g mean(groups[g]).
+
+  Each group holds one value per seed of an independent cell (different
+  trainings, not paired by seed): standard error sqrt(sum_g w_g^2 s_g^2 / n_g)
+  with the per-group sample std s_g (ddof 1), times the t quantile with
+  min(n_g) - 1 degrees of freedom. NaN if a group has fewer than 2 values.
+  """
+  counts = [len(g) for g in groups]
+  if not counts or min(counts) < 2:
+    return math.nan
+  variance = sum(
+      w**2 * float(np.var(g, ddof=1)) / len(g) for g, w in zip(groups, weights)
+  )
+  return t_quantile(min(counts) - 1, level) * math.sqrt(variance)
+
+
+def _share_groups(counts: Sequence[Sequence[tuple[float, float]]]):
+  """Per-seed shares k / n of each group (seeds without a trial left out)."""
+  return [[k / n for k, n in group if n > 0] for group in counts]
+
+
+def proportion_with_seeds(
+    counts: Sequence[tuple[float, float]], level: float = LEVEL
+) -> Interval:
+  """A share pooled over seeds, (successes, trials) per seed: Wilson interval
+  of the pooled counts (the sampling of agents) widened by the seed spread of
+  the per-seed shares (`seed_half_width`), the two in quadrature on each side.
+
+  One seed: the Wilson interval alone, `seed_noise` False.
+  """
+  successes = sum(k for k, _ in counts)
+  trials = sum(n for _, n in counts)
+  if trials <= 0:
+    return NO_VALUE
+  share = successes / trials
+  low, high = wilson_interval(successes, trials, level)
+  shares = _share_groups([counts])
+  seed_part = seed_half_width(shares, [1.0], level)
+  return _widened(
+      Interval(share, low, high, len(shares[0])), seed_part, low=0.0, high=1.0
+  )
+
+
+def proportion_difference_with_seeds(
+    first: Sequence[tuple[float, float]],
+    second: Sequence[tuple[float, float]],
+    level: float = LEVEL,
+) -> Interval:
+  """p1 - p2 of shares pooled over seeds ((successes, trials) per seed of two
+  independent cells): Newcombe's interval of the pooled counts widened in
+  quadrature by the seed spread of the per-seed shares (`seed_half_width`)."""
+  k1, n1 = (sum(c[i] for c in first) for i in (0, 1))
+  k2, n2 = (sum(c[i] for c in second) for i in (0, 1))
+  pooled = proportion_difference_interval(k1, n1, k2, n2, level)
+  if not math.isfinite(pooled.estimate):
+    return pooled
+  shares = _share_groups([first, second])
+  seed_part = seed_half_width(shares, [1.0, -1.0], level)
+  return _widened(pooled._replace(seeds=min(len(g) for g in shares)), seed_part)
+
+
+def _widened(
+    interval: Interval,
+    seed_part: float,
+    low: float = -math.inf,
+    high: float = math.inf,
+) -> Interval:
+  """`interval` with a seed half-width added in quadrature on each side, held
+  within [low, high]; unchanged (seed_noise False) if `seed_part` is NaN."""
+  if not math.isfinite(seed_part):
+    return interval
+  e = interval.estimate
+  return interval._replace(
+      low=max(low, e - math.hypot(e - interval.low, seed_part)),
+      high=min(high, e + math.hypot(interval.high - e, seed_part)),
+      seed_noise=True,
+  )
 
 
 def poisson_interval(events: int, level: float = LEVEL) -> tuple[float, float]:
@@ -425,11 +510,9 @@ def contrast_interval(
   seed_noise = min(counts) >= 2
   h_seed = 0.0
   if seed_noise:
-    variance = sum(
-        t.weight**2 * float(np.var([v for _, v in u], ddof=1)) / len(u)
-        for t, u in zip(terms, used)
+    h_seed = seed_half_width(
+        [[v for _, v in u] for u in used], [t.weight for t in terms], level
     )
-    h_seed = t_quantile(min(counts) - 1, level) * math.sqrt(variance)
   scene_part = _scene_offsets(
       terms, [[r for r, _ in u] for u in used], metric, draws, level
   )
