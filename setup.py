@@ -42,6 +42,9 @@ TEST_REQUIRES = [
     "nbformat>=5.9",
     "nbclient>=0.10",
     "ipykernel>=6.29",
+    # tests/conftest.py bounds JAX's persistent compilation cache, which needs
+    # it for that but does not declare it.
+    "filelock>=3.12",
     # Style kept by tools (.ci/run checks both before the tests): ruff lints
     # (ruff.toml), pyink formats (pyink.toml). Pinned: a new formatter version
     # may format differently, and the check must not move under a commit.
