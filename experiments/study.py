@@ -2,13 +2,15 @@ r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
 
   python -m experiments.study --workdir /tmp/study --hours 2     # one sitting
   python -m experiments.study --workdir /tmp/study --dry_run     # what is left
+  python -m experiments.study --workdir /tmp/study --rewrite_reports  # views only
 
 Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few
 cells in WORKDIR/<sweep>/; its rows, summary, report and figures are then
 published to RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv (cells,
 commit, machine, wall time). Published rows are picked up by the next sitting,
 so committing results/ carries the study across machines and sessions. No part
-starts after --hours; the one in flight finishes.
+starts after --hours; the one in flight finishes. --rewrite_reports remakes the
+published summaries, reports and figures from their rows with this code.
 """
 
 import os
@@ -31,11 +33,21 @@ _HOURS = flags.DEFINE_float(
     "hours", float("inf"), "Start no part after this many hours."
 )
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "List the parts and stop.")
+_REWRITE = flags.DEFINE_bool(
+    "rewrite_reports",
+    False,
+    "Rewrite the published summaries, reports and figures from their rows "
+    "with this code, and stop (trains nothing).",
+)
 flags.mark_flags_as_required(["workdir"])
 
 
 def main(argv):
   del argv
+  if _REWRITE.value:
+    for path in study.rewrite_published(os.path.abspath(_RESULTS.value)):
+      print(f"rewrote {path}")
+    return
   remaining = study.run_study(
       study_plan.parts(_PRESET.value),
       os.path.abspath(_WORKDIR.value),

@@ -14,6 +14,7 @@ from avplan_jax.workflows import sweep_runner as runner
 from avplan_jax.workflows import study
 from configs.sweeps import cell, make_sweep
 from configs.sweeps import study_plan
+from tests import sweep_rows
 
 
 def _sweep(name="toy", cells=("a", "b")):
@@ -269,3 +270,23 @@ def test_source_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
   assert study.source_commit(str(tmp_path)) == clean
   (tmp_path / "code.py").write_text("x = 2\n")
   assert study.source_commit(str(tmp_path)) == clean + "+dirty"
+
+
+def test_rewrite_published_remakes_views_from_the_rows(tmp_path):
+  published = tmp_path / "results"
+  grid = published / "grid"
+  sweep_rows.write_rows(
+      grid,
+      [sweep_rows.row("av", s, 1.0 + 0.01 * s) for s in range(3)]
+      + [sweep_rows.row("r20", s, 1.2, range_m=20.0) for s in range(3)],
+  )
+  (grid / "report.md").write_text("a report of older code")
+  (published / "empty").mkdir()  # no rows: left alone
+  written = study.rewrite_published(str(published))
+  assert written == [str(grid / "report.md")]
+  text = (grid / "report.md").read_text()
+  assert text.startswith("# Sweep report: grid") and "## Findings" in text
+  with open(grid / "summary.csv") as f:
+    cells = [row["cell"] for row in csv.DictReader(f)]
+  assert sorted(cells) == ["av", "r20"]
+  assert not os.listdir(published / "empty")

@@ -168,6 +168,28 @@ def publish(workdir: str, published: str) -> None:
       )
 
 
+def rewrite_published(results_root: str) -> list[str]:
+  """Rewrites every published sweep's summary, report and figures from its
+  rows, with this code; nothing is trained or evaluated.
+
+  The rows are the data; summaries and reports are views of them, so a change
+  to how they are computed (an interval, a check) reaches sweeps whose parts
+  are all done. Returns the report paths.
+  """
+  # matplotlib only when reporting (as the runner does).
+  from avplan_jax.workflows import sweep_report  # pylint: disable=g-import-not-at-top
+
+  written = []
+  for name in sorted(os.listdir(results_root)):
+    folder = os.path.join(results_root, name)
+    rows = results.read_rows(folder) if os.path.isdir(folder) else []
+    if not rows:
+      continue
+    results.write_summary(folder, results.summarise(rows))
+    written.append(sweep_report.write_report(folder))
+  return written
+
+
 def source_commit(repository: str) -> str:
   """The git commit of the code that runs ("+dirty" with local changes).
 
