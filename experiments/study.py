@@ -36,8 +36,8 @@ _DRY_RUN = flags.DEFINE_bool("dry_run", False, "List the parts and stop.")
 _REWRITE = flags.DEFINE_bool(
     "rewrite_reports",
     False,
-    "Rewrite the published summaries, reports and figures from their rows "
-    "with this code, and stop (trains nothing).",
+    "Rewrite the study's published summaries, reports and figures from "
+    "their rows with this code, and stop (trains nothing).",
 )
 flags.mark_flags_as_required(["workdir"])
 
@@ -45,7 +45,8 @@ flags.mark_flags_as_required(["workdir"])
 def main(argv):
   del argv
   if _REWRITE.value:
-    for path in study.rewrite_published(os.path.abspath(_RESULTS.value)):
+    names = sorted({part.name for part in study_plan.parts(_PRESET.value)})
+    for path in study.rewrite_published(os.path.abspath(_RESULTS.value), names):
       print(f"rewrote {path}")
     return
   remaining = study.run_study(

@@ -284,6 +284,7 @@ def test_rewrite_published_remakes_views_from_the_rows(tmp_path):
   (published / "empty").mkdir()  # no rows: left alone
   written = study.rewrite_published(str(published))
   assert written == [str(grid / "report.md")]
+  assert study.rewrite_published(str(published), ["empty"]) == []
   text = (grid / "report.md").read_text()
   assert text.startswith("# Sweep report: grid") and "## Findings" in text
   with open(grid / "summary.csv") as f:

@@ -168,19 +168,22 @@ def publish(workdir: str, published: str) -> None:
       )
 
 
-def rewrite_published(results_root: str) -> list[str]:
-  """Rewrites every published sweep's summary, report and figures from its
+def rewrite_published(
+    results_root: str, names: Sequence[str] | None = None
+) -> list[str]:
+  """Rewrites published sweeps' summaries, reports and figures from their
   rows, with this code; nothing is trained or evaluated.
 
   The rows are the data; summaries and reports are views of them, so a change
   to how they are computed (an interval, a check) reaches sweeps whose parts
-  are all done. Returns the report paths.
+  are all done. `names`: the sweeps (folders of `results_root`) to rewrite;
+  None = every folder with rows. Returns the report paths.
   """
   # matplotlib only when reporting (as the runner does).
   from avplan_jax.workflows import sweep_report  # pylint: disable=g-import-not-at-top
 
   written = []
-  for name in sorted(os.listdir(results_root)):
+  for name in sorted(os.listdir(results_root) if names is None else names):
     folder = os.path.join(results_root, name)
     rows = results.read_rows(folder) if os.path.isdir(folder) else []
     if not rows:
