@@ -115,9 +115,10 @@ def test_summary_mean_and_spread_over_seeds(tmp_path):
       and entry["ade_mean"] == 2.0
       and entry["ade_std"] == 1.0
   )
-  # 95 % interval over the 2 seeds (no per-scene data): 2 +- t(1) * s / sqrt(2).
+  # 95 % interval over the 2 seeds (no per-scene data): 2 +- t(1) * s / sqrt(2),
+  # its low bound (2 - 12.7 m) held at 0, the least an ADE can be.
   half = 12.7062 * math.sqrt(2.0) / math.sqrt(2.0)
-  assert entry["ade_low"] == pytest.approx(2.0 - half, rel=1e-5)
+  assert entry["ade_low"] == 0.0
   assert entry["ade_high"] == pytest.approx(2.0 + half, rel=1e-5)
   results.write_summary(str(tmp_path), [entry])
   assert (
