@@ -72,6 +72,13 @@ def without_neutral(tree: Mapping) -> dict:
   return out
 
 
+def with_neutral_fields(flat: Mapping) -> dict:
+  """Dotted fields of a saved config, with each `NEUTRAL_FIELDS` entry it
+  lacks set to its neutral value: a config saved before a field existed ran
+  at that value, whatever the field's default is now."""
+  return {**NEUTRAL_FIELDS, **flat}
+
+
 def stable_hash(payload) -> str:
   """12 hex digits of sha256 over the sorted-key JSON of `payload`."""
   text = json.dumps(payload, sort_keys=True, default=str)

@@ -15,6 +15,7 @@ from avplan_jax.data import tfds_builders
 from avplan_jax.sweeps import plan
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
+from avplan_jax.train import run_config
 from avplan_jax.train import state as state_lib
 from configs import base
 from tests import loader_records
@@ -190,6 +191,8 @@ def test_over_sample_records_with_a_worker_it_reads_what_the_records_hold(
 
 def test_config_chooses_the_loader():
   config = base.get_config()
+  assert provision.loaders(config) is grain_loader  # the default
+  config.data.loader = "builtin"
   assert provision.loaders(config) is loader
   config.data.loader = "grain"
   config.data.loader_workers = 3
@@ -207,8 +210,11 @@ def test_config_chooses_the_loader():
     provision.loaders(config)
 
 
-def test_loader_fields_at_their_defaults_leave_the_identity_as_it_was():
+def test_the_builtin_loader_leaves_the_identity_as_it_was():
+  # Rows made before the loader fields existed ran the builtin loader: at
+  # "builtin" and 0 workers the fields are not part of a config's identity.
   config = base.get_config()
+  config.data.loader = "builtin"
   as_saved_before = config_identity.as_json(config)
   assert "loader" not in as_saved_before["data"]
   assert "loader_workers" not in as_saved_before["data"]
@@ -216,9 +222,20 @@ def test_loader_fields_at_their_defaults_leave_the_identity_as_it_was():
   del old["data"]["loader"], old["data"]["loader_workers"]
   assert config_identity.differences(old, config) == []
   assert config_identity.config_hash(old) == config_identity.config_hash(config)
-  grain = base.get_config()
-  grain.data.loader = "grain"
+  grain = base.get_config()  # the default
   assert config_identity.differences(old, grain) == [
       ("data.loader", config_identity.MISSING, "grain")
   ]
   assert plan.training_key(grain) != plan.training_key(config)
+
+
+def test_a_run_saved_before_the_loader_fields_reloads_with_builtin(tmp_path):
+  saved = json.loads(base.get_config().to_json_best_effort())
+  del saved["data"]["loader"], saved["data"]["loader_workers"]
+  (tmp_path / "config.json").write_text(json.dumps(saved))
+  reloaded = run_config.load_run_config(str(tmp_path))
+  assert reloaded.data.loader == "builtin"
+  assert reloaded.data.loader_workers == 0
+  saved["data"]["loader"] = "grain"  # a saved value is kept
+  (tmp_path / "config.json").write_text(json.dumps(saved))
+  assert run_config.load_run_config(str(tmp_path)).data.loader == "grain"

@@ -291,3 +291,32 @@ def test_rewrite_published_remakes_views_from_the_rows(tmp_path):
     cells = [row["cell"] for row in csv.DictReader(f)]
   assert sorted(cells) == ["av", "r20"]
   assert not os.listdir(published / "empty")
+
+
+REPOSITORY = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_every_committed_study_row_is_its_runs_row_under_todays_plan():
+  # Guards the published study against a change of a default (the loader,
+  # a solver) that would silently orphan its rows: the next sitting would
+  # redo them, or mix two experiments in one sweep.
+  by_folder = {}
+  for part in study_plan.parts("study"):
+    for run in study.part_runs(part):
+      by_folder.setdefault(part.name, {})[run.name] = run
+  checked = 0
+  for folder, runs in by_folder.items():
+    rows_dir = os.path.join(REPOSITORY, "results", folder, "results")
+    if not os.path.isdir(rows_dir):
+      continue
+    for entry in sorted(os.listdir(rows_dir)):
+      if not entry.endswith(".json"):
+        continue
+      with open(os.path.join(rows_dir, entry)) as f:
+        row = json.load(f)
+      run = runs.get(row["run"])
+      assert run is not None, f"results/{folder}/results/{entry}: no such run"
+      assert runner.row_differences(row, run) == [], entry
+      checked += 1
+  assert checked > 0, "no committed study rows found under results/"
+

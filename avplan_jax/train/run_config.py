@@ -53,7 +53,9 @@ def load_run_config(workdir: str) -> ml_collections.ConfigDict:
   """The resolved config a training run saved as `{workdir}/config.json`.
 
   It is applied over the current base config, so fields added since the run
-  keep their defaults, and a field the base no longer has is an error.
+  keep their defaults (those of `config_identity.NEUTRAL_FIELDS` take their
+  neutral value, the one the run had), and a field the base no longer has is
+  an error.
 
   Raises:
     FileNotFoundError: no config.json (naming the path).
@@ -77,7 +79,9 @@ def load_run_config(workdir: str) -> ml_collections.ConfigDict:
     )
   try:
     return config_overrides.apply_overrides(
-        base.get_config(), config_identity.flatten(saved), where=path
+        base.get_config(),
+        config_identity.with_neutral_fields(config_identity.flatten(saved)),
+        where=path,
     )
   except (KeyError, TypeError) as e:
     raise ValueError(

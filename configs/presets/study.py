@@ -34,6 +34,10 @@ OVERRIDES = {
     # Log replay (the study's definition) and reactive IDM agents, side by side.
     "eval.closed_loop_agents": "both",
     "eval.influence_samples": 128,
+    # The study's rows were made with the builtin loader, before Grain became
+    # the default; Grain shuffles into another order, so the remaining parts
+    # keep the builtin one to stay one experiment with the published rows.
+    "data.loader": "builtin",
 }
 
 
