@@ -3,6 +3,7 @@ r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
   python -m experiments.study --workdir /tmp/study --hours 2     # one sitting
   python -m experiments.study --workdir /tmp/study --dry_run     # what is left
   python -m experiments.study --workdir /tmp/study --rewrite_reports  # views only
+  python -m experiments.study --workdir /tmp/study --plan sensor_mix   # issue 19
 
 Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few
 cells in WORKDIR/<sweep>/; its rows, summary, report and figures are then
@@ -23,6 +24,12 @@ from configs import presets
 from configs.sweeps import study_plan
 
 _PRESET = flags.DEFINE_enum("preset", "study", presets.NAMES, "Scale preset.")
+_PLAN = flags.DEFINE_enum(
+    "plan",
+    "study",
+    sorted(study_plan.PLANS),
+    "Which parts: the six experiments (study) or the sensor-mix sweep.",
+)
 _WORKDIR = flags.DEFINE_string(
     "workdir", None, "Scratch folder (trained models, evaluations)."
 )
@@ -44,13 +51,14 @@ flags.mark_flags_as_required(["workdir"])
 
 def main(argv):
   del argv
+  plan_parts = study_plan.PLANS[_PLAN.value](_PRESET.value)
   if _REWRITE.value:
-    names = sorted({part.name for part in study_plan.parts(_PRESET.value)})
+    names = sorted({part.name for part in plan_parts})
     for path in study.rewrite_published(os.path.abspath(_RESULTS.value), names):
       print(f"rewrote {path}")
     return
   remaining = study.run_study(
-      study_plan.parts(_PRESET.value),
+      plan_parts,
       os.path.abspath(_WORKDIR.value),
       os.path.abspath(_RESULTS.value),
       hours=_HOURS.value,

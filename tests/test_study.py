@@ -320,3 +320,15 @@ def test_every_committed_study_row_is_its_runs_row_under_todays_plan():
       checked += 1
   assert checked > 0, "no committed study rows found under results/"
 
+
+def test_the_sensor_mix_plan_runs_each_cell_of_its_sweep_once():
+  from configs.sweeps import sensor_mix
+
+  mix_parts = study_plan.PLANS["sensor_mix"]("quickstart")
+  assert {part.name for part in mix_parts} == {"sensor_mix"}
+  cells = [c for part in mix_parts for step in part.steps for c in step.cells]
+  expected = [
+      c["name"] for c in sensor_mix.get_config("quickstart").sweep.cells
+  ]
+  assert cells == expected  # one part per cell, in the sweep's order
+  assert study_plan.PLANS["study"] is study_plan.parts

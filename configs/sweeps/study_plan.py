@@ -10,6 +10,10 @@ FoV and fine-tuning checks compare along them); then one first test of each
 other finding (`PROBE_CELLS`): agent influence, the noisiest geometric cell and
 quantity vs quality (the most expensive: its 10x cells train on ten times the
 data); then the rest of the grid and of each sweep.
+
+`PLANS` names the plans `experiments.study --plan` runs: the study, and the
+sensor-mix sweep that builds on it (`sensor_mix_parts`, issue 19), run the
+same way into results/sensor_mix/.
 """
 
 from avplan_jax.sweeps import parts as study
@@ -20,6 +24,7 @@ from configs.sweeps import (
     quality_grid,
     quantity_quality,
     range_fov_name,
+    sensor_mix,
 )
 
 
@@ -115,3 +120,12 @@ def parts(preset="study"):
       + geometric_rest
       + quantity_rest
   )
+
+
+def sensor_mix_parts(preset="study"):
+  """The sensor-mix sweep, one part per cell: the single profiles, then the
+  mixes, then the cheap profiles at more hours (the dearest last)."""
+  return study.parts_of("sensor_mix", sensor_mix.get_config(preset))
+
+
+PLANS = {"study": parts, "sensor_mix": sensor_mix_parts}
