@@ -11,7 +11,8 @@ published to RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv (cells,
 commit, machine, wall time). Published rows are picked up by the next sitting,
 so committing results/ carries the study across machines and sessions. No part
 starts after --hours; the one in flight finishes. --rewrite_reports remakes the
-published summaries, reports and figures from their rows with this code.
+published summaries, reports and figures from their rows with this code, and
+RESULTS/FINDINGS.md, the six findings on one page (`study_findings`).
 """
 
 import os
@@ -54,8 +55,12 @@ def main(argv):
   plan_parts = study_plan.PLANS[_PLAN.value](_PRESET.value)
   if _REWRITE.value:
     names = sorted({part.name for part in plan_parts})
-    for path in study.rewrite_published(os.path.abspath(_RESULTS.value), names):
+    results_root = os.path.abspath(_RESULTS.value)
+    for path in study.rewrite_published(results_root, names):
       print(f"rewrote {path}")
+    page = study.write_findings_page(results_root, plan_parts)
+    if page:
+      print(f"rewrote {page}")
     return
   remaining = study.run_study(
       plan_parts,

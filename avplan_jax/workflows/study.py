@@ -37,6 +37,7 @@ from avplan_jax.evaluation import report
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.workflows import study_findings
 from avplan_jax.workflows import sweep_runner as runner
 
 # Files of a sweep workdir that are published beside its rows.
@@ -309,6 +310,26 @@ def run_study(
             "wall_s": round(clock() - started, 1),
         },
     )
+    write_findings_page(results_root, parts)
     if pending_runs(part, scratch):
       remaining.append(part)
   return remaining
+
+
+def planned_runs(parts: Sequence[parts_lib.Part]) -> dict[str, int]:
+  """{published folder: runs the parts hold for it}."""
+  planned = {}
+  for part in parts:
+    planned[part.name] = planned.get(part.name, 0) + len(part_runs(part))
+  return planned
+
+
+def write_findings_page(
+    results_root: str, parts: Sequence[parts_lib.Part]
+) -> str | None:
+  """RESULTS/FINDINGS.md (`study_findings`) if `parts` are the study's (a
+  plan holding every sweep the page reads); else nothing. Returns its path."""
+  planned = planned_runs(parts)
+  if not set(study_findings.source_sweeps()) <= set(planned):
+    return None
+  return study_findings.write_findings(results_root, planned)

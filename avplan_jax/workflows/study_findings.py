@@ -1,0 +1,141 @@
+"""The study's six findings on one page: RESULTS/FINDINGS.md.
+
+Each finding is read from the published sweep made for it (`SOURCES`) with the
+same checks as that sweep's own report (`sweeps/findings.py`), so the page
+repeats no number by hand: for each finding it gives the paper's claim, the
+verdict, every check with its 95 % interval, and the rows it rests on. While
+runs of the plan are missing it says how many, and calls every verdict
+provisional. It is a view of the rows, remade by `python -m experiments.study
+--rewrite_reports` and after every published part.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Mapping
+
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import results
+from avplan_jax.sweeps import run_groups
+
+FINDINGS_FILE = "FINDINGS.md"
+
+# (finding, its check, the published sweep it is read from), in the paper's
+# order. The fine-tuning finding is the grid's (the quantity sweep's
+# fine-tuned 10x cells serve its own check (c), not this one).
+SOURCES = (
+    ("range", findings.range_finding, "quality_grid"),
+    ("fov", findings.fov_finding, "quality_grid"),
+    ("geometry", findings.geometry_finding, "geometric"),
+    ("finetune", findings.finetune_finding, "quality_grid"),
+    ("quantity", findings.quantity_finding, "quantity_quality"),
+    ("influence", findings.influence_finding, "influence"),
+)
+
+
+def source_sweeps() -> list[str]:
+  """The published sweeps the page reads, each once, in `SOURCES` order."""
+  return list(dict.fromkeys(sweep for _, _, sweep in SOURCES))
+
+
+def read_findings(
+    results_root: str,
+) -> list[tuple[findings.Finding, str, int]]:
+  """(finding, source sweep, rows it was read from) for each of the six."""
+  rows_of = {
+      sweep: results.read_rows(os.path.join(results_root, sweep))
+      for sweep in source_sweeps()
+  }
+  out = []
+  for _, check, sweep in SOURCES:
+    rows = rows_of[sweep]
+    out.append((check(run_groups.group_by_setting(rows)), sweep, len(rows)))
+  return out
+
+
+def _progress_lines(
+    counts: Mapping[str, int], planned: Mapping[str, int] | None
+) -> list[str]:
+  if planned is None:
+    return []
+  missing = {
+      sweep: planned[sweep] - counts.get(sweep, 0)
+      for sweep in source_sweeps()
+      if planned.get(sweep, 0) > counts.get(sweep, 0)
+  }
+  if not missing:
+    return ["Every run of the study's plan has its row.", ""]
+  done = sum(min(counts.get(s, 0), planned.get(s, 0)) for s in planned)
+  return [
+      f"**Provisional: {done} of {sum(planned.values())} runs of the plan "
+      "are published** (missing: "
+      + ", ".join(f"{sweep} {n}" for sweep, n in missing.items())
+      + "). A verdict can change when they are in.",
+      "",
+  ]
+
+
+def render_findings(
+    results_root: str, planned: Mapping[str, int] | None = None
+) -> str:
+  """The page's markdown text.
+
+  Args:
+    results_root: the folder holding the published sweeps.
+    planned: runs the study's plan holds per published sweep (None: the page
+      does not say whether the study is complete).
+  """
+  read = read_findings(results_root)
+  counts = {sweep: rows for _, sweep, rows in read}
+  out = [
+      "# The study's findings",
+      "",
+      'Chen et al., "What data do we need for training an AV motion planner?" '
+      "(ICRA 2021), checked on the study's rows published under `results/` "
+      "(`configs/presets/study.py`). Written from the rows by `python -m "
+      "experiments.study --rewrite_reports`; the criteria are fixed in "
+      "`avplan_jax/sweeps/findings.py`. Each sweep's `report.md` has its "
+      "scale, precision and every cell.",
+      "",
+  ]
+  out += _progress_lines(counts, planned)
+  out += [
+      "| # | finding | the paper | verdict here | read from |",
+      "|---|---|---|---|---|",
+  ]
+  for number, (finding, sweep, rows) in enumerate(read, start=1):
+    verdict = finding.verdict or "not testable"
+    out.append(
+        f"| {number} | {finding.title} | {finding.claim} | {verdict} | "
+        f"[{sweep}]({sweep}/report.md), {rows} rows |"
+    )
+  out.append("")
+  for number, (finding, _, _) in enumerate(read, start=1):
+    out += [
+        f"## {number}. {finding.title}: {finding.verdict or 'not testable'}",
+        "",
+    ]
+    out += [f"- {line}" for line in finding.lines]
+    out.append("")
+    if finding.table:
+      out += [finding.table, ""]
+  return "\n".join(out)
+
+
+def write_findings(
+    results_root: str, planned: Mapping[str, int] | None = None
+) -> str | None:
+  """Writes RESULTS/FINDINGS.md (atomically); returns its path, or None if
+  no source sweep has rows."""
+  if not any(
+      results.read_rows(os.path.join(results_root, sweep))
+      for sweep in source_sweeps()
+  ):
+    return None
+  text = render_findings(results_root, planned)
+  path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    f.write(text)
+  os.replace(tmp, path)
+  return path

@@ -1,0 +1,92 @@
+"""The study's findings page: each finding read from its own sweep's rows."""
+
+import math
+
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import run_groups
+from avplan_jax.workflows import study
+from avplan_jax.workflows import study_findings
+from configs.sweeps import study_plan
+from tests import sweep_rows
+
+THREE = (-0.0625, 0.0, 0.0625)  # per-seed ADE offsets
+
+
+def _grid(ade_of_range):
+  """The 4 x 4 grid, 3 seeds; collision rates twice as high where ADE is."""
+  low = min(ade_of_range.values())
+  return sweep_rows.grid_rows(
+      lambda r, f: ade_of_range[r],
+      lambda r, f: 0.0625 if ade_of_range[r] > low else 0.03125,
+      seed_offsets=THREE,
+  )
+
+
+def test_findings_are_read_from_their_own_sweeps(tmp_path):
+  grid = _grid({20.0: 2.0, 40.0: 1.0, 60.0: 1.0, math.inf: 1.0})
+  sweep_rows.write_rows(tmp_path / "quality_grid", grid)
+  # A contradicting grid in another sweep's folder must not reach the range
+  # finding: each finding has one source.
+  reversed_grid = _grid({20.0: 1.0, 40.0: 2.0, 60.0: 2.0, math.inf: 2.0})
+  sweep_rows.write_rows(tmp_path / "geometric", reversed_grid)
+  read = study_findings.read_findings(str(tmp_path))
+  assert [f.key for f, _, _ in read] == [
+      "range",
+      "fov",
+      "geometry",
+      "finetune",
+      "quantity",
+      "influence",
+  ]
+  by_key = {f.key: (f, sweep, rows) for f, sweep, rows in read}
+  own = findings.range_finding(run_groups.group_by_setting(grid))
+  assert by_key["range"][0].verdict == own.verdict == findings.REPRODUCED
+  assert by_key["range"][0].lines == own.lines
+  assert by_key["range"][1:] == ("quality_grid", len(grid))
+  assert by_key["quantity"][0].verdict is None  # no rows in its folder
+  assert by_key["quantity"][1:] == ("quantity_quality", 0)
+
+
+def test_the_page_says_what_is_missing_and_when_nothing_is(tmp_path):
+  grid = _grid({20.0: 2.0, 40.0: 1.0, 60.0: 1.0, math.inf: 1.0})
+  sweep_rows.write_rows(tmp_path / "quality_grid", grid)
+  planned = {
+      "quality_grid": len(grid) + 6,
+      "geometric": 3,
+      "quantity_quality": 0,
+      "influence": 0,
+  }
+  path = study_findings.write_findings(str(tmp_path), planned)
+  text = open(path, encoding="utf-8").read()
+  assert path == str(tmp_path / "FINDINGS.md")
+  assert (
+      f"**Provisional: {len(grid)} of {len(grid) + 9} runs of the plan are "
+      "published** (missing: quality_grid 6, geometric 3)"
+  ) in text
+  assert (
+      "| 1 | Range | " + findings.CLAIMS["range"][1] + " | reproduced | "
+      f"[quality_grid](quality_grid/report.md), {len(grid)} rows |"
+  ) in text
+  assert "| 5 | Quantity vs quality |" in text and "not testable" in text
+  assert "## 1. Range: reproduced" in text
+  complete = {**planned, "quality_grid": len(grid), "geometric": 0}
+  study_findings.write_findings(str(tmp_path), complete)
+  text = open(path, encoding="utf-8").read()
+  assert "Provisional" not in text
+  assert "Every run of the study's plan has its row." in text
+
+
+def test_no_rows_no_page_and_other_plans_write_none(tmp_path):
+  assert study_findings.write_findings(str(tmp_path)) is None
+  sweep_rows.write_rows(
+      tmp_path / "quality_grid",
+      _grid({20.0: 2.0, 40.0: 1.0, 60.0: 1.0, math.inf: 1.0}),
+  )
+  mix = study_plan.PLANS["sensor_mix"]("quickstart")
+  assert study.write_findings_page(str(tmp_path), mix) is None
+  assert not (tmp_path / "FINDINGS.md").exists()
+  page = study.write_findings_page(
+      str(tmp_path), study_plan.parts("quickstart")
+  )
+  assert page == str(tmp_path / "FINDINGS.md")
+  assert "runs of the plan are published" in open(page).read()
