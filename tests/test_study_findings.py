@@ -1,6 +1,7 @@
 """The study's findings page: each finding read from its own sweep's rows."""
 
 import math
+import os
 
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import run_groups
@@ -90,3 +91,26 @@ def test_no_rows_no_page_and_other_plans_write_none(tmp_path):
   )
   assert page == str(tmp_path / "FINDINGS.md")
   assert "runs of the plan are published" in open(page).read()
+
+
+REPOSITORY = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_the_readme_table_gives_the_published_verdicts():
+  # The README's results table is written by hand; its verdict column must
+  # say what the committed rows say, finding by finding.
+  with open(os.path.join(REPOSITORY, "README.md"), encoding="utf-8") as f:
+    readme = f.read()
+  section = readme[readme.index("## Results so far") :].splitlines()
+  first = next(i for i, line in enumerate(section) if line.startswith("|"))
+  table = []
+  for line in section[first:]:
+    if not line.startswith("|"):
+      break
+    table.append(line)
+  cells = [line.strip("|").split(" | ") for line in table[2:]]  # no header
+  read = study_findings.read_findings(os.path.join(REPOSITORY, "results"))
+  assert len(cells) == len(read) == 6
+  for row, (finding, sweep, _) in zip(cells, read):
+    published = finding.verdict or "not testable"
+    assert row[-1].strip().startswith(published), (finding.title, sweep)
