@@ -274,6 +274,21 @@ def simulate(
   return recorder.log(setups, peds)
 
 
+def _scatter_pairs(table: np.ndarray, where: np.ndarray, pairs: np.ndarray):
+  """table.reshape(-1, 2)[where] = pairs, for a table (..., 2) and pairs (n, 2)
+  of its dtype.
+
+  Each pair is moved as one opaque item of twice the element size: numpy's
+  fancy assignment of 1-D items is ~5x faster than of rows, and the copy is bit
+  for bit the same.
+  """
+  item = np.dtype((np.void, 2 * table.dtype.itemsize))
+  flat = table.reshape(-1, 2)  # a view (the tables are contiguous)
+  flat.view(item).reshape(-1)[where] = (
+      np.ascontiguousarray(pairs, table.dtype).view(item).reshape(-1)
+  )
+
+
 class _Recorder:
   """What `simulate` logs frame by frame, assembled into a `SimLog` at the end.
 
@@ -415,9 +430,9 @@ class _Recorder:
 
     frame = np.repeat(np.arange(num_frames), self.rows_per_frame)
     where = (frame * num_scenes + cells // capacity) * num_objects + slot - 1
-    object_xy.reshape(-1, 2)[where] = np.concatenate(self.xy)
+    _scatter_pairs(object_xy, where, np.concatenate(self.xy))
     object_yaw.reshape(-1)[where] = np.concatenate(self.yaw)
-    object_velocity.reshape(-1, 2)[where] = np.concatenate(self.velocity)
+    _scatter_pairs(object_velocity, where, np.concatenate(self.velocity))
     present.reshape(-1)[where] = True
     slots = slice(1, vehicle_objects + 1)
     kind[:, :vehicle_objects] = self.slot_kind.reshape(num_scenes, -1)[:, slots]
