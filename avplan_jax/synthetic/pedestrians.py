@@ -31,6 +31,9 @@ class PedestrianNetwork:
 
   Attributes:
     points: (NE, 3, 2) edge polylines [m]; piece: (NE, 2) piece lengths [m].
+    piece_heading: (NE, 2) direction of each piece [rad]; piece_normal:
+      (NE, 2, 2) its unit normal to the left (tabled once: `edge_pose` would
+      otherwise recompute them for every pedestrian at every frame).
     length: (NE,) [m]; ends: (NE, 2) start and end node.
     crosswalk: (NE,) crosswalk of a crossing edge, -1 otherwise.
     node_edges: (NN, MAX_NODE_EDGES) edges at each node, -1 padding.
@@ -39,6 +42,8 @@ class PedestrianNetwork:
 
   points: np.ndarray
   piece: np.ndarray
+  piece_heading: np.ndarray
+  piece_normal: np.ndarray
   length: np.ndarray
   ends: np.ndarray
   crosswalk: np.ndarray
@@ -48,7 +53,10 @@ class PedestrianNetwork:
 
 def build_pedestrian_network(city: cm.CityMap) -> PedestrianNetwork:
   points = city.ped_edge_points
-  piece = np.linalg.norm(np.diff(points, axis=1), axis=-1)
+  delta = np.diff(points, axis=1)  # (NE, 2, 2) the pieces
+  piece = np.linalg.norm(delta, axis=-1)
+  heading = np.arctan2(delta[..., 1], delta[..., 0])
+  normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
   node_edges = np.full((len(city.ped_nodes), MAX_NODE_EDGES), -1, np.int32)
   degree = np.zeros(len(city.ped_nodes), np.int32)
   for e, (a, b) in enumerate(city.ped_edges):
@@ -58,6 +66,8 @@ def build_pedestrian_network(city: cm.CityMap) -> PedestrianNetwork:
   return PedestrianNetwork(
       points=points,
       piece=piece,
+      piece_heading=heading,
+      piece_normal=normal,
       length=piece.sum(axis=1),
       ends=city.ped_edges,
       crosswalk=city.ped_edge_crosswalk,
@@ -116,10 +126,10 @@ def edge_pose(
   along = np.where(second, u - first, u)
   frac = np.minimum(np.maximum(along / np.maximum(piece, 1e-6), 0.0), 1.0)
   delta = end - start
-  heading = np.arctan2(delta[..., 1], delta[..., 0])
-  normal = np.empty(delta.shape)
-  normal[..., 0] = -np.sin(heading)
-  normal[..., 1] = np.cos(heading)
+  # Flat piece indices (edge, k), as the points' above.
+  piece_index = 2 * edge + second
+  heading = network.piece_heading.reshape(-1).take(piece_index)
+  normal = network.piece_normal.reshape(-1, 2).take(piece_index, axis=0)
   return start + delta * frac[..., None] + normal * lateral[..., None], heading
 
 
