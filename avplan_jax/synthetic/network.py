@@ -461,7 +461,8 @@ def lane_pose(
       point
   ) + frac * heading_table.take(point + 1)
   xy = p0 + (p1 - p0) * frac[..., None]
-  normal = np.empty(xy.shape)
-  normal[..., 0] = -np.sin(heading)
-  normal[..., 1] = np.cos(heading)
-  return xy + normal * lateral[..., None], heading
+  # Moved along the normal (-sin, cos) coordinate by coordinate: no normal
+  # array, and x - sin * lateral is bit for bit x + (-sin) * lateral.
+  xy[..., 0] -= np.sin(heading) * lateral
+  xy[..., 1] += np.cos(heading) * lateral
+  return xy, heading
