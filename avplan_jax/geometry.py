@@ -87,6 +87,16 @@ def box_corners(pose, extent):
 _UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
+def length_np(vectors: np.ndarray) -> np.ndarray:
+  """Host (numpy) lengths (...) of planar vectors (..., 2).
+
+  Bit for bit `np.linalg.norm(vectors, axis=-1)` (the square root of x * x +
+  y * y), several times faster: numpy reduces a length-2 axis slowly.
+  """
+  x, y = vectors[..., 0], vectors[..., 1]
+  return np.sqrt(x * x + y * y)
+
+
 def box_corners_np(
     xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray
 ) -> np.ndarray:

@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 
+from avplan_jax import geometry
 from avplan_jax.data import l5_format
 from avplan_jax.data import structs
 from avplan_jax.synthetic import agent_types
@@ -312,7 +313,7 @@ def _face_rows(city: cm.CityMap, log):
   green) with the lit face ACTIVE and the others INACTIVE.
   """
   ego = log.ego_xy[:, :, None]  # (S, F, 1, 2)
-  distance = np.linalg.norm(city.light_position[None, None] - ego, axis=-1)
+  distance = geometry.length_np(city.light_position[None, None] - ego)
   seen = distance < RANGE_M  # (S, F, NT)
   scene, frame, light = np.nonzero(seen)
   colour = log.light_colour[scene, frame, light]

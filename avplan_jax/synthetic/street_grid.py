@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 
+from avplan_jax import geometry
 from avplan_jax.synthetic import city_map as cm
 
 # Lane use of each lane of an approach, by lane count (inner lane first).
@@ -141,7 +142,7 @@ def _remove_some(rng, segments, num_nodes, fraction):
 
 
 def unit(v: np.ndarray) -> np.ndarray:
-  return v / np.linalg.norm(v, axis=-1, keepdims=True)
+  return v / geometry.length_np(v)[..., None]
 
 
 def left_normal(d: np.ndarray) -> np.ndarray:
