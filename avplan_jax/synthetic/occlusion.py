@@ -210,6 +210,15 @@ def nearest_occluders(
   return table
 
 
+def _row_counts(mask: np.ndarray) -> np.ndarray:
+  """(n,) int64 true entries in each row of mask (n, k), added column by
+  column: numpy reduces a short last axis several times slower."""
+  count = mask[:, 0].astype(np.int64)
+  for k in range(1, mask.shape[1]):
+    count += mask[:, k]
+  return count
+
+
 def visible_fraction(
     sil: Silhouettes, walls: np.ndarray, occludes: np.ndarray
 ) -> np.ndarray:
@@ -231,7 +240,7 @@ def visible_fraction(
   seen = sil.near[:, None] <= walls.reshape(-1).take(cell)
   # What walls hide entirely neither shows nor hides anything: vehicles are
   # checked among the rest only.
-  rest = np.flatnonzero(seen.any(axis=1))
+  rest = np.flatnonzero(_row_counts(seen))
   sub, cell, seen_rest = _subset(sil, rest), cell[rest], seen[rest]
   near, elevation = sub.near[:, None], sub.elevation[:, None]
   occludes = occludes.take(rest)
@@ -247,5 +256,5 @@ def visible_fraction(
         & (sub.elevation.take(other) >= elevation)
     )
   fraction = np.zeros(len(sil.near), np.float32)
-  fraction[rest] = seen_rest.mean(axis=1)
+  fraction[rest] = _row_counts(seen_rest) / seen_rest.shape[1]
   return fraction
