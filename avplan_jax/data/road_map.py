@@ -105,7 +105,9 @@ def save_road_map(road_map: RoadMap, path: str) -> None:
   }
   tmp = path + ".tmp"
   with open(tmp, "w") as f:
-    json.dump(payload, f)
+    # dumps, not dump: the same text, from json's C encoder (dump streams
+    # through the pure-Python one, ~3x slower on a city's polylines).
+    f.write(json.dumps(payload))
   os.replace(tmp, path)
 
 
