@@ -266,3 +266,52 @@ def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
       )
       == two_scene_dataset
   )
+
+
+# What seed 3 makes (the two tiny scenes of `two_scene_dataset`), as the
+# float64 sum of |value| per numeric field of each zarr array. Pinned because a
+# change of the world would give a later sitting of the study (which generates
+# its data afresh on a new machine) other data than the rows already
+# published, with nothing in any config to show it. A deliberate change of the
+# world updates these numbers and says so. Sums at rtol 1e-9, not bytes: the
+# world is meant to be the same, not a numpy build's last bit of a sine.
+WORLD_FINGERPRINT = {
+    "agents.rows": 671.0,
+    "agents.centroid": 274165.8901804767,
+    "agents.extent": 5616.9205031991005,
+    "agents.yaw": 1114.407078385353,
+    "agents.velocity": 2866.9948257999495,
+    "agents.track_id": 4961.0,
+    "agents.label_probabilities": 670.9999998807907,
+    "frames.rows": 60.0,
+    "frames.timestamp": 9.6000001887e19,
+    "frames.agent_index_interval": 32711.0,
+    "frames.traffic_light_faces_index_interval": 0.0,
+    "frames.ego_translation": 24993.4950828422,
+    "frames.ego_rotation": 181.59334455896027,
+    "scenes.rows": 2.0,
+    "scenes.frame_index_interval": 120.0,
+    "scenes.start_time": 3.20000006e18,
+    "scenes.end_time": 3.200000066e18,
+    "traffic_light_faces.rows": 0.0,
+    "traffic_light_faces.traffic_light_face_status": 0.0,
+}
+
+
+def test_the_world_is_the_one_the_published_rows_were_made_in(
+    two_scene_dataset,
+):
+  root = zarr.open(
+      os.path.join(two_scene_dataset, generate.ZARR_NAME), mode="r"
+  )
+  found = {}
+  for name in sorted(root.array_keys()):
+    table = root[name][...]
+    found[f"{name}.rows"] = float(table.shape[0])
+    for field in table.dtype.names:
+      if table[field].dtype.kind in "fiu":
+        values = np.abs(table[field].astype(np.float64))
+        found[f"{name}.{field}"] = float(values.sum())
+  assert sorted(found) == sorted(WORLD_FINGERPRINT)
+  for key, expected in WORLD_FINGERPRINT.items():
+    np.testing.assert_allclose(found[key], expected, rtol=1e-9, err_msg=key)
