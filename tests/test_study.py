@@ -301,7 +301,8 @@ def test_every_committed_study_row_is_its_runs_row_under_todays_plan():
   # a solver) that would silently orphan its rows: the next sitting would
   # redo them, or mix two experiments in one sweep.
   by_folder = {}
-  for part in study_plan.parts("study"):
+  plans = study_plan.PLANS.values()
+  for part in [part for make in plans for part in make("study")]:
     for run in study.part_runs(part):
       by_folder.setdefault(part.name, {})[run.name] = run
   checked = 0
