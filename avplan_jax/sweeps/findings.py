@@ -170,6 +170,21 @@ class Finding:
   table: str = ""
   checks: list[Check] = dataclasses.field(default_factory=list)
 
+  def section(self, number: int, level: str, claim: bool) -> list[str]:
+    """Markdown lines of the finding as report section `number` under a
+    `level` heading ("##", "###"), with the study's claim if `claim`."""
+    out = [
+        f"{level} {number}. {self.title}: {self.verdict or 'not testable'}",
+        "",
+    ]
+    if claim:
+      out += [f"Study: {self.claim}", ""]
+    out += [f"- {line}" for line in self.lines]
+    out.append("")
+    if self.table:
+      out += [self.table, ""]
+    return out
+
 
 CLAIMS = {
     "range": (

@@ -76,16 +76,16 @@ def _progress_lines(
 
 
 def render_findings(
-    results_root: str, planned: Mapping[str, int] | None = None
+    read: list[tuple[findings.Finding, str, int]],
+    planned: Mapping[str, int] | None = None,
 ) -> str:
   """The page's markdown text.
 
   Args:
-    results_root: the folder holding the published sweeps.
+    read: `read_findings` of the folder holding the published sweeps.
     planned: runs the study's plan holds per published sweep (None: the page
       does not say whether the study is complete).
   """
-  read = read_findings(results_root)
   counts = {sweep: rows for _, sweep, rows in read}
   out = [
       "# The study's findings",
@@ -111,14 +111,7 @@ def render_findings(
     )
   out.append("")
   for number, (finding, _, _) in enumerate(read, start=1):
-    out += [
-        f"## {number}. {finding.title}: {finding.verdict or 'not testable'}",
-        "",
-    ]
-    out += [f"- {line}" for line in finding.lines]
-    out.append("")
-    if finding.table:
-      out += [finding.table, ""]
+    out += finding.section(number, "##", claim=False)
   return "\n".join(out)
 
 
@@ -127,12 +120,10 @@ def write_findings(
 ) -> str | None:
   """Writes RESULTS/FINDINGS.md (atomically); returns its path, or None if
   no source sweep has rows."""
-  if not any(
-      results.read_rows(os.path.join(results_root, sweep))
-      for sweep in source_sweeps()
-  ):
+  read = read_findings(results_root)
+  if not any(rows for _, _, rows in read):
     return None
-  text = render_findings(results_root, planned)
+  text = render_findings(read, planned)
   path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
   tmp = f"{path}.tmp.{os.getpid()}"
   with open(tmp, "w", encoding="utf-8") as f:

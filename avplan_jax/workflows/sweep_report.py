@@ -286,17 +286,7 @@ def render_report(
     ]
     out.append("")
   for finding in tested:
-    out += [
-        f"### {results_list.index(finding) + 1}. {finding.title}: "
-        f"{finding.verdict}",
-        "",
-        f"Study: {finding.claim}",
-        "",
-    ]
-    out += [f"- {line}" for line in finding.lines]
-    out.append("")
-    if finding.table:
-      out += [finding.table, ""]
+    out += finding.section(results_list.index(finding) + 1, "###", claim=True)
   if untested:
     out += ["## Not testable with these rows", ""]
     for finding in untested:
