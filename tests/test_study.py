@@ -307,17 +307,10 @@ def test_every_committed_study_row_is_its_runs_row_under_todays_plan():
       by_folder.setdefault(part.name, {})[run.name] = run
   checked = 0
   for folder, runs in by_folder.items():
-    rows_dir = os.path.join(REPOSITORY, "results", folder, "results")
-    if not os.path.isdir(rows_dir):
-      continue
-    for entry in sorted(os.listdir(rows_dir)):
-      if not entry.endswith(".json"):
-        continue
-      with open(os.path.join(rows_dir, entry)) as f:
-        row = json.load(f)
+    for row in results.read_rows(os.path.join(REPOSITORY, "results", folder)):
       run = runs.get(row["run"])
-      assert run is not None, f"results/{folder}/results/{entry}: no such run"
-      assert runner.row_differences(row, run) == [], entry
+      assert run is not None, f"results/{folder}: no run {row['run']}"
+      assert runner.row_differences(row, run) == [], row["run"]
       checked += 1
   assert checked > 0, "no committed study rows found under results/"
 
