@@ -5,6 +5,8 @@ import json
 import os
 import subprocess
 
+import jax
+
 from avplan_jax import config_identity
 from avplan_jax.evaluation import report
 from avplan_jax.sweeps import parts
@@ -79,6 +81,8 @@ def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):
     log = list(csv.DictReader(f))
   assert [row["cells"] for row in log] == ["a", "b"]
   assert all(row["runs_made"] == "2" for row in log)
+  # The numeric stack is named, since no config field records it.
+  assert all(f"jax {jax.__version__}" in row["machine"] for row in log)
 
 
 def test_a_fresh_workdir_picks_up_published_rows_and_runs_nothing(tmp_path):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+from importlib import metadata
 import json
 import os
 import platform
@@ -229,10 +230,22 @@ def source_commit(repository: str) -> str:
   return commit + ("+dirty" if dirty else "")
 
 
+# Packages whose release can change what a run computes; a part's line in
+# parts.csv names their versions, since the config identity cannot.
+NUMERIC_PACKAGES = ("jax", "jaxlib", "flax", "optax", "numpy")
+
+
 def machine_description() -> str:
+  """The machine and the numeric stack a part ran on, for parts.csv."""
+  versions = []
+  for package in NUMERIC_PACKAGES:
+    try:
+      versions.append(f"{package} {metadata.version(package)}")
+    except metadata.PackageNotFoundError:
+      versions.append(f"{package} absent")
   return (
       f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
-      f"python {platform.python_version()}"
+      f"python {platform.python_version()}, " + ", ".join(versions)
   )
 
 
