@@ -101,7 +101,7 @@ def test_the_readme_table_gives_the_published_verdicts():
   # say what the committed rows say, finding by finding.
   with open(os.path.join(REPOSITORY, "README.md"), encoding="utf-8") as f:
     readme = f.read()
-  section = readme[readme.index("## Results so far") :].splitlines()
+  section = readme[readme.index("## Results\n") :].splitlines()
   first = next(i for i, line in enumerate(section) if line.startswith("|"))
   table = []
   for line in section[first:]:
