@@ -36,6 +36,20 @@ def window_columns(max_extent_px: float) -> int:
   return int(max_extent_px) + 1
 
 
+def _one_shape_axis(shapes):
+  """`shapes` (a `Rectangles` or `Polygons` of shape (...)) reshaped to (S,).
+
+  XLA's CPU backend vectorises the column arithmetic along the last axis; the
+  map's short trailing axes (P - 1 = 15 quads of a chunk) defeat it, one long
+  axis does not (2-2.5x faster runs, measured by benchmarks/bench_rasterize.py).
+  The entries are the same, in the same order.
+  """
+  batch_ndim = shapes.channel.ndim
+  return type(shapes)(
+      *(x.reshape((-1,) + x.shape[batch_ndim:]) for x in shapes)
+  )
+
+
 def _first_column(u_min, width):
   """(...) int32 first column whose centre is at or right of u_min.
 
@@ -134,6 +148,7 @@ def rectangle_runs(
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K) per rectangle.
   """
+  rectangles = _one_shape_axis(rectangles)
   centre, half_extent = rectangles.centre, rectangles.half_extent
   a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
   half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
@@ -213,6 +228,7 @@ def polygon_runs(
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K * V) per polygon.
   """
+  polygons = _one_shape_axis(polygons)
   vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)

@@ -211,6 +211,12 @@ def _polygon_entries(
   """
   width, height = raster_size
   size = height * width * num_channels
+  # One polygon axis (same entries, same order): XLA's CPU backend vectorises
+  # along the last axis, and a short trailing one (15 quads) defeats it.
+  batch_ndim = channel.ndim
+  vertices = vertices.reshape((-1,) + vertices.shape[batch_ndim:])
+  vertex_valid = vertex_valid.reshape((-1,) + vertex_valid.shape[batch_ndim:])
+  channel, first_column = channel.reshape(-1), first_column.reshape(-1)
   # Pixel-edge coordinates: pixel (row, col) is [col, col + 1] x [row, row + 1].
   start = vertices + 0.5
   end = next_vertices(start, vertex_valid)
