@@ -29,6 +29,7 @@ import numpy as np
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.pipeline import rasterize as raster
+from configs import base as base_config
 
 # The shared data sits beside the repository (as CI lays it out), else where
 # this workplace keeps it.
@@ -93,7 +94,7 @@ def _l5kit_inputs(path, frame_indices):
 
 
 def _our_samples(path, frame_indices, max_agents):
-  """`Sample`s (K, ...) of the frames, all filtered agents in view kept."""
+  """`Sample`s (K, ...) of the frames with `max_agents` agent slots."""
   options = l5_zarr.SceneReadOptions(history_frames=HISTORY)
   scene, _ = l5_zarr.L5ZarrDataset(path, options).read_scene(0)
   shape = samples_lib.SampleShape(
@@ -123,8 +124,10 @@ def main():
   parser.add_argument(
       "--max-agents",
       type=int,
-      default=128,
-      help="agent slots per sample (the scene has ~84 rows per frame)",
+      default=base_config.get_config().data.max_agents,
+      help="agent slots per sample (default: the base config's); the scene "
+      "keeps at most 32 agents per frame after l5kit's label filter, so 48 "
+      "or more draw every one",
   )
   args = parser.parse_args()
   frame_indices = list(range(HISTORY, HISTORY + args.frames))

@@ -4,12 +4,15 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_l5kit_boxes as bench
+from configs import base as base_config
 from tests import shared_data
 
 pytestmark = pytest.mark.skipif(
     not shared_data.L5_SAMPLE_ZARR.is_dir(), reason="no shared L5 scene"
 )
 FRAMES = [10, 60, 200]
+# The benchmark's default: the base config's agent slots.
+MAX_AGENTS = base_config.get_config().data.max_agents
 
 
 def _kept_by_l5kit(rows):
@@ -25,7 +28,7 @@ def _kept_by_l5kit(rows):
 def test_both_sides_draw_the_same_agents_of_each_history_frame():
   path = str(shared_data.L5_SAMPLE_ZARR)
   inputs = bench._l5kit_inputs(path, FRAMES)
-  samples = bench._our_samples(path, FRAMES, max_agents=128)
+  samples = bench._our_samples(path, FRAMES, MAX_AGENTS)
   for i, (history, rows, faces) in enumerate(inputs):
     assert len(history) == len(rows) == len(faces) == bench.HISTORY + 1
     # l5kit's history runs newest first.
