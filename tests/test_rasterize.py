@@ -716,6 +716,53 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
     np.testing.assert_array_equal(drawn[..., k][exact == 0], 0)
 
 
+@pytest.mark.parametrize(
+    "drawn_slots",
+    [
+        [],  # all padding: every chunk skipped
+        [0, 1, 2, 3, 4, 5, 6],  # all drawn
+        [6],  # only the last slot: it moves to the front
+        [1, 4, 5],  # scattered, fewer than a chunk
+    ],
+)
+def test_skipping_padding_chunks_keeps_the_coverage_to_the_bit(drawn_slots):
+  # 7 slots in 3 chunks (one of padding added), channels -1 (padding) and 2
+  # (beyond C = 2) not drawn: the coverage equals rectangle_differences'.
+  size = (20, 16)
+  rng = np.random.default_rng(5)
+  count = 7
+  yaw = rng.uniform(-np.pi, np.pi, count)
+  channel = np.where(np.isin(np.arange(count), drawn_slots), 1, -1)
+  channel[3] = 2 if 3 not in drawn_slots else channel[3]
+  boxes = raster_scanline.Rectangles(
+      centre=jnp.asarray(rng.uniform(2, 18, (count, 2)), jnp.float32),
+      direction=jnp.asarray(
+          np.stack([np.cos(yaw), np.sin(yaw)], -1), jnp.float32
+      ),
+      half_extent=jnp.asarray(rng.uniform(0.3, 3, (count, 2)), jnp.float32),
+      channel=jnp.asarray(channel, jnp.int32),
+  )
+
+  def draw(entries):
+    return np.asarray(raster_scanline.coverage([entries], size, 2))
+
+  # Both jitted: op-by-op dispatch rounds some entries differently.
+  every = draw(
+      jax.jit(lambda b: raster_scanline.rectangle_differences(b, 8, size, 2))(
+          boxes
+      )
+  )
+  skipping = draw(
+      jax.jit(
+          lambda b: raster_scanline.drawn_rectangle_differences(
+              b, 8, size, 2, num_chunks=3
+          )
+      )(boxes)
+  )
+  np.testing.assert_array_equal(skipping, every)
+  assert (every[..., 1].sum() > 0) == bool(drawn_slots)
+
+
 def test_degenerate_polygons_and_dropped_channels_draw_nothing():
   size = (16, 16)
   square = np.array(

@@ -313,6 +313,78 @@ def rectangle_differences(
   )
 
 
+def drawn_rectangle_differences(
+    rectangles: Rectangles,
+    num_columns: int,
+    raster_size: tuple[int, int],
+    num_channels: int,
+    num_chunks: int,
+):
+  """`rectangle_differences` that skips chunks holding no drawn rectangle.
+
+  Rectangles that draw (channel in [0, C)) are moved to the front, keeping
+  their order, and the batch is cut into `num_chunks` chunks; a chunk with
+  none that draws is not evaluated (`lax.cond`) and gives entries that all
+  drop. The coverage is the same to the bit: a rectangle that does not draw
+  gives only dropped entries, and integer sums do not depend on the order.
+  It pays where many slots are padding (the real L5 scene fills about 30 of
+  64 agent slots per frame); under `vmap` both branches run, so it saves
+  nothing there (`rasterize_batch` vmaps off CPU).
+
+  Args and returns: as `rectangle_differences`, plus `num_chunks` (static);
+  with 1 chunk it is `rectangle_differences`.
+  """
+  if num_chunks == 1:
+    return rectangle_differences(
+        rectangles, num_columns, raster_size, num_channels
+    )
+  flat = Rectangles(
+      *(
+          x.reshape((-1,) + x.shape[rectangles.channel.ndim :])
+          for x in rectangles
+      )
+  )
+  count = flat.channel.shape[0]
+  chunk = -(-count // num_chunks)
+  draws = (flat.channel >= 0) & (flat.channel < num_channels)
+  order = jnp.argsort(~draws, stable=True)
+  # Padding to whole chunks: rectangles that do not draw.
+  padding = chunk * num_chunks - count
+  flat = Rectangles(
+      *(
+          jnp.concatenate(
+              [x[order], jnp.zeros((padding,) + x.shape[1:], x.dtype)]
+          )
+          for x in flat
+      )
+  )
+  flat = flat._replace(channel=flat.channel.at[count:].set(-1))
+  drawn = jnp.sum(draws)
+  entries_per_chunk = chunk * num_columns * 4 * 6
+  width, height = raster_size
+  dropped = height * width * num_channels
+
+  def skipped(_):
+    return (
+        jnp.full((entries_per_chunk,), dropped, jnp.int32),
+        jnp.zeros((entries_per_chunk,), jnp.int32),
+    )
+
+  def evaluated(part):
+    return rectangle_differences(part, num_columns, raster_size, num_channels)
+
+  indices, values = [], []
+  for j in range(num_chunks):
+    part = Rectangles(*(x[j * chunk : (j + 1) * chunk] for x in flat))
+    # The first chunk holds the first drawn rectangle, if any.
+    chunk_indices, chunk_values = jax.lax.cond(
+        drawn > j * chunk, evaluated, skipped, part
+    )
+    indices.append(chunk_indices)
+    values.append(chunk_values)
+  return jnp.concatenate(indices), jnp.concatenate(values)
+
+
 def polygon_differences(
     polygons: Polygons,
     num_columns: int,

@@ -57,6 +57,14 @@ def _polygon_differences(
   )
 
 
+# On CPU (`rasterize_batch` loops over samples there) the common boxes are
+# evaluated in chunks and chunks of padding slots are skipped; 4 chunks made
+# the real L5 scene's boxes-only raster 1.35x faster
+# (benchmarks/bench_l5kit_boxes.py). Elsewhere samples are vmapped, and a
+# vmapped `lax.cond` evaluates both branches.
+_BOX_CHUNKS = 4
+
+
 def _box_differences(sample: structs.Sample, params: RasterParams):
   """Entries of agent and ego boxes: the largest on the large window."""
   boxes = raster_boxes.box_rectangles(sample, params)
@@ -72,7 +80,13 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
   )
   largest = jax.tree_util.tree_map(lambda x: x[large], boxes)
   return [
-      _rectangle_differences(common, common_columns, params),
+      raster_scanline.drawn_rectangle_differences(
+          common,
+          common_columns,
+          params.raster_size,
+          num_channels(params),
+          num_chunks=_BOX_CHUNKS if jax.default_backend() == "cpu" else 1,
+      ),
       _rectangle_differences(largest, large_columns, params),
   ]
 
