@@ -21,6 +21,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
 from avplan_jax.pipeline import raster_centre_runs
+from avplan_jax.pipeline import raster_chunks
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
@@ -716,6 +717,7 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
     np.testing.assert_array_equal(drawn[..., k][exact == 0], 0)
 
 
+@pytest.mark.parametrize("kind", ["differences", "runs"])
 @pytest.mark.parametrize(
     "drawn_slots",
     [
@@ -725,10 +727,13 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
         [1, 4, 5],  # scattered, fewer than a chunk
     ],
 )
-def test_skipping_padding_chunks_keeps_the_coverage_to_the_bit(drawn_slots):
+def test_skipping_padding_chunks_keeps_the_coverage_to_the_bit(
+    drawn_slots, kind
+):
   # 7 slots in 3 chunks (one of padding added), channels -1 (padding) and 2
-  # (beyond C = 2) not drawn: the coverage equals rectangle_differences'.
+  # (beyond C = 2) not drawn: the coverage equals evaluating every slot.
   size = (20, 16)
+  end = size[0] * size[1] * 2
   rng = np.random.default_rng(5)
   count = 7
   yaw = rng.uniform(-np.pi, np.pi, count)
@@ -742,20 +747,22 @@ def test_skipping_padding_chunks_keeps_the_coverage_to_the_bit(drawn_slots):
       half_extent=jnp.asarray(rng.uniform(0.3, 3, (count, 2)), jnp.float32),
       channel=jnp.asarray(channel, jnp.int32),
   )
-
-  def draw(entries):
-    return np.asarray(raster_scanline.coverage([entries], size, 2))
-
+  if kind == "differences":
+    evaluate = lambda b: raster_scanline.rectangle_differences(b, 8, size, 2)
+    dropped = (end, 0)
+    draw = lambda entries: raster_scanline.coverage([entries], size, 2)
+  else:
+    evaluate = lambda b: raster_centre_runs.rectangle_runs(b, 8, size, 2)
+    dropped = (end, end)
+    draw = lambda entries: raster_scanline.coverage([], size, 2, [entries])
   # Both jitted: op-by-op dispatch rounds some entries differently.
-  every = draw(
-      jax.jit(lambda b: raster_scanline.rectangle_differences(b, 8, size, 2))(
-          boxes
-      )
-  )
-  skipping = draw(
+  every = np.asarray(jax.jit(lambda b: draw(evaluate(b)))(boxes))
+  skipping = np.asarray(
       jax.jit(
-          lambda b: raster_scanline.drawn_rectangle_differences(
-              b, 8, size, 2, num_chunks=3
+          lambda b: draw(
+              raster_chunks.skipping_padding(
+                  evaluate, b, 2, dropped, num_chunks=3
+              )
           )
       )(boxes)
   )

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
 from avplan_jax.pipeline import raster_centre_runs
+from avplan_jax.pipeline import raster_chunks
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
@@ -58,11 +59,25 @@ def _polygon_differences(
 
 
 # On CPU (`rasterize_batch` loops over samples there) the common boxes are
-# evaluated in chunks and chunks of padding slots are skipped; 4 chunks made
-# the real L5 scene's boxes-only raster 1.35x faster
-# (benchmarks/bench_l5kit_boxes.py). Elsewhere samples are vmapped, and a
+# evaluated in chunks, and chunks of padding slots are skipped
+# (`raster_chunks`): 4 chunks made the real L5 scene's boxes-only raster 1.35x
+# faster (benchmarks/bench_l5kit_boxes.py). Not the map: with ~60 of 96 lane
+# chunks valid nothing is skipped, and the sort and the shorter chunks made
+# the cpu preset's raster 1.5x slower. Elsewhere samples are vmapped, and a
 # vmapped `lax.cond` evaluates both branches.
-_BOX_CHUNKS = 4
+_CPU_CHUNKS = 4
+
+
+def _skipping_padding(evaluate, shapes, params: RasterParams):
+  """`evaluate(shapes)` -> (indices, values), padding chunks skipped on CPU."""
+  width, height = params.raster_size
+  return raster_chunks.skipping_padding(
+      evaluate,
+      shapes,
+      num_channels(params),
+      dropped=(width * height * num_channels(params), 0),
+      num_chunks=_CPU_CHUNKS if jax.default_backend() == "cpu" else 1,
+  )
 
 
 def _box_differences(sample: structs.Sample, params: RasterParams):
@@ -80,12 +95,10 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
   )
   largest = jax.tree_util.tree_map(lambda x: x[large], boxes)
   return [
-      raster_scanline.drawn_rectangle_differences(
+      _skipping_padding(
+          lambda part: _rectangle_differences(part, common_columns, params),
           common,
-          common_columns,
-          params.raster_size,
-          num_channels(params),
-          num_chunks=_BOX_CHUNKS if jax.default_backend() == "cpu" else 1,
+          params,
       ),
       _rectangle_differences(largest, large_columns, params),
   ]
