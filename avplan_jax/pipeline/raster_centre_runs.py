@@ -17,7 +17,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from avplan_jax.pipeline.raster_scanline import Polygons, Rectangles, next_vertices
+from avplan_jax.pipeline.raster_scanline import (
+    Polygons,
+    Rectangles,
+    next_vertices,
+    one_shape_axis,
+)
 
 # Centres this close to an edge [px] count as inside (a closed polygon, robustly).
 EDGE_TOLERANCE_PX = 1e-3
@@ -34,20 +39,6 @@ def window_columns(max_extent_px: float) -> int:
   A shape whose u-range has width w holds at most floor(w) + 1 column centres.
   """
   return int(max_extent_px) + 1
-
-
-def _one_shape_axis(shapes):
-  """`shapes` (a `Rectangles` or `Polygons` of shape (...)) reshaped to (S,).
-
-  XLA's CPU backend vectorises the column arithmetic along the last axis; the
-  map's short trailing axes (P - 1 = 15 quads of a chunk) defeat it, one long
-  axis does not (2-2.5x faster runs, measured by benchmarks/bench_rasterize.py).
-  The entries are the same, in the same order.
-  """
-  batch_ndim = shapes.channel.ndim
-  return type(shapes)(
-      *(x.reshape((-1,) + x.shape[batch_ndim:]) for x in shapes)
-  )
 
 
 def _first_column(u_min, width):
@@ -148,7 +139,7 @@ def rectangle_runs(
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K) per rectangle.
   """
-  rectangles = _one_shape_axis(rectangles)
+  rectangles = one_shape_axis(rectangles)
   centre, half_extent = rectangles.centre, rectangles.half_extent
   a_u, a_v = rectangles.direction[..., 0], rectangles.direction[..., 1]
   half_length = half_extent[..., 0] + EDGE_TOLERANCE_PX
@@ -228,7 +219,7 @@ def polygon_runs(
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
     Cost O(K * V) per polygon.
   """
-  polygons = _one_shape_axis(polygons)
+  polygons = one_shape_axis(polygons)
   vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   u_max = jnp.max(jnp.where(vertex_valid, vertices[..., 0], -jnp.inf), axis=-1)

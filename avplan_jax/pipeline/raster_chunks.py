@@ -17,13 +17,7 @@ from typing import Callable, Sequence
 import jax
 import jax.numpy as jnp
 
-
-def _flat(shapes):
-  """`Rectangles` / `Polygons` (...) -> the same NamedTuple (S,)."""
-  batch_ndim = shapes.channel.ndim
-  return type(shapes)(
-      *(x.reshape((-1,) + x.shape[batch_ndim:]) for x in shapes)
-  )
+from avplan_jax.pipeline import raster_scanline
 
 
 def skipping_padding(
@@ -51,7 +45,7 @@ def skipping_padding(
   """
   if num_chunks == 1:
     return evaluate(shapes)
-  flat = _flat(shapes)
+  flat = raster_scanline.one_shape_axis(shapes)
   count = flat.channel.shape[0]
   chunk = -(-count // num_chunks)
   draws = (flat.channel >= 0) & (flat.channel < num_channels)

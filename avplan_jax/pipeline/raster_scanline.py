@@ -55,6 +55,19 @@ class Polygons(NamedTuple):
   channel: jnp.ndarray
 
 
+def one_shape_axis(shapes):
+  """`Rectangles` / `Polygons` (...) reshaped to (S,): the same shapes in order.
+
+  XLA's CPU backend vectorises along the last axis, and the map's short
+  trailing ones (15 quads of a lane chunk) defeat it: one long shape axis made
+  the map's entries about 2x faster (benchmarks/bench_rasterize.py).
+  """
+  batch_ndim = shapes.channel.ndim
+  return type(shapes)(
+      *(x.reshape((-1,) + x.shape[batch_ndim:]) for x in shapes)
+  )
+
+
 def window_columns(max_extent_px: float) -> int:
   """Columns K a window needs to hold any polygon at most `max_extent_px` wide.
 
@@ -211,12 +224,6 @@ def _polygon_entries(
   """
   width, height = raster_size
   size = height * width * num_channels
-  # One polygon axis (same entries, same order): XLA's CPU backend vectorises
-  # along the last axis, and a short trailing one (15 quads) defeats it.
-  batch_ndim = channel.ndim
-  vertices = vertices.reshape((-1,) + vertices.shape[batch_ndim:])
-  vertex_valid = vertex_valid.reshape((-1,) + vertex_valid.shape[batch_ndim:])
-  channel, first_column = channel.reshape(-1), first_column.reshape(-1)
   # Pixel-edge coordinates: pixel (row, col) is [col, col + 1] x [row, row + 1].
   start = vertices + 0.5
   end = next_vertices(start, vertex_valid)
@@ -301,6 +308,7 @@ def rectangle_differences(
     (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K) per
     rectangle.
   """
+  rectangles = one_shape_axis(rectangles)
   corners = rectangle_corners(rectangles)
   return _polygon_entries(
       corners,
@@ -347,6 +355,7 @@ def polygon_differences(
     (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K * V)
     per polygon.
   """
+  polygons = one_shape_axis(polygons)
   vertices, vertex_valid = polygons.vertices, polygons.vertex_valid
   u_min = jnp.min(jnp.where(vertex_valid, vertices[..., 0], jnp.inf), axis=-1)
   return _polygon_entries(
