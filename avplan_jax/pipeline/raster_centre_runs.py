@@ -14,9 +14,9 @@ Why no shape at least 1 px wide vanishes: `polygon_runs`; how the runs enter
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
+from avplan_jax.pipeline import raster_windows
 from avplan_jax.pipeline.raster_scanline import (
     Polygons,
     Rectangles,
@@ -58,6 +58,7 @@ def _scan_columns(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    last_offset=None,
 ):
   """Run entries of shapes, window column by window column.
 
@@ -82,6 +83,9 @@ def _scan_columns(
     num_columns: static K.
     raster_size: static (W, H).
     num_channels: static C.
+    last_offset: (...) float32, the largest window column k at which each
+      shape can cover a row: the scan skips the columns right of every drawn
+      shape (`raster_windows`); None evaluates all K.
 
   Returns:
     (starts, stops): two (K * prod(...),) int32 arrays of flat indices into an
@@ -92,7 +96,7 @@ def _scan_columns(
   size = height * width * num_channels
   channel_ok = (channel >= 0) & (channel < num_channels)
 
-  def step(carry, k):
+  def column_entries(k):
     column = first_column + k
     start, stop = column_rows(k.astype(jnp.float32))
     keep = (start < stop) & channel_ok & (column >= 0) & (column < width)
@@ -103,10 +107,15 @@ def _scan_columns(
           keep & (row < height), row * (width * num_channels) + pixel, size
       )
 
-    return carry, (flat(start), flat(stop))
+    return flat(start), flat(stop)
 
-  _, (starts, stops) = jax.lax.scan(
-      step, None, jnp.arange(num_columns, dtype=jnp.int32)
+  needed = None
+  if last_offset is not None:
+    needed = raster_windows.columns_needed(
+        last_offset, channel_ok & (first_column < width), num_columns
+    )
+  starts, stops = raster_windows.scan_window(
+      column_entries, num_columns, needed, (size, size)
   )
   return starts.reshape(-1), stops.reshape(-1)
 
@@ -125,6 +134,7 @@ def rectangle_runs(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    fitted: bool = False,
 ):
   """Run entries of oriented rectangles on windows of K columns.
 
@@ -134,6 +144,9 @@ def rectangle_runs(
       columns is cut at its K-th column (it never draws outside itself).
     raster_size: static (W, H) of the image; runs are clipped to it.
     num_channels: static C.
+    fitted: static; skip the window columns right of every drawn shape
+      (`raster_windows`: the same runs, less work when shapes are narrower
+      than the window; for unbatched calls, not under `vmap`).
 
   Returns:
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
@@ -184,6 +197,8 @@ def rectangle_runs(
       num_columns,
       raster_size,
       num_channels,
+      # |du_first + k| <= u_reach holds up to k = u_reach - du_first.
+      last_offset=u_reach - du_first if fitted else None,
   )
 
 
@@ -192,6 +207,7 @@ def polygon_runs(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    fitted: bool = False,
 ):
   """Run entries of convex polygons on windows of K columns.
 
@@ -214,6 +230,9 @@ def polygon_runs(
       columns is cut at its K-th column (it never draws outside itself).
     raster_size: static (W, H) of the image; runs are clipped to it.
     num_channels: static C.
+    fitted: static; skip the window columns right of every drawn shape
+      (`raster_windows`: the same runs, less work when shapes are narrower
+      than the window; for unbatched calls, not under `vmap`).
 
   Returns:
     (starts, stops) for `raster_scanline.coverage` (see `_scan_columns`).
@@ -277,4 +296,5 @@ def polygon_runs(
       num_columns,
       raster_size,
       num_channels,
+      last_offset=jnp.where(usable, u_last, -jnp.inf) if fitted else None,
   )

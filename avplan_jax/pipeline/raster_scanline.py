@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from typing import NamedTuple, Sequence
 
-import jax
 import jax.numpy as jnp
+
+from avplan_jax.pipeline import raster_windows
 
 # One pixel of coverage in the units of the accumulation image. int32 holds
 # 2**31 / COVERAGE_SCALE = 8192 fully overlapping shapes of one channel.
@@ -206,6 +207,7 @@ def _polygon_entries(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    fitted: bool = False,
 ):
   """Second-difference entries of polygons on their windows of K columns.
 
@@ -217,6 +219,8 @@ def _polygon_entries(
     num_columns: static K.
     raster_size: static (W, H).
     num_channels: static C.
+    fitted: static; skip the columns right of every drawn polygon
+      (`raster_windows`).
 
   Returns:
     (indices, values): flat int32 indices into an (H, W, C) array (row-major,
@@ -249,7 +253,7 @@ def _polygon_entries(
     t = jnp.clip((u - left[..., 0]) * inverse_run, 0.0, 1.0)
     return left[..., 1] + t * (right[..., 1] - left[..., 1])
 
-  def step(carry, k):
+  def column_entries(k):
     column = (first_column + k)[..., None]  # (..., 1)
     column_f = column.astype(jnp.float32)
 
@@ -273,10 +277,20 @@ def _polygon_entries(
     ] & (rows < height)
     pixel = (column * num_channels + channel[..., None])[..., None]
     indices = jnp.where(keep, rows * (width * num_channels) + pixel, size)
-    return carry, (indices, values * weight[..., None])
+    return indices, values * weight[..., None]
 
-  _, (indices, values) = jax.lax.scan(
-      step, None, jnp.arange(num_columns, dtype=jnp.int32)
+  needed = None
+  if fitted:
+    # An edge has entries in a column only where it reaches right of the
+    # column's left side: k < (its right end) - first_column.
+    right_end = jnp.max(jnp.where(vertex_valid, start[..., 0], -jnp.inf), -1)
+    needed = raster_windows.columns_needed(
+        right_end - first_column.astype(jnp.float32),
+        keep_shape.any(axis=-1) & (first_column < width),
+        num_columns,
+    )
+  indices, values = raster_windows.scan_window(
+      column_entries, num_columns, needed, (size, 0)
   )
   return indices.reshape(-1), values.reshape(-1)
 
@@ -294,6 +308,7 @@ def rectangle_differences(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    fitted: bool = False,
 ):
   """Second-difference entries of oriented rectangles on windows of K columns.
 
@@ -303,6 +318,9 @@ def rectangle_differences(
       after its K-th column (it never draws outside itself).
     raster_size: static (W, H) of the image; coverage outside it is dropped.
     num_channels: static C.
+    fitted: static; skip the window columns right of every drawn shape
+      (`raster_windows`: the same coverage, less work when shapes are
+      narrower than the window; for unbatched calls, not under `vmap`).
 
   Returns:
     (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K) per
@@ -318,6 +336,7 @@ def rectangle_differences(
       num_columns,
       raster_size,
       num_channels,
+      fitted,
   )
 
 
@@ -326,6 +345,7 @@ def polygon_differences(
     num_columns: int,
     raster_size: tuple[int, int],
     num_channels: int,
+    fitted: bool = False,
 ):
   """Second-difference entries of simple polygons on windows of K columns.
 
@@ -350,6 +370,9 @@ def polygon_differences(
       its K-th column (it never draws outside itself).
     raster_size: static (W, H) of the image; coverage outside it is dropped.
     num_channels: static C.
+    fitted: static; skip the window columns right of every drawn shape
+      (`raster_windows`: the same coverage, less work when shapes are
+      narrower than the window; for unbatched calls, not under `vmap`).
 
   Returns:
     (indices, values) for `coverage` (see `_polygon_entries`). Cost O(K * V)
@@ -366,6 +389,7 @@ def polygon_differences(
       num_columns,
       raster_size,
       num_channels,
+      fitted,
   )
 
 

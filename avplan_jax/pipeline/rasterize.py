@@ -46,7 +46,7 @@ def _rectangle_differences(
     rectangles: raster_scanline.Rectangles, columns, params: RasterParams
 ):
   return raster_scanline.rectangle_differences(
-      rectangles, columns, params.raster_size, num_channels(params)
+      rectangles, columns, params.raster_size, num_channels(params), _fitted()
   )
 
 
@@ -54,7 +54,7 @@ def _polygon_differences(
     polygons: raster_scanline.Polygons, columns, params: RasterParams
 ):
   return raster_scanline.polygon_differences(
-      polygons, columns, params.raster_size, num_channels(params)
+      polygons, columns, params.raster_size, num_channels(params), _fitted()
   )
 
 
@@ -66,6 +66,18 @@ def _polygon_differences(
 # the cpu preset's raster 1.5x slower. Elsewhere samples are vmapped, and a
 # vmapped `lax.cond` evaluates both branches.
 _CPU_CHUNKS = 4
+
+
+def _fitted() -> bool:
+  """Whether window scans stop at the widest shape (`raster_windows`).
+
+  Only on CPU, where samples are rasterized one at a time (elsewhere they are
+  vmapped, and the skip would cost a select). The windows are set by the
+  widest shape a kind may hold, about twice this project's lane quads and
+  segments and 4x most samples' largest box: the real L5 scene's boxes-only
+  raster is 1.2x faster (benchmarks/bench_l5kit_boxes.py).
+  """
+  return jax.default_backend() == "cpu"
 
 
 def _skipping_padding(evaluate, shapes, params: RasterParams):
@@ -148,18 +160,21 @@ def _map_runs(sample_map: structs.MapPolylines, params: RasterParams):
           window(params.max_lane_quad_extent_m),
           size,
           channels,
+          _fitted(),
       ),
       raster_centre_runs.rectangle_runs(
           raster_map.boundary_lines(sample_map, params),
           window(params.max_lane_segment_m, params.lane_line_width_px),
           size,
           channels,
+          _fitted(),
       ),
       raster_centre_runs.polygon_runs(
           raster_map.crosswalk_polygons(sample_map, params),
           window(params.max_crosswalk_extent_m),
           size,
           channels,
+          _fitted(),
       ),
   ]
 
@@ -193,8 +208,9 @@ def rasterize(sample: structs.Sample, params: RasterParams):
   (uint8: round(255 * coverage)).
 
   Cost, per sample: every edge is evaluated only on a window of columns as wide
-  as the largest shape of its kind (6 entries per edge and column), then two
-  passes over the image sum the entries:
+  as the largest shape of its kind (6 entries per edge and column; on CPU only
+  on the columns that the sample's widest shape of the kind reaches, see
+  `raster_windows`), then two passes over the image sum the entries:
 
     O(4 (N + 1) (K + 1) Wc + 4 B (K + 1) Wb        boxes (common, largest B)
       + M (P - 1) (4 Wq + 8 Ws) + C Q Wx          lane quads, lines, crosswalks
