@@ -67,9 +67,11 @@ def skipping_padding(
   ]
   shapes_out = jax.eval_shape(evaluate, parts[0])
 
-  def skipped(_):
+  def skipped(part):
+    # Filled "like" the shapes, which vary per device under shard_map as the
+    # evaluated branch's entries do (a constant would not).
     return tuple(
-        jnp.full(out.shape, fill, out.dtype)
+        jax.lax.full_like(part.channel, fill, out.dtype, out.shape)
         for out, fill in zip(shapes_out, dropped)
     )
 

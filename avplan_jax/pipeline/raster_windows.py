@@ -67,15 +67,17 @@ def scan_window(
   else:
     shapes = jax.eval_shape(column_entries, columns[0])
 
-    def skipped(_):
+    def skipped(like):
+      # Filled "like" `needed`, which varies per device under shard_map as
+      # the evaluated branch's entries do (a constant would not).
       return tuple(
-          jnp.full(out.shape, fill, out.dtype)
+          jax.lax.full_like(like, fill, out.dtype, out.shape)
           for out, fill in zip(shapes, dropped)
       )
 
     def evaluate(k):
       return jax.lax.cond(
-          k < needed, lambda k: tuple(column_entries(k)), skipped, k
+          k < needed, lambda _: tuple(column_entries(k)), skipped, needed
       )
 
   # A scan, not one (K, ...) expression: see `raster_centre_runs._scan_columns`.

@@ -251,7 +251,11 @@ def rasterize(sample: structs.Sample, params: RasterParams):
   )
 
 
-def rasterize_batch(samples: structs.Sample, params: RasterParams):
+def rasterize_batch(
+    samples: structs.Sample,
+    params: RasterParams,
+    mesh: jax.sharding.Mesh | None = None,
+):
   """`rasterize` over any leading batch dims: Sample (...) -> (..., H, W, C).
 
   On accelerators the batch is vmapped. On CPU it is a loop over samples
@@ -259,14 +263,32 @@ def rasterize_batch(samples: structs.Sample, params: RasterParams):
   every call, and the kernel's zeroing of those pages costs more than the
   drawing itself (the loop is 1.2-2.5x faster at batch 64, see
   benchmarks/bench_rasterize.py).
+
+  Args:
+    samples: `Sample` batch.
+    params: static `RasterParams`.
+    mesh: the device mesh the batch's first dim is split over, if any. On a
+      CPU mesh of several devices each device loops over its own part of the
+      batch (`shard_map`): in one global jit the loop over a split batch runs
+      on one device at a time (2 host devices rasterized a batch of 16 1.9x
+      faster so, with the same rasters). The first batch dim must divide
+      evenly over the mesh.
   """
   batch_shape = samples.ego_pose.shape[:-1]
   flat = jax.tree_util.tree_map(
       lambda x: x.reshape((-1,) + x.shape[len(batch_shape) :]), samples
   )
   one = functools.partial(rasterize, params=params)
-  if jax.default_backend() == "cpu":
+  if jax.default_backend() != "cpu":
+    rasters = jax.vmap(one)(flat)
+  elif mesh is None or mesh.size == 1 or len(batch_shape) != 1:
     rasters = jax.lax.map(one, flat)
   else:
-    rasters = jax.vmap(one)(flat)
+    split = jax.sharding.PartitionSpec(mesh.axis_names)
+    rasters = jax.shard_map(
+        lambda part: jax.lax.map(one, part),
+        mesh=mesh,
+        in_specs=split,
+        out_specs=split,
+    )(flat)
   return rasters.reshape(batch_shape + rasters.shape[1:])

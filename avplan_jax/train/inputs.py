@@ -52,7 +52,7 @@ def degrade_seed(config) -> int:
   return int(jax.random.randint(key, (), 0, 2**31 - 1))
 
 
-def make_prepare_inputs(config, degrade: bool = True):
+def make_prepare_inputs(config, degrade: bool = True, mesh=None):
   """`prepare_inputs` for `config.degrade/perturb/raster`.
 
   Args:
@@ -60,6 +60,9 @@ def make_prepare_inputs(config, degrade: bool = True):
     degrade: apply `config.degrade` in training; False for fine-tuning on
       AV-grade data (perturbation still applies: it is augmentation, not
       sensor simulation).
+    mesh: the data-parallel mesh the batch is split over, if any: on a CPU
+      mesh of several devices, each rasterizes its own part of the batch
+      (`rasterize.rasterize_batch`); the inputs are the same either way.
 
   Returns:
     prepare_inputs(samples, key, train) -> ((B, H, W, C) rasters,
@@ -91,7 +94,7 @@ def make_prepare_inputs(config, degrade: bool = True):
           functools.partial(perturb_lib.perturb_sample, solver=solver),
           in_axes=(0, None, 0),
       )(samples, perturb_params, keys)
-    rasters = rasterize_lib.rasterize_batch(samples, raster_params)
+    rasters = rasterize_lib.rasterize_batch(samples, raster_params, mesh)
     return rasters, loss_lib.TrajectoryTarget.from_sample(samples)
 
   return prepare_inputs

@@ -87,12 +87,12 @@ def first_non_finite(losses) -> Optional[int]:
   return int(bad[0]) if bad.size else None
 
 
-def _default_prepare_inputs(config, degrade: bool):
+def _default_prepare_inputs(config, degrade: bool, mesh):
   # Imported here so that callers passing their own `prepare_inputs` (tests,
   # other raster pipelines) do not need the pipeline modules.
   from avplan_jax.train import inputs  # pylint: disable=g-import-not-at-top
 
-  return inputs.make_prepare_inputs(config, degrade=degrade)
+  return inputs.make_prepare_inputs(config, degrade=degrade, mesh=mesh)
 
 
 def raster_shape(prepare_inputs, host_batch) -> tuple[int, int, int]:
@@ -473,7 +473,8 @@ def run_phase(
       unless workdir already holds a checkpoint of this phase.
     eval_batches: optional `BatchSource` evaluated after every epoch.
     prepare_inputs: override of the on-device pipeline (default
-      `inputs.make_prepare_inputs(config, degrade=phase.degrade)`).
+      `inputs.make_prepare_inputs(config, degrade=phase.degrade,
+      mesh=plan.mesh)`).
 
   Returns:
     The final `TrainState` (replicated over the devices).
@@ -489,7 +490,7 @@ def run_phase(
   replicated = sharding.replicated_sharding(plan.mesh)
   batch_shard = sharding.batch_sharding(plan.mesh)
   if prepare_inputs is None:
-    prepare_inputs = _default_prepare_inputs(config, phase.degrade)
+    prepare_inputs = _default_prepare_inputs(config, phase.degrade, plan.mesh)
   first_batch, _ = batch_source.unpack(
       next(batch_source.epoch_batches(batches, 0))
   )
