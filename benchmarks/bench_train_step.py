@@ -90,9 +90,9 @@ def bench_config(config, steps: int) -> dict:
   """
   batch_size, dtype = config.train.batch_size, config.model.dtype
   samples = bench_rasterize.realistic_batch(batch_size)
-  prepare_inputs = inputs.make_prepare_inputs(config)
   phase = loop.Phase("train", 1, config.train.learning_rate, True)
   plan = loop.plan_phase(config, phase, steps_per_epoch=1000)
+  prepare_inputs = inputs.make_prepare_inputs(config, mesh=plan.mesh)
   replicated = sharding.replicated_sharding(plan.mesh)
   batch_shard = sharding.batch_sharding(plan.mesh)
   samples = sharding.host_batch_to_global(jax.device_get(samples), batch_shard)
@@ -109,7 +109,8 @@ def bench_config(config, steps: int) -> dict:
 
   pipeline = jax.jit(lambda s, key: prepare_inputs(s, key, True))
   key = step_lib.step_key(config.seed, 0)
-  premade = pipeline(samples, key)  # (rasters, target) of this batch
+  # (rasters, target) of this batch, laid out as the step takes its batch.
+  premade = jax.device_put(pipeline(samples, key), batch_shard)
   start = time.perf_counter()
   state = loop.initial_state(plan, config.seed, premade[0].shape[1:])
   jax.block_until_ready(state)
