@@ -30,6 +30,7 @@ from avplan_jax.evaluation import scene_batching
 from avplan_jax.model import planner
 from avplan_jax.model import resnet
 from avplan_jax.pipeline import rasterize
+from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
 from benchmarks import timing
 
@@ -318,6 +319,17 @@ def main():
       f"{same_bits(result.final.reason, run(trimmed).final.reason)}"
       " (stop reasons; tests pin the rest)"
   )
+  if jax.device_count() > 1 and args.scenes % jax.device_count() == 0:
+    # XLA_FLAGS=--xla_force_host_platform_device_count=N on a CPU.
+    split = closed_loop.make_rollout_fn(policy, params, sharding.data_mesh())
+    seconds = report(
+        f"split over {jax.device_count()} devices:",
+        timing.median_seconds(split, trimmed, runs=args.runs),
+    )
+    print(
+        f"splitting the trimmed batch over the devices: {cut / seconds:.2f}x "
+        f"faster, same bits: {same_bits(run(trimmed), split(trimmed))}"
+    )
   full_scan = jax.jit(
       lambda s: closed_loop.rollout_full_scan(policy, s, params)
   )
