@@ -351,6 +351,40 @@ def test_vmapped_over_samples_equals_batched_call():
   assert 0.3 < moved.mean() < 0.7
 
 
+@pytest.mark.parametrize("probability", [0.0, 0.3, 1.0])
+def test_skipping_unperturbed_chunks_keeps_every_sample_to_the_bit(
+    probability,
+):
+  # Chunks of 32, 16 and 16 samples; at p = 0.3 both quarters hold no
+  # perturbed sample and are skipped, at p = 1 every chunk is fitted.
+  batch = arc_samples(np.linspace(3, 12, BATCH), np.full(BATCH, 0.02), seed=4)
+  params = ALWAYS._replace(probability=probability)
+  keys = jax.random.split(jax.random.key(11), BATCH)
+
+  def perturbed(skip):
+    return jax.jit(
+        lambda s, k: perturb.perturb_batch(s, params, k, skip_unperturbed=skip)
+    )(batch, keys)
+
+  every, skipping = perturbed(False), perturbed(True)
+  for got, want in zip(jax.tree.leaves(skipping), jax.tree.leaves(every)):
+    np.testing.assert_array_equal(got, want)
+  moved = np.any(np.asarray(every.ego_pose) != batch.ego_pose, axis=-1).sum()
+  if probability == 0.0:
+    assert moved == 0
+  elif probability == 1.0:
+    assert moved == BATCH
+  else:
+    assert 0 < moved <= BATCH // 2
+
+
+def test_batches_split_for_skipping_only_into_whole_vector_widths():
+  assert perturb._chunk_sizes(64) == (32, 16, 16)
+  assert perturb._chunk_sizes(128) == (64, 32, 32)
+  for batch in (4, 10, 16, 48, 96):
+    assert perturb._chunk_sizes(batch) == ()
+
+
 def test_expert_start_motion_of_a_circle():
   batch = arc_samples([10.0, 4.0, 0.0], [0.1, -0.05, 0.0])
   speed, curvature, accel = perturb.expert_start_motion(batch)

@@ -334,3 +334,82 @@ def perturb_sample(
   one = functools.partial(_perturb_one, solver=solver)
   out = jax.vmap(one, in_axes=(0, None, 0))(flat, params, keys)
   return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), out)
+
+
+def _applies(key, params: PerturbParams):
+  """() bool: whether `_perturb_one` with this key perturbs its sample."""
+  apply_key, _ = jax.random.split(key)
+  return jax.random.uniform(apply_key) < params.probability
+
+
+# Each chunk of the fit a multiple of this many samples: XLA's CPU code runs
+# a vectorised loop body over the batch plus a scalar remainder, whose math
+# rounds differently (chunks of 5 and 3 of a batch of 10 moved poses by one
+# float step), and 16 float32 lanes are the widest (AVX-512).
+_CHUNK_MULTIPLE = 16
+
+
+def _chunk_sizes(batch: int) -> tuple[int, ...]:
+  """Chunks of a batch whose fits may be skipped: a half and two quarters,
+  each a multiple of `_CHUNK_MULTIPLE`, or () if the batch has no such split."""
+  if batch % (4 * _CHUNK_MULTIPLE):
+    return ()
+  return (batch // 2, batch // 4, batch // 4)
+
+
+def perturb_batch(
+    samples: structs.Sample,
+    params: PerturbParams,
+    keys,
+    solver: str = DEFAULT_SOLVER,
+    skip_unperturbed: bool = False,
+) -> structs.Sample:
+  """`perturb_sample` of each sample of a batch (B, ...), each with its key.
+
+  Args:
+    samples: `Sample` batch (B, ...).
+    params: perturbation knobs.
+    keys: (B,) PRNG keys, one per sample.
+    solver: name of the rejoin fit in `SOLVERS` (static).
+    skip_unperturbed: static; fit only the chunks of the batch that hold a
+      perturbed sample. The samples to perturb go first (in order) and the
+      batch is cut into a half and two quarters; a chunk none of whose samples
+      is perturbed is returned as it is (`lax.cond`) instead of being fitted
+      and thrown away. The same samples to the bit (the chunks are whole
+      multiples of the vector width, see `_CHUNK_MULTIPLE`; tests check it);
+      batches of other sizes than multiples of 64 are fitted whole. For one
+      device, where a `lax.cond` runs one branch: the sort gathers across the
+      batch, and under `vmap` both branches run.
+
+  Returns:
+    The samples, each as `perturb_sample` returns it with its key.
+  """
+  fit = jax.vmap(
+      functools.partial(_perturb_one, solver=checked_solver(solver)),
+      in_axes=(0, None, 0),
+  )
+  sizes = _chunk_sizes(keys.shape[0]) if skip_unperturbed else ()
+  if not sizes:
+    return fit(samples, params, keys)
+  applies = jax.vmap(_applies, in_axes=(0, None))(keys, params)
+  order = jnp.argsort(~applies, stable=True)
+  perturbed = jnp.sum(applies)
+  ordered, ordered_keys = jax.tree.map(lambda x: x[order], (samples, keys))
+  chunks, start = [], 0
+  for size in sizes:
+    cut = slice(start, start + size)
+    part = jax.tree.map(lambda x, cut=cut: x[cut], ordered)
+    part_keys = ordered_keys[cut]
+    chunks.append(
+        jax.lax.cond(
+            perturbed > start,
+            lambda part, part_keys: fit(part, params, part_keys),
+            lambda part, part_keys: part,
+            part,
+            part_keys,
+        )
+    )
+    start += size
+  joined = jax.tree.map(lambda *parts: jnp.concatenate(parts), *chunks)
+  back = jnp.argsort(order)  # where each sample went
+  return jax.tree.map(lambda x: x[back], joined)

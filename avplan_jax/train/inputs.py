@@ -17,7 +17,6 @@ and the expert future is re-expressed in it.
 
 from __future__ import annotations
 
-import functools
 
 import jax
 
@@ -78,6 +77,11 @@ def make_prepare_inputs(config, degrade: bool = True, mesh=None):
   seed = degrade_seed(config)
   # None without profiles: the pipeline is then exactly what it was before.
   fleet = fleet_mix.Fleet.from_config(config.degrade.fleet)
+  # The fits of unperturbed samples are skipped where a lax.cond runs one
+  # branch and the batch is on one device (`perturb.perturb_batch`).
+  skip_unperturbed = jax.default_backend() == "cpu" and (
+      mesh is None or mesh.size == 1
+  )
 
   def prepare_inputs(samples: structs.Sample, key, train: bool):
     if train:
@@ -90,10 +94,13 @@ def make_prepare_inputs(config, degrade: bool = True, mesh=None):
               samples, fleet.params, fleet.proportions, seed
           )
       keys = jax.random.split(key, samples.ego_future_xy.shape[0])
-      samples = jax.vmap(
-          functools.partial(perturb_lib.perturb_sample, solver=solver),
-          in_axes=(0, None, 0),
-      )(samples, perturb_params, keys)
+      samples = perturb_lib.perturb_batch(
+          samples,
+          perturb_params,
+          keys,
+          solver,
+          skip_unperturbed=skip_unperturbed,
+      )
     rasters = rasterize_lib.rasterize_batch(samples, raster_params, mesh)
     return rasters, loss_lib.TrajectoryTarget.from_sample(samples)
 
