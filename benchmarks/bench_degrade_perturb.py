@@ -12,7 +12,9 @@ batch the way the training step does it:
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
 * perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
   once per rejoin solver (`perturb.SOLVERS`), with the ratio to the default;
-* both, chained in one jit (default solver).
+* both, chained in one jit (default solver);
+* perturb at p = 0.5 (the training default), fitting every sample against
+  skipping the chunks with no perturbed sample (`perturb.perturb_batch`).
 
 Figures are wall and CPU (all threads) seconds: on a shared machine the CPU
 time is the fairer one, so the solver ratio is printed for both.
@@ -183,6 +185,31 @@ def main():
         f"{name:>22}: {args.batch / wall:9.0f} samples/s "
         f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
+  # The training default p = 0.5, every fit against skipping the chunks with
+  # no perturbed sample (what make_prepare_inputs does on one CPU device);
+  # the figure depends on how many of the batch's samples the key perturbs.
+  half = perturb.PerturbParams(probability=0.5)
+  for skip in (False, True):
+    fn = jax.jit(
+        lambda samples, key, skip=skip: perturb.perturb_batch(
+            samples,
+            half,
+            jax.random.split(key, args.batch),
+            skip_unperturbed=skip,
+        )
+    )
+    wall, cpu = timing.median_wall_and_cpu(fn, batch, key, runs=args.runs)
+    timings[f"p=0.5 skip={skip}"] = np.array([wall, cpu])
+    name = "p=0.5, " + ("skipping" if skip else "every fit")
+    print(
+        f"{name:>22}: {args.batch / wall:9.0f} samples/s "
+        f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
+    )
+  ratio = timings["p=0.5 skip=False"] / timings["p=0.5 skip=True"]
+  print(
+      f"p=0.5, skipping unperturbed fits: {ratio[0]:.2f}x faster (wall), "
+      f"{ratio[1]:.2f}x (CPU); batches of multiples of 64 only"
+  )
   default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
   for solver in perturb.SOLVERS:
     if solver != perturb.DEFAULT_SOLVER:
