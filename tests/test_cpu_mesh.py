@@ -1,7 +1,10 @@
-"""Work split over a CPU mesh of 4 host devices: the same results as on one.
+"""Work split over a CPU mesh of 4 host devices: the results of one device.
+
+Training inputs are the same to the bit; closed-loop rollouts up to the
+float rounding of the planner's batched forward pass.
 
 Run as a module (`python -m tests.test_cpu_mesh OUT.npz`) this file is the
-worker that makes a batch's training inputs and a closed-loop rollout, each
+worker that makes a batch's training inputs and closed-loop rollouts, each
 with and without the mesh, on the 4 host devices XLA_FLAGS provides.
 """
 
@@ -49,8 +52,9 @@ def _training_inputs(config, mesh):
 
 
 def _rollouts(config, mesh):
-  """Final stop reasons, steps and poses of 4 scenes (ego at different
-  speeds, a random planner) rolled out whole and split over the mesh."""
+  """Final stop reasons, steps and poses of 8 scenes (ego at different
+  speeds, a random planner) rolled out whole and split over the mesh, two
+  scenes per device."""
   shape = samples_lib.SampleShape.from_config(config.data)
   raster_params = rasterize.RasterParams.from_config(config.raster)
   policy = bench_closed_loop.tiny_policy(raster_params, shape.future_frames, 4)
@@ -59,7 +63,7 @@ def _rollouts(config, mesh):
           scene_factory.straight_road_scene(
               num_frames=16, speed=speed, scene_index=i
           )
-          for i, speed in enumerate((3.0, 6.0, 9.0, 12.0))
+          for i, speed in enumerate(np.linspace(3.0, 12.0, 8))
       ]
   )
   params = closed_loop.ClosedLoopParams(
@@ -91,6 +95,7 @@ def _worker(out_path):
 
 
 def test_four_cpu_devices_give_the_results_of_one(tmp_path):
+  # 8 samples and 8 scenes over 4 devices: both split paths run.
   env = dict(os.environ)
   env["XLA_FLAGS"] = (
       env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
@@ -109,10 +114,15 @@ def test_four_cpu_devices_give_the_results_of_one(tmp_path):
   assert worker.returncode == 0, worker.stderr.decode()[-3000:]
   made = dict(np.load(out))
   assert int(made.pop("num_devices")) == 4
-  for part in ("rasters", "xy", "reason", "steps", "poses"):
+  for part in ("rasters", "xy", "reason", "steps"):
     np.testing.assert_array_equal(
         made[f"per_device_{part}"], made[f"global_{part}"], err_msg=part
     )
+  # The planner's forward pass rounds by batch size (`make_rollout_fn`): the
+  # split rollouts are the same up to float rounding, not to the bit.
+  np.testing.assert_allclose(
+      made["per_device_poses"], made["global_poses"], rtol=0, atol=1e-5
+  )
   assert made["global_rasters"].shape[0] == 8
   assert made["global_rasters"].any()
   assert (made["global_steps"] > 0).all()

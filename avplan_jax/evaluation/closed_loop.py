@@ -573,9 +573,16 @@ def make_rollout_fn(
 
   mesh: a CPU mesh of several devices to split each batch of scenes over:
   each device rolls out its own scenes (`shard_map`), stopping once they
-  have all stopped, and the rollouts are the same to the bit (2 host devices
-  ran a batch of 8 scenes 1.7x faster). In one global jit the loops of all
-  scenes run on one device. A batch the mesh does not divide runs whole.
+  have all stopped (in one global jit the loops of all scenes run on one
+  device). 2 host devices ran the benchmark's 8 scenes 1.2-1.7x faster, 4
+  devices 1.6x. The rollouts are the same up to float rounding, not to the
+  bit: the planner's batched forward pass on XLA:CPU rounds by batch size
+  (resnet_tiny on 8 samples against the same samples in batches of 1: 264
+  of 96 x 3 outputs differed by up to 1.5e-7; in tests/test_cpu_mesh.py a
+  batch of 8 split 2 per device moved one pose coordinate by 3e-8), and a
+  closed loop carries such differences on. So the evaluation workflow keeps
+  one device, and its results do not depend on XLA_FLAGS. A batch the mesh
+  does not divide runs whole.
   """
   whole = functools.partial(rollout, policy, params=params)
   run_whole = jax.jit(whole)
@@ -741,7 +748,8 @@ def simulate(
     params: static settings (one compilation per size of the batches once
       their empty slots are trimmed, `scene_batching.trim_padding`).
     num_batches: length for the progress bar, if the iterable has none.
-    mesh: a CPU mesh to split each batch of scenes over (`make_rollout_fn`).
+    mesh: a CPU mesh to split each batch of scenes over (`make_rollout_fn`:
+      faster, and the same outcomes up to float rounding only).
 
   Returns:
     (per-scene outcomes, aggregate metrics of `closed_loop_metrics`).

@@ -42,7 +42,6 @@ from avplan_jax.plots import influence_plots
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import run_config
-from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
 
 EVAL_FOLDER = "eval"
@@ -160,19 +159,6 @@ def _influence_batches(config):
   return provision.loaders(config).eval_loader(records, config, indices=indices)
 
 
-def _cpu_mesh():
-  """The host devices' mesh when one process runs several CPU devices
-  (`XLA_FLAGS=--xla_force_host_platform_device_count=N`), else None: closed
-  loop then rolls out each device's share of a batch on that device."""
-  if (
-      jax.default_backend() == "cpu"
-      and jax.process_count() == 1
-      and jax.device_count() > 1
-  ):
-    return sharding.data_mesh()
-  return None
-
-
 def raster_extent_m(raster_params) -> tuple[float, float, float, float]:
   """(x_min, x_max, y_min, y_max) [m] of the ego-frame area a raster shows."""
   (width, height), (cx, cy) = (
@@ -230,7 +216,6 @@ def evaluate_policy(
         params,
         closed_loop.agent_modes(config.eval),
         num_batches=scenes.steps_per_epoch,
-        mesh=_cpu_mesh(),
     )
     # Per-scene counts: the sweep's intervals resample scenes (sweeps/intervals.py);
     # a second agent mode's counts carry its metric prefix ("reactive_").
