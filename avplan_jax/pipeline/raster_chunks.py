@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from avplan_jax.pipeline import raster_scanline
+from avplan_jax.pipeline import raster_windows
 
 
 def skipping_padding(
@@ -68,12 +69,7 @@ def skipping_padding(
   shapes_out = jax.eval_shape(evaluate, parts[0])
 
   def skipped(part):
-    # Filled "like" the shapes, which vary per device under shard_map as the
-    # evaluated branch's entries do (a constant would not).
-    return tuple(
-        jax.lax.full_like(part.channel, fill, out.dtype, out.shape)
-        for out, fill in zip(shapes_out, dropped)
-    )
+    return raster_windows.dropped_entries(part.channel, shapes_out, dropped)
 
   def evaluated(part):
     return tuple(evaluate(part))

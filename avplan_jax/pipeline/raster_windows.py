@@ -41,6 +41,25 @@ def columns_needed(last_offset, can_draw, num_columns: int):
   return needed.astype(jnp.int32)
 
 
+def dropped_entries(like, shapes, dropped: Sequence[int]):
+  """Entries that draw nothing, for the skipped branch of a `lax.cond`.
+
+  Args:
+    like: a traced array of the evaluated branch's operands. The entries are
+      filled "like" it: under `shard_map` it varies per device, as the
+      evaluated branch's entries do, and a constant would not type-check.
+    shapes: the evaluated branch's outputs (`jax.eval_shape`).
+    dropped: per output, the value of an entry that draws nothing.
+
+  Returns:
+    A tuple of arrays of `shapes`, each filled with its `dropped` value.
+  """
+  return tuple(
+      jax.lax.full_like(like, fill, out.dtype, out.shape)
+      for out, fill in zip(shapes, dropped)
+  )
+
+
 def scan_window(
     column_entries: Callable,
     num_columns: int,
@@ -67,17 +86,12 @@ def scan_window(
   else:
     shapes = jax.eval_shape(column_entries, columns[0])
 
-    def skipped(like):
-      # Filled "like" `needed`, which varies per device under shard_map as
-      # the evaluated branch's entries do (a constant would not).
-      return tuple(
-          jax.lax.full_like(like, fill, out.dtype, out.shape)
-          for out, fill in zip(shapes, dropped)
-      )
-
     def evaluate(k):
       return jax.lax.cond(
-          k < needed, lambda _: tuple(column_entries(k)), skipped, needed
+          k < needed,
+          lambda _: tuple(column_entries(k)),
+          lambda like: dropped_entries(like, shapes, dropped),
+          needed,
       )
 
   # A scan, not one (K, ...) expression: see `raster_centre_runs._scan_columns`.

@@ -46,7 +46,11 @@ def _rectangle_differences(
     rectangles: raster_scanline.Rectangles, columns, params: RasterParams
 ):
   return raster_scanline.rectangle_differences(
-      rectangles, columns, params.raster_size, num_channels(params), _fitted()
+      rectangles,
+      columns,
+      params.raster_size,
+      num_channels(params),
+      _one_sample_at_a_time(),
   )
 
 
@@ -54,41 +58,48 @@ def _polygon_differences(
     polygons: raster_scanline.Polygons, columns, params: RasterParams
 ):
   return raster_scanline.polygon_differences(
-      polygons, columns, params.raster_size, num_channels(params), _fitted()
+      polygons,
+      columns,
+      params.raster_size,
+      num_channels(params),
+      _one_sample_at_a_time(),
   )
 
 
-# On CPU (`rasterize_batch` loops over samples there) the common boxes are
-# evaluated in chunks, and chunks of padding slots are skipped
-# (`raster_chunks`): 4 chunks made the real L5 scene's boxes-only raster 1.35x
-# faster (benchmarks/bench_l5kit_boxes.py). Not the map: with ~60 of 96 lane
-# chunks valid nothing is skipped, and the sort and the shorter chunks made
-# the cpu preset's raster 1.5x slower. Elsewhere samples are vmapped, and a
-# vmapped `lax.cond` evaluates both branches.
-_CPU_CHUNKS = 4
+def _one_sample_at_a_time() -> bool:
+  """Whether `rasterize_batch` loops over samples (`lax.map`, on CPU).
 
-
-def _fitted() -> bool:
-  """Whether window scans stop at the widest shape (`raster_windows`).
-
-  Only on CPU, where samples are rasterized one at a time (elsewhere they are
-  vmapped, and the skip would cost a select). The windows are set by the
-  widest shape a kind may hold, about twice this project's lane quads and
-  segments and 4x most samples' largest box: the real L5 scene's boxes-only
-  raster is 1.2x faster (benchmarks/bench_l5kit_boxes.py).
+  There a `lax.cond` runs one branch, so the shortcuts that skip work pay:
+  padding chunks of the common boxes (`_skipping_padding`) and the window
+  columns right of a sample's widest shape (`raster_windows`: the windows are
+  set by the widest shape a kind may hold, about twice this project's lane
+  quads and segments and 4x most samples' largest box; the real L5 scene's
+  boxes-only raster is 1.2x faster, benchmarks/bench_l5kit_boxes.py).
+  Elsewhere samples are vmapped, and a vmapped `lax.cond` evaluates both
+  branches.
   """
   return jax.default_backend() == "cpu"
 
 
+# Where samples are rasterized one at a time, the common boxes are evaluated
+# in chunks, and chunks of padding slots are skipped (`raster_chunks`): 4
+# chunks made the real L5 scene's boxes-only raster 1.35x faster
+# (benchmarks/bench_l5kit_boxes.py). Not the map: with ~60 of 96 lane chunks
+# valid nothing is skipped, and the sort and the shorter chunks made the cpu
+# preset's raster 1.5x slower.
+_CPU_CHUNKS = 4
+
+
 def _skipping_padding(evaluate, shapes, params: RasterParams):
-  """`evaluate(shapes)` -> (indices, values), padding chunks skipped on CPU."""
+  """`evaluate(shapes)` -> (indices, values), padding chunks skipped where
+  samples are rasterized one at a time."""
   width, height = params.raster_size
   return raster_chunks.skipping_padding(
       evaluate,
       shapes,
       num_channels(params),
       dropped=(width * height * num_channels(params), 0),
-      num_chunks=_CPU_CHUNKS if jax.default_backend() == "cpu" else 1,
+      num_chunks=_CPU_CHUNKS if _one_sample_at_a_time() else 1,
   )
 
 
@@ -160,21 +171,21 @@ def _map_runs(sample_map: structs.MapPolylines, params: RasterParams):
           window(params.max_lane_quad_extent_m),
           size,
           channels,
-          _fitted(),
+          _one_sample_at_a_time(),
       ),
       raster_centre_runs.rectangle_runs(
           raster_map.boundary_lines(sample_map, params),
           window(params.max_lane_segment_m, params.lane_line_width_px),
           size,
           channels,
-          _fitted(),
+          _one_sample_at_a_time(),
       ),
       raster_centre_runs.polygon_runs(
           raster_map.crosswalk_polygons(sample_map, params),
           window(params.max_crosswalk_extent_m),
           size,
           channels,
-          _fitted(),
+          _one_sample_at_a_time(),
       ),
   ]
 
@@ -279,7 +290,7 @@ def rasterize_batch(
       lambda x: x.reshape((-1,) + x.shape[len(batch_shape) :]), samples
   )
   one = functools.partial(rasterize, params=params)
-  if jax.default_backend() != "cpu":
+  if not _one_sample_at_a_time():
     rasters = jax.vmap(one)(flat)
   elif mesh is None or mesh.size == 1 or len(batch_shape) != 1:
     rasters = jax.lax.map(one, flat)
