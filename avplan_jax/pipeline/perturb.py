@@ -245,6 +245,13 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
   )
 
 
+def _applies(key, params: PerturbParams):
+  """() bool: whether `_perturb_one` with this key perturbs its sample."""
+  apply_key, _ = jax.random.split(key)
+  # uniform in [0, 1) < p: never true for p = 0, always true for p = 1.
+  return jax.random.uniform(apply_key) < params.probability
+
+
 def _perturb_one(
     sample: structs.Sample, params: PerturbParams, key, solver: str
 ):
@@ -278,7 +285,7 @@ def _perturb_one(
   targets head back as hard as the bounds allow. `ego_future_valid` is
   unchanged; invalid steps stay zero.
   """
-  apply_key, offset_key = jax.random.split(key)
+  _, offset_key = jax.random.split(key)  # the first decides (`_applies`)
   speed, curvature, acceleration = expert_start_motion(sample)
   offset = draw_offset(offset_key, params, speed)
   moved = reframe(sample, offset)
@@ -296,8 +303,7 @@ def _perturb_one(
       ego_future_xy=jnp.where(valid[:, None], poses[:, :2], 0.0),
       ego_future_yaw=jnp.where(valid, poses[:, 2], 0.0),
   )
-  # uniform in [0, 1) < p: never true for p = 0, always true for p = 1.
-  apply = jax.random.uniform(apply_key) < params.probability
+  apply = _applies(key, params)
   return jax.tree.map(
       lambda new, old: jnp.where(apply, new, old), moved, sample
   )
@@ -331,15 +337,8 @@ def perturb_sample(
   flat = jax.tree.map(
       lambda x: x.reshape((-1,) + x.shape[len(batch) :]), sample
   )
-  one = functools.partial(_perturb_one, solver=solver)
-  out = jax.vmap(one, in_axes=(0, None, 0))(flat, params, keys)
+  out = perturb_batch(flat, params, keys, solver)
   return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), out)
-
-
-def _applies(key, params: PerturbParams):
-  """() bool: whether `_perturb_one` with this key perturbs its sample."""
-  apply_key, _ = jax.random.split(key)
-  return jax.random.uniform(apply_key) < params.probability
 
 
 # Each chunk of the fit a multiple of this many samples: XLA's CPU code runs

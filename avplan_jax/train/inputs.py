@@ -17,7 +17,6 @@ and the expert future is re-expressed in it.
 
 from __future__ import annotations
 
-
 import jax
 
 from avplan_jax.data import structs
@@ -61,7 +60,9 @@ def make_prepare_inputs(config, degrade: bool = True, mesh=None):
       sensor simulation).
     mesh: the data-parallel mesh the batch is split over, if any: on a CPU
       mesh of several devices, each rasterizes its own part of the batch
-      (`rasterize.rasterize_batch`); the inputs are the same either way.
+      (`rasterize.rasterize_batch`, the same rasters). The perturbation fit
+      then runs on each device's share, and can round differently where a
+      share is not a whole number of vector widths (see the README).
 
   Returns:
     prepare_inputs(samples, key, train) -> ((B, H, W, C) rasters,
