@@ -207,7 +207,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval.open_loop_frame_stride = 1
   config.eval.closed_loop = True
   config.eval.closed_loop_scenes = 32  # validation scenes simulated (-1 = all)
-  config.eval.closed_loop_batch = 8  # scenes per vmapped rollout
+  config.eval.closed_loop_batch = 8  # scenes rolled out at once (queue slots)
   config.eval.max_deviation_m = 4.0  # stop when this far from the expert path
   # Expert-path frames the deviation is measured against: -1 = all of the scene
   # (l5kit), w >= 0 = frames within +-w of the current one (falling behind counts).

@@ -79,6 +79,13 @@ def _rollouts(config, mesh):
     made[f"{name}_reason"] = np.asarray(result.final.reason)
     made[f"{name}_steps"] = np.asarray(result.final.steps)
     made[f"{name}_poses"] = np.asarray(result.poses)
+    # A queue of the 8 scenes on 4 slots: one per device when split.
+    queued = closed_loop.make_rollout_fn(policy, params, run_mesh, slots=4)(
+        scenes, np.ones(8, bool)
+    )
+    made[f"{name}_queue_reason"] = np.asarray(queued.final.reason)
+    made[f"{name}_queue_steps"] = np.asarray(queued.final.steps)
+    made[f"{name}_queue_poses"] = np.asarray(queued.poses)
   return made
 
 
@@ -95,7 +102,7 @@ def _worker(out_path):
 
 
 def test_four_cpu_devices_give_the_results_of_one(tmp_path):
-  # 8 samples and 8 scenes over 4 devices: both split paths run.
+  # 8 samples and 8 scenes over 4 devices: all three split paths run.
   env = dict(os.environ)
   env["XLA_FLAGS"] = (
       env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
@@ -114,14 +121,26 @@ def test_four_cpu_devices_give_the_results_of_one(tmp_path):
   assert worker.returncode == 0, worker.stderr.decode()[-3000:]
   made = dict(np.load(out))
   assert int(made.pop("num_devices")) == 4
-  for part in ("rasters", "xy", "reason", "steps"):
+  for part in (
+      "rasters",
+      "xy",
+      "reason",
+      "steps",
+      "queue_reason",
+      "queue_steps",
+  ):
     np.testing.assert_array_equal(
         made[f"per_device_{part}"], made[f"global_{part}"], err_msg=part
     )
   # The planner's forward pass rounds by batch size (`make_rollout_fn`): the
   # split rollouts are the same up to float rounding, not to the bit.
-  np.testing.assert_allclose(
-      made["per_device_poses"], made["global_poses"], rtol=0, atol=1e-5
+  for part in ("poses", "queue_poses"):
+    np.testing.assert_allclose(
+        made[f"per_device_{part}"], made[f"global_{part}"], rtol=0, atol=1e-5
+    )
+  # A queue's scenes drive as they do in one batch.
+  np.testing.assert_array_equal(
+      made["global_queue_steps"], made["global_steps"]
   )
   assert made["global_rasters"].shape[0] == 8
   assert made["global_rasters"].any()

@@ -12,7 +12,8 @@ logged path is kept for the off-reference check and the expert future.
 
 A rollout is a loop over time of a batch of scenes: the samples of all
 scenes are built by `vmap`, the policy sees them as one batch, and the per-scene
-bookkeeping is vmapped.
+bookkeeping is vmapped. `simulate` runs queues of scenes, refilling a stopped
+scene's slot with the next one (`rollout_queue`; the same outcomes).
 
 What a step checks (collision, off reference, end) and when a scene stops:
 `advance`; the rates and the passive rear collisions: `closed_loop_metrics`.
@@ -564,28 +565,185 @@ def rollout_full_scan(
   )
 
 
-def make_rollout_fn(
-    policy: Callable,
-    params: ClosedLoopParams,
-    mesh: jax.sharding.Mesh | None = None,
-):
-  """`rollout` jitted for one policy and settings: scenes (S, ...) -> Rollout.
+class _Queue(NamedTuple):
+  """Loop state of `rollout_queue`: S slots over a queue of Q scenes.
 
-  mesh: a CPU mesh of several devices to split each batch of scenes over:
-  each device rolls out its own scenes (`shard_map`), stopping once they
-  have all stopped (in one global jit the loops of all scenes run on one
-  device). 2 host devices ran the benchmark's 8 scenes 1.2-1.7x faster, 4
-  devices 1.6x. The rollouts are the same up to float rounding, not to the
-  bit: the planner's batched forward pass on XLA:CPU rounds by batch size
-  (resnet_tiny on 8 samples against the same samples in batches of 1: 264
-  of 96 x 3 outputs differed by up to 1.5e-7; in tests/test_cpu_mesh.py a
-  batch of 8 split 2 per device moved one pose coordinate by 3e-8), and a
-  closed loop carries such differences on. So the evaluation workflow keeps
-  one device, and its results do not depend on XLA_FLAGS. A batch the mesh
-  does not divide runs whole.
+  Attributes:
+    scenes: `SceneLog` (S, ...) the scene each slot drives.
+    paths: `reactive_agents.LoggedPaths` (S, ...) of those scenes.
+    state: `RolloutState` (S,).
+    position: (S,) int32 queue position of each slot's scene; Q: idle.
+    step: (S,) int32 steps the slot has taken in its scene.
+    next_position: () int32 the next queue position to load.
+    final: `RolloutState` (Q,) each scene's state once it is done.
+    poses: (Q, K, 3) ego pose after each step of each scene.
+    steps: (Q, K) int32 `RolloutState.steps` after each step.
+    recorded: (Q,) int32 steps recorded per scene (the rest repeat `final`).
   """
-  whole = functools.partial(rollout, policy, params=params)
-  run_whole = jax.jit(whole)
+
+  scenes: structs.SceneLog
+  paths: reactive_agents.LoggedPaths
+  state: RolloutState
+  position: jnp.ndarray
+  step: jnp.ndarray
+  next_position: jnp.ndarray
+  final: RolloutState
+  poses: jnp.ndarray
+  steps: jnp.ndarray
+  recorded: jnp.ndarray
+
+
+def rollout_queue(
+    policy: Callable,
+    scenes: structs.SceneLog,
+    valid,
+    params: ClosedLoopParams,
+    slots: int,
+) -> Rollout:
+  """`rollout` of every valid scene of a queue (Q, ...) on `slots` slots.
+
+  A batch rollout runs until its longest scene stops, and a slot whose scene
+  has collided or strayed computes nothing of use: on the study's validation
+  scenes 60 % of a batch's slot-steps were such (a weak planner stops early).
+  Here a slot whose scene is done (stopped, or out of steps) takes the next
+  scene of the queue at the next step, so the policy's batch stays full until
+  the queue runs dry.
+
+  Each scene's rollout is `rollout`'s at a batch of `slots` scenes, bit for bit
+  where the policy's prediction for a sample does not depend on the other
+  samples of its batch or on its place in it (true of the planners here, see
+  tests/test_closed_loop.py): a scene sees the same steps in whichever slot
+  and next to whichever scenes it runs.
+
+  Args:
+    policy: batched samples (S, ...) -> (S, T, 3).
+    scenes: `SceneLog` (Q, ...) of equal padded shapes.
+    valid: (Q,) bool; invalid scenes are never simulated (their results are
+      their start states).
+    params: static settings.
+    slots: static S, the policy's batch (at most Q).
+
+  Returns:
+    `Rollout` (Q,), as `rollout` would give for the same scenes.
+  """
+  count = scenes.scene_index.shape[0]
+  slots = min(slots, count)
+  horizon = params.max_steps
+  all_paths = jax.vmap(reactive_agents.logged_paths)(scenes)
+  starts = jax.vmap(initial_state, in_axes=(0, None, 0))(
+      scenes, params.start_frame, all_paths
+  )
+  valid = jnp.asarray(valid, bool)
+  # Queue positions: the valid scenes in order; the invalid ones never load.
+  order = jnp.argsort(~valid, stable=True).astype(jnp.int32)
+  num_valid = valid.sum().astype(jnp.int32) if horizon > 0 else 0
+
+  def scene_at(position):
+    """Queue index (S,) of the scenes at queue positions (S,); Q if idle."""
+    return jnp.where(
+        position < count, order[jnp.minimum(position, count - 1)], count
+    )
+
+  def rows(tree, index):
+    return jax.tree.map(lambda x: x[jnp.minimum(index, count - 1)], tree)
+
+  def load(queue: _Queue, refill) -> _Queue:
+    """The slots marked in `refill` (S,) start the scene at their position."""
+    index = scene_at(queue.position)
+
+    def pick(new, old):
+      shape = refill.shape + (1,) * (new.ndim - 1)
+      return jnp.where(refill.reshape(shape), new, old)
+
+    fresh = lambda tree, old: jax.tree.map(pick, rows(tree, index), old)
+    return queue._replace(
+        scenes=fresh(scenes, queue.scenes),
+        paths=fresh(all_paths, queue.paths),
+        state=fresh(starts, queue.state),
+        step=jnp.where(refill, 0, queue.step),
+    )
+
+  def body(queue: _Queue, _):
+    active = queue.position < count
+    state = rollout_step(
+        policy,
+        queue.scenes,
+        queue.state,
+        params,
+        None if params.reactive is None else queue.paths,
+    )
+    index = scene_at(queue.position)  # Q (dropped writes) where idle
+    poses = queue.poses.at[index, queue.step].set(state.pose, mode="drop")
+    steps = queue.steps.at[index, queue.step].set(state.steps, mode="drop")
+    step = queue.step + 1
+    done = active & (~state.running | (step >= horizon))
+    finished = jnp.where(done, index, count)
+    final = jax.tree.map(
+        lambda f, s: f.at[finished].set(s, mode="drop"), queue.final, state
+    )
+    # Done slots take the next positions in slot order; past the last valid
+    # scene a slot is idle.
+    taken = queue.next_position + jnp.cumsum(done) - 1
+    position = jnp.where(
+        done, jnp.where(taken < num_valid, taken, count), queue.position
+    )
+    queue = queue._replace(
+        state=state,
+        position=position,
+        step=step,
+        next_position=queue.next_position + done.sum().astype(jnp.int32),
+        final=final,
+        poses=poses,
+        steps=steps,
+        recorded=queue.recorded.at[finished].set(step, mode="drop"),
+    )
+    refill = done & (position < count)
+    queue = jax.lax.cond(
+        jnp.any(refill), lambda q: load(q, refill), lambda q: q, queue
+    )
+    return queue, None
+
+  def some_slot_runs(queue: _Queue):
+    return jnp.any(queue.position < count)
+
+  def run_chunk(queue: _Queue):
+    return jax.lax.scan(body, queue, None, length=STEPS_PER_CHECK)[0]
+
+  first = jnp.arange(slots, dtype=jnp.int32)
+  position = jnp.where(first < num_valid, first, count)
+  index = scene_at(position)
+  start = _Queue(
+      scenes=rows(scenes, index),
+      paths=rows(all_paths, index),
+      state=rows(starts, index),
+      position=position,
+      step=jnp.zeros((slots,), jnp.int32),
+      next_position=jnp.minimum(num_valid, slots).astype(jnp.int32),
+      final=starts,
+      poses=jnp.zeros((count, horizon, 3), starts.pose.dtype),
+      steps=jnp.zeros((count, horizon), jnp.int32),
+      recorded=jnp.zeros((count,), jnp.int32),
+  )
+  queue = jax.lax.while_loop(some_slot_runs, run_chunk, start)
+  # Steps after a scene was done: it stays at its final state.
+  left_out = jnp.arange(horizon)[None, :] >= queue.recorded[:, None]
+  final = queue.final
+  poses = jnp.where(left_out[..., None], final.pose[:, None], queue.poses)
+  steps = jnp.where(left_out, final.steps[:, None], queue.steps)
+  previous = jnp.concatenate([jnp.zeros_like(steps[:, :1]), steps[:, :-1]], 1)
+  return Rollout(
+      final=finish(final),
+      poses=poses,
+      pose_valid=steps > previous,
+      scene_steps=scene_steps(scenes, params),
+  )
+
+
+def _split_over_devices(fn, mesh: jax.sharding.Mesh | None):
+  """`fn` (arrays batched over their first dim -> the same) jitted, and on a
+  CPU mesh of several devices split over them (`shard_map`); a batch the mesh
+  does not divide runs whole. Used by `make_rollout_fn`."""
+  run_whole = jax.jit(fn)
   if mesh is None or mesh.size == 1:
     return run_whole
   split = jax.sharding.PartitionSpec(mesh.axis_names)
@@ -593,7 +751,7 @@ def make_rollout_fn(
   # are the same on every device, and nothing in a rollout crosses devices.
   run_split = jax.jit(
       jax.shard_map(
-          whole,
+          fn,
           mesh=mesh,
           in_specs=split,
           out_specs=split,
@@ -601,12 +759,51 @@ def make_rollout_fn(
       )
   )
 
-  def run(scenes: structs.SceneLog) -> Rollout:
-    if np.shape(scenes.scene_index)[0] % mesh.size:
-      return run_whole(scenes)
-    return run_split(scenes)
+  def run(*batches):
+    if np.shape(jax.tree.leaves(batches)[0])[0] % mesh.size:
+      return run_whole(*batches)
+    return run_split(*batches)
 
   return run
+
+
+def make_rollout_fn(
+    policy: Callable,
+    params: ClosedLoopParams,
+    mesh: jax.sharding.Mesh | None = None,
+    slots: int | None = None,
+):
+  """A jitted closed-loop rollout for one policy and settings.
+
+  With `slots` None: `rollout`, scenes (S, ...) -> Rollout. With `slots` S:
+  `rollout_queue`, (scenes (Q, ...), valid (Q,)) -> Rollout, S scenes at a
+  time.
+
+  mesh: a CPU mesh of several devices to split the scenes over: each device
+  rolls out its own scenes (`shard_map`; a queue's `slots` are shared out
+  too), stopping once they have all stopped (in one global jit the loops of
+  all scenes run on one device). 2 host devices ran the benchmark's 8 scenes
+  1.2-1.7x faster, 4 devices 1.6x. The rollouts are the same up to float
+  rounding, not to the bit: the planner's batched forward pass on XLA:CPU
+  rounds by batch size (resnet_tiny on 8 samples against the same samples in
+  batches of 1: 264 of 96 x 3 outputs differed by up to 1.5e-7; in
+  tests/test_cpu_mesh.py a batch of 8 split 2 per device moved one pose
+  coordinate by 3e-8), and a closed loop carries such differences on. So the
+  evaluation workflow keeps one device, and its results do not depend on
+  XLA_FLAGS.
+  """
+  if slots is None:
+    return _split_over_devices(
+        functools.partial(rollout, policy, params=params), mesh
+    )
+  devices = 1 if mesh is None else mesh.size
+  per_device = slots // devices if slots % devices == 0 else slots
+  return _split_over_devices(
+      functools.partial(
+          rollout_queue, policy, params=params, slots=max(per_device, 1)
+      ),
+      mesh if per_device * devices == slots else None,
+  )
 
 
 # ---- Metrics -----------------------------------------------------------------
@@ -731,46 +928,64 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
   return metrics
 
 
+# Batches of scenes rolled out as one queue by `simulate`: slots freed by
+# stopped scenes take the queue's next scenes (`rollout_queue`). On the study's
+# validation runs (36 scenes, 12 per batch) a queue of 4 batches or more
+# needed 1.6x fewer slot-steps than batch by batch (median; 1.0-2.2x).
+QUEUE_BATCHES = 8
+
+
 def simulate(
     policy: Callable,
     batches: Iterable[tuple[structs.SceneLog, np.ndarray]],
     params: ClosedLoopParams,
     num_batches: int | None = None,
     mesh: jax.sharding.Mesh | None = None,
+    queue_batches: int = QUEUE_BATCHES,
 ) -> tuple[list[dict], dict]:
-  """Closed-loop evaluation of many scenes, one vmapped rollout per batch.
+  """Closed-loop evaluation of many scenes, a batch of S scenes at a time.
+
+  Consecutive batches are rolled out as one queue (`rollout_queue`): a slot
+  whose scene stopped takes the next scene, so the policy's batch stays full.
+  Each scene's outcome is the one a rollout of its own batch gives.
 
   Args:
     policy: batched samples -> (B, T, 3).
     batches: (scenes (S, ...), valid (S,) bool) pairs of equal shapes, e.g. the
       `loader.scene_loader` batches or `scene_batching.batches` of a list;
-      invalid (padding) scenes are simulated but dropped from the results.
-    params: static settings (one compilation per size of the batches once
+      invalid (padding) scenes are skipped and dropped from the results.
+    params: static settings (one compilation per size of the queues once
       their empty slots are trimmed, `scene_batching.trim_padding`).
     num_batches: length for the progress bar, if the iterable has none.
-    mesh: a CPU mesh to split each batch of scenes over (`make_rollout_fn`:
+    mesh: a CPU mesh to split each queue of scenes over (`make_rollout_fn`:
       faster, and the same outcomes up to float rounding only).
+    queue_batches: batches per queue (1: batch by batch).
 
   Returns:
     (per-scene outcomes, aggregate metrics of `closed_loop_metrics`).
   """
-  run = make_rollout_fn(policy, params, mesh)
+  runs = {}  # S -> the jitted queue rollout
   outcomes = []
-  for scenes, valid in tqdm.tqdm(
-      batches, total=num_batches, desc="closed loop", unit="batch"
-  ):
+  bar = tqdm.tqdm(total=num_batches, desc="closed loop", unit="batch")
+  for scenes, valid, count in scene_batching.queues(batches, queue_batches):
+    slots = np.shape(valid)[0] // queue_batches
+    if slots not in runs:
+      runs[slots] = make_rollout_fn(policy, params, mesh, slots=slots)
     # Without the empty agent and lane slots: the same outcomes, sooner.
-    result = run(
+    result = runs[slots](
         scene_batching.trim_padding(
             scenes,
             params.sample_shape.max_agents,
             params.sample_shape.max_lanes,
-        )
+        ),
+        valid,
     )
     records = scene_outcomes(
         result.final, scenes.scene_index, result.scene_steps
     )
     outcomes += [r for r, keep in zip(records, np.asarray(valid)) if keep]
+    bar.update(count)
+  bar.close()
   if not outcomes:
     raise ValueError("closed_loop.simulate: no validation scene to simulate")
   return outcomes, closed_loop_metrics(outcomes)

@@ -60,6 +60,43 @@ def batches(
     )
 
 
+def queues(
+    batches: Iterable[tuple[structs.SceneLog, np.ndarray]],
+    batches_per_queue: int,
+) -> Iterator[tuple[structs.SceneLog, np.ndarray, int]]:
+  """Groups (scenes (S, ...), valid (S,)) batches into queues of scenes.
+
+  Yields (scenes (n S, ...), valid (n S,), batches in the queue): n =
+  `batches_per_queue` consecutive batches, in order. The last queue is filled
+  up to n S with copies of its last batch flagged invalid, so that every
+  queue has one shape (one compilation).
+  """
+  if batches_per_queue < 1:
+    raise ValueError(
+        f"queues: batches_per_queue={batches_per_queue} must be >= 1"
+    )
+
+  def stacked(group):
+    count = len(group)
+    group = group + [(group[-1][0], np.zeros_like(group[-1][1]))] * (
+        batches_per_queue - count
+    )
+    scenes = jax.tree.map(
+        lambda *x: np.concatenate([np.asarray(a) for a in x]),
+        *[g[0] for g in group],
+    )
+    return scenes, np.concatenate([np.asarray(g[1]) for g in group]), count
+
+  group = []
+  for batch in batches:
+    group.append(batch)
+    if len(group) == batches_per_queue:
+      yield stacked(group)
+      group = []
+  if group:
+    yield stacked(group)
+
+
 def padded_size(used: int, smallest: int, size: int) -> int:
   """The slots kept of an axis of `size` slots of which the first `used` hold
   data: the least `smallest * 2**k` >= used, at most `size` (so that batches
