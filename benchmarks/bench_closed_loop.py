@@ -152,6 +152,63 @@ def simulated_steps(result: closed_loop.Rollout) -> int:
   return int(np.asarray(result.final.steps).sum())
 
 
+def step_split(policy, forward, raster_params, scenes, params, runs):
+  """{part: median seconds} of one closed-loop step of a scene batch (S, ...).
+
+  The parts of `closed_loop.rollout_step`, each jitted on its own and timed on
+  the first step's inputs: "build" (driven scenes -> samples), "rasterize",
+  "model" (the forward pass on the rasters) and "advance" (collision and
+  off-reference checks, agents, the new pose), and "whole step", the jitted
+  `rollout_step` itself (XLA may fuse across the parts, so the parts need not
+  add up to it exactly).
+  """
+  paths = jax.vmap(reactive_agents.logged_paths)(scenes)
+  state = jax.vmap(closed_loop.initial_state, in_axes=(0, None, 0))(
+      scenes, params.start_frame, paths
+  )
+  if params.reactive is None:
+    paths = None
+
+  @jax.jit
+  def build(scenes, state):
+    sample = lambda s, f, p: samples_lib.build_sample(
+        s, f, p, params.sample_shape
+    )
+    return jax.vmap(sample)(
+        jax.vmap(closed_loop.driven_scene)(scenes, state),
+        state.frame,
+        state.pose,
+    )
+
+  raster = jax.jit(lambda s: rasterize.rasterize_batch(s, raster_params))
+
+  @jax.jit
+  def advance(scenes, state, predicted, paths):
+    return jax.vmap(closed_loop.advance, in_axes=(0, 0, 0, None, 0))(
+        scenes, state, predicted, params, paths
+    )
+
+  whole = jax.jit(
+      lambda scenes, state, paths: closed_loop.rollout_step(
+          policy, scenes, state, params, paths
+      )
+  )
+  samples = build(scenes, state)
+  rasters = raster(samples)
+  predicted = policy(samples)
+  return {
+      "build": timing.median_seconds(build, scenes, state, runs=runs),
+      "rasterize": timing.median_seconds(raster, samples, runs=runs),
+      "model": timing.median_seconds(forward, rasters, runs=runs),
+      "advance": timing.median_seconds(
+          advance, scenes, state, predicted, paths, runs=runs
+      ),
+      "whole step": timing.median_seconds(
+          whole, scenes, state, paths, runs=runs
+      ),
+  }
+
+
 def same_bits(a, b) -> bool:
   """Whether two pytrees of arrays hold the same values bit for bit."""
   left, right = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
@@ -169,12 +226,18 @@ def main():
   * the planner's batched rate at the same batch: samples/s of the model alone on
     one step's rasters, and of the policy (rasterize + model) on one step's
     samples: every simulated step needs one of each, so these bound the loop;
+  * one step's split: build samples, rasterize, model, advance (collision
+    checks and the rest), each jitted and timed alone (`step_split`), with its
+    share of their sum, and the jitted whole step against that sum;
   * closed loop, simulated steps per second: only steps of scenes still running
     count (`RolloutState.steps`), since a stopped scene's step is skipped or
     thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
     of the batched inference rate). Rollouts are timed on the scenes as padded
     and with their empty slots trimmed (`scene_batching.trim_padding`, what
     `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
+  * a queue: the scenes on `--slots` slots batch by batch against one queue
+    whose stopped slots take the next scene (`closed_loop.rollout_queue`), the
+    time ratio, and whether they agree bit for bit;
   * early exit: the rollout (`closed_loop.rollout`, which stops once no scene
     runs) against `closed_loop.rollout_full_scan` (every one of `max_steps`)
     on the same scenes, their time ratio, and whether they agree bit for bit;
@@ -216,6 +279,9 @@ def main():
   )
   parser.add_argument(
       "--no-loop", action="store_true", help="skip the per-scene loop"
+  )
+  parser.add_argument(
+      "--slots", type=int, default=0, help="queue slots; 0: half the scenes"
   )
   parser.add_argument("--influence-batch", type=int, default=2)
   parser.add_argument("--runs", type=int, default=3)
@@ -289,6 +355,21 @@ def main():
       f"rasterize + model {policy_rate:9.1f} samples/s"
   )
 
+  split = step_split(
+      policy, forward, raster_params, trimmed, params, 5 * args.runs
+  )
+  parts = sum(v for k, v in split.items() if k != "whole step")
+  print(
+      "one step of the trimmed batch, "
+      + ", ".join(
+          f"{k} {v * 1e3:.2f} ms ({v / parts:.0%})"
+          for k, v in split.items()
+          if k != "whole step"
+      )
+      + f"; whole step {split['whole step'] * 1e3:.2f} ms "
+      f"({split['whole step'] / parts:.0%} of the parts' sum)"
+  )
+
   run = closed_loop.make_rollout_fn(policy, params)
   result = run(batch)
   steps = simulated_steps(result)
@@ -329,6 +410,36 @@ def main():
     print(
         f"splitting the trimmed batch over the devices: {cut / seconds:.2f}x "
         f"faster, same bits: {same_bits(run(trimmed), split(trimmed))}"
+    )
+  # The same scenes on `--slots` slots: batch by batch, and as one queue
+  # whose stopped slots take the next scene (what `closed_loop.simulate` does).
+  slots = args.slots or max(args.scenes // 2, 1)
+  if args.scenes % slots == 0 and slots < args.scenes:
+    by_batch = closed_loop.make_rollout_fn(policy, params)
+    parts = [
+        jax.tree.map(lambda x, i=i: x[i : i + slots], trimmed)
+        for i in range(0, args.scenes, slots)
+    ]
+
+    def batch_by_batch(*batches):
+      return [by_batch(b) for b in batches]
+
+    plain = report(
+        f"{slots} slots, batch by batch:",
+        timing.median_seconds(batch_by_batch, *parts, runs=args.runs),
+    )
+    queued = closed_loop.make_rollout_fn(policy, params, slots=slots)
+    valid = np.ones(args.scenes, bool)
+    seconds = report(
+        f"{slots} slots, one queue:",
+        timing.median_seconds(queued, trimmed, valid, runs=args.runs),
+    )
+    expected = jax.tree.map(
+        lambda *x: np.concatenate(x), *batch_by_batch(*parts)
+    )
+    print(
+        f"refilling stopped slots from the queue: {plain / seconds:.2f}x "
+        f"faster, same bits: {same_bits(expected, queued(trimmed, valid))}"
     )
   full_scan = jax.jit(
       lambda s: closed_loop.rollout_full_scan(policy, s, params)
