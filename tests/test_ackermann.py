@@ -289,3 +289,36 @@ def test_solvers_agree_to_centimetres():
   np.testing.assert_array_less(distance, 0.03)
   yaw = np.angle(np.exp(1j * (np.asarray(fast)[..., 2] - autodiff[..., 2])))
   np.testing.assert_array_less(np.abs(yaw), 0.01)
+
+
+@pytest.mark.parametrize("solver", sorted(FITS))
+def test_more_iterations_never_raise_the_cost(solver):
+  # Only steps that lower the cost are kept, so a longer fit ends at least as
+  # low; the default count is what `iterations` defaults to.
+  target, speed, curvature, accel = _reachable_targets(batch=16, seed=3)
+  args = (
+      target[..., :2] + np.float32([1.0, 0.5]),
+      target[..., 2] + np.float32(0.2),
+      np.ones((16, T), bool),
+      speed,
+      curvature,
+      LIMITS,
+      accel,
+  )
+  weights = ackermann.fit_weights(np.ones(T, bool))
+
+  def costs(controls):
+    def one(u, xy, yaw, v, k, a):
+      r = ackermann._residuals(u.ravel(), xy, yaw, weights, v, k, a, LIMITS)
+      return r @ r
+
+    return np.asarray(
+        jax.vmap(one)(controls, args[0], args[1], speed, curvature, accel)
+    )
+
+  counts = (4, 12, ackermann.ITERATIONS)
+  fits = {n: FITS[solver](*args, iterations=n) for n in counts}
+  low, mid, high = (costs(fits[n][1]) for n in counts)
+  assert (mid <= low).all() and (high <= mid).all() and (high < low).any()
+  default = FITS[solver](*args)
+  np.testing.assert_array_equal(default[0], fits[ackermann.ITERATIONS][0])

@@ -256,6 +256,7 @@ def _fit_one(
     start_curvature,
     start_acceleration,
     limits,
+    iterations=ITERATIONS,
 ):
   """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), (), () -> (T, 2) u."""
   horizon = target_yaw.shape[-1]
@@ -301,7 +302,7 @@ def _fit_one(
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
   u, _, _ = jax.lax.fori_loop(
-      0, ITERATIONS, iteration, (u0, jnp.float32(INITIAL_DAMPING), cost(u0))
+      0, iterations, iteration, (u0, jnp.float32(INITIAL_DAMPING), cost(u0))
   )
   return u.reshape(horizon, 2)
 
@@ -314,6 +315,7 @@ def fit_rejoining(
     start_curvature,
     limits: KinematicLimits,
     start_acceleration=0.0,
+    iterations: int = ITERATIONS,
 ):
   """Feasible trajectory from the origin (heading 0) that rejoins a target.
 
@@ -339,13 +341,15 @@ def fit_rejoining(
     start_curvature: (...) k_{-1} [1/m].
     limits: hard bounds, static or traced.
     start_acceleration: (...) a_{-1} [m/s^2].
+    iterations: static count of iterations (the default made the study's
+      rows; benchmarks/bench_fit_convergence.py shows what others give).
 
   Returns:
     poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
     controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
   """
   controls = map_over_batch(
-      _fit_one,
+      functools.partial(_fit_one, iterations=iterations),
       target_xy,
       target_yaw,
       target_valid,

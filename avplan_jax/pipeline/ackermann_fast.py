@@ -17,6 +17,8 @@ were made with "lm_autodiff", the default.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -214,6 +216,7 @@ def _fit_one(
     start_curvature,
     start_acceleration,
     limits,
+    iterations=ITERATIONS,
 ):
   """`fit_rejoining` for one trajectory: (T, 2), (T,), (T,), (), (), () ->
   poses (T, 3), controls (T, 2)."""
@@ -257,7 +260,7 @@ def _fit_one(
 
   u0 = jnp.zeros((2 * horizon,), jnp.float32)
   start = (u0, jnp.float32(ackermann.INITIAL_DAMPING), evaluate(u0))
-  u, _, (_, _, _, poses) = jax.lax.fori_loop(0, ITERATIONS, iteration, start)
+  u, _, (_, _, _, poses) = jax.lax.fori_loop(0, iterations, iteration, start)
   return poses, u.reshape(horizon, 2)
 
 
@@ -269,6 +272,7 @@ def fit_rejoining(
     start_curvature,
     limits: ackermann.KinematicLimits,
     start_acceleration=0.0,
+    iterations: int = ITERATIONS,
 ):
   """`ackermann.fit_rejoining` with the hand-written Jacobian (same signature).
 
@@ -278,13 +282,14 @@ def fit_rejoining(
     target_valid: (..., T) bool; invalid steps are ignored.
     start_speed, start_curvature, start_acceleration: (...) the start state.
     limits: hard bounds, static or traced.
+    iterations: static count of iterations.
 
   Returns:
     poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
     controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
   """
   poses, controls = ackermann.map_over_batch(
-      _fit_one,
+      functools.partial(_fit_one, iterations=iterations),
       target_xy,
       target_yaw,
       target_valid,
