@@ -612,7 +612,7 @@ def rollout_queue(
   Each scene's rollout is `rollout`'s at a batch of `slots` scenes, bit for bit
   where the policy's prediction for a sample does not depend on the other
   samples of its batch or on its place in it (true of the planners here, see
-  tests/test_closed_loop.py): a scene sees the same steps in whichever slot
+  tests/test_rollout_queue.py): a scene sees the same steps in whichever slot
   and next to whichever scenes it runs.
 
   Args:
@@ -739,11 +739,12 @@ def rollout_queue(
   )
 
 
-def _split_over_devices(fn, mesh: jax.sharding.Mesh | None):
-  """`fn` (arrays batched over their first dim -> the same) jitted, and on a
-  CPU mesh of several devices split over them (`shard_map`); a batch the mesh
-  does not divide runs whole. Used by `make_rollout_fn`."""
-  run_whole = jax.jit(fn)
+def _split_over_devices(whole, mesh: jax.sharding.Mesh | None, per_device=None):
+  """`whole` (arrays batched over their first dim -> the same) jitted, and on
+  a CPU mesh of several devices `per_device` (default `whole`) run on each
+  device's part of the batch (`shard_map`); a batch the mesh does not divide
+  runs `whole`. Used by `make_rollout_fn`."""
+  run_whole = jax.jit(whole)
   if mesh is None or mesh.size == 1:
     return run_whole
   split = jax.sharding.PartitionSpec(mesh.axis_names)
@@ -751,7 +752,7 @@ def _split_over_devices(fn, mesh: jax.sharding.Mesh | None):
   # are the same on every device, and nothing in a rollout crosses devices.
   run_split = jax.jit(
       jax.shard_map(
-          fn,
+          per_device or whole,
           mesh=mesh,
           in_specs=split,
           out_specs=split,
@@ -796,13 +797,14 @@ def make_rollout_fn(
     return _split_over_devices(
         functools.partial(rollout, policy, params=params), mesh
     )
-  devices = 1 if mesh is None else mesh.size
-  per_device = slots // devices if slots % devices == 0 else slots
+  queue = functools.partial(rollout_queue, policy, params=params)
+  if mesh is None or slots % mesh.size:
+    # Slots the mesh does not divide: the queue runs whole.
+    return jax.jit(functools.partial(queue, slots=slots))
   return _split_over_devices(
-      functools.partial(
-          rollout_queue, policy, params=params, slots=max(per_device, 1)
-      ),
-      mesh if per_device * devices == slots else None,
+      functools.partial(queue, slots=slots),
+      mesh,
+      per_device=functools.partial(queue, slots=slots // mesh.size),
   )
 
 
