@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from avplan_jax import geometry
 from avplan_jax.pipeline import ackermann
 from avplan_jax.pipeline import perturb
 from benchmarks import bench_degrade_perturb
@@ -34,10 +35,8 @@ def fit_inputs(samples, key, params: perturb.PerturbParams):
   """The rejoin fit's arguments for a batch (B, ...): what `perturb` fits."""
 
   def one(sample, key):
-    _, offset_key = jax.random.split(key)
-    speed, curvature, acceleration = perturb.expert_start_motion(sample)
-    moved = perturb.reframe(
-        sample, perturb.draw_offset(offset_key, params, speed)
+    moved, speed, curvature, acceleration = perturb.rejoin_problem(
+        sample, params, key
     )
     return (
         moved.ego_future_xy,
@@ -68,9 +67,7 @@ def make_fit(solver: str, iterations: int, limits):
 def deviation(poses, reference):
   """(B,) largest distance of a sample's poses from the reference [m]."""
   xy = jnp.linalg.norm(poses[..., :2] - reference[..., :2], axis=-1)
-  yaw = 2.0 * jnp.abs(
-      jnp.angle(jnp.exp(1j * (poses[..., 2] - reference[..., 2])))
-  )
+  yaw = 2.0 * jnp.abs(geometry.wrap_angle(poses[..., 2] - reference[..., 2]))
   return np.asarray(jnp.maximum(xy, yaw).max(axis=-1))
 
 

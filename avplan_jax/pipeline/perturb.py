@@ -252,6 +252,20 @@ def _applies(key, params: PerturbParams):
   return jax.random.uniform(apply_key) < params.probability
 
 
+def rejoin_problem(sample: structs.Sample, params: PerturbParams, key):
+  """What the rejoin fit of `_perturb_one` starts from, for an unbatched sample.
+
+  Returns:
+    (moved, speed, curvature, acceleration): the sample reframed at the offset
+    `key` draws (`reframe`), and the expert's start motion () each
+    (`expert_start_motion`).
+  """
+  _, offset_key = jax.random.split(key)  # the first decides (`_applies`)
+  speed, curvature, acceleration = expert_start_motion(sample)
+  offset = draw_offset(offset_key, params, speed)
+  return reframe(sample, offset), speed, curvature, acceleration
+
+
 def _perturb_one(
     sample: structs.Sample, params: PerturbParams, key, solver: str
 ):
@@ -285,10 +299,7 @@ def _perturb_one(
   targets head back as hard as the bounds allow. `ego_future_valid` is
   unchanged; invalid steps stay zero.
   """
-  _, offset_key = jax.random.split(key)  # the first decides (`_applies`)
-  speed, curvature, acceleration = expert_start_motion(sample)
-  offset = draw_offset(offset_key, params, speed)
-  moved = reframe(sample, offset)
+  moved, speed, curvature, acceleration = rejoin_problem(sample, params, key)
   poses, _ = SOLVERS[solver](
       moved.ego_future_xy,
       moved.ego_future_yaw,
