@@ -13,14 +13,9 @@ from avplan_jax.evaluation import scene_batching
 from avplan_jax.pipeline import rasterize
 from avplan_jax.synthetic import scene_factory
 from benchmarks import bench_closed_loop
+from tests import test_closed_loop
 
-SHAPE = samples_lib.SampleShape(
-    history_frames=1,
-    future_frames=12,
-    max_agents=3,
-    max_lanes=2,
-    max_crosswalks=1,
-)
+SHAPE = test_closed_loop.SHAPE
 RASTER = rasterize.RasterParams(raster_size=(32, 32), pixel_size=2.0)
 
 
@@ -59,15 +54,6 @@ def rows(tree, index):
   return jax.tree.map(lambda x: np.asarray(x)[np.asarray(index)], tree)
 
 
-def assert_same_bits(expected, actual):
-  leaves = jax.tree_util.tree_leaves_with_path(expected)
-  assert len(leaves) == len(jax.tree_util.tree_leaves(actual))
-  for (path, want), got in zip(leaves, jax.tree_util.tree_leaves(actual)):
-    np.testing.assert_array_equal(
-        np.asarray(got), np.asarray(want), err_msg=jax.tree_util.keystr(path)
-    )
-
-
 def test_planner_predicts_each_sample_alone():
   # What makes a queue's rollouts those of plain batches: at a fixed batch
   # size, a sample's prediction depends neither on the other samples nor on
@@ -102,7 +88,7 @@ def test_queue_gives_each_scene_the_rollout_of_its_batch(reactive):
     expected = rows(batch_rollout(rows(queue, pair)), [0, 1])
     got = rows(result, pair)
     for i in range(1 if pair == [5, 0] else 2):
-      assert_same_bits(rows(expected, i), rows(got, i))
+      test_closed_loop.assert_same_bits(rows(expected, i), rows(got, i))
   steps = np.asarray(result.final.steps)[valid]
   # The queue did refill: scenes stopped at different steps.
   assert len(set(steps.tolist())) > 2 and steps.min() < 20
@@ -119,7 +105,9 @@ def test_queue_with_more_slots_than_scenes_and_no_steps():
   result = closed_loop.make_rollout_fn(policy, params(), slots=4)(
       queue, np.ones(2, bool)
   )
-  assert_same_bits(closed_loop.make_rollout_fn(policy, params())(queue), result)
+  test_closed_loop.assert_same_bits(
+      closed_loop.make_rollout_fn(policy, params())(queue), result
+  )
   none = closed_loop.make_rollout_fn(policy, params(max_steps=0), slots=2)(
       queue, np.ones(2, bool)
   )
