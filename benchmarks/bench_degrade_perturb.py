@@ -6,15 +6,17 @@ r"""Degradation and perturbation throughput: samples per second at batch 64.
 Samples have the base config's sizes (10 history frames, 12 future, 64 agent
 slots, 96 lane chunks of 16 points, 16 crosswalks): the ego drives a gentle curve
 at 5-12 m/s and ~70 % of the agent observations are valid. Timed, as the median of
-`--runs` calls after a warm-up (compilation) call, each jitted and vmapped over the
-batch the way the training step does it:
+`--runs` calls after a warm-up (compilation) call, the variants called in turn
+(`timing.interleaved_wall_and_cpu`), each jitted and vmapped over the batch the
+way the training step does it:
 
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
 * perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
   once per rejoin solver (`perturb.SOLVERS`), with the ratio to the default;
 * both, chained in one jit (default solver);
 * perturb at p = 0.5 (the training default), fitting every sample against
-  skipping the chunks with no perturbed sample (`perturb.perturb_batch`).
+  skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
+  max(8, `--runs`) keys (what the skip saves depends on how many they perturb).
 
 Figures are wall and CPU (all threads) seconds: on a shared machine the CPU
 time is the fairer one, so the solver ratio is printed for both.
@@ -170,45 +172,57 @@ def main():
       f"{jax.devices()[0].platform}, batch {args.batch}, "
       f"median of {args.runs} runs"
   )
-  timings = {}
-  for name, fn in (
-      ("degrade", degrade_batch),
-      *(
-          (f"perturb {solver}", perturb_with(solver))
+  fns = {
+      "degrade": degrade_batch,
+      **{
+          f"perturb {solver}": perturb_with(solver)
           for solver in perturb.SOLVERS
-      ),
-      ("degrade+perturb", both),
-  ):
-    wall, cpu = timing.median_wall_and_cpu(fn, batch, key, runs=args.runs)
-    timings[name] = np.array([wall, cpu])
+      },
+      "degrade+perturb": both,
+  }
+  spans = timing.interleaved_wall_and_cpu(fns, [(batch, key)] * args.runs)
+  timings = {name: np.median(runs, axis=0) for name, runs in spans.items()}
+  for name, (wall, cpu) in timings.items():
     print(
         f"{name:>22}: {args.batch / wall:9.0f} samples/s "
         f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
   # The training default p = 0.5, every fit against skipping the chunks with
-  # no perturbed sample (what make_prepare_inputs does on one CPU device);
-  # the figure depends on how many of the batch's samples the key perturbs.
+  # no perturbed sample (what make_prepare_inputs does on one CPU device).
+  # What the skip saves depends on how many samples a key perturbs, so each
+  # run draws another key, and the two are called alternately on it.
   half = perturb.PerturbParams(probability=0.5)
-  for skip in (False, True):
-    fn = jax.jit(
-        lambda samples, key, skip=skip: perturb.perturb_batch(
-            samples,
-            half,
-            jax.random.split(key, args.batch),
-            skip_unperturbed=skip,
-        )
-    )
-    wall, cpu = timing.median_wall_and_cpu(fn, batch, key, runs=args.runs)
-    timings[f"p=0.5 skip={skip}"] = np.array([wall, cpu])
-    name = "p=0.5, " + ("skipping" if skip else "every fit")
+  variants = {
+      skip: jax.jit(
+          lambda samples, keys, skip=skip: perturb.perturb_batch(
+              samples, half, keys, skip_unperturbed=skip
+          )
+      )
+      for skip in (False, True)
+  }
+  run_keys = [
+      jax.random.split(jax.random.key(run), args.batch)
+      for run in range(max(args.runs, 8))
+  ]
+  spans = timing.interleaved_wall_and_cpu(
+      variants, [(batch, keys) for keys in run_keys]
+  )
+  for skip, name in ((False, "every fit"), (True, "skipping")):
+    wall, cpu = np.median(spans[skip], axis=0)
     print(
-        f"{name:>22}: {args.batch / wall:9.0f} samples/s "
+        f"{'p=0.5, ' + name:>22}: {args.batch / wall:9.0f} samples/s "
         f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
-  ratio = timings["p=0.5 skip=False"] / timings["p=0.5 skip=True"]
+  ratio = np.median(spans[False] / spans[True], axis=0)
+  perturbed = [
+      int(np.sum(jax.vmap(perturb.applies, in_axes=(0, None))(keys, half)))
+      for keys in run_keys
+  ]
   print(
       f"p=0.5, skipping unperturbed fits: {ratio[0]:.2f}x faster (wall), "
-      f"{ratio[1]:.2f}x (CPU); batches of multiples of 64 only"
+      f"{ratio[1]:.2f}x (CPU), median of per-key ratios over {len(run_keys)} "
+      f"keys perturbing {min(perturbed)}-{max(perturbed)} of {args.batch} "
+      "samples; batches of multiples of 64 only"
   )
   default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
   for solver in perturb.SOLVERS:

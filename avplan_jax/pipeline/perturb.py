@@ -245,7 +245,7 @@ def reframe(sample: structs.Sample, offset) -> structs.Sample:
   )
 
 
-def _applies(key, params: PerturbParams):
+def applies(key, params: PerturbParams):
   """() bool: whether `_perturb_one` with this key perturbs its sample."""
   apply_key, _ = jax.random.split(key)
   # uniform in [0, 1) < p: never true for p = 0, always true for p = 1.
@@ -260,7 +260,7 @@ def rejoin_problem(sample: structs.Sample, params: PerturbParams, key):
     `key` draws (`reframe`), and the expert's start motion () each
     (`expert_start_motion`).
   """
-  _, offset_key = jax.random.split(key)  # the first decides (`_applies`)
+  _, offset_key = jax.random.split(key)  # the first decides (`applies`)
   speed, curvature, acceleration = expert_start_motion(sample)
   offset = draw_offset(offset_key, params, speed)
   return reframe(sample, offset), speed, curvature, acceleration
@@ -314,7 +314,7 @@ def _perturb_one(
       ego_future_xy=jnp.where(valid[:, None], poses[:, :2], 0.0),
       ego_future_yaw=jnp.where(valid, poses[:, 2], 0.0),
   )
-  apply = _applies(key, params)
+  apply = applies(key, params)
   return jax.tree.map(
       lambda new, old: jnp.where(apply, new, old), moved, sample
   )
@@ -401,9 +401,9 @@ def perturb_batch(
   sizes = _chunk_sizes(keys.shape[0]) if skip_unperturbed else ()
   if not sizes:
     return fit(samples, params, keys)
-  applies = jax.vmap(_applies, in_axes=(0, None))(keys, params)
-  order = jnp.argsort(~applies, stable=True)
-  perturbed = jnp.sum(applies)
+  chosen = jax.vmap(applies, in_axes=(0, None))(keys, params)
+  order = jnp.argsort(~chosen, stable=True)
+  perturbed = jnp.sum(chosen)
   ordered, ordered_keys = jax.tree.map(lambda x: x[order], (samples, keys))
   chunks, start = [], 0
   for size in sizes:
