@@ -96,11 +96,13 @@ def random_scene(
   )
 
 
-def tiny_planner(raster_params, future_frames, width, seed=0):
-  """(model, variables, policy): a randomly initialised resnet_tiny planner and
-  its policy (rasterize + the model)."""
+def random_planner(
+    raster_params, future_frames, width, seed=0, backbone="resnet_tiny"
+):
+  """(model, variables, policy): a randomly initialised planner (`backbone`
+  of `width`, resnet_tiny by default) and its policy (rasterize + the model)."""
   model = planner.Planner(
-      backbone=resnet.backbone_from_name("resnet_tiny", width),
+      backbone=resnet.backbone_from_name(backbone, width),
       future_frames=future_frames,
   )
   w, h = raster_params.raster_size
@@ -115,7 +117,7 @@ def tiny_planner(raster_params, future_frames, width, seed=0):
 
 def tiny_policy(raster_params, future_frames, width, seed=0):
   """Rasterize + a randomly initialised resnet_tiny planner."""
-  return tiny_planner(raster_params, future_frames, width, seed)[2]
+  return random_planner(raster_params, future_frames, width, seed)[2]
 
 
 def pad_slots(scene: structs.SceneLog, agents: int, lanes: int):
@@ -273,7 +275,12 @@ def main():
   parser.add_argument(
       "--pixel-size", type=float, default=0.0, help="[m]; 0: 112 m window"
   )
-  parser.add_argument("--width", type=int, default=8, help="resnet_tiny width")
+  parser.add_argument("--width", type=int, default=8, help="backbone width")
+  parser.add_argument(
+      "--model",
+      default="resnet_tiny",
+      help="backbone name (the cpu preset's planner: resnet18, --width 16)",
+  )
   parser.add_argument(
       "--reactive", action="store_true", help="reactive (IDM) agents"
   )
@@ -307,8 +314,8 @@ def main():
       raster_size=(args.raster, args.raster),
       pixel_size=args.pixel_size or 0.5 * 224 / args.raster,
   )
-  model, variables, policy = tiny_planner(
-      raster_params, shape.future_frames, args.width
+  model, variables, policy = random_planner(
+      raster_params, shape.future_frames, args.width, backbone=args.model
   )
   params = closed_loop.ClosedLoopParams(
       sample_shape=shape,
@@ -330,7 +337,7 @@ def main():
       f"{batch.map.lane_valid.shape[-2]} (trimmed to "
       f"{trimmed.map.lane_valid.shape[-2]}), N={args.max_agents}, "
       f"M={args.max_lanes}, H={args.history}, raster {args.raster}^2 x "
-      f"{rasterize.num_channels(raster_params)}, resnet_tiny width "
+      f"{rasterize.num_channels(raster_params)}, {args.model} width "
       f"{args.width}; median of {args.runs}"
   )
   batch, trimmed = jax.device_put(batch), jax.device_put(trimmed)
@@ -344,16 +351,25 @@ def main():
       samples
   )
   forward = jax.jit(lambda r: model.apply(variables, r, train=False))
-  model_rate = args.scenes / timing.median_seconds(
-      forward, rasters, runs=args.runs
-  )
-  policy_rate = args.scenes / timing.median_seconds(
-      jax.jit(policy), samples, runs=args.runs
-  )
-  print(
-      f"planner, batch {args.scenes}: model {model_rate:9.1f} samples/s, "
-      f"rasterize + model {policy_rate:9.1f} samples/s"
-  )
+  jitted_policy = jax.jit(policy)
+
+  def planner_rates(size):
+    """(model, rasterize + model) samples/s at batch `size` (<= scenes)."""
+    model_rate = size / timing.median_seconds(
+        forward, rasters[:size], runs=args.runs
+    )
+    policy_rate = size / timing.median_seconds(
+        jitted_policy,
+        jax.tree.map(lambda x: x[:size], samples),
+        runs=args.runs,
+    )
+    print(
+        f"planner, batch {size}: model {model_rate:9.1f} samples/s, "
+        f"rasterize + model {policy_rate:9.1f} samples/s"
+    )
+    return model_rate, policy_rate
+
+  rates = planner_rates(args.scenes)
 
   split = step_split(
       policy, forward, raster_params, trimmed, params, 5 * args.runs
@@ -380,12 +396,13 @@ def main():
       "(end, collision, off reference)"
   )
 
-  def report(name, seconds):
+  def report(name, seconds, planner=rates):
+    """Prints steps/s against the planner's (model, policy) rates."""
     rate = steps / seconds
     print(
         f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
-        f"{rate / model_rate:4.0%} of the model's rate, "
-        f"{rate / policy_rate:4.0%} of rasterize + model"
+        f"{rate / planner[0]:4.0%} of the model's rate, "
+        f"{rate / planner[1]:4.0%} of rasterize + model"
     )
     return seconds
 
@@ -415,6 +432,8 @@ def main():
   # whose stopped slots take the next scene (what `closed_loop.simulate` does).
   slots = args.slots or max(args.scenes // 2, 1)
   if args.scenes % slots == 0 and slots < args.scenes:
+    # Rolled out `slots` at a time: compared with the planner at that batch.
+    slot_rates = planner_rates(slots)
     by_batch = closed_loop.make_rollout_fn(policy, params)
     parts = [
         jax.tree.map(lambda x, i=i: x[i : i + slots], trimmed)
@@ -427,12 +446,14 @@ def main():
     plain = report(
         f"{slots} slots, batch by batch:",
         timing.median_seconds(batch_by_batch, *parts, runs=args.runs),
+        slot_rates,
     )
     queued = closed_loop.make_rollout_fn(policy, params, slots=slots)
     valid = np.ones(args.scenes, bool)
     seconds = report(
         f"{slots} slots, one queue:",
         timing.median_seconds(queued, trimmed, valid, runs=args.runs),
+        slot_rates,
     )
     expected = jax.tree.map(
         lambda *x: np.concatenate(x), *batch_by_batch(*parts)

@@ -199,7 +199,7 @@ def loop_rates(settings: Settings) -> dict:
   raster_params = rasterize.RasterParams(
       raster_size=(size, size), pixel_size=0.5 * 224 / size
   )
-  model, variables, policy = bench_closed_loop.tiny_planner(
+  model, variables, policy = bench_closed_loop.random_planner(
       raster_params, shape.future_frames, settings.loop_width
   )
   params = closed_loop.ClosedLoopParams(
