@@ -69,11 +69,12 @@ def _scan_columns(
   How it works: a convex polygon meets the vertical line through a column's
   centres in one interval, so it covers one run of rows per column. Each shape
   is evaluated on the K columns starting at its leftmost one, giving a (start,
-  stop) row run per column: two entries (+COVERAGE_SCALE at start,
-  -COVERAGE_SCALE at stop) of a *first-difference image*, which
-  `raster_scanline.coverage` adds between its two running sums, so runs and
-  exact coverage share one image. Cost: 2 entries per shape and column, instead
-  of 6 per edge and column for coverage (about 12x fewer for a quad).
+  stop) row run per column: a step of the column's first differences
+  (+COVERAGE_SCALE at start, -COVERAGE_SCALE at stop), which
+  `raster_scanline.coverage` enters into its second-difference image as 4
+  entries, so runs and exact coverage share one image and one pass of sums.
+  Cost: 4 entries per shape and column, instead of 6 per edge and column for
+  coverage (about 6x fewer for a quad).
 
   Args:
     column_rows: maps the window column k () float32 to the (start, stop)

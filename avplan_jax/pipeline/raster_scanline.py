@@ -431,6 +431,9 @@ def coverage(
   for indices, values in differences:
     image = image.at[indices].add(values, mode="drop")
   for starts, stops in runs:
+    # 4 entries, not a start and a stop in a table of first differences read
+    # by the one-pass sum: that halves the scatter, but the sum of two inputs
+    # no longer fuses into one pass (rasters 1.6-2.2x slower on CPU).
     # Dropped entries point at or past the end, and so do their next rows.
     indices = jnp.concatenate([starts, starts + row, stops, stops + row])
     steps = jnp.repeat(
