@@ -2,6 +2,7 @@ r"""Training throughput: the full step (pipeline + model) against the model alon
 
   python -m benchmarks.bench_train_step                       # both presets, CPU
   python -m benchmarks.bench_train_step --presets cpu --steps 10
+  python -m benchmarks.bench_train_step --presets cpu_study   # resnet18, batch 64
   python -m benchmarks.bench_train_step --presets paper --batch 64 \
       --dtype bfloat16 --steps 20                             # on a GPU
 
@@ -48,6 +49,9 @@ PRESETS = {
         64,
         20,
     ),
+    # The cpu preset as the study's CPU runs train it (resnet18 width 16,
+    # batch 64, where perturb_batch skips the chunks nobody is perturbed in).
+    "cpu_study": (cpu_preset.get_config, 64, 5, 64, 20),
     "paper": (paper_preset.get_config, 2, 2, 64, 20),
 }
 DEGRADED = {
@@ -69,8 +73,8 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
   """Seconds per step of the full step, the model alone and the pipeline.
 
   Presets: "cpu" (configs/presets/cpu.py but with resnet_tiny: 112 x 112 at
-  1 m/px) and "paper" (configs/presets/paper.py: ResNet-50, 224 x 224 at
-  0.5 m/px). The degradation is set to a 40 m / 130 deg sensor with noise, so
+  1 m/px), "cpu_study" (configs/presets/cpu.py as it is: resnet18 width 16)
+  and "paper" (configs/presets/paper.py: ResNet-50, 224 x 224 at 0.5 m/px). The degradation is set to a 40 m / 130 deg sensor with noise, so
   every part of the pipeline does work.
   """
   make_config = PRESETS[name][0]
