@@ -32,6 +32,7 @@ from avplan_jax.model import resnet
 from avplan_jax.pipeline import rasterize
 from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
+from benchmarks import goals
 from benchmarks import timing
 
 
@@ -413,6 +414,13 @@ def main():
       "vmapped, trimmed:", timing.median_seconds(run, trimmed, runs=args.runs)
   )
   print(
+      goals.goal_line(
+          goals.CLOSED_LOOP_SHARE,
+          100 * steps / cut / rates[0],
+          f"vmapped, trimmed, batch {args.scenes}",
+      )
+  )
+  print(
       f"trimming empty slots: {padded / cut:.2f}x faster, same bits: "
       f"{same_bits(result.final.reason, run(trimmed).final.reason)}"
       " (stop reasons; tests pin the rest)"
@@ -454,6 +462,13 @@ def main():
         f"{slots} slots, one queue:",
         timing.median_seconds(queued, trimmed, valid, runs=args.runs),
         slot_rates,
+    )
+    print(
+        goals.goal_line(
+            goals.CLOSED_LOOP_SHARE,
+            100 * steps / seconds / slot_rates[0],
+            f"one queue on {slots} slots (what closed_loop.simulate runs)",
+        )
     )
     expected = jax.tree.map(
         lambda *x: np.concatenate(x), *batch_by_batch(*parts)

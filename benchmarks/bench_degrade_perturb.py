@@ -34,6 +34,7 @@ import numpy as np
 from avplan_jax.data import structs
 from avplan_jax.pipeline import degrade
 from avplan_jax.pipeline import perturb
+from benchmarks import goals
 from benchmarks import timing
 
 
@@ -225,6 +226,13 @@ def main():
       "samples; batches of multiples of 64 only"
   )
   default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
+  print(
+      goals.goal_line(
+          goals.PERTURBATION_RATE,
+          args.batch / default[0],
+          f"{perturb.DEFAULT_SOLVER}, batch {args.batch} (the goal is for 64)",
+      )
+  )
   for solver in perturb.SOLVERS:
     if solver != perturb.DEFAULT_SOLVER:
       ratio = default / timings[f"perturb {solver}"]

@@ -29,6 +29,7 @@ import numpy as np
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.pipeline import rasterize as raster
+from benchmarks import goals
 from configs import base as base_config
 
 # The shared data sits beside the repository (as CI lays it out), else where
@@ -163,6 +164,7 @@ def main():
       f"{RASTER_SIZE[0]} px, {PIXEL_SIZE_M} m, {HISTORY} history frames, boxes "
       f"only; median of {args.rounds} alternating rounds"
   )
+  speedups = {}
   for name, times in per_raster.items():
     if not times:
       print(f"  {name:>8}: not installed (see this script's docstring)")
@@ -171,7 +173,10 @@ def main():
     if name != "l5kit" and per_raster["l5kit"]:
       ratios = [a / b for a, b in zip(per_raster["l5kit"], times)]
       line += f"   {statistics.median(ratios):.2f}x l5kit's speed"
+      speedups[name] = statistics.median(ratios)
     print(line)
+  for name, speedup in speedups.items():
+    print(goals.goal_line(goals.L5_BOXES_SPEEDUP, speedup, f"{name} output"))
 
 
 if __name__ == "__main__":

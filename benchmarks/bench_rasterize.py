@@ -158,6 +158,7 @@ def main():
       f"time and of CPU time (user + system, all threads); map_coverage "
       f"{args.map_coverage}"
   )
+  walls = {}
   for history in (0, 10):
     for map_layers in (False, True):
       params = raster.RasterParams(
@@ -170,6 +171,7 @@ def main():
       wall, cpu = timing.median_wall_and_cpu(
           lambda s, p=params, f=fn: f(s, params=p), samples, runs=args.runs
       )
+      walls[history, map_layers] = wall
       width, height = params.raster_size
       shape = (args.batch, height, width, raster.num_channels(params))
       fill = jax.jit(lambda x, shape=shape: jnp.broadcast_to(x, shape) + 1)
@@ -183,6 +185,14 @@ def main():
           f"size alone: wall {args.batch / floor_wall:6.0f}/s, CPU "
           f"{args.batch / floor_cpu:6.0f}/s)"
       )
+  # Issue 14 asks for the map layers to be "a small share" (no number).
+  print(
+      "map layers' share of the raster's wall time: "
+      + ", ".join(
+          f"history {h}: {1 - walls[h, False] / walls[h, True]:.0%}"
+          for h in (0, 10)
+      )
+  )
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from absl import flags
 
 from avplan_jax import cli
 from avplan_jax.synthetic import generate
+from benchmarks import goals
 
 _HOURS = flags.DEFINE_float("hours", 0.25, "Hours of driving to generate.")
 _WORKERS = flags.DEFINE_integer(
@@ -72,6 +73,7 @@ def main(argv) -> None:
         f"  {hours / cpu * 60:.2f} h per CPU minute "
         f"({scenes / cpu:.2f} scenes per CPU second)"
     )
+    print(goals.goal_line(goals.SYNTHETIC_RATE, hours / wall * 60, "wall"))
   finally:
     shutil.rmtree(folder, ignore_errors=True)
 

@@ -33,6 +33,7 @@ from avplan_jax.train import loop
 from avplan_jax.train import sharding
 from avplan_jax.train import step as step_lib
 from benchmarks import bench_rasterize
+from benchmarks import goals
 from configs.presets import cpu as cpu_preset
 from configs.presets import paper as paper_preset
 
@@ -204,6 +205,14 @@ def main():
         f"      pipeline share of the full step: {100 * share:.1f}% "
         f"(1 - model / full), {100 * alone:.1f}% (pipeline alone / full); "
         f"init {r['init_s']:.1f} s"
+    )
+    print(
+        "      "
+        + goals.goal_line(
+            goals.PIPELINE_SHARE,
+            100 * share,
+            f"preset {name} (the issue's figure: preset cpu)",
+        )
     )
 
 

@@ -1,0 +1,51 @@
+"""Issue 14's performance goals, checked where the benchmarks measure them.
+
+Each benchmark that measures one of the issue's figures ends with a line
+`goal_line` writes: the figure, its goal, and whether this run meets it.
+Goals are held here and printed by benchmarks, never asserted by tests: a
+timed assertion fails on a loaded machine and passes on a fast one.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Goal(NamedTuple):
+  """A performance goal: `figure` should be at least (or most) `target`."""
+
+  figure: str
+  target: float
+  unit: str
+  at_least: bool = True
+
+  def met(self, value: float) -> bool:
+    return value >= self.target if self.at_least else value <= self.target
+
+
+# Against l5kit 1.5's BoxRasterizer on the real L5 scene (one pinned core).
+L5_BOXES_SPEEDUP = Goal("real-L5 boxes raster vs l5kit", 5.0, "x")
+# The cpu preset's train step (bench_train_step --presets cpu).
+PIPELINE_SHARE = Goal("pipeline share of the train step", 10.0, "%", False)
+# 10x the 1.0-1.6 k samples/s measured when the issue was filed, on this
+# machine (machine dependent: compare runs of one machine only).
+PERTURBATION_RATE = Goal("perturbation (p = 1), batch 64", 16_000.0, "/s")
+# Simulated steps/s against the planner's batched rate at the same batch.
+CLOSED_LOOP_SHARE = Goal("closed loop vs the model's batched rate", 80.0, "%")
+# Hours of driving generated per wall-clock minute.
+SYNTHETIC_RATE = Goal("synthetic generation", 10.0, "h/min")
+
+
+def _number(value: float) -> str:
+  return f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.3g}"
+
+
+def goal_line(goal: Goal, value: float, detail: str = "") -> str:
+  """One printable line: figure, value, goal and verdict (and `detail`)."""
+  sign = ">=" if goal.at_least else "<="
+  verdict = "met" if goal.met(value) else "NOT met"
+  line = (
+      f"issue 14 goal, {goal.figure}: {_number(value)} {goal.unit} "
+      f"(goal {sign} {_number(goal.target)} {goal.unit}): {verdict}"
+  )
+  return f"{line}; {detail}" if detail else line
