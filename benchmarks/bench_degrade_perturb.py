@@ -5,10 +5,10 @@ r"""Degradation and perturbation throughput: samples per second at batch 64.
 
 Samples have the base config's sizes (10 history frames, 12 future, 64 agent
 slots, 96 lane chunks of 16 points, 16 crosswalks): the ego drives a gentle curve
-at 5-12 m/s and ~70 % of the agent observations are valid. Timed, as the median of
-`--runs` calls after a warm-up (compilation) call, the variants called in turn
-(`timing.interleaved_wall_and_cpu`), each jitted and vmapped over the batch the
-way the training step does it:
+at 5-12 m/s and ~70 % of the agent observations are valid. Each figure is the
+median of `--runs` calls after a compiling warm-up, the variants called in turn
+(`timing.interleaved_wall_and_cpu`), in wall and CPU (all threads) seconds;
+each is jitted and vmapped over the batch as the training step does it:
 
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
 * perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
@@ -17,9 +17,6 @@ way the training step does it:
 * perturb at p = 0.5 (the training default), fitting every sample against
   skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
   max(8, `--runs`) keys (what the skip saves depends on how many they perturb).
-
-Figures are wall and CPU (all threads) seconds: on a shared machine the CPU
-time is the fairer one, so the solver ratio is printed for both.
 """
 
 from __future__ import annotations
