@@ -99,6 +99,24 @@ def test_queue_gives_each_scene_the_rollout_of_its_batch(reactive):
   assert int(result.final.steps[2]) == 0 and not result.pose_valid[2].any()
 
 
+def test_queue_start_states_round_as_in_a_batch_of_its_slots():
+  # Start states computed over all 4 scenes of this queue rounded one agent's
+  # speed 2e-7 away from those computed over batches of 2, as `rollout` does.
+  rng = np.random.default_rng(0)
+  made = scene_batching.stack_scenes(
+      [bench_closed_loop.random_scene(rng, i, 12, 64, 32) for i in range(4)]
+  )
+  policy, p = planner(), params(max_steps=8)
+  result = closed_loop.make_rollout_fn(policy, p, slots=2)(
+      made, np.ones(4, bool)
+  )
+  batch_rollout = closed_loop.make_rollout_fn(policy, p)
+  for pair in ([0, 1], [2, 3]):
+    test_closed_loop.assert_same_bits(
+        batch_rollout(rows(made, pair)), rows(result, pair)
+    )
+
+
 def test_queue_with_more_slots_than_scenes_and_no_steps():
   policy = planner()
   queue = rows(scenes(), [0, 1])

@@ -629,9 +629,9 @@ def rollout_queue(
   count = scenes.scene_index.shape[0]
   slots = min(slots, count)
   horizon = params.max_steps
-  all_paths = jax.vmap(reactive_agents.logged_paths)(scenes)
-  starts = jax.vmap(initial_state, in_axes=(0, None, 0))(
-      scenes, params.start_frame, all_paths
+  # What an invalid scene's result is (it never loads into a slot).
+  starts = jax.vmap(initial_state, in_axes=(0, None))(
+      scenes, params.start_frame
   )
   valid = jnp.asarray(valid, bool)
   # Queue positions: the valid scenes in order; the invalid ones never load.
@@ -644,22 +644,34 @@ def rollout_queue(
         position < count, order[jnp.minimum(position, count - 1)], count
     )
 
-  def rows(tree, index):
-    return jax.tree.map(lambda x: x[jnp.minimum(index, count - 1)], tree)
+  def slot_scenes(index):
+    """Scenes at queue indices (S,), their paths and start states.
+
+    Paths and start states are computed over the S slots, as `rollout`
+    computes them over its batch of S: over all Q scenes their float
+    rounding can differ (one agent speed of 4 scenes by 2e-7, against batches
+    of 2), and with reactive agents a closed loop carries that on.
+    """
+    picked = jax.tree.map(lambda x: x[jnp.minimum(index, count - 1)], scenes)
+    paths = jax.vmap(reactive_agents.logged_paths)(picked)
+    state = jax.vmap(initial_state, in_axes=(0, None, 0))(
+        picked, params.start_frame, paths
+    )
+    return picked, paths, state
 
   def load(queue: _Queue, refill) -> _Queue:
     """The slots marked in `refill` (S,) start the scene at their position."""
-    index = scene_at(queue.position)
+    picked, paths, state = slot_scenes(scene_at(queue.position))
 
     def pick(new, old):
       shape = refill.shape + (1,) * (new.ndim - 1)
       return jnp.where(refill.reshape(shape), new, old)
 
-    fresh = lambda tree, old: jax.tree.map(pick, rows(tree, index), old)
+    fresh = lambda tree, old: jax.tree.map(pick, tree, old)
     return queue._replace(
-        scenes=fresh(scenes, queue.scenes),
-        paths=fresh(all_paths, queue.paths),
-        state=fresh(starts, queue.state),
+        scenes=fresh(picked, queue.scenes),
+        paths=fresh(paths, queue.paths),
+        state=fresh(state, queue.state),
         step=jnp.where(refill, 0, queue.step),
     )
 
@@ -711,11 +723,11 @@ def rollout_queue(
 
   first = jnp.arange(slots, dtype=jnp.int32)
   position = jnp.where(first < num_valid, first, count)
-  index = scene_at(position)
+  first_scenes, first_paths, first_state = slot_scenes(scene_at(position))
   start = _Queue(
-      scenes=rows(scenes, index),
-      paths=rows(all_paths, index),
-      state=rows(starts, index),
+      scenes=first_scenes,
+      paths=first_paths,
+      state=first_state,
       position=position,
       step=jnp.zeros((slots,), jnp.int32),
       next_position=jnp.minimum(num_valid, slots).astype(jnp.int32),
@@ -798,13 +810,12 @@ def make_rollout_fn(
         functools.partial(rollout, policy, params=params), mesh
     )
   queue = functools.partial(rollout_queue, policy, params=params)
+  whole = functools.partial(queue, slots=slots)
   if mesh is None or slots % mesh.size:
     # Slots the mesh does not divide: the queue runs whole.
-    return jax.jit(functools.partial(queue, slots=slots))
+    return jax.jit(whole)
   return _split_over_devices(
-      functools.partial(queue, slots=slots),
-      mesh,
-      per_device=functools.partial(queue, slots=slots // mesh.size),
+      whole, mesh, per_device=functools.partial(queue, slots=slots // mesh.size)
   )
 
 
