@@ -397,28 +397,30 @@ def main():
       "(end, collision, off reference)"
   )
 
-  def report(name, seconds, planner=rates):
-    """Prints steps/s against the planner's (model, policy) rates."""
+  def report(name, seconds, planner=rates, goal_detail=""):
+    """Prints steps/s against the planner's (model, policy) rates, and with
+    `goal_detail` the issue's goal line for the model's share."""
     rate = steps / seconds
     print(
         f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
         f"{rate / planner[0]:4.0%} of the model's rate, "
         f"{rate / planner[1]:4.0%} of rasterize + model"
     )
+    if goal_detail:
+      print(
+          goals.goal_line(
+              goals.CLOSED_LOOP_SHARE, 100 * rate / planner[0], goal_detail
+          )
+      )
     return seconds
 
   padded = report(
       "vmapped, padded:", timing.median_seconds(run, batch, runs=args.runs)
   )
   cut = report(
-      "vmapped, trimmed:", timing.median_seconds(run, trimmed, runs=args.runs)
-  )
-  print(
-      goals.goal_line(
-          goals.CLOSED_LOOP_SHARE,
-          100 * steps / cut / rates[0],
-          f"vmapped, trimmed, batch {args.scenes}",
-      )
+      "vmapped, trimmed:",
+      timing.median_seconds(run, trimmed, runs=args.runs),
+      goal_detail=f"vmapped, trimmed, batch {args.scenes}",
   )
   print(
       f"trimming empty slots: {padded / cut:.2f}x faster, same bits: "
@@ -462,13 +464,7 @@ def main():
         f"{slots} slots, one queue:",
         timing.median_seconds(queued, trimmed, valid, runs=args.runs),
         slot_rates,
-    )
-    print(
-        goals.goal_line(
-            goals.CLOSED_LOOP_SHARE,
-            100 * steps / seconds / slot_rates[0],
-            f"one queue on {slots} slots (what closed_loop.simulate runs)",
-        )
+        f"one queue on {slots} slots (what closed_loop.simulate runs)",
     )
     expected = jax.tree.map(
         lambda *x: np.concatenate(x), *batch_by_batch(*parts)

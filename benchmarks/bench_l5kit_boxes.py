@@ -172,8 +172,8 @@ def main():
     line = f"  {name:>8}: {statistics.median(times) * 1e3:6.2f} ms per raster"
     if name != "l5kit" and per_raster["l5kit"]:
       ratios = [a / b for a, b in zip(per_raster["l5kit"], times)]
-      line += f"   {statistics.median(ratios):.2f}x l5kit's speed"
       speedups[name] = statistics.median(ratios)
+      line += f"   {speedups[name]:.2f}x l5kit's speed"
     print(line)
   for name, speedup in speedups.items():
     print(goals.goal_line(goals.L5_BOXES_SPEEDUP, speedup, f"{name} output"))

@@ -75,8 +75,9 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
 
   Presets: "cpu" (configs/presets/cpu.py but with resnet_tiny: 112 x 112 at
   1 m/px), "cpu_study" (configs/presets/cpu.py as it is: resnet18 width 16)
-  and "paper" (configs/presets/paper.py: ResNet-50, 224 x 224 at 0.5 m/px). The degradation is set to a 40 m / 130 deg sensor with noise, so
-  every part of the pipeline does work.
+  and "paper" (configs/presets/paper.py: ResNet-50, 224 x 224 at 0.5 m/px).
+  The degradation is set to a 40 m / 130 deg sensor with noise, so every part
+  of the pipeline does work.
   """
   make_config = PRESETS[name][0]
   config = apply_overrides(

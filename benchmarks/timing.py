@@ -19,13 +19,8 @@ def median_wall_and_cpu(fn, *args, runs):
   CPU time counts every thread of the process, so on a shared machine it is
   the fairer per-core figure.
   """
-  jax.block_until_ready(fn(*args))
-  times = []
-  for _ in range(runs):
-    start = _clock()
-    jax.block_until_ready(fn(*args))
-    times.append(_clock() - start)
-  return np.median(np.array(times), axis=0)
+  times = interleaved_wall_and_cpu({"fn": fn}, [args] * runs)["fn"]
+  return np.median(times, axis=0)
 
 
 def median_seconds(fn, *args, runs):
