@@ -1,5 +1,7 @@
-"""Exact-value tests of rotated-box overlap and collision classification."""
+"""Exact-value tests of rotated-box overlap (physics.separating_axes, as
+closed loop runs it: jitted jnp) and collision classification."""
 
+import functools
 import math
 
 import jax
@@ -10,14 +12,19 @@ import pytest
 from avplan_jax import geometry
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
+from avplan_jax.physics import separating_axes
 
 SQUARE = np.array([2.0, 2.0], np.float32)
 EGO = np.array([structs.EGO_LENGTH_M, structs.EGO_WIDTH_M], np.float32)
 CAR = np.array([4.5, 1.9], np.float32)
 
 # Jitted once per shape: eager op-by-op dispatch would dominate the test time.
-penetration_depth = jax.jit(collision.penetration_depth)
-boxes_overlap = jax.jit(collision.boxes_overlap)
+penetration_depth = jax.jit(
+    functools.partial(separating_axes.penetration_depth, xp=jnp)
+)
+boxes_overlap = jax.jit(
+    functools.partial(separating_axes.boxes_overlap, xp=jnp)
+)
 contact_point = jax.jit(collision.contact_point)
 ego_agent_collisions = jax.jit(collision.ego_agent_collisions)
 

@@ -27,12 +27,17 @@ STACK = (
     "avplan_jax.model",
     "avplan_jax.pipeline",  # on-device degrade / perturb / rasterize
     "avplan_jax.data",
+    "avplan_jax.physics",  # IDM and box overlap, in numpy or jnp (xp)
     "avplan_jax.geometry",
 )
 # Beside the stack: what each may import (and nothing else of the project).
 SIDE = {
     # A source of scenes beside data (the synthetic world).
-    "avplan_jax.synthetic": ("avplan_jax.data", "avplan_jax.geometry"),
+    "avplan_jax.synthetic": (
+        "avplan_jax.data",
+        "avplan_jax.physics",
+        "avplan_jax.geometry",
+    ),
     # Fixtures (hand-made scenes) for the tests and benchmarks only; they are
     # built from the data model's records.
     "avplan_jax.testing": ("avplan_jax.data.structs",),
@@ -250,6 +255,10 @@ def test_a_cycle_inside_a_package_is_found(tmp_path):
     [
         ("avplan_jax.workflows", "avplan_jax.synthetic.generate", True),
         ("avplan_jax.data", "avplan_jax.synthetic.generate", False),
+        ("avplan_jax.synthetic", "avplan_jax.physics.idm", True),
+        ("avplan_jax.evaluation", "avplan_jax.physics.separating_axes", True),
+        ("avplan_jax.physics", "avplan_jax.data.structs", False),
+        ("avplan_jax.physics", "avplan_jax.synthetic.vehicles", False),
         ("avplan_jax.evaluation", "avplan_jax.plots.eval_plots", False),
         ("avplan_jax.plots", "avplan_jax.evaluation.collision", False),
         ("avplan_jax.plots", "avplan_jax.data.structs", True),

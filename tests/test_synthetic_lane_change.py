@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from avplan_jax import geometry
-from avplan_jax.synthetic import boxes
+from avplan_jax.physics import separating_axes
 from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import expert
@@ -93,25 +92,28 @@ def test_the_ego_moves_across_smoothly(world, log):
 def test_no_overlap_with_anyone_during_lane_changes(log):
   checked = 0
   for s in range(_SCENES):
-    ego = geometry.box_corners_np(
-        log.ego_xy[s],
-        log.ego_yaw[s],
-        np.full(_FRAMES, _EGO_LENGTH),
-        np.full(_FRAMES, _EGO_WIDTH),
-    )
+    ego_pose = np.concatenate([log.ego_xy[s], log.ego_yaw[s][:, None]], -1)
+    ego_extent = np.array([_EGO_LENGTH, _EGO_WIDTH])
     near = log.object_present[s] & (
         np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
         < 20.0
     )
     frame, obj = np.nonzero(near)
-    extent = log.object_extent[s, obj]
-    other = geometry.box_corners_np(
-        log.object_xy[s, frame, obj],
-        log.object_yaw[s, frame, obj],
-        extent[:, 0],
-        extent[:, 1],
+    other_pose = np.concatenate(
+        [
+            log.object_xy[s, frame, obj],
+            log.object_yaw[s, frame, obj][:, None],
+        ],
+        -1,
     )
-    assert not boxes.boxes_overlap(ego[frame], other).any(), s
+    hits = separating_axes.boxes_overlap(
+        ego_pose[frame],
+        ego_extent,
+        other_pose,
+        log.object_extent[s, obj, :2],
+        xp=np,
+    )
+    assert not hits.any(), s
     checked += len(frame)
   assert checked > 5_000
 

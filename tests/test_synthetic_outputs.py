@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from avplan_jax import geometry
 from avplan_jax.data import l5_format
 from avplan_jax.data import structs
+from avplan_jax.physics import separating_axes
 from avplan_jax.plots import animation
 from avplan_jax.synthetic import boxes
 from avplan_jax.synthetic import city_builder
@@ -116,32 +116,25 @@ def test_dataset_statistics_of_a_generated_dataset(dataset):
 
 
 def test_box_overlap_exact():
-  corners = geometry.box_corners_np(
-      np.array([[0.0, 0.0], [3.9, 0.0], [4.1, 0.0], [0.0, 2.5]]),
-      np.zeros(4),
-      np.full(4, 4.0),
-      np.full(4, 2.0),
-  )
-  assert boxes.boxes_overlap(corners[0], corners[1])  # 0.1 m overlap
-  assert not boxes.boxes_overlap(corners[0], corners[2])  # 0.1 m apart
-  assert not boxes.boxes_overlap(corners[0], corners[3])  # side by side
+  def overlaps_box_at_origin(x, y, yaw=0.0, size=(4.0, 2.0)):
+    # Whether a box at (x, y, yaw) overlaps a 4 x 2 box at the origin.
+    return separating_axes.boxes_overlap(
+        np.zeros(3),
+        np.array([4.0, 2.0]),
+        np.array([x, y, yaw]),
+        np.array(size),
+        xp=np,
+    )
+
+  assert overlaps_box_at_origin(3.9, 0.0)  # 0.1 m overlap
+  assert not overlaps_box_at_origin(4.1, 0.0)  # 0.1 m apart
+  assert not overlaps_box_at_origin(0.0, 2.5)  # side by side
   # A 2 x 2 box turned by 45 degrees has its corners sqrt(2) from its centre:
   # centred at x = 2 + sqrt(2) - 0.2 its left corner is 0.2 m inside the first
   # box (whose right edge is x = 2); 0.2 m further right it is clear.
-  diamond = geometry.box_corners_np(
-      np.array([2.0 + np.sqrt(2.0) - 0.2, 0.0]),
-      np.array(np.pi / 4),
-      np.array(2.0),
-      np.array(2.0),
-  )
-  assert boxes.boxes_overlap(corners[0], diamond)
-  clear = geometry.box_corners_np(
-      np.array([2.0 + np.sqrt(2.0) + 0.2, 0.0]),
-      np.array(np.pi / 4),
-      np.array(2.0),
-      np.array(2.0),
-  )
-  assert not boxes.boxes_overlap(corners[0], clear)
+  diamond = (np.pi / 4, (2.0, 2.0))
+  assert overlaps_box_at_origin(2.0 + np.sqrt(2.0) - 0.2, 0.0, *diamond)
+  assert not overlaps_box_at_origin(2.0 + np.sqrt(2.0) + 0.2, 0.0, *diamond)
   pairs = boxes.overlapping_pairs(
       np.array([[0.0, 0.0], [3.9, 0.0], [20.0, 0]]),
       np.zeros(3),

@@ -11,7 +11,7 @@ import pytest
 from matplotlib import path as mpath
 from scipy import spatial
 
-from avplan_jax import geometry
+from avplan_jax.physics import separating_axes
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import boxes
 from avplan_jax.synthetic import city_builder
@@ -60,25 +60,27 @@ def _scenes(logs):
 def test_ego_never_overlaps_anyone(logs):
   checked = 0
   for log, s in _scenes(logs):
-    ego = geometry.box_corners_np(
-        log.ego_xy[s],
-        log.ego_yaw[s],
-        np.full(_FRAMES, 4.87),
-        np.full(_FRAMES, 1.85),
-    )
+    ego_pose = np.concatenate([log.ego_xy[s], log.ego_yaw[s][:, None]], -1)
+    ego_extent = np.array([4.87, 1.85])
     near = log.object_present[s] & (
         np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
         < 20.0
     )
     frame, obj = np.nonzero(near)
-    extent = log.object_extent[s, obj]
-    other = geometry.box_corners_np(
-        log.object_xy[s, frame, obj],
-        log.object_yaw[s, frame, obj],
-        extent[:, 0],
-        extent[:, 1],
+    other_pose = np.concatenate(
+        [
+            log.object_xy[s, frame, obj],
+            log.object_yaw[s, frame, obj][:, None],
+        ],
+        -1,
     )
-    hits = boxes.boxes_overlap(ego[frame], other)
+    hits = separating_axes.boxes_overlap(
+        ego_pose[frame],
+        ego_extent,
+        other_pose,
+        log.object_extent[s, obj, :2],
+        xp=np,
+    )
     assert not hits.any(), (
         s,
         frame[hits][:5],

@@ -1,11 +1,12 @@
-"""Ego-agent collisions: rotated-box overlap by separating axes, and its location.
+"""Ego-agent collisions: where rotated boxes overlap, and how they met.
 
 Boxes are oriented rectangles given by a pose (x, y, yaw) of their centre and an
 extent (length along the heading, width across it).
 
 Definitions (the tests pin each of them down) are in the docstrings of
-`boxes_overlap` (touching boxes do not collide), `penetration_depth`,
-`contact_point` and `classify_edges` (the collision type, l5kit's rule).
+`physics.separating_axes.boxes_overlap` (touching boxes do not collide) and
+`penetration_depth`, and here of `contact_point` and `classify_edges` (the
+collision type, l5kit's rule).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import flax.struct
 import jax.numpy as jnp
 
 from avplan_jax import geometry
+from avplan_jax.physics import separating_axes
 
 # Slack [m] for "corner lies inside the other box" and "edges cross": it keeps
 # shared corners of coincident or nested boxes among the contact candidates. It
@@ -50,63 +52,6 @@ class Collisions:
   depth: jnp.ndarray
   contact_xy: jnp.ndarray
   kind: jnp.ndarray
-
-
-def box_axes(yaw):
-  """(...,) yaw -> (..., 2, 2) unit axes (heading, left normal) of a box."""
-  c, s = jnp.cos(yaw), jnp.sin(yaw)
-  heading = jnp.stack([c, s], -1)
-  left = jnp.stack([-s, c], -1)
-  return jnp.stack([heading, left], -2)
-
-
-def penetration_depth(pose_a, extent_a, pose_b, extent_b):
-  """Smallest projection overlap of two oriented boxes over the four SAT axes.
-
-  It is > 0 iff the boxes overlap, and it ranks simultaneous collisions.
-
-  Args:
-    pose_a: (..., 3) first box pose.
-    extent_a: (..., 2) first box (length, width).
-    pose_b: (..., 3) second box pose, broadcastable against pose_a.
-    extent_b: (..., 2) second box extent.
-
-  Returns:
-    (...) depth [m]: > 0 iff the boxes overlap with positive area, 0 when they
-    touch, < 0 (minus the widest gap over the axes) when apart.
-  """
-  axes_a, axes_b = box_axes(pose_a[..., 2]), box_axes(pose_b[..., 2])
-  axes = jnp.concatenate(
-      jnp.broadcast_arrays(axes_a, axes_b), -2
-  )  # (..., 4, 2)
-
-  def radius(box_axes_, extent):
-    # Half-extent of a box projected onto each candidate axis: (..., 4).
-    along = jnp.abs(
-        jnp.sum(axes[..., :, None, :] * box_axes_[..., None, :, :], -1)
-    )
-    return jnp.sum(along * 0.5 * extent[..., None, :], -1)
-
-  centre_offset = (pose_b[..., :2] - pose_a[..., :2])[..., None, :]
-  centre_gap = jnp.abs(jnp.sum(axes * centre_offset, -1))
-  overlap = radius(axes_a, extent_a) + radius(axes_b, extent_b) - centre_gap
-  return overlap.min(-1)
-
-
-def boxes_overlap(pose_a, extent_a, pose_b, extent_b):
-  """(...) bool: the oriented boxes share positive area (touching is False).
-
-  Shapes as in `penetration_depth`.
-
-  The two boxes share a region of positive area. By the separating axis theorem
-  two convex polygons are disjoint iff their projections onto one of the
-  polygons' edge normals are disjoint; for two rectangles those are the four
-  box axes. Boxes that only touch (projections meeting at a single value
-  on some axis, i.e. contact along an edge or at a corner) do NOT collide:
-  contact of zero area is not a crash and float round-off makes it
-  unobservable anyway.
-  """
-  return penetration_depth(pose_a, extent_a, pose_b, extent_b) > 0.0
 
 
 def _inside_box(points, pose, extent):
@@ -316,7 +261,9 @@ def ego_agent_collisions(
   local_agent = geometry.relative_pose(agent_pose, ego_pose[..., None, :])
   local_ego = jnp.zeros_like(ego_pose)[..., None, :]
   ego_box = ego_extent[..., None, :]
-  depth = penetration_depth(local_ego, ego_box, local_agent, agent_extent)
+  depth = separating_axes.penetration_depth(
+      local_ego, ego_box, local_agent, agent_extent, xp=jnp
+  )
   overlap = (depth > 0.0) & agent_valid
   contact = contact_point(local_ego, ego_box, local_agent, agent_extent)
   contact = jnp.where(overlap[..., None], contact, 0.0)

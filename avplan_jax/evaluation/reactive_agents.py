@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from avplan_jax import geometry
 from avplan_jax.data import structs
+from avplan_jax.physics import idm
 
 _MIN_GAP_FOR_DIVISION_M = 1e-3
 _MIN_SEGMENT_M = 1e-6
@@ -219,20 +220,23 @@ def idm_acceleration(speed, gap, lead_speed, gap_cap, params: ReactiveParams):
   Returns:
     a_max (1 - (clip(s*, 0, gap_cap) / gap)^2); a_max with no obstacle.
   """
-  desired = params.min_gap_m + jnp.maximum(
-      0.0,
-      speed * params.time_headway_s
-      + speed
-      * (speed - lead_speed)
-      / (2.0 * jnp.sqrt(params.max_accel_mps2 * params.comfortable_brake_mps2)),
+  desired = idm.desired_gap(
+      speed,
+      lead_speed,
+      min_gap=params.min_gap_m,
+      headway=params.time_headway_s,
+      max_accel=params.max_accel_mps2,
+      comfortable_brake=params.comfortable_brake_mps2,
+      xp=jnp,
+      # Overlapping logged boxes give a cap <= 0: then nothing is desired.
+      gap_cap=gap_cap,
   )
-  # Overlapping logged boxes give a cap <= 0: then nothing is desired.
-  desired = jnp.clip(desired, 0.0, jnp.maximum(gap_cap, 0.0))
-  ratio = desired / jnp.maximum(gap, _MIN_GAP_FOR_DIVISION_M)
-  return jnp.where(
-      jnp.isfinite(gap),
-      params.max_accel_mps2 * (1.0 - ratio * ratio),
-      params.max_accel_mps2,
+  return idm.acceleration_without_free_road(
+      desired,
+      gap,
+      max_accel=params.max_accel_mps2,
+      min_distance=_MIN_GAP_FOR_DIVISION_M,
+      xp=jnp,
   )
 
 

@@ -1,6 +1,8 @@
-"""Oriented boxes in the plane: a separating-axis overlap test.
+"""Which of the simulated road users overlap: a neighbour search and SAT.
 
-Used to check that simulated road users never overlap (tests, statistics).
+Used to check that simulated road users never overlap (tests, statistics). The
+overlap test itself is `physics/separating_axes.py` (shared with closed loop's
+collisions), here in numpy float64.
 """
 
 from __future__ import annotations
@@ -8,34 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import spatial
 
-from avplan_jax import geometry
-
-
-def _projections(corners: np.ndarray, axes: np.ndarray):
-  """Min and max of corners (..., 4, 2) projected on axes (..., K, 2): (..., K)."""
-  dots = np.einsum("...cd,...kd->...kc", corners, axes)
-  return dots.min(axis=-1), dots.max(axis=-1)
-
-
-def boxes_overlap(
-    corners_a: np.ndarray, corners_b: np.ndarray, margin: float = 0.0
-) -> np.ndarray:
-  """(...) bool: boxes (..., 4, 2) overlap by more than `margin` [m] on every axis.
-
-  Separating-axis theorem: two convex boxes are disjoint iff their projections
-  are disjoint on one of the four edge normals.
-  """
-
-  def normals(corners):
-    edges = corners[..., [1, 2], :] - corners[..., [0, 1], :]
-    length = np.linalg.norm(edges, axis=-1, keepdims=True)
-    return edges / np.maximum(length, 1e-9)
-
-  axes = np.concatenate([normals(corners_a), normals(corners_b)], axis=-2)
-  a_min, a_max = _projections(corners_a, axes)
-  b_min, b_max = _projections(corners_b, axes)
-  overlap = np.minimum(a_max, b_max) - np.maximum(a_min, b_min)
-  return (overlap > margin).all(axis=-1)
+from avplan_jax.physics import separating_axes
 
 
 def overlapping_pairs(
@@ -52,6 +27,10 @@ def overlapping_pairs(
   pairs = spatial.cKDTree(xy).query_pairs(reach, output_type="ndarray")
   if len(pairs) == 0:
     return np.zeros((0, 2), np.int64)
-  corners = geometry.box_corners_np(xy, yaw, length, width)
-  hit = boxes_overlap(corners[pairs[:, 0]], corners[pairs[:, 1]], margin)
+  pose = np.concatenate([xy, yaw[:, None]], -1)
+  extent = np.stack([length, width], -1)
+  a, b = pairs[:, 0], pairs[:, 1]
+  hit = separating_axes.boxes_overlap(
+      pose[a], extent[a], pose[b], extent[b], xp=np, margin=margin
+  )
   return pairs[hit]

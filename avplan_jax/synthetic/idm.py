@@ -1,9 +1,15 @@
-"""Longitudinal dynamics: the Intelligent Driver Model and the step of s and v."""
+"""Longitudinal dynamics of the synthetic vehicles: IDM and the step of s and v.
+
+IDM's terms are `physics/idm.py` (shared with closed loop's reactive agents);
+here they are applied to `vehicles.Vehicles`, with the world's own rules: stop
+points, speeds anticipated along the route, and the response lag of `advance`.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from avplan_jax.physics import idm as physics_idm
 from avplan_jax.synthetic import network as net_lib
 from avplan_jax.synthetic import vehicles
 
@@ -20,22 +26,30 @@ def idm_interaction(
   a crosswalk) it should rest at the point itself, so the jam gap is added.
   stop_point: bool, or (..., 1) bool per row of obstacles.
   """
-  v = veh.v
-  dv = v - obstacle_speed
-  s_star = veh.min_gap + np.maximum(
-      0.0,
-      v * veh.headway
-      + v * dv / (2.0 * np.sqrt(veh.max_accel * veh.comfort_decel)),
+  s_star = physics_idm.desired_gap(
+      veh.v,
+      obstacle_speed,
+      min_gap=veh.min_gap,
+      headway=veh.headway,
+      max_accel=veh.max_accel,
+      comfortable_brake=veh.comfort_decel,
+      xp=np,
   )
   distance = np.where(stop_point, gap + veh.min_gap, gap)
-  ratio = s_star / np.maximum(distance, 0.1)
-  return np.where(np.isfinite(gap), -veh.max_accel * ratio * ratio, 0.0)
+  return physics_idm.interaction_term(
+      s_star, distance, max_accel=veh.max_accel, min_distance=0.1, xp=np
+  )
 
 
 def free_acceleration(veh: vehicles.Vehicles, target: np.ndarray) -> np.ndarray:
   """(N,) IDM free-road term towards the target speed (N,) [m/s^2]."""
-  ratio = veh.v / np.maximum(target, 0.1)
-  return np.maximum(veh.max_accel * (1.0 - ratio**4), -veh.comfort_decel)
+  return physics_idm.free_road_term(
+      veh.v,
+      target,
+      max_accel=veh.max_accel,
+      comfortable_brake=veh.comfort_decel,
+      xp=np,
+  )
 
 
 def anticipated_target(
