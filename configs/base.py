@@ -232,7 +232,7 @@ def get_config() -> ml_collections.ConfigDict:
   # Red and yellow stop lines of the scene map stop reactive agents that can
   # still stop comfortably (reactive_agents.py; false: lights ignored).
   config.eval.reactive_stop_at_lights = True
-  # Pictures to look at first (workflows/eval_pictures.py): GIFs of the worst
+  # Pictures to look at first (plots/eval_pictures.py): GIFs of the worst
   # and a few typical closed-loop drives, open-loop predictions on a few
   # frames. What is written, not computed: not part of a run's identity.
   config.eval.pictures = True

@@ -25,7 +25,7 @@ from ml_collections import config_flags
 
 from avplan_jax import cli
 
-from avplan_jax.workflows import raster_image
+from avplan_jax.plots import raster_image
 from configs import base
 
 _CONFIG = config_flags.DEFINE_config_file(

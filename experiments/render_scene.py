@@ -17,7 +17,7 @@ from absl import flags
 
 from avplan_jax import cli
 from avplan_jax.plots import animation
-from avplan_jax.workflows import scene_animation
+from avplan_jax.plots import scene_animation
 
 _DATA = flags.DEFINE_string("data", None, "Dataset folder (L5 layout).")
 _SCENE = flags.DEFINE_integer(

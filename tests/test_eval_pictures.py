@@ -4,9 +4,9 @@ import numpy as np
 from PIL import Image
 
 from avplan_jax.data import samples as samples_lib
+from avplan_jax.plots import eval_pictures
 from avplan_jax.plots import rollout_plots
 from avplan_jax.testing import scene_factory
-from avplan_jax.workflows import eval_pictures
 from configs import base
 
 

@@ -20,7 +20,8 @@ PROJECT = ("avplan_jax", "benchmarks", "configs", "experiments", "tests")
 STACK = (
     "experiments",
     "avplan_jax.workflows",  # whole jobs that write files: provision, evaluate,
-    #                          run a sweep or the study, reports and figures
+    #                          run a sweep or the study, reports
+    "avplan_jax.plots",  # every figure: of sweep rows, rasters, scenes, metrics
     "avplan_jax.sweeps",  # sweep plans, result rows, intervals, findings
     "avplan_jax.evaluation",  # metrics (reads checkpoints through train)
     "avplan_jax.train",
@@ -41,14 +42,6 @@ SIDE = {
     # Fixtures (hand-made scenes) for the tests and benchmarks only; they are
     # built from the data model's records.
     "avplan_jax.testing": ("avplan_jax.data.structs",),
-    # A leaf: draws from plain arrays and dicts, and the data model's records
-    # (structs, the road map, the L5 record layout).
-    "avplan_jax.plots": (
-        "avplan_jax.geometry",
-        "avplan_jax.data.structs",
-        "avplan_jax.data.road_map",
-        "avplan_jax.data.l5_format",
-    ),
     # Configs are data; presets are built with the override and plan helpers.
     "configs": ("avplan_jax.config_overrides", "avplan_jax.sweeps"),
     "avplan_jax.config_overrides": (),
@@ -67,9 +60,9 @@ USERS = {
     "avplan_jax.synthetic": (
         "experiments",
         "avplan_jax.workflows",
+        "avplan_jax.plots",  # a synthetic scene's buildings, for its animation
         "benchmarks",
     ),
-    "avplan_jax.plots": ("experiments", "avplan_jax.workflows", "benchmarks"),
     # (tests are not checked: they may import anything of the project.)
     "avplan_jax.testing": ("benchmarks",),
     # train/run_config.py resolves saved run configs against configs/base.py.
@@ -260,9 +253,10 @@ def test_a_cycle_inside_a_package_is_found(tmp_path):
         ("avplan_jax.physics", "avplan_jax.data.structs", False),
         ("avplan_jax.physics", "avplan_jax.synthetic.vehicles", False),
         ("avplan_jax.evaluation", "avplan_jax.plots.eval_plots", False),
-        ("avplan_jax.plots", "avplan_jax.evaluation.collision", False),
-        ("avplan_jax.plots", "avplan_jax.data.structs", True),
-        ("avplan_jax.plots", "avplan_jax.data.loader", False),
+        ("avplan_jax.plots", "avplan_jax.sweeps.results", True),
+        ("avplan_jax.plots", "avplan_jax.synthetic.city_builder", True),
+        ("avplan_jax.plots", "avplan_jax.workflows.evaluate", False),
+        ("avplan_jax.sweeps", "avplan_jax.plots.sweep_figures", False),
         ("avplan_jax.sweeps", "avplan_jax.plots.eval_plots", False),
         ("avplan_jax.train", "avplan_jax.evaluation.open_loop", False),
         ("benchmarks", "tests.scene_factory", False),

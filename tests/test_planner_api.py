@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from avplan_jax.evaluation import policies
+from avplan_jax.plots import raster_image
 from avplan_jax.workflows import evaluate
 from avplan_jax.workflows import planner_api
-from avplan_jax.workflows import raster_image
 from tests import test_evaluate
 
 

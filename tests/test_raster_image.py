@@ -8,8 +8,8 @@ from PIL import Image
 
 from avplan_jax.data import structs
 from avplan_jax.pipeline import rasterize
+from avplan_jax.plots import raster_image
 from avplan_jax.testing import scene_factory
-from avplan_jax.workflows import raster_image
 from configs import base
 
 PARAMS = rasterize.RasterParams(

@@ -1,7 +1,7 @@
 """Pictures of a scene of an L5-layout dataset: one PNG, PNG frames or a GIF.
 
 Drawn from what is on disk (the zarr and `road_map.json`, read by
-`workflows.scene_animation.load_scene` into a `SceneView`), so it shows what
+`plots.scene_animation.load_scene` into a `SceneView`), so it shows what
 every consumer of the data sees: lanes (grey) with stop lines coloured by their
 light's lit face, crosswalks (white), agents as boxes coloured by class (rows
 failing the label filter hollow), the ego (red) and its future path over the

@@ -61,7 +61,7 @@ def sense_batch(
   `config.degrade`'s knobs, then the sensor fleet's error models when `fleet`
   (a `fleet_mix.Fleet`, or None) names profiles. What training applies before
   perturbation, kept in one place so that pictures of the degraded input
-  (`workflows.raster_image`) show what training saw.
+  (`plots.raster_image`) show what training saw.
   """
   samples = jax.vmap(degrade_lib.degrade_sample, in_axes=(0, None, None))(
       samples, degrade_params, seed

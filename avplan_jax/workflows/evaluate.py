@@ -30,7 +30,6 @@ import ml_collections
 import numpy as np
 
 from avplan_jax import config_overrides
-from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import influence
@@ -39,13 +38,14 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import report
 from avplan_jax.model import planner
 from avplan_jax.pipeline import rasterize
+from avplan_jax.plots import eval_pictures
 from avplan_jax.plots import eval_plots
 from avplan_jax.plots import influence_plots
-from avplan_jax.workflows import eval_pictures
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import run_config
 from avplan_jax.train import state as state_lib
+from avplan_jax.workflows import provision
 
 EVAL_FOLDER = "eval"
 INFLUENCE_PICTURES = 4  # the most influenced samples are drawn

@@ -18,8 +18,8 @@ import numpy as np
 
 from avplan_jax.data import structs
 from avplan_jax.evaluation import policies
+from avplan_jax.plots import raster_image
 from avplan_jax.workflows import evaluate
-from avplan_jax.workflows import raster_image
 
 
 class Planner:
