@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from avplan_jax.workflows import sweep_figures
+from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.intervals import Interval
 from tests import sweep_rows

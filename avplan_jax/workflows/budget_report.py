@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from avplan_jax.evaluation import report
-from avplan_jax.workflows import budget_front
+from avplan_jax.plots import budget_front
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import sensor_budget
 

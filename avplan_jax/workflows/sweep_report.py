@@ -17,7 +17,7 @@ import math
 import os
 from typing import Callable, Sequence
 
-from avplan_jax.workflows import sweep_figures
+from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import results

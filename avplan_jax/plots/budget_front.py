@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 from matplotlib import figure as mpl_figure
 
-from avplan_jax.workflows import sweep_figures
+from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import sensor_budget
 
 
