@@ -309,3 +309,48 @@ def test_no_private_name_is_used_across_modules():
   assert not found, "private names used from another module:\n" + "\n".join(
       found
   )
+
+
+def _doc_table(text: str, heading: str) -> list[list[str]]:
+  """Rows (cells, back-quotes stripped) of the first table after `heading`."""
+  lines = text[text.index(heading) :].splitlines()
+  start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+  rows = []
+  for line in lines[start + 2 :]:  # past the header and its |---| line
+    if not line.startswith("|"):
+      break
+    rows.append(
+        [c.strip().replace("`", "") for c in line.strip("|").split("|")]
+    )
+  return rows
+
+
+def _names(cell: str) -> set[str]:
+  return set() if cell == "(nothing)" else {n.strip() for n in cell.split(",")}
+
+
+def test_the_architecture_page_matches_the_layer_map():
+  text = (ROOT / "docs" / "architecture.md").read_text()
+  stack = _doc_table(text, "| layer | room |")
+  assert [row[1] for row in stack] == list(STACK)
+  assert [row[0] for row in stack] == [str(i + 1) for i in range(len(STACK))]
+  side = {row[0]: row for row in _doc_table(text, "| side room |")}
+  assert sorted(side) == sorted(SIDE)
+  for room, (_, may, users) in side.items():
+    assert _names(may) == set(SIDE[room]), room
+    assert _names(users) == set(USERS.get(room, ())), room
+
+
+def test_the_page_check_reads_its_tables():
+  page = (
+      "## Rooms\n\n| layer | room | holds |\n|---|---|---|\n"
+      "| 1 | `a.b` | x |\n| 2 | `c` | y |\n\nafter\n"
+      "| side room | may import | may be imported by |\n|---|---|---|\n"
+      "| `s` | `a.b`, `c` | (nothing) |\n"
+  )
+  assert _doc_table(page, "| layer | room |") == [
+      ["1", "a.b", "x"],
+      ["2", "c", "y"],
+  ]
+  [row] = _doc_table(page, "| side room |")
+  assert (_names(row[1]), _names(row[2])) == ({"a.b", "c"}, set())
