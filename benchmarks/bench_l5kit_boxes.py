@@ -18,6 +18,7 @@ our side is timed.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import time
@@ -97,7 +98,10 @@ def _l5kit_inputs(path, frame_indices):
 
 def _our_samples(path, frame_indices, max_agents):
   """`Sample`s (K, ...) of the frames with `max_agents` agent slots."""
-  options = l5_zarr.SceneReadOptions(history_frames=HISTORY)
+  options = dataclasses.replace(
+      l5_zarr.SceneReadOptions.from_config(base_config.get_config().data),
+      history_frames=HISTORY,
+  )
   scene, _ = l5_zarr.L5ZarrDataset(path, options).read_scene(0)
   shape = samples_lib.SampleShape(
       history_frames=HISTORY,

@@ -6,15 +6,25 @@ drives along +x at 1 m per frame (yaw 0). Agent k (track id k + 1) sits at
 "f0" of light "L0" is ACTIVE on even frames and INACTIVE on odd ones.
 """
 
+import dataclasses
+
 import numcodecs
 import numpy as np
 import zarr
 
 from avplan_jax.data import l5_format
+from avplan_jax.data import l5_zarr
 from avplan_jax.data import structs
+from configs import base
 
 EGO_START = (100.0, 200.0)
 AGENT_Y = 203.0
+
+
+def read_options(**changes) -> l5_zarr.SceneReadOptions:
+  """configs/base.py's `SceneReadOptions`, with `changes` to some fields."""
+  options = l5_zarr.SceneReadOptions.from_config(base.get_config().data)
+  return dataclasses.replace(options, **changes)
 
 
 def scene_records(frames_per_scene=(5,), agents_per_frame=2, faces_per_frame=1):

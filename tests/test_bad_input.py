@@ -28,7 +28,8 @@ L5FormatError = l5_zarr.L5FormatError
 
 def _open(tmp_path, records, **write):
   return l5_zarr.L5ZarrDataset(
-      factory.write_store(tmp_path / "d.zarr", records, **write)
+      factory.write_store(tmp_path / "d.zarr", records, **write),
+      factory.read_options(),
   )
 
 
@@ -226,9 +227,9 @@ def test_scene_index_out_of_range(tmp_path):
 
 def test_bad_options_name_the_config_field():
   with pytest.raises(ValueError, match="config.data.label_threshold"):
-    l5_zarr.SceneReadOptions(label_threshold=1.5)
+    factory.read_options(label_threshold=1.5)
   with pytest.raises(ValueError, match="config.data.max_scene_agents"):
-    l5_zarr.SceneReadOptions(max_scene_agents=0)
+    factory.read_options(max_scene_agents=0)
 
 
 def test_timestamp_gaps_are_counted(tmp_path):

@@ -136,7 +136,7 @@ def test_flipped_exponent_bit_that_decodes_is_caught_by_its_range(tmp_path):
       match=r"array 'agents' chunk 0 \(key 'agents/0', row 7\) is corrupt: "
       r"field 'label_probabilities'.*outside \[0, 1\].*while reading scene 1",
   ):
-    l5_zarr.L5ZarrDataset(path).read_scene(1)
+    l5_zarr.L5ZarrDataset(path, factory.read_options()).read_scene(1)
 
 
 def test_missing_chunk(tmp_path):
@@ -147,7 +147,7 @@ def test_missing_chunk(tmp_path):
       match=r"array 'agents' chunk 2 \(key 'agents/2', rows 8..11\) is "
       r"missing \(while reading scene 1\)",
   ):
-    l5_zarr.L5ZarrDataset(path).read_scene(1)
+    l5_zarr.L5ZarrDataset(path, factory.read_options()).read_scene(1)
   assert "key 'agents/2'" in _only_problem(path)
 
 
@@ -164,7 +164,7 @@ def test_chunk_of_another_size_is_caught_by_its_header(tmp_path):
       match=r"key 'frames/1'.*decodes to 408 bytes, the array's chunks hold "
       r"272",
   ):
-    l5_zarr.L5ZarrDataset(path).read_scene(0)
+    l5_zarr.L5ZarrDataset(path, factory.read_options()).read_scene(0)
 
 
 def test_wrong_dtype(tmp_path):

@@ -21,7 +21,7 @@ from tests import l5_store_factory as factory
 from tests import shared_data
 
 REPO = Path(__file__).resolve().parents[1]
-OPTIONS = l5_zarr.SceneReadOptions(
+OPTIONS = factory.read_options(
     max_scene_frames=5, history_frames=2, future_frames=3
 )  # a sample needs 6 frames
 
@@ -212,12 +212,12 @@ def test_real_scene_summary(tmp_path):
   )
   faces = group["traffic_light_faces"][:]["traffic_light_face_status"][:, 0]
 
-  source = l5_zarr.L5ZarrDataset(REAL_ZARR)
+  source = l5_zarr.L5ZarrDataset(REAL_ZARR, factory.read_options())
   adapter = datasets.L5SceneSource(
       path=str(REAL_ZARR), road_map=source.road_map, dataset=source
   )
   summary = describe.describe_source(
-      adapter, l5_zarr.SceneReadOptions(), progress=False
+      adapter, factory.read_options(), progress=False
   )
   assert (summary["scenes"], summary["frames"]) == (1, 248)
   assert summary["agents"]["rows"] == 20802 == len(agents)

@@ -10,6 +10,7 @@ from avplan_jax.evaluation import influence
 from avplan_jax.plots import eval_plots
 from avplan_jax.plots import influence_plots
 from avplan_jax.testing import scene_factory
+from configs import base
 
 
 def _image(path):
@@ -54,7 +55,7 @@ def test_step_error_and_outcome_plots(tmp_path):
 
 
 def test_influence_figures(tmp_path):
-  params = influence.InfluenceParams()
+  params = influence.InfluenceParams.from_config(base.get_config().eval)
   counts = influence.zero_counts(params)
   counts = counts.replace(
       distance=counts.distance + np.array([[4], [1], [2]]),

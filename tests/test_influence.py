@@ -25,7 +25,7 @@ SHAPE = samples_lib.SampleShape(
 # ego at a quarter of the width).
 WINDOW_X, WINDOW_Y = (-28.0, 84.0), 56.0
 AGENT_XY = [(10.0, 3.5), (0.5, 3.5), (90.0, 3.5), (0.2, 3.5), (-30.0, 3.5)]
-PARAMS = influence.InfluenceParams()
+PARAMS = influence.InfluenceParams.from_config(base.get_config().eval)
 
 
 def window_policy(samples):
@@ -171,7 +171,6 @@ def test_polar_and_sectors():
 def test_params_from_config_and_bad_values():
   config = base.get_config()
   params = influence.InfluenceParams.from_config(config.eval)
-  assert params == influence.InfluenceParams()
   assert params.num_distance_bins == 11 and params.num_bearing_bins == 12
   with config.unlocked():
     config.eval.influence_bearing_bin_deg = 25.0

@@ -13,7 +13,6 @@ from avplan_jax.data import l5_zarr
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import samples
 from avplan_jax.data import structs
-from configs import base
 from tests import l5_store_factory as factory
 from tests import shared_data
 
@@ -29,7 +28,9 @@ def real():
       name: group[name][:]
       for name in ("scenes", "frames", "agents", "traffic_light_faces")
   }
-  scene, stats = l5_zarr.L5ZarrDataset(REAL_ZARR).read_scene(0)
+  scene, stats = l5_zarr.L5ZarrDataset(
+      REAL_ZARR, factory.read_options()
+  ).read_scene(0)
   return raw, scene, stats
 
 
@@ -175,7 +176,7 @@ def test_real_nearest_agent_in_ego_frame(real, real_samples):
 def _read(tmp_path, records, frames=8, agents=4, road_map=None):
   """Writes `records` and opens them with small padded sizes (F, A, L=2, P=4)."""
   path = factory.write_store(tmp_path / "d.zarr", records)
-  options = l5_zarr.SceneReadOptions(
+  options = factory.read_options(
       max_scene_frames=frames,
       max_scene_agents=agents,
       max_scene_lanes=2,
@@ -188,11 +189,12 @@ def _read(tmp_path, records, frames=8, agents=4, road_map=None):
   return l5_zarr.L5ZarrDataset(path, options, road_map)
 
 
-def test_options_defaults_equal_base_config():
-  assert (
-      l5_zarr.SceneReadOptions.from_config(base.get_config().data)
-      == l5_zarr.SceneReadOptions()
-  )
+def test_without_options_it_reads_raw_rows_only(tmp_path):
+  path = factory.write_store(tmp_path / "d.zarr", factory.scene_records())
+  dataset = l5_zarr.L5ZarrDataset(path)
+  assert dataset.read_raw_scene(0).num_frames == 5
+  with pytest.raises(ValueError, match="without SceneReadOptions"):
+    dataset.read_scene(0)
 
 
 def test_scene_frame_and_padding(tmp_path):
@@ -312,7 +314,7 @@ def test_one_scene_reads_only_its_own_chunks(tmp_path):
   records = factory.scene_records(frames_per_scene=(2, 2))
   path = factory.write_store(tmp_path / "d.zarr", records, chunks={"agents": 2})
   (tmp_path / "d.zarr" / "agents" / "2").write_bytes(b"broken")
-  dataset = l5_zarr.L5ZarrDataset(path)
+  dataset = l5_zarr.L5ZarrDataset(path, factory.read_options())
   assert dataset.read_scene(0)[1]["agent_rows"] == 4
   with pytest.raises(l5_zarr.L5FormatError, match="chunk 2"):
     dataset.read_scene(1)

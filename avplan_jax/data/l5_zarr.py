@@ -43,19 +43,19 @@ DamagedChunkError = l5_store.DamagedChunkError
 class SceneReadOptions:
   """Padded sizes and filters of scene records (the `config.data` fields).
 
-  The defaults equal `configs/base.py` (a test keeps them in step); readers built
-  from a config should use `from_config`.
+  No defaults: `configs/base.py` is the one place that states the values;
+  build it with `from_config`.
   """
 
-  max_scene_frames: int = 248  # F
-  max_scene_agents: int = 512  # A
-  max_scene_lanes: int = 768  # L
-  lane_points: int = 16  # P
-  max_crosswalks: int = 16  # C
-  crosswalk_points: int = 8  # Q
-  label_threshold: float = 0.5
-  history_frames: int = 10
-  future_frames: int = 12
+  max_scene_frames: int  # F
+  max_scene_agents: int  # A
+  max_scene_lanes: int  # L
+  lane_points: int  # P
+  max_crosswalks: int  # C
+  crosswalk_points: int  # Q
+  label_threshold: float
+  history_frames: int
+  future_frames: int
 
   def __post_init__(self):
     for name in (
@@ -560,7 +560,8 @@ class L5ZarrDataset:
 
   Attributes:
     path: the `.zarr` directory.
-    options: padded sizes and filters of the scene records.
+    options: padded sizes and filters of the scene records; None: the dataset
+      reads raw rows only (`read_raw_scene`), not padded scenes.
     road_map: the dataset's map (empty when none is given).
   """
 
@@ -571,7 +572,7 @@ class L5ZarrDataset:
       road_map: rm.RoadMap | None = None,
   ):
     self.path = os.fspath(path)
-    self.options = options or SceneReadOptions()
+    self.options = options
     self.road_map = road_map if road_map is not None else rm.empty_road_map()
     self._arrays = open_l5_group(self.path)
     scenes = self._arrays["scenes"]
@@ -587,7 +588,11 @@ class L5ZarrDataset:
         cover=True,
         allow_empty=False,
     )
-    self._chunks = rm.chunk_lanes(self.road_map, self.options.lane_points)
+    self._chunks = (
+        None
+        if options is None
+        else rm.chunk_lanes(self.road_map, options.lane_points)
+    )
     self._last_read = None
 
   @property
@@ -739,6 +744,11 @@ class L5ZarrDataset:
       and `rows_dropped`.
     * frame timestamps not 0.05-0.15 s apart: read as usual, `timestamp_gaps`.
     """
+    if self.options is None:
+      raise ValueError(
+          f"{self.path}: opened without SceneReadOptions, so it reads raw rows"
+          " only; open it with SceneReadOptions.from_config(config.data)"
+      )
     if self._last_read is not None and self._last_read[0] == index:
       return self._last_read[1]
     raw = self.read_raw_scene(index, self.options.max_scene_frames)

@@ -35,7 +35,8 @@ SECTORS = ("front", "side", "back")
 
 
 class InfluenceParams(NamedTuple):
-  """Static settings of the influence analysis.
+  """Static settings of the influence analysis (values: `config.eval`, the one
+  place that states them; `from_config`).
 
   Attributes:
     very_influential: influence threshold of "very influential".
@@ -49,13 +50,13 @@ class InfluenceParams(NamedTuple):
       slots in one call).
   """
 
-  very_influential: float = 0.1
-  slightly_influential: float = 0.01
-  distance_bin_m: float = 10.0
-  max_distance_m: float = 100.0
-  bearing_bin_deg: float = 30.0
-  front_half_angle_deg: float = 45.0
-  slots_per_call: int = 0
+  very_influential: float
+  slightly_influential: float
+  distance_bin_m: float
+  max_distance_m: float
+  bearing_bin_deg: float
+  front_half_angle_deg: float
+  slots_per_call: int
 
   @classmethod
   def from_config(cls, eval_config) -> "InfluenceParams":

@@ -25,9 +25,10 @@ _STOP_SEVERITY = {"collision": 2, "off_reference": 1}
 
 
 def wanted(config) -> bool:
-  """Whether evaluation writes the pictures (a config saved before the field
-  existed: yes)."""
-  return bool(config.eval.get("pictures", True))
+  """Whether evaluation writes the pictures (`config.eval.pictures`; a run
+  saved before the field existed reads configs/base.py's value,
+  `train.run_config.load_run_config`)."""
+  return bool(config.eval.pictures)
 
 
 def chosen_scenes(records: list[dict], typical: int = TYPICAL_SCENES):
