@@ -34,6 +34,7 @@ from avplan_jax.train import state as state_lib
 from benchmarks import flag_args
 from benchmarks import goals
 from benchmarks import timing
+from configs import base as base_config
 
 
 def random_scene(
@@ -102,9 +103,11 @@ def random_planner(
 ):
   """(model, variables, policy): a randomly initialised planner (`backbone`
   of `width`, resnet_tiny by default) and its policy (rasterize + the model)."""
+  model_config = base_config.get_config().model
   model = planner.Planner(
-      backbone=resnet.backbone_from_name(backbone, width),
+      backbone=resnet.backbone_from_name(backbone, width, model_config.dtype),
       future_frames=future_frames,
+      trajectory=model_config.trajectory,
   )
   w, h = raster_params.raster_size
   shape = (1, h, w, rasterize.num_channels(raster_params))

@@ -190,7 +190,9 @@ def test_rasterized_model_ignores_agents_outside_the_raster():
       raster_size=(32, 32), pixel_size=1.0, map_layers=False
   )
   model = planner.Planner(
-      backbone=resnet.backbone_from_name("resnet_tiny", 4), future_frames=12
+      backbone=resnet.backbone_from_name("resnet_tiny", 4, "float32"),
+      future_frames=12,
+      trajectory="positions",
   )
   variables = planner_weights.random_variables(
       model, (1, 32, 32, rasterize.num_channels(raster_params))

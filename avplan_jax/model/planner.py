@@ -54,7 +54,7 @@ class Planner(nn.Module):
 
   backbone: nn.Module
   future_frames: int
-  trajectory: str = "positions"
+  trajectory: str
 
   @nn.compact
   def __call__(self, rasters, train: bool):

@@ -168,8 +168,9 @@ def compute_dtype(name: str):
   return DTYPES[name]
 
 
-def backbone_from_name(name: str, width: int, dtype: str = "float32") -> ResNet:
-  """The ResNet called `name` (config.model.name) with `width` stem channels."""
+def backbone_from_name(name: str, width: int, dtype: str) -> ResNet:
+  """The ResNet called `name` (config.model.name) with `width` stem channels,
+  computing in `dtype` (config.model.dtype)."""
   if name not in BACKBONES:
     raise ValueError(
         f"config.model.name={name!r} is not one of {sorted(BACKBONES)}"
