@@ -116,6 +116,7 @@ def row(
       "seed": seed,
       "run": f"{cell}__seed{seed}",
       "sweep": sweep,
+      "edition": results.EDITION,
       "config": config.to_dict(),
       "metrics": metrics(ade, collision_rate, **extra_metrics),
       "metrics_before_finetune": (

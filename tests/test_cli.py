@@ -255,6 +255,7 @@ def test_sweep_dry_run_names_rows_of_another_config(tmp_path):
           "cell": run.cell,
           "seed": run.seed,
           "run": run.name,
+          "edition": results.EDITION,
           "config": json.loads(made_by.to_json_best_effort()),
           "metrics": {"ade": 0.9042},
       },

@@ -41,6 +41,7 @@ def _fake_run_sweep(calls):
               "cell": run.cell,
               "seed": run.seed,
               "run": run.name,
+              "edition": results.EDITION,
               "config": config_identity.as_json(run.config),
               "config_hash": run.config_hash,
               "metrics": {"ade": 1.0},
@@ -300,23 +301,81 @@ def test_rewrite_published_remakes_views_from_the_rows(tmp_path):
 REPOSITORY = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_every_committed_study_row_is_its_runs_row_under_todays_plan():
+def _published_row_problems(rows_dir: str, runs: dict) -> tuple[list, int]:
+  """(problems, rows of today's edition checked) of a published rows folder:
+  every row must be sound (`results.integrity_problems`); a row of today's
+  edition must also be its run's row under today's plan (`runs`: by name).
+  An earlier edition's row was made by earlier code, so today's config
+  identity is not its own: only its integrity is checked."""
+  problems, current = [], 0
+  for name in sorted(os.listdir(rows_dir)) if os.path.isdir(rows_dir) else []:
+    if not name.endswith(".json"):
+      continue
+    with open(os.path.join(rows_dir, name), encoding="utf-8") as f:
+      row = json.load(f)
+    unsound = results.integrity_problems(row, name)
+    problems += unsound
+    if unsound or results.row_edition(row) != results.EDITION:
+      continue
+    current += 1
+    run = runs.get(row["run"])
+    if run is None:
+      problems.append(f"{name}: no run {row['run']} in today's plan")
+    elif runner.row_differences(row, run):
+      problems.append(f"{name}: {runner.row_differences(row, run)}")
+  return problems, current
+
+
+def test_every_committed_study_row_is_sound_and_todays_are_their_runs_rows():
   # Guards the published study against a change of a default (the loader,
-  # a solver) that would silently orphan its rows: the next sitting would
-  # redo them, or mix two experiments in one sweep.
+  # a solver) that would silently orphan its rows of today's edition: the
+  # next sitting would redo them, or mix two experiments in one sweep.
   by_folder = {}
   plans = study_plan.PLANS.values()
   for part in [part for make in plans for part in make("study")]:
     for run in study.part_runs(part):
       by_folder.setdefault(part.name, {})[run.name] = run
-  checked = 0
+  rows = 0
   for folder, runs in by_folder.items():
-    for row in results.read_rows(os.path.join(REPOSITORY, "results", folder)):
-      run = runs.get(row["run"])
-      assert run is not None, f"results/{folder}: no run {row['run']}"
-      assert runner.row_differences(row, run) == [], row["run"]
-      checked += 1
-  assert checked > 0, "no committed study rows found under results/"
+    rows_dir = os.path.join(REPOSITORY, "results", folder, "results")
+    problems, _ = _published_row_problems(rows_dir, runs)
+    assert problems == [], f"results/{folder}"
+    rows += len(results.read_rows(os.path.join(REPOSITORY, "results", folder)))
+  assert rows > 0, "no committed study rows found under results/"
+
+
+def test_published_rows_check_catches_what_it_should(tmp_path):
+  (run,) = [r for r in plan.expand(_sweep(cells=("a",))) if r.seed == 0]
+  other = plan.expand(make_sweep("quickstart", "toy", [cell("a")], (0,)))[0]
+  rows_dir = str(tmp_path / "results")
+
+  def publish(edition, config_run, **changes):
+    row = {
+        "cell": run.cell,
+        "seed": run.seed,
+        "run": run.name,
+        "config": config_identity.as_json(config_run.config),
+        "config_hash": config_run.config_hash,
+        "metrics": {"ade": 1.0},
+        **({} if edition is None else {"edition": edition}),
+    }
+    row.update(changes)
+    report.write_json(row, results.result_path(str(tmp_path), run.name))
+
+  runs = {run.name: run}
+  publish(results.EDITION, run)
+  assert _published_row_problems(rows_dir, runs) == ([], 1)
+  # Today's edition, another config: caught.
+  publish(results.EDITION, other)
+  (problem,), _ = _published_row_problems(rows_dir, runs)
+  assert "degrade.range_m" in problem
+  # The first edition (no field) of another config: sound, so it passes.
+  publish(None, other)
+  assert _published_row_problems(rows_dir, runs) == ([], 0)
+  # ... but not once edited after it was made.
+  publish(None, other, config_hash="0" * 12)
+  (problem,), _ = _published_row_problems(rows_dir, runs)
+  assert "is not the hash of its config" in problem
 
 
 def test_the_sensor_mix_plan_runs_each_cell_of_its_sweep_once():

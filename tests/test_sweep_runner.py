@@ -10,8 +10,9 @@ import shutil
 
 import pytest
 
+from avplan_jax import config_identity
 from avplan_jax.config_overrides import apply_overrides
-
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.workflows import sweep_runner as runner
@@ -198,3 +199,28 @@ def test_summary_table_fits_100_columns_and_keeps_every_figure():
   # A cell name too long for the column takes a line of its own, whole.
   assert entries[1]["cell"] in [line.strip() for line in table.splitlines()]
   assert "passive rear share" in table
+
+
+def test_a_row_of_an_earlier_edition_is_never_taken_for_todays(tmp_path):
+  run, *_ = plan.expand(_sweep(tmp_path / "data"))
+  workdir = str(tmp_path / "work")
+  row = {
+      "cell": run.cell,
+      "seed": run.seed,
+      "run": run.name,
+      "config": config_identity.as_json(run.config),
+      "config_hash": run.config_hash,
+      "metrics": {"ade": 1.0},
+  }  # no "edition": made before rows carried one
+  report.write_json(row, results.result_path(workdir, run.name))
+  assert runner.row_differences(row, run) == [
+      ("edition", results.FIRST_EDITION, results.EDITION)
+  ]
+  assert runner.finished_row(workdir, run) is None
+  line = runner.set_aside_stale_row(workdir, run)
+  assert "(edition: row 1, now 2)" in line and "superseded" in line
+  report.write_json(
+      {**row, "edition": results.EDITION},
+      results.result_path(workdir, run.name),
+  )
+  assert runner.finished_row(workdir, run)["metrics"] == {"ade": 1.0}

@@ -9,6 +9,12 @@ Layout of a sweep workdir:
   results/<cell>__seed<k>.json   one row per finished run (metrics + config)
   summary.csv / summary.json     per cell: seeds, mean and std over seeds, 95 %
                                  intervals (`intervals`)
+
+Every row names the *edition* of the code that made it (`EDITION`). Code of a
+new edition computes other numbers from the same config (new rasters and
+targets), so a row of an earlier edition is kept as published but never taken
+for a run of today's code; it can only be checked for its integrity
+(`integrity_problems`). Rows without the field predate it: the first edition.
 """
 
 from __future__ import annotations
@@ -21,7 +27,48 @@ from typing import Iterable
 
 import numpy as np
 
+from avplan_jax import config_identity
 from avplan_jax.evaluation import report
+
+# Editions of the code that makes rows. Edition 1 made the study's first
+# published rows. Edition 2 draws new rasters and targets (the performance
+# work) and leaves the logging and checkpoint cadence out of a config's
+# identity (`config_identity.BOOKKEEPING_FIELDS`), which rehashed every config.
+FIRST_EDITION = 1
+EDITION = 2
+# Keys every row carries (`workflows.sweep_runner.execute`).
+ROW_KEYS = ("cell", "seed", "run", "config", "config_hash", "metrics")
+
+
+def row_edition(row: dict) -> int:
+  """The edition of the code that made `row` (`FIRST_EDITION` if it says
+  none: it was made before rows carried the field)."""
+  return int(row.get("edition", FIRST_EDITION))
+
+
+def integrity_problems(row: dict, file_name: str) -> list[str]:
+  """What is wrong with a row as a record, whatever code made it: missing
+  keys, a run name that is not its cell and seed or not its file's name, or
+  a recorded config hash that is not the hash of its recorded config (the
+  config as that row's code wrote it, so an earlier edition's row passes
+  with the hash it was given). An empty list for a sound row."""
+  missing = [key for key in ROW_KEYS if key not in row]
+  if missing:
+    return [f"{file_name}: no {', '.join(missing)}"]
+  problems = []
+  run = f"{row['cell']}__seed{row['seed']}"
+  if row["run"] != run:
+    problems.append(f"{file_name}: run {row['run']!r} is not its cell and seed")
+  if file_name != f"{row['run']}.json":
+    problems.append(f"{file_name}: holds run {row['run']!r}")
+  if config_identity.stable_hash(row["config"]) != row["config_hash"]:
+    problems.append(
+        f"{file_name}: config_hash {row['config_hash']} is not the hash of "
+        "its config (edited after it was made?)"
+    )
+  if not isinstance(row["metrics"], dict):
+    problems.append(f"{file_name}: metrics is not a mapping")
+  return problems
 
 
 def result_path(workdir: str, run_name: str) -> str:

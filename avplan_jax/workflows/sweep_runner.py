@@ -153,12 +153,19 @@ def _training_hours(config, finetune: bool) -> float:
 
 def row_differences(row: dict, run: plan.Run) -> list:
   """(field, row's value, run's value) of every config field that differs
-  between a result row and the run: the row is the run's only if there is none.
+  between a result row and the run, led by ("edition", row's, today's) when
+  earlier code made the row: the row is the run's only if there is none.
   """
+  edition = results.row_edition(row)
+  stale = (
+      [("edition", edition, results.EDITION)]
+      if edition != results.EDITION
+      else []
+  )
   made_by = row.get("config")
   if not isinstance(made_by, dict):
-    return [("config", config_identity.MISSING, "the run's config")]
-  return config_identity.differences(made_by, run.config)
+    return stale + [("config", config_identity.MISSING, "the run's config")]
+  return stale + config_identity.differences(made_by, run.config)
 
 
 def superseded_path(workdir: str, run: plan.Run, config_hash: str) -> str:
@@ -257,6 +264,7 @@ def execute(
       "seed": run.seed,
       "run": run.name,
       "sweep": sweep_name,
+      "edition": results.EDITION,
       "config": config_identity.as_json(config),
       "config_hash": run.config_hash,
       "metrics": metrics,
