@@ -50,6 +50,17 @@ LOCATION_FIELDS = ("data.root",)
 # Fields that say which files are written beside the metrics, not what the
 # metrics are: left out of a config's identity like the location fields.
 OUTPUT_FIELDS = ("eval.pictures",)
+# Fields that say how often a run logs and saves, and how many checkpoints it
+# keeps, not what its steps compute: a run resumed under other values takes
+# the same steps (`train.run_config.check_workdir` accepts them), and a row
+# does not depend on them. Left out of the identity like the location fields;
+# doing so rehashed every config, once, with the study's second edition
+# (`sweeps.results.EDITION`), whose first-edition rows keep their hashes.
+BOOKKEEPING_FIELDS = (
+    "train.log_every_steps",
+    "train.checkpoint_every_steps",
+    "train.keep_checkpoints",
+)
 
 
 def _without(tree: dict, dotted: str, only_if=lambda value: True) -> None:
@@ -64,11 +75,12 @@ def _without(tree: dict, dotted: str, only_if=lambda value: True) -> None:
 
 def without_neutral(tree: Mapping) -> dict:
   """A copy of a (nested) config dict without the `LOCATION_FIELDS`, the
-  `OUTPUT_FIELDS` and the `NEUTRAL_FIELDS` that hold their neutral value."""
+  `OUTPUT_FIELDS`, the `BOOKKEEPING_FIELDS` and the `NEUTRAL_FIELDS` that
+  hold their neutral value."""
   out = {}
   for key, value in tree.items():
     out[key] = without_neutral(value) if isinstance(value, Mapping) else value
-  for dotted in LOCATION_FIELDS + OUTPUT_FIELDS:
+  for dotted in LOCATION_FIELDS + OUTPUT_FIELDS + BOOKKEEPING_FIELDS:
     _without(out, dotted)
   for dotted, neutral in NEUTRAL_FIELDS.items():
     _without(out, dotted, lambda value, neutral=neutral: value == neutral)

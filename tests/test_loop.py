@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 
 import jax
 import numpy as np
@@ -9,9 +10,11 @@ import pytest
 
 from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
+from avplan_jax.train import interruption
 from avplan_jax.train import loop
 from avplan_jax.train import metrics_log
 from avplan_jax.train import run_config
+from tests import kill_resume
 from tests import training_fixtures
 
 
@@ -313,3 +316,71 @@ def test_wrong_batch_size_is_reported_before_training(tmp_path):
     )
   # The config did not make a run: it is not saved as the workdir's.
   assert not (tmp_path / loop.CONFIG_FILE).exists()
+
+
+class _CtrlCAt:
+  """Wraps a builtin batch source and sends this process SIGINT as it yields
+  batch `index` of epoch 0, as a Ctrl-C during that step would."""
+
+  def __init__(self, source, index):
+    self._source = source
+    self._index = index
+    self.steps_per_epoch = source.steps_per_epoch
+
+  def __call__(self, epoch):
+    batches = batch_source.epoch_batches(self._source, epoch)
+    for index, batch in enumerate(batches):
+      if epoch == 0 and index == self._index:
+        os.kill(os.getpid(), signal.SIGINT)
+      yield batch
+
+
+def test_resume_accepts_other_logging_checkpoints_and_evaluation(
+    tmp_path, capsys
+):
+  config = training_fixtures.tiny_config()  # 8 steps, log and save every 2
+  train = lambda config, workdir, source: loop.train_and_evaluate(
+      config,
+      str(workdir),
+      source,
+      prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+  )
+  reference = train(config, tmp_path / "reference", _source(config))
+  with pytest.raises(interruption.Interrupted) as stopped:
+    train(config, tmp_path / "run", _CtrlCAt(_source(config), 2))
+  assert stopped.value.step == 3
+
+  # None of these changes the weights of the steps already taken.
+  with config.unlocked():
+    config.train.log_every_steps = 3
+    config.train.checkpoint_every_steps = 5
+    config.train.keep_checkpoints = 3
+    config.eval.batch_size = 8
+    config.eval.closed_loop_scenes = 2
+  capsys.readouterr()
+  resumed = train(config, tmp_path / "run", _source(config))
+  assert "train: resuming from step 3 of 8" in capsys.readouterr().out
+  kill_resume.assert_resumed_to_the_reference(resumed, reference, 8)
+  records = metrics_log.read_records(str(tmp_path / "run" / loop.METRICS_FILE))
+  assert [r["step"] for r in records] == [2, 3, 6, 8]  # the new cadence
+  with checkpoint.Checkpointer(
+      loop.checkpoint_dir(str(tmp_path / "run")), 5, keep=3
+  ) as checkpointer:
+    assert checkpointer.all_steps() == [3, 5, 8]
+  assert (
+      run_config.load_run_config(str(tmp_path / "run")).train.log_every_steps
+      == 3
+  )
+
+  train(config, tmp_path / "run", _source(config))
+  assert "train: training already finished at step 8" in capsys.readouterr().out
+
+  # The learning rate shapes the weights: refused, naming it.
+  with config.unlocked():
+    config.train.learning_rate = 6e-3
+  with pytest.raises(
+      run_config.WorkdirConfigError,
+      match=r"another config \(train\.learning_rate: workdir 0\.003, "
+      r"this run 0\.006\)",
+  ):
+    train(config, tmp_path / "run", _source(config))

@@ -5,8 +5,10 @@ the rule that a workdir belongs to one config.
 beside it. Rerunning on the workdir resumes (or finds the run finished) only with
 a config equal to it in every field that shapes the weights of the phase
 (`config_identity.TRAINING_SECTIONS`, plus `finetune` for a fine-tuning run);
-evaluation fields may change. Anything else is refused with the differing fields
-named, so a finished run can never be relabelled as another one.
+evaluation fields may change, and so may how often the run logs and saves
+(`config_identity.BOOKKEEPING_FIELDS`: the steps already taken do not depend on
+them). Anything else is refused with the differing fields named, so a finished
+run can never be relabelled as another one.
 """
 
 from __future__ import annotations
