@@ -13,7 +13,7 @@ absent), then, in one sitting:
   worker processes start then), "steady" the rate over the later batches.
 * the time from "resume at step `--resume_step`" to holding that step's batch:
   the builtin loader reads and discards the epoch's earlier batches
-  (`loop.step_batches`); Grain restores its position from an Orbax checkpoint
+  (`step_data.step_batches`); Grain restores its position from an Orbax checkpoint
   and reads only that batch.
 """
 
@@ -33,7 +33,7 @@ from avplan_jax.data import grain_loader
 from avplan_jax.data import loader
 from avplan_jax.data import tfds_builders
 from avplan_jax.train import checkpoint
-from avplan_jax.train import loop
+from avplan_jax.train import step_data
 from avplan_jax.train import state as state_lib
 from benchmarks import bench_records
 from configs import base
@@ -96,7 +96,7 @@ def _resume_builtin(batches, step: int, folder: str) -> float:
   start = time.perf_counter()
   with checkpoint.Checkpointer(folder, 1, keep=1) as saver:
     saver.restore(_tiny_state())
-  next(loop.step_batches(batches, step, step + 1))
+  next(step_data.step_batches(batches, step, step + 1))
   return time.perf_counter() - start
 
 

@@ -29,7 +29,8 @@ import numpy as np
 
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.train import inputs
-from avplan_jax.train import loop
+from avplan_jax.train import starting_state
+from avplan_jax.train import phases
 from avplan_jax.train import sharding
 from avplan_jax.train import step as step_lib
 from benchmarks import bench_rasterize
@@ -97,8 +98,8 @@ def bench_config(config, steps: int) -> dict:
   """
   batch_size, dtype = config.train.batch_size, config.model.dtype
   samples = bench_rasterize.realistic_batch(batch_size)
-  phase = loop.Phase("train", 1, config.train.learning_rate, True)
-  plan = loop.plan_phase(config, phase, steps_per_epoch=1000)
+  phase = phases.Phase("train", 1, config.train.learning_rate, True)
+  plan = phases.plan_phase(config, phase, steps_per_epoch=1000)
   prepare_inputs = inputs.make_prepare_inputs(config, mesh=plan.mesh)
   replicated = sharding.replicated_sharding(plan.mesh)
   batch_shard = sharding.batch_sharding(plan.mesh)
@@ -119,7 +120,7 @@ def bench_config(config, steps: int) -> dict:
   # (rasters, target) of this batch, laid out as the step takes its batch.
   premade = jax.device_put(pipeline(samples, key), batch_shard)
   start = time.perf_counter()
-  state = loop.initial_state(plan, config.seed, premade[0].shape[1:])
+  state = starting_state.initial_state(plan, config.seed, premade[0].shape[1:])
   jax.block_until_ready(state)
   init_seconds = time.perf_counter() - start
 

@@ -189,7 +189,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.train.checkpoint_every_steps = 500
   config.train.keep_checkpoints = 3
   # A cap, not a target: a phase runs min(epochs * steps_per_epoch, max_steps)
-  # steps when max_steps > 0, else all its epochs (loop.total_steps; the same
+  # steps when max_steps > 0, else all its epochs (phases.total_steps; the same
   # for fine-tuning). A cap above the epochs' steps changes nothing: raise
   # train.epochs to train longer. The schedule spans the capped count.
   config.train.max_steps = -1

@@ -17,6 +17,7 @@ from avplan_jax.model import planner
 from avplan_jax.pipeline import rasterize
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
+from avplan_jax.train import run_config
 from avplan_jax.train import state as state_lib
 from configs import base
 from tests import planner_weights
@@ -50,7 +51,7 @@ def make_workdir(tmp_path):
   config = tiny_config(tmp_path)
   workdir = str(tmp_path / "run")
   os.makedirs(workdir)
-  loop.save_config(config, workdir)
+  run_config.save_config(config, workdir)
   model = planner.planner_from_config(config)
   raster_params = rasterize.RasterParams.from_config(config.raster)
   variables = planner_weights.random_variables(

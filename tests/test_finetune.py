@@ -8,6 +8,9 @@ import pytest
 from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
+from avplan_jax.train import step as step_lib
+from avplan_jax.train import starting_state
+from avplan_jax.train import phases
 from avplan_jax.train import metrics_log
 from tests import training_fixtures
 
@@ -26,9 +29,9 @@ def _config():
 def _pretrained_run(config, workdir, raster_hwc):
   """Writes what a pre-training run leaves: a step-4 checkpoint of weights
   that are not the fine-tuning run's own fresh initialisation (another seed)."""
-  phase = loop.Phase("train", 1, config.train.learning_rate, True)
-  plan = loop.plan_phase(config, phase, steps_per_epoch=4)
-  state = loop.initial_state(plan, config.seed + 100, raster_hwc)
+  phase = phases.Phase("train", 1, config.train.learning_rate, True)
+  plan = phases.plan_phase(config, phase, steps_per_epoch=4)
+  state = starting_state.initial_state(plan, config.seed + 100, raster_hwc)
   # Non-trivial statistics, so loading them is visible.
   state = state.replace(
       step=4, batch_stats=jax.tree.map(lambda x: x + 0.25, state.batch_stats)
@@ -48,7 +51,7 @@ def runs(tmp_path_factory):
   finetune_batch = jax.tree.map(lambda x: x[:4], samples)
   pretrain_dir = str(tmp_path_factory.mktemp("pretrain"))
   finetune_dir = str(tmp_path_factory.mktemp("finetune"))
-  raster_hwc = loop.raster_shape(
+  raster_hwc = phases.raster_shape(
       training_fixtures.stand_in_prepare_inputs, finetune_batch
   )
   pretrained = _pretrained_run(config, pretrain_dir, raster_hwc)
@@ -71,17 +74,19 @@ def runs(tmp_path_factory):
 
 def test_phases_ask_for_their_rate_epochs_and_degradation(monkeypatch):
   config = _config()
-  phases = []
+  seen = []
   monkeypatch.setattr(
       loop,
       "run_phase",
-      lambda config, workdir, batches, phase, **_: phases.append(phase),
+      lambda config, workdir, batches, phase, **_: seen.append(phase),
   )
   loop.train_and_evaluate(config, "/unused/train", batches=None)
   loop.finetune(config, "/unused/finetune", "/unused/train", batches=None)
-  assert phases == [
-      loop.Phase("train", epochs=1, learning_rate=3e-3, degrade=True),
-      loop.Phase("finetune", epochs=1, learning_rate=3e-3 * 0.1, degrade=False),
+  assert seen == [
+      phases.Phase("train", epochs=1, learning_rate=3e-3, degrade=True),
+      phases.Phase(
+          "finetune", epochs=1, learning_rate=3e-3 * 0.1, degrade=False
+      ),
   ]
 
 
@@ -115,7 +120,7 @@ def test_finetuning_starts_from_the_pretrained_batch_statistics(runs):
   pretrained, finetuned = runs["pretrained"], runs["finetuned"]
   rasters, _ = jax.jit(
       lambda b: training_fixtures.stand_in_prepare_inputs(
-          b, loop.step_lib.step_key(runs["config"].seed, 0), True
+          b, step_lib.step_key(runs["config"].seed, 0), True
       )
   )(runs["finetune_batch"])
   _, updates = jax.jit(

@@ -18,7 +18,7 @@ from avplan_jax.workflows import provision
 from avplan_jax.data import tfds_builders
 from avplan_jax.sweeps import plan
 from avplan_jax.train import checkpoint
-from avplan_jax.train import loop
+from avplan_jax.train import step_data
 from avplan_jax.train import run_config
 from avplan_jax.train import state as state_lib
 from configs import base
@@ -205,13 +205,13 @@ def test_checkpoint_saves_and_restores_the_data_position(tmp_path):
 
 def test_phase_steps_refuse_a_position_of_another_step():
   data = _loader(12, 4, shuffle=True, drop_remainder=True).phase_iterator(2)
-  got = [step for step, _ in loop.phase_steps(data, 0, 6, 3)]
+  got = [step for step, _ in step_data.phase_steps(data, 0, 6, 3)]
   assert got == list(range(6))
   data = _loader(12, 4, shuffle=True, drop_remainder=True).phase_iterator(2)
   with pytest.raises(
       ValueError, match="stands at step 0, the training state " "at step 2"
   ):
-    list(loop.phase_steps(data, 2, 6, 3))
+    list(step_data.phase_steps(data, 2, 6, 3))
 
 
 def test_over_sample_records_with_a_worker_it_reads_what_the_records_hold(

@@ -12,6 +12,9 @@ from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import interruption
 from avplan_jax.train import loop
+from avplan_jax.train import step_data
+from avplan_jax.train import phases
+from avplan_jax.train import interval_metrics
 from avplan_jax.train import metrics_log
 from avplan_jax.train import run_config
 from tests import kill_resume
@@ -31,7 +34,7 @@ class _LabelledSource:
 
 
 def test_step_batches_from_the_start():
-  got = list(loop.step_batches(_LabelledSource(3), 0, 5))
+  got = list(step_data.step_batches(_LabelledSource(3), 0, 5))
   assert got == [
       (0, (0, 0)),
       (1, (0, 1)),
@@ -42,13 +45,13 @@ def test_step_batches_from_the_start():
 
 
 def test_step_batches_resume_mid_epoch():
-  got = list(loop.step_batches(_LabelledSource(3), 4, 8))
+  got = list(step_data.step_batches(_LabelledSource(3), 4, 8))
   assert got == [(4, (1, 1)), (5, (1, 2)), (6, (2, 0)), (7, (2, 1))]
 
 
 def test_step_batches_reject_a_short_epoch():
   with pytest.raises(ValueError, match="after 2 batches of epoch 1"):
-    list(loop.step_batches(_LabelledSource(3, short_epoch=1), 0, 9))
+    list(step_data.step_batches(_LabelledSource(3, short_epoch=1), 0, 9))
 
 
 def test_step_batches_reject_a_padded_training_batch():
@@ -56,22 +59,24 @@ def test_step_batches_reject_a_padded_training_batch():
   padded = batch_source.in_memory_batches(samples, 6, drop_remainder=False)
   # 16 samples in batches of 6: the third batch holds 4 real samples.
   with pytest.raises(ValueError, match=r"batch 2 of epoch 0 is padded \(2"):
-    list(loop.step_batches(padded, 0, 3))
+    list(step_data.step_batches(padded, 0, 3))
 
 
 def test_step_batches_accept_both_kinds_of_source():
   samples = training_fixtures.road_samples(training_fixtures.tiny_config())
   with_method = batch_source.in_memory_batches(samples, 4, shuffle=False)
   callable_source = _LabelledSource(4)
-  first = [s for _, s in loop.step_batches(with_method, 0, 2)]
+  first = [s for _, s in step_data.step_batches(with_method, 0, 2)]
   np.testing.assert_array_equal(first[1].frame_index, samples.frame_index[4:8])
-  assert [s for _, s in loop.step_batches(callable_source, 0, 2)] == [
+  assert [s for _, s in step_data.step_batches(callable_source, 0, 2)] == [
       (0, 0),
       (0, 1),
   ]
   with pytest.raises(TypeError, match="is not a batch source"):
     list(
-        loop.step_batches(type("NoSource", (), {"steps_per_epoch": 1})(), 0, 1)
+        step_data.step_batches(
+            type("NoSource", (), {"steps_per_epoch": 1})(), 0, 1
+        )
     )
 
 
@@ -80,12 +85,12 @@ def test_step_batches_accept_both_kinds_of_source():
     [(10, 3, -1, 30), (10, 3, 7, 7), (10, 3, 100, 30)],
 )
 def test_total_steps(steps_per_epoch, epochs, max_steps, expected):
-  assert loop.total_steps(steps_per_epoch, epochs, max_steps) == expected
+  assert phases.total_steps(steps_per_epoch, epochs, max_steps) == expected
 
 
 def test_first_non_finite():
-  assert loop.first_non_finite([1.0, 2.0]) is None
-  assert loop.first_non_finite([1.0, np.inf, np.nan]) == 1
+  assert interval_metrics.first_non_finite([1.0, 2.0]) is None
+  assert interval_metrics.first_non_finite([1.0, np.inf, np.nan]) == 1
 
 
 def _source(config, samples=None):

@@ -14,6 +14,7 @@ import pytest
 
 from avplan_jax.train import batch_source
 from avplan_jax.train import loop
+from avplan_jax.train import phases
 from avplan_jax.train import metrics_log
 from avplan_jax.train import sharding
 from tests import training_fixtures
@@ -227,8 +228,8 @@ def test_four_devices_train_like_one(tmp_path):
   config = _sharding_config()
   summed_lr = float(
       sum(
-          loop.plan_phase(
-              config, loop.Phase("train", 1, 3e-3, True), 4
+          phases.plan_phase(
+              config, phases.Phase("train", 1, 3e-3, True), 4
           ).schedule(s)
           for s in range(4)
       )

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from avplan_jax.train import inputs
-from avplan_jax.train import loop
+from avplan_jax.train import starting_state
+from avplan_jax.train import phases
 from avplan_jax.train import loss as loss_lib
 from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
@@ -16,14 +17,14 @@ from tests import training_fixtures
 
 def _setup(config, prepare_inputs, samples, num_steps=100):
   """(plan, step-0 state, jitted train step, jitted eval step, device batch)."""
-  phase = loop.Phase(
+  phase = phases.Phase(
       "train", epochs=1, learning_rate=config.train.learning_rate, degrade=True
   )
-  plan = loop.plan_phase(config, phase, steps_per_epoch=num_steps)
+  plan = phases.plan_phase(config, phase, steps_per_epoch=num_steps)
   replicated = sharding.replicated_sharding(plan.mesh)
   batch_shard = sharding.batch_sharding(plan.mesh)
-  state = loop.initial_state(
-      plan, config.seed, loop.raster_shape(prepare_inputs, samples)
+  state = starting_state.initial_state(
+      plan, config.seed, phases.raster_shape(prepare_inputs, samples)
   )
   train_step = step_lib.make_train_step(
       prepare_inputs,
