@@ -10,9 +10,11 @@ import json
 import os
 import sys
 
+import pytest
 
 from avplan_jax.data import grain_loader
 from avplan_jax.train import batch_source
+from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from tests import kill_resume
 from tests import training_fixtures
@@ -64,6 +66,35 @@ def test_grain_run_killed_mid_epoch_resumes_to_the_same_parameters(tmp_path):
   # refuses any other) and ends where the uninterrupted run did, bitwise.
   resumed = _train(killed_dir)
   kill_resume.assert_resumed_to_the_reference(resumed, reference, 8)
+
+
+def test_a_damaged_data_position_reads_as_a_damaged_checkpoint(tmp_path):
+  workdir = str(tmp_path / "run")
+  _train(workdir)
+  step_dir = os.path.join(loop.checkpoint_dir(workdir), "8")
+  position = os.path.join(step_dir, "data", "process_0-of-1.json")
+  saved = open(position, "rb").read()
+  damages = [
+      ("truncated or corrupt", saved[: len(saved) // 2]),  # a save cut short
+      ("missing", None),
+      ("truncated or corrupt", b"\xa5" * len(saved)),  # other bytes
+  ]
+  for what, damaged in damages:
+    if damaged is None:
+      os.remove(position)
+    else:
+      with open(position, "wb") as f:
+        f.write(damaged)
+    with pytest.raises(checkpoint.DamagedCheckpointError) as error:
+      _train(workdir)
+    assert str(error.value) == (
+        f"checkpoint {step_dir} (step 8) is damaged: a file in its data/ "
+        f"folder is {what}; delete {step_dir} to resume from the "
+        "previous checkpoint, or rerun with --overwrite to start afresh"
+    )
+  with open(position, "wb") as f:
+    f.write(saved)
+  _train(workdir)  # whole again: the run is found finished
 
 
 if __name__ == "__main__":

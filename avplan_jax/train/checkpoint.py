@@ -15,6 +15,7 @@ run killed mid-save leaves only complete checkpoints behind.
 
 from __future__ import annotations
 
+import json
 import os
 from typing import Optional
 
@@ -44,6 +45,17 @@ class DamagedCheckpointError(ValueError):
 # The items saved with `ocp.args.StandardSave`, which `_unreadable_item` can
 # read back without a template.
 STANDARD_ITEMS = ("model", "optimizer")
+# The Grain data position: one JSON file per process, named as Grain's
+# handler names it.
+DATA_ITEM = "data"
+
+
+def _read_data_item(item_dir: str) -> None:
+  """Parses this process's file of a Grain data item as JSON; raises what
+  reading or parsing it raises (FileNotFoundError when it is missing)."""
+  name = f"process_{jax.process_index()}-of-{jax.process_count()}.json"
+  with open(os.path.join(item_dir, name), encoding="utf-8") as f:
+    json.load(f)
 
 
 def _unreadable_item(step_dir: str, items) -> Optional[tuple[str, Exception]]:
@@ -55,6 +67,9 @@ def _unreadable_item(step_dir: str, items) -> Optional[tuple[str, Exception]]:
   """
   for item in items:
     try:
+      if item == DATA_ITEM:
+        _read_data_item(os.path.join(step_dir, item))
+        continue
       with ocp.StandardCheckpointer() as reader:
         reader.restore(os.path.join(step_dir, item))
     except Exception as error:  # pylint: disable=broad-except
@@ -159,7 +174,7 @@ class Checkpointer:
         optimizer=ocp.args.StandardSave(_optimizer_item(state)),
     )
     if data_iterator is not None:
-      items["data"] = _grain_checkpoint().CheckpointSave(data_iterator)
+      items[DATA_ITEM] = _grain_checkpoint().CheckpointSave(data_iterator)
     return self._manager.save(
         step, force=True, args=ocp.args.Composite(**items)
     )
@@ -179,7 +194,8 @@ class Checkpointer:
     Raises:
       FileNotFoundError: no checkpoint, or (with `data_iterator`) one saved
         without a data position (e.g. by the builtin loader).
-      DamagedCheckpointError: a file of the checkpoint is broken.
+      DamagedCheckpointError: a file of the checkpoint is broken (with
+        `data_iterator`, its data position's too).
     """
     step = self.latest_step() if step is None else step
     if step is None:
@@ -191,17 +207,17 @@ class Checkpointer:
         ),
     )
     if data_iterator is not None:
-      if not os.path.isdir(os.path.join(self.directory, str(step), "data")):
+      if not os.path.isdir(os.path.join(self.directory, str(step), DATA_ITEM)):
         raise FileNotFoundError(
             f"checkpoint {step} in {self.directory} holds no data position; "
             f"it was not saved with a Grain data iterator"
         )
-      items["data"] = _grain_checkpoint().CheckpointRestore(data_iterator)
+      items[DATA_ITEM] = _grain_checkpoint().CheckpointRestore(data_iterator)
     restored = _restore_checked(
         lambda: self._manager.restore(step, args=ocp.args.Composite(**items)),
         os.path.join(self.directory, str(step)),
         step,
-        STANDARD_ITEMS,
+        STANDARD_ITEMS + ((DATA_ITEM,) if data_iterator is not None else ()),
     )
     model, optimizer = restored["model"], restored["optimizer"]
     return template.replace(
