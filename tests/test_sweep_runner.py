@@ -218,7 +218,10 @@ def test_a_row_of_an_earlier_edition_is_never_taken_for_todays(tmp_path):
   ]
   assert runner.finished_row(workdir, run) is None
   line = runner.set_aside_stale_row(workdir, run)
-  assert "(edition: row 1, now 2)" in line and "superseded" in line
+  assert "(edition: row 1, now 2)" in line
+  assert line.endswith(
+      f"superseded/{run.name}__{run.config_hash}__edition1.json"
+  )
   report.write_json(
       {**row, "edition": results.EDITION},
       results.result_path(workdir, run.name),

@@ -206,13 +206,16 @@ def set_aside_stale_row(workdir: str, run: plan.Run) -> Optional[str]:
   found = row_differences(row, run)
   if not found:
     return None
-  aside = superseded_path(
-      workdir, run, config_identity.config_hash(row.get("config") or {})
-  )
+  key = config_identity.config_hash(row.get("config") or {})
+  edition = results.row_edition(row)
+  if edition != results.EDITION:  # kept apart from today's row of its config
+    key = f"{key}__edition{edition}"
+  aside = superseded_path(workdir, run, key)
   os.makedirs(os.path.dirname(aside), exist_ok=True)
   os.replace(path, aside)
   return (
-      f"{os.path.relpath(path, workdir)} was made by another config ("
+      f"{os.path.relpath(path, workdir)} was made by another config or "
+      "edition ("
       + config_identity.describe_differences(found, "row", "now")
       + f"); moved to {os.path.relpath(aside, workdir)}"
   )
@@ -311,7 +314,7 @@ def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
   with open(path) as f:
     found = row_differences(json.load(f), run)
   return "redo", (
-      "  (row made by another config: "
+      "  (row made by another config or edition: "
       + config_identity.describe_differences(found, "row", "now", 3)
       + ")"
   )
