@@ -170,7 +170,7 @@ def _train_loop(
   return state
 
 
-def _first_batch(config, plan, batches, phase_name: str):
+def _first_batch(batches, global_batch_size: int, mesh, phase_name: str):
   """The samples of the source's first batch, checked to be of the
   per-process batch size (they fix the raster shape)."""
   first_batch, _ = batch_source.unpack(
@@ -179,7 +179,7 @@ def _first_batch(config, plan, batches, phase_name: str):
   step_data.check_batch_size(
       first_batch,
       sharding.per_process_batch_size(
-          config.train.batch_size, plan.mesh.size, jax.process_count()
+          global_batch_size, mesh.size, jax.process_count()
       ),
       phase_name,
   )
@@ -227,7 +227,9 @@ def run_phase(
   plan = phases.plan_phase(config, phase, int(batches.steps_per_epoch))
   if prepare_inputs is None:
     prepare_inputs = _default_prepare_inputs(config, phase.degrade, plan.mesh)
-  first_batch = _first_batch(config, plan, batches, phase.name)
+  first_batch = _first_batch(
+      batches, train_config.batch_size, plan.mesh, phase.name
+  )
   train_step = step_lib.make_train_step(
       prepare_inputs,
       seed=config.seed,
