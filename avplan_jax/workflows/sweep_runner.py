@@ -153,12 +153,19 @@ def _training_hours(config, finetune: bool) -> float:
 
 def row_differences(row: dict, run: plan.Run) -> list:
   """(field, row's value, run's value) of every config field that differs
-  between a result row and the run: the row is the run's only if there is none.
+  between a result row and the run, led by ("edition", row's, today's) when
+  earlier code made the row: the row is the run's only if there is none.
   """
+  edition = results.row_edition(row)
+  stale = (
+      [("edition", edition, results.EDITION)]
+      if edition != results.EDITION
+      else []
+  )
   made_by = row.get("config")
   if not isinstance(made_by, dict):
-    return [("config", config_identity.MISSING, "the run's config")]
-  return config_identity.differences(made_by, run.config)
+    return stale + [("config", config_identity.MISSING, "the run's config")]
+  return stale + config_identity.differences(made_by, run.config)
 
 
 def superseded_path(workdir: str, run: plan.Run, config_hash: str) -> str:
@@ -199,13 +206,16 @@ def set_aside_stale_row(workdir: str, run: plan.Run) -> Optional[str]:
   found = row_differences(row, run)
   if not found:
     return None
-  aside = superseded_path(
-      workdir, run, config_identity.config_hash(row.get("config") or {})
-  )
+  key = config_identity.config_hash(row.get("config") or {})
+  edition = results.row_edition(row)
+  if edition != results.EDITION:  # kept apart from today's row of its config
+    key = f"{key}__edition{edition}"
+  aside = superseded_path(workdir, run, key)
   os.makedirs(os.path.dirname(aside), exist_ok=True)
   os.replace(path, aside)
   return (
-      f"{os.path.relpath(path, workdir)} was made by another config ("
+      f"{os.path.relpath(path, workdir)} was made by another config or "
+      "edition ("
       + config_identity.describe_differences(found, "row", "now")
       + f"); moved to {os.path.relpath(aside, workdir)}"
   )
@@ -257,6 +267,7 @@ def execute(
       "seed": run.seed,
       "run": run.name,
       "sweep": sweep_name,
+      "edition": results.EDITION,
       "config": config_identity.as_json(config),
       "config_hash": run.config_hash,
       "metrics": metrics,
@@ -303,7 +314,7 @@ def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
   with open(path) as f:
     found = row_differences(json.load(f), run)
   return "redo", (
-      "  (row made by another config: "
+      "  (row made by another config or edition: "
       + config_identity.describe_differences(found, "row", "now", 3)
       + ")"
   )
