@@ -159,8 +159,9 @@ def test_quickstart_committed_with_the_outputs_of_one_clean_run():
   code = [c for c in notebook.cells if c.cell_type == "code"]
   assert [c.execution_count for c in code] == list(range(1, len(code) + 1))
   assert not _outputs(notebook, "error")
-  assert _display_mimes(notebook).count("image/png") == 7
+  assert _display_mimes(notebook).count("image/png") == 8
   assert "open loop:   ADE" in _printed(notebook)
+  assert "planner of step" in _printed(notebook)
   _parameters_cell(notebook, "quickstart.ipynb")
 
 
@@ -276,10 +277,19 @@ def test_quickstart_describes_and_pictures_the_data(quickstart_run):
   assert any(line.split() == ["scenes", "2"] for line in printed.splitlines())
   assert "brake_for_leader" in printed
   assert _is_png(os.path.join(workdir, "pictures", "scene1_frame30.png"))
-  # The scene, the raster pair, the loss curves and the four evaluation figures
+  # The scene, the raster pair, the loss curves, the four evaluation figures
   # (step error, closed-loop outcomes, influence histograms, most influenced
-  # sample).
-  assert _display_mimes(notebook).count("image/png") == 7
+  # sample) and the Planner API's plans over their raster.
+  assert _display_mimes(notebook).count("image/png") == 8
+
+
+def test_quickstart_drives_the_planner_through_its_python_api(quickstart_run):
+  _, notebook = quickstart_run
+  printed = _printed(notebook)
+  # The tiny run's last checkpoint is step 3; the planner predicts 12 poses.
+  assert "planner of step 3: 12 poses" in printed
+  moved = float(printed.split("moves the last one by ")[1].split(" m")[0])
+  assert math.isfinite(moved) and moved >= 0.0
 
 
 @pytest.fixture(scope="module")
