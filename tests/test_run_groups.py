@@ -76,11 +76,19 @@ def test_stats_match_results_summary_and_skip_nan():
   (group,) = run_groups.group_by_setting(rows).values()
   (entry,) = results.summarise(rows)
   ade = group.stat("ade")
-  # mean 7.5 / 3 = 2.5; population std sqrt((2.25 + 0.25 + 4) / 3).
-  assert ade == (2.5, math.sqrt(6.5 / 3), 3)
+  # mean 7.5 / 3 = 2.5; sample std sqrt((2.25 + 0.25 + 4) / (3 - 1)).
+  assert ade == (2.5, math.sqrt(6.5 / 2), 3)
   assert (ade.mean, ade.std) == (entry["ade_mean"], entry["ade_std"])
-  assert group.stat("collision_rate") == (0.375, 0.125, 2)
+  # Two finite values 0.5, 0.25: sample std 0.125 sqrt(2).
+  assert group.stat("collision_rate") == (0.375, 0.125 * math.sqrt(2), 2)
   assert group.stat("missing").n == 0
+
+
+def test_one_seed_measures_no_spread():
+  (group,) = run_groups.group_by_setting([sweep_rows.row("c", 0, 1.0)]).values()
+  (entry,) = results.summarise([sweep_rows.row("c", 0, 1.0)])
+  assert group.stat("ade").mean == entry["ade_mean"] == 1.0
+  assert math.isnan(group.stat("ade").std) and math.isnan(entry["ade_std"])
 
 
 def test_same_config_under_two_names_pools_into_one_group():
@@ -92,7 +100,7 @@ def test_same_config_under_two_names_pools_into_one_group():
   groups = run_groups.group_by_setting(rows)
   av = groups[Setting(1.0, AV_GRADE, False)]
   assert av.cells == ("av_grade_1x", "range_full_fov_360")
-  assert av.stat("ade") == (1.5, 0.5, 2)
+  assert av.stat("ade") == (1.5, math.sqrt(0.5), 2)
   assert len(groups) == 2
 
 
@@ -114,7 +122,7 @@ def test_one_model_under_two_names_counts_once_keeping_influence():
       "range_full_fov_360__seed0",
       "av_grade_1x__seed1",
   ]
-  assert group.stat("ade") == (1.5, 0.5, 2)
+  assert group.stat("ade") == (1.5, math.sqrt(0.5), 2)
 
 
 def test_one_setting_with_two_models_is_an_error():
@@ -133,8 +141,10 @@ def test_base_stat_reads_before_finetune_metrics():
       sweep_rows.row("plain", 0, 2.0),
   ]
   groups = run_groups.group_by_setting(rows)
-  assert groups[Setting(1.0, AV_GRADE, True)].base_stat("ade") == (3.0, 0.0, 1)
-  assert groups[Setting(1.0, AV_GRADE, False)].base_stat("ade") == (2.0, 0.0, 1)
+  base = groups[Setting(1.0, AV_GRADE, True)].base_stat("ade")
+  assert (base.mean, base.n) == (3.0, 1) and math.isnan(base.std)
+  plain = groups[Setting(1.0, AV_GRADE, False)].base_stat("ade")
+  assert (plain.mean, plain.n) == (2.0, 1)
 
 
 def test_grid_table_is_the_mean_of_each_cells_seeds_nan_where_missing():
@@ -161,7 +171,8 @@ def test_grid_table_is_the_mean_of_each_cells_seeds_nan_where_missing():
   np.testing.assert_allclose(table, expected, rtol=0, atol=1e-12)
   stats = run_groups.grid_stats(groups, "ade")
   assert stats[(math.inf, 360.0)].n == 2
-  assert stats[(math.inf, 360.0)].std == pytest.approx(0.375)
+  # Two seeds 0.375 either side of their mean: sample std 0.375 sqrt(2).
+  assert stats[(math.inf, 360.0)].std == pytest.approx(0.375 * math.sqrt(2))
   finetuned = run_groups.grid_table(groups, "ade", finetune=True)
   assert finetuned[1, 2] == 7.0 and np.isnan(finetuned).sum() == 15
   assert run_groups.grid_table(groups, "ade", train_hours=10.0)[0, 0] == 99.0

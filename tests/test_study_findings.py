@@ -4,6 +4,7 @@ import math
 import os
 
 from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
 from avplan_jax.workflows import study
 from avplan_jax.workflows import study_findings
@@ -114,3 +115,38 @@ def test_the_readme_table_gives_the_published_verdicts():
   for row, (finding, sweep, _) in zip(cells, read):
     published = finding.verdict or "not testable"
     assert row[-1].strip().startswith(published), (finding.title, sweep)
+
+
+def test_a_published_cell_reads_one_interval_on_every_page():
+  # Issue 31: the fine-tuning table gave 20 m / 70° (23 collisions) the
+  # interval [0, 0.00185] and AV-grade another interval than its sweep's
+  # summary. A cell's number now has its summary's interval everywhere.
+  results_root = os.path.join(REPOSITORY, "results")
+  read = dict(
+      (f.key, f) for f, _, _ in study_findings.read_findings(results_root)
+  )
+  summary = {
+      entry["cell"]: entry
+      for entry in results.summarise(
+          results.read_rows(os.path.join(results_root, "quality_grid"))
+      )
+  }
+
+  def shown(cell):
+    entry = summary[cell]
+    return (
+        f"{findings.fmt(entry['collision_rate_mean'])} "
+        f"[{findings.fmt(entry['collision_rate_low'])}, "
+        f"{findings.fmt(entry['collision_rate_high'])}]"
+    )
+
+  line = next(
+      line
+      for line in read["finetune"].table.splitlines()
+      if line.startswith("| 20 m / 70° |") and "collision rate" in line
+  )
+  before, _, reference = line.strip(" |").split(" | ")[3:]
+  assert before.startswith(shown("range_20m_fov_70") + " (3 seeds, 23 events)")
+  assert shown("range_20m_fov_70") == "0.0008622 [0.0005466, 0.001294]"
+  assert reference.startswith(shown("range_full_fov_360"))
+  assert "[0, " not in read["finetune"].table

@@ -237,6 +237,61 @@ def test_level_interval_is_held_at_zero_contrasts_are_not():
     intervals.level_interval([Term(1.0, rows), Term(-1.0, narrow)], "ade")
 
 
+def _rate_row(collisions, steps, before=None):
+  """A row of `collisions` in `steps` scene steps (and before fine-tuning)."""
+  row = {
+      "run": f"r{collisions}",
+      "metrics": {
+          "collision_rate": collisions / steps,
+          "collisions": collisions,
+          "scene_steps": steps,
+      },
+  }
+  if before is not None:
+    row["metrics_before_finetune"] = {
+        "collision_rate": before / steps,
+        "collisions": before,
+        "scene_steps": steps,
+    }
+  return row
+
+
+def test_a_cells_rate_has_one_interval_in_every_view():
+  # 23 collisions over 3 seeds spread 1 / 2 / 20: the t term over seeds alone
+  # reaches below 0, yet 23 events cannot come from a rate of 0. Every view of
+  # the cell (its summary interval, a level of it, its model before
+  # fine-tuning) reads the Garwood interval of the 23 events.
+  steps = 8892
+  rows = tuple(_rate_row(k, steps, before=k) for k in (1, 2, 20))
+  low, high = intervals.poisson_interval(23)
+  exposure = 3 * steps
+  expected = (23 / exposure, low / exposure, high / exposure)
+  views = (
+      intervals.metric_interval(rows, "collision_rate"),
+      intervals.level_interval([Term(1.0, rows)], "collision_rate"),
+      intervals.level_interval(
+          [Term(0.5, rows), Term(0.5, rows)], "collision_rate"
+      ),
+      intervals.metric_interval(rows, "collision_rate", before_finetune=True),
+      intervals.level_interval([Term(1.0, rows, True)], "collision_rate"),
+  )
+  for view in views:
+    np.testing.assert_allclose(
+        (view.estimate, view.low, view.high), expected, rtol=1e-12
+    )
+    assert (view.events, view.seeds) == (23, 3)
+  assert views[0].low > 0.0
+  # What the fine-tuning table used to show: the seed term, held at 0.
+  spread = intervals.contrast_interval([Term(1.0, rows)], "collision_rate")
+  assert spread.low < 0.0
+  # A mean over several cells is another number, with its own interval.
+  other = tuple(_rate_row(k, steps) for k in (5, 6, 7))
+  mean = intervals.level_interval(
+      [Term(0.5, rows), Term(0.5, other)], "collision_rate"
+  )
+  assert mean.events == -1 and mean.low >= 0.0
+
+
 def test_proportions_pooled_over_seeds_add_the_seed_spread():
   # Seeds 10/100, 20/100, 30/100: pooled 60/300; shares' std 0.1.
   counts = [(10, 100), (20, 100), (30, 100)]

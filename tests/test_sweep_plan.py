@@ -113,7 +113,7 @@ def test_summary_mean_and_spread_over_seeds(tmp_path):
   assert (
       entry["seeds"] == 2
       and entry["ade_mean"] == 2.0
-      and entry["ade_std"] == 1.0
+      and entry["ade_std"] == pytest.approx(math.sqrt(2.0))  # ddof 1
   )
   # 95 % interval over the 2 seeds (no per-scene data): 2 +- t(1) * s / sqrt(2),
   # its low bound (2 - 12.7 m) held at 0, the least an ADE can be.

@@ -284,7 +284,10 @@ def rate_counts(
 
 
 def rate_interval(
-    rows: Sequence[dict], metric: str, level: float = LEVEL
+    rows: Sequence[dict],
+    metric: str,
+    level: float = LEVEL,
+    before_finetune: bool = False,
 ) -> Interval:
   """Events / denominator summed over `rows` (seeds), Garwood interval.
 
@@ -292,8 +295,15 @@ def rate_interval(
     events summed over seeds, over the summed denominator (all steps of the
     evaluated scenes, "scene_steps", or the simulated steps where rows predate
     it), with the exact Poisson (Garwood) interval of the count.
+    `before_finetune`: the counts of the model before fine-tuning
+    (`metrics_before_finetune`).
   """
-  counts = [c for c in (rate_counts(r, metric) for r in rows) if c is not None]
+  section = _section(before_finetune)
+  counts = [
+      c
+      for c in (rate_counts(r, metric, section) for r in rows)
+      if c is not None
+  ]
   if not counts:
     return NO_VALUE
   events = int(round(sum(c[0] for c in counts)))
@@ -534,21 +544,30 @@ def contrast_interval(
 
 
 def level_interval(terms: Sequence[Term], metric: str) -> Interval:
-  """`contrast_interval` of a level (a mean of cells, every weight > 0), its
-  low bound held at 0.
+  """The interval of a level (a mean of cells, every weight > 0), its low
+  bound held at 0.
 
-  Every sweep metric (ADE, FDE, event rates, shares) is >= 0, so a level is
-  too; the symmetric seed term can still reach below 0 when the seeds spread
-  widely against a small mean (a collision rate over 3 seeds), and a bound no
-  model can have says nothing. Contrasts (any weight < 0) are not levels:
-  they are refused here, as their sign is the finding.
+  One cell (its terms merge into one of weight 1) gets the cell's own interval,
+  `metric_interval`, so a number has one interval wherever it is shown (an
+  event rate: Garwood on its counts). A mean of several cells gets
+  `contrast_interval`. Every sweep metric (ADE, FDE, event rates, shares) is
+  >= 0, so a level is too; the symmetric seed term can still reach below 0
+  when the seeds spread widely against a small mean (a collision rate over 3
+  seeds), and a bound no model can have says nothing. Contrasts (any weight <
+  0) are not levels: they are refused here, as their sign is the finding.
   """
   if any(t.weight <= 0 for t in terms):
     raise ValueError(
         "level_interval: weights must be > 0 (a level), got "
         f"{[t.weight for t in terms]}; use contrast_interval for contrasts"
     )
-  interval = contrast_interval(terms, metric)
+  merged = merge_terms(terms)
+  if len(merged) == 1 and math.isclose(merged[0].weight, 1.0):
+    return metric_interval(merged[0].rows, metric, merged[0].before_finetune)
+  return _held_at_zero(contrast_interval(terms, metric))
+
+
+def _held_at_zero(interval: Interval) -> Interval:
   if interval.low < 0.0:
     return interval._replace(low=0.0)
   return interval
@@ -557,11 +576,15 @@ def level_interval(terms: Sequence[Term], metric: str) -> Interval:
 def metric_interval(
     rows: Sequence[dict], metric: str, before_finetune: bool = False
 ) -> Interval:
-  """A cell's interval: a Garwood rate interval for rate metrics of the final
-  model, else the scene-and-seed `level_interval`."""
+  """A cell's interval, the one every view of the cell shows: Garwood
+  (`rate_interval`) for rate metrics with counts (of the final model, or of
+  the model before fine-tuning), else the scene-and-seed `contrast_interval`
+  of the cell, its low bound held at 0."""
   _, base = _split_reactive(metric)
-  if base in RATE_COUNTS and not before_finetune:
-    rate = rate_interval(rows, metric)
+  if base in RATE_COUNTS:
+    rate = rate_interval(rows, metric, before_finetune=before_finetune)
     if math.isfinite(rate.estimate):
       return rate
-  return level_interval([Term(1.0, tuple(rows), before_finetune)], metric)
+  return _held_at_zero(
+      contrast_interval([Term(1.0, tuple(rows), before_finetune)], metric)
+  )

@@ -7,7 +7,7 @@ Layout of a sweep workdir:
 
   sweep.json                     the sweep config as run
   results/<cell>__seed<k>.json   one row per finished run (metrics + config)
-  summary.csv / summary.json     per cell: seeds, mean and std over seeds, 95 %
+  summary.csv / summary.json     per cell: seeds, mean and sample std over seeds, 95 %
                                  intervals (`intervals`)
 """
 
@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 from typing import Iterable
 
-import numpy as np
 
 from avplan_jax.evaluation import report
+from avplan_jax.sweeps import run_groups
 
 
 def result_path(workdir: str, run_name: str) -> str:
@@ -74,8 +73,9 @@ def _interval_columns(cell_rows: list[dict], metrics: list[str]) -> dict:
 
 
 def summarise(rows: list[dict]) -> list[dict]:
-  """Per cell: n seeds, mean / std (over seeds) of every numeric metric, and the
-  95 % interval ("_low", "_high") of `INTERVAL_METRICS` (see `intervals`)."""
+  """Per cell: n seeds, mean / sample std (ddof 1, NaN with one seed) over
+  seeds of every numeric metric (`run_groups.metric_stat`), and the 95 %
+  interval ("_low", "_high") of `INTERVAL_METRICS` (see `intervals`)."""
   cells: dict[str, list[dict]] = {}
   for row in rows:
     cells.setdefault(row["cell"], []).append(row)
@@ -84,12 +84,12 @@ def summarise(rows: list[dict]) -> list[dict]:
   for cell, cell_rows in cells.items():
     entry = {"cell": cell, "seeds": len(cell_rows)}
     for key in metrics:
-      values = [r["metrics"][key] for r in cell_rows if key in r["metrics"]]
-      values = [v for v in values if v is not None and math.isfinite(v)]
-      entry[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
-      entry[f"{key}_std"] = (
-          float(np.std(values)) if len(values) > 1 else math.nan
+      stat = run_groups.metric_stat(
+          r["metrics"][key]
+          for r in cell_rows
+          if r["metrics"].get(key) is not None
       )
+      entry[f"{key}_mean"], entry[f"{key}_std"] = stat.mean, stat.std
     entry.update(_interval_columns(cell_rows, metrics))
     summary.append(entry)
   return summary

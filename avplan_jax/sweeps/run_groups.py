@@ -4,8 +4,8 @@ The figures and the findings report compare runs by their *training setting*
 (training hours, perception degradation, fine-tuning), read from each row's
 resolved config, never from the cell's name: `av_grade_1x` (quantity sweep) and
 `range_full_fov_360` (quality grid) are the same experiment and form one group,
-which counts each seed once. Statistics are over seeds: mean and population std
-(ddof = 0, as `results.summarise`) of the finite values only; NaN, None or a
+which counts each seed once. Statistics are over seeds: mean and sample std
+(ddof = 1, as `results.summarise`) of the finite values only; NaN, None or a
 missing metric (e.g. a cell that skipped closed loop) counts as "n/a".
 
 The study's range x FoV buckets are fixed here (they match
@@ -90,7 +90,8 @@ class Setting:
 
 
 class Stat(NamedTuple):
-  """Mean and population std over the n finite per-seed values (NaN if n = 0)."""
+  """Mean and sample std (ddof 1) over the n finite per-seed values (mean NaN
+  if n = 0, std NaN if n < 2)."""
 
   mean: float
   std: float
@@ -174,11 +175,13 @@ def metric_value(row: dict, metric: str, section: str = "metrics") -> float:
 
 
 def metric_stat(values: Iterable[float]) -> Stat:
-  """Mean / population std of the finite `values` (the `results.summarise` rule)."""
-  finite = [v for v in values if math.isfinite(v)]
+  """Mean / sample std (ddof 1) of the finite `values`, the one rule of every
+  per-seed spread (`results.summarise` too). The std is NaN with fewer than 2
+  values: one seed measures no spread."""
+  finite = [float(v) for v in values if math.isfinite(v)]
   if not finite:
     return Stat(math.nan, math.nan, 0)
-  std = float(np.std(finite)) if len(finite) > 1 else 0.0
+  std = float(np.std(finite, ddof=1)) if len(finite) > 1 else math.nan
   return Stat(float(np.mean(finite)), std, len(finite))
 
 
