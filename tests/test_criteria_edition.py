@@ -13,6 +13,7 @@ from avplan_jax.sweeps import measurability
 from avplan_jax.sweeps import power
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.findings import INCONCLUSIVE, NOT_MEASURABLE, REPRODUCED
+from avplan_jax.workflows import sweep_report
 from tests import sweep_rows
 
 THREE = (-0.0625, 0.0, 0.0625)
@@ -122,3 +123,125 @@ def test_the_new_criteria_are_listed_for_the_reports():
   }
   assert "50 %" in findings.EDITION_2_CRITERIA["not_measurable"]
   assert math.isclose(measurability.MAX_OFF_REFERENCE_SHARE, 0.5)
+
+
+# ---- Wired into the reports: rows name their edition. ----------------------
+
+
+def _stamped(rows, edition):
+  for row in rows:
+    row[findings.ROW_EDITION_FIELD] = edition
+  return rows
+
+
+def _geometry_rows():
+  """AV-grade, IoU 0.1 / 30° and 20 m / 360°, all ADE 1 m +- the seed
+  offsets THREE (sample std 0.0625 per cell), no per-scene data: every check
+  holds 0 and its interval is the t term over 3 seeds alone."""
+  rows = []
+  for name, noise in (
+      ("av", {}),
+      ("noisy", {"iou": 0.1, "rotation_deg": 30.0}),
+      ("near", {"range_m": 20.0}),
+  ):
+    rows += [
+        sweep_rows.row(name, seed, 1.0 + offset, **noise)
+        for seed, offset in enumerate(THREE)
+    ]
+  return rows
+
+
+def test_an_inconclusive_line_of_a_report_states_its_mde():
+  # (a) R = ADE(near) - ADE(av) = 0: SE = sqrt(2 x 0.0625^2 / 3) = 0.05103;
+  # MDE = (t_0.975,2 + t_0.8,2) SE = (4.3027 + 1.0607) x 0.05103 = 0.2737 m,
+  # detected with 80 % power by the two-sided 95 % test.
+  se = math.sqrt(2 * 0.0625**2 / 3)
+  assert power.paired_mde(math.sqrt(2) * 0.0625, 3) == pytest.approx(
+      (4.302653 + 1.060660) * se, rel=1e-6
+  )
+  rows = _stamped(_geometry_rows(), findings.CRITERIA_EDITION)
+  text = sweep_report.render_report(rows, [], "/tmp/constructed")
+  assert (
+      "- (a) range effect R = ADE(20 m / 360°) - ADE(AV-grade) = 0 "
+      "[-0.2196, 0.2196] (3 seeds, no per-scene data) → inconclusive "
+      "(interval holds 0; no effect larger than 0.2737 m)"
+  ) in text.splitlines()
+  # Edition 1 (rows without the field) states no MDE.
+  first = sweep_report.render_report(_geometry_rows(), [], "/tmp/constructed")
+  assert "no effect larger than" not in first
+  assert "→ inconclusive (interval holds 0)" in first
+
+
+def test_a_report_reads_not_measurable_when_av_grade_leaves_the_route():
+  rows = [r for g in _grid(6).values() for r in g.rows]
+  text = sweep_report.render_report(
+      _stamped(rows, findings.CRITERIA_EDITION), [], "/tmp/grid"
+  )
+  lines = text.splitlines()
+  reason = "AV-grade: 18 of 30 scenes end off the reference (> 50 %)"
+  closed_loop = [
+      line
+      for line in lines
+      if line.startswith("- collision rate [per scene step] (")
+  ]
+  assert len(closed_loop) == 6  # range (a), (b); FoV (a)-(d)
+  for line in closed_loop:
+    assert line.endswith(f"→ {NOT_MEASURABLE} ({reason})"), line
+  assert (
+      "- AV-grade model (1 h): 18 of 30 closed-loop scenes (60 %) end off the "
+      "reference over 3 seed(s), more than 50 %: its closed-loop checks are "
+      f'"{NOT_MEASURABLE}".'
+  ) in lines
+  # The ADE checks are measured: the findings stay inconclusive.
+  assert "| 1 | Range | inconclusive |" in lines
+  # At 5 of 10 scenes per seed the rule does not fire.
+  measured = [r for g in _grid(5).values() for r in g.rows]
+  text = sweep_report.render_report(
+      _stamped(measured, findings.CRITERIA_EDITION), [], "/tmp/grid"
+  )
+  assert NOT_MEASURABLE + " (" not in text
+  assert "at most 50 %: its closed-loop checks are judged." in text
+
+
+def test_reports_say_which_criteria_are_new_in_the_edition():
+  rows = [r for g in _grid(2).values() for r in g.rows]
+  first = sweep_report.render_report(rows, [], "/tmp/grid")
+  assert (
+      "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; "
+      "the same for every sweep and scale. Lower is better for every metric."
+  ) in first.splitlines()
+  assert "New in edition" not in first
+  second = sweep_report.render_report(
+      _stamped(rows, findings.CRITERIA_EDITION), [], "/tmp/grid"
+  )
+  assert "Fixed in `avplan_jax/sweeps/findings.py` before any" not in second
+  assert '"fixed before any result was seen" does not hold for them' in second
+  new = [
+      line
+      for line in second.splitlines()
+      if line.startswith(f"- *New in edition {findings.CRITERIA_EDITION}:* ")
+  ]
+  assert len(new) == len(findings.EDITION_2_CRITERIA)
+  # Edition 1's criteria come first, as they were.
+  criteria = second.splitlines()
+  assert criteria.index(f"- {findings.COMBINE_RULE}") < criteria.index(new[0])
+
+
+def test_rows_name_the_edition_they_are_judged_by():
+  assert findings.rows_edition([]) == findings.FIRST_EDITION
+  assert findings.rows_edition([{}]) == findings.FIRST_EDITION
+  assert findings.rows_edition([{}, {"criteria_edition": 2}]) == 2
+
+
+def test_a_decided_closed_loop_check_is_not_measurable_either():
+  # The rule is about what the rates measure, not about their interval: a
+  # check whose interval excludes 0 says no more than one that holds it.
+  av_rows = [_scene_row([1] * 6 + [0] * 4)]
+  interval = findings.Interval(0.01, 0.005, 0.015, 3, events=40)
+  decided = findings.Check("rate", interval, REPRODUCED, "", "collision_rate")
+  judged = findings.second_edition(decided, av_rows)
+  assert judged.verdict == NOT_MEASURABLE
+  ade = findings.Check("ade", interval, REPRODUCED, "", "ade")
+  assert findings.second_edition(ade, av_rows) == ade
+  untested = findings.untested("rate", "missing grid cells")
+  assert findings.second_edition(untested, av_rows) == untested

@@ -12,6 +12,7 @@ import pytest
 
 from avplan_jax.config_overrides import apply_overrides
 
+from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.workflows import sweep_runner as runner
@@ -67,6 +68,33 @@ def test_one_row_per_run_with_metrics(finished):
       rows["av_grade__seed0"]["metrics"]["ade"]
   )
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+  # Each row names its sweep's criteria edition (the current one by default).
+  for row in rows.values():
+    assert row["criteria_edition"] == findings.CRITERIA_EDITION
+
+
+def test_a_reused_row_takes_its_sweeps_criteria_edition(
+    finished, tmp_path, monkeypatch
+):
+  config, workdir, _ = finished
+  workdir = str(shutil.copytree(workdir, tmp_path / "work"))
+
+  def fail(*args, **kwargs):
+    raise AssertionError("a finished sweep must not train again")
+
+  monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
+  monkeypatch.setattr(runner.train_loop, "finetune", fail)
+  first = apply_overrides(config, {"sweep.criteria_edition": 1})
+  before = {r["run"]: r for r in results.read_rows(workdir)}
+  runner.run_sweep(first, workdir, write_report=False)
+  after = {r["run"]: r for r in results.read_rows(workdir)}
+  assert {r["criteria_edition"] for r in after.values()} == {1}
+  for name, row in after.items():  # the numbers are the rows' own
+    assert row["metrics"] == before[name]["metrics"]
+  with pytest.raises(ValueError, match="criteria edition 3"):
+    runner.run_sweep(
+        apply_overrides(config, {"sweep.criteria_edition": 3}), workdir
+    )
 
 
 def test_base_model_trained_once_and_shared(finished):

@@ -136,8 +136,8 @@ CRITERIA = {
 }
 EDITION_2_CRITERIA = {
     "not_measurable": (
-        "A closed-loop (event-rate) check that would be inconclusive is "
-        f'"{NOT_MEASURABLE}" when more than '
+        "Every closed-loop (event-rate) check that runs reads "
+        f'"{NOT_MEASURABLE}", whatever its interval, when more than '
         f"{100 * measurability.MAX_OFF_REFERENCE_SHARE:g} % of the AV-grade "
         "cell's scenes (pooled over its seeds, at the finding's training "
         "hours) end off the reference: the rates then measure the few steps "
@@ -195,6 +195,7 @@ class Finding:
     lines: the measured numbers and checks (markdown, one bullet each).
     table: an optional markdown table of per-setting numbers.
     checks: every check, in order.
+    edition: the criteria edition its checks were judged by.
   """
 
   key: str
@@ -204,6 +205,7 @@ class Finding:
   lines: list[str]
   table: str = ""
   checks: list[Check] = dataclasses.field(default_factory=list)
+  edition: int = FIRST_EDITION
 
   def section(self, number: int, level: str, claim: bool) -> list[str]:
     """Markdown lines of the finding as report section `number` under a
@@ -369,17 +371,19 @@ def mde_of(check: Check) -> float:
 def second_edition(check: Check, av_rows: Sequence[dict]) -> Check:
   """`check` as edition 2 judges it (`EDITION_2_CRITERIA`).
 
-  Only an inconclusive check changes: a closed-loop one becomes
-  `NOT_MEASURABLE` when the AV-grade cell (`av_rows`, one row per seed) mostly
-  ends off the reference; any other gets its MDE in the reason ("no effect
-  larger than X m").
+  A closed-loop check that runs (any verdict) becomes `NOT_MEASURABLE` when
+  the AV-grade cell (`av_rows`, one row per seed) mostly ends off the
+  reference; an inconclusive check that stays so gets its MDE in the reason
+  ("no effect larger than X m"). Other checks are as edition 1 judges them.
   """
-  if check.verdict != INCONCLUSIVE:
+  if check.verdict is None:
     return check
   if check.metric and intervals.is_rate(check.metric):
     reason = measurability.not_measurable_reason(av_rows)
     if reason is not None:
       return dataclasses.replace(check, verdict=NOT_MEASURABLE, reason=reason)
+  if check.verdict != INCONCLUSIVE:
+    return check
   mde = mde_of(check)
   if not math.isfinite(mde):
     return check
@@ -389,18 +393,77 @@ def second_edition(check: Check, av_rows: Sequence[dict]) -> Check:
   )
 
 
-def edition_checks(
-    checks: Sequence[Check], av_rows: Sequence[dict], edition: int
-) -> list[Check]:
-  """The checks under criteria `edition` (edition 1: as they are)."""
+def check_edition(edition: int) -> int:
+  """`edition` if it is a known edition of the criteria, else ValueError."""
   if edition not in (FIRST_EDITION, CRITERIA_EDITION):
     raise ValueError(
         f"criteria edition {edition!r}: known {FIRST_EDITION} and "
         f"{CRITERIA_EDITION}"
     )
+  return edition
+
+
+def edition_checks(
+    checks: Sequence[Check], av_rows: Sequence[dict], edition: int
+) -> list[Check]:
+  """The checks under criteria `edition` (edition 1: as they are)."""
+  check_edition(edition)
   if edition == FIRST_EDITION:
     return list(checks)
   return [second_edition(c, av_rows) for c in checks]
+
+
+# The row field naming the criteria edition of the sweep that made the row
+# (`sweep.criteria_edition`); rows made before editions existed lack it and
+# are edition 1's.
+ROW_EDITION_FIELD = "criteria_edition"
+
+
+def rows_edition(rows: Sequence[dict]) -> int:
+  """The criteria edition rows are judged by: the newest their rows name
+  (`ROW_EDITION_FIELD`, absent = `FIRST_EDITION`); edition 1 with no row."""
+  return max(
+      (int(r.get(ROW_EDITION_FIELD, FIRST_EDITION)) for r in rows),
+      default=FIRST_EDITION,
+  )
+
+
+def criteria_note(edition: int) -> str:
+  """What a report says of where its criteria come from, under `edition`.
+
+  Edition 1's own criteria were fixed before any result was seen; the
+  second edition's new ones (`EDITION_2_CRITERIA`) were fixed after the
+  first edition's results were seen, before any second-edition row existed,
+  so the claim is not made for them.
+  """
+  if edition == FIRST_EDITION:
+    return (
+        "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; "
+        "the same for every sweep and scale. Lower is better for every metric."
+    )
+  return (
+      f"Criteria edition {edition} (the rows' `{ROW_EDITION_FIELD}`), fixed "
+      "in `avplan_jax/sweeps/findings.py`. The first edition's criteria (the "
+      "items up to the combining rule) were fixed before any result was "
+      f"seen; those marked *new in edition {CRITERIA_EDITION}* were added "
+      "after the first edition's results had been seen and fixed before any "
+      'second-edition row existed, so "fixed before any result was seen" '
+      "does not hold for them. The same for every sweep and scale. Lower is "
+      "better for every metric."
+  )
+
+
+def criteria_items(edition: int) -> list[str]:
+  """The verdict criteria of `edition`, one markdown item each: edition 1's
+  (`CRITERIA`, `COMBINE_RULE`), then those new in edition 2."""
+  items = [f"**{CLAIMS[key][0]}.** {text}" for key, text in CRITERIA.items()]
+  items.append(COMBINE_RULE)
+  if edition != FIRST_EDITION:
+    items += [
+        f"*New in edition {CRITERIA_EDITION}:* {text}"
+        for text in EDITION_2_CRITERIA.values()
+    ]
+  return items
 
 
 def av_rows_at(groups: dict[Setting, Group], hours: float) -> tuple:
@@ -428,6 +491,7 @@ def _finding(
       lines,
       table,
       checks,
+      edition,
   )
 
 

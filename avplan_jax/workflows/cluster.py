@@ -225,7 +225,11 @@ def run_job(job: jobs_lib.Job, record_file: str) -> list[str]:
     rows = []
     for job_run in job.runs:
       runner.execute(
-          job_run.run, job_run.workdir, job_run.sweep_name, job.models_dir
+          job_run.run,
+          job_run.workdir,
+          job_run.sweep_name,
+          job.models_dir,
+          runner.sweep_edition(job_run.sweep_config),
       )
       rows.append(
           os.path.join(job_run.workdir, "results", f"{job_run.run.name}.json")

@@ -41,7 +41,9 @@ def source_sweeps() -> list[str]:
 def read_findings(
     results_root: str,
 ) -> list[tuple[findings.Finding, str, int]]:
-  """(finding, source sweep, rows it was read from) for each of the six."""
+  """(finding, source sweep, rows it was read from) for each of the six,
+  each judged by the criteria edition of its sweep's rows
+  (`findings.rows_edition`)."""
   rows_of = {
       sweep: results.read_rows(os.path.join(results_root, sweep))
       for sweep in source_sweeps()
@@ -49,7 +51,10 @@ def read_findings(
   out = []
   for _, check, sweep in SOURCES:
     rows = rows_of[sweep]
-    out.append((check(run_groups.group_by_setting(rows)), sweep, len(rows)))
+    finding = check(
+        run_groups.group_by_setting(rows), findings.rows_edition(rows)
+    )
+    out.append((finding, sweep, len(rows)))
   return out
 
 
@@ -98,6 +103,14 @@ def render_findings(
       "scale, precision and every cell.",
       "",
   ]
+  edition = max(finding.edition for finding, _, _ in read)
+  if edition != findings.FIRST_EDITION:
+    out += [
+        findings.criteria_note(edition)
+        + " The new criteria: "
+        + " ".join(findings.EDITION_2_CRITERIA.values()),
+        "",
+    ]
   out += _progress_lines(counts, planned)
   out += [
       "| # | finding | the paper | verdict here | read from |",

@@ -9,6 +9,12 @@ half-width and the collisions it saw), the fixed verdict criteria
 checks (95 % intervals, `intervals`) and verdict, the findings the rows cannot
 test and why, the range x FoV grid, the summary of every cell (none is left
 out) and the figures (`sweep_figures`). A single-seed number says "1 seed".
+
+The verdicts follow the criteria edition the rows name (`findings.rows_edition`;
+rows made before editions existed are edition 1's, and their report is as it
+was). Under edition 2 the report also says which criteria are new in it, how
+many of the AV-grade cell's scenes end off the reference (`measurability`), and
+each inconclusive check's minimum detectable effect.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from typing import Callable, Sequence
 from avplan_jax.workflows import sweep_figures
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import intervals
+from avplan_jax.sweeps import measurability
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.findings import fmt, fmt_interval
@@ -180,13 +187,39 @@ def precision_lines(groups: dict) -> list[str]:
   return lines
 
 
-def criteria_lines() -> list[str]:
-  """The verdict criteria, as fixed in `findings` (the same for every sweep)."""
-  lines = [
-      f"**{findings.CLAIMS[key][0]}.** {text}"
-      for key, text in findings.CRITERIA.items()
+def criteria_lines(edition: int = findings.FIRST_EDITION) -> list[str]:
+  """The verdict criteria of `edition`, as fixed in `findings` (the same for
+  every sweep); edition 2 lists its new criteria after edition 1's."""
+  return findings.criteria_items(edition)
+
+
+def measurability_lines(groups: dict) -> list[str]:
+  """Edition 2: whether the sweep's closed-loop checks can measure anything,
+  by the share of the AV-grade cell's scenes (fewest hours) that end off the
+  reference (`measurability`)."""
+  av = [
+      g
+      for s, g in groups.items()
+      if s.perception.is_av_grade and not s.finetune
   ]
-  return lines + [findings.COMBINE_RULE]
+  if not av:
+    return []
+  group = min(av, key=lambda g: g.setting.train_hours)
+  ended, scenes = measurability.off_reference_share(group.rows)
+  if not scenes:
+    return ["AV-grade model: no closed-loop stop counts in these rows."]
+  limit = f"{100 * measurability.MAX_OFF_REFERENCE_SHARE:g} %"
+  consequence = (
+      f'more than {limit}: its closed-loop checks are "'
+      f'{findings.NOT_MEASURABLE}"'
+      if measurability.not_measurable_reason(group.rows)
+      else f"at most {limit}: its closed-loop checks are judged"
+  )
+  return [
+      f"AV-grade model ({group.setting.train_hours:g} h): {ended} of "
+      f"{scenes} closed-loop scenes ({fmt(100.0 * ended / scenes)} %) end "
+      f"off the reference over {len(group.rows)} seed(s), {consequence}."
+  ]
 
 
 def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
@@ -266,7 +299,8 @@ def render_report(
       else f"`{rows_dir}/` (relative to this report)"
   )
   groups = run_groups.group_by_setting(rows)
-  results_list = findings.all_findings(groups)
+  edition = findings.rows_edition(rows)
+  results_list = findings.all_findings(groups, edition)
   tested = [f for f in results_list if f.verdict is not None]
   untested = [f for f in results_list if f.verdict is None]
   out = [
@@ -282,15 +316,16 @@ def render_report(
   out += [f"- {line}" for line in scale_lines(rows)]
   out += ["", "## Precision of the evaluation", ""]
   out += [f"- {line}" for line in precision_lines(groups)]
+  if edition != findings.FIRST_EDITION:
+    out += [f"- {line}" for line in measurability_lines(groups)]
   out += [
       "",
       "## Verdict criteria",
       "",
-      "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
-      "same for every sweep and scale. Lower is better for every metric.",
+      findings.criteria_note(edition),
       "",
   ]
-  out += [f"- {line}" for line in criteria_lines()]
+  out += [f"- {line}" for line in criteria_lines(edition)]
   out += ["", "## Findings", ""]
   if tested:
     out += ["| # | finding | verdict |", "|---|---|---|"]

@@ -35,6 +35,7 @@ from avplan_jax import config_identity
 from avplan_jax.evaluation import report
 from avplan_jax.workflows import provision
 from avplan_jax.workflows import evaluate as eval_run
+from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.train import loop as train_loop
@@ -211,18 +212,30 @@ def set_aside_stale_row(workdir: str, run: plan.Run) -> Optional[str]:
   )
 
 
+def sweep_edition(sweep_config: ml_collections.ConfigDict) -> int:
+  """The criteria edition of a sweep (`sweep.criteria_edition`); a sweep
+  config saved before the field existed is edition 1's."""
+  return findings.check_edition(
+      int(sweep_config.sweep.get("criteria_edition", findings.FIRST_EDITION))
+  )
+
+
 def execute(
     run: plan.Run,
     workdir: str,
     sweep_name: str,
     models_dir: Optional[str] = None,
+    criteria_edition: int = findings.CRITERIA_EDITION,
 ) -> dict:
   """Runs one (cell, seed) to its result row (skipping work already done).
 
   A row is reused only if exactly this run's config made it; a row of another
   config is set aside (`set_aside_stale_row`) and the run is made again (its
   trained models and evaluations are reused where their own keys match).
-  `models_dir`: as in `run_dirs`.
+  `models_dir`: as in `run_dirs`. `criteria_edition`: the sweep's
+  (`sweep_edition`), written into the row (`findings.ROW_EDITION_FIELD`) so
+  that its reports judge it by that edition; a reused row of another edition
+  takes this one (its numbers are the same, the sweep it belongs to is this).
   """
   path = results.result_path(workdir, run.name)
   set_aside_stale_row(
@@ -230,7 +243,11 @@ def execute(
   )  # results/ now holds this config's row or none
   row = finished_row(workdir, run)
   if row is not None:
-    if not os.path.exists(path):  # found among the superseded rows
+    edition_of_row = row.get(findings.ROW_EDITION_FIELD, findings.FIRST_EDITION)
+    if edition_of_row != criteria_edition:
+      row[findings.ROW_EDITION_FIELD] = criteria_edition
+      report.write_json(row, path)
+    elif not os.path.exists(path):  # found among the superseded rows
       report.write_json(row, path)
     return row
   config = run.config
@@ -270,6 +287,7 @@ def execute(
       # Relative to the sweep workdir: a published row names no folder of
       # the machine that made it.
       "model_dir": os.path.relpath(final_dir, workdir),
+      findings.ROW_EDITION_FIELD: criteria_edition,
   }
   report.write_json(row, path)
   return row
@@ -404,6 +422,7 @@ def run_sweep(
   with finished runs).
   """
   workdir = os.path.abspath(workdir)
+  edition = sweep_edition(sweep_config)  # an unknown edition fails here
   every_run = plan.expand(sweep_config)
   runs = select_runs(every_run, cells, seeds)
   if dry_run:
@@ -425,7 +444,13 @@ def run_sweep(
   # escape codes and half-erased lines in a log file.
   for number, run in enumerate(runs, 1):
     tqdm.tqdm.write(f"[sweep] run {number}/{len(runs)}: {run.name}")
-    execute(run, workdir, sweep_config.sweep.name, models_dir)
+    execute(
+        run,
+        workdir,
+        sweep_config.sweep.name,
+        models_dir,
+        edition,
+    )
   return gather(sweep_config, workdir, write_report)
 
 

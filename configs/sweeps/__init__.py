@@ -2,14 +2,17 @@
 
 Every sweep file's `get_config(preset)` returns the preset's config with a `sweep`
 section: `name`, `seeds` (each cell runs once per seed; `DEFAULT_SEEDS`), `cells` (a tuple of
-{"name": str, "overrides": {dotted key: value}}) and `report` (which findings of
-the study the report checks). Run one with
+{"name": str, "overrides": {dotted key: value}}), `report` (which findings of
+the study the report checks) and `criteria_edition` (the verdict criteria's
+edition, default the current one; `--config.sweep.criteria_edition=1` for the
+first edition's). Run one with
 
   python -m experiments.sweep --config configs/sweeps/NAME.py:PRESET --workdir DIR
 """
 
 import ml_collections
 
+from avplan_jax.sweeps import findings
 from configs import presets
 
 # Every sweep runs these seeds unless told otherwise (--config.sweep.seeds, or
@@ -19,7 +22,21 @@ from configs import presets
 DEFAULT_SEEDS = (0, 1, 2)
 
 
-def make_sweep(preset: str, name: str, cells, seeds=DEFAULT_SEEDS, report=()):
+def make_sweep(
+    preset: str,
+    name: str,
+    cells,
+    seeds=DEFAULT_SEEDS,
+    report=(),
+    criteria_edition=findings.CRITERIA_EDITION,
+):
+  """The preset's config with the sweep section (see the module docstring).
+
+  `criteria_edition`: the edition of the verdict criteria its reports judge
+  its rows by (`avplan_jax/sweeps/findings.py`); every row it makes records it,
+  so rows made before the field existed (the first edition's, results/) keep
+  edition 1 whatever a sweep file says now.
+  """
   config = presets.get(preset or "cpu")
   with config.unlocked():
     config.sweep = ml_collections.ConfigDict(
@@ -29,6 +46,7 @@ def make_sweep(preset: str, name: str, cells, seeds=DEFAULT_SEEDS, report=()):
             "seeds": tuple(seeds),
             "cells": tuple(cells),
             "report": tuple(report),
+            "criteria_edition": int(criteria_edition),
         }
     )
   config.lock()
