@@ -15,6 +15,7 @@ from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.workflows import run_environment
 from avplan_jax.workflows import sweep_runner as runner
 from tests.tiny_sweep import tiny_sweep
 
@@ -68,9 +69,16 @@ def test_one_row_per_run_with_metrics(finished):
       rows["av_grade__seed0"]["metrics"]["ade"]
   )
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
-  # Each row names its sweep's criteria edition (the current one by default).
+  # Each row names its sweep's criteria edition (the current one by default)
+  # and the pins file it ran from.
   for row in rows.values():
     assert row["criteria_edition"] == findings.CRITERIA_EDITION
+    environment = row["environment"]
+    assert environment["constraints_sha256"] == run_environment.file_sha256(
+        run_environment.CONSTRAINTS_FILE
+    )
+    assert len(environment["constraints_sha256"]) == 64
+    assert environment["packages"]["jax"]
 
 
 def test_a_reused_row_takes_its_sweeps_criteria_edition(

@@ -34,6 +34,7 @@ import tqdm
 from avplan_jax import config_identity
 from avplan_jax.evaluation import report
 from avplan_jax.workflows import provision
+from avplan_jax.workflows import run_environment
 from avplan_jax.workflows import evaluate as eval_run
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
@@ -236,6 +237,8 @@ def execute(
   (`sweep_edition`), written into the row (`findings.ROW_EDITION_FIELD`) so
   that its reports judge it by that edition; a reused row of another edition
   takes this one (its numbers are the same, the sweep it belongs to is this).
+  A new row also records the software that made it (`environment`:
+  `run_environment.environment`).
   """
   path = results.result_path(workdir, run.name)
   set_aside_stale_row(
@@ -288,6 +291,7 @@ def execute(
       # the machine that made it.
       "model_dir": os.path.relpath(final_dir, workdir),
       findings.ROW_EDITION_FIELD: criteria_edition,
+      "environment": run_environment.environment(),
   }
   report.write_json(row, path)
   return row
