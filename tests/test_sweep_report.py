@@ -6,6 +6,8 @@ import os
 import pytest
 
 from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import run_groups
+from avplan_jax.workflows import study_findings
 from avplan_jax.workflows import sweep_report as report
 from tests import sweep_rows
 
@@ -126,13 +128,17 @@ def test_every_cell_in_the_summary_and_grid_tables(written):
   ]
   assert len(cells) == 17 and "noisy" in cells
   assert (
-      "| r20_f70 | 20 m / 70° · 1 h | 3 | 2 [1.845, 2.155] (3 seeds, no "
+      # SGD steps, data hours and epochs (the config's: no step cap), then
+      # the metrics.
+      "| r20_f70 | 20 m / 70° · 1 h | 3 | 120 | 1 | 15 | 2 [1.845, 2.155] "
+      "(3 seeds, no "
       "per-scene data) | 4 [3.689, 4.311] (3 seeds, no per-scene data) | 0.062 "
       "[0.05341, 0.07158] (3 seeds, 186 events) | 0.002 [0.000734, 0.004353] "
       "(3 seeds, 6 events) |"
   ) in lines
   assert (
-      "| noisy | IoU 0.1 / rot 30° · 1 h | 1 | 1.062 (1 seed, no interval) | "
+      "| noisy | IoU 0.1 / rot 30° · 1 h | 1 | 120 | 1 | 15 | 1.062 (1 seed, "
+      "no interval) | "
       "2.125 (1 seed, no interval) | 0.031 [0.02106, 0.044] (1 seed, 31 events) "
       "| 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |"
   ) in lines
@@ -161,7 +167,8 @@ def test_single_seed_caveat_and_na_metrics():
   text = report.render_report(rows, [], "/tmp/somewhere")
   assert "Every cell has a single seed: training noise is unmeasured" in text
   assert (
-      "| only | AV-grade · 1 h | 1 | 1 (1 seed, no interval) | 2 (1 seed, no "
+      "| only | AV-grade · 1 h | 1 | 120 | 1 | 15 | 1 (1 seed, no interval) | "
+      "2 (1 seed, no "
       "interval) | n/a | 0.002 [0.0002422, 0.007225] (1 seed, 2 events) |"
   ) in text
   assert "± 0" not in text
@@ -171,3 +178,68 @@ def test_single_seed_caveat_and_na_metrics():
 def test_empty_workdir_is_an_error(tmp_path):
   with pytest.raises(ValueError, match=r"no result rows in .*results"):
     report.write_report(str(tmp_path))
+
+
+def _trained(cell, seed, model_dir, **kwargs):
+  row = sweep_rows.row(cell, seed, 1.0, **kwargs)
+  row["model_dir"] = model_dir
+  return row
+
+
+def test_each_cell_states_its_steps_hours_and_epochs():
+  plain = _trained("av", 0, "/old/machine/runs/train_a")  # 120 steps, 1 h
+  # A first-edition fine-tuned row: its own steps are the fine-tuning's, its
+  # base steps are those of the row of its base model.
+  tuned = _trained("av_ft", 0, "runs/train_a/finetune_b", finetune=True)
+  tuned["metrics"].update(train_steps=20, finetune_hours=0.1)
+  # A second-edition row measures both phases and its epochs (a step cap).
+  capped = _trained("capped", 0, "runs/train_c", hours=2.0)
+  capped["config"]["train"]["max_steps"] = 300
+  capped["metrics"].update(train_steps=300, base_train_steps=300)
+  uncounted = _trained("capped_old", 0, "runs/train_d", hours=2.0)
+  uncounted["config"]["train"]["max_steps"] = 300
+  rows = [plain, tuned, capped, uncounted]
+  assert report.cell_budget([plain], rows) == ("120", "1", "15")
+  assert report.cell_budget([tuned], rows) == (
+      "120 + 20 FT",
+      "1 + 0.1 FT",
+      "15 + 2 FT",
+  )
+  capped["metrics"]["train_epochs"] = 12.5
+  assert report.cell_budget([capped], rows) == ("300", "1", "12.5")
+  # Capped without a measured epoch count: the config's epochs were not all
+  # trained, so the report does not claim them.
+  assert report.cell_budget([uncounted], rows)[2] == "?"
+  table = report.summary_table(rows)
+  assert (
+      "| av_ft | AV-grade · 1 h + FT | 1 | 120 + 20 FT | 1 + 0.1 FT |" in table
+  )
+
+
+def test_reports_count_distinct_models_not_rows():
+  rows = [
+      _trained("av", 0, "/machine/grid/runs/train_a"),
+      _trained("av_ft", 0, "/machine/grid/runs/train_a/finetune_b"),
+      # The same model re-evaluated by another sweep (influence), and a row
+      # copied from another sweep: no new model.
+      _trained("av_influence", 0, "runs/train_a"),
+      dict(_trained("iou_1", 0, "runs/train_a"), copied_from="grid/av__seed0"),
+      _trained("near", 0, "runs/train_e", range_m=20.0),
+  ]
+  assert run_groups.distinct_models(rows) == (3, 1, 2)
+  assert run_groups.model_key(rows[1]) == "train_a/finetune_b"
+  assert report.models_line(rows) == (
+      "Distinct models among these rows: 3 of 5; 1 rows copied from another "
+      "sweep (`copied_from`), whose models were trained there; 2 rows "
+      "evaluate a model another row here evaluates."
+  )
+
+
+def test_the_published_study_rows_hold_138_models():
+  # Issue 31: 156 rows, 138 models (grid rows copied into the geometric and
+  # quantity sweeps, the influence sweep re-evaluating grid models).
+  root = os.path.join(os.path.dirname(os.path.dirname(__file__)), "results")
+  assert study_findings.models_line(root).startswith(
+      "The 156 rows of these sweeps hold 138 distinct trained models: 18 rows "
+      "evaluate a model another row evaluates (9 of them copied"
+  )

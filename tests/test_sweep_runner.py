@@ -69,6 +69,14 @@ def test_one_row_per_run_with_metrics(finished):
       rows["av_grade__seed0"]["metrics"]["ade"]
   )
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+  # Each phase's budget as it ran (TINY: 1 epoch, fine-tuning 1 epoch).
+  plain = rows["av_grade__seed0"]["metrics"]
+  assert plain["base_train_steps"] == plain["train_steps"] > 0
+  assert plain["train_epochs"] == 1.0 and plain["finetune_steps"] == 0
+  tuned_metrics = rows["av_grade_ft__seed0"]["metrics"]
+  assert tuned_metrics["base_train_steps"] == plain["train_steps"]
+  assert tuned_metrics["finetune_steps"] == tuned_metrics["train_steps"] > 0
+  assert tuned_metrics["finetune_epochs"] == 1.0
   # Each row names its sweep's criteria edition (the current one by default)
   # and the pins file it ran from.
   for row in rows.values():
@@ -234,3 +242,15 @@ def test_summary_table_fits_100_columns_and_keeps_every_figure():
   # A cell name too long for the column takes a line of its own, whole.
   assert entries[1]["cell"] in [line.strip() for line in table.splitlines()]
   assert "passive rear share" in table
+
+
+def test_trained_budget_is_the_phase_s_last_logged_step(tmp_path):
+  (tmp_path / "metrics.jsonl").write_text(
+      '{"phase": "train", "step": 50, "epoch": 0.5, "loss": 3.0}\n'
+      '{"phase": "eval", "step": 93, "epoch": 1.0, "ade": 2.0}\n'
+      '{"phase": "train", "step": 93, "epoch": 1.0, "loss": 2.0}\n'
+      "\n"
+  )
+  assert runner.trained_budget(str(tmp_path), "train") == (93, 1.0)
+  assert runner.trained_budget(str(tmp_path), "finetune") is None
+  assert runner.trained_budget(str(tmp_path / "none"), "train") is None

@@ -464,3 +464,35 @@ def pooled_influence(rows: Iterable[dict]) -> dict | None:
             agents > 0, histogram[key] / agents, np.nan
         )
   return {"runs": runs, **pooled}
+
+
+def model_key(row: dict) -> str | None:
+  """The trained model a row evaluates: its `model_dir` from the last
+  "train_<key>" part on ("train_<key>" or "train_<key>/finetune_<key>"), the
+  same in every sweep that trains or reuses that model (the keys hash the
+  model's training fields); None without a model dir."""
+  parts = str(row.get("model_dir") or "").replace("\\", "/").split("/")
+  starts = [i for i, part in enumerate(parts) if part.startswith("train_")]
+  return "/".join(parts[starts[-1] :]) if starts else None
+
+
+def distinct_models(rows: Sequence[dict]) -> tuple[int, int, int]:
+  """(distinct trained models, rows copied from another sweep, rows that
+  re-evaluate a model another row evaluates) over `rows`.
+
+  A row copied from another sweep (`copied_from`) or sharing its model key
+  with an earlier row (the influence sweep re-evaluating grid models) is no
+  new model; a row without a model dir counts as one model of its own.
+  """
+  seen, models, copied, again = set(), 0, 0, 0
+  for row in rows:
+    key = model_key(row)
+    copied += bool(row.get("copied_from"))
+    if key is None:
+      models += 1
+    elif key in seen:
+      again += 1
+    else:
+      seen.add(key)
+      models += 1
+  return models, copied, again

@@ -80,9 +80,27 @@ def _progress_lines(
   ]
 
 
+def models_line(results_root: str) -> str:
+  """How many distinct models the source sweeps' rows trained, all sweeps
+  together (`run_groups.distinct_models`)."""
+  rows = [
+      row
+      for sweep in source_sweeps()
+      for row in results.read_rows(os.path.join(results_root, sweep))
+  ]
+  models, copied, again = run_groups.distinct_models(rows)
+  return (
+      f"The {len(rows)} rows of these sweeps hold {models} distinct trained "
+      f"models: {again} rows evaluate a model another row evaluates "
+      f"({copied} of them copied from another sweep, the rest re-evaluating "
+      "another sweep's models), and are no new models."
+  )
+
+
 def render_findings(
     read: list[tuple[findings.Finding, str, int]],
     planned: Mapping[str, int] | None = None,
+    models: str = "",
 ) -> str:
   """The page's markdown text.
 
@@ -90,6 +108,7 @@ def render_findings(
     read: `read_findings` of the folder holding the published sweeps.
     planned: runs the study's plan holds per published sweep (None: the page
       does not say whether the study is complete).
+    models: `models_line` of that folder ("" = not said).
   """
   counts = {sweep: rows for _, sweep, rows in read}
   out = [
@@ -111,6 +130,8 @@ def render_findings(
         + " ".join(findings.EDITION_2_CRITERIA.values()),
         "",
     ]
+  if models:
+    out += [models, ""]
   out += _progress_lines(counts, planned)
   out += [
       "| # | finding | the paper | verdict here | read from |",
@@ -136,7 +157,7 @@ def write_findings(
   read = read_findings(results_root)
   if not any(rows for _, _, rows in read):
     return None
-  text = render_findings(read, planned)
+  text = render_findings(read, planned, models_line(results_root))
   path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
   tmp = f"{path}.tmp.{os.getpid()}"
   with open(tmp, "w", encoding="utf-8") as f:

@@ -110,6 +110,7 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
   lines = [
       f"Runs: {len(rows)} in {len(cells)} cells; sweeps: "
       f"{', '.join(sorted({str(r.get('sweep')) for r in rows}))}.",
+      models_line(rows),
       f"Training data: {config('data.train_hours')} h per cell (config "
       f"data.train_hours; measured {metric('train_hours')} h), "
       f"source {config('data.source')}, frame stride {config('data.frame_stride')}.",
@@ -152,6 +153,77 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
         "more seeds (`--config.sweep.seeds`)."
     )
   return lines
+
+
+def models_line(rows: Sequence[dict]) -> str:
+  """How many distinct models the rows trained (`run_groups.distinct_models`):
+  a row copied from another sweep, or re-evaluating another row's model, is
+  no new model."""
+  models, copied, again = run_groups.distinct_models(rows)
+  notes = []
+  if copied:
+    notes.append(
+        f"{copied} rows copied from another sweep (`copied_from`), whose "
+        "models were trained there"
+    )
+  if again:
+    notes.append(f"{again} rows evaluate a model another row here evaluates")
+  line = f"Distinct models among these rows: {models} of {len(rows)}"
+  return line + (f"; {'; '.join(notes)}." if notes else ".")
+
+
+def _metric_or_none(row: dict, name: str):
+  value = (row.get("metrics") or {}).get(name)
+  return value if isinstance(value, (int, float)) else None
+
+
+def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
+  """(SGD steps, training data hours, epochs) of one cell over its seeds, as
+  text; a fine-tuned cell's read "base + fine-tuning FT".
+
+  Steps: the rows' own (`base_train_steps`, `train_steps`); rows made before
+  `base_train_steps` existed give a fine-tuned cell's base steps through the
+  row of its base model among `rows`. Epochs: the rows' measured
+  `train_epochs` / `finetune_epochs`, else the config's epochs (exact for
+  rows without a step cap); "?" where neither is known.
+  """
+  steps_of = {}
+  for row in rows:
+    key = run_groups.model_key(row)
+    if key and "/" not in key and _metric_or_none(row, "train_steps"):
+      steps_of[key] = row["metrics"]["train_steps"]
+
+  def base_steps(row):
+    if _metric_or_none(row, "base_train_steps") is not None:
+      return row["metrics"]["base_train_steps"]
+    if not _config_value(row, "finetune.enabled"):
+      return _metric_or_none(row, "train_steps")
+    key = run_groups.model_key(row) or ""
+    return steps_of.get(key.split("/")[0])
+
+  def epochs(row, phase):
+    measured = _metric_or_none(
+        row, "train_epochs" if phase == "train" else "finetune_epochs"
+    )
+    if measured is not None:
+      return measured
+    if phase == "train" and (_config_value(row, "train.max_steps") or -1) > 0:
+      return None  # a capped run: the config's epochs were not all trained
+    return _config_value(row, f"{phase}.epochs")
+
+  def over(getter):
+    return _over_rows(cell_rows, getter)
+
+  steps = over(base_steps)
+  hours = over(lambda r: _metric_or_none(r, "train_hours"))
+  trained = over(lambda r: epochs(r, "train"))
+  if not all(_config_value(r, "finetune.enabled") for r in cell_rows):
+    return steps, hours, trained
+  return (
+      f"{steps} + {over(lambda r: _metric_or_none(r, 'train_steps'))} FT",
+      f"{hours} + {over(lambda r: _metric_or_none(r, 'finetune_hours'))} FT",
+      f"{trained} + {over(lambda r: epochs(r, 'finetune'))} FT",
+  )
 
 
 def precision_lines(groups: dict) -> list[str]:
@@ -249,18 +321,19 @@ def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
 
 
 def summary_table(rows: Sequence[dict]) -> str:
-  """Markdown table of every cell: seeds and value [95 % interval] of
+  """Markdown table of every cell: seeds, training budget (`cell_budget`:
+  SGD steps, data hours, epochs) and value [95 % interval] of
   `TABLE_METRICS`."""
   settings, cell_rows = {}, {}
   for row in rows:
     settings.setdefault(row["cell"], run_groups.setting_of(row).label())
     cell_rows.setdefault(row["cell"], []).append(row)
   header = (
-      "| cell | setting | seeds | "
+      "| cell | setting | seeds | SGD steps | data [h] | epochs | "
       + " | ".join(label for _, label in TABLE_METRICS)
       + " |"
   )
-  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 3)]
+  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 6)]
   for entry in sorted(results.summarise(list(rows)), key=lambda e: e["cell"]):
     values = []
     for metric, _ in TABLE_METRICS:
@@ -272,9 +345,10 @@ def summary_table(rows: Sequence[dict]) -> str:
               intervals.metric_interval(cell_rows[entry["cell"]], metric)
           )
       )
+    budget = cell_budget(cell_rows[entry["cell"]], rows)
     lines.append(
         f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
-        + " | ".join(values)
+        + " | ".join(list(budget) + values)
         + " |"
     )
   return "\n".join(lines)

@@ -146,6 +146,26 @@ def _finetune(config, dirs: RunDirs) -> float:
   return time.time() - start
 
 
+def trained_budget(model_dir: str, phase: str) -> tuple[int, float] | None:
+  """(SGD steps, epochs) a training phase ("train", "finetune") of a model
+  dir ended at: its last record in metrics.jsonl (`train_loop`), which logs
+  the epoch as steps / steps per epoch; None without one."""
+  path = os.path.join(model_dir, train_loop.METRICS_FILE)
+  if not os.path.exists(path):
+    return None
+  last = None
+  with open(path) as f:
+    for line in f:
+      line = line.strip()
+      if line:
+        record = json.loads(line)
+        if record.get("phase") == phase and "epoch" in record:
+          last = record
+  if last is None:
+    return None
+  return int(last["step"]), float(last["epoch"])
+
+
 def _training_hours(config, finetune: bool) -> float:
   """Hours of driving the (fine-tuning) set holds."""
   return provision.source_hours(
@@ -271,6 +291,16 @@ def execute(
       finetune_hours=finetune_hours,
       train_seconds=train_seconds,
       train_steps=evaluation.get("step"),
+  )
+  # The training budget of each phase as it ran (train_steps above is the
+  # final model's, the fine-tuning's own steps for a fine-tuned row).
+  base = trained_budget(dirs.train, "train")
+  tuned = trained_budget(dirs.finetune, "finetune") if dirs.finetune else None
+  metrics.update(
+      base_train_steps=base[0] if base else None,
+      train_epochs=base[1] if base else None,
+      finetune_steps=tuned[0] if tuned else 0,
+      finetune_epochs=tuned[1] if tuned else 0.0,
   )
   row = {
       "cell": run.cell,
