@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import datetime
-from importlib import metadata
 import json
 import os
 import platform
@@ -38,6 +37,7 @@ from avplan_jax.evaluation import report
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.workflows import run_environment
 from avplan_jax.workflows import study_findings
 from avplan_jax.workflows import sweep_runner as runner
 
@@ -248,22 +248,21 @@ def source_commit(repository: str) -> str:
   return commit + ("+dirty" if dirty else "")
 
 
-# Packages whose release can change what a run computes; a part's line in
-# parts.csv names their versions, since the config identity cannot.
-NUMERIC_PACKAGES = ("jax", "jaxlib", "flax", "optax", "numpy")
-
-
 def machine_description() -> str:
-  """The machine and the numeric stack a part ran on, for parts.csv."""
-  versions = []
-  for package in NUMERIC_PACKAGES:
-    try:
-      versions.append(f"{package} {metadata.version(package)}")
-    except metadata.PackageNotFoundError:
-      versions.append(f"{package} absent")
+  """The machine and the numeric stack a part ran on, for parts.csv: the
+  versions rows record (`run_environment.NUMERIC_PACKAGES`), since the config
+  identity cannot, and the first 12 hex digits of constraints.txt's sha256."""
+  environment = run_environment.environment()
+  versions = [
+      f"{package} {version or 'absent'}"
+      for package, version in environment["packages"].items()
+  ]
+  sha = environment["constraints_sha256"]
   return (
       f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
-      f"python {platform.python_version()}, " + ", ".join(versions)
+      f"python {environment['python']}, "
+      + ", ".join(versions)
+      + f", constraints {sha[:12] if sha else 'absent'}"
   )
 
 
