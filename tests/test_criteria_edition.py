@@ -192,6 +192,15 @@ def test_a_report_reads_not_measurable_when_av_grade_leaves_the_route():
       "reference over 3 seed(s), more than 50 %: its closed-loop checks are "
       f'"{NOT_MEASURABLE}".'
   ) in lines
+  # Each cell's closed-loop reach, pooled over its 3 seeds (800 simulated
+  # steps each).
+  assert any(
+      line.startswith(
+          "| rfull_f360 | AV-grade · 1 h | 3 | 120 | 1 | 15 | "
+          "18 of 30 (60 %) | 2400 | "
+      )
+      for line in lines
+  )
   # The ADE checks are measured: the findings stay inconclusive.
   assert "| 1 | Range | inconclusive |" in lines
   # At 5 of 10 scenes per seed the rule does not fire.
@@ -206,6 +215,7 @@ def test_a_report_reads_not_measurable_when_av_grade_leaves_the_route():
 def test_reports_say_which_criteria_are_new_in_the_edition():
   rows = [r for g in _grid(2).values() for r in g.rows]
   first = sweep_report.render_report(rows, [], "/tmp/grid")
+  assert "scenes ending off the reference" not in first
   assert (
       "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; "
       "the same for every sweep and scale. Lower is better for every metric."

@@ -320,20 +320,46 @@ def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
   return "\n".join(lines)
 
 
-def summary_table(rows: Sequence[dict]) -> str:
+def closed_loop_reach(cell_rows: Sequence[dict]) -> tuple[str, str]:
+  """(scenes ending off the reference "k of n (x %)", simulated steps) of a
+  cell, summed over its seeds: where closed loop measures something
+  (`measurability`); "n/a" without closed-loop counts."""
+  ended, scenes = measurability.off_reference_share(cell_rows)
+  simulated = [
+      steps
+      for steps in (_metric_or_none(r, "simulated_steps") for r in cell_rows)
+      if steps is not None
+  ]
+  share = (
+      f"{ended} of {scenes} ({fmt(100.0 * ended / scenes)} %)"
+      if scenes
+      else "n/a"
+  )
+  return share, (f"{int(sum(simulated))}" if simulated else "n/a")
+
+
+def summary_table(
+    rows: Sequence[dict], edition: int = findings.FIRST_EDITION
+) -> str:
   """Markdown table of every cell: seeds, training budget (`cell_budget`:
-  SGD steps, data hours, epochs) and value [95 % interval] of
-  `TABLE_METRICS`."""
+  SGD steps, data hours, epochs), under edition 2 its closed-loop reach
+  (`closed_loop_reach`), and value [95 % interval] of `TABLE_METRICS`."""
   settings, cell_rows = {}, {}
   for row in rows:
     settings.setdefault(row["cell"], run_groups.setting_of(row).label())
     cell_rows.setdefault(row["cell"], []).append(row)
+  reach = edition != findings.FIRST_EDITION
   header = (
       "| cell | setting | seeds | SGD steps | data [h] | epochs | "
+      + (
+          "scenes ending off the reference | simulated steps | "
+          if reach
+          else ""
+      )
       + " | ".join(label for _, label in TABLE_METRICS)
       + " |"
   )
-  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 6)]
+  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 6 + 2 * reach)]
   for entry in sorted(results.summarise(list(rows)), key=lambda e: e["cell"]):
     values = []
     for metric, _ in TABLE_METRICS:
@@ -345,10 +371,12 @@ def summary_table(rows: Sequence[dict]) -> str:
               intervals.metric_interval(cell_rows[entry["cell"]], metric)
           )
       )
-    budget = cell_budget(cell_rows[entry["cell"]], rows)
+    budget = list(cell_budget(cell_rows[entry["cell"]], rows))
+    if reach:
+      budget += closed_loop_reach(cell_rows[entry["cell"]])
     lines.append(
         f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
-        + " | ".join(list(budget) + values)
+        + " | ".join(budget + values)
         + " |"
     )
   return "\n".join(lines)
@@ -433,7 +461,7 @@ def render_report(
           grid_markdown(groups, metric, finetune),
           "",
       ]
-  out += ["## All cells", "", summary_table(rows), ""]
+  out += ["## All cells", "", summary_table(rows, edition), ""]
   if figure_paths:
     out += ["## Figures", ""]
     for path in figure_paths:
