@@ -150,3 +150,23 @@ def test_a_published_cell_reads_one_interval_on_every_page():
   assert shown("range_20m_fov_70") == "0.0008622 [0.0005466, 0.001294]"
   assert reference.startswith(shown("range_full_fov_360"))
   assert "[0, " not in read["finetune"].table
+
+
+def test_a_second_edition_page_names_its_new_criteria(tmp_path):
+  # A flat grid (every check holds 0), its rows made by an edition-2 sweep.
+  grid = _grid({20.0: 1.0, 40.0: 1.0, 60.0: 1.0, math.inf: 1.0})
+  sweep_rows.write_rows(tmp_path / "first" / "quality_grid", grid)
+  first = open(study_findings.write_findings(str(tmp_path / "first"))).read()
+  for row in grid:
+    row[findings.ROW_EDITION_FIELD] = findings.CRITERIA_EDITION
+  sweep_rows.write_rows(tmp_path / "second" / "quality_grid", grid)
+  second = open(study_findings.write_findings(str(tmp_path / "second"))).read()
+  assert "Criteria edition" not in first and "no effect larger" not in first
+  assert findings.criteria_note(findings.CRITERIA_EDITION) in second
+  for text in findings.EDITION_2_CRITERIA.values():
+    assert text in second
+  # Its inconclusive checks state what they could have detected.
+  assert "→ inconclusive (interval holds 0; no effect larger than" in second
+  assert (
+      "The 48 rows of these sweeps hold 48 distinct trained models.\n" in second
+  )

@@ -89,11 +89,13 @@ def models_line(results_root: str) -> str:
       for row in results.read_rows(os.path.join(results_root, sweep))
   ]
   models, copied, again = run_groups.distinct_models(rows)
-  return (
-      f"The {len(rows)} rows of these sweeps hold {models} distinct trained "
-      f"models: {again} rows evaluate a model another row evaluates "
-      f"({copied} of them copied from another sweep, the rest re-evaluating "
-      "another sweep's models), and are no new models."
+  line = f"The {len(rows)} rows of these sweeps hold {models} distinct trained models"
+  if not again:
+    return line + "."
+  return line + (
+      f": {again} rows evaluate a model another row evaluates ({copied} of "
+      "them copied from another sweep, the rest re-evaluating another "
+      "sweep's models), and are no new models."
   )
 
 
