@@ -13,8 +13,10 @@ import pytest
 from avplan_jax import config_identity
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.evaluation import report
+from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.workflows import run_environment
 from avplan_jax.workflows import sweep_runner as runner
 from tests.tiny_sweep import tiny_sweep
 
@@ -68,6 +70,48 @@ def test_one_row_per_run_with_metrics(finished):
       rows["av_grade__seed0"]["metrics"]["ade"]
   )
   assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+  # Each phase's budget as it ran (TINY: 1 epoch, fine-tuning 1 epoch).
+  plain = rows["av_grade__seed0"]["metrics"]
+  assert plain["base_train_steps"] == plain["train_steps"] > 0
+  assert plain["train_epochs"] == 1.0 and plain["finetune_steps"] == 0
+  tuned_metrics = rows["av_grade_ft__seed0"]["metrics"]
+  assert tuned_metrics["base_train_steps"] == plain["train_steps"]
+  assert tuned_metrics["finetune_steps"] == tuned_metrics["train_steps"] > 0
+  assert tuned_metrics["finetune_epochs"] == 1.0
+  # Each row names its sweep's criteria edition (the current one by default)
+  # and the pins file it ran from.
+  for row in rows.values():
+    assert row["criteria_edition"] == findings.CRITERIA_EDITION
+    environment = row["environment"]
+    assert environment["constraints_sha256"] == run_environment.file_sha256(
+        run_environment.CONSTRAINTS_FILE
+    )
+    assert len(environment["constraints_sha256"]) == 64
+    assert environment["packages"]["jax"]
+
+
+def test_a_reused_row_takes_its_sweeps_criteria_edition(
+    finished, tmp_path, monkeypatch
+):
+  config, workdir, _ = finished
+  workdir = str(shutil.copytree(workdir, tmp_path / "work"))
+
+  def fail(*args, **kwargs):
+    raise AssertionError("a finished sweep must not train again")
+
+  monkeypatch.setattr(runner.train_loop, "train_and_evaluate", fail)
+  monkeypatch.setattr(runner.train_loop, "finetune", fail)
+  first = apply_overrides(config, {"sweep.criteria_edition": 1})
+  before = {r["run"]: r for r in results.read_rows(workdir)}
+  runner.run_sweep(first, workdir, write_report=False)
+  after = {r["run"]: r for r in results.read_rows(workdir)}
+  assert {r["criteria_edition"] for r in after.values()} == {1}
+  for name, row in after.items():  # the numbers are the rows' own
+    assert row["metrics"] == before[name]["metrics"]
+  with pytest.raises(ValueError, match="criteria edition 3"):
+    runner.run_sweep(
+        apply_overrides(config, {"sweep.criteria_edition": 3}), workdir
+    )
 
 
 def test_base_model_trained_once_and_shared(finished):
@@ -227,3 +271,15 @@ def test_a_row_of_an_earlier_edition_is_never_taken_for_todays(tmp_path):
       results.result_path(workdir, run.name),
   )
   assert runner.finished_row(workdir, run)["metrics"] == {"ade": 1.0}
+
+
+def test_trained_budget_is_the_phase_s_last_logged_step(tmp_path):
+  (tmp_path / "metrics.jsonl").write_text(
+      '{"phase": "train", "step": 50, "epoch": 0.5, "loss": 3.0}\n'
+      '{"phase": "eval", "step": 93, "epoch": 1.0, "ade": 2.0}\n'
+      '{"phase": "train", "step": 93, "epoch": 1.0, "loss": 2.0}\n'
+      "\n"
+  )
+  assert runner.trained_budget(str(tmp_path), "train") == (93, 1.0)
+  assert runner.trained_budget(str(tmp_path), "finetune") is None
+  assert runner.trained_budget(str(tmp_path / "none"), "train") is None

@@ -41,7 +41,9 @@ def source_sweeps() -> list[str]:
 def read_findings(
     results_root: str,
 ) -> list[tuple[findings.Finding, str, int]]:
-  """(finding, source sweep, rows it was read from) for each of the six."""
+  """(finding, source sweep, rows it was read from) for each of the six,
+  each judged by the criteria edition of its sweep's rows
+  (`findings.rows_edition`)."""
   rows_of = {
       sweep: results.read_rows(os.path.join(results_root, sweep))
       for sweep in source_sweeps()
@@ -49,7 +51,10 @@ def read_findings(
   out = []
   for _, check, sweep in SOURCES:
     rows = rows_of[sweep]
-    out.append((check(run_groups.group_by_setting(rows)), sweep, len(rows)))
+    finding = check(
+        run_groups.group_by_setting(rows), findings.rows_edition(rows)
+    )
+    out.append((finding, sweep, len(rows)))
   return out
 
 
@@ -75,9 +80,29 @@ def _progress_lines(
   ]
 
 
+def models_line(results_root: str) -> str:
+  """How many distinct models the source sweeps' rows trained, all sweeps
+  together (`run_groups.distinct_models`)."""
+  rows = [
+      row
+      for sweep in source_sweeps()
+      for row in results.read_rows(os.path.join(results_root, sweep))
+  ]
+  models, copied, again = run_groups.distinct_models(rows)
+  line = f"The {len(rows)} rows of these sweeps hold {models} distinct trained models"
+  if not again:
+    return line + "."
+  return line + (
+      f": {again} rows evaluate a model another row evaluates ({copied} of "
+      "them copied from another sweep, the rest re-evaluating another "
+      "sweep's models), and are no new models."
+  )
+
+
 def render_findings(
     read: list[tuple[findings.Finding, str, int]],
     planned: Mapping[str, int] | None = None,
+    models: str = "",
 ) -> str:
   """The page's markdown text.
 
@@ -85,6 +110,7 @@ def render_findings(
     read: `read_findings` of the folder holding the published sweeps.
     planned: runs the study's plan holds per published sweep (None: the page
       does not say whether the study is complete).
+    models: `models_line` of that folder ("" = not said).
   """
   counts = {sweep: rows for _, sweep, rows in read}
   out = [
@@ -98,6 +124,16 @@ def render_findings(
       "scale, precision and every cell.",
       "",
   ]
+  edition = max(finding.edition for finding, _, _ in read)
+  if edition != findings.FIRST_EDITION:
+    out += [
+        findings.criteria_note(edition)
+        + " The new criteria: "
+        + " ".join(findings.EDITION_2_CRITERIA.values()),
+        "",
+    ]
+  if models:
+    out += [models, ""]
   out += _progress_lines(counts, planned)
   out += [
       "| # | finding | the paper | verdict here | read from |",
@@ -123,7 +159,7 @@ def write_findings(
   read = read_findings(results_root)
   if not any(rows for _, _, rows in read):
     return None
-  text = render_findings(read, planned)
+  text = render_findings(read, planned, models_line(results_root))
   path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
   tmp = f"{path}.tmp.{os.getpid()}"
   with open(tmp, "w", encoding="utf-8") as f:

@@ -9,6 +9,12 @@ half-width and the collisions it saw), the fixed verdict criteria
 checks (95 % intervals, `intervals`) and verdict, the findings the rows cannot
 test and why, the range x FoV grid, the summary of every cell (none is left
 out) and the figures (`sweep_figures`). A single-seed number says "1 seed".
+
+The verdicts follow the criteria edition the rows name (`findings.rows_edition`;
+rows made before editions existed are edition 1's, and their report is as it
+was). Under edition 2 the report also says which criteria are new in it, how
+many of the AV-grade cell's scenes end off the reference (`measurability`), and
+each inconclusive check's minimum detectable effect.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from typing import Callable, Sequence
 from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import intervals
+from avplan_jax.sweeps import measurability
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
 from avplan_jax.sweeps.findings import fmt, fmt_interval
@@ -103,6 +110,7 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
   lines = [
       f"Runs: {len(rows)} in {len(cells)} cells; sweeps: "
       f"{', '.join(sorted({str(r.get('sweep')) for r in rows}))}.",
+      models_line(rows),
       f"Training data: {config('data.train_hours')} h per cell (config "
       f"data.train_hours; measured {metric('train_hours')} h), "
       f"source {config('data.source')}, frame stride {config('data.frame_stride')}.",
@@ -147,6 +155,77 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
   return lines
 
 
+def models_line(rows: Sequence[dict]) -> str:
+  """How many distinct models the rows trained (`run_groups.distinct_models`):
+  a row copied from another sweep, or re-evaluating another row's model, is
+  no new model."""
+  models, copied, again = run_groups.distinct_models(rows)
+  notes = []
+  if copied:
+    notes.append(
+        f"{copied} rows copied from another sweep (`copied_from`), whose "
+        "models were trained there"
+    )
+  if again:
+    notes.append(f"{again} rows evaluate a model another row here evaluates")
+  line = f"Distinct models among these rows: {models} of {len(rows)}"
+  return line + (f"; {'; '.join(notes)}." if notes else ".")
+
+
+def _metric_or_none(row: dict, name: str):
+  value = (row.get("metrics") or {}).get(name)
+  return value if isinstance(value, (int, float)) else None
+
+
+def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
+  """(SGD steps, training data hours, epochs) of one cell over its seeds, as
+  text; a fine-tuned cell's read "base + fine-tuning FT".
+
+  Steps: the rows' own (`base_train_steps`, `train_steps`); rows made before
+  `base_train_steps` existed give a fine-tuned cell's base steps through the
+  row of its base model among `rows`. Epochs: the rows' measured
+  `train_epochs` / `finetune_epochs`, else the config's epochs (exact for
+  rows without a step cap); "?" where neither is known.
+  """
+  steps_of = {}
+  for row in rows:
+    key = run_groups.model_key(row)
+    if key and "/" not in key and _metric_or_none(row, "train_steps"):
+      steps_of[key] = row["metrics"]["train_steps"]
+
+  def base_steps(row):
+    if _metric_or_none(row, "base_train_steps") is not None:
+      return row["metrics"]["base_train_steps"]
+    if not _config_value(row, "finetune.enabled"):
+      return _metric_or_none(row, "train_steps")
+    key = run_groups.model_key(row) or ""
+    return steps_of.get(key.split("/")[0])
+
+  def epochs(row, phase):
+    measured = _metric_or_none(
+        row, "train_epochs" if phase == "train" else "finetune_epochs"
+    )
+    if measured is not None:
+      return measured
+    if phase == "train" and (_config_value(row, "train.max_steps") or -1) > 0:
+      return None  # a capped run: the config's epochs were not all trained
+    return _config_value(row, f"{phase}.epochs")
+
+  def over(getter):
+    return _over_rows(cell_rows, getter)
+
+  steps = over(base_steps)
+  hours = over(lambda r: _metric_or_none(r, "train_hours"))
+  trained = over(lambda r: epochs(r, "train"))
+  if not all(_config_value(r, "finetune.enabled") for r in cell_rows):
+    return steps, hours, trained
+  return (
+      f"{steps} + {over(lambda r: _metric_or_none(r, 'train_steps'))} FT",
+      f"{hours} + {over(lambda r: _metric_or_none(r, 'finetune_hours'))} FT",
+      f"{trained} + {over(lambda r: epochs(r, 'finetune'))} FT",
+  )
+
+
 def precision_lines(groups: dict) -> list[str]:
   """How precise the evaluation is: the AV-grade model's (fewest hours) ADE
   interval half-width and the collisions it saw, or why they are unknown."""
@@ -180,13 +259,39 @@ def precision_lines(groups: dict) -> list[str]:
   return lines
 
 
-def criteria_lines() -> list[str]:
-  """The verdict criteria, as fixed in `findings` (the same for every sweep)."""
-  lines = [
-      f"**{findings.CLAIMS[key][0]}.** {text}"
-      for key, text in findings.CRITERIA.items()
+def criteria_lines(edition: int = findings.FIRST_EDITION) -> list[str]:
+  """The verdict criteria of `edition`, as fixed in `findings` (the same for
+  every sweep); edition 2 lists its new criteria after edition 1's."""
+  return findings.criteria_items(edition)
+
+
+def measurability_lines(groups: dict) -> list[str]:
+  """Edition 2: whether the sweep's closed-loop checks can measure anything,
+  by the share of the AV-grade cell's scenes (fewest hours) that end off the
+  reference (`measurability`)."""
+  av = [
+      g
+      for s, g in groups.items()
+      if s.perception.is_av_grade and not s.finetune
   ]
-  return lines + [findings.COMBINE_RULE]
+  if not av:
+    return []
+  group = min(av, key=lambda g: g.setting.train_hours)
+  ended, scenes = measurability.off_reference_share(group.rows)
+  if not scenes:
+    return ["AV-grade model: no closed-loop stop counts in these rows."]
+  limit = f"{100 * measurability.MAX_OFF_REFERENCE_SHARE:g} %"
+  consequence = (
+      f'more than {limit}: its closed-loop checks are "'
+      f'{findings.NOT_MEASURABLE}"'
+      if measurability.not_measurable_reason(group.rows)
+      else f"at most {limit}: its closed-loop checks are judged"
+  )
+  return [
+      f"AV-grade model ({group.setting.train_hours:g} h): {ended} of "
+      f"{scenes} closed-loop scenes ({fmt(100.0 * ended / scenes)} %) end "
+      f"off the reference over {len(group.rows)} seed(s), {consequence}."
+  ]
 
 
 def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
@@ -215,19 +320,46 @@ def grid_markdown(groups: dict, metric: str, finetune: bool = False) -> str:
   return "\n".join(lines)
 
 
-def summary_table(rows: Sequence[dict]) -> str:
-  """Markdown table of every cell: seeds and value [95 % interval] of
-  `TABLE_METRICS`."""
+def closed_loop_reach(cell_rows: Sequence[dict]) -> tuple[str, str]:
+  """(scenes ending off the reference "k of n (x %)", simulated steps) of a
+  cell, summed over its seeds: where closed loop measures something
+  (`measurability`); "n/a" without closed-loop counts."""
+  ended, scenes = measurability.off_reference_share(cell_rows)
+  simulated = [
+      steps
+      for steps in (_metric_or_none(r, "simulated_steps") for r in cell_rows)
+      if steps is not None
+  ]
+  share = (
+      f"{ended} of {scenes} ({fmt(100.0 * ended / scenes)} %)"
+      if scenes
+      else "n/a"
+  )
+  return share, (f"{int(sum(simulated))}" if simulated else "n/a")
+
+
+def summary_table(
+    rows: Sequence[dict], edition: int = findings.FIRST_EDITION
+) -> str:
+  """Markdown table of every cell: seeds, training budget (`cell_budget`:
+  SGD steps, data hours, epochs), under edition 2 its closed-loop reach
+  (`closed_loop_reach`), and value [95 % interval] of `TABLE_METRICS`."""
   settings, cell_rows = {}, {}
   for row in rows:
     settings.setdefault(row["cell"], run_groups.setting_of(row).label())
     cell_rows.setdefault(row["cell"], []).append(row)
+  reach = edition != findings.FIRST_EDITION
   header = (
-      "| cell | setting | seeds | "
+      "| cell | setting | seeds | SGD steps | data [h] | epochs | "
+      + (
+          "scenes ending off the reference | simulated steps | "
+          if reach
+          else ""
+      )
       + " | ".join(label for _, label in TABLE_METRICS)
       + " |"
   )
-  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 3)]
+  lines = [header, "|" + "---|" * (len(TABLE_METRICS) + 6 + 2 * reach)]
   for entry in sorted(results.summarise(list(rows)), key=lambda e: e["cell"]):
     values = []
     for metric, _ in TABLE_METRICS:
@@ -239,9 +371,12 @@ def summary_table(rows: Sequence[dict]) -> str:
               intervals.metric_interval(cell_rows[entry["cell"]], metric)
           )
       )
+    budget = list(cell_budget(cell_rows[entry["cell"]], rows))
+    if reach:
+      budget += closed_loop_reach(cell_rows[entry["cell"]])
     lines.append(
         f"| {entry['cell']} | {settings[entry['cell']]} | {entry['seeds']} | "
-        + " | ".join(values)
+        + " | ".join(budget + values)
         + " |"
     )
   return "\n".join(lines)
@@ -266,7 +401,8 @@ def render_report(
       else f"`{rows_dir}/` (relative to this report)"
   )
   groups = run_groups.group_by_setting(rows)
-  results_list = findings.all_findings(groups)
+  edition = findings.rows_edition(rows)
+  results_list = findings.all_findings(groups, edition)
   tested = [f for f in results_list if f.verdict is not None]
   untested = [f for f in results_list if f.verdict is None]
   out = [
@@ -282,15 +418,16 @@ def render_report(
   out += [f"- {line}" for line in scale_lines(rows)]
   out += ["", "## Precision of the evaluation", ""]
   out += [f"- {line}" for line in precision_lines(groups)]
+  if edition != findings.FIRST_EDITION:
+    out += [f"- {line}" for line in measurability_lines(groups)]
   out += [
       "",
       "## Verdict criteria",
       "",
-      "Fixed in `avplan_jax/sweeps/findings.py` before any result was seen; the "
-      "same for every sweep and scale. Lower is better for every metric.",
+      findings.criteria_note(edition),
       "",
   ]
-  out += [f"- {line}" for line in criteria_lines()]
+  out += [f"- {line}" for line in criteria_lines(edition)]
   out += ["", "## Findings", ""]
   if tested:
     out += ["| # | finding | verdict |", "|---|---|---|"]
@@ -324,7 +461,7 @@ def render_report(
           grid_markdown(groups, metric, finetune),
           "",
       ]
-  out += ["## All cells", "", summary_table(rows), ""]
+  out += ["## All cells", "", summary_table(rows, edition), ""]
   if figure_paths:
     out += ["## Figures", ""]
     for path in figure_paths:
