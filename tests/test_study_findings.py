@@ -170,3 +170,17 @@ def test_a_second_edition_page_names_its_new_criteria(tmp_path):
   assert (
       "The 48 rows of these sweeps hold 48 distinct trained models.\n" in second
   )
+
+
+def test_the_page_says_its_rows_are_first_edition_only_while_they_are(
+    tmp_path,
+):
+  grid = _grid({20.0: 1.0, 40.0: 1.0, 60.0: 1.0, math.inf: 1.0})
+  sweep_rows.write_rows(tmp_path / "second" / "quality_grid", grid)
+  for row in grid:
+    row.pop("edition", None)  # made before rows named their edition
+  sweep_rows.write_rows(tmp_path / "first" / "quality_grid", grid)
+  first = open(study_findings.write_findings(str(tmp_path / "first"))).read()
+  second = open(study_findings.write_findings(str(tmp_path / "second"))).read()
+  assert study_findings.FIRST_EDITION_NOTE in first
+  assert study_findings.FIRST_EDITION_NOTE not in second

@@ -99,10 +99,31 @@ def models_line(results_root: str) -> str:
   )
 
 
+# Said on the page while its rows come from the first edition's code.
+FIRST_EDITION_NOTE = (
+    "These rows are the study's first edition: they predate the second "
+    "edition's change of code (new rasters and targets, and a config identity "
+    "without the logging and checkpoint cadence), so they are kept as made and "
+    "checked for their integrity only (`avplan_jax/sweeps/results.py`, "
+    "`EDITION`)."
+)
+
+
+def edition_line(results_root: str) -> str:
+  """`FIRST_EDITION_NOTE` if a source sweep's row was made by the first
+  edition's code (`results.row_edition`), else ""."""
+  for sweep in source_sweeps():
+    for row in results.read_rows(os.path.join(results_root, sweep)):
+      if results.row_edition(row) == results.FIRST_EDITION:
+        return FIRST_EDITION_NOTE
+  return ""
+
+
 def render_findings(
     read: list[tuple[findings.Finding, str, int]],
     planned: Mapping[str, int] | None = None,
     models: str = "",
+    code_edition: str = "",
 ) -> str:
   """The page's markdown text.
 
@@ -111,6 +132,7 @@ def render_findings(
     planned: runs the study's plan holds per published sweep (None: the page
       does not say whether the study is complete).
     models: `models_line` of that folder ("" = not said).
+    code_edition: `edition_line` of that folder ("" = not said).
   """
   counts = {sweep: rows for _, sweep, rows in read}
   out = [
@@ -135,6 +157,8 @@ def render_findings(
   if models:
     out += [models, ""]
   out += _progress_lines(counts, planned)
+  if code_edition:
+    out += [code_edition, ""]
   out += [
       "| # | finding | the paper | verdict here | read from |",
       "|---|---|---|---|---|",
@@ -159,7 +183,9 @@ def write_findings(
   read = read_findings(results_root)
   if not any(rows for _, _, rows in read):
     return None
-  text = render_findings(read, planned, models_line(results_root))
+  text = render_findings(
+      read, planned, models_line(results_root), edition_line(results_root)
+  )
   path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
   tmp = f"{path}.tmp.{os.getpid()}"
   with open(tmp, "w", encoding="utf-8") as f:
