@@ -582,6 +582,71 @@ def test_a_one_pixel_line_lights_every_column_and_row_it_crosses(angle):
     assert lit[row].any(), row
 
 
+def mitred_stroke_pieces(points, width):
+  """Convex quads (raster coords) of a mitred stroke of a 3-point polyline."""
+  points = np.asarray(points, np.float64)
+  direction = np.diff(points, axis=0)
+  direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+  normal = np.stack([-direction[:, 1], direction[:, 0]], -1) * width / 2
+  bisector = normal[0] + normal[1]
+  # The mitre reaches width / 2 from both segments: its projection on either
+  # normal is that normal.
+  mitre = bisector * (normal[0] @ normal[0]) / (bisector @ normal[0])
+  first, middle, last = points
+  return [
+      [first + normal[0], middle + mitre, middle - mitre, first - normal[0]],
+      [middle + mitre, last + normal[1], last - normal[1], middle - mitre],
+  ]
+
+
+@pytest.mark.parametrize("width_px", [1.0, 0.5])
+def test_boundary_strokes_have_exact_coverage_through_a_bend(width_px):
+  # Two boundaries of 3 valid points (of 4) with a 60 degree bend, each line
+  # a mitred stroke: no overlap inside the bend, no gap outside it (segment
+  # rectangles would leave about width^2 * 1.05 / 8 px^2 uncovered there).
+  size = (64, 64)
+  params = rasterize.RasterParams(
+      raster_size=size,
+      pixel_size=1.0,
+      map_layers=True,
+      map_coverage=True,
+      lane_line_width_px=width_px,
+  )
+  bend = np.float32(
+      [[0.3, 10.2], [10.3, 10.2], [15.3, 10.2 + 10.0 * np.sin(np.pi / 3)]]
+  )
+  left = np.zeros((1, 4, 2), np.float32)
+  left[0, :3] = bend
+  lane_map = scene_factory.empty_map(num_lanes=1, lane_points=4).replace(
+      lane_left=left,
+      lane_right=left - np.float32([0.0, 12.7]),
+      lane_valid=np.arange(4)[None] < 3,
+  )
+  channels = rasterize.num_channels(params)
+  summed = raster_scanline.coverage(
+      [
+          raster_scanline.polygon_differences(
+              raster_map.boundary_strokes(lane_map, params),
+              40,
+              size,
+              channels,
+          )
+      ],
+      size,
+      channels,
+  )
+  lines = channel(summed, params, "lane_boundaries")
+  expected = np.zeros((64, 64))
+  for side in (bend, bend - np.float32([0.0, 12.7])):
+    # Ego (x, y) -> raster (u, v) = (16 + x, 32 - y) at 1 m per pixel.
+    points = np.stack([16 + side[:, 0], 32 - side[:, 1]], -1)
+    for piece in mitred_stroke_pieces(points, width_px):
+      expected += exact_coverage(piece, size)
+  np.testing.assert_allclose(
+      lines / raster_scanline.COVERAGE_SCALE, expected, atol=EXACT
+  )
+
+
 @pytest.mark.parametrize(
     "state, lit",
     [

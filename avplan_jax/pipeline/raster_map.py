@@ -1,13 +1,21 @@
-"""Map elements of a `Sample` as raster polygons: lane quads, lines, crosswalks.
+"""Map elements of a `Sample` as raster polygons: lanes, lines, crosswalks.
 
-A lane chunk of P points is drawn as its P - 1 quads (left_i, left_i+1,
-right_i+1, right_i), each into the channel of the lane's light state; the
-drivable area is the union of all of them (formed after rasterization, see
-`rasterize`). Boundary lines are thin rectangles along each boundary segment,
-exactly as long as it: consecutive segments of a straight boundary abut without
-overlap, so the line's coverage is even along it (at a bend of angle a the
-rectangles overlap on the inside and leave a gap outside, each of about
-width^2 * a / 8).
+Two forms, one per way of drawing the map (`RasterParams.map_coverage`):
+
+- Exact coverage (`lane_outlines`, `boundary_strokes`): a lane chunk of P
+  points is one polygon (left boundary forward, right one back) in the channel
+  of its light state; each boundary is one stroke polygon, its points offset by
+  half the line width to either side (mitred joins), so the line's coverage is
+  even along it and through its bends. Each has 2P edges, where the chunk's
+  quads and segment rectangles have 4 (P - 1) (the cost is per edge and pixel
+  column, see `raster_pairs`).
+- Centre sampling (`lane_quads`, `boundary_lines`): the chunk's P - 1 quads
+  (left_i, left_i+1, right_i+1, right_i) and a thin rectangle along each
+  boundary segment, exactly as long as it (at a bend of angle a consecutive
+  rectangles overlap inside and leave a gap outside, each of about
+  width^2 * a / 8). Small shapes keep `raster_centre_runs`' windows narrow.
+
+Either way the drivable area is the union of all lanes (see `rasterize`).
 """
 
 from __future__ import annotations
@@ -133,27 +141,109 @@ def crosswalk_polygons(
   )
 
 
-def lane_quad_edges(
-    lane_map: structs.MapPolylines, params: rp.RasterParams
-) -> raster_scanline.Edges:
-  """`raster_scanline.Edges` (M, P - 1, 4) of the lane quads, shared ones off.
+# Mitres of boundary strokes are at most this many half widths long: sharper
+# joins than ~120 degrees are cut back (lane boundaries bend far less).
+_MITRE_LIMIT = 2.0
 
-  Quad i's edge (left_i+1, right_i+1) is quad i + 1's edge (right_i+1,
-  left_i+1) run backwards: where both quads draw into the lane's channel with
-  the same winding, their entries are exact opposites (the same points, the
-  opposite weight) and add up to nothing, so both get weight 0. That drops
-  over half of the quads' (edge, column) pairs (the cross edges span the
-  lane) and leaves the integer coverage the same to the bit.
+
+def _outline(forward, backward, valid):
+  """Polygons (...) of 2P vertices: `forward` points in order, then `backward`.
+
+  Args:
+    forward, backward: (..., P, 2) the two sides of a strip.
+    valid: (..., P) bool prefix of valid points.
+
+  Returns:
+    (vertices (..., 2P, 2), vertex_valid (..., 2P) prefix): the first n
+    forward points, then the first n backward points in reverse (n valid
+    points); no vertex is valid where n < 2.
   """
-  quads = lane_quads(lane_map, params)
-  edges = raster_scanline.polygon_edges(
-      quads.vertices,
-      quads.vertex_valid,
-      quads.channel,
-      rp.num_channels(params),
+  points = valid.shape[-1]
+  count = jnp.sum(valid, axis=-1, keepdims=True)  # (..., 1)
+  slot = jnp.arange(2 * points, dtype=jnp.int32)
+  index = jnp.where(slot < count, slot, points + 2 * count - 1 - slot)
+  index = jnp.clip(index, 0, 2 * points - 1)
+  both = jnp.concatenate([forward, backward], axis=-2)
+  vertices = jnp.take_along_axis(both, index[..., None], axis=-2)
+  vertex_valid = (slot < 2 * count) & (count >= 2)
+  return vertices, vertex_valid
+
+
+def lane_outlines(
+    lane_map: structs.MapPolylines, params: rp.RasterParams
+) -> raster_scanline.Polygons:
+  """One polygon per unbatched lane chunk: left boundary, then right reversed.
+
+  Returns:
+    `raster_scanline.Polygons` (M,) of 2P vertices in the lane's channel (see
+    `lane_state_channel`), -1 for chunks of fewer than 2 valid points. Its
+    coverage is that of the chunk's `lane_quads` where those all wind the
+    same way (their shared edges cancel).
+  """
+  vertices, vertex_valid = _outline(
+      rp.ego_to_pixel(lane_map.lane_left, params),
+      rp.ego_to_pixel(lane_map.lane_right, params),
+      lane_map.lane_valid,
   )
-  ahead, behind = edges.weight[:, :-1, 1], edges.weight[:, 1:, 3]
-  shared = (ahead != 0) & (ahead == -behind)
-  weight = edges.weight.at[:, :-1, 1].set(jnp.where(shared, 0, ahead))
-  weight = weight.at[:, 1:, 3].set(jnp.where(shared, 0, behind))
-  return edges._replace(weight=weight)
+  channel = lane_state_channel(lane_map.lane_state, params)
+  return raster_scanline.Polygons(
+      vertices=vertices,
+      vertex_valid=vertex_valid,
+      channel=jnp.where(vertex_valid[:, 0], channel, -1),
+  )
+
+
+def _mitre_offsets(points, valid, half_width):
+  """(..., P, 2) offsets of a polyline's points to one side of its stroke.
+
+  Each point moves along the mean normal of its two segments, by half_width
+  / cos(half the turn) (a mitred join; the ends and points next to a
+  zero-length segment take their one segment's normal), so the offset sides
+  stay half_width from the segments.
+  """
+  segment = points[..., 1:, :] - points[..., :-1, :]
+  length = jnp.linalg.norm(segment, axis=-1, keepdims=True)
+  has_length = (length > 0) & (valid[..., 1:, None] & valid[..., :-1, None])
+  normal = jnp.where(
+      has_length,
+      jnp.stack([-segment[..., 1], segment[..., 0]], -1)
+      / jnp.where(has_length, length, 1.0),
+      0.0,
+  )
+  pad = jnp.zeros_like(normal[..., :1, :])
+  before = jnp.concatenate([pad, normal], axis=-2)  # segment ending here
+  after = jnp.concatenate([normal, pad], axis=-2)  # segment starting here
+  before_missing = jnp.all(before == 0, axis=-1, keepdims=True)
+  after_missing = jnp.all(after == 0, axis=-1, keepdims=True)
+  before = jnp.where(before_missing, after, before)
+  after = jnp.where(after_missing, before, after)
+  cosine_sum = 1.0 + jnp.sum(before * after, axis=-1, keepdims=True)
+  # |before + after| / (1 + cos) = 1 / cos(turn / 2) half widths; at most
+  # _MITRE_LIMIT of them.
+  floor = 2.0 / (_MITRE_LIMIT * _MITRE_LIMIT)
+  return (before + after) * (half_width / jnp.maximum(cosine_sum, floor))
+
+
+def boundary_strokes(
+    lane_map: structs.MapPolylines, params: rp.RasterParams
+) -> raster_scanline.Polygons:
+  """Stroke polygons of the left and right boundaries of unbatched chunks.
+
+  Returns:
+    `raster_scanline.Polygons` (2, M) (left, right boundaries) of 2P
+    vertices, `lane_line_width_px` wide around each boundary, as long as it
+    (flat ends), in the `lane_boundaries` channel; -1 for chunks of fewer
+    than 2 valid points.
+  """
+  sides = rp.ego_to_pixel(
+      jnp.stack([lane_map.lane_left, lane_map.lane_right]), params
+  )
+  valid = jnp.broadcast_to(lane_map.lane_valid, sides.shape[:-1])
+  offset = _mitre_offsets(sides, valid, 0.5 * params.lane_line_width_px)
+  vertices, vertex_valid = _outline(sides + offset, sides - offset, valid)
+  channel = rp.channel_index(params, "lane_boundaries")
+  return raster_scanline.Polygons(
+      vertices=vertices,
+      vertex_valid=vertex_valid,
+      channel=jnp.where(vertex_valid[..., 0], channel, -1),
+  )

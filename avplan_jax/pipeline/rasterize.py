@@ -117,30 +117,23 @@ def _box_differences(sample: structs.Sample, params: RasterParams):
 
 
 def _map_edges(sample_map: structs.MapPolylines, params: RasterParams):
-  """`Edges` (E,) of lane quads, boundary lines and crosswalks, exact coverage.
+  """`Edges` (E,) of lane outlines, boundary strokes and crosswalks.
 
-  Drawn on the columns each edge crosses (`raster_pairs`), not on windows:
-  no map shape is cut, whatever its size.
+  Exact coverage, drawn on the columns each edge crosses (`raster_pairs`),
+  not on windows: no map shape is cut, whatever its size.
   """
   channels = num_channels(params)
-  lines = raster_map.boundary_lines(sample_map, params)
-  corners = raster_scanline.rectangle_corners(lines)
-  crosswalks = raster_map.crosswalk_polygons(sample_map, params)
+  polygons = [
+      raster_map.lane_outlines(sample_map, params),
+      raster_map.boundary_strokes(sample_map, params),
+      raster_map.crosswalk_polygons(sample_map, params),
+  ]
   return raster_pairs.concatenated(
       [
-          raster_map.lane_quad_edges(sample_map, params),
           raster_scanline.polygon_edges(
-              corners,
-              jnp.ones(corners.shape[:-1], bool),
-              lines.channel,
-              channels,
-          ),
-          raster_scanline.polygon_edges(
-              crosswalks.vertices,
-              crosswalks.vertex_valid,
-              crosswalks.channel,
-              channels,
-          ),
+              shapes.vertices, shapes.vertex_valid, shapes.channel, channels
+          )
+          for shapes in polygons
       ]
   )
 
