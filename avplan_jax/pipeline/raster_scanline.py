@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Sequence
 
+import jax
 import jax.numpy as jnp
 
 from avplan_jax.pipeline import raster_windows
@@ -535,6 +536,47 @@ def summed_coverage(image, raster_size: tuple[int, int], num_channels: int):
       image.reshape(height, width * num_channels)
   )
   return summed.reshape(height, width, num_channels)
+
+
+def finished_coverage(
+    image,
+    raster_size: tuple[int, int],
+    num_channels: int,
+    finish,
+    row_by_row: bool = False,
+):
+  """`finish(summed_coverage(image, raster_size, num_channels))`.
+
+  Args:
+    image: (H * W * C,) int32 second-difference image.
+    raster_size: static (W, H).
+    num_channels: static C.
+    finish: (..., W, C) int32 summed coverage -> (..., W, C') arrays,
+      elementwise over the leading dims (e.g. the stored raster values).
+    row_by_row: static; take both running sums in a loop over the rows
+      (`lax.scan`) that finishes each row as it is summed, so the (H, W, C)
+      int32 sums are never written out: the same values, and on CPU, where
+      samples are rasterized one at a time, 1.1-1.2x faster rasters
+      (benchmarks/bench_rasterize.py). Under `vmap` on an accelerator a
+      loop of H steps costs more than the passes: pass False there.
+
+  Returns:
+    `finish` of the (H, W, C) summed coverage.
+  """
+  width, height = raster_size
+  if not row_by_row:
+    return finish(summed_coverage(image, raster_size, num_channels))
+  rows = image.reshape(height, width * num_channels)
+
+  def step(sums, row):
+    first, second = sums
+    first = first + row
+    second = second + first
+    return (first, second), finish(second.reshape(width, num_channels))
+
+  zero = jnp.zeros(rows.shape[1:], rows.dtype)
+  _, finished = jax.lax.scan(step, (zero, zero), rows)
+  return finished
 
 
 def _double_running_sum_over_rows(table):

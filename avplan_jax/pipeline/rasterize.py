@@ -179,7 +179,7 @@ def _map_runs(sample_map: structs.MapPolylines, params: RasterParams):
 
 
 def _merge_lanes_into_drivable_area(covered, params: RasterParams):
-  """(H, W, C) summed coverage with the lit lanes also added to `drivable_area`.
+  """(..., W, C) summed coverage, the lit lanes also added to `drivable_area`.
 
   Adding before the clip to 1 makes `drivable_area` exactly what drawing every
   lane into that one channel would give.
@@ -247,13 +247,20 @@ def rasterize(sample: structs.Sample, params: RasterParams):
         params.raster_size,
         num_channels(params),
     )
-  covered = raster_scanline.summed_coverage(
-      image, params.raster_size, num_channels(params)
-  )
-  if params.map_layers:
-    covered = _merge_lanes_into_drivable_area(covered, params)
-  return raster_params.encode_coverage(
-      covered, raster_scanline.COVERAGE_SCALE, params.output_dtype
+
+  def finish(covered):
+    if params.map_layers:
+      covered = _merge_lanes_into_drivable_area(covered, params)
+    return raster_params.encode_coverage(
+        covered, raster_scanline.COVERAGE_SCALE, params.output_dtype
+    )
+
+  return raster_scanline.finished_coverage(
+      image,
+      params.raster_size,
+      num_channels(params),
+      finish,
+      row_by_row=_one_sample_at_a_time(),
   )
 
 
