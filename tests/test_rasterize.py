@@ -21,7 +21,6 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
 from avplan_jax.pipeline import raster_centre_runs
-from avplan_jax.pipeline import raster_chunks
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_params
 from avplan_jax.pipeline import raster_scanline
@@ -432,32 +431,27 @@ def test_overlapping_boxes_add_their_coverage_up_to_one():
   np.testing.assert_array_equal(both > 0, (first > 0) | (second > 0))
 
 
-def test_largest_boxes_are_drawn_in_full_and_the_rest_are_cut_not_smeared():
-  bus = ((5.0, -20.0), 0.5, np.array([18.0, 2.5]))
-  cars = [((30.0, 10.0), 0.0, np.array([4.3, 1.7]))] * 3
-  agents = [bus] + cars
+def test_boxes_of_any_size_are_drawn_in_full():
+  # A 30 m articulated bus, an 18 m bus and cars, none cut.
+  agents = [
+      ((5.0, -20.0), 0.5, np.array([18.0, 2.5])),
+      ((20.0, -35.0), -0.3, np.array([30.0, 3.0])),
+  ] + [((30.0, 10.0), 0.0, np.array([4.3, 1.7]))] * 3
   sample = still_agents(
       [a[0] for a in agents], [a[1] for a in agents], [a[2] for a in agents]
   )
-  exact = exact_box(bus[0], bus[1], bus[2], BOXES)
+  exact = sum(exact_box(*agent, BOXES) for agent in agents[:2])
   below_ego = np.arange(224)[:, None] > 112  # the cars are at y > 0
-  full = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
-  np.testing.assert_allclose(full * below_ego, exact, atol=EXACT)
-  # With no large-box slots the bus gets the 7 m window: cut, never smeared.
-  no_large = BOXES._replace(max_large_boxes=0)
-  cut = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
-  cut = cut * below_ego
-  assert 0 < cut.sum() < exact.sum() - 10 and (cut <= exact + EXACT).all()
+  drawn = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
+  np.testing.assert_allclose(drawn * below_ego, exact, atol=EXACT)
 
 
-def test_windows_start_at_the_left_edge_of_the_image():
+def test_boxes_across_the_left_edge_draw_their_visible_part():
   # An 18 m bus centred 30 m behind the ego spans u in [-22, 14] and v in
-  # 91.8 +- 2.5: even on the 16-column common window its visible part
-  # (columns 0..14, the last half covered) is drawn in full.
-  no_large = BOXES._replace(max_large_boxes=0)
+  # 91.8 +- 2.5: its visible part (columns 0..14, the last half covered).
   extent = np.array([18.0, 2.5])
   sample = still_agents([(-30.0, 10.1)], [0.0], [extent], ego_valid=False)
-  drawn = channel(_rasterize(sample, params=no_large), no_large, "agents_0")
+  drawn = channel(_rasterize(sample, params=BOXES), BOXES, "agents_0")
   expected = outer(
       range(89, 95), [0.2, 1, 1, 1, 1, 0.8], range(0, 15), [1] * 14 + [0.5]
   )
@@ -782,59 +776,6 @@ def test_rectangles_have_exact_coverage_across_the_borders_and_none_beyond():
     np.testing.assert_array_equal(drawn[..., k][exact == 0], 0)
 
 
-@pytest.mark.parametrize("kind", ["differences", "runs"])
-@pytest.mark.parametrize(
-    "drawn_slots",
-    [
-        [],  # all padding: every chunk skipped
-        [0, 1, 2, 3, 4, 5, 6],  # all drawn
-        [6],  # only the last slot: it moves to the front
-        [1, 4, 5],  # scattered, fewer than a chunk
-    ],
-)
-def test_skipping_padding_chunks_keeps_the_coverage_to_the_bit(
-    drawn_slots, kind
-):
-  # 7 slots in 3 chunks (one of padding added), channels -1 (padding) and 2
-  # (beyond C = 2) not drawn: the coverage equals evaluating every slot.
-  size = (20, 16)
-  end = size[0] * size[1] * 2
-  rng = np.random.default_rng(5)
-  count = 7
-  yaw = rng.uniform(-np.pi, np.pi, count)
-  channel = np.where(np.isin(np.arange(count), drawn_slots), 1, -1)
-  channel[3] = 2 if 3 not in drawn_slots else channel[3]
-  boxes = raster_scanline.Rectangles(
-      centre=jnp.asarray(rng.uniform(2, 18, (count, 2)), jnp.float32),
-      direction=jnp.asarray(
-          np.stack([np.cos(yaw), np.sin(yaw)], -1), jnp.float32
-      ),
-      half_extent=jnp.asarray(rng.uniform(0.3, 3, (count, 2)), jnp.float32),
-      channel=jnp.asarray(channel, jnp.int32),
-  )
-  if kind == "differences":
-    evaluate = lambda b: raster_scanline.rectangle_differences(b, 8, size, 2)
-    dropped = (end, 0)
-    draw = lambda entries: raster_scanline.coverage([entries], size, 2)
-  else:
-    evaluate = lambda b: raster_centre_runs.rectangle_runs(b, 8, size, 2)
-    dropped = (end, end)
-    draw = lambda entries: raster_scanline.coverage([], size, 2, [entries])
-  # Both jitted: op-by-op dispatch rounds some entries differently.
-  every = np.asarray(jax.jit(lambda b: draw(evaluate(b)))(boxes))
-  skipping = np.asarray(
-      jax.jit(
-          lambda b: draw(
-              raster_chunks.skipping_padding(
-                  evaluate, b, 2, dropped, num_chunks=3
-              )
-          )
-      )(boxes)
-  )
-  np.testing.assert_array_equal(skipping, every)
-  assert (every[..., 1].sum() > 0) == bool(drawn_slots)
-
-
 def test_degenerate_polygons_and_dropped_channels_draw_nothing():
   size = (16, 16)
   square = np.array(
@@ -923,8 +864,6 @@ def test_shape_builders_can_be_jitted_and_place_the_road():
   got = jax.jit(
       lambda s: dict(
           boxes=raster_boxes.box_rectangles(s, params),
-          diagonals=raster_boxes.box_diagonals(s),
-          largest=raster_boxes.largest_boxes(raster_boxes.box_diagonals(s), 2),
           states=raster_map.lane_state_channel(s.map.lane_state, params),
           quads=raster_map.lane_quads(s.map, params),
           lines=raster_map.boundary_lines(s.map, params),
@@ -942,12 +881,6 @@ def test_shape_builders_can_be_jitted_and_place_the_road():
   np.testing.assert_allclose(
       boxes.half_extent[[0, 4], 0], [(4.5, 1.9), (4.87, 1.85)], rtol=1e-6
   )
-  car, ego = np.hypot(4.5, 1.9), np.hypot(4.87, 1.85)
-  np.testing.assert_allclose(
-      got["diagonals"], [car, car, car, 0, ego], rtol=1e-6
-  )
-  large, is_large = got["largest"]
-  assert large[0] == 4 and is_large.sum() == 2 and is_large[large].all()
   np.testing.assert_array_equal(got["states"], [5, 2, 2, 2])
   quads = got["quads"]
   np.testing.assert_allclose(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from avplan_jax.data import structs
@@ -64,26 +63,3 @@ def box_rectangles(
       half_extent=half_extent,
       channel=jnp.where(valid, channel, -1).astype(jnp.int32),
   )
-
-
-def box_diagonals(sample: structs.Sample):
-  """(N + 1,) diagonal [m] of each agent box, then the ego's (0 for padding)."""
-  extent = jnp.concatenate([sample.agent_extent, sample.ego_extent[None]], 0)
-  return jnp.linalg.norm(extent, axis=-1)
-
-
-def largest_boxes(diagonal, num_large: int):
-  """Splits boxes into the `num_large` largest and the rest.
-
-  Args:
-    diagonal: (B,) box sizes.
-    num_large: static count, clipped to B.
-
-  Returns:
-    large: (min(num_large, B),) int32 indices of the largest boxes.
-    is_large: (B,) bool, true at those indices.
-  """
-  count = min(num_large, diagonal.shape[0])
-  _, large = jax.lax.top_k(diagonal, count)
-  is_large = jnp.zeros(diagonal.shape, bool).at[large].set(True)
-  return large.astype(jnp.int32), is_large

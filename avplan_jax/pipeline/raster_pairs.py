@@ -1,17 +1,16 @@
 """Exact-coverage entries of edges on only the pixel columns each one crosses.
 
-`raster_scanline` evaluates every edge of a shape on a window of K columns
-from the shape's leftmost one, K set by the widest shape of its kind. The map's
-edges are short (a lane quad's sides ~2 m, a boundary line's caps 1 px), so
-most of those (edge, column) pairs give only dropped entries: 9 % of the map's
-entries drew on the benchmark's samples (benchmarks/bench_rasterize.py), and
-computing the other 91 % was most of the raster's cost. Here the pairs are
-listed compactly instead: edge e owns the pairs offsets[e] .. offsets[e + 1]
-- 1, one per column it crosses inside the image, and a loop evaluates them a
-fixed-size chunk at a time, as many chunks as the sample needs, adding each
-chunk's entries to the image it carries. The entries of a pair are those of
-`raster_scanline.column_entries`, so the coverage is that of the windows, to
-the bit, for shapes that fit their windows (none is cut here).
+`raster_scanline` can evaluate every edge of a shape on a window of K columns
+from the shape's leftmost one, K set by the widest shape of its kind; most of
+those (edge, column) pairs give only dropped entries (91 % of the map's on the
+benchmark's samples), and a shape wider than its window is cut. Here the
+pairs are listed compactly instead, for the boxes and the map alike: edge e
+owns the pairs offsets[e] .. offsets[e + 1] - 1, one per column it crosses
+inside the image, and a loop evaluates them a fixed-size chunk at a time, as
+many chunks as the sample needs, adding each chunk's entries to the image it
+carries. The entries of a pair are those of `raster_scanline.column_entries`,
+so the coverage is that of the windows, to the bit, for shapes that fit their
+windows; no shape is cut here.
 
 It stays one jitted function on any backend: under `vmap` the loop runs as
 many chunks as the batch's busiest sample needs.
@@ -24,7 +23,7 @@ import jax.numpy as jnp
 
 from avplan_jax.pipeline import raster_scanline
 
-# (edge, column) pairs per loop step: ~23 k pairs per benchmark sample.
+# (edge, column) pairs per loop step: ~20 k per benchmark sample (boxes, map).
 PAIRS_PER_STEP = 2048
 
 

@@ -46,13 +46,10 @@ class RasterParams(NamedTuple):
     history_frames: K: box channels for frames 0..K ago (K + 1 each for agents
       and ego); a sample must hold at least K history frames.
     map_layers: draw the six map channels.
-    max_box_extent_m: the longest box diagonal drawn in full (a bus ~18 m); a
-      longer box is cut. Sets the window of the `max_large_boxes` largest boxes.
-    common_box_extent_m: the window of every other box (cars, vans,
-      pedestrians): the bulk of the cost of the box channels.
-    max_large_boxes: boxes per sample (agents and ego, ranked by diagonal)
-      drawn on the large window, in every history frame. A box larger than
-      `common_box_extent_m` that does not make the cut is cut to that size.
+    max_box_extent_m, common_box_extent_m, max_large_boxes: unused. Boxes
+      were drawn on windows of columns these sized (larger boxes were cut);
+      they are now drawn on the columns they cross, whatever their size
+      (`raster_pairs`). Kept so that the configs of earlier runs still read.
     max_lane_quad_extent_m: the largest diagonal of a lane-chunk quad (between
       consecutive boundary points, ~2 m long by a lane wide in this project's
       chunks); sets the per-quad window.

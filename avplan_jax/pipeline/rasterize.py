@@ -24,7 +24,6 @@ import jax.numpy as jnp
 from avplan_jax.data import structs
 from avplan_jax.pipeline import raster_boxes
 from avplan_jax.pipeline import raster_centre_runs
-from avplan_jax.pipeline import raster_chunks
 from avplan_jax.pipeline import raster_map
 from avplan_jax.pipeline import raster_pairs
 from avplan_jax.pipeline import raster_params
@@ -39,81 +38,29 @@ OUTPUT_DTYPES = raster_params.OUTPUT_DTYPES
 coverage_fraction = raster_params.coverage_fraction
 
 
-def _window(extent_m, params: RasterParams, extra_px=0.0) -> int:
-  return raster_scanline.window_columns(extent_m / params.pixel_size + extra_px)
-
-
-def _rectangle_differences(
-    rectangles: raster_scanline.Rectangles, columns, params: RasterParams
-):
-  return raster_scanline.rectangle_differences(
-      rectangles,
-      columns,
-      params.raster_size,
-      num_channels(params),
-      _one_sample_at_a_time(),
-  )
-
-
 def _one_sample_at_a_time() -> bool:
   """Whether `rasterize_batch` loops over samples (`lax.map`, on CPU).
 
-  There a `lax.cond` runs one branch, so the shortcuts that skip work pay:
-  padding chunks of the common boxes (`_skipping_padding`) and the window
-  columns right of a sample's widest shape (`raster_windows`: the windows are
-  set by the widest shape a kind may hold, about twice this project's lane
-  quads and segments and 4x most samples' largest box; the real L5 scene's
-  boxes-only raster is 1.2x faster, benchmarks/bench_l5kit_boxes.py).
-  Elsewhere samples are vmapped, and a vmapped `lax.cond` evaluates both
-  branches.
+  There the running sums go row by row (`raster_scanline.finished_coverage`)
+  and `raster_centre_runs` skips window columns right of a sample's widest
+  shape (a `lax.cond` runs one branch). Elsewhere samples are vmapped, and a
+  vmapped `lax.cond` evaluates both branches.
   """
   return jax.default_backend() == "cpu"
 
 
-# Where samples are rasterized one at a time, the common boxes are evaluated
-# in chunks, and chunks of padding slots are skipped (`raster_chunks`): 4
-# chunks made the real L5 scene's boxes-only raster 1.35x faster
-# (benchmarks/bench_l5kit_boxes.py). Not the map: with ~60 of 96 lane chunks
-# valid nothing is skipped, and the sort and the shorter chunks made the cpu
-# preset's raster 1.5x slower.
-_CPU_CHUNKS = 4
-
-
-def _skipping_padding(evaluate, shapes, params: RasterParams):
-  """`evaluate(shapes)` -> (indices, values), padding chunks skipped where
-  samples are rasterized one at a time."""
-  width, height = params.raster_size
-  return raster_chunks.skipping_padding(
-      evaluate,
-      shapes,
+def _box_edges(sample: structs.Sample, params: RasterParams):
+  """`Edges` (E,) of the agent and ego boxes of every history frame."""
+  boxes = raster_scanline.one_shape_axis(
+      raster_boxes.box_rectangles(sample, params)
+  )
+  corners = raster_scanline.rectangle_corners(boxes)
+  return raster_scanline.polygon_edges(
+      corners,
+      jnp.ones(corners.shape[:-1], bool),
+      boxes.channel,
       num_channels(params),
-      dropped=(width * height * num_channels(params), 0),
-      num_chunks=_CPU_CHUNKS if _one_sample_at_a_time() else 1,
   )
-
-
-def _box_differences(sample: structs.Sample, params: RasterParams):
-  """Entries of agent and ego boxes: the largest on the large window."""
-  boxes = raster_boxes.box_rectangles(sample, params)
-  common_columns = _window(params.common_box_extent_m, params)
-  large_columns = _window(params.max_box_extent_m, params)
-  if params.max_large_boxes == 0 or large_columns <= common_columns:
-    return [_rectangle_differences(boxes, common_columns, params)]
-  large, is_large = raster_boxes.largest_boxes(
-      raster_boxes.box_diagonals(sample), params.max_large_boxes
-  )
-  common = boxes._replace(
-      channel=jnp.where(is_large[:, None], -1, boxes.channel)
-  )
-  largest = jax.tree_util.tree_map(lambda x: x[large], boxes)
-  return [
-      _skipping_padding(
-          lambda part: _rectangle_differences(part, common_columns, params),
-          common,
-          params,
-      ),
-      _rectangle_differences(largest, large_columns, params),
-  ]
 
 
 def _map_edges(sample_map: structs.MapPolylines, params: RasterParams):
@@ -206,20 +153,18 @@ def rasterize(sample: structs.Sample, params: RasterParams):
   leaves no trace. `raster_params.encode_coverage` gives the stored values
   (uint8: round(255 * coverage)).
 
-  Cost, per sample: every box edge is evaluated only on a window of columns
-  as wide as the largest box of its kind (6 entries per edge and column; on
-  CPU only on the columns that the sample's widest box reaches, see
-  `raster_windows`), every map edge only on the columns it crosses
-  (`raster_pairs`), then two passes over the image sum the entries:
+  Cost, per sample: every edge of a box or (with map_coverage) a map shape
+  adds 6 entries per pixel column it crosses (`raster_pairs`; no shape is
+  cut, whatever its size), centre-sampled map shapes (without map_coverage)
+  add runs on their windows (`raster_centre_runs`), then two running sums
+  over the image turn the entries into coverage:
 
-    O(4 (N + 1) (K + 1) Wc + 4 B (K + 1) Wb        boxes (common, largest B)
-      + sum over map edges of their columns       lane quads, lines, crosswalks
-      + H W channels)                             the image passes
+    O(sum over edges of the columns each crosses     boxes, map shapes
+      + H W channels)                               the image passes
 
-  with N agents, B = max_large_boxes and the window widths Wc, Wb =
-  common_box_extent_m, max_box_extent_m in pixels. On CPU, writing the
-  (H, W, C) float32 result is a large share of the time (see
-  benchmarks/bench_rasterize.py).
+  On CPU the passes are one loop over the rows that also encodes them
+  (`raster_scanline.finished_coverage`); see docs/performance.md for where
+  the time goes.
 
   Args:
     sample: unbatched `Sample` (ego frame), with at least
@@ -233,20 +178,21 @@ def rasterize(sample: structs.Sample, params: RasterParams):
     order as in the module docstring; row 0 is the top (+y, the ego's left),
     column 0 the left (-x, behind the ego).
   """
-  differences = _box_differences(sample, params)
   runs = []
   if params.map_layers and not params.map_coverage:
     runs = _map_runs(sample.map, params)
   image = raster_scanline.difference_image(
-      differences, params.raster_size, num_channels(params), runs
+      [], params.raster_size, num_channels(params), runs
   )
+  edges = [_box_edges(sample, params)]
   if params.map_layers and params.map_coverage:
-    image = raster_pairs.add_edge_entries(
-        image,
-        _map_edges(sample.map, params),
-        params.raster_size,
-        num_channels(params),
-    )
+    edges.append(_map_edges(sample.map, params))
+  image = raster_pairs.add_edge_entries(
+      image,
+      raster_pairs.concatenated(edges),
+      params.raster_size,
+      num_channels(params),
+  )
 
   def finish(covered):
     if params.map_layers:
