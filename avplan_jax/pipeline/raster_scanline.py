@@ -574,7 +574,8 @@ def finished_coverage(
     second = second + first
     return (first, second), finish(second.reshape(width, num_channels))
 
-  zero = jnp.zeros(rows.shape[1:], rows.dtype)
+  # Zeros "like" a row: under `shard_map` they vary per device, as the rows do.
+  zero = jax.lax.full_like(rows[0], 0)
   _, finished = jax.lax.scan(step, (zero, zero), rows)
   return finished
 
