@@ -154,17 +154,20 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.history_frames = 0  # agent/ego box channels for frames t-k..t
   config.raster.map_layers = True
   config.raster.dtype = "float32"  # raster output: float32 | bfloat16 | uint8
-  # Window sizes of the rasterizer (cost grows with them; see pipeline/rasterize).
-  config.raster.max_box_extent_m = 20.0  # longest box diagonal drawn in full
-  config.raster.common_box_extent_m = 7.0  # window of all but the largest boxes
-  config.raster.max_large_boxes = 8  # boxes per sample on the large window
+  # Unused: boxes are drawn on the columns they cross (kept so that earlier
+  # runs' configs still read; see pipeline/raster_params).
+  config.raster.max_box_extent_m = 20.0
+  config.raster.common_box_extent_m = 7.0
+  config.raster.max_large_boxes = 8
+  # Window sizes of the centre-sampled map (cost grows with them).
   config.raster.max_lane_quad_extent_m = 8.0  # lane quad (2 m x lane) diagonal
   config.raster.max_lane_segment_m = 4.0  # boundary point spacing (2 m chunks)
   config.raster.max_crosswalk_extent_m = 30.0
   config.raster.lane_line_width_px = 1.0
   # Map channels with exact area coverage (anti-aliased, like the boxes) rather
   # than pixel-centre sampling (no map shape vanishes either way; >= 1 px lines).
-  # True: ~7x slower map-on rasters on CPU (history 0: 21 vs 142/s, bench_rasterize).
+  # True: ~2.4x slower map-on rasters on CPU (history 0: 2.4 vs 1.0 ms, see
+  # docs/performance.md).
   config.raster.map_coverage = False
 
   # --- Planner model. ---

@@ -62,7 +62,7 @@ class RasterParams(NamedTuple):
     map_coverage: draw the map channels with exact area coverage, as the
       boxes are (anti-aliased edges), instead of by pixel-centre sampling (a
       pixel is in a shape when its centre is; no map shape vanishes, see
-      `raster_centre_runs`). Map-on rasters ~7x slower on CPU.
+      `raster_centre_runs`). Map-on rasters ~2.4x slower on CPU.
     output_dtype: dtype of the returned raster ("float32", "bfloat16" or
       "uint8"); coverage in [0, 1], stored as round(255 * coverage) in uint8
       (see `encode_coverage`). The model reads any of them as fractions, so a
