@@ -38,6 +38,7 @@ FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 NEUTRAL_FIELDS = {
     "data.loader": "builtin",
     "data.loader_workers": 0,
+    "data.world_seeds": "shared",
     "eval.open_loop_frame_stride": 1,
     "perturb.solver": "lm_autodiff",
 }

@@ -51,7 +51,7 @@ def main(argv) -> None:
   source = provision.scene_source(config, "train")
   hours = provision.source_hours(source)
   parts = {
-      "synthetic scenes": provision.synthetic_dir(config.data, "train"),
+      "synthetic scenes": provision.synthetic_dir(config, "train"),
       "sample records": tfds_builders.build_sample_records(source, config.data),
       "scene records": tfds_builders.build_scene_records(source, config.data),
   }

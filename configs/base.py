@@ -69,9 +69,15 @@ def get_config() -> ml_collections.ConfigDict:
       0.1  # synthetic: hours of driving (1 h = 144 scenes)
   )
   config.data.val_hours = 0.05
-  config.data.synthetic_seed = (
-      0  # validation uses synthetic_seed + 1 and another map
-  )
+  # Seed of the synthetic worlds (city map and traffic); see data.world_seeds.
+  config.data.synthetic_seed = 0
+  # "shared": every run seed trains on the world of synthetic_seed and
+  # validates on synthetic_seed + 1 (the first edition's rows). "per_run": each
+  # run seed trains on its own world, so intervals over seeds include dataset
+  # variation, and all validate on one world no training world can be
+  # (workflows/provision.world_seed). At "shared" the field is left out of a
+  # config's identity (config_identity.NEUTRAL_FIELDS).
+  config.data.world_seeds = "shared"
   config.data.history_frames = 10  # H: history kept in each sample
   config.data.future_frames = 12  # T: 1.2 s at 10 Hz
   config.data.max_agents = 64  # N: nearest agents kept per sample

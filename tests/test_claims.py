@@ -90,7 +90,7 @@ def test_two_processes_provision_one_split_once(tmp_path):
   outputs = [w.communicate(timeout=300) for w in workers]
   for worker, (_, stderr) in zip(workers, outputs):
     assert worker.returncode == 0, stderr[-2000:]
-  expected = provision.synthetic_dir(config.data, "train")
+  expected = provision.synthetic_dir(config, "train")
   assert [out.strip().splitlines()[-1] for out, _ in outputs] == [expected] * 2
   # One generated the split; the other waited for it (or, if it came second,
   # found it finished): never two generators in one staging folder.

@@ -76,3 +76,19 @@ def test_default_perturb_solver_keeps_the_committed_rows_hashes():
       ("perturb.solver", config_identity.MISSING, "lm_fast")
   ]
   assert plan.training_key(fast) != plan.training_key(base.get_config())
+
+
+def test_shared_world_seeds_keep_the_committed_rows_hashes():
+  # The first edition's rows were made with one training world for all seeds,
+  # before `data.world_seeds` existed: "shared" is that, and not part of a run.
+  folder = pathlib.Path(__file__).parent.parent / "results" / "quality_grid"
+  paths = sorted(glob.glob(str(folder / "results" / "*.json")))
+  assert paths
+  for path in paths:
+    with open(path, encoding="utf-8") as f:
+      row = json.load(f)
+    config = json.loads(json.dumps(row["config"]))
+    config["data"]["world_seeds"] = "shared"
+    assert config_identity.config_hash(config) == row["config_hash"], path
+    config["data"]["world_seeds"] = "per_run"
+    assert config_identity.config_hash(config) != row["config_hash"], path

@@ -10,11 +10,11 @@ evaluator consume:
        batches; batches of scene logs for closed-loop rollouts), the builtin
        ones or Grain's (`config.data.loader`).
 
-Splits: "train" and "val". For the synthetic world the validation set uses
-`synthetic_seed + 1`, which also gives it a different city map. The fine-tuning set
-is the first `finetune.train_fraction` of the training scenes at AV-grade quality;
-synthetic scenes are generated per (seed, scene index), so the fine-tuning set of a
-10x dataset is exactly the 1x dataset of the same seed.
+Splits: "train" and "val", each a synthetic world of its own seed (`world_seed`:
+one for all run seeds, or per run seed, `data.world_seeds`). The fine-tuning set
+is the first `finetune.train_fraction` of the training scenes at AV-grade
+quality; synthetic scenes are generated per (seed, scene index), so the
+fine-tuning set of a 10x dataset is exactly the 1x dataset of the same world.
 """
 
 from __future__ import annotations
@@ -24,27 +24,82 @@ import os
 import shutil
 from typing import Iterator
 
+import numpy as np
+
 from avplan_jax.data import claims
 from avplan_jax.data import datasets
 from avplan_jax.data import folders
 from avplan_jax.data import loader as loader_lib
 from avplan_jax.data import structs
 from avplan_jax.data import tfds_builders
+from avplan_jax.synthetic import counter_random
 
 SPLITS = ("train", "val")
+WORLD_SEED_MODES = ("shared", "per_run")
+# Per-run world seeds are below 2**31: the generator keys some draws on a
+# seed's low 32 bits only (synthetic/population.py, perception.py), so larger
+# seeds that differ above them would share those draws.
+_WORLD_INDEX_BITS = 30  # world seed = 2 x index + role bit
+_TRAIN_STREAM = 0x747261696E  # "train"
+_VAL_STREAM = 0x76616C  # "val"
+# Odd, so index = offset + step x run seed (mod 2**30) is a bijection of the
+# run seed: two run seeds less than 2**30 apart never share a training world.
+_RUN_SEED_STEP = 0x2545F491
 
 
-def _split_hours_and_seed(data_config, split: str) -> tuple[float, int]:
-  if split == "train":
-    return data_config.train_hours, data_config.synthetic_seed
-  return data_config.val_hours, data_config.synthetic_seed + 1
+def _stream_offset(base_seed: int, stream: int) -> int:
+  return int(
+      counter_random.hash_keys(base_seed, stream)
+      % np.uint64(2**_WORLD_INDEX_BITS)
+  )
 
 
-def synthetic_dir(data_config, split: str) -> str:
-  """Where the synthetic dataset of `split` lives under `data.root`."""
-  hours, seed = _split_hours_and_seed(data_config, split)
+def world_seed(config, split: str) -> int:
+  """The seed of the synthetic world of `split` ("train" or "val").
+
+  `config.data.world_seeds`:
+    "shared": train `synthetic_seed`, val `synthetic_seed + 1` for every run
+      seed (the first edition; so seed k + 1's world, were it per run).
+    "per_run": from (synthetic_seed, role, config.seed) in two disjoint
+      streams: training worlds are even, 2 x (hash(base, train) + step x
+      config.seed mod 2**30), so each run seed its own; the validation world
+      is odd, 2 x (hash(base, val) mod 2**30) + 1, the same for every run seed
+      (scenes stay paired across the cells and seeds of a sweep) and never a
+      training world.
+  ValueError names the field for another mode or split.
+  """
+  if split not in SPLITS:
+    raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
+  data = config.data
+  base_seed = int(data.synthetic_seed)
+  if data.world_seeds == "shared":
+    return base_seed if split == "train" else base_seed + 1
+  if data.world_seeds != "per_run":
+    raise ValueError(
+        f"config.data.world_seeds={data.world_seeds!r}: expected one of "
+        f"{WORLD_SEED_MODES}"
+    )
+  if split == "val":
+    return 2 * _stream_offset(base_seed, _VAL_STREAM) + 1
+  index = (
+      _stream_offset(base_seed, _TRAIN_STREAM)
+      + _RUN_SEED_STEP * int(config.seed)
+  ) % 2**_WORLD_INDEX_BITS
+  return 2 * index
+
+
+def _split_hours(data_config, split: str) -> float:
+  return data_config.train_hours if split == "train" else data_config.val_hours
+
+
+def synthetic_dir(config, split: str) -> str:
+  """Where the synthetic dataset of `split` lives under `data.root`
+  (`synthetic/<split>_<hours>h_seed<world seed>`, one folder per world)."""
+  hours = _split_hours(config.data, split)
   return os.path.join(
-      data_config.root, "synthetic", f"{split}_{hours:g}h_seed{seed}"
+      config.data.root,
+      "synthetic",
+      f"{split}_{hours:g}h_seed{world_seed(config, split)}",
   )
 
 
@@ -68,17 +123,17 @@ def bytes_per_hour(data_config) -> float:
   )
 
 
-def missing_data_bytes(data_config) -> float:
+def missing_data_bytes(config) -> float:
   """Estimated bytes still to be written under data.root: the synthetic splits
-  not generated yet, with their records (0 for L5 sources)."""
-  if data_config.source != "synthetic":
+  of `config` not generated yet, with their records (0 for L5 sources)."""
+  if config.data.source != "synthetic":
     return 0.0
   hours = sum(
-      _split_hours_and_seed(data_config, split)[0]
+      _split_hours(config.data, split)
       for split in SPLITS
-      if not os.path.isdir(synthetic_dir(data_config, split))
+      if not os.path.isdir(synthetic_dir(config, split))
   )
-  return hours * bytes_per_hour(data_config)
+  return hours * bytes_per_hour(config.data)
 
 
 def _existing_parent(path: str) -> str:
@@ -88,10 +143,11 @@ def _existing_parent(path: str) -> str:
   return path
 
 
-def check_disk_space(data_config) -> None:
+def check_disk_space(config) -> None:
   """Raises OSError, before anything is written, when the data still to be made
   cannot be written under `data.root` or would not fit on its disk."""
-  needed = missing_data_bytes(data_config)
+  data_config = config.data
+  needed = missing_data_bytes(config)
   if needed <= 0:
     return  # a read-only data.root of finished data is fine
   # Else the free space of a folder that takes no files (e.g. under /proc,
@@ -130,10 +186,10 @@ def dataset_path(config, split: str) -> str:
     raise ValueError(
         f"config.data.source={data.source!r}: expected 'synthetic' " f"or 'l5'"
     )
-  hours, seed = _split_hours_and_seed(data, split)
-  out = synthetic_dir(data, split)
+  hours, seed = _split_hours(data, split), world_seed(config, split)
+  out = synthetic_dir(config, split)
   # Both splits and their records, before the first is generated.
-  check_disk_space(data)
+  check_disk_space(config)
   from avplan_jax.synthetic import generate  # heavy; only for synthetic sources
 
   # Jobs sharing data.root generate a split once: the others wait for the
