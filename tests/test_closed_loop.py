@@ -409,7 +409,64 @@ def test_metrics_from_outcomes():
   assert m["passive_rear_collision_share"] == 0.5
   # 2 collisions in 1 km = 2000 per 1000 km.
   assert m["collisions_per_1000km"] == 2000.0
+  # The passive rear stop counts as reached; the expert's distances are not
+  # in these records, so progress is unknown.
+  assert m["reached"] == 2 and m["completion"] == 0.5
+  assert m["driving_after_5s"] == 2 and m["driving_after_5s_share"] == 0.5
+  assert math.isnan(m["progress"])
   assert math.isnan(closed_loop.closed_loop_metrics([])["collision_rate"])
+
+
+def test_completion_short_horizon_and_progress():
+  def record(reason, steps, passive=False):
+    return {
+        "scene_index": steps,
+        "stop_reason": reason,
+        "steps": steps,
+        "scene_steps": 200,
+        "distance_m": 10.0,
+        "collision_type": "rear" if passive else "front",
+        "passive_rear": passive,
+        "expert_distance_m": 40.0,
+        "expert_distance_simulated_m": 20.0,
+    }
+
+  outcomes = [
+      record("collision", 50),  # stopped at 5.0 s: not driving after 5 s
+      record("off_reference", 51),  # stopped after 5 s
+      record("collision", 20, passive=True),  # counts as reached
+      record("end", 200),
+  ]
+  m = closed_loop.closed_loop_metrics(outcomes)
+  assert m["completed"] == 1  # unchanged: only the scene that ran to its end
+  assert m["reached"] == 2 and m["completion"] == 0.5
+  assert m["driving_after_5s"] == 3 and m["driving_after_5s_share"] == 0.75
+  assert m["progress"] == 40.0 / 160.0
+  assert m["progress_simulated"] == 40.0 / 80.0
+  per_scene = closed_loop.per_scene_counts(outcomes)
+  assert per_scene["stop_reason"] == [
+      "collision",
+      "off_reference",
+      "collision",
+      "end",
+  ]
+  assert per_scene["simulated_steps"] == [50, 51, 20, 200]
+  assert per_scene["passive_rear"] == [0, 0, 1, 0]
+  assert per_scene["reached"] == [0, 0, 1, 1]
+  assert per_scene["distance_m"] == [10.0] * 4
+  assert per_scene["expert_distance_m"] == [40.0] * 4
+
+
+def test_expert_distances_count_the_steps_from_the_start_frame():
+  # Two scenes of 6 frames: 1 m per step, and 2 m per step.
+  xs = np.arange(6.0)[None, :] * np.array([[1.0], [2.0]])
+  ego_xy = np.stack([xs, np.zeros_like(xs)], -1)
+  np.testing.assert_allclose(
+      closed_loop.expert_distances(ego_xy, 1, [4, 2]), [4.0, 4.0]
+  )
+  np.testing.assert_allclose(
+      closed_loop.expert_distances(ego_xy, 0, [0, 5]), [0.0, 10.0]
+  )
 
 
 def test_per_scene_counts_read_scene_steps_where_present():
@@ -423,12 +480,20 @@ def test_per_scene_counts_read_scene_steps_where_present():
       },
       {"scene_index": 2, "stop_reason": "end", "steps": 40},
   ]
-  assert closed_loop.per_scene_counts(outcomes) == {
+  counts = closed_loop.per_scene_counts(outcomes)
+  # No distances in these records: NaN, which == cannot compare.
+  for key in ("distance_m", "expert_distance_m"):
+    values = counts.pop(key)
+    assert len(values) == 3 and all(math.isnan(d) for d in values)
+  assert counts == {
       "scene_index": [4, 1, 2],
       "collisions": [1, 0, 0],
       "off_reference": [0, 1, 0],
       "simulated_steps": [10, 30, 40],
       "scene_steps": [10, 240, 40],
+      "stop_reason": ["collision", "off_reference", "end"],
+      "passive_rear": [0, 0, 0],
+      "reached": [0, 0, 1],
   }
 
 
@@ -716,6 +781,10 @@ def test_trimmed_empty_slots_give_the_same_rollout(reactive):
   outcomes, _ = closed_loop.simulate(
       _weaving_policy, [(scenes, np.ones(2, bool))], p
   )
-  assert outcomes == closed_loop.scene_outcomes(
-      padded.final, scenes.scene_index, padded.scene_steps
+  assert outcomes == closed_loop.with_expert_distances(
+      closed_loop.scene_outcomes(
+          padded.final, scenes.scene_index, padded.scene_steps
+      ),
+      scenes.ego_xy,
+      p.start_frame,
   )

@@ -42,6 +42,10 @@ METRES_PER_1000_KM = 1e6
 # Speeds come from 10 Hz positions, where perception jitter of a centimetre
 # or so is ~0.1 m/s: a slower ego must be slower than the expert by more.
 PASSIVE_SPEED_MARGIN_MPS = 0.1
+# l5kit's closed-loop notebook simulates 5 s: log-replayed agents are
+# trustworthy only for the first seconds, so the share of scenes still driving
+# after this much simulated time is reported beside the whole-scene figure.
+SHORT_HORIZON_S = 5.0
 AGENT_MODES = ("log_replay", "reactive", "both")
 
 
@@ -939,6 +943,58 @@ def scene_outcomes(
   return records
 
 
+def expert_distances(ego_xy, start_frame: int, steps) -> np.ndarray:
+  """(S,) distance [m] the logged expert drives in `steps` (S,) steps from
+  `start_frame`, along its logged centres `ego_xy` (S, F, 2) (host)."""
+  xy = np.asarray(ego_xy, np.float64)
+  step_length = np.linalg.norm(np.diff(xy, axis=1), axis=-1)  # (S, F - 1)
+  step = np.arange(step_length.shape[1])
+  counted = (step >= start_frame) & (
+      step < start_frame + np.asarray(steps)[:, None]
+  )
+  return np.where(counted, step_length, 0.0).sum(-1)
+
+
+def with_expert_distances(
+    records: list[dict], ego_xy, start_frame: int
+) -> list[dict]:
+  """`scene_outcomes` records (in the order of the batch's scenes, ego_xy
+  (S, F, 2)) with "expert_distance_m" (the expert over the scene's steps, its
+  "scene_steps") and "expert_distance_simulated_m" (over the steps simulated).
+  """
+  whole = expert_distances(
+      ego_xy, start_frame, [r["scene_steps"] for r in records]
+  )
+  simulated = expert_distances(
+      ego_xy, start_frame, [r["steps"] for r in records]
+  )
+  return [
+      {
+          **r,
+          "expert_distance_m": float(w),
+          "expert_distance_simulated_m": float(d),
+      }
+      for r, w, d in zip(records, whole, simulated)
+  ]
+
+
+def reached_end(record: dict) -> bool:
+  """Whether a scene counts as reaching its end: it did, or it stopped only
+  because a log-replayed agent ran into the slower ego from behind (a passive
+  rear collision, which the planner could not have prevented)."""
+  return record["stop_reason"] == "end" or (
+      record["stop_reason"] == "collision"
+      and bool(record.get("passive_rear", False))
+  )
+
+
+def driving_after(record: dict, steps: int) -> bool:
+  """Whether a scene was still driving after `steps` simulated steps (a scene
+  that counts as reaching its end, `reached_end`, always is; a stopping step
+  counts as simulated, so a scene stopped at step `steps` is not)."""
+  return reached_end(record) or record["steps"] > steps
+
+
 def closed_loop_metrics(outcomes: list[dict]) -> dict:
   """Aggregate metrics of per-scene outcomes (`scene_outcomes` records).
 
@@ -956,6 +1012,14 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
     per 1000 km driven: "collisions_per_1000km",
       "collisions_{front,side,rear}_per_1000km", "off_reference_per_1000km".
     "passive_rear_collision_share": passive_rear_collisions / collisions.
+    completion: "reached" (scenes that count as reaching their end, passive
+      rear stops included: `reached_end`) and "completion" (reached /
+      num_scenes); "driving_after_5s" (scenes still driving after
+      `SHORT_HORIZON_S` of simulated time, `driving_after`) and
+      "driving_after_5s_share" (/ num_scenes); "progress" (distance driven /
+      the expert's over the scenes' steps) and "progress_simulated" (/ the
+      expert's over the steps simulated), NaN for records without the
+      expert's distances (`with_expert_distances`).
   An empty denominator gives NaN. `simulate_agent_modes` adds the same keys
   prefixed "reactive_" for reactive agents when both behaviours are run.
 
@@ -1021,6 +1085,25 @@ def closed_loop_metrics(outcomes: list[dict]) -> dict:
   metrics.update(
       passive_rear_collisions=passive,
       passive_rear_collision_share=ratio(passive, collisions),
+  )
+  short_steps = int(round(SHORT_HORIZON_S * structs.FRAME_RATE_HZ))
+  reached = sum(reached_end(o) for o in outcomes)
+  driving = sum(driving_after(o, short_steps) for o in outcomes)
+
+  def expert(key):
+    return sum(o.get(key, float("nan")) for o in outcomes)
+
+  metrics.update(
+      reached=reached,
+      completion=ratio(reached, len(outcomes)),
+      **{
+          f"driving_after_{SHORT_HORIZON_S:g}s": driving,
+          f"driving_after_{SHORT_HORIZON_S:g}s_share": ratio(
+              driving, len(outcomes)
+          ),
+      },
+      progress=ratio(distance, expert("expert_distance_m")),
+      progress_simulated=ratio(distance, expert("expert_distance_simulated_m")),
   )
   return metrics
 
@@ -1109,8 +1192,10 @@ def simulate(
       )
     else:
       result = runs[slots](trimmed, valid)
-    records = scene_outcomes(
-        result.final, scenes.scene_index, result.scene_steps
+    records = with_expert_distances(
+        scene_outcomes(result.final, scenes.scene_index, result.scene_steps),
+        scenes.ego_xy,
+        params.start_frame,
     )
     outcomes += [r for r, keep in zip(records, np.asarray(valid)) if keep]
     if paths is not None:
@@ -1175,10 +1260,18 @@ def per_scene_counts(outcomes: list[dict]) -> dict:
 
   Returns:
     {"scene_index", "collisions", "off_reference", "simulated_steps",
-    "scene_steps"}: lists in the order of `outcomes`. "scene_steps" is the
-    record's "scene_steps" (all steps of the scene, the study's denominator) where
-    the records carry it, else its simulated steps.
+    "scene_steps", "stop_reason", "passive_rear", "reached", "distance_m",
+    "expert_distance_m"}: lists in the order of `outcomes`. "scene_steps" is
+    the record's "scene_steps" (all steps of the scene, the study's
+    denominator) where the records carry it, else its simulated steps;
+    "simulated_steps" is the step a scene stopped at, "stop_reason" why
+    ("end", "collision", "off_reference"), "passive_rear" 1 for a passive rear
+    collision, "reached" 1 where the scene counts as reaching its end
+    (`reached_end`), "distance_m" / "expert_distance_m" the distance driven and
+    the expert's over the scene's steps (NaN where a record lacks it).
   """
+
+  nan = float("nan")
 
   def simulated(record):
     return int(record.get("simulated_steps", record.get("steps", 0)))
@@ -1192,5 +1285,12 @@ def per_scene_counts(outcomes: list[dict]) -> dict:
       "simulated_steps": [simulated(o) for o in outcomes],
       "scene_steps": [
           int(o.get("scene_steps", simulated(o))) for o in outcomes
+      ],
+      "stop_reason": [str(o["stop_reason"]) for o in outcomes],
+      "passive_rear": [int(bool(o.get("passive_rear"))) for o in outcomes],
+      "reached": [int(reached_end(o)) for o in outcomes],
+      "distance_m": [float(o.get("distance_m", nan)) for o in outcomes],
+      "expert_distance_m": [
+          float(o.get("expert_distance_m", nan)) for o in outcomes
       ],
   }

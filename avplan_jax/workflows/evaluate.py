@@ -361,6 +361,13 @@ def headline(metrics: dict) -> str:
         f"reference {c['off_reference']}, {c['num_scenes']} scenes, "
         f"{c['distance_m'] / 1000:.2f} km"
     )
+    if "completion" in c:
+      lines.append(
+          f"  completion:  {c['reached']} of {c['num_scenes']} scenes reach "
+          f"their end (passive rear stops counted), "
+          f"{c['driving_after_5s']} still driving after 5 s; progress "
+          f"{c['progress']:.2f} of the expert's distance"
+      )
     if "reactive_collision_rate" in c:
       lines.append(
           f"  closed loop (reactive agents): collision rate "
