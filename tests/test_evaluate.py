@@ -176,6 +176,16 @@ def test_script_evaluates_checkpoint_on_real_scene(workdir):
   assert (
       len(scenes) == 1 and int(scenes[0]["steps"]) == closed["simulated_steps"]
   )
+  # Completion and progress, and the per-scene lists survival curves read.
+  per_scene = closed["per_scene"]
+  assert per_scene["stop_reason"] == [scenes[0]["stop_reason"]]
+  assert per_scene["simulated_steps"] == [closed["simulated_steps"]]
+  assert closed["completion"] == per_scene["reached"][0]
+  expert = per_scene["expert_distance_m"][0]
+  assert expert > 0
+  assert expert == pytest.approx(float(scenes[0]["expert_distance_m"]))
+  assert closed["progress"] == pytest.approx(closed["distance_m"] / expert)
+  assert "reactive_progress" in closed and "reactive_stop_reason" in per_scene
   steps = list(csv.DictReader(open(os.path.join(out, "step_error.csv"))))
   np.testing.assert_allclose(
       float(steps[0]["error_m"]), metrics["open_loop"]["step_error"][0]
