@@ -1,10 +1,11 @@
 """A scene's closed-loop outcome depends on neither its batch nor its queue slot.
 
 One planner (a tiny model's fixed weights) drives the same 12 synthetic
-validation scenes one at a time, all 12 in one batch, as the evaluation's
-queue of 4 slots refilled from the scene loader (`eval.closed_loop_batch`), and
-in reverse order in batches of 5 (other companions, other slots, a padded last
-batch). Each scene must stop for the same reason at the same step every time.
+validation scenes, with log-replayed and with reactive agents: one at a time,
+all 12 in one batch, as the evaluation's queue of 4 slots refilled from the
+scene loader (`eval.closed_loop_batch`), and in reverse order in batches of 5
+(other companions, other slots, a padded last batch). Each scene must stop for
+the same reason at the same step every time.
 """
 
 import jax
@@ -14,6 +15,7 @@ import pytest
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import policies
+from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.model import planner
 from avplan_jax.pipeline import rasterize
@@ -74,12 +76,29 @@ def validation(tmp_path_factory):
   return config, scenes, policy, params
 
 
-def _stops(outcomes) -> dict[int, tuple[str, int]]:
-  return {o["scene_index"]: (o["stop_reason"], o["steps"]) for o in outcomes}
+# Distance driven may differ by float rounding only where the stop is the same.
+DISTANCE_TOLERANCE_M = 1e-3
+# Distinct stop steps among the 12 scenes, so that a dependence would show
+# (reactive agents brake for this slow ego: most scenes run to the end).
+MIN_DISTINCT_STEPS = {"log_replay": 6, "reactive": 2}
 
 
-def test_closed_loop_stops_do_not_depend_on_the_batch(validation, capsys):
+def _stops(outcomes) -> dict[int, tuple[str, int, float]]:
+  return {
+      o["scene_index"]: (o["stop_reason"], o["steps"], o["distance_m"])
+      for o in outcomes
+  }
+
+
+@pytest.mark.parametrize("agents", ["log_replay", "reactive"])
+def test_closed_loop_stops_do_not_depend_on_the_batch(
+    validation, agents, capsys
+):
   config, scenes, policy, params = validation
+  if agents == "reactive":
+    params = params._replace(
+        reactive=reactive_agents.ReactiveParams.from_config(config.eval)
+    )
   indices = [int(s.scene_index) for s in scenes]
 
   def in_batches(order, size, queue_batches=1):
@@ -113,22 +132,28 @@ def test_closed_loop_stops_do_not_depend_on_the_batch(validation, capsys):
   assert sorted(reference) == sorted(indices)
   # The scenes stop for different reasons at many steps, so a dependence on
   # the batch would show.
-  reasons = {reason for reason, _ in reference.values()}
+  reasons = {reason for reason, _, _ in reference.values()}
   assert len(reasons) >= 2, reference
-  assert len({steps for _, steps in reference.values()}) >= 6, reference
+  steps = {step for _, step, _ in reference.values()}
+  assert len(steps) >= MIN_DISTINCT_STEPS[agents], reference
   flipped = {
-      name: sorted(i for i in indices if stops[i] != reference[i])
+      name: sorted(i for i in indices if stops[i][:2] != reference[i][:2])
       for name, stops in runs.items()
   }
   with capsys.disabled():  # how many flipped, also when within tolerance
     print(
-        "\nclosed-loop stops differing from batch of 1 (of "
+        f"\n{agents}: closed-loop stops differing from batch of 1 (of "
         f"{NUM_SCENES} scenes): "
         + ", ".join(f"{name} {len(f)}" for name, f in flipped.items())
-        + f"; batch of 1 stops: {sorted(reference.values())}"
+        + "; batch of 1 stops: "
+        + str(sorted(stop[:2] for stop in reference.values()))
     )
   for name, scenes_flipped in flipped.items():
     assert len(scenes_flipped) <= MAX_FLIPPED_SCENES, (
         name,
         {i: (reference[i], runs[name][i]) for i in scenes_flipped},
     )
+    for i in set(indices) - set(scenes_flipped):
+      assert runs[name][i][2] == pytest.approx(
+          reference[i][2], abs=DISTANCE_TOLERANCE_M
+      ), (name, i)
