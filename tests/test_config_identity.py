@@ -116,3 +116,19 @@ def test_first_edition_rows_were_hashed_with_the_cadence_in_the_identity():
   assert "log_every_steps" in row["config"]["train"]
   assert config_identity.stable_hash(row["config"]) == row["config_hash"]
   assert config_identity.config_hash(row["config"]) != row["config_hash"]
+
+
+def test_shared_world_seeds_are_the_identity_of_a_config_without_them():
+  # Rows made before `data.world_seeds` existed trained every seed on one
+  # world: "shared" is that, and not part of a run; "per_run" is.
+  folder = pathlib.Path(__file__).parent.parent / "results" / "quality_grid"
+  paths = sorted(glob.glob(str(folder / "results" / "*.json")))
+  assert paths
+  with open(paths[0], encoding="utf-8") as f:
+    config = json.load(f)["config"]
+  assert "world_seeds" not in config["data"]
+  before = config_identity.config_hash(config)
+  config["data"]["world_seeds"] = "shared"
+  assert config_identity.config_hash(config) == before
+  config["data"]["world_seeds"] = "per_run"
+  assert config_identity.config_hash(config) != before
