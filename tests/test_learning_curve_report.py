@@ -110,6 +110,15 @@ def test_the_rule_picks_budgets_and_the_largest_affordable_size():
   # run's worth, nothing fits.
   tight = (result.spent_seconds + 10.0) / 3600.0
   assert lcr.verdict(cells, tight, 1).largest_size is None
+  assert "none (no size with a chosen budget fits)" in "".join(
+      lcr.verdict_lines(lcr.verdict(cells, tight, 1), {})
+  )
+  falling = lcr.cells_of(
+      [r for r in _rows() if r["config"]["data"]["train_hours"] == 2.0]
+  )
+  assert "none (no size has a chosen budget yet)" in "".join(
+      lcr.verdict_lines(lcr.verdict(falling, 1e6, 1), {})
+  )
   # 3 runs of 1 h (or of 0.25 h: the same estimate) fit with 1 s to spare.
   exact = (result.spent_seconds + 3 * result.run_seconds[1.0] + 1.0) / 3600.0
   assert lcr.verdict(cells, exact, 3).largest_size == 1.0
@@ -157,6 +166,30 @@ def test_epochs_are_measured_from_the_training_log(tmp_path):
   summary = lcr.summarise_cell(cell, str(tmp_path))
   assert summary.epochs == pytest.approx(3.0)
   assert summary.epochs_measured
+
+
+def test_evaluation_seconds_are_measured_from_file_times(tmp_path):
+  row = _row("av_grade", 0.25, 300, 0, 1.0)
+  row["model_dir"] = "runs/train_x"
+  folder = tmp_path / "runs" / "train_x"
+  assert math.isnan(lcr.measured_evaluation_seconds(row, str(tmp_path)))
+  for step, when in ((200, 1000.0), (300, 1100.0)):
+    os.makedirs(folder / "checkpoints" / str(step))
+    os.utime(folder / "checkpoints" / str(step), (when, when))
+  os.makedirs(folder / "eval_k")
+  (folder / "eval_k" / "done.json").write_text("{}")
+  os.utime(folder / "eval_k" / "done.json", (1225.0, 1225.0))
+  assert lcr.measured_evaluation_seconds(row, str(tmp_path)) == 125.0
+  seconds, basis = lcr.run_evaluation_seconds([row], str(tmp_path))
+  assert (seconds, basis.startswith("median measured over 1")) == (125.0, True)
+  # Without the folder: the cost model's estimate.
+  seconds, basis = lcr.run_evaluation_seconds([row], None)
+  assert seconds == pytest.approx(lcr.evaluation_seconds(row))
+  assert "cost.py" in basis
+  # Two finished evaluations: which one is the row's is unknown.
+  os.makedirs(folder / "eval_j")
+  (folder / "eval_j" / "done.json").write_text("{}")
+  assert math.isnan(lcr.measured_evaluation_seconds(row, str(tmp_path)))
 
 
 def test_survival_curve_of_constructed_stops():

@@ -15,6 +15,7 @@ planned runs fit the time budget. A field a row lacks reads "n/a".
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
@@ -306,16 +307,53 @@ def evaluation_seconds(row: dict) -> float:
   return cost.estimate(cost.Work(forwards=work.forwards), config).seconds
 
 
+def measured_evaluation_seconds(row: dict, workdir: str) -> float:
+  """Seconds from the row's last checkpoint to its evaluation's done.json
+  (file times under WORKDIR/model_dir: the evaluation's whole wall time,
+  validation data and pictures included); NaN where the model folder is not
+  there or holds other than one finished evaluation."""
+  model_dir = row.get("model_dir")
+  if not model_dir:
+    return math.nan
+  folder = os.path.join(workdir, model_dir)
+  done = glob.glob(os.path.join(folder, "eval_*", "done.json"))
+  checkpoints = glob.glob(os.path.join(folder, "checkpoints", "*"))
+  if len(done) != 1 or not checkpoints:
+    return math.nan
+  last = max(os.path.getmtime(c) for c in checkpoints)
+  seconds = os.path.getmtime(done[0]) - last
+  return seconds if seconds > 0 else math.nan
+
+
+def run_evaluation_seconds(rows: Sequence[dict], workdir: str | None):
+  """(seconds of one evaluation, basis): the median measured over `rows`
+  (`measured_evaluation_seconds`) where any is, else `evaluation_seconds`
+  of the first row; (NaN, "") without rows."""
+  if not rows:
+    return math.nan, ""
+  measured = [
+      t
+      for r in rows
+      if workdir and math.isfinite(t := measured_evaluation_seconds(r, workdir))
+  ]
+  if measured:
+    return float(np.median(measured)), (
+        f"median measured over {len(measured)} "
+        f"run{'s' if len(measured) != 1 else ''} (file times)"
+    )
+  return evaluation_seconds(rows[0]), "`sweeps/cost.py`'s measured rate"
+
+
 class Verdict(NamedTuple):
   """The rule's output on the rows.
 
   Attributes:
     budgets: {hours: chosen step budget, None = needs a longer budget}.
     seconds_per_step: the pilot's median training seconds per step.
-    eval_seconds: estimated evaluation seconds of one run.
+    eval_seconds: evaluation seconds of one run; eval_basis: how found.
     run_seconds: {hours: estimated seconds of one run at its budget}.
-    spent_seconds: what the rows already took (training measured, evaluation
-      estimated).
+    spent_seconds: what the rows already took (training measured, each
+      evaluation measured where its files are, else `eval_seconds`).
     budget_seconds: the whole budget; planned_runs: runs at the chosen size.
     largest_size: the largest affordable hours (None: none fits or no size
       has a budget).
@@ -324,6 +362,7 @@ class Verdict(NamedTuple):
   budgets: dict[float, int | None]
   seconds_per_step: float
   eval_seconds: float
+  eval_basis: str
   run_seconds: dict[float, float]
   spent_seconds: float
   budget_seconds: float
@@ -351,14 +390,16 @@ def verdict(
     cells: Sequence[Cell],
     budget_hours: float = BUDGET_HOURS,
     planned_runs: int = PLANNED_RUNS,
+    workdir: str | None = None,
 ) -> Verdict:
   """`learning_curve.step_budgets` over the rule setting's rows, and
   `largest_affordable_size` of the planned runs in what the budget has left
   after the rows' own time.
 
   A run of size h is estimated as its chosen budget x the median seconds per
-  step plus one evaluation; a size whose curve needs a longer budget has no
-  estimate and cannot be chosen.
+  step plus one evaluation (`run_evaluation_seconds`; `workdir` is where the
+  model folders are, None: estimated only); a size whose curve needs a
+  longer budget has no estimate and cannot be chosen.
   """
   points = rule_points(cells)
   budgets = learning_curve.step_budgets(points)
@@ -367,14 +408,21 @@ def verdict(
   )
   rule_rows = [r for c in cells if c.setting == RULE_SETTING for r in c.rows]
   all_rows = [r for c in cells for r in c.rows]
-  eval_seconds = evaluation_seconds(rule_rows[0]) if rule_rows else math.nan
+  eval_seconds, eval_basis = run_evaluation_seconds(rule_rows, workdir)
+
+  def spent_evaluating(row):
+    measured = (
+        measured_evaluation_seconds(row, workdir) if workdir else math.nan
+    )
+    return measured if math.isfinite(measured) else eval_seconds
+
   run_seconds = {
       h: (b * rate + eval_seconds) if b is not None else math.nan
       for h, b in budgets.items()
   }
   spent = sum(
       np.nan_to_num(run_groups.metric_value(r, "train_seconds"))
-      + evaluation_seconds(r)
+      + spent_evaluating(r)
       for r in all_rows
   )
   budget_seconds = budget_hours * 3600.0
@@ -385,6 +433,7 @@ def verdict(
       budgets=budgets,
       seconds_per_step=rate,
       eval_seconds=eval_seconds,
+      eval_basis=eval_basis,
       run_seconds=run_seconds,
       spent_seconds=float(spent),
       budget_seconds=budget_seconds,
@@ -424,12 +473,15 @@ def verdict_lines(
       "models as the first edition trained). A run is its budget x "
       f"{result.seconds_per_step:.3g} s per step (median of the rows) + "
       f"{cost.describe_seconds(result.eval_seconds)} evaluation "
-      "(`sweeps/cost.py`'s measured rate)."
+      f"({result.eval_basis})."
   )
   if result.largest_size is None:
-    lines.append(
-        "Largest affordable size: none (no size with a chosen budget fits)."
+    why = (
+        "no size with a chosen budget fits"
+        if any(b is not None for b in result.budgets.values())
+        else "no size has a chosen budget yet"
     )
+    lines.append(f"Largest affordable size: none ({why}).")
     return lines
   budget = result.budgets[result.largest_size]
   lines.append(
@@ -632,6 +684,7 @@ def _payload(cells, summaries, result: Verdict) -> dict:
           "budgets": {f"{h:g}": b for h, b in result.budgets.items()},
           "seconds_per_step": result.seconds_per_step,
           "eval_seconds": result.eval_seconds,
+          "eval_basis": result.eval_basis,
           "run_seconds": {f"{h:g}": s for h, s in result.run_seconds.items()},
           "spent_seconds": result.spent_seconds,
           "budget_seconds": result.budget_seconds,
@@ -663,7 +716,7 @@ def write_report(
         "(results/<cell>__seed<k>.json)"
     )
   summaries = {_key(c): summarise_cell(c, workdir) for c in cells}
-  result = verdict(cells, budget_hours, planned_runs)
+  result = verdict(cells, budget_hours, planned_runs, workdir)
   figure_paths = write_figures(
       cells, summaries, os.path.join(out_dir, "figures")
   )
