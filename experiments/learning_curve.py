@@ -1,13 +1,14 @@
-r"""The learning-curve report of a sweep folder: tables, figures, the rule's verdict.
+r"""The learning-curve report of sweep folders: tables, figures, the rule's verdict.
 
   python -m experiments.learning_curve --workdir results/learning_curve
-  python -m experiments.learning_curve --workdir /work/lc/learning_curve \
+  python -m experiments.learning_curve --workdir /tmp/lc/steps_300,/tmp/lc/steps_1200 \
       --out /tmp/lc_report --budget_hours 24 --planned_runs 138
 
-Reads WORKDIR/results/*.json (the rows of configs/sweeps/learning_curve.py)
-and the training logs beside them where present, writes learning_curve.md,
-learning_curve.json and figures/ into --out (default: WORKDIR) and prints
-the markdown (`avplan_jax/workflows/learning_curve_report.py`).
+Reads WORKDIR/results/*.json of each --workdir (comma-separated; the rows of
+configs/sweeps/learning_curve.py, a run found twice kept once) and the
+training logs beside them where present, writes learning_curve.md,
+learning_curve.json and figures/ into --out (default: the first WORKDIR) and
+prints the markdown (`avplan_jax/workflows/learning_curve_report.py`).
 """
 
 from absl import flags
@@ -15,10 +16,14 @@ from absl import flags
 from avplan_jax import cli
 from avplan_jax.workflows import learning_curve_report
 
-_WORKDIR = flags.DEFINE_string(
-    "workdir", None, "Sweep workdir holding results/<cell>__seed<k>.json."
+_WORKDIR = flags.DEFINE_list(
+    "workdir",
+    None,
+    "Sweep workdirs holding results/<cell>__seed<k>.json (comma-separated).",
 )
-_OUT = flags.DEFINE_string("out", "", "Output folder (default: --workdir).")
+_OUT = flags.DEFINE_string(
+    "out", "", "Output folder (default: the first --workdir)."
+)
 _BUDGET_HOURS = flags.DEFINE_float(
     "budget_hours",
     learning_curve_report.BUDGET_HOURS,

@@ -180,16 +180,38 @@ def test_evaluation_seconds_are_measured_from_file_times(tmp_path):
   (folder / "eval_k" / "done.json").write_text("{}")
   os.utime(folder / "eval_k" / "done.json", (1225.0, 1225.0))
   assert lcr.measured_evaluation_seconds(row, str(tmp_path)) == 125.0
-  seconds, basis = lcr.run_evaluation_seconds([row], str(tmp_path))
-  assert (seconds, basis.startswith("median measured over 1")) == (125.0, True)
+  absolute = dict(row, model_dir=str(folder))
+  seconds, basis = lcr.run_evaluation_seconds([absolute])
+  assert (seconds, basis) == (125.0, "median measured over 1 run (file times)")
   # Without the folder: the cost model's estimate.
-  seconds, basis = lcr.run_evaluation_seconds([row], None)
+  seconds, basis = lcr.run_evaluation_seconds([dict(row, model_dir="no/such")])
   assert seconds == pytest.approx(lcr.evaluation_seconds(row))
   assert "cost.py" in basis
   # Two finished evaluations: which one is the row's is unknown.
   os.makedirs(folder / "eval_j")
   (folder / "eval_j" / "done.json").write_text("{}")
   assert math.isnan(lcr.measured_evaluation_seconds(row, str(tmp_path)))
+
+
+def test_rows_of_several_workdirs_are_read_once_each(tmp_path):
+  rows = _rows()
+  for row in rows:
+    row["model_dir"] = f"runs/{row['run']}"
+  budget_300 = [r for r in rows if r["config"]["train"]["max_steps"] == 300]
+  others = [r for r in rows if r["config"]["train"]["max_steps"] != 300]
+  sweep_rows.write_rows(tmp_path / "a", budget_300)
+  # The second workdir also holds one run of the first, made by one config.
+  sweep_rows.write_rows(tmp_path / "b", others + budget_300[:1])
+  read = lcr.read_sweeps([str(tmp_path / "a"), str(tmp_path / "b")])
+  assert sorted(r["run"] for r in read) == sorted(r["run"] for r in rows)
+  first = next(r for r in read if r["run"] == budget_300[0]["run"])
+  assert first["model_dir"] == os.path.join(
+      str(tmp_path / "a"), budget_300[0]["model_dir"]
+  )
+  clash = dict(budget_300[0], config_hash="other")
+  sweep_rows.write_rows(tmp_path / "c", [clash])
+  with pytest.raises(ValueError, match="different configs"):
+    lcr.read_sweeps([str(tmp_path / "a"), str(tmp_path / "c")])
 
 
 def test_survival_curve_of_constructed_stops():
@@ -260,14 +282,16 @@ def test_write_report_without_rows_fails(tmp_path):
 
 
 def test_command_prints_the_report(tmp_path):
-  sweep_rows.write_rows(tmp_path / "sweep", _rows())
+  rows = _rows()
+  sweep_rows.write_rows(tmp_path / "steps_300", rows[:2])
+  sweep_rows.write_rows(tmp_path / "others", rows[2:])
   out = tmp_path / "report"
   done = subprocess.run(
       [
           sys.executable,
           "-m",
           "experiments.learning_curve",
-          f"--workdir={tmp_path / 'sweep'}",
+          f"--workdir={tmp_path / 'steps_300'},{tmp_path / 'others'}",
           f"--out={out}",
           "--budget_hours=1e6",
           "--planned_runs=1",

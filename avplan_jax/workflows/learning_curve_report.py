@@ -1,9 +1,10 @@
-"""The learning-curve report of a sweep workdir: tables, figures, the rule's verdict.
+"""The learning-curve report of sweep workdirs: tables, figures, the rule's verdict.
 
-`write_report(workdir, out_dir)` reads the rows of a learning-curve sweep
-(cells `{setting}_{hours}h_{steps}steps`, configs/sweeps/learning_curve.py),
-groups them into cells by setting, training hours (config data.train_hours)
-and step budget (config train.max_steps), and writes OUT/learning_curve.md
+`write_report(workdirs, out_dir)` reads the rows of a learning-curve sweep
+(cells `{setting}_{hours}h_{steps}steps`, configs/sweeps/learning_curve.py)
+from one workdir or several (e.g. one per step budget), groups them into
+cells by setting, training hours (config data.train_hours) and step budget
+(config train.max_steps), and writes OUT/learning_curve.md
 and .json: a table per setting (val ADE with its 95 % interval where >= 2
 seeds, closed-loop counts, the share of scenes not failed within 5 s and over
 the whole scene, SGD steps, hours, epochs, train seconds), the figures
@@ -116,11 +117,12 @@ def _metrics_records(path: str) -> list[dict]:
     return [json.loads(line) for line in f if line.strip()]
 
 
-def steps_per_epoch(row: dict, workdir: str) -> tuple[float, bool]:
+def steps_per_epoch(row: dict, workdir: str = "") -> tuple[float, bool]:
   """(SGD steps per epoch of the row's training set, measured?).
 
   Measured from the training log (the model folder's metrics.jsonl, whose
-  records carry step and fractional epoch) where the folder is there; else
+  records carry step and fractional epoch; a relative model_dir is under
+  `workdir`, `read_sweeps` rows carry absolute ones) where it is there; else
   estimated as hours x frames per hour / frame stride / batch size (the
   samples `sweeps.cost` counts), which a published folder without its
   models falls back to. NaN if neither is known.
@@ -187,8 +189,8 @@ class CellSummary(NamedTuple):
     return self.counts["completed"] + (passive if math.isfinite(passive) else 0)
 
 
-def summarise_cell(cell: Cell, workdir: str) -> CellSummary:
-  """The cell's `CellSummary`; `workdir` is where its model folders are."""
+def summarise_cell(cell: Cell, workdir: str = "") -> CellSummary:
+  """The cell's `CellSummary`; a relative model_dir is under `workdir`."""
   rows = cell.rows
   stops = [survival.row_stops(r) for r in rows]
   pooled = [s for row_stops in stops if row_stops for s in row_stops]
@@ -307,9 +309,9 @@ def evaluation_seconds(row: dict) -> float:
   return cost.estimate(cost.Work(forwards=work.forwards), config).seconds
 
 
-def measured_evaluation_seconds(row: dict, workdir: str) -> float:
+def measured_evaluation_seconds(row: dict, workdir: str = "") -> float:
   """Seconds from the row's last checkpoint to its evaluation's done.json
-  (file times under WORKDIR/model_dir: the evaluation's whole wall time,
+  (file times under [WORKDIR/]model_dir: the evaluation's whole wall time,
   validation data and pictures included); NaN where the model folder is not
   there or holds other than one finished evaluation."""
   model_dir = row.get("model_dir")
@@ -325,16 +327,15 @@ def measured_evaluation_seconds(row: dict, workdir: str) -> float:
   return seconds if seconds > 0 else math.nan
 
 
-def run_evaluation_seconds(rows: Sequence[dict], workdir: str | None):
+def run_evaluation_seconds(rows: Sequence[dict]) -> tuple[float, str]:
   """(seconds of one evaluation, basis): the median measured over `rows`
-  (`measured_evaluation_seconds`) where any is, else `evaluation_seconds`
-  of the first row; (NaN, "") without rows."""
+  (`measured_evaluation_seconds`; model_dir absolute, as `read_sweeps`
+  gives) where any is, else `evaluation_seconds` of the first row; (NaN,
+  "") without rows."""
   if not rows:
     return math.nan, ""
   measured = [
-      t
-      for r in rows
-      if workdir and math.isfinite(t := measured_evaluation_seconds(r, workdir))
+      t for r in rows if math.isfinite(t := measured_evaluation_seconds(r))
   ]
   if measured:
     return float(np.median(measured)), (
@@ -390,16 +391,15 @@ def verdict(
     cells: Sequence[Cell],
     budget_hours: float = BUDGET_HOURS,
     planned_runs: int = PLANNED_RUNS,
-    workdir: str | None = None,
 ) -> Verdict:
   """`learning_curve.step_budgets` over the rule setting's rows, and
   `largest_affordable_size` of the planned runs in what the budget has left
   after the rows' own time.
 
   A run of size h is estimated as its chosen budget x the median seconds per
-  step plus one evaluation (`run_evaluation_seconds`; `workdir` is where the
-  model folders are, None: estimated only); a size whose curve needs a
-  longer budget has no estimate and cannot be chosen.
+  step plus one evaluation (`run_evaluation_seconds`, measured where the
+  rows' model folders are); a size whose curve needs a longer budget has no
+  estimate and cannot be chosen.
   """
   points = rule_points(cells)
   budgets = learning_curve.step_budgets(points)
@@ -408,12 +408,10 @@ def verdict(
   )
   rule_rows = [r for c in cells if c.setting == RULE_SETTING for r in c.rows]
   all_rows = [r for c in cells for r in c.rows]
-  eval_seconds, eval_basis = run_evaluation_seconds(rule_rows, workdir)
+  eval_seconds, eval_basis = run_evaluation_seconds(rule_rows)
 
   def spent_evaluating(row):
-    measured = (
-        measured_evaluation_seconds(row, workdir) if workdir else math.nan
-    )
+    measured = measured_evaluation_seconds(row)
     return measured if math.isfinite(measured) else eval_seconds
 
   run_seconds = {
@@ -694,29 +692,57 @@ def _payload(cells, summaries, result: Verdict) -> dict:
   }
 
 
+def read_sweeps(workdirs: Sequence[str]) -> list[dict]:
+  """The rows of several sweep workdirs (e.g. one per step budget), each
+  row's model_dir made absolute under the workdir it came from; a run found
+  in two workdirs with the same config hash is kept once.
+
+  Raises:
+    ValueError: one run in two workdirs made by different configs.
+  """
+  rows, seen = [], {}
+  for workdir in workdirs:
+    for row in results.read_rows(workdir):
+      if row.get("model_dir"):
+        row = dict(row, model_dir=os.path.join(workdir, row["model_dir"]))
+      name, made_by = row.get("run"), row.get("config_hash")
+      if name in seen:
+        if seen[name][0] != made_by:
+          raise ValueError(
+              f"run {name!r} is in {seen[name][1]} and {workdir} with "
+              f"different configs ({seen[name][0]} and {made_by})"
+          )
+        continue
+      seen[name] = (made_by, workdir)
+      rows.append(row)
+  return rows
+
+
 def write_report(
-    workdir: str,
+    workdirs: str | Sequence[str],
     out_dir: str | None = None,
     budget_hours: float = BUDGET_HOURS,
     planned_runs: int = PLANNED_RUNS,
 ) -> str:
   """Writes OUT/learning_curve.md, .json and figures/; returns the markdown.
 
-  `out_dir` defaults to `workdir`; another folder leaves the sweep folder as
-  it was (its rows and training logs are only read).
+  `workdirs`: one sweep workdir or several (`read_sweeps`). `out_dir`
+  defaults to the first; another folder leaves the sweep folders as they
+  were (their rows and training logs are only read).
 
   Raises:
-    FileNotFoundError: no result rows under WORKDIR/results.
+    FileNotFoundError: no result rows under any WORKDIR/results.
   """
-  out_dir = out_dir or workdir
-  cells = cells_of(results.read_rows(workdir))
+  workdirs = [workdirs] if isinstance(workdirs, str) else list(workdirs)
+  out_dir = out_dir or workdirs[0]
+  cells = cells_of(read_sweeps(workdirs))
   if not cells:
     raise FileNotFoundError(
-        f"{os.path.join(workdir, 'results')}: no result rows "
-        "(results/<cell>__seed<k>.json)"
+        f"{', '.join(os.path.join(w, 'results') for w in workdirs)}: no "
+        "result rows (results/<cell>__seed<k>.json)"
     )
-  summaries = {_key(c): summarise_cell(c, workdir) for c in cells}
-  result = verdict(cells, budget_hours, planned_runs, workdir)
+  summaries = {_key(c): summarise_cell(c) for c in cells}
+  result = verdict(cells, budget_hours, planned_runs)
   figure_paths = write_figures(
       cells, summaries, os.path.join(out_dir, "figures")
   )
