@@ -121,6 +121,7 @@ def plot_survival_grid(
     path: str,
     title: str = "",
     mark_s: float | None = 5.0,
+    columns: Sequence[str] | None = None,
 ) -> str:
   """Stacked survival panels: {row label: {column label: curve or None}}.
 
@@ -129,10 +130,12 @@ def plot_survival_grid(
   Each panel stacks, bottom to top, the share still driving and the shares
   stopped by each reason (`SURVIVAL_BANDS`), so the bands fill [0, 1]; a
   dashed line marks `mark_s` seconds (the 5 s horizon). None draws "no
-  per-scene data". Returns the absolute path of the PNG.
+  per-scene data", a column a row lacks "not run". `columns` orders the
+  columns (default: as first met). Returns the absolute path of the PNG.
   """
   rows = list(panels)
-  columns = list(dict.fromkeys(c for r in rows for c in panels[r]))
+  if columns is None:
+    columns = list(dict.fromkeys(c for r in rows for c in panels[r]))
   if not rows or not columns:
     raise ValueError("plot_survival_grid: nothing to draw")
   fig = mpl_figure.Figure(figsize=(3.6 * len(columns), 2.6 * len(rows) + 0.6))
@@ -145,7 +148,14 @@ def plot_survival_grid(
       panel = panels[row].get(column)
       if panel is None:
         ax.set_title(f"{row}, {column}", fontsize="small")
-        ax.text(0.5, 0.5, "no per-scene data", ha="center", va="center")
+        ax.text(
+            0.5,
+            0.5,
+            "no per-scene data" if column in panels[row] else "not run",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+        )
         continue
       shares = [
           np.asarray(

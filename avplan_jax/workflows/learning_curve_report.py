@@ -593,11 +593,11 @@ def write_figures(
     )
   for setting in dict.fromkeys(c.setting for c in cells):
     panels: dict[str, dict[str, object]] = {}
-    for cell in cells:
-      if cell.setting == setting:
-        panels.setdefault(f"{cell.hours:g} h", {})[f"{cell.steps} steps"] = (
-            summaries[_key(cell)].survival
-        )
+    own = [c for c in cells if c.setting == setting]
+    for cell in own:
+      panels.setdefault(f"{cell.hours:g} h", {})[f"{cell.steps} steps"] = (
+          summaries[_key(cell)].survival
+      )
     paths.append(
         learning_curve_plots.plot_survival_grid(
             panels,
@@ -605,6 +605,7 @@ def write_figures(
             title=f"{setting}: closed-loop scenes still driving "
             "(log replay, all seeds pooled)",
             mark_s=survival.SHORT_HORIZON_S,
+            columns=[f"{n} steps" for n in sorted({c.steps for c in own})],
         )
     )
   return paths
