@@ -212,6 +212,8 @@ def test_rows_of_several_workdirs_are_read_once_each(tmp_path):
   sweep_rows.write_rows(tmp_path / "c", [clash])
   with pytest.raises(ValueError, match="different configs"):
     lcr.read_sweeps([str(tmp_path / "a"), str(tmp_path / "c")])
+  with pytest.raises(FileNotFoundError, match="no such sweep workdir"):
+    lcr.read_sweeps([str(tmp_path / "a"), str(tmp_path / "typo")])
 
 
 def test_survival_curve_of_constructed_stops():

@@ -700,9 +700,13 @@ def read_sweeps(workdirs: Sequence[str]) -> list[dict]:
 
   Raises:
     ValueError: one run in two workdirs made by different configs.
+    FileNotFoundError: a workdir that is not there (a mistyped name would
+      otherwise leave its cells out without a word).
   """
   rows, seen = [], {}
   for workdir in workdirs:
+    if not os.path.isdir(workdir):
+      raise FileNotFoundError(f"{workdir}: no such sweep workdir")
     for row in results.read_rows(workdir):
       if row.get("model_dir"):
         row = dict(row, model_dir=os.path.join(workdir, row["model_dir"]))
