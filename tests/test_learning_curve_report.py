@@ -242,6 +242,12 @@ def test_row_stops_read_counts_or_reasons_and_degrade_without_data():
       Stop(s, r) for s, r in zip(STOP_STEPS, STOP_REASONS)
   ]
   assert survival.scene_length([row]) == 200
+  # A collision flagged passive rear is a stop the planner could not prevent.
+  row["per_scene"]["closed_loop"]["passive_rear"] = [1, 0, 0, 0]
+  passive = survival.row_stops(row)
+  assert [s.reason for s in passive] == ["passive_rear"] + STOP_REASONS[1:]
+  assert survival.not_failed_share(passive, None) == 0.5
+  row["per_scene"]["closed_loop"]["passive_rear"] = [0] * SCENES
   row["per_scene"]["closed_loop"]["stop_reason"] = ["end"] * SCENES
   assert [s.reason for s in survival.row_stops(row)] == ["end"] * SCENES
   del row["per_scene"]["closed_loop"]

@@ -39,6 +39,7 @@ class Line(NamedTuple):
 SURVIVAL_BANDS = (
     ("driving", "driving", "tab:blue"),
     ("end", "reached its end", eval_plots.OUTCOME_COLOURS["completed"]),
+    ("passive_rear", "hit from behind (reached)", "tab:olive"),
     (
         "off_reference",
         "off reference",

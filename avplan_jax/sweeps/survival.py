@@ -5,12 +5,15 @@ ended, not when; a planner that leaves the road after 1 s and one that leaves
 it after 20 s count the same. The survival curve keeps the time: at each
 simulated step, the share of scenes still driving and the share stopped by
 each reason ("end": reached the scene's last frame or step budget;
-"collision"; "off_reference"), which add up to 1.
+"passive_rear": a log-replayed agent ran into a slower ego from behind, which
+the planner could not prevent, so it counts as reached; "collision";
+"off_reference"), which add up to 1.
 
 Stops are read from a sweep row's per-scene closed-loop counts
 (`closed_loop.per_scene_counts`: a scene's stop step is its simulated steps,
 its reason a collision or an off-reference event, else its end); a row with a
-per-scene "stop_reason" list uses it instead. One simulated step is one frame.
+per-scene "stop_reason" list uses it instead, and a "passive_rear" flag list
+turns its collisions into passive-rear stops. One simulated step is one frame.
 """
 
 from __future__ import annotations
@@ -21,7 +24,9 @@ import numpy as np
 
 from avplan_jax.data import structs
 
-REASONS = ("end", "off_reference", "collision")
+REASONS = ("end", "passive_rear", "off_reference", "collision")
+# Stops that count as a scene reached (the study issue's completion rule).
+REACHED_REASONS = ("end", "passive_rear")
 # l5kit's closed-loop notebook simulates 5 s: log-replayed agents are
 # trustworthy only for the first seconds of a scene.
 SHORT_HORIZON_S = 5.0
@@ -73,6 +78,11 @@ def row_stops(row: dict, part: str = "closed_loop") -> list[Stop] | None:
     ]
   else:
     return None
+  if "passive_rear" in counts:
+    reasons = [
+        "passive_rear" if r == "collision" and passive else r
+        for r, passive in zip(reasons, counts["passive_rear"])
+    ]
   if len(reasons) != len(steps):
     raise ValueError(
         f"result row {row.get('run')!r}: per-scene {part} lists differ in "
@@ -133,8 +143,9 @@ def not_failed_share(
     frame_rate_hz: float = structs.FRAME_RATE_HZ,
 ) -> float:
   """Share of scenes not stopped by a collision or by leaving the reference
-  within `horizon_s` (None: the whole scene); a scene that reached its end
-  counts as not failed. NaN without scenes.
+  within `horizon_s` (None: the whole scene); a scene that reached its end,
+  or stopped at a passive rear collision, counts as not failed. NaN without
+  scenes.
 
   Step k ends at k / frame rate seconds, so a failure at step 50 of a 10 Hz
   rollout is a failure within 5 s.
@@ -142,5 +153,7 @@ def not_failed_share(
   if not stops:
     return float("nan")
   limit = np.inf if horizon_s is None else horizon_s * frame_rate_hz
-  failed = [s.reason != "end" and s.step <= limit + 1e-9 for s in stops]
+  failed = [
+      s.reason not in REACHED_REASONS and s.step <= limit + 1e-9 for s in stops
+  ]
   return 1.0 - float(np.mean(failed))
