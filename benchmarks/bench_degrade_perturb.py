@@ -13,9 +13,9 @@ each is jitted and vmapped over the batch as the training step does it:
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
 * perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
   once per rejoin solver (`perturb.SOLVERS`), with the ratio to the default;
-* both, chained in one jit (default solver);
-* perturb at p = 0.5 (the training default), fitting every sample against
-  skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
+* both, chained in one jit (the base config's solver, `perturb.DEFAULT_SOLVER`);
+* perturb at p = 0.5 (the training default, default solver), fitting every
+  sample against skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
   max(8, `--runs`) keys (what the skip saves depends on how many they perturb).
 """
 
@@ -234,9 +234,9 @@ def main(args):
   )
   for solver in perturb.SOLVERS:
     if solver != perturb.DEFAULT_SOLVER:
-      ratio = default / timings[f"perturb {solver}"]
+      ratio = timings[f"perturb {solver}"] / default
       print(
-          f"perturb {solver} vs {perturb.DEFAULT_SOLVER}: "
+          f"perturb {perturb.DEFAULT_SOLVER} vs {solver}: "
           f"{ratio[0]:.2f}x faster (wall), {ratio[1]:.2f}x (CPU)"
       )
 

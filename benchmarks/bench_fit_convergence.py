@@ -6,7 +6,7 @@ The perturbation's rejoin fit (`ackermann.fit_rejoining`) runs a fixed number of
 Levenberg-Marquardt iterations (`ackermann.ITERATIONS`). On the perturbed
 targets of `bench_degrade_perturb.make_batch` (p = 1, so every sample is
 fitted), for each solver of `perturb.SOLVERS` and each iteration count, this
-prints how far the fitted poses lie from the default solver's fit at
+prints how far the fitted poses lie from the "lm_autodiff" fit at
 `--reference` iterations (position, and heading as 2 m of arc: max, 99th and
 90th percentile and median over samples of the largest deviation of a sample's
 12 poses), and the fit's time per batch. A fit that had converged would not
@@ -28,7 +28,9 @@ from benchmarks import bench_degrade_perturb
 from benchmarks import flag_args
 from benchmarks import timing
 
-ITERATION_COUNTS = (8, 16, 24, 32, 48, 64)
+ITERATION_COUNTS = (4, 6, 8, 16, 24, 32, 48, 64)
+# The full fit (every step's controls) that the others are compared with.
+REFERENCE_SOLVER = "lm_autodiff"
 
 
 def fit_inputs(samples, key, params: perturb.PerturbParams):
@@ -82,12 +84,10 @@ def main(args):
   params = perturb.PerturbParams(probability=1.0)
   samples = jax.device_put(bench_degrade_perturb.make_batch(args.batch, seed=3))
   inputs = fit_inputs(samples, jax.random.key(7), params)
-  reference = make_fit(perturb.DEFAULT_SOLVER, args.reference, params.limits)(
-      *inputs
-  )
+  reference = make_fit(REFERENCE_SOLVER, args.reference, params.limits)(*inputs)
   print(
       f"{args.batch} perturbed targets; deviation [m] from "
-      f"{perturb.DEFAULT_SOLVER} at {args.reference} iterations (position, "
+      f"{REFERENCE_SOLVER} at {args.reference} iterations (position, "
       "or heading as 2 m of arc), over samples; default "
       f"{ackermann.ITERATIONS} iterations"
   )

@@ -116,12 +116,14 @@ def main(args):
   params = perturb.PerturbParams.from_config(config.perturb)._replace(
       probability=1.0
   )
-  out = perturb.perturb_sample(batch, params, jax.random.key(args.seed))
+  out = perturb.perturb_sample(
+      batch, params, jax.random.key(args.seed), solver=config.perturb.solver
+  )
   speed = perturb.expert_start_motion(batch)[0]
 
   print(
       f"{count} samples of {args.data} (expert >= {args.min_speed} m/s, full "
-      f"future), p = 1, {params}"
+      f"future), p = 1, solver {config.perturb.solver}, {params}"
   )
   for title, sample in (("perturbed targets", out), ("expert futures", batch)):
     lateral, accel, jerk = target_kinematics(

@@ -138,13 +138,13 @@ def get_config() -> ml_collections.ConfigDict:
       5.0  # [m/s^3] on |da/dt|; comfort ~2, hard manoeuvres ~10
   )
   config.perturb.min_speed = 0.5  # [m/s] below this no lateral/yaw offset
-  # Rejoin fit (`perturb.SOLVERS`). "lm_autodiff" made the study's rows (kept
-  # as the default so they reproduce bit for bit); "lm_fast" minimises the same
-  # cost with a hand-written Jacobian, one rollout per iteration: faster (see
-  # benchmarks/bench_degrade_perturb.py); its targets differ by a few cm (up to
-  # ~7 cm on unrecoverable offsets: the fit is chaotic at float level), so it is
-  # a different run.
-  config.perturb.solver = "lm_autodiff"
+  # Rejoin fit (`ackermann.SOLVERS`). "lm_reduced" minimises the rejoin cost
+  # over smooth control profiles (6 parameters, 6 iterations): ~15x faster
+  # than "lm_autodiff", which made the first edition's rows (a config without
+  # this field ran it); its targets differ from those on hard offsets, within
+  # the same fidelity checks (benchmarks/bench_perturb_kinematics.py).
+  # "lm_fast" is "lm_autodiff" with a hand-written Jacobian (cm apart).
+  config.perturb.solver = "lm_reduced"
 
   # --- Bird's-eye-view raster (l5kit geometry). ---
   config.raster = ml_collections.ConfigDict()

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from avplan_jax.pipeline import ackermann
-from avplan_jax.pipeline import ackermann_fast
 from tests.trajectory_checks import assert_feasible
 
 LIMITS = ackermann.KinematicLimits(
@@ -19,10 +18,7 @@ LIMITS = ackermann.KinematicLimits(
 DT = 0.1
 T = 12
 FIT = jax.jit(ackermann.fit_rejoining)
-FITS = {
-    "lm_autodiff": FIT,
-    "lm_fast": jax.jit(ackermann_fast.fit_rejoining),
-}
+FITS = {name: jax.jit(fit) for name, fit in ackermann.SOLVERS.items()}
 
 
 def test_zero_controls_drive_the_start_circle():
@@ -246,7 +242,7 @@ def test_hand_written_jacobian_is_the_autodiff_one():
   curvature = rng.uniform(-0.3, 0.3, 64).astype(np.float32)
   accel = rng.uniform(-4, 4, 64).astype(np.float32)
   by_hand = jax.jit(
-      jax.vmap(ackermann_fast.rollout_and_jacobian, (0, 0, 0, None, 0))
+      jax.vmap(ackermann.rollout_and_jacobian, (0, 0, 0, None, 0))
   )
   poses, jacobian = by_hand(controls, speed, curvature, LIMITS, accel)
 
@@ -317,8 +313,11 @@ def test_more_iterations_never_raise_the_cost(solver):
     )
 
   counts = (4, 12, ackermann.ITERATIONS)
+  if solver == "lm_reduced":
+    counts = (1, 3, ackermann.REDUCED_ITERATIONS)
+  default_count = counts[-1]
   fits = {n: FITS[solver](*args, iterations=n) for n in counts}
   low, mid, high = (costs(fits[n][1]) for n in counts)
   assert (mid <= low).all() and (high <= mid).all() and (high < low).any()
   default = FITS[solver](*args)
-  np.testing.assert_array_equal(default[0], fits[ackermann.ITERATIONS][0])
+  np.testing.assert_array_equal(default[0], fits[default_count][0])

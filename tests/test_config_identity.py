@@ -72,7 +72,9 @@ def test_default_perturb_solver_keeps_the_committed_rows_hashes():
     assert config_identity.config_hash(config) != row["config_hash"], path
   fast = base.get_config()
   fast.perturb.solver = "lm_fast"
-  assert config_identity.differences(base.get_config(), fast) == [
+  first_edition = base.get_config()
+  first_edition.perturb.solver = "lm_autodiff"
+  assert config_identity.differences(first_edition, fast) == [
       ("perturb.solver", config_identity.MISSING, "lm_fast")
   ]
   assert plan.training_key(fast) != plan.training_key(base.get_config())

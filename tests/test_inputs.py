@@ -125,10 +125,14 @@ def test_perturb_solver_is_read_from_the_config(samples):
   before_the_field = _config(range_m=5.0, probability=1.0)
   with before_the_field.unlocked():
     del before_the_field.perturb["solver"]
-  assert program(before_the_field) == program(HARSH)  # the default solver
+  first_edition = _config(range_m=5.0, probability=1.0)
+  first_edition.perturb.solver = "lm_autodiff"
+  # A config without the field ran the first edition's solver, not today's.
+  assert program(before_the_field) == program(first_edition)
+  assert program(before_the_field) != program(HARSH)
   fast = _config(range_m=5.0, probability=1.0)
   fast.perturb.solver = "lm_fast"
-  assert program(fast) != program(HARSH)
+  assert program(fast) != program(first_edition)
   fast.perturb.solver = "newton"
   with pytest.raises(ValueError, match=r"config\.perturb\.solver must be"):
     inputs.make_prepare_inputs(fast)

@@ -468,7 +468,7 @@ def test_solvers_agree_on_the_study_offsets():
       rng.uniform(5, 12, BATCH), rng.uniform(-0.04, 0.04, BATCH), seed=3
   )
   key = jax.random.key(6)
-  autodiff = perturb.perturb_sample(batch, ALWAYS, key)
+  autodiff = perturb.perturb_sample(batch, ALWAYS, key, solver="lm_autodiff")
   fast = perturb.perturb_sample(batch, ALWAYS, key, solver="lm_fast")
   np.testing.assert_array_equal(fast.ego_pose, autodiff.ego_pose)
   distance = np.linalg.norm(

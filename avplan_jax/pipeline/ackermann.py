@@ -4,7 +4,18 @@
 curvature, curvature-rate, acceleration, jerk and lateral-acceleration bounds
 for any controls (the model and why each bound holds: its docstring).
 `fit_rejoining` picks the controls that rejoin a target trajectory by the end
-of the horizon (Levenberg-Marquardt, vmappable, no scipy).
+of the horizon (Levenberg-Marquardt, vmappable, no scipy); `SOLVERS` names it
+and its two variants, which minimise the same weighted least-squares cost with
+the same damping schedule:
+
+* `fit_rejoining_by_hand` ("lm_fast") makes one rollout per iteration, its
+  Jacobian by hand (`rollout_and_jacobian`), where the autodiff fit makes two;
+  the fit is chaotic at float level, so the two agree to centimetres.
+* with `degree` ("lm_reduced"), the controls are smooth profiles over the
+  horizon (`control_basis`: 3 parameters per control, not 12) and 6
+  iterations suffice (32 for the full fits): the tests' recoverable offsets
+  rejoin within 1 cm; the bounds hold for any controls, so every target stays
+  feasible.
 """
 
 from __future__ import annotations
@@ -400,3 +411,339 @@ def wrapped_poses(poses):
   """(..., T, 3) poses with yaw wrapped to [-pi, pi)."""
   yaw = geometry.wrap_angle(poses[..., 2])
   return jnp.concatenate([poses[..., :2], yaw[..., None]], axis=-1)
+
+
+def _sinc_slope(half_turn):
+  """d/dh of sin(h) / h at h = `half_turn` (...); a series near 0."""
+  small = jnp.abs(half_turn) < 1e-2
+  h = jnp.where(small, 1.0, half_turn)
+  exact = (h * jnp.cos(h) - jnp.sin(h)) / (h * h)
+  series = half_turn * (-1.0 / 3.0 + jnp.square(half_turn) / 30.0)
+  return jnp.where(small, series, exact)
+
+
+def _braking_slope(speed, limits: KinematicLimits):
+  """d lo(v) / dv at `speed` (...): -J / sqrt(2 J v) where the envelope binds."""
+  jerk_step = limits.max_jerk * STEP_S
+  root = jnp.sqrt(2.0 * limits.max_jerk * jnp.maximum(speed, 0.0))
+  envelope = 0.5 * jerk_step - root
+  binds = (envelope < 0.0) & (envelope > -limits.max_acceleration)
+  return jnp.where(binds, -limits.max_jerk / jnp.where(binds, root, 1.0), 0.0)
+
+
+def _curvature_bound_slope(speed, limits: KinematicLimits):
+  """d min(K, L / v^2) / dv at `speed` (...): -2 L / v^3 where L / v^2 binds."""
+  squared = jnp.maximum(jnp.square(speed), 1e-12)
+  binds = (limits.max_lateral_acceleration / squared < limits.max_curvature) & (
+      jnp.square(speed) > 1e-12
+  )
+  cubed = jnp.where(binds, squared * speed, 1.0)
+  return jnp.where(binds, -2.0 * limits.max_lateral_acceleration / cubed, 0.0)
+
+
+def _clip_tangent(value, low, high, d_value, d_low, d_high):
+  """Tangent of `jnp.clip(value, low, high)` = min(max(value, low), high).
+
+  Shapes: value, low, high (); tangents (N,) or broadcastable. Ties (measure
+  zero) take the bound's side.
+  """
+  raised = jnp.maximum(value, low)
+  d_raised = jnp.where(value > low, d_value, d_low)
+  return jnp.where(raised < high, d_raised, d_high)
+
+
+def rollout_and_jacobian(
+    controls,
+    start_speed,
+    start_curvature,
+    limits: KinematicLimits,
+    start_acceleration,
+    basis=None,
+):
+  """`rollout`'s poses and their Jacobian, for one trajectory.
+
+  The clipped acceleration, speed and curvature recursions (sequential: each
+  clip's bound depends on the state) run as one T-step scan that carries their
+  tangents with respect to all P parameters of each control at once; yaw and
+  positions are then cumulative sums over time. Acceleration and speed depend
+  on u_a only, so their u_k tangents (zero) are not carried.
+
+  Args:
+    controls: (T, 2) unconstrained (u_k, u_a) per step.
+    start_speed, start_curvature, start_acceleration: () state before step 0.
+    limits: the bounds.
+    basis: (T, P) or None (the identity, P = T): the controls are
+      `basis @ q` for parameters q (P, 2), and the Jacobian is taken with
+      respect to q.
+
+  Returns:
+    poses: (T, 3) (x, y, yaw) after each step, as `rollout` (yaw not
+      wrapped; equal to float rounding: sums are taken in another order).
+    jacobian: (T, 3, P, 2) d poses[i, c] / d q[j, m].
+  """
+  horizon = controls.shape[0]
+  if basis is None:
+    basis = jnp.eye(horizon, dtype=controls.dtype)  # row i: e_i
+  parameters = basis.shape[1]
+  dt = STEP_S
+  jerk_step = limits.max_jerk * dt
+  rate = limits.max_curvature_rate
+  speed, curvature, accel = start_state(
+      start_speed, start_curvature, start_acceleration, limits
+  )
+  tanh = jnp.tanh(controls)  # (T, 2)
+  slope = 1.0 - jnp.square(tanh)  # d tanh / du
+  zeros = jnp.zeros((parameters,), controls.dtype)
+
+  def step(state, inputs):
+    # Tangents (P,) over u_a (d_accel, d_speed, dk_a) and over u_k (dk_k).
+    accel, speed, curvature, d_accel, d_speed, dk_a, dk_k = state
+    (tanh_k, tanh_a), (slope_k, slope_a), unit = inputs
+    low = braking_limit(speed, limits)
+    push = accel + jerk_step * tanh_a
+    new_accel = jnp.clip(push, low, limits.max_acceleration)
+    d_accel = _clip_tangent(
+        push,
+        low,
+        limits.max_acceleration,
+        d_accel + jerk_step * slope_a * unit,
+        _braking_slope(speed, limits) * d_speed,
+        0.0,
+    )
+    raw_speed = speed + new_accel * dt
+    new_speed = jnp.maximum(raw_speed, 0.0)
+    d_speed = jnp.where(raw_speed > 0.0, d_speed + dt * d_accel, 0.0)
+    length = new_speed * dt
+    bound = curvature_limit(new_speed, limits)
+    d_bound = _curvature_bound_slope(new_speed, limits) * d_speed
+    pushed = curvature + rate * length * tanh_k
+    new_curvature = jnp.clip(pushed, -bound, bound)
+    dk_a = _clip_tangent(
+        pushed,
+        -bound,
+        bound,
+        dk_a + rate * tanh_k * dt * d_speed,
+        -d_bound,
+        d_bound,
+    )
+    dk_k = _clip_tangent(
+        pushed, -bound, bound, dk_k + rate * length * slope_k * unit, 0.0, 0.0
+    )
+    state = (new_accel, new_speed, new_curvature, d_accel, d_speed, dk_a, dk_k)
+    return state, (new_speed, new_curvature, d_speed, dk_a, dk_k)
+
+  start = (accel, speed, curvature, zeros, zeros, zeros, zeros)
+  _, (speed, curvature, d_speed, dk_a, dk_k) = jax.lax.scan(
+      step, start, (tanh, slope, basis)
+  )
+  # Tangents (T, P, 2): step i with respect to q[j, m], m = (u_k, u_a).
+  length = speed * dt  # (T,)
+  d_length = jnp.stack([jnp.zeros_like(d_speed), dt * d_speed], axis=-1)
+  d_curvature = jnp.stack([dk_k, dk_a], axis=-1)
+  turn = curvature * length
+  d_turn = (
+      curvature[:, None, None] * d_length + length[:, None, None] * d_curvature
+  )
+  yaw = jnp.cumsum(turn)
+  d_yaw = jnp.cumsum(d_turn, axis=0)
+  heading = yaw - 0.5 * turn  # an arc's chord points along its mid heading
+  d_heading = d_yaw - 0.5 * d_turn
+  half = 0.5 * turn
+  ratio = jnp.sinc(half / jnp.pi)  # sin(h) / h
+  chord = length * ratio
+  d_chord = (
+      ratio[:, None, None] * d_length
+      + (0.5 * length * _sinc_slope(half))[:, None, None] * d_turn
+  )
+  cos, sin = jnp.cos(heading), jnp.sin(heading)
+  x = jnp.cumsum(chord * cos)
+  y = jnp.cumsum(chord * sin)
+  d_x = jnp.cumsum(
+      cos[:, None, None] * d_chord - (chord * sin)[:, None, None] * d_heading,
+      axis=0,
+  )
+  d_y = jnp.cumsum(
+      sin[:, None, None] * d_chord + (chord * cos)[:, None, None] * d_heading,
+      axis=0,
+  )
+  poses = jnp.stack([x, y, yaw], axis=-1)
+  jacobian = jnp.stack([d_x, d_y, d_yaw], axis=1)
+  return poses, jacobian
+
+
+def _pose_residuals(poses, jacobian, target_xy, target_yaw, weights):
+  """Weighted pose residuals (3T,) and their Jacobian (3T, 2P).
+
+  Rows as `_residuals` (positions, then headings); the control rows
+  are added in the normal equations.
+  """
+  horizon = target_yaw.shape[-1]
+  columns = jacobian.shape[-2] * jacobian.shape[-1]
+  root_weight = jnp.sqrt(weights)
+  scale = jnp.concatenate(
+      [
+          jnp.repeat(root_weight, 2),
+          HEADING_LENGTH_M * root_weight,
+      ]
+  )  # (3T,)
+  position = (poses[:, :2] - target_xy).ravel()
+  heading = geometry.wrap_angle(poses[:, 2] - target_yaw)
+  value = scale * jnp.concatenate([position, heading])
+  rows = jnp.concatenate(
+      [
+          jacobian[:, :2].reshape(2 * horizon, columns),
+          jacobian[:, 2].reshape(horizon, columns),
+      ]
+  )
+  return value, scale[:, None] * rows
+
+
+def _fit_one_by_hand(
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    start_acceleration,
+    limits,
+    iterations,
+    basis,
+):
+  """`fit_rejoining_by_hand` for one trajectory: (T, 2), (T,), (T,), (), (),
+  () -> poses (T, 3), controls (T, 2); `basis` (T, P) or None (P = T)."""
+  horizon = target_yaw.shape[-1]
+  weights = fit_weights(target_valid)
+  control_weight = CONTROL_WEIGHT
+  if basis is None:  # q is u itself: the cost's control term is |q|^2
+    size = 2 * horizon
+    controls_of = lambda q: q.reshape(horizon, 2)
+    gram = jnp.eye(size)
+  else:  # |u|^2 = q^T (B^T B (x) I_2) q, q flattened as (P, 2)
+    size = 2 * basis.shape[1]
+    controls_of = lambda q: basis @ q.reshape(-1, 2)
+    gram = jnp.kron(basis.T @ basis, jnp.eye(2))
+
+  def evaluate(q):
+    """Flat parameters (2P,) -> cost (), residuals (3T,), Jacobian (3T, 2P),
+    poses."""
+    u = controls_of(q)
+    poses, jacobian = rollout_and_jacobian(
+        u,
+        start_speed,
+        start_curvature,
+        limits,
+        start_acceleration,
+        basis,
+    )
+    value, rows = _pose_residuals(
+        poses, jacobian, target_xy, target_yaw, weights
+    )
+    flat = u.ravel()
+    cost = value @ value + jnp.square(control_weight) * (flat @ flat)
+    return cost, value, rows, poses
+
+  def iteration(_, state):
+    q, damping, (cost, value, rows, poses) = state
+    normal = rows.T @ rows + jnp.square(control_weight) * gram
+    gradient = rows.T @ value + jnp.square(control_weight) * (gram @ q)
+    # Marquardt scaling (damping proportional to the diagonal) plus a floor.
+    damped = normal + damping * (
+        jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(size)
+    )
+    factor = jax.scipy.linalg.cho_factor(damped)
+    candidate = q - jax.scipy.linalg.cho_solve(factor, gradient)
+    tried = evaluate(candidate)
+    better = tried[0] < cost  # false for NaN, so NaN never gets in
+    keep = lambda new, old: jnp.where(better, new, old)
+    return (
+        keep(candidate, q),
+        jnp.where(better, damping / 3.0, damping * 4.0),
+        jax.tree.map(keep, tried, (cost, value, rows, poses)),
+    )
+
+  q0 = jnp.zeros((size,), jnp.float32)
+  start = (q0, jnp.float32(INITIAL_DAMPING), evaluate(q0))
+  q, _, (_, _, _, poses) = jax.lax.fori_loop(0, iterations, iteration, start)
+  return poses, controls_of(q)
+
+
+def control_basis(horizon: int, degree: int):
+  """(T, degree) Legendre polynomials P_0..P_{degree-1} at the step midpoints.
+
+  The reduced fit's controls are combinations of these columns: smooth
+  curvature-rate and jerk profiles (constant, linear, quadratic, ...) over
+  the horizon, well conditioned (nearly orthogonal columns).
+  """
+  tau = (jnp.arange(horizon, dtype=jnp.float32) + 0.5) * (2.0 / horizon) - 1.0
+  columns = [jnp.ones_like(tau), tau]
+  for n in range(1, degree - 1):  # Bonnet's recursion
+    columns.append(
+        ((2 * n + 1) * tau * columns[n] - n * columns[n - 1]) / (n + 1)
+    )
+  return jnp.stack(columns[:degree], axis=-1)
+
+
+def fit_rejoining_by_hand(
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    limits: KinematicLimits,
+    start_acceleration=0.0,
+    iterations: int = ITERATIONS,
+    degree: int | None = None,
+):
+  """`fit_rejoining` with the hand-written Jacobian (same cost and damping).
+
+  Args:
+    target_xy: (..., T, 2) target positions after each step, frame of the start.
+    target_yaw: (..., T) target headings [rad].
+    target_valid: (..., T) bool; invalid steps are ignored.
+    start_speed, start_curvature, start_acceleration: (...) the start state.
+    limits: hard bounds, static or traced.
+    iterations: static count of iterations.
+    degree: static; None fits each step's controls (2T parameters), an int
+      fits the controls in the span of `control_basis(T, degree)` (2 degree
+      parameters: the same cost minimised over a subspace).
+
+  Returns:
+    poses: (..., T, 3) feasible (x, y, yaw), yaw wrapped to [-pi, pi).
+    controls: (..., T, 2) the fitted unconstrained controls (for `rollout`).
+  """
+  horizon = target_yaw.shape[-1]
+  basis = None if degree is None else control_basis(horizon, degree)
+  poses, controls = map_over_batch(
+      functools.partial(_fit_one_by_hand, iterations=iterations, basis=basis),
+      target_xy,
+      target_yaw,
+      target_valid,
+      start_speed,
+      start_curvature,
+      start_acceleration,
+      limits,
+  )
+  return wrapped_poses(poses), controls
+
+
+# The reduced fit's settings: three Legendre polynomials per control and six
+# iterations (bench_fit_convergence.py and the tests show how close it gets).
+REDUCED_DEGREE = 3
+REDUCED_ITERATIONS = 6
+
+# The rejoin fits by `config.perturb.solver` name, one signature (`fit_rejoining`'s):
+# * "lm_autodiff": Levenberg-Marquardt on every step's controls, autodiff
+#   Jacobian (the first edition's rows);
+# * "lm_fast": the same fit with the hand-written Jacobian (one rollout per
+#   iteration; agrees to centimetres, float rounding);
+# * "lm_reduced": the same cost minimised over the controls' span of
+#   `control_basis` (6 parameters instead of 24, 6 iterations instead of 32).
+SOLVERS = {
+    "lm_autodiff": fit_rejoining,
+    "lm_fast": fit_rejoining_by_hand,
+    "lm_reduced": functools.partial(
+        fit_rejoining_by_hand,
+        iterations=REDUCED_ITERATIONS,
+        degree=REDUCED_DEGREE,
+    ),
+}

@@ -28,16 +28,14 @@ import jax.numpy as jnp
 from avplan_jax import geometry
 from avplan_jax.data import structs
 from avplan_jax.pipeline import ackermann
-from avplan_jax.pipeline import ackermann_fast
 
-# The rejoin fits by `config.perturb.solver` name: the same cost, minimised with
-# an autodiff Jacobian (the study's rows) or a hand-written one (faster; targets
-# differ by centimetres). Static: a string cannot be traced.
-SOLVERS = {
-    "lm_autodiff": ackermann.fit_rejoining,
-    "lm_fast": ackermann_fast.fit_rejoining,
-}
-DEFAULT_SOLVER = "lm_autodiff"
+# The rejoin fits by `config.perturb.solver` name (`ackermann.SOLVERS`).
+# Static: a string cannot be traced.
+SOLVERS = ackermann.SOLVERS
+# The base config's solver; a config written before `perturb.solver` existed
+# ran "lm_autodiff" (the first edition's rows).
+DEFAULT_SOLVER = "lm_reduced"
+SOLVER_BEFORE_THE_FIELD = "lm_autodiff"
 
 
 def checked_solver(name: str) -> str:
@@ -178,8 +176,16 @@ def draw_offset(key, params: PerturbParams, expert_speed):
 
 
 def _reframe_points(points, valid, offset):
-  """(..., K, 2) points valid (..., K) -> the frame of `offset` (3,); padding kept."""
-  moved = geometry.to_frame(points, offset)
+  """(..., K, 2) points valid (..., K) -> the frame of `offset` (3,); padding kept.
+
+  `geometry.to_frame` as one affine map x @ M + b (M, b from the offset once):
+  one multiply-add pass over the points, where the rotation of the shifted
+  points took two (equal to float rounding).
+  """
+  c, s = jnp.cos(offset[2]), jnp.sin(offset[2])
+  rows = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])  # x', y' of x, y
+  shift = -(offset[0] * rows[0] + offset[1] * rows[1])
+  moved = points[..., :1] * rows[0] + points[..., 1:] * rows[1] + shift
   return jnp.where(valid[..., None], moved, points)
 
 

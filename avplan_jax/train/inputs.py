@@ -93,9 +93,9 @@ def make_prepare_inputs(config, degrade: bool = True, mesh=None):
   """
   degrade_params = degrade_lib.DegradeParams.from_config(config.degrade)
   perturb_params = perturb_lib.PerturbParams.from_config(config.perturb)
-  # A config written before the field existed ran the default solver.
+  # A config written before the field existed ran "lm_autodiff".
   solver = perturb_lib.checked_solver(
-      config.perturb.get("solver", perturb_lib.DEFAULT_SOLVER)
+      config.perturb.get("solver", perturb_lib.SOLVER_BEFORE_THE_FIELD)
   )
   raster_params = rasterize_lib.RasterParams.from_config(config.raster)
   seed = degrade_seed(config)

@@ -195,7 +195,7 @@ def training_views(
   if perturbed:
     params = perturb_lib.PerturbParams.from_config(config.perturb)
     solver = perturb_lib.checked_solver(
-        config.perturb.get("solver", perturb_lib.DEFAULT_SOLVER)
+        config.perturb.get("solver", perturb_lib.SOLVER_BEFORE_THE_FIELD)
     )
     keys = jax.random.split(
         jax.random.key(perturb_seed), sensed.ego_pose.shape[0]
