@@ -260,8 +260,8 @@ def main(args):
     share of their sum, and the jitted whole step against that sum;
   * closed loop, simulated steps per second: only steps of scenes still running
     count (`RolloutState.steps`), since a stopped scene's step is skipped or
-    thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
-    of the batched inference rate). Rollouts are timed on the scenes as padded
+    thrown away; with its share of either planner rate (issue 32's goal: >= 80 %
+    of rasterize + model on the same batch). Rollouts are timed on the scenes as padded
     and with their empty slots trimmed (`scene_batching.trim_padding`, what
     `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
   * a queue: the scenes on `--slots` slots batch by batch against one queue
@@ -272,7 +272,8 @@ def main(args):
     on the same scenes, their time ratio, and whether they agree bit for bit;
   * influence, masked predictions per second: `agent_influence` on a batch of
     `--influence-batch` samples, N + 1 predictions per sample (N slots masked one
-    at a time, plus the unmasked plan).
+    at a time, plus the unmasked plan), against rasterize + model on a batch of
+    as many samples (issue 32's goal: >= 80 %).
 
   Scenes are random but plausible: the ego drives a gentle curve at ~10 m/s, 60 %
   of the first `--agents` track slots hold agents moving around it (some entering
@@ -385,7 +386,7 @@ def main(args):
 
   def report(name, seconds, planner=rates, goal_detail=""):
     """Prints steps/s against the planner's (model, policy) rates, and with
-    `goal_detail` the issue's goal line for the model's share."""
+    `goal_detail` the issue's goal line for the share of rasterize + model."""
     rate = steps / seconds
     print(
         f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
@@ -395,7 +396,7 @@ def main(args):
     if goal_detail:
       print(
           goals.goal_line(
-              goals.CLOSED_LOOP_SHARE, 100 * rate / planner[0], goal_detail
+              goals.CLOSED_LOOP_SHARE, 100 * rate / planner[1], goal_detail
           )
       )
     return seconds
@@ -484,10 +485,26 @@ def main(args):
   influence_fn = jax.jit(lambda s: influence.agent_influence(policy, s))
   seconds = timing.median_seconds(influence_fn, infl_samples, runs=args.runs)
   predictions = args.influence_batch * (args.max_agents + 1)
+  # What the predictions must cost: rasterize + model on as many samples.
+  copies = jax.tree.map(
+      lambda x: jnp.repeat(x, args.max_agents + 1, axis=0), infl_samples
+  )
+  policy_rate = predictions / timing.median_seconds(
+      jitted_policy, copies, runs=args.runs
+  )
+  rate = predictions / seconds
   print(
       f"influence, batch {args.influence_batch} x {args.max_agents + 1} "
-      f"predictions: {predictions / seconds:9.1f} masked predictions/s "
-      f"({seconds:.3f} s)"
+      f"predictions: {rate:9.1f} masked predictions/s ({seconds:.3f} s), "
+      f"rasterize + model on {predictions} samples {policy_rate:9.1f} "
+      f"samples/s"
+  )
+  print(
+      goals.goal_line(
+          goals.INFLUENCE_SHARE,
+          100 * rate / policy_rate,
+          f"batch {args.influence_batch} x {args.max_agents + 1}",
+      )
   )
 
 

@@ -1,4 +1,4 @@
-"""Issue 14's performance goals, checked where the benchmarks measure them.
+"""Issues 14 and 32's performance goals, checked where benchmarks measure them.
 
 Each benchmark that measures one of the issue's figures ends with a line
 `goal_line` writes: the figure, its goal, and whether this run meets it.
@@ -30,8 +30,14 @@ PIPELINE_SHARE = Goal("pipeline share of the train step", 10.0, "%", False)
 # 10x the 1.0-1.6 k samples/s measured when the issue was filed, on this
 # machine (machine dependent: compare runs of one machine only).
 PERTURBATION_RATE = Goal("perturbation (p = 1), batch 64", 16_000.0, "/s")
-# Simulated steps/s against the planner's batched rate at the same batch.
-CLOSED_LOOP_SHARE = Goal("closed loop vs the model's batched rate", 80.0, "%")
+# Issue 32: evaluation at the simulation limit. Simulated steps/s against the
+# rate of what every step must do, rasterizing plus the planner's forward pass,
+# on the same batch (the simulation's own bookkeeping <= 20 %; issue 14 had it
+# against the forward pass alone).
+CLOSED_LOOP_SHARE = Goal("closed loop vs rasterize + forward", 80.0, "%")
+# Masked predictions/s of `influence.agent_influence` against rasterize +
+# forward on a batch of as many samples (B * (N + 1)).
+INFLUENCE_SHARE = Goal("influence vs rasterize + forward", 80.0, "%")
 # The paper's whole raster (history 0, exact-coverage map, uint8) per second
 # of CPU time (bench_rasterize --map-coverage --dtype uint8).
 WHOLE_RASTER_RATE = Goal("whole raster per core", 1_000.0, "/s")
