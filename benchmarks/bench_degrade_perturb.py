@@ -188,7 +188,8 @@ def main(args):
         f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
   # The training default p = 0.5, every fit against skipping the chunks with
-  # no perturbed sample (what make_prepare_inputs does on one CPU device).
+  # no perturbed sample (what make_prepare_inputs does on one CPU device for
+  # the solvers of `perturb.WORTH_SKIPPING`).
   # What the skip saves depends on how many samples a key perturbs, so each
   # run draws another key, and the two are called alternately on it.
   half = perturb.PerturbParams(probability=0.5)
@@ -225,11 +226,14 @@ def main(args):
       "samples; batches of multiples of 64 only"
   )
   default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
+  # On a shared machine the wall rate also counts other work's share of the
+  # cores; the rate per CPU second is what a quiet core would give.
   print(
       goals.goal_line(
           goals.PERTURBATION_RATE,
           args.batch / default[0],
-          f"{perturb.DEFAULT_SOLVER}, batch {args.batch} (the goal is for 64)",
+          f"{perturb.DEFAULT_SOLVER}, batch {args.batch} (the goal is for 64); "
+          f"{args.batch / default[1]:,.0f} samples per CPU second",
       )
   )
   for solver in perturb.SOLVERS:

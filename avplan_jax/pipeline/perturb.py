@@ -36,6 +36,9 @@ SOLVERS = ackermann.SOLVERS
 # ran "lm_autodiff" (the first edition's rows).
 DEFAULT_SOLVER = "lm_reduced"
 SOLVER_BEFORE_THE_FIELD = "lm_autodiff"
+# Fits that cost more than the sort and gathers of skipping unperturbed chunks
+# (`perturb_batch`); "lm_reduced" is cheaper than them (bench_degrade_perturb).
+WORTH_SKIPPING = frozenset({"lm_autodiff", "lm_fast"})
 
 
 def checked_solver(name: str) -> str:

@@ -102,9 +102,12 @@ def make_prepare_inputs(config, degrade: bool = True, mesh=None):
   # None without profiles: the pipeline is then exactly what it was before.
   fleet = fleet_mix.Fleet.from_config(config.degrade.fleet)
   # The fits of unperturbed samples are skipped where a lax.cond runs one
-  # branch and the batch is on one device (`perturb.perturb_batch`).
-  skip_unperturbed = jax.default_backend() == "cpu" and (
-      mesh is None or mesh.size == 1
+  # branch and the batch is on one device (`perturb.perturb_batch`), and the
+  # fit costs more than the skip. The same samples either way.
+  skip_unperturbed = (
+      jax.default_backend() == "cpu"
+      and (mesh is None or mesh.size == 1)
+      and solver in perturb_lib.WORTH_SKIPPING
   )
 
   def prepare_inputs(samples: structs.Sample, key, train: bool):
