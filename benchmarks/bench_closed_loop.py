@@ -156,10 +156,13 @@ def simulated_steps(result: closed_loop.Rollout) -> int:
 
 
 def step_split(policy, forward, raster_params, scenes, params, runs):
-  """{part: median seconds} of one closed-loop step of a scene batch (S, ...).
+  """{part: median (wall, CPU) seconds} of one closed-loop step of a scene
+  batch (S, ...).
 
-  The parts of `closed_loop.rollout_step`, each jitted on its own and timed on
-  the first step's inputs: "build" (driven scenes -> samples), "rasterize",
+  The parts of `closed_loop.rollout_step`, each jitted on its own, timed on
+  the first step's inputs and called in turn
+  (`timing.interleaved_wall_and_cpu`): "build" (driven scenes -> samples),
+  "rasterize",
   "model" (the forward pass on the rasters) and "advance" (collision and
   off-reference checks, agents, the new pose), and "whole step", the jitted
   `rollout_step` itself (XLA may fuse across the parts, so the parts need not
@@ -199,17 +202,15 @@ def step_split(policy, forward, raster_params, scenes, params, runs):
   samples = build(scenes, state)
   rasters = raster(samples)
   predicted = policy(samples)
-  return {
-      "build": timing.median_seconds(build, scenes, state, runs=runs),
-      "rasterize": timing.median_seconds(raster, samples, runs=runs),
-      "model": timing.median_seconds(forward, rasters, runs=runs),
-      "advance": timing.median_seconds(
-          advance, scenes, state, predicted, paths, runs=runs
-      ),
-      "whole step": timing.median_seconds(
-          whole, scenes, state, paths, runs=runs
-      ),
+  parts = {
+      "build": lambda: build(scenes, state),
+      "rasterize": lambda: raster(samples),
+      "model": lambda: forward(rasters),
+      "advance": lambda: advance(scenes, state, predicted, paths),
+      "whole step": lambda: whole(scenes, state, paths),
   }
+  spans = timing.interleaved_wall_and_cpu(parts, [()] * runs)
+  return {name: np.median(times, axis=0) for name, times in spans.items()}
 
 
 def same_bits(a, b) -> bool:
@@ -218,6 +219,28 @@ def same_bits(a, b) -> bool:
   return len(left) == len(right) and all(
       np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
       for x, y in zip(left, right)
+  )
+
+
+def share_of_policy(goal, work, count, policy, samples, runs, detail):
+  """Prints `goal`'s line: `count` results of `work()` per second against
+  `policy(samples)`'s samples per second, the two timed alternately
+  (`timing.interleaved_wall_and_cpu`: a machine shared with other work slows
+  both alike). The verdict is for wall time; the CPU-time share is in the line.
+  """
+  spans = timing.interleaved_wall_and_cpu(
+      {"work": work, "policy": lambda: policy(samples)}, [()] * runs
+  )
+  work_s, policy_s = (np.median(spans[k], axis=0) for k in ("work", "policy"))
+  size = samples.ego_pose.shape[0]
+  share = 100 * (count / work_s) / (size / policy_s)  # (wall, CPU)
+  print(
+      goals.goal_line(
+          goal,
+          share[0],
+          f"{detail}; {count / work_s[0]:.1f} against {size / policy_s[0]:.1f}"
+          f" /s, timed alternately; CPU time: {share[1]:.0f} %",
+      )
   )
 
 
@@ -363,16 +386,17 @@ def main(args):
       policy, forward, raster_params, trimmed, params, 5 * args.runs
   )
   parts = sum(v for k, v in split.items() if k != "whole step")
-  print(
-      "one step of the trimmed batch, "
-      + ", ".join(
-          f"{k} {v * 1e3:.2f} ms ({v / parts:.0%})"
-          for k, v in split.items()
-          if k != "whole step"
-      )
-      + f"; whole step {split['whole step'] * 1e3:.2f} ms "
-      f"({split['whole step'] / parts:.0%} of the parts' sum)"
-  )
+  for clock, i in (("wall", 0), ("CPU", 1)):
+    print(
+        f"one step of the trimmed batch ({clock}), "
+        + ", ".join(
+            f"{k} {v[i] * 1e3:.2f} ms ({v[i] / parts[i]:.0%})"
+            for k, v in split.items()
+            if k != "whole step"
+        )
+        + f"; whole step {split['whole step'][i] * 1e3:.2f} ms "
+        f"({split['whole step'][i] / parts[i]:.0%} of the parts' sum)"
+    )
 
   run = closed_loop.make_rollout_fn(policy, params)
   result = run(batch)
@@ -384,21 +408,14 @@ def main(args):
       "(end, collision, off reference)"
   )
 
-  def report(name, seconds, planner=rates, goal_detail=""):
-    """Prints steps/s against the planner's (model, policy) rates, and with
-    `goal_detail` the issue's goal line for the share of rasterize + model."""
+  def report(name, seconds, planner=rates):
+    """Prints steps/s against the planner's (model, policy) rates."""
     rate = steps / seconds
     print(
         f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
         f"{rate / planner[0]:4.0%} of the model's rate, "
         f"{rate / planner[1]:4.0%} of rasterize + model"
     )
-    if goal_detail:
-      print(
-          goals.goal_line(
-              goals.CLOSED_LOOP_SHARE, 100 * rate / planner[1], goal_detail
-          )
-      )
     return seconds
 
   padded = report(
@@ -407,7 +424,15 @@ def main(args):
   cut = report(
       "vmapped, trimmed:",
       timing.median_seconds(run, trimmed, runs=args.runs),
-      goal_detail=f"vmapped, trimmed, batch {args.scenes}",
+  )
+  share_of_policy(
+      goals.CLOSED_LOOP_SHARE,
+      lambda: run(trimmed),
+      steps,
+      jitted_policy,
+      samples,
+      args.runs,
+      f"vmapped, trimmed, batch {args.scenes}",
   )
   print(
       f"trimming empty slots: {padded / cut:.2f}x faster, same bits: "
@@ -451,6 +476,14 @@ def main(args):
         f"{slots} slots, one queue:",
         timing.median_seconds(queued, trimmed, valid, runs=args.runs),
         slot_rates,
+    )
+    share_of_policy(
+        goals.CLOSED_LOOP_SHARE,
+        lambda: queued(trimmed, valid),
+        steps,
+        jitted_policy,
+        jax.tree.map(lambda x: x[:slots], samples),
+        args.runs,
         f"one queue on {slots} slots (what closed_loop.simulate runs)",
     )
     expected = jax.tree.map(
@@ -489,22 +522,20 @@ def main(args):
   copies = jax.tree.map(
       lambda x: jnp.repeat(x, args.max_agents + 1, axis=0), infl_samples
   )
-  policy_rate = predictions / timing.median_seconds(
-      jitted_policy, copies, runs=args.runs
-  )
-  rate = predictions / seconds
   print(
       f"influence, batch {args.influence_batch} x {args.max_agents + 1} "
-      f"predictions: {rate:9.1f} masked predictions/s ({seconds:.3f} s), "
-      f"rasterize + model on {predictions} samples {policy_rate:9.1f} "
-      f"samples/s"
+      f"predictions: {predictions / seconds:9.1f} masked predictions/s "
+      f"({seconds:.3f} s)"
   )
-  print(
-      goals.goal_line(
-          goals.INFLUENCE_SHARE,
-          100 * rate / policy_rate,
-          f"batch {args.influence_batch} x {args.max_agents + 1}",
-      )
+  share_of_policy(
+      goals.INFLUENCE_SHARE,
+      lambda: influence_fn(infl_samples),
+      predictions,
+      jitted_policy,
+      copies,
+      args.runs,
+      f"batch {args.influence_batch} x {args.max_agents + 1}, against "
+      f"rasterize + model on {predictions} samples",
   )
 
 
