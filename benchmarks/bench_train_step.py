@@ -3,6 +3,7 @@ r"""Training throughput: the full step (pipeline + model) against the model alon
   python -m benchmarks.bench_train_step                       # both presets, CPU
   python -m benchmarks.bench_train_step --presets cpu --steps 10
   python -m benchmarks.bench_train_step --presets cpu_study   # resnet18, batch 64
+  python -m benchmarks.bench_train_step --presets study       # as configured
   python -m benchmarks.bench_train_step --presets paper --batch 64 \
       --dtype bfloat16 --steps 20                             # on a GPU
 
@@ -37,6 +38,7 @@ from benchmarks import flag_args
 from benchmarks import goals
 from configs.presets import cpu as cpu_preset
 from configs.presets import paper as paper_preset
+from configs.presets import study as study_preset
 
 PRESETS = {
     # (config maker, CPU batch, CPU steps, accelerator batch, accelerator steps)
@@ -54,6 +56,8 @@ PRESETS = {
     # The cpu preset as the study's CPU runs train it (resnet18 width 16,
     # batch 64, where perturb_batch skips the chunks nobody is perturbed in).
     "cpu_study": (cpu_preset.get_config, 64, 5, 64, 20),
+    # The study preset as configured (issue 32's third preset).
+    "study": (study_preset.get_config, 32, 10, 32, 20),
     "paper": (paper_preset.get_config, 2, 2, 64, 20),
 }
 DEGRADED = {
