@@ -28,7 +28,7 @@ from benchmarks import bench_degrade_perturb
 from benchmarks import flag_args
 from benchmarks import timing
 
-ITERATION_COUNTS = (4, 6, 8, 16, 24, 32, 48, 64)
+ITERATION_COUNTS = (4, 6, 8, 16, 32, 64)
 # The full fit (every step's controls) that the others are compared with.
 REFERENCE_SOLVER = "lm_autodiff"
 

@@ -731,6 +731,33 @@ def fit_rejoining_by_hand(
 REDUCED_DEGREE = 3
 REDUCED_ITERATIONS = 6
 
+
+def fit_rejoining_reduced(
+    target_xy,
+    target_yaw,
+    target_valid,
+    start_speed,
+    start_curvature,
+    limits: KinematicLimits,
+    start_acceleration=0.0,
+    iterations: int = REDUCED_ITERATIONS,
+):
+  """`fit_rejoining_by_hand` in the span of `control_basis(T,
+  REDUCED_DEGREE)`, `REDUCED_ITERATIONS` by default ("lm_reduced"); the
+  arguments and results of `fit_rejoining`."""
+  return fit_rejoining_by_hand(
+      target_xy,
+      target_yaw,
+      target_valid,
+      start_speed,
+      start_curvature,
+      limits,
+      start_acceleration,
+      iterations,
+      degree=REDUCED_DEGREE,
+  )
+
+
 # The rejoin fits by `config.perturb.solver` name, one signature (`fit_rejoining`'s):
 # * "lm_autodiff": Levenberg-Marquardt on every step's controls, autodiff
 #   Jacobian (the first edition's rows);
@@ -741,9 +768,5 @@ REDUCED_ITERATIONS = 6
 SOLVERS = {
     "lm_autodiff": fit_rejoining,
     "lm_fast": fit_rejoining_by_hand,
-    "lm_reduced": functools.partial(
-        fit_rejoining_by_hand,
-        iterations=REDUCED_ITERATIONS,
-        degree=REDUCED_DEGREE,
-    ),
+    "lm_reduced": fit_rejoining_reduced,
 }
