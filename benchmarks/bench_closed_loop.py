@@ -159,10 +159,13 @@ def simulated_steps(result: closed_loop.Rollout) -> int:
 
 
 def step_split(policy, forward, raster_params, scenes, params, runs):
-  """{part: median seconds} of one closed-loop step of a scene batch (S, ...).
+  """{part: median (wall, CPU) seconds} of one closed-loop step of a scene
+  batch (S, ...).
 
-  The parts of `closed_loop.rollout_step`, each jitted on its own and timed on
-  the first step's inputs: "build" (driven scenes -> samples), "rasterize",
+  The parts of `closed_loop.rollout_step`, each jitted on its own, timed on
+  the first step's inputs and called in turn
+  (`timing.interleaved_wall_and_cpu`): "build" (driven scenes -> samples),
+  "rasterize",
   "model" (the forward pass on the rasters) and "advance" (collision and
   off-reference checks, agents, the new pose), and "whole step", the jitted
   `rollout_step` itself (XLA may fuse across the parts, so the parts need not
@@ -202,17 +205,15 @@ def step_split(policy, forward, raster_params, scenes, params, runs):
   samples = build(scenes, state)
   rasters = raster(samples)
   predicted = policy(samples)
-  return {
-      "build": timing.median_seconds(build, scenes, state, runs=runs),
-      "rasterize": timing.median_seconds(raster, samples, runs=runs),
-      "model": timing.median_seconds(forward, rasters, runs=runs),
-      "advance": timing.median_seconds(
-          advance, scenes, state, predicted, paths, runs=runs
-      ),
-      "whole step": timing.median_seconds(
-          whole, scenes, state, paths, runs=runs
-      ),
+  parts = {
+      "build": lambda: build(scenes, state),
+      "rasterize": lambda: raster(samples),
+      "model": lambda: forward(rasters),
+      "advance": lambda: advance(scenes, state, predicted, paths),
+      "whole step": lambda: whole(scenes, state, paths),
   }
+  spans = timing.interleaved_wall_and_cpu(parts, [()] * runs)
+  return {name: np.median(times, axis=0) for name, times in spans.items()}
 
 
 def same_bits(a, b) -> bool:
@@ -221,6 +222,28 @@ def same_bits(a, b) -> bool:
   return len(left) == len(right) and all(
       np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
       for x, y in zip(left, right)
+  )
+
+
+def share_of_policy(goal, work, count, policy, samples, runs, detail):
+  """Prints `goal`'s line: `count` results of `work()` per second against
+  `policy(samples)`'s samples per second, the two timed alternately
+  (`timing.interleaved_wall_and_cpu`: a machine shared with other work slows
+  both alike). The verdict is for wall time; the CPU-time share is in the line.
+  """
+  spans = timing.interleaved_wall_and_cpu(
+      {"work": work, "policy": lambda: policy(samples)}, [()] * runs
+  )
+  work_s, policy_s = (np.median(spans[k], axis=0) for k in ("work", "policy"))
+  size = samples.ego_pose.shape[0]
+  share = 100 * (count / work_s) / (size / policy_s)  # (wall, CPU)
+  print(
+      goals.goal_line(
+          goal,
+          share[0],
+          f"{detail}; {count / work_s[0]:.1f} against {size / policy_s[0]:.1f}"
+          f" /s, timed alternately; CPU time: {share[1]:.0f} %",
+      )
   )
 
 
@@ -263,8 +286,8 @@ def main(args):
     share of their sum, and the jitted whole step against that sum;
   * closed loop, simulated steps per second: only steps of scenes still running
     count (`RolloutState.steps`), since a stopped scene's step is skipped or
-    thrown away; with its share of either planner rate (issue 14's goal: >= 80 %
-    of the batched inference rate). Rollouts are timed on the scenes as padded
+    thrown away; with its share of either planner rate (issue 32's goal: >= 80 %
+    of rasterize + model on the same batch). Rollouts are timed on the scenes as padded
     and with their empty slots trimmed (`scene_batching.trim_padding`, what
     `closed_loop.simulate` runs), and, on the padded scenes, as a per-scene loop;
   * a queue: the scenes on `--slots` slots batch by batch against one queue
@@ -275,7 +298,8 @@ def main(args):
     on the same scenes, their time ratio, and whether they agree bit for bit;
   * influence, masked predictions per second: `agent_influence` on a batch of
     `--influence-batch` samples, N + 1 predictions per sample (N slots masked one
-    at a time, plus the unmasked plan).
+    at a time, plus the unmasked plan), against rasterize + model on a batch of
+    as many samples (issue 32's goal: >= 80 %).
 
   Scenes are random but plausible: the ego drives a gentle curve at ~10 m/s, 60 %
   of the first `--agents` track slots hold agents moving around it (some entering
@@ -365,16 +389,17 @@ def main(args):
       policy, forward, raster_params, trimmed, params, 5 * args.runs
   )
   parts = sum(v for k, v in split.items() if k != "whole step")
-  print(
-      "one step of the trimmed batch, "
-      + ", ".join(
-          f"{k} {v * 1e3:.2f} ms ({v / parts:.0%})"
-          for k, v in split.items()
-          if k != "whole step"
-      )
-      + f"; whole step {split['whole step'] * 1e3:.2f} ms "
-      f"({split['whole step'] / parts:.0%} of the parts' sum)"
-  )
+  for clock, i in (("wall", 0), ("CPU", 1)):
+    print(
+        f"one step of the trimmed batch ({clock}), "
+        + ", ".join(
+            f"{k} {v[i] * 1e3:.2f} ms ({v[i] / parts[i]:.0%})"
+            for k, v in split.items()
+            if k != "whole step"
+        )
+        + f"; whole step {split['whole step'][i] * 1e3:.2f} ms "
+        f"({split['whole step'][i] / parts[i]:.0%} of the parts' sum)"
+    )
 
   run = closed_loop.make_rollout_fn(policy, params)
   result = run(batch)
@@ -386,21 +411,14 @@ def main(args):
       "(end, collision, off reference)"
   )
 
-  def report(name, seconds, planner=rates, goal_detail=""):
-    """Prints steps/s against the planner's (model, policy) rates, and with
-    `goal_detail` the issue's goal line for the model's share."""
+  def report(name, seconds, planner=rates):
+    """Prints steps/s against the planner's (model, policy) rates."""
     rate = steps / seconds
     print(
         f"closed loop, {name:<26} {rate:9.1f} steps/s ({seconds:.3f} s), "
         f"{rate / planner[0]:4.0%} of the model's rate, "
         f"{rate / planner[1]:4.0%} of rasterize + model"
     )
-    if goal_detail:
-      print(
-          goals.goal_line(
-              goals.CLOSED_LOOP_SHARE, 100 * rate / planner[0], goal_detail
-          )
-      )
     return seconds
 
   padded = report(
@@ -409,7 +427,15 @@ def main(args):
   cut = report(
       "vmapped, trimmed:",
       timing.median_seconds(run, trimmed, runs=args.runs),
-      goal_detail=f"vmapped, trimmed, batch {args.scenes}",
+  )
+  share_of_policy(
+      goals.CLOSED_LOOP_SHARE,
+      lambda: run(trimmed),
+      steps,
+      jitted_policy,
+      samples,
+      args.runs,
+      f"vmapped, trimmed, batch {args.scenes}",
   )
   print(
       f"trimming empty slots: {padded / cut:.2f}x faster, same bits: "
@@ -453,6 +479,14 @@ def main(args):
         f"{slots} slots, one queue:",
         timing.median_seconds(queued, trimmed, valid, runs=args.runs),
         slot_rates,
+    )
+    share_of_policy(
+        goals.CLOSED_LOOP_SHARE,
+        lambda: queued(trimmed, valid),
+        steps,
+        jitted_policy,
+        jax.tree.map(lambda x: x[:slots], samples),
+        args.runs,
         f"one queue on {slots} slots (what closed_loop.simulate runs)",
     )
     expected = jax.tree.map(
@@ -487,10 +521,24 @@ def main(args):
   influence_fn = jax.jit(lambda s: influence.agent_influence(policy, s))
   seconds = timing.median_seconds(influence_fn, infl_samples, runs=args.runs)
   predictions = args.influence_batch * (args.max_agents + 1)
+  # What the predictions must cost: rasterize + model on as many samples.
+  copies = jax.tree.map(
+      lambda x: jnp.repeat(x, args.max_agents + 1, axis=0), infl_samples
+  )
   print(
       f"influence, batch {args.influence_batch} x {args.max_agents + 1} "
       f"predictions: {predictions / seconds:9.1f} masked predictions/s "
       f"({seconds:.3f} s)"
+  )
+  share_of_policy(
+      goals.INFLUENCE_SHARE,
+      lambda: influence_fn(infl_samples),
+      predictions,
+      jitted_policy,
+      copies,
+      args.runs,
+      f"batch {args.influence_batch} x {args.max_agents + 1}, against "
+      f"rasterize + model on {predictions} samples",
   )
 
 

@@ -13,9 +13,9 @@ each is jitted and vmapped over the batch as the training step does it:
 * degrade: range 40 m, FoV 270 deg, IoU 0.5, rotation noise 30 deg;
 * perturb: p = 1 (the fit runs for every sample; p only selects afterwards),
   once per rejoin solver (`perturb.SOLVERS`), with the ratio to the default;
-* both, chained in one jit (default solver);
-* perturb at p = 0.5 (the training default), fitting every sample against
-  skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
+* both, chained in one jit (the base config's solver, `perturb.DEFAULT_SOLVER`);
+* perturb at p = 0.5 (the training default, default solver), fitting every
+  sample against skipping the chunks with no perturbed sample (`perturb.perturb_batch`), on
   max(8, `--runs`) keys (what the skip saves depends on how many they perturb).
 """
 
@@ -188,7 +188,8 @@ def main(args):
         f"({wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU per batch)"
     )
   # The training default p = 0.5, every fit against skipping the chunks with
-  # no perturbed sample (what make_prepare_inputs does on one CPU device).
+  # no perturbed sample (what make_prepare_inputs does on one CPU device for
+  # the solvers of `perturb.WORTH_SKIPPING`).
   # What the skip saves depends on how many samples a key perturbs, so each
   # run draws another key, and the two are called alternately on it.
   half = perturb.PerturbParams(probability=0.5)
@@ -225,18 +226,21 @@ def main(args):
       "samples; batches of multiples of 64 only"
   )
   default = timings[f"perturb {perturb.DEFAULT_SOLVER}"]
+  # On a shared machine the wall rate also counts other work's share of the
+  # cores; the rate per CPU second is what a quiet core would give.
   print(
       goals.goal_line(
           goals.PERTURBATION_RATE,
           args.batch / default[0],
-          f"{perturb.DEFAULT_SOLVER}, batch {args.batch} (the goal is for 64)",
+          f"{perturb.DEFAULT_SOLVER}, batch {args.batch} (the goal is for 64); "
+          f"{args.batch / default[1]:,.0f} samples per CPU second",
       )
   )
   for solver in perturb.SOLVERS:
     if solver != perturb.DEFAULT_SOLVER:
-      ratio = default / timings[f"perturb {solver}"]
+      ratio = timings[f"perturb {solver}"] / default
       print(
-          f"perturb {solver} vs {perturb.DEFAULT_SOLVER}: "
+          f"perturb {perturb.DEFAULT_SOLVER} vs {solver}: "
           f"{ratio[0]:.2f}x faster (wall), {ratio[1]:.2f}x (CPU)"
       )
 
