@@ -102,15 +102,27 @@ def _run_name(row: dict) -> str:
   return str(row.get("run") or f"{row.get('cell')}__seed{row.get('seed')}")
 
 
-def _config_field(row: dict, dotted: str):
+_ABSENT = object()
+
+
+def config_value(row: dict, dotted: str, default=None):
+  """The row's recorded config at a dotted path ("train.max_steps"), or
+  `default` where a part of the path is absent."""
   node = row.get("config")
   for part in dotted.split("."):
     if not isinstance(node, dict) or part not in node:
-      raise ValueError(
-          f"result row {_run_name(row)!r}: config has no field " f"{dotted!r}"
-      )
+      return default
     node = node[part]
   return node
+
+
+def _config_field(row: dict, dotted: str):
+  value = config_value(row, dotted, _ABSENT)
+  if value is _ABSENT:
+    raise ValueError(
+        f"result row {_run_name(row)!r}: config has no field " f"{dotted!r}"
+    )
+  return value
 
 
 def _fleet_of(row: dict) -> tuple:

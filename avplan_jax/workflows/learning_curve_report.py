@@ -65,15 +65,6 @@ class Cell(NamedTuple):
   rows: tuple[dict, ...]
 
 
-def _config(row: dict, dotted: str):
-  node = row.get("config")
-  for part in dotted.split("."):
-    if not isinstance(node, dict) or part not in node:
-      return None
-    node = node[part]
-  return node
-
-
 def setting_of(row: dict) -> str:
   """The cell name without its "_{hours}h_{steps}steps" suffix (or all of it)."""
   match = CELL_NAME.match(str(row["cell"]))
@@ -82,7 +73,7 @@ def setting_of(row: dict) -> str:
 
 def step_budget_of(row: dict) -> int:
   """config train.max_steps where it caps training, else the steps trained."""
-  cap = _config(row, "train.max_steps")
+  cap = run_groups.config_value(row, "train.max_steps")
   if isinstance(cap, (int, float)) and cap > 0:
     return int(cap)
   steps = run_groups.metric_value(row, "train_steps")
@@ -91,7 +82,7 @@ def step_budget_of(row: dict) -> int:
 
 def hours_of(row: dict) -> float:
   """config data.train_hours, else the row's measured training hours."""
-  hours = _config(row, "data.train_hours")
+  hours = run_groups.config_value(row, "data.train_hours")
   if isinstance(hours, (int, float)):
     return float(hours)
   return run_groups.metric_value(row, "train_hours")
@@ -102,7 +93,7 @@ def cells_of(rows: Sequence[dict]) -> list[Cell]:
   steps; a fine-tuned row is left out (the curves are of base models)."""
   groups: dict[tuple[str, float, int], list[dict]] = {}
   for row in rows:
-    if _config(row, "finetune.enabled"):
+    if run_groups.config_value(row, "finetune.enabled"):
       continue
     key = (setting_of(row), hours_of(row), step_budget_of(row))
     groups.setdefault(key, []).append(row)
@@ -138,8 +129,8 @@ def steps_per_epoch(row: dict, workdir: str = "") -> tuple[float, bool]:
   hours = run_groups.metric_value(row, "train_hours")
   if not math.isfinite(hours):
     hours = hours_of(row)
-  stride = _config(row, "data.frame_stride")
-  batch = _config(row, "train.batch_size")
+  stride = run_groups.config_value(row, "data.frame_stride")
+  batch = run_groups.config_value(row, "train.batch_size")
   if not (stride and batch and math.isfinite(hours)):
     return math.nan, False
   samples = hours * cost.FRAMES_PER_HOUR / stride

@@ -50,15 +50,6 @@ FIGURE_CAPTIONS = {
 }
 
 
-def _config_value(row: dict, dotted: str):
-  node = row.get("config")
-  for part in dotted.split("."):
-    if not isinstance(node, dict) or part not in node:
-      return None
-    node = node[part]
-  return node
-
-
 def distinct(values: Sequence) -> str:
   """Distinct values, sorted, formatted; "a–b" if more than 4 numbers; "?" if none."""
   present = [v for v in values if v is not None]
@@ -93,20 +84,22 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
   """Markdown bullets of the scale of the runs (config fields and measured sizes)."""
 
   def config(dotted):
-    return _over_rows(rows, lambda r: _config_value(r, dotted))
+    return _over_rows(rows, lambda r: run_groups.config_value(r, dotted))
 
   def metric(name, factor=1.0):
     return _over_rows(rows, lambda r: run_groups.metric_value(r, name) * factor)
 
   def raster_size(row):
-    size = _config_value(row, "raster.size")
+    size = run_groups.config_value(row, "raster.size")
     return (
         f"{size[0]}×{size[1]} px" if isinstance(size, (list, tuple)) else None
     )
 
   cells = sorted({r["cell"] for r in rows})
   seeds = [sum(r["cell"] == c for r in rows) for c in cells]
-  finetuned = [r for r in rows if _config_value(r, "finetune.enabled")]
+  finetuned = [
+      r for r in rows if run_groups.config_value(r, "finetune.enabled")
+  ]
   lines = [
       f"Runs: {len(rows)} in {len(cells)} cells; sweeps: "
       f"{', '.join(sorted({str(r.get('sweep')) for r in rows}))}.",
@@ -124,7 +117,7 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
 
     def finetune_config(field):
       return _over_rows(
-          finetuned, lambda r: _config_value(r, f"finetune.{field}")
+          finetuned, lambda r: run_groups.config_value(r, f"finetune.{field}")
       )
 
     measured = _over_rows(
@@ -196,7 +189,7 @@ def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
   def base_steps(row):
     if _metric_or_none(row, "base_train_steps") is not None:
       return row["metrics"]["base_train_steps"]
-    if not _config_value(row, "finetune.enabled"):
+    if not run_groups.config_value(row, "finetune.enabled"):
       return _metric_or_none(row, "train_steps")
     key = run_groups.model_key(row) or ""
     return steps_of.get(key.split("/")[0])
@@ -207,9 +200,12 @@ def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
     )
     if measured is not None:
       return measured
-    if phase == "train" and (_config_value(row, "train.max_steps") or -1) > 0:
+    if (
+        phase == "train"
+        and (run_groups.config_value(row, "train.max_steps") or -1) > 0
+    ):
       return None  # a capped run: the config's epochs were not all trained
-    return _config_value(row, f"{phase}.epochs")
+    return run_groups.config_value(row, f"{phase}.epochs")
 
   def over(getter):
     return _over_rows(cell_rows, getter)
@@ -217,7 +213,7 @@ def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
   steps = over(base_steps)
   hours = over(lambda r: _metric_or_none(r, "train_hours"))
   trained = over(lambda r: epochs(r, "train"))
-  if not all(_config_value(r, "finetune.enabled") for r in cell_rows):
+  if not all(run_groups.config_value(r, "finetune.enabled") for r in cell_rows):
     return steps, hours, trained
   return (
       f"{steps} + {over(lambda r: _metric_or_none(r, 'train_steps'))} FT",
