@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from avplan_jax.physics import separating_axes
 from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import expert
 from avplan_jax.synthetic import lane_change
 from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
+from tests import log_overlaps
 
 _SCENES = 24
 _FRAMES = 200
@@ -92,26 +92,8 @@ def test_the_ego_moves_across_smoothly(world, log):
 def test_no_overlap_with_anyone_during_lane_changes(log):
   checked = 0
   for s in range(_SCENES):
-    ego_pose = np.concatenate([log.ego_xy[s], log.ego_yaw[s][:, None]], -1)
-    ego_extent = np.array([_EGO_LENGTH, _EGO_WIDTH])
-    near = log.object_present[s] & (
-        np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
-        < 20.0
-    )
-    frame, obj = np.nonzero(near)
-    other_pose = np.concatenate(
-        [
-            log.object_xy[s, frame, obj],
-            log.object_yaw[s, frame, obj][:, None],
-        ],
-        -1,
-    )
-    hits = separating_axes.boxes_overlap(
-        ego_pose[frame],
-        ego_extent,
-        other_pose,
-        log.object_extent[s, obj, :2],
-        xp=np,
+    hits, frame, obj = log_overlaps.ego_overlaps_nearby(
+        log, s, np.array([_EGO_LENGTH, _EGO_WIDTH])
     )
     assert not hits.any(), s
     checked += len(frame)

@@ -11,13 +11,13 @@ import pytest
 from matplotlib import path as mpath
 from scipy import spatial
 
-from avplan_jax.physics import separating_axes
 from avplan_jax.synthetic import agent_types
 from avplan_jax.synthetic import boxes
 from avplan_jax.synthetic import city_builder
 from avplan_jax.synthetic import city_map as cm
 from avplan_jax.synthetic import population
 from avplan_jax.synthetic import simulator
+from tests import log_overlaps
 
 _SCENES = 30
 _FRAMES = 100
@@ -60,26 +60,8 @@ def _scenes(logs):
 def test_ego_never_overlaps_anyone(logs):
   checked = 0
   for log, s in _scenes(logs):
-    ego_pose = np.concatenate([log.ego_xy[s], log.ego_yaw[s][:, None]], -1)
-    ego_extent = np.array([4.87, 1.85])
-    near = log.object_present[s] & (
-        np.linalg.norm(log.object_xy[s] - log.ego_xy[s][:, None], axis=-1)
-        < 20.0
-    )
-    frame, obj = np.nonzero(near)
-    other_pose = np.concatenate(
-        [
-            log.object_xy[s, frame, obj],
-            log.object_yaw[s, frame, obj][:, None],
-        ],
-        -1,
-    )
-    hits = separating_axes.boxes_overlap(
-        ego_pose[frame],
-        ego_extent,
-        other_pose,
-        log.object_extent[s, obj, :2],
-        xp=np,
+    hits, frame, obj = log_overlaps.ego_overlaps_nearby(
+        log, s, np.array([4.87, 1.85])
     )
     assert not hits.any(), (
         s,
