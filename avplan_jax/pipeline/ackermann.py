@@ -259,6 +259,23 @@ def _residuals(
   )
 
 
+def _marquardt_candidate(params, normal, gradient, damping):
+  """One damped Gauss-Newton step of both fits: (n,) parameters, (n, n)
+  J^T J, (n,) J^T r, () damping -> (n,) candidate parameters."""
+  # Marquardt scaling (damping proportional to the diagonal) plus a floor.
+  damped = normal + damping * (
+      jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(normal.shape[0])
+  )
+  factor = jax.scipy.linalg.cho_factor(damped)
+  return params - jax.scipy.linalg.cho_solve(factor, gradient)
+
+
+def _next_damping(better, damping):
+  """Less damping after a step that lowered the cost, more after one that
+  did not (the step is then rejected)."""
+  return jnp.where(better, damping / 3.0, damping * 4.0)
+
+
 def _fit_one(
     target_xy,
     target_yaw,
@@ -296,18 +313,13 @@ def _fit_one(
     jacobian, value = jax.jacfwd(with_value, has_aux=True)(u)
     normal = jacobian.T @ jacobian
     gradient = jacobian.T @ value
-    # Marquardt scaling (damping proportional to the diagonal) plus a floor.
-    damped = normal + damping * (
-        jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(2 * horizon)
-    )
     # Positive definite: the control rows alone give J^T J >= CONTROL_WEIGHT^2 I.
-    factor = jax.scipy.linalg.cho_factor(damped)
-    candidate = u - jax.scipy.linalg.cho_solve(factor, gradient)
+    candidate = _marquardt_candidate(u, normal, gradient, damping)
     candidate_cost = cost(candidate)
     better = candidate_cost < current  # false for NaN, so NaN never gets in
     return (
         jnp.where(better, candidate, u),
-        jnp.where(better, damping / 3.0, damping * 4.0),
+        _next_damping(better, damping),
         jnp.where(better, candidate_cost, current),
     )
 
@@ -646,18 +658,13 @@ def _fit_one_by_hand(
     q, damping, (cost, value, rows, poses) = state
     normal = rows.T @ rows + jnp.square(control_weight) * gram
     gradient = rows.T @ value + jnp.square(control_weight) * (gram @ q)
-    # Marquardt scaling (damping proportional to the diagonal) plus a floor.
-    damped = normal + damping * (
-        jnp.diag(jnp.diag(normal)) + 1e-6 * jnp.eye(size)
-    )
-    factor = jax.scipy.linalg.cho_factor(damped)
-    candidate = q - jax.scipy.linalg.cho_solve(factor, gradient)
+    candidate = _marquardt_candidate(q, normal, gradient, damping)
     tried = evaluate(candidate)
     better = tried[0] < cost  # false for NaN, so NaN never gets in
     keep = lambda new, old: jnp.where(better, new, old)
     return (
         keep(candidate, q),
-        jnp.where(better, damping / 3.0, damping * 4.0),
+        _next_damping(better, damping),
         jax.tree.map(keep, tried, (cost, value, rows, poses)),
     )
 
