@@ -48,6 +48,9 @@ def get_config(preset="study"):
                 # Log replay only (the study's closed-loop definition): the
                 # curves choose a scale, reactive agents add time, not a choice.
                 eval__closed_loop_agents="log_replay",
+                # Second edition: each run seed trains on its own synthetic
+                # world, so the seed-to-seed spread includes the world's.
+                data__world_seeds="per_run",
                 **degrade,
             )
         )
