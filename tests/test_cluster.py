@@ -4,6 +4,7 @@ dry-run estimates; the launcher logic run through submitit's local executor.
 The same launcher against a real SLURM is in tests/test_slurm.py.
 """
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -333,3 +334,33 @@ def test_a_stop_signal_leaves_the_job_interrupted(tmp_path):
   found = cluster.statuses([job], workdir, cluster.no_queue)
   assert [s.state for s in found] == ["interrupted"]
   assert cluster.jobs_to_submit(found) == [job]
+
+
+def test_an_sbatch_refusal_is_one_line_in_sbatchs_words(tmp_path):
+  # A run on a cluster without the named partition printed submitit's
+  # ~40-line traceback; the commands print an OSError as one line.
+  submitit = pytest.importorskip("submitit")
+  said = (
+      "sbatch: error: invalid partition specified: cpu\n"
+      "sbatch: error: Batch job submission failed: Invalid partition name\n"
+  )
+
+  class RefusingExecutor:
+
+    @contextlib.contextmanager
+    def batch(self):
+      yield
+      raise submitit.core.utils.FailedJobError(said)
+
+    def submit(self, *args):
+      del args
+
+  (job,) = cluster.sweep_jobs(
+      tiny_sweep(tmp_path, cells=[cell("av_grade")]), str(tmp_path / "w")
+  )
+  with pytest.raises(OSError) as refused:
+    cluster.submit([job], str(tmp_path / "w"), RefusingExecutor())
+  assert str(refused.value) == (
+      "sbatch refused the jobs: invalid partition specified: cpu; "
+      "Batch job submission failed: Invalid partition name"
+  )

@@ -524,16 +524,47 @@ def make_executor(
   return executor
 
 
+def sbatch_refusal(error: Exception) -> OSError:
+  """sbatch's refusal (submitit's FailedJobError, whose traceback runs to
+  ~40 lines) as one OSError in sbatch's words, e.g. "sbatch refused the
+  jobs: invalid partition specified: cpu; ...": the commands print it as one
+  line."""
+  said = [
+      line.strip().removeprefix("sbatch: error: ")
+      for line in str(error).splitlines()
+      if line.strip()
+  ]
+  return OSError("sbatch refused the jobs: " + "; ".join(said))
+
+
+def submitted_or_refused(submit_jobs: Callable[[], object]):
+  """`submit_jobs()`, with sbatch's refusal raised as `sbatch_refusal`."""
+  import submitit  # pylint: disable=g-import-not-at-top
+
+  try:
+    return submit_jobs()
+  except submitit.core.utils.FailedJobError as e:
+    raise sbatch_refusal(e) from e
+
+
 def submit(jobs: Sequence[jobs_lib.Job], root: str, executor) -> list:
   """Submits `jobs` as one array (SLURM) and writes their records; returns
-  the submitit jobs."""
+  the submitit jobs.
+
+  Raises:
+    OSError: sbatch refused them (`sbatch_refusal`: e.g. no such partition).
+  """
   if not jobs:
     return []
   os.makedirs(jobs_dir(root), exist_ok=True)
-  with executor.batch():
-    submitted = [
-        executor.submit(run_job, job, record_path(root, job)) for job in jobs
-    ]
+
+  def submit_array():
+    with executor.batch():
+      return [
+          executor.submit(run_job, job, record_path(root, job)) for job in jobs
+      ]
+
+  submitted = submitted_or_refused(submit_array)
   for job, handle in zip(jobs, submitted):
     path = record_path(root, job)
     record = read_record(path)
@@ -555,7 +586,7 @@ def submit_after(executor, after: Sequence, function, *args):
   extra = dict(executor.parameters.get("slurm_additional_parameters") or {})
   extra["dependency"] = "afterany:" + ":".join(ids)
   executor.update_parameters(slurm_additional_parameters=extra, name="gather")
-  return executor.submit(function, *args)
+  return submitted_or_refused(lambda: executor.submit(function, *args))
 
 
 def wait(submitted: Sequence, poll_s: float = 2.0) -> None:
