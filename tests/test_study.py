@@ -161,6 +161,30 @@ def test_dry_run_lists_and_runs_nothing(tmp_path):
   assert all("todo" in line for line in said)
 
 
+def test_dry_run_counts_published_rows_but_writes_nothing(tmp_path):
+  results_root = str(tmp_path / "results")
+  study.run_study(
+      _parts()[:1],
+      str(tmp_path / "first"),
+      results_root,
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+  )
+  said = []
+  left = study.run_study(
+      _parts(),
+      str(tmp_path / "second"),
+      results_root,
+      dry_run=True,
+      run_sweep=_fake_run_sweep([]),
+      say=said.append,
+  )
+  # Part a's rows are published (done), part b is still to run.
+  assert [p.steps[0].cells for p in left] == [("b",)]
+  assert any("done" in line for line in said)
+  assert not (tmp_path / "second").exists()
+
+
 def test_study_plan_covers_every_cell_of_the_six_experiments_once():
   parts = study_plan.parts("quickstart")
   runs = [

@@ -29,6 +29,7 @@ import os
 import platform
 import shutil
 import subprocess
+import tempfile
 import time
 from typing import Callable, Sequence
 
@@ -294,11 +295,69 @@ def run_study(
 
   A part starts only while the budget lasts (one in flight is finished, not
   cut), and parts whose rows are all published are skipped. With dry_run,
-  lists each part as done or with its pending run count and runs nothing.
+  lists each part as done or with its pending run count, runs nothing and
+  writes nothing.
 
   Returns:
     The parts still pending afterwards.
   """
+  if dry_run:
+    # A dry run counts on a throwaway copy of the workdir's rows, so listing
+    # the study writes nothing: no workdir, no picked-up or borrowed rows.
+    with tempfile.TemporaryDirectory(prefix="avplan_study_dry_run_") as copy:
+      for part in parts:
+        copy_rows(
+            os.path.join(workdir, part.name), os.path.join(copy, part.name)
+        )
+      return _run_parts(
+          parts,
+          copy,
+          results_root,
+          hours,
+          repository,
+          True,
+          run_sweep,
+          clock,
+          say,
+      )
+  return _run_parts(
+      parts,
+      workdir,
+      results_root,
+      hours,
+      repository,
+      False,
+      run_sweep,
+      clock,
+      say,
+  )
+
+
+def copy_rows(workdir: str, target: str) -> None:
+  """Copies workdir/results/*.json (a sweep's rows) to target/results/."""
+  source = os.path.join(workdir, "results")
+  if not os.path.isdir(source):
+    return
+  os.makedirs(os.path.join(target, "results"))
+  for name in sorted(os.listdir(source)):
+    if name.endswith(".json"):
+      shutil.copy2(
+          os.path.join(source, name), os.path.join(target, "results", name)
+      )
+
+
+def _run_parts(
+    parts: Sequence[parts_lib.Part],
+    workdir: str,
+    results_root: str,
+    hours: float,
+    repository: str,
+    dry_run: bool,
+    run_sweep: Callable,
+    clock: Callable[[], float],
+    say: Callable[[str], None],
+) -> list[parts_lib.Part]:
+  """`run_study`'s loop over the parts, in `workdir` as given."""
   start = clock()
   commit = source_commit(repository)
   remaining = []
