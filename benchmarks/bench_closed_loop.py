@@ -28,7 +28,7 @@ from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.model import planner
 from avplan_jax.model import resnet
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.train import sharding
 from avplan_jax.train import state as state_lib
 from benchmarks import flag_args

@@ -29,8 +29,8 @@ import jax
 import numpy as np
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import degrade
-from avplan_jax.pipeline import perturb
+from avplan_jax.pipeline.sensors import degrade
+from avplan_jax.pipeline.perturb import perturb
 from benchmarks import flag_args
 from benchmarks import goals
 from benchmarks import timing

@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from avplan_jax import geometry
-from avplan_jax.pipeline import ackermann
-from avplan_jax.pipeline import perturb
+from avplan_jax.pipeline.perturb import ackermann
+from avplan_jax.pipeline.perturb import perturb
 from benchmarks import bench_degrade_perturb
 from benchmarks import flag_args
 from benchmarks import timing

@@ -29,7 +29,7 @@ import numpy as np
 
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import samples as samples_lib
-from avplan_jax.pipeline import rasterize as raster
+from avplan_jax.pipeline.raster import rasterize as raster
 from benchmarks import flag_args
 from benchmarks import goals
 from configs import base as base_config

@@ -26,8 +26,8 @@ import numpy as np
 
 from avplan_jax.data import datasets
 from avplan_jax.data import samples as samples_lib
-from avplan_jax.pipeline import ackermann
-from avplan_jax.pipeline import perturb
+from avplan_jax.pipeline.perturb import ackermann
+from avplan_jax.pipeline.perturb import perturb
 from benchmarks import flag_args
 from configs import base
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import rasterize as raster
+from avplan_jax.pipeline.raster import rasterize as raster
 from benchmarks import flag_args
 from benchmarks import goals
 from benchmarks import timing

@@ -28,7 +28,7 @@ import numpy as np
 from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.evaluation import policies
 from avplan_jax.model import planner
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import plan
 from avplan_jax.train import state as state_lib

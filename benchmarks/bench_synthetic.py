@@ -21,7 +21,7 @@ from absl import app
 from absl import flags
 
 from avplan_jax import cli
-from avplan_jax.synthetic import generate
+from avplan_jax.synthetic.dataset import generate
 from benchmarks import goals
 
 _HOURS = flags.DEFINE_float("hours", 0.25, "Hours of driving to generate.")

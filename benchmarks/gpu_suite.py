@@ -35,7 +35,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import influence
 from avplan_jax.evaluation import scene_batching
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from benchmarks import bench_closed_loop
 from benchmarks import bench_rasterize
 from benchmarks import bench_train_step

@@ -115,10 +115,11 @@ def get_config() -> ml_collections.ConfigDict:
   # config.seed (train.inputs.degrade_seed), so each run seed draws its own
   # noise; >= 0 pins the draws whatever config.seed is.
   config.degrade.seed = -1
-  # Commodity sensors (pipeline/sensor_models.py), applied after the cuts above:
-  # a fleet of up to 3 sensor profiles, each training scene recorded by one of
-  # them in the given shares (pipeline/fleet_mix.py). No profile (the default)
-  # = no sensor model. Fill it from the named profiles of configs/sensors/
+  # Commodity sensors (pipeline/sensors/sensor_models.py), applied after the
+  # cuts above: a fleet of up to 3 sensor profiles, each training scene
+  # recorded by one of them in the given shares
+  # (pipeline/sensors/fleet_mix.py). No profile (the default) = no sensor
+  # model. Fill it from the named profiles of configs/sensors/
   # (`sensors.mix_overrides({"av_lidar_suite": 0.1, "dashcam": 0.9})`).
   config.degrade.fleet = ml_collections.ConfigDict()
   config.degrade.fleet.names = ()  # profile names (configs/sensors), in order
@@ -161,7 +162,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.raster.map_layers = True
   config.raster.dtype = "float32"  # raster output: float32 | bfloat16 | uint8
   # Unused: boxes are drawn on the columns they cross (kept so that earlier
-  # runs' configs still read; see pipeline/raster_params).
+  # runs' configs still read; see pipeline/raster/raster_params).
   config.raster.max_box_extent_m = 20.0
   config.raster.common_box_extent_m = 7.0
   config.raster.max_large_boxes = 8

@@ -5,14 +5,14 @@ r"""Generates a synthetic L5-layout dataset of expert driving.
 
 Writes DIR/scenes.zarr, DIR/road_map.json, DIR/synthetic.json and
 DIR/expert_events.json. An interrupted run continues where it stopped when run
-again with the same arguments (see `avplan_jax.synthetic.generate`).
+again with the same arguments (see `avplan_jax.synthetic.dataset.generate`).
 """
 
 from absl import app
 from absl import flags
 
 from avplan_jax import cli
-from avplan_jax.synthetic import generate
+from avplan_jax.synthetic.dataset import generate
 
 _HOURS = flags.DEFINE_float(
     "hours",

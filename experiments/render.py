@@ -52,7 +52,7 @@ def main(argv):
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
   # Imported here: the readers (zarr, protobuf) are only needed by the command.
   from avplan_jax.data import datasets  # pylint: disable=g-import-not-at-top
-  from avplan_jax.pipeline import rasterize  # pylint: disable=g-import-not-at-top
+  from avplan_jax.pipeline.raster import rasterize  # pylint: disable=g-import-not-at-top
 
   config = _CONFIG.value
   source = datasets.open_scene_source(_DATA.value, config)

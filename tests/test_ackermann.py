@@ -1,11 +1,14 @@
-"""Tests of the bounded kinematic model and the rejoin fit (`pipeline.ackermann`)."""
+"""Tests of the bounded kinematic model and the rejoin fit.
+
+The module under test: `pipeline.perturb.ackermann`.
+"""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from avplan_jax.pipeline import ackermann
+from avplan_jax.pipeline.perturb import ackermann
 from tests.trajectory_checks import assert_feasible
 
 LIMITS = ackermann.KinematicLimits(

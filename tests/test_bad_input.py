@@ -16,7 +16,7 @@ import pytest
 from avplan_jax.data import l5_format
 from avplan_jax.data import l5_zarr
 from avplan_jax.model import planner
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.train import checkpoint
 from avplan_jax.train import state as state_lib
 from tests import l5_store_factory as factory

@@ -165,7 +165,7 @@ def test_train_that_would_not_fit_on_the_disk_says_so_first(tmp_path):
 def test_synthetic_benchmark_takes_absl_flags():
   done = _run("benchmarks.bench_synthetic", "--help")  # absl exits 1 on --help
   assert "--block_scenes: Scenes per block" in done.stdout
-  from avplan_jax.synthetic import generate  # pylint: disable=import-outside-toplevel
+  from avplan_jax.synthetic.dataset import generate  # pylint: disable=import-outside-toplevel
 
   assert f"(default: '{generate.BLOCK_SCENES}')" in done.stdout
   _assert_user_error(

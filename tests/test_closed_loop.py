@@ -599,8 +599,8 @@ def test_expert_replay_on_real_l5_scene_never_collides():
 
 def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
   from avplan_jax.data import datasets
-  from avplan_jax.synthetic import city_map
-  from avplan_jax.synthetic import generate
+  from avplan_jax.synthetic.city import city_map
+  from avplan_jax.synthetic.dataset import generate
   from configs import base
 
   out = generate.generate_dataset(

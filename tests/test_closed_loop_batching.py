@@ -18,7 +18,7 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.model import planner
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.workflows import provision
 from tests import planner_weights
 from tests import training_fixtures

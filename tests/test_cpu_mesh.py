@@ -19,7 +19,7 @@ import numpy as np
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import scene_batching
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.testing import scene_factory
 from avplan_jax.train import inputs
 from avplan_jax.train import sharding

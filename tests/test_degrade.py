@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from avplan_jax.data import samples
-from avplan_jax.pipeline import degrade
+from avplan_jax.pipeline.sensors import degrade
 from avplan_jax.testing import scene_factory
 from tests import random_samples
 

@@ -14,8 +14,8 @@ from avplan_jax.data import datasets
 from avplan_jax.data import describe
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import structs
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import generate
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.dataset import generate
 from configs import base
 from tests import l5_store_factory as factory
 from tests import shared_data

@@ -14,7 +14,7 @@ from PIL import Image
 
 from avplan_jax.workflows import evaluate as run
 from avplan_jax.model import planner
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import run_config

@@ -9,7 +9,7 @@ import pytest
 
 from avplan_jax import config_identity
 from avplan_jax.config_overrides import apply_overrides
-from avplan_jax.pipeline import fleet_mix
+from avplan_jax.pipeline.sensors import fleet_mix
 from avplan_jax.sweeps import plan
 from configs import base
 from configs import sensor_fleet

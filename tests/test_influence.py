@@ -183,7 +183,7 @@ def test_rasterized_model_ignores_agents_outside_the_raster():
   from avplan_jax.evaluation import policies
   from avplan_jax.model import planner
   from avplan_jax.model import resnet
-  from avplan_jax.pipeline import rasterize
+  from avplan_jax.pipeline.raster import rasterize
   # Boxes only (no map layers): agents are what the test is about, and it
   # halves the compile time.
   raster_params = rasterize.RasterParams(

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.train import inputs
 from avplan_jax.train import loss as loss_lib
 from tests import training_fixtures

@@ -1,10 +1,10 @@
-"""Exact-value tests of agent removal (`pipeline.masking`)."""
+"""Exact-value tests of agent removal (`pipeline.sensors.masking`)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from avplan_jax.pipeline import masking
+from avplan_jax.pipeline.sensors import masking
 from tests import random_samples
 
 

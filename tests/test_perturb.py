@@ -1,4 +1,4 @@
-"""Tests of the Ackermann ego perturbation (`pipeline.perturb`)."""
+"""Tests of the Ackermann ego perturbation (`pipeline.perturb.perturb`)."""
 
 import math
 
@@ -10,9 +10,9 @@ import pytest
 from avplan_jax import geometry
 from avplan_jax.data import samples
 from avplan_jax.evaluation import closed_loop
-from avplan_jax.pipeline import ackermann
-from avplan_jax.pipeline import perturb
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.perturb import ackermann
+from avplan_jax.pipeline.perturb import perturb
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.testing import scene_factory
 from configs import base
 from tests import random_samples

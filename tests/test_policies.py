@@ -7,7 +7,7 @@ import pytest
 
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import policies
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.testing import scene_factory
 from configs import base
 

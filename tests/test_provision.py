@@ -196,7 +196,7 @@ def test_shared_worlds_leave_the_config_identity_unchanged():
 
 
 def test_each_run_seed_generates_its_own_training_world(tmp_path, monkeypatch):
-  from avplan_jax.synthetic import generate
+  from avplan_jax.synthetic.dataset import generate
 
   made = []
   monkeypatch.setattr(

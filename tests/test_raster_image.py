@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.plots import raster_image
 from avplan_jax.testing import scene_factory
 from configs import base

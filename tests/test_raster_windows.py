@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from avplan_jax.pipeline import raster_centre_runs
-from avplan_jax.pipeline import raster_scanline
-from avplan_jax.pipeline import raster_windows
+from avplan_jax.pipeline.raster import raster_centre_runs
+from avplan_jax.pipeline.raster import raster_scanline
+from avplan_jax.pipeline.raster import raster_windows
 
 SIZE = (40, 30)  # (W, H)
 CHANNELS = 2

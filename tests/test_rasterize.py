@@ -19,12 +19,12 @@ import pytest
 
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
-from avplan_jax.pipeline import raster_boxes
-from avplan_jax.pipeline import raster_centre_runs
-from avplan_jax.pipeline import raster_map
-from avplan_jax.pipeline import raster_params
-from avplan_jax.pipeline import raster_scanline
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import raster_boxes
+from avplan_jax.pipeline.raster import raster_centre_runs
+from avplan_jax.pipeline.raster import raster_map
+from avplan_jax.pipeline.raster import raster_params
+from avplan_jax.pipeline.raster import raster_scanline
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.testing import scene_factory
 from configs import base
 

@@ -10,7 +10,7 @@ from avplan_jax.data import samples as samples_lib
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.testing import scene_factory
 from benchmarks import bench_closed_loop
 from tests import test_closed_loop

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 
 from avplan_jax.config_overrides import apply_overrides
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.train import inputs
 from configs import sensors
 from tests import training_fixtures

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from avplan_jax.config_overrides import apply_overrides
-from avplan_jax.pipeline import fleet_mix
-from avplan_jax.pipeline import sensor_detection
-from avplan_jax.pipeline import sensor_ghosts
-from avplan_jax.pipeline import sensor_models
-from avplan_jax.pipeline import sensor_noise
-from avplan_jax.pipeline import sensor_timeline as timeline
-from avplan_jax.pipeline import sensor_tracking
-from avplan_jax.pipeline.sensor_params import SensorParams
+from avplan_jax.pipeline.sensors import fleet_mix
+from avplan_jax.pipeline.sensors import sensor_detection
+from avplan_jax.pipeline.sensors import sensor_ghosts
+from avplan_jax.pipeline.sensors import sensor_models
+from avplan_jax.pipeline.sensors import sensor_noise
+from avplan_jax.pipeline.sensors import sensor_timeline as timeline
+from avplan_jax.pipeline.sensors import sensor_tracking
+from avplan_jax.pipeline.sensors.sensor_params import SensorParams
 from configs import base
 from configs import sensors
 from tests import random_samples

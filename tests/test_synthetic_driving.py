@@ -7,12 +7,12 @@ import types
 import numpy as np
 import pytest
 
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import expert
-from avplan_jax.synthetic import population
-from avplan_jax.synthetic import signals
-from avplan_jax.synthetic import simulator
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.simulation import expert
+from avplan_jax.synthetic.simulation import population
+from avplan_jax.synthetic.traffic import signals
+from avplan_jax.synthetic.simulation import simulator
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import zarr
 from avplan_jax.data import datasets
 from avplan_jax.data import l5_format
 from avplan_jax.data import road_map as rm
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import generate
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.dataset import generate
 from configs import base
 
 _SMALL_MAP = cm.MapParams(columns=5, rows=5)

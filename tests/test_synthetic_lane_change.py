@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import expert
-from avplan_jax.synthetic import lane_change
-from avplan_jax.synthetic import population
-from avplan_jax.synthetic import simulator
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.simulation import expert
+from avplan_jax.synthetic.simulation import lane_change
+from avplan_jax.synthetic.simulation import population
+from avplan_jax.synthetic.simulation import simulator
 from tests import log_overlaps
 
 _SCENES = 24

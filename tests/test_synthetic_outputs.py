@@ -11,11 +11,11 @@ from avplan_jax.data import structs
 from avplan_jax.physics import separating_axes
 from avplan_jax.plots import animation
 from avplan_jax.plots import scene_animation
-from avplan_jax.synthetic import boxes
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import generate
-from avplan_jax.synthetic import statistics
+from avplan_jax.synthetic.traffic import boxes
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.dataset import generate
+from avplan_jax.synthetic.dataset import statistics
 
 
 @pytest.fixture(scope="module")

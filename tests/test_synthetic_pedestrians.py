@@ -3,7 +3,7 @@
 import numpy as np
 
 from avplan_jax.synthetic import counter_random
-from avplan_jax.synthetic import pedestrians
+from avplan_jax.synthetic.traffic import pedestrians
 
 _STREAM = pedestrians.STREAM_TURN
 

@@ -9,12 +9,12 @@ import types
 import numpy as np
 import pytest
 
-from avplan_jax.synthetic import agent_types
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import occlusion
-from avplan_jax.synthetic import perception
-from avplan_jax.synthetic import simulator
+from avplan_jax.synthetic.traffic import agent_types
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.perception import occlusion
+from avplan_jax.synthetic.perception import perception
+from avplan_jax.synthetic.simulation import simulator
 
 CAR = (4.5, 1.8, 1.5)
 VAN = (5.5, 2.1, 2.4)

@@ -5,10 +5,10 @@ import types
 
 import numpy as np
 
-from avplan_jax.synthetic import arrivals
+from avplan_jax.synthetic.traffic import arrivals
 from avplan_jax.synthetic import counter_random
-from avplan_jax.synthetic import leaders
-from avplan_jax.synthetic import vehicles
+from avplan_jax.synthetic.traffic import leaders
+from avplan_jax.synthetic.traffic import vehicles
 
 _NUM_LANES = 4
 

@@ -11,12 +11,12 @@ import pytest
 from matplotlib import path as mpath
 from scipy import spatial
 
-from avplan_jax.synthetic import agent_types
-from avplan_jax.synthetic import boxes
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
-from avplan_jax.synthetic import population
-from avplan_jax.synthetic import simulator
+from avplan_jax.synthetic.traffic import agent_types
+from avplan_jax.synthetic.traffic import boxes
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
+from avplan_jax.synthetic.simulation import population
+from avplan_jax.synthetic.simulation import simulator
 from tests import log_overlaps
 
 _SCENES = 30

@@ -29,7 +29,7 @@ import numpy as np
 import tqdm
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import masking
+from avplan_jax.pipeline.sensors import masking
 
 SECTORS = ("front", "side", "back")
 

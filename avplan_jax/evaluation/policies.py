@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from avplan_jax import geometry
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 
 
 def expert_replay_policy(samples: structs.Sample):

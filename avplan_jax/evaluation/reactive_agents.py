@@ -342,16 +342,17 @@ def gap_to_stop_line(
   continues (consecutive chunks of one lane share their end point), binding
   at the frames its light state is red or yellow; the
   project's convention that a controlled lane ends at its stop line
-  (`synthetic/city_map.py`). A line counts for an agent when it is ahead of
-  the agent's front bumper (an agent past it continues), across the agent's
+  (`synthetic/city/city_map.py`). A line counts for an agent when it is ahead
+  of the agent's front bumper (an agent past it continues), across the agent's
   way (its centre within the lane's half-width of the agent's heading line),
   facing the agent's direction (within 45 degrees) and within the lookahead,
   and only while the agent can still stop before it braking at most
   `comfortable_brake_mps2` (v^2 / (2 b) <= gap); an agent too close to stop
   comfortably drives on. That is the synthetic generator's own yellow rule
-  (`synthetic/vehicles.py`, 3 m/s^2): with a stateless rule, an agent that was
-  committed when the light turned stays committed, where an unconditional red
-  would make it brake as hard as IDM needs in the junction's mouth.
+  (`synthetic/traffic/vehicles.py`, 3 m/s^2): with a stateless rule, an agent
+  that was committed when the light turned stays committed, where an
+  unconditional red would make it brake as hard as IDM needs in the junction's
+  mouth.
   Pedestrians and animals ignore vehicle lights. Stop lines are obstacles in
   the logged scene too, so the cap above covers them: an agent on schedule
   follows its log whatever the light (a log that crosses on red, e.g. from a

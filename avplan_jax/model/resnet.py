@@ -21,7 +21,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
-from avplan_jax.pipeline import raster_params
+from avplan_jax.pipeline.raster import raster_params
 
 
 class BasicBlock(nn.Module):

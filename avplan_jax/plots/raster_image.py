@@ -21,10 +21,10 @@ from PIL import ImageDraw
 
 from avplan_jax.data import samples
 from avplan_jax.data import structs
-from avplan_jax.pipeline import degrade as degrade_lib
-from avplan_jax.pipeline import fleet_mix
-from avplan_jax.pipeline import perturb as perturb_lib
-from avplan_jax.pipeline import rasterize as raster
+from avplan_jax.pipeline.sensors import degrade as degrade_lib
+from avplan_jax.pipeline.sensors import fleet_mix
+from avplan_jax.pipeline.perturb import perturb as perturb_lib
+from avplan_jax.pipeline.raster import rasterize as raster
 from avplan_jax.train import inputs
 
 BACKGROUND = (0.08, 0.08, 0.10)

@@ -16,8 +16,8 @@ from avplan_jax.data import datasets
 from avplan_jax.data import l5_zarr
 from avplan_jax.data import road_map as rm
 from avplan_jax.plots import animation
-from avplan_jax.synthetic import city_builder
-from avplan_jax.synthetic import city_map as cm
+from avplan_jax.synthetic.city import city_builder
+from avplan_jax.synthetic.city import city_map as cm
 
 _SYNTHETIC_INFO = "synthetic.json"  # `generate.INFO_FILE`
 

@@ -34,8 +34,9 @@ class Perception(NamedTuple):
   """The degradation applied to the training tracks (AV-grade: inf, 360, 1, 0).
 
   `fleet` holds the (profile, share) pairs of `config.degrade.fleet`
-  (pipeline/fleet_mix.py), () when no sensor model ran (rows made before it
-  existed included): cells of different fleets are different settings.
+  (pipeline/sensors/fleet_mix.py), () when no sensor model ran (rows made
+  before it existed included): cells of different fleets are different
+  settings.
   """
 
   range_m: float

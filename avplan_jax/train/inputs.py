@@ -5,8 +5,8 @@
   train=True:  degrade (cheaper perception, keyed per track by
                `degrade_seed(config)`) -> the sensor fleet's error models
                (`config.degrade.fleet`, only when it names profiles; each
-               scene gets one profile, `pipeline.fleet_mix`) -> Ackermann
-               perturbation of the ego (keyed
+               scene gets one profile, `pipeline.sensors.fleet_mix`) ->
+               Ackermann perturbation of the ego (keyed
                by `key`, one sub-key per sample) -> rasterize.
   train=False: rasterize only: evaluation always sees AV-grade, unperturbed
                input (the key is not used and may be None).
@@ -20,10 +20,10 @@ from __future__ import annotations
 import jax
 
 from avplan_jax.data import structs
-from avplan_jax.pipeline import degrade as degrade_lib
-from avplan_jax.pipeline import fleet_mix
-from avplan_jax.pipeline import perturb as perturb_lib
-from avplan_jax.pipeline import rasterize as rasterize_lib
+from avplan_jax.pipeline.sensors import degrade as degrade_lib
+from avplan_jax.pipeline.sensors import fleet_mix
+from avplan_jax.pipeline.perturb import perturb as perturb_lib
+from avplan_jax.pipeline.raster import rasterize as rasterize_lib
 from avplan_jax.train import loss as loss_lib
 from avplan_jax.train import step as step_lib
 

@@ -37,7 +37,7 @@ from avplan_jax.evaluation import open_loop
 from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import report
 from avplan_jax.model import planner
-from avplan_jax.pipeline import rasterize
+from avplan_jax.pipeline.raster import rasterize
 from avplan_jax.plots import eval_pictures
 from avplan_jax.plots import eval_plots
 from avplan_jax.plots import influence_plots

@@ -37,8 +37,9 @@ from avplan_jax.synthetic import counter_random
 SPLITS = ("train", "val")
 WORLD_SEED_MODES = ("shared", "per_run")
 # Per-run world seeds are below 2**31: the generator keys some draws on a
-# seed's low 32 bits only (synthetic/population.py, perception.py), so larger
-# seeds that differ above them would share those draws.
+# seed's low 32 bits only (synthetic/simulation/population.py,
+# synthetic/perception/perception.py), so larger seeds that differ above them
+# would share those draws.
 _WORLD_INDEX_BITS = 30  # world seed = 2 x index + role bit
 _TRAIN_STREAM = 0x747261696E  # "train"
 _VAL_STREAM = 0x76616C  # "val"
@@ -190,7 +191,7 @@ def dataset_path(config, split: str) -> str:
   out = synthetic_dir(config, split)
   # Both splits and their records, before the first is generated.
   check_disk_space(config)
-  from avplan_jax.synthetic import generate  # heavy; only for synthetic sources
+  from avplan_jax.synthetic.dataset import generate  # heavy; only for synthetic sources
 
   # Jobs sharing data.root generate a split once: the others wait for the
   # claim, then reuse the finished folder.
