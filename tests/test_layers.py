@@ -2,10 +2,12 @@
 
 Every module under avplan_jax/, benchmarks/, experiments/ and configs/ is
 parsed (not imported), and each import of a project module, at the top or
-inside a function, is checked against the layer map below. The layer map
-allows any import within a layer, so the modules' own import graph (the same
-imports, module to module) is also checked for cycles: two modules of one
-package must not import each other, even where one does it inside a function.
+inside a function, is checked against the layer map below. Rooms split into
+sub-packages (pipeline, synthetic) have a map of their own (`INSIDE`). The
+layer map allows any import within a layer, so the modules' own import graph
+(the same imports, module to module) is also checked for cycles: two modules
+of one package must not import each other, even where one does it inside a
+function.
 """
 
 import ast
@@ -79,6 +81,28 @@ USERS = {
 }
 
 
+# Rooms split into sub-packages: the sibling sub-packages each one may import.
+# Every module may import its own sub-package and the room's top-level modules
+# (synthetic/counter_random.py); those import no sub-package: they are the
+# room's ground floor. What a room imports outside itself is the layer map's.
+INSIDE = {
+    # Three steps, each on its own, run in this order by train/inputs.py.
+    "avplan_jax.pipeline": {
+        "sensors": (),  # degrade, masking, the commodity sensor models
+        "perturb": (),  # the ego perturbation and its kinematic fit
+        "raster": (),  # the bird's-eye-view raster
+    },
+    # The synthetic world, top first: each room may import the rooms below it.
+    "avplan_jax.synthetic": {
+        "dataset": ("perception", "simulation", "traffic", "city"),
+        "perception": ("simulation", "traffic", "city"),
+        "simulation": ("traffic", "city"),
+        "traffic": ("city",),
+        "city": (),
+    },
+}
+
+
 def layer_of(module: str) -> str:
   """'avplan_jax.data.structs' -> 'avplan_jax.data'; 'configs.base' -> 'configs'."""
   parts = module.split(".")
@@ -106,6 +130,30 @@ def may_import(importer: str, module: str) -> bool:
   if target in SIDE:
     return False
   return STACK.index(target) > STACK.index(importer)
+
+
+def part_of(module: str) -> str | None:
+  """'avplan_jax.synthetic.city.city_map' -> 'city'; None outside a sub-package."""
+  room, parts = layer_of(module), module.split(".")
+  if room in INSIDE and len(parts) > 2 and parts[2] in INSIDE[room]:
+    return parts[2]
+  return None
+
+
+def may_import_inside(importer: str, module: str) -> bool:
+  """Whether module `importer` may import `module`, by the map of their room.
+
+  Always True for modules of two different rooms (the layer map decides).
+  """
+  room = layer_of(importer)
+  if room not in INSIDE or layer_of(module) != room:
+    return True
+  mine, theirs = part_of(importer), part_of(module)
+  if theirs is None:  # the room's top-level modules (and its __init__)
+    return True
+  if mine is None:
+    return False
+  return theirs == mine or theirs in INSIDE[room][mine]
 
 
 def _resolve(module: str, name: str, root: pathlib.Path = ROOT) -> str:
@@ -141,6 +189,38 @@ def modules(
     for path in sorted((root / top).rglob("*.py")):
       parts = path.relative_to(root).with_suffix("").parts
       yield path, ".".join(p for p in parts if p != "__init__")
+
+
+def test_every_layer_is_in_the_map():
+  known = set(STACK) | set(SIDE) | {"benchmarks"}
+  for _, module in modules():
+    assert layer_of(module) in known, f"{module}: add its layer to the map"
+
+
+def test_every_sub_package_is_in_the_map():
+  for room, parts in INSIDE.items():
+    folder = ROOT.joinpath(*room.split("."))
+    found = {p.parent.name for p in folder.glob("*/__init__.py")}
+    assert found == set(parts), f"{room}: sub-packages {sorted(found)}"
+
+
+def test_no_import_runs_upwards():
+  wrong = []
+  for path, module in modules():
+    importer = layer_of(module)
+    for line, target in project_imports(path):
+      if not may_import(importer, target):
+        wrong.append(f"{path.relative_to(ROOT)}:{line} imports {target}")
+  assert not wrong, "imports against the layers:\n" + "\n".join(wrong)
+
+
+def test_no_import_runs_upwards_inside_a_room():
+  wrong = []
+  for path, module in modules():
+    for line, target in project_imports(path):
+      if not may_import_inside(module, target):
+        wrong.append(f"{path.relative_to(ROOT)}:{line} imports {target}")
+  assert not wrong, "imports against the rooms' maps:\n" + "\n".join(wrong)
 
 
 def import_graph(root: pathlib.Path = ROOT, tops=None) -> dict[str, set[str]]:
@@ -275,6 +355,81 @@ def test_the_map_says_what_the_layers_mean(importer, module, allowed):
   assert may_import(importer, module) == allowed
 
 
+@pytest.mark.parametrize(
+    "importer, module, allowed",
+    [
+        (
+            "avplan_jax.synthetic.traffic.vehicles",
+            "avplan_jax.synthetic.city.city_map",
+            True,
+        ),
+        (
+            "avplan_jax.synthetic.city.city_map",
+            "avplan_jax.synthetic.traffic.vehicles",
+            False,
+        ),
+        (
+            "avplan_jax.synthetic.perception.perception",
+            "avplan_jax.synthetic.simulation.simulator",
+            True,
+        ),
+        (
+            "avplan_jax.synthetic.simulation.simulator",
+            "avplan_jax.synthetic.dataset.writer",
+            False,
+        ),
+        (
+            "avplan_jax.synthetic.traffic.leaders",
+            "avplan_jax.synthetic.traffic.network",
+            True,
+        ),
+        (
+            "avplan_jax.synthetic.simulation.expert",
+            "avplan_jax.synthetic.counter_random",
+            True,
+        ),
+        (
+            "avplan_jax.synthetic.counter_random",
+            "avplan_jax.synthetic.city.city_map",
+            False,
+        ),
+        (
+            "avplan_jax.pipeline.raster.rasterize",
+            "avplan_jax.pipeline.raster.raster_params",
+            True,
+        ),
+        (
+            "avplan_jax.pipeline.raster.rasterize",
+            "avplan_jax.pipeline.sensors.degrade",
+            False,
+        ),
+        (
+            "avplan_jax.pipeline.sensors.sensor_timeline",
+            "avplan_jax.pipeline.perturb.perturb",
+            False,
+        ),
+        (
+            "avplan_jax.pipeline.perturb.perturb",
+            "avplan_jax.pipeline.raster.rasterize",
+            False,
+        ),
+        # Across rooms the layer map decides (train may import the pipeline).
+        (
+            "avplan_jax.train.inputs",
+            "avplan_jax.pipeline.sensors.degrade",
+            True,
+        ),
+        (
+            "avplan_jax.synthetic.traffic.boxes",
+            "avplan_jax.physics.separating_axes",
+            True,
+        ),
+    ],
+)
+def test_the_rooms_maps_say_what_they_mean(importer, module, allowed):
+  assert may_import_inside(importer, module) == allowed
+
+
 def _private_uses(tree: ast.Module) -> list[str]:
   """`module._name` uses where `module` is an imported avplan_jax module."""
   modules = set()
@@ -339,6 +494,12 @@ def test_the_architecture_page_matches_the_layer_map():
   for room, (_, may, users) in side.items():
     assert _names(may) == set(SIDE[room]), room
     assert _names(users) == set(USERS.get(room, ())), room
+  inside = _doc_table(text, "| room | sub-package |")
+  assert [(row[0], row[1]) for row in inside] == [
+      (room, part) for room, parts in INSIDE.items() for part in parts
+  ]
+  for room, part, may, _ in inside:
+    assert _names(may) == set(INSIDE[room][part]), (room, part)
 
 
 def test_the_page_check_reads_its_tables():
