@@ -19,7 +19,7 @@ from avplan_jax.train import loop
 from avplan_jax.train import run_config
 from configs.presets import quickstart
 from tests import shared_data
-from tests import test_evaluate
+from tests.workflows import test_evaluate
 from tests import training_fixtures
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

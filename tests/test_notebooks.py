@@ -26,7 +26,8 @@ NOTEBOOKS = os.path.join(
 CELL_TIMEOUT_S = 300
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-# The tiny knobs of tests/test_sweep_runner.py, as notebook parameters.
+# The tiny knobs of tests/workflows/test_sweep_runner.py, as notebook
+# parameters.
 TINY_QUICKSTART = """\
 WORKDIR = {workdir!r}
 DATA_ROOT = {data_root!r}
@@ -296,7 +297,8 @@ def test_quickstart_drives_the_planner_through_its_python_api(quickstart_run):
 def paper_figures_run(tmp_path_factory):
   workdir = tmp_path_factory.mktemp("sweep")
   # A range x FoV grid where only 20 m is worse (3 seeds) and one noisy cell: the
-  # rows of tests/test_sweep_report.py, whose verdicts that test checks.
+  # rows of tests/workflows/test_sweep_report.py, whose verdicts that test
+  # checks.
   rows = sweep_rows.grid_rows(
       lambda r, f: 2.0 if r == 20.0 else 1.0,
       lambda r, f: 0.0625 if r == 20.0 else 0.03125,

@@ -616,8 +616,8 @@ def rollout_queue(
   Each scene's rollout is `rollout`'s at a batch of `slots` scenes, bit for bit
   where the policy's prediction for a sample does not depend on the other
   samples of its batch or on its place in it (true of the planners here, see
-  tests/test_rollout_queue.py): a scene sees the same steps in whichever slot
-  and next to whichever scenes it runs.
+  tests/evaluation/test_rollout_queue.py): a scene sees the same steps in
+  whichever slot and next to whichever scenes it runs.
 
   Args:
     policy: batched samples (S, ...) -> (S, T, 3).
@@ -888,7 +888,7 @@ def make_rollout_fn(
   rounding, not to the bit: the planner's batched forward pass on XLA:CPU
   rounds by batch size (resnet_tiny on 8 samples against the same samples in
   batches of 1: 264 of 96 x 3 outputs differed by up to 1.5e-7; in
-  tests/test_cpu_mesh.py a batch of 8 split 2 per device moved one pose
+  tests/train/test_cpu_mesh.py a batch of 8 split 2 per device moved one pose
   coordinate by 3e-8), and a closed loop carries such differences on. So the
   evaluation workflow keeps one device, and its results do not depend on
   XLA_FLAGS.

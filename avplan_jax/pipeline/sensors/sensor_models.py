@@ -15,7 +15,7 @@ reported:
 Slots left without a history observation become padding after steps 1 and 3
 (`sensor_slots.clear_unseen`). The ego, the map and every other field are left
 alone. With the identity profile every step is an all-false `jnp.where`, so
-the output equals the input bitwise (tests/test_sensor_models.py).
+the output equals the input bitwise (tests/pipeline/test_sensor_models.py).
 
 How each error model's draws are keyed: `_sense_one`.
 """

@@ -1,0 +1,337 @@
+"""Cluster launching: jobs that share models, job records, status, reruns,
+dry-run estimates; the launcher logic run through submitit's local executor.
+
+The same launcher against a real SLURM is in tests/workflows/test_slurm.py.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from avplan_jax.sweeps import cost
+from avplan_jax.sweeps import jobs as jobs_lib
+from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
+from avplan_jax.workflows import cluster
+from configs import cluster as cluster_config
+from configs.sweeps import cell
+from configs.sweeps import quickstart
+from configs.sweeps import study_plan
+from tests.tiny_sweep import tiny_sweep
+
+REPO_ROOT = os.path.dirname(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+)
+
+
+def _three_cells(root):
+  return tiny_sweep(
+      root,
+      cells=[
+          cell("av_grade"),
+          cell("av_grade_ft", finetune__enabled=True),
+          cell("range_20m", degrade__range_m=20.0),
+      ],
+      seeds=(0, 1),
+  )
+
+
+def test_runs_that_share_a_model_share_a_job(tmp_path):
+  jobs = cluster.sweep_jobs(_three_cells(tmp_path), str(tmp_path / "w"))
+  labels = [[r.label for r in job.runs] for job in jobs]
+  assert labels == [
+      ["tiny/av_grade__seed0", "tiny/av_grade_ft__seed0"],
+      ["tiny/av_grade__seed1", "tiny/av_grade_ft__seed1"],
+      ["tiny/range_20m__seed0"],
+      ["tiny/range_20m__seed1"],
+  ]
+  assert [j.name for j in jobs][0] == "tiny.av_grade__seed0"
+  assert len({j.name for j in jobs}) == 4
+
+
+def test_the_study_trains_each_model_once():
+  parts = study_plan.parts("study")
+  jobs = cluster.study_jobs(parts, "/nonexistent/w", "/nonexistent/r")
+  runs = [r for job in jobs for r in job.runs]
+  keys = [plan.training_key(job.runs[0].run.config) for job in jobs]
+  assert len(keys) == len(set(keys))  # one job per trained model
+  # Every run of every part is in exactly one job.
+  planned = sum(len(cluster.study.part_runs(p)) for p in parts)
+  assert len(runs) == planned
+  # Influence runs evaluate the grid's AV-grade models instead of their own.
+  influence = [r for r in runs if r.sweep_name == "influence"]
+  assert influence
+  assert all(
+      any(r.sweep_name == "quality_grid" for r in job.runs)
+      for job in jobs
+      if any(r.sweep_name == "influence" for r in job.runs)
+  )
+
+
+@pytest.mark.parametrize(
+    "has_row, record, queue_state, expected",
+    [
+        (True, None, None, "done"),
+        (False, None, None, "not submitted"),
+        (False, jobs_lib.JobRecord("submitted", "7_0"), "PENDING", "pending"),
+        (False, jobs_lib.JobRecord("running", "7_0"), "RUNNING", "running"),
+        (False, jobs_lib.JobRecord("interrupted", "7_0"), None, "interrupted"),
+        (False, jobs_lib.JobRecord("failed", "7_0"), None, "failed"),
+        # Left the queue without saying so (SIGKILL, a lost node).
+        (False, jobs_lib.JobRecord("running", "7_0"), None, "failed"),
+        # Killed before it could say so, the scheduler says how it ended.
+        (
+            False,
+            jobs_lib.JobRecord("running", "7_0"),
+            "CANCELLED",
+            "interrupted",
+        ),
+        (False, jobs_lib.JobRecord("running", "7_0"), "TIMEOUT", "interrupted"),
+        (
+            False,
+            jobs_lib.JobRecord("running", "7_0"),
+            "OUT_OF_MEMORY",
+            "failed",
+        ),
+        (False, jobs_lib.JobRecord("running", "7_0"), "COMPLETED", "failed"),
+    ],
+)
+def test_run_state(has_row, record, queue_state, expected):
+  assert jobs_lib.run_state(has_row, record, queue_state) == expected
+
+
+def test_a_record_of_an_unknown_state_is_refused():
+  with pytest.raises(ValueError, match="job record state 'lost'"):
+    jobs_lib.JobRecord("lost")
+
+
+def test_rerun_submits_only_interrupted_failed_and_unsubmitted(tmp_path):
+  jobs = cluster.sweep_jobs(_three_cells(tmp_path), str(tmp_path / "w"))
+  root = str(tmp_path / "w")
+  states = ["interrupted", "running", "failed", None]
+  for job, state in zip(jobs, states):
+    if state:
+      cluster.write_record(
+          cluster.record_path(root, job), jobs_lib.JobRecord(state, job.name)
+      )
+  queue = lambda ids: {jobs[1].name: "RUNNING"}  # pylint: disable=g-long-lambda
+  found = cluster.statuses(jobs, root, queue)
+  assert [s.state for s in found] == [
+      "interrupted",
+      "interrupted",
+      "running",
+      "running",
+      "failed",
+      "not submitted",
+  ]
+  chosen = cluster.jobs_to_submit(found)
+  assert [j.name for j in chosen] == [jobs[0].name, jobs[2].name, jobs[3].name]
+  table = cluster.status_table(found)
+  assert "2 running, 2 interrupted, 1 failed, 1 not submitted" in table
+
+
+def test_how_the_scheduler_ended_a_silent_job_is_kept_in_its_record(tmp_path):
+  (job,) = cluster.sweep_jobs(
+      tiny_sweep(tmp_path, cells=[cell("av_grade")]), str(tmp_path / "w")
+  )
+  root = str(tmp_path / "w")
+  path = cluster.record_path(root, job)
+  cluster.write_record(path, jobs_lib.JobRecord("running", "9_0", "LOG"))
+  found = cluster.statuses([job], root, lambda ids: {"9_0": "CANCELLED"})
+  assert [s.state for s in found] == ["interrupted"]
+  # squeue forgets ended jobs after a few minutes; the record does not.
+  assert cluster.read_record(path) == jobs_lib.JobRecord(
+      "interrupted", "9_0", "LOG", "SLURM: CANCELLED"
+  )
+  assert [s.state for s in cluster.statuses([job], root, dict)] == [
+      "interrupted"
+  ]
+
+
+def test_a_damaged_record_reads_as_failed(tmp_path):
+  path = tmp_path / "job.json"
+  path.write_text("{not json")
+  record = cluster.read_record(str(path))
+  assert record.state == "failed" and "unreadable job record" in record.error
+
+
+def test_sbatch_options_parse_and_refuse_words_without_a_value():
+  assert cluster.sbatch_options("account=lab --qos=low") == {
+      "account": "lab",
+      "qos": "low",
+  }
+  with pytest.raises(ValueError, match="'exclusive' is not key=value"):
+    cluster.sbatch_options("exclusive")
+
+
+def test_slurm_without_sbatch_is_one_clear_error(monkeypatch):
+  pytest.importorskip("submitit")
+  monkeypatch.setenv("PATH", "/nonexistent")
+  with pytest.raises(OSError, match="sbatch is not on PATH"):
+    cluster.make_executor("/tmp/x", cluster_config.get_config(), 30)
+
+
+def test_count_work_trains_a_shared_model_once(tmp_path):
+  runs = plan.expand(tiny_sweep(tmp_path))  # AV-grade and its twin
+  work = cost.count_work(runs)
+  config = runs[0].config
+  steps = (
+      config.train.epochs
+      * config.data.train_hours
+      * cost.FRAMES_PER_HOUR
+      / config.data.frame_stride
+      / config.train.batch_size
+  )
+  assert work.runs == 2
+  assert work.train_steps == pytest.approx(steps)
+  assert work.finetune_steps == pytest.approx(
+      steps * config.finetune.epochs * config.finetune.train_fraction
+  )
+  # The base model is evaluated twice (its own row, before fine-tuning: same
+  # settings, so once) and the fine-tuned one once.
+  per_model = config.data.val_hours * cost.FRAMES_PER_HOUR * 2
+  assert work.forwards == pytest.approx(2 * per_model)
+
+
+def test_estimates_say_whether_their_rate_was_measured():
+  quick = plan.expand(quickstart.get_config())[0]
+  measured = cost.estimate(cost.count_work([quick]), quick.config)
+  assert measured.measured and "measured" in measured.basis
+  # Same work, a model four times the pixels: extrapolated, and dearer.
+  bigger = quick.config.copy_and_resolve_references()
+  with bigger.unlocked():
+    bigger.raster.size = (224, 224)
+  extrapolated = cost.estimate(cost.count_work([quick]), bigger)
+  assert not extrapolated.measured and "extrapolated" in extrapolated.basis
+  assert extrapolated.seconds == pytest.approx(4 * measured.seconds)
+
+
+def test_dry_run_lists_each_job_with_its_command_and_time(tmp_path):
+  jobs = cluster.sweep_jobs(_three_cells(tmp_path), str(tmp_path / "w"))
+  text = cluster.describe_jobs(jobs, ["--config.train.epochs=2"])
+  assert text.count("same as: python -m experiments.sweep") == 4
+  assert "--cell=av_grade --cell=av_grade_ft --seed=0" in text
+  assert "--config.train.epochs=2" in text
+  assert text.splitlines()[-1].startswith("4 jobs, about ")
+  resources = cluster.describe_resources(cluster_config.get_config(), 30)
+  assert resources == (
+      "each job: sbatch --partition=(default) --time=30 --cpus-per-task=2 "
+      "--mem=16G"
+  )
+
+
+@pytest.fixture(scope="module")
+def local_launch(tmp_path_factory):
+  """A tiny sweep's one job (AV-grade and its twin) run through submitit's
+  local executor, then gathered."""
+  pytest.importorskip("submitit")
+  root = tmp_path_factory.mktemp("launch")
+  config = tiny_sweep(root / "data")
+  workdir = str(root / "work")
+  jobs = cluster.sweep_jobs(config, workdir)
+  said = []
+  launch = cluster.launch(
+      jobs,
+      workdir,
+      cluster_config.get_config(),
+      cluster.gather_sweep,
+      (config, workdir, False, tuple(jobs)),
+      backend="local",
+      say=said.append,
+  )
+  cluster.wait(launch.submitted)
+  summary = cluster.gather_sweep(config, workdir, False, jobs)
+  return config, workdir, jobs, launch, summary, said
+
+
+def test_local_executor_runs_the_job_to_its_rows(local_launch):
+  config, workdir, jobs, launch, summary, said = local_launch
+  assert len(launch.submitted) == 1
+  launch.submitted[0].result()  # raises the job's error, if it had one
+  rows = {r["run"]: r for r in results.read_rows(workdir)}
+  assert sorted(rows) == ["av_grade__seed0", "av_grade_ft__seed0"]
+  assert [e["cell"] for e in summary] == ["av_grade", "av_grade_ft"]
+  # The twin fine-tuned the one base model its job trained.
+  assert os.listdir(os.path.join(workdir, "runs")) == [
+      f"train_{plan.training_key(plan.expand(config)[0].config)}"
+  ]
+  record = cluster.read_record(cluster.record_path(workdir, jobs[0]))
+  assert record.state == "done"
+  assert record.job_id == str(launch.submitted[0].job_id)
+  assert os.path.exists(record.log)
+  assert said[0].startswith("submitted 1 jobs")
+
+
+def test_a_rerun_after_the_jobs_submits_nothing(local_launch):
+  config, workdir, jobs, _, _, _ = local_launch
+  found = cluster.statuses(jobs, workdir, cluster.no_queue)
+  assert {s.state for s in found} == {"done"}
+  said = []
+  again = cluster.launch(
+      jobs,
+      workdir,
+      cluster_config.get_config(),
+      cluster.gather_sweep,
+      (config, workdir, False),
+      backend="local",
+      say=said.append,
+  )
+  assert again.submitted == () and "nothing to submit" in said[0]
+
+
+_JOB_WORKER = """
+import pickle, sys
+from avplan_jax.workflows import cluster
+with open(sys.argv[1], "rb") as f:
+  job = pickle.load(f)
+cluster.run_job(job, sys.argv[2])
+"""
+
+
+def test_a_gather_waits_for_every_row(tmp_path):
+  config = _three_cells(tmp_path)
+  workdir = str(tmp_path / "w")
+  said = []
+  summary = cluster.gather_sweep(
+      config, workdir, False, cluster.sweep_jobs(config, workdir), said.append
+  )
+  assert summary == []
+  assert said[0].startswith("not gathered: 6 runs lack rows (tiny/av_grade")
+  assert not os.path.exists(os.path.join(workdir, "summary.csv"))
+
+
+def test_a_stop_signal_leaves_the_job_interrupted(tmp_path):
+  import pickle  # pylint: disable=g-import-not-at-top
+
+  config = tiny_sweep(tmp_path / "data", cells=[cell("av_grade")])
+  workdir = str(tmp_path / "work")
+  (job,) = cluster.sweep_jobs(config, workdir)
+  job_file = tmp_path / "job.pkl"
+  job_file.write_bytes(pickle.dumps(job))
+  record_file = cluster.record_path(workdir, job)
+  worker = subprocess.Popen(
+      [sys.executable, "-c", _JOB_WORKER, str(job_file), record_file],
+      cwd=REPO_ROOT,
+      stdout=subprocess.DEVNULL,
+      stderr=subprocess.PIPE,
+      text=True,
+  )
+  deadline = time.monotonic() + 120
+  while time.monotonic() < deadline:
+    record = cluster.read_record(record_file)
+    if record is not None and record.state == "running":
+      break
+    time.sleep(0.2)
+  assert record is not None and record.state == "running"
+  time.sleep(1.0)  # into data provisioning or training
+  worker.send_signal(signal.SIGTERM)
+  _, stderr = worker.communicate(timeout=120)
+  assert worker.returncode != 0, stderr[-6000:]
+  assert cluster.read_record(record_file).state == "interrupted", stderr[-2000:]
+  found = cluster.statuses([job], workdir, cluster.no_queue)
+  assert [s.state for s in found] == ["interrupted"]
+  assert cluster.jobs_to_submit(found) == [job]
