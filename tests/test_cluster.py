@@ -195,6 +195,25 @@ def test_count_work_trains_a_shared_model_once(tmp_path):
   assert work.forwards == pytest.approx(2 * per_model)
 
 
+def test_count_work_caps_training_at_max_steps_as_training_does(tmp_path):
+  run = plan.expand(tiny_sweep(tmp_path))[1]  # the fine-tuned twin
+
+  def work(max_steps):
+    config = run.config.copy_and_resolve_references()
+    with config.unlocked():
+      config.data.train_hours = 1.0  # counted, never run
+      config.train.max_steps = max_steps
+    return cost.count_work([plan.Run(run.cell, run.seed, config)])
+
+  uncapped = work(-1)
+  assert uncapped.train_steps > 200 > uncapped.finetune_steps > 50
+  base_only = work(200)
+  assert base_only.train_steps == 200
+  assert base_only.finetune_steps == uncapped.finetune_steps
+  both = work(50)
+  assert both.train_steps == both.finetune_steps == 50
+
+
 def test_estimates_say_whether_their_rate_was_measured():
   quick = plan.expand(quickstart.get_config())[0]
   measured = cost.estimate(cost.count_work([quick]), quick.config)

@@ -5,9 +5,10 @@ of its runs is counted from their configs (`count_work`), then priced with
 rates measured on real runs and kept here (`MEASURED_RATES`). The counts:
 
   train:     epochs x train_hours x 36000 / frame_stride / batch steps per
-             base model (runs that share a training key train it once);
+             base model (runs that share a training key train it once),
+             capped by train.max_steps > 0 as training caps it;
   fine-tune: finetune.epochs x train_fraction x the same, per fine-tuned
-             model;
+             model (the same cap);
   evaluate:  every validation frame open loop and every validation frame of
              each closed-loop mode (one planner call per simulated step, as
              if no scene ended early), plus influence_samples x
@@ -41,6 +42,11 @@ class Work:
   forwards: float = 0.0
 
 
+def _capped(steps: float, max_steps: int) -> float:
+  """`steps` capped by max_steps > 0 (`train.phases.total_steps`' rule)."""
+  return min(steps, float(max_steps)) if max_steps > 0 else steps
+
+
 def count_work(runs: Iterable[plan.Run], shared: Optional[dict] = None) -> Work:
   """The work of `runs`, each model trained and each evaluation made once.
 
@@ -62,17 +68,20 @@ def count_work(runs: Iterable[plan.Run], shared: Optional[dict] = None) -> Work:
     key = plan.training_key(c)
     if key not in trained:
       trained.add(key)
-      work.train_steps += c.train.epochs * samples / c.train.batch_size
+      work.train_steps += _capped(
+          c.train.epochs * samples / c.train.batch_size, c.train.max_steps
+      )
     models = [key]
     if c.finetune.enabled:
       models.append(plan.finetune_key(c))
       if plan.finetune_key(c) not in finetuned:
         finetuned.add(plan.finetune_key(c))
-        work.finetune_steps += (
+        work.finetune_steps += _capped(
             c.finetune.epochs
             * c.finetune.train_fraction
             * samples
-            / c.train.batch_size
+            / c.train.batch_size,
+            c.train.max_steps,
         )
     modes = 2 if c.eval.closed_loop_agents == "both" else 1
     forwards = c.data.val_hours * FRAMES_PER_HOUR * (1 + modes)
