@@ -1,0 +1,78 @@
+r"""Data-scaling curves: val ADE (and closed loop) against training hours per setting.
+
+Issue 31 §3 asks how many hours of degraded or commodity data match an hour of
+AV-grade data. Each setting below (AV-grade, two range / FoV cuts of the
+study's grid, two sensor profiles of configs/sensors/) trains at every size
+of `HOURS` (0.25-2 h, 8x), >= 3 seeds, each run seed on its own synthetic
+world (`data.world_seeds = "per_run"`, so the seeds' spread includes the
+world's), evaluated in log-replay closed loop. The report fits error = a
+h^-b + c per setting and reads the equivalent-hours multipliers off the fits:
+
+  python -m experiments.sweep --config configs/sweeps/data_scaling.py:study \
+      --workdir results/data_scaling
+  python -m experiments.data_scaling --workdir results/data_scaling \
+      --out results/data_scaling
+
+Each size trains for its own step budget (`STEP_BUDGETS`, `train.max_steps`
+with epochs set high so the cap binds), the budget the learning-curve rule
+chose for that size, so every point of a curve is a planner trained to its
+plateau and the curve measures data, not optimisation.
+"""
+
+from configs import sensors
+from configs.sweeps import cell, make_sweep, range_fov_name
+
+HOURS = (0.25, 0.5, 1.0, 2.0)
+# SGD steps per training size, to be chosen from the learning curves
+# (results/learning_curve, the rule of avplan_jax/sweeps/learning_curve.py:
+# the smallest budget within 5 % of the best tried for that size).
+# PLACEHOLDER until the learning curves are complete: only 0.25 h has a
+# verdict (1200 steps, from the pilot's seed 0 alone); 0.5-2 h have none yet
+# (the pilot lacks their 4800-step runs), so they take 4800, the largest
+# budget the learning-curve sweep tries. Replace every entry with the rule's
+# verdict before the rows are made.
+STEP_BUDGETS = {0.25: 1200, 0.5: 4800, 1.0: 4800, 2.0: 4800}
+# Enough epochs that `max_steps` always binds (4800 steps at 0.25 h are ~52
+# epochs of the study preset's ~93 steps per epoch).
+EPOCHS = 1000
+SEEDS = (0, 1, 2)
+RANGE_FOV_CUTS = ((40.0, 130.0), (20.0, 70.0))
+SENSOR_PROFILES = ("dashcam", "camera_radar")
+
+
+def settings() -> dict[str, dict]:
+  """{setting name: its degradation overrides}, AV-grade first."""
+  out = {"av_grade": {}}
+  for range_m, fov_deg in RANGE_FOV_CUTS:
+    out[range_fov_name(range_m, fov_deg)] = {
+        "degrade__range_m": range_m,
+        "degrade__fov_deg": fov_deg,
+    }
+  for name in SENSOR_PROFILES:
+    out[name] = {
+        key.replace(".", "__"): value
+        for key, value in sensors.mix_overrides({name: 1.0}).items()
+    }
+  return out
+
+
+def cell_name(setting: str, hours: float) -> str:
+  return f"{setting}_{hours:g}h"
+
+
+def get_config(preset="study"):
+  cells = [
+      cell(
+          cell_name(setting, hours),
+          data__train_hours=hours,
+          train__epochs=EPOCHS,
+          train__max_steps=STEP_BUDGETS[hours],
+          # Log replay only (the study's closed-loop definition).
+          eval__closed_loop_agents="log_replay",
+          data__world_seeds="per_run",
+          **degrade,
+      )
+      for setting, degrade in settings().items()
+      for hours in HOURS
+  ]
+  return make_sweep(preset, "data_scaling", cells, seeds=SEEDS)
