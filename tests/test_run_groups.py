@@ -229,6 +229,74 @@ def test_quantity_comparison_found_by_config_not_names():
   )
 
 
+def _capped(row, max_steps):
+  row["config"]["train"]["max_steps"] = max_steps
+  return row
+
+
+def test_the_equal_steps_arm_is_its_own_setting_beside_the_papers_cell():
+  rows = [
+      sweep_rows.row("one_x", 0, 1.5, hours=1.0),
+      sweep_rows.row("av_10x", 0, 1.0, hours=10.0),
+      _capped(sweep_rows.row("av_10x_eq", 0, 1.2, hours=10.0), 120),
+      sweep_rows.row("cut_10x", 0, 1.25, hours=10.0, range_m=40.0),
+      _capped(
+          sweep_rows.row("cut_10x_eq", 0, 1.4, hours=10.0, range_m=40.0), 120
+      ),
+      _capped(
+          sweep_rows.row(
+              "cut_10x_eq_ft",
+              0,
+              1.3,
+              hours=10.0,
+              range_m=40.0,
+              finetune=True,
+              before=(1.4, 0.01),
+          ),
+          120,
+      ),
+  ]
+  # Same hours and perception, different caps: two groups, not an error.
+  groups = run_groups.group_by_setting(rows)
+  assert len(groups) == 6
+  labels = {g.cells[0]: g.label for g in groups.values()}
+  assert labels["av_10x_eq"] == "AV-grade · 10 h · 120 steps"
+  assert labels["av_10x"] == "AV-grade · 10 h"
+  comparison = run_groups.quantity_comparison(groups)
+  # The paper's protocol (what the findings read): uncapped like 1x.
+  assert comparison.av_10x.cells == ("av_10x",)
+  assert comparison.degraded[0][1].cells == ("cut_10x",)
+  assert comparison.degraded[0][2] is None  # no paper FT cell was run
+  assert comparison.av_10x_equal_steps.cells == ("av_10x_eq",)
+  ((perception, plain, tuned),) = comparison.degraded_equal_steps
+  assert perception.range_m == 40.0
+  assert (plain.cells, tuned.cells) == (("cut_10x_eq",), ("cut_10x_eq_ft",))
+  # A setting with one cap has no equal-steps group.
+  assert (
+      run_groups.equal_steps_group(
+          groups, 1.0, run_groups.AV_GRADE, False, paper_max_steps=-1
+      )
+      is None
+  )
+  # Without a cap asked for, a lookup takes the longest-trained group.
+  assert run_groups.find_group(
+      groups, 10.0, run_groups.AV_GRADE, False
+  ).cells == ("av_10x",)
+  assert run_groups.find_group(
+      groups, 10.0, run_groups.AV_GRADE, False, max_steps=120
+  ).cells == ("av_10x_eq",)
+
+
+def test_without_an_equal_steps_arm_the_comparison_has_none():
+  rows = [
+      sweep_rows.row("one_x", 0, 1.5, hours=1.0),
+      sweep_rows.row("cut_10x", 0, 1.25, hours=10.0, range_m=40.0),
+  ]
+  comparison = run_groups.quantity_comparison(run_groups.group_by_setting(rows))
+  assert comparison.av_10x_equal_steps is None
+  assert comparison.degraded_equal_steps == ()
+
+
 def test_no_quantity_comparison_without_tenfold_cells():
   rows = [
       sweep_rows.row("a", 0, 1.0),

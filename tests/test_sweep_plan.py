@@ -164,3 +164,35 @@ def test_command_line_rejects_unknown_keys_and_wrong_types(
   assert done.returncode != 0
   assert named in done.stderr
   assert not os.listdir(tmp_path)  # failed at start-up: nothing written
+
+
+def test_the_equal_steps_arm_gives_10x_data_the_1x_cells_steps():
+  config = quantity_quality.get_config("study")
+  runs = {r.cell: r.config for r in plan.expand(config)}
+  one_x = runs["av_grade_1x"]
+  # The study preset: 3 epochs x floor(0.25 h x 36000 / 3 / 32) = 3 x 93.
+  assert quantity_quality.one_x_steps(one_x) == 279
+  names = [c["name"] for c in config.sweep.cells]
+  paper = [n for n in names if n.endswith(("_10x", "_10x_ft"))]
+  equal = [n for n in names if quantity_quality.EQUAL_STEPS_SUFFIX in n]
+  # One equal-steps cell per paper 10x cell, listed after all of them.
+  assert sorted(
+      n.replace(quantity_quality.EQUAL_STEPS_SUFFIX, "") for n in equal
+  ) == sorted(paper)
+  assert names.index(equal[0]) > max(names.index(n) for n in paper)
+  for name in equal:
+    twin = runs[name.replace(quantity_quality.EQUAL_STEPS_SUFFIX, "")]
+    arm = runs[name]
+    assert (
+        arm.data.train_hours
+        == twin.data.train_hours
+        == pytest.approx(10 * one_x.data.train_hours)
+    )
+    assert (arm.degrade.range_m, arm.degrade.fov_deg) == (
+        twin.degrade.range_m,
+        twin.degrade.fov_deg,
+    )
+    assert arm.finetune.enabled == twin.finetune.enabled
+    assert arm.train.max_steps == 279 and twin.train.max_steps == -1
+    # Fine-tuning (2 epochs of the 1x quantity) stays under the cap.
+    assert arm.finetune.epochs * 93 < arm.train.max_steps

@@ -76,17 +76,31 @@ AV_GRADE = Perception(math.inf, 360.0, 1.0, 0.0)
 
 @dataclasses.dataclass(frozen=True, order=True)
 class Setting:
-  """What a run's final model was trained on."""
+  """What a run's final model was trained on.
+
+  `max_steps` is config train.max_steps (-1: the epochs alone set the steps):
+  the quantity sweep's equal-steps arm trains 10x the hours in the 1x cell's
+  steps, a different experiment from the paper's 10x cell of the same hours
+  and perception.
+  """
 
   train_hours: float
   perception: Perception
   finetune: bool
+  max_steps: int = -1
 
   def label(self) -> str:
-    """E.g. "20 m / 270° · 10 h + FT"."""
-    return f"{self.perception.label()} · {self.train_hours:g} h" + (
+    """E.g. "20 m / 270° · 10 h + FT", "AV-grade · 2.5 h · 279 steps"."""
+    steps = f" · {self.max_steps} steps" if self.max_steps > 0 else ""
+    return f"{self.perception.label()} · {self.train_hours:g} h{steps}" + (
         " + FT" if self.finetune else ""
     )
+
+  @property
+  def trained_steps_order(self) -> float:
+    """Orders settings by how long they train at equal hours (uncapped
+    longest)."""
+    return math.inf if self.max_steps <= 0 else float(self.max_steps)
 
 
 class Stat(NamedTuple):
@@ -165,7 +179,18 @@ def setting_of(row: dict) -> Setting:
       rotation_noise_deg=_config_float(row, "degrade.rotation_noise_deg"),
       fleet=_fleet_of(row),
   )
-  return Setting(_config_float(row, "data.train_hours"), perception, finetune)
+  max_steps = config_value(row, "train.max_steps", -1)
+  if isinstance(max_steps, bool) or not isinstance(max_steps, int):
+    raise ValueError(
+        f"result row {_run_name(row)!r}: config.train.max_steps must be "
+        f"an integer, got {max_steps!r}"
+    )
+  return Setting(
+      _config_float(row, "data.train_hours"),
+      perception,
+      finetune,
+      max_steps if max_steps > 0 else -1,
+  )
 
 
 def metric_value(row: dict, metric: str, section: str = "metrics") -> float:
@@ -267,21 +292,56 @@ def group_by_setting(rows: Sequence[dict]) -> dict[Setting, Group]:
   return groups
 
 
+def _matching(groups, train_hours, perception, finetune) -> list[Setting]:
+  return [
+      setting
+      for setting in groups
+      if setting.perception == perception
+      and setting.finetune == finetune
+      and math.isclose(setting.train_hours, train_hours, rel_tol=1e-6)
+  ]
+
+
 def find_group(
     groups: dict[Setting, Group],
     train_hours: float,
     perception: Perception,
     finetune: bool,
+    max_steps: int | None = None,
 ) -> Group | None:
-  """The group of a setting; hours are matched with a relative tolerance of 1e-6."""
-  for setting, group in groups.items():
-    if (
-        setting.perception == perception
-        and setting.finetune == finetune
-        and math.isclose(setting.train_hours, train_hours, rel_tol=1e-6)
-    ):
-      return group
-  return None
+  """The group of a setting; hours are matched with a relative tolerance of 1e-6.
+
+  `max_steps`: the step cap the group must have (-1: uncapped); None takes
+  any, and where groups of one hours, perception and fine-tuning differ only
+  in their cap (the quantity sweep's equal-steps arm beside the paper's
+  cell), the longest-trained (uncapped first).
+  """
+  matches = _matching(groups, train_hours, perception, finetune)
+  if max_steps is not None:
+    matches = [s for s in matches if s.max_steps == max(max_steps, -1)]
+  if not matches:
+    return None
+  return groups[max(matches, key=lambda s: s.trained_steps_order)]
+
+
+def equal_steps_group(
+    groups: dict[Setting, Group],
+    train_hours: float,
+    perception: Perception,
+    finetune: bool,
+    paper_max_steps: int,
+) -> Group | None:
+  """The equal-steps arm's group of a setting: the shortest-trained of its
+  groups with a step cap other than the paper protocol's `paper_max_steps`
+  (-1: uncapped); None where there is none."""
+  matches = [
+      s
+      for s in _matching(groups, train_hours, perception, finetune)
+      if s.max_steps != max(paper_max_steps, -1)
+  ]
+  if not matches:
+    return None
+  return groups[min(matches, key=lambda s: s.trained_steps_order)]
 
 
 def _is_grid_perception(perception: Perception) -> bool:
@@ -374,12 +434,55 @@ class QuantityComparison(NamedTuple):
     av_10x: AV-grade at 10x hours (None if not run).
     degraded: per degraded perception at 10x hours, (perception, plain group or
       None, fine-tuned group or None), in perception order.
+    av_10x_equal_steps, degraded_equal_steps: the same cells of the
+      equal-steps arm (10x hours trained for fewer steps than the paper's
+      cell: `equal_steps_group`), None / () where it was not run.
   """
 
   hours_1x: float
   av_1x: Group
   av_10x: Group | None
   degraded: tuple[tuple[Perception, Group | None, Group | None], ...]
+  av_10x_equal_steps: Group | None = None
+  degraded_equal_steps: tuple[
+      tuple[Perception, Group | None, Group | None], ...
+  ] = ()
+
+
+def _arm(groups, hours, perceptions, find) -> tuple:
+  """(perception, plain group, fine-tuned group) of each perception with
+  either, `find(groups, hours, perception, finetune)` picking the group."""
+  entries = (
+      (p, find(groups, hours, p, False), find(groups, hours, p, True))
+      for p in perceptions
+  )
+  return tuple(e for e in entries if e[1] is not None or e[2] is not None)
+
+
+def _comparison(groups, hours, perceptions) -> QuantityComparison:
+  """The comparison of the 1x cell at `hours` with the degraded
+  `perceptions` at ten times them, in both arms."""
+  tenfold = 10.0 * hours
+  av_1x = find_group(groups, hours, AV_GRADE, False)
+  # The paper's protocol scales the steps with the data: an uncapped 1x
+  # cell's 10x cells are uncapped, a capped one's have ten times its cap.
+  cap = av_1x.setting.max_steps
+  paper_cap = 10 * cap if cap > 0 else -1
+
+  def paper(groups, hours, p, finetune):
+    return find_group(groups, hours, p, finetune, paper_cap)
+
+  def equal_steps(groups, hours, p, finetune):
+    return equal_steps_group(groups, hours, p, finetune, paper_cap)
+
+  return QuantityComparison(
+      hours_1x=hours,
+      av_1x=av_1x,
+      av_10x=paper(groups, tenfold, AV_GRADE, False),
+      degraded=_arm(groups, tenfold, perceptions, paper),
+      av_10x_equal_steps=equal_steps(groups, tenfold, AV_GRADE, False),
+      degraded_equal_steps=_arm(groups, tenfold, perceptions, equal_steps),
+  )
 
 
 def quantity_comparison(
@@ -406,20 +509,7 @@ def quantity_comparison(
         }
     )
     if perceptions:
-      degraded = tuple(
-          (
-              p,
-              find_group(groups, tenfold, p, False),
-              find_group(groups, tenfold, p, True),
-          )
-          for p in perceptions
-      )
-      return QuantityComparison(
-          hours_1x=hours,
-          av_1x=groups[Setting(hours, AV_GRADE, False)],
-          av_10x=find_group(groups, tenfold, AV_GRADE, False),
-          degraded=degraded,
-      )
+      return _comparison(groups, hours, perceptions)
   return None
 
 
