@@ -17,7 +17,8 @@ over seeds alone.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import warnings
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy import optimize
@@ -67,14 +68,20 @@ def fit(hours, errors) -> Fit:
   a0 = max(float(errors[first]) - c0, 1e-6) * hours[first] ** 0.5
   tiny = 1e-12
   try:
-    params, _ = optimize.curve_fit(
-        power_law,
-        hours,
-        errors,
-        p0=(a0, 0.5, c0),
-        bounds=((tiny, tiny, 0.0), (np.inf, MAX_EXPONENT, max(floor, tiny))),
-        maxfev=20000,
-    )
+    # The covariance is not used: a flat curve's missing one is no failure.
+    with warnings.catch_warnings():
+      warnings.simplefilter("ignore", optimize.OptimizeWarning)
+      params, _ = optimize.curve_fit(
+          power_law,
+          hours,
+          errors,
+          p0=(a0, 0.5, c0),
+          bounds=(
+              (tiny, tiny, 0.0),
+              (np.inf, MAX_EXPONENT, max(floor, tiny)),
+          ),
+          maxfev=20000,
+      )
   except (RuntimeError, ValueError):
     return NO_FIT
   return Fit(*(float(p) for p in params))
@@ -122,23 +129,38 @@ def _scene_weights(scenes: int, draws: int, rng) -> np.ndarray:
   return rng.multinomial(scenes, np.full(scenes, 1.0 / scenes), size=draws)
 
 
-def bootstrap_fits(
-    hours, values, rng: np.random.Generator, weights=None, draws: int = DRAWS
+def bootstrap_size_errors(
+    values, rng: np.random.Generator, weights=None, draws: int = DRAWS
 ) -> np.ndarray:
-  """(draws, 3) bootstrap (a, b, c) of one setting; NaN rows where a fit failed.
+  """(draws, K) bootstrap size errors of one setting: per draw, scenes drawn
+  with replacement (the same for every size) and seeds per size.
 
   Args:
-    hours: (K,) training hours.
     values: (K, N, S) per-scene errors of each size and seed, on the same S
       validation scenes.
     rng: seeded generator (a report is the same every time it is written).
     weights: per-scene weights broadcastable to values (None: equal).
     draws: bootstrap draws.
   """
-  values = _check_values(hours, values)
+  values = np.asarray(values, np.float64)
   scene_weights = _scene_weights(values.shape[2], draws, rng)
+  return np.array([_draw(values, weights, sw, rng) for sw in scene_weights])
+
+
+def bootstrap_fits(
+    hours, values, rng: np.random.Generator, weights=None, draws: int = DRAWS
+) -> np.ndarray:
+  """(draws, 3) bootstrap (a, b, c) of one setting; NaN rows where a fit failed.
+
+  hours: (K,) training hours; the other arguments as in
+  `bootstrap_size_errors`, each draw's size errors fitted by `fit`.
+  """
+  values = _check_values(hours, values)
   return np.array(
-      [fit(hours, _draw(values, weights, sw, rng)) for sw in scene_weights]
+      [
+          fit(hours, errors)
+          for errors in bootstrap_size_errors(values, rng, weights, draws)
+      ]
   )
 
 
@@ -194,6 +216,67 @@ class Multiplier(NamedTuple):
   infinite_share: float
 
 
+def joint_bootstrap(
+    hours,
+    values: Sequence,
+    rng: np.random.Generator,
+    weights=None,
+    draws: int = DRAWS,
+) -> tuple[np.ndarray, np.ndarray]:
+  """Bootstrap of several settings evaluated on the same S scenes, paired.
+
+  Each draw resamples the scenes once for every setting and the seeds per
+  size and setting, then fits each setting's size errors.
+
+  Args:
+    hours: (K,) training hours, shared by the settings.
+    values: P arrays (K, N, S) of per-scene errors, one per setting.
+    rng, weights, draws: as in `bootstrap_size_errors` (one `weights` for
+      every setting: the scenes' weights).
+
+  Returns:
+    (fits (draws, P, 3) of (a, b, c), NaN where a fit failed; size errors
+    (draws, P, K)).
+  """
+  values = [_check_values(hours, v) for v in values]
+  scenes = {v.shape[2] for v in values}
+  if len(scenes) != 1:
+    raise ValueError(f"settings on different scene counts {sorted(scenes)}")
+  sizes = np.array(
+      [
+          [_draw(v, weights, sw, rng) for v in values]
+          for sw in _scene_weights(scenes.pop(), draws, rng)
+      ]
+  ).reshape(draws, len(values), len(hours))
+  fits = np.array(
+      [[fit(hours, e) for e in draw] for draw in sizes], np.float64
+  ).reshape(draws, len(values), 3)
+  return fits, sizes
+
+
+def multiplier_from_draws(
+    av: Fit,
+    degraded: Fit,
+    av_draws: np.ndarray,
+    degraded_draws: np.ndarray,
+    at_hours: float,
+    level: float = intervals.LEVEL,
+) -> Multiplier:
+  """`Multiplier` of the fits to all data with the percentile interval of
+  paired bootstrap fits (D, 3) of each (draw i of one paired with draw i of
+  the other: the same scene resampling)."""
+  samples = np.array(
+      [
+          multiplier(Fit(*a), Fit(*d), at_hours)
+          for a, d in zip(av_draws, degraded_draws)
+      ]
+  )
+  finite = samples[~np.isnan(samples)]
+  share = float(np.mean(np.isinf(finite))) if finite.size else math.nan
+  low, high = _percentiles(samples, level)
+  return Multiplier(multiplier(av, degraded, at_hours), low, high, share)
+
+
 def multiplier_interval(
     hours,
     av_values,
@@ -213,22 +296,14 @@ def multiplier_interval(
   """
   av_values = _check_values(hours, av_values)
   degraded_values = _check_values(hours, degraded_values)
-  estimate = multiplier(
+  fits, _ = joint_bootstrap(
+      hours, [av_values, degraded_values], rng, weights, draws
+  )
+  return multiplier_from_draws(
       fit(hours, size_errors(av_values, weights)),
       fit(hours, size_errors(degraded_values, weights)),
+      fits[:, 0],
+      fits[:, 1],
       at_hours,
+      level,
   )
-  samples = np.array(
-      [
-          multiplier(
-              fit(hours, _draw(av_values, weights, sw, rng)),
-              fit(hours, _draw(degraded_values, weights, sw, rng)),
-              at_hours,
-          )
-          for sw in _scene_weights(av_values.shape[2], draws, rng)
-      ]
-  )
-  finite = samples[~np.isnan(samples)]
-  share = float(np.mean(np.isinf(finite))) if finite.size else math.nan
-  low, high = _percentiles(samples, level)
-  return Multiplier(estimate, low, high, share)
