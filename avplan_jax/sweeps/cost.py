@@ -5,8 +5,7 @@ of its runs is counted from their configs (`count_work`), then priced with
 rates measured on real runs and kept here (`MEASURED_RATES`). The counts:
 
   train:     epochs x train_hours x 36000 / frame_stride / batch steps per
-             base model (runs that share a training key train it once),
-             capped by train.max_steps > 0 as training caps it;
+             base model (once per training key), capped by train.max_steps;
   fine-tune: finetune.epochs x train_fraction x the same, per fine-tuned
              model (the same cap);
   evaluate:  every validation frame open loop and every validation frame of
