@@ -243,3 +243,90 @@ def test_the_published_study_rows_hold_138_models():
       "The 156 rows of these sweeps hold 138 distinct trained models: 18 rows "
       "evaluate a model another row evaluates (9 of them copied"
   )
+
+
+def _quantity_rows(equal_steps=True):
+  offsets = [-0.1, 0.0, 0.1]
+  rows = []
+  for seed, noise in enumerate((-0.01, 0.01)):
+    rows.append(
+        sweep_rows.row("av_grade_1x", seed, 1.5 + noise, scene_offsets=offsets)
+    )
+    rows.append(
+        sweep_rows.row(
+            "av_grade_10x",
+            seed,
+            1.0 + noise,
+            hours=10.0,
+            scene_offsets=offsets,
+            train_steps=1200,
+        )
+    )
+    rows.append(
+        sweep_rows.row(
+            "cut_10x",
+            seed,
+            1.2 + noise,
+            hours=10.0,
+            range_m=20.0,
+            scene_offsets=offsets,
+            train_steps=1200,
+        )
+    )
+    if equal_steps:
+      for cell, ade, range_m in (
+          ("av_grade_10x_equal_steps", 1.4, math.inf),
+          ("cut_10x_equal_steps", 1.45, 20.0),
+      ):
+        row = sweep_rows.row(
+            cell,
+            seed,
+            ade + noise,
+            hours=10.0,
+            range_m=range_m,
+            scene_offsets=offsets,
+            train_steps=120,
+        )
+        row["config"]["train"]["max_steps"] = 120
+        rows.append(row)
+  return rows
+
+
+def test_the_quantity_sweeps_two_protocols_side_by_side():
+  rows = _quantity_rows()
+  lines = report.quantity_protocols_lines(
+      run_groups.group_by_setting(rows), rows
+  )
+  text = "\n".join(lines)
+  assert lines[0] == "## Quantity vs quality, both protocols"
+  assert "AV-grade 1x (AV-grade · 1 h: 120 steps, 1 h, 15 epochs)" in text
+  table = [
+      l for l in lines if l.startswith("| AV-grade") or l.startswith("| 20")
+  ]
+  assert [l.split(" | ")[1] for l in table] == [
+      "paper (10x steps)",
+      "paper (10x steps)",
+      "equal steps",
+      "equal steps",
+  ]
+  # The equal-steps AV-grade cell: 120 steps, ΔADE = 1.4 - 1.5 = -0.1 m.
+  assert table[2].startswith(
+      "| AV-grade · 10 h · 120 steps | equal steps | 120 |"
+  )
+  assert "| -0.1 [" in table[2]
+  assert "| -0.5 [" in table[0]  # the paper's 10x AV-grade: 1.0 - 1.5
+  # Without the arm the section is not there (first-edition sweeps).
+  plain = _quantity_rows(equal_steps=False)
+  assert (
+      report.quantity_protocols_lines(run_groups.group_by_setting(plain), plain)
+      == []
+  )
+
+
+def test_a_quantity_sweep_with_the_equal_steps_arm_reports_end_to_end(tmp_path):
+  sweep_rows.write_rows(tmp_path, _quantity_rows())
+  path = report.write_report(str(tmp_path))
+  with open(path) as f:
+    text = f.read()
+  assert "## Quantity vs quality, both protocols" in text
+  assert "| AV-grade · 10 h · 120 steps | equal steps |" in text

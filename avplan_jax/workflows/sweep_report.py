@@ -378,6 +378,63 @@ def summary_table(
   return "\n".join(lines)
 
 
+def quantity_protocols_lines(groups: dict, rows: Sequence[dict]) -> list[str]:
+  """Markdown of the quantity sweep's two protocols side by side, [] where
+  the rows hold no equal-steps arm (`run_groups.quantity_comparison`).
+
+  Per cell: its protocol (the paper's: 10x data in 10x the steps; equal
+  steps: 10x data in the 1x cell's steps), SGD steps, hours, epochs
+  (`cell_budget`) and val ADE minus the 1x AV-grade cell's, a paired
+  contrast over scenes and seeds (`intervals.contrast_interval`).
+  """
+  comparison = run_groups.quantity_comparison(groups)
+  if comparison is None or not (
+      comparison.av_10x_equal_steps or comparison.degraded_equal_steps
+  ):
+    return []
+  one_x = comparison.av_1x
+
+  def line(protocol, group):
+    steps, hours, epochs = cell_budget(group.rows, rows)
+    delta = intervals.contrast_interval(
+        [
+            intervals.Term(1.0, group.rows),
+            intervals.Term(-1.0, one_x.rows),
+        ],
+        "ade",
+    )
+    return (
+        f"| {group.label} | {protocol} | {steps} | {hours} | {epochs} | "
+        f"{findings.fmt_interval(delta)} |"
+    )
+
+  def arm(protocol, av, degraded):
+    entries = [av] + [g for _, plain, tuned in degraded for g in (plain, tuned)]
+    return [line(protocol, g) for g in entries if g is not None]
+
+  steps, hours, epochs = cell_budget(one_x.rows, rows)
+  out = [
+      "## Quantity vs quality, both protocols",
+      "",
+      "The paper's protocol trains 10x the data for the same epochs (10x the "
+      "SGD steps); the equal-steps arm trains it in the 1x cell's steps, so "
+      "what differs from 1x is the data's diversity alone. ΔADE: the cell "
+      "minus AV-grade 1x "
+      f"({one_x.label}: {steps} steps, {hours} h, {epochs} epochs), "
+      "value [95 % interval] (seeds).",
+      "",
+      "| cell | protocol | SGD steps | hours | epochs | ΔADE vs 1x [m] |",
+      "|---|---|---|---|---|---|",
+  ]
+  out += arm("paper (10x steps)", comparison.av_10x, comparison.degraded)
+  out += arm(
+      "equal steps",
+      comparison.av_10x_equal_steps,
+      comparison.degraded_equal_steps,
+  )
+  return out + [""]
+
+
 def render_report(
     rows: Sequence[dict],
     figure_paths: Sequence[str],
@@ -442,6 +499,7 @@ def render_report(
           + "; ".join(finding.lines)
       )
     out.append("")
+  out += quantity_protocols_lines(groups, rows)
   for finetune in (False, True):
     if run_groups.grid_hours(groups, finetune) is None:
       continue
