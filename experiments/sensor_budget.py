@@ -5,7 +5,8 @@ r"""The sensor budget report of a sensor sweep: costs, Pareto fronts, advice.
 
 Reads RESULTS/results/*.json (the sweep's rows), writes sensor_budget.md,
 sensor_budget.json and the figure into --out (default: RESULTS) and prints
-the recommendation.
+the recommendation. --scaling adds the cost per AV-equivalent hour of the
+sensor fleets of a data-scaling report (experiments.data_scaling).
 """
 
 from absl import flags
@@ -24,13 +25,22 @@ _RESULTS = flags.DEFINE_string(
     "results", None, "Sweep workdir holding results/<cell>__seed<k>.json."
 )
 _OUT = flags.DEFINE_string("out", "", "Output folder (default: --results).")
+_SCALING = flags.DEFINE_string(
+    "scaling",
+    "",
+    "A data-scaling report's data_scaling.json (experiments.data_scaling): "
+    "price its sensor fleets' equivalent hours (cost per AV-equivalent hour).",
+)
 flags.mark_flags_as_required(["results"])
 
 
 def main(argv):
   del argv
   paragraph = budget_report.write_report(
-      _CONFIG.value, _RESULTS.value, _OUT.value or _RESULTS.value
+      _CONFIG.value,
+      _RESULTS.value,
+      _OUT.value or _RESULTS.value,
+      scaling_path=_SCALING.value,
   )
   print(paragraph)
 

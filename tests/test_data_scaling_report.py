@@ -10,6 +10,7 @@ import pytest
 
 from avplan_jax.sweeps import scaling_curves
 from avplan_jax.sweeps.scaling import Fit
+from avplan_jax.workflows import budget_report
 from avplan_jax.workflows import data_scaling_report
 from configs import sensor_budget as sensor_budget_config
 from tests import sweep_rows
@@ -187,6 +188,23 @@ def test_the_report_end_to_end_on_constructed_rows(tmp_path):
   assert cut["usd_per_av_hour"] is None
   assert "n/a (no sensor cost: a cut of the AV-grade logs)" in text
   assert "beyond the range measured (0.25-2 h" in text
+  # The sensor-budget report reads the same equivalent hours and prices
+  # them with its own cost model (here: dashcams at USD 20 per hour).
+  costs = sensor_budget_config.get_config()
+  with costs.unlocked():
+    costs.profiles.dashcam.driving_usd_per_hour = 20.0
+  budget_report.write_report(
+      costs,
+      str(tmp_path),
+      str(tmp_path / "budget"),
+      scaling_path=str(out / "data_scaling.json"),
+  )
+  budget = (tmp_path / "budget" / "sensor_budget.md").read_text()
+  assert "## Cost per AV-equivalent hour (data-scaling fits)" in budget
+  priced = [l for l in budget.splitlines() if l.startswith("- 100 % dashcam")]
+  assert len(priced) == 2  # at 1 h and at 2 h
+  assert f"USD {200.0 + 20.0 * hours:,.0f} [" in priced[0]
+  assert "20 m / 70°" not in budget.split("data-scaling fits)")[1]
   # Closed loop: fitted over the three measurable sizes only.
   assert payload["metrics"]["not_reached"]["settings"]["AV-grade"]["seeds"] == [
       0,

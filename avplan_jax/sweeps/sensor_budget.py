@@ -97,6 +97,57 @@ def collection_cost(fleet: Fleet, budget_config) -> Cost:
   return Cost(total, vehicles, hours)
 
 
+def usd_per_av_equivalent_hour(
+    fleet: Fleet, equivalent_hours: float, av_hours: float, budget_config
+) -> float:
+  """What the data of `fleet` that matches `av_hours` of AV-grade data costs,
+  per AV-grade hour: `collection_cost` of its `equivalent_hours` (from the
+  data-scaling fits) / `av_hours`. inf where no amount matches (inf hours),
+  NaN where unknown."""
+  if math.isnan(equivalent_hours):
+    return math.nan
+  if math.isinf(equivalent_hours):
+    return math.inf
+  cost = collection_cost(
+      dataclasses.replace(fleet, train_hours=equivalent_hours), budget_config
+  )
+  return cost.total_usd / av_hours
+
+
+def av_equivalent_lines(scaling_payload: dict, budget_config) -> list[str]:
+  """Markdown of the cost per AV-equivalent hour of each sensor fleet of a
+  data-scaling report (its data_scaling.json: val ADE's equivalent hours
+  and each setting's fleet), priced by `budget_config`; [] without one.
+
+  The equivalent hours' interval maps through the cost, which grows with the
+  hours.
+  """
+  entries = (
+      scaling_payload.get("metrics", {}).get("ade", {}).get("equivalent_hours")
+  ) or {}
+  lines = []
+  for label, by_hours in entries.items():
+    for at, found in by_hours.items():
+      fleet = found.get("fleet")
+      if not fleet:
+        continue
+      f = Fleet(tuple(fleet["names"]), tuple(fleet["proportions"]), 0.0)
+      at_hours = float(at)
+      low, estimate, high = (
+          usd_per_av_equivalent_hour(f, found[k], at_hours, budget_config)
+          for k in ("low", "hours", "high")
+      )
+      beyond = (
+          " (beyond the range measured)" if found.get("beyond_range") else ""
+      )
+      lines.append(
+          f"{label}: {found['hours']:.3g} h match {at_hours:g} h of AV-grade "
+          f"data{beyond}: {_price(estimate)} [{_price(low)}, "
+          f"{_price(high)}] per AV-equivalent hour"
+      )
+  return lines
+
+
 def pareto_front(costs: Sequence[float], values: Sequence[float]) -> list[int]:
   """Indices of the non-dominated points (both lower is better), by cost.
 
@@ -216,6 +267,13 @@ def affordable(cells: Sequence[Cell], budget_usd: float) -> list[Cell]:
 
 def _usd(value: float) -> str:
   return f"USD {value:,.0f}"
+
+
+def _price(value: float) -> str:
+  """`_usd`, "n/a" for NaN, "inf" where no amount of data suffices."""
+  if math.isnan(value):
+    return "n/a"
+  return "inf" if math.isinf(value) else _usd(value)
 
 
 def recommendation(

@@ -17,7 +17,6 @@ OUT/data_scaling.json; returns the markdown.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from typing import Sequence
@@ -126,18 +125,14 @@ def cost_per_av_hour(
     fleet, equivalent: scaling_curves.Equivalent, budget_config
 ) -> tuple[float, float, float]:
   """(estimate, low, high) USD of the fleet's equivalent hours per AV-grade
-  hour matched (`sensor_budget.collection_cost`, monotone in hours, so the
-  interval maps through); NaN where not finite."""
-
-  def price(hours):
-    if not math.isfinite(hours):
-      return math.nan if math.isnan(hours) else math.inf
-    cost = sensor_budget.collection_cost(
-        dataclasses.replace(fleet, train_hours=hours), budget_config
-    )
-    return cost.total_usd / equivalent.at_hours
-
-  return price(equivalent.hours), price(equivalent.low), price(equivalent.high)
+  hour matched (`sensor_budget.usd_per_av_equivalent_hour`; the cost grows
+  with the hours, so the interval maps through)."""
+  return tuple(
+      sensor_budget.usd_per_av_equivalent_hour(
+          fleet, hours, equivalent.at_hours, budget_config
+      )
+      for hours in (equivalent.hours, equivalent.low, equivalent.high)
+  )
 
 
 def _usd(value: float) -> str:
@@ -149,8 +144,9 @@ def _usd(value: float) -> str:
 
 
 def equivalent_rows(rows, curves, fitted, at_hours, budget_config):
-  """[(perception, {at: Equivalent}, {at: cost triple or None})] of every
-  setting but AV-grade (`fitted`: `scaling_curves.fit_curves` of `curves`)."""
+  """[(perception, {at: Equivalent}, {at: cost triple or None}, fleet or
+  None)] of every setting but AV-grade (`fitted`: `scaling_curves.fit_curves`
+  of `curves`; fleet: `sensor_budget.row_fleet`, None for a cut)."""
   av = next((p for p in curves if p.is_av_grade), None)
   if av is None:
     return []
@@ -159,15 +155,17 @@ def equivalent_rows(rows, curves, fitted, at_hours, budget_config):
     if perception.is_av_grade:
       continue
     found, prices = {}, {}
-    fleet = _fleet_of(rows, perception) if budget_config is not None else None
+    fleet = _fleet_of(rows, perception)
     for at in at_hours:
       found[at] = scaling_curves.equivalent_hours(
           curve, fitted[av], fitted[perception], at
       )
       prices[at] = (
-          cost_per_av_hour(fleet, found[at], budget_config) if fleet else None
+          cost_per_av_hour(fleet, found[at], budget_config)
+          if fleet and budget_config is not None
+          else None
       )
-    out.append((perception, found, prices))
+    out.append((perception, found, prices, fleet))
   return out
 
 
@@ -181,7 +179,7 @@ def equivalent_table(
   if av_fleet_costs is not None:
     head += [f"USD per AV-equivalent hour at {at:g} h" for at in at_hours]
   lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-  for perception, found, prices in entries:
+  for perception, found, prices, _ in entries:
     cells = [perception.label()] + [found[at].text() for at in at_hours]
     if av_fleet_costs is not None:
       for at in at_hours:
@@ -342,10 +340,15 @@ def write_report(
                     **found[at]._asdict(),
                     "beyond_range": found[at].beyond_range,
                     "usd_per_av_hour": prices[at],
+                    "fleet": fleet
+                    and {
+                        "names": fleet.names,
+                        "proportions": fleet.proportions,
+                    },
                 }
                 for at in at_hours
             }
-            for perception, found, prices in entries
+            for perception, found, prices, fleet in entries
         },
     }
   figure = None
