@@ -275,13 +275,16 @@ def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
 # published, with nothing in any config to show it. A deliberate change of the
 # world updates these numbers and says so. Sums at rtol 1e-9, not bytes: the
 # world is meant to be the same, not a numpy build's last bit of a sine.
+# Changed once on purpose for the second edition (generator version 5): track
+# ids churn as in the real L5 scene (`perception.IdChurn`); agents.track_id
+# went from 4961 to 11906, every other sum is the first edition's.
 WORLD_FINGERPRINT = {
     "agents.rows": 671.0,
     "agents.centroid": 274165.8901804767,
     "agents.extent": 5616.9205031991005,
     "agents.yaw": 1114.407078385353,
     "agents.velocity": 2866.9948257999495,
-    "agents.track_id": 4961.0,
+    "agents.track_id": 11906.0,
     "agents.label_probabilities": 670.9999998807907,
     "frames.rows": 60.0,
     "frames.timestamp": 9.6000001887e19,

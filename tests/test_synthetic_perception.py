@@ -257,7 +257,7 @@ def test_tracks_coast_briefly_and_stop():
   assert not perception.track(detected, in_range)[0][21, 0]
 
 
-def test_a_hidden_track_coasts_and_keeps_its_id(city):
+def test_a_hidden_track_coasts_and_comes_back_under_a_new_id(city):
   # Out in the open beyond the city: a car 40 m ahead drives away from the
   # ego at 1 m/s and stops at frame 15; a van appears between them for 3
   # frames, and from frame 15 for 15.
@@ -289,18 +289,34 @@ def test_a_hidden_track_coasts_and_keeps_its_id(city):
   )
   detected = _detected(city, log)[:, 0]
   np.testing.assert_array_equal(detected, ~van_present)
-  records = perception.perceive(city, log, [0], np.array([77]), seed=0)
-  counts = np.diff(records.frames["agent_index_interval"], axis=1)[:, 0]
-  frame_of_row = np.repeat(frames, counts)
-  car = records.agents["extent"][:, 0] < 5.0  # the van is longer
-  car_frames = frame_of_row[car]
+
+  def car_rows(churn):
+    records = perception.perceive(
+        city, log, [0], np.array([77]), seed=0, churn=churn
+    )
+    counts = np.diff(records.frames["agent_index_interval"], axis=1)[:, 0]
+    frame_of_row = np.repeat(frames, counts)
+    car = records.agents["extent"][:, 0] < 5.0  # the van is longer
+    return frame_of_row[car], records.agents[car]
+
   coasted = np.arange(15, 15 + perception.COAST_FRAMES)
   expected = np.concatenate([np.arange(15), coasted, np.arange(30, 40)])
+  # Lost past its coasting, the car comes back under a new id, as every track
+  # of the real L5 scene does; without churn (the first edition) it keeps it.
+  gaps_only = perception.IdChurn(median_frames=0.0)
+  car_frames, car = car_rows(gaps_only)
+  car_ids = car["track_id"]
   np.testing.assert_array_equal(car_frames, expected)
-  assert len(set(records.agents["track_id"][car].tolist())) == 1
+  np.testing.assert_array_equal(
+      car_ids, np.where(car_frames < 30, car_ids[0], car_ids[-1])
+  )
+  assert car_ids[0] != car_ids[-1]
+  car_frames, car = car_rows(perception.NO_CHURN)
+  np.testing.assert_array_equal(car_frames, expected)
+  assert len(set(car["track_id"].tolist())) == 1
   # While hidden, the car's track moves on at its last velocity (it stopped
   # unseen at frame 15).
-  centroid = records.agents["centroid"][car] - ego
+  centroid = car["centroid"] - ego
   np.testing.assert_allclose(
       centroid[5:8, 0], 40.0 + 0.1 * frames[5:8], atol=0.12
   )

@@ -44,8 +44,9 @@ from avplan_jax.synthetic import simulator
 from avplan_jax.synthetic import writer
 
 # 2: occlusion, range fade-out, coasting; 3: city-like signals, routes, traffic;
-# 4: the expert changes lanes.
-GENERATOR_VERSION = "4"
+# 4: the expert changes lanes; 5: track ids churn as in the real L5 scene
+# (`perception.IdChurn`; the second edition's world).
+GENERATOR_VERSION = "5"
 SCENES_PER_HOUR = 144
 FRAMES_PER_SCENE = 248
 # Scenes simulated together by default: more share each numpy call of a step
@@ -76,7 +77,7 @@ def map_seed(seed: int) -> int:
   )
 
 
-def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
+def _params(hours, seed, frames_per_scene, warmup_frames, map_params, churn):
   return {
       "generator_version": GENERATOR_VERSION,
       "seed": int(seed),
@@ -88,6 +89,7 @@ def _params(hours, seed, frames_per_scene, warmup_frames, map_params):
       # As written to and read back from JSON (ranges become lists), so
       # that a stored run's settings compare equal to the same settings.
       "map_params": json.loads(json.dumps(vars(map_params))),
+      "id_churn": dataclasses.asdict(churn),
   }
 
 
@@ -143,6 +145,7 @@ def simulate_block(
     scene_indices,
     frames_per_scene: int,
     warmup_frames: int,
+    churn: perception.IdChurn = perception.DEFAULT_CHURN,
 ):
   """(records, events) of dataset scenes `scene_indices` (one batch)."""
   setups = [
@@ -164,7 +167,9 @@ def simulate_block(
       log_radius_m=perception.LOG_RADIUS_M,
   )
   keys = np.array([s.scene_key for s in setups], np.int64)
-  records = perception.perceive(world.city, log, scene_indices, keys, seed)
+  records = perception.perceive(
+      world.city, log, scene_indices, keys, seed, churn
+  )
   events = [
       expert.scene_events(
           log.ego_reason[s],
@@ -263,6 +268,7 @@ def _worker_loop(
     blocks,
     frames_per_scene,
     warmup_frames,
+    churn,
     claims,
     results,
     handover,
@@ -280,7 +286,7 @@ def _worker_loop(
       )
     while (number := _claim(claims, len(blocks))) is not None:
       records, events = simulate_block(
-          world, seed, blocks[number], frames_per_scene, warmup_frames
+          world, seed, blocks[number], frames_per_scene, warmup_frames, churn
       )
       _leave_records(records, handover, number)
       results.put((number, events))
@@ -322,6 +328,7 @@ def _blocks_in_order(
     warmup_frames,
     workers,
     map_params,
+    churn,
     handover,
 ):
   """Yields (block, records, events) in block order, computed by `workers`
@@ -337,7 +344,9 @@ def _blocks_in_order(
   world = simulator.World.build(city)
 
   def simulate_here(block):
-    return simulate_block(world, seed, block, frames_per_scene, warmup_frames)
+    return simulate_block(
+        world, seed, block, frames_per_scene, warmup_frames, churn
+    )
 
   if workers <= 1 or len(blocks) <= 1:
     for block in blocks:
@@ -357,6 +366,7 @@ def _blocks_in_order(
               blocks,
               frames_per_scene,
               warmup_frames,
+              churn,
               claims,
               results,
               handover,
@@ -399,6 +409,7 @@ def generate_dataset(
     warmup_frames: int = 50,
     block_scenes: int = BLOCK_SCENES,
     map_params: cm.MapParams = cm.MapParams(),
+    churn: perception.IdChurn = perception.DEFAULT_CHURN,
     workers: int | None = None,
     progress: bool = True,
 ) -> str:
@@ -416,6 +427,7 @@ def generate_dataset(
     block_scenes: the most scenes simulated together (blocks are the unit of
       resumption; `scene_blocks` evens them out).
     map_params: size of the city.
+    churn: how often track ids change (recorded in INFO_FILE).
     workers: processes simulating blocks in parallel, this one included
       (default: up to 2 CPUs); the output does not depend on it.
     progress: show a tqdm bar.
@@ -424,7 +436,9 @@ def generate_dataset(
   """
   if workers is None:
     workers = min(2, os.cpu_count() or 1)
-  params = _params(hours, seed, frames_per_scene, warmup_frames, map_params)
+  params = _params(
+      hours, seed, frames_per_scene, warmup_frames, map_params, churn
+  )
   info_path = os.path.join(out_dir, INFO_FILE)
   if os.path.exists(out_dir):
     if not os.path.exists(info_path):
@@ -484,6 +498,7 @@ def generate_dataset(
         warmup_frames,
         workers,
         map_params,
+        churn,
         staging,
     ):
       zarr_writer.append(records)

@@ -5,8 +5,9 @@ sensor at the ego (`occlusion.py`): moving vehicles, cyclists, pedestrians, park
 cars and street clutter all around it that the sensor can see.
 
 Detection (range, occlusion, fall-off with distance): `detect`; tracking
-(coasting, track ids, noise): `track`; label beliefs: `label_beliefs`; traffic
-light faces: `_face_rows`.
+(coasting, noise): `track`; track ids and how often they change (`IdChurn`):
+`id_fragments`, `track_ids`; label beliefs: `label_beliefs`; traffic light
+faces: `_face_rows`.
 """
 
 from __future__ import annotations
@@ -131,26 +132,117 @@ def _rotation(yaw: np.ndarray) -> np.ndarray:
   return rotation
 
 
-def _object_track_ids(seen: np.ndarray) -> np.ndarray:
-  """(S, O) uint64 track ids 1, 2, ... per scene of the objects seen (S, F, O).
+@dataclasses.dataclass(frozen=True)
+class IdChurn:
+  """How often the tracker gives an object a new track id.
 
-  Ids count in order of first appearance (frame, then object index), as the
-  rows are written; objects never seen get 0. Object indices depend on the
-  padding of the batch a scene was simulated in; ids by first appearance do not.
+  The real L5 scene's tracks are short: a median 6 kept frames per id (p10 3,
+  p90 40, 375 ids in 248 frames; `describe_data SYNTH --compare REAL.zarr`),
+  and no id is ever reported again after a frame without it. Geometric sensor
+  noise is drawn per track id (`pipeline.degrade`), so the churn sets how long
+  each noise draw lasts.
+
+  Attributes:
+    new_id_after_gap: an object reported again after frames without a report
+      (lost past its coasting, or out of range) comes back under a new id.
+    median_frames: median lifetime of an id in reported frames, after which the
+      tracker switches the object to a new id (0: no switches).
+    log_sd: natural-log standard deviation of the log-normal lifetime.
+    min_frames: the shortest lifetime drawn.
   """
-  by_frame = np.moveaxis(seen, 1, 0)  # (F, S, O): the log's storage order
-  ever = by_frame.any(axis=0)
-  first_frame = by_frame.argmax(axis=0)
-  num_objects = ever.shape[1]
-  key = np.where(
-      ever,
-      first_frame * num_objects + np.arange(num_objects),
-      np.iinfo(np.int64).max,
+
+  # Fitted by hand on two generated worlds (8 scenes of seeds 0 and 1): the
+  # kept tracks' lengths come out p10 / p50 / p90 3 / 6 / 33-38 frames, 340-390
+  # ids per scene (the drawn median is above the seen one: a lifetime also ends
+  # at a gap, out of range or at the scene's end).
+  new_id_after_gap: bool = True
+  median_frames: float = 10.0
+  log_sd: float = 1.7
+  min_frames: int = 3
+
+
+# The second edition's tracker (matched to the real scene), and the first
+# edition's: one id per object for the whole scene.
+DEFAULT_CHURN = IdChurn()
+NO_CHURN = IdChurn(new_id_after_gap=False, median_frames=0.0)
+_STREAM_CHURN = 53
+
+
+def id_lifetimes(
+    scene_key: np.ndarray,
+    object_key: np.ndarray,
+    fragment: np.ndarray,
+    churn: IdChurn,
+) -> np.ndarray:
+  """(...) lifetimes [reported frames] of fragments numbered `fragment` (...)
+  of objects `object_key` (...) of scenes `scene_key` (...): counter-based
+  draws, so a scene's ids do not depend on its batch."""
+  if churn.median_frames <= 0:
+    return np.full(np.shape(fragment), np.inf)
+  z = counter_random.normal(scene_key, object_key, _STREAM_CHURN, fragment)
+  return np.maximum(
+      churn.min_frames, np.round(churn.median_frames * np.exp(churn.log_sd * z))
   )
-  order = np.argsort(key, axis=1, kind="stable")
-  rank = np.empty_like(order)
-  np.put_along_axis(rank, order, np.arange(num_objects)[None], axis=1)
-  return np.where(ever, rank + 1, 0).astype(np.uint64)
+
+
+def id_fragments(
+    reported: np.ndarray,
+    scene_key: np.ndarray,
+    object_key: np.ndarray,
+    churn: IdChurn,
+) -> np.ndarray:
+  """(F, S, O) int32 number of the id fragment of each object at each frame.
+
+  `reported` (F, S, O) frame-major: the tracks reported. An object's fragments
+  count from 0 at its first report; a new one starts when it is reported again
+  after a gap (with `churn.new_id_after_gap`) or when the current one has been
+  reported for its drawn lifetime (`id_lifetimes`). Frames without a report
+  hold the last fragment (-1 before the first).
+  """
+  num_scenes, num_objects = reported.shape[1:]
+  fragment = np.full((num_scenes, num_objects), -1, np.int32)
+  age = np.zeros((num_scenes, num_objects), np.int32)
+  lifetime = np.zeros((num_scenes, num_objects))
+  before = np.zeros((num_scenes, num_objects), bool)
+  out = np.empty(reported.shape, np.int32)
+  for f, now in enumerate(reported):
+    regained = ~before if churn.new_id_after_gap else fragment < 0
+    new = now & (regained | (age >= lifetime))
+    fragment = np.where(new, fragment + 1, fragment)
+    cell = np.nonzero(new)
+    lifetime[cell] = id_lifetimes(
+        scene_key[cell[0]], object_key[cell], fragment[cell], churn
+    )
+    age = np.where(new, 1, age + now)
+    out[f] = fragment
+    before = now
+  return out
+
+
+def track_ids(
+    scene: np.ndarray, obj: np.ndarray, fragment: np.ndarray
+) -> np.ndarray:
+  """(R,) uint64 track ids 1, 2, ... per scene of rows (R,) in L5 order.
+
+  Rows come sorted by scene, then frame; each (object, fragment) pair is one
+  track, numbered per scene in order of first appearance (frame, then object
+  index). Object indices depend on the padding of the batch a scene was
+  simulated in; ids by first appearance do not.
+  """
+  if not len(scene):
+    return np.zeros(0, np.uint64)
+  # fragment < 2^31 and obj < 2^31: one int64 key per (scene, object, fragment).
+  key = (scene.astype(np.int64) << 42) | (obj.astype(np.int64) << 21) | fragment
+  unique, first, inverse = np.unique(
+      key, return_index=True, return_inverse=True
+  )
+  rank = np.empty(len(unique), np.int64)
+  rank[np.argsort(first, kind="stable")] = np.arange(len(unique))
+  # Rows are scene-major, so each scene's first track has the lowest rank.
+  scene_of_track = scene[first]
+  scene_start = np.full(scene_of_track.max() + 1, np.iinfo(np.int64).max)
+  np.minimum.at(scene_start, scene_of_track, rank)
+  return (rank - scene_start[scene_of_track] + 1)[inverse].astype(np.uint64)
 
 
 def _frame_major(array: np.ndarray) -> np.ndarray:
@@ -243,9 +335,8 @@ def track(detected: np.ndarray, in_range: np.ndarray):
 
   Tracking. A track is reported while detected and coasts for up to
   `COAST_FRAMES` frames after its last detection (its position extrapolated at
-  the last detected velocity) while the object is still within range; an object
-  keeps its track id when it comes back after a longer gap (ids are unique
-  within the scene and count from 1 in order of first report). Small tracking
+  the last detected velocity) while the object is still within range. Track
+  ids are the perceive step's (`id_fragments`, `track_ids`). Small tracking
   noise is added: a few centimetres on the centroid, ~1% on the extent, ~0.6
   degrees on yaw, 5 cm/s on velocity.
   """
@@ -258,9 +349,10 @@ def track(detected: np.ndarray, in_range: np.ndarray):
   return reported, source
 
 
-def _agent_rows(log, seen, source, noise, beliefs):
+def _agent_rows(log, seen, source, fragment, noise, beliefs):
   """Agent rows of all scenes (tracks `seen` (S, F, O)) in L5 order; `source`
-  (F, S, O) frame-major: the frame each track's state is extrapolated from."""
+  and `fragment` (F, S, O) frame-major: the frame each track's state is
+  extrapolated from and its id fragment (`id_fragments`)."""
   num_scenes, num_objects = log.object_kind.shape
   # Scene, frame, then object order (a scene-major copy first: np.nonzero is
   # slow on the frame-major view).
@@ -278,12 +370,12 @@ def _agent_rows(log, seen, source, noise, beliefs):
       .reshape((-1,) + width)
       .take(cells, axis=0)
   )
-  # What is fixed per track (id, label belief) is written per object once and
-  # copied row by row with it.
+  # What is fixed per object (label belief) is written per object once and
+  # copied row by row with it; its ids change with its fragments.
   per_track = np.zeros(num_scenes * num_objects, l5_format.AGENT_DTYPE)
-  per_track["track_id"] = _object_track_ids(seen).reshape(-1)
   per_track["label_probabilities"] = beliefs.reshape(-1, _NUM_LABELS)
   rows = per_track.take(per_object)
+  rows["track_id"] = track_ids(scene, obj, fragment.reshape(-1).take(per_frame))
   static = np.isin(log.object_kind.reshape(-1).take(per_object), STATIC_KINDS)
   velocity = np.where(
       static[:, None], 0.0, take(log.object_velocity, per_source, (2,))
@@ -346,11 +438,14 @@ def perceive(
     scene_indices,
     scene_keys: np.ndarray,
     seed: int,
+    churn: IdChurn = DEFAULT_CHURN,
 ) -> Records:
-  """L5 records of the logged scenes (numbered `scene_indices` in the dataset)."""
+  """L5 records of the logged scenes (numbered `scene_indices` in the dataset);
+  `churn`: how often track ids change."""
   num_scenes, num_frames = log.ego_yaw.shape
   beliefs = label_beliefs(scene_keys, log.object_key, log.object_kind)
   reported, source = track(*detect(city, log, scene_keys))
+  fragment = id_fragments(reported, scene_keys, log.object_key, churn)
   seen = np.moveaxis(reported, 0, 1)  # (S, F, O)
   agent_counts = seen.sum(axis=2)  # (S, F)
   # Tracking noise from a generator per scene: the same whatever the batch.
@@ -362,7 +457,7 @@ def perceive(
           for index, count in zip(scene_indices, agent_counts.sum(axis=1))
       ]
   )
-  agents = _agent_rows(log, seen, source, noise, beliefs)
+  agents = _agent_rows(log, seen, source, fragment, noise, beliefs)
   faces, face_counts = _face_rows(city, log)
 
   frames = np.zeros(num_scenes * num_frames, l5_format.FRAME_DTYPE)
