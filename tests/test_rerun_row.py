@@ -6,6 +6,7 @@ import os
 
 import pytest
 
+from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.sweeps import results
 from avplan_jax.workflows import rerun_row
 from avplan_jax.workflows import run_environment
@@ -23,7 +24,15 @@ def tiny_row(tmp_path_factory):
   root = tmp_path_factory.mktemp("rerun")
   data = str(root / "data")
   workdir = str(root / "sweep")
-  runner.run_sweep(tiny_sweep(data, cells=[cell("av_grade")]), workdir)
+  config = apply_overrides(
+      tiny_sweep(data, cells=[cell("av_grade")]),
+      {  # a shorter evaluation: its compile and steps are most of the cost
+          "eval.closed_loop_agents": "log_replay",
+          "eval.closed_loop_max_steps": 20,
+          "eval.open_loop_frame_stride": 4,
+      },
+  )
+  runner.run_sweep(config, workdir)
   path = results.result_path(workdir, RUN)
   scratch = str(root / "rerun")
   return path, data, scratch, rerun_row.check_row(path, scratch, data_root=data)
