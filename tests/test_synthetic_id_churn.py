@@ -5,12 +5,15 @@ long each noise draw lasts: the synthetic world's ids are meant to live about
 as long as the real scene's (`perception.IdChurn`).
 """
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from avplan_jax.data import datasets
 from avplan_jax.data import describe
 from avplan_jax.data import l5_zarr
+from avplan_jax.data import samples
+from avplan_jax.pipeline import degrade
 from avplan_jax.synthetic import generate
 from avplan_jax.synthetic import perception
 from configs import base
@@ -112,3 +115,51 @@ def test_a_generated_world_churns_ids_like_the_real_scene(small_world):
   for key in ("p50_frames", "p90_frames"):
     real = REAL_LIFETIME_FRAMES[key]
     assert (1 - BAND) * real <= found[key] <= (1 + BAND) * real, (key, found)
+
+
+def test_geometric_noise_is_drawn_per_churned_id(small_world):
+  # Through the reader and the sampler, each track id of a generated scene
+  # keeps one rotation offset in every sample it is in, and a new id (the same
+  # object after a switch, or another object) draws its own.
+  config = base.get_config()
+  scene = datasets.open_scene_source(small_world, config).read_scene(0)
+  shape = samples.SampleShape(
+      history_frames=2,
+      future_frames=1,
+      max_agents=32,
+      max_lanes=1,
+      max_crosswalks=1,
+  )
+  batch = samples.samples_at_frames(scene, jnp.arange(3, 240, 3), shape)
+  params = degrade.DegradeParams(rotation_noise_rad=0.2)
+  out = degrade.degrade_sample(batch, params, 7)
+  turn = np.angle(np.exp(1j * (np.asarray(out.agent_yaw) - batch.agent_yaw)))
+  ids = np.asarray(batch.agent_track_id)
+  offset_of = {}
+  for k, n in zip(*np.nonzero(ids >= 0)):
+    valid = np.asarray(batch.agent_valid[k, n])
+    if not valid.any():
+      continue
+    offset = turn[k, n][valid]
+    np.testing.assert_allclose(offset, offset[0], atol=1e-5)
+    offset_of.setdefault(int(ids[k, n]), []).append(float(offset[0]))
+  spread = {i: max(o) - min(o) for i, o in offset_of.items()}
+  assert max(spread.values()) < 1e-4, spread  # one offset per id...
+  assert len(offset_of) > 100  # ...of many short-lived ids in one scene
+  # The draw follows the id, not the object or slot: renumbered ids (id + 1)
+  # take the offsets the next id had.
+  renumbered = batch.replace(
+      agent_track_id=jnp.where(ids >= 0, ids + 1, -1).astype(jnp.int32)
+  )
+  out = degrade.degrade_sample(renumbered, params, 7)
+  turn = np.angle(np.exp(1j * (np.asarray(out.agent_yaw) - batch.agent_yaw)))
+  checked = 0
+  for k, n in zip(*np.nonzero(ids >= 0)):
+    valid = np.asarray(batch.agent_valid[k, n])
+    if valid.any() and int(ids[k, n]) + 1 in offset_of:
+      expected = offset_of[int(ids[k, n]) + 1][0]
+      assert turn[k, n][valid][0] == pytest.approx(expected, abs=1e-4)
+      checked += 1
+  assert checked > 1000
+  first = np.array([o[0] for o in offset_of.values()])
+  assert np.std(first) == pytest.approx(0.2, rel=0.2)  # 0.2 * N(0, 1) each
