@@ -22,6 +22,7 @@ from avplan_jax.data import structs
 from avplan_jax.pipeline.raster import raster_boxes
 from avplan_jax.pipeline.raster import raster_centre_runs
 from avplan_jax.pipeline.raster import raster_map
+from avplan_jax.pipeline.raster import raster_pairs
 from avplan_jax.pipeline.raster import raster_params
 from avplan_jax.pipeline.raster import raster_scanline
 from avplan_jax.pipeline.raster import rasterize
@@ -942,3 +943,59 @@ def test_scanline_functions_can_be_jitted():
   np.testing.assert_allclose(
       summed / raster_scanline.COVERAGE_SCALE, expected, atol=EXACT
   )
+
+
+@pytest.mark.parametrize("pairs_per_step", [1, 7, 64, 4096])
+def test_pair_loop_matches_windows_at_any_step_with_empty_edges(pairs_per_step):
+  """`raster_pairs` gives the windows' coverage to the bit, whatever the step.
+
+  Half the polygons draw nothing (dropped channel, too few vertices, wholly
+  outside the image), so many edges own no pairs between those that do, and
+  the last polygon draws (edges that own none come before the end); the step
+  sizes put step boundaries inside edges, on them, and past the end.
+  """
+  rng = np.random.default_rng(5)
+  size, channels, count, points = (40, 30), 2, 24, 6
+  centre = rng.uniform(-10, 50, (count, 1, 2))
+  centre[-1] = (20.0, 15.0)
+  angle = np.sort(rng.uniform(0, 2 * np.pi, (count, points)), -1)
+  radius = rng.uniform(0.3, 6.0, (count, points))
+  vertices = centre + radius[..., None] * np.stack(
+      [np.cos(angle), np.sin(angle)], -1
+  )
+  valid = np.arange(points) < rng.integers(2, points + 1, (count, 1))
+  valid[-1] = True
+  channel = np.where(rng.random(count) < 0.3, -1, rng.integers(0, 2, count))
+  channel[-1] = 1
+  polygons = raster_scanline.Polygons(
+      jnp.asarray(vertices, jnp.float32),
+      jnp.asarray(valid),
+      jnp.asarray(channel, jnp.int32),
+  )
+  windows = raster_scanline.coverage(
+      [raster_scanline.polygon_differences(polygons, size[0], size, channels)],
+      size,
+      channels,
+  )
+  edges = raster_pairs.concatenated(
+      [
+          raster_scanline.polygon_edges(
+              polygons.vertices,
+              polygons.vertex_valid,
+              polygons.channel,
+              channels,
+          )
+      ]
+  )
+  _, pairs = raster_pairs.edge_columns(edges, size)
+  assert int(jnp.sum(pairs == 0)) > 20 and int(jnp.sum(pairs)) > 100
+  image = raster_pairs.add_edge_entries(
+      raster_scanline.difference_image([], size, channels),
+      edges,
+      size,
+      channels,
+      pairs_per_step=pairs_per_step,
+  )
+  looped = raster_scanline.summed_coverage(image, size, channels)
+  assert int(jnp.max(windows)) > 0
+  np.testing.assert_array_equal(looped, windows)
