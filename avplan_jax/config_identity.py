@@ -41,6 +41,7 @@ NEUTRAL_FIELDS = {
     "data.world_seeds": "shared",
     "eval.open_loop_frame_stride": 1,
     "perturb.solver": "lm_autodiff",
+    "train.host_devices": 1,
 }
 
 

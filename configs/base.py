@@ -202,6 +202,12 @@ def get_config() -> ml_collections.ConfigDict:
   # for fine-tuning). A cap above the epochs' steps changes nothing: raise
   # train.epochs to train longer. The schedule spans the capped count.
   config.train.max_steps = -1
+  # On a CPU, each batch is split over this many XLA host devices, one per
+  # core (data parallelism as over GPUs; `train/host_devices.py`): 2 uses both
+  # cores of the 2-core class, 1.2-1.5x faster than one. The entry points set
+  # it before JAX starts. Part of a run's identity (another count trains other
+  # last bits); unused on a GPU. The batch size must be a multiple of it.
+  config.train.host_devices = 2
 
   # --- Fine-tuning on a small AV-grade set (the study: 2 epochs, lr / 10). ---
   config.finetune = ml_collections.ConfigDict()

@@ -17,7 +17,9 @@ def get_config():
   # job's estimate (`avplan_jax/sweeps/cost.py`), at least 30 minutes. A job
   # stopped by its limit is "interrupted" and a rerun resumes it.
   config.timeout_min = 0
-  config.cpus_per_task = 2
+  # Cores of each job; 0 = one per host device its runs train on
+  # (`train.host_devices`, 2 by default), which a CPU job may not go below.
+  config.cpus_per_task = 0
   config.gpus_per_node = 0
   config.mem_gb = 16.0
   # Extra sbatch options, space-separated key=value ("account=lab qos=low").

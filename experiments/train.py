@@ -24,6 +24,7 @@ from ml_collections import config_flags
 
 from avplan_jax import cli
 from avplan_jax.data import folders
+from avplan_jax.train import host_devices
 from avplan_jax.train import loop
 from avplan_jax.train import run_config
 from avplan_jax.train import sharding
@@ -54,8 +55,9 @@ def _training_batches(config, finetune: bool):
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  sharding.initialize_distributed()
   config, workdir = _CONFIG.value, os.path.abspath(_WORKDIR.value)
+  host_devices.request(config.train.host_devices)  # before JAX starts
+  sharding.initialize_distributed()
   finetune_dir = os.path.join(workdir, FINETUNE_FOLDER)
   # Before --overwrite deletes anything, and before any data is made.
   folders.check_writable(workdir, "--workdir")

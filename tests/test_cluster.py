@@ -170,7 +170,7 @@ def test_slurm_without_sbatch_is_one_clear_error(monkeypatch):
   pytest.importorskip("submitit")
   monkeypatch.setenv("PATH", "/nonexistent")
   with pytest.raises(OSError, match="sbatch is not on PATH"):
-    cluster.make_executor("/tmp/x", cluster_config.get_config(), 30)
+    cluster.make_executor("/tmp/x", cluster_config.get_config(), 30, 2)
 
 
 def test_count_work_trains_a_shared_model_once(tmp_path):
@@ -215,9 +215,13 @@ def test_dry_run_lists_each_job_with_its_command_and_time(tmp_path):
   assert "--cell=av_grade --cell=av_grade_ft --seed=0" in text
   assert "--config.train.epochs=2" in text
   assert text.splitlines()[-1].startswith("4 jobs, about ")
-  resources = cluster.describe_resources(cluster_config.get_config(), 30)
+  settings = cluster_config.get_config()
+  resources = cluster.describe_resources(
+      settings, 30, cluster.cpus_per_task(settings, jobs)
+  )
+  # The tiny sweep trains on one host device, so a job asks for one core.
   assert resources == (
-      "each job: sbatch --partition=(default) --time=30 --cpus-per-task=2 "
+      "each job: sbatch --partition=(default) --time=30 --cpus-per-task=1 "
       "--mem=16G"
   )
 

@@ -151,6 +151,7 @@ def _train_and_save(out_path):
   """Worker: 4 training steps on all visible devices; saves the final params,
   batch statistics, per-step losses and gradient norms."""
   config = _sharding_config()
+  config.train.host_devices = jax.device_count()  # as XLA_FLAGS made them
   samples = training_fixtures.road_samples(config)
   source = batch_source.in_memory_batches(
       samples, config.train.batch_size, seed=config.seed

@@ -17,6 +17,7 @@ TINY = {
     "train.epochs": 1,
     "train.warmup_steps": 1,
     "train.log_every_steps": 1,
+    "train.host_devices": 1,  # the test process's one CPU device
     "finetune.epochs": 1,
     "finetune.train_fraction": 0.5,
     "eval.batch_size": 32,

@@ -36,6 +36,7 @@ def tiny_config():
   config.train.log_every_steps = 2
   config.train.checkpoint_every_steps = 2
   config.train.keep_checkpoints = 2
+  config.train.host_devices = 1  # the test process's one CPU device
   return config
 
 

@@ -16,6 +16,7 @@ import jax
 import optax
 
 from avplan_jax.model import planner
+from avplan_jax.train import host_devices
 from avplan_jax.train import optimizer as optimizer_lib
 from avplan_jax.train import sharding
 
@@ -99,7 +100,7 @@ def plan_phase(config, phase: Phase, steps_per_epoch: int) -> PhasePlan:
       schedule=schedule,
       tx=optimizer_lib.make_optimizer(schedule, train_config.weight_decay),
       num_steps=num_steps,
-      mesh=sharding.data_mesh(),
+      mesh=sharding.data_mesh(host_devices.training_devices(config)),
   )
 
 

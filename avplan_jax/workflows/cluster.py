@@ -36,6 +36,7 @@ from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import jobs as jobs_lib
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import plan
+from avplan_jax.train import host_devices
 from avplan_jax.train import interruption
 from avplan_jax.workflows import study
 from avplan_jax.workflows import sweep_runner as runner
@@ -222,6 +223,9 @@ def run_job(job: jobs_lib.Job, record_file: str) -> list[str]:
     signal.signal(stop, stop_signals.handle)
   signal.signal(signal.SIGUSR2, _timeout_warning_handler)
   try:
+    # A job's process is fresh: its runs' CPU devices are set before JAX
+    # starts (the job asked SLURM for a core each: `cpus_per_task`).
+    host_devices.request(job_host_devices(job))
     rows = []
     for job_run in job.runs:
       runner.execute(
@@ -447,12 +451,45 @@ def timeout_minutes(
 # ------------------------------------------------------------ submission
 
 
-def describe_resources(cluster: ml_collections.ConfigDict, minutes: int) -> str:
-  """What each job asks SLURM for, in sbatch's words."""
+def job_host_devices(job: jobs_lib.Job) -> int:
+  """The `train.host_devices` of a job's runs (one process, so one count)."""
+  return host_devices.shared_count(
+      job_run.run.config.train.host_devices for job_run in job.runs
+  )
+
+
+def cpus_per_task(
+    cluster: ml_collections.ConfigDict, jobs: Sequence[jobs_lib.Job]
+) -> int:
+  """The cores each job asks for: `cluster.cpus_per_task`, or at 0 one per
+  host device its runs train on (the most of any job: one array, one
+  request).
+
+  Raises:
+    ValueError: a CPU job (no GPUs) would get fewer cores than host devices,
+      which would then share cores and train slower than on fewer devices.
+  """
+  needed = max((job_host_devices(job) for job in jobs), default=1)
+  if not cluster.cpus_per_task:
+    return needed
+  if not cluster.gpus_per_node and cluster.cpus_per_task < needed:
+    raise ValueError(
+        f"--cluster.cpus_per_task={cluster.cpus_per_task} is fewer cores than "
+        f"the runs' train.host_devices={needed} (one core each); leave "
+        "cpus_per_task at 0 to follow it, or lower train.host_devices"
+    )
+  return int(cluster.cpus_per_task)
+
+
+def describe_resources(
+    cluster: ml_collections.ConfigDict, minutes: int, cpus: int
+) -> str:
+  """What each job asks SLURM for, in sbatch's words (`cpus`: the
+  `cpus_per_task` of the jobs)."""
   words = [
       f"--partition={cluster.partition or '(default)'}",
       f"--time={minutes}",
-      f"--cpus-per-task={cluster.cpus_per_task}",
+      f"--cpus-per-task={cpus}",
       f"--mem={cluster.mem_gb:g}G",
   ]
   if cluster.gpus_per_node:
@@ -481,9 +518,11 @@ def make_executor(
     root: str,
     cluster: ml_collections.ConfigDict,
     timeout_min: int,
+    cpus: int,
     backend: str = "slurm",
 ):
-  """A submitit executor for `backend` ("slurm", or "local" for tests).
+  """A submitit executor for `backend` ("slurm", or "local" for tests) whose
+  jobs ask for `cpus` cores each (`cpus_per_task`).
 
   Raises:
     OSError: submitit is not installed, or SLURM's sbatch is not on PATH.
@@ -504,7 +543,7 @@ def make_executor(
   executor = submitit.AutoExecutor(folder=folder, cluster=backend)
   parameters = dict(
       timeout_min=timeout_min,
-      cpus_per_task=int(cluster.cpus_per_task),
+      cpus_per_task=int(cpus),
       tasks_per_node=1,
       nodes=1,
       name="avplan",
@@ -644,14 +683,24 @@ def launch(
   done = len(jobs) - len(todo)
   if dry_run:
     say(describe_jobs(todo, config_flags))
-    say(describe_resources(cluster, timeout_minutes(todo, cluster)))
+    say(
+        describe_resources(
+            cluster,
+            timeout_minutes(todo, cluster),
+            cpus_per_task(cluster, todo),
+        )
+    )
     say(f"({done} of {len(jobs)} jobs need nothing: done, queued or running)")
     return Launch(tuple(todo), ())
   if not todo:
     say(f"nothing to submit: the {len(jobs)} jobs are done, queued or running")
     return Launch((), ())
   executor = make_executor(
-      root, cluster, timeout_minutes(todo, cluster), backend
+      root,
+      cluster,
+      timeout_minutes(todo, cluster),
+      cpus_per_task(cluster, todo),
+      backend,
   )
   submitted = submit(todo, root, executor)
   gather_job = None

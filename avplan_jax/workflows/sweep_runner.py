@@ -39,6 +39,7 @@ from avplan_jax.workflows import evaluate as eval_run
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.train import host_devices
 from avplan_jax.train import loop as train_loop
 
 # results/superseded/<run>__<config hash>.json: rows of a run made by another
@@ -484,6 +485,10 @@ def run_sweep(
     moved = set_aside_stale_row(workdir, run)
     if moved:
       tqdm.tqdm.write(f"[sweep] {moved}")
+  if runs:  # before any JAX operation of the runs starts the backend
+    host_devices.request(
+        host_devices.shared_count(r.config.train.host_devices for r in runs)
+    )
   # A line per run instead of a sweep-level bar: the run's own bars (data,
   # training, evaluation) would nest under it, and nested bars leave cursor-up
   # escape codes and half-erased lines in a log file.
