@@ -31,6 +31,7 @@ from avplan_jax.model import planner
 from avplan_jax.pipeline import rasterize
 from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import plan
+from avplan_jax.train import host_devices
 from avplan_jax.train import state as state_lib
 from benchmarks import bench_rasterize
 from benchmarks import bench_train_step
@@ -91,9 +92,11 @@ def define_flags() -> None:
   flags.DEFINE_integer(
       "steps", 3, "timed train steps / eval batches after the warm-up"
   )
+  bench_train_step.define_host_devices_flag()
 
 
 def main(args):
+  host_devices.request(args.host_devices)  # before JAX starts
   config = presets.get(args.preset)
   print(
       f"jax {jax.__version__} on {jax.device_count()} x "

@@ -4,6 +4,7 @@ r"""Training throughput: the full step (pipeline + model) against the model alon
   python -m benchmarks.bench_train_step --presets cpu --steps 10
   python -m benchmarks.bench_train_step --presets cpu_study   # resnet18, batch 64
   python -m benchmarks.bench_train_step --presets study       # as configured
+  python -m benchmarks.bench_train_step --presets cpu --host_devices 1
   python -m benchmarks.bench_train_step --presets paper --batch 64 \
       --dtype bfloat16 --steps 20                             # on a GPU
 
@@ -29,6 +30,7 @@ import jax
 import numpy as np
 
 from avplan_jax.config_overrides import apply_overrides
+from avplan_jax.train import host_devices
 from avplan_jax.train import inputs
 from avplan_jax.train import starting_state
 from avplan_jax.train import phases
@@ -37,6 +39,7 @@ from avplan_jax.train import step as step_lib
 from benchmarks import bench_rasterize
 from benchmarks import flag_args
 from benchmarks import goals
+from configs import base
 from configs.presets import cpu as cpu_preset
 from configs.presets import paper as paper_preset
 from configs.presets import study as study_preset
@@ -95,11 +98,18 @@ def bench_preset(name: str, batch_size: int, dtype: str, steps: int) -> dict:
 
 
 def bench_config(config, steps: int) -> dict:
-  """`bench_preset`'s timings for any config (its batch size, model, raster).
+  """`bench_preset`'s timings for any config (its batch size, model, raster),
+  on a CPU over all the host devices of the process (`--host_devices`).
 
   Inputs are `bench_rasterize`'s realistic samples (~50 agents, ~60 lane
   chunks, 4 crosswalks).
   """
+  if jax.default_backend() == "cpu":  # the host devices this process has
+    config = apply_overrides(
+        config,
+        {"train.host_devices": len(jax.local_devices(backend="cpu"))},
+        "bench host devices",
+    )
   batch_size, dtype = config.train.batch_size, config.model.dtype
   samples = bench_rasterize.realistic_batch(batch_size)
   phase = phases.Phase("train", 1, config.train.learning_rate, True)
@@ -173,9 +183,22 @@ def define_flags() -> None:
       "timed steps after the warm-up (0: the preset's default for the "
       "platform)",
   )
+  define_host_devices_flag()
+
+
+def define_host_devices_flag() -> None:
+  """--host_devices: the CPU devices the batch is split over, as training's
+  `train.host_devices` (default: the base config's)."""
+  flags.DEFINE_integer(
+      "host_devices",
+      base.get_config().train.host_devices,
+      "CPU host devices the batch is split over (train.host_devices; set "
+      "before JAX starts, unused on a GPU)",
+  )
 
 
 def main(args):
+  host_devices.request(args.host_devices)  # before JAX starts
   on_cpu = jax.default_backend() == "cpu"
   print(
       f"jax {jax.__version__} on {jax.device_count()} x "
