@@ -88,6 +88,12 @@ def test_one_row_per_run_with_metrics(finished):
     )
     assert len(environment["constraints_sha256"]) == 64
     assert environment["packages"]["jax"]
+    # TINY trains on one host device, in this one process.
+    assert environment["devices"] == {
+        "platform": "cpu",
+        "devices": 1,
+        "processes": 1,
+    }
 
 
 def test_a_reused_row_takes_its_sweeps_criteria_edition(

@@ -6,7 +6,8 @@ numpy. The study runs from the pins of the repository's `constraints.txt`
 (install: `python -m pip install -c constraints.txt -e ".[test]"`), and every
 new row carries `environment()`: that file's sha256, the Python version and
 the installed versions of the packages that can change a number
-(`NUMERIC_PACKAGES`). A row whose hash differs from the file's was made from
+(`NUMERIC_PACKAGES`); a sweep row adds the devices it ran on
+(`device_layout`). A row whose hash differs from the file's was made from
 other pins; one whose versions differ from the pins was made outside them.
 """
 
@@ -18,6 +19,8 @@ import hashlib
 from importlib import metadata
 import os
 import platform
+
+import jax
 
 # The pins file, at the repository root (beside setup.py).
 CONSTRAINTS_FILE = os.path.join(
@@ -41,6 +44,18 @@ NUMERIC_PACKAGES = (
     "zarr",
     "numcodecs",
 )
+
+
+def device_layout() -> dict:
+  """The devices this process computes on: platform ("cpu", "gpu", ...),
+  devices over all processes, and processes. Call it once JAX has started
+  (it starts the backend, which fixes the number of CPU devices:
+  `train.host_devices`)."""
+  return {
+      "platform": jax.default_backend(),
+      "devices": jax.device_count(),
+      "processes": jax.process_count(),
+  }
 
 
 def file_sha256(path: str) -> str | None:

@@ -269,7 +269,8 @@ def execute(
   that its reports judge it by that edition; a reused row of another edition
   takes this one (its numbers are the same, the sweep it belongs to is this).
   A new row also records the software that made it (`environment`:
-  `run_environment.environment`).
+  `run_environment.environment`) and the devices it ran on (its `devices`:
+  `run_environment.device_layout`).
   """
   path = results.result_path(workdir, run.name)
   set_aside_stale_row(
@@ -333,7 +334,10 @@ def execute(
       # the machine that made it.
       "model_dir": os.path.relpath(final_dir, workdir),
       findings.ROW_EDITION_FIELD: criteria_edition,
-      "environment": run_environment.environment(),
+      "environment": {
+          **run_environment.environment(),
+          "devices": run_environment.device_layout(),
+      },
   }
   report.write_json(row, path)
   return row
