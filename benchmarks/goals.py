@@ -41,8 +41,15 @@ INFLUENCE_SHARE = Goal("influence vs rasterize + forward", 80.0, "%")
 # The paper's whole raster (history 0, exact-coverage map, uint8) per second
 # of CPU time (bench_rasterize --map-coverage --dtype uint8).
 WHOLE_RASTER_RATE = Goal("whole raster per core", 1_000.0, "/s")
-# Hours of driving generated per wall-clock minute.
+# Hours of driving generated per wall-clock minute (issue 32: a 2 h set with
+# per-run worlds, whole command; bench_synthetic --whole_command).
 SYNTHETIC_RATE = Goal("synthetic generation", 10.0, "h/min")
+# Issue 32: the study preset's evaluation of one cell (open loop and both
+# closed-loop modes) against the same evaluation at commit dfffc65
+# (bench_evaluation).
+STUDY_EVALUATION_SHARE = Goal(
+    "study-preset evaluation of a cell vs dfffc65", 50.0, "%", False
+)
 
 
 def _number(value: float) -> str:
