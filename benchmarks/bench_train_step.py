@@ -1,10 +1,9 @@
 r"""Training throughput: the full step (pipeline + model) against the model alone.
 
   python -m benchmarks.bench_train_step                       # both presets, CPU
-  python -m benchmarks.bench_train_step --presets cpu --steps 10
   python -m benchmarks.bench_train_step --presets cpu_study   # resnet18, batch 64
   python -m benchmarks.bench_train_step --presets study       # as configured
-  python -m benchmarks.bench_train_step --presets cpu --host_devices 1
+  python -m benchmarks.bench_train_step --presets cpu --steps 10 --host_devices 1
   python -m benchmarks.bench_train_step --presets paper --batch 64 \
       --dtype bfloat16 --steps 20                             # on a GPU
 
