@@ -336,7 +336,13 @@ def main(args):
       start_frame=0,
       max_steps=args.frames - 1,
       max_deviation_m=4.0,
-      reactive=reactive_agents.ReactiveParams() if args.reactive else None,
+      reactive=(
+          reactive_agents.ReactiveParams.from_config(
+              base_config.get_config().eval
+          )
+          if args.reactive
+          else None
+      ),
   )
   batch = scene_batching.stack_scenes(scenes)
   trimmed = scene_batching.trim_padding(

@@ -14,6 +14,7 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.testing import scene_factory
+from configs import base
 from tests import shared_data
 
 REAL_SCENE = str(shared_data.L5_SAMPLE_DIR)
@@ -26,7 +27,8 @@ SHAPE = samples_lib.SampleShape(
 )
 
 
-REACTIVE = reactive_agents.ReactiveParams()
+# The IDM settings of the base config (their one home).
+REACTIVE = reactive_agents.ReactiveParams.from_config(base.get_config().eval)
 
 
 def params(window=-1, max_steps=39, max_deviation_m=4.0, reactive=None):
@@ -184,7 +186,6 @@ def following_scene():
 
 
 def test_stopped_ego_rear_ended_with_log_replay_not_with_reactive_agents():
-  from configs import base
 
   config = base.get_config()
   assert closed_loop.agent_modes(config.eval) == ("log_replay",)
@@ -194,7 +195,7 @@ def test_stopped_ego_rear_ended_with_log_replay_not_with_reactive_agents():
   outcomes, metrics = closed_loop.simulate_agent_modes(
       policies.stand_still_policy,
       lambda: scene_batching.batches([scene], 1),
-      params(),
+      params(reactive=REACTIVE),
       closed_loop.agent_modes(config.eval),
   )
   assert list(outcomes) == ["log_replay", "reactive"]
@@ -220,6 +221,19 @@ def test_stopped_ego_rear_ended_with_log_replay_not_with_reactive_agents():
     config.eval.closed_loop_agents = "idm"
   with pytest.raises(ValueError, match="closed_loop_agents='idm'"):
     closed_loop.agent_modes(config.eval)
+
+
+def test_reactive_mode_without_reactive_params_is_refused():
+  # The IDM settings come from config.eval only: no silent fallback set.
+  with pytest.raises(ValueError, match=r"reactive=True"):
+    closed_loop.simulate_agent_modes(
+        policies.stand_still_policy,
+        lambda: scene_batching.batches([following_scene()], 1),
+        params(),
+        ("log_replay", "reactive"),
+    )
+  with pytest.raises(TypeError):  # no defaults of its own to fall back on
+    reactive_agents.ReactiveParams()
 
 
 def test_reactive_followers_brake_for_a_stopped_ego_and_each_other():
@@ -536,7 +550,6 @@ def test_stack_scenes_names_mismatched_field():
 
 
 def test_params_from_config():
-  from configs import base
 
   config = base.get_config()
   p = closed_loop.ClosedLoopParams.from_config(config, num_frames=248)
@@ -552,6 +565,7 @@ def test_params_from_config():
       min_gap_m=2.0,
       time_headway_s=1.0,
       lookahead_m=50.0,
+      stop_at_lights=True,
   )
   with config.unlocked():
     config.eval.closed_loop_start_frame = 247
@@ -573,7 +587,6 @@ def test_collision_type_enum_matches_outcome_names():
 def test_expert_replay_on_real_l5_scene_never_collides():
   # Real AV-grade perception: 247 steps with every filtered agent checked.
   from avplan_jax.data import datasets
-  from configs import base
 
   config = base.get_config()
   with config.unlocked():
@@ -582,7 +595,9 @@ def test_expert_replay_on_real_l5_scene_never_collides():
   assert (
       int(scene.agent_valid[1:].any(-1).sum()) == 247
   )  # agents in every frame
-  p = closed_loop.ClosedLoopParams.from_config(config, scene.ego_yaw.shape[0])
+  p = closed_loop.ClosedLoopParams.from_config(
+      config, scene.ego_yaw.shape[0], reactive=True
+  )
   outcomes, metrics = closed_loop.simulate_agent_modes(
       policies.expert_replay_policy,
       lambda: scene_batching.batches([scene], 1),
@@ -601,7 +616,6 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
   from avplan_jax.data import datasets
   from avplan_jax.synthetic import city_map
   from avplan_jax.synthetic import generate
-  from configs import base
 
   out = generate.generate_dataset(
       str(tmp_path / "val"),
@@ -621,7 +635,7 @@ def test_expert_replay_on_synthetic_validation_never_collides(tmp_path):
   source = datasets.open_scene_source(out, config)
   scenes = [source.read_scene(i) for i in range(source.num_scenes)]
   p = closed_loop.ClosedLoopParams.from_config(
-      config, scenes[0].ego_yaw.shape[0]
+      config, scenes[0].ego_yaw.shape[0], reactive=True
   )
   outcomes, metrics = closed_loop.simulate_agent_modes(
       policies.expert_replay_policy,

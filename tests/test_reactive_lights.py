@@ -11,6 +11,7 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 from avplan_jax.testing import scene_factory
+from configs import base
 
 SHAPE = samples_lib.SampleShape(
     history_frames=1,
@@ -19,7 +20,7 @@ SHAPE = samples_lib.SampleShape(
     max_lanes=2,
     max_crosswalks=1,
 )
-REACTIVE = reactive_agents.ReactiveParams()
+REACTIVE = reactive_agents.ReactiveParams.from_config(base.get_config().eval)
 NUM_FRAMES = 80
 STOP_LINE_X = 20.0
 RED_FROM = 40  # the light turns red at this frame

@@ -13,6 +13,7 @@ from avplan_jax.evaluation import scene_batching
 from avplan_jax.pipeline import rasterize
 from avplan_jax.testing import scene_factory
 from benchmarks import bench_closed_loop
+from configs import base
 from tests import test_closed_loop
 
 SHAPE = test_closed_loop.SHAPE
@@ -73,7 +74,10 @@ def test_planner_predicts_each_sample_alone():
   assert np.abs(alone[1] - alone[0]).max() > 0  # the samples do differ
 
 
-@pytest.mark.parametrize("reactive", [None, reactive_agents.ReactiveParams()])
+@pytest.mark.parametrize(
+    "reactive",
+    [None, reactive_agents.ReactiveParams.from_config(base.get_config().eval)],
+)
 def test_queue_gives_each_scene_the_rollout_of_its_batch(reactive):
   policy = planner()
   p = params(reactive=reactive)

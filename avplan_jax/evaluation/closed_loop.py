@@ -1221,7 +1221,8 @@ def simulate_agent_modes(
   Args:
     policy, num_batches, mesh: as in `simulate`.
     make_batches: () -> a fresh iterable of (scenes, valid) batches.
-    params: settings; its `reactive` is set per mode (None for log replay).
+    params: settings; its `reactive` (needed when `modes` has "reactive")
+      drives the reactive mode and is set to None for log replay.
     modes: `agent_modes(config.eval)`.
     paths: if given, filled with {mode: `simulate`'s paths of that mode}.
 
@@ -1231,7 +1232,14 @@ def simulate_agent_modes(
     "reactive_", and "agents" naming the first mode.
   """
   modes = tuple(modes)
-  reactive = params.reactive or reactive_agents.ReactiveParams()
+  reactive = params.reactive
+  if "reactive" in modes and reactive is None:
+    raise ValueError(
+        "closed_loop.simulate_agent_modes: reactive agents asked for but "
+        "params.reactive is None; build the params with "
+        "ClosedLoopParams.from_config(config, num_frames, reactive=True) "
+        "(the IDM settings are config.eval.reactive_*)"
+    )
   outcomes, metrics = {}, {}
   for i, mode in enumerate(modes):
     mode_params = params._replace(

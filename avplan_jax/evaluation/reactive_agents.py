@@ -47,6 +47,9 @@ _IGNORE_LIGHTS_LABELS = tuple(
 class ReactiveParams(NamedTuple):
   """IDM settings of reactive agents (hashable, static in a rollout).
 
+  Built by `from_config`: the IDM values live in `config.eval.reactive_*`
+  (configs/base.py) only, so no second set of defaults can drift from them.
+
   Attributes:
     max_accel_mps2: IDM a_max [m/s^2], also the catching-up acceleration.
     comfortable_brake_mps2: IDM b [m/s^2].
@@ -57,13 +60,13 @@ class ReactiveParams(NamedTuple):
     frame_rate_hz: simulation rate.
   """
 
-  max_accel_mps2: float = 2.0
-  comfortable_brake_mps2: float = 3.0
-  min_gap_m: float = 2.0
-  time_headway_s: float = 1.0
-  lookahead_m: float = 50.0
-  stop_at_lights: bool = True
-  frame_rate_hz: float = structs.FRAME_RATE_HZ
+  max_accel_mps2: float
+  comfortable_brake_mps2: float
+  min_gap_m: float
+  time_headway_s: float
+  lookahead_m: float
+  stop_at_lights: bool
+  frame_rate_hz: float = structs.FRAME_RATE_HZ  # the data's, not a setting
 
   @classmethod
   def from_config(cls, eval_config) -> "ReactiveParams":
