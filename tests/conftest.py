@@ -18,6 +18,8 @@ turns the cache off.
 
 import os
 
+import pytest
+
 CACHE_DIR = os.path.join(
     os.path.expanduser("~"), ".cache", "avplan_jax", "test_compile_cache"
 )
@@ -35,3 +37,16 @@ def pytest_configure(config):
   os.environ.setdefault(
       "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", MIN_COMPILE_SECONDS
   )
+
+
+def pytest_collection_modifyitems(config, items):
+  """Puts the tests of a module that share a module-scoped fixture in one
+  pytest-xdist group (`--dist loadgroup`, pytest.ini), so that one worker
+  runs them and the fixture (a trained run, an executed notebook) is built
+  once, not once on each worker that draws one of its tests."""
+  del config  # unused
+  for item in items:
+    info = getattr(item, "_fixtureinfo", None)
+    fixture_defs = info.name2fixturedefs.values() if info else ()
+    if any(d.scope == "module" for defs in fixture_defs for d in defs):
+      item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
