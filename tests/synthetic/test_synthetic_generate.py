@@ -268,6 +268,20 @@ def test_existing_dataset_with_other_settings_is_refused(two_scene_dataset):
   )
 
 
+def test_a_world_of_an_older_generator_is_refused_naming_what_to_do():
+  found = {"generator_version": "4", "seed": 0, "hours": 0.2}
+  asked = {"generator_version": "5", "seed": 0, "hours": 0.2, "id_churn": {}}
+  message = generate.settings_mismatch(
+      "/data/synthetic/train/synthetic.json", found, asked
+  )
+  assert "generator version 4; this code writes version 5" in message
+  # Only the differing keys, each with both values, and the way out.
+  assert "generator_version '4' here, '5' asked" in message
+  assert "id_churn '(absent)' here, {} asked" in message
+  assert "hours" not in message and "seed" not in message
+  assert "Remove /data/synthetic/train" in message and "data.root" in message
+
+
 # What seed 3 makes (the two tiny scenes of `two_scene_dataset`), as the
 # float64 sum of |value| per numeric field of each zarr array. Pinned because a
 # change of the world would give a later sitting of the study (which generates

@@ -400,6 +400,30 @@ def _blocks_in_order(
         helper.join()
 
 
+def settings_mismatch(info_path: str, found: dict, asked: dict) -> str:
+  """The one-line refusal of a cached dataset made with other settings: the
+  differing keys only, and what to do (a cached world is never overwritten)."""
+  keys = sorted(set(found) | set(asked))
+  differing = [
+      f"{key} {found.get(key, '(absent)')!r} here, {asked.get(key, '(absent)')!r}"
+      " asked"
+      for key in keys
+      if found.get(key) != asked.get(key)
+  ]
+  folder = os.path.dirname(info_path)
+  why = ""
+  if found.get("generator_version") != asked.get("generator_version"):
+    why = (
+        f" (made by synthetic generator version {found.get('generator_version')};"
+        f" this code writes version {asked.get('generator_version')})"
+    )
+  return (
+      f"{info_path}: this cached synthetic dataset was made with other "
+      f"settings{why}: {'; '.join(differing)}. Remove {folder} to have it made "
+      "again, or set data.root to another folder"
+  )
+
+
 def generate_dataset(
     out_dir: str,
     hours: float,
@@ -449,10 +473,7 @@ def generate_dataset(
     with open(info_path) as f:
       found = json.load(f)
     if found != params:
-      raise ValueError(
-          f"{info_path}: made with other settings {found}, "
-          f"asked for {params}"
-      )
+      raise ValueError(settings_mismatch(info_path, found, params))
     return out_dir
 
   staging = out_dir.rstrip("/") + ".partial"
