@@ -22,6 +22,7 @@ workdir; a fine-tuned cell therefore runs in the same part as its base cell.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime
 import json
@@ -301,103 +302,58 @@ def run_study(
   Returns:
     The parts still pending afterwards.
   """
-  if dry_run:
-    # A dry run counts on a throwaway copy of the workdir's rows, so listing
-    # the study writes nothing: no workdir, no picked-up or borrowed rows.
-    with tempfile.TemporaryDirectory(prefix="avplan_study_dry_run_") as copy:
+  with contextlib.ExitStack() as cleanup:
+    if dry_run:
+      # A dry run counts on a throwaway copy of the workdir's rows, so listing
+      # the study writes nothing: no workdir, no picked-up or borrowed rows.
+      copy = cleanup.enter_context(
+          tempfile.TemporaryDirectory(prefix="avplan_study_dry_run_")
+      )
       for part in parts:
-        copy_rows(
+        pick_up_rows(
             os.path.join(workdir, part.name), os.path.join(copy, part.name)
         )
-      return _run_parts(
-          parts,
-          copy,
-          results_root,
-          hours,
-          repository,
-          True,
-          run_sweep,
-          clock,
-          say,
+      workdir = copy
+    start = clock()
+    commit = source_commit(repository)
+    remaining = []
+    for index, part in enumerate(parts):
+      published = os.path.join(results_root, part.name)
+      scratch = os.path.join(workdir, part.name)
+      borrowed = take_published_rows(part, scratch, results_root, say)
+      pending = pending_runs(part, scratch)
+      # A part whose rows were all borrowed still runs (in seconds: every run has
+      # its row) to write and publish its summary, report and figures.
+      if not pending and not (borrowed and not dry_run):
+        say(f"[study] part {index} done   {part.label}")
+        continue
+      if pending and (dry_run or clock() - start >= hours * 3600):
+        say(f"[study] part {index} todo   {part.label} ({len(pending)} runs)")
+        remaining.append(part)
+        continue
+      say(f"[study] part {index} run    {part.label} ({len(pending)} runs)")
+      started = clock()
+      for step in part.steps:
+        run_sweep(step.sweep_config, scratch, cells=step.cells)
+      publish(scratch, published)
+      log_part(
+          published,
+          {
+              "part": index,
+              "cells": " ".join(c for step in part.steps for c in step.cells),
+              "runs_made": len(pending),
+              "commit": commit,
+              "machine": machine_description(),
+              "started_utc": datetime.datetime.fromtimestamp(
+                  started, datetime.timezone.utc
+              ).strftime("%Y-%m-%dT%H:%M:%SZ"),
+              "wall_s": round(clock() - started, 1),
+          },
       )
-  return _run_parts(
-      parts,
-      workdir,
-      results_root,
-      hours,
-      repository,
-      False,
-      run_sweep,
-      clock,
-      say,
-  )
-
-
-def copy_rows(workdir: str, target: str) -> None:
-  """Copies workdir/results/*.json (a sweep's rows) to target/results/."""
-  source = os.path.join(workdir, "results")
-  if not os.path.isdir(source):
-    return
-  os.makedirs(os.path.join(target, "results"))
-  for name in sorted(os.listdir(source)):
-    if name.endswith(".json"):
-      shutil.copy2(
-          os.path.join(source, name), os.path.join(target, "results", name)
-      )
-
-
-def _run_parts(
-    parts: Sequence[parts_lib.Part],
-    workdir: str,
-    results_root: str,
-    hours: float,
-    repository: str,
-    dry_run: bool,
-    run_sweep: Callable,
-    clock: Callable[[], float],
-    say: Callable[[str], None],
-) -> list[parts_lib.Part]:
-  """`run_study`'s loop over the parts, in `workdir` as given."""
-  start = clock()
-  commit = source_commit(repository)
-  remaining = []
-  for index, part in enumerate(parts):
-    published = os.path.join(results_root, part.name)
-    scratch = os.path.join(workdir, part.name)
-    borrowed = take_published_rows(part, scratch, results_root, say)
-    pending = pending_runs(part, scratch)
-    # A part whose rows were all borrowed still runs (in seconds: every run has
-    # its row) to write and publish its summary, report and figures.
-    if not pending and not (borrowed and not dry_run):
-      say(f"[study] part {index} done   {part.label}")
-      continue
-    if pending and (dry_run or clock() - start >= hours * 3600):
-      say(f"[study] part {index} todo   {part.label} ({len(pending)} runs)")
-      remaining.append(part)
-      continue
-    say(f"[study] part {index} run    {part.label} ({len(pending)} runs)")
-    started = clock()
-    for step in part.steps:
-      run_sweep(step.sweep_config, scratch, cells=step.cells)
-    publish(scratch, published)
-    log_part(
-        published,
-        {
-            "part": index,
-            "cells": " ".join(c for step in part.steps for c in step.cells),
-            "runs_made": len(pending),
-            "commit": commit,
-            "machine": machine_description(),
-            "started_utc": datetime.datetime.fromtimestamp(
-                started, datetime.timezone.utc
-            ).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "wall_s": round(clock() - started, 1),
-        },
-    )
-    write_findings_page(results_root, parts)
-    if pending_runs(part, scratch):
-      remaining.append(part)
-  return remaining
+      write_findings_page(results_root, parts)
+      if pending_runs(part, scratch):
+        remaining.append(part)
+    return remaining
 
 
 def gather(
