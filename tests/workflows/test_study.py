@@ -59,6 +59,19 @@ def _parts():
   return parts.parts_of("toy", _sweep())
 
 
+def _publish(tmp_path, study_parts):
+  """Runs `study_parts` in a first workdir; returns the results root."""
+  results_root = str(tmp_path / "results")
+  study.run_study(
+      study_parts,
+      str(tmp_path / "first"),
+      results_root,
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+  )
+  return results_root
+
+
 def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):
   calls = []
   left = study.run_study(
@@ -87,14 +100,7 @@ def test_runs_every_part_and_publishes_rows_summary_and_log(tmp_path):
 
 
 def test_a_fresh_workdir_picks_up_published_rows_and_runs_nothing(tmp_path):
-  results_root = str(tmp_path / "results")
-  study.run_study(
-      _parts(),
-      str(tmp_path / "first"),
-      results_root,
-      run_sweep=_fake_run_sweep([]),
-      say=lambda _: None,
-  )
+  results_root = _publish(tmp_path, _parts())
   calls = []
   left = study.run_study(
       _parts(),
@@ -108,14 +114,7 @@ def test_a_fresh_workdir_picks_up_published_rows_and_runs_nothing(tmp_path):
 
 
 def test_a_published_row_of_other_settings_is_not_reused(tmp_path):
-  results_root = str(tmp_path / "results")
-  study.run_study(
-      _parts(),
-      str(tmp_path / "first"),
-      results_root,
-      run_sweep=_fake_run_sweep([]),
-      say=lambda _: None,
-  )
+  results_root = _publish(tmp_path, _parts())
   row_path = tmp_path / "results" / "toy" / "results" / "a__seed0.json"
   row = json.loads(row_path.read_text())
   row["config"]["train"]["epochs"] = 99
@@ -162,14 +161,7 @@ def test_dry_run_lists_and_runs_nothing(tmp_path):
 
 
 def test_dry_run_counts_published_rows_but_writes_nothing(tmp_path):
-  results_root = str(tmp_path / "results")
-  study.run_study(
-      _parts()[:1],
-      str(tmp_path / "first"),
-      results_root,
-      run_sweep=_fake_run_sweep([]),
-      say=lambda _: None,
-  )
+  results_root = _publish(tmp_path, _parts()[:1])
   said = []
   left = study.run_study(
       _parts(),
