@@ -54,4 +54,32 @@ def get_config(preset="study"):
                 **degrade,
             )
         )
+  cells.extend(finetune_checks())
   return make_sweep(preset, "learning_curve", cells, seeds=SEEDS)
+
+
+# Fine-tuning at the curves' scale: the paper's ratio (a tenth of the training
+# set, 2 epochs, lr / 10) on top of the 20 m / 70 deg base, to show whether
+# fine-tuning still moves loss and val ADE when the base trains 1200 steps.
+FINETUNE_CHECK_HOURS = 1.0
+FINETUNE_CHECK_STEPS = 1200
+
+
+def finetune_checks():
+  """The fine-tuned twin of the 20 m / 70 deg cell at 1 h, 1200 steps."""
+  return [
+      cell(
+          cell_name(
+              "range_20m_fov_70", FINETUNE_CHECK_HOURS, FINETUNE_CHECK_STEPS
+          )
+          + "_ft",
+          data__train_hours=FINETUNE_CHECK_HOURS,
+          train__epochs=EPOCHS,
+          train__max_steps=FINETUNE_CHECK_STEPS,
+          eval__closed_loop_agents="log_replay",
+          data__world_seeds="per_run",
+          degrade__range_m=20.0,
+          degrade__fov_deg=70.0,
+          finetune__enabled=True,
+      )
+  ]
