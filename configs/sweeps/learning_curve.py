@@ -54,8 +54,29 @@ def get_config(preset="study"):
                 **degrade,
             )
         )
+  cells.extend(longer_budget_checks())
   cells.extend(finetune_checks())
   return make_sweep(preset, "learning_curve", cells, seeds=SEEDS)
+
+
+# The rule judges a budget against one at least 4x larger; at 1 h, 4800 steps
+# beat 1200 by more than 5 %, so 1 h needs 19,200 steps tried (AV-grade only).
+LONGER_BUDGET_HOURS = 1.0
+LONGER_BUDGET_STEPS = 19200
+
+
+def longer_budget_checks():
+  """AV-grade at 1 h and 19,200 steps: the budget that judges 4800."""
+  return [
+      cell(
+          cell_name("av_grade", LONGER_BUDGET_HOURS, LONGER_BUDGET_STEPS),
+          data__train_hours=LONGER_BUDGET_HOURS,
+          train__epochs=EPOCHS,
+          train__max_steps=LONGER_BUDGET_STEPS,
+          eval__closed_loop_agents="log_replay",
+          data__world_seeds="per_run",
+      )
+  ]
 
 
 # Fine-tuning at the curves' scale: the paper's ratio (a tenth of the training
