@@ -30,6 +30,7 @@ from avplan_jax.evaluation import report
 from avplan_jax.plots import learning_curve_plots
 from avplan_jax.plots.learning_curve_plots import Line
 from avplan_jax.sweeps import cost
+from avplan_jax.sweeps import finetune_check
 from avplan_jax.sweeps import intervals
 from avplan_jax.sweeps import learning_curve
 from avplan_jax.sweeps import plan
@@ -608,8 +609,10 @@ def render_report(
     result: Verdict,
     figure_paths: Sequence[str],
     out_dir: str,
+    finetuned: Sequence[finetune_check.FinetuneCheck] = (),
 ) -> str:
-  """The markdown text of learning_curve.md (figure paths relative to it)."""
+  """The markdown text of learning_curve.md (figure paths relative to it);
+  `finetuned` adds the fine-tuning check's table."""
   out = [
       "# Learning curves",
       "",
@@ -638,6 +641,17 @@ def render_report(
   ]
   out += [f"- {line}" for line in verdict_lines(result, summaries)]
   out.append("")
+  if finetuned:
+    out += [
+        "## Fine-tuning check",
+        "",
+        "Fine-tuned twins (the paper's ratio: a tenth of the training set, "
+        "2 epochs, lr / 10) against their base models: does fine-tuning "
+        "still move loss and val ADE at this scale?",
+        "",
+        finetune_check.markdown(finetuned),
+        "",
+    ]
   if figure_paths:
     out += ["## Figures", ""]
     for path in figure_paths:
@@ -646,7 +660,7 @@ def render_report(
   return "\n".join(out)
 
 
-def _payload(cells, summaries, result: Verdict) -> dict:
+def _payload(cells, summaries, result: Verdict, finetuned=()) -> dict:
   def cell_entry(cell):
     s = summaries[_key(cell)]
     return {
@@ -681,6 +695,7 @@ def _payload(cells, summaries, result: Verdict) -> dict:
           "planned_runs": result.planned_runs,
           "largest_size": result.largest_size,
       },
+      "finetune_checks": [c._asdict() for c in finetuned],
   }
 
 
@@ -731,7 +746,8 @@ def write_report(
   """
   workdirs = [workdirs] if isinstance(workdirs, str) else list(workdirs)
   out_dir = out_dir or workdirs[0]
-  cells = cells_of(read_sweeps(workdirs))
+  rows = read_sweeps(workdirs)
+  cells = cells_of(rows)
   if not cells:
     raise FileNotFoundError(
         f"{', '.join(os.path.join(w, 'results') for w in workdirs)}: no "
@@ -742,12 +758,15 @@ def write_report(
   figure_paths = write_figures(
       cells, summaries, os.path.join(out_dir, "figures")
   )
-  text = render_report(cells, summaries, result, figure_paths, out_dir)
+  finetuned = finetune_check.checks(rows)
+  text = render_report(
+      cells, summaries, result, figure_paths, out_dir, finetuned=finetuned
+  )
   os.makedirs(out_dir, exist_ok=True)
   with open(os.path.join(out_dir, "learning_curve.md"), "w") as f:
     f.write(text)
   report.write_json(
-      _payload(cells, summaries, result),
+      _payload(cells, summaries, result, finetuned),
       os.path.join(out_dir, "learning_curve.json"),
   )
   return text

@@ -284,6 +284,27 @@ def test_write_report_writes_tables_verdict_and_figures(tmp_path):
     assert (out / "figures" / name).stat().st_size > 0, name
 
 
+def test_a_finetuned_row_gets_the_check_table_not_a_curve_cell(tmp_path):
+  rows = _rows()
+  finetuned = sweep_rows.row(
+      "range_20m_fov_70_1h_1200steps_ft",
+      0,
+      1.2,
+      finetune=True,
+      before=(1.4, 0.01),
+      train_steps=74,
+  )
+  sweep_rows.write_rows(tmp_path / "sweep", rows + [finetuned])
+  text = lcr.write_report(str(tmp_path / "sweep"), str(tmp_path / "out"))
+  assert "## Fine-tuning check" in text
+  assert "| range_20m_fov_70_1h_1200steps_ft | 0 | 74 |" in text
+  assert "1.400 → 1.200 | -0.200 |" in text
+  payload = json.loads((tmp_path / "out" / "learning_curve.json").read_text())
+  assert [c["ade_after"] for c in payload["finetune_checks"]] == [1.2]
+  # The curves stay of base models: the 20 m / 70 deg cell has its one row.
+  assert len(lcr.cells_of(rows + [finetuned])) == len(lcr.cells_of(rows))
+
+
 def test_write_report_without_rows_fails(tmp_path):
   with pytest.raises(FileNotFoundError, match="no result rows"):
     lcr.write_report(str(tmp_path))
