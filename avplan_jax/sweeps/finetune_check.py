@@ -38,15 +38,21 @@ class FinetuneCheck(NamedTuple):
   loss_last: float
 
 
+# The training log's phase of a fine-tuning run (train/loop.py's records).
+FINETUNE_PHASE = "finetune"
+
+
 def _train_losses(model_dir: str) -> list[float]:
-  """The logged training losses of a model folder's metrics.jsonl, by step
+  """The logged fine-tuning losses of a model folder's metrics.jsonl, by step
   ([] where it is not there)."""
   path = os.path.join(model_dir, "metrics.jsonl")
   if not os.path.exists(path):
     return []
   with open(path) as f:
     records = [json.loads(line) for line in f if line.strip()]
-  train = [r for r in records if r.get("phase") == "train" and "loss" in r]
+  train = [
+      r for r in records if r.get("phase") == FINETUNE_PHASE and "loss" in r
+  ]
   return [r["loss"] for r in sorted(train, key=lambda r: r["step"])]
 
 

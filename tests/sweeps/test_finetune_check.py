@@ -27,7 +27,7 @@ def _write_log(folder, losses):
     # Out of step order, with an eval record between: the check sorts by
     # step and reads training records only.
     records = [
-        {"phase": "train", "step": 20 * (i + 1), "loss": loss}
+        {"phase": "finetune", "step": 20 * (i + 1), "loss": loss}
         for i, loss in enumerate(losses)
     ]
     records.insert(1, {"phase": "eval", "step": 20, "loss": 99.0})
