@@ -29,15 +29,24 @@ def make_sweep(
     seeds=DEFAULT_SEEDS,
     report=(),
     criteria_edition=findings.CRITERIA_EDITION,
+    base=None,
 ):
   """The preset's config with the sweep section (see the module docstring).
+
+  `base`: the config the cells apply to, in place of the preset's (the
+  second edition's: the preset at its own scale, `second_edition.py`);
+  `preset` then names only the preset it was made from.
 
   `criteria_edition`: the edition of the verdict criteria its reports judge
   its rows by (`avplan_jax/sweeps/findings.py`); every row it makes records it,
   so rows made before the field existed (the first edition's, results/) keep
   edition 1 whatever a sweep file says now.
   """
-  config = presets.get(preset or "cpu")
+  config = (
+      presets.get(preset or "cpu")
+      if base is None
+      else base.copy_and_resolve_references()
+  )
   with config.unlocked():
     config.sweep = ml_collections.ConfigDict(
         {

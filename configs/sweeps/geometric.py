@@ -13,8 +13,9 @@ IOUS = (1.0, 0.5, 0.1)
 ROTATIONS_DEG = (0.0, 30.0)
 
 
-def get_config(preset="cpu"):
-  cells = [
+def cells():
+  """The noise cells, then the 20 m / 360 deg yardstick."""
+  noisy = [
       cell(
           f"iou_{iou:g}_rot_{rot:g}",
           degrade__iou=iou,
@@ -27,5 +28,8 @@ def get_config(preset="cpu"):
   # findings.geometry_finding), so the report needs that cell beside the noisy
   # ones; it is the quality grid's cell, config for config (the study borrows
   # its rows).
-  cells.append(cell("range_20m_fov_360", degrade__range_m=20.0))
-  return make_sweep(preset, "geometric", cells, report=("geometry",))
+  return noisy + [cell("range_20m_fov_360", degrade__range_m=20.0)]
+
+
+def get_config(preset="cpu"):
+  return make_sweep(preset, "geometric", cells(), report=("geometry",))

@@ -6,10 +6,13 @@ python -m experiments.sweep --config configs/sweeps/influence.py:cpu --workdir /
 from configs.sweeps import cell, make_sweep
 
 
-def get_config(preset="cpu"):
-  cells = [
+def cells():
+  return [
       cell("range_full_fov_360", eval__influence=True),
       cell("range_20m_fov_360", degrade__range_m=20.0, eval__influence=True),
       cell("range_full_fov_270", degrade__fov_deg=270.0, eval__influence=True),
   ]
-  return make_sweep(preset, "influence", cells, report=("influence",))
+
+
+def get_config(preset="cpu"):
+  return make_sweep(preset, "influence", cells(), report=("influence",))

@@ -44,8 +44,9 @@ def one_x_steps(config) -> int:
   return min(steps, cap) if cap > 0 else steps
 
 
-def get_config(preset="cpu"):
-  base = presets.get(preset or "cpu")
+def cells(base):
+  """The cells on `base` (a preset's config): the paper's arm, then the
+  equal-steps arm; their hours and steps are multiples of base's."""
   hours = base.data.train_hours
   # The paper's protocol scales the steps with the data; a preset that caps
   # the steps caps the 1x cell, so its 10x cells get ten times the cap (no
@@ -57,10 +58,10 @@ def get_config(preset="cpu"):
       "data__train_hours": 10 * hours,
       "train__max_steps": one_x_steps(base),
   }
-  cells = [cell("av_grade_1x"), cell("av_grade_10x", **tenfold)]
+  made = [cell("av_grade_1x"), cell("av_grade_10x", **tenfold)]
   for r, f in DEGRADED:
     for finetune in (False, True):
-      cells.append(
+      made.append(
           cell(
               range_fov_name(r, f) + "_10x" + ("_ft" if finetune else ""),
               degrade__range_m=r,
@@ -71,10 +72,10 @@ def get_config(preset="cpu"):
       )
   # The equal-steps arm, after the paper's cells (whose names and configs it
   # leaves as they were).
-  cells.append(cell("av_grade_10x" + EQUAL_STEPS_SUFFIX, **equal_steps))
+  made.append(cell("av_grade_10x" + EQUAL_STEPS_SUFFIX, **equal_steps))
   for r, f in DEGRADED:
     for finetune in (False, True):
-      cells.append(
+      made.append(
           cell(
               range_fov_name(r, f)
               + "_10x"
@@ -86,4 +87,13 @@ def get_config(preset="cpu"):
               **equal_steps,
           )
       )
-  return make_sweep(preset, "quantity_quality", cells, report=("quantity",))
+  return made
+
+
+def get_config(preset="cpu"):
+  return make_sweep(
+      preset,
+      "quantity_quality",
+      cells(presets.get(preset or "cpu")),
+      report=("quantity",),
+  )
