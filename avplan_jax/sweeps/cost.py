@@ -46,6 +46,69 @@ def _capped(steps: float, max_steps: int) -> float:
   return min(steps, float(max_steps)) if max_steps > 0 else steps
 
 
+@dataclasses.dataclass(frozen=True)
+class WorkItem:
+  """One piece of a run's work, with the key that lets runs share it.
+
+  kind: "trained" (a base model's steps), "finetuned" (a fine-tuned model's
+  steps) or "evaluated" (forwards of one evaluation of one model); amount:
+  steps or forwards. Two runs' items of one kind and key are one piece of
+  work (the same model trained, the same evaluation made).
+  """
+
+  kind: str
+  key: object
+  amount: float
+
+
+def work_items(config) -> list[WorkItem]:
+  """The pieces of work of one run of `config` (see the module docstring):
+  its base model's training, its fine-tuning if enabled, and one evaluation
+  per model it reports (a fine-tuned run reports its base model too)."""
+  c = config
+  samples = c.data.train_hours * FRAMES_PER_HOUR / c.data.frame_stride
+  key = plan.training_key(c)
+  items = [
+      WorkItem(
+          "trained",
+          key,
+          _capped(
+              c.train.epochs * samples / c.train.batch_size, c.train.max_steps
+          ),
+      )
+  ]
+  models = [key]
+  if c.finetune.enabled:
+    models.append(plan.finetune_key(c))
+    items.append(
+        WorkItem(
+            "finetuned",
+            plan.finetune_key(c),
+            _capped(
+                c.finetune.epochs
+                * c.finetune.train_fraction
+                * samples
+                / c.train.batch_size,
+                c.train.max_steps,
+            ),
+        )
+    )
+  modes = 2 if c.eval.closed_loop_agents == "both" else 1
+  forwards = c.data.val_hours * FRAMES_PER_HOUR * (1 + modes)
+  if c.eval.influence:
+    forwards += c.eval.influence_samples * (c.data.max_agents + 1)
+  settings = str(sorted(c.eval.to_dict().items()))
+  items += [WorkItem("evaluated", (m, settings), forwards) for m in models]
+  return items
+
+
+_WORK_FIELDS = {
+    "trained": "train_steps",
+    "finetuned": "finetune_steps",
+    "evaluated": "forwards",
+}
+
+
 def count_work(runs: Iterable[plan.Run], shared: Optional[dict] = None) -> Work:
   """The work of `runs`, each model trained and each evaluation made once.
 
@@ -56,41 +119,15 @@ def count_work(runs: Iterable[plan.Run], shared: Optional[dict] = None) -> Work:
       a shared model twice; None starts afresh.
   """
   seen = shared if shared is not None else {}
-  trained = seen.setdefault("trained", set())
-  finetuned = seen.setdefault("finetuned", set())
-  evaluated = seen.setdefault("evaluated", set())
   work = Work()
   for run in runs:
-    c = run.config
     work.runs += 1
-    samples = c.data.train_hours * FRAMES_PER_HOUR / c.data.frame_stride
-    key = plan.training_key(c)
-    if key not in trained:
-      trained.add(key)
-      work.train_steps += _capped(
-          c.train.epochs * samples / c.train.batch_size, c.train.max_steps
-      )
-    models = [key]
-    if c.finetune.enabled:
-      models.append(plan.finetune_key(c))
-      if plan.finetune_key(c) not in finetuned:
-        finetuned.add(plan.finetune_key(c))
-        work.finetune_steps += _capped(
-            c.finetune.epochs
-            * c.finetune.train_fraction
-            * samples
-            / c.train.batch_size,
-            c.train.max_steps,
-        )
-    modes = 2 if c.eval.closed_loop_agents == "both" else 1
-    forwards = c.data.val_hours * FRAMES_PER_HOUR * (1 + modes)
-    if c.eval.influence:
-      forwards += c.eval.influence_samples * (c.data.max_agents + 1)
-    settings = str(sorted(c.eval.to_dict().items()))
-    for model in models:
-      if (model, settings) not in evaluated:
-        evaluated.add((model, settings))
-        work.forwards += forwards
+    for item in work_items(run.config):
+      counted = seen.setdefault(item.kind, set())
+      if item.key not in counted:
+        counted.add(item.key)
+        field = _WORK_FIELDS[item.kind]
+        setattr(work, field, getattr(work, field) + item.amount)
   return work
 
 
@@ -129,6 +166,20 @@ MEASURED_RATES = (
         source="first-edition study rows (results/)",
     ),
 )
+
+# Seconds per SGD step of the same model shape on the second edition's code
+# (its rasters and perturbation targets): the learning-curve sweep's median of
+# train_seconds / train_steps, 0.44 s over its first three runs at 1 h
+# (results/learning_curve/second_edition/learning_curve.json,
+# `seconds_per_step`; 0.31-1.93 s per run, the 2-core machine shared with
+# other work, so a rate under load, not a benchmark).
+SECOND_EDITION_TRAIN_STEP_S = 0.44
+
+# Seconds to generate one hour of synthetic driving, a world's scenes and map:
+# 245.8 s wall for 1.98 h (docs/performance.md, `bench_synthetic
+# --whole_command`, a per-run world, load 15-19 on the 2 cores). The sample
+# records built from a world afterwards are not in it.
+GENERATION_S_PER_HOUR = 124.0
 
 # Relative cost of a forward pass by backbone at one width and raster: XLA's
 # flop count (`cost_analysis`) of each at width 16, 112 x 112 px, against
@@ -171,11 +222,19 @@ def _rate_for(config) -> tuple[MeasuredRate, float, bool]:
   return reference, per_sample, False
 
 
-def estimate(work: Work, config) -> Estimate:
-  """Seconds `work` takes with `config`'s model shape (a run's config)."""
+def estimate(
+    work: Work, config, train_step_s: Optional[float] = None
+) -> Estimate:
+  """Seconds `work` takes with `config`'s model shape (a run's config).
+
+  `train_step_s`: seconds per train step of the measured shape, in place of
+  `MEASURED_RATES`' (e.g. `SECOND_EDITION_TRAIN_STEP_S`, measured on later
+  code); the basis then says so. None: the table's rate.
+  """
   rate, scale, measured = _rate_for(config)
   batch = scale * config.train.batch_size / rate.batch_size
-  seconds = (work.train_steps + work.finetune_steps) * rate.train_step_s * batch
+  step_s = rate.train_step_s if train_step_s is None else float(train_step_s)
+  seconds = (work.train_steps + work.finetune_steps) * step_s * batch
   seconds += work.forwards * rate.eval_forward_s * scale
   basis = (
       f"measured on {rate.machine}"
@@ -183,7 +242,39 @@ def estimate(work: Work, config) -> Estimate:
       else f"extrapolated from {rate.model} width {rate.width} on "
       f"{rate.machine}"
   )
+  if train_step_s is not None:
+    basis += f", {step_s:g} s per train step given"
   return Estimate(seconds=seconds, measured=measured, basis=basis)
+
+
+def world_items(config) -> list[WorkItem]:
+  """The synthetic worlds one run of `config` needs generated ("generated"
+  items, amount in hours of driving), keyed by what picks the world
+  (`workflows/provision.world_seed`): per-run training worlds by run seed,
+  the shared ones and the validation world by `data.synthetic_seed` alone.
+  An L5 dataset (data.source "l5") needs none."""
+  data = config.data
+  if data.source != "synthetic":
+    return []
+  train_world = (
+      ("per_run", int(data.synthetic_seed), int(config.seed))
+      if data.world_seeds == "per_run"
+      else ("shared", int(data.synthetic_seed))
+  )
+  val_world = (data.world_seeds, int(data.synthetic_seed))
+  return [
+      WorkItem(
+          "generated",
+          ("train", train_world, data.train_hours),
+          data.train_hours,
+      ),
+      WorkItem("generated", ("val", val_world, data.val_hours), data.val_hours),
+  ]
+
+
+def generation_seconds(hours: float) -> float:
+  """Seconds to generate `hours` of synthetic driving (`GENERATION_S_PER_HOUR`)."""
+  return hours * GENERATION_S_PER_HOUR
 
 
 def describe_seconds(seconds: float) -> str:
