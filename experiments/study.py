@@ -4,6 +4,8 @@ r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
   python -m experiments.study --workdir /tmp/study --dry_run     # what is left
   python -m experiments.study --workdir /tmp/study --rewrite_reports  # views only
   python -m experiments.study --workdir /tmp/study --plan sensor_mix   # issue 19
+  python -m experiments.study --workdir /tmp/e2 --plan second_edition \
+      --budget_hours 24 --dry_run        # issue 31: priority groups, what is cut
   python -m experiments.study --workdir /shared/study --launcher=slurm  # jobs
   python -m experiments.study --workdir /shared/study --status | --gather
 
@@ -15,18 +17,24 @@ published views and RESULTS/FINDINGS.md from the rows. --launcher=slurm makes
 every run a cluster job (runs sharing a trained model share a job; all parts
 share WORKDIR/models, so no model trains twice) and a gather job publishes
 each finished part (--gather does it by hand).
+
 """
 
 import os
 
+from absl import app
 from absl import flags
 from ml_collections import config_flags
 
 from avplan_jax import cli
+from avplan_jax.sweeps import budget
+from avplan_jax.sweeps import cost
 from avplan_jax.workflows import cluster
 from avplan_jax.workflows import study
+from avplan_jax.workflows import study_budget
 from configs import cluster as cluster_config
 from configs import presets
+from configs.sweeps import second_edition
 from configs.sweeps import study_plan
 
 _PRESET = flags.DEFINE_enum("preset", "study", presets.NAMES, "Scale preset.")
@@ -34,13 +42,39 @@ _PLAN = flags.DEFINE_enum(
     "plan",
     "study",
     sorted(study_plan.PLANS),
-    "Which parts: the six experiments (study) or the sensor-mix sweep.",
+    "Which parts: the six experiments (study), the sensor-mix sweep or the "
+    "study's second edition.",
+)
+_BUDGET = flags.DEFINE_float(
+    "budget_hours",
+    None,
+    "second_edition: keep whole priority groups, highest first, whose "
+    "estimated runs fit this many hours; cut the rest.",
+)
+_SCALE_HOURS = flags.DEFINE_float(
+    "scale_hours",
+    None,
+    "second_edition: training hours of every base model (default its SCALE).",
+)
+_SCALE_STEPS = flags.DEFINE_integer(
+    "scale_steps",
+    None,
+    "second_edition: SGD steps of every base model (default its SCALE).",
+)
+_TRAIN_STEP_S = flags.DEFINE_float(
+    "train_step_s",
+    cost.SECOND_EDITION_TRAIN_STEP_S,
+    "second_edition --budget_hours: seconds per SGD step the estimate uses.",
 )
 _WORKDIR = flags.DEFINE_string(
     "workdir", None, "Scratch folder (trained models, evaluations)."
 )
 _RESULTS = flags.DEFINE_string(
-    "results", "results", "Published rows, summaries and reports."
+    "results",
+    None,
+    "Published rows, summaries and reports (default the plan's, "
+    "study_plan.PLAN_RESULTS: results/, the second edition's "
+    "results/second_edition/).",
 )
 _HOURS = flags.DEFINE_float(
     "hours", float("inf"), "Start no part after this many hours."
@@ -75,12 +109,53 @@ _REWRITE = flags.DEFINE_bool(
 flags.mark_flags_as_required(["workdir"])
 
 
+def second_edition_parts():
+  """The second edition's parts (`configs/sweeps/second_edition.py`) at its
+  SCALE or --scale_hours / --scale_steps. With --budget_hours each priority
+  group is priced (`sweeps/cost.py`, train steps at --train_step_s) and whole
+  groups are kept, highest first, while the budget lasts (`sweeps/budget.py`):
+  the printed table says what is kept and what is cut, and only the kept
+  groups' parts are returned."""
+  scale = second_edition.Scale(
+      train_hours=_SCALE_HOURS.value or second_edition.SCALE.train_hours,
+      steps=_SCALE_STEPS.value or second_edition.SCALE.steps,
+  )
+  groups = second_edition.groups(_PRESET.value, scale)
+  if _BUDGET.value is None:
+    return [part for _, group in groups for part in group]
+  budget_s = _BUDGET.value * 3600
+  choices = budget.choose_groups(
+      study_budget.priced_groups(groups, _TRAIN_STEP_S.value), budget_s
+  )
+  provisional = " (provisional)" if scale == second_edition.SCALE else ""
+  print(
+      f"second edition at {scale.train_hours:g} h / {scale.steps} SGD steps"
+      f"{provisional}, seeds {list(second_edition.SEEDS)}, "
+      f"{_TRAIN_STEP_S.value:g} s per SGD step, budget {_BUDGET.value:g} h\n"
+  )
+  print(study_budget.budget_table(groups, choices, budget_s) + "\n")
+  return study_budget.kept_parts(groups, choices)
+
+
 def main(argv):
   del argv
-  plan_parts = study_plan.PLANS[_PLAN.value](_PRESET.value)
+  if _PLAN.value == "second_edition":
+    plan_parts = second_edition_parts()
+  elif any(
+      f is not None
+      for f in (_BUDGET.value, _SCALE_HOURS.value, _SCALE_STEPS.value)
+  ):
+    raise app.UsageError(
+        "--budget_hours, --scale_hours and --scale_steps apply to "
+        "--plan second_edition only"
+    )
+  else:
+    plan_parts = study_plan.PLANS[_PLAN.value](_PRESET.value)
+  results_root = os.path.abspath(
+      _RESULTS.value or study_plan.PLAN_RESULTS[_PLAN.value]
+  )
   if _REWRITE.value:
     names = sorted({part.name for part in plan_parts})
-    results_root = os.path.abspath(_RESULTS.value)
     for path in study.rewrite_published(results_root, names):
       print(f"rewrote {path}")
     page = study.write_findings_page(results_root, plan_parts)
@@ -88,7 +163,6 @@ def main(argv):
       print(f"rewrote {page}")
     return
   workdir = os.path.abspath(_WORKDIR.value)
-  results_root = os.path.abspath(_RESULTS.value)
   repository = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
   if _GATHER.value:
     study.gather(plan_parts, workdir, results_root, repository=repository)
@@ -114,8 +188,8 @@ def main(argv):
     return
   remaining = study.run_study(
       plan_parts,
-      os.path.abspath(_WORKDIR.value),
-      os.path.abspath(_RESULTS.value),
+      workdir,
+      results_root,
       hours=_HOURS.value,
       repository=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
       dry_run=_DRY_RUN.value,

@@ -11,9 +11,10 @@ other finding (`PROBE_CELLS`): agent influence, the noisiest geometric cell and
 quantity vs quality (the most expensive: its 10x cells train on ten times the
 data); then the rest of the grid and of each sweep.
 
-`PLANS` names the plans `experiments.study --plan` runs: the study, and the
+`PLANS` names the plans `experiments.study --plan` runs: the study, the
 sensor-mix sweep that builds on it (`sensor_mix_parts`, issue 19), run the
-same way into results/sensor_mix/.
+same way into results/sensor_mix/, and the study's second edition
+(`second_edition.py`, issue 31), published under `PLAN_RESULTS`' folder.
 """
 
 from avplan_jax.sweeps import parts as study
@@ -24,6 +25,7 @@ from configs.sweeps import (
     quality_grid,
     quantity_quality,
     range_fov_name,
+    second_edition,
     sensor_mix,
 )
 
@@ -128,4 +130,15 @@ def sensor_mix_parts(preset="study"):
   return study.parts_of("sensor_mix", sensor_mix.get_config(preset))
 
 
-PLANS = {"study": parts, "sensor_mix": sensor_mix_parts}
+PLANS = {
+    "study": parts,
+    "sensor_mix": sensor_mix_parts,
+    "second_edition": second_edition.parts,
+}
+# Where each plan publishes (`experiments.study --results` by default): the
+# second edition beside the first, whose rows share its cell names.
+PLAN_RESULTS = {
+    "study": "results",
+    "sensor_mix": "results",
+    "second_edition": second_edition.RESULTS,
+}

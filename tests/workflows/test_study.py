@@ -348,17 +348,20 @@ def test_every_committed_study_row_is_sound_and_todays_are_their_runs_rows():
   # Guards the published study against a change of a default (the loader,
   # a solver) that would silently orphan its rows of today's edition: the
   # next sitting would redo them, or mix two experiments in one sweep.
+  # Each plan's rows are checked where it publishes (the second edition's
+  # beside the first's, under the same cell names).
   by_folder = {}
-  plans = study_plan.PLANS.values()
-  for part in [part for make in plans for part in make("study")]:
-    for run in study.part_runs(part):
-      by_folder.setdefault(part.name, {})[run.name] = run
+  for name, make in study_plan.PLANS.items():
+    for part in make("study"):
+      folder = os.path.join(study_plan.PLAN_RESULTS[name], part.name)
+      for run in study.part_runs(part):
+        by_folder.setdefault(folder, {})[run.name] = run
   rows = 0
   for folder, runs in by_folder.items():
-    rows_dir = os.path.join(REPOSITORY, "results", folder, "results")
+    rows_dir = os.path.join(REPOSITORY, folder, "results")
     problems, _ = _published_row_problems(rows_dir, runs)
-    assert problems == [], f"results/{folder}"
-    rows += len(results.read_rows(os.path.join(REPOSITORY, "results", folder)))
+    assert problems == [], folder
+    rows += len(results.read_rows(os.path.join(REPOSITORY, folder)))
   assert rows > 0, "no committed study rows found under results/"
 
 

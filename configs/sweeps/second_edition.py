@@ -1,0 +1,183 @@
+r"""The study's second edition (issue 31 §2): one scale, 5 seeds, priority groups.
+
+  python -m experiments.study --plan second_edition --workdir /tmp/e2 \
+      --budget_hours 24 --dry_run        # what runs, what is cut, how long
+
+The first edition's six experiments (`study_plan.parts`) with: one scale for
+every cell, `SCALE` (training hours and SGD steps, epochs set so
+`train.max_steps` binds, as in `learning_curve.py`), which the learning curves'
+verdict sets; `SEEDS` (5) for every cell, each run seed on its own training
+world (`data.world_seeds="per_run"`); log replay as the closed-loop
+definition; the second edition's verdict criteria (`CRITERIA_EDITION`);
+quantity vs quality both ways (`quantity_quality.py`: equal epochs, so 10x
+data gets 10x steps, and equal steps); fine-tuned twins at the paper's ratio
+(a tenth of the training set, 2 epochs, lr / 10: `configs/base.py`).
+
+Cells come in the issue's priority groups (`PRIORITY`, highest first), so a
+budget that cannot hold them all cuts whole groups, never seeds
+(`avplan_jax/sweeps/budget.py`). Rows go under `RESULTS`, beside the first
+edition's (results/<sweep>/), whose rows share these cell names.
+"""
+
+from typing import NamedTuple
+
+from avplan_jax.config_overrides import apply_overrides
+from avplan_jax.sweeps import parts as study
+from configs import presets
+from configs.sweeps import (
+    geometric,
+    influence,
+    make_sweep,
+    quality_grid,
+    quantity_quality,
+    range_fov_name,
+)
+
+
+class Scale(NamedTuple):
+  """Training-data size and SGD steps of every base model of the edition."""
+
+  train_hours: float
+  steps: int
+
+
+# PROVISIONAL until the learning curves decide (results/learning_curve/): the
+# best candidate so far. At 1 h of AV-grade data, 1200 steps gave val ADE 1.18
+# and 1.23 m (2 seeds) and 4800 steps 1.02 m (1 seed), so the rule (smallest
+# budget within 5 % of the best tried, the best tried >= 4x larger) has no
+# verdict for 1 h yet; 2 h x 4800 steps is running. Replace with the rule's
+# (hours, steps) before any row of this edition is made.
+SCALE = Scale(train_hours=1.0, steps=1200)
+# Enough epochs that `train.max_steps` always binds (1 h at the study preset's
+# frame stride and batch is ~375 steps per epoch; 0.25 h ~93).
+EPOCHS = 1000
+SEEDS = (0, 1, 2, 3, 4)
+# The verdict criteria of this edition (`avplan_jax/sweeps/findings.py`),
+# fixed here so a later edition of the criteria does not change these rows.
+CRITERIA_EDITION = 2
+RESULTS = "results/second_edition"
+BASE_PRESET = "study"
+
+# The priority groups, highest first (issue 31, "Budget and order"): a budget
+# cuts the last first.
+PRIORITY = (
+    "range_fov",  # the grid's full-range row and 360-deg column
+    "quantity_quality",  # both protocols, with their fine-tuned twins
+    "finetune",  # the fine-tuned twins of the range_fov cells
+    "geometric",
+    "influence",
+    "grid_rest",  # the other grid cells, each with its fine-tuned twin
+)
+
+
+def base_config(preset=BASE_PRESET, scale=SCALE):
+  """The preset's config at `scale`, with the edition's data and closed loop."""
+  return apply_overrides(
+      presets.get(preset),
+      {
+          "data.train_hours": float(scale.train_hours),
+          "train.epochs": EPOCHS,
+          "train.max_steps": int(scale.steps),
+          "data.world_seeds": "per_run",
+          "eval.closed_loop_agents": "log_replay",
+      },
+      f"second edition at {scale.train_hours:g} h / {scale.steps} steps",
+  )
+
+
+def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
+  """{sweep name: its locked sweep config} of the edition at `scale`."""
+  base = base_config(preset, scale)
+
+  def sweep(name, cells, report):
+    return make_sweep(
+        preset,
+        name,
+        cells,
+        seeds=SEEDS,
+        report=report,
+        criteria_edition=CRITERIA_EDITION,
+        base=base,
+    )
+
+  return {
+      "quality_grid": sweep(
+          "quality_grid", quality_grid.cells(), ("range", "fov")
+      ),
+      "finetune_grid": sweep(
+          "finetune_grid", quality_grid.cells(finetune=True), ("finetune",)
+      ),
+      "geometric": sweep("geometric", geometric.cells(), ("geometry",)),
+      "influence": sweep("influence", influence.cells(), ("influence",)),
+      "quantity_quality": sweep(
+          "quantity_quality", quantity_quality.cells(base), ("quantity",)
+      ),
+  }
+
+
+def range_fov_cells() -> list[str]:
+  """The grid's full-range row and 360-deg column (the cells the range, FoV
+  and fine-tuning checks compare along), AV-grade first."""
+  full = float("inf")
+  on_axes = [
+      (r, f)
+      for r in quality_grid.RANGES_M
+      for f in quality_grid.FOVS_DEG
+      if r == full or f == 360.0
+  ]
+  on_axes.sort(key=lambda cell: cell != (full, 360.0))
+  return [range_fov_name(r, f) for r, f in on_axes]
+
+
+def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
+  """[(group name, its `Part`s)] in `PRIORITY` order.
+
+  The fine-tuned twins of the range_fov cells sit in their own group, in the
+  grid's workdir (quality_grid), after the groups above them: they fine-tune
+  the base models range_fov trained there, so a sitting that runs them must
+  use the same --workdir (or the bases train again).
+  """
+  made = sweeps(preset, scale)
+  grid, tuned = made["quality_grid"], made["finetune_grid"]
+  first = range_fov_cells()
+  rest = [
+      range_fov_name(r, f)
+      for r in quality_grid.RANGES_M
+      for f in quality_grid.FOVS_DEG
+      if range_fov_name(r, f) not in first
+  ]
+  quantity = made["quantity_quality"]
+  names = [c["name"] for c in quantity.sweep.cells]
+  # A fine-tuned 10x cell with its base cell: they share the trained model.
+  quantity_cells = [
+      [n] + ([n + "_ft"] if n + "_ft" in names else [])
+      for n in names
+      if not n.endswith("_ft")
+  ]
+  by_name = {
+      "range_fov": [
+          study.Part("quality_grid", (study.Step(grid, (n,)),)) for n in first
+      ],
+      "quantity_quality": study.parts_of(
+          "quantity_quality", quantity, quantity_cells
+      ),
+      "finetune": [
+          study.Part("quality_grid", (study.Step(tuned, (n + "_ft",)),))
+          for n in first
+      ],
+      "geometric": study.parts_of("geometric", made["geometric"]),
+      "influence": study.parts_of("influence", made["influence"]),
+      "grid_rest": [
+          study.Part(
+              "quality_grid",
+              (study.Step(grid, (n,)), study.Step(tuned, (n + "_ft",))),
+          )
+          for n in rest
+      ],
+  }
+  return [(name, by_name[name]) for name in PRIORITY]
+
+
+def parts(preset=BASE_PRESET, scale=SCALE) -> list:
+  """The edition's parts in running order: the groups in `PRIORITY` order."""
+  return [part for _, group in groups(preset, scale) for part in group]
