@@ -114,15 +114,16 @@ def second_edition_parts():
   SCALE or --scale_hours / --scale_steps. With --budget_hours each priority
   group is priced (`sweeps/cost.py`, train steps at --train_step_s) and whole
   groups are kept, highest first, while the budget lasts (`sweeps/budget.py`):
-  the printed table says what is kept and what is cut, and only the kept
-  groups' parts are returned."""
+  the printed table says what is kept and what is cut. Returns (the parts
+  to run: the kept groups', every part of the plan)."""
   scale = second_edition.Scale(
       train_hours=_SCALE_HOURS.value or second_edition.SCALE.train_hours,
       steps=_SCALE_STEPS.value or second_edition.SCALE.steps,
   )
   groups = second_edition.groups(_PRESET.value, scale)
+  every = [part for _, group in groups for part in group]
   if _BUDGET.value is None:
-    return [part for _, group in groups for part in group]
+    return every, every
   budget_s = _BUDGET.value * 3600
   choices = budget.choose_groups(
       study_budget.priced_groups(groups, _TRAIN_STEP_S.value), budget_s
@@ -134,13 +135,13 @@ def second_edition_parts():
       f"{_TRAIN_STEP_S.value:g} s per SGD step, budget {_BUDGET.value:g} h\n"
   )
   print(study_budget.budget_table(groups, choices, budget_s) + "\n")
-  return study_budget.kept_parts(groups, choices)
+  return study_budget.kept_parts(groups, choices), every
 
 
 def main(argv):
   del argv
   if _PLAN.value == "second_edition":
-    plan_parts = second_edition_parts()
+    plan_parts, whole_plan = second_edition_parts()
   elif any(
       f is not None
       for f in (_BUDGET.value, _SCALE_HOURS.value, _SCALE_STEPS.value)
@@ -150,22 +151,28 @@ def main(argv):
         "--plan second_edition only"
     )
   else:
-    plan_parts = study_plan.PLANS[_PLAN.value](_PRESET.value)
+    plan_parts = whole_plan = study_plan.PLANS[_PLAN.value](_PRESET.value)
   results_root = os.path.abspath(
       _RESULTS.value or study_plan.PLAN_RESULTS[_PLAN.value]
   )
   if _REWRITE.value:
-    names = sorted({part.name for part in plan_parts})
+    names = sorted({part.name for part in whole_plan})
     for path in study.rewrite_published(results_root, names):
       print(f"rewrote {path}")
-    page = study.write_findings_page(results_root, plan_parts)
+    page = study.write_findings_page(results_root, whole_plan)
     if page:
       print(f"rewrote {page}")
     return
   workdir = os.path.abspath(_WORKDIR.value)
   repository = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
   if _GATHER.value:
-    study.gather(plan_parts, workdir, results_root, repository=repository)
+    study.gather(
+        plan_parts,
+        workdir,
+        results_root,
+        repository=repository,
+        plan_parts=whole_plan,
+    )
     return
   if _STATUS.value or _LAUNCHER.value == "slurm":
     jobs = cluster.study_jobs(
@@ -191,8 +198,9 @@ def main(argv):
       workdir,
       results_root,
       hours=_HOURS.value,
-      repository=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+      repository=repository,
       dry_run=_DRY_RUN.value,
+      plan_parts=whole_plan,
   )
   print(
       f"\n{len(remaining)} parts left" if remaining else "\nthe study is done"

@@ -32,7 +32,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 
 from avplan_jax.evaluation import report
@@ -291,13 +291,16 @@ def run_study(
     run_sweep: Callable = runner.run_sweep,
     clock: Callable[[], float] = time.time,
     say: Callable[[str], None] = print,
+    plan_parts: Optional[Sequence[parts_lib.Part]] = None,
 ) -> list[parts_lib.Part]:
   """Runs the parts in order until all are done or `hours` have passed.
 
   A part starts only while the budget lasts (one in flight is finished, not
   cut), and parts whose rows are all published are skipped. With dry_run,
   lists each part as done or with its pending run count, runs nothing and
-  writes nothing.
+  writes nothing. `plan_parts`: the whole plan the findings page counts runs
+  against (default `parts`; a plan cut to a budget runs fewer, and the page
+  then says which runs are missing).
 
   Returns:
     The parts still pending afterwards.
@@ -350,7 +353,9 @@ def run_study(
               "wall_s": round(clock() - started, 1),
           },
       )
-      write_findings_page(results_root, parts)
+      write_findings_page(
+          results_root, parts if plan_parts is None else plan_parts
+      )
       if pending_runs(part, scratch):
         remaining.append(part)
     return remaining
@@ -363,11 +368,12 @@ def gather(
     *,
     repository: str = ".",
     say: Callable[[str], None] = print,
+    plan_parts: Optional[Sequence[parts_lib.Part]] = None,
 ) -> list[str]:
   """Publishes every part whose runs all have their rows in the scratch
   workdir (made by cluster jobs), with its summary, report and parts.csv
-  line, then the findings page; runs nothing. Returns the parts' names that
-  still miss rows (each also said)."""
+  line, then the findings page (of `plan_parts`, as in `run_study`); runs
+  nothing. Returns the parts' names that still miss rows (each also said)."""
   commit = source_commit(repository)
   incomplete = []
   for index, part in enumerate(parts):
@@ -402,7 +408,7 @@ def gather(
         },
     )
     say(f"[study] part {index} gathered {part.label} ({len(new)} new rows)")
-  write_findings_page(results_root, parts)
+  write_findings_page(results_root, parts if plan_parts is None else plan_parts)
   return incomplete
 
 

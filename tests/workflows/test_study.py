@@ -410,3 +410,32 @@ def test_the_sensor_mix_plan_runs_each_cell_of_its_sweep_once():
   ]
   assert cells == expected  # one part per cell, in the sweep's order
   assert study_plan.PLANS["study"] is study_plan.parts
+
+
+def test_the_findings_page_counts_the_whole_plan_when_fewer_parts_run(
+    tmp_path, monkeypatch
+):
+  # A plan cut to a budget runs some of its parts; the page must still count
+  # the runs of the whole plan, so it says the cut ones are missing.
+  pages = []
+  monkeypatch.setattr(
+      study, "write_findings_page", lambda root, plan: pages.append(plan)
+  )
+  every = parts.parts_of("toy", _sweep())
+  study.run_study(
+      every[:1],
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+      plan_parts=every,
+  )
+  assert pages == [every]
+  study.gather(
+      every[:1],
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      say=lambda _: None,
+      plan_parts=every,
+  )
+  assert pages == [every, every]
