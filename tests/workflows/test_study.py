@@ -348,17 +348,20 @@ def test_every_committed_study_row_is_sound_and_todays_are_their_runs_rows():
   # Guards the published study against a change of a default (the loader,
   # a solver) that would silently orphan its rows of today's edition: the
   # next sitting would redo them, or mix two experiments in one sweep.
+  # Each plan's rows are checked where it publishes (the second edition's
+  # beside the first's, under the same cell names).
   by_folder = {}
-  plans = study_plan.PLANS.values()
-  for part in [part for make in plans for part in make("study")]:
-    for run in study.part_runs(part):
-      by_folder.setdefault(part.name, {})[run.name] = run
+  for name, make in study_plan.PLANS.items():
+    for part in make("study"):
+      folder = os.path.join(study_plan.PLAN_RESULTS[name], part.name)
+      for run in study.part_runs(part):
+        by_folder.setdefault(folder, {})[run.name] = run
   rows = 0
   for folder, runs in by_folder.items():
-    rows_dir = os.path.join(REPOSITORY, "results", folder, "results")
+    rows_dir = os.path.join(REPOSITORY, folder, "results")
     problems, _ = _published_row_problems(rows_dir, runs)
-    assert problems == [], f"results/{folder}"
-    rows += len(results.read_rows(os.path.join(REPOSITORY, "results", folder)))
+    assert problems == [], folder
+    rows += len(results.read_rows(os.path.join(REPOSITORY, folder)))
   assert rows > 0, "no committed study rows found under results/"
 
 
@@ -407,3 +410,32 @@ def test_the_sensor_mix_plan_runs_each_cell_of_its_sweep_once():
   ]
   assert cells == expected  # one part per cell, in the sweep's order
   assert study_plan.PLANS["study"] is study_plan.parts
+
+
+def test_the_findings_page_counts_the_whole_plan_when_fewer_parts_run(
+    tmp_path, monkeypatch
+):
+  # A plan cut to a budget runs some of its parts; the page must still count
+  # the runs of the whole plan, so it says the cut ones are missing.
+  pages = []
+  monkeypatch.setattr(
+      study, "write_findings_page", lambda root, plan: pages.append(plan)
+  )
+  every = parts.parts_of("toy", _sweep())
+  study.run_study(
+      every[:1],
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=_fake_run_sweep([]),
+      say=lambda _: None,
+      plan_parts=every,
+  )
+  assert pages == [every]
+  study.gather(
+      every[:1],
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      say=lambda _: None,
+      plan_parts=every,
+  )
+  assert pages == [every, every]
