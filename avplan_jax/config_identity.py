@@ -37,6 +37,10 @@ FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 # before the field existed still belongs to the config.
 NEUTRAL_FIELDS = {
     "data.loader": "builtin",
+    # Rows and runs made before the field were made on worlds of generator
+    # version 4 (the second edition's first learning curves) or earlier (the
+    # first edition's): both are told apart from version 5 on by it.
+    "data.synthetic_generator_version": 4,
     "data.loader_workers": 0,
     "data.world_seeds": "shared",
     "eval.open_loop_frame_stride": 1,
@@ -63,6 +67,14 @@ BOOKKEEPING_FIELDS = (
     "train.checkpoint_every_steps",
     "train.keep_checkpoints",
 )
+
+
+# The version of the synthetic world generator whose worlds a run trains and
+# is evaluated on (`synthetic.dataset.generate.GENERATOR_VERSION`): another
+# version makes other scenes from the same seeds, so it is part of a run's
+# identity. A run on given (L5) scenes uses no generator: for it the field is
+# left out, whatever its value.
+GENERATOR_FIELD = "data.synthetic_generator_version"
 
 
 def _without(tree: dict, dotted: str, only_if=lambda value: True) -> None:
@@ -104,13 +116,20 @@ def stable_hash(payload) -> str:
 
 def canonical(tree: Mapping) -> dict:
   """The config dict as its identity sees it: without the `NEUTRAL_FIELDS` at
-  their neutral value, and without the sensor fleet (`degrade.fleet`, added
+  their neutral value, without the `GENERATOR_FIELD` of a run on L5 scenes,
+  and without the sensor fleet (`degrade.fleet`, added
   after results were published) while it names no profile, or its unused
   profile slots, since neither changes what a run computes. So a default
   config hashes and compares as it did before these fields existed, and
   published rows stay its own.
   """
   out = without_neutral(tree)
+  data = out.get("data")
+  if (
+      isinstance(data, Mapping)
+      and data.get("source", "synthetic") != "synthetic"
+  ):
+    _without(out, GENERATOR_FIELD)
   degrade = out.get("degrade")
   if not isinstance(degrade, Mapping) or "fleet" not in degrade:
     return out

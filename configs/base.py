@@ -71,6 +71,12 @@ def get_config() -> ml_collections.ConfigDict:
   config.data.val_hours = 0.05
   # Seed of the synthetic worlds (city map and traffic); see data.world_seeds.
   config.data.synthetic_seed = 0
+  # The synthetic world generator's version the run's worlds are made by: the
+  # code's own (`synthetic/dataset/generate.GENERATOR_VERSION`, 5: track ids
+  # churn as in the real L5 scene), the only one it can make. Recorded in rows
+  # and part of a run's identity, so rows and runs on older worlds are told
+  # apart (config_identity.GENERATOR_FIELD); unused for L5 scenes.
+  config.data.synthetic_generator_version = 5
   # "shared": every run seed trains on the world of synthetic_seed and
   # validates on synthetic_seed + 1 (the first edition's rows). "per_run": each
   # run seed trains on its own world, so intervals over seeds include dataset

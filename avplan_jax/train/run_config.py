@@ -100,14 +100,36 @@ def identity_sections(finetune: bool) -> tuple[str, ...]:
   )
 
 
+def generator_change(
+    saved: ml_collections.ConfigDict, config: ml_collections.ConfigDict
+) -> str | None:
+  """How the synthetic worlds of a saved run and of `config` differ in
+  generator version ("trained on synthetic worlds of generator version 4
+  (...), this run's are version 5"), or None when they do not, or when
+  either trains on L5 scenes (no generator)."""
+  if saved.data.source != "synthetic" or config.data.source != "synthetic":
+    return None
+  field = config_identity.GENERATOR_FIELD
+  then = saved.data.synthetic_generator_version
+  now = config.data.synthetic_generator_version
+  if then == now:
+    return None
+  return (
+      f"trained on synthetic worlds of generator version {then} ({field}), "
+      f"this run's are version {now}"
+  )
+
+
 def check_workdir(
     config: ml_collections.ConfigDict, workdir: str, finetune: bool = False
 ) -> None:
   """Passes if `workdir` is new, or holds a run of this config (to resume).
 
   Raises:
-    WorkdirConfigError: the saved config differs in a field that shapes the
-      weights (naming each such field with both values), the saved config is
+    WorkdirConfigError: the saved run trained on synthetic worlds of another
+      generator version (`generator_change`), the saved config differs in a
+      field that shapes the weights (naming each such field with both
+      values), the saved config is
       unreadable, or there are checkpoints but no config.json.
   """
   workdir = os.path.abspath(workdir)
@@ -128,6 +150,9 @@ def check_workdir(
     saved = load_run_config(workdir)
   except (FileNotFoundError, ValueError) as e:
     raise WorkdirConfigError(f"{e}; {hint}") from e
+  moved = generator_change(saved, config)
+  if moved:
+    raise WorkdirConfigError(f"{workdir} holds a run {moved}; {hint}")
   names = identity_sections(finetune)
   found = config_identity.differences(
       config_identity.sections(saved, names),

@@ -166,6 +166,31 @@ def check_disk_space(config) -> None:
     )
 
 
+def code_generator_version() -> int:
+  """The synthetic generator version this code makes worlds of."""
+  from avplan_jax.synthetic.dataset import generate  # heavy; only for synthetic sources
+
+  return int(generate.GENERATOR_VERSION)
+
+
+def check_generator_version(config) -> None:
+  """Raises ValueError, in one line, when a synthetic config asks for worlds
+  of a generator version this code does not make (a config or row of older
+  code: `config.data.synthetic_generator_version`)."""
+  if config.data.source != "synthetic":
+    return
+  asked, made = (
+      int(config.data.synthetic_generator_version),
+      code_generator_version(),
+  )
+  if asked != made:
+    raise ValueError(
+        f"config.data.synthetic_generator_version={asked}, but this code makes "
+        f"synthetic worlds of generator version {made} only: set it to {made} "
+        "(a run of another world) or run the code that made the older rows"
+    )
+
+
 def dataset_path(config, split: str) -> str:
   """Path of the L5-layout dataset of `split`; generates synthetic data if needed.
 
@@ -187,6 +212,7 @@ def dataset_path(config, split: str) -> str:
     raise ValueError(
         f"config.data.source={data.source!r}: expected 'synthetic' " f"or 'l5'"
     )
+  check_generator_version(config)
   hours, seed = _split_hours(data, split), world_seed(config, split)
   out = synthetic_dir(config, split)
   # Both splits and their records, before the first is generated.

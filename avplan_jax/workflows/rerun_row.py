@@ -26,6 +26,7 @@ from avplan_jax import config_identity
 from avplan_jax import config_overrides
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
+from avplan_jax.workflows import provision
 from avplan_jax.workflows import run_environment
 from avplan_jax.workflows import study
 from avplan_jax.workflows import sweep_runner as runner
@@ -64,6 +65,32 @@ def row_config(
     fields["data.root"] = str(data_root)
   return config_overrides.apply_overrides(
       base.get_config(), fields, where=f"row {row.get('run')}"
+  )
+
+
+def on_todays_generator(
+    config: ml_collections.ConfigDict,
+) -> tuple[ml_collections.ConfigDict, Optional[str]]:
+  """`config` on the synthetic worlds this code makes, and a note saying so
+  where the row's were of another generator version (None where they were
+  the same, or the row used L5 scenes): the older worlds cannot be made
+  again, so the rerun runs on today's and its numbers are expected to differ.
+  """
+  if config.data.source != "synthetic":
+    return config, None
+  then, now = (
+      int(config.data.synthetic_generator_version),
+      provision.code_generator_version(),
+  )
+  if then == now:
+    return config, None
+  config = config_overrides.apply_overrides(
+      config, {config_identity.GENERATOR_FIELD: now}, where="rerun"
+  )
+  return config, (
+      f"row made on synthetic worlds of generator version {then}, this code "
+      f"makes version {now} only: rerun on version {now}'s, so its numbers "
+      "are expected to differ"
   )
 
 
@@ -180,7 +207,7 @@ def rerun(row: Mapping, workdir: str, data_root: Optional[str] = None) -> dict:
   """Runs the row's (cell, seed) from its recorded config in `workdir` (a
   scratch folder: nothing is reused from the row's own sweep) and returns
   the new row."""
-  config = row_config(row, data_root)
+  config, _ = on_todays_generator(row_config(row, data_root))
   run = plan.Run(cell=row["cell"], seed=int(row["seed"]), config=config)
   return runner.execute(run, workdir, row.get("sweep") or "rerun")
 
@@ -242,8 +269,10 @@ def check_row(
   problems = results.integrity_problems(row, os.path.basename(row_path))
   if problems:
     raise ValueError("; ".join(problems))
-  config_hash_now = config_identity.config_hash(row_config(row, data_root))
-  notes = provenance_notes(
+  config = row_config(row, data_root)
+  config_hash_now = config_identity.config_hash(config)
+  _, generator_note = on_todays_generator(config)
+  notes = ([generator_note] if generator_note else []) + provenance_notes(
       row,
       recorded_commit(row_path, row["cell"]),
       study.source_commit(repository),

@@ -134,3 +134,29 @@ def test_shared_world_seeds_are_the_identity_of_a_config_without_them():
   assert config_identity.config_hash(config) == before
   config["data"]["world_seeds"] = "per_run"
   assert config_identity.config_hash(config) != before
+
+
+def test_committed_rows_keep_their_hashes_as_rows_of_generator_version_4():
+  # Every committed row was made before `data.synthetic_generator_version`
+  # existed, on worlds of version 4 or earlier: absent, the field is its
+  # neutral 4, so first-edition rows keep the hashes they were given and the
+  # second edition's learning-curve rows the hash today's rules give them;
+  # a version-5 config of the same fields is another run.
+  folder = pathlib.Path(__file__).parents[2] / "results"
+  paths = sorted(folder.glob("**/results/*.json"))
+  assert paths
+  editions = set()
+  for path in paths:
+    row = json.loads(path.read_text(encoding="utf-8"))
+    editions.add(results.row_edition(row))
+    assert results.integrity_problems(row, path.name) == [], path
+    assert "synthetic_generator_version" not in row["config"]["data"], path
+    if results.row_edition(row) == results.EDITION:
+      assert config_identity.config_hash(row["config"]) == row["config_hash"]
+    before = config_identity.config_hash(row["config"])
+    config = json.loads(json.dumps(row["config"]))
+    config["data"]["synthetic_generator_version"] = 4
+    assert config_identity.config_hash(config) == before, path
+    config["data"]["synthetic_generator_version"] = 5
+    assert config_identity.config_hash(config) != before, path
+  assert editions == {results.FIRST_EDITION, results.EDITION}
