@@ -28,14 +28,26 @@ from avplan_jax.sweeps import plan
 
 # What a run can be, as `--status` lists it.
 DONE = "done"
+# Its row exists but was made by another config: most often the same sweep
+# submitted with --config overrides this command was not given.
+OTHER_CONFIG = "other config"
 PENDING = "pending"  # submitted, waiting in the queue
 RUNNING = "running"
 INTERRUPTED = "interrupted"
 FAILED = "failed"
 NOT_SUBMITTED = "not submitted"
-STATES = (DONE, PENDING, RUNNING, INTERRUPTED, FAILED, NOT_SUBMITTED)
-# States a rerun submits again.
-RESUBMIT = (INTERRUPTED, FAILED, NOT_SUBMITTED)
+STATES = (
+    DONE,
+    OTHER_CONFIG,
+    PENDING,
+    RUNNING,
+    INTERRUPTED,
+    FAILED,
+    NOT_SUBMITTED,
+)
+# States a rerun submits again (a row of another config is remade, as a
+# local run remakes it).
+RESUBMIT = (OTHER_CONFIG, INTERRUPTED, FAILED, NOT_SUBMITTED)
 
 # SLURM's words for jobs that have ended, which squeue keeps listing for a
 # few minutes (MinJobAge). A job the scheduler stopped (scancel, its time
@@ -130,6 +142,7 @@ def run_state(
     has_row: bool,
     record: Optional[JobRecord],
     queue_state: Optional[str],
+    other_row: bool = False,
 ) -> str:
   """The `--status` state of one run (one of `STATES`).
 
@@ -139,11 +152,15 @@ def run_state(
     queue_state: the scheduler's word for the record's job id ("PENDING",
       "RUNNING", ... as squeue says), None when the scheduler no longer
       lists it.
+    other_row: where the run's row should be lies a row made by another
+      config. Its run is `OTHER_CONFIG` when no job of it is known or its
+      last job ended well: that job made the row, under settings this
+      status was not given (a job that ended otherwise keeps its state).
   """
   if has_row:
     return DONE
   if record is None:
-    return NOT_SUBMITTED
+    return OTHER_CONFIG if other_row else NOT_SUBMITTED
   if record.state in (INTERRUPTED, FAILED):
     return record.state
   if queue_state is not None:
@@ -154,16 +171,24 @@ def run_state(
       return FAILED
     if word not in ENDED:
       return PENDING if word == "PENDING" else RUNNING
+  if record.state == DONE and other_row:
+    return OTHER_CONFIG
   # Gone from the queue without a row: killed without a word (SIGKILL, a
-  # lost node) or done with a row of another config.
+  # lost node), or done without leaving one.
   return FAILED
 
 
-def status_line(job_run: JobRun, state: str, record, width: int = 48) -> str:
-  """'quality_grid/range_20m_fov_70__seed0   running   123_4   LOG'."""
+def status_line(
+    job_run: JobRun, state: str, record, width: int = 48, note: str = ""
+) -> str:
+  """'quality_grid/range_20m_fov_70__seed0   running   123_4   LOG', and
+  under it a failed job's error or, for `OTHER_CONFIG`, `note` (the fields
+  in which the row's config differs)."""
   job_id = record.job_id if record else "-"
   log = record.log if record and record.log else "-"
   line = f"{job_run.label:{width}s} {state:13s} {job_id:>10s}  {log}"
   if record and record.error and state == FAILED:
     line += f"\n{'':{width}s}   {record.error}"
+  if note and state == OTHER_CONFIG:
+    line += f"\n{'':{width}s}   {note}"
   return line

@@ -31,6 +31,7 @@ from typing import Callable, Optional, Sequence
 
 import ml_collections
 
+from avplan_jax import config_identity
 from avplan_jax.evaluation import report
 from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import jobs as jobs_lib
@@ -297,6 +298,18 @@ class RunStatus:
   job_run: jobs_lib.JobRun
   state: str
   record: Optional[jobs_lib.JobRecord]
+  note: str = ""  # of an `OTHER_CONFIG` run: how its row's config differs
+
+
+def other_config_note(found: list) -> str:
+  """The line under a run whose row another config made: the fields that
+  differ (`sweep_runner.row_differences`) and what to do."""
+  return (
+      "row of another config ("
+      + config_identity.describe_differences(found, "row", "asked", 3)
+      + "): give --status the sweep's --config overrides, or rerun to "
+      "remake it"
+  )
 
 
 def statuses(
@@ -319,8 +332,16 @@ def statuses(
     record = _settle(record_path(root, job), record, queue_state)
     for job_run in job.runs:
       has_row = runner.finished_row(job_run.workdir, job_run.run) is not None
-      state = jobs_lib.run_state(has_row, record, queue_state)
-      found.append(RunStatus(job, job_run, state, record))
+      other = (
+          None
+          if has_row
+          else runner.other_config_row(job_run.workdir, job_run.run)
+      )
+      state = jobs_lib.run_state(
+          has_row, record, queue_state, other is not None
+      )
+      note = other_config_note(other) if other else ""
+      found.append(RunStatus(job, job_run, state, record, note))
   return found
 
 
@@ -350,7 +371,10 @@ def _settle(path: str, record, queue_state: Optional[str]):
 
 def status_table(found: Sequence[RunStatus]) -> str:
   """One line per run and a count per state."""
-  lines = [jobs_lib.status_line(s.job_run, s.state, s.record) for s in found]
+  lines = [
+      jobs_lib.status_line(s.job_run, s.state, s.record, note=s.note)
+      for s in found
+  ]
   counts = {}
   for s in found:
     counts[s.state] = counts.get(s.state, 0) + 1

@@ -360,16 +360,25 @@ def select_runs(
   ]
 
 
+def other_config_row(workdir: str, run: plan.Run) -> Optional[list]:
+  """`row_differences` of the row in the run's place in results/ when
+  another config (or edition) made it; None when there is no row there, or
+  when it is the run's own."""
+  path = results.result_path(workdir, run.name)
+  if not os.path.exists(path):
+    return None
+  with open(path) as f:
+    return row_differences(json.load(f), run) or None
+
+
 def _state(run: plan.Run, workdir: str) -> tuple[str, str]:
   """("done" | "todo" | "redo", why): "redo" when the row on disk was made by
   another config, why naming the fields that differ."""
   if finished_row(workdir, run) is not None:
     return "done", ""
-  path = results.result_path(workdir, run.name)
-  if not os.path.exists(path):
+  found = other_config_row(workdir, run)
+  if found is None:
     return "todo", ""
-  with open(path) as f:
-    found = row_differences(json.load(f), run)
   return "redo", (
       "  (row made by another config or edition: "
       + config_identity.describe_differences(found, "row", "now", 3)

@@ -13,6 +13,9 @@ import time
 
 import pytest
 
+from avplan_jax import config_identity
+from avplan_jax.config_overrides import apply_overrides
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import jobs as jobs_lib
 from avplan_jax.sweeps import plan
@@ -103,6 +106,60 @@ def test_the_study_trains_each_model_once():
 )
 def test_run_state(has_row, record, queue_state, expected):
   assert jobs_lib.run_state(has_row, record, queue_state) == expected
+
+
+@pytest.mark.parametrize(
+    "record, queue_state, expected",
+    [
+        (None, None, "other config"),  # a local run made it
+        (jobs_lib.JobRecord("done", "7_0"), None, "other config"),
+        (jobs_lib.JobRecord("done", "7_0"), "COMPLETED", "other config"),
+        # A job still at work, or one that ended badly, says so.
+        (jobs_lib.JobRecord("running", "7_0"), "RUNNING", "running"),
+        (jobs_lib.JobRecord("failed", "7_0"), None, "failed"),
+        (jobs_lib.JobRecord("running", "7_0"), None, "failed"),
+    ],
+)
+def test_run_state_of_a_row_made_by_another_config(
+    record, queue_state, expected
+):
+  assert jobs_lib.run_state(False, record, queue_state, True) == expected
+
+
+def test_status_without_the_submits_overrides_names_them(tmp_path):
+  # Issue 34: --status run without the --config overrides of the submit
+  # listed every finished run as failed.
+  submitted = apply_overrides(
+      tiny_sweep(tmp_path, cells=[cell("av_grade")]), {"train.epochs": 3}
+  )
+  workdir = str(tmp_path / "w")
+  (job,) = cluster.sweep_jobs(submitted, workdir)
+  cluster.write_record(
+      cluster.record_path(workdir, job), jobs_lib.JobRecord("done", "5_0")
+  )
+  (job_run,) = job.runs
+  report.write_json(
+      {
+          "edition": results.EDITION,
+          "config": config_identity.as_json(job_run.run.config),
+      },
+      results.result_path(workdir, job_run.run.name),
+  )
+  found = cluster.statuses(
+      cluster.sweep_jobs(submitted, workdir), workdir, cluster.no_queue
+  )
+  assert [s.state for s in found] == ["done"]
+  plain = tiny_sweep(tmp_path, cells=[cell("av_grade")])
+  found = cluster.statuses(
+      cluster.sweep_jobs(plain, workdir), workdir, cluster.no_queue
+  )
+  assert [s.state for s in found] == ["other config"]
+  table = cluster.status_table(found).splitlines()
+  assert table[0].split()[1:3] == ["other", "config"]
+  assert "train.epochs: row 3, asked 1" in table[1]
+  assert table[2] == "1 other config"
+  # Submitting the plain sweep would remake it, as a local run would.
+  assert cluster.jobs_to_submit(found) == [found[0].job]
 
 
 def test_a_record_of_an_unknown_state_is_refused():
