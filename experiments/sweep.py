@@ -26,6 +26,8 @@ from ml_collections import config_flags
 from avplan_jax import cli
 from avplan_jax.workflows import cluster
 from avplan_jax.data import folders
+from avplan_jax.sweeps import contrasts
+from avplan_jax.sweeps import results
 from avplan_jax.workflows import sweep_runner as runner
 from configs import cluster as cluster_config
 
@@ -113,6 +115,9 @@ def main(argv):
   )
   if summary:
     print(runner.summary_table(summary))
+    detectable = contrasts.DETECTABLE_TABLES.get(sweep_config.sweep.name)
+    if detectable:
+      print("\n" + "\n".join(detectable(results.read_rows(workdir))))
     print(f"\nresults, summary.csv and report.md in {workdir}")
 
 
