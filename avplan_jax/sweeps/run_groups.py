@@ -21,6 +21,8 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
+from avplan_jax import config_identity
+
 RANGES_M = (20.0, 40.0, 60.0, math.inf)
 FOVS_DEG = (70.0, 130.0, 270.0, 360.0)
 
@@ -250,6 +252,17 @@ class Group:
 SHARED_SECTIONS = ("model", "raster", "train")
 
 
+def world_generator(row: dict):
+  """The synthetic generator version of a row's worlds (a row made before
+  rows recorded it: its neutral value, `config_identity.NEUTRAL_FIELDS`);
+  None for a row on L5 scenes."""
+  data = (row.get("config") or {}).get("data") or {}
+  if data.get("source", "synthetic") != "synthetic":
+    return None
+  field = config_identity.GENERATOR_FIELD
+  return data.get(field.split(".")[-1], config_identity.NEUTRAL_FIELDS[field])
+
+
 def _one_row_per_seed(
     setting: Setting, members: list[dict]
 ) -> tuple[dict, ...]:
@@ -264,6 +277,14 @@ def _one_row_per_seed(
       by_seed[row.get("seed")] = row
   first = members[0]
   for row in members[1:]:
+    if world_generator(row) != world_generator(first):
+      raise ValueError(
+          f"result rows {_run_name(first)!r} and {_run_name(row)!r} share the "
+          f"setting {setting.label()} but were made on synthetic worlds of "
+          f"generator versions {world_generator(first)} and "
+          f"{world_generator(row)} ({config_identity.GENERATOR_FIELD}); put "
+          "rows of different worlds in different workdirs"
+      )
     for section in SHARED_SECTIONS:
       if row.get("config", {}).get(section) != first.get("config", {}).get(
           section
@@ -280,7 +301,8 @@ def group_by_setting(rows: Sequence[dict]) -> dict[Setting, Group]:
   """Rows grouped by `setting_of`, sorted by setting; one row per seed.
 
   Raises:
-    ValueError: rows of one setting differ in `SHARED_SECTIONS` (names both).
+    ValueError: rows of one setting differ in `SHARED_SECTIONS` or in the
+      generator version of their synthetic worlds (names both).
   """
   grouped: dict[Setting, list[dict]] = {}
   for row in rows:

@@ -135,6 +135,20 @@ def test_one_setting_with_two_models_is_an_error():
     run_groups.group_by_setting([small, large])
 
 
+def test_one_setting_on_two_generator_versions_is_an_error():
+  now = sweep_rows.row("a", 0, 1.0)
+  older = sweep_rows.row("b", 1, 1.0)
+  del older["config"]["data"]["synthetic_generator_version"]  # version 4
+  assert [run_groups.world_generator(r) for r in (now, older)] == [5, 4]
+  with pytest.raises(ValueError, match=r"generator versions 5 and 4"):
+    run_groups.group_by_setting([now, older])
+  # Rows on L5 scenes have no generator.
+  for row in (now, older):
+    row["config"]["data"]["source"] = "l5"
+  (group,) = run_groups.group_by_setting([now, older]).values()
+  assert len(group.rows) == 2
+
+
 def test_base_stat_reads_before_finetune_metrics():
   rows = [
       sweep_rows.row("ft", 0, 1.0, finetune=True, before=(3.0, 0.1)),
