@@ -222,9 +222,17 @@ def describe_differences(
     limit: int = 6,
 ) -> str:
   """ "train.max_steps: was 6, now -1; data.train_hours: was 0.02, now 0.2"
-  (the first `limit`, then how many more)."""
+  (the first `limit`, then how many more). An absent `NEUTRAL_FIELDS` entry
+  shows the value it stands for: "train.host_devices: was <absent: 1>, now 2".
+  """
+
+  def shown(key: str, value) -> str:
+    if value == MISSING and key in NEUTRAL_FIELDS:
+      return f"<absent: {NEUTRAL_FIELDS[key]!r}>"
+    return repr(value)
+
   parts = [
-      f"{key}: {old_name} {a!r}, {new_name} {b!r}"
+      f"{key}: {old_name} {shown(key, a)}, {new_name} {shown(key, b)}"
       for key, a, b in found[:limit]
   ]
   if len(found) > limit:

@@ -59,7 +59,7 @@ def test_a_row_on_older_worlds_is_set_aside_by_a_sweep(tmp_path):
     json.dump(_row(_older(run.config)), f)
   assert runner.finished_row(workdir, run) is None
   line = runner.set_aside_stale_row(workdir, run)
-  assert FIELD in line and "\n" not in line
+  assert f"{FIELD}: row <absent: 4>, now 5" in line and "\n" not in line
   assert not (tmp_path / "sweep" / "results" / f"{run.name}.json").exists()
   # A row of today's worlds is the run's.
   with open(path, "w") as f:
