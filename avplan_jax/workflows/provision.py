@@ -185,9 +185,10 @@ def check_generator_version(config) -> None:
   )
   if asked != made:
     raise ValueError(
-        f"config.data.synthetic_generator_version={asked}, but this code makes "
-        f"synthetic worlds of generator version {made} only: set it to {made} "
-        "(a run of another world) or run the code that made the older rows"
+        f"config.data.synthetic_generator_version={asked} (a config or run "
+        f"of older code), but this code makes synthetic worlds of generator "
+        f"version {made} only: give --config.data.synthetic_generator_version"
+        f"={made} to use them, or run the code that made it"
     )
 
 
