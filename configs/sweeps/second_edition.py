@@ -62,7 +62,12 @@ BASE_PRESET = "study"
 # cuts the last first.
 PRIORITY = (
     "range_fov",  # the grid's full-range row and 360-deg column
-    "quantity_quality",  # both protocols, with their fine-tuned twins
+    # Quantity vs quality in two groups, so the affordable protocol survives a
+    # budget the other breaks: 10x data at the 1x cells' SGD steps (diversity
+    # alone, with 1x AV-grade, whose model the grid's AV-grade cell trains),
+    # then the paper's equal epochs (10x the steps: ~5x the first's cost).
+    "quantity_equal_steps",
+    "quantity_paper",
     "finetune",  # the fine-tuned twins of the range_fov cells
     "geometric",
     "influence",
@@ -154,13 +159,16 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
       for n in names
       if not n.endswith("_ft")
   ]
+  paper_arm = [c for c in quantity_cells if c[0].endswith("_10x")]
+  equal_steps_arm = [c for c in quantity_cells if c not in paper_arm]
   by_name = {
       "range_fov": [
           study.Part("quality_grid", (study.Step(grid, (n,)),)) for n in first
       ],
-      "quantity_quality": study.parts_of(
-          "quantity_quality", quantity, quantity_cells
+      "quantity_equal_steps": study.parts_of(
+          "quantity_quality", quantity, equal_steps_arm
       ),
+      "quantity_paper": study.parts_of("quantity_quality", quantity, paper_arm),
       "finetune": [
           study.Part("quality_grid", (study.Step(tuned, (n + "_ft",)),))
           for n in first
