@@ -26,8 +26,25 @@ from avplan_jax.train import state as state_lib
 
 
 def _abstract(tree):
-  """Shapes, dtypes and shardings of `tree`, the restore target."""
-  return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+  """Shapes, dtypes and shardings of `tree`, the restore target.
+
+  A leaf without a sharding (a `jax.eval_shape` template) is restored onto
+  this process's first device: left to Orbax, it takes the sharding saved in
+  the checkpoint, which a run trained on 2 host devices
+  (`train.host_devices`) names, and a one-device process (evaluation) cannot
+  place ("Topology mismatch").
+  """
+  here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+
+  def target(leaf):
+    abstract = ocp.utils.to_shape_dtype_struct(leaf)
+    if getattr(abstract, "sharding", None) is None:
+      abstract = jax.ShapeDtypeStruct(
+          abstract.shape, abstract.dtype, sharding=here
+      )
+    return abstract
+
+  return jax.tree.map(target, tree)
 
 
 def _grain_checkpoint():

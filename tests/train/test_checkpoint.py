@@ -5,6 +5,8 @@ the worker that the SIGKILL test starts and kills.
 """
 
 import logging
+import os
+import subprocess
 import sys
 
 import jax
@@ -19,6 +21,10 @@ from avplan_jax.train import loop
 from avplan_jax.train import state as state_lib
 from tests import kill_resume
 from tests import training_fixtures
+
+REPO_ROOT = os.path.dirname(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+)
 
 
 def _small_state(value=1.0):
@@ -88,6 +94,42 @@ def test_restore_variables_reads_weights_only(tmp_path):
   assert set(variables) == {"params", "batch_stats"}
   _assert_same(variables["params"], saved.params)
   _assert_same(variables["batch_stats"], saved.batch_stats)
+
+
+_SAVE_ON_TWO_DEVICES = """
+import sys
+import jax
+from avplan_jax.train import checkpoint
+from tests.train.test_checkpoint import _small_state, _stepped
+assert len(jax.devices()) == 2
+mesh = jax.sharding.Mesh(jax.devices(), ("data",))
+both = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+saved = jax.device_put(_stepped(_small_state(value=2.0)), both)
+with checkpoint.Checkpointer(sys.argv[1], 1, keep=1) as checkpointer:
+  checkpointer.save(saved, 1)
+"""
+
+
+def test_weights_saved_on_two_host_devices_restore_on_one(tmp_path):
+  # `experiments.train` saves replicated over train.host_devices (2 by
+  # default) and `experiments.evaluate` restores in a one-device process
+  # from an eval_shape template: Orbax refused ("Topology mismatch").
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  subprocess.run(
+      [sys.executable, "-c", _SAVE_ON_TWO_DEVICES, str(tmp_path)],
+      cwd=REPO_ROOT,
+      env=env,
+      check=True,
+  )
+  template = jax.eval_shape(lambda: _small_state(value=0.0))
+  variables = checkpoint.restore_variables(
+      str(tmp_path),
+      {"params": template.params, "batch_stats": template.batch_stats},
+  )
+  expected = _stepped(_small_state(value=2.0))
+  _assert_same(variables["params"], expected.params)
+  _assert_same(variables["batch_stats"], expected.batch_stats)
+  assert variables["params"]["dense"]["kernel"].devices() == {jax.devices()[0]}
 
 
 def test_reading_checkpoints_logs_no_warning(tmp_path, caplog):
