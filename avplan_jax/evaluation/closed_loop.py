@@ -35,6 +35,7 @@ from avplan_jax import geometry
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.data import structs
 from avplan_jax.evaluation import collision
+from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import reactive_agents
 from avplan_jax.evaluation import scene_batching
 
@@ -801,16 +802,22 @@ def make_queue_stepper(
     on_done(scenes finished so far, an int) after every call.
   """
 
-  def program(scenes, valid):
+  # The policy is an argument of the jitted calls (`policies.as_pytree`),
+  # used or not: where its leaves are arrays committed to a device, so are
+  # the outputs of every call, and `resume` sees one kind of queue (a queue
+  # of uncommitted arrays from `begin` made it compile twice).
+  policy = policies.as_pytree(policy)
+
+  def program(policy, scenes, valid):
     return _queue_program(policy, scenes, valid, params, slots)
 
   @jax.jit
-  def begin(scenes, valid):
-    return program(scenes, valid)[0]
+  def begin(policy, scenes, valid):
+    return program(policy, scenes, valid)[0]
 
   @jax.jit
-  def resume(scenes, valid, queue):
-    _, run_chunk, some_slot_runs, _ = program(scenes, valid)
+  def resume(policy, scenes, valid, queue):
+    _, run_chunk, some_slot_runs, _ = program(policy, scenes, valid)
 
     def more(carry):
       queue, calls = carry
@@ -824,17 +831,17 @@ def make_queue_stepper(
     return queue, some_slot_runs(queue), jnp.sum(queue.recorded > 0)
 
   @jax.jit
-  def end(scenes, valid, queue):
-    return program(scenes, valid)[3](queue)
+  def end(policy, scenes, valid, queue):
+    return program(policy, scenes, valid)[3](queue)
 
   def run(scenes, valid, on_done):
-    queue = begin(scenes, valid)
+    queue = begin(policy, scenes, valid)
     running = True
     while running:
-      queue, running, done = resume(scenes, valid, queue)
+      queue, running, done = resume(policy, scenes, valid, queue)
       running = bool(running)
       on_done(int(done))
-    return end(scenes, valid, queue)
+    return end(policy, scenes, valid, queue)
 
   return run
 

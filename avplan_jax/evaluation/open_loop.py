@@ -30,6 +30,7 @@ import numpy as np
 import tqdm
 
 from avplan_jax.data import structs
+from avplan_jax.evaluation import policies
 from avplan_jax.train import loss as loss_lib
 
 
@@ -204,6 +205,17 @@ def open_loop_metrics(totals: OpenLoopTotals) -> dict:
   }
 
 
+@jax.jit
+def _batch_errors(predicted, samples, valid):
+  """(`sample_totals`, `sample_errors`) of predictions (B, T, 3)."""
+  return (
+      sample_totals(predicted, samples, valid),
+      sample_errors(
+          predicted, samples.ego_future_xy, samples.ego_future_valid, valid
+      ),
+  )
+
+
 def evaluate_open_loop(
     policy,
     batches: Iterable[tuple[structs.Sample, Any]],
@@ -223,23 +235,17 @@ def evaluate_open_loop(
     (`SceneSums.as_dict`: the ADE / FDE sums and sample counts of each scene).
   """
 
-  def step(samples, valid):
-    predicted = policy(samples)
-    return (
-        sample_totals(predicted, samples, valid),
-        sample_errors(
-            predicted, samples.ego_future_xy, samples.ego_future_valid, valid
-        ),
-    )
-
-  step = jax.jit(step)
+  policy = policies.as_pytree(policy)
   total = None
   per_scene = SceneSums()
   for samples, sample_valid in tqdm.tqdm(
       batches, total=num_batches, desc="open loop", unit="batch"
   ):
+    # The policy's compilation is `apply_policy`'s, shared with the
+    # pictures' open-loop figure (the same batch shape).
+    predicted = policies.apply_policy(policy, samples)
     batch, (ade, fde, counted) = jax.device_get(
-        step(samples, np.asarray(sample_valid, bool))
+        _batch_errors(predicted, samples, np.asarray(sample_valid, bool))
     )
     if total is None:
       total = zero_totals(batch.step_count.shape[-1])

@@ -106,7 +106,12 @@ def make_model_policy(apply_fn, variables, raster_params, headings="model"):
       `config.train.yaw_weight = 0`, whose yaw output is untrained).
 
   Returns:
-    policy(samples (B, ...)) -> (B, T, 3) float32.
+    policy(samples (B, ...)) -> (B, T, 3) float32. The weights are closed
+    over, so a jitted caller compiles them in as constants. (As inputs of the
+    program instead, one compilation would serve every checkpoint, but XLA
+    folds constants, so the predictions change in their last bits, and the
+    closed loop carries that on: 20 of 36 study scenes stopped at another step,
+    issue 32; docs/performance.md.)
   """
   if headings not in HEADINGS:
     raise ValueError(
@@ -121,6 +126,24 @@ def make_model_policy(apply_fn, variables, raster_params, headings="model"):
     return poses
 
   return policy
+
+
+def as_pytree(policy):
+  """`policy` as a pytree a jitted function can take as an argument: a
+  `jax.tree_util.Partial` as it is (its bound arguments the leaves), any
+  other callable wrapped without leaves (a static function, compiled per
+  policy object)."""
+  if isinstance(policy, jax.tree_util.Partial):
+    return policy
+  return jax.tree_util.Partial(policy)
+
+
+@jax.jit
+def apply_policy(policy, samples):
+  """`policy(samples)` compiled, the policy an argument (`as_pytree`): one
+  compilation per policy and batch shape, shared by every caller (the open
+  loop and its pictures' figure, 8-14 s of compiling at the study preset)."""
+  return policy(samples)
 
 
 def headings_for(config) -> str:

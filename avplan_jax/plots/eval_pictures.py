@@ -14,6 +14,7 @@ import jax
 import numpy as np
 
 from avplan_jax import geometry
+from avplan_jax.evaluation import policies
 from avplan_jax.plots import rollout_plots
 
 ANIMATION_FOLDER = "closed_loop_animations"
@@ -143,7 +144,8 @@ def open_loop_panels(samples, predicted, valid, count: int = OPEN_LOOP_PANELS):
 
 def write_open_loop_figure(policy, batch, valid, output_dir: str) -> str:
   """The open-loop grid of a batch of samples spread over the set."""
-  predicted = jax.jit(policy)(batch)
+  # `apply_policy`: the open loop's compilation at this batch shape.
+  predicted = policies.apply_policy(policies.as_pytree(policy), batch)
   return rollout_plots.plot_open_loop_grid(
       open_loop_panels(batch, predicted, valid),
       os.path.join(output_dir, OPEN_LOOP_FIGURE),

@@ -97,3 +97,39 @@ def test_headings_follow_the_yaw_weight():
   with config.unlocked():
     config.train.yaw_weight = 1.0
   assert policies.headings_for(config) == "model"
+
+
+def test_apply_policy_compiles_once_per_policy_and_shape():
+  # The open loop and its pictures' figure share one compilation.
+  def apply_fn(variables, rasters, train):
+    del train
+    moved = rasters.mean() * 0.0 + variables["x"]
+    return jnp.broadcast_to(moved, (rasters.shape[0], T, 3))
+
+  config = base.get_config().raster
+  with config.unlocked():
+    config.size, config.map_layers = (16, 16), False
+  params = rasterize.RasterParams.from_config(config)
+  shape = samples_lib.SampleShape(
+      history_frames=0,
+      future_frames=T,
+      max_agents=2,
+      max_lanes=2,
+      max_crosswalks=1,
+  )
+  batch = samples_lib.samples_at_frames(
+      scene_factory.straight_road_scene(), jnp.arange(2), shape
+  )
+  policy = policies.as_pytree(
+      policies.make_model_policy(apply_fn, {"x": jnp.float32(2.0)}, params)
+  )
+  assert jax.tree.leaves(policy) == []  # the weights are the policy's own
+  before = policies.apply_policy._cache_size()
+  for _ in range(2):
+    poses = policies.apply_policy(policy, batch)
+    np.testing.assert_array_equal(poses, 2.0)
+  assert policies.apply_policy._cache_size() == before + 1
+  # A Partial's bound arguments are leaves, passed in as inputs.
+  bound = jax.tree_util.Partial(lambda x, s: x + 0.0 * s.ego_yaw, jnp.ones(2))
+  assert len(jax.tree.leaves(policies.as_pytree(bound))) == 1
+  assert policies.as_pytree(bound) is bound
