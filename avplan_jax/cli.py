@@ -7,6 +7,8 @@
 
 * Library INFO logs (orbax, tfds) drown the progress bars: commands log at
   WARNING unless --verbosity is given (--verbosity=0 shows INFO).
+* Compiled programs are kept on disk for later commands (`compilation_cache`;
+  AVPLAN_COMPILATION_CACHE=off turns it off).
 * A user error (an unknown flag or config key, with the closest existing key; a
   value of the wrong type; a missing or corrupt file; an index out of range; a
   missing checkpoint; a workdir of another config) prints one message naming the
@@ -32,6 +34,7 @@ from absl import logging
 import ml_collections
 from ml_collections import config_flags
 
+from avplan_jax import compilation_cache
 from avplan_jax import config_identity
 from avplan_jax.train import interruption
 
@@ -281,6 +284,7 @@ def run(main: Callable[[list[str]], object]) -> None:
 
   def guarded(argv):
     quiet_libraries()
+    compilation_cache.enable()
     try:
       return main(argv)
     except interruption.Interrupted as e:

@@ -52,9 +52,12 @@ SIDE = {
     # into one line and exit status 128 + signal (train/interruption.py
     # imports only the standard library).
     "avplan_jax.cli": (
+        "avplan_jax.compilation_cache",
         "avplan_jax.config_identity",
         "avplan_jax.train.interruption",
     ),
+    # The persistent XLA compilation cache the commands turn on (jax only).
+    "avplan_jax.compilation_cache": (),
     "avplan_jax": (),  # the package's __init__
 }
 # Who may import the side layers, beyond the stack rule.
@@ -75,6 +78,7 @@ USERS = {
         "benchmarks",
     ),
     "avplan_jax.cli": ("experiments", "benchmarks"),
+    "avplan_jax.compilation_cache": ("avplan_jax.cli",),
     # Config tools sit below every layer that reads a config.
     "avplan_jax.config_overrides": ("*",),
     "avplan_jax.config_identity": ("*",),
