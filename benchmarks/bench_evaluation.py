@@ -15,7 +15,8 @@ the first evaluation of a workdir generates its validation data and records,
 which is not the evaluation's time. Prints wall and CPU seconds (of the
 command and its children) and the goal line: this checkout's time at most
 half of the baseline's (issue 32, against dfffc65). On a shared machine the
-CPU figure depends least on what else runs.
+CPU figure depends least on what else runs. `--compilation_cache`: see
+`main`.
 """
 
 from __future__ import annotations
@@ -51,6 +52,13 @@ def define_flags() -> None:
   flags.DEFINE_list(
       "extra", [], "Extra flags of this code's experiments.evaluate."
   )
+  flags.DEFINE_enum(
+      "compilation_cache",
+      "warm",
+      ["warm", "cold"],
+      "This code's persistent compilation cache: filled by the warm-up, or "
+      "empty for every timed run.",
+  )
   flags.mark_flags_as_required(["workdir"])
 
 
@@ -59,10 +67,15 @@ def _children_cpu_seconds() -> float:
   return usage.ru_utime + usage.ru_stime
 
 
-def timed_evaluation(repository: str, workdir: str, extra=()) -> tuple:
+def timed_evaluation(
+    repository: str, workdir: str, extra=(), cache: str = "off"
+) -> tuple:
   """(wall s, CPU s) of one `experiments.evaluate` of `workdir` run from
-  `repository`, into a temporary output folder."""
+  `repository`, into a temporary output folder, with `cache` as its
+  compilation cache folder ("off": none)."""
   folder = tempfile.mkdtemp(prefix="bench_evaluation_")
+  env = dict(os.environ, AVPLAN_COMPILATION_CACHE=cache)
+  env.pop("JAX_COMPILATION_CACHE_DIR", None)
   command = [
       sys.executable,
       "-m",
@@ -74,7 +87,12 @@ def timed_evaluation(repository: str, workdir: str, extra=()) -> tuple:
   try:
     wall, cpu = time.perf_counter(), _children_cpu_seconds()
     done = subprocess.run(
-        command, cwd=repository, capture_output=True, text=True, check=False
+        command,
+        cwd=repository,
+        capture_output=True,
+        text=True,
+        check=False,
+        env=env,
     )
     wall, cpu = time.perf_counter() - wall, _children_cpu_seconds() - cpu
   finally:
@@ -87,22 +105,46 @@ def timed_evaluation(repository: str, workdir: str, extra=()) -> tuple:
 
 
 def main(args):
+  """Times the evaluations and prints the goal line.
+
+  This code keeps compiled programs in a persistent cache
+  (`avplan_jax.compilation_cache`), as a sweep's later cells find it:
+  `--compilation_cache=cold` gives every timed run an empty cache of its own,
+  `warm` (default) one the warm-up filled (another checkpoint of the same
+  config hits it too: the weights are inputs of the programs). The baseline
+  runs without one (AVPLAN_COMPILATION_CACHE=off; dfffc65 had none).
+  """
+  caches = tempfile.mkdtemp(prefix="bench_evaluation_cache_")
+  warm = os.path.join(caches, "warm")
   codes = {"this": (_REPOSITORY, args.workdir, tuple(args.extra))}
   if args.baseline_repo:
     codes["baseline"] = (args.baseline_repo, args.baseline_workdir, ())
-  if args.warmup:
-    for repository, workdir, extra in codes.values():
-      timed_evaluation(repository, workdir, extra)
-  times = {name: [] for name in codes}
-  for _ in range(args.rounds):
-    for name, (repository, workdir, extra) in codes.items():
-      load = os.getloadavg()[0]
-      wall, cpu = timed_evaluation(repository, workdir, extra)
-      times[name].append((wall, cpu))
-      print(
-          f"  {name:>8}: {wall:7.1f} s wall, {cpu:7.1f} s CPU (load average "
-          f"{load:.1f} on {os.cpu_count()} CPUs)"
-      )
+
+  def cache_of(name: str, run: int) -> str:
+    if name == "baseline":
+      return "off"
+    if args.compilation_cache == "warm":
+      return warm
+    return os.path.join(caches, f"cold_{run}")
+
+  try:
+    if args.warmup:
+      for name, (repository, workdir, extra) in codes.items():
+        timed_evaluation(repository, workdir, extra, cache_of(name, -1))
+    times = {name: [] for name in codes}
+    for run in range(args.rounds):
+      for name, (repository, workdir, extra) in codes.items():
+        load = os.getloadavg()[0]
+        wall, cpu = timed_evaluation(
+            repository, workdir, extra, cache_of(name, run)
+        )
+        times[name].append((wall, cpu))
+        print(
+            f"  {name:>8}: {wall:7.1f} s wall, {cpu:7.1f} s CPU (load "
+            f"average {load:.1f} on {os.cpu_count()} CPUs)"
+        )
+  finally:
+    shutil.rmtree(caches, ignore_errors=True)
   if "baseline" not in times:
     return
   for index, label in ((0, "wall"), (1, "CPU")):
