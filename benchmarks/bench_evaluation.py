@@ -54,10 +54,10 @@ def define_flags() -> None:
   )
   flags.DEFINE_enum(
       "compilation_cache",
-      "warm",
-      ["warm", "cold"],
-      "This code's persistent compilation cache: filled by the warm-up, or "
-      "empty for every timed run.",
+      "cold",
+      ["cold", "warm"],
+      "This code's persistent compilation cache: empty for every timed run "
+      "(a sweep's next cell), or filled by the warm-up (a re-evaluation).",
   )
   flags.mark_flags_as_required(["workdir"])
 
@@ -108,11 +108,13 @@ def main(args):
   """Times the evaluations and prints the goal line.
 
   This code keeps compiled programs in a persistent cache
-  (`avplan_jax.compilation_cache`), as a sweep's later cells find it:
-  `--compilation_cache=cold` gives every timed run an empty cache of its own,
-  `warm` (default) one the warm-up filled (another checkpoint of the same
-  config hits it too: the weights are inputs of the programs). The baseline
-  runs without one (AVPLAN_COMPILATION_CACHE=off; dfffc65 had none).
+  (`avplan_jax.compilation_cache`): `--compilation_cache=cold` (default)
+  gives every timed run an empty cache of its own, `warm` one the warm-up
+  filled, where even the model's programs hit (the same checkpoint: they
+  embed its weights). A sweep's next cell (another checkpoint) finds only
+  the weight-free programs cached: about the cold time (issue 32: 3 % less).
+  The baseline runs without one (AVPLAN_COMPILATION_CACHE=off; dfffc65 had
+  none).
   """
   caches = tempfile.mkdtemp(prefix="bench_evaluation_cache_")
   warm = os.path.join(caches, "warm")
