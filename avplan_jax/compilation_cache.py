@@ -24,6 +24,9 @@ import jax
 ENVIRONMENT_VARIABLE = "AVPLAN_COMPILATION_CACHE"
 OFF = "off"
 DEFAULT_FOLDER = os.path.join("~", ".cache", "avplan_jax", "xla")
+# Least recently used entries go beyond it: each evaluation adds its model
+# programs (~2 MB at the study preset), which only that checkpoint reuses.
+MAX_BYTES = 2 * 1024**3
 
 
 def folder(environ=None) -> str | None:
@@ -41,10 +44,15 @@ def enable(environ=None) -> str | None:
   """Turns the persistent cache on at `folder(environ)`; returns the folder.
 
   Call before the first compilation (`cli.run` does). Programs that compile
-  in under a second are not kept (JAX's default threshold).
+  in under a second are not kept (JAX's default threshold); the folder is
+  kept under `MAX_BYTES`. A cache JAX's own variable names (the tests')
+  keeps JAX's settings as they are.
   """
+  environ = os.environ if environ is None else environ
   where = folder(environ)
   if where is None:
     return None
   jax.config.update("jax_compilation_cache_dir", where)
+  if not environ.get("JAX_COMPILATION_CACHE_DIR"):
+    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
   return where
