@@ -38,6 +38,8 @@ def _abstract(tree):
 
   def target(leaf):
     abstract = ocp.utils.to_shape_dtype_struct(leaf)
+    if not hasattr(abstract, "shape"):  # a Python scalar leaf: kept as is
+      return abstract
     if getattr(abstract, "sharding", None) is None:
       abstract = jax.ShapeDtypeStruct(
           abstract.shape, abstract.dtype, sharding=here
@@ -45,6 +47,33 @@ def _abstract(tree):
     return abstract
 
   return jax.tree.map(target, tree)
+
+
+def _stored_target(step_dir, template):
+  """The restore target of a step's "model" item: the shapes and dtypes it
+  was saved with, on this process's first device.
+
+  Evaluation restores the weights as saved and then compares their shapes
+  with the config's model (`workflows.evaluate.restore_model` names the
+  arrays that differ); a target of the config's shapes would make Orbax
+  refuse a mismatch in its own words instead. Where the saved metadata
+  cannot be read or is shaped as another tree, the template's shapes stand
+  (Orbax then names what it cannot restore).
+  """
+  try:
+    # step_dir is the epath.Path that ocp.path.step.find_step_path returns.
+    stored = ocp.PyTreeCheckpointHandler().metadata(step_dir / "model")
+    stored = getattr(stored, "tree", stored)
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(
+        lambda _, saved: jax.ShapeDtypeStruct(
+            tuple(saved.shape), saved.dtype, sharding=here
+        ),
+        template,
+        stored,
+    )
+  except Exception:  # pylint: disable=broad-except
+    return _abstract(template)
 
 
 def _grain_checkpoint():
@@ -297,7 +326,9 @@ def restore_variables(directory: str, template, step: Optional[int] = None):
   step_dir = ocp.path.step.find_step_path(
       directory, ocp.path.step.standard_name_format(), step=step
   )
-  args = ocp.args.Composite(model=ocp.args.StandardRestore(_abstract(template)))
+  args = ocp.args.Composite(
+      model=ocp.args.StandardRestore(_stored_target(step_dir, template))
+  )
 
   def restore():
     with ocp.Checkpointer(ocp.CompositeCheckpointHandler()) as reader:
