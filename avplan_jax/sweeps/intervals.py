@@ -22,9 +22,13 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from scipy import stats
 
 from avplan_jax.sweeps import run_groups
+
+# scipy.stats is imported inside the three functions that use it (_z,
+# poisson_interval, t_quantile): it costs ~1 s of CPU, which every command
+# importing the sweep runner (sweep, study, rerun_row) would pay at start-up,
+# most of them without computing an interval.
 
 LEVEL = 0.95
 BOOTSTRAP_DRAWS = 2000
@@ -110,6 +114,8 @@ NO_VALUE = Interval(math.nan, math.nan, math.nan, 0)
 
 
 def _z(level: float) -> float:
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   return float(stats.norm.ppf(0.5 + level / 2.0))
 
 
@@ -236,6 +242,8 @@ def _widened(
 
 def poisson_interval(events: int, level: float = LEVEL) -> tuple[float, float]:
   """Exact (Garwood) interval of a Poisson mean from an observed count."""
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   alpha = 1.0 - level
   low = 0.0 if events == 0 else float(stats.chi2.ppf(alpha / 2, 2 * events)) / 2
   high = float(stats.chi2.ppf(1 - alpha / 2, 2 * events + 2)) / 2
@@ -243,6 +251,8 @@ def poisson_interval(events: int, level: float = LEVEL) -> tuple[float, float]:
 
 
 def t_quantile(dof: int, level: float = LEVEL) -> float:
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   return float(stats.t.ppf(0.5 + level / 2.0, dof))
 
 

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import math
 
-from scipy import stats
-
 from avplan_jax.sweeps import intervals
 
 POWER = 0.8
+
+# scipy.stats is imported inside the functions that use it, as in intervals.py:
+# its ~1 s of CPU would otherwise be paid by every command that imports the
+# study's findings, at start-up.
 
 
 def _alpha(level: float) -> float:
@@ -51,6 +53,8 @@ def paired_mde(
   """
   if seeds < 2 or not math.isfinite(std):
     return math.nan
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   dof = seeds - 1
   t_alpha = float(stats.t.ppf(1.0 - _alpha(level) / 2.0, dof))
   t_power = float(stats.t.ppf(power, dof))
@@ -74,6 +78,8 @@ def mde_from_half_width(
   """
   if seeds < 2 or not math.isfinite(half_width):
     return math.nan
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   dof = seeds - 1
   t_alpha = float(stats.t.ppf(1.0 - _alpha(level) / 2.0, dof))
   t_power = float(stats.t.ppf(power, dof))
@@ -108,6 +114,8 @@ def rate_difference_mde(
   if events_1 == 0 and events_2 == 0:
     events_1 = events_2 = 1.0
   se = math.sqrt(events_1 / exposure_1**2 + events_2 / exposure_2**2)
+  from scipy import stats  # pylint: disable=import-outside-toplevel
+
   z_alpha = float(stats.norm.ppf(1.0 - _alpha(level) / 2.0))
   z_power = float(stats.norm.ppf(power))
   return (z_alpha + z_power) * se

@@ -20,7 +20,6 @@ import time
 from typing import Any, Mapping
 
 import numpy as np
-import tensorboardX
 
 
 def _plain(value: Any):
@@ -120,6 +119,11 @@ class MetricsWriter:
         drop_records_after(path, start_step)
       self._file = open(path, "a", encoding="utf-8")
       if tensorboard_dir is not None:
+        # Imported here, not at the top: it costs ~0.5 s of CPU, and every
+        # command that imports the training loop (evaluate, sweep, study)
+        # would pay it at start-up without writing an event file.
+        import tensorboardX  # pylint: disable=import-outside-toplevel
+
         # TensorBoard hides the events of steps >= purge_step written before
         # this file's; the event files themselves stay as they are.
         self._events = tensorboardX.SummaryWriter(

@@ -38,9 +38,6 @@ from avplan_jax.evaluation import policies
 from avplan_jax.evaluation import report
 from avplan_jax.model import planner
 from avplan_jax.pipeline.raster import rasterize
-from avplan_jax.plots import eval_pictures
-from avplan_jax.plots import eval_plots
-from avplan_jax.plots import influence_plots
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
 from avplan_jax.train import run_config
@@ -200,6 +197,15 @@ def evaluate_policy(
     header + {"open_loop": ..., "closed_loop": ..., "influence": ...} for the
     parts `config.eval` enables.
   """
+  # The figures' modules are imported here, not at the top: matplotlib costs
+  # ~0.5 s of CPU, which every command importing this module (evaluate, sweep,
+  # study, rerun_row) would pay at start-up, also when it stops on a bad flag.
+  # pylint: disable=import-outside-toplevel
+  from avplan_jax.plots import eval_pictures
+  from avplan_jax.plots import eval_plots
+  from avplan_jax.plots import influence_plots
+
+  # pylint: enable=import-outside-toplevel
   metrics = dict(header or {})
   if config.eval.open_loop:
     batches = provision.validation_batches(config)
