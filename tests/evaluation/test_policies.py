@@ -52,19 +52,11 @@ def test_path_headings_of_a_car_backing_up_or_standing():
   )
 
 
-def test_model_policy_takes_headings_from_the_path_when_asked():
-  xy, yaw = _circle(8.0, 0.05)
-  garbage_yaw = np.full((T, 1), 2.5, np.float32)
-  output = np.concatenate([xy, garbage_yaw], -1).astype(np.float32)
-
-  def apply_fn(variables, rasters, train):
-    del variables, train
-    return jnp.broadcast_to(output, (rasters.shape[0], T, 3))
-
+def _small_rasters_and_two_samples():
+  """(16 x 16 box-only raster params, 2 samples of the straight road)."""
   config = base.get_config().raster
   with config.unlocked():
     config.size, config.map_layers = (16, 16), False
-  params = rasterize.RasterParams.from_config(config)
   shape = samples_lib.SampleShape(
       history_frames=0,
       future_frames=T,
@@ -75,6 +67,19 @@ def test_model_policy_takes_headings_from_the_path_when_asked():
   batch = samples_lib.samples_at_frames(
       scene_factory.straight_road_scene(), jnp.arange(2), shape
   )
+  return rasterize.RasterParams.from_config(config), batch
+
+
+def test_model_policy_takes_headings_from_the_path_when_asked():
+  xy, yaw = _circle(8.0, 0.05)
+  garbage_yaw = np.full((T, 1), 2.5, np.float32)
+  output = np.concatenate([xy, garbage_yaw], -1).astype(np.float32)
+
+  def apply_fn(variables, rasters, train):
+    del variables, train
+    return jnp.broadcast_to(output, (rasters.shape[0], T, 3))
+
+  params, batch = _small_rasters_and_two_samples()
   from_path = jax.jit(policies.make_model_policy(apply_fn, {}, params, "path"))
   poses = np.asarray(from_path(batch))
   np.testing.assert_allclose(
@@ -106,20 +111,7 @@ def test_apply_policy_compiles_once_per_policy_and_shape():
     moved = rasters.mean() * 0.0 + variables["x"]
     return jnp.broadcast_to(moved, (rasters.shape[0], T, 3))
 
-  config = base.get_config().raster
-  with config.unlocked():
-    config.size, config.map_layers = (16, 16), False
-  params = rasterize.RasterParams.from_config(config)
-  shape = samples_lib.SampleShape(
-      history_frames=0,
-      future_frames=T,
-      max_agents=2,
-      max_lanes=2,
-      max_crosswalks=1,
-  )
-  batch = samples_lib.samples_at_frames(
-      scene_factory.straight_road_scene(), jnp.arange(2), shape
-  )
+  params, batch = _small_rasters_and_two_samples()
   policy = policies.as_pytree(
       policies.make_model_policy(apply_fn, {"x": jnp.float32(2.0)}, params)
   )
