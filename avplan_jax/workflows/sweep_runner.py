@@ -132,19 +132,67 @@ def per_scene_sums(evaluation: dict) -> dict | None:
   return parts or None
 
 
-def _train(config, train_dir: str) -> float:
-  """Trains (or resumes, or finds finished) the base model; returns seconds."""
+# Per model folder: the wall seconds its training phase took over every
+# sitting, so a run resumed in a later sitting reports them all (before, its
+# row counted only the sitting that completed it).
+SITTINGS_FILE = "train_seconds.json"
+
+
+def _seconds_so_far(model_dir: str) -> float:
+  """The wall seconds earlier sittings spent on the folder's phase (0 for a
+  new folder, or one made before the file existed)."""
+  path = os.path.join(model_dir, SITTINGS_FILE)
+  if not os.path.exists(path):
+    return 0.0
+  try:
+    with open(path) as f:
+      return float(json.load(f)["seconds"])
+  except (ValueError, KeyError, TypeError) as e:
+    raise ValueError(
+        f"{path}: not a training-seconds record ({e}); remove it to count "
+        "this sitting's seconds only"
+    ) from e
+
+
+def _timed_over_sittings(model_dir: str, work) -> float:
+  """Runs `work()`; returns the wall seconds of this and earlier sittings.
+
+  The running total is written even when `work` stops on an interrupt or an
+  error, so the next sitting's resume adds to it.
+  """
+  earlier = _seconds_so_far(model_dir)
   start = time.time()
-  batches = provision.training_batches(config)
-  train_loop.train_and_evaluate(config, train_dir, batches)
-  return time.time() - start
+  try:
+    work()
+  finally:
+    if os.path.isdir(model_dir):
+      report.write_json(
+          {"seconds": earlier + time.time() - start},
+          os.path.join(model_dir, SITTINGS_FILE),
+      )
+  return earlier + time.time() - start
+
+
+def _train(config, train_dir: str) -> float:
+  """Trains (or resumes, or finds finished) the base model; returns the wall
+  seconds of every sitting spent on it."""
+
+  def work():
+    batches = provision.training_batches(config)
+    train_loop.train_and_evaluate(config, train_dir, batches)
+
+  return _timed_over_sittings(train_dir, work)
 
 
 def _finetune(config, dirs: RunDirs) -> float:
-  start = time.time()
-  batches = provision.training_batches(config, finetune=True)
-  train_loop.finetune(config, dirs.finetune, dirs.train, batches)
-  return time.time() - start
+  """Fine-tunes (or resumes) the base model; returns the wall seconds of
+  every sitting spent on it."""
+
+  def work():
+    batches = provision.training_batches(config, finetune=True)
+    train_loop.finetune(config, dirs.finetune, dirs.train, batches)
+
+  return _timed_over_sittings(dirs.finetune, work)
 
 
 def trained_budget(model_dir: str, phase: str) -> tuple[int, float] | None:
