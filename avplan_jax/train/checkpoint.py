@@ -134,10 +134,22 @@ def _damage_message(step_dir: str, step: int, item: str, error) -> str:
   )
 
 
+# The file Orbax writes with every PyTree item: its tree, shapes and dtypes.
+ITEM_METADATA_FILE = "_METADATA"
+
+
 def _restore_checked(restore, step_dir: str, step: int, items):
   """`restore()`, whose failure is reported as `DamagedCheckpointError` when
   the files of `items` in `step_dir` are broken; any other failure (e.g. a
   template of another model) is raised as it came."""
+  # An item's tree metadata is the one file a restore onto a given sharding
+  # can do without, so its absence is checked here: it is still damage.
+  for item in items:
+    metadata = os.path.join(step_dir, item, ITEM_METADATA_FILE)
+    if item != DATA_ITEM and not os.path.exists(metadata):
+      raise DamagedCheckpointError(
+          _damage_message(step_dir, step, item, FileNotFoundError(metadata))
+      )
   try:
     return restore()
   except Exception as error:  # pylint: disable=broad-except
