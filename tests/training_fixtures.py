@@ -4,6 +4,8 @@ Everything is sized so that a jitted train step compiles in a few seconds on
 CPU: resnet_tiny of width 4, 32x32 rasters, batch 4, few agents and lanes.
 """
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +13,7 @@ import numpy as np
 from avplan_jax.data import samples as samples_lib
 from avplan_jax.testing import scene_factory
 from avplan_jax.train import loss as loss_lib
+from avplan_jax.train import run_config
 from configs import base
 
 RASTER_SIZE = 32
@@ -38,6 +41,17 @@ def tiny_config():
   config.train.keep_checkpoints = 2
   config.train.host_devices = 1  # the test process's one CPU device
   return config
+
+
+def drop_saved_field(workdir, section, field):
+  """Removes config.SECTION.FIELD from a run folder's saved config.json, as a
+  folder saved before the field existed has it."""
+  path = run_config.config_path(str(workdir))
+  with open(path) as f:
+    saved = json.load(f)
+  del saved[section][field]
+  with open(path, "w") as f:
+    json.dump(saved, f)
 
 
 def road_samples(config, speeds=(6.0, 12.0), frames=range(4, 12)):

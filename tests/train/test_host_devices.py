@@ -82,12 +82,7 @@ def test_a_resume_under_another_count_is_refused_in_one_line(tmp_path):
   assert "\n" not in message and "train.host_devices" in message
   run_config.check_workdir(config, str(tmp_path))  # the same count resumes
   # A workdir saved before the field existed trained on one device.
-  path = run_config.config_path(str(tmp_path))
-  with open(path) as f:
-    saved = json.load(f)
-  del saved["train"]["host_devices"]
-  with open(path, "w") as f:
-    json.dump(saved, f)
+  training_fixtures.drop_saved_field(tmp_path, "train", "host_devices")
   run_config.check_workdir(config, str(tmp_path))
   with pytest.raises(run_config.WorkdirConfigError, match="host_devices"):
     run_config.check_workdir(other, str(tmp_path))

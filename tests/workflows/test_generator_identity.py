@@ -72,12 +72,7 @@ def test_a_resume_on_older_worlds_is_refused_in_one_line(tmp_path):
   run_config.save_config(config, str(tmp_path))
   run_config.check_workdir(config, str(tmp_path))  # the same worlds resume
   # A run folder saved before the field existed trained on version 4.
-  path = run_config.config_path(str(tmp_path))
-  with open(path) as f:
-    saved = json.load(f)
-  del saved["data"]["synthetic_generator_version"]
-  with open(path, "w") as f:
-    json.dump(saved, f)
+  training_fixtures.drop_saved_field(tmp_path, "data", "synthetic_generator_version")
   with pytest.raises(run_config.WorkdirConfigError) as caught:
     run_config.check_workdir(config, str(tmp_path))
   message = str(caught.value)
