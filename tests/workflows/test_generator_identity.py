@@ -72,7 +72,9 @@ def test_a_resume_on_older_worlds_is_refused_in_one_line(tmp_path):
   run_config.save_config(config, str(tmp_path))
   run_config.check_workdir(config, str(tmp_path))  # the same worlds resume
   # A run folder saved before the field existed trained on version 4.
-  training_fixtures.drop_saved_field(tmp_path, "data", "synthetic_generator_version")
+  training_fixtures.drop_saved_field(
+      tmp_path, "data", "synthetic_generator_version"
+  )
   with pytest.raises(run_config.WorkdirConfigError) as caught:
     run_config.check_workdir(config, str(tmp_path))
   message = str(caught.value)
