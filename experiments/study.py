@@ -128,10 +128,9 @@ def second_edition_parts():
   choices = budget.choose_groups(
       study_budget.priced_groups(groups, _TRAIN_STEP_S.value), budget_s
   )
-  provisional = " (provisional)" if scale == second_edition.SCALE else ""
   print(
       f"second edition at {scale.train_hours:g} h / {scale.steps} SGD steps"
-      f"{provisional}, seeds {list(second_edition.SEEDS)}, "
+      f", seeds {list(second_edition.SEEDS)}, "
       f"{_TRAIN_STEP_S.value:g} s per SGD step, budget {_BUDGET.value:g} h\n"
   )
   print(study_budget.budget_table(groups, choices, budget_s) + "\n")

@@ -168,12 +168,14 @@ MEASURED_RATES = (
 )
 
 # Seconds per SGD step of the same model shape on the second edition's code
-# (its rasters and perturbation targets): the learning-curve sweep's median of
-# train_seconds / train_steps, 0.44 s over its first three runs at 1 h
-# (results/learning_curve/second_edition/learning_curve.json,
-# `seconds_per_step`; 0.31-1.93 s per run, the 2-core machine shared with
-# other work, so a rate under load, not a benchmark).
-SECOND_EDITION_TRAIN_STEP_S = 0.44
+# (its rasters and perturbation targets), on the 2-core machine with nothing
+# else running: `experiments.train --config configs/presets/study.py` at
+# 0.25 h, `train.max_steps=400`, 2 host devices (the default), trained its
+# 400 steps in 47 s of the progress bar's time, checkpoints included
+# (2026-12-24, main at the commit that set this). The learning curves' median,
+# 0.44 s (learning_curve.json `seconds_per_step`), was a rate under load: one
+# host device, nice 19, the 2 cores shared with other work.
+SECOND_EDITION_TRAIN_STEP_S = 0.12
 
 # Seconds to generate one hour of synthetic driving, a world's scenes and map:
 # 245.8 s wall for 1.98 h (docs/performance.md, `bench_synthetic

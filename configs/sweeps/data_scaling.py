@@ -23,15 +23,14 @@ from configs import sensors
 from configs.sweeps import cell, make_sweep, range_fov_name
 
 HOURS = (0.25, 0.5, 1.0, 2.0)
-# SGD steps per training size, to be chosen from the learning curves
-# (results/learning_curve, the rule of avplan_jax/sweeps/learning_curve.py:
-# the smallest budget within 5 % of the best tried for that size).
-# PLACEHOLDER until the learning curves are complete: only 0.25 h has a
-# verdict (1200 steps, from the pilot's seed 0 alone); 0.5-2 h have none yet
-# (the pilot lacks their 4800-step runs), so they take 4800, the largest
-# budget the learning-curve sweep tries. Replace every entry with the rule's
-# verdict before the rows are made.
-STEP_BUDGETS = {0.25: 1200, 0.5: 4800, 1.0: 4800, 2.0: 4800}
+# SGD steps per training size, from the learning curves' rule
+# (results/learning_curve/second_edition/, avplan_jax/sweeps/learning_curve.py:
+# the smallest budget within 5 % of the best tried, one 4x larger tried).
+# 1 h: 4800 (19,200 steps within 5 %). 0.25 h: at least 4800 (1200 steps are
+# 5.2 % above 4800; 19,200 not run). 0.5 h and 2 h: 4800, the 1 h verdict, not
+# measured at their size (2 h / 4800 gave 0.992 m, 1 h / 4800 1.018 m). One
+# budget for every size also keeps the curve a curve of data alone.
+STEP_BUDGETS = {0.25: 4800, 0.5: 4800, 1.0: 4800, 2.0: 4800}
 # Enough epochs that `max_steps` always binds (4800 steps at 0.25 h are ~52
 # epochs of the study preset's ~93 steps per epoch).
 EPOCHS = 1000

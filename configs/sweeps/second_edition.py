@@ -41,13 +41,15 @@ class Scale(NamedTuple):
   steps: int
 
 
-# PROVISIONAL until the learning curves decide (results/learning_curve/): the
-# best candidate so far. At 1 h of AV-grade data, 1200 steps gave val ADE 1.18
-# and 1.23 m (2 seeds) and 4800 steps 1.02 m (1 seed), so the rule (smallest
-# budget within 5 % of the best tried, the best tried >= 4x larger) has no
-# verdict for 1 h yet; 2 h x 4800 steps is running. Replace with the rule's
-# (hours, steps) before any row of this edition is made.
-SCALE = Scale(train_hours=1.0, steps=1200)
+# The learning curves' verdict (results/learning_curve/second_edition/,
+# learning_curve.md "The rule's verdict"): at 1 h the rule picks 4800 steps
+# (19,200 steps gave val ADE 1.016 m against 4800's 1.018, within 5 %; 1200
+# gave 1.18 / 1.23). 0.25 h and 2 h have no verdict yet (their 19,200-step
+# runs were not made), and no size fits the whole plan in the budget, so the
+# size is the only one with a verdict: 1 h; the budget cuts whole groups
+# (`budget.py`). 2 h would also train 4800 steps if its rule read so, but its
+# 10x cells need 20 h worlds per seed (~36 GB for 5 seeds).
+SCALE = Scale(train_hours=1.0, steps=4800)
 # Enough epochs that `train.max_steps` always binds (1 h at the study preset's
 # frame stride and batch is ~375 steps per epoch; 0.25 h ~93).
 EPOCHS = 1000
