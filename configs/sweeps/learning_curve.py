@@ -51,6 +51,9 @@ def get_config(preset="study"):
                 # Second edition: each run seed trains on its own synthetic
                 # world, so the seed-to-seed spread includes the world's.
                 data__world_seeds="per_run",
+                # Grain, as the second edition trains (second_edition.py), so
+                # the curves' AV-grade cells are the edition's runs.
+                data__loader="grain",
                 **degrade,
             )
         )
@@ -75,6 +78,7 @@ def longer_budget_checks():
           train__max_steps=LONGER_BUDGET_STEPS,
           eval__closed_loop_agents="log_replay",
           data__world_seeds="per_run",
+          data__loader="grain",
       )
   ]
 
@@ -99,6 +103,7 @@ def finetune_checks():
           train__max_steps=FINETUNE_CHECK_STEPS,
           eval__closed_loop_agents="log_replay",
           data__world_seeds="per_run",
+          data__loader="grain",
           degrade__range_m=20.0,
           degrade__fov_deg=70.0,
           finetune__enabled=True,

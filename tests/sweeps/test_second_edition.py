@@ -76,6 +76,7 @@ def test_every_run_is_of_the_edition_at_its_scale(grouped):
       assert sweep.criteria_edition == 2 == findings.CRITERIA_EDITION
       assert c.data.world_seeds == "per_run"
       assert c.eval.closed_loop_agents == "log_replay"
+      assert c.data.loader == "grain"
       tenfold = "_10x" in run.cell
       hours = scale.train_hours * (10 if tenfold else 1)
       paper_tenfold = tenfold and "equal_steps" not in run.cell
