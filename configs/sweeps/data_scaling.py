@@ -59,8 +59,16 @@ def cell_name(setting: str, hours: float) -> str:
   return f"{setting}_{hours:g}h"
 
 
-def get_config(preset="study"):
-  cells = [
+def cells() -> list[dict]:
+  """The sweep's cells, every setting at every size of `HOURS` (setting outer).
+
+  Each cell sets everything that makes it a data-scaling cell (size, step
+  budget, per-run worlds, log replay), so on the second edition's base config
+  (`second_edition.base_config`, which sets the same fields) a cell is the
+  same run as on the preset's: `av_grade_1h` is, hash for hash, the grid's
+  AV-grade cell at the edition's 1 h / 4800 steps.
+  """
+  return [
       cell(
           cell_name(setting, hours),
           data__train_hours=hours,
@@ -74,4 +82,7 @@ def get_config(preset="study"):
       for setting, degrade in settings().items()
       for hours in HOURS
   ]
-  return make_sweep(preset, "data_scaling", cells, seeds=SEEDS)
+
+
+def get_config(preset="study"):
+  return make_sweep(preset, "data_scaling", cells(), seeds=SEEDS)

@@ -25,6 +25,7 @@ from avplan_jax.config_overrides import apply_overrides
 from avplan_jax.sweeps import parts as study
 from configs import presets
 from configs.sweeps import (
+    data_scaling,
     geometric,
     influence,
     make_sweep,
@@ -61,7 +62,10 @@ RESULTS = "results/second_edition"
 BASE_PRESET = "study"
 
 # The priority groups, highest first (issue 31, "Budget and order"): a budget
-# cuts the last first.
+# cuts the last first. The issue's cut order ranks the six checks of §2
+# (range_fov ... grid_rest below, in its order); the data-scaling curves (§3)
+# and the 40 m / 70 deg check (§2's last bullet) are further asks of the same
+# issue, placed among them.
 PRIORITY = (
     "range_fov",  # the grid's full-range row and 360-deg column
     # Quantity vs quality in two groups, so the affordable protocol survives a
@@ -71,9 +75,30 @@ PRIORITY = (
     "quantity_equal_steps",
     "quantity_paper",
     "finetune",  # the fine-tuned twins of the range_fov cells
+    # The curves answer the question of the paper's title (hours of which
+    # data match an AV-grade hour), which no peer reports and the README's
+    # results section is to show, so they come before the first edition's
+    # weaker checks; they come after the three the issue ranks first, whose
+    # verdicts the edition exists to resolve. Their 1 h AV-grade runs are
+    # range_fov's rows (borrowed).
+    "data_scaling",
     "geometric",
     "influence",
+    # Three cells of the grid's rest that the issue asks about by name (a
+    # finding of its own if it holds): ahead of the other grid cells, behind
+    # the paper's checks, since it follows up one exploratory contrast.
+    "narrow_fov",
     "grid_rest",  # the other grid cells, each with its fine-tuned twin
+)
+# The narrow_fov group: 40 m / 70 deg and the range neighbours the first
+# edition found it worse than, seed for seed (results/quality_grid/
+# contrasts.txt, "Range neighbours at each FoV": +0.26 m against 20 m / 70 deg,
+# +0.32 m against 60 m / 70 deg), each with its fine-tuned twin (fine-tuning
+# removed part of the gap).
+NARROW_FOV_CELLS = (
+    range_fov_name(40.0, 70.0),
+    range_fov_name(20.0, 70.0),
+    range_fov_name(60.0, 70.0),
 )
 
 
@@ -96,12 +121,12 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
   """{sweep name: its locked sweep config} of the edition at `scale`."""
   base = base_config(preset, scale)
 
-  def sweep(name, cells, report):
+  def sweep(name, cells, report, seeds=SEEDS):
     return make_sweep(
         preset,
         name,
         cells,
-        seeds=SEEDS,
+        seeds=seeds,
         report=report,
         criteria_edition=CRITERIA_EDITION,
         base=base,
@@ -118,6 +143,12 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
       "influence": sweep("influence", influence.cells(), ("influence",)),
       "quantity_quality": sweep(
           "quantity_quality", quantity_quality.cells(base), ("quantity",)
+      ),
+      # Its own sizes and step budgets (each cell sets them, so `scale` does
+      # not move them) and the issue's >= 3 seeds: the curves fit over sizes,
+      # and its seeds are not paired against another sweep's.
+      "data_scaling": sweep(
+          "data_scaling", data_scaling.cells(), (), seeds=data_scaling.SEEDS
       ),
   }
 
@@ -143,6 +174,13 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
   grid's workdir (quality_grid), after the groups above them: they fine-tune
   the base models range_fov trained there, so a sitting that runs them must
   use the same --workdir (or the bases train again).
+
+  The data-scaling cells run in their own workdir (data_scaling): a run of
+  exactly a grid run's config (AV-grade, 40 m / 130 deg and 20 m / 70 deg at
+  1 h, seeds 0-2) borrows the row of whichever ran first
+  (`workflows/study.borrow_identical_rows`); the grid's fine-tuned twin of a
+  cell whose base row came from data_scaling trains that base again in
+  quality_grid, and the budget prices it so.
   """
   made = sweeps(preset, scale)
   grid, tuned = made["quality_grid"], made["finetune_grid"]
@@ -151,8 +189,19 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
       range_fov_name(r, f)
       for r in quality_grid.RANGES_M
       for f in quality_grid.FOVS_DEG
-      if range_fov_name(r, f) not in first
+      if range_fov_name(r, f) not in first + list(NARROW_FOV_CELLS)
   ]
+
+  def with_twins(names):
+    """A grid cell and its fine-tuned twin in one part (they share a model)."""
+    return [
+        study.Part(
+            "quality_grid",
+            (study.Step(grid, (n,)), study.Step(tuned, (n + "_ft",))),
+        )
+        for n in names
+    ]
+
   quantity = made["quantity_quality"]
   names = [c["name"] for c in quantity.sweep.cells]
   # A fine-tuned 10x cell with its base cell: they share the trained model.
@@ -175,15 +224,11 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
           study.Part("quality_grid", (study.Step(tuned, (n + "_ft",)),))
           for n in first
       ],
+      "data_scaling": study.parts_of("data_scaling", made["data_scaling"]),
       "geometric": study.parts_of("geometric", made["geometric"]),
       "influence": study.parts_of("influence", made["influence"]),
-      "grid_rest": [
-          study.Part(
-              "quality_grid",
-              (study.Step(grid, (n,)), study.Step(tuned, (n + "_ft",))),
-          )
-          for n in rest
-      ],
+      "narrow_fov": with_twins(NARROW_FOV_CELLS),
+      "grid_rest": with_twins(rest),
   }
   return [(name, by_name[name]) for name in PRIORITY]
 

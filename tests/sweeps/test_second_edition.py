@@ -4,11 +4,18 @@ import math
 
 import pytest
 
+from avplan_jax import config_identity
+from avplan_jax.sweeps import budget
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import parts
+from avplan_jax.evaluation import report
+from avplan_jax.sweeps import plan
+from avplan_jax.sweeps import results
 from avplan_jax.workflows import study
+from avplan_jax.workflows import study_budget
 from configs import base as base_config
 from configs.sweeps import (
+    data_scaling,
     finetune_grid,
     geometric,
     influence,
@@ -20,17 +27,53 @@ from configs.sweeps import (
 
 
 @pytest.fixture(scope="module")
-def grouped():
-  """{group: [(sweep name, plan.Run)]} of the plan at its SCALE."""
+def expanded():
+  """{group: [(part folder, sweep section, plan.Run)]} of the plan at its
+  SCALE."""
   return {
       name: [
-          (step.sweep_config.sweep, run)
+          (part.name, step.sweep_config.sweep, run)
           for part in group
           for step in part.steps
           for run in study.part_runs(parts.Part(part.name, (step,)))
       ]
       for name, group in second_edition.groups()
   }
+
+
+@pytest.fixture(scope="module")
+def grouped(expanded):
+  """{group: [(sweep section, plan.Run)]} of the plan at its SCALE."""
+  return {
+      name: [(sweep, run) for _, sweep, run in runs]
+      for name, runs in expanded.items()
+  }
+
+
+# The groups the first sitting runs from a frozen checkout of main at c31d64b:
+# (runs, digest of their sorted (part folder, sweep, cell, seed, config hash)),
+# computed at c31d64b. A change here changes the identity of runs that
+# sitting makes or made (their rows would not be the plan's), so it must not
+# happen by accident: re-pin only with a new sitting and say so.
+PINNED_AT_C31D64B = {
+    "range_fov": (35, "30ebdd468a71"),
+    "quantity_equal_steps": (50, "aa86c9aabd46"),
+    "quantity_paper": (45, "b98f3b8d2e96"),
+    "finetune": (35, "c2803c9d43fd"),
+    "geometric": (35, "543f3fe2d1eb"),
+    "influence": (15, "259b5129733c"),
+    # c31d64b's grid_rest, now split into narrow_fov and grid_rest.
+    "narrow_fov + grid_rest": (90, "c401523dbbc5"),
+}
+
+
+def _identity(runs):
+  """(runs, digest) of [(part folder, sweep section, plan.Run)]."""
+  rows = sorted(
+      [folder, sweep.name, run.cell, run.seed, run.config_hash]
+      for folder, sweep, run in runs
+  )
+  return len(rows), config_identity.stable_hash(rows)
 
 
 def test_groups_come_in_the_issues_priority_order_and_hold_every_cell_once(
@@ -43,17 +86,16 @@ def test_groups_come_in_the_issues_priority_order_and_hold_every_cell_once(
   for runs in grouped.values():
     for sweep, run in runs:
       made.setdefault(sweep.name, []).append((run.cell, run.seed))
-  for module in (
-      quality_grid,
-      finetune_grid,
-      geometric,
-      influence,
-      quantity_quality,
+  for module, seeds in (
+      (quality_grid, second_edition.SEEDS),
+      (finetune_grid, second_edition.SEEDS),
+      (geometric, second_edition.SEEDS),
+      (influence, second_edition.SEEDS),
+      (quantity_quality, second_edition.SEEDS),
+      (data_scaling, data_scaling.SEEDS),
   ):
     sweep = module.get_config("study").sweep
-    expected = sorted(
-        (c["name"], s) for c in sweep.cells for s in second_edition.SEEDS
-    )
+    expected = sorted((c["name"], s) for c in sweep.cells for s in seeds)
     assert sorted(made[sweep.name]) == expected, sweep.name
   # The range_fov group: the full-range row and the 360-deg column, AV-grade
   # first; its twins are the finetune group.
@@ -67,9 +109,12 @@ def test_groups_come_in_the_issues_priority_order_and_hold_every_cell_once(
 
 
 def test_every_run_is_of_the_edition_at_its_scale(grouped):
+  # The data-scaling cells have their own sizes and seeds (tested below).
   scale = second_edition.SCALE
   defaults = base_config.get_config().finetune
-  for runs in grouped.values():
+  for name, runs in grouped.items():
+    if name == "data_scaling":
+      continue
     for sweep, run in runs:
       c = run.config
       assert sweep.seeds == (0, 1, 2, 3, 4)
@@ -122,3 +167,205 @@ def test_the_av_grade_cell_is_the_learning_curves_cell_at_the_same_scale():
       )
   }
   assert theirs and all(ours[s] == h for s, h in theirs.items())
+
+
+def test_the_groups_the_first_sitting_runs_keep_their_runs_identity(expanded):
+  # Pinned at c31d64b, the frozen checkout the edition's first sitting runs:
+  # the groups added since leave every run of those groups as it was (same
+  # folder, sweep, cell, seed and config hash), and narrow_fov + grid_rest
+  # are c31d64b's grid_rest, regrouped.
+  now = {
+      name: _identity(expanded[name])
+      for name in PINNED_AT_C31D64B
+      if name in expanded
+  }
+  now["narrow_fov + grid_rest"] = _identity(
+      expanded["narrow_fov"] + expanded["grid_rest"]
+  )
+  assert now == PINNED_AT_C31D64B
+
+
+def test_no_run_is_planned_twice_and_shared_configs_are_the_known_ones(
+    expanded,
+):
+  places = [
+      (folder, sweep.name, run.cell, run.seed)
+      for runs in expanded.values()
+      for folder, sweep, run in runs
+  ]
+  assert len(places) == len(set(places))
+  # Within one scratch workdir no two runs share a config.
+  for folder in {f for f, _, _, _ in places}:
+    hashes = [
+        run.config_hash
+        for runs in expanded.values()
+        for f, _, run in runs
+        if f == folder
+    ]
+    assert len(hashes) == len(set(hashes)), folder
+  # Across workdirs, a config planned twice is a row one run borrows from
+  # the other: the AV-grade cell of range_fov / quantity / geometric and
+  # range_fov's 20 m / 360 deg in geometric (c31d64b's), and the data-scaling
+  # cells at 1 h of the grid's settings, seeds 0-2 (this plan's).
+  groups_of = {}
+  for name, runs in expanded.items():
+    for _, _, run in runs:
+      groups_of.setdefault(run.config_hash, set()).add((name, run.cell))
+  shared = {h: cells for h, cells in groups_of.items() if len(cells) > 1}
+  scaling = {
+      (c, h)
+      for h, cells in shared.items()
+      for g, c in cells
+      if g == "data_scaling"
+  }
+  assert sorted({c for c, _ in scaling}) == [
+      "av_grade_1h",
+      "range_20m_fov_70_1h",
+      "range_40m_fov_130_1h",
+  ]
+  assert len(scaling) == 3 * len(data_scaling.SEEDS)
+  grid_twin = {
+      "av_grade_1h": ("range_fov", "range_full_fov_360"),
+      "range_20m_fov_70_1h": ("narrow_fov", "range_20m_fov_70"),
+      "range_40m_fov_130_1h": ("grid_rest", "range_40m_fov_130"),
+  }
+  for c, h in scaling:
+    assert grid_twin[c] in shared[h]
+  others = [
+      cells
+      for cells in shared.values()
+      if not any(g == "data_scaling" for g, _ in cells)
+  ]
+  assert {frozenset(c) for c in others} == {
+      frozenset(
+          {
+              ("range_fov", "range_full_fov_360"),
+              ("quantity_equal_steps", "av_grade_1x"),
+              ("geometric", "iou_1_rot_0"),
+          }
+      ),
+      frozenset(
+          {
+              ("range_fov", "range_20m_fov_360"),
+              ("geometric", "range_20m_fov_360"),
+          }
+      ),
+  }
+
+
+def test_the_data_scaling_group_is_the_data_scaling_sweep_on_its_own_workdir(
+    expanded,
+):
+  runs = expanded["data_scaling"]
+  assert {folder for folder, _, _ in runs} == {"data_scaling"}
+  assert {sweep.seeds for _, sweep, _ in runs} == {data_scaling.SEEDS}
+  assert len(data_scaling.SEEDS) >= 3
+  # Hash for hash the documented sweep (`experiments.sweep --config
+  # configs/sweeps/data_scaling.py:study`): its rows are the group's.
+  alone = {
+      (r.cell, r.seed): r.config_hash
+      for r in plan.expand(data_scaling.get_config("study"))
+  }
+  assert {(r.cell, r.seed): r.config_hash for _, _, r in runs} == alone
+  for _, sweep, run in runs:
+    c = run.config
+    assert sweep.criteria_edition == findings.CRITERIA_EDITION
+    assert c.data.train_hours in data_scaling.HOURS
+    assert c.train.max_steps == data_scaling.STEP_BUDGETS[c.data.train_hours]
+    assert (c.data.world_seeds, c.eval.closed_loop_agents) == (
+        "per_run",
+        "log_replay",
+    )
+    assert not c.finetune.enabled
+  # Another --scale_hours / --scale_steps moves the grid, not the curves.
+  other = second_edition.Scale(train_hours=0.25, steps=1200)
+  moved = second_edition.sweeps("study", other)["data_scaling"]
+  assert {(r.cell, r.seed): r.config_hash for r in plan.expand(moved)} == alone
+
+
+def test_the_narrow_fov_group_is_40m_70deg_and_its_range_neighbours(
+    expanded,
+):
+  runs = expanded["narrow_fov"]
+  assert {folder for folder, _, _ in runs} == {"quality_grid"}
+  cells = {run.cell for _, _, run in runs}
+  base = {"range_40m_fov_70", "range_20m_fov_70", "range_60m_fov_70"}
+  assert cells == base | {c + "_ft" for c in base}
+  for _, sweep, run in runs:
+    assert sweep.seeds == second_edition.SEEDS == (0, 1, 2, 3, 4)
+    assert run.config.degrade.fov_deg == 70.0
+    assert run.config.degrade.range_m in (20.0, 40.0, 60.0)
+    assert run.config.finetune.enabled == run.cell.endswith("_ft")
+  # Each cell runs with its twin, in one part (they share the base model).
+  ((_, group),) = [
+      (n, g) for n, g in second_edition.groups() if n == "narrow_fov"
+  ]
+  assert [[s.cells for s in part.steps] for part in group] == [
+      [(c,), (c + "_ft",)] for c in second_edition.NARROW_FOV_CELLS
+  ]
+  rest = {run.cell for _, _, run in expanded["grid_rest"]}
+  assert not cells & rest and len(rest) == 12
+
+
+def test_the_av_grade_data_scaling_runs_are_range_fovs_rows_priced_once(
+    tmp_path,
+):
+  groups = second_edition.groups()
+  priced = dict(study_budget.priced_groups(groups))
+  spent = budget.Spent()
+  budget.seconds_of(priced["range_fov"], spent)
+  scaling = priced["data_scaling"]
+  av_1h = [
+      r
+      for r, run in zip(
+          scaling,
+          [
+              run
+              for part in dict(groups)["data_scaling"]
+              for run in study.part_runs(part)
+          ],
+      )
+      if run.cell == "av_grade_1h"
+  ]
+  assert len(av_1h) == len(data_scaling.SEEDS)
+  assert all(r.row in spent.rows for r in av_1h)
+  rest = [r for r in scaling if r not in av_1h]
+  with_av = budget.seconds_of(scaling, spent.copy())
+  assert with_av == budget.seconds_of(rest, spent.copy())
+  # Alone (range_fov not kept) they cost what any run of the group does.
+  assert budget.seconds_of(av_1h) > 0
+  # And the study borrows range_fov's published rows for them.
+  results_root, workdir = tmp_path / "results", tmp_path / "work"
+  grid_runs = [
+      run
+      for part in dict(groups)["range_fov"]
+      for run in study.part_runs(part)
+      if run.cell == "range_full_fov_360"
+  ]
+  for run in grid_runs:
+    report.write_json(
+        {
+            "cell": run.cell,
+            "seed": run.seed,
+            "run": run.name,
+            "sweep": "quality_grid",
+            "edition": results.EDITION,
+            "config": config_identity.as_json(run.config),
+            "config_hash": run.config_hash,
+            "metrics": {"ade": 1.0},
+        },
+        results.result_path(str(results_root / "quality_grid"), run.name),
+    )
+  (av_part,) = [
+      part
+      for part in dict(groups)["data_scaling"]
+      if part.steps[0].cells == ("av_grade_1h",)
+  ]
+  borrowed = study.borrow_identical_rows(
+      str(results_root), av_part, str(workdir / "data_scaling")
+  )
+  assert sorted(borrowed) == [
+      f"quality_grid/range_full_fov_360__seed{s} -> av_grade_1h__seed{s}"
+      for s in data_scaling.SEEDS
+  ]
+  assert not study.pending_runs(av_part, str(workdir / "data_scaling"))
