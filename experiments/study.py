@@ -128,9 +128,17 @@ def second_edition_parts():
   choices = budget.choose_groups(
       study_budget.priced_groups(groups, _TRAIN_STEP_S.value), budget_s
   )
+  other_seeds = "".join(
+      f" ({name}: {list(seeds)})"
+      for name, group in groups
+      for seeds in sorted(
+          {s.sweep_config.sweep.seeds for part in group for s in part.steps}
+      )
+      if seeds != second_edition.SEEDS
+  )
   print(
       f"second edition at {scale.train_hours:g} h / {scale.steps} SGD steps"
-      f", seeds {list(second_edition.SEEDS)}, "
+      f", seeds {list(second_edition.SEEDS)}{other_seeds}, "
       f"{_TRAIN_STEP_S.value:g} s per SGD step, budget {_BUDGET.value:g} h\n"
   )
   print(study_budget.budget_table(groups, choices, budget_s) + "\n")

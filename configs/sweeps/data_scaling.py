@@ -66,7 +66,9 @@ def cells() -> list[dict]:
   budget, per-run worlds, log replay), so on the second edition's base config
   (`second_edition.base_config`, which sets the same fields) a cell is the
   same run as on the preset's: `av_grade_1h` is, hash for hash, the grid's
-  AV-grade cell at the edition's 1 h / 4800 steps.
+  AV-grade cell at the edition's 1 h / 4800 steps. The edition runs these
+  cells as its `data_scaling` priority group, into
+  results/second_edition/data_scaling/.
   """
   return [
       cell(
