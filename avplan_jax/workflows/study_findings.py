@@ -70,9 +70,13 @@ def _progress_lines(
   }
   if not missing:
     return ["Every run of the study's plan has its row.", ""]
-  done = sum(min(counts.get(s, 0), planned.get(s, 0)) for s in planned)
+  # Only the sweeps the page reads: a plan's other sweeps (the second
+  # edition's data_scaling) have no rows here to count.
+  read = source_sweeps()
+  done = sum(min(counts.get(s, 0), planned.get(s, 0)) for s in read)
+  total = sum(planned.get(s, 0) for s in read)
   return [
-      f"**Provisional: {done} of {sum(planned.values())} runs of the plan "
+      f"**Provisional: {done} of {total} runs of the plan "
       "are published** (missing: "
       + ", ".join(f"{sweep} {n}" for sweep, n in missing.items())
       + "). A verdict can change when they are in.",

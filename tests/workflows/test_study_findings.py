@@ -71,6 +71,13 @@ def test_the_page_says_what_is_missing_and_when_nothing_is(tmp_path):
   ) in text
   assert "| 5 | Quantity vs quality |" in text and "not testable" in text
   assert "## 1. Range: reproduced" in text
+  # A planned sweep the page does not read (the second edition's
+  # data_scaling) is not counted as a missing run of the findings.
+  study_findings.write_findings(str(tmp_path), {**planned, "data_scaling": 60})
+  assert (
+      f"**Provisional: {len(grid)} of {len(grid) + 9} runs of the plan are "
+      "published** (missing: quality_grid 6, geometric 3)"
+  ) in open(path, encoding="utf-8").read()
   complete = {**planned, "quality_grid": len(grid), "geometric": 0}
   study_findings.write_findings(str(tmp_path), complete)
   text = open(path, encoding="utf-8").read()
