@@ -63,7 +63,7 @@ def cells() -> list[dict]:
   """The sweep's cells, every setting at every size of `HOURS` (setting outer).
 
   Each cell sets everything that makes it a data-scaling cell (size, step
-  budget, per-run worlds, log replay), so on the second edition's base config
+  budget, per-run worlds, log replay, the Grain loader), so on the second edition's base config
   (`second_edition.base_config`, which sets the same fields) a cell is the
   same run as on the preset's: `av_grade_1h` is, hash for hash, the grid's
   AV-grade cell at the edition's 1 h / 4800 steps. The edition runs these
@@ -79,6 +79,8 @@ def cells() -> list[dict]:
           # Log replay only (the study's closed-loop definition).
           eval__closed_loop_agents="log_replay",
           data__world_seeds="per_run",
+          # Grain, as the second edition trains (second_edition.py).
+          data__loader="grain",
           **degrade,
       )
       for setting, degrade in settings().items()

@@ -50,20 +50,21 @@ def grouped(expanded):
   }
 
 
-# The groups the first sitting runs from a frozen checkout of main at c31d64b:
+# The groups the first sitting runs from a frozen checkout of main at 51eaad3
+# (Grain loader; c31d64b's builtin-loader plan never made a row):
 # (runs, digest of their sorted (part folder, sweep, cell, seed, config hash)),
-# computed at c31d64b. A change here changes the identity of runs that
+# computed at 51eaad3. A change here changes the identity of runs that
 # sitting makes or made (their rows would not be the plan's), so it must not
 # happen by accident: re-pin only with a new sitting and say so.
-PINNED_AT_C31D64B = {
-    "range_fov": (35, "30ebdd468a71"),
-    "quantity_equal_steps": (50, "aa86c9aabd46"),
-    "quantity_paper": (45, "b98f3b8d2e96"),
-    "finetune": (35, "c2803c9d43fd"),
-    "geometric": (35, "543f3fe2d1eb"),
-    "influence": (15, "259b5129733c"),
-    # c31d64b's grid_rest, now split into narrow_fov and grid_rest.
-    "narrow_fov + grid_rest": (90, "c401523dbbc5"),
+PINNED_AT_51EAAD3 = {
+    "range_fov": (35, "5ac732f5b6ea"),
+    "quantity_equal_steps": (50, "b6b16e257d30"),
+    "quantity_paper": (45, "55a1a3b89c20"),
+    "finetune": (35, "0a811cb0d42d"),
+    "geometric": (35, "4ef6ddceab15"),
+    "influence": (15, "dd738c78f1bb"),
+    # 51eaad3's grid_rest, now split into narrow_fov and grid_rest.
+    "narrow_fov + grid_rest": (90, "9b1adcc2cd74"),
 }
 
 
@@ -171,19 +172,19 @@ def test_the_av_grade_cell_is_the_learning_curves_cell_at_the_same_scale():
 
 
 def test_the_groups_the_first_sitting_runs_keep_their_runs_identity(expanded):
-  # Pinned at c31d64b, the frozen checkout the edition's first sitting runs:
+  # Pinned at 51eaad3, the frozen checkout the edition's first sitting runs:
   # the groups added since leave every run of those groups as it was (same
   # folder, sweep, cell, seed and config hash), and narrow_fov + grid_rest
-  # are c31d64b's grid_rest, regrouped.
+  # are 51eaad3's grid_rest, regrouped.
   now = {
       name: _identity(expanded[name])
-      for name in PINNED_AT_C31D64B
+      for name in PINNED_AT_51EAAD3
       if name in expanded
   }
   now["narrow_fov + grid_rest"] = _identity(
       expanded["narrow_fov"] + expanded["grid_rest"]
   )
-  assert now == PINNED_AT_C31D64B
+  assert now == PINNED_AT_51EAAD3
 
 
 def test_no_run_is_planned_twice_and_shared_configs_are_the_known_ones(
@@ -206,7 +207,7 @@ def test_no_run_is_planned_twice_and_shared_configs_are_the_known_ones(
     assert len(hashes) == len(set(hashes)), folder
   # Across workdirs, a config planned twice is a row one run borrows from
   # the other: the AV-grade cell of range_fov / quantity / geometric and
-  # range_fov's 20 m / 360 deg in geometric (c31d64b's), and the data-scaling
+  # range_fov's 20 m / 360 deg in geometric (51eaad3's), and the data-scaling
   # cells at 1 h of the grid's settings, seeds 0-2 (this plan's).
   groups_of = {}
   for name, runs in expanded.items():
