@@ -13,13 +13,13 @@ Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few
 cells in WORKDIR/<sweep>/; its rows, summary, report and figures are then
 published to RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv. No part
 starts after --hours; the one in flight finishes. --rewrite_reports remakes the
-published views and RESULTS/FINDINGS.md from the rows. --launcher=slurm makes
-every run a cluster job (runs sharing a trained model share a job; all parts
-share WORKDIR/models, so no model trains twice) and a gather job publishes
-each finished part (--gather does it by hand).
-
+published views and RESULTS/FINDINGS.md from the rows (the second edition's:
+`workflows/edition_findings.py`). --launcher=slurm makes every run a cluster job (runs sharing a trained model
+share a job; all parts share WORKDIR/models, so no model trains twice) and a
+gather job publishes each finished part (--gather does it by hand).
 """
 
+import functools
 import os
 
 from absl import app
@@ -30,6 +30,7 @@ from avplan_jax import cli
 from avplan_jax.sweeps import budget
 from avplan_jax.sweeps import cost
 from avplan_jax.workflows import cluster
+from avplan_jax.workflows import edition_findings
 from avplan_jax.workflows import study
 from avplan_jax.workflows import study_budget
 from configs import cluster as cluster_config
@@ -115,7 +116,8 @@ def second_edition_parts():
   group is priced (`sweeps/cost.py`, train steps at --train_step_s) and whole
   groups are kept, highest first, while the budget lasts (`sweeps/budget.py`):
   the printed table says what is kept and what is cut. Returns (the parts
-  to run: the kept groups', every part of the plan)."""
+  to run: the kept groups', every part of the plan, the findings page's
+  `edition_findings.EditionPlan`, with the budget where one was given)."""
   scale = second_edition.Scale(
       train_hours=_SCALE_HOURS.value or second_edition.SCALE.train_hours,
       steps=_SCALE_STEPS.value or second_edition.SCALE.steps,
@@ -123,7 +125,11 @@ def second_edition_parts():
   groups = second_edition.groups(_PRESET.value, scale)
   every = [part for _, group in groups for part in group]
   if _BUDGET.value is None:
-    return every, every
+    return (
+        every,
+        every,
+        edition_findings.second_edition_plan(_PRESET.value, scale),
+    )
   budget_s = _BUDGET.value * 3600
   choices = budget.choose_groups(
       study_budget.priced_groups(groups, _TRAIN_STEP_S.value), budget_s
@@ -134,13 +140,24 @@ def second_edition_parts():
       f"{_TRAIN_STEP_S.value:g} s per SGD step, budget {_BUDGET.value:g} h\n"
   )
   print(study_budget.budget_table(groups, choices, budget_s) + "\n")
-  return study_budget.kept_parts(groups, choices), every
+  page_plan = edition_findings.second_edition_plan(
+      _PRESET.value,
+      scale,
+      edition_findings.Budget(
+          _BUDGET.value, _TRAIN_STEP_S.value, tuple(choices)
+      ),
+  )
+  return study_budget.kept_parts(groups, choices), every, page_plan
 
 
 def main(argv):
   del argv
+  findings_page = None  # the plan's own (`study.write_findings_page`)
   if _PLAN.value == "second_edition":
-    plan_parts, whole_plan = second_edition_parts()
+    plan_parts, whole_plan, page_plan = second_edition_parts()
+    findings_page = functools.partial(
+        edition_findings.write_page, plan=page_plan
+    )
   elif any(
       f is not None
       for f in (_BUDGET.value, _SCALE_HOURS.value, _SCALE_STEPS.value)
@@ -158,7 +175,7 @@ def main(argv):
     names = sorted({part.name for part in whole_plan})
     for path in study.rewrite_published(results_root, names):
       print(f"rewrote {path}")
-    page = study.write_findings_page(results_root, whole_plan)
+    page = study.write_plan_findings(results_root, whole_plan, findings_page)
     if page:
       print(f"rewrote {page}")
     return
@@ -171,6 +188,7 @@ def main(argv):
         results_root,
         repository=repository,
         plan_parts=whole_plan,
+        findings_page=findings_page,
     )
     return
   if _STATUS.value or _LAUNCHER.value == "slurm":
@@ -200,6 +218,7 @@ def main(argv):
       repository=repository,
       dry_run=_DRY_RUN.value,
       plan_parts=whole_plan,
+      findings_page=findings_page,
   )
   print(
       f"\n{len(remaining)} parts left" if remaining else "\nthe study is done"

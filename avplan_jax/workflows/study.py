@@ -292,6 +292,7 @@ def run_study(
     clock: Callable[[], float] = time.time,
     say: Callable[[str], None] = print,
     plan_parts: Optional[Sequence[parts_lib.Part]] = None,
+    findings_page: Optional[Callable[[str], Optional[str]]] = None,
 ) -> list[parts_lib.Part]:
   """Runs the parts in order until all are done or `hours` have passed.
 
@@ -300,7 +301,9 @@ def run_study(
   lists each part as done or with its pending run count, runs nothing and
   writes nothing. `plan_parts`: the whole plan the findings page counts runs
   against (default `parts`; a plan cut to a budget runs fewer, and the page
-  then says which runs are missing).
+  then says which runs are missing). `findings_page(results_root)`: writes
+  the plan's findings page after each published part (default
+  `write_findings_page` of the plan; the second edition's is its own).
 
   Returns:
     The parts still pending afterwards.
@@ -353,8 +356,10 @@ def run_study(
               "wall_s": round(clock() - started, 1),
           },
       )
-      write_findings_page(
-          results_root, parts if plan_parts is None else plan_parts
+      write_plan_findings(
+          results_root,
+          parts if plan_parts is None else plan_parts,
+          findings_page,
       )
       if pending_runs(part, scratch):
         remaining.append(part)
@@ -369,11 +374,13 @@ def gather(
     repository: str = ".",
     say: Callable[[str], None] = print,
     plan_parts: Optional[Sequence[parts_lib.Part]] = None,
+    findings_page: Optional[Callable[[str], Optional[str]]] = None,
 ) -> list[str]:
   """Publishes every part whose runs all have their rows in the scratch
   workdir (made by cluster jobs), with its summary, report and parts.csv
-  line, then the findings page (of `plan_parts`, as in `run_study`); runs
-  nothing. Returns the parts' names that still miss rows (each also said)."""
+  line, then the findings page (of `plan_parts`, or `findings_page`, as in
+  `run_study`); runs nothing. Returns the parts' names that still miss rows
+  (each also said)."""
   commit = source_commit(repository)
   incomplete = []
   for index, part in enumerate(parts):
@@ -408,7 +415,9 @@ def gather(
         },
     )
     say(f"[study] part {index} gathered {part.label} ({len(new)} new rows)")
-  write_findings_page(results_root, parts if plan_parts is None else plan_parts)
+  write_plan_findings(
+      results_root, parts if plan_parts is None else plan_parts, findings_page
+  )
   return incomplete
 
 
@@ -429,3 +438,15 @@ def write_findings_page(
   if not set(study_findings.source_sweeps()) <= set(planned):
     return None
   return study_findings.write_findings(results_root, planned)
+
+
+def write_plan_findings(
+    results_root: str,
+    parts: Sequence[parts_lib.Part],
+    findings_page: Optional[Callable[[str], Optional[str]]] = None,
+) -> str | None:
+  """`findings_page(results_root)` if given (a plan with a page of its own),
+  else `write_findings_page(results_root, parts)`. Returns the page's path."""
+  if findings_page is not None:
+    return findings_page(results_root)
+  return write_findings_page(results_root, parts)

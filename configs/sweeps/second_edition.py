@@ -191,3 +191,20 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
 def parts(preset=BASE_PRESET, scale=SCALE) -> list:
   """The edition's parts in running order: the groups in `PRIORITY` order."""
   return [part for _, group in groups(preset, scale) for part in group]
+
+
+# The priority groups each finding reads (`study_findings.SOURCES` names the
+# published sweep; its findings page, `workflows/edition_findings.py`):
+# {finding: (groups it needs, groups it reads where the budget kept them)}.
+# Range and FoV compare along the full-range row and the 360-deg column and
+# average over the rest of the grid where it ran; fine-tuning compares each
+# twin with its base and AV-grade; quantity's paper protocol (10x data, 10x
+# steps) needs its 1x AV-grade cell, which runs in the equal-steps group.
+FINDING_GROUPS = {
+    "range": (("range_fov",), ("grid_rest",)),
+    "fov": (("range_fov",), ("grid_rest",)),
+    "geometry": (("geometric",), ()),
+    "finetune": (("range_fov", "finetune"), ("grid_rest",)),
+    "quantity": (("quantity_equal_steps", "quantity_paper"), ()),
+    "influence": (("influence",), ()),
+}

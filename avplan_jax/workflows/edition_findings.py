@@ -1,0 +1,537 @@
+"""The second edition's findings page: RESULTS/second_edition/FINDINGS.md.
+
+The second edition (`configs/sweeps/second_edition.py`) runs the study's six
+experiments again at a new scale, in priority groups a time budget may cut
+whole. Its page is written from the plan and the budget it was given
+(`EditionPlan`), not from prose written by hand:
+
+* what changed from the first edition (`Design` of each; the budget and what
+  it cut);
+* per finding: "not run in this edition: cut by the budget (group X)" when a
+  group it needs was cut, "pending: N of M runs" while a run of its kept
+  groups lacks its row, and only then its verdict (the sweeps' own check,
+  `study_findings.SOURCES`, on those rows alone), with every check's interval
+  and minimum detectable effect;
+* how each verdict moved from the first edition's (`FIRST_EDITION_VERDICTS`,
+  checked by the tests against the first edition's page).
+
+Remade after every published part and by `python -m experiments.study --plan
+second_edition --rewrite_reports`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Mapping, Optional, Sequence
+
+from avplan_jax.sweeps import budget as budget_lib
+from avplan_jax.sweeps import cost
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import parts as parts_lib
+from avplan_jax.sweeps import power
+from avplan_jax.sweeps import run_groups
+from avplan_jax.workflows import study
+from avplan_jax.workflows import study_findings
+from avplan_jax.workflows import sweep_runner as runner
+from configs.sweeps import second_edition
+
+FINDINGS_FILE = study_findings.FINDINGS_FILE
+# The budget a sitting was given, kept beside the rows so that a rewrite
+# without --budget_hours says what that sitting cut.
+BUDGET_FILE = "budget.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Design:
+  """What an edition's base runs were: the header compares two of these.
+
+  Attributes:
+    train_hours: training data of every base model (hours of driving).
+    sgd_steps: SGD steps of a base model.
+    epochs: passes over its training set (sgd_steps / steps per epoch).
+    seeds: the run seeds of every cell.
+    world_seeds: "shared" (one training world for every seed) or "per_run".
+    closed_loop_agents: the closed loop's other agents ("both": log replay
+      and reactive; "log_replay").
+    criteria_edition: the verdict criteria (`findings.CRITERIA_EDITION`).
+  """
+
+  train_hours: float
+  sgd_steps: int
+  epochs: float
+  seeds: tuple[int, ...]
+  world_seeds: str
+  closed_loop_agents: str
+  criteria_edition: int
+
+
+def steps_per_epoch(config) -> int:
+  """SGD steps of one epoch of `config`'s training set, as `sweeps/cost.py`
+  counts its samples (hours x frames per hour / frame stride / batch)."""
+  samples = config.data.train_hours * cost.FRAMES_PER_HOUR
+  samples /= config.data.frame_stride
+  return int(math.floor(samples / config.train.batch_size))
+
+
+def design_of(config, seeds: Sequence[int], criteria_edition: int) -> Design:
+  """The `Design` of base runs made with `config` (a resolved run config)."""
+  per_epoch = steps_per_epoch(config)
+  steps = config.train.epochs * per_epoch
+  if config.train.max_steps > 0:  # `train.phases.total_steps`' cap
+    steps = min(steps, config.train.max_steps)
+  return Design(
+      train_hours=float(config.data.train_hours),
+      sgd_steps=int(steps),
+      epochs=steps / per_epoch,
+      seeds=tuple(int(s) for s in seeds),
+      world_seeds=str(config.data.world_seeds),
+      closed_loop_agents=str(config.eval.closed_loop_agents),
+      criteria_edition=int(criteria_edition),
+  )
+
+
+# The first edition (results/ up to the second edition's rows; git history
+# after), as its rows and page say: `tests/workflows/test_edition_findings.py`
+# checks these against them while they are in results/. Its base models
+# trained 3 epochs of 0.25 h (93 steps each), on one world for all seeds;
+# its closed loop ran log replay and reactive agents.
+FIRST_EDITION_DESIGN = Design(
+    train_hours=0.25,
+    sgd_steps=279,
+    epochs=3.0,
+    seeds=(0, 1, 2),
+    world_seeds="shared",
+    closed_loop_agents="both",
+    criteria_edition=findings.FIRST_EDITION,
+)
+# Its runs and their part wall time (results/<sweep>/parts.csv, the four
+# sweeps the findings read), and its verdicts (results/FINDINGS.md).
+FIRST_EDITION_RUNS = 156
+FIRST_EDITION_WALL_HOURS = 9.6
+FIRST_EDITION_VERDICTS = {
+    "range": findings.CONTRADICTED,
+    "fov": findings.INCONCLUSIVE,
+    "geometry": findings.INCONCLUSIVE,
+    "finetune": findings.INCONCLUSIVE,
+    "quantity": findings.INCONCLUSIVE,
+    "influence": findings.INCONCLUSIVE,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+  """The time budget a sitting cut the plan to (`sweeps/budget.py`).
+
+  Attributes:
+    hours: the budget.
+    train_step_s: the seconds per SGD step its estimate used.
+    choices: every priority group, highest first: runs, estimated seconds
+      (what it adds to the groups kept above it), kept or cut.
+  """
+
+  hours: float
+  train_step_s: float
+  choices: tuple[budget_lib.GroupChoice, ...]
+
+  def cut(self) -> list[str]:
+    """The groups the budget cut, in priority order."""
+    return [c.name for c in self.choices if not c.kept]
+
+  def to_json(self) -> dict:
+    return {
+        "hours": self.hours,
+        "train_step_s": self.train_step_s,
+        "choices": [dataclasses.asdict(c) for c in self.choices],
+    }
+
+  @classmethod
+  def from_json(cls, data: Mapping) -> "Budget":
+    return cls(
+        float(data["hours"]),
+        float(data["train_step_s"]),
+        tuple(budget_lib.GroupChoice(**c) for c in data["choices"]),
+    )
+
+
+def save_budget(results_root: str, budget: Budget) -> str:
+  """Writes RESULTS/budget.json (atomically); returns its path."""
+  os.makedirs(results_root, exist_ok=True)
+  path = os.path.join(results_root, BUDGET_FILE)
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    json.dump(budget.to_json(), f, indent=1)
+  os.replace(tmp, path)
+  return path
+
+
+def load_budget(results_root: str) -> Optional[Budget]:
+  """The budget a sitting recorded in RESULTS (None if none did)."""
+  path = os.path.join(results_root, BUDGET_FILE)
+  if not os.path.exists(path):
+    return None
+  with open(path, encoding="utf-8") as f:
+    return Budget.from_json(json.load(f))
+
+
+@dataclasses.dataclass(frozen=True)
+class EditionPlan:
+  """What the page is written against.
+
+  Attributes:
+    design: the edition's `Design`.
+    groups: (group name, its parts), in priority order.
+    finding_groups: {finding key: (groups it needs, groups it reads where
+      kept)}; a finding whose needed group is cut is not run, one whose
+      optional group is cut is read without it (and says so).
+    budget: the sitting's budget; None = the one RESULTS recorded, or none.
+  """
+
+  design: Design
+  groups: tuple[tuple[str, tuple[parts_lib.Part, ...]], ...]
+  finding_groups: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]]
+  budget: Optional[Budget] = None
+
+
+def second_edition_plan(
+    preset: str = second_edition.BASE_PRESET,
+    scale: second_edition.Scale = second_edition.SCALE,
+    budget: Optional[Budget] = None,
+) -> EditionPlan:
+  """The second edition's `EditionPlan` at `scale`, from its plan config."""
+  return EditionPlan(
+      design=design_of(
+          second_edition.base_config(preset, scale),
+          second_edition.SEEDS,
+          second_edition.CRITERIA_EDITION,
+      ),
+      groups=tuple(
+          (name, tuple(group))
+          for name, group in second_edition.groups(preset, scale)
+      ),
+      finding_groups=second_edition.FINDING_GROUPS,
+      budget=budget,
+  )
+
+
+# What a finding's status says where it has no verdict.
+CUT = "not run in this edition"
+PENDING = "pending"
+
+
+@dataclasses.dataclass(frozen=True)
+class Status:
+  """One finding in this edition.
+
+  Attributes:
+    key: the finding ("range", ...).
+    title: its heading.
+    cut: the groups it needs that the budget cut (then it is not run).
+    cut_optional: groups it reads where kept, which the budget cut.
+    done: runs of its kept groups with their row.
+    planned: runs of its kept groups.
+    finding: its checks and verdict; None while cut or pending.
+    rows: the rows it was read from.
+  """
+
+  key: str
+  title: str
+  cut: tuple[str, ...]
+  cut_optional: tuple[str, ...]
+  done: int
+  planned: int
+  finding: Optional[findings.Finding] = None
+  rows: int = 0
+
+  def text(self) -> str:
+    """The finding's status: "not run in this edition: cut by the budget
+    (group X)", "pending: N of M runs", or its verdict ("not testable" where
+    no check can run)."""
+    if self.cut:
+      noun = "group" if len(self.cut) == 1 else "groups"
+      return f"{CUT}: cut by the budget ({noun} {', '.join(self.cut)})"
+    if self.finding is None:
+      return f"{PENDING}: {self.done} of {self.planned} runs"
+    return self.finding.verdict or "not testable"
+
+
+def _checked_groups(plan: EditionPlan) -> dict[str, tuple]:
+  names = {name for name, _ in plan.groups}
+  for key, (needed, optional) in plan.finding_groups.items():
+    unknown = sorted(set(needed + optional) - names)
+    if unknown:
+      raise ValueError(f"finding {key!r}: no priority group {unknown}")
+  return dict(plan.groups)
+
+
+def finding_status(
+    results_root: str, plan: EditionPlan, budget: Optional[Budget]
+) -> list[Status]:
+  """Each finding's `Status`, in `study_findings.SOURCES` order.
+
+  A finding is read (its check from SOURCES, under the plan's criteria
+  edition) only when every run of its kept groups has a row made by exactly
+  its config (`sweep_runner.finished_row`) in RESULTS/<part>/, and from
+  those rows alone.
+  """
+  parts_of = _checked_groups(plan)
+  cut = set(budget.cut()) if budget is not None else set()
+  out = []
+  for key, check, _ in study_findings.SOURCES:
+    needed, optional = plan.finding_groups[key]
+    title = findings.CLAIMS[key][0]
+    missing = tuple(g for g in needed if g in cut)
+    skipped = tuple(g for g in optional if g in cut)
+    if missing:
+      out.append(Status(key, title, missing, skipped, 0, 0))
+      continue
+    kept = [g for g in needed + optional if g not in cut]
+    rows, planned = [], 0
+    for group in kept:
+      for part in parts_of[group]:
+        folder = os.path.join(results_root, part.name)
+        for run in study.part_runs(part):
+          planned += 1
+          row = runner.finished_row(folder, run)
+          if row is not None:
+            rows.append(row)
+    if len(rows) < planned:
+      out.append(Status(key, title, (), skipped, len(rows), planned))
+      continue
+    finding = check(
+        run_groups.group_by_setting(rows), plan.design.criteria_edition
+    )
+    out.append(
+        Status(key, title, (), skipped, len(rows), planned, finding, len(rows))
+    )
+  return out
+
+
+def detectable_effect(check: findings.Check) -> str:
+  """The check's minimum detectable effect with its unit (`findings.mde_of`:
+  80 % power at the interval's level), "n/a" where it has none: untested,
+  one seed, no interval, or not measurable at this scale."""
+  if check.verdict in (None, findings.NOT_MEASURABLE):
+    return "n/a"
+  mde = findings.mde_of(check)
+  if not math.isfinite(mde):
+    return "n/a"
+  return f"{findings.fmt(mde)}{findings.UNITS.get(check.metric, '')}"
+
+
+def deciding_check(finding: findings.Finding) -> Optional[findings.Check]:
+  """The check a finding's verdict rests on: the first whose verdict is the
+  finding's (an inconclusive finding: its first inconclusive or untested
+  check); None if it has no check."""
+  wanted = {finding.verdict}
+  if finding.verdict == findings.INCONCLUSIVE:
+    wanted |= {None, findings.NOT_MEASURABLE}
+  return next((c for c in finding.checks if c.verdict in wanted), None)
+
+
+def moved(first: str, status: Status) -> str:
+  """How the verdict moved from the first edition's `first`."""
+  if status.cut:
+    return "not run"
+  if status.finding is None:
+    return "not yet"
+  second = status.text()
+  return "unchanged" if second == first else f"{first} → {second}"
+
+
+def _design_rows(first: Design, second: Design) -> list[str]:
+  def seeds(design):
+    return f"{len(design.seeds)} ({', '.join(map(str, design.seeds))})"
+
+  worlds = {
+      "shared": "one training world for every seed",
+      "per_run": "a training world per run seed",
+  }
+  agents = {
+      "both": "log replay and reactive agents",
+      "log_replay": "log replay",
+      "reactive": "reactive agents",
+  }
+  rows = [
+      ("training data per base model", lambda d: f"{d.train_hours:g} h"),
+      ("SGD steps per base model", lambda d: f"{d.sgd_steps:,}"),
+      ("epochs", lambda d: f"{d.epochs:.3g}"),
+      ("seeds per cell", seeds),
+      ("training worlds", lambda d: worlds.get(d.world_seeds, d.world_seeds)),
+      (
+          "closed-loop agents",
+          lambda d: agents.get(d.closed_loop_agents, d.closed_loop_agents),
+      ),
+      ("verdict criteria", lambda d: f"edition {d.criteria_edition}"),
+  ]
+  return [f"| {name} | {show(first)} | {show(second)} |" for name, show in rows]
+
+
+def _budget_lines(plan: EditionPlan, budget: Optional[Budget]) -> list[str]:
+  runs = sum(len(study.part_runs(p)) for _, group in plan.groups for p in group)
+  first = (
+      f"none: every run of the plan ({FIRST_EDITION_RUNS} runs, "
+      f"{FIRST_EDITION_WALL_HOURS:g} h of part wall time)"
+  )
+  if budget is None:
+    second = f"none recorded: every group counts as planned ({runs} runs)"
+    return [f"| budget | {first} | {second} |", ""]
+  cut = budget.cut()
+  kept = [c for c in budget.choices if c.kept]
+  second = (
+      f"{budget.hours:g} h, estimated at {budget.train_step_s:g} s per SGD "
+      f"step: {sum(c.runs for c in kept)} of {runs} runs kept "
+      f"({sum(c.seconds for c in kept) / 3600:.1f} h est.); cut: "
+      + (", ".join(cut) if cut else "nothing")
+  )
+  lines = [f"| budget | {first} | {second} |", ""]
+  lines += [
+      "The budget's priority groups, highest first (`experiments.study "
+      "--plan second_edition --budget_hours`; est. hours: what a group adds "
+      "to those kept above it):",
+      "",
+      "| priority | group | runs | est. hours | kept |",
+      "|---|---|---|---|---|",
+  ]
+  lines += [
+      f"| {rank} | {c.name} | {c.runs} | {c.seconds / 3600:.1f} | "
+      f"{'kept' if c.kept else 'CUT'} |"
+      for rank, c in enumerate(budget.choices, 1)
+  ]
+  return lines + [""]
+
+
+def _summary_row(number: int, status: Status) -> str:
+  first = FIRST_EDITION_VERDICTS[status.key]
+  check = deciding_check(status.finding) if status.finding else None
+  interval = (
+      f"{check.name}: {findings.fmt_interval(check.interval)}"
+      if check is not None and check.interval is not None
+      else "—"
+  )
+  effect = detectable_effect(check) if check is not None else "—"
+  return (
+      f"| {number} | {status.title} | {first} | {status.text()} | "
+      f"{moved(first, status)} | {interval} | {effect} |"
+  )
+
+
+def _section(number: int, status: Status, plan: EditionPlan) -> list[str]:
+  out = [f"## {number}. {status.title}: {status.text()}", ""]
+  needed, optional = plan.finding_groups[status.key]
+  groups = ", ".join(needed + tuple(g for g in optional if g not in needed))
+  out.append(f"- Read from the priority groups: {groups}.")
+  if status.cut_optional:
+    out.append(
+        "- Read without "
+        + ", ".join(status.cut_optional)
+        + " (cut by the budget): its cells are not in this verdict."
+    )
+  if status.cut:
+    ran = [g for g in needed if g not in status.cut]
+    if ran:
+      out.append(
+          f"- Kept and run without it: {', '.join(ran)} (its rows are in "
+          "the sweep's report.md, not judged here)."
+      )
+  finding = status.finding
+  if finding is None:
+    return out + [""]
+  out.append(f"- {status.rows} rows, every run of its kept groups.")
+  checks = len(finding.checks)
+  # `findings._finding` appends one line per check after the numbers; the
+  # table below gives the checks, with their detectable effects.
+  out += [f"- {line}" for line in finding.lines[: len(finding.lines) - checks]]
+  out.append("")
+  if finding.table:
+    out += [finding.table, ""]
+  if finding.checks:
+    out += [
+        "| check | 95 % interval | verdict | detectable effect |",
+        "|---|---|---|---|",
+    ]
+    for check in finding.checks:
+      verdict = check.verdict or "untested"
+      if check.reason:
+        verdict += f" ({check.reason})"
+      out.append(
+          f"| {check.name} | {findings.fmt_interval(check.interval)} | "
+          f"{verdict} | {detectable_effect(check)} |"
+      )
+    out.append("")
+  return out
+
+
+def render_page(
+    statuses: Sequence[Status], plan: EditionPlan, budget: Optional[Budget]
+) -> str:
+  """The page's markdown text (see the module docstring)."""
+  edition = plan.design.criteria_edition
+  out = [
+      "# The study's findings: second edition",
+      "",
+      'Chen et al., "What data do we need for training an AV motion planner?" '
+      "(ICRA 2021), checked on the second edition's rows under "
+      "`results/second_edition/` (`configs/sweeps/second_edition.py`). Written "
+      "from the rows after every published part and by `python -m "
+      "experiments.study --plan second_edition --rewrite_reports`. A finding "
+      "is judged only when every run of its groups has its row; until then it "
+      'reads "pending", and one whose group the budget cut reads "not run in '
+      "this edition\". The first edition's page is `results/FINDINGS.md` (git "
+      "history once the second edition replaces it).",
+      "",
+      "## What changed from the first edition",
+      "",
+      "| | first edition | second edition |",
+      "|---|---|---|",
+  ]
+  out += _design_rows(FIRST_EDITION_DESIGN, plan.design)
+  out += _budget_lines(plan, budget)
+  out += [findings.criteria_note(edition), ""]
+  if edition != findings.FIRST_EDITION:
+    out += [
+        f"- *New in edition {edition}:* {text}"
+        for text in findings.EDITION_2_CRITERIA.values()
+    ]
+    out.append("")
+  out += [
+      "## How each verdict moved",
+      "",
+      "The interval and detectable effect are those of the check the verdict "
+      "rests on (its first check of that verdict; an inconclusive finding's "
+      "first inconclusive or untested one); every check is in the finding's "
+      "section. Detectable effect: the smallest effect the check finds with "
+      f"{100 * power.POWER:g} % power at its interval's level.",
+      "",
+      "| # | finding | first edition | second edition | moved | interval "
+      "(the check it rests on) | detectable effect |",
+      "|---|---|---|---|---|---|---|",
+  ]
+  out += [_summary_row(n, s) for n, s in enumerate(statuses, 1)]
+  out.append("")
+  for number, status in enumerate(statuses, 1):
+    out += _section(number, status, plan)
+  return "\n".join(out)
+
+
+def write_page(results_root: str, plan: EditionPlan) -> str:
+  """Writes RESULTS/FINDINGS.md (atomically), rows or not; returns its path.
+
+  The plan's budget is recorded in RESULTS/budget.json; a plan without one
+  takes the budget recorded there (none: every group planned).
+  """
+  os.makedirs(results_root, exist_ok=True)
+  budget = plan.budget
+  if budget is not None:
+    save_budget(results_root, budget)
+  else:
+    budget = load_budget(results_root)
+  text = render_page(finding_status(results_root, plan, budget), plan, budget)
+  path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    f.write(text)
+  os.replace(tmp, path)
+  return path

@@ -1,0 +1,367 @@
+"""The second edition's findings page: verdicts only from whole row sets."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from avplan_jax import config_identity
+from avplan_jax.sweeps import budget as budget_lib
+from avplan_jax.sweeps import findings
+from avplan_jax.sweeps import parts
+from avplan_jax.sweeps import power
+from avplan_jax.sweeps import results
+from avplan_jax.sweeps import run_groups
+from avplan_jax.workflows import edition_findings
+from avplan_jax.workflows import study
+from avplan_jax.workflows import study_findings
+from configs.sweeps import cell, make_sweep, range_fov_name
+from configs.sweeps import second_edition
+from tests import sweep_rows
+
+REPOSITORY = os.path.dirname(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+)
+INF = math.inf
+# The toy plan's range_fov group: the grid's full-range row and 360-deg column.
+AXES = [
+    (INF, 360.0),
+    (20.0, 360.0),
+    (40.0, 360.0),
+    (60.0, 360.0),
+    (INF, 70.0),
+    (INF, 130.0),
+    (INF, 270.0),
+]
+SEED_OFFSETS = (-0.0625, 0.0, 0.0625)  # per-seed ADE offsets of seeds 0-2
+SCENES = (-0.25, -0.125, 0.0, 0.125, 0.25)  # per-scene ADE offsets
+
+
+def _ade(range_m, fov_deg):
+  # 20 m is worse than 40 m and beyond: the range finding reproduces.
+  return 3.0 if range_m == 20.0 else 1.0
+
+
+def _toy_groups():
+  """A small plan in the second edition's shape: one part per cell, 2 seeds."""
+
+  def group(name, cells):
+    sweep = make_sweep(
+        "quickstart",
+        name,
+        [cell(n, **overrides) for n, overrides in cells],
+        seeds=(0, 1, 2),
+        criteria_edition=findings.CRITERIA_EDITION,
+    )
+    return parts.parts_of(name, sweep)
+
+  grid = [
+      (range_fov_name(r, f), {"degrade__range_m": r, "degrade__fov_deg": f})
+      for r, f in AXES
+  ]
+  return (
+      ("range_fov", tuple(group("quality_grid", grid))),
+      (
+          "geometric",
+          tuple(group("geometric", [("iou_0.1", {"degrade__iou": 0.1})])),
+      ),
+      ("influence", tuple(group("influence", [("av_grade", {})]))),
+      ("quantity", tuple(group("quantity_quality", [("av_grade_1x", {})]))),
+  )
+
+
+TOY_FINDINGS = {
+    "range": (("range_fov",), ()),
+    "fov": (("range_fov",), ()),
+    "geometry": (("geometric",), ()),
+    "finetune": (("range_fov",), ()),
+    "quantity": (("quantity",), ()),
+    "influence": (("influence",), ()),
+}
+
+
+def _toy_plan(budget=None):
+  return edition_findings.EditionPlan(
+      design=edition_findings.Design(
+          1.0, 4800, 12.8, (0, 1, 2), "per_run", "log_replay", 2
+      ),
+      groups=_toy_groups(),
+      finding_groups=TOY_FINDINGS,
+      budget=budget,
+  )
+
+
+def _budget(cut=("geometric",)):
+  choices = tuple(
+      budget_lib.GroupChoice(name, 3, 1800.0, name not in cut)
+      for name in ("range_fov", "geometric", "influence", "quantity")
+  )
+  return edition_findings.Budget(3.0, 0.12, choices)
+
+
+def _row(run, ade):
+  """The run's row, made by exactly its config (as the runner writes it)."""
+  range_m = run.config.degrade.range_m
+  row = sweep_rows.row(
+      run.cell,
+      run.seed,
+      ade,
+      0.0625 if range_m == 20.0 else 0.03125,
+      scene_offsets=SCENES,
+  )
+  row.update(
+      config=config_identity.as_json(run.config),
+      config_hash=run.config_hash,
+      run=run.name,
+      criteria_edition=findings.CRITERIA_EDITION,
+  )
+  return row
+
+
+def _publish_range_fov(results_root, groups, skip=()):
+  """Writes every range_fov run's row but those named in `skip`."""
+  for part in dict(groups)["range_fov"]:
+    rows = [
+        _row(
+            run,
+            _ade(run.config.degrade.range_m, run.config.degrade.fov_deg)
+            + SEED_OFFSETS[run.seed],
+        )
+        for run in study.part_runs(part)
+        if run.name not in skip
+    ]
+    sweep_rows.write_rows(os.path.join(results_root, part.name), rows)
+
+
+def test_a_finding_is_judged_only_from_all_its_rows(tmp_path):
+  plan_ = _toy_plan(_budget())
+  root = str(tmp_path / "second_edition")
+  first_run = study.part_runs(dict(plan_.groups)["range_fov"][0])[0]
+  _publish_range_fov(root, plan_.groups, skip={first_run.name})
+  text = open(edition_findings.write_page(root, plan_)).read()
+  # One of its 21 runs lacks its row: no verdict, not even a provisional one.
+  assert (
+      "| 1 | Range | contradicted | pending: 20 of 21 runs | not yet |" in text
+  )
+  assert "## 1. Range: pending: 20 of 21 runs" in text
+  assert findings.REPRODUCED not in text.split("## 1. Range")[1]
+  # A cut group's finding is not run; a kept group without rows is pending.
+  assert (
+      "| 3 | Geometric noise | inconclusive | not run in this edition: cut by "
+      "the budget (group geometric) | not run |"
+  ) in text
+  assert "| 6 | Agent influence | inconclusive | pending: 0 of 3 runs |" in text
+  # A row another config made is not the run's row.
+  _publish_range_fov(root, plan_.groups)
+  stale = _row(first_run, 2.0)
+  stale["config"]["train"]["learning_rate"] *= 2
+  sweep_rows.write_rows(os.path.join(root, "quality_grid"), [stale])
+  text = open(edition_findings.write_page(root, plan_)).read()
+  assert "pending: 20 of 21 runs" in text
+
+
+def test_a_whole_row_set_gets_its_verdict_interval_and_detectable_effect(
+    tmp_path,
+):
+  plan_ = _toy_plan(_budget())
+  root = str(tmp_path / "second_edition")
+  _publish_range_fov(root, plan_.groups)
+  statuses = edition_findings.finding_status(root, plan_, plan_.budget)
+  by_key = {s.key: s for s in statuses}
+  range_status = by_key["range"]
+  assert (range_status.done, range_status.planned) == (21, 21)
+  # The verdict is the sweep's own check on exactly these rows, under the
+  # second edition's criteria.
+  rows = results.read_rows(os.path.join(root, "quality_grid"))
+  own = findings.range_finding(
+      run_groups.group_by_setting(rows), findings.CRITERIA_EDITION
+  )
+  assert range_status.finding.verdict == own.verdict == findings.REPRODUCED
+  check = edition_findings.deciding_check(range_status.finding)
+  assert check.name == own.checks[0].name  # ADE (a), the first reproduced
+  mde = power.mde_from_half_width(check.interval.half_width, 3)
+  assert edition_findings.detectable_effect(check) == findings.fmt(mde) + " m"
+  text = edition_findings.render_page(statuses, plan_, plan_.budget)
+  assert (
+      "| 1 | Range | contradicted | reproduced | contradicted → reproduced | "
+      f"{check.name}: {findings.fmt_interval(check.interval)} | "
+      f"{findings.fmt(mde)} m |"
+  ) in text
+  # Every check of the finding has its row, with its detectable effect.
+  section = text.split("## 1. Range: reproduced")[1].split("## 2.")[0]
+  for each in own.checks:
+    assert (
+        f"| {each.name} | {findings.fmt_interval(each.interval)} |" in section
+    )
+  # An inconclusive check's detectable effect is the one its reason states
+  # (the FoV grid is flat: its checks hold 0).
+  flat = [
+      c
+      for c in by_key["fov"].finding.checks
+      if c.verdict == findings.INCONCLUSIVE
+  ]
+  assert flat
+  for each in flat:
+    effect = edition_findings.detectable_effect(each)
+    assert f"no effect larger than {effect}" in each.reason
+
+
+def test_the_header_says_what_changed_and_the_budget_is_kept(tmp_path):
+  root = str(tmp_path / "second_edition")
+  path = edition_findings.write_page(root, _toy_plan(_budget()))
+  text = open(path).read()
+  assert path == os.path.join(root, "FINDINGS.md")
+  assert "| training data per base model | 0.25 h | 1 h |" in text
+  assert "| SGD steps per base model | 279 | 4,800 |" in text
+  assert "| epochs | 3 | 12.8 |" in text
+  assert "| seeds per cell | 3 (0, 1, 2) | 3 (0, 1, 2) |" in text
+  assert "| verdict criteria | edition 1 | edition 2 |" in text
+  assert "3 h, estimated at 0.12 s per SGD step" in text
+  assert "| 2 | geometric | 3 | 0.5 | CUT |" in text
+  # A rewrite without a budget says what the recorded one cut.
+  again = open(edition_findings.write_page(root, _toy_plan())).read()
+  assert again == text
+  # With no budget recorded anywhere, every group counts as planned.
+  bare = open(
+      edition_findings.write_page(str(tmp_path / "bare"), _toy_plan())
+  ).read()
+  assert "none recorded: every group counts as planned (30 runs)" in bare
+  assert "Geometric noise | inconclusive | pending: 0 of 3 runs" in bare
+
+
+def test_an_unknown_group_is_an_error(tmp_path):
+  plan_ = _toy_plan()
+  wrong = dict(TOY_FINDINGS, range=(("range_fov", "grid_rest"), ()))
+  with pytest.raises(ValueError, match="grid_rest"):
+    edition_findings.finding_status(
+        str(tmp_path),
+        edition_findings.EditionPlan(plan_.design, plan_.groups, wrong),
+        None,
+    )
+
+
+def test_the_study_writes_the_plans_own_page_after_a_part(tmp_path):
+  pages = []
+  toy = parts.parts_of(
+      "toy", make_sweep("quickstart", "toy", [cell("a")], seeds=(0,))
+  )
+
+  def run_sweep(sweep_config, workdir, cells=()):
+    del sweep_config, workdir, cells
+
+  study.run_study(
+      toy,
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      run_sweep=run_sweep,
+      say=lambda _: None,
+      findings_page=pages.append,
+  )
+  assert pages == [str(tmp_path / "results")]
+
+
+def test_the_second_edition_plan_reads_each_finding_from_its_sweep():
+  plan_ = edition_findings.second_edition_plan("quickstart")
+  groups = dict(plan_.groups)
+  assert set(plan_.finding_groups) == {
+      key for key, _, _ in study_findings.SOURCES
+  }
+  used = set()
+  for key, _, sweep in study_findings.SOURCES:
+    needed, optional = plan_.finding_groups[key]
+    used |= set(needed + optional)
+    for name in needed + optional:
+      assert {part.name for part in groups[name]} == {sweep}, (key, name)
+  assert used == set(second_edition.PRIORITY)  # no group is read by none
+  design = plan_.design
+  assert design.train_hours == second_edition.SCALE.train_hours
+  assert design.sgd_steps == second_edition.SCALE.steps
+  assert design.seeds == second_edition.SEEDS
+  assert design.world_seeds == "per_run"
+  assert design.closed_loop_agents == "log_replay"
+  assert design.criteria_edition == second_edition.CRITERIA_EDITION
+
+
+def _first_edition_page():
+  path = os.path.join(REPOSITORY, "results", study_findings.FINDINGS_FILE)
+  text = open(path, encoding="utf-8").read() if os.path.exists(path) else ""
+  if study_findings.FIRST_EDITION_NOTE not in text:
+    pytest.skip("results/FINDINGS.md is no longer the first edition's page")
+  return text
+
+
+def test_the_first_editions_verdicts_are_its_pages():
+  text = _first_edition_page()
+  table = [line for line in text.splitlines() if line.startswith("| ")][1:7]
+  verdicts = [line.strip("|").split(" | ")[3].strip() for line in table]
+  keys = [key for key, _, _ in study_findings.SOURCES]
+  assert dict(zip(keys, verdicts)) == edition_findings.FIRST_EDITION_VERDICTS
+
+
+def test_the_first_editions_design_is_its_rows():
+  _first_edition_page()
+  first = edition_findings.FIRST_EDITION_DESIGN
+  rows = [
+      row
+      for sweep in study_findings.source_sweeps()
+      for row in results.read_rows(os.path.join(REPOSITORY, "results", sweep))
+  ]
+  assert len(rows) == edition_findings.FIRST_EDITION_RUNS
+  assert {results.row_edition(r) for r in rows} == {results.FIRST_EDITION}
+  assert {r["seed"] for r in rows} == set(first.seeds)
+  # Every seed trained on one world: no row names a per-run world.
+  assert {r["config"]["data"].get("world_seeds", "shared") for r in rows} == {
+      first.world_seeds
+  }
+  assert {r["config"]["eval"]["closed_loop_agents"] for r in rows} == {
+      first.closed_loop_agents
+  }
+  base = [
+      r
+      for r in rows
+      if r["config"]["data"]["train_hours"] == first.train_hours
+      and not r["config"]["finetune"]["enabled"]
+  ]
+  assert {r["metrics"]["train_steps"] for r in base} == {first.sgd_steps}
+  assert {r["config"]["train"]["epochs"] for r in base} == {first.epochs}
+  wall_s = 0.0
+  for sweep in study_findings.source_sweeps():
+    with open(os.path.join(REPOSITORY, "results", sweep, study.PARTS_LOG)) as f:
+      wall_s += sum(float(line["wall_s"] or 0) for line in csv.DictReader(f))
+  assert round(wall_s / 3600, 1) == edition_findings.FIRST_EDITION_WALL_HOURS
+
+
+def test_a_rewrite_on_an_empty_folder_writes_a_pending_page(tmp_path):
+  first = tmp_path / "results" / "FINDINGS.md"
+  first.parent.mkdir()
+  first.write_text("the first edition's page\n")
+  done = subprocess.run(
+      [
+          sys.executable,
+          "-m",
+          "experiments.study",
+          "--plan=second_edition",
+          "--preset=quickstart",
+          f"--workdir={tmp_path / 'work'}",
+          f"--results={tmp_path / 'results' / 'second_edition'}",
+          "--rewrite_reports",
+      ],
+      capture_output=True,
+      text=True,
+      check=False,
+      timeout=300,
+      cwd=REPOSITORY,
+  )
+  assert done.returncode == 0, done.stderr[-2000:]
+  page = tmp_path / "results" / "second_edition" / "FINDINGS.md"
+  assert f"rewrote {page}" in done.stdout
+  text = page.read_text()
+  table = text.split("## How each verdict moved")[1].split("\n## ")[0]
+  rows = [line for line in table.splitlines() if line.startswith("| ")][1:]
+  assert len(rows) == 6
+  for row in rows:
+    assert " | pending: 0 of " in row and row.endswith("| not yet | — | — |")
+  assert first.read_text() == "the first edition's page\n"
