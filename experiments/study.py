@@ -206,7 +206,7 @@ def main(argv):
         workdir,
         _CLUSTER.value,
         cluster.gather_study,
-        (plan_parts, workdir, results_root, repository),
+        (plan_parts, workdir, results_root, repository, findings_page),
         dry_run=_DRY_RUN.value,
     )
     return

@@ -691,9 +691,17 @@ def gather_study(
     workdir: str,
     results_root: str,
     repository: str,
+    findings_page: Optional[Callable[[str], Optional[str]]] = None,
 ) -> list[str]:
-  """Publishes the study's finished parts (the gather job)."""
-  return study.gather(parts, workdir, results_root, repository=repository)
+  """Publishes the study's finished parts (the gather job), then its
+  findings page (`findings_page`: the plan's own, as in `study.gather`)."""
+  return study.gather(
+      parts,
+      workdir,
+      results_root,
+      repository=repository,
+      findings_page=findings_page,
+  )
 
 
 # ---------------------------------------------------------------- launching

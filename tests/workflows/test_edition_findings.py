@@ -15,6 +15,7 @@ from avplan_jax.sweeps import parts
 from avplan_jax.sweeps import power
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
+from avplan_jax.workflows import cluster
 from avplan_jax.workflows import edition_findings
 from avplan_jax.workflows import study
 from avplan_jax.workflows import study_findings
@@ -260,6 +261,22 @@ def test_the_study_writes_the_plans_own_page_after_a_part(tmp_path):
       say=lambda _: None,
       findings_page=pages.append,
   )
+  assert pages == [str(tmp_path / "results")]
+
+
+def test_the_cluster_gather_job_writes_the_plans_own_page(tmp_path):
+  pages = []
+  toy = parts.parts_of(
+      "toy", make_sweep("quickstart", "toy", [cell("a")], seeds=(0,))
+  )
+  incomplete = cluster.gather_study(
+      toy,
+      str(tmp_path / "work"),
+      str(tmp_path / "results"),
+      REPOSITORY,
+      pages.append,
+  )
+  assert incomplete == ["toy"]  # no rows: nothing published, the page still
   assert pages == [str(tmp_path / "results")]
 
 
