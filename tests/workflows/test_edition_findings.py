@@ -382,3 +382,65 @@ def test_a_rewrite_on_an_empty_folder_writes_a_pending_page(tmp_path):
   for row in rows:
     assert " | pending: 0 of " in row and row.endswith("| not yet | — | — |")
   assert first.read_text() == "the first edition's page\n"
+
+
+def _modelled_row(run):
+  """A row of the real plan's `run`: ADE grows as perception narrows and
+  falls with data; fine-tuning recovers part of the loss."""
+  c = run.config
+  loss = {20.0: 0.5, 40.0: 0.25, 60.0: 0.125}.get(c.degrade.range_m, 0.0)
+  loss += {70.0: 0.5, 130.0: 0.25, 270.0: 0.125}.get(c.degrade.fov_deg, 0.0)
+  loss += (1.0 - c.degrade.iou) * 0.0625
+  data = 0.5 if c.data.train_hours > second_edition.SCALE.train_hours else 1.0
+  offset = 0.03125 * (run.seed - 2)
+  ade = data * (1.0 + loss) + offset
+  before = None
+  if c.finetune.enabled:
+    before = (ade, 0.03125)
+    ade = data * (1.0 + 0.25 * loss) + offset
+  influence = None
+  if c.eval.influence:
+    # Most influential agents near and in front; fewer beyond the model's
+    # range or outside its FoV than the AV-grade model's.
+    far = 4 if c.degrade.range_m < INF else 12
+    behind = 2 if c.degrade.fov_deg < 360.0 else 8
+    distance = ([100] * 11, [20, 20, 10, 6] + [far] * 7, [10] * 11)
+    bearing = ([100] * 12, [behind] * 3 + [20] * 6 + [behind] * 3, [5] * 12)
+    sector = ([400, 400, 400], [120, 30, 3 * behind], [30, 30, 30])
+    influence = sweep_rows.influence(distance, bearing, sector)
+  row = sweep_rows.row(
+      run.cell,
+      run.seed,
+      ade,
+      0.03125 + 0.015625 * loss,
+      before=before,
+      influence=influence,
+      scene_offsets=SCENES,
+  )
+  row.update(
+      config=config_identity.as_json(c),
+      config_hash=run.config_hash,
+      run=run.name,
+      criteria_edition=findings.CRITERIA_EDITION,
+  )
+  return row
+
+
+def test_every_finding_of_the_whole_plan_gets_a_verdict(tmp_path):
+  # Every run of the real plan (quickstart scale) with its row: all six
+  # findings are judged, each with an interval and a detectable effect.
+  plan_ = edition_findings.second_edition_plan("quickstart")
+  root = str(tmp_path / "second_edition")
+  for _, group in plan_.groups:
+    for part in group:
+      rows = [_modelled_row(run) for run in study.part_runs(part)]
+      sweep_rows.write_rows(os.path.join(root, part.name), rows)
+  text = open(edition_findings.write_page(root, plan_)).read()
+  table = text.split("## How each verdict moved")[1].split("\n## ")[0]
+  rows = [line for line in table.splitlines() if line.startswith("| ")][1:]
+  assert len(rows) == 6
+  for line in rows:
+    _, _, _, second, _, interval, effect = line.strip("| ").split(" | ")
+    assert second in findings.VERDICTS, line
+    assert " [" in interval and "(5 seeds" in interval, line
+    assert math.isfinite(float(effect.split()[0])), line
