@@ -21,6 +21,7 @@ second_edition --rewrite_reports`.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import math
@@ -32,8 +33,10 @@ from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import parts as parts_lib
 from avplan_jax.sweeps import power
+from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
 from avplan_jax.workflows import study
+from avplan_jax.workflows import study_budget
 from avplan_jax.workflows import study_findings
 from avplan_jax.workflows import sweep_runner as runner
 from configs.sweeps import second_edition
@@ -369,36 +372,52 @@ def _design_rows(first: Design, second: Design) -> list[str]:
   return [f"| {name} | {show(first)} | {show(second)} |" for name, show in rows]
 
 
-def _budget_lines(plan: EditionPlan, budget: Optional[Budget]) -> list[str]:
+def part_wall(results_root: str, plan: EditionPlan) -> tuple[float, int]:
+  """(hours of part wall time, parts) its published parts.csv lines give,
+  over the plan's folders (a part a cluster gathered has no wall time)."""
+  folders = {part.name for _, group in plan.groups for part in group}
+  seconds, parts_logged = 0.0, 0
+  for folder in sorted(folders):
+    path = os.path.join(results_root, folder, study.PARTS_LOG)
+    if not os.path.exists(path):
+      continue
+    with open(path, newline="") as f:
+      for line in csv.DictReader(f):
+        parts_logged += 1
+        seconds += float(line["wall_s"] or 0.0)
+  return seconds / 3600, parts_logged
+
+
+def _budget_lines(
+    plan: EditionPlan, budget: Optional[Budget], wall: tuple[float, int]
+) -> list[str]:
   runs = sum(len(study.part_runs(p)) for _, group in plan.groups for p in group)
-  first = (
-      f"none: every run of the plan ({FIRST_EDITION_RUNS} runs, "
-      f"{FIRST_EDITION_WALL_HOURS:g} h of part wall time)"
-  )
+  hours, parts_logged = wall
+  lines = [
+      f"| part wall time | {FIRST_EDITION_WALL_HOURS:g} h "
+      f"({FIRST_EDITION_RUNS} runs) | {hours:.1f} h over the {parts_logged} "
+      "parts published so far (`parts.csv`) |"
+  ]
+  first = "none: every run of the plan"
   if budget is None:
     second = f"none recorded: every group counts as planned ({runs} runs)"
-    return [f"| budget | {first} | {second} |", ""]
+    return lines + [f"| budget | {first} | {second} |", ""]
   cut = budget.cut()
   kept = [c for c in budget.choices if c.kept]
   second = (
       f"{budget.hours:g} h, estimated at {budget.train_step_s:g} s per SGD "
-      f"step: {sum(c.runs for c in kept)} of {runs} runs kept "
-      f"({sum(c.seconds for c in kept) / 3600:.1f} h est.); cut: "
+      f"step: {sum(c.runs for c in kept)} of {runs} runs kept; cut: "
       + (", ".join(cut) if cut else "nothing")
   )
-  lines = [f"| budget | {first} | {second} |", ""]
+  lines += [f"| budget | {first} | {second} |", ""]
   lines += [
-      "The budget's priority groups, highest first (`experiments.study "
-      "--plan second_edition --budget_hours`; est. hours: what a group adds "
-      "to those kept above it):",
+      "The budget's priority groups, highest first, as `experiments.study "
+      "--plan second_edition --budget_hours` printed them (est. hours: what "
+      "a group adds to those kept above it):",
       "",
-      "| priority | group | runs | est. hours | kept |",
-      "|---|---|---|---|---|",
-  ]
-  lines += [
-      f"| {rank} | {c.name} | {c.runs} | {c.seconds / 3600:.1f} | "
-      f"{'kept' if c.kept else 'CUT'} |"
-      for rank, c in enumerate(budget.choices, 1)
+      study_budget.budget_table(
+          plan.groups, budget.choices, budget.hours * 3600
+      ),
   ]
   return lines + [""]
 
@@ -465,9 +484,21 @@ def _section(number: int, status: Status, plan: EditionPlan) -> list[str]:
 
 
 def render_page(
-    statuses: Sequence[Status], plan: EditionPlan, budget: Optional[Budget]
+    statuses: Sequence[Status],
+    plan: EditionPlan,
+    budget: Optional[Budget],
+    wall: tuple[float, int] = (0.0, 0),
+    models: str = "",
 ) -> str:
-  """The page's markdown text (see the module docstring)."""
+  """The page's markdown text (see the module docstring).
+
+  Args:
+    statuses: `finding_status` of the results folder.
+    plan: the edition's plan.
+    budget: the budget the sitting was given or recorded (None: none).
+    wall: `part_wall` of the results folder.
+    models: `study_findings.models_line` of it ("" = not said).
+  """
   edition = plan.design.criteria_edition
   out = [
       "# The study's findings: second edition",
@@ -488,7 +519,9 @@ def render_page(
       "|---|---|---|",
   ]
   out += _design_rows(FIRST_EDITION_DESIGN, plan.design)
-  out += _budget_lines(plan, budget)
+  out += _budget_lines(plan, budget, wall)
+  if models:
+    out += [models, ""]
   out += [findings.criteria_note(edition), ""]
   if edition != findings.FIRST_EDITION:
     out += [
@@ -528,7 +561,18 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
     save_budget(results_root, budget)
   else:
     budget = load_budget(results_root)
-  text = render_page(finding_status(results_root, plan, budget), plan, budget)
+  statuses = finding_status(results_root, plan, budget)
+  published = any(
+      results.read_rows(os.path.join(results_root, sweep))
+      for sweep in study_findings.source_sweeps()
+  )
+  text = render_page(
+      statuses,
+      plan,
+      budget,
+      part_wall(results_root, plan),
+      study_findings.models_line(results_root) if published else "",
+  )
   path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
   tmp = f"{path}.tmp.{os.getpid()}"
   with open(tmp, "w", encoding="utf-8") as f:

@@ -185,7 +185,8 @@ def test_a_whole_row_set_gets_its_verdict_interval_and_detectable_effect(
   assert check.name == own.checks[0].name  # ADE (a), the first reproduced
   mde = power.mde_from_half_width(check.interval.half_width, 3)
   assert edition_findings.detectable_effect(check) == findings.fmt(mde) + " m"
-  text = edition_findings.render_page(statuses, plan_, plan_.budget)
+  text = open(edition_findings.write_page(root, plan_)).read()
+  assert "The 21 rows of these sweeps hold 21 distinct trained models." in text
   assert (
       "| 1 | Range | contradicted | reproduced | contradicted → reproduced | "
       f"{check.name}: {findings.fmt_interval(check.interval)} | "
@@ -221,7 +222,8 @@ def test_the_header_says_what_changed_and_the_budget_is_kept(tmp_path):
   assert "| seeds per cell | 3 (0, 1, 2) | 3 (0, 1, 2) |" in text
   assert "| verdict criteria | edition 1 | edition 2 |" in text
   assert "3 h, estimated at 0.12 s per SGD step" in text
-  assert "| 2 | geometric | 3 | 0.5 | CUT |" in text
+  assert "| 2 | geometric | 1 | 3 | 0.5 | CUT |" in text  # the study's table
+  assert "| part wall time | 9.6 h (156 runs) | 0.0 h over the 0 parts" in text
   # A rewrite without a budget says what the recorded one cut.
   again = open(edition_findings.write_page(root, _toy_plan())).read()
   assert again == text
@@ -231,6 +233,24 @@ def test_the_header_says_what_changed_and_the_budget_is_kept(tmp_path):
   ).read()
   assert "none recorded: every group counts as planned (30 runs)" in bare
   assert "Geometric noise | inconclusive | pending: 0 of 3 runs" in bare
+
+
+def test_the_part_wall_time_is_its_parts_logs(tmp_path):
+  plan_ = _toy_plan()
+  root = tmp_path / "second_edition"
+  for folder, seconds in (("quality_grid", 1800.0), ("influence", "")):
+    study.log_part(
+        str(root / folder),
+        {field: "" for field in study.PARTS_LOG_FIELDS} | {"wall_s": seconds},
+    )
+  # A folder of no part of the plan does not count.
+  study.log_part(
+      str(root / "sensor_mix"),
+      {field: "" for field in study.PARTS_LOG_FIELDS} | {"wall_s": 7200.0},
+  )
+  assert edition_findings.part_wall(str(root), plan_) == (0.5, 2)
+  text = open(edition_findings.write_page(str(root), plan_)).read()
+  assert "| 0.5 h over the 2 parts published so far (`parts.csv`) |" in text
 
 
 def test_an_unknown_group_is_an_error(tmp_path):
