@@ -413,20 +413,21 @@ def equivalent_command(
     job: jobs_lib.Job, config_flags: Sequence[str] = ()
 ) -> str:
   """The local command line(s) that make the same rows as `job` (one
-  `experiments.sweep` call per sweep of the job)."""
+  `experiments.sweep` call per sweep of the job), each sweep named by its
+  `sweep.remake` (`configs/sweeps/__init__.make_sweep`): a sweep built on
+  another base than its file's preset, as the second edition's are, names
+  what builds it, so the command makes the job's runs, hash for hash."""
   commands = []
   by_sweep: dict[tuple[str, str], list[jobs_lib.JobRun]] = {}
   for job_run in job.runs:
-    by_sweep.setdefault((job_run.sweep_name, job_run.workdir), []).append(
-        job_run
-    )
-  for (name, workdir), members in by_sweep.items():
-    config = members[0].sweep_config
+    remake = job_run.sweep_config.sweep.remake
+    by_sweep.setdefault((remake, job_run.workdir), []).append(job_run)
+  for (remake, workdir), members in by_sweep.items():
     words = [
         "python",
         "-m",
         "experiments.sweep",
-        f"--config=configs/sweeps/{name}.py:{config.sweep.preset}",
+        f"--config={remake}",
         f"--workdir={workdir}",
         f"--models_dir={job.models_dir}",
         *config_flags,

@@ -5,7 +5,8 @@ section: `name`, `seeds` (each cell runs once per seed; `DEFAULT_SEEDS`), `cells
 {"name": str, "overrides": {dotted key: value}}), `report` (which findings of
 the study the report checks) and `criteria_edition` (the verdict criteria's
 edition, default the current one; `--config.sweep.criteria_edition=1` for the
-first edition's). Run one with
+first edition's) and `remake` (the `--config` argument that makes this sweep
+again, which the SLURM dry run's "same as" commands name). Run one with
 
   python -m experiments.sweep --config configs/sweeps/NAME.py:PRESET --workdir DIR
 """
@@ -30,6 +31,7 @@ def make_sweep(
     report=(),
     criteria_edition=findings.CRITERIA_EDITION,
     base=None,
+    remake=None,
 ):
   """The preset's config with the sweep section (see the module docstring).
 
@@ -41,6 +43,12 @@ def make_sweep(
   its rows by (`avplan_jax/sweeps/findings.py`); every row it makes records it,
   so rows made before the field existed (the first edition's, results/) keep
   edition 1 whatever a sweep file says now.
+
+  `remake`: the `experiments.sweep --config` argument that builds this very
+  sweep config (default `configs/sweeps/NAME.py:PRESET`, right for a sweep
+  file named after its sweep); a sweep built from another base says how to
+  build it again (`second_edition.remake_spec`). The library cannot import
+  configs/, so this is how a cluster job's "same as" command names it.
   """
   config = (
       presets.get(preset or "cpu")
@@ -56,6 +64,7 @@ def make_sweep(
             "cells": tuple(cells),
             "report": tuple(report),
             "criteria_edition": int(criteria_edition),
+            "remake": remake or f"configs/sweeps/{name}.py:{preset or 'cpu'}",
         }
     )
   config.lock()

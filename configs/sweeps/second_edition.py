@@ -16,7 +16,8 @@ data gets 10x steps, and equal steps); fine-tuned twins at the paper's ratio
 Cells come in the issue's priority groups (`PRIORITY`, highest first), so a
 budget that cannot hold them all cuts whole groups, never seeds
 (`avplan_jax/sweeps/budget.py`). Rows go under `RESULTS`, beside the first
-edition's (results/<sweep>/), whose rows share these cell names.
+edition's (results/<sweep>/), whose rows share these cell names; one sweep
+alone: `experiments.sweep --config configs/sweeps/second_edition.py:SWEEP`.
 """
 
 from typing import NamedTuple
@@ -92,6 +93,19 @@ def base_config(preset=BASE_PRESET, scale=SCALE):
   )
 
 
+def remake_spec(name, preset=BASE_PRESET, scale=SCALE) -> str:
+  """The `experiments.sweep --config` argument that builds sweep `name` of
+  the edition at `preset` and `scale` again (`get_config` reads it): the
+  settings that differ from the defaults follow the name."""
+  words = [name]
+  if preset != BASE_PRESET:
+    words.append(f"preset={preset}")
+  if tuple(scale) != tuple(SCALE):
+    # repr: the float reads back exactly (the hours enter the run hashes).
+    words += [f"hours={float(scale.train_hours)!r}", f"steps={scale.steps}"]
+  return f"configs/sweeps/second_edition.py:{','.join(words)}"
+
+
 def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
   """{sweep name: its locked sweep config} of the edition at `scale`."""
   base = base_config(preset, scale)
@@ -105,6 +119,7 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
         report=report,
         criteria_edition=CRITERIA_EDITION,
         base=base,
+        remake=remake_spec(name, preset, scale),
     )
 
   return {
@@ -120,6 +135,44 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
           "quantity_quality", quantity_quality.cells(base), ("quantity",)
       ),
   }
+
+
+def get_config(spec=None):
+  """The edition's sweep that `spec` names, as `experiments.sweep --config
+  configs/sweeps/second_edition.py:SPEC` builds it: a sweep's name (`sweeps`),
+  then `,preset=P` and `,hours=H,steps=N` where they are not `BASE_PRESET` and
+  `SCALE` (`remake_spec`, which each sweep keeps as `sweep.remake`: the SLURM
+  dry run's "same as" commands), e.g. "quality_grid",
+  "quality_grid,preset=cpu,hours=0.25,steps=1200".
+
+  Raises:
+    ValueError: no sweep named, or a name or setting the edition lacks.
+  """
+  words = (spec or "").split(",")
+  name, settings = words[0], words[1:]
+  given = {}
+  for setting in settings:
+    key, equals, value = setting.partition("=")
+    if not equals or key not in ("preset", "hours", "steps") or key in given:
+      raise ValueError(
+          f"{setting!r} is not one of preset=P, hours=H, steps=N (each at "
+          "most once)"
+      )
+    given[key] = value
+  if ("hours" in given) != ("steps" in given):
+    raise ValueError("give hours and steps together")
+  scale = (
+      Scale(float(given["hours"]), int(given["steps"]))
+      if "hours" in given
+      else SCALE
+  )
+  made = sweeps(given.get("preset", BASE_PRESET), scale)
+  if name not in made:
+    raise ValueError(
+        f"name one of the edition's sweeps after the colon, not {name!r} "
+        f"({', '.join(made)})"
+    )
+  return made[name]
 
 
 def range_fov_cells() -> list[str]:

@@ -6,6 +6,7 @@ import pytest
 
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import parts
+from avplan_jax.sweeps import plan
 from avplan_jax.workflows import study
 from configs import base as base_config
 from configs.sweeps import (
@@ -122,3 +123,49 @@ def test_the_av_grade_cell_is_the_learning_curves_cell_at_the_same_scale():
       )
   }
   assert theirs and all(ours[s] == h for s, h in theirs.items())
+
+
+# A scale and preset other than the edition's own, as --preset, --scale_hours
+# and --scale_steps of experiments.study make them.
+OTHER_SETTINGS = ("cpu", second_edition.Scale(train_hours=0.25, steps=1200))
+
+
+@pytest.mark.parametrize(
+    "preset, scale",
+    [(second_edition.BASE_PRESET, second_edition.SCALE), OTHER_SETTINGS],
+)
+def test_each_sweeps_remake_spec_builds_it_again_hash_for_hash(preset, scale):
+  for name, made in second_edition.sweeps(preset, scale).items():
+    path, spec = made.sweep.remake.split(":", 1)
+    assert path == "configs/sweeps/second_edition.py"
+    assert spec.split(",")[0] == name
+    again = second_edition.get_config(spec)
+    assert again.to_dict() == made.to_dict()
+    assert [(r.name, r.config_hash) for r in plan.expand(again)] == [
+        (r.name, r.config_hash) for r in plan.expand(made)
+    ]
+
+
+def test_the_remake_spec_names_only_what_differs_from_the_editions_own():
+  assert second_edition.remake_spec("geometric") == (
+      "configs/sweeps/second_edition.py:geometric"
+  )
+  assert second_edition.remake_spec("geometric", *OTHER_SETTINGS) == (
+      "configs/sweeps/second_edition.py:geometric,preset=cpu,hours=0.25,"
+      "steps=1200"
+  )
+
+
+@pytest.mark.parametrize(
+    "spec, said",
+    [
+        (None, "name one of the edition's sweeps"),
+        ("quality_gird", "not 'quality_gird'"),
+        ("quality_grid,hours=2.0", "hours and steps together"),
+        ("quality_grid,seeds=3", "not one of preset=P"),
+        ("quality_grid,preset=cpu,preset=cpu", "each at most once"),
+    ],
+)
+def test_get_config_refuses_a_spec_it_cannot_build(spec, said):
+  with pytest.raises(ValueError, match=said):
+    second_edition.get_config(spec)

@@ -6,11 +6,14 @@ The same launcher against a real SLURM is in tests/workflows/test_slurm.py.
 
 import contextlib
 import os
+import shlex
 import signal
 import subprocess
 import sys
 import time
 
+from absl import flags as absl_flags
+from ml_collections import config_flags
 import pytest
 
 from avplan_jax import config_identity
@@ -21,9 +24,11 @@ from avplan_jax.sweeps import jobs as jobs_lib
 from avplan_jax.sweeps import plan
 from avplan_jax.sweeps import results
 from avplan_jax.workflows import cluster
+from avplan_jax.workflows import sweep_runner as runner
 from configs import cluster as cluster_config
 from configs.sweeps import cell
 from configs.sweeps import quickstart
+from configs.sweeps import second_edition
 from configs.sweeps import study_plan
 from tests.tiny_sweep import tiny_sweep
 
@@ -57,9 +62,16 @@ def test_runs_that_share_a_model_share_a_job(tmp_path):
   assert len({j.name for j in jobs}) == 4
 
 
-def test_the_study_trains_each_model_once():
+@pytest.fixture(scope="module")
+def first_edition_jobs():
+  """The jobs of the first edition's study, nothing published (slow to
+  make: every part expands its sweep)."""
+  return _plan_jobs(study_plan.parts("study"))
+
+
+def test_the_study_trains_each_model_once(first_edition_jobs):
   parts = study_plan.parts("study")
-  jobs = cluster.study_jobs(parts, "/nonexistent/w", "/nonexistent/r")
+  jobs = first_edition_jobs
   runs = [r for job in jobs for r in job.runs]
   keys = [plan.training_key(job.runs[0].run.config) for job in jobs]
   assert len(keys) == len(set(keys))  # one job per trained model
@@ -302,6 +314,151 @@ def test_dry_run_lists_each_job_with_its_command_and_time(tmp_path):
   assert resources == (
       "each job: sbatch --partition=(default) --time=30 --cpus-per-task=1 "
       "--mem=16G"
+  )
+
+
+# The first job's "same as" command of the first edition's study, as the dry
+# run has printed it since before sweeps said how to remake themselves.
+FIRST_EDITION_FIRST_COMMAND = " && ".join(
+    "python -m experiments.sweep "
+    f"--config=configs/sweeps/{sweep}.py:study "
+    f"--workdir=/nonexistent/w/{workdir} --models_dir=/nonexistent/w/models "
+    f"--cell={cell} --seed=0 --report=false"
+    for sweep, workdir, cell in (
+        ("quality_grid", "quality_grid", "range_full_fov_360"),
+        ("finetune_grid", "quality_grid", "range_full_fov_360_ft"),
+        ("influence", "influence", "range_full_fov_360"),
+        ("geometric", "geometric", "iou_1_rot_0"),
+        ("quantity_quality", "quantity_quality", "av_grade_1x"),
+    )
+)
+
+
+def _sweep_calls(command: str) -> list[dict[str, list[str]]]:
+  """{flag: [its values]} of each `experiments.sweep` call of a "same as"
+  command (calls joined by &&)."""
+  calls, words = [], shlex.split(command) + ["&&"]
+  while words:
+    end = words.index("&&")
+    call, words = words[:end], words[end + 1 :]
+    assert call[:3] == ["python", "-m", "experiments.sweep"]
+    values = {}
+    for word in call[3:]:
+      flag, _, value = word.removeprefix("--").partition("=")
+      values.setdefault(flag, []).append(value)
+    calls.append(values)
+  return calls
+
+
+def _sweep_cli_config(spec: str):
+  """The sweep config `experiments.sweep --config=SPEC` loads (its flag, run
+  from the repository root)."""
+  values = absl_flags.FlagValues()
+  config_flags.DEFINE_config_file(
+      "config", None, flag_values=values, lock_config=True
+  )
+  values(["experiments.sweep", f"--config={spec}"])
+  return values.config
+
+
+def _runs_the_commands_make(jobs) -> dict[str, list[tuple]]:
+  """{job name: sorted (workdir, run, config hash) of what its "same as"
+  command selects}, each sweep loaded and expanded as experiments.sweep
+  does (`cluster.sweep_job_runs`: `plan.expand`, `select_runs`)."""
+  expanded, made = {}, {}
+  for job in jobs:
+    selected = []
+    for call in _sweep_calls(cluster.equivalent_command(job)):
+      (spec,), (workdir,) = call["config"], call["workdir"]
+      assert call["models_dir"] == [job.models_dir]
+      if spec not in expanded:
+        expanded[spec] = plan.expand(_sweep_cli_config(spec))
+      seeds = [int(s) for s in call["seed"]]
+      selected += [
+          (workdir, run.name, run.config_hash)
+          for run in runner.select_runs(expanded[spec], call["cell"], seeds)
+      ]
+    made[job.name] = sorted(selected)
+  return made
+
+
+def _job_runs(jobs) -> dict[str, list[tuple]]:
+  """{job name: sorted (workdir, run, config hash) of the runs it runs}."""
+  return {
+      job.name: sorted(
+          (r.workdir, r.run.name, r.run.config_hash) for r in job.runs
+      )
+      for job in jobs
+  }
+
+
+def _plan_jobs(parts):
+  return cluster.study_jobs(
+      parts, "/nonexistent/w", "/nonexistent/r", say=lambda _: None
+  )
+
+
+def test_first_edition_jobs_say_the_commands_they_always_said(
+    first_edition_jobs, monkeypatch
+):
+  monkeypatch.chdir(REPO_ROOT)  # the commands' config paths are relative
+  jobs = first_edition_jobs
+  assert cluster.equivalent_command(jobs[0]) == FIRST_EDITION_FIRST_COMMAND
+  # Every sweep is named by its own file at the study's preset, and each
+  # command makes its job's runs.
+  specs = {
+      spec
+      for job in jobs
+      for call in _sweep_calls(cluster.equivalent_command(job))
+      for spec in call["config"]
+  }
+  assert specs == {
+      f"configs/sweeps/{r.sweep_name}.py:study" for j in jobs for r in j.runs
+  }
+  assert _runs_the_commands_make(jobs) == _job_runs(jobs)
+
+
+def _check_second_edition_commands(jobs, first_spec, steps):
+  """Each job's "same as" command makes its runs, hash for hash (the
+  edition's scale, per-run worlds, log replay), the first naming
+  `first_spec`."""
+  text = cluster.describe_jobs(jobs[:1])
+  assert f"same as: python -m experiments.sweep --config={first_spec} " in text
+  # Not the first edition's sweep files, whose cells are of another scale.
+  assert ".py:study" not in text
+  assert _runs_the_commands_make(jobs) == _job_runs(jobs)
+  configs = [r.run.config for j in jobs for r in j.runs]
+  assert {c.data.world_seeds for c in configs} == {"per_run"}
+  assert {c.eval.closed_loop_agents for c in configs} == {"log_replay"}
+  # The paper's arm of quantity vs quality trains 10x the steps.
+  assert {c.train.max_steps for c in configs} == {steps, 10 * steps}
+
+
+def test_second_edition_jobs_say_a_command_that_makes_their_runs(
+    monkeypatch,
+):
+  monkeypatch.chdir(REPO_ROOT)  # the commands' config paths are relative
+  _check_second_edition_commands(
+      _plan_jobs(second_edition.parts()),
+      "configs/sweeps/second_edition.py:quality_grid",
+      second_edition.SCALE.steps,
+  )
+
+
+def test_second_edition_commands_carry_another_preset_and_scale(monkeypatch):
+  # experiments.study --plan second_edition --preset cpu --scale_hours 0.25
+  # --scale_steps 1200; the first part of each priority group (every sweep).
+  monkeypatch.chdir(REPO_ROOT)  # the commands' config paths are relative
+  scale = second_edition.Scale(train_hours=0.25, steps=1200)
+  firsts = [group[0] for _, group in second_edition.groups("cpu", scale)]
+  assert {s.sweep_config.sweep.name for p in firsts for s in p.steps} == set(
+      second_edition.sweeps()
+  )
+  _check_second_edition_commands(
+      _plan_jobs(firsts),
+      "configs/sweeps/second_edition.py:quality_grid,preset=cpu,hours=0.25,"
+      "steps=1200",
+      scale.steps,
   )
 
 
