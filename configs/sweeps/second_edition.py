@@ -16,7 +16,8 @@ data gets 10x steps, and equal steps); fine-tuned twins at the paper's ratio
 Cells come in the issue's priority groups (`PRIORITY`, highest first), so a
 budget that cannot hold them all cuts whole groups, never seeds
 (`avplan_jax/sweeps/budget.py`). Rows go under `RESULTS`, beside the first
-edition's (results/<sweep>/), whose rows share these cell names.
+edition's (results/<sweep>/), whose rows share these cell names; one sweep
+alone: `experiments.sweep --config configs/sweeps/second_edition.py:SWEEP`.
 """
 
 from typing import NamedTuple
@@ -123,6 +124,19 @@ def base_config(preset=BASE_PRESET, scale=SCALE):
   )
 
 
+def remake_spec(name, preset=BASE_PRESET, scale=SCALE) -> str:
+  """The `experiments.sweep --config` argument that builds sweep `name` of
+  the edition at `preset` and `scale` again (`get_config` reads it): the
+  settings that differ from the defaults follow the name."""
+  words = [name]
+  if preset != BASE_PRESET:
+    words.append(f"preset={preset}")
+  if tuple(scale) != tuple(SCALE):
+    # repr: the float reads back exactly (the hours enter the run hashes).
+    words += [f"hours={float(scale.train_hours)!r}", f"steps={scale.steps}"]
+  return f"configs/sweeps/second_edition.py:{','.join(words)}"
+
+
 def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
   """{sweep name: its locked sweep config} of the edition at `scale`."""
   base = base_config(preset, scale)
@@ -136,6 +150,7 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
         report=report,
         criteria_edition=CRITERIA_EDITION,
         base=base,
+        remake=remake_spec(name, preset, scale),
     )
 
   return {
@@ -157,6 +172,44 @@ def sweeps(preset=BASE_PRESET, scale=SCALE) -> dict:
           "data_scaling", data_scaling.cells(), (), seeds=data_scaling.SEEDS
       ),
   }
+
+
+def get_config(spec=None):
+  """The edition's sweep that `spec` names, as `experiments.sweep --config
+  configs/sweeps/second_edition.py:SPEC` builds it: a sweep's name (`sweeps`),
+  then `,preset=P` and `,hours=H,steps=N` where they are not `BASE_PRESET` and
+  `SCALE` (`remake_spec`, which each sweep keeps as `sweep.remake`: the SLURM
+  dry run's "same as" commands), e.g. "quality_grid",
+  "quality_grid,preset=cpu,hours=0.25,steps=1200".
+
+  Raises:
+    ValueError: no sweep named, or a name or setting the edition lacks.
+  """
+  words = (spec or "").split(",")
+  name, settings = words[0], words[1:]
+  given = {}
+  for setting in settings:
+    key, equals, value = setting.partition("=")
+    if not equals or key not in ("preset", "hours", "steps") or key in given:
+      raise ValueError(
+          f"{setting!r} is not one of preset=P, hours=H, steps=N (each at "
+          "most once)"
+      )
+    given[key] = value
+  if ("hours" in given) != ("steps" in given):
+    raise ValueError("give hours and steps together")
+  scale = (
+      Scale(float(given["hours"]), int(given["steps"]))
+      if "hours" in given
+      else SCALE
+  )
+  made = sweeps(given.get("preset", BASE_PRESET), scale)
+  if name not in made:
+    raise ValueError(
+        f"name one of the edition's sweeps after the colon, not {name!r} "
+        f"({', '.join(made)})"
+    )
+  return made[name]
 
 
 def range_fov_cells() -> list[str]:
@@ -252,10 +305,10 @@ def parts(preset=BASE_PRESET, scale=SCALE) -> list:
 # twin with its base and AV-grade; quantity's paper protocol (10x data, 10x
 # steps) needs its 1x AV-grade cell, which runs in the equal-steps group.
 FINDING_GROUPS = {
-    "range": (("range_fov",), ("grid_rest",)),
-    "fov": (("range_fov",), ("grid_rest",)),
+    "range": (("range_fov",), ("narrow_fov", "grid_rest")),
+    "fov": (("range_fov",), ("narrow_fov", "grid_rest")),
     "geometry": (("geometric",), ()),
-    "finetune": (("range_fov", "finetune"), ("grid_rest",)),
+    "finetune": (("range_fov", "finetune"), ("narrow_fov", "grid_rest")),
     "quantity": (("quantity_equal_steps", "quantity_paper"), ()),
     "influence": (("influence",), ()),
 }

@@ -312,7 +312,9 @@ def test_the_second_edition_plan_reads_each_finding_from_its_sweep():
     used |= set(needed + optional)
     for name in needed + optional:
       assert {part.name for part in groups[name]} == {sweep}, (key, name)
-  assert used == set(second_edition.PRIORITY)  # no group is read by none
+  # No group is read by none, but data_scaling: it feeds the scaling curves
+  # (experiments.data_scaling), not the six findings.
+  assert used == set(second_edition.PRIORITY) - {"data_scaling"}
   design = plan_.design
   assert design.train_hours == second_edition.SCALE.train_hours
   assert design.sgd_steps == second_edition.SCALE.steps
