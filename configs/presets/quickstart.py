@@ -2,8 +2,11 @@ r"""Quickstart scale: minutes on a 2-core CPU, shows the effect of range and FoV
 
   python -m experiments.train --config configs/presets/quickstart.py --workdir /tmp/q
 
-Small synthetic world (0.2 h train, 0.03 h validation), 112 x 112 raster at
-1 m/px (the same 112 m window as the paper's 224 x 224 at 0.5 m), tiny ResNet.
+Small synthetic world (0.2 h train), 112 x 112 raster at 1 m/px (the same
+112 m window as the paper's 224 x 224 at 0.5 m), tiny ResNet. Validation on
+0.25 h (36 scenes, the study's size) but sparsely: the intervals resample
+scenes, so 36 scenes at every 8th frame measure a contrast better than 5 scenes
+at every frame, for the same open-loop time; closed loop on the first 12.
 """
 
 from avplan_jax.config_overrides import apply_overrides
@@ -11,7 +14,7 @@ from configs import base
 
 OVERRIDES = {
     "data.train_hours": 0.2,
-    "data.val_hours": 0.03,
+    "data.val_hours": 0.25,
     "data.frame_stride": 3,
     "raster.size": (112, 112),
     "raster.pixel_size": 1.0,
@@ -23,8 +26,14 @@ OVERRIDES = {
     "train.warmup_steps": 20,
     "train.log_every_steps": 20,
     "train.checkpoint_every_steps": 200,
-    "eval.closed_loop_scenes": -1,  # every validation scene
-    "eval.closed_loop_batch": 5,
+    # Every 8th frame (0.8 s apart): as many open-loop samples as 5 scenes
+    # at every frame, spread over 36 scenes (the contrasts' noise is mostly
+    # between scenes, not between frames of a scene).
+    "eval.open_loop_frame_stride": 8,
+    # Closed loop costs per scene simulated: the first 12 scenes, in one batch
+    # (about the time 5 scenes in batches of 5 took).
+    "eval.closed_loop_scenes": 12,
+    "eval.closed_loop_batch": 12,
     "eval.influence_samples": 32,
 }
 
