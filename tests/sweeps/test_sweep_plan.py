@@ -46,7 +46,14 @@ def test_every_sweep_runs_three_seeds_and_accepts_the_study_preset(preset):
     config = module.get_config(preset)
     assert tuple(config.sweep.seeds) == sweeps.DEFAULT_SEEDS == (0, 1, 2)
     assert config.sweep.preset == preset
-    assert config.eval.closed_loop_scenes == -1  # every validation scene
+    if preset == "quickstart":
+      # 36 validation scenes open loop; closed loop on the first 12, in one
+      # batch, to stay within the main job's 15 minutes.
+      assert config.data.val_hours == 0.25
+      assert config.eval.closed_loop_scenes == config.eval.closed_loop_batch
+      assert config.eval.closed_loop_scenes == 12
+    else:
+      assert config.eval.closed_loop_scenes == -1  # every validation scene
 
 
 def test_finetune_cells_reuse_the_base_training_run():
