@@ -252,8 +252,9 @@ def test_quickstart_evaluates_with_influence(quickstart_run):
   output_dir = os.path.join(workdir, "eval", "step_3")
   with open(os.path.join(output_dir, "metrics.json")) as f:
     metrics = json.load(f)
-  # Every validation frame of the 2 scenes but the last of each (no future).
-  assert metrics["open_loop"]["num_samples"] == 2 * 247
+  # Every 8th validation frame (the quickstart preset's open-loop stride)
+  # of the 2 scenes, but the last of each (no future).
+  assert metrics["open_loop"]["num_samples"] == 2 * len(range(0, 247, 8))
   assert (
       math.isfinite(metrics["open_loop"]["ade"])
       and metrics["open_loop"]["ade"] > 0

@@ -137,20 +137,27 @@ def test_shared_world_seeds_are_the_identity_of_a_config_without_them():
 
 
 def test_committed_rows_keep_their_hashes_as_rows_of_generator_version_4():
-  # Every committed row was made before `data.synthetic_generator_version`
-  # existed, on worlds of version 4 or earlier: absent, the field is its
-  # neutral 4, so first-edition rows keep the hashes they were given and the
-  # second edition's learning-curve rows the hash today's rules give them;
-  # a version-5 config of the same fields is another run.
+  # Rows made before `data.synthetic_generator_version` existed were made on
+  # worlds of version 4 or earlier: absent, the field is its neutral 4, so
+  # first-edition rows keep the hashes they were given and the second
+  # edition's learning-curve rows the hash today's rules give them; a
+  # version-5 config of the same fields is another run. Rows made since
+  # (the quickstart's rerun) carry the field and today's hash.
   folder = pathlib.Path(__file__).parents[2] / "results"
   paths = sorted(folder.glob("**/results/*.json"))
   assert paths
   editions = set()
+  carrying = []
   for path in paths:
     row = json.loads(path.read_text(encoding="utf-8"))
     editions.add(results.row_edition(row))
     assert results.integrity_problems(row, path.name) == [], path
-    assert "synthetic_generator_version" not in row["config"]["data"], path
+    if "synthetic_generator_version" in row["config"]["data"]:
+      carrying.append(path)
+      assert results.row_edition(row) == results.EDITION, path
+      assert row["config"]["data"]["synthetic_generator_version"] == 5, path
+      assert config_identity.config_hash(row["config"]) == row["config_hash"]
+      continue
     if results.row_edition(row) == results.EDITION:
       assert config_identity.config_hash(row["config"]) == row["config_hash"]
     before = config_identity.config_hash(row["config"])
@@ -159,4 +166,6 @@ def test_committed_rows_keep_their_hashes_as_rows_of_generator_version_4():
     assert config_identity.config_hash(config) == before, path
     config["data"]["synthetic_generator_version"] = 5
     assert config_identity.config_hash(config) != before, path
+  # Both kinds are there: the check of the neutral 4 still runs.
+  assert carrying and len(carrying) < len(paths)
   assert editions == {results.FIRST_EDITION, results.EDITION}

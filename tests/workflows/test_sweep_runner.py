@@ -40,8 +40,9 @@ def test_one_row_per_run_with_metrics(finished):
   assert sorted(rows) == ["av_grade__seed0", "av_grade_ft__seed0"]
   for row in rows.values():
     m = row["metrics"]
-    # Every validation frame of 2 scenes but the last of each (no future to score).
-    assert m["num_samples"] == 2 * 247
+    # Every 8th validation frame (the quickstart preset's open-loop stride)
+    # of 2 scenes, but the last of each (no future to score).
+    assert m["num_samples"] == 2 * len(range(0, 247, 8))
     assert m["num_scenes"] == 1 and m["simulated_steps"] > 0
     assert m["scene_steps"] >= m["simulated_steps"]
     assert m["ade"] > 0 and m["train_hours"] == pytest.approx(2 * 248 / 36000)
