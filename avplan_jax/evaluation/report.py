@@ -67,6 +67,17 @@ def write_json(payload: Any, path: str) -> str:
   return path
 
 
+def write_text(text: str, path: str) -> str:
+  """Writes `text` (UTF-8) to `path` through a renamed temporary file, as
+  `write_json` does; returns the absolute path."""
+  path = _prepare(path)
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    f.write(text)
+  os.replace(tmp, path)
+  return path
+
+
 def write_metrics_csv(metrics: dict, path: str) -> str:
   """Writes the flattened `metrics` as rows "metric,value" ({"a": {"b": [1]}}
   -> "a.b.0,1"); returns the path."""

@@ -28,6 +28,7 @@ import math
 import os
 from typing import Mapping, Optional, Sequence
 
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import budget as budget_lib
 from avplan_jax.sweeps import cost
 from avplan_jax.sweeps import findings
@@ -573,9 +574,4 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
       part_wall(results_root, plan),
       study_findings.models_line(results_root) if published else "",
   )
-  path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
-  tmp = f"{path}.tmp.{os.getpid()}"
-  with open(tmp, "w", encoding="utf-8") as f:
-    f.write(text)
-  os.replace(tmp, path)
-  return path
+  return report.write_text(text, os.path.join(results_root, FINDINGS_FILE))

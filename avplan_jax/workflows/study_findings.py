@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from typing import Mapping
 
+from avplan_jax.evaluation import report
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import results
 from avplan_jax.sweeps import run_groups
@@ -190,9 +191,4 @@ def write_findings(
   text = render_findings(
       read, planned, models_line(results_root), edition_line(results_root)
   )
-  path = os.path.abspath(os.path.join(results_root, FINDINGS_FILE))
-  tmp = f"{path}.tmp.{os.getpid()}"
-  with open(tmp, "w", encoding="utf-8") as f:
-    f.write(text)
-  os.replace(tmp, path)
-  return path
+  return report.write_text(text, os.path.join(results_root, FINDINGS_FILE))

@@ -23,6 +23,7 @@ import math
 import os
 from typing import Callable, Sequence
 
+from avplan_jax.evaluation import report
 from avplan_jax.plots import sweep_figures
 from avplan_jax.sweeps import findings
 from avplan_jax.sweeps import intervals
@@ -542,10 +543,4 @@ def write_report(workdir: str, out_dir: str | None = None) -> str:
     )
   figure_paths = sweep_figures.write_all_figures(workdir, out_dir)
   text = render_report(rows, figure_paths, workdir, out_dir)
-  os.makedirs(out_dir or workdir, exist_ok=True)
-  path = os.path.abspath(os.path.join(out_dir or workdir, "report.md"))
-  tmp = f"{path}.tmp.{os.getpid()}"
-  with open(tmp, "w") as f:
-    f.write(text)
-  os.replace(tmp, path)
-  return path
+  return report.write_text(text, os.path.join(out_dir or workdir, "report.md"))
