@@ -11,6 +11,7 @@ config (`Run.config_hash`): a row made by any other config is never reused.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 
 import ml_collections
@@ -66,8 +67,35 @@ def base_config(
   return config
 
 
+# Expansions kept by `expand`, by the sweep config's hash: a study's plan,
+# budget, published-row pickup and cluster jobs each expand the same ~15
+# sweeps, and building the runs' configs (two ConfigDicts per run) made 127
+# expansions 25 of the 30 s of the second edition's cluster dry run.
+_EXPANSIONS_KEPT = 64
+_expansions: collections.OrderedDict[str, tuple[Run, ...]] = (
+    collections.OrderedDict()
+)
+
+
 def expand(sweep_config: ml_collections.ConfigDict) -> list[Run]:
-  """All runs of a sweep, cells in order, seeds inner. Validates every cell."""
+  """All runs of a sweep, cells in order, seeds inner. Validates every cell.
+
+  A sweep config whose fields equal one expanded before gets the same `Run`s
+  again (in a new list): their configs are shared, so treat them as
+  read-only and derive a changed config with `apply_overrides`, which copies.
+  """
+  key = config_identity.config_hash(sweep_config)
+  if key in _expansions:
+    _expansions.move_to_end(key)
+  else:
+    _expansions[key] = tuple(_expand(sweep_config))
+    if len(_expansions) > _EXPANSIONS_KEPT:
+      _expansions.popitem(last=False)
+  return list(_expansions[key])
+
+
+def _expand(sweep_config: ml_collections.ConfigDict) -> list[Run]:
+  """`expand` without the memo: builds every run's config."""
   base = base_config(sweep_config)
   names = [c["name"] for c in sweep_config.sweep.cells]
   duplicates = {n for n in names if names.count(n) > 1}

@@ -98,6 +98,21 @@ def test_seeds_enter_config_and_names():
   )
 
 
+def test_an_equal_sweep_config_reuses_its_expansion_a_changed_one_does_not():
+  config = geometric.get_config("quickstart")
+  first = plan.expand(config)
+  again = plan.expand(geometric.get_config("quickstart"))  # equal, new object
+  assert again == first and again is not first
+  assert all(a is b for a, b in zip(again, first))  # the memo's runs
+  with config.unlocked():
+    config.sweep.seeds = (7,)
+  changed = plan.expand(config)  # same object, other fields: expanded anew
+  assert {r.seed for r in changed} == {7}
+  assert [r.config_hash for r in changed] == [
+      r.config_hash for r in plan._expand(config)
+  ]
+
+
 def test_unknown_override_names_the_cell_and_key():
   with pytest.raises(KeyError, match=r"cell 'bad'.*degrade\.rnage_m"):
     config_overrides.apply_overrides(
