@@ -108,7 +108,10 @@ def scale_lines(rows: Sequence[dict]) -> list[str]:
       f"Training data: {config('data.train_hours')} h per cell (config "
       f"data.train_hours; measured {metric('train_hours')} h), "
       f"source {config('data.source')}, frame stride {config('data.frame_stride')}.",
-      f"Training: {config('train.epochs')} epochs, batch {config('train.batch_size')}, "
+      # Trained epochs, not train.epochs: a step cap (train.max_steps) ends
+      # the second edition's runs after ~13 of the config's 1000.
+      f"Training: {_over_rows(rows, trained_epochs)} epochs, batch "
+      f"{config('train.batch_size')}, "
       f"{metric('train_steps')} steps and {metric('train_seconds')} s per run.",
       f"Model: {config('model.name')} (width {config('model.width')}, "
       f"{config('model.dtype')}); raster {_over_rows(rows, raster_size)} at "
@@ -171,6 +174,24 @@ def _metric_or_none(row: dict, name: str):
   return value if isinstance(value, (int, float)) else None
 
 
+def trained_epochs(row: dict, phase: str = "train") -> float | None:
+  """Epochs a row's run trained in `phase` ("train" or "finetune"): the
+  measured `train_epochs` / `finetune_epochs`, else the config's epochs
+  (exact without a step cap); None for a capped run that did not count them.
+  """
+  measured = _metric_or_none(
+      row, "train_epochs" if phase == "train" else "finetune_epochs"
+  )
+  if measured is not None:
+    return measured
+  if (
+      phase == "train"
+      and (run_groups.config_value(row, "train.max_steps") or -1) > 0
+  ):
+    return None  # a capped run: the config's epochs were not all trained
+  return run_groups.config_value(row, f"{phase}.epochs")
+
+
 def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
   """(SGD steps, training data hours, epochs) of one cell over its seeds, as
   text; a fine-tuned cell's read "base + fine-tuning FT".
@@ -195,31 +216,18 @@ def cell_budget(cell_rows: Sequence[dict], rows: Sequence[dict]) -> tuple:
     key = run_groups.model_key(row) or ""
     return steps_of.get(key.split("/")[0])
 
-  def epochs(row, phase):
-    measured = _metric_or_none(
-        row, "train_epochs" if phase == "train" else "finetune_epochs"
-    )
-    if measured is not None:
-      return measured
-    if (
-        phase == "train"
-        and (run_groups.config_value(row, "train.max_steps") or -1) > 0
-    ):
-      return None  # a capped run: the config's epochs were not all trained
-    return run_groups.config_value(row, f"{phase}.epochs")
-
   def over(getter):
     return _over_rows(cell_rows, getter)
 
   steps = over(base_steps)
   hours = over(lambda r: _metric_or_none(r, "train_hours"))
-  trained = over(lambda r: epochs(r, "train"))
+  trained = over(lambda r: trained_epochs(r, "train"))
   if not all(run_groups.config_value(r, "finetune.enabled") for r in cell_rows):
     return steps, hours, trained
   return (
       f"{steps} + {over(lambda r: _metric_or_none(r, 'train_steps'))} FT",
       f"{hours} + {over(lambda r: _metric_or_none(r, 'finetune_hours'))} FT",
-      f"{trained} + {over(lambda r: epochs(r, 'finetune'))} FT",
+      f"{trained} + {over(lambda r: trained_epochs(r, 'finetune'))} FT",
   )
 
 

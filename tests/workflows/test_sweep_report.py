@@ -207,6 +207,13 @@ def test_each_cell_states_its_steps_hours_and_epochs():
   )
   capped["metrics"]["train_epochs"] = 12.5
   assert report.cell_budget([capped], rows) == ("300", "1", "12.5")
+  # The scale section, too, states the epochs trained, not the config's 15.
+  (training,) = [
+      line
+      for line in report.scale_lines([capped])
+      if line.startswith("Training:")
+  ]
+  assert training.startswith("Training: 12.5 epochs, batch 64,"), training
   # Capped without a measured epoch count: the config's epochs were not all
   # trained, so the report does not claim them.
   assert report.cell_budget([uncounted], rows)[2] == "?"
