@@ -8,7 +8,8 @@ before and after a change (e.g. `experiments.make_synthetic --hours 0.25` at
 two seeds, and once with another --block_scenes or --workers) and compare.
 Same arrays in DIR/scenes.zarr, each with the same dtype, shape and bytes, and
 road_map.json, synthetic.json and expert_events.json byte for byte. Prints one
-line per array and file; exits 1 at any difference. The world fingerprint test
+line per array and file; exits 0 when all are the same, 1 at any difference and
+2 when a folder holds no dataset (as `diff` does). The world fingerprint test
 (tests/synthetic/test_synthetic_generate.py) pins two tiny scenes; this checks
 whole datasets against each other.
 """
@@ -16,12 +17,13 @@ whole datasets against each other.
 from __future__ import annotations
 
 import os
-import sys
 
+from absl import app
 import zarr
 
-from avplan_jax.synthetic.dataset import generate
+from avplan_jax import cli
 from avplan_jax.data import road_map as rm
+from avplan_jax.synthetic.dataset import generate
 
 JSON_FILES = (rm.ROAD_MAP_FILE, generate.INFO_FILE, generate.EVENTS_FILE)
 
@@ -64,10 +66,22 @@ def compare(dir_a: str, dir_b: str) -> list[tuple[str, bool]]:
   return found
 
 
+_TROUBLE = 2  # the exit status of a usage error: not a verdict on the data
+
+
 def main(argv) -> int:
+  """Compares the datasets in folders argv[1] and argv[2]; the exit status."""
   if len(argv) != 3:
-    print(__doc__.split("\n\n")[1], file=sys.stderr)
-    return 2
+    raise app.UsageError(
+        f"expected two dataset folders, got {argv[1:]}", exitcode=_TROUBLE
+    )
+  for folder in argv[1:]:
+    if not os.path.isdir(os.path.join(folder, generate.ZARR_NAME)):
+      raise app.UsageError(
+          f"{folder}: no {generate.ZARR_NAME} in it, so no generated "
+          "synthetic dataset (make one with experiments.make_synthetic)",
+          exitcode=_TROUBLE,
+      )
   found = compare(argv[1], argv[2])
   for name, same in found:
     print(f"  {name}: {'same' if same else 'DIFFERENT'}")
@@ -77,4 +91,4 @@ def main(argv) -> int:
 
 
 if __name__ == "__main__":
-  sys.exit(main(sys.argv))
+  cli.run(main)

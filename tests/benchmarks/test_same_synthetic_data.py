@@ -3,7 +3,9 @@
 import os
 import shutil
 
+from absl import app
 import numpy as np
+import pytest
 import zarr
 
 from avplan_jax.synthetic.dataset import generate
@@ -47,3 +49,14 @@ def test_a_sign_bit_a_file_and_a_missing_array_differ(tmp_path, capsys):
   assert _differing(a, b) == ["agents", "scenes", generate.EVENTS_FILE]
   assert same_synthetic_data.main(["prog", a, b]) == 1
   assert "DIFFERENT: agents, scenes" in capsys.readouterr().out
+
+
+def test_a_folder_without_a_dataset_is_a_usage_error_naming_it(tmp_path):
+  a = _dataset(str(tmp_path / "a"))
+  empty = str(tmp_path / "empty")
+  os.makedirs(empty)
+  with pytest.raises(app.UsageError, match="empty: no scenes.zarr") as error:
+    same_synthetic_data.main(["prog", a, empty])
+  assert error.value.exitcode == 2
+  with pytest.raises(app.UsageError, match="two dataset folders"):
+    same_synthetic_data.main(["prog", a])
