@@ -104,10 +104,12 @@ def parts(preset="study"):
   quantity = quantity_quality.get_config(preset)
   names = [c["name"] for c in quantity.sweep.cells]
   # A fine-tuned 10x cell with its base cell: they share the trained model.
+  # The first edition ran the paper's protocol only: the equal-steps arm
+  # (`*_10x_equal_steps*`) came with the second edition, whose plan runs it.
   groups = [
       [n] + ([n + "_ft"] if n + "_ft" in names else [])
       for n in names
-      if not n.endswith("_ft")
+      if not n.endswith("_ft") and quantity_quality.EQUAL_STEPS_SUFFIX not in n
   ]
   quantity_probe, quantity_rest = _split(
       study.parts_of("quantity_quality", quantity, groups),

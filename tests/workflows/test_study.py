@@ -205,9 +205,17 @@ def test_study_plan_covers_every_cell_of_the_six_experiments_once():
       quantity_quality,
   ):
     config = module.get_config("quickstart")
+    # Not the quantity sweep's equal-steps arm: the first edition never ran
+    # it (the second edition's plan does).
     assert by_sweep[config.sweep.name] == {
-        c["name"] for c in config.sweep.cells
+        c["name"]
+        for c in config.sweep.cells
+        if quantity_quality.EQUAL_STEPS_SUFFIX not in c["name"]
     }
+  assert any(
+      quantity_quality.EQUAL_STEPS_SUFFIX in c["name"]
+      for c in quantity_quality.get_config("quickstart").sweep.cells
+  )
   # A fine-tuned cell runs in the same part as its base cell.
   for part in parts:
     names = [c for step in part.steps for c in step.cells]
