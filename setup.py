@@ -12,7 +12,7 @@ INSTALL_REQUIRES = [
     "tensorflow-datasets>=4.9.7",
     "array_record>=0.5",
     # Host input pipeline with worker processes and checkpointed positions
-    # (config.data.loader="grain"; data/grain_loader.py).
+    # (config.data.loader="grain"; data/loader.py).
     "grain>=0.2.19",  # the version tested (top-level API, grain.checkpoint)
     # tfds 4.9 imports it for builders defined inside a package, but does not
     # declare it (our record builders live in avplan_jax.data).

@@ -36,6 +36,9 @@ FINETUNE_SECTIONS = TRAINING_SECTIONS + ("finetune",)
 # (its JSON form, hashes and comparisons), so a row or a trained model made
 # before the field existed still belongs to the config.
 NEUTRAL_FIELDS = {
+    # The hand-written loader is gone (only "grain" runs now), but the first
+    # edition's rows were made with it before the field existed: this entry
+    # keeps their identity reading as saved.
     "data.loader": "builtin",
     # Rows and runs made before the field were made on worlds of generator
     # version 4 (the second edition's first learning curves) or earlier (the

@@ -100,14 +100,13 @@ def get_config() -> ml_collections.ConfigDict:
   # Drop frames with fewer than T future frames from the sample records (the loss
   # and ADE are masked by ego_future_valid, so by default every frame is kept).
   config.data.skip_incomplete_future = False
-  # Host input pipeline: "grain" (data/grain_loader.py: worker processes,
-  # resumes from the data position saved with the checkpoint) or "builtin"
-  # (data/loader.py, reader threads; a resumed run reads and discards the
-  # epoch's earlier batches). The two shuffle into different orders, so from
-  # the same seed they train different weights; the study preset pins
-  # "builtin", which made its result rows. At "builtin" and 0 workers these
-  # two fields are left out of a config's identity
-  # (config_identity.NEUTRAL_FIELDS): rows made before they existed stay valid.
+  # Host input pipeline: "grain" (data/loader.py: worker processes, resumes
+  # from the data position saved with the checkpoint), the only value. The
+  # field stays because it is part of a run's identity: the first edition's
+  # rows were made with the hand-written "builtin" loader (another shuffled
+  # order; removed after a4a8a3e, now a clear error). At "builtin" and 0
+  # workers these two fields are left out of a config's identity
+  # (config_identity.NEUTRAL_FIELDS), so those rows' identity still reads.
   config.data.loader = "grain"
   config.data.loader_workers = 0  # grain: reader processes (0 = threads here)
 

@@ -26,8 +26,9 @@ _FIRST_CHECKPOINT_S = 120  # the worker's first checkpoint comes within this
 
 
 class SlowSource:
-  """Wraps a builtin batch source, sleeping before each batch, so a run lasts
-  long enough to be killed or signalled mid-way."""
+  """Wraps a batch source, sleeping before each batch, so a run lasts long
+  enough to be killed or signalled mid-way; a callable source without the
+  wrapped one's phase iterator, so a resumed run rereads the epoch."""
 
   def __init__(self, source, seconds):
     self._source = source

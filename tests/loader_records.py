@@ -1,8 +1,7 @@
-"""Tiny record lists and epoch checks shared by the loader tests.
+"""Tiny record lists and epoch checks of the host loader's tests.
 
-Both host loaders (`loader.BatchLoader`, `grain_loader.GrainBatchLoader`) take
-the same arguments and promise the same order, padding and sharding, so their
-tests read batches and check those promises with the same code.
+Any loader class taking `loader.BatchLoader`'s arguments promises the same
+order, padding and sharding; these helpers read its batches and check them.
 """
 
 import numpy as np

@@ -1,27 +1,54 @@
-"""Host-side batch iterator over random-access records (samples or scene logs).
+"""Host batches of random-access records (samples or scene logs), through Grain.
 
-Every process computes the same global order for an epoch (a permutation drawn
-from (seed, epoch), or the identity), cuts it into global batches, and reads only
-its own contiguous slice of each global batch. So processes read disjoint records,
-take the same number of steps, and need no communication; a resumed run replays
-an epoch exactly from (seed, epoch).
+An epoch, built from Grain's pieces:
 
-Training drops the final partial global batch (`drop_remainder=True`). Evaluation
-keeps it: the missing slots are filled with a real record (the epoch's first) and
-flagged invalid in `HostBatch.valid`, so every record is evaluated exactly once
-and batch shapes never change (one compiled step).
+  records of the epoch -> global shuffle (`MapDataset.shuffle`, seed from
+  (seed, epoch)) -> cut to whole global batches (training) or padded to them
+  with the epoch's first record, flagged invalid (evaluation) -> global batches
+  of record indices -> this process's contiguous block of each (`ShardOptions`,
+  by default `ShardByJaxProcess`) -> one batched read per host batch, in
+  `workers` processes (`mp_prefetch`) or in reader threads of this process.
+
+So processes read disjoint records and take equally many steps; with padding
+every record is evaluated exactly once and shapes never change. The blocks are
+those of `sharding.process_local_slice` (the mesh's device order), so a global
+batch is the same for any process count; workers read whole batches round
+robin, so it ignores their number too. Resuming mid-phase:
+`BatchLoader.phase_iterator`. The only host loader: the hand-written one of the
+first edition's rows is gone (`check_loader_name`).
 """
 
 from __future__ import annotations
 
-import collections
-import concurrent.futures
+import signal
 from typing import Any, Iterator, NamedTuple, Sequence
 
+import grain
 import jax
 import numpy as np
 
 from avplan_jax.data import record_codec
+
+# The one value `config.data.loader` accepts (it names the pipeline in a
+# run's identity, so the field stays).
+LOADER = "grain"
+# The last commit that has the hand-written loader (`data.loader="builtin"`).
+LAST_BUILTIN_COMMIT = "a4a8a3e"
+
+
+def check_loader_name(name: str) -> None:
+  """Raises ValueError unless `config.data.loader` is "grain"."""
+  if name == LOADER:
+    return
+  if name == "builtin":
+    raise ValueError(
+        'config.data.loader="builtin": the hand-written loader was removed; '
+        "the first edition's rows were made with it (they are kept as made "
+        f"and checked for integrity only); commit {LAST_BUILTIN_COMMIT} is "
+        f"the last that has it. Use {LOADER!r} (evaluation batches, being "
+        "unshuffled, are the same with it)."
+    )
+  raise ValueError(f"config.data.loader={name!r}: expected {LOADER!r}")
 
 
 class HostBatch(NamedTuple):
@@ -36,14 +63,6 @@ class HostBatch(NamedTuple):
   valid: np.ndarray
 
 
-def epoch_order(num_records: int, seed: int, epoch: int, shuffle: bool):
-  """(num_records,) int64 record order of an epoch: a permutation from (seed, epoch)."""
-  if not shuffle:
-    return np.arange(num_records, dtype=np.int64)
-  generator = np.random.default_rng([seed, epoch])
-  return generator.permutation(num_records).astype(np.int64)
-
-
 def read_records(source, indices: Sequence[int]):
   """Struct with leaves (K, ...) of records at indices (K,) of a random-access source.
 
@@ -55,8 +74,69 @@ def read_records(source, indices: Sequence[int]):
   return record_codec.stack([source[int(i)] for i in indices])
 
 
+def epoch_seed(seed: int, epoch: int) -> int:
+  """Grain's shuffle seed (in [0, 2**32)) of `epoch`, drawn from (seed, epoch)."""
+  return int(np.random.SeedSequence([seed, epoch]).generate_state(1)[0])
+
+
+class _Position(grain.transforms.MapWithIndex):
+  """(position in the epoch, record index) -> {"index", "valid"} (scalars)."""
+
+  def __init__(self, num_real: int):
+    self._num_real = num_real
+
+  def map_with_index(self, position: int, record: int):
+    return {
+        "index": np.int64(record),
+        "valid": np.bool_(position < self._num_real),
+    }
+
+
+class _ProcessBlock(grain.transforms.Map):
+  """Global batch {"index": (G,), "valid": (G,)} -> this process's (G / P,) block.
+
+  Contiguous blocks, not a stride over positions: the mesh lists devices by
+  process, so process p's rows are rows p * G / P ... of the global batch.
+  """
+
+  def __init__(self, shard_index: int, host_batch_size: int):
+    self._block = slice(
+        shard_index * host_batch_size, (shard_index + 1) * host_batch_size
+    )
+
+  def map(self, batch):
+    return {key: value[self._block] for key, value in batch.items()}
+
+
+def _leave_sigint_to_the_parent(worker_index: int, worker_count: int):
+  """Grain's worker_init_fn: a reader process ignores SIGINT.
+
+  Ctrl-C signals the terminal's whole process group. The training process
+  turns it into a stop after the step in flight (`train.interruption`) and
+  stops its readers itself; a reader would die of KeyboardInterrupt, printing
+  its traceback, and take the step in flight with it.
+  """
+  del worker_index, worker_count
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class _ReadBatch(grain.transforms.MapWithIndex):
+  """(step, {"index": (B,), "valid": (B,)}) -> (step, `HostBatch`).
+
+  Runs where Grain puts it (a worker process or a reader thread); the source
+  travels there pickled.
+  """
+
+  def __init__(self, source):
+    self._source = source
+
+  def map_with_index(self, step: int, batch):
+    data = read_records(self._source, batch["index"])
+    return np.int64(step), HostBatch(data, np.asarray(batch["valid"]))
+
+
 class BatchLoader:
-  """Fixed-shape host batches of a random-access record source, per epoch.
+  """Fixed-shape host batches of a random-access record source, through Grain.
 
   The trainer's view: `for batch in loader.epoch(i)` runs `loader.steps_per_epoch`
   steps, each a `HostBatch` of `host_batch_size` records.
@@ -66,7 +146,8 @@ class BatchLoader:
       optionally `read_batch(indices)` (e.g. `tfds_builders.open_samples(...)`).
     global_batch_size: records per step over all processes; must divide evenly
       among the processes.
-    shuffle: draw a new permutation from (seed, epoch) every epoch.
+    shuffle: shuffle every epoch, Grain's global shuffle seeded from
+      (seed, epoch) (`epoch_seed`).
     seed: shuffling seed.
     drop_remainder: drop the final partial global batch (training); otherwise it
       is padded and masked (evaluation).
@@ -74,11 +155,14 @@ class BatchLoader:
       fine-tuning or the first K scenes for closed loop.
     process_index, process_count: this process's shard; default
       `jax.process_index()` / `jax.process_count()`.
-    prefetch: batches read ahead by background threads (0 reads synchronously).
+    prefetch: host batches read ahead (per worker, or by the reader threads).
+    workers: reader processes (Grain `mp_prefetch`); 0 reads in threads of this
+      process.
 
   Raises:
     ValueError: on an empty source, a batch size that does not divide among the
-      processes, or fewer records than one batch with drop_remainder.
+      processes, fewer records than one batch with drop_remainder, or a
+      negative worker count.
   """
 
   def __init__(
@@ -93,6 +177,7 @@ class BatchLoader:
       process_index: int | None = None,
       process_count: int | None = None,
       prefetch: int = 2,
+      workers: int = 0,
   ):
     self._source = source
     self._records = (
@@ -132,6 +217,15 @@ class BatchLoader:
           f"of {global_batch_size}; use a smaller batch or "
           f"drop_remainder=False"
       )
+    if workers < 0:
+      raise ValueError(f"config.data.loader_workers={workers} must be >= 0")
+    self._workers = workers
+    if process_index is None and process_count is None:
+      self._shard = grain.sharding.ShardByJaxProcess()
+    else:
+      self._shard = grain.sharding.ShardOptions(
+          shard_index=self._process_index, shard_count=self._process_count
+      )
 
   @property
   def host_batch_size(self) -> int:
@@ -146,75 +240,119 @@ class BatchLoader:
     full, partial = divmod(self.num_records, self._global_batch_size)
     return full if self._drop_remainder or not partial else full + 1
 
-  def epoch_indices(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
-    """This process's record indices for an epoch.
-
-    Returns:
-      (index, valid): (steps_per_epoch, host_batch_size) int64 source indices and
-      bool validity (false for padding, which repeats the epoch's first record).
-    """
-    order = self._records[
-        epoch_order(self.num_records, self._seed, epoch, self._shuffle)
-    ]
+  def _epoch_positions(self, epoch: int) -> grain.MapDataset:
+    """(steps_per_epoch,) host batches {"index": (B,) int64, "valid": (B,)}."""
+    num = self.num_records
+    order = grain.MapDataset.source(self._records)
+    if self._shuffle:
+      order = order.shuffle(seed=epoch_seed(self._seed, epoch))
     total = self.steps_per_epoch * self._global_batch_size
-    valid = np.arange(total) < order.shape[0]
-    padded = np.full((total,), order[0], dtype=np.int64)
-    kept = min(total, order.shape[0])
-    padded[:kept] = order[:kept]
-    shape = (self.steps_per_epoch, self._process_count, self.host_batch_size)
+    if total <= num:
+      order = order[:total]
+    else:  # padding slots repeat the epoch's first record, flagged invalid
+      padding = np.full((total - num,), order[0], dtype=np.int64)
+      order = grain.MapDataset.concatenate(
+          [order, grain.MapDataset.source(padding)]
+      )
+    positions = order.map_with_index(_Position(num))
+    whole = positions.batch(self._global_batch_size, drop_remainder=True)
+    return whole.map(
+        _ProcessBlock(self._shard.shard_index, self.host_batch_size)
+    )
+
+  def _iterate(self, batches: grain.MapDataset):
+    """A Grain iterator of (step, HostBatch) over `batches`, read ahead."""
+    read = batches.map_with_index(_ReadBatch(self._source))
+    if self._workers == 0:
+      return iter(
+          read.to_iter_dataset(
+              grain.ReadOptions(
+                  num_threads=max(self._prefetch, 1),
+                  prefetch_buffer_size=self._prefetch,
+              )
+          )
+      )
+    return iter(
+        read.to_iter_dataset(
+            grain.ReadOptions(
+                num_threads=1, prefetch_buffer_size=self._prefetch
+            )
+        ).mp_prefetch(
+            grain.MultiprocessingOptions(
+                num_workers=self._workers,
+                per_worker_buffer_size=max(self._prefetch, 1),
+            ),
+            worker_init_fn=_leave_sigint_to_the_parent,
+        )
+    )
+
+  def epoch_indices(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+    """This process's (steps_per_epoch, host_batch_size) indices and validity."""
+    batches = list(self._epoch_positions(epoch))
     return (
-        padded.reshape(shape)[:, self._process_index],
-        valid.reshape(shape)[:, self._process_index],
+        np.stack([b["index"] for b in batches]),
+        np.stack([b["valid"] for b in batches]),
     )
 
   def epoch(self, epoch: int) -> Iterator[HostBatch]:
     """Yields the `steps_per_epoch` host batches of `epoch`, in order."""
-    index, valid = self.epoch_indices(epoch)
-    if self._prefetch <= 0:
-      for step in range(index.shape[0]):
-        yield HostBatch(read_records(self._source, index[step]), valid[step])
-      return
-    with concurrent.futures.ThreadPoolExecutor(self._prefetch) as pool:
-      pending = collections.deque()
-      for step in range(index.shape[0]):
-        pending.append(
-            (pool.submit(read_records, self._source, index[step]), valid[step])
+    iterator = self._iterate(self._epoch_positions(epoch))
+    try:
+      for _, batch in iterator:
+        yield batch
+    finally:
+      iterator.close()
+
+  def phase_iterator(self, num_epochs: int):
+    """Grain iterator of (step, HostBatch) over epochs 0 .. num_epochs - 1.
+
+    Step s is batch s % steps_per_epoch of epoch s // steps_per_epoch, as in
+    `epoch`. Save and restore it with `grain.checkpoint.CheckpointSave` /
+    `CheckpointRestore` (`train.checkpoint.Checkpointer` does); close it after.
+
+    For training, `phase_iterator(num_epochs)` is one Grain iterator over the
+    epochs of a phase, yielding (step, host batch). Its state (a few integers
+    per worker) is saved with the Orbax checkpoint by Grain's checkpoint
+    handler, so a killed run resumes at the next batch without reading the
+    earlier ones.
+    """
+    if num_epochs < 1:
+      raise ValueError(f"a phase has at least one epoch, got {num_epochs}")
+    return self._iterate(
+        grain.MapDataset.concatenate(
+            [self._epoch_positions(e) for e in range(num_epochs)]
         )
-        if len(pending) > self._prefetch:
-          future, batch_valid = pending.popleft()
-          yield HostBatch(future.result(), batch_valid)
-      while pending:
-        future, batch_valid = pending.popleft()
-        yield HostBatch(future.result(), batch_valid)
+    )
 
 
 def train_loader(source, config, **overrides) -> BatchLoader:
-  """Shuffled, remainder-dropping loader of `config.train.batch_size`, `config.seed`."""
+  """Shuffled, remainder-dropping loader of `config.train.batch_size`."""
+  check_loader_name(config.data.loader)
   kwargs = dict(
       global_batch_size=config.train.batch_size,
       shuffle=True,
       seed=config.seed,
       drop_remainder=True,
+      workers=config.data.loader_workers,
   )
   return BatchLoader(source, **{**kwargs, **overrides})
 
 
 def eval_loader(source, config, **overrides) -> BatchLoader:
   """In-order, padded loader of `config.eval.batch_size` (every record once)."""
+  check_loader_name(config.data.loader)
   kwargs = dict(
       global_batch_size=config.eval.batch_size,
       shuffle=False,
       drop_remainder=False,
+      workers=config.data.loader_workers,
   )
   return BatchLoader(source, **{**kwargs, **overrides})
 
 
 def scene_loader(scene_source, config, **overrides) -> BatchLoader:
-  """Loader of scene logs for vmapped closed-loop rollouts.
-
-  Batches of `config.eval.closed_loop_batch` scenes over the first
-  `config.eval.closed_loop_scenes` scenes (-1 = all), in order, padded and masked.
-  """
+  """Padded, masked batches of the first `eval.closed_loop_scenes` scene logs."""
+  check_loader_name(config.data.loader)
   count = config.eval.closed_loop_scenes
   count = len(scene_source) if count < 0 else min(count, len(scene_source))
   kwargs = dict(
@@ -222,5 +360,6 @@ def scene_loader(scene_source, config, **overrides) -> BatchLoader:
       shuffle=False,
       drop_remainder=False,
       indices=np.arange(count),
+      workers=config.data.loader_workers,
   )
   return BatchLoader(scene_source, **{**kwargs, **overrides})

@@ -12,8 +12,8 @@ per-sample validity mask (evaluation pads its last batch; training batches
 must be full). The order of an epoch must be a function of (seed, epoch) only,
 so that a resumed run, which skips the first `step % steps_per_epoch` batches,
 sees the same data as an uninterrupted one. A source may also offer a resumable
-`phase_iterator(num_epochs)` (the Grain loader): the loop then reads the phase
-from it and saves its position with each checkpoint instead.
+`phase_iterator(num_epochs)` (`data.loader.BatchLoader` does): the loop then
+reads the phase from it and saves its position with each checkpoint instead.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def epoch_batches(source: BatchSource, epoch: int) -> Iterator:
 
 def phase_iterator(source: BatchSource, num_epochs: int):
   """The source's resumable iterator of (step, host batch) over a phase's
-  epochs (`grain_loader.GrainBatchLoader.phase_iterator`), None if it has none
+  epochs (`loader.BatchLoader.phase_iterator`), None if it has none
   (the training loop then skips to a resumed step by reading epoch batches)."""
   make = getattr(source, "phase_iterator", None)
   return None if make is None else make(num_epochs)

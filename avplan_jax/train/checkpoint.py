@@ -4,10 +4,10 @@ A checkpoint holds two items, so that fine-tuning can read the weights without
 the optimizer:
   "model":     {"params", "batch_stats"}
   "optimizer": {"step", "opt_state"}
-The data position of the builtin loader is not saved: it follows from the step
-(epoch = step // steps_per_epoch), because the data order is a function of
-(seed, epoch). A Grain data iterator (`data.grain_loader`) is saved as a third
-item, "data", by Grain's checkpoint handler (one JSON file per process), so a
+A batch source without a resumable iterator has no data position to save: it
+follows from the step (epoch = step // steps_per_epoch), because the data order
+is a function of (seed, epoch). A Grain data iterator (`data.loader`'s
+`phase_iterator`) is saved as a third item, "data", by Grain's checkpoint handler (one JSON file per process), so a
 resumed run continues at the next batch without reading the earlier ones.
 Orbax writes each step to a temporary folder and renames it when complete, so a
 run killed mid-save leaves only complete checkpoints behind.
@@ -251,7 +251,7 @@ class Checkpointer:
 
     Raises:
       FileNotFoundError: no checkpoint, or (with `data_iterator`) one saved
-        without a data position (e.g. by the builtin loader).
+        without a data position (e.g. by a run from a source without one).
       DamagedCheckpointError: a file of the checkpoint is broken (with
         `data_iterator`, its data position's too).
     """

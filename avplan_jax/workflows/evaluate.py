@@ -30,6 +30,7 @@ import ml_collections
 import numpy as np
 
 from avplan_jax import config_overrides
+from avplan_jax.data import loader
 from avplan_jax.data import tfds_builders
 from avplan_jax.evaluation import closed_loop
 from avplan_jax.evaluation import influence
@@ -164,7 +165,7 @@ def _spread_batches(config, count: int):
   indices = np.unique(
       np.linspace(0, len(records) - 1, count).round().astype(int)
   )
-  return provision.loaders(config).eval_loader(records, config, indices=indices)
+  return loader.eval_loader(records, config, indices=indices)
 
 
 def raster_extent_m(raster_params) -> tuple[float, float, float, float]:

@@ -7,8 +7,8 @@ evaluator consume:
     -> TFDS array_record records (per-frame samples, per-scene logs; built once,
        keyed by source and config, reused afterwards)
     -> host batch loaders (shuffled training batches; padded, masked evaluation
-       batches; batches of scene logs for closed-loop rollouts), the builtin
-       ones or Grain's (`config.data.loader`).
+       batches; batches of scene logs for closed-loop rollouts; `data.loader`,
+       through Grain).
 
 Splits: "train" and "val", each a synthetic world of its own seed (`world_seed`:
 one for all run seeds, or per run seed, `data.world_seeds`). The fine-tuning set
@@ -288,28 +288,11 @@ class TrainingBatches:
   def __init__(self, loader: loader_lib.BatchLoader):
     self.loader = loader
     self.steps_per_epoch = loader.steps_per_epoch
-    if hasattr(loader, "phase_iterator"):  # the Grain loader: resumable phases
-      self.phase_iterator = loader.phase_iterator
+    self.phase_iterator = loader.phase_iterator  # resumable phases
 
   def __call__(self, epoch: int) -> Iterator[structs.Sample]:
     for batch in self.loader.epoch(epoch):
       yield batch.data
-
-
-LOADERS = ("builtin", "grain")
-
-
-def loaders(config):
-  """The module whose `train_loader` / `eval_loader` / `scene_loader` make the
-  host batches of `config.data.loader` (`loader` or `grain_loader`)."""
-  name = config.data.loader
-  if name == "builtin":
-    return loader_lib
-  if name == "grain":
-    from avplan_jax.data import grain_loader  # pylint: disable=g-import-not-at-top
-
-    return grain_loader
-  raise ValueError(f"config.data.loader={name!r}: expected one of {LOADERS}")
 
 
 def training_batches(config, finetune: bool = False) -> TrainingBatches:
@@ -318,7 +301,7 @@ def training_batches(config, finetune: bool = False) -> TrainingBatches:
   records = tfds_builders.open_samples(
       tfds_builders.build_sample_records(source, config.data)
   )
-  return TrainingBatches(loaders(config).train_loader(records, config))
+  return TrainingBatches(loader_lib.train_loader(records, config))
 
 
 def validation_batches(config) -> loader_lib.BatchLoader:
@@ -328,7 +311,7 @@ def validation_batches(config) -> loader_lib.BatchLoader:
           scene_source(config, "val"), config.data
       )
   )
-  return loaders(config).eval_loader(records, config)
+  return loader_lib.eval_loader(records, config)
 
 
 def validation_scenes(config) -> loader_lib.BatchLoader:
@@ -338,4 +321,4 @@ def validation_scenes(config) -> loader_lib.BatchLoader:
           scene_source(config, "val"), config.data
       )
   )
-  return loaders(config).scene_loader(records, config)
+  return loader_lib.scene_loader(records, config)

@@ -34,10 +34,10 @@ OVERRIDES = {
     # Log replay (the study's definition) and reactive IDM agents, side by side.
     "eval.closed_loop_agents": "both",
     "eval.influence_samples": 128,
-    # The study's rows were made with the builtin loader, before Grain became
-    # the default; Grain shuffles into another order, so the remaining parts
-    # keep the builtin one to stay one experiment with the published rows.
-    "data.loader": "builtin",
+    # No loader pin: the first edition's rows were made with the builtin
+    # loader (pinned here until a4a8a3e, removed since); they are kept as made
+    # and checked for integrity only, so the preset now trains with Grain,
+    # the one loader, and its identity differs from theirs.
 }
 
 

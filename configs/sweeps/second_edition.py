@@ -113,11 +113,11 @@ def base_config(preset=BASE_PRESET, scale=SCALE):
           "train.max_steps": int(scale.steps),
           "data.world_seeds": "per_run",
           "eval.closed_loop_agents": "log_replay",
-          # Grain, the default loader, not the study preset's builtin one
-          # (pinned there for the first edition's rows): this edition's rows
-          # supersede those, so after it no row needs the builtin loader and
-          # it can go (issue 35), and a resumed run restores its data
-          # position instead of rereading the epoch.
+          # Grain: until a4a8a3e the study preset pinned the builtin loader
+          # for the first edition's rows; this edition's rows supersede
+          # those, so no row needs the builtin loader and it went (issue 35).
+          # A resumed run restores its data position instead of rereading
+          # the epoch.
           "data.loader": "grain",
       },
       f"second edition at {scale.train_hours:g} h / {scale.steps} steps",

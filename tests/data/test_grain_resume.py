@@ -1,4 +1,4 @@
-"""Resume after SIGKILL with the Grain loader (`data.loader="grain"`).
+"""Resume after SIGKILL with the Grain loader (`data.loader`).
 
 The structure of `test_checkpoint`'s SIGKILL test, over a Grain phase iterator
 whose position travels in the checkpoint. Run as a module
@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from avplan_jax.data import grain_loader
+from avplan_jax.data import loader
 from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
@@ -22,14 +22,13 @@ from tests import training_fixtures
 
 def _train(workdir, seconds=0.0):
   config = kill_resume.resume_config()  # 2 epochs of 4 steps
-  config.data.loader = "grain"
   samples = training_fixtures.road_samples(config)
   records = (
       kill_resume.SlowRecords(samples, seconds)
       if seconds
       else batch_source.InMemoryRecords(samples)
   )
-  batches = grain_loader.train_loader(
+  batches = loader.train_loader(
       records, config, process_index=0, process_count=1, prefetch=0
   )
   return loop.train_and_evaluate(

@@ -181,11 +181,14 @@ def test_bad_cadence_names_the_field(tmp_path, every, keep, message):
 
 
 def _resume_source(config, seconds=0.0):
+  """A callable source without a saved data position (every run here, killed
+  or not, so a resumed run rereads the epoch; the loader's saved position is
+  `tests/data/test_grain_resume`'s)."""
   samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
   source = batch_source.in_memory_batches(
       samples, config.train.batch_size, seed=config.seed
   )
-  return kill_resume.SlowSource(source, seconds) if seconds else source
+  return kill_resume.SlowSource(source, seconds)
 
 
 def _train(workdir, seconds=0.0):

@@ -1,6 +1,6 @@
 """Training stopped by SIGINT or SIGTERM: a checkpoint, one line, a clean resume.
 
-Run as a module (`python -m tests.train.test_interruption WORKDIR LOADER`) this
+Run as a module (`python -m tests.train.test_interruption WORKDIR SOURCE`) this
 file is the worker that the tests interrupt: it trains slowly through
 `cli.run`, as the commands under experiments/ do.
 """
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from avplan_jax import cli
-from avplan_jax.data import grain_loader
+from avplan_jax.data import loader
 from avplan_jax.train import batch_source
 from avplan_jax.train import interruption
 from avplan_jax.train import loop
@@ -169,33 +169,34 @@ def _visible_steps(folder, tag):
 # --- A training run interrupted in a subprocess. ------------------------------
 
 
-def _config(loader):
+def _config():
   config = kill_resume.resume_config()  # logs every step
   # No periodic checkpoint before the end: the interruption has to save.
   config.train.checkpoint_every_steps = 100
-  config.data.loader = loader
   return config
 
 
-def _batches(config, seconds):
+def _batches(config, source, seconds):
+  """The loader's phase iterator ("grain"), or a callable source without one
+  ("callable": a resumed run reads and discards the epoch's earlier batches)."""
   samples = training_fixtures.road_samples(config)  # 16 samples: 4 steps/epoch
-  if config.data.loader == "grain":
+  if source == "grain":
     records = kill_resume.SlowRecords(samples, seconds)
-    return grain_loader.train_loader(
+    return loader.train_loader(
         records, config, process_index=0, process_count=1, prefetch=0
     )
-  source = batch_source.in_memory_batches(
+  batches = batch_source.in_memory_batches(
       samples, config.train.batch_size, seed=config.seed
   )
-  return kill_resume.SlowSource(source, seconds)
+  return kill_resume.SlowSource(batches, seconds)
 
 
-def _train(workdir, loader, seconds=0.0):
-  config = _config(loader)
+def _train(workdir, source, seconds=0.0):
+  config = _config()
   return loop.train_and_evaluate(
       config,
       workdir,
-      _batches(config, seconds),
+      _batches(config, source, seconds),
       prepare_inputs=training_fixtures.stand_in_prepare_inputs,
   )
 
@@ -219,11 +220,11 @@ def _signal_after_first_log(worker, workdir, signal_number, outcome):
   outcome["logged"] = [r["step"] for r in _train_records(workdir)]
 
 
-def _interrupt_worker(workdir, loader, signal_number, train_reference):
+def _interrupt_worker(workdir, source, signal_number, train_reference):
   """Runs the worker into `workdir`, signalled after its first logged step,
   while `train_reference()` runs here; returns (its result, (rc, stderr))."""
   worker = subprocess.Popen(
-      [sys.executable, "-m", "tests.train.test_interruption", workdir, loader],
+      [sys.executable, "-m", "tests.train.test_interruption", workdir, source],
       cwd=kill_resume.REPO_ROOT,
       stdout=subprocess.DEVNULL,
       stderr=subprocess.PIPE,
@@ -248,17 +249,17 @@ def _interrupt_worker(workdir, loader, signal_number, train_reference):
 
 
 @pytest.mark.parametrize(
-    "signal_number, loader",
-    [(signal.SIGINT, "builtin"), (signal.SIGTERM, "grain")],
-    ids=["sigint-builtin", "sigterm-grain"],
+    "signal_number, source",
+    [(signal.SIGINT, "callable"), (signal.SIGTERM, "grain")],
+    ids=["sigint-callable", "sigterm-grain"],
 )
 def test_interrupted_run_saves_says_so_and_resumes_to_the_same_run(
-    tmp_path, capsys, signal_number, loader
+    tmp_path, capsys, signal_number, source
 ):
   stopped_dir = str(tmp_path / "stopped")
   reference_dir = str(tmp_path / "uninterrupted")
   reference, (returncode, stderr) = _interrupt_worker(
-      stopped_dir, loader, signal_number, lambda: _train(reference_dir, loader)
+      stopped_dir, source, signal_number, lambda: _train(reference_dir, source)
   )
 
   # Exit status 128 + N, one line at the end of stderr, no traceback.
@@ -273,7 +274,7 @@ def test_interrupted_run_saves_says_so_and_resumes_to_the_same_run(
 
   # The checkpoint of that step, with its data position, and its metrics.
   assert kill_resume.finalised_steps(stopped_dir) == [step]
-  if loader == "grain":
+  if source == "grain":
     data_dir = os.path.join(loop.checkpoint_dir(stopped_dir), str(step), "data")
     assert os.listdir(data_dir)
   assert [r["step"] for r in _train_records(stopped_dir)] == list(
@@ -281,7 +282,7 @@ def test_interrupted_run_saves_says_so_and_resumes_to_the_same_run(
   )
 
   capsys.readouterr()
-  resumed = _train(stopped_dir, loader)
+  resumed = _train(stopped_dir, source)
   assert (
       f"train: resuming from step {step} of {STEPS}" in capsys.readouterr().out
   )
@@ -297,7 +298,7 @@ def test_interrupted_run_saves_says_so_and_resumes_to_the_same_run(
       list(range(1, STEPS + 1))
   )
 
-  _train(stopped_dir, loader)
+  _train(stopped_dir, source)
   assert (
       f"train: training already finished at step {STEPS}"
       in capsys.readouterr().out

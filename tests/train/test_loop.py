@@ -324,7 +324,7 @@ def test_wrong_batch_size_is_reported_before_training(tmp_path):
 
 
 class _CtrlCAt:
-  """Wraps a builtin batch source and sends this process SIGINT as it yields
+  """Wraps a batch source and sends this process SIGINT as it yields
   batch `index` of epoch 0, as a Ctrl-C during that step would."""
 
   def __init__(self, source, index):
@@ -350,6 +350,9 @@ def test_resume_accepts_other_logging_checkpoints_and_evaluation(
       source,
       prepare_inputs=training_fixtures.stand_in_prepare_inputs,
   )
+  # Callable sources like the interrupted run's (no saved data position), so
+  # the resumed runs reread the epoch as it expects.
+  callable_source = lambda: kill_resume.SlowSource(_source(config), 0.0)
   reference = train(config, tmp_path / "reference", _source(config))
   with pytest.raises(interruption.Interrupted) as stopped:
     train(config, tmp_path / "run", _CtrlCAt(_source(config), 2))
@@ -363,7 +366,7 @@ def test_resume_accepts_other_logging_checkpoints_and_evaluation(
     config.eval.batch_size = 8
     config.eval.closed_loop_scenes = 2
   capsys.readouterr()
-  resumed = train(config, tmp_path / "run", _source(config))
+  resumed = train(config, tmp_path / "run", callable_source())
   assert "train: resuming from step 3 of 8" in capsys.readouterr().out
   kill_resume.assert_resumed_to_the_reference(resumed, reference, 8)
   records = metrics_log.read_records(str(tmp_path / "run" / loop.METRICS_FILE))
@@ -377,7 +380,7 @@ def test_resume_accepts_other_logging_checkpoints_and_evaluation(
       == 3
   )
 
-  train(config, tmp_path / "run", _source(config))
+  train(config, tmp_path / "run", callable_source())
   assert "train: training already finished at step 8" in capsys.readouterr().out
 
   # The learning rate shapes the weights: refused, naming it.
@@ -388,4 +391,4 @@ def test_resume_accepts_other_logging_checkpoints_and_evaluation(
       match=r"another config \(train\.learning_rate: workdir 0\.003, "
       r"this run 0\.006\)",
   ):
-    train(config, tmp_path / "run", _source(config))
+    train(config, tmp_path / "run", callable_source())
