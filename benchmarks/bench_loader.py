@@ -1,4 +1,4 @@
-r"""Host input pipelines: the builtin loader against Grain, read and resume.
+r"""The host loader (Grain): reader threads against worker processes, resume.
 
   python -m benchmarks.bench_loader [--scenes 8] [--batch 64] [--steps 24] \
       [--resume_step 20] [--workers 0,1,2]
@@ -7,14 +7,15 @@ Builds sample records with the base config's sizes from the real L5 scene
 (repeated `--scenes` times as distinct scenes; hand-made scenes if it is
 absent), then, in one sitting:
 
-* host samples/s of a shuffled training epoch at `--batch`: the builtin loader
-  (2 reader threads) and Grain with each of `--workers` reader processes
-  (0 = reader threads). "first" is the wait for the first batch (Grain's
-  worker processes start then), "steady" the rate over the later batches.
+* host samples/s of a shuffled training epoch at `--batch`, with each of
+  `--workers` reader processes (0 = 2 reader threads of this process).
+  "first" is the wait for the first batch (worker processes start then),
+  "steady" the rate over the later batches.
 * the time from "resume at step `--resume_step`" to holding that step's batch:
-  the builtin loader reads and discards the epoch's earlier batches
-  (`step_data.step_batches`); Grain restores its position from an Orbax checkpoint
-  and reads only that batch.
+  restoring the loader's position from an Orbax checkpoint and reading only
+  that batch, against what a batch source without a saved position costs
+  (the training loop reads and discards the epoch's earlier batches,
+  `step_data.step_batches`; measured over the 0-worker loader).
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ import jax.numpy as jnp
 import optax
 
 from avplan_jax.data import datasets
-from avplan_jax.data import grain_loader
 from avplan_jax.data import loader
 from avplan_jax.data import tfds_builders
 from avplan_jax.train import checkpoint
@@ -88,8 +88,9 @@ def _tiny_state():
   )
 
 
-def _resume_builtin(batches, step: int, folder: str) -> float:
-  """Seconds from restoring checkpoint `step` to holding batch `step`."""
+def _resume_rereading(batches, step: int, folder: str) -> float:
+  """Seconds from restoring checkpoint `step` (no data position) to holding
+  batch `step`, read by skipping the epoch's earlier batches."""
   with checkpoint.Checkpointer(folder, 1, keep=1) as saver:
     saver.save(_tiny_state(), step)
     saver.wait()
@@ -100,7 +101,7 @@ def _resume_builtin(batches, step: int, folder: str) -> float:
   return time.perf_counter() - start
 
 
-def _resume_grain(batches, step: int, folder: str) -> float:
+def _resume_restoring(batches, step: int, folder: str) -> float:
   """Seconds from restoring checkpoint `step` (with its data position) to
   holding batch `step`."""
   running = batches.phase_iterator(1)
@@ -141,15 +142,9 @@ def main(argv):
         f"records: {len(records)} samples ({what}); batch {_BATCH.value}, "
         f"{steps} batches per measurement"
     )
-    builtin = loader.BatchLoader(records, _BATCH.value, prefetch=2, **args)
-    first, rate = _read(builtin, steps)
-    print(
-        f"builtin (2 threads):  first {first * 1e3:6.0f} ms, steady "
-        f"{rate:6.0f} samples/s"
-    )
     made = {}
     for workers in (int(w) for w in _WORKERS.value):
-      made[workers] = grain_loader.GrainBatchLoader(
+      made[workers] = loader.BatchLoader(
           records, _BATCH.value, prefetch=2, workers=workers, **args
       )
       first, rate = _read(made[workers], steps)
@@ -157,14 +152,15 @@ def main(argv):
           f"grain {workers} worker(s):    first {first * 1e3:6.0f} ms, "
           f"steady {rate:6.0f} samples/s"
       )
-    step = min(_RESUME_STEP.value, builtin.steps_per_epoch - 1)
-    seconds = _resume_builtin(builtin, step, os.path.join(data_dir, "b"))
+    threads = loader.BatchLoader(records, _BATCH.value, prefetch=2, **args)
+    step = min(_RESUME_STEP.value, threads.steps_per_epoch - 1)
+    seconds = _resume_rereading(threads, step, os.path.join(data_dir, "r"))
     print(
-        f"resume at step {step}: builtin {seconds * 1e3:.0f} ms (reads "
-        f"{step + 1} batches)"
+        f"resume at step {step}: rereading the epoch {seconds * 1e3:.0f} ms "
+        f"(reads {step + 1} batches)"
     )
     for workers, batches in made.items():
-      seconds = _resume_grain(
+      seconds = _resume_restoring(
           batches, step, os.path.join(data_dir, f"g{workers}")
       )
       print(
