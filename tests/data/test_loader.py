@@ -120,12 +120,19 @@ def test_bad_arguments_are_clear_errors():
     _loader(10, 4, process_index=2, process_count=2)
 
 
-def test_config_factories():
+def _batch_config(train, evaluate, scene_batch, scenes):
+  """The base config with these training, evaluation and scene batch sizes
+  and closed-loop scene count."""
   config = base.get_config()
-  config.train.batch_size = 4
-  config.eval.batch_size = 3
-  config.eval.closed_loop_batch = 2
-  config.eval.closed_loop_scenes = 3
+  config.train.batch_size = train
+  config.eval.batch_size = evaluate
+  config.eval.closed_loop_batch = scene_batch
+  config.eval.closed_loop_scenes = scenes
+  return config
+
+
+def test_config_factories():
+  config = _batch_config(4, 3, 2, 3)
   train = loader.train_loader(
       RecordList(10), config, process_index=0, process_count=1
   )
@@ -383,11 +390,7 @@ _ORDER_AT_A4A8A3E = (
 
 
 def test_the_batch_order_is_the_one_the_second_edition_trains_on():
-  config = base.get_config()
-  config.train.batch_size = 8
-  config.eval.batch_size = 6
-  config.eval.closed_loop_batch = 4
-  config.eval.closed_loop_scenes = 5
+  config = _batch_config(8, 6, 4, 5)
   seen = []
   for seed in (0, 3):
     config.seed = seed
