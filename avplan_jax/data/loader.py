@@ -307,14 +307,10 @@ class BatchLoader:
     """Grain iterator of (step, HostBatch) over epochs 0 .. num_epochs - 1.
 
     Step s is batch s % steps_per_epoch of epoch s // steps_per_epoch, as in
-    `epoch`. Save and restore it with `grain.checkpoint.CheckpointSave` /
-    `CheckpointRestore` (`train.checkpoint.Checkpointer` does); close it after.
-
-    For training, `phase_iterator(num_epochs)` is one Grain iterator over the
-    epochs of a phase, yielding (step, host batch). Its state (a few integers
-    per worker) is saved with the Orbax checkpoint by Grain's checkpoint
-    handler, so a killed run resumes at the next batch without reading the
-    earlier ones.
+    `epoch`. Its state (a few integers per worker) is saved with the Orbax
+    checkpoint through `grain.checkpoint.CheckpointSave` / `CheckpointRestore`
+    (`train.checkpoint.Checkpointer` does), so a killed run resumes at the next
+    batch without reading the earlier ones; close it after.
     """
     if num_epochs < 1:
       raise ValueError(f"a phase has at least one epoch, got {num_epochs}")

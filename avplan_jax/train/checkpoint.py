@@ -7,8 +7,9 @@ the optimizer:
 A batch source without a resumable iterator has no data position to save: it
 follows from the step (epoch = step // steps_per_epoch), because the data order
 is a function of (seed, epoch). A Grain data iterator (`data.loader`'s
-`phase_iterator`) is saved as a third item, "data", by Grain's checkpoint handler (one JSON file per process), so a
-resumed run continues at the next batch without reading the earlier ones.
+`phase_iterator`) is saved as a third item, "data", by Grain's checkpoint
+handler (one JSON file per process), so a resumed run continues at the next
+batch without reading the earlier ones.
 Orbax writes each step to a temporary folder and renames it when complete, so a
 run killed mid-save leaves only complete checkpoints behind.
 """
