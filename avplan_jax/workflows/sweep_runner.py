@@ -25,6 +25,7 @@ import dataclasses
 import json
 import math
 import os
+import threading
 import time
 from typing import Optional, Sequence
 
@@ -154,23 +155,48 @@ def _seconds_so_far(model_dir: str) -> float:
     ) from e
 
 
-def _timed_over_sittings(model_dir: str, work) -> float:
+# How often a phase in progress rewrites its seconds so far. A sitting killed
+# outright (SIGKILL at a session's end, a lost machine) runs no `finally`; it
+# then loses at most this much of its count, not the whole sitting's.
+HEARTBEAT_SECONDS = 60.0
+
+
+def _timed_over_sittings(
+    model_dir: str, work, heartbeat_s: float = HEARTBEAT_SECONDS
+) -> float:
   """Runs `work()`; returns the wall seconds of this and earlier sittings.
 
-  The running total is written even when `work` stops on an interrupt or an
-  error, so the next sitting's resume adds to it.
+  The running total is rewritten every `heartbeat_s` while `work` runs (once
+  `model_dir` exists) and once more when it stops, on an interrupt or an
+  error too, so the next sitting's resume adds to it.
   """
   earlier = _seconds_so_far(model_dir)
   start = time.time()
+  path = os.path.join(model_dir, SITTINGS_FILE)
+
+  def record(now: float) -> float:
+    total = earlier + now - start
+    if os.path.isdir(model_dir):
+      report.write_json({"seconds": total}, path)
+    return total
+
+  stopped = threading.Event()
+
+  def heartbeat():
+    while not stopped.wait(heartbeat_s):
+      record(time.time())
+
+  beating = threading.Thread(
+      target=heartbeat, name="train-seconds-heartbeat", daemon=True
+  )
+  beating.start()
   try:
     work()
   finally:
-    if os.path.isdir(model_dir):
-      report.write_json(
-          {"seconds": earlier + time.time() - start},
-          os.path.join(model_dir, SITTINGS_FILE),
-      )
-  return earlier + time.time() - start
+    stopped.set()
+    beating.join()  # its write must not land after the final one
+    total = record(time.time())
+  return total
 
 
 def _train(config, train_dir: str) -> float:

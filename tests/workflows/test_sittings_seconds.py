@@ -1,6 +1,7 @@
 """A run's training seconds add up over the sittings that trained it."""
 
 import json
+import time
 
 import pytest
 
@@ -45,3 +46,42 @@ def test_a_damaged_record_is_named(tmp_path):
   (tmp_path / sweep_runner.SITTINGS_FILE).write_text("{not json")
   with pytest.raises(ValueError, match="train_seconds.json: not a training"):
     sweep_runner._timed_over_sittings(str(tmp_path), lambda: None)
+
+
+def _seconds_on_disk(folder) -> float | None:
+  path = folder / sweep_runner.SITTINGS_FILE
+  return json.loads(path.read_text())["seconds"] if path.exists() else None
+
+
+def test_a_phase_in_progress_keeps_its_count_on_disk(tmp_path):
+  # A sitting killed outright (SIGKILL) runs no `finally`: what the next
+  # sitting adds to is what the heartbeat wrote while the phase ran.
+  seen_while_running = []
+
+  def work():
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+      seconds = _seconds_on_disk(tmp_path)
+      if seconds is not None and seconds >= 0.05:
+        seen_while_running.append(seconds)
+        return
+      time.sleep(0.01)
+
+  total = sweep_runner._timed_over_sittings(
+      str(tmp_path), work, heartbeat_s=0.02
+  )
+  assert seen_while_running, "no count was written while the phase ran"
+  assert total >= seen_while_running[0]
+  assert _seconds_on_disk(tmp_path) == total
+
+
+def test_the_heartbeat_waits_for_the_phase_folder(tmp_path):
+  folder = tmp_path / "train_x"  # made by training, not before it
+
+  def work():
+    time.sleep(0.1)  # heartbeats pass while the folder does not exist
+    folder.mkdir()
+
+  total = sweep_runner._timed_over_sittings(str(folder), work, heartbeat_s=0.01)
+  assert _seconds_on_disk(folder) == total
+  assert not list(tmp_path.glob("*.tmp.*"))
