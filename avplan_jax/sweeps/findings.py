@@ -154,6 +154,23 @@ EDITION_2_CRITERIA = {
         "otherwise a not-measurable check counts as inconclusive."
     ),
 }
+# Analyses edition 2's reports show beside a check without entering its
+# verdict. Each was added after some of the edition's rows had been seen, so
+# it cannot be a criterion of the edition; the date and what was seen say so.
+SUPPLEMENTARY = {
+    "paired_by_seed": (
+        "Supplementary, not a criterion (added on 2026-12-25 after 15 of the "
+        "edition's rows, 3 range cells at 360°, had been seen; the verdicts "
+        "above stay as fixed): each contrast check also gives its interval "
+        "with the seeds paired. The cells of a seed share its training world, "
+        "initialisation, data order and draws, so the seed part is the "
+        "Student-t interval of the per-seed contrasts (n - 1 degrees of "
+        "freedom) instead of treating the cells as independent trainings; "
+        "the scene part is the same paired bootstrap. Its detectable effect "
+        "is from its half-width, as above. Shown only where every cell of "
+        "the check has the same seeds."
+    ),
+}
 COMBINE_RULE = (
     "A check is reproduced if its 95 % interval lies above 0, contradicted if "
     "below, inconclusive if it holds 0, if a cell has fewer than "
@@ -173,6 +190,10 @@ class Check:
   verdict: str | None
   reason: str = ""
   metric: str = ""  # the contrast's metric ("" for shares)
+  terms: tuple = ()  # the contrast's `Term`s (() for shares)
+  # Edition 2's supplementary interval, seeds paired (`SUPPLEMENTARY`); it
+  # does not enter the verdict.
+  paired: Interval | None = None
 
   def line(self) -> str:
     if self.verdict is None:
@@ -180,6 +201,18 @@ class Check:
     reason = f" ({self.reason})" if self.reason else ""
     return (
         f"{self.name} = {fmt_interval(self.interval)} → {self.verdict}{reason}"
+        + self._paired_part()
+    )
+
+  def _paired_part(self) -> str:
+    if self.paired is None:
+      return ""
+    where = {1: "above 0", -1: "below 0", 0: "holds 0"}[self.paired.sign()]
+    mde = power.mde_from_half_width(self.paired.half_width, self.paired.seeds)
+    unit = UNITS.get(self.metric, "")
+    return (
+        f"; paired by seed (supplementary): {fmt_interval(self.paired)}, "
+        f"{where}, no effect larger than {fmt(mde)}{unit}"
     )
 
 
@@ -336,7 +369,7 @@ def contrast_check(name: str, terms: Sequence[Term], metric: str) -> Check:
   """A check of sum_c w_c M_c > 0 over the given cells."""
   interval = intervals.contrast_interval(terms, metric)
   verdict, reason = judge(interval, metric, terms)
-  return Check(name, interval, verdict, reason, metric)
+  return Check(name, interval, verdict, reason, metric, tuple(terms))
 
 
 def untested(name: str, reason: str) -> Check:
@@ -382,6 +415,7 @@ def second_edition(check: Check, av_rows: Sequence[dict]) -> Check:
     reason = measurability.not_measurable_reason(av_rows)
     if reason is not None:
       return dataclasses.replace(check, verdict=NOT_MEASURABLE, reason=reason)
+  check = dataclasses.replace(check, paired=paired_interval(check))
   if check.verdict != INCONCLUSIVE:
     return check
   mde = mde_of(check)
@@ -391,6 +425,19 @@ def second_edition(check: Check, av_rows: Sequence[dict]) -> Check:
   return dataclasses.replace(
       check, reason=f"{check.reason}; no effect larger than {fmt(mde)}{unit}"
   )
+
+
+def paired_interval(check: Check) -> Interval | None:
+  """The check's contrast with its seeds paired (`SUPPLEMENTARY`), or None
+  where its cells do not share their seeds or it has no bounded interval."""
+  if not check.terms:
+    return None
+  interval = intervals.contrast_interval(
+      check.terms, check.metric, pair_seeds=True
+  )
+  if not interval.paired_seeds or not interval.bounded:
+    return None
+  return interval
 
 
 def check_edition(edition: int) -> int:
@@ -463,6 +510,7 @@ def criteria_items(edition: int) -> list[str]:
         f"*New in edition {CRITERIA_EDITION}:* {text}"
         for text in EDITION_2_CRITERIA.values()
     ]
+    items += list(SUPPLEMENTARY.values())
   return items
 
 

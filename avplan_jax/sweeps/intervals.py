@@ -85,6 +85,8 @@ class Interval(NamedTuple):
     scenes: validation scenes resampled (0 = scene noise not included).
     seed_noise: whether training (seed) noise is included (>= 2 seeds per cell).
     events: event count of a rate (-1 where not a count).
+    paired_seeds: whether the seed part is over the per-seed contrasts
+      (`contrast_interval(pair_seeds=True)`) rather than independent cells.
   """
 
   estimate: float
@@ -94,6 +96,7 @@ class Interval(NamedTuple):
   scenes: int = 0
   seed_noise: bool = False
   events: int = -1
+  paired_seeds: bool = False
 
   @property
   def half_width(self) -> float:
@@ -175,6 +178,44 @@ def seed_half_width(
       w**2 * float(np.var(g, ddof=1)) / len(g) for g, w in zip(groups, weights)
   )
   return t_quantile(min(counts) - 1, level) * math.sqrt(variance)
+
+
+def shared_seeds(rows_of_terms: Sequence[Sequence[dict]]) -> list | None:
+  """The seeds every term has exactly one row of, sorted; None unless every
+  term's rows name distinct seeds (`seed`) and all terms name the same >= 2.
+  """
+  seed_sets = []
+  for rows in rows_of_terms:
+    seeds = [r.get("seed") for r in rows]
+    if None in seeds or len(set(seeds)) != len(seeds):
+      return None
+    seed_sets.append(set(seeds))
+  if not seed_sets or any(s != seed_sets[0] for s in seed_sets):
+    return None
+  return sorted(seed_sets[0]) if len(seed_sets[0]) >= 2 else None
+
+
+def paired_seed_half_width(
+    values_by_seed: Sequence[dict],
+    weights: Sequence[float],
+    seeds: Sequence,
+    level: float = LEVEL,
+) -> float:
+  """Student-t half-width over seeds of the per-seed contrasts D_s.
+
+  D_s = sum_g w_g values_by_seed[g][s]: the cells of one seed share its
+  training world, initialisation, data order and draws, so what they share
+  cancels in D_s. Half-width t_{n-1} sd(D_s) / sqrt(n) over the n seeds
+  (sample std, ddof 1).
+  """
+  contrasts = [
+      sum(w * values[s] for values, w in zip(values_by_seed, weights))
+      for s in seeds
+  ]
+  n = len(contrasts)
+  return (
+      t_quantile(n - 1, level) * float(np.std(contrasts, ddof=1)) / math.sqrt(n)
+  )
 
 
 def _share_groups(counts: Sequence[Sequence[tuple[float, float]]]):
@@ -485,6 +526,7 @@ def contrast_interval(
     metric: str,
     level: float = LEVEL,
     draws: int = BOOTSTRAP_DRAWS,
+    pair_seeds: bool = False,
 ) -> Interval:
   """Interval of sum_c w_c M_c (M_c: cell c's mean over its seeds of `metric`).
 
@@ -510,7 +552,11 @@ def contrast_interval(
     sqrt(sum_c w_c^2 s_c^2 / n_c) with the per-seed sample std s_c (ddof 1),
     times Student's t quantile with min(n_c) - 1 degrees of freedom. It needs
     n_c >= 2 for every cell; with one seed it is unmeasured (`seed_noise`
-    False).
+    False). With `pair_seeds`, where every cell has one row for each of the
+    same seeds (`shared_seeds`), the seed part is instead the t interval of
+    the per-seed contrasts (`paired_seed_half_width`, n - 1 degrees of
+    freedom), and the interval says so (`paired_seeds`); otherwise it stays
+    as above.
   - The two are independent sources, so their half-widths add in quadrature
     on each side: low = e - sqrt(d_low^2 + h_seed^2),
     high = e + sqrt(d_high^2 + h_seed^2). A part that cannot be measured (no
@@ -529,7 +575,17 @@ def contrast_interval(
   counts = [len(u) for u in used]
   seed_noise = min(counts) >= 2
   h_seed = 0.0
-  if seed_noise:
+  seeds = (
+      shared_seeds([[r for r, _ in u] for u in used]) if pair_seeds else None
+  )
+  if seeds is not None:
+    h_seed = paired_seed_half_width(
+        [{r["seed"]: v for r, v in u} for u in used],
+        [t.weight for t in terms],
+        seeds,
+        level,
+    )
+  elif seed_noise:
     h_seed = seed_half_width(
         [[v for _, v in u] for u in used], [t.weight for t in terms], level
     )
@@ -550,6 +606,7 @@ def contrast_interval(
       min(counts),
       scenes,
       seed_noise,
+      paired_seeds=seeds is not None,
   )
 
 

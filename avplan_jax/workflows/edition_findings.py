@@ -529,6 +529,7 @@ def render_page(
         f"- *New in edition {edition}:* {text}"
         for text in findings.EDITION_2_CRITERIA.values()
     ]
+    out += [f"- {text}" for text in findings.SUPPLEMENTARY.values()]
     out.append("")
   out += [
       "## How each verdict moved",

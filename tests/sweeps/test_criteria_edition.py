@@ -4,6 +4,7 @@ Edition 1 (the published verdicts) is checked by test_sweep_findings.py and
 test_study_findings.py; here the rows are built so that edition 2 differs.
 """
 
+import dataclasses
 import math
 
 import pytest
@@ -106,7 +107,11 @@ def test_reproduced_checks_are_the_same_in_both_editions():
   groups = run_groups.group_by_setting(rows)
   first = findings.all_findings(groups, findings.FIRST_EDITION)
   second = findings.all_findings(groups, findings.CRITERIA_EDITION)
-  assert first[0].checks[:2] == second[0].checks[:2]
+  # Edition 2 adds its supplementary paired interval, and nothing else.
+  assert all(c.paired is None for c in first[0].checks[:2])
+  assert all(c.paired is not None for c in second[0].checks[:2])
+  unpaired = [dataclasses.replace(c, paired=None) for c in second[0].checks]
+  assert first[0].checks[:2] == unpaired[:2]
   assert first[0].checks[0].verdict == REPRODUCED
 
 
@@ -165,10 +170,15 @@ def test_an_inconclusive_line_of_a_report_states_its_mde():
       "- (a) range effect R = ADE(20 m / 360°) - ADE(AV-grade) = 0 "
       "[-0.2196, 0.2196] (3 seeds, no per-scene data) → inconclusive "
       "(interval holds 0; no effect larger than 0.2737 m)"
+      # Every seed's cells share their offset, so the paired differences
+      # are all 0 and so is their spread.
+      "; paired by seed (supplementary): 0 [0, 0] (3 seeds, no per-scene "
+      "data), holds 0, no effect larger than 0 m"
   ) in text.splitlines()
   # Edition 1 (rows without the field) states no MDE.
   first = sweep_report.render_report(_geometry_rows(), [], "/tmp/constructed")
   assert "no effect larger than" not in first
+  assert "paired by seed" not in first and "Supplementary" not in first
   assert "→ inconclusive (interval holds 0)" in first
 
 
@@ -255,3 +265,35 @@ def test_a_decided_closed_loop_check_is_not_measurable_either():
   assert findings.second_edition(ade, av_rows) == ade
   untested = findings.untested("rate", "missing grid cells")
   assert findings.second_edition(untested, av_rows) == untested
+
+
+def test_the_paired_interval_is_shown_beside_the_verdict_not_in_it():
+  # 20 m is worse than AV-grade by 0.05-0.15 m in each seed, while the
+  # seeds' worlds move both cells by +-0.5 m: unpaired the check holds 0,
+  # paired by seed it lies above 0; the verdict stays the unpaired one.
+  rows = []
+  for seed, (world, gap) in enumerate(
+      zip((-0.5, 0.0, 0.5, -0.25, 0.25), (0.05, 0.10, 0.15, 0.10, 0.10))
+  ):
+    rows.append(sweep_rows.row("av", seed, 1.0 + world))
+    rows.append(sweep_rows.row("near", seed, 1.0 + world + gap, range_m=20.0))
+    rows.append(
+        sweep_rows.row("noisy", seed, 1.0 + world, iou=0.1, rotation_deg=30.0)
+    )
+  groups = run_groups.group_by_setting(
+      _stamped(rows, findings.CRITERIA_EDITION)
+  )
+  finding = findings.geometry_finding(groups, findings.CRITERIA_EDITION)
+  range_effect = finding.checks[0]
+  assert range_effect.verdict == INCONCLUSIVE
+  assert range_effect.interval.low < 0 < range_effect.interval.high
+  paired = range_effect.paired
+  assert paired.paired_seeds and paired.seeds == 5
+  assert paired.estimate == pytest.approx(0.10)
+  # t(0.975, 4) x sd(0.05, 0.10, 0.15, 0.10, 0.10) / sqrt(5)
+  assert paired.half_width == pytest.approx(
+      2.776445 * 0.035355 / 5**0.5, rel=1e-4
+  )
+  assert paired.sign() == 1
+  assert "paired by seed (supplementary): 0.1 [" in range_effect.line()
+  assert "above 0" in range_effect.line()

@@ -319,3 +319,43 @@ def test_proportions_pooled_over_seeds_add_the_seed_spread():
       (-math.hypot(-pooled.low, seed_part), math.hypot(pooled.high, seed_part)),
       rtol=1e-6,
   )
+
+
+def _seeded(values, seeds=None):
+  rows = []
+  for seed, value in zip(
+      seeds if seeds is not None else range(len(values)), values
+  ):
+    row = _row(value)
+    row["seed"] = seed
+    rows.append(row)
+  return tuple(rows)
+
+
+def test_paired_seeds_take_the_t_interval_of_the_per_seed_differences():
+  # Seeds differ a lot (their worlds), the cells of a seed little.
+  av, degraded = _seeded([1.0, 2.0, 3.0]), _seeded([1.1, 2.1, 3.3])
+  terms = [Term(1.0, degraded), Term(-1.0, av)]
+  paired = intervals.contrast_interval(terms, "ade", pair_seeds=True)
+  differences = np.array([0.1, 0.1, 0.3])
+  half = 4.302653 * differences.std(ddof=1) / math.sqrt(3.0)
+  np.testing.assert_allclose(paired.estimate, differences.mean(), rtol=1e-9)
+  np.testing.assert_allclose(paired.half_width, half, rtol=1e-6)
+  assert paired.paired_seeds and paired.seeds == 3
+  # Unpaired, the seeds' spread stays in: the same contrast is 8x wider.
+  independent = intervals.contrast_interval(terms, "ade")
+  assert not independent.paired_seeds
+  assert independent.half_width > 8 * paired.half_width
+
+
+def test_pairing_falls_back_where_the_cells_do_not_share_their_seeds():
+  av = _seeded([1.0, 2.0, 3.0])
+  for other in (
+      _seeded([1.1, 2.1, 3.3], seeds=[0, 1, 5]),  # another seed set
+      _seeded([1.1, 2.1, 3.3], seeds=[0, 1, 1]),  # a seed twice
+      tuple(_row(v) for v in (1.1, 2.1, 3.3)),  # rows without seeds
+  ):
+    terms = [Term(1.0, other), Term(-1.0, av)]
+    asked = intervals.contrast_interval(terms, "ade", pair_seeds=True)
+    assert not asked.paired_seeds
+    assert asked == intervals.contrast_interval(terms, "ade")
