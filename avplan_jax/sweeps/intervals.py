@@ -6,8 +6,9 @@ of one scene are not independent, so the evaluation noise is measured by
 resampling *scenes*, never frames.
 
 * Metrics and contrasts of cells (`contrast_interval`): a paired bootstrap
-  over scenes and a t interval over seeds, added in quadrature; a level of
-  cells (`level_interval`) is held at >= 0.
+  over scenes and a t interval over seeds (cells as independent trainings,
+  or with `pair_seeds` over the per-seed contrasts), added in quadrature; a
+  level of cells (`level_interval`) is held at >= 0.
 * Event rates of one cell (`rate_interval`): exact Poisson (Garwood).
 * Proportions (`wilson_interval`, `proportion_difference_interval`): Wilson
   and Newcombe score intervals; pooled over seeds (`proportion_with_seeds`,
