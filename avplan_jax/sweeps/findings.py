@@ -159,9 +159,10 @@ EDITION_2_CRITERIA = {
 # it cannot be a criterion of the edition; the date and what was seen say so.
 SUPPLEMENTARY = {
     "paired_by_seed": (
-        "Supplementary, not a criterion (added on 2026-12-25 after 15 of the "
-        "edition's rows, 3 range cells at 360°, had been seen; the verdicts "
-        "above stay as fixed): each contrast check also gives its interval "
+        "Supplementary, not a criterion (added on 2026-12-25, after 15 rows "
+        "of the second-edition study, 3 range cells at 360°, had been seen; "
+        "the verdicts stay as the criteria above make them): each contrast "
+        "check also gives its interval "
         "with the seeds paired. The cells of a seed share its training world, "
         "initialisation, data order and draws, so the seed part is the "
         "Student-t interval of the per-seed contrasts (n - 1 degrees of "
