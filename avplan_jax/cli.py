@@ -8,7 +8,7 @@
 * Library INFO logs (orbax, tfds) drown the progress bars: commands log at
   WARNING unless --verbosity is given (--verbosity=0 shows INFO).
 * Compiled programs are kept on disk for later commands (`compilation_cache`;
-  AVPLAN_COMPILATION_CACHE=off turns it off).
+  AVPLAN_COMPILATION_CACHE=off turns it off; see `run` for commands without JAX).
 * A user error (an unknown flag or config key, with the closest existing key; a
   value of the wrong type; a missing or corrupt file; an index out of range; a
   missing checkpoint; a workdir of another config) prints one message naming the
@@ -279,12 +279,18 @@ def quiet_libraries() -> None:
     std_logging.getLogger("absl").addFilter(_DropOrbaxRecords())
 
 
-def run(main: Callable[[list[str]], object]) -> None:
-  """`app.run(main)` with the shared prelude: quiet logs and readable errors."""
+def run(main: Callable[[list[str]], object], compiles: bool = True) -> None:
+  """`app.run(main)` with the shared prelude: quiet logs and readable errors.
+
+  `compiles=False` (a command that runs no JAX, such as
+  `experiments.make_synthetic`) leaves the compilation cache off, so the
+  command starts without importing JAX.
+  """
 
   def guarded(argv):
     quiet_libraries()
-    compilation_cache.enable()
+    if compiles:
+      compilation_cache.enable()
     try:
       return main(argv)
     except interruption.Interrupted as e:

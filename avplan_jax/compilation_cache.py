@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import os
 
-import jax
-
 ENVIRONMENT_VARIABLE = "AVPLAN_COMPILATION_CACHE"
 OFF = "off"
 DEFAULT_FOLDER = os.path.join("~", ".cache", "avplan_jax", "xla")
@@ -52,6 +50,10 @@ def enable(environ=None) -> str | None:
   where = folder(environ)
   if where is None:
     return None
+  # Imported here, not at the top: `cli` imports this module for every
+  # command, and commands that compile nothing start without JAX.
+  import jax  # pylint: disable=g-import-not-at-top
+
   jax.config.update("jax_compilation_cache_dir", where)
   if not environ.get("JAX_COMPILATION_CACHE_DIR"):
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)

@@ -9,7 +9,6 @@ broadcastable leading dimensions).
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 
 def wrap_angle(angle):
@@ -82,27 +81,3 @@ def box_corners(pose, extent):
   signs = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
   local = 0.5 * extent[..., None, :] * signs  # (..., 4, 2)
   return from_frame(local, pose[..., None, :])
-
-
-_UNIT_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
-
-
-def length_np(vectors: np.ndarray) -> np.ndarray:
-  """Host (numpy) lengths (...) of planar vectors (..., 2).
-
-  Bit for bit `np.linalg.norm(vectors, axis=-1)` (the square root of x * x +
-  y * y), several times faster: numpy reduces a length-2 axis slowly.
-  """
-  x, y = vectors[..., 0], vectors[..., 1]
-  return np.sqrt(x * x + y * y)
-
-
-def box_corners_np(
-    xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray
-) -> np.ndarray:
-  """Host (numpy, float64) corners (..., 4, 2) of boxes centred at xy (..., 2),
-  heading yaw (...), in the order of `box_corners`."""
-  local = _UNIT_CORNERS * np.stack([length, width], -1)[..., None, :]
-  c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-  x, y = local[..., 0], local[..., 1]
-  return np.stack([c * x - s * y, s * x + c * y], -1) + xy[..., None, :]

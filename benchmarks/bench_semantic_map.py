@@ -6,9 +6,9 @@ lanes of ~20 vertices, 500 crosswalks, 300 lights with 3 faces each) with
 
 * parsing it into a world-frame RoadMap (first call in the process, then again),
   and loading the same RoadMap from a `road_map.json` (the cache alternative);
-* `road_map.chunk_lanes` (chunks + cKDTree, once per dataset);
-* `road_map.scene_map` around a 25 s ego path (once per scene record) and
-  `road_map.chunks_near` for one pose.
+* `map_chunks.chunk_lanes` (chunks + cKDTree, once per dataset);
+* `map_chunks.scene_map` around a 25 s ego path (once per scene record) and
+  `map_chunks.chunks_near` for one pose.
 
 Run: python -m benchmarks.bench_semantic_map [--grid 23] [--repeats 20]
 """
@@ -24,6 +24,7 @@ from absl import flags
 import numpy as np
 
 from avplan_jax.data import l5_semantic_map as sm
+from avplan_jax.data import map_chunks
 from avplan_jax.data import road_map as rm
 from benchmarks import flag_args
 
@@ -208,13 +209,15 @@ def main(args):
         "(slower than parsing the .pb: no cache)"
     )
 
-  chunk_s, _, chunks = _best_of(lambda: rm.chunk_lanes(road_map, points=16), 3)
+  chunk_s, _, chunks = _best_of(
+      lambda: map_chunks.chunk_lanes(road_map, points=16), 3
+  )
   print(f"chunk_lanes (P=16): {chunk_s:.2f} s for {len(chunks.centre)} chunks")
 
   path = ego_path(road_map)
   origin = path[0]
   best, mean, (polylines, _, dropped) = _best_of(
-      lambda: rm.scene_map(
+      lambda: map_chunks.scene_map(
           road_map,
           chunks,
           path,
@@ -231,7 +234,7 @@ def main(args):
       f"{mean * 1e3:.1f} ms; {kept} chunks kept, {dropped}"
   )
   best, mean, near = _best_of(
-      lambda: rm.chunks_near(chunks, path[:1], 60.0), args.repeats * 10
+      lambda: map_chunks.chunks_near(chunks, path[:1], 60.0), args.repeats * 10
   )
   print(
       f"chunks_near (one pose, 60 m): best {best * 1e6:.0f} us, mean "

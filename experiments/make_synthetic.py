@@ -51,4 +51,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  cli.run(main)
+  # The generator is numpy only: no JAX to import, no compilation cache.
+  cli.run(main, compiles=False)

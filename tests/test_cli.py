@@ -146,6 +146,33 @@ def test_make_synthetic_takes_absl_flags(tmp_path):
   )
 
 
+def test_make_synthetic_runs_without_importing_jax(tmp_path):
+  # The generator is numpy only; JAX's import was ~2 s of a ~16 s 2 h set
+  # (issue 32). The whole command runs, then reports what it imported.
+  out = tmp_path / "world"
+  script = (
+      "import runpy, sys\n"
+      f"sys.argv = ['make_synthetic', '--hours=0.01', '--out={out}',"
+      " '--workers=1']\n"
+      "try:\n"
+      "  runpy.run_module('experiments.make_synthetic', run_name='__main__')\n"
+      "except SystemExit as e:\n"
+      "  assert not e.code, e.code\n"
+      "heavy = ('jax', 'jaxlib', 'flax', 'optax', 'orbax', 'tensorflow')\n"
+      "print(sorted({m.split('.')[0] for m in sys.modules} & set(heavy)))\n"
+  )
+  done = subprocess.run(
+      [sys.executable, "-c", script],
+      capture_output=True,
+      text=True,
+      cwd=REPO_ROOT,
+      timeout=240,
+  )
+  assert done.returncode == 0, done.stdout + done.stderr
+  assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+  assert (out / "scenes.zarr").is_dir()
+
+
 def test_train_that_would_not_fit_on_the_disk_says_so_first(tmp_path):
   # 10^5 h of driving is ~50 TB of scenes and records: no disk here has that.
   done = _run(

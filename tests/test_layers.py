@@ -32,6 +32,7 @@ STACK = (
     "avplan_jax.data",
     "avplan_jax.physics",  # IDM and box overlap, in numpy or jnp (xp)
     "avplan_jax.geometry",
+    "avplan_jax.host_geometry",  # numpy lengths and box corners, no JAX
 )
 # Beside the stack: what each may import (and nothing else of the project).
 SIDE = {
@@ -39,7 +40,8 @@ SIDE = {
     "avplan_jax.synthetic": (
         "avplan_jax.data",
         "avplan_jax.physics",
-        "avplan_jax.geometry",
+        # numpy only: the generator runs without JAX (tests/test_cli.py)
+        "avplan_jax.host_geometry",
     ),
     # Fixtures (hand-made scenes) for the tests and benchmarks only; they are
     # built from the data model's records.

@@ -27,6 +27,7 @@ import zarr
 from avplan_jax.data import l5_checks
 from avplan_jax.data import l5_format
 from avplan_jax.data import l5_store
+from avplan_jax.data import map_chunks
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
 
@@ -464,11 +465,11 @@ def _scene_map(
     ego_xy: np.ndarray,
     origin: np.ndarray,
     road_map: rm.RoadMap,
-    chunks: rm.LaneChunks,
+    chunks: map_chunks.LaneChunks,
     options: SceneReadOptions,
 ):
   """The scene's `MapPolylines`, padded (F, L) lane states and map counters."""
-  polylines, chunk_lights, dropped = rm.scene_map(
+  polylines, chunk_lights, dropped = map_chunks.scene_map(
       road_map,
       chunks,
       ego_xy,
@@ -497,7 +498,7 @@ def _scene_map(
 def build_scene_log(
     raw: RawScene,
     road_map: rm.RoadMap,
-    chunks: rm.LaneChunks,
+    chunks: map_chunks.LaneChunks,
     options: SceneReadOptions,
     path: str = "<memory>",
 ) -> tuple[structs.SceneLog, dict[str, int]]:
@@ -505,7 +506,7 @@ def build_scene_log(
 
   Args:
     raw: the scene's records, at most `options.max_scene_frames` frames.
-    road_map: the dataset's map; chunks: `rm.chunk_lanes(road_map, P)`.
+    road_map: the dataset's map; chunks: `map_chunks.chunk_lanes(road_map, P)`.
     options: padded sizes and the label filter.
     path: named in errors.
 
@@ -591,7 +592,7 @@ class L5ZarrDataset:
     self._chunks = (
         None
         if options is None
-        else rm.chunk_lanes(self.road_map, options.lane_points)
+        else map_chunks.chunk_lanes(self.road_map, options.lane_points)
     )
     self._last_read = None
 

@@ -20,54 +20,21 @@ written ``...`` below.
 
 from __future__ import annotations
 
-import enum
-
 import flax.struct
 import jax.numpy as jnp
 import numpy as np
 
-# The ego's extent is not stored in L5 data; this is the dataset's convention.
-EGO_LENGTH_M = 4.87
-EGO_WIDTH_M = 1.85
-EGO_HEIGHT_M = 1.8
-
-FRAME_RATE_HZ = 10.0
-FRAMES_PER_HOUR = 36_000
-
-
-class LaneLightState(enum.IntEnum):
-  """State of the traffic light controlling a lane, per lane and frame."""
-
-  NO_LIGHT = 0  # the lane has no traffic control
-  UNKNOWN = 1  # controlled, but no face is reported active
-  GREEN = 2
-  YELLOW = 3
-  RED = 4
-
-
-# L5 label order of `label_probabilities` (17 entries).
-L5_LABELS = (
-    "NOT_SET",
-    "UNKNOWN",
-    "DONTCARE",
-    "CAR",
-    "VAN",
-    "TRAM",
-    "BUS",
-    "TRUCK",
-    "EMERGENCY_VEHICLE",
-    "OTHER_VEHICLE",
-    "BICYCLE",
-    "MOTORCYCLE",
-    "CYCLIST",
-    "MOTORCYCLIST",
-    "PEDESTRIAN",
-    "ANIMAL",
-    "AVRESEARCH_DONTCARE",
-)
-L5_LABEL_INDEX = {name: i for i, name in enumerate(L5_LABELS)}
-# The usual agent filter sums CAR..ANIMAL (indices 3-15 inclusive).
-L5_KEPT_LABELS = slice(L5_LABEL_INDEX["CAR"], L5_LABEL_INDEX["ANIMAL"] + 1)
+# The dataset's constants live in a JAX-free module; the data model
+# re-exports them so that `structs.FRAME_RATE_HZ` and the like keep working.
+from avplan_jax.data.conventions import EGO_HEIGHT_M as EGO_HEIGHT_M
+from avplan_jax.data.conventions import EGO_LENGTH_M as EGO_LENGTH_M
+from avplan_jax.data.conventions import EGO_WIDTH_M as EGO_WIDTH_M
+from avplan_jax.data.conventions import FRAME_RATE_HZ as FRAME_RATE_HZ
+from avplan_jax.data.conventions import FRAMES_PER_HOUR as FRAMES_PER_HOUR
+from avplan_jax.data.conventions import L5_KEPT_LABELS as L5_KEPT_LABELS
+from avplan_jax.data.conventions import L5_LABEL_INDEX as L5_LABEL_INDEX
+from avplan_jax.data.conventions import L5_LABELS as L5_LABELS
+from avplan_jax.data.conventions import LaneLightState as LaneLightState
 
 
 @flax.struct.dataclass

@@ -32,7 +32,7 @@ from avplan_jax.physics import idm
 
 _MIN_GAP_FOR_DIVISION_M = 1e-3
 _MIN_SEGMENT_M = 1e-6
-# Consecutive chunks of one lane share their end point (`road_map.chunk_lanes`);
+# Consecutive chunks of one lane share their end point (`map_chunks.chunk_lanes`);
 # a chunk starting within this of another's end (in x and y) continues it.
 _CONTINUATION_M = 0.05
 # A stop line binds agents heading within this angle of the lane's direction.
@@ -248,7 +248,7 @@ class StopLines:
   """The stop lines of a scene map: where its controlled lane stretches end.
 
   K = min(L, MAX_STOP_LINES) slots; the lines of the chunks nearest the ego's
-  path are kept (scene maps list chunks by that distance, `road_map.scene_map`).
+  path are kept (scene maps list chunks by that distance, `map_chunks.scene_map`).
 
   Attributes:
     xy: (K, 2) centre of the line (the chunk's last valid cross-section) [m].

@@ -23,7 +23,7 @@ from matplotlib.backends import backend_agg
 import numpy as np
 from PIL import Image
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.data import l5_format
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
@@ -135,7 +135,7 @@ def _draw_agents(ax, view: SceneView, frame: int, centre, radius) -> list:
   rows = view.agents[frame]
   near = (np.abs(rows["centroid"] - centre) < radius + 10).all(axis=1)
   rows = rows[near]
-  corners = geometry.box_corners_np(
+  corners = host_geometry.box_corners_np(
       rows["centroid"],
       rows["yaw"].astype(np.float64),
       rows["extent"][:, 0],
@@ -156,7 +156,7 @@ def _draw_ego(ax, view: SceneView, frame: int) -> list:
   xy = view.frames["ego_translation"][:, :2]
   rotation = view.frames["ego_rotation"]
   yaw = np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
-  ego = geometry.box_corners_np(
+  ego = host_geometry.box_corners_np(
       xy[frame],
       yaw[frame],
       np.float64(structs.EGO_LENGTH_M),

@@ -13,7 +13,7 @@ import os
 import jax
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.evaluation import policies
 from avplan_jax.plots import rollout_plots
 
@@ -129,7 +129,7 @@ def open_loop_panels(samples, predicted, valid, count: int = OPEN_LOOP_PANELS):
         {
             "expert": np.asarray(samples.ego_future_xy[i])[steps],
             "predicted": np.asarray(predicted[i, :, :2])[steps],
-            "agents": geometry.box_corners_np(
+            "agents": host_geometry.box_corners_np(
                 np.asarray(samples.agent_xy[i, :, 0], np.float64)[agents],
                 np.asarray(samples.agent_yaw[i, :, 0], np.float64)[agents],
                 np.asarray(samples.agent_extent[i, :, 0], np.float64)[agents],

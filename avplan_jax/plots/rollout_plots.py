@@ -18,7 +18,7 @@ from matplotlib.backends import backend_agg
 import numpy as np
 from PIL import Image
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.data import structs
 from avplan_jax.plots import animation
 
@@ -48,7 +48,7 @@ def _lanes(ax, scene_map: structs.MapPolylines, lw=0.5) -> None:
 
 def _boxes(xy, yaw, length, width):
   """(N, 4, 2) corners of boxes (N,) given by centre, heading and size."""
-  return geometry.box_corners_np(
+  return host_geometry.box_corners_np(
       np.asarray(xy, np.float64),
       np.asarray(yaw, np.float64),
       np.asarray(length, np.float64),

@@ -13,5 +13,5 @@ after (tests/test_layers.py):
 - `dataset`: the generated dataset: `generate.generate_dataset`, the zarr
   writer, the statistics of a written dataset.
 
-Outside the world it may import `data`, `physics` and `geometry`.
+Outside the world it may import `data`, `physics` and `host_geometry`.
 """

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from avplan_jax.data import map_chunks
 from avplan_jax.data import road_map as rm
 from avplan_jax.data import structs
 
@@ -51,7 +52,7 @@ def test_bad_json_names_file_and_element(tmp_path):
 
 
 def test_chunks_cover_lane_with_shared_ends():
-  chunks = rm.chunk_lanes(_map(), points=6, spacing_m=2.0)
+  chunks = map_chunks.chunk_lanes(_map(), points=6, spacing_m=2.0)
   lane_a = chunks.lane_index == 0
   # 100 m at 2 m spacing: 51 points -> 10 chunks of 6 points sharing ends.
   assert lane_a.sum() == 10
@@ -63,10 +64,10 @@ def test_chunks_cover_lane_with_shared_ends():
 
 def test_scene_map_keeps_nearest_in_scene_frame():
   road = _map()
-  chunks = rm.chunk_lanes(road, points=6)
+  chunks = map_chunks.chunk_lanes(road, points=6)
   path = np.stack([np.linspace(10, 40, 30), np.zeros(30)], -1)
   origin = np.array([10.0, 0.0])
-  polylines, lights, dropped = rm.scene_map(
+  polylines, lights, dropped = map_chunks.scene_map(
       road,
       chunks,
       path,
@@ -99,8 +100,8 @@ def test_lane_states_most_restrictive_and_unknown():
 
 
 def test_scene_map_of_empty_map_keeps_padded_shape():
-  chunks = rm.chunk_lanes(rm.empty_road_map(), points=7)
-  polylines, lights, _ = rm.scene_map(
+  chunks = map_chunks.chunk_lanes(rm.empty_road_map(), points=7)
+  polylines, lights, _ = map_chunks.scene_map(
       rm.empty_road_map(),
       chunks,
       np.zeros((10, 2)),

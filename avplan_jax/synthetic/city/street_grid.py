@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.synthetic.city import city_map as cm
 
 # Lane use of each lane of an approach, by lane count (inner lane first).
@@ -142,7 +142,7 @@ def _remove_some(rng, segments, num_nodes, fraction):
 
 
 def unit(v: np.ndarray) -> np.ndarray:
-  return v / geometry.length_np(v)[..., None]
+  return v / host_geometry.length_np(v)[..., None]
 
 
 def left_normal(d: np.ndarray) -> np.ndarray:

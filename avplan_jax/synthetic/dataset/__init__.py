@@ -5,5 +5,5 @@
 `statistics` describes a written dataset.
 
 The top room of the world: it may import every other synthetic room and,
-outside the world, `data`, `physics` and `geometry` (tests/test_layers.py).
+outside the world, `data`, `physics` and `host_geometry` (tests/test_layers.py).
 """

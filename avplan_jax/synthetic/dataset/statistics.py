@@ -16,7 +16,7 @@ import os
 import numpy as np
 
 from avplan_jax.data import l5_zarr
-from avplan_jax.data import structs
+from avplan_jax.data import conventions
 from avplan_jax.synthetic.dataset import generate
 
 DISTANCE_BANDS_M = (20.0, 40.0, 60.0)
@@ -61,12 +61,12 @@ def agent_statistics(
   counts = intervals[:, 1] - intervals[:, 0]
   frame_of_row = np.repeat(np.arange(len(frames)), counts)
   probs = agents["label_probabilities"]
-  kept = probs[:, structs.L5_KEPT_LABELS].sum(axis=1) > threshold
+  kept = probs[:, conventions.L5_KEPT_LABELS].sum(axis=1) > threshold
   ego = frames["ego_translation"][frame_of_row, :2]
   distance = np.linalg.norm(agents["centroid"] - ego, axis=1)
   kept_counts = np.bincount(frame_of_row[kept], minlength=len(frames))
   labels = np.argmax(probs, axis=1)
-  mix = np.bincount(labels[kept], minlength=len(structs.L5_LABELS))
+  mix = np.bincount(labels[kept], minlength=len(conventions.L5_LABELS))
   return {
       "agents_per_frame_mean": float(counts.mean()),
       "agents_per_frame_p10_p50_p90": [
@@ -82,7 +82,7 @@ def agent_statistics(
           for band in DISTANCE_BANDS_M
       },
       "label_mix_kept": {
-          structs.L5_LABELS[i]: float(mix[i] / max(mix.sum(), 1))
+          conventions.L5_LABELS[i]: float(mix[i] / max(mix.sum(), 1))
           for i in np.flatnonzero(mix)
       },
   }
@@ -143,7 +143,7 @@ def dataset_statistics(folder: str, max_scenes: int | None = None) -> dict:
   agents = l5_zarr.read_rows(
       arrays["agents"], 0, int(frames["agent_index_interval"][-1, 1]), zarr_path
   )
-  hours = last_frame / structs.FRAMES_PER_HOUR
+  hours = last_frame / conventions.FRAMES_PER_HOUR
   stats = {"scenes": int(len(scenes)), "frames": last_frame, "hours": hours}
   stats.update(agent_statistics(frames, agents))
   stats.update(

@@ -19,14 +19,14 @@ from numcodecs import blosc
 import zarr
 
 from avplan_jax.data import l5_format
-from avplan_jax.data import structs
+from avplan_jax.data import conventions
 from avplan_jax.synthetic.perception import perception
 
 _COMPRESSOR = numcodecs.Blosc(
     cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE
 )
 _LABEL_NAMES = [
-    "PERCEPTION_LABEL_" + name for name in structs.L5_LABELS[:-1]
+    "PERCEPTION_LABEL_" + name for name in conventions.L5_LABELS[:-1]
 ] + ["AVRESEARCH_LABEL_DONTCARE"]
 
 

@@ -4,6 +4,6 @@
 `perception` turns the simulated states into AV-grade detections and tracks.
 
 It may import `simulation`, `traffic`, `city`, `counter_random` and, outside
-the world, `data`, `physics` and `geometry`; not `dataset`
+the world, `data`, `physics` and `host_geometry`; not `dataset`
 (tests/test_layers.py).
 """

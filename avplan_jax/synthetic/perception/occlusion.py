@@ -25,7 +25,7 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 
 SENSOR_HEIGHT_M = 2.0  # roof-mounted lidar
 NUM_BEARING_BINS = 360  # 1 degree per bin
@@ -77,8 +77,8 @@ def building_depth(
   if not len(buildings) or not num_views:
     return depth.reshape(num_views, NUM_BEARING_BINS)
   centre = buildings.mean(axis=1)
-  radius = geometry.length_np(buildings - centre[:, None]).max(axis=1)
-  gap = geometry.length_np(sensor_xy[:, None] - centre[None]) - radius
+  radius = host_geometry.length_np(buildings - centre[:, None]).max(axis=1)
+  gap = host_geometry.length_np(sensor_xy[:, None] - centre[None]) - radius
   view, building = np.nonzero(gap < reach)
   # Walls of the nearby buildings, relative to their sensor: (P, 4, 2).
   start = (
@@ -86,7 +86,7 @@ def building_depth(
   ).astype(np.float32)
   end = start[:, [1, 2, 3, 0]]
   direction = end - start
-  direction /= geometry.length_np(direction)[..., None]
+  direction /= host_geometry.length_np(direction)[..., None]
   # Perpendicular distance of the wall's line; positive when the wall faces
   # the sensor (it lies left of the counter-clockwise wall direction).
   offset = direction[..., 0] * start[..., 1] - direction[..., 1] * start[..., 0]

@@ -16,9 +16,9 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.data import l5_format
-from avplan_jax.data import structs
+from avplan_jax.data import conventions
 from avplan_jax.synthetic.traffic import agent_types
 from avplan_jax.synthetic.city import city_map as cm
 from avplan_jax.synthetic import counter_random
@@ -66,9 +66,9 @@ SCENE_SPACING_NS = 60 * 1_000_000_000  # scenes start a minute apart
 UNSURE_FRACTION = 0.04  # tracks whose belief is mostly UNKNOWN
 SPLIT_FRACTION = 0.12  # tracks that split their belief with a confused class
 _STREAM_LABEL = 51
-_NUM_LABELS = len(structs.L5_LABELS)
-_UNKNOWN = structs.L5_LABEL_INDEX["UNKNOWN"]
-_DONTCARE = structs.L5_LABEL_INDEX["DONTCARE"]
+_NUM_LABELS = len(conventions.L5_LABELS)
+_UNKNOWN = conventions.L5_LABEL_INDEX["UNKNOWN"]
+_DONTCARE = conventions.L5_LABEL_INDEX["DONTCARE"]
 STATIC_KINDS = (agent_types.PARKED_CAR, agent_types.CLUTTER)
 
 
@@ -405,7 +405,7 @@ def _face_rows(city: cm.CityMap, log):
   green) with the lit face ACTIVE and the others INACTIVE.
   """
   ego = log.ego_xy[:, :, None]  # (S, F, 1, 2)
-  distance = geometry.length_np(city.light_position[None, None] - ego)
+  distance = host_geometry.length_np(city.light_position[None, None] - ego)
   seen = distance < RANGE_M  # (S, F, NT)
   scene, frame, light = np.nonzero(seen)
   colour = log.light_colour[scene, frame, light]

@@ -4,6 +4,6 @@
 `lane_change` drive the ego, `simulator` steps everything together.
 
 It may import `traffic`, `city`, `counter_random` and, outside the world,
-`data`, `physics` and `geometry`; not `perception` or `dataset`
+`data`, `physics` and `host_geometry`; not `perception` or `dataset`
 (tests/test_layers.py).
 """

@@ -17,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.synthetic.traffic import agent_types
 from avplan_jax.synthetic.city import city_map as cm
 from avplan_jax.synthetic import counter_random
@@ -232,7 +232,9 @@ def _pedestrians(rng, ped_network, route_points, spacing):
   middle = ped_network.points[edges, 1]
   near = _may_be_near(middle, middle, route_points, REGION_M)
   edges, middle = edges[near], middle[near]
-  distance = geometry.length_np(middle[:, None] - route_points[None]).min(1)
+  distance = host_geometry.length_np(middle[:, None] - route_points[None]).min(
+      1
+  )
   edges = edges[distance < REGION_M]
   count = rng.poisson(ped_network.length[edges] / spacing)
   edge = np.repeat(edges, count)

@@ -6,6 +6,6 @@ way (`junction_control`, `signals`, `crosswalks`), pedestrians, one step of all
 vehicle traffic (`traffic`), and the overlap check of road users (`boxes`).
 
 It may import `city`, `counter_random` and, outside the world, `data`,
-`physics` and `geometry`; not `simulation`, `perception` or `dataset`
+`physics` and `host_geometry`; not `simulation`, `perception` or `dataset`
 (tests/test_layers.py).
 """

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from avplan_jax.data import structs
+from avplan_jax.data import conventions
 
 EGO, CAR, VAN, TRUCK, BUS, CYCLIST, PEDESTRIAN, PARKED_CAR, CLUTTER = range(9)
 NUM_KINDS = 9
 VEHICLE_KINDS = (CAR, VAN, TRUCK, BUS, CYCLIST)  # drive in lanes
 
-_L = structs.L5_LABEL_INDEX
+_L = conventions.L5_LABEL_INDEX
 LABEL = np.array(
     [
         _L["CAR"],
@@ -49,9 +49,9 @@ CONFUSED_LABEL = np.array(
 # (kind): ((length lo, hi), (width lo, hi), (height lo, hi)) [m]
 _SIZE = {
     EGO: (
-        (structs.EGO_LENGTH_M,) * 2,
-        (structs.EGO_WIDTH_M,) * 2,
-        (structs.EGO_HEIGHT_M,) * 2,
+        (conventions.EGO_LENGTH_M,) * 2,
+        (conventions.EGO_WIDTH_M,) * 2,
+        (conventions.EGO_HEIGHT_M,) * 2,
     ),
     CAR: ((3.9, 5.1), (1.72, 1.95), (1.40, 1.75)),
     VAN: ((5.0, 6.2), (1.95, 2.10), (1.95, 2.60)),

@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.synthetic.city import city_map as cm
 
 MAX_SUCCESSORS = 3
@@ -118,7 +118,7 @@ def _as_lists(matrix: np.ndarray) -> np.ndarray:
 
 def _resample(centre: np.ndarray) -> tuple[np.ndarray, float]:
   """(n, 2) polyline -> (m, 2) evenly spaced points and their spacing."""
-  seg = geometry.length_np(np.diff(centre, axis=0))
+  seg = host_geometry.length_np(np.diff(centre, axis=0))
   arc = np.concatenate([[0.0], np.cumsum(seg)])
   num = max(2, int(np.ceil(arc[-1] / _SPACING_M)) + 1)
   targets = np.linspace(0.0, arc[-1], num)
@@ -134,7 +134,7 @@ def _headings(points: np.ndarray) -> np.ndarray:
 
 
 def _min_distance(a: np.ndarray, b: np.ndarray) -> float:
-  return float(geometry.length_np(a[:, None] - b[None]).min())
+  return float(host_geometry.length_np(a[:, None] - b[None]).min())
 
 
 def _box_gap(low_a, high_a, low_b, high_b) -> float:
@@ -151,7 +151,7 @@ def _inside_convex(
   """(n,) bool points within `margin` of the inside of a convex polygon (k, 2)."""
   edges = np.roll(polygon, -1, axis=0) - polygon
   normals = np.stack([edges[:, 1], -edges[:, 0]], -1)
-  normals /= geometry.length_np(normals)[:, None]
+  normals /= host_geometry.length_np(normals)[:, None]
   # Orient normals outward (the polygon may be clockwise or counter-clockwise).
   centre = polygon.mean(axis=0)
   outward = np.sign(np.einsum("kd,kd->k", normals, polygon - centre))
@@ -377,7 +377,7 @@ def _siblings(connectors, centre, num_points, spacing, predecessors, curvature):
       others = [b for b in members if b != a][:MAX_SIBLINGS]
       for k, b in enumerate(others):
         pa, pb = centre[a, : num_points[a]], centre[b, : num_points[b]]
-        distance = geometry.length_np(pb[:, None] - pa[None]).min(axis=1)
+        distance = host_geometry.length_np(pb[:, None] - pa[None]).min(axis=1)
         needed = (
             2 * _LONG_HALF_WIDTH
             + _SWEPT_MARGIN

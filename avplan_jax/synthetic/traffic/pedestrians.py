@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 from avplan_jax.synthetic.city import city_map as cm
 from avplan_jax.synthetic import counter_random
 
@@ -55,7 +55,7 @@ class PedestrianNetwork:
 def build_pedestrian_network(city: cm.CityMap) -> PedestrianNetwork:
   points = city.ped_edge_points
   delta = np.diff(points, axis=1)  # (NE, 2, 2) the pieces
-  piece = geometry.length_np(delta)
+  piece = host_geometry.length_np(delta)
   heading = np.arctan2(delta[..., 1], delta[..., 0])
   normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
   node_edges = np.full((len(city.ped_nodes), MAX_NODE_EDGES), -1, np.int32)

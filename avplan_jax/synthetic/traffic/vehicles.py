@@ -16,11 +16,11 @@ import dataclasses
 
 import numpy as np
 
-from avplan_jax.data import structs
+from avplan_jax.data import conventions
 from avplan_jax.synthetic import counter_random
 from avplan_jax.synthetic.traffic import network as net_lib
 
-DT = 1.0 / structs.FRAME_RATE_HZ  # [s] one simulation step per logged frame
+DT = 1.0 / conventions.FRAME_RATE_HZ  # [s] one simulation step per logged frame
 ROUTE = 4  # lanes known ahead, the current one included
 LOOKAHEAD_M = 150.0
 KEY_SPAN = 1024.0  # > any lane length: (scene, lane, s) -> one sortable float

@@ -1,16 +1,16 @@
-"""Tests of `geometry.length_np`: the same bits as np.linalg.norm."""
+"""Tests of `host_geometry.length_np`: the same bits as np.linalg.norm."""
 
 import numpy as np
 import pytest
 
-from avplan_jax import geometry
+from avplan_jax import host_geometry
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("shape", [(7, 2), (3, 5, 2), (2,)])
 def test_length_np_is_bitwise_linalg_norm(dtype, shape):
   vectors = np.random.default_rng(0).standard_normal(shape).astype(dtype) * 1e3
-  got = geometry.length_np(vectors)
+  got = host_geometry.length_np(vectors)
   want = np.linalg.norm(vectors, axis=-1)
   assert got.dtype == want.dtype and got.shape == want.shape
   assert got.tobytes() == want.tobytes()
@@ -18,6 +18,6 @@ def test_length_np_is_bitwise_linalg_norm(dtype, shape):
 
 def test_length_np_values():
   np.testing.assert_array_equal(
-      geometry.length_np(np.array([[3.0, 4.0], [0.0, 0.0], [-5.0, 12.0]])),
+      host_geometry.length_np(np.array([[3.0, 4.0], [0.0, 0.0], [-5.0, 12.0]])),
       [5.0, 0.0, 13.0],
   )
