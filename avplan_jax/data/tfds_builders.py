@@ -33,6 +33,7 @@ from typing import Any, Iterator, Protocol
 from absl import logging
 import numpy as np
 import tensorflow_datasets as tfds
+from tensorflow_datasets.core import shuffle as tfds_shuffle
 import tqdm
 
 from avplan_jax.data import claims
@@ -428,6 +429,44 @@ def _without_tfds_bars():
     tfds.display_progress_bar(True)
 
 
+def shuffle_buffer_bytes() -> int:
+  """Bytes of records a build may shuffle in memory: half of this host's RAM.
+
+  tfds' writer sorts a split's records by the hash of their keys. Up to its
+  buffer (`tensorflow_datasets.core.shuffle.MAX_MEM_BUFFER_SIZE`, 1 GB by
+  default) it does so in memory; beyond, it spills them to bucket files
+  through `tf.io.gfile`, which needs TensorFlow, and this project does not
+  install it (the 10 h cells of the second edition's quantity sweep, ~3 GB of
+  records, stopped there). Both paths write the same order, so a larger buffer
+  changes no record. Larger sets build through Beam (`data.beam_ingest`).
+  """
+  return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+
+
+@contextlib.contextmanager
+def _shuffle_in_memory(limit: int, folder: str):
+  """tfds' in-memory shuffle buffer at least `limit` bytes while the records
+  of `folder` build; a split beyond it is a clear error naming the folder
+  instead of TensorFlow's ImportError."""
+  before = tfds_shuffle.MAX_MEM_BUFFER_SIZE
+  tfds_shuffle.MAX_MEM_BUFFER_SIZE = max(before, limit)
+  try:
+    yield
+  except ModuleNotFoundError as e:
+    if e.name is None or not e.name.startswith("tensorflow"):
+      raise
+    # OSError: a resource of the host, reported as one line (`cli`).
+    raise OSError(
+        f"{folder}: these records exceed the in-memory shuffle buffer of "
+        f"{tfds_shuffle.MAX_MEM_BUFFER_SIZE / 2**30:.1f} GiB (half of this "
+        "host's RAM); tfds would spill them through TensorFlow, which is not "
+        "installed. Build them with Beam (data.beam_ingest) or on a host with "
+        "more memory."
+    ) from e
+  finally:
+    tfds_shuffle.MAX_MEM_BUFFER_SIZE = before
+
+
 def record_files(info: tfds.core.DatasetInfo) -> list[str]:
   """Names of the record (shard) files of a dataset's split."""
   return list(info.splits[SPLIT].filenames)
@@ -441,7 +480,10 @@ def _build(builder: _RecordBuilder, beam_options=None) -> str:
   folder = os.fspath(builder.data_dir)
   with claims.exclusive(folder, "these records"):
     built_before = os.path.exists(os.path.join(folder, "dataset_info.json"))
-    with _without_tfds_bars():
+    with (
+        _without_tfds_bars(),
+        _shuffle_in_memory(shuffle_buffer_bytes(), folder),
+    ):
       if beam_options is None:
         builder.download_and_prepare()
       else:

@@ -1,5 +1,6 @@
 """Sample and scene record datasets: exact round trips, keying, reuse, atomicity."""
 
+import importlib.util
 import os
 
 import jax
@@ -265,6 +266,49 @@ def test_a_build_prints_one_clean_bar_and_no_download_lines(tmp_path, capfd):
   from tensorflow_datasets.core.utils import tqdm_utils
 
   assert tqdm_utils._active  # pylint: disable=protected-access
+
+
+def test_records_beyond_tfds_default_buffer_build_without_tensorflow(
+    built, tmp_path, monkeypatch
+):
+  # tfds spills a split beyond its in-memory buffer through tf.io.gfile, and
+  # TensorFlow is not installed: the second edition's 10 h cells stopped
+  # there. With tfds' buffer at 1 kB the test scenes are beyond it; the build
+  # raises the buffer for its duration and writes the same records in the
+  # same order.
+  from tensorflow_datasets.core import shuffle
+
+  monkeypatch.setattr(shuffle, "MAX_MEM_BUFFER_SIZE", 1024)
+  sample_dir = tfds_builders.build_sample_records(
+      scene_records.ListSource(scene_records.straight_scenes()),
+      scene_records.data_config(),
+      str(tmp_path),
+  )
+  assert shuffle.MAX_MEM_BUFFER_SIZE == 1024  # tfds' setting is restored
+  got, want = (tfds_builders.open_samples(d) for d in (sample_dir, built[1]))
+  assert len(got) == len(want) > 0
+  for a, b in zip(
+      jax.tree.leaves(got.read_batch(range(len(got)))),
+      jax.tree.leaves(want.read_batch(range(len(want)))),
+  ):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_records_beyond_the_memory_buffer_are_a_clear_error(
+    tmp_path, monkeypatch
+):
+  if importlib.util.find_spec("tensorflow") is not None:
+    pytest.skip("TensorFlow is installed: tfds spills to disk through it")
+  from tensorflow_datasets.core import shuffle
+
+  monkeypatch.setattr(shuffle, "MAX_MEM_BUFFER_SIZE", 1024)
+  monkeypatch.setattr(tfds_builders, "shuffle_buffer_bytes", lambda: 1024)
+  with pytest.raises(OSError, match="exceed the in-memory shuffle buffer"):
+    tfds_builders.build_sample_records(
+        scene_records.ListSource(scene_records.straight_scenes()),
+        scene_records.data_config(),
+        str(tmp_path),
+    )
 
 
 def test_a_failed_build_still_raises(tmp_path):
