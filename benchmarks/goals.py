@@ -18,6 +18,9 @@ class Goal(NamedTuple):
   target: float
   unit: str
   at_least: bool = True
+  # The issue whose target this is: issue 32 restated issue 14's goals and
+  # added its own, so every target here is now issue 32's.
+  issue: int = 32
 
   def met(self, value: float) -> bool:
     return value >= self.target if self.at_least else value <= self.target
@@ -25,7 +28,7 @@ class Goal(NamedTuple):
 
 # Against l5kit 1.5's BoxRasterizer on the real L5 scene (one pinned core).
 L5_BOXES_SPEEDUP = Goal("real-L5 boxes raster vs l5kit", 5.0, "x")
-# The cpu preset's train step (bench_train_step --presets cpu).
+# At each preset bench_train_step times (issue 32: cpu, cpu_study and study).
 PIPELINE_SHARE = Goal("pipeline share of the train step", 10.0, "%", False)
 # 10x the 1.0-1.6 k samples/s measured when the issue was filed, on this
 # machine (machine dependent: compare runs of one machine only).
@@ -61,7 +64,7 @@ def goal_line(goal: Goal, value: float, detail: str = "") -> str:
   sign = ">=" if goal.at_least else "<="
   verdict = "met" if goal.met(value) else "NOT met"
   line = (
-      f"issue 14 goal, {goal.figure}: {_number(value)} {goal.unit} "
+      f"issue {goal.issue} goal, {goal.figure}: {_number(value)} {goal.unit} "
       f"(goal {sign} {_number(goal.target)} {goal.unit}): {verdict}"
   )
   return f"{line}; {detail}" if detail else line

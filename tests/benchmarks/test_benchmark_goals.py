@@ -13,7 +13,7 @@ def test_at_least_and_at_most_goals():
 def test_goal_line_names_value_goal_and_verdict():
   line = goals.goal_line(goals.PIPELINE_SHARE, 31.9, "preset cpu")
   assert line == (
-      "issue 14 goal, pipeline share of the train step: 31.9 % "
+      "issue 32 goal, pipeline share of the train step: 31.9 % "
       "(goal <= 10 %): NOT met; preset cpu"
   )
   line = goals.goal_line(goals.PERTURBATION_RATE, 17_250.4)
