@@ -226,6 +226,32 @@ def range_fov_cells() -> list[str]:
   return [range_fov_name(r, f) for r, f in on_axes]
 
 
+# The geometry finding's checks read one noisy cell, the noisiest
+# (`findings.geometry_finding`), which `geometric.cells` lists last. Measured
+# rates (results/second_edition/RUN.md) say the budget will not reach the end
+# of the group, so that cell swaps places with the group's first cell that
+# has runs to make (the parts before it borrow the grid's rows). The sittings
+# ran this order from sitting 7 on; no run changes, only part numbers.
+GEOMETRY_DECISIVE_CELL = "iou_0.1_rot_30"
+GEOMETRY_SWAPPED_CELL = "iou_1_rot_30"
+
+
+def _decisive_geometry_early(parts: list) -> list:
+  """`parts` (the geometric group's) with the decisive cell's part and the
+  swapped cell's part exchanged."""
+
+  def index(cell):
+    (at,) = [i for i, p in enumerate(parts) if cell in p.steps[0].cells]
+    return at
+
+  decisive, swapped = index(GEOMETRY_DECISIVE_CELL), index(
+      GEOMETRY_SWAPPED_CELL
+  )
+  parts = list(parts)
+  parts[decisive], parts[swapped] = parts[swapped], parts[decisive]
+  return parts
+
+
 def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
   """[(group name, its `Part`s)] in `PRIORITY` order.
 
@@ -284,7 +310,9 @@ def groups(preset=BASE_PRESET, scale=SCALE) -> list[tuple[str, list]]:
           for n in first
       ],
       "data_scaling": study.parts_of("data_scaling", made["data_scaling"]),
-      "geometric": study.parts_of("geometric", made["geometric"]),
+      "geometric": _decisive_geometry_early(
+          study.parts_of("geometric", made["geometric"])
+      ),
       "influence": study.parts_of("influence", made["influence"]),
       "narrow_fov": with_twins(NARROW_FOV_CELLS),
       "grid_rest": with_twins(rest),

@@ -255,6 +255,32 @@ def test_no_run_is_planned_twice_and_shared_configs_are_the_known_ones(
   }
 
 
+def test_the_geometry_findings_decisive_cell_runs_first_of_its_group():
+  # The cells in the order the sittings from sitting 7 on ran them: the
+  # borrowed AV-grade cell, then the noisiest cell (the only noisy one the
+  # finding's checks read) in iou_1_rot_30's place, the borrowed 20 m last.
+  geometric_parts = dict(second_edition.groups())["geometric"]
+  order = [c for part in geometric_parts for c in part.steps[0].cells]
+  assert order == [
+      "iou_1_rot_0",
+      second_edition.GEOMETRY_DECISIVE_CELL,
+      "iou_0.5_rot_0",
+      "iou_0.5_rot_30",
+      "iou_0.1_rot_0",
+      second_edition.GEOMETRY_SWAPPED_CELL,
+      "range_20m_fov_360",
+  ]
+  noisy = [c for c in geometric.cells() if c["name"].startswith("iou_")]
+  noisiest = min(
+      noisy,
+      key=lambda c: (
+          c["overrides"]["degrade.iou"],
+          -c["overrides"]["degrade.rotation_noise_deg"],
+      ),
+  )
+  assert noisiest["name"] == second_edition.GEOMETRY_DECISIVE_CELL
+
+
 def test_the_data_scaling_group_is_the_data_scaling_sweep_on_its_own_workdir(
     expanded,
 ):
