@@ -93,14 +93,30 @@ def models_line(results_root: str) -> str:
       for sweep in source_sweeps()
       for row in results.read_rows(os.path.join(results_root, sweep))
   ]
-  models, copied, again = run_groups.distinct_models(rows)
-  line = f"The {len(rows)} rows of these sweeps hold {models} distinct trained models"
+  return models_sentence(len(rows), *run_groups.distinct_models(rows))
+
+
+def models_sentence(rows: int, models: int, copied: int, again: int) -> str:
+  """The page's sentence for `rows` rows holding `models` models, where
+  `again` rows evaluate a model another row evaluates, `copied` of them
+  because they were copied from another sweep."""
+  line = (
+      f"The {rows} rows of these sweeps hold {models} distinct trained models"
+  )
   if not again:
     return line + "."
+  if copied == again:
+    how = "all copied from another sweep"
+  elif not copied:
+    how = "each re-evaluating another sweep's model"
+  else:
+    how = (
+        f"{copied} of them copied from another sweep, the rest "
+        "re-evaluating another sweep's models"
+    )
   return line + (
-      f": {again} rows evaluate a model another row evaluates ({copied} of "
-      "them copied from another sweep, the rest re-evaluating another "
-      "sweep's models), and are no new models."
+      f": {again} rows evaluate a model another row evaluates ({how}), "
+      "and are no new models."
   )
 
 

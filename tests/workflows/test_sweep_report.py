@@ -254,6 +254,23 @@ def test_the_published_study_rows_hold_138_models():
   )
 
 
+def test_the_models_sentence_says_why_rows_share_models():
+  assert study_findings.models_sentence(35, 35, 0, 0) == (
+      "The 35 rows of these sweeps hold 35 distinct trained models."
+  )
+  assert study_findings.models_sentence(45, 40, 5, 5) == (
+      "The 45 rows of these sweeps hold 40 distinct trained models: 5 rows "
+      "evaluate a model another row evaluates (all copied from another "
+      "sweep), and are no new models."
+  )
+  assert "(each re-evaluating another sweep's model)" in (
+      study_findings.models_sentence(20, 17, 0, 3)
+  )
+  assert "(9 of them copied from another sweep, the rest re-evaluating" in (
+      study_findings.models_sentence(156, 138, 9, 18)
+  )
+
+
 def _quantity_rows(equal_steps=True):
   offsets = [-0.1, 0.0, 0.1]
   rows = []
