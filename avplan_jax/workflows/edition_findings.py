@@ -180,6 +180,27 @@ def load_budget(results_root: str) -> Optional[Budget]:
     return Budget.from_json(json.load(f))
 
 
+def check_same_cut(
+    recorded: Optional[Budget], budget: Budget, path: str
+) -> None:
+  """Raises ValueError when `budget` cuts other groups than the budget the
+  edition's sittings recorded at `path` (None: nothing recorded yet).
+
+  The sittings ran the recorded plan; a later command that prices the groups
+  with other rates or another --budget_hours would otherwise rewrite which
+  groups the edition kept, and the page would no longer say what was run.
+  """
+  if recorded is None or recorded.cut() == budget.cut():
+    return
+  raise ValueError(
+      f"{path}: the edition's sittings cut {recorded.cut() or 'nothing'} at "
+      f"{recorded.hours:g} h; this command's budget ({budget.hours:g} h, "
+      f"{budget.train_step_s:g} s per SGD step) cuts "
+      f"{budget.cut() or 'nothing'}. Leave out --budget_hours to write the "
+      "page against the recorded plan, or remove the file to plan anew."
+  )
+
+
 @dataclasses.dataclass(frozen=True)
 class EditionPlan:
   """What the page is written against.
@@ -559,10 +580,12 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
   """
   os.makedirs(results_root, exist_ok=True)
   budget = plan.budget
+  recorded = load_budget(results_root)
   if budget is not None:
+    check_same_cut(recorded, budget, os.path.join(results_root, BUDGET_FILE))
     save_budget(results_root, budget)
   else:
-    budget = load_budget(results_root)
+    budget = recorded
   statuses = finding_status(results_root, plan, budget)
   published = any(
       results.read_rows(os.path.join(results_root, sweep))

@@ -1,6 +1,8 @@
 """The second edition's findings page: verdicts only from whole row sets."""
 
 import csv
+import dataclasses
+import json
 import math
 import os
 import subprocess
@@ -233,6 +235,34 @@ def test_the_header_says_what_changed_and_the_budget_is_kept(tmp_path):
   ).read()
   assert "none recorded: every group counts as planned (30 runs)" in bare
   assert "Geometric noise | inconclusive | pending: 0 of 3 runs" in bare
+
+
+def test_a_later_budget_may_not_change_what_the_sittings_cut(tmp_path):
+  root = str(tmp_path / "second_edition")
+  edition_findings.write_page(root, _toy_plan(_budget()))
+  recorded = open(os.path.join(root, "budget.json")).read()
+  # The same cut at other prices is the same plan: written.
+  repriced = edition_findings.Budget(
+      3.0,
+      0.2,
+      tuple(
+          dataclasses.replace(c, seconds=2 * c.seconds)
+          for c in _budget().choices
+      ),
+  )
+  edition_findings.write_page(root, _toy_plan(repriced))
+  assert '"train_step_s": 0.2' in open(os.path.join(root, "budget.json")).read()
+  # Another cut would say the sittings kept groups they did not: refused,
+  # naming the file, and the recorded plan is left as it was.
+  edition_findings.save_budget(
+      root, edition_findings.Budget.from_json(json.loads(recorded))
+  )
+  with pytest.raises(ValueError) as error:
+    edition_findings.write_page(root, _toy_plan(_budget(cut=())))
+  said = str(error.value)
+  assert os.path.join(root, "budget.json") in said
+  assert "cut ['geometric'] at 3 h" in said and "cuts nothing" in said
+  assert open(os.path.join(root, "budget.json")).read() == recorded
 
 
 def test_the_part_wall_time_is_its_parts_logs(tmp_path):
