@@ -41,6 +41,11 @@ def initial_state(
   {"params", "batch_stats"} with a fresh optimizer state."""
   replicated = sharding.replicated_sharding(plan.mesh)
   if variables is not None:
+    # Restored weights sit on this host's first device (`checkpoint.
+    # restore_variables` restores as saved, so a one-device evaluation can
+    # read a mesh's checkpoint), and jit refuses inputs committed to other
+    # devices than its output's: copy them onto the mesh first.
+    variables = jax.device_put(variables, replicated)
     return jax.jit(
         lambda v: state_lib.create_train_state(plan.model, plan.tx, v),
         out_shardings=replicated,

@@ -1,6 +1,10 @@
 """Tests of fine-tuning: it starts from the pre-trained weights, with a fresh
 optimizer, at the reduced learning rate, without degradation."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import numpy as np
 import pytest
@@ -13,6 +17,10 @@ from avplan_jax.train import starting_state
 from avplan_jax.train import phases
 from avplan_jax.train import metrics_log
 from tests import training_fixtures
+
+REPO_ROOT = os.path.dirname(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+)
 
 
 def _config():
@@ -177,3 +185,54 @@ def test_finetuning_into_the_pretraining_workdir_is_refused(runs, init):
         batch_source.in_memory_batches(runs["finetune_batch"], 4),
         prepare_inputs=training_fixtures.stand_in_prepare_inputs,
     )
+
+
+# Pre-trains and fine-tunes on a mesh of two host devices (the CPU default,
+# `train.host_devices`), in a process that has them.
+_FINETUNE_ON_TWO_DEVICES = """
+import sys
+import jax
+from avplan_jax.train import batch_source, loop, phases
+from tests import training_fixtures
+from tests.train.test_finetune import _config, _pretrained_run
+assert len(jax.devices()) == 2
+config = _config()
+config.train.host_devices = 2
+samples = training_fixtures.road_samples(config)
+batch = jax.tree.map(lambda x: x[:4], samples)
+raster_hwc = phases.raster_shape(training_fixtures.stand_in_prepare_inputs, batch)
+_pretrained_run(config, sys.argv[1], raster_hwc)
+state = loop.finetune(
+    config,
+    sys.argv[2],
+    sys.argv[1],
+    batch_source.in_memory_batches(batch, 4, shuffle=False),
+    prepare_inputs=training_fixtures.stand_in_prepare_inputs,
+)
+assert int(state.step) == 1
+print(sorted(d.id for d in state.params["head"]["kernel"].devices()))
+"""
+
+
+def test_finetuning_on_two_host_devices_starts_from_the_base(tmp_path):
+  # The study's first fine-tuned 10x cell stopped here (2026-12-25): the
+  # restored weights sat on one device and jit asked for both ("Received
+  # incompatible devices for jitted computation").
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  done = subprocess.run(
+      [
+          sys.executable,
+          "-c",
+          _FINETUNE_ON_TWO_DEVICES,
+          str(tmp_path / "pretrain"),
+          str(tmp_path / "finetune"),
+      ],
+      cwd=REPO_ROOT,
+      env=env,
+      capture_output=True,
+      text=True,
+      timeout=300,
+      check=False,
+  )
+  assert done.returncode == 0, done.stderr[-3000:]
+  assert done.stdout.strip().splitlines()[-1] == "[0, 1]"
