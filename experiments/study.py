@@ -6,6 +6,8 @@ r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
   python -m experiments.study --workdir /tmp/study --plan sensor_mix   # issue 19
   python -m experiments.study --workdir /tmp/e2 --plan second_edition \
       --budget_hours 24 --dry_run        # issue 31: priority groups, what is cut
+  python -m experiments.study --workdir /tmp/e2 --plan second_edition \
+      --close_edition "the sittings reached 24 h"   # stop for good, read all
   python -m experiments.study --workdir /shared/study --launcher=slurm  # jobs
   python -m experiments.study --workdir /shared/study --status | --gather
 
@@ -19,6 +21,7 @@ share a job; all parts share WORKDIR/models, so no model trains twice) and a
 gather job publishes each finished part (--gather does it by hand).
 """
 
+import datetime
 import functools
 import os
 
@@ -107,6 +110,14 @@ _REWRITE = flags.DEFINE_bool(
     "Rewrite the study's published summaries, reports and figures from "
     "their rows with this code, and stop (trains nothing).",
 )
+_CLOSE = flags.DEFINE_string(
+    "close_edition",
+    None,
+    "second_edition: record that the edition has stopped for good, for this "
+    "reason (RESULTS/closed.json, with the UTC time), then rewrite its pages "
+    "as --rewrite_reports does: each finding is then read from the rows it "
+    "has, and its section names the cells the edition did not reach.",
+)
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -179,7 +190,31 @@ def main(argv):
   results_root = os.path.abspath(
       _RESULTS.value or study_plan.PLAN_RESULTS[_PLAN.value]
   )
-  if _REWRITE.value:
+  if _CLOSE.value is not None:
+    if _PLAN.value != "second_edition" or not _CLOSE.value.strip():
+      raise app.UsageError(
+          "--close_edition takes a reason and applies to --plan "
+          "second_edition only"
+      )
+    closed_at = datetime.datetime.now(datetime.timezone.utc)
+    path = edition_findings.save_closure(
+        results_root,
+        edition_findings.Closure(
+            closed_at.strftime("%Y-%m-%dT%H:%M:%SZ"), _CLOSE.value.strip()
+        ),
+    )
+    print(f"wrote {path}")
+  elif _PLAN.value == "second_edition" and not (
+      _REWRITE.value or _STATUS.value or _DRY_RUN.value
+  ):
+    closed = edition_findings.load_closure(results_root)
+    if closed is not None:
+      raise app.UsageError(
+          f"{os.path.join(results_root, edition_findings.CLOSED_FILE)}: the "
+          f"edition closed on {closed.closed_at} ({closed.reason}); its "
+          "findings were read as final. Remove the file to reopen it."
+      )
+  if _REWRITE.value or _CLOSE.value is not None:
     names = sorted({part.name for part in whole_plan})
     for path in study.rewrite_published(results_root, names):
       print(f"rewrote {path}")

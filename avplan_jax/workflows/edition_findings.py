@@ -12,6 +12,10 @@ whole. Its page is written from the plan and the budget it was given
   groups lacks its row, and only then its verdict (the sweeps' own check,
   `study_findings.SOURCES`, on those rows alone), with every check's interval
   and minimum detectable effect;
+* once the edition is closed (`Closure`, RESULTS/closed.json: its sittings
+  stopped, e.g. at the edition's wall-time limit, before every kept run had
+  its row), each finding is read from the rows it has, and its section names
+  the cells the edition did not reach;
 * how each verdict moved from the first edition's (`FIRST_EDITION_VERDICTS`,
   checked by the tests against the first edition's page).
 
@@ -46,6 +50,8 @@ FINDINGS_FILE = study_findings.FINDINGS_FILE
 # The budget a sitting was given, kept beside the rows so that a rewrite
 # without --budget_hours says what that sitting cut.
 BUDGET_FILE = "budget.json"
+# Written when the edition stops for good with kept runs still to make.
+CLOSED_FILE = "closed.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,6 +208,54 @@ def check_same_cut(
 
 
 @dataclasses.dataclass(frozen=True)
+class Closure:
+  """The edition stopped for good before every kept run had its row.
+
+  While an edition is open a finding with a run still to make is pending;
+  once closed there is nothing more to wait for, so each finding is read
+  from the rows it has (the runs not reached are cut, as a budget cuts a
+  group, and the page names them).
+
+  Attributes:
+    closed_at: when (UTC, ISO 8601).
+    reason: why, in words (e.g. "the sittings reached the edition's 24 h").
+  """
+
+  closed_at: str
+  reason: str
+
+
+def save_closure(results_root: str, closure: Closure) -> str:
+  """Writes RESULTS/closed.json (atomically); returns its path."""
+  os.makedirs(results_root, exist_ok=True)
+  path = os.path.join(results_root, CLOSED_FILE)
+  tmp = f"{path}.tmp.{os.getpid()}"
+  with open(tmp, "w", encoding="utf-8") as f:
+    json.dump(dataclasses.asdict(closure), f, indent=1)
+  os.replace(tmp, path)
+  return path
+
+
+def load_closure(results_root: str) -> Optional[Closure]:
+  """The closure recorded in RESULTS (None while the edition is open).
+
+  Raises:
+    ValueError: naming the file, when it lacks a field or is not JSON.
+  """
+  path = os.path.join(results_root, CLOSED_FILE)
+  if not os.path.exists(path):
+    return None
+  try:
+    with open(path, encoding="utf-8") as f:
+      data = json.load(f)
+    return Closure(str(data["closed_at"]), str(data["reason"]))
+  except (json.JSONDecodeError, KeyError, TypeError) as error:
+    raise ValueError(
+        f"{path}: not an edition closure (want closed_at and reason): {error!r}"
+    ) from error
+
+
+@dataclasses.dataclass(frozen=True)
 class EditionPlan:
   """What the page is written against.
 
@@ -244,6 +298,7 @@ def second_edition_plan(
 # What a finding's status says where it has no verdict.
 CUT = "not run in this edition"
 PENDING = "pending"
+NOT_REACHED = "not reached"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,6 +314,9 @@ class Status:
     planned: runs of its kept groups.
     finding: its checks and verdict; None while cut or pending.
     rows: the rows it was read from.
+    not_reached: cells of its kept groups with runs lacking rows when the
+      edition closed ("cell" or "cell (k of n seeds)"), in plan order.
+    closed: the edition is closed (`Closure`).
   """
 
   key: str
@@ -269,16 +327,30 @@ class Status:
   planned: int
   finding: Optional[findings.Finding] = None
   rows: int = 0
+  not_reached: tuple[str, ...] = ()
+  closed: bool = False
 
   def text(self) -> str:
     """The finding's status: "not run in this edition: cut by the budget
-    (group X)", "pending: N of M runs", or its verdict ("not testable" where
-    no check can run)."""
+    (group X)", "pending: N of M runs", "not reached: ..." (closed before
+    any of its runs), or its verdict ("not testable" where no check can
+    run)."""
     if self.cut:
       noun = "group" if len(self.cut) == 1 else "groups"
       return f"{CUT}: cut by the budget ({noun} {', '.join(self.cut)})"
+    if self.finding is None and self.closed:
+      return (
+          f"{NOT_REACHED}: the edition closed before any of its "
+          f"{self.planned} runs"
+      )
     if self.finding is None:
       return f"{PENDING}: {self.done} of {self.planned} runs"
+    if self.done < self.planned:  # closed first: say on how much
+      return f"{self.verdict()} ({self.done} of {self.planned} runs)"
+    return self.verdict()
+
+  def verdict(self) -> str:
+    """The verdict alone ("not testable" where no check can run)."""
     return self.finding.verdict or "not testable"
 
 
@@ -291,18 +363,50 @@ def _checked_groups(plan: EditionPlan) -> dict[str, tuple]:
   return dict(plan.groups)
 
 
+def not_reached_cells(missing: Sequence[tuple[str, int]]) -> tuple[str, ...]:
+  """Names of the cells with runs lacking rows, in order of first mention:
+  "cell" when none of its runs has a row, else "cell (k of n seeds, left
+  out)": a closed edition reads whole cells only.
+
+  Args:
+    missing: (cell, 1 if its run lacks a row else 0) per planned run.
+  """
+  lacking, total = {}, {}
+  for cell, lacks in missing:
+    total[cell] = total.get(cell, 0) + 1
+    lacking[cell] = lacking.get(cell, 0) + lacks
+  names = []
+  for cell, lacks in lacking.items():
+    if not lacks:
+      continue
+    have = total[cell] - lacks
+    names.append(
+        cell
+        if not have
+        else f"{cell} ({have} of {total[cell]} seeds, left out)"
+    )
+  return tuple(names)
+
+
 def finding_status(
-    results_root: str, plan: EditionPlan, budget: Optional[Budget]
+    results_root: str,
+    plan: EditionPlan,
+    budget: Optional[Budget],
+    closure: Optional[Closure] = None,
 ) -> list[Status]:
   """Each finding's `Status`, in `study_findings.SOURCES` order.
 
   A finding is read (its check from SOURCES, under the plan's criteria
   edition) only when every run of its kept groups has a row made by exactly
   its config (`sweep_runner.finished_row`) in RESULTS/<part>/, and from
-  those rows alone.
+  those rows alone. Once the edition is closed it is read from the cells
+  whose every run has its row (cells, not seeds, are cut: a cell with some
+  seeds would narrow every check it enters to those seeds), and its
+  `Status.not_reached` names the others.
   """
   parts_of = _checked_groups(plan)
   cut = set(budget.cut()) if budget is not None else set()
+  closed = closure is not None
   out = []
   for key, check, _ in study_findings.SOURCES:
     needed, optional = plan.finding_groups[key]
@@ -310,26 +414,55 @@ def finding_status(
     missing = tuple(g for g in needed if g in cut)
     skipped = tuple(g for g in optional if g in cut)
     if missing:
-      out.append(Status(key, title, missing, skipped, 0, 0))
+      out.append(Status(key, title, missing, skipped, 0, 0, closed=closed))
       continue
     kept = [g for g in needed + optional if g not in cut]
-    rows, planned = [], 0
+    found = []  # (cell, its run's row or None) per planned run
     for group in kept:
       for part in parts_of[group]:
         folder = os.path.join(results_root, part.name)
         for run in study.part_runs(part):
-          planned += 1
-          row = runner.finished_row(folder, run)
-          if row is not None:
-            rows.append(row)
-    if len(rows) < planned:
-      out.append(Status(key, title, (), skipped, len(rows), planned))
-      continue
+          found.append((run.cell, runner.finished_row(folder, run)))
+    planned = len(found)
+    unmade = not_reached_cells([(c, row is None) for c, row in found])
+    if not closed:
+      rows = [row for _, row in found if row is not None]
+      if len(rows) < planned:
+        out.append(Status(key, title, (), skipped, len(rows), planned))
+        continue
+    else:
+      whole = {c for c, _ in found} - {c for c, row in found if row is None}
+      rows = [row for c, row in found if c in whole]
+      if not rows:
+        out.append(
+            Status(
+                key,
+                title,
+                (),
+                skipped,
+                0,
+                planned,
+                not_reached=unmade,
+                closed=True,
+            )
+        )
+        continue
     finding = check(
         run_groups.group_by_setting(rows), plan.design.criteria_edition
     )
     out.append(
-        Status(key, title, (), skipped, len(rows), planned, finding, len(rows))
+        Status(
+            key,
+            title,
+            (),
+            skipped,
+            len(rows),
+            planned,
+            finding,
+            len(rows),
+            not_reached=unmade,
+            closed=closed,
+        )
     )
   return out
 
@@ -358,11 +491,11 @@ def deciding_check(finding: findings.Finding) -> Optional[findings.Check]:
 
 def moved(first: str, status: Status) -> str:
   """How the verdict moved from the first edition's `first`."""
-  if status.cut:
+  if status.cut or (status.closed and status.finding is None):
     return "not run"
   if status.finding is None:
     return "not yet"
-  second = status.text()
+  second = status.verdict()
   return "unchanged" if second == first else f"{first} → {second}"
 
 
@@ -477,10 +610,21 @@ def _section(number: int, status: Status, plan: EditionPlan) -> list[str]:
           f"- Kept and run without it: {', '.join(ran)} (its rows are in "
           "the sweep's report.md, not judged here)."
       )
+  if status.not_reached:
+    out.append(
+        "- Not reached before the edition closed (cut, as the budget cuts a "
+        "group; not in this verdict): " + ", ".join(status.not_reached) + "."
+    )
   finding = status.finding
   if finding is None:
     return out + [""]
-  out.append(f"- {status.rows} rows, every run of its kept groups.")
+  if status.rows < status.planned:
+    out.append(
+        f"- {status.rows} rows of the {status.planned} runs of its kept "
+        "groups: the edition closed before the rest."
+    )
+  else:
+    out.append(f"- {status.rows} rows, every run of its kept groups.")
   checks = len(finding.checks)
   # `findings._finding` appends one line per check after the numbers; the
   # table below gives the checks, with their detectable effects.
@@ -511,6 +655,7 @@ def render_page(
     budget: Optional[Budget],
     wall: tuple[float, int] = (0.0, 0),
     models: str = "",
+    closure: Optional[Closure] = None,
 ) -> str:
   """The page's markdown text (see the module docstring).
 
@@ -520,6 +665,7 @@ def render_page(
     budget: the budget the sitting was given or recorded (None: none).
     wall: `part_wall` of the results folder.
     models: `study_findings.models_line` of it ("" = not said).
+    closure: the edition's `Closure` (None: still open).
   """
   edition = plan.design.criteria_edition
   out = [
@@ -535,6 +681,17 @@ def render_page(
       "this edition\". The first edition's page is `results/FINDINGS.md` (git "
       "history once the second edition replaces it).",
       "",
+  ]
+  if closure is not None:
+    out += [
+        f"**The edition closed on {closure.closed_at}: {closure.reason}.** "
+        "Nothing more will run, so a finding with runs still to make is "
+        "now read from the rows it has; its section names the cells the "
+        "edition did not reach, which are cut from its verdict as the "
+        "budget cuts a group (`closed.json`).",
+        "",
+    ]
+  out += [
       "## What changed from the first edition",
       "",
       "| | first edition | second edition |",
@@ -576,7 +733,8 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
   """Writes RESULTS/FINDINGS.md (atomically), rows or not; returns its path.
 
   The plan's budget is recorded in RESULTS/budget.json; a plan without one
-  takes the budget recorded there (none: every group planned).
+  takes the budget recorded there (none: every group planned). A closure
+  recorded in RESULTS/closed.json (`save_closure`) closes the edition.
   """
   os.makedirs(results_root, exist_ok=True)
   budget = plan.budget
@@ -586,7 +744,8 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
     save_budget(results_root, budget)
   else:
     budget = recorded
-  statuses = finding_status(results_root, plan, budget)
+  closure = load_closure(results_root)
+  statuses = finding_status(results_root, plan, budget, closure)
   published = any(
       results.read_rows(os.path.join(results_root, sweep))
       for sweep in study_findings.source_sweeps()
@@ -597,5 +756,6 @@ def write_page(results_root: str, plan: EditionPlan) -> str:
       budget,
       part_wall(results_root, plan),
       study_findings.models_line(results_root) if published else "",
+      closure,
   )
   return report.write_text(text, os.path.join(results_root, FINDINGS_FILE))

@@ -496,3 +496,167 @@ def test_every_finding_of_the_whole_plan_gets_a_verdict(tmp_path):
     assert second in findings.VERDICTS, line
     assert " [" in interval and "(5 seeds" in interval, line
     assert math.isfinite(float(effect.split()[0])), line
+
+
+def _publish_modelled(root, plan_, keep):
+  """Rows of the real plan's runs for which keep(part, run) holds."""
+  for _, group in plan_.groups:
+    for part in group:
+      rows = [
+          _modelled_row(run) for run in study.part_runs(part) if keep(part, run)
+      ]
+      if rows:
+        sweep_rows.write_rows(os.path.join(root, part.name), rows)
+
+
+def test_a_closed_edition_reads_each_finding_from_the_rows_it_has(tmp_path):
+  # As the second edition will end: the budget runs out inside the
+  # fine-tuned twins and the geometric group. Only the twin of 20 m / 360
+  # and the decisive geometric cell ran, and one seed of another twin.
+  plan_ = edition_findings.second_edition_plan("quickstart")
+  root = str(tmp_path / "second_edition")
+  twins = {
+      run.name
+      for part in dict(plan_.groups)["finetune"]
+      for run in study.part_runs(part)
+  }
+  # The geometric group's references (AV-grade, 20 m / 360) are the grid's
+  # runs, whose rows the sitting copies in seconds, so they are in.
+  reached = {
+      "range_20m_fov_360_ft",
+      second_edition.GEOMETRY_DECISIVE_CELL,
+      "iou_1_rot_0",
+      "range_20m_fov_360",
+  }
+
+  def keep(part, run):
+    if run.name in twins or part.name == "geometric":
+      return run.cell in reached or (
+          run.cell == "range_40m_fov_360_ft" and run.seed == 0
+      )
+    return True
+
+  _publish_modelled(root, plan_, keep)
+  statuses = edition_findings.finding_status(root, plan_, None)
+  by_key = {s.key: s for s in statuses}
+  # While the edition is open the two findings wait for their runs.
+  for key in ("geometry", "finetune"):
+    assert by_key[key].finding is None
+    assert by_key[key].text().startswith("pending: ")
+
+  closure = edition_findings.Closure(
+      "2026-12-26T12:00:00Z", "the sittings reached the edition's 24 h"
+  )
+  edition_findings.save_closure(root, closure)
+  assert edition_findings.load_closure(root) == closure
+  text = open(edition_findings.write_page(root, plan_)).read()
+  assert (
+      "**The edition closed on 2026-12-26T12:00:00Z: the sittings reached "
+      "the edition's 24 h.**"
+  ) in text
+  statuses = edition_findings.finding_status(root, plan_, None, closure)
+  by_key = {s.key: s for s in statuses}
+  geometry, finetune = by_key["geometry"], by_key["finetune"]
+  # Each is the sweep's own check on the rows present, and says on how many.
+  for status in (geometry, finetune):
+    assert status.finding.verdict in findings.VERDICTS
+    assert status.done < status.planned
+    assert status.text() == (
+        f"{status.finding.verdict} ({status.done} of {status.planned} runs)"
+    )
+    section = text.split(f". {status.title}: {status.text()}")[1].split(
+        "\n## "
+    )[0]
+    assert "Not reached before the edition closed" in section
+    assert f"- {status.done} rows of the {status.planned} runs" in section
+  assert "iou_0.5_rot_0" in geometry.not_reached
+  assert second_edition.GEOMETRY_DECISIVE_CELL not in " ".join(
+      geometry.not_reached
+  )
+  # A partly run cell is left out whole: its one seed would narrow every
+  # check it enters to one seed.
+  assert "range_40m_fov_360_ft (1 of 5 seeds, left out)" in finetune.not_reached
+  for check in finetune.finding.checks:
+    assert "(5 seeds" in findings.fmt_interval(check.interval), check
+  assert "range_full_fov_70_ft" in finetune.not_reached
+  assert not any(
+      c.startswith("range_20m_fov_360_ft") for c in finetune.not_reached
+  )
+  # A finding judged on every one of its runs says nothing of the kind.
+  assert by_key["range"].not_reached == ()
+  assert by_key["range"].text() == by_key["range"].finding.verdict
+  # The summary row compares the verdict alone with the first edition's.
+  assert edition_findings.moved("inconclusive", geometry) in (
+      "unchanged",
+      f"inconclusive → {geometry.finding.verdict}",
+  )
+
+
+def test_a_closed_finding_without_rows_is_not_reached(tmp_path):
+  root = str(tmp_path / "second_edition")
+  plan_ = _toy_plan(_budget(cut=()))
+  _publish_range_fov(root, plan_.groups)
+  edition_findings.save_closure(
+      root, edition_findings.Closure("2026-12-26T12:00:00Z", "out of time")
+  )
+  text = open(edition_findings.write_page(root, plan_)).read()
+  assert (
+      "| 3 | Geometric noise | inconclusive | not reached: the edition closed "
+      "before any of its 3 runs | not run | — | — |"
+  ) in text
+  assert "- Not reached before the edition closed" in text.split("## 3.")[1]
+  # A damaged closure is an error naming the file.
+  path = os.path.join(root, "closed.json")
+  with open(path, "w") as f:
+    f.write('{"reason": "no date"}')
+  with pytest.raises(ValueError, match="closed.json: not an edition closure"):
+    edition_findings.write_page(root, plan_)
+
+
+def test_the_not_reached_cells_name_partly_run_ones_with_their_seeds():
+  runs = [("a", 1), ("a", 1), ("b", 0), ("b", 1), ("c", 0)]
+  assert edition_findings.not_reached_cells(runs) == (
+      "a",
+      "b (1 of 2 seeds, left out)",
+  )
+  assert edition_findings.not_reached_cells([("c", 0)]) == ()
+
+
+def test_closing_the_edition_from_the_command_line(tmp_path):
+  results_root = tmp_path / "second_edition"
+
+  def study_command(*flags):
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "experiments.study",
+            "--plan=second_edition",
+            "--preset=quickstart",
+            f"--workdir={tmp_path / 'work'}",
+            f"--results={results_root}",
+            *flags,
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+        cwd=REPOSITORY,
+    )
+
+  done = study_command("--close_edition=the sittings reached 24 h")
+  assert done.returncode == 0, done.stderr[-2000:]
+  closed = results_root / "closed.json"
+  assert f"wrote {closed}" in done.stdout
+  closure = edition_findings.load_closure(str(results_root))
+  assert closure.reason == "the sittings reached 24 h"
+  text = (results_root / "FINDINGS.md").read_text()
+  assert f"**The edition closed on {closure.closed_at}: " in text
+  # No runs were made, so every kept finding was never reached.
+  assert "not reached: the edition closed before any of its" in text
+  # A sitting on a closed edition is refused, naming the file.
+  refused = study_command("--hours=1")
+  assert refused.returncode != 0
+  assert f"{closed}: the edition closed on {closure.closed_at}" in (
+      refused.stderr
+  )
