@@ -15,6 +15,7 @@ import numpy as np
 import optax
 import pytest
 
+from tests import host_device_env
 from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
@@ -114,7 +115,7 @@ def test_weights_saved_on_two_host_devices_restore_on_one(tmp_path):
   # `experiments.train` saves replicated over train.host_devices (2 by
   # default) and `experiments.evaluate` restores in a one-device process
   # from an eval_shape template: Orbax refused ("Topology mismatch").
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  env = host_device_env.with_host_devices(2)
   subprocess.run(
       [sys.executable, "-c", _SAVE_ON_TWO_DEVICES, str(tmp_path)],
       cwd=REPO_ROOT,

@@ -25,6 +25,7 @@ from avplan_jax.train import inputs
 from avplan_jax.train import sharding
 from benchmarks import bench_closed_loop
 from tests import training_fixtures
+from tests import host_device_env
 
 REPO_ROOT = os.path.dirname(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -105,11 +106,7 @@ def _worker(out_path):
 
 def test_four_cpu_devices_give_the_results_of_one(tmp_path):
   # 8 samples and 8 scenes over 4 devices: all three split paths run.
-  env = dict(os.environ)
-  env["XLA_FLAGS"] = (
-      env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-  )
-  env["JAX_PLATFORMS"] = "cpu"
+  env = host_device_env.with_host_devices(4)
   out = str(tmp_path / "made.npz")
   worker = subprocess.run(
       [sys.executable, "-m", "tests.train.test_cpu_mesh", out],

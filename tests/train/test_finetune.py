@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+from tests import host_device_env
 from avplan_jax.train import batch_source
 from avplan_jax.train import checkpoint
 from avplan_jax.train import loop
@@ -218,7 +219,7 @@ def test_finetuning_on_two_host_devices_starts_from_the_base(tmp_path):
   # The study's first fine-tuned 10x cell stopped here (2026-12-25): the
   # restored weights sat on one device and jit asked for both ("Received
   # incompatible devices for jitted computation").
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  env = host_device_env.with_host_devices(2)
   done = subprocess.run(
       [
           sys.executable,

@@ -23,6 +23,7 @@ from configs import base
 from configs import cluster as cluster_config
 from tests import training_fixtures
 from tests.tiny_sweep import tiny_sweep
+from tests import host_device_env
 
 REPO_ROOT = os.path.dirname(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -142,11 +143,7 @@ def _worker():
 
 
 def test_the_entry_points_count_overrides_xla_flags_in_a_fresh_process():
-  env = dict(os.environ)
-  env["XLA_FLAGS"] = (
-      env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-  )
-  env["JAX_PLATFORMS"] = "cpu"
+  env = host_device_env.with_host_devices(4)
   done = subprocess.run(
       [sys.executable, "-m", "tests.train.test_host_devices"],
       cwd=REPO_ROOT,

@@ -18,6 +18,7 @@ from avplan_jax.train import phases
 from avplan_jax.train import metrics_log
 from avplan_jax.train import sharding
 from tests import training_fixtures
+from tests import host_device_env
 
 REPO_ROOT = os.path.dirname(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -190,12 +191,7 @@ def test_four_devices_train_like_one(tmp_path):
   for devices in (1, 4):
     folder = tmp_path / f"devices_{devices}"
     folder.mkdir()
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (
-        env.get("XLA_FLAGS", "")
-        + f" --xla_force_host_platform_device_count={devices}"
-    )
-    env["JAX_PLATFORMS"] = "cpu"
+    env = host_device_env.with_host_devices(devices)
     out = str(folder / "state.npz")
     workers[devices] = (
         out,
