@@ -172,6 +172,7 @@ def second_edition_parts():
 def main(argv):
   del argv
   findings_page = None  # the plan's own (`study.write_findings_page`)
+  page_plan = None  # the second edition's `edition_findings.EditionPlan`
   if _PLAN.value == "second_edition":
     plan_parts, whole_plan, page_plan = second_edition_parts()
     findings_page = functools.partial(
@@ -190,6 +191,21 @@ def main(argv):
   results_root = os.path.abspath(
       _RESULTS.value or study_plan.PLAN_RESULTS[_PLAN.value]
   )
+  if (
+      page_plan is not None
+      and page_plan.budget is not None
+      and not _DRY_RUN.value  # writes nothing: any budget may be explored
+  ):
+    # `write_page` refuses a budget that cuts other groups than the
+    # sittings' recorded one; refuse it here, before any view is rewritten
+    # or any part runs, not after.
+    recorded = os.path.join(results_root, edition_findings.BUDGET_FILE)
+    try:
+      edition_findings.check_same_cut(
+          edition_findings.load_budget(results_root), page_plan.budget, recorded
+      )
+    except ValueError as error:
+      raise app.UsageError(str(error)) from error
   if _CLOSE.value is not None:
     if _PLAN.value != "second_edition" or not _CLOSE.value.strip():
       raise app.UsageError(

@@ -660,3 +660,47 @@ def test_closing_the_edition_from_the_command_line(tmp_path):
   assert f"{closed}: the edition closed on {closure.closed_at}" in (
       refused.stderr
   )
+
+
+def test_another_cut_is_refused_before_any_report_is_rewritten(tmp_path):
+  results_root = tmp_path / "second_edition"
+  plan_ = edition_findings.second_edition_plan("quickstart")
+  part = dict(plan_.groups)["range_fov"][0]
+  folder = results_root / part.name
+  sweep_rows.write_rows(
+      str(folder), [_modelled_row(run) for run in study.part_runs(part)]
+  )
+  (folder / "report.md").write_text("the sittings' report\n")
+  recorded = edition_findings.Budget(
+      20.4,
+      0.12,
+      tuple(
+          budget_lib.GroupChoice(name, 1, 60.0, name != "influence")
+          for name, _ in plan_.groups
+      ),
+  )
+  edition_findings.save_budget(str(results_root), recorded)
+  done = subprocess.run(
+      [
+          sys.executable,
+          "-m",
+          "experiments.study",
+          "--plan=second_edition",
+          "--preset=quickstart",
+          f"--workdir={tmp_path / 'work'}",
+          f"--results={results_root}",
+          "--budget_hours=1000",
+          "--rewrite_reports",
+      ],
+      capture_output=True,
+      text=True,
+      check=False,
+      timeout=300,
+      cwd=REPOSITORY,
+  )
+  assert done.returncode != 0
+  assert f"{results_root / 'budget.json'}: the edition's sittings cut" in (
+      done.stderr
+  )
+  assert (folder / "report.md").read_text() == "the sittings' report\n"
+  assert not (results_root / "FINDINGS.md").exists()
