@@ -5,20 +5,19 @@ r"""Runs the whole study (all six experiments, 3 seeds) in parts into results/.
   python -m experiments.study --workdir /tmp/study --rewrite_reports  # views only
   python -m experiments.study --workdir /tmp/study --plan sensor_mix   # issue 19
   python -m experiments.study --workdir /tmp/e2 --plan second_edition \
-      --budget_hours 24 --dry_run        # issue 31: priority groups, what is cut
+      --budget_hours 24 --dry_run   # issue 31: priority groups, what is cut
   python -m experiments.study --workdir /tmp/e2 --plan second_edition \
-      --close_edition "the sittings reached 24 h"   # stop for good, read all
-  python -m experiments.study --workdir /shared/study --launcher=slurm  # jobs
-  python -m experiments.study --workdir /shared/study --status | --gather
+      --close_edition "reached 24 h"   # stop for good (`Closure`), read all
+  python -m experiments.study --workdir /shared/study --launcher=slurm | --status | --gather
 
-Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few
-cells in WORKDIR/<sweep>/; its rows, summary, report and figures are then
-published to RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv. No part
-starts after --hours; the one in flight finishes. --rewrite_reports remakes the
-published views and RESULTS/FINDINGS.md from the rows (the second edition's:
-`workflows/edition_findings.py`). --launcher=slurm makes every run a cluster job (runs sharing a trained model
-share a job; all parts share WORKDIR/models, so no model trains twice) and a
-gather job publishes each finished part (--gather does it by hand).
+Each part (`configs/sweeps/study_plan.py`) is an ordinary sweep run of a few cells
+in WORKDIR/<sweep>/; its rows, summary, report and figures are then published to
+RESULTS/<sweep>/ with a line in RESULTS/<sweep>/parts.csv. No part starts after
+--hours; the one in flight finishes. --rewrite_reports remakes the published views
+and RESULTS/FINDINGS.md (the second edition's: `workflows/edition_findings.py`).
+--launcher=slurm makes every run a cluster job (runs sharing a trained model share a
+job; parts share WORKDIR/models, so no model trains twice) and a gather job
+publishes each finished part (--gather does it by hand).
 """
 
 import datetime

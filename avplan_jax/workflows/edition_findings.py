@@ -5,17 +5,14 @@ experiments again at a new scale, in priority groups a time budget may cut
 whole. Its page is written from the plan and the budget it was given
 (`EditionPlan`), not from prose written by hand:
 
-* what changed from the first edition (`Design` of each; the budget and what
-  it cut);
+* what changed from the first edition (`Design` of each; budget and cut);
 * per finding: "not run in this edition: cut by the budget (group X)" when a
   group it needs was cut, "pending: N of M runs" while a run of its kept
   groups lacks its row, and only then its verdict (the sweeps' own check,
   `study_findings.SOURCES`, on those rows alone), with every check's interval
   and minimum detectable effect;
-* once the edition is closed (`Closure`, RESULTS/closed.json: its sittings
-  stopped, e.g. at the edition's wall-time limit, before every kept run had
-  its row), each finding is read from the rows it has, and its section names
-  the cells the edition did not reach;
+* once the edition is closed (`Closure`), each finding is read from the
+  cells it has, and its section names those not reached;
 * how each verdict moved from the first edition's (`FIRST_EDITION_VERDICTS`,
   checked by the tests against the first edition's page).
 
