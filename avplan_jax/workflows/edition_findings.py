@@ -330,8 +330,9 @@ class Status:
   def text(self) -> str:
     """The finding's status: "not run in this edition: cut by the budget
     (group X)", "pending: N of M runs", "not reached: ..." (closed before
-    any of its runs), or its verdict ("not testable" where no check can
-    run)."""
+    its runs, or before the cells its checks read), or its verdict ("not
+    testable" where no check can run; "(N of M runs)" after it where the
+    edition closed first)."""
     if self.cut:
       noun = "group" if len(self.cut) == 1 else "groups"
       return f"{CUT}: cut by the budget ({noun} {', '.join(self.cut)})"
@@ -342,9 +343,24 @@ class Status:
       )
     if self.finding is None:
       return f"{PENDING}: {self.done} of {self.planned} runs"
+    if self.unreached():
+      return (
+          f"{NOT_REACHED}: the edition closed before the cells its checks "
+          f"read ({self.done} of {self.planned} runs)"
+      )
     if self.done < self.planned:  # closed first: say on how much
       return f"{self.verdict()} ({self.done} of {self.planned} runs)"
     return self.verdict()
+
+  def unreached(self) -> bool:
+    """Closed with runs unmade and no check could run on the rest (e.g. the
+    fine-tuning finding with only its base cells): not reached, not a
+    verdict of "not testable"."""
+    return (
+        self.closed
+        and self.done < self.planned
+        and (self.finding is None or self.finding.verdict is None)
+    )
 
   def verdict(self) -> str:
     """The verdict alone ("not testable" where no check can run)."""
@@ -488,7 +504,7 @@ def deciding_check(finding: findings.Finding) -> Optional[findings.Check]:
 
 def moved(first: str, status: Status) -> str:
   """How the verdict moved from the first edition's `first`."""
-  if status.cut or (status.closed and status.finding is None):
+  if status.cut or status.unreached():
     return "not run"
   if status.finding is None:
     return "not yet"

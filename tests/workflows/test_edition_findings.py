@@ -704,3 +704,26 @@ def test_another_cut_is_refused_before_any_report_is_rewritten(tmp_path):
   )
   assert (folder / "report.md").read_text() == "the sittings' report\n"
   assert not (results_root / "FINDINGS.md").exists()
+
+
+def test_a_closed_finding_whose_checks_found_no_cell_is_not_reached(tmp_path):
+  # Closed after the grid alone: the fine-tuning finding has its base cells
+  # but no fine-tuned one, so no check can run. That is "not reached", and
+  # its verdict did not move to "not testable".
+  plan_ = edition_findings.second_edition_plan("quickstart")
+  root = str(tmp_path / "second_edition")
+  _publish_modelled(
+      root,
+      plan_,
+      lambda part, run: part.name == "quality_grid"
+      and not run.config.finetune.enabled,
+  )
+  closure = edition_findings.Closure("2026-12-26T12:00:00Z", "out of time")
+  statuses = edition_findings.finding_status(root, plan_, None, closure)
+  finetune = {s.key: s for s in statuses}["finetune"]
+  assert 0 < finetune.done < finetune.planned
+  assert finetune.text() == (
+      "not reached: the edition closed before the cells its checks read "
+      f"({finetune.done} of {finetune.planned} runs)"
+  )
+  assert edition_findings.moved("inconclusive", finetune) == "not run"
