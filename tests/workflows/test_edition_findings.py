@@ -28,6 +28,30 @@ from tests import sweep_rows
 REPOSITORY = os.path.dirname(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 )
+
+
+def _study(tmp_path, results_root, *flags):
+  """`python -m experiments.study --plan=second_edition` at quickstart with
+  a scratch workdir, results in `results_root`, and `flags`."""
+  return subprocess.run(
+      [
+          sys.executable,
+          "-m",
+          "experiments.study",
+          "--plan=second_edition",
+          "--preset=quickstart",
+          f"--workdir={tmp_path / 'work'}",
+          f"--results={results_root}",
+          *flags,
+      ],
+      capture_output=True,
+      text=True,
+      check=False,
+      timeout=300,
+      cwd=REPOSITORY,
+  )
+
+
 INF = math.inf
 # The toy plan's range_fov group: the grid's full-range row and 360-deg column.
 AXES = [
@@ -407,22 +431,8 @@ def test_a_rewrite_on_an_empty_folder_writes_a_pending_page(tmp_path):
   first = tmp_path / "results" / "FINDINGS.md"
   first.parent.mkdir()
   first.write_text("the first edition's page\n")
-  done = subprocess.run(
-      [
-          sys.executable,
-          "-m",
-          "experiments.study",
-          "--plan=second_edition",
-          "--preset=quickstart",
-          f"--workdir={tmp_path / 'work'}",
-          f"--results={tmp_path / 'results' / 'second_edition'}",
-          "--rewrite_reports",
-      ],
-      capture_output=True,
-      text=True,
-      check=False,
-      timeout=300,
-      cwd=REPOSITORY,
+  done = _study(
+      tmp_path, tmp_path / "results" / "second_edition", "--rewrite_reports"
   )
   assert done.returncode == 0, done.stderr[-2000:]
   page = tmp_path / "results" / "second_edition" / "FINDINGS.md"
@@ -625,26 +635,9 @@ def test_the_not_reached_cells_name_partly_run_ones_with_their_seeds():
 def test_closing_the_edition_from_the_command_line(tmp_path):
   results_root = tmp_path / "second_edition"
 
-  def study_command(*flags):
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "experiments.study",
-            "--plan=second_edition",
-            "--preset=quickstart",
-            f"--workdir={tmp_path / 'work'}",
-            f"--results={results_root}",
-            *flags,
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=300,
-        cwd=REPOSITORY,
-    )
-
-  done = study_command("--close_edition=the sittings reached 24 h")
+  done = _study(
+      tmp_path, results_root, "--close_edition=the sittings reached 24 h"
+  )
   assert done.returncode == 0, done.stderr[-2000:]
   closed = results_root / "closed.json"
   assert f"wrote {closed}" in done.stdout
@@ -655,7 +648,7 @@ def test_closing_the_edition_from_the_command_line(tmp_path):
   # No runs were made, so every kept finding was never reached.
   assert "not reached: the edition closed before any of its" in text
   # A sitting on a closed edition is refused, naming the file.
-  refused = study_command("--hours=1")
+  refused = _study(tmp_path, results_root, "--hours=1")
   assert refused.returncode != 0
   assert f"{closed}: the edition closed on {closure.closed_at}" in (
       refused.stderr
@@ -680,23 +673,8 @@ def test_another_cut_is_refused_before_any_report_is_rewritten(tmp_path):
       ),
   )
   edition_findings.save_budget(str(results_root), recorded)
-  done = subprocess.run(
-      [
-          sys.executable,
-          "-m",
-          "experiments.study",
-          "--plan=second_edition",
-          "--preset=quickstart",
-          f"--workdir={tmp_path / 'work'}",
-          f"--results={results_root}",
-          "--budget_hours=1000",
-          "--rewrite_reports",
-      ],
-      capture_output=True,
-      text=True,
-      check=False,
-      timeout=300,
-      cwd=REPOSITORY,
+  done = _study(
+      tmp_path, results_root, "--budget_hours=1000", "--rewrite_reports"
   )
   assert done.returncode != 0
   assert f"{results_root / 'budget.json'}: the edition's sittings cut" in (
