@@ -47,13 +47,16 @@ def _metric_label(metric: str) -> str:
 
 
 def cell_annotation(interval: Interval | None) -> str:
-  """Heatmap text of one cell: "value\\n[low, high]" (3 significant digits),
+  """Heatmap text of one cell: "value\\n[low, high]" (3 significant digits,
+  trailing zeros kept so 1.005 reads "1.00" beside "1.02", not "1"),
   "value\\n1 seed" without an interval, or "n/a"."""
   if interval is None or not math.isfinite(interval.estimate):
     return "n/a"
   if not interval.bounded:
-    return f"{interval.estimate:.3g}\n{interval.seeds} seed"
-  return f"{interval.estimate:.3g}\n[{interval.low:.3g}, {interval.high:.3g}]"
+    return f"{interval.estimate:#.3g}\n{interval.seeds} seed"
+  return (
+      f"{interval.estimate:#.3g}\n[{interval.low:#.3g}, {interval.high:#.3g}]"
+  )
 
 
 def error_bars(values: Sequence[Interval]) -> np.ndarray:

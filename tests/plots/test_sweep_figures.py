@@ -70,7 +70,11 @@ def every_kind_of_row():
 
 def test_cell_annotation():
   assert sweep_figures.cell_annotation(Interval(1.25, 1.125, 1.5, 2)) == (
-      "1.25\n[1.12, 1.5]"
+      "1.25\n[1.12, 1.50]"
+  )
+  # Trailing zeros stay: a cell at 1.001 must not read as the integer "1".
+  assert sweep_figures.cell_annotation(Interval(1.001, 0.819, 1.19, 5)) == (
+      "1.00\n[0.819, 1.19]"
   )
   assert sweep_figures.cell_annotation(
       Interval(0.0123456, math.nan, math.nan, 1)
