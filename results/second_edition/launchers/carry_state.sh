@@ -7,12 +7,15 @@
 # them again from their seeds. So at a session's end, with a part in flight:
 #
 #   bash carry_state.sh save      # stop the sitting first (stop.sh)
+#   bash carry_state.sh save quality_grid   # only these sweeps' folders
 #   git add results/second_edition/carried && git commit ...
 #
 # and on the next machine, before the sitting starts:
 #
 #   bash carry_state.sh restore   # only where /work/ed2/work is missing
 #
+# Naming sweep folders keeps the archive small: the runs of published parts
+# are not needed again (their rows are in results/), only the part in flight.
 # Once the part is published the archive is removed (git rm).
 set -euo pipefail
 work="${ED2_WORK:-/work/ed2/work}"
@@ -21,7 +24,15 @@ archive="$here/carried/work.tar.gz"
 case "${1:-}" in
   save)
     mkdir -p "$(dirname "$archive")"
-    tar -C "$work" -czf "$archive.tmp" .
+    shift
+    if [ "$#" -gt 0 ]; then
+      for sweep in "$@"; do
+        [ -d "$work/$sweep" ] || { echo "no $work/$sweep" >&2; exit 1; }
+      done
+      tar -C "$work" -czf "$archive.tmp" "$@"
+    else
+      tar -C "$work" -czf "$archive.tmp" .
+    fi
     mv "$archive.tmp" "$archive"
     echo "saved $work into $archive ($(du -h "$archive" | cut -f1))"
     tar -tzf "$archive" | grep -c "checkpoints/.*/_CHECKPOINT_METADATA$" |
@@ -37,6 +48,6 @@ case "${1:-}" in
     echo "restored $archive into $work"
     ;;
   *)
-    echo "usage: $0 save|restore" >&2; exit 2
+    echo "usage: $0 save [sweep ...] | restore" >&2; exit 2
     ;;
 esac
