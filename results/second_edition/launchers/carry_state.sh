@@ -25,14 +25,10 @@ case "${1:-}" in
   save)
     mkdir -p "$(dirname "$archive")"
     shift
-    if [ "$#" -gt 0 ]; then
-      for sweep in "$@"; do
-        [ -d "$work/$sweep" ] || { echo "no $work/$sweep" >&2; exit 1; }
-      done
-      tar -C "$work" -czf "$archive.tmp" "$@"
-    else
-      tar -C "$work" -czf "$archive.tmp" .
-    fi
+    for sweep in "$@"; do
+      [ -d "$work/$sweep" ] || { echo "no $work/$sweep" >&2; exit 1; }
+    done
+    tar -C "$work" -czf "$archive.tmp" "${@:-.}"   # no sweeps named: all
     mv "$archive.tmp" "$archive"
     echo "saved $work into $archive ($(du -h "$archive" | cut -f1))"
     tar -tzf "$archive" | grep -c "checkpoints/.*/_CHECKPOINT_METADATA$" |
