@@ -30,6 +30,21 @@ REPOSITORY = os.path.dirname(
 )
 
 
+INF = math.inf
+# The toy plan's range_fov group: the grid's full-range row and 360-deg column.
+AXES = [
+    (INF, 360.0),
+    (20.0, 360.0),
+    (40.0, 360.0),
+    (60.0, 360.0),
+    (INF, 70.0),
+    (INF, 130.0),
+    (INF, 270.0),
+]
+SEED_OFFSETS = (-0.0625, 0.0, 0.0625)  # per-seed ADE offsets of seeds 0-2
+SCENES = (-0.25, -0.125, 0.0, 0.125, 0.25)  # per-scene ADE offsets
+
+
 def _study(tmp_path, results_root, *flags):
   """`python -m experiments.study --plan=second_edition` at quickstart with
   a scratch workdir, results in `results_root`, and `flags`."""
@@ -50,21 +65,6 @@ def _study(tmp_path, results_root, *flags):
       timeout=300,
       cwd=REPOSITORY,
   )
-
-
-INF = math.inf
-# The toy plan's range_fov group: the grid's full-range row and 360-deg column.
-AXES = [
-    (INF, 360.0),
-    (20.0, 360.0),
-    (40.0, 360.0),
-    (60.0, 360.0),
-    (INF, 70.0),
-    (INF, 130.0),
-    (INF, 270.0),
-]
-SEED_OFFSETS = (-0.0625, 0.0, 0.0625)  # per-seed ADE offsets of seeds 0-2
-SCENES = (-0.25, -0.125, 0.0, 0.125, 0.25)  # per-scene ADE offsets
 
 
 def _ade(range_m, fov_deg):
