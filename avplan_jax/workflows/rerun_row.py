@@ -158,6 +158,21 @@ def provenance_notes(
   for name in sorted(set(then) | set(now)):
     if then.get(name) != now.get(name):
       notes.append(f"{name} {then.get(name)} then, {now.get(name)} now")
+  cpu_then, cpu_now = recorded.get("cpu"), environment_now.get("cpu")
+  if cpu_then is None:
+    # Measured: the second edition's retrained 20 m / 360 deg base model
+    # (same config, code and pins, another machine) moved val ADE by 0.04 m.
+    notes.append(
+        "the row records no CPU (made before rows carried it): XLA compiles "
+        "for the CPU it runs on, so on another CPU model a training can "
+        "round differently and drift"
+    )
+  elif cpu_now is not None and cpu_then != cpu_now:
+    notes.append(
+        f"made on {run_environment.describe_cpu(cpu_then)}, now "
+        f"{run_environment.describe_cpu(cpu_now)}: XLA compiles for the CPU "
+        "it runs on, so a training can round differently and drift"
+    )
   return notes
 
 

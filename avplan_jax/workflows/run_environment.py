@@ -6,8 +6,9 @@ numpy. The study runs from the pins of the repository's `constraints.txt`
 (install: `python -m pip install -c constraints.txt -e ".[test]"`), and every
 new row carries `environment()`: that file's sha256, the Python version and
 the installed versions of the packages that can change a number
-(`NUMERIC_PACKAGES`); a sweep row adds the devices it ran on
-(`device_layout`). A row whose hash differs from the file's was made from
+(`NUMERIC_PACKAGES`) and the CPU (`cpu_description`: XLA compiles for the
+CPU it runs on, so one model's rounding need not be another's); a sweep row
+adds the devices it ran on (`device_layout`). A row whose hash differs from the file's was made from
 other pins; one whose versions differ from the pins was made outside them.
 """
 
@@ -44,6 +45,55 @@ NUMERIC_PACKAGES = (
     "zarr",
     "numcodecs",
 )
+
+
+# The x86 vector extensions that change what XLA's CPU compiler emits (vector
+# width, fused multiply-add), so the order and rounding of a sum. Two CPUs
+# with the same model name and these flags compile a program the same way.
+VECTOR_EXTENSIONS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+)
+CPUINFO_FILE = "/proc/cpuinfo"
+
+
+def cpu_description(cpuinfo_file: str = CPUINFO_FILE) -> dict:
+  """{"model": name, "vector_extensions": [flag, ...]} of the first CPU in
+  cpuinfo_file (Linux's /proc/cpuinfo); elsewhere, or where the file lacks
+  them, the model is `platform.processor()` (else the machine type) and the
+  extensions an empty list."""
+  model, flags = None, set()
+  try:
+    with open(cpuinfo_file) as f:
+      for line in f:
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and model is None:
+          model = value.strip()
+        elif key == "flags" and not flags:
+          flags = set(value.split())
+        if model is not None and flags:
+          break
+  except OSError:
+    pass
+  return {
+      "model": model or platform.processor() or platform.machine(),
+      "vector_extensions": [f for f in VECTOR_EXTENSIONS if f in flags],
+  }
+
+
+def describe_cpu(cpu: dict) -> str:
+  """One line for a `cpu_description()`: "AMD EPYC (avx, avx2, fma)"."""
+  extensions = ", ".join(cpu.get("vector_extensions", [])) or "none listed"
+  return f"{cpu.get('model')} ({extensions})"
 
 
 def device_layout() -> dict:
@@ -100,8 +150,9 @@ def environment(constraints_file: str = CONSTRAINTS_FILE) -> dict:
   """The row's `environment` section (a fresh copy; computed once per process).
 
   Keys: constraints_sha256 (None where the file is absent, e.g. an installed
-  copy without the repository), python, packages ({name: version}) and
-  off_pins (the packages whose installed version is not the pinned one).
+  copy without the repository), python, packages ({name: version}), off_pins
+  (the packages whose installed version is not the pinned one) and cpu
+  (`cpu_description`).
   """
   return copy.deepcopy(_environment(constraints_file))
 
@@ -120,4 +171,5 @@ def _environment(constraints_file: str) -> dict:
           for name, version in packages.items()
           if name in pins and pins[name] != version
       ),
+      "cpu": cpu_description(),
   }

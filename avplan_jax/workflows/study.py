@@ -251,8 +251,8 @@ def source_commit(repository: str) -> str:
 
 
 def machine_description() -> str:
-  """The machine and the numeric stack a part ran on, for parts.csv: the
-  versions rows record (`run_environment.NUMERIC_PACKAGES`), since the config
+  """The machine (its CPU model and vector extensions included) and the
+  numeric stack a part ran on, for parts.csv: the versions rows record (`run_environment.NUMERIC_PACKAGES`), since the config
   identity cannot, and the first 12 hex digits of constraints.txt's sha256."""
   environment = run_environment.environment()
   versions = [
@@ -262,6 +262,7 @@ def machine_description() -> str:
   sha = environment["constraints_sha256"]
   return (
       f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
+      f"{run_environment.describe_cpu(environment['cpu'])}, "
       f"python {environment['python']}, "
       + ", ".join(versions)
       + f", constraints {sha[:12] if sha else 'absent'}"

@@ -102,6 +102,9 @@ def test_a_row_of_earlier_code_says_why_it_may_differ():
       "row made by commit abc, now def",
       "constraints.txt differs from the one the row was made with",
       "jax 0.4.30 then, 0.4.31 now",
+      "the row records no CPU (made before rows carried it): XLA compiles "
+      "for the CPU it runs on, so on another CPU model a training can round "
+      "differently and drift",
   ]
   text = rerun_row.format_report(
       rerun_row.compare_metrics({"ade": 2.0}, {"ade": 2.5}), notes, "r"
@@ -112,6 +115,21 @@ def test_a_row_of_earlier_code_says_why_it_may_differ():
   assert rerun_row.provenance_notes(
       bare, "abc", "abc", run_environment.environment(), "x"
   ) == ["the row records no package versions (made before rows carried them)"]
+
+
+def test_a_row_made_on_another_cpu_says_so():
+  now = run_environment.environment()
+  cpu_then = {"model": "Some Xeon", "vector_extensions": ["avx2", "avx512f"]}
+  row = {
+      "config_hash": "x",
+      "edition": results.EDITION,
+      "environment": {**now, "cpu": cpu_then},
+  }
+  notes = rerun_row.provenance_notes(row, "abc", "abc", now, "x")
+  assert len(notes) == 1
+  assert notes[0].startswith("made on Some Xeon (avx2, avx512f), now ")
+  row["environment"]["cpu"] = now["cpu"]
+  assert rerun_row.provenance_notes(row, "abc", "abc", now, "x") == []
 
 
 def test_recorded_commit_is_read_from_the_sweeps_parts_log(tmp_path):

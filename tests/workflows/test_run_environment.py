@@ -63,3 +63,26 @@ def test_versions_off_the_pins_are_named(tmp_path):
   pins.write_text("numpy>=1\n")
   with pytest.raises(ValueError, match="not an exact pin"):
     run_environment.pinned_versions(str(pins))
+
+
+def test_the_cpu_is_read_from_cpuinfo(tmp_path):
+  cpuinfo = tmp_path / "cpuinfo"
+  cpuinfo.write_text(
+      "processor\t: 0\nmodel name\t: AMD EPYC 7B13\n"
+      "flags\t\t: fpu sse4_2 avx avx2 fma sha_ni\n\n"
+      "processor\t: 1\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu\n"
+  )
+  cpu = run_environment.cpu_description(str(cpuinfo))
+  assert cpu == {
+      "model": "AMD EPYC 7B13",
+      "vector_extensions": ["sse4_2", "avx", "avx2", "fma"],
+  }
+  assert run_environment.describe_cpu(cpu) == (
+      "AMD EPYC 7B13 (sse4_2, avx, avx2, fma)"
+  )
+  # No cpuinfo (not Linux): the platform's name for it, no extensions.
+  missing = run_environment.cpu_description(str(tmp_path / "none"))
+  assert missing["model"] and missing["vector_extensions"] == []
+  assert run_environment.environment()["cpu"] == (
+      run_environment.cpu_description()
+  )
