@@ -557,14 +557,18 @@ def part_wall(results_root: str, plan: EditionPlan) -> tuple[float, int]:
 
 
 def _budget_lines(
-    plan: EditionPlan, budget: Optional[Budget], wall: tuple[float, int]
+    plan: EditionPlan,
+    budget: Optional[Budget],
+    wall: tuple[float, int],
+    closed: bool = False,
 ) -> list[str]:
   runs = sum(len(study.part_runs(p)) for _, group in plan.groups for p in group)
   hours, parts_logged = wall
+  when = "before the edition closed" if closed else "so far"
   lines = [
       f"| part wall time | {FIRST_EDITION_WALL_HOURS:g} h "
       f"({FIRST_EDITION_RUNS} runs) | {hours:.1f} h over the {parts_logged} "
-      "parts published so far (`parts.csv`) |"
+      f"parts published {when} (`parts.csv`) |"
   ]
   first = "none: every run of the plan"
   if budget is None:
@@ -711,7 +715,7 @@ def render_page(
       "|---|---|---|",
   ]
   out += _design_rows(FIRST_EDITION_DESIGN, plan.design)
-  out += _budget_lines(plan, budget, wall)
+  out += _budget_lines(plan, budget, wall, closed=closure is not None)
   if models:
     out += [models, ""]
   out += [findings.criteria_note(edition), ""]

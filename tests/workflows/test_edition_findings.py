@@ -564,6 +564,7 @@ def test_a_closed_edition_reads_each_finding_from_the_rows_it_has(tmp_path):
       "**The edition closed on 2026-12-26T12:00:00Z: the sittings reached "
       "the edition's 24 h.**"
   ) in text
+  assert "parts published before the edition closed (`parts.csv`) |" in text
   statuses = edition_findings.finding_status(root, plan_, None, closure)
   by_key = {s.key: s for s in statuses}
   geometry, finetune = by_key["geometry"], by_key["finetune"]
