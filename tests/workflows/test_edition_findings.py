@@ -706,3 +706,29 @@ def test_a_closed_finding_whose_checks_found_no_cell_is_not_reached(tmp_path):
       f"({finetune.done} of {finetune.planned} runs)"
   )
   assert edition_findings.moved("inconclusive", finetune) == "not run"
+
+
+def test_the_readme_table_gives_the_second_editions_verdicts():
+  # The README's results table is written by hand; its verdict column must
+  # say what the committed second-edition rows say, finding by finding (the
+  # status up to its reason: "inconclusive (40 of 70 runs)", "not reached").
+  with open(os.path.join(REPOSITORY, "README.md"), encoding="utf-8") as f:
+    readme = f.read()
+  section = readme[readme.index("## Results\n") :].splitlines()
+  first = next(i for i, line in enumerate(section) if line.startswith("|"))
+  table = []
+  for line in section[first:]:
+    if not line.startswith("|"):
+      break
+    table.append(line)
+  verdicts = [line.strip("|").split(" | ")[-1].strip() for line in table[2:]]
+  root = os.path.join(REPOSITORY, "results", "second_edition")
+  statuses = edition_findings.finding_status(
+      root,
+      edition_findings.second_edition_plan(),
+      edition_findings.load_budget(root),
+      edition_findings.load_closure(root),
+  )
+  assert len(verdicts) == len(statuses) == 6
+  for verdict, status in zip(verdicts, statuses):
+    assert verdict == status.text().split(":")[0], status.key

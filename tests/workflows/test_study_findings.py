@@ -106,26 +106,6 @@ REPOSITORY = os.path.dirname(
 )
 
 
-def test_the_readme_table_gives_the_published_verdicts():
-  # The README's results table is written by hand; its verdict column must
-  # say what the committed rows say, finding by finding.
-  with open(os.path.join(REPOSITORY, "README.md"), encoding="utf-8") as f:
-    readme = f.read()
-  section = readme[readme.index("## Results\n") :].splitlines()
-  first = next(i for i, line in enumerate(section) if line.startswith("|"))
-  table = []
-  for line in section[first:]:
-    if not line.startswith("|"):
-      break
-    table.append(line)
-  cells = [line.strip("|").split(" | ") for line in table[2:]]  # no header
-  read = study_findings.read_findings(os.path.join(REPOSITORY, "results"))
-  assert len(cells) == len(read) == 6
-  for row, (finding, sweep, _) in zip(cells, read):
-    published = finding.verdict or "not testable"
-    assert row[-1].strip().startswith(published), (finding.title, sweep)
-
-
 def test_a_published_cell_reads_one_interval_on_every_page():
   # Issue 31: the fine-tuning table gave 20 m / 70° (23 collisions) the
   # interval [0, 0.00185] and AV-grade another interval than its sweep's
