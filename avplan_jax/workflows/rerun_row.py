@@ -160,8 +160,9 @@ def provenance_notes(
       notes.append(f"{name} {then.get(name)} then, {now.get(name)} now")
   cpu_then, cpu_now = recorded.get("cpu"), environment_now.get("cpu")
   if cpu_then is None:
-    # Measured: the second edition's retrained 20 m / 360 deg base model
-    # (same config, code and pins, another machine) moved val ADE by 0.04 m.
+    # Measured: the second edition's five 20 m / 360 deg base models, trained
+    # again from the same config, code and pins on another machine, moved val
+    # ADE by -0.055 to +0.037 m per seed (results/second_edition/RUN.md).
     notes.append(
         "the row records no CPU (made before rows carried it): XLA compiles "
         "for the CPU it runs on, so on another CPU model a training can "
