@@ -36,6 +36,9 @@ WALL_TIME_METRICS = ("train_seconds",)
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-9
 WITHIN, DIFFERS, NOT_JUDGED = "within tolerance", "differs", "not judged"
+# Why a row made on another CPU may not rerun to its numbers.
+CPU_REASON = "XLA compiles for the CPU it runs on"
+CPU_DRIFT = "round differently and drift"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,15 +167,14 @@ def provenance_notes(
     # again from the same config, code and pins on another machine, moved val
     # ADE by -0.055 to +0.037 m per seed (results/second_edition/RUN.md).
     notes.append(
-        "the row records no CPU (made before rows carried it): XLA compiles "
-        "for the CPU it runs on, so on another CPU model a training can "
-        "round differently and drift"
+        "the row records no CPU (made before rows carried it): "
+        f"{CPU_REASON}, so on another CPU model a training can {CPU_DRIFT}"
     )
   elif cpu_now is not None and cpu_then != cpu_now:
     notes.append(
         f"made on {run_environment.describe_cpu(cpu_then)}, now "
-        f"{run_environment.describe_cpu(cpu_now)}: XLA compiles for the CPU "
-        "it runs on, so a training can round differently and drift"
+        f"{run_environment.describe_cpu(cpu_now)}: {CPU_REASON}, so a "
+        f"training can {CPU_DRIFT}"
     )
   return notes
 

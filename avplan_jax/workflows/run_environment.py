@@ -8,8 +8,9 @@ new row carries `environment()`: that file's sha256, the Python version and
 the installed versions of the packages that can change a number
 (`NUMERIC_PACKAGES`) and the CPU (`cpu_description`: XLA compiles for the
 CPU it runs on, so one model's rounding need not be another's); a sweep row
-adds the devices it ran on (`device_layout`). A row whose hash differs from the file's was made from
-other pins; one whose versions differ from the pins was made outside them.
+adds the devices it ran on (`device_layout`). A row whose hash differs from
+the file's was made from other pins; one whose versions differ from the pins
+was made outside them.
 """
 
 from __future__ import annotations

@@ -252,8 +252,9 @@ def source_commit(repository: str) -> str:
 
 def machine_description() -> str:
   """The machine (its CPU model and vector extensions included) and the
-  numeric stack a part ran on, for parts.csv: the versions rows record (`run_environment.NUMERIC_PACKAGES`), since the config
-  identity cannot, and the first 12 hex digits of constraints.txt's sha256."""
+  numeric stack a part ran on, for parts.csv: the versions rows record
+  (`run_environment.NUMERIC_PACKAGES`), since the config identity cannot,
+  and the first 12 hex digits of constraints.txt's sha256."""
   environment = run_environment.environment()
   versions = [
       f"{package} {version or 'absent'}"
